@@ -1,0 +1,330 @@
+"""The chair model file (TOML): one validating loader for the design stage and the simulator.
+
+Sections (SPEC section 11): ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
+(descending powers of s); optional ``[plant.lower]`` / ``[plant.upper]`` (explicit bounds G1, G2)
+or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``.
+A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
+``[plant]`` when the caller requires it.
+
+Example
+-------
+>>> m = load_model()             # the paper's chair
+>>> round(m.plant.g11.dcgain(), 3)
+1.4
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ModelError
+from .lti import TransferFunction
+
+__all__ = [
+    "PAPER_MODEL_PATH",
+    "Plant",
+    "Geometry",
+    "TrackerGains",
+    "Limits",
+    "Uncertainty",
+    "ChairModel",
+    "load_model",
+    "parse_model",
+]
+
+PAPER_MODEL_PATH = Path(__file__).with_name("data") / "paper.toml"
+ENTRY_NAMES = ("g11", "g12", "g21", "g22")
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A 2x2 transfer matrix from the chair's two inputs to (v [m/s], omega [rad/s])."""
+
+    g11: TransferFunction
+    g12: TransferFunction
+    g21: TransferFunction
+    g22: TransferFunction
+
+    @property
+    def entries(self) -> list[list[TransferFunction]]:
+        return [[self.g11, self.g12], [self.g21, self.g22]]
+
+    def to_dict(self) -> dict:
+        return {name: getattr(self, name).to_dict() for name in ENTRY_NAMES}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Plant":
+        return cls(*(TransferFunction.from_coeffs(d[n]["num"], d[n]["den"]) for n in ENTRY_NAMES))
+
+
+@dataclass(frozen=True)
+class Geometry:
+    d_right: float  # [m]
+    d_left: float  # [m]
+    wheelbase: float  # [m]
+    ticks_per_rev: int = 4096
+    counter_bits: int = 32
+
+    def to_dict(self) -> dict:
+        return dict(d_right=self.d_right, d_left=self.d_left, wheelbase=self.wheelbase,
+                    ticks_per_rev=self.ticks_per_rev, counter_bits=self.counter_bits)
+
+
+@dataclass(frozen=True)
+class TrackerGains:
+    kx: float  # [1/s]
+    ky: float  # [1/m^2]
+    ktheta: float  # [1/m]
+
+    def to_dict(self) -> dict:
+        return dict(kx=self.kx, ky=self.ky, ktheta=self.ktheta)
+
+
+@dataclass(frozen=True)
+class Limits:
+    v_max: float
+    w_max: float
+    a_max: float
+    alpha_max: float
+    jerk_max: float
+    angular_jerk_max: float
+    wheel_speed_max: float
+    u_max: tuple[float, float]
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["u_max"] = list(self.u_max)
+        return d
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Either relative ranges (gain, time_constant) or explicit lower/upper plants."""
+
+    gain: float = 0.20
+    time_constant: float = 0.30
+    lower: Plant | None = None
+    upper: Plant | None = None
+
+    def to_dict(self) -> dict:
+        d: dict = {"gain": self.gain, "time_constant": self.time_constant}
+        if self.lower is not None and self.upper is not None:
+            d["lower"] = self.lower.to_dict()
+            d["upper"] = self.upper.to_dict()
+        return d
+
+
+@dataclass(frozen=True)
+class ChairModel:
+    source: str
+    sha256: str
+    plant: Plant | None
+    uncertainty: Uncertainty
+    ts: float
+    geometry: Geometry
+    tracker: TrackerGains
+    limits: Limits
+    defaults_used: tuple[str, ...] = field(default=())
+
+
+_SECTION_KEYS = {
+    "plant": set(ENTRY_NAMES) | {"lower", "upper"},
+    "uncertainty": {"gain", "time_constant"},
+    "sampling": {"ts"},
+    "geometry": {"d_right", "d_left", "wheelbase", "ticks_per_rev", "counter_bits"},
+    "tracker": {"kx", "ky", "ktheta"},
+    "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
+               "wheel_speed_max", "u_max"},
+}
+
+
+class _Reader:
+    """Walks the parsed TOML, raising :class:`ModelError` that name file and key."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, msg: str) -> ModelError:
+        return ModelError(f"{self.source}: {key}: {msg}")
+
+    def table(self, doc: dict, key: str) -> dict:
+        t = doc[key]
+        if not isinstance(t, dict):
+            raise self.fail(f"[{key}]", "must be a table")
+        return t
+
+    def number(self, t: dict, section: str, key: str, *, lo: float, hi: float,
+               lo_open: bool = True) -> float:
+        if key not in t:
+            raise self.fail(f"[{section}] {key}", "missing")
+        v = t[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(f"[{section}] {key}", f"must be a number, got {v!r}")
+        v = float(v)
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+        if not ok:
+            bracket = "(" if lo_open else "["
+            raise self.fail(f"[{section}] {key}", f"{v!r} is outside {bracket}{lo}, {hi}]")
+        return v
+
+    def coeffs(self, t, where: str, key: str) -> list[float]:
+        if key not in t:
+            raise self.fail(f"{where}.{key}", "missing")
+        v = t[key]
+        if not isinstance(v, list) or not v:
+            raise self.fail(f"{where}.{key}", "must be a non-empty list of numbers")
+        out = []
+        for i, c in enumerate(v):
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c):
+                raise self.fail(f"{where}.{key}[{i}]", f"must be a finite number, got {c!r}")
+            out.append(float(c))
+        return out
+
+    def tf(self, t: dict, where: str) -> TransferFunction:
+        if not isinstance(t, dict):
+            raise self.fail(where, "must be a table { num = [...], den = [...] }")
+        extra = set(t) - {"num", "den"}
+        if extra:
+            raise self.fail(where, f"unknown key {sorted(extra)[0]!r} (expected num, den)")
+        num, den = self.coeffs(t, where, "num"), self.coeffs(t, where, "den")
+        if all(c == 0.0 for c in den):
+            raise self.fail(f"{where}.den", "is identically zero")
+        g = TransferFunction.from_coeffs(num, den)
+        if not g.is_proper:
+            raise self.fail(where, f"is improper (numerator degree {len(g.num) - 1} > "
+                                   f"denominator degree {len(g.den) - 1})")
+        if len(g.den) > 1 and any(p.real >= 0 for p in g.poles()):
+            raise self.fail(where, "has a pole in the closed right half-plane; the chair model "
+                                   "must be stable")
+        return g
+
+    def plant(self, t: dict, where: str) -> Plant:
+        missing = [n for n in ENTRY_NAMES if n not in t]
+        if missing:
+            raise self.fail(f"{where}.{missing[0]}", "missing (a 2x2 plant needs g11, g12, g21, g22)")
+        return Plant(*(self.tf(t[n], f"{where}.{n}") for n in ENTRY_NAMES))
+
+
+def parse_model(text: str, *, source: str = "<model>", require_plant: bool = True,
+                _defaults: "ChairModel | None" = None) -> ChairModel:
+    """Parse and validate the text of a model file. See :func:`load_model`."""
+    r = _Reader(source)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{source}: invalid TOML: {exc}") from None
+    for key in doc:
+        if key not in _SECTION_KEYS:
+            raise r.fail(f"[{key}]", f"unknown section (expected one of {', '.join(_SECTION_KEYS)})")
+    for sec, keys in _SECTION_KEYS.items():
+        if sec in doc:
+            extra = set(r.table(doc, sec)) - keys
+            if extra:
+                raise r.fail(f"[{sec}] {sorted(extra)[0]}",
+                             f"unknown key (expected one of {', '.join(sorted(keys))})")
+    d = _defaults
+    used: list[str] = []
+
+    def section(name: str):
+        if name in doc:
+            return r.table(doc, name)
+        used.append(name)
+        return None
+
+    plant = None
+    t = section("plant")
+    if t is not None:
+        plant = r.plant(t, "[plant]")
+    elif require_plant:
+        raise r.fail("[plant]", "missing section (g11, g12, g21, g22 are needed for a design)")
+    elif d is not None:
+        plant = d.plant
+
+    unc = d.uncertainty if d else Uncertainty()
+    if t is not None and ("lower" in t or "upper" in t):
+        if not ("lower" in t and "upper" in t):
+            raise r.fail("[plant.lower]/[plant.upper]", "give both bounds or neither")
+        unc = Uncertainty(unc.gain, unc.time_constant, r.plant(t["lower"], "[plant.lower]"),
+                          r.plant(t["upper"], "[plant.upper]"))
+    t = section("uncertainty")
+    if t is not None:
+        unc = Uncertainty(r.number(t, "uncertainty", "gain", lo=0.0, hi=0.9, lo_open=False),
+                          r.number(t, "uncertainty", "time_constant", lo=0.0, hi=0.9,
+                                   lo_open=False), unc.lower, unc.upper)
+
+    t = section("sampling")
+    ts = r.number(t, "sampling", "ts", lo=0.0, hi=1.0) if t is not None else d.ts
+
+    t = section("geometry")
+    if t is not None:
+        bits = t.get("counter_bits", 32)
+        if bits not in (16, 32) or isinstance(bits, bool):
+            raise r.fail("[geometry] counter_bits", f"must be 16 or 32, got {bits!r}")
+        tpr = t.get("ticks_per_rev", 4096)
+        if isinstance(tpr, bool) or not isinstance(tpr, int) or not 1 <= tpr <= 10**7:
+            raise r.fail("[geometry] ticks_per_rev", f"must be a whole number >= 1, got {tpr!r}")
+        geometry = Geometry(r.number(t, "geometry", "d_right", lo=0.0, hi=5.0),
+                            r.number(t, "geometry", "d_left", lo=0.0, hi=5.0),
+                            r.number(t, "geometry", "wheelbase", lo=0.0, hi=10.0), tpr, bits)
+    else:
+        geometry = d.geometry
+
+    t = section("tracker")
+    tracker = (TrackerGains(*(r.number(t, "tracker", k, lo=0.0, hi=1e3)
+                              for k in ("kx", "ky", "ktheta")))
+               if t is not None else d.tracker)
+
+    t = section("limits")
+    if t is not None:
+        vals = {k: r.number(t, "limits", k, lo=0.0, hi=1e3)
+                for k in _SECTION_KEYS["limits"] - {"u_max"}}
+        u = t.get("u_max")
+        if (not isinstance(u, list) or len(u) != 2 or
+                not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                        and math.isfinite(x) and x > 0 for x in u)):
+            raise r.fail("[limits] u_max", f"must be a list of two positive numbers, got {u!r}")
+        limits = Limits(**vals, u_max=(float(u[0]), float(u[1])))
+    else:
+        limits = d.limits
+
+    return ChairModel(source=source, sha256=hashlib.sha256(text.encode()).hexdigest(),
+                      plant=plant, uncertainty=unc, ts=ts, geometry=geometry, tracker=tracker,
+                      limits=limits, defaults_used=tuple(used))
+
+
+_PAPER: ChairModel | None = None
+
+
+def _paper() -> ChairModel:
+    global _PAPER
+    if _PAPER is None:
+        _PAPER = parse_model(PAPER_MODEL_PATH.read_text(), source="paper.toml")
+    return _PAPER
+
+
+def load_model(path: str | Path | None = None, *, require_plant: bool = True) -> ChairModel:
+    """Load and validate a chair model file; ``None`` gives the paper's chair.
+
+    Missing sections other than ``[plant]`` take the paper's defaults (listed in
+    ``defaults_used``). With ``require_plant=False`` (calibration) a file with only
+    ``[geometry]`` is valid.
+
+    Raises
+    ------
+    ModelError
+        naming the file and key, for unreadable, malformed or impossible models.
+    """
+    if path is None:
+        return _paper()
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise ModelError(f"{p}: model file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{p}: cannot read model file ({exc.__class__.__name__})") from None
+    return parse_model(text, source=str(p), require_plant=require_plant, _defaults=_paper())
