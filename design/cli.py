@@ -23,7 +23,7 @@ HANDLERS = {
     "calibrate": "design.cli_calibrate:command",
     "train": "design.cli_train:command",
     "simulate": "hw_io.cli_sim:command_simulate",
-    "emulate": "hw_io.cli_sim:command_emulate",
+    "emulate": "hw_io.emulator:command_emulate",
     "run": "hw_io.cli_sim:command_run",
     "report": "design.cli_report:command",
 }

@@ -210,7 +210,7 @@ class _Reader:
 
 
 def parse_model(text: str, *, source: str = "<model>", require_plant: bool = True,
-                _defaults: "ChairModel | None" = None) -> ChairModel:
+                _defaults: "ChairModel | None" = None, _bootstrap: bool = False) -> ChairModel:
     """Parse and validate the text of a model file. See :func:`load_model`."""
     r = _Reader(source)
     try:
@@ -226,7 +226,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
             if extra:
                 raise r.fail(f"[{sec}] {sorted(extra)[0]}",
                              f"unknown key (expected one of {', '.join(sorted(keys))})")
-    d = _defaults
+    d = _defaults if _defaults is not None else (None if _bootstrap else _paper())
     used: list[str] = []
 
     def section(name: str):
@@ -302,7 +302,7 @@ _PAPER: ChairModel | None = None
 def _paper() -> ChairModel:
     global _PAPER
     if _PAPER is None:
-        _PAPER = parse_model(PAPER_MODEL_PATH.read_text(), source="paper.toml")
+        _PAPER = parse_model(PAPER_MODEL_PATH.read_text(), source="paper.toml", _bootstrap=True)
     return _PAPER
 
 

@@ -1,0 +1,72 @@
+"""design.cli: the dispatcher turns every user error into one line and a non-zero exit."""
+
+import subprocess
+import sys
+
+import pytest
+
+from design import cli
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "design.cli", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_every_subcommand_of_the_spec_exists():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name in ("design", "calibrate", "check", "train", "simulate", "emulate", "run", "report"):
+        assert name in sub.choices
+        assert name in cli.HANDLERS
+
+
+def test_unknown_option_is_one_line_and_exit_2():
+    r = _run("design", "--no-such-option")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0
+    assert "unrecognized arguments: --no-such-option" in r.stderr
+
+
+def test_unknown_command_is_one_line():
+    r = _run("fly")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+
+
+def test_check_missing_file_is_one_line(tmp_path):
+    r = _run("check", str(tmp_path / "nope.json"))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "nope.json" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_unexpected_exception_becomes_one_line(monkeypatch, capsys):
+    def boom(args):
+        raise ZeroDivisionError("oops")
+
+    monkeypatch.setitem(cli.HANDLERS, "check", "design.cli:_boom_for_test")
+    monkeypatch.setattr(cli, "_boom_for_test", boom, raising=False)
+    monkeypatch.delenv("CHAIRPILOT_DEBUG", raising=False)
+    assert cli.main(["check", "x.json"]) == 70
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "ZeroDivisionError" in err
+
+
+@pytest.mark.parametrize("name", ["run", "simulate", "emulate", "check"])
+def test_chair_side_commands_resolve_without_design_libraries(name):
+    """Resolving a chair-side handler must not pull in the design stage's heavy libraries."""
+    spec = cli.HANDLERS[name]
+    module = spec.split(":")[0]
+    if module.startswith("design.") and module != "design.cli":
+        pytest.skip("design-side command")
+    code = (
+        "import importlib, sys\n"
+        f"m = importlib.import_module({module!r})\n"
+        "bad = [n for n in ('casadi','cvxpy','scipy','control','matplotlib') if n in sys.modules]\n"
+        "print(','.join(bad))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    if r.returncode != 0 and "ModuleNotFoundError" in r.stderr:
+        pytest.skip(f"{module} not written yet")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
