@@ -1,0 +1,280 @@
+"""The bidirectional-square procedure (UMBmark) on a simulated chair (SPEC section 5).
+
+The chair drives an L x L square using its OWN odometry with the NOMINAL geometry, while its
+TRUE geometry differs: straight legs between odometric waypoints and on-the-spot 90 degree turns
+at each corner, right turns for ``cw`` and left turns for ``ccw``, and a final turn back to the
+start heading. Simulation is at the wheel level, one step per sampling period ``ts``:
+
+* the controller reads the odometry (:mod:`runtime.odometry`, nominal geometry, integer encoder
+  counters that wrap), and commands (v, w) in *nominal* terms: accelerate to ``speed``, hold the
+  odometric line (heading and lateral feedback), decelerate and stop when the odometry says the
+  leg is done (within ``stop_tolerance``: like a real controller it stops a little short); turns
+  likewise with ``turn_rate`` and ``angle_tolerance``;
+* the commanded wheel rates come from the nominal geometry (what the chair believes), the wheels
+  turn by exactly that angle, the TRUE diameters and wheelbase turn wheel angles into motion
+  (exact arc per period), and the encoders count ``floor`` of the true wheel angle in ticks;
+* optional non-systematic errors, scaled by ``noise`` (0 = none, 1 = typical) and driven by a
+  seed: wheel slip (per-period relative error of each wheel's rolling distance), uneven floor
+  (random bumps, a few per metre, that shorten one wheel's ground distance) and the measurement
+  of the final position (tape / motion capture).
+
+Each run reports the true return position of the axle midpoint in the start frame (x forward,
+y left), where the odometry believed it ended (x_odo, y_odo), and the true and odometric
+trajectories for plotting.
+
+Example
+-------
+>>> from runtime.model import Geometry
+>>> res = bidirectional_square(Geometry(0.3497, 0.3503, 0.53), Geometry(0.35, 0.35, 0.55),
+...                            side=2.0, runs=1, record=False)
+>>> [r.direction for r in res.runs]
+['cw', 'ccw']
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from runtime.model import Geometry
+from runtime.odometry import body_to_wheel_rates, odometry_init, odometry_step, pose_update
+
+from .errors import HardwareError
+
+__all__ = ["BspRun", "BspResult", "NoiseModel", "drive_square", "bidirectional_square",
+           "write_runs_csv"]
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Non-systematic errors at ``noise = 1`` (each is multiplied by the noise level).
+
+    slip : relative sd of each wheel's rolling distance per period [-]
+    bump_rate : floor bumps per metre travelled by a wheel [1/m]
+    bump_size : sd of the ground distance a bump takes from that wheel [m]
+    measurement : sd of the measured final position, per coordinate [m]
+    """
+
+    slip: float = 0.002
+    bump_rate: float = 0.3
+    bump_size: float = 0.001
+    measurement: float = 0.0005
+
+
+@dataclass(frozen=True)
+class BspRun:
+    """One run of the square.
+
+    x, y : true final axle-midpoint position in the start frame [m]
+    x_odo, y_odo : where the odometry believed it ended [m]
+    theta : true heading change over the run [rad]; theta_odo : the odometry's
+    trajectory, odometry : (N, 3) true and odometric poses (x, y, theta) per period, or None
+    """
+
+    direction: str
+    x: float
+    y: float
+    x_odo: float
+    y_odo: float
+    theta: float
+    theta_odo: float
+    steps: int
+    trajectory: np.ndarray | None = None
+    odometry: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class BspResult:
+    runs: tuple[BspRun, ...]
+    true: Geometry
+    nominal: Geometry
+    side: float
+    speed: float
+    noise: float
+    seed: int
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class _Chair:
+    """Wheel-level kinematic chair with integer, wrapping encoders (private helper)."""
+
+    def __init__(self, true: Geometry, *, phase, counter_offset, noise: float,
+                 noise_model: NoiseModel, rng):
+        self.g = true
+        self.pose = (0.0, 0.0, 0.0)
+        self.cpr = true.ticks_per_rev / (2.0 * math.pi)  # ticks per radian
+        self.angle = [phase[0] / self.cpr, phase[1] / self.cpr]  # [rad], true wheel angles
+        self.offset = counter_offset
+        self.noise, self.nm, self.rng = noise, noise_model, rng
+        self.mod = 1 << true.counter_bits
+
+    def ticks(self) -> tuple[int, int]:
+        return tuple((math.floor(a * self.cpr) + o) % self.mod
+                     for a, o in zip(self.angle, self.offset))
+
+    def move(self, d_phi_r: float, d_phi_l: float) -> None:
+        self.angle[0] += d_phi_r
+        self.angle[1] += d_phi_l
+        s_r = 0.5 * self.g.d_right * d_phi_r
+        s_l = 0.5 * self.g.d_left * d_phi_l
+        if self.noise > 0.0:
+            nm, rng, k = self.nm, self.rng, self.noise
+            e = rng.normal(0.0, k * nm.slip, 2)
+            s_r, s_l = s_r * (1.0 + e[0]), s_l * (1.0 + e[1])
+            for i, s in enumerate((s_r, s_l)):
+                if rng.random() < nm.bump_rate * abs(s):
+                    lost = abs(rng.normal(0.0, k * nm.bump_size)) * math.copysign(1.0, s)
+                    if i == 0:
+                        s_r -= lost
+                    else:
+                        s_l -= lost
+        ds, dth = 0.5 * (s_r + s_l), (s_r - s_l) / self.g.wheelbase
+        self.pose = pose_update(self.pose, ds, dth, method="arc")
+
+
+def drive_square(true: Geometry, nominal: Geometry, *, direction: str, side: float = 8.0,
+                 speed: float = 0.3, ts: float = 0.02, accel: float = 0.3,
+                 turn_rate: float = 0.5, angular_accel: float = 1.0,
+                 stop_tolerance: float = 0.003, angle_tolerance: float = 0.001,
+                 noise: float = 0.0, noise_model: NoiseModel = NoiseModel(),
+                 rng: np.random.Generator | None = None, record: bool = True,
+                 max_time: float | None = None) -> BspRun:
+    """Drive one square (4 legs, 4 turns) by odometry waypoints; see the module docstring.
+
+    Parameters
+    ----------
+    true, nominal : Geometry
+        The chair's true geometry and the geometry its odometry uses [m].
+    direction : {"cw", "ccw"}
+    side, speed, ts : float
+        Square side [m], leg speed [m/s], sampling period [s].
+    accel, turn_rate, angular_accel : float
+        [m/s^2], [rad/s], [rad/s^2].
+    stop_tolerance, angle_tolerance : float
+        A leg is done when the odometric remaining distance is below this [m], a turn when
+        the remaining heading is below this [rad].
+    noise : float
+        Non-systematic error level (0 none, 1 typical); needs ``rng`` when > 0.
+    """
+    if direction not in ("cw", "ccw"):
+        raise HardwareError(f"bsp: unknown direction {direction!r} (expected cw or ccw)")
+    for name, v in (("side", side), ("speed", speed), ("ts", ts), ("accel", accel),
+                    ("turn_rate", turn_rate), ("angular_accel", angular_accel)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise HardwareError(f"bsp: {name} = {v!r} must be a positive finite number")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise HardwareError(f"bsp: noise = {noise!r} must be >= 0")
+    rng = rng if rng is not None else np.random.default_rng(0)
+    phase = rng.random(2)
+    offset = tuple(int(v) for v in rng.integers(0, 1 << true.counter_bits, 2))
+    chair = _Chair(true, phase=phase, counter_offset=offset, noise=noise,
+                   noise_model=noise_model, rng=rng)
+    odo = odometry_step(nominal, odometry_init(), *chair.ticks(), ts)[0]
+    turn = -0.5 * math.pi if direction == "cw" else 0.5 * math.pi
+    max_steps = int((max_time or 20.0 * (4 * side / speed + 4 * math.pi / turn_rate)) / ts)
+    traj, otraj = ([chair.pose], [odo.pose]) if record else (None, None)
+    steps = 0
+
+    def advance(v_cmd: float, w_cmd: float):
+        nonlocal odo, steps
+        wr, wl = body_to_wheel_rates(nominal, v_cmd, w_cmd)
+        chair.move(wr * ts, wl * ts)
+        odo = odometry_step(nominal, odo, *chair.ticks(), ts)[0]
+        steps += 1
+        if steps > max_steps:
+            raise HardwareError("bsp: the simulated run did not finish (controller stuck)")
+        if record:
+            traj.append(chair.pose)
+            otraj.append(odo.pose)
+
+    corner = np.zeros(2)
+    heading = 0.0
+    for k in range(4):
+        # ---- leg: from waypoint `corner` along `heading`, length `side` (odometric)
+        u = np.array([math.cos(heading), math.sin(heading)])
+        n = np.array([-u[1], u[0]])
+        v = 0.0
+        while True:
+            rel = np.array([odo.x, odo.y]) - corner
+            rem = side - float(rel @ u)
+            if rem <= stop_tolerance:
+                break
+            v = min(speed, v + accel * ts, math.sqrt(2.0 * accel * rem))
+            if v * ts > rem:
+                v = rem / ts
+            lat = float(rel @ n)
+            w = -2.0 * _wrap(odo.theta - heading) - 1.0 * lat * max(v, 0.05)
+            w = max(-turn_rate, min(turn_rate, w))
+            advance(v, w)
+        corner = corner + side * u
+        # ---- turn on the spot to the next odometric heading
+        heading = heading + turn
+        w = 0.0
+        while True:
+            rem = heading - odo.theta
+            if abs(rem) <= angle_tolerance:
+                break
+            mag = min(turn_rate, abs(w) + angular_accel * ts,
+                      math.sqrt(2.0 * angular_accel * abs(rem)))
+            if mag * ts > abs(rem):
+                mag = abs(rem) / ts
+            w = math.copysign(mag, rem)
+            advance(0.0, w)
+    x, y, th = chair.pose
+    if noise > 0.0:
+        x, y = (float(c) for c in np.array([x, y]) +
+                rng.normal(0.0, noise * noise_model.measurement, 2))
+    return BspRun(direction, float(x), float(y), float(odo.x), float(odo.y), float(th),
+                  float(odo.theta), steps,
+                  np.array(traj) if record else None, np.array(otraj) if record else None)
+
+
+def bidirectional_square(true: Geometry, nominal: Geometry, *, side: float = 8.0,
+                         speed: float = 0.3, runs: int = 5, noise: float = 0.0, seed: int = 0,
+                         ts: float = 0.02, record: bool = True, **options) -> BspResult:
+    """``runs`` CW runs then ``runs`` CCW runs; every run seeded from ``seed``.
+
+    Extra keyword options go to :func:`drive_square`.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 1000:
+        raise HardwareError(f"bsp: runs = {runs!r} must be a whole number in [1, 1000]")
+    seeds = np.random.SeedSequence(seed).spawn(2 * runs)
+    out = []
+    for i, d in enumerate(["cw"] * runs + ["ccw"] * runs):
+        out.append(drive_square(true, nominal, direction=d, side=side, speed=speed, ts=ts,
+                                noise=noise, rng=np.random.default_rng(seeds[i]),
+                                record=record, **options))
+    return BspResult(tuple(out), true, nominal, float(side), float(speed), float(noise),
+                     int(seed))
+
+
+def write_runs_csv(path: str | Path, runs: Sequence[BspRun], *, odometry: bool = True) -> None:
+    """Write the runs file (``direction,x,y[,x_odo,y_odo]``, metres) atomically."""
+    lines = ["direction,x,y,x_odo,y_odo" if odometry else "direction,x,y"]
+    for r in runs:
+        row = [r.direction, f"{r.x:.9f}", f"{r.y:.9f}"]
+        if odometry:
+            row += [f"{r.x_odo:.9f}", f"{r.y_odo:.9f}"]
+        lines.append(",".join(row))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write("\n".join(lines) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise

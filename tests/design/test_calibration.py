@@ -1,0 +1,216 @@
+"""Least-squares bidirectional-square calibration (design.calibration) against the simulated chair."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from design.calibration import (
+    Run,
+    SquareCalibration,
+    closed_form,
+    corrected_geometry,
+    predict_return,
+    predict_straight,
+)
+from design.errors import CalibrationError
+from hw_io.bsp import bidirectional_square
+from runtime.artefact import dump_artefact, load_calibration
+from runtime.model import Geometry
+
+NOMINAL = Geometry(0.35, 0.35, 0.55)  # (3.6)
+TRUE = Geometry(0.349734, 0.350266, 0.528661)  # (3.7), used here as the simulated truth
+
+
+def as_runs(result):
+    return [Run(r.direction, r.x, r.y, r.x_odo, r.y_odo) for r in result.runs]
+
+
+def mean_return_error(result):
+    return float(np.mean([math.hypot(r.x - r.x_odo, r.y - r.y_odo) for r in result.runs]))
+
+
+@pytest.fixture(scope="module")
+def paper_experiment():
+    """The paper's experiment, noise-free: 8 m square at 0.3 m/s, 5 CW + 5 CCW."""
+    res = bidirectional_square(TRUE, NOMINAL, side=8.0, speed=0.3, runs=5, seed=0,
+                               record=False)
+    return res, SquareCalibration(side=8.0, nominal=NOMINAL).fit(as_runs(res))
+
+
+def test_noise_free_fit_recovers_the_true_geometry(paper_experiment):
+    _, cal = paper_experiment
+    g = cal.geometry_
+    assert abs(g.wheelbase - TRUE.wheelbase) < 0.1e-3
+    assert abs(g.d_right - TRUE.d_right) < 0.01e-3
+    assert abs(g.d_left - TRUE.d_left) < 0.01e-3
+    assert cal.residual_["rms_m"] < 2e-3  # encoder quantisation and stopping only
+
+
+def test_closed_form_misses_the_wheelbase_by_more_than_a_millimetre(paper_experiment):
+    _, cal = paper_experiment
+    miss = cal.closed_form_["wheelbase"] - TRUE.wheelbase
+    print(f"closed form wheelbase error {1e3 * miss:+.3f} mm, least squares "
+          f"{1e3 * (cal.geometry_.wheelbase - TRUE.wheelbase):+.4f} mm")
+    assert abs(miss) > 1e-3
+    assert abs(cal.geometry_.wheelbase - TRUE.wheelbase) < 0.1 * abs(miss)
+
+
+def test_return_error_after_calibration_is_20_times_smaller(paper_experiment):
+    before, cal = paper_experiment
+    after = bidirectional_square(TRUE, cal.geometry_, side=8.0, runs=1, seed=1, record=False)
+    ratio = mean_return_error(before) / mean_return_error(after)
+    print(f"mean return error before {1e3 * mean_return_error(before):.1f} mm, after "
+          f"{1e3 * mean_return_error(after):.2f} mm (x{ratio:.0f})")
+    assert ratio >= 20
+
+
+def test_iterative_recalibration_from_a_calibrated_start(paper_experiment):
+    """The odometry of the second round uses the first round's (closed-form) calibration."""
+    _, cal = paper_experiment
+    cf = cal.closed_form_
+    start = Geometry(cf["d_right"], cf["d_left"], cf["wheelbase"])
+    res = bidirectional_square(TRUE, start, side=8.0, runs=2, seed=2, record=False)
+    cal2 = SquareCalibration(side=8.0, nominal=start).fit(as_runs(res))
+    assert abs(cal2.geometry_.wheelbase - TRUE.wheelbase) < 0.1e-3
+    assert abs(cal2.geometry_.d_right - TRUE.d_right) < 0.01e-3
+    # the closed form, iterated, also gets closer: its second round error is much smaller
+    assert abs(cal2.closed_form_["wheelbase"] - TRUE.wheelbase) < 0.2 * abs(
+        cf["wheelbase"] - TRUE.wheelbase)
+
+
+def test_noisy_runs_seeded_short_version():
+    """LS beats the closed form, and its errors are in line with its reported std."""
+    ls, cf, z = [], [], []
+    for seed in range(3):
+        res = bidirectional_square(TRUE, NOMINAL, side=8.0, runs=5, noise=1.0, seed=seed,
+                                   record=False)
+        cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(as_runs(res))
+        ls.append(cal.geometry_.wheelbase - TRUE.wheelbase)
+        cf.append(cal.closed_form_["wheelbase"] - TRUE.wheelbase)
+        z.append(ls[-1] / cal.std_["wheelbase"])
+        assert cal.std_["wheelbase"] > 1e-5  # scatter shows in the std
+    assert np.sqrt(np.mean(np.square(ls))) < np.sqrt(np.mean(np.square(cf)))
+    assert max(abs(v) for v in z) < 4.0
+
+
+def synthetic_runs(true, nominal, side, n=1):
+    return [Run(d, *predict_return(true, nominal, side=side, direction=d))
+            for d in ["cw"] * n + ["ccw"] * n]
+
+
+def test_model_exact_data_is_fitted_exactly():
+    true = Geometry(0.3004, 0.2996, 0.612)
+    nominal = Geometry(0.30, 0.30, 0.60)
+    cal = SquareCalibration(side=5.0, nominal=nominal).fit(synthetic_runs(true, nominal, 5.0))
+    g = cal.geometry_
+    assert (g.d_right, g.d_left, g.wheelbase) == pytest.approx((0.3004, 0.2996, 0.612),
+                                                                abs=1e-12)
+    assert cal.residual_["rms_m"] < 1e-12
+    assert cal.std_["wheelbase"] < 1e-10
+
+
+def test_mean_diameter_stays_nominal_without_straight():
+    true = Geometry(0.3492, 0.3498, 0.54)  # mean 0.3495, nominal mean 0.35
+    cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(synthetic_runs(true, NOMINAL, 8.0))
+    g = cal.geometry_
+    assert g.d_right + g.d_left == pytest.approx(0.70, abs=1e-15)
+    # what the square measures is the geometry up to scale: b/D is right
+    assert g.wheelbase / (g.d_right + g.d_left) == pytest.approx(0.54 / 0.699, rel=1e-4)
+
+
+def test_straight_makes_the_mean_diameter_observable():
+    true = Geometry(0.3492, 0.3498, 0.54)
+    straight = predict_straight(true, NOMINAL, side=8.0)
+    cal = SquareCalibration(side=8.0, nominal=NOMINAL, straight=straight).fit(
+        synthetic_runs(true, NOMINAL, 8.0, n=2))
+    g = cal.geometry_
+    assert (g.d_right, g.d_left, g.wheelbase) == pytest.approx((0.3492, 0.3498, 0.54),
+                                                                abs=1e-10)
+    assert cal.to_artefact()["mean_diameter"] == "fitted"
+
+
+def test_closed_form_follows_the_spec_formulas():
+    L, b0, D = 4.0, 0.55, 0.35
+    runs = [Run("cw", -0.03, -0.01), Run("cw", -0.05, -0.02), Run("ccw", 0.02, -0.03)]
+    cf = closed_form(runs, NOMINAL, side=L)
+    x_cw, y_cw, x_ccw, y_ccw = -0.04, -0.015, 0.02, -0.03
+    alpha, beta = (x_cw + x_ccw) / (-4 * L), (x_cw - x_ccw) / (-4 * L)
+    R = (L / 2) / math.sin(beta / 2)
+    ed = (R + b0 / 2) / (R - b0 / 2)
+    assert cf["alpha"] == pytest.approx(alpha) and cf["beta"] == pytest.approx(beta)
+    assert cf["alpha_y"] == pytest.approx((y_cw - y_ccw) / (-4 * L))
+    assert cf["beta_y"] == pytest.approx((y_cw + y_ccw) / (-4 * L))
+    assert cf["wheelbase"] == pytest.approx(b0 * (math.pi / 2) / (math.pi / 2 - alpha))
+    assert cf["d_left"] == pytest.approx(D * 2 / (ed + 1))
+    assert cf["d_right"] == pytest.approx(D * 2 / (1 / ed + 1))
+
+
+def test_closed_form_uses_the_odometry_end_point():
+    a = closed_form([Run("cw", 0.01, 0.02, 0.004, -0.003), Run("ccw", 0.0, 0.0)], NOMINAL,
+                    side=8.0)
+    b = closed_form([Run("cw", 0.006, 0.023), Run("ccw", 0.0, 0.0)], NOMINAL, side=8.0)
+    assert a["x_cw"] == pytest.approx(b["x_cw"]) and a["y_cw"] == pytest.approx(b["y_cw"])
+
+
+def test_closed_form_for_a_zero_beta_keeps_the_diameters():
+    g = corrected_geometry(0.01, 0.0, NOMINAL, side=8.0)
+    assert g["d_right"] == g["d_left"] == 0.35 and math.isinf(g["R"])
+
+
+def test_artefact_round_trip(tmp_path, paper_experiment):
+    _, cal = paper_experiment
+    loaded = dump_artefact(tmp_path / "cal.json", cal.to_artefact(provenance={"test": 1}))
+    again = load_calibration(tmp_path / "cal.json")
+    assert again.sha256 == loaded.sha256
+    assert again.wheelbase.value == cal.geometry_.wheelbase
+    assert again.d_right.std == cal.std_["d_right"]
+    assert again.raw["n_runs"] == 10 and again.raw["side"] == 8.0
+    assert again.raw["closed_form"]["wheelbase"] == cal.closed_form_["wheelbase"]
+
+
+@pytest.mark.parametrize("runs, match", [
+    ([Run("cw", 0.1, 0.1)], "no ccw run"),
+    ([Run("ccw", 0.1, 0.1), Run("ccw", 0.1, -0.1)], "no cw run"),
+    ([Run("cw", 0.1, 0.1), Run("left", 0.1, 0.1)], "unknown direction"),
+    ([Run("cw", 0.1, float("nan")), Run("ccw", 0.1, 0.1)], "not a finite"),
+    ([Run("cw", 0.1, 0.1), Run("ccw", float("inf"), 0.1)], "not a finite"),
+    ([], "no cw run"),
+])
+def test_refusals(runs, match):
+    with pytest.raises(CalibrationError, match=match):
+        SquareCalibration(side=8.0, nominal=NOMINAL).fit(runs)
+
+
+@pytest.fixture(scope="module")
+def noisy_runs():
+    return as_runs(bidirectional_square(TRUE, NOMINAL, side=8.0, runs=3, noise=1.0, seed=2,
+                                        record=False))
+
+
+def test_consistent_noisy_data_is_accepted(noisy_runs):
+    cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(noisy_runs)
+    assert cal.consistency_["z"] < 3
+
+
+@pytest.mark.parametrize("mutate", ["swap_directions", "flip_y", "wrong_side"])
+def test_inconsistent_data_is_refused(noisy_runs, mutate):
+    runs, side = noisy_runs, 8.0
+    if mutate == "swap_directions":
+        runs = [Run("ccw" if r.direction == "cw" else "cw", r.x, r.y, r.x_odo, r.y_odo)
+                for r in runs]
+    elif mutate == "flip_y":
+        runs = [Run(r.direction, r.x, -r.y, r.x_odo, r.y_odo) for r in runs]
+    else:
+        side = 4.0
+    with pytest.raises(CalibrationError, match="inconsistent"):
+        SquareCalibration(side=side, nominal=NOMINAL).fit(runs)
+
+
+@pytest.mark.parametrize("kw", [dict(side=0.0), dict(side=float("nan")), dict(straight=-1.0),
+                                dict(straight=100.0)])
+def test_bad_parameters_are_refused(noisy_runs, kw):
+    with pytest.raises(CalibrationError):
+        SquareCalibration(**{"side": 8.0, "nominal": NOMINAL, **kw}).fit(noisy_runs)

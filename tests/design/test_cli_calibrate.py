@@ -1,0 +1,197 @@
+"""``chairpilot calibrate`` and ``chairpilot bsp``: outputs, design update, malformed inputs (D1)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from design.cli import main
+from runtime.artefact import dump_artefact, load_calibration, load_design
+from runtime.model import load_model
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "runs"
+
+# file -> a fragment the one-line error must contain (besides the file name)
+MALFORMED = {
+    "empty.csv": "empty file",
+    "header_only.csv": "no runs",
+    "missing_column.csv": "line 1: missing column 'y'",
+    "unknown_column.csv": "unknown column 'z'",
+    "duplicate_column.csv": "duplicate column",
+    "odo_half.csv": "missing column 'y_odo'",
+    "bad_direction.csv": "line 3: column 'direction'",
+    "not_a_number.csv": "line 2: column 'y'",
+    "nan.csv": "line 3: column 'x'",
+    "inf.csv": "line 2: column 'x'",
+    "implausible.csv": "line 3: column 'x'",
+    "short_row.csv": "line 3: 2 fields",
+    "only_cw.csv": "no ccw run",
+    "binary.csv": "cannot read",
+    "inconsistent.csv": "inconsistent data",
+}
+
+GEOMETRY_ONLY = "[geometry]\nd_right = 0.084\nd_left = 0.084\nwheelbase = 0.2\n"
+
+
+@pytest.fixture
+def small_model(tmp_path):
+    p = tmp_path / "robot.toml"
+    p.write_text(GEOMETRY_ONLY)
+    return p
+
+
+def run_cli(argv, capsys):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_corpus_is_complete():
+    files = {p.name for p in DATA.glob("*.csv")}
+    assert set(MALFORMED) | {"good.csv", "good_odo.csv"} == files
+
+
+@pytest.mark.parametrize("name", sorted(MALFORMED))
+def test_malformed_runs_are_refused_in_one_line(name, tmp_path, small_model, capsys):
+    out = tmp_path / "cal.json"
+    rc, _, err = run_cli(["calibrate", "--runs", DATA / name, "--model", small_model,
+                          "--side", "0.75", "--out", out], capsys)
+    assert rc == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert name in err and MALFORMED[name] in err
+    assert list(tmp_path.iterdir()) == [small_model]  # nothing written, no temporary left
+
+
+@pytest.mark.parametrize("name", ["good.csv", "good_odo.csv"])
+def test_calibrate_writes_a_valid_artefact(name, tmp_path, small_model, capsys):
+    out = tmp_path / "cal.json"
+    rc, stdout, err = run_cli(["calibrate", "--runs", DATA / name, "--model", small_model,
+                               "--side", "0.75", "--out", out], capsys)
+    assert rc == 0, err
+    cal = load_calibration(out)
+    raw = cal.raw
+    assert raw["kind"] == "chairpilot.calibration" and raw["side"] == 0.75
+    assert raw["nominal"]["wheelbase"] == 0.2
+    assert set(raw["closed_form"]) >= {"d_right", "d_left", "wheelbase", "alpha", "beta"}
+    assert raw["residual"]["rms_m"] == cal.residual_rms_m and len(raw["residual"]["per_run"]) \
+        == raw["n_runs"]
+    assert raw["provenance"]["runs_file"] == str(DATA / name)
+    assert 0.19 < cal.wheelbase.value < 0.21 and cal.wheelbase.std > 0
+    assert "least squares" in stdout and "closed form" in stdout
+
+
+def test_straight_option_fits_the_mean_diameter(tmp_path, small_model, capsys):
+    out = tmp_path / "cal.json"
+    rc, _, err = run_cli(["calibrate", "--runs", DATA / "good.csv", "--model", small_model,
+                          "--side", "0.75", "--straight", "0.7485", "--out", out], capsys)
+    assert rc == 0, err
+    cal = load_calibration(out)
+    assert cal.raw["mean_diameter"] == "fitted"
+    assert (cal.d_right.value + cal.d_left.value) / 2 == pytest.approx(0.084 * 0.7485 / 0.75,
+                                                                        rel=1e-4)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--side", "nan"], "--side"), (["--side", "-1"], "--side"), (["--straight", "0"],
+                                                                  "--straight"),
+    (["--runs", "missing.csv"], "not found"),
+])
+def test_bad_options_are_refused(args, fragment, tmp_path, small_model, capsys):
+    base = {"--runs": str(DATA / "good.csv"), "--side": "0.75"}
+    for k, v in zip(args[::2], args[1::2]):
+        base[k] = v
+    argv = ["calibrate", "--model", small_model, "--out", tmp_path / "cal.json"]
+    for k, v in base.items():
+        argv += [k, v]
+    rc, _, err = run_cli(argv, capsys)
+    assert rc == 2 and fragment in err and err.count("\n") == 1
+    assert not (tmp_path / "cal.json").exists()
+
+
+def test_bad_model_file_is_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[geometry]\nd_right = -1\nd_left = 0.084\nwheelbase = 0.2\n")
+    rc, _, err = run_cli(["calibrate", "--runs", DATA / "good.csv", "--model", bad,
+                          "--out", tmp_path / "cal.json"], capsys)
+    assert rc == 2 and "d_right" in err and "bad.toml" in err
+
+
+def minimal_design(path: Path):
+    """A small but valid design artefact (so this test does not depend on `design`)."""
+    m = load_model()
+    tf = {"num": [1.0], "den": [1.0, 1.0]}
+    doc = {
+        "schema_version": 1, "kind": "chairpilot.design",
+        "provenance": {"toolbox_version": "test", "model_source": "paper.toml"},
+        "ts": m.ts, "plant": m.plant.to_dict(), "uncertainty": m.uncertainty.to_dict(),
+        "decoupler": {"d12": tf}, "precompensator": {"c": tf},
+        "decoupled": {"p11": tf, "p22": tf},
+        "discrete": {"v": {"b": [0.0, 0.0015, 0.0014], "a": [1.0, -1.8, 0.81]},
+                     "w": {"b": [0.0, 0.023, 0.022], "a": [1.0, -1.8, 0.81]}},
+        "jacobian": {"v": 0.0015, "w": 0.023},
+        "compensator": {"method": "zoh", "A": [[0.5]], "B": [[0.0, 0.0]],
+                        "C": [[0.0], [0.0]], "D": [[1.0, 0.0], [0.0, 1.0]]},
+        "geometry": m.geometry.to_dict(), "tracker": m.tracker.to_dict(),
+        "limits": m.limits.to_dict(), "audit": [], "verification": {"passed": True},
+    }
+    return dump_artefact(path, doc)
+
+
+def test_design_is_updated_with_the_calibrated_geometry(tmp_path, capsys):
+    design_path = tmp_path / "design.json"
+    before = minimal_design(design_path)
+    runs, out = tmp_path / "runs.csv", tmp_path / "cal.json"
+    rc, _, err = run_cli(["bsp", "--side", "4", "--runs", "1", "--out", runs], capsys)
+    assert rc == 0, err
+    rc, stdout, err = run_cli(["calibrate", "--runs", runs, "--side", "4", "--design",
+                               design_path, "--out", out], capsys)
+    assert rc == 0, err
+    cal = load_calibration(out)
+    after = load_design(design_path)
+    assert after.sha256 != before.sha256
+    assert after.geometry.wheelbase == cal.wheelbase.value
+    assert after.geometry.d_right == cal.d_right.value
+    assert abs(after.geometry.wheelbase - 0.528661) < 0.2e-3  # bsp's default simulated truth
+    prov = after.raw["provenance"]["calibration"]
+    assert prov["sha256"] == cal.sha256 and prov["file"] == str(out) and prov["time"]
+    assert after.raw["provenance"]["toolbox_version"] == "test"  # the rest is kept
+    assert after.plant == before.plant and after.jacobian_v == before.jacobian_v
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json", "design.json", "runs.csv"]
+
+
+def test_a_bad_design_file_stops_before_anything_is_written(tmp_path, capsys):
+    bad = tmp_path / "design.json"
+    bad.write_text(json.dumps({"schema_version": 1, "kind": "chairpilot.design"}))
+    rc, _, err = run_cli(["calibrate", "--runs", DATA / "good.csv", "--side", "0.75",
+                          "--design", bad, "--out", tmp_path / "cal.json"], capsys)
+    assert rc == 2 and "design.json" in err
+    assert not (tmp_path / "cal.json").exists()
+
+
+def test_bsp_writes_runs_that_calibrate(tmp_path, capsys):
+    true = tmp_path / "true.toml"
+    true.write_text("[geometry]\nd_right = 0.3003\nd_left = 0.2997\nwheelbase = 0.61\n")
+    nominal = tmp_path / "nominal.toml"
+    nominal.write_text("[geometry]\nd_right = 0.3\nd_left = 0.3\nwheelbase = 0.6\n")
+    runs = tmp_path / "runs.csv"
+    rc, stdout, err = run_cli(["bsp", "--plant", true, "--model", nominal, "--side", "3",
+                               "--runs", "2", "--seed", "5", "--out", runs], capsys)
+    assert rc == 0, err
+    lines = runs.read_text().splitlines()
+    assert lines[0] == "direction,x,y,x_odo,y_odo" and len(lines) == 5
+    rc, stdout, err = run_cli(["calibrate", "--runs", runs, "--model", nominal, "--side", "3",
+                               "--out", tmp_path / "cal.json"], capsys)
+    assert rc == 0, err
+    cal = load_calibration(tmp_path / "cal.json")
+    assert abs(cal.wheelbase.value - 0.61) < 0.1e-3
+    assert abs(cal.d_right.value - 0.3003) < 0.01e-3
+
+
+@pytest.mark.parametrize("args", [["--runs", "0"], ["--side", "-2"], ["--speed", "inf"],
+                                  ["--noise", "-1"]])
+def test_bsp_bad_options(args, tmp_path, capsys):
+    rc, _, err = run_cli(["bsp", *args, "--out", tmp_path / "runs.csv"], capsys)
+    assert rc == 2 and err.count("\n") == 1
+    assert not (tmp_path / "runs.csv").exists()

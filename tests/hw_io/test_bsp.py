@@ -1,0 +1,98 @@
+"""The bidirectional square on the simulated chair (hw_io.bsp)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from design.calibration import predict_return
+from hw_io.bsp import bidirectional_square, drive_square, write_runs_csv
+from hw_io.errors import HardwareError
+from runtime.model import Geometry
+
+NOMINAL = Geometry(0.35, 0.35, 0.55)
+TRUE = Geometry(0.349734, 0.350266, 0.528661)
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return bidirectional_square(TRUE, NOMINAL, side=8.0, speed=0.3, runs=1, seed=4)
+
+
+def test_odometry_believes_it_returned(paper_runs):
+    for r in paper_runs.runs:
+        assert math.hypot(r.x_odo, r.y_odo) < 0.004  # stops within the 3 mm tolerance
+        assert r.theta_odo == pytest.approx(4 * (-0.5 if r.direction == "cw" else 0.5) * math.pi,
+                                            abs=2e-3)
+
+
+def test_true_return_matches_the_exact_procedure_model(paper_runs):
+    for r in paper_runs.runs:
+        assert math.hypot(r.x, r.y) > 0.5  # the paper's chair is far off after 32 m
+        px, py = predict_return(TRUE, NOMINAL, side=8.0, direction=r.direction,
+                                x_odo=r.x_odo, y_odo=r.y_odo)
+        assert math.hypot(px - r.x, py - r.y) < 1.5e-3
+
+
+def test_right_turns_for_cw_and_left_for_ccw(paper_runs):
+    cw, ccw = paper_runs.runs
+    assert cw.direction == "cw" and np.min(cw.trajectory[:, 1]) < -7.0
+    assert ccw.direction == "ccw" and np.max(ccw.trajectory[:, 1]) > 7.0
+    assert cw.theta < -5.5 and ccw.theta > 5.5
+
+
+def test_trajectory_ends_at_the_reported_return(paper_runs):
+    r = paper_runs.runs[0]
+    assert tuple(r.trajectory[0]) == (0.0, 0.0, 0.0)
+    assert tuple(r.trajectory[-1, :2]) == (r.x, r.y)
+    assert r.trajectory.shape == r.odometry.shape == (r.steps + 1, 3)
+
+
+def test_a_chair_with_the_nominal_geometry_returns_to_its_odometry_end():
+    r = drive_square(NOMINAL, NOMINAL, direction="ccw", side=3.0, record=False)
+    assert math.hypot(r.x - r.x_odo, r.y - r.y_odo) < 1e-3
+
+
+def test_counters_wrap_without_changing_the_result():
+    """16-bit counters wrap several times per leg; the odometry must not notice (H3)."""
+    g16 = Geometry(0.35, 0.35, 0.55, ticks_per_rev=4096, counter_bits=16)
+    g32 = Geometry(0.35, 0.35, 0.55, ticks_per_rev=4096, counter_bits=32)
+    t16 = Geometry(0.3497, 0.3503, 0.53, ticks_per_rev=4096, counter_bits=16)
+    t32 = Geometry(0.3497, 0.3503, 0.53, ticks_per_rev=4096, counter_bits=32)
+    a = drive_square(t16, g16, direction="cw", side=8.0, rng=np.random.default_rng(1),
+                     record=False)
+    b = drive_square(t32, g32, direction="cw", side=8.0, rng=np.random.default_rng(1),
+                     record=False)
+    assert (a.x, a.y, a.x_odo, a.y_odo) == (b.x, b.y, b.x_odo, b.y_odo)
+
+
+def test_noise_is_seeded_and_scatters_the_returns():
+    kw = dict(side=4.0, runs=3, noise=1.0, record=False)
+    a = bidirectional_square(TRUE, NOMINAL, seed=7, **kw)
+    b = bidirectional_square(TRUE, NOMINAL, seed=7, **kw)
+    c = bidirectional_square(TRUE, NOMINAL, seed=8, **kw)
+    xa = [(r.x, r.y) for r in a.runs]
+    assert xa == [(r.x, r.y) for r in b.runs]
+    assert xa != [(r.x, r.y) for r in c.runs]
+    cw = np.array(xa[:3])
+    assert np.std(cw[:, 0]) > 1e-3  # run-to-run scatter of a few mm or more
+
+
+def test_write_runs_csv(tmp_path, paper_runs):
+    p = tmp_path / "runs.csv"
+    write_runs_csv(p, paper_runs.runs)
+    lines = p.read_text().splitlines()
+    assert lines[0] == "direction,x,y,x_odo,y_odo"
+    assert lines[1].startswith("cw,") and lines[2].startswith("ccw,")
+    assert float(lines[1].split(",")[1]) == pytest.approx(paper_runs.runs[0].x, abs=1e-9)
+    assert [x.name for x in tmp_path.iterdir()] == ["runs.csv"]  # no temporary left behind
+
+
+@pytest.mark.parametrize("kw", [dict(direction="left"), dict(direction="cw", side=-1.0),
+                                dict(direction="cw", speed=float("nan")),
+                                dict(direction="cw", noise=-1.0)])
+def test_bad_options_are_refused(kw):
+    with pytest.raises(HardwareError):
+        drive_square(TRUE, NOMINAL, **kw)
