@@ -485,10 +485,34 @@ def _read_json(path: str | Path) -> Any:
     except (OSError, UnicodeDecodeError) as exc:
         raise ArtefactError(f"{p}: cannot read ({exc.__class__.__name__})") from None
 
+    class _NonFinite(str):
+        """Marks a NaN/Infinity literal (or an overflowing number) so its key can be named."""
+
     def no_constants(name):
-        raise ArtefactError(f"{p}: invalid JSON: {name} is not allowed")
+        return _NonFinite(name)
+
+    def finite_float(s):
+        x = float(s)
+        return x if math.isfinite(x) else _NonFinite(s)
+
+    def first_non_finite(obj, path=""):
+        if isinstance(obj, _NonFinite):
+            return path or "<top level>", str(obj)
+        items = (obj.items() if isinstance(obj, dict) else
+                 ((f"[{i}]", v) for i, v in enumerate(obj)) if isinstance(obj, list) else ())
+        for k, v in items:
+            sub = f"{path}{k}" if str(k).startswith("[") else (f"{path}.{k}" if path else str(k))
+            hit = first_non_finite(v, sub)
+            if hit:
+                return hit
+        return None
     try:
-        return json.loads(text, parse_constant=no_constants)
+        doc = json.loads(text, parse_constant=no_constants, parse_float=finite_float)
+        hit = first_non_finite(doc)
+        if hit:
+            raise ArtefactError(f"{p}: {hit[0]}: invalid JSON value {hit[1]} (values must be "
+                                "finite numbers)")
+        return doc
     except json.JSONDecodeError as exc:
         raise ArtefactError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: "
                             f"{exc.msg}") from None

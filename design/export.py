@@ -1,0 +1,175 @@
+"""The drive-level design stage end to end: derive, reduce, sample, verify, audit, export.
+
+:func:`build_design` returns the unsealed artefact document (keys of docs/architecture.md);
+:func:`export_design` seals, validates (runtime loader) and writes it atomically, and returns the
+loaded :class:`runtime.artefact.DriveDesign`. Nothing is written for a model that is refused or a
+design that does not verify (SAFETY.md S9, D2).
+
+Example
+-------
+>>> from runtime.model import load_model
+>>> doc = build_design(load_model())                  # doctest: +SKIP
+>>> doc["verification"]["passed"], doc["compensator"]["method"]   # doctest: +SKIP
+(True, 'tustin')
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+
+import numpy as np
+
+from runtime.artefact import DESIGN_KIND, SCHEMA_VERSION, DriveDesign, dump_artefact
+from runtime.model import ChairModel
+
+from . import discretise as dz
+from .audit import is_paper_plant, paper_audit
+from .decoupling import decouple, frequency_grid, symbolic_check
+from .errors import DesignError
+from .reduction import DEFAULT_MAX_ERROR, DEFAULT_RTOL, reduce
+from .verify import DEFAULT_CORNERS, DEFAULT_SAMPLES, is_stable, require_passed, verify
+
+__all__ = ["STEPS", "toolbox_version", "build_design", "export_design"]
+
+#: progress steps of :func:`build_design`
+STEPS = ("decouple", "reduce", "discretise", "verify", "audit")
+
+
+def toolbox_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("chairpilot")
+    except Exception:  # not installed (running from a checkout)
+        return "0.1.0"
+
+
+def _tfd(g) -> dict:
+    return {"num": [float(x) for x in g.num], "den": [float(x) for x in g.den]}
+
+
+def _roots(r) -> list[list[float]]:
+    return [[float(np.real(x)), float(np.imag(x))] for x in np.asarray(r, dtype=complex)]
+
+
+def _step(progress, note: str) -> None:
+    if progress is not None:
+        progress.update(1, note=note)
+
+
+def build_design(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTOL,
+                 max_error: float = DEFAULT_MAX_ERROR, n_corners: int = DEFAULT_CORNERS,
+                 n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> dict:
+    """Derive and verify the drive-level design of ``model``; the unsealed artefact document.
+
+    Parameters
+    ----------
+    model : ChairModel
+        from :func:`runtime.model.load_model` (needs ``plant``).
+    progress : object with ``update(n, note=)``, optional
+        advanced once per step of :data:`STEPS`.
+    rtol, max_error : float
+        pole-zero cancellation distance and largest relative H-infinity error of the reduction.
+    n_corners, n_samples, seed : int
+        how much of the uncertainty family the verification checks.
+
+    Raises
+    ------
+    DesignError
+        the model cannot be decoupled (reason and entry named) or the design does not verify.
+    """
+    src = model.source
+    if model.plant is None:
+        raise DesignError(f"{src}: [plant] is missing; a design needs g11, g12, g21, g22")
+    g = model.plant
+    ts = model.ts
+    # 1. exact decoupling
+    dec = decouple(g, source=src)
+    sym = symbolic_check(g, dec.d12, dec.c)
+    _step(progress, "decoupled")
+    # 2. reduction of every entry that goes into the design
+    red_d12 = reduce(dec.d12, rtol=rtol, max_error=max_error, name="d12", source=src)
+    red_p22 = reduce(dec.p22, rtol=rtol, max_error=max_error, name="P0_22 = det G0/g11",
+                     source=src)
+    red_c = reduce(dec.c, rtol=rtol, max_error=max_error, name="c", source=src)
+    d12, c, p11, p22 = red_d12.reduced, red_c.reduced, dec.p11, red_p22.reduced
+    for name, tf in (("d12", d12), ("c", c)):
+        if not is_stable(tf) or not tf.is_proper:
+            raise DesignError(f"the reduced {name} of {src} is unstable or improper")
+    if not is_stable(p11):
+        raise DesignError(f"g11 in {src} is unstable; the decoupled loop p11 = g11 would be "
+                          "unstable")
+    _step(progress, "reduced")
+    # 3. sampling: plant channels by ZOH (exact behind the hold), compensator by measurement
+    dv = dz.discretise(p11, ts, method="zoh")
+    dw = dz.discretise(p22, ts, method="zoh")
+    pis = (dz.reference_pi(p11, ts), dz.reference_pi(p22, ts))
+    w_half = frequency_grid(ts=ts, n=300, w_max=0.5 * np.pi / ts)
+    best, kd, reports = dz.compare_methods(g, d12, c, ts, pis, w=w_half)
+    _step(progress, f"compensator {best.method}")
+    # 4. verification (S9)
+    ver = verify(model, d12=d12, c=c, p11=p11, p22_exact=dec.p22, p22=p22,
+                 reductions={"d12": red_d12, "p22": red_p22, "c": red_c}, k_d=kd, pis=pis,
+                 sampled_coupling=best.plant_coupling, n_corners=n_corners,
+                 n_samples=n_samples, seed=seed)
+    ver["symbolic_check"] = sym
+    require_passed(ver, source=src)
+    _step(progress, "verified")
+    # 5. audit (the paper's printed numbers apply to the paper's model only)
+    audit = (paper_audit(g, p22_reduced=p22, discrete_v=dv, discrete_w=dw, ts=ts)
+             if is_paper_plant(g) else [])
+    _step(progress, "audited")
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "kind": DESIGN_KIND,
+        "provenance": {
+            "toolbox_version": toolbox_version(),
+            "model_source": src,
+            "model_sha256": model.sha256,
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "stage": "design",
+            "defaults_used": list(model.defaults_used),
+        },
+        "ts": ts,
+        "plant": g.to_dict(),
+        "uncertainty": model.uncertainty.to_dict(),
+        "decoupler": {"d12": _tfd(d12), "d12_exact": _tfd(dec.d12),
+                      "reduction": red_d12.to_dict()},
+        "precompensator": {"c": _tfd(c), "c_exact": _tfd(dec.c), "reduction": red_c.to_dict()},
+        "decoupled": {
+            "p11": _tfd(p11),
+            "p22": _tfd(p22),
+            "p22_exact": _tfd(dec.p22),
+            "p0_21": _tfd(dec.p0_21),
+            "reduction": red_p22.to_dict(),
+            "poles_p22": _roots(p22.poles()),
+            "dc_gain": {"p11": p11.dcgain(), "p22": p22.dcgain(),
+                        "p22_exact": dec.p22.dcgain()},
+        },
+        "discrete": {"v": dv.to_dict(), "w": dw.to_dict(), "method": "zoh",
+                     "form": "y(k) = sum_i b_i u(k-i) - sum_{i>=1} a_i y(k-i)"},
+        "jacobian": {"v": dz.jacobian(dv), "w": dz.jacobian(dw),
+                     "definition": "dy(k)/du(k-1) = b1 of the discrete decoupled plant"},
+        "compensator": {
+            "method": best.method,
+            "A": kd.A.tolist(), "B": kd.B.tolist(), "C": kd.C.tolist(), "D": kd.D.tolist(),
+            "input": ["u_v", "u_w"], "output": ["u1", "u2"],
+            "candidates": [r.to_dict() for r in reports],
+            "selection": "least closed-loop coupling of the sampled loop with the reference "
+                         "PI pair; ties to the least sampled compensated-plant coupling "
+                         "(grid to half Nyquist)",
+        },
+        "geometry": model.geometry.to_dict(),
+        "tracker": model.tracker.to_dict(),
+        "limits": model.limits.to_dict(),
+        "audit": audit,
+        "verification": ver,
+    }
+
+
+def export_design(model: ChairModel, out: str | Path, *, progress=None, **kwargs
+                  ) -> DriveDesign:
+    """Build, seal, validate and atomically write the design to ``out``; the loaded design."""
+    doc = build_design(model, progress=progress, **kwargs)
+    return dump_artefact(out, doc)
