@@ -1,0 +1,190 @@
+"""H6: ONE conformance suite, parametrised over every backend.
+
+* ``sim``: the simulated chair in-process (simulated time, no sleeping);
+* ``serial``: SerialChair <-> the emulator over a real pseudo-terminal (real time);
+* ``can``: skipped, there is no CAN backend (python-can is not a dependency).
+
+The ground truth ("probe") is the simulated chair itself, behind whichever transport.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import pytest
+
+from hw_io.base import Backend, BackendContext, Command
+from hw_io.errors import HardwareError
+from runtime.odometry import odometry_init, odometry_step
+
+TS = 0.02
+
+
+@dataclass
+class Rig:
+    backend: Backend
+    probe: object  # the SimChair holding the true state
+    realtime: bool
+    lose: Callable[[], None] | None = None  # make the device disappear
+    t: float = 0.0
+    _next: float = field(default_factory=time.monotonic)
+
+    def cycle(self, command: Command, n: int) -> list:
+        """n periods of read -> write, as the loop does."""
+        out = []
+        self._next = time.monotonic()
+        for _ in range(n):
+            out.append(self.backend.read(self.t, TS))
+            self.backend.write(self.t, TS, command)
+            self.t += TS
+            if self.realtime:
+                self._next += TS
+                time.sleep(max(0.0, self._next - time.monotonic()))
+        return out
+
+    def settle(self, seconds: float) -> None:
+        """Let time pass without commands from the host (the chair keeps its last state)."""
+        if self.realtime:
+            time.sleep(seconds)
+        else:
+            self.t += seconds
+            self.probe.read(self.t, TS)  # the simulated chair advances to the new time
+
+
+def _sim(model):
+    from hw_io.sim_chair import SimChair
+
+    chair = SimChair.from_model(model)
+    return Rig(chair, chair, realtime=False), None
+
+
+def _serial(model):
+    pytest.importorskip("serial")
+    from hw_io.emulator import Emulator
+    from hw_io.serial_chair import SerialChair
+
+    emu = Emulator.from_model(model).start()
+    chair = SerialChair(emu.path, ts=TS)
+    return Rig(chair, emu.device.chair, realtime=True, lose=emu.stop), emu
+
+
+@pytest.fixture(params=["sim", "serial", "can"])
+def rig(request, paper_model):
+    if request.param == "can":
+        pytest.skip("no CAN backend: hw_io/can_chair.py was not written (python-can is not a "
+                    "dependency)")
+    r, emu = {"sim": _sim, "serial": _serial}[request.param](paper_model)
+    yield r
+    close = getattr(r.backend, "close", None)
+    if close is not None:
+        close()
+    if emu is not None:
+        emu.stop()
+        assert emu.error is None
+
+
+def _valid(ms):
+    return [m for m in ms if m.valid]
+
+
+def test_implements_the_backend_protocol(rig):
+    assert isinstance(rig.backend, Backend)
+    assert isinstance(rig.backend, BackendContext)
+
+
+def test_activate_before_configure_is_refused(rig):
+    with pytest.raises(HardwareError):
+        rig.backend.activate()
+
+
+def test_reads_are_valid_and_ordered_once_configured(rig):
+    rig.backend.configure()
+    rig.backend.activate()
+    ms = rig.cycle(Command(0.0, 0.0, True), 15)
+    valid = _valid(ms)
+    assert len(valid) >= 12
+    assert all(b.seq > a.seq and b.t >= a.t for a, b in zip(valid, valid[1:]))
+
+
+def test_no_motion_before_activate(rig):
+    rig.backend.configure()
+    ms = rig.cycle(Command(1.0, 0.5, True), 25)
+    assert rig.probe.true_pose == (0.0, 0.0, 0.0)
+    assert len({(m.ticks_right, m.ticks_left) for m in _valid(ms)}) <= 1
+
+
+def test_enable_false_means_no_motion(rig):
+    rig.backend.configure()
+    rig.backend.activate()
+    ms = rig.cycle(Command(1.5, 1.5, False), 25)
+    assert rig.probe.true_pose == (0.0, 0.0, 0.0)
+    assert len({(m.ticks_right, m.ticks_left) for m in _valid(ms)}) <= 1
+
+
+def test_encoder_counts_are_consistent_with_motion(rig):
+    """Odometry on the backend's frames (true geometry) follows the true pose: forward and turn."""
+    geometry = rig.probe.geometry
+    rig.backend.configure()
+    rig.backend.activate()
+    state = odometry_init()
+    first = None
+    for cmd, n in ((Command(1.0, 0.0, True), 40), (Command(0.0, 1.0, True), 30)):
+        for m in _valid(rig.cycle(cmd, n)):
+            if first is None:
+                first = m
+            state, _, _ = odometry_step(geometry, state, m.ticks_right, m.ticks_left, TS)
+        if cmd.u2 == 0.0:
+            x_true = rig.probe.true_pose[0]
+            assert x_true > 0.2
+            assert state.x == pytest.approx(x_true, rel=0.05, abs=0.02)
+    x, y, th = rig.probe.true_pose
+    assert th > 0.2  # u2 > 0 turns left: the right wheel ran further
+    assert m.ticks_right - first.ticks_right > m.ticks_left - first.ticks_left
+    # the frame read last lags the truth by at most a period or two of motion
+    assert math.hypot(state.x - x, state.y - y) < 0.06
+    assert state.theta == pytest.approx(th, abs=0.08)
+
+
+@pytest.mark.parametrize("raise_inside", [False, True])
+def test_context_exit_deactivates_brakes_on(rig, raise_inside):
+    class Boom(Exception):
+        pass
+
+    try:
+        with rig.backend:
+            rig.cycle(Command(1.0, 0.0, True), 25)
+            assert rig.probe.true_velocity[0] > 0.3
+            if raise_inside:
+                raise Boom
+    except Boom:
+        pass
+    rig.settle(1.2)  # from ~1 m/s at the brake deceleration
+    assert rig.probe.braking
+    assert rig.probe.true_velocity == (0.0, 0.0)
+
+
+def test_deactivate_is_idempotent_and_stops(rig):
+    rig.backend.configure()
+    rig.backend.activate()
+    rig.cycle(Command(1.0, 0.0, True), 20)
+    rig.backend.deactivate()
+    rig.backend.deactivate()
+    rig.cycle(Command(1.0, 0.0, True), 5)  # writes while INACTIVE move nothing
+    rig.settle(1.2)
+    assert rig.probe.true_velocity == (0.0, 0.0)
+
+
+def test_reads_invalid_after_the_device_is_gone(rig):
+    if rig.lose is None:
+        pytest.skip("this backend has no device that can disappear (in-process simulation)")
+    rig.backend.configure()
+    rig.backend.activate()
+    rig.cycle(Command(0.5, 0.0, True), 10)
+    rig.lose()
+    ms = rig.cycle(Command(0.5, 0.0, True), 10)
+    assert not any(m.valid for m in ms[1:])
+    with pytest.raises(HardwareError):
+        rig.backend.activate()
