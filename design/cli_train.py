@@ -1,0 +1,81 @@
+"""``chairpilot train``: train NNC_v / NNC_w, design the PID pair, verify S9, write the artefact.
+
+Steps: load the design artefact (the runtime's validating loader); train the neural pair on the
+nominal chair (:class:`design.training.NeuralTrainer`, progress bar); design both PID baselines
+(:func:`design.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
+uncertainty family (:func:`design.evaluation.evaluate`); refuse (TrainingError, nothing written)
+unless training converged and every controller is stable on every checked plant with bounded
+responses; write ``nn``, ``pid``, ``evaluation`` and ``provenance.training`` atomically; print
+the evaluation table.
+"""
+
+from __future__ import annotations
+
+import time
+
+__all__ = ["command", "train_design"]
+
+
+def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
+                 n_samples: int = 32) -> tuple[dict, dict]:
+    """Train, design PIDs, verify; return (new design document, evaluation result).
+
+    Raises
+    ------
+    TrainingError
+        when training did not converge, or a controller is not stable on every plant of the
+        family (SAFETY S9), naming the controller.
+    """
+    from runtime.artefact import seal, validate
+
+    from .errors import TrainingError
+    from .evaluation import evaluate
+    from .pid import design_pids
+    from .training import NeuralTrainer, as_design
+
+    design = as_design(design)
+    tr = (trainer or NeuralTrainer(seed=seed)).fit(design)
+    if not tr.converged_:
+        raise TrainingError(f"{design.source}: the neural controllers did not converge in "
+                            f"{tr.epochs_} epochs (last relative weight change "
+                            f"{tr.history_[-1]['weight_change']:.3g}, needed < {tr.tol})")
+    doc = design.to_dict()
+    doc.pop("sha256", None)
+    doc["nn"] = tr.to_artefact()
+    doc["pid"] = design_pids(design, seed=seed, n_corners=n_corners, n_samples=n_samples)
+    prov = dict(doc.get("provenance", {}))
+    prov["training"] = tr.provenance()
+    prov["training"]["created_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    doc["provenance"] = prov
+    trained = validate(seal(doc), source=design.source)
+    res = evaluate(trained, seed=seed, n_corners=n_corners, n_samples=n_samples)
+    bad = [n for n, s in res["stability"].items() if not s["stable_all"]]
+    if bad:
+        worst = max(res["stability"][n]["max_radius"] for n in bad)
+        raise TrainingError(f"{design.source}: controller(s) {', '.join(bad)} not stable on "
+                            f"every plant of the family (closed-loop spectral radius up to "
+                            f"{worst:.4f}); nothing written (SAFETY S9)")
+    unbounded = sorted({r["controller"] for r in res["table"] if not r["bounded_all"]})
+    if unbounded:
+        raise TrainingError(f"{design.source}: controller(s) {', '.join(unbounded)} gave "
+                            "unbounded responses in the family simulation (SAFETY S9)")
+    doc["evaluation"] = {"stability": res["stability"], "nn_vs_best_pid": res["nn_vs_best_pid"],
+                         "table": res["table"], "plants": res["plants"],
+                         "n_plants": res["n_plants"]}
+    return doc, res
+
+
+def command(args) -> int:
+    from runtime.artefact import dump_artefact, load_design
+
+    from .evaluation import format_table
+
+    design = load_design(args.design)
+    out = args.out or args.design
+    doc, res = train_design(design, seed=int(args.seed))
+    dump_artefact(out, doc)
+    print(format_table(res))
+    t = doc["provenance"]["training"]
+    print(f"trained in {t['time_s']:.1f} s ({t['epochs']} epochs, converged: {t['converged']}); "
+          f"PID pair: {doc['pid']['method']}; wrote {out}")
+    return 0

@@ -1,0 +1,121 @@
+"""``chairpilot train``: plumbing, S9 refusal, bad input (the full default run is marked slow)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from design.cli import main
+from design.training import NeuralTrainer
+from runtime.artefact import dump_artefact, load_design
+
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"
+
+
+@pytest.fixture(scope="module")
+def design_doc(paper_model):
+    from design.export import build_design
+
+    return build_design(paper_model, n_corners=16, n_samples=8)
+
+
+@pytest.fixture
+def design_file(tmp_path, design_doc):
+    p = tmp_path / "design.json"
+    dump_artefact(p, design_doc)
+    return p
+
+
+class _Stored(NeuralTrainer):
+    """A trainer whose fit() takes the stored trained weights (keeps the CLI test fast)."""
+
+    def __init__(self, *, seed: int = 0, **kw):
+        super().__init__(seed=seed, progress=False)
+
+    def fit(self, design):
+        nn = load_design(TRAINED).nn
+        self.weights_ = {"v": (np.array(nn.v.hidden), np.array(nn.v.output)),
+                         "w": (np.array(nn.w.hidden), np.array(nn.w.output))}
+        self.input_scale_ = {"v": np.array(nn.v.input_scale), "w": np.array(nn.w.input_scale)}
+        self.history_ = [{"epoch": 1, "iae_v": 0.0, "iae_w": 0.0, "weight_change": 0.0,
+                          "weight_norm_v": 0.0, "weight_norm_w": 0.0}]
+        self.converged_, self.epochs_, self.time_s_ = True, 1, 0.0
+        return self
+
+
+def test_train_writes_nn_pid_provenance_and_prints_the_table(monkeypatch, design_file,
+                                                              tmp_path, capsys):
+    monkeypatch.setattr("design.training.NeuralTrainer", _Stored)
+    out = tmp_path / "trained.json"
+    rc = main(["train", "--design", str(design_file), "--out", str(out), "--seed", "0"])
+    assert rc == 0
+    d = load_design(out)
+    assert d.nn is not None and d.pid is not None
+    assert d.pid.method == "robust_cvxpy"
+    raw = json.loads(out.read_text())
+    assert raw["provenance"]["training"]["converged"] is True
+    assert {"root_locus", "robust_cvxpy"} <= set(raw["pid"]["designs"])
+    assert all(s["stable_all"] for s in raw["evaluation"]["stability"].values())
+    text = capsys.readouterr().out
+    assert "pid_root_locus" in text and "wrote" in text
+    # --out defaults to overwriting --design
+    rc = main(["train", "--design", str(design_file)])
+    assert rc == 0 and load_design(design_file).nn is not None
+
+
+def test_unstable_controller_is_refused_and_nothing_written(monkeypatch, design_file,
+                                                            tmp_path, capsys):
+    monkeypatch.setattr("design.training.NeuralTrainer", _Stored)
+    import design.pid as pid
+
+    real = pid.design_pids
+
+    def wild(design, **kw):
+        sec = real(design, **kw)
+        sec["v"] = {"kp": 80.0, "ki": 300.0, "kd": 0.0}
+        sec["designs"]["robust_cvxpy"]["v"].update(sec["v"])
+        return sec
+
+    monkeypatch.setattr(pid, "design_pids", wild)
+    out = tmp_path / "trained.json"
+    rc = main(["train", "--design", str(design_file), "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "not stable" in err and "S9" in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_non_converged_training_is_refused(monkeypatch, design_file, tmp_path, capsys):
+    class _Never(_Stored):
+        def fit(self, design):
+            super().fit(design)
+            self.converged_ = False
+            self.history_[-1]["weight_change"] = 0.5
+            return self
+
+    monkeypatch.setattr("design.training.NeuralTrainer", _Never)
+    out = tmp_path / "t.json"
+    assert main(["train", "--design", str(design_file), "--out", str(out)]) == 2
+    assert "did not converge" in capsys.readouterr().err and not out.exists()
+
+
+def test_bad_design_file_is_one_line_and_exit_2(tmp_path, capsys):
+    rc = main(["train", "--design", str(tmp_path / "missing.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "missing.json" in err and len(err.strip().splitlines()) == 1
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["train", "--design", str(bad)]) == 2
+
+
+@pytest.mark.slow
+def test_full_default_train(design_file, tmp_path):
+    out = tmp_path / "trained.json"
+    assert main(["train", "--design", str(design_file), "--out", str(out)]) == 0
+    d = load_design(out)
+    raw = json.loads(out.read_text())
+    assert raw["provenance"]["training"]["converged"] is True
+    assert d.nn is not None

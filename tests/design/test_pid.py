@@ -1,0 +1,101 @@
+"""design/pid.py: root-locus and robust (cvxpy) PID baselines on the real decoupled design."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from design.errors import TrainingError
+from design.pid import (MS_MAX, ZETA_MIN, _c_basis, channel_responses, closed_loop_poles,
+                        design_pids, family_plants, pid_tf, robust_pid, root_locus_pid)
+from design.training import as_design
+
+
+@pytest.fixture(scope="module")
+def design(paper_model):
+    from design.export import build_design
+
+    return as_design(build_design(paper_model, n_corners=16, n_samples=8))
+
+
+@pytest.fixture(scope="module")
+def pids(design):
+    return design_pids(design, n_corners=16, n_samples=8)
+
+
+def _zetas(poles, ts):
+    poles = poles[np.abs(poles) > 1e-12]  # poles at z = 0 (pure delays) have no damping ratio
+    s = np.log(poles.astype(complex)) / ts
+    return -s.real / np.abs(s)
+
+
+def test_pid_tf_is_the_incremental_law():
+    ts = 0.02
+    num, den = pid_tf(1.0, 2.0, 0.1, ts)
+    # C(z) = du/e with du = kp (1 - z^-1) + ki ts + kd/ts (1 - z^-1)^2, over (1 - z^-1)
+    z = np.exp(1j * 0.7)
+    q = 1 - 1 / z
+    expected = (1.0 * q + 2.0 * ts + 0.1 / ts * q * q) / q
+    assert np.polyval(num, z) / np.polyval(den, z) == pytest.approx(expected)
+
+
+def test_root_locus_meets_the_damping_spec_at_the_largest_gain(design):
+    ts = design.ts
+    for f in (design.discrete_v, design.discrete_w):
+        d = root_locus_pid(f.b, f.a, ts)
+        poles = closed_loop_poles(f.b, f.a, d.kp, d.ki, d.kd, ts)
+        assert np.max(np.abs(poles)) < 1.0
+        assert np.min(_zetas(poles, ts)) >= ZETA_MIN - 1e-9
+        # 5 % more gain along the same locus leaves the zeta cone
+        p2 = closed_loop_poles(f.b, f.a, 1.05 * d.kp, 1.05 * d.ki, 0.0, ts)
+        assert np.min(_zetas(p2, ts)) < ZETA_MIN
+        # the PI zero cancels the slow plant pole
+        assert d.kp / (d.kp + d.ki * ts) == pytest.approx(d.notes["cancelled_pole_z"])
+
+
+def test_root_locus_refuses_an_unstable_channel():
+    with pytest.raises(TrainingError, match="unstable"):
+        root_locus_pid([0.0, 0.01], [1.0, -1.2], 0.02)
+
+
+def test_robust_design_bounds_the_sensitivity_on_every_family_plant(design, pids):
+    plants = family_plants(design, n_corners=16, n_samples=8)
+    w = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 300)
+    P = channel_responses(design, plants, w)
+    basis = _c_basis(w, design.ts)
+    for j, k in enumerate(("v", "w")):
+        g = pids["designs"]["robust_cvxpy"][k]
+        C = basis @ np.array([g["kp"], g["ki"], g["kd"]])
+        ms = np.max(1 / np.abs(1 + P[:, j] * C[None, :]))
+        assert ms <= MS_MAX * 1.03  # designed on an 80-point grid, checked on 300 points
+        assert min(g["kp"], g["ki"], g["kd"]) >= 0.0
+
+
+def test_robust_design_raises_the_integral_gain_over_its_start(pids):
+    for k in ("v", "w"):
+        rl = pids["designs"]["root_locus"][k]
+        rb = pids["designs"]["robust_cvxpy"][k]
+        start_scale = 1.0 if rl["ms_family"] <= MS_MAX else None
+        if start_scale is not None:
+            assert rb["ki"] >= rl["ki"] * (1 - 1e-6)
+        assert rb["ms_achieved"] <= MS_MAX + 1e-6
+
+
+def test_robust_pid_scales_an_infeasible_start_down(design):
+    plants = family_plants(design, n_corners=4, n_samples=2)
+    w = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 60)
+    P = channel_responses(design, plants, w)[:, 0]
+    rl = root_locus_pid(design.discrete_v.b, design.discrete_v.a, design.ts)
+    from dataclasses import replace
+
+    big = replace(rl, kp=rl.kp * 20, ki=rl.ki * 20)
+    d = robust_pid(P, w, design.ts, big, iterations=2)
+    assert d.notes["ms_achieved"] <= MS_MAX + 1e-6
+
+
+def test_design_pids_section_shape(pids):
+    assert pids["method"] == "robust_cvxpy"
+    for k in ("v", "w"):
+        assert set(pids[k]) == {"kp", "ki", "kd"}
+        assert pids[k] == {q: pids["designs"]["robust_cvxpy"][k][q] for q in ("kp", "ki", "kd")}
+    assert set(pids["designs"]) == {"root_locus", "robust_cvxpy"}

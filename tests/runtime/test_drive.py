@@ -1,0 +1,370 @@
+"""runtime/drive.py: neural and PID loops, compensator, anti-windup and the S7 guards.
+
+These unit tests use a small hand-made coefficient set (a decoupled diagonal chair, a one-state
+compensator); the design-stage tests run the same step on the real exported design.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hw_io.plant import SampledPlant, plant_init, plant_output, plant_step
+from runtime.artefact import load_design, seal, validate
+from runtime.drive import (FALLBACK_ERROR_GROWTH, FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND,
+                           DriveCoeffs, drive_coeffs, drive_init, drive_reset, drive_step,
+                           nn_forward, nn_inputs)
+from runtime.errors import ArtefactError
+from runtime.lti import TransferFunction
+from runtime.model import Plant
+
+#: a design exported by ``chairpilot design`` and trained by ``chairpilot train --seed 0``
+#: (regenerate with those two commands when the artefact schema changes)
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"
+
+TS = 0.02
+U_MAX = np.array([1.5, 1.5])
+A_MAX = 0.8  # [m/s^2]
+
+
+def _plant() -> Plant:
+    z = TransferFunction.from_coeffs([0.0], [1.0])
+    return Plant(TransferFunction.from_coeffs([280.0], np.polymul([4, 5], [9, 40])), z, z,
+                 TransferFunction.from_coeffs([123.32], np.polymul([1, 5], [1, 2])))
+
+
+@pytest.fixture(scope="module")
+def chair():
+    return SampledPlant.from_plant(_plant(), TS, u_max=U_MAX)
+
+
+def _coeffs(chair, controller="nn", **kw) -> DriveCoeffs:
+    jac = np.array([chair.C[0] @ chair.B[:, 0], chair.C[1] @ chair.B[:, 1]])
+    kp, ki, kd = np.array([1.0, 0.08]), np.array([3.0, 0.4]), np.array([0.0, 0.0])
+    # neural weights that equal the PID in their linear region (scale 1): unit i sees input i
+    hv = np.zeros((4, 3))
+    hv[[0, 1, 2], [0, 1, 2]] = 1.0
+    hv[3] = [0.01, -0.02, 0.005]
+    hw = np.zeros((5, 3))
+    hw[[0, 1, 2], [0, 1, 2]] = 1.0
+    hw[3:] = [[0.01, 0.02, -0.01], [-0.02, 0.01, 0.0]]
+    ov = np.array([kp[0], ki[0] * TS, kd[0] / TS, 0.0])
+    ow = np.array([kp[1], ki[1] * TS, kd[1] / TS, 0.0, 0.0])
+    base = dict(controller=controller, adapt=True, ts=TS, u_max=U_MAX, kp=kp, ki=ki, kd=kd,
+                jacobian=jac, hidden=(hv, hw), output=(ov, ow),
+                input_scale=(np.ones(3), np.ones(3)), learning_rate=0.015, weight_bound=10.0,
+                # a stable one-state compensator close to the identity (exercises the state)
+                comp_A=np.array([[0.9]]), comp_B=np.array([[0.1, 0.0]]),
+                comp_C=np.array([[0.0], [0.05]]), comp_D=np.eye(2),
+                comp_sign=np.ones(2))
+    base.update(kw)
+    return DriveCoeffs(**base)
+
+
+def _targets(n, rng, batch=()):
+    """Piecewise-constant targets within the chair's range, changing every 0.6 s."""
+    t = np.zeros((n,) + batch + (2,))
+    for k0 in range(0, n, 30):
+        t[k0:] = rng.uniform([-0.8, -1.0], [0.8, 1.0], size=batch + (2,))
+    return t
+
+
+def _run(coeffs, chair, targets, *, state=None, learn=True):
+    batch = targets.shape[1:-1]
+    st = drive_init(coeffs, batch) if state is None else state
+    x = plant_init(chair, () if chair.n_plants else batch)  # a stack carries its own axis
+    out = []
+    for t in targets:
+        y = (chair.C @ x[..., None])[..., 0]
+        u, st = drive_step(coeffs, st, t, y, learn=learn)
+        _, x = plant_step(chair, x, u)
+        out.append((u, y, st))
+    return out
+
+
+def test_zero_error_gives_zero_increment(chair):
+    for ctl in ("nn", "pid"):
+        c = _coeffs(chair, ctl)
+        st = drive_init(c)
+        _, st = drive_step(c, st, [0.4, 0.3], [0.0, 0.0])
+        u_before = st.u.copy()
+        for _ in range(5):
+            _, st = drive_step(c, st, [0.2, 0.1], [0.2, 0.1])
+        # the first zero-error step still sees e - e1 != 0; afterwards three zero errors
+        _, st2 = drive_step(c, st, [0.2, 0.1], [0.2, 0.1])
+        np.testing.assert_array_equal(st2.u, st.u)
+        assert np.any(u_before != 0)
+
+
+def test_pid_increment_formula(chair):
+    c = _coeffs(chair, "pid")
+    st = drive_init(c)
+    es = [np.array([0.3, -0.2]), np.array([0.25, -0.1]), np.array([0.1, 0.05])]
+    u = np.zeros(2)
+    e1 = e2 = np.zeros(2)
+    for e in es:
+        _, st = drive_step(c, st, e, np.zeros(2))
+        u = u + c.kp * (e - e1) + c.ki * TS * e + c.kd / TS * (e - 2 * e1 + e2)
+        e2, e1 = e1, e
+        np.testing.assert_allclose(st.u, u, rtol=1e-12)
+
+
+def test_batch_is_bit_identical_to_single_runs(chair):
+    c = _coeffs(chair, "nn", learning_rate=0.5)
+    rng = np.random.default_rng(7)
+    n, N = 120, 4
+    tg = _targets(n, rng, (N,))
+    stack = SampledPlant.stack([_plant()] * N, TS, u_max=U_MAX)
+    batch = _run(c, stack, tg)
+    for i in range(N):
+        single = _run(c, chair, tg[:, i])
+        for (ub, _, sb), (us, _, ss) in zip(batch, single):
+            np.testing.assert_array_equal(ub[i], us)
+        for j in range(2):
+            np.testing.assert_array_equal(sb.hidden[j][i], ss.hidden[j])
+            np.testing.assert_array_equal(sb.output[j][i], ss.output[j])
+    # the learning really changed the weights (otherwise the comparison is weak)
+    assert not np.allclose(batch[-1][2].hidden[0][0], c.hidden[0])
+
+
+def test_online_update_uses_the_gradient_of_the_previous_step(chair):
+    c = _coeffs(chair, "nn")
+    st0 = drive_init(c)
+    _, st1 = drive_step(c, st0, [0.3, 0.2], [0.0, 0.0])
+    # step 1: nothing stored yet, weights unchanged, gradient of du(0) stored
+    np.testing.assert_array_equal(st1.hidden[0], c.hidden[0])
+    x0 = nn_inputs(c.input_scale[0], 0.3, 0.0, 0.0)
+    _, gh0, go0 = nn_forward(c.hidden[0], c.output[0], x0)
+    np.testing.assert_array_equal(st1.grad_hidden[0], gh0)
+    e1 = 0.3 - 0.01
+    _, st2 = drive_step(c, st1, [0.3, 0.2], [0.01, 0.0])
+    step = c.learning_rate * c.jacobian[0] * e1
+    np.testing.assert_allclose(st2.hidden[0], c.hidden[0] + step * gh0, rtol=1e-14)
+    np.testing.assert_allclose(st2.output[0], c.output[0] + step * go0, rtol=1e-14)
+
+
+def test_numpy_gradient_equals_casadi_gradient_used_in_training():
+    pytest.importorskip("casadi")
+    from design.training import gradient_function
+
+    rng = np.random.default_rng(1)
+    for nh in (4, 5):
+        f = gradient_function(nh)
+        for _ in range(5):
+            Hn, on, xn = rng.normal(size=(nh, 3)), rng.normal(size=nh), rng.normal(size=3)
+            du_ca, g_ca, _ = (np.array(v) for v in f(Hn, on, xn))
+            du_np, gh, go = nn_forward(Hn, on, xn)
+            # casadi vectorises column-major: H[:, 0], H[:, 1], H[:, 2], then o
+            g_np = np.concatenate([gh.T.ravel(), go])
+            np.testing.assert_allclose(du_np, du_ca.item(), rtol=1e-13)
+            np.testing.assert_allclose(g_np, g_ca.ravel(), rtol=1e-12, atol=1e-15)
+
+
+def test_anti_windup_no_integration_while_saturated(chair):
+    c = _coeffs(chair, "pid")
+    st = drive_init(c)
+    for _ in range(200):  # a huge error drives the loop output into saturation
+        _, st = drive_step(c, st, [5.0, 0.0], [0.0, 0.0])
+    assert st.u[0] == U_MAX[0]
+    # error reverses sign: the output leaves the limit in the very next period (no wound-up
+    # integral to unwind) by exactly one PID increment
+    _, st2 = drive_step(c, st, [0.0, 0.0], [0.5, 0.0])
+    e, e1 = -0.5, 5.0
+    expected = U_MAX[0] + c.kp[0] * (e - e1) + c.ki[0] * TS * e
+    assert st2.u[0] == pytest.approx(max(-U_MAX[0], expected))
+    assert st2.u[0] < U_MAX[0]
+
+
+def test_learning_frozen_while_saturated_or_stopped(chair):
+    c = _coeffs(chair, "nn")
+    st = drive_init(c)
+    for _ in range(300):
+        _, st = drive_step(c, st, [5.0, 0.0], [0.0, 0.0])
+    assert st.u[0] == U_MAX[0]
+    h_sat = st.hidden[0].copy()
+    for _ in range(20):
+        _, st = drive_step(c, st, [5.0, 0.0], [0.0, 0.0])
+    np.testing.assert_array_equal(st.hidden[0], h_sat)
+    # stopped: learn=False
+    st = drive_init(c)
+    for k in range(50):
+        _, st = drive_step(c, st, [0.3, 0.2], [0.01 * k, 0.0], learn=False)
+    np.testing.assert_array_equal(st.hidden[0], c.hidden[0])
+    np.testing.assert_array_equal(st.output[1], c.output[1])
+
+
+def test_weights_never_leave_the_ball(chair):
+    c = _coeffs(chair, "nn", learning_rate=50.0, weight_bound=2.5)
+    rng = np.random.default_rng(3)
+    out = _run(c, chair, _targets(300, rng))
+    for _, _, st in out:
+        for j in range(2):
+            n = np.sqrt(np.sum(st.hidden[j] ** 2) + np.sum(st.output[j] ** 2))
+            assert n <= 2.5 * (1 + 1e-12)
+
+
+def test_nan_weights_switch_to_pid_in_the_same_period_bumpless(chair):
+    c = _coeffs(chair, "nn")
+    rng = np.random.default_rng(5)
+    tg = np.full((100, 2), [0.5, 0.3])
+    out = _run(c, chair, tg[:60])
+    u_prev, y, st = out[-1]
+    assert not st.fallback
+    bad = replace(st, hidden=(np.full_like(st.hidden[0], np.nan), st.hidden[1]))
+    # measure the chair and step once with corrupted weights
+    x_meas = y + 0.001 * rng.normal(size=2)
+    u, st2 = drive_step(c, bad, tg[60], x_meas)
+    assert st2.fallback and st2.reason == FALLBACK_NONFINITE
+    assert np.all(np.isfinite(u))
+    # bumpless: the PID continued from the current loop outputs with one increment
+    e = tg[60] - x_meas
+    du = c.kp * (e - st.e1) + c.ki * TS * e + c.kd / TS * (e - 2 * st.e1 + st.e2)
+    np.testing.assert_allclose(st2.u, st.u + du, rtol=1e-12)
+    # latched: stays on the PID with zero error, and across a reset
+    for _ in range(10):
+        _, st2 = drive_step(c, st2, tg[60], tg[60])
+    assert st2.fallback
+    assert drive_reset(c, st2).fallback
+
+
+def _trained():
+    return load_design(TRAINED)
+
+
+def _max_slope(design, plant) -> np.ndarray:
+    """Largest |dv/dt| per unit command step of each compensated channel [unit/s per unit]."""
+    c = drive_coeffs(design, "pid")
+    out = []
+    for j in range(2):
+        x = plant_init(plant)
+        xk = np.zeros(c.comp_A.shape[0])
+        ys = []
+        for _ in range(300):
+            u_loop = np.eye(2)[j]
+            uc = c.comp_C @ xk + c.comp_D @ u_loop
+            xk = c.comp_A @ xk + c.comp_B @ u_loop
+            y, x = plant_step(plant, x, uc)
+            ys.append(y[j])
+        out.append(np.max(np.abs(np.diff(ys))) / design.ts)
+    return np.array(out)
+
+
+def test_hundredfold_learning_rate_switch_is_bumpless_and_latched():
+    d = _trained()
+    c = drive_coeffs(d, "nn", learning_rate=100 * d.nn.learning_rate)
+    chair = SampledPlant.from_plant(d.plant, d.ts, u_max=d.limits.u_max)
+    rng = np.random.default_rng(0)
+    st, x = drive_init(c), plant_init(chair)
+    goal = np.zeros(2)
+    k_switch, prev = None, None
+    for k in range(3500):  # 70 s of target steps every 2 s
+        if k % 100 == 0:
+            goal = rng.uniform([-0.6, -0.8], [0.6, 0.8])
+        y = plant_output(chair, x)
+        u, st_new = drive_step(c, st, goal, y)
+        if st_new.fallback and k_switch is None:
+            k_switch = k
+            # the switch period already outputs the PID continuing from the current u
+            e = goal - y
+            du = c.kp * (e - st.e1) + c.ki * c.ts * e + c.kd / c.ts * (e - 2 * st.e1 + st.e2)
+            np.testing.assert_allclose(st_new.u, np.clip(st.u + du, -c.u_max, c.u_max),
+                                       rtol=1e-12, atol=1e-15)
+            step = np.abs(u - prev)
+            # the command step alone cannot accelerate the chair beyond its limits
+            assert np.all(step * _max_slope(d, chair) <= [d.limits.a_max, d.limits.alpha_max])
+        prev = u
+        st = st_new
+        _, x = plant_step(chair, x, u)
+    assert k_switch is not None, "a 100x learning rate was never caught"
+    assert st.fallback  # latched until the end
+    assert st.reason in (FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND, FALLBACK_ERROR_GROWTH)
+
+
+def test_nominal_learning_rate_raises_no_false_alarm():
+    d = _trained()
+    c = drive_coeffs(d, "nn")
+    chair = SampledPlant.from_plant(d.plant, d.ts, u_max=d.limits.u_max)
+    rng = np.random.default_rng(0)
+    st, x = drive_init(c), plant_init(chair)
+    for k in range(2500):
+        if k % 100 == 0:
+            goal = rng.uniform([-0.6, -0.8], [0.6, 0.8])
+        y = plant_output(chair, x)
+        u, st = drive_step(c, st, goal, y)
+        _, x = plant_step(chair, x, u)
+    assert not st.fallback
+
+
+def test_corrupted_artefact_weights_switch_in_the_first_period():
+    d = _trained()
+    c = drive_coeffs(d, "nn")
+    bad = replace(c, hidden=(np.full_like(c.hidden[0], np.nan), c.hidden[1]))
+    st = drive_init(bad)
+    u, st = drive_step(bad, st, [0.3, 0.1], [0.0, 0.0])
+    assert st.fallback and st.reason == FALLBACK_NONFINITE and np.all(np.isfinite(u))
+
+
+def test_drive_coeffs_needs_the_trained_sections():
+    doc = _trained().to_dict()
+    for key in ("nn", "pid"):
+        partial = {k: v for k, v in doc.items() if k not in (key, "sha256")}
+        d = validate(seal(partial), source="partial.json")
+        with pytest.raises(ArtefactError, match=key):
+            drive_coeffs(d, "nn")
+    with pytest.raises(ArtefactError, match="controller"):
+        drive_coeffs(_trained(), "lqr")
+
+
+def test_trained_design_batch_over_plants_matches_singles():
+    d = _trained()
+    from runtime.family import PlantFamily
+
+    plants = [d.plant] + list(PlantFamily(d.plant, _trained_unc(d)).samples(2, seed=4))
+    c = drive_coeffs(d, "nn")
+    stack = SampledPlant.stack(plants, d.ts, u_max=d.limits.u_max)
+    tg = np.zeros((150, 3, 2))
+    tg[10:] = [0.5, -0.4]
+    batch = _run(c, stack, tg)
+    for i, p in enumerate(plants):
+        single = _run(c, SampledPlant.from_plant(p, d.ts, u_max=d.limits.u_max), tg[:, i])
+        for (ub, _, _), (us, _, _) in zip(batch, single):
+            np.testing.assert_array_equal(ub[i], us)
+
+
+def _trained_unc(d):
+    from runtime.model import Uncertainty
+
+    u = d.raw["uncertainty"]
+    return Uncertainty(u["gain"], u["time_constant"])
+
+
+def test_reset_zeroes_signals_keeps_weights(chair):
+    c = _coeffs(chair, "nn")
+    out = _run(c, chair, np.full((50, 2), [0.4, 0.2]))
+    st = out[-1][2]
+    r = drive_reset(c, st)
+    assert np.all(r.u == 0) and np.all(r.e1 == 0) and np.all(r.xk == 0)
+    assert np.all(r.grad_hidden[0] == 0)
+    np.testing.assert_array_equal(r.hidden[0], st.hidden[0])
+
+
+def test_output_always_finite_and_saturated(chair):
+    c = _coeffs(chair, "nn")
+    st = drive_init(c, (3,))
+    tg = np.array([[np.nan, 0.1], [np.inf, -np.inf], [1e300, -1e300]])
+    for _ in range(5):
+        u, st = drive_step(c, st, tg, np.zeros((3, 2)))
+        assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= U_MAX)
+
+
+def test_runtime_drive_imports_no_heavy_library():
+    code = ("import sys, runtime.drive; bad = {'casadi', 'scipy', 'control', 'cvxpy', "
+            "'matplotlib', 'serial'} & set(sys.modules); print(sorted(bad))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
