@@ -1,0 +1,283 @@
+"""``chairpilot simulate`` and ``chairpilot run``: the runtime loop over a backend, plus metrics.
+
+``simulate`` runs the loop of :mod:`runtime.loop` over the simulated chair
+(:class:`hw_io.sim_chair.SimChair`) on a simulated clock (as fast as the machine allows),
+optionally with injected faults (:mod:`hw_io.faults`), and writes the metrics JSON computed from
+the chair's TRUE pose (:func:`runtime.metrics.evaluate`) and, on request, a CSV log of every
+signal with the true pose appended (``x_true, y_true, theta_true, v_true, w_true``).
+
+``run`` runs the same loop in real time (wall clock) over ``--backend sim`` (the simulated chair)
+or ``--backend serial --port DEV`` (:class:`hw_io.serial_chair.SerialChair`). On the serial
+backend there is no ground truth: the metrics file then holds the loop's events and timing only
+(``ground_truth: false``).
+
+These handlers import the runtime and hw_io only -- never the design stage or its libraries.
+
+Example
+-------
+>>> run = simulate_run(load_design("build/design.json"), "square")   # doctest: +SKIP
+>>> run.metrics["max_cross_track_m"]                                 # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.artefact import DriveDesign, load_calibration, load_design, write_json_atomic
+from runtime.clock import RealClock, SimClock
+from runtime.errors import ArtefactError, ChairpilotError
+from runtime.family import PlantFamily
+from runtime.log import CsvLog
+from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
+from runtime.metrics import evaluate
+from runtime.model import Geometry, Plant, Uncertainty, load_model
+from runtime.trajectory import Trajectory, load_path
+
+from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
+from .sim_chair import SimChair
+
+__all__ = ["SimulationRun", "TRUTH_FIELDS", "check_controller", "design_family", "sim_chair_for",
+           "simulate_run", "command_simulate", "command_run"]
+
+TRUTH_FIELDS = ("x_true", "y_true", "theta_true", "v_true", "w_true")
+
+
+@dataclass(frozen=True)
+class SimulationRun:
+    """One simulated run: the metrics document, the loop result and the true trajectory.
+
+    ``truth`` is (n, 5): x, y, theta [m, m, rad], v [m/s], w [rad/s] of the chair after each
+    period; ``t`` and ``ref_time`` (n,) are loop and trajectory times [s].
+    """
+
+    metrics: dict
+    result: LoopResult
+    trajectory: Trajectory
+    t: np.ndarray
+    ref_time: np.ndarray
+    truth: np.ndarray
+
+
+def check_controller(design: DriveDesign, controller: str) -> None:
+    """Refuse a controller the design has no trained coefficients for (one line)."""
+    if controller not in ("nn", "pid"):
+        raise ChairpilotError(f"unknown controller {controller!r} (expected nn or pid)")
+    if getattr(design, controller) is None:
+        raise ArtefactError(f"{design.source}: has no '{controller}' section; run "
+                            f"`chairpilot train --design {design.source}` first")
+
+
+def design_family(design: DriveDesign) -> PlantFamily:
+    """The uncertainty family around the design's nominal plant (from its ``uncertainty``)."""
+    u = design.raw.get("uncertainty", {})
+    lower = Plant.from_dict(u["lower"]) if "lower" in u and "upper" in u else None
+    upper = Plant.from_dict(u["upper"]) if lower is not None else None
+    unc = Uncertainty(float(u.get("gain", 0.2)), float(u.get("time_constant", 0.3)), lower,
+                      upper)
+    return PlantFamily(design.plant, unc)
+
+
+def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: int = 0,
+                  family=None, **kwargs) -> SimChair:
+    """The simulated chair: the design's nominal plant and geometry, or a TRUE model file's.
+
+    The chair is sampled at the design's period; its input range and brake limits come from
+    the model file when given (else the design's limits). ``family`` (without ``plant_file``)
+    picks a member of the design's uncertainty family: parameters in [-1, 1]^n (see
+    :class:`runtime.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
+    """
+    if plant_file is None:
+        plant = design.plant
+        if family is not None:
+            fam = design_family(design)
+            x = (fam.sample_parameters(1, seed=seed)[0] if isinstance(family, str)
+                 and family == "sample" else np.asarray(family, dtype=float))
+            plant = fam.plant_at(x)
+        return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,
+                        limits=design.limits, seed=seed, **kwargs)
+    model = load_model(plant_file)
+    return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
+                    limits=model.limits, seed=seed, **kwargs)
+
+
+def _odometry_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
+    if calibration is None:
+        return design.geometry
+    return load_calibration(calibration).geometry(design.geometry)
+
+
+def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",
+                 chair: SimChair | None = None, faults: tuple[Fault, ...] | list = (),
+                 odometry_geometry: Geometry | None = None, log: str | None = None,
+                 realtime: bool = False, keep_records: bool = True, **loop_kwargs
+                 ) -> SimulationRun:
+    """Run the loop over the simulated chair and evaluate the run on its true pose.
+
+    Parameters
+    ----------
+    design : DriveDesign
+        a loaded design with the controller's section.
+    path : "square", "door", a waypoint CSV, or a Trajectory.
+    controller : "nn" or "pid"
+    chair : SimChair, optional
+        the simulated chair (default: the design's nominal chair, seed 0).
+    faults : Fault objects or NAME@SECONDS strings.
+    odometry_geometry : Geometry, optional
+        the geometry the odometry uses (default: the design's).
+    log : str, optional
+        CSV log path (the loop's StepRecord columns and :data:`TRUTH_FIELDS`); written
+        atomically, dropped if the run fails.
+    realtime : bool
+        pace with the wall clock instead of the simulated clock.
+    **loop_kwargs
+        passed to :func:`runtime.loop.make_loop_config` (e.g. ``odometry_method``,
+        ``supervisor``, ``settle_s``).
+    """
+    check_controller(design, controller)
+    traj = path if isinstance(path, Trajectory) else load_path(
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    chair = chair if chair is not None else sim_chair_for(design)
+    faults = tuple(sorted(parse_faults(f for f in faults if isinstance(f, str)) + tuple(
+        f for f in faults if isinstance(f, Fault)), key=lambda f: f.t))
+    backend = FaultyBackend(chair, faults, ts=design.ts) if faults else chair
+    cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
+                           **loop_kwargs)
+    if realtime:
+        clock = RealClock(cfg.ts)
+    else:
+        clock = SimClock(cfg.ts, delay_fn=overrun_delay_fn(faults, cfg.ts))
+    truth: list[tuple[float, float, float, float, float]] = []
+    times: list[tuple[float, float]] = []
+    sink = CsvLog(log, StepRecord._fields + TRUTH_FIELDS) if log else None
+
+    def on_record(rec: StepRecord) -> None:
+        q = chair.true_pose
+        vel = chair.true_velocity
+        row = (q[0], q[1], q[2], vel[0], vel[1])
+        truth.append(row)
+        times.append((rec.t, rec.ref_time))
+        if sink is not None:
+            sink.write(tuple(rec) + row)
+
+    try:
+        res = run_loop(backend, cfg, clock=clock, on_record=on_record,
+                       keep_records=keep_records)
+    except BaseException:
+        if sink is not None:
+            sink.abort()
+        raise
+    q = np.array(truth, dtype=float).reshape(-1, 5)
+    tt = np.array(times, dtype=float).reshape(-1, 2)
+    fault_t = faults[0].t if faults else None
+    metrics = evaluate(traj, t=tt[:, 0], ref_time=tt[:, 1], x=q[:, 0], y=q[:, 1],
+                       theta=q[:, 2], v=q[:, 3], fault_time_s=fault_t,
+                       fault_detected_t=res.events.fault_detected_s if faults else None,
+                       aborted=not res.events.completed)
+    metrics.update(_loop_summary(res, controller, design, chair))
+    if faults:
+        metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
+    if sink is not None:
+        sink.close()
+    return SimulationRun(metrics, res, traj, tt[:, 0], tt[:, 1], q)
+
+
+def _loop_summary(res: LoopResult, controller: str, design: DriveDesign, chair) -> dict:
+    tm, ev = res.timing, res.events
+
+    def us(x: float) -> float | None:
+        return None if not math.isfinite(x) else 1e6 * x
+    out = {
+        "controller": controller,
+        "design_sha256": design.sha256,
+        "loop_completed": bool(ev.completed),
+        "steps": int(res.steps),
+        "final_state": ev.final_state,
+        "final_mode": ev.final_mode,
+        "reasons": list(ev.reasons),
+        "overruns": int(tm.overruns),
+        "missed_deadlines": int(tm.missed),
+        "io_errors": int(tm.io_errors),
+        "step_us_median": us(tm.step.median),
+        "step_us_p99": us(tm.step.p99),
+        "step_us_max": us(tm.step.max),
+    }
+    if chair is not None:
+        out["seed"] = int(getattr(chair, "seed", 0))
+        out["rejected_commands"] = int(getattr(chair, "rejected_commands", 0))
+    return out
+
+
+def _summary_line(m: dict, out: str) -> str:
+    parts = [f"{m.get('path', 'path')} with {m.get('controller', '?')}:",
+             "completed" if m.get("completed") else "NOT completed"]
+    if "max_cross_track_m" in m:
+        parts.append(f"cross-track rms {100 * m['rms_cross_track_m']:.2f} cm, "
+                     f"max {100 * m['max_cross_track_m']:.2f} cm")
+    if "final_position_error_m" in m:
+        parts.append(f"final error {100 * m['final_position_error_m']:.2f} cm")
+    if "min_door_clearance_m" in m:
+        parts.append(f"door clearance {100 * m['min_door_clearance_m']:.1f} cm")
+    if "fault_time_s" in m:
+        det, stop = m.get("fault_detected_s"), m.get("stopped_s")
+        parts.append("fault detected after " + ("never" if det is None else f"{det:.2f} s")
+                     + ", stopped after " + ("never" if stop is None else f"{stop:.2f} s"))
+    return f"{parts[0]} {', '.join(parts[1:])} -> {out}"
+
+
+def _prepare(args):
+    design = load_design(args.design)
+    check_controller(design, args.controller)
+    odo = _odometry_geometry(design, getattr(args, "calibration", None))
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    return design, odo, traj
+
+
+def command_simulate(args) -> int:
+    """``chairpilot simulate``: see the module docstring."""
+    faults = parse_faults(args.fault or ())
+    design, odo, traj = _prepare(args)
+    chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed)
+    run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
+                       odometry_geometry=odo, log=args.log)
+    write_json_atomic(args.out, run.metrics)
+    print(_summary_line(run.metrics, args.out))
+    return 0
+
+
+def command_run(args) -> int:
+    """``chairpilot run``: the loop in real time on the simulated chair or the serial chair."""
+    design, odo, traj = _prepare(args)
+    if args.backend == "sim":
+        if args.port:
+            raise ChairpilotError("--port is only used with --backend serial")
+        chair = sim_chair_for(design, plant_file=args.plant)
+        run = simulate_run(design, traj, controller=args.controller, chair=chair,
+                           odometry_geometry=odo, log=args.log, realtime=True)
+        metrics = run.metrics
+        metrics["ground_truth"] = True
+    else:
+        if not args.port:
+            raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
+                                  "serial device)")
+        if args.plant:
+            raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
+                                  "--backend serial")
+        from .serial_chair import SerialChair
+
+        backend = SerialChair(args.port, ts=design.ts)
+        cfg = make_loop_config(design, traj, controller=args.controller, geometry=odo)
+        res = run_loop(backend, cfg, clock=RealClock(cfg.ts), log=args.log,
+                       keep_records=False)
+        metrics = {"path": traj.name, "ground_truth": False,
+                   "completed": bool(res.events.completed),
+                   "fault_detected_s": res.events.fault_detected_s,
+                   "stopped_s": (None if res.events.stop_completed_s is None
+                                 or res.events.fault_detected_s is None else
+                                 res.events.stop_completed_s - res.events.fault_detected_s)}
+        metrics.update(_loop_summary(res, args.controller, design, None))
+    write_json_atomic(args.out, metrics)
+    print(_summary_line(metrics, args.out))
+    return 0

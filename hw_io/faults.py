@@ -1,0 +1,204 @@
+"""Fault injection for the simulated chair: ``NAME@SECONDS`` (``chairpilot simulate --fault``).
+
+Faults act from loop time SECONDS on (the ``t`` the loop passes to ``read``/``write``):
+
+* ``encoder_dropout`` -- no valid frame from then on: every frame has ``valid=False`` and repeats
+  the last good counters (SAFETY.md S2: controlled stop after 3T, latch at 25T).
+* ``encoder_nan`` -- the frames decode to non-finite values: from then on ``ticks_right`` is
+  ``float("nan")`` and ``ticks_left`` ``float("inf")`` (a corrupt decode modelled by giving the
+  frame's values as floats; ``valid`` stays True, so only the runtime's value checks catch it:
+  S3).
+* ``encoder_jump`` -- the right counter jumps once by :data:`JUMP_FACTOR` times the physical
+  maximum per period (a wheel whose rim runs at ``wheel_speed_max``) and keeps counting from
+  there (S3: implausible increment).
+* ``stuck_wheel`` -- the right wheel stops turning (the simulated chair then pivots about it:
+  :meth:`hw_io.sim_chair.SimChair.stick_wheel`; a backend without that method gets a frozen
+  right counter instead).
+* ``overrun`` -- from then on every cycle's work takes :data:`OVERRUN_CYCLE` T in total, i.e.
+  longer than 1.5 T (S5). The loop's clock owns time, so this fault is delivered to the
+  simulated clock: pass :meth:`FaultyBackend.delay_fn` (or :func:`overrun_delay_fn`) as
+  ``runtime.clock.SimClock(ts, delay_fn=...)``.
+* ``disconnect`` -- the device is gone: ``read`` and ``write`` raise
+  :class:`hw_io.errors.HardwareError` as a closed port would (H4). The chair behind it keeps
+  moving physically and is braked by its own command watchdog.
+
+:class:`FaultyBackend` wraps any backend and forwards everything else (``true_pose``, ...) to it.
+
+Example
+-------
+>>> parse_fault("encoder_nan@12.5")
+Fault(name='encoder_nan', t=12.5)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+from .base import BackendContext, Command, Measurement
+from .errors import HardwareError
+
+__all__ = ["FAULT_NAMES", "Fault", "FaultSpecError", "parse_fault", "parse_faults",
+           "FaultyBackend", "overrun_delay_fn", "JUMP_FACTOR", "OVERRUN_CYCLE"]
+
+FAULT_NAMES = ("encoder_dropout", "encoder_nan", "encoder_jump", "stuck_wheel", "overrun",
+               "disconnect")
+JUMP_FACTOR = 25.0
+OVERRUN_CYCLE = 1.8  # [T]
+
+
+class FaultSpecError(HardwareError, ValueError):
+    """A ``--fault`` specification is malformed."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault: its name (see :data:`FAULT_NAMES`) and onset ``t`` [s] of loop time."""
+
+    name: str
+    t: float
+
+
+def parse_fault(spec: str) -> Fault:
+    """Parse ``NAME@SECONDS``.
+
+    Raises
+    ------
+    FaultSpecError
+        one line naming the spec: missing ``@``, unknown name, or a time that is not a finite
+        number >= 0.
+    """
+    if not isinstance(spec, str) or "@" not in spec:
+        raise FaultSpecError(f"fault {spec!r}: expected NAME@SECONDS, e.g. encoder_dropout@10")
+    name, _, when = spec.partition("@")
+    name = name.strip()
+    if name not in FAULT_NAMES:
+        raise FaultSpecError(f"fault {spec!r}: unknown name {name!r} (expected one of "
+                             f"{', '.join(FAULT_NAMES)})")
+    try:
+        t = float(when)
+    except ValueError:
+        raise FaultSpecError(f"fault {spec!r}: time {when.strip()!r} is not a number of "
+                             "seconds") from None
+    if not math.isfinite(t) or t < 0:
+        raise FaultSpecError(f"fault {spec!r}: time must be a finite number >= 0 s, got {when!r}")
+    return Fault(name, t)
+
+
+def parse_faults(specs: Iterable[str]) -> tuple[Fault, ...]:
+    """Parse several specs (e.g. repeated ``--fault``), sorted by onset."""
+    return tuple(sorted((parse_fault(s) for s in specs), key=lambda f: f.t))
+
+
+def overrun_delay_fn(faults: Sequence[Fault], ts: float, *, cycle: float = OVERRUN_CYCLE
+                     ) -> Callable[[int, float], float] | None:
+    """``delay_fn(k, t)`` for :class:`runtime.clock.SimClock`: each cycle's work takes
+    ``cycle`` T from the onset of an ``overrun`` fault (the clock then starts the next cycle
+    late, at once); None when there is no overrun fault."""
+    onsets = [f.t for f in faults if f.name == "overrun"]
+    if not onsets:
+        return None
+    t0, work = min(onsets), cycle * ts
+
+    def delay(k: int, t: float) -> float:
+        return work if t >= t0 - 1e-9 else 0.0
+    return delay
+
+
+class FaultyBackend(BackendContext):
+    """Wrap ``backend`` and inject ``faults`` (see the module docstring).
+
+    Parameters
+    ----------
+    backend : a Backend (the simulated chair, or any other)
+    faults : Fault objects or ``NAME@SECONDS`` strings
+    ts : period [s] (for the overrun delay)
+    jump_ticks : size of the encoder jump [ticks]; default from the backend's geometry and
+        limits when it has them (:data:`JUMP_FACTOR` x the physical maximum per period), else
+        2**20.
+    """
+
+    def __init__(self, backend, faults: Iterable[Fault | str], *, ts: float = 0.02,
+                 jump_ticks: int | None = None):
+        self.backend = backend
+        self.faults = tuple(sorted((f if isinstance(f, Fault) else parse_fault(f)
+                                    for f in faults), key=lambda f: f.t))
+        self.ts = float(ts)
+        if jump_ticks is None:
+            g, lim = getattr(backend, "geometry", None), getattr(backend, "limits", None)
+            if g is not None and lim is not None:
+                per = lim.wheel_speed_max / (math.pi * g.d_right) * g.ticks_per_rev * self.ts
+                jump_ticks = int(math.ceil(JUMP_FACTOR * per))
+            else:
+                jump_ticks = 1 << 20
+        self.jump_ticks = int(jump_ticks)
+        self._onset = {f.name: f.t for f in reversed(self.faults)}  # earliest per name
+        self._last: Measurement | None = None
+        self._frozen_right: int | None = None
+        self._stuck_applied = False
+        self.injected: dict[str, float] = {}
+
+    def __getattr__(self, name):  # forward true_pose, true_velocity, t, geometry, ...
+        if name == "backend":
+            raise AttributeError(name)
+        return getattr(self.backend, name)
+
+    @property
+    def fault_time_s(self) -> float | None:
+        """Onset of the first fault [s] (None without faults)."""
+        return self.faults[0].t if self.faults else None
+
+    def delay_fn(self, k: int, t: float) -> float:
+        """The overrun fault for ``runtime.clock.SimClock(delay_fn=...)``."""
+        fn = overrun_delay_fn(self.faults, self.ts)
+        return fn(k, t) if fn is not None else 0.0
+
+    def _on(self, name: str, t: float) -> bool:
+        t0 = self._onset.get(name)
+        on = t0 is not None and t >= t0 - 1e-9
+        if on and name not in self.injected:
+            self.injected[name] = t
+        return on
+
+    # ------------------------------------------------------------------ Backend Protocol
+
+    def configure(self) -> None:
+        self.backend.configure()
+
+    def activate(self) -> None:
+        self.backend.activate()
+
+    def deactivate(self) -> None:
+        self.backend.deactivate()
+
+    def read(self, t: float, dt: float) -> Measurement:
+        if self._on("stuck_wheel", t) and not self._stuck_applied:
+            self._stuck_applied = True
+            if hasattr(self.backend, "stick_wheel"):
+                self.backend.stick_wheel("right")
+            elif self._last is not None:
+                self._frozen_right = self._last.ticks_right
+        m = self.backend.read(t, dt)  # physics keeps going whatever the link does
+        if self._on("disconnect", t):
+            raise HardwareError("simulated chair: device disconnected (fault injection)")
+        if self._frozen_right is not None:
+            m = Measurement(m.t, self._frozen_right, m.ticks_left, m.seq, m.valid)
+        if self._on("encoder_jump", t):
+            bits = getattr(getattr(self.backend, "geometry", None), "counter_bits", 32)
+            m = Measurement(m.t, (m.ticks_right + self.jump_ticks) % (1 << bits),
+                            m.ticks_left, m.seq, m.valid)
+        if self._on("encoder_dropout", t):
+            last = self._last
+            if last is None:
+                return Measurement(m.t, m.ticks_right, m.ticks_left, m.seq, False)
+            return Measurement(last.t, last.ticks_right, last.ticks_left, last.seq, False)
+        if self._on("encoder_nan", t):
+            return Measurement(m.t, math.nan, math.inf, m.seq, True)  # type: ignore[arg-type]
+        self._last = m
+        return m
+
+    def write(self, t: float, dt: float, command: Command) -> None:
+        if self._on("disconnect", t):
+            raise HardwareError("simulated chair: device disconnected (fault injection)")
+        self.backend.write(t, dt, command)

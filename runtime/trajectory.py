@@ -1,0 +1,698 @@
+"""Reference trajectories: the square, the door passage and user waypoint paths (SPEC section 8).
+
+A :class:`Trajectory` is frozen data on a uniform time grid: the reference pose (x, y, theta)
+and velocities (v, omega) the tracker follows, plus ``path_xy``, the dense polyline of the
+reference *path* against which the cross-track error is measured.
+
+Every generator builds the same way:
+
+1. a geometric path sampled densely in arc length s with heading theta(s) and curvature
+   kappa(s), curvature-continuous everywhere (corners are rounded with smooth curvature ramps
+   -- a septic smoothstep from 0 to 1/R, an optional arc of radius R (``RAMP_FRACTION`` < 1),
+   the ramp back -- so that omega = v kappa never steps and its derivative is continuous);
+2. a speed cap along s from the limits (with margins, see :data:`MARGIN`): v <= v_max,
+   |omega| = v |kappa| <= w_max, |kappa'| v^2 <= alpha_max, the wheel rim speeds
+   v (1 + |kappa| b/2) <= wheel_speed_max when a wheelbase b is given;
+3. a forward/backward pass on v^2 with a comfortable acceleration (a fraction of a_max), the
+   time parametrisation, and a box average of v(t) over ``window`` seconds (it keeps the
+   acceleration bound and bounds the jerk by 2 a / window; zero padding gives the smooth start
+   and stop and preserves the distance);
+4. a final check of every limit on the sampled trajectory; if the smoothing pushed a value over
+   a limit the caps are tightened and the profile rebuilt (a :class:`PathError` if that fails).
+
+Stop-and-turn squares concatenate straight legs (each starting and ending at rest) with
+on-the-spot turns profiled the same way in the heading.
+
+Decisions (SPEC section 8): the square starts at the corner (0, 0) heading +x, runs
+counter-clockwise (left turns) by default and closes at its start vertex, so its first and
+last legs are full sides and three corners are rounded; ``corner_radius`` is the smallest
+radius of curvature of a corner, reached at its apex (by default, ``RAMP_FRACTION = 1``, the
+whole turn is made in the two ramps: the smoothest corner with that minimum radius, which
+halves the lateral error of a lagging drive compared with a circular arc). The reference
+accelerates at a quarter of a_max, averaged over ``WINDOW`` = 1 s (gentle starts and stops:
+the along-track overshoot of the lagging drive loops at the end scales with them). The door
+task is :class:`Door` and :class:`Footprint` below.
+
+numpy only.
+
+Example
+-------
+>>> from runtime.model import load_model
+>>> tr = square_trajectory(limits=load_model().limits)
+>>> ref = reference_at(tr, 10.0)
+>>> round(ref.v, 2)
+0.5
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import ChairpilotError
+from .model import Limits
+
+__all__ = [
+    "PathError",
+    "Reference",
+    "Door",
+    "Footprint",
+    "Trajectory",
+    "reference_at",
+    "square_trajectory",
+    "door_trajectory",
+    "read_waypoints",
+    "waypoint_trajectory",
+    "load_path",
+    "check_limits",
+    "MARGIN",
+]
+
+#: fractions of each limit the generated reference may use (the rest is for the feedback)
+MARGIN = MappingProxyType({"v": 0.9, "w": 0.8, "a": 0.25, "alpha": 0.5, "jerk": 0.8,
+                           "wheel": 0.9, "turn_w": 0.5})
+
+DT = 0.01  # [s] time grid of generated trajectories
+DS = 0.005  # [m] arc-length grid of the geometric path
+WINDOW = 1.0  # [s] box average of the speed profile
+RAMP_FRACTION = 1.0  # share of a rounded corner's turn made in its two curvature ramps
+
+
+class PathError(ChairpilotError, ValueError):
+    """A path specification or waypoint file is malformed or cannot be made feasible."""
+
+
+class Reference(NamedTuple):
+    """The reference at one instant: pose (x [m], y [m], theta [rad]), v [m/s], w [rad/s]."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+
+
+@dataclass(frozen=True)
+class Door:
+    """The door task's wall: the line x = ``wall_x`` except an opening ``width`` wide at
+    ``center_y`` (SPEC section 8 decision). Units [m]."""
+
+    wall_x: float = 6.0
+    center_y: float = 1.5
+    width: float = 0.90
+
+    @property
+    def posts(self) -> tuple[float, float]:
+        """y of the lower and upper door posts (the edges of the opening) [m]."""
+        return self.center_y - self.width / 2, self.center_y + self.width / 2
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The chair's footprint: a rectangle ``width`` x ``length``, the drive axle (the pose
+    point) ``axle_from_rear`` ahead of the rear edge, centred laterally. Units [m]."""
+
+    width: float = 0.65
+    length: float = 1.1
+    axle_from_rear: float = 0.35
+
+    def corners_body(self) -> np.ndarray:
+        """The four corners in the chair frame (x forward, y left), counter-clockwise (4, 2)."""
+        r, f, h = -self.axle_from_rear, self.length - self.axle_from_rear, self.width / 2
+        return np.array([[r, -h], [f, -h], [f, h], [r, h]])
+
+
+def _ro(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A reference trajectory on a uniform time grid ``t = k dt``.
+
+    Attributes
+    ----------
+    t, x, y, theta, v, w : ndarray (K,)
+        time [s], reference pose [m, m, rad] (theta continuous, not wrapped), velocities
+        [m/s, rad/s]; starts and ends at rest.
+    path_xy : ndarray (M, 2)
+        dense polyline of the reference path [m] (for the cross-track error).
+    name : str
+        "square", "door", or the waypoint file.
+    door : Door or None
+        the door of the door task.
+    footprint : Footprint
+    params : dict
+        the generator's parameters (for the metrics file).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    path_xy: np.ndarray
+    name: str = "path"
+    door: Door | None = None
+    footprint: Footprint = field(default_factory=Footprint)
+    params: dict = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else DT
+
+    @property
+    def duration(self) -> float:
+        """[s]"""
+        return float(self.t[-1])
+
+    @property
+    def start_pose(self) -> tuple[float, float, float]:
+        return float(self.x[0]), float(self.y[0]), float(self.theta[0])
+
+    @property
+    def end_pose(self) -> tuple[float, float, float]:
+        return float(self.x[-1]), float(self.y[-1]), float(self.theta[-1])
+
+    @property
+    def length(self) -> float:
+        """Length of the reference path [m]."""
+        return float(np.sum(np.hypot(*np.diff(self.path_xy, axis=0).T)))
+
+
+def reference_at(traj: Trajectory, t: float) -> Reference:
+    """The reference at time ``t`` [s], linearly interpolated on the grid.
+
+    Before the start it is the start pose at rest; after the end, the end pose at rest.
+    """
+    n = len(traj.t)
+    if not t > 0.0:  # also catches NaN: hold the start
+        return Reference(float(traj.x[0]), float(traj.y[0]), float(traj.theta[0]), 0.0, 0.0)
+    f = t / traj.dt
+    i = int(f)
+    if i >= n - 1:
+        return Reference(float(traj.x[-1]), float(traj.y[-1]), float(traj.theta[-1]), 0.0, 0.0)
+    a = f - i
+    b = 1.0 - a
+
+    def lerp(arr):
+        return b * float(arr[i]) + a * float(arr[i + 1])
+    return Reference(lerp(traj.x), lerp(traj.y), lerp(traj.theta), lerp(traj.v), lerp(traj.w))
+
+
+# --------------------------------------------------------------------------- geometric paths
+
+@dataclass(frozen=True)
+class _Path:
+    """A dense path: arc length s, position, heading, curvature (and its s-derivative)."""
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    kappa: np.ndarray
+
+    @property
+    def dkappa(self) -> np.ndarray:
+        return np.gradient(self.kappa, self.s) if len(self.s) > 2 else np.zeros_like(self.s)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    """Septic smoothstep: 0 -> 1 with zero 1st..3rd derivatives at both ends; integral 1/2."""
+    u = np.clip(u, 0.0, 1.0)
+    return u**4 * (35.0 - 84.0 * u + 70.0 * u**2 - 20.0 * u**3)
+
+
+def _integrate(kappa: np.ndarray, ds: float, x0: float, y0: float, th0: float) -> _Path:
+    """Integrate a curvature profile sampled every ``ds`` (midpoint rule for the heading)."""
+    n = len(kappa)
+    s = np.arange(n) * ds
+    th = th0 + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+    thm = 0.5 * (th[1:] + th[:-1])
+    # exact chord of each small constant-curvature step
+    dth = np.diff(th)
+    chord = ds * np.sinc(dth / (2 * np.pi))
+    x = x0 + np.concatenate([[0.0], np.cumsum(chord * np.cos(thm))])
+    y = y0 + np.concatenate([[0.0], np.cumsum(chord * np.sin(thm))])
+    return _Path(s, x, y, th, kappa)
+
+
+def _corner_kappa(turn: float, radius: float) -> np.ndarray:
+    """Curvature samples of a rounded corner turning by ``turn`` [rad] with minimum radius."""
+    k = math.copysign(1.0 / radius, turn)
+    total = radius * abs(turn)  # kappa_max * (ramp + arc) = turn
+    ramp = RAMP_FRACTION * total
+    arc = total - ramp
+    n_r = max(4, int(round(ramp / DS)))  # each ramp is ramp long and turns k ramp / 2
+    n_a = max(1, int(round(arc / DS)))
+    # ramp shape integral must be exactly ramp/2 for the turn to close: rescale numerically
+    up = k * _smoothstep((np.arange(n_r) + 0.5) / n_r)
+    prof = np.concatenate([up, np.full(n_a, k), up[::-1]])
+    prof *= turn / (prof.sum() * DS)
+    return np.concatenate([[0.0], prof, [0.0]])
+
+
+def _corner_setback(turn: float, radius: float = 1.0) -> float:
+    """Distance from the vertex to the start (= end) of a rounded corner [m]."""
+    p = _integrate(_corner_kappa(turn, radius), DS, 0.0, 0.0, 0.0)
+    px, py = p.x[-1], p.y[-1]
+    return float(px - py / math.tan(turn))
+
+
+def _straight(length: float, x0: float, y0: float, th: float) -> _Path:
+    n = max(2, int(math.ceil(length / DS)) + 1)
+    s = np.linspace(0.0, length, n)
+    return _Path(s, x0 + s * math.cos(th), y0 + s * math.sin(th), np.full(n, th), np.zeros(n))
+
+
+def _concat(parts: Sequence[_Path]) -> _Path:
+    s, x, y, th, k = [], [], [], [], []
+    s0 = 0.0
+    for i, p in enumerate(parts):
+        sl = slice(0 if i == 0 else 1, None)
+        s.append(p.s[sl] + s0)
+        x.append(p.x[sl])
+        y.append(p.y[sl])
+        th.append(p.theta[sl])
+        k.append(p.kappa[sl])
+        s0 += p.length
+    return _Path(*(np.concatenate(a) for a in (s, x, y, th, k)))
+
+
+def _unwrap_to(a: float, ref: float) -> float:
+    return ref + math.remainder(a - ref, 2 * math.pi)
+
+
+def _polyline_geometry(points: np.ndarray, radius: float, *, source: str = "path"
+                       ) -> tuple[_Path, np.ndarray]:
+    """A curvature-continuous path through a polyline: rounded corners at the interior points.
+
+    Each corner gets radius ``radius``, reduced where the legs are too short (its setback may
+    use at most half of each adjacent leg). Returns the path and the corner radii used.
+    """
+    d = np.diff(points, axis=0)
+    legs = np.hypot(d[:, 0], d[:, 1])
+    heads = np.arctan2(d[:, 1], d[:, 0])
+    turns = np.array([math.remainder(heads[i + 1] - heads[i], 2 * math.pi)
+                      for i in range(len(heads) - 1)])
+    setbacks = np.zeros(len(points))
+    radii = np.zeros(len(turns))
+    for i, turn in enumerate(turns):
+        if abs(turn) < 1e-6:
+            continue
+        if abs(turn) > math.radians(170.0):
+            raise PathError(f"{source}: the path turns by {math.degrees(turn):.0f} deg at "
+                            f"point {i + 2}; at most 170 deg per point is supported")
+        unit = _corner_setback(turn)
+        r = min(radius, 0.5 * legs[i] / unit, 0.5 * legs[i + 1] / unit)
+        radii[i] = r
+        setbacks[i + 1] = _corner_setback(turn, r)  # exact for the sampled corner
+    parts: list[_Path] = []
+    th = float(heads[0])
+    for i in range(len(legs)):
+        th = _unwrap_to(float(heads[i]), th)
+        start = points[i] + setbacks[i] * np.array([math.cos(th), math.sin(th)])
+        if parts:  # continue exactly from the previous piece
+            start = np.array([parts[-1].x[-1], parts[-1].y[-1]])
+        straight = legs[i] - setbacks[i] - setbacks[i + 1]
+        if straight > 1e-9:
+            parts.append(_straight(straight, float(start[0]), float(start[1]), th))
+        if i < len(turns) and radii[i] > 0:
+            prev = parts[-1] if parts else None
+            x0, y0 = ((prev.x[-1], prev.y[-1]) if prev is not None else
+                      (float(start[0]), float(start[1])))
+            c = _integrate(_corner_kappa(turns[i], radii[i]), DS, float(x0), float(y0), th)
+            parts.append(c)
+            th = float(c.theta[-1])
+    return _concat(parts), radii
+
+
+# --------------------------------------------------------------------------- speed profiles
+
+def _profile(s: np.ndarray, cap: np.ndarray, acc: float, window: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time-parametrise a rest-to-rest motion over arc length ``s`` under speed ``cap``.
+
+    Returns (t, s(t), v(t)) on the grid ``t = k DT``: v starts and ends at 0 and is the box
+    average over ``window`` of the acceleration-limited v^2 profile.
+    """
+    ds = np.diff(s)
+    u = np.minimum(cap, np.inf) ** 2
+    u[0] = u[-1] = 0.0
+    for i in range(len(u) - 1):  # forward: accelerate at most at acc
+        u[i + 1] = min(u[i + 1], u[i] + 2.0 * acc * ds[i])
+    for i in range(len(u) - 2, -1, -1):  # backward: decelerate at most at acc
+        u[i] = min(u[i], u[i + 1] + 2.0 * acc * ds[i])
+    v = np.sqrt(np.maximum(u, 0.0))
+    vm = 0.5 * (v[1:] + v[:-1])
+    dt = np.where(vm > 0, ds / np.maximum(vm, 1e-12), 0.0)
+    tt = np.concatenate([[0.0], np.cumsum(dt)])
+    fine = 0.1 * DT
+    tf = np.arange(0.0, tt[-1] + fine, fine)
+    vf = np.interp(tf, tt, v)
+    n_w = max(1, int(round(window / fine)))
+    vp = np.concatenate([np.zeros(n_w), vf, np.zeros(n_w)])
+    c = np.concatenate([[0.0], np.cumsum(vp)])
+    va = (c[n_w:] - c[:-n_w]) / n_w  # average of the n_w samples ending at each index
+    sa = np.concatenate([[0.0], np.cumsum(0.5 * (va[1:] + va[:-1]) * fine)])
+    sa *= s[-1] / sa[-1] if sa[-1] > 0 else 1.0  # remove the quadrature's tiny distance error
+    tg = np.arange(len(va)) * fine
+    k = int(math.ceil(tg[-1] / DT - 1e-9))
+    t = np.arange(k + 1) * DT
+    return t, np.interp(t, tg, sa), np.interp(t, tg, va)
+
+
+@dataclass(frozen=True)
+class _Piece:
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+
+def _moving_piece(path: _Path, v_nominal: np.ndarray | float, limits: Limits, scale: float,
+                  wheelbase: float | None) -> _Piece:
+    m = MARGIN
+    k, dk = np.abs(path.kappa), np.abs(path.dkappa)
+    cap = np.minimum(np.broadcast_to(v_nominal, path.s.shape).astype(float),
+                     m["v"] * limits.v_max)
+    with np.errstate(divide="ignore"):
+        cap = np.minimum(cap, np.where(k > 0, m["w"] * limits.w_max / k, np.inf))
+        cap = np.minimum(cap, np.where(dk > 0, np.sqrt(m["alpha"] * limits.alpha_max / dk),
+                                       np.inf))
+    if wheelbase is not None:
+        cap = np.minimum(cap, m["wheel"] * limits.wheel_speed_max / (1.0 + 0.5 * wheelbase * k))
+    cap = cap * scale
+    acc = m["a"] * limits.a_max * scale
+    window = max(WINDOW, 2.0 * acc / (m["jerk"] * limits.jerk_max))
+    t, s_t, v_t = _profile(path.s, cap, acc, window)
+    th = np.interp(s_t, path.s, path.theta)
+    return _Piece(t, np.interp(s_t, path.s, path.x), np.interp(s_t, path.s, path.y), th,
+                  v_t, np.interp(s_t, path.s, path.kappa) * v_t)
+
+
+def _turn_piece(x: float, y: float, th0: float, turn: float, limits: Limits,
+                scale: float) -> _Piece:
+    m = MARGIN
+    ang = np.linspace(0.0, abs(turn), max(3, int(abs(turn) / 0.002)))
+    acc = m["alpha"] * limits.alpha_max * scale
+    window = max(WINDOW, 2.0 * acc / (m["jerk"] * limits.angular_jerk_max))
+    t, a_t, w_t = _profile(ang, np.full(ang.shape, m["turn_w"] * limits.w_max * scale), acc,
+                           window)
+    sg = math.copysign(1.0, turn)
+    n = len(t)
+    return _Piece(t, np.full(n, x), np.full(n, y), th0 + sg * a_t, np.zeros(n), sg * w_t)
+
+
+def _join(pieces: Sequence[_Piece]) -> _Piece:
+    cols = {k: [] for k in ("t", "x", "y", "theta", "v", "w")}
+    t0 = 0.0
+    for i, p in enumerate(pieces):
+        sl = slice(0 if i == 0 else 1, None)
+        cols["t"].append(p.t[sl] + t0)
+        for k in ("x", "y", "theta", "v", "w"):
+            cols[k].append(getattr(p, k)[sl])
+        t0 += float(p.t[-1])
+    out = {k: np.concatenate(v) for k, v in cols.items()}
+    out["t"] = np.arange(len(out["t"])) * DT  # exact uniform grid
+    return _Piece(**out)
+
+
+def check_limits(traj: Trajectory, limits: Limits, *, wheelbase: float | None = None,
+                 tol: float = 1e-6) -> dict[str, float]:
+    """Largest |v|, |w|, |dv/dt|, |dw/dt|, |jerk| (and wheel rim speed) along ``traj``,
+    as fractions of the limits (finite differences on the grid); <= 1 means feasible."""
+    dt = traj.dt
+    a = np.diff(traj.v) / dt
+    al = np.diff(traj.w) / dt
+    out = {
+        "v": float(np.max(np.abs(traj.v))) / limits.v_max,
+        "w": float(np.max(np.abs(traj.w))) / limits.w_max,
+        "a": float(np.max(np.abs(a))) / limits.a_max,
+        "alpha": float(np.max(np.abs(al))) / limits.alpha_max,
+        "jerk": float(np.max(np.abs(np.diff(a)) / dt)) / limits.jerk_max if len(a) > 1 else 0.0,
+        "angular_jerk": (float(np.max(np.abs(np.diff(al)) / dt)) / limits.angular_jerk_max
+                         if len(al) > 1 else 0.0),
+    }
+    if wheelbase is not None:
+        rim = np.abs(traj.v) + 0.5 * wheelbase * np.abs(traj.w)
+        out["wheel"] = float(np.max(rim)) / limits.wheel_speed_max
+    return {k: v - tol if v > 1.0 and v - tol <= 1.0 else v for k, v in out.items()}
+
+
+def _build(make_pieces, path_xy: np.ndarray, limits: Limits, *, name: str,
+           wheelbase: float | None, door: Door | None = None, params: dict | None = None
+           ) -> Trajectory:
+    """Build pieces at decreasing scale until every limit holds on the sampled trajectory."""
+    worst: dict[str, float] = {}
+    for attempt in range(12):
+        scale = 0.9 ** attempt
+        p = _join(make_pieces(scale))
+        tr = Trajectory(_ro(p.t), _ro(p.x), _ro(p.y), _ro(p.theta), _ro(p.v), _ro(p.w),
+                        _ro(path_xy), name=name, door=door, params=dict(params or {}))
+        worst = check_limits(tr, limits, wheelbase=wheelbase)
+        if all(v <= 1.0 for v in worst.values()):
+            return tr
+    key = max(worst, key=worst.get)
+    raise PathError(f"{name}: cannot make the reference feasible ({key} reaches "
+                    f"{worst[key]:.2f} x its limit)")
+
+
+def _simplify(path: _Path, *, dtheta: float = 0.004, spacing: float = 0.2) -> np.ndarray:
+    """The path polyline keeping a vertex per ``dtheta`` [rad] of turning or ``spacing`` [m]
+    of length (and the ends).
+
+    The chord error of a segment of length L turning by at most dtheta is <= L dtheta / 8
+    (1e-4 m) and <= R dtheta^2 / 8 on an arc of radius R (2e-6 m for R = 1 m): exact enough
+    for the cross-track error, and far fewer segments to search than the dense path.
+    """
+    turned = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(path.theta)))])
+    b1, b2 = np.floor(turned / dtheta), np.floor(path.s / spacing)
+    keep = np.concatenate([[True], (b1[1:] != b1[:-1]) | (b2[1:] != b2[:-1])])
+    keep[-1] = True
+    return np.column_stack([path.x[keep], path.y[keep]])
+
+
+def _check_positive(name: str, value: float, what: str) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v <= 0:
+        raise PathError(f"{name}: {what} must be a positive number, got {value!r}")
+    return v
+
+
+# --------------------------------------------------------------------------- generators
+
+def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: float = 1.0,
+                      ccw: bool = True, stop_and_turn: bool = False, limits: Limits,
+                      wheelbase: float | None = None) -> Trajectory:
+    """The square task (SPEC section 8): ``side`` x ``side`` [m] from the corner (0, 0) heading +x.
+
+    Parameters
+    ----------
+    side : float
+        [m]
+    speed : float
+        cruising speed [m/s] (lowered where a limit demands).
+    corner_radius : float
+        smallest radius of curvature of the rounded corners [m]; ignored with ``stop_and_turn``.
+    ccw : bool
+        counter-clockwise (left turns, y > 0) or clockwise.
+    stop_and_turn : bool
+        stop at each corner and turn on the spot instead of rounding it.
+    limits : Limits
+    wheelbase : float, optional
+        [m]; when given the rim speed of either wheel is kept within ``wheel_speed_max``.
+    """
+    side = _check_positive("square", side, "side")
+    speed = _check_positive("square", speed, "speed")
+    corner_radius = _check_positive("square", corner_radius, "corner_radius")
+    sg = 1.0 if ccw else -1.0
+    pts = np.array([[0.0, 0.0], [side, 0.0], [side, sg * side], [0.0, sg * side], [0.0, 0.0]])
+    params = dict(side=side, speed=speed, corner_radius=corner_radius, ccw=ccw,
+                  stop_and_turn=stop_and_turn)
+    if not stop_and_turn:
+        geo, radii = _polyline_geometry(pts, corner_radius, source="square")
+        params["corner_radii"] = radii.tolist()
+        xy = _simplify(geo)
+        return _build(lambda sc: [_moving_piece(geo, speed, limits, sc, wheelbase)], xy, limits,
+                      name="square", wheelbase=wheelbase, params=params)
+    legs = [_straight(side, *pts[i], i * sg * math.pi / 2) for i in range(4)]
+
+    def pieces(sc):
+        out = []
+        for i, leg in enumerate(legs):
+            out.append(_moving_piece(leg, speed, limits, sc, wheelbase))
+            if i < 3:
+                out.append(_turn_piece(*pts[i + 1], i * sg * math.pi / 2, sg * math.pi / 2,
+                                       limits, sc))
+        return out
+    return _build(pieces, pts.copy(), limits, name="square", wheelbase=wheelbase, params=params)
+
+
+def door_trajectory(*, limits: Limits, door: Door = Door(), start_x: float = 0.0,
+                    lane_start: float = 1.5, lane_end: float = 4.5, stop_x: float = 8.0,
+                    speed: float = 0.4, wheelbase: float | None = None) -> Trajectory:
+    """The door-passing task (SPEC section 8 decision).
+
+    The chair starts at (``start_x``, 0) heading +x, moves across to y = ``door.center_y`` by a
+    smooth lane change between x = ``lane_start`` and ``lane_end`` (y follows a septic
+    smoothstep in x: curvature and its derivative are continuous), passes the door in the wall
+    x = ``door.wall_x`` and stops at x = ``stop_x``. Lengths [m], speed [m/s].
+    """
+    speed = _check_positive("door", speed, "speed")
+    if not start_x < lane_start < lane_end <= door.wall_x < stop_x:
+        raise PathError("door: need start_x < lane_start < lane_end <= wall_x < stop_x, got "
+                        f"{start_x}, {lane_start}, {lane_end}, {door.wall_x}, {stop_x}")
+    h = door.center_y
+    xs = np.arange(start_x, stop_x + 1e-4 * DS, 0.2 * DS)
+    u = np.clip((xs - lane_start) / (lane_end - lane_start), 0.0, 1.0)
+    span = lane_end - lane_start
+    y = h * _smoothstep(u)
+    y1 = h / span * 140.0 * u**3 * (1 - u) ** 3
+    y2 = h / span**2 * 420.0 * u**2 * (1 - u) ** 2 * (1 - 2 * u)
+    ds = np.hypot(np.diff(xs), np.diff(y))
+    s = np.concatenate([[0.0], np.cumsum(ds)])
+    geo = _Path(s, xs, y, np.arctan(y1), y2 / (1.0 + y1**2) ** 1.5)
+    params = dict(speed=speed, lane_start=lane_start, lane_end=lane_end, stop_x=stop_x,
+                  wall_x=door.wall_x, door_center_y=door.center_y, door_width=door.width)
+    return _build(lambda sc: [_moving_piece(geo, speed, limits, sc, wheelbase)],
+                  _simplify(geo), limits, name="door", wheelbase=wheelbase,
+                  door=door, params=params)
+
+
+def read_waypoints(path: str | Path) -> np.ndarray:
+    """Read a waypoint CSV: header ``x,y`` and optional ``v``; one row per waypoint.
+
+    Returns an (N, 3) array (x [m], y [m], v [m/s] or NaN when the column is absent).
+    Blank lines and lines starting with ``#`` are skipped.
+
+    Raises
+    ------
+    PathError
+        naming the file and line: unreadable file, missing/unknown columns, non-numeric,
+        non-finite or non-positive speeds, repeated consecutive points, fewer than 2 points.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise PathError(f"{p}: path file not found (expected square, door or a CSV)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PathError(f"{p}: cannot read path file ({exc.__class__.__name__})") from None
+    rows = [(i + 1, line) for i, line in enumerate(text.splitlines())
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise PathError(f"{p}: empty waypoint file (expected a header x,y[,v])")
+    hline, header = rows[0]
+    cols = [c.strip().lower() for c in next(csv.reader([header]))]
+    for c in cols:
+        if c not in ("x", "y", "v"):
+            raise PathError(f"{p}: line {hline}: unknown column {c!r} (expected x, y and "
+                            "optionally v)")
+    if "x" not in cols or "y" not in cols or len(set(cols)) != len(cols):
+        raise PathError(f"{p}: line {hline}: header must name columns x and y once each "
+                        f"(optionally v), got {header.strip()!r}")
+    out = []
+    for lineno, line in rows[1:]:
+        cells = [c.strip() for c in next(csv.reader([line]))]
+        if len(cells) != len(cols):
+            raise PathError(f"{p}: line {lineno}: expected {len(cols)} values "
+                            f"({','.join(cols)}), got {len(cells)}")
+        vals = {}
+        for c, cell in zip(cols, cells):
+            try:
+                val = float(cell)
+            except ValueError:
+                raise PathError(f"{p}: line {lineno}: {c} = {cell!r} is not a number") from None
+            if not math.isfinite(val):
+                raise PathError(f"{p}: line {lineno}: {c} = {cell!r} is not finite")
+            vals[c] = val
+        if "v" in vals and vals["v"] <= 0:
+            raise PathError(f"{p}: line {lineno}: v = {vals['v']!r} must be positive [m/s]")
+        if out and math.hypot(vals["x"] - out[-1][0], vals["y"] - out[-1][1]) < 1e-6:
+            raise PathError(f"{p}: line {lineno}: repeats the previous waypoint")
+        out.append((vals["x"], vals["y"], vals.get("v", math.nan)))
+    if len(out) < 2:
+        raise PathError(f"{p}: needs at least 2 waypoints, got {len(out)}")
+    return np.array(out)
+
+
+def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
+                        corner_radius: float = 1.0, wheelbase: float | None = None,
+                        name: str | None = None) -> Trajectory:
+    """A smooth, feasible reference through user waypoints.
+
+    Parameters
+    ----------
+    points : str, Path or array_like (N, 2) or (N, 3)
+        a waypoint CSV (see :func:`read_waypoints`) or the points (x, y[, v]) [m, m, m/s].
+    limits : Limits
+    speed : float
+        cruising speed where no ``v`` is given [m/s]; speeds above the limits are lowered.
+    corner_radius : float
+        smallest radius of the rounded corners at interior waypoints [m] (smaller where the
+        legs are short).
+
+    The chair starts at the first waypoint heading towards the second, and stops at the last.
+    The speed ``v`` of waypoint i applies on the leg from i to i + 1 (the profile smooths the
+    changes).
+    """
+    source = name
+    if isinstance(points, (str, Path)):
+        source = source or str(points)
+        pts = read_waypoints(points)
+    else:
+        source = source or "waypoints"
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] not in (2, 3) or len(pts) < 2:
+            raise PathError(f"{source}: waypoints must be an (N, 2) or (N, 3) array, N >= 2")
+        if not np.all(np.isfinite(pts[:, :2])):
+            raise PathError(f"{source}: waypoints contain NaN or Inf")
+        if pts.shape[1] == 2:
+            pts = np.column_stack([pts, np.full(len(pts), np.nan)])
+        legs = np.hypot(*np.diff(pts[:, :2], axis=0).T)
+        if np.any(legs < 1e-6):
+            raise PathError(f"{source}: point {int(np.argmin(legs)) + 2} repeats the previous one")
+    speed = _check_positive(source, speed, "speed")
+    corner_radius = _check_positive(source, corner_radius, "corner_radius")
+    xy = pts[:, :2]
+    geo, radii = _polyline_geometry(xy, corner_radius, source=source)
+    vs = np.where(np.isfinite(pts[:, 2]), pts[:, 2], speed)
+    # speed of the leg each path sample belongs to (by arc length along the polyline)
+    legs = np.hypot(*np.diff(xy, axis=0).T)
+    bounds = np.concatenate([[0.0], np.cumsum(legs)]) * (geo.length / legs.sum())
+    leg_of = np.clip(np.searchsorted(bounds, geo.s, side="right") - 1, 0, len(legs) - 1)
+    v_nom = vs[:-1][leg_of]
+    params = dict(speed=speed, corner_radius=corner_radius, corner_radii=radii.tolist(),
+                  n_waypoints=len(pts))
+    return _build(lambda sc: [_moving_piece(geo, v_nom, limits, sc, wheelbase)],
+                  _simplify(geo), limits, name=source, wheelbase=wheelbase,
+                  params=params)
+
+
+def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None) -> Trajectory:
+    """The reference for ``--path``: ``"square"``, ``"door"`` or a waypoint CSV file."""
+    if spec == "square":
+        return square_trajectory(limits=limits, wheelbase=wheelbase)
+    if spec == "door":
+        return door_trajectory(limits=limits, wheelbase=wheelbase)
+    p = Path(spec)
+    if p.suffix.lower() != ".csv" and not p.exists():
+        raise PathError(f"unknown path {spec!r} (expected square, door or a waypoint CSV file)")
+    return waypoint_trajectory(p, limits=limits, wheelbase=wheelbase)

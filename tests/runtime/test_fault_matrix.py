@@ -1,0 +1,163 @@
+"""Every injected fault at speed, through the real loop over the simulated chair (S2, S3, S5, H4).
+
+The chair cruises at its reference top speed (0.9 v_max) on a straight 30 m path; the fault
+comes at t = 12 s. Budget of S2/S3: true speed below 0.02 m/s within v0/a_dec + 4T of the fault.
+The design is the small test design in tests/data/sim (static decoupler, hand-tuned PID and an
+equivalent NN), so these tests need no design-stage libraries.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hw_io.cli_sim import simulate_run
+from hw_io.faults import Fault, FaultyBackend
+from hw_io.sim_chair import SimChair
+from runtime.artefact import load_design
+from runtime.supervisor import FAULT as FAULT_STATE
+from runtime.supervisor import FLAG_FALLBACK
+from runtime.trajectory import waypoint_trajectory
+
+DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+T = DESIGN.ts
+A_DEC = DESIGN.limits.a_max
+T_FAULT = 12.0
+STRAIGHT = waypoint_trajectory(np.array([[0.0, 0.0], [30.0, 0.0]]), limits=DESIGN.limits,
+                               speed=DESIGN.limits.v_max, name="straight")
+
+
+def _run(fault: str, controller: str = "pid", chair: SimChair | None = None, **kw):
+    run = simulate_run(DESIGN, STRAIGHT, controller=controller, chair=chair,
+                       faults=[fault], **kw)
+    k0 = int(np.searchsorted(run.t, T_FAULT - 1e-9))
+    return run, k0
+
+
+def _budget(v0: float) -> float:
+    return v0 / A_DEC + 4 * T
+
+
+def _check_stop(run, k0):
+    m = run.metrics
+    v0 = run.truth[k0, 3]
+    assert v0 > 0.95 * 0.9 * DESIGN.limits.v_max, "the fault must come at speed"
+    assert m["stopped_s"] is not None
+    assert m["stopped_s"] <= _budget(v0), (m["stopped_s"], _budget(v0))
+    # once the stop starts, the loops' speed target never increases (controlled stop)
+    recs = run.result.records
+    ks = next(i for i in range(k0, len(recs)) if recs[i].mode != "running")
+    assert recs[ks].t - T_FAULT <= 4 * T
+    vc = np.array([r.v_c for r in recs[ks:]])
+    assert np.all(np.diff(vc) <= 1e-9)
+    # nothing non-finite ever reached the motors
+    u = np.array([(r.u1, r.u2) for r in run.result.records])
+    assert np.all(np.isfinite(u)) and m["rejected_commands"] == 0
+    assert m["completed"] is False and m["fault_detected_s"] is not None
+    assert m["fault_detected_s"] <= 4 * T
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_s2_dropout_at_speed_stops_in_budget_and_latches_at_25T(controller):
+    run, k0 = _run(f"encoder_dropout@{T_FAULT}", controller)
+    _check_stop(run, k0)
+    recs = run.result.records
+    # no valid frame for more than 3T -> stop: detection within 4T
+    assert run.metrics["fault_detected_s"] == pytest.approx(3 * T, abs=1.01 * T)
+    # after 25T without data: latched FAULT, drive inhibited to the end
+    first = next(i for i in range(k0, len(recs)) if recs[i].state == FAULT_STATE)
+    assert recs[first].t - T_FAULT == pytest.approx(25 * T, abs=1.01 * T)
+    assert all(r.state == FAULT_STATE and not r.enable for r in recs[first:])
+    v = run.truth[k0:, 3]
+    assert np.all(np.diff(v) <= 1e-6), "the true speed never increases during the stop"
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_s3_non_finite_frames_never_reach_the_motors_and_stop_in_budget(controller):
+    run, k0 = _run(f"encoder_nan@{T_FAULT}", controller)
+    _check_stop(run, k0)
+    recs = run.result.records
+    assert recs[k0 + 1].mode == "stopping" or recs[k0 + 1].state == FAULT_STATE
+
+
+def test_s3_bit_flip_jump_stops_in_budget():
+    chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=T, limits=DESIGN.limits)
+    backend_jump = 1 << 24  # a high bit of the counter flips
+    run = _run_with_backend(chair, Fault("encoder_jump", T_FAULT), jump_ticks=backend_jump)
+    _check_stop(*run)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "runtime/supervisor.py (engineer E): a jump of 25x the per-period maximum becomes "
+    "'plausible' again after ~12 periods (the allowed increment grows with the time since the "
+    "last good frame), so the stop does not latch and brake; the open-loop input ramp then "
+    "lags the chair's drive dynamics and the stop takes ~1.9 s instead of <= 1.43 s"))
+def test_s3_moderate_jump_stops_in_budget():
+    run, k0 = _run(f"encoder_jump@{T_FAULT}")
+    _check_stop(run, k0)
+
+
+def _run_with_backend(chair, fault, **kw):
+    """Like _run, but with an explicit FaultyBackend configuration (jump size)."""
+    import hw_io.cli_sim as cli_sim
+
+    orig = cli_sim.FaultyBackend
+
+    class Sized(FaultyBackend):
+        def __init__(self, backend, faults, *, ts):
+            super().__init__(backend, faults, ts=ts, **kw)
+    cli_sim.FaultyBackend = Sized
+    try:
+        run = simulate_run(DESIGN, STRAIGHT, controller="pid", chair=chair, faults=[fault])
+    finally:
+        cli_sim.FaultyBackend = orig
+    return run, int(np.searchsorted(run.t, T_FAULT - 1e-9))
+
+
+def test_h4_disconnect_at_speed_no_crash_no_hang_controlled_stop():
+    run, k0 = _run(f"disconnect@{T_FAULT}")
+    m = run.metrics
+    assert m["io_errors"] > 0
+    assert m["stopped_s"] is not None and m["stopped_s"] <= _budget(run.truth[k0, 3])
+    assert m["final_state"] in ("fault", "inactive")
+    assert abs(run.truth[-1, 3]) < 1e-6
+    assert run.t[-1] < T_FAULT + 10.0, "the loop ended (no hang)"
+
+
+def test_s5_overrun_counts_and_falls_back_to_reduced_speed_without_bursts():
+    run, k0 = _run(f"overrun@{T_FAULT}")
+    recs = run.result.records
+    cycles = np.array([r.cycle_time for r in recs[1:]])
+    assert np.all(cycles >= T - 1e-9), "never a burst of short cycles"
+    assert np.all(cycles[k0:] > 1.5 * T)
+    fb = next(i for i in range(k0, len(recs)) if recs[i].flags & FLAG_FALLBACK)
+    assert recs[fb].t - T_FAULT <= 1.0  # > 5 overruns within 1 s
+    assert recs[fb].t - T_FAULT >= 5 * 1.5 * T
+    scale = 0.5  # SupervisorConfig.fallback_scale (default)
+    vc = np.array([r.v_c for r in recs[fb:]])
+    assert np.max(np.abs(vc)) <= max(scale * DESIGN.limits.v_max, abs(recs[fb].v_c)) + 1e-9
+    assert np.max(np.abs(vc[150:])) <= scale * DESIGN.limits.v_max + 1e-9
+    later = run.t > recs[fb].t + 3.0  # the chair follows within its loops' tracking error
+    assert np.max(np.abs(run.truth[later, 3])) <= scale * DESIGN.limits.v_max + 0.05
+    assert run.metrics["overruns"] > 5
+
+
+def test_stuck_wheel_ends_at_rest_with_finite_commands():
+    run, k0 = _run(f"stuck_wheel@{T_FAULT}")
+    u = np.array([(r.u1, r.u2) for r in run.result.records])
+    assert np.all(np.isfinite(u)) and run.metrics["rejected_commands"] == 0
+    assert np.all(np.abs(u) <= np.array(DESIGN.limits.u_max) + 1e-12)
+    assert abs(run.truth[-1, 3]) < 0.02 and abs(run.truth[-1, 4]) < 0.05
+    assert run.metrics["completed"] is False
+    assert run.metrics["stopped_s"] is not None and run.metrics["stopped_s"] < 10.0
+
+
+def test_faults_before_the_run_starts_are_safe():
+    """A fault present from t = 0: the chair never moves."""
+    for f in ("encoder_dropout@0", "encoder_nan@0", "disconnect@0"):
+        run = simulate_run(DESIGN, STRAIGHT, controller="pid", faults=[f])
+        assert np.max(np.abs(run.truth[:, 3])) < 1e-9, f
+        assert not math.isnan(run.metrics["max_cross_track_m"])

@@ -1,0 +1,189 @@
+"""Metrics from the true pose: cross-track, door clearance (hand-computed cases), fault keys."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from runtime.metrics import (door_clearance, door_segments, evaluate, footprint_corners,
+                             point_to_polyline)
+from runtime.model import load_model
+from runtime.trajectory import Door, Footprint, door_trajectory, square_trajectory
+
+DOOR = Door()
+FP = Footprint()
+LIM = load_model().limits
+
+SPEC_KEYS = {"completed", "rms_cross_track_m", "max_cross_track_m", "final_position_error_m"}
+
+
+def _brute_clearance(pose, n=2001):
+    """Sample the rectangle's edges densely; nearest distance to the two wall segments."""
+    c = footprint_corners(np.array([pose]))[0]
+    pts = np.concatenate([c[i] + np.linspace(0, 1, n)[:, None] * (c[(i + 1) % 4] - c[i])
+                          for i in range(4)])
+    best = math.inf
+    for a, b in door_segments(DOOR):
+        ab = b - a
+        t = np.clip((pts - a) @ ab / (ab @ ab), 0, 1)
+        d = np.hypot(*(pts - (a + t[:, None] * ab)).T)
+        best = min(best, float(d.min()))
+    return best
+
+
+def test_footprint_corners_in_the_world():
+    c = footprint_corners(np.array([[1.0, 2.0, math.pi / 2]]))[0]
+    # heading +y: the front (0.75 m ahead) is at y = 2.75, the left side at x = 1 - 0.325
+    assert c[:, 1].max() == pytest.approx(2.75) and c[:, 1].min() == pytest.approx(1.65)
+    assert c[:, 0].min() == pytest.approx(0.675) and c[:, 0].max() == pytest.approx(1.325)
+
+
+@pytest.mark.parametrize("pose, expected", [
+    ((6.0, 1.5, 0.0), 0.125),                       # centred: (0.90 - 0.65) / 2
+    ((6.0, 1.6, 0.0), 0.025),                       # 10 cm to the left
+    ((6.3, 1.45, 0.0), 0.075),                      # 5 cm to the right, rear part in the door
+    ((5.0, 1.5, 0.0), math.hypot(0.25, 0.125)),     # front edge 0.25 m before the wall
+    ((6.0, 1.2, 0.0), 0.0),                         # right side crosses the wall: contact
+    ((6.0, 1.5, math.pi / 2), 0.0),                 # across the door: 1.1 m > 0.90 m
+    ((9.0, 1.5, 0.0), math.hypot(9.0 - 0.35 - 6.0, 0.125)),  # through and beyond
+])
+def test_door_clearance_hand_computed_cases(pose, expected):
+    got = door_clearance(np.array([pose]), DOOR, FP)[0]
+    assert got == pytest.approx(expected, abs=1e-9)
+
+
+def test_rotated_case_by_hand():
+    # heading 0.1 rad centred at the wall: the left edge passes the upper post at a
+    # perpendicular distance (1.95 - y_edge(x=6)) cos(0.1), y_edge(6) = 1.5 + 0.325/cos(0.1)
+    y_edge = 1.5 + 0.325 / math.cos(0.1)
+    expected = (1.95 - y_edge) * math.cos(0.1)
+    got = door_clearance(np.array([[6.0, 1.5, 0.1]]), DOOR, FP)[0]
+    assert got == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_door_clearance_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.uniform(4.5, 7.5, 12), rng.uniform(1.2, 1.8, 12),
+                             rng.uniform(-0.4, 0.4, 12)])
+    got = door_clearance(poses, DOOR, FP)
+    for p, g in zip(poses, got):
+        assert g == pytest.approx(_brute_clearance(p), abs=6e-4)  # sampling step
+
+
+def test_point_to_polyline():
+    poly = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    pts = np.array([[5.0, 0.03], [5.0, -0.2], [12.0, 5.0], [-3.0, 4.0], [11.0, 11.0]])
+    assert point_to_polyline(pts, poly) == pytest.approx([0.03, 0.2, 2.0, 5.0, math.sqrt(2)])
+    assert point_to_polyline(pts[:1], poly[:1]) == pytest.approx([math.hypot(5.0, 0.03)])
+
+
+def _follow(tr, *, dy=0.0, dth=0.0, stop_at=None):
+    t = tr.t.copy()
+    x, y, th, v = tr.x.copy(), tr.y.copy() + dy, tr.theta.copy() + dth, tr.v.copy()
+    if stop_at is not None:
+        k = int(stop_at / tr.dt)
+        x[k:], y[k:], th[k:], v[k:] = x[k], y[k], th[k], 0.0
+    return dict(t=t, x=x, y=y, theta=th, v=v)
+
+
+def test_perfect_tracking_is_completed_with_zero_errors():
+    tr = square_trajectory(limits=LIM)
+    m = evaluate(tr, **_follow(tr))
+    assert SPEC_KEYS <= set(m)
+    assert m["completed"] is True
+    assert m["max_cross_track_m"] < 1e-3 and m["final_position_error_m"] < 1e-9
+    assert "min_door_clearance_m" not in m and "fault_time_s" not in m
+
+
+def test_lateral_offset_is_the_cross_track_error():
+    tr = door_trajectory(limits=LIM)
+    m = evaluate(tr, **_follow(tr, dy=0.03))
+    # a 3 cm shift of the whole run: lateral distance 3 cm along straights, less on the slope
+    assert m["max_cross_track_m"] == pytest.approx(0.03, abs=2e-4)  # chord error of path_xy
+    assert 0.02 < m["rms_cross_track_m"] <= 0.03
+    assert m["min_door_clearance_m"] == pytest.approx(0.125 - 0.03, abs=1e-6)
+    assert m["completed"] is True and m["door_contact"] is False
+
+
+def test_door_contact_fails_the_task():
+    tr = door_trajectory(limits=LIM)
+    m = evaluate(tr, **_follow(tr, dy=-0.2))
+    assert m["min_door_clearance_m"] == 0.0 and m["door_contact"] is True
+    assert m["completed"] is False
+
+
+def test_stopping_short_or_aborting_is_not_completed():
+    tr = square_trajectory(limits=LIM)
+    assert evaluate(tr, **_follow(tr, stop_at=40.0))["completed"] is False
+    assert evaluate(tr, **_follow(tr), aborted=True)["completed"] is False
+
+
+def test_heading_error_is_wrapped():
+    tr = square_trajectory(limits=LIM)
+    m = evaluate(tr, **_follow(tr, dth=2 * math.pi + 0.05))
+    assert m["max_heading_error_rad"] == pytest.approx(0.05, abs=1e-9)
+
+
+def test_fault_keys():
+    tr = square_trajectory(limits=LIM)
+    t = np.arange(0.0, 5.0, 0.02)
+    v = np.where(t < 1.0, 0.5, np.maximum(0.5 - 0.8 * (t - 1.0), 0.0))
+    x = np.cumsum(v) * 0.02
+    m = evaluate(tr, t=t, x=x, y=0 * t, theta=0 * t, v=v, fault_time_s=1.0,
+                 fault_detected_t=1.06, aborted=True)
+    assert m["fault_time_s"] == 1.0
+    assert m["fault_detected_s"] == pytest.approx(0.06)
+    # v < 0.02 once 0.8 (t - 1) > 0.48: t > 1.6 -> the first grid point after 1.6
+    assert m["stopped_s"] == pytest.approx(0.62, abs=0.021)
+    assert m["max_speed_after_fault_mps"] == pytest.approx(0.5)
+    assert m["completed"] is False
+    never = evaluate(tr, t=t, x=x, y=0 * t, theta=0 * t, v=0 * t + 0.5, fault_time_s=1.0)
+    assert never["stopped_s"] is None and never["fault_detected_s"] is None
+
+
+def test_speed_may_be_derived_from_positions():
+    tr = square_trajectory(limits=LIM)
+    t = np.arange(0.0, 2.0, 0.02)
+    m = evaluate(tr, t=t, x=0.3 * t, y=0 * t, theta=0 * t, fault_time_s=0.5)
+    assert m["max_speed_after_fault_mps"] == pytest.approx(0.3)
+
+
+def test_non_finite_true_pose_is_refused():
+    tr = square_trajectory(limits=LIM)
+    with pytest.raises(ValueError, match="NaN"):
+        evaluate(tr, t=[0, 1], x=[0, np.nan], y=[0, 0], theta=[0, 0])
+
+
+def test_running_past_the_end_is_overshoot_not_cross_track():
+    from runtime.trajectory import waypoint_trajectory
+    tr = waypoint_trajectory(np.array([[0.0, 0.0], [5.0, 0.0]]), limits=LIM)
+    f = _follow(tr)
+    # the chair runs 5 cm past the end, 2 cm to the left, then comes back to the end point
+    n = 100
+    f["t"] = np.concatenate([f["t"], f["t"][-1] + 0.02 * np.arange(1, n + 1)])
+    bump = np.sin(np.linspace(0, np.pi, n))
+    f["x"] = np.concatenate([f["x"], 5.0 + 0.05 * bump])
+    f["y"] = np.concatenate([f["y"], 0.02 * bump])
+    f["theta"] = np.concatenate([f["theta"], np.zeros(n)])
+    f["v"] = np.concatenate([f["v"], np.zeros(n)])
+    m = evaluate(tr, **f)
+    assert m["end_overshoot_m"] == pytest.approx(0.05, abs=1e-4)
+    assert m["max_cross_track_m"] == pytest.approx(0.02, abs=1e-4)
+    assert m["final_position_error_m"] < 1e-9
+
+
+def test_extended_path():
+    from runtime.metrics import extended_path
+    p = extended_path(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 2.0)
+    assert p.tolist() == [[-2.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 3.0]]
+
+
+def test_empty_or_ragged_runs_are_refused():
+    tr = square_trajectory(limits=LIM)
+    with pytest.raises(ValueError, match="non-empty"):
+        evaluate(tr, t=[], x=[], y=[], theta=[])
+    with pytest.raises(ValueError, match="equally long"):
+        evaluate(tr, t=[0, 1], x=[0, 1], y=[0, 0], theta=[0, 0], v=[0])

@@ -1,0 +1,221 @@
+"""Reference trajectories: limits along every generated trajectory, geometry, CSV errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from runtime.metrics import door_clearance, point_to_polyline
+from runtime.model import load_model
+from runtime.trajectory import (Door, PathError, Reference, check_limits, door_trajectory,
+                                load_path, read_waypoints, reference_at, square_trajectory,
+                                waypoint_trajectory)
+
+M = load_model()
+LIM = M.limits
+B = M.geometry.wheelbase
+
+
+def _independent_limit_check(tr, lim, *, wheelbase=None):
+    """Finite differences of the sampled reference (independent of check_limits)."""
+    dt = np.diff(tr.t)
+    assert np.allclose(dt, dt[0])
+    a = np.diff(tr.v) / dt
+    al = np.diff(tr.w) / dt
+    tol = 1e-9
+    assert np.all(np.abs(tr.v) <= lim.v_max + tol)
+    assert np.all(np.abs(tr.w) <= lim.w_max + tol)
+    assert np.all(np.abs(a) <= lim.a_max + tol)
+    assert np.all(np.abs(al) <= lim.alpha_max + tol)
+    assert np.all(np.abs(np.diff(a) / dt[1:]) <= lim.jerk_max + tol)
+    assert np.all(np.abs(np.diff(al) / dt[1:]) <= lim.angular_jerk_max + tol)
+    if wheelbase is not None:
+        assert np.all(np.abs(tr.v) + 0.5 * wheelbase * np.abs(tr.w) <= lim.wheel_speed_max + tol)
+    assert tr.v[0] == 0 and tr.v[-1] == 0 and tr.w[0] == 0 and tr.w[-1] == 0
+    assert np.all(tr.v >= -tol), "the reference never reverses"
+
+
+def _kinematically_consistent(tr, tol=0.01):
+    """Integrating (v, w) from the start pose reproduces the reference pose."""
+    dt = tr.dt
+    th = tr.theta[0] + np.concatenate([[0], np.cumsum(0.5 * (tr.w[1:] + tr.w[:-1]) * dt)])
+    thm = 0.5 * (th[1:] + th[:-1])
+    vm = 0.5 * (tr.v[1:] + tr.v[:-1])
+    x = tr.x[0] + np.concatenate([[0], np.cumsum(vm * np.cos(thm) * dt)])
+    y = tr.y[0] + np.concatenate([[0], np.cumsum(vm * np.sin(thm) * dt)])
+    assert np.max(np.abs(th - tr.theta)) < tol
+    assert np.max(np.hypot(x - tr.x, y - tr.y)) < tol
+
+
+TIGHT = replace(LIM, v_max=0.4, w_max=0.3, a_max=0.2, alpha_max=0.3, jerk_max=0.5,
+                angular_jerk_max=1.0, wheel_speed_max=0.45)
+
+GENERATORS = {
+    "square": lambda lim: square_trajectory(limits=lim),
+    "square-cw": lambda lim: square_trajectory(limits=lim, ccw=False),
+    "square-fast": lambda lim: square_trajectory(limits=lim, speed=3.0, corner_radius=0.3),
+    "square-stop": lambda lim: square_trajectory(limits=lim, stop_and_turn=True),
+    "square-small": lambda lim: square_trajectory(limits=lim, side=1.5, corner_radius=2.0),
+    "door": lambda lim: door_trajectory(limits=lim),
+    "waypoints": lambda lim: waypoint_trajectory(
+        [[0, 0], [3, 0], [3, 2], [5, 5], [0, 6], [-1, 6.2]], limits=lim, wheelbase=B),
+    "waypoints-sharp": lambda lim: waypoint_trajectory(
+        [[0, 0], [2, 0], [0.2, 0.5], [2, 1.0]], limits=lim, speed=1.0, corner_radius=0.5),
+}
+
+
+@pytest.mark.parametrize("lim", [LIM, TIGHT], ids=["paper-limits", "tight-limits"])
+@pytest.mark.parametrize("name", GENERATORS)
+def test_every_generated_trajectory_respects_the_limits(name, lim):
+    tr = GENERATORS[name](lim)
+    _independent_limit_check(tr, lim, wheelbase=B if name == "waypoints" else None)
+    assert all(v <= 1.0 for v in check_limits(tr, lim).values())
+    _kinematically_consistent(tr)
+    assert np.all(np.isfinite(tr.path_xy))
+    # the reference pose lies on the reference path
+    on_path = point_to_polyline(np.column_stack([tr.x, tr.y])[::5], tr.path_xy)
+    assert np.max(on_path) < 0.005
+
+
+def test_arrays_are_read_only():
+    tr = square_trajectory(limits=LIM)
+    with pytest.raises(ValueError):
+        tr.v[3] = 1.0
+
+
+def test_square_geometry_ccw():
+    tr = square_trajectory(limits=LIM)
+    assert tr.start_pose == pytest.approx((0, 0, 0))
+    x, y, th = tr.end_pose
+    assert (x, y) == pytest.approx((0, 0), abs=1e-6)
+    assert th == pytest.approx(3 * math.pi / 2, abs=1e-6)  # three left turns
+    # the path stays in the square and touches all four sides
+    p = tr.path_xy
+    assert p[:, 0].min() >= -1e-9 and p[:, 0].max() <= 10 + 1e-9
+    assert p[:, 1].min() >= -1e-9 and p[:, 1].max() <= 10 + 1e-9
+    for side in (tr.y < 1e-9, tr.x > 10 - 1e-9, tr.y > 10 - 1e-9, tr.x < 1e-9):
+        assert side.sum() > 1000  # 10 s or more on each side
+    # rounded corners: the smallest radius of curvature is the corner radius
+    moving = tr.v > 0.2
+    radius = np.min(tr.v[moving] / np.maximum(np.abs(tr.w[moving]), 1e-12))
+    assert radius == pytest.approx(1.0, rel=0.02)
+    assert np.max(tr.v) == pytest.approx(0.5, rel=1e-6)
+    assert np.all(tr.w >= -1e-12), "counter-clockwise: left turns only"
+    # distance from the vertex (10, 0) to the rounded path: a fillet, not a sharp corner
+    gap = np.min(np.hypot(p[:, 0] - 10, p[:, 1]))
+    assert 0.3 < gap < 0.8
+
+
+def test_square_clockwise_is_the_mirror_image():
+    ccw = square_trajectory(limits=LIM)
+    cw = square_trajectory(limits=LIM, ccw=False)
+    assert np.allclose(cw.x, ccw.x) and np.allclose(cw.y, -ccw.y)
+    assert np.allclose(cw.w, -ccw.w)
+    assert cw.path_xy[:, 1].max() <= 1e-9
+
+
+def test_square_stop_and_turn_turns_on_the_spot():
+    tr = square_trajectory(limits=LIM, stop_and_turn=True)
+    turning = np.abs(tr.w) > 1e-6
+    assert np.all(tr.v[turning] == 0)
+    # each turn happens at a vertex
+    for cx, cy in [(10, 0), (10, 10), (0, 10)]:
+        at = turning & (np.hypot(tr.x - cx, tr.y - cy) < 1e-6)
+        assert at.sum() > 50
+    assert np.sum(tr.w) * tr.dt == pytest.approx(3 * math.pi / 2, abs=1e-3)
+    assert tr.length == pytest.approx(40.0)
+
+
+def test_door_geometry():
+    tr = door_trajectory(limits=LIM)
+    assert tr.door == Door() and tr.door.posts == pytest.approx((1.05, 1.95))
+    assert tr.start_pose == pytest.approx((0, 0, 0))
+    assert tr.end_pose == pytest.approx((8.0, 1.5, 0.0), abs=1e-9)
+    assert np.max(tr.v) == pytest.approx(0.4, rel=1e-6)
+    before, after = tr.x <= 1.5, tr.x >= 4.5
+    assert np.all(np.abs(tr.y[before]) < 1e-12)
+    assert np.allclose(tr.y[after], 1.5) and np.allclose(tr.theta[after], 0.0)
+    mid = (tr.x > 1.5) & (tr.x < 4.5)
+    assert np.all(np.diff(tr.y[mid]) >= 0)  # a monotone lane change
+    # perfect tracking passes the door centred: 0.90 - 0.65 = 0.25 m, i.e. 0.125 m per side
+    q = np.column_stack([tr.x, tr.y, tr.theta])
+    assert np.min(door_clearance(q, tr.door, tr.footprint)) == pytest.approx(0.125, abs=1e-6)
+
+
+def test_reference_at_interpolates_and_holds_at_the_ends():
+    tr = square_trajectory(limits=LIM)
+    k = 1234
+    r = reference_at(tr, tr.t[k] + 0.25 * tr.dt)
+    assert isinstance(r, Reference)
+    assert r.x == pytest.approx(0.75 * tr.x[k] + 0.25 * tr.x[k + 1])
+    assert r.v == pytest.approx(0.75 * tr.v[k] + 0.25 * tr.v[k + 1])
+    assert reference_at(tr, -1.0) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    assert reference_at(tr, float("nan")).v == 0.0
+    end = reference_at(tr, tr.duration + 100)
+    assert (end.v, end.w) == (0.0, 0.0) and end.x == pytest.approx(tr.x[-1])
+
+
+def test_waypoint_speed_column_is_respected(tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("x,y,v\n0,0,0.3\n6,0,0.8\n6,6,0.8\n")
+    tr = waypoint_trajectory(f, limits=LIM)
+    first_leg = tr.x < 4.0
+    assert np.max(tr.v[first_leg & (tr.y < 1e-9)]) <= 0.3 + 1e-9
+    assert np.max(tr.v) > 0.6
+    assert tr.name == str(f)
+    # speeds beyond v_max are lowered to the (margined) limit, never exceeded
+    f.write_text("x,y,v\n0,0,5\n20,0,5\n")
+    tr = waypoint_trajectory(f, limits=LIM)
+    assert np.max(tr.v) <= LIM.v_max
+
+
+def test_load_path_dispatch(tmp_path):
+    assert load_path("square", limits=LIM).name == "square"
+    assert load_path("door", limits=LIM).door is not None
+    f = tmp_path / "w.csv"
+    f.write_text("# a comment\nx,y\n0,0\n\n4,1\n")
+    tr = load_path(str(f), limits=LIM)
+    assert tr.end_pose[:2] == pytest.approx((4, 1), abs=1e-6)
+    with pytest.raises(PathError, match="unknown path 'circle'"):
+        load_path("circle", limits=LIM)
+
+
+@pytest.mark.parametrize("text, pattern", [
+    ("", "empty waypoint file"),
+    ("a,b\n0,0\n1,1\n", r"line 1: unknown column 'a'"),
+    ("x,x\n0,0\n1,1\n", r"line 1: header must name columns x and y"),
+    ("x\n0\n1\n", r"line 1: header must name columns x and y"),
+    ("x,y\n0,0\n1,oops\n", r"line 3: y = 'oops' is not a number"),
+    ("x,y\n0,0\nnan,1\n", r"line 3: x = 'nan' is not finite"),
+    ("x,y\n0,0\n1\n", r"line 3: expected 2 values"),
+    ("x,y,v\n0,0,0.5\n1,1,-0.2\n", r"line 3: v = -0.2 must be positive"),
+    ("x,y\n0,0\n0,0\n", r"line 3: repeats the previous waypoint"),
+    ("x,y\n0,0\n", "needs at least 2 waypoints"),
+    ("x,y\n0,0\n5,0\n0,0.01\n", "turns by 180 deg at point 2"),
+])
+def test_malformed_csv_gives_one_line_errors_naming_file_and_line(tmp_path, text, pattern):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    with pytest.raises(PathError, match=pattern) as info:
+        waypoint_trajectory(f, limits=LIM)
+    msg = str(info.value)
+    assert str(f) in msg and "\n" not in msg
+
+
+def test_missing_csv(tmp_path):
+    with pytest.raises(PathError, match="path file not found"):
+        read_waypoints(tmp_path / "nope.csv")
+    with pytest.raises(PathError, match="path file not found"):
+        load_path(str(tmp_path / "nope.csv"), limits=LIM)
+
+
+def test_bad_generator_parameters():
+    with pytest.raises(PathError, match="side must be a positive number"):
+        square_trajectory(limits=LIM, side=-1)
+    with pytest.raises(PathError, match="speed must be a positive number"):
+        door_trajectory(limits=LIM, speed=float("nan"))
+    with pytest.raises(PathError, match="waypoints must be an"):
+        waypoint_trajectory(np.zeros((1, 2)), limits=LIM)
