@@ -1,0 +1,166 @@
+"""Clocks for the loop: the real monotonic clock and a deterministic simulated one.
+
+Both pace a loop at a fixed period T and share one policy (SAFETY.md S5: "the loop never catches
+up by bursting commands"):
+
+* the next cycle is due one period after the start of the current one;
+* if the current cycle ran late (the work took longer than T), the next cycle starts **at once**
+  and the schedule is re-anchored there; the deadlines that went by are *skipped* and counted
+  (``missed``), never made up by a burst of short cycles. So two cycle starts are never closer
+  than T, and a cycle's length (start to start) is max(T, work time).
+
+Times are loop times [s] from :meth:`start` (0.0). :class:`SimClock` only moves when told:
+:meth:`SimClock.wait_next` jumps to the next due time, :meth:`SimClock.inject_delay` simulates
+work that takes time (overruns, fault injection), and an optional ``delay_fn(k, t)`` adds work
+time to cycle k automatically.
+
+Example
+-------
+>>> c = SimClock(0.02)
+>>> c.start().t
+0.0
+>>> c.inject_delay(0.05)          # this cycle's work takes 2.5 T
+>>> tick = c.wait_next()
+>>> round(tick.t, 6), tick.missed, round(tick.cycle, 6)
+(0.05, 1, 0.05)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+__all__ = ["Tick", "RealClock", "SimClock"]
+
+_SLEEP_RESOLUTION = 1e-6  # [s] closer than this to the due time counts as due
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """The start of one cycle.
+
+    Attributes
+    ----------
+    t : loop time of the cycle start [s]
+    k : cycle index (0 for the first)
+    missed : whole periods skipped before this cycle (0 when on time or late by less than T)
+    cycle : time since the previous cycle start [s] (0.0 for the first)
+    late : how much later than due this cycle started [s] (0.0 when on time)
+    """
+
+    t: float
+    k: int
+    missed: int
+    cycle: float
+    late: float
+
+
+class _Schedule:
+    """The shared pacing policy over an abstract time source."""
+
+    def __init__(self, period: float):
+        period = float(period)
+        if not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f"clock period must be a positive number of seconds, got {period!r}")
+        self.period = period
+        self._start: float | None = None  # loop time of the current cycle's start
+        self._due = 0.0
+        self._k = 0
+        self.missed_total = 0
+        self.late_cycles = 0
+
+    def _first(self) -> Tick:
+        self._start, self._due, self._k = 0.0, self.period, 0
+        return Tick(0.0, 0, 0, 0.0, 0.0)
+
+    def _next(self, now: float) -> tuple[float, Tick]:
+        """(time to wait until, tick) for a call at loop time ``now``."""
+        if self._start is None:
+            raise RuntimeError("clock not started: call start() first")
+        due = self._due
+        if now <= due:
+            t, missed, late = due, 0, 0.0
+        else:  # late: start now, skip (and count) the deadlines that went by
+            t, late = now, now - due
+            missed = int(math.floor(late / self.period + 1e-9))
+            self.missed_total += missed
+            self.late_cycles += 1
+        tick = Tick(t, self._k + 1, missed, t - self._start, late)
+        self._start, self._due, self._k = t, t + self.period, self._k + 1
+        return t, tick
+
+
+class RealClock(_Schedule):
+    """Monotonic wall-clock pacing (``time.monotonic``), sleeping until each cycle is due.
+
+    Parameters
+    ----------
+    period : T [s]
+    time_fn, sleep_fn : the time source [s] and the sleep (for tests; defaults are the real ones)
+    """
+
+    def __init__(self, period: float, *, time_fn: Callable[[], float] = time.monotonic,
+                 sleep_fn: Callable[[float], None] = time.sleep):
+        super().__init__(period)
+        self._time, self._sleep = time_fn, sleep_fn
+        self._t0 = 0.0
+
+    def start(self) -> Tick:
+        """Start the schedule now; returns the first tick (t = 0)."""
+        self._t0 = self._time()
+        return self._first()
+
+    def now(self) -> float:
+        """Loop time [s] since :meth:`start`."""
+        return self._time() - self._t0
+
+    def wait_next(self) -> Tick:
+        """Sleep until the next cycle is due (or return at once if it is overdue)."""
+        target, tick = self._next(self.now())
+        for _ in range(1000):  # sleep may return early (signals); never spin forever
+            remaining = target - self.now()
+            if remaining <= _SLEEP_RESOLUTION:
+                break
+            self._sleep(remaining)
+        return tick
+
+
+class SimClock(_Schedule):
+    """Simulated, deterministic time: it moves only in :meth:`wait_next` and :meth:`inject_delay`.
+
+    Parameters
+    ----------
+    period : T [s]
+    delay_fn : optional ``delay_fn(k, t) -> seconds`` of simulated work added to cycle k (called
+        in :meth:`wait_next` for the cycle that is ending)
+    """
+
+    def __init__(self, period: float, *,
+                 delay_fn: Callable[[int, float], float] | None = None):
+        super().__init__(period)
+        self._now = 0.0
+        self._delay_fn = delay_fn
+
+    def start(self) -> Tick:
+        self._now = 0.0
+        return self._first()
+
+    def now(self) -> float:
+        return self._now
+
+    def inject_delay(self, seconds: float) -> None:
+        """Simulate ``seconds`` of work in the current cycle (time moves on by that much)."""
+        seconds = float(seconds)
+        if not (math.isfinite(seconds) and seconds >= 0.0):
+            raise ValueError(f"inject_delay needs a non-negative number of seconds, "
+                             f"got {seconds!r}")
+        self._now += seconds
+
+    def wait_next(self) -> Tick:
+        if self._delay_fn is not None and self._start is not None:
+            self.inject_delay(self._delay_fn(self._k, self._start))
+        target, tick = self._next(self._now)
+        self._now = max(self._now, target)
+        return tick

@@ -1,0 +1,150 @@
+"""CSV log of every signal of the paper's Fig. 1, one row per period, streamed to a file.
+
+The writer streams rows (header first) to a temporary file beside the target and renames it into
+place on :meth:`CsvLog.close`, so the target path holds either nothing new or a whole log
+(STYLE: nothing half-written). Records are any named tuples (``runtime.loop.StepRecord``); the
+header is their field names. Floats are written with full precision (``repr``), booleans as 0/1.
+
+:func:`read_log` reads a log back into columns (numpy arrays; numeric columns as float, the
+others as str) for tests and reports.
+
+Example
+-------
+>>> from collections import namedtuple
+>>> R = namedtuple("R", "t v state")
+>>> import tempfile, os
+>>> path = os.path.join(tempfile.mkdtemp(), "log.csv")
+>>> with CsvLog(path, R._fields) as log:
+...     log.write(R(0.0, 0.5, "active"))
+>>> cols = read_log(path)
+>>> cols["v"].tolist(), cols["state"].tolist()
+([0.5], ['active'])
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ChairpilotError
+
+__all__ = ["LogError", "CsvLog", "read_log"]
+
+
+class LogError(ChairpilotError, ValueError):
+    """A log file cannot be written or read (names the file and the line)."""
+
+
+def _cell(x) -> str:
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    if isinstance(x, float):
+        return repr(x)
+    if x is None:
+        return ""
+    return str(x)
+
+
+class CsvLog:
+    """Streaming CSV writer of step records.
+
+    Parameters
+    ----------
+    path : target file
+    fields : column names (the record's fields, in order)
+    flush_every : rows between flushes to the OS (the hot path only formats one line)
+    """
+
+    def __init__(self, path: str | Path, fields: Sequence[str], *, flush_every: int = 500):
+        self.path = Path(path)
+        self.fields = tuple(fields)
+        self.rows = 0
+        self._flush_every = max(1, int(flush_every))
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
+                                       dir=self.path.parent)
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot create the log ({exc.strerror})") from None
+        self._tmp = tmp
+        self._f = os.fdopen(fd, "w", newline="")
+        self._f.write(",".join(self.fields) + "\n")
+
+    def write(self, record: Sequence) -> None:
+        """Append one record (a sequence in the order of ``fields``) as one row."""
+        self._f.write(",".join(map(_cell, record)) + "\n")
+        self.rows += 1
+        if self.rows % self._flush_every == 0:
+            self._f.flush()
+
+    def close(self) -> None:
+        """Finish the file and move it into place (idempotent)."""
+        if self._f.closed:
+            return
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop the partial log (the target path is left untouched)."""
+        if not self._f.closed:
+            self._f.close()
+        try:
+            os.unlink(self._tmp)
+        except FileNotFoundError:
+            pass
+
+    def __enter__(self) -> "CsvLog":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> bool:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a log written by :class:`CsvLog` into columns.
+
+    Returns
+    -------
+    dict column name -> ndarray: float for columns whose every cell parses as a number
+    (empty cells become NaN), str otherwise.
+
+    Raises
+    ------
+    LogError
+        for a missing file, a missing header or a row of the wrong length (naming the line).
+    """
+    p = Path(path)
+    try:
+        with open(p, newline="") as f:
+            rows = list(csv.reader(f))
+    except FileNotFoundError:
+        raise LogError(f"{p}: log file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogError(f"{p}: cannot read the log ({exc.__class__.__name__})") from None
+    if not rows or not rows[0]:
+        raise LogError(f"{p}: line 1: missing header")
+    header = rows[0]
+    cols: list[list[str]] = [[] for _ in header]
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise LogError(f"{p}: line {i}: {len(row)} cells, expected {len(header)}")
+        for c, x in zip(cols, row):
+            c.append(x)
+    out: dict[str, np.ndarray] = {}
+    for name, c in zip(header, cols):
+        try:
+            out[name] = np.array([float(x) if x != "" else np.nan for x in c], dtype=float)
+        except ValueError:
+            out[name] = np.array(c, dtype=str)
+    return out

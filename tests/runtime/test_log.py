@@ -1,0 +1,60 @@
+"""runtime/log.py: streamed CSV log of every Fig. 1 signal, written atomically; its reader."""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+import pytest
+
+from runtime.log import CsvLog, LogError, read_log
+
+Rec = namedtuple("Rec", "t v enable state flags")
+
+
+def test_round_trip_full_precision(tmp_path):
+    p = tmp_path / "log.csv"
+    rows = [Rec(k * 0.02, 0.1 + k / 3.0, k % 2 == 0, "active", k) for k in range(50)]
+    rows.append(Rec(1.0, math.nan, False, "fault", 256))
+    with CsvLog(p, Rec._fields, flush_every=7) as log:
+        for r in rows:
+            log.write(r)
+        assert not p.exists()  # streamed to a temporary file, moved into place on close
+    assert p.read_text().splitlines()[0] == "t,v,enable,state,flags"  # header first
+    cols = read_log(p)
+    np.testing.assert_array_equal(cols["v"][:-1], [r.v for r in rows[:-1]])  # bit-exact
+    assert math.isnan(cols["v"][-1])
+    assert cols["enable"].tolist() == [float(r.enable) for r in rows]
+    assert cols["state"].tolist() == [r.state for r in rows]
+    assert log.rows == len(rows)
+
+
+def test_failure_leaves_no_partial_file(tmp_path):
+    p = tmp_path / "log.csv"
+    with pytest.raises(RuntimeError):
+        with CsvLog(p, Rec._fields) as log:
+            log.write(Rec(0.0, 1.0, True, "active", 0))
+            raise RuntimeError("boom")
+    assert not p.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reader_errors_name_file_and_line(tmp_path):
+    with pytest.raises(LogError, match="not found"):
+        read_log(tmp_path / "missing.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,v\n0.0,1.0\n0.02\n")
+    with pytest.raises(LogError, match=r"bad.csv: line 3"):
+        read_log(bad)
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(LogError, match="header"):
+        read_log(empty)
+
+
+def test_unwritable_target_is_a_one_line_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(LogError, match="cannot create"):
+        CsvLog(blocker / "log.csv", Rec._fields)

@@ -1,0 +1,226 @@
+"""runtime/loop.py: the closed loop of Fig. 1 on the simulated chair (real runtime modules)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hw_io.errors import HardwareError
+from hw_io.sim_chair import SimChair
+from runtime.clock import SimClock
+from runtime.log import read_log
+from runtime.loop import StepRecord, loop_init, loop_step, make_loop_config, run_loop
+from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_FALLBACK, FLAG_OVERRUN, INACTIVE,
+                                RUNNING, STOPPED, STOPPING)
+from runtime.trajectory import waypoint_trajectory
+
+from loop_fixtures import write_design  # tests/runtime is on sys.path (rootdir-less test dirs)
+
+TS = 0.02
+
+
+@pytest.fixture(scope="module")
+def design(paper_model, tmp_path_factory):
+    return write_design(paper_model, tmp_path_factory.mktemp("design") / "design.json")
+
+
+@pytest.fixture(scope="module")
+def line(paper_model):
+    return waypoint_trajectory([(0.0, 0.0), (4.0, 0.0)], limits=paper_model.limits, speed=0.5,
+                               wheelbase=paper_model.geometry.wheelbase, name="line")
+
+
+class Recorder:
+    """Wraps a backend: records every write and can drop or break frames (fault injection)."""
+
+    def __init__(self, inner, *, drop_after=None, raise_after=None):
+        self.inner = inner
+        self.writes = []
+        self.drop_after = drop_after
+        self.raise_after = raise_after
+        self.deactivated = 0
+
+    def configure(self):
+        self.inner.configure()
+
+    def activate(self):
+        self.inner.activate()
+
+    def read(self, t, dt):
+        m = self.inner.read(t, dt)
+        if self.raise_after is not None and t >= self.raise_after:
+            raise HardwareError("device gone")
+        if self.drop_after is not None and t >= self.drop_after:
+            return type(m)(m.t, m.ticks_right, m.ticks_left, m.seq, False)
+        return m
+
+    def write(self, t, dt, cmd):
+        self.writes.append((t, cmd.u1, cmd.u2, cmd.enable))
+        self.inner.write(t, dt, cmd)
+
+    def deactivate(self):
+        self.deactivated += 1
+        self.inner.deactivate()
+
+
+def _run(paper_model, design, traj, *, controller="pid", clock=None, **kw):
+    cfg = make_loop_config(design, traj, controller=controller)
+    chair = SimChair.from_model(paper_model)
+    be = Recorder(chair, **{k: kw.pop(k) for k in ("drop_after", "raise_after") if k in kw})
+    truth = []
+    res = run_loop(be, cfg, clock=clock or SimClock(cfg.ts),
+                   on_record=lambda r: truth.append(chair.true_pose + chair.true_velocity), **kw)
+    return res, be, np.array(truth), cfg
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_closed_loop_follows_a_straight_line(paper_model, design, line, controller, tmp_path):
+    log = tmp_path / "log.csv"
+    res, be, truth, cfg = _run(paper_model, design, line, controller=controller, log=str(log))
+    ev = res.events
+    assert ev.completed and ev.final_state == INACTIVE and ev.fault_detected_s is None
+    # ground truth: lateral error to the line y = 0 and the final position
+    assert np.max(np.abs(truth[:, 1])) < 0.01
+    assert math.hypot(truth[-1, 0] - 4.0, truth[-1, 1]) < 0.05
+    assert np.max(truth[:, 3]) > 0.45  # it really drove at the path's speed
+    # the lifecycle, in order
+    seq = []
+    for r in res.records:
+        key = (r.state, r.mode)
+        if not seq or seq[-1] != key:
+            seq.append(key)
+    assert seq[:3] == [(INACTIVE, ""), (ACTIVE, ARMING), (ACTIVE, RUNNING)]  # configured at k=0
+    # (a stop requested at rest completes within its first period: STOPPING may not show)
+    assert seq[-2:] == [(ACTIVE, STOPPED), (INACTIVE, "")]
+    assert set(seq[2:-2]) <= {(ACTIVE, RUNNING), (ACTIVE, STOPPING)}
+    n_arm = sum(1 for r in res.records if r.mode == ARMING)
+    assert n_arm * TS >= 0.5
+    # every signal recorded and finite; zero commands outside running/stopping
+    first_run = next(r for r in res.records if r.mode == RUNNING)
+    assert (first_run.u1, first_run.u2) == (0.0, 0.0)
+    for r in res.records:
+        assert all(math.isfinite(getattr(r, f)) for f in StepRecord._fields
+                   if isinstance(getattr(r, f), float))
+        if r.mode not in (RUNNING, STOPPING):
+            assert (r.u1, r.u2, r.enable) == (0.0, 0.0, False)
+    # the write sequence equals the records (plus the final brake command)
+    assert [(w[1], w[2], w[3]) for w in be.writes[:-1]] == [(r.u1, r.u2, r.enable)
+                                                            for r in res.records]
+    assert be.writes[-1][1:] == (0.0, 0.0, False) and be.deactivated == 1
+    # timing statistics
+    tm = res.timing
+    for s in (tm.read, tm.step, tm.write):
+        assert 0.0 < s.median <= s.p99 <= s.max
+    assert tm.overruns == 0 and tm.missed == 0 and tm.cycle.median == pytest.approx(TS)
+    # the CSV log holds the same signals
+    cols = read_log(log)
+    assert list(cols) == list(StepRecord._fields)
+    np.testing.assert_array_equal(cols["u1"], [r.u1 for r in res.records])
+    np.testing.assert_array_equal(cols["x"], [r.x for r in res.records])
+
+
+def test_dropout_at_speed_controlled_stop_then_latch(paper_model, design, line):
+    t_f = 4.0
+    res, be, truth, cfg = _run(paper_model, design, line, drop_after=t_f)
+    ev = res.events
+    assert not ev.completed and ev.final_state == FAULT
+    recs = [r for r in res.records if r.t >= ev.fault_detected_s]
+    assert ev.fault_detected_s == pytest.approx(t_f + 3 * TS)  # more than 3T without data
+    assert ev.stop_completed_s == pytest.approx(t_f + 24 * TS)  # latched 25T after last frame
+    v_c = np.array([r.v_c for r in recs])
+    assert np.all(np.diff(v_c) <= 1e-12)  # speed target never increasing
+    after = [w for w in be.writes if w[0] >= ev.stop_completed_s]
+    assert after and all(w[1:] == (0.0, 0.0, False) for w in after)  # drive inhibited
+    assert np.max(truth[-10:, 3]) < 1e-3  # and the chair is at rest at the end
+
+
+def test_overruns_are_counted_fallback_and_no_burst(paper_model, design, line):
+    clock = SimClock(TS, delay_fn=lambda k, t: 2.0 * TS if 150 <= k < 200 and k % 4 == 0
+                     else 0.0)
+    res, be, truth, cfg = _run(paper_model, design, line, clock=clock)
+    t_w = np.array([w[0] for w in be.writes[:-1]])
+    assert np.min(np.diff(t_w)) >= TS - 1e-12  # never two commands within one period
+    n_ovr = sum(1 for r in res.records if r.flags & FLAG_OVERRUN)
+    expected = sum(1 for k in range(150, 200) if k % 4 == 0)
+    assert n_ovr == res.timing.overruns == expected and res.timing.missed == expected
+    # the 6th overrun within 1 s switches to the (latched) reduced-speed fallback
+    fb = [r for r in res.records if r.flags & FLAG_FALLBACK]
+    ovr_t = [r.t for r in res.records if r.flags & FLAG_OVERRUN]
+    assert fb and fb[0].t == pytest.approx(ovr_t[5])
+    assert all(r.flags & FLAG_FALLBACK for r in res.records if r.t >= fb[0].t and
+               r.state == ACTIVE)
+
+
+def test_read_errors_are_missing_frames_and_backend_always_deactivated(paper_model, design,
+                                                                       line):
+    res, be, truth, cfg = _run(paper_model, design, line, raise_after=3.0)
+    assert res.timing.io_errors > 0 and res.events.final_state == FAULT
+    assert be.deactivated == 1
+
+    def boom(rec):
+        if rec.t > 1.0:
+            raise RuntimeError("callback failed")
+    cfg2 = make_loop_config(design, line, controller="pid")
+    be2 = Recorder(SimChair.from_model(paper_model))
+    with pytest.raises(RuntimeError):
+        run_loop(be2, cfg2, clock=SimClock(TS), on_record=boom)
+    assert be2.deactivated == 1 and be2.writes[-1][1:] == (0.0, 0.0, False)
+
+
+def test_loop_step_is_pure(paper_model, design, line):
+    cfg = make_loop_config(design, line, controller="nn")
+    s = loop_init(cfg)
+    frame = type("F", (), dict(t=0.0, ticks_right=10, ticks_left=10, seq=1, valid=True))
+    a = loop_step(cfg, s, frame, 0.0, request="configure")
+    b = loop_step(cfg, s, frame, 0.0, request="configure")
+    assert a[0] == b[0] and a[2] == b[2]
+
+
+def _soak(paper_model, design, seconds):
+    length = 0.5 * seconds
+    traj = waypoint_trajectory([(0.0, 0.0), (length, 0.0)], limits=paper_model.limits,
+                               speed=0.5, name="soak")
+    cfg = make_loop_config(design, traj, controller="nn")
+    chair = SimChair.from_model(paper_model)
+    tracemalloc.start()
+    marks = []
+
+    def probe(rec):
+        if rec.k % 500 == 0:
+            marks.append((rec.k, tracemalloc.get_traced_memory()[0]))
+    res = run_loop(chair, cfg, clock=SimClock(TS), on_record=probe, keep_records=False,
+                   duration=seconds)
+    tracemalloc.stop()
+    return res, marks
+
+
+def _check_soak(res, marks):
+    assert res.events.fault_detected_s is None
+    mem = np.array([m for _, m in marks[len(marks) // 4:]], dtype=float)
+    assert mem.max() - mem.min() < 200e3  # no growth beyond noise (bytes)
+
+
+def test_soak_short(paper_model, design):
+    res, marks = _soak(paper_model, design, 40.0)
+    _check_soak(res, marks)
+
+
+@pytest.mark.slow
+def test_soak_one_hour(paper_model, design):
+    res, marks = _soak(paper_model, design, 3600.0)
+    _check_soak(res, marks)
+    assert res.timing.step.p99 < 10 * res.timing.step.median
+
+
+def test_runtime_modules_import_no_heavy_libraries():
+    code = ("import sys, runtime.limits, runtime.supervisor, runtime.clock, runtime.loop, "
+            "runtime.log; bad = [m for m in ('casadi', 'cvxpy', 'scipy', 'control', "
+            "'matplotlib', 'serial', 'design', 'hw_io') if m in sys.modules]; print(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
