@@ -1,0 +1,822 @@
+"""The design report: the main job (design -> calibration -> training -> experiments) and its
+self-contained HTML page.
+
+:func:`build_report` runs everything from the paper's model and writes, under ``out_dir``:
+
+* ``index.html`` -- one page, inline CSS, figures as PNG files beside it (relative links);
+* the data behind each figure (CSV / JSON beside its PNG);
+* the artefacts of the run: ``design.json`` (trained, verified), ``runs.csv`` (the simulated
+  bidirectional-square runs), ``calibration.json``, and ``metrics.json`` (the summary of every
+  number the page shows).
+
+Every number on the page is computed by this run; the paper's printed values appear only in the
+audit table (as the values the derivation is checked against). matplotlib runs with the Agg
+backend only.
+
+Example
+-------
+>>> index = build_report("reports/latest", seed=0, quick=True)      # doctest: +SKIP
+>>> index.name
+'index.html'
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import platform
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from runtime.artefact import write_json_atomic
+
+__all__ = ["SECTIONS", "build_report", "run_main_job", "assemble", "render_html", "ReportPage",
+           "Section", "MainJob"]
+
+#: (anchor, heading) of every section the page contains, in order
+SECTIONS = (
+    ("summary", "Summary"),
+    ("model", "Model and decoupling"),
+    ("audit", "Paper audit"),
+    ("calibration", "Odometry calibration"),
+    ("drive", "Drive controllers"),
+    ("square", "Square tracking"),
+    ("door", "Door passing"),
+    ("metrics", "Metrics"),
+    ("montecarlo", "Monte Carlo over the plant family"),
+    ("provenance", "Provenance"),
+)
+
+CSS = """
+body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0;color:#222;
+background:#fafafa;line-height:1.45}
+header{background:#1f3b57;color:#fff;padding:1.2em 2em}header h1{margin:0 0 .2em 0}
+header p{margin:.2em 0;opacity:.9}
+nav{background:#e8edf2;padding:.5em 2em;position:sticky;top:0;font-size:.9em}
+nav a{margin-right:1.1em;color:#1f3b57;text-decoration:none}
+main{max-width:1100px;margin:0 auto;padding:0 2em 3em 2em}
+section{background:#fff;border:1px solid #ddd;border-radius:6px;margin:1.5em 0;
+padding:.5em 1.5em 1em}
+h2{border-bottom:2px solid #1f3b57;padding-bottom:.2em}
+figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.88em;color:#555}figcaption a{color:#1f6fb4}
+table{border-collapse:collapse;margin:.8em 0;font-size:.88em}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:right;vertical-align:top}
+th{background:#eef2f6}td{white-space:nowrap}
+td.l,th.l{text-align:left;white-space:normal}
+tr.agrees td.v{background:#d9f2dd}tr.rounding td.v{background:#fff1c6}
+tr.inconsistent td.v{background:#f9d3d0}
+.ok{color:#217a35;font-weight:bold}.bad{color:#b3261e;font-weight:bold}
+.note{font-size:.88em;color:#555}.kpi{display:inline-block;margin:.3em 1.2em .3em 0}
+.kpi b{font-size:1.25em}code{background:#f2f2f2;padding:0 .2em}
+"""
+
+
+# --------------------------------------------------------------------------- page model
+
+@dataclass(frozen=True)
+class Section:
+    """One section of the page: its anchor, heading and HTML body."""
+
+    anchor: str
+    heading: str
+    body: str
+
+
+@dataclass(frozen=True)
+class ReportPage:
+    title: str
+    subtitle: str
+    sections: tuple[Section, ...]
+    footer: str = ""
+
+
+def esc(x) -> str:
+    return html.escape(str(x))
+
+
+def fmt(x, digits: int = 4) -> str:
+    """A number for a table: significant digits, '-' for None / NaN."""
+    if x is None:
+        return "&ndash;"
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    try:
+        xf = float(x)
+    except (TypeError, ValueError):
+        return esc(x)
+    if not math.isfinite(xf):
+        return "&ndash;"
+    if xf == 0.0:
+        return "0"
+    if abs(xf) >= 1e5 or abs(xf) < 1e-3:
+        return f"{xf:.{digits - 1}e}"
+    return f"{xf:.{digits}g}"
+
+
+def table(headers, rows, *, left: int = 1, row_classes=None, value_cols=(), text_cols=()
+          ) -> str:
+    """An HTML table; the first ``left`` columns and ``text_cols`` are left-aligned text, the
+    others numbers (right-aligned, not wrapped); ``value_cols`` get the row's verdict colour."""
+    out = ["<table><tr>"]
+    lefts = set(range(left)) | set(text_cols)
+    for i, h in enumerate(headers):
+        out.append(f'<th class="{"l" if i in lefts else ""}">{h}</th>')
+    out.append("</tr>")
+    for r, row in enumerate(rows):
+        cls = f' class="{row_classes[r]}"' if row_classes else ""
+        out.append(f"<tr{cls}>")
+        for i, cell in enumerate(row):
+            c = []
+            if i in lefts:
+                c.append("l")
+            if i in value_cols:
+                c.append("v")
+            out.append(f'<td class="{" ".join(c)}">{cell}</td>')
+        out.append("</tr>")
+    out.append("</table>")
+    return "".join(out)
+
+
+def figure_html(f) -> str:
+    """A <figure> for a :class:`design.report_figures.FigureFile`."""
+    return (f'<figure><img src="{esc(f.png)}" alt="{esc(f.name)}">'
+            f'<figcaption>{esc(f.caption)} <a href="{esc(f.data)}">data</a></figcaption>'
+            "</figure>")
+
+
+def render_html(page: ReportPage) -> str:
+    """The whole page as one self-contained HTML document (inline CSS, relative images)."""
+    nav = "".join(f'<a href="#{s.anchor}">{esc(s.heading)}</a>' for s in page.sections)
+    body = "".join(f'<section id="{s.anchor}"><h2>{esc(s.heading)}</h2>{s.body}</section>'
+                   for s in page.sections)
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>{esc(page.title)}</title><style>{CSS}</style></head><body>"
+            f"<header><h1>{esc(page.title)}</h1><p>{page.subtitle}</p></header>"
+            f"<nav>{nav}</nav><main>{body}<p class=\"note\">{page.footer}</p></main>"
+            "</body></html>\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+# --------------------------------------------------------------------------- stages
+
+class _Stages:
+    """Progress of the main job: a bar (design.progress) plus one line per finished stage."""
+
+    def __init__(self, names: list[str], enabled: bool):
+        self.names = names
+        self.enabled = enabled
+        self.k = 0
+        self.t0 = time.monotonic()
+        self.timing: dict[str, float] = {}
+        self._t = self.t0
+        self._bar = None
+        if enabled:
+            from .progress import Progress
+
+            self._bar = Progress(len(names), "chairpilot report")
+            self._bar.__enter__()
+            self._bar.update(0, note=names[0])
+
+    def done(self, name: str) -> None:
+        now = time.monotonic()
+        self.timing[name] = round(now - self._t, 3)
+        self._t = now
+        self.k += 1
+        if self._bar is not None:
+            nxt = self.names[self.k] if self.k < len(self.names) else "done"
+            self._bar.update(1, note=nxt)
+            if not self._bar.enabled:
+                print(f"  [{self.k}/{len(self.names)}] {name}: {self.timing[name]:.1f} s",
+                      file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.timing["total"] = round(time.monotonic() - self.t0, 3)
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
+
+
+@dataclass
+class MainJob:
+    """Everything the main job computed (inputs of the page and of metrics.json)."""
+
+    out_dir: Path
+    seed: int
+    quick: bool
+    model: object = None
+    design: object = None  # trained DriveDesign
+    design_path: Path | None = None
+    calibration: dict = field(default_factory=dict)
+    decoupling: object = None
+    drive: dict = field(default_factory=dict)
+    tracking: dict = field(default_factory=dict)
+    montecarlo: dict = field(default_factory=dict)
+    timing: dict = field(default_factory=dict)
+
+
+def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
+                 progress: bool = True) -> MainJob:
+    """Design from the paper's model, calibrate, train, and run every experiment.
+
+    Writes ``design.json``, ``runs.csv`` and ``calibration.json`` under ``out_dir``.
+    """
+    from runtime.model import load_model
+
+    from . import experiments as ex
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    job = MainJob(out, int(seed), bool(quick))
+    st = _Stages(["design", "calibration", "training", "decoupling analysis", "drive level",
+                  "tracking", "Monte Carlo"], progress)
+    try:
+        job.model = load_model()
+        untrained = ex.design_stage(job.model, out)
+        st.done("design")
+        job.calibration = ex.calibration_experiment(job.model, out, seed=seed, quick=quick)
+        st.done("calibration")
+        job.design, job.design_path = ex.training_stage(untrained, out, seed=seed,
+                                                         calibration=job.calibration)
+        st.done("training")
+        job.decoupling = ex.decoupling_analysis(job.design)
+        st.done("decoupling analysis")
+        job.drive = ex.drive_experiment(job.design, job.model, seed=seed, quick=quick)
+        st.done("drive level")
+        job.tracking = ex.tracking_experiments(job.design, job.model, seed=seed,
+                                               calibration=job.calibration)
+        st.done("tracking")
+        job.montecarlo = ex.montecarlo_experiment(job.design, job.model, seed=seed, quick=quick)
+        st.done("Monte Carlo")
+    finally:
+        st.close()
+    job.timing = st.timing
+    return job
+
+
+def build_report(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
+                 progress: bool = True) -> Path:
+    """Run the main job and write the report under ``out_dir``; returns the path of index.html.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory (created); existing files of a previous report are overwritten.
+    seed : int
+        Seed of every random choice (training, noise, Monte Carlo samples).
+    quick : bool
+        Fewer Monte Carlo plants and family evaluations (the nominal experiments are the same).
+    progress : bool
+        Show progress on stderr.
+    """
+    t0 = time.monotonic()
+    job = run_main_job(out_dir, seed=seed, quick=quick, progress=progress)
+    page, summary = assemble(job)
+    summary["timing_s"] = dict(job.timing, report_total=round(time.monotonic() - t0, 3))
+    write_json_atomic(job.out_dir / "metrics.json", summary)
+    index = job.out_dir / "index.html"
+    write_text_atomic(index, render_html(page))
+    return index
+
+
+def provenance_rows(job: MainJob) -> list[tuple[str, str]]:
+    """Toolbox, Python and library versions, hashes, seed and time."""
+    import importlib.metadata as md
+
+    def ver(pkg):
+        try:
+            return md.version(pkg)
+        except md.PackageNotFoundError:
+            return "not installed"
+
+    from . import __version__
+
+    rows = [("chairpilot", __version__), ("Python", platform.python_version()),
+            ("platform", platform.platform())]
+    rows += [(p, ver(p)) for p in ("numpy", "scipy", "casadi", "control", "cvxpy",
+                                   "matplotlib")]
+    d = job.design
+    rows += [("design artefact sha256", d.sha256),
+             ("model", str(d.raw.get("provenance", {}).get("model_source", job.model.source))),
+             ("model sha256", job.model.sha256), ("seed", str(job.seed)),
+             ("quick", "yes" if job.quick else "no"),
+             ("generated (UTC)", datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S"))]
+    return rows
+
+
+def to_jsonable(x):
+    """Recursively convert numpy values for JSON (NaN/Inf -> None)."""
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return to_jsonable(x.tolist())
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+
+# --------------------------------------------------------------------------- sections
+
+def tf_html(d: dict, var: str = "s") -> str:
+    """``{num, den}`` as a readable ratio of polynomials in ``var`` (4 significant digits)."""
+    def poly(c):
+        c = [float(x) for x in c]
+        n = len(c) - 1
+        terms = []
+        for i, a in enumerate(c):
+            p = n - i
+            if a == 0.0:
+                continue
+            mag = f"{abs(a):.4g}"
+            if p > 0 and mag == "1":
+                mag = ""
+            pw = "" if p == 0 else (var if p == 1 else f"{var}<sup>{p}</sup>")
+            terms.append(("&minus; " if a < 0 else "+ ") + mag + pw)
+        if not terms:
+            return "0"
+        out = " ".join(terms)
+        return out[2:] if out.startswith("+ ") else out
+    return f"({poly(d['num'])}) / ({poly(d['den'])})"
+
+
+def _kpi(label: str, value: str) -> str:
+    return f'<span class="kpi">{esc(label)}: <b>{value}</b></span>'
+
+
+def _cm(x) -> str:
+    return "&ndash;" if x is None or not np.isfinite(x) else f"{100 * float(x):.1f} cm"
+
+
+def _section_model(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    d, a = job.design, job.decoupling
+    figs = [rf.coupling_figure(a.freq, a.coupling, out),
+            rf.step_figure(a.t, a.steps, out)]
+    raw = d.raw
+    rows = [("G0 (nominal chair, 4.1)", fmt(a.peak_coupling["G0"]),
+             fmt(a.step_interaction["G0"])),
+            ("P0 = G0 D (triangular)", fmt(a.peak_coupling["P0"]), "&ndash;"),
+            ("P_D = G0 D V (continuous, exported d12 and c)", fmt(a.peak_coupling["P_D"]),
+             "&ndash;"),
+            ("G0 behind the discrete K = D V", "&ndash;", fmt(a.step_interaction["G0 K"]))]
+    tfs = [("d12 (decoupler)", tf_html(raw["decoupler"]["d12"])),
+           ("c (precompensator)", tf_html(raw["precompensator"]["c"])),
+           ("P_D11 = g11", tf_html(raw["decoupled"]["p11"])),
+           ("P_D22 (reduced)", tf_html(raw["decoupled"]["p22"]))]
+    if "p22_exact" in raw["decoupled"]:
+        tfs.append(("P_D22 (exact, det G0 / g11)", tf_html(raw["decoupled"]["p22_exact"])))
+    disc = [(f"discrete {k}", ", ".join(f"{x:.6g}" for x in raw["discrete"][k]["b"]),
+             ", ".join(f"{x:.6g}" for x in raw["discrete"][k]["a"]),
+             fmt(raw["jacobian"][k], 5)) for k in ("v", "w")]
+    red = raw["decoupled"].get("reduction", {})
+    red_txt = ""
+    if isinstance(red, dict) and red:
+        err = red.get("error", {})
+        errs = ", ".join(f"{esc(k.replace('_', ' '))} {fmt(v, 2)}" for k, v in err.items()
+                         if isinstance(v, (int, float)))
+        red_txt = (f"<p>Reduction of P_D22: {esc(red.get('method', ''))}, order "
+                   f"{esc(red.get('exact_order', '?'))} &rarr; {esc(red.get('reduced_order', '?'))}"
+                   f"; error introduced (relative): {errs}.</p>")
+    body = (
+        "<p>The nominal model (4.1) is triangularised by D(s) and diagonalised by V(s) "
+        "(Hung &amp; Anderson); the compensator K = D V is exported in discrete time "
+        f"(method <code>{esc(d.compensator.method)}</code>, {d.compensator.A.shape[0]} states)."
+        "</p>" + table(["transfer function", "derived (coefficients in s)"], tfs, left=2) + red_txt
+        + table(["decoupled loop", "b (u(k), u(k&minus;1), ...)", "a", "Jacobian b1"], disc)
+        + figure_html(figs[0]) + figure_html(figs[1])
+        + table(["system", "peak relative coupling over frequency",
+                 "step interaction (max off-diag / max diag)"], rows))
+    summary = {"peak_coupling": a.peak_coupling, "step_interaction": a.step_interaction,
+               "compensator_method": d.compensator.method}
+    return body, summary
+
+
+def _section_audit(job: MainJob) -> tuple[str, dict]:
+    audit = job.design.raw.get("audit", [])
+    rows, classes = [], []
+    counts = {"agrees": 0, "rounding": 0, "inconsistent": 0}
+    for e in audit:
+        counts[e["verdict"]] = counts.get(e["verdict"], 0) + 1
+        rows.append((esc(e["quantity"]), esc(e.get("printed", fmt(e["paper"]))),
+                     fmt(e["derived"], 6), fmt(e["rel_diff"], 2), esc(e["verdict"]),
+                     esc(e.get("note", ""))))
+        classes.append(e["verdict"])
+    cal = job.calibration
+    if cal:
+        # (3.7) -- derived here by the calibration of the simulated chair
+        for name in ("d_right", "d_left", "wheelbase"):
+            paper = getattr(cal.true, name)
+            derived = getattr(cal.calibrated, name)
+            rel = abs(derived - paper) / abs(paper)
+            std = getattr(cal.artefact, name).std
+            verdict = "agrees" if abs(derived - paper) <= 3 * std + 5e-7 else "rounding"
+            counts[verdict] += 1
+            rows.append((f"calibrated {name} (3.7) [m]", fmt(paper, 6), fmt(derived, 6),
+                         fmt(rel, 3), verdict,
+                         esc(f"fitted from this run's simulated bidirectional square (the "
+                             f"simulated chair has (3.7) as its true geometry); std "
+                             f"{std:.2g} m")))
+            classes.append(verdict)
+    body = ("<p>Each number the paper prints next to the value this toolbox derives from the "
+            "nominal model (4.1) and the procedure; verdicts: <span class=\"ok\">agrees</span> "
+            "(within the printed digits), rounding (within a few units of the last printed "
+            "digit), <span class=\"bad\">inconsistent</span> (not explained by rounding; see the "
+            f"note).</p><p>{counts['agrees']} agree, {counts['rounding']} rounding, "
+            f"{counts['inconsistent']} inconsistent.</p>"
+            + table(["quantity", "paper", "derived", "rel. diff", "verdict", "note"], rows,
+                    row_classes=classes, value_cols=(4,), text_cols=(4, 5)))
+    return body, {"counts": counts, "n_rows": len(rows)}
+
+
+def _section_calibration(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    cal = job.calibration
+    paths = {}
+    for phase in ("before", "after"):
+        for d in ("cw", "ccw"):
+            paths[f"{phase}_{d}"] = [r.trajectory[:, :2] for r in getattr(cal, phase).runs
+                                     if r.direction == d and r.trajectory is not None]
+    fig = _calibration_plot(cal, out) or rf.calibration_figure(paths, out, side=cal.side)
+    fit = cal.fit
+    rows = []
+    for name, label in (("d_right", "D<sub>r</sub>"), ("d_left", "D<sub>l</sub>"),
+                        ("wheelbase", "b")):
+        cf = fit.closed_form_.get(name)
+        rows.append((label, fmt(getattr(cal.nominal, name), 6), fmt(getattr(cal.true, name), 6),
+                     fmt(getattr(cal.calibrated, name), 6),
+                     fmt(getattr(cal.artefact, name).std, 3), fmt(cf, 6),
+                     fmt(getattr(cal.calibrated, name) - getattr(cal.true, name), 3)))
+    eb, ea = cal.return_error_stats("before"), cal.return_error_stats("after")
+    err_rows = [(d.upper(), _cm(eb[d]["mean_m"]), _cm(eb[d]["max_m"]), _cm(ea[d]["mean_m"]),
+                 _cm(ea[d]["max_m"])) for d in ("cw", "ccw")]
+    cr = job.tracking.get("calibration")
+    sq = ""
+    if cr:
+        rows = []
+        for task in ("square", "door"):
+            for ctrl in ("nn", "pid"):
+                for phase, lab in (("before", "nominal (3.6)"), ("after", "calibrated")):
+                    m = cr[phase][task][ctrl].metrics
+                    rows.append((task, ctrl.upper(), lab, fmt(m.get("completed")),
+                                 _cm(m["final_position_error_m"]), _cm(m["max_cross_track_m"]),
+                                 _cm(m["rms_cross_track_m"]),
+                                 _cm(m.get("min_door_clearance_m"))))
+        sq = ("<p>Both tasks on the same chair (true geometry (3.7)), with nominal and with "
+              "calibrated odometry; errors on the true pose:</p>" + table(
+                  ["task", "controller", "odometry", "completed", "final position error",
+                   "max cross-track", "RMS cross-track", "min door clearance"], rows, left=3))
+    body = (
+        f"<p>Bidirectional square (UMBmark): {cal.side:g} m side at {cal.speed:g} m/s, "
+        f"{sum(r.direction == 'cw' for r in cal.before.runs)} CW + "
+        f"{sum(r.direction == 'ccw' for r in cal.before.runs)} CCW runs on the simulated chair "
+        f"(non-systematic error level {cal.noise:g}, seeded). The simulated chair's TRUE "
+        "geometry is the paper's result (3.7); its odometry uses the nominal geometry (3.6). "
+        "The fit is the least squares over the exact model of the procedure "
+        f"(residual RMS {_cm(cal.artefact.residual_rms_m)}); Borenstein's closed form is the "
+        "cross-check and initial guess. The mean diameter is not observable from closed "
+        "squares and stays nominal.</p>" + figure_html(fig)
+        + table(["parameter [m]", "nominal (3.6)", "true (3.7)", "fitted", "std", "Borenstein",
+                 "fitted &minus; true"], rows)
+        + "<p>Return errors (distance of the true return position from where the odometry "
+          "believed it ended):</p>"
+        + table(["direction", "before: mean", "before: max", "after: mean", "after: max"],
+                err_rows) + sq)
+    summary = {"fitted": {k: getattr(cal.calibrated, k) for k in ("d_right", "d_left",
+                                                                  "wheelbase")},
+               "std": {k: getattr(cal.artefact, k).std for k in ("d_right", "d_left",
+                                                                 "wheelbase")},
+               "true": {k: getattr(cal.true, k) for k in ("d_right", "d_left", "wheelbase")},
+               "residual_rms_m": cal.artefact.residual_rms_m,
+               "return_error_before": eb, "return_error_after": ea}
+    if cr:
+        summary["tasks"] = {phase: {task: {c: _core_metrics(r.metrics) for c, r in runs.items()}
+                                    for task, runs in by_task.items()}
+                            for phase, by_task in cr.items()}
+    return body, summary
+
+
+def _calibration_plot(cal, out: Path):
+    """Paper Fig. 3 drawn by engineer B's :func:`design.calibration_plots.
+    square_trajectories_figure`, saved with its data; None if that function is unavailable."""
+    try:
+        from .calibration_plots import square_trajectories_figure
+    except ImportError:
+        return None
+    from . import report_figures as rf
+
+    fig = square_trajectories_figure(cal.before.runs, cal.after.runs, side=cal.side)
+    data = {}
+    for phase in ("before", "after"):
+        for i, r in enumerate(getattr(cal, phase).runs):
+            if r.trajectory is not None:
+                data[f"{phase}_{r.direction}_{i}_xy"] = r.trajectory[::10, :2]
+    return rf.save_figure(fig, out, "fig_calibration", data=data, caption=(
+        f"Paper Fig. 3: bidirectional square ({cal.side:g} m) on the simulated chair with the "
+        "true geometry, driven by odometry with the nominal geometry (before) and with the "
+        "calibrated geometry (after); true trajectories."))
+
+
+def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    de = job.drive
+    figs = [rf.drive_response_figure(de.t, de.target, de.nominal, out),
+            rf.envelope_figure(de.t, de.target, de.envelope, out, n_plants=de.n_plants)]
+    pid = job.design.pid
+    rows = []
+    for ctrl in ("nn", "pid"):
+        s = de.scores[ctrl]
+        for which, lab in (("nominal", "nominal"), ("family_median", "family median"),
+                           ("family_worst", "family worst")):
+            v = s[which]
+            rows.append((ctrl.upper(), lab, fmt(v["iae_v"]), fmt(v["iae_w"]),
+                         f"{100 * v['overshoot_v']:.1f} %", f"{100 * v['overshoot_w']:.1f} %"))
+    nn = job.design.raw.get("nn", {})
+    prov = job.design.raw.get("provenance", {}).get("training", {})
+    hist = [h for h in (prov.get("history") or []) if isinstance(h, dict)]
+    if hist:
+        tol = None
+        m = re.search(r"< ([0-9.eE+-]+)", str(prov.get("criterion", "")))
+        if m:
+            tol = float(m.group(1))
+        tf = rf.training_figure(hist, out, tol=tol)
+        if tf is not None:
+            figs.insert(0, tf)
+    def show(v):
+        return esc(v) if isinstance(v, str) else fmt(v)
+    labels = {"converged": "converged", "epochs": "epochs", "epoch_s": "epoch length [s]",
+              "seed": "seed", "time_s": "time [s]", "final_weight_change":
+              "final relative weight change", "criterion": "criterion"}
+    train_txt = ", ".join(f"{lab} {show(prov[k])}" for k, lab in labels.items() if k in prov)
+    gains = table(["loop", "kp", "ki [1/s]", "kd [s]"],
+                  [(n, fmt(g.kp), fmt(g.ki), fmt(g.kd)) for n, g in (("v", pid.v), ("w", pid.w))])
+    extra = _evaluation_html(de.evaluation) if de.evaluation else ""
+    body = (
+        f"<p>Neural controllers NNC_v {{3, 4, 1}} and NNC_&omega; {{3, 5, 1}} (learning rate "
+        f"{fmt(nn.get('learning_rate'))}, weight bound {fmt(nn.get('weight_bound'))}; training: "
+        f"{train_txt or 'see design.json'}) against the PID "
+        f"pair (method <code>{esc(pid.method)}</code>):</p>" + gains
+        + "".join(figure_html(f) for f in figs)
+        + table(["controller", "plant", "IAE v [m]", "IAE &omega; [rad]", "overshoot v",
+                 "overshoot &omega;"], rows, left=2) + extra)
+    return body, {"scores": de.scores, "n_plants": de.n_plants}
+
+
+def _evaluation_html(ev: dict) -> str:
+    """Engineer C's evaluation (design.evaluation.evaluate): test table and stability."""
+    cols = [("controller", "controller"), ("test", "test"), ("iae_nominal", "IAE nominal"),
+            ("iae_family_max", "IAE family max"), ("overshoot_pct_nominal", "overshoot % nom."),
+            ("overshoot_pct_family_max", "overshoot % max"),
+            ("settling_s_nominal", "settling [s] nom."),
+            ("settling_s_family_max", "settling [s] max"),
+            ("coupling_family_max", "coupling max"), ("fallbacks", "NN fallbacks")]
+    rows = [[esc(r.get(k)) if isinstance(r.get(k), str) else fmt(r.get(k)) for k, _ in cols]
+            for r in ev.get("table", [])]
+    stab = ev.get("stability", {})
+    srows = [(esc(name), fmt(v.get("stable_all")), fmt(v.get("max_radius"), 5),
+              fmt(v.get("min_gm_db"), 3), fmt(v.get("min_pm_deg"), 3),
+              ", ".join(fmt(x, 3) for x in v.get("max_ms", [])))
+             for name, v in stab.items()]
+    ratios = ev.get("nn_vs_best_pid", {})
+    rtxt = ""
+    if ratios:
+        rtxt = ("<p>NN IAE / best PID IAE: " + ", ".join(
+            f"{esc(t)} {fmt(v['nominal'], 3)} (family max {fmt(v['family_max'], 3)})"
+            for t, v in ratios.items()) + ".</p>")
+    return (f"<h3>Evaluation over {ev.get('n_plants', '?')} plants (engineer C's "
+            "<code>design.evaluation</code>)</h3>"
+            "<p>Velocity steps and ramps per loop on the full 2&times;2 chair with the "
+            "compensator (nominal = first plant), NN with frozen weights vs both PID designs:</p>"
+            + table([h for _, h in cols], rows, left=2)
+            + "<p>Closed-loop stability over the family (NN through its linearisation at zero "
+              "error):</p>"
+            + table(["controller", "stable on all", "max spectral radius", "min GM [dB]",
+                     "min PM [deg]", "max Ms (v, &omega;)"], srows) + rtxt)
+
+
+_CORE = ("completed", "rms_cross_track_m", "max_cross_track_m", "max_cross_track_moving_m",
+         "end_overshoot_m", "final_position_error_m", "rms_heading_error_rad",
+         "max_heading_error_rad", "min_door_clearance_m", "duration_s")
+
+
+def _core_metrics(m: dict) -> dict:
+    return {k: m[k] for k in _CORE if k in m}
+
+
+def _metrics_rows(runs: dict) -> list:
+    rows = []
+    for ctrl, r in runs.items():
+        m = r.metrics
+        rows.append((ctrl.upper(), fmt(m.get("completed")), _cm(m["rms_cross_track_m"]),
+                     _cm(m["max_cross_track_m"]), _cm(m.get("max_cross_track_moving_m")),
+                     _cm(m.get("end_overshoot_m")), _cm(m["final_position_error_m"]),
+                     fmt(np.degrees(m["max_heading_error_rad"]), 3) + "&deg;",
+                     _cm(m.get("min_door_clearance_m")), fmt(m.get("duration_s"), 4)))
+    return rows
+
+
+_METRIC_HEAD = ["controller", "completed", "RMS cross-track", "max cross-track",
+                "max cross-track while the reference moves", "overshoot past the end point",
+                "final position error", "max heading error", "min door clearance",
+                "duration [s]"]
+
+
+def _section_square(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    tr = job.tracking
+    traj = tr["trajectories"]["square"]
+    runs = tr["square"]
+    fig = rf.square_figure(np.column_stack([traj.x, traj.y]),
+                           {k: {"t": r.t, "xy": r.pose[:, :2], "cross_track": r.cross_track}
+                            for k, r in runs.items()}, out)
+    body = (f"<p>{traj.params.get('side', 10):g} m square, counter-clockwise, corners rounded "
+            f"(radius {traj.params.get('corner_radius', 1):g} m), "
+            f"{traj.params.get('speed', 0.5):g} m/s, through the runtime loop over the simulated "
+            "nominal chair (the code of <code>chairpilot simulate</code>); errors on the true "
+            "pose.</p>" + figure_html(fig) + table(_METRIC_HEAD, _metrics_rows(runs)))
+    return body, {k: _core_metrics(r.metrics) for k, r in runs.items()}
+
+
+def _section_door(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    tr = job.tracking
+    traj = tr["trajectories"]["door"]
+    runs = tr["door"]
+    fig = rf.door_figure(np.column_stack([traj.x, traj.y]),
+                         {k: {"t": r.t, "pose": r.pose, "clearance": r.clearance}
+                          for k, r in runs.items()}, out, door=traj.door,
+                         footprint=traj.footprint)
+    door, fp = traj.door, traj.footprint
+    body = (f"<p>A wall on x = {door.wall_x:g} m with a {door.width:g} m opening centred at "
+            f"y = {door.center_y:g} m; the chair ({fp.width:g} &times; {fp.length:g} m, axle "
+            f"{fp.axle_from_rear:g} m from the rear) changes lane between x = "
+            f"{traj.params.get('lane_start', 1.5):g} and {traj.params.get('lane_end', 4.5):g} m "
+            f"and stops at x = {traj.params.get('stop_x', 8):g} m at "
+            f"{traj.params.get('speed', 0.4):g} m/s. Perfectly centred, the clearance is "
+            f"{100 * (door.width - fp.width) / 2:.1f} cm per side.</p>" + figure_html(fig)
+            + table(_METRIC_HEAD, _metrics_rows(runs)))
+    return body, {k: _core_metrics(r.metrics) for k, r in runs.items()}
+
+
+def _section_metrics(job: MainJob) -> tuple[str, dict]:
+    rows = []
+    for task in ("square", "door"):
+        for ctrl, r in job.tracking[task].items():
+            rows.append((task, *_metrics_rows({ctrl: r})[0]))
+    cr = job.tracking.get("calibration") or {}
+    for phase, lab in (("before", "nominal odometry"), ("after", "calibrated odometry")):
+        for task in ("square", "door"):
+            for ctrl, r in cr.get(phase, {}).get(task, {}).items():
+                rows.append((f"{task}, (3.7) chair, {lab}", *_metrics_rows({ctrl: r})[0]))
+    loop_rows = []
+    for task in ("square", "door"):
+        for ctrl, r in job.tracking[task].items():
+            ls = r.loop_stats or {}
+            loop_rows.append((task, ctrl.upper(), *(fmt(ls.get(k)) for k in
+                              ("steps", "overruns", "fallback", "step_us_median",
+                               "step_us_p99"))))
+    body = ("<p>Every path-following run of this report, measured on the simulated chair's "
+            "true pose (never on odometry). The same numbers are in <a href=\"metrics.json\">"
+            "metrics.json</a>.</p>" + table(["task"] + _METRIC_HEAD, rows, left=2)
+            + "<p>Runtime loop statistics of the nominal runs:</p>"
+            + table(["task", "controller", "periods", "overruns", "NN fallback",
+                     "step time median [&micro;s]", "step time p99 [&micro;s]"], loop_rows,
+                    left=2))
+    return body, {}
+
+
+def _section_montecarlo(job: MainJob, out: Path) -> tuple[str, dict]:
+    from . import report_figures as rf
+
+    from .experiments import summarise
+
+    mc = job.montecarlo
+    vals = {"square max cross-track": {c: mc["square"][c]["max_cross_track_m"]
+                                       for c in ("nn", "pid")},
+            "door max cross-track": {c: mc["door"][c]["max_cross_track_m"] for c in ("nn", "pid")},
+            "door min clearance": {c: mc["door"][c]["min_door_clearance_m"]
+                                   for c in ("nn", "pid")}}
+    fig = rf.montecarlo_figure(vals, out, n_plants=mc["n_plants"])
+    rows, summ = [], {}
+    for task in ("square", "door"):
+        for ctrl in ("nn", "pid"):
+            m = mc[task][ctrl]
+            s = {k: summarise(m[k]) for k in ("max_cross_track_m", "rms_cross_track_m",
+                                              "final_position_error_m", "min_door_clearance_m")
+                 if k in m}
+            s["completed_fraction"] = float(np.mean(m["completed"]))
+            s["fallback_fraction"] = float(np.mean(m["fallback"]))
+            summ[f"{task}_{ctrl}"] = s
+            ct = s["max_cross_track_m"]
+            cl = s.get("min_door_clearance_m")
+            rows.append((task, ctrl.upper(), f"{100 * s['completed_fraction']:.1f} %",
+                         _cm(ct["median"]), _cm(ct["p95"]), _cm(ct["max"]),
+                         _cm(cl["min"]) if cl and cl.get("min") is not None else "&ndash;",
+                         _cm(cl["median"]) if cl else "&ndash;",
+                         f"{100 * s['fallback_fraction']:.1f} %"))
+    t = mc["time_s"]
+    body = (f"<p>{mc['n_plants']} plants of the uncertainty family ({mc['n_corners']} seeded "
+            f"corners of the {mc['n_family_parameters']}-parameter box and {mc['n_samples']} "
+            "seeded uniform samples; every gain &plusmn;20 %, every time constant &plusmn;30 %), "
+            "both tasks, both controllers, simulated in one batch per task and controller with "
+            "the runtime's step code (<code>design.montecarlo</code>). Batched chairs have exact "
+            "odometry and no supervisor, so nothing stops them at the end of the path: a run "
+            "counts as completed when, 3 s after the reference ended, the chair is within "
+            "10 cm of the end point and slower than 2 cm/s (and, for the door, never touched "
+            "the frame). Simulation time: "
+            + ", ".join(f"{esc(k)} {v:.1f} s" for k, v in t.items()) + ".</p>"
+            + figure_html(fig)
+            + table(["task", "controller", "completed", "max cross-track: median", "p95", "max",
+                     "min door clearance: worst", "median", "NN fallback"], rows, left=2))
+    return body, {"n_plants": mc["n_plants"], "time_s": t, **summ}
+
+
+def _section_provenance(job: MainJob) -> str:
+    rows = provenance_rows(job)
+    timing = [(esc(k), f"{v:.1f}") for k, v in job.timing.items()]
+    files = ["design.json", "calibration.json", "runs.csv", "metrics.json"]
+    return (table(["item", "value"], [(esc(k), f"<code>{esc(v)}</code>") for k, v in rows],
+                  left=2)
+            + "<p>Artefacts of this run: "
+            + ", ".join(f'<a href="{f}">{f}</a>' for f in files) + ".</p>"
+            + table(["stage", "wall-clock [s]"], timing))
+
+
+def _section_summary(summary: dict, job: MainJob) -> str:
+    sq, door, mc = summary["square"], summary["door"], summary["montecarlo"]
+    au = summary["audit"]["counts"]
+    cal = summary["calibration"]
+    k = [
+        _kpi("audit", f"{au['agrees']} agree / {au['rounding']} rounding / "
+                      f"{au['inconsistent']} inconsistent"),
+        _kpi("square max cross-track NN / PID", f"{_cm(sq['nn']['max_cross_track_m'])} / "
+                                                f"{_cm(sq['pid']['max_cross_track_m'])}"),
+        _kpi("door min clearance NN / PID", f"{_cm(door['nn'].get('min_door_clearance_m'))} / "
+                                            f"{_cm(door['pid'].get('min_door_clearance_m'))}"),
+        _kpi("calibrated wheelbase", f"{cal['fitted']['wheelbase']:.4f} m (true "
+                                     f"{cal['true']['wheelbase']:.4f} m)"),
+    ]
+    if "tasks" in cal:
+        b, a = cal["tasks"]["before"]["square"]["nn"], cal["tasks"]["after"]["square"]["nn"]
+        k.append(_kpi("square final position error on the (3.7) chair, NN: nominal / "
+                      "calibrated odometry", f"{_cm(b['final_position_error_m'])} / "
+                                             f"{_cm(a['final_position_error_m'])}"))
+    k += [
+        _kpi(f"Monte Carlo ({mc['n_plants']} plants) door completed NN / PID",
+             f"{100 * mc['door_nn']['completed_fraction']:.1f} % / "
+             f"{100 * mc['door_pid']['completed_fraction']:.1f} %"),
+    ]
+    return ("<p>Design regenerated from the paper's nominal model, odometry calibrated on a "
+            "simulated chair, controllers trained and evaluated; every number below was "
+            "computed by this run.</p><p>" + "".join(k) + "</p>")
+
+
+def assemble(job: MainJob) -> tuple[ReportPage, dict]:
+    """The page and the metrics summary of a finished main job (writes the figures)."""
+    out = job.out_dir
+    summary: dict = {"schema": "chairpilot.report-metrics", "schema_version": 1,
+                     "seed": job.seed, "quick": job.quick,
+                     "design_sha256": job.design.sha256, "model_sha256": job.model.sha256}
+    bodies = {}
+    bodies["model"], summary["design"] = _section_model(job, out)
+    bodies["audit"], summary["audit"] = _section_audit(job)
+    bodies["calibration"], summary["calibration"] = _section_calibration(job, out)
+    bodies["drive"], summary["drive"] = _section_drive(job, out)
+    bodies["square"], summary["square"] = _section_square(job, out)
+    bodies["door"], summary["door"] = _section_door(job, out)
+    bodies["metrics"], _ = _section_metrics(job)
+    bodies["montecarlo"], summary["montecarlo"] = _section_montecarlo(job, out)
+    bodies["provenance"] = _section_provenance(job)
+    bodies["summary"] = _section_summary(summary, job)
+    sections = tuple(Section(a, h, bodies[a]) for a, h in SECTIONS)
+    sub = (f"Optimal path-following control of a smart powered wheelchair (Nguyen, Nguyen &amp; "
+           f"Su, IEEE EMBS 2008), regenerated by chairpilot &middot; seed {job.seed}"
+           + (" &middot; quick" if job.quick else ""))
+    page = ReportPage("chairpilot design report", sub, sections,
+                      footer="Generated by <code>chairpilot report</code>. Figures: matplotlib "
+                             "(Agg); data beside each figure.")
+    return page, to_jsonable(summary)
