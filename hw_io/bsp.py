@@ -24,7 +24,8 @@ trajectories for plotting.
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from runtime.artefact import write_text_atomic
+from runtime.model import Geometry
 >>> res = bidirectional_square(Geometry(0.3497, 0.3503, 0.53), Geometry(0.35, 0.35, 0.55),
 ...                            side=2.0, runs=1, record=False)
 >>> [r.direction for r in res.runs]
@@ -34,14 +35,13 @@ Example
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from runtime.artefact import write_text_atomic
 from runtime.model import Geometry
 from runtime.odometry import body_to_wheel_rates, odometry_init, odometry_step, pose_update
 
@@ -265,16 +265,4 @@ def write_runs_csv(path: str | Path, runs: Sequence[BspRun], *, odometry: bool =
         if odometry:
             row += [f"{r.x_odo:.9f}", f"{r.y_odo:.9f}"]
         lines.append(",".join(row))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    write_text_atomic(path, "\n".join(lines) + "\n")

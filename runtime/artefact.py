@@ -39,6 +39,7 @@ __all__ = [
     "canonical_json",
     "content_hash",
     "seal",
+    "write_text_atomic",
     "write_json_atomic",
     "dump_artefact",
     "DiscreteFilter",
@@ -87,16 +88,15 @@ def seal(doc: dict) -> dict:
     return out
 
 
-def write_json_atomic(path: str | Path, obj: Any) -> None:
-    """Write JSON so that ``path`` holds either the old file or the whole new one."""
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` so that ``path`` holds either the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file normal permissions
         with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=True, allow_nan=False)
-            f.write("\n")
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -106,6 +106,11 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> None:
+    """Write JSON (sorted keys, no NaN) atomically; see :func:`write_text_atomic`."""
+    write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
 def _umask() -> int:
