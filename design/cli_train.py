@@ -4,9 +4,10 @@ Steps: load the design artefact (the runtime's validating loader); train the neu
 nominal chair (:class:`design.training.NeuralTrainer`, progress bar); design both PID baselines
 (:func:`design.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
 uncertainty family (:func:`design.evaluation.evaluate`); refuse (TrainingError, nothing written)
-unless training converged and every controller is stable on every checked plant with bounded
-responses; write ``nn``, ``pid``, ``evaluation`` and ``provenance.training`` atomically; print
-the evaluation table.
+unless training converged and every controller is stable on every checked plant, with the
+margins (GM >= 6 dB, PM >= 30 deg) and bounded responses; write ``nn``, ``pid``, ``evaluation``
+and ``provenance.training`` (with the measured NN / best-PID IAE ratios and whether issue 4's
+target -- nominal <= 1, family <= 1.2 -- is met) atomically; print the evaluation table.
 """
 
 from __future__ import annotations
@@ -29,16 +30,15 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
     from runtime.artefact import seal, validate
 
     from .errors import TrainingError
-    from .evaluation import evaluate
+    from .evaluation import MIN_GAIN_MARGIN_DB, MIN_PHASE_MARGIN_DEG, evaluate
     from .pid import design_pids
     from .training import NeuralTrainer, as_design
 
     design = as_design(design)
     tr = (trainer or NeuralTrainer(seed=seed)).fit(design)
     if not tr.converged_:
-        raise TrainingError(f"{design.source}: the neural controllers did not converge in "
-                            f"{tr.epochs_} epochs (last relative weight change "
-                            f"{tr.history_[-1]['weight_change']:.3g}, needed < {tr.tol})")
+        raise TrainingError(f"{design.source}: the neural controllers did not converge "
+                            f"(seed {tr.seed}: {_status(tr)}); nothing written")
     doc = design.to_dict()
     doc.pop("sha256", None)
     doc["nn"] = tr.to_artefact()
@@ -59,10 +59,34 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
     if unbounded:
         raise TrainingError(f"{design.source}: controller(s) {', '.join(unbounded)} gave "
                             "unbounded responses in the family simulation (SAFETY S9)")
+    weak = [n for n, s in res["stability"].items() if not s["margins_ok"]]
+    if weak:
+        s = res["stability"][weak[0]]
+        raise TrainingError(f"{design.source}: controller(s) {', '.join(weak)} below the margins "
+                            f"(gain margin {s['min_gm_db']} dB, needed >= {MIN_GAIN_MARGIN_DB}; "
+                            f"phase margin {s['min_pm_deg']:.1f} deg, needed >= "
+                            f"{MIN_PHASE_MARGIN_DEG}) on the family; nothing written (SAFETY S9)")
     doc["evaluation"] = {"stability": res["stability"], "nn_vs_best_pid": res["nn_vs_best_pid"],
-                         "table": res["table"], "plants": res["plants"],
-                         "n_plants": res["n_plants"]}
+                         "target": res["target"], "table": res["table"],
+                         "plants": res["plants"], "n_plants": res["n_plants"]}
+    nn = res["stability"].get("nn", {})
+    prov["training"]["measured"] = {
+        "nn_vs_best_pid": res["nn_vs_best_pid"], "target": res["target"],
+        "nn_stability": {k: nn.get(k) for k in ("stable_all", "max_radius", "min_gm_db",
+                                                "min_pm_deg", "max_ms")},
+        "n_plants": res["n_plants"], "plants": res["plants"]}
+    doc["provenance"] = prov
     return doc, res
+
+
+def _status(tr) -> str:
+    """One-line training status (episode method: per loop; online: last weight change)."""
+    st = getattr(tr, "status_", None)
+    if st:
+        return st
+    last = tr.history_[-1] if tr.history_ else {}
+    return (f"{tr.epochs_} epochs, last relative weight change "
+            f"{last.get('weight_change', float('nan')):.3g}, needed < {tr.tol}")
 
 
 def command(args) -> int:
@@ -76,6 +100,8 @@ def command(args) -> int:
     dump_artefact(out, doc)
     print(format_table(res))
     t = doc["provenance"]["training"]
-    print(f"trained in {t['time_s']:.1f} s ({t['epochs']} epochs, converged: {t['converged']}); "
-          f"PID pair: {doc['pid']['method']}; wrote {out}")
+    unit = "iterations" if t.get("method") == "episode" else "epochs"
+    print(f"trained ({t.get('method', 'online')}, seed {t['seed']}) in {t['time_s']:.1f} s wall, "
+          f"{t.get('cpu_s', float('nan')):.1f} s CPU ({t['epochs']} {unit}, converged: "
+          f"{t['converged']}); PID pair: {doc['pid']['method']}; wrote {out}")
     return 0

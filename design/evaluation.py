@@ -37,6 +37,9 @@ __all__ = [
     "simulate_tests",
     "evaluate",
     "format_table",
+    "target_check",
+    "TARGET_NOMINAL",
+    "TARGET_FAMILY",
     "MIN_GAIN_MARGIN_DB",
     "MIN_PHASE_MARGIN_DEG",
 ]
@@ -44,6 +47,8 @@ __all__ = [
 MIN_GAIN_MARGIN_DB = 6.0
 MIN_PHASE_MARGIN_DEG = 30.0
 SETTLE_BAND = 0.02
+TARGET_NOMINAL = 1.0  # issue 4: NN IAE / best PID IAE on the nominal plant
+TARGET_FAMILY = 1.2  # ... and on every plant of the family
 
 
 def nn_equivalent_gains(hidden, output, input_scale, ts: float) -> dict:
@@ -264,6 +269,7 @@ def evaluate(design: DriveDesign, *, seed: int = 0, n_corners: int = 64, n_sampl
     for r in rows:
         r.pop("_iae")
     return {"stability": stab, "table": rows, "nn_vs_best_pid": ratios,
+            "target": target_check(ratios),
             "n_plants": len(plants), "plants": {"nominal": 1, "corners": n_corners,
                                                 "samples": n_samples, "seed": seed}}
 
@@ -289,6 +295,19 @@ def _nn_ratios(rows) -> dict:
         ratio = d["nn"] / best
         out[test] = {"nominal": float(ratio[0]), "family_max": float(np.max(ratio))}
     return out
+
+
+def target_check(ratios: dict, *, nominal: float = TARGET_NOMINAL,
+                 family: float = TARGET_FAMILY) -> dict:
+    """Issue 4's target on the measured ratios: ``{"nominal", "family", "met", "failing"}``.
+
+    ``met`` is True when every test's nominal ratio is <= ``nominal`` and its family maximum
+    <= ``family``; ``failing`` lists the tests that miss it (empty ratios: not met).
+    """
+    failing = sorted(t for t, v in ratios.items()
+                     if v["nominal"] > nominal or v["family_max"] > family)
+    return {"nominal": nominal, "family": family, "met": bool(ratios) and not failing,
+            "failing": failing}
 
 
 def format_table(result: dict) -> str:
@@ -317,4 +336,8 @@ def format_table(result: dict) -> str:
         lines.append("NN IAE / best PID IAE: " + ", ".join(
             f"{t} {v['nominal']:.2f} (family max {v['family_max']:.2f})"
             for t, v in result["nn_vs_best_pid"].items()))
+        tg = result.get("target") or target_check(result["nn_vs_best_pid"])
+        lines.append(f"target (issue 4): nominal <= {tg['nominal']:.2f} and family <= "
+                     f"{tg['family']:.2f}: " + ("met" if tg["met"] else
+                                                 "NOT met (" + ", ".join(tg["failing"]) + ")"))
     return "\n".join(lines)

@@ -1,6 +1,58 @@
 """Training of the neural velocity controllers NNC_v {3, 4, 1} and NNC_w {3, 5, 1} (SPEC section 7).
 
-The paper's procedure, Steps 1-5, on the NOMINAL model:
+Two methods share the network (no biases, inputs ``input_scale * [e - e1, e, e - 2 e1 + e2]``,
+tanh hidden layer, linear output = the increment du) and the artefact schema.
+
+``method="episode"`` (default; issue 4)
+    Offline on the design's model: the paper's Steps 1-5 with a better optimiser. Step 1:
+    small seeded random weights (the output sign is chosen so that the network starts as
+    negative feedback; the network is odd, so this only picks one of two mirror images).
+    Steps 2-4: each loop is simulated in closed loop as the runtime runs it (incremental
+    structure, loop-output and chair-input saturation, the nominal discrete compensator
+    K = D V, the exact ZOH chair of :mod:`hw_io.plant`; one simplification below) over a
+    curriculum of reference episodes (steps of three sizes, two ramps within the acceleration
+    limit, a step reversal to the other sign; network and saturations are odd, so mirrored
+    episodes would add nothing) and over a batch of plants: the nominal chair, weighted
+    ``nominal_weight`` times, plus seeded corners and samples of the uncertainty family drawn
+    with ``plant_seed``, distinct from the evaluation's seed (the evaluation plants are not the
+    training plants). Episode loss: the loop's IAE with errors past the target (overshoot)
+    counted ``1 + overshoot_weight`` times, divided by the episode's amplitude. CasADi unrolls
+    the episodes symbolically (exact reverse-mode gradient of the mean loss); a feasible-path
+    L-BFGS (:meth:`NeuralTrainer._solve_loop`) minimises it plus a small log barrier, and
+    accepts only iterates that satisfy, on every training plant:
+
+    * the sensitivity peak of the network's linearisation at zero error, ``|S| <= ms_max`` on a
+      frequency grid (ms_max = 1.9 implies PM >= 30.5 deg and GM >= 6.5 dB);
+    * a stable sampled closed loop (spectral radius < 1; the other loop: its root-locus PI);
+    * the noise gain: the Nyquist-frequency gain of EVERY local linearisation of the network,
+      bounded by ``sum_i |o_i (H_i . scale * [1, 1/2, 2])|``, at most ``hf_factor`` times the
+      root-locus PI's -- the bound the robust PID synthesis has (:func:`design.pid.robust_pid`).
+      Measured: without it the optimiser reaches kd/ts ~ 80 (a ~50x noise gain: chatter on a
+      real encoder), so it is not optional.
+
+    Measured on the way (why not IPOPT): an interior-point solver (IPOPT, limited-memory
+    Hessian) on the same problem returned infeasible or unstable iterates for 2 of 5 seeds
+    (an unstable high-gain loop also satisfies |1 + L| >= 1/Ms), took 400 iterations and 30-80 s;
+    starting from a stable point and never leaving the feasible set keeps the Nyquist curve
+    from crossing -1, and takes 130-340 iterations, 3-6 s.
+
+    Each loop is trained on its own channel (the other loop's output held at zero; the residual
+    coupling of family plants is left to the evaluation). The training model leaves out the
+    runtime's chair-input anti-windup hold (a discontinuity in the weights; the loop-output clip
+    it shares with the runtime gives the same result for the loop's own saturation); the
+    evaluation runs the real runtime step. A solution is kept only if the stability guard
+    passes on the training plants (sampled closed loop of the pair with spectral radius <
+    ``max_radius``, |S| <= 1.05 ms_max on a fine grid, noise gain within the bound);
+    otherwise the loop is retrained from the next seeded start (``n_restarts``).
+    ``converged_``: for both loops the objective improved by less than ``plateau_tol``
+    (relative) over the last ``plateau_iter`` iterations (or no feasible descent step was
+    left), and the guard passed.
+
+``method="online"`` (the previous default, kept as an option)
+    The paper's online procedure below, with ``gradient="closed_loop"`` or the paper's own
+    rule ``gradient="paper"`` (which equals the runtime's online update exactly).
+
+Online method: the paper's procedure, Steps 1-5, on the NOMINAL model:
 
 1. small random weights (seeded, normal with standard deviation ``init_std``);
 2. drive the FULL 2x2 chair G0 through the compensator K = D V (exact ZOH sampling,
@@ -63,7 +115,8 @@ from runtime.drive import DriveCoeffs, compensator_dc_sign, drive_init, drive_st
 from .errors import TrainingError
 from .progress import Progress
 
-__all__ = ["NeuralTrainer", "excitation", "gradient_function", "as_design", "HIDDEN_SIZES"]
+__all__ = ["NeuralTrainer", "excitation", "gradient_function", "as_design", "HIDDEN_SIZES",
+           "training_references", "episode_function", "hf_gain_bound", "local_hf_gain"]
 
 HIDDEN_SIZES = (4, 5)  # NNC_v {3, 4, 1}, NNC_w {3, 5, 1}
 
@@ -127,8 +180,152 @@ def excitation(n_steps: int, *, ts: float, v_max: float, w_max: float, a_max: fl
     return out
 
 
+# ---------------------------------------------------------------------------- episode method
+
+LOOPS = ("v", "w")
+
+
+def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: int = 3
+                        ) -> np.ndarray:
+    """The episode curriculum of one loop (0 = v, 1 = w): (6, n_steps) targets [m/s or rad/s].
+
+    Steps to 0.25, 0.5 and 0.85 of the loop's range; ramps at 0.4 and 1.0 of its acceleration
+    limit up to 0.5 and 0.7 of the range; a step to 0.5 reversed to -0.3 halfway. Every episode
+    starts at rest and moves at sample ``delay``.
+    """
+    lim = design.limits
+    vmax, amax = ((lim.v_max, lim.a_max), (lim.w_max, lim.alpha_max))[loop]
+    k = np.arange(n_steps)
+    on = k >= delay
+    t = (k - delay) * design.ts
+    eps = [np.where(on, a * vmax, 0.0) for a in (0.25, 0.5, 0.85)]
+    eps += [np.clip(t * rate * amax, 0.0, a * vmax) for rate, a in ((0.4, 0.5), (1.0, 0.7))]
+    rev = np.where(on, 0.5 * vmax, 0.0)
+    rev[k >= n_steps // 2] = -0.3 * vmax
+    eps.append(rev)
+    return np.array(eps)
+
+
+def _row_structure(sps: list[SampledPlant], loop: int):
+    """States of the sampled chairs that reach output ``loop`` and the sparsity of that block.
+
+    Returns (states, a_nz, b_nz, c_nz): index arrays into the full (A, B, C); a state outside
+    ``states`` never influences one inside (so the reduced block is exact).
+    """
+    A = np.sum([np.abs(p.A) for p in sps], axis=0) > 0
+    B = np.sum([np.abs(p.B) for p in sps], axis=0) > 0
+    C = np.sum([np.abs(p.C) for p in sps], axis=0) > 0
+    keep = set(np.flatnonzero(C[loop]).tolist())
+    while True:
+        more = {int(i) for s in keep for i in np.flatnonzero(A[s])} - keep
+        if not more:
+            break
+        keep |= more
+    st = np.array(sorted(keep))
+    a_nz = [(r, c) for r in range(len(st)) for c in range(len(st)) if A[st[r], st[c]]]
+    b_nz = [(r, c) for r in range(len(st)) for c in range(B.shape[1]) if B[st[r], c]]
+    c_nz = [r for r in range(len(st)) if C[loop, st[r]]]
+    return st, a_nz, b_nz, c_nz
+
+
+def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, ...]:
+    st, a_nz, b_nz, c_nz = structure
+    A, B, C = sp.A[np.ix_(st, st)], sp.B[st], sp.C[loop, st]
+    return (np.array([A[r, c] for r, c in a_nz]), np.array([B[r, c] for r, c in b_nz]),
+            np.array([C[r] for r in c_nz]))
+
+
+def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int,
+                     scale: np.ndarray, n_steps: int, overshoot_weight: float,
+                     hold_model: bool = False):
+    """CasADi function ``(w, a, b, c, r) -> loss`` of one closed-loop episode of one loop.
+
+    ``w = [vec(hidden); output]`` (column-major vec); ``a, b, c`` the nonzeros of the plant
+    block of :func:`_row_structure`; ``r`` (n_steps) the loop's targets. The step is the
+    runtime's (:func:`runtime.drive.drive_step` for one loop, other loop output zero): NN
+    increment, loop-output clip, compensator, chair-input clip, ZOH chair; with
+    ``hold_model`` also the runtime's anti-windup hold (then it equals the runtime exactly,
+    tested; training leaves it out: it makes the loss discontinuous in the weights).
+    ``loss = ts * sum(|e|_smooth + overshoot_weight * max(0, sign(r) (y - r)))``.
+    """
+    import casadi as ca
+
+    j = loop
+    st, a_nz, b_nz, c_nz = structure
+    ns = len(st)
+    k = design.compensator
+    Ak, Bk, Ck, Dk = (np.asarray(m, float) for m in (k.A, k.B, k.C, k.D))
+    nk = Ak.shape[0]
+    umax = np.asarray(design.limits.u_max, float)
+    sign = compensator_dc_sign(Ak, Bk, Ck, Dk)
+    rng_j = (design.limits.v_max, design.limits.w_max)[j]
+    delta = 1e-3 * rng_j  # smoothing of |e| at zero [unit]
+
+    w = ca.SX.sym("w", 4 * n_hidden)
+    H = ca.reshape(w[:3 * n_hidden], n_hidden, 3)
+    o = w[3 * n_hidden:]
+    av, bv, cv = (ca.SX.sym(n, len(nz)) for n, nz in (("a", a_nz), ("b", b_nz), ("c", c_nz)))
+    xs = ca.SX.sym("x", ns + nk + 5)  # [x_plant (ns), x_comp (nk), u, u_chair (2), e1, e2]
+    r = ca.SX.sym("r")
+    xp = [xs[i] for i in range(ns)]
+    xk = xs[ns:ns + nk]
+    u, uc, e1, e2 = xs[ns + nk], xs[ns + nk + 1:ns + nk + 3], xs[ns + nk + 3], xs[ns + nk + 4]
+    y = sum(cv[m] * xp[i] for m, i in enumerate(c_nz))
+    e = r - y
+    x_in = ca.vertcat(scale[0] * (e - e1), scale[1] * e, scale[2] * (e - 2 * e1 + e2))
+    du = ca.dot(o, ca.tanh(ca.mtimes(H, x_in)))
+    if hold_model:  # the runtime's anti-windup hold, exactly (discontinuous in the weights)
+        push = ca.sign(du)
+        hold = ca.logic_or(ca.logic_and(ca.fabs(u) >= umax[j], ca.sign(u) * push > 0),
+                           ca.logic_and(ca.fabs(uc[j]) >= umax[j],
+                                        ca.sign(uc[j]) * sign[j] * push > 0))
+        du = ca.if_else(hold, 0.0, du)
+    un = ca.fmin(ca.fmax(u + du, -umax[j]), umax[j])
+    uc_raw = ca.mtimes(ca.DM(Ck), xk) + ca.DM(Dk[:, j]) * un
+    xkn = ca.mtimes(ca.DM(Ak), xk) + ca.DM(Bk[:, j]) * un
+    ucn = ca.fmin(ca.fmax(uc_raw, -umax), umax)
+    xpn = [0] * ns
+    for m, (row, col) in enumerate(a_nz):
+        xpn[row] = xpn[row] + av[m] * xp[col]
+    for m, (row, col) in enumerate(b_nz):
+        xpn[row] = xpn[row] + bv[m] * ucn[col]
+    over = ca.fmax(0.0, ca.sign(r) * (y - r))
+    loss = (ca.sqrt(e * e + delta ** 2) - delta + overshoot_weight * over) * design.ts
+    step = ca.Function("chan_step", [xs, r, w, av, bv, cv],
+                       [ca.vertcat(*xpn, xkn, un, ucn, e, e1), loss])
+    R = ca.SX.sym("r", n_steps)
+    x = ca.SX.zeros(xs.shape[0])
+    total = 0
+    for i in range(n_steps):
+        x, li = step(x, R[i], w, av, bv, cv)
+        total = total + li
+    return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total],
+                       ["w", "a", "b", "c", "r"], ["loss"])
+
+
+def hf_gain_bound(design: DriveDesign, loop: int, *, factor: float) -> float:
+    """``factor`` x the Nyquist-frequency gain C(-1) of the loop's root-locus PI (the robust PID's
+    noise bound, :func:`design.pid.robust_pid`)."""
+    from .pid import root_locus_pid
+
+    f = (design.discrete_v, design.discrete_w)[loop]
+    rl = root_locus_pid(f.b, f.a, design.ts)
+    return float(factor * (rl.kp + rl.ki * design.ts / 2.0 + 2.0 * rl.kd / design.ts))
+
+
+def local_hf_gain(hidden, output, scale) -> float:
+    """Upper bound of the Nyquist-frequency gain of every local linearisation of a network.
+
+    Local linearisation at x: ``K(x) = sum_i o_i tanh'(z_i) H_i * scale`` with tanh' in (0, 1];
+    at z = -1 the incremental controller's gain is ``K_0 + K_1 / 2 + 2 K_2``, so
+    ``|C(-1)| <= sum_i |o_i H_i . (scale * [1, 1/2, 2])|``.
+    """
+    v = np.asarray(scale, float) * np.array([1.0, 0.5, 2.0])
+    return float(np.sum(np.abs(np.asarray(output) * (np.asarray(hidden) @ v))))
+
+
 class NeuralTrainer:
-    """Online training of NNC_v and NNC_w through the plant Jacobian (paper Steps 1-5).
+    """Training of NNC_v and NNC_w (paper Steps 1-5): episode optimisation or online rule.
 
     Parameters
     ----------
@@ -166,6 +363,27 @@ class NeuralTrainer:
         halved. Convergence also needs the final weights to pass it. ``max_ms`` is off by
         default: measured, a bound of 2 strangles the learning from the small initial weights
         (NN IAE 3-4x the PID's); the sensitivity peaks are reported by the evaluation.
+    method : {"episode", "online"}
+        training method (module docstring); the parameters above are the online method's,
+        those below the episode method's.
+    ms_max : float
+        bound of the sensitivity peak of the linearised loops on the training plants.
+    hf_factor : float
+        noise-gain bound: this factor times the root-locus PI's Nyquist-frequency gain.
+    n_train_corners, n_train_samples, plant_seed
+        training plants (besides the nominal chair), drawn with ``plant_seed``.
+    episode_s : float
+        length of each training episode [s].
+    overshoot_weight, nominal_weight
+        extra weight of errors past the target; weight of the nominal chair's episodes.
+    max_iter, plateau_iter, plateau_tol
+        iteration limit and convergence test of the feasible-path L-BFGS.
+    barrier : float
+        weight of the log barrier on the constraints.
+    n_restarts : int
+        retrainings from new seeded starts when a loop fails the guard.
+    n_freq : int
+        frequencies of the sensitivity constraint grid.
     progress : bool
         show a progress bar on stderr.
 
@@ -179,19 +397,30 @@ class NeuralTrainer:
         per epoch: epoch, iae_v, iae_w [unit*s], weight_change (relative), weight_norm_v/_w.
     converged_ : bool
     epochs_ : int
-    time_s_ : float
-        wall-clock training time [s].
+    time_s_, cpu_s_ : float
+        wall-clock and CPU training time [s].
+    status_ : str
+        one-line convergence status.
+    guard_, hf_bound_ : dict
+        episode method: the accepted loops' guard figures and noise-gain bounds.
     """
 
-    def __init__(self, *, seed: int = 0, learning_rate: float = 0.015,
+    def __init__(self, *, seed: int = 0, method: str = "episode", learning_rate: float = 0.015,
                  input_gain=(1.0, 1.0, 1.0), init_std: float = 0.1, epoch_s: float = 40.0,
                  max_epochs: int = 30, tol: float = 0.02, patience: int = 2,
                  weight_bound_factor: float = 3.0, gradient: str = "closed_loop",
                  rho: float = 3.0, nlms_eps: float = 1e-3, decay: float = 0.85,
                  max_radius: float = 0.9995, max_ms: float = float("inf"), n_check_corners: int = 8,
                  batch: int = 8,
+                 ms_max: float = 1.9, hf_factor: float = 3.0, n_train_corners: int = 8,
+                 n_train_samples: int = 2, plant_seed: int = 1001, episode_s: float = 3.0,
+                 overshoot_weight: float = 1.0, nominal_weight: float = 3.0,
+                 max_iter: int = 300, plateau_iter: int = 25, plateau_tol: float = 1e-3,
+                 barrier: float = 1e-3,
+                 n_restarts: int = 3, n_freq: int = 60,
                  progress: bool = True):
         self.seed = int(seed)
+        self.method = method
         self.learning_rate = float(learning_rate)
         self.input_gain = tuple(float(g) for g in input_gain)
         self.init_std = float(init_std)
@@ -208,6 +437,20 @@ class NeuralTrainer:
         self.max_ms = float(max_ms)
         self.n_check_corners = int(n_check_corners)
         self.batch = int(batch)
+        self.ms_max = float(ms_max)
+        self.hf_factor = float(hf_factor)
+        self.n_train_corners = int(n_train_corners)
+        self.n_train_samples = int(n_train_samples)
+        self.plant_seed = int(plant_seed)
+        self.episode_s = float(episode_s)
+        self.overshoot_weight = float(overshoot_weight)
+        self.nominal_weight = float(nominal_weight)
+        self.max_iter = int(max_iter)
+        self.barrier = float(barrier)
+        self.plateau_iter = int(plateau_iter)
+        self.plateau_tol = float(plateau_tol)
+        self.n_restarts = int(n_restarts)
+        self.n_freq = int(n_freq)
         self.progress = bool(progress)
 
     # ------------------------------------------------------------------ helpers
@@ -220,6 +463,15 @@ class NeuralTrainer:
             raise TrainingError(f"gradient {self.gradient!r} is unknown (closed_loop or paper)")
         if self.max_epochs < 1 or self.epoch_s <= 0 or self.init_std <= 0 or self.batch < 1:
             raise TrainingError("max_epochs, epoch_s and init_std must be positive")
+        if self.method not in ("episode", "online"):
+            raise TrainingError(f"method {self.method!r} is unknown (episode or online)")
+        if not self.ms_max > 1.0 or self.hf_factor <= 0 or self.episode_s <= 0:
+            raise TrainingError(f"ms_max {self.ms_max!r} must be > 1, hf_factor and episode_s "
+                                "positive")
+        if min(self.n_train_corners, self.n_train_samples, self.n_restarts) < 0 \
+                or self.max_iter < 1 or self.nominal_weight < 0 or self.overshoot_weight < 0:
+            raise TrainingError("n_train_corners, n_train_samples, n_restarts, nominal_weight and "
+                                "overshoot_weight must be >= 0 and max_iter >= 1")
 
     def input_scales(self, design: DriveDesign) -> dict[str, np.ndarray]:
         """``input_scale`` per loop: ``input_gain / range`` (range = v_max or w_max)."""
@@ -390,9 +642,16 @@ class NeuralTrainer:
 
     # ------------------------------------------------------------------ fit
     def fit(self, design) -> "NeuralTrainer":
-        """Train both controllers on the nominal chair of ``design`` (Steps 1-4)."""
+        """Train both controllers (Steps 1-4) by ``method`` (module docstring)."""
         self._check()
         design = as_design(design)
+        if self.method == "episode":
+            return self._fit_episode(design)
+        return self._fit_online(design)
+
+    def _fit_online(self, design: DriveDesign) -> "NeuralTrainer":
+        """The online method on the nominal chair of ``design``."""
+        c0 = time.process_time()
         t0 = time.monotonic()
         scales = self.input_scales(design)
         if self.batch > 1:
@@ -452,6 +711,249 @@ class NeuralTrainer:
         self.history_ = history
         self.epochs_ = len(history)
         self.time_s_ = time.monotonic() - t0
+        self.cpu_s_ = time.process_time() - c0
+        self.status_ = (f"relative weight change {history[-1]['weight_change']:.3g} after "
+                        f"{len(history)} epochs (needed < {self.tol})")
+        self.design_ = design
+        return self
+
+    # ------------------------------------------------------------------ episode method
+    def training_plants(self, design: DriveDesign) -> list:
+        """Nominal chair + ``n_train_corners`` corners + ``n_train_samples`` samples of the
+        family, drawn with ``plant_seed`` (not the evaluation's seed)."""
+        from runtime.family import PlantFamily
+
+        from .pid import _uncertainty
+
+        fam = PlantFamily(design.plant, _uncertainty(design))
+        return ([design.plant] + list(fam.corners(limit=self.n_train_corners,
+                                                  seed=self.plant_seed))
+                + list(fam.samples(self.n_train_samples, seed=self.plant_seed + 1)))
+
+    def _episode_start(self, loop: int, attempt: int, dc_sign: float, feasible,
+                       n_draws: int = 200) -> np.ndarray:
+        """Step 1: small seeded random weights, output sign chosen for negative feedback,
+        redrawn until the loop is feasible (stable, within the bounds) on the training plants:
+        the feasible-path optimiser needs a stable start."""
+        rng = np.random.default_rng((self.seed, loop, attempt))
+        nh = HIDDEN_SIZES[loop]
+        for _ in range(n_draws):
+            hidden = rng.normal(0.0, self.init_std, (nh, 3))
+            output = rng.normal(0.0, self.init_std, nh)
+            if dc_sign * float(output @ hidden @ np.array([1.0, 1.0, 0.0])) < 0:
+                output = -output
+            w = np.concatenate([hidden.ravel(order="F"), output])
+            if feasible(w):
+                return w
+        return w
+
+    def _solve_loop(self, problem, w0):
+        """Feasible-path L-BFGS on one loop's barrier objective from ``w0``: (w, info).
+
+        Every accepted iterate is feasible (sensitivity peak and noise gain within bounds on
+        the training plants, sampled closed loop stable: ``problem.feasible``); a trial step
+        that is not, or that does not decrease the objective enough (Armijo), is halved. The
+        path from the (stable) start therefore never jumps into an unstable region, which an
+        interior-point solver's infeasible iterates did (measured: 2 of 5 seeds unstable).
+        Stops when the objective improved by less than ``plateau_tol`` (relative) over the
+        last ``plateau_iter`` iterations (converged) or after ``max_iter`` iterations.
+        """
+        fg, feasible = problem
+        w = np.asarray(w0, float)
+        if not feasible(w):
+            return w, {"status": "infeasible start", "iterations": 0, "objective": np.inf,
+                       "solved": False, "plateau": False, "objective_trace": []}
+        f, g = (np.asarray(a, float).ravel() for a in fg(w))
+        f = float(f[0])
+        S, Y = [], []
+        obj = [f]
+        status, it = "max_iter", 0
+        for it in range(1, self.max_iter + 1):
+            d = _lbfgs_direction(g, S, Y)
+            if not float(d @ g) < 0:
+                S, Y = [], []
+                d = -g
+            step = 1.0 if S else min(1.0, 0.1 * (np.linalg.norm(w) + 0.1)
+                                     / max(np.linalg.norm(d), 1e-300))
+            accepted = False
+            for _ in range(30):
+                wt = w + step * d
+                if feasible(wt):
+                    ft, gt = (np.asarray(a, float).ravel() for a in fg(wt))
+                    ft = float(ft[0])
+                    if np.isfinite(ft) and ft <= f + 1e-4 * step * float(d @ g):
+                        accepted = True
+                        break
+                step *= 0.5
+            if not accepted:
+                if S:
+                    S, Y = [], []  # retry once along the steepest descent
+                    continue
+                status = "line search failed"
+                break
+            s_, y_ = wt - w, gt - g
+            if float(s_ @ y_) > 1e-12 * float(y_ @ y_):
+                S.append(s_)
+                Y.append(y_)
+                if len(S) > 10:
+                    S.pop(0)
+                    Y.pop(0)
+            w, f, g = wt, ft, gt
+            obj.append(f)
+            n = self.plateau_iter
+            if len(obj) > n and obj[-1 - n] - f <= self.plateau_tol * abs(f):
+                status = "plateau"
+                break
+        plateau = status in ("plateau", "line search failed")
+        return w, {"status": status, "iterations": it, "objective": f, "solved": plateau,
+                   "plateau": plateau,
+                   "objective_trace": obj}
+
+    def _episode_problem(self, design, loop, plants, sps, P, w_grid, scale, hf_max, other):
+        """One loop's objective and feasibility test: (fg: w -> (J, dJ/dw), feasible: w -> bool).
+
+        ``J`` = weighted mean episode loss + a small log barrier on the constraints (so that the
+        optimiser keeps a distance to them; :meth:`_solve_loop` keeps every iterate feasible).
+        """
+        import casadi as ca
+
+        from .evaluation import closed_loop_matrix, nn_equivalent_gains
+        from .pid import _c_basis
+
+        nh = HIDDEN_SIZES[loop]
+        n_steps = int(round(self.episode_s / design.ts))
+        structure = _row_structure(sps, loop)
+        E = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
+                             n_steps=n_steps, overshoot_weight=self.overshoot_weight)
+        refs = training_references(design, loop, n_steps=n_steps)
+        amps = np.max(np.abs(refs), axis=1)
+        vals = [_plant_values(sp, loop, structure) for sp in sps]
+        scen = [(i, q) for i in range(len(sps)) for q in range(len(refs))]
+        wts = np.array([(self.nominal_weight if i == 0 else 1.0) / amps[q] for i, q in scen])
+        wts = wts / np.sum(wts) * len(refs)
+        w = ca.MX.sym("w", 4 * nh)
+        args = [np.stack([vals[i][m] for i, _ in scen], axis=1) for m in range(3)]
+        losses = E.map(len(scen), "serial")(w, *args, np.stack([refs[q] for _, q in scen],
+                                                               axis=1))
+        J = ca.mtimes(losses, ca.DM(wts))
+        H = ca.reshape(w[:3 * nh], nh, 3)
+        o = w[3 * nh:]
+        K = ca.mtimes(H.T, o) * ca.DM(scale)
+        kvec = ca.vertcat(K[0], K[1] / design.ts, K[2] * design.ts)
+        basis = _c_basis(w_grid, design.ts)
+        cr = ca.mtimes(ca.DM(basis.real), kvec)
+        ci = ca.mtimes(ca.DM(basis.imag), kvec)
+        pr = ca.DM(P[:, loop].real.reshape(-1))
+        pi = ca.DM(P[:, loop].imag.reshape(-1))
+        crr, cii = ca.repmat(cr, len(plants), 1), ca.repmat(ci, len(plants), 1)
+        re, im = 1 + pr * crr - pi * cii, pr * cii + pi * crr
+        g_ms = (re * re + im * im) * self.ms_max ** 2 - 1.0  # >= 0  <=>  |S| <= ms_max
+        v = ca.DM(np.asarray(scale) * np.array([1.0, 0.5, 2.0]))
+        g_hf = 1.0 - ca.sum1(ca.fabs(o * ca.mtimes(H, v))) / hf_max  # >= 0
+        barrier = -self.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf))
+        total = J + barrier
+        fg = ca.Function(f"train_{LOOPS[loop]}", [w], [total, ca.gradient(total, w)])
+
+        def feasible(wv: np.ndarray) -> bool:
+            if not np.all(np.isfinite(wv)):
+                return False
+            hidden, output = wv[:3 * nh].reshape(3, nh).T, wv[3 * nh:]
+            if local_hf_gain(hidden, output, scale) >= hf_max:
+                return False
+            gains = nn_equivalent_gains(hidden, output, scale, design.ts)
+            C = basis @ np.array([gains["kp"], gains["ki"], gains["kd"]])
+            if np.max(1.0 / np.abs(1.0 + P[:, loop] * C[None, :])) >= self.ms_max:
+                return False
+            pair = (gains, other) if loop == 0 else (other, gains)
+            return all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design, pair))))
+                       < 1.0 for p in sps)
+
+        return fg, feasible
+
+    def _loop_guard(self, design, loop, sps, P_fine, w_fine, gains, other) -> dict:
+        """Stability guard of one loop on the training plants (the other loop: ``other``)."""
+        from .evaluation import closed_loop_matrix
+        from .pid import _c_basis
+
+        pair = (gains, other) if loop == 0 else (other, gains)
+        radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
+                                                                              pair)))))
+                     for p in sps)
+        C = _c_basis(w_fine, design.ts) @ np.array([gains["kp"], gains["ki"], gains["kd"]])
+        ms = float(np.max(1.0 / np.abs(1.0 + P_fine[:, loop] * C[None, :])))
+        if radius >= 1.0:
+            ms = float("inf")
+        ok = radius < self.max_radius and ms <= 1.05 * self.ms_max
+        return {"radius": radius, "ms": ms, "passed": bool(ok)}
+
+    def _fit_episode(self, design: DriveDesign) -> "NeuralTrainer":
+        """The episode method (module docstring)."""
+        from .evaluation import nn_equivalent_gains
+        from .pid import channel_responses, root_locus_pid
+
+        c0, t0 = time.process_time(), time.monotonic()
+        scales = self.input_scales(design)
+        plants = self.training_plants(design)
+        sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max)
+               for p in plants]
+        w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), self.n_freq)
+        w_fine = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 400)
+        P = channel_responses(design, plants, w_grid)
+        P_fine = channel_responses(design, plants, w_fine)
+        rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+              for f in (design.discrete_v, design.discrete_w)]
+        history: list[dict] = []
+        weights, guards, hf = {}, {}, {}
+        converged = True
+        total = 2 * (1 + self.n_restarts)
+        with Progress(total, "training NNC", force=False) if self.progress else _Null() as bar:
+            for j, name in enumerate(LOOPS):
+                nh = HIDDEN_SIZES[j]
+                hf[name] = hf_gain_bound(design, j, factor=self.hf_factor)
+                problem = self._episode_problem(design, j, plants, sps, P, w_grid,
+                                                scales[name], hf[name], rl[1 - j])
+                dc_sign = float(np.sign(np.real(P[0, j, 0])) or 1.0)
+                best = None
+                for attempt in range(1 + self.n_restarts):
+                    w0 = self._episode_start(j, attempt, dc_sign, problem[1])
+                    w, info = self._solve_loop(problem, w0)
+                    hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
+                    gains = nn_equivalent_gains(hidden, output, scales[name], design.ts)
+                    guard = self._loop_guard(design, j, sps, P_fine, w_fine, gains, rl[1 - j])
+                    lhf = local_hf_gain(hidden, output, scales[name])
+                    guard["hf_gain"] = lhf
+                    guard["passed"] = guard["passed"] and lhf <= 1.01 * hf[name]
+                    ok = bool(guard["passed"] and np.all(np.isfinite(w))
+                              and (info["solved"] or info["plateau"]))
+                    history.append({"loop": name, "attempt": attempt,
+                                    **{k: v for k, v in info.items()}, **guard,
+                                    "accepted": ok})
+                    bar.update(1, note=f"{name}#{attempt} J {info['objective']:.4f}")
+                    if best is None or (ok and not best[3]) or (
+                            ok == best[3] and info["objective"] < best[2]["objective"]):
+                        best = (hidden, output, info, ok, guard)
+                    if ok:
+                        break
+                if total // 2 - attempt - 1 > 0:
+                    bar.update(total // 2 - attempt - 1)
+                hidden, output, info, ok, guard = best
+                converged = converged and ok
+                weights[name] = (hidden, output)
+                guards[name] = guard
+        self.weights_ = weights
+        self.input_scale_ = scales
+        self.history_ = history
+        self.guard_ = guards
+        self.hf_bound_ = hf
+        self.converged_ = bool(converged)
+        self.epochs_ = int(sum(h["iterations"] for h in history))
+        self.time_s_ = time.monotonic() - t0
+        self.cpu_s_ = time.process_time() - c0
+        self.n_train_plants_ = len(plants)
+        self.status_ = "; ".join(
+            f"{h['loop']}#{h['attempt']}: {h['status']} after {h['iterations']} iterations, "
+            f"J {h['objective']:.4g}, guard {'passed' if h['passed'] else 'failed'} "
+            f"(radius {h['radius']:.4f}, Ms {h['ms']:.2f})" for h in history)
         self.design_ = design
         return self
 
@@ -465,8 +967,14 @@ class NeuralTrainer:
                "structure": {"v": [3, HIDDEN_SIZES[0], 1], "w": [3, HIDDEN_SIZES[1], 1]},
                "inputs": "input_scale * [e(k)-e(k-1), e(k), e(k)-2e(k-1)+e(k-2)]",
                "activation": {"hidden": "tanh", "output": "linear", "output_is": "increment"},
-               "input_gain": list(self.input_gain), "training_gradient": self.gradient,
+               "input_gain": list(self.input_gain), "training_method": self.method,
                "online_rule": "paper: dw = alpha e(k) J du(k-1)/dw"}
+        if self.method == "online":
+            out["training_gradient"] = self.gradient
+        else:
+            out["training_constraints"] = {
+                "ms_max": self.ms_max, "hf_gain_max": dict(getattr(self, "hf_bound_", {})),
+                "hf_factor": self.hf_factor}
         for k in ("v", "w"):
             h, o = self.weights_[k]
             out[k] = {"hidden": np.asarray(h).tolist(), "output": np.asarray(o).tolist(),
@@ -474,16 +982,67 @@ class NeuralTrainer:
         return out
 
     def provenance(self) -> dict:
-        """``provenance.training``: seed, epochs, time, convergence."""
-        last = self.history_[-1] if self.history_ else {}
-        return {"seed": self.seed, "epochs": self.epochs_, "epoch_s": self.epoch_s,
-                "time_s": round(self.time_s_, 3), "converged": bool(self.converged_),
-                "criterion": f"relative weight change per epoch < {self.tol} for "
-                             f"{self.patience} consecutive epochs",
-                "final_weight_change": last.get("weight_change"),
-                "learning_rate": self.learning_rate, "gradient": self.gradient,
-                "rho": self.rho, "decay": self.decay,
-                "history": [{k: round(v, 6) for k, v in h.items()} for h in self.history_]}
+        """``provenance.training``: seed, method, iterations/epochs, CPU and wall time,
+        convergence, and the per-loop (episode) or per-epoch (online) history."""
+        common = {"seed": self.seed, "method": self.method, "epochs": self.epochs_,
+                  "time_s": round(self.time_s_, 3),
+                  "cpu_s": round(getattr(self, "cpu_s_", float("nan")), 3),
+                  "converged": bool(self.converged_), "status": getattr(self, "status_", ""),
+                  "learning_rate": self.learning_rate}
+        if self.method == "online":
+            last = self.history_[-1] if self.history_ else {}
+            return {**common, "epoch_s": self.epoch_s,
+                    "criterion": f"relative weight change per epoch < {self.tol} for "
+                                 f"{self.patience} consecutive epochs",
+                    "final_weight_change": last.get("weight_change"),
+                    "gradient": self.gradient, "rho": self.rho, "decay": self.decay,
+                    "history": [{k: round(v, 6) for k, v in h.items()} for h in self.history_]}
+        return {**common,
+                "optimiser": "feasible-path L-BFGS on CasADi reverse-mode gradients",
+                "objective": f"mean over plants x episodes of IAE / amplitude, overshoot x "
+                             f"{1 + self.overshoot_weight:g}, nominal weight "
+                             f"{self.nominal_weight:g}",
+                "criterion": f"relative objective change < {self.plateau_tol:g} over "
+                             f"{self.plateau_iter} iterations; stability guard passed",
+                "constraints": {"ms_max": self.ms_max, "hf_factor": self.hf_factor,
+                                "hf_gain_max": dict(getattr(self, "hf_bound_", {}))},
+                "training_plants": {"nominal": 1, "corners": self.n_train_corners,
+                                    "samples": self.n_train_samples,
+                                    "plant_seed": self.plant_seed},
+                "episodes": {"per_loop": 6, "episode_s": self.episode_s},
+                "history": [_jsonable(h) for h in self.history_]}
+
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, (bool, np.bool_)):
+            out[k] = bool(v)
+        elif isinstance(v, (int, np.integer)):
+            out[k] = int(v)
+        elif isinstance(v, (float, np.floating)):
+            out[k] = round(float(v), 6) if np.isfinite(v) else None
+        elif isinstance(v, list):
+            out[k] = [round(float(x), 6) for x in v]
+        else:
+            out[k] = v
+    return out
+
+
+def _lbfgs_direction(g: np.ndarray, S: list, Y: list) -> np.ndarray:
+    """The L-BFGS two-loop recursion: ``-H g`` from the stored pairs (steepest descent if none)."""
+    q = np.array(g, float)
+    alphas = []
+    for s, y in zip(reversed(S), reversed(Y)):
+        a = float(s @ q) / float(y @ s)
+        alphas.append(a)
+        q = q - a * y
+    if S:
+        q = q * float(S[-1] @ Y[-1]) / float(Y[-1] @ Y[-1])
+    for (s, y), a in zip(zip(S, Y), reversed(alphas)):
+        b = float(y @ q) / float(y @ s)
+        q = q + (a - b) * s
+    return -q
 
 
 def _flat(hidden, output) -> np.ndarray:

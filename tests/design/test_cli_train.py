@@ -42,7 +42,8 @@ class _Stored(NeuralTrainer):
         self.input_scale_ = {"v": np.array(nn.v.input_scale), "w": np.array(nn.w.input_scale)}
         self.history_ = [{"epoch": 1, "iae_v": 0.0, "iae_w": 0.0, "weight_change": 0.0,
                           "weight_norm_v": 0.0, "weight_norm_w": 0.0}]
-        self.converged_, self.epochs_, self.time_s_ = True, 1, 0.0
+        self.converged_, self.epochs_, self.time_s_, self.cpu_s_ = True, 1, 0.0, 0.0
+        self.status_, self.hf_bound_ = "stored weights", {}
         return self
 
 
@@ -60,7 +61,13 @@ def test_train_writes_nn_pid_provenance_and_prints_the_table(monkeypatch, design
     assert {"root_locus", "robust_cvxpy"} <= set(raw["pid"]["designs"])
     assert all(s["stable_all"] for s in raw["evaluation"]["stability"].values())
     text = capsys.readouterr().out
-    assert "pid_root_locus" in text and "wrote" in text
+    assert "pid_root_locus" in text and "wrote" in text and "target (issue 4)" in text
+    # the measured ratios are stored with the training provenance
+    meas = raw["provenance"]["training"]["measured"]
+    assert set(meas["nn_vs_best_pid"]) == {"step_v", "ramp_v", "step_w", "ramp_w"}
+    assert meas["nn_vs_best_pid"] == raw["evaluation"]["nn_vs_best_pid"]
+    assert meas["target"]["met"] is (not meas["target"]["failing"])
+    assert meas["nn_stability"]["stable_all"] is True
     # --out defaults to overwriting --design
     rc = main(["train", "--design", str(design_file)])
     assert rc == 0 and load_design(design_file).nn is not None
@@ -88,18 +95,29 @@ def test_unstable_controller_is_refused_and_nothing_written(monkeypatch, design_
     assert not out.exists()
 
 
+def test_controller_below_the_margins_is_refused(monkeypatch, design_file, tmp_path, capsys):
+    monkeypatch.setattr("design.training.NeuralTrainer", _Stored)
+    monkeypatch.setattr("design.evaluation.MIN_PHASE_MARGIN_DEG", 89.0)
+    out = tmp_path / "trained.json"
+    rc = main(["train", "--design", str(design_file), "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "below the margins" in err and "phase margin" in err
+    assert len(err.splitlines()) == 1 and not out.exists()
+
+
 def test_non_converged_training_is_refused(monkeypatch, design_file, tmp_path, capsys):
     class _Never(_Stored):
         def fit(self, design):
             super().fit(design)
             self.converged_ = False
-            self.history_[-1]["weight_change"] = 0.5
+            self.status_ = "v#0: plateau after 3 iterations, guard failed"
             return self
 
     monkeypatch.setattr("design.training.NeuralTrainer", _Never)
     out = tmp_path / "t.json"
     assert main(["train", "--design", str(design_file), "--out", str(out)]) == 2
-    assert "did not converge" in capsys.readouterr().err and not out.exists()
+    err = capsys.readouterr().err
+    assert "did not converge" in err and "guard failed" in err and not out.exists()
 
 
 def test_bad_design_file_is_one_line_and_exit_2(tmp_path, capsys):

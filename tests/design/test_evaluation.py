@@ -9,7 +9,7 @@ import pytest
 
 from design.evaluation import (_metrics, closed_loop_matrix, evaluate, format_table,
                                nn_equivalent_gains, reference_signals, simulate_tests,
-                               stability_report)
+                               stability_report, target_check)
 from design.pid import design_pids, family_plants
 from design.training import NeuralTrainer, as_design
 from hw_io.plant import SampledPlant, plant_init, plant_output, plant_step
@@ -23,7 +23,8 @@ def trained(paper_model):
 
     doc = build_design(paper_model, n_corners=16, n_samples=8)
     d = as_design(doc)
-    tr = NeuralTrainer(seed=0, epoch_s=8.0, max_epochs=6, decay=0.5, progress=False).fit(d)
+    tr = NeuralTrainer(seed=0, n_train_corners=4, n_train_samples=0, episode_s=2.0,
+                       max_iter=80, progress=False).fit(d)
     doc["nn"] = tr.to_artefact()
     doc["pid"] = design_pids(d, n_corners=8, n_samples=4)
     return validate(seal(doc), source="trained")
@@ -125,3 +126,20 @@ def test_evaluate_table_has_every_controller_and_test(trained):
         r["coupling_nominal"] for r in res["table"])
     txt = format_table(res)
     assert "pid_robust_cvxpy" in txt and "NN IAE / best PID IAE" in txt
+
+
+def test_target_check_names_the_failing_tests():
+    ok = {"step_v": {"nominal": 0.9, "family_max": 1.1}, "ramp_w": {"nominal": 1.0,
+                                                                    "family_max": 1.2}}
+    assert target_check(ok) == {"nominal": 1.0, "family": 1.2, "met": True, "failing": []}
+    bad = dict(ok, step_w={"nominal": 0.8, "family_max": 1.25},
+               ramp_v={"nominal": 1.01, "family_max": 1.0})
+    t = target_check(bad)
+    assert not t["met"] and t["failing"] == ["ramp_v", "step_w"]
+    assert not target_check({})["met"]
+
+
+def test_evaluate_reports_the_target(trained):
+    res = evaluate(trained, n_corners=4, n_samples=2, duration_s=2.0)
+    assert res["target"] == target_check(res["nn_vs_best_pid"])
+    assert "target (issue 4)" in format_table(res)
