@@ -78,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--design", default="build/design.json")
     s.add_argument("--out", default=None, help="default: overwrite --design")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--method", choices=("episode", "online", "paper"), default="episode",
+                   help="episode: constrained optimisation of closed-loop runs (default); "
+                   "online: online gradient descent with the closed-loop gradient; paper: the "
+                   "paper's online rule through the plant Jacobian (learning rate 0.015)")
 
     s = sub.add_parser("simulate", help="run the closed loop on the simulated chair")
     _add_run_options(s)

@@ -14,7 +14,17 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["command", "train_design"]
+__all__ = ["command", "train_design", "TRAINING_METHODS"]
+
+# ``chairpilot train --method``: the default is the constrained episode optimisation; ``paper`` is
+# the paper's online rule (gradient through the plant Jacobian only, learning rate 0.015), which
+# does not reach the margins on this chair (measured: see design/training.py) and is then refused
+# by the S9 checks with the reason; ``online`` is the online rule with the closed-loop gradient.
+TRAINING_METHODS = {
+    "episode": {"method": "episode"},
+    "online": {"method": "online", "gradient": "closed_loop"},
+    "paper": {"method": "online", "gradient": "paper"},
+}
 
 
 def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
@@ -94,9 +104,13 @@ def command(args) -> int:
 
     from .evaluation import format_table
 
+    from .training import NeuralTrainer
+
     design = load_design(args.design)
     out = args.out or args.design
-    doc, res = train_design(design, seed=int(args.seed))
+    method = getattr(args, "method", "episode")
+    trainer = NeuralTrainer(seed=int(args.seed), **TRAINING_METHODS[method])
+    doc, res = train_design(design, seed=int(args.seed), trainer=trainer)
     dump_artefact(out, doc)
     print(format_table(res))
     t = doc["provenance"]["training"]

@@ -137,3 +137,28 @@ def test_full_default_train(design_file, tmp_path):
     raw = json.loads(out.read_text())
     assert raw["provenance"]["training"]["converged"] is True
     assert d.nn is not None
+
+
+def test_paper_method_runs_the_papers_online_rule_and_records_it(design_file, tmp_path, capsys):
+    """``--method paper``: the paper's online rule through the plant Jacobian, lr 0.015.
+
+    It is kept so that users can reproduce the paper's procedure; the measured IAE ratio is
+    stored either way (on this chair it is several times the best PID's, which is why the
+    constrained episode optimisation is the default).
+    """
+    out = tmp_path / "paper.json"
+    rc = main(["train", "--design", str(design_file), "--out", str(out), "--method", "paper"])
+    assert rc == 0
+    t = json.loads(out.read_text())["provenance"]["training"]
+    assert t["method"] == "online" and t["gradient"] == "paper"
+    assert t["learning_rate"] == pytest.approx(0.015)
+    ratios = t["measured"]["nn_vs_best_pid"]
+    assert all(np.isfinite(v) for r in ratios.values() for v in
+               (r.values() if isinstance(r, dict) else [r]))
+
+
+def test_unknown_method_is_one_line(design_file, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--design", str(design_file), "--method", "magic"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
