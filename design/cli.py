@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="command watchdog the device reports [ms] (0 = disabled)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    s.add_argument("--lockstep", action="store_true",
+                   help="test/emulation mode: advance the chair one period per received "
+                   "set-point instead of free-running in real time (real firmware free-runs)")
 
     s = sub.add_parser("run", help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)

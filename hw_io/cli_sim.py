@@ -7,9 +7,17 @@ the chair's TRUE pose (:func:`runtime.metrics.evaluate`) and, on request, a CSV 
 signal with the true pose appended (``x_true, y_true, theta_true, v_true, w_true``).
 
 ``run`` runs the same loop in real time (wall clock) over ``--backend sim`` (the simulated chair)
-or ``--backend serial --port DEV`` (:class:`hw_io.serial_chair.SerialChair`). On the serial
-backend there is no ground truth: the metrics file then holds the loop's events and timing only
-(``ground_truth: false``).
+or ``--backend serial --port DEV`` (:class:`hw_io.serial_chair.SerialChair`, through
+:func:`serial_run`). On the serial backend there is no ground truth: the metrics file then holds
+the loop's events, timing and link counters only (``ground_truth: false``). The serial backend
+is told the odometry geometry's encoder (``counter_bits``, ``ticks_per_rev``), so a device
+reporting another encoder is refused at start-up. When the device disconnects mid-run (H4) the
+loop performs its controlled stop (S2), the run ends promptly once the drive is inhibited
+(``post_fault_s`` = :data:`SERIAL_POST_FAULT_S` instead of the simulation's 3 s: with the device
+gone there is nothing left to watch), the metrics and log are still written (``completed:
+false``, ``disconnected: true``, fault times), and the command ends with ONE line on stderr,
+``chairpilot run: error: serial device DEV disconnected at t = ... s; the chair was stopped
+(...)``, and exit status 2.
 
 These handlers import the runtime and hw_io only -- never the design stage or its libraries.
 
@@ -36,13 +44,20 @@ from runtime.metrics import evaluate
 from runtime.model import Geometry, Plant, Uncertainty, load_model
 from runtime.trajectory import Trajectory, load_path
 
+from .errors import HardwareError
 from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
 from .sim_chair import SimChair
 
-__all__ = ["SimulationRun", "TRUTH_FIELDS", "check_controller", "design_family", "sim_chair_for",
-           "simulate_run", "command_simulate", "command_run"]
+__all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "SERIAL_POST_FAULT_S",
+           "check_controller", "design_family", "sim_chair_for", "simulate_run", "serial_run",
+           "disconnect_message", "command_simulate", "command_run"]
 
 TRUTH_FIELDS = ("x_true", "y_true", "theta_true", "v_true", "w_true")
+
+#: [s] how long a serial run keeps running (braked) once a stop or fault has settled (FAULT
+#: latched or the chair stopped): longer than the device's command watchdog (<= 5 T = 0.1 s,
+#: H5), so a log shows the device's own brake; far shorter than the simulation's 3 s
+SERIAL_POST_FAULT_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -184,6 +199,103 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     return SimulationRun(metrics, res, traj, tt[:, 0], tt[:, 1], q)
 
 
+@dataclass(frozen=True)
+class SerialRun:
+    """One run over the serial backend: the metrics document (no ground truth), the loop
+    result, the trajectory and the (closed) backend, whose ``stats``, ``disconnect_reason``
+    and ``disconnect_t`` tell what the link did."""
+
+    metrics: dict
+    result: LoopResult
+    trajectory: Trajectory
+    backend: object
+
+
+def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
+               controller: str = "nn", odometry_geometry: Geometry | None = None,
+               log: str | None = None, clock=None, read_timeout_s: float | None = None,
+               **loop_kwargs) -> SerialRun:
+    """Run the loop over the motor controller on serial ``port`` (the path of ``run --backend
+    serial``).
+
+    Parameters
+    ----------
+    design : DriveDesign
+        a loaded design with the controller's section.
+    path : "square", "door", a waypoint CSV, or a Trajectory.
+    port : str
+        the serial device (or the pty of ``chairpilot emulate``).
+    controller : "nn" or "pid"
+    odometry_geometry : Geometry, optional
+        the odometry's geometry (default: the design's); its ``counter_bits`` and
+        ``ticks_per_rev`` must be what the device reports, else start-up is refused.
+    log : str, optional
+        CSV log of every StepRecord (written atomically; kept when the device disconnects).
+    clock : RealClock or SimClock, optional
+        default: the wall clock (``RealClock``). A ``SimClock`` with a lock-step device
+        (``chairpilot emulate --lockstep``) makes the run deterministic: exactly the call
+        sequence of :func:`simulate_run`, through the protocol.
+    read_timeout_s : float, optional
+        the backend's read time-out [s] (default T/2, at most T).
+    **loop_kwargs
+        passed to :func:`runtime.loop.make_loop_config`; ``post_fault_s`` defaults to
+        :data:`SERIAL_POST_FAULT_S`.
+
+    Raises
+    ------
+    HardwareError
+        the port cannot be opened, the device does not answer, its watchdog (H5) or encoder
+        is refused. A disconnect DURING the run does not raise: see ``metrics["disconnected"]``.
+    """
+    from .serial_chair import SerialChair
+
+    check_controller(design, controller)
+    traj = path if isinstance(path, Trajectory) else load_path(
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    geo = odometry_geometry if odometry_geometry is not None else design.geometry
+    backend = SerialChair(port, ts=design.ts, read_timeout_s=read_timeout_s,
+                          counter_bits=geo.counter_bits, ticks_per_rev=geo.ticks_per_rev)
+    loop_kwargs.setdefault("post_fault_s", SERIAL_POST_FAULT_S)
+    cfg = make_loop_config(design, traj, controller=controller, geometry=geo, **loop_kwargs)
+    try:
+        res = run_loop(backend, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
+                       log=log, keep_records=False)
+    finally:
+        backend.close()
+    ev, st = res.events, backend.stats
+    metrics = {"path": traj.name, "ground_truth": False, "port": port,
+               "completed": bool(ev.completed and st.disconnects == 0),
+               "fault_detected_s": ev.fault_detected_s,
+               "stopped_s": (None if ev.stop_completed_s is None or ev.fault_detected_s is None
+                             else ev.stop_completed_s - ev.fault_detected_s),
+               "disconnected": st.disconnects > 0,
+               "disconnect_t_s": backend.disconnect_t if st.disconnects else None,
+               "disconnect_reason": backend.disconnect_reason if st.disconnects else None,
+               "device_watchdog_ms": backend.watchdog_ms,
+               "device_trips": st.device_trips,
+               "encoder_frames": st.encoder_frames, "lost_frames": st.lost_frames,
+               "bad_frames": st.bad_frames}
+    metrics.update(_loop_summary(res, controller, design, None))
+    return SerialRun(metrics, res, traj, backend)
+
+
+def disconnect_message(metrics: dict) -> str:
+    """The one-line error of a run whose device disconnected (from its metrics)."""
+    t = metrics.get("disconnect_t_s")
+    when = "" if t is None else f" at t = {t:.2f} s"
+    reason = metrics.get("disconnect_reason") or "device gone"
+    if metrics.get("final_state") == "fault":
+        how = "controlled stop, drive inhibited"
+    elif metrics.get("final_mode") == "stopped" or metrics.get("final_state") == "inactive":
+        how = "controlled stop, brakes on"
+    else:
+        how = "brakes requested; the device's own watchdog brakes within 5 T"
+    det = metrics.get("fault_detected_s")
+    after = "" if det is None or t is None else f", from {max(det - t, 0.0):.2f} s later"
+    return (f"serial device {metrics.get('port')} disconnected{when} ({reason}); the chair was "
+            f"stopped ({how}{after}); the path was not completed")
+
+
 def _loop_summary(res: LoopResult, controller: str, design: DriveDesign, chair) -> dict:
     tm, ev = res.timing, res.events
 
@@ -265,19 +377,15 @@ def command_run(args) -> int:
         if args.plant:
             raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
                                   "--backend serial")
-        from .serial_chair import SerialChair
-
-        backend = SerialChair(args.port, ts=design.ts)
-        cfg = make_loop_config(design, traj, controller=args.controller, geometry=odo)
-        res = run_loop(backend, cfg, clock=RealClock(cfg.ts), log=args.log,
-                       keep_records=False)
-        metrics = {"path": traj.name, "ground_truth": False,
-                   "completed": bool(res.events.completed),
-                   "fault_detected_s": res.events.fault_detected_s,
-                   "stopped_s": (None if res.events.stop_completed_s is None
-                                 or res.events.fault_detected_s is None else
-                                 res.events.stop_completed_s - res.events.fault_detected_s)}
-        metrics.update(_loop_summary(res, args.controller, design, None))
+        metrics = serial_run(design, traj, port=args.port, controller=args.controller,
+                             odometry_geometry=odo, log=args.log).metrics
     write_json_atomic(args.out, metrics)
     print(_summary_line(metrics, args.out))
+    if metrics.get("disconnected"):
+        raise HardwareError(disconnect_message(metrics))
+    if metrics.get("device_trips"):
+        raise HardwareError(f"serial device {args.port} braked by itself (its command watchdog "
+                            "tripped or it reported a fault: set-points came too late); the run "
+                            f"was stopped at t = {metrics['fault_detected_s']:.2f} s, the path "
+                            "was not completed")
     return 0

@@ -10,6 +10,22 @@ Two pieces:
   ``start()`` opens the pty (optionally symlinked to a stable path), ``path`` is the device
   the host opens, ``stop()`` closes it (the host then sees the device disappear, H4).
 
+Two timing modes (docs/protocol.md, "Timing"):
+
+* **free-running** (default; what real firmware does): one Encoder frame per period of the wall
+  clock. The chair's physics follow the wall clock on the period grid: a tick that comes late
+  (the emulator process was not scheduled) advances the chair by every period that went by,
+  with the set-point it held, and sends ONE frame stamped with the grid time -- the chair never
+  falls behind real time and frames never come in catch-up bursts. The newest set-point is
+  applied at the start of the next period, so the host's command acts one period after the
+  measurement it was computed from (the protocol's transport delay).
+* **lock-step** (``lockstep=True``, ``chairpilot emulate --lockstep``; a test/emulation mode, real
+  firmware free-runs): no timer. Each received SetPoint is applied to the chair for exactly one
+  period, and the Encoder frame at the end of that period is sent at once. A host that reads,
+  steps and writes once per period on a simulated clock then sees exactly what it sees over the
+  in-process :class:`SimChair` (same call sequence read(t_k), write(t_k), read(t_k+1)), whatever
+  the load of the machine.
+
 The device's command watchdog (H5): it trips when the drive is enabled and no enabled SetPoint
 has arrived for ``watchdog_ms``; only SetPoints feed it (Hello, queries, Brake do not). A trip
 brakes and latches (status flag WATCHDOG_TRIPPED) until a neutral SetPoint (enable=False)
@@ -73,11 +89,14 @@ class ChairDevice:
         ignore WatchdogConfig (always true for a disabled watchdog).
     counter_bits, ticks_per_rev : int
         reported in DeviceInfo (the encoder of the chair backend).
+    lockstep : bool
+        test/emulation mode: every received SetPoint advances the chair one period and
+        :meth:`receive` returns the Encoder frame at its end (no :meth:`tick` needed).
     """
 
     def __init__(self, chair: Backend, *, ts: float, watchdog_ms: float = 100.0,
                  watchdog_fixed: bool = False, counter_bits: int = 32, ticks_per_rev: int = 4096,
-                 serial_number: int = 0x00C4A1) -> None:
+                 serial_number: int = 0x00C4A1, lockstep: bool = False) -> None:
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
             raise HardwareError(f"emulator: ts must be in (0, 1] s, got {ts!r}")
         self.chair = chair
@@ -98,18 +117,22 @@ class ChairDevice:
         self.frames_sent = 0
         self._last_feed: float | None = None
         self._tx_seq = 0
-        self._k = 0
+        self._k = 0  # index of the next period (frame) on the device's grid
+        self.lockstep = bool(lockstep)
+        self.skipped_periods = 0  # periods a late tick advanced without sending their frame
 
     @classmethod
     def from_model(cls, model, *, seed: int = 0, watchdog_ms: float = 100.0,
-                   watchdog_fixed: bool = False, **sim_kwargs) -> "ChairDevice":
+                   watchdog_fixed: bool = False, lockstep: bool = False,
+                   **sim_kwargs) -> "ChairDevice":
         """A device driving ``SimChair.from_model(model, seed=seed, **sim_kwargs)``."""
         from .sim_chair import SimChair
 
         chair = SimChair.from_model(model, seed=seed, **sim_kwargs)
         g = chair.geometry
         return cls(chair, ts=model.ts, watchdog_ms=watchdog_ms, watchdog_fixed=watchdog_fixed,
-                   counter_bits=g.counter_bits, ticks_per_rev=g.ticks_per_rev)
+                   counter_bits=g.counter_bits, ticks_per_rev=g.ticks_per_rev,
+                   lockstep=lockstep)
 
     @property
     def stats(self) -> ParserStats:
@@ -119,6 +142,8 @@ class ChairDevice:
         """Power up: the chair configured and active, brakes on, drive latched."""
         self.chair.configure()
         self.chair.activate()
+        if self.lockstep:
+            self.chair.read(0.0, self.ts)  # the chair's state at t = 0: stepped per set-point
 
     def _frame(self, msg) -> bytes:
         out = encode_frame(msg, seq=self._tx_seq)
@@ -132,6 +157,8 @@ class ChairDevice:
             msg = frame.message
             if isinstance(msg, SetPoint):
                 self._setpoint(msg, now)
+                if self.lockstep:
+                    out.append(self.advance())
             elif isinstance(msg, Hello):
                 out.append(self._frame(self.info))
             elif isinstance(msg, WatchdogConfig):
@@ -175,12 +202,37 @@ class ChairDevice:
         return self.tripped
 
     def tick(self, *, now: float) -> bytes:
-        """One period: watchdog, read the chair, emit its Encoder frame, apply the command."""
+        """One free-running period at device time ``now`` [s] (since power-up): watchdog, advance
+        the chair to the latest period boundary not after ``now``, emit its Encoder frame (stamped
+        with that boundary), then apply the newest command.
+
+        A late tick (``now`` several periods after the previous one) advances the chair by all
+        the periods that went by, with the command it held, and sends one frame: the physics
+        keep real time, and the host never receives a catch-up burst.
+        """
         self.check_watchdog(now)
-        t = self._k * self.ts
+        k = max(self._k, int(math.floor(now / self.ts + 1e-6)))
+        self.skipped_periods += k - self._k
+        t = k * self.ts
         m = self.chair.read(t, self.ts)
         self.chair.write(t, self.ts, self.command)
+        self._k = k + 1
+        return self._encoder(m, t)
+
+    def advance(self) -> bytes:
+        """Lock-step: apply the current command for exactly one period, return the Encoder
+        frame at its end (called by :meth:`receive` for every SetPoint when ``lockstep``).
+
+        Device time advances only with set-points here, so the command watchdog (which runs on
+        device time) cannot trip in lock-step: H5 is exercised in the free-running mode.
+        """
+        t = self._k * self.ts
+        self.chair.write(t, self.ts, self.command)
         self._k += 1
+        t = self._k * self.ts
+        return self._encoder(self.chair.read(t, self.ts), t)
+
+    def _encoder(self, m, t: float) -> bytes:
         if not m.valid:
             return b""
         status = (STATUS_ENABLED if self.command.enable else STATUS_BRAKE)
@@ -201,6 +253,8 @@ class Emulator:
     device : ChairDevice
     link : path, optional
         create this symlink to the pty device (replacing a stale symlink, never a file).
+    lockstep : bool, optional
+        override the device's timing mode (see the module docstring); default: the device's.
 
     Example
     -------
@@ -210,7 +264,10 @@ class Emulator:
             chair = SerialChair(emu.path, ts=0.02)
     """
 
-    def __init__(self, device: ChairDevice, *, link: str | os.PathLike | None = None) -> None:
+    def __init__(self, device: ChairDevice, *, link: str | os.PathLike | None = None,
+                 lockstep: bool | None = None) -> None:
+        if lockstep is not None:
+            device.lockstep = bool(lockstep)
         self.device = device
         self.link = None if link is None else Path(link)
         self.path: str | None = None
@@ -226,9 +283,11 @@ class Emulator:
 
     @classmethod
     def from_model(cls, model, *, seed: int = 0, watchdog_ms: float = 100.0,
-                   watchdog_fixed: bool = False, link=None, **sim_kwargs) -> "Emulator":
+                   watchdog_fixed: bool = False, link=None, lockstep: bool = False,
+                   **sim_kwargs) -> "Emulator":
         return cls(ChairDevice.from_model(model, seed=seed, watchdog_ms=watchdog_ms,
-                                          watchdog_fixed=watchdog_fixed, **sim_kwargs),
+                                          watchdog_fixed=watchdog_fixed, lockstep=lockstep,
+                                          **sim_kwargs),
                    link=link)
 
     # ------------------------------------------------------------------ life cycle
@@ -320,17 +379,33 @@ class Emulator:
         next_tick = t0
         out = bytearray()
         while not self._stop.is_set():
+            # bytes that arrived while this process was not scheduled are handled BEFORE the
+            # tick: real firmware receives them on time, so its watchdog must not trip on them
+            while True:
+                try:
+                    data = os.read(master, 4096)
+                except BlockingIOError:
+                    break
+                except OSError:
+                    time.sleep(0.001)
+                    break
+                if not data:
+                    break
+                out += dev.receive(data, now=time.monotonic() - t0)
             now = time.monotonic()
             if now >= next_tick:
-                out += dev.tick(now=now - t0)
+                if dev.lockstep:  # no timer: frames answer set-points; noise every period
+                    next_tick = now + ts
+                else:
+                    skipped = dev.skipped_periods
+                    out += dev.tick(now=now - t0)
+                    if dev.skipped_periods > skipped:  # late: periods went by without a frame
+                        self.overruns += 1
+                    next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
                 with self._lock:
                     for chunk in self._inject:
                         out += chunk
                     self._inject.clear()
-                next_tick += ts
-                if now - next_tick > ts:  # late by more than a period: skip, never burst
-                    self.overruns += 1
-                    next_tick = now + ts
             if out:
                 out = self._write(master, out)
             try:
@@ -338,14 +413,7 @@ class Emulator:
             except (OSError, ValueError):
                 return  # the pty was closed under us
             if readable:
-                try:
-                    data = os.read(master, 4096)
-                except BlockingIOError:
-                    continue
-                except OSError:
-                    time.sleep(0.001)
-                    continue
-                out += dev.receive(data, now=time.monotonic() - t0)
+                continue  # read at the top of the loop
 
     def _write(self, master: int, out: bytearray) -> bytearray:
         try:
@@ -364,7 +432,7 @@ class Emulator:
 
 def command_emulate(args) -> int:
     """``chairpilot emulate [--port LINK] [--plant M.toml] [--watchdog-ms MS] [--seed N]
-    [--duration S]``: print the pty path on the first line of stdout, then serve."""
+    [--duration S] [--lockstep]``: print the pty path on the first line of stdout, then serve."""
     from runtime.model import load_model
 
     watchdog_ms = _check_watchdog_ms(args.watchdog_ms)
@@ -372,15 +440,18 @@ def command_emulate(args) -> int:
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise HardwareError(f"--duration {duration!r}: expected a positive number of seconds")
     model = load_model(args.plant)
+    lockstep = bool(getattr(args, "lockstep", False))
     emu = Emulator.from_model(model, seed=args.seed, watchdog_ms=watchdog_ms,
-                              watchdog_fixed=watchdog_ms == 0, link=args.port)
+                              watchdog_fixed=watchdog_ms == 0, link=args.port, lockstep=lockstep)
     previous = signal.signal(signal.SIGTERM, lambda *_: emu._stop.set())
     try:
         emu.start()
         print(emu.path, flush=True)
         where = f" (symlink {emu.link})" if emu.link is not None else ""
         print(f"chairpilot emulate: serving the simulated chair on {emu.path}{where}, "
-              f"ts {model.ts * 1e3:g} ms, watchdog {watchdog_ms} ms; Ctrl-C to stop",
+              f"ts {model.ts * 1e3:g} ms, watchdog {watchdog_ms} ms"
+              + (", lock-step (one period per set-point; a test mode)" if lockstep else "")
+              + "; Ctrl-C to stop",
               file=sys.stderr, flush=True)
         emu.wait(duration)
     finally:

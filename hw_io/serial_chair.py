@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 from .base import BackendContext, Command, Measurement
 from .errors import HardwareError, ProtocolError
-from .protocol import (PROTOCOL_VERSION, Brake, DeviceInfo, Encoder, FrameParser, Hello,
+from .protocol import (PROTOCOL_VERSION, STATUS_FAULT, STATUS_WATCHDOG_TRIPPED, Brake, DeviceInfo, Encoder, FrameParser, Hello,
                        ParserStats, SetPoint, WatchdogConfig, WatchdogQuery, WatchdogStatus,
                        encode_frame, seq_delta)
 
@@ -74,6 +74,7 @@ class SerialStats:
     write_timeouts: int = 0
     refused_commands: int = 0  # non-finite commands replaced by the neutral set-point
     disconnects: int = 0
+    device_trips: int = 0  # ACTIVE frames whose status reported a watchdog trip or device fault
 
     @property
     def bad_frames(self) -> int:
@@ -133,6 +134,8 @@ class SerialChair(BackendContext):
         self.watchdog_ms: int | None = None
         self.device_status = 0
         self.disconnect_reason: str | None = None
+        self.disconnect_t: float | None = None  # loop time [s] of the read/write that lost it
+        self._io_t: float | None = None
         self._serial = None
         self._parser = FrameParser()
         self._tx_seq = 0
@@ -202,7 +205,15 @@ class SerialChair(BackendContext):
         self.state = SerialState.ACTIVE
 
     def read(self, t: float, dt: float) -> Measurement:
-        """Newest encoder frame since the previous read (``valid=False`` when none)."""
+        """Newest encoder frame since the previous read (``valid=False`` when none).
+
+        Every frame that arrived since the previous read (during the whole previous period) is
+        decoded and the newest one returned; the wait for a first new frame ends at
+        ``read_timeout_s``. A device sending two frames in one burst and none the next period
+        therefore gives one valid and one invalid read: the loop's S2 rule counts the time since
+        the last valid frame, so such bursts never add up to a stale stop.
+        """
+        self._io_t = t
         if self._serial is not None:
             deadline = time.monotonic() + self.read_timeout_s
             new = self._pump(deadline)
@@ -214,6 +225,7 @@ class SerialChair(BackendContext):
 
     def write(self, t: float, dt: float, command: Command) -> None:
         """Send one SetPoint (the command when ACTIVE, else the neutral one)."""
+        self._io_t = t
         if self._serial is None:
             return
         msg = _NEUTRAL
@@ -250,6 +262,7 @@ class SerialChair(BackendContext):
     # ---------------------------------------------------------------- internals
 
     def _reset_frames(self) -> None:
+        self._io_t = None
         self._last = Measurement(0.0, 0, 0, 0, valid=False)
         self._last_dev_seq: int | None = None
         self._seq_count = 0
@@ -263,8 +276,9 @@ class SerialChair(BackendContext):
                                 ("ticks_per_rev", self.expected_ticks_per_rev,
                                  info.ticks_per_rev)):
             if want is not None and want != got:
-                raise HardwareError(f"{self.port}: device reports {name} = {got}, the geometry "
-                                    f"expects {want}")
+                raise HardwareError(f"serial device {self.port} reports an encoder with {name} = "
+                                    f"{got}, but the odometry geometry expects {want}; refusing "
+                                    "to start (check the model/design geometry or the device)")
         self.device_info = info
         want_ms = int(math.floor(self.watchdog_max_s * 1000 + 1e-9))
         self._request(WatchdogConfig(want_ms), WatchdogStatus, "watchdog configuration")
@@ -337,6 +351,12 @@ class SerialChair(BackendContext):
         m = frame.message
         self._counts["encoder_frames"] += 1
         self.device_status = m.status
+        if self.state is SerialState.ACTIVE and m.status & (STATUS_WATCHDOG_TRIPPED
+                                                            | STATUS_FAULT):
+            # the device braked by itself: its frames are not fit to drive on, so the loop sees
+            # missing data and performs its stop (S2) instead of "tracking" a braked chair
+            self._counts["device_trips"] += 1
+            return False
         self._last = Measurement(m.device_time_us * 1e-6, m.ticks_right, m.ticks_left,
                                  self._seq_count, valid=True)
         return True
@@ -391,6 +411,7 @@ class SerialChair(BackendContext):
 
     def _lost(self, reason: str) -> None:
         self.disconnect_reason = reason
+        self.disconnect_t = self._io_t
         self._counts["disconnects"] += 1
         self._close_port()
         self.state = SerialState.DISCONNECTED

@@ -1,11 +1,24 @@
 """End to end over a real pseudo-terminal, the emulated chair in ANOTHER PROCESS.
 
-``chairpilot run --backend serial --port PTY`` against the emulator, versus the in-process
-``chairpilot simulate`` on the same short path, design and (nominal) chair: the path-following
-metrics, computed on the emulated chair's TRUE pose, agree within a stated tolerance. Then the
-emulator process is killed mid-run: the run performs its controlled stop and exits cleanly.
+Three runs of the short path (tests/data/hw_io/short_path.csv, design_minimal.json, PID, the
+nominal chair), each evaluated on the emulated chair's TRUE pose, recorded in the emulator
+process:
 
-Each run takes about 8 s of real time (a 6 s path plus arming and settling).
+1. **Lock-step** (deterministic): the emulator advances its chair one period per received
+   set-point (``--lockstep``, a test mode) and the host runs the loop on a simulated clock
+   (:func:`hw_io.cli_sim.serial_run` with ``SimClock``). This is the call sequence of
+   ``chairpilot simulate`` (read(t_k), write(t_k), read(t_k+1) on the same SimChair), only
+   through the protocol, so the metrics must agree with the in-process simulation to within
+   float32 set-point quantisation (and a rare frame missed under load): measured 0-6 µm apart;
+   tolerance 1 mm.
+2. **Free-running real time** (``chairpilot run --backend serial`` against the real-time
+   emulator): the device applies each set-point at the start of its next period, one period
+   after the measurement it was computed from (the protocol's transport delay; the simulation
+   has none), and wall-clock stalls of either process perturb the timing. Measured on this
+   2-core machine under load (load average ~3): rms 1.32-1.36 cm vs 1.40 cm, max 3.75-4.07 cm
+   vs 3.91 cm, final 1.55-1.65 cm vs 1.59 cm. Stated tolerance: 1.5 / 2.5 / 2.5 cm.
+3. **Disconnect**: the emulator process is killed mid-run: controlled stop, one line on
+   stderr, exit status 2, metrics written, prompt exit.
 """
 
 from __future__ import annotations
@@ -18,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("serial")
@@ -26,23 +40,25 @@ ROOT = Path(__file__).resolve().parents[1]
 PATH_CSV = ROOT / "tests" / "data" / "hw_io" / "short_path.csv"
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid design, PID section
 
-# The emulator process: the nominal simulated chair behind the protocol on a pty; it records the
-# chair's true pose every period and dumps it as JSON when it is told to stop (SIGTERM).
+# The emulator process: the nominal simulated chair behind the protocol on a pty (argv[3]:
+# "lockstep" or "free"); it records the chair's true pose after every period and dumps it as
+# JSON when it is told to stop (SIGTERM).
 EMULATOR = r"""
 import json, signal, sys
 from runtime.model import load_model
 from hw_io.emulator import ChairDevice, Emulator
 
-link, out = sys.argv[1], sys.argv[2]
-dev = ChairDevice.from_model(load_model())
+link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
+dev = ChairDevice.from_model(load_model(), lockstep=mode == "lockstep")
 truth = []
-tick = dev.tick
-def recording_tick(*, now):
-    frame = tick(now=now)
-    x, y, th = dev.chair.true_pose
-    truth.append((dev.chair.t, x, y, th, dev.chair.true_velocity[0]))
-    return frame
-dev.tick = recording_tick
+def recording(step):
+    def wrapped(**kw):
+        frame = step(**kw)
+        x, y, th = dev.chair.true_pose
+        truth.append((dev.chair.t, x, y, th, dev.chair.true_velocity[0]))
+        return frame
+    return wrapped
+dev.tick, dev.advance = recording(dev.tick), recording(dev.advance)
 emu = Emulator(dev, link=link)
 signal.signal(signal.SIGTERM, lambda *_: emu.stop())
 emu.start()
@@ -53,23 +69,11 @@ with open(out, "w") as f:
     json.dump(truth, f)
 """
 
-# tolerances of the serial run against the in-process simulation (same chair, same design): the
-# serial path adds up to one period of transport delay, and real-time jitter (late cycles on a
-# loaded machine) shifts the timing of the corner; measured on this 2-core machine under load:
-# rms 3.2-5.4 cm vs 5.3 cm, max 11.6-16.6 cm vs 15.7 cm, final 0.4-1.4 cm vs 0.4 cm
-TOL_RMS_M = 0.03
-TOL_MAX_M = 0.06
-TOL_FINAL_M = 0.05
-
-
-def _require_pieces():
-    for mod in ("hw_io.cli_sim", "runtime.loop", "runtime.metrics"):
-        try:
-            __import__(mod)
-        except ImportError as exc:
-            pytest.skip(f"{mod} is not available yet ({exc})")
-    if not DESIGN.is_file():
-        pytest.skip(f"{DESIGN} is missing")
+TOL_LOCKSTEP_M = 1e-3  # float32 set-points, a rare missed frame (measured 0-6 µm)
+TOL_RMS_M = 0.015  # free-running, see the module docstring
+TOL_MAX_M = 0.025
+TOL_FINAL_M = 0.025
+EXIT_BOUND_S = 3.0  # disconnect -> exit; measured 0.6-0.9 s (stale 3T, latch 25T, +0.3 s)
 
 
 def _realtime_priority() -> None:
@@ -81,112 +85,181 @@ def _realtime_priority() -> None:
         pass
 
 
-def _chairpilot(*args: str, **kw) -> subprocess.Popen:
+def _chairpilot(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "design.cli", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_realtime_priority, **kw)
+                            preexec_fn=_realtime_priority)
 
 
-def _start_emulator(tmp_path: Path):
-    link, truth = tmp_path / "chair-tty", tmp_path / "truth.json"
-    proc = subprocess.Popen([sys.executable, "-c", EMULATOR, str(link), str(truth)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+def _start_emulator(work: Path, mode: str):
+    link, truth = work / "chair-tty", work / "truth.json"
+    proc = subprocess.Popen([sys.executable, "-c", EMULATOR, str(link), str(truth), mode],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_realtime_priority)
     first = proc.stdout.readline().strip()
     assert first.startswith("/dev/"), proc.stderr.read()
     return proc, link, truth
 
 
-def _run_serial(link: Path, out: Path) -> subprocess.Popen:
-    return _chairpilot("run", "--backend", "serial", "--port", str(link), "--design",
-                       str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
-                       "--out", str(out))
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=10)
 
 
-def test_serial_run_matches_the_simulation(tmp_path):
-    _require_pieces()
+def _truth_metrics(truth_file: Path) -> dict:
     from runtime.artefact import load_design
     from runtime.metrics import evaluate
     from runtime.trajectory import load_path
-    import numpy as np
-
-    sim_out = tmp_path / "sim.json"
-    sim = _chairpilot("simulate", "--design", str(DESIGN), "--path", str(PATH_CSV),
-                      "--controller", "pid", "--out", str(sim_out))
-    _, err = sim.communicate(timeout=120)
-    assert sim.returncode == 0, err
-    ref = json.loads(sim_out.read_text())
-
-    # Real time on a shared machine: when the emulator or the loop process is starved for more
-    # than 3T, the loop correctly performs its stale-data stop (S2) or its overrun fallback (S5)
-    # and the run does not complete. Such an attempt is retried (at most 3 in all); any other
-    # failure fails at once.
-    failures = []
-    for attempt in range(3):
-        work = tmp_path / f"attempt{attempt}"
-        work.mkdir()
-        emu, link, truth_file = _start_emulator(work)
-        try:
-            run = _run_serial(link, work / "run.json")
-            _, err = run.communicate(timeout=60)
-        finally:
-            emu.send_signal(signal.SIGTERM)
-            emu.communicate(timeout=10)
-        assert run.returncode == 0, err
-        loop = json.loads((work / "run.json").read_text())
-        if loop["completed"] and loop["fault_detected_s"] is None:
-            break
-        summary = {k: loop.get(k) for k in ("fault_detected_s", "reasons", "overruns",
-                                            "missed_deadlines", "io_errors", "final_state")}
-        # only a timing cause is retried: stale data or the deadline monitor's overruns (S5)
-        assert "stale encoder data" in loop["reasons"] or loop["overruns"] > 0, summary
-        failures.append(summary)
-    else:
-        pytest.fail(f"3 attempts stopped for timing (machine overloaded?): {failures}")
 
     design = load_design(DESIGN)
     traj = load_path(str(PATH_CSV), limits=design.limits, wheelbase=design.geometry.wheelbase)
     q = np.array(json.loads(truth_file.read_text()))
-    got = evaluate(traj, t=q[:, 0], x=q[:, 1], y=q[:, 2], theta=q[:, 3], v=q[:, 4])
-    print(f"\nserial vs sim: rms {got['rms_cross_track_m']:.4f} / {ref['rms_cross_track_m']:.4f}"
-          f" m, max {got['max_cross_track_m']:.4f} / {ref['max_cross_track_m']:.4f} m, final "
-          f"{got['final_position_error_m']:.4f} / {ref['final_position_error_m']:.4f} m")
-    assert got["rms_cross_track_m"] == pytest.approx(ref["rms_cross_track_m"], abs=TOL_RMS_M)
-    assert got["max_cross_track_m"] == pytest.approx(ref["max_cross_track_m"], abs=TOL_MAX_M)
-    assert got["final_position_error_m"] == pytest.approx(ref["final_position_error_m"],
-                                                          abs=TOL_FINAL_M)
-    assert q[-1, 4] == 0.0  # the emulated chair ended at rest
+    m = evaluate(traj, t=q[:, 0], x=q[:, 1], y=q[:, 2], theta=q[:, 3], v=q[:, 4])
+    m["final_speed"] = float(q[-1, 4])
+    return m
+
+
+@pytest.fixture(scope="module")
+def sim_metrics():
+    from runtime.artefact import load_design
+    from hw_io.cli_sim import simulate_run
+
+    return simulate_run(load_design(DESIGN), str(PATH_CSV), controller="pid").metrics
+
+
+def _compare(got: dict, ref: dict, label: str) -> str:
+    keys = ("rms_cross_track_m", "max_cross_track_m", "final_position_error_m")
+    return f"{label} vs sim: " + ", ".join(f"{k.split('_')[0]} {100 * got[k]:.4f} / "
+                                            f"{100 * ref[k]:.4f} cm" for k in keys)
+
+
+def test_lockstep_serial_run_matches_the_simulation(tmp_path, sim_metrics):
+    """Deterministic: the same loop on a simulated clock, through the protocol, gives the
+    simulation's metrics (float32 set-points are the only difference)."""
+    from runtime.artefact import load_design
+    from runtime.clock import SimClock
+    from hw_io.cli_sim import serial_run
+
+    design = load_design(DESIGN)
+    emu, link, truth_file = _start_emulator(tmp_path, "lockstep")
+    try:
+        run = serial_run(design, str(PATH_CSV), port=str(link), controller="pid",
+                         clock=SimClock(design.ts), read_timeout_s=design.ts)
+    finally:
+        _stop(emu)
+    m = run.metrics
+    assert m["completed"] and m["fault_detected_s"] is None, m
+    assert m["lost_frames"] == 0 and m["bad_frames"] == 0 and not m["disconnected"]
+    got = _truth_metrics(truth_file)
+    print("\n" + _compare(got, sim_metrics, "lock-step serial"))
+    for key in ("rms_cross_track_m", "max_cross_track_m", "final_position_error_m"):
+        assert got[key] == pytest.approx(sim_metrics[key], abs=TOL_LOCKSTEP_M), key
+    assert got["final_speed"] == 0.0
+    assert m["steps"] == sim_metrics["steps"]  # the same sequence of periods
+
+
+def test_free_running_serial_run_completes_the_path(tmp_path, sim_metrics):
+    """Real time, both processes free-running: the path is completed and the metrics stay
+    within the stated (looser) tolerance of the simulation."""
+    # On a shared machine, a process starved for more than 3T correctly triggers the loop's
+    # stale-data stop (S2) or its overrun fallback (S5), and a host starved for more than 5T
+    # lets the device's watchdog brake (H5; exit status 2); such an attempt is retried (at most
+    # 3 in all); any other failure fails at once.
+    failures = []
+    for attempt in range(3):
+        work = tmp_path / f"attempt{attempt}"
+        work.mkdir()
+        emu, link, truth_file = _start_emulator(work, "free")
+        try:
+            run = _chairpilot("run", "--backend", "serial", "--port", str(link), "--design",
+                              str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
+                              "--out", str(work / "run.json"))
+            _, err = run.communicate(timeout=60)
+        finally:
+            _stop(emu)
+        loop = json.loads((work / "run.json").read_text())
+        assert run.returncode == (2 if loop["device_trips"] else 0), err
+        if not (loop["completed"] and loop["fault_detected_s"] is None):
+            failures.append(_timing_failure(loop))
+            continue
+        got = _truth_metrics(truth_file)
+        print("\n" + _compare(got, sim_metrics, f"free-running serial (attempt {attempt})"))
+        errors = {k: got[k] - sim_metrics[k] for k, tol in (
+            ("rms_cross_track_m", TOL_RMS_M), ("max_cross_track_m", TOL_MAX_M),
+            ("final_position_error_m", TOL_FINAL_M)) if abs(got[k] - sim_metrics[k]) > tol}
+        if not errors:
+            break
+        # a completed run outside the tolerance is retried only when the host loop itself was
+        # starved (overruns / skipped deadlines: its loop time then misreads the period of the
+        # frames it receives); a run without any host stall must be within the tolerance
+        assert loop["overruns"] > 0 or loop["missed_deadlines"] > 0, (errors, loop)
+        failures.append({"outside tolerance": errors, "overruns": loop["overruns"]})
+    else:
+        pytest.fail(f"3 attempts perturbed by timing (machine overloaded?): {failures}")
+    assert loop["device_trips"] == 0 and loop["lost_frames"] <= 0.05 * loop["encoder_frames"]
+    assert got["final_speed"] == 0.0  # the emulated chair ended at rest
+
+
+def _timing_failure(loop: dict) -> dict:
+    """The summary of a run that stopped for a timing cause (else the assertion fails)."""
+    summary = {k: loop.get(k) for k in ("fault_detected_s", "reasons", "overruns",
+                                        "missed_deadlines", "device_trips", "final_state")}
+    assert ("stale encoder data" in loop["reasons"] or loop["overruns"] > 0
+            or loop["device_trips"] > 0), summary
+    return summary
 
 
 def test_disconnect_mid_run_controlled_stop_and_clear_exit(tmp_path):
-    """The device process dies while the chair is moving: the run does not hang or crash; it
-    detects the stale data, stops, and exits with its metrics saying the run did not complete."""
-    _require_pieces()
-    emu, link, _ = _start_emulator(tmp_path)
-    out = tmp_path / "run.json"
-    run = _run_serial(link, out)
-    try:
-        time.sleep(2.5)  # arming (0.5 s) and well into the path
-        assert run.poll() is None
-        emu.kill()  # the device is gone, without a goodbye
-        emu.communicate(timeout=10)
-        t_kill = time.monotonic()
-        stdout, err = run.communicate(timeout=15)
-        exited_after = time.monotonic() - t_kill
-    finally:
-        if run.poll() is None:
-            run.kill()
-        if emu.poll() is None:
-            emu.kill()
-    print(f"\nrun exited {exited_after:.2f} s after the device died: {err.strip() or stdout}")
-    assert exited_after < 10.0
-    assert "Traceback" not in err
-    assert len(err.strip().splitlines()) <= 1
-    if run.returncode == 0:
-        m = json.loads(out.read_text())
-        assert not m["completed"]
-        assert m["fault_detected_s"] is not None
+    """The device process dies while the chair is moving: no hang, no crash; the loop stops,
+    the metrics and log are written, ONE line on stderr names the device and the time, exit
+    status 2, promptly."""
+    failures = []
+    for attempt in range(3):  # a run that stopped for timing before the kill is retried
+        work = tmp_path / f"attempt{attempt}"
+        work.mkdir()
+        emu, link, _ = _start_emulator(work, "free")
+        out, log = work / "run.json", work / "run.csv"
+        run = _chairpilot("run", "--backend", "serial", "--port", str(link), "--design",
+                          str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
+                          "--out", str(out), "--log", str(log))
+        try:
+            time.sleep(2.5)  # arming (0.5 s) and well into the path
+            if run.poll() is not None:
+                run.communicate(timeout=10)
+                failures.append(_timing_failure(json.loads(out.read_text())))
+                continue
+            emu.kill()  # the device is gone, without a goodbye
+            emu.communicate(timeout=10)
+            t_kill = time.monotonic()
+            stdout, err = run.communicate(timeout=15)
+            exited_after = time.monotonic() - t_kill
+            break
+        finally:
+            if run.poll() is None:
+                run.kill()
+            if emu.poll() is None:
+                emu.kill()
+            emu.communicate(timeout=10)
     else:
-        assert run.returncode == 2 and err.strip()
-        assert not out.exists() or not json.loads(out.read_text())["completed"]
+        pytest.fail(f"3 attempts stopped for timing before the disconnect: {failures}")
+    print(f"\nrun exited {exited_after:.2f} s after the device died: {err.strip()}")
+    assert run.returncode == 2
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("chairpilot run: error: serial device ")
+    assert str(link) in lines[0] and "disconnected at t = " in lines[0]
+    assert "stopped" in lines[0] and "drive inhibited" in lines[0]
+    assert exited_after < EXIT_BOUND_S
+    m = json.loads(out.read_text())
+    assert m["completed"] is False and m["disconnected"] is True
+    assert m["final_state"] == "fault" and "stale encoder data" in m["reasons"]
+    t_disc, t_fault = m["disconnect_t_s"], m["fault_detected_s"]
+    assert 0.5 < t_disc < 5.0
+    assert 0.0 < t_fault - t_disc <= 0.2  # stale after 3T (S2), plus scheduling slack
+    from runtime.log import read_log
+
+    cols = read_log(log)
+    assert cols["t"][-1] >= t_fault and not cols["enable"][-1]
     assert not os.path.exists(link) or not os.path.realpath(link).startswith("/dev/pts")

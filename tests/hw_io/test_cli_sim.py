@@ -181,3 +181,21 @@ def test_internal_errors_do_not_leave_a_log_behind(capsys, tmp_path, monkeypatch
     assert rc == 70 and "simulated crash" in err
     assert not log.exists() and not out.exists()
     assert list(tmp_path.glob(".*")) == []
+
+
+def test_run_serial_refuses_a_device_with_another_encoder(capsys, tmp_path, paper_model):
+    """The odometry geometry's encoder (ticks_per_rev, counter_bits) is passed to the serial
+    backend: a device reporting another encoder is refused at start-up, one line, exit 2."""
+    pytest.importorskip("serial")
+    from hw_io.emulator import ChairDevice, Emulator
+    from hw_io.sim_chair import SimChair
+
+    dev = ChairDevice(SimChair.from_model(paper_model), ts=paper_model.ts, ticks_per_rev=1024)
+    out = tmp_path / "m.json"
+    with Emulator(dev) as emu:
+        rc, _, err = _cli(capsys, "run", "--design", DESIGN, "--path", "square", "--backend",
+                          "serial", "--port", emu.path, "--controller", "pid", "--out", out)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert f"serial device {emu.path} reports an encoder with ticks_per_rev = 1024" in err
+    assert "odometry geometry expects 4096" in err
+    assert not out.exists() and not dev.command.enable

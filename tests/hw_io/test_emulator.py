@@ -140,3 +140,43 @@ def test_device_parameters_are_checked(paper_model):
         ChairDevice.from_model(paper_model, watchdog_ms=-5)
     with pytest.raises(HardwareError, match="watchdog-ms"):
         ChairDevice.from_model(paper_model, watchdog_ms=math.nan)
+
+
+def test_late_tick_keeps_real_time_and_sends_one_frame(device):
+    """Free-running: a tick 3.5 periods late advances the chair by every period that went by
+    (its time never falls behind the wall clock) and sends ONE frame, stamped on the grid."""
+    h = Host(device)
+    h.send(SetPoint(0.0, 0.0, enable=False), 0.0)
+    h.send(SetPoint(1.0, 0.0, enable=True), 0.0)
+    frames = h.tick(0.0) + h.tick(TS)
+    late = h.tick(5.5 * TS)  # periods 2..5 went by while the process was not scheduled
+    assert len(late) == 1 and late[0].device_time_us == 100_000
+    assert device.chair.t == pytest.approx(5 * TS) and device.skipped_periods == 3
+    assert h.tick(6 * TS)[0].device_time_us == 120_000  # back on the grid, no catch-up burst
+    assert frames[1].device_time_us == 20_000
+
+
+def test_lockstep_advances_one_period_per_set_point(paper_model):
+    """Lock-step: each SetPoint is applied for exactly one period and answered by the frame at
+    its end -- the call sequence of the in-process simulated chair."""
+    from hw_io.base import Command
+    from hw_io.sim_chair import SimChair
+
+    dev = ChairDevice.from_model(paper_model, lockstep=True)
+    dev.start()
+    h = Host(dev)
+    ref = SimChair.from_model(paper_model)
+    ref.configure()
+    ref.activate()
+    ref.read(0.0, TS)
+    cmds = [SetPoint(0.0, 0.0, enable=False)] + [SetPoint(0.8, 0.1, enable=True)] * 20
+    for k, sp in enumerate(cmds):
+        (frame,) = h.send(sp, 123.0)  # wall time is irrelevant in lock-step
+        ref.write(k * TS, TS, Command(sp.u1, sp.u2, sp.enable))
+        m = ref.read((k + 1) * TS, TS)
+        assert frame.device_time_us == (k + 1) * 20_000
+        assert (frame.ticks_right, frame.ticks_left) == (m.ticks_right, m.ticks_left)
+    assert dev.chair.true_pose == pytest.approx(ref.true_pose, abs=1e-6)  # float32 set-points
+    assert dev.chair.true_pose[0] > 0.01
+    assert h.send(Hello(), 124.0)[0].counter_bits == 32  # queries do not advance the chair
+    assert dev.chair.t == pytest.approx(len(cmds) * TS)

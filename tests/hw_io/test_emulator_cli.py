@@ -81,3 +81,37 @@ def test_refuses_to_replace_a_regular_file(tmp_path):
     out, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "not a symlink" in err
     assert victim.read_text() == "keep me"
+
+
+def test_lockstep_option_advances_per_set_point(tmp_path):
+    """``--lockstep``: no frames on its own; each set-point is answered by one frame."""
+    from hw_io.protocol import Encoder, FrameParser, SetPoint, encode_frame
+
+    proc = _cli("--lockstep", "--duration", "20")
+    try:
+        path = proc.stdout.readline().strip()
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+        try:
+            import tty
+            tty.setraw(fd)
+            time.sleep(0.2)
+            os.set_blocking(fd, False)
+            with pytest.raises(BlockingIOError):
+                os.read(fd, 4096)  # 0.2 s: a free-running device would have sent 10 frames
+            parser, frames = FrameParser(), []
+            for k in range(3):
+                os.write(fd, encode_frame(SetPoint(0.0, 0.0, enable=False), seq=k))
+                end = time.monotonic() + 2.0
+                while len(frames) <= k and time.monotonic() < end:
+                    try:
+                        frames += [f.message for f in parser.feed(os.read(fd, 4096))]
+                    except BlockingIOError:
+                        time.sleep(0.005)
+        finally:
+            os.close(fd)
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    assert [type(f) for f in frames] == [Encoder] * 3
+    assert [f.device_time_us for f in frames] == [20_000, 40_000, 60_000]
+    assert "lock-step" in err

@@ -221,3 +221,61 @@ def test_silent_device_times_out_with_a_clear_error():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_read_returns_the_newest_of_a_burst_then_invalid(paper_model):
+    """Frames that arrived during the whole previous period are all decoded and the newest is
+    returned (none counted lost); the next read, with nothing new, waits at most the read
+    time-out and is invalid."""
+    from hw_io.emulator import ChairDevice
+    from hw_io.sim_chair import SimChair
+
+    master, slave = os.openpty()
+    try:
+        dev = ChairDevice(SimChair.from_model(paper_model), ts=TS)
+        dev.start()
+        chair = SerialChair(os.ttyname(slave), ts=TS)
+        chair._serial = _pty_serial(os.ttyname(slave))  # connected, INACTIVE, no handshake
+        chair.state = SerialState.INACTIVE
+        os.write(master, dev.tick(now=0.0) + dev.tick(now=TS) + dev.tick(now=2 * TS))
+        time.sleep(0.01)
+        m = chair.read(0.0, TS)
+        assert m.valid and m.t == pytest.approx(2 * TS) and m.seq == 2
+        assert chair.stats.encoder_frames == 3 and chair.stats.lost_frames == 0
+        t = time.monotonic()
+        assert not chair.read(TS, TS).valid
+        assert time.monotonic() - t < 0.5 * TS + 0.05  # bounded by read_timeout_s = T/2
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def _pty_serial(path):
+    import serial
+
+    return serial.Serial(path, timeout=0)
+
+
+def test_device_trip_makes_reads_invalid_while_active(chair, emulator):
+    """A device that braked by itself (watchdog trip) reports it in its frames: while ACTIVE
+    they are not used to drive on (the loop sees missing data and stops), and are counted."""
+    chair.activate()
+    run(chair, Command(1.0, 0.0, True), 10)
+    t = time.monotonic()
+    while time.monotonic() - t < 0.25:  # the host stalls: no set-points
+        chair.read(0.0, TS)
+    assert emulator.device.tripped
+    ms = run(chair, Command(1.0, 0.0, True), 5)
+    assert not any(m.valid for m in ms[1:])
+    assert chair.stats.device_trips >= 4
+
+
+def test_encoder_mismatch_is_refused_at_start_up(emulator):
+    chair = SerialChair(emulator.path, ts=TS, ticks_per_rev=2048, handshake_timeout_s=0.5)
+    with pytest.raises(HardwareError, match="ticks_per_rev = 4096, but the odometry geometry "
+                       "expects 2048") as err:
+        chair.configure()
+    assert emulator.path in str(err.value)
+    assert chair.state is SerialState.UNCONFIGURED and not chair.connected
+    with pytest.raises(HardwareError, match="counter_bits = 32"):
+        SerialChair(emulator.path, ts=TS, counter_bits=16).configure()
