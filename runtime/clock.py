@@ -35,6 +35,9 @@ from dataclasses import dataclass
 __all__ = ["Tick", "RealClock", "SimClock"]
 
 _SLEEP_RESOLUTION = 1e-6  # [s] closer than this to the due time counts as due
+# a wake-up later than this fraction of T after the due time is reported as a late start
+# (smaller oversleeps are the sleep's ordinary jitter and keep the schedule anchored)
+_OVERSLEEP_FRACTION = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +73,17 @@ class _Schedule:
         self._k = 0
         self.missed_total = 0
         self.late_cycles = 0
+
+    def _overslept(self, tick: Tick, actual: float) -> Tick:
+        """Move the current cycle's start from ``tick.t`` to the later ``actual`` loop time."""
+        late = tick.late + (actual - tick.t)
+        missed = int(math.floor(late / self.period + 1e-9))
+        self.missed_total += missed - tick.missed
+        if tick.late == 0.0:
+            self.late_cycles += 1
+        previous = tick.t - tick.cycle
+        self._start, self._due = actual, actual + self.period
+        return Tick(actual, tick.k, missed, actual - previous, late)
 
     def _first(self) -> Tick:
         self._start, self._due, self._k = 0.0, self.period, 0
@@ -124,6 +138,11 @@ class RealClock(_Schedule):
             if remaining <= _SLEEP_RESOLUTION:
                 break
             self._sleep(remaining)
+        actual = self.now()
+        if actual - target > _OVERSLEEP_FRACTION * self.period:
+            # the process was not scheduled in time: the cycle really starts now. Report the
+            # actual start (stale-data and speed estimates use it) and re-anchor there.
+            tick = self._overslept(tick, actual)
         return tick
 
 

@@ -91,3 +91,39 @@ def test_realclock_paces_real_time():
     ticks = [c.wait_next() for _ in range(10)]
     assert c.now() >= 10 * 0.005 - 1e-4
     assert all(b.t - a.t >= 0.005 - 1e-9 for a, b in zip(ticks, ticks[1:]))
+
+
+class OversleepingTime(FakeTime):
+    """A process that is not scheduled in time: one sleep returns ``extra`` seconds late."""
+
+    def __init__(self, extra):
+        super().__init__()
+        self.extra = extra
+
+    def sleep(self, s):
+        super().sleep(s)
+        self.now += self.extra
+        self.extra = 0.0
+
+
+def test_realclock_reports_the_actual_start_after_an_oversleep():
+    """A 65 ms stall inside sleep: the tick carries the real start, not the scheduled one
+    (otherwise stale-data timing would see a frame that arrived 2 ms ago as 67 ms old)."""
+    f = OversleepingTime(0.065)
+    c = RealClock(T, time_fn=f.time, sleep_fn=f.sleep)
+    c.start()
+    tick = c.wait_next()
+    assert tick.t == pytest.approx(T + 0.065)
+    assert tick.late == pytest.approx(0.065) and tick.missed == 3
+    assert c.missed_total == 3 and c.late_cycles == 1
+    nxt = c.wait_next()
+    assert nxt.t - tick.t == pytest.approx(T)  # re-anchored at the actual start, no burst
+
+
+def test_realclock_ordinary_sleep_jitter_keeps_the_schedule():
+    f = OversleepingTime(0.0002)  # 0.2 ms late: ordinary jitter
+    c = RealClock(T, time_fn=f.time, sleep_fn=f.sleep)
+    c.start()
+    assert c.wait_next().t == pytest.approx(T)
+    assert c.wait_next().t == pytest.approx(2 * T)
+    assert c.late_cycles == 0
