@@ -2,12 +2,23 @@
 supervisor + limits, drive loops + compensator, gate. Prints median / p99 [us].
 
 Uses build/design.json when it exists (a trained export), else the loop tests' small design.
-Target: median under 100 us on the project's 2-core machine.
+Target (issue 5): median under 100 us on the project's 2-core machine.
+
+For comparison the same closed loop also runs on the *previous* runtime implementation, read
+read-only from git (``--baseline``, default the commit before the speed work; ``--baseline ''``
+skips it). Both are stepped in alternating blocks of the same run, so machine load affects
+both alike; the ratio previous/current of the medians is printed.
+
+    .venv/bin/python benchmarks/bench_runtime_step.py [--steps N] [--baseline COMMIT]
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import importlib.util
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -16,56 +27,131 @@ import numpy as np
 
 from hw_io.sim_chair import SimChair
 from runtime.artefact import load_design
-from runtime.loop import loop_init, loop_step, make_loop_config
 from runtime.model import load_model
-from runtime.trajectory import load_path
 
 ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "c8dada7"  # runtime/{drive,supervisor,loop,...}.py before the speed work
+BLOCK = 250  # steps per block when alternating the implementations
 
 
-def _design(model):
+def _design_path(model) -> tuple[Path, str]:
     real = ROOT / "build" / "design.json"
     if real.is_file():
         try:
             d = load_design(real)
             if d.nn is not None and d.pid is not None:
-                return d, str(real)
+                return real, str(real)
         except Exception:  # noqa: BLE001 - fall back to the test design
             pass
     spec = importlib.util.spec_from_file_location(
         "loop_fixtures", ROOT / "tests" / "runtime" / "loop_fixtures.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return mod.write_design(model, Path(tempfile.mkdtemp()) / "design.json"), "test design"
+    path = Path(tempfile.mkdtemp()) / "design.json"
+    mod.write_design(model, path)
+    return path, "test design"
 
 
-def main(n: int = 5000) -> None:
+def _baseline_package(commit: str):
+    """The runtime package at ``commit`` (``git show``, read-only) imported as a new package;
+    None when git or the commit is unavailable."""
+    try:
+        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", commit,
+                                "runtime/"], capture_output=True, text=True, check=True
+                               ).stdout.split()
+        pkg = Path(tempfile.mkdtemp()) / "runtime_baseline"
+        (pkg / "data").mkdir(parents=True)
+        for name in names:
+            if name.endswith(".py"):
+                src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{name}"],
+                                     capture_output=True, text=True, check=True).stdout
+                (pkg / Path(name).name).write_text(src)
+        (pkg / "data" / "paper.toml").write_text(
+            (ROOT / "runtime" / "data" / "paper.toml").read_text())
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    sys.path.insert(0, str(pkg.parent))
+    try:
+        return {m: importlib.import_module(f"runtime_baseline.{m}")
+                for m in ("artefact", "loop", "trajectory")}
+    finally:
+        sys.path.pop(0)
+
+
+class _Runner:
+    """One implementation's closed loop on its own simulated chair, stepped in blocks."""
+
+    def __init__(self, mods, design_path, model, controller):
+        design = mods["artefact"].load_design(design_path)
+        traj = mods["trajectory"].load_path("square", limits=design.limits,
+                                            wheelbase=design.geometry.wheelbase)
+        self.loop = mods["loop"]
+        self.cfg = self.loop.make_loop_config(design, traj, controller=controller)
+        self.chair = SimChair.from_model(model)
+        self.chair.configure()
+        self.chair.activate()
+        self.state = self.loop.loop_init(self.cfg)
+        self.t = 0.0
+        self.lat: list[float] = []
+        self.mode = ""
+        self.block(40, warmup=True)
+
+    def block(self, n: int, *, warmup: bool = False) -> None:
+        loop_step, cfg, chair = self.loop.loop_step, self.cfg, self.chair
+        perf = time.perf_counter
+        for k in range(n):
+            req = None
+            if warmup:
+                req = "configure" if k == 0 else "activate" if k == 1 else "arm"
+            m = chair.read(self.t, cfg.ts)
+            t0 = perf()
+            cmd, self.state, rec = loop_step(cfg, self.state, m, self.t, request=req)
+            dt = perf() - t0
+            chair.write(self.t, cfg.ts, cmd)
+            if not warmup:
+                self.lat.append(dt)
+            self.t = round(self.t + cfg.ts, 9)
+        self.mode = rec.mode
+
+
+def _stats(lat) -> tuple[float, float, float]:
+    us = np.asarray(lat) * 1e6
+    return float(np.median(us)), float(np.percentile(us, 99)), float(us.max())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--baseline", default=BASELINE,
+                    help="git commit of the previous implementation ('' to skip)")
+    args = ap.parse_args(argv)
     model = load_model()
-    design, src = _design(model)
-    traj = load_path("square", limits=model.limits, wheelbase=model.geometry.wheelbase)
+    path, src = _design_path(model)
+    current = {m: importlib.import_module(f"runtime.{m}") for m in ("artefact", "loop",
+                                                                    "trajectory")}
+    base = _baseline_package(args.baseline) if args.baseline else None
+    if args.baseline and base is None:
+        print(f"(baseline {args.baseline} not available from git: current only)")
     for controller in ("pid", "nn"):
-        cfg = make_loop_config(design, traj, controller=controller)
-        chair = SimChair.from_model(model)
-        chair.configure()
-        chair.activate()
-        state = loop_init(cfg)
-        lat = np.empty(n)
-        t = 0.0
-        for k in range(n + 40):
-            req = "configure" if k == 0 else "activate" if k == 1 else "arm" if k < 40 else None
-            m = chair.read(t, cfg.ts)
-            t0 = time.perf_counter()
-            cmd, state, rec = loop_step(cfg, state, m, t, request=req)
-            dt = time.perf_counter() - t0
-            chair.write(t, cfg.ts, cmd)
-            if k >= 40:
-                lat[k - 40] = dt
-            t = round(t + cfg.ts, 9)
-        us = lat * 1e6
-        print(f"runtime step ({controller}, {src}): median {np.median(us):.1f} us, "
-              f"p99 {np.percentile(us, 99):.1f} us, max {us.max():.1f} us over {n} steps "
-              f"(mode at end: {rec.mode})")
+        now = _Runner(current, path, model, controller)
+        old = _Runner(base, path, model, controller) if base else None
+        done = 0
+        while done < args.steps:
+            n = min(BLOCK, args.steps - done)
+            now.block(n)
+            if old is not None:
+                old.block(n)
+            done += n
+        med, p99, mx = _stats(now.lat)
+        line = (f"runtime step ({controller}, {src}): median {med:.1f} us, p99 {p99:.1f} us, "
+                f"max {mx:.1f} us over {args.steps} steps (mode at end: {now.mode})")
+        if old is not None:
+            omed, op99, _ = _stats(old.lat)
+            line += (f"; previous ({args.baseline}): median {omed:.1f} us, p99 {op99:.1f} us"
+                     f" -> {omed / med:.2f}x faster")
+        print(line)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -39,12 +39,26 @@ plus a floor, for ``growth_steps`` periods) -- switches both loops to the PID fa
 period (the PID increment replaces the neural one before anything is output), latched until
 :func:`drive_init` (:func:`drive_reset` keeps the latch and the adapted weights).
 
+Implementation (speed, SAFETY/STYLE "no hidden state"). The step stays a pure function of
+(coeffs, state, inputs) that returns a new state; it never writes into the arrays of the state it
+was given (callers keep old states: training compares ``st.u`` before and after a step). To keep
+the single-chair step cheap, the per-loop work is done once for both loops: the weights of
+NNC_v and NNC_w live in one packed array ``(..., 2, H, 4)`` (columns 0-2 the hidden weights,
+column 3 the output weight, the smaller network zero-padded to H = max(H_v, H_w) units; a zero
+unit has zero output, zero gradient and stays exactly zero), and the tuple fields ``hidden``,
+``output``, ``grad_hidden`` and ``grad_output`` of :class:`DriveState` are views into it. The
+constants of the step (PID gains as a (2, 3) matrix, the compensator as one stacked matrix,
+``learning_rate * jacobian``, ...) are computed once in :class:`DriveCoeffs`. Every sum of
+products is one ``np.vecdot`` over the last axis: numpy evaluates it row by row, with the same
+inner loop for every row whatever the batch, so a batch is bit-for-bit equal to single runs
+(tested), and one call replaces a chain of tiny-array operations.
+
 Only the standard library and numpy are used.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,11 +85,81 @@ FALLBACK_NONFINITE = 1
 FALLBACK_WEIGHT_BOUND = 2
 FALLBACK_ERROR_GROWTH = 3
 
+def _vecdot_sum(a, b):
+    """``np.vecdot`` for numpy < 2 (a reduction along the last axis: also row by row)."""
+    return np.multiply(a, b).sum(axis=-1)
+
+
+#: sum of products over the last axis, one numpy call (numpy >= 2; see the module docstring)
+_vecdot = getattr(np, "vecdot", _vecdot_sum)
+
+#: the incremental inputs [e - e1, e, e - 2 e1 + e2] = e * _IN_E + e1 * _IN_E1 + e2 * _IN_E2
+_IN_E = np.array([1.0, 1.0, 1.0])
+_IN_E1 = np.array([-1.0, 0.0, -2.0])
+_IN_E2 = np.array([0.0, 0.0, 1.0])
+for _a in (_IN_E, _IN_E1, _IN_E2):
+    _a.setflags(write=False)
+
 
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
+
+
+def _ro_int(a) -> np.ndarray:
+    a = np.array(a, dtype=np.int64)
+    a.setflags(write=False)
+    return a
+
+
+def _ro_bool(a) -> np.ndarray:
+    a = np.array(a, dtype=bool)
+    a.setflags(write=False)
+    return a
+
+
+def _view_index(n_hidden: tuple[int, int]) -> tuple:
+    """Indices of (hidden_v, hidden_w, output_v, output_w) in a (..., 2, H, 4) packed array."""
+    h0, h1 = n_hidden
+    return ((Ellipsis, 0, slice(0, h0), slice(0, 3)), (Ellipsis, 1, slice(0, h1), slice(0, 3)),
+            (Ellipsis, 0, slice(0, h0), 3), (Ellipsis, 1, slice(0, h1), 3))
+
+
+@dataclass(frozen=True)
+class _StepConstants:
+    """Constants of :func:`drive_step`, derived once from the coefficients (internal).
+
+    Scalars are kept as 0-d arrays: numpy combines an array with an array faster than with a
+    Python float (the same IEEE operation, so the same result).
+    """
+
+    n_hidden: tuple[int, int]  # (H_v, H_w)
+    packed: np.ndarray  # (2, H, 4) initial weights, see the module docstring
+    scale: np.ndarray  # (2, 3) input scales
+    gains: np.ndarray  # (2, 3) [kp, ki ts, kd / ts] per loop
+    pid_e: np.ndarray  # (2,) kp + ki ts + kd / ts: the PID increment's factor of e(k)
+    pid_e1: np.ndarray  # (2,) -kp - 2 kd / ts: of e(k-1)
+    pid_e2: np.ndarray  # (2,) kd / ts: of e(k-2)
+    lr_jac: np.ndarray  # (2,) learning_rate * jacobian
+    beta: np.ndarray  # () lag factor of the target envelope
+    decay: np.ndarray  # () per-period decay of the envelope
+    growth_factor: np.ndarray  # ()
+    growth_floor: np.ndarray  # (2,)
+    growth_steps: np.ndarray  # () int
+    bound: np.ndarray  # () weight_bound
+    comp_x: np.ndarray  # (2 + nk, nk) [C; A]
+    comp_u: np.ndarray  # (2 + nk, 2) [D; B]
+    u_max: np.ndarray  # (2,)
+    u_min: np.ndarray  # (2,) -u_max
+    sign: np.ndarray  # (2,) comp_sign
+    one: np.ndarray  # () 1.0
+    zero: np.ndarray  # () 0.0
+    one_int: np.ndarray  # () 1
+    true2: np.ndarray  # (2,) True
+    ix_weights: tuple  # index of the hidden weights in the packed array, (..., 2, H, 3)
+    ix_output: tuple  # index of the output weights, (..., 2, H)
+    ix_views: tuple  # per-loop indices (hidden_v, hidden_w, output_v, output_w)
 
 
 @dataclass(frozen=True)
@@ -84,6 +168,7 @@ class DriveCoeffs:
 
     Per-loop arrays have shape (2,) in the order (v, w). ``hidden``/``output``/``input_scale``
     are tuples (v, w) of the neural weights (empty arrays when no neural controller is given).
+    The step's derived constants are computed once, on construction (``consts``).
     """
 
     controller: str  # "nn" or "pid"
@@ -109,11 +194,44 @@ class DriveCoeffs:
     growth_steps: int = 5
     tau_ref: float = 0.5  # [s] lag of the target envelope
     tau_env: float = 2.0  # [s] decay of the target envelope
+    consts: _StepConstants = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        hidden = tuple(np.asarray(h, dtype=float) for h in self.hidden)
+        output = tuple(np.asarray(o, dtype=float) for o in self.output)
+        ts = float(self.ts)
+        A, B = np.asarray(self.comp_A, float), np.asarray(self.comp_B, float)
+        C, D = np.asarray(self.comp_C, float), np.asarray(self.comp_D, float)
+        nk = A.shape[0]
+        u_max = np.asarray(self.u_max, dtype=float)
+        kp, ki, kd = (np.asarray(g, dtype=float) for g in (self.kp, self.ki, self.kd))
+        k = _StepConstants(
+            n_hidden=(hidden[0].shape[-2], hidden[1].shape[-2]),
+            packed=_ro(_pack(hidden, output, ())),
+            scale=_ro([np.asarray(s, float) for s in self.input_scale]),
+            gains=_ro(np.stack([kp, ki * ts, kd / ts], axis=-1)),
+            pid_e=_ro(kp + ki * ts + kd / ts), pid_e1=_ro(-kp - 2.0 * kd / ts), pid_e2=_ro(kd / ts),
+            lr_jac=_ro(self.learning_rate * np.asarray(self.jacobian, float)),
+            beta=_ro(min(1.0, ts / self.tau_ref)), decay=_ro(np.exp(-ts / self.tau_env)),
+            growth_factor=_ro(self.growth_factor), growth_floor=_ro(self.growth_floor),
+            growth_steps=_ro_int(self.growth_steps), bound=_ro(self.weight_bound),
+            comp_x=_ro(np.vstack([C.reshape(2, nk), A.reshape(nk, nk)])),
+            comp_u=_ro(np.vstack([D.reshape(2, 2), B.reshape(nk, 2)])),
+            u_max=_ro(u_max), u_min=_ro(-u_max), sign=_ro(self.comp_sign), one=_ro(1.0),
+            zero=_ro(0.0), one_int=_ro_int(1), true2=_ro_bool([True, True]),
+            ix_weights=(Ellipsis, slice(0, 3)), ix_output=(Ellipsis, 3),
+            ix_views=_view_index((hidden[0].shape[-2], hidden[1].shape[-2])))
+        object.__setattr__(self, "consts", k)
 
 
 @dataclass(frozen=True)
 class DriveState:
-    """Explicit state of :func:`drive_step`; every array has ``batch_shape`` in front."""
+    """Explicit state of :func:`drive_step`; every array has ``batch_shape`` in front.
+
+    ``packed`` is an implementation detail (the packed weight and gradient arrays that the four
+    tuple fields are views of, see the module docstring); a state built or ``replace``-d by a
+    caller is repacked from the tuple fields by the next step.
+    """
 
     e1: np.ndarray  # (..., 2) e(k-1)
     e2: np.ndarray  # (..., 2) e(k-2)
@@ -129,6 +247,7 @@ class DriveState:
     grow_count: np.ndarray  # (..., 2) int, consecutive periods of error growth
     fallback: np.ndarray  # (...,) bool, latched
     reason: np.ndarray  # (...,) int, FALLBACK_* code of the first trigger
+    packed: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -203,24 +322,56 @@ def compensator_dc_sign(A, B, C, D) -> np.ndarray:
     return np.where(s == 0, 1.0, s)
 
 
+# --------------------------------------------------------------------------- packed weights
+
+def _pack(hidden, output, batch_shape: tuple[int, ...]) -> np.ndarray:
+    """The (..., 2, H, 4) packed array of per-loop hidden (..., H_j, 3) and output (..., H_j)."""
+    n = max(hidden[0].shape[-2], hidden[1].shape[-2])
+    p = np.zeros(tuple(batch_shape) + (2, n, 4))
+    for j in range(2):
+        h = hidden[j].shape[-2]
+        p[..., j, :h, :3] = hidden[j]
+        p[..., j, :h, 3] = output[j]
+    return p
+
+
+def _views(p: np.ndarray, ix: tuple):
+    """The per-loop (hidden, output) views of a packed array (``ix`` from :func:`_view_index`)."""
+    return (p[ix[0]], p[ix[1]]), (p[ix[2]], p[ix[3]])
+
+
+def _state_packed(state: DriveState) -> tuple[np.ndarray, np.ndarray]:
+    """(weights, gradients) packed; repacked when the tuple fields are not the packed views."""
+    pk = state.packed
+    if (pk is not None and pk[2] is state.hidden and pk[3] is state.output
+            and pk[4] is state.grad_hidden and pk[5] is state.grad_output):
+        return pk[0], pk[1]
+    b = state.fallback.shape
+    return (_pack(state.hidden, state.output, b),
+            _pack(state.grad_hidden, state.grad_output, b))
+
+
+def _with_packed(fields: dict, p: np.ndarray, g: np.ndarray, ix: tuple) -> dict:
+    """Add the tuple views of (p, g) and the ``packed`` record to a state's fields."""
+    hid, out = _views(p, ix)
+    ghid, gout = _views(g, ix)
+    fields.update(hidden=hid, output=out, grad_hidden=ghid, grad_output=gout,
+                  packed=(p, g, hid, out, ghid, gout))
+    return fields
+
+
 def drive_init(coeffs: DriveCoeffs, batch_shape: tuple[int, ...] = ()) -> DriveState:
     """Rest state (zero errors, outputs and filters) with the artefact's weights, no fallback."""
     b = tuple(batch_shape)
+    k = coeffs.consts
     z2 = np.zeros(b + (2,))
     nk = coeffs.comp_A.shape[0]
-
-    def rep(a):
-        return np.broadcast_to(a, b + a.shape).copy()
-
-    return DriveState(
+    p = np.broadcast_to(k.packed, b + k.packed.shape).copy()
+    fields = dict(
         e1=z2, e2=z2.copy(), u=z2.copy(), u_chair=z2.copy(), xk=np.zeros(b + (nk,)),
-        hidden=tuple(rep(h) for h in coeffs.hidden),
-        output=tuple(rep(o) for o in coeffs.output),
-        grad_hidden=tuple(np.zeros(b + h.shape) for h in coeffs.hidden),
-        grad_output=tuple(np.zeros(b + o.shape) for o in coeffs.output),
         t_lag=z2.copy(), env=z2.copy(), grow_count=np.zeros(b + (2,), dtype=np.int64),
-        fallback=np.zeros(b, dtype=bool), reason=np.zeros(b, dtype=np.int64),
-    )
+        fallback=np.zeros(b, dtype=bool), reason=np.zeros(b, dtype=np.int64))
+    return DriveState(**_with_packed(fields, p, np.zeros(p.shape), k.ix_views))
 
 
 def drive_reset(coeffs: DriveCoeffs, state: DriveState) -> DriveState:
@@ -229,10 +380,17 @@ def drive_reset(coeffs: DriveCoeffs, state: DriveState) -> DriveState:
     The adapted weights and the fallback latch are kept: a fallback is cleared only by a new
     :func:`drive_init` (reloading the design).
     """
-    fresh = drive_init(coeffs, state.batch_shape)
-    return replace(fresh, hidden=tuple(h.copy() for h in state.hidden),
-                   output=tuple(o.copy() for o in state.output),
-                   fallback=state.fallback.copy(), reason=state.reason.copy())
+    b = state.batch_shape
+    z2 = np.zeros(b + (2,))
+    p, _ = _state_packed(state)
+    p = p.copy()
+    ix = _view_index((state.hidden[0].shape[-2], state.hidden[1].shape[-2]))
+    fields = dict(
+        e1=z2, e2=z2.copy(), u=z2.copy(), u_chair=z2.copy(),
+        xk=np.zeros(b + (coeffs.comp_A.shape[0],)), t_lag=z2.copy(), env=z2.copy(),
+        grow_count=np.zeros(b + (2,), dtype=np.int64), fallback=state.fallback.copy(),
+        reason=state.reason.copy())
+    return DriveState(**_with_packed(fields, p, np.zeros(p.shape), ix))
 
 
 # --------------------------------------------------------------------------- neural pieces
@@ -247,6 +405,8 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forward pass and its exact gradient with respect to the weights.
 
+    The same operations, in the same order, as the neural loops inside :func:`drive_step`.
+
     Parameters
     ----------
     hidden : (..., H, 3)
@@ -259,42 +419,21 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
     d_hidden : (..., H, 3) ``d du / d hidden = output_i (1 - h_i^2) x_j``
     d_output : (..., H) ``d du / d output = h``
     """
-    xe = x[..., None, :]
-    z = hidden[..., 0] * xe[..., 0] + hidden[..., 1] * xe[..., 1] + hidden[..., 2] * xe[..., 2]
-    h = np.tanh(z)
-    du = np.zeros(h.shape[:-1])
-    for i in range(h.shape[-1]):
-        du = du + output[..., i] * h[..., i]
-    d_hidden = (output * (1.0 - h * h))[..., :, None] * xe
+    hidden = np.asarray(hidden, dtype=float)
+    output = np.asarray(output, dtype=float)
+    xe = np.asarray(x, dtype=float)[..., None, :]
+    h = np.tanh(_vecdot(hidden, xe))
+    du = _vecdot(output, h)
+    d_hidden = (output * (1.0 - h * h))[..., None] * xe
     return du, d_hidden, h
 
 
-def _sumsq(*arrays: np.ndarray, nbatch: int) -> np.ndarray:
-    """Sum of squares over the non-batch axes, term by term (bit-identical for any batch)."""
-    tot = None
-    for a in arrays:
-        flat = a.reshape(a.shape[:nbatch] + (-1,))
-        for i in range(flat.shape[-1]):
-            sq = flat[..., i] * flat[..., i]
-            tot = sq if tot is None else tot + sq
-    return tot
-
-
-def _project(hidden, output, bound: float, nbatch: int):
-    """Project (hidden, output) onto the ball of radius ``bound``; return the hit flag too."""
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        norm = np.sqrt(_sumsq(hidden, output, nbatch=nbatch))
-        hit = norm > bound
-        scale = np.where(hit, bound / np.where(hit, norm, 1.0), 1.0)
-    return hidden * scale[..., None, None], output * scale[..., None], hit, norm
-
-
-def _matvec(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``M @ x`` along the last axis of x, term by term (M is (p, n), x is (..., n))."""
-    out = np.zeros(x.shape[:-1] + (M.shape[0],))
-    for j in range(M.shape[1]):
-        out = out + M[:, j] * x[..., j, None]
-    return out
+def _new_state(fields: dict) -> DriveState:
+    """A DriveState from a complete dict of its fields, without the frozen-dataclass __init__
+    (which sets the 15 fields one by one); used by the hot path only."""
+    st = object.__new__(DriveState)
+    st.__dict__.update(fields)
+    return st
 
 
 # --------------------------------------------------------------------------- the step
@@ -307,6 +446,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
     ----------
     coeffs : DriveCoeffs
     state : DriveState
+        not modified (a new state is returned; arrays that did not change may be shared).
     target, measured : array_like, (..., 2)
         (v [m/s], omega [rad/s]) targets and measurements; ``...`` is the state's batch shape.
     learn : bool
@@ -318,87 +458,99 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         the chair's two inputs after the compensator, saturated at ``u_max``; always finite.
     state : DriveState
     """
-    c, s = coeffs, state
-    nb = s.fallback.ndim
+    c, s, k = coeffs, state, coeffs.consts
+    where, isfinite, vecdot = np.where, np.isfinite, _vecdot
     target = np.asarray(target, dtype=float)
     measured = np.asarray(measured, dtype=float)
-    e = target - measured
-    finite_e = np.isfinite(e)
-    e = np.where(finite_e, e, s.e1)
-    d1 = e - s.e1
-    d2 = e - 2.0 * s.e1 + s.e2
-    du_pid = c.kp * d1 + c.ki * c.ts * e + (c.kd / c.ts) * d2
+    e1, e2 = s.e1, s.e2
+    nn = c.controller == "nn"
+    with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below
+        e = target - measured
+        finite_e = isfinite(e)
+        e = where(finite_e, e, e1)
+        if nn:  # incremental inputs [e - e1, e, e - 2 e1 + e2] of both loops, (..., 2, 3)
+            xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
+            du_pid = vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
+        else:  # the same increment collected by e, e1, e2 (no neural inputs needed)
+            du_pid = k.pid_e * e + k.pid_e1 * e1 + k.pid_e2 * e2
 
-    # envelope of the target motion (for the error-growth detector)
-    t_ok = np.where(np.isfinite(target), target, s.t_lag)
-    beta = min(1.0, c.ts / c.tau_ref)
-    t_lag = s.t_lag + beta * (t_ok - s.t_lag)
-    env = np.maximum(s.env * np.exp(-c.ts / c.tau_env), np.abs(t_ok - t_lag))
+        # envelope of the target motion (for the error-growth detector)
+        t_lag0 = s.t_lag
+        t_ok = where(isfinite(target), target, t_lag0)
+        t_lag = t_lag0 + k.beta * (t_ok - t_lag0)
+        env = np.maximum(s.env * k.decay, np.abs(t_ok - t_lag))
 
-    hidden, output = s.hidden, s.output
-    grad_h, grad_o = s.grad_hidden, s.grad_output
-    fallback, reason, grow_count = s.fallback, s.reason, s.grow_count
-    if c.controller == "nn":
-        active = ~s.fallback
-        new_h, new_o, g_h, g_o, du_cols = [], [], [], [], []
-        nonfinite = np.zeros(s.fallback.shape, bool)
-        at_bound = np.zeros(s.fallback.shape, bool)
-        for j in range(2):
-            H, o = hidden[j], output[j]
-            if c.adapt:
-                ok = active & finite_e[..., j] & bool(learn)
-                step = np.where(ok, c.learning_rate * c.jacobian[j] * e[..., j], 0.0)
-                H = np.where(ok[..., None, None], H + step[..., None, None] * grad_h[j], H)
-                o = np.where(ok[..., None], o + step[..., None] * grad_o[j], o)
-                H, o, hit, norm = _project(H, o, c.weight_bound, nb)
-                at_bound |= hit & active
-                nonfinite |= ~np.isfinite(norm)
-            else:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    nonfinite |= ~np.isfinite(_sumsq(H, o, nbatch=nb))
-            x = nn_inputs(c.input_scale[j], e[..., j], s.e1[..., j], s.e2[..., j])
-            du_j, gh, go = nn_forward(H, o, x)
-            nonfinite |= ~np.isfinite(du_j)
-            new_h.append(H)
-            new_o.append(o)
-            g_h.append(gh)
-            g_o.append(go)
-            du_cols.append(du_j)
-        du_nn = np.stack(du_cols, axis=-1)
-        growing = np.abs(e) > c.growth_factor * env + c.growth_floor
-        grow_count = np.where(growing & active[..., None], s.grow_count + 1, 0)
-        grown = np.any(grow_count >= c.growth_steps, axis=-1)
-        trig = active & (nonfinite | at_bound | grown)
-        code = np.where(nonfinite, FALLBACK_NONFINITE,
-                        np.where(at_bound, FALLBACK_WEIGHT_BOUND, FALLBACK_ERROR_GROWTH))
-        reason = np.where(trig, code, s.reason)
-        fallback = s.fallback | trig
-        du = np.where(fallback[..., None], du_pid, np.where(np.isfinite(du_nn), du_nn, 0.0))
-        hidden, output = tuple(new_h), tuple(new_o)
-    else:
-        du = du_pid
+        fallback, reason, grow_count = s.fallback, s.reason, s.grow_count
+        if nn:
+            p, g = _state_packed(s)
+            active = ~fallback[..., None] & k.true2  # (..., 2): per loop
+            if c.adapt and learn:
+                ok = finite_e & active
+                stepped = p + (k.lr_jac * e)[..., None, None] * g
+                # (the mask is nearly always all true: then the where would return ``stepped``)
+                p = stepped if np.count_nonzero(ok) == ok.size else where(
+                    ok[..., None, None], stepped, p)
+            flat = p.reshape(p.shape[:-2] + (-1,))
+            norm = np.sqrt(vecdot(flat, flat))  # (..., 2)
+            hit = False
+            if c.adapt:  # projection onto the ball (skipped, exactly, when inside it)
+                hit = norm > k.bound
+                if np.count_nonzero(hit):
+                    p = p * (k.bound / np.fmax(norm, k.bound))[..., None, None]
+            xe = (k.scale * xin)[..., None, :]  # (..., 2, 1, 3)
+            h = np.tanh(vecdot(p[k.ix_weights], xe))  # (..., 2, H)
+            o = p[k.ix_output]
+            du_nn = vecdot(o, h)  # (..., 2)
+            # per loop: non-finite weights or increment (|du_nn| <= sqrt(H) |o|, so the sum is
+            # finite iff both are), weights at the bound, error growth
+            bad = ~isfinite(norm + du_nn)
+            growing = np.abs(e) > k.growth_factor * env + k.growth_floor
+            grow_count = (s.grow_count + k.one_int) * (growing & active)
+            flag = (bad | hit | (grow_count >= k.growth_steps)) & active
+            if np.count_nonzero(flag):
+                trig = flag[..., 0] | flag[..., 1]
+                at_bound = (hit[..., 0] | hit[..., 1]) if c.adapt else False
+                code = where(bad[..., 0] | bad[..., 1], FALLBACK_NONFINITE,
+                             where(at_bound, FALLBACK_WEIGHT_BOUND, FALLBACK_ERROR_GROWTH))
+                reason = where(trig, code, s.reason)
+                fallback = fallback | trig
+                active = ~fallback[..., None] & k.true2
+                if c.adapt and learn:
+                    ok = finite_e & active
+            du = where(fallback[..., None], du_pid, du_nn)
+        else:
+            du = du_pid
 
-    du = np.where(np.isfinite(du), du, 0.0)  # overflow of absurd (finite) errors
-    # anti-windup: no increment while saturated in the direction it pushes
-    push = np.sign(du)
-    loop_sat = (np.abs(s.u) >= c.u_max) & (np.sign(s.u) * push > 0)
-    chair_sat = (np.abs(s.u_chair) >= c.u_max) & (np.sign(s.u_chair) * c.comp_sign * push > 0)
-    hold = loop_sat | chair_sat
-    du = np.where(hold, 0.0, du)
-    u = np.clip(s.u + du, -c.u_max, c.u_max)
+        du = where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
+        # anti-windup: no increment while the loop output, or the chair input it drives, is
+        # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
+        push = np.sign(du)
+        u0 = s.u
+        free = ~((u0 * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
+        u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)
 
-    # compensator K = D V, then the chair's input saturation
-    u_raw = _matvec(c.comp_C, s.xk) + _matvec(c.comp_D, u)
-    xk = _matvec(c.comp_A, s.xk) + _matvec(c.comp_B, u)
-    u_chair = np.clip(u_raw, -c.u_max, c.u_max)
+        # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u + [C; A] xk, then the chair's limits
+        zk = vecdot(k.comp_u, u[..., None, :])
+        if k.comp_x.shape[1]:
+            zk = zk + vecdot(k.comp_x, s.xk[..., None, :])
+        u_raw = zk[..., :2]
+        u_chair = np.minimum(np.maximum(u_raw, k.u_min), k.u_max)
 
-    if c.controller == "nn" and c.adapt:
-        applied = ~hold & (np.abs(u_raw) <= c.u_max) & finite_e & ~fallback[..., None] \
-            & bool(learn)
-        grad_h = tuple(np.where(applied[..., j, None, None], g_h[j], 0.0) for j in range(2))
-        grad_o = tuple(np.where(applied[..., j, None], g_o[j], 0.0) for j in range(2))
-
-    new = DriveState(e1=e, e2=s.e1, u=u, u_chair=u_chair, xk=xk, hidden=hidden, output=output,
-                     grad_hidden=grad_h, grad_output=grad_o, t_lag=t_lag, env=env,
-                     grow_count=grow_count, fallback=fallback, reason=reason)
-    return u_chair, new
+        fields = dict(e1=e, e2=e1, u=u, u_chair=u_chair, xk=zk[..., 2:], t_lag=t_lag, env=env,
+                      grow_count=grow_count, fallback=fallback, reason=reason)
+        if nn:
+            if c.adapt and learn:
+                # du(k)/dw, kept for the next step only if this increment reached the chair
+                applied = free & (np.abs(u_raw) <= k.u_max) & ok
+                gn = np.empty(p.shape)
+                np.multiply((o * (k.one - h * h))[..., None], xe, out=gn[k.ix_weights])
+                gn[k.ix_output] = h
+                g = gn if np.count_nonzero(applied) == applied.size else where(
+                    applied[..., None, None], gn, k.zero)
+            elif c.adapt:
+                g = np.zeros(p.shape)
+            _with_packed(fields, p, g, k.ix_views)
+        else:
+            fields.update(hidden=s.hidden, output=s.output, grad_hidden=s.grad_hidden,
+                          grad_output=s.grad_output, packed=s.packed)
+    return u_chair, _new_state(fields)

@@ -273,8 +273,7 @@ def limit_chair_inputs(u: Sequence[float], u_max: Sequence[float]) -> tuple[floa
     This is the last safety net before ``write``; the supervisor's S3 hold-then-stop acts
     before it, so a 0 here only ever replaces a value that the supervisor already flagged.
     """
-    out = []
-    for x, m in zip(u, u_max):
-        x = finite_or(x, 0.0)
-        out.append(-m if x < -m else (m if x > m else x))
-    return out[0], out[1]
+    x, m = finite_or(u[0], 0.0), u_max[0]
+    u1 = -m if x < -m else (m if x > m else x)
+    x, m = finite_or(u[1], 0.0), u_max[1]
+    return u1, (-m if x < -m else (m if x > m else x))

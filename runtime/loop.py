@@ -20,6 +20,16 @@ sequences the lifecycle explicitly -- configure -> activate -> re-arm with neutr
 -> track -> stop at the end of the path -> deactivate -- measures the read / step / write
 durations and always deactivates the backend (brakes on), even on an exception.
 
+The step allocates no more than its results: the supervisor's inputs and the next
+:class:`LoopState` are built without the frozen-dataclass ``__init__`` (they are complete and
+never mutated), the drive's input arrays are the state's two preallocated ``scratch`` buffers,
+and :func:`run_loop` keeps only the last frame read (for a failed read), not a copy per period.
+
+An encoder frame whose increment is implausible (S3: a jump) is not integrated: odometry is
+re-referenced to it (:func:`runtime.odometry.odometry_rebase`), so a counter jump never enters
+the pose, and the next increment is checked against one period, not against the time since
+the last good frame (which would let a persistent jump pass as plausible after a few periods).
+
 The runtime does not import hw_io: backends are duck-typed (``configure, activate,
 read(t, dt) -> frame with t, ticks_right, ticks_left, seq, valid``, ``write(t, dt, command)``,
 ``deactivate``), and :class:`Command` has the fields of ``hw_io.base.Command``
@@ -37,7 +47,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -48,13 +58,13 @@ from .drive import DriveCoeffs, DriveState, drive_coeffs, drive_init, drive_rese
 from .errors import ChairpilotError
 from .log import CsvLog
 from .model import Geometry, TrackerGains
-from .odometry import METHODS, OdometryState, odometry_init, odometry_step
+from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BAD_REFERENCE,
                          FLAG_BAD_TARGET, FLAG_DRIVE_FALLBACK, FLAG_FALLBACK, FLAG_LATCHED,
-                         FLAG_STALE, FRAME_OK, INACTIVE, RUNNING, STOPPED, STOPPING,
-                         SupervisorConfig, SupervisorInputs, SupervisorState, check_frame,
-                         reference_plausible, supervisor_config, supervisor_gate,
-                         supervisor_init, supervisor_step)
+                         FLAG_STALE, FRAME_BAD, FRAME_OK, INACTIVE, RUNNING, STOPPED, STOPPING,
+                         SupervisorConfig, SupervisorState, check_frame, reference_plausible,
+                         supervisor_config, supervisor_gate, supervisor_init, supervisor_inputs,
+                         supervisor_step)
 from .tracker import tracker_step
 from .trajectory import reference_at
 
@@ -209,13 +219,16 @@ class LoopState:
     odo: OdometryState
     drive: DriveState
     sup: SupervisorState
-    frame_t: float | None = None  # time of the last good frame [s]
+    frame_t: float | None = None  # time of the frame whose counters odometry holds [s]
     ref_time: float = 0.0  # trajectory time [s]
     prev_t: float | None = None
     prev_mode: str | None = None
     k: int = 0
     scratch: tuple[np.ndarray, np.ndarray] = field(
         default_factory=lambda: (np.zeros(2), np.zeros(2)), compare=False)
+
+
+_LOOP_STATE_FIELDS = tuple(f.name for f in fields(LoopState))
 
 
 def loop_init(config: LoopConfig) -> LoopState:
@@ -259,6 +272,13 @@ def loop_step(config: LoopConfig, state: LoopState, measurement, t: float, *,
                                       int(measurement.ticks_left), elapsed,
                                       method=c.odometry_method)
         frame_t = t
+    elif (frame == FRAME_BAD and odo.ticks_right is not None
+          and check_frame(sc, True, measurement.ticks_right, measurement.ticks_left, None, None,
+                          0.0) == FRAME_OK):
+        # S3: finite counters with an implausible increment (a jump): not integrated, and the
+        # next increment is measured from here, so the jump never enters the pose
+        odo = odometry_rebase(odo, int(measurement.ticks_right), int(measurement.ticks_left))
+        frame_t = t
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
     ref_time = s.ref_time + (t - s.prev_t) if s.prev_mode == RUNNING else s.ref_time
@@ -271,8 +291,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement, t: float, *,
         v_t = w_t = math.nan
 
     drive = s.drive
-    fb = bool(np.any(drive.fallback))
-    d, sup = supervisor_step(sc, s.sup, SupervisorInputs(
+    fb = bool(drive.fallback)  # the loop drives one chair: a 0-d flag
+    d, sup = supervisor_step(sc, s.sup, supervisor_inputs(
         t, request, frame, v_m, w_m, ref_ok, v_t, w_t, cycle_time, True, fb))
     if d.reset_drive:
         drive = drive_reset(c.coeffs, drive)
@@ -283,9 +303,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement, t: float, *,
         target[0], target[1] = d.v_target, d.w_target
         measured[0], measured[1] = d.v_meas, d.w_meas
         u, drive = drive_step(c.coeffs, drive, target, measured, learn=d.learn)
-        u_c = (float(u[0]), float(u[1]))
-        lu = drive.u
-        u_v, u_w = float(lu[0]), float(lu[1])
+        u_c = u.tolist()
+        u_v, u_w = drive.u.tolist()
         e_v, e_w = d.v_target - d.v_meas, d.w_target - d.w_meas
     u1, u2, enable, flags, sup = supervisor_gate(sc, sup, d, u_c)
 
@@ -294,8 +313,10 @@ def loop_step(config: LoopConfig, state: LoopState, measurement, t: float, *,
                      float(ref[4]), odo.x, odo.y, odo.theta, v_t, w_t, d.v_target, d.w_target,
                      e_v, e_w, u_v, u_w, u1, u2, enable, d.v_meas, d.w_meas, d.state,
                      d.mode or "", flags, frame, ref_time, cycle_time, fb)
-    new = LoopState(odo, drive, sup, frame_t, ref_time, t, d.mode if d.state == ACTIVE else None,
-                    s.k + 1, s.scratch)
+    new = object.__new__(LoopState)  # all fields, without the frozen per-field __init__
+    new.__dict__.update(zip(_LOOP_STATE_FIELDS, (
+        odo, drive, sup, frame_t, ref_time, t, d.mode if d.state == ACTIVE else None, s.k + 1,
+        s.scratch)))
     return cmd, new, rec
 
 
@@ -442,7 +463,7 @@ def run_loop(backend, config: LoopConfig, *, clock, duration: float | None = Non
     fault_t = stop_t = None
     reasons: list[str] = []
     completed = False
-    last_frame = _Frame(0.0, 0, 0, -1, False)
+    last = _Frame(0.0, 0, 0, -1, False)  # the last frame read (its counters, if a read fails)
     perf = time.perf_counter
     t = 0.0
     ok = False
@@ -458,7 +479,7 @@ def run_loop(backend, config: LoopConfig, *, clock, duration: float | None = Non
                 m = backend.read(t, dt)
             except (ChairpilotError, OSError):
                 io_errors += 1
-                m = last_frame
+                m = _Frame(t, last.ticks_right, last.ticks_left, last.seq, False)
             r1 = perf()
             cmd, state, rec = loop_step(config, state, m, t, request=_REQUEST[phase],
                                         cycle_time=dt if tick.k else None)
@@ -468,7 +489,7 @@ def run_loop(backend, config: LoopConfig, *, clock, duration: float | None = Non
             except (ChairpilotError, OSError):
                 io_errors += 1
             r3 = perf()
-            last_frame = _Frame(t, m.ticks_right, m.ticks_left, m.seq, False)
+            last = m
             if steps < n_cap:
                 dur[0, steps], dur[1, steps], dur[2, steps] = r1 - r0, r2 - r1, r3 - r2
                 cyc[steps] = dt

@@ -22,7 +22,9 @@ the tracker wraps the heading *error* to (-pi, pi].
 
 Encoder counters wrap (16- or 32-bit, SAFETY.md H3): :func:`tick_delta` takes the signed modular
 difference, correct in both directions as long as a wheel turns less than half the counter range
-per period. Plausibility of the increment (S3) is the supervisor's job.
+per period. Plausibility of the increment (S3) is the supervisor's job; a frame whose increment
+it refuses is not integrated: :func:`odometry_rebase` re-references the counters to it (the pose
+is kept), so that a counter jump never enters the pose, not even later.
 
 Example
 -------
@@ -49,6 +51,7 @@ __all__ = [
     "OdometryState",
     "odometry_init",
     "odometry_step",
+    "odometry_rebase",
     "tick_delta",
     "increment_to_motion",
     "pose_update",
@@ -170,8 +173,17 @@ def odometry_step(geometry: Geometry, state: OdometryState, ticks_right: int, ti
     dr = tick_delta(ticks_right, state.ticks_right, bits)
     dl = tick_delta(ticks_left, state.ticks_left, bits)
     ds, dth = increment_to_motion(geometry, dr, dl)
-    x, y, th = pose_update(state.pose, ds, dth, method=method)
+    x, y, th = pose_update((state.x, state.y, state.theta), ds, dth, method=method)
     return OdometryState(x, y, th, int(ticks_right), int(ticks_left)), ds / dt, dth / dt
+
+
+def odometry_rebase(state: OdometryState, ticks_right: int, ticks_left: int) -> OdometryState:
+    """The same pose with new reference counters: the increment up to this frame is discarded.
+
+    Used for a frame whose increment is implausible (S3: an encoder jump, a bit flip): the next
+    increment is measured from this frame's counters, so the jump is never integrated.
+    """
+    return OdometryState(state.x, state.y, state.theta, int(ticks_right), int(ticks_left))
 
 
 def wheel_rates_to_body(geometry: Geometry, w_right, w_left):

@@ -27,8 +27,11 @@ Entering ACTIVE, entering ``running``, completing a stop and leaving ACTIVE rese
 loops' integrators, NN increments and filter states (``reset_drive``; the loop calls
 :func:`runtime.drive.drive_reset`). A closed-loop stop keeps them (the stop is bumpless).
 
-Controlled stop. The targets (v0, w0) at the start of the stop (the commanded ones, or the
-measured ones when smaller and of the same sign, so the chair is never asked to speed up) are
+Controlled stop. The targets (v0, w0) at the start of the stop (the commanded ones, so the target
+stays continuous within the S4 deceleration limit; or the measured ones when they are smaller,
+of the same sign, by more than one period of deceleration ``a_dec T`` -- a chair that really lags
+its target is never asked to speed up, while the encoder's quantisation noise does not turn
+into a step of the target) are
 scaled by a factor s that falls from 1 to 0: at the rate giving |dv/dt| = a_dec (or
 |dw/dt| = alpha_dec, whichever takes longer; curvature is kept), never increasing, and in the last
 part with a rate that falls linearly to zero (constant jerk within jerk_max: a jerk-limited
@@ -45,6 +48,14 @@ Faults and their reactions:
 * S3 bad values (NaN, +-Inf, encoder increments beyond the physical maximum, implausible
   references, non-finite targets or chair inputs): the last good value is held for this period
   (flag ``HOLD``), and the controlled stop starts the next period.
+  An implausible encoder frame in ACTIVE also makes the encoders **untrusted** until
+  ``"reset"`` (or the next activation): later frames, even plausible-looking ones, are not
+  used (flag ``BAD_FRAME``), so the stop runs open-loop and, with no trusted data, the S2
+  latch engages at ``stale_latch_periods`` T after the last trusted frame (drive inhibited,
+  brakes on). A counter that jumped once may be offset or may jump again; and an allowance
+  that grows with the time since the last good frame would otherwise let a persistent jump
+  pass as "plausible" after a few periods (the loop re-references the odometry at a jump, so
+  the pose is not corrupted either).
 * S5 overrun: a cycle longer than ``overrun_factor`` T is counted; more than ``overrun_max`` in
   ``overrun_window_s`` -> fallback mode (speed limits x ``fallback_scale``, learning frozen) until
   the next activation. The supervisor advances every ramp by one period per cycle, never by the
@@ -64,7 +75,7 @@ Example
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields
 
 from .limits import (LimiterState, MotionLimits, limit_chair_inputs, limit_velocity, limiter_init,
                      limiter_track, motion_limits)
@@ -80,6 +91,7 @@ __all__ = [
     "FLAG_FIRST_ZERO", "FLAG_OPEN_LOOP", "flag_names",
     "SupervisorConfig", "SupervisorState", "SupervisorInputs", "Decision",
     "supervisor_config", "supervisor_init", "supervisor_step", "supervisor_gate", "check_frame",
+    "supervisor_inputs",
     "reference_plausible",
 ]
 
@@ -267,6 +279,45 @@ class SupervisorState:
     reason: str = ""
     fault_t: float | None = None  # first detection of a fault or bad value (this activation)
     stopped_t: float | None = None  # when the last stop completed
+    encoder_untrusted: bool = False  # S3: an implausible frame was seen (until reset/activate)
+
+
+_STATE_FIELDS = frozenset(f.name for f in fields(SupervisorState))
+_DECISION_FIELDS = tuple(f.name for f in fields(Decision))
+_INPUT_FIELDS = tuple(f.name for f in fields(SupervisorInputs))
+
+
+def _evolve(st: SupervisorState, changes: dict) -> SupervisorState:
+    """``dataclasses.replace(st, **changes)`` without its per-field ``__init__`` (the hot path
+    runs this every period on a 33-field state): a new object, the old one is untouched."""
+    if not _STATE_FIELDS.issuperset(changes):
+        unknown = sorted(changes.keys() - _STATE_FIELDS)
+        raise TypeError(f"SupervisorState has no field(s) {unknown}")
+    new = object.__new__(SupervisorState)
+    d = new.__dict__
+    d.update(st.__dict__)
+    d.update(changes)
+    return new
+
+
+def _decision(*values) -> Decision:
+    """``Decision(*values)`` (all fields, in order) without the frozen per-field ``__init__``."""
+    new = object.__new__(Decision)
+    new.__dict__.update(zip(_DECISION_FIELDS, values))
+    return new
+
+
+def supervisor_inputs(t: float, request: str | None, frame: int, v_meas: float, w_meas: float,
+                      reference_ok: bool, v_target: float, w_target: float,
+                      cycle_time: float | None, neutral: bool = True,
+                      drive_fallback: bool = False) -> SupervisorInputs:
+    """``SupervisorInputs(...)`` with every field given, built without the frozen per-field
+    ``__init__`` (the loop builds one every period)."""
+    new = object.__new__(SupervisorInputs)
+    new.__dict__.update(zip(_INPUT_FIELDS, (t, request, frame, v_meas, w_meas, reference_ok,
+                                            v_target, w_target, cycle_time, neutral,
+                                            drive_fallback)))
+    return new
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -284,7 +335,8 @@ def check_frame(config: SupervisorConfig, valid: bool, ticks_right, ticks_left,
     ----------
     valid : the backend's ``Measurement.valid``
     ticks_right, ticks_left : raw counters of this frame
-    prev_right, prev_left : counters of the last good frame (None before the first)
+    prev_right, prev_left : counters the odometry holds: the last good frame, or the last
+        implausible one it was re-referenced to (None before the first)
     elapsed : time since that frame [s]
 
     Returns
@@ -295,35 +347,45 @@ def check_frame(config: SupervisorConfig, valid: bool, ticks_right, ticks_left,
     if not valid:
         return FRAME_MISSING
     span = 1 << config.counter_bits
-    vals = []
-    for x in (ticks_right, ticks_left):
-        if isinstance(x, bool):
+    if type(ticks_right) is int and type(ticks_left) is int:  # the usual frame: exact ints
+        if abs(ticks_right) >= span or abs(ticks_left) >= span:
             return FRAME_BAD
-        try:
-            f = float(x)
-        except (TypeError, ValueError, OverflowError):
-            return FRAME_BAD
-        if not math.isfinite(f) or f != math.floor(f) or abs(f) >= span:
-            return FRAME_BAD
-        vals.append(int(f))
+        vals = (ticks_right, ticks_left)
+    else:
+        vals = []
+        for x in (ticks_right, ticks_left):
+            if isinstance(x, bool):
+                return FRAME_BAD
+            try:
+                f = float(x)
+            except (TypeError, ValueError, OverflowError):
+                return FRAME_BAD
+            if not math.isfinite(f) or f != math.floor(f) or abs(f) >= span:
+                return FRAME_BAD
+            vals.append(int(f))
     if prev_right is None or prev_left is None:
         return FRAME_OK
     half = span >> 1
-    for now, prev, rate in zip(vals, (prev_right, prev_left), config.max_ticks_per_s):
-        d = (now - prev) % span
-        d = d - span if d >= half else d
-        if abs(d) > rate * max(elapsed, 0.0) + 2.0:
-            return FRAME_BAD
+    rate_r, rate_l = config.max_ticks_per_s
+    dt = elapsed if elapsed > 0.0 else 0.0
+    d = (vals[0] - prev_right) % span
+    if abs(d - span if d >= half else d) > rate_r * dt + 2.0:
+        return FRAME_BAD
+    d = (vals[1] - prev_left) % span
+    if abs(d - span if d >= half else d) > rate_l * dt + 2.0:
+        return FRAME_BAD
     return FRAME_OK
 
 
 def reference_plausible(config: SupervisorConfig, ref) -> bool:
     """True when the reference (x_r, y_r, theta_r, v_r, w_r) is finite and within bounds."""
     try:
-        x, y, th, v, w = (float(r) for r in ref[:5])
+        x, y, th, v, w = map(float, ref[:5])
     except (TypeError, ValueError, IndexError):
         return False
-    if not all(math.isfinite(q) for q in (x, y, th, v, w)):
+    # one test for all five: a NaN or an infinity makes the sum non-finite (a finite sum that
+    # overflows would need values far beyond the bounds below)
+    if not math.isfinite(x + y + th + v + w):
         return False
     return (abs(x) <= config.ref_pos_max and abs(y) <= config.ref_pos_max
             and abs(th) <= 1e6 and abs(v) <= config.ref_v_max and abs(w) <= config.ref_w_max)
@@ -350,9 +412,10 @@ def _ramp(s: float, tau: float, sr: float, dt: float) -> float:
     return s if s > 1e-12 else 0.0
 
 
-def _start_v(cmd: float, meas: float, valid: bool) -> float:
-    """Stop from the commanded value, or from the measured one if smaller with the same sign."""
-    if valid and cmd * meas > 0.0 and abs(meas) < abs(cmd):
+def _start_v(cmd: float, meas: float, valid: bool, band: float) -> float:
+    """Stop from the commanded value, or from the measured one if it is smaller with the same
+    sign by more than ``band`` (one period of deceleration: noise is not a lag)."""
+    if valid and cmd * meas > 0.0 and abs(meas) < abs(cmd) - band:
         return meas
     return cmd
 
@@ -369,11 +432,11 @@ def _lifecycle(config: SupervisorConfig, st: SupervisorState, t: float, req: str
         ch.update(state=ACTIVE, mode=ARMING, limiter=limiter_init(), arm_since=None,
                   first_zero=False, fallback=False, overrun_times=(), deactivate_pending=False,
                   pending_stop="", reason="", fault_t=None, stopped_t=None,
-                  u_good=(0.0, 0.0), reset=True)
+                  u_good=(0.0, 0.0), encoder_untrusted=False, reset=True)
         if st.last_valid_t is None:
             ch["last_valid_t"] = t  # staleness counts from activation at the latest
     elif req == "reset" and state == FAULT and frame_ok:
-        ch.update(state=INACTIVE, mode=None, reset=True)
+        ch.update(state=INACTIVE, mode=None, encoder_untrusted=False, reset=True)
     elif req == "deactivate" and state == ACTIVE:
         ch["deactivate_pending"] = True
 
@@ -396,6 +459,9 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
     # ---- measurements (S2 stale, S3 bad frame): always tracked, whatever the state
     last_valid = st.last_valid_t
     v_m, w_m = st.v_good, st.w_good
+    if frame_ok and st.encoder_untrusted and not (x.request == "reset" and st.state == FAULT):
+        frame_ok = False  # S3: not used until reset (a reset needs one plausible frame)
+        flags |= FLAG_BAD_FRAME
     if frame_ok:
         vm, wm = float(x.v_meas), float(x.w_meas)
         if math.isfinite(vm) and math.isfinite(wm):
@@ -406,6 +472,8 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
             flags |= FLAG_BAD_FRAME
     elif x.frame == FRAME_BAD:
         flags |= FLAG_BAD_FRAME
+    if flags & FLAG_BAD_FRAME and st.state == ACTIVE and not st.encoder_untrusted:
+        ch["encoder_untrusted"] = True
     age = 0.0 if last_valid is None else t - last_valid
     stale = age > c.stale_stop_periods * ts * (1.0 + 1e-6)
     latch = age >= c.stale_latch_periods * ts * (1.0 - 1e-6)
@@ -511,8 +579,8 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
                 if why != "stop requested":
                     note_fault(why)
                 ch["reason"] = reason = reason or why
-                v0 = _start_v(lim_state.v, v_m, frame_ok)
-                w0 = _start_v(lim_state.w, w_m, frame_ok)
+                v0 = _start_v(lim_state.v, v_m, frame_ok, c.a_dec * ts)
+                w0 = _start_v(lim_state.w, w_m, frame_ok, c.alpha_dec * ts)
                 ch.update(_stop_fields(c, v0, w0, st.u_good, open_loop=open_loop))
                 mode = STOPPING  # the drive loops keep their state: a bumpless stop
             elif x.frame == FRAME_BAD or (flags & FLAG_BAD_FRAME):
@@ -575,10 +643,11 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
         flags |= FLAG_OPEN_LOOP
     if cur == FAULT:
         flags |= FLAG_LATCHED
-    new = replace(st, **ch) if ch else st
-    if new.mode != mode:
-        new = replace(new, mode=mode)
-    return Decision(t, cur, mode, drive, v_out, w_out, v_m, w_m, reset, learn, flags, reason), new
+    if ch.get("mode", st.mode) != mode:
+        ch["mode"] = mode
+    new = _evolve(st, ch) if ch else st
+    return _decision(t, cur, mode, drive, v_out, w_out, v_m, w_m, reset, learn, flags,
+                     reason), new
 
 
 def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: Decision,
@@ -601,15 +670,16 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
     flags = d.flags
     if d.state != ACTIVE or d.drive == "off":
         if st.u_good != (0.0, 0.0):
-            st = replace(st, u_good=(0.0, 0.0))
+            st = _evolve(st, {"u_good": (0.0, 0.0)})
         return 0.0, 0.0, False, flags, st
     umax = c.limits.u_max
     if d.drive == "open":
         r = st.stop_s / st.stop_s0 if st.stop_s0 > 0 else 0.0
         u1, u2 = limit_chair_inputs((st.stop_u0[0] * r, st.stop_u0[1] * r), umax)
-        return u1, u2, True, flags, replace(st, u_good=(u1, u2))
+        return u1, u2, True, flags, _evolve(st, {"u_good": (u1, u2)})
     if flags & FLAG_FIRST_ZERO:
-        return 0.0, 0.0, True, flags, replace(st, first_zero=False, u_good=(0.0, 0.0))
+        return 0.0, 0.0, True, flags, _evolve(st, {"first_zero": False,
+                                                     "u_good": (0.0, 0.0)})
     ok = True
     try:
         u1, u2 = float(u[0]), float(u[1])
@@ -625,6 +695,6 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
             ch["fault_t"] = d.t
         if not st.reason:
             ch["reason"] = "bad controller output"
-        return u1, u2, True, flags, replace(st, **ch)
+        return u1, u2, True, flags, _evolve(st, ch)
     u1, u2 = limit_chair_inputs((u1, u2), umax)
-    return u1, u2, True, flags, replace(st, u_good=(u1, u2))
+    return u1, u2, True, flags, _evolve(st, {"u_good": (u1, u2)})

@@ -19,7 +19,7 @@ from hw_io.faults import Fault, FaultyBackend
 from hw_io.sim_chair import SimChair
 from runtime.artefact import load_design
 from runtime.supervisor import FAULT as FAULT_STATE
-from runtime.supervisor import FLAG_FALLBACK
+from runtime.supervisor import FLAG_FALLBACK, FLAG_HOLD
 from runtime.trajectory import waypoint_trajectory
 
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
@@ -88,16 +88,31 @@ def test_s3_bit_flip_jump_stops_in_budget():
     backend_jump = 1 << 24  # a high bit of the counter flips
     run = _run_with_backend(chair, Fault("encoder_jump", T_FAULT), jump_ticks=backend_jump)
     _check_stop(*run)
+    _check_pose_not_corrupted(*run)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "runtime/supervisor.py (engineer E): a jump of 25x the per-period maximum becomes "
-    "'plausible' again after ~12 periods (the allowed increment grows with the time since the "
-    "last good frame), so the stop does not latch and brake; the open-loop input ramp then "
-    "lags the chair's drive dynamics and the stop takes ~1.9 s instead of <= 1.43 s"))
+def _check_pose_not_corrupted(run, k0):
+    """The odometry never integrates the jump: its pose stays with the true pose."""
+    recs = run.result.records
+    odo = np.array([(r.x, r.y, r.theta) for r in recs[k0:]])
+    true = run.truth[k0:, :3]
+    assert np.max(np.hypot(odo[:, 0] - true[:, 0], odo[:, 1] - true[:, 1])) < 0.1
+    assert np.max(np.abs(odo[:, 2] - true[:, 2])) < 0.05  # a 25x jump would be ~1.4 rad
+
+
 def test_s3_moderate_jump_stops_in_budget():
+    """A jump of 25x the per-period maximum: held one period, then a controlled stop within
+    the S3 budget (the encoders stay untrusted, so the S2 latch brakes), pose intact."""
     run, k0 = _run(f"encoder_jump@{T_FAULT}")
     _check_stop(run, k0)
+    recs = run.result.records
+    assert recs[k0].flags & FLAG_HOLD and recs[k0].mode == "running"
+    assert recs[k0 + 1].mode == "stopping"
+    # the later, plausible-looking frames are not trusted: latched 25T after the last good one
+    first = next(i for i in range(k0, len(recs)) if recs[i].state == FAULT_STATE)
+    assert recs[first].t - T_FAULT == pytest.approx(25 * T, abs=1.01 * T)
+    assert all(r.state == FAULT_STATE and not r.enable for r in recs[first:])
+    _check_pose_not_corrupted(run, k0)
 
 
 def _run_with_backend(chair, fault, **kw):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 import tracemalloc
 
 import numpy as np
@@ -17,7 +18,7 @@ from runtime.log import read_log
 from runtime.loop import StepRecord, loop_init, loop_step, make_loop_config, run_loop
 from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_FALLBACK, FLAG_OVERRUN, INACTIVE,
                                 RUNNING, STOPPED, STOPPING)
-from runtime.trajectory import waypoint_trajectory
+from runtime.trajectory import Trajectory, waypoint_trajectory
 
 from loop_fixtures import write_design  # tests/runtime is on sys.path (rootdir-less test dirs)
 
@@ -124,6 +125,63 @@ def test_closed_loop_follows_a_straight_line(paper_model, design, line, controll
     np.testing.assert_array_equal(cols["x"], [r.x for r in res.records])
 
 
+def _ends_cruising(paper_model, speed=1.0):
+    """A straight path cut in the middle: its reference ends at cruising speed (no deceleration
+    to the end), so the end-of-path stop starts from speed."""
+    full = waypoint_trajectory([(0.0, 0.0), (12.0, 0.0)], limits=paper_model.limits,
+                               speed=speed, wheelbase=paper_model.geometry.wheelbase)
+    k = int(np.searchsorted(full.t, 0.5 * full.duration))
+    assert full.v[k] == pytest.approx(speed)
+    arrays = (getattr(full, f)[:k + 1] for f in ("t", "x", "y", "theta", "v", "w"))
+    return Trajectory(*arrays, path_xy=full.path_xy[full.path_xy[:, 0] <= full.x[k]],
+                      name="ends-cruising")
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+@pytest.mark.parametrize("settle_s", [0.0, 3.0])
+def test_end_of_path_stop_from_cruising_speed(paper_model, design, controller, settle_s):
+    """settle_s = 0: the stop is requested at the end of the path, at 1 m/s (the supervisor's
+    controlled-stop ramp); 3 s: the tracker first brings the chair back to the end pose (the
+    S4 limiter decelerates it), then the stop. Either way: within the limits, ends at rest,
+    stopped, then INACTIVE."""
+    traj = _ends_cruising(paper_model)
+    cfg = make_loop_config(design, traj, controller=controller, settle_s=settle_s)
+    chair = SimChair.from_model(paper_model)
+    truth = []
+    res = run_loop(chair, cfg, clock=SimClock(TS),
+                   on_record=lambda r: truth.append(chair.true_pose + chair.true_velocity))
+    truth = np.array(truth)
+    recs = res.records
+    ev = res.events
+    assert ev.completed and ev.final_state == INACTIVE and ev.fault_detected_s is None
+    k_end = next(i for i, r in enumerate(recs) if r.ref_time >= traj.duration)
+    v_end = truth[k_end, 3]
+    assert v_end > 0.95  # the chair really was cruising at the end of the path
+    # the targets fed to the drive loops keep the S4 acceleration limits throughout the stop
+    lim = paper_model.limits
+    vc = np.array([r.v_c for r in recs[k_end:]])
+    wc = np.array([r.w_c for r in recs[k_end:]])
+    assert np.max(np.abs(np.diff(vc))) <= lim.a_max * TS * (1 + 1e-9)
+    assert np.max(np.abs(np.diff(wc))) <= lim.alpha_max * TS * (1 + 1e-9)
+    stopping = np.array([r.mode == STOPPING for r in recs[k_end:]])
+    assert stopping.any()
+    assert np.all(np.diff(np.abs(vc[stopping])) <= 1e-12)  # the stop ramp never increases
+    if settle_s == 0.0:
+        assert recs[k_end + 1].mode == STOPPING  # the stop really started at speed
+    # the chair itself: never faster than at the end of the path, its speed changing at most
+    # at a_max plus the drive loops' tracking overshoot, and at rest at the end (with 3 s of
+    # settling the tracker first reverses it to the end pose: v_r = 0 after the end)
+    v = truth[k_end:, 3]
+    assert np.max(np.abs(v)) <= v_end + 0.01
+    assert np.max(np.abs(np.diff(v))) / TS <= 1.25 * lim.a_max  # S4 acts on the targets
+    assert abs(truth[-1, 3]) < 0.02 and abs(truth[-1, 4]) < 0.05
+    modes = [(r.state, r.mode) for r in recs[k_end:]]
+    i_stopped = modes.index((ACTIVE, STOPPED))
+    assert all(m == (ACTIVE, STOPPED) or m[0] == INACTIVE for m in modes[i_stopped:])
+    assert modes[-1] == (INACTIVE, "")
+    assert all(not r.enable for r in recs[k_end + i_stopped:])
+
+
 def test_dropout_at_speed_controlled_stop_then_latch(paper_model, design, line):
     t_f = 4.0
     res, be, truth, cfg = _run(paper_model, design, line, drop_after=t_f)
@@ -187,33 +245,49 @@ def _soak(paper_model, design, seconds):
                                speed=0.5, name="soak")
     cfg = make_loop_config(design, traj, controller="nn")
     chair = SimChair.from_model(paper_model)
+    n_max = int(seconds / TS) + 100
+    wall = np.full(n_max, np.nan)  # wall time [s] of every record while tracking (preallocated:
+    marks = []  # the probe itself must not allocate per period)
+    perf = time.perf_counter
     tracemalloc.start()
-    marks = []
 
     def probe(rec):
+        if rec.mode == RUNNING and rec.k < n_max:
+            wall[rec.k] = perf()
         if rec.k % 500 == 0:
             marks.append((rec.k, tracemalloc.get_traced_memory()[0]))
-    res = run_loop(chair, cfg, clock=SimClock(TS), on_record=probe, keep_records=False,
-                   duration=seconds)
-    tracemalloc.stop()
-    return res, marks
+    try:
+        res = run_loop(chair, cfg, clock=SimClock(TS), on_record=probe, keep_records=False,
+                       duration=seconds)
+    finally:
+        tracemalloc.stop()
+    return res, marks, wall
 
 
-def _check_soak(res, marks):
+def _check_soak(res, marks, wall, *, max_drift):
     assert res.events.fault_detected_s is None
     mem = np.array([m for _, m in marks[len(marks) // 4:]], dtype=float)
     assert mem.max() - mem.min() < 200e3  # no growth beyond noise (bytes)
+    # D3: no drift in loop time: median wall time per period while tracking, last tenth vs
+    # first tenth (generous bound: a shared machine)
+    per = np.diff(wall)
+    per = per[np.isfinite(per)]  # consecutive tracking periods
+    q = max(50, len(per) // 10)
+    assert len(per) >= 4 * q
+    first, last = np.median(per[:q]), np.median(per[-q:])
+    assert last < max_drift * first, (f"loop time drifted from {first * 1e6:.0f} to "
+                                      f"{last * 1e6:.0f} us per period")
 
 
 def test_soak_short(paper_model, design):
-    res, marks = _soak(paper_model, design, 40.0)
-    _check_soak(res, marks)
+    res, marks, wall = _soak(paper_model, design, 40.0)
+    _check_soak(res, marks, wall, max_drift=2.0)
 
 
 @pytest.mark.slow
 def test_soak_one_hour(paper_model, design):
-    res, marks = _soak(paper_model, design, 3600.0)
-    _check_soak(res, marks)
+    res, marks, wall = _soak(paper_model, design, 3600.0)
+    _check_soak(res, marks, wall, max_drift=1.5)
     assert res.timing.step.p99 < 10 * res.timing.step.median
 
 

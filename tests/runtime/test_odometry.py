@@ -14,6 +14,7 @@ from runtime.odometry import (
     OdometryState,
     body_to_wheel_rates,
     odometry_init,
+    odometry_rebase,
     odometry_step,
     pose_update,
     tick_delta,
@@ -170,3 +171,16 @@ def test_bad_arguments_are_refused():
         odometry_step(G, s, 1, 1, 0.02, method="rk4")
     with pytest.raises(ValueError, match="dt"):
         odometry_step(G, s, 1, 1, 0.0)
+
+
+def test_rebase_discards_the_jump_keeps_the_pose():
+    s, _, _ = drive(G, 100, 100, 10)
+    jump = 1 << 24  # a bit flip in the right counter
+    r = s.ticks_right + jump
+    rebased = odometry_rebase(s, r, s.ticks_left)
+    assert rebased.pose == s.pose and (rebased.ticks_right, rebased.ticks_left) == (
+        r, s.ticks_left)
+    # the next increment is measured from the jumped counter: exactly a normal step
+    a, v_a, w_a = odometry_step(G, rebased, r + 100, s.ticks_left + 100, 0.02)
+    b, v_b, w_b = odometry_step(G, s, s.ticks_right + 100, s.ticks_left + 100, 0.02)
+    assert a.pose == b.pose and (v_a, w_a) == (v_b, w_b) and w_a == 0.0

@@ -17,12 +17,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
-from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_BAD_OUTPUT, FLAG_FALLBACK, FLAG_HOLD,
-                                FLAG_LATCHED, FLAG_STALE, FRAME_BAD, FRAME_MISSING, FRAME_OK,
-                                INACTIVE, RUNNING, STOPPED, STOPPING, UNCONFIGURED,
-                                SupervisorInputs, check_frame, reference_plausible,
-                                supervisor_config, supervisor_gate, supervisor_init,
-                                supervisor_step)
+from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT,
+                                FLAG_FALLBACK, FLAG_HOLD, FLAG_LATCHED, FLAG_OPEN_LOOP, FLAG_STALE,
+                                FRAME_BAD, FRAME_MISSING, FRAME_OK, INACTIVE, RUNNING, STOPPED,
+                                STOPPING, UNCONFIGURED, SupervisorInputs, check_frame,
+                                reference_plausible, supervisor_config, supervisor_gate,
+                                supervisor_init, supervisor_step)
 
 TS = 0.02
 
@@ -293,6 +293,37 @@ def test_bad_values_never_reach_the_motors_hold_one_period_then_stop(cfg, where,
     assert d.mode == STOPPED or d.state == FAULT
 
 
+def test_implausible_frame_untrusts_the_encoders_until_reset(cfg):
+    """S3: after one implausible frame, plausible-looking frames are not used (a jumped counter
+    may be offset or jump again): open-loop stop, S2 latch 25T after the last trusted frame;
+    a reset with a plausible frame trusts them again (a missing frame does not untrust)."""
+    h = Harness(cfg)
+    h.arm()
+    h.cruise(1.0, n=100)
+    t_last = h.log[-1][0]
+    d, cmd, flags = h.step(frame=FRAME_BAD, target=(1.0, 0.0))
+    assert flags & FLAG_HOLD and flags & FLAG_BAD_FRAME and d.mode == RUNNING
+    for k in range(1, 40):
+        d, cmd, flags = h.step(target=(1.0, 0.0))  # FRAME_OK, finite: still not trusted
+        assert flags & FLAG_BAD_FRAME
+        if k == 1:
+            assert d.mode == STOPPING and d.drive == "open" and flags & FLAG_OPEN_LOOP
+        if d.state == FAULT:
+            break
+    assert d.state == FAULT and d.t - t_last == pytest.approx(25 * TS)
+    assert cmd == (0.0, 0.0, False)
+    d, _, flags = h.step(request="reset")
+    assert d.state == INACTIVE and not flags & FLAG_BAD_FRAME
+    d = h.arm()
+    assert d.mode == RUNNING
+    d, _, flags = h.step(target=(0.5, 0.0))
+    assert d.mode == RUNNING and not flags & FLAG_BAD_FRAME
+    # a missing frame is S2 (stale), not S3: it does not untrust the encoders
+    h.step(frame=FRAME_MISSING, target=(0.5, 0.0))
+    d, _, flags = h.step(target=(0.5, 0.0))
+    assert d.mode == RUNNING and not flags & FLAG_BAD_FRAME
+
+
 def test_check_frame_plausibility(cfg, paper_model):
     g = paper_model.geometry
     # physical maximum per period from the limits and geometry
@@ -401,6 +432,19 @@ def test_stop_keeps_curvature_and_drive_state(cfg):
             ratios.append(d.w_target / d.v_target)
         d, *_ = h.step(target=(0.6, 0.8))
     np.testing.assert_allclose(ratios, 0.8 / 0.6, rtol=1e-9)
+
+
+def test_stop_starts_from_the_target_unless_the_chair_really_lags(cfg):
+    """Measurement noise below one period of deceleration does not step the target (S4); a
+    chair that lags by more is never asked to speed up (the stop starts from its speed)."""
+    step = cfg.a_dec * TS
+    for lag, first_drop in ((0.5 * step, step), (10 * step, 11 * step)):
+        h = Harness(cfg)
+        h.arm()
+        d0 = h.cruise(1.0, n=150)
+        d, *_ = h.step(request="stop", target=(1.0, 0.0), meas=(d0.v_target - lag, 0.0))
+        assert d.mode == STOPPING
+        assert d0.v_target - d.v_target == pytest.approx(first_drop, rel=1e-9)
 
 
 def test_supervisor_step_is_pure(cfg):
