@@ -160,12 +160,33 @@ def build_design(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTOL
                          "PI pair; ties to the least sampled compensated-plant coupling "
                          "(grid to half Nyquist)",
         },
+        "feedforward": reference_feedforward(p11, p22, source=src),
         "geometry": model.geometry.to_dict(),
         "tracker": model.tracker.to_dict(),
         "limits": model.limits.to_dict(),
         "audit": audit,
         "verification": ver,
     }
+
+
+def reference_feedforward(p11, p22, *, source: str) -> dict:
+    """Static reference feed-forward of the two decoupled loops: u_ff = target / p_ii(0).
+
+    An extension of the paper's Fig. 1 (a standard two-degree-of-freedom structure): the loop
+    controllers see the same error, but the bulk of the input a target needs is supplied at once,
+    so ramps of the target are followed without the integrator's lag. It acts outside the
+    feedback loops, so stability and margins are unchanged. The runtime adds it before the
+    compensator; ``drive_coeffs(..., feedforward=False)`` gives the paper's structure.
+    """
+    gains = {}
+    for name, p in (("v", p11), ("w", p22)):
+        dc = p.dcgain()
+        if not np.isfinite(dc) or abs(dc) < 1e-6:
+            raise DesignError(f"{source}: the decoupled loop {name} has DC gain {dc!r}; a static "
+                              "feed-forward (and integral action) needs a finite non-zero gain")
+        gains[name] = 1.0 / dc
+    return {**gains, "kind": "static inverse of the decoupled loops' DC gains",
+            "definition": "u_ff = target / p_ii(0), added to the loop output before K = D V"}
 
 
 def export_design(model: ChairModel, out: str | Path, *, progress=None, **kwargs

@@ -59,7 +59,11 @@ __all__ = [
 ]
 
 ZETA_MIN = 0.7
-MS_MAX = 1.6
+# Sensitivity-peak bound of the robust synthesis over the family. 1.8 puts the PID baseline in the
+# same robustness class as the neural pair (trained with Ms <= 1.9, design/training.py) so that
+# the comparison is fair. Measured on the 10 m square (nominal plant, with the design's reference
+# feed-forward): Ms 1.6 -> max cross-track 2.29 cm, 1.7 -> 2.03 cm, 1.8 -> 1.85 cm.
+MS_MAX = 1.8
 
 
 @dataclass(frozen=True)

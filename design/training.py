@@ -237,7 +237,7 @@ def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, .
 
 def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int,
                      scale: np.ndarray, n_steps: int, overshoot_weight: float,
-                     hold_model: bool = False):
+                     hold_model: bool = False, feedforward: float = 0.0):
     """CasADi function ``(w, a, b, c, r) -> loss`` of one closed-loop episode of one loop.
 
     ``w = [vec(hidden); output]`` (column-major vec); ``a, b, c`` the nonzeros of the plant
@@ -246,6 +246,8 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     increment, loop-output clip, compensator, chair-input clip, ZOH chair; with
     ``hold_model`` also the runtime's anti-windup hold (then it equals the runtime exactly,
     tested; training leaves it out: it makes the loss discontinuous in the weights).
+    ``feedforward`` is the loop's static reference feed-forward gain (``u_ff = gain * r`` added
+    to the loop output before the compensator, as the runtime does; 0 = the paper's Fig. 1).
     ``loss = ts * sum(|e|_smooth + overshoot_weight * max(0, sign(r) (y - r)))``.
     """
     import casadi as ca
@@ -276,13 +278,15 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     du = ca.dot(o, ca.tanh(ca.mtimes(H, x_in)))
     if hold_model:  # the runtime's anti-windup hold, exactly (discontinuous in the weights)
         push = ca.sign(du)
-        hold = ca.logic_or(ca.logic_and(ca.fabs(u) >= umax[j], ca.sign(u) * push > 0),
+        ut = u + feedforward * r
+        hold = ca.logic_or(ca.logic_and(ca.fabs(ut) >= umax[j], ca.sign(ut) * push > 0),
                            ca.logic_and(ca.fabs(uc[j]) >= umax[j],
                                         ca.sign(uc[j]) * sign[j] * push > 0))
         du = ca.if_else(hold, 0.0, du)
     un = ca.fmin(ca.fmax(u + du, -umax[j]), umax[j])
-    uc_raw = ca.mtimes(ca.DM(Ck), xk) + ca.DM(Dk[:, j]) * un
-    xkn = ca.mtimes(ca.DM(Ak), xk) + ca.DM(Bk[:, j]) * un
+    uin = ca.fmin(ca.fmax(un + feedforward * r, -umax[j]), umax[j]) if feedforward else un
+    uc_raw = ca.mtimes(ca.DM(Ck), xk) + ca.DM(Dk[:, j]) * uin
+    xkn = ca.mtimes(ca.DM(Ak), xk) + ca.DM(Bk[:, j]) * uin
     ucn = ca.fmin(ca.fmax(uc_raw, -umax), umax)
     xpn = [0] * ns
     for m, (row, col) in enumerate(a_nz):
@@ -301,6 +305,11 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
         total = total + li
     return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total],
                        ["w", "a", "b", "c", "r"], ["loss"])
+
+
+def loop_feedforward(design: DriveDesign, loop: int) -> float:
+    """The design's static reference feed-forward gain of ``loop`` (0 when it has none)."""
+    return 0.0 if design.feedforward is None else float(design.feedforward[loop])
 
 
 def hf_gain_bound(design: DriveDesign, loop: int, *, factor: float) -> float:
@@ -480,8 +489,15 @@ class NeuralTrainer:
         return {"v": g / lim.v_max, "w": g / lim.w_max}
 
     @staticmethod
-    def training_coeffs(design: DriveDesign, hidden, output, scales) -> DriveCoeffs:
-        """Runtime coefficients for training: no own learning, no fallback (no PID yet)."""
+    def training_coeffs(design: DriveDesign, hidden, output, scales, *,
+                        feedforward=(0.0, 0.0)) -> DriveCoeffs:
+        """Runtime coefficients for training: no own learning, no fallback (no PID yet).
+
+        The feedback loops are trained on the paper's structure (no feed-forward): the design's
+        static reference feed-forward is a separate degree of freedom added by the runtime, and
+        a feedback loop trained together with it learns to leave the work to it (measured: the
+        optimiser then drives the v-loop to a marginally stable integrator, radius 1.0000).
+        """
         k, lim = design.compensator, design.limits
         z2 = np.zeros(2)
         return DriveCoeffs(
@@ -491,6 +507,7 @@ class NeuralTrainer:
             input_scale=(scales["v"], scales["w"]), learning_rate=0.0, weight_bound=1e300,
             comp_A=np.asarray(k.A), comp_B=np.asarray(k.B), comp_C=np.asarray(k.C),
             comp_D=np.asarray(k.D), comp_sign=compensator_dc_sign(k.A, k.B, k.C, k.D),
+            feedforward=np.asarray(feedforward, dtype=float),
             growth_steps=2**62)
 
     def _check_plants(self, design: DriveDesign):

@@ -271,6 +271,8 @@ class DriveDesign:
     nn: NeuralWeights | None
     pid: PidPair | None
     raw: dict  # the validated document (a private copy), for tools that extend it
+    # static reference feed-forward gains (v, w): u_ff = target / p_ii(0); None = paper's Fig. 1
+    feedforward: tuple[float, float] | None = None
 
     def to_dict(self) -> dict:
         return copy.deepcopy(self.raw)
@@ -457,8 +459,13 @@ def _design(c: _Check, doc: dict) -> DriveDesign:
         raise c.fail("verification.passed", "the design did not verify (SAFETY.md S9)")
     nn = _neural(c, doc["nn"], "nn") if "nn" in doc else None
     pid = _pid(c, doc["pid"], "pid") if "pid" in doc else None
+    ff = None
+    if "feedforward" in doc:
+        f = c.obj(doc["feedforward"], "feedforward")
+        ff = tuple(c.num(g(f, k, "feedforward."), f"feedforward.{k}", lo=-1e3, hi=1e3)
+                   for k in ("v", "w"))
     return DriveDesign(c.source, doc["sha256"], ts, plant, d12, cc, p11, p22, dv, dw, jv, jw,
-                       comp, geometry, tracker, limits, nn, pid, copy.deepcopy(doc))
+                       comp, geometry, tracker, limits, nn, pid, copy.deepcopy(doc), ff)
 
 
 def _calibration(c: _Check, doc: dict) -> CalibrationResult:

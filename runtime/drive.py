@@ -189,6 +189,9 @@ class DriveCoeffs:
     comp_C: np.ndarray  # (2, nk)
     comp_D: np.ndarray  # (2, 2)
     comp_sign: np.ndarray  # (2,) sign of diag K(1): which way loop j pushes chair input j
+    # (2,) static reference feed-forward gains: u_ff = feedforward * target is added to the loop
+    # outputs before the compensator (zeros: the paper's Fig. 1 without feed-forward)
+    feedforward: np.ndarray = field(default_factory=lambda: _ro([0.0, 0.0]))
     growth_factor: float = 2.0
     growth_floor: np.ndarray = field(default_factory=lambda: _ro([0.12, 0.15]))  # [m/s, rad/s]
     growth_steps: int = 5
@@ -255,7 +258,7 @@ class DriveState:
 
 
 def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = True,
-                 learning_rate: float | None = None) -> DriveCoeffs:
+                 learning_rate: float | None = None, feedforward: bool = True) -> DriveCoeffs:
     """The drive-level coefficients of a loaded design.
 
     Parameters
@@ -268,6 +271,9 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
         online learning of the neural weights (the guards apply either way).
     learning_rate : float, optional
         override of ``nn.learning_rate`` (simulation studies; default: the artefact's).
+    feedforward : bool
+        use the design's static reference feed-forward (``feedforward`` section, u_ff =
+        target / p_ii(0)) when it has one; False gives the paper's structure of Fig. 1.
 
     Raises
     ------
@@ -307,6 +313,8 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
         weight_bound=float(bound),
         comp_A=_ro(k.A), comp_B=_ro(k.B), comp_C=_ro(k.C), comp_D=_ro(k.D),
         comp_sign=_ro(compensator_dc_sign(k.A, k.B, k.C, k.D)),
+        feedforward=_ro(design.feedforward if feedforward and design.feedforward is not None
+                        else (0.0, 0.0)),
         growth_floor=_ro([0.1 * lim.v_max, 0.1 * lim.w_max]),
     )
 
@@ -526,11 +534,13 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
         push = np.sign(du)
         u0 = s.u
-        free = ~((u0 * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
+        u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
+        free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
         u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)
+        u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
 
-        # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u + [C; A] xk, then the chair's limits
-        zk = vecdot(k.comp_u, u[..., None, :])
+        # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
+        zk = vecdot(k.comp_u, u_in[..., None, :])
         if k.comp_x.shape[1]:
             zk = zk + vecdot(k.comp_x, s.xk[..., None, :])
         u_raw = zk[..., :2]

@@ -186,7 +186,7 @@ def test_episode_training_is_seeded_and_learns(design):
 
 def test_episode_loss_equals_the_runtime_simulation(design):
     """The CasADi episode (with the runtime's hold) is the runtime's drive_step on the chair."""
-    from design.training import LOOPS, _plant_values, _row_structure
+    from design.training import LOOPS, _plant_values, _row_structure, loop_feedforward
     from hw_io.plant import SampledPlant, plant_init, plant_output, plant_step
     from runtime.drive import drive_init, drive_step
 
@@ -202,12 +202,15 @@ def test_episode_loss_equals_the_runtime_simulation(design):
         refs = training_references(design, j, n_steps=n)
         st_ = _row_structure([sp], j)
         E = episode_function(design, j, st_, n_hidden=HIDDEN_SIZES[j], scale=scales[LOOPS[j]],
-                             n_steps=n, overshoot_weight=0.7, hold_model=True)
+                             n_steps=n, overshoot_weight=0.7, hold_model=True,
+                             feedforward=loop_feedforward(design, j))
         w = np.concatenate([hidden[j].ravel(order="F"), output[j]])
         h2 = [np.zeros_like(h) for h in hidden]
         o2 = [np.zeros_like(o) for o in output]
         h2[j], o2[j] = hidden[j], output[j]  # the other loop's network outputs zero
-        coeffs = tr.training_coeffs(design, h2, o2, scales)
+        ff = (loop_feedforward(design, 0), loop_feedforward(design, 1))
+        assert ff[j] != 0.0  # the comparison covers the runtime's feed-forward path too
+        coeffs = tr.training_coeffs(design, h2, o2, scales, feedforward=ff)
         delta = 1e-3 * (design.limits.v_max, design.limits.w_max)[j]
         saturated = False
         for r in refs[[2, 5]]:  # the large step (saturates) and the reversal

@@ -368,3 +368,22 @@ def test_runtime_drive_imports_no_heavy_library():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("controller", ["nn", "pid"])
+def test_reference_feedforward_reaches_the_compensator_and_can_be_switched_off(controller):
+    """With zero error the loops add nothing; the design's feed-forward u_ff = target / p_ii(0)
+    alone drives the compensator, and ``feedforward=False`` is the paper's Fig. 1 (no input)."""
+    design = load_design(TRAINED)
+    assert design.feedforward is not None
+    target = np.array([0.4, 0.3])
+    expected_in = np.array(design.feedforward) * target
+    k = design.compensator
+    on = drive_coeffs(design, controller)
+    u_on, st = drive_step(on, drive_init(on), target, target)  # measured == target: e = 0
+    assert np.allclose(st.u, 0.0)
+    assert np.allclose(u_on, np.clip(k.D @ expected_in, -1.5, 1.5))
+    off = drive_coeffs(design, controller, feedforward=False)
+    u_off, _ = drive_step(off, drive_init(off), target, target)
+    assert np.allclose(u_off, 0.0)
+    assert np.allclose(design.feedforward, [1 / design.p11.dcgain(), 1 / design.p22.dcgain()])
