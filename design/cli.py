@@ -121,6 +121,9 @@ def _add_run_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--design", required=True, help="design artefact (JSON)")
     s.add_argument("--path", required=True, help="square, door, or a waypoint CSV (x,y[,v])")
     s.add_argument("--controller", choices=("nn", "pid"), default="nn")
+    s.add_argument("--no-feedforward", action="store_true",
+                   help="leave out the design's static reference feed-forward (the paper's "
+                   "structure of Fig. 1)")
     s.add_argument("--calibration", help="calibration artefact to use for odometry")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")

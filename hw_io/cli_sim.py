@@ -192,6 +192,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                        fault_detected_t=res.events.fault_detected_s if faults else None,
                        aborted=not res.events.completed)
     metrics.update(_loop_summary(res, controller, design, chair))
+    metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
     if sink is not None:
@@ -276,6 +277,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                "encoder_frames": st.encoder_frames, "lost_frames": st.lost_frames,
                "bad_frames": st.bad_frames}
     metrics.update(_loop_summary(res, controller, design, None))
+    metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return SerialRun(metrics, res, traj, backend)
 
 
@@ -347,13 +349,18 @@ def _prepare(args):
     return design, odo, traj
 
 
+def _feedforward(args) -> bool:
+    """``--no-feedforward``: the paper's structure of Fig. 1 (no reference feed-forward)."""
+    return not getattr(args, "no_feedforward", False)
+
+
 def command_simulate(args) -> int:
     """``chairpilot simulate``: see the module docstring."""
     faults = parse_faults(args.fault or ())
     design, odo, traj = _prepare(args)
     chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed)
     run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
-                       odometry_geometry=odo, log=args.log)
+                       odometry_geometry=odo, log=args.log, feedforward=_feedforward(args))
     write_json_atomic(args.out, run.metrics)
     print(_summary_line(run.metrics, args.out))
     return 0
@@ -367,7 +374,8 @@ def command_run(args) -> int:
             raise ChairpilotError("--port is only used with --backend serial")
         chair = sim_chair_for(design, plant_file=args.plant)
         run = simulate_run(design, traj, controller=args.controller, chair=chair,
-                           odometry_geometry=odo, log=args.log, realtime=True)
+                           odometry_geometry=odo, log=args.log, realtime=True,
+                           feedforward=_feedforward(args))
         metrics = run.metrics
         metrics["ground_truth"] = True
     else:
@@ -378,7 +386,8 @@ def command_run(args) -> int:
             raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
                                   "--backend serial")
         metrics = serial_run(design, traj, port=args.port, controller=args.controller,
-                             odometry_geometry=odo, log=args.log).metrics
+                             odometry_geometry=odo, log=args.log,
+                             feedforward=_feedforward(args)).metrics
     write_json_atomic(args.out, metrics)
     print(_summary_line(metrics, args.out))
     if metrics.get("disconnected"):

@@ -189,17 +189,20 @@ def make_loop_config(design: DriveDesign, trajectory, *, controller: str = "nn",
                      geometry: Geometry | None = None, odometry_method: str = "arc",
                      adapt: bool = True, learning_rate: float | None = None,
                      supervisor: SupervisorConfig | None = None, settle_s: float = 3.0,
-                     post_fault_s: float = 3.0, arm_timeout_s: float = 5.0) -> LoopConfig:
+                     post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
+                     feedforward: bool = True) -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
     ``supervisor`` defaults to :func:`runtime.supervisor.supervisor_config` of the design's
-    limits and geometry at the design's period.
+    limits and geometry at the design's period. ``feedforward=False`` leaves out the design's
+    static reference feed-forward (the paper's structure of Fig. 1).
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
                               f"(expected one of {', '.join(METHODS)})")
-    coeffs = drive_coeffs(design, controller, adapt=adapt, learning_rate=learning_rate)
+    coeffs = drive_coeffs(design, controller, adapt=adapt, learning_rate=learning_rate,
+                          feedforward=feedforward)
     geometry = geometry if geometry is not None else design.geometry
     sup = supervisor if supervisor is not None else supervisor_config(
         design.limits, geometry, design.ts)

@@ -199,3 +199,20 @@ def test_run_serial_refuses_a_device_with_another_encoder(capsys, tmp_path, pape
     assert f"serial device {emu.path} reports an encoder with ticks_per_rev = 1024" in err
     assert "odometry geometry expects 4096" in err
     assert not out.exists() and not dev.command.enable
+
+
+def test_no_feedforward_runs_the_papers_structure(tmp_path):
+    """``--no-feedforward`` leaves the design's reference feed-forward out, and says so."""
+    from design.cli import main
+
+    design = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"
+    out = {}
+    for flag in ([], ["--no-feedforward"]):
+        p = tmp_path / f"m{len(flag)}.json"
+        assert main(["simulate", "--design", str(design), "--path", "door", "--controller",
+                     "pid", "--out", str(p), *flag]) == 0
+        out[bool(flag)] = json.loads(p.read_text())
+    assert out[False]["feedforward"] is True and out[True]["feedforward"] is False
+    assert out[False]["completed"] and out[True]["completed"]
+    # the feed-forward is what brings the PID within the 2 cm of issue 5 on the door's lane change
+    assert out[False]["max_cross_track_m"] < out[True]["max_cross_track_m"]
