@@ -577,11 +577,25 @@ def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
         f"<p>Neural controllers NNC_v {{3, 4, 1}} and NNC_&omega; {{3, 5, 1}} (learning rate "
         f"{fmt(nn.get('learning_rate'))}, weight bound {fmt(nn.get('weight_bound'))}; training: "
         f"{train_txt or 'see design.json'}) against the PID "
-        f"pair (method <code>{esc(pid.method)}</code>):</p>" + gains
+        f"pair (method <code>{esc(pid.method)}</code>):</p>" + gains + _feedforward_html(job)
         + "".join(figure_html(f) for f in figs)
         + table(["controller", "plant", "IAE v [m]", "IAE &omega; [rad]", "overshoot v",
                  "overshoot &omega;"], rows, left=2) + extra)
     return body, {"scores": de.scores, "n_plants": de.n_plants}
+
+
+def _feedforward_html(job: MainJob) -> str:
+    """A sentence on the design's static reference feed-forward (chairpilot's extension)."""
+    ff = job.design.feedforward
+    if ff is None:
+        return "<p>No reference feed-forward (the paper's structure of Fig. 1).</p>"
+    return (f"<p>Beyond the paper's Fig. 1, the design adds a static reference feed-forward "
+            f"u<sub>ff</sub> = target / p<sub>ii</sub>(0) to each loop output before the "
+            f"compensator (gains v {fmt(ff[0])}, &omega; {fmt(ff[1])}); it acts outside the "
+            f"feedback loops (stability and margins unchanged) and removes the integrators' lag "
+            f"on ramps of the target. The feedback controllers are designed and trained without "
+            f"it; <code>chairpilot simulate --no-feedforward</code> runs the paper's structure. "
+            f"The response tables below include it.</p>")
 
 
 def _evaluation_html(ev: dict) -> str:

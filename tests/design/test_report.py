@@ -143,9 +143,11 @@ def test_artefacts_of_the_run_are_written_and_valid(quick_report):
         assert key in m, key
     assert m["montecarlo"]["n_plants"] == 4
     # on the chair with the true geometry (3.7), calibrated odometry ends closer to the goal
+    # (for the PID: the stand-in "NN" of this quick fixture is small random weights, not a
+    # controller; the trained pair is compared in the slow reference test)
     tasks = m["calibration"]["tasks"]
     for task in ("square", "door"):
-        for ctrl in ("nn", "pid"):
+        for ctrl in ("pid",):
             assert tasks["after"][task][ctrl]["final_position_error_m"] < \
                 tasks["before"][task][ctrl]["final_position_error_m"], (task, ctrl)
     assert not list(out.glob(".*.tmp")) and not list(out.glob(".*.tmp.png"))
