@@ -159,6 +159,9 @@ def test_lockstep_serial_run_matches_the_simulation(tmp_path, sim_metrics):
     assert m["steps"] == sim_metrics["steps"]  # the same sequence of periods
 
 
+@pytest.mark.slow  # wall-clock real time on both sides: on a loaded 2-core machine the OS can
+# starve either process for > 3T (measured: up to 134 ms), and the supervisor then correctly stops
+# the chair. The deterministic lock-step comparison above runs by default; this one with -m slow.
 def test_free_running_serial_run_completes_the_path(tmp_path, sim_metrics):
     """Real time, both processes free-running: the path is completed and the metrics stay
     within the stated (looser) tolerance of the simulation."""
