@@ -142,7 +142,6 @@ def trained(exported, tmp_path_factory) -> Path:
     return out
 
 
-@pytest.mark.slow
 def test_trained_pipeline(trained, tmp_path):
     for c in ("nn", "pid"):
         sq = simulate(trained, "square", c, tmp_path / f"sq_{c}.json")
@@ -152,14 +151,7 @@ def test_trained_pipeline(trained, tmp_path):
         assert door["min_door_clearance_m"] >= 0.08, c
 
 
-_PID_LAG = pytest.mark.xfail(strict=False, reason=(
-    "target not met by the PID pair: 4.6 cm at the corners of the 10 m square (its w-loop "
-    "lags the target by ~0.3 s; the reference is already the smoothest 1 m-radius corner); "
-    "the NN pair meets it (1.8 cm)"))
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("controller", ["nn", pytest.param("pid", marks=_PID_LAG)])
+@pytest.mark.parametrize("controller", ["nn", "pid"])
 def test_trained_square_within_2cm(trained, tmp_path, controller):
     m = simulate(trained, "square", controller, tmp_path / "sq.json")
     assert m["max_cross_track_m"] <= 0.02
