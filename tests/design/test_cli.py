@@ -66,7 +66,5 @@ def test_chair_side_commands_resolve_without_design_libraries(name):
         "print(','.join(bad))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    if r.returncode != 0 and "ModuleNotFoundError" in r.stderr:
-        pytest.skip(f"{module} not written yet")
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == ""
