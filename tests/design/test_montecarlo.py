@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import with_stand_in_controllers
 from design import montecarlo as mc
 from runtime.limits import limiter_init, limit_velocity, motion_limits
 from runtime.model import load_model
@@ -91,15 +92,7 @@ def _design_with_controllers(tmp_path_factory, model):
     from runtime.artefact import dump_artefact
 
     doc = build_design(model)
-    ref = doc["verification"]["reference_pi"]
-    doc["pid"] = {"method": "reference_pi (test)",
-                  "v": {"kp": ref["v"]["kp"], "ki": ref["v"]["ki"], "kd": 0.0},
-                  "w": {"kp": ref["w"]["kp"], "ki": ref["w"]["ki"], "kd": 0.0}}
-    rng = np.random.default_rng(0)
-    doc["nn"] = {"learning_rate": 0.015, "weight_bound": 10.0,
-                 **{k: {"hidden": (0.3 * rng.normal(size=(h, 3))).tolist(),
-                        "output": (0.01 * rng.normal(size=h)).tolist(),
-                        "input_scale": [1.0, 1.0, 1.0]} for k, h in (("v", 4), ("w", 5))}}
+    doc = with_stand_in_controllers(doc, seed=0)
     return dump_artefact(tmp_path_factory.mktemp("mc") / "design.json", doc)
 
 

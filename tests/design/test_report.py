@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import with_stand_in_controllers
 from design import experiments as ex
 from design import report as rp
 
@@ -40,15 +41,7 @@ TOL_MC_MEDIAN_REL = 0.30  # medians of the Monte Carlo distributions, quick vs f
 def _stand_in_training(design, *, seed):
     """Reference PI pair and small seeded random NN weights instead of training (fast)."""
     doc = design.to_dict()
-    ref = doc["verification"]["reference_pi"]
-    doc["pid"] = {"method": "reference_pi (test)",
-                  "v": {"kp": ref["v"]["kp"], "ki": ref["v"]["ki"], "kd": 0.0},
-                  "w": {"kp": ref["w"]["kp"], "ki": ref["w"]["ki"], "kd": 0.0}}
-    rng = np.random.default_rng(seed)
-    doc["nn"] = {"learning_rate": 0.015, "weight_bound": 10.0,
-                 **{k: {"hidden": (0.3 * rng.normal(size=(h, 3))).tolist(),
-                        "output": (0.01 * rng.normal(size=h)).tolist(),
-                        "input_scale": [1.0, 1.0, 1.0]} for k, h in (("v", 4), ("w", 5))}}
+    doc = with_stand_in_controllers(doc, seed=seed)
     return doc
 
 
