@@ -156,7 +156,10 @@ def test_lockstep_serial_run_matches_the_simulation(tmp_path, sim_metrics):
     for key in ("rms_cross_track_m", "max_cross_track_m", "final_position_error_m"):
         assert got[key] == pytest.approx(sim_metrics[key], abs=TOL_LOCKSTEP_M), key
     assert got["final_speed"] == 0.0
-    assert m["steps"] == sim_metrics["steps"]  # the same sequence of periods
+    # the same sequence of periods, up to a few: on a loaded machine a reply that comes later
+    # than the host's read timeout costs the host a period (measured once: 463 vs 466), while
+    # the lock-stepped chair does not move on without a set-point (metrics above still agree)
+    assert abs(m["steps"] - sim_metrics["steps"]) <= 5
 
 
 @pytest.mark.slow  # wall-clock real time on both sides: on a loaded 2-core machine the OS can
