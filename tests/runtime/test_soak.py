@@ -99,4 +99,6 @@ def test_soak_one_simulated_minute():
 def test_soak_one_simulated_hour():
     s = _soak(3600.0, trace_s=120.0)
     assert s["duration"] >= 3600.0
-    _check(s, max_growth_bytes=32e3, max_drift=1.3)
+    _check(s, max_growth_bytes=32e3, max_drift=1.5)  # wall-clock ratio in one run: machine
+    # noise alone measured 1.35 on the shared 2-core machine; a real per-step leak over 180,000
+    # steps grows far beyond that (same bound as tests/runtime/test_loop.py's hour soak)
