@@ -459,8 +459,12 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
     # ---- measurements (S2 stale, S3 bad frame): always tracked, whatever the state
     last_valid = st.last_valid_t
     v_m, w_m = st.v_good, st.w_good
-    if frame_ok and st.encoder_untrusted and not (x.request == "reset" and st.state == FAULT):
-        frame_ok = False  # S3: not used until reset (a reset needs one plausible frame)
+    # S3: after an implausible frame the encoders are not trusted until a reset (from FAULT) or
+    # a new activation (from INACTIVE); the frame that comes with that request is judged alone
+    fresh_start = ((x.request == "reset" and st.state == FAULT)
+                   or (x.request == "activate" and st.state == INACTIVE))
+    if frame_ok and st.encoder_untrusted and not fresh_start:
+        frame_ok = False
         flags |= FLAG_BAD_FRAME
     if frame_ok:
         vm, wm = float(x.v_meas), float(x.w_meas)
