@@ -51,9 +51,11 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Sequence
 from pathlib import Path
 
 from .base import Backend, Command
+from .encoder_faults import EncoderFaults
 from .errors import HardwareError
 from .protocol import (PROTOCOL_VERSION, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED,
                        Brake, DeviceInfo, Encoder, FrameParser, Hello, ParserStats, SetPoint,
@@ -90,11 +92,14 @@ class ChairDevice:
     lockstep : bool
         test/emulation mode: every received SetPoint advances the chair one period and
         :meth:`receive` returns the Encoder frame at its end (no :meth:`tick` needed).
+    faults : (name, t) pairs of :data:`hw_io.encoder_faults.ENCODER_FAULTS` (frozen, glitched
+        or swapped counters in valid frames from device time t [s] on; S17)
     """
 
     def __init__(self, chair: Backend, *, ts: float, watchdog_ms: float = 100.0,
                  watchdog_fixed: bool = False, counter_bits: int = 32, ticks_per_rev: int = 4096,
-                 serial_number: int = 0x00C4A1, lockstep: bool = False) -> None:
+                 serial_number: int = 0x00C4A1, lockstep: bool = False,
+                 faults: Sequence[tuple[str, float]] = ()) -> None:
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
             raise HardwareError(f"emulator: ts must be in (0, 1] s, got {ts!r}")
         self.chair = chair
@@ -118,11 +123,12 @@ class ChairDevice:
         self._k = 0  # index of the next period (frame) on the device's grid
         self.lockstep = bool(lockstep)
         self.skipped_periods = 0  # periods a late tick advanced without sending their frame
+        self.encoder_faults = EncoderFaults(faults, counter_bits=counter_bits)
 
     @classmethod
     def from_model(cls, model, *, seed: int = 0, watchdog_ms: float = 100.0,
                    watchdog_fixed: bool = False, lockstep: bool = False,
-                   **sim_kwargs) -> "ChairDevice":
+                   faults: Sequence[tuple[str, float]] = (), **sim_kwargs) -> "ChairDevice":
         """A device driving ``SimChair.from_model(model, seed=seed, **sim_kwargs)``."""
         from simulation.sim_chair import SimChair
 
@@ -130,7 +136,7 @@ class ChairDevice:
         g = chair.geometry
         return cls(chair, ts=model.ts, watchdog_ms=watchdog_ms, watchdog_fixed=watchdog_fixed,
                    counter_bits=g.counter_bits, ticks_per_rev=g.ticks_per_rev,
-                   lockstep=lockstep)
+                   lockstep=lockstep, faults=faults)
 
     @property
     def stats(self) -> ParserStats:
@@ -237,8 +243,10 @@ class ChairDevice:
         if self.tripped:
             status |= STATUS_WATCHDOG_TRIPPED
         mask = 0xFFFFFFFF
-        msg = Encoder(int(round(t * 1e6)), int(m.ticks_right) & mask, int(m.ticks_left) & mask,
-                      status)
+        right, left = m.ticks_right, m.ticks_left
+        if self.encoder_faults:
+            right, left = self.encoder_faults.apply(t, right, left)
+        msg = Encoder(int(round(t * 1e6)), int(right) & mask, int(left) & mask, status)
         self.frames_sent += 1
         return self._frame(msg)
 
@@ -282,10 +290,10 @@ class Emulator:
     @classmethod
     def from_model(cls, model, *, seed: int = 0, watchdog_ms: float = 100.0,
                    watchdog_fixed: bool = False, link=None, lockstep: bool = False,
-                   **sim_kwargs) -> "Emulator":
+                   faults: Sequence[tuple[str, float]] = (), **sim_kwargs) -> "Emulator":
         return cls(ChairDevice.from_model(model, seed=seed, watchdog_ms=watchdog_ms,
                                           watchdog_fixed=watchdog_fixed, lockstep=lockstep,
-                                          **sim_kwargs),
+                                          faults=faults, **sim_kwargs),
                    link=link)
 
     # ------------------------------------------------------------------ life cycle

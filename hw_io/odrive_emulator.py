@@ -52,6 +52,7 @@ from typing import Any
 from runtime.model import Geometry, Limits, Plant
 
 from .base import Command
+from .encoder_faults import GLITCH_TICKS, EncoderFaults
 from .errors import HardwareError
 
 __all__ = ["OdriveEmulator"]
@@ -118,6 +119,10 @@ class OdriveEmulator:
         the chair's TRUE start pose [m, m, rad].
     initial_turns : (float, float)
         Pos_Estimate of each motor at start [turn].
+    faults : (name, t) pairs of :data:`hw_io.encoder_faults.ENCODER_FAULTS`: frozen, glitched
+        (the right wheel's estimate jumps by the angle of
+        :data:`hw_io.encoder_faults.GLITCH_TICKS` ticks) or swapped wheel estimates from
+        emulator time t [s] on (S17)
     """
 
     def __init__(self, bus_channel: str, *, ts: float, plant: Plant, geometry: Geometry,
@@ -130,7 +135,8 @@ class OdriveEmulator:
                  leftover_errors: Mapping[str, int] | None = None,
                  persistent_errors: Mapping[str, int] | None = None, boot_state: int = IDLE,
                  lockstep: bool = False, pose: Sequence[float] = (0.0, 0.0, 0.0),
-                 initial_turns: Sequence[float] = (0.0, 0.0)) -> None:
+                 initial_turns: Sequence[float] = (0.0, 0.0),
+                 faults: Sequence[tuple[str, float]] = ()) -> None:
         if firmware not in WATCHDOG_BIT:
             raise HardwareError(f"OdriveEmulator: firmware must be '0.5' or '0.6', "
                                 f"got {firmware!r}")
@@ -159,6 +165,10 @@ class OdriveEmulator:
         self._chair_args: dict[str, Any] = dict(plant=plant, geometry=geometry, ts=ts,
                                                 limits=limits, pose=tuple(pose), watchdog_s=1e6)
         self._offsets = (float(initial_turns[0]), float(initial_turns[1]))
+        rad = 2.0 * math.pi / geometry.ticks_per_rev
+        self.encoder_faults = EncoderFaults(
+            faults, counter_bits=None,
+            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad))
         self.received: list[tuple[int, int, bytes]] = []
         self.truth: list[tuple[float, float, float, float, float]] = []
         self.watchdog_trips = 0
@@ -397,6 +407,8 @@ class OdriveEmulator:
 
     def _update_estimates(self, dt: float) -> None:
         phi = self.chair.wheel_angles
+        if self.encoder_faults:  # S17: the estimates of a broken or swapped encoder
+            phi = self.encoder_faults.apply(self._t, phi[0], phi[1])
         for a, p, off in zip(self.axes, phi, self._offsets):
             pos = off + a.direction * self.gear_ratio * p / (2.0 * math.pi)
             a.vel = (pos - a.pos) / dt if dt > 0 else 0.0

@@ -28,7 +28,9 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
   simulated clock sees exactly the call sequence of the in-process simulation.
 * fault injection (:meth:`WhillDevice.inject`, or scheduled ``faults``): ``error`` (a non-zero
   error code; the chair stops), ``power_off``, ``silence`` (no more frames), ``slow`` (the
-  stream at 3x its interval), ``speed`` (reported speeds doubled: a bad speed sensor).
+  stream at 3x its interval), ``speed`` (reported speeds doubled: a bad speed sensor);
+  ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` (S17: the motor angles freeze
+  with zero speeds, jump once, or come swapped, in valid data sets; :mod:`hw_io.encoder_faults`).
 
 Example
 -------
@@ -48,6 +50,7 @@ from collections.abc import Mapping, Sequence
 
 from .base import Backend, Command
 from .emulator import Emulator
+from .encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
 from .errors import HardwareError
 
 __all__ = ["WhillDevice", "WhillEmulator", "FAULT_KINDS", "parse_device_faults"]
@@ -60,7 +63,7 @@ _POWER_NOTICE = 0x52
 _TICK_S = 0.01  # the device's clock: one tick every 10 ms (the shortest stream interval)
 _KMH_UNIT = 0.004
 _DEFAULTS = {"joystick": (60.0, 60.0), "velocity": (900.0, None)}  # None: 900 * tread
-FAULT_KINDS = ("error", "power_off", "silence", "slow", "speed")
+FAULT_KINDS = ("error", "power_off", "silence", "slow", "speed", *ENCODER_FAULTS)
 _NEUTRAL = Command(0.0, 0.0, False)
 
 
@@ -143,6 +146,10 @@ class WhillDevice:
                                 f"{error_code!r}")
         self.fault_code = int(error_code)
         self.faults = sorted(faults, key=lambda f: f[1])
+        rad = 2.0 * math.pi / getattr(geo, "ticks_per_rev", 4096)
+        self.encoder_faults = EncoderFaults(  # S17: valid data sets from a broken encoder
+            self.faults, counter_bits=None,
+            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad))
         self.error_code = 0
         self.silent = False
         self.slow_factor = 1
@@ -205,7 +212,7 @@ class WhillDevice:
             self.slow_factor = 3
         elif kind == "speed":
             self.speed_factor = 2.0
-        else:
+        elif kind not in ENCODER_FAULTS:  # those act on every data set (encoder_faults)
             raise HardwareError(f"WHILL emulator: unknown fault {kind!r} (expected one of "
                                 f"{', '.join(FAULT_KINDS)})")
 
@@ -329,6 +336,13 @@ class WhillDevice:
         k = self.speed_factor * 0.5 * self.wheel_diameter * 3.6 / _KMH_UNIT
         speed_r = (v + w * half) / (0.5 * d_r) * k
         speed_l = (v - w * half) / (0.5 * d_l) * k
+        ef = self.encoder_faults
+        if ef:
+            phi_r, phi_l = ef.apply(t, phi_r, phi_l)
+            if "swapped_encoders" in ef.injected:
+                speed_r, speed_l = speed_l, speed_r
+            if "encoder_freeze" in ef.injected:
+                speed_r = speed_l = 0.0
         body = bytearray(12)  # accelerometer and gyroscope: not emulated
         body += bytes(((0, 0, 80)))  # joystick front, side; battery 80 %
         body += _s16(0)  # battery current

@@ -8,6 +8,7 @@ import signal
 import sys
 
 from hw_io.emulator import Emulator, _check_watchdog_ms
+from hw_io.encoder_faults import parse_encoder_faults
 from hw_io.errors import HardwareError
 
 from . import add_command
@@ -18,7 +19,7 @@ __all__ = ["command_emulate", "register"]
 def command_emulate(args) -> int:
     """``chairpilot emulate [--device serial|whill] [--port LINK] [--plant M.toml] [--seed N]
     [--duration S] [--lockstep]`` (serial: ``[--watchdog-ms MS]``; whill: ``[--powered]
-    [--old-firmware] [--command-timeout-ms MS] [--error-code N] [--fault KIND@S ...]``): print
+    [--old-firmware] [--command-timeout-ms MS] [--error-code N]``; both ``[--fault KIND@S ...]``): print
     the pty path on the first line of stdout, then serve."""
     from runtime.model import load_model
 
@@ -33,11 +34,13 @@ def command_emulate(args) -> int:
     else:
         watchdog_ms = _check_watchdog_ms(100.0 if args.watchdog_ms is None else args.watchdog_ms)
         lockstep = bool(getattr(args, "lockstep", False))
+        faults = parse_encoder_faults(getattr(args, "fault", None) or ())
         emu = Emulator.from_model(model, seed=args.seed, watchdog_ms=watchdog_ms,
                                   watchdog_fixed=watchdog_ms == 0, link=args.port,
-                                  lockstep=lockstep)
+                                  lockstep=lockstep, faults=faults)
         what = (f"the simulated chair, ts {model.ts * 1e3:g} ms, watchdog {watchdog_ms} ms"
-                + (", lock-step (one period per set-point; a test mode)" if lockstep else ""))
+                + (", lock-step (one period per set-point; a test mode)" if lockstep else "")
+                + "".join(f", {k} at {t:g} s" for k, t in faults))
     previous = signal.signal(signal.SIGTERM, lambda *_: emu._stop.set())
     try:
         emu.start()
@@ -56,8 +59,7 @@ def command_emulate(args) -> int:
 
 _SERIAL_ONLY = (("watchdog_ms", "--watchdog-ms"),)
 _WHILL_ONLY = (("powered", "--powered"), ("old_firmware", "--old-firmware"),
-               ("command_timeout_ms", "--command-timeout-ms"), ("error_code", "--error-code"),
-               ("fault", "--fault"))
+               ("command_timeout_ms", "--command-timeout-ms"), ("error_code", "--error-code"))
 
 
 def _check_device_options(args, device: str) -> None:
@@ -121,5 +123,6 @@ def register(sub) -> None:
     s.add_argument("--error-code", type=int, default=None,
                    help="whill: the code an 'error' fault reports (default 0x11 = 17)")
     s.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
-                   help="whill: inject a fault at that time since start (repeatable): error, "
+                   help="inject a fault at that time since start (repeatable): "
+                   "encoder_freeze, encoder_glitch, swapped_encoders; whill also error, "
                    "power_off, silence, slow, speed")
