@@ -55,6 +55,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -76,10 +77,10 @@ from .records import keyword_only
 from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BAD_REFERENCE,
                          FLAG_BAD_TARGET, FLAG_DRIVE_FALLBACK, FLAG_FALLBACK,
                          FLAG_IMPLAUSIBLE_MOTION, FLAG_LATCHED, FLAG_STALE, FRAME_BAD, FRAME_OK,
-                         INACTIVE, RUNNING, STOPPED, STOPPING,
+                         INACTIVE, RUNNING, STOPPED, STOPPING, flag_names,
                          Drive, Lifecycle, Mode, Request, SupervisorConfig,
-                         SupervisorInputs, SupervisorState, check_frame, reference_plausible,
-                         supervisor_config, supervisor_gate, supervisor_init, supervisor_step)
+                         SupervisorInputs, SupervisorState, check_frame, drive_model_of,
+                         reference_plausible, supervisor_config, supervisor_gate, supervisor_init, supervisor_step)
 from .termination import StopRequest, current_stop
 from .tracker import tracker_step
 from .trajectory import Trajectory, reference_at
@@ -111,6 +112,13 @@ FAULT_FLAGS = (FLAG_STALE | FLAG_BAD_FRAME | FLAG_BAD_REFERENCE | FLAG_BAD_TARGE
                | FLAG_BAD_OUTPUT | FLAG_FALLBACK | FLAG_LATCHED | FLAG_DRIVE_FALLBACK
                | FLAG_IMPLAUSIBLE_MOTION)
 _TWO_PI = 2.0 * math.pi
+#: fallbacks that let the run go on: reported as warnings, not as a failed run
+_WARNINGS = ((FLAG_DRIVE_FALLBACK, "the network fell back to the PID"),
+             (FLAG_FALLBACK, "cycles overran: the reduced-speed fallback took over"))
+_WARN_FLAGS = FLAG_DRIVE_FALLBACK | FLAG_FALLBACK
+_STOP_FLAGS = FAULT_FLAGS & ~_WARN_FLAGS
+#: the reason of a run whose chair never came to rest at the end of its path
+TIMEOUT_REASON = "the chair did not reach the end of the path within its time budget"
 
 
 @dataclass(frozen=True, slots=True)
@@ -297,7 +305,10 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                           feedforward=feedforward)
     geometry = geometry if geometry is not None else design.geometry
     sup = supervisor if supervisor is not None else supervisor_config(
-        design.limits, geometry, design.ts)
+        design.limits, geometry, design.ts, plant=design.plant)
+    if sup.drive_gain is None:  # S17/S18: the supervisor's drive model is the design's
+        gain, lags = drive_model_of(design.plant)
+        sup = dataclasses.replace(sup, drive_gain=gain, drive_lags=lags)
     if engine is not None:
         engine.check(design, coeffs)
     return LoopConfig(design=design, trajectory=trajectory, controller=controller, coeffs=coeffs,
@@ -319,6 +330,7 @@ class LoopState(NamedTuple):
     drive : the drive loops
     sup : the supervisor
     frame_t : time of the frame whose counters odometry holds [s] (None before the first)
+    frame_dev_t : that frame's device time stamp [s] (None: none)
     ref_time : trajectory time [s]
     prev_t : loop time of the previous period [s] (None before the first)
     prev_mode : the supervisor's mode in the previous period (None outside ACTIVE)
@@ -333,6 +345,7 @@ class LoopState(NamedTuple):
     sup: SupervisorState
     scratch: tuple[np.ndarray, np.ndarray]
     frame_t: float | None = None
+    frame_dev_t: float | None = None
     ref_time: float = 0.0
     prev_t: float | None = None
     prev_mode: Mode | None = None
@@ -348,18 +361,26 @@ def loop_init(config: LoopConfig) -> LoopState:
 
 
 def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
-              ) -> tuple[int, OdometryState, float | None, float, float]:
+              ) -> tuple[int, OdometryState, float | None, float | None, float, float]:
     """Classify the frame (S2/S3) and integrate it when good.
 
     Returns
     -------
-    (frame, odo, frame_t, v, w): the frame status, odometry, the time of the frame its counters
-    come from [s], and the measured velocities (NaN unless the frame is good) [m/s, rad/s].
+    (frame, odo, frame_t, frame_dev_t, v, w): the frame status, odometry, the loop and the
+    device time of the frame its counters come from [s], and the measured velocities (NaN
+    unless the frame is good) [m/s, rad/s].
     """
     odo = s.odo
     elapsed = t - s.frame_t if s.frame_t is not None else c.ts
     if not elapsed > 0.0:
         elapsed = c.ts
+    dev = _device_time(measurement)
+    if s.frame_dev_t is not None and dev is not None:
+        # S10/S17: motion is judged on the device's time stamps when they are plausible, so
+        # a late loop cycle (jitter) is not read as a wheel that slowed down
+        d = dev - s.frame_dev_t
+        if 0.25 * c.ts < d <= 10.0 * c.ts:
+            elapsed = d
     sc = c.supervisor
     frame = check_frame(sc, bool(measurement.valid), measurement.ticks_right,
                         measurement.ticks_left, odo.ticks_right, odo.ticks_left, elapsed)
@@ -367,15 +388,24 @@ def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
         odo, v_m, w_m = odometry_step(c.geometry, odo, int(measurement.ticks_right),
                                       int(measurement.ticks_left), elapsed,
                                       method=c.odometry_method)
-        return frame, odo, t, v_m, w_m
+        return frame, odo, t, dev, v_m, w_m
     if (frame == FRAME_BAD and odo.ticks_right is not None
             and check_frame(sc, True, measurement.ticks_right, measurement.ticks_left, None,
                             None, 0.0) == FRAME_OK):
         # S3: finite counters with an implausible increment (a jump): not integrated, and the
         # next increment is measured from here, so the jump never enters the pose
         odo = odometry_rebase(odo, int(measurement.ticks_right), int(measurement.ticks_left))
-        return frame, odo, t, math.nan, math.nan
-    return frame, odo, s.frame_t, math.nan, math.nan
+        return frame, odo, t, dev, math.nan, math.nan
+    return frame, odo, s.frame_t, s.frame_dev_t, math.nan, math.nan
+
+
+def _device_time(measurement: EncoderFrame) -> float | None:
+    """The frame's device time stamp [s], or None when it has none usable."""
+    try:
+        dev = float(measurement.t)
+    except (TypeError, ValueError):
+        return None
+    return dev if math.isfinite(dev) else None
 
 
 def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t: float, *,
@@ -399,30 +429,35 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     """
     c, s = config, state
     t = float(t)
-    frame, odo, frame_t, v_m, w_m = _odometry(c, s, measurement, t)
+    frame, odo, frame_t, frame_dev_t, v_m, w_m = _odometry(c, s, measurement, t)
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
     ref_time = s.ref_time
     if s.prev_mode == RUNNING and s.prev_t is not None:
-        ref_time += t - s.prev_t
+        # S17: in the S5 fallback the reference slows with the chair (it never runs ahead)
+        ref_time += (t - s.prev_t) * (c.supervisor.fallback_scale if s.sup.deadline.fallback
+                                      else 1.0)
     ref = reference_at(c.trajectory, ref_time)
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
-    cross = heading = 0.0
+    cross = heading = along = 0.0
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
         v, w = track(c.tracker, (odo.x, odo.y, odo.theta), ref)
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error
         th_r = ref.theta
-        cross = math.cos(th_r) * (odo.y - ref.y) - math.sin(th_r) * (odo.x - ref.x)
+        cos_r, sin_r = math.cos(th_r), math.sin(th_r)
+        cross = cos_r * (odo.y - ref.y) - sin_r * (odo.x - ref.x)
+        along = cos_r * (odo.x - ref.x) + sin_r * (odo.y - ref.y)
         heading = math.remainder(odo.theta - th_r, _TWO_PI)
 
     fb = bool(s.drive.fallback)  # the loop drives one chair: a 0-d flag
     d, sup = supervisor_step(c.supervisor, s.sup, SupervisorInputs(
         t=t, request=request, frame=frame, v_meas=v_m, w_meas=w_m, reference_ok=ref_ok,
         v_target=v_t, w_target=w_t, cycle_time=cycle_time, neutral=True, drive_fallback=fb,
-        cross_track=cross, heading_error=heading))
+        cross_track=cross, heading_error=heading, along_track=along,
+        v_ref=ref.v if ref_ok else 0.0))
     drive = drive_reset(c.coeffs, s.drive) if d.reset_drive else s.drive  # S1
     u_c = (0.0, 0.0)
     u_v = u_w = e_v = e_w = 0.0
@@ -444,7 +479,7 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
         ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb)
     new = LoopState(odo=odo, drive=drive, sup=sup, scratch=s.scratch, frame_t=frame_t,
-                    ref_time=ref_time, prev_t=t,
+                    frame_dev_t=frame_dev_t, ref_time=ref_time, prev_t=t,
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1)
     return Command(u1, u2, enable), new, rec
 
@@ -499,6 +534,8 @@ class LoopEvents:
     reasons : distinct stop/fault reasons, in order
     phase : the sequencer's last phase (a :class:`Phase` value)
     terminated : the signal that ended the run early ("SIGTERM", ...; "" none) (S11)
+    warnings : fallbacks the run went on through (the drive's NN-to-PID fallback, the S5
+        reduced-speed fallback), each naming when: they do not fail a run that completes
     """
 
     completed: bool
@@ -509,6 +546,7 @@ class LoopEvents:
     reasons: tuple[str, ...]
     phase: str
     terminated: str = ""
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -539,7 +577,7 @@ class Phase(StrEnum):
 #: the request each phase sends to the supervisor every period
 _PHASE_REQUEST: dict[Phase, str | None] = {
     Phase.CONFIGURE: Request.CONFIGURE, Phase.ACTIVATE: Request.ACTIVATE, Phase.ARM: Request.ARM,
-    Phase.TRACK: None, Phase.STOP: Request.STOP, Phase.DEACTIVATE: Request.DEACTIVATE,
+    Phase.TRACK: None, Phase.STOP: Request.FINISH, Phase.DEACTIVATE: Request.DEACTIVATE,
     Phase.POST: None, Phase.DONE: None}
 
 
@@ -557,12 +595,18 @@ def _after_arm(config: LoopConfig, rec: StepRecord, since: float) -> Phase | Non
     return Phase.DEACTIVATE if rec.t - since > config.arm_timeout_s else None
 
 
+def _came_to_rest(config: LoopConfig, rec: StepRecord) -> bool:
+    """At the end of the path, the chair and its limited target at rest (a tracker target
+    against the path's direction is held at zero: S13)."""
+    sc = config.supervisor
+    return abs(rec.v) < sc.neutral_v and abs(rec.v_c) < sc.neutral_v
+
+
 def _after_track(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
     end = config.trajectory.duration
     if rec.ref_time < end:
         return None
-    sc = config.supervisor
-    at_rest = abs(rec.v) < sc.neutral_v and abs(rec.v_t) < sc.neutral_v
+    at_rest = _came_to_rest(config, rec)
     return Phase.STOP if at_rest or rec.ref_time >= end + config.settle_s else None
 
 
@@ -626,6 +670,8 @@ class _Tally:
         self.fault_t: float | None = None
         self.stop_t: float | None = None
         self.reasons: list[str] = []
+        self.warnings: list[str] = []
+        self.stop_fault_t: float | None = None  # the first fault that is not only a warning
         self.completed = False
         self.terminated = ""
 
@@ -642,11 +688,21 @@ class _Tally:
         self.overruns += overrun
         if rec.flags & FAULT_FLAGS and self.fault_t is None:
             self.fault_t = rec.t
+        if rec.flags & _STOP_FLAGS and self.stop_fault_t is None:
+            self.stop_fault_t = rec.t
+        if rec.flags & _WARN_FLAGS:
+            self.warn(rec)
         if self.fault_t is not None and self.stop_t is None and (
                 rec.mode == STOPPED or rec.state == FAULT):
             self.stop_t = rec.t
         if reason and (not self.reasons or self.reasons[-1] != reason):
             self.reasons.append(reason)
+
+    def warn(self, rec: StepRecord) -> None:
+        """A fallback that lets the run go on: a warning, once per kind (its first time)."""
+        for flag, what in _WARNINGS:
+            if rec.flags & flag and not any(w.startswith(what) for w in self.warnings):
+                self.warnings.append(f"{what} at t = {rec.t:.2f} s (flag {flag_names(flag)[0]})")
 
     def timing(self, missed: int) -> TimingStats:
         """The run's timing statistics (``missed``: deadlines the clock skipped)."""
@@ -760,6 +816,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                 on_record(rec)
             prev = phase
             phase, since = _next_phase(config, phase, rec, since)
+            if prev == Phase.TRACK and phase == Phase.STOP and not _came_to_rest(config, rec):
+                tally.reasons.append(TIMEOUT_REASON)  # the settle time ran out: say so
             if request is not None and request.signum and not tally.terminated:
                 tally.terminated = request.name  # S11: stop, deactivate, return normally
                 phase, since = _terminate(phase, rec), rec.t
@@ -785,12 +843,12 @@ def _result(tally: _Tally, records: list[StepRecord], state: LoopState, phase: P
             missed: int) -> LoopResult:
     """The :class:`LoopResult` of a finished run (states and phase as their plain values)."""
     sup = state.sup
-    events = LoopEvents(completed=tally.completed and tally.fault_t is None,
+    events = LoopEvents(completed=tally.completed and tally.stop_fault_t is None,
                         fault_detected_s=tally.fault_t, stop_completed_s=tally.stop_t,
                         final_state=Lifecycle(sup.state).value,
                         final_mode=Mode(sup.mode).value if sup.mode is not None else "",
                         reasons=tuple(tally.reasons), phase=Phase(phase).value,
-                        terminated=tally.terminated)
+                        terminated=tally.terminated, warnings=tuple(tally.warnings))
     return LoopResult(steps=tally.steps, records=tuple(records), timing=tally.timing(missed),
                       events=events, state=state)
 

@@ -1,5 +1,5 @@
 """The safety supervisor: lifecycle, controlled stops, boundary checks, deadlines, motion
-plausibility (SAFETY S1-S6, S10).
+plausibility (SAFETY S1-S6, S10, S13, S17, S18).
 
 Two pure functions run every period, around the drive loops:
 
@@ -22,7 +22,7 @@ Lifecycle (:class:`Lifecycle`, S1: motion only in ACTIVE)::
 Modes inside ACTIVE (:class:`Mode`)::
 
     ARMING  --"arm" held with neutral input for rearm_s (S6)--> RUNNING
-    RUNNING --"stop" / "deactivate" / S2 stale / S3 bad value (after one held period)
+    RUNNING --"stop" / "finish" / "deactivate" / S2 stale / S3 bad value (one held period)
             / S10 implausible motion--> STOPPING
     STOPPING --ramp at zero and (at rest, open-loop, or stop_settle_s over)--> STOPPED
                                                        (INACTIVE when "deactivate" is pending)
@@ -55,13 +55,38 @@ function                      what it does                                      
 :func:`_idle`                 UNCONFIGURED, INACTIVE, FAULT: no motion                  S1
 :func:`_await_rearm`          ARMING, STOPPED: the re-arm timer                         S6, S1
 :func:`_running`              RUNNING: why to stop, the S3 hold, the S4 limits          S2-S4
-:func:`_check_motion`         RUNNING: the measured motion follows the command          S10
-                              (:func:`_outside`, :func:`_wrong_way`,
-                              :func:`_overspeed`, :func:`_tracking_growth`)
+:func:`_implausible_accel`    a trusted frame whose rim speeds changed beyond what the  S17
+                              chair can do is a bad frame (S3's rules follow)
+:func:`_check_motion`         RUNNING: the measured motion follows the command          S10,
+                              (:func:`_outside`, :func:`_wrong_way`,                    S17
+                              :func:`_overspeed`, :func:`_tracking_growth`) and the
+                              drive model's prediction (:func:`_stalled`,
+                              :func:`_turn_against`)
+:func:`_path_target`          the tracker's target never against the path's direction   S13,
+                              of travel (clamped to zero; held -> a fault)              S17
 :func:`_stopping`             STOPPING: one period of the stop ramp; an S10 stop        S2, S3,
                               ends in FAULT                                             S10
 :func:`supervisor_gate`       the chair inputs: held when bad, clamped to u_max         S3, S4
+:func:`_govern`               the governor on the measured and predicted speed; no      S17,
+                              push against the direction of travel near rest            S13
+:func:`_stop_inputs`          the open-loop stop as a feed-forward through the drive    S18
+                              model; :func:`_rolling`: brakes only at standstill
+:func:`_predict`              the drive model fed with the inputs written               S17
 ============================  ========================================================  =====
+
+The drive model (S17, S18; :func:`drive_model_of`, from the design's plant): the steady-state
+gain G(0) of the 2x2 drive model and the two largest time constants of each diagonal entry,
+two first-order lags per channel fed with the chair inputs actually written and pulled slowly
+(``observer_s``) towards the measured velocities. It predicts what the chair does whatever the
+measurements say: a wheel that measures far less than predicted while commanded (frozen
+counts, a stuck wheel; within ``stall_s``, sooner at speed) or turns against it, a turn rate
+against the predicted one (swapped counters) trip; the governor keeps the steady-state speed
+of the inputs within ``v_max + governor_gain (v_max - |v|)`` and an output it keeps cutting for
+``stall_s`` is a bad output; the open-loop stop writes the inputs that decelerate the model at
+``open_loop_decel`` a_dec (lead r + tau r', fading out near rest), and its brakes -- as the S2
+and S10 latches -- wait for the predicted standstill (``brake_speed``). Without a drive model
+(a configuration without ``drive_gain``) those checks are off and the open-loop stop scales
+the last inputs.
 
 Controlled stop. The targets (v0, w0) at the start of the stop (the commanded ones, so the target
 stays continuous within the S4 deceleration limit; or the measured ones when they are smaller,
@@ -209,6 +234,7 @@ class Request(StrEnum):
     STOP = "stop"
     DEACTIVATE = "deactivate"
     RESET = "reset"
+    FINISH = "finish"  # the end of the path: a stop like "stop", recorded as the path's end
 
 
 UNCONFIGURED, INACTIVE, ACTIVE, FAULT = Lifecycle
@@ -218,7 +244,7 @@ MODES = tuple(Mode)
 REQUESTS = (None, *Request)
 # module-level names of the members (a global is faster than an Enum attribute in the hot path)
 _OFF, _CLOSED, _OPEN = Drive
-_CONFIGURE, _ACTIVATE, _ARM, _STOP, _DEACTIVATE, _RESET = Request
+_CONFIGURE, _ACTIVATE, _ARM, _STOP, _DEACTIVATE, _RESET, _FINISH = Request
 
 FRAME_OK, FRAME_MISSING, FRAME_BAD = 0, 1, 2
 
@@ -240,7 +266,8 @@ _FLAG_NAMES = ("stale", "bad_frame", "bad_reference", "bad_target", "bad_output"
                "implausible_motion")
 
 # the reasons a stop or fault is recorded under (SupervisorState.reason, the run's "reasons")
-_STOP_REQUESTED = "stop requested"
+_STOP_REQUESTED = "stop requested"  # only a requested stop (a signal, the user)
+_END_OF_PATH = "end of the path reached"
 _STALE = "stale encoder data"
 _NO_DATA = "no encoder data"
 _BAD_FRAME = "implausible encoder frame"
@@ -254,6 +281,18 @@ _WHEEL_REVERSED = ("implausible motion: right wheel turning the wrong way",
                    "implausible motion: left wheel turning the wrong way")
 _OVERSPEED = "implausible motion: measured speed above its limit"
 _TRACKING = "implausible motion: tracking error growing beyond its bound"
+_STALLED = ("implausible motion: commanded motion, measured none or far less (frozen encoders "
+            "or both wheels stuck)")
+_TURN_AGAINST = ("implausible motion: measured turn against the commanded one (swapped or "
+                 "reversed encoders)")
+_AGAINST = "the tracker's target runs against the path's direction of travel"
+_ACCEL = ("implausible motion: right wheel speed jumped beyond what the chair can do (a stuck "
+          "wheel or an encoder fault)",
+          "implausible motion: left wheel speed jumped beyond what the chair can do (a stuck "
+          "wheel or an encoder fault)",
+          "implausible motion: both wheel speeds jumped beyond what the chair can do (frozen "
+          "encoders or an encoder fault)")
+_GOVERNED = "bad controller output: it drives the chair beyond its speed limit (governor)"
 
 
 def flag_names(flags: int) -> tuple[str, ...]:
@@ -299,7 +338,47 @@ class SupervisorConfig:
     cross_track_max [m], heading_error_max [rad], track_window_s [s] : bounds of the tracking
         error, and the window over which an error beyond them must shrink (S10)
     motion_latch_periods : the S10 stop ends in FAULT at the latest this many periods after
-        the trip [periods]
+        the trip [periods] (S18: not before the predicted or measured standstill)
+    accel_max [m/s^2], accel_band [m/s] : S17: a trusted frame whose rim speeds changed by
+        more than ``accel_max`` times the time since the last trusted frame plus
+        ``accel_band`` (quantisation) from that frame's is implausible (a bad frame)
+    drive_gain : the drive model's steady-state gain G(0), (g11, g12, g21, g22) from (u1, u2)
+        to (v, w) (None: no drive model; :func:`drive_model_of`)
+    drive_lags : (tau1_v, tau2_v, tau1_w, tau2_w) [s]: the drive model's two first-order lags
+        per channel (S17's predicted velocities, the feed-forward of the open-loop stop)
+    stall_speed [m/s], stall_ratio, stall_s [s], stall_distance [m] : S17: a wheel whose
+        predicted rim speed is beyond ``stall_speed`` while the measured one is below
+        ``stall_ratio`` times it (or of the other sign) is stalled; stalled for ``stall_s``, or
+        for three periods with a deficit beyond ``stall_distance``, trips
+    turn_reverse [rad/s], turn_reverse_s [s] : S17: a measured turn rate against the predicted
+        one (both beyond ``turn_reverse``, the measured one beyond half of it) for
+        ``turn_reverse_s`` trips (swapped or reversed encoders)
+    along_track_max [m] : bound of the along-track error in the S10 tracking check
+    against_s [s] : S17: a tracker target against the path's direction of travel (the
+        target is clamped to zero) for this long trips
+    governor_gain : S17 governor: the steady-state speed G(0) u of the chair inputs is kept
+        within ``v_max + governor_gain (v_max - |v|)`` (|v| the larger of the measured and
+        the predicted speed)
+    brake_speed [m/s] : S18: an open-loop stop or a latched fault engages the brakes only
+        once the predicted or measured speed is below this (or ``latch_extra_s`` after the
+        ramp's end)
+    stop_rest_v [m/s], stop_rest_w [rad/s] : S13: a closed-loop stop is complete at rest
+        below these
+    latch_extra_s [s] : the longest an open-loop stop waits for the predicted standstill
+        after its ramp's end
+    open_loop_decel : the open-loop stop's ramp (with a drive model) decelerates at this
+        factor times a_dec / alpha_dec: the chair's own lag makes its mean deceleration
+        about a_dec (S18: within 30 %)
+    open_loop_fade [m/s] : the open-loop stop's lead (the feed-forward's braking part) fades
+        out over the last this much of the speed, so that the drive model's inner states are
+        near zero when the brakes or a device's zero set-points take over (no roll-back on a
+        drive that coasts)
+    observer_s [s] : time constant with which the drive model's prediction is pulled towards
+        the measured velocities while the loops run closed (its error stays bounded)
+    reverse_brake, reverse_speed_slow [m/s] : S13: commanded to rest and slower than
+        ``reverse_speed_slow``, the steady-state speed of the chair inputs is never below
+        ``-reverse_brake`` times the measured speed in the direction of travel (well damped
+        on the drive model: no reversal)
     """
 
     ts: float
@@ -336,11 +415,35 @@ class SupervisorConfig:
     heading_error_max: float = math.pi / 4.0
     track_window_s: float = 0.5
     motion_latch_periods: float = 25.0
+    accel_max: float = 25.0
+    accel_band: float = 0.06
+    drive_gain: tuple[float, float, float, float] | None = None
+    drive_lags: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    stall_speed: float = 0.1
+    stall_ratio: float = 0.25
+    stall_s: float = 0.2
+    stall_distance: float = 0.03
+    turn_reverse: float = 0.3
+    turn_reverse_s: float = 0.1
+    along_track_max: float = 1.0
+    against_s: float = 0.2
+    governor_gain: float = 4.0
+    brake_speed: float = 0.12
+    stop_rest_v: float = 0.01
+    stop_rest_w: float = 0.02
+    latch_extra_s: float = 1.0
+    open_loop_decel: float = 1.15
+    open_loop_fade: float = 0.24
+    observer_s: float = 1.0
+    reverse_brake: float = 0.5
+    reverse_speed_slow: float = 0.05
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
     # overspeed_factor * (v_max, w_max)
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
                                                            compare=False)
     _speed: tuple[float, float] = dataclasses.field(init=False, repr=False, compare=False)
+    # the S17 drive model (:func:`_drive_model`): None without ``drive_gain``
+    _model: tuple[float, ...] | None = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # the frozen dataclass's idiom for derived fields (recomputed by dataclasses.replace)
@@ -348,10 +451,47 @@ class SupervisorConfig:
                                             self.wheel_band))
         k = self.overspeed_factor
         object.__setattr__(self, "_speed", (k * self.limits.v_max, k * self.limits.w_max))
+        object.__setattr__(self, "_model", _drive_model(self.drive_gain, self.drive_lags,
+                                                        self.ts, self.observer_s))
+
+
+def _drive_model(gain: tuple[float, float, float, float] | None,
+                 lags: tuple[float, float, float, float], ts: float, observer_s: float
+                 ) -> tuple[float, ...] | None:
+    """The S17 drive model's constants: the steady-state gain G(0) (row-major: v, w from
+    u1, u2), its inverse, the per-period factors of the two first-order lags of each channel
+    (1 - exp(-T / tau), 1 when tau is 0), each channel's total lag tau1 + tau2 [s] and the
+    observer's per-period gain; None without a gain or with a singular one."""
+    if gain is None:
+        return None
+    g11, g12, g21, g22 = (float(x) for x in gain)
+    det = g11 * g22 - g12 * g21
+    if not (math.isfinite(det) and abs(det) > 1e-9):
+        return None
+    inv = (g22 / det, -g12 / det, -g21 / det, g11 / det)
+    k = tuple(1.0 - math.exp(-ts / tau) if tau > 0.0 else 1.0 for tau in lags)
+    return (g11, g12, g21, g22, *inv, *k, lags[0] + lags[1], lags[2] + lags[3],
+            1.0 - math.exp(-ts / observer_s))
+
+
+def drive_model_of(plant: Any) -> tuple[tuple[float, float, float, float],
+                                        tuple[float, float, float, float]]:
+    """``(drive_gain, drive_lags)`` of :class:`SupervisorConfig` from a
+    :class:`runtime.model.Plant`: the steady-state gains of the four entries and the two
+    largest time constants of the diagonal entries g11 (v) and g22 (w) (from the real poles;
+    0 for a missing one)."""
+    gain = tuple(float(g.dcgain()) for g in (plant.g11, plant.g12, plant.g21, plant.g22))
+    lags: list[float] = []
+    for g in (plant.g11, plant.g22):
+        taus = sorted((-1.0 / float(p.real) for p in g.poles() if p.real < 0.0), reverse=True)
+        taus = (taus + [0.0, 0.0])[:2]
+        lags.extend(taus)
+    return gain, (lags[0], lags[1], lags[2], lags[3])  # type: ignore[return-value]
 
 
 def supervisor_config(limits: Limits, geometry: Geometry, ts: float, *,
-                      plausibility_margin: float = 2.0, **overrides: Any) -> SupervisorConfig:
+                      plausibility_margin: float = 2.0, plant: Any = None,
+                      **overrides: Any) -> SupervisorConfig:
     """The supervisor's parameters from the model's limits and geometry.
 
     The largest plausible encoder rate is ``plausibility_margin`` times the rate of a wheel whose
@@ -360,7 +500,13 @@ def supervisor_config(limits: Limits, geometry: Geometry, ts: float, *,
     implausible beyond ``plausibility_margin`` times v_max / w_max. The wheelbase of the S10
     rim speeds is the geometry's. ``overrides`` set any other field of
     :class:`SupervisorConfig` (e.g. ``cross_track_max``: the S10 bounds are supervisor
-    parameters, not model-file keys).
+    parameters, not model-file keys). ``plant`` (a :class:`runtime.model.Plant`, the design's):
+    the drive model of the S17 checks, the governor and the open-loop stop
+    (:func:`drive_model_of`); without it those fall back to the S10 band and a scaled copy
+    of the last inputs. The S17 acceleration check allows three encoder ticks per period of
+    quantisation on top of ``accel_max``; a wheel is judged stalled from a predicted rim speed
+    of two ticks per period (at least 0.02 m/s), where a wheel turning 30 % slower still
+    shows a tick every period.
     """
     lim = motion_limits(limits, geometry)
     tpr = geometry.ticks_per_rev
@@ -371,7 +517,12 @@ def supervisor_config(limits: Limits, geometry: Geometry, ts: float, *,
                             ref_v_max=plausibility_margin * lim.v_max,
                             ref_w_max=plausibility_margin * lim.w_max,
                             wheelbase=float(geometry.wheelbase))
-    return dataclasses.replace(base, **overrides)
+    tick = math.pi * max(geometry.d_right, geometry.d_left) / tpr  # [m] per tick
+    extra: dict[str, Any] = {"accel_band": 3.0 * tick / float(ts) + 0.02,
+                             "stall_speed": max(0.02, 2.0 * tick / float(ts))}
+    if plant is not None:
+        extra["drive_gain"], extra["drive_lags"] = drive_model_of(plant)
+    return dataclasses.replace(base, **{**extra, **overrides})
 
 
 # --------------------------------------------------------------------------- records
@@ -394,6 +545,8 @@ class SupervisorInputs(NamedTuple):
     cross_track [m], heading_error [rad] : the tracking error of the pose estimate to the
         reference (lateral offset in the reference's frame; heading difference wrapped to
         (-pi, pi]) (S10)
+    along_track [m] : the along-track error (the pose ahead of the reference, in its frame)
+    v_ref [m/s] : the reference's speed (its sign is the path's direction of travel; S17)
     """
 
     t: float
@@ -409,6 +562,8 @@ class SupervisorInputs(NamedTuple):
     drive_fallback: bool = False
     cross_track: float = 0.0
     heading_error: float = 0.0
+    along_track: float = 0.0
+    v_ref: float = 0.0
 
 
 @keyword_only
@@ -526,9 +681,14 @@ class Plausibility(NamedTuple):
     overspeed : consecutive checked periods with abs(v) or abs(w) beyond its margin
     track_t : start of the window in which a tracking error beyond its bound must shrink [s]
         (None: within the bound)
-    track_e : the normalised tracking error at ``track_t``
+    track_e : the largest normalised tracking error before the window at ``track_t``
     u_ok : chair inputs written in the last period the wheel and speed checks were clear
     latch_at : after a trip: the stop ends in FAULT at this time at the latest [s]
+    track_peak : the largest normalised tracking error in the current window
+    stalled : consecutive checked periods with a wheel stalled against the drive model (S17)
+    stall_d : the rim-speed deficit of those periods [m]
+    turning : consecutive checked periods with the turn rate against the predicted one (S17)
+    against : consecutive periods with the tracker's target against the path (S17)
     """
 
     deviating: int = 0
@@ -538,6 +698,11 @@ class Plausibility(NamedTuple):
     track_e: float = 0.0
     u_ok: tuple[float, float] = (0.0, 0.0)
     latch_at: float | None = None
+    track_peak: float = 0.0
+    stalled: int = 0
+    stall_d: float = 0.0
+    turning: int = 0
+    against: int = 0
 
 
 _CLEAR = Plausibility()  # the monitor with nothing suspect (compared by identity)
@@ -566,6 +731,10 @@ class SupervisorState(NamedTuple):
     fault_t : first detection of a fault or bad value in this activation [s]
     stopped_t : when the last stop completed [s]
     motion : the S10 monitor (after a trip: when the fault latches)
+    pred : the drive model's states (v stage 1, v, w stage 1, w): the velocities the chair
+        inputs written produce on the model (S17, S18)
+    path_dir : the path's direction of travel (+1, -1; 0 before the path moved)
+    governed : consecutive periods in which the S17 governor cut the chair inputs
     """
 
     state: Lifecycle = UNCONFIGURED
@@ -587,6 +756,9 @@ class SupervisorState(NamedTuple):
     fault_t: float | None = None
     stopped_t: float | None = None
     motion: Plausibility = _CLEAR
+    pred: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    path_dir: float = 0.0
+    governed: int = 0
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -703,11 +875,19 @@ def _check_inputs(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
     v_m, w_m, last_valid = st.v_good, st.w_good, st.last_valid_t
     if frame_ok:
         vm, wm = float(x.v_meas), float(x.w_meas)
-        if math.isfinite(vm) and math.isfinite(wm):
-            v_m, w_m, last_valid = vm, wm, t
-        else:
+        if not (math.isfinite(vm) and math.isfinite(wm)):
             frame_ok = False
             flags = FLAG_BAD_FRAME
+        elif st.state == ACTIVE and _implausible_accel(c, st, vm, wm, t):
+            frame_ok = False  # S17: a counter jump the increment bound lets through
+            flags = FLAG_BAD_FRAME
+            hb = 0.5 * c.wheelbase
+            right = abs(vm + hb * wm - st.v_good - hb * st.w_good)
+            left = abs(vm - hb * wm - st.v_good + hb * st.w_good)
+            both = min(right, left) > 0.5 * max(right, left)
+            st = _note(st, _ACCEL[2 if both else 0 if right >= left else 1], t)
+        else:
+            v_m, w_m, last_valid = vm, wm, t
     elif x.frame == FRAME_BAD:
         flags = FLAG_BAD_FRAME
     untrusted = st.encoder_untrusted or (flags != 0 and st.state == ACTIVE)
@@ -729,6 +909,21 @@ def _check_inputs(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
     st = st._replace(v_good=v_m, w_good=w_m, last_valid_t=last_valid, vt_good=vt, wt_good=wt,
                      encoder_untrusted=untrusted)
     return st, flags, latch
+
+
+def _implausible_accel(c: SupervisorConfig, st: SupervisorState, vm: float, wm: float,
+                       t: float) -> bool:
+    """S17: the rim speeds of this frame differ from the last trusted frame's by more than
+    the chair can accelerate in the time between them (``accel_max``, plus ``accel_band`` of
+    quantisation); not judged across a gap of more than five periods."""
+    last = st.last_valid_t
+    if last is None:
+        return False
+    dt = t - last
+    if not 0.0 < dt <= 5.0 * c.ts:
+        return False
+    return (abs(vm - st.v_good) + 0.5 * c.wheelbase * abs(wm - st.w_good)
+            > c.accel_max * dt + c.accel_band)
 
 
 def _frame_ok(x: SupervisorInputs, flags: int) -> bool:
@@ -834,7 +1029,7 @@ def supervisor_step(config: SupervisorConfig, state: SupervisorState, inputs: Su
     st, flags, latch = _check_inputs(config, state, inputs, t)
     st, reset = _lifecycle(st, inputs, t, flags)
     st, flags = _deadline_monitor(config, st, inputs, t, flags)
-    if latch and st.state == ACTIVE:
+    if latch and st.state == ACTIVE and not _rolling(config, st, t):
         st, reset = _latch(st, t), True
     if st.state != ACTIVE:
         return _idle(st, t, flags, reset)
@@ -914,15 +1109,22 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
     why, open_loop = _stop_cause(st, x, flags)
     first_zero = st.arming.first_zero
     mon, fault = (st.motion, "") if first_zero else _check_motion(c, st, x, t, flags)
-    if fault:
+    st, vt, against = _path_target(c, st, x)
+    if fault or against:
         flags |= FLAG_IMPLAUSIBLE_MOTION
         latch_at = t + c.motion_latch_periods * c.ts * (1.0 - 1e-6)  # (float time)
-        st = _note(st, fault, t)._replace(motion=mon._replace(latch_at=latch_at))
-        st = _start_stop(c, st, x, flags, open_loop=True, u0=mon.u_ok, measured=False)
+        if fault:  # the measurements do not follow the command: open-loop
+            st = _note(st, fault, t)._replace(motion=mon._replace(latch_at=latch_at))
+            st = _start_stop(c, st, x, flags, open_loop=True, u0=mon.u_ok, measured=False)
+        else:  # a bad target, trusted measurements: a closed-loop stop
+            st = _note(st, _AGAINST, t)
+            st = st._replace(motion=st.motion._replace(latch_at=latch_at))
+            st = _start_stop(c, st, x, flags, open_loop=False)
         return _stopping(c, st, x, t, flags, reset)
     if why:
-        st = _note(st, why, t, fault=why != _STOP_REQUESTED)
-        st = _start_stop(c, st, x, flags, open_loop=open_loop)
+        is_fault = why not in (_STOP_REQUESTED, _END_OF_PATH)
+        st = _note(st, why, t, fault=is_fault)
+        st = _start_stop(c, st, x, flags, open_loop=open_loop, fault=is_fault)
         return _stopping(c, st, x, t, flags, reset)
     if flags & (FLAG_BAD_FRAME | FLAG_BAD_REFERENCE | FLAG_BAD_TARGET):
         st = _hold(st, t, flags)
@@ -932,10 +1134,13 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
         st = st._replace(limiter=limiter_init())
         return _decision(st, t, flags | FLAG_FIRST_ZERO, reset, drive=_CLOSED,
                          learn=not fallback), st
-    v, w, limiter = limit_velocity(c.limits, st.limiter, st.vt_good, st.wt_good, c.ts,
+    v, w, limiter = limit_velocity(c.limits, st.limiter, vt, st.wt_good, c.ts,
                                    scale=c.fallback_scale if fallback else 1.0)
-    st = st._replace(limiter=limiter) if mon is st.motion else st._replace(limiter=limiter,
-                                                                           motion=mon)
+    if mon is not st.motion:
+        mon = mon if mon.against == st.motion.against else mon._replace(
+            against=st.motion.against)
+        st = st._replace(motion=mon)
+    st = st._replace(limiter=limiter)
     return _decision(st, t, flags, reset, drive=_CLOSED, v=float(v), w=float(w),
                      learn=not fallback), st
 
@@ -944,12 +1149,13 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
 
 def _check_motion(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: float,
                   flags: int) -> tuple[Plausibility, str]:
-    """S10: one period of the motion-plausibility monitor (see the module docstring).
+    """S10/S17: one period of the motion-plausibility monitor (see the module docstring).
 
     The commanded rim speeds and their rates are those of the targets the drive loops tracked
-    last period (the limiter's state); the measured ones come from this period's trusted frame
-    (without one there is nothing to check: S2/S3 handle the frame). Returns the monitor (the
-    same object when nothing is suspect) and the reason of a trip ("" none).
+    last period (the limiter's state); the predicted ones come from the drive model fed with
+    the chair inputs written (``SupervisorState.pred``); the measured ones from this period's
+    trusted frame (without one there is nothing to check: S2/S3 handle the frame). Returns
+    the monitor (the same object when nothing is suspect) and the reason of a trip ("" none).
     """
     mon = st.motion
     if x.frame != FRAME_OK or flags & FLAG_BAD_FRAME:  # (_frame_ok, inlined: hot path)
@@ -957,10 +1163,12 @@ def _check_motion(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
     v, w = st.v_good, st.w_good
     out = _outside(c, st.limiter, v, w)
     over = _overspeed(c, v, w)
-    if mon is _CLEAR and not (out or over or abs(x.cross_track) > c.cross_track_max
-                              or abs(x.heading_error) > c.heading_error_max):
+    stall, deficit = _stalled(c, st.pred, st.limiter, v, w)
+    turn = _turn_against(c, st.pred, w)
+    if mon is _CLEAR and not (out or over or stall or turn or _tracking_error(c, x) > 1.0):
         return mon, ""  # the usual period: nothing suspect, nothing to record
-    return _motion_suspect(c, st, x, t, (bool(out & 1), bool(out & 2)), over)
+    return _motion_suspect(c, st, x, t, (bool(out & 1), bool(out & 2)), over,
+                           (stall, deficit, turn))
 
 
 def _outside(c: SupervisorConfig, lim: LimiterState, v: float, w: float) -> int:
@@ -998,22 +1206,80 @@ def _overspeed(c: SupervisorConfig, v: float, w: float) -> bool:
     return abs(v) > v_max or abs(w) > w_max
 
 
+def _stalled(c: SupervisorConfig, pred: tuple[float, float, float, float], lim: LimiterState,
+             v: float, w: float) -> tuple[int, float]:
+    """S17: the wheels (bits: 1 right, 2 left) whose predicted and commanded rim speeds are
+    beyond ``stall_speed`` in the same direction while the measured one is below
+    ``stall_ratio`` times the predicted one or of the other
+    sign -- commanded motion, measured none or far less (a frozen encoder whose frames stay
+    valid, a stuck wheel, an encoder counting the wrong way: bits 4 right, 8 left when the
+    measured speed has the other sign, beyond half of ``stall_speed``); and the larger
+    rim-speed deficit [m/s]. Nothing without a drive model."""
+    if c._model is None:
+        return 0, 0.0
+    hb = 0.5 * c.wheelbase
+    bits, deficit = 0, 0.0
+    for bit, sign in ((1, 1.0), (2, -1.0)):
+        p = pred[1] + sign * hb * pred[3]
+        m = v + sign * hb * w
+        cmd = lim.v + sign * hb * lim.w
+        if (abs(p) > c.stall_speed and p * cmd > c.stall_speed * c.stall_speed
+                and (m * p <= 0.0 or abs(m) < c.stall_ratio * abs(p))):
+            bits |= bit if m * p >= 0.0 or abs(m) <= 0.5 * c.stall_speed else 5 * bit
+            deficit = max(deficit, abs(p) - math.copysign(m, p))
+    return bits, deficit
+
+
+def _turn_against(c: SupervisorConfig, pred: tuple[float, float, float, float], w: float
+                  ) -> bool:
+    """S17: the measured turn rate has the other sign than the predicted one, the predicted
+    beyond ``turn_reverse`` and the measured beyond half of it (swapped counters, a reversed
+    encoder on a turn)."""
+    pw = pred[3]
+    return (c._model is not None and w * pw < 0.0 and abs(pw) > c.turn_reverse
+            and abs(w) > 0.5 * c.turn_reverse)
+
+
+def _tracking_error(c: SupervisorConfig, x: SupervisorInputs) -> float:
+    """The normalised tracking error: the largest of the cross-track, along-track (while the
+    reference moves: past the end of a path a chair that overshot stops without reversing)
+    and heading errors over their bounds."""
+    along = abs(x.along_track) if abs(x.v_ref) > 1e-3 else 0.0
+    return max(abs(x.cross_track) / c.cross_track_max, along / c.along_track_max,
+               abs(x.heading_error) / c.heading_error_max)
+
+
+def _periods(c: SupervisorConfig, seconds: float) -> int:
+    """A duration [s] as a number of periods (at least two)."""
+    return max(2, int(round(seconds / c.ts)))
+
+
 def _motion_suspect(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: float,
-                    out: tuple[bool, bool], over: bool) -> tuple[Plausibility, str]:
-    """S10 when a check is not clear: the counters, the tracking window, the trip."""
+                    out: tuple[bool, bool], over: bool, model: tuple[int, float, bool]
+                    ) -> tuple[Plausibility, str]:
+    """S10/S17 when a check is not clear: the counters, the tracking window, the trip."""
     mon = st.motion
+    stall, deficit, turn = model
     side = _wrong_way(c, st, out)
     deviating = mon.deviating + 1 if out[0] or out[1] else 0
     reversing = mon.reversing + 1 if side >= 0 else 0
     overspeed = mon.overspeed + 1 if over else 0
-    track_t, track_e, grown = _tracking_growth(c, mon, x, t)
-    if not (deviating or reversing or overspeed or grown) and track_t is None:
+    stalled = mon.stalled + 1 if stall else 0
+    stall_d = mon.stall_d + deficit * c.ts if stall else 0.0
+    turning = mon.turning + 1 if turn else 0
+    track = _tracking_growth(c, mon, x, t)
+    if not (deviating or reversing or overspeed or stalled or turning or track[3]
+            or mon.against) and track[0] is None:
         return _CLEAR, ""
-    was_clear = not (mon.deviating or mon.reversing or mon.overspeed)
-    mon = Plausibility(deviating=deviating, reversing=reversing, overspeed=overspeed,
-                       track_t=track_t, track_e=track_e,
+    was_clear = not (mon.deviating or mon.reversing or mon.overspeed or mon.stalled
+                     or mon.turning)
+    mon = mon._replace(deviating=deviating, reversing=reversing, overspeed=overspeed,
+                       track_t=track[0], track_e=track[1], track_peak=track[2],
+                       stalled=stalled, stall_d=stall_d, turning=turning,
                        u_ok=st.u_good if was_clear else mon.u_ok)
-    return mon, _motion_fault(c, mon, side if side >= 0 else (0 if out[0] else 1), grown)
+    if side < 0:
+        side = 0 if out[0] or stall & 1 else 1
+    return mon, _motion_fault(c, mon, side, track[3], stall)
 
 
 def _wrong_way(c: SupervisorConfig, st: SupervisorState, out: tuple[bool, bool]) -> int:
@@ -1037,10 +1303,18 @@ def _against(c: SupervisorConfig, cmd: float, rate: float, meas: float) -> bool:
             and abs(lagged) > s)
 
 
-def _motion_fault(c: SupervisorConfig, mon: Plausibility, side: int, grown: bool) -> str:
-    """The reason of an S10 trip, naming the check ("" when no counter is due yet)."""
+def _motion_fault(c: SupervisorConfig, mon: Plausibility, side: int, grown: bool,
+                  stall: int) -> str:
+    """The reason of an S10/S17 trip, naming the check ("" when no counter is due yet)."""
     if mon.reversing >= c.reverse_periods:
         return _WHEEL_REVERSED[side]
+    if mon.stalled >= _periods(c, c.stall_s) or (mon.stalled >= 3
+                                                  and mon.stall_d >= c.stall_distance):
+        if stall & 12:  # a wheel measured against its prediction
+            return _WHEEL_REVERSED[0 if stall & 4 else 1]
+        return _STALLED if stall & 3 == 3 else _WHEEL_STUCK[side]
+    if mon.turning >= _periods(c, c.turn_reverse_s):
+        return _TURN_AGAINST
     if mon.deviating >= c.wheel_periods:
         return _WHEEL_STUCK[side]
     if mon.overspeed >= c.overspeed_periods:
@@ -1049,25 +1323,54 @@ def _motion_fault(c: SupervisorConfig, mon: Plausibility, side: int, grown: bool
 
 
 def _tracking_growth(c: SupervisorConfig, mon: Plausibility, x: SupervisorInputs, t: float
-                     ) -> tuple[float | None, float, bool]:
-    """S10: a tracking error beyond its bound that keeps growing.
+                     ) -> tuple[float | None, float, float, bool]:
+    """S10/S17: a tracking error beyond its bound that keeps growing.
 
-    The error is normalised, e = max(abs(cross_track) / cross_track_max, abs(heading_error) /
-    heading_error_max); beyond 1 a window of ``track_window_s`` starts, and at its end the error
-    must be smaller than at its start (then a new window starts) -- else it keeps growing.
-    Returns (window start [s] or None, error at the start, grown).
+    The error e is :func:`_tracking_error` (cross-track, along-track and heading over their
+    bounds). Beyond 1 a window of ``track_window_s`` starts; at each window's end its peak
+    (after its first period) is compared with the largest error before it: not smaller -- the
+    error keeps growing (a
+    steady or an oscillating error beyond the bound included); smaller -- a new window; a
+    window whose peak is within the bound ends the watch (an oscillating error that dips
+    below the bound does not reset it). Returns (window start [s] or None, the largest error
+    before the window, the window's peak, grown).
     """
-    e = max(abs(x.cross_track) / c.cross_track_max, abs(x.heading_error) / c.heading_error_max)
-    if not e > 1.0:
-        return None, 0.0, False
+    e = _tracking_error(c, x)
     t0 = mon.track_t
     if t0 is None:
-        return t, e, False
+        return (t, e, 0.0, False) if e > 1.0 else (None, 0.0, 0.0, False)
+    peak = max(mon.track_peak, e)
     if t - t0 < c.track_window_s - 1e-9 * c.ts:
-        return t0, mon.track_e, False
-    if e >= mon.track_e:
-        return t0, mon.track_e, True
-    return t, e, False
+        return t0, mon.track_e, peak, False
+    if peak >= mon.track_e and peak > 1.0:
+        return t0, mon.track_e, peak, True
+    if peak <= 1.0:
+        return None, 0.0, 0.0, False
+    return t, max(mon.track_e, peak), 0.0, False
+
+
+def _path_target(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs
+                 ) -> tuple[SupervisorState, float, bool]:
+    """S17/S13: the tracker's speed target never runs against the path's direction of
+    travel (the sign of the last non-zero reference speed): such a target is clamped to
+    zero (the chair does not reverse at the end of a path it overshot), and one held for
+    ``against_s`` while the path moves is a fault. Returns (state, the target [m/s],
+    tripped)."""
+    vr, vt = x.v_ref, st.vt_good
+    d = st.path_dir
+    if vr > 1e-3 or vr < -1e-3:
+        nd = 1.0 if vr > 0.0 else -1.0
+        if nd != d:
+            st, d = st._replace(path_dir=nd), nd
+    if not vt * d < 0.0:
+        if st.motion.against:
+            st = st._replace(motion=st.motion._replace(against=0))
+        return st, vt, False
+    moving = abs(vr) > c.reverse_speed and abs(vt) > c.reverse_speed
+    n = st.motion.against + 1 if moving else 0
+    if n != st.motion.against:
+        st = st._replace(motion=st.motion._replace(against=n))
+    return st, 0.0, n >= _periods(c, c.against_s)
 
 
 def _hold(st: SupervisorState, t: float, flags: int) -> SupervisorState:
@@ -1089,21 +1392,29 @@ def _stop_cause(st: SupervisorState, x: SupervisorInputs, flags: int) -> tuple[s
         return st.pending.reason, st.pending.open_loop  # S3, held last period
     if x.request == _STOP or st.deactivate_pending:
         return _STOP_REQUESTED, False
+    if x.request == _FINISH:
+        return _END_OF_PATH, False
     return "", False
 
 
 def _start_stop(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, flags: int, *,
                 open_loop: bool, u0: tuple[float, float] | None = None,
-                measured: bool = True) -> SupervisorState:
+                measured: bool = True, fault: bool = True) -> SupervisorState:
     """RUNNING -> STOPPING: the stop ramp from the commanded (or the lagging measured) targets.
     The drive loops keep their state: a bumpless stop. ``u0``: the chair inputs an open-loop
     ramp scales (default: the last written); ``measured=False``: the measured velocities are
-    not plausible (S10), the ramp starts from the commanded targets."""
+    not plausible (S10), the ramp starts from the commanded targets. With a drive model, the
+    stop of a fault (``fault``) ramps at ``open_loop_decel`` a_dec (the chair's lag keeps its
+    mean deceleration about a_dec); a requested stop at a_dec."""
     valid = measured and _frame_ok(x, flags)
-    v0 = _start_v(float(st.limiter.v), st.v_good, valid, c.a_dec * c.ts)
-    w0 = _start_v(float(st.limiter.w), st.w_good, valid, c.alpha_dec * c.ts)
+    k = c.open_loop_decel if fault and c._model is not None else 1.0
+    if open_loop and c._model is not None:  # S18: from what the drive model predicts
+        v0, w0 = st.pred[1], st.pred[3]
+    else:
+        v0 = _start_v(float(st.limiter.v), st.v_good, valid, c.a_dec * c.ts)
+        w0 = _start_v(float(st.limiter.w), st.w_good, valid, c.alpha_dec * c.ts)
     lim = c.limits
-    tau = max(abs(v0) / c.a_dec, abs(w0) / c.alpha_dec, c.ts)
+    tau = max(abs(v0) / (k * c.a_dec), abs(w0) / (k * c.alpha_dec), c.ts)
     sr = max(abs(v0) / (2.0 * tau * tau * lim.jerk_max),
              abs(w0) / (2.0 * tau * tau * lim.angular_jerk_max))
     u = st.u_good if u0 is None else u0
@@ -1139,13 +1450,13 @@ def _stopping(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: 
     S10 trip ends in FAULT instead: when complete, or at its ``latch_at`` at the latest.
     """
     latch_at = st.motion.latch_at
-    if latch_at is not None and t >= latch_at:  # S10: the fault latches now at the latest
-        return _idle(_latch(st, t), t, flags, True)
+    if latch_at is not None and t >= latch_at and not _rolling(c, st, t):
+        return _idle(_latch(st, t), t, flags, True)  # S10: the fault latches now at the latest
     ramp = st.stop
     pending = st.pending
     if not ramp.open_loop and (flags & (FLAG_STALE | FLAG_BAD_FRAME)
                                or (pending is not None and pending.open_loop)):
-        ramp = ramp._replace(open_loop=True, u0=st.u_good, s0=max(ramp.s, 1e-9))
+        ramp = _go_open_loop(c, st, ramp)
         pending = None
     s = _ramp(ramp.s, ramp.tau, ramp.sr, c.ts)
     v, w = ramp.v0 * s, ramp.w0 * s
@@ -1170,7 +1481,38 @@ def _stop_complete(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs
     """The factor is zero and the stop open-loop, the chair at rest, or the settle time over."""
     if ramp.end_t is None:  # the factor is not zero yet
         return False
-    return ramp.open_loop or _at_rest(c, st, x, flags) or t - ramp.end_t >= c.stop_settle_s
+    if ramp.open_loop:
+        return not _rolling(c, st._replace(stop=ramp), t)
+    return (_frame_ok(x, flags) and abs(st.v_good) < c.stop_rest_v
+            and abs(st.w_good) < c.stop_rest_w) or t - ramp.end_t >= c.stop_settle_s
+
+
+def _go_open_loop(c: SupervisorConfig, st: SupervisorState, ramp: StopRamp) -> StopRamp:
+    """A closed-loop stop turns open-loop (S2, S3): from the last good chair inputs, or,
+    with a drive model, a new ramp from the predicted velocities at the same deceleration."""
+    if c._model is None:
+        return ramp._replace(open_loop=True, u0=st.u_good, s0=max(ramp.s, 1e-9))
+    v0, w0 = st.pred[1], st.pred[3]
+    k = c.open_loop_decel
+    tau = max(abs(v0) / (k * c.a_dec), abs(w0) / (k * c.alpha_dec), c.ts)
+    lim = c.limits
+    sr = max(abs(v0) / (2.0 * tau * tau * lim.jerk_max),
+             abs(w0) / (2.0 * tau * tau * lim.angular_jerk_max))
+    return StopRamp(open_loop=True, s=1.0, tau=tau, sr=min(1.0, max(sr, 1e-9)), v0=v0, w0=w0,
+                    u0=st.u_good, s0=1.0, end_t=None)
+
+
+def _rolling(c: SupervisorConfig, st: SupervisorState, t: float) -> bool:
+    """S18: a stop whose chair is still faster than ``brake_speed`` -- predicted by the drive
+    model in an open-loop stop, measured in a closed-loop one: the brake (the end of the
+    stop, a latched fault) waits, at most ``latch_extra_s`` after the ramp's end. False
+    without a drive model."""
+    if c._model is None or st.mode != STOPPING:
+        return False
+    end = st.stop.end_t
+    if end is not None and t - end >= c.latch_extra_s:
+        return False
+    return abs(st.pred[1] if st.stop.open_loop else st.v_good) > c.brake_speed
 
 
 # --------------------------------------------------------------------------- the gate
@@ -1197,26 +1539,133 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
     st, d = state, decision
     flags = d.flags
     if d.state != ACTIVE or d.drive == _OFF:
-        if st.u_good != (0.0, 0.0):
-            st = st._replace(u_good=(0.0, 0.0))
+        rest = (st.v_good, st.v_good, st.w_good, st.w_good)  # braked: the model follows
+        if st.u_good != (0.0, 0.0) or st.pred != rest:
+            st = st._replace(u_good=(0.0, 0.0), pred=rest)
         return 0.0, 0.0, False, flags, st
     umax = config.limits.u_max
+    m = config._model
     if d.drive == _OPEN:
         ramp = st.stop
-        r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
-        u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
-        return u1, u2, True, flags, st._replace(u_good=(u1, u2))
+        if m is not None:  # S18: the inputs that decelerate the drive model at a_dec
+            u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade), umax)
+        else:
+            r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
+            u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
+        return u1, u2, True, flags, st._replace(u_good=(u1, u2),
+                                                pred=_predict(m, st.pred, u1, u2))
     if flags & FLAG_FIRST_ZERO:
         return 0.0, 0.0, True, flags, st._replace(arming=st.arming._replace(first_zero=False),
-                                                  u_good=(0.0, 0.0))
+                                                  u_good=(0.0, 0.0),
+                                                  pred=_predict(m, st.pred, 0.0, 0.0))
     good = _plausible_output(config, u)
     if good is None:
         pending = PendingStop(reason=_BAD_OUTPUT if st.pending is None else st.pending.reason,
                               open_loop=True)
         st = _note(st, _BAD_OUTPUT, d.t)._replace(pending=pending)
-        return st.u_good[0], st.u_good[1], True, flags | FLAG_BAD_OUTPUT | FLAG_HOLD, st
+        u1, u2 = st.u_good
+        return u1, u2, True, flags | FLAG_BAD_OUTPUT | FLAG_HOLD, st._replace(
+            pred=_predict(m, st.pred, u1, u2))
     u1, u2 = limit_chair_inputs(good, umax)
-    return u1, u2, True, flags, st._replace(u_good=(u1, u2))
+    if m is not None:
+        u1, u2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
+        if cut or st.governed:
+            st = _governed(config, st, d.t, cut)
+            if st.pending is not None and st.pending.reason == _GOVERNED:
+                flags |= FLAG_BAD_OUTPUT
+    return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=_predict(
+        m, st.pred, u1, u2, (st.v_good, st.w_good)))
+
+
+def _governed(c: SupervisorConfig, st: SupervisorState, t: float, cut: bool
+              ) -> SupervisorState:
+    """S17: the governor cut the controller's inputs for ``stall_s``: the controller drives the
+    chair beyond its limit -- an open-loop stop starts the next period (as after a bad
+    output, S3)."""
+    n = st.governed + 1 if cut else 0
+    st = st._replace(governed=n)
+    if n >= _periods(c, c.stall_s) and st.pending is None and st.mode == RUNNING:
+        st = _note(st, _GOVERNED, t)._replace(pending=PendingStop(reason=_GOVERNED,
+                                                                  open_loop=True))
+    return st
+
+
+def _predict(m: tuple[float, ...] | None, pred: tuple[float, float, float, float], u1: float,
+             u2: float, meas: tuple[float, float] | None = None
+             ) -> tuple[float, float, float, float]:
+    """One period of the drive model (S17): the steady-state velocities G(0) u through two
+    first-order lags per channel, both stages pulled towards the measured velocities
+    ``meas`` with the slow observer gain (so the model's error stays bounded over a long run,
+    while a measurement that froze cannot pull it along within the checks' windows);
+    ``pred`` unchanged without a model."""
+    if m is None:
+        return pred
+    zv, zw = m[0] * u1 + m[1] * u2, m[2] * u1 + m[3] * u2
+    v1, v, w1, w = pred
+    if meas is not None:
+        k = m[14]
+        ev, ew = (meas[0] - v) * k, (meas[1] - w) * k
+        v1, v, w1, w = v1 + ev, v + ev, w1 + ew, w + ew
+    v1 += (zv - v1) * m[8]
+    w1 += (zw - w1) * m[10]
+    return v1, v + (v1 - v) * m[9], w1, w + (w1 - w) * m[11]
+
+
+def _from_speeds(m: tuple[float, ...], zv: float, zw: float) -> tuple[float, float]:
+    """The chair inputs whose steady-state velocities are (zv, zw): G(0)^-1 (zv, zw)."""
+    return m[4] * zv + m[5] * zw, m[6] * zv + m[7] * zw
+
+
+def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float) -> tuple[float, float]:
+    """S18: the open-loop stop as a feed-forward through the drive model: the chair inputs
+    whose steady-state velocities are the ramp's (v0, w0) s led by each channel's total lag
+    (``r + tau r'``: a first-order lag tau follows the ramp r exactly), a braking input never
+    beyond the one that would hold the starting velocities reversed; zero at the ramp's end
+    (the brakes come at the predicted standstill, :func:`_rolling`)."""
+    s = ramp.s
+    if s <= 0.0:
+        return 0.0, 0.0
+    rate = 1.0 / ramp.tau if s >= ramp.sr else math.sqrt(s / ramp.sr) / ramp.tau
+    # the lead fades out over the last ``fade`` m/s: the model's inner states are near zero
+    # when the brakes (or a device's zero set-point) take over -- no roll-back
+    rate *= min(1.0, s * abs(ramp.v0) / fade) if fade > 0.0 else 1.0
+    lead_v, lead_w = max(s - m[12] * rate, -1.0), max(s - m[13] * rate, -1.0)
+    return _from_speeds(m, ramp.v0 * lead_v, ramp.w0 * lead_w)
+
+
+def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float, u2: float
+            ) -> tuple[float, float, bool]:
+    """S17 governor on the measured (and predicted) speed: the steady-state speed of the chair
+    inputs, G(0) u, is kept within ``v_max + governor_gain (v_max - |v|)`` (at v_max: v_max;
+    beyond it less), whatever the controller outputs; commanded to rest (a closed-loop stop,
+    the end of the path, a stop-and-turn corner) and slower than ``reverse_speed_slow`` it
+    brakes no harder than ``reverse_brake`` times the measured speed against the direction of travel
+    (the stop's, or the path's): the chair comes to rest without reversing (S13). Returns
+    (u1, u2, whether the speed limit cut them)."""
+    m = c._model
+    assert m is not None
+    zv = m[0] * u1 + m[1] * u2
+    v_max = c.limits.v_max
+    speed = max(abs(st.v_good), abs(st.pred[1]))
+    top = max(0.0, v_max + c.governor_gain * (v_max - speed))
+    lo, hi = -top, top
+    v0 = st.stop.v0
+    d = (0.0 if abs(v0) <= c.stop_rest_v else math.copysign(1.0, v0)) if stopping \
+        else st.path_dir
+    if d and d * st.limiter.v <= c.stop_rest_v and d * st.v_good < c.reverse_speed_slow:
+        # S13: commanded to rest, slow: brake no harder than reverse_brake times the speed
+        # (never against the direction of travel once at rest)
+        floor = -c.reverse_brake * max(d * st.v_good, 0.0)
+        if d > 0.0:
+            lo = max(lo, floor)
+        else:
+            hi = min(hi, -floor)
+    if lo <= zv <= hi:
+        return u1, u2, False
+    zw = m[2] * u1 + m[3] * u2
+    out = _from_speeds(m, min(max(zv, lo), hi), zw)
+    u1, u2 = limit_chair_inputs(out, c.limits.u_max)
+    return u1, u2, abs(zv) > top
 
 
 def _plausible_output(config: SupervisorConfig, u: Any) -> tuple[float, float] | None:

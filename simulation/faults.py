@@ -25,6 +25,13 @@ Faults act from loop time SECONDS on (the ``t`` the loop passes to ``read``/``wr
 * ``disconnect`` -- the device is gone: ``read`` and ``write`` raise
   :class:`hw_io.errors.HardwareError` as a closed port would (H4). The chair behind it keeps
   moving physically and is braked by its own command watchdog.
+* ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` -- valid frames with frozen
+  counters, one plausible counter jump (:data:`hw_io.encoder_faults.GLITCH_TICKS`), the two
+  counters swapped (:mod:`hw_io.encoder_faults`, the same faults the emulators inject; S17).
+* ``target_reverse`` -- the tracker commands a plausible -v_max (its turn rate unchanged);
+* ``output_pinned`` -- the drive's first chair input is pinned at +u_max.
+  These two act in the control step, on any backend: :class:`FaultyEngine` is the loop's
+  ``engine`` (:func:`controller_engine`), told the time by the backend's reads.
 
 :class:`FaultyBackend` wraps any backend and forwards everything else (``true_pose``, ...) to it.
 
@@ -40,14 +47,22 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from hw_io.base import BackendContext, Command, Measurement
+from hw_io.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
 from hw_io.errors import HardwareError
+from runtime.drive import drive_step
+from runtime.tracker import tracker_step
 
-__all__ = ["FAULT_NAMES", "Fault", "FaultSpecError", "parse_fault", "parse_faults",
-           "FaultyBackend", "overrun_delay_fn", "JUMP_FACTOR", "OVERRUN_CYCLE"]
+__all__ = ["FAULT_NAMES", "CONTROL_FAULTS", "Fault", "FaultSpecError", "parse_fault",
+           "parse_faults", "FaultyBackend", "FaultyEngine", "controller_engine",
+           "overrun_delay_fn", "JUMP_FACTOR", "OVERRUN_CYCLE"]
 
+#: the faults that act in the control step (:class:`FaultyEngine`), on any backend
+CONTROL_FAULTS = ("target_reverse", "output_pinned")
 FAULT_NAMES = ("encoder_dropout", "encoder_nan", "encoder_jump", "stuck_wheel",
-               "reversed_encoder", "overrun", "disconnect")
+               "reversed_encoder", "overrun", "disconnect", *ENCODER_FAULTS, *CONTROL_FAULTS)
 JUMP_FACTOR = 25.0
 OVERRUN_CYCLE = 1.8  # [T]
 
@@ -121,10 +136,12 @@ class FaultyBackend(BackendContext):
     jump_ticks : size of the encoder jump [ticks]; default from the backend's geometry and
         limits when it has them (:data:`JUMP_FACTOR` x the physical maximum per period), else
         2**20.
+    glitch_ticks : the ``encoder_glitch`` jump of the (right, left) counters [ticks]
     """
 
     def __init__(self, backend, faults: Iterable[Fault | str], *, ts: float = 0.02,
-                 jump_ticks: int | None = None):
+                 jump_ticks: int | None = None,
+                 glitch_ticks: tuple[int, int] = GLITCH_TICKS):
         self.backend = backend
         self.faults = tuple(sorted((f if isinstance(f, Fault) else parse_fault(f)
                                     for f in faults), key=lambda f: f.t))
@@ -143,6 +160,10 @@ class FaultyBackend(BackendContext):
         self._reverse_origin: int | None = None  # right counter the reversal mirrors about
         self._stuck_applied = False
         self.injected: dict[str, float] = {}
+        bits = getattr(getattr(backend, "geometry", None), "counter_bits", 32)
+        self._encoder = EncoderFaults(((f.name, f.t) for f in self.faults), counter_bits=bits,
+                                      glitch_ticks=glitch_ticks)
+        self.t_now = 0.0  # the loop time of the last read (for FaultyEngine)
 
     def __getattr__(self, name):  # forward true_pose, true_velocity, t, geometry, ...
         if name == "backend":
@@ -178,6 +199,7 @@ class FaultyBackend(BackendContext):
         self.backend.deactivate()
 
     def read(self, t: float, dt: float) -> Measurement:
+        self.t_now = t
         if self._on("stuck_wheel", t) and not self._stuck_applied:
             self._stuck_applied = True
             if hasattr(self.backend, "stick_wheel"):
@@ -191,6 +213,11 @@ class FaultyBackend(BackendContext):
             m = Measurement(m.t, self._frozen_right, m.ticks_left, m.seq, m.valid)
         if self._on("reversed_encoder", t):
             m = self._reversed(m)
+        if self._encoder:
+            right, left = self._encoder.apply(t, m.ticks_right, m.ticks_left)
+            m = Measurement(m.t, right, left, m.seq, m.valid)
+            for name, t0 in self._encoder.injected.items():
+                self.injected.setdefault(name, t0)
         if self._on("encoder_jump", t):
             bits = getattr(getattr(self.backend, "geometry", None), "counter_bits", 32)
             m = Measurement(m.t, (m.ticks_right + self.jump_ticks) % (1 << bits),
@@ -218,3 +245,55 @@ class FaultyBackend(BackendContext):
         if self._on("disconnect", t):
             raise HardwareError("simulated chair: device disconnected (fault injection)")
         self.backend.write(t, dt, command)
+
+
+class FaultyEngine:
+    """The loop's control step (``runtime.loop.LoopConfig.engine``) with the control faults
+    of :data:`CONTROL_FAULTS` from their onsets on: ``target_reverse`` (the tracker's speed
+    target -v_max, a plausible value) and ``output_pinned`` (the first chair input +u_max).
+
+    Parameters
+    ----------
+    faults : Fault objects (others than the control faults are ignored)
+    v_max [m/s], u_max : the chair's limits
+    now : the loop time [s] of the current period (the backend's last read)
+    engine : the engine to wrap (None: the Python kernels)
+    """
+
+    def __init__(self, faults: Iterable[Fault], *, v_max: float, u_max: Sequence[float],
+                 now: Callable[[], float], engine=None):
+        self.onset = {f.name: f.t for f in sorted(faults, key=lambda f: -f.t)
+                      if f.name in CONTROL_FAULTS}
+        self.v_max = float(v_max)
+        self.u_max = float(u_max[0])
+        self.now = now
+        self.engine = engine
+
+    def _on(self, name: str) -> bool:
+        t0 = self.onset.get(name)
+        return t0 is not None and self.now() >= t0 - 1e-9
+
+    def check(self, design, coeffs) -> None:
+        if self.engine is not None:
+            self.engine.check(design, coeffs)
+
+    def track(self, gains, pose, ref):
+        track = tracker_step if self.engine is None else self.engine.track
+        v, w = track(gains, pose, ref)
+        return (-self.v_max, w) if self._on("target_reverse") else (v, w)
+
+    def drive_step(self, coeffs, state, target, measured, *, learn: bool = True):
+        step = drive_step if self.engine is None else self.engine.drive_step
+        u, state = step(coeffs, state, target, measured, learn=learn)
+        if self._on("output_pinned"):
+            u = np.array([self.u_max, float(u[1])])
+        return u, state
+
+
+def controller_engine(faults: Sequence[Fault], backend: FaultyBackend, limits, engine=None):
+    """The loop's engine for ``faults``: a :class:`FaultyEngine` told the time by
+    ``backend``'s reads when a control fault is among them, else ``engine`` unchanged."""
+    if not any(f.name in CONTROL_FAULTS for f in faults):
+        return engine
+    return FaultyEngine(faults, v_max=limits.v_max, u_max=limits.u_max,
+                        now=lambda: backend.t_now, engine=engine)

@@ -64,13 +64,11 @@ def _check_stop(run, k0):
 def test_s2_dropout_at_speed_stops_in_budget_and_latches_at_25T(controller):
     run, k0 = _run(f"encoder_dropout@{T_FAULT}", controller)
     _check_stop(run, k0)
-    recs = run.result.records
     # no valid frame for more than 3T -> stop: detection within 4T
     assert run.metrics["fault_detected_s"] == pytest.approx(3 * T, abs=1.01 * T)
-    # after 25T without data: latched FAULT, drive inhibited to the end
-    first = next(i for i in range(k0, len(recs)) if recs[i].state == FAULT_STATE)
-    assert recs[first].t - T_FAULT == pytest.approx(25 * T, abs=1.01 * T)
-    assert all(r.state == FAULT_STATE and not r.enable for r in recs[first:])
+    # after 25T without data the fault latches -- the brakes only at the predicted standstill
+    # (S18): latched FAULT, drive inhibited to the end
+    _check_latch(run, k0)
     v = run.truth[k0:, 3]
     assert np.all(np.diff(v) <= 1e-6), "the true speed never increases during the stop"
 
@@ -109,10 +107,20 @@ def test_s3_moderate_jump_stops_in_budget():
     assert recs[k0].flags & FLAG_HOLD and recs[k0].mode == "running"
     assert recs[k0 + 1].mode == "stopping"
     # the later, plausible-looking frames are not trusted: latched 25T after the last good one
-    first = next(i for i in range(k0, len(recs)) if recs[i].state == FAULT_STATE)
-    assert recs[first].t - T_FAULT == pytest.approx(25 * T, abs=1.01 * T)
-    assert all(r.state == FAULT_STATE and not r.enable for r in recs[first:])
+    # or, when later, at the predicted standstill
+    _check_latch(run, k0)
     _check_pose_not_corrupted(run, k0)
+
+
+def _check_latch(run, k0):
+    """The S2 latch: not before 25T after the last good frame, and not before the drive model
+    predicts the chair below the brake speed (S18: the true speed then <= 0.15 m/s); the drive
+    inhibited from then to the end."""
+    recs = run.result.records
+    first = next(i for i in range(k0, len(recs)) if recs[i].state == FAULT_STATE)
+    assert recs[first].t - T_FAULT >= 25 * T - 1.01 * T
+    assert abs(run.truth[first, 3]) <= 0.15
+    assert all(r.state == FAULT_STATE and not r.enable for r in recs[first:])
 
 
 def _run_with_backend(chair, fault, **kw):

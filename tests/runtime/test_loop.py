@@ -16,6 +16,7 @@ from hw_io.errors import HardwareError
 from simulation.sim_chair import SimChair
 from runtime.clock import SimClock
 from runtime.log import read_log
+from runtime.metrics import GOAL_TOLERANCE
 from runtime.loop import (Command, LoopState, StepRecord, loop_init, loop_step,
                           make_loop_config, run_loop)
 from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_FALLBACK, FLAG_OVERRUN, INACTIVE,
@@ -89,7 +90,9 @@ def test_closed_loop_follows_a_straight_line(paper_model, design, line, controll
     assert ev.completed and ev.final_state == INACTIVE and ev.fault_detected_s is None
     # ground truth: lateral error to the line y = 0 and the final position
     assert np.max(np.abs(truth[:, 1])) < 0.01
-    assert math.hypot(truth[-1, 0] - 4.0, truth[-1, 1]) < 0.05
+    # at rest near the end; a stop never reverses to come back (S13): within the goal tolerance
+    assert math.hypot(truth[-1, 0] - 4.0, truth[-1, 1]) < GOAL_TOLERANCE
+    assert np.min(truth[:, 3]) >= -0.005
     assert np.max(truth[:, 3]) > 0.45  # it really drove at the path's speed
     # the lifecycle, in order
     seq = []
@@ -172,9 +175,9 @@ def test_end_of_path_stop_from_cruising_speed(paper_model, design, controller, s
         assert recs[k_end + 1].mode == STOPPING  # the stop really started at speed
     # the chair itself: never faster than at the end of the path, its speed changing at most
     # at a_max plus the drive loops' tracking overshoot, and at rest at the end (with 3 s of
-    # settling the tracker first reverses it to the end pose: v_r = 0 after the end)
+    # settling the chair stops past the end pose: a stop never reverses, S13)
     v = truth[k_end:, 3]
-    assert np.max(np.abs(v)) <= v_end + 0.01
+    assert np.max(np.abs(v)) <= v_end + 0.01 and np.min(v) >= -0.005
     assert np.max(np.abs(np.diff(v))) / TS <= 1.25 * lim.a_max  # S4 acts on the targets
     assert abs(truth[-1, 3]) < 0.02 and abs(truth[-1, 4]) < 0.05
     modes = [(r.state, r.mode) for r in recs[k_end:]]
@@ -191,7 +194,10 @@ def test_dropout_at_speed_controlled_stop_then_latch(paper_model, design, line):
     assert not ev.completed and ev.final_state == FAULT
     recs = [r for r in res.records if r.t >= ev.fault_detected_s]
     assert ev.fault_detected_s == pytest.approx(t_f + 3 * TS)  # more than 3T without data
-    assert ev.stop_completed_s == pytest.approx(t_f + 24 * TS)  # latched 25T after last frame
+    # latched 25T after the last frame at the earliest, at the predicted standstill (S18)
+    assert ev.stop_completed_s >= t_f + 24 * TS - 1e-9
+    k_latch = next(i for i, r in enumerate(res.records) if r.t >= ev.stop_completed_s - 1e-9)
+    assert abs(truth[k_latch, 3]) <= 0.15
     v_c = np.array([r.v_c for r in recs])
     assert np.all(np.diff(v_c) <= 1e-12)  # speed target never increasing
     after = [w for w in be.writes if w[0] >= ev.stop_completed_s]

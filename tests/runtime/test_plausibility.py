@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from runtime.artefact import load_design
-from runtime.supervisor import (ACTIVE, FAULT, FLAG_IMPLAUSIBLE_MOTION, FLAG_LATCHED,
+from runtime.supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_MOTION,
+                                FLAG_LATCHED,
                                 FLAG_OPEN_LOOP, INACTIVE, RUNNING, STOPPING, Plausibility,
                                 SupervisorInputs,
                                 supervisor_config, supervisor_gate, supervisor_init,
@@ -62,12 +63,17 @@ def _check_s10(run, t_fault: float, *, reasons: tuple[str, ...], w_bound: float 
     # the measured (odometry's) and the true turn rate after the onset
     bound = 1.2 * LIM.w_max if w_bound is None else w_bound
     assert np.max(np.abs(run.truth[k0:, 4])) <= bound
-    # the trip: one period flagged, an open-loop stop, then FAULT latched to the end
-    trip = next(i for i, r in enumerate(recs) if r.flags & FLAG_IMPLAUSIBLE_MOTION)
-    assert recs[trip].t >= t_fault - 1e-9 and recs[trip].mode == STOPPING
-    assert recs[trip].flags & FLAG_OPEN_LOOP
+    # the trip: one period flagged (S10, or S17's implausible acceleration: a bad frame held
+    # for one period), an open-loop stop, then FAULT latched to the end -- once the drive
+    # model predicts the chair below the brake speed (S18)
+    trip = next(i for i, r in enumerate(recs) if r.flags & (FLAG_IMPLAUSIBLE_MOTION
+                                                             | FLAG_BAD_FRAME))
+    assert recs[trip].t >= t_fault - 1e-9
+    if recs[trip].flags & FLAG_BAD_FRAME:
+        trip += 1
+    assert recs[trip].mode == STOPPING and recs[trip].flags & FLAG_OPEN_LOOP
     first = next(i for i in range(trip, len(recs)) if recs[i].state == FAULT)
-    assert recs[first].t - recs[trip].t <= 25 * T + 1e-9
+    assert abs(run.truth[first, 3]) <= 0.15
     assert all(r.state == FAULT and not r.enable and r.flags & FLAG_LATCHED
                for r in recs[first:])
     m = run.metrics
@@ -81,7 +87,11 @@ def _check_s10(run, t_fault: float, *, reasons: tuple[str, ...], w_bound: float 
 
 WHEEL = ("implausible motion: right wheel stuck or slipping",
          "implausible motion: right wheel turning the wrong way",
-         "implausible motion: measured speed above its limit")
+         "implausible motion: measured speed above its limit",
+         # S17: the wheel's speed changed in one period beyond what the chair can do
+         "implausible motion: right wheel speed jumped beyond what the chair can do (a stuck "
+         "wheel or an encoder fault)")
+JUMPED = WHEEL[3:]
 
 
 @pytest.mark.parametrize("controller", ["pid", "nn"])
@@ -92,7 +102,7 @@ def test_s10_stuck_wheel_on_the_square_at_full_speed(controller):
     run = simulate_run(DESIGN, "square", controller=controller, faults=["stuck_wheel@5"])
     k0 = _onset_index(run, 5.0)
     assert run.truth[k0 - 1, 3] > 0.95 * 0.5, "the fault must come at the square's speed"
-    detected = _check_s10(run, 5.0, reasons=WHEEL[:1])
+    detected = _check_s10(run, 5.0, reasons=WHEEL[:1] + JUMPED)
     assert detected <= 0.25
 
 
@@ -128,7 +138,7 @@ def test_s10_reversed_encoder_at_low_speed_is_a_wheel_turning_the_wrong_way():
     slow = waypoint_trajectory(np.array([[0.0, 0.0], [12.0, 0.0]]), limits=LIM, speed=0.3,
                                wheelbase=B, name="slow")
     run = simulate_run(DESIGN, slow, controller="pid", faults=["reversed_encoder@8"])
-    detected = _check_s10(run, 8.0, reasons=WHEEL[1:2])
+    detected = _check_s10(run, 8.0, reasons=WHEEL[1:2] + JUMPED)
     assert detected <= 6 * T
 
 
@@ -180,7 +190,10 @@ def test_the_stand_in_family_has_the_parameters_the_test_assumes():
 
 @pytest.fixture(scope="module")
 def cfg(paper_model):
-    return supervisor_config(paper_model.limits, paper_model.geometry, paper_model.ts)
+    """The S10 band checks alone: no drive model, and the S17 acceleration check off (the
+    measured motion these tests choose changes in steps)."""
+    return supervisor_config(paper_model.limits, paper_model.geometry, paper_model.ts,
+                             accel_max=math.inf)
 
 
 class Chair:
