@@ -60,13 +60,13 @@ from runtime.model import Geometry, load_model
 from runtime.trajectory import Trajectory, check_start_pose, load_path
 
 from .family import design_family
-from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
+from .faults import Fault, FaultyBackend, controller_engine, overrun_delay_fn, parse_faults
 from .sim_chair import SimChair
 
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
            "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
-           "disconnect_message", "device_trip_message", "task_failure"]
+           "disconnect_message", "device_trip_message", "task_failure", "task_warning"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
 #: about once per simulated second (fraction in [0, 1] of the trajectory's duration)
@@ -209,7 +209,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     _check_chair_pose(chair, pose)
     faults = tuple(sorted(parse_faults(f for f in faults if isinstance(f, str)) + tuple(
         f for f in faults if isinstance(f, Fault)), key=lambda f: f.t))
-    tap = _CounterTap(FaultyBackend(chair, faults, ts=design.ts) if faults else chair)
+    faulty = FaultyBackend(chair, faults, ts=design.ts) if faults else None
+    tap = _CounterTap(faulty if faulty is not None else chair)
+    if faulty is not None:  # the control faults act in the loop's step (S17)
+        loop_kwargs["engine"] = controller_engine(faults, faulty, design.limits,
+                                                  loop_kwargs.get("engine"))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
     if realtime:
@@ -236,6 +240,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         if sink is not None:
             sink.finish()  # S11: the rows written so far are kept (none: nothing is left)
         raise
+    belief.finish()
     q = np.array(truth, dtype=float).reshape(-1, 5)
     tt = belief.times()
     fault_t = faults[0].t if faults else None
@@ -245,6 +250,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                        aborted=not res.events.completed)
     metrics.update(ground_truth=True, metrics_source="ground_truth",
                    start_pose=list(pose), **belief.metrics())
+    if len(q):
+        metrics["overshoot_m"] = _overshoot(traj, q[-1, 0], q[-1, 1])
     metrics.update(_loop_summary(res, controller, design, chair))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if faults:
@@ -322,8 +329,17 @@ class _Belief:
     def add(self, rec: StepRecord) -> None:
         self.rows.append((rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v, rec.enable))
         if self.progress is not None and len(self.rows) % _PROGRESS_EVERY == 0:
-            d = self.traj.duration
-            self.progress(min(rec.ref_time / d, 1.0) if d > 0 else 1.0, rec.ref_time, d)
+            self._report(rec.ref_time)
+
+    def _report(self, ref_time: float) -> None:
+        d = self.traj.duration
+        assert self.progress is not None
+        self.progress(min(ref_time / d, 1.0) if d > 0 else 1.0, ref_time, d)
+
+    def finish(self) -> None:
+        """The last progress call: where the run ended (when not just reported)."""
+        if self.progress is not None and self.rows and len(self.rows) % _PROGRESS_EVERY:
+            self._report(self.rows[-1][1])
 
     def array(self) -> np.ndarray:
         """(n, 7): t, ref_time, x, y, theta, v, enable."""
@@ -556,8 +572,27 @@ def task_failure(metrics: dict) -> str | None:
         return f"the run was stopped before the end of the path: {reasons}"
     err = metrics.get("final_position_error_m", metrics.get("odometry_final_position_error_m"))
     at = "" if err is None else f" {100 * err:.1f} cm from the end of the path"
+    past = metrics.get("overshoot_m")
+    if err is not None and past is not None and past > 0.5 * err:
+        at += (f", {100 * past:.1f} cm past it (a stop does not reverse to come back: the "
+               "chair overshot the end)")
     return (f"the chair did not come to rest within {100 * GOAL_TOLERANCE:g} cm of the end of "
             f"the path: it ended{at}")
+
+
+def task_warning(metrics: dict) -> str | None:
+    """The fallbacks a run that succeeded went through (one line; the commands print it as
+    a warning and exit 0), or None."""
+    warnings = metrics.get("warnings") or ()
+    if not warnings or task_failure(metrics) is not None:
+        return None
+    return "; ".join(warnings) + " -- the path was completed"
+
+
+def _overshoot(traj: Trajectory, x: float, y: float) -> float:
+    """How far (x, y) lies past the end of the path, along its final heading [m]."""
+    xe, ye, the = traj.end_pose
+    return (x - xe) * math.cos(the) + (y - ye) * math.sin(the)
 
 
 def _loop_summary(res: LoopResult, controller: str, design: DriveDesign, chair) -> dict:
@@ -573,6 +608,7 @@ def _loop_summary(res: LoopResult, controller: str, design: DriveDesign, chair) 
         "final_state": ev.final_state,
         "final_mode": ev.final_mode,
         "reasons": list(ev.reasons),
+        "warnings": list(ev.warnings),
         "overruns": int(tm.overruns),
         "missed_deadlines": int(tm.missed),
         "io_errors": int(tm.io_errors),

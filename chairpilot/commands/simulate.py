@@ -27,7 +27,7 @@ from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_st
                                 load_path, parse_start_pose)
 from simulation.faults import parse_faults
 from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
-                                simulate_run, task_failure)
+                                simulate_run, task_failure, task_warning)
 
 from . import add_command
 
@@ -112,6 +112,9 @@ def _finish(command: str, metrics: dict, out: str) -> int:
     print(_summary_line(metrics, out))
     why = task_failure(metrics)
     if why is None:
+        warning = task_warning(metrics)
+        if warning is not None:  # a fallback the run went on through: said, not failed
+            print(f"chairpilot {command}: warning: {warning}", file=sys.stderr)
         return 0
     if not metrics.get("terminated"):  # after a signal, its own line and exit status follow
         print(f"chairpilot {command}: failed: {why}", file=sys.stderr)
