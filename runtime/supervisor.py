@@ -337,6 +337,8 @@ class SupervisorConfig:
         times v_max or w_max for overspeed_periods consecutive periods (S10)
     cross_track_max [m], heading_error_max [rad], track_window_s [s] : bounds of the tracking
         error, and the window over which an error beyond them must shrink (S10)
+    track_clear_s [s] : the tracking watch ends once the error stayed within its bounds this
+        long (S17: an oscillating error cannot reset it)
     motion_latch_periods : the S10 stop ends in FAULT at the latest this many periods after
         the trip [periods] (S18: not before the predicted or measured standstill)
     accel_max [m/s^2], accel_band [m/s] : S17: a trusted frame whose rim speeds changed by
@@ -414,6 +416,7 @@ class SupervisorConfig:
     cross_track_max: float = 0.5
     heading_error_max: float = math.pi / 4.0
     track_window_s: float = 0.5
+    track_clear_s: float = 1.5
     motion_latch_periods: float = 25.0
     accel_max: float = 25.0
     accel_band: float = 0.06
@@ -434,7 +437,7 @@ class SupervisorConfig:
     latch_extra_s: float = 1.0
     open_loop_decel: float = 1.15
     open_loop_fade: float = 0.24
-    observer_s: float = 1.0
+    observer_s: float = 3.0
     reverse_brake: float = 0.5
     reverse_speed_slow: float = 0.05
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
@@ -681,10 +684,12 @@ class Plausibility(NamedTuple):
     overspeed : consecutive checked periods with abs(v) or abs(w) beyond its margin
     track_t : start of the window in which a tracking error beyond its bound must shrink [s]
         (None: within the bound)
-    track_e : the largest normalised tracking error before the window at ``track_t``
+    track_e : the normalised tracking error at ``track_t``
     u_ok : chair inputs written in the last period the wheel and speed checks were clear
     latch_at : after a trip: the stop ends in FAULT at this time at the latest [s]
     track_peak : the largest normalised tracking error in the current window
+    track_peaks : the peaks of the (at most three) windows before it
+    track_in : when the error was last beyond its bound [s]
     stalled : consecutive checked periods with a wheel stalled against the drive model (S17)
     stall_d : the rim-speed deficit of those periods [m]
     turning : consecutive checked periods with the turn rate against the predicted one (S17)
@@ -699,6 +704,8 @@ class Plausibility(NamedTuple):
     u_ok: tuple[float, float] = (0.0, 0.0)
     latch_at: float | None = None
     track_peak: float = 0.0
+    track_peaks: tuple[float, ...] = ()
+    track_in: float = 0.0
     stalled: int = 0
     stall_d: float = 0.0
     turning: int = 0
@@ -1275,6 +1282,7 @@ def _motion_suspect(c: SupervisorConfig, st: SupervisorState, x: SupervisorInput
                      or mon.turning)
     mon = mon._replace(deviating=deviating, reversing=reversing, overspeed=overspeed,
                        track_t=track[0], track_e=track[1], track_peak=track[2],
+                       track_peaks=track[4], track_in=track[5],
                        stalled=stalled, stall_d=stall_d, turning=turning,
                        u_ok=st.u_good if was_clear else mon.u_ok)
     if side < 0:
@@ -1323,30 +1331,38 @@ def _motion_fault(c: SupervisorConfig, mon: Plausibility, side: int, grown: bool
 
 
 def _tracking_growth(c: SupervisorConfig, mon: Plausibility, x: SupervisorInputs, t: float
-                     ) -> tuple[float | None, float, float, bool]:
+                     ) -> tuple[float | None, float, float, bool, tuple[float, ...], float]:
     """S10/S17: a tracking error beyond its bound that keeps growing.
 
     The error e is :func:`_tracking_error` (cross-track, along-track and heading over their
-    bounds). Beyond 1 a window of ``track_window_s`` starts; at each window's end its peak
-    (after its first period) is compared with the largest error before it: not smaller -- the
-    error keeps growing (a
-    steady or an oscillating error beyond the bound included); smaller -- a new window; a
-    window whose peak is within the bound ends the watch (an oscillating error that dips
-    below the bound does not reset it). Returns (window start [s] or None, the largest error
-    before the window, the window's peak, grown).
+    bounds). Beyond 1 a window of ``track_window_s`` starts (again each time e crosses the
+    bound from within). A window ends grown when e at its end is beyond the bound and not
+    smaller than at its start, or when its peak is at least 0.995 times the largest peak of
+    the (at most three) windows before it (a steady, growing or oscillating envelope). The
+    watch ends only once e stayed within the bound for ``track_clear_s``: an error that dips
+    below the bound in each swing does not reset it. Returns (window start [s] or None, e at
+    the window's start, the window's peak, grown, the earlier windows' peaks, when e was last
+    beyond the bound [s]).
     """
     e = _tracking_error(c, x)
     t0 = mon.track_t
+    beyond = e > 1.0
     if t0 is None:
-        return (t, e, 0.0, False) if e > 1.0 else (None, 0.0, 0.0, False)
+        return (t, e, e, False, (), t) if beyond else (None, 0.0, 0.0, False, (), 0.0)
+    peaks = mon.track_peaks
+    if beyond and mon.track_in < t - 1.5 * c.ts:  # crossed the bound again: a new window
+        return t, e, e, False, (peaks + (mon.track_peak,))[-3:], t
     peak = max(mon.track_peak, e)
+    last_in = t if beyond else mon.track_in
     if t - t0 < c.track_window_s - 1e-9 * c.ts:
-        return t0, mon.track_e, peak, False
-    if peak >= mon.track_e and peak > 1.0:
-        return t0, mon.track_e, peak, True
-    if peak <= 1.0:
-        return None, 0.0, 0.0, False
-    return t, max(mon.track_e, peak), 0.0, False
+        return t0, mon.track_e, peak, False, peaks, last_in
+    grown = (beyond and e >= mon.track_e) or (
+        bool(peaks) and peak > 1.0 and peak >= 0.995 * max(peaks))
+    if grown:
+        return t0, mon.track_e, peak, True, peaks, last_in
+    if t - last_in >= c.track_clear_s - 1e-9 * c.ts:
+        return None, 0.0, 0.0, False, (), 0.0
+    return t, e, e, False, (peaks + (peak,))[-3:], last_in
 
 
 def _path_target(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs
@@ -1637,10 +1653,10 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
             ) -> tuple[float, float, bool]:
     """S17 governor on the measured (and predicted) speed: the steady-state speed of the chair
     inputs, G(0) u, is kept within ``v_max + governor_gain (v_max - |v|)`` (at v_max: v_max;
-    beyond it less), whatever the controller outputs; commanded to rest (a closed-loop stop,
-    the end of the path, a stop-and-turn corner) and slower than ``reverse_speed_slow`` it
-    brakes no harder than ``reverse_brake`` times the measured speed against the direction of travel
-    (the stop's, or the path's): the chair comes to rest without reversing (S13). Returns
+    beyond it less), whatever the controller outputs; slower than ``reverse_speed_slow`` (a
+    closed-loop stop, the end of the path, a stop-and-turn corner) it brakes no harder than
+    ``reverse_brake`` times the measured speed against the direction of travel (the stop's,
+    or the path's): the chair comes to rest without reversing (S13). Returns
     (u1, u2, whether the speed limit cut them)."""
     m = c._model
     assert m is not None
@@ -1652,9 +1668,9 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     v0 = st.stop.v0
     d = (0.0 if abs(v0) <= c.stop_rest_v else math.copysign(1.0, v0)) if stopping \
         else st.path_dir
-    if d and d * st.limiter.v <= c.stop_rest_v and d * st.v_good < c.reverse_speed_slow:
-        # S13: commanded to rest, slow: brake no harder than reverse_brake times the speed
-        # (never against the direction of travel once at rest)
+    if d and d * st.v_good < c.reverse_speed_slow:
+        # S13: slow: brake no harder than reverse_brake times the speed (never against the
+        # direction of travel once at rest)
         floor = -c.reverse_brake * max(d * st.v_good, 0.0)
         if d > 0.0:
             lo = max(lo, floor)

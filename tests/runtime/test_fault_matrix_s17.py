@@ -210,3 +210,48 @@ def test_the_end_of_the_path_is_a_stop_without_reversing_and_names_itself(chairs
     assert run.metrics["reasons"] == ["end of the path reached"]
     assert np.min(run.truth[:, 3]) >= -0.005
     assert abs(run.truth[-1, 3]) < 0.01 and abs(run.truth[-1, 4]) < 0.02
+
+
+def test_a_fallback_the_run_went_on_through_is_a_warning_not_a_failure():
+    from simulation.harness import task_warning
+
+    done = {"completed": True, "loop_completed": True, "final_state": "inactive",
+            "reasons": ["end of the path reached"],
+            "warnings": ["the network fell back to the PID at t = 24.70 s (flag drive_fallback)"]}
+    assert task_failure(done) is None
+    assert task_warning(done).startswith("the network fell back to the PID at t = 24.70 s")
+    assert task_warning({**done, "warnings": []}) is None
+    failed = {**done, "completed": False, "final_position_error_m": 0.137, "overshoot_m": 0.114}
+    assert task_warning(failed) is None
+    assert "11.4 cm past it" in task_failure(failed)
+
+
+def test_stop_requested_only_for_a_requested_stop(chairs):
+    """A signal's stop says "stop requested"; the end of the path says so; a fault names
+    itself (the loop's own requests are not "stop requested")."""
+    from runtime.termination import StopRequest
+
+    design = chairs["paper"]
+    req = StopRequest()
+    calls = []
+
+    def on_record(rec):
+        calls.append(rec.t)
+        if rec.t >= 4.0 and not req.signum:
+            req.request(15)  # SIGTERM mid-run
+    from runtime.clock import SimClock
+    from runtime.loop import make_loop_config, run_loop
+    from simulation.harness import sim_chair_for
+
+    traj = _straight(design)
+    cfg = make_loop_config(design, traj, controller="pid")
+    chair = sim_chair_for(design)
+    truth = []
+
+    def record(rec):
+        on_record(rec)
+        truth.append(chair.true_velocity[0])
+    res = run_loop(chair, cfg, clock=SimClock(cfg.ts), on_record=record, stop=req)
+    assert res.events.terminated and res.events.reasons == ("stop requested",)
+    assert min(truth) >= -0.005, "the stop never reverses"
+    assert abs(truth[-1]) < 0.01

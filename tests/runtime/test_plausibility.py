@@ -25,7 +25,8 @@ from runtime.supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_
                                 supervisor_config, supervisor_gate, supervisor_init,
                                 supervisor_step)
 from runtime.trajectory import square_trajectory, waypoint_trajectory
-from simulation.harness import sim_chair_for, simulate_run
+from runtime.metrics import GOAL_TOLERANCE
+from simulation.harness import sim_chair_for, simulate_run, task_failure
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 DESIGN = load_design(DATA / "sim" / "design_minimal.json")
@@ -150,7 +151,12 @@ def _clean(design, path, controller, family):
     recs = run.result.records
     flagged = [r.t for r in recs if r.flags & FLAG_IMPLAUSIBLE_MOTION]
     assert not flagged, (path, controller, family, flagged[:1], run.metrics["reasons"])
-    assert run.metrics["completed"] is True, run.metrics["reasons"]
+    m = run.metrics
+    if not m["completed"]:  # a stop never reverses (S13): a chair of the family that overshot
+        # the end stops past it, named as such, within twice the goal tolerance
+        why = task_failure(m)
+        assert m["loop_completed"] and "past it" in why, why
+        assert m["final_position_error_m"] < 2 * GOAL_TOLERANCE, why
     return run
 
 
@@ -296,7 +302,8 @@ def test_a_tracking_error_that_keeps_growing_trips_one_that_shrinks_does_not(cfg
     for k in range(3 * window):
         d, _, flags = ch.step(target=(0.5, 0.0), cross=0.9 - 0.002 * k)
         assert not flags & FLAG_IMPLAUSIBLE_MOTION
-    ch.step(target=(0.5, 0.0))  # back within the bound
+    for _ in range(round(cfg.track_clear_s / cfg.ts) + 1):  # back within the bound long
+        ch.step(target=(0.5, 0.0))  # enough to end the watch (a dip does not, S17)
     for k in range(3 * window):  # heading beyond 45 deg, shrinking
         d, _, flags = ch.step(target=(0.5, 0.0), heading=-math.radians(80) + 0.001 * k)
         assert not flags & FLAG_IMPLAUSIBLE_MOTION

@@ -1,0 +1,258 @@
+"""SAFETY S17/S18 on the supervisor's own step: each new check alone, with the drive model of
+the paper's plant (no loop, no simulated chair), and the loop's device time stamps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from runtime.supervisor import (FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_IMPLAUSIBLE_MOTION,
+                                RUNNING, STOPPING, SupervisorInputs, drive_model_of,
+                                supervisor_config, supervisor_gate, supervisor_init,
+                                supervisor_step)
+
+
+@pytest.fixture(scope="module")
+def cfg(paper_model):
+    """The S17 checks with the paper's drive model; S10's band (made for a chair its drive
+    loops hurry along, which this open-loop test chair is not) out of the way."""
+    return supervisor_config(paper_model.limits, paper_model.geometry, paper_model.ts,
+                             plant=paper_model.plant, wheel_band=10.0)
+
+
+class Chair:
+    """supervisor_step -> supervisor_gate around a chair that is the drive model itself (its
+    steady state through its two lags per channel), whose measurement the test may replace:
+    ``meas(v, w)``."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.st = supervisor_init(cfg)
+        self.t = 0.0
+        self.v = self.w = 0.0
+        self.inner = np.zeros(2)
+        self.g = np.array(cfg.drive_gain).reshape(2, 2)
+        lags = np.array(cfg.drive_lags).reshape(2, 2)
+        self.k = 1.0 - np.exp(-cfg.ts / lags)
+
+    def step(self, *, request=None, target=(0.0, 0.0), meas=None, u=None, **kw):
+        mv, mw = (self.v, self.w) if meas is None else meas(self.v, self.w)
+        d, self.st = supervisor_step(self.cfg, self.st, SupervisorInputs(
+            t=self.t, request=request, v_meas=mv, w_meas=mw, v_target=target[0],
+            w_target=target[1], cycle_time=self.cfg.ts, **kw))
+        if u is None:  # a controller that inverts the steady state: u = G(0)^-1 target
+            u = np.linalg.solve(self.g, [d.v_target, d.w_target])
+        u1, u2, en, flags, self.st = supervisor_gate(self.cfg, self.st, d, u)
+        z = self.g @ [u1, u2] if en else np.zeros(2)
+        self.inner += (z - self.inner) * self.k[:, 0]
+        self.v += (self.inner[0] - self.v) * self.k[0, 1]
+        self.w += (self.inner[1] - self.w) * self.k[1, 1]
+        if not en:  # the brakes
+            self.inner[:] = 0.0
+            self.v, self.w = self.v * 0.9, self.w * 0.9
+        self.t = round(self.t + self.cfg.ts, 9)
+        return d, (u1, u2, en), flags
+
+    def start(self):
+        self.step(request="configure")
+        self.step(request="activate")
+        for _ in range(27):
+            d, *_ = self.step(request="arm")
+        assert d.mode == RUNNING
+
+    def cruise(self, v=1.0, n=200, **kw):
+        for _ in range(n):
+            d, cmd, flags = self.step(target=(v, 0.0), v_ref=v, **kw)
+        assert d.mode == RUNNING and not flags & FLAG_IMPLAUSIBLE_MOTION, d.reason
+        return cmd
+
+
+def test_the_drive_model_is_the_plants_steady_state_and_its_slow_lags(paper_model):
+    gain, lags = drive_model_of(paper_model.plant)
+    assert gain == pytest.approx((1.4, 0.125, 0.1, 1.8))
+    assert lags == pytest.approx((0.8, 0.225, 0.5, 0.2))
+
+
+def test_a_counter_jump_below_the_increment_bound_is_an_implausible_acceleration(cfg):
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(1.0)
+    jump = 107 * math.pi * 0.35 / 4096 / cfg.ts  # 107 ticks in one period [m/s of rim speed]
+    d, _, flags = ch.step(target=(1.0, 0.0), v_ref=1.0,
+                          meas=lambda v, w: (v + 0.5 * jump, w + jump / cfg.wheelbase))
+    assert flags & FLAG_BAD_FRAME and "jumped beyond what the chair can do" in d.reason
+    d, _, flags = ch.step(target=(1.0, 0.0), v_ref=1.0)
+    assert d.mode == STOPPING and d.drive == "open"
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.3, 1.0])
+def test_frozen_counts_are_caught_within_0_3_s_at_any_speed(cfg, speed):
+    """Counts that freeze (measured 0) while motion is commanded: from rest (the command
+    ramps up) and at speed; the chair never speeds up meanwhile."""
+    ch = Chair(cfg)
+    ch.start()
+    if speed:
+        ch.cruise(speed)
+    frozen = (0.0, 0.0)  # the counters stop: the measured speed is zero
+    v_before = ch.v
+    moving = ch.t if speed else None  # from rest: once the true chair moves (0.02 m/s)
+    for _ in range(100):
+        d, cmd, flags = ch.step(target=(1.0 if not speed else speed, 0.0), v_ref=1.0,
+                                meas=lambda v, w: frozen)
+        if moving is None and ch.v > 0.02:
+            moving = ch.t
+        if flags & (FLAG_IMPLAUSIBLE_MOTION | FLAG_BAD_FRAME):
+            break
+    assert flags & (FLAG_IMPLAUSIBLE_MOTION | FLAG_BAD_FRAME), "never caught"
+    assert moving is not None and ch.t - moving <= 0.3
+    assert ch.v <= v_before + (0.35 if not speed else 0.02)
+
+
+def test_swapped_counters_are_a_turn_against_the_prediction(cfg):
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(0.5)
+    turning = None
+    for _ in range(150):
+        d, _, flags = ch.step(target=(0.5, 0.8), v_ref=0.5, meas=lambda v, w: (v, -w))
+        if turning is None and abs(ch.w) > 0.3:
+            turning = ch.t
+        if flags & FLAG_IMPLAUSIBLE_MOTION:
+            break
+    assert flags & FLAG_IMPLAUSIBLE_MOTION and "turn against" in d.reason
+    assert turning is not None and ch.t - turning <= 0.3  # of turning at 0.3 rad/s
+
+
+def test_an_oscillating_tracking_error_cannot_reset_the_check(cfg):
+    """A cross-track error swinging +-0.7 m (beyond its 0.5 m bound at each crest, within it
+    in between) trips; one that decays does not."""
+    period = 1.6  # [s]
+    for decay, trips in ((0.0, True), (0.6, False)):
+        ch = Chair(cfg)
+        ch.start()
+        ch.cruise(0.5, n=20)
+        tripped = False
+        for k in range(400):
+            t = k * cfg.ts
+            e = 0.7 * math.exp(-decay * t) * math.sin(2 * math.pi * t / period)
+            d, _, flags = ch.step(target=(0.5, 0.0), v_ref=0.5, cross_track=e)
+            if flags & FLAG_IMPLAUSIBLE_MOTION:
+                tripped = True
+                assert "tracking error" in d.reason
+                break
+        assert tripped is trips, decay
+
+
+def test_the_along_track_error_counts_while_the_path_moves(cfg):
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(0.5, n=20)
+    for k in range(100):  # the reference runs away: 1.0 m behind it and more
+        d, _, flags = ch.step(target=(0.5, 0.0), v_ref=0.5, along_track=-1.0 - 0.01 * k)
+        if flags & FLAG_IMPLAUSIBLE_MOTION:
+            break
+    assert flags & FLAG_IMPLAUSIBLE_MOTION and "tracking error" in d.reason
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(0.5, n=20)
+    for _ in range(100):  # at the end of the path (reference at rest): not judged
+        d, _, flags = ch.step(target=(0.0, 0.0), v_ref=0.0, along_track=0.3 + 1.0)
+        assert not flags & FLAG_IMPLAUSIBLE_MOTION
+
+
+def test_a_target_against_the_path_is_clamped_and_held_is_a_fault(cfg):
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(1.0)
+    for k in range(30):
+        d, _, flags = ch.step(target=(-cfg.limits.v_max, 0.0), v_ref=1.0)
+        assert d.v_target >= -1e-12  # never commanded backwards
+        if flags & FLAG_IMPLAUSIBLE_MOTION:
+            break
+    assert "against the path" in d.reason and d.mode == STOPPING and d.drive == "closed"
+    assert (k + 1) * cfg.ts == pytest.approx(cfg.against_s, abs=1.01 * cfg.ts)
+    # at the end of the path (reference at rest) a negative target is only clamped
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(0.5, n=50)
+    for _ in range(50):
+        d, _, flags = ch.step(target=(-0.05, 0.0), v_ref=0.0)
+        assert d.v_target >= -1e-12 and not flags & FLAG_IMPLAUSIBLE_MOTION
+
+
+def test_the_governor_keeps_the_speed_within_1_05_v_max_whatever_the_output(cfg):
+    """A controller output pinned at +u_max: the governor cuts the inputs on the measured
+    (and predicted) speed; kept cutting, it is a bad output and an open-loop stop."""
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(1.0)
+    peak = 0.0
+    for _ in range(100):
+        d, cmd, flags = ch.step(target=(1.0, 0.0), v_ref=1.0, u=(1.5, 0.0))
+        peak = max(peak, ch.v)
+        if d.mode == STOPPING:
+            break
+    assert peak <= 1.05 * cfg.limits.v_max
+    assert d.mode == STOPPING and "governor" in d.reason
+
+
+def test_the_open_loop_stop_is_a_feed_forward_through_the_model(cfg):
+    """Data lost at 1 m/s: the inputs written decelerate the model (not a scaled copy of the
+    last inputs), the brakes wait for the predicted standstill."""
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(1.0)
+    u_before = ch.st.u_good
+    inputs, speeds = [], []
+    for _ in range(200):
+        d, cmd, flags = ch.step(target=(1.0, 0.0), v_ref=1.0, frame=1)  # FRAME_MISSING
+        inputs.append(cmd)
+        speeds.append(ch.v)
+        if not cmd[2]:
+            break
+    u = np.array([c[0] for c in inputs])
+    assert np.min(u) < 0.0 < u_before[0]  # it brakes: no copy of the last (positive) inputs
+    assert abs(speeds[-2]) <= 0.15  # the brakes at standstill, not at 25T
+    assert len(inputs) * cfg.ts > 25 * cfg.ts
+
+
+def test_a_bad_output_flag_marks_the_governors_stop(cfg):
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(1.0)
+    seen = 0
+    for _ in range(100):
+        _, _, flags = ch.step(target=(1.0, 0.0), v_ref=1.0, u=(1.5, 0.0))
+        seen |= flags
+    assert seen & FLAG_BAD_OUTPUT
+
+
+def test_odometry_judges_motion_on_the_devices_time_stamps(paper_model):
+    """A late loop cycle (jitter: the loop's clock runs 10 ms late, then 10 ms early) reading
+    frames stamped on the device's 20 ms grid: the measured speed stays the chair's."""
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.loop import loop_init, loop_step, make_loop_config
+    from runtime.trajectory import waypoint_trajectory
+
+    design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" /
+                         "design_minimal.json")
+    traj = waypoint_trajectory(np.array([[0.0, 0.0], [4.0, 0.0]]), limits=design.limits,
+                               speed=0.5, wheelbase=design.geometry.wheelbase)
+    cfg = make_loop_config(design, traj, controller="pid")
+
+    class Frame:
+        def __init__(self, t, ticks):
+            self.t, self.ticks_right, self.ticks_left, self.seq, self.valid = t, ticks, ticks, 0, True
+    per = 0.5 / (math.pi * 0.35) * 4096 * 0.02  # ticks per period at 0.5 m/s
+    st = loop_init(cfg)
+    speeds = []
+    for k in range(40):
+        jitter = 0.01 if k % 2 else -0.005  # loop time off the device's grid
+        _, st, rec = loop_step(cfg, st, Frame(0.02 * k, int(round(per * k))),
+                               0.02 * k + jitter)
+        speeds.append(rec.v)
+    assert np.allclose(speeds[2:], 0.5, atol=0.02)
