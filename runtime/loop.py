@@ -763,7 +763,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
         deactivated on return (brakes on)
     config : :class:`LoopConfig`
     clock : :class:`runtime.clock.RealClock` or :class:`runtime.clock.SimClock`
-    duration : hard limit of loop time [s]; default: path duration + settle + arming + 60 s
+    duration : hard limit of loop time [s]; default: path duration (over the S5 fallback's
+        speed factor) + settle + arming + 60 s
     on_record : called with every :class:`StepRecord` (outside the timed step)
     log : a path (a :class:`runtime.log.CsvLog` is written there) or an object with
         ``write(record)``
@@ -776,8 +777,9 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     LoopResult
     """
     ts = config.ts
-    if duration is None:
-        duration = config.trajectory.duration + config.settle_s + config.arm_timeout_s + 60.0
+    if duration is None:  # (the S5 fallback slows the reference: room for that too)
+        duration = (config.trajectory.duration / config.supervisor.fallback_scale
+                    + config.settle_s + config.arm_timeout_s + 60.0)
     own_log, sink = _open_log(log)
     request = stop if stop is not None else current_stop()
     tally = _Tally(int(duration / ts) + 16)
