@@ -1,6 +1,6 @@
 """Benchmark: calibration from driving logs on the optiodom motion-capture recordings.
 
-The recordings (../shared/data/optiodom-logs, see its README) are 98 runs in 21 datasets of one
+The recordings (tests/data/optiodom-logs, see its README) are 98 runs in 21 datasets of one
 small differential-drive robot: UMBmark squares and circles, in June and December 2020. Each
 held-out dataset is predicted by a geometry fitted on the OTHER datasets of its group, in
 segments of 10 s re-anchored at the ground truth (:class:`design.drive_calibration
@@ -37,7 +37,7 @@ from design.drive_calibration import (DriveCalibration, DriveLog, load_log_model
 from design.drive_calibration_study import published_parameters
 from runtime.model import Geometry
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "optiodom-logs"
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "optiodom-logs"
 METHODS = (("umbmark", "UMBmark"), ("jung-chung", "Jung&Chung"), ("optiodom", "OptiOdom"))
 
 

@@ -46,8 +46,9 @@ __all__ = ["RECORDINGS", "PUBLISHED", "QUICK_GROUPS", "SEGMENT_S", "HeldOut", "D
            "published_parameters",
            "recordings_present", "recordings_study", "simulated_study", "driving_study"]
 
-#: the optiodom motion-capture recordings (a sibling of the project's shared data)
-RECORDINGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "optiodom-logs"
+#: the optiodom motion-capture recordings, shipped with the tests (MIT; see their README); an
+#: installed package without the tests falls back to simulated logs
+RECORDINGS = Path(__file__).resolve().parents[1] / "tests" / "data" / "optiodom-logs"
 #: (key in published_parameters.csv, label) of the published calibrations
 PUBLISHED = (("umbmark", "UMBmark"), ("jung-chung", "Jung & Chung"), ("optiodom", "OptiOdom"))
 #: the groups of datasets held out by a quick study of the recordings

@@ -15,7 +15,7 @@
 # # Odometry calibration on real recordings
 #
 # Two kinds of real data of a small differential-drive robot with motion-capture ground truth
-# (the optiodom recordings in `../shared/data`, beside the project):
+# (the optiodom recordings, MIT-licensed, shipped in the project's `tests/data`):
 #
 # * `optiodom-umbmark/`: bidirectional-square (UMBmark) return positions, calibrated by least
 #   squares and compared with the published UMBmark parameters;
@@ -39,7 +39,7 @@ try:
     HERE = Path(__file__).resolve().parent
 except NameError:  # run as a notebook from examples/
     HERE = Path.cwd()
-DATA = Path(os.environ.get("CHAIRPILOT_DATA") or HERE.parent.parent / "shared" / "data")
+DATA = Path(os.environ.get("CHAIRPILOT_DATA") or HERE.parent / "tests" / "data")
 UMBMARK, LOGS = DATA / "optiodom-umbmark", DATA / "optiodom-logs"
 
 if not (UMBMARK / "datasets.csv").is_file():

@@ -1,4 +1,4 @@
-"""Shared fixtures. Paths to the data beside the project skip cleanly when it is absent."""
+"""Shared fixtures. The real recordings the tests use ship in tests/data (MIT, with their licence)."""
 
 from __future__ import annotations
 
@@ -7,14 +7,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / "shared" / "data"
-UMBMARK_DIR = SHARED_DATA / "optiodom-umbmark"
+TEST_DATA = ROOT / "tests" / "data"
+UMBMARK_DIR = TEST_DATA / "optiodom-umbmark"
 
 
 @pytest.fixture
 def umbmark_dir() -> Path:
-    if not (UMBMARK_DIR / "datasets.csv").is_file():
-        pytest.skip("../shared/data/optiodom-umbmark is not present on this machine")
+    assert (UMBMARK_DIR / "datasets.csv").is_file(), "tests/data/optiodom-umbmark is missing"
     return UMBMARK_DIR
 
 

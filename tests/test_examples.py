@@ -17,7 +17,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
-SHARED_DATA = ROOT.parent / "shared" / "data"
 
 #: example -> lines its output must contain
 EXPECTED = {
@@ -45,8 +44,6 @@ def _run(name: str, tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("name", sorted(set(EXPECTED) - {AS_NOTEBOOK}))
 def test_the_example_runs(name, tmp_path):
-    if name == "calibrate_real_data.py" and not (SHARED_DATA / "optiodom-umbmark").is_dir():
-        pytest.skip("../shared/data is not present on this machine")
     res = _run(name, tmp_path)
     assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
     for line in EXPECTED[name]:

@@ -1,4 +1,4 @@
-"""Calibration on the real optiodom UMBmark recordings (../shared/data/optiodom-umbmark).
+"""Calibration on the real optiodom UMBmark recordings (tests/data/optiodom-umbmark).
 
 Each dataset is read in place (never copied). The ``*_runs.csv`` files reproduce the closed form
 of ``datasets.csv``; the ``*_runs_odo.csv`` variant (with the odometry's own end point, which

@@ -1,4 +1,4 @@
-"""Calibration from driving logs on the real optiodom recordings (../shared/data/optiodom-logs).
+"""Calibration from driving logs on the real optiodom recordings (tests/data/optiodom-logs).
 
 98 runs of one small differential-drive robot with motion-capture ground truth, read in place.
 The held-out test: each dataset is predicted by the geometry fitted on the other datasets of its
@@ -22,13 +22,12 @@ from design.drive_calibration import (DriveCalibration, load_log_model, read_dri
 from runtime.model import Geometry
 
 ROOT = Path(__file__).resolve().parents[2]
-LOGS_DIR = ROOT.parent / "shared" / "data" / "optiodom-logs"
+LOGS_DIR = ROOT / "tests" / "data" / "optiodom-logs"
 
 
 @pytest.fixture(scope="module")
 def logs_dir() -> Path:
-    if not (LOGS_DIR / "runs.csv").is_file():
-        pytest.skip("../shared/data/optiodom-logs is not present on this machine")
+    assert (LOGS_DIR / "runs.csv").is_file(), "tests/data/optiodom-logs is missing"
     return LOGS_DIR
 
 
