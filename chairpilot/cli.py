@@ -224,7 +224,8 @@ class _DebugHandler(logging.StreamHandler):
 #: optional libraries -> the extra that installs them
 EXTRAS = {"casadi": "design", "scipy": "design", "control": "design", "cvxpy": "design",
           "matplotlib": "design", "serial": "hw",
-          "can": "hw", "cantools": "hw", "dask": "dask", "distributed": "dask"}
+          "can": "hw", "cantools": "hw", "dask": "dask", "distributed": "dask",
+          "rosbags": "ros", "mcap": "ros"}
 
 #: system errors that come from the user's environment (files, disks), not from a bug
 _USER_ERRNOS = frozenset({errno.ENOENT, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR,

@@ -147,8 +147,9 @@ class DriveLog:
         The file it was read from (used in messages).
     t : ndarray (n,)
         Time [s], strictly increasing.
-    ticks_left, ticks_right : ndarray (n,) of int64
-        Raw encoder counter values [counts] (they may wrap).
+    ticks_left, ticks_right : ndarray (n,) of int64, or of float
+        Raw encoder counter values [counts] (they may wrap); float: counts from wheel angles
+        (a ROS 2 bag's joint states in radians, :mod:`design.bags`), which do not wrap.
     pose_gt : ndarray (n, 3)
         Ground-truth pose (x [m], y [m], theta [rad]) of the axle midpoint; NaN rows where
         nothing was observed.
@@ -169,7 +170,10 @@ class DriveLog:
         return np.isfinite(self.pose_gt).all(axis=1)
 
     def increments(self, counter_bits: int) -> tuple[np.ndarray, np.ndarray]:
-        """Signed modular tick increments (right, left) between consecutive rows, (n-1,) each."""
+        """Signed modular tick increments (right, left) between consecutive rows, (n-1,) each
+        (float counts from wheel angles do not wrap: their plain differences)."""
+        if self.ticks_right.dtype.kind == "f" or self.ticks_left.dtype.kind == "f":
+            return np.diff(self.ticks_right), np.diff(self.ticks_left)
         m = 1 << int(counter_bits)
         half = m >> 1
 

@@ -4,7 +4,8 @@ Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 (descending powers of s); optional ``[plant.lower]`` / ``[plant.upper]`` (explicit bounds G1, G2)
 or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``;
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
-the hardware layer: ``hw_io.backend_sections``).
+the hardware layer: ``hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
+bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
@@ -49,10 +50,13 @@ __all__ = [
     "TS_PER_TIME_CONSTANT",
     "LIMIT_RANGES",
     "BACKEND_NAMES",
+    "BagJoints",
+    "BAG_UNITS",
     "ChairModel",
     "fastest_time_constant",
     "unusual_values",
     "load_model",
+    "bag_joints",
     "parse_model",
 ]
 
@@ -185,6 +189,25 @@ LIMIT_RANGES: dict[str, Plausible] = {
 STOP_DISTANCE_USUAL = 2.0
 
 
+#: what a JointState's position of a wheel is in: "rad" (wheel angle) or "ticks" (counter)
+BAG_UNITS = ("rad", "ticks")
+
+
+@dataclass(frozen=True)
+class BagJoints:
+    """The model file's ``[bag]``: which joints of a sensor_msgs/JointState are the wheels.
+
+    ``left_joint``, ``right_joint``: joint names (default ``left_wheel_joint``,
+    ``right_wheel_joint``, as ROS 2's diff_drive_controller names them); ``units``: their
+    position is the wheel angle ``"rad"`` (ROS's convention, the default) or the raw encoder
+    counter ``"ticks"`` (wrapping per ``[geometry] counter_bits``).
+    """
+
+    left_joint: str = "left_wheel_joint"
+    right_joint: str = "right_wheel_joint"
+    units: str = "rad"
+
+
 @dataclass(frozen=True)
 class ChairModel:
     """A validated model file.
@@ -207,6 +230,8 @@ class ChairModel:
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
         (``hw_io.backend_sections``), since the runtime does not know the devices.
+    bag : BagJoints
+        the ``[bag]`` section (its defaults when absent).
     warnings : tuple of str
         one line per unusual value (file, key, value, the usual range); empty for the paper.
     """
@@ -222,6 +247,7 @@ class ChairModel:
     defaults_used: tuple[str, ...] = field(default=())
     warnings: tuple[str, ...] = field(default=())
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+    bag: BagJoints = field(default_factory=BagJoints)
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -236,7 +262,7 @@ _SECTION_KEYS = {
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
-_FREE_SECTIONS = ("backend",)  # tables of tables, checked by _backends
+_FREE_SECTIONS = ("backend", "bag")  # checked by _backends and bag_joints
 
 
 class _Reader:
@@ -356,7 +382,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         limits=limits,
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
-        backends=_backends(r, doc))
+        backends=_backends(r, doc), bag=bag_joints(doc, source=source))
     notes = unusual_values(model)
     for note in notes:
         warnings.warn(note, ModelWarning, stacklevel=2)
@@ -477,6 +503,41 @@ def _backends(r: _Reader, doc: dict) -> dict[str, dict[str, object]]:
                 raise r.fail(f"[backend.{name}] {k}",
                              f"must be a string, number or boolean, got {v!r}")
         out[name] = dict(t)
+    return out
+
+
+def bag_joints(doc: Mapping, *, source: str = "<model>") -> BagJoints:
+    """The ``[bag]`` section of a parsed model file (:class:`BagJoints`; its defaults when the
+    section is absent).
+
+    Raises
+    ------
+    ModelError
+        naming the file and the key: an unknown key, a name that is not a non-empty string,
+        the same joint twice, units other than :data:`BAG_UNITS`.
+    """
+    r = _Reader(source)
+    if "bag" not in doc:
+        return BagJoints()
+    t = r.table(dict(doc), "bag")
+    keys = ("left_joint", "right_joint", "units")
+    for k in t:
+        if k not in keys:
+            raise r.fail(f"[bag] {k}", f"unknown key (expected one of {', '.join(keys)})")
+    out = BagJoints()
+    for k in ("left_joint", "right_joint"):
+        v = t.get(k, getattr(out, k))
+        if not isinstance(v, str) or not v.strip():
+            raise r.fail(f"[bag] {k}", f"must be a joint name (a non-empty string), got {v!r}")
+    units = t.get("units", out.units)
+    if units not in BAG_UNITS:
+        raise r.fail("[bag] units", f"must be one of {', '.join(map(repr, BAG_UNITS))}, got "
+                     f"{units!r}")
+    out = BagJoints(t.get("left_joint", out.left_joint), t.get("right_joint", out.right_joint),
+                    units)
+    if out.left_joint == out.right_joint:
+        raise r.fail("[bag] right_joint", f"{out.right_joint!r} is also the left_joint (the "
+                     "wheels are two joints)")
     return out
 
 

@@ -150,8 +150,8 @@ def command_logs(args) -> int:
     from runtime.artefact import dump_artefact, load_design
     from runtime.version import __version__
 
-    from design.drive_calibration import (DriveCalibration, _encoder_text, format_report,
-                                          read_drive_log)
+    from design.bags import log_sha256, read_drive_logs
+    from design.drive_calibration import DriveCalibration, _encoder_text, format_report
 
     segment = _check_segment(args.segment)
     for option in ("side", "straight"):
@@ -160,12 +160,12 @@ def command_logs(args) -> int:
                                   "--logs")
     design = load_design(args.design) if args.design else None
     nominal, nominal_source = _nominal_for_logs(args.model, design)
-    logs = [read_drive_log(p) for p in args.logs]
+    logs = read_drive_logs(args.logs, topics=args.topics, model=args.model, geometry=nominal)
     names = ", ".join(str(p) for p in args.logs[:3]) + (" ..." if len(args.logs) > 3 else "")
     cal = DriveCalibration(nominal=nominal, segment=segment, source=names).fit(logs)
     cal.cross_validate()
     prov = dict(toolbox_version=__version__, created_utc=_now(),
-                logs=[str(p) for p in args.logs], logs_sha256=[_sha256(p) for p in args.logs],
+                logs=[str(p) for p in args.logs], logs_sha256=[log_sha256(p) for p in args.logs],
                 nominal_geometry_from=nominal_source)
     if args.model:
         prov.update(model_source=str(args.model), model_sha256=_sha256(args.model))
@@ -292,7 +292,12 @@ def register(sub) -> None:
                    help="measured true length [m] of an odometry-straight run of --side metres "
                    "(makes the mean diameter observable)")
     s.add_argument("--logs", nargs="+", metavar="LOG.csv", help="driving logs with ground "
-                   "truth instead of --runs: t,ticks_left,ticks_right,x_gt,y_gt,theta_gt")
+                   "truth instead of --runs: t,ticks_left,ticks_right,x_gt,y_gt,theta_gt, or "
+                   "ROS 2 bags (a directory with metadata.yaml, a .mcap or .db3 file)")
+    s.add_argument("--topics", nargs="+", metavar="ROLE=/topic", help="with bags in --logs: "
+                   "joint_states=/topic (sensor_msgs/JointState, the wheels named in the "
+                   "model's [bag]) ground_truth=/topic (geometry_msgs/PoseStamped or "
+                   "nav_msgs/Odometry)")
     s.add_argument("--segment", type=float, default=10.0,
                    help="with --logs: segment length [s]")
     s.add_argument("--design", help="design artefact to update with the calibrated geometry")

@@ -248,14 +248,16 @@ def command_identify(args) -> int:
     from runtime.atomicfile import check_output_dir, check_output_path, write_text_atomic
     from runtime.model import load_model
 
-    from design.identify import ChairIdentifier, format_summary, read_experiment
+    from design.bags import read_experiments
+    from design.identify import ChairIdentifier, format_summary
 
     out = check_output_path(args.out, option="--out")
     report = check_output_dir(args.report, option="--report") if args.report else None
     base = load_model(args.model, require_plant=False)
     ident = ChairIdentifier(order=args.order, base=base)
-    exps = [read_experiment(p) for p in args.logs]
-    val = [read_experiment(p) for p in (args.validate or ())]
+    read = read_experiments([*args.logs, *(args.validate or ())], topics=args.topics,
+                            joints=base.bag, geometry=base.geometry)
+    exps, val = read[:len(args.logs)], read[len(args.logs):]
     ident.fit(exps)
     fits = ident.fit_percent(val or exps)
     fits["kind"] = "validation" if val else "estimation"
@@ -306,9 +308,14 @@ def register(sub) -> None:
     s = add_command(sub, "identify", command_identify,
                     help="fit the chair's 2x2 drive model to excite logs and write a model file")
     s.add_argument("--logs", nargs="+", required=True, metavar="LOG.csv",
-                   help="estimation logs (t,u1,u2,v,w)")
+                   help="estimation logs (t,u1,u2,v,w), or ROS 2 bags (a directory with "
+                   "metadata.yaml, a .mcap or .db3 file)")
     s.add_argument("--validate", nargs="+", metavar="LOG.csv",
                    help="validation logs (fit per output is reported on them)")
+    s.add_argument("--topics", nargs="+", metavar="ROLE=/topic", help="with bags among the "
+                   "logs: joint_states=/topic (sensor_msgs/JointState, the wheels named in the "
+                   "model's [bag]; v, w from the model's geometry) cmd=/topic "
+                   "(geometry_msgs/Twist: u1 = linear.x, u2 = angular.z)")
     s.add_argument("--model", help="base model file: [sampling], [geometry], [tracker] and "
                    "[limits] of the output, and a start of the fit (default: the paper's chair)")
     s.add_argument("--order", type=int, default=2, help="poles per entry (no finite zeros)")
