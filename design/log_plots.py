@@ -45,6 +45,7 @@ import numpy as np
 from runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
     write_text_atomic
 from runtime.log import LogError, read_log
+from runtime.mcaplog import read_mcap_log
 from runtime.loop import FAULT_FLAGS, StepRecord
 from runtime.metrics import extended_path, footprint_corners, min_door_clearance, \
     point_to_polyline
@@ -212,7 +213,8 @@ def load_run_log(path: str | Path) -> RunLog:
 
     Parameters
     ----------
-    path : the CSV written by ``chairpilot simulate --log`` or ``chairpilot run --log``
+    path : the CSV written by ``chairpilot simulate --log`` or ``chairpilot run --log``, or the
+        MCAP file they write for a ``.mcap`` path (its ``/log`` channel)
 
     Returns
     -------
@@ -228,7 +230,7 @@ def load_run_log(path: str | Path) -> RunLog:
     p = Path(path)
     if p.is_dir():
         raise LogError(f"{p}: is a directory, not a run log")
-    raw = read_log(p)
+    raw = read_mcap_log(p) if p.suffix.lower() == ".mcap" else read_log(p)
     _check_header(p, list(raw))
     if len(raw["t"]) == 0:
         raise LogError(f"{p}: the log has a header but no rows")

@@ -70,6 +70,7 @@ from .clock import RealClock, SimClock
 from .drive import DriveCoeffs, DriveState, drive_coeffs, drive_init, drive_reset, drive_step
 from .errors import ChairpilotError
 from .log import CsvLog
+from .mcaplog import McapLog, open_log
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
@@ -677,10 +678,12 @@ def _write(backend: Backend, t: float, dt: float, cmd: Command) -> bool:
     return False
 
 
-def _open_log(log: str | Path | RecordSink | None) -> tuple[CsvLog | None, RecordSink | None]:
-    """(the log run_loop owns, the sink it writes to): a path is opened as a CsvLog here."""
+def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = None
+              ) -> tuple[CsvLog | McapLog | None, RecordSink | None]:
+    """(the log run_loop owns, the sink it writes to): a path is opened here, as a CsvLog or,
+    for a ``.mcap`` path, an McapLog that also draws ``scene``."""
     if isinstance(log, (str, Path)):
-        own = CsvLog(log, StepRecord._fields)
+        own = open_log(log, StepRecord._fields, scene=scene)
         return own, own
     return None, log
 
@@ -709,8 +712,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     clock : :class:`runtime.clock.RealClock` or :class:`runtime.clock.SimClock`
     duration : hard limit of loop time [s]; default: path duration + settle + arming + 60 s
     on_record : called with every :class:`StepRecord` (outside the timed step)
-    log : a path (a :class:`runtime.log.CsvLog` is written there) or an object with
-        ``write(record)``
+    log : a path (a :class:`runtime.log.CsvLog` is written there; for a ``.mcap`` path a
+        :class:`runtime.mcaplog.McapLog`) or an object with ``write(record)``
     keep_records : keep every record in the result (False for long soak runs)
     stop : a stop request read once per period (S11); default: that of the active
         :func:`runtime.termination.handle_termination` block, if any
@@ -722,7 +725,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     ts = config.ts
     if duration is None:
         duration = config.trajectory.duration + config.settle_s + config.arm_timeout_s + 60.0
-    own_log, sink = _open_log(log)
+    own_log, sink = _open_log(log, config.trajectory)
     request = stop if stop is not None else current_stop()
     tally = _Tally(int(duration / ts) + 16)
     records: list[StepRecord] = []

@@ -53,7 +53,7 @@ import numpy as np
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
 from runtime.errors import ArtefactError, ChairpilotError
-from runtime.log import CsvLog
+from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
 from runtime.model import Geometry, load_model
@@ -218,7 +218,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         clock = SimClock(cfg.ts, delay_fn=overrun_delay_fn(faults, cfg.ts))
     truth: list[tuple[float, float, float, float, float]] = []
     belief = _Belief(traj, progress)
-    sink = CsvLog(log, SIMULATED_LOG_FIELDS) if log else None
+    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj) if log else None
 
     def on_record(rec: StepRecord) -> None:
         q = chair.true_pose
@@ -300,10 +300,11 @@ class _CounterTap:
 
 class _TickLog:
     """The serial run's log: each StepRecord with the counters of its frame (:data:`RUN_LOG_FIELDS`),
-    a :class:`runtime.log.CsvLog` the caller closes (or finishes after a failure, S11)."""
+    a :class:`runtime.log.CsvLog` or :class:`runtime.mcaplog.McapLog` the caller closes (or
+    finishes after a failure, S11)."""
 
-    def __init__(self, path: str, tap: _CounterTap):
-        self.log = CsvLog(path, RUN_LOG_FIELDS)
+    def __init__(self, path: str, tap: _CounterTap, scene: Trajectory | None = None):
+        self.log = open_log(path, RUN_LOG_FIELDS, scene=scene)  # CSV, or MCAP for .mcap
         self.tap = tap
 
     def write(self, rec: StepRecord) -> None:
@@ -435,7 +436,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     tap = _CounterTap(backend)
     sink: _TickLog | None = None
     try:
-        sink = _TickLog(log, tap) if log else None
+        sink = _TickLog(log, tap, traj) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
                        log=sink, keep_records=False, on_record=belief.add)
     except BaseException:
