@@ -11,7 +11,6 @@ topic              schema                content
                                          (booleans as 0/1, a non-finite number as null)
 ``/pose/true``     foxglove.PoseInFrame  the chair's true pose (simulated runs: ``x_true``)
 ``/pose/estimated`` foxglove.PoseInFrame the odometry's pose (``x, y, theta``)
-``/pose/reference`` foxglove.PoseInFrame the reference pose (``x_r, y_r, theta_r``)
 ``/scene``         foxglove.SceneUpdate  the path and the door frame (once, at the start) and
                                          the chair's footprint at its pose (true, else
                                          estimated) every ``scene_every`` periods
@@ -28,9 +27,10 @@ CRC. Like :class:`runtime.log.CsvLog` it is written to a temporary file and move
 :meth:`McapLog.close` (nothing half-written); :meth:`McapLog.finish` closes a run ended by a
 signal or an exception with the rows written so far (S11).
 
-The hot path formats one JSON object with a precomputed template (``%r`` of the numbers, which
-round-trips every float) and packs the record headers with :mod:`struct`; the rare row with a
-non-finite number takes the slow path that writes it as null.
+The hot path formats one JSON object with a precomputed template (``%.17g`` of the numbers:
+17 significant digits give back every float exactly, and format 1.5 times faster than ``repr``)
+and packs the record headers with :mod:`struct`; the rare row with a non-finite number takes
+the slow path that writes it as null.
 
 :func:`read_mcap_log` reads the ``/log`` channel of such a file back into columns (as
 :func:`runtime.log.read_log` reads a CSV log) for ``chairpilot plot``.
@@ -62,8 +62,7 @@ SCENE_TOPIC = "/scene"
 WORLD_FRAME = "world"
 #: topic -> the (x, y, theta) columns it shows
 POSE_TOPICS = {"/pose/true": ("x_true", "y_true", "theta_true"),
-               "/pose/estimated": ("x", "y", "theta"),
-               "/pose/reference": ("x_r", "y_r", "theta_r")}
+               "/pose/estimated": ("x", "y", "theta")}
 _CHUNK_BYTES = 1 << 18  # a chunk holds about 250 kB of records (some 200 periods)
 
 # opcodes (MCAP specification)
@@ -145,8 +144,11 @@ def _log_schema(fields: Sequence[str], kinds: dict[str, str]) -> dict:
 
 
 def _kind(x: Any) -> str:
+    """"b" bool, "i" integer, "s" text, "n" any other number."""
     if isinstance(x, bool):
         return "b"
+    if isinstance(x, (int, np.integer)):
+        return "i"
     if isinstance(x, str):
         return "s"
     return "n"
@@ -166,7 +168,7 @@ def _json_value(x: Any) -> str:
         return json.dumps(str(x))
     if not math.isfinite(f):
         return "null"
-    return repr(int(x)) if isinstance(x, (int, np.integer)) else repr(f)
+    return repr(int(x)) if isinstance(x, (int, np.integer)) else "%.17g" % f
 
 
 def _pose_json(ns: int, x: float, y: float, theta: float) -> bytes | None:
@@ -175,7 +177,8 @@ def _pose_json(ns: int, x: float, y: float, theta: float) -> bytes | None:
     sec, nsec = divmod(ns, 1_000_000_000)
     h = 0.5 * theta
     return ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","pose":{"position":'
-            '{"x":%r,"y":%r,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%r,"w":%r}}}'
+            '{"x":%.17g,"y":%.17g,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%.17g,'
+            '"w":%.17g}}}'
             % (sec, nsec, float(x), float(y), math.sin(h), math.cos(h))).encode()
 
 
@@ -230,10 +233,10 @@ class McapLog:
         self._pos = 0
         self._crc = 0
         self._chunk = bytearray()
-        self._index: dict[int, list[tuple[int, int]]] = {}
+        self._index: list[list[tuple[int, int]]] = []  # per channel id: (time, offset)
         self._chunk_start = self._chunk_end = 0  # [ns] the open chunk's first and last message
         self._chunk_indexes: list[bytes] = []
-        self._counts: dict[int, int] = {}
+        self._counts: list[int] = []  # messages per channel id
         self._first: int | None = None
         self._last = 0
         self._template: str | None = None
@@ -261,6 +264,9 @@ class McapLog:
         for cid, (topic, sid) in enumerate(topics, start=1):
             self._channels[topic] = cid
             heads.append(_channel(cid, sid, topic))
+        self._index = [[] for _ in range(len(topics) + 1)]
+        self._counts = [0] * (len(topics) + 1)
+        self._pose_channels = [(self._channels[t], idx) for t, idx in self._poses]
         self._summary_head = b"".join(heads)
         self._schema_len = sum(len(h) for h in heads[:3])
         self._emit(self._summary_head)
@@ -269,7 +275,7 @@ class McapLog:
         self._num = num
         self._txt = txt
         self._template = "{" + ",".join(
-            '"%s":%s' % (self.fields[i], "%d" if kinds[self.fields[i]] == "b" else "%r")
+            '"%s":%s' % (self.fields[i], "%.17g" if kinds[self.fields[i]] == "n" else "%d")
             for i in num)
         # the letter n of the keys: a value with an n (nan, inf, a numpy scalar's repr) adds one
         self._n_keys = self._template.count("n")
@@ -279,11 +285,12 @@ class McapLog:
         if not self._chunk:
             self._chunk_start = ns
         self._chunk_end = ns
-        seq = self._counts.get(cid, 0)
+        chunk = self._chunk
+        seq = self._counts[cid]
         self._counts[cid] = seq + 1
-        self._index.setdefault(cid, []).append((ns, len(self._chunk)))
-        self._chunk += _MSG_HEAD.pack(_MESSAGE, _MSG_FIXED + len(data), cid, seq, ns, ns)
-        self._chunk += data
+        self._index[cid].append((ns, len(chunk)))
+        chunk += _MSG_HEAD.pack(_MESSAGE, _MSG_FIXED + len(data), cid, seq, ns, ns)
+        chunk += data
 
     def _flush_chunk(self) -> None:
         if not self._chunk:
@@ -297,8 +304,9 @@ class McapLog:
         self._emit(chunk)
         index_start = self._pos
         offsets = []
-        for cid in sorted(self._index):
-            entries = self._index[cid]
+        for cid, entries in enumerate(self._index):
+            if not entries:
+                continue
             offsets.append((cid, self._pos))
             self._emit(_record(_MESSAGE_INDEX, struct.pack("<HI", cid, 16 * len(entries))
                                + b"".join(struct.pack("<QQ", t, o) for t, o in entries)))
@@ -309,7 +317,7 @@ class McapLog:
             + struct.pack("<Q", index_len) + _string("")
             + struct.pack("<QQ", len(records), len(records))))
         self._chunk = bytearray()
-        self._index = {}
+        self._index = [[] for _ in self._index]
 
     def _finish_file(self) -> None:
         """Close the last chunk, write DataEnd, the summary and the footer (once)."""
@@ -326,9 +334,9 @@ class McapLog:
         groups.append((_SCHEMA, self._pos, self._schema_len))
         groups.append((_CHANNEL, self._pos + self._schema_len, len(head) - self._schema_len))
         summary = bytearray(head)
-        counts = sorted(self._counts.items())
+        counts = [(c, n) for c, n in enumerate(self._counts) if c > 0]
         stats = _record(_STATISTICS, struct.pack(
-            "<QHIIIIQQI", sum(self._counts.values()), 3, len(self._channels), 0, 0,
+            "<QHIIIIQQI", sum(self._counts), 3, len(self._channels), 0, 0,
             len(self._chunk_indexes), self._first or 0, self._last, 10 * len(counts))
             + b"".join(struct.pack("<HQ", c, n) for c, n in counts))
         groups.append((_STATISTICS, summary_start + len(summary), len(stats)))
@@ -373,10 +381,10 @@ class McapLog:
                 js = self._strings.setdefault(x, json.dumps(x))
             s += ',"%s":%s' % (self.fields[i], js)
         self._add(1, ns, (s + "}").encode())
-        for topic, (ix, iy, ith) in self._poses:
+        for cid, (ix, iy, ith) in self._pose_channels:
             data = _pose_json(ns, record[ix], record[iy], record[ith])
             if data is not None:
-                self._add(self._channels[topic], ns, data)
+                self._add(cid, ns, data)
         if self._scene is not None and self._foot is not None and \
                 self.rows % self._scene_every == 0:
             self._footprint(ns, record)
@@ -398,19 +406,31 @@ class McapLog:
         self._add(self._channels[SCENE_TOPIC], ns, json.dumps(
             {"deletions": [], "entities": ents}, separators=(",", ":")).encode())
         foot = getattr(sc, "footprint", None)
-        self._corners = (np.asarray(foot.corners_body(), dtype=float) if foot is not None
-                         else None)
+        self._scene_channel = self._channels[SCENE_TOPIC]
+        self._foot_template = None
+        if foot is not None:
+            ent = _line_entity(0, "footprint", np.asarray(foot.corners_body(), dtype=float),
+                               loop=True, color=(1.0, 0.7, 0.1, 1.0), thickness=0.02)
+            ent["timestamp"] = {"sec": "%d", "nsec": "%d"}
+            ent["lines"][0]["pose"] = {"position": {"x": "%.17g", "y": "%.17g", "z": 0.0},
+                                       "orientation": {"x": 0.0, "y": 0.0, "z": "%.17g",
+                                                       "w": "%.17g"}}
+            text = json.dumps({"deletions": [], "entities": [ent]}, separators=(",", ":"))
+            for f in ("%d", "%.17g"):
+                text = text.replace(f'"{f}"', f)  # the placeholders unquoted
+            self._foot_template = text
 
     def _footprint(self, ns: int, record: Sequence) -> None:
+        """The footprint entity at the pose: a template of the whole message (built once)."""
         ix, iy, ith = self._foot  # type: ignore[misc]
         x, y, th = record[ix], record[iy], record[ith]
-        if self._corners is None or not all(math.isfinite(v) for v in (x, y, th)):
+        if self._foot_template is None or not (math.isfinite(x) and math.isfinite(y)
+                                               and math.isfinite(th)):
             return
-        ent = _line_entity(ns, "footprint", self._corners, loop=True,
-                           color=(1.0, 0.7, 0.1, 1.0), thickness=0.02,
-                           pose=(float(x), float(y), float(th)))
-        self._add(self._channels[SCENE_TOPIC], ns, json.dumps(
-            {"deletions": [], "entities": [ent]}, separators=(",", ":")).encode())
+        sec, nsec = divmod(ns, 1_000_000_000)
+        h = 0.5 * th
+        self._add(self._scene_channel, ns, (self._foot_template % (
+            sec, nsec, float(x), float(y), math.sin(h), math.cos(h))).encode())
 
     def close(self) -> None:
         """Finish the file (summary, footer, fsync) and move it into place (idempotent).

@@ -54,7 +54,6 @@ def test_the_mcap_library_reads_it_with_every_crc_checked(written):
         topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert topics == {"/log": "chairpilot.LogRow", "/pose/true": "foxglove.PoseInFrame",
                           "/pose/estimated": "foxglove.PoseInFrame",
-                          "/pose/reference": "foxglove.PoseInFrame",
                           "/scene": "foxglove.SceneUpdate"}
         assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
         assert all(c.message_encoding == "json" for c in summary.channels.values())
@@ -102,6 +101,8 @@ def test_the_scene_draws_the_path_the_door_and_the_footprint(written, door):
     line = feet[3]["lines"][0]
     assert line["type"] == 1 and len(line["points"]) == 4  # a closed loop: the rectangle
     assert line["pose"]["position"]["x"] == list(rows())[15][13]  # at the true pose
+    q = line["pose"]["orientation"]
+    assert math.isclose(2 * math.atan2(q["z"], q["w"]), list(rows())[15][15], abs_tol=1e-15)
     for e in feet[:3]:  # every key Foxglove's SceneEntity requires
         assert {"timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata",
                 "arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
