@@ -117,3 +117,31 @@ def test_a_joint_missing_from_the_bag_names_the_model_section(drives, tmp_path, 
                           tmp_path / "c.json"], capsys)
     assert rc == 2 and "'wheel_l' is not there" in err and "[bag] left_joint" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "c.json").exists()
+
+
+def test_without_the_ros_extra_a_bag_is_one_line_naming_it(tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+
+    bag = tmp_path / "drive"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    out = tmp_path / "cal.json"
+    code = textwrap.dedent(f"""
+        import importlib.abc, sys
+
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "rosbags":
+                    raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+
+        sys.meta_path.insert(0, Block())
+        from chairpilot.cli import main
+        sys.exit(main(["calibrate", "--logs", {str(bag)!r}, "--topics",
+                       "joint_states=/js", "ground_truth=/gt", "--out", {str(out)!r}]))
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "pip install 'chairpilot[ros]'" in p.stderr and not out.exists()
