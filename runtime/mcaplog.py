@@ -369,7 +369,7 @@ class McapLog:
         try:
             s = self._template % tuple([record[i] for i in self._num])  # type: ignore[operator]
             fast = s.count("n") == self._n_keys  # a float's repr has no n, nan and inf do
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # %d of a non-finite or odd value
             fast = False
         if not fast:
             s = "{" + ",".join('"%s":%s' % (self.fields[i], _json_value(record[i]))

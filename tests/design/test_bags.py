@@ -251,3 +251,17 @@ def test_not_a_bag_and_bad_topics_options(tmp_path):
     with pytest.raises(BagError, match="none of the logs"):
         read_drive_logs([csv], topics=["joint_states=/js", "ground_truth=/gt"], model=None,
                         geometry=NOMINAL)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_storage_file_alone_reads_as_its_bag(storage, tmp_path):
+    log = simulate_drive_log(TRUE, duration=10.0, ts=0.05)
+    bag = drive_log_bag(tmp_path / "bag", log, storage=storage)
+    (f,) = [p for p in bag.iterdir() if p.suffix in (".mcap", ".db3")]
+    alone = tmp_path / f"alone{f.suffix}"
+    shutil.copy(f, alone)
+    a, b = _read(bag), _read(alone)
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.ticks_left, b.ticks_left)
+    np.testing.assert_array_equal(a.pose_gt, b.pose_gt)
+    assert a.t.size == log.t.size

@@ -29,7 +29,8 @@ def rows(n: int = 700):
         yield (t, k, 0.4 * t, 0.1 * math.sin(t), th, 0.4 * t, 0.0, 0.0,
                float("nan") if k == 11 else 0.4, k % 3 == 0, "active" if k > 3 else "armed",
                "" if k < 20 else "track", 4 if k == 50 else 0, 0.4 * t + 1e-3,
-               0.1 * math.sin(t) - 2e-3, th + 1e-3, 1000 + 7 * k)
+               0.1 * math.sin(t) - 2e-3, th + 1e-3,
+               float("nan") if k == 60 else 1000 + 7 * k)  # a non-finite counter (a fault)
 
 
 @pytest.fixture(scope="module")
@@ -162,3 +163,17 @@ def test_the_runtime_still_imports_no_heavy_library():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_non_finite_values_in_any_column_are_null(tmp_path):
+    path = tmp_path / "inf.mcap"
+    with McapLog(path, ("t", "k", "v", "enable")) as log:
+        log.write((0.0, 1, 0.5, True))
+        log.write((0.02, float("inf"), float("-inf"), False))  # an int column gets inf
+        log.write((0.04, 3, np.float64(0.25), True))  # a numpy scalar is a number too
+    with open(path, "rb") as f:
+        msgs = [json.loads(m.data) for _, _, m in
+                mcap_reader.make_reader(f, validate_crcs=True).iter_messages(topics=["/log"])]
+    assert msgs == [{"t": 0.0, "k": 1, "v": 0.5, "enable": 1},
+                    {"t": 0.02, "k": None, "v": None, "enable": 0},
+                    {"t": 0.04, "k": 3, "v": 0.25, "enable": 1}]
