@@ -68,20 +68,22 @@ def bench_bags(minutes: float, rate: float) -> None:
             t0 = time.perf_counter()
             n = write_bag(bag, storage, minutes, rate, geo)
             t_write = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             log = read_drive_bag(bag, {"joint_states": "/joint_states",
                                        "ground_truth": "/mocap"}, joints=joints, geometry=geo)
-            t_cal = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            t_cal = (time.process_time() - c0, time.perf_counter() - t0)
+            c0, t0 = time.process_time(), time.perf_counter()
             exp = read_experiment_bag(bag, {"joint_states": "/joint_states", "cmd": "/cmd_vel"},
                                       joints=joints, geometry=geo)
-            t_id = time.perf_counter() - t0
+            t_id = (time.process_time() - c0, time.perf_counter() - t0)
             size = sum(p.stat().st_size for p in bag.iterdir()) / 1e6
         print(f"bag {storage:<7} {minutes:g} min at {rate:g} Hz: {n} periods x 3 topics, "
               f"{size:.1f} MB (written in {t_write:.1f} s)")
-        print(f"  calibrate read (joint states + ground truth): {t_cal:.2f} s "
-              f"({log.t.size} rows, {int(log.has_gt.sum())} with ground truth)")
-        print(f"  identify read (joint states + commands):      {t_id:.2f} s ({exp.n} rows)")
+        print(f"  calibrate read (joint states + ground truth): {t_cal[0]:.2f} s CPU "
+              f"({t_cal[1]:.2f} s wall; {log.t.size} rows, {int(log.has_gt.sum())} with "
+              "ground truth)")
+        print(f"  identify read (joint states + commands):      {t_id[0]:.2f} s CPU "
+              f"({t_id[1]:.2f} s wall; {exp.n} rows)")
     print("  target: <= 5 s")
 
 
@@ -108,24 +110,28 @@ def bench_log(steps: int) -> None:
     fields, rows = _rows(steps)
     m = load_model()
     door = load_path("door", limits=m.limits, wheelbase=m.geometry.wheelbase)
-    costs: dict[str, list[float]] = {"mcap": [], "csv": []}
+    costs: dict[str, list[float]] = {"mcap": [], "csv": []}  # CPU time per period [us]
+    walls: dict[str, list[float]] = {"mcap": [], "csv": []}  # wall time per period [us]
     with tempfile.TemporaryDirectory() as d:
         for rep in range(3):
             for kind in (("mcap", "csv") if rep % 2 == 0 else ("csv", "mcap")):
                 path = Path(d) / f"run.{kind}"
                 log = McapLog(path, fields, scene=door) if kind == "mcap" else CsvLog(path,
                                                                                         fields)
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 for r in rows:
                     log.write(r)
                 log.close()
-                costs[kind].append((time.perf_counter() - t0) / len(rows) * 1e6)
+                costs[kind].append((time.process_time() - c0) / len(rows) * 1e6)
+                walls[kind].append((time.perf_counter() - t0) / len(rows) * 1e6)
             size = {k: (Path(d) / f"run.{k}").stat().st_size / len(rows) for k in costs}
     print(f"run log, {len(fields)} columns, {steps} periods (3 runs each, file closed "
-          "included):")
+          "included; CPU time of this process, wall time in brackets):")
     for kind, c in costs.items():
         print(f"  {kind:<5} {statistics.median(c):6.2f} us per period (runs: "
-              f"{', '.join(f'{x:.2f}' for x in c)}), {size[kind]:.0f} bytes per period")
+              f"{', '.join(f'{x:.2f}' for x in c)}; wall {statistics.median(walls[kind]):.2f})"
+              f", {size[kind]:.0f} bytes per period")
+    print(f"  MCAP / CSV: {statistics.median(costs['mcap']) / statistics.median(costs['csv']):.2f}")
     print("  target: MCAP <= 10 us per period")
 
 

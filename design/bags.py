@@ -316,7 +316,7 @@ def _counts(series: BagSeries, joints: BagJoints, geometry: Geometry, topic: str
         bad = (v != np.round(v)) | (np.abs(v) >= 2.0 ** 53)
         if bad.any():
             i = int(np.argmax(bad))
-            raise BagError(f"{series.source}: {topic} message {i}: position {v[i]!r} of "
+            raise BagError(f"{series.source}: {topic} message {i}: position {float(v[i])!r} of "
                            f"{getattr(joints, name)!r} is not an integer counter value "
                            "([bag] units = \"ticks\"; wheel angles are units = \"rad\")")
     return left.astype(np.int64), right.astype(np.int64)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import struct
 import zlib
 from collections.abc import Sequence
@@ -171,15 +172,10 @@ def _json_value(x: Any) -> str:
     return repr(int(x)) if isinstance(x, (int, np.integer)) else "%.17g" % f
 
 
-def _pose_json(ns: int, x: float, y: float, theta: float) -> bytes | None:
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
-        return None
-    sec, nsec = divmod(ns, 1_000_000_000)
-    h = 0.5 * theta
-    return ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","pose":{"position":'
-            '{"x":%.17g,"y":%.17g,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%.17g,'
-            '"w":%.17g}}}'
-            % (sec, nsec, float(x), float(y), math.sin(h), math.cos(h))).encode()
+#: a foxglove.PoseInFrame message: sec, nsec, x, y and the quaternion's z, w
+_POSE_TEMPLATE = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"world","pose":{"position":'
+                  '{"x":%.17g,"y":%.17g,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%.17g,'
+                  '"w":%.17g}}}')
 
 
 def _line_entity(ns: int, ident: str, points: np.ndarray, *, loop: bool, color: tuple,
@@ -223,7 +219,7 @@ class McapLog:
         self._poses = [(topic, tuple(self.fields.index(c) for c in cols))
                        for topic, cols in POSE_TOPICS.items()
                        if all(c in self.fields for c in cols)]
-        self._foot = next((idx for topic, idx in self._poses
+        self._foot = None if scene is None else next((idx for topic, idx in self._poses
                            if topic in ("/pose/true", "/pose/estimated")), None)
         try:
             self._out = AtomicFile(self.path, binary=True)
@@ -233,7 +229,7 @@ class McapLog:
         self._pos = 0
         self._crc = 0
         self._chunk = bytearray()
-        self._index: list[list[tuple[int, int]]] = []  # per channel id: (time, offset)
+        self._index: list[list[int]] = []  # per channel id: time, offset, time, offset, ...
         self._chunk_start = self._chunk_end = 0  # [ns] the open chunk's first and last message
         self._chunk_indexes: list[bytes] = []
         self._counts: list[int] = []  # messages per channel id
@@ -266,14 +262,17 @@ class McapLog:
             heads.append(_channel(cid, sid, topic))
         self._index = [[] for _ in range(len(topics) + 1)]
         self._counts = [0] * (len(topics) + 1)
-        self._pose_channels = [(self._channels[t], idx) for t, idx in self._poses]
+        self._pose_channels = [(self._channels[t], operator.itemgetter(*idx))
+                               for t, idx in self._poses]
         self._summary_head = b"".join(heads)
         self._schema_len = sum(len(h) for h in heads[:3])
         self._emit(self._summary_head)
         num = [i for i, f in enumerate(self.fields) if kinds[f] != "s"]
         txt = [i for i, f in enumerate(self.fields) if kinds[f] == "s"]
         self._num = num
-        self._txt = txt
+        self._numbers = (operator.itemgetter(*num) if len(num) > 1
+                         else (lambda r: tuple(r[i] for i in num)))
+        self._txt_keys = [(i, ',"%s":' % self.fields[i]) for i in txt]
         self._template = "{" + ",".join(
             '"%s":%s' % (self.fields[i], "%.17g" if kinds[self.fields[i]] == "n" else "%d")
             for i in num)
@@ -288,7 +287,7 @@ class McapLog:
         chunk = self._chunk
         seq = self._counts[cid]
         self._counts[cid] = seq + 1
-        self._index[cid].append((ns, len(chunk)))
+        self._index[cid] += (ns, len(chunk))
         chunk += _MSG_HEAD.pack(_MESSAGE, _MSG_FIXED + len(data), cid, seq, ns, ns)
         chunk += data
 
@@ -308,8 +307,8 @@ class McapLog:
             if not entries:
                 continue
             offsets.append((cid, self._pos))
-            self._emit(_record(_MESSAGE_INDEX, struct.pack("<HI", cid, 16 * len(entries))
-                               + b"".join(struct.pack("<QQ", t, o) for t, o in entries)))
+            self._emit(_record(_MESSAGE_INDEX, struct.pack("<HI", cid, 8 * len(entries))
+                               + struct.pack("<%dQ" % len(entries), *entries)))
         index_len = self._pos - index_start
         self._chunk_indexes.append(_record(_CHUNK_INDEX, struct.pack(
             "<QQQQI", self._chunk_start, self._chunk_end, start, len(chunk), 10 * len(offsets))
@@ -359,38 +358,62 @@ class McapLog:
         """Append one record (a sequence in the order of ``fields``): one period."""
         if self._template is None:
             self._start(record)
-        t = float(record[self._t]) if self._t is not None else float(self.rows)
-        ns = int(round(t * 1e9)) if math.isfinite(t) and t >= 0 else self._last
+        t = record[self._t] if self._t is not None else self.rows
+        ns = int(t * 1e9 + 0.5) if 0.0 <= t < 1.8e10 else self._last  # NaN fails the test
         if self._first is None:
             self._first = ns
             if self._scene is not None:
                 self._static_scene(ns)
-        self._last = max(self._last, ns)
+        if ns > self._last:
+            self._last = ns
+        data = self._row(record)
+        chunk, index, counts = self._chunk, self._index, self._counts
+        if not chunk:
+            self._chunk_start = ns
+        self._chunk_end = ns
+        index[1] += (ns, len(chunk))  # the /log message (channel 1), inline: hot path
+        chunk += _MSG_HEAD.pack(_MESSAGE, _MSG_FIXED + len(data), 1, counts[1], ns, ns)
+        chunk += data
+        counts[1] += 1
+        sec, nsec = divmod(ns, 1_000_000_000)
+        for cid, pose in self._pose_channels:
+            x, y, th = pose(record)
+            try:
+                finite = x - x == 0.0 and y - y == 0.0 and th - th == 0.0  # NaN, inf are not
+            except TypeError:  # not a number: no pose message
+                finite = False
+            if finite:
+                h = 0.5 * th
+                data = (_POSE_TEMPLATE % (sec, nsec, x, y, math.sin(h), math.cos(h))).encode()
+                index[cid] += (ns, len(chunk))
+                chunk += _MSG_HEAD.pack(_MESSAGE, _MSG_FIXED + len(data), cid, counts[cid], ns,
+                                        ns)
+                chunk += data
+                counts[cid] += 1
+        if self._foot is not None and self.rows % self._scene_every == 0:
+            self._footprint(ns, record)
+        self.rows += 1
+        if len(chunk) >= _CHUNK_BYTES:
+            self._flush_chunk()
+
+    def _row(self, record: Sequence) -> bytes:
+        """The /log message of a record: the template, or the slow path for odd values."""
         try:
-            s = self._template % tuple([record[i] for i in self._num])  # type: ignore[operator]
-            fast = s.count("n") == self._n_keys  # a float's repr has no n, nan and inf do
+            s = self._template % self._numbers(record)  # type: ignore[operator]
+            fast = s.count("n") == self._n_keys  # a float's %g has no n, nan and inf do
         except (TypeError, ValueError, OverflowError):  # %d of a non-finite or odd value
             fast = False
         if not fast:
             s = "{" + ",".join('"%s":%s' % (self.fields[i], _json_value(record[i]))
                                for i in self._num)
-        for i in self._txt:
+        strings = self._strings
+        for i, key in self._txt_keys:
             x = record[i]
-            js = self._strings.get(x)
+            js = strings.get(x)
             if js is None:
-                js = self._strings.setdefault(x, json.dumps(x))
-            s += ',"%s":%s' % (self.fields[i], js)
-        self._add(1, ns, (s + "}").encode())
-        for cid, (ix, iy, ith) in self._pose_channels:
-            data = _pose_json(ns, record[ix], record[iy], record[ith])
-            if data is not None:
-                self._add(cid, ns, data)
-        if self._scene is not None and self._foot is not None and \
-                self.rows % self._scene_every == 0:
-            self._footprint(ns, record)
-        self.rows += 1
-        if len(self._chunk) >= _CHUNK_BYTES:
-            self._flush_chunk()
+                js = strings.setdefault(x, json.dumps(x))
+            s += key + js
+        return (s + "}").encode()
 
     def _static_scene(self, ns: int) -> None:
         sc = self._scene
