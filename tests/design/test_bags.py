@@ -265,3 +265,29 @@ def test_a_storage_file_alone_reads_as_its_bag(storage, tmp_path):
     np.testing.assert_array_equal(a.ticks_left, b.ticks_left)
     np.testing.assert_array_equal(a.pose_gt, b.pose_gt)
     assert a.t.size == log.t.size
+
+
+REAL = Path(__file__).resolve().parents[1] / "data" / "optiodom-logs" / "circular" / "231220200121"
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="the optiodom recordings are not in tests/data")
+def test_a_real_recording_as_a_bag_calibrates_as_its_csv_logs(tmp_path):
+    """A motion-capture session (ticks_per_rev 2796.8: wheel angles become fractional counts)
+    as MCAP bags of joint states in radians and PoseStamped ground truth."""
+    from design.drive_calibration import load_log_model, read_drive_log
+
+    model = REAL / f"{REAL.name}.toml"
+    geo = load_log_model(model)
+    csvs = sorted(REAL.glob("*_run-*.csv"))[:4]
+    logs = [read_drive_log(p) for p in csvs]
+    bags = [drive_log_bag(tmp_path / p.stem, log, ticks_per_rev=geo.ticks_per_rev,
+                          names=("left_wheel_joint", "right_wheel_joint"))
+            for p, log in zip(csvs, logs)]
+    from_bags = read_drive_logs(bags, topics=["joint_states=/joint_states",
+                                              "ground_truth=/mocap"], model=model, geometry=geo)
+    a = DriveCalibration(nominal=geo).fit(logs)
+    b = DriveCalibration(nominal=geo).fit(from_bags)
+    for key in ("d_right", "d_left", "wheelbase"):
+        va, vb = getattr(a.geometry_, key), getattr(b.geometry_, key)
+        assert abs(vb - va) < 1e-9, key
+        assert va != getattr(geo, key)  # a real fit moved it
