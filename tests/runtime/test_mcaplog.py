@@ -177,3 +177,68 @@ def test_non_finite_values_in_any_column_are_null(tmp_path):
     assert msgs == [{"t": 0.0, "k": 1, "v": 0.5, "enable": 1},
                     {"t": 0.02, "k": None, "v": None, "enable": 0},
                     {"t": 0.04, "k": 3, "v": 0.25, "enable": 1}]
+
+
+# --------------------------------------------------------------------------- in the loop (S11)
+
+def _design_and_line():
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.trajectory import waypoint_trajectory
+
+    design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim"
+                         / "design_minimal.json")
+    line = waypoint_trajectory([(0.0, 0.0), (6.0, 0.0)], limits=design.limits,
+                               wheelbase=design.geometry.wheelbase, name="line")
+    return design, line
+
+
+def test_an_exception_in_the_loop_keeps_a_whole_mcap_log(tmp_path):
+    from runtime.clock import SimClock
+    from runtime.loop import StepRecord, make_loop_config, run_loop
+    from simulation.sim_chair import SimChair
+
+    design, line = _design_and_line()
+    chair = SimChair(plant=design.plant, geometry=design.geometry, ts=design.ts,
+                     limits=design.limits)
+
+    def boom(rec):
+        if rec.t >= 3.0:
+            raise RuntimeError("controller crashed")
+    cfg = make_loop_config(design, line, controller="pid")
+    log = tmp_path / "run.mcap"
+    with pytest.raises(RuntimeError):
+        run_loop(chair, cfg, clock=SimClock(design.ts), on_record=boom, log=str(log))
+    cols = read_mcap_log(log)
+    assert list(cols) == list(StepRecord._fields)
+    assert cols["t"][-1] == pytest.approx(3.0) and cols["state"][-1] == "active"
+    np.testing.assert_array_equal(cols["k"], np.arange(len(cols["k"])))
+    with open(log, "rb") as f:
+        summary = mcap_reader.make_reader(f, validate_crcs=True).get_summary()
+    assert {c.topic for c in summary.channels.values()} == {"/log", "/pose/estimated",
+                                                            "/scene"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
+
+
+def test_a_simulated_run_that_crashes_keeps_its_mcap_log_with_the_truth(tmp_path):
+    from simulation.harness import SIMULATED_LOG_FIELDS, simulate_run
+    from simulation.sim_chair import SimChair
+
+    design, line = _design_and_line()
+    chair = SimChair(plant=design.plant, geometry=design.geometry, ts=design.ts,
+                     limits=design.limits)
+    read = chair.read
+
+    def failing_read(t, dt):
+        if t >= 2.0:
+            raise RuntimeError("simulated crash")
+        return read(t, dt)
+    chair.read = failing_read
+    log = tmp_path / "log.mcap"
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        simulate_run(design, line, controller="pid", chair=chair, log=str(log))
+    cols = read_mcap_log(log)
+    assert list(cols) == list(SIMULATED_LOG_FIELDS)
+    assert cols["t"][-1] == pytest.approx(2.0 - design.ts)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.mcap"]
