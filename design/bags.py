@@ -269,8 +269,10 @@ def read_bag_series(path: str | Path, topics: Mapping[str, str], *,
                gt_pose=np.zeros((0, 3)), cmd_ns=empty1, cmd=np.zeros((0, 2)))
     try:
         with AnyReader([p], default_typestore=typestore) as reader:
+            found = {role: _connections(reader, source, role, topic)  # every topic checked
+                     for role, topic in topics.items()}               # before any is read
             for role, topic in topics.items():
-                conns, msgtype = _connections(reader, source, role, topic)
+                conns, msgtype = found[role]
                 if role == "joint_states":
                     out["joint_ns"], out["joint_left"], out["joint_right"] = _joint_rows(
                         reader, conns, msgtype, _Joints(joints, source, topic))

@@ -145,3 +145,21 @@ def test_without_the_ros_extra_a_bag_is_one_line_naming_it(tmp_path):
                        timeout=120)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
     assert "pip install 'chairpilot[ros]'" in p.stderr and not out.exists()
+
+
+def test_a_truncated_bag_or_a_topic_of_another_type_is_one_line(drives, model, tmp_path,
+                                                                capsys):
+    _, bags = drives
+    (f,) = [p for p in bags[0].iterdir() if p.suffix == ".mcap"]
+    f.write_bytes(f.read_bytes()[:20000])
+    out = tmp_path / "cal.json"
+    rc, _, err = run_cli(["calibrate", "--logs", bags[0], *TOPICS, "--model", model, "--out",
+                          out], capsys)
+    assert rc == 2 and "cannot read the bag" in err and str(bags[0]) in err, err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+    toml = tmp_path / "id.toml"
+    rc, _, err = run_cli(["identify", "--logs", bags[1], "--topics",
+                          "joint_states=/joint_states", "cmd=/mocap", "--out", toml], capsys)
+    assert rc == 2 and "topic /mocap is geometry_msgs/msg/PoseStamped" in err, err
+    assert "needs geometry_msgs/msg/Twist" in err
+    assert len(err.strip().splitlines()) == 1 and not toml.exists()
