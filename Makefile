@@ -10,7 +10,7 @@ PACKAGES := runtime hw_io simulation design chairpilot
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test]'
+	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test,ros]'
 	touch $(STAMP)
 
 # the static checks first (fast), then the suite with every module's doctests
