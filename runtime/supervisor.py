@@ -1215,8 +1215,9 @@ def _overspeed(c: SupervisorConfig, v: float, w: float) -> bool:
 
 def _stalled(c: SupervisorConfig, pred: tuple[float, float, float, float], lim: LimiterState,
              v: float, w: float) -> tuple[int, float]:
-    """S17: the wheels (bits: 1 right, 2 left) whose predicted and commanded rim speeds are
-    beyond ``stall_speed`` in the same direction while the measured one is below
+    """S17: the wheels (bits: 1 right, 2 left) whose predicted rim speed is beyond
+    ``stall_speed`` and commanded one beyond twice that, in the same direction (the command
+    leads the chair: slowing down, it falls first), while the measured one is below
     ``stall_ratio`` times the predicted one or of the other
     sign -- commanded motion, measured none or far less (a frozen encoder whose frames stay
     valid, a stuck wheel, an encoder counting the wrong way: bits 4 right, 8 left when the
@@ -1230,7 +1231,7 @@ def _stalled(c: SupervisorConfig, pred: tuple[float, float, float, float], lim: 
         p = pred[1] + sign * hb * pred[3]
         m = v + sign * hb * w
         cmd = lim.v + sign * hb * lim.w
-        if (abs(p) > c.stall_speed and p * cmd > c.stall_speed * c.stall_speed
+        if (abs(p) > c.stall_speed and abs(cmd) > 2.0 * c.stall_speed and p * cmd > 0.0
                 and (m * p <= 0.0 or abs(m) < c.stall_ratio * abs(p))):
             bits |= bit if m * p >= 0.0 or abs(m) <= 0.5 * c.stall_speed else 5 * bit
             deficit = max(deficit, abs(p) - math.copysign(m, p))

@@ -86,6 +86,9 @@ def _check_good_stop(run, design, t0: float, *, onset: float | None = None):
     ("encoder_glitch", "implausible motion"),
     ("target_reverse", "against the path"),
     ("output_pinned", "bad controller output"),
+    ("stuck_wheel", "implausible motion"),  # (the old faults on the other chairs too)
+    ("reversed_encoder", "implausible motion"),
+    ("encoder_dropout", "stale encoder data"),
 ])
 def test_new_faults_at_speed_stop_in_budget_on_every_chair(chairs, chair, fault, words):
     design = chairs[chair]
