@@ -1,0 +1,306 @@
+"""The collision monitor: a 2D range scan around the chair's footprint, every period (S14).
+
+Whatever the controller or the user asks, the monitor only ever **reduces** the motion command
+(v, w) -- it scales both by one factor s in [0, 1], so the chair keeps the commanded arc (the
+same curvature) and only goes slower along it. Three zones, all around the footprint rectangle
+(:class:`runtime.trajectory.Footprint`, in the chair frame: x forward, y left, origin at the
+drive axle's centre):
+
+* **stop**: the footprint grown by ``stop_margin``. The command is stopped (s = 0) when it
+  would bring a point the scan saw into that zone at once -- or, for a point already inside,
+  any closer than it is now (a chair in the stop zone can always drive away);
+* **slowdown**: the chair's lane ``slowdown_margin`` ahead of its front edge when driving
+  forward (behind its rear edge when reversing), as wide as the stop zone: a point there that the
+  command brings closer limits s to ``slowdown_scale``. It is no wider than the stop zone, so
+  a door with 12.5 cm per side, or a 1.5 m corridor, does not slow a chair that passes straight;
+* **approach**: the footprint is propagated along the commanded arc for ``ttc_s``; the first
+  time t_c (at the full command) at which it would reach the stop zone of any point gives
+  s <= t_c / ttc_s (the time to collision at the scaled command stays ``ttc_s``) and
+  s <= what the chair can still brake from within t_c: ``s latency_s + s^2 / (2 a_r) <= t_c``
+  with a_r the command's deceleration rate (a_dec / |v| or alpha_dec / |w|, the slower).
+
+Points inside the bare footprint are the chair itself (its own frame, the user's legs) and are
+ignored; ranges that are not finite or beyond ``range_max`` are no return.
+
+The scan arrives at its own rate (10-40 Hz) while the loop runs at 1/T: :func:`monitor_observe`
+stores each new scan's points in the odometry frame (at the pose of that period), and every
+:func:`monitor_step` moves them into the chair's current frame, so the chair's own motion between
+scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair (a blind monitor is
+a stop, S14).
+
+Where it acts (:func:`runtime.loop.loop_step`): on the motion command the controller produced
+(the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
+limiter shapes it: the final limits, the controlled stop and the S10 plausibility check then all
+see the command the chair really gets, and a monitor stop decelerates at the chair's a_dec (the
+braking term above accounts for it).
+
+The scan interface of a backend (optional): ``scan() -> Scan | None``, the newest scan (ranges
+[m] and angles [rad] in the chair frame, about the axle centre, or about ``origin`` there), or
+None when there is none yet.
+
+stdlib + numpy; pure functions and frozen records.
+
+Example
+-------
+>>> from runtime.model import load_model
+>>> cfg = monitor_config(load_model().limits)
+>>> ang = np.radians(np.arange(360.0))
+>>> scan = Scan(t=0.0, ranges=np.where(np.cos(ang) > 0.99, 1.5, np.inf), angles=ang)
+>>> st = monitor_observe(cfg, monitor_init(), scan, (0.0, 0.0, 0.0))
+>>> v, w, out = monitor_step(cfg, st, (0.0, 0.0, 0.0), 1.0, 0.0, t=0.0)
+>>> 0.0 < v < 1.0, out.action
+(True, 'approach')
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import NamedTuple
+
+import numpy as np
+
+from .model import Limits
+from .trajectory import Footprint
+
+__all__ = ["Action", "MonitorConfig", "Scan", "MonitorState", "MonitorOutput",
+           "monitor_config", "monitor_init", "monitor_observe", "monitor_step",
+           "footprint_clearance"]
+
+
+class Action(StrEnum):
+    """What the monitor did to the command this period (the log's ``monitor`` column)."""
+
+    NONE = "none"  # the command passed unchanged
+    SLOWDOWN = "slowdown"  # a point in the slowdown zone, approached
+    APPROACH = "approach"  # the time to collision (or the braking distance) scaled it
+    STOP = "stop"  # stopped: the stop zone, or no recent scan
+
+
+@dataclass(frozen=True, kw_only=True)
+class MonitorConfig:
+    """The monitor's zones and the chair's braking (build with :func:`monitor_config`).
+
+    Attributes
+    ----------
+    footprint : the chair's rectangle (axle at the origin)
+    stop_margin [m] : growth of the footprint for the stop zone
+    slowdown_margin [m] : length of the slowdown zone ahead of (behind) the footprint
+    slowdown_scale : the command's factor in the slowdown zone
+    ttc_s [s] : the approach zone's time to collision
+    a_dec [m/s^2], alpha_dec [rad/s^2] : the chair's deceleration (the S4 limits)
+    latency_s [s] : from the command to the start of braking (drive lag, jerk onset)
+    step_m [m], step_rad [rad] : resolution of the propagation along the arc
+    range_min [m], range_max [m] : returns outside are none
+    scan_timeout_s [s] : an older scan stops the chair
+    """
+
+    footprint: Footprint = Footprint()
+    stop_margin: float = 0.05
+    slowdown_margin: float = 0.4
+    slowdown_scale: float = 0.5
+    ttc_s: float = 1.2
+    a_dec: float = 0.8
+    alpha_dec: float = 2.0
+    latency_s: float = 0.3
+    step_m: float = 0.04
+    step_rad: float = 0.04
+    range_min: float = 0.05
+    range_max: float = 8.0
+    scan_timeout_s: float = 0.3
+    # derived: the footprint's box (x0, x1, y0, y1) and its largest corner distance
+    _box: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
+    _radius: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec",
+                     "step_m", "step_rad", "range_max", "scan_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"collision monitor: {name} = {value!r} must be positive")
+        if not 0.0 <= self.slowdown_scale <= 1.0:
+            raise ValueError(f"collision monitor: slowdown_scale = {self.slowdown_scale!r} "
+                             "is outside [0, 1]")
+        if self.slowdown_margin < self.stop_margin:
+            raise ValueError("collision monitor: slowdown_margin must be at least stop_margin")
+        fp = self.footprint
+        box = (-fp.axle_from_rear, fp.length - fp.axle_from_rear, -fp.width / 2, fp.width / 2)
+        object.__setattr__(self, "_box", box)
+        object.__setattr__(self, "_radius", math.hypot(max(-box[0], box[1]), box[3]))
+
+
+def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footprint(),
+                   **overrides: float) -> MonitorConfig:
+    """The monitor for a chair: its deceleration from ``limits`` (the model's ``[limits]``)."""
+    base = {} if limits is None else {"a_dec": float(limits.a_max),
+                                      "alpha_dec": float(limits.alpha_max)}
+    base.update(overrides)
+    return MonitorConfig(footprint=footprint, **base)
+
+
+class Scan(NamedTuple):
+    """One 2D range scan: ``ranges`` [m] (inf or NaN: no return) at ``angles`` [rad] in the
+    chair frame, measured at time ``t`` [s] about ``origin`` (x, y) [m] in the chair frame."""
+
+    t: float
+    ranges: np.ndarray
+    angles: np.ndarray
+    origin: tuple[float, float] = (0.0, 0.0)
+
+
+class MonitorState(NamedTuple):
+    """The last scan's points in the odometry frame (X, Y arrays) and its time [s] (None: no
+    scan yet)."""
+
+    t: float | None = None
+    X: np.ndarray = np.zeros(0)
+    Y: np.ndarray = np.zeros(0)
+
+
+class MonitorOutput(NamedTuple):
+    """What :func:`monitor_step` did: the ``action``, the ``scale`` applied to the command, the
+    smallest clearance [m] between the footprint and a point of the scan (inf: none), and the
+    time to collision at the full command [s] (inf: none within the horizon)."""
+
+    action: Action
+    scale: float
+    clearance: float
+    ttc: float
+
+
+def monitor_init() -> MonitorState:
+    """No scan yet."""
+    return MonitorState()
+
+
+def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | None,
+                    pose: tuple[float, float, float]) -> MonitorState:
+    """Store a new scan's points in the odometry frame (the chair at ``pose`` = (x, y, theta));
+    the same scan again (same ``t``) or None keeps the state."""
+    if scan is None or (state.t is not None and scan.t == state.t):
+        return state
+    r = np.asarray(scan.ranges, dtype=float)
+    a = np.asarray(scan.angles, dtype=float)
+    keep = np.isfinite(r) & np.isfinite(a) & (r >= config.range_min) & (r <= config.range_max)
+    r, a = r[keep], a[keep]
+    px = scan.origin[0] + r * np.cos(a)
+    py = scan.origin[1] + r * np.sin(a)
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    return MonitorState(t=float(scan.t), X=x + c * px - s * py, Y=y + s * px + c * py)
+
+
+def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Distance [m] from points in the chair frame to the footprint rectangle (negative inside)."""
+    x0, x1, y0, y1 = config._box
+    dx = np.maximum(x0 - px, px - x1)
+    dy = np.maximum(y0 - py, py - y1)
+    out = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    return out + np.minimum(np.maximum(dx, dy), 0.0)
+
+
+_PASS = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
+
+
+def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                 v: float, w: float, *, t: float) -> tuple[float, float, MonitorOutput]:
+    """The command (v [m/s], w [rad/s]) through the monitor at loop time ``t`` [s], the chair at
+    ``pose`` (odometry). Returns (v, w, :class:`MonitorOutput`); v and w are the inputs times
+    one factor in [0, 1]."""
+    if state.t is None or t - state.t > config.scan_timeout_s:
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    if not (math.isfinite(v) and math.isfinite(w)):
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    if v == 0.0 and w == 0.0 or state.X.size == 0:
+        return v, w, _PASS
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = state.X - x, state.Y - y
+    px, py = c * dx + s * dy, c * dy - s * dx
+    # the horizon covers the time to collision and the braking at the full command
+    horizon = max(config.ttc_s, config.latency_s + max(abs(v) / config.a_dec,
+                                                        abs(w) / config.alpha_dec))
+    near = _reachable(config, px, py, v, w, horizon)
+    if not near.any():
+        return v, w, _PASS
+    px, py = px[near], py[near]
+    c0 = footprint_clearance(config, px, py)
+    own = c0 < 0.0  # the chair itself
+    if own.all():
+        return v, w, _PASS
+    if own.any():
+        px, py, c0 = px[~own], py[~own], c0[~own]
+    t_c, closer = _time_to_contact(config, px, py, c0, v, w, horizon,
+                                   _in_lane(config, px, py, v))
+    scale = 1.0
+    action = Action.NONE
+    if closer:
+        scale, action = config.slowdown_scale, Action.SLOWDOWN
+    if t_c < horizon:
+        rate = min(config.a_dec / abs(v) if v else math.inf,
+                   config.alpha_dec / abs(w) if w else math.inf)
+        lat = config.latency_s
+        brake = rate * (math.sqrt(lat * lat + 2.0 * t_c / rate) - lat)
+        approach = min(t_c / config.ttc_s, brake)
+        if approach < scale:
+            scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
+    out = MonitorOutput(action, scale, float(np.min(c0)), t_c if t_c < horizon else math.inf)
+    return v * scale, w * scale, out
+
+
+def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,
+               horizon: float) -> np.ndarray:
+    """The points the footprint grown by the slowdown margin can come near within the horizon
+    (a cheap superset: a band for a straight line, an annulus about the turning centre)."""
+    m = config.slowdown_margin
+    x0, x1, y0, y1 = config._box
+    reach = abs(v) * horizon
+    if abs(v) > 1e3 * abs(w):  # (nearly) straight
+        lo, hi = (x0 - m, x1 + m + reach) if v > 0 else (x0 - m - reach, x1 + m)
+        return (np.abs(py) <= y1 + config.stop_margin) & (px >= lo) & (px <= hi)
+    R = v / w  # the turning centre (0, R)
+    corners = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
+    r_out = max(math.hypot(cx, cy - R) for cx, cy in corners) + m
+    r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
+    d2 = px * px + (py - R) * (py - R)
+    return (d2 <= r_out * r_out) & (d2 >= r_in * r_in)
+
+
+def _in_lane(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float) -> np.ndarray:
+    """The points in the slowdown zone: the lane ahead when v > 0, behind when v < 0."""
+    x0, x1, _, y1 = config._box
+    lane = np.abs(py) <= y1 + config.stop_margin
+    if v > 0.0:
+        return lane & (px > x1) & (px <= x1 + config.slowdown_margin)
+    if v < 0.0:
+        return lane & (px < x0) & (px >= x0 - config.slowdown_margin)
+    return np.zeros(px.shape, dtype=bool)
+
+
+def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: np.ndarray,
+                     v: float, w: float, horizon: float, slow: np.ndarray
+                     ) -> tuple[float, bool]:
+    """(t_c, closer): the last sampled time [s] before the footprint, moving along the arc of
+    (v, w), brings a point into the stop zone (or, for a point already in it, closer than now);
+    the horizon when none. ``closer``: some point of ``slow`` (the slowdown zone) gets
+    closer."""
+    n = max(1, math.ceil(max(abs(v) * horizon / config.step_m,
+                             abs(w) * horizon / config.step_rad)))
+    tk = np.linspace(horizon / n, horizon, n)[:, None]  # (K, 1)
+    th = w * tk
+    if abs(w) > 1e-9:
+        xk, yk = v / w * np.sin(th), v / w * (1.0 - np.cos(th))
+    else:
+        xk, yk = v * tk, np.zeros_like(tk)
+    ck, sk = np.cos(th), np.sin(th)
+    ex, ey = px - xk, py - yk  # (K, n)
+    qx, qy = ck * ex + sk * ey, ck * ey - sk * ex
+    clr = footprint_clearance(config, qx, qy)
+    threshold = np.minimum(config.stop_margin, c0 - 1e-3)
+    contact = (clr < threshold).any(axis=1)
+    closer = bool(slow.any() and (clr[:, slow] < c0[slow] - 1e-3).any())
+    if not contact.any():
+        return horizon, closer
+    k = int(np.argmax(contact))
+    return (0.0 if k == 0 else float(tk[k - 1, 0])), closer

@@ -1,0 +1,136 @@
+"""The collision monitor (S14): zones around the footprint, only ever a reduction."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from runtime.collision import (Action, MonitorConfig, Scan, footprint_clearance, monitor_config,
+                               monitor_init, monitor_observe, monitor_step)
+from runtime.model import load_model
+
+ANGLES = np.radians(np.arange(360.0))
+ORIGIN = (0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return monitor_config(load_model().limits)
+
+
+def _points_scan(points, t=0.0):
+    """A scan whose beams hit exactly the given chair-frame points."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    return Scan(t=t, ranges=np.hypot(p[:, 0], p[:, 1]), angles=np.arctan2(p[:, 1], p[:, 0]))
+
+
+def _wall_scan(x_wall, t=0.0):
+    """A wall across the chair's way at x = x_wall (beams that reach it)."""
+    c = np.cos(ANGLES)
+    r = np.where(c > 0.05, x_wall / np.where(c > 0.05, c, 1.0), np.inf)
+    return Scan(t=t, ranges=r, angles=ANGLES)
+
+
+def _step(cfg, scan, v, w, pose=ORIGIN, t=0.0):
+    st_ = monitor_observe(cfg, monitor_init(), scan, pose)
+    return monitor_step(cfg, st_, pose, v, w, t=t)
+
+
+def test_clearance_of_the_rectangle(cfg):
+    # footprint: x in [-0.35, 0.75], y in [-0.325, 0.325]
+    c = footprint_clearance(cfg, np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.0, 0.5, 0.5, 0.0]))
+    np.testing.assert_allclose(c, [0.25, 0.175, math.hypot(0.25, 0.175), -0.325])
+
+
+def test_a_wall_ahead_slows_more_the_nearer_it_is(cfg):
+    scales = [_step(cfg, _wall_scan(x), 1.0, 0.0)[2].scale for x in (3.5, 2.0, 1.5, 1.0, 0.85)]
+    assert scales[0] == 1.0
+    assert all(a > b for a, b in zip(scales, scales[1:]))
+    assert 0.0 < scales[-1] < 0.2
+
+
+def test_the_stop_zone_stops_motion_towards_it_but_not_away(cfg):
+    scan = _wall_scan(0.75 + 0.03)  # 3 cm from the front edge: inside the 5 cm stop zone
+    v, w, out = _step(cfg, scan, 0.5, 0.0)
+    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
+    v, w, out = _step(cfg, scan, -0.3, 0.0)  # backing away is never stopped
+    assert v == -0.3 and out.action == Action.NONE
+
+
+def test_the_command_keeps_its_arc(cfg):
+    v, w, out = _step(cfg, _wall_scan(1.4), 0.8, 0.3)
+    assert 0.0 < out.scale < 1.0
+    assert v == pytest.approx(0.8 * out.scale) and w == pytest.approx(0.3 * out.scale)
+
+
+def test_a_corridor_and_a_door_do_not_slow_a_straight_chair(cfg):
+    # walls 0.1 m beside the chair: driving straight along them approaches nothing
+    xs = np.linspace(-3.0, 6.0, 200)
+    walls = np.concatenate([np.c_[xs, np.full_like(xs, 0.425)], np.c_[xs, np.full_like(xs, -0.425)]])
+    v, w, out = _step(cfg, _points_scan(walls), 0.8, 0.0)
+    assert (v, out.action) == (0.8, Action.NONE)
+
+
+def test_turning_on_the_spot_near_a_wall_is_stopped_by_the_swinging_corner(cfg):
+    # a wall 3 cm beyond the front edge: a turn swings the front corners into it
+    xs = np.linspace(-1.0, 1.0, 100)
+    side = np.c_[np.full_like(xs, 0.78), xs]
+    _, w, out = _step(cfg, _points_scan(side), 0.0, 1.0)
+    assert w == 0.0 and out.action == Action.STOP
+
+
+def test_points_inside_the_footprint_are_the_chair_itself(cfg):
+    v, w, out = _step(cfg, _points_scan([[0.2, 0.1], [-0.2, -0.2]]), 1.0, 0.0)
+    assert (v, out.action) == (1.0, Action.NONE)
+
+
+def test_no_scan_or_an_old_scan_stops(cfg):
+    assert monitor_step(cfg, monitor_init(), ORIGIN, 0.5, 0.0, t=0.0)[2].action == Action.STOP
+    st_ = monitor_observe(cfg, monitor_init(), _wall_scan(5.0, t=0.0), ORIGIN)
+    assert monitor_step(cfg, st_, ORIGIN, 0.5, 0.0, t=0.2)[0] == 0.5
+    assert monitor_step(cfg, st_, ORIGIN, 0.5, 0.0, t=0.5)[2].action == Action.STOP
+
+
+def test_the_chairs_motion_between_scans_is_accounted_for(cfg):
+    st_ = monitor_observe(cfg, monitor_init(), _wall_scan(3.0), ORIGIN)
+    far = monitor_step(cfg, st_, ORIGIN, 1.0, 0.0, t=0.0)[2]
+    near = monitor_step(cfg, st_, (1.8, 0.0, 0.0), 1.0, 0.0, t=0.1)[2]  # 1.8 m further on
+    assert far.scale == 1.0 and near.scale < 0.7
+    assert near.clearance == pytest.approx(3.0 - 1.8 - 0.75, abs=1e-9)
+
+
+def test_the_stop_comes_in_time_for_the_brakes():
+    """A 1-D chair that brakes at a_dec after the latency never reaches the stop zone."""
+    cfg = MonitorConfig(a_dec=0.8, alpha_dec=2.0, latency_s=0.3)
+    dt, wall = 0.02, 4.0
+    x, v, cmd_hist = 0.0, 1.2, [1.2] * 15  # 0.3 s of latency
+    for k in range(600):
+        st_ = monitor_observe(cfg, monitor_init(), _wall_scan(wall - x, t=k * dt), ORIGIN)
+        vc, _, _ = monitor_step(cfg, st_, ORIGIN, 1.2, 0.0, t=k * dt)
+        cmd_hist.append(vc)
+        target = cmd_hist.pop(0)
+        v = max(target, v - 0.8 * dt) if target < v else min(target, v + 0.8 * dt)
+        x += v * dt
+    assert wall - x - 0.75 > 0.0  # the front edge never touched the wall
+    assert wall - x - 0.75 < 0.3  # and the chair came close (no false stop far away)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4)), min_size=1, max_size=40),
+       st.floats(-1.2, 1.2), st.floats(-1.5, 1.5), st.floats(-math.pi, math.pi))
+def test_the_command_is_never_increased(points, v, w, theta):
+    cfg = MonitorConfig()
+    pose = (0.3, -0.2, theta)
+    c, s = math.cos(theta), math.sin(theta)
+    world = [(pose[0] + c * x - s * y, pose[1] + s * x + c * y) for x, y in points]
+    scan = _points_scan(points)
+    st_ = monitor_observe(cfg, monitor_init(), scan, pose)
+    kept = [p for p, (x, y) in zip(world, points) if 0.05 <= math.hypot(x, y) <= 8.0]
+    assert np.allclose(np.c_[st_.X, st_.Y], np.reshape(kept, (-1, 2)))
+    vo, wo, out = monitor_step(cfg, st_, pose, v, w, t=0.0)
+    assert 0.0 <= out.scale <= 1.0
+    assert abs(vo) <= abs(v) and abs(wo) <= abs(w)
+    assert vo * v >= 0.0 and wo * w >= 0.0
+    assert vo == v * out.scale and wo == w * out.scale
