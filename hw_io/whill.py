@@ -276,6 +276,13 @@ class WhillChair(DeviceContext):
         c = dict(self._counts, bad_frames=self._parser.bad_frames)
         return WhillStats(**c)
 
+    def joystick(self) -> tuple[int, int, int] | None:
+        """The chair's own joystick in the newest data set 1: (front, side, sequence number);
+        front and side in [-100, 100], side > 0 to the right; None before the first data set
+        (``runtime.userinput.WhillJoystick`` reads it as the user's input)."""
+        d = self.last_data
+        return None if d is None else (d.joy_front, d.joy_side, self._seq)
+
     def configure(self) -> None:
         """Open, power on, start the stream and check it (H7); end in INACTIVE.
 

@@ -144,6 +144,7 @@ class WhillDevice:
         self.fault_code = int(error_code)
         self.faults = sorted(faults, key=lambda f: f[1])
         self.error_code = 0
+        self.user_joystick = (0, 0)  # the chair's own stick (front, side) in data set 1
         self.silent = False
         self.slow_factor = 1
         self.speed_factor = 1.0
@@ -330,7 +331,8 @@ class WhillDevice:
         speed_r = (v + w * half) / (0.5 * d_r) * k
         speed_l = (v - w * half) / (0.5 * d_l) * k
         body = bytearray(12)  # accelerometer and gyroscope: not emulated
-        body += bytes(((0, 0, 80)))  # joystick front, side; battery 80 %
+        front, side = self.user_joystick
+        body += bytes((front & 0xFF, side & 0xFF, 80))  # joystick front, side; battery 80 %
         body += _s16(0)  # battery current
         body += _s16(_mrad(-phi_r)) + _s16(_mrad(phi_l))
         body += _s16(round(-speed_r)) + _s16(round(speed_l))

@@ -34,6 +34,7 @@ from pathlib import Path
 from .errors import ModelError, ModelWarning
 from .lti import TransferFunction
 from .schema import Reader, Record, key
+from .userinput import input_config
 
 __all__ = [
     "PAPER_MODEL_PATH",
@@ -236,7 +237,7 @@ _SECTION_KEYS = {
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
-_FREE_SECTIONS = ("backend",)  # tables of tables, checked by _backends
+_FREE_SECTIONS = ("backend", "input")  # checked by _backends and runtime.userinput
 
 
 class _Reader:
@@ -344,6 +345,8 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     ts = (_ts(r, r.table(doc, "sampling")) if "sampling" in doc
           else default("sampling").ts)
     _check_ts_against_plant(r, ts, plant, given="sampling" in doc)
+    if "input" in doc:  # the user's input device (runtime.userinput), checked here too
+        input_config(doc["input"], source=source)
     model = ChairModel(
         source=source, sha256=hashlib.sha256(text.encode()).hexdigest(), plant=plant,
         uncertainty=_uncertainty(r, doc, d.uncertainty if d is not None else Uncertainty()),

@@ -304,3 +304,22 @@ def test_free_running_stream_is_read_in_real_time(emulated):
         nxt += TS
         time.sleep(max(0.0, nxt - time.monotonic()))
     assert valid >= 15 and emu.device.chair.true_pose[0] > 0.05
+
+
+def test_the_chairs_own_joystick_comes_with_data_set_1(emulated):
+    from runtime.userinput import WhillJoystick
+
+    emu, chair = emulated()
+    src = WhillJoystick(chair)
+    assert chair.joystick() is None
+    chair.configure()
+    emu.device.user_joystick = (80, -40)  # forward, to the left
+    chair.activate()
+    u = None
+    for k in range(20):
+        chair.read(k * TS, TS)
+        chair.write(k * TS, TS, Command(0.0, 0.0, False))
+        u = src.poll(k * TS)
+    front, side, _ = chair.joystick()
+    assert (front, side) == (80, -40)
+    assert u is not None and not u.neutral and u.x > 0.6 and u.y > 0.3
