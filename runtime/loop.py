@@ -73,6 +73,7 @@ from .log import CsvLog
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
+from .shared_control import SharedConfig, SharedState, shared_init, shared_step
 from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BAD_REFERENCE,
                          FLAG_BAD_TARGET, FLAG_DRIVE_FALLBACK, FLAG_FALLBACK,
                          FLAG_IMPLAUSIBLE_MOTION, FLAG_LATCHED, FLAG_STALE, FRAME_BAD, FRAME_OK,
@@ -83,6 +84,7 @@ from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BA
 from .termination import StopRequest, current_stop
 from .tracker import tracker_step
 from .trajectory import Trajectory, reference_at
+from .userinput import NO_INPUT, InputSource, UserInput
 
 __all__ = [
     "Command",
@@ -230,6 +232,18 @@ class StepRecord(NamedTuple):
     ref_time: float
     cycle_time: float
     drive_fallback: bool
+    # shared control (runtime.shared_control): the user's joystick (x forward, y left), the
+    # command asked before the collision monitor (the user's or the tracker's), the monitor's
+    # action, factor and the footprint's clearance to the scan [m] (at most the scan's range;
+    # -1: no monitor or no scan); paused: the user paused the path
+    user_x: float = 0.0
+    user_y: float = 0.0
+    v_user: float = 0.0
+    w_user: float = 0.0
+    monitor: str = ""
+    monitor_scale: float = 1.0
+    clearance: float = -1.0
+    paused: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,6 +269,8 @@ class LoopConfig:
     engine : the control step's engine (None: the Python kernels); an object with ``track``
         and ``drive_step`` of the signatures of :func:`runtime.tracker.tracker_step` and
         :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
+    shared : shared control (:mod:`runtime.shared_control`: the mode, the collision monitor);
+        None: path following alone, the input neutral
     """
 
     design: DriveDesign
@@ -271,6 +287,7 @@ class LoopConfig:
     arm_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
+    shared: SharedConfig | None = None
 
 
 def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller: str = "nn",
@@ -280,7 +297,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
-                     engine: ControlEngine | None = None) -> LoopConfig:
+                     engine: ControlEngine | None = None,
+                     shared: SharedConfig | None = None) -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
@@ -306,7 +324,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                       post_fault_s=float(post_fault_s), arm_timeout_s=float(arm_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
-                      engine=engine)
+                      engine=engine, shared=shared)
 
 
 @keyword_only
@@ -337,6 +355,7 @@ class LoopState(NamedTuple):
     prev_t: float | None = None
     prev_mode: Mode | None = None
     k: int = 0
+    shared: SharedState | None = None
 
 
 def loop_init(config: LoopConfig) -> LoopState:
@@ -344,7 +363,8 @@ def loop_init(config: LoopConfig) -> LoopState:
     start = config.start_pose if config.start_pose is not None else config.trajectory.start_pose
     return LoopState(odo=odometry_init(start),
                      drive=drive_init(config.coeffs), sup=supervisor_init(config.supervisor),
-                     scratch=(np.zeros(2), np.zeros(2)))
+                     scratch=(np.zeros(2), np.zeros(2)),
+                     shared=None if config.shared is None else shared_init())
 
 
 def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
@@ -379,8 +399,8 @@ def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
 
 
 def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t: float, *,
-              request: str | None = None, cycle_time: float | None = None
-              ) -> tuple[Command, LoopState, StepRecord]:
+              request: str | None = None, cycle_time: float | None = None,
+              user: UserInput = NO_INPUT, scan=None) -> tuple[Command, LoopState, StepRecord]:
     """One period of Fig. 1 (pure: everything it depends on is in its arguments).
 
     Parameters
@@ -392,6 +412,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         :class:`runtime.supervisor.Request` value: "configure", "activate", "arm", "stop",
         "deactivate", "reset")
     cycle_time : time since the previous period started [s]; default: from the previous ``t``
+    user : the user's input this period (:class:`runtime.userinput.UserInput`; default neutral)
+    scan : the newest range scan (:class:`runtime.collision.Scan`) or None
 
     Returns
     -------
@@ -403,7 +425,12 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
     ref_time = s.ref_time
-    if s.prev_mode == RUNNING and s.prev_t is not None:
+    if s.shared is not None and s.prev_t is not None:
+        # shared control: the path's time runs at the monitor's factor, and follows the
+        # chair's own progress while the user pauses it
+        if s.prev_mode == RUNNING or s.shared.paused:
+            ref_time += (t - s.prev_t) * s.shared.rate
+    elif s.prev_mode == RUNNING and s.prev_t is not None:
         ref_time += t - s.prev_t
     ref = reference_at(c.trajectory, ref_time)
     ref_ok = reference_plausible(c.supervisor, ref)
@@ -419,10 +446,20 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         heading = math.remainder(odo.theta - th_r, _TWO_PI)
 
     fb = bool(s.drive.fallback)  # the loop drives one chair: a 0-d flag
+    shared = s.shared
+    sh = None
+    if c.shared is not None and shared is not None:  # the hook: a filter on the command
+        sh, shared = shared_step(c.shared, shared, t=t, user=user, scan=scan,
+                                 pose=(odo.x, odo.y, odo.theta), v_t=v_t, w_t=w_t,
+                                 sup_mode=s.sup.mode if s.sup.state == ACTIVE else None,
+                                 request=request, v_meas=v_m, v_ref=ref.v)
+        v_t, w_t, request = sh.v, sh.w, sh.request
+        if not sh.tracking:
+            cross = heading = 0.0
     d, sup = supervisor_step(c.supervisor, s.sup, SupervisorInputs(
         t=t, request=request, frame=frame, v_meas=v_m, w_meas=w_m, reference_ok=ref_ok,
-        v_target=v_t, w_target=w_t, cycle_time=cycle_time, neutral=True, drive_fallback=fb,
-        cross_track=cross, heading_error=heading))
+        v_target=v_t, w_target=w_t, cycle_time=cycle_time, neutral=user.neutral,
+        drive_fallback=fb, cross_track=cross, heading_error=heading))
     drive = drive_reset(c.coeffs, s.drive) if d.reset_drive else s.drive  # S1
     u_c = (0.0, 0.0)
     u_v = u_w = e_v = e_w = 0.0
@@ -443,9 +480,14 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         e_v=e_v, e_w=e_w, u_v=u_v, u_w=u_w, u1=u1, u2=u2, enable=enable,
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
         ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb)
+    if sh is not None and shared is not None and c.shared is not None:
+        rec = rec._replace(user_x=user.x, user_y=user.y, v_user=sh.v_user, w_user=sh.w_user,
+                           monitor=sh.monitor.action.value, monitor_scale=sh.monitor.scale,
+                           clearance=_clearance(c.shared, sh.monitor.clearance),
+                           paused=shared.paused)
     new = LoopState(odo=odo, drive=drive, sup=sup, scratch=s.scratch, frame_t=frame_t,
                     ref_time=ref_time, prev_t=t,
-                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1)
+                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared)
     return Command(u1, u2, enable), new, rec
 
 
@@ -548,7 +590,7 @@ def _safety_stopped(phase: Phase, rec: StepRecord) -> bool:
     if phase in (Phase.POST, Phase.DEACTIVATE, Phase.DONE):
         return False
     return rec.state == FAULT or (phase in (Phase.ARM, Phase.TRACK) and rec.state == ACTIVE
-                                  and rec.mode in (STOPPING, STOPPED))
+                                  and rec.mode in (STOPPING, STOPPED) and not rec.paused)
 
 
 def _after_arm(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
@@ -698,7 +740,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
              duration: float | None = None,
              on_record: Callable[[StepRecord], None] | None = None,
              log: str | Path | RecordSink | None = None,
-             keep_records: bool = True, stop: StopRequest | None = None) -> LoopResult:
+             keep_records: bool = True, stop: StopRequest | None = None,
+             user_input: InputSource | None = None) -> LoopResult:
     """Run the loop on a backend until the path is done (or ``duration`` [s] of loop time).
 
     Parameters
@@ -714,6 +757,9 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     keep_records : keep every record in the result (False for long soak runs)
     stop : a stop request read once per period (S11); default: that of the active
         :func:`runtime.termination.handle_termination` block, if any
+    user_input : the user's input device, polled once per period (non-blocking; None:
+        neutral); the backend's optional ``scan()`` gives the range scan of the collision
+        monitor (:mod:`runtime.collision`)
 
     Returns
     -------
@@ -733,6 +779,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     overrun_s = config.supervisor.overrun_factor * ts
     t = 0.0
     ok = False
+    scan_of = getattr(backend, "scan", None) if config.shared is not None else None
     try:
         backend.configure()
         backend.activate()
@@ -743,14 +790,16 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             r0 = perf()
             m, read_failed = _read(backend, t, dt, last)
             r1 = perf()
+            user = user_input.poll(t) if user_input is not None else NO_INPUT
             cmd, state, rec = loop_step(config, state, m, t, request=_PHASE_REQUEST[phase],
-                                        cycle_time=dt if tick.k else None)
+                                        cycle_time=dt if tick.k else None, user=user,
+                                        scan=scan_of() if scan_of is not None else None)
             r2 = perf()
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()
             last = m
             tally.io_errors += read_failed + write_failed
-            tally.count(rec, state.sup.reason, (r0, r1, r2, r3), dt,
+            tally.count(rec, _reason(state), (r0, r1, r2, r3), dt,
                         bool(tick.k) and dt > overrun_s)
             if keep_records:
                 records.append(rec)
@@ -793,6 +842,20 @@ def _result(tally: _Tally, records: list[StepRecord], state: LoopState, phase: P
                         terminated=tally.terminated)
     return LoopResult(steps=tally.steps, records=tuple(records), timing=tally.timing(missed),
                       events=events, state=state)
+
+
+def _clearance(c: SharedConfig, clearance: float) -> float:
+    """The log's clearance: at most the scan's range, -1 when none was measured."""
+    if c.monitor is None or math.isnan(clearance):
+        return -1.0
+    return min(clearance, c.monitor.range_max)
+
+
+def _reason(state: LoopState) -> str:
+    """The stop reason of this period: shared control's (a pause, a device gone, a blocked
+    path) before the supervisor's."""
+    sh = state.shared
+    return sh.reason if sh is not None and sh.reason else state.sup.reason
 
 
 def _tracked_to_end(config: LoopConfig, rec: StepRecord) -> bool:

@@ -57,10 +57,15 @@ from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
 from runtime.model import Geometry, load_model
+from runtime.obstacle_metrics import shared_metrics
+from runtime.shared_control import shared_config
 from runtime.trajectory import Trajectory, check_start_pose, load_path
+from runtime.userinput import InputSource
+from runtime.world import World
 
 from .family import design_family
 from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
+from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
 
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
@@ -164,6 +169,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                  odometry_geometry: Geometry | None = None, log: str | None = None,
                  realtime: bool = False, keep_records: bool = True,
                  start: Sequence[float] | None = None, progress: Progress | None = None,
+                 world: World | None = None, mode: str = "auto",
+                 user_input: InputSource | None = None, lidar: dict | None = None,
                  **loop_kwargs) -> SimulationRun:
     """Run the loop over the simulated chair and evaluate the run on its true pose.
 
@@ -192,6 +199,13 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         (:class:`runtime.trajectory.PathError`) beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per simulated second.
+    world : World, optional
+        obstacles around the chair (:mod:`runtime.world`): a simulated lidar
+        (:class:`simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
+        chair's seed) feeds the collision monitor, and the metrics count collisions on the
+        true pose.
+    mode : "auto", "manual" or "assist" (:mod:`runtime.shared_control`)
+    user_input : the user's input (:mod:`runtime.userinput`), polled once per period
     **loop_kwargs
         passed to :func:`runtime.loop.make_loop_config` (e.g. ``odometry_method``,
         ``supervisor``, ``settle_s``).
@@ -210,6 +224,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     faults = tuple(sorted(parse_faults(f for f in faults if isinstance(f, str)) + tuple(
         f for f in faults if isinstance(f, Fault)), key=lambda f: f.t))
     tap = _CounterTap(FaultyBackend(chair, faults, ts=design.ts) if faults else chair)
+    backend = tap if world is None else LidarChair(tap, Lidar(world, **{
+        "seed": int(getattr(chair, "seed", 0)), **(lidar or {})}))
+    if world is not None or mode != "auto" or user_input is not None:
+        loop_kwargs.setdefault("shared", shared_config(design.limits, mode=mode,
+                                                       monitor=world is not None))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
     if realtime:
@@ -230,8 +249,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
             sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
 
     try:
-        res = run_loop(tap, cfg, clock=clock, on_record=on_record,
-                       keep_records=keep_records)
+        res = run_loop(backend, cfg, clock=clock, on_record=on_record,
+                       keep_records=keep_records, user_input=user_input)
     except BaseException:
         if sink is not None:
             sink.finish()  # S11: the rows written so far are kept (none: nothing is left)
@@ -247,6 +266,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                    start_pose=list(pose), **belief.metrics())
     metrics.update(_loop_summary(res, controller, design, chair))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
+    if cfg.shared is not None:
+        metrics.update(shared_metrics(res.records, q[:, :3], world, mode=mode))
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
     if sink is not None:
@@ -539,7 +560,8 @@ def task_failure(metrics: dict) -> str | None:
         return device_trip_message(metrics)
     if metrics.get("collision"):
         src = " (by odometry)" if metrics.get("metrics_source") == "odometry" else ""
-        return f"the chair's footprint touched the door frame{src}: collision"
+        what = "an obstacle" if metrics.get("collisions") else "the door frame"
+        return f"the chair's footprint touched {what}{src}: collision"
     reasons = ", ".join(metrics.get("reasons") or ()) or "no reason recorded"
     if metrics.get("final_state") == "fault":
         det = metrics.get("fault_detected_s")
