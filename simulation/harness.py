@@ -387,7 +387,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
                log: str | None = None, clock=None, read_timeout_s: float | None = None,
                baudrate: int | None = None, start: Sequence[float] | None = None,
-               progress: Progress | None = None, backend=None, **loop_kwargs) -> SerialRun:
+               progress: Progress | None = None, backend=None,
+               user_input: Callable[[object], InputSource] | None = None,
+               **loop_kwargs) -> SerialRun:
     """Run the loop over the motor controller on serial ``port`` (the path of ``run --backend
     serial``), or over another device backend given as ``backend`` (WHILL, ODrive: built by
     ``hw_io.backend_sections.open_backend``; ``port`` then names it in the messages).
@@ -420,8 +422,12 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per second.
+    user_input : callable, optional
+        ``user_input(backend) -> InputSource``: the user's input device
+        (:mod:`runtime.userinput`; the WHILL's own joystick needs the backend)
     **loop_kwargs
-        passed to :func:`runtime.loop.make_loop_config`; ``post_fault_s`` defaults to
+        passed to :func:`runtime.loop.make_loop_config` (``shared``: shared control);
+        ``post_fault_s`` defaults to
         :data:`SERIAL_POST_FAULT_S`.
 
     There is no ground truth on a real chair: the tracking metrics are the odometry's
@@ -458,7 +464,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     try:
         sink = _TickLog(log, tap) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
-                       log=sink, keep_records=False, on_record=belief.add)
+                       log=sink, keep_records=False, on_record=belief.add,
+                       user_input=user_input(backend if backend is not None else tap)
+                       if user_input is not None else None)
     except BaseException:
         if sink is not None:
             sink.log.finish()  # S11: the rows written so far are kept (none: nothing is left)

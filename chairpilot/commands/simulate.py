@@ -22,9 +22,12 @@ from hw_io.serial_chair import DEFAULT_BAUDRATE
 from runtime.artefact import load_design
 from runtime.atomicfile import write_json_atomic
 from runtime.errors import ChairpilotError
+from runtime.shared_control import DRIVE_MODES, shared_config
 from runtime.termination import handle_termination
 from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
                                 load_path, parse_start_pose)
+from runtime.userinput import input_config_from_file, open_input
+from runtime.world import load_world
 from simulation.faults import parse_faults
 from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
                                 simulate_run, task_failure)
@@ -45,7 +48,12 @@ def _summary_line(m: dict, out: str) -> str:
         parts.append(f"final error {100 * m[pre + 'final_position_error_m']:.2f} cm")
     if m.get(f"{pre}min_door_clearance_m") is not None:
         parts.append(f"door clearance {100 * m[pre + 'min_door_clearance_m']:.1f} cm")
-    if m.get("collision"):
+    if "collisions" in m:
+        clr = m.get("min_obstacle_clearance_m")
+        parts.append(f"{m['collisions']} collisions, obstacle clearance "
+                     + ("-" if clr is None else f"{100 * clr:.1f} cm")
+                     + f", monitor stops {m.get('monitor_stops', 0)}")
+    elif m.get("collision"):
         parts.append("collision with the door frame")
     if "fault_time_s" in m:
         det, stop = m.get("fault_detected_s"), m.get("stopped_s")
@@ -141,11 +149,13 @@ def command_simulate(args) -> int:
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
     chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed, pose=pose)
+    shared = _shared_sim(args, design)
     progress = _progress("simulate")
     try:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
-                           start=pose, progress=progress, engine=_engine(args, design))
+                           start=pose, progress=progress, engine=_engine(args, design),
+                           **shared)
     finally:
         if progress is not None:
             progress.close()
@@ -172,7 +182,7 @@ def command_run(args) -> int:
         run_one = functools.partial(
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
-            start=pose)
+            start=pose, **_shared_sim(args, design))
     else:
         if not args.port:
             raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
@@ -183,7 +193,8 @@ def command_run(args) -> int:
         run_one = functools.partial(
             serial_run, design, traj, port=args.port, controller=args.controller,
             odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
-            baudrate=args.baud if args.baud is not None else _serial_baudrate(args))
+            baudrate=args.baud if args.baud is not None else _serial_baudrate(args),
+            **_shared_device(args, design))
     progress = _progress("run")
     try:
         metrics = run_one(progress=progress, engine=_engine(args, design)).metrics
@@ -220,7 +231,56 @@ def _device_run(args, design, odo, traj, pose):
     name = args.port or f"{args.backend} ({model.source})"
     return functools.partial(
         serial_run, design, traj, port=name, backend=backend, controller=args.controller,
-        odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose)
+        odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
+        **_shared_device(args, design, backend))
+
+
+def _input_file(args) -> str | None:
+    """The model file whose ``[input]`` maps the joystick: ``--model``, else ``--plant``."""
+    return getattr(args, "model", None) or getattr(args, "plant", None)
+
+
+def _shared_sim(args, design) -> dict:
+    """Shared control on the simulated chair: ``--mode``, ``--input``, ``--world`` (the lidar's
+    world)."""
+    world = load_world(args.world) if args.world else None
+    if args.mode == "assist" and world is None:
+        raise ChairpilotError("--mode assist needs a range scan: give the simulated chair a "
+                              "--world W.toml (its lidar sees the obstacles)")
+    if args.mode in ("manual", "assist") and not args.input:
+        raise ChairpilotError(f"--mode {args.mode} needs --input (joystick:DEV or csv:FILE)")
+    source = None
+    if args.input:
+        if args.input == "whill":
+            raise ChairpilotError("--input whill needs --backend whill")
+        source = open_input(args.input, config=input_config_from_file(_input_file(args)))
+    if world is None and source is None and args.mode == "auto":
+        return {}
+    return {"world": world, "mode": args.mode, "user_input": source}
+
+
+def _shared_device(args, design, backend=None) -> dict:
+    """Shared control on a real chair: ``--mode``, ``--input``; the collision monitor needs a
+    backend with ``scan()`` (none of the shipped ones has a range sensor)."""
+    if args.world:
+        raise ChairpilotError(f"--world describes the simulated chair's world; --backend "
+                              f"{args.backend} sees the real one")
+    if args.mode == "assist":
+        raise ChairpilotError(f"--mode assist needs a range scan: --backend {args.backend} "
+                              "has none (a backend offers scan(), see the README)")
+    if args.mode == "manual" and not args.input:
+        raise ChairpilotError("--mode manual needs --input (joystick:DEV, csv:FILE or whill)")
+    if not args.input and args.mode == "auto":
+        return {}
+    cfg = input_config_from_file(_input_file(args))
+    if args.input == "whill" and args.backend != "whill":
+        raise ChairpilotError("--input whill needs --backend whill")
+    if args.input and args.input != "whill":  # a device or file that is not there: now
+        getattr(open_input(args.input, config=cfg), "close", lambda: None)()
+    spec = args.input
+    return {"shared": shared_config(design.limits, mode=args.mode),
+            "user_input": (lambda be: open_input(spec, config=cfg, backend=be))
+            if spec else None}
 
 
 def _add_run_options(s) -> None:
@@ -244,6 +304,17 @@ def _add_run_options(s) -> None:
     s.add_argument("--c-sources", metavar="DIR",
                    help="with --engine c: the output of chairpilot codegen for this design and "
                    "controller (default: generate it with the design stage, cached)")
+    s.add_argument("--mode", choices=DRIVE_MODES, default="auto",
+                   help="who drives: auto (path following; a joystick deflection pauses it), "
+                        "manual (the joystick through the limits) or assist (the joystick "
+                        "through the collision monitor)")
+    s.add_argument("--input", metavar="SOURCE",
+                   help="the user's input: joystick:/dev/input/eventN (evdev; axes from the "
+                        "model file's [input]), csv:FILE (t,x,y) or whill (the WHILL's own "
+                        "joystick)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="world file around the simulated chair: its lidar feeds the collision "
+                        "monitor, the metrics count collisions")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")
 
