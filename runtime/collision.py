@@ -20,7 +20,9 @@ drive axle's centre):
   with a_r the command's deceleration rate (a_dec / |v| or alpha_dec / |w|, the slower).
 
 Points inside the bare footprint are the chair itself (its own frame, the user's legs) and are
-ignored; ranges that are not finite or beyond ``range_max`` are no return.
+ignored; ranges that are not finite or beyond ``range_max`` are no return. The braking is judged
+from the chair's current motion too: a chair that moves faster than the scaled command along
+the arc, and could not brake from that speed before the contact, gets s = 0 at once.
 
 The scan arrives at its own rate (10-40 Hz) while the loop runs at 1/T: :func:`monitor_observe`
 stores each new scan's points in the odometry frame (at the pose of that period), and every
@@ -204,10 +206,12 @@ _PASS = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
 
 
 def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                 v: float, w: float, *, t: float) -> tuple[float, float, MonitorOutput]:
+                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0
+                 ) -> tuple[float, float, MonitorOutput]:
     """The command (v [m/s], w [rad/s]) through the monitor at loop time ``t`` [s], the chair at
-    ``pose`` (odometry). Returns (v, w, :class:`MonitorOutput`); v and w are the inputs times
-    one factor in [0, 1]."""
+    ``pose`` (odometry), moving now at (v_now, w_now) (the current command: the chair brakes
+    from there, whatever the new command). Returns (v, w, :class:`MonitorOutput`); v and w are
+    the inputs times one factor in [0, 1]."""
     if state.t is None or t - state.t > config.scan_timeout_s:
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if not (math.isfinite(v) and math.isfinite(w)):
@@ -221,18 +225,20 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     # the horizon covers the time to collision and the braking at the full command
     horizon = max(config.ttc_s, config.latency_s + max(abs(v) / config.a_dec,
                                                         abs(w) / config.alpha_dec))
-    near = _reachable(config, px, py, v, w, horizon)
+    v_now = v_now if math.isfinite(v_now) else 0.0
+    w_now = w_now if math.isfinite(w_now) else 0.0
+    lane = _in_lane(config, px, py, v)
+    near = _reachable(config, px, py, v, w, horizon) | lane
     if not near.any():
         return v, w, _PASS
-    px, py = px[near], py[near]
+    px, py, lane = px[near], py[near], lane[near]
     c0 = footprint_clearance(config, px, py)
     own = c0 < 0.0  # the chair itself
     if own.all():
         return v, w, _PASS
     if own.any():
-        px, py, c0 = px[~own], py[~own], c0[~own]
-    t_c, closer = _time_to_contact(config, px, py, c0, v, w, horizon,
-                                   _in_lane(config, px, py, v))
+        px, py, c0, lane = px[~own], py[~own], c0[~own], lane[~own]
+    t_c, closer = _time_to_contact(config, px, py, c0, v, w, horizon, lane)
     scale = 1.0
     action = Action.NONE
     if closer:
@@ -243,6 +249,12 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
         lat = config.latency_s
         brake = rate * (math.sqrt(lat * lat + 2.0 * t_c / rate) - lat)
         approach = min(t_c / config.ttc_s, brake)
+        # the chair moves now at `now` times the command along this arc: if it cannot brake
+        # from there before the contact, brake at once
+        now = max(abs(v_now / v) if v and v_now * v > 0.0 else 0.0,
+                  abs(w_now / w) if w and w_now * w > 0.0 else 0.0)
+        if now > approach and now * lat + now * now / (2.0 * rate) >= t_c:
+            approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
     out = MonitorOutput(action, scale, float(np.min(c0)), t_c if t_c < horizon else math.inf)
@@ -251,9 +263,9 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
 
 def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,
                horizon: float) -> np.ndarray:
-    """The points the footprint grown by the slowdown margin can come near within the horizon
-    (a cheap superset: a band for a straight line, an annulus about the turning centre)."""
-    m = config.slowdown_margin
+    """The points the footprint grown by the stop margin can come near within the horizon (a
+    cheap superset: a band for a straight line, an annulus about the turning centre)."""
+    m = config.stop_margin
     x0, x1, y0, y1 = config._box
     reach = abs(v) * horizon
     if abs(v) > 1e3 * abs(w):  # (nearly) straight
@@ -294,12 +306,21 @@ def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: 
     else:
         xk, yk = v * tk, np.zeros_like(tk)
     ck, sk = np.cos(th), np.sin(th)
-    ex, ey = px - xk, py - yk  # (K, n)
-    qx, qy = ck * ex + sk * ey, ck * ey - sk * ex
-    clr = footprint_clearance(config, qx, qy)
-    threshold = np.minimum(config.stop_margin, c0 - 1e-3)
-    contact = (clr < threshold).any(axis=1)
-    closer = bool(slow.any() and (clr[:, slow] < c0[slow] - 1e-3).any())
+    ox, oy = ck * xk + sk * yk, ck * yk - sk * xk  # the chair's origin in its later frames
+    x0, x1, y0, y1 = config._box
+    # the points in the chair's frame at each sampled time; their squared distance outside
+    # the footprint (0 inside), compared with the squared threshold
+    qx = ck * px + sk * py - ox
+    qy = ck * py - sk * px - oy
+    dx = np.maximum(np.maximum(x0 - qx, qx - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - qy, qy - y1), 0.0)
+    d2 = dx * dx + dy * dy
+    threshold = np.maximum(np.minimum(config.stop_margin, c0 - 1e-3), 1e-4)
+    contact = (d2 < threshold * threshold).any(axis=1)
+    closer = False
+    if slow.any():
+        c = c0[slow] - 1e-3
+        closer = bool((d2[:, slow] < c * c).any())
     if not contact.any():
         return horizon, closer
     k = int(np.argmax(contact))

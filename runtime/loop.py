@@ -452,7 +452,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         sh, shared = shared_step(c.shared, shared, t=t, user=user, scan=scan,
                                  pose=(odo.x, odo.y, odo.theta), v_t=v_t, w_t=w_t,
                                  sup_mode=s.sup.mode if s.sup.state == ACTIVE else None,
-                                 request=request, v_meas=v_m, v_ref=ref.v)
+                                 request=request, v_meas=v_m, v_ref=ref.v,
+                                 v_now=s.sup.limiter.v, w_now=s.sup.limiter.w)
         v_t, w_t, request = sh.v, sh.w, sh.request
         if not sh.tracking:
             cross = heading = 0.0

@@ -134,3 +134,14 @@ def test_the_command_is_never_increased(points, v, w, theta):
     assert abs(vo) <= abs(v) and abs(wo) <= abs(w)
     assert vo * v >= 0.0 and wo * w >= 0.0
     assert vo == v * out.scale and wo == w * out.scale
+
+
+def test_a_chair_faster_than_its_new_command_is_braked_at_once(cfg):
+    """The braking is judged from the current motion: a low new command near the wall is
+    not enough when the chair still moves fast (it brakes from its speed, not the command's)."""
+    scan = _wall_scan(0.75 + 0.6)  # 60 cm ahead of the front edge
+    v, _, out = _step(cfg, scan, 0.3, 0.0)
+    assert v > 0.0  # slow and near: allowed, scaled
+    st_ = monitor_observe(cfg, monitor_init(), scan, ORIGIN)
+    v, _, out = monitor_step(cfg, st_, ORIGIN, 0.3, 0.0, t=0.0, v_now=1.0)
+    assert (v, out.action) == (0.0, Action.STOP)
