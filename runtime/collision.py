@@ -218,15 +218,21 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if v == 0.0 and w == 0.0 or state.X.size == 0:
         return v, w, _PASS
+    v_now = v_now if math.isfinite(v_now) else 0.0
+    w_now = w_now if math.isfinite(w_now) else 0.0
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
     dx, dy = state.X - x, state.Y - y
     px, py = c * dx + s * dy, c * dy - s * dx
-    # the horizon covers the time to collision and the braking at the full command
-    horizon = max(config.ttc_s, config.latency_s + max(abs(v) / config.a_dec,
-                                                        abs(w) / config.alpha_dec))
-    v_now = v_now if math.isfinite(v_now) else 0.0
-    w_now = w_now if math.isfinite(w_now) else 0.0
+    # the horizon (in seconds of the full command) covers the time to collision, and the
+    # braking at the full command or from the chair's current motion along this arc
+    rate = min(config.a_dec / abs(v) if v else math.inf,
+               config.alpha_dec / abs(w) if w else math.inf)  # deceleration of the factor
+    lat = config.latency_s
+    r = config._radius  # the chair's speed along the arc: the corner's, now and commanded
+    now = (max(math.copysign(v_now, v) if v else abs(v_now), 0.0) + r * abs(w_now)) / (
+        abs(v) + r * abs(w))
+    horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
     lane = _in_lane(config, px, py, v)
     near = _reachable(config, px, py, v, w, horizon) | lane
     if not near.any():
@@ -244,15 +250,10 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     if closer:
         scale, action = config.slowdown_scale, Action.SLOWDOWN
     if t_c < horizon:
-        rate = min(config.a_dec / abs(v) if v else math.inf,
-                   config.alpha_dec / abs(w) if w else math.inf)
-        lat = config.latency_s
         brake = rate * (math.sqrt(lat * lat + 2.0 * t_c / rate) - lat)
         approach = min(t_c / config.ttc_s, brake)
         # the chair moves now at `now` times the command along this arc: if it cannot brake
         # from there before the contact, brake at once
-        now = max(abs(v_now / v) if v and v_now * v > 0.0 else 0.0,
-                  abs(w_now / w) if w and w_now * w > 0.0 else 0.0)
         if now > approach and now * lat + now * now / (2.0 * rate) >= t_c:
             approach = 0.0
         if approach < scale:
