@@ -277,7 +277,23 @@ def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, 
     r_out = max(math.hypot(cx, cy - R) for cx, cy in corners) + m
     r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
     d2 = px * px + (py - R) * (py - R)
-    return (d2 <= r_out * r_out) & (d2 >= r_in * r_in)
+    ring = (d2 <= r_out * r_out) & (d2 >= r_in * r_in)
+    if abs(R) <= y1 + m:
+        return ring  # the turning centre is in the grown footprint: it sweeps every angle
+    # the sector the grown footprint sweeps about the turning centre: its own angular extent
+    # (from its corners, relative to the chair's origin), widened by the turn w * horizon
+    a0 = math.atan2(-R, 0.0)
+    rel = [math.remainder(math.atan2(cy - R, cx) - a0, 2 * math.pi)
+           for cx in (x0 - m, x1 + m) for cy in (y0 - m, y1 + m)]
+    lo, hi = min(rel), max(rel)
+    if w > 0:
+        hi += w * horizon
+    else:
+        lo += w * horizon
+    if hi - lo >= 2 * math.pi:
+        return ring
+    d = np.mod(np.arctan2(py - R, px) - (a0 + lo), 2 * math.pi)
+    return ring & (d <= hi - lo)
 
 
 def _in_lane(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float) -> np.ndarray:

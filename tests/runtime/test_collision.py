@@ -145,3 +145,29 @@ def test_a_chair_faster_than_its_new_command_is_braked_at_once(cfg):
     st_ = monitor_observe(cfg, monitor_init(), scan, ORIGIN)
     v, _, out = monitor_step(cfg, st_, ORIGIN, 0.3, 0.0, t=0.0, v_now=1.0)
     assert (v, out.action) == (0.0, Action.STOP)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=60),
+       st.floats(-1.2, 1.2), st.floats(-1.5, 1.5))
+def test_pruning_never_drops_a_point_that_matters(points, v, w):
+    """The cheap preselection (band, annulus, swept sector) gives the answer of all points."""
+    from runtime import collision as C
+
+    cfg = MonitorConfig()
+    p = np.asarray(points, dtype=float)
+    px, py = p[:, 0], p[:, 1]
+    c0 = footprint_clearance(cfg, px, py)
+    keep = c0 >= 0.0
+    if not keep.any() or (v == 0.0 and w == 0.0):
+        return
+    px, py, c0 = px[keep], py[keep], c0[keep]
+    horizon = cfg.ttc_s + 1.0
+    full = C._time_to_contact(cfg, px, py, c0, v, w, horizon, np.zeros(px.shape, bool))[0]
+    near = C._reachable(cfg, px, py, v, w, horizon)
+    if near.any():
+        pruned = C._time_to_contact(cfg, px[near], py[near], c0[near], v, w, horizon,
+                                    np.zeros(int(near.sum()), bool))[0]
+    else:
+        pruned = horizon
+    assert pruned == full

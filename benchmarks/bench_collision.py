@@ -1,0 +1,128 @@
+"""Benchmark: the collision monitor's cost per period at 360 beams, and the random-room sweep.
+
+1. Cost: :func:`runtime.collision.monitor_step` (every period) and
+   :func:`runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
+   random room, for typical commands (straight, an arc, a turn on the spot, a fast arc near a
+   box), median and p99 over repeated calls; the one-numpy-operation cost on 360 floats is
+   printed beside them (the machine's yardstick). Then the loop's Python step
+   (:func:`runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
+   median per period: the cost the monitor adds to the step.
+2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`simulation.courses`) in
+   ``assist`` and ``auto``: collisions, courses with a monitor stop, the largest increase of a
+   user's command, the smallest clearance; and the door and the 1.5 m corridor through the
+   real loop (false stops).
+
+    .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from runtime.collision import MonitorConfig, monitor_init, monitor_observe, monitor_step
+from simulation.courses import USER_MODELS, random_room, run_course
+from simulation.lidar import Lidar
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _timed(fn, calls: int) -> tuple[float, float]:
+    out = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = time.perf_counter() - t0
+    return 1e6 * float(np.median(out)), 1e6 * float(np.percentile(out, 99))
+
+
+def monitor_cost(calls: int) -> None:
+    cfg = MonitorConfig()
+    room = random_room(8)
+    lidar = Lidar(room.world, noise_m=0.01)
+    x = np.zeros(360)
+    op, _ = _timed(lambda: x * 2.0, calls)
+    print(f"one numpy operation on 360 floats: {op:.2f} us (median)")
+    print("monitor_step at 360 beams (us, median / p99):")
+    cases = [("straight 0.8 m/s", (1.0, 4.0, 0.0), 0.8, 0.0),
+             ("arc 0.8 m/s, 0.5 rad/s", (1.0, 4.0, 0.0), 0.8, 0.5),
+             ("turn on the spot 1.5 rad/s", (1.0, 4.0, 0.0), 0.0, 1.5),
+             ("fast arc near a box", (1.6, 4.0, 0.0), 1.2, -0.3)]
+    for name, pose, v, w in cases:
+        scan = lidar.measure(0.0, pose)
+        st = monitor_observe(cfg, monitor_init(), scan, pose)
+        med, p99 = _timed(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=v, w_now=w),
+                          calls)
+        act = monitor_step(cfg, st, pose, v, w, t=0.0)[2].action.value
+        print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   ({act})")
+    scan = lidar.measure(0.0, cases[0][1])
+    med, p99 = _timed(lambda: monitor_observe(cfg, monitor_init(), scan, cases[0][1]), calls)
+    print(f"monitor_observe (once per scan): {med:.1f} / {p99:.1f} us")
+
+
+def step_cost(seconds: float = 8.0) -> None:
+    sys.path.insert(0, str(ROOT / "tests" / "runtime"))
+    from loop_fixtures import write_design  # the runtime tests' small valid design
+
+    from runtime.model import load_model
+    from runtime.world import load_world
+    from simulation.harness import simulate_run
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        design = write_design(load_model(), Path(d) / "design.json")
+    world = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+    plain = simulate_run(design, "door", controller="pid").metrics
+    watched = simulate_run(design, "door", controller="pid", world=world).metrics
+    corridor = simulate_run(design, _corridor(design), controller="pid",
+                            world=load_world(ROOT / "tests" / "data" / "worlds" /
+                                             "corridor.toml")).metrics
+    print(f"loop step (door task, Python, median): {plain['step_us_median']:.0f} us without "
+          f"the monitor, {watched['step_us_median']:.0f} us with it: "
+          f"+{watched['step_us_median'] - plain['step_us_median']:.0f} us")
+    for name, m in (("door", watched), ("1.5 m corridor", corridor)):
+        print(f"{name}: completed {m['completed']}, collisions {m['collisions']}, monitor stops "
+              f"{m['monitor_stops']} (false stops), slowdowns {m['monitor_slowdowns']}, "
+              f"min clearance {100 * m['min_obstacle_clearance_m']:.1f} cm")
+
+
+def _corridor(design):
+    from runtime.trajectory import waypoint_trajectory
+    return waypoint_trajectory([(0.0, 0.0), (10.0, 0.0)], limits=design.limits, speed=0.8,
+                               wheelbase=design.geometry.wheelbase)
+
+
+def sweep(rooms: int) -> None:
+    for mode in ("assist", "auto"):
+        t0 = time.perf_counter()
+        rows = []
+        for model in USER_MODELS:
+            res = [run_course(seed, model, mode=mode) for seed in range(rooms)]
+            rows.append((model, sum(r.collisions for r in res),
+                         sum(r.monitor_stops > 0 for r in res),
+                         max(r.max_increase for r in res), min(r.min_clearance for r in res),
+                         float(np.mean([r.travelled for r in res]))))
+        dt = time.perf_counter() - t0
+        print(f"{mode}: {rooms} rooms x {len(USER_MODELS)} user models ({dt:.0f} s)")
+        print(f"  {'model':14s} collisions  stopped  max increase  min clearance  travelled")
+        for model, col, stopped, inc, clr, trav in rows:
+            print(f"  {model:14s} {col:10d} {stopped:8d} {inc:13.2g} {100 * clr:11.1f} cm "
+                  f"{trav:7.1f} m")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rooms", type=int, default=20)
+    ap.add_argument("--calls", type=int, default=2000)
+    args = ap.parse_args()
+    monitor_cost(args.calls)
+    step_cost()
+    sweep(args.rooms)
+
+
+if __name__ == "__main__":
+    main()
