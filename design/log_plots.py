@@ -42,6 +42,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from runtime.collision import Action, MonitorConfig
 from runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
     write_text_atomic
 from runtime.log import LogError, read_log
@@ -50,6 +51,7 @@ from runtime.metrics import extended_path, footprint_corners, min_door_clearance
     point_to_polyline
 from runtime.supervisor import FRAME_BAD, FRAME_MISSING, Lifecycle, Mode, flag_names
 from runtime.trajectory import Door, Footprint
+from runtime.world import World
 from simulation.harness import TRUTH_FIELDS
 
 __all__ = ["REQUIRED_COLUMNS", "OUTPUT_KINDS", "CHORD_TOLERANCE", "CHORD_SPACING", "RunLog", "LogSummary", "load_run_log",
@@ -65,11 +67,12 @@ REQUIRED_COLUMNS = ("t", "x_r", "y_r", "x", "y", "v", "w", "v_c", "w_c", "u1", "
 #: the output kinds by file extension
 OUTPUT_KINDS = {".png": "png", ".html": "html", ".htm": "html"}
 
-_TEXT_COLUMNS = ("state", "mode")
+_TEXT_COLUMNS = ("state", "mode", "monitor")
 #: the numeric columns the plot reads when present
 _NUMERIC = tuple(c for c in (*StepRecord._fields, *TRUTH_FIELDS) if c not in _TEXT_COLUMNS)
 _STATE_VALUES = tuple(s.value for s in Lifecycle)
 _MODE_VALUES = tuple(m.value for m in Mode)
+_MONITOR_VALUES = tuple(a.value for a in Action)
 _FLAG_BITS = 32  # flags are a bit set of at most this many bits
 DPI = 100
 COLOURS = {"reference": "0.35", "odometry": "#1f6fb4", "true": "#d9541e", "target": "k",
@@ -90,6 +93,8 @@ class RunLog:
         values)
     mode : (n,) the mode inside ACTIVE ("" outside; ``runtime.supervisor.Mode`` values)
     flags : (n,) int, the bits of ``runtime.supervisor.FLAG_*``
+    monitor : (n,) the collision monitor's action per row (``runtime.collision.Action``
+        values, "" without a monitor; all "" in a log without the column)
     """
 
     source: str
@@ -97,6 +102,7 @@ class RunLog:
     state: np.ndarray
     mode: np.ndarray
     flags: np.ndarray
+    monitor: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -193,8 +199,9 @@ def _text_column(p: Path, name: str, col: np.ndarray, allowed: tuple[str, ...]) 
     bad = np.flatnonzero(~np.isin(col, allowed))
     if bad.size:
         expected = ", ".join(repr(a) for a in allowed)
+        what = "collision monitor action" if name == "monitor" else f"supervisor {name}"
         raise LogError(f"{p}: line {bad[0] + 2}: column {name}: {str(col[bad[0]])!r} is not a "
-                       f"supervisor {name} (expected one of {expected})")
+                       f"{what} (expected one of {expected})")
     return col
 
 
@@ -236,8 +243,10 @@ def load_run_log(path: str | Path) -> RunLog:
     state = _text_column(p, "state", raw["state"], _STATE_VALUES)
     mode = _text_column(p, "mode", raw["mode"], ("", *_MODE_VALUES))
     flags = _flag_column(p, cols.pop("flags"))
+    monitor = (_text_column(p, "monitor", raw["monitor"], ("", *_MONITOR_VALUES))
+               if "monitor" in raw else np.full(len(state), "", dtype=str))
     return RunLog(source=str(p), columns=MappingProxyType(cols), state=state, mode=mode,
-                  flags=flags)
+                  flags=flags, monitor=monitor)
 
 
 # --------------------------------------------------------------------------- numbers
@@ -475,9 +484,45 @@ def _footprints(ax, q: np.ndarray, door: Door, footprint: Footprint, colour: str
                 alpha=1.0 if at_door else 0.5, label="footprint" if i == 0 else None)
 
 
+def _world_map(ax, log: RunLog, world: World, footprint: Footprint) -> None:
+    """The world's obstacles, and where the collision monitor started a stop: the footprint,
+    its stop zone and the scan a lidar at that pose sees (cast from the world)."""
+    from simulation.lidar import Lidar
+
+    for i, o in enumerate(world.obstacles):
+        xy = np.asarray(o.polygon + o.polygon[:1])
+        ax.fill(xy[:, 0], xy[:, 1], color="0.75", ec="0.35", lw=0.6,
+                label="obstacles (world)" if i == 0 else None)
+    poses = log.poses()
+    q = poses.get("true", poses["odometry"])
+    act = log.monitor if log.monitor is not None else np.full(len(q), "")
+    stop = act == Action.STOP.value
+    starts = np.flatnonzero(stop & ~np.r_[False, stop[:-1]])[:6]
+    margin = MonitorConfig().stop_margin
+    grown = Footprint(width=footprint.width + 2 * margin, length=footprint.length + 2 * margin,
+                      axle_from_rear=footprint.axle_from_rear + margin)
+    lidar = Lidar(world, noise_m=0.0)
+    for n, k in enumerate(starts):
+        pose = tuple(q[k, :3])
+        for fp, style, label in ((footprint, "-", "footprint at a monitor stop"),
+                                 (grown, ":", "stop zone")):
+            c = footprint_corners(np.asarray(pose)[None], fp)[0]
+            c = np.vstack([c, c[:1]])
+            ax.plot(c[:, 0], c[:, 1], ls=style, color=COLOURS["fault"], lw=0.9,
+                    label=label if n == 0 else None)
+        scan = lidar.measure(0.0, pose)
+        hit = np.isfinite(scan.ranges)
+        a = scan.angles[hit] + pose[2]
+        ax.plot(pose[0] + scan.ranges[hit] * np.cos(a), pose[1] + scan.ranges[hit] * np.sin(a),
+                ".", ms=1.5, color=COLOURS["info"], label="scan there" if n == 0 else None)
+
+
 def draw_path(ax, log: RunLog, *, door: Door | None = None,
-              footprint: Footprint = Footprint()) -> None:
-    """The path in the plane: reference, odometry pose and (simulated) true pose [m]."""
+              footprint: Footprint = Footprint(), world: World | None = None) -> None:
+    """The path in the plane: reference, odometry pose and (simulated) true pose [m]; with
+    ``world`` its obstacles and, where the collision monitor stopped, the zones and the scan."""
+    if world is not None:
+        _world_map(ax, log, world, footprint)
     ref = log.reference_xy()
     ax.plot(ref[:, 0], ref[:, 1], color=COLOURS["reference"], lw=1.2, ls="--",
             label="reference (x_r, y_r)")
@@ -688,7 +733,7 @@ def _title(log: RunLog, summary: LogSummary) -> str:
 
 
 def log_figure(log: RunLog, *, summary: LogSummary | None = None, door: Door | None = None,
-               footprint: Footprint = Footprint()):
+               footprint: Footprint = Footprint(), world: World | None = None):
     """Every panel stacked in one figure: the path, then the time panels on a shared t axis.
 
     Returns
@@ -699,16 +744,17 @@ def log_figure(log: RunLog, *, summary: LogSummary | None = None, door: Door | N
     heights = [_path_height(log, door), 2.0, 1.9, 1.9, 1.9, 1.8, _flag_panel_height(log)]
     fig = _figure(10.0, sum(heights) + 0.6)
     grid = fig.add_gridspec(len(heights), 1, height_ratios=heights)
-    draw_path(fig.add_subplot(grid[0]), log, door=door, footprint=footprint)
+    draw_path(fig.add_subplot(grid[0]), log, door=door, footprint=footprint, world=world)
     _time_panels(fig, grid, log, 1)
     fig.suptitle(_title(log, summary), fontsize=10)
     return fig
 
 
-def path_figure(log: RunLog, *, door: Door | None = None, footprint: Footprint = Footprint()):
+def path_figure(log: RunLog, *, door: Door | None = None, footprint: Footprint = Footprint(),
+                world: World | None = None):
     """The path panel alone (the HTML page's first figure)."""
     fig = _figure(10.0, _path_height(log, door) + 0.6)
-    draw_path(fig.add_subplot(), log, door=door, footprint=footprint)
+    draw_path(fig.add_subplot(), log, door=door, footprint=footprint, world=world)
     fig.suptitle(f"{log.name}: path in the plane", fontsize=10)
     return fig
 
@@ -780,7 +826,8 @@ def _check_paths(log_path: Path, out: Path) -> str:
 
 
 def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
-                   door: Door | None = None, footprint: Footprint = Footprint()) -> LogSummary:
+                   door: Door | None = None, footprint: Footprint = Footprint(),
+                   world: World | None = None) -> LogSummary:
     """Plot a run log into ``out`` (the work behind ``chairpilot plot``).
 
     Parameters
@@ -789,6 +836,8 @@ def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
     out : ``*.png`` (one PNG, every panel stacked) or ``*.html`` (a self-contained page with
         the summary table and the figures inlined); default: the log's name with ``.png``
     door : draw this door's frame and the chair's footprint along the path (the door task)
+    world : draw its obstacles, and where the collision monitor stopped the chair the
+        footprint, the stop zone and the scan there
 
     Returns
     -------
@@ -807,9 +856,9 @@ def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
     summary = summarise(log, door=door, footprint=footprint)
     if kind == "png":
         write_bytes_atomic(target, png_bytes(log_figure(log, summary=summary, door=door,
-                                                        footprint=footprint)))
+                                                        footprint=footprint, world=world)))
     else:
-        figures = [(png_bytes(path_figure(log, door=door, footprint=footprint)),
+        figures = [(png_bytes(path_figure(log, door=door, footprint=footprint, world=world)),
                     "The path in the plane: the logged reference, the odometry pose"
                     + (" and the simulated chair's true pose" if log.ground_truth else "")
                     + "."),

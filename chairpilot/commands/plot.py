@@ -1,4 +1,5 @@
-"""``chairpilot plot LOG.csv [--out FILE.png|FILE.html] [--door]``: a run log as figures.
+"""``chairpilot plot LOG.csv [--out FILE.png|FILE.html] [--door] [--world W.toml]``: a run log
+as figures.
 
 The work is in :mod:`design.log_plots` (matplotlib), imported when the command runs.
 """
@@ -17,7 +18,12 @@ def command(args: argparse.Namespace) -> int:
     from design.log_plots import write_log_plot
     from runtime.trajectory import Door
 
-    summary = write_log_plot(args.log, args.out, door=Door() if args.door else None)
+    world = None
+    if args.world:
+        from runtime.world import load_world
+        world = load_world(args.world)
+    summary = write_log_plot(args.log, args.out, door=Door() if args.door else None,
+                             world=world)
     print(f"{args.log}: {summary.line()} -> {summary.out}")
     return 0
 
@@ -37,3 +43,6 @@ def register(sub) -> None:
     s.add_argument("--door", action="store_true",
                    help="draw the door task's wall and the chair's footprint (the log does not "
                    "record which path was driven)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="draw the world's obstacles and, where the collision monitor stopped "
+                   "the chair, its footprint, the stop zone and the scan there")

@@ -76,3 +76,29 @@ def test_run_on_a_device_refuses_assist_without_a_scan(design, tmp_path, capsys)
                    "--port", "/dev/nonexistent", "--mode", "assist", "--out",
                    str(tmp_path / "m.json")])
     assert rc == 2 and "--backend serial has none" in capsys.readouterr().err
+
+
+def test_plot_draws_the_world_and_reads_the_monitor_column(design, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    world = tmp_path / "wall.toml"
+    world.write_text("[[obstacle]]\npolygon = [[4.0, -2.0], [4.1, -2.0], [4.1, 3.0], [4.0, 3.0]]\n")
+    stream = tmp_path / "in.csv"
+    stream.write_text("t,x,y\n" + "".join(f"{0.05 * k:.2f},{1 if k > 20 else 0},0\n"
+                                           for k in range(300)))
+    log, png = tmp_path / "log.csv", tmp_path / "log.png"
+    cli.main(["simulate", "--design", design, "--controller", "pid", "--path", "door",
+              "--mode", "assist", "--input", f"csv:{stream}", "--world", str(world),
+              "--log", str(log), "--out", str(tmp_path / "m.json")])
+    from design.log_plots import load_run_log
+    assert "stop" in set(load_run_log(log).monitor)
+    assert cli.main(["plot", str(log), "--world", str(world), "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    bad = tmp_path / "bad.csv"
+    text = log.read_text().splitlines()
+    col = text[0].split(",").index("monitor")
+    row = text[1].split(",")
+    row[col] = "brake"
+    bad.write_text("\n".join([text[0], ",".join(row)]) + "\n")
+    capsys.readouterr()
+    assert cli.main(["plot", str(bad), "--out", str(tmp_path / "b.png")]) == 2
+    assert "column monitor: 'brake' is not a collision monitor action" in capsys.readouterr().err
