@@ -258,8 +258,41 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
+    if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now):
+        scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, float(np.min(c0)), t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
+
+
+def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                  v: float, w: float, v_now: float, w_now: float) -> bool:
+    """The chair's current motion (v_now, w_now), on another arc than the command's (a
+    trembling hand's command swings while the chair still goes straight): would the footprint
+    reach the stop zone of a point along that arc before the chair could brake from it?"""
+    if v_now == 0.0 and w_now == 0.0:
+        return False
+    r = config._radius
+    if abs(v * w_now - w * v_now) <= 0.05 * (abs(v) + r * abs(w)) * (abs(v_now) + r * abs(w_now)):
+        return False  # (nearly) the command's arc: judged above
+    rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
+               config.alpha_dec / abs(w_now) if w_now else math.inf)
+    lat = config.latency_s
+    brake = lat + 0.5 / rate  # seconds of the current motion until at rest
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = state.X - x, state.Y - y
+    px, py = c * dx + s * dy, c * dy - s * dx
+    near = _reachable(config, px, py, v_now, w_now, brake)
+    if not near.any():
+        return False
+    px, py = px[near], py[near]
+    c0 = footprint_clearance(config, px, py)
+    keep = c0 >= 0.0
+    if not keep.any():
+        return False
+    t_now, _ = _time_to_contact(config, px[keep], py[keep], c0[keep], v_now, w_now, brake,
+                                np.zeros(int(keep.sum()), dtype=bool))
+    return t_now < brake
 
 
 def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,

@@ -171,3 +171,19 @@ def test_pruning_never_drops_a_point_that_matters(points, v, w):
     else:
         pruned = horizon
     assert pruned == full
+
+
+def test_the_current_motion_counts_when_the_command_swings_away(cfg):
+    """A trembling command turns away from the wall while the chair still goes straight at it
+    fast: the chair cannot brake on its own arc in time, so the monitor stops it."""
+    scan = _wall_scan(0.75 + 0.35)  # 35 cm ahead of the front edge
+    st_ = monitor_observe(cfg, monitor_init(), scan, ORIGIN)
+    # the command alone (a tight turn away) would pass
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.1, 1.5, t=0.0)
+    assert v > 0.0
+    # moving straight at 0.8 m/s, with only 35 cm to go: brake
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.1, 1.5, t=0.0, v_now=0.8, w_now=0.0)
+    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
+    # slowly on the same straight line, far enough to brake: the command passes
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.1, 1.5, t=0.0, v_now=0.2, w_now=0.0)
+    assert v > 0.0
