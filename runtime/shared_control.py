@@ -57,6 +57,7 @@ class DriveMode(StrEnum):
 DRIVE_MODES = tuple(m.value for m in DriveMode)
 _NO_MONITOR = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
 _PAUSED = "paused: the user's joystick was deflected"
+_NOT_NEUTRAL = "not armed: the user's joystick is not neutral (S6)"
 _BLOCKED = "an obstacle blocks the path: the collision monitor held the chair for {:g} s"
 
 
@@ -151,6 +152,13 @@ def shared_step(c: SharedConfig, st: SharedState, *, t: float, user: UserInput,
         v_u, w_u, tracking = user.x * c.v_max, user.y * c.w_max, False
     if not user.present and not st.ended:
         st = st._replace(reason=user.gone, ended=True, paused=False)
+    if request == Request.ARM and not st.ended and not st.paused:  # why the re-arm waits
+        if not user.neutral:
+            st = st._replace(reason=_NOT_NEUTRAL)
+        elif st.reason == _NOT_NEUTRAL:
+            st = st._replace(reason="")
+    elif st.reason == _NOT_NEUTRAL:
+        st = st._replace(reason="")
     st, request = _pause(c, st, user, t, sup_mode, request)
     out = _NO_MONITOR
     v, w = v_u, w_u

@@ -100,6 +100,7 @@ def test_a_deflected_joystick_never_arms_the_chair(design, line, tmp_path):
     src = _stream(tmp_path, _held(0.0, 30.0, 0.6))
     m = simulate_run(design, line, controller="pid", user_input=src).metrics
     assert not m["completed"] and m["final_position_error_m"] > 4.9
+    assert any("not armed: the user's joystick is not neutral" in r for r in m["reasons"])
 
 
 def test_a_vanished_joystick_stops_the_chair_and_names_it(design, line, tmp_path):
