@@ -96,6 +96,8 @@ class MonitorConfig:
     step_m [m], step_rad [rad] : resolution of the propagation along the arc
     range_min [m], range_max [m] : returns outside are none
     scan_timeout_s [s] : an older scan stops the chair
+    v_max [m/s], w_max [rad/s] : the chair's limits: a scan keeps only the points the footprint
+        can reach before the next scan is due (the monitor's farthest concern)
     """
 
     footprint: Footprint = Footprint()
@@ -111,9 +113,17 @@ class MonitorConfig:
     range_min: float = 0.05
     range_max: float = 8.0
     scan_timeout_s: float = 0.3
+    v_max: float = 1.2
+    w_max: float = 1.5
     # derived: the footprint's box (x0, x1, y0, y1) and its largest corner distance
     _box: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
     _radius: float = field(init=False, repr=False, compare=False)
+    _keep: float = field(init=False, repr=False, compare=False)
+
+    @property
+    def keep_radius(self) -> float:
+        """[m] how far from the chair a scan's point can matter before the next scan is due."""
+        return self._keep
 
     def __post_init__(self) -> None:
         for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec",
@@ -129,14 +139,24 @@ class MonitorConfig:
         fp = self.footprint
         box = (-fp.axle_from_rear, fp.length - fp.axle_from_rear, -fp.width / 2, fp.width / 2)
         object.__setattr__(self, "_box", box)
-        object.__setattr__(self, "_radius", math.hypot(max(-box[0], box[1]), box[3]))
+        radius = math.hypot(max(-box[0], box[1]), box[3])
+        object.__setattr__(self, "_radius", radius)
+        # the longest horizon at full speed (braking from v_max after the latency, or the
+        # time to collision), the travel until the scan is stale, the footprint and its zones
+        horizon = max(self.ttc_s, self.latency_s + max(self.v_max / self.a_dec,
+                                                       self.w_max / self.alpha_dec))
+        # (a point of the footprint never gets farther from where the axle was than v t + r)
+        object.__setattr__(self, "_keep", self.v_max * (horizon + self.scan_timeout_s)
+                           + radius + self.slowdown_margin)
 
 
 def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footprint(),
                    **overrides: float) -> MonitorConfig:
     """The monitor for a chair: its deceleration from ``limits`` (the model's ``[limits]``)."""
     base = {} if limits is None else {"a_dec": float(limits.a_max),
-                                      "alpha_dec": float(limits.alpha_max)}
+                                      "alpha_dec": float(limits.alpha_max),
+                                      "v_max": float(limits.v_max),
+                                      "w_max": float(limits.w_max)}
     base.update(overrides)
     return MonitorConfig(footprint=footprint, **base)
 
@@ -179,12 +199,14 @@ def monitor_init() -> MonitorState:
 def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | None,
                     pose: tuple[float, float, float]) -> MonitorState:
     """Store a new scan's points in the odometry frame (the chair at ``pose`` = (x, y, theta));
-    the same scan again (same ``t``) or None keeps the state."""
+    the same scan again (same ``t``) or None keeps the state. Points farther than the chair can
+    come at full speed before the scan is stale are dropped."""
     if scan is None or (state.t is not None and scan.t == state.t):
         return state
     r = np.asarray(scan.ranges, dtype=float)
     a = np.asarray(scan.angles, dtype=float)
-    keep = np.isfinite(r) & np.isfinite(a) & (r >= config.range_min) & (r <= config.range_max)
+    keep = (np.isfinite(r) & np.isfinite(a) & (r >= config.range_min)
+            & (r <= min(config.range_max, config._keep)))
     r, a = r[keep], a[keep]
     px = scan.origin[0] + r * np.cos(a)
     py = scan.origin[1] + r * np.sin(a)

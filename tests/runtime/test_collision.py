@@ -86,6 +86,13 @@ def test_points_inside_the_footprint_are_the_chair_itself(cfg):
     assert (v, out.action) == (1.0, Action.NONE)
 
 
+def test_far_points_are_dropped_at_once(cfg):
+    # 3.74 m: what the chair could reach at v_max before the scan is stale, with its zones
+    assert 3.0 < cfg.keep_radius < 4.5
+    st_ = monitor_observe(cfg, monitor_init(), _points_scan([[2.0, 0.0], [6.0, 0.0]]), ORIGIN)
+    assert st_.X.tolist() == [2.0]
+
+
 def test_no_scan_or_an_old_scan_stops(cfg):
     assert monitor_step(cfg, monitor_init(), ORIGIN, 0.5, 0.0, t=0.0)[2].action == Action.STOP
     st_ = monitor_observe(cfg, monitor_init(), _wall_scan(5.0, t=0.0), ORIGIN)
@@ -127,7 +134,8 @@ def test_the_command_is_never_increased(points, v, w, theta):
     world = [(pose[0] + c * x - s * y, pose[1] + s * x + c * y) for x, y in points]
     scan = _points_scan(points)
     st_ = monitor_observe(cfg, monitor_init(), scan, pose)
-    kept = [p for p, (x, y) in zip(world, points) if 0.05 <= math.hypot(x, y) <= 8.0]
+    kept = [p for p, (x, y) in zip(world, points)
+            if 0.05 <= math.hypot(x, y) <= min(8.0, cfg.keep_radius)]
     assert np.allclose(np.c_[st_.X, st_.Y], np.reshape(kept, (-1, 2)))
     vo, wo, out = monitor_step(cfg, st_, pose, v, w, t=0.0)
     assert 0.0 <= out.scale <= 1.0
