@@ -9,8 +9,10 @@ A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
 Plausibility (SAFETY.md D5): values no wheelchair can have are refused with the range
-(:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, :data:`LIMIT_RANGES`:
-``v_max`` at most 4.2 m/s, the 15 km/h class limit of ISO 7176); values that are possible but
+(:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, and
+:data:`PHYSICAL_BOUNDS`, the one table of the chair's physical bounds that the artefact loader
+applies too: wheel diameters 0.1 to 0.8 m, wheelbase 0.3 to 1.2 m, ``v_max`` at most 4.2 m/s,
+the 15 km/h class limit of ISO 7176, ``a_max`` at most 3 m/s^2); values that are possible but
 unusual are accepted with a warning (:attr:`ChairModel.warnings`, also issued as a
 :class:`runtime.errors.ModelWarning`, which the command line prints as one line each).
 
@@ -48,6 +50,9 @@ __all__ = [
     "TS_USUAL",
     "TS_PER_TIME_CONSTANT",
     "LIMIT_RANGES",
+    "Bound",
+    "PHYSICAL_BOUNDS",
+    "GEOMETRY_ONLY_BOUNDS",
     "BACKEND_NAMES",
     "ChairModel",
     "fastest_time_constant",
@@ -58,85 +63,6 @@ __all__ = [
 
 PAPER_MODEL_PATH = Path(__file__).with_name("data") / "paper.toml"
 ENTRY_NAMES = ("g11", "g12", "g21", "g22")
-
-
-@dataclass(frozen=True)
-class Plant(Record):
-    """A 2x2 transfer matrix from the chair's two inputs to (v [m/s], omega [rad/s])."""
-
-    g11: TransferFunction = key("input 1 -> v [m/s per input unit]")
-    g12: TransferFunction = key("input 2 -> v [m/s per input unit]")
-    g21: TransferFunction = key("input 1 -> omega [rad/s per input unit]")
-    g22: TransferFunction = key("input 2 -> omega [rad/s per input unit]")
-
-    @property
-    def entries(self) -> list[list[TransferFunction]]:
-        return [[self.g11, self.g12], [self.g21, self.g22]]
-
-
-@dataclass(frozen=True)
-class Geometry(Record):
-    """Odometry geometry of the chair (paper 3.6) and its wheel encoders."""
-
-    d_right: float = key("right wheel diameter [m]", lo=0.0, hi=10.0, lo_open=True)
-    d_left: float = key("left wheel diameter [m]", lo=0.0, hi=10.0, lo_open=True)
-    wheelbase: float = key("distance between the wheel contact points [m]", lo=0.0, hi=10.0,
-                           lo_open=True)
-    ticks_per_rev: int = key("encoder ticks per wheel revolution", default=4096, lo=1,
-                             hi=10**7)
-    counter_bits: int = key("encoder counter width (it wraps)", default=32, choices=(16, 32))
-
-
-@dataclass(frozen=True)
-class TrackerGains(Record):
-    """Kanayama's tracking-law gains (the paper's equation 3.5)."""
-
-    kx: float = key("along-track gain K_x [1/s]", lo=0.0, hi=1e3, lo_open=True)
-    ky: float = key("cross-track gain K_y [1/m^2]", lo=0.0, hi=1e3, lo_open=True)
-    ktheta: float = key("heading gain K_theta [1/m]", lo=0.0, hi=1e3, lo_open=True)
-
-
-@dataclass(frozen=True)
-class Limits(Record):
-    """The chair's motion limits (applied after every controller, S4) and input range."""
-
-    v_max: float = key("largest abs(v) [m/s]", lo=0.0, hi=1e3, lo_open=True)
-    w_max: float = key("largest abs(omega) [rad/s]", lo=0.0, hi=1e3, lo_open=True)
-    a_max: float = key("largest abs(dv/dt) [m/s^2], also the controlled-stop deceleration",
-                       lo=0.0, hi=1e3, lo_open=True)
-    alpha_max: float = key("largest abs(d omega/dt) [rad/s^2]", lo=0.0, hi=1e3, lo_open=True)
-    jerk_max: float = key("largest abs(d^2 v/dt^2) [m/s^3]", lo=0.0, hi=1e3, lo_open=True)
-    angular_jerk_max: float = key("largest abs(d^2 omega/dt^2) [rad/s^3]", lo=0.0, hi=1e3,
-                                  lo_open=True)
-    wheel_speed_max: float = key("largest rim speed of either wheel [m/s]", lo=0.0, hi=1e3,
-                                 lo_open=True)
-    u_max: tuple[float, float] = key("saturation of the chair's two inputs [input units]",
-                                     lo=0.0, hi=1e6, lo_open=True)
-
-
-#: largest relative range of the default uncertainty family (gain and time constants)
-UNCERTAINTY_MAX = 0.9
-
-
-@dataclass(frozen=True)
-class Uncertainty(Record):
-    """The plant family: relative ranges (gain, time_constant) or explicit lower/upper plants.
-
-    The defaults are the default family (a model file without ``[uncertainty]`` or explicit
-    bounds): every gain +-20 %, every time constant +-30 %, independently.
-    """
-
-    gain: float = key("relative range of every Bode gain (+-)", default=0.20, lo=0.0,
-                      hi=UNCERTAINTY_MAX)
-    time_constant: float = key("relative range of every time constant (+-)", default=0.30,
-                               lo=0.0, hi=UNCERTAINTY_MAX)
-    lower: Plant | None = key("explicit lower-bound plant G1 (with upper)", optional=True)
-    upper: Plant | None = key("explicit upper-bound plant G2 (with lower)", optional=True)
-
-    def check(self, r: Reader, key: str) -> None:
-        if (self.lower is None) != (self.upper is None):
-            raise r.fail(f"{key}.{'upper' if self.upper is None else 'lower'}",
-                         "missing (give both explicit bounds or neither)")
 
 
 @dataclass(frozen=True)
@@ -174,13 +100,139 @@ LIMIT_RANGES: dict[str, Plausible] = {
     "v_max": Plausible(4.2, (0.3, 2.0), "m/s", "15 km/h, the ISO 7176 class limit of powered "
                        "wheelchairs"),
     "w_max": Plausible(2 * math.pi, (0.3, 3.0), "rad/s", "one turn per second"),
-    "a_max": Plausible(5.0, (0.2, 2.0), "m/s^2", "half of g: the occupant would be thrown"),
-    "alpha_max": Plausible(20.0, (0.5, 8.0), "rad/s^2", "beyond any powered chair"),
+    "a_max": Plausible(3.0, (0.2, 2.0), "m/s^2", "0.3 g: more than a powered chair's drive "
+                       "and brakes give, and more than an occupant stays seated through"),
+    "alpha_max": Plausible(20.0, (0.5, 8.0), "rad/s^2", "a turn on the spot of the narrowest "
+                           "chair (0.3 m) at the 3 m/s^2 rim acceleration"),
     "jerk_max": Plausible(100.0, (0.5, 20.0), "m/s^3", "beyond any powered chair"),
     "angular_jerk_max": Plausible(200.0, (1.0, 50.0), "rad/s^3", "beyond any powered chair"),
     "wheel_speed_max": Plausible(6.3, (0.3, 3.0), "m/s", "1.5 x the 4.2 m/s class limit: the "
                                  "outer wheel of a turn"),
 }
+
+
+@dataclass(frozen=True)
+class Bound:
+    """Where a physical quantity of a chair may lie: ``[lo, hi]`` (``(lo, hi]`` with
+    ``lo_open``) in ``unit``; ``why`` says where the range comes from (printed with a refusal)."""
+
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    lo_open: bool = False
+
+    def text(self) -> str:
+        """The range as printed: ``[0.1, 0.8] m``."""
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}] {self.unit}"
+
+
+#: The physical bounds of a chair: one table for the model file (:func:`parse_model`) and the
+#: artefact loader (the ``Geometry`` and ``Limits`` records of :mod:`runtime.artefact` declare
+#: their keys with these bounds). A value outside is refused, naming the range and its reason.
+PHYSICAL_BOUNDS: dict[str, Bound] = {
+    "geometry.d_right": Bound(0.1, 0.8, "m", "the drive wheels of powered wheelchairs"),
+    "geometry.d_left": Bound(0.1, 0.8, "m", "the drive wheels of powered wheelchairs"),
+    "geometry.wheelbase": Bound(0.3, 1.2, "m", "the track of a wheelchair: a seat between "
+                                "the wheels, and through a door"),
+    **{f"limits.{k}": Bound(0.0, rng.hi, rng.unit, rng.why, lo_open=True)
+       for k, rng in LIMIT_RANGES.items()},
+}
+#: A model file with only ``[geometry]`` (no ``[plant]``: the nominal geometry of a
+#: calibration, read with ``require_plant=False``) may describe any differential-drive robot
+#: (the public odometry data sets are small robots): its geometry is held to these wider bounds.
+GEOMETRY_ONLY_BOUNDS: dict[str, Bound] = {
+    "geometry.d_right": Bound(0.02, 2.0, "m", "the wheels of a differential-drive robot"),
+    "geometry.d_left": Bound(0.02, 2.0, "m", "the wheels of a differential-drive robot"),
+    "geometry.wheelbase": Bound(0.05, 3.0, "m", "the track of a differential-drive robot"),
+}
+
+
+def _b(name: str) -> dict:
+    """The ``key()`` bounds of ``name`` in :data:`PHYSICAL_BOUNDS`."""
+    b = PHYSICAL_BOUNDS[name]
+    return dict(lo=b.lo, hi=b.hi, lo_open=b.lo_open)
+
+
+@dataclass(frozen=True)
+class Plant(Record):
+    """A 2x2 transfer matrix from the chair's two inputs to (v [m/s], omega [rad/s])."""
+
+    g11: TransferFunction = key("input 1 -> v [m/s per input unit]")
+    g12: TransferFunction = key("input 2 -> v [m/s per input unit]")
+    g21: TransferFunction = key("input 1 -> omega [rad/s per input unit]")
+    g22: TransferFunction = key("input 2 -> omega [rad/s per input unit]")
+
+    @property
+    def entries(self) -> list[list[TransferFunction]]:
+        return [[self.g11, self.g12], [self.g21, self.g22]]
+
+
+@dataclass(frozen=True)
+class Geometry(Record):
+    """Odometry geometry of the chair (paper 3.6) and its wheel encoders."""
+
+    d_right: float = key("right wheel diameter [m]", **_b("geometry.d_right"))
+    d_left: float = key("left wheel diameter [m]", **_b("geometry.d_left"))
+    wheelbase: float = key("distance between the wheel contact points [m]",
+                           **_b("geometry.wheelbase"))
+    ticks_per_rev: int = key("encoder ticks per wheel revolution", default=4096, lo=1,
+                             hi=10**7)
+    counter_bits: int = key("encoder counter width (it wraps)", default=32, choices=(16, 32))
+
+
+@dataclass(frozen=True)
+class TrackerGains(Record):
+    """Kanayama's tracking-law gains (the paper's equation 3.5)."""
+
+    kx: float = key("along-track gain K_x [1/s]", lo=0.0, hi=1e3, lo_open=True)
+    ky: float = key("cross-track gain K_y [1/m^2]", lo=0.0, hi=1e3, lo_open=True)
+    ktheta: float = key("heading gain K_theta [1/m]", lo=0.0, hi=1e3, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Limits(Record):
+    """The chair's motion limits (applied after every controller, S4) and input range."""
+
+    v_max: float = key("largest abs(v) [m/s]", **_b("limits.v_max"))
+    w_max: float = key("largest abs(omega) [rad/s]", **_b("limits.w_max"))
+    a_max: float = key("largest abs(dv/dt) [m/s^2], also the controlled-stop deceleration",
+                       **_b("limits.a_max"))
+    alpha_max: float = key("largest abs(d omega/dt) [rad/s^2]", **_b("limits.alpha_max"))
+    jerk_max: float = key("largest abs(d^2 v/dt^2) [m/s^3]", **_b("limits.jerk_max"))
+    angular_jerk_max: float = key("largest abs(d^2 omega/dt^2) [rad/s^3]",
+                                  **_b("limits.angular_jerk_max"))
+    wheel_speed_max: float = key("largest rim speed of either wheel [m/s]",
+                                 **_b("limits.wheel_speed_max"))
+    u_max: tuple[float, float] = key("saturation of the chair's two inputs [input units]",
+                                     lo=0.0, hi=1e6, lo_open=True)
+
+
+#: largest relative range of the default uncertainty family (gain and time constants)
+UNCERTAINTY_MAX = 0.9
+
+
+@dataclass(frozen=True)
+class Uncertainty(Record):
+    """The plant family: relative ranges (gain, time_constant) or explicit lower/upper plants.
+
+    The defaults are the default family (a model file without ``[uncertainty]`` or explicit
+    bounds): every gain +-20 %, every time constant +-30 %, independently.
+    """
+
+    gain: float = key("relative range of every Bode gain (+-)", default=0.20, lo=0.0,
+                      hi=UNCERTAINTY_MAX)
+    time_constant: float = key("relative range of every time constant (+-)", default=0.30,
+                               lo=0.0, hi=UNCERTAINTY_MAX)
+    lower: Plant | None = key("explicit lower-bound plant G1 (with upper)", optional=True)
+    upper: Plant | None = key("explicit upper-bound plant G2 (with lower)", optional=True)
+
+    def check(self, r: Reader, key: str) -> None:
+        if (self.lower is None) != (self.upper is None):
+            raise r.fail(f"{key}.{'upper' if self.upper is None else 'lower'}",
+                         "missing (give both explicit bounds or neither)")
+
+
 #: a controlled stop from v_max at a_max longer than this [m] gives a warning
 STOP_DISTANCE_USUAL = 2.0
 
@@ -348,7 +400,9 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         source=source, sha256=hashlib.sha256(text.encode()).hexdigest(), plant=plant,
         uncertainty=_uncertainty(r, doc, d.uncertainty if d is not None else Uncertainty()),
         ts=ts,
-        geometry=(_geometry(r, r.table(doc, "geometry")) if "geometry" in doc
+        geometry=(_geometry(r, r.table(doc, "geometry"),
+                            geometry_only=not require_plant and "plant" not in doc)
+                  if "geometry" in doc
                   else default("geometry").geometry),
         tracker=(TrackerGains(*(r.number(r.table(doc, "tracker"), "tracker", k, lo=0.0, hi=1e3)
                                 for k in ("kx", "ky", "ktheta")))
@@ -497,16 +551,22 @@ def _uncertainty(r: _Reader, doc: dict, unc: Uncertainty) -> Uncertainty:
     return unc
 
 
-def _geometry(r: _Reader, t: dict) -> Geometry:
+def _geometry(r: _Reader, t: dict, *, geometry_only: bool = False) -> Geometry:
+    """``[geometry]`` within :data:`PHYSICAL_BOUNDS` (:data:`GEOMETRY_ONLY_BOUNDS` for a file
+    without ``[plant]`` read for its geometry alone)."""
     bits = t.get("counter_bits", 32)
     if bits not in (16, 32) or isinstance(bits, bool):
         raise r.fail("[geometry] counter_bits", f"must be 16 or 32, got {bits!r}")
     tpr = t.get("ticks_per_rev", 4096)
     if isinstance(tpr, bool) or not isinstance(tpr, int) or not 1 <= tpr <= 10**7:
         raise r.fail("[geometry] ticks_per_rev", f"must be a whole number >= 1, got {tpr!r}")
-    return Geometry(r.number(t, "geometry", "d_right", lo=0.0, hi=5.0),
-                    r.number(t, "geometry", "d_left", lo=0.0, hi=5.0),
-                    r.number(t, "geometry", "wheelbase", lo=0.0, hi=10.0), tpr, bits)
+    table = GEOMETRY_ONLY_BOUNDS if geometry_only else PHYSICAL_BOUNDS
+
+    def dim(name: str) -> float:
+        b = table[f"geometry.{name}"]
+        return r.number(t, "geometry", name, lo=b.lo, hi=b.hi, lo_open=b.lo_open, unit=b.unit,
+                        why=b.why)
+    return Geometry(dim("d_right"), dim("d_left"), dim("wheelbase"), tpr, bits)
 
 
 def _limits(r: _Reader, t: dict, base: Limits | None) -> tuple[Limits, tuple[str, ...]]:
@@ -514,7 +574,9 @@ def _limits(r: _Reader, t: dict, base: Limits | None) -> tuple[Limits, tuple[str
     vals: dict = {}
     for k, rng in LIMIT_RANGES.items():
         if k in t or base is None:
-            vals[k] = r.number(t, "limits", k, lo=0.0, hi=rng.hi, unit=rng.unit, why=rng.why)
+            b = PHYSICAL_BOUNDS[f"limits.{k}"]
+            vals[k] = r.number(t, "limits", k, lo=b.lo, hi=b.hi, lo_open=b.lo_open, unit=b.unit,
+                               why=b.why)
     if "u_max" in t or base is None:
         vals["u_max"] = _u_max(r, t.get("u_max"))
     defaulted = tuple(f"limits.{k}" for k in (*LIMIT_RANGES, "u_max") if k not in vals)
