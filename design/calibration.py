@@ -80,6 +80,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from runtime.crosscheck import check_same_geometry
+from runtime.crosscheck import design_nominal_geometry as _design_nominal
 from runtime.model import Geometry
 from runtime.numerics import SCALAR, Ops, ops_namespace, sinc
 
@@ -345,8 +347,9 @@ def check_runs_nominal(runs_file: RunsFile, nominal: Geometry, *, nominal_source
 
 def design_nominal_geometry(design) -> Geometry:
     """The nominal geometry of a design artefact (:class:`runtime.artefact.DriveDesign`): its
-    ``nominal_geometry`` once a calibration has been written in, else its ``geometry``."""
-    return design.nominal_geometry if design.nominal_geometry is not None else design.geometry
+    ``nominal_geometry`` once a calibration has been written in, else its ``geometry``
+    (:func:`runtime.crosscheck.design_nominal_geometry`)."""
+    return _design_nominal(design)
 
 
 def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
@@ -357,8 +360,10 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
 
     Raises
     ------
-    CalibrationError
-        ``model`` and ``design`` are both given and their nominal geometries differ.
+    runtime.errors.MismatchError
+        ``model`` and ``design`` are both given and their nominal geometries differ (the one
+        check of :func:`runtime.crosscheck.check_same_geometry`, which ``simulate`` and ``run``
+        apply to a calibration artefact too).
     """
     from runtime.model import load_model
 
@@ -366,11 +371,9 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
         m = model if model is not None else load_model()
         return m.geometry, m.source
     g = design_nominal_geometry(design)
-    if model is not None and not _same_geometry(_dims(model.geometry), _dims(g)):
-        raise CalibrationError(
-            f"{model.source}: [geometry] {_dims_text(_dims(model.geometry))} differs from the "
-            f"nominal geometry of {design.source} ({_dims_text(_dims(g))}); leave out --model "
-            "to calibrate the design's chair")
+    if model is not None:
+        check_same_geometry(model.geometry, model.source, g, str(design.source),
+                            hint="leave out --model to calibrate the design's chair")
     return g, design.source
 
 

@@ -32,7 +32,8 @@ from runtime.model import BACKEND_NAMES, ChairModel, Geometry
 
 from .errors import HardwareError
 
-__all__ = ["SerialSettings", "DEVICE_BACKENDS", "backend_settings", "check_backend_sections",
+__all__ = ["SerialSettings", "DEVICE_BACKENDS", "DIMENSION_RTOL", "WHILL_TS_MIN",
+           "backend_settings", "check_backend_sections", "check_backend_geometry",
            "open_backend"]
 
 #: backends that drive a device (each takes ``--port`` or a bus from its section)
@@ -93,12 +94,66 @@ def backend_settings(model: ChairModel, name: str) -> Any:
 
 
 def check_backend_sections(model: ChairModel) -> dict[str, Any]:
-    """Validate every ``[backend.NAME]`` section of ``model``; the settings by name."""
-    return {name: backend_settings(model, name) for name in getattr(model, "backends", {})}
+    """Validate every ``[backend.NAME]`` section of ``model`` with every rule ``run`` applies
+    (:func:`check_backend_geometry` against the file's own ``[geometry]`` and ts); the
+    settings by name."""
+    out = {name: backend_settings(model, name) for name in getattr(model, "backends", {})}
+    where = f"{model.source} [geometry]" + (" (the paper's default)"
+                                            if "geometry" in model.defaults_used else "")
+    for name in out:
+        check_backend_geometry(model, name, model.geometry, geometry_source=where, ts=model.ts)
+    return out
+
+
+#: a ``[backend.NAME]`` dimension further than this (relative) from ``[geometry]`` disagrees:
+#: the wheels of another chair (a calibration moves them by a few per cent at most)
+DIMENSION_RTOL = 0.10
+#: the fastest loop a WHILL serves: its data set 1 streams at 10 ms or slower [s]
+WHILL_TS_MIN = 0.01
+
+
+def check_backend_geometry(model: ChairModel, name: str, geometry: Geometry, *,
+                           geometry_source: str, ts: float) -> None:
+    """Refuse a ``[backend.NAME]`` section of ``model`` that disagrees with the odometry
+    ``geometry`` (of ``geometry_source``) or the loop period ``ts`` [s]: for the WHILL, its
+    encoder scale (``ticks_per_rev``, default 4096) must be the geometry's, a
+    ``wheel_diameter`` or ``tread`` it gives must be within :data:`DIMENSION_RTOL` of the
+    geometry's diameters and wheelbase, and ts at least :data:`WHILL_TS_MIN`. ``run`` and
+    ``excite`` apply it with the design's geometry, ``check --model`` with the file's own.
+
+    Raises
+    ------
+    HardwareError
+        one line naming the file, the key, both values.
+    """
+    if name != "whill":
+        return
+    settings = backend_settings(model, name)
+    section = dict(getattr(model, "backends", {}).get(name) or {})
+    if settings.ticks_per_rev != geometry.ticks_per_rev:
+        raise HardwareError(f"{model.source}: [backend.whill] ticks_per_rev = "
+                            f"{settings.ticks_per_rev}"
+                            + ("" if "ticks_per_rev" in section else " (the default)")
+                            + f" but {geometry_source} has ticks_per_rev = "
+                            f"{geometry.ticks_per_rev}: refusing a wrong encoder scale "
+                            "(SAFETY H7)")
+    pairs = [("wheel_diameter", settings.wheel_diameter, "d_right", geometry.d_right),
+             ("wheel_diameter", settings.wheel_diameter, "d_left", geometry.d_left),
+             ("tread", settings.tread, "wheelbase", geometry.wheelbase)]
+    for key, value, gkey, gvalue in pairs:
+        if key in section and abs(value - gvalue) > DIMENSION_RTOL * gvalue:
+            raise HardwareError(f"{model.source}: [backend.whill] {key} = {value:g} m "
+                                f"disagrees with {geometry_source} {gkey} = {gvalue:g} m "
+                                f"(more than {100 * DIMENSION_RTOL:g} % apart): the files "
+                                "describe different chairs")
+    if ts < WHILL_TS_MIN - 1e-12:
+        raise HardwareError(f"{model.source}: [backend.whill]: ts = {ts:g} s is faster than "
+                            f"the WHILL's data stream ({1e3 * WHILL_TS_MIN:g} ms or slower)")
 
 
 def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
-                 port: str | None = None, baudrate: int | None = None) -> Any:
+                 port: str | None = None, baudrate: int | None = None,
+                 geometry_source: str = "the odometry geometry") -> Any:
     """The (unopened) device backend ``name`` configured from ``model``'s section.
 
     Parameters
@@ -111,6 +166,8 @@ def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
         what the backend must report (refused otherwise, H7)
     port : the serial device (serial, whill)
     baudrate : overrides ``[backend.serial] baudrate``
+    geometry_source : where ``geometry`` comes from (named when the section disagrees with it:
+        :func:`check_backend_geometry`)
     """
     if name in ("serial", "whill") and not port:
         raise HardwareError(f"--backend {name} needs --port DEV (the chair's serial device)")
@@ -118,6 +175,7 @@ def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
         raise HardwareError("--port is not used with --backend odrive: the CAN interface and "
                             "channel come from [backend.odrive] in --model")
     settings = backend_settings(model, name)
+    check_backend_geometry(model, name, geometry, geometry_source=geometry_source, ts=ts)
     if name == "serial":
         from .serial_chair import SerialChair
 

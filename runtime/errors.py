@@ -10,7 +10,7 @@ chair reach) is accepted and reported through Python's :mod:`warnings` with a
 concern (e.g. :attr:`runtime.model.ChairModel.warnings`).
 """
 
-__all__ = ["ChairpilotError", "ModelError", "ArtefactError", "SafetyError",
+__all__ = ["ChairpilotError", "ModelError", "ArtefactError", "MismatchError", "SafetyError",
            "ChairpilotWarning", "ModelWarning"]
 
 
@@ -24,6 +24,11 @@ class ModelError(ChairpilotError, ValueError):
 
 class ArtefactError(ChairpilotError, ValueError):
     """A design, calibration or weights artefact is malformed, tampered with or out of bounds."""
+
+
+class MismatchError(ChairpilotError, ValueError):
+    """Two valid files that must describe the same chair do not (SAFETY D6): the message names
+    both files and what differs."""
 
 
 class SafetyError(ChairpilotError, RuntimeError):

@@ -52,6 +52,7 @@ import numpy as np
 
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
+from runtime.crosscheck import calibration_for_design, check_plant_for_design
 from runtime.errors import ArtefactError, ChairpilotError
 from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
@@ -119,8 +120,9 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
     """The simulated chair: the design's nominal plant and geometry, or a TRUE model file's.
 
     The chair is sampled at the design's period; its input range and brake limits come from
-    the model file when given (else the design's limits); a model file whose ``[sampling] ts``
-    differs from the design's is refused. ``family`` (without ``plant_file``)
+    the model file when given (else the design's limits); a model file whose encoder, or
+    whose ``[sampling] ts``, differs from the design's is refused
+    (:func:`runtime.crosscheck.check_plant_for_design`). ``family`` (without ``plant_file``)
     picks a member of the design's uncertainty family: parameters in [-1, 1]^n (see
     :class:`simulation.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
     """
@@ -134,29 +136,18 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
         return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,
                         limits=design.limits, seed=seed, **kwargs)
     model = load_model(plant_file)
-    _check_plant_period(model, design)
+    check_plant_for_design(model, design)
     return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
 
 
-def _check_plant_period(model, design: DriveDesign) -> None:
-    """A TRUE model file that states a sampling period must state the design's (SAFETY D5):
-    the loop runs at the design's ts, and a chair file made for another period is another
-    setup. A file without ``[sampling]`` describes the continuous plant only and is accepted."""
-    if "sampling" in model.defaults_used:
-        return
-    if abs(model.ts - design.ts) > 1e-9 * max(model.ts, design.ts):
-        raise ChairpilotError(f"{model.source}: [sampling] ts = {model.ts:g} s differs from the "
-                              f"design's ts = {design.ts:g} s ({design.source}); the simulated "
-                              "chair runs at the design's period (use the model file the design "
-                              "was made from, or leave [sampling] out of the plant file)")
-
-
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
-    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``)."""
+    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
+    refused when the calibration was fitted for another chair
+    (:func:`runtime.crosscheck.calibration_for_design`)."""
     if calibration is None:
         return design.geometry
-    return load_calibration(calibration).geometry(design.geometry)
+    return calibration_for_design(load_calibration(calibration), design)
 
 
 def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",

@@ -84,14 +84,16 @@ def _serial_backend(args, base, true) -> Opener:
 def _device_backend(args, base, true) -> Opener:
     """A WHILL or an ODrive chair in real time, configured by ``--model``'s
     ``[backend.whill]`` / ``[backend.odrive]`` section (hw_io.backend_sections)."""
-    from hw_io.backend_sections import backend_settings, open_backend
+    from hw_io.backend_sections import backend_settings, check_backend_geometry, open_backend
     from runtime.clock import RealClock
 
     backend_settings(base, args.backend)  # a bad section is refused before anything moves
+    check_backend_geometry(base, args.backend, base.geometry,
+                           geometry_source=f"{base.source} [geometry]", ts=base.ts)
 
     def open_(r: int) -> Opened:
         chair = open_backend(args.backend, model=base, ts=base.ts, geometry=base.geometry,
-                             port=args.port)
+                             port=args.port, geometry_source=f"{base.source} [geometry]")
         where = args.port if args.port else f"[backend.{args.backend}] of {base.source}"
         return Opened(chair, RealClock(base.ts), {"port": where})
     return open_

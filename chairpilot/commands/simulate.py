@@ -213,7 +213,7 @@ def _device_run(args, design, odo, traj, pose):
             raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
     model = load_model(getattr(args, "model", None), require_plant=False)
     backend = open_backend(args.backend, model=model, ts=design.ts, geometry=odo,
-                           port=args.port)
+                           port=args.port, geometry_source=f"{design.source} geometry")
     note = getattr(backend, "note", None)
     if note:
         print(f"chairpilot run: note: {note}", file=sys.stderr)

@@ -85,9 +85,50 @@ def test_check_model_accepts_a_good_file(tmp_path, capsys):
     from chairpilot import cli
 
     f = tmp_path / "chair.toml"
-    f.write_text('[backend.whill]\nmode = "velocity"\nticks_per_rev = 6283\n')
+    f.write_text(WHILL_GEOMETRY + '[backend.whill]\nmode = "velocity"\nticks_per_rev = 6283\n'
+                 "wheel_diameter = 0.265\ntread = 0.496\n")
     assert cli.main(["check", "--model", str(f)]) == 0
     assert "backends: whill" in capsys.readouterr().out
+
+
+WHILL_GEOMETRY = ("[geometry]\nd_right = 0.265\nd_left = 0.265\nwheelbase = 0.496\n"
+                  "ticks_per_rev = 6283\n")
+
+
+@pytest.mark.parametrize("text, expect", [
+    # what run --backend whill refuses: the encoder scale of the file's own [geometry]
+    ('[backend.whill]\nmode = "velocity"\nticks_per_rev = 6283\n',
+     "[backend.whill] ticks_per_rev = 6283 but {f} [geometry] (the paper's default) has "
+     "ticks_per_rev = 4096"),
+    ("[geometry]\nd_right = 0.35\nd_left = 0.35\nwheelbase = 0.55\nticks_per_rev = 6283\n"
+     "[backend.whill]\n", "[backend.whill] ticks_per_rev = 4096 (the default) but"),
+    (WHILL_GEOMETRY + "[backend.whill]\nticks_per_rev = 6283\nwheel_diameter = 0.35\n",
+     "[backend.whill] wheel_diameter = 0.35 m disagrees with {f} [geometry] d_right = 0.265 m"),
+    (WHILL_GEOMETRY + "[backend.whill]\nticks_per_rev = 6283\ntread = 0.62\n",
+     "[backend.whill] tread = 0.62 m disagrees with {f} [geometry] wheelbase = 0.496 m"),
+    (WHILL_GEOMETRY + "[sampling]\nts = 0.005\n[backend.whill]\nticks_per_rev = 6283\n",
+     "ts = 0.005 s is faster than the WHILL's data stream"),
+])
+def test_check_model_applies_every_rule_run_applies(tmp_path, capsys, text, expect):
+    from chairpilot import cli
+
+    f = tmp_path / "chair.toml"
+    f.write_text(text)
+    assert cli.main(["check", "--model", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expect.format(f=f) in err, err
+
+
+def test_run_refuses_a_section_that_disagrees_with_the_designs_geometry(tmp_path):
+    from hw_io.backend_sections import open_backend
+    from runtime.model import load_model, parse_model
+
+    m = parse_model("[backend.whill]\nwheel_diameter = 0.265\n", source="w.toml",
+                    require_plant=False)
+    with pytest.raises(HardwareError, match=r"w.toml: \[backend.whill\] wheel_diameter = 0.265 m "
+                       r"disagrees with d.json geometry d_right = 0.35 m"):
+        open_backend("whill", model=m, ts=TS, geometry=load_model().geometry,
+                     port="/dev/nonexistent", geometry_source="d.json geometry")
 
 
 def test_wrong_encoder_scale_is_refused_before_anything_opens():
