@@ -96,14 +96,14 @@ import io
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from runtime.errors import ChairpilotError, ModelError
 from runtime.lti import TransferFunction, expm, tf_to_ss
-from runtime.model import (ENTRY_NAMES, TS_PER_TIME_CONSTANT, UNCERTAINTY_MAX, ChairModel,
+from runtime.model import (ENTRY_NAMES, TS_PER_TIME_CONSTANT, TS_RANGE, UNCERTAINTY_MAX, ChairModel,
                            Plant, Uncertainty, load_model, parse_model)
 
 __all__ = [
@@ -271,6 +271,7 @@ def _uniform_period(t: np.ndarray, lines: Sequence[int], source: str) -> float:
     ts = float(np.median(dt))
     if not ts > 0.0:
         raise IdentificationError(f"{source}: time does not increase (median step {ts:g} s)")
+    check_log_period(ts, source)
     bad = np.flatnonzero(np.abs(dt - ts) > UNIFORM_RTOL * ts)
     if bad.size:
         k = int(bad[0])
@@ -278,6 +279,20 @@ def _uniform_period(t: np.ndarray, lines: Sequence[int], source: str) -> float:
                                   f"t = {t[k]:.6g} s differs from the log's period {ts:.6g} s "
                                   "(non-uniform sampling)")
     return ts
+
+
+def check_log_period(ts: float, source: str) -> None:
+    """Refuse a log period the runtime loop cannot run at (:data:`runtime.model.TS_RANGE`),
+    and say so when the time column looks like milliseconds (SAFETY D6)."""
+    lo, hi = TS_RANGE
+    if lo <= ts * (1 + 1e-9) and ts <= hi * (1 + 1e-9):
+        return
+    if lo <= 1e-3 * ts <= hi:
+        raise IdentificationError(f"{source}: column 't' looks like milliseconds: the log's "
+                                  f"period would be {ts:g} s; give t in seconds (a {ts:g} ms "
+                                  f"log has t = 0, {1e-3 * ts:g}, {2e-3 * ts:g}, ...)")
+    raise IdentificationError(f"{source}: column 't': the log's period {ts:g} s is outside "
+                              f"[{lo:g}, {hi:g}] s (the runtime loop runs at 1 to 100 ms)")
 
 
 def _lags(x: np.ndarray, n_lags: int) -> np.ndarray:
@@ -727,13 +742,20 @@ class ChairIdentifier:
     base : the base model (``--model``): a start of the fit, and the sampling period whose
         fastest time constant the model file accepts; default the paper's
     seed : seed of the restarts
+    ts_from_logs : take the sampling period from the logs (and write it); default: when no
+        base is given or the base states no ``[sampling]``. Otherwise the logs' period must
+        be the base's (a log recorded at another period belongs to another setup).
     """
 
-    def __init__(self, *, order: int = 2, base: ChairModel | None = None, seed: int = 0):
+    def __init__(self, *, order: int = 2, base: ChairModel | None = None, seed: int = 0,
+                 ts_from_logs: bool | None = None):
         if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= MAX_ORDER:
             raise IdentificationError(f"--order {order!r}: must be a whole number in "
                                       f"[1, {MAX_ORDER}]")
         self.order = order
+        if ts_from_logs is None:
+            ts_from_logs = base is None or "sampling" in base.defaults_used
+        self.ts_from_logs = bool(ts_from_logs)
         self.base = base if base is not None else load_model()
         self.seed = int(seed)
 
@@ -777,6 +799,15 @@ class ChairIdentifier:
             raise IdentificationError("the logs have different sampling periods ("
                                       + ", ".join(f"{e.source} {e.ts:g} s" for e in exps)
                                       + "); identify them separately")
+        ts = exps[0].ts
+        if self.ts_from_logs:  # the period as written (the median step carries rounding)
+            self.base = replace(self.base, ts=float(f"{ts:.9g}"))
+        elif not math.isclose(ts, self.base.ts, rel_tol=UNIFORM_RTOL):
+            raise IdentificationError(
+                f"{exps[0].source}: sampled every {ts:g} s, but {self.base.source} has "
+                f"[sampling] ts = {self.base.ts:g} s: the logs and the model belong to "
+                "different setups (record at the model's period, or leave out --model to take "
+                "ts from the logs)")
         for e in exps:
             check_excitation(e, order=self.order)
         return exps

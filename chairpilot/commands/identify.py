@@ -16,6 +16,7 @@ file that ``chairpilot design`` accepts as it is; ``--report DIR`` adds figures 
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -188,10 +189,14 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
 
     _check_backend_options(args)
     base = load_model(args.model, require_plant=False)
-    true = load_model(args.plant) if args.backend == "sim" and args.plant else base
+    true = base
+    if args.backend == "sim" and args.plant:
+        true = load_model(args.plant)
+        base = _encoder_of_plant(base, true, model_given=bool(args.model))
     plan = plan_excitation(base, kind=args.signal, duration=float(args.duration),
                            repeats=args.repeats, seed=args.seed, amplitude=args.amplitude)
     out = check_output_dir(args.out, option="--out")
+    own = _previous_output(out, force=bool(getattr(args, "force", False)))
     logs = [check_output_path(out / f"excite_{r + 1:02d}.csv", option="--out")
             for r in range(args.repeats)]
     summary_path = check_output_path(out / "excite.json", option="--out")
@@ -208,6 +213,8 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
           f"{plan.amplitude[1]:.3g}" + (f" (set by {plan.chosen_by})" if plan.chosen_by else "")
           + f"; nominal chair: |v| <= {pred.v_peak:.2f} m/s, |w| <= {pred.w_peak:.2f} rad/s, "
           f"within {pred.radius_m:.2f} m of its start", flush=True)
+    for p in own:  # --force: the previous excite's own files, and nothing else
+        p.unlink()
     out.mkdir(parents=True, exist_ok=True)
     runs: list[dict] = []
     try:
@@ -245,6 +252,57 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
     return 0
 
 
+#: the files an excite writes into its directory (what --force may remove)
+_OWN_FILE = re.compile(r"excite_\d{2,}\.csv|excite\.json")
+
+
+def _previous_output(out: Path, *, force: bool) -> list[Path]:
+    """``excite`` writes into an empty or new directory only (SAFETY D6: older logs beside
+    the new ones would be mixed by ``identify``); with ``force``, the files of a previous
+    excite there (:data:`_OWN_FILE`) are to be removed, and anything else still refuses."""
+    if not out.is_dir():
+        return []
+    entries = sorted(out.iterdir())
+    foreign = [p for p in entries if not (_OWN_FILE.fullmatch(p.name) and p.is_file()
+                                          and not p.is_symlink())]
+    if foreign or (entries and not force):
+        first = (foreign or entries)[0]
+        more = len(foreign or entries) - 1
+        raise ChairpilotError(
+            f"--out {out}: is not empty ({first.name}" + (f" and {more} more" if more else "")
+            + "): excite writes into an empty or new directory, so that identify never mixes "
+            + ("older logs with the new ones (use --force to replace a previous excite's "
+               "output)" if not foreign else "other files with its logs (--force removes only "
+               "excite's own files)"))
+    return entries
+
+
+def _encoder_of_plant(base, true, *, model_given: bool):
+    """The nominal model whose odometry reads the simulated chair ``true`` (``--plant``): the
+    encoder is the plant's (a ``--model`` that states another is refused), and a plant file
+    that states a sampling period must state the model's."""
+    from dataclasses import replace
+
+    from runtime.crosscheck import check_same_encoder
+    from runtime.errors import MismatchError
+
+    if model_given and "geometry" not in base.defaults_used:
+        check_same_encoder(true.geometry, f"{true.source}: [geometry]", base.geometry,
+                           f"{base.source} [geometry]",
+                           hint="the odometry would read the simulated chair's ticks with "
+                                "another chair's encoder")
+    elif (base.geometry.ticks_per_rev, base.geometry.counter_bits) != (
+            true.geometry.ticks_per_rev, true.geometry.counter_bits):
+        base = replace(base, geometry=replace(base.geometry,
+                                              ticks_per_rev=true.geometry.ticks_per_rev,
+                                              counter_bits=true.geometry.counter_bits))
+    if "sampling" not in true.defaults_used and abs(true.ts - base.ts) > 1e-9 * base.ts:
+        raise MismatchError(f"{true.source}: [sampling] ts = {true.ts:g} s differs from "
+                            f"{base.source}'s ts = {base.ts:g} s: the experiments run at the "
+                            "model's period (leave [sampling] out of the plant file)")
+    return base
+
+
 def command_identify(args) -> int:
     """Handler of ``chairpilot identify``: see the module docstring."""
     from runtime.atomicfile import check_output_dir, check_output_path, write_text_atomic
@@ -254,8 +312,8 @@ def command_identify(args) -> int:
 
     out = check_output_path(args.out, option="--out")
     report = check_output_dir(args.report, option="--report") if args.report else None
-    base = load_model(args.model, require_plant=False)
-    ident = ChairIdentifier(order=args.order, base=base)
+    base = load_model(args.model, require_plant=False) if args.model else None
+    ident = ChairIdentifier(order=args.order, base=base)  # without --model: ts of the logs
     exps = [read_experiment(p) for p in args.logs]
     val = [read_experiment(p) for p in (args.validate or ())]
     ident.fit(exps)
@@ -303,7 +361,11 @@ def register(sub) -> None:
     s.add_argument("--load-variation", type=float, default=None,
                    help="backend sim: gains and time constants of the simulated chair vary by "
                    "up to +- this fraction between experiments (load, floor; default 0.05)")
-    s.add_argument("--out", required=True, help="directory for the logs and excite.json")
+    s.add_argument("--out", required=True, help="directory for the logs and excite.json: "
+                   "new or empty")
+    s.add_argument("--force", action="store_true",
+                   help="replace a previous excite's output in --out (removes only its "
+                   "excite_NN.csv and excite.json; any other file still refuses)")
 
     s = add_command(sub, "identify", command_identify,
                     help="fit the chair's 2x2 drive model to excite logs and write a model file")
