@@ -48,6 +48,13 @@ within-direction degree of freedom). z = max(|d_alpha|/sd_alpha, |d_beta|/sd_bet
 refused as inconsistent when z > ``max_z`` (default 8: a gross mismatch, such as runs labelled
 with the wrong direction or a wrong square side, not a subtle one).
 
+Outlier test (SAFETY D5)
+------------------------
+One impossible run (35 m on an 8 m square) would drag the fit and inflate the scatter it is
+judged against. Each run's residual is compared with its direction's median residual, against
+the others' scatter by a robust measure (1.4826 x the median absolute deviation); a run beyond
+``max_outlier_z`` (8) of it is refused, naming its line (:meth:`SquareCalibration._outliers`).
+
 Residual test (SAFETY D5)
 -------------------------
 A fit whose residual is far beyond the run-to-run scatter is refused too: the lack-of-fit
@@ -81,6 +88,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from runtime.crosscheck import check_same_geometry
+from runtime.errors import MismatchError
 from runtime.crosscheck import design_nominal_geometry as _design_nominal
 from runtime.model import Geometry
 from runtime.numerics import SCALAR, Ops, ops_namespace, sinc
@@ -120,6 +128,12 @@ _RUN_COLUMNS = ("direction", "x", "y", "x_odo", "y_odo")
 MATCH_RTOL = 1e-6
 #: the square side when neither --side nor the runs file gives one [m]
 DEFAULT_SIDE = 8.0
+#: runs a direction needs before one of them can be singled out as an outlier
+OUTLIER_MIN_RUNS = 3
+#: the others' scatter needs at least this many non-zero deviations (two runs' coordinates)
+OUTLIER_MIN_DEVIATIONS = 4
+#: the median absolute deviation of a normal law times this is its standard deviation
+MAD_TO_SIGMA = 1.4826
 
 
 # --------------------------------------------------------------------------- data
@@ -134,6 +148,7 @@ class Run:
     y: float
     x_odo: float = 0.0
     y_odo: float = 0.0
+    line: int | None = field(default=None, compare=False)  # its line in the runs file
 
     @property
     def error(self) -> tuple[float, float]:
@@ -282,7 +297,7 @@ def parse_runs_file(text: str, *, source: str = "<runs>") -> RunsFile:
             if col in idx:
                 meta[col].append((line, _metadata_value(row[idx[col]].strip(), col, source,
                                                         line)))
-        runs.append(Run(d, **vals))
+        runs.append(Run(d, **vals, line=line))
     if not runs:
         raise CalibrationError(f"{source}: no runs after the header")
     consts = {c: _file_constant(meta[c], c, source) for c in METADATA_COLUMNS}
@@ -360,7 +375,7 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
 
     Raises
     ------
-    runtime.errors.MismatchError
+    CalibrationError
         ``model`` and ``design`` are both given and their nominal geometries differ (the one
         check of :func:`runtime.crosscheck.check_same_geometry`, which ``simulate`` and ``run``
         apply to a calibration artefact too).
@@ -372,8 +387,11 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
         return m.geometry, m.source
     g = design_nominal_geometry(design)
     if model is not None:
-        check_same_geometry(model.geometry, model.source, g, str(design.source),
-                            hint="leave out --model to calibrate the design's chair")
+        try:
+            check_same_geometry(model.geometry, model.source, g, str(design.source),
+                                hint="leave out --model to calibrate the design's chair")
+        except MismatchError as exc:
+            raise CalibrationError(str(exc)) from None
     return g, design.source
 
 
@@ -569,6 +587,9 @@ class SquareCalibration:
         mean diameter a fitted parameter. Without it the mean diameter stays at nominal.
     max_z : float
         Refuse the data as inconsistent when the consistency statistic exceeds this.
+    max_outlier_z : float
+        Refuse a run whose residual is further than this many robust standard deviations
+        (1.4826 x the median absolute deviation) from its direction's median.
     noise_floor : float
         Lower bound [m] on the per-coordinate run-to-run scatter used by the consistency test.
     max_iter, tol : int, float
@@ -584,7 +605,10 @@ class SquareCalibration:
     closed_form_ : dict             Borenstein's values (see :func:`closed_form`)
     covariance_ : ndarray           covariance of (d_right, d_left, wheelbase) [m^2]
     consistency_ : dict             d_alpha, d_beta [rad], their sd, z, scatter_m
-    lack_of_fit_ : dict             chi2, dof, limit, scatter_m [m] of the residual test
+    lack_of_fit_ : dict             chi2, dof, limit, scatter_m [m] (without the suspect run),
+                                    scatter_all_m, suspect_run of the residual test
+    outliers_ : dict                scale_m, max_z, worst (run, line, z) of the
+                                    outlier test
     jacobian_ : ndarray             d residuals / d (D, delta, b) at the solution
     n_iter_ : int
     """
@@ -594,6 +618,7 @@ class SquareCalibration:
     straight: float | None = None
     max_z: float = 8.0
     noise_floor: float = 0.002
+    max_outlier_z: float = 8.0
     max_iter: int = 50
     tol: float = 1e-12
     source: str = "runs"
@@ -621,6 +646,7 @@ class SquareCalibration:
         self.n_iter_ = n_iter
         self.jacobian_ = J
         self._finish(runs, p, r, J, free_mean)
+        self._outliers(runs, r)
         self._consistency(runs)
         self._lack_of_fit(runs, r, n_params=J.shape[1], free_mean=free_mean)
         return self
@@ -792,13 +818,72 @@ class SquareCalibration:
                 f"{self.max_z:g}; run-to-run scatter {1e3 * scatter:.1f} mm); check the run "
                 "directions, the square side, and add x_odo,y_odo if the chair stops short")
 
+    def _outliers(self, runs, r: np.ndarray) -> None:
+        """Refuse a run whose residual lies beyond the others' scatter (SAFETY D5).
+
+        Each run's residual is compared with the median residual of its direction; the scale
+        is the median absolute deviation of the OTHER runs' deviations (both coordinates,
+        every direction with at least :data:`OUTLIER_MIN_RUNS` runs; the exactly zero
+        deviation of a direction's median run left out), times 1.4826 (a normal law's
+        standard deviation), floored at ``noise_floor``: the run judged cannot inflate it; a
+        run is judged when the others give at least :data:`OUTLIER_MIN_DEVIATIONS` deviations.
+        A run further than ``max_outlier_z`` of those from its direction's median is refused,
+        naming it. Directions with fewer runs cannot single one out (the lack-of-fit test
+        still judges them, against a scatter without the suspect run).
+        """
+        res = np.asarray(r[:2 * len(runs)], float).reshape(-1, 2)
+        dev = np.full_like(res, np.nan)
+        for d in DIRECTIONS:
+            idx = [i for i, q in enumerate(runs) if q.direction == d]
+            if len(idx) >= OUTLIER_MIN_RUNS:
+                dev[idx] = res[idx] - np.median(res[idx], axis=0)
+        judged = np.flatnonzero(np.isfinite(dev[:, 0]))
+        self.outliers_ = dict(scale_m=None, max_z=self.max_outlier_z, worst=None)
+        self._robust_scale = None
+        everyone = np.abs(dev[judged]).ravel()
+        everyone = everyone[everyone > 0.0]
+        if everyone.size >= OUTLIER_MIN_DEVIATIONS:  # the runs' scatter, robustly
+            self._robust_scale = MAD_TO_SIGMA * float(np.median(everyone))
+        if judged.size == 0:
+            return
+        z, scales = np.zeros(len(runs)), np.zeros(len(runs))
+        for k in judged:
+            # the others' deviations; a median run's own (exactly zero) carries no scatter
+            others = np.abs(dev[[i for i in judged if i != k]]).ravel()
+            others = others[others > 0.0]
+            if others.size < OUTLIER_MIN_DEVIATIONS:
+                continue  # too few others to know their scatter
+            scales[k] = max(MAD_TO_SIGMA * float(np.median(others)), self.noise_floor)
+            z[k] = float(np.max(np.abs(dev[k]))) / scales[k]
+        k = int(np.argmax(z))
+        worst, scale = float(z[k]), float(scales[k])
+        if scale == 0.0:
+            return
+        self.outliers_ = dict(scale_m=scale, max_z=self.max_outlier_z,
+                              worst=dict(run=k + 1, line=runs[k].line, z=worst))
+        if worst > self.max_outlier_z:
+            q = runs[k]
+            where = f"line {q.line}: " if q.line is not None else ""
+            dx, dy = (float(v) for v in dev[k])
+            floored = ", floored" if scale <= self.noise_floor else ""
+            raise CalibrationError(
+                f"{self.source}: {where}run {k + 1} ({q.direction}, x = {q.x:g} m, y = "
+                f"{q.y:g} m) is {1e3 * math.hypot(dx, dy):.1f} mm from the median of the "
+                f"{q.direction} runs, {worst:.1f} times the others' scatter ({1e3 * scale:.1f} "
+                f"mm: 1.4826 x the median absolute deviation{floored}; limit "
+                f"{self.max_outlier_z:g}); check that run's measurement and units, or "
+                "leave it out")
+
     def _lack_of_fit(self, runs, r: np.ndarray, *, n_params: int, free_mean: bool) -> None:
         """Refuse a fit whose residual is far beyond the run-to-run scatter (SAFETY D5).
 
         The lack-of-fit test of a regression with replicated runs: the residuals split into
         their per-direction means (what the model fails to explain, ``ss_lof``) and the scatter
-        around those means (pure error). With the per-coordinate scatter s (pooled, floored at
-        ``noise_floor`` as in the consistency test), chi2 = ss_lof / s^2 follows a chi-square
+        around those means (pure error). With a per-coordinate scatter s that the suspect run
+        (the largest residual) cannot inflate -- the robust scale of :meth:`_outliers` when the
+        directions have the runs for it, else the pure error of the other runs, and never more
+        than the pure error of all runs -- floored at
+        ``noise_floor`` as in the consistency test, chi2 = ss_lof / s^2 follows a chi-square
         law with dof = (4 direction-mean coordinates [+ the straight run]) - fitted parameters
         = 2. Refused beyond the quantile of the same tail probability as ``max_z`` standard
         deviations of a normal law (max_z = 8: chi2 > 68.6), a gross mismatch.
@@ -806,21 +891,35 @@ class SquareCalibration:
         from scipy.stats import chi2 as chi2_law
 
         res = np.asarray(r[:2 * len(runs)], float).reshape(-1, 2)
-        ss_lof, ss_pe, df_pe = 0.0, 0.0, 0
+        suspect = int(np.argmax(np.hypot(res[:, 0], res[:, 1])))
+        ss_lof, ss_pe, df_pe, ss_o, df_o = 0.0, 0.0, 0, 0.0, 0
         for d in DIRECTIONS:
-            e = res[[i for i, q in enumerate(runs) if q.direction == d]]
+            idx = [i for i, q in enumerate(runs) if q.direction == d]
+            e = res[idx]
             mean = e.mean(axis=0)
             ss_lof += len(e) * float(mean @ mean)
             ss_pe += float(((e - mean) ** 2).sum())
             df_pe += 2 * (len(e) - 1)
+            others = res[[i for i in idx if i != suspect]]
+            if len(others) > 1:  # the pure error of the runs other than the suspect
+                ss_o += float(((others - others.mean(axis=0)) ** 2).sum())
+                df_o += 2 * (len(others) - 1)
         if free_mean:
             ss_lof += float(r[-1]) ** 2
         dof = 2 * len(DIRECTIONS) + (1 if free_mean else 0) - n_params
-        scatter = math.sqrt(ss_pe / df_pe) if df_pe > 0 else 0.0
+        scatter_all = math.sqrt(ss_pe / df_pe) if df_pe > 0 else 0.0
+        # a scatter the suspect run (the largest residual) does not inflate: the robust one
+        # of the outlier test (1.4826 x the median absolute deviation) where the directions
+        # have enough runs, else the pure error of the runs other than the suspect
+        # (never more than every run's pure error: clean data keep the classical test)
+        robust = getattr(self, "_robust_scale", None)
+        scatter = min(scatter_all, robust if robust is not None else
+                      math.sqrt(ss_o / df_o) if df_o > 0 else scatter_all)
         s = max(scatter, self.noise_floor)
         chi2 = ss_lof / (s * s)
         limit = float(chi2_law.isf(math.erfc(self.max_z / math.sqrt(2.0)), dof))
         self.lack_of_fit_ = dict(chi2=chi2, dof=dof, limit=limit, scatter_m=scatter,
+                                 scatter_all_m=scatter_all, suspect_run=suspect + 1,
                                  noise_floor_m=self.noise_floor)
         if chi2 > limit:
             floor = (f", taken as the {1e3 * self.noise_floor:.1f} mm measurement floor"

@@ -12,6 +12,7 @@ from design.calibration import (
     SquareCalibration,
     closed_form,
     corrected_geometry,
+    parse_runs_file,
     predict_return,
     predict_straight,
 )
@@ -336,3 +337,42 @@ def test_nominal_geometry_of_a_design_and_a_model(tmp_path):
     assert nominal_geometry()[0] == load_model().geometry
     with pytest.raises(CalibrationError, match="differs from the nominal geometry of"):
         nominal_geometry(load_model(), replace(d, geometry=TRUE, nominal_geometry=TRUE))
+
+
+# ------------------------------------------------------------- one impossible run (SAFETY D5)
+
+def _with_run_at(runs, i: int, x: float) -> list[Run]:
+    r = runs[i]
+    return [*runs[:i], Run(r.direction, x, r.y, r.x_odo, r.y_odo), *runs[i + 1:]]
+
+
+def test_an_impossible_run_is_refused_by_the_others_scatter_naming_it(noisy_runs):
+    cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(noisy_runs)
+    assert cal.outliers_["worst"]["z"] < 8 and cal.outliers_["scale_m"] > 0
+    for i in (0, len(noisy_runs) - 1):
+        bad = _with_run_at(noisy_runs, i, 35.0)
+        with pytest.raises(CalibrationError, match=rf"run {i + 1} \({bad[i].direction}, x = 35 "
+                                                   r"m.*times the others' scatter"):
+            SquareCalibration(side=8.0, nominal=NOMINAL).fit(bad)
+
+
+def test_the_runs_file_line_of_the_impossible_run_is_named(noisy_runs):
+    rows = [f"{r.direction},{r.x!r},{r.y!r},{r.x_odo!r},{r.y_odo!r}"
+            for r in _with_run_at(noisy_runs, 4, 35.0)]
+    runs = parse_runs_file("direction,x,y,x_odo,y_odo\n" + "\n".join(rows) + "\n",
+                           source="r.csv").runs
+    assert runs[4].line == 6 and runs[4] == _with_run_at(noisy_runs, 4, 35.0)[4]
+    with pytest.raises(CalibrationError, match=r"^r.csv: line 6: run 5 \("):
+        SquareCalibration(side=8.0, nominal=NOMINAL, source="r.csv").fit(runs)
+
+
+def test_with_two_runs_a_direction_the_lack_of_fit_uses_the_others_scatter():
+    """Two runs per direction cannot single the bad one out by its median; the lack-of-fit
+    test judges the fit against the scatter of the runs other than the suspect, which the
+    impossible run no longer inflates (with every run's scatter: chi2 0.02, accepted)."""
+    runs = as_runs(bidirectional_square(TRUE, NOMINAL, side=8.0, runs=2, noise=1.0, seed=3,
+                                        record=False))
+    cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(runs)
+    assert cal.lack_of_fit_["chi2"] < cal.lack_of_fit_["limit"]
+    with pytest.raises(CalibrationError, match="the fit does not explain the runs"):
+        SquareCalibration(side=8.0, nominal=NOMINAL).fit(_with_run_at(runs, 0, 35.0))
