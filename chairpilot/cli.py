@@ -24,6 +24,7 @@ import errno
 import importlib
 import logging
 import os
+import stat
 import sys
 import warnings
 from types import TracebackType
@@ -153,6 +154,33 @@ def _check_integers(args: argparse.Namespace) -> None:
                                   f"[{lo}, {hi}]")
 
 
+#: options that name a device on purpose (a serial port, the pty an emulator serves)
+DEVICE_OPTIONS = frozenset({"port"})
+
+
+def _check_inputs(args: argparse.Namespace) -> None:
+    """An input that is a FIFO, a device or a socket is refused before anything reads it (a
+    FIFO nobody writes would hang the command; a device never ends)."""
+    skip = {d for d, _, _ in output_options(args)} | DEVICE_OPTIONS | {"command", "handler"}
+    for dest, value in vars(args).items():
+        if dest in skip:
+            continue
+        for v in (value if isinstance(value, (list, tuple)) else [value]):
+            if not isinstance(v, str) or not v:
+                continue
+            try:
+                mode = os.stat(v).st_mode
+            except (OSError, ValueError):
+                continue  # absent (or not a path): the command's own reader says so
+            if stat.S_ISFIFO(mode) or stat.S_ISCHR(mode) or stat.S_ISBLK(mode) \
+                    or stat.S_ISSOCK(mode):
+                what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+                        "a socket" if stat.S_ISSOCK(mode) else "a device")
+                name = _flag(dest) if dest.isidentifier() and dest != "file" else dest.upper()
+                raise ChairpilotError(f"{name} {v}: is {what}, not a regular file (inputs are "
+                                      "read from files)")
+
+
 def check_options(args: argparse.Namespace) -> None:
     """The checks every command gets before its handler runs (and before any work).
 
@@ -162,10 +190,12 @@ def check_options(args: argparse.Namespace) -> None:
         a seed out of range, or (:class:`runtime.atomicfile.OutputError`) an output path that
         cannot be written: an existing symbolic link, directory, FIFO or device (never
         replaced), a missing or read-only directory, a path under a regular file, two outputs
-        or an output and an input naming the same file.
+        or an output and an input naming the same file; an input that is a FIFO, a device or
+        a socket (:data:`DEVICE_OPTIONS` name devices on purpose).
     """
     _check_integers(args)
     _check_outputs(args)
+    _check_inputs(args)
 
 
 # --------------------------------------------------------------------------- what reaches stderr

@@ -339,7 +339,7 @@ def load_log_model(path: str | Path | None) -> Geometry:
     try:
         text = p.read_text()
         doc = tomllib.loads(text)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+    except (OSError, ValueError):  # unreadable, not UTF-8, not TOML, a too long integer
         return load_model(p, require_plant=False).geometry  # its one-line error
     geo = doc.get("geometry")
     tpr = geo.get("ticks_per_rev") if isinstance(geo, dict) else None

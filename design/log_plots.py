@@ -30,6 +30,7 @@ Example
 from __future__ import annotations
 
 import base64
+import csv
 import dataclasses
 import functools
 import html
@@ -90,6 +91,8 @@ class RunLog:
         values)
     mode : (n,) the mode inside ACTIVE ("" outside; ``runtime.supervisor.Mode`` values)
     flags : (n,) int, the bits of ``runtime.supervisor.FLAG_*``
+    cut_line : the line of a log cut off mid-row (a killed run: its last line has no line
+        end), left out; None for a complete log
     """
 
     source: str
@@ -97,6 +100,7 @@ class RunLog:
     state: np.ndarray
     mode: np.ndarray
     flags: np.ndarray
+    cut_line: int | None = None
 
     @property
     def name(self) -> str:
@@ -207,6 +211,46 @@ def _flag_column(p: Path, col: np.ndarray) -> np.ndarray:
     return col.astype(np.int64)
 
 
+def _ends_mid_row(p: Path) -> bool:
+    """The file's last line has no line end: the writer was stopped mid-row."""
+    try:
+        with open(p, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() == 0:
+                return False
+            f.seek(-1, 2)
+            return f.read(1) not in (b"\n", b"\r")
+    except OSError:
+        return False  # read_log names the problem
+
+
+def _read_complete_rows(p: Path) -> tuple[dict[str, np.ndarray], int]:
+    """The columns of a log cut off mid-row, without its last (partial) line, and that
+    line's number; cells become columns by :func:`runtime.log.read_log`'s rule (float where
+    every cell is a number, empty cells NaN; text otherwise)."""
+    try:
+        with open(p, newline="") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError):
+        return read_log(p), 0  # its one-line error
+    cut = len(rows)
+    rows = rows[:-1]
+    if not rows or not rows[0]:
+        raise LogError(f"{p}: line 1: missing header")
+    header = rows[0]
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise LogError(f"{p}: line {i}: {len(row)} cells, expected {len(header)}")
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        cells = [row[j] for row in rows[1:]]
+        try:
+            out[name] = np.array([float(x) if x != "" else np.nan for x in cells], dtype=float)
+        except ValueError:
+            out[name] = np.array(cells, dtype=str)
+    return out, cut
+
+
 def load_run_log(path: str | Path) -> RunLog:
     """Read and validate a run log.
 
@@ -223,21 +267,27 @@ def load_run_log(path: str | Path) -> RunLog:
     runtime.log.LogError
         the file is missing or unreadable, is not a run log, lacks one of
         :data:`REQUIRED_COLUMNS`, has no rows, or a cell is not what its column holds (the
-        message names the file, the line and the column).
+        message names the file, the line and the column). A log whose last line has no line
+        end (a run killed mid-row) is read without that line (``cut_line``).
     """
     p = Path(path)
     if p.is_dir():
         raise LogError(f"{p}: is a directory, not a run log")
-    raw = read_log(p)
+    cut: int | None = None
+    if _ends_mid_row(p):  # a killed run: the rows before its last line are drawn
+        raw, cut = _read_complete_rows(p)
+    else:
+        raw = read_log(p)
     _check_header(p, list(raw))
     if len(raw["t"]) == 0:
-        raise LogError(f"{p}: the log has a header but no rows")
+        raise LogError(f"{p}: the log has a header but no "
+                       + ("complete rows (it is cut off at line 2)" if cut else "rows"))
     cols = _numeric_columns(p, raw)
     state = _text_column(p, "state", raw["state"], _STATE_VALUES)
     mode = _text_column(p, "mode", raw["mode"], ("", *_MODE_VALUES))
     flags = _flag_column(p, cols.pop("flags"))
     return RunLog(source=str(p), columns=MappingProxyType(cols), state=state, mode=mode,
-                  flags=flags)
+                  flags=flags, cut_line=cut)
 
 
 # --------------------------------------------------------------------------- numbers
@@ -317,6 +367,8 @@ class LogSummary:
     first_fault_s : loop time of the first fault flag [s] (None: none)
     bad_frames, missing_frames : encoder frames classified bad / missing
     min_door_clearance_m : smallest footprint-to-door-frame distance [m] (with a door)
+    cut_line, end_s : for a log cut off mid-row, the line left out and the loop time of the
+        last complete row [s]
     """
 
     source: str
@@ -335,11 +387,14 @@ class LogSummary:
     missing_frames: int
     min_door_clearance_m: float | None = None
     out: str = ""
+    cut_line: int | None = None
+    end_s: float | None = None
 
     def table(self) -> list[tuple[str, str]]:
         """(label, value) rows for the HTML page."""
         pose = "true pose" if self.ground_truth else "odometry"
         rows = [("log", self.source), ("periods", f"{self.rows}"),
+                *([("cut off", self.cut_text())] if self.cut_line is not None else []),
                 ("duration", f"{self.duration_s:.2f} s"),
                 ("ground truth", "yes (simulated chair)" if self.ground_truth else
                  "no (odometry only)"),
@@ -358,13 +413,27 @@ class LogSummary:
                  ("encoder frames bad / missing", f"{self.bad_frames} / {self.missing_frames}")]
         return rows
 
+    def cut_text(self) -> str:
+        """Where a cut-off log ends, in words ("" for a complete log)."""
+        if self.cut_line is None:
+            return ""
+        return (f"the log ends mid-row at line {self.cut_line} (a run stopped while writing); "
+                f"drawn up to t = {_seconds(self.end_s or 0.0)} s")
+
     def line(self) -> str:
         """One line for the terminal."""
         pose = "true" if self.ground_truth else "odometry"
         final = self.final_state + (f"/{self.final_mode}" if self.final_mode else "")
         return (f"{self.rows} periods, {self.duration_s:.2f} s, max cross-track "
                 f"{_cm(self.max_cross_track_m)} ({pose}), final {final}, faults: "
-                f"{', '.join(self.faults) or 'none'}")
+                f"{', '.join(self.faults) or 'none'}"
+                + (f"; {self.cut_text()}" if self.cut_line is not None else ""))
+
+
+def _seconds(x: float) -> str:
+    """``x`` [s] with two decimals, never "-0.00"."""
+    text = f"{x:.2f}"
+    return "0.00" if text == "-0.00" else text
 
 
 def _cm(x: float) -> str:
@@ -420,7 +489,8 @@ def summarise(log: RunLog, *, door: Door | None = None,
         first_fault_s=float(log.t[fault_rows[0]]) if fault_rows.size else None,
         bad_frames=int(np.sum(frame == FRAME_BAD)) if frame is not None else 0,
         missing_frames=int(np.sum(frame == FRAME_MISSING)) if frame is not None else 0,
-        min_door_clearance_m=clearance)
+        min_door_clearance_m=clearance, cut_line=log.cut_line,
+        end_s=float(log.t[-1]) if log.cut_line is not None else None)
 
 
 # --------------------------------------------------------------------------- panels

@@ -34,7 +34,7 @@ from typing import Any, cast
 import numpy as np
 
 from .atomicfile import write_json_atomic, write_text_atomic
-from .errors import ArtefactError
+from .errors import ArtefactError, too_long_integer
 from .lti import TransferFunction
 from .model import Geometry, Limits, Plant, TrackerGains, Uncertainty
 from .schema import (JsonMap, Reader, Record, SchemaRow, free_form, key, schema_markdown,
@@ -797,6 +797,49 @@ def validate(doc: Any, *, source: str = "<artefact>", kind: str | None = None
     return cast(DriveDesign | CalibrationResult, _RECORDS[found].parse(r, content, "", **context))
 
 
+class _NonFinite(str):
+    """Marks a NaN/Infinity literal (or an overflowing number) so its key can be named."""
+
+
+def _finite_float(s: str) -> float | _NonFinite:
+    x = float(s)
+    return x if math.isfinite(x) else _NonFinite(s)
+
+
+def _first_non_finite(obj: Any, path: str = "") -> tuple[str, str] | None:
+    if isinstance(obj, _NonFinite):
+        return path or "<top level>", str(obj)
+    items = (obj.items() if isinstance(obj, dict) else
+             ((f"[{i}]", v) for i, v in enumerate(obj)) if isinstance(obj, list) else ())
+    for k, v in items:
+        sub = f"{path}{k}" if str(k).startswith("[") else (f"{path}.{k}" if path else str(k))
+        hit = _first_non_finite(v, sub)
+        if hit:
+            return hit
+    return None
+
+
+def _loads(text: str, p: Path) -> Any:
+    """The JSON document of ``text`` (of the file ``p``); every refusal one line."""
+    try:
+        doc = json.loads(text, parse_constant=_NonFinite, parse_float=_finite_float)
+    except json.JSONDecodeError as exc:
+        raise ArtefactError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: "
+                            f"{exc.msg}") from None
+    except RecursionError:
+        raise ArtefactError(f"{p}: invalid JSON: nested too deeply") from None
+    except ValueError:  # an integer beyond Python's digit limit (json's int())
+        raise ArtefactError(f"{p}: invalid JSON: {too_long_integer()}") from None
+    try:
+        hit = _first_non_finite(doc)
+    except RecursionError:
+        raise ArtefactError(f"{p}: invalid JSON: nested too deeply") from None
+    if hit:
+        raise ArtefactError(f"{p}: {hit[0]}: invalid JSON value {hit[1]} (values must be "
+                            "finite numbers)")
+    return doc
+
+
 def _read_json(path: str | Path) -> Any:
     p = Path(path)
     try:
@@ -805,40 +848,7 @@ def _read_json(path: str | Path) -> Any:
         raise ArtefactError(f"{p}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ArtefactError(f"{p}: cannot read ({exc.__class__.__name__})") from None
-
-    class _NonFinite(str):
-        """Marks a NaN/Infinity literal (or an overflowing number) so its key can be named."""
-
-    def no_constants(name: str) -> _NonFinite:
-        return _NonFinite(name)
-
-    def finite_float(s: str) -> float | _NonFinite:
-        x = float(s)
-        return x if math.isfinite(x) else _NonFinite(s)
-
-    def first_non_finite(obj: Any, path: str = "") -> tuple[str, str] | None:
-        if isinstance(obj, _NonFinite):
-            return path or "<top level>", str(obj)
-        items = (obj.items() if isinstance(obj, dict) else
-                 ((f"[{i}]", v) for i, v in enumerate(obj)) if isinstance(obj, list) else ())
-        for k, v in items:
-            sub = f"{path}{k}" if str(k).startswith("[") else (f"{path}.{k}" if path else str(k))
-            hit = first_non_finite(v, sub)
-            if hit:
-                return hit
-        return None
-    try:
-        doc = json.loads(text, parse_constant=no_constants, parse_float=finite_float)
-        hit = first_non_finite(doc)
-        if hit:
-            raise ArtefactError(f"{p}: {hit[0]}: invalid JSON value {hit[1]} (values must be "
-                                "finite numbers)")
-        return doc
-    except json.JSONDecodeError as exc:
-        raise ArtefactError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: "
-                            f"{exc.msg}") from None
-    except RecursionError:
-        raise ArtefactError(f"{p}: invalid JSON: nested too deeply") from None
+    return _loads(text, p)
 
 
 def load_artefact(path: str | Path, *, kind: str | None = None

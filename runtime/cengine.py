@@ -67,7 +67,7 @@ import numpy as np
 
 from .artefact import DriveDesign
 from .drive import DriveCoeffs, DriveState, _packed_fields, _state_packed, _view_index
-from .errors import ChairpilotError
+from .errors import ChairpilotError, too_long_integer
 from .limits import MotionLimits, motion_limits
 from .model import TrackerGains
 
@@ -246,6 +246,8 @@ def read_manifest(directory: str | Path) -> Manifest:
                            "chairpilot codegen)") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise CEngineError(f"{mp}: cannot be read as JSON ({e})") from None
+    except ValueError:  # an integer beyond Python's digit limit
+        raise CEngineError(f"{mp}: cannot be read as JSON ({too_long_integer()})") from None
     if not isinstance(doc, dict) or doc.get("kind") != MANIFEST_KIND:
         raise CEngineError(f"{mp}: kind: expected {MANIFEST_KIND!r}")
     if doc.get("schema_version") != MANIFEST_VERSION:

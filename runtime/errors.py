@@ -10,7 +10,9 @@ chair reach) is accepted and reported through Python's :mod:`warnings` with a
 concern (e.g. :attr:`runtime.model.ChairModel.warnings`).
 """
 
-__all__ = ["ChairpilotError", "ModelError", "ArtefactError", "MismatchError", "SafetyError",
+import sys
+
+__all__ = ["too_long_integer", "ChairpilotError", "ModelError", "ArtefactError", "MismatchError", "SafetyError",
            "ChairpilotWarning", "ModelWarning"]
 
 
@@ -41,3 +43,11 @@ class ChairpilotWarning(UserWarning):
 
 class ModelWarning(ChairpilotWarning):
     """A model file is valid but a value in it is unusual for a wheelchair."""
+
+
+def too_long_integer() -> str:
+    """What to say of a file with an integer longer than Python reads (its ``int()`` refuses
+    more than ``sys.get_int_max_str_digits()`` digits with a ValueError): one line, no advice
+    about the interpreter."""
+    return (f"an integer with more than {sys.get_int_max_str_digits()} digits (no value of a "
+            "chairpilot file is that long)")

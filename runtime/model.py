@@ -33,7 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .errors import ModelError, ModelWarning
+from .errors import ModelError, ModelWarning, too_long_integer
 from .lti import TransferFunction
 from .schema import Reader, Record, key
 
@@ -374,6 +374,8 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{source}: invalid TOML: {exc}") from None
+    except ValueError:  # an integer beyond Python's digit limit (tomllib's int())
+        raise ModelError(f"{source}: invalid TOML: {too_long_integer()}") from None
     _check_keys(r, doc)
     d = _defaults if _defaults is not None else (None if _bootstrap else _paper())
 

@@ -6,6 +6,7 @@ The work is in :mod:`design.log_plots` (matplotlib), imported when the command r
 from __future__ import annotations
 
 import argparse
+import sys
 
 from . import add_command
 
@@ -18,6 +19,8 @@ def command(args: argparse.Namespace) -> int:
     from runtime.trajectory import Door
 
     summary = write_log_plot(args.log, args.out, door=Door() if args.door else None)
+    if summary.cut_line is not None:  # a killed run's log: drawn up to its last whole row
+        print(f"chairpilot plot: warning: {args.log}: {summary.cut_text()}", file=sys.stderr)
     print(f"{args.log}: {summary.line()} -> {summary.out}")
     return 0
 

@@ -162,3 +162,25 @@ def test_building_the_parser_loads_no_plotting_library():
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == ""
+
+
+def test_a_log_cut_off_mid_row_is_drawn_and_says_where_it_ends(capsys, log_csv, tmp_path):
+    """A killed run leaves its last line half written: the rows before it are drawn, and the
+    summary and one warning line say where the log ends."""
+    data = log_csv.read_bytes()
+    lines = data.splitlines(keepends=True)
+    k = len(lines) // 2
+    cut = tmp_path / "cut.csv"
+    cut.write_bytes(b"".join(lines[:k]) + lines[k][:len(lines[k]) // 2])
+    t_last = float(lines[k - 1].decode().split(",")[0])
+    rc, out, err = _cli(capsys, "plot", cut, "--out", tmp_path / "cut.html")
+    assert rc == 0, err
+    where = f"the log ends mid-row at line {k + 1}"
+    assert where in out and f"drawn up to t = {t_last:.2f} s" in out and f"{k - 1} periods" in out
+    assert err.startswith("chairpilot plot: warning: ") and err.count("\n") == 1 and where in err
+    assert where in (tmp_path / "cut.html").read_text()
+    # a short row that ends with a line end is a damaged log, not a cut-off one
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(b"".join(lines[:k]) + lines[k][:len(lines[k]) // 2] + b"\n")
+    rc, out, err = _cli(capsys, "plot", bad)
+    assert rc == 2 and f"line {k + 1}:" in err and "cells, expected" in err

@@ -86,6 +86,11 @@ def workdir(tmp_path, monkeypatch):
     (tmp_path / "mixed").mkdir()
     (tmp_path / "mixed" / "excite_01.csv").write_text("t,u1,u2,v,w\n")
     (tmp_path / "mixed" / "notes.txt").write_text("mine")
+    os.mkfifo(inp / "fifo")  # nobody writes it: reading it would hang
+    digits = "1" * 100_000
+    (inp / "huge.toml").write_text(f"[geometry]\nticks_per_rev = {digits}\n")
+    (inp / "huge.json").write_text(f'{{"schema_version": {digits}}}')
+    (inp / "huge_runs.csv").write_text(f"direction,x,y\ncw,{digits},0\nccw,0,0\n")
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("CHAIRPILOT_DEBUG", raising=False)
     return tmp_path
@@ -149,6 +154,24 @@ CASES: list[tuple[str, list[str], tuple[str, ...]]] = [
      ["excite", "--backend", "sim", "--plant", "{inp}/plant_2048.toml", "--model",
       "{inp}/design_model.toml", "--duration", "20", "--repeats", "1", "--out", "{tmp}/new"],
      ("plant_2048.toml: [geometry]: encoder 2048", "design_model.toml [geometry] (4096")),
+    # inputs that are FIFOs (no hang) and integers of 100,000 digits (bad input, not exit 70)
+    ("simulate-path-fifo", ["simulate", "--design", "{inp}/design.json", "--path", "{inp}/fifo",
+                            "--out", "{tmp}/m.json"], ("--path {inp}/fifo: is a FIFO (named pipe), not a regular "
+                                    "file",)),
+    ("check-fifo", ["check", "{inp}/fifo"], ("FILE {inp}/fifo: is a FIFO",)),
+    ("design-model-fifo", ["design", "--model", "{inp}/fifo", "--out", "{tmp}/d.json"],
+     ("--model {inp}/fifo: is a FIFO",)),
+    ("identify-logs-fifo", ["identify", "--logs", "{inp}/log_10ms.csv", "{inp}/fifo", "--out",
+                            "{tmp}/chair.toml"], ("--logs {inp}/fifo: is a FIFO",)),
+    ("design-model-huge-integer", ["design", "--model", "{inp}/huge.toml", "--out",
+                                   "{tmp}/d.json"],
+     ("huge.toml: invalid TOML: an integer with more than 4300 digits",)),
+    ("check-model-huge-integer", ["check", "--model", "{inp}/huge.toml"],
+     ("huge.toml: invalid TOML: an integer with more than",)),
+    ("check-huge-integer", ["check", "{inp}/huge.json"],
+     ("huge.json: invalid JSON: an integer with more than 4300 digits",)),
+    ("calibrate-runs-huge-number", ["calibrate", "--runs", "{inp}/huge_runs.csv", "--out",
+                                    "{tmp}/c.json"], ("huge_runs.csv: line 2: column 'x'",)),
     ("excite-plant-ts",
      ["excite", "--backend", "sim", "--plant", "{inp}/plant_ts.toml", "--duration", "20",
       "--repeats", "1", "--out", "{tmp}/new"],
