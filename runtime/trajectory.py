@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,7 +64,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ChairpilotError
+from .errors import ChairpilotError, ChairpilotWarning
 from .numerics import BATCH, sinc
 from .model import Limits
 
@@ -77,6 +78,8 @@ __all__ = [
     "square_trajectory",
     "door_trajectory",
     "read_waypoints",
+    "waypoint_lines",
+    "check_waypoint_speeds",
     "waypoint_trajectory",
     "load_path",
     "check_limits",
@@ -675,6 +678,7 @@ def door_trajectory(*, limits: Limits, door: Door = Door(), start_x: float = 0.0
 
 def read_waypoints(path: str | Path) -> np.ndarray:
     """Read a waypoint CSV: header ``x,y`` and optional ``v``; one row per waypoint.
+    (:func:`waypoint_lines` gives each waypoint's line.)
 
     Returns an (N, 3) array (x [m], y [m], v [m/s] or NaN when the column is absent).
     Blank lines and lines starting with ``#`` are skipped.
@@ -685,18 +689,55 @@ def read_waypoints(path: str | Path) -> np.ndarray:
         naming the file and line: unreadable file, missing/unknown columns, non-numeric,
         non-finite or non-positive speeds, repeated consecutive points, fewer than 2 points.
     """
+    return _read_waypoint_rows(path)[0]
+
+
+def waypoint_lines(path: str | Path) -> tuple[int, ...]:
+    """The line of each waypoint of a waypoint CSV (see :func:`read_waypoints`)."""
+    return _read_waypoint_rows(path)[1]
+
+
+def _read_waypoint_rows(path: str | Path) -> tuple[np.ndarray, tuple[int, ...]]:
     p = Path(path)
     rows = _content_lines(p)
     cols = _waypoint_columns(p, *rows[0])
+    lines: list[int] = []
     out: list[tuple[float, float, float]] = []
     for lineno, line in rows[1:]:
         vals = _waypoint_values(p, lineno, line, cols)
         if out and math.hypot(vals["x"] - out[-1][0], vals["y"] - out[-1][1]) < 1e-6:
             raise PathError(f"{p}: line {lineno}: repeats the previous waypoint")
         out.append((vals["x"], vals["y"], vals.get("v", math.nan)))
+        lines.append(lineno)
     if len(out) < 2:
         raise PathError(f"{p}: needs at least 2 waypoints, got {len(out)}")
-    return np.array(out)
+    return np.array(out), tuple(lines)
+
+
+def check_waypoint_speeds(pts: np.ndarray, *, limits: Limits, source: str,
+                          lines: Sequence[int] | None = None, clip: bool = False) -> np.ndarray:
+    """Waypoint speeds ``pts[:, 2]`` [m/s] above the chair's ``v_max``: refused (one line
+    naming the waypoint's line), or with ``clip`` limited to ``v_max`` with one
+    :class:`runtime.errors.ChairpilotWarning` each. Returns the points (clipped)."""
+    v = pts[:, 2]
+    above = np.flatnonzero(np.isfinite(v) & (v > limits.v_max))
+    if above.size == 0:
+        return pts
+    where = [f"line {lines[int(i)]}" if lines is not None else f"waypoint {int(i) + 1}"
+             for i in above]
+    if not clip:
+        first = int(above[0])
+        more = f" (and {above.size - 1} more)" if above.size > 1 else ""
+        raise PathError(f"{source}: {where[0]}: v = {v[first]:g} m/s is above the chair's v_max = "
+                        f"{limits.v_max:g} m/s{more}; lower it, or give --clip-speeds to limit "
+                        "the waypoint speeds to v_max")
+    for w, k in zip(where, above):
+        warnings.warn(f"{source}: {w}: v = {v[k]:g} m/s is above the chair's v_max = "
+                      f"{limits.v_max:g} m/s: limited to {limits.v_max:g} m/s (--clip-speeds)",
+                      ChairpilotWarning, stacklevel=2)
+    out = pts.copy()
+    out[above, 2] = limits.v_max
+    return out
 
 
 def _content_lines(p: Path) -> list[tuple[int, str]]:
@@ -747,7 +788,7 @@ def _waypoint_values(p: Path, lineno: int, line: str, cols: list[str]) -> dict[s
 
 def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
                         corner_radius: float = 1.0, wheelbase: float | None = None,
-                        name: str | None = None) -> Trajectory:
+                        name: str | None = None, clip_speeds: bool = False) -> Trajectory:
     """A smooth, feasible reference through user waypoints.
 
     Parameters
@@ -760,6 +801,9 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
     corner_radius : float
         smallest radius of the rounded corners at interior waypoints [m] (smaller where the
         legs are short).
+    clip_speeds : bool
+        a waypoint speed ``v`` above ``limits.v_max`` is limited to it with a warning
+        (default: refused, :func:`check_waypoint_speeds`).
 
     The waypoints are in a world frame: the reference starts at the first waypoint heading
     towards the second (where the chair must stand, see :func:`check_start_pose`) and stops at
@@ -767,9 +811,10 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
     changes).
     """
     source = name
+    lines: tuple[int, ...] | None = None
     if isinstance(points, (str, Path)):
         source = source or str(points)
-        pts = read_waypoints(points)
+        pts, lines = _read_waypoint_rows(points)
     else:
         source = source or "waypoints"
         pts = np.asarray(points, dtype=float)
@@ -784,6 +829,8 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
             raise PathError(f"{source}: point {int(np.argmin(legs)) + 2} repeats the previous one")
     speed = _check_positive(source, speed, "speed")
     corner_radius = _check_positive(source, corner_radius, "corner_radius")
+    pts = check_waypoint_speeds(pts, limits=limits, source=source, lines=lines,
+                                clip=clip_speeds)
     xy = pts[:, :2]
     vs = np.where(np.isfinite(pts[:, 2]), pts[:, 2], speed)
     legs = np.hypot(*np.diff(xy, axis=0).T)
@@ -801,8 +848,10 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
         name=source, wheelbase=wheelbase, params=params))
 
 
-def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None) -> Trajectory:
-    """The reference for ``--path``: ``"square"``, ``"door"`` or a waypoint CSV file."""
+def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None,
+              clip_speeds: bool = False) -> Trajectory:
+    """The reference for ``--path``: ``"square"``, ``"door"`` or a waypoint CSV file (its
+    speeds above ``v_max`` refused, or limited with ``clip_speeds``)."""
     if spec == "square":
         return square_trajectory(limits=limits, wheelbase=wheelbase)
     if spec == "door":
@@ -810,4 +859,4 @@ def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None) -> T
     p = Path(spec)
     if p.suffix.lower() != ".csv" and not p.exists():
         raise PathError(f"unknown path {spec!r} (expected square, door or a waypoint CSV file)")
-    return waypoint_trajectory(p, limits=limits, wheelbase=wheelbase)
+    return waypoint_trajectory(p, limits=limits, wheelbase=wheelbase, clip_speeds=clip_speeds)

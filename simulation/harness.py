@@ -30,8 +30,8 @@ start pose, or at ``start`` within the start tolerance of it
 relative to where the chair stands when it is armed.
 
 :func:`task_failure` says in one line why a run that ran did not succeed (not completed, a
-collision with the door frame, a latched fault, a disconnect, a device that braked by itself),
-or None: the commands exit 1 with it.
+collision with the door frame, a fault scheduled after the run ended, a latched fault, a
+disconnect, a device that braked by itself), or None: the commands exit 1 with it.
 
 This module imports the runtime, hw_io and the simulation only -- never the design stage or its
 libraries.
@@ -45,6 +45,7 @@ Example
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -53,7 +54,7 @@ import numpy as np
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
 from runtime.crosscheck import calibration_for_design, check_plant_for_design
-from runtime.errors import ArtefactError, ChairpilotError
+from runtime.errors import ArtefactError, ChairpilotError, ChairpilotWarning
 from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
@@ -67,7 +68,7 @@ from .sim_chair import SimChair
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
            "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
-           "disconnect_message", "device_trip_message", "task_failure"]
+           "disconnect_message", "device_trip_message", "task_failure", "faults_after_the_end"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
 #: about once per simulated second (fraction in [0, 1] of the trajectory's duration)
@@ -240,9 +241,23 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
+        late = faults_after_the_end(faults, float(tt[-1, 0]) if len(tt) else 0.0)
+        if late:
+            metrics["faults_never_injected"] = late
     if sink is not None:
         sink.close()
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
+
+
+def faults_after_the_end(faults: Sequence[Fault], end_s: float) -> list[str]:
+    """The faults (``NAME@SECONDS``) scheduled after a run that ended at loop time ``end_s``
+    [s]: they were never injected, so the run tested nothing of them; each is also issued as
+    a :class:`runtime.errors.ChairpilotWarning` (the commands print it and exit 1)."""
+    late = [f"{f.name}@{f.t:g}" for f in faults if f.t > end_s]
+    for spec in late:
+        warnings.warn(f"fault {spec} is scheduled after the run ended (t = {end_s:.2f} s): it "
+                      "was never injected", ChairpilotWarning, stacklevel=2)
+    return late
 
 
 def _check_chair_pose(chair, pose: tuple[float, float, float]) -> None:
@@ -531,6 +546,9 @@ def task_failure(metrics: dict) -> str | None:
     if metrics.get("collision"):
         src = " (by odometry)" if metrics.get("metrics_source") == "odometry" else ""
         return f"the chair's footprint touched the door frame{src}: collision"
+    if metrics.get("faults_never_injected"):
+        return (f"the fault {', '.join(metrics['faults_never_injected'])} was never injected "
+                "(scheduled after the run ended): the run does not show its detection")
     reasons = ", ".join(metrics.get("reasons") or ()) or "no reason recorded"
     if metrics.get("final_state") == "fault":
         det = metrics.get("fault_detected_s")

@@ -58,7 +58,8 @@ def _prepare(args):
     design = load_design(args.design)
     check_controller(design, args.controller)
     odo = calibrated_geometry(design, getattr(args, "calibration", None))
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     clip_speeds=getattr(args, "clip_speeds", False))
     return design, odo, traj
 
 
@@ -237,6 +238,9 @@ def _add_run_options(s) -> None:
                    f"second); refused when more than {START_TOLERANCE_M:g} m or "
                    f"{math.degrees(START_TOLERANCE_RAD):g} deg from it")
     s.add_argument("--calibration", help="calibration artefact to use for odometry")
+    s.add_argument("--clip-speeds", action="store_true",
+                   help="limit waypoint speeds (column v) above the design's v_max to v_max, "
+                   "with a warning line each (default: refused)")
     s.add_argument("--engine", choices=("python", "c"), default="python",
                    help="where the control step runs: the Python kernels, or the generated C "
                    "(compiled on first use into $XDG_CACHE_HOME/chairpilot; the supervisor "

@@ -86,6 +86,8 @@ def workdir(tmp_path, monkeypatch):
     (tmp_path / "mixed").mkdir()
     (tmp_path / "mixed" / "excite_01.csv").write_text("t,u1,u2,v,w\n")
     (tmp_path / "mixed" / "notes.txt").write_text("mine")
+    (inp / "fast.csv").write_text("x,y,v\n0,0,3.0\n2,0,3.0\n")  # 3 m/s, v_max 1.2 m/s
+    (inp / "short.csv").write_text("x,y\n0,0\n1.5,0\n")
     os.mkfifo(inp / "fifo")  # nobody writes it: reading it would hang
     digits = "1" * 100_000
     (inp / "huge.toml").write_text(f"[geometry]\nticks_per_rev = {digits}\n")
@@ -154,6 +156,12 @@ CASES: list[tuple[str, list[str], tuple[str, ...]]] = [
      ["excite", "--backend", "sim", "--plant", "{inp}/plant_2048.toml", "--model",
       "{inp}/design_model.toml", "--duration", "20", "--repeats", "1", "--out", "{tmp}/new"],
      ("plant_2048.toml: [geometry]: encoder 2048", "design_model.toml [geometry] (4096")),
+    # waypoint speeds above v_max
+    ("simulate-waypoint-above-v-max",
+     ["simulate", "--design", "{inp}/design.json", "--path", "{inp}/fast.csv", "--controller",
+      "pid", "--out", "{tmp}/m.json"],
+     ("fast.csv: line 2: v = 3 m/s is above the chair's v_max = 1.2 m/s (and 1 more)",
+      "--clip-speeds")),
     # inputs that are FIFOs (no hang) and integers of 100,000 digits (bad input, not exit 70)
     ("simulate-path-fifo", ["simulate", "--design", "{inp}/design.json", "--path", "{inp}/fifo",
                             "--out", "{tmp}/m.json"], ("--path {inp}/fifo: is a FIFO (named pipe), not a regular "
@@ -248,3 +256,36 @@ def test_identify_without_a_model_takes_ts_from_the_logs(tmp_path):
     m = load_model(out)
     assert m.ts == 0.01 and "[sampling]" in out.read_text()
     assert os.path.getsize(out) > 0
+
+
+def test_clip_speeds_limits_the_waypoint_speeds_with_a_warning_each(workdir, capsys):
+    rc = _main(_fill(["simulate", "--design", "{inp}/design.json", "--path", "{inp}/fast.csv",
+                      "--controller", "pid", "--clip-speeds", "--out", "{tmp}/m.json"],
+                     workdir))
+    err = capsys.readouterr().err
+    warned = [ln for ln in err.splitlines() if ln.startswith("chairpilot simulate: warning: ")]
+    assert [ln.split(": v =")[0].rsplit(": ", 1)[1] for ln in warned] == ["line 2", "line 3"]
+    assert all("limited to 1.2 m/s" in ln for ln in warned) and rc in (0, 1), err
+    assert (workdir / "m.json").is_file()
+
+
+def test_a_fault_after_the_end_of_the_run_is_a_warning_and_exit_1(workdir, capsys):
+    rc = _main(_fill(["simulate", "--design", "{inp}/design.json", "--path", "{inp}/short.csv",
+                      "--controller", "pid", "--fault", "stuck_wheel@500", "--out",
+                      "{tmp}/m.json"], workdir))
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert rc == 1, err
+    assert lines[0].startswith("chairpilot simulate: warning: fault stuck_wheel@500 is "
+                               "scheduled after the run ended (t = ")
+    assert lines[-1].startswith("chairpilot simulate: failed: the fault stuck_wheel@500 was "
+                                "never injected") and len(lines) == 2
+    m = json.loads((workdir / "m.json").read_text())
+    assert m["faults_never_injected"] == ["stuck_wheel@500"] and m["completed"]
+    # a fault within the run is injected as before
+    rc = _main(_fill(["simulate", "--design", "{inp}/design.json", "--path", "{inp}/short.csv",
+                      "--controller", "pid", "--fault", "stuck_wheel@1", "--out",
+                      "{tmp}/m.json"], workdir))
+    err = capsys.readouterr().err
+    assert "never injected" not in err
+    assert "faults_never_injected" not in json.loads((workdir / "m.json").read_text())

@@ -8,6 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from runtime.errors import ChairpilotWarning
+
 from runtime.metrics import door_clearance, point_to_polyline
 from runtime.model import load_model
 from runtime.trajectory import (MAX_DURATION_S, MAX_PATH_LENGTH_M, START_TOLERANCE_M,
@@ -168,9 +170,15 @@ def test_waypoint_speed_column_is_respected(tmp_path):
     assert np.max(tr.v[first_leg & (tr.y < 1e-9)]) <= 0.3 + 1e-9
     assert np.max(tr.v) > 0.6
     assert tr.name == str(f)
-    # speeds beyond v_max are lowered to the (margined) limit, never exceeded
-    f.write_text("x,y,v\n0,0,5\n20,0,5\n")
-    tr = waypoint_trajectory(f, limits=LIM)
+    # speeds beyond v_max are refused naming the line, or limited with clip_speeds (a
+    # warning per waypoint), never exceeded
+    f.write_text("x,y,v\n# a comment\n0,0,5\n20,0,1.0\n30,0,3\n")
+    with pytest.raises(PathError, match=rf"{f}: line 3: v = 5 m/s is above the chair's "
+                                        rf"v_max = {LIM.v_max:g} m/s \(and 1 more\)"):
+        waypoint_trajectory(f, limits=LIM)
+    with pytest.warns(ChairpilotWarning) as caught:
+        tr = waypoint_trajectory(f, limits=LIM, clip_speeds=True)
+    assert [str(w.message).split(": v =")[0] for w in caught] == [f"{f}: line 3", f"{f}: line 5"]
     assert np.max(tr.v) <= LIM.v_max
 
 
