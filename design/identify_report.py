@@ -21,6 +21,8 @@ chairs, and :func:`study_section` draws the figures (``fig_identify_*``) and wri
 
 from __future__ import annotations
 
+import dataclasses
+
 import html
 import time
 from collections.abc import Sequence
@@ -305,7 +307,8 @@ def identification_study(model: ChairModel, out_dir: str | Path, *, seed: int = 
                                       f"({res.reason})")
         logs.append(log)
     t1 = time.perf_counter()
-    exps = [read_experiment(p) for p in logs]
+    # named relative to the report (it is built in a staging directory, then moved)
+    exps = [dataclasses.replace(read_experiment(p), source=f"identify/{p.name}") for p in logs]
     ident = ChairIdentifier(base=model, seed=seed).fit(exps[:n_est])
     fits = ident.fit_percent(exps[n_est:])
     fits["kind"] = "validation"

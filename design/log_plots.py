@@ -408,7 +408,7 @@ class LogSummary:
                  ("final mode", self.final_mode or "(none: not active)"),
                  ("faults seen", ", ".join(self.faults) or "none"),
                  ("first fault flag", "never" if self.first_fault_s is None
-                  else f"t = {self.first_fault_s:.2f} s"),
+                  else f"t = {_seconds(self.first_fault_s)} s"),
                  ("flags raised", ", ".join(self.flags) or "none"),
                  ("encoder frames bad / missing", f"{self.bad_frames} / {self.missing_frames}")]
         return rows
@@ -432,8 +432,7 @@ class LogSummary:
 
 def _seconds(x: float) -> str:
     """``x`` [s] with two decimals, never "-0.00"."""
-    text = f"{x:.2f}"
-    return "0.00" if text == "-0.00" else text
+    return f"{round(x, 2) + 0.0:.2f}"
 
 
 def _cm(x: float) -> str:

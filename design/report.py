@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.atomicfile import write_json_atomic, write_text_atomic
+from runtime.atomicfile import AtomicDir, write_json_atomic, write_text_atomic
 
 __all__ = ["SECTIONS", "build_report", "run_main_job", "assemble", "render_html", "ReportPage",
            "Section", "MainJob"]
@@ -84,7 +84,7 @@ tr.agrees td.v{background:#d9f2dd}tr.rounding td.v{background:#fff1c6}
 tr.inconsistent td.v{background:#f9d3d0}
 .ok{color:#217a35;font-weight:bold}.bad{color:#b3261e;font-weight:bold}
 .note{font-size:.88em;color:#555}.kpi{display:inline-block;margin:.3em 1.2em .3em 0}
-.kpi b{font-size:1.25em}code{background:#f2f2f2;padding:0 .2em}
+.kpi b{font-size:1.25em}code{background:#f2f2f2;color:#222;padding:0 .2em}
 """
 
 
@@ -332,7 +332,9 @@ def build_report(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
     Parameters
     ----------
     out_dir : path
-        Output directory (created); existing files of a previous report are overwritten.
+        Output directory: new, empty, or a previous report's. The report is built in a hidden
+        directory beside it (``.NAME.XXXX.partial``) and replaces it whole once complete; an
+        interrupted report leaves the previous one as it was.
     seed : int
         Seed of every random choice (training, noise, Monte Carlo samples).
     quick : bool
@@ -347,14 +349,38 @@ def build_report(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
         The square side of ``runs`` [m] (default: the file's side column, else 8).
     """
     t0 = time.monotonic()
-    job = run_main_job(out_dir, seed=seed, quick=quick, progress=progress, model=model,
-                       runs=runs, side=side)
-    page, summary = assemble(job)
-    summary["timing_s"] = dict(job.timing, report_total=round(time.monotonic() - t0, 3))
-    write_json_atomic(job.out_dir / "metrics.json", summary)
-    index = job.out_dir / "index.html"
-    write_text_atomic(index, render_html(page))
-    return index
+    final = check_report_dir(out_dir)
+    with AtomicDir(final) as staged:  # a report appears whole, or the old one stays
+        job = run_main_job(staged.staging, seed=seed, quick=quick, progress=progress,
+                           model=model, runs=runs, side=side)
+        page, summary = assemble(job)
+        summary["timing_s"] = dict(job.timing, report_total=round(time.monotonic() - t0, 3))
+        write_json_atomic(job.out_dir / "metrics.json", summary)
+        write_text_atomic(job.out_dir / "index.html", render_html(page))
+        final = staged.commit()
+    return final / "index.html"
+
+
+def check_report_dir(out_dir: str | Path) -> Path:
+    """``out_dir`` as a Path, once it is known to be a new or empty directory or a previous
+    report (it holds ``index.html``): the report replaces it whole.
+
+    Raises
+    ------
+    runtime.atomicfile.OutputError
+        a path that is not a directory, or a directory of other files (never replaced).
+    """
+    from runtime.atomicfile import OutputError, check_output_dir
+
+    p = check_output_dir(out_dir, option="--out")
+    if p.is_dir():
+        entries = sorted(e.name for e in p.iterdir())
+        if entries and "index.html" not in entries:
+            raise OutputError(p, f"holds files that are not a chairpilot report ({entries[0]}"
+                              + (f" and {len(entries) - 1} more" if len(entries) > 1 else "")
+                              + "); a report replaces its directory whole: give a new or empty "
+                              "one, or a previous report's", option="--out")
+    return p
 
 
 def provenance_rows(job: MainJob) -> list[tuple[str, str]]:
@@ -1089,7 +1115,7 @@ def _section_summary(summary: dict, job: MainJob) -> str:
     ident, drv = summary.get("identification"), summary.get("driving")
     if ident and "validation_fit_percent" in ident:
         fit = ident["validation_fit_percent"]
-        k.append(_kpi("identified model: validation fit v / &omega;",
+        k.append(_kpi("identified model: validation fit v / \u03c9",  # _kpi escapes labels
                       f"{fit['v']:.1f} % / {fit['w']:.1f} %"))
     if drv and "rms_mm" in drv:
         k.append(_kpi(f"calibration from driving ({drv['data']}): held-out end error nominal / "

@@ -7,7 +7,8 @@ target's own directory (so the final rename never crosses a file system), flushe
 moved over the target with :func:`os.replace`. On any failure the temporary file is removed and
 the target is left as it was. An existing target that is not a regular file (a directory, a
 FIFO, a device, a symbolic link) is never replaced, and every error names the user's path, not
-the temporary one.
+the temporary one. A directory of files that belong together (a report) is built whole too:
+:class:`AtomicDir` stages it beside its target and swaps it in when it is complete.
 
 Example
 -------
@@ -28,6 +29,7 @@ import atexit
 import io
 import json
 import os
+import shutil
 import stat
 import tempfile
 import weakref
@@ -37,7 +39,7 @@ from typing import IO, Any, Literal, cast
 
 from .errors import ChairpilotError
 
-__all__ = ["OutputError", "AtomicFile", "check_output_path", "check_output_dir",
+__all__ = ["OutputError", "AtomicFile", "AtomicDir", "check_output_path", "check_output_dir",
            "abort_open_files", "write_text_atomic", "write_bytes_atomic", "write_json_atomic"]
 
 
@@ -344,3 +346,63 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
     Raises ``ValueError`` for a non-finite number before anything is created.
     """
     write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n")
+
+
+class AtomicDir:
+    """A directory that appears whole or not at all: its files are written into a hidden
+    staging directory beside ``path`` (``.NAME.XXXX.partial``, the user's umask), and
+    :meth:`commit` swaps it in for ``path`` (a previous directory there is removed once the new
+    one is in place). Leaving the ``with`` block by an exception, or :meth:`abort`, removes
+    the staging directory and leaves ``path`` as it was. A symbolic link at ``path`` is kept:
+    the directory it points to is the one replaced.
+
+    Example
+    -------
+    >>> import os, tempfile
+    >>> target = os.path.join(tempfile.mkdtemp(), "report")
+    >>> with AtomicDir(target) as d:
+    ...     _ = (d.staging / "index.html").write_text("<p>done</p>")
+    ...     _ = d.commit()
+    >>> os.listdir(target)
+    ['index.html']
+    """
+
+    def __init__(self, path: str | Path):
+        given = Path(path)
+        self.path = Path(os.path.realpath(given)) if given.is_symlink() else given
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.staging = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".partial",
+                                             dir=self.path.parent))
+        os.chmod(self.staging, 0o777 & ~_umask())
+        self.committed = False
+
+    def commit(self) -> Path:
+        """Put the staged directory in place of ``path``; returns ``path``."""
+        old = None
+        if os.path.lexists(self.path):
+            old = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".old",
+                                        dir=self.path.parent))
+            os.rmdir(old)
+            os.rename(self.path, old)
+        try:
+            os.rename(self.staging, self.path)
+        except OSError:
+            if old is not None:
+                os.rename(old, self.path)  # put the previous one back
+            raise
+        self.committed = True
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Remove the staging directory (``path`` is left as it was)."""
+        if not self.committed:
+            shutil.rmtree(self.staging, ignore_errors=True)
+
+    def __enter__(self) -> "AtomicDir":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.abort()

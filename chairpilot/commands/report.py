@@ -25,11 +25,12 @@ __all__ = ["command"]
 def command(args) -> int:
     """Handler of ``chairpilot report [--model M.toml] [--runs R.csv [--side L]] [--out DIR]
     [--quick] [--seed N]``; returns 0."""
-    from design.report import build_report
+    from design.report import build_report, check_report_dir
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ChairpilotError(f"--out {out}: exists and is not a directory")
+    check_report_dir(out)  # new, empty or a previous report: it is replaced whole
     seed = int(args.seed)
     if seed < 0:
         raise ChairpilotError(f"--seed {seed}: must be a non-negative whole number")

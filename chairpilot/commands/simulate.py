@@ -49,9 +49,14 @@ def _summary_line(m: dict, out: str) -> str:
         parts.append("collision with the door frame")
     if "fault_time_s" in m:
         det, stop = m.get("fault_detected_s"), m.get("stopped_s")
-        parts.append("fault detected after " + ("never" if det is None else f"{det:.2f} s")
-                     + ", stopped after " + ("never" if stop is None else f"{stop:.2f} s"))
+        parts.append("fault detected after " + ("never" if det is None else f"{_s(det)} s")
+                     + ", stopped after " + ("never" if stop is None else f"{_s(stop)} s"))
     return f"{parts[0]} {', '.join(parts[1:])} -> {out}"
+
+
+def _s(x: float) -> str:
+    """Seconds with two decimals, never "-0.00" (a detection in the fault's own period)."""
+    return f"{round(x, 2) + 0.0:.2f}"
 
 
 def _prepare(args):

@@ -569,3 +569,14 @@ def test_a_section_that_cannot_run_says_why_and_the_report_goes_on(capsys):
         assert summary == {"error": reason}
     with pytest.raises(ZeroDivisionError):
         rp._optional("identification", lambda: 1 / 0)
+
+
+def test_the_page_prints_no_escaped_entity_and_no_negative_zero(quick_report):
+    """The labels are escaped once (a literal "&omega;" never shows), and no number on the page
+    reads "-0.00"; the report's files are named relative to it (it is built in a staging
+    directory and then moved)."""
+    html = _html(quick_report)
+    assert not re.search(r"&amp;[a-zA-Z]+;", html), re.search(r".{40}&amp;[a-zA-Z]+;", html)
+    assert not re.search(r"(?<![\w.])-0\.0+(?![\d.e])", html)
+    assert ".partial" not in html and ".partial" not in (
+        quick_report.parent / "identify" / "identified.toml").read_text()
