@@ -46,6 +46,7 @@ import numpy as np
 from runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
     write_text_atomic
 from runtime.log import LogError, read_log
+from runtime.mcaplog import read_mcap_log
 from runtime.loop import FAULT_FLAGS, StepRecord
 from runtime.metrics import extended_path, footprint_corners, min_door_clearance, \
     point_to_polyline
@@ -256,7 +257,8 @@ def load_run_log(path: str | Path) -> RunLog:
 
     Parameters
     ----------
-    path : the CSV written by ``chairpilot simulate --log`` or ``chairpilot run --log``
+    path : the CSV written by ``chairpilot simulate --log`` or ``chairpilot run --log``, or the
+        MCAP file they write for a ``.mcap`` path (its ``/log`` channel)
 
     Returns
     -------
@@ -274,7 +276,9 @@ def load_run_log(path: str | Path) -> RunLog:
     if p.is_dir():
         raise LogError(f"{p}: is a directory, not a run log")
     cut: int | None = None
-    if _ends_mid_row(p):  # a killed run: the rows before its last line are drawn
+    if p.suffix.lower() == ".mcap":
+        raw = read_mcap_log(p)
+    elif _ends_mid_row(p):  # a killed run: the rows before its last line are drawn
         raw, cut = _read_complete_rows(p)
     else:
         raw = read_log(p)
