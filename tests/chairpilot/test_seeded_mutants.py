@@ -95,22 +95,52 @@ def _base_files(tmp: Path) -> dict[str, tuple[str, list[str]]]:
         "artefact": ((DATA / "sim" / "design_minimal.json").read_text(), ["check", "{f}"]),
         "waypoints": ("x,y,v\n0,0,0.5\n2,0,0.5\n2,1.5,0.4\n", None),
         "identify_log": (ident, None),
+        "drive_log": ("".join(DRIVE_LOG.read_text().splitlines(keepends=True)[:200]), None),
+        "run_log": (_run_log(tmp), None),
     }
+
+
+DRIVE_LOG = DATA / "optiodom-logs" / "circular" / "231220200146" / "231220200146_run-01.csv"
+_RUN_LOG: list[str] = []
+
+
+def _run_log(tmp: Path) -> str:
+    """The first 120 rows of a run log of `chairpilot simulate --log` (made once)."""
+    if not _RUN_LOG:
+        from chairpilot import cli
+
+        path = tmp / "short.csv"
+        path.write_text("x,y\n0,0\n1.5,0\n")
+        log = tmp / "run_log.csv"
+        assert cli.main(["simulate", "--design", str(DATA / "sim" / "design_minimal.json"),
+                         "--path", str(path), "--controller", "pid", "--log", str(log),
+                         "--out", str(tmp / "m.json")]) in (0, 1)
+        _RUN_LOG.append("".join(log.read_text().splitlines(keepends=True)[:121]))
+        for f in (path, log, tmp / "m.json"):
+            f.unlink()
+    return _RUN_LOG[0]
 
 
 def _library_read(kind: str, path: Path) -> None:
     """The readers whose valid inputs would start a long run: read (and plan) only."""
+    from design.drive_calibration import read_drive_log
     from design.identify import read_experiment
+    from design.log_plots import load_run_log, summarise
     from runtime.model import load_model
     from runtime.trajectory import load_path
 
     if kind == "waypoints":
         load_path(str(path), limits=load_model().limits, wheelbase=0.55)
+    elif kind == "drive_log":
+        read_drive_log(path)
+    elif kind == "run_log":
+        summarise(load_run_log(path))
     else:
         read_experiment(path)
 
 
-@pytest.mark.parametrize("kind", ["model", "runs", "artefact", "waypoints", "identify_log"])
+@pytest.mark.parametrize("kind", ["model", "runs", "artefact", "waypoints", "identify_log",
+                                  "drive_log", "run_log"])
 def test_seeded_mutants_are_accepted_or_one_line_exit_2(tmp_path, monkeypatch, capsys,
                                                         no_hang, kind):
     monkeypatch.chdir(tmp_path)
