@@ -156,6 +156,8 @@ def _check_integers(args: argparse.Namespace) -> None:
 
 #: options that name a device on purpose (a serial port, the pty an emulator serves)
 DEVICE_OPTIONS = frozenset({"port"})
+#: positional arguments, as their usage names them: (command, dest) -> name
+_POSITIONAL = {("check", "file"): "FILE.json", ("plot", "log"): "LOG.csv"}
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
@@ -176,7 +178,7 @@ def _check_inputs(args: argparse.Namespace) -> None:
                     or stat.S_ISSOCK(mode):
                 what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
                         "a socket" if stat.S_ISSOCK(mode) else "a device")
-                name = _flag(dest) if dest.isidentifier() and dest != "file" else dest.upper()
+                name = _POSITIONAL.get((getattr(args, "command", ""), dest), _flag(dest))
                 raise ChairpilotError(f"{name} {v}: is {what}, not a regular file (inputs are "
                                       "read from files)")
 

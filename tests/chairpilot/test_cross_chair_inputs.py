@@ -166,7 +166,8 @@ CASES: list[tuple[str, list[str], tuple[str, ...]]] = [
     ("simulate-path-fifo", ["simulate", "--design", "{inp}/design.json", "--path", "{inp}/fifo",
                             "--out", "{tmp}/m.json"], ("--path {inp}/fifo: is a FIFO (named pipe), not a regular "
                                     "file",)),
-    ("check-fifo", ["check", "{inp}/fifo"], ("FILE {inp}/fifo: is a FIFO",)),
+    ("check-fifo", ["check", "{inp}/fifo"], ("FILE.json {inp}/fifo: is a FIFO",)),
+    ("plot-fifo", ["plot", "{inp}/fifo", "--out", "{tmp}/p.png"], ("LOG.csv {inp}/fifo: is a FIFO",)),
     ("design-model-fifo", ["design", "--model", "{inp}/fifo", "--out", "{tmp}/d.json"],
      ("--model {inp}/fifo: is a FIFO",)),
     ("identify-logs-fifo", ["identify", "--logs", "{inp}/log_10ms.csv", "{inp}/fifo", "--out",
