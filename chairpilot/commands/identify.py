@@ -268,8 +268,11 @@ def _previous_output(out: Path, *, force: bool) -> list[Path]:
     if foreign or (entries and not force):
         first = (foreign or entries)[0]
         more = len(foreign or entries) - 1
+        kind = ("a symbolic link" if first.is_symlink() else "a directory" if first.is_dir()
+                else "" if first.is_file() else "not a regular file")
         raise ChairpilotError(
-            f"--out {out}: is not empty ({first.name}" + (f" and {more} more" if more else "")
+            f"--out {out}: is not empty ({first.name}" + (f", {kind}" if kind else "")
+            + (f" and {more} more" if more else "")
             + "): excite writes into an empty or new directory, so that identify never mixes "
             + ("older logs with the new ones (use --force to replace a previous excite's "
                "output)" if not foreign else "other files with its logs (--force removes only "
