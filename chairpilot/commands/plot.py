@@ -7,6 +7,7 @@ The work is in :mod:`design.log_plots` (matplotlib), imported when the command r
 from __future__ import annotations
 
 import argparse
+import sys
 
 from . import add_command
 
@@ -24,6 +25,8 @@ def command(args: argparse.Namespace) -> int:
         world = load_world(args.world)
     summary = write_log_plot(args.log, args.out, door=Door() if args.door else None,
                              world=world)
+    if summary.cut_line is not None:  # a killed run's log: drawn up to its last whole row
+        print(f"chairpilot plot: warning: {args.log}: {summary.cut_text()}", file=sys.stderr)
     print(f"{args.log}: {summary.line()} -> {summary.out}")
     return 0
 
