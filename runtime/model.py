@@ -4,7 +4,9 @@ Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 (descending powers of s); optional ``[plant.lower]`` / ``[plant.upper]`` (explicit bounds G1, G2)
 or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``;
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
-the hardware layer: ``hw_io.backend_sections``).
+the hardware layer: ``hw_io.backend_sections``); the optional ``[body]``, ``[wheels]``,
+``[casters]`` and ``[motors]`` sections describe the chair's rigid body for the physics world
+(:mod:`runtime.physical`, with documented defaults; the drive-level design never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
@@ -33,6 +35,7 @@ from pathlib import Path
 
 from .errors import ModelError, ModelWarning
 from .lti import TransferFunction
+from .physical import PHYSICAL_SECTIONS, PhysicalChair, parse_physical
 from .schema import Reader, Record, key
 
 __all__ = [
@@ -203,6 +206,9 @@ class ChairModel:
         the odometry geometry, the tracking gains and the motion limits.
     defaults_used : tuple of str
         sections (``"sampling"``) and keys (``"limits.a_max"``) that took the paper's values.
+    physical : PhysicalChair or None
+        the optional ``[body]``, ``[wheels]``, ``[casters]``, ``[motors]`` sections with their
+        defaults (:mod:`runtime.physical`): the rigid-body chair of the physics world.
     backends : mapping
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
@@ -222,6 +228,7 @@ class ChairModel:
     defaults_used: tuple[str, ...] = field(default=())
     warnings: tuple[str, ...] = field(default=())
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+    physical: PhysicalChair | None = None
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -237,6 +244,7 @@ _SECTION_KEYS = {
                "wheel_speed_max", "u_max"},
 }
 _FREE_SECTIONS = ("backend",)  # tables of tables, checked by _backends
+_PHYSICAL = tuple(PHYSICAL_SECTIONS)  # optional, validated by runtime.physical
 
 
 class _Reader:
@@ -344,19 +352,21 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     ts = (_ts(r, r.table(doc, "sampling")) if "sampling" in doc
           else default("sampling").ts)
     _check_ts_against_plant(r, ts, plant, given="sampling" in doc)
+    geometry = (_geometry(r, r.table(doc, "geometry")) if "geometry" in doc
+                else default("geometry").geometry)
     model = ChairModel(
         source=source, sha256=hashlib.sha256(text.encode()).hexdigest(), plant=plant,
         uncertainty=_uncertainty(r, doc, d.uncertainty if d is not None else Uncertainty()),
         ts=ts,
-        geometry=(_geometry(r, r.table(doc, "geometry")) if "geometry" in doc
-                  else default("geometry").geometry),
+        geometry=geometry,
         tracker=(TrackerGains(*(r.number(r.table(doc, "tracker"), "tracker", k, lo=0.0, hi=1e3)
                                 for k in ("kx", "ky", "ktheta")))
                  if "tracker" in doc else default("tracker").tracker),
         limits=limits,
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
-        backends=_backends(r, doc))
+        backends=_backends(r, doc),
+        physical=parse_physical(doc, source=source, geometry=geometry))
     notes = unusual_values(model)
     for note in notes:
         warnings.warn(note, ModelWarning, stacklevel=2)
@@ -450,9 +460,9 @@ def unusual_values(m: ChairModel) -> tuple[str, ...]:
 def _check_keys(r: _Reader, doc: dict) -> None:
     """Refuse an unknown section or an unknown key of a section."""
     for name in doc:
-        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS:
+        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS and name not in _PHYSICAL:
             raise r.fail(f"[{name}]", "unknown section (expected one of "
-                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS))})")
+                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS, *_PHYSICAL))})")
     for sec, keys in _SECTION_KEYS.items():
         if sec in doc:
             extra = set(r.table(doc, sec)) - keys
