@@ -65,7 +65,8 @@ from .sim_chair import SimChair
 
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
-           "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
+           "check_controller", "calibrated_geometry", "sim_chair_for", "physics_chair_for",
+           "simulate_run", "serial_run",
            "disconnect_message", "device_trip_message", "task_failure"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
@@ -137,6 +138,29 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
     _check_plant_period(model, design)
     return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
+
+
+def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
+                      world_file: str | None = None, seed: int = 0, **kwargs):
+    """The physics chair (:class:`simulation.physics.chair.PhysicsChair`, the ``physics``
+    extra): a TRUE model file's plant (DC gain), physical sections and encoder, or the
+    design's plant and geometry with the default physical sections; in the world of
+    ``world_file`` (default: a flat floor). ``kwargs`` go to the chair (``pose``, ...)."""
+    from runtime.physical import default_physical
+    from runtime.world import load_world
+
+    from .physics.chair import PhysicsChair
+
+    world = load_world(world_file) if world_file is not None else None
+    if plant_file is None:
+        return PhysicsChair(physical=default_physical(design.geometry), plant=design.plant,
+                            geometry=design.geometry, ts=design.ts, limits=design.limits,
+                            world=world, seed=seed, **kwargs)
+    model = load_model(plant_file)
+    _check_plant_period(model, design)
+    return PhysicsChair(physical=model.physical or default_physical(model.geometry),
+                        plant=model.plant, geometry=model.geometry, ts=design.ts,
+                        limits=model.limits, world=world, seed=seed, **kwargs)
 
 
 def _check_plant_period(model, design: DriveDesign) -> None:
@@ -247,6 +271,9 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                    start_pose=list(pose), **belief.metrics())
     metrics.update(_loop_summary(res, controller, design, chair))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
+    physics = getattr(chair, "run_metrics", None)
+    if physics is not None:  # the physics chair: slip, pitch, wheel load, its device fault
+        metrics.update(physics())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
     if sink is not None:

@@ -67,6 +67,22 @@ def _sim_backend(args, base, true) -> Opener:
     return open_
 
 
+def _physics_backend(args, base, true) -> Opener:
+    """The physics chair (a rigid body in MuJoCo, the physics extra): ``--plant``'s plant (its
+    DC gain), physical sections and encoder (default: the base model), in ``--world``."""
+    from runtime.clock import SimClock
+    from runtime.world import load_world
+    from simulation.physics.chair import PhysicsChair
+
+    world = load_world(args.world) if getattr(args, "world", None) else None
+
+    def open_(r: int) -> Opened:
+        chair = PhysicsChair.from_model(true, world=world, ts=base.ts, seed=int(args.seed) + r)
+        return Opened(chair, SimClock(base.ts), {"world": None if world is None
+                                                 else world.source})
+    return open_
+
+
 def _serial_backend(args, base, true) -> Opener:
     """The motor controller behind chairpilot's serial protocol, in real time."""
     from hw_io.serial_chair import SerialChair
@@ -99,6 +115,7 @@ def _device_backend(args, base, true) -> Opener:
 
 #: backend name -> function(args, base model, true model) -> opener of experiment r
 EXCITE_BACKENDS: dict[str, Callable[..., Opener]] = {"sim": _sim_backend,
+                                                     "physics": _physics_backend,
                                                      "serial": _serial_backend,
                                                      "whill": _device_backend,
                                                      "odrive": _device_backend}
@@ -107,11 +124,15 @@ _PORT_BACKENDS = ("serial", "whill")  # the others take no --port
 
 
 def _check_backend_options(args) -> None:
+    if getattr(args, "world", None) and args.backend != "physics":
+        raise ChairpilotError("--world describes the physics world; it needs --backend physics")
     if args.backend != "sim":
         if args.backend in _PORT_BACKENDS and not args.port:
             raise ChairpilotError(f"--backend {args.backend} needs --port DEV (the chair's "
                                   "serial device)")
         for name in _SIM_ONLY:
+            if name == "plant" and args.backend == "physics":
+                continue  # the physics chair is built from the TRUE model file too
             if getattr(args, name) is not None:
                 raise ChairpilotError(f"--{name.replace('_', '-')} describes the simulated "
                                       f"chair; it cannot be used with --backend {args.backend}")
@@ -186,7 +207,8 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
 
     _check_backend_options(args)
     base = load_model(args.model, require_plant=False)
-    true = load_model(args.plant) if args.backend == "sim" and args.plant else base
+    true = (load_model(args.plant) if args.backend in ("sim", "physics") and args.plant
+            else base)
     plan = plan_excitation(base, kind=args.signal, duration=float(args.duration),
                            repeats=args.repeats, seed=args.seed, amplitude=args.amplitude)
     out = check_output_dir(args.out, option="--out")
@@ -233,7 +255,7 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
             "kind": "chairpilot.excite", "backend": args.backend, "signal": args.signal,
             "amplitude": list(plan.amplitude), "duration_s": float(args.duration),
             "ts": base.ts, "seed": args.seed, "model": base.source,
-            "plant": true.source if args.backend == "sim" else None,
+            "plant": true.source if args.backend in ("sim", "physics") else None,
             "load_variation": getattr(args, "load_variation", None),
             "noise": getattr(args, "noise", None), "runs": runs})
     if runs and not runs[-1]["completed"] and stop_request() is None:
@@ -280,7 +302,9 @@ def register(sub) -> None:
                    help="chair backend")
     s.add_argument("--port", help="serial device (backends serial, whill)")
     s.add_argument("--plant", default=None,
-                   help="model file of the TRUE chair (backend sim; default: --model)")
+                   help="model file of the TRUE chair (backends sim, physics; default: --model)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="backend physics: the world file (default: a flat floor)")
     s.add_argument("--model", help="model file of the nominal chair: odometry geometry, limits, "
                    "sampling, and the plant the amplitude is planned with (default: the "
                    "paper's chair)")

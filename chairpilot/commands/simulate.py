@@ -26,8 +26,8 @@ from runtime.termination import handle_termination
 from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
                                 load_path, parse_start_pose)
 from simulation.faults import parse_faults
-from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
-                                simulate_run, task_failure)
+from simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
+                                serial_run, sim_chair_for, simulate_run, task_failure)
 
 from . import add_command
 
@@ -140,7 +140,7 @@ def command_simulate(args) -> int:
     faults = parse_faults(args.fault or ())
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
-    chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed, pose=pose)
+    chair = _simulated_chair(args, design, pose, seed=args.seed)
     progress = _progress("simulate")
     try:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
@@ -160,7 +160,7 @@ def command_run(args) -> int:
     pose = check_start_pose(traj, _start(args))
     if args.backend in ("whill", "odrive"):
         run_one = _device_run(args, design, odo, traj, pose)
-    elif args.backend == "sim":
+    elif args.backend in ("sim", "physics"):
         if args.port:
             raise ChairpilotError("--port is only used with --backend serial|whill")
         if args.baud is not None:
@@ -168,7 +168,7 @@ def command_run(args) -> int:
         if getattr(args, "model", None):
             raise ChairpilotError("--model configures a device backend ([backend.NAME]); "
                                   "the simulated chair takes --plant")
-        chair = sim_chair_for(design, plant_file=args.plant, pose=pose)
+        chair = _simulated_chair(args, design, pose)
         run_one = functools.partial(
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
@@ -177,9 +177,9 @@ def command_run(args) -> int:
         if not args.port:
             raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
                                   "serial device)")
-        if args.plant:
-            raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
-                                  "--backend serial")
+        if args.plant or args.world:
+            raise ChairpilotError(f"{'--plant' if args.plant else '--world'} describes a "
+                                  "simulated chair; it cannot be used with --backend serial")
         run_one = functools.partial(
             serial_run, design, traj, port=args.port, controller=args.controller,
             odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
@@ -191,6 +191,18 @@ def command_run(args) -> int:
         if progress is not None:
             progress.close()
     return _finish("run", metrics, args.out)
+
+
+def _simulated_chair(args, design, pose, *, seed: int = 0):
+    """``--backend sim`` (the linear chair) or ``physics`` (the rigid-body chair in MuJoCo,
+    in the world of ``--world``), standing at ``pose``."""
+    world = getattr(args, "world", None)
+    if getattr(args, "backend", "sim") == "physics":
+        return physics_chair_for(design, plant_file=args.plant, world_file=world, seed=seed,
+                                 pose=pose)
+    if world:
+        raise ChairpilotError("--world describes the physics world; it needs --backend physics")
+    return sim_chair_for(design, plant_file=args.plant, seed=seed, pose=pose)
 
 
 def _serial_baudrate(args) -> int:
@@ -208,7 +220,8 @@ def _device_run(args, design, odo, traj, pose):
     from hw_io.backend_sections import open_backend
     from runtime.model import load_model
 
-    for opt, given in (("--plant", args.plant), ("--baud", args.baud)):
+    for opt, given in (("--plant", args.plant), ("--baud", args.baud),
+                       ("--world", getattr(args, "world", None))):
         if given is not None:
             raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
     model = load_model(getattr(args, "model", None), require_plant=False)
@@ -258,18 +271,26 @@ def register(sub) -> None:
                    "encoder_jump, stuck_wheel, reversed_encoder, overrun, disconnect")
     s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the simulated chair (a non-negative integer)")
+    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+                   help="the simulated chair: sim (the linear model) or physics (a rigid-body "
+                   "chair in MuJoCo; the physics extra)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="backend physics: the world file (floor, ramps, thresholds, obstacles, "
+                   "friction patches; default: a flat floor)")
 
     s = add_command(sub, "run", command_run,
                     help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)
-    s.add_argument("--backend", choices=("sim", "serial", "whill", "odrive"), default="sim",
-                   help="chair backend")
+    s.add_argument("--backend", choices=("sim", "physics", "serial", "whill", "odrive"),
+                   default="sim", help="chair backend")
     s.add_argument("--port", help="serial device (backends serial, whill)")
     s.add_argument("--model", help="model file whose [backend.NAME] section configures the "
                    "device backend (serial, whill, odrive; default: the section's defaults)")
     s.add_argument("--baud", type=_baud, default=None, metavar="BIT/S",
                    help=f"serial line speed (backend serial; default {DEFAULT_BAUDRATE})")
-    s.add_argument("--plant", help="model file of the TRUE chair (backend sim)")
+    s.add_argument("--plant", help="model file of the TRUE chair (backends sim, physics)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="backend physics: the world file (default: a flat floor)")
 
 
 def _seed(text: str) -> int:

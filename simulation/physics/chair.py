@@ -172,13 +172,15 @@ class PhysicsChair(BackendContext):
 
     @classmethod
     def from_model(cls, model: ChairModel, *, world: World | None = None,
-                   **kwargs) -> "PhysicsChair":
-        """The chair a model file describes: its plant (DC gain), physical sections, encoder."""
+                   ts: float | None = None, **kwargs) -> "PhysicsChair":
+        """The chair a model file describes: its plant (DC gain), physical sections, encoder
+        (``ts``: the loop's period, default the model's)."""
         if model.plant is None:
             raise HardwareError(f"{model.source}: [plant] is needed for the physics chair")
         physical = model.physical or default_physical(model.geometry)
-        return cls(physical=physical, plant=model.plant, geometry=model.geometry, ts=model.ts,
-                   limits=model.limits, world=world, **kwargs)
+        return cls(physical=physical, plant=model.plant, geometry=model.geometry,
+                   ts=model.ts if ts is None else ts, limits=model.limits, world=world,
+                   **kwargs)
 
     # ------------------------------------------------------------------ set-up
 
@@ -343,14 +345,16 @@ class PhysicsChair(BackendContext):
         t = float(t)
         if not math.isfinite(t):
             raise HardwareError(f"PhysicsChair: read time must be finite, got {t!r}")
+        span = 0.0
         if self._t is None:
             self._t = t
             self._last_cmd_t = t
         elif t > self._t:
-            self._advance(t - self._t)
+            span = t - self._t
+            self._advance(span)
             self._t = t
         self._seq += 1
-        self._observe()
+        self._observe(span)
         tr, tl = self._ticks()
         return Measurement(t=self._t, ticks_right=tr, ticks_left=tl, seq=self._seq,
                            valid=self.fault_reason is None)
@@ -440,7 +444,7 @@ class PhysicsChair(BackendContext):
             p = d.geom_xpos[g]
             m.geom_friction[g, 0] = min(tyre, world.friction_at(float(p[0]), float(p[1])))
 
-    def _observe(self) -> None:
+    def _observe(self, span: float) -> None:
         """Pose, loads, slip and pitch after a read; a drive wheel off the floor is a fault."""
         mj, m, d = self._mj, self._m, self._d
         self._theta = self._heading()
@@ -468,7 +472,7 @@ class PhysicsChair(BackendContext):
         st["max_pitch_deg"] = max(st["max_pitch_deg"],
                                   abs(math.degrees(math.asin(max(-1.0, min(1.0, R[6]))))))
         for k, side in ((0, "right"), (1, "left")):
-            self._off_floor[k] = self._off_floor[k] + self.ts if loads[k] < LIFT_OFF_N else 0.0
+            self._off_floor[k] = self._off_floor[k] + span if loads[k] < LIFT_OFF_N else 0.0
             if self._off_floor[k] >= LIFT_OFF_S - 1e-9 and self.fault_reason is None:
                 self.fault_reason = (f"the {side} drive wheel lifted off the floor (under "
                                      f"{LIFT_OFF_N:g} N for {1e3 * self._off_floor[k]:.0f} ms)")
