@@ -434,7 +434,19 @@ class PhysicsChair(BackendContext):
         if self._hold and rest and not self._braked:
             self._set_brakes(True)
         elif not self._hold and self._braked:
+            self._hill_hold()
             self._set_brakes(False)
+
+    def _hill_hold(self) -> None:
+        """Before the brakes release, the speed loop takes over the torque they carry (its
+        integrator preloaded), so a chair on a slope does not sag when it starts."""
+        mj, d = self._mj, self._d
+        for i, e in enumerate(self._brakes):
+            rows = np.nonzero((d.efc_type[:d.nefc] == mj.mjtConstraint.mjCNSTR_EQUALITY)
+                              & (d.efc_id[:d.nefc] == e))[0]
+            if rows.size:
+                held = float(d.ctrl[i]) + float(d.efc_force[rows[0]])
+                self._integ[i] = max(-self._tau_max, min(self._tau_max, held)) / self._ki
 
     def _floor_friction(self) -> None:
         """Each tyre's friction: the smaller of the tyre's and the floor's under it."""

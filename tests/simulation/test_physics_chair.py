@@ -1,0 +1,290 @@
+"""The physics chair (MuJoCo): it stands, drives, turns, climbs, holds on slopes and latches a
+wheel lifting off; every figure comes from the physics, checked against geometry and limits."""
+
+from __future__ import annotations
+
+import math
+import signal
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from hw_io.base import Command  # noqa: E402
+from hw_io.errors import HardwareError  # noqa: E402
+from runtime.artefact import load_design  # noqa: E402
+from runtime.clock import SimClock  # noqa: E402
+from runtime.loop import make_loop_config, run_loop  # noqa: E402
+from runtime.model import load_model, parse_model  # noqa: E402
+from runtime.termination import StopRequest  # noqa: E402
+from runtime.trajectory import waypoint_trajectory  # noqa: E402
+from runtime.world import parse_world  # noqa: E402
+from simulation.physics.chair import PhysicsChair, dc_gain  # noqa: E402
+
+TS = 0.02
+PAPER = load_model()
+G0 = dc_gain(PAPER.plant)
+DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+
+
+def _inputs(v: float, w: float) -> Command:
+    """The inputs whose steady state is (v, w) by the plant's DC gain."""
+    u = np.linalg.solve(G0, [v, w])
+    return Command(float(u[0]), float(u[1]), True)
+
+
+def _drive(chair: PhysicsChair, command: Command, seconds: float, t: float = 0.0,
+           every=None) -> float:
+    for _ in range(int(round(seconds / TS))):
+        chair.read(t, TS)
+        chair.write(t, TS, command)
+        if every is not None:
+            every(chair)
+        t += TS
+    return t
+
+
+def _ramp(slope: float, x1: float = 12.0) -> str:
+    return f"[[ramp]]\nx0 = 0\ny0 = 0\nx1 = {x1}\ny1 = 0\nwidth = 3\nslope_deg = {slope}\n"
+
+
+def test_braked_chair_on_a_6_degree_ramp_stays_put():
+    chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(6.0)), pose=(5.0, 0.0, 0.0))
+    chair.configure()
+    x0, y0, _ = chair.true_pose
+    assert chair.height == pytest.approx(5.0 * math.tan(math.radians(6)) + 0.175, abs=0.01)
+    t = _drive(chair, Command(0.0, 0.0, False), 3.0)  # brakes on, never activated
+    x, y, _ = chair.true_pose
+    assert math.hypot(x - x0, y - y0) < 1e-3
+    assert abs(chair.true_velocity[0]) < 1e-3 and chair.braking
+    chair.activate()  # activated, zero set-point: the speed loop and brakes hold it there
+    _drive(chair, Command(0.0, 0.0, True), 2.0, t)
+    assert math.hypot(chair.true_pose[0] - x0, chair.true_pose[1] - y0) < 5e-3
+
+
+def test_without_brakes_the_chair_rolls_down_the_ramp():
+    """The check above can fail: a chair that neither brakes nor holds rolls away."""
+    chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(6.0)), pose=(5.0, 0.0, 0.0))
+    chair.configure()
+    chair._set_brakes(False)
+    x0 = chair.true_pose[0]
+    for _ in range(100):
+        chair._mj.mj_step(chair._m, chair._d)  # no drive torque, no brakes
+    chair.read(0.0, TS)
+    assert chair.true_pose[0] < x0 - 0.01
+
+
+def test_drives_a_straight_line_at_the_dc_gain_speed():
+    chair = PhysicsChair.from_model(PAPER)
+    chair.configure()
+    chair.activate()
+    _drive(chair, _inputs(0.6, 0.0), 8.0)
+    x, y, th = chair.true_pose
+    v, w = chair.true_velocity
+    assert v == pytest.approx(0.6, rel=0.03)
+    assert abs(w) < 0.01 and abs(th) < 0.02 and abs(y) < 0.05
+    assert x > 3.5
+    m = chair.run_metrics()
+    assert m["max_slip_mps"] < 0.05 and m["max_pitch_deg"] < 2.0
+    assert m["min_wheel_load_n"] > 200.0  # the chair and passenger on two wheels and casters
+
+
+def test_drives_a_circle_of_radius_v_over_omega():
+    chair = PhysicsChair.from_model(PAPER)
+    chair.configure()
+    chair.activate()
+    t = _drive(chair, _inputs(0.5, 0.5), 6.0)  # into the steady turn
+    pts = []
+    _drive(chair, _inputs(0.5, 0.5), 2 * math.pi / 0.5, t,
+           every=lambda c: pts.append(c.true_pose[:2]))
+    p = np.array(pts)
+    # least-squares circle: x^2 + y^2 + a x + b y + c = 0
+    A = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p))])
+    a, b, c = np.linalg.lstsq(A, -(p ** 2).sum(axis=1), rcond=None)[0]
+    radius = math.sqrt(a * a / 4 + b * b / 4 - c)
+    assert radius == pytest.approx(1.0, rel=0.05)
+    assert chair.true_velocity[1] == pytest.approx(0.5, rel=0.05)
+
+
+def test_speed_and_torque_limits_hold():
+    text = "[motors]\nvelocity_max = 3.0\ntorque_max = 8.0\n"
+    model = parse_model(PAPER_TEXT + text, source="limited.toml")
+    chair = PhysicsChair.from_model(model)
+    chair.configure()
+    chair.activate()
+    speeds, torques, vs = [], [], []
+
+    def watch(c):
+        speeds.append([c._d.qvel[a] for a in c._vadr])
+        torques.append(list(c._d.ctrl))
+        vs.append(c.true_velocity[0])
+    _drive(chair, Command(1.5, 0.0, True), 6.0, every=watch)
+    assert np.max(np.abs(torques)) <= 8.0 + 1e-9
+    assert np.max(np.abs(speeds)) <= 3.0 * 1.01  # the set-point limit, at the wheel
+    assert max(vs) == pytest.approx(3.0 * 0.175, rel=0.03)  # reached, not exceeded
+    # torque-limited acceleration: two wheels of 8 N m move the chair and its passenger
+    mass = model.physical.body.total_mass
+    acc = np.diff(vs) / TS
+    assert np.max(acc) <= 2 * 8.0 / 0.175 / mass * 1.15
+
+
+def test_climbs_a_1_5_cm_threshold():
+    world = parse_world("[[threshold]]\nx0 = 1.5\ny0 = -1\nx1 = 1.5\ny1 = 1\nheight = 0.015\n")
+    chair = PhysicsChair.from_model(PAPER, world=world)
+    chair.configure()
+    chair.activate()
+    heights = []
+    _drive(chair, _inputs(0.5, 0.0), 9.0, every=lambda c: heights.append(c.height))
+    assert chair.true_pose[0] > 3.0  # past it with the casters too
+    assert max(heights) > 0.175 + 0.01  # the drive wheels went over the bump
+    assert chair.fault_reason is None
+    m = chair.run_metrics()
+    assert m["max_pitch_deg"] > 0.5
+
+
+def test_a_wheel_lifting_off_is_a_latched_device_fault():
+    """Off the high end of a wedge: the wheels lose the floor; the frames turn invalid, the
+    chair holds, and it cannot be activated again without configure()."""
+    chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(10.0, x1=3.0)),
+                                    pose=(2.2, 0.0, 0.0))
+    chair.configure()
+    chair.activate()
+    frames = []
+    t = 0.0
+    for _ in range(150):
+        frames.append(chair.read(t, TS))
+        chair.write(t, TS, _inputs(0.5, 0.0))
+        t += TS
+    assert chair.fault_reason is not None and "lifted off" in chair.fault_reason
+    assert chair.device_trips == 1 and chair.trip_t is not None
+    k = int(round(chair.trip_t / TS))
+    assert all(f.valid for f in frames[:k]) and not any(f.valid for f in frames[k:])
+    m = chair.run_metrics()
+    assert m["min_wheel_load_n"] < 1.0 and "lifted off" in m["device_fault"]
+    chair.deactivate()
+    with pytest.raises(HardwareError, match="lifted off"):
+        chair.activate()
+
+
+def _downhill_stop(controller: str = "pid"):
+    """The loop drives down a 10 degree slope; a stop is requested at speed (t = 6 s); after
+    the loop has deactivated the backend, the chair is read on for 2 s (the backend holds).
+    Returns (rows of t, v, w, x, y; index of the request)."""
+    world = parse_world(_ramp(10.0))
+    start = (10.0, 0.0, math.pi)  # heading down the slope
+    traj = waypoint_trajectory(np.array([[10.0, 0.0], [2.0, 0.0]]), limits=DESIGN.limits,
+                               speed=0.8, name="downhill")
+    chair = PhysicsChair.from_model(PAPER, world=world, pose=start)
+    cfg = make_loop_config(DESIGN, traj, controller=controller, start_pose=start)
+    stop = StopRequest()
+    t_stop = 6.0
+    rows = []
+
+    def on_record(rec):
+        rows.append((rec.t, *chair.true_velocity, *chair.true_pose[:2]))
+        if rec.t >= t_stop and not stop.requested:
+            stop.request(signal.SIGTERM)
+    res = run_loop(chair, cfg, clock=SimClock(TS), on_record=on_record, stop=stop)
+    assert res.events.terminated == "SIGTERM" and chair.braking
+    t = rows[-1][0]
+    for _ in range(int(2.0 / TS)):
+        t += TS
+        chair.read(t, TS)
+        rows.append((t, *chair.true_velocity, *chair.true_pose[:2]))
+    q = np.array(rows)
+    return q, int(np.searchsorted(q[:, 0], t_stop - 1e-9)), chair
+
+
+def _rest_index(q, k0):
+    at_rest = np.nonzero((np.abs(q[k0:, 1]) < 0.01) & (np.abs(q[k0:, 2]) < 0.02))[0]
+    assert at_rest.size, "the chair never came to rest"
+    return k0 + at_rest[0]
+
+
+def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
+    """S13: a stop requested at speed on a 10 degree downhill: the true speed never reverses,
+    and from standstill on, the chair held by the backend moves <= 5 mm in a second."""
+    q, k0, chair = _downhill_stop()
+    assert q[k0, 1] > 0.6, "the stop must come at speed"
+    assert np.min(q[k0:, 1]) >= -0.005, "the stop never reverses"
+    kr = _rest_index(q, k0)
+    k1 = int(np.searchsorted(q[:, 0], q[kr, 0] + 1.0 - 1e-9))
+    assert k1 < len(q)
+    assert math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]) <= 5e-3
+    assert chair._braked  # the parking brakes engaged
+
+
+@pytest.mark.xfail(strict=True, reason="measured: the small test design, made for the paper's "
+                   "linear chair, brings the physics chair to rest about 0.3 s later than "
+                   "v0/a_dec + 0.5 s (the slow tail of its drive loops on this chair); a design "
+                   "identified on the physics chair is needed")
+def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
+    q, k0, _ = _downhill_stop()
+    t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
+    assert t_rest <= q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
+
+
+def test_the_backend_alone_stops_and_holds_on_a_10_degree_downhill():
+    """The backend's side of S13: deactivated at speed downhill, it comes to rest within
+    v0/brake_decel + 0.5 s without reversing and then moves <= 5 mm in a second."""
+    chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(10.0)),
+                                    pose=(10.0, 0.0, math.pi))
+    chair.configure()
+    chair.activate()
+    t = _drive(chair, _inputs(0.8, 0.0), 4.0)
+    v0 = chair.true_velocity[0]
+    assert v0 > 0.7
+    chair.deactivate()
+    rows = []
+    for _ in range(int(3.0 / TS)):
+        chair.read(t, TS)
+        rows.append((t, *chair.true_velocity, *chair.true_pose[:2]))
+        t += TS
+    q = np.array(rows)
+    assert np.min(q[:, 1]) >= -0.005
+    kr = _rest_index(q, 0)
+    assert q[kr, 0] - q[0, 0] <= v0 / chair.brake_decel + 0.5
+    k1 = int(np.searchsorted(q[:, 0], q[kr, 0] + 1.0 - 1e-9))
+    assert math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]) <= 5e-3
+    assert chair._braked
+
+
+def test_the_physics_sections_are_validated():
+    from runtime.errors import ModelError
+
+    for text, where in (("[body]\nmass = -3\n", r"\[body\] mass"),
+                        ("[motors]\ndrive = \"torque\"\n", r"\[motors\] drive"),
+                        ("[casters]\ncount = 3\n", r"\[casters\] positions"),
+                        ("[wheels]\ntrack = 0.55\nspokes = 36\n", r"\[wheels\] spokes")):
+        with pytest.raises(ModelError, match=where):
+            parse_model(PAPER_TEXT + text, source="bad.toml")
+    m = parse_model(PAPER_TEXT + "[body]\npassenger_mass = 0\n[motors]\ndrive = \"voltage\"\n",
+                    source="ok.toml")
+    assert m.physical.body.passenger_mass == 0.0 and m.physical.motors.drive == "voltage"
+    assert m.physical.given == ("body", "motors") and m.defaults_used == ()
+    assert PAPER.physical.wheels.radius_right == PAPER.geometry.d_right / 2
+    assert replace(PAPER, physical=None).plant == PAPER.plant
+
+
+def test_voltage_drive_slows_under_load_where_the_velocity_loop_does_not():
+    """The DC motor's speed drops uphill (its set-point is the no-load speed); the velocity
+    loop holds it: the physics adds what the linear model lacks."""
+    world = parse_world(_ramp(6.0, x1=30.0))
+    speeds = {}
+    for drive in ("velocity", "voltage"):
+        model = parse_model(PAPER_TEXT + f'[motors]\ndrive = "{drive}"\n', source=f"{drive}.toml")
+        chair = PhysicsChair.from_model(model, world=world, pose=(2.0, 0.0, 0.0))
+        chair.configure()
+        chair.activate()
+        _drive(chair, _inputs(0.5, 0.0), 6.0)
+        speeds[drive] = chair.true_velocity[0]
+    assert speeds["velocity"] == pytest.approx(0.5, rel=0.03)
+    assert speeds["voltage"] < 0.45
+
+
+PAPER_TEXT = Path(PAPER.source if Path(PAPER.source).is_file() else
+                  Path(__file__).resolve().parents[2] / "runtime" / "data" / "paper.toml"
+                  ).read_text()
