@@ -39,8 +39,8 @@ Ground truth: ``true_pose`` (the axle midpoint on the floor plan, the chassis he
 ``max_slip_mps`` (the largest speed of a drive tyre's contact point over the floor),
 ``max_pitch_deg`` (the chassis' largest pitch, the ramp's slope included) and
 ``min_wheel_load_n`` (the smallest normal load on a drive wheel) since activation.
-The encoders count ``floor(phi ticks_per_rev / 2 pi)`` of each wheel's hinge angle, modulo
-``2**counter_bits``.
+The encoders count ``floor(phi ticks_per_rev / 2 pi + 1/2)`` of each wheel's hinge angle phi
+since the chair settled (standing mid-tick), modulo ``2**counter_bits``.
 
 ``mujoco`` is imported here only, when a chair is built (the ``physics`` extra).
 """
@@ -497,5 +497,6 @@ class PhysicsChair(BackendContext):
         k = self.geometry.ticks_per_rev / (2.0 * math.pi)
         mod = 1 << self.geometry.counter_bits
         phi = self.wheel_angles
-        return ((math.floor(phi[0] * k) + self._init_ticks[0]) % mod,
-                (math.floor(phi[1] * k) + self._init_ticks[1]) % mod)
+        # the wheels stand mid-tick after settling (+ 0.5): micro-motion at rest never flickers
+        return ((math.floor(phi[0] * k + 0.5) + self._init_ticks[0]) % mod,
+                (math.floor(phi[1] * k + 0.5) + self._init_ticks[1]) % mod)

@@ -1,6 +1,8 @@
 """H6: ONE conformance suite, parametrised over every backend.
 
 * ``sim``: the simulated chair in-process (simulated time, no sleeping);
+* ``physics``: the rigid-body chair in MuJoCo in-process (simulated time; it settles onto its
+  wheels when configured, so "no motion" means within 1 mm and "at rest" within 1 mm/s);
 * ``serial``: SerialChair <-> the emulator over a real pseudo-terminal (real time);
 * ``whill``: WhillChair <-> the WHILL emulator over a real pseudo-terminal (real time, the
   chair off until the backend powers it);
@@ -60,6 +62,14 @@ def _sim(model):
     from simulation.sim_chair import SimChair
 
     chair = SimChair.from_model(model)
+    return Rig(chair, chair, realtime=False), None
+
+
+def _physics(model):
+    pytest.importorskip("mujoco")
+    from simulation.physics.chair import PhysicsChair
+
+    chair = PhysicsChair.from_model(model)
     return Rig(chair, chair, realtime=False), None
 
 
@@ -130,9 +140,9 @@ class _LiveChair:
         return getattr(self._emu.chair, name)
 
 
-@pytest.fixture(params=["sim", "serial", "whill", "odrive"])
+@pytest.fixture(params=["sim", "physics", "serial", "whill", "odrive"])
 def rig(request, paper_model):
-    r, emu = {"sim": _sim, "serial": _serial, "whill": _whill,
+    r, emu = {"sim": _sim, "physics": _physics, "serial": _serial, "whill": _whill,
               "odrive": _odrive}[request.param](paper_model)
     yield r
     close = getattr(r.backend, "close", None)
@@ -169,15 +179,26 @@ def test_reads_are_valid_and_ordered_once_configured(rig):
 def test_no_motion_before_activate(rig):
     rig.backend.configure()
     ms = rig.cycle(Command(1.0, 0.5, True), 25)
-    assert rig.probe.true_pose == (0.0, 0.0, 0.0)
+    _at_start(rig.probe)
     assert len({(m.ticks_right, m.ticks_left) for m in _valid(ms)}) <= 1
+
+
+def _at_start(probe) -> None:
+    """The chair has not moved from the origin (within 1 mm: a physics chair settles)."""
+    x, y, th = probe.true_pose
+    assert math.hypot(x, y) < 1e-3 and abs(th) < 1e-3, probe.true_pose
+
+
+def _at_rest(probe) -> None:
+    v, w = probe.true_velocity
+    assert abs(v) < 1e-3 and abs(w) < 1e-3, probe.true_velocity
 
 
 def test_enable_false_means_no_motion(rig):
     rig.backend.configure()
     rig.backend.activate()
     ms = rig.cycle(Command(1.5, 1.5, False), 25)
-    assert rig.probe.true_pose == (0.0, 0.0, 0.0)
+    _at_start(rig.probe)
     assert len({(m.ticks_right, m.ticks_left) for m in _valid(ms)}) <= 1
 
 
@@ -220,7 +241,7 @@ def test_context_exit_deactivates_brakes_on(rig, raise_inside):
         pass
     rig.settle(1.2)  # from ~1 m/s at the brake deceleration
     assert rig.probe.braking
-    assert rig.probe.true_velocity == (0.0, 0.0)
+    _at_rest(rig.probe)
 
 
 def test_deactivate_is_idempotent_and_stops(rig):
@@ -231,7 +252,7 @@ def test_deactivate_is_idempotent_and_stops(rig):
     rig.backend.deactivate()
     rig.cycle(Command(1.0, 0.0, True), 5)  # writes while INACTIVE move nothing
     rig.settle(1.2)
-    assert rig.probe.true_velocity == (0.0, 0.0)
+    _at_rest(rig.probe)
 
 
 def test_reads_invalid_after_the_device_is_gone(rig):

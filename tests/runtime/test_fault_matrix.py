@@ -244,3 +244,46 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     print(f"\n{kind}: stopped {stopped:.2f} s after the fault (budget {_budget(v0) + allowance:.2f} s)")
     assert stopped <= _budget(v0) + allowance, (stopped, _budget(v0) + allowance)
     assert np.all(np.abs(q[k0 + slow[0]:, 1]) < 0.02), "and it stays stopped"
+
+
+# ---------------------------------------------------------------------------------------------
+# The physics chair (MuJoCo): the same faults at speed through the same loop; the true speed
+# from the physics must fall below 0.02 m/s within v0/a_dec + 0.5 s and never reverse.
+
+@pytest.mark.parametrize("fault", ["encoder_dropout", "encoder_nan", "disconnect",
+                                   "reversed_encoder"])
+def test_physics_chair_faults_at_speed_stop_in_budget(fault):
+    pytest.importorskip("mujoco")
+    from simulation.physics.chair import PhysicsChair
+    from runtime.model import load_model
+
+    chair = PhysicsChair.from_model(load_model(), ts=T)
+    run, k0 = _run(f"{fault}@{T_FAULT}", chair=chair)
+    v0 = run.truth[k0, 3]
+    assert v0 > 0.95 * 0.9 * DESIGN.limits.v_max, "the fault must come at speed"
+    slow = np.nonzero(np.abs(run.truth[k0:, 3]) < 0.02)[0]
+    assert slow.size, "the chair never stopped"
+    stopped = run.t[k0 + slow[0]] - T_FAULT
+    assert stopped <= v0 / A_DEC + 0.5, (stopped, v0 / A_DEC + 0.5)
+    assert np.min(run.truth[k0:, 3]) >= -0.005, "a stop never reverses"
+    assert run.metrics["completed"] is False
+    assert run.metrics["final_state"] in ("fault", "inactive")
+    assert run.metrics["backend"] == "physics" and run.metrics["device_trips"] == 0
+
+
+def test_physics_chair_wheel_lift_off_is_a_named_latched_fault():
+    """Off the high end of a wedge: the backend's device fault stops the run and names it."""
+    pytest.importorskip("mujoco")
+    from simulation.harness import task_failure
+    from simulation.physics.chair import PhysicsChair
+    from runtime.model import load_model
+    from runtime.world import parse_world
+
+    world = parse_world("[[ramp]]\nx0 = -1\ny0 = 0\nx1 = 4\ny1 = 0\nwidth = 3\nslope_deg = 8\n")
+    chair = PhysicsChair.from_model(load_model(), ts=T, world=world)
+    run = simulate_run(DESIGN, STRAIGHT, controller="pid", chair=chair)
+    m = run.metrics
+    assert m["device_trips"] == 1 and "lifted off" in m["device_fault"]
+    assert m["completed"] is False and m["final_state"] == "fault"
+    assert "lifted off" in task_failure(m)
+    assert abs(run.truth[-1, 3]) < 0.02
