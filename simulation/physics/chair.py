@@ -70,8 +70,9 @@ INNER_BANDWIDTH_RATIO = 10.0
 BRAKE_TORQUE_RATIO = 2.0
 #: [N] a drive wheel carrying less than this is off the floor
 LIFT_OFF_N = 1.0
-#: [s] a drive wheel off the floor for this long is a fault
-LIFT_OFF_S = 0.06
+#: [s] a drive wheel off the floor for this long is a fault (a tip or a fall; a hop off a
+#: threshold is shorter and shows only in min_wheel_load_n)
+LIFT_OFF_S = 0.15
 #: [s] the chair settles onto its wheels (braked) when configured
 SETTLE_S = 0.5
 _REST_W = 0.02  # [rad/s] a wheel at rest (the brakes may engage)

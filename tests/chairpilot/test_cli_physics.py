@@ -1,0 +1,145 @@
+"""``--backend physics`` on the command line: simulate (with a world), run, excite -> identify ->
+design on the physics chair, one line for bad input, and the missing extra named."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from chairpilot import cli
+
+pytest.importorskip("mujoco")
+
+ROOT = Path(__file__).resolve().parents[2]
+DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
+COURSE = ROOT / "tests" / "data" / "worlds" / "ramp_course.toml"
+
+
+def _main(capsys, *args):
+    try:
+        code = cli.main([str(a) for a in args])
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _line(tmp_path, rows: str) -> Path:
+    p = tmp_path / "path.csv"
+    p.write_text("x,y\n" + rows)
+    return p
+
+
+def test_simulate_on_the_physics_chair_reports_its_physics(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    code, stdout, err = _main(capsys, "simulate", "--design", DESIGN, "--controller", "pid",
+                              "--path", _line(tmp_path, "0,0\n3,0\n"), "--backend", "physics",
+                              "--out", out)
+    assert code == 0, err
+    m = json.loads(out.read_text())
+    assert m["backend"] == "physics" and m["completed"] is True
+    assert m["ground_truth"] is True and m["max_cross_track_m"] < 0.05
+    assert 0 <= m["max_slip_mps"] < 0.05 and m["max_pitch_deg"] < 1.0
+    assert m["min_wheel_load_n"] > 100 and m["device_trips"] == 0
+
+
+def test_simulate_over_a_threshold_in_a_world_file(tmp_path, capsys):
+    """The ramp course's 1.5 cm threshold at x = 6 m, taken beside the ramp (y = -1.5 m)."""
+    world = tmp_path / "w.toml"
+    world.write_text(COURSE.read_text().replace("y0 = -0.6", "y0 = -2.0"))
+    out = tmp_path / "m.json"
+    code, _, err = _main(capsys, "simulate", "--design", DESIGN, "--controller", "pid",
+                         "--path", _line(tmp_path, "4.5,-1.5\n7.5,-1.5\n"), "--backend",
+                         "physics", "--world", world, "--out", out)
+    assert code == 0, err
+    m = json.loads(out.read_text())
+    assert m["completed"] is True and m["world"] == str(world)
+    assert m["max_pitch_deg"] > 0.5  # it went over the bump
+
+
+@pytest.mark.parametrize("args, words", [
+    (["simulate", "--world", "W"], "needs --backend physics"),
+    (["simulate", "--backend", "physics", "--world", "/no/such.toml"], "no such world file"),
+    (["run", "--backend", "serial", "--port", "/dev/null", "--world", "W"], "--world"),
+])
+def test_bad_physics_options_are_one_line(tmp_path, capsys, args, words):
+    code, _, err = _main(capsys, *args[:1], "--design", DESIGN, "--path", "square",
+                         "--out", tmp_path / "m.json", *args[1:])
+    assert code == 2
+    assert words in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_excite_identify_design_on_the_physics_chair(tmp_path, capsys):
+    """A chair identified on physics: a model file design accepts, with the DC gain of the
+    physics chair's inputs within 15 % of the plant it was built from."""
+    pytest.importorskip("casadi")
+    logs = tmp_path / "logs"
+    code, _, err = _main(capsys, "excite", "--backend", "physics", "--duration", "30",
+                         "--repeats", "2", "--out", logs)
+    assert code == 0, err
+    summary = json.loads((logs / "excite.json").read_text())
+    assert summary["backend"] == "physics"
+    model = tmp_path / "phys.toml"
+    code, _, err = _main(capsys, "identify", "--logs", logs / "excite_01.csv", "--validate",
+                         logs / "excite_02.csv", "--out", model)
+    assert code == 0, err
+    from runtime.model import load_model
+
+    m = load_model(model)
+    assert m.plant.g11.dcgain() == pytest.approx(1.4, rel=0.15)
+    assert m.plant.g22.dcgain() == pytest.approx(1.8, rel=0.15)
+    code, _, err = _main(capsys, "design", "--model", model, "--quiet", "--out",
+                         tmp_path / "design.json")
+    assert code == 0, err
+
+
+@pytest.mark.slow
+def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys):
+    """The whole workflow on the physics chair: excite -> identify -> design -> train ->
+    the square, tracked within 4 cm by the trained PID on the physics chair."""
+    pytest.importorskip("casadi")
+    logs = tmp_path / "logs"
+    assert _main(capsys, "excite", "--backend", "physics", "--duration", "60", "--repeats",
+                 "2", "--out", logs)[0] == 0
+    model = tmp_path / "phys.toml"
+    assert _main(capsys, "identify", "--logs", logs / "excite_01.csv", "--validate",
+                 logs / "excite_02.csv", "--out", model)[0] == 0
+    design = tmp_path / "design.json"
+    assert _main(capsys, "design", "--model", model, "--quiet", "--out", design)[0] == 0
+    code, _, err = _main(capsys, "train", "--design", design, "--out", design)
+    assert code == 0, err
+    out = tmp_path / "m.json"
+    code, _, err = _main(capsys, "simulate", "--design", design, "--controller", "pid",
+                         "--path", "square", "--backend", "physics", "--out", out)
+    assert code == 0, err
+    m = json.loads(out.read_text())
+    print(f"\nsquare on physics (pid): max cross-track {100 * m['max_cross_track_m']:.2f} cm")
+    assert m["max_cross_track_m"] <= 0.04
+
+
+def test_without_mujoco_the_physics_backend_names_the_extra(tmp_path):
+    code = textwrap.dedent(f"""
+        import importlib.abc, sys
+
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "mujoco":
+                    raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+                return None
+
+        sys.meta_path.insert(0, Block())
+        from chairpilot.cli import main
+        sys.exit(main(["simulate", "--design", {str(DESIGN)!r}, "--path", "square",
+                       "--backend", "physics", "--out", {str(tmp_path / "m.json")!r}]))
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'chairpilot[physics]'" in lines[0], p.stderr
+    assert not (tmp_path / "m.json").exists()
