@@ -59,6 +59,7 @@ SECTIONS = (
     ("square", "Square tracking"),
     ("door", "Door passing"),
     ("metrics", "Metrics"),
+    ("physics", "Physics check"),
     ("montecarlo", "Monte Carlo over the plant family"),
     ("provenance", "Provenance"),
 )
@@ -231,6 +232,7 @@ class MainJob:
     montecarlo: dict = field(default_factory=dict)
     identification: object = None  # design.identify_report.IdentificationStudy
     driving: object = None  # design.drive_calibration_study.DrivingStudy
+    physics: object = None  # simulation.physics.check.physics_check's result, or why not
     timing: dict = field(default_factory=dict)
     runs_source: str | None = None  # the measured runs file, when given
 
@@ -270,7 +272,7 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
     job = MainJob(out, int(seed), bool(quick), runs_source=None if runs is None else str(runs))
     st = _Stages(["design", "identification", "calibration", "training",
                   "calibration from driving", "decoupling analysis", "drive level", "tracking",
-                  "Monte Carlo"], progress)
+                  "physics check", "Monte Carlo"], progress)
     try:
         job.model = load_model(model)
         untrained = ex.design_stage(job.model, out)
@@ -297,6 +299,8 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
         job.tracking = ex.tracking_experiments(job.design, job.model, seed=seed,
                                                calibration=job.calibration)
         st.done("tracking")
+        job.physics = _optional("physics check", _physics_check, job.design, job.model)
+        st.done("physics check")
         job.montecarlo = ex.montecarlo_experiment(job.design, job.model, seed=seed, quick=quick)
         st.done("Monte Carlo")
     finally:
@@ -996,6 +1000,64 @@ def _section_metrics(job: MainJob) -> tuple[str, dict]:
     return body, {}
 
 
+def _physics_check(design, model):
+    from simulation.physics.check import physics_check
+
+    return physics_check(design, model)
+
+
+_PHYSICS_HEAD = ["task", "controller", "completed (linear / physics)",
+                 "max cross-track (linear / physics)", "final position error (linear / physics)",
+                 "min door clearance (linear / physics)", "min speed [m/s] (linear / physics)",
+                 "max slip [mm/s]", "max pitch", "min wheel load [N]", "moved when held [mm]",
+                 "device fault"]
+_PHYSICS_KEYS = ("completed", "max_cross_track_m", "final_position_error_m",
+                 "min_door_clearance_m", "min_speed_mps")
+_PHYSICS_ONLY = ("max_slip_mps", "max_pitch_deg", "min_wheel_load_n", "held_mm", "device_fault",
+                 "reasons")
+
+
+def _section_physics(job: MainJob) -> tuple[str, dict]:
+    """The design on the physics chair (MuJoCo) against the linear simulation."""
+    res = job.physics
+    if res is None or isinstance(res, str):
+        return _not_run("The physics check", res or "it was not run")
+    rows, summary = [], {}
+
+    def pair(a, b, f):
+        return f"{f(a)} / {f(b)}"
+    for task, by_ctrl in res.items():
+        summary[task] = {}
+        for ctrl, mm in by_ctrl.items():
+            lin, phy = mm["linear"], mm["physics"]
+            rows.append((task, ctrl.upper(), pair(lin.get("completed"), phy.get("completed"), fmt),
+                         pair(lin.get("max_cross_track_m"), phy.get("max_cross_track_m"), _cm),
+                         pair(lin.get("final_position_error_m"),
+                              phy.get("final_position_error_m"), _cm),
+                         pair(lin.get("min_door_clearance_m"), phy.get("min_door_clearance_m"),
+                              _cm),
+                         pair(lin.get("min_speed_mps"), phy.get("min_speed_mps"),
+                              lambda x: fmt(x, 3)),
+                         fmt(1e3 * phy["max_slip_mps"], 3), fmt(phy["max_pitch_deg"], 3) + "&deg;",
+                         fmt(phy.get("min_wheel_load_n"), 4), fmt(phy["held_mm"], 3),
+                         esc(phy.get("device_fault") or "none")))
+            summary[task][ctrl] = {"linear": {k: lin.get(k) for k in _PHYSICS_KEYS},
+                                   "physics": {k: phy.get(k) for k in
+                                               (*_PHYSICS_KEYS, *_PHYSICS_ONLY)}}
+    body = ("<p>The trained design driven on the physics chair (a rigid body in MuJoCo built "
+            "from the model file's <code>[body]</code>, <code>[wheels]</code>, "
+            "<code>[casters]</code>, <code>[motors]</code> sections, its inputs mapped to "
+            "wheel-speed set-points by the plant's DC gain) and on the linear simulated chair, "
+            "through the same loop: the square, the door, and a course with a 6&deg; ramp (the "
+            "chair climbs it and stops on the slope) and a 1.5 cm threshold followed by a "
+            "low-friction patch (friction 0.3). A negative minimum speed is the chair moving "
+            "backwards (a roll-back, or the tracker backing up to the end point after an "
+            "overshoot: the linear run tells which); &laquo;moved when held&raquo; is the "
+            "distance the physics chair moved in the second after the run, held by its "
+            "backend.</p>" + table(_PHYSICS_HEAD, rows, left=2, text_cols=(11,)))
+    return body, summary
+
+
 def _section_montecarlo(job: MainJob, out: Path) -> tuple[str, dict]:
     from . import report_figures as rf
 
@@ -1126,6 +1188,7 @@ def assemble(job: MainJob) -> tuple[ReportPage, dict]:
     bodies["square"], summary["square"] = _section_square(job, out)
     bodies["door"], summary["door"] = _section_door(job, out)
     bodies["metrics"], _ = _section_metrics(job)
+    bodies["physics"], summary["physics"] = _section_physics(job)
     bodies["montecarlo"], summary["montecarlo"] = _section_montecarlo(job, out)
     bodies["provenance"] = _section_provenance(job)
     bodies["summary"] = _section_summary(summary, job)

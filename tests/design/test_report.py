@@ -569,3 +569,24 @@ def test_a_section_that_cannot_run_says_why_and_the_report_goes_on(capsys):
         assert summary == {"error": reason}
     with pytest.raises(ZeroDivisionError):
         rp._optional("identification", lambda: 1 / 0)
+
+
+def test_the_physics_check_section_sets_linear_against_physics():
+    """The section from a physics check's result (no MuJoCo needed), and the reason when the
+    check could not run."""
+    from pathlib import Path
+
+    import design.report as rp
+
+    lin = {"completed": True, "max_cross_track_m": 0.01, "final_position_error_m": 0.002,
+           "min_door_clearance_m": None, "min_speed_mps": -0.01}
+    phy = dict(lin, max_cross_track_m=0.03, max_slip_mps=0.004, max_pitch_deg=6.1,
+               min_wheel_load_n=380.0, held_mm=0.2, device_fault=None, reasons=[])
+    job = rp.MainJob(Path("."), 0, True)
+    job.physics = {"ramp": {"pid": {"linear": lin, "physics": phy}}}
+    body, summary = rp._section_physics(job)
+    assert "1.0 cm / 3.0 cm" in body and "6.1&deg;" in body
+    assert summary["ramp"]["pid"]["physics"]["held_mm"] == 0.2
+    job.physics = "the physics backend needs the mujoco package"
+    body, summary = rp._section_physics(job)
+    assert "needs the mujoco package" in body and summary["error"]
