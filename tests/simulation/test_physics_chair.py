@@ -169,16 +169,20 @@ def test_a_wheel_lifting_off_is_a_latched_device_fault():
         chair.activate()
 
 
-def _downhill_stop(controller: str = "pid"):
+PHYSICS_DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "physics"
+                             / "design.json")
+
+
+def _downhill_stop(controller: str = "pid", design=DESIGN):
     """The loop drives down a 10 degree slope; a stop is requested at speed (t = 6 s); after
     the loop has deactivated the backend, the chair is read on for 2 s (the backend holds).
     Returns (rows of t, v, w, x, y; index of the request)."""
     world = parse_world(_ramp(10.0))
     start = (10.0, 0.0, math.pi)  # heading down the slope
-    traj = waypoint_trajectory(np.array([[10.0, 0.0], [2.0, 0.0]]), limits=DESIGN.limits,
+    traj = waypoint_trajectory(np.array([[10.0, 0.0], [2.0, 0.0]]), limits=design.limits,
                                speed=0.8, name="downhill")
     chair = PhysicsChair.from_model(PAPER, world=world, pose=start)
-    cfg = make_loop_config(DESIGN, traj, controller=controller, start_pose=start)
+    cfg = make_loop_config(design, traj, controller=controller, start_pose=start)
     stop = StopRequest()
     t_stop = 6.0
     rows = []
@@ -219,12 +223,27 @@ def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
 
 @pytest.mark.xfail(strict=True, reason="measured: the small test design, made for the paper's "
                    "linear chair, brings the physics chair to rest about 0.3 s later than "
-                   "v0/a_dec + 0.5 s (the slow tail of its drive loops on this chair); a design "
-                   "identified on the physics chair is needed")
+                   "v0/a_dec + 0.5 s (the slow tail of its drive loops on this chair); the "
+                   "design identified on the physics chair does it (test_with_a_design_identified_"
+                   "on_physics_the_downhill_stop_is_within_the_budget)")
 def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
     q, k0, _ = _downhill_stop()
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
     assert t_rest <= q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget(controller):
+    """S13 with the chair's own design (excite -> identify -> design -> train on the physics
+    chair, tests/data/physics): at rest within v0/a_dec + 0.5 s, never reversing, held."""
+    q, k0, chair = _downhill_stop(controller, PHYSICS_DESIGN)
+    v0 = q[k0, 1]
+    assert v0 > 0.6
+    kr = _rest_index(q, k0)
+    assert q[kr, 0] - q[k0, 0] <= v0 / PHYSICS_DESIGN.limits.a_max + 0.5
+    assert np.min(q[k0:, 1]) >= -0.005
+    k1 = int(np.searchsorted(q[:, 0], q[kr, 0] + 1.0 - 1e-9))
+    assert math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]) <= 5e-3
 
 
 def test_the_backend_alone_stops_and_holds_on_a_10_degree_downhill():
