@@ -167,6 +167,7 @@ class PhysicsChair(BackendContext):
         self._ids()
         self._gains()
         self._settled: tuple[np.ndarray, np.ndarray] | None = None
+        self._stuck: str | None = None
         self.configured = False
         self.active = False
         self._reset()
@@ -308,6 +309,22 @@ class PhysicsChair(BackendContext):
         """The axle centre's height above the world floor [m] (a ramp or a threshold lifts it)."""
         return float(self._d.xpos[self._chassis][2])
 
+    def stick_wheel(self, side: str | None) -> None:
+        """Block the ``"right"`` or ``"left"`` wheel (fault injection: its brake locks it
+        whatever the drive does); None releases it."""
+        if side not in ("right", "left", None):
+            raise HardwareError(f"PhysicsChair: stick_wheel side must be right or left, "
+                                f"got {side!r}")
+        self._stuck = side
+        self._lock_stuck()
+
+    def _lock_stuck(self) -> None:
+        m, d = self._m, self._d
+        for k, s in enumerate(("right", "left")):
+            if s == self._stuck:
+                m.eq_data[self._brakes[k], 0] = d.qpos[self._qadr[k]]
+                d.eq_active[self._brakes[k]] = 1
+
     def run_metrics(self) -> dict:
         """The physics metrics since activation and the device-fault report."""
         load = self._stats["min_wheel_load_n"]
@@ -390,6 +407,8 @@ class PhysicsChair(BackendContext):
             m.eq_data[e, 0] = d.qpos[a]
             d.eq_active[e] = 1 if on else 0
         self._braked = on
+        if self._stuck is not None:
+            self._lock_stuck()
 
     def _advance(self, span: float) -> None:
         n = int(round(span / self.h))

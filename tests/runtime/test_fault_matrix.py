@@ -251,7 +251,7 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
 # from the physics must fall below 0.02 m/s within v0/a_dec + 0.5 s and never reverse.
 
 @pytest.mark.parametrize("fault", ["encoder_dropout", "encoder_nan", "disconnect",
-                                   "reversed_encoder"])
+                                   "reversed_encoder", "stuck_wheel"])
 def test_physics_chair_faults_at_speed_stop_in_budget(fault):
     pytest.importorskip("mujoco")
     from simulation.physics.chair import PhysicsChair
@@ -259,7 +259,7 @@ def test_physics_chair_faults_at_speed_stop_in_budget(fault):
 
     chair = PhysicsChair.from_model(load_model(), ts=T)
     run, k0 = _run(f"{fault}@{T_FAULT}", chair=chair)
-    v0 = run.truth[k0, 3]
+    v0 = run.truth[k0 - 1, 3]  # the period before (a wheel sticks within the period of k0)
     assert v0 > 0.95 * 0.9 * DESIGN.limits.v_max, "the fault must come at speed"
     slow = np.nonzero(np.abs(run.truth[k0:, 3]) < 0.02)[0]
     assert slow.size, "the chair never stopped"

@@ -271,6 +271,21 @@ def test_the_backend_alone_stops_and_holds_on_a_10_degree_downhill():
     assert chair._braked
 
 
+def test_a_stuck_wheel_is_held_by_the_physics_and_the_chair_pivots_about_it():
+    chair = PhysicsChair.from_model(PAPER)
+    chair.configure()
+    chair.activate()
+    t = _drive(chair, _inputs(0.5, 0.0), 3.0)
+    chair.stick_wheel("right")
+    phi_r = chair.wheel_angles[0]
+    th0 = chair.true_pose[2]
+    _drive(chair, _inputs(0.5, 0.0), 1.0, t)
+    assert abs(chair.wheel_angles[0] - phi_r) < 0.01  # locked
+    assert chair.true_pose[2] < th0 - 0.1  # the left wheel drives on: it turns right
+    with pytest.raises(HardwareError):
+        chair.stick_wheel("front")
+
+
 def test_the_physics_sections_are_validated():
     from runtime.errors import ModelError
 
