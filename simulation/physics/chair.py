@@ -34,6 +34,9 @@ as the device backends do: :attr:`PhysicsChair.fault_reason` names it in one lin
 is when, every frame from then on is invalid (the loop performs its controlled stop and latches,
 S2), the chair holds and brakes, and ``activate()`` is refused until ``configure()``.
 
+:meth:`PhysicsChair.stick_wheel` (fault injection) locks one wheel with its brake: the chair
+pivots about it, as the physics has it.
+
 Ground truth: ``true_pose`` (the axle midpoint on the floor plan, the chassis heading unwrapped),
 ``true_velocity`` (speed along the heading, yaw rate); :meth:`PhysicsChair.run_metrics` gives
 ``max_slip_mps`` (the largest speed of a drive tyre's contact point over the floor),
