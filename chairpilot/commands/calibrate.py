@@ -199,7 +199,8 @@ def _provenance(runs, model, design, nominal_source: str) -> dict:
 
 
 def command_bsp(args) -> int:
-    """Handler of ``chairpilot bsp``: the bidirectional square on the simulated chair."""
+    """Handler of ``chairpilot bsp``: the bidirectional square on the simulated chair (or on
+    the physics chair with ``--backend physics``)."""
     from runtime.atomicfile import check_output_path
     from runtime.model import load_model
     from simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
@@ -207,8 +208,21 @@ def command_bsp(args) -> int:
 
     nominal_model = load_model(args.model, require_plant=False)
     nominal = nominal_model.geometry
-    true = (load_model(args.plant, require_plant=False).geometry if args.plant
-            else simulated_true_geometry(nominal))
+    physics = getattr(args, "backend", "sim") == "physics"
+    if physics:
+        if args.noise:
+            raise ChairpilotError("option --noise: the physics chair has its own slip and "
+                                  "floor; --noise is for --backend sim")
+        from simulation.physics.bsp import physical_true_geometry
+
+        true_model = load_model(args.plant) if args.plant else nominal_model
+        if true_model.plant is None:
+            raise ChairpilotError(f"{true_model.source}: [plant] is needed for the physics "
+                                  "chair (its DC gain maps the inputs to the wheels)")
+        true = physical_true_geometry(true_model)
+    else:
+        true = (load_model(args.plant, require_plant=False).geometry if args.plant
+                else simulated_true_geometry(nominal))
     side = _positive("side", args.side)
     speed = _positive("speed", args.speed)
     if isinstance(args.runs, bool) or args.runs < 1 or args.runs > 1000:
@@ -221,12 +235,20 @@ def command_bsp(args) -> int:
         print(f"chairpilot bsp: warning: {line.removeprefix('bsp: ')}", file=sys.stderr)
     check_output_path(args.out)
     with _progress(2 * args.runs) as bar:
-        res = bidirectional_square(true, nominal, side=side, speed=speed, runs=args.runs,
-                                   noise=args.noise, seed=args.seed, ts=nominal_model.ts,
-                                   record=False, progress=bar)
+        if physics:
+            from simulation.physics.bsp import bidirectional_square_physics
+
+            res = bidirectional_square_physics(true_model, nominal, side=side, speed=speed,
+                                               runs=args.runs, ts=nominal_model.ts,
+                                               seed=args.seed, progress=bar)
+        else:
+            res = bidirectional_square(true, nominal, side=side, speed=speed, runs=args.runs,
+                                       noise=args.noise, seed=args.seed, ts=nominal_model.ts,
+                                       record=False, progress=bar)
     write_runs_csv(args.out, res.runs, side=side, nominal=nominal)
     print(f"bidirectional square {side:g} m at {speed:g} m/s, {args.runs} cw + {args.runs} ccw, "
-          f"noise {args.noise:g}, seed {args.seed}")
+          + ("on the physics chair" if physics else f"noise {args.noise:g}")
+          + f", seed {args.seed}")
     print(f"true geometry  d_right {true.d_right:.6f}  d_left {true.d_left:.6f}  "
           f"wheelbase {true.wheelbase:.6f} m")
     print(f"odometry uses  d_right {nominal.d_right:.6f}  d_left {nominal.d_left:.6f}  "
@@ -266,7 +288,11 @@ def register(sub) -> None:
                     "simulated chair and write a calibration runs file")
     s.add_argument("--plant", help="model file with the chair's TRUE geometry (default: the "
                    "nominal geometry with the paper's deviations of (3.7) from (3.6); for the "
-                   "paper's chair exactly (3.7))")
+                   "paper's chair exactly (3.7)); with --backend physics the TRUE chair whose "
+                   "[wheels] radii and track are the truth (default: --model)")
+    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+                   help="the chair that drives the squares: sim (wheel-level kinematics) or "
+                   "physics (the rigid-body chair in MuJoCo, through its backend)")
     s.add_argument("--model", help="model file with the NOMINAL geometry the odometry uses, "
                    "its ts and v_max (default: the paper's chair)")
     s.add_argument("--side", type=float, default=8.0,

@@ -143,3 +143,31 @@ def test_without_mujoco_the_physics_backend_names_the_extra(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install 'chairpilot[physics]'" in lines[0], p.stderr
     assert not (tmp_path / "m.json").exists()
+
+
+def test_bsp_on_the_physics_chair_calibrates_its_wheels(tmp_path, capsys):
+    """The bidirectional square driven on the physics chair whose wheels are not the nominal
+    ones: the calibration recovers the physics chair's wheel radii and track."""
+    pytest.importorskip("casadi")
+    chair = tmp_path / "chair.toml"
+    chair.write_text((ROOT / "runtime" / "data" / "paper.toml").read_text()
+                     + "\n[wheels]\nradius_right = 0.174867\nradius_left = 0.175133\n"
+                     "track = 0.528661\n")
+    runs = tmp_path / "runs.csv"
+    code, out, err = _main(capsys, "bsp", "--backend", "physics", "--plant", chair, "--side",
+                           "4", "--runs", "1", "--out", runs)
+    assert code == 0, err
+    assert "on the physics chair" in out and "wheelbase 0.528661" in out
+    cal = tmp_path / "cal.json"
+    code, _, err = _main(capsys, "calibrate", "--runs", runs, "--out", cal)
+    assert code == 0, err
+    doc = json.loads(cal.read_text())
+    assert doc["wheelbase"]["value"] == pytest.approx(0.528661, abs=5e-4)
+    assert doc["d_right"]["value"] - doc["d_left"]["value"] == pytest.approx(
+        0.349734 - 0.350266, abs=5e-5)
+
+
+def test_bsp_physics_refuses_noise(tmp_path, capsys):
+    code, _, err = _main(capsys, "bsp", "--backend", "physics", "--noise", "1", "--out",
+                         tmp_path / "r.csv")
+    assert code == 2 and "--noise" in err and len(err.strip().splitlines()) == 1
