@@ -41,7 +41,8 @@ Ground truth: ``true_pose`` (the axle midpoint on the floor plan, the chassis he
 ``true_velocity`` (speed along the heading, yaw rate); :meth:`PhysicsChair.run_metrics` gives
 ``max_slip_mps`` (the largest speed of a drive tyre's contact point over the floor),
 ``max_pitch_deg`` (the chassis' largest pitch, the ramp's slope included) and
-``min_wheel_load_n`` (the smallest normal load on a drive wheel) since activation.
+``min_wheel_load_n`` (the smallest normal load on a drive wheel) since activation, and
+``motor_work_j`` (the drives' mechanical work on the wheels since configure).
 The encoders count ``floor(phi ticks_per_rev / 2 pi + 1/2)`` of each wheel's hinge angle phi
 since the chair settled (standing mid-tick), modulo ``2**counter_bits``.
 
@@ -257,6 +258,7 @@ class PhysicsChair(BackendContext):
         self.fault_reason: str | None = None
         self.trip_t: float | None = None
         self.device_trips = 0
+        self.motor_work_j = 0.0  # [J] the drives' mechanical work on the wheels since configure
         self.rejected_commands = 0
         self.watchdog_trips = 0
         self._stats = {"max_slip_mps": 0.0, "max_pitch_deg": 0.0, "min_wheel_load_n": math.inf}
@@ -334,6 +336,7 @@ class PhysicsChair(BackendContext):
         return {"backend": "physics",
                 "max_slip_mps": self._stats["max_slip_mps"],
                 "max_pitch_deg": self._stats["max_pitch_deg"],
+                "motor_work_j": self.motor_work_j,
                 "min_wheel_load_n": None if not math.isfinite(load) else load,
                 "device_trips": self.device_trips, "device_fault": self.fault_reason,
                 "device_trip_t_s": self.trip_t, "port": "physics chair",
@@ -454,6 +457,7 @@ class PhysicsChair(BackendContext):
                 if abs(tau) <= self._tau_max:
                     self._integ[i] = integ
             d.ctrl[i] = max(-self._tau_max, min(self._tau_max, tau))
+            self.motor_work_j += float(d.ctrl[i]) * w * h
         if self._hold and rest and not self._braked:
             self._set_brakes(True)
         elif not self._hold and self._braked:

@@ -131,6 +131,24 @@ def test_speed_and_torque_limits_hold():
     assert np.max(acc) <= 2 * 8.0 / 0.175 / mass * 1.15
 
 
+def test_energy_up_a_ramp_comes_from_the_motors():
+    """Driving up 6 degrees: the drives' work covers the potential and kinetic energy gained,
+    with losses (rolling, casters, tyres) that are positive and small."""
+    chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(6.0, x1=30.0)),
+                                    pose=(1.0, 0.0, 0.0))
+    chair.configure()
+    chair.activate()
+    z0, w0 = chair.height, chair.motor_work_j
+    _drive(chair, _inputs(0.5, 0.0), 8.0)
+    p = PAPER.physical
+    mass = p.body.total_mass + 2 * 4.0 + p.casters.count * 0.8  # chassis, wheels, casters
+    gained = mass * 9.81 * (chair.height - z0) + 0.5 * mass * chair.true_velocity[0] ** 2
+    work = chair.motor_work_j - w0
+    assert chair.height - z0 > 0.3  # it climbed
+    print(f"\nwork {work:.1f} J, gained {gained:.1f} J")
+    assert gained < work < 1.2 * gained
+
+
 def test_climbs_a_1_5_cm_threshold():
     world = parse_world("[[threshold]]\nx0 = 1.5\ny0 = -1\nx1 = 1.5\ny1 = 1\nheight = 0.015\n")
     chair = PhysicsChair.from_model(PAPER, world=world)
