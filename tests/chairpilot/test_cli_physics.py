@@ -101,7 +101,8 @@ def test_excite_identify_design_on_the_physics_chair(tmp_path, capsys):
 @pytest.mark.slow
 def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys):
     """The whole workflow on the physics chair: excite -> identify -> design -> train ->
-    the square, tracked within 4 cm by the trained PID on the physics chair."""
+    the square, tracked within 4 cm by the trained PID on the physics chair it was identified
+    on (the paper's model file's)."""
     pytest.importorskip("casadi")
     logs = tmp_path / "logs"
     assert _main(capsys, "excite", "--backend", "physics", "--duration", "60", "--repeats",
@@ -115,7 +116,8 @@ def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys)
     assert code == 0, err
     out = tmp_path / "m.json"
     code, _, err = _main(capsys, "simulate", "--design", design, "--controller", "pid",
-                         "--path", "square", "--backend", "physics", "--out", out)
+                         "--path", "square", "--backend", "physics", "--plant",
+                         ROOT / "runtime" / "data" / "paper.toml", "--out", out)
     assert code == 0, err
     m = json.loads(out.read_text())
     print(f"\nsquare on physics (pid): max cross-track {100 * m['max_cross_track_m']:.2f} cm")
