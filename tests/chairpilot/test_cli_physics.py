@@ -76,7 +76,9 @@ def test_bad_physics_options_are_one_line(tmp_path, capsys, args, words):
 
 def test_excite_identify_design_on_the_physics_chair(tmp_path, capsys):
     """A chair identified on physics: a model file design accepts, with the DC gain of the
-    physics chair's inputs within 15 % of the plant it was built from."""
+    physics chair's inputs within 15 % of the plant it was built from (measured: 13 % and 14 %
+    low -- the two-pole fit of a chair that is not linear; its steady state in a straight line
+    is the plant's, see test_drives_a_straight_line_at_the_dc_gain_speed)."""
     pytest.importorskip("casadi")
     logs = tmp_path / "logs"
     code, _, err = _main(capsys, "excite", "--backend", "physics", "--duration", "30",
