@@ -264,6 +264,40 @@ def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_bud
     assert math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]) <= 5e-3
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stops_at_random_times_on_slopes_never_reverse(seed):
+    """S13 on the physics chair: a stop requested at a random time, on a random slope (up to
+    10 degrees, up or down): the true speed from the request on, the hold included, never
+    falls below -0.005 m/s."""
+    rng = np.random.default_rng(seed)
+    slope = float(rng.uniform(0.0, 10.0))
+    downhill = bool(rng.integers(2))
+    t_stop = float(rng.uniform(2.0, 9.0))
+    start = (10.0, 0.0, math.pi) if downhill else (1.0, 0.0, 0.0)
+    end = [2.0, 0.0] if downhill else [9.0, 0.0]
+    world = parse_world(_ramp(slope)) if slope > 0.5 else None
+    traj = waypoint_trajectory(np.array([start[:2], end]), limits=PHYSICS_DESIGN.limits,
+                               speed=0.8, name="slope")
+    chair = PhysicsChair.from_model(PAPER, world=world, pose=start)
+    cfg = make_loop_config(PHYSICS_DESIGN, traj, controller="pid", start_pose=start)
+    stop = StopRequest()
+    v = []
+
+    def on_record(rec):
+        if stop.requested:
+            v.append(chair.true_velocity[0])
+        elif rec.t >= t_stop:
+            stop.request(signal.SIGTERM)
+    run_loop(chair, cfg, clock=SimClock(TS), on_record=on_record, stop=stop)
+    t = t_stop + len(v) * TS
+    for _ in range(int(1.5 / TS)):
+        t += TS
+        chair.read(t, TS)
+        v.append(chair.true_velocity[0])
+    assert min(v) >= -0.005, (slope, downhill, t_stop, min(v))
+    assert abs(v[-1]) < 0.01
+
+
 def test_the_backend_alone_stops_and_holds_on_a_10_degree_downhill():
     """The backend's side of S13: deactivated at speed downhill, it comes to rest within
     v0/brake_decel + 0.5 s without reversing and then moves <= 5 mm in a second."""
