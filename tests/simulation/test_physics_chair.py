@@ -264,7 +264,7 @@ def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_bud
     assert math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]) <= 5e-3
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", range(6))
 def test_stops_at_random_times_on_slopes_never_reverse(seed):
     """S13 on the physics chair: a stop requested at a random time, on a random slope (up to
     10 degrees, up or down): the true speed from the request on, the hold included, never
