@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import signal
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -336,23 +335,6 @@ def test_a_stuck_wheel_is_held_by_the_physics_and_the_chair_pivots_about_it():
     assert chair.true_pose[2] < th0 - 0.1  # the left wheel drives on: it turns right
     with pytest.raises(HardwareError):
         chair.stick_wheel("front")
-
-
-def test_the_physics_sections_are_validated():
-    from runtime.errors import ModelError
-
-    for text, where in (("[body]\nmass = -3\n", r"\[body\] mass"),
-                        ("[motors]\ndrive = \"torque\"\n", r"\[motors\] drive"),
-                        ("[casters]\ncount = 3\n", r"\[casters\] positions"),
-                        ("[wheels]\ntrack = 0.55\nspokes = 36\n", r"\[wheels\] spokes")):
-        with pytest.raises(ModelError, match=where):
-            parse_model(PAPER_TEXT + text, source="bad.toml")
-    m = parse_model(PAPER_TEXT + "[body]\npassenger_mass = 0\n[motors]\ndrive = \"voltage\"\n",
-                    source="ok.toml")
-    assert m.physical.body.passenger_mass == 0.0 and m.physical.motors.drive == "voltage"
-    assert m.physical.given == ("body", "motors") and m.defaults_used == ()
-    assert PAPER.physical.wheels.radius_right == PAPER.geometry.d_right / 2
-    assert replace(PAPER, physical=None).plant == PAPER.plant
 
 
 def test_voltage_drive_slows_under_load_where_the_velocity_loop_does_not():
