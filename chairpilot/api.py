@@ -761,6 +761,23 @@ class SimulationResult:
     run: "SimulationRun" = field(repr=False)
 
 
+def _physics_chair(design: DriveDesign, plant: Any, seed: int,
+                   pose: tuple[float, float, float], world: Any):
+    """The physics chair (the physics extra) of a model file, a ChairModel or the design."""
+    from runtime.world import World, load_world
+    from simulation.harness import physics_chair_for
+    from simulation.physics.chair import PhysicsChair
+
+    w = world if isinstance(world, World) or world is None else load_world(world)
+    if isinstance(plant, ChairModel):
+        return PhysicsChair.from_model(plant, world=w, ts=design.ts, seed=seed, pose=pose)
+    if plant is not None and not isinstance(plant, (str, Path)):
+        raise ChairpilotError(f"plant: the physics chair needs a model file or a ChairModel, "
+                              f"got {type(plant).__name__}")
+    return physics_chair_for(design, plant_file=None if plant is None else str(plant),
+                             world=w, seed=seed, pose=pose)
+
+
 def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float, float]):
     from simulation.harness import sim_chair_for
     from simulation.sim_chair import SimChair
@@ -790,7 +807,8 @@ def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controll
              plant: Any = None, calibration: CalibrationResult | str | Path | None = None,
              faults: Sequence[Any] = (), seed: int = 0,
              start: Sequence[float] | None = None, log: str | Path | None = None,
-             feedforward: bool = True) -> SimulationResult:
+             feedforward: bool = True, backend: str = "sim",
+             world: Any = None) -> SimulationResult:
     """Run the real-time loop on the simulated chair (``chairpilot simulate``).
 
     Parameters
@@ -814,6 +832,12 @@ def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controll
         the CSV run log to write.
     feedforward : bool
         the design's static reference feed-forward (False: the paper's structure).
+    backend : {"sim", "physics"}
+        the linear simulated chair, or the rigid-body chair in MuJoCo (``--backend physics``,
+        the physics extra): built from ``plant`` (a model file or a ChairModel: its plant's DC
+        gain and its physical sections; default the design's plant).
+    world : world file or runtime.world.World, optional
+        the physics chair's world (default: a flat floor).
 
     Returns
     -------
@@ -840,7 +864,12 @@ def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controll
     pose = check_start_pose(traj, start)
     fs = tuple(f for f in faults if isinstance(f, Fault)) + parse_faults(
         [f for f in faults if not isinstance(f, Fault)])
-    chair = _chair(d, plant, int(seed), pose)
+    if backend not in ("sim", "physics"):
+        raise ChairpilotError(f"backend: expected sim or physics, got {backend!r}")
+    if world is not None and backend != "physics":
+        raise ChairpilotError("world: the world is the physics chair's; use backend='physics'")
+    chair = (_physics_chair(d, plant, int(seed), pose, world) if backend == "physics"
+             else _chair(d, plant, int(seed), pose))
     run = simulate_run(d, traj, controller=controller, chair=chair,
                        faults=tuple(sorted(fs, key=lambda f: f.t)), odometry_geometry=odo,
                        log=None if log is None else str(log), feedforward=feedforward,

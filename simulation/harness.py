@@ -141,17 +141,19 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
 
 
 def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
-                      world_file: str | None = None, seed: int = 0, **kwargs):
+                      world_file: str | None = None, seed: int = 0, world=None, **kwargs):
     """The physics chair (:class:`simulation.physics.chair.PhysicsChair`, the ``physics``
     extra): a TRUE model file's plant (DC gain), physical sections and encoder, or the
     design's plant and geometry with the default physical sections; in the world of
-    ``world_file`` (default: a flat floor). ``kwargs`` go to the chair (``pose``, ...)."""
+    ``world_file`` or ``world`` (a :class:`runtime.world.World`; default: a flat floor).
+    ``kwargs`` go to the chair (``pose``, ...)."""
     from runtime.physical import default_physical
     from runtime.world import load_world
 
     from .physics.chair import PhysicsChair
 
-    world = load_world(world_file) if world_file is not None else None
+    if world_file is not None:
+        world = load_world(world_file)
     if plant_file is None:
         return PhysicsChair(physical=default_physical(design.geometry), plant=design.plant,
                             geometry=design.geometry, ts=design.ts, limits=design.limits,

@@ -272,3 +272,16 @@ def test_report_refuses_a_bad_model_before_any_work(tmp_path):
     with pytest.raises(ChairpilotError, match="no_such.toml"):
         api.report(tmp_path / "r", model=tmp_path / "no_such.toml")
     assert not (tmp_path / "r" / "index.html").exists()
+
+
+def test_simulate_on_the_physics_chair():
+    """``api.simulate(..., backend="physics")``: the loop over the rigid-body chair (MuJoCo)."""
+    pytest.importorskip("mujoco")
+    from runtime.model import load_model
+
+    design = Path(__file__).resolve().parent / "data" / "physics" / "design.json"
+    r = api.simulate(design, "door", controller="pid", backend="physics", plant=load_model())
+    assert r.completed and r.min_door_clearance_m > 0.08
+    assert r.metrics["backend"] == "physics" and r.metrics["min_wheel_load_n"] > 100
+    with pytest.raises(ChairpilotError, match="world"):
+        api.simulate(design, "door", controller="pid", world="w.toml")
