@@ -34,6 +34,7 @@ import math
 import platform
 import re
 import sys
+import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -299,7 +300,8 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
         job.tracking = ex.tracking_experiments(job.design, job.model, seed=seed,
                                                calibration=job.calibration)
         st.done("tracking")
-        job.physics = _optional("physics check", _physics_check, job.design, job.model)
+        job.physics = _optional("physics check", _physics_check, job.design, job.model, out,
+                                quick=quick)
         st.done("physics check")
         job.montecarlo = ex.montecarlo_experiment(job.design, job.model, seed=seed, quick=quick)
         st.done("Monte Carlo")
@@ -1000,10 +1002,45 @@ def _section_metrics(job: MainJob) -> tuple[str, dict]:
     return body, {}
 
 
-def _physics_check(design, model):
+#: the physics check's identification: (experiments, seconds each) of excite on physics
+PHYSICS_IDENTIFICATION = (2, 60.0)
+
+
+def _physics_check(design, model, out: Path | None = None, *, quick: bool = False):
+    """The physics check's runs (:func:`simulation.physics.check.physics_check`) and the
+    chair identified on physics: excite the physics chair (the first experiment estimates, the
+    second validates), identify, and compare the identified DC gain with the model's."""
     from simulation.physics.check import physics_check
 
-    return physics_check(design, model)
+    res = {"tasks": physics_check(design, model)}
+    res["identification"] = _physics_identification(model, out, quick=quick)
+    return res
+
+
+def _physics_identification(model, out: Path | None, *, quick: bool) -> dict:
+    from runtime.clock import SimClock
+    from runtime.excite import excite_config, plan_excitation, run_excitation
+    from simulation.physics.chair import PhysicsChair, dc_gain
+
+    from .identify import ChairIdentifier, read_experiment
+
+    n, duration = PHYSICS_IDENTIFICATION
+    duration = duration / 2 if quick else duration
+    d = (out if out is not None else Path(tempfile.mkdtemp())) / "physics"
+    d.mkdir(parents=True, exist_ok=True)
+    plan = plan_excitation(model, kind="prbs", duration=duration, repeats=n, seed=0)
+    logs = []
+    for r, sig in enumerate(plan.signals):
+        chair = PhysicsChair.from_model(model, seed=r)
+        log = d / f"excite_{r + 1:02d}.csv"
+        run_excitation(chair, sig, excite_config(model), clock=SimClock(model.ts), log=log)
+        logs.append(log)
+    exps = [read_experiment(p) for p in logs]
+    ident = ChairIdentifier(base=model, seed=0).fit(exps[:1])
+    fits = ident.fit_percent(exps[1:])["all"]
+    return {"duration_s": duration, "fit_v_percent": fits["v"], "fit_w_percent": fits["w"],
+            "dc_gain_identified": dc_gain(ident.plant_).tolist(),
+            "dc_gain_model": dc_gain(model.plant).tolist(), "logs": [str(p) for p in logs]}
 
 
 _PHYSICS_HEAD = ["task", "controller", "completed (linear / physics)",
@@ -1022,6 +1059,8 @@ def _section_physics(job: MainJob) -> tuple[str, dict]:
     res = job.physics
     if res is None or isinstance(res, str):
         return _not_run("The physics check", res or "it was not run")
+    ident = res.get("identification")
+    res = res["tasks"]
     rows, summary = [], {}
 
     def pair(a, b, f):
@@ -1055,6 +1094,15 @@ def _section_physics(job: MainJob) -> tuple[str, dict]:
             "overshoot: the linear run tells which); &laquo;moved when held&raquo; is the "
             "distance the physics chair moved in the second after the run, held by its "
             "backend.</p>" + table(_PHYSICS_HEAD, rows, left=2, text_cols=(11,)))
+    if ident:
+        gi, gm = np.asarray(ident["dc_gain_identified"]), np.asarray(ident["dc_gain_model"])
+        body += (f"<p>Identified on physics (<code>excite --backend physics</code>, PRBS, "
+                 f"{ident['duration_s']:g} s to estimate, {ident['duration_s']:g} s to "
+                 f"validate; <code>identify</code>, two poles per entry): fit on the validation "
+                 f"log v {ident['fit_v_percent']:.1f} %, &omega; {ident['fit_w_percent']:.1f} %; "
+                 f"DC gain g11 {gi[0, 0]:.3g} (model {gm[0, 0]:.3g}), g22 {gi[1, 1]:.3g} "
+                 f"(model {gm[1, 1]:.3g}).</p>")
+        summary["identification"] = {k: v for k, v in ident.items() if k != "logs"}
     return body, summary
 
 

@@ -583,10 +583,16 @@ def test_the_physics_check_section_sets_linear_against_physics():
     phy = dict(lin, max_cross_track_m=0.03, max_slip_mps=0.004, max_pitch_deg=6.1,
                min_wheel_load_n=380.0, held_mm=0.2, device_fault=None, reasons=[])
     job = rp.MainJob(Path("."), 0, True)
-    job.physics = {"ramp": {"pid": {"linear": lin, "physics": phy}}}
+    ident = {"duration_s": 60.0, "fit_v_percent": 70.3, "fit_w_percent": 80.8,
+             "dc_gain_identified": [[1.27, 0.11], [0.09, 1.59]],
+             "dc_gain_model": [[1.4, 0.125], [0.1, 1.8]], "logs": []}
+    job.physics = {"tasks": {"ramp": {"pid": {"linear": lin, "physics": phy}}},
+                   "identification": ident}
     body, summary = rp._section_physics(job)
     assert "1.0 cm / 3.0 cm" in body and "6.1&deg;" in body
     assert summary["ramp"]["pid"]["physics"]["held_mm"] == 0.2
+    assert "v 70.3 %" in body and "g22 1.59 (model 1.8)" in body
+    assert summary["identification"]["fit_w_percent"] == 80.8
     job.physics = "the physics backend needs the mujoco package"
     body, summary = rp._section_physics(job)
     assert "needs the mujoco package" in body and summary["error"]
