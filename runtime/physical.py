@@ -2,7 +2,8 @@
 ``[casters]`` and ``[motors]`` sections (all SI units), from which the physics world builds a
 rigid-body chair (``simulation.physics``). The drive-level design never reads them.
 
-Every key is optional; a missing key takes the documented default below. The defaults describe
+Every key is optional; a missing key takes the documented default below, and a model file
+without these sections loads as before (a default is never refused). The defaults describe
 the paper's chair as far as the paper lets one: its wheel diameters and wheelbase come from
 ``[geometry]`` (radius = d / 2, track = wheelbase), its footprint from the door task (0.65 m wide,
 1.1 m long, drive axle 0.35 m from the rear: the footprint's centre 0.2 m ahead of the axle), and
@@ -28,7 +29,8 @@ passenger_com_forward       0.15         the passenger's centre of mass ahead of
 ``width`` 0.05 [m], ``friction`` 0.8 (tyre-floor Coulomb; the floor's own friction, from the
 world file, also applies: the smaller of the two).
 
-``[casters]``: ``count`` 2, ``wheel_radius`` 0.1 [m], ``trail`` 0.05 [m] (the caster wheel's
+``[casters]``: ``count`` 2, ``wheel_radius`` 0.1 [m] (at most 0.57 times the drive wheels'),
+``trail`` 0.05 [m] (the caster wheel's
 axle behind its swivel axis), ``positions`` [[0.55, 0.25], [0.55, -0.25]] (swivel axes from the
 axle centre [m]; one per caster), ``swivel_damping`` 0.05 [N m s/rad].
 
@@ -65,6 +67,8 @@ __all__ = ["Body", "Wheels", "Casters", "Motors", "PhysicalChair", "PHYSICAL_SEC
 
 #: the passenger's centre of mass above the floor [m] (seated adult)
 PASSENGER_COM_HEIGHT = 0.6
+#: the default caster wheel radius is at most this fraction of the drive wheels' (0.1 / 0.175)
+CASTER_PER_WHEEL = 0.57
 #: the footprint: (length [m], width [m], the axle's distance from the rear [m]) of the door task
 FOOTPRINT = (1.1, 0.65, 0.35)
 
@@ -238,14 +242,15 @@ def parse_physical(doc: dict[str, Any], *, source: str, geometry: Any) -> Physic
     count = t.get("count", Casters.count)
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 6:
         raise _fail(source, "[casters] count", f"must be a whole number in [1, 6], got {count!r}")
+    r_drive = 0.5 * (wheels.radius_right + wheels.radius_left)
     casters = Casters(count=count,
                       wheel_radius=_number(source, "casters", t, "wheel_radius",
-                                           Casters.wheel_radius),
+                                           min(Casters.wheel_radius, CASTER_PER_WHEEL * r_drive)),
                       trail=_number(source, "casters", t, "trail", Casters.trail),
                       positions=_positions(source, t, count),
                       swivel_damping=_number(source, "casters", t, "swivel_damping",
                                              Casters.swivel_damping))
-    if casters.wheel_radius > 0.5 * (wheels.radius_right + wheels.radius_left) + 0.05:
+    if "wheel_radius" in t and casters.wheel_radius > r_drive + 0.05:
         raise _fail(source, "[casters] wheel_radius", f"{casters.wheel_radius:g} m is larger "
                     "than the drive wheels allow (the chassis would tilt backwards)")
     t = _table(source, doc, "motors")

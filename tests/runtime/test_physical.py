@@ -39,3 +39,14 @@ def test_the_physics_sections_are_validated():
     assert replace(PAPER, physical=None).plant == PAPER.plant
 
 
+
+
+def test_a_small_robot_without_physical_sections_still_loads():
+    """Defaults derived from the geometry are never refused (a 6 cm wheel, a 15 cm track)."""
+    m = parse_model(PAPER_TEXT.replace("d_right = 0.35", "d_right = 0.06")
+                    .replace("d_left = 0.35", "d_left = 0.06")
+                    .replace("wheelbase = 0.55", "wheelbase = 0.15"), source="robot.toml")
+    assert m.physical.wheels.radius_right == 0.03
+    assert m.physical.casters.wheel_radius == pytest.approx(0.57 * 0.03)
+    with pytest.raises(ModelError, match=r"\[casters\] wheel_radius"):
+        parse_model(PAPER_TEXT + "[casters]\nwheel_radius = 0.25\n", source="big.toml")
