@@ -290,7 +290,7 @@ def register(sub) -> None:
                    "nominal geometry with the paper's deviations of (3.7) from (3.6); for the "
                    "paper's chair exactly (3.7)); with --backend physics the TRUE chair whose "
                    "[wheels] radii and track are the truth (default: --model)")
-    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+    s.add_argument("--backend", choices=("sim", "physics"), default="sim", metavar="NAME",
                    help="the chair that drives the squares: sim (wheel-level kinematics) or "
                    "physics (the rigid-body chair in MuJoCo, through its backend)")
     s.add_argument("--model", help="model file with the NOMINAL geometry the odometry uses, "
