@@ -159,7 +159,9 @@ class PhysicsChair(BackendContext):
         self._init_pose: tuple[float, float, float] = init_pose  # type: ignore[assignment]
         self._init_ticks = (int(initial_ticks[0]), int(initial_ticks[1]))
         self._gain = dc_gain(plant)
+        self._gain_rows = tuple(tuple(float(g) for g in row) for row in self._gain)
         self._u_max = np.asarray(limits.u_max, dtype=float)
+        self._u_lim = (float(limits.u_max[0]), float(limits.u_max[1]))
         self.h = float(timestep)
         self.xml = chair_mjcf(physical, self.world, pose=init_pose, timestep=self.h)
         try:
@@ -172,6 +174,7 @@ class PhysicsChair(BackendContext):
         self._gains()
         self._settled: tuple[np.ndarray, np.ndarray] | None = None
         self._stuck: str | None = None
+        self._f6, self._v6 = np.zeros(6), np.zeros(6)  # contact force, body velocity buffers
         self.configured = False
         self.active = False
         self._reset()
@@ -385,17 +388,23 @@ class PhysicsChair(BackendContext):
 
     def write(self, t: float, dt: float, command: Command) -> None:
         """Hold ``command`` from now on (until the next write or the watchdog)."""
-        u = np.array([command.u1, command.u2], dtype=float)
-        if not np.all(np.isfinite(u)):
+        try:
+            u1, u2 = float(command.u1), float(command.u2)
+        except (TypeError, ValueError):
+            u1 = u2 = math.nan
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             self.rejected_commands += 1
             self._enable = False
             self._hold = True
             return
-        self._u = np.clip(u, -self._u_max, self._u_max)
+        m1, m2 = self._u_lim
+        u1, u2 = max(-m1, min(m1, u1)), max(-m2, min(m2, u2))
+        self._u = np.array([u1, u2])
         self._enable = bool(command.enable) and self.active and self.fault_reason is None
         self._last_cmd_t = self.t
         if self._enable:
-            v, w = self._gain @ self._u
+            (g11, g12), (g21, g22) = self._gain_rows
+            v, w = g11 * u1 + g12 * u2, g21 * u1 + g22 * u2
             half = 0.5 * self.physical.wheels.track
             vmax = self.physical.motors.velocity_max
             self._w_set = [max(-vmax, min(vmax, (v + w * half) / self._radius[0])),
@@ -433,34 +442,39 @@ class PhysicsChair(BackendContext):
     def _drive(self) -> None:
         """One physics step of both wheel drives (torques into ``ctrl``)."""
         d = self._d
+        qvel, ctrl = d.qvel, d.ctrl
         h = self.h
-        mo = self.physical.motors
+        hold = self._hold
+        voltage = self.physical.motors.drive == "voltage" and not hold
+        w_ref, w_set, integ_s = self._w_ref, self._w_set, self._integ
+        tau_max = self._tau_max
         rest = True
         for i in (0, 1):
-            w = float(d.qvel[self._vadr[i]])
-            ref = self._w_ref[i]
-            if self._hold:
+            w = float(qvel[self._vadr[i]])
+            ref = w_ref[i]
+            if hold:
                 step = self.brake_decel / self._radius[i] * h
-                self._w_ref[i] = math.copysign(max(abs(ref) - step, 0.0), ref)
-                rest = rest and self._w_ref[i] == 0.0 and abs(w) < _REST_W
+                new = math.copysign(max(abs(ref) - step, 0.0), ref)
+                rest = rest and new == 0.0 and abs(w) < _REST_W
             else:
-                self._w_ref[i] += self._alpha * (self._w_set[i] - ref)
-            feedforward = self._inertia * (self._w_ref[i] - ref) / h
-            if mo.drive == "voltage" and not self._hold:
-                volts = max(-self._v_supply, min(self._v_supply, self._ke * self._w_set[i]))
-                tau = self._ke * (volts - self._ke * w) / mo.resistance
-                self._integ[i] = 0.0
+                new = ref + self._alpha * (w_set[i] - ref)
+            w_ref[i] = new
+            if voltage:
+                volts = max(-self._v_supply, min(self._v_supply, self._ke * w_set[i]))
+                tau = self._ke * (volts - self._ke * w) / self.physical.motors.resistance
+                integ_s[i] = 0.0
             else:
-                e = self._w_ref[i] - w
-                integ = self._integ[i] + e * h
-                tau = feedforward + self._kp * e + self._ki * integ
-                if abs(tau) <= self._tau_max:
-                    self._integ[i] = integ
-            d.ctrl[i] = max(-self._tau_max, min(self._tau_max, tau))
-            self.motor_work_j += float(d.ctrl[i]) * w * h
-        if self._hold and rest and not self._braked:
+                e = new - w
+                integ = integ_s[i] + e * h
+                tau = self._inertia * (new - ref) / h + self._kp * e + self._ki * integ
+                if abs(tau) <= tau_max:
+                    integ_s[i] = integ
+            tau = max(-tau_max, min(tau_max, tau))
+            ctrl[i] = tau
+            self.motor_work_j += tau * w * h
+        if hold and rest and not self._braked:
             self._set_brakes(True)
-        elif not self._hold and self._braked:
+        elif not hold and self._braked:
             self._hill_hold()
             self._set_brakes(False)
 
@@ -489,7 +503,7 @@ class PhysicsChair(BackendContext):
         self._theta = self._heading()
         self._pose = self._measure_pose()
         loads = [0.0, 0.0]
-        f = np.zeros(6)
+        f = self._f6
         for i in range(d.ncon):
             c = d.contact[i]
             for k in (0, 1):
@@ -499,7 +513,7 @@ class PhysicsChair(BackendContext):
         if not self.active:
             return
         st = self._stats
-        vel = np.zeros(6)
+        vel = self._v6
         for k in (0, 1):
             if loads[k] >= LIFT_OFF_N:
                 mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_BODY, self._wheel_bodies[k], vel, 0)
