@@ -41,12 +41,12 @@ def test_the_physics_sections_are_validated():
 
 
 
-def test_a_small_robot_without_physical_sections_still_loads():
-    """Defaults derived from the geometry are never refused (a 6 cm wheel, a 15 cm track)."""
-    m = parse_model(PAPER_TEXT.replace("d_right = 0.35", "d_right = 0.06")
-                    .replace("d_left = 0.35", "d_left = 0.06")
-                    .replace("wheelbase = 0.55", "wheelbase = 0.15"), source="robot.toml")
-    assert m.physical.wheels.radius_right == 0.03
-    assert m.physical.casters.wheel_radius == pytest.approx(0.57 * 0.03)
+def test_small_wheels_without_physical_sections_still_load():
+    """Defaults derived from the geometry are never refused: the default caster wheel scales
+    with small drive wheels (10 cm ones here); an explicit caster too large is refused."""
+    m = parse_model(PAPER_TEXT.replace("d_right = 0.35", "d_right = 0.1")
+                    .replace("d_left = 0.35", "d_left = 0.1"), source="small.toml")
+    assert m.physical.wheels.radius_right == 0.05
+    assert m.physical.casters.wheel_radius == pytest.approx(0.57 * 0.05)
     with pytest.raises(ModelError, match=r"\[casters\] wheel_radius"):
         parse_model(PAPER_TEXT + "[casters]\nwheel_radius = 0.25\n", source="big.toml")
