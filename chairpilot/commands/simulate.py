@@ -29,8 +29,8 @@ from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_st
 from runtime.userinput import input_config_from_file, open_input
 from runtime.world import load_world
 from simulation.faults import parse_faults
-from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
-                                simulate_run, task_failure)
+from simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
+                                serial_run, sim_chair_for, simulate_run, task_failure)
 
 from . import add_command
 
@@ -154,7 +154,7 @@ def command_simulate(args) -> int:
     faults = parse_faults(args.fault or ())
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
-    chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed, pose=pose)
+    chair = _simulated_chair(args, design, pose, seed=args.seed)
     shared = _shared_sim(args, design)
     progress = _progress("simulate")
     try:
@@ -176,7 +176,7 @@ def command_run(args) -> int:
     pose = check_start_pose(traj, _start(args))
     if args.backend in ("whill", "odrive"):
         run_one = _device_run(args, design, odo, traj, pose)
-    elif args.backend == "sim":
+    elif args.backend in ("sim", "physics"):
         if args.port:
             raise ChairpilotError("--port is only used with --backend serial|whill")
         if args.baud is not None:
@@ -184,7 +184,7 @@ def command_run(args) -> int:
         if getattr(args, "model", None):
             raise ChairpilotError("--model configures a device backend ([backend.NAME]); "
                                   "the simulated chair takes --plant")
-        chair = sim_chair_for(design, plant_file=args.plant, pose=pose)
+        chair = _simulated_chair(args, design, pose)
         run_one = functools.partial(
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
@@ -193,9 +193,9 @@ def command_run(args) -> int:
         if not args.port:
             raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
                                   "serial device)")
-        if args.plant:
-            raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
-                                  "--backend serial")
+        if args.plant or args.world:
+            raise ChairpilotError(f"{'--plant' if args.plant else '--world'} describes a "
+                                  "simulated chair; it cannot be used with --backend serial")
         run_one = functools.partial(
             serial_run, design, traj, port=args.port, controller=args.controller,
             odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
@@ -208,6 +208,16 @@ def command_run(args) -> int:
         if progress is not None:
             progress.close()
     return _finish("run", metrics, args.out)
+
+
+def _simulated_chair(args, design, pose, *, seed: int = 0):
+    """``--backend sim`` (the linear chair) or ``physics`` (the rigid-body chair in MuJoCo,
+    in the world of ``--world``), standing at ``pose``."""
+    world = getattr(args, "world", None)
+    if getattr(args, "backend", "sim") == "physics":
+        return physics_chair_for(design, plant_file=args.plant, world_file=world, seed=seed,
+                                 pose=pose)
+    return sim_chair_for(design, plant_file=args.plant, seed=seed, pose=pose)
 
 
 def _serial_baudrate(args) -> int:
@@ -225,7 +235,8 @@ def _device_run(args, design, odo, traj, pose):
     from hw_io.backend_sections import open_backend
     from runtime.model import load_model
 
-    for opt, given in (("--plant", args.plant), ("--baud", args.baud)):
+    for opt, given in (("--plant", args.plant), ("--baud", args.baud),
+                       ("--world", getattr(args, "world", None))):
         if given is not None:
             raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
     model = load_model(getattr(args, "model", None), require_plant=False)
@@ -322,8 +333,10 @@ def _add_run_options(s) -> None:
                         "model file's [input]), csv:FILE (t,x,y) or whill (the WHILL's own "
                         "joystick)")
     s.add_argument("--world", metavar="W.toml",
-                   help="world file around the simulated chair: its lidar feeds the collision "
-                        "monitor, the metrics count collisions")
+                   help="world file around the simulated chair (floor, ramps, thresholds, "
+                        "obstacles, friction patches): its lidar feeds the collision monitor, "
+                        "the metrics count collisions; with --backend physics the rigid-body "
+                        "world too (default: a flat, empty floor)")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")
 
@@ -338,18 +351,21 @@ def register(sub) -> None:
                    "encoder_jump, stuck_wheel, reversed_encoder, overrun, disconnect")
     s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the simulated chair (a non-negative integer)")
+    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+                   help="the simulated chair: sim (the linear model) or physics (a rigid-body "
+                   "chair in MuJoCo; the physics extra)")
 
     s = add_command(sub, "run", command_run,
                     help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)
-    s.add_argument("--backend", choices=("sim", "serial", "whill", "odrive"), default="sim",
-                   help="chair backend")
+    s.add_argument("--backend", choices=("sim", "physics", "serial", "whill", "odrive"),
+                   default="sim", help="chair backend")
     s.add_argument("--port", help="serial device (backends serial, whill)")
     s.add_argument("--model", help="model file whose [backend.NAME] section configures the "
                    "device backend (serial, whill, odrive; default: the section's defaults)")
     s.add_argument("--baud", type=_baud, default=None, metavar="BIT/S",
                    help=f"serial line speed (backend serial; default {DEFAULT_BAUDRATE})")
-    s.add_argument("--plant", help="model file of the TRUE chair (backend sim)")
+    s.add_argument("--plant", help="model file of the TRUE chair (backends sim, physics)")
 
 
 def _seed(text: str) -> int:
