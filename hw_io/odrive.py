@@ -37,8 +37,13 @@ States::
   grow again. Only :meth:`configure` (which checks the axes again) leads back to motion (S6).
 * ``write(t, dt, command)`` sends Set_Input_Vel to both axes (the only frames sent while
   driving: on 0.6 only set-points feed the watchdog, on 0.5 any frame does).
-* ``deactivate()`` sends zero set-points first, waits (at most ``stop_timeout_s``) until both
-  wheels are at rest, then requests IDLE (IDLE is not a brake: an idle wheel coasts). It never
+* ``deactivate()`` sends zero set-points first (the axes' velocity loops ramp the wheels
+  down) and keeps sending them every T until the encoder estimates of BOTH axes say rest
+  (|wheel speed| < :data:`REST_WHEEL_TURNS_S` in three consecutive fresh estimates of each),
+  and only then requests IDLE (IDLE is not a brake: an idle wheel coasts). Should the wheels
+  still turn after ``stop_timeout_s`` (default 5 s), IDLE is sent anyway and counted
+  (``OdriveStats.idle_while_moving``, with a notice line); :attr:`OdriveChair.idle_wheel_speed`
+  is the larger wheel speed [wheel turn/s] of the last estimates before the IDLE. It never
   raises. ``close()`` also shuts the bus down; leaving ``with`` does both.
 
 Example
@@ -71,7 +76,11 @@ __all__ = ["OdriveSettings", "OdriveChair", "OdriveState", "OdriveStats", "Odriv
 
 DEFAULT_BITRATE = 250000  # [bit/s] the ODrive's factory CAN bitrate
 DEFAULT_HEARTBEAT_TIMEOUT = 0.35  # [s] 3.5 x the factory heartbeat period (100 ms)
-_REST_TURNS_S = 0.02  # [motor turn/s] a wheel at rest (deactivate waits for it before IDLE)
+#: [wheel turn/s] a wheel at rest: about 5 mm/s of rim for a 0.32 m wheel (deactivate waits for
+#: it on both axes before IDLE, SAFETY S13/S18)
+REST_WHEEL_TURNS_S = 0.005
+_REST_ESTIMATES = 3  # consecutive fresh estimates of each axis at rest before IDLE
+DEFAULT_STOP_TIMEOUT_S = 5.0  # [s] longest wait for rest before IDLE (a 2 m/s chair at 0.5 m/s^2)
 _SECTION = "backend.odrive"
 _SILENT_PERIODS = 5  # no encoder estimate from an axis for this many periods T: device gone
 
@@ -287,6 +296,7 @@ class OdriveStats:
     clear_errors: int = 0  # Clear_Errors sent (a watchdog error left from before)
     device_faults: int = 0  # axis errors, axes out of closed loop, silent axes while ACTIVE
     disconnects: int = 0  # bus failures (send/receive raised)
+    idle_while_moving: int = 0  # IDLE sent after stop_timeout_s with a wheel still turning
 
     # the names the run's report reads for every backend
     @property
@@ -335,12 +345,13 @@ class OdriveChair(DeviceContext):
     handshake_timeout_s : float
         longest wait for heartbeats and state changes in configure/activate [s].
     stop_timeout_s : float
-        longest wait in :meth:`deactivate` for the wheels to come to rest before IDLE [s].
+        longest wait in :meth:`deactivate` for both wheels to come to rest before IDLE [s].
     """
 
     def __init__(self, settings: OdriveSettings, *, ts: float, ticks_per_rev: int,
                  counter_bits: int, bus: Any = None, read_timeout_s: float | None = None,
-                 handshake_timeout_s: float = 1.0, stop_timeout_s: float = 1.0) -> None:
+                 handshake_timeout_s: float = 1.0,
+                 stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S) -> None:
         if not isinstance(settings, OdriveSettings):
             raise HardwareError(f"OdriveChair needs OdriveSettings, got {settings!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
@@ -373,6 +384,7 @@ class OdriveChair(DeviceContext):
         self.watchdog_verified = False  # read back from the device (True) or declared
         self.notices: list[str] = []
         self.stream_period_s: float | None = None  # measured encoder-estimate period [s]
+        self.idle_wheel_speed: float | None = None  # [wheel turn/s] when IDLE was last sent
         self._given_bus = bus
         self._bus: Any = None
         self._io_t: float | None = None
@@ -807,18 +819,52 @@ class OdriveChair(DeviceContext):
         return math.floor(wheel_turns * self.ticks_per_rev) % (1 << self.counter_bits)
 
     def _stop_then_idle(self) -> None:
+        """Zero set-points every T until both axes' fresh estimates say rest, then IDLE."""
         for a in self._axes:
             self._send(op.encode_set_input_vel(a.node, 0.0))
             a.sent = 0.0
         if self.state is OdriveState.ACTIVE:
-            end = time.monotonic() + self.stop_timeout_s
-            while self._bus is not None and time.monotonic() < end:
-                self._pump(self.ts, first_only=True)
-                if all(a.vel is not None and abs(a.vel) < _REST_TURNS_S for a in self._axes):
-                    break
-                for a in self._axes:  # keep the watchdog fed while the wheels come to rest
-                    self._send(op.encode_set_input_vel(a.node, 0.0))
+            if not self._wait_rest():
+                self._counts["idle_while_moving"] += 1
+                speed = self.idle_wheel_speed
+                note = (f"{self._where()}: the wheels still turned ({speed:.3f} wheel turn/s) "
+                        f"after {self.stop_timeout_s:g} s of zero set-points; IDLE sent anyway"
+                        if speed is not None and math.isfinite(speed) else
+                        f"{self._where()}: no encoder estimates confirmed rest within "
+                        f"{self.stop_timeout_s:g} s of zero set-points; IDLE sent anyway")
+                self.notices.append(note)
         self._idle_now()
+
+    def _wheel_speed(self, a: _Axis) -> float:
+        """|wheel speed| [wheel turn/s] of an axis' last estimate (inf: none yet)."""
+        return math.inf if a.vel is None else abs(a.vel) / self.settings.gear_ratio
+
+    def _wait_rest(self) -> bool:
+        """Keep feeding zero set-points (every T) until :data:`_REST_ESTIMATES` consecutive
+        fresh estimates of each axis are at rest; False after ``stop_timeout_s``."""
+        at_rest = {a.node: 0 for a in self._axes}
+        for a in self._axes:
+            a.fresh = False  # only estimates that arrive after the zero set-points count
+        now = time.monotonic()
+        end, next_feed = now + self.stop_timeout_s, now + self.ts
+        while self._bus is not None:
+            self._pump(max(0.0, min(next_feed, end) - time.monotonic()), first_only=True)
+            for a in self._axes:
+                if a.fresh:
+                    a.fresh = False
+                    rest = self._wheel_speed(a) < REST_WHEEL_TURNS_S
+                    at_rest[a.node] = at_rest[a.node] + 1 if rest else 0
+            self.idle_wheel_speed = max(self._wheel_speed(a) for a in self._axes)
+            if all(n >= _REST_ESTIMATES for n in at_rest.values()):
+                return True
+            now = time.monotonic()
+            if now >= end:
+                return False
+            if now >= next_feed:  # keep the watchdog fed while the wheels come to rest
+                next_feed = now + self.ts
+                for a in self._axes:
+                    self._send(op.encode_set_input_vel(a.node, 0.0))
+        return False
 
     def _idle_now(self) -> None:
         for a in self._axes:

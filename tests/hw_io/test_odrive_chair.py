@@ -567,3 +567,55 @@ def test_closed_loop_square_on_the_emulator_meets_the_simulation(side):
     if side == "door":
         assert not got["collision"] and got["min_door_clearance_m"] == pytest.approx(
             sim["min_door_clearance_m"], abs=1e-2)
+
+
+# ---------------------------------------------------------------------------- stops (S13, S18)
+
+
+def _speeds_at_idle(emu) -> list[float]:
+    """Record the emulated chair's TRUE speed [m/s] whenever an axis receives an IDLE request
+    (a wrap of the emulator's handler: the emulator itself is not changed)."""
+    seen: list[float] = []
+    on_state = emu._on_state
+
+    def spy(a, data, now):
+        if len(data) >= 4 and struct.unpack_from("<I", data)[0] == 1:
+            seen.append(abs(emu.chair.true_velocity[0]))
+        on_state(a, data, now)
+    emu._on_state = spy
+    return seen
+
+
+@pytest.mark.parametrize("fw", ["0.5", "0.6"])
+def test_idle_only_once_both_estimates_say_rest(rig, fw):
+    """Stopping from about 1 m/s: zero set-points until both wheels are at rest, then IDLE
+    (an idle wheel coasts). Before, IDLE went out after a fixed wait, the chair still rolling."""
+    emu, chair, _ = rig(fw, stop_timeout_s=8.0)
+    chair.configure()
+    chair.activate()
+    _drive(chair, 1.0, 0.0, 1.5)
+    v0 = abs(emu.chair.true_velocity[0])
+    assert v0 > 0.8
+    seen = _speeds_at_idle(emu)
+    chair.deactivate()
+    time.sleep(0.05)
+    assert seen, "no IDLE was sent"
+    assert max(seen) < 0.01, f"IDLE sent at {max(seen):.3f} m/s (from {v0:.2f} m/s)"
+    assert chair.stats.idle_while_moving == 0
+    assert chair.idle_wheel_speed < 0.01
+    for node in (0, 1):  # zero set-points only, from the stop to the IDLE
+        states = _frames(emu, node, SET_AXIS_STATE)
+        idle = [i for i, d in states if struct.unpack_from("<I", d)[0] == 1][-1]
+        vels = [struct.unpack_from("<f", d)[0] for i, d in _frames(emu, node, SET_INPUT_VEL)]
+        assert vels[-1] == 0.0 and len([i for i, _ in _frames(emu, node, SET_INPUT_VEL)
+                                        if i < idle]) > 10
+
+
+def test_idle_after_the_stop_timeout_is_counted_and_named(rig):
+    emu, chair, _ = rig("0.6", stop_timeout_s=0.1)
+    chair.configure()
+    chair.activate()
+    _drive(chair, 1.0, 0.0, 1.0)
+    chair.deactivate()
+    assert chair.stats.idle_while_moving == 1
+    assert "still turned" in chair.note and "IDLE sent anyway" in chair.note
