@@ -36,7 +36,13 @@ States::
   read is invalid (the loop performs its controlled stop, S2) and the set-points sent never
   grow again. Only :meth:`configure` (which checks the axes again) leads back to motion (S6).
 * ``write(t, dt, command)`` sends Set_Input_Vel to both axes (the only frames sent while
-  driving: on 0.6 only set-points feed the watchdog, on 0.5 any frame does).
+  driving: on 0.6 only set-points feed the watchdog, on 0.5 any frame does). From the period an
+  axis reports an error or leaves closed-loop control (:attr:`OdriveChair.disarmed`) every
+  set-point is zero (S12: a drive keeps its input_vel and applies it when re-armed); after a
+  silent axis or heartbeat the set-points never grow again (the loop's stop ramps them down).
+* ``setpoint_map(geometry, limits)`` tells the loop the rim speeds a command asks for
+  (``vel_per_u``, the wheel diameters) and the limit: the chair's ``wheel_speed_max`` and the
+  axes' ``vel_limit`` when declared (S12, :mod:`runtime.setpoints`).
 * ``deactivate()`` sends zero set-points first (the axes' velocity loops ramp the wheels
   down) and keeps sending them every T until the encoder estimates of BOTH axes say rest
   (|wheel speed| < :data:`REST_WHEEL_TURNS_S` in three consecutive fresh estimates of each),
@@ -66,6 +72,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from runtime.errors import ChairpilotWarning, ModelError
+from runtime.setpoints import SetpointMap
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -147,7 +154,7 @@ def _direction(sec: Mapping, key: str, source: str) -> int:
 
 _KEYS = ("interface", "channel", "bitrate", "right_node", "left_node", "gear_ratio",
          "right_direction", "left_direction", "firmware", "vel_per_u", "watchdog_timeout",
-         "heartbeat_timeout", "watchdog_endpoint", "enable_watchdog_endpoint")
+         "heartbeat_timeout", "watchdog_endpoint", "enable_watchdog_endpoint", "vel_limit")
 _REQUIRED = ("interface", "channel", "right_node", "left_node", "right_direction",
              "left_direction", "firmware", "vel_per_u")
 
@@ -182,6 +189,9 @@ class OdriveSettings:
         0.6 only: the endpoint ids of ``axis0.config.watchdog_timeout`` and
         ``axis0.config.enable_watchdog`` in the firmware's ``flat_endpoints.json``; when given,
         the watchdog is read back through SDO instead of trusting the declaration.
+    vel_limit : float or None
+        [motor turn/s] the axes' ``controller.config.vel_limit`` as configured on the ODrive:
+        no set-point asks for more (S12); None: only the chair's ``wheel_speed_max`` limits.
     source : str
         where the settings came from (for messages).
     """
@@ -200,6 +210,7 @@ class OdriveSettings:
     heartbeat_timeout: float = DEFAULT_HEARTBEAT_TIMEOUT
     watchdog_endpoint: int | None = None
     enable_watchdog_endpoint: int | None = None
+    vel_limit: float | None = None
     source: str = field(default="[backend.odrive]", compare=False)
 
     @property
@@ -247,6 +258,7 @@ class OdriveSettings:
                 watchdog_endpoint=_integer(section, "watchdog_endpoint", source, 1, 0xFFFF),
                 enable_watchdog_endpoint=_integer(section, "enable_watchdog_endpoint", source,
                                                   1, 0xFFFF),
+                vel_limit=_number(section, "vel_limit", source),
                 source=source)
         return s._checked()
 
@@ -385,6 +397,7 @@ class OdriveChair(DeviceContext):
         self.notices: list[str] = []
         self.stream_period_s: float | None = None  # measured encoder-estimate period [s]
         self.idle_wheel_speed: float | None = None  # [wheel turn/s] when IDLE was last sent
+        self.disarmed = False  # an axis reported an error or left closed loop (until configure)
         self._given_bus = bus
         self._bus: Any = None
         self._io_t: float | None = None
@@ -441,6 +454,7 @@ class OdriveChair(DeviceContext):
         self._bus = self._open_bus()
         self.fault = self.fault_t = self.disconnect_reason = None
         self.disconnect_t = self.trip_t = None
+        self.disarmed = False
         self.fault_code = 0
         self.notices = []
         try:
@@ -542,7 +556,9 @@ class OdriveChair(DeviceContext):
                 self._counts["refused_commands"] += 1
         for a, n in zip(self._axes, (n_r, n_l)):
             vel = a.direction * self.settings.gear_ratio * n
-            if self.fault is not None:
+            if self.disarmed:  # S12: an errored / disarmed axis keeps input_vel: only zeros
+                vel = 0.0
+            elif self.fault is not None:
                 vel = _never_increasing(vel, a.sent)
             try:
                 frame = op.encode_set_input_vel(a.node, vel)
@@ -551,6 +567,24 @@ class OdriveChair(DeviceContext):
                 vel, frame = 0.0, op.encode_set_input_vel(a.node, 0.0)
             self._send(frame)
             a.sent = vel
+
+    def setpoint_map(self, geometry: Any, limits: Any) -> SetpointMap:
+        """The rim speeds a command (u1, u2) asks of the wheels and their limit (S12).
+
+        ``geometry``: the wheel diameters [m]; ``limits``: the chair's ``wheel_speed_max``
+        [m/s]; the axes' ``vel_limit`` [motor turn/s], when declared, limits as well.
+        """
+        s = self.settings
+        k_r = math.pi * float(geometry.d_right) * s.vel_per_u  # [m/s per unit of u]
+        k_l = math.pi * float(geometry.d_left) * s.vel_per_u
+        limit = float(limits.wheel_speed_max)
+        source = f"{s.source} [{_SECTION}] vel_per_u"
+        if s.vel_limit is not None:
+            wheel = s.vel_limit / s.gear_ratio  # [wheel turn/s]
+            limit = min(limit, wheel * math.pi * min(float(geometry.d_right),
+                                                     float(geometry.d_left)))
+            source += " and vel_limit"
+        return SetpointMap(rim=((k_r, k_r), (k_l, -k_l)), limit_mps=limit, source=source)
 
     def deactivate(self) -> None:
         """Zero set-points, wait for rest (at most ``stop_timeout_s``), then IDLE. Never raises."""
@@ -789,8 +823,10 @@ class OdriveChair(DeviceContext):
             hb = a.heartbeat
             problem = None if hb is None else _heartbeat_problem(hb, fw)
             if hb is not None and problem:
+                self.disarmed = True
                 self._set_fault(t, hb.axis_error, f"the {self._ax(a)} reports {problem}")
             elif hb is not None and hb.axis_state != op.AxisState.CLOSED_LOOP_CONTROL:
+                self.disarmed = True
                 self._set_fault(t, 0, f"the {self._ax(a)} left closed-loop control (state "
                                 f"{op.state_name(hb.axis_state)})")
             elif a.estimate_t is None or now - a.estimate_t > _SILENT_PERIODS * self.ts:

@@ -14,7 +14,12 @@ Per period (one :func:`loop_step`, pure, explicit state):
    controlled-stop ramp;
 6. **drive loops** + compensator (:func:`runtime.drive.drive_step`) -> chair inputs (u1, u2);
 7. **gate** (:func:`runtime.supervisor.supervisor_gate`): S3 on the chair inputs, +-u_max, zero
-   and brakes unless moving in ACTIVE -> the :class:`Command` to **write**.
+   and brakes unless moving in ACTIVE;
+8. **set-points within the chair** (S12, :mod:`runtime.setpoints`): the command is scaled down
+   as a whole when it would ask either wheel for more than ``wheel_speed_max`` or the device's
+   own velocity limit (``setpoint_clamped`` in the record), and it is zero with the brakes on
+   from the period the device reports itself disarmed (an axis error, out of closed loop) ->
+   the :class:`Command` to **write**.
 
 :func:`run_loop` owns time (STYLE: ros2_control's read(time, period) / write(time, period)): it
 paces the steps with a clock (:mod:`runtime.clock`; a late cycle is never made up by a burst),
@@ -58,7 +63,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple, Protocol
@@ -73,6 +78,7 @@ from .log import CsvLog
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
+from .setpoints import SetpointMap, clamp_setpoints, plant_setpoint_map
 from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BAD_REFERENCE,
                          FLAG_BAD_TARGET, FLAG_DRIVE_FALLBACK, FLAG_FALLBACK,
                          FLAG_IMPLAUSIBLE_MOTION, FLAG_LATCHED, FLAG_STALE, FRAME_BAD, FRAME_OK,
@@ -197,7 +203,9 @@ class StepRecord(NamedTuple):
     not); supervisor state (a :class:`runtime.supervisor.Lifecycle`, a str), mode (the
     :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
     ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
-    ref_time [s]; cycle time [s]; drive_fallback (S7). The field order is the log's columns.
+    ref_time [s]; cycle time [s]; drive_fallback (S7); setpoint_clamped: the command was scaled
+    down to keep the rim speeds within the chair's and the device's limits, or zeroed for a
+    disarmed device (S12). The field order is the log's columns.
     """
 
     t: float
@@ -230,6 +238,7 @@ class StepRecord(NamedTuple):
     ref_time: float
     cycle_time: float
     drive_fallback: bool
+    setpoint_clamped: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,6 +264,9 @@ class LoopConfig:
     engine : the control step's engine (None: the Python kernels); an object with ``track``
         and ``drive_step`` of the signatures of :func:`runtime.tracker.tracker_step` and
         :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
+    setpoints : the rim-speed map and limit every command is clamped to (S12,
+        :mod:`runtime.setpoints`); None: no clamp. :func:`run_loop` replaces it by the
+        backend's own (``backend.setpoint_map(geometry, limits)``) when the backend has one
     """
 
     design: DriveDesign
@@ -271,6 +283,7 @@ class LoopConfig:
     arm_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
+    setpoints: SetpointMap | None = None
 
 
 def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller: str = "nn",
@@ -280,7 +293,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
-                     engine: ControlEngine | None = None) -> LoopConfig:
+                     engine: ControlEngine | None = None,
+                     setpoints: SetpointMap | None | str = "plant") -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
@@ -289,6 +303,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     static reference feed-forward (the paper's structure of Fig. 1). ``settle_s``,
     ``post_fault_s`` and ``arm_timeout_s`` [s]: see :class:`LoopConfig`. ``engine``: the
     control step's engine, checked against these coefficients (``engine.check``).
+    ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
+    (:func:`runtime.setpoints.plant_setpoint_map`), None none.
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
@@ -300,13 +316,18 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
         design.limits, geometry, design.ts)
     if engine is not None:
         engine.check(design, coeffs)
+    if isinstance(setpoints, str):
+        if setpoints != "plant":
+            raise ChairpilotError(f"setpoints {setpoints!r} is unknown (expected 'plant', a "
+                                  "SetpointMap or None)")
+        setpoints = plant_setpoint_map(design.plant, geometry, design.limits)
     return LoopConfig(design=design, trajectory=trajectory, controller=controller, coeffs=coeffs,
                       geometry=geometry, odometry_method=odometry_method, supervisor=sup,
                       tracker=design.tracker, ts=float(design.ts), settle_s=float(settle_s),
                       post_fault_s=float(post_fault_s), arm_timeout_s=float(arm_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
-                      engine=engine)
+                      engine=engine, setpoints=setpoints)
 
 
 @keyword_only
@@ -379,8 +400,8 @@ def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
 
 
 def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t: float, *,
-              request: str | None = None, cycle_time: float | None = None
-              ) -> tuple[Command, LoopState, StepRecord]:
+              request: str | None = None, cycle_time: float | None = None,
+              disarmed: bool = False) -> tuple[Command, LoopState, StepRecord]:
     """One period of Fig. 1 (pure: everything it depends on is in its arguments).
 
     Parameters
@@ -392,6 +413,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         :class:`runtime.supervisor.Request` value: "configure", "activate", "arm", "stop",
         "deactivate", "reset")
     cycle_time : time since the previous period started [s]; default: from the previous ``t``
+    disarmed : the device reports an axis error or left closed-loop control: the command is
+        zero with the brakes on (S12), whatever the supervisor decided
 
     Returns
     -------
@@ -436,13 +459,20 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         u_v, u_w = drive.u.tolist()
         e_v, e_w = d.v_target - d.v_meas, d.w_target - d.w_meas
     u1, u2, enable, flags, sup = supervisor_gate(c.supervisor, sup, d, u_c)
+    clamped = False
+    if disarmed:  # S12: a disarmed drive must never be handed a non-zero set-point
+        clamped = enable or u1 != 0.0 or u2 != 0.0
+        u1 = u2 = 0.0
+        enable = False
+    elif c.setpoints is not None and enable:
+        u1, u2, clamped = clamp_setpoints(c.setpoints, u1, u2)
 
     rec = StepRecord(
         t=t, k=s.k, x_r=ref.x, y_r=ref.y, theta_r=ref.theta, v_r=ref.v, w_r=ref.w,
         x=odo.x, y=odo.y, theta=odo.theta, v_t=v_t, w_t=w_t, v_c=d.v_target, w_c=d.w_target,
         e_v=e_v, e_w=e_w, u_v=u_v, u_w=u_w, u1=u1, u2=u2, enable=enable,
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
-        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb)
+        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb, setpoint_clamped=clamped)
     new = LoopState(odo=odo, drive=drive, sup=sup, scratch=s.scratch, frame_t=frame_t,
                     ref_time=ref_time, prev_t=t,
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1)
@@ -685,6 +715,23 @@ def _open_log(log: str | Path | RecordSink | None) -> tuple[CsvLog | None, Recor
     return None, log
 
 
+def _device_setpoints(config: LoopConfig, backend: Backend) -> LoopConfig:
+    """The config with the backend's own set-point map (S12), when it declares one
+    (``backend.setpoint_map(geometry, limits) -> SetpointMap | None``)."""
+    declare = getattr(backend, "setpoint_map", None)
+    if not callable(declare):
+        return config
+    m = declare(config.geometry, config.design.limits)
+    if m is None:
+        return config
+    return replace(config, setpoints=m)
+
+
+def _disarmed(backend: Backend) -> bool:
+    """The device reports an axis error or left closed-loop control (``backend.disarmed``)."""
+    return bool(getattr(backend, "disarmed", False))
+
+
 def _brake(backend: Backend, t: float, ts: float) -> None:
     """Zero set-point, then deactivate (brakes on) -- whatever happened before (S11)."""
     try:
@@ -719,6 +766,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     -------
     LoopResult
     """
+    config = _device_setpoints(config, backend)
     ts = config.ts
     if duration is None:
         duration = config.trajectory.duration + config.settle_s + config.arm_timeout_s + 60.0
@@ -744,7 +792,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             m, read_failed = _read(backend, t, dt, last)
             r1 = perf()
             cmd, state, rec = loop_step(config, state, m, t, request=_PHASE_REQUEST[phase],
-                                        cycle_time=dt if tick.k else None)
+                                        cycle_time=dt if tick.k else None,
+                                        disarmed=_disarmed(backend))
             r2 = perf()
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()

@@ -406,11 +406,12 @@ def test_an_axis_error_while_driving_stops_naming_axis_and_code(rig, fw, code, n
     assert chair.stats.device_trips == 1 and chair.trip_t is not None
     first = next(i for i, (_, f) in enumerate(seen) if f)
     assert first <= 5 and not any(valid for valid, f in seen if f)
-    # the set-points sent after the fault never grow (the loop's stop ramps them down)
+    # S12: every set-point after the axis error is zero (a drive keeps its input_vel)
     time.sleep(0.05)
+    assert chair.disarmed
     sent = [abs(struct.unpack_from("<f", d)[0]) for i, d in _frames(emu, 0, SET_INPUT_VEL)
             if i > mark]
-    assert len(sent) >= 5 and all(b <= a for a, b in zip(sent, sent[1:]))
+    assert len(sent) >= 5 and all(v == 0.0 for v in sent)
     chair.deactivate()
     with pytest.raises(HardwareError, match="configure"):  # no re-arm past a fault (S6)
         chair.activate()
@@ -619,3 +620,85 @@ def test_idle_after_the_stop_timeout_is_counted_and_named(rig):
     chair.deactivate()
     assert chair.stats.idle_while_moving == 1
     assert "still turned" in chair.note and "IDLE sent anyway" in chair.note
+
+
+# ---------------------------------------------------------------------------- set-points (S12)
+
+
+def _loop_on_emulator(section: dict, *, inject_at: float | None = None, code: int = DRV_FAULT_06):
+    """The runtime loop (simulated clock) over the lock-stepped emulator on the 10 m square;
+    ``inject_at`` [s of loop time]: an axis error on the left axis then. Returns (result,
+    emulator frames, loop time of the injection's detection)."""
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.clock import SimClock
+    from runtime.loop import make_loop_config, run_loop
+    from runtime.trajectory import check_start_pose, square_trajectory
+
+    design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" /
+                         "design_minimal.json")
+    traj = square_trajectory(side=4.0, corner_radius=1.0, limits=design.limits,
+                             wheelbase=design.geometry.wheelbase)
+    pose = check_start_pose(traj, None)
+    ch = "odrive-" + uuid.uuid4().hex
+    g = design.geometry
+    seen: dict = {}
+    with OdriveEmulator(ch, ts=design.ts, plant=design.plant, geometry=g, limits=design.limits,
+                        firmware="0.6", lockstep=True, pose=pose) as emu:
+        s = OdriveSettings.from_section(_section("0.6", channel=ch, **section),
+                                        source="chair.toml")
+        chair = OdriveChair(s, ts=design.ts, ticks_per_rev=g.ticks_per_rev,
+                            counter_bits=g.counter_bits, read_timeout_s=design.ts)
+        cfg = make_loop_config(design, traj, controller="pid", geometry=g, start_pose=pose)
+
+        def on_record(rec):
+            if inject_at is not None and rec.t >= inject_at and "inject" not in seen:
+                seen["inject"] = len(emu.received)
+                emu.inject_error("left", code)
+            if chair.disarmed and "disarmed" not in seen:
+                seen["disarmed"] = (rec.t, rec.u1, rec.u2, rec.enable)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", OdriveNotice)
+            try:
+                res = run_loop(chair, cfg, clock=SimClock(design.ts), on_record=on_record,
+                               duration=None if inject_at is None else inject_at + 3.0)
+            finally:
+                chair.close()
+        frames = list(emu.received)
+    return res, frames, seen
+
+
+def _input_vels(frames, node, start=0):
+    return [struct.unpack_from("<f", d)[0] for n, c, d in frames[start:]
+            if n == node and c == SET_INPUT_VEL]
+
+
+def test_no_set_point_beyond_the_device_velocity_limit():
+    """A vel_limit below what the path asks for: every Set_Input_Vel stays within it (the
+    commands are scaled down as a whole, flagged in the records); before, the loop sent what
+    the drive level asked."""
+    vel_limit = 0.5  # [motor turn/s]: rim ~0.5 m/s for the paper's wheels, the path asks 1.0
+    res, frames, _ = _loop_on_emulator({"vel_limit": vel_limit})
+    sent = [abs(v) for node in (0, 1) for v in _input_vels(frames, node)]
+    assert max(sent) <= vel_limit * (1 + 1e-6), f"sent {max(sent):.3f} > {vel_limit}"
+    assert max(sent) > 0.9 * vel_limit  # the limit was reached, not just never approached
+    assert res.steps > 100
+
+
+def test_zero_set_points_from_the_period_an_axis_reports_an_error():
+    """An axis error mid-run: the loop writes zero (brakes) from the period the backend saw
+    it, and the bus carries not one non-zero Set_Input_Vel after it (the drive would apply a
+    kept input_vel when re-armed)."""
+    res, frames, seen = _loop_on_emulator({}, inject_at=3.0)
+    assert "disarmed" in seen, "the axis error was not seen"
+    _t, u1, u2, enable = seen["disarmed"]
+    assert (u1, u2, enable) == (0.0, 0.0, False)
+    # frames after the injection: (the detection comes with the next heartbeat, within a
+    # period or two of lock-step; everything after the first zero pair must be zero)
+    for node in (0, 1):
+        after = _input_vels(frames, node, seen["inject"])
+        first_zero = next(i for i, v in enumerate(after) if v == 0.0)
+        assert first_zero <= 3  # within the period or two the heartbeat takes to arrive
+        nonzero = [v for v in after[first_zero:] if v != 0.0]
+        assert nonzero == [], f"{len(nonzero)} non-zero Set_Input_Vel after the axis error"
