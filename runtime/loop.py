@@ -24,13 +24,13 @@ Per period (one :func:`loop_step`, pure, explicit state):
 :func:`run_loop` owns time (STYLE: ros2_control's read(time, period) / write(time, period)): it
 paces the steps with a clock (:mod:`runtime.clock`; a late cycle is never made up by a burst),
 sequences the lifecycle explicitly (:class:`Phase`: configure -> activate -> re-arm with neutral
-input for 0.5 s -> track -> stop at the end of the path -> deactivate), measures the read /
+input for 0.5 s -> track -> stop at the end of the path -> hold -> deactivate), measures the read /
 step / write durations and always deactivates the backend (brakes on), even on an exception.
 
 Termination (S11): a stop request (:class:`runtime.termination.StopRequest`, set by SIGINT,
 SIGTERM or SIGHUP inside :func:`runtime.termination.handle_termination`) is read once per
-period; it turns the sequencer to a deactivation -- a controlled stop through the backend when
-moving, then INACTIVE -- and the loop returns normally (``LoopEvents.terminated`` names the
+period; it turns the sequencer to a deactivation -- a controlled stop through the backend and
+the hold when moving, then INACTIVE -- and the loop returns normally (``LoopEvents.terminated`` names the
 signal), so the caller keeps its log and metrics. On an exception the backend gets a zero
 set-point with the brakes on and is deactivated, and a log the loop writes keeps the rows
 written so far (:meth:`runtime.log.CsvLog.finish`).
@@ -45,6 +45,15 @@ An encoder frame whose increment is implausible (S3: a jump) is not integrated: 
 re-referenced to it (:func:`runtime.odometry.odometry_rebase`), so a counter jump never enters
 the pose, and the next increment is checked against one period, not against the time since
 the last good frame (which would let a persistent jump pass as plausible after a few periods).
+
+Hold (S13): a controlled stop is not the end of a run. Once the supervisor reports the stop
+complete (mode STOPPED: zero output, brakes on), the loop keeps stepping, reading and logging
+(:attr:`Phase.HOLD`) until the chair has been measured at rest (a good frame, |v| <
+:data:`REST_V`, |w| < :data:`REST_W`) without interruption for ``hold_s`` (1 s), so the log
+shows that the chair stays put, and only then deactivates -- at rest. The hold gives up after
+``hold_timeout_s`` (the brakes stay on; the log shows why). After a safety stop or a fault the
+braked wait (``post_fault_s``) ends by the same rule while the frames are good (with a device
+gone there is nothing left to watch).
 
 The runtime does not import hw_io: backends are duck-typed (:class:`Backend`: ``configure,
 activate, read(t, dt) -> frame with t, ticks_right, ticks_left, seq, valid``, ``write(t, dt,
@@ -104,6 +113,9 @@ __all__ = [
     "LoopResult",
     "Phase",
     "FAULT_FLAGS",
+    "REST_V",
+    "REST_W",
+    "at_rest",
     "make_loop_config",
     "loop_init",
     "loop_step",
@@ -259,6 +271,9 @@ class LoopConfig:
     settle_s : tracking time allowed after the end of the path before the stop is requested [s]
     post_fault_s : time the loop keeps running (braked) after a safety stop or fault [s]
     arm_timeout_s : give up when the re-arm has not completed within this time [s]
+    hold_s : after a controlled stop, time the chair must be measured at rest before the loop
+        deactivates (S13) [s]
+    hold_timeout_s : longest hold [s]; after it the loop deactivates (brakes on) anyway
     start_pose : where the chair stands when armed (x [m], y [m], theta [rad]): odometry starts
         there (None: the trajectory's start pose)
     engine : the control step's engine (None: the Python kernels); an object with ``track``
@@ -281,6 +296,8 @@ class LoopConfig:
     settle_s: float = 3.0
     post_fault_s: float = 3.0
     arm_timeout_s: float = 5.0
+    hold_s: float = 1.0
+    hold_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
     setpoints: SetpointMap | None = None
@@ -291,6 +308,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      adapt: bool = True, learning_rate: float | None = None,
                      supervisor: SupervisorConfig | None = None, settle_s: float = 3.0,
                      post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
+                     hold_s: float = 1.0, hold_timeout_s: float = 5.0,
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
                      engine: ControlEngine | None = None,
@@ -301,7 +319,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     ``supervisor`` defaults to :func:`runtime.supervisor.supervisor_config` of the design's
     limits and geometry at the design's period. ``feedforward=False`` leaves out the design's
     static reference feed-forward (the paper's structure of Fig. 1). ``settle_s``,
-    ``post_fault_s`` and ``arm_timeout_s`` [s]: see :class:`LoopConfig`. ``engine``: the
+    ``post_fault_s``, ``arm_timeout_s``, ``hold_s`` and ``hold_timeout_s`` [s]: see
+    :class:`LoopConfig`. ``engine``: the
     control step's engine, checked against these coefficients (``engine.check``).
     ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
     (:func:`runtime.setpoints.plant_setpoint_map`), None none.
@@ -325,6 +344,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                       geometry=geometry, odometry_method=odometry_method, supervisor=sup,
                       tracker=design.tracker, ts=float(design.ts), settle_s=float(settle_s),
                       post_fault_s=float(post_fault_s), arm_timeout_s=float(arm_timeout_s),
+                      hold_s=float(hold_s), hold_timeout_s=float(hold_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
                       engine=engine, setpoints=setpoints)
@@ -560,7 +580,8 @@ class Phase(StrEnum):
     ACTIVATE = "activate"
     ARM = "arm"  # the neutral re-arm (S6)
     TRACK = "track"
-    STOP = "stop"  # the end-of-path stop
+    STOP = "stop"  # the end-of-path (or requested) stop
+    HOLD = "hold"  # stopped, braked, stepping and logging until at rest for hold_s (S13)
     POST = "post"  # braked after a safety stop or fault, for post_fault_s
     DEACTIVATE = "deactivate"
     DONE = "done"
@@ -570,24 +591,36 @@ class Phase(StrEnum):
 _PHASE_REQUEST: dict[Phase, str | None] = {
     Phase.CONFIGURE: Request.CONFIGURE, Phase.ACTIVATE: Request.ACTIVATE, Phase.ARM: Request.ARM,
     Phase.TRACK: None, Phase.STOP: Request.STOP, Phase.DEACTIVATE: Request.DEACTIVATE,
-    Phase.POST: None, Phase.DONE: None}
+    Phase.HOLD: None, Phase.POST: None, Phase.DONE: None}
+
+#: "at rest" for the hold (S13) [m/s], [rad/s]
+REST_V = 0.01
+REST_W = 0.02
+
+
+def at_rest(rec: StepRecord) -> bool:
+    """The period's good frame measured the chair at rest (S13's thresholds)."""
+    return rec.frame == FRAME_OK and abs(rec.v) < REST_V and abs(rec.w) < REST_W
 
 
 def _safety_stopped(phase: Phase, rec: StepRecord) -> bool:
     """A fault, or a stop the sequencer did not ask for: wait braked (phase POST)."""
-    if phase in (Phase.POST, Phase.DEACTIVATE, Phase.DONE):
+    if phase in (Phase.POST, Phase.DEACTIVATE, Phase.DONE) or (
+            phase == Phase.HOLD and rec.state != FAULT):
         return False
     return rec.state == FAULT or (phase in (Phase.ARM, Phase.TRACK) and rec.state == ACTIVE
                                   and rec.mode in (STOPPING, STOPPED))
 
 
-def _after_arm(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _after_arm(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+               ) -> Phase | None:
     if rec.mode == RUNNING:
         return Phase.TRACK
     return Phase.DEACTIVATE if rec.t - since > config.arm_timeout_s else None
 
 
-def _after_track(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _after_track(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                 ) -> Phase | None:
     end = config.trajectory.duration
     if rec.ref_time < end:
         return None
@@ -596,51 +629,73 @@ def _after_track(config: LoopConfig, rec: StepRecord, since: float) -> Phase | N
     return Phase.STOP if at_rest or rec.ref_time >= end + config.settle_s else None
 
 
-def _after_post(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _held(config: LoopConfig, rec: StepRecord, since: float, rest_s: float) -> bool:
+    """The hold is over: at rest for ``hold_s``, or ``hold_timeout_s`` since ``since``."""
+    return rest_s >= config.hold_s - 1e-9 or rec.t - since >= config.hold_timeout_s - 1e-9
+
+
+def _after_hold(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                ) -> Phase | None:
+    return Phase.DEACTIVATE if _held(config, rec, since, rest_s) else None
+
+
+def _after_post(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                ) -> Phase | None:
     if not (rec.state == FAULT or rec.mode == STOPPED or rec.state == INACTIVE):
         return Phase.POST  # restart the wait while the stop is still running
     if rec.t - since < config.post_fault_s:
         return None
+    if rec.frame == FRAME_OK and not _held(config, rec, since, rest_s):
+        return None  # S13: the chair is watched until it is at rest
     return Phase.DEACTIVATE if rec.state == ACTIVE else Phase.DONE
 
 
-def _phase_when(condition: Callable[[StepRecord], bool], then: Phase
-                ) -> Callable[[LoopConfig, StepRecord, float], Phase | None]:
+_After = Callable[[LoopConfig, StepRecord, float, float], "Phase | None"]
+
+
+def _phase_when(condition: Callable[[StepRecord], bool], then: Phase) -> _After:
     """A phase that ends as soon as ``condition(record)`` holds."""
-    def after(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+    def after(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+              ) -> Phase | None:
         return then if condition(rec) else None
     return after
 
 
-#: per phase: the next phase after this period's record (None: stay)
-_AFTER: dict[Phase, Callable[[LoopConfig, StepRecord, float], Phase | None]] = {
+#: per phase: the next phase after this period's record, the phase's start [s] and the time the
+#: chair has been at rest [s] (None: stay)
+_AFTER: dict[Phase, _After] = {
     Phase.CONFIGURE: _phase_when(lambda r: r.state == INACTIVE, Phase.ACTIVATE),
     Phase.ACTIVATE: _phase_when(lambda r: r.state == ACTIVE, Phase.ARM),
     Phase.ARM: _after_arm,
     Phase.TRACK: _after_track,
-    Phase.STOP: _phase_when(lambda r: r.mode == STOPPED, Phase.DEACTIVATE),
+    Phase.STOP: _phase_when(lambda r: r.mode == STOPPED, Phase.HOLD),
+    Phase.HOLD: _after_hold,
     Phase.POST: _after_post,
     Phase.DEACTIVATE: _phase_when(lambda r: r.state in (INACTIVE, FAULT), Phase.DONE),
-    Phase.DONE: lambda config, rec, since: None,  # the last phase
+    Phase.DONE: lambda config, rec, since, rest_s: None,  # the last phase
 }
 
 
 def _terminate(phase: Phase, rec: StepRecord) -> Phase:
     """S11: the phase a stop request (a signal) turns ``phase`` into: a deactivation -- a
-    controlled stop first when moving, then INACTIVE -- or the end when nothing is active."""
+    controlled stop and the hold first when moving (S13), then INACTIVE -- or the end when
+    nothing is active."""
     if phase in (Phase.CONFIGURE, Phase.ACTIVATE):
         return Phase.DONE  # not active yet: the final brake and deactivation suffice
-    if phase in (Phase.DEACTIVATE, Phase.DONE):
-        return phase
-    return Phase.DEACTIVATE if rec.state == ACTIVE else Phase.DONE
+    if phase in (Phase.DEACTIVATE, Phase.DONE, Phase.STOP, Phase.HOLD):
+        return phase  # already stopping or holding: that ends in a deactivation
+    if rec.state != ACTIVE:
+        return Phase.DONE
+    return Phase.STOP if rec.mode in (RUNNING, STOPPING) else Phase.DEACTIVATE
 
 
-def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float
-                ) -> tuple[Phase, float]:
-    """The lifecycle sequencer of :func:`run_loop`: (phase, time the phase started [s])."""
+def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float,
+                rest_s: float = 0.0) -> tuple[Phase, float]:
+    """The lifecycle sequencer of :func:`run_loop`: (phase, time the phase started [s]);
+    ``rest_s``: how long the chair has been measured at rest without interruption [s]."""
     if _safety_stopped(phase, rec):
         return Phase.POST, rec.t
-    nxt = _AFTER[phase](config, rec, since)
+    nxt = _AFTER[phase](config, rec, since, rest_s)
     return (phase, since) if nxt is None else (nxt, rec.t)
 
 
@@ -780,6 +835,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     perf = time.perf_counter
     overrun_s = config.supervisor.overrun_factor * ts
     t = 0.0
+    rest_since: float | None = None  # loop time since which the chair is at rest (S13) [s]
     ok = False
     try:
         backend.configure()
@@ -808,7 +864,10 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             if on_record is not None:
                 on_record(rec)
             prev = phase
-            phase, since = _next_phase(config, phase, rec, since)
+            rest_since = (rest_since if rest_since is not None else rec.t) if at_rest(rec) \
+                else None
+            phase, since = _next_phase(config, phase, rec, since,
+                                       0.0 if rest_since is None else rec.t - rest_since)
             if request is not None and request.signum and not tally.terminated:
                 tally.terminated = request.name  # S11: stop, deactivate, return normally
                 phase, since = _terminate(phase, rec), rec.t

@@ -336,3 +336,59 @@ def test_logged_states_and_events_keep_their_plain_values(paper_model, design, l
     assert all(type(x) is str for x in (ev.final_state, ev.final_mode, ev.phase))
     assert json.dumps([ev.final_state, ev.final_mode]) == '["active", "running"]'
     assert [r.state for r in res.records[:2]] == [INACTIVE, ACTIVE]
+
+
+# ---------------------------------------------------------------------------- hold (S13)
+
+
+def _hold_window(res, truth):
+    """(index of the first STOPPED period, index of the deactivation period) of a run."""
+    recs = res.records
+    stopped = next(i for i, r in enumerate(recs) if r.mode == STOPPED)
+    off = next(i for i, r in enumerate(recs) if i > stopped and r.state == INACTIVE)
+    return stopped, off
+
+
+def test_after_the_end_of_path_stop_the_loop_holds_at_rest_before_deactivating(
+        paper_model, design, line, tmp_path):
+    """S13: after the stop the loop keeps stepping and logging, braked, until the chair has
+    been at rest for 1 s; it deactivates only then, at rest (before: the period after the stop
+    completed, the chair measured below 0.02 m/s but not yet still)."""
+    log = tmp_path / "log.csv"
+    res, be, truth, cfg = _run(paper_model, design, line, log=str(log))
+    assert res.events.completed
+    stopped, off = _hold_window(res, truth)
+    recs = res.records
+    assert cfg.hold_s == 1.0
+    # the log holds the hold: at least 1 s of rows after standstill, before the deactivation
+    still = [i for i in range(stopped, off) if abs(truth[i, 3]) < 0.01 and abs(truth[i, 4]) < 0.02]
+    assert still and recs[off].t - recs[still[0]].t >= 1.0
+    assert all(not recs[i].enable and recs[i].u1 == 0.0 for i in range(stopped, off))
+    # at rest when deactivated (true speeds), and it stayed put during the hold
+    assert abs(truth[off, 3]) < 0.01 and abs(truth[off, 4]) < 0.02
+    moved = np.hypot(*(truth[off, :2] - truth[still[0], :2]))
+    assert moved < 0.005
+    cols = read_log(log)
+    assert len(cols["t"]) == len(recs) and cols["t"][-1] >= recs[off].t
+
+
+def test_a_signal_stop_holds_at_rest_before_deactivating(paper_model, design, line):
+    from runtime.termination import StopRequest
+
+    req = StopRequest()
+    cfg = make_loop_config(design, line, controller="pid")
+    chair = SimChair.from_model(paper_model)
+    truth = []
+
+    def on_record(r):
+        truth.append(chair.true_pose + chair.true_velocity)
+        if r.t >= 4.0 and not req.signum:
+            req.request(15)
+    res = run_loop(chair, cfg, clock=SimClock(cfg.ts), on_record=on_record, stop=req)
+    truth = np.array(truth)
+    assert res.events.terminated == "SIGTERM" and res.events.final_state == INACTIVE
+    assert np.max(truth[:, 3][[r.t >= 3.9 and r.t <= 4.0 for r in res.records]]) > 0.3
+    stopped, off = _hold_window(res, truth)
+    assert abs(truth[off, 3]) < 0.01 and abs(truth[off, 4]) < 0.02
+    assert res.records[off].t - res.records[stopped].t >= 1.0
+    assert np.min(truth[stopped - 50:, 3]) > -0.005  # the stop did not reverse
