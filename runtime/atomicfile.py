@@ -275,6 +275,19 @@ class AtomicFile:
 
     def commit(self) -> None:
         """Flush, fsync and move the file into place (once; later calls do nothing)."""
+        if self._tmp is None and getattr(self, "_published", False) and not self.file.closed:
+            try:  # published before (:meth:`publish`): already in place
+                self.file.flush()
+                os.fsync(self.file.fileno())
+            except OSError as exc:
+                raise OutputError(self.path, f"cannot be written ({exc.strerror})") from None
+            finally:
+                _OPEN.discard(self)
+                try:
+                    self.file.close()
+                except OSError:
+                    pass
+            return
         if self._tmp is None or self.file.closed:
             return
         try:
@@ -294,6 +307,26 @@ class AtomicFile:
             raise
         self._tmp = None
         _OPEN.discard(self)
+
+    def publish(self) -> None:
+        """Move the file into place now and keep it open for writing (a streamed log that a
+        killed process must leave readable under its own name). :meth:`commit` then only
+        flushes, fsyncs and closes it, :meth:`abort` only closes it (what was published stays).
+        Once; later calls do nothing."""
+        if self._tmp is None or self.file.closed:
+            return
+        try:
+            self.file.flush()
+            os.chmod(self._tmp, 0o666 & ~_umask())  # mkstemp creates 0600
+            _check_target(self.path, None)
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self.abort()
+            if isinstance(exc, OutputError):
+                raise
+            raise OutputError(self.path, f"cannot be written ({exc.strerror})") from None
+        self._tmp = None
+        self._published = True
 
     def abort(self) -> None:
         """Drop the temporary file; ``path`` is left untouched (idempotent)."""

@@ -4,7 +4,10 @@ The writer streams rows (header first) to a temporary file beside the target and
 place on :meth:`CsvLog.close` (:class:`runtime.atomicfile.AtomicFile`), so the target path holds
 either nothing new or a whole log (nothing half-written). A run ended by a signal or an
 exception keeps the rows written so far: :meth:`CsvLog.finish` moves them into place (whole
-rows only) and leaves no temporary file (S11). Records are any named tuples
+rows only) and leaves no temporary file (S11). A run's log is ``live``: it is in place under its
+own name from its first row and every row reaches the OS in its period, so even a killed run
+leaves a readable log; a failed write (a full disk) never stops the run: the log keeps the rows
+written so far and says why in one warning line (S18). Records are any named tuples
 (``runtime.loop.StepRecord``); the header is their field names. Floats are written with full precision (``repr``), booleans as 0/1.
 
 :func:`read_log` reads a log back into columns (numpy arrays; numeric columns as float, the
@@ -26,6 +29,9 @@ Example
 from __future__ import annotations
 
 import csv
+import errno
+import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -34,9 +40,9 @@ from typing import Any, Literal
 import numpy as np
 
 from .atomicfile import AtomicFile, OutputError
-from .errors import ChairpilotError
+from .errors import ChairpilotError, ChairpilotWarning
 
-__all__ = ["LogError", "CsvLog", "read_log"]
+__all__ = ["LogError", "LogWarning", "CsvLog", "read_log"]
 
 
 class LogError(ChairpilotError, ValueError):
@@ -53,6 +59,10 @@ def _cell(x: Any) -> str:
     return str(x)
 
 
+class LogWarning(ChairpilotWarning):
+    """A log could not be written further (one line); the run goes on (S18)."""
+
+
 class CsvLog:
     """Streaming CSV writer of step records.
 
@@ -60,43 +70,103 @@ class CsvLog:
     ----------
     path : target file
     fields : column names (the record's fields, in order)
-    flush_every : rows between flushes to the OS (the hot path only formats one line)
+    flush_every : rows between writes to the OS (the hot path only formats one line); 1 with
+        ``live``
+    live : a run's log (S11, S18): every row is handed to the OS in the period it is written,
+        and the file is moved into place under its own name with its first row, so a run that
+        is killed (SIGKILL, power loss) leaves its log readable up to its last period. Without
+        ``live`` the log appears at :meth:`close` only (whole or not at all).
+
+    A write that fails (a full disk, ENOSPC; an I/O error, EIO) never raises: the log keeps the
+    whole rows written before (a partly written row is cut off), stops writing, warns once with
+    one line (:class:`LogWarning`) and names the failure in :attr:`error`; :meth:`close` then
+    keeps what the log holds. Logging never stops the chair.
     """
 
-    def __init__(self, path: str | Path, fields: Sequence[str], *, flush_every: int = 500):
+    def __init__(self, path: str | Path, fields: Sequence[str], *, flush_every: int = 500,
+                 live: bool = False):
         self.path = Path(path)
         self.fields = tuple(fields)
-        self.rows = 0
-        self._flush_every = max(1, int(flush_every))
+        self.live = bool(live)
+        self.rows = 0  # rows handed to write()
+        self.rows_written = 0  # rows in the file (the OS has them)
+        self.error: str | None = None  # the write failure, one line (None: none)
+        self._flush_every = 1 if self.live else max(1, int(flush_every))
         try:
-            self._out = AtomicFile(self.path, newline="")
+            self._out = AtomicFile(self.path, binary=True)
         except OutputError as exc:
             raise LogError(str(exc)) from None
-        self._f = self._out.file
-        self._f.write(",".join(self.fields) + "\n")
+        self._raw: Any = getattr(self._out.file, "raw")  # rows go to the descriptor whole
+        self._pending: list[bytes] = [(",".join(self.fields) + "\n").encode()]
+        self._pending_rows = 0
+        self._good = 0  # bytes in the file, whole rows only
+        self._published = False
 
     def write(self, record: Sequence) -> None:
         """Append one record (a sequence in the order of ``fields``) as one row."""
-        self._f.write(",".join(map(_cell, record)) + "\n")
         self.rows += 1
-        if self.rows % self._flush_every == 0:
-            self._f.flush()
+        if self.error is not None:
+            return
+        self._pending.append((",".join(map(_cell, record)) + "\n").encode())
+        self._pending_rows += 1
+        if self._pending_rows >= self._flush_every:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Hand the pending rows to the OS (whole rows; a failure is kept in ``error``)."""
+        if self.error is not None or not self._pending:
+            return
+        data = b"".join(self._pending)
+        rows = self._pending_rows
+        self._pending.clear()
+        self._pending_rows = 0
+        try:
+            view = memoryview(data)
+            while view:
+                n = self._raw.write(view)
+                if not n:
+                    raise OSError(errno.EIO, "the file accepted no bytes")
+                view = view[n:]
+            self._good += len(data)
+            self.rows_written += rows
+            if self.live and not self._published:
+                self._out.publish()
+                self._published = True
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        reason = getattr(exc, "reason", None) or exc.strerror or exc.__class__.__name__
+        self.error = (f"{self.path}: the log could not be written after {self.rows_written} "
+                      f"rows ({reason}); the run goes on, the log keeps those rows")
+        try:  # cut off a partly written row
+            os.ftruncate(self._raw.fileno(), self._good)
+        except (OSError, ValueError):
+            pass
+        warnings.warn(self.error, LogWarning, stacklevel=4)
 
     def close(self) -> None:
-        """Finish the file (flush, fsync) and move it into place (idempotent).
+        """Finish the file (write, fsync) and move it into place (idempotent).
+
+        After a write failure the rows written before are kept and nothing is raised.
 
         Raises
         ------
         LogError
             the log cannot be moved into place (the partial log is removed).
         """
+        self._drain()
         try:
             self._out.commit()
         except OutputError as exc:
+            if self.error is not None or self._published:
+                self.error = self.error or f"{self.path}: {exc.reason}"
+                return  # already reported, or in place already: keep what it holds
             raise LogError(str(exc)) from None
 
     def abort(self) -> None:
-        """Drop the partial log (the target path is left untouched)."""
+        """Drop the partial log (the target path is left untouched; a live log that is in
+        place already keeps the rows written)."""
         self._out.abort()
 
     def finish(self) -> bool:

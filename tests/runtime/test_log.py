@@ -136,3 +136,94 @@ def test_docs_describe_every_column_of_both_logs_in_order():
     for name in ("ticks_left", "ticks_right", "x_gt", "y_gt", "theta_gt"):
         assert name in SIMULATED_LOG_FIELDS
     assert RUN_LOG_FIELDS[-2:] == ("ticks_left", "ticks_right")
+
+
+# ---------------------------------------------------------------------------- S18, S11
+
+
+class _FullDisk:
+    """A file descriptor that takes ``budget`` bytes, then half of the next write, then fails
+    with ENOSPC (a disk that fills up in the middle of a row)."""
+
+    def __init__(self, raw, budget: int):
+        self.raw, self.budget = raw, budget
+
+    def write(self, b):
+        import errno
+
+        if self.budget <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        n = len(b) if len(b) <= self.budget else max(1, len(b) // 2)
+        n = min(n, self.budget)
+        self.budget -= n
+        return self.raw.write(bytes(b[:n]))
+
+    def fileno(self):
+        return self.raw.fileno()
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_a_full_disk_keeps_the_whole_rows_and_warns_once(tmp_path, live):
+    from runtime.log import LogWarning
+
+    p = tmp_path / "log.csv"
+    log = CsvLog(p, Rec._fields, flush_every=1, live=live)
+    header = len("t,v,enable,state,flags\n")
+    row = len(",".join(["0.0", "0.5", "1", "active", "0"]) + "\n")
+    log._raw = _FullDisk(log._raw, header + 3 * row + 5)  # 3 rows and part of the 4th fit
+    with pytest.warns(LogWarning) as caught:
+        for k in range(10):
+            log.write(Rec(0.0, 0.5, True, "active", 0))  # never raises
+    assert len(caught) == 1 and "No space left on device" in str(caught[0].message)
+    assert "\n" not in str(caught[0].message) and str(p) in str(caught[0].message)
+    log.close()  # never raises after a write failure
+    assert log.rows == 10 and log.rows_written == 3 and "after 3 rows" in log.error
+    cols = read_log(p)  # whole rows only: the partly written 4th is cut off
+    assert len(cols["t"]) == 3
+
+
+def test_a_live_log_is_in_place_and_readable_from_its_first_row(tmp_path):
+    p = tmp_path / "log.csv"
+    log = CsvLog(p, Rec._fields, live=True)
+    assert not p.exists()  # nothing before the first row (a run that logged none leaves none)
+    for k in range(5):
+        log.write(Rec(k * 0.02, 0.5, True, "active", 0))
+        assert len(read_log(p)["t"]) == k + 1  # every row reaches the OS in its period
+    assert [x.name for x in tmp_path.iterdir()] == ["log.csv"]  # no temporary file left
+    log.close()
+    assert len(read_log(p)["t"]) == 5
+
+
+def test_a_killed_run_leaves_its_log_readable_under_its_own_name(tmp_path):
+    """SIGKILL in the middle of a run (no handler can run): the log is there, whole rows up to
+    the last period."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    p = tmp_path / "run.csv"
+    code = f"""
+import os, signal
+from runtime.artefact import load_design
+from runtime.clock import SimClock
+from runtime.loop import make_loop_config, run_loop
+from runtime.trajectory import waypoint_trajectory
+from simulation.sim_chair import SimChair
+d = load_design({str(root / "tests/data/sim/design_minimal.json")!r})
+traj = waypoint_trajectory([(0.0, 0.0), (4.0, 0.0)], limits=d.limits, speed=0.5)
+chair = SimChair(plant=d.plant, geometry=d.geometry, ts=d.ts, limits=d.limits)
+cfg = make_loop_config(d, traj, controller="pid")
+def kill(rec):
+    if rec.k == 300:
+        os.kill(os.getpid(), signal.SIGKILL)
+run_loop(chair, cfg, clock=SimClock(d.ts), log={str(p)!r}, on_record=kill)
+"""
+    env = {**__import__("os").environ, "PYTHONPATH": str(root)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == -signal.SIGKILL, out.stderr
+    cols = read_log(p)
+    assert len(cols["t"]) == 301 and cols["k"][-1] == 300.0
+    assert [x.name for x in tmp_path.iterdir()] == ["run.csv"]

@@ -293,11 +293,12 @@ def _start(tmp_path: Path, *argv: str) -> subprocess.Popen:
 
 def _wait_for_rows(proc: subprocess.Popen, directory: Path, min_bytes: int,
                    timeout: float = 60.0) -> None:
-    """Until the streamed log (its temporary file) holds ``min_bytes``: the loop is running."""
+    """Until the streamed log holds ``min_bytes``: the loop is running. (A run's log is in place
+    under its own name from its first row, written through every period.)"""
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         assert proc.poll() is None, proc.communicate()
-        for f in directory.glob(".log.csv.*.tmp"):
+        for f in [*directory.glob(".log.csv.*.tmp"), directory / "log.csv"]:
             try:
                 if f.stat().st_size >= min_bytes:
                     return
