@@ -70,7 +70,9 @@ Example
 from __future__ import annotations
 
 import math
+import random
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import StrEnum
@@ -83,7 +85,7 @@ from .artefact import DriveDesign
 from .clock import RealClock, SimClock
 from .drive import DriveCoeffs, DriveState, drive_coeffs, drive_init, drive_reset, drive_step
 from .errors import ChairpilotError
-from .log import CsvLog
+from .log import CsvLog, LogWarning
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
@@ -549,6 +551,7 @@ class LoopEvents:
     reasons : distinct stop/fault reasons, in order
     phase : the sequencer's last phase (a :class:`Phase` value)
     terminated : the signal that ended the run early ("SIGTERM", ...; "" none) (S11)
+    log_error : the log's write failure, one line ("" none): the run went on without it (S18)
     """
 
     completed: bool
@@ -559,6 +562,7 @@ class LoopEvents:
     reasons: tuple[str, ...]
     phase: str
     terminated: str = ""
+    log_error: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -699,30 +703,46 @@ def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float,
     return (phase, since) if nxt is None else (nxt, rec.t)
 
 
+#: periods whose durations are kept exactly (21.8 min at 20 ms, 2 MB); a longer run keeps a
+#: uniform sample of this size (reservoir sampling) and the exact maxima, so the loop's memory
+#: does not grow with the run's length (D3)
+TIMING_SAMPLES = 65536
+
+
 class _Tally:
     """What :func:`run_loop` keeps of a run besides the records (the imperative shell's
-    accumulator: preallocated duration arrays, counters and the events so far)."""
+    accumulator: preallocated duration arrays -- bounded, see :data:`TIMING_SAMPLES` --,
+    counters and the events so far)."""
 
     def __init__(self, n_cap: int):
-        self.n_cap = n_cap
+        self.n_cap = n_cap = max(1, min(int(n_cap), TIMING_SAMPLES))
         self.durations = np.zeros((3, n_cap))  # read, step, write [s]
         self.cycles = np.zeros(n_cap)  # [s]
+        self.peaks = [0.0, 0.0, 0.0, 0.0]  # exact maxima of read, step, write, cycle [s]
+        self._sample = random.Random(0)  # which periods a long run keeps (deterministic)
         self.steps = self.io_errors = self.overruns = 0
         self.fault_t: float | None = None
         self.stop_t: float | None = None
         self.reasons: list[str] = []
         self.completed = False
         self.terminated = ""
+        self.log_error = ""
 
     def count(self, rec: StepRecord, reason: str, times: tuple[float, float, float, float],
               cycle: float, overrun: bool) -> None:
         """Account for one period: durations from the four perf-counter ``times`` [s]."""
         n = self.steps
-        if n < self.n_cap:
+        slot = n if n < self.n_cap else self._sample.randrange(n + 1)
+        if slot < self.n_cap:
             r0, r1, r2, r3 = times
-            self.durations[0, n], self.durations[1, n], self.durations[2, n] = (
+            self.durations[0, slot], self.durations[1, slot], self.durations[2, slot] = (
                 r1 - r0, r2 - r1, r3 - r2)
-            self.cycles[n] = cycle
+            self.cycles[slot] = cycle
+        if n >= self.n_cap:  # the exact maxima, whatever the sample keeps
+            r0, r1, r2, r3 = times
+            pk = self.peaks
+            pk[0], pk[1], pk[2] = max(pk[0], r1 - r0), max(pk[1], r2 - r1), max(pk[2], r3 - r2)
+            pk[3] = max(pk[3], cycle)
         self.steps = n + 1
         self.overruns += overrun
         if rec.flags & FAULT_FLAGS and self.fault_t is None:
@@ -737,8 +757,12 @@ class _Tally:
         """The run's timing statistics (``missed``: deadlines the clock skipped)."""
         n = min(self.steps, self.n_cap)
         d = self.durations
-        return TimingStats(read=Stats.of(d[0, :n]), step=Stats.of(d[1, :n]),
-                           write=Stats.of(d[2, :n]), cycle=Stats.of(self.cycles[1:n]),
+        stats = [Stats.of(d[0, :n]), Stats.of(d[1, :n]), Stats.of(d[2, :n]),
+                 Stats.of(self.cycles[1:n])]
+        if self.steps > self.n_cap:  # a sample: the maxima are the exact ones
+            stats = [Stats(median=x.median, p99=x.p99, max=max(x.max, pk))
+                     for x, pk in zip(stats, self.peaks)]
+        return TimingStats(read=stats[0], step=stats[1], write=stats[2], cycle=stats[3],
                            overruns=self.overruns, missed=missed, io_errors=self.io_errors)
 
 
@@ -765,7 +789,7 @@ def _write(backend: Backend, t: float, dt: float, cmd: Command) -> bool:
 def _open_log(log: str | Path | RecordSink | None) -> tuple[CsvLog | None, RecordSink | None]:
     """(the log run_loop owns, the sink it writes to): a path is opened as a CsvLog here."""
     if isinstance(log, (str, Path)):
-        own = CsvLog(log, StepRecord._fields)
+        own = CsvLog(log, StepRecord._fields, live=True)
         return own, own
     return None, log
 
@@ -785,6 +809,21 @@ def _device_setpoints(config: LoopConfig, backend: Backend) -> LoopConfig:
 def _disarmed(backend: Backend) -> bool:
     """The device reports an axis error or left closed-loop control (``backend.disarmed``)."""
     return bool(getattr(backend, "disarmed", False))
+
+
+def _logged(sink: RecordSink, rec: StepRecord, tally: _Tally) -> bool:
+    """Write the record to the sink; False when the write failed (ENOSPC, EIO, ...): the
+    failure is reported once (one warning line, ``LoopEvents.log_error``) and the run goes on
+    -- logging never stops the chair (S18)."""
+    try:
+        sink.write(rec)
+    except OSError as exc:
+        reason = getattr(exc, "reason", None) or exc.strerror or exc.__class__.__name__
+        tally.log_error = (f"the run log could not be written at t = {rec.t:.2f} s "
+                           f"({reason}); the run goes on without it")
+        warnings.warn(tally.log_error, LogWarning, stacklevel=3)
+        return False
+    return True
 
 
 def _brake(backend: Backend, t: float, ts: float) -> None:
@@ -859,8 +898,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                         bool(tick.k) and dt > overrun_s)
             if keep_records:
                 records.append(rec)
-            if sink is not None:
-                sink.write(rec)
+            if sink is not None and not _logged(sink, rec, tally):
+                sink = None  # S18: the run goes on without its log
             if on_record is not None:
                 on_record(rec)
             prev = phase
@@ -886,6 +925,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                     own_log.close()
                 else:  # S11: an exception in the loop keeps the rows written so far
                     own_log.finish()
+    if own_log is not None and own_log.error and not tally.log_error:
+        tally.log_error = own_log.error
     return _result(tally, records, state, phase, int(getattr(clock, "missed_total", 0)))
 
 
@@ -898,7 +939,7 @@ def _result(tally: _Tally, records: list[StepRecord], state: LoopState, phase: P
                         final_state=Lifecycle(sup.state).value,
                         final_mode=Mode(sup.mode).value if sup.mode is not None else "",
                         reasons=tuple(tally.reasons), phase=Phase(phase).value,
-                        terminated=tally.terminated)
+                        terminated=tally.terminated, log_error=tally.log_error)
     return LoopResult(steps=tally.steps, records=tuple(records), timing=tally.timing(missed),
                       events=events, state=state)
 

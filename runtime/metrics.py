@@ -49,13 +49,14 @@ from .trajectory import Door, Footprint, Trajectory
 
 __all__ = ["point_to_polyline", "end_overshoot", "footprint_corners", "door_segments",
            "door_clearance", "min_door_clearance", "extended_path", "path_metrics", "evaluate",
-           "odometry_metrics", "json_safe", "ODOMETRY_KEYS",
+           "odometry_metrics", "json_safe", "ODOMETRY_KEYS", "MetricsStream",
            "STOP_SPEED", "GOAL_TOLERANCE", "WALL_HALF_LENGTH", "END_EXTENSION"]
 
 STOP_SPEED = 0.02  # [m/s] "stopped" (S2)
 GOAL_TOLERANCE = 0.10  # [m]
 WALL_HALF_LENGTH = 100.0  # [m] the wall's extent either side of the door (long enough)
 END_EXTENSION = 2.0  # [m] straight extension of the path's ends for the lateral error
+_SEGMENTS_AT_ONCE = 4096  # candidate segments compared with a chunk of points at once
 
 
 def _end_direction(poly: np.ndarray, end: int) -> np.ndarray | None:
@@ -177,6 +178,15 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
         y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
         sel = np.nonzero((seg.hi_x >= x0) & (seg.lo_x <= x1) & (seg.hi_y >= y0)
                          & (seg.lo_y <= y1))[0]
+        if len(sel) > _SEGMENTS_AT_ONCE and not signed:
+            # a path that passes the same place many times (laps): the candidate segments in
+            # slices, so memory stays chunk x _SEGMENTS_AT_ONCE whatever the path's length
+            best = np.full(len(c), np.inf)
+            for j in range(0, len(sel), _SEGMENTS_AT_ONCE):
+                d2 = seg.squared(px, py, sel[j:j + _SEGMENTS_AT_ONCE])
+                np.minimum(best, d2.min(axis=1), out=best)
+            out[idx[k:k + chunk]] = np.sqrt(best)
+            continue
         d2 = seg.squared(px, py, sel)
         if signed:
             j = np.argmin(d2, axis=1)
@@ -501,3 +511,157 @@ def json_safe(doc: dict) -> dict:
     if reasons:
         out["null_reasons"] = reasons
     return out
+
+
+class MetricsStream:
+    """:func:`evaluate` (or :func:`odometry_metrics`) of a run fed one period at a time, in
+    memory independent of the run's length (D3: a 3-hour run must not hold its poses).
+
+    The poses are buffered in one preallocated block of ``block`` periods; each full block is
+    folded into running accumulators -- sums of squares for the rms values, maxima, the door
+    clearance's minimum, the end overshoot, the fault keys' state -- with the same batched
+    kernels as :func:`evaluate` (:func:`point_to_polyline`, :func:`min_door_clearance`,
+    :func:`end_overshoot`). The result equals :func:`evaluate` of the whole run up to the
+    rounding of the sums (tested to 1e-12).
+
+    Parameters
+    ----------
+    traj : the reference followed
+    fault_time_s : when a fault was injected [s] (adds the fault keys, as :func:`evaluate`)
+    odometry : the poses are the odometry's: non-finite speeds count as 0 and
+        :meth:`result` gives :func:`odometry_metrics`' keys
+    block : periods per block
+    """
+
+    def __init__(self, traj: Trajectory, *, fault_time_s: float | None = None,
+                 odometry: bool = False, stop_speed_mps: float = STOP_SPEED,
+                 goal_tolerance_m: float = GOAL_TOLERANCE, block: int = 4096):
+        self.traj = traj
+        self.fault_time_s = fault_time_s
+        self.odometry = bool(odometry)
+        self.stop_speed = float(stop_speed_mps)
+        self.goal_tolerance = float(goal_tolerance_m)
+        self._buf = np.empty((max(1, int(block)), 6))  # t, ref_time, x, y, theta, v
+        self._k = 0
+        self._path = extended_path(traj.path_xy)
+        self.n = 0
+        self._finite = True
+        self._t0 = math.nan
+        self._last = np.full(6, np.nan)
+        self._ct2 = self._he2 = 0.0
+        self._ct_max = self._he_max = -math.inf
+        self._overshoot = 0.0
+        self._clearance = math.inf
+        self._door_passed = False
+        self._after = False  # a period at or after the fault time
+        self._speed_after = 0.0
+        self._moving_after = False
+        self._stop_t: float | None = None  # the period after the last moving one (so far)
+
+    def add(self, t: float, ref_time: float, x: float, y: float, theta: float,
+            v: float) -> None:
+        """One period: loop time and trajectory time [s], pose [m, m, rad], speed [m/s]."""
+        b = self._buf[self._k]
+        b[0], b[1], b[2], b[3], b[4], b[5] = t, ref_time, x, y, theta, v
+        self._k += 1
+        if self._k == len(self._buf):
+            self._fold()
+
+    def _fold(self) -> None:
+        k = self._k
+        if k == 0:
+            return
+        a = self._buf[:k]
+        self._k = 0
+        if self.n == 0:
+            self._t0 = float(a[0, 0])
+        self.n += k
+        self._last = a[-1].copy()
+        v = a[:, 5]
+        if self.odometry:
+            v = np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0)
+        v = np.abs(v)
+        self._last[5] = v[-1]
+        q = a[:, 2:5]
+        if not np.all(np.isfinite(q)):
+            self._finite = False
+            return
+        ct = point_to_polyline(q[:, :2], self._path)
+        self._ct2 += float(np.sum(ct * ct))
+        self._ct_max = max(self._ct_max, float(np.max(ct)))
+        he = np.abs(wrap_angle(q[:, 2] - _reference_theta(self.traj, a[:, 1]), BATCH))
+        self._he2 += float(np.sum(he * he))
+        self._he_max = max(self._he_max, float(np.max(he)))
+        self._overshoot = max(self._overshoot, float(end_overshoot(q[:, :2],
+                                                                   self.traj.path_xy)))
+        door = self.traj.door
+        if door is not None:
+            self._clearance = min(self._clearance, float(min_door_clearance(
+                q, door, self.traj.footprint)))
+            self._door_passed = self._door_passed or bool(np.any(q[:, 0] >= door.wall_x))
+        if self.fault_time_s is not None:
+            t = a[:, 0]
+            after = t >= self.fault_time_s
+            if np.any(after):
+                self._after = True
+                self._speed_after = max(self._speed_after, float(np.max(v[after])))
+                moving = np.nonzero(after & (v >= self.stop_speed))[0]
+                if len(moving):
+                    self._moving_after = True
+                    last = moving[-1]
+                    self._stop_t = float(t[last + 1]) if last + 1 < k else None
+                elif self._moving_after and self._stop_t is None:
+                    self._stop_t = float(t[np.nonzero(after)[0][0]])
+
+    def result(self, *, fault_detected_t: float | None = None, aborted: bool = False) -> dict:
+        """The metrics document of the run so far (:func:`evaluate`'s keys; with
+        ``odometry``, :func:`odometry_metrics`')."""
+        self._fold()
+        if self.odometry and (self.n == 0 or not self._finite):
+            return {"odometry_null_reason": "no finite odometry pose was recorded"}
+        if self.n == 0:
+            raise ValueError("evaluate needs equally long, non-empty t, x, y, theta, v; got 0 "
+                             "samples")
+        if not self._finite:
+            raise ValueError("true pose contains NaN or Inf (the simulation diverged)")
+        traj, last = self.traj, self._last
+        xe, ye, the = traj.end_pose
+        final = math.hypot(last[2] - xe, last[3] - ye)
+        out: dict = {
+            "path": traj.name,
+            "duration_s": float(last[0] - self._t0),
+            "rms_cross_track_m": math.sqrt(self._ct2 / self.n),
+            "max_cross_track_m": self._ct_max,
+            "rms_heading_error_rad": math.sqrt(self._he2 / self.n),
+            "max_heading_error_rad": self._he_max,
+            "final_position_error_m": final,
+            "end_overshoot_m": self._overshoot,
+            "final_heading_error_rad": float(abs(wrap_angle(float(last[4]) - the))),
+            "final_speed_mps": float(last[5]),
+        }
+        reached = final <= self.goal_tolerance and last[5] < self.stop_speed
+        if traj.door is not None:
+            contact = self._clearance <= 0.0
+            q = np.array([[last[2], last[3], last[4]]])
+            out.update(_door_keys(traj.door, q, self._clearance, contact))
+            out["door_passed"] = self._door_passed
+            reached = reached and not contact
+        if self.fault_time_s is not None:
+            out["fault_time_s"] = float(self.fault_time_s)
+            out["fault_detected_s"] = (None if fault_detected_t is None
+                                       else float(fault_detected_t - self.fault_time_s))
+            out["max_speed_after_fault_mps"] = self._speed_after if self._after else 0.0
+            if not self._after:
+                out["stopped_s"] = None
+            elif not self._moving_after:
+                out["stopped_s"] = 0.0
+            else:
+                out["stopped_s"] = (None if self._stop_t is None
+                                    else self._stop_t - self.fault_time_s)
+        out["completed"] = bool(not aborted and reached)
+        if not self.odometry:
+            return out
+        odo = {f"odometry_{k}": out[k] for k in ODOMETRY_KEYS if k in out}
+        if "null_reasons" in out:
+            odo["odometry_null_reason"] = "; ".join(out["null_reasons"].values())
+        return odo

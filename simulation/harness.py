@@ -45,6 +45,7 @@ Example
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -55,7 +56,8 @@ from runtime.clock import RealClock, SimClock
 from runtime.errors import ArtefactError, ChairpilotError
 from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
-from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
+from runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
+                             odometry_metrics)
 from runtime.model import Geometry, load_model
 from runtime.trajectory import Trajectory, check_start_pose, load_path
 
@@ -72,6 +74,7 @@ __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_
 #: about once per simulated second (fraction in [0, 1] of the trajectory's duration)
 Progress = Callable[[float, float, float], None]
 _PROGRESS_EVERY = 50  # periods between progress calls
+_TAIL = 1024  # periods a long run keeps of the loop's belief (the last ~20 s)
 
 TRUTH_FIELDS = ("x_true", "y_true", "theta_true", "v_true", "w_true")
 #: the raw encoder counters of the period, as the loop read them (they wrap per counter_bits)
@@ -186,6 +189,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         written so far (S11).
     realtime : bool
         pace with the wall clock instead of the simulated clock.
+    keep_records : bool
+        keep every period (the loop's records, ``SimulationRun.t``, ``ref_time`` and
+        ``truth``); False for long runs (D3): the metrics are then streamed
+        (:class:`runtime.metrics.MetricsStream`, equal up to rounding) and those arrays are
+        empty, so memory does not grow with the run's length.
     start : (x, y, theta), optional
         where the chair starts [m, m, rad] in the path's world frame (default: the path's start
         pose); the chair, its odometry and the metrics start there. Refused
@@ -217,14 +225,19 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     else:
         clock = SimClock(cfg.ts, delay_fn=overrun_delay_fn(faults, cfg.ts))
     truth: list[tuple[float, float, float, float, float]] = []
-    belief = _Belief(traj, progress)
-    sink = CsvLog(log, SIMULATED_LOG_FIELDS) if log else None
+    belief = _Belief(traj, progress, keep=keep_records)
+    fault_t = faults[0].t if faults else None
+    stream = None if keep_records else MetricsStream(traj, fault_time_s=fault_t)
+    sink = CsvLog(log, SIMULATED_LOG_FIELDS, live=True) if log else None
 
     def on_record(rec: StepRecord) -> None:
         q = chair.true_pose
         vel = chair.true_velocity
         row = (q[0], q[1], q[2], vel[0], vel[1])
-        truth.append(row)
+        if stream is None:
+            truth.append(row)
+        else:
+            stream.add(rec.t, rec.ref_time, q[0], q[1], q[2], vel[0])
         belief.add(rec)
         if sink is not None:
             sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
@@ -237,12 +250,15 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
             sink.finish()  # S11: the rows written so far are kept (none: nothing is left)
         raise
     q = np.array(truth, dtype=float).reshape(-1, 5)
-    tt = belief.times()
-    fault_t = faults[0].t if faults else None
-    metrics = evaluate(traj, t=tt[:, 0], ref_time=tt[:, 1], x=q[:, 0], y=q[:, 1],
-                       theta=q[:, 2], v=q[:, 3], fault_time_s=fault_t,
-                       fault_detected_t=res.events.fault_detected_s if faults else None,
-                       aborted=not res.events.completed)
+    detected = res.events.fault_detected_s if faults else None
+    if stream is None:
+        tt = belief.times()
+        metrics = evaluate(traj, t=tt[:, 0], ref_time=tt[:, 1], x=q[:, 0], y=q[:, 1],
+                           theta=q[:, 2], v=q[:, 3], fault_time_s=fault_t,
+                           fault_detected_t=detected, aborted=not res.events.completed)
+    else:  # D3: streamed, in memory independent of the run's length
+        tt = np.zeros((0, 2))
+        metrics = stream.result(fault_detected_t=detected, aborted=not res.events.completed)
     metrics.update(ground_truth=True, metrics_source="ground_truth",
                    start_pose=list(pose), **belief.metrics())
     metrics.update(_loop_summary(res, controller, design, chair))
@@ -251,6 +267,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
     if sink is not None:
         sink.close()
+        if sink.error:  # S18: the run went on; the metrics say what the log lacks
+            metrics["log_error"] = sink.error
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
 
 
@@ -303,7 +321,7 @@ class _TickLog:
     a :class:`runtime.log.CsvLog` the caller closes (or finishes after a failure, S11)."""
 
     def __init__(self, path: str, tap: _CounterTap):
-        self.log = CsvLog(path, RUN_LOG_FIELDS)
+        self.log = CsvLog(path, RUN_LOG_FIELDS, live=True)
         self.tap = tap
 
     def write(self, rec: StepRecord) -> None:
@@ -312,16 +330,27 @@ class _TickLog:
 
 class _Belief:
     """What the loop believed during a run (per period: loop and trajectory times, the odometry
-    pose, the measured speed, the enable flag), and the progress calls."""
+    pose, the measured speed, the enable flag), and the progress calls.
 
-    def __init__(self, traj: Trajectory, progress: Progress | None):
+    ``keep=False`` (long runs, D3): the odometry metrics are streamed
+    (:class:`runtime.metrics.MetricsStream`) and only the last :data:`_TAIL` periods are kept,
+    so memory does not grow with the run's length."""
+
+    def __init__(self, traj: Trajectory, progress: Progress | None, *, keep: bool = True):
         self.traj = traj
         self.progress = progress
-        self.rows: list[tuple[float, float, float, float, float, float, bool]] = []
+        self.keep = keep
+        self.periods = 0
+        self.rows: list[tuple[float, float, float, float, float, float, bool]] | deque = (
+            [] if keep else deque(maxlen=_TAIL))
+        self.stream = None if keep else MetricsStream(traj, odometry=True)
 
     def add(self, rec: StepRecord) -> None:
         self.rows.append((rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v, rec.enable))
-        if self.progress is not None and len(self.rows) % _PROGRESS_EVERY == 0:
+        self.periods += 1
+        if self.stream is not None:
+            self.stream.add(rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v)
+        if self.progress is not None and self.periods % _PROGRESS_EVERY == 0:
             d = self.traj.duration
             self.progress(min(rec.ref_time / d, 1.0) if d > 0 else 1.0, rec.ref_time, d)
 
@@ -335,6 +364,8 @@ class _Belief:
 
     def metrics(self) -> dict:
         """The ``odometry_*`` metrics of the run."""
+        if self.stream is not None:
+            return self.stream.result()
         a = self.array()
         return odometry_metrics(self.traj, t=a[:, 0], ref_time=a[:, 1], x=a[:, 2], y=a[:, 3],
                                 theta=a[:, 4], v=a[:, 5])
@@ -431,9 +462,10 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     loop_kwargs.setdefault("post_fault_s", SERIAL_POST_FAULT_S)
     cfg = make_loop_config(design, traj, controller=controller, geometry=geo, start_pose=pose,
                            **loop_kwargs)
-    belief = _Belief(traj, progress)
+    belief = _Belief(traj, progress, keep=False)  # a real run may last hours (D3)
     tap = _CounterTap(backend)
     sink: _TickLog | None = None
+    metrics_log_error = ""
     try:
         sink = _TickLog(log, tap) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
@@ -445,6 +477,8 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     else:
         if sink is not None:
             sink.log.close()
+            if sink.log.error:
+                metrics_log_error = sink.log.error
     finally:
         backend.close()
     ev, st = res.events, backend.stats
@@ -469,6 +503,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     if traj.door is not None:
         metrics["collision"] = contact
     metrics.update(_loop_summary(res, controller, design, None))
+    log_error = metrics_log_error or res.events.log_error
+    if log_error:  # S18: the run went on; the metrics say what the log lacks
+        metrics["log_error"] = log_error
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return SerialRun(json_safe(metrics), res, traj, backend)
 

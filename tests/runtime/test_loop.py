@@ -392,3 +392,72 @@ def test_a_signal_stop_holds_at_rest_before_deactivating(paper_model, design, li
     assert abs(truth[off, 3]) < 0.01 and abs(truth[off, 4]) < 0.02
     assert res.records[off].t - res.records[stopped].t >= 1.0
     assert np.min(truth[stopped - 50:, 3]) > -0.005  # the stop did not reverse
+
+
+# ---------------------------------------------------------------------------- logging (S18)
+
+
+class _FullSink:
+    """A record sink whose disk fills up after ``n`` records (OSError ENOSPC)."""
+
+    def __init__(self, n):
+        self.n, self.rows = n, []
+
+    def write(self, rec):
+        import errno
+
+        if len(self.rows) >= self.n:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.rows.append(rec)
+
+
+def test_a_log_that_fails_mid_run_never_brakes_the_chair(paper_model, design, line):
+    """S18: ENOSPC under the log while driving at speed: one warning line, the run goes on to
+    the end of the path (no brake, no stop), the records and what the sink took are kept."""
+    from runtime.log import LogWarning
+
+    sink = _FullSink(250)  # 5 s: the chair drives at 0.5 m/s
+    with pytest.warns(LogWarning) as caught:
+        res, be, truth, cfg = _run(paper_model, design, line, log=sink)
+    assert len(caught) == 1 and "No space left on device" in str(caught[0].message)
+    ev = res.events
+    assert ev.completed and ev.fault_detected_s is None
+    assert "No space left on device" in ev.log_error and "t = 5.00 s" in ev.log_error
+    k = len(sink.rows)
+    assert k == 250 and truth[k, 3] > 0.4  # moving when the log failed
+    # the commands after the failure: still driving, enabled, until the end-of-path stop
+    after = [w for w in be.writes if w[0] > res.records[k].t][:100]
+    assert all(enable for *_, enable in after) and max(abs(u1) for _, u1, _, _ in after) > 0.1
+    assert len(res.records) > k + 100
+
+
+def test_a_full_disk_under_a_simulated_run_keeps_the_log_and_the_metrics(tmp_path,
+                                                                          monkeypatch):
+    """``simulate --log`` on a disk that fills up mid-run: the run completes, the metrics come
+    back (with ``log_error``), the log holds the whole rows written before."""
+    from pathlib import Path
+
+    import runtime.atomicfile as af
+    from runtime.artefact import load_design
+    from runtime.log import LogWarning
+    from simulation.harness import simulate_run
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+    budget = [200_000]  # bytes: some 600 rows of the simulated log's columns
+    real_write = af._RawFile.write
+
+    def full(self, b):
+        if budget[0] <= 0:
+            raise af.OutputError(self.target, "cannot be written (No space left on device)")
+        n = min(len(b), budget[0])
+        budget[0] -= n
+        return real_write(self, bytes(b[:n]))
+    monkeypatch.setattr(af._RawFile, "write", full)
+    p = tmp_path / "run.csv"
+    with pytest.warns(LogWarning):
+        run = simulate_run(d, "door", controller="pid", log=str(p))
+    m = run.metrics
+    assert m["completed"] and "No space left on device" in m["log_error"]
+    cols = read_log(p)
+    assert 100 < len(cols["t"]) < len(run.t)
+    assert np.all(np.diff(cols["k"]) == 1)  # whole rows, in order, from the first period

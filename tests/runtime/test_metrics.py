@@ -346,3 +346,66 @@ def test_odometry_metrics_are_the_same_metrics_under_their_own_names():
     assert "odometry_min_door_clearance_m" not in o and o["odometry_final_speed_mps"] == 0.0
     assert odometry_metrics(sq, t=[], x=[], y=[], theta=[], v=[]) == {
         "odometry_null_reason": "no finite odometry pose was recorded"}
+
+
+# ---------------------------------------------------------------------------- streaming (D3)
+
+
+@pytest.mark.parametrize("path,fault", [("door", None), ("square", "stuck_wheel@20"),
+                                        ("door", "encoder_dropout@5")])
+def test_streamed_metrics_equal_the_whole_run_evaluation(path, fault):
+    """MetricsStream folds blocks (here of 97 periods, to cross many block edges) into the
+    same document :func:`evaluate` computes from the whole run, and the same for the
+    odometry's metrics."""
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.metrics import MetricsStream, evaluate, odometry_metrics
+    from simulation.harness import simulate_run
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+    run = simulate_run(d, path, controller="pid", faults=[fault] if fault else [])
+    recs = run.result.records
+    ft = float(fault.split("@")[1]) if fault else None
+    truth = MetricsStream(run.trajectory, fault_time_s=ft, block=97)
+    odo = MetricsStream(run.trajectory, odometry=True, block=97)
+    for r, q in zip(recs, run.truth):
+        truth.add(r.t, r.ref_time, q[0], q[1], q[2], q[3])
+        odo.add(r.t, r.ref_time, r.x, r.y, r.theta, r.v)
+    det = run.result.events.fault_detected_s if fault else None
+    got = truth.result(fault_detected_t=det, aborted=not run.result.events.completed)
+    want = evaluate(run.trajectory, t=run.t, ref_time=run.ref_time, x=run.truth[:, 0],
+                    y=run.truth[:, 1], theta=run.truth[:, 2], v=run.truth[:, 3],
+                    fault_time_s=ft, fault_detected_t=det,
+                    aborted=not run.result.events.completed)
+    assert set(got) == set(want)
+    for k, v in want.items():
+        if isinstance(v, float):
+            assert got[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+        else:
+            assert got[k] == v, k
+    if fault:
+        assert want["stopped_s"] is not None
+    o_want = odometry_metrics(run.trajectory, t=run.t, ref_time=run.ref_time,
+                              x=[r.x for r in recs], y=[r.y for r in recs],
+                              theta=[r.theta for r in recs], v=[r.v for r in recs])
+    o_got = odo.result()
+    assert set(o_got) == set(o_want)
+    for k, v in o_want.items():
+        assert o_got[k] == (pytest.approx(v, rel=1e-12, abs=1e-15) if isinstance(v, float)
+                            else v), k
+
+
+def test_a_simulated_run_without_records_streams_its_metrics():
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from simulation.harness import simulate_run
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+    kept = simulate_run(d, "door", controller="pid").metrics
+    streamed = simulate_run(d, "door", controller="pid", keep_records=False)
+    assert streamed.result.records == () and streamed.truth.shape == (0, 5)
+    for k, v in kept.items():
+        if isinstance(v, float) and not k.startswith("step_us"):
+            assert streamed.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
