@@ -39,6 +39,14 @@ plus a floor, for ``growth_steps`` periods) -- switches both loops to the PID fa
 period (the PID increment replaces the neural one before anything is output), latched until
 :func:`drive_init` (:func:`drive_reset` keeps the latch and the adapted weights).
 
+Bounded over hours (D3): :func:`drive_anchor`, which the loop applies every
+:data:`ANCHOR_EVERY` periods, keeps the adapted weights of each loop near the trained ones --
+a leak toward them with time constant ``anchor_tau`` [s] and a projection onto the ball of
+radius ``max_deviation`` times the trained weights' norm around them -- so a slow drift of the
+online learning (noise, a plant unlike the design's) cannot accumulate over a long run into
+growing outputs or the weight bound. It is a separate step: :func:`drive_step` (and the
+generated C of it) is unchanged.
+
 Implementation (speed, SAFETY/STYLE "no hidden state"). The step stays a pure function of
 (coeffs, state, inputs) that returns a new state; it never writes into the arrays of the state it
 was given (callers keep old states: training compares ``st.u`` before and after a step). To keep
@@ -77,6 +85,8 @@ __all__ = [
     "drive_init",
     "drive_reset",
     "drive_step",
+    "drive_anchor",
+    "ANCHOR_EVERY",
     "nn_forward",
     "nn_inputs",
 ]
@@ -85,6 +95,9 @@ FALLBACK_NONE = 0
 FALLBACK_NONFINITE = 1
 FALLBACK_WEIGHT_BOUND = 2
 FALLBACK_ERROR_GROWTH = 3
+
+#: periods between two applications of :func:`drive_anchor` in the loop
+ANCHOR_EVERY = 50
 
 def _vecdot_sum(a, b):
     """``np.vecdot`` for numpy < 2 (a reduction along the last axis: also row by row)."""
@@ -162,6 +175,7 @@ class _StepConstants:
     ix_weights: tuple  # index of the hidden weights in the packed array, (..., 2, H, 3)
     ix_output: tuple  # index of the output weights, (..., 2, H)
     ix_views: tuple  # per-loop indices (hidden_v, hidden_w, output_v, output_w)
+    anchor_radius: np.ndarray  # (2,) largest distance of each loop's weights from the trained
 
 
 @dataclass(frozen=True)
@@ -199,6 +213,10 @@ class DriveCoeffs:
     growth_steps: int = 5
     tau_ref: float = 0.5  # [s] lag of the target envelope
     tau_env: float = 2.0  # [s] decay of the target envelope
+    # D3: the adapted weights leak toward the trained ones with this time constant [s]
+    # (inf: no leak) and stay within max_deviation x |trained| of them (inf: no ball)
+    anchor_tau: float = 600.0
+    max_deviation: float = 0.5
     consts: _StepConstants = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -226,7 +244,9 @@ class DriveCoeffs:
             zero=_ro(0.0), one_int=_ro_int(1), true2=_ro_bool([True, True]),
             false2=_ro_bool([False, False]),
             ix_weights=(Ellipsis, slice(0, 3)), ix_output=(Ellipsis, 3),
-            ix_views=_view_index((hidden[0].shape[-2], hidden[1].shape[-2])))
+            ix_views=_view_index((hidden[0].shape[-2], hidden[1].shape[-2])),
+            anchor_radius=_ro(_anchor_radius(hidden, output, self.max_deviation,
+                                             self.weight_bound)))
         object.__setattr__(self, "consts", k)
 
 
@@ -323,6 +343,15 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
                         else (0.0, 0.0)),
         growth_floor=_ro([0.1 * lim.v_max, 0.1 * lim.w_max]),
     )
+
+
+def _anchor_radius(hidden, output, max_deviation: float, weight_bound: float) -> np.ndarray:
+    """(2,) the radius of each loop's ball around its trained weights (D3)."""
+    out = []
+    for h, o in zip(hidden, output):
+        norm = float(np.sqrt(np.sum(np.square(h)) + np.sum(np.square(o))))
+        out.append(max_deviation * (norm if norm > 0.0 else weight_bound))
+    return np.array(out)
 
 
 def compensator_dc_sign(A, B, C, D) -> np.ndarray:
@@ -570,3 +599,36 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         e1=e, e2=e1, u=u, u_chair=u_chair, xk=zk[..., 2:], hidden=hid, output=out,
         grad_hidden=ghid, grad_output=gout, t_lag=t_lag, env=env, grow_count=grow_count,
         fallback=fallback, reason=reason, packed=packed)
+
+
+# --------------------------------------------------------------------------- bounded (D3)
+
+def drive_anchor(coeffs: DriveCoeffs, state: DriveState, *, periods: int = 1) -> DriveState:
+    """Pull the adapted weights back toward the trained ones (D3: bounded over hours).
+
+    ``w <- w0 + (w - w0) exp(-periods ts / anchor_tau)``, then each loop's ``w - w0`` is
+    projected onto the ball of radius ``max_deviation |w0|`` (:attr:`_StepConstants.anchor_radius`).
+    The learning between two calls is untouched; the latch, signals and gradients are kept.
+    A PID controller or a non-adaptive one is returned as it is.
+
+    Parameters
+    ----------
+    coeffs, state : as for :func:`drive_step` (any batch shape)
+    periods : periods since the last call (the leak's time step is ``periods * ts``)
+    """
+    c = coeffs
+    if c.controller != "nn" or not c.adapt:
+        return state
+    k = c.consts
+    p, g = _state_packed(state)
+    d = p - k.packed
+    if np.isfinite(c.anchor_tau) and c.anchor_tau > 0.0:
+        d = d * np.exp(-periods * c.ts / c.anchor_tau)
+    flat = d.reshape(d.shape[:-2] + (-1,))
+    norm = np.sqrt(_vecdot(flat, flat))  # (..., 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(norm > k.anchor_radius, k.anchor_radius / norm, 1.0)
+    p = k.packed + d * scale[..., None, None]
+    hid, out, ghid, gout, packed = _packed_fields(p, g, k.ix_views)
+    return state._replace(hidden=hid, output=out, grad_hidden=ghid, grad_output=gout,
+                          packed=packed)

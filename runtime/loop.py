@@ -83,7 +83,8 @@ import numpy as np
 
 from .artefact import DriveDesign
 from .clock import RealClock, SimClock
-from .drive import DriveCoeffs, DriveState, drive_coeffs, drive_init, drive_reset, drive_step
+from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_coeffs,
+                    drive_init, drive_reset, drive_step)
 from .errors import ChairpilotError
 from .log import CsvLog, LogWarning
 from .model import Geometry, TrackerGains
@@ -477,6 +478,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         measured[0], measured[1] = d.v_meas, d.w_meas
         step = drive_step if c.engine is None else c.engine.drive_step
         u, drive = step(c.coeffs, drive, target, measured, learn=d.learn)
+        if s.k % ANCHOR_EVERY == 0 and d.learn:  # D3: learning bounded over hours
+            drive = drive_anchor(c.coeffs, drive, periods=ANCHOR_EVERY)
         u_c = u.tolist()
         u_v, u_w = drive.u.tolist()
         e_v, e_w = d.v_target - d.v_meas, d.w_target - d.w_meas

@@ -393,3 +393,62 @@ def test_reference_feedforward_reaches_the_compensator_and_can_be_switched_off(c
     u_off, _ = drive_step(off, drive_init(off), target, target)
     assert np.allclose(u_off, 0.0)
     assert np.allclose(design.feedforward, [1 / design.p11.dcgain(), 1 / design.p22.dcgain()])
+
+
+# ---------------------------------------------------------------------------- bounded (D3)
+
+
+def _deviation(coeffs, st):
+    from runtime.drive import _state_packed
+
+    p, _ = _state_packed(st)
+    d = (p - coeffs.consts.packed).reshape(2, -1)
+    return np.sqrt(np.sum(d * d, axis=1))
+
+
+@pytest.mark.parametrize("anchored", [False, True])
+def test_online_learning_stays_near_the_trained_weights_with_the_anchor(anchored):
+    """Ten minutes of periods on a chair that answers 90 % of each target with noise, at a
+    high learning rate: the weights drift steadily away from the trained ones (measured: 1.1
+    per 10 min at rate 10, linearly; an hour reaches the weight bound and the fallback) unless
+    the anchor holds them within max_deviation of the trained ones."""
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.drive import ANCHOR_EVERY, drive_anchor
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+    coeffs = drive_coeffs(d, "nn", learning_rate=20.0)
+    st = drive_init(coeffs)
+    rng = np.random.default_rng(2)
+    n = 30000  # 10 min at 20 ms
+    t = np.arange(n) * coeffs.ts
+    target = np.stack([0.3 * np.sin(0.5 * t), 0.4 * np.sin(1.1 * t)], axis=1)
+    meas = 0.9 * target + 0.05 * rng.standard_normal((n, 2))
+    for k in range(n):
+        _, st = drive_step(coeffs, st, target[k], meas[k])
+        if anchored and k % ANCHOR_EVERY == 0:
+            st = drive_anchor(coeffs, st, periods=ANCHOR_EVERY)
+    dev = _deviation(coeffs, st)
+    radius = coeffs.consts.anchor_radius
+    print(f"anchored={anchored}: fallback {bool(st.fallback)}, deviation {dev.round(3)} / "
+          f"radius {radius.round(3)}")
+    if anchored:
+        assert not bool(st.fallback) and np.all(dev <= radius * (1 + 1e-9))
+    else:
+        assert bool(st.fallback) or np.any(dev > 1.5 * radius)
+
+
+def test_the_anchor_leaves_pid_and_frozen_controllers_alone():
+    from pathlib import Path
+
+    from runtime.artefact import load_design
+    from runtime.drive import drive_anchor
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
+    for coeffs in (drive_coeffs(d, "pid"), drive_coeffs(d, "nn", adapt=False)):
+        st = drive_init(coeffs)
+        assert drive_anchor(coeffs, st, periods=50) is st
+    coeffs = drive_coeffs(d, "nn")
+    st = drive_init(coeffs)
+    assert np.all(_deviation(coeffs, drive_anchor(coeffs, st, periods=50)) == 0.0)

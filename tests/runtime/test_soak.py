@@ -1,7 +1,8 @@
-"""D3: long runs do not degrade -- no memory growth (tracemalloc), no drift in loop time.
+"""D3: long runs do not degrade -- no memory growth (tracemalloc), no drift in loop time, and
+online learning that stays bounded (output peaks and tracking error do not grow).
 
-The loop drives laps of the 10 m square on the simulated chair. The default run is about one
-simulated minute; the full hour is ``-m slow``.
+The loop drives laps of the 10 m square on the simulated chair. The default runs are about one
+and twenty simulated minutes; the full hour and three hours are ``-m slow``.
 """
 
 from __future__ import annotations
@@ -104,3 +105,85 @@ def test_soak_one_simulated_hour():
     _check(s, max_growth_bytes=32e3, max_drift=1.5)  # wall-clock ratio in one run: machine
     # noise alone measured 1.35 on the shared 2-core machine; a real per-step leak over 180,000
     # steps grows far beyond that (same bound as tests/runtime/test_loop.py's hour soak)
+
+
+# ---------------------------------------------------------------------------- learning (D3)
+
+
+def _learning_soak(seconds: float, *, window_s: float = 120.0, trace_s: float = 30.0) -> dict:
+    """Drive ``seconds`` of laps with the adapting network; per window of ``window_s``: the
+    peak loop outputs |u_v|, |u_w| and the largest true cross-track error; the end-of-run
+    metrics streamed (MetricsStream) as a long run computes them; tracemalloc over the last
+    ``trace_s`` of tracking (the loop, the stream and this probe's fixed buffers)."""
+    from runtime.metrics import MetricsStream, extended_path, point_to_polyline
+
+    traj = _laps_path(seconds)
+    chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=DESIGN.ts,
+                     limits=DESIGN.limits)
+    cfg = make_loop_config(DESIGN, traj, controller="nn")
+    stream = MetricsStream(traj)
+    path = extended_path(traj.path_xy)
+    per = int(round(window_s / DESIGN.ts))
+    buf = np.zeros((per, 2))
+    windows: list[tuple[float, float, float]] = []
+    state = {"k": 0, "uv": 0.0, "uw": 0.0}
+    mem: list[tuple[float, int]] = []
+    t_trace = traj.duration - trace_s
+
+    def on_record(rec):
+        q = chair.true_pose
+        stream.add(rec.t, rec.ref_time, q[0], q[1], q[2], chair.true_velocity[0])
+        if rec.mode != "running":
+            return
+        k = state["k"]
+        buf[k] = q[0], q[1]
+        state["uv"] = max(state["uv"], abs(rec.u_v))
+        state["uw"] = max(state["uw"], abs(rec.u_w))
+        state["k"] = k + 1
+        if k + 1 == per:
+            windows.append((state["uv"], state["uw"],
+                            float(np.max(point_to_polyline(buf, path)))))
+            state.update(k=0, uv=0.0, uw=0.0)
+        if rec.ref_time >= t_trace and rec.ref_time < traj.duration - 2.0:
+            if not tracemalloc.is_tracing():
+                tracemalloc.start()
+            if rec.k % 100 == 0:
+                mem.append((rec.t, tracemalloc.get_traced_memory()[0]))
+
+    try:
+        res = run_loop(chair, cfg, clock=SimClock(DESIGN.ts), on_record=on_record,
+                       keep_records=False)
+    finally:
+        tracemalloc.stop()
+    return {"result": res, "windows": np.array(windows), "mem": np.array(mem, dtype=float),
+            "metrics": stream.result(aborted=not res.events.completed)}
+
+
+def _check_learning(s: dict) -> None:
+    res, w = s["result"], s["windows"]
+    assert res.events.completed and res.events.fault_detected_s is None
+    assert not bool(res.state.drive.fallback)  # the network never fell back (S7)
+    assert len(w) >= 8
+    first, last = w[1], w[-1]  # (the first window holds the start-up)
+    print(f"\nwindows of {len(w)}: peak |u_v| {first[0]:.3f} -> {last[0]:.3f}, |u_w| "
+          f"{first[1]:.3f} -> {last[1]:.3f}, max cross-track {100 * first[2]:.2f} -> "
+          f"{100 * last[2]:.2f} cm; metrics rms {100 * s['metrics']['rms_cross_track_m']:.2f} cm")
+    # output peaks and tracking error do not grow (D3)
+    assert np.all(w[1:, 0] <= 1.15 * first[0] + 0.02) and np.all(w[1:, 1] <= 1.15 * first[1] + 0.02)
+    assert np.all(w[1:, 2] <= 1.25 * first[2] + 0.005)
+    assert s["metrics"]["max_cross_track_m"] < 0.1
+    # memory: flat; the growth over the traced window, per hour, far below 10 MB/h
+    m = s["mem"]
+    assert len(m) >= 8
+    rate = np.polyfit(m[:, 0], m[:, 1], 1)[0] * 3600.0  # [bytes per hour]
+    print(f"traced memory growth {rate / 1e6:.3f} MB/h over {m[-1, 0] - m[0, 0]:.0f} s")
+    assert rate < 10e6
+
+
+def test_soak_twenty_simulated_minutes_of_learning():
+    _check_learning(_learning_soak(1200.0))
+
+
+@pytest.mark.slow
+def test_soak_three_simulated_hours_of_learning():
+    _check_learning(_learning_soak(3 * 3600.0, window_s=600.0, trace_s=120.0))
