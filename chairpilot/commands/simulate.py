@@ -145,7 +145,8 @@ def command_simulate(args) -> int:
     try:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
-                           start=pose, progress=progress, engine=_engine(args, design))
+                           start=pose, progress=progress, engine=_engine(args, design),
+                           keep_records=False)  # D3: metrics streamed, memory flat
     finally:
         if progress is not None:
             progress.close()
@@ -172,7 +173,7 @@ def command_run(args) -> int:
         run_one = functools.partial(
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
-            start=pose)
+            start=pose, keep_records=False)
     else:
         if not args.port:
             raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
