@@ -45,6 +45,7 @@ Example
 from __future__ import annotations
 
 import math
+import warnings
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -54,7 +55,8 @@ import numpy as np
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
 from runtime.errors import ArtefactError, ChairpilotError
-from runtime.log import CsvLog
+from runtime.log import LogWarning
+from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
                              odometry_metrics)
@@ -228,7 +230,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     belief = _Belief(traj, progress, keep=keep_records)
     fault_t = faults[0].t if faults else None
     stream = None if keep_records else MetricsStream(traj, fault_time_s=fault_t)
-    sink = CsvLog(log, SIMULATED_LOG_FIELDS, live=True) if log else None
+    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj, live=True) if log else None
+    log_failure: list[str] = []  # S18: a log that raised (a CSV log keeps its own error)
 
     def on_record(rec: StepRecord) -> None:
         q = chair.true_pose
@@ -239,8 +242,14 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         else:
             stream.add(rec.t, rec.ref_time, q[0], q[1], q[2], vel[0])
         belief.add(rec)
-        if sink is not None:
-            sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
+        if sink is not None and not log_failure:
+            try:
+                sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
+            except OSError as exc:  # logging never stops the chair (S18)
+                reason = getattr(exc, "reason", None) or exc.strerror or type(exc).__name__
+                log_failure.append(f"{log}: the log could not be written at t = {rec.t:.2f} s "
+                                   f"({reason}); the run goes on without it")
+                warnings.warn(log_failure[0], LogWarning, stacklevel=2)
 
     try:
         res = run_loop(tap, cfg, clock=clock, on_record=on_record,
@@ -266,9 +275,13 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
     if sink is not None:
-        sink.close()
-        if sink.error:  # S18: the run went on; the metrics say what the log lacks
-            metrics["log_error"] = sink.error
+        if log_failure:
+            sink.finish()  # keeps what it holds, never raises
+        else:
+            sink.close()
+        error = getattr(sink, "error", None) or (log_failure[0] if log_failure else None)
+        if error:  # S18: the run went on; the metrics say what the log lacks
+            metrics["log_error"] = error
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
 
 
@@ -318,10 +331,12 @@ class _CounterTap:
 
 class _TickLog:
     """The serial run's log: each StepRecord with the counters of its frame (:data:`RUN_LOG_FIELDS`),
-    a :class:`runtime.log.CsvLog` the caller closes (or finishes after a failure, S11)."""
+    a :class:`runtime.log.CsvLog` or :class:`runtime.mcaplog.McapLog` the caller closes (or
+    finishes after a failure, S11)."""
 
-    def __init__(self, path: str, tap: _CounterTap):
-        self.log = CsvLog(path, RUN_LOG_FIELDS, live=True)
+    def __init__(self, path: str, tap: _CounterTap, scene: Trajectory | None = None):
+        # CSV (live: in place from its first row, S18), or MCAP for .mcap
+        self.log = open_log(path, RUN_LOG_FIELDS, scene=scene, live=True)
         self.tap = tap
 
     def write(self, rec: StepRecord) -> None:
@@ -467,7 +482,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     sink: _TickLog | None = None
     metrics_log_error = ""
     try:
-        sink = _TickLog(log, tap) if log else None
+        sink = _TickLog(log, tap, traj) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
                        log=sink, keep_records=False, on_record=belief.add)
     except BaseException:
@@ -477,7 +492,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     else:
         if sink is not None:
             sink.log.close()
-            if sink.log.error:
+            if getattr(sink.log, "error", None):
                 metrics_log_error = sink.log.error
     finally:
         backend.close()
