@@ -564,7 +564,10 @@ def test_closed_loop_square_on_the_emulator_meets_the_simulation(side):
     assert got["rms_cross_track_m"] == pytest.approx(sim["rms_cross_track_m"], abs=3e-3)
     assert got["final_position_error_m"] == pytest.approx(sim["final_position_error_m"],
                                                           abs=1e-2)
-    assert abs(len(q) - sim["steps"]) <= 20
+    # the same run, period for period, up to the hold after the stop (S13): it ends once the
+    # chair is measured at rest, which the ODrive's zero set-points (no brake) reach later than
+    # the simulated chair's brakes (measured 78-153 periods more), never beyond its time-out
+    assert -20 <= len(q) - sim["steps"] <= 20 + round(cfg.hold_timeout_s / design.ts)
     if side == "door":
         assert not got["collision"] and got["min_door_clearance_m"] == pytest.approx(
             sim["min_door_clearance_m"], abs=1e-2)
