@@ -258,6 +258,9 @@ class WhillChair(DeviceContext):
         self.note = COMMAND_TIMEOUT_NOTE
         self.stream_period_s: float | None = None  # measured at configure (read back)
         self.fault_reason: str | None = None
+        # the chair reported itself off or an error code while ACTIVE (S12: the loop writes
+        # zero with the brakes on from then; configure() clears it)
+        self.disarmed = False
         self.trip_t: float | None = None  # loop time [s] of the first fault while ACTIVE
         self.trip_status = 0
         self.disconnect_reason: str | None = None
@@ -297,6 +300,7 @@ class WhillChair(DeviceContext):
                                 f"{io_reason(exc)}") from None
         self._serial = ser
         self.fault_reason = None
+        self.disarmed = False
         try:
             ser.reset_input_buffer()
             self._send(stop_sending_data())
@@ -488,6 +492,8 @@ class WhillChair(DeviceContext):
                                  int(round(w.left * k)) & mask, self._seq, valid=True)
         if self.state is WhillState.ACTIVE:
             problem = self._not_ready(d)
+            if problem is not None:
+                self.disarmed = True
             if problem is not None and self.fault_reason is None:
                 self._fault(problem)
         return self.fault_reason is None

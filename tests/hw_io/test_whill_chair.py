@@ -265,6 +265,8 @@ def test_faults_while_driving_invalidate_frames_and_name_the_cause(emulated, kin
     assert not after[-1].valid and not any(m.valid for m in after[-10:])
     assert chair.stats.device_trips == 1 and chair.trip_t is not None
     assert emu.device.native == (0, 0)  # neutral from the fault on
+    # S12: a chair that reports itself off or an error code is disarmed: the loop writes zero
+    assert chair.disarmed is (kind in ("power_off", "error"))
 
 
 def test_disconnect_gives_invalid_reads_and_no_reactivation(emulated):
