@@ -30,8 +30,8 @@ start pose, or at ``start`` within the start tolerance of it
 relative to where the chair stands when it is armed.
 
 :func:`task_failure` says in one line why a run that ran did not succeed (not completed, a
-collision with the door frame, a latched fault, a disconnect, a device that braked by itself),
-or None: the commands exit 1 with it.
+collision with the door frame, a fault scheduled after the run ended, a latched fault, a
+disconnect, a device that braked by itself), or None: the commands exit 1 with it.
 
 This module imports the runtime, hw_io and the simulation only -- never the design stage or its
 libraries.
@@ -54,7 +54,8 @@ import numpy as np
 
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
-from runtime.errors import ArtefactError, ChairpilotError
+from runtime.crosscheck import calibration_for_design, check_plant_for_design
+from runtime.errors import ArtefactError, ChairpilotError, ChairpilotWarning
 from runtime.log import LogWarning
 from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
@@ -70,7 +71,7 @@ from .sim_chair import SimChair
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
            "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
-           "disconnect_message", "device_trip_message", "task_failure"]
+           "disconnect_message", "device_trip_message", "task_failure", "faults_after_the_end"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
 #: about once per simulated second (fraction in [0, 1] of the trajectory's duration)
@@ -124,8 +125,9 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
     """The simulated chair: the design's nominal plant and geometry, or a TRUE model file's.
 
     The chair is sampled at the design's period; its input range and brake limits come from
-    the model file when given (else the design's limits); a model file whose ``[sampling] ts``
-    differs from the design's is refused. ``family`` (without ``plant_file``)
+    the model file when given (else the design's limits); a model file whose encoder, or
+    whose ``[sampling] ts``, differs from the design's is refused
+    (:func:`runtime.crosscheck.check_plant_for_design`). ``family`` (without ``plant_file``)
     picks a member of the design's uncertainty family: parameters in [-1, 1]^n (see
     :class:`simulation.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
     """
@@ -139,29 +141,18 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
         return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,
                         limits=design.limits, seed=seed, **kwargs)
     model = load_model(plant_file)
-    _check_plant_period(model, design)
+    check_plant_for_design(model, design)
     return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
 
 
-def _check_plant_period(model, design: DriveDesign) -> None:
-    """A TRUE model file that states a sampling period must state the design's (SAFETY D5):
-    the loop runs at the design's ts, and a chair file made for another period is another
-    setup. A file without ``[sampling]`` describes the continuous plant only and is accepted."""
-    if "sampling" in model.defaults_used:
-        return
-    if abs(model.ts - design.ts) > 1e-9 * max(model.ts, design.ts):
-        raise ChairpilotError(f"{model.source}: [sampling] ts = {model.ts:g} s differs from the "
-                              f"design's ts = {design.ts:g} s ({design.source}); the simulated "
-                              "chair runs at the design's period (use the model file the design "
-                              "was made from, or leave [sampling] out of the plant file)")
-
-
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
-    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``)."""
+    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
+    refused when the calibration was fitted for another chair
+    (:func:`runtime.crosscheck.calibration_for_design`)."""
     if calibration is None:
         return design.geometry
-    return load_calibration(calibration).geometry(design.geometry)
+    return calibration_for_design(load_calibration(calibration), design)
 
 
 def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",
@@ -274,6 +265,10 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
+        # (the loop time of the last period: the belief keeps at least its tail, D3)
+        late = faults_after_the_end(faults, float(belief.rows[-1][0]) if belief.rows else 0.0)
+        if late:
+            metrics["faults_never_injected"] = late
     if sink is not None:
         if log_failure:
             sink.finish()  # keeps what it holds, never raises
@@ -283,6 +278,17 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         if error:  # S18: the run went on; the metrics say what the log lacks
             metrics["log_error"] = error
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
+
+
+def faults_after_the_end(faults: Sequence[Fault], end_s: float) -> list[str]:
+    """The faults (``NAME@SECONDS``) scheduled after a run that ended at loop time ``end_s``
+    [s]: they were never injected, so the run tested nothing of them; each is also issued as
+    a :class:`runtime.errors.ChairpilotWarning` (the commands print it and exit 1)."""
+    late = [f"{f.name}@{f.t:g}" for f in faults if f.t > end_s]
+    for spec in late:
+        warnings.warn(f"fault {spec} is scheduled after the run ended (t = {end_s:.2f} s): it "
+                      "was never injected", ChairpilotWarning, stacklevel=2)
+    return late
 
 
 def _check_chair_pose(chair, pose: tuple[float, float, float]) -> None:
@@ -592,6 +598,9 @@ def task_failure(metrics: dict) -> str | None:
     if metrics.get("collision"):
         src = " (by odometry)" if metrics.get("metrics_source") == "odometry" else ""
         return f"the chair's footprint touched the door frame{src}: collision"
+    if metrics.get("faults_never_injected"):
+        return (f"the fault {', '.join(metrics['faults_never_injected'])} was never injected "
+                "(scheduled after the run ended): the run does not show its detection")
     reasons = ", ".join(metrics.get("reasons") or ()) or "no reason recorded"
     if metrics.get("final_state") == "fault":
         det = metrics.get("fault_detected_s")
