@@ -14,18 +14,23 @@ Per period (one :func:`loop_step`, pure, explicit state):
    controlled-stop ramp;
 6. **drive loops** + compensator (:func:`runtime.drive.drive_step`) -> chair inputs (u1, u2);
 7. **gate** (:func:`runtime.supervisor.supervisor_gate`): S3 on the chair inputs, +-u_max, zero
-   and brakes unless moving in ACTIVE -> the :class:`Command` to **write**.
+   and brakes unless moving in ACTIVE;
+8. **set-points within the chair** (S12, :mod:`runtime.setpoints`): the command is scaled down
+   as a whole when it would ask either wheel for more than ``wheel_speed_max`` or the device's
+   own velocity limit (``setpoint_clamped`` in the record), and it is zero with the brakes on
+   from the period the device reports itself disarmed (an axis error, out of closed loop) ->
+   the :class:`Command` to **write**.
 
 :func:`run_loop` owns time (STYLE: ros2_control's read(time, period) / write(time, period)): it
 paces the steps with a clock (:mod:`runtime.clock`; a late cycle is never made up by a burst),
 sequences the lifecycle explicitly (:class:`Phase`: configure -> activate -> re-arm with neutral
-input for 0.5 s -> track -> stop at the end of the path -> deactivate), measures the read /
+input for 0.5 s -> track -> stop at the end of the path -> hold -> deactivate), measures the read /
 step / write durations and always deactivates the backend (brakes on), even on an exception.
 
 Termination (S11): a stop request (:class:`runtime.termination.StopRequest`, set by SIGINT,
 SIGTERM or SIGHUP inside :func:`runtime.termination.handle_termination`) is read once per
-period; it turns the sequencer to a deactivation -- a controlled stop through the backend when
-moving, then INACTIVE -- and the loop returns normally (``LoopEvents.terminated`` names the
+period; it turns the sequencer to a deactivation -- a controlled stop through the backend and
+the hold when moving, then INACTIVE -- and the loop returns normally (``LoopEvents.terminated`` names the
 signal), so the caller keeps its log and metrics. On an exception the backend gets a zero
 set-point with the brakes on and is deactivated, and a log the loop writes keeps the rows
 written so far (:meth:`runtime.log.CsvLog.finish`).
@@ -40,6 +45,15 @@ An encoder frame whose increment is implausible (S3: a jump) is not integrated: 
 re-referenced to it (:func:`runtime.odometry.odometry_rebase`), so a counter jump never enters
 the pose, and the next increment is checked against one period, not against the time since
 the last good frame (which would let a persistent jump pass as plausible after a few periods).
+
+Hold (S13): a controlled stop is not the end of a run. Once the supervisor reports the stop
+complete (mode STOPPED: zero output, brakes on), the loop keeps stepping, reading and logging
+(:attr:`Phase.HOLD`) until the chair has been measured at rest (a good frame, |v| <
+:data:`REST_V`, |w| < :data:`REST_W`) without interruption for ``hold_s`` (1 s), so the log
+shows that the chair stays put, and only then deactivates -- at rest. The hold gives up after
+``hold_timeout_s`` (the brakes stay on; the log shows why). After a safety stop or a fault the
+braked wait (``post_fault_s``) ends by the same rule while the frames are good (with a device
+gone there is nothing left to watch).
 
 The runtime does not import hw_io: backends are duck-typed (:class:`Backend`: ``configure,
 activate, read(t, dt) -> frame with t, ticks_right, ticks_left, seq, valid``, ``write(t, dt,
@@ -56,9 +70,11 @@ Example
 from __future__ import annotations
 
 import math
+import random
 import time
+import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple, Protocol
@@ -67,14 +83,16 @@ import numpy as np
 
 from .artefact import DriveDesign
 from .clock import RealClock, SimClock
-from .drive import DriveCoeffs, DriveState, drive_coeffs, drive_init, drive_reset, drive_step
+from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_coeffs,
+                    drive_init, drive_reset, drive_step)
 from .errors import ChairpilotError
-from .log import CsvLog
+from .log import CsvLog, LogWarning
 from .mcaplog import McapLog, open_log
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
 from .shared_control import SharedConfig, SharedState, shared_init, shared_step
+from .setpoints import SetpointMap, clamp_setpoints, plant_setpoint_map
 from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BAD_REFERENCE,
                          FLAG_BAD_TARGET, FLAG_DRIVE_FALLBACK, FLAG_FALLBACK,
                          FLAG_IMPLAUSIBLE_MOTION, FLAG_LATCHED, FLAG_STALE, FRAME_BAD, FRAME_OK,
@@ -101,6 +119,9 @@ __all__ = [
     "LoopResult",
     "Phase",
     "FAULT_FLAGS",
+    "REST_V",
+    "REST_W",
+    "at_rest",
     "make_loop_config",
     "loop_init",
     "loop_step",
@@ -200,7 +221,9 @@ class StepRecord(NamedTuple):
     not); supervisor state (a :class:`runtime.supervisor.Lifecycle`, a str), mode (the
     :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
     ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
-    ref_time [s]; cycle time [s]; drive_fallback (S7). The field order is the log's columns.
+    ref_time [s]; cycle time [s]; drive_fallback (S7); setpoint_clamped: the command was scaled
+    down to keep the rim speeds within the chair's and the device's limits, or zeroed for a
+    disarmed device (S12). The field order is the log's columns.
     """
 
     t: float
@@ -245,6 +268,7 @@ class StepRecord(NamedTuple):
     monitor_scale: float = 1.0
     clearance: float = -1.0
     paused: bool = False
+    setpoint_clamped: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -265,6 +289,9 @@ class LoopConfig:
     settle_s : tracking time allowed after the end of the path before the stop is requested [s]
     post_fault_s : time the loop keeps running (braked) after a safety stop or fault [s]
     arm_timeout_s : give up when the re-arm has not completed within this time [s]
+    hold_s : after a controlled stop, time the chair must be measured at rest before the loop
+        deactivates (S13) [s]
+    hold_timeout_s : longest hold [s]; after it the loop deactivates (brakes on) anyway
     start_pose : where the chair stands when armed (x [m], y [m], theta [rad]): odometry starts
         there (None: the trajectory's start pose)
     engine : the control step's engine (None: the Python kernels); an object with ``track``
@@ -272,6 +299,9 @@ class LoopConfig:
         :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
     shared : shared control (:mod:`runtime.shared_control`: the mode, the collision monitor);
         None: path following alone, the input neutral
+    setpoints : the rim-speed map and limit every command is clamped to (S12,
+        :mod:`runtime.setpoints`); None: no clamp. :func:`run_loop` replaces it by the
+        backend's own (``backend.setpoint_map(geometry, limits)``) when the backend has one
     """
 
     design: DriveDesign
@@ -286,9 +316,12 @@ class LoopConfig:
     settle_s: float = 3.0
     post_fault_s: float = 3.0
     arm_timeout_s: float = 5.0
+    hold_s: float = 1.0
+    hold_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
     shared: SharedConfig | None = None
+    setpoints: SetpointMap | None = None
 
 
 def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller: str = "nn",
@@ -296,18 +329,23 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      adapt: bool = True, learning_rate: float | None = None,
                      supervisor: SupervisorConfig | None = None, settle_s: float = 3.0,
                      post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
+                     hold_s: float = 1.0, hold_timeout_s: float = 5.0,
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
                      engine: ControlEngine | None = None,
-                     shared: SharedConfig | None = None) -> LoopConfig:
+                     shared: SharedConfig | None = None,
+                     setpoints: SetpointMap | None | str = "plant") -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
     ``supervisor`` defaults to :func:`runtime.supervisor.supervisor_config` of the design's
     limits and geometry at the design's period. ``feedforward=False`` leaves out the design's
     static reference feed-forward (the paper's structure of Fig. 1). ``settle_s``,
-    ``post_fault_s`` and ``arm_timeout_s`` [s]: see :class:`LoopConfig`. ``engine``: the
+    ``post_fault_s``, ``arm_timeout_s``, ``hold_s`` and ``hold_timeout_s`` [s]: see
+    :class:`LoopConfig`. ``engine``: the
     control step's engine, checked against these coefficients (``engine.check``).
+    ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
+    (:func:`runtime.setpoints.plant_setpoint_map`), None none.
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
@@ -319,13 +357,19 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
         design.limits, geometry, design.ts)
     if engine is not None:
         engine.check(design, coeffs)
+    if isinstance(setpoints, str):
+        if setpoints != "plant":
+            raise ChairpilotError(f"setpoints {setpoints!r} is unknown (expected 'plant', a "
+                                  "SetpointMap or None)")
+        setpoints = plant_setpoint_map(design.plant, geometry, design.limits)
     return LoopConfig(design=design, trajectory=trajectory, controller=controller, coeffs=coeffs,
                       geometry=geometry, odometry_method=odometry_method, supervisor=sup,
                       tracker=design.tracker, ts=float(design.ts), settle_s=float(settle_s),
                       post_fault_s=float(post_fault_s), arm_timeout_s=float(arm_timeout_s),
+                      hold_s=float(hold_s), hold_timeout_s=float(hold_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
-                      engine=engine, shared=shared)
+                      engine=engine, shared=shared, setpoints=setpoints)
 
 
 @keyword_only
@@ -401,7 +445,8 @@ def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
 
 def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t: float, *,
               request: str | None = None, cycle_time: float | None = None,
-              user: UserInput = NO_INPUT, scan=None) -> tuple[Command, LoopState, StepRecord]:
+              user: UserInput = NO_INPUT, scan=None,
+              disarmed: bool = False) -> tuple[Command, LoopState, StepRecord]:
     """One period of Fig. 1 (pure: everything it depends on is in its arguments).
 
     Parameters
@@ -415,6 +460,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     cycle_time : time since the previous period started [s]; default: from the previous ``t``
     user : the user's input this period (:class:`runtime.userinput.UserInput`; default neutral)
     scan : the newest range scan (:class:`runtime.collision.Scan`) or None
+    disarmed : the device reports an axis error or left closed-loop control: the command is
+        zero with the brakes on (S12), whatever the supervisor decided
 
     Returns
     -------
@@ -425,14 +472,7 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     frame, odo, frame_t, v_m, w_m = _odometry(c, s, measurement, t)
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
-    ref_time = s.ref_time
-    if s.shared is not None and s.prev_t is not None:
-        # shared control: the path's time runs at the monitor's factor, and follows the
-        # chair's own progress while the user pauses it
-        if s.prev_mode == RUNNING or s.shared.paused:
-            ref_time += (t - s.prev_t) * s.shared.rate
-    elif s.prev_mode == RUNNING and s.prev_t is not None:
-        ref_time += t - s.prev_t
+    ref_time = _advance_ref_time(s, t)
     ref = reference_at(c.trajectory, ref_time)
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
@@ -471,17 +511,20 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         measured[0], measured[1] = d.v_meas, d.w_meas
         step = drive_step if c.engine is None else c.engine.drive_step
         u, drive = step(c.coeffs, drive, target, measured, learn=d.learn)
+        if s.k % ANCHOR_EVERY == 0 and d.learn:  # D3: learning bounded over hours
+            drive = drive_anchor(c.coeffs, drive, periods=ANCHOR_EVERY)
         u_c = u.tolist()
         u_v, u_w = drive.u.tolist()
         e_v, e_w = d.v_target - d.v_meas, d.w_target - d.w_meas
     u1, u2, enable, flags, sup = supervisor_gate(c.supervisor, sup, d, u_c)
+    u1, u2, enable, clamped = _within_the_chair(c, u1, u2, enable, disarmed)
 
     rec = StepRecord(
         t=t, k=s.k, x_r=ref.x, y_r=ref.y, theta_r=ref.theta, v_r=ref.v, w_r=ref.w,
         x=odo.x, y=odo.y, theta=odo.theta, v_t=v_t, w_t=w_t, v_c=d.v_target, w_c=d.w_target,
         e_v=e_v, e_w=e_w, u_v=u_v, u_w=u_w, u1=u1, u2=u2, enable=enable,
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
-        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb)
+        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb, setpoint_clamped=clamped)
     if sh is not None and shared is not None and c.shared is not None:
         rec = rec._replace(user_x=user.x, user_y=user.y, v_user=sh.v_user, w_user=sh.w_user,
                            monitor=sh.monitor.action.value, monitor_scale=sh.monitor.scale,
@@ -491,6 +534,32 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                     ref_time=ref_time, prev_t=t,
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared)
     return Command(u1, u2, enable), new, rec
+
+
+def _advance_ref_time(s: LoopState, t: float) -> float:
+    """The reference's time this period: it runs while the path is followed (RUNNING); under
+    shared control at the monitor's factor, and with the chair's own progress while the user
+    pauses the path."""
+    if s.prev_t is None:
+        return s.ref_time
+    if s.shared is not None:
+        if s.prev_mode == RUNNING or s.shared.paused:
+            return s.ref_time + (t - s.prev_t) * s.shared.rate
+        return s.ref_time
+    return s.ref_time + (t - s.prev_t) if s.prev_mode == RUNNING else s.ref_time
+
+
+def _within_the_chair(c: LoopConfig, u1: float, u2: float, enable: bool, disarmed: bool
+                      ) -> tuple[float, float, bool, bool]:
+    """S12, after the drive level: zero with the brakes on while the device is disarmed (a
+    drive that keeps its last set-point must never be handed a non-zero one), else the command
+    clamped to the chair's rim-speed limits. Returns (u1, u2, enable, clamped)."""
+    if disarmed:
+        return 0.0, 0.0, False, bool(enable or u1 != 0.0 or u2 != 0.0)
+    if c.setpoints is not None and enable:
+        u1, u2, clamped = clamp_setpoints(c.setpoints, u1, u2)
+        return u1, u2, enable, clamped
+    return u1, u2, enable, False
 
 
 # --------------------------------------------------------------------------- run_loop
@@ -543,6 +612,7 @@ class LoopEvents:
     reasons : distinct stop/fault reasons, in order
     phase : the sequencer's last phase (a :class:`Phase` value)
     terminated : the signal that ended the run early ("SIGTERM", ...; "" none) (S11)
+    log_error : the log's write failure, one line ("" none): the run went on without it (S18)
     """
 
     completed: bool
@@ -553,6 +623,7 @@ class LoopEvents:
     reasons: tuple[str, ...]
     phase: str
     terminated: str = ""
+    log_error: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -574,7 +645,8 @@ class Phase(StrEnum):
     ACTIVATE = "activate"
     ARM = "arm"  # the neutral re-arm (S6)
     TRACK = "track"
-    STOP = "stop"  # the end-of-path stop
+    STOP = "stop"  # the end-of-path (or requested) stop
+    HOLD = "hold"  # stopped, braked, stepping and logging until at rest for hold_s (S13)
     POST = "post"  # braked after a safety stop or fault, for post_fault_s
     DEACTIVATE = "deactivate"
     DONE = "done"
@@ -584,24 +656,36 @@ class Phase(StrEnum):
 _PHASE_REQUEST: dict[Phase, str | None] = {
     Phase.CONFIGURE: Request.CONFIGURE, Phase.ACTIVATE: Request.ACTIVATE, Phase.ARM: Request.ARM,
     Phase.TRACK: None, Phase.STOP: Request.STOP, Phase.DEACTIVATE: Request.DEACTIVATE,
-    Phase.POST: None, Phase.DONE: None}
+    Phase.HOLD: None, Phase.POST: None, Phase.DONE: None}
+
+#: "at rest" for the hold (S13) [m/s], [rad/s]
+REST_V = 0.01
+REST_W = 0.02
+
+
+def at_rest(rec: StepRecord) -> bool:
+    """The period's good frame measured the chair at rest (S13's thresholds)."""
+    return rec.frame == FRAME_OK and abs(rec.v) < REST_V and abs(rec.w) < REST_W
 
 
 def _safety_stopped(phase: Phase, rec: StepRecord) -> bool:
     """A fault, or a stop the sequencer did not ask for: wait braked (phase POST)."""
-    if phase in (Phase.POST, Phase.DEACTIVATE, Phase.DONE):
+    if phase in (Phase.POST, Phase.DEACTIVATE, Phase.DONE) or (
+            phase == Phase.HOLD and rec.state != FAULT):
         return False
     return rec.state == FAULT or (phase in (Phase.ARM, Phase.TRACK) and rec.state == ACTIVE
                                   and rec.mode in (STOPPING, STOPPED) and not rec.paused)
 
 
-def _after_arm(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _after_arm(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+               ) -> Phase | None:
     if rec.mode == RUNNING:
         return Phase.TRACK
     return Phase.DEACTIVATE if rec.t - since > config.arm_timeout_s else None
 
 
-def _after_track(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _after_track(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                 ) -> Phase | None:
     end = config.trajectory.duration
     if rec.ref_time < end:
         return None
@@ -610,78 +694,116 @@ def _after_track(config: LoopConfig, rec: StepRecord, since: float) -> Phase | N
     return Phase.STOP if at_rest or rec.ref_time >= end + config.settle_s else None
 
 
-def _after_post(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+def _held(config: LoopConfig, rec: StepRecord, since: float, rest_s: float) -> bool:
+    """The hold is over: at rest for ``hold_s``, or ``hold_timeout_s`` since ``since``."""
+    return rest_s >= config.hold_s - 1e-9 or rec.t - since >= config.hold_timeout_s - 1e-9
+
+
+def _after_hold(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                ) -> Phase | None:
+    return Phase.DEACTIVATE if _held(config, rec, since, rest_s) else None
+
+
+def _after_post(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+                ) -> Phase | None:
     if not (rec.state == FAULT or rec.mode == STOPPED or rec.state == INACTIVE):
         return Phase.POST  # restart the wait while the stop is still running
     if rec.t - since < config.post_fault_s:
         return None
+    if rec.frame == FRAME_OK and not _held(config, rec, since, rest_s):
+        return None  # S13: the chair is watched until it is at rest
     return Phase.DEACTIVATE if rec.state == ACTIVE else Phase.DONE
 
 
-def _phase_when(condition: Callable[[StepRecord], bool], then: Phase
-                ) -> Callable[[LoopConfig, StepRecord, float], Phase | None]:
+_After = Callable[[LoopConfig, StepRecord, float, float], "Phase | None"]
+
+
+def _phase_when(condition: Callable[[StepRecord], bool], then: Phase) -> _After:
     """A phase that ends as soon as ``condition(record)`` holds."""
-    def after(config: LoopConfig, rec: StepRecord, since: float) -> Phase | None:
+    def after(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+              ) -> Phase | None:
         return then if condition(rec) else None
     return after
 
 
-#: per phase: the next phase after this period's record (None: stay)
-_AFTER: dict[Phase, Callable[[LoopConfig, StepRecord, float], Phase | None]] = {
+#: per phase: the next phase after this period's record, the phase's start [s] and the time the
+#: chair has been at rest [s] (None: stay)
+_AFTER: dict[Phase, _After] = {
     Phase.CONFIGURE: _phase_when(lambda r: r.state == INACTIVE, Phase.ACTIVATE),
     Phase.ACTIVATE: _phase_when(lambda r: r.state == ACTIVE, Phase.ARM),
     Phase.ARM: _after_arm,
     Phase.TRACK: _after_track,
-    Phase.STOP: _phase_when(lambda r: r.mode == STOPPED, Phase.DEACTIVATE),
+    Phase.STOP: _phase_when(lambda r: r.mode == STOPPED, Phase.HOLD),
+    Phase.HOLD: _after_hold,
     Phase.POST: _after_post,
     Phase.DEACTIVATE: _phase_when(lambda r: r.state in (INACTIVE, FAULT), Phase.DONE),
-    Phase.DONE: lambda config, rec, since: None,  # the last phase
+    Phase.DONE: lambda config, rec, since, rest_s: None,  # the last phase
 }
 
 
 def _terminate(phase: Phase, rec: StepRecord) -> Phase:
     """S11: the phase a stop request (a signal) turns ``phase`` into: a deactivation -- a
-    controlled stop first when moving, then INACTIVE -- or the end when nothing is active."""
+    controlled stop and the hold first when moving (S13), then INACTIVE -- or the end when
+    nothing is active."""
     if phase in (Phase.CONFIGURE, Phase.ACTIVATE):
         return Phase.DONE  # not active yet: the final brake and deactivation suffice
-    if phase in (Phase.DEACTIVATE, Phase.DONE):
-        return phase
-    return Phase.DEACTIVATE if rec.state == ACTIVE else Phase.DONE
+    if phase in (Phase.DEACTIVATE, Phase.DONE, Phase.STOP, Phase.HOLD):
+        return phase  # already stopping or holding: that ends in a deactivation
+    if rec.state != ACTIVE:
+        return Phase.DONE
+    return Phase.STOP if rec.mode in (RUNNING, STOPPING) else Phase.DEACTIVATE
 
 
-def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float
-                ) -> tuple[Phase, float]:
-    """The lifecycle sequencer of :func:`run_loop`: (phase, time the phase started [s])."""
+def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float,
+                rest_s: float = 0.0) -> tuple[Phase, float]:
+    """The lifecycle sequencer of :func:`run_loop`: (phase, time the phase started [s]);
+    ``rest_s``: how long the chair has been measured at rest without interruption [s]."""
     if _safety_stopped(phase, rec):
         return Phase.POST, rec.t
-    nxt = _AFTER[phase](config, rec, since)
+    nxt = _AFTER[phase](config, rec, since, rest_s)
     return (phase, since) if nxt is None else (nxt, rec.t)
+
+
+#: periods whose durations are kept exactly (21.8 min at 20 ms, 2 MB); a longer run keeps a
+#: uniform sample of this size (reservoir sampling) and the exact maxima, so the loop's memory
+#: does not grow with the run's length (D3)
+TIMING_SAMPLES = 65536
 
 
 class _Tally:
     """What :func:`run_loop` keeps of a run besides the records (the imperative shell's
-    accumulator: preallocated duration arrays, counters and the events so far)."""
+    accumulator: preallocated duration arrays -- bounded, see :data:`TIMING_SAMPLES` --,
+    counters and the events so far)."""
 
     def __init__(self, n_cap: int):
-        self.n_cap = n_cap
+        self.n_cap = n_cap = max(1, min(int(n_cap), TIMING_SAMPLES))
         self.durations = np.zeros((3, n_cap))  # read, step, write [s]
         self.cycles = np.zeros(n_cap)  # [s]
+        self.peaks = [0.0, 0.0, 0.0, 0.0]  # exact maxima of read, step, write, cycle [s]
+        self._sample = random.Random(0)  # which periods a long run keeps (deterministic)
         self.steps = self.io_errors = self.overruns = 0
         self.fault_t: float | None = None
         self.stop_t: float | None = None
         self.reasons: list[str] = []
         self.completed = False
         self.terminated = ""
+        self.log_error = ""
 
     def count(self, rec: StepRecord, reason: str, times: tuple[float, float, float, float],
               cycle: float, overrun: bool) -> None:
         """Account for one period: durations from the four perf-counter ``times`` [s]."""
         n = self.steps
-        if n < self.n_cap:
+        slot = n if n < self.n_cap else self._sample.randrange(n + 1)
+        if slot < self.n_cap:
             r0, r1, r2, r3 = times
-            self.durations[0, n], self.durations[1, n], self.durations[2, n] = (
+            self.durations[0, slot], self.durations[1, slot], self.durations[2, slot] = (
                 r1 - r0, r2 - r1, r3 - r2)
-            self.cycles[n] = cycle
+            self.cycles[slot] = cycle
+        if n >= self.n_cap:  # the exact maxima, whatever the sample keeps
+            r0, r1, r2, r3 = times
+            pk = self.peaks
+            pk[0], pk[1], pk[2] = max(pk[0], r1 - r0), max(pk[1], r2 - r1), max(pk[2], r3 - r2)
+            pk[3] = max(pk[3], cycle)
         self.steps = n + 1
         self.overruns += overrun
         if rec.flags & FAULT_FLAGS and self.fault_t is None:
@@ -696,8 +818,12 @@ class _Tally:
         """The run's timing statistics (``missed``: deadlines the clock skipped)."""
         n = min(self.steps, self.n_cap)
         d = self.durations
-        return TimingStats(read=Stats.of(d[0, :n]), step=Stats.of(d[1, :n]),
-                           write=Stats.of(d[2, :n]), cycle=Stats.of(self.cycles[1:n]),
+        stats = [Stats.of(d[0, :n]), Stats.of(d[1, :n]), Stats.of(d[2, :n]),
+                 Stats.of(self.cycles[1:n])]
+        if self.steps > self.n_cap:  # a sample: the maxima are the exact ones
+            stats = [Stats(median=x.median, p99=x.p99, max=max(x.max, pk))
+                     for x, pk in zip(stats, self.peaks)]
+        return TimingStats(read=stats[0], step=stats[1], write=stats[2], cycle=stats[3],
                            overruns=self.overruns, missed=missed, io_errors=self.io_errors)
 
 
@@ -726,9 +852,41 @@ def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = No
     """(the log run_loop owns, the sink it writes to): a path is opened here, as a CsvLog or,
     for a ``.mcap`` path, an McapLog that also draws ``scene``."""
     if isinstance(log, (str, Path)):
-        own = open_log(log, StepRecord._fields, scene=scene)
+        own = open_log(log, StepRecord._fields, scene=scene, live=True)
         return own, own
     return None, log
+
+
+def _device_setpoints(config: LoopConfig, backend: Backend) -> LoopConfig:
+    """The config with the backend's own set-point map (S12), when it declares one
+    (``backend.setpoint_map(geometry, limits) -> SetpointMap | None``)."""
+    declare = getattr(backend, "setpoint_map", None)
+    if not callable(declare):
+        return config
+    m = declare(config.geometry, config.design.limits)
+    if m is None:
+        return config
+    return replace(config, setpoints=m)
+
+
+def _disarmed(backend: Backend) -> bool:
+    """The device reports an axis error or left closed-loop control (``backend.disarmed``)."""
+    return bool(getattr(backend, "disarmed", False))
+
+
+def _logged(sink: RecordSink, rec: StepRecord, tally: _Tally) -> bool:
+    """Write the record to the sink; False when the write failed (ENOSPC, EIO, ...): the
+    failure is reported once (one warning line, ``LoopEvents.log_error``) and the run goes on
+    -- logging never stops the chair (S18)."""
+    try:
+        sink.write(rec)
+    except OSError as exc:
+        reason = getattr(exc, "reason", None) or exc.strerror or exc.__class__.__name__
+        tally.log_error = (f"the run log could not be written at t = {rec.t:.2f} s "
+                           f"({reason}); the run goes on without it")
+        warnings.warn(tally.log_error, LogWarning, stacklevel=3)
+        return False
+    return True
 
 
 def _brake(backend: Backend, t: float, ts: float) -> None:
@@ -769,6 +927,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     -------
     LoopResult
     """
+    config = _device_setpoints(config, backend)
     ts = config.ts
     if duration is None:
         duration = config.trajectory.duration + config.settle_s + config.arm_timeout_s + 60.0
@@ -782,6 +941,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     perf = time.perf_counter
     overrun_s = config.supervisor.overrun_factor * ts
     t = 0.0
+    rest_since: float | None = None  # loop time since which the chair is at rest (S13) [s]
     ok = False
     scan_of = getattr(backend, "scan", None) if config.shared is not None else None
     try:
@@ -797,7 +957,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             user = user_input.poll(t) if user_input is not None else NO_INPUT
             cmd, state, rec = loop_step(config, state, m, t, request=_PHASE_REQUEST[phase],
                                         cycle_time=dt if tick.k else None, user=user,
-                                        scan=scan_of() if scan_of is not None else None)
+                                        scan=scan_of() if scan_of is not None else None,
+                                        disarmed=_disarmed(backend))
             r2 = perf()
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()
@@ -807,12 +968,15 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                         bool(tick.k) and dt > overrun_s)
             if keep_records:
                 records.append(rec)
-            if sink is not None:
-                sink.write(rec)
+            if sink is not None and not _logged(sink, rec, tally):
+                sink = None  # S18: the run goes on without its log
             if on_record is not None:
                 on_record(rec)
             prev = phase
-            phase, since = _next_phase(config, phase, rec, since)
+            rest_since = (rest_since if rest_since is not None else rec.t) if at_rest(rec) \
+                else None
+            phase, since = _next_phase(config, phase, rec, since,
+                                       0.0 if rest_since is None else rec.t - rest_since)
             if request is not None and request.signum and not tally.terminated:
                 tally.terminated = request.name  # S11: stop, deactivate, return normally
                 phase, since = _terminate(phase, rec), rec.t
@@ -831,6 +995,9 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                     own_log.close()
                 else:  # S11: an exception in the loop keeps the rows written so far
                     own_log.finish()
+    own_error = getattr(own_log, "error", None)  # a CsvLog keeps its write failure (S18)
+    if own_error and not tally.log_error:
+        tally.log_error = own_error
     return _result(tally, records, state, phase, int(getattr(clock, "missed_total", 0)))
 
 
@@ -843,7 +1010,7 @@ def _result(tally: _Tally, records: list[StepRecord], state: LoopState, phase: P
                         final_state=Lifecycle(sup.state).value,
                         final_mode=Mode(sup.mode).value if sup.mode is not None else "",
                         reasons=tuple(tally.reasons), phase=Phase(phase).value,
-                        terminated=tally.terminated)
+                        terminated=tally.terminated, log_error=tally.log_error)
     return LoopResult(steps=tally.steps, records=tuple(records), timing=tally.timing(missed),
                       events=events, state=state)
 

@@ -24,7 +24,7 @@ from .metrics import _seg_seg, footprint_corners
 from .trajectory import Footprint
 from .world import World, point_in_polygon
 
-__all__ = ["obstacle_clearance", "contact_count", "shared_metrics"]
+__all__ = ["obstacle_clearance", "contact_count", "SharedMetricsStream", "shared_metrics"]
 
 _CHUNK = 512  # poses per block of the footprint-to-edge distances
 
@@ -70,28 +70,70 @@ def contact_count(clearance: np.ndarray) -> int:
     return int(np.count_nonzero(touch[1:] & ~touch[:-1]) + (1 if touch.size and touch[0] else 0))
 
 
-def _starts(flags: np.ndarray) -> int:
-    return int(np.count_nonzero(flags[1:] & ~flags[:-1]) + (1 if flags.size and flags[0] else 0))
+class SharedMetricsStream:
+    """The shared-control keys of :func:`shared_metrics`, accumulated period by period (memory
+    independent of the run's length, D3): :meth:`add` each loop record with the true pose, then
+    :meth:`result`."""
+
+    def __init__(self, world: World | None, *, mode: str,
+                 footprint: Footprint = Footprint()) -> None:
+        self.world, self.mode, self.footprint = world, mode, footprint
+        self._poses: list[tuple[float, float, float]] = []
+        self._min_clearance = math.inf
+        self._contacts = 0
+        self._touching = False
+        self._stopping = self._slowing = False
+        self._stops = self._slowdowns = 0
+        self._scale_sum, self._scale_n = 0.0, 0
+
+    def add(self, rec: Any, pose: Any) -> None:
+        """One period: the loop's record (mode, monitor, monitor_scale, v_user, w_user) and the
+        chair's true pose (x, y, theta)."""
+        running = rec.mode == "running"
+        stopping, slowing = running and rec.monitor == "stop", running and rec.monitor == "slowdown"
+        self._stops += stopping and not self._stopping
+        self._slowdowns += slowing and not self._slowing
+        self._stopping, self._slowing = stopping, slowing
+        if running and (abs(rec.v_user) > 1e-3 or abs(rec.w_user) > 1e-3):
+            self._scale_sum += float(rec.monitor_scale)
+            self._scale_n += 1
+        if self.world is not None:
+            self._poses.append((float(pose[0]), float(pose[1]), float(pose[2])))
+            if len(self._poses) >= _CHUNK:
+                self._flush()
+
+    def _flush(self) -> None:
+        if not self._poses or self.world is None:
+            return
+        clr = obstacle_clearance(np.asarray(self._poses), self.world, self.footprint)
+        self._poses.clear()
+        touch = clr <= 0.0
+        self._contacts += int(np.count_nonzero(touch[1:] & ~touch[:-1])) + int(
+            bool(touch[0]) and not self._touching)
+        self._touching = bool(touch[-1])
+        self._min_clearance = min(self._min_clearance, float(np.min(clr)))
+
+    def result(self) -> dict:
+        """The metrics' shared-control keys (see the module docstring)."""
+        out: dict[str, Any] = {"drive_mode": self.mode}
+        if self.world is not None:
+            self._flush()
+            out.update(collisions=self._contacts, collision=self._contacts > 0,
+                       min_obstacle_clearance_m=(self._min_clearance
+                                                 if math.isfinite(self._min_clearance) else None))
+        out["monitor_stops"] = self._stops
+        out["monitor_slowdowns"] = self._slowdowns
+        if self.mode == "assist":
+            out["user_command_scale_mean"] = (self._scale_sum / self._scale_n
+                                              if self._scale_n else None)
+        return out
 
 
 def shared_metrics(records: Sequence[Any], poses: np.ndarray, world: World | None, *,
                    mode: str, footprint: Footprint = Footprint()) -> dict:
     """The metrics document's shared-control keys from the loop's records (StepRecord: mode,
     monitor, monitor_scale, v_user, w_user) and the true poses (N, 3)."""
-    out: dict[str, Any] = {"drive_mode": mode}
-    if world is not None:
-        clr = obstacle_clearance(poses, world, footprint)
-        n = contact_count(clr)
-        out.update(collisions=n, collision=n > 0,
-                   min_obstacle_clearance_m=float(np.min(clr)) if clr.size and np.isfinite(
-                       np.min(clr)) else None)
-    running = np.array([r.mode == "running" for r in records], dtype=bool)
-    action = np.array([r.monitor for r in records])
-    out["monitor_stops"] = _starts(running & (action == "stop"))
-    out["monitor_slowdowns"] = _starts(running & (action == "slowdown"))
-    if mode == "assist":
-        asked = running & np.array([abs(r.v_user) > 1e-3 or abs(r.w_user) > 1e-3
-                                    for r in records], dtype=bool)
-        scale = np.array([r.monitor_scale for r in records], dtype=float)
-        out["user_command_scale_mean"] = float(np.mean(scale[asked])) if asked.any() else None
-    return out
+    stream = SharedMetricsStream(world, mode=mode, footprint=footprint)
+    for rec, pose in zip(records, np.asarray(poses, dtype=float).reshape(-1, 3)):
+        stream.add(rec, pose)
+    return stream.result()
