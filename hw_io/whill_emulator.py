@@ -151,6 +151,7 @@ class WhillDevice:
             self.faults, counter_bits=None,
             glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad))
         self.error_code = 0
+        self.user_joystick = (0, 0)  # the chair's own stick (front, side) in data set 1
         self.silent = False
         self.slow_factor = 1
         self.speed_factor = 1.0
@@ -344,7 +345,8 @@ class WhillDevice:
             if "encoder_freeze" in ef.injected:
                 speed_r = speed_l = 0.0
         body = bytearray(12)  # accelerometer and gyroscope: not emulated
-        body += bytes(((0, 0, 80)))  # joystick front, side; battery 80 %
+        front, side = self.user_joystick
+        body += bytes((front & 0xFF, side & 0xFF, 80))  # joystick front, side; battery 80 %
         body += _s16(0)  # battery current
         body += _s16(_mrad(-phi_r)) + _s16(_mrad(phi_l))
         body += _s16(round(-speed_r)) + _s16(round(speed_l))

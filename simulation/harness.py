@@ -30,8 +30,8 @@ start pose, or at ``start`` within the start tolerance of it
 relative to where the chair stands when it is armed.
 
 :func:`task_failure` says in one line why a run that ran did not succeed (not completed, a
-collision with the door frame, a latched fault, a disconnect, a device that braked by itself),
-or None: the commands exit 1 with it.
+collision with the door frame, a fault scheduled after the run ended, a latched fault, a
+disconnect, a device that braked by itself), or None: the commands exit 1 with it.
 
 This module imports the runtime, hw_io and the simulation only -- never the design stage or its
 libraries.
@@ -45,6 +45,8 @@ Example
 from __future__ import annotations
 
 import math
+import warnings
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -52,26 +54,37 @@ import numpy as np
 
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
-from runtime.errors import ArtefactError, ChairpilotError
+from runtime.crosscheck import calibration_for_design, check_plant_for_design
+from runtime.errors import ArtefactError, ChairpilotError, ChairpilotWarning
+from runtime.log import LogWarning
 from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
-from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
+from runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
+                             odometry_metrics)
 from runtime.model import Geometry, load_model
+from runtime.obstacle_metrics import SharedMetricsStream
+from runtime.shared_control import shared_config
 from runtime.trajectory import Trajectory, check_start_pose, load_path
+from runtime.userinput import InputSource
+from runtime.world import World
 
 from .family import design_family
 from .faults import Fault, FaultyBackend, controller_engine, overrun_delay_fn, parse_faults
+from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
 
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
-           "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
-           "disconnect_message", "device_trip_message", "task_failure", "task_warning"]
+           "check_controller", "calibrated_geometry", "sim_chair_for", "physics_chair_for",
+           "simulate_run", "serial_run",
+           "disconnect_message", "device_trip_message", "task_failure", "task_warning",
+           "faults_after_the_end"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
 #: about once per simulated second (fraction in [0, 1] of the trajectory's duration)
 Progress = Callable[[float, float, float], None]
 _PROGRESS_EVERY = 50  # periods between progress calls
+_TAIL = 1024  # periods a long run keeps of the loop's belief (the last ~20 s)
 
 TRUTH_FIELDS = ("x_true", "y_true", "theta_true", "v_true", "w_true")
 #: the raw encoder counters of the period, as the loop read them (they wrap per counter_bits)
@@ -119,8 +132,9 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
     """The simulated chair: the design's nominal plant and geometry, or a TRUE model file's.
 
     The chair is sampled at the design's period; its input range and brake limits come from
-    the model file when given (else the design's limits); a model file whose ``[sampling] ts``
-    differs from the design's is refused. ``family`` (without ``plant_file``)
+    the model file when given (else the design's limits); a model file whose encoder, or
+    whose ``[sampling] ts``, differs from the design's is refused
+    (:func:`runtime.crosscheck.check_plant_for_design`). ``family`` (without ``plant_file``)
     picks a member of the design's uncertainty family: parameters in [-1, 1]^n (see
     :class:`simulation.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
     """
@@ -134,29 +148,43 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
         return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,
                         limits=design.limits, seed=seed, **kwargs)
     model = load_model(plant_file)
-    _check_plant_period(model, design)
+    check_plant_for_design(model, design)
     return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
 
 
-def _check_plant_period(model, design: DriveDesign) -> None:
-    """A TRUE model file that states a sampling period must state the design's (SAFETY D5):
-    the loop runs at the design's ts, and a chair file made for another period is another
-    setup. A file without ``[sampling]`` describes the continuous plant only and is accepted."""
-    if "sampling" in model.defaults_used:
-        return
-    if abs(model.ts - design.ts) > 1e-9 * max(model.ts, design.ts):
-        raise ChairpilotError(f"{model.source}: [sampling] ts = {model.ts:g} s differs from the "
-                              f"design's ts = {design.ts:g} s ({design.source}); the simulated "
-                              "chair runs at the design's period (use the model file the design "
-                              "was made from, or leave [sampling] out of the plant file)")
+def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
+                      world_file: str | None = None, seed: int = 0, world=None, **kwargs):
+    """The physics chair (:class:`simulation.physics.chair.PhysicsChair`, the ``physics``
+    extra): a TRUE model file's plant (DC gain), physical sections and encoder, or the
+    design's plant and geometry with the default physical sections; in the world of
+    ``world_file`` or ``world`` (a :class:`runtime.world.World`; default: a flat floor).
+    ``kwargs`` go to the chair (``pose``, ...)."""
+    from runtime.physical import default_physical
+    from runtime.world import load_world
+
+    from .physics.chair import PhysicsChair
+
+    if world_file is not None:
+        world = load_world(world_file)
+    if plant_file is None:
+        return PhysicsChair(physical=default_physical(design.geometry), plant=design.plant,
+                            geometry=design.geometry, ts=design.ts, limits=design.limits,
+                            world=world, seed=seed, **kwargs)
+    model = load_model(plant_file)
+    check_plant_for_design(model, design)
+    return PhysicsChair(physical=model.physical or default_physical(model.geometry),
+                        plant=model.plant, geometry=model.geometry, ts=design.ts,
+                        limits=model.limits, world=world, seed=seed, **kwargs)
 
 
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
-    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``)."""
+    """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
+    refused when the calibration was fitted for another chair
+    (:func:`runtime.crosscheck.calibration_for_design`)."""
     if calibration is None:
         return design.geometry
-    return load_calibration(calibration).geometry(design.geometry)
+    return calibration_for_design(load_calibration(calibration), design)
 
 
 def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",
@@ -164,6 +192,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                  odometry_geometry: Geometry | None = None, log: str | None = None,
                  realtime: bool = False, keep_records: bool = True,
                  start: Sequence[float] | None = None, progress: Progress | None = None,
+                 world: World | None = None, mode: str = "auto",
+                 user_input: InputSource | None = None, lidar: dict | None = None,
                  **loop_kwargs) -> SimulationRun:
     """Run the loop over the simulated chair and evaluate the run on its true pose.
 
@@ -186,12 +216,24 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         written so far (S11).
     realtime : bool
         pace with the wall clock instead of the simulated clock.
+    keep_records : bool
+        keep every period (the loop's records, ``SimulationRun.t``, ``ref_time`` and
+        ``truth``); False for long runs (D3): the metrics are then streamed
+        (:class:`runtime.metrics.MetricsStream`, equal up to rounding) and those arrays are
+        empty, so memory does not grow with the run's length.
     start : (x, y, theta), optional
         where the chair starts [m, m, rad] in the path's world frame (default: the path's start
         pose); the chair, its odometry and the metrics start there. Refused
         (:class:`runtime.trajectory.PathError`) beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per simulated second.
+    world : World, optional
+        obstacles around the chair (:mod:`runtime.world`): a simulated lidar
+        (:class:`simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
+        chair's seed) feeds the collision monitor, and the metrics count collisions on the
+        true pose.
+    mode : "auto", "manual" or "assist" (:mod:`runtime.shared_control`)
+    user_input : the user's input (:mod:`runtime.userinput`), polled once per period
     **loop_kwargs
         passed to :func:`runtime.loop.make_loop_config` (e.g. ``odometry_method``,
         ``supervisor``, ``settle_s``).
@@ -214,6 +256,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     if faulty is not None:  # the control faults act in the loop's step (S17)
         loop_kwargs["engine"] = controller_engine(faults, faulty, design.limits,
                                                   loop_kwargs.get("engine"))
+    backend = tap if world is None else LidarChair(tap, Lidar(world, **{
+        "seed": int(getattr(chair, "seed", 0)), **(lidar or {})}))
+    if world is not None or mode != "auto" or user_input is not None:
+        loop_kwargs.setdefault("shared", shared_config(design.limits, mode=mode,
+                                                       monitor=world is not None))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
     if realtime:
@@ -221,44 +268,88 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     else:
         clock = SimClock(cfg.ts, delay_fn=overrun_delay_fn(faults, cfg.ts))
     truth: list[tuple[float, float, float, float, float]] = []
-    belief = _Belief(traj, progress)
-    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj) if log else None
+    belief = _Belief(traj, progress, keep=keep_records)
+    fault_t = faults[0].t if faults else None
+    stream = None if keep_records else MetricsStream(traj, fault_time_s=fault_t)
+    shared_stream = (SharedMetricsStream(world, mode=mode) if cfg.shared is not None else None)
+    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj, live=True) if log else None
+    log_failure: list[str] = []  # S18: a log that raised (a CSV log keeps its own error)
 
     def on_record(rec: StepRecord) -> None:
         q = chair.true_pose
         vel = chair.true_velocity
         row = (q[0], q[1], q[2], vel[0], vel[1])
-        truth.append(row)
+        if stream is None:
+            truth.append(row)
+        else:
+            stream.add(rec.t, rec.ref_time, q[0], q[1], q[2], vel[0])
         belief.add(rec)
-        if sink is not None:
-            sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
+        if shared_stream is not None:
+            shared_stream.add(rec, q)
+        if sink is not None and not log_failure:
+            try:
+                sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
+            except OSError as exc:  # logging never stops the chair (S18)
+                reason = getattr(exc, "reason", None) or exc.strerror or type(exc).__name__
+                log_failure.append(f"{log}: the log could not be written at t = {rec.t:.2f} s "
+                                   f"({reason}); the run goes on without it")
+                warnings.warn(log_failure[0], LogWarning, stacklevel=2)
 
     try:
-        res = run_loop(tap, cfg, clock=clock, on_record=on_record,
-                       keep_records=keep_records)
+        res = run_loop(backend, cfg, clock=clock, on_record=on_record,
+                       keep_records=keep_records, user_input=user_input)
     except BaseException:
         if sink is not None:
             sink.finish()  # S11: the rows written so far are kept (none: nothing is left)
         raise
     belief.finish()
     q = np.array(truth, dtype=float).reshape(-1, 5)
-    tt = belief.times()
-    fault_t = faults[0].t if faults else None
-    metrics = evaluate(traj, t=tt[:, 0], ref_time=tt[:, 1], x=q[:, 0], y=q[:, 1],
-                       theta=q[:, 2], v=q[:, 3], fault_time_s=fault_t,
-                       fault_detected_t=res.events.fault_detected_s if faults else None,
-                       aborted=not res.events.completed)
+    detected = res.events.fault_detected_s if faults else None
+    if stream is None:
+        tt = belief.times()
+        metrics = evaluate(traj, t=tt[:, 0], ref_time=tt[:, 1], x=q[:, 0], y=q[:, 1],
+                           theta=q[:, 2], v=q[:, 3], fault_time_s=fault_t,
+                           fault_detected_t=detected, aborted=not res.events.completed)
+    else:  # D3: streamed, in memory independent of the run's length
+        tt = np.zeros((0, 2))
+        metrics = stream.result(fault_detected_t=detected, aborted=not res.events.completed)
     metrics.update(ground_truth=True, metrics_source="ground_truth",
                    start_pose=list(pose), **belief.metrics())
-    if len(q):
-        metrics["overshoot_m"] = _overshoot(traj, q[-1, 0], q[-1, 1])
+    end = chair.true_pose  # where the chair stopped (a streamed run keeps no trajectory)
+    metrics["overshoot_m"] = _overshoot(traj, end[0], end[1])
     metrics.update(_loop_summary(res, controller, design, chair))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
+    if shared_stream is not None:
+        metrics.update(shared_stream.result())
+    physics = getattr(chair, "run_metrics", None)
+    if physics is not None:  # the physics chair: slip, pitch, wheel load, its device fault
+        metrics.update(physics())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
+        # (the loop time of the last period: the belief keeps at least its tail, D3)
+        late = faults_after_the_end(faults, float(belief.rows[-1][0]) if belief.rows else 0.0)
+        if late:
+            metrics["faults_never_injected"] = late
     if sink is not None:
-        sink.close()
+        if log_failure:
+            sink.finish()  # keeps what it holds, never raises
+        else:
+            sink.close()
+        error = getattr(sink, "error", None) or (log_failure[0] if log_failure else None)
+        if error:  # S18: the run went on; the metrics say what the log lacks
+            metrics["log_error"] = error
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
+
+
+def faults_after_the_end(faults: Sequence[Fault], end_s: float) -> list[str]:
+    """The faults (``NAME@SECONDS``) scheduled after a run that ended at loop time ``end_s``
+    [s]: they were never injected, so the run tested nothing of them; each is also issued as
+    a :class:`runtime.errors.ChairpilotWarning` (the commands print it and exit 1)."""
+    late = [f"{f.name}@{f.t:g}" for f in faults if f.t > end_s]
+    for spec in late:
+        warnings.warn(f"fault {spec} is scheduled after the run ended (t = {end_s:.2f} s): it "
+                      "was never injected", ChairpilotWarning, stacklevel=2)
+    return late
 
 
 def _check_chair_pose(chair, pose: tuple[float, float, float]) -> None:
@@ -311,7 +402,8 @@ class _TickLog:
     finishes after a failure, S11)."""
 
     def __init__(self, path: str, tap: _CounterTap, scene: Trajectory | None = None):
-        self.log = open_log(path, RUN_LOG_FIELDS, scene=scene)  # CSV, or MCAP for .mcap
+        # CSV (live: in place from its first row, S18), or MCAP for .mcap
+        self.log = open_log(path, RUN_LOG_FIELDS, scene=scene, live=True)
         self.tap = tap
 
     def write(self, rec: StepRecord) -> None:
@@ -320,16 +412,28 @@ class _TickLog:
 
 class _Belief:
     """What the loop believed during a run (per period: loop and trajectory times, the odometry
-    pose, the measured speed, the enable flag), and the progress calls."""
+    pose, the measured speed, the enable flag), and the progress calls.
 
-    def __init__(self, traj: Trajectory, progress: Progress | None):
+    ``keep=False`` (long runs, D3): the odometry metrics are streamed
+    (:class:`runtime.metrics.MetricsStream`) and only the last :data:`_TAIL` periods are kept,
+    so memory does not grow with the run's length."""
+
+    def __init__(self, traj: Trajectory, progress: Progress | None, *, keep: bool = True):
         self.traj = traj
         self.progress = progress
-        self.rows: list[tuple[float, float, float, float, float, float, bool]] = []
+        self.keep = keep
+        self.periods = 0
+        self.rows: list[tuple[float, float, float, float, float, float, bool]] | deque = (
+            [] if keep else deque(maxlen=_TAIL))
+        self.stream = None if keep else MetricsStream(traj, odometry=True)
 
     def add(self, rec: StepRecord) -> None:
         self.rows.append((rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v, rec.enable))
-        if self.progress is not None and len(self.rows) % _PROGRESS_EVERY == 0:
+        self.periods += 1
+        self.last_ref_time = rec.ref_time
+        if self.stream is not None:
+            self.stream.add(rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v)
+        if self.progress is not None and self.periods % _PROGRESS_EVERY == 0:
             self._report(rec.ref_time)
 
     def _report(self, ref_time: float) -> None:
@@ -339,8 +443,8 @@ class _Belief:
 
     def finish(self) -> None:
         """The last progress call: where the run ended (when not just reported)."""
-        if self.progress is not None and self.rows and len(self.rows) % _PROGRESS_EVERY:
-            self._report(self.rows[-1][1])
+        if self.progress is not None and self.periods % _PROGRESS_EVERY:
+            self._report(self.last_ref_time)
 
     def array(self) -> np.ndarray:
         """(n, 7): t, ref_time, x, y, theta, v, enable."""
@@ -352,6 +456,8 @@ class _Belief:
 
     def metrics(self) -> dict:
         """The ``odometry_*`` metrics of the run."""
+        if self.stream is not None:
+            return self.stream.result()
         a = self.array()
         return odometry_metrics(self.traj, t=a[:, 0], ref_time=a[:, 1], x=a[:, 2], y=a[:, 3],
                                 theta=a[:, 4], v=a[:, 5])
@@ -383,7 +489,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
                log: str | None = None, clock=None, read_timeout_s: float | None = None,
                baudrate: int | None = None, start: Sequence[float] | None = None,
-               progress: Progress | None = None, backend=None, **loop_kwargs) -> SerialRun:
+               progress: Progress | None = None, backend=None,
+               user_input: Callable[[object], InputSource] | None = None,
+               **loop_kwargs) -> SerialRun:
     """Run the loop over the motor controller on serial ``port`` (the path of ``run --backend
     serial``), or over another device backend given as ``backend`` (WHILL, ODrive: built by
     ``hw_io.backend_sections.open_backend``; ``port`` then names it in the messages).
@@ -416,8 +524,12 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per second.
+    user_input : callable, optional
+        ``user_input(backend) -> InputSource``: the user's input device
+        (:mod:`runtime.userinput`; the WHILL's own joystick needs the backend)
     **loop_kwargs
-        passed to :func:`runtime.loop.make_loop_config`; ``post_fault_s`` defaults to
+        passed to :func:`runtime.loop.make_loop_config` (``shared``: shared control);
+        ``post_fault_s`` defaults to
         :data:`SERIAL_POST_FAULT_S`.
 
     There is no ground truth on a real chair: the tracking metrics are the odometry's
@@ -448,13 +560,16 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     loop_kwargs.setdefault("post_fault_s", SERIAL_POST_FAULT_S)
     cfg = make_loop_config(design, traj, controller=controller, geometry=geo, start_pose=pose,
                            **loop_kwargs)
-    belief = _Belief(traj, progress)
+    belief = _Belief(traj, progress, keep=False)  # a real run may last hours (D3)
     tap = _CounterTap(backend)
     sink: _TickLog | None = None
+    metrics_log_error = ""
     try:
         sink = _TickLog(log, tap, traj) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
-                       log=sink, keep_records=False, on_record=belief.add)
+                       log=sink, keep_records=False, on_record=belief.add,
+                       user_input=user_input(backend if backend is not None else tap)
+                       if user_input is not None else None)
     except BaseException:
         if sink is not None:
             sink.log.finish()  # S11: the rows written so far are kept (none: nothing is left)
@@ -462,6 +577,8 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     else:
         if sink is not None:
             sink.log.close()
+            if getattr(sink.log, "error", None):
+                metrics_log_error = sink.log.error
     finally:
         backend.close()
     ev, st = res.events, backend.stats
@@ -486,6 +603,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     if traj.door is not None:
         metrics["collision"] = contact
     metrics.update(_loop_summary(res, controller, design, None))
+    log_error = metrics_log_error or res.events.log_error
+    if log_error:  # S18: the run went on; the metrics say what the log lacks
+        metrics["log_error"] = log_error
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return SerialRun(json_safe(metrics), res, traj, backend)
 
@@ -556,7 +676,11 @@ def task_failure(metrics: dict) -> str | None:
         return device_trip_message(metrics)
     if metrics.get("collision"):
         src = " (by odometry)" if metrics.get("metrics_source") == "odometry" else ""
-        return f"the chair's footprint touched the door frame{src}: collision"
+        what = "an obstacle" if metrics.get("collisions") else "the door frame"
+        return f"the chair's footprint touched {what}{src}: collision"
+    if metrics.get("faults_never_injected"):
+        return (f"the fault {', '.join(metrics['faults_never_injected'])} was never injected "
+                "(scheduled after the run ended): the run does not show its detection")
     reasons = ", ".join(metrics.get("reasons") or ()) or "no reason recorded"
     if metrics.get("final_state") == "fault":
         det = metrics.get("fault_detected_s")

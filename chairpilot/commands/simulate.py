@@ -22,12 +22,16 @@ from hw_io.serial_chair import DEFAULT_BAUDRATE
 from runtime.artefact import load_design
 from runtime.atomicfile import write_json_atomic
 from runtime.errors import ChairpilotError
+from runtime.shared_control import DRIVE_MODES, shared_config
 from runtime.termination import handle_termination
 from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
                                 load_path, parse_start_pose)
+from runtime.userinput import input_config_from_file, open_input
+from runtime.world import load_world
 from simulation.faults import parse_faults
-from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
-                                simulate_run, task_failure, task_warning)
+from simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
+                                serial_run, sim_chair_for, simulate_run, task_failure,
+                                task_warning)
 
 from . import add_command
 
@@ -45,20 +49,31 @@ def _summary_line(m: dict, out: str) -> str:
         parts.append(f"final error {100 * m[pre + 'final_position_error_m']:.2f} cm")
     if m.get(f"{pre}min_door_clearance_m") is not None:
         parts.append(f"door clearance {100 * m[pre + 'min_door_clearance_m']:.1f} cm")
-    if m.get("collision"):
+    if "collisions" in m:
+        clr = m.get("min_obstacle_clearance_m")
+        parts.append(f"{m['collisions']} collisions, obstacle clearance "
+                     + ("-" if clr is None else f"{100 * clr:.1f} cm")
+                     + f", monitor stops {m.get('monitor_stops', 0)}")
+    elif m.get("collision"):
         parts.append("collision with the door frame")
     if "fault_time_s" in m:
         det, stop = m.get("fault_detected_s"), m.get("stopped_s")
-        parts.append("fault detected after " + ("never" if det is None else f"{det:.2f} s")
-                     + ", stopped after " + ("never" if stop is None else f"{stop:.2f} s"))
+        parts.append("fault detected after " + ("never" if det is None else f"{_s(det)} s")
+                     + ", stopped after " + ("never" if stop is None else f"{_s(stop)} s"))
     return f"{parts[0]} {', '.join(parts[1:])} -> {out}"
+
+
+def _s(x: float) -> str:
+    """Seconds with two decimals, never "-0.00" (a detection in the fault's own period)."""
+    return f"{round(x, 2) + 0.0:.2f}"
 
 
 def _prepare(args):
     design = load_design(args.design)
     check_controller(design, args.controller)
     odo = calibrated_geometry(design, getattr(args, "calibration", None))
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     clip_speeds=getattr(args, "clip_speeds", False))
     return design, odo, traj
 
 
@@ -143,12 +158,14 @@ def command_simulate(args) -> int:
     faults = parse_faults(args.fault or ())
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
-    chair = sim_chair_for(design, plant_file=args.plant, seed=args.seed, pose=pose)
+    chair = _simulated_chair(args, design, pose, seed=args.seed)
+    shared = _shared_sim(args, design)
     progress = _progress("simulate")
     try:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
-                           start=pose, progress=progress, engine=_engine(args, design))
+                           start=pose, progress=progress, engine=_engine(args, design),
+                           **shared, keep_records=False)  # D3: metrics streamed, memory flat
     finally:
         if progress is not None:
             progress.close()
@@ -163,7 +180,7 @@ def command_run(args) -> int:
     pose = check_start_pose(traj, _start(args))
     if args.backend in ("whill", "odrive"):
         run_one = _device_run(args, design, odo, traj, pose)
-    elif args.backend == "sim":
+    elif args.backend in ("sim", "physics"):
         if args.port:
             raise ChairpilotError("--port is only used with --backend serial|whill")
         if args.baud is not None:
@@ -171,22 +188,23 @@ def command_run(args) -> int:
         if getattr(args, "model", None):
             raise ChairpilotError("--model configures a device backend ([backend.NAME]); "
                                   "the simulated chair takes --plant")
-        chair = sim_chair_for(design, plant_file=args.plant, pose=pose)
+        chair = _simulated_chair(args, design, pose)
         run_one = functools.partial(
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
-            start=pose)
+            start=pose, keep_records=False, **_shared_sim(args, design))
     else:
         if not args.port:
             raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
                                   "serial device)")
-        if args.plant:
-            raise ChairpilotError("--plant describes a simulated chair; it cannot be used with "
-                                  "--backend serial")
+        if args.plant or args.world:
+            raise ChairpilotError(f"{'--plant' if args.plant else '--world'} describes a "
+                                  "simulated chair; it cannot be used with --backend serial")
         run_one = functools.partial(
             serial_run, design, traj, port=args.port, controller=args.controller,
             odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
-            baudrate=args.baud if args.baud is not None else _serial_baudrate(args))
+            baudrate=args.baud if args.baud is not None else _serial_baudrate(args),
+            **_shared_device(args, design))
     progress = _progress("run")
     try:
         metrics = run_one(progress=progress, engine=_engine(args, design)).metrics
@@ -194,6 +212,16 @@ def command_run(args) -> int:
         if progress is not None:
             progress.close()
     return _finish("run", metrics, args.out)
+
+
+def _simulated_chair(args, design, pose, *, seed: int = 0):
+    """``--backend sim`` (the linear chair) or ``physics`` (the rigid-body chair in MuJoCo,
+    in the world of ``--world``), standing at ``pose``."""
+    world = getattr(args, "world", None)
+    if getattr(args, "backend", "sim") == "physics":
+        return physics_chair_for(design, plant_file=args.plant, world_file=world, seed=seed,
+                                 pose=pose)
+    return sim_chair_for(design, plant_file=args.plant, seed=seed, pose=pose)
 
 
 def _serial_baudrate(args) -> int:
@@ -211,19 +239,69 @@ def _device_run(args, design, odo, traj, pose):
     from hw_io.backend_sections import open_backend
     from runtime.model import load_model
 
-    for opt, given in (("--plant", args.plant), ("--baud", args.baud)):
+    for opt, given in (("--plant", args.plant), ("--baud", args.baud),
+                       ("--world", getattr(args, "world", None))):
         if given is not None:
             raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
     model = load_model(getattr(args, "model", None), require_plant=False)
     backend = open_backend(args.backend, model=model, ts=design.ts, geometry=odo,
-                           port=args.port)
+                           port=args.port, geometry_source=f"{design.source} geometry")
     note = getattr(backend, "note", None)
     if note:
         print(f"chairpilot run: note: {note}", file=sys.stderr)
     name = args.port or f"{args.backend} ({model.source})"
     return functools.partial(
         serial_run, design, traj, port=name, backend=backend, controller=args.controller,
-        odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose)
+        odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
+        **_shared_device(args, design, backend))
+
+
+def _input_file(args) -> str | None:
+    """The model file whose ``[input]`` maps the joystick: ``--model``, else ``--plant``."""
+    return getattr(args, "model", None) or getattr(args, "plant", None)
+
+
+def _shared_sim(args, design) -> dict:
+    """Shared control on the simulated chair: ``--mode``, ``--input``, ``--world`` (the lidar's
+    world)."""
+    world = load_world(args.world) if args.world else None
+    if args.mode == "assist" and world is None:
+        raise ChairpilotError("--mode assist needs a range scan: give the simulated chair a "
+                              "--world W.toml (its lidar sees the obstacles)")
+    if args.mode in ("manual", "assist") and not args.input:
+        raise ChairpilotError(f"--mode {args.mode} needs --input (joystick:DEV or csv:FILE)")
+    source = None
+    if args.input:
+        if args.input == "whill":
+            raise ChairpilotError("--input whill needs --backend whill")
+        source = open_input(args.input, config=input_config_from_file(_input_file(args)))
+    if world is None and source is None and args.mode == "auto":
+        return {}
+    return {"world": world, "mode": args.mode, "user_input": source}
+
+
+def _shared_device(args, design, backend=None) -> dict:
+    """Shared control on a real chair: ``--mode``, ``--input``; the collision monitor needs a
+    backend with ``scan()`` (none of the shipped ones has a range sensor)."""
+    if args.world:
+        raise ChairpilotError(f"--world describes the simulated chair's world; --backend "
+                              f"{args.backend} sees the real one")
+    if args.mode == "assist":
+        raise ChairpilotError(f"--mode assist needs a range scan: --backend {args.backend} "
+                              "has none (a backend offers scan(), see the README)")
+    if args.mode == "manual" and not args.input:
+        raise ChairpilotError("--mode manual needs --input (joystick:DEV, csv:FILE or whill)")
+    if not args.input and args.mode == "auto":
+        return {}
+    cfg = input_config_from_file(_input_file(args))
+    if args.input == "whill" and args.backend != "whill":
+        raise ChairpilotError("--input whill needs --backend whill")
+    if args.input and args.input != "whill":  # a device or file that is not there: now
+        getattr(open_input(args.input, config=cfg), "close", lambda: None)()
+    spec = args.input
+    return {"shared": shared_config(design.limits, mode=args.mode),
+            "user_input": (lambda be: open_input(spec, config=cfg, backend=be))
+            if spec else None}
 
 
 def _add_run_options(s) -> None:
@@ -240,6 +318,9 @@ def _add_run_options(s) -> None:
                    f"second); refused when more than {START_TOLERANCE_M:g} m or "
                    f"{math.degrees(START_TOLERANCE_RAD):g} deg from it")
     s.add_argument("--calibration", help="calibration artefact to use for odometry")
+    s.add_argument("--clip-speeds", action="store_true",
+                   help="limit waypoint speeds (column v) above the design's v_max to v_max, "
+                   "with a warning line each (default: refused)")
     s.add_argument("--engine", choices=("python", "c"), default="python",
                    help="where the control step runs: the Python kernels, or the generated C "
                    "(compiled on first use into $XDG_CACHE_HOME/chairpilot; the supervisor "
@@ -247,6 +328,19 @@ def _add_run_options(s) -> None:
     s.add_argument("--c-sources", metavar="DIR",
                    help="with --engine c: the output of chairpilot codegen for this design and "
                    "controller (default: generate it with the design stage, cached)")
+    s.add_argument("--mode", choices=DRIVE_MODES, default="auto",
+                   help="who drives: auto (path following; a joystick deflection pauses it), "
+                        "manual (the joystick through the limits) or assist (the joystick "
+                        "through the collision monitor)")
+    s.add_argument("--input", metavar="SOURCE",
+                   help="the user's input: joystick:/dev/input/eventN (evdev; axes from the "
+                        "model file's [input]), csv:FILE (t,x,y) or whill (the WHILL's own "
+                        "joystick)")
+    s.add_argument("--world", metavar="W.toml",
+                   help="world file around the simulated chair (floor, ramps, thresholds, "
+                        "obstacles, friction patches): its lidar feeds the collision monitor, "
+                        "the metrics count collisions; with --backend physics the rigid-body "
+                        "world too (default: a flat, empty floor)")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")
 
@@ -261,18 +355,21 @@ def register(sub) -> None:
                    "encoder_jump, stuck_wheel, reversed_encoder, overrun, disconnect")
     s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the simulated chair (a non-negative integer)")
+    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+                   help="the simulated chair: sim (the linear model) or physics (a rigid-body "
+                   "chair in MuJoCo; the physics extra)")
 
     s = add_command(sub, "run", command_run,
                     help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)
-    s.add_argument("--backend", choices=("sim", "serial", "whill", "odrive"), default="sim",
-                   help="chair backend")
+    s.add_argument("--backend", choices=("sim", "physics", "serial", "whill", "odrive"),
+                   default="sim", help="chair backend")
     s.add_argument("--port", help="serial device (backends serial, whill)")
     s.add_argument("--model", help="model file whose [backend.NAME] section configures the "
                    "device backend (serial, whill, odrive; default: the section's defaults)")
     s.add_argument("--baud", type=_baud, default=None, metavar="BIT/S",
                    help=f"serial line speed (backend serial; default {DEFAULT_BAUDRATE})")
-    s.add_argument("--plant", help="model file of the TRUE chair (backend sim)")
+    s.add_argument("--plant", help="model file of the TRUE chair (backends sim, physics)")
 
 
 def _seed(text: str) -> int:

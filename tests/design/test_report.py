@@ -569,3 +569,41 @@ def test_a_section_that_cannot_run_says_why_and_the_report_goes_on(capsys):
         assert summary == {"error": reason}
     with pytest.raises(ZeroDivisionError):
         rp._optional("identification", lambda: 1 / 0)
+
+
+def test_the_physics_check_section_sets_linear_against_physics():
+    """The section from a physics check's result (no MuJoCo needed), and the reason when the
+    check could not run."""
+    from pathlib import Path
+
+    import design.report as rp
+
+    lin = {"completed": True, "max_cross_track_m": 0.01, "final_position_error_m": 0.002,
+           "min_door_clearance_m": None, "min_speed_mps": -0.01}
+    phy = dict(lin, max_cross_track_m=0.03, max_slip_mps=0.004, max_pitch_deg=6.1,
+               min_wheel_load_n=380.0, held_mm=0.2, device_fault=None, reasons=[])
+    job = rp.MainJob(Path("."), 0, True)
+    ident = {"duration_s": 60.0, "fit_v_percent": 70.3, "fit_w_percent": 80.8,
+             "dc_gain_identified": [[1.27, 0.11], [0.09, 1.59]],
+             "dc_gain_model": [[1.4, 0.125], [0.1, 1.8]], "logs": []}
+    job.physics = {"tasks": {"ramp": {"pid": {"linear": lin, "physics": phy}}},
+                   "identification": ident}
+    body, summary = rp._section_physics(job)
+    assert "1.0 cm / 3.0 cm" in body and "6.1&deg;" in body
+    assert summary["ramp"]["pid"]["physics"]["held_mm"] == 0.2
+    assert "v 70.3 %" in body and "g22 1.59 (model 1.8)" in body
+    assert summary["identification"]["fit_w_percent"] == 80.8
+    job.physics = "the physics backend needs the mujoco package"
+    body, summary = rp._section_physics(job)
+    assert "needs the mujoco package" in body and summary["error"]
+
+
+def test_the_page_prints_no_escaped_entity_and_no_negative_zero(quick_report):
+    """The labels are escaped once (a literal "&omega;" never shows), and no number on the page
+    reads "-0.00"; the report's files are named relative to it (it is built in a staging
+    directory and then moved)."""
+    html = _html(quick_report)
+    assert not re.search(r"&amp;[a-zA-Z]+;", html), re.search(r".{40}&amp;[a-zA-Z]+;", html)
+    assert not re.search(r"(?<![\w.])-0\.0+(?![\d.e])", html)
+    assert ".partial" not in html and ".partial" not in (
+        quick_report.parent / "identify" / "identified.toml").read_text()
