@@ -170,6 +170,16 @@ class ControlEngine(Protocol):
                    learn: bool = True) -> tuple[np.ndarray, DriveState]: ...
 
 
+class TrackerStrategy(Protocol):
+    """A tracker other than Kanayama's law, chosen by the config (:class:`runtime.nmpc.NmpcTracker`)."""
+
+    def init(self, pose) -> object: ...
+
+    def step(self, state, trajectory: Trajectory, ref_time: float, advancing: bool, pose,
+             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]]
+             ) -> tuple[float, float, object, bool, float]: ...
+
+
 class RecordSink(Protocol):
     """Anything that takes one :class:`StepRecord` per period (a :class:`runtime.log.CsvLog`)."""
 
@@ -197,7 +207,9 @@ class StepRecord(NamedTuple):
     not); supervisor state (a :class:`runtime.supervisor.Lifecycle`, a str), mode (the
     :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
     ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
-    ref_time [s]; cycle time [s]; drive_fallback (S7). The field order is the log's columns.
+    ref_time [s]; cycle time [s]; drive_fallback (S7); tracker_fallback (the NMPC tracker used
+    Kanayama's command this period) and tracker_solve_ms (its solve time [ms], NaN for
+    Kanayama). The field order is the log's columns.
     """
 
     t: float
@@ -230,6 +242,8 @@ class StepRecord(NamedTuple):
     ref_time: float
     cycle_time: float
     drive_fallback: bool
+    tracker_fallback: bool = False
+    tracker_solve_ms: float = math.nan
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,6 +269,10 @@ class LoopConfig:
     engine : the control step's engine (None: the Python kernels); an object with ``track``
         and ``drive_step`` of the signatures of :func:`runtime.tracker.tracker_step` and
         :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
+    tracker_strategy : None (Kanayama's law, the default) or a strategy with
+        ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
+        fallback) -> runtime.nmpc.TrackerOutput`` (:class:`runtime.nmpc.NmpcTracker`);
+        ``fallback()`` gives Kanayama's command for the period
     """
 
     design: DriveDesign
@@ -271,6 +289,7 @@ class LoopConfig:
     arm_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
+    tracker_strategy: TrackerStrategy | None = None
 
 
 def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller: str = "nn",
@@ -280,7 +299,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      post_fault_s: float = 3.0, arm_timeout_s: float = 5.0,
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
-                     engine: ControlEngine | None = None) -> LoopConfig:
+                     engine: ControlEngine | None = None,
+                     tracker_strategy: TrackerStrategy | None = None) -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
@@ -289,6 +309,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     static reference feed-forward (the paper's structure of Fig. 1). ``settle_s``,
     ``post_fault_s`` and ``arm_timeout_s`` [s]: see :class:`LoopConfig`. ``engine``: the
     control step's engine, checked against these coefficients (``engine.check``).
+    ``tracker_strategy``: see :class:`LoopConfig` (None: Kanayama).
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
@@ -306,7 +327,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                       post_fault_s=float(post_fault_s), arm_timeout_s=float(arm_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
-                      engine=engine)
+                      engine=engine, tracker_strategy=tracker_strategy)
 
 
 @keyword_only
@@ -323,6 +344,7 @@ class LoopState(NamedTuple):
     prev_t : loop time of the previous period [s] (None before the first)
     prev_mode : the supervisor's mode in the previous period (None outside ACTIVE)
     k : periods stepped
+    tracker_state : the tracker strategy's state (None for Kanayama)
     scratch : two preallocated (2,) arrays that the step overwrites as the drive's input
         buffers; they carry no state from one step to the next (the same two arrays in every
         state of a run, so states compare by identity there)
@@ -337,14 +359,17 @@ class LoopState(NamedTuple):
     prev_t: float | None = None
     prev_mode: Mode | None = None
     k: int = 0
+    tracker_state: object = None
 
 
 def loop_init(config: LoopConfig) -> LoopState:
     """The loop before configuration: odometry at the path's start pose, drive at rest."""
     start = config.start_pose if config.start_pose is not None else config.trajectory.start_pose
+    strategy = config.tracker_strategy
     return LoopState(odo=odometry_init(start),
                      drive=drive_init(config.coeffs), sup=supervisor_init(config.supervisor),
-                     scratch=(np.zeros(2), np.zeros(2)))
+                     scratch=(np.zeros(2), np.zeros(2)),
+                     tracker_state=None if strategy is None else strategy.init(start))
 
 
 def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
@@ -409,9 +434,17 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
     cross = heading = 0.0
+    t_state, t_fallback, t_ms = s.tracker_state, False, math.nan
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
-        v, w = track(c.tracker, (odo.x, odo.y, odo.theta), ref)
+        pose = (odo.x, odo.y, odo.theta)
+        if c.tracker_strategy is None:
+            v, w = track(c.tracker, pose, ref)
+        else:
+            out = c.tracker_strategy.step(
+                t_state, c.trajectory, ref_time, s.prev_mode == RUNNING, pose, v_m, w_m,
+                lambda: track(c.tracker, pose, ref))
+            v, w, t_state, t_fallback, t_ms = out
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error
         th_r = ref.theta
@@ -442,10 +475,12 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         x=odo.x, y=odo.y, theta=odo.theta, v_t=v_t, w_t=w_t, v_c=d.v_target, w_c=d.w_target,
         e_v=e_v, e_w=e_w, u_v=u_v, u_w=u_w, u1=u1, u2=u2, enable=enable,
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
-        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb)
+        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb,
+        tracker_fallback=t_fallback, tracker_solve_ms=t_ms)
     new = LoopState(odo=odo, drive=drive, sup=sup, scratch=s.scratch, frame_t=frame_t,
                     ref_time=ref_time, prev_t=t,
-                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1)
+                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1,
+                    tracker_state=t_state)
     return Command(u1, u2, enable), new, rec
 
 

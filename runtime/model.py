@@ -33,6 +33,7 @@ from pathlib import Path
 
 from .errors import ModelError, ModelWarning
 from .lti import TransferFunction
+from .nmpc import NmpcParams
 from .schema import Reader, Record, key
 
 __all__ = [
@@ -94,6 +95,8 @@ class TrackerGains(Record):
     kx: float = key("along-track gain K_x [1/s]", lo=0.0, hi=1e3, lo_open=True)
     ky: float = key("cross-track gain K_y [1/m^2]", lo=0.0, hi=1e3, lo_open=True)
     ktheta: float = key("heading gain K_theta [1/m]", lo=0.0, hi=1e3, lo_open=True)
+    nmpc: NmpcParams | None = key("the NMPC tracker's frozen parameters (design --tracker "
+                                  "nmpc; absent: Kanayama only)", optional=True)
 
 
 @dataclass(frozen=True)
@@ -350,9 +353,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         ts=ts,
         geometry=(_geometry(r, r.table(doc, "geometry")) if "geometry" in doc
                   else default("geometry").geometry),
-        tracker=(TrackerGains(*(r.number(r.table(doc, "tracker"), "tracker", k, lo=0.0, hi=1e3)
-                                for k in ("kx", "ky", "ktheta")))
-                 if "tracker" in doc else default("tracker").tracker),
+        tracker=(_tracker(r, doc) if "tracker" in doc else default("tracker").tracker),
         limits=limits,
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
@@ -495,6 +496,12 @@ def _uncertainty(r: _Reader, doc: dict, unc: Uncertainty) -> Uncertainty:
                           r.number(t, "uncertainty", "time_constant", lo=0.0,
                                    hi=UNCERTAINTY_MAX, lo_open=False), unc.lower, unc.upper)
     return unc
+
+
+def _tracker(r: _Reader, doc: dict) -> TrackerGains:
+    kx, ky, ktheta = (r.number(r.table(doc, "tracker"), "tracker", k, lo=0.0, hi=1e3)
+                      for k in ("kx", "ky", "ktheta"))
+    return TrackerGains(kx, ky, ktheta)
 
 
 def _geometry(r: _Reader, t: dict) -> Geometry:
