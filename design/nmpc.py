@@ -124,13 +124,13 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
                 feedforward: bool = True) -> NmpcParams:
     """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
 
-    Tolerances: 1 cm cross-track, 5 cm progress, 0.05 rad heading; the command's rates and
+    Tolerances: 5 mm cross-track, 5 cm progress, 0.05 rad heading; the command's rates and
     jerks weighted at the chair's limits; the hard limits are the chair's (``[limits]``, the
     wheelbase). ``budget_ms`` defaults to half the period.
     """
     lim = design.limits
     lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
-    weights = NmpcWeights(cross_track_m=0.01, progress_m=0.05, heading_rad=0.05,
+    weights = NmpcWeights(cross_track_m=0.005, progress_m=0.05, heading_rad=0.05,
                           speed_mps=0.2, turn_rate_radps=0.3, accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
                           jerk_mps3=float(lim.jerk_max),

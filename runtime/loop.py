@@ -208,8 +208,8 @@ class StepRecord(NamedTuple):
     :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
     ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
     ref_time [s]; cycle time [s]; drive_fallback (S7); tracker_fallback (the NMPC tracker used
-    Kanayama's command this period) and tracker_solve_ms (its solve time [ms], NaN for
-    Kanayama). The field order is the log's columns.
+    Kanayama's command this period) and tracker_solve_ms (its solve time [ms], 0 for
+    Kanayama: no solve). The field order is the log's columns.
     """
 
     t: float
@@ -243,7 +243,7 @@ class StepRecord(NamedTuple):
     cycle_time: float
     drive_fallback: bool
     tracker_fallback: bool = False
-    tracker_solve_ms: float = math.nan
+    tracker_solve_ms: float = 0.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -434,7 +434,7 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
     cross = heading = 0.0
-    t_state, t_fallback, t_ms = s.tracker_state, False, math.nan
+    t_state, t_fallback, t_ms = s.tracker_state, False, 0.0
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
         pose = (odo.x, odo.y, odo.theta)

@@ -55,7 +55,7 @@ from .schema import Record, key
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "nmpc_cold", "nmpc_shift", "nmpc_solve",
            "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "NmpcTracker",
-           "TrackerOutput"]
+           "TrackerOutput", "tracker_metrics"]
 
 NX = 7  # state: x, y, theta, v, v', w, w'
 NU = 2  # input: v_t, w_t
@@ -616,3 +616,15 @@ class NmpcTracker:
         wm = w_meas if math.isfinite(w_meas) else 0.0
         cold = nmpc_cold(p, pose, feasible_previous(p, (v, w)), vm, wm)
         return TrackerOutput(v, w, cold, True, ms)
+
+
+def tracker_metrics(name: str, solve_ms, fallbacks: int) -> dict:
+    """The run's tracker metrics: ``tracker`` ("kanayama" or "nmpc"),
+    ``tracker_solve_ms_median`` and ``tracker_solve_ms_max`` [ms] over the periods that solved
+    (None for Kanayama), ``tracker_fallbacks`` (periods that used Kanayama's command instead)."""
+    a = np.asarray(solve_ms, dtype=float)
+    a = a[a > 0.0]
+    return {"tracker": name,
+            "tracker_solve_ms_median": float(np.median(a)) if a.size else None,
+            "tracker_solve_ms_max": float(np.max(a)) if a.size else None,
+            "tracker_fallbacks": int(fallbacks)}

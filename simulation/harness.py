@@ -55,6 +55,7 @@ from runtime.clock import RealClock, SimClock
 from runtime.errors import ArtefactError, ChairpilotError
 from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
+from runtime.nmpc import tracker_metrics
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
 from runtime.model import Geometry, load_model
 from runtime.trajectory import Trajectory, check_start_pose, load_path
@@ -246,6 +247,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     metrics.update(ground_truth=True, metrics_source="ground_truth",
                    start_pose=list(pose), **belief.metrics())
     metrics.update(_loop_summary(res, controller, design, chair))
+    metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
@@ -318,9 +320,13 @@ class _Belief:
         self.traj = traj
         self.progress = progress
         self.rows: list[tuple[float, float, float, float, float, float, bool]] = []
+        self.solve_ms: list[float] = []
+        self.tracker_fallbacks = 0
 
     def add(self, rec: StepRecord) -> None:
         self.rows.append((rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v, rec.enable))
+        self.solve_ms.append(rec.tracker_solve_ms)
+        self.tracker_fallbacks += bool(rec.tracker_fallback)
         if self.progress is not None and len(self.rows) % _PROGRESS_EVERY == 0:
             d = self.traj.duration
             self.progress(min(rec.ref_time / d, 1.0) if d > 0 else 1.0, rec.ref_time, d)
@@ -338,6 +344,11 @@ class _Belief:
         a = self.array()
         return odometry_metrics(self.traj, t=a[:, 0], ref_time=a[:, 1], x=a[:, 2], y=a[:, 3],
                                 theta=a[:, 4], v=a[:, 5])
+
+    def tracker(self, cfg) -> dict:
+        """The tracker metrics (:func:`runtime.nmpc.tracker_metrics`)."""
+        name = "kanayama" if cfg.tracker_strategy is None else "nmpc"
+        return tracker_metrics(name, self.solve_ms, self.tracker_fallbacks)
 
     def at_rest_and_braked_before(self, t: float | None) -> bool:
         """The last period before loop time ``t`` [s] wrote brakes on, at rest (odometry)."""
@@ -469,6 +480,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     if traj.door is not None:
         metrics["collision"] = contact
     metrics.update(_loop_summary(res, controller, design, None))
+    metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return SerialRun(json_safe(metrics), res, traj, backend)
 

@@ -1,7 +1,7 @@
 """``chairpilot codegen``: the control step as C99 sources, a build file and test vectors.
 
     chairpilot codegen --design design.json [--controller nn|pid] [--no-feedforward]
-                       [--vectors N] --out DIR
+                       [--vectors N] [--tracker nmpc] --out DIR
 
 The work is in :mod:`design.codegen` (imported when the command runs, never at module level).
 ``--out`` is a directory (created when missing; an existing entry that is not a directory, or
@@ -25,6 +25,8 @@ def command(args) -> int:
     from design.codegen import generate
 
     design = load_design(args.design)
+    if getattr(args, "tracker", "kanayama") == "nmpc":
+        return _nmpc(args, design)
     res = generate(design, args.controller, args.out, feedforward=not args.no_feedforward,
                    n_vectors=args.vectors)
     step = res.manifest["functions"]["chairpilot_step"]
@@ -34,6 +36,26 @@ def command(args) -> int:
           f"{len(res.files)} files, chairpilot_step {step['n_in']} inputs -> {step['n_out']} "
           f"outputs ({ops} operations, {ins['limit_bisect']} more in a limiter bisection), "
           f"{res.n_vectors} test vectors; build with: make -C {res.directory} check")
+    return 0
+
+
+def _nmpc(args, design) -> int:
+    """``--tracker nmpc``: the NMPC iteration of the design's tracker.nmpc as C."""
+    from runtime.atomicfile import check_output_dir
+    from runtime.errors import ChairpilotError
+
+    from design.nmpc_codegen import generate_nmpc
+
+    params = design.tracker.nmpc
+    if params is None:
+        raise ChairpilotError(f"{args.design}: tracker.nmpc: missing (make the design with "
+                              "chairpilot design --tracker nmpc)")
+    out = check_output_dir(args.out, option="--out")
+    m = generate_nmpc(params, out, n_vectors=min(args.vectors, 2000))
+    print(f"{out}: NMPC iteration of {args.design} in C: horizon {m['horizon']}, "
+          f"{m['qp_iterations']} interior-point iterations, chairpilot_nmpc_solve "
+          f"{m['n_in']} inputs -> {m['n_out']} outputs, {m['n_vectors']} test vectors; used by "
+          "simulate|run --tracker nmpc --engine c --c-sources DIR")
     return 0
 
 
@@ -59,4 +81,7 @@ def register(sub) -> None:
                    "--no-feedforward)")
     s.add_argument("--vectors", type=_vectors, default=4000, metavar="N",
                    help="steps of test vectors from the Python runtime")
+    s.add_argument("--tracker", choices=("kanayama", "nmpc"), default="kanayama",
+                   help="nmpc: generate the NMPC tracker's real-time iteration (the design's "
+                   "tracker.nmpc) instead of the control step")
     s.add_argument("--out", required=True, help="output directory")

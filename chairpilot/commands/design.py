@@ -41,17 +41,21 @@ def command(args) -> int:
     from runtime.model import load_model
 
     from design.audit import format_table
-    from design.export import STEPS, build_design
+    from design.export import STEPS, design_record
     from design.progress import Progress
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
     if quiet:
-        doc = build_design(model)
+        record = design_record(model)
     else:
         with Progress(len(STEPS), "design") as bar:
-            doc = build_design(model, progress=bar)
-    design = dump_artefact(args.out, doc)
+            record = design_record(model, progress=bar)
+    if getattr(args, "tracker", "kanayama") == "nmpc":
+        from design.nmpc import nmpc_params, with_nmpc
+
+        record = with_nmpc(record, nmpc_params(record))
+    design = dump_artefact(args.out, record.to_dict())
     if not quiet:
         if design.audit:
             print("Paper audit: the value the paper prints next to the one derived from the "
@@ -67,3 +71,6 @@ def register(sub) -> None:
     s.add_argument("--model", help="model file (TOML); default: the paper's chair")
     s.add_argument("--out", default="build/design.json", help="design artefact to write")
     s.add_argument("--quiet", action="store_true", help="do not print the audit")
+    s.add_argument("--tracker", choices=("kanayama", "nmpc"), default="kanayama",
+                   help="nmpc: also fit and write the NMPC tracker's parameters "
+                   "(tracker.nmpc; Kanayama's gains stay, as its fallback)")

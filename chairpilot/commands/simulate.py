@@ -145,7 +145,8 @@ def command_simulate(args) -> int:
     try:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
-                           start=pose, progress=progress, engine=_engine(args, design))
+                           start=pose, progress=progress, engine=_engine(args, design),
+                           tracker_strategy=_tracker(args, design))
     finally:
         if progress is not None:
             progress.close()
@@ -186,7 +187,8 @@ def command_run(args) -> int:
             baudrate=args.baud if args.baud is not None else _serial_baudrate(args))
     progress = _progress("run")
     try:
-        metrics = run_one(progress=progress, engine=_engine(args, design)).metrics
+        metrics = run_one(progress=progress, engine=_engine(args, design),
+                          tracker_strategy=_tracker(args, design)).metrics
     finally:
         if progress is not None:
             progress.close()
@@ -244,6 +246,10 @@ def _add_run_options(s) -> None:
     s.add_argument("--c-sources", metavar="DIR",
                    help="with --engine c: the output of chairpilot codegen for this design and "
                    "controller (default: generate it with the design stage, cached)")
+    s.add_argument("--tracker", choices=("kanayama", "nmpc"), default="kanayama",
+                   help="path tracker: Kanayama's law, or the NMPC of the design's "
+                   "tracker.nmpc (chairpilot design --tracker nmpc), with Kanayama's command "
+                   "for any period whose solve fails or is late")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")
 
@@ -309,3 +315,29 @@ def _engine(args, design):
     from design.codegen import engine_for  # the design stage generates the sources
 
     return engine_for(design, args.controller, feedforward=_feedforward(args))
+
+
+def _tracker(args, design):
+    """``--tracker nmpc``: the NMPC strategy (numpy, or the generated C with ``--engine c``);
+    None for Kanayama's law."""
+    if getattr(args, "tracker", "kanayama") != "nmpc":
+        return None
+    from runtime.nmpc import NmpcTracker
+
+    params = design.tracker.nmpc
+    if params is None:
+        raise ChairpilotError(f"{design.source}: tracker.nmpc: missing (make the design with "
+                              "chairpilot design --tracker nmpc)")
+    if abs(params.ts - design.ts) > 1e-12:
+        raise ChairpilotError(f"{design.source}: tracker.nmpc.ts: {params.ts:g} s is not the "
+                              f"design's ts {design.ts:g} s")
+    if getattr(args, "engine", "python") != "c":
+        return NmpcTracker(params)
+    sources = getattr(args, "c_sources", None)
+    if sources:
+        from runtime.nmpc_engine import load_nmpc_engine
+
+        return NmpcTracker(params, solve=load_nmpc_engine(sources, params).solve)
+    from design.nmpc_codegen import nmpc_engine_for  # the design stage generates the sources
+
+    return NmpcTracker(params, solve=nmpc_engine_for(params).solve)
