@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.atomicfile import write_bytes_atomic, write_text_atomic
-from runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, constraint_matrix,
+from runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, constraint_matrix,
                           nmpc_solve)
 from runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
                                  in_size, out_size)
@@ -45,6 +45,27 @@ def _model(ca, p: NmpcParams, s, u):
 def _max_step(ca, v, dv):
     neg = dv < 0
     return ca.fmin(1.0, ca.mmin(ca.if_else(neg, -v / ca.if_else(neg, dv, -1.0), 1.0)))
+
+
+def _feasible_start(ca, p: NmpcParams, u_prev, uk):
+    """:func:`runtime.nmpc.feasible_start` in CasADi (the same operations)."""
+    lim = p.limits
+    rv, rw = lim.a_max * p.ts, lim.alpha_max * p.ts
+    pv, pw = u_prev[0], u_prev[1]
+    out = []
+    for k in range(p.horizon):
+        v = ca.fmin(ca.fmax(uk[k][0], -lim.v_max), lim.v_max)
+        w = ca.fmin(ca.fmax(uk[k][1], -lim.w_max), lim.w_max)
+        rim = ca.fabs(v) + lim.half_track * ca.fabs(w)
+        scale = ca.if_else(rim > lim.wheel_speed_max, lim.wheel_speed_max / rim, 1.0)
+        v = ca.if_else(rim > lim.wheel_speed_max, v * scale, v)
+        w = ca.if_else(rim > lim.wheel_speed_max, w * scale, w)
+        dv, dw = v - pv, w - pw
+        frac = ca.fmin(1.0, ca.fmin(rv / ca.fmax(ca.fabs(dv), _TINY),
+                                    rw / ca.fmax(ca.fabs(dw), _TINY)))
+        pv, pw = pv + frac * dv, pw + frac * dw
+        out += [pv, pw]
+    return ca.vertcat(*out)
 
 
 def _ipm_iteration(ca, p: NmpcParams):
@@ -155,7 +176,7 @@ def symbolic_solve(p: NmpcParams):
     bb = ca.vertcat(hi, -lo)
     a = ca.sparsify(ca.DM(constraint_matrix(p)))
     g = ca.vertcat(a, -a)
-    x = ub
+    x = _feasible_start(ca, p, u_prev, uk)
     sl = ca.fmax(bb - ca.mtimes(g, x), _SLACK0)
     lam = ca.DM.ones(2 * n * NC)
     it = _ipm_iteration(ca, p)

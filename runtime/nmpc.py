@@ -28,7 +28,8 @@ One period (:func:`nmpc_step`) is one real-time iteration, with a fixed worst ca
 2. one Gauss-Newton linearisation about it (multiple shooting: the gaps between the shooting
    nodes enter as defects), condensed to a dense QP in the N commands (2N unknowns);
 3. that QP solved by exactly ``qp_iterations`` iterations of a primal-dual interior point
-   method (Mehrotra's predictor-corrector, infeasible start at the shifted plan; one 2N x 2N
+   method (Mehrotra's predictor-corrector, started from the shifted plan moved into the hard
+   constraints, :func:`feasible_start`; one 2N x 2N
    linear system per iteration, factorised once for both of its solves);
 4. a check: every value finite and the first command within the hard constraints (to
    ``violation_tol``); otherwise the solve has *failed* and the caller uses Kanayama's command
@@ -53,7 +54,7 @@ import numpy as np
 from .schema import Record, key
 
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
-           "NX", "NU", "NC", "reference_horizon", "nmpc_cold", "nmpc_shift", "nmpc_solve",
+           "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
            "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "NmpcTracker",
            "TrackerOutput", "tracker_metrics"]
 
@@ -235,6 +236,29 @@ def feasible_previous(p: NmpcParams, u_prev) -> np.ndarray:
     return np.array([v, w])
 
 
+def feasible_start(p: NmpcParams, u_prev: np.ndarray, warm: np.ndarray) -> np.ndarray:
+    """A plan that keeps every hard constraint, close to ``warm`` (N, 2): each command moved
+    into the box and rim-speed limits, then towards it from the one before by at most the
+    rate limits (a point of the segment between two feasible commands: feasible). The
+    interior-point iterations start here, so a few suffice whatever the warm start was."""
+    lim = p.limits
+    rv, rw = lim.a_max * p.ts, lim.alpha_max * p.ts
+    out = np.empty_like(warm)
+    pv, pw = float(u_prev[0]), float(u_prev[1])
+    for k in range(warm.shape[0]):
+        v = min(max(float(warm[k, 0]), -lim.v_max), lim.v_max)
+        w = min(max(float(warm[k, 1]), -lim.w_max), lim.w_max)
+        rim = abs(v) + lim.half_track * abs(w)
+        if rim > lim.wheel_speed_max:
+            scale = lim.wheel_speed_max / rim
+            v, w = v * scale, w * scale
+        dv, dw = v - pv, w - pw
+        frac = min(1.0, rv / max(abs(dv), _TINY), rw / max(abs(dw), _TINY))
+        pv, pw = pv + frac * dv, pw + frac * dw
+        out[k, 0], out[k, 1] = pv, pw
+    return out
+
+
 def constraint_bounds(p: NmpcParams, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi), (6N,) each, of :func:`constraint_matrix` given the previous command."""
     lim = p.limits
@@ -285,6 +309,7 @@ def _control_cost(p: NmpcParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 
 _SLACK0 = 1e-2  # smallest initial slack of the interior point method
+_TINY = 1e-300  # guards a division by a zero step
 _STEP = 0.99  # fraction of the step to the boundary
 
 
@@ -508,7 +533,8 @@ def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -
     plan = plan._replace(u_prev=u_prev)
     h, q, big_g, small_g = _qp(p, c, s0, ref, plan)
     lo, hi = constraint_bounds(p, u_prev)
-    x, _slack = _ipm(p, c, h, q, plan.u.reshape(-1), lo, hi)
+    start = feasible_start(p, u_prev, plan.u)
+    x, _slack = _ipm(p, c, h, q, start.reshape(-1), lo, hi)
     du = x - plan.u.reshape(-1)
     s = np.empty((n + 1, NX))
     s[0] = s0
@@ -578,13 +604,16 @@ class NmpcTracker:
 
     Every period: the reference horizon from the trajectory, one real-time iteration, and
     Kanayama's command (``fallback(pose, ref)``) instead when the solve failed (not finite, a
-    violated hard constraint) or took longer than ``budget_ms``. A failed solve restarts the
-    plan cold from Kanayama's command. ``timer`` [s] is injectable (tests).
+    violated hard constraint) or took longer than ``budget_ms`` (when ``enforce_budget``: on
+    the chair, in real time; a lock-step simulation measures the solve times but does not let
+    the host's load change the run). A failed solve restarts the plan cold from Kanayama's
+    command. ``timer`` [s] is injectable (tests).
     """
 
     params: NmpcParams
     solve: Callable[[NmpcParams, np.ndarray, np.ndarray, NmpcPlan], NmpcResult] = nmpc_solve
     timer: Callable[[], float] = time.perf_counter
+    enforce_budget: bool = True
 
     def init(self, pose) -> NmpcPlan:
         """The plan before the first period: at rest at ``pose``."""
@@ -607,7 +636,7 @@ class NmpcTracker:
         except (FloatingPointError, ValueError, np.linalg.LinAlgError):
             ok = False
         ms = 1e3 * (self.timer() - t0)
-        if ok and ms <= p.solver.budget_ms:
+        if ok and (ms <= p.solver.budget_ms or not self.enforce_budget):
             u = res.plan.u[0]
             return TrackerOutput(float(u[0]), float(u[1]), res.plan, False, ms)
         v, w = fallback()
@@ -618,13 +647,18 @@ class NmpcTracker:
         return TrackerOutput(v, w, cold, True, ms)
 
 
-def tracker_metrics(name: str, solve_ms, fallbacks: int) -> dict:
+def tracker_metrics(name: str, solve_ms, fallbacks: int, budget_ms: float | None = None
+                    ) -> dict:
     """The run's tracker metrics: ``tracker`` ("kanayama" or "nmpc"),
     ``tracker_solve_ms_median`` and ``tracker_solve_ms_max`` [ms] over the periods that solved
-    (None for Kanayama), ``tracker_fallbacks`` (periods that used Kanayama's command instead)."""
+    (None for Kanayama), ``tracker_fallbacks`` (periods that used Kanayama's command instead)
+    and, for the NMPC, ``tracker_over_budget`` (solves longer than ``budget_ms``)."""
     a = np.asarray(solve_ms, dtype=float)
     a = a[a > 0.0]
-    return {"tracker": name,
-            "tracker_solve_ms_median": float(np.median(a)) if a.size else None,
-            "tracker_solve_ms_max": float(np.max(a)) if a.size else None,
-            "tracker_fallbacks": int(fallbacks)}
+    out = {"tracker": name,
+           "tracker_solve_ms_median": float(np.median(a)) if a.size else None,
+           "tracker_solve_ms_max": float(np.max(a)) if a.size else None,
+           "tracker_fallbacks": int(fallbacks)}
+    if budget_ms is not None:
+        out["tracker_over_budget"] = int(np.sum(a > budget_ms))
+    return out

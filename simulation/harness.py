@@ -347,8 +347,12 @@ class _Belief:
 
     def tracker(self, cfg) -> dict:
         """The tracker metrics (:func:`runtime.nmpc.tracker_metrics`)."""
-        name = "kanayama" if cfg.tracker_strategy is None else "nmpc"
-        return tracker_metrics(name, self.solve_ms, self.tracker_fallbacks)
+        strategy = cfg.tracker_strategy
+        if strategy is None:
+            return tracker_metrics("kanayama", self.solve_ms, self.tracker_fallbacks)
+        budget = getattr(getattr(strategy, "params", None), "solver", None)
+        return tracker_metrics("nmpc", self.solve_ms, self.tracker_fallbacks,
+                               budget.budget_ms if budget is not None else None)
 
     def at_rest_and_braked_before(self, t: float | None) -> bool:
         """The last period before loop time ``t`` [s] wrote brakes on, at rest (odometry)."""

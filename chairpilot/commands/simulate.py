@@ -146,7 +146,7 @@ def command_simulate(args) -> int:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
                            start=pose, progress=progress, engine=_engine(args, design),
-                           tracker_strategy=_tracker(args, design))
+                           tracker_strategy=_tracker(args, design, realtime=False))
     finally:
         if progress is not None:
             progress.close()
@@ -188,7 +188,7 @@ def command_run(args) -> int:
     progress = _progress("run")
     try:
         metrics = run_one(progress=progress, engine=_engine(args, design),
-                          tracker_strategy=_tracker(args, design)).metrics
+                          tracker_strategy=_tracker(args, design, realtime=True)).metrics
     finally:
         if progress is not None:
             progress.close()
@@ -250,6 +250,9 @@ def _add_run_options(s) -> None:
                    help="path tracker: Kanayama's law, or the NMPC of the design's "
                    "tracker.nmpc (chairpilot design --tracker nmpc), with Kanayama's command "
                    "for any period whose solve fails or is late")
+    s.add_argument("--nmpc-sources", metavar="DIR",
+                   help="with --tracker nmpc --engine c: the output of chairpilot codegen "
+                   "--tracker nmpc (default: generate it with the design stage, cached)")
     s.add_argument("--log", help="write a CSV log of every signal per step")
     s.add_argument("--out", default="build/metrics.json", help="metrics JSON")
 
@@ -317,9 +320,10 @@ def _engine(args, design):
     return engine_for(design, args.controller, feedforward=_feedforward(args))
 
 
-def _tracker(args, design):
+def _tracker(args, design, *, realtime: bool):
     """``--tracker nmpc``: the NMPC strategy (numpy, or the generated C with ``--engine c``);
-    None for Kanayama's law."""
+    None for Kanayama's law. ``realtime``: a solve over its time budget uses Kanayama (run);
+    the lock-step simulation measures the solve times only."""
     if getattr(args, "tracker", "kanayama") != "nmpc":
         return None
     from runtime.nmpc import NmpcTracker
@@ -332,12 +336,14 @@ def _tracker(args, design):
         raise ChairpilotError(f"{design.source}: tracker.nmpc.ts: {params.ts:g} s is not the "
                               f"design's ts {design.ts:g} s")
     if getattr(args, "engine", "python") != "c":
-        return NmpcTracker(params)
-    sources = getattr(args, "c_sources", None)
+        return NmpcTracker(params, enforce_budget=realtime)
+    sources = getattr(args, "nmpc_sources", None)
     if sources:
         from runtime.nmpc_engine import load_nmpc_engine
 
-        return NmpcTracker(params, solve=load_nmpc_engine(sources, params).solve)
-    from design.nmpc_codegen import nmpc_engine_for  # the design stage generates the sources
+        engine = load_nmpc_engine(sources, params)
+    else:
+        from design.nmpc_codegen import nmpc_engine_for  # the design stage generates them
 
-    return NmpcTracker(params, solve=nmpc_engine_for(params).solve)
+        engine = nmpc_engine_for(params)
+    return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime)

@@ -1,0 +1,133 @@
+"""The NMPC tracker's design: the lag fit, the numpy scheme against the converged optimum
+(CasADi + Ipopt), the generated C against the numpy scheme, and the closed loop."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+pytest.importorskip("scipy")
+
+from design.nmpc import nmpc_params, optimal_plan, plan_cost, sampled_lag  # noqa: E402
+from runtime.artefact import load_design  # noqa: E402
+from runtime.nmpc import (feasible_previous, initial_state, nmpc_cold, nmpc_solve,  # noqa: E402
+                          reference_horizon, unwrap_to)
+from runtime.trajectory import load_path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
+CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+@pytest.fixture(scope="module")
+def design():
+    return load_design(TRAINED)
+
+
+@pytest.fixture(scope="module")
+def params(design):
+    return nmpc_params(design, controller="nn")
+
+
+def test_the_lag_fits_the_drive_loops(design, params):
+    """The fitted second-order lags follow the loops' closed-loop responses within a few
+    percent of the step, have unit gain and are stable."""
+    for lag in (params.lag_v, params.lag_w):
+        assert lag.fit_rms < 0.08
+        a, b = lag.a, lag.b
+        assert np.max(np.abs(np.linalg.eigvals(a))) < 1.0
+        gain = np.linalg.solve(np.eye(2) - a, b)[0]
+        assert gain == pytest.approx(1.0, abs=1e-9)
+    a, b = sampled_lag(params.lag_v.wn, params.lag_v.zeta, design.ts)
+    assert np.allclose(a, params.lag_v.a) and np.allclose(b, params.lag_v.b)
+
+
+def _problem(design, params, name: str):
+    """(s0, ref, plan): sample problems -- on a straight with an offset, in a corner, and
+    from rest with the acceleration limits active."""
+    traj = load_path("square", limits=design.limits)
+    p = params
+    if name == "offset":
+        t, d, v = 12.0, (0.0, 0.05, 0.0), None
+    elif name == "corner":
+        t, d, v = 21.5, (0.02, -0.03, 0.05), None
+    else:  # start: at rest, the path ahead asks for more than the limits allow
+        t, d, v = 0.5, (0.0, 0.0, 0.0), 0.0
+    ref = reference_horizon(traj, t, p.horizon, p.ts)
+    pose = ref[0, :3] + np.array(d)
+    vr = ref[0, 3] if v is None else v
+    wr = ref[0, 4] if v is None else 0.0
+    plan = nmpc_cold(p, pose, u0=(vr, wr), v0=vr, w0=wr)
+    plan, ref = unwrap_to(plan, ref, float(pose[2]))
+    return initial_state(plan, pose, vr, wr), ref, plan
+
+
+@pytest.mark.parametrize("name", ["offset", "corner", "start"])
+def test_a_few_periods_reach_the_converged_optimum(design, params, name):
+    """On a fixed problem, the real-time iterations (one Gauss-Newton step of 15 interior-point
+    iterations each) reach Ipopt's converged optimum after a few periods: the cost within
+    1e-6 relative, the commands within 1e-4."""
+    p = params
+    s0, ref, plan = _problem(design, p, name)
+    u_prev = feasible_previous(p, plan.u_prev)
+    u_opt, s_opt = optimal_plan(p, s0, ref, u_prev)
+    best = plan_cost(p, s_opt, u_opt, ref, u_prev)
+    first = None
+    for _ in range(4):
+        res = nmpc_solve(p, s0, ref, plan)
+        assert res.ok
+        plan = res.plan._replace(u_prev=u_prev, u_prev2=u_prev)
+        cost = plan_cost(p, res.plan.s, res.plan.u, ref, u_prev)
+        first = cost if first is None else first
+    assert cost == pytest.approx(best, rel=1e-6)
+    assert np.max(np.abs(res.plan.u - u_opt)) < 1e-4
+    assert first <= plan_cost(p, _problem(design, p, name)[2].s, _problem(design, p, name)[2].u,
+                              ref, u_prev)
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc, clang) on the PATH")
+def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
+    """chairpilot codegen --tracker nmpc's C gives the numpy scheme's plan on its recorded
+    vectors (a closed loop with limits active) to 1e-9."""
+    from design.nmpc_codegen import generate_nmpc
+    from runtime.nmpc_engine import load_nmpc_engine
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    m = generate_nmpc(params, tmp_path / "c", n_vectors=60)
+    assert m["n_vectors"] == 60
+    eng = load_nmpc_engine(tmp_path / "c", params)
+    vec = np.load(tmp_path / "c" / "nmpc_vectors.npz")
+    worst = max(float(np.max(np.abs(eng.eval(i) - o))) for i, o in zip(vec["ins"], vec["outs"]))
+    assert worst < 1e-9
+    # the limits were active along the recorded run (the vectors test them)
+    n = params.horizon
+    v0 = vec["outs"][:, 0]
+    assert np.max(np.abs(np.diff(v0))) == pytest.approx(params.limits.a_max * params.ts,
+                                                        rel=1e-3)
+    # a changed parameter is refused
+    other = params.__class__(**{**params.__dict__, "horizon": n + 1})
+    from runtime.cengine import CEngineError
+
+    with pytest.raises(CEngineError, match="fingerprint"):
+        load_nmpc_engine(tmp_path / "c", other)
+
+
+def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
+    """The closed loop on the simulated chair (lock-step, the budget not enforced): the door
+    passes with at most 0.6 x Kanayama's max cross-track and no smaller clearance, no
+    fallback."""
+    from runtime.nmpc import NmpcTracker
+    from simulation.harness import simulate_run
+
+    kan = simulate_run(design, "door", controller="nn").metrics
+    nm = simulate_run(design, "door", controller="nn",
+                      tracker_strategy=NmpcTracker(params, enforce_budget=False)).metrics
+    assert nm["completed"] and kan["completed"]
+    assert nm["max_cross_track_m"] <= 0.6 * kan["max_cross_track_m"]
+    assert nm["min_door_clearance_m"] >= kan["min_door_clearance_m"]
+    assert nm["tracker"] == "nmpc" and nm["tracker_fallbacks"] == 0
+    assert nm["tracker_solve_ms_max"] > 0 and kan["tracker"] == "kanayama"
