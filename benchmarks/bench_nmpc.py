@@ -1,0 +1,111 @@
+"""NMPC tracker against Kanayama's law: tracking, comfort and solve times on the reference tasks.
+
+For each task -- the square, the door, an S-route (a sine from a waypoint CSV) and the same
+S-route far from the origin -- the same design and limits run the closed loop on the simulated
+chair (lock-step) three times: Kanayama (the design's gains), the NMPC in numpy and the NMPC in
+the generated C (``chairpilot codegen --tracker nmpc``, compiled once into a temporary cache).
+Printed per run: max cross-track [cm] (and the ratio to Kanayama's), door clearance [cm],
+comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3]), solve time
+median / max [ms] (wall clock, this host), solves over the budget, fallbacks.
+
+The lock-step simulation does not let the host's load change the run (the budget is not
+enforced, :class:`runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
+on this host would have used Kanayama's command instead.
+
+Prints the table; no assertion. Run:
+``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
+
+
+def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
+    """A sine S-route (two bends of 1.5 m over 16 m) as a waypoint CSV; returns its path."""
+    x = np.linspace(0.0, 16.0, 33)
+    y = 1.5 * np.sin(2.0 * np.pi * x / 16.0)
+    path = directory / f"{name}.csv"
+    rows = ["x,y"] + [f"{origin[0] + a:.4f},{origin[1] + b:.4f}" for a, b in zip(x, y)]
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return str(path)
+
+
+def _comfort(run, ts: float) -> tuple[float, float]:
+    """max |d^2 v/dt^2| [m/s^3] and max |d^2 w/dt^2| [rad/s^3] of the true velocities."""
+    q = run.truth
+    jv = np.diff(q[:, 3], 2) / ts ** 2
+    jw = np.diff(q[:, 4], 2) / ts ** 2
+    return float(np.max(np.abs(jv))), float(np.max(np.abs(jw)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
+    ap.add_argument("--tasks", default="square,door,s,far")
+    ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
+    args = ap.parse_args(argv)
+
+    from design.nmpc import nmpc_params
+    from design.nmpc_codegen import generate_nmpc
+    from runtime.artefact import load_design
+    from runtime.nmpc import NmpcTracker
+    from runtime.nmpc_engine import load_nmpc_engine
+    from simulation.harness import simulate_run
+
+    design = load_design(args.design)
+    t = time.perf_counter()
+    params = nmpc_params(design, controller="nn")
+    print(f"NMPC parameters (lag fit on the nn loops): {time.perf_counter() - t:.1f} s; "
+          f"horizon {params.horizon} x {params.ts * 1e3:g} ms, "
+          f"{params.solver.qp_iterations} interior-point iterations, budget "
+          f"{params.solver.budget_ms:g} ms")
+    work = Path(tempfile.mkdtemp(prefix="chairpilot-bench-nmpc-"))
+    engine = None
+    if not args.no_c:
+        os.environ.setdefault("XDG_CACHE_HOME", str(work / "cache"))
+        t = time.perf_counter()
+        generate_nmpc(params, work / "c", n_vectors=20)
+        engine = load_nmpc_engine(work / "c", params)
+        print(f"generated and compiled the C iteration: {time.perf_counter() - t:.1f} s")
+    tasks = {"square": "square", "door": "door", "s": _s_route(work),
+             "far": _s_route(work, origin=(1250.0, -870.0), name="far_s_route")}
+    head = (f"{'task':8} {'tracker':10} {'max xt cm':>9} {'ratio':>6} {'door cm':>7} "
+            f"{'jerk v':>7} {'jerk w':>7} {'solve ms med/max':>17} {'over':>5} {'fallb':>5}")
+    print(head)
+    print("-" * len(head))
+    for name in args.tasks.split(","):
+        path = tasks[name]
+        kan = None
+        runs = [("kanayama", None), ("nmpc py", NmpcTracker(params, enforce_budget=False))]
+        if engine is not None:
+            runs.append(("nmpc C", NmpcTracker(params, solve=engine.solve,
+                                               enforce_budget=False)))
+        for label, strategy in runs:
+            run = simulate_run(design, path, controller="nn", tracker_strategy=strategy)
+            m = run.metrics
+            xt = 100.0 * m["max_cross_track_m"]
+            kan = xt if kan is None else kan
+            door = m.get("min_door_clearance_m")
+            jv, jw = _comfort(run, design.ts)
+            med, mx = m["tracker_solve_ms_median"], m["tracker_solve_ms_max"]
+            solve = "-" if med is None else f"{med:.2f}/{mx:.2f}"
+            print(f"{name:8} {label:10} {xt:9.2f} {xt / kan:6.2f} "
+                  f"{'-' if door is None else f'{100 * door:.1f}':>7} {jv:7.2f} {jw:7.2f} "
+                  f"{solve:>17} {m.get('tracker_over_budget', 0):5d} "
+                  f"{m['tracker_fallbacks']:5d}{'' if m['completed'] else '  NOT COMPLETED'}",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

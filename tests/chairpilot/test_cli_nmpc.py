@@ -1,0 +1,90 @@
+"""``--tracker nmpc`` on the command line: design writes tracker.nmpc, simulate runs it (metrics
+and log columns), codegen writes its C; a design without it is refused in one line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from chairpilot.cli import main
+from runtime.artefact import dump_artefact, load_design
+
+pytest.importorskip("casadi")
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
+
+
+def test_design_tracker_nmpc_writes_the_section(tmp_path):
+    out = tmp_path / "d.json"
+    assert main(["design", "--quiet", "--tracker", "nmpc", "--out", str(out)]) == 0
+    d = load_design(out)
+    p = d.tracker.nmpc
+    assert p is not None and p.horizon >= 20 and p.ts == d.ts
+    assert p.limits.v_max == d.limits.v_max and p.lag_v.fit_rms < 0.1
+    assert d.tracker.kx > 0  # Kanayama's gains stay: the fallback
+    plain = tmp_path / "plain.json"
+    assert main(["design", "--quiet", "--out", str(plain)]) == 0
+    assert load_design(plain).tracker.nmpc is None
+
+
+@pytest.mark.parametrize("command", [
+    ["simulate", "--path", "door", "--tracker", "nmpc"],
+    ["codegen", "--tracker", "nmpc"]])
+def test_a_design_without_nmpc_is_refused_in_one_line(tmp_path, capsys, command):
+    out = tmp_path / ("c" if command[0] == "codegen" else "m.json")
+    rc = main([command[0], "--design", str(TRAINED), *command[1:], "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "tracker.nmpc: missing" in err[0] and "design --tracker nmpc" in err[0]
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, capsys):
+    from design.nmpc import nmpc_params, with_nmpc
+
+    d = load_design(TRAINED)
+    design = tmp_path / "d.json"
+    dump_artefact(design, with_nmpc(d, nmpc_params(d, controller="nn")).to_dict())
+    out, log = tmp_path / "m.json", tmp_path / "log.csv"
+    assert main(["simulate", "--design", str(design), "--path", "door", "--tracker", "nmpc",
+                 "--log", str(log), "--out", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert m["tracker"] == "nmpc" and m["tracker_fallbacks"] == 0
+    assert m["tracker_solve_ms_median"] > 0 and m["tracker_solve_ms_max"] >= \
+        m["tracker_solve_ms_median"] and m["tracker_over_budget"] >= 0
+    with log.open() as f:
+        rows = list(csv.DictReader(f))
+    assert {"tracker_fallback", "tracker_solve_ms"} <= set(rows[0])
+    assert any(float(r["tracker_solve_ms"]) > 0 for r in rows)
+    assert all(r["tracker_fallback"] in ("0", "False", "false") for r in rows)
+    # Kanayama (the default) reports no solves
+    k_out = tmp_path / "k.json"
+    assert main(["simulate", "--design", str(design), "--path", "door",
+                 "--out", str(k_out)]) == 0
+    k = json.loads(k_out.read_text())
+    assert k["tracker"] == "kanayama" and k["tracker_solve_ms_median"] is None
+    assert m["max_cross_track_m"] < k["max_cross_track_m"]
+
+
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                    reason="no C compiler")
+def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, capsys):
+    from design.nmpc import nmpc_params, with_nmpc
+
+    d = load_design(TRAINED)
+    design = tmp_path / "d.json"
+    dump_artefact(design, with_nmpc(d, nmpc_params(d, controller="nn")).to_dict())
+    out = tmp_path / "nmpc"
+    assert main(["codegen", "--design", str(design), "--tracker", "nmpc", "--vectors", "5",
+                 "--out", str(out)]) == 0
+    assert "horizon 20" in capsys.readouterr().out
+    names = {p.name for p in out.iterdir()}
+    assert {"chairpilot_nmpc.c", "chairpilot_nmpc.h", "nmpc_api.c", "chairpilot_nmpc.json",
+            "nmpc_vectors.npz"} <= names
+    manifest = json.loads((out / "chairpilot_nmpc.json").read_text())
+    assert manifest["n_vectors"] == 5 and manifest["horizon"] == 20
