@@ -5,7 +5,8 @@ S-route far from the origin -- the same design and limits run the closed loop on
 chair (lock-step) three times: Kanayama (the design's gains), the NMPC in numpy and the NMPC in
 the generated C (``chairpilot codegen --tracker nmpc``, compiled once into a temporary cache).
 Printed per run: max cross-track [cm] (and the ratio to Kanayama's), door clearance [cm],
-comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3]), solve time
+comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3] while the
+path is followed), solve time
 median / max [ms] (wall clock, this host), solves over the budget, fallbacks.
 
 The lock-step simulation does not let the host's load change the run (the budget is not
@@ -32,7 +33,7 @@ TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
 
 def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
     """A sine S-route (two bends of 1.5 m over 16 m) as a waypoint CSV; returns its path."""
-    x = np.linspace(0.0, 16.0, 33)
+    x = np.linspace(0.0, 16.0, 9)  # waypoints 2 m apart (denser ones slow the profile down)
     y = 1.5 * np.sin(2.0 * np.pi * x / 16.0)
     path = directory / f"{name}.csv"
     rows = ["x,y"] + [f"{origin[0] + a:.4f},{origin[1] + b:.4f}" for a, b in zip(x, y)]
@@ -41,11 +42,15 @@ def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
 
 
 def _comfort(run, ts: float) -> tuple[float, float]:
-    """max |d^2 v/dt^2| [m/s^3] and max |d^2 w/dt^2| [rad/s^3] of the true velocities."""
+    """max |d^2 v/dt^2| [m/s^3] and max |d^2 w/dt^2| [rad/s^3] of the true velocities while
+    the path is followed (from the start of the path to its end: the end-of-path stop, the
+    same for both trackers, is left out)."""
     q = run.truth
+    on = (run.ref_time > 0.0) & (run.ref_time < run.trajectory.duration)
     jv = np.diff(q[:, 3], 2) / ts ** 2
     jw = np.diff(q[:, 4], 2) / ts ** 2
-    return float(np.max(np.abs(jv))), float(np.max(np.abs(jw)))
+    sel = on[1:-1]
+    return float(np.max(np.abs(jv[sel]))), float(np.max(np.abs(jw[sel])))
 
 
 def main(argv=None) -> int:

@@ -120,7 +120,7 @@ def fit_lag(design: DriveDesign, controller: str = "pid", *, feedforward: bool =
 
 
 def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = DEFAULT_HORIZON,
-                qp_iterations: int = 15, budget_ms: float | None = None,
+                qp_iterations: int = 12, budget_ms: float | None = None,
                 feedforward: bool = True) -> NmpcParams:
     """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
 

@@ -321,6 +321,7 @@ class _Constants(NamedTuple):
     l2: np.ndarray  # (2N, 2)
     b_in: np.ndarray  # (7, 2)
     wdiag: np.ndarray  # (N, 5) residual scales per node (lat, lon, theta, v, w)
+    jac: np.ndarray  # (N, 7, 7) the model's Jacobian without its pose terms
 
 
 _CACHE: dict[int, tuple[NmpcParams, _Constants]] = {}
@@ -339,8 +340,14 @@ def _constants(p: NmpcParams) -> _Constants:
     w = np.tile([1.0 / wt.cross_track_m, 1.0 / wt.progress_m, 1.0 / wt.heading_rad,
                  1.0 / wt.speed_mps, 1.0 / wt.turn_rate_radps], (p.horizon, 1))
     w[-1] *= math.sqrt(wt.terminal)
-    c = _Constants(a=a, kkt_index=_kkt_index(p.horizon), p_u=p_u, l1=l1, l2=l2, b_in=b_in, wdiag=w)
-    for arr in (a, p_u, l1, l2, b_in, w, *c.kkt_index):
+    base = np.eye(NX)
+    base[3:5, 3:5] = p.lag_v.a
+    base[5:7, 5:7] = p.lag_w.a
+    base[2, 5] = p.ts
+    jac = np.broadcast_to(base, (p.horizon, NX, NX)).copy()
+    c = _Constants(a=a, kkt_index=_kkt_index(p.horizon), p_u=p_u, l1=l1, l2=l2, b_in=b_in,
+                   wdiag=w, jac=jac)
+    for arr in (a, p_u, l1, l2, b_in, w, jac, *c.kkt_index):
         arr.setflags(write=False)
     _CACHE[id(p)] = (p, c)
     return c
@@ -360,13 +367,8 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     th, v = sb[:n, 2], sb[:n, 3]
     defect = _f(p, sb[:n], ub) - sb[1:]
     # dynamics Jacobian A_k (pose rows: the only part that changes), lag blocks constant
-    base = np.eye(NX)
-    base[0:1, 0] = 1.0
-    base[3:5, 3:5] = p.lag_v.a
-    base[5:7, 5:7] = p.lag_w.a
-    base[2, 5] = ts
     cs, sn = np.cos(th), np.sin(th)
-    jac = np.broadcast_to(base, (n, NX, NX)).copy()
+    jac = c.jac.copy()
     jac[:, 0, 2] = -ts * v * sn
     jac[:, 0, 3] = ts * cs
     jac[:, 1, 2] = ts * v * cs

@@ -47,16 +47,18 @@ def test_the_lag_fits_the_drive_loops(design, params):
 
 
 def _problem(design, params, name: str):
-    """(s0, ref, plan): sample problems -- on a straight with an offset, in a corner, and
-    from rest with the acceleration limits active."""
+    """(s0, ref, plan): sample problems -- on a straight with an offset, in a corner, from
+    rest, and far off the path (30 cm, 0.3 rad) where 16 hard constraints are active."""
     traj = load_path("square", limits=design.limits)
     p = params
     if name == "offset":
         t, d, v = 12.0, (0.0, 0.05, 0.0), None
     elif name == "corner":
         t, d, v = 21.5, (0.02, -0.03, 0.05), None
-    else:  # start: at rest, the path ahead asks for more than the limits allow
+    elif name == "start":  # at rest at the start of the path
         t, d, v = 0.5, (0.0, 0.0, 0.0), 0.0
+    else:  # far off the path, slow: the rate and turn limits are active
+        t, d, v = 12.0, (0.0, 0.3, 0.3), 0.2
     ref = reference_horizon(traj, t, p.horizon, p.ts)
     pose = ref[0, :3] + np.array(d)
     vr = ref[0, 3] if v is None else v
@@ -66,11 +68,12 @@ def _problem(design, params, name: str):
     return initial_state(plan, pose, vr, wr), ref, plan
 
 
-@pytest.mark.parametrize("name", ["offset", "corner", "start"])
+@pytest.mark.parametrize("name", ["offset", "corner", "start", "limits"])
 def test_a_few_periods_reach_the_converged_optimum(design, params, name):
-    """On a fixed problem, the real-time iterations (one Gauss-Newton step of 15 interior-point
+    """On a fixed problem, the real-time iterations (one Gauss-Newton step of 12 interior-point
     iterations each) reach Ipopt's converged optimum after a few periods: the cost within
-    1e-6 relative, the commands within 1e-4."""
+    1e-6 relative, the commands within 1e-4 (and the constraints the optimum holds active
+    are active)."""
     p = params
     s0, ref, plan = _problem(design, p, name)
     u_prev = feasible_previous(p, plan.u_prev)
@@ -85,6 +88,13 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
         first = cost if first is None else first
     assert cost == pytest.approx(best, rel=1e-6)
     assert np.max(np.abs(res.plan.u - u_opt)) < 1e-4
+    if name == "limits":
+        from runtime.nmpc import _a_mul, constraint_bounds
+
+        lo, hi = constraint_bounds(p, u_prev)
+        ax = _a_mul(p.limits.half_track, u_opt).reshape(-1)
+        active = (np.abs(ax - hi) < 1e-6) | (np.abs(ax - lo) < 1e-6)
+        assert active.sum() >= 10
     assert first <= plan_cost(p, _problem(design, p, name)[2].s, _problem(design, p, name)[2].u,
                               ref, u_prev)
 
