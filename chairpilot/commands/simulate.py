@@ -49,16 +49,22 @@ def _summary_line(m: dict, out: str) -> str:
         parts.append("collision with the door frame")
     if "fault_time_s" in m:
         det, stop = m.get("fault_detected_s"), m.get("stopped_s")
-        parts.append("fault detected after " + ("never" if det is None else f"{det:.2f} s")
-                     + ", stopped after " + ("never" if stop is None else f"{stop:.2f} s"))
+        parts.append("fault detected after " + ("never" if det is None else f"{_s(det)} s")
+                     + ", stopped after " + ("never" if stop is None else f"{_s(stop)} s"))
     return f"{parts[0]} {', '.join(parts[1:])} -> {out}"
+
+
+def _s(x: float) -> str:
+    """Seconds with two decimals, never "-0.00" (a detection in the fault's own period)."""
+    return f"{round(x, 2) + 0.0:.2f}"
 
 
 def _prepare(args):
     design = load_design(args.design)
     check_controller(design, args.controller)
     odo = calibrated_geometry(design, getattr(args, "calibration", None))
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     clip_speeds=getattr(args, "clip_speeds", False))
     return design, odo, traj
 
 
@@ -215,7 +221,7 @@ def _device_run(args, design, odo, traj, pose):
             raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
     model = load_model(getattr(args, "model", None), require_plant=False)
     backend = open_backend(args.backend, model=model, ts=design.ts, geometry=odo,
-                           port=args.port)
+                           port=args.port, geometry_source=f"{design.source} geometry")
     note = getattr(backend, "note", None)
     if note:
         print(f"chairpilot run: note: {note}", file=sys.stderr)
@@ -239,6 +245,9 @@ def _add_run_options(s) -> None:
                    f"second); refused when more than {START_TOLERANCE_M:g} m or "
                    f"{math.degrees(START_TOLERANCE_RAD):g} deg from it")
     s.add_argument("--calibration", help="calibration artefact to use for odometry")
+    s.add_argument("--clip-speeds", action="store_true",
+                   help="limit waypoint speeds (column v) above the design's v_max to v_max, "
+                   "with a warning line each (default: refused)")
     s.add_argument("--engine", choices=("python", "c"), default="python",
                    help="where the control step runs: the Python kernels, or the generated C "
                    "(compiled on first use into $XDG_CACHE_HOME/chairpilot; the supervisor "
