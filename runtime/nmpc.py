@@ -51,7 +51,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .schema import Record, key
+from .schema import Reader, Record, key
 
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
@@ -76,6 +76,19 @@ class LagModel(Record):
     zeta: float = key("damping ratio of the fitted lag", lo=0.0, hi=100.0, lo_open=True)
     fit_rms: float = key("RMS error of the fit on the design's closed-loop responses "
                          "[fraction of the step]", lo=0.0, hi=10.0)
+
+    def check(self, r: Reader, key: str) -> None:
+        """The lag is stable and follows its target (unit gain): else the plan would run away
+        from the chair."""
+        radius = float(np.max(np.abs(np.linalg.eigvals(self.a))))
+        if not radius < 1.0:
+            raise r.fail(f"{key}.a", f"is not stable (spectral radius {radius:.6g})")
+        try:
+            gain = float(np.linalg.solve(np.eye(2) - self.a, self.b)[0])
+        except np.linalg.LinAlgError:
+            gain = math.nan
+        if not abs(gain - 1.0) <= 1e-6:
+            raise r.fail(f"{key}.b", f"gives a steady-state gain of {gain:.6g}, not 1")
 
 
 @dataclass(frozen=True)

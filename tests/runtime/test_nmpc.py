@@ -204,6 +204,14 @@ def test_parameters_round_trip_and_bad_values_are_named():
     bad["lag_v"]["a"] = [[1.0, 0.0]]
     with pytest.raises(ArtefactError, match=r"tracker.nmpc.lag_v.a: must have shape"):
         NmpcParams.parse(Reader("x.json"), bad, "tracker.nmpc")
+    bad = copy.deepcopy(doc)
+    bad["lag_w"]["a"] = [[1.0, 0.02], [0.0, 1.0]]
+    with pytest.raises(ArtefactError, match=r"tracker.nmpc.lag_w.a: is not stable"):
+        NmpcParams.parse(Reader("x.json"), bad, "tracker.nmpc")
+    bad = copy.deepcopy(doc)
+    bad["lag_v"]["b"] = [0.01, 1.0]
+    with pytest.raises(ArtefactError, match=r"tracker.nmpc.lag_v.b: gives a steady-state gain"):
+        NmpcParams.parse(Reader("x.json"), bad, "tracker.nmpc")
     gains = TrackerGains.parse(Reader("x.json"), {"kx": 1.0, "ky": 3.0, "ktheta": 2.0,
                                                   "nmpc": doc}, "tracker")
     assert gains.nmpc is not None and gains.to_dict()["nmpc"] == doc
