@@ -5,7 +5,10 @@ Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``;
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
 the hardware layer: ``hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
-bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``).
+bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``); the optional
+``[body]``, ``[wheels]``, ``[casters]`` and ``[motors]`` sections describe the chair's rigid body
+for the physics world (:mod:`runtime.physical`, with documented defaults; the drive-level design
+never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
@@ -37,7 +40,9 @@ from pathlib import Path
 from .errors import ModelError, ModelWarning, too_long_integer
 from .lti import TransferFunction
 from .nmpc import NmpcParams
+from .physical import PHYSICAL_SECTIONS, PhysicalChair, parse_physical
 from .schema import Reader, Record, key
+from .userinput import input_config
 
 __all__ = [
     "PAPER_MODEL_PATH",
@@ -281,6 +286,9 @@ class ChairModel:
         the odometry geometry, the tracking gains and the motion limits.
     defaults_used : tuple of str
         sections (``"sampling"``) and keys (``"limits.a_max"``) that took the paper's values.
+    physical : PhysicalChair or None
+        the optional ``[body]``, ``[wheels]``, ``[casters]``, ``[motors]`` sections with their
+        defaults (:mod:`runtime.physical`): the rigid-body chair of the physics world.
     backends : mapping
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
@@ -303,6 +311,7 @@ class ChairModel:
     warnings: tuple[str, ...] = field(default=())
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
     bag: BagJoints = field(default_factory=BagJoints)
+    physical: PhysicalChair | None = None
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -317,7 +326,9 @@ _SECTION_KEYS = {
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
-_FREE_SECTIONS = ("backend", "bag")  # checked by _backends and bag_joints
+_FREE_SECTIONS = ("backend", "bag", "input")  # checked by _backends, bag_joints and
+# runtime.userinput
+_PHYSICAL = tuple(PHYSICAL_SECTIONS)  # optional, validated by runtime.physical
 
 
 class _Reader:
@@ -427,19 +438,23 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     ts = (_ts(r, r.table(doc, "sampling")) if "sampling" in doc
           else default("sampling").ts)
     _check_ts_against_plant(r, ts, plant, given="sampling" in doc)
+    if "input" in doc:  # the user's input device (runtime.userinput), checked here too
+        input_config(doc["input"], source=source)
+    geometry = (_geometry(r, r.table(doc, "geometry"),
+                          geometry_only=not require_plant and "plant" not in doc)
+                if "geometry" in doc
+                else default("geometry").geometry)
     model = ChairModel(
         source=source, sha256=hashlib.sha256(text.encode()).hexdigest(), plant=plant,
         uncertainty=_uncertainty(r, doc, d.uncertainty if d is not None else Uncertainty()),
         ts=ts,
-        geometry=(_geometry(r, r.table(doc, "geometry"),
-                            geometry_only=not require_plant and "plant" not in doc)
-                  if "geometry" in doc
-                  else default("geometry").geometry),
+        geometry=geometry,
         tracker=(_tracker(r, doc) if "tracker" in doc else default("tracker").tracker),
         limits=limits,
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
-        backends=_backends(r, doc), bag=bag_joints(doc, source=source))
+        backends=_backends(r, doc), bag=bag_joints(doc, source=source),
+        physical=parse_physical(doc, source=source, geometry=geometry))
     notes = unusual_values(model)
     for note in notes:
         warnings.warn(note, ModelWarning, stacklevel=2)
@@ -533,9 +548,9 @@ def unusual_values(m: ChairModel) -> tuple[str, ...]:
 def _check_keys(r: _Reader, doc: dict) -> None:
     """Refuse an unknown section or an unknown key of a section."""
     for name in doc:
-        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS:
+        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS and name not in _PHYSICAL:
             raise r.fail(f"[{name}]", "unknown section (expected one of "
-                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS))})")
+                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS, *_PHYSICAL))})")
     for sec, keys in _SECTION_KEYS.items():
         if sec in doc:
             extra = set(r.table(doc, sec)) - keys

@@ -60,15 +60,21 @@ from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.nmpc import tracker_metrics
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
 from runtime.model import Geometry, load_model
+from runtime.obstacle_metrics import shared_metrics
+from runtime.shared_control import shared_config
 from runtime.trajectory import Trajectory, check_start_pose, load_path
+from runtime.userinput import InputSource
+from runtime.world import World
 
 from .family import design_family
 from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
+from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
 
 __all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
-           "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
+           "check_controller", "calibrated_geometry", "sim_chair_for", "physics_chair_for",
+           "simulate_run", "serial_run",
            "disconnect_message", "device_trip_message", "task_failure", "faults_after_the_end"]
 
 #: ``progress(fraction, ref_time_s, duration_s)``: how far along the path a run is, called
@@ -143,6 +149,31 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
                     limits=model.limits, seed=seed, **kwargs)
 
 
+def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
+                      world_file: str | None = None, seed: int = 0, world=None, **kwargs):
+    """The physics chair (:class:`simulation.physics.chair.PhysicsChair`, the ``physics``
+    extra): a TRUE model file's plant (DC gain), physical sections and encoder, or the
+    design's plant and geometry with the default physical sections; in the world of
+    ``world_file`` or ``world`` (a :class:`runtime.world.World`; default: a flat floor).
+    ``kwargs`` go to the chair (``pose``, ...)."""
+    from runtime.physical import default_physical
+    from runtime.world import load_world
+
+    from .physics.chair import PhysicsChair
+
+    if world_file is not None:
+        world = load_world(world_file)
+    if plant_file is None:
+        return PhysicsChair(physical=default_physical(design.geometry), plant=design.plant,
+                            geometry=design.geometry, ts=design.ts, limits=design.limits,
+                            world=world, seed=seed, **kwargs)
+    model = load_model(plant_file)
+    check_plant_for_design(model, design)
+    return PhysicsChair(physical=model.physical or default_physical(model.geometry),
+                        plant=model.plant, geometry=model.geometry, ts=design.ts,
+                        limits=model.limits, world=world, seed=seed, **kwargs)
+
+
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
     """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
     refused when the calibration was fitted for another chair
@@ -157,6 +188,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                  odometry_geometry: Geometry | None = None, log: str | None = None,
                  realtime: bool = False, keep_records: bool = True,
                  start: Sequence[float] | None = None, progress: Progress | None = None,
+                 world: World | None = None, mode: str = "auto",
+                 user_input: InputSource | None = None, lidar: dict | None = None,
                  **loop_kwargs) -> SimulationRun:
     """Run the loop over the simulated chair and evaluate the run on its true pose.
 
@@ -185,6 +218,13 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         (:class:`runtime.trajectory.PathError`) beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per simulated second.
+    world : World, optional
+        obstacles around the chair (:mod:`runtime.world`): a simulated lidar
+        (:class:`simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
+        chair's seed) feeds the collision monitor, and the metrics count collisions on the
+        true pose.
+    mode : "auto", "manual" or "assist" (:mod:`runtime.shared_control`)
+    user_input : the user's input (:mod:`runtime.userinput`), polled once per period
     **loop_kwargs
         passed to :func:`runtime.loop.make_loop_config` (e.g. ``odometry_method``,
         ``supervisor``, ``settle_s``).
@@ -203,6 +243,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     faults = tuple(sorted(parse_faults(f for f in faults if isinstance(f, str)) + tuple(
         f for f in faults if isinstance(f, Fault)), key=lambda f: f.t))
     tap = _CounterTap(FaultyBackend(chair, faults, ts=design.ts) if faults else chair)
+    backend = tap if world is None else LidarChair(tap, Lidar(world, **{
+        "seed": int(getattr(chair, "seed", 0)), **(lidar or {})}))
+    if world is not None or mode != "auto" or user_input is not None:
+        loop_kwargs.setdefault("shared", shared_config(design.limits, mode=mode,
+                                                       monitor=world is not None))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
     if realtime:
@@ -223,8 +268,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
             sink.write(tuple(rec) + row + tap.counters + (q[0], q[1], q[2]))
 
     try:
-        res = run_loop(tap, cfg, clock=clock, on_record=on_record,
-                       keep_records=keep_records)
+        res = run_loop(backend, cfg, clock=clock, on_record=on_record,
+                       keep_records=keep_records, user_input=user_input)
     except BaseException:
         if sink is not None:
             sink.finish()  # S11: the rows written so far are kept (none: nothing is left)
@@ -241,6 +286,11 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     metrics.update(_loop_summary(res, controller, design, chair))
     metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
+    if cfg.shared is not None:
+        metrics.update(shared_metrics(res.records, q[:, :3], world, mode=mode))
+    physics = getattr(chair, "run_metrics", None)
+    if physics is not None:  # the physics chair: slip, pitch, wheel load, its device fault
+        metrics.update(physics())
     if faults:
         metrics["faults"] = [f"{f.name}@{f.t:g}" for f in faults]
         late = faults_after_the_end(faults, float(tt[-1, 0]) if len(tt) else 0.0)
@@ -388,7 +438,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
                log: str | None = None, clock=None, read_timeout_s: float | None = None,
                baudrate: int | None = None, start: Sequence[float] | None = None,
-               progress: Progress | None = None, backend=None, **loop_kwargs) -> SerialRun:
+               progress: Progress | None = None, backend=None,
+               user_input: Callable[[object], InputSource] | None = None,
+               **loop_kwargs) -> SerialRun:
     """Run the loop over the motor controller on serial ``port`` (the path of ``run --backend
     serial``), or over another device backend given as ``backend`` (WHILL, ODrive: built by
     ``hw_io.backend_sections.open_backend``; ``port`` then names it in the messages).
@@ -421,8 +473,12 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per second.
+    user_input : callable, optional
+        ``user_input(backend) -> InputSource``: the user's input device
+        (:mod:`runtime.userinput`; the WHILL's own joystick needs the backend)
     **loop_kwargs
-        passed to :func:`runtime.loop.make_loop_config`; ``post_fault_s`` defaults to
+        passed to :func:`runtime.loop.make_loop_config` (``shared``: shared control);
+        ``post_fault_s`` defaults to
         :data:`SERIAL_POST_FAULT_S`.
 
     There is no ground truth on a real chair: the tracking metrics are the odometry's
@@ -459,7 +515,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     try:
         sink = _TickLog(log, tap, traj) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
-                       log=sink, keep_records=False, on_record=belief.add)
+                       log=sink, keep_records=False, on_record=belief.add,
+                       user_input=user_input(backend if backend is not None else tap)
+                       if user_input is not None else None)
     except BaseException:
         if sink is not None:
             sink.log.finish()  # S11: the rows written so far are kept (none: nothing is left)
@@ -562,7 +620,8 @@ def task_failure(metrics: dict) -> str | None:
         return device_trip_message(metrics)
     if metrics.get("collision"):
         src = " (by odometry)" if metrics.get("metrics_source") == "odometry" else ""
-        return f"the chair's footprint touched the door frame{src}: collision"
+        what = "an obstacle" if metrics.get("collisions") else "the door frame"
+        return f"the chair's footprint touched {what}{src}: collision"
     if metrics.get("faults_never_injected"):
         return (f"the fault {', '.join(metrics['faults_never_injected'])} was never injected "
                 "(scheduled after the run ended): the run does not show its detection")
