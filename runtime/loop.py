@@ -202,6 +202,16 @@ class ControlEngine(Protocol):
                    learn: bool = True) -> tuple[np.ndarray, DriveState]: ...
 
 
+class TrackerStrategy(Protocol):
+    """A tracker other than Kanayama's law, chosen by the config (:class:`runtime.nmpc.NmpcTracker`)."""
+
+    def init(self, pose) -> object: ...
+
+    def step(self, state, trajectory: Trajectory, ref_time: float, advancing: bool, pose,
+             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]]
+             ) -> tuple[float, float, object, bool, float]: ...
+
+
 class RecordSink(Protocol):
     """Anything that takes one :class:`StepRecord` per period (a :class:`runtime.log.CsvLog`)."""
 
@@ -229,9 +239,11 @@ class StepRecord(NamedTuple):
     not); supervisor state (a :class:`runtime.supervisor.Lifecycle`, a str), mode (the
     :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
     ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
-    ref_time [s]; cycle time [s]; drive_fallback (S7); setpoint_clamped: the command was scaled
-    down to keep the rim speeds within the chair's and the device's limits, or zeroed for a
-    disarmed device (S12). The field order is the log's columns.
+    ref_time [s]; cycle time [s]; drive_fallback (S7); tracker_fallback (the NMPC tracker used
+    Kanayama's command this period) and tracker_solve_ms (its solve time [ms], 0 for
+    Kanayama: no solve); setpoint_clamped: the command was scaled down to keep the rim
+    speeds within the chair's and the device's limits, or zeroed for a disarmed device
+    (S12). The field order is the log's columns.
     """
 
     t: float
@@ -264,6 +276,8 @@ class StepRecord(NamedTuple):
     ref_time: float
     cycle_time: float
     drive_fallback: bool
+    tracker_fallback: bool = False
+    tracker_solve_ms: float = 0.0
     # shared control (runtime.shared_control): the user's joystick (x forward, y left), the
     # command asked before the collision monitor (the user's or the tracker's), the monitor's
     # action, factor and the footprint's clearance to the scan [m] (at most the scan's range;
@@ -305,6 +319,10 @@ class LoopConfig:
     engine : the control step's engine (None: the Python kernels); an object with ``track``
         and ``drive_step`` of the signatures of :func:`runtime.tracker.tracker_step` and
         :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
+    tracker_strategy : None (Kanayama's law, the default) or a strategy with
+        ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
+        fallback) -> runtime.nmpc.TrackerOutput`` (:class:`runtime.nmpc.NmpcTracker`);
+        ``fallback()`` gives Kanayama's command for the period
     shared : shared control (:mod:`runtime.shared_control`: the mode, the collision monitor);
         None: path following alone, the input neutral
     setpoints : the rim-speed map and limit every command is clamped to (S12,
@@ -328,6 +346,7 @@ class LoopConfig:
     hold_timeout_s: float = 5.0
     start_pose: tuple[float, float, float] | None = None
     engine: ControlEngine | None = None
+    tracker_strategy: TrackerStrategy | None = None
     shared: SharedConfig | None = None
     setpoints: SetpointMap | None = None
 
@@ -341,6 +360,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      feedforward: bool = True,
                      start_pose: tuple[float, float, float] | None = None,
                      engine: ControlEngine | None = None,
+                     tracker_strategy: TrackerStrategy | None = None,
                      shared: SharedConfig | None = None,
                      setpoints: SetpointMap | None | str = "plant") -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
@@ -352,6 +372,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     ``post_fault_s``, ``arm_timeout_s``, ``hold_s`` and ``hold_timeout_s`` [s]: see
     :class:`LoopConfig`. ``engine``: the
     control step's engine, checked against these coefficients (``engine.check``).
+    ``tracker_strategy``: see :class:`LoopConfig` (None: Kanayama).
     ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
     (:func:`runtime.setpoints.plant_setpoint_map`), None none.
     """
@@ -380,7 +401,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                       hold_s=float(hold_s), hold_timeout_s=float(hold_timeout_s),
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
-                      engine=engine, shared=shared, setpoints=setpoints)
+                      engine=engine, tracker_strategy=tracker_strategy, shared=shared,
+                      setpoints=setpoints)
 
 
 @keyword_only
@@ -398,6 +420,7 @@ class LoopState(NamedTuple):
     prev_t : loop time of the previous period [s] (None before the first)
     prev_mode : the supervisor's mode in the previous period (None outside ACTIVE)
     k : periods stepped
+    tracker_state : the tracker strategy's state (None for Kanayama)
     scratch : two preallocated (2,) arrays that the step overwrites as the drive's input
         buffers; they carry no state from one step to the next (the same two arrays in every
         state of a run, so states compare by identity there)
@@ -413,15 +436,18 @@ class LoopState(NamedTuple):
     prev_t: float | None = None
     prev_mode: Mode | None = None
     k: int = 0
+    tracker_state: object = None
     shared: SharedState | None = None
 
 
 def loop_init(config: LoopConfig) -> LoopState:
     """The loop before configuration: odometry at the path's start pose, drive at rest."""
     start = config.start_pose if config.start_pose is not None else config.trajectory.start_pose
+    strategy = config.tracker_strategy
     return LoopState(odo=odometry_init(start),
                      drive=drive_init(config.coeffs), sup=supervisor_init(config.supervisor),
                      scratch=(np.zeros(2), np.zeros(2)),
+                     tracker_state=None if strategy is None else strategy.init(start),
                      shared=None if config.shared is None else shared_init())
 
 
@@ -507,9 +533,17 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
     cross = heading = along = 0.0
+    t_state, t_fallback, t_ms = s.tracker_state, False, 0.0
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
-        v, w = track(c.tracker, (odo.x, odo.y, odo.theta), ref)
+        pose = (odo.x, odo.y, odo.theta)
+        if c.tracker_strategy is None:
+            v, w = track(c.tracker, pose, ref)
+        else:
+            out = c.tracker_strategy.step(
+                t_state, c.trajectory, ref_time, s.prev_mode == RUNNING, pose, v_m, w_m,
+                lambda: track(c.tracker, pose, ref))
+            v, w, t_state, t_fallback, t_ms = out
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error
         th_r = ref.theta
@@ -557,7 +591,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         x=odo.x, y=odo.y, theta=odo.theta, v_t=v_t, w_t=w_t, v_c=d.v_target, w_c=d.w_target,
         e_v=e_v, e_w=e_w, u_v=u_v, u_w=u_w, u1=u1, u2=u2, enable=enable,
         v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
-        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb, setpoint_clamped=clamped)
+        ref_time=ref_time, cycle_time=cycle_time, drive_fallback=fb,
+        tracker_fallback=t_fallback, tracker_solve_ms=t_ms, setpoint_clamped=clamped)
     if sh is not None and shared is not None and c.shared is not None:
         rec = rec._replace(user_x=user.x, user_y=user.y, v_user=sh.v_user, w_user=sh.w_user,
                            monitor=sh.monitor.action.value, monitor_scale=sh.monitor.scale,
@@ -565,7 +600,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                            paused=shared.paused)
     new = LoopState(odo=odo, drive=drive, sup=sup, scratch=s.scratch, frame_t=frame_t,
                     frame_dev_t=frame_dev_t, ref_time=ref_time, prev_t=t,
-                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared)
+                    prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared,
+                    tracker_state=t_state)
     return Command(u1, u2, enable), new, rec
 
 
@@ -722,6 +758,13 @@ def _after_arm(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
     if rec.mode == RUNNING:
         return Phase.TRACK
     return Phase.DEACTIVATE if rec.t - since > config.arm_timeout_s else None
+
+
+def _note_timeout(config: LoopConfig, tally: _Tally, prev: Phase, phase: Phase,
+                  rec: StepRecord) -> None:
+    """The end-of-path stop began because the settle time ran out: the run says so."""
+    if prev == Phase.TRACK and phase == Phase.STOP and not _came_to_rest(config, rec):
+        tally.reasons.append(TIMEOUT_REASON)
 
 
 def _came_to_rest(config: LoopConfig, rec: StepRecord) -> bool:
@@ -1037,8 +1080,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
                 else None
             phase, since = _next_phase(config, phase, rec, since,
                                        0.0 if rest_since is None else rec.t - rest_since)
-            if prev == Phase.TRACK and phase == Phase.STOP and not _came_to_rest(config, rec):
-                tally.reasons.append(TIMEOUT_REASON)  # the settle time ran out: say so
+            _note_timeout(config, tally, prev, phase, rec)
             if request is not None and request.signum and not tally.terminated:
                 tally.terminated = request.name  # S11: stop, deactivate, return normally
                 phase, since = _terminate(phase, rec), rec.t

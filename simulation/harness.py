@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from array import array
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -61,6 +62,7 @@ from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
                              odometry_metrics)
+from runtime.nmpc import tracker_metrics
 from runtime.model import Geometry, load_model
 from runtime.obstacle_metrics import SharedMetricsStream
 from runtime.shared_control import shared_config
@@ -318,6 +320,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     end = chair.true_pose  # where the chair stopped (a streamed run keeps no trajectory)
     metrics["overshoot_m"] = _overshoot(traj, end[0], end[1])
     metrics.update(_loop_summary(res, controller, design, chair))
+    metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     if shared_stream is not None:
         metrics.update(shared_stream.result())
@@ -426,11 +429,16 @@ class _Belief:
         self.rows: list[tuple[float, float, float, float, float, float, bool]] | deque = (
             [] if keep else deque(maxlen=_TAIL))
         self.stream = None if keep else MetricsStream(traj, odometry=True)
+        self.solve_ms = array("d")  # the periods that solved (8 bytes each: 4 MB for 3 h, D3)
+        self.tracker_fallbacks = 0
 
     def add(self, rec: StepRecord) -> None:
         self.rows.append((rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v, rec.enable))
         self.periods += 1
         self.last_ref_time = rec.ref_time
+        if rec.tracker_solve_ms > 0.0:
+            self.solve_ms.append(rec.tracker_solve_ms)
+        self.tracker_fallbacks += bool(rec.tracker_fallback)
         if self.stream is not None:
             self.stream.add(rec.t, rec.ref_time, rec.x, rec.y, rec.theta, rec.v)
         if self.progress is not None and self.periods % _PROGRESS_EVERY == 0:
@@ -461,6 +469,15 @@ class _Belief:
         a = self.array()
         return odometry_metrics(self.traj, t=a[:, 0], ref_time=a[:, 1], x=a[:, 2], y=a[:, 3],
                                 theta=a[:, 4], v=a[:, 5])
+
+    def tracker(self, cfg) -> dict:
+        """The tracker metrics (:func:`runtime.nmpc.tracker_metrics`)."""
+        strategy = cfg.tracker_strategy
+        if strategy is None:
+            return tracker_metrics("kanayama", self.solve_ms, self.tracker_fallbacks)
+        budget = getattr(getattr(strategy, "params", None), "solver", None)
+        return tracker_metrics("nmpc", self.solve_ms, self.tracker_fallbacks,
+                               budget.budget_ms if budget is not None else None)
 
     def at_rest_and_braked_before(self, t: float | None) -> bool:
         """The last period before loop time ``t`` [s] wrote brakes on, at rest (odometry)."""
@@ -606,6 +623,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     log_error = metrics_log_error or res.events.log_error
     if log_error:  # S18: the run went on; the metrics say what the log lacks
         metrics["log_error"] = log_error
+    metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return SerialRun(json_safe(metrics), res, traj, backend)
 

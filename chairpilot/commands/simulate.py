@@ -165,6 +165,7 @@ def command_simulate(args) -> int:
         run = simulate_run(design, traj, controller=args.controller, chair=chair, faults=faults,
                            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args),
                            start=pose, progress=progress, engine=_engine(args, design),
+                           tracker_strategy=_tracker(args, design, realtime=False),
                            **shared, keep_records=False)  # D3: metrics streamed, memory flat
     finally:
         if progress is not None:
@@ -207,7 +208,8 @@ def command_run(args) -> int:
             **_shared_device(args, design))
     progress = _progress("run")
     try:
-        metrics = run_one(progress=progress, engine=_engine(args, design)).metrics
+        metrics = run_one(progress=progress, engine=_engine(args, design),
+                          tracker_strategy=_tracker(args, design, realtime=True)).metrics
     finally:
         if progress is not None:
             progress.close()
@@ -328,6 +330,13 @@ def _add_run_options(s) -> None:
     s.add_argument("--c-sources", metavar="DIR",
                    help="with --engine c: the output of chairpilot codegen for this design and "
                    "controller (default: generate it with the design stage, cached)")
+    s.add_argument("--tracker", choices=("kanayama", "nmpc"), default="kanayama",
+                   help="path tracker: Kanayama's law, or the NMPC of the design's "
+                   "tracker.nmpc (chairpilot design --tracker nmpc), with Kanayama's command "
+                   "for any period whose solve fails or is late")
+    s.add_argument("--nmpc-sources", metavar="DIR",
+                   help="with --tracker nmpc --engine c: the output of chairpilot codegen "
+                   "--tracker nmpc (default: generate it with the design stage, cached)")
     s.add_argument("--mode", choices=DRIVE_MODES, default="auto",
                    help="who drives: auto (path following; a joystick deflection pauses it), "
                         "manual (the joystick through the limits) or assist (the joystick "
@@ -409,3 +418,32 @@ def _engine(args, design):
     from design.codegen import engine_for  # the design stage generates the sources
 
     return engine_for(design, args.controller, feedforward=_feedforward(args))
+
+
+def _tracker(args, design, *, realtime: bool):
+    """``--tracker nmpc``: the NMPC strategy (numpy, or the generated C with ``--engine c``);
+    None for Kanayama's law. ``realtime``: a solve over its time budget uses Kanayama (run);
+    the lock-step simulation measures the solve times only."""
+    if getattr(args, "tracker", "kanayama") != "nmpc":
+        return None
+    from runtime.nmpc import NmpcTracker
+
+    params = design.tracker.nmpc
+    if params is None:
+        raise ChairpilotError(f"{design.source}: tracker.nmpc: missing (make the design with "
+                              "chairpilot design --tracker nmpc)")
+    if abs(params.ts - design.ts) > 1e-12:
+        raise ChairpilotError(f"{design.source}: tracker.nmpc.ts: {params.ts:g} s is not the "
+                              f"design's ts {design.ts:g} s")
+    if getattr(args, "engine", "python") != "c":
+        return NmpcTracker(params, enforce_budget=realtime)
+    sources = getattr(args, "nmpc_sources", None)
+    if sources:
+        from runtime.nmpc_engine import load_nmpc_engine
+
+        engine = load_nmpc_engine(sources, params)
+    else:
+        from design.nmpc_codegen import nmpc_engine_for  # the design stage generates them
+
+        engine = nmpc_engine_for(params)
+    return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime)
