@@ -734,6 +734,14 @@ _PHASE_REQUEST: dict[Phase, str | None] = {
     Phase.TRACK: None, Phase.STOP: Request.FINISH, Phase.DEACTIVATE: Request.DEACTIVATE,
     Phase.HOLD: None, Phase.POST: None, Phase.DONE: None}
 
+def _phase_request(phase: Phase, terminated: str) -> str | None:
+    """The phase's request; the stop of a signal is a requested stop ("stop requested"), the
+    end of the path's is not."""
+    if phase == Phase.STOP and terminated:
+        return Request.STOP
+    return _PHASE_REQUEST[phase]
+
+
 #: "at rest" for the hold (S13) [m/s], [rad/s]
 REST_V = 0.01
 REST_W = 0.02
@@ -1058,7 +1066,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             m, read_failed = _read(backend, t, dt, last)
             r1 = perf()
             user = user_input.poll(t) if user_input is not None else NO_INPUT
-            cmd, state, rec = loop_step(config, state, m, t, request=_PHASE_REQUEST[phase],
+            cmd, state, rec = loop_step(config, state, m, t,
+                                        request=_phase_request(phase, tally.terminated),
                                         cycle_time=dt if tick.k else None, user=user,
                                         scan=scan_of() if scan_of is not None else None,
                                         disarmed=_disarmed(backend))
