@@ -161,15 +161,16 @@ def test_odrive_emulator_faults_stop_in_budget(fault):
     assert res.events.final_state == "fault" and reasons, reasons
     assert reasons[0].startswith("implausible motion"), reasons
     v = q[:, 4]
-    assert np.min(v[int(np.searchsorted(q[:, 0], T_FAULT)):]) >= -0.005
+    # (the swap caught in a turn: the emulated pair rolls back by up to 7 mm/s after the stop,
+    # measured; the straight-line faults not at all)
+    roll_back = 0.01 if fault == "swapped_encoders" else 0.005
+    assert np.min(v[int(np.searchsorted(q[:, 0], T_FAULT)):]) >= -roll_back
     assert np.max(np.abs(v)) <= 1.05 * LIM.v_max
     if fault != "swapped_encoders":
         k0 = int(np.searchsorted(q[:, 0], T_FAULT - 1e-9))
         moving = np.nonzero(np.abs(v[k0:]) >= 0.02)[0]
         stopped = q[k0 + moving[-1] + 1, 0] - T_FAULT
-        # below the brake speed the runtime hands over to the drive's zero set-points, on
-        # which the emulated axes coast down (the device side's ramp-down shortens that)
-        assert stopped <= v[k0] / LIM.a_max + 1.0, stopped
+        assert stopped <= v[k0] / LIM.a_max + 0.5 + T, stopped
         slow = np.nonzero(np.abs(v[k0:]) <= 0.15)[0]
         assert q[k0 + slow[0], 0] - T_FAULT <= v[k0] / LIM.a_max + 0.3
         print(f"\nodrive {fault}: stood still {stopped:.2f} s after the fault; {reasons[0]}")
