@@ -10,7 +10,7 @@ What the user sees on stderr:
 * every error a user can cause: one line ``chairpilot COMMAND: error: ...`` and exit status 2;
   anything unexpected: one line and status 70 (``CHAIRPILOT_DEBUG=1`` for the traceback);
 * before any work, the options are checked centrally (:func:`check_options`): every output
-  path (:data:`OUTPUT_DESTS`; SAFETY.md D4) and every seed (:data:`INTEGER_RANGES`);
+  path (:data:`OUTPUT_DESTS`; docs/safety.md D4) and every seed (:data:`INTEGER_RANGES`);
 * chairpilot's own warnings (:class:`runtime.errors.ChairpilotWarning`, e.g. an unusual value
   in a model file): one line each, ``chairpilot COMMAND: warning: ...``, once per message;
 * warnings of the libraries underneath (scipy, numpy, casadi, cvxpy: Python warnings and log

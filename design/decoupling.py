@@ -11,7 +11,7 @@ symbolic derivation in CasADi SX (:func:`symbolic_check`) re-derives D, V, P0 an
 model entries and evaluates them, together with the exported rational d12 and c, on a frequency
 grid; triangularity and diagonality are then measured, not assumed.
 
-Refusals (SAFETY.md D2) raise :class:`design.errors.DesignError` naming the model file and the
+Refusals (docs/safety.md D2) raise :class:`design.errors.DesignError` naming the model file and the
 entry: g11 identically zero or with a zero in the closed right half-plane (d12 unstable), an
 improper d12 or c, a singular model (det G0 identically zero), P0_22 with a right-half-plane zero
 (c unstable).

@@ -1,4 +1,4 @@
-"""Atomic file output: a file appears under its name whole, or not at all (SAFETY.md D4, S8, S11).
+"""Atomic file output: a file appears under its name whole, or not at all (docs/safety.md D4, S8, S11).
 
 Every file chairpilot writes (artefacts, metrics, logs, runs, report pages) goes through
 :class:`AtomicFile`: the content is written to a temporary file with a unique name in the

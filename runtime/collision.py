@@ -50,7 +50,7 @@ Example
 >>> scan = Scan(t=0.0, ranges=np.where(np.cos(ang) > 0.99, 1.5, np.inf), angles=ang)
 >>> st = monitor_observe(cfg, monitor_init(), scan, (0.0, 0.0, 0.0))
 >>> v, w, out = monitor_step(cfg, st, (0.0, 0.0, 0.0), 1.0, 0.0, t=0.0)
->>> 0.0 < v < 1.0, out.action
+>>> 0.0 < v < 1.0, out.action.value
 (True, 'approach')
 """
 

@@ -34,7 +34,7 @@ class MismatchError(ChairpilotError, ValueError):
 
 
 class SafetyError(ChairpilotError, RuntimeError):
-    """The runtime refused to move the chair (a precondition of SAFETY.md is not met)."""
+    """The runtime refused to move the chair (a precondition of docs/safety.md is not met)."""
 
 
 class ChairpilotWarning(UserWarning):

@@ -12,7 +12,7 @@ never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
-Plausibility (SAFETY.md D5): values no wheelchair can have are refused with the range
+Plausibility (docs/safety.md D5): values no wheelchair can have are refused with the range
 (:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, and
 :data:`PHYSICAL_BOUNDS`, the one table of the chair's physical bounds that the artefact loader
 applies too: wheel diameters 0.1 to 0.8 m, wheelbase 0.3 to 1.2 m, ``v_max`` at most 4.2 m/s,

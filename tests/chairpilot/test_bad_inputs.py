@@ -1,4 +1,4 @@
-"""A corpus of bad inputs across the commands (SAFETY.md D1, D4, D5): malformed and implausible
+"""A corpus of bad inputs across the commands (docs/safety.md D1, D4, D5): malformed and implausible
 model files, bad CSVs, bad options, bad output paths.
 
 Each one: exit status 2, exactly one line on stderr (naming the file, key, option or value),
