@@ -783,7 +783,8 @@ def _trajectory(design: DriveDesign, path: Any):
 
     if isinstance(path, Trajectory):
         return path
-    return load_path(str(path), limits=design.limits, wheelbase=design.geometry.wheelbase)
+    return load_path(str(path), limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     footprint=design.footprint)
 
 
 def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controller: str = "nn",

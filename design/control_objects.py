@@ -418,6 +418,7 @@ def model_text(model: ChairModel) -> str:
     lines += _section("limits", model.limits, ("v_max", "w_max", "a_max", "alpha_max",
                                                "jerk_max", "angular_jerk_max",
                                                "wheel_speed_max", "u_max"))
+    lines += _section("footprint", model.footprint, ("width", "length", "axle_from_rear"))
     return "\n".join(lines)
 
 

@@ -512,7 +512,8 @@ def met_nn_inputs(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
     few = plants[:1 + n_corners_paths]
     wb = design.geometry.wheelbase
     for traj, part in ((square_trajectory(limits=design.limits, wheelbase=wb), square_part),
-                       (door_trajectory(limits=design.limits, wheelbase=wb), 1.0)):
+                       (door_trajectory(limits=design.limits, wheelbase=wb,
+                                         footprint=design.footprint), 1.0)):
         loop = batch_loop(design, few, controller="nn", adapt=False)
         state = batch_init(loop, traj.start_pose)
         for k in range(int(np.ceil(part * traj.duration / design.ts))):

@@ -456,7 +456,8 @@ def montecarlo_experiment(design: DriveDesign, model: ChairModel, *, seed: int =
     sp = SampledPlant.stack(plants, design.ts, u_max=design.limits.u_max)
     wb = design.geometry.wheelbase
     trajs = trajectories or {"square": square_trajectory(limits=design.limits, wheelbase=wb),
-                             "door": door_trajectory(limits=design.limits, wheelbase=wb)}
+                             "door": door_trajectory(limits=design.limits, wheelbase=wb,
+                                         footprint=design.footprint)}
     out: dict = {"n_plants": len(plants), "n_corners": min(nc, 2 ** fam.n_params),
                  "n_samples": ns, "n_family_parameters": fam.n_params, "time_s": {}}
     for task, tr in trajs.items():
@@ -576,7 +577,8 @@ def tracking_experiments(design: DriveDesign, model: ChairModel, *, seed: int = 
 
     wb = design.geometry.wheelbase
     trajs = {"square": square_trajectory(limits=design.limits, wheelbase=wb),
-             "door": door_trajectory(limits=design.limits, wheelbase=wb)}
+             "door": door_trajectory(limits=design.limits, wheelbase=wb,
+                                         footprint=design.footprint)}
     out: dict = {"trajectories": trajs}
     for task, tr in trajs.items():
         out[task] = {c: tracking_run(design, model, tr, controller=c, seed=seed)

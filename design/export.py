@@ -181,6 +181,7 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
         geometry=model.geometry,
         tracker=model.tracker,
         limits=model.limits,
+        footprint=model.footprint,
         audit=tuple(AuditRow.from_dict(row, source=src, key=f"audit[{i}]")
                     for i, row in enumerate(audit)),
         verification=Verification.from_dict(ver, source=src, key="verification"),

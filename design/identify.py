@@ -1077,6 +1077,9 @@ def format_model(ident: ChairIdentifier, *, validation: dict | None = None) -> s
         "alpha_max": lim.alpha_max, "jerk_max": lim.jerk_max,
         "angular_jerk_max": lim.angular_jerk_max, "wheel_speed_max": lim.wheel_speed_max,
         "u_max": tuple(lim.u_max)})
+    fp = base.footprint
+    lines += [""] + _section("footprint", {"width": fp.width, "length": fp.length,
+                                           "axle_from_rear": fp.axle_from_rear})
     return "\n".join(lines) + "\n"
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from .atomicfile import write_json_atomic, write_text_atomic
 from .errors import ArtefactError
 from .lti import TransferFunction
-from .model import Geometry, Limits, Plant, TrackerGains, Uncertainty
+from .model import Footprint, Geometry, Limits, Plant, TrackerGains, Uncertainty
 from .schema import (JsonMap, Reader, Record, SchemaRow, free_form, key, schema_markdown,
                      schema_rows)
 
@@ -609,6 +609,8 @@ class DriveDesign(Record):
                                             optional=True)
     tracker: TrackerGains = key("tracking-law gains")
     limits: Limits = key("motion limits and input range")
+    footprint: Footprint | None = key("the chair's outline (door task, clearance, collision "
+                                      "checks); absent: the paper's chair", optional=True)
     audit: tuple[AuditRow, ...] = key("the paper audit (empty for another model)")
     verification: Verification = key("the verification (S9)")
     nn: NeuralWeights | None = key("the trained neural pair", optional=True)

@@ -2,7 +2,8 @@
 
 Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 (descending powers of s); optional ``[plant.lower]`` / ``[plant.upper]`` (explicit bounds G1, G2)
-or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``;
+or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``; ``[footprint]`` (the chair's
+outline, used by the door task and its clearance);
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
 the hardware layer: ``hw_io.backend_sections``).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
@@ -31,6 +32,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
+
 from .errors import ModelError, ModelWarning
 from .lti import TransferFunction
 from .schema import Reader, Record, key
@@ -41,6 +44,8 @@ __all__ = [
     "Geometry",
     "TrackerGains",
     "Limits",
+    "Footprint",
+    "FOOTPRINT_RANGES",
     "Uncertainty",
     "UNCERTAINTY_MAX",
     "Plausible",
@@ -112,6 +117,34 @@ class Limits(Record):
                                  lo_open=True)
     u_max: tuple[float, float] = key("saturation of the chair's two inputs [input units]",
                                      lo=0.0, hi=1e6, lo_open=True)
+
+
+#: where the ``[footprint]`` entries may lie [m]: refused above (no wheelchair is larger)
+FOOTPRINT_RANGES = {"width": 2.0, "length": 3.0, "axle_from_rear": 3.0}
+
+
+@dataclass(frozen=True)
+class Footprint(Record):
+    """The chair's footprint: a rectangle ``width`` x ``length``, the drive axle (the pose
+    point) ``axle_from_rear`` ahead of the rear edge, centred laterally. Units [m]; the
+    defaults are the paper's chair (0.65 m x 1.1 m, axle 0.35 m from the rear)."""
+
+    width: float = key("overall width [m]", default=0.65, lo=0.0,
+                        hi=FOOTPRINT_RANGES["width"], lo_open=True)
+    length: float = key("overall length [m]", default=1.1, lo=0.0,
+                         hi=FOOTPRINT_RANGES["length"], lo_open=True)
+    axle_from_rear: float = key("drive axle (the pose point) ahead of the rear edge [m]",
+                                default=0.35, lo=0.0, hi=FOOTPRINT_RANGES["axle_from_rear"])
+
+    def check(self, r: Reader, key: str) -> None:
+        if self.axle_from_rear > self.length:
+            raise r.fail(f"{key}.axle_from_rear", f"{self.axle_from_rear:g} m is behind the "
+                         f"front edge: the axle must lie within the length {self.length:g} m")
+
+    def corners_body(self):
+        """The four corners in the chair frame (x forward, y left), counter-clockwise (4, 2)."""
+        r, f, h = -self.axle_from_rear, self.length - self.axle_from_rear, self.width / 2
+        return np.array([[r, -h], [f, -h], [f, h], [r, h]])
 
 
 #: largest relative range of the default uncertainty family (gain and time constants)
@@ -203,6 +236,8 @@ class ChairModel:
         the odometry geometry, the tracking gains and the motion limits.
     defaults_used : tuple of str
         sections (``"sampling"``) and keys (``"limits.a_max"``) that took the paper's values.
+    footprint : Footprint
+        the chair's outline (``[footprint]``; the paper's when absent).
     backends : mapping
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
@@ -222,6 +257,7 @@ class ChairModel:
     defaults_used: tuple[str, ...] = field(default=())
     warnings: tuple[str, ...] = field(default=())
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+    footprint: Footprint = field(default_factory=Footprint)
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -233,6 +269,7 @@ _SECTION_KEYS = {
     "sampling": {"ts"},
     "geometry": {"d_right", "d_left", "wheelbase", "ticks_per_rev", "counter_bits"},
     "tracker": {"kx", "ky", "ktheta"},
+    "footprint": set(FOOTPRINT_RANGES),
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
@@ -356,7 +393,9 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         limits=limits,
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
-        backends=_backends(r, doc))
+        backends=_backends(r, doc),
+        footprint=(_footprint(r, r.table(doc, "footprint")) if "footprint" in doc
+                   else (d.footprint if d is not None else Footprint())))
     notes = unusual_values(model)
     for note in notes:
         warnings.warn(note, ModelWarning, stacklevel=2)
@@ -507,6 +546,18 @@ def _geometry(r: _Reader, t: dict) -> Geometry:
     return Geometry(r.number(t, "geometry", "d_right", lo=0.0, hi=5.0),
                     r.number(t, "geometry", "d_left", lo=0.0, hi=5.0),
                     r.number(t, "geometry", "wheelbase", lo=0.0, hi=10.0), tpr, bits)
+
+
+def _footprint(r: _Reader, t: dict) -> Footprint:
+    """``[footprint]``: each key optional (the paper's value), the axle within the length."""
+    base = Footprint()
+    vals = {k: (r.number(t, "footprint", k, lo=0.0, hi=hi, unit="m",
+                         lo_open=k != "axle_from_rear") if k in t else getattr(base, k))
+            for k, hi in FOOTPRINT_RANGES.items()}
+    if vals["axle_from_rear"] > vals["length"]:
+        raise r.fail("[footprint] axle_from_rear", f"{vals['axle_from_rear']:g} m is beyond the "
+                     f"length {vals['length']:g} m (the axle lies within the footprint)")
+    return Footprint(**vals)
 
 
 def _limits(r: _Reader, t: dict, base: Limits | None) -> tuple[Limits, tuple[str, ...]]:

@@ -31,7 +31,8 @@ whole turn is made in the two ramps: the smoothest corner with that minimum radi
 halves the lateral error of a lagging drive compared with a circular arc). The reference
 accelerates at a quarter of a_max, averaged over ``WINDOW`` = 1 s (gentle starts and stops:
 the along-track overshoot of the lagging drive loops at the end scales with them). The door
-task is :class:`Door` and :class:`Footprint` below.
+task is :class:`Door` below, with the chair's :class:`runtime.model.Footprint` (the model
+file's ``[footprint]``).
 
 Frames and bounds: every trajectory is in a world frame and starts at rest at its
 ``start_pose`` (a waypoint path: its first waypoint, heading towards the second). A run starts
@@ -56,7 +57,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import NamedTuple
@@ -65,7 +66,7 @@ import numpy as np
 
 from .errors import ChairpilotError
 from .numerics import BATCH, sinc
-from .model import Limits
+from .model import Footprint, Limits
 
 __all__ = [
     "PathError",
@@ -136,21 +137,6 @@ class Door:
     def posts(self) -> tuple[float, float]:
         """y of the lower and upper door posts (the edges of the opening) [m]."""
         return self.center_y - self.width / 2, self.center_y + self.width / 2
-
-
-@dataclass(frozen=True)
-class Footprint:
-    """The chair's footprint: a rectangle ``width`` x ``length``, the drive axle (the pose
-    point) ``axle_from_rear`` ahead of the rear edge, centred laterally. Units [m]."""
-
-    width: float = 0.65
-    length: float = 1.1
-    axle_from_rear: float = 0.35
-
-    def corners_body(self) -> np.ndarray:
-        """The four corners in the chair frame (x forward, y left), counter-clockwise (4, 2)."""
-        r, f, h = -self.axle_from_rear, self.length - self.axle_from_rear, self.width / 2
-        return np.array([[r, -h], [f, -h], [f, h], [r, h]])
 
 
 def _ro(a) -> np.ndarray:
@@ -481,15 +467,16 @@ def check_limits(traj: Trajectory, limits: Limits, *, wheelbase: float | None = 
 
 
 def _build(make_pieces, path_xy: np.ndarray, limits: Limits, *, name: str,
-           wheelbase: float | None, door: Door | None = None, params: dict | None = None
-           ) -> Trajectory:
+           wheelbase: float | None, door: Door | None = None, params: dict | None = None,
+           footprint: Footprint | None = None) -> Trajectory:
     """Build pieces at decreasing scale until every limit holds on the sampled trajectory."""
     worst: dict[str, float] = {}
     for attempt in range(12):
         scale = 0.9 ** attempt
         p = _join(make_pieces(scale))
         tr = Trajectory(_ro(p.t), _ro(p.x), _ro(p.y), _ro(p.theta), _ro(p.v), _ro(p.w),
-                        _ro(path_xy), name=name, door=door, params=dict(params or {}))
+                        _ro(path_xy), name=name, door=door, params=dict(params or {}),
+                        footprint=footprint if footprint is not None else Footprint())
         worst = check_limits(tr, limits, wheelbase=wheelbase)
         if all(v <= 1.0 for v in worst.values()):
             return tr
@@ -642,13 +629,16 @@ def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: 
 
 def door_trajectory(*, limits: Limits, door: Door = Door(), start_x: float = 0.0,
                     lane_start: float = 1.5, lane_end: float = 4.5, stop_x: float = 8.0,
-                    speed: float = 0.4, wheelbase: float | None = None) -> Trajectory:
+                    speed: float = 0.4, wheelbase: float | None = None,
+                    footprint: Footprint | None = None) -> Trajectory:
     """The door-passing task (a decision where the paper is silent).
 
     The chair starts at (``start_x``, 0) heading +x, moves across to y = ``door.center_y`` by a
     smooth lane change between x = ``lane_start`` and ``lane_end`` (y follows a septic
     smoothstep in x: curvature and its derivative are continuous), passes the door in the wall
-    x = ``door.wall_x`` and stops at x = ``stop_x``. Lengths [m], speed [m/s].
+    x = ``door.wall_x`` and stops at x = ``stop_x``. Lengths [m], speed [m/s]. ``footprint``
+    is the chair's outline whose clearance to the door frame is measured (default: the
+    paper's chair).
     """
     speed = _check_positive("door", speed, "speed")
     if not start_x < lane_start < lane_end <= door.wall_x < stop_x:
@@ -670,7 +660,7 @@ def door_trajectory(*, limits: Limits, door: Door = Door(), start_x: float = 0.0
                   wall_x=door.wall_x, door_center_y=door.center_y, door_width=door.width)
     return _check_duration(_build(
         lambda sc: [_moving_piece(geo, speed, limits, sc, wheelbase)], _simplify(geo), limits,
-        name="door", wheelbase=wheelbase, door=door, params=params))
+        name="door", wheelbase=wheelbase, door=door, params=params, footprint=footprint))
 
 
 def read_waypoints(path: str | Path) -> np.ndarray:
@@ -801,13 +791,20 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
         name=source, wheelbase=wheelbase, params=params))
 
 
-def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None) -> Trajectory:
-    """The reference for ``--path``: ``"square"``, ``"door"`` or a waypoint CSV file."""
+def load_path(spec: str, *, limits: Limits, wheelbase: float | None = None,
+              footprint: Footprint | None = None) -> Trajectory:
+    """The reference for ``--path``: ``"square"``, ``"door"`` or a waypoint CSV file.
+
+    ``footprint``: the chair's outline (the design's), carried by the trajectory for the door
+    clearance and the collision checks; default the paper's chair.
+    """
     if spec == "square":
-        return square_trajectory(limits=limits, wheelbase=wheelbase)
+        return replace(square_trajectory(limits=limits, wheelbase=wheelbase),
+                       footprint=footprint or Footprint())
     if spec == "door":
-        return door_trajectory(limits=limits, wheelbase=wheelbase)
+        return door_trajectory(limits=limits, wheelbase=wheelbase, footprint=footprint)
     p = Path(spec)
     if p.suffix.lower() != ".csv" and not p.exists():
         raise PathError(f"unknown path {spec!r} (expected square, door or a waypoint CSV file)")
-    return waypoint_trajectory(p, limits=limits, wheelbase=wheelbase)
+    return replace(waypoint_trajectory(p, limits=limits, wheelbase=wheelbase),
+                   footprint=footprint or Footprint())

@@ -203,7 +203,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     """
     check_controller(design, controller)
     traj = path if isinstance(path, Trajectory) else load_path(
-        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+        footprint=design.footprint)
     pose = check_start_pose(traj, start)
     chair = chair if chair is not None else sim_chair_for(design, pose=pose)
     _check_chair_pose(chair, pose)
@@ -421,7 +422,8 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
 
     check_controller(design, controller)
     traj = path if isinstance(path, Trajectory) else load_path(
-        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+        footprint=design.footprint)
     pose = check_start_pose(traj, start)
     geo = odometry_geometry if odometry_geometry is not None else design.geometry
     if backend is None:

@@ -77,7 +77,8 @@ def command(args: argparse.Namespace) -> int:
     require_dask()
     design = load_design(args.design)
     check_controller(design, args.controller)
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     footprint=design.footprint)
     from design.progress import Progress
 
     # the progress bar outermost: after a signal it sees the Terminated and prints no "done"

@@ -58,7 +58,8 @@ def _prepare(args):
     design = load_design(args.design)
     check_controller(design, args.controller)
     odo = calibrated_geometry(design, getattr(args, "calibration", None))
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     footprint=design.footprint)
     return design, odo, traj
 
 

@@ -73,7 +73,8 @@ def command(args: argparse.Namespace) -> int:
     from design.sweep import pareto_figure, run_sweep, sweep_document, table_csv
 
     design = load_design(args.design)
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     footprint=design.footprint)
     base = design.to_dict()
     setup = {"design": str(args.design), "design_sha256": design.sha256, "path": traj.name,
              "controller": args.controller, "mc_plants": args.plants, "mc_seed": args.seed,

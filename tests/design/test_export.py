@@ -102,3 +102,19 @@ def test_the_writer_builds_the_records_the_loader_reads(paper_model, tmp_path):
     written = export_design(paper_model, tmp_path / "d.json", **SMALL)
     assert written.source == str(tmp_path / "d.json")
     assert json.loads((tmp_path / "d.json").read_text())["sha256"] == written.sha256
+
+
+def test_the_models_footprint_is_carried_into_the_design(paper_model, paper_doc, tmp_path):
+    from dataclasses import replace
+
+    from runtime.model import Footprint
+
+    assert paper_doc["footprint"] == {"width": 0.65, "length": 1.1, "axle_from_rear": 0.35}
+    chair = replace(paper_model, footprint=Footprint(0.7, 1.25, 0.4))
+    loaded = export_design(chair, tmp_path / "d.json", **SMALL)
+    assert load_design(tmp_path / "d.json").footprint == Footprint(0.7, 1.25, 0.4)
+    old = {k: v for k, v in paper_doc.items() if k != "footprint"}  # a design written before
+    from runtime.artefact import seal, validate
+
+    assert validate(seal(old)).footprint is None  # the paper's, where it is used
+    assert loaded.footprint.width == 0.7

@@ -122,7 +122,8 @@ def _mutations(doc, text, seed=0):
             p = rng.choice(leaves)
             old = _get(d, p)
             _set(d, p, old * (1 + rng.choice([-1, 1]) * rng.uniform(1e-6, 0.5)) + 1e-9)
-            yield kind, json.dumps(d), "sha256"
+            # a changed schema_version is refused as such, before the hash is looked at
+            yield kind, json.dumps(d), "schema_version" if p == ("schema_version",) else "sha256"
         elif kind == "nan_text":
             p = rng.choice(leaves)
             _set(d, p, "@@X@@")

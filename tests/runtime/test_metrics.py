@@ -346,3 +346,13 @@ def test_odometry_metrics_are_the_same_metrics_under_their_own_names():
     assert "odometry_min_door_clearance_m" not in o and o["odometry_final_speed_mps"] == 0.0
     assert odometry_metrics(sq, t=[], x=[], y=[], theta=[], v=[]) == {
         "odometry_null_reason": "no finite odometry pose was recorded"}
+
+
+def test_the_door_clearance_is_that_of_the_chairs_own_footprint():
+    wide = Footprint(width=0.75, length=1.1, axle_from_rear=0.35)
+    tr = door_trajectory(limits=LIM, footprint=wide)
+    assert tr.footprint == wide
+    m = evaluate(tr, **_follow(tr))
+    assert m["min_door_clearance_m"] == pytest.approx(0.075, abs=1e-6)  # (0.90 - 0.75) / 2
+    paper = evaluate(door_trajectory(limits=LIM), **_follow(tr))
+    assert paper["min_door_clearance_m"] == pytest.approx(0.125, abs=1e-6)

@@ -185,3 +185,18 @@ def test_backend_sections_are_kept_as_written_for_the_hardware_layer():
 def test_bad_backend_sections_name_file_section_and_key(text, expect):
     with pytest.raises(ModelError, match=expect):
         parse_model(text, source="chair.toml", require_plant=False)
+
+
+# --------------------------------------------------------------------------- footprint
+def test_footprint_defaults_to_the_papers_chair_and_is_read_from_the_model(tmp_path):
+    from runtime.model import PAPER_MODEL_PATH, Footprint
+
+    assert load_model().footprint == Footprint(0.65, 1.1, 0.35)
+    f = tmp_path / "narrow.toml"
+    plant = PAPER_MODEL_PATH.read_text().split("[uncertainty]")[0]
+    f.write_text(plant + "\n[footprint]\nwidth = 0.58\nlength = 1.0\n")
+    m = load_model(f)
+    assert m.footprint == Footprint(0.58, 1.0, 0.35)  # a missing key keeps the paper's value
+    assert "footprint" not in m.defaults_used
+    f.write_text(plant)
+    assert load_model(f).footprint == Footprint() and "footprint" in load_model(f).defaults_used

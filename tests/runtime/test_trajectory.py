@@ -298,3 +298,14 @@ def test_path_length_and_duration_are_bounded_before_any_work(tmp_path):
     assert "at least 5.56 h" in str(info.value)
     # a path within the bounds is built (the hour soak test drives ~1.9 km)
     assert waypoint_trajectory([(0, 0), (50, 0)], limits=LIM).length == pytest.approx(50.0)
+
+
+def test_load_path_carries_the_chairs_footprint():
+    from runtime.model import Footprint, load_model
+    from runtime.trajectory import load_path
+
+    lim = load_model().limits
+    fp = Footprint(0.6, 1.0, 0.3)
+    assert load_path("door", limits=lim, footprint=fp).footprint == fp
+    assert load_path("square", limits=lim, footprint=fp).footprint == fp
+    assert load_path("door", limits=lim).footprint == Footprint()
