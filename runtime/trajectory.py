@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -64,12 +65,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ChairpilotError
-from .numerics import BATCH, sinc
+from .errors import ChairpilotError, ChairpilotWarning
 from .model import Footprint, Limits
+from .numerics import BATCH, sinc
+from .spline import fit_path
 
 __all__ = [
     "PathError",
+    "PathWarning",
     "Reference",
     "Door",
     "Footprint",
@@ -83,7 +86,10 @@ __all__ = [
     "check_limits",
     "parse_start_pose",
     "check_start_pose",
+    "task_speed",
     "MARGIN",
+    "TASK_SPEED_FRACTION",
+    "WAYPOINT_TOLERANCE",
     "MAX_PATH_LENGTH_M",
     "MAX_DURATION_S",
     "START_TOLERANCE_M",
@@ -96,7 +102,9 @@ MARGIN = MappingProxyType({"v": 0.9, "w": 0.8, "a": 0.25, "alpha": 0.5, "jerk": 
 
 DT = 0.01  # [s] time grid of generated trajectories
 DS = 0.005  # [m] arc-length grid of the geometric path
+TURN_STEP = 0.002  # [rad] largest turn between samples of a waypoint path
 WINDOW = 1.0  # [s] box average of the speed profile
+BUILD_ATTEMPTS = 30  # profiles tried, each 0.9 x the speeds and acceleration of the last
 RAMP_FRACTION = 1.0  # share of a rounded corner's turn made in its two curvature ramps
 
 #: [m] longest path of one run: generating the reference costs memory in proportion to its
@@ -108,10 +116,20 @@ MAX_DURATION_S = 3.0 * 3600.0
 #: than letting the tracker swerve to reach the path ([m] and [rad])
 START_TOLERANCE_M = 0.10
 START_TOLERANCE_RAD = math.radians(10.0)
+#: [m] the smooth reference of a waypoint path passes within this of every waypoint
+WAYPOINT_TOLERANCE = 0.05
+#: a task's cruising speed as a fraction of the chair's v_max: the paper's chair's 0.5 m/s
+#: (square) and 0.4 m/s (door) at its v_max of 1.2 m/s
+TASK_SPEED_FRACTION = MappingProxyType({"square": 0.5 / 1.2, "door": 0.4 / 1.2,
+                                         "path": 0.5 / 1.2})
 
 
 class PathError(ChairpilotError, ValueError):
     """A path specification or waypoint file is malformed or cannot be made feasible."""
+
+
+class PathWarning(ChairpilotWarning):
+    """A path asks for more than the chair can do (a requested speed above its limits)."""
 
 
 class Reference(NamedTuple):
@@ -351,6 +369,79 @@ def _polyline_geometry(points: np.ndarray, radius: float, *, source: str = "path
     return _concat(parts), radii
 
 
+def _check_turns(points: np.ndarray, source: str) -> None:
+    """Refuse a waypoint that turns the path by more than 170 deg (it would be a cusp)."""
+    heads = np.arctan2(*np.diff(points, axis=0)[:, ::-1].T)
+    for i in range(len(heads) - 1):
+        turn = math.remainder(heads[i + 1] - heads[i], 2 * math.pi)
+        if abs(turn) > math.radians(170.0):
+            raise PathError(f"{source}: the path turns by {math.degrees(turn):.0f} deg at "
+                            f"point {i + 2}; at most 170 deg per point is supported")
+
+
+def _spline_geometry(points: np.ndarray, tolerance: float, *, source: str
+                     ) -> tuple[_Path, np.ndarray, np.ndarray]:
+    """The smooth path near the waypoints (:func:`runtime.spline.fit_path`), sampled every DS
+    in its own arc length; with the waypoints' polyline parameter at each sample and the
+    waypoints' distances to the path [m]."""
+    _check_turns(points, source)
+    # fitted in the frame of the start pose (first waypoint, heading to the second): the
+    # same waypoints anywhere in the plane give the same path, starting exactly there
+    th0 = math.atan2(points[1, 1] - points[0, 1], points[1, 0] - points[0, 0])
+    c0, s0 = math.cos(th0), math.sin(th0)
+    rot = np.array([[c0, -s0], [s0, c0]])
+    local = (points - points[0]) @ rot
+    try:
+        u, xy, d1, d2, err = fit_path(local, tolerance=tolerance, spacing=0.25 * DS)
+    except ValueError as exc:
+        raise PathError(f"{source}: {exc}") from None
+    # the fit pins its ends to within ~1e-5 m; the last waypoint exactly: the residual is
+    # blended in over the last metre (a smoothstep: changes the curvature by < 1e-4 1/m)
+    blend = _smoothstep((u - (u[-1] - 1.0)) / 1.0)[:, None]
+    xy = xy - xy[0] + blend * (local[-1] - (xy[-1] - xy[0]))
+    xy = xy @ rot.T + points[0]
+    d1, d2 = d1 @ rot.T, d2 @ rot.T
+    speed = np.hypot(d1[:, 0], d1[:, 1])
+    s_u = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(u))])
+    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(speed, 1e-12) ** 3
+    # the heading as the integral of the curvature from the start heading:
+    # consistent with omega = v kappa however fast a tight corner turns
+    theta = th0 + np.concatenate(
+        [[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s_u))])
+    # keep a sample per DS of length and per TURN_STEP of heading (a tight corner is sampled
+    # finely enough for its curvature peak), and the ends
+    turned = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(theta)))])
+    b1, b2 = np.floor(s_u / DS), np.floor(turned / TURN_STEP)
+    keep = np.concatenate([[True], (b1[1:] != b1[:-1]) | (b2[1:] != b2[:-1])])
+    keep[-1] = True
+    path = _Path(s_u[keep], xy[keep, 0], xy[keep, 1], theta[keep], kappa[keep])
+    return path, u[keep], err
+
+
+def _warn_speed(source: str, requested: float, limits: Limits) -> None:
+    """A :class:`PathWarning` when ``requested`` [m/s] is above what the reference may use."""
+    cap = MARGIN["v"] * limits.v_max
+    if requested > cap * (1.0 + 1e-9):
+        warnings.warn(f"{source}: requested speed {requested:g} m/s is more than the chair can "
+                      f"hold: the reference uses at most {cap:.3g} m/s ({MARGIN['v']:g} x v_max "
+                      f"= {limits.v_max:g} m/s); it runs slower", PathWarning, stacklevel=3)
+
+
+def task_speed(task: str, limits: Limits) -> float:
+    """The cruising speed [m/s] of a reference task on a chair with ``limits``.
+
+    The task's speed on the paper's chair (square 0.5 m/s, door 0.4 m/s, a waypoint path
+    without speeds 0.5 m/s) as the same fraction
+    of the chair's v_max (:data:`TASK_SPEED_FRACTION`): the tasks ask of every chair what
+    they ask of the paper's.
+
+    >>> from runtime.model import load_model
+    >>> task_speed("square", load_model().limits), task_speed("door", load_model().limits)
+    (0.5, 0.4)
+    """
+    return round(TASK_SPEED_FRACTION[task] * limits.v_max, 12)
+
+
 # --------------------------------------------------------------------------- speed profiles
 
 def _profile(s: np.ndarray, cap: np.ndarray, acc: float, window: float
@@ -406,6 +497,10 @@ def _moving_piece(path: _Path, v_nominal: np.ndarray | float, limits: Limits, sc
         cap = np.minimum(cap, np.where(k > 0, m["w"] * limits.w_max / k, np.inf))
         cap = np.minimum(cap, np.where(dk > 0, np.sqrt(m["alpha"] * limits.alpha_max / dk),
                                        np.inf))
+        # the angular jerk of a constant speed along the path: v^3 |kappa''|
+        ddk = np.abs(np.gradient(path.dkappa, path.s)) if len(path.s) > 2 else 0.0 * k
+        cap = np.minimum(cap, np.where(ddk > 0, np.cbrt(m["jerk"] * limits.angular_jerk_max
+                                                        / np.maximum(ddk, 1e-300)), np.inf))
     if wheelbase is not None:
         cap = np.minimum(cap, m["wheel"] * limits.wheel_speed_max / (1.0 + 0.5 * wheelbase * k))
     cap = cap * scale
@@ -471,7 +566,7 @@ def _build(make_pieces, path_xy: np.ndarray, limits: Limits, *, name: str,
            footprint: Footprint | None = None) -> Trajectory:
     """Build pieces at decreasing scale until every limit holds on the sampled trajectory."""
     worst: dict[str, float] = {}
-    for attempt in range(12):
+    for attempt in range(BUILD_ATTEMPTS):
         scale = 0.9 ** attempt
         p = _join(make_pieces(scale))
         tr = Trajectory(_ro(p.t), _ro(p.x), _ro(p.y), _ro(p.theta), _ro(p.v), _ro(p.w),
@@ -576,7 +671,8 @@ def check_start_pose(traj: Trajectory, start: Sequence[float] | None = None, *,
 
 # --------------------------------------------------------------------------- generators
 
-def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: float = 1.0,
+def square_trajectory(*, side: float = 10.0, speed: float | None = None,
+                      corner_radius: float = 1.0,
                       ccw: bool = True, stop_and_turn: bool = False, limits: Limits,
                       wheelbase: float | None = None) -> Trajectory:
     """The square task: ``side`` x ``side`` [m] from the corner (0, 0) heading +x.
@@ -585,8 +681,10 @@ def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: 
     ----------
     side : float
         [m]
-    speed : float
-        cruising speed [m/s] (lowered where a limit demands).
+    speed : float, optional
+        cruising speed [m/s] (lowered where a limit demands; a :class:`PathWarning` when it is
+        above what the chair may use); default :func:`task_speed` (0.5 m/s on the paper's
+        chair, the same fraction of v_max on another).
     corner_radius : float
         smallest radius of curvature of the rounded corners [m]; ignored with ``stop_and_turn``.
     ccw : bool
@@ -598,7 +696,9 @@ def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: 
         [m]; when given the rim speed of either wheel is kept within ``wheel_speed_max``.
     """
     side = _check_positive("square", side, "side")
-    speed = _check_positive("square", speed, "speed")
+    speed = _check_positive("square", task_speed("square", limits) if speed is None else speed,
+                            "speed")
+    _warn_speed("square", speed, limits)
     corner_radius = _check_positive("square", corner_radius, "corner_radius")
     _check_extent("square", 4.0 * side, 4.0 * side / min(speed, MARGIN["v"] * limits.v_max))
     sg = 1.0 if ccw else -1.0
@@ -629,18 +729,21 @@ def square_trajectory(*, side: float = 10.0, speed: float = 0.5, corner_radius: 
 
 def door_trajectory(*, limits: Limits, door: Door = Door(), start_x: float = 0.0,
                     lane_start: float = 1.5, lane_end: float = 4.5, stop_x: float = 8.0,
-                    speed: float = 0.4, wheelbase: float | None = None,
+                    speed: float | None = None, wheelbase: float | None = None,
                     footprint: Footprint | None = None) -> Trajectory:
     """The door-passing task (a decision where the paper is silent).
 
     The chair starts at (``start_x``, 0) heading +x, moves across to y = ``door.center_y`` by a
     smooth lane change between x = ``lane_start`` and ``lane_end`` (y follows a septic
     smoothstep in x: curvature and its derivative are continuous), passes the door in the wall
-    x = ``door.wall_x`` and stops at x = ``stop_x``. Lengths [m], speed [m/s]. ``footprint``
+    x = ``door.wall_x`` and stops at x = ``stop_x``. Lengths [m], speed [m/s] (default
+    :func:`task_speed`: 0.4 m/s on the paper's chair). ``footprint``
     is the chair's outline whose clearance to the door frame is measured (default: the
     paper's chair).
     """
-    speed = _check_positive("door", speed, "speed")
+    speed = _check_positive("door", task_speed("door", limits) if speed is None else speed,
+                            "speed")
+    _warn_speed("door", speed, limits)
     if not start_x < lane_start < lane_end <= door.wall_x < stop_x:
         raise PathError("door: need start_x < lane_start < lane_end <= wall_x < stop_x, got "
                         f"{start_x}, {lane_start}, {lane_end}, {door.wall_x}, {stop_x}")
@@ -735,26 +838,30 @@ def _waypoint_values(p: Path, lineno: int, line: str, cols: list[str]) -> dict[s
     return vals
 
 
-def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
-                        corner_radius: float = 1.0, wheelbase: float | None = None,
+def waypoint_trajectory(points, *, limits: Limits, speed: float | None = None,
+                        tolerance: float = WAYPOINT_TOLERANCE, wheelbase: float | None = None,
                         name: str | None = None) -> Trajectory:
-    """A smooth, feasible reference through user waypoints.
+    """A smooth, feasible reference near user waypoints.
 
     Parameters
     ----------
     points : str, Path or array_like (N, 2) or (N, 3)
         a waypoint CSV (see :func:`read_waypoints`) or the points (x, y[, v]) [m, m, m/s].
     limits : Limits
-    speed : float
-        cruising speed where no ``v`` is given [m/s]; speeds above the limits are lowered.
-    corner_radius : float
-        smallest radius of the rounded corners at interior waypoints [m] (smaller where the
-        legs are short).
+    speed : float, optional
+        cruising speed where no ``v`` is given [m/s] (default :func:`task_speed` of
+        ``"path"``: 0.5 m/s on the paper's chair); speeds above the limits are lowered, with
+        a :class:`PathWarning` naming the speed the chair cannot hold.
+    tolerance : float
+        the path passes within this of every waypoint [m] (:data:`WAYPOINT_TOLERANCE`).
 
-    The waypoints are in a world frame: the reference starts at the first waypoint heading
-    towards the second (where the chair must stand, see :func:`check_start_pose`) and stops at
-    the last. The speed ``v`` of waypoint i applies on the leg from i to i + 1 (the profile smooths the
-    changes).
+    The path is a smoothing quintic spline near the waypoints (:mod:`runtime.spline`):
+    curvature and its rate are continuous, dense waypoints along an arc give that arc, and a
+    sharp corner is rounded as tightly as the tolerance asks (the speed profile slows for
+    it). The waypoints are in a world frame: the reference starts at the first waypoint
+    heading towards the second (where the chair must stand, see :func:`check_start_pose`) and
+    stops at the last. The speed ``v`` of waypoint i applies on the leg from i to i + 1 (the
+    profile smooths the changes).
     """
     source = name
     if isinstance(points, (str, Path)):
@@ -772,20 +879,22 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float = 0.5,
         legs = np.hypot(*np.diff(pts[:, :2], axis=0).T)
         if np.any(legs < 1e-6):
             raise PathError(f"{source}: point {int(np.argmin(legs)) + 2} repeats the previous one")
-    speed = _check_positive(source, speed, "speed")
-    corner_radius = _check_positive(source, corner_radius, "corner_radius")
+    speed = _check_positive(source, task_speed("path", limits) if speed is None else speed,
+                            "speed")
+    tolerance = _check_positive(source, tolerance, "tolerance")
     xy = pts[:, :2]
     vs = np.where(np.isfinite(pts[:, 2]), pts[:, 2], speed)
+    _warn_speed(source, float(np.max(vs[:-1])), limits)
     legs = np.hypot(*np.diff(xy, axis=0).T)
     _check_extent(source, float(legs.sum()),
                   float(np.sum(legs / np.minimum(vs[:-1], MARGIN["v"] * limits.v_max))))
-    geo, radii = _polyline_geometry(xy, corner_radius, source=source)
-    # speed of the leg each path sample belongs to (by arc length along the polyline)
-    bounds = np.concatenate([[0.0], np.cumsum(legs)]) * (geo.length / legs.sum())
-    leg_of = np.clip(np.searchsorted(bounds, geo.s, side="right") - 1, 0, len(legs) - 1)
+    geo, u, err = _spline_geometry(xy, tolerance, source=source)
+    # speed of the leg each path sample belongs to (by the waypoints' polyline parameter)
+    bounds = np.concatenate([[0.0], np.cumsum(legs)])
+    leg_of = np.clip(np.searchsorted(bounds, u, side="right") - 1, 0, len(legs) - 1)
     v_nom = vs[:-1][leg_of]
-    params = dict(speed=speed, corner_radius=corner_radius, corner_radii=radii.tolist(),
-                  n_waypoints=len(pts))
+    params = dict(speed=speed, tolerance=tolerance, n_waypoints=len(pts),
+                  max_waypoint_distance=float(np.max(err)), smoothing="quintic P-spline")
     return _check_duration(_build(
         lambda sc: [_moving_piece(geo, v_nom, limits, sc, wheelbase)], _simplify(geo), limits,
         name=source, wheelbase=wheelbase, params=params))

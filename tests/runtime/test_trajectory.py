@@ -65,7 +65,7 @@ GENERATORS = {
     "waypoints": lambda lim: waypoint_trajectory(
         [[0, 0], [3, 0], [3, 2], [5, 5], [0, 6], [-1, 6.2]], limits=lim, wheelbase=B),
     "waypoints-sharp": lambda lim: waypoint_trajectory(
-        [[0, 0], [2, 0], [0.2, 0.5], [2, 1.0]], limits=lim, speed=1.0, corner_radius=0.5),
+        [[0, 0], [2, 0], [0.2, 0.5], [2, 1.0]], limits=lim, speed=0.3, tolerance=0.1),
 }
 
 
@@ -309,3 +309,63 @@ def test_load_path_carries_the_chairs_footprint():
     assert load_path("door", limits=lim, footprint=fp).footprint == fp
     assert load_path("square", limits=lim, footprint=fp).footprint == fp
     assert load_path("door", limits=lim).footprint == Footprint()
+
+
+# --------------------------------------------------------------------------- references fit for the chair
+
+def _arc_waypoints(radius=2.0, spacing=0.26, turn=math.pi):
+    ang = np.arange(0.0, turn + 1e-9, spacing / radius)
+    return np.column_stack([radius * np.sin(ang), radius - radius * np.cos(ang)])
+
+
+def test_an_arc_given_as_waypoints_is_followed_as_that_arc_at_the_requested_speed():
+    pts = _arc_waypoints()
+    tr = waypoint_trajectory(pts, limits=LIM, speed=0.45, wheelbase=B)
+    kappa = tr.w[tr.v > 0.05] / tr.v[tr.v > 0.05]
+    mid = (tr.t > 0.3 * tr.duration) & (tr.t < 0.7 * tr.duration)
+    k_mid = tr.w[mid] / tr.v[mid]
+    # a polyline with fillets jumps between 0 and 1/m at every waypoint; the smooth path does not
+    assert np.all(np.abs(k_mid - 0.5) < 0.03), (k_mid.min(), k_mid.max())
+    assert np.max(np.abs(np.diff(kappa))) < 0.01  # curvature-continuous along the run
+    assert np.all(tr.v[mid] == pytest.approx(0.45, abs=1e-3))  # no slow-down along the arc
+    assert np.max(point_to_polyline(pts, tr.path_xy)) <= 0.05 + 1e-9  # within the tolerance
+    assert tr.params["max_waypoint_distance"] <= tr.params["tolerance"]
+
+
+def test_a_sharp_corner_is_rounded_within_the_tolerance_and_slowed_for():
+    pts = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])
+    for tol in (0.02, 0.1):
+        tr = waypoint_trajectory(pts, limits=LIM, tolerance=tol)
+        assert point_to_polyline(pts[1:2], tr.path_xy)[0] <= tol + 1e-9
+        assert all(v <= 1.0 for v in check_limits(tr, LIM).values())
+    tight = waypoint_trajectory(pts, limits=LIM, tolerance=0.02)
+    loose = waypoint_trajectory(pts, limits=LIM, tolerance=0.1)
+    assert tight.duration > loose.duration  # a tighter corner is taken slower
+
+
+def test_task_speeds_scale_with_the_chair():
+    from runtime.trajectory import task_speed
+
+    assert square_trajectory(limits=LIM).v.max() == pytest.approx(0.5)
+    assert door_trajectory(limits=LIM).v.max() == pytest.approx(0.4)
+    slow = replace(LIM, v_max=0.6)
+    assert task_speed("square", slow) == pytest.approx(0.25)
+    assert square_trajectory(limits=slow).v.max() == pytest.approx(0.25)
+    assert door_trajectory(limits=slow).v.max() == pytest.approx(0.2)
+    assert waypoint_trajectory([(0, 0), (8, 0)], limits=slow).v.max() == pytest.approx(0.25)
+
+
+def test_a_speed_the_chair_cannot_hold_is_reported():
+    import warnings
+
+    from runtime.trajectory import PathWarning
+
+    with pytest.warns(PathWarning, match=r"requested speed 1\.5 m/s .* at most 1\.08 m/s"):
+        tr = waypoint_trajectory([(0, 0), (20, 0)], limits=LIM, speed=1.5)
+    assert tr.v.max() <= 0.9 * LIM.v_max + 1e-9
+    with pytest.warns(PathWarning, match="square: requested speed 2 m/s"):
+        square_trajectory(limits=LIM, speed=2.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PathWarning)
+        square_trajectory(limits=LIM)  # the task's own speed: no warning
+        waypoint_trajectory([(0, 0), (20, 0)], limits=LIM, speed=1.0)
