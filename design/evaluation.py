@@ -49,6 +49,7 @@ from simulation.drive_loop import DriveLoop, drive_loop_init, simulate_drive
 from simulation.family import design_family, family_plants
 from simulation.plant import SampledPlant, plant_init, plant_step
 
+from .comfort import COMFORT_AMPLITUDES, overshoot_pct
 from .bounds import (COMFORT_STEP, JERK_FACTOR, MS_MAX, MS_TOLERANCE, OVERSHOOT_BOUNDED,
                      OVERSHOOT_MAX_PCT)
 from .pid import _c_basis, channel_responses
@@ -203,7 +204,7 @@ def _metrics(ys, us, targets, j: int, ts: float) -> dict[str, np.ndarray]:
     e = targets[:, None, j] - ys[:, :, j]
     iae = np.sum(np.abs(e), axis=0) * ts
     final = targets[-1, j]
-    over = np.maximum(np.max(ys[:, :, j], axis=0) - final, 0.0) / abs(final) * 100.0
+    over = overshoot_pct(ys[:, :, j], final)
     band = SETTLE_BAND * abs(final)
     outside = np.abs(ys[:, :, j] - final) > band
     last = np.where(outside.any(axis=0), len(ys) - np.argmax(outside[::-1], axis=0), 0)
@@ -304,11 +305,6 @@ def chair_jerk(plants: list[Plant], command: np.ndarray, *, ts: float,
     return peak
 
 
-def _overshoot_pct(ys: np.ndarray, final: float) -> np.ndarray:
-    """Overshoot [%] of responses (n, N) past the final target ``final`` (0 when none)."""
-    return np.maximum(np.max(np.sign(final) * ys, axis=0) - abs(final), 0.0) / abs(final) * 100.0
-
-
 def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
     """The comfort jerk bounds (v [m/s^3], omega [rad/s^3]): :data:`design.bounds.JERK_FACTOR`
     x the model's ``jerk_max`` and ``angular_jerk_max``."""
@@ -317,19 +313,22 @@ def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
 
 
 def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
-                    loop: int) -> dict[str, np.ndarray]:
-    """The comfort figures of one loop (0 = v, 1 = omega) on each of ``plants``: (N,) arrays.
+                    loop: int, *, amplitudes: tuple[float, ...] = COMFORT_AMPLITUDES
+                    ) -> dict[str, np.ndarray]:
+    """The comfort figures of one loop (0 = v, 1 = omega) on each of ``plants``: (N,) arrays,
+    the largest over the step ``amplitudes`` (fractions of the loop's range,
+    :data:`design.comfort.COMFORT_AMPLITUDES`: small steps show the overshoot that the
+    saturation of large ones hides).
 
-    ``overshoot_raw_pct`` on the raw step of the tests (:func:`reference_signals`),
-    ``overshoot_commanded_pct`` on the commanded step (:func:`commanded_steps`) and ``jerk``,
-    the chair's largest realised jerk on the commanded step (:func:`chair_jerk`) [m/s^3 or
-    rad/s^3]. With one plant, ``coeffs`` may carry per-run PID gains ((M, 2) kp, ki, kd):
-    M candidates on that chair, in one batched run.
+    ``overshoot_raw_pct`` on the raw step of each amplitude (the target jumps),
+    ``overshoot_commanded_pct`` on the commanded step (the same request through the runtime's
+    motion limiter, :func:`commanded_steps`), both :func:`design.comfort.overshoot_pct`, and
+    ``jerk``, the chair's largest realised jerk on the commanded steps (:func:`chair_jerk`)
+    [m/s^3 or rad/s^3]; ``by_amplitude``: (A, N) arrays of the three. With one plant,
+    ``coeffs`` may carry per-run PID gains ((M, 2) kp, ki, kd): M candidates on that chair, in
+    one batched run.
     """
     test = ("step_v", "step_w")[loop]
-    raw = reference_signals(design)[test]
-    cmd = commanded_steps(design)[test]
-    final = float(cmd[-1, loop])
     if len(plants) == 1 and np.ndim(coeffs.kp) == 2:  # candidates on one chair
         loop_ = DriveLoop(coeffs, SampledPlant.from_plant(plants[0], design.ts,
                                                           u_max=design.limits.u_max))
@@ -338,12 +337,23 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
         loop_ = DriveLoop(coeffs, SampledPlant.stack(plants, design.ts,
                                                      u_max=design.limits.u_max))
         start = None
-    r_raw = simulate_drive(loop_, raw, state=start, learn=False)
-    r_cmd = simulate_drive(loop_, cmd, state=start, learn=False)
-    return {"overshoot_raw_pct": _overshoot_pct(r_raw.measured[..., loop], final),
-            "overshoot_commanded_pct": _overshoot_pct(r_cmd.measured[..., loop], final),
-            "jerk": chair_jerk(plants, r_cmd.command, ts=design.ts,
-                               u_max=design.limits.u_max)[:, loop]}
+    by: dict[str, list[np.ndarray]] = {"overshoot_raw_pct": [], "overshoot_commanded_pct": [],
+                                       "jerk": []}
+    for a in amplitudes:
+        cmd = commanded_steps(design, size=a)[test]
+        raw = np.zeros_like(cmd)
+        raw[5:, loop] = a * (design.limits.v_max, design.limits.w_max)[loop]
+        final = float(raw[-1, loop])
+        r_raw = simulate_drive(loop_, raw, state=start, learn=False)
+        r_cmd = simulate_drive(loop_, cmd, state=start, learn=False)
+        by["overshoot_raw_pct"].append(overshoot_pct(r_raw.measured[..., loop], final))
+        by["overshoot_commanded_pct"].append(overshoot_pct(r_cmd.measured[..., loop], final))
+        by["jerk"].append(chair_jerk(plants, r_cmd.command, ts=design.ts,
+                                     u_max=design.limits.u_max)[:, loop])
+    out: dict = {k: np.max(np.array(v), axis=0) for k, v in by.items()}
+    out["by_amplitude"] = {k: np.array(v) for k, v in by.items()}
+    out["amplitudes"] = tuple(float(a) for a in amplitudes)
+    return out
 
 
 def comfort_passed(design: DriveDesign, figures: dict[str, np.ndarray], loop: int
@@ -367,6 +377,15 @@ def loop_comfort(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant], 
     (``overshoot_bound``: None where it does not apply).
     """
     f = comfort_figures(design, coeffs, plants, loop)
+    by = f["by_amplitude"]
+    sweep = {f"{a:g}": {"overshoot_raw_pct_nominal": float(by["overshoot_raw_pct"][i, 0]),
+                        "overshoot_commanded_pct_nominal":
+                            float(by["overshoot_commanded_pct"][i, 0]),
+                        "overshoot_pct_family_max":
+                            float(max(np.max(by["overshoot_raw_pct"][i]),
+                                      np.max(by["overshoot_commanded_pct"][i]))),
+                        "jerk_nominal": float(by["jerk"][i, 0])}
+             for i, a in enumerate(f["amplitudes"])}
     return {"overshoot_raw_pct_nominal": float(f["overshoot_raw_pct"][0]),
             "overshoot_raw_pct_family_max": float(np.max(f["overshoot_raw_pct"])),
             "overshoot_commanded_pct_nominal": float(f["overshoot_commanded_pct"][0]),
@@ -374,6 +393,7 @@ def loop_comfort(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant], 
             "jerk_nominal": float(f["jerk"][0]), "jerk_family_max": float(np.max(f["jerk"])),
             "jerk_bound": jerk_bounds(design)[loop], "jerk_unit": ("m/s^3", "rad/s^3")[loop],
             "overshoot_bound": OVERSHOOT_MAX_PCT if OVERSHOOT_BOUNDED[loop] else None,
+            "amplitudes": list(f["amplitudes"]), "by_amplitude": sweep,
             "passed": bool(comfort_passed(design, f, loop)[0])}
 
 

@@ -380,14 +380,18 @@ def _drive_run(design: DriveDesign, plants, target: np.ndarray, controller: str)
 
 
 def _loop_scores(t: np.ndarray, target: np.ndarray, y: np.ndarray) -> dict:
-    """IAE [unit s] per loop and the largest overshoot over the step [-], per loop."""
+    """IAE [unit s] per loop and the largest overshoot over the step [-], per loop
+    (:func:`design.comfort.overshoot_pct`)."""
+    from .comfort import overshoot_pct
+
     dt = t[1] - t[0]
     iae = np.sum(np.abs(target - y), axis=-2) * dt  # (..., 2)
     over = []
     for j, (t_on, t_off) in enumerate(((1.0, 7.0), (4.0, 10.0))):
         m = (t >= t_on) & (t < t_off)
         lvl = target[m, j].max()
-        over.append(np.max(y[..., m, j], axis=-1) / lvl - 1.0)
+        # the one definition of overshoot (design.comfort), as a fraction
+        over.append(overshoot_pct(y[..., m, j], lvl, axis=-1) / 100.0)
     return {"iae_v": iae[..., 0], "iae_w": iae[..., 1], "overshoot_v": over[0],
             "overshoot_w": over[1]}
 

@@ -390,7 +390,9 @@ def _comfort_of(design: DriveDesign, loop: int, gains: np.ndarray, other: dict) 
 
 
 def _first(figs: dict) -> dict:
-    return {k: float(np.asarray(v).reshape(-1)[0]) for k, v in figs.items()}
+    """The first candidate's figures (the largest over the amplitudes), as floats."""
+    return {k: float(np.asarray(figs[k]).reshape(-1)[0])
+            for k in ("overshoot_raw_pct", "overshoot_commanded_pct", "jerk")}
 
 
 def replace_notes(d: PidDesign, **notes) -> PidDesign:

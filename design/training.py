@@ -341,19 +341,25 @@ def _symbolic_nn_increment(weights, scale, e, e1, e2):
 # ---------------------------------------------------------------------------- episode method
 
 LOOPS = ("v", "w")
-COMFORT_EPISODES = (1, 4)  # the raw step to 0.5 of the range and the commanded comfort step
+#: the raw step to 0.5 of the range, the commanded comfort step and the small raw step (the
+#: comfort bounds hold at every amplitude: design.comfort)
+COMFORT_EPISODES = (1, 4, 6)
 
 
 def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: int = 3
                         ) -> np.ndarray:
-    """The episode curriculum of one loop (0 = v, 1 = w): (6, n_steps) targets [m/s or rad/s].
+    """The episode curriculum of one loop (0 = v, 1 = w): (7, n_steps) targets [m/s or rad/s].
 
     Steps to 0.25, 0.5 and 0.85 of the loop's range; a ramp at 0.4 of its acceleration limit up
     to 0.5 of the range; the commanded comfort step (a request of
     :data:`design.bounds.COMFORT_STEP` of the range through the runtime's motion limiter, as the
     loops receive it on the chair: acceleration and jerk limited); a step to 0.5 reversed to
-    -0.3 halfway. Every episode starts at rest and moves at sample ``delay``.
+    -0.3 halfway; a small step, to the smallest amplitude of
+    :data:`design.comfort.COMFORT_AMPLITUDES` (where no input saturates: the loop's own
+    overshoot). Every episode starts at rest and moves at sample ``delay``.
     """
+    from .comfort import COMFORT_AMPLITUDES
+
     from runtime.limits import limit_velocity, limiter_init, motion_limits
 
     lim = design.limits
@@ -375,6 +381,7 @@ def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: 
     rev = np.where(on, 0.5 * vmax, 0.0)
     rev[k >= n_steps // 2] = -0.3 * vmax
     eps.append(rev)
+    eps.append(np.where(on, COMFORT_AMPLITUDES[0] * vmax, 0.0))
     return np.array(eps)
 
 
