@@ -36,8 +36,17 @@ TRAINING_METHODS = {
 
 
 def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
-                 n_samples: int = 32) -> tuple[dict, dict]:
-    """Train, design PIDs, verify; return (the trained design's document, evaluation result).
+                 n_samples: int = 32, accept_corners: int | None = None,
+                 accept_samples: int | None = None) -> tuple[dict, dict]:
+    """Train, design PIDs, verify, check the tasks; return (the trained design's document,
+    evaluation result with its ``acceptance``).
+
+    After the S9 gate, the trained design is run on the reference tasks over the family
+    (:func:`design.task_acceptance.task_acceptance`, ``accept_corners`` corners and
+    ``accept_samples`` Monte Carlo plants, by default its :data:`MC_CORNERS` and
+    :data:`MC_SAMPLES`): its ``acceptance`` section says whether it may drive a real chair
+    (S16). A design that is not accepted is still returned (the command writes it, so that
+    it can be simulated and studied, and exits 1).
 
     The new sections are built as the artefact's records (:class:`runtime.artefact.NeuralWeights`,
     ``PidPair``, ``Evaluation`` and ``provenance.training``), each validated as it is built;
@@ -73,6 +82,7 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
         pid=PidPair.from_dict(design_pids(design, seed=seed, n_corners=n_corners,
                                           n_samples=n_samples), source=src, key="pid"),
         provenance=replace(design.provenance, training=freeze_json(training)))
+    trained = _designed_tracker(trained, seed=seed)
     res = evaluate(trained, seed=seed, n_corners=n_corners, n_samples=n_samples)
     _require_accepted(res, source=src)
     _require_bounds(res, ("nn", f"pid_{trained.pid.method}"), source=src)
@@ -96,7 +106,35 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
         "n_plants": res["n_plants"], "plants": res["plants"]}
     accepted = replace(trained, evaluation=evaluation,
                        provenance=replace(design.provenance, training=freeze_json(training)))
+    from runtime.artefact import Acceptance
+
+    from .task_acceptance import MC_CORNERS, MC_SAMPLES, task_acceptance
+
+    acc = task_acceptance(accepted, seed=seed,
+                          n_corners=MC_CORNERS if accept_corners is None else accept_corners,
+                          n_samples=MC_SAMPLES if accept_samples is None else accept_samples)
+    res["acceptance"] = acc
+    accepted = replace(accepted, acceptance=Acceptance.from_dict(acc, source=src,
+                                                                 key="acceptance"))
     return accepted.to_dict(), res
+
+
+def _designed_tracker(design, *, seed: int):
+    """``design`` with its tracking gains optimised for the chair when its ``tracker_design``
+    asks for it (:func:`design.tracker_design.optimise_tracker`), else unchanged."""
+    from dataclasses import replace
+
+    from runtime.model import TrackerGains
+    from runtime.schema import freeze_json
+
+    from .tracker_design import optimise_tracker
+
+    td = design.tracker_design
+    if td is None or td.get("method") != "to be optimised":
+        return design
+    gains, record = optimise_tracker(design, seed=seed)
+    return replace(design, tracker=TrackerGains(*(float(g) for g in gains)),
+                   tracker_design=freeze_json(record))
 
 
 def _require_accepted(res: dict, *, source: str) -> None:
@@ -131,34 +169,45 @@ def _require_bounds(res: dict, names: tuple[str, ...], *, source: str) -> None:
     bounds on the nominal chair (SAFETY S9)."""
     from .errors import TrainingError
 
-    bad = []
+    bad: list[str] = []
     for name in names:
         b = res["bounds"].get(name)
         if b is None or b["passed"]:
             continue
-        why = []
         if not b["ms_ok"]:
-            why.append(f"Ms {b['ms_max']:.3f} > {b['ms_allowed']:.3f}")
+            bad.append(f"{name}: sensitivity peak Ms {b['ms_max']:.3f} > {b['ms_allowed']:.3f}")
         if not b["margins_ok"]:
-            why.append("margins below 6 dB / 30 deg at an operating point")
+            bad.append(f"{name}: margins below 6 dB / 30 deg at an operating point")
         for test, r in res["comfort"].get(name, {}).get("tests", {}).items():
             if r["passed"]:
                 continue
             bound = r.get("overshoot_bound")
-            parts = []
-            if bound is not None and max(r["overshoot_raw_pct_nominal"],
-                                         r["overshoot_commanded_pct_nominal"]) > bound:
-                parts.append(f"overshoot {r['overshoot_raw_pct_nominal']:.1f} % raw / "
-                             f"{r['overshoot_commanded_pct_nominal']:.1f} % commanded > "
-                             f"{bound:g} %")
+            over = max(r["overshoot_raw_pct_nominal"], r["overshoot_commanded_pct_nominal"])
+            if bound is not None and over > bound:
+                kind = ("raw" if r["overshoot_raw_pct_nominal"] >= r[
+                    "overshoot_commanded_pct_nominal"] else "commanded")
+                at = _worst_amplitude(r, kind)
+                bad.append(f"{name}: comfort: {test} overshoot {over:.1f} % > {bound:g} % "
+                           f"({kind} step{at}, nominal chair)")
             if r["jerk_nominal"] > r["jerk_bound"]:
-                parts.append(f"jerk {r['jerk_nominal']:.2f} > {r['jerk_bound']:g} "
-                             f"{r['jerk_unit']}")
-            why.append(f"{test}: " + ", ".join(parts))
-        bad.append(f"{name} ({'; '.join(why) or 'unstable'})")
+                bad.append(f"{name}: comfort: {test} jerk {r['jerk_nominal']:.2f} > "
+                           f"{r['jerk_bound']:g} {r['jerk_unit']}")
+        if not any(x.startswith(f"{name}:") for x in bad):
+            bad.append(f"{name}: outside the design bounds")
     if bad:
-        raise TrainingError(f"{source}: outside the design bounds: {'; '.join(bad)}; nothing "
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise TrainingError(f"{source}: outside the design bounds: {bad[0]}{more}; nothing "
                             "written (SAFETY S9)")
+
+
+def _worst_amplitude(r: dict, kind: str) -> str:
+    """`` at 0.02 of the range``: the step amplitude of the largest overshoot, when swept."""
+    sweep = r.get("by_amplitude") or {}
+    if not sweep:
+        return ""
+    key = f"overshoot_{kind}_pct_nominal"
+    a = max(sweep, key=lambda k: sweep[k][key])
+    return f" of {a} x the range"
 
 
 def _status(tr) -> str:

@@ -33,6 +33,7 @@ from .audit import is_paper_plant, paper_audit
 from .decoupling import decouple, frequency_grid, symbolic_check
 from .errors import DesignError
 from .reduction import DEFAULT_MAX_ERROR, DEFAULT_RTOL, reduce
+from .tracker_design import tracker_choice
 from .verify import DEFAULT_CORNERS, DEFAULT_SAMPLES, is_stable, require_passed, verify
 
 __all__ = ["STEPS", "toolbox_version", "build_design", "design_record", "export_design",
@@ -64,18 +65,21 @@ def _step(progress, note: str) -> None:
 
 def build_design(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTOL,
                  max_error: float = DEFAULT_MAX_ERROR, n_corners: int = DEFAULT_CORNERS,
-                 n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> dict:
+                 n_samples: int = DEFAULT_SAMPLES, seed: int = 0,
+                 tracker: str | None = None) -> dict:
     """Derive and verify the drive-level design of ``model``; the unsealed artefact document.
 
     The document of :func:`design_record` (same parameters).
     """
     return design_record(model, progress=progress, rtol=rtol, max_error=max_error,
-                         n_corners=n_corners, n_samples=n_samples, seed=seed).to_dict()
+                         n_corners=n_corners, n_samples=n_samples, seed=seed,
+                         tracker=tracker).to_dict()
 
 
 def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTOL,
                   max_error: float = DEFAULT_MAX_ERROR, n_corners: int = DEFAULT_CORNERS,
-                  n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> DriveDesign:
+                  n_samples: int = DEFAULT_SAMPLES, seed: int = 0,
+                  tracker: str | None = None) -> DriveDesign:
     """Derive and verify the drive-level design of ``model`` as the artefact's records.
 
     Parameters
@@ -88,6 +92,10 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
         pole-zero cancellation distance and largest relative H-infinity error of the reduction.
     n_corners, n_samples, seed : int
         how much of the uncertainty family the verification checks.
+    tracker : {None, "design", "paper"}
+        ``"paper"``: the paper's tracking gains as given; otherwise a model file's
+        ``[tracker]`` is used as given and, without one, the gains are optimised for the chair
+        when it is trained (:func:`design.tracker_design.tracker_choice`).
 
     Returns
     -------
@@ -179,13 +187,21 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
                       "(grid to half Nyquist)"),
         feedforward=reference_feedforward(p11, p22, source=src),
         geometry=model.geometry,
-        tracker=model.tracker,
+        tracker=(_paper_tracker() if tracker == "paper" else model.tracker),
+        tracker_design=freeze_json(tracker_choice(tuple(model.defaults_used), requested=tracker,
+                                                  model_source=src)),
         limits=model.limits,
         footprint=model.footprint,
         audit=tuple(AuditRow.from_dict(row, source=src, key=f"audit[{i}]")
                     for i, row in enumerate(audit)),
         verification=Verification.from_dict(ver, source=src, key="verification"),
     )
+
+
+def _paper_tracker():
+    from runtime.model import load_model
+
+    return load_model().tracker
 
 
 def reference_feedforward(p11, p22, *, source: str) -> Feedforward:

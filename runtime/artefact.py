@@ -80,6 +80,8 @@ __all__ = [
     "TargetCheck",
     "PlantCounts",
     "Evaluation",
+    "TaskCheck",
+    "Acceptance",
     "DriveDesign",
     "Parameter",
     "Residual",
@@ -571,6 +573,35 @@ class Evaluation(Record):
     extras: JsonMap = free_form("further details")
 
 
+# --------------------------------------------------------------------------- acceptance on the tasks
+
+@dataclass(frozen=True)
+class TaskCheck(Record):
+    """One reference task driven by one controller on the nominal chair and the family."""
+
+    task: str = key("the reference task (square, door)")
+    controller: str = key("the controller (nn, pid)")
+    metric: str = key("the bounded figure (max_cross_track_m, min_door_clearance_m)")
+    bound: float = key("its bound [m]: at most (cross-track) or at least (clearance)", lo=0.0)
+    nominal: float | None = key("the figure on the nominal chair [m] (null: diverged)")
+    family_worst: float | None = key("the worst over the plants [m] (null: a run diverged)")
+    completed_fraction: float = key("runs that completed the task", lo=0.0, hi=1.0)
+    fallback_nominal: bool = key("the NN fell back to the PID on the nominal chair")
+    n_plants: int = key("plants run (nominal, corners, Monte Carlo samples)", lo=1)
+    passed: bool = key("every run completed within the bound (and no NN fallback, nominal)")
+
+
+@dataclass(frozen=True)
+class Acceptance(Record):
+    """Acceptance on the tasks (SAFETY S16): only an accepted design drives a real chair."""
+
+    accepted: bool = key("every task passed with every controller")
+    tasks: Mapping[str, TaskCheck] = key("per task and controller", entry="task/controller")
+    reasons: tuple[str, ...] = key("one line per failed check (empty when accepted)")
+    plants: PlantCounts = key("the plants used (seeded corners and Monte Carlo samples)")
+    extras: JsonMap = free_form("further details (the references' speeds, time)")
+
+
 # --------------------------------------------------------------------------- the design
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -608,6 +639,9 @@ class DriveDesign(Record):
                                             "calibrated geometry is written into geometry",
                                             optional=True)
     tracker: TrackerGains = key("tracking-law gains")
+    tracker_design: JsonMap | None = key("how the tracking-law gains were chosen (method: "
+                                         "paper, model file, to be optimised, optimised; why; "
+                                         "the objective)", optional=True)
     limits: Limits = key("motion limits and input range")
     footprint: Footprint | None = key("the chair's outline (door task, clearance, collision "
                                       "checks); absent: the paper's chair", optional=True)
@@ -616,6 +650,8 @@ class DriveDesign(Record):
     nn: NeuralWeights | None = key("the trained neural pair", optional=True)
     pid: PidPair | None = key("the PID pair", optional=True)
     evaluation: Evaluation | None = key("the acceptance evaluation of the trained controllers",
+                                        optional=True)
+    acceptance: Acceptance | None = key("acceptance on the tasks (absent: never checked)",
                                         optional=True)
 
     @property
@@ -649,6 +685,16 @@ class DriveDesign(Record):
     @property
     def jacobian_w(self) -> float:
         return self.jacobian.w
+
+    def acceptance_failure(self) -> str | None:
+        """One line naming the failed task and figure when the design's acceptance on the
+        tasks failed (S16); None when it was accepted or never checked."""
+        a = self.acceptance
+        if a is None or a.accepted:
+            return None
+        return (f"{self.source}: the design is not accepted on the tasks: "
+                f"{a.reasons[0] if a.reasons else 'a task failed'}"
+                + (f" (and {len(a.reasons) - 1} more)" if len(a.reasons) > 1 else ""))
 
     def to_dict(self) -> dict[str, Any]:
         """The design document; sealed (``sha256`` over this content) when read from a file."""

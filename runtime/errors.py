@@ -11,7 +11,7 @@ concern (e.g. :attr:`runtime.model.ChairModel.warnings`).
 """
 
 __all__ = ["ChairpilotError", "ModelError", "ArtefactError", "SafetyError",
-           "ChairpilotWarning", "ModelWarning"]
+           "ChairpilotWarning", "ModelWarning", "AcceptanceWarning"]
 
 
 class ChairpilotError(Exception):
@@ -36,3 +36,8 @@ class ChairpilotWarning(UserWarning):
 
 class ModelWarning(ChairpilotWarning):
     """A model file is valid but a value in it is unusual for a wheelchair."""
+
+
+class AcceptanceWarning(ChairpilotWarning):
+    """A design that was not accepted on the tasks is simulated (it is refused on a real chair,
+    SAFETY S16)."""

@@ -45,6 +45,7 @@ Example
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -52,7 +53,7 @@ import numpy as np
 
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
-from runtime.errors import ArtefactError, ChairpilotError
+from runtime.errors import AcceptanceWarning, ArtefactError, ChairpilotError, SafetyError
 from runtime.log import CsvLog
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from runtime.metrics import GOAL_TOLERANCE, STOP_SPEED, evaluate, json_safe, odometry_metrics
@@ -63,7 +64,7 @@ from .family import design_family
 from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
 from .sim_chair import SimChair
 
-__all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
+__all__ = ["require_accepted", "SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
            "check_controller", "calibrated_geometry", "sim_chair_for", "simulate_run", "serial_run",
            "disconnect_message", "device_trip_message", "task_failure"]
@@ -202,6 +203,10 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     never a non-finite number (:func:`runtime.metrics.json_safe`).
     """
     check_controller(design, controller)
+    refused = design.acceptance_failure()
+    if refused is not None:  # simulation is allowed, with a warning (S16)
+        warnings.warn(f"{refused}; simulated only: it is refused on a real chair",
+                      AcceptanceWarning, stacklevel=2)
     traj = path if isinstance(path, Trajectory) else load_path(
         path, limits=design.limits, wheelbase=design.geometry.wheelbase,
         footprint=design.footprint)
@@ -363,6 +368,16 @@ class SerialRun:
     backend: object
 
 
+def require_accepted(design: DriveDesign) -> None:
+    """Refuse (:class:`runtime.errors.SafetyError`, one line naming the failed task) a design
+    whose acceptance on the tasks failed: only an accepted design drives a real chair (S16).
+    A design never checked (trained before the acceptance existed) is not refused."""
+    refused = design.acceptance_failure()
+    if refused is not None:
+        raise SafetyError(f"{refused}; it is refused on a real chair (SAFETY S16): improve the "
+                          "design, or study it with chairpilot simulate")
+
+
 def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
                log: str | None = None, clock=None, read_timeout_s: float | None = None,
@@ -421,6 +436,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     from hw_io.serial_chair import DEFAULT_BAUDRATE, SerialChair
 
     check_controller(design, controller)
+    require_accepted(design)
     traj = path if isinstance(path, Trajectory) else load_path(
         path, limits=design.limits, wheelbase=design.geometry.wheelbase,
         footprint=design.footprint)

@@ -46,11 +46,12 @@ def command(args) -> int:
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
+    tracker = getattr(args, "tracker", None)
     if quiet:
-        doc = build_design(model)
+        doc = build_design(model, tracker=tracker)
     else:
         with Progress(len(STEPS), "design") as bar:
-            doc = build_design(model, progress=bar)
+            doc = build_design(model, progress=bar, tracker=tracker)
     design = dump_artefact(args.out, doc)
     if not quiet:
         if design.audit:
@@ -67,3 +68,7 @@ def register(sub) -> None:
     s.add_argument("--model", help="model file (TOML); default: the paper's chair")
     s.add_argument("--out", default="build/design.json", help="design artefact to write")
     s.add_argument("--quiet", action="store_true", help="do not print the audit")
+    s.add_argument("--tracker", choices=("design", "paper"), default=None,
+                   help="design: choose kx, ky, ktheta for this chair when it is trained "
+                   "(the default unless the model file gives [tracker]); paper: the paper's "
+                   "gains as given")

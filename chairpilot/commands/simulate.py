@@ -26,8 +26,8 @@ from runtime.termination import handle_termination
 from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
                                 load_path, parse_start_pose)
 from simulation.faults import parse_faults
-from simulation.harness import (calibrated_geometry, check_controller, serial_run, sim_chair_for,
-                                simulate_run, task_failure)
+from simulation.harness import (calibrated_geometry, check_controller, require_accepted,
+                                serial_run, sim_chair_for, simulate_run, task_failure)
 
 from . import add_command
 
@@ -159,6 +159,8 @@ def command_run(args) -> int:
     (serial, whill, odrive; configured by ``--model``'s ``[backend.NAME]`` section)."""
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
+    if args.backend != "sim":  # S16, before any device is opened
+        require_accepted(design)
     if args.backend in ("whill", "odrive"):
         run_one = _device_run(args, design, odo, traj, pose)
     elif args.backend == "sim":

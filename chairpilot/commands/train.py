@@ -10,14 +10,19 @@ bounds (Ms <= 1.8, the network at every operating point it met; v step overshoot
 realised jerk within the model's limits: :mod:`design.bounds`); write ``nn``, ``pid``,
 ``evaluation`` and ``provenance.training`` (with the measured NN / best-PID IAE ratios and
 whether the target -- nominal <= 1, family <= 1.2 -- is met) atomically; print the evaluation
-table.
+table. Then the acceptance on the tasks (:mod:`design.task_acceptance`: square and door with
+the NN and the PID, nominal chair and family): written as ``acceptance``; when the design is not
+accepted the command exits 1 with one line naming the failed task and figure (the artefact is
+written all the same: it can be simulated, never run on a real chair, S16).
 """
 
 from __future__ import annotations
 
+import sys
+
 from . import add_command
 
-__all__ = ["command", "register"]
+__all__ = ["command", "register", "acceptance_table"]
 
 
 def command(args) -> int:
@@ -40,7 +45,33 @@ def command(args) -> int:
     print(f"trained ({t.get('method', 'online')}, seed {t['seed']}) in {t['time_s']:.1f} s wall, "
           f"{t.get('cpu_s', float('nan')):.1f} s CPU ({t['epochs']} {unit}, converged: "
           f"{t['converged']}); PID pair: {trained.pid.method}; wrote {out}")
+    print(acceptance_table(res["acceptance"]))
+    failure = trained.acceptance_failure()
+    if failure is not None:
+        print(f"chairpilot train: not accepted: {failure}", file=sys.stderr)
+        return 1
     return 0
+
+
+def acceptance_table(acc: dict) -> str:
+    """The acceptance on the tasks as an aligned table, then the verdict."""
+    lines = [f"acceptance on the tasks (nominal chair, {acc['plants']['corners']} corners and "
+             f"{acc['plants']['samples']} Monte Carlo plants of the family, seed "
+             f"{acc['plants']['seed']}):",
+             f"{'task/controller':<16} {'figure':<22} {'nominal':>8} {'worst':>8} {'bound':>7} "
+             f"{'complete':>9} {'fallback':>8} ok"]
+    for name, c in acc["tasks"].items():
+        def cm(x):
+            return "-" if x is None else f"{100 * x:.2f}"
+        rel = "<=" if c["metric"].startswith("max") else ">="
+        lines.append(f"{name:<16} {c['metric']:<22} {cm(c['nominal']):>8} "
+                     f"{cm(c['family_worst']):>8} {rel}{100 * c['bound']:>5g} "
+                     f"{100 * c['completed_fraction']:>8.1f}% "
+                     f"{'yes' if c['fallback_nominal'] else 'no':>8} "
+                     f"{'yes' if c['passed'] else 'NO'}")
+    lines.append("accepted" if acc["accepted"] else
+                 f"NOT accepted: {'; '.join(acc['reasons'])}")
+    return "\n".join(lines)
 
 
 def register(sub) -> None:

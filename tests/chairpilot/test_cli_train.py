@@ -206,3 +206,27 @@ def test_unknown_method_is_one_line(design_file, capsys):
         main(["train", "--design", str(design_file), "--method", "magic"])
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
+
+
+def test_a_design_not_accepted_on_the_tasks_is_written_and_train_exits_1(
+        monkeypatch, design_file, tmp_path, capsys):
+    import design.task_acceptance as ta
+    import design.tracker_design as td
+
+    monkeypatch.setattr("design.training.NeuralTrainer", _Stored)
+    monkeypatch.setattr(td, "MAX_EVALUATIONS", 2)
+    monkeypatch.setattr(ta, "MC_CORNERS", 2)
+    monkeypatch.setattr(ta, "MC_SAMPLES", 2)
+    monkeypatch.setitem(ta.TASKS, "square", ("max_cross_track_m", 0.001, True))  # 1 mm
+    out = tmp_path / "trained.json"
+    rc = main(["train", "--design", str(design_file), "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 1
+    (line,) = cap.err.strip().splitlines()
+    assert line.startswith("chairpilot train: not accepted: ") and "square with nn: max " \
+        "cross-track" in line and "needed <= 0.1 cm" in line
+    d = load_design(out)  # written all the same, with its verdict
+    assert d.acceptance is not None and d.acceptance.accepted is False
+    assert d.acceptance.tasks["square/nn"].passed is False and d.acceptance.tasks["door/pid"].passed
+    assert d.tracker_design["method"].startswith("optimised")
+    assert "acceptance on the tasks" in cap.out and "NOT accepted" in cap.out

@@ -1,0 +1,124 @@
+"""Acceptance on the tasks: the whole closed loop on the reference tasks, nominal chair and family.
+
+A design is *accepted* (SAFETY S16: only an accepted design drives a real chair) only when,
+with each exported controller (the neural pair and the PID pair), on the nominal chair and on
+the family (a seeded subset of its corners and a seeded Monte Carlo sample of at least
+:data:`MC_SAMPLES` plants, :func:`simulation.family.family_plants`):
+
+* the 10 m square keeps the max cross-track error <= :data:`SQUARE_MAX_CROSS_TRACK_M`;
+* the door keeps >= :data:`DOOR_MIN_CLEARANCE_M` between the chair's own footprint
+  (``[footprint]`` of the model) and the door frame;
+* every run completes;
+* the neural controller never falls back to the PID on the nominal chair.
+
+Every run is the batch engine (:func:`simulation.batch.simulate_batch`: the chair's own
+kernels on a batch axis, online adaptation as on the chair) along the reference the chair
+itself follows (:func:`runtime.trajectory.load_path`: the task's speed for this chair, its
+wheelbase and footprint). :func:`task_acceptance` returns the ``acceptance`` section of the
+artefact (:class:`runtime.artefact.Acceptance`); each failed check is one line of
+``reasons`` naming the task, the controller and the figure against its bound.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+__all__ = ["task_acceptance", "SQUARE_MAX_CROSS_TRACK_M", "DOOR_MIN_CLEARANCE_M",
+           "MC_SAMPLES", "MC_CORNERS", "TASKS"]
+
+SQUARE_MAX_CROSS_TRACK_M = 0.03  # [m] the square's max cross-track error, every plant
+DOOR_MIN_CLEARANCE_M = 0.08  # [m] footprint-to-frame clearance at the door, every plant
+MC_SAMPLES = 200  # seeded Monte Carlo plants of the family
+MC_CORNERS = 64  # seeded corners of the family (all of them when it has fewer)
+#: task -> (bounded metric, bound [m], the bound is an upper bound)
+TASKS = {"square": ("max_cross_track_m", SQUARE_MAX_CROSS_TRACK_M, True),
+         "door": ("min_door_clearance_m", DOOR_MIN_CLEARANCE_M, False)}
+
+
+def _fin(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _check(task: str, controller: str, m: dict) -> tuple[dict, list[str]]:
+    """The TaskCheck document of one batch run (index 0 = nominal) and its reasons."""
+    metric, bound, upper = TASKS[task]
+    vals = np.asarray(m[metric], float)
+    done = np.asarray(m["completed"], bool)
+    finite = np.isfinite(vals)
+    worst = (np.max(vals) if upper else np.min(vals)) if np.all(finite) else math.nan
+    within = finite & ((vals <= bound) if upper else (vals >= bound))
+    fallback = bool(np.asarray(m["fallback"], bool)[0]) and controller == "nn"
+    reasons = []
+    what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
+    label = f"{task} with {controller}"
+    if not np.all(within):
+        k = int(np.argmax(vals) if upper else np.argmin(np.where(finite, vals, -np.inf)))
+        where = "the nominal chair" if k == 0 else f"family plant {k} of {len(vals) - 1}"
+        reasons.append(f"{label}: {what[metric]} {100 * vals[k]:.1f} cm on {where}, needed "
+                       f"{'<=' if upper else '>='} {100 * bound:g} cm (nominal "
+                       f"{100 * vals[0]:.1f} cm)")
+    if not np.all(done):
+        reasons.append(f"{label}: {int(np.sum(~done))} of {len(done)} runs did not complete"
+                       + (" (the nominal chair among them)" if not done[0] else ""))
+    if fallback:
+        reasons.append(f"{label}: the neural controller fell back to the PID on the nominal "
+                       "chair")
+    doc = {"task": task, "controller": controller, "metric": metric, "bound": bound,
+           "nominal": _fin(vals[0]), "family_worst": _fin(worst),
+           "completed_fraction": float(np.mean(done)), "fallback_nominal": fallback,
+           "n_plants": len(vals), "passed": not reasons}
+    return doc, reasons
+
+
+def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
+                    n_samples: int = MC_SAMPLES, controllers: tuple[str, ...] | None = None,
+                    tasks: tuple[str, ...] = tuple(TASKS), progress=None) -> dict:
+    """The ``acceptance`` section of ``design`` (a design with ``pid``, and ``nn`` to check it).
+
+    Parameters
+    ----------
+    design : DriveDesign
+    seed : int
+        seed of the family's corners and Monte Carlo samples.
+    n_corners, n_samples : int
+        how much of the family is run (the nominal chair always is, first).
+    controllers : tuple of str, optional
+        default: ``("nn", "pid")``, or ``("pid",)`` for a design without a network.
+    progress : object with ``update(n, note=)``, optional
+        advanced once per task and controller.
+
+    Returns
+    -------
+    dict
+        ``{accepted, tasks: {"square/nn": {...}, ...}, reasons: [...], plants: {...}}``.
+    """
+    from runtime.trajectory import load_path
+    from simulation.batch import simulate_batch
+    from simulation.family import design_family, family_plants
+    from simulation.plant import SampledPlant
+
+    if controllers is None:
+        controllers = ("nn", "pid") if design.nn is not None else ("pid",)
+    plants = family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
+                           seed=seed, include_nominal=True)
+    sp = SampledPlant.stack(plants, design.ts, u_max=design.limits.u_max)
+    t0 = time.process_time()
+    checks, reasons, speeds = {}, [], {}
+    for task in tasks:
+        traj = load_path(task, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                         footprint=design.footprint)
+        speeds[task] = float(np.max(traj.v))
+        for ctrl in controllers:
+            res = simulate_batch(design, sp, traj, controller=ctrl)
+            doc, why = _check(task, ctrl, res.metrics)
+            checks[f"{task}/{ctrl}"] = doc
+            reasons += why
+            if progress is not None:
+                progress.update(1, note=f"{task}/{ctrl}")
+    return {"accepted": not reasons, "tasks": checks, "reasons": reasons,
+            "plants": {"nominal": 1, "corners": n_corners, "samples": n_samples, "seed": seed},
+            "reference_speed_mps": speeds, "cpu_s": time.process_time() - t0}

@@ -1,0 +1,77 @@
+"""Acceptance on the tasks: the figures, the reasons, the record, and S16 at run time."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from design.task_acceptance import DOOR_MIN_CLEARANCE_M, task_acceptance
+from runtime.artefact import Acceptance, dump_artefact, load_design
+from runtime.model import Footprint
+
+REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
+FEW = dict(n_corners=2, n_samples=2)
+
+
+@pytest.fixture(scope="module")
+def design():
+    return load_design(REFERENCE)
+
+
+def test_the_record_has_every_task_and_controller_on_nominal_and_family(design):
+    acc = task_acceptance(design, tasks=("door",), **FEW)
+    assert set(acc["tasks"]) == {"door/nn", "door/pid"}
+    c = acc["tasks"]["door/nn"]
+    assert c["n_plants"] == 1 + 2 + 2 and c["completed_fraction"] == 1.0
+    assert 0.10 < c["nominal"] < 0.125 and c["family_worst"] <= c["nominal"] + 1e-9
+    assert c["passed"] and acc["accepted"] and acc["reasons"] == []
+    rec = Acceptance.from_dict(acc)  # the artefact's record accepts the document
+    assert rec.tasks["door/pid"].bound == DOOR_MIN_CLEARANCE_M
+
+
+def test_a_wider_chair_fails_the_door_with_one_reason_naming_it(design):
+    wide = replace(design, footprint=Footprint(width=0.78, length=1.1, axle_from_rear=0.35))
+    acc = task_acceptance(wide, tasks=("door",), controllers=("pid",), **FEW)
+    assert acc["accepted"] is False
+    (why,) = acc["reasons"]
+    assert why.startswith("door with pid: door clearance ") and "needed >= 8 cm" in why
+
+
+def _unaccepted(design, tmp_path):
+    doc = task_acceptance(replace(design, footprint=Footprint(0.78, 1.1, 0.35)),
+                          tasks=("door",), controllers=("pid",), **FEW)
+    bad = replace(design, sha256=None, acceptance=Acceptance.from_dict(doc))
+    path = tmp_path / "unaccepted.json"
+    dump_artefact(path, bad)
+    return path
+
+
+def test_run_on_a_real_backend_refuses_an_unaccepted_design(design, tmp_path, capsys):
+    from chairpilot.cli import main
+
+    path = _unaccepted(design, tmp_path)
+    assert load_design(path).acceptance_failure().startswith(f"{path}: the design is not "
+                                                             "accepted on the tasks: door")
+    rc = main(["run", "--design", str(path), "--backend", "serial", "--port",
+               str(tmp_path / "no-such-port"), "--path", "door", "--out",
+               str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "door with pid: door clearance" in err and "S16" in err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_simulate_runs_an_unaccepted_design_with_a_warning(design, tmp_path, capsys):
+    from chairpilot.cli import main
+
+    path = _unaccepted(design, tmp_path)
+    csv = tmp_path / "line.csv"
+    csv.write_text("x,y\n0,0\n1.5,0\n")
+    rc = main(["simulate", "--design", str(path), "--path", str(csv), "--controller", "pid",
+               "--out", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    assert rc == 0 and (tmp_path / "m.json").exists()
+    warn = [ln for ln in err.splitlines() if "warning:" in ln]
+    assert len(warn) == 1 and "not accepted on the tasks" in warn[0]
