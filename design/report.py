@@ -843,7 +843,8 @@ def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
     train_txt = ", ".join(f"{lab} {show(prov[k])}" for k, lab in labels.items() if k in prov)
     gains = table(["loop", "kp", "ki [1/s]", "kd [s]"],
                   [(n, fmt(g.kp), fmt(g.ki), fmt(g.kd)) for n, g in (("v", pid.v), ("w", pid.w))])
-    extra = _evaluation_html(de.evaluation) if de.evaluation else ""
+    extra = ((_evaluation_html(de.evaluation) if de.evaluation else "")
+             + _acceptance_html(job.design.acceptance))
     body = (
         f"<p>Neural controllers NNC_v {{3, 4, 1}} and NNC_&omega; {{3, 5, 1}} (learning rate "
         f"{fmt(nn.learning_rate if nn else None)}, weight bound "
@@ -899,7 +900,48 @@ def _evaluation_html(ev: dict) -> str:
             + "<p>Closed-loop stability over the family (NN through its linearisation at zero "
               "error):</p>"
             + table(["controller", "stable on all", "max spectral radius", "min GM [dB]",
-                     "min PM [deg]", "max Ms (v, &omega;)"], srows) + rtxt)
+                     "min PM [deg]", "max Ms (v, &omega;)"], srows) + rtxt
+            + _comfort_sweep_html(ev.get("comfort") or {}))
+
+
+def _comfort_sweep_html(comfort: dict) -> str:
+    """Comfort at every amplitude (:mod:`design.comfort`): the overshoot of each controller's
+    speed steps (raw / through the motion limiter, nominal chair; the family's largest) and
+    the realised jerk, per step size; the same figures as ``chairpilot train`` prints."""
+    rows = []
+    for name, c in comfort.items():
+        for test, r in (c.get("tests") or {}).items():
+            for a, f in (r.get("by_amplitude") or {}).items():
+                rows.append((esc(name), esc(test), f"{100 * float(a):g} %",
+                             fmt(f["overshoot_raw_pct_nominal"], 3),
+                             fmt(f["overshoot_commanded_pct_nominal"], 3),
+                             fmt(f["overshoot_pct_family_max"], 3), fmt(f["jerk_nominal"], 3)))
+    if not rows:
+        return ""
+    return ("<p>Comfort at every amplitude: overshoot [%] of speed steps of each size (of v_max "
+            "or &omega;_max), raw and through the motion limiter, nominal chair, and the "
+            "family's largest; realised jerk on the limited step (one definition of overshoot "
+            "throughout: <code>design.comfort</code>):</p>"
+            + table(["controller", "test", "step", "overshoot raw", "overshoot limited",
+                     "family max", "jerk"], rows, left=3))
+
+
+def _acceptance_html(acc) -> str:
+    """The acceptance on the tasks (:mod:`design.task_acceptance`), when the design has one."""
+    if acc is None:
+        return ""
+    rows = [(esc(name), esc(c.metric), fmt(c.nominal, 4), fmt(c.family_worst, 4),
+             ("&le; " if c.metric.startswith("max") else "&ge; ") + fmt(c.bound),
+             f"{100 * c.completed_fraction:.1f} %", fmt(c.fallback_nominal), fmt(c.passed))
+            for name, c in acc.tasks.items()]
+    verdict = ("accepted" if acc.accepted else
+               "NOT accepted: " + esc("; ".join(acc.reasons)))
+    return (f"<h3>Acceptance on the tasks: {verdict}</h3><p>The reference tasks with each "
+            f"controller on the nominal chair, {acc.plants.corners} corners and "
+            f"{acc.plants.samples} Monte Carlo plants of the family (seed {acc.plants.seed}); "
+            "only an accepted design drives a real chair (S16). Figures in metres:</p>"
+            + table(["task/controller", "figure", "nominal", "family worst", "bound",
+                     "completed", "NN fallback (nominal)", "passed"], rows, left=2))
 
 
 _CORE = ("completed", "rms_cross_track_m", "max_cross_track_m", "max_cross_track_moving_m",

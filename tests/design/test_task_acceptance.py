@@ -75,3 +75,15 @@ def test_simulate_runs_an_unaccepted_design_with_a_warning(design, tmp_path, cap
     assert rc == 0 and (tmp_path / "m.json").exists()
     warn = [ln for ln in err.splitlines() if "warning:" in ln]
     assert len(warn) == 1 and "not accepted on the tasks" in warn[0]
+
+
+def test_the_report_shows_the_acceptance_and_the_comfort_sweep():
+    from design.report import _acceptance_html, _comfort_sweep_html
+
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "drive"
+                    / "bounded_design.json")
+    html = _acceptance_html(d.acceptance)
+    assert "Acceptance on the tasks: accepted" in html and "square/nn" in html
+    sweep = _comfort_sweep_html(d.evaluation.to_dict()["comfort"])
+    assert sweep.count("<tr") >= 1 + 3 * 2 * 4  # three controllers, two loops, four sizes
+    assert "2 %" in sweep and "100 %" in sweep

@@ -1,0 +1,98 @@
+"""Any chair, measured: design -> train -> simulate on every chair of tests/data/chairs/.
+
+For each chair model file (or the files given): ``chairpilot design``'s export and ``train``'s
+work (:func:`design.acceptance.train_design`: the network, the PID pair, the tracker designed for
+the chair, the S9 gate, the acceptance on the tasks) in memory, then the whole runtime loop on
+the simulated nominal chair (:func:`simulation.harness.simulate_run`, the NN) along the square,
+the door and an S-route starting at (10, 10). Printed per chair: the tracker gains chosen (and
+how), the square's max cross-track and the door's clearance (nominal, and the family's worst
+from the acceptance), the S-route's max cross-track, the v-step overshoot of the NN at 2, 10,
+50 and 100 % of v_max (nominal chair; raw / through the motion limiter), the Monte Carlo
+completion of the acceptance, whether the design is accepted (or why not), and the CPU time of
+design + train. A chair the training refuses is printed with the one-line reason.
+
+Prints the figures; no assertion. Long (about 1.5 min of CPU per chair): run it niced,
+``nice -n 5 .venv/bin/python benchmarks/bench_chairs.py [tests/data/chairs/whill_cr.toml ...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+CHAIRS = Path(__file__).resolve().parents[1] / "tests" / "data" / "chairs"
+
+
+def s_route(limits, wheelbase):
+    """An S-shaped waypoint path starting at (10, 10) heading +x (12 m, +-1.5 m)."""
+    from runtime.trajectory import waypoint_trajectory
+
+    x = np.arange(0.0, 12.0 + 1e-9, 0.5)
+    pts = np.column_stack([10.0 + x, 10.0 + 1.5 * np.sin(2 * np.pi * x / 12.0)])
+    return waypoint_trajectory(pts, limits=limits, wheelbase=wheelbase, name="s-route")
+
+
+def one_chair(path: Path) -> str:
+    from design.acceptance import train_design
+    from runtime.errors import ChairpilotError
+    from design.export import build_design
+    from runtime.artefact import dump_artefact
+    from runtime.model import load_model
+    from runtime.trajectory import load_path
+    from simulation.harness import simulate_run
+
+    t0 = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = load_model(path)
+            with tempfile.TemporaryDirectory() as tmp:
+                design = dump_artefact(Path(tmp) / "design.json", build_design(model))
+                doc, res = train_design(design)
+                trained = dump_artefact(Path(tmp) / "trained.json", doc)
+    except ChairpilotError as exc:
+        return f"{path.stem:<18} REFUSED after {time.process_time() - t0:.0f} s CPU: {exc}"
+    cpu = time.process_time() - t0
+    tr, how = trained.tracker, trained.tracker_design or {}
+    acc = trained.acceptance
+    figs = {}
+    for task in ("square", "door"):
+        traj = load_path(task, limits=trained.limits, wheelbase=trained.geometry.wheelbase,
+                         footprint=trained.footprint)
+        figs[task] = simulate_run(trained, traj, controller="nn", keep_records=False).metrics
+    s = simulate_run(trained, s_route(trained.limits, trained.geometry.wheelbase),
+                     controller="nn", keep_records=False).metrics
+    c = res["comfort"]["nn"]["tests"]["step_v"]["by_amplitude"]
+    over = " ".join(f"{float(a) * 100:g}%:{r['overshoot_raw_pct_nominal']:.1f}/"
+                    f"{r['overshoot_commanded_pct_nominal']:.1f}" for a, r in c.items())
+    sq, door = acc.tasks["square/nn"], acc.tasks["door/nn"]
+    mc = min(t.completed_fraction for t in acc.tasks.values())
+
+    def cm(x):
+        return "-" if x is None or not math.isfinite(x) else f"{100 * x:.2f}"
+    verdict = "accepted" if acc.accepted else f"NOT accepted ({acc.reasons[0]})"
+    return (f"{path.stem:<18} ts {trained.ts * 1000:.0f} ms | gains {tr.kx:.2f} {tr.ky:.2f} "
+            f"{tr.ktheta:.2f} ({how.get('method', '?')}) | square {cm(figs['square']['max_cross_track_m'])}"
+            f" cm (family {cm(sq.family_worst)}) | door {cm(figs['door'].get('min_door_clearance_m'))}"
+            f" cm (family {cm(door.family_worst)}) | S-route {cm(s['max_cross_track_m'])} cm"
+            f" {'completed' if s['completed'] else 'NOT completed'} | v overshoot {over} | MC "
+            f"{100 * mc:.1f} % complete | {verdict} | design+train {cpu:.0f} s CPU")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("chairs", nargs="*", type=Path, help="model files (default: every chair of "
+                   "tests/data/chairs)")
+    args = p.parse_args()
+    for path in args.chairs or sorted(CHAIRS.glob("*.toml")):
+        print(one_chair(path), flush=True)
+
+
+if __name__ == "__main__":
+    main()
