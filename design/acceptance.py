@@ -194,10 +194,10 @@ def _require_bounds(res: dict, names: tuple[str, ...], *, source: str) -> None:
                            f"{r['jerk_bound']:g} {r['jerk_unit']}")
         if not any(x.startswith(f"{name}:") for x in bad):
             bad.append(f"{name}: outside the design bounds")
-    if bad:
-        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
-        raise TrainingError(f"{source}: outside the design bounds: {bad[0]}{more}; nothing "
-                            "written (SAFETY S9)")
+    if bad:  # one short line: the first few bounds, each with its value
+        more = f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""
+        raise TrainingError(f"{source}: outside the design bounds: {'; '.join(bad[:3])}{more}; "
+                            "nothing written (SAFETY S9)")
 
 
 def _worst_amplitude(r: dict, kind: str) -> str:

@@ -6,7 +6,10 @@ limits, the designed drive loops and the chair, through the batch engine
 (:func:`simulation.batch.simulate_batch`) -- on the square over the family: the objective is
 the WORST max cross-track error over the nominal chair and the family plants where the
 starting gains do worst (the tail that decides acceptance, :mod:`design.task_acceptance`), plus
-a small share of the nominal chair's, so that a robust and accurate design is preferred. A run
+a small share of the nominal chair's, so that a robust and accurate design is preferred. The
+search runs the first :data:`SQUARE_PART` of the square; the whole square then decides between
+the starting and the found gains (measured: on a fast chair the gains best on the first corner
+let the loop oscillate later, 72 cm on the whole square). A run
 that does not complete or that diverges costs 1 m. The search is scipy's Nelder-Mead in the
 logarithms of the gains, within :data:`GAIN_RANGE` of the starting gains (the stability of
 (3.5) needs positive gains), from the starting gains; the result is kept only when it beats
@@ -126,8 +129,13 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                             "initial_simplex": np.log(start) + np.vstack(
                                 [np.zeros(3), 0.4 * np.eye(3)])})
     best = np.exp(np.clip(res.x, log_lo, log_hi))
+    # the search saw part of the square: the whole square decides between the two (a gain
+    # that is good on the first corner may let a later one grow)
+    full = {name: float(np.max(xt) + NOMINAL_SHARE * xt[0])
+            for name, xt in (("start", _square_cost(design, sub, traj, start, traj.duration)),
+                             ("best", _square_cost(design, sub, traj, best, traj.duration)))}
     j1 = float(res.fun)
-    keep = j1 < j0
+    keep = j1 < j0 and full["best"] < full["start"]
     gains = best if keep else start
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
@@ -136,7 +144,9 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                       f"gains do worst (first {100 * SQUARE_PART:g} % of the square, PID pair); "
                       "scipy Nelder-Mead in log gains"),
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
-              "objective_start_m": j0, "objective_m": min(j0, j1),
+              "objective_start_m": j0, "objective_m": j1 if keep else j0,
+              "whole_square_m": {"start": full["start"], "chosen": full["best" if keep
+                                                                     else "start"]},
               "evaluations": len(history), "cpu_s": time.process_time() - t0,
               "plants": {"corners": n_corners, "samples": n_samples, "seed": seed,
                          "in_objective": 1 + len(worst)}}

@@ -19,9 +19,23 @@ TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "bounded_desi
 
 @pytest.fixture(scope="module")
 def design_doc(paper_model):
+    """The paper's design with the tracking gains that training designed for it (stored, as
+    the weights are: keeps the CLI test fast; the optimisation is tested on its own)."""
     from design.export import build_design
 
-    return build_design(paper_model, n_corners=16, n_samples=8)
+    doc = build_design(paper_model, n_corners=16, n_samples=8)
+    doc["tracker"] = load_design(TRAINED).tracker.to_dict()
+    doc["tracker_design"] = {"method": "model file", "why": "stored gains of the test"}
+    return doc
+
+
+@pytest.fixture(autouse=True)
+def _small_acceptance(monkeypatch):
+    """The acceptance on the tasks over a smaller family (the full one runs in train)."""
+    import design.task_acceptance as ta
+
+    monkeypatch.setattr(ta, "MC_CORNERS", 8)
+    monkeypatch.setattr(ta, "MC_SAMPLES", 16)
 
 
 @pytest.fixture
@@ -198,7 +212,8 @@ def test_gate_refuses_a_network_outside_the_comfort_bounds(monkeypatch, design_f
     assert main(["train", "--design", str(design_file), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "outside the design bounds" in err
-    assert "nn (" in err and "overshoot" in err and "S9" in err and not out.exists()
+    assert "nn: sensitivity peak Ms 2.3" in err and "nn: comfort: step_v overshoot" in err
+    assert "S9" in err and not out.exists() and len(err) < 400  # short, each bound with its value
 
 
 def test_unknown_method_is_one_line(design_file, capsys):
@@ -211,10 +226,8 @@ def test_unknown_method_is_one_line(design_file, capsys):
 def test_a_design_not_accepted_on_the_tasks_is_written_and_train_exits_1(
         monkeypatch, design_file, tmp_path, capsys):
     import design.task_acceptance as ta
-    import design.tracker_design as td
 
     monkeypatch.setattr("design.training.NeuralTrainer", _Stored)
-    monkeypatch.setattr(td, "MAX_EVALUATIONS", 2)
     monkeypatch.setattr(ta, "MC_CORNERS", 2)
     monkeypatch.setattr(ta, "MC_SAMPLES", 2)
     monkeypatch.setitem(ta.TASKS, "square", ("max_cross_track_m", 0.001, True))  # 1 mm
@@ -228,5 +241,5 @@ def test_a_design_not_accepted_on_the_tasks_is_written_and_train_exits_1(
     d = load_design(out)  # written all the same, with its verdict
     assert d.acceptance is not None and d.acceptance.accepted is False
     assert d.acceptance.tasks["square/nn"].passed is False and d.acceptance.tasks["door/pid"].passed
-    assert d.tracker_design["method"].startswith("optimised")
+    assert d.tracker_design["method"] == "model file"  # given: not optimised
     assert "acceptance on the tasks" in cap.out and "NOT accepted" in cap.out

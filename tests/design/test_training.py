@@ -385,7 +385,9 @@ def test_references_cover_steps_ramps_and_both_signs(design):
 
     r = training_references(design, 0, n_steps=150)
     lim = design.limits
-    assert r.shape == (6, 150) and np.all(np.abs(r) <= lim.v_max)
+    assert r.shape == (7, 150) and np.all(np.abs(r) <= lim.v_max)
+    # episode 6 is the small step of the comfort sweep (no input saturates there)
+    assert r[6, -1] == pytest.approx(0.02 * lim.v_max) and np.all(r[6, :3] == 0)
     assert r.min() < 0 < r.max() and np.all(r[:, 0] == 0)
     slopes = np.max(np.abs(np.diff(r[3:5], axis=1)), axis=1) / design.ts
     assert np.all(slopes <= lim.a_max * (1 + 1e-9))
