@@ -38,7 +38,7 @@ def s_route(limits, wheelbase):
     return waypoint_trajectory(pts, limits=limits, wheelbase=wheelbase, name="s-route")
 
 
-def one_chair(path: Path) -> str:
+def one_chair(path: Path, keep: Path | None = None) -> str:
     from design.acceptance import train_design
     from runtime.errors import ChairpilotError
     from design.export import build_design
@@ -56,6 +56,9 @@ def one_chair(path: Path) -> str:
                 design = dump_artefact(Path(tmp) / "design.json", build_design(model))
                 doc, res = train_design(design)
                 trained = dump_artefact(Path(tmp) / "trained.json", doc)
+                if keep is not None:
+                    keep.mkdir(parents=True, exist_ok=True)
+                    trained = dump_artefact(keep / f"{path.stem}.json", doc)
     except ChairpilotError as exc:
         return f"{path.stem:<18} REFUSED after {time.process_time() - t0:.0f} s CPU: {exc}"
     cpu = time.process_time() - t0
@@ -89,9 +92,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("chairs", nargs="*", type=Path, help="model files (default: every chair of "
                    "tests/data/chairs)")
+    p.add_argument("--keep", type=Path, default=None,
+                   help="directory to keep each chair's trained design in")
     args = p.parse_args()
     for path in args.chairs or sorted(CHAIRS.glob("*.toml")):
-        print(one_chair(path), flush=True)
+        print(one_chair(path, args.keep), flush=True)
 
 
 if __name__ == "__main__":

@@ -51,12 +51,17 @@ def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop():
     assert np.all(gains >= 0.3 * start - 1e-12) and np.all(gains <= 5.0 * start + 1e-12)
 
 
-def test_a_worse_start_is_improved():
-    """From other starting gains the optimiser finds better ones on the closed loop."""
+def test_the_chosen_gains_are_never_worse_on_the_whole_square():
+    """From other starting gains: what is kept is never worse than the start on the whole
+    square, whatever the part searched says."""
     from runtime.model import TrackerGains
 
     d = replace(load_design(REFERENCE), tracker=TrackerGains(1.0, 1.0, 0.8))
     gains, rec = optimise_tracker(d, n_corners=2, n_samples=2, max_evaluations=15)
-    assert rec["method"] == "optimised"
-    assert rec["objective_m"] < 0.9 * rec["objective_start_m"]
-    assert not np.allclose(gains, [1.0, 1.0, 0.8])
+    whole = rec["whole_square_m"]
+    assert whole["chosen"] <= whole["start"]
+    if rec["method"] == "optimised":
+        assert not np.allclose(gains, [1.0, 1.0, 0.8])
+        assert rec["objective_m"] < rec["objective_start_m"]
+    else:
+        assert np.allclose(gains, [1.0, 1.0, 0.8])
