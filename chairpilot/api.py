@@ -693,7 +693,10 @@ def train(design: DriveDesign | str | Path, *, seed: int = 0, method: str = "epi
     Returns
     -------
     DriveDesign
-        sealed, with ``nn``, ``pid``, ``evaluation`` and ``provenance.training``.
+        sealed, with ``nn``, ``pid``, ``evaluation``, ``provenance.training``, the tracker
+        designed for the chair (``tracker_design``) and the ``acceptance`` on the tasks (a
+        design that is not accepted is returned too: ``acceptance_failure()`` says why; it is
+        refused on a real chair).
 
     Raises
     ------
