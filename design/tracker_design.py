@@ -8,8 +8,8 @@ the WORST max cross-track error over the nominal chair and the family plants whe
 starting gains do worst (the tail that decides acceptance, :mod:`design.task_acceptance`), plus
 a small share of the nominal chair's, so that a robust and accurate design is preferred. The
 search runs the first :data:`SQUARE_PART` of the square; the whole square then decides between
-the starting and the found gains (measured: on a fast chair the gains best on the first corner
-let the loop oscillate later, 72 cm on the whole square). A run
+the starting and the found gains, with the PID pair and the network (measured: on a fast chair
+the gains best on the first corner with the PID let the network leave the square, 72 cm). A run
 that does not complete or that diverges costs 1 m. The search is scipy's Nelder-Mead in the
 logarithms of the gains, within :data:`GAIN_RANGE` of the starting gains (the stability of
 (3.5) needs positive gains), from the starting gains; the result is kept only when it beats
@@ -58,14 +58,16 @@ def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | Non
             "design is trained (the paper's until then)"}
 
 
-def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float) -> np.ndarray:
+def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float, *,
+                 controller: str = "pid") -> np.ndarray:
     """Max cross-track [m] of each plant on the first ``steps_s`` of the square."""
     from runtime.model import TrackerGains
     from simulation.batch import simulate_batch
 
     d = replace(design, tracker=TrackerGains(*(float(g) for g in gains)))
     part = _truncated(traj, steps_s)
-    m = simulate_batch(d, plants, part, controller="pid", adapt=False, tail_s=0.5).metrics
+    m = simulate_batch(d, plants, part, controller=controller, adapt=False,
+                       tail_s=0.5).metrics
     xt = np.asarray(m["max_cross_track_m"], float)
     return np.where(np.isfinite(xt) & (xt < FAILED_RUN_M), xt, FAILED_RUN_M)
 
@@ -131,9 +133,14 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     best = np.exp(np.clip(res.x, log_lo, log_hi))
     # the search saw part of the square: the whole square decides between the two (a gain
     # that is good on the first corner may let a later one grow)
-    full = {name: float(np.max(xt) + NOMINAL_SHARE * xt[0])
-            for name, xt in (("start", _square_cost(design, sub, traj, start, traj.duration)),
-                             ("best", _square_cost(design, sub, traj, best, traj.duration)))}
+    # with every exported controller (measured: gains tuned with the PID pair alone made
+    # the network of a fast chair leave the square)
+    ctrls = ("pid", "nn") if design.nn is not None else ("pid",)
+
+    def whole(g: np.ndarray) -> float:
+        return max(float(np.max(xt) + NOMINAL_SHARE * xt[0]) for xt in (
+            _square_cost(design, sub, traj, g, traj.duration, controller=c) for c in ctrls))
+    full = {"start": whole(start), "best": whole(best)}
     j1 = float(res.fun)
     keep = j1 < j0 and full["best"] < full["start"]
     gains = best if keep else start
