@@ -30,6 +30,7 @@ Example
 from __future__ import annotations
 
 import base64
+import csv
 import dataclasses
 import functools
 import html
@@ -42,6 +43,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from runtime.collision import Action, MonitorConfig
 from runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
     write_text_atomic
 from runtime.log import LogError, read_log
@@ -51,6 +53,7 @@ from runtime.metrics import extended_path, footprint_corners, min_door_clearance
     point_to_polyline
 from runtime.supervisor import FRAME_BAD, FRAME_MISSING, Lifecycle, Mode, flag_names
 from runtime.trajectory import Door, Footprint
+from runtime.world import World
 from simulation.harness import TRUTH_FIELDS
 
 __all__ = ["REQUIRED_COLUMNS", "OUTPUT_KINDS", "CHORD_TOLERANCE", "CHORD_SPACING", "RunLog", "LogSummary", "load_run_log",
@@ -66,11 +69,12 @@ REQUIRED_COLUMNS = ("t", "x_r", "y_r", "x", "y", "v", "w", "v_c", "w_c", "u1", "
 #: the output kinds by file extension
 OUTPUT_KINDS = {".png": "png", ".html": "html", ".htm": "html"}
 
-_TEXT_COLUMNS = ("state", "mode")
+_TEXT_COLUMNS = ("state", "mode", "monitor")
 #: the numeric columns the plot reads when present
 _NUMERIC = tuple(c for c in (*StepRecord._fields, *TRUTH_FIELDS) if c not in _TEXT_COLUMNS)
 _STATE_VALUES = tuple(s.value for s in Lifecycle)
 _MODE_VALUES = tuple(m.value for m in Mode)
+_MONITOR_VALUES = tuple(a.value for a in Action)
 _FLAG_BITS = 32  # flags are a bit set of at most this many bits
 DPI = 100
 COLOURS = {"reference": "0.35", "odometry": "#1f6fb4", "true": "#d9541e", "target": "k",
@@ -91,6 +95,10 @@ class RunLog:
         values)
     mode : (n,) the mode inside ACTIVE ("" outside; ``runtime.supervisor.Mode`` values)
     flags : (n,) int, the bits of ``runtime.supervisor.FLAG_*``
+    cut_line : the line of a log cut off mid-row (a killed run: its last line has no line
+        end), left out; None for a complete log
+    monitor : (n,) the collision monitor's action per row (``runtime.collision.Action``
+        values, "" without a monitor; all "" in a log without the column)
     """
 
     source: str
@@ -98,6 +106,8 @@ class RunLog:
     state: np.ndarray
     mode: np.ndarray
     flags: np.ndarray
+    cut_line: int | None = None
+    monitor: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -194,8 +204,9 @@ def _text_column(p: Path, name: str, col: np.ndarray, allowed: tuple[str, ...]) 
     bad = np.flatnonzero(~np.isin(col, allowed))
     if bad.size:
         expected = ", ".join(repr(a) for a in allowed)
+        what = "collision monitor action" if name == "monitor" else f"supervisor {name}"
         raise LogError(f"{p}: line {bad[0] + 2}: column {name}: {str(col[bad[0]])!r} is not a "
-                       f"supervisor {name} (expected one of {expected})")
+                       f"{what} (expected one of {expected})")
     return col
 
 
@@ -206,6 +217,46 @@ def _flag_column(p: Path, col: np.ndarray) -> np.ndarray:
         raise LogError(f"{p}: line {bad[0] + 2}: column flags: {col[bad[0]]:g} is not a set of "
                        "flag bits (a non-negative integer)")
     return col.astype(np.int64)
+
+
+def _ends_mid_row(p: Path) -> bool:
+    """The file's last line has no line end: the writer was stopped mid-row."""
+    try:
+        with open(p, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() == 0:
+                return False
+            f.seek(-1, 2)
+            return f.read(1) not in (b"\n", b"\r")
+    except OSError:
+        return False  # read_log names the problem
+
+
+def _read_complete_rows(p: Path) -> tuple[dict[str, np.ndarray], int]:
+    """The columns of a log cut off mid-row, without its last (partial) line, and that
+    line's number; cells become columns by :func:`runtime.log.read_log`'s rule (float where
+    every cell is a number, empty cells NaN; text otherwise)."""
+    try:
+        with open(p, newline="") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError):
+        return read_log(p), 0  # its one-line error
+    cut = len(rows)
+    rows = rows[:-1]
+    if not rows or not rows[0]:
+        raise LogError(f"{p}: line 1: missing header")
+    header = rows[0]
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise LogError(f"{p}: line {i}: {len(row)} cells, expected {len(header)}")
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        cells = [row[j] for row in rows[1:]]
+        try:
+            out[name] = np.array([float(x) if x != "" else np.nan for x in cells], dtype=float)
+        except ValueError:
+            out[name] = np.array(cells, dtype=str)
+    return out, cut
 
 
 def load_run_log(path: str | Path) -> RunLog:
@@ -225,21 +276,31 @@ def load_run_log(path: str | Path) -> RunLog:
     runtime.log.LogError
         the file is missing or unreadable, is not a run log, lacks one of
         :data:`REQUIRED_COLUMNS`, has no rows, or a cell is not what its column holds (the
-        message names the file, the line and the column).
+        message names the file, the line and the column). A log whose last line has no line
+        end (a run killed mid-row) is read without that line (``cut_line``).
     """
     p = Path(path)
     if p.is_dir():
         raise LogError(f"{p}: is a directory, not a run log")
-    raw = read_mcap_log(p) if p.suffix.lower() == ".mcap" else read_log(p)
+    cut: int | None = None
+    if p.suffix.lower() == ".mcap":
+        raw = read_mcap_log(p)
+    elif _ends_mid_row(p):  # a killed run: the rows before its last line are drawn
+        raw, cut = _read_complete_rows(p)
+    else:
+        raw = read_log(p)
     _check_header(p, list(raw))
     if len(raw["t"]) == 0:
-        raise LogError(f"{p}: the log has a header but no rows")
+        raise LogError(f"{p}: the log has a header but no "
+                       + ("complete rows (it is cut off at line 2)" if cut else "rows"))
     cols = _numeric_columns(p, raw)
     state = _text_column(p, "state", raw["state"], _STATE_VALUES)
     mode = _text_column(p, "mode", raw["mode"], ("", *_MODE_VALUES))
     flags = _flag_column(p, cols.pop("flags"))
+    monitor = (_text_column(p, "monitor", raw["monitor"], ("", *_MONITOR_VALUES))
+               if "monitor" in raw else np.full(len(state), "", dtype=str))
     return RunLog(source=str(p), columns=MappingProxyType(cols), state=state, mode=mode,
-                  flags=flags)
+                  flags=flags, cut_line=cut, monitor=monitor)
 
 
 # --------------------------------------------------------------------------- numbers
@@ -319,6 +380,8 @@ class LogSummary:
     first_fault_s : loop time of the first fault flag [s] (None: none)
     bad_frames, missing_frames : encoder frames classified bad / missing
     min_door_clearance_m : smallest footprint-to-door-frame distance [m] (with a door)
+    cut_line, end_s : for a log cut off mid-row, the line left out and the loop time of the
+        last complete row [s]
     """
 
     source: str
@@ -337,11 +400,14 @@ class LogSummary:
     missing_frames: int
     min_door_clearance_m: float | None = None
     out: str = ""
+    cut_line: int | None = None
+    end_s: float | None = None
 
     def table(self) -> list[tuple[str, str]]:
         """(label, value) rows for the HTML page."""
         pose = "true pose" if self.ground_truth else "odometry"
         rows = [("log", self.source), ("periods", f"{self.rows}"),
+                *([("cut off", self.cut_text())] if self.cut_line is not None else []),
                 ("duration", f"{self.duration_s:.2f} s"),
                 ("ground truth", "yes (simulated chair)" if self.ground_truth else
                  "no (odometry only)"),
@@ -355,10 +421,17 @@ class LogSummary:
                  ("final mode", self.final_mode or "(none: not active)"),
                  ("faults seen", ", ".join(self.faults) or "none"),
                  ("first fault flag", "never" if self.first_fault_s is None
-                  else f"t = {self.first_fault_s:.2f} s"),
+                  else f"t = {_seconds(self.first_fault_s)} s"),
                  ("flags raised", ", ".join(self.flags) or "none"),
                  ("encoder frames bad / missing", f"{self.bad_frames} / {self.missing_frames}")]
         return rows
+
+    def cut_text(self) -> str:
+        """Where a cut-off log ends, in words ("" for a complete log)."""
+        if self.cut_line is None:
+            return ""
+        return (f"the log ends mid-row at line {self.cut_line} (a run stopped while writing); "
+                f"drawn up to t = {_seconds(self.end_s or 0.0)} s")
 
     def line(self) -> str:
         """One line for the terminal."""
@@ -366,7 +439,13 @@ class LogSummary:
         final = self.final_state + (f"/{self.final_mode}" if self.final_mode else "")
         return (f"{self.rows} periods, {self.duration_s:.2f} s, max cross-track "
                 f"{_cm(self.max_cross_track_m)} ({pose}), final {final}, faults: "
-                f"{', '.join(self.faults) or 'none'}")
+                f"{', '.join(self.faults) or 'none'}"
+                + (f"; {self.cut_text()}" if self.cut_line is not None else ""))
+
+
+def _seconds(x: float) -> str:
+    """``x`` [s] with two decimals, never "-0.00"."""
+    return f"{round(x, 2) + 0.0:.2f}"
 
 
 def _cm(x: float) -> str:
@@ -422,7 +501,8 @@ def summarise(log: RunLog, *, door: Door | None = None,
         first_fault_s=float(log.t[fault_rows[0]]) if fault_rows.size else None,
         bad_frames=int(np.sum(frame == FRAME_BAD)) if frame is not None else 0,
         missing_frames=int(np.sum(frame == FRAME_MISSING)) if frame is not None else 0,
-        min_door_clearance_m=clearance)
+        min_door_clearance_m=clearance, cut_line=log.cut_line,
+        end_s=float(log.t[-1]) if log.cut_line is not None else None)
 
 
 # --------------------------------------------------------------------------- panels
@@ -477,9 +557,45 @@ def _footprints(ax, q: np.ndarray, door: Door, footprint: Footprint, colour: str
                 alpha=1.0 if at_door else 0.5, label="footprint" if i == 0 else None)
 
 
+def _world_map(ax, log: RunLog, world: World, footprint: Footprint) -> None:
+    """The world's obstacles, and where the collision monitor started a stop: the footprint,
+    its stop zone and the scan a lidar at that pose sees (cast from the world)."""
+    from simulation.lidar import Lidar
+
+    for i, o in enumerate(world.obstacles):
+        xy = np.asarray(o.polygon + o.polygon[:1])
+        ax.fill(xy[:, 0], xy[:, 1], color="0.75", ec="0.35", lw=0.6,
+                label="obstacles (world)" if i == 0 else None)
+    poses = log.poses()
+    q = poses.get("true", poses["odometry"])
+    act = log.monitor if log.monitor is not None else np.full(len(q), "")
+    stop = act == Action.STOP.value
+    starts = np.flatnonzero(stop & ~np.r_[False, stop[:-1]])[:6]
+    margin = MonitorConfig().stop_margin
+    grown = Footprint(width=footprint.width + 2 * margin, length=footprint.length + 2 * margin,
+                      axle_from_rear=footprint.axle_from_rear + margin)
+    lidar = Lidar(world, noise_m=0.0)
+    for n, k in enumerate(starts):
+        pose = tuple(q[k, :3])
+        for fp, style, label in ((footprint, "-", "footprint at a monitor stop"),
+                                 (grown, ":", "stop zone")):
+            c = footprint_corners(np.asarray(pose)[None], fp)[0]
+            c = np.vstack([c, c[:1]])
+            ax.plot(c[:, 0], c[:, 1], ls=style, color=COLOURS["fault"], lw=0.9,
+                    label=label if n == 0 else None)
+        scan = lidar.measure(0.0, pose)
+        hit = np.isfinite(scan.ranges)
+        a = scan.angles[hit] + pose[2]
+        ax.plot(pose[0] + scan.ranges[hit] * np.cos(a), pose[1] + scan.ranges[hit] * np.sin(a),
+                ".", ms=1.5, color=COLOURS["info"], label="scan there" if n == 0 else None)
+
+
 def draw_path(ax, log: RunLog, *, door: Door | None = None,
-              footprint: Footprint = Footprint()) -> None:
-    """The path in the plane: reference, odometry pose and (simulated) true pose [m]."""
+              footprint: Footprint = Footprint(), world: World | None = None) -> None:
+    """The path in the plane: reference, odometry pose and (simulated) true pose [m]; with
+    ``world`` its obstacles and, where the collision monitor stopped, the zones and the scan."""
+    if world is not None:
+        _world_map(ax, log, world, footprint)
     ref = log.reference_xy()
     ax.plot(ref[:, 0], ref[:, 1], color=COLOURS["reference"], lw=1.2, ls="--",
             label="reference (x_r, y_r)")
@@ -690,7 +806,7 @@ def _title(log: RunLog, summary: LogSummary) -> str:
 
 
 def log_figure(log: RunLog, *, summary: LogSummary | None = None, door: Door | None = None,
-               footprint: Footprint = Footprint()):
+               footprint: Footprint = Footprint(), world: World | None = None):
     """Every panel stacked in one figure: the path, then the time panels on a shared t axis.
 
     Returns
@@ -701,16 +817,17 @@ def log_figure(log: RunLog, *, summary: LogSummary | None = None, door: Door | N
     heights = [_path_height(log, door), 2.0, 1.9, 1.9, 1.9, 1.8, _flag_panel_height(log)]
     fig = _figure(10.0, sum(heights) + 0.6)
     grid = fig.add_gridspec(len(heights), 1, height_ratios=heights)
-    draw_path(fig.add_subplot(grid[0]), log, door=door, footprint=footprint)
+    draw_path(fig.add_subplot(grid[0]), log, door=door, footprint=footprint, world=world)
     _time_panels(fig, grid, log, 1)
     fig.suptitle(_title(log, summary), fontsize=10)
     return fig
 
 
-def path_figure(log: RunLog, *, door: Door | None = None, footprint: Footprint = Footprint()):
+def path_figure(log: RunLog, *, door: Door | None = None, footprint: Footprint = Footprint(),
+                world: World | None = None):
     """The path panel alone (the HTML page's first figure)."""
     fig = _figure(10.0, _path_height(log, door) + 0.6)
-    draw_path(fig.add_subplot(), log, door=door, footprint=footprint)
+    draw_path(fig.add_subplot(), log, door=door, footprint=footprint, world=world)
     fig.suptitle(f"{log.name}: path in the plane", fontsize=10)
     return fig
 
@@ -782,7 +899,8 @@ def _check_paths(log_path: Path, out: Path) -> str:
 
 
 def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
-                   door: Door | None = None, footprint: Footprint = Footprint()) -> LogSummary:
+                   door: Door | None = None, footprint: Footprint = Footprint(),
+                   world: World | None = None) -> LogSummary:
     """Plot a run log into ``out`` (the work behind ``chairpilot plot``).
 
     Parameters
@@ -791,6 +909,8 @@ def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
     out : ``*.png`` (one PNG, every panel stacked) or ``*.html`` (a self-contained page with
         the summary table and the figures inlined); default: the log's name with ``.png``
     door : draw this door's frame and the chair's footprint along the path (the door task)
+    world : draw its obstacles, and where the collision monitor stopped the chair the
+        footprint, the stop zone and the scan there
 
     Returns
     -------
@@ -809,9 +929,9 @@ def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
     summary = summarise(log, door=door, footprint=footprint)
     if kind == "png":
         write_bytes_atomic(target, png_bytes(log_figure(log, summary=summary, door=door,
-                                                        footprint=footprint)))
+                                                        footprint=footprint, world=world)))
     else:
-        figures = [(png_bytes(path_figure(log, door=door, footprint=footprint)),
+        figures = [(png_bytes(path_figure(log, door=door, footprint=footprint, world=world)),
                     "The path in the plane: the logged reference, the odometry pose"
                     + (" and the simulated chair's true pose" if log.ground_truth else "")
                     + "."),

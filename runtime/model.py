@@ -6,13 +6,18 @@ or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; `
 outline, used by the door task and its clearance);
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
 the hardware layer: ``hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
-bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``).
+bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``); the optional
+``[body]``, ``[wheels]``, ``[casters]`` and ``[motors]`` sections describe the chair's rigid body
+for the physics world (:mod:`runtime.physical`, with documented defaults; the drive-level design
+never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
 Plausibility (SAFETY.md D5): values no wheelchair can have are refused with the range
-(:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, :data:`LIMIT_RANGES`:
-``v_max`` at most 4.2 m/s, the 15 km/h class limit of ISO 7176); values that are possible but
+(:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, and
+:data:`PHYSICAL_BOUNDS`, the one table of the chair's physical bounds that the artefact loader
+applies too: wheel diameters 0.1 to 0.8 m, wheelbase 0.3 to 1.2 m, ``v_max`` at most 4.2 m/s,
+the 15 km/h class limit of ISO 7176, ``a_max`` at most 3 m/s^2); values that are possible but
 unusual are accepted with a warning (:attr:`ChairModel.warnings`, also issued as a
 :class:`runtime.errors.ModelWarning`, which the command line prints as one line each).
 
@@ -35,9 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError, ModelWarning
+from .errors import ModelError, ModelWarning, too_long_integer
 from .lti import TransferFunction
+from .physical import PHYSICAL_SECTIONS, PhysicalChair, parse_physical
 from .schema import Reader, Record, key
+from .userinput import input_config
 
 __all__ = [
     "PAPER_MODEL_PATH",
@@ -54,6 +61,9 @@ __all__ = [
     "TS_USUAL",
     "TS_PER_TIME_CONSTANT",
     "LIMIT_RANGES",
+    "Bound",
+    "PHYSICAL_BOUNDS",
+    "GEOMETRY_ONLY_BOUNDS",
     "BACKEND_NAMES",
     "BagJoints",
     "BAG_UNITS",
@@ -67,6 +77,95 @@ __all__ = [
 
 PAPER_MODEL_PATH = Path(__file__).with_name("data") / "paper.toml"
 ENTRY_NAMES = ("g11", "g12", "g21", "g22")
+
+
+@dataclass(frozen=True)
+class Plausible:
+    """Where a value of the model file may lie: refused outside ``(0, hi]``, warned outside
+    ``usual`` (a wheelchair could have it, but it is more often a typo or a unit slip).
+
+    Attributes
+    ----------
+    hi : float
+        the largest value accepted [unit].
+    usual : (float, float)
+        the range that gives no warning [unit].
+    unit : str
+        the unit, as printed.
+    why : str
+        where ``hi`` comes from (printed with a refusal).
+    """
+
+    hi: float
+    usual: tuple[float, float]
+    unit: str
+    why: str = ""
+
+
+#: the sampling period [s] the runtime loop accepts: 1 ms to 100 ms
+TS_RANGE = (0.001, 0.1)
+#: a sampling period outside this range [s] gives a warning
+TS_USUAL = (0.005, 0.05)
+#: ts must be at most this fraction of the fastest time constant of the nominal plant
+TS_PER_TIME_CONSTANT = 0.2
+
+#: the plausible range of every ``[limits]`` entry except ``u_max`` (input units, any positive)
+LIMIT_RANGES: dict[str, Plausible] = {
+    "v_max": Plausible(4.2, (0.3, 2.0), "m/s", "15 km/h, the ISO 7176 class limit of powered "
+                       "wheelchairs"),
+    "w_max": Plausible(2 * math.pi, (0.3, 3.0), "rad/s", "one turn per second"),
+    "a_max": Plausible(3.0, (0.2, 2.0), "m/s^2", "0.3 g: more than a powered chair's drive "
+                       "and brakes give, and more than an occupant stays seated through"),
+    "alpha_max": Plausible(20.0, (0.5, 8.0), "rad/s^2", "a turn on the spot of the narrowest "
+                           "chair (0.3 m) at the 3 m/s^2 rim acceleration"),
+    "jerk_max": Plausible(100.0, (0.5, 20.0), "m/s^3", "beyond any powered chair"),
+    "angular_jerk_max": Plausible(200.0, (1.0, 50.0), "rad/s^3", "beyond any powered chair"),
+    "wheel_speed_max": Plausible(6.3, (0.3, 3.0), "m/s", "1.5 x the 4.2 m/s class limit: the "
+                                 "outer wheel of a turn"),
+}
+
+
+@dataclass(frozen=True)
+class Bound:
+    """Where a physical quantity of a chair may lie: ``[lo, hi]`` (``(lo, hi]`` with
+    ``lo_open``) in ``unit``; ``why`` says where the range comes from (printed with a refusal)."""
+
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    lo_open: bool = False
+
+    def text(self) -> str:
+        """The range as printed: ``[0.1, 0.8] m``."""
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}] {self.unit}"
+
+
+#: The physical bounds of a chair: one table for the model file (:func:`parse_model`) and the
+#: artefact loader (the ``Geometry`` and ``Limits`` records of :mod:`runtime.artefact` declare
+#: their keys with these bounds). A value outside is refused, naming the range and its reason.
+PHYSICAL_BOUNDS: dict[str, Bound] = {
+    "geometry.d_right": Bound(0.1, 0.8, "m", "the drive wheels of powered wheelchairs"),
+    "geometry.d_left": Bound(0.1, 0.8, "m", "the drive wheels of powered wheelchairs"),
+    "geometry.wheelbase": Bound(0.3, 1.2, "m", "the track of a wheelchair: a seat between "
+                                "the wheels, and through a door"),
+    **{f"limits.{k}": Bound(0.0, rng.hi, rng.unit, rng.why, lo_open=True)
+       for k, rng in LIMIT_RANGES.items()},
+}
+#: A model file with only ``[geometry]`` (no ``[plant]``: the nominal geometry of a
+#: calibration, read with ``require_plant=False``) may describe any differential-drive robot
+#: (the public odometry data sets are small robots): its geometry is held to these wider bounds.
+GEOMETRY_ONLY_BOUNDS: dict[str, Bound] = {
+    "geometry.d_right": Bound(0.02, 2.0, "m", "the wheels of a differential-drive robot"),
+    "geometry.d_left": Bound(0.02, 2.0, "m", "the wheels of a differential-drive robot"),
+    "geometry.wheelbase": Bound(0.05, 3.0, "m", "the track of a differential-drive robot"),
+}
+
+
+def _b(name: str) -> dict:
+    """The ``key()`` bounds of ``name`` in :data:`PHYSICAL_BOUNDS`."""
+    b = PHYSICAL_BOUNDS[name]
+    return dict(lo=b.lo, hi=b.hi, lo_open=b.lo_open)
 
 
 @dataclass(frozen=True)
@@ -87,10 +186,10 @@ class Plant(Record):
 class Geometry(Record):
     """Odometry geometry of the chair (paper 3.6) and its wheel encoders."""
 
-    d_right: float = key("right wheel diameter [m]", lo=0.0, hi=10.0, lo_open=True)
-    d_left: float = key("left wheel diameter [m]", lo=0.0, hi=10.0, lo_open=True)
-    wheelbase: float = key("distance between the wheel contact points [m]", lo=0.0, hi=10.0,
-                           lo_open=True)
+    d_right: float = key("right wheel diameter [m]", **_b("geometry.d_right"))
+    d_left: float = key("left wheel diameter [m]", **_b("geometry.d_left"))
+    wheelbase: float = key("distance between the wheel contact points [m]",
+                           **_b("geometry.wheelbase"))
     ticks_per_rev: int = key("encoder ticks per wheel revolution", default=4096, lo=1,
                              hi=10**7)
     counter_bits: int = key("encoder counter width (it wraps)", default=32, choices=(16, 32))
@@ -109,16 +208,16 @@ class TrackerGains(Record):
 class Limits(Record):
     """The chair's motion limits (applied after every controller, S4) and input range."""
 
-    v_max: float = key("largest abs(v) [m/s]", lo=0.0, hi=1e3, lo_open=True)
-    w_max: float = key("largest abs(omega) [rad/s]", lo=0.0, hi=1e3, lo_open=True)
+    v_max: float = key("largest abs(v) [m/s]", **_b("limits.v_max"))
+    w_max: float = key("largest abs(omega) [rad/s]", **_b("limits.w_max"))
     a_max: float = key("largest abs(dv/dt) [m/s^2], also the controlled-stop deceleration",
-                       lo=0.0, hi=1e3, lo_open=True)
-    alpha_max: float = key("largest abs(d omega/dt) [rad/s^2]", lo=0.0, hi=1e3, lo_open=True)
-    jerk_max: float = key("largest abs(d^2 v/dt^2) [m/s^3]", lo=0.0, hi=1e3, lo_open=True)
-    angular_jerk_max: float = key("largest abs(d^2 omega/dt^2) [rad/s^3]", lo=0.0, hi=1e3,
-                                  lo_open=True)
-    wheel_speed_max: float = key("largest rim speed of either wheel [m/s]", lo=0.0, hi=1e3,
-                                 lo_open=True)
+                       **_b("limits.a_max"))
+    alpha_max: float = key("largest abs(d omega/dt) [rad/s^2]", **_b("limits.alpha_max"))
+    jerk_max: float = key("largest abs(d^2 v/dt^2) [m/s^3]", **_b("limits.jerk_max"))
+    angular_jerk_max: float = key("largest abs(d^2 omega/dt^2) [rad/s^3]",
+                                  **_b("limits.angular_jerk_max"))
+    wheel_speed_max: float = key("largest rim speed of either wheel [m/s]",
+                                 **_b("limits.wheel_speed_max"))
     u_max: tuple[float, float] = key("saturation of the chair's two inputs [input units]",
                                      lo=0.0, hi=1e6, lo_open=True)
 
@@ -176,48 +275,6 @@ class Uncertainty(Record):
                          "missing (give both explicit bounds or neither)")
 
 
-@dataclass(frozen=True)
-class Plausible:
-    """Where a value of the model file may lie: refused outside ``(0, hi]``, warned outside
-    ``usual`` (a wheelchair could have it, but it is more often a typo or a unit slip).
-
-    Attributes
-    ----------
-    hi : float
-        the largest value accepted [unit].
-    usual : (float, float)
-        the range that gives no warning [unit].
-    unit : str
-        the unit, as printed.
-    why : str
-        where ``hi`` comes from (printed with a refusal).
-    """
-
-    hi: float
-    usual: tuple[float, float]
-    unit: str
-    why: str = ""
-
-
-#: the sampling period [s] the runtime loop accepts: 1 ms to 100 ms
-TS_RANGE = (0.001, 0.1)
-#: a sampling period outside this range [s] gives a warning
-TS_USUAL = (0.005, 0.05)
-#: ts must be at most this fraction of the fastest time constant of the nominal plant
-TS_PER_TIME_CONSTANT = 0.2
-
-#: the plausible range of every ``[limits]`` entry except ``u_max`` (input units, any positive)
-LIMIT_RANGES: dict[str, Plausible] = {
-    "v_max": Plausible(4.2, (0.3, 2.0), "m/s", "15 km/h, the ISO 7176 class limit of powered "
-                       "wheelchairs"),
-    "w_max": Plausible(2 * math.pi, (0.3, 3.0), "rad/s", "one turn per second"),
-    "a_max": Plausible(5.0, (0.2, 2.0), "m/s^2", "half of g: the occupant would be thrown"),
-    "alpha_max": Plausible(20.0, (0.5, 8.0), "rad/s^2", "beyond any powered chair"),
-    "jerk_max": Plausible(100.0, (0.5, 20.0), "m/s^3", "beyond any powered chair"),
-    "angular_jerk_max": Plausible(200.0, (1.0, 50.0), "rad/s^3", "beyond any powered chair"),
-    "wheel_speed_max": Plausible(6.3, (0.3, 3.0), "m/s", "1.5 x the 4.2 m/s class limit: the "
-                                 "outer wheel of a turn"),
-}
 #: a controlled stop from v_max at a_max longer than this [m] gives a warning
 STOP_DISTANCE_USUAL = 2.0
 
@@ -259,6 +316,9 @@ class ChairModel:
         the odometry geometry, the tracking gains and the motion limits.
     defaults_used : tuple of str
         sections (``"sampling"``) and keys (``"limits.a_max"``) that took the paper's values.
+    physical : PhysicalChair or None
+        the optional ``[body]``, ``[wheels]``, ``[casters]``, ``[motors]`` sections with their
+        defaults (:mod:`runtime.physical`): the rigid-body chair of the physics world.
     footprint : Footprint
         the chair's outline (``[footprint]``; the paper's when absent).
     backends : mapping
@@ -282,8 +342,9 @@ class ChairModel:
     defaults_used: tuple[str, ...] = field(default=())
     warnings: tuple[str, ...] = field(default=())
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
-    footprint: Footprint = field(default_factory=Footprint)
     bag: BagJoints = field(default_factory=BagJoints)
+    physical: PhysicalChair | None = None
+    footprint: Footprint = field(default_factory=Footprint)
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -299,7 +360,9 @@ _SECTION_KEYS = {
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
-_FREE_SECTIONS = ("backend", "bag")  # checked by _backends and bag_joints
+_FREE_SECTIONS = ("backend", "bag", "input")  # checked by _backends, bag_joints and
+# runtime.userinput
+_PHYSICAL = tuple(PHYSICAL_SECTIONS)  # optional, validated by runtime.physical
 
 
 class _Reader:
@@ -385,6 +448,8 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{source}: invalid TOML: {exc}") from None
+    except ValueError:  # an integer beyond Python's digit limit (tomllib's int())
+        raise ModelError(f"{source}: invalid TOML: {too_long_integer()}") from None
     _check_keys(r, doc)
     d = _defaults if _defaults is not None else (None if _bootstrap else _paper())
 
@@ -407,12 +472,17 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     ts = (_ts(r, r.table(doc, "sampling")) if "sampling" in doc
           else default("sampling").ts)
     _check_ts_against_plant(r, ts, plant, given="sampling" in doc)
+    if "input" in doc:  # the user's input device (runtime.userinput), checked here too
+        input_config(doc["input"], source=source)
+    geometry = (_geometry(r, r.table(doc, "geometry"),
+                          geometry_only=not require_plant and "plant" not in doc)
+                if "geometry" in doc
+                else default("geometry").geometry)
     model = ChairModel(
         source=source, sha256=hashlib.sha256(text.encode()).hexdigest(), plant=plant,
         uncertainty=_uncertainty(r, doc, d.uncertainty if d is not None else Uncertainty()),
         ts=ts,
-        geometry=(_geometry(r, r.table(doc, "geometry")) if "geometry" in doc
-                  else default("geometry").geometry),
+        geometry=geometry,
         tracker=(TrackerGains(*(r.number(r.table(doc, "tracker"), "tracker", k, lo=0.0, hi=1e3)
                                 for k in ("kx", "ky", "ktheta")))
                  if "tracker" in doc else default("tracker").tracker),
@@ -420,6 +490,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
         backends=_backends(r, doc), bag=bag_joints(doc, source=source),
+        physical=parse_physical(doc, source=source, geometry=geometry),
         footprint=(_footprint(r, r.table(doc, "footprint")) if "footprint" in doc
                    else (d.footprint if d is not None else Footprint())))
     notes = unusual_values(model)
@@ -515,9 +586,9 @@ def unusual_values(m: ChairModel) -> tuple[str, ...]:
 def _check_keys(r: _Reader, doc: dict) -> None:
     """Refuse an unknown section or an unknown key of a section."""
     for name in doc:
-        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS:
+        if name not in _SECTION_KEYS and name not in _FREE_SECTIONS and name not in _PHYSICAL:
             raise r.fail(f"[{name}]", "unknown section (expected one of "
-                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS))})")
+                         f"{', '.join((*_SECTION_KEYS, *_FREE_SECTIONS, *_PHYSICAL))})")
     for sec, keys in _SECTION_KEYS.items():
         if sec in doc:
             extra = set(r.table(doc, sec)) - keys
@@ -597,16 +668,22 @@ def _uncertainty(r: _Reader, doc: dict, unc: Uncertainty) -> Uncertainty:
     return unc
 
 
-def _geometry(r: _Reader, t: dict) -> Geometry:
+def _geometry(r: _Reader, t: dict, *, geometry_only: bool = False) -> Geometry:
+    """``[geometry]`` within :data:`PHYSICAL_BOUNDS` (:data:`GEOMETRY_ONLY_BOUNDS` for a file
+    without ``[plant]`` read for its geometry alone)."""
     bits = t.get("counter_bits", 32)
     if bits not in (16, 32) or isinstance(bits, bool):
         raise r.fail("[geometry] counter_bits", f"must be 16 or 32, got {bits!r}")
     tpr = t.get("ticks_per_rev", 4096)
     if isinstance(tpr, bool) or not isinstance(tpr, int) or not 1 <= tpr <= 10**7:
         raise r.fail("[geometry] ticks_per_rev", f"must be a whole number >= 1, got {tpr!r}")
-    return Geometry(r.number(t, "geometry", "d_right", lo=0.0, hi=5.0),
-                    r.number(t, "geometry", "d_left", lo=0.0, hi=5.0),
-                    r.number(t, "geometry", "wheelbase", lo=0.0, hi=10.0), tpr, bits)
+    table = GEOMETRY_ONLY_BOUNDS if geometry_only else PHYSICAL_BOUNDS
+
+    def dim(name: str) -> float:
+        b = table[f"geometry.{name}"]
+        return r.number(t, "geometry", name, lo=b.lo, hi=b.hi, lo_open=b.lo_open, unit=b.unit,
+                        why=b.why)
+    return Geometry(dim("d_right"), dim("d_left"), dim("wheelbase"), tpr, bits)
 
 
 def _footprint(r: _Reader, t: dict) -> Footprint:
@@ -626,7 +703,9 @@ def _limits(r: _Reader, t: dict, base: Limits | None) -> tuple[Limits, tuple[str
     vals: dict = {}
     for k, rng in LIMIT_RANGES.items():
         if k in t or base is None:
-            vals[k] = r.number(t, "limits", k, lo=0.0, hi=rng.hi, unit=rng.unit, why=rng.why)
+            b = PHYSICAL_BOUNDS[f"limits.{k}"]
+            vals[k] = r.number(t, "limits", k, lo=b.lo, hi=b.hi, lo_open=b.lo_open, unit=b.unit,
+                               why=b.why)
     if "u_max" in t or base is None:
         vals["u_max"] = _u_max(r, t.get("u_max"))
     defaulted = tuple(f"limits.{k}" for k in (*LIMIT_RANGES, "u_max") if k not in vals)
