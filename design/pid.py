@@ -360,7 +360,7 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
     c_d = _comfort_of(design, loop, np.array([[d.kp, d.ki, d.kd]]), other)
     source = "convex synthesis within the comfort candidate's constraints"
     if not bool(comfort_passed(design, c_d, loop)[0]) or d.ki < grid.ki * (1 - 1e-6):
-        d, c_d, source = grid, {k: v[best:best + 1] for k, v in figs.items()}, "grid candidate"
+        d, c_d, source = grid, {k: figs[k][best:best + 1] for k in COMFORT_KEYS}, "grid candidate"
     return replace_notes(d, comfort=_first(c_d), comfort_source=source,
                          comfort_constraint=f"ki <= {rho:.4g} kp, kp <= {x[0]:.4g}",
                          comfort_candidates={"checked": int(len(idx)), "passed": int(len(g)),
@@ -389,10 +389,14 @@ def _comfort_of(design: DriveDesign, loop: int, gains: np.ndarray, other: dict) 
     return comfort_figures(design, coeffs, [design.plant], loop)
 
 
+#: the per-candidate comfort figures of :func:`design.evaluation.comfort_figures` (the largest
+#: over the amplitudes)
+COMFORT_KEYS = ("overshoot_raw_pct", "overshoot_commanded_pct", "jerk")
+
+
 def _first(figs: dict) -> dict:
     """The first candidate's figures (the largest over the amplitudes), as floats."""
-    return {k: float(np.asarray(figs[k]).reshape(-1)[0])
-            for k in ("overshoot_raw_pct", "overshoot_commanded_pct", "jerk")}
+    return {k: float(np.asarray(figs[k]).reshape(-1)[0]) for k in COMFORT_KEYS}
 
 
 def replace_notes(d: PidDesign, **notes) -> PidDesign:

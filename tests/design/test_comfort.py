@@ -59,3 +59,22 @@ def test_the_sweep_is_the_definition_an_independent_simulation_gives():
                        tg, learn=False).measured[:, 0, 0]
     own = 100.0 * max(y.max() - tg[-1, 0], 0.0) / tg[-1, 0]
     assert rec["by_amplitude"]["0.1"]["overshoot_raw_pct_nominal"] == pytest.approx(own, rel=1e-9)
+
+
+def test_the_pid_search_keeps_a_grid_candidate_with_its_figures(monkeypatch):
+    """When the convex refinement misses the bounds, the grid candidate is kept with its own
+    comfort figures (the sweep's per-amplitude records are not candidate arrays)."""
+    import design.pid as pid
+
+    d = load_design(REFERENCE)
+    real = pid.robust_pid
+
+    def worse(*a, **k):  # a convex solution that always misses comfort: the grid one is kept
+        g = real(*a, **k)
+        from dataclasses import replace
+        return replace(g, kp=g.kp * 4.0, ki=g.ki * 4.0)
+    monkeypatch.setattr(pid, "robust_pid", worse)
+    out = pid.design_pids(d, n_corners=2, n_samples=2)
+    v = out["designs"]["robust_cvxpy"]["v"]
+    assert v["comfort_source"] == "grid candidate"
+    assert set(v["comfort"]) == set(pid.COMFORT_KEYS) and v["comfort"]["overshoot_raw_pct"] <= 10
