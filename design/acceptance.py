@@ -124,7 +124,6 @@ def _designed_tracker(design, *, seed: int):
     asks for it (:func:`design.tracker_design.optimise_tracker`), else unchanged."""
     from dataclasses import replace
 
-    from runtime.model import TrackerGains
     from runtime.schema import freeze_json
 
     from .tracker_design import optimise_tracker
@@ -133,7 +132,8 @@ def _designed_tracker(design, *, seed: int):
     if td is None or td.get("method") != "to be optimised":
         return design
     gains, record = optimise_tracker(design, seed=seed)
-    return replace(design, tracker=TrackerGains(*(float(g) for g in gains)),
+    kx, ky, kt = (float(g) for g in gains)  # the NMPC's parameters, if any, are kept
+    return replace(design, tracker=replace(design.tracker, kx=kx, ky=ky, ktheta=kt),
                    tracker_design=freeze_json(record))
 
 

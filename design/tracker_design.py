@@ -61,10 +61,10 @@ def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | Non
 def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float, *,
                  controller: str = "pid") -> np.ndarray:
     """Max cross-track [m] of each plant on the first ``steps_s`` of the square."""
-    from runtime.model import TrackerGains
     from simulation.batch import simulate_batch
 
-    d = replace(design, tracker=TrackerGains(*(float(g) for g in gains)))
+    kx, ky, kt = (float(g) for g in gains)
+    d = replace(design, tracker=replace(design.tracker, kx=kx, ky=ky, ktheta=kt))
     part = _truncated(traj, steps_s)
     m = simulate_batch(d, plants, part, controller=controller, adapt=False,
                        tail_s=0.5).metrics

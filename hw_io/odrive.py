@@ -36,9 +36,20 @@ States::
   read is invalid (the loop performs its controlled stop, S2) and the set-points sent never
   grow again. Only :meth:`configure` (which checks the axes again) leads back to motion (S6).
 * ``write(t, dt, command)`` sends Set_Input_Vel to both axes (the only frames sent while
-  driving: on 0.6 only set-points feed the watchdog, on 0.5 any frame does).
-* ``deactivate()`` sends zero set-points first, waits (at most ``stop_timeout_s``) until both
-  wheels are at rest, then requests IDLE (IDLE is not a brake: an idle wheel coasts). It never
+  driving: on 0.6 only set-points feed the watchdog, on 0.5 any frame does). From the period an
+  axis reports an error or leaves closed-loop control (:attr:`OdriveChair.disarmed`) every
+  set-point is zero (S12: a drive keeps its input_vel and applies it when re-armed); after a
+  silent axis or heartbeat the set-points never grow again (the loop's stop ramps them down).
+* ``setpoint_map(geometry, limits)`` tells the loop the rim speeds a command asks for
+  (``vel_per_u``, the wheel diameters) and the limit: the chair's ``wheel_speed_max`` and the
+  axes' ``vel_limit`` when declared (S12, :mod:`runtime.setpoints`).
+* ``deactivate()`` sends zero set-points first (the axes' velocity loops ramp the wheels
+  down) and keeps sending them every T until the encoder estimates of BOTH axes say rest
+  (|wheel speed| < :data:`REST_WHEEL_TURNS_S` in three consecutive fresh estimates of each),
+  and only then requests IDLE (IDLE is not a brake: an idle wheel coasts). Should the wheels
+  still turn after ``stop_timeout_s`` (default 5 s), IDLE is sent anyway and counted
+  (``OdriveStats.idle_while_moving``, with a notice line); :attr:`OdriveChair.idle_wheel_speed`
+  is the larger wheel speed [wheel turn/s] of the last estimates before the IDLE. It never
   raises. ``close()`` also shuts the bus down; leaving ``with`` does both.
 
 Example
@@ -61,6 +72,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from runtime.errors import ChairpilotWarning, ModelError
+from runtime.setpoints import SetpointMap
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -71,7 +83,11 @@ __all__ = ["OdriveSettings", "OdriveChair", "OdriveState", "OdriveStats", "Odriv
 
 DEFAULT_BITRATE = 250000  # [bit/s] the ODrive's factory CAN bitrate
 DEFAULT_HEARTBEAT_TIMEOUT = 0.35  # [s] 3.5 x the factory heartbeat period (100 ms)
-_REST_TURNS_S = 0.02  # [motor turn/s] a wheel at rest (deactivate waits for it before IDLE)
+#: [wheel turn/s] a wheel at rest: about 5 mm/s of rim for a 0.32 m wheel (deactivate waits for
+#: it on both axes before IDLE, SAFETY S13/S18)
+REST_WHEEL_TURNS_S = 0.005
+_REST_ESTIMATES = 3  # consecutive fresh estimates of each axis at rest before IDLE
+DEFAULT_STOP_TIMEOUT_S = 5.0  # [s] longest wait for rest before IDLE (a 2 m/s chair at 0.5 m/s^2)
 _SECTION = "backend.odrive"
 _SILENT_PERIODS = 5  # no encoder estimate from an axis for this many periods T: device gone
 
@@ -138,7 +154,7 @@ def _direction(sec: Mapping, key: str, source: str) -> int:
 
 _KEYS = ("interface", "channel", "bitrate", "right_node", "left_node", "gear_ratio",
          "right_direction", "left_direction", "firmware", "vel_per_u", "watchdog_timeout",
-         "heartbeat_timeout", "watchdog_endpoint", "enable_watchdog_endpoint")
+         "heartbeat_timeout", "watchdog_endpoint", "enable_watchdog_endpoint", "vel_limit")
 _REQUIRED = ("interface", "channel", "right_node", "left_node", "right_direction",
              "left_direction", "firmware", "vel_per_u")
 
@@ -173,6 +189,9 @@ class OdriveSettings:
         0.6 only: the endpoint ids of ``axis0.config.watchdog_timeout`` and
         ``axis0.config.enable_watchdog`` in the firmware's ``flat_endpoints.json``; when given,
         the watchdog is read back through SDO instead of trusting the declaration.
+    vel_limit : float or None
+        [motor turn/s] the axes' ``controller.config.vel_limit`` as configured on the ODrive:
+        no set-point asks for more (S12); None: only the chair's ``wheel_speed_max`` limits.
     source : str
         where the settings came from (for messages).
     """
@@ -191,6 +210,7 @@ class OdriveSettings:
     heartbeat_timeout: float = DEFAULT_HEARTBEAT_TIMEOUT
     watchdog_endpoint: int | None = None
     enable_watchdog_endpoint: int | None = None
+    vel_limit: float | None = None
     source: str = field(default="[backend.odrive]", compare=False)
 
     @property
@@ -238,6 +258,7 @@ class OdriveSettings:
                 watchdog_endpoint=_integer(section, "watchdog_endpoint", source, 1, 0xFFFF),
                 enable_watchdog_endpoint=_integer(section, "enable_watchdog_endpoint", source,
                                                   1, 0xFFFF),
+                vel_limit=_number(section, "vel_limit", source),
                 source=source)
         return s._checked()
 
@@ -287,6 +308,7 @@ class OdriveStats:
     clear_errors: int = 0  # Clear_Errors sent (a watchdog error left from before)
     device_faults: int = 0  # axis errors, axes out of closed loop, silent axes while ACTIVE
     disconnects: int = 0  # bus failures (send/receive raised)
+    idle_while_moving: int = 0  # IDLE sent after stop_timeout_s with a wheel still turning
 
     # the names the run's report reads for every backend
     @property
@@ -335,12 +357,13 @@ class OdriveChair(DeviceContext):
     handshake_timeout_s : float
         longest wait for heartbeats and state changes in configure/activate [s].
     stop_timeout_s : float
-        longest wait in :meth:`deactivate` for the wheels to come to rest before IDLE [s].
+        longest wait in :meth:`deactivate` for both wheels to come to rest before IDLE [s].
     """
 
     def __init__(self, settings: OdriveSettings, *, ts: float, ticks_per_rev: int,
                  counter_bits: int, bus: Any = None, read_timeout_s: float | None = None,
-                 handshake_timeout_s: float = 1.0, stop_timeout_s: float = 1.0) -> None:
+                 handshake_timeout_s: float = 1.0,
+                 stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S) -> None:
         if not isinstance(settings, OdriveSettings):
             raise HardwareError(f"OdriveChair needs OdriveSettings, got {settings!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
@@ -373,6 +396,8 @@ class OdriveChair(DeviceContext):
         self.watchdog_verified = False  # read back from the device (True) or declared
         self.notices: list[str] = []
         self.stream_period_s: float | None = None  # measured encoder-estimate period [s]
+        self.idle_wheel_speed: float | None = None  # [wheel turn/s] when IDLE was last sent
+        self.disarmed = False  # an axis reported an error or left closed loop (until configure)
         self._given_bus = bus
         self._bus: Any = None
         self._io_t: float | None = None
@@ -429,6 +454,7 @@ class OdriveChair(DeviceContext):
         self._bus = self._open_bus()
         self.fault = self.fault_t = self.disconnect_reason = None
         self.disconnect_t = self.trip_t = None
+        self.disarmed = False
         self.fault_code = 0
         self.notices = []
         try:
@@ -530,7 +556,9 @@ class OdriveChair(DeviceContext):
                 self._counts["refused_commands"] += 1
         for a, n in zip(self._axes, (n_r, n_l)):
             vel = a.direction * self.settings.gear_ratio * n
-            if self.fault is not None:
+            if self.disarmed:  # S12: an errored / disarmed axis keeps input_vel: only zeros
+                vel = 0.0
+            elif self.fault is not None:
                 vel = _never_increasing(vel, a.sent)
             try:
                 frame = op.encode_set_input_vel(a.node, vel)
@@ -539,6 +567,24 @@ class OdriveChair(DeviceContext):
                 vel, frame = 0.0, op.encode_set_input_vel(a.node, 0.0)
             self._send(frame)
             a.sent = vel
+
+    def setpoint_map(self, geometry: Any, limits: Any) -> SetpointMap:
+        """The rim speeds a command (u1, u2) asks of the wheels and their limit (S12).
+
+        ``geometry``: the wheel diameters [m]; ``limits``: the chair's ``wheel_speed_max``
+        [m/s]; the axes' ``vel_limit`` [motor turn/s], when declared, limits as well.
+        """
+        s = self.settings
+        k_r = math.pi * float(geometry.d_right) * s.vel_per_u  # [m/s per unit of u]
+        k_l = math.pi * float(geometry.d_left) * s.vel_per_u
+        limit = float(limits.wheel_speed_max)
+        source = f"{s.source} [{_SECTION}] vel_per_u"
+        if s.vel_limit is not None:
+            wheel = s.vel_limit / s.gear_ratio  # [wheel turn/s]
+            limit = min(limit, wheel * math.pi * min(float(geometry.d_right),
+                                                     float(geometry.d_left)))
+            source += " and vel_limit"
+        return SetpointMap(rim=((k_r, k_r), (k_l, -k_l)), limit_mps=limit, source=source)
 
     def deactivate(self) -> None:
         """Zero set-points, wait for rest (at most ``stop_timeout_s``), then IDLE. Never raises."""
@@ -777,8 +823,10 @@ class OdriveChair(DeviceContext):
             hb = a.heartbeat
             problem = None if hb is None else _heartbeat_problem(hb, fw)
             if hb is not None and problem:
+                self.disarmed = True
                 self._set_fault(t, hb.axis_error, f"the {self._ax(a)} reports {problem}")
             elif hb is not None and hb.axis_state != op.AxisState.CLOSED_LOOP_CONTROL:
+                self.disarmed = True
                 self._set_fault(t, 0, f"the {self._ax(a)} left closed-loop control (state "
                                 f"{op.state_name(hb.axis_state)})")
             elif a.estimate_t is None or now - a.estimate_t > _SILENT_PERIODS * self.ts:
@@ -807,18 +855,52 @@ class OdriveChair(DeviceContext):
         return math.floor(wheel_turns * self.ticks_per_rev) % (1 << self.counter_bits)
 
     def _stop_then_idle(self) -> None:
+        """Zero set-points every T until both axes' fresh estimates say rest, then IDLE."""
         for a in self._axes:
             self._send(op.encode_set_input_vel(a.node, 0.0))
             a.sent = 0.0
         if self.state is OdriveState.ACTIVE:
-            end = time.monotonic() + self.stop_timeout_s
-            while self._bus is not None and time.monotonic() < end:
-                self._pump(self.ts, first_only=True)
-                if all(a.vel is not None and abs(a.vel) < _REST_TURNS_S for a in self._axes):
-                    break
-                for a in self._axes:  # keep the watchdog fed while the wheels come to rest
-                    self._send(op.encode_set_input_vel(a.node, 0.0))
+            if not self._wait_rest():
+                self._counts["idle_while_moving"] += 1
+                speed = self.idle_wheel_speed
+                note = (f"{self._where()}: the wheels still turned ({speed:.3f} wheel turn/s) "
+                        f"after {self.stop_timeout_s:g} s of zero set-points; IDLE sent anyway"
+                        if speed is not None and math.isfinite(speed) else
+                        f"{self._where()}: no encoder estimates confirmed rest within "
+                        f"{self.stop_timeout_s:g} s of zero set-points; IDLE sent anyway")
+                self.notices.append(note)
         self._idle_now()
+
+    def _wheel_speed(self, a: _Axis) -> float:
+        """|wheel speed| [wheel turn/s] of an axis' last estimate (inf: none yet)."""
+        return math.inf if a.vel is None else abs(a.vel) / self.settings.gear_ratio
+
+    def _wait_rest(self) -> bool:
+        """Keep feeding zero set-points (every T) until :data:`_REST_ESTIMATES` consecutive
+        fresh estimates of each axis are at rest; False after ``stop_timeout_s``."""
+        at_rest = {a.node: 0 for a in self._axes}
+        for a in self._axes:
+            a.fresh = False  # only estimates that arrive after the zero set-points count
+        now = time.monotonic()
+        end, next_feed = now + self.stop_timeout_s, now + self.ts
+        while self._bus is not None:
+            self._pump(max(0.0, min(next_feed, end) - time.monotonic()), first_only=True)
+            for a in self._axes:
+                if a.fresh:
+                    a.fresh = False
+                    rest = self._wheel_speed(a) < REST_WHEEL_TURNS_S
+                    at_rest[a.node] = at_rest[a.node] + 1 if rest else 0
+            self.idle_wheel_speed = max(self._wheel_speed(a) for a in self._axes)
+            if all(n >= _REST_ESTIMATES for n in at_rest.values()):
+                return True
+            now = time.monotonic()
+            if now >= end:
+                return False
+            if now >= next_feed:  # keep the watchdog fed while the wheels come to rest
+                next_feed = now + self.ts
+                for a in self._axes:
+                    self._send(op.encode_set_input_vel(a.node, 0.0))
+        return False
 
     def _idle_now(self) -> None:
         for a in self._axes:

@@ -501,13 +501,15 @@ class McapLog:
         return False
 
 
-def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None
-             ) -> CsvLog | McapLog:
+def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None,
+             live: bool = False) -> CsvLog | McapLog:
     """The run log at ``path``: :class:`McapLog` for a ``.mcap`` file (``scene``: the run's
-    trajectory, drawn on ``/scene``), else :class:`runtime.log.CsvLog`."""
+    trajectory, drawn on ``/scene``), else :class:`runtime.log.CsvLog` (``live``: in place
+    from its first row and written through every period, see there; an MCAP file needs its
+    summary at the end and is always moved into place when closed)."""
     if Path(path).suffix.lower() == ".mcap":
         return McapLog(path, fields, scene=scene)
-    return CsvLog(path, fields)
+    return CsvLog(path, fields, live=live)
 
 
 # --------------------------------------------------------------------------- reading

@@ -41,18 +41,25 @@ def command(args) -> int:
     from runtime.model import load_model
 
     from design.audit import format_table
-    from design.export import STEPS, build_design
+    from design.export import STEPS, design_record
     from design.progress import Progress
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
-    tracker = getattr(args, "tracker", None)
+    mode = getattr(args, "tracker", None) or "kanayama"
+    # Kanayama's gains: the paper's as given, or chosen for the chair (also under the NMPC,
+    # whose fallback they are)
+    gains = "paper" if mode == "paper" else ("design" if mode == "design" else None)
     if quiet:
-        doc = build_design(model, tracker=tracker)
+        record = design_record(model, tracker=gains)
     else:
         with Progress(len(STEPS), "design") as bar:
-            doc = build_design(model, progress=bar, tracker=tracker)
-    design = dump_artefact(args.out, doc)
+            record = design_record(model, progress=bar, tracker=gains)
+    if mode == "nmpc":
+        from design.nmpc import nmpc_params, with_nmpc
+
+        record = with_nmpc(record, nmpc_params(record))
+    design = dump_artefact(args.out, record.to_dict())
     if not quiet:
         if design.audit:
             print("Paper audit: the value the paper prints next to the one derived from the "
@@ -68,7 +75,9 @@ def register(sub) -> None:
     s.add_argument("--model", help="model file (TOML); default: the paper's chair")
     s.add_argument("--out", default="build/design.json", help="design artefact to write")
     s.add_argument("--quiet", action="store_true", help="do not print the audit")
-    s.add_argument("--tracker", choices=("design", "paper"), default=None,
-                   help="design: choose kx, ky, ktheta for this chair when it is trained "
-                   "(the default unless the model file gives [tracker]); paper: the paper's "
-                   "gains as given")
+    s.add_argument("--tracker", choices=("kanayama", "design", "paper", "nmpc"),
+                   default="kanayama",
+                   help="kanayama (or design): Kanayama's law, kx, ky, ktheta chosen for this "
+                   "chair when it is trained (unless the model file gives [tracker]); paper: "
+                   "the paper's gains as given; nmpc: also fit and write the NMPC tracker's "
+                   "parameters (tracker.nmpc; Kanayama's gains stay, as its fallback)")
