@@ -13,7 +13,7 @@ concern (e.g. :attr:`runtime.model.ChairModel.warnings`).
 import sys
 
 __all__ = ["too_long_integer", "ChairpilotError", "ModelError", "ArtefactError", "MismatchError", "SafetyError",
-           "ChairpilotWarning", "ModelWarning"]
+           "ChairpilotWarning", "ModelWarning", "AcceptanceWarning"]
 
 
 class ChairpilotError(Exception):
@@ -43,6 +43,11 @@ class ChairpilotWarning(UserWarning):
 
 class ModelWarning(ChairpilotWarning):
     """A model file is valid but a value in it is unusual for a wheelchair."""
+
+
+class AcceptanceWarning(ChairpilotWarning):
+    """A design that was not accepted on the tasks is simulated (it is refused on a real chair,
+    SAFETY S16)."""
 
 
 def too_long_integer() -> str:

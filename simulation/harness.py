@@ -56,7 +56,8 @@ import numpy as np
 from runtime.artefact import DriveDesign, load_calibration
 from runtime.clock import RealClock, SimClock
 from runtime.crosscheck import calibration_for_design, check_plant_for_design
-from runtime.errors import ArtefactError, ChairpilotError, ChairpilotWarning
+from runtime.errors import (AcceptanceWarning, ArtefactError, ChairpilotError,
+                             ChairpilotWarning, SafetyError)
 from runtime.log import LogWarning
 from runtime.mcaplog import open_log
 from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
@@ -75,7 +76,7 @@ from .faults import Fault, FaultyBackend, overrun_delay_fn, parse_faults
 from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
 
-__all__ = ["SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
+__all__ = ["require_accepted", "SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
            "check_controller", "calibrated_geometry", "sim_chair_for", "physics_chair_for",
            "simulate_run", "serial_run",
@@ -245,8 +246,13 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     never a non-finite number (:func:`runtime.metrics.json_safe`).
     """
     check_controller(design, controller)
+    refused = design.acceptance_failure()
+    if refused is not None:  # simulation is allowed, with a warning (S16)
+        warnings.warn(f"{refused}; simulated only: it is refused on a real chair",
+                      AcceptanceWarning, stacklevel=2)
     traj = path if isinstance(path, Trajectory) else load_path(
-        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+        footprint=design.footprint)
     pose = check_start_pose(traj, start)
     chair = chair if chair is not None else sim_chair_for(design, pose=pose)
     _check_chair_pose(chair, pose)
@@ -484,6 +490,16 @@ class SerialRun:
     backend: object
 
 
+def require_accepted(design: DriveDesign) -> None:
+    """Refuse (:class:`runtime.errors.SafetyError`, one line naming the failed task) a design
+    whose acceptance on the tasks failed: only an accepted design drives a real chair (S16).
+    A design never checked (trained before the acceptance existed) is not refused."""
+    refused = design.acceptance_failure()
+    if refused is not None:
+        raise SafetyError(f"{refused}; it is refused on a real chair (SAFETY S16): improve the "
+                          "design, or study it with chairpilot simulate")
+
+
 def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
                log: str | None = None, clock=None, read_timeout_s: float | None = None,
@@ -548,8 +564,10 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     from hw_io.serial_chair import DEFAULT_BAUDRATE, SerialChair
 
     check_controller(design, controller)
+    require_accepted(design)
     traj = path if isinstance(path, Trajectory) else load_path(
-        path, limits=design.limits, wheelbase=design.geometry.wheelbase)
+        path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+        footprint=design.footprint)
     pose = check_start_pose(traj, start)
     geo = odometry_geometry if odometry_geometry is not None else design.geometry
     if backend is None:

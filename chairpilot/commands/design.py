@@ -46,12 +46,16 @@ def command(args) -> int:
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
+    mode = getattr(args, "tracker", None) or "kanayama"
+    # Kanayama's gains: the paper's as given, or chosen for the chair (also under the NMPC,
+    # whose fallback they are)
+    gains = "paper" if mode == "paper" else ("design" if mode == "design" else None)
     if quiet:
-        record = design_record(model)
+        record = design_record(model, tracker=gains)
     else:
         with Progress(len(STEPS), "design") as bar:
-            record = design_record(model, progress=bar)
-    if getattr(args, "tracker", "kanayama") == "nmpc":
+            record = design_record(model, progress=bar, tracker=gains)
+    if mode == "nmpc":
         from design.nmpc import nmpc_params, with_nmpc
 
         record = with_nmpc(record, nmpc_params(record))
@@ -71,6 +75,9 @@ def register(sub) -> None:
     s.add_argument("--model", help="model file (TOML); default: the paper's chair")
     s.add_argument("--out", default="build/design.json", help="design artefact to write")
     s.add_argument("--quiet", action="store_true", help="do not print the audit")
-    s.add_argument("--tracker", choices=("kanayama", "nmpc"), default="kanayama",
-                   help="nmpc: also fit and write the NMPC tracker's parameters "
-                   "(tracker.nmpc; Kanayama's gains stay, as its fallback)")
+    s.add_argument("--tracker", choices=("kanayama", "design", "paper", "nmpc"),
+                   default="kanayama",
+                   help="kanayama (or design): Kanayama's law, kx, ky, ktheta chosen for this "
+                   "chair when it is trained (unless the model file gives [tracker]); paper: "
+                   "the paper's gains as given; nmpc: also fit and write the NMPC tracker's "
+                   "parameters (tracker.nmpc; Kanayama's gains stay, as its fallback)")

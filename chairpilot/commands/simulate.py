@@ -30,6 +30,7 @@ from runtime.userinput import input_config_from_file, open_input
 from runtime.world import load_world
 from simulation.faults import parse_faults
 from simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
+                                require_accepted,
                                 serial_run, sim_chair_for, simulate_run, task_failure)
 
 from . import add_command
@@ -72,6 +73,7 @@ def _prepare(args):
     check_controller(design, args.controller)
     odo = calibrated_geometry(design, getattr(args, "calibration", None))
     traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                     footprint=design.footprint,
                      clip_speeds=getattr(args, "clip_speeds", False))
     return design, odo, traj
 
@@ -175,6 +177,8 @@ def command_run(args) -> int:
     (serial, whill, odrive; configured by ``--model``'s ``[backend.NAME]`` section)."""
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
+    if args.backend != "sim":  # S16, before any device is opened
+        require_accepted(design)
     if args.backend in ("whill", "odrive"):
         run_one = _device_run(args, design, odo, traj, pose)
     elif args.backend in ("sim", "physics"):
