@@ -2,7 +2,8 @@
 
 Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 (descending powers of s); optional ``[plant.lower]`` / ``[plant.upper]`` (explicit bounds G1, G2)
-or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``;
+or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``; ``[footprint]`` (the chair's
+outline, used by the door task and its clearance);
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
 the hardware layer: ``hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
 bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``); the optional
@@ -12,7 +13,7 @@ never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
 
-Plausibility (SAFETY.md D5): values no wheelchair can have are refused with the range
+Plausibility (docs/safety.md D5): values no wheelchair can have are refused with the range
 (:data:`TS_RANGE`, ts at most a fifth of the plant's fastest time constant, and
 :data:`PHYSICAL_BOUNDS`, the one table of the chair's physical bounds that the artefact loader
 applies too: wheel diameters 0.1 to 0.8 m, wheelbase 0.3 to 1.2 m, ``v_max`` at most 4.2 m/s,
@@ -37,6 +38,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
+
 from .errors import ModelError, ModelWarning, too_long_integer
 from .lti import TransferFunction
 from .nmpc import NmpcParams
@@ -50,6 +53,8 @@ __all__ = [
     "Geometry",
     "TrackerGains",
     "Limits",
+    "Footprint",
+    "FOOTPRINT_RANGES",
     "Uncertainty",
     "UNCERTAINTY_MAX",
     "Plausible",
@@ -220,6 +225,34 @@ class Limits(Record):
                                      lo=0.0, hi=1e6, lo_open=True)
 
 
+#: where the ``[footprint]`` entries may lie [m]: refused above (no wheelchair is larger)
+FOOTPRINT_RANGES = {"width": 2.0, "length": 3.0, "axle_from_rear": 3.0}
+
+
+@dataclass(frozen=True)
+class Footprint(Record):
+    """The chair's footprint: a rectangle ``width`` x ``length``, the drive axle (the pose
+    point) ``axle_from_rear`` ahead of the rear edge, centred laterally. Units [m]; the
+    defaults are the paper's chair (0.65 m x 1.1 m, axle 0.35 m from the rear)."""
+
+    width: float = key("overall width [m]", default=0.65, lo=0.0,
+                        hi=FOOTPRINT_RANGES["width"], lo_open=True)
+    length: float = key("overall length [m]", default=1.1, lo=0.0,
+                         hi=FOOTPRINT_RANGES["length"], lo_open=True)
+    axle_from_rear: float = key("drive axle (the pose point) ahead of the rear edge [m]",
+                                default=0.35, lo=0.0, hi=FOOTPRINT_RANGES["axle_from_rear"])
+
+    def check(self, r: Reader, key: str) -> None:
+        if self.axle_from_rear > self.length:
+            raise r.fail(f"{key}.axle_from_rear", f"{self.axle_from_rear:g} m is behind the "
+                         f"front edge: the axle must lie within the length {self.length:g} m")
+
+    def corners_body(self):
+        """The four corners in the chair frame (x forward, y left), counter-clockwise (4, 2)."""
+        r, f, h = -self.axle_from_rear, self.length - self.axle_from_rear, self.width / 2
+        return np.array([[r, -h], [f, -h], [f, h], [r, h]])
+
+
 #: largest relative range of the default uncertainty family (gain and time constants)
 UNCERTAINTY_MAX = 0.9
 
@@ -289,6 +322,8 @@ class ChairModel:
     physical : PhysicalChair or None
         the optional ``[body]``, ``[wheels]``, ``[casters]``, ``[motors]`` sections with their
         defaults (:mod:`runtime.physical`): the rigid-body chair of the physics world.
+    footprint : Footprint
+        the chair's outline (``[footprint]``; the paper's when absent).
     backends : mapping
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
@@ -312,6 +347,7 @@ class ChairModel:
     backends: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
     bag: BagJoints = field(default_factory=BagJoints)
     physical: PhysicalChair | None = None
+    footprint: Footprint = field(default_factory=Footprint)
 
 
 #: backends that take a ``[backend.NAME]`` section of the model file
@@ -323,6 +359,7 @@ _SECTION_KEYS = {
     "sampling": {"ts"},
     "geometry": {"d_right", "d_left", "wheelbase", "ticks_per_rev", "counter_bits"},
     "tracker": {"kx", "ky", "ktheta"},
+    "footprint": set(FOOTPRINT_RANGES),
     "limits": {"v_max", "w_max", "a_max", "alpha_max", "jerk_max", "angular_jerk_max",
                "wheel_speed_max", "u_max"},
 }
@@ -454,7 +491,9 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
         defaults_used=tuple(name for name in _SECTION_KEYS if name not in doc)
         + limits_defaulted,
         backends=_backends(r, doc), bag=bag_joints(doc, source=source),
-        physical=parse_physical(doc, source=source, geometry=geometry))
+        physical=parse_physical(doc, source=source, geometry=geometry),
+        footprint=(_footprint(r, r.table(doc, "footprint")) if "footprint" in doc
+                   else (d.footprint if d is not None else Footprint())))
     notes = unusual_values(model)
     for note in notes:
         warnings.warn(note, ModelWarning, stacklevel=2)
@@ -652,6 +691,18 @@ def _geometry(r: _Reader, t: dict, *, geometry_only: bool = False) -> Geometry:
         return r.number(t, "geometry", name, lo=b.lo, hi=b.hi, lo_open=b.lo_open, unit=b.unit,
                         why=b.why)
     return Geometry(dim("d_right"), dim("d_left"), dim("wheelbase"), tpr, bits)
+
+
+def _footprint(r: _Reader, t: dict) -> Footprint:
+    """``[footprint]``: each key optional (the paper's value), the axle within the length."""
+    base = Footprint()
+    vals = {k: (r.number(t, "footprint", k, lo=0.0, hi=hi, unit="m",
+                         lo_open=k != "axle_from_rear") if k in t else getattr(base, k))
+            for k, hi in FOOTPRINT_RANGES.items()}
+    if vals["axle_from_rear"] > vals["length"]:
+        raise r.fail("[footprint] axle_from_rear", f"{vals['axle_from_rear']:g} m is beyond the "
+                     f"length {vals['length']:g} m (the axle lies within the footprint)")
+    return Footprint(**vals)
 
 
 def _limits(r: _Reader, t: dict, base: Limits | None) -> tuple[Limits, tuple[str, ...]]:
