@@ -748,8 +748,31 @@ REST_W = 0.02
 
 
 def at_rest(rec: StepRecord) -> bool:
-    """The period's good frame measured the chair at rest (S13's thresholds)."""
-    return rec.frame == FRAME_OK and abs(rec.v) < REST_V and abs(rec.w) < REST_W
+    """The chair is held at rest this period: the drive is off (braked) and the period's good
+    frame measured it below S13's thresholds. (A chair standing at the end of its path while
+    the path still runs is not yet held: the hold counts from the braked standstill.)"""
+    return (not rec.enable and rec.frame == FRAME_OK and abs(rec.v) < REST_V
+            and abs(rec.w) < REST_W)
+
+
+#: the chair has not stayed put once its odometry left the pose it came to rest at by more
+#: than this [m], [rad] (a chair creeping below the speed thresholds between encoder ticks)
+REST_DRIFT_M = 0.002
+REST_DRIFT_RAD = 0.005
+
+
+def _rest(rec: StepRecord, since: float | None, pose: tuple[float, float, float] | None
+          ) -> tuple[float | None, tuple[float, float, float] | None]:
+    """Since when, and at which odometry pose, the chair has been at rest (S13): measured at
+    rest every period, and never further than :data:`REST_DRIFT_M` / :data:`REST_DRIFT_RAD` from
+    where the rest began (else the rest begins anew, here)."""
+    if not at_rest(rec):
+        return None, None
+    here = (rec.x, rec.y, rec.theta)
+    if since is None or pose is None or math.hypot(here[0] - pose[0], here[1] - pose[1]) > \
+            REST_DRIFT_M or abs(math.remainder(here[2] - pose[2], _TWO_PI)) > REST_DRIFT_RAD:
+        return rec.t, here
+    return since, pose
 
 
 def _safety_stopped(phase: Phase, rec: StepRecord) -> bool:
@@ -1053,6 +1076,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     overrun_s = config.supervisor.overrun_factor * ts
     t = 0.0
     rest_since: float | None = None  # loop time since which the chair is at rest (S13) [s]
+    rest_pose: tuple[float, float, float] | None = None  # the odometry pose since then
     ok = False
     scan_of = getattr(backend, "scan", None) if config.shared is not None else None
     try:
@@ -1085,8 +1109,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             if on_record is not None:
                 on_record(rec)
             prev = phase
-            rest_since = (rest_since if rest_since is not None else rec.t) if at_rest(rec) \
-                else None
+            rest_since, rest_pose = _rest(rec, rest_since, rest_pose)
             phase, since = _next_phase(config, phase, rec, since,
                                        0.0 if rest_since is None else rec.t - rest_since)
             _note_timeout(config, tally, prev, phase, rec)

@@ -470,3 +470,4 @@ def test_a_full_disk_under_a_simulated_run_keeps_the_log_and_the_metrics(tmp_pat
     cols = read_log(p)
     assert 100 < len(cols["t"]) < len(run.t)
     assert np.all(np.diff(cols["k"]) == 1)  # whole rows, in order, from the first period
+
