@@ -562,13 +562,14 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                                  request=request, v_meas=v_m, v_ref=ref.v,
                                  v_now=s.sup.limiter.v, w_now=s.sup.limiter.w)
         v_t, w_t, request = sh.v, sh.w, sh.request
-        if not sh.tracking:
-            cross = heading = 0.0
+    v_ref = ref.v if ref_ok else 0.0
+    if sh is not None and not sh.tracking:  # the user drives: no path to judge tracking by
+        cross = heading = along = v_ref = 0.0
     d, sup = supervisor_step(c.supervisor, s.sup, SupervisorInputs(
         t=t, request=request, frame=frame, v_meas=v_m, w_meas=w_m, reference_ok=ref_ok,
         v_target=v_t, w_target=w_t, cycle_time=cycle_time, neutral=user.neutral,
         drive_fallback=fb, cross_track=cross, heading_error=heading, along_track=along,
-        v_ref=ref.v if ref_ok else 0.0))
+        v_ref=v_ref))
     drive = drive_reset(c.coeffs, s.drive) if d.reset_drive else s.drive  # S1
     u_c = (0.0, 0.0)
     u_v = u_w = e_v = e_w = 0.0

@@ -77,7 +77,8 @@ def test_a_whole_excite_run_on_the_simulated_chair(logs):
     doc = json.loads((logs / "est" / "excite.json").read_text())
     assert doc["kind"] == "chairpilot.excite" and doc["signal"] == "prbs"
     assert [r["log"] for r in doc["runs"]] == ["excite_01.csv", "excite_02.csv"]
-    assert all(r["completed"] and r["samples"] == 1000 for r in doc["runs"])
+    # 20 s at 20 ms, plus the periods of the ramp-down the experiment ends with
+    assert all(r["completed"] and 1000 <= r["samples"] <= 1010 for r in doc["runs"])
     chairs = [r["chair"]["g11"]["num"][0] / r["chair"]["g11"]["den"][-1] for r in doc["runs"]]
     assert chairs[0] != chairs[1]  # the load varies between experiments
     assert doc["load_variation"] == 0.05 and doc["noise"] == 0.01
