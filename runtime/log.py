@@ -35,7 +35,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import numpy as np
 
@@ -63,7 +63,48 @@ class LogWarning(ChairpilotWarning):
     """A log could not be written further (one line); the run goes on (S18)."""
 
 
-class CsvLog:
+class _LogLifecycle:
+    """What every run log does around its own ``close`` and ``abort`` (and its ``rows`` count):
+    :meth:`finish` after a failure, and the context manager."""
+
+    rows: int
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def finish(self) -> bool:
+        """Keep what was written so far, after a signal or an exception (S11).
+
+        With at least one row the log is completed and moved into place like :meth:`close`;
+        without rows it is dropped. Never raises (the caller is already handling a failure): a
+        log that cannot be moved into place is dropped, its temporary file removed. Returns
+        True when the log was kept.
+        """
+        if self.rows == 0:
+            self.abort()
+            return False
+        try:
+            self.close()
+        except LogError:  # the temporary file is already removed
+            return False
+        return True
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+class CsvLog(_LogLifecycle):
     """Streaming CSV writer of step records.
 
     Parameters
@@ -168,34 +209,6 @@ class CsvLog:
         """Drop the partial log (the target path is left untouched; a live log that is in
         place already keeps the rows written)."""
         self._out.abort()
-
-    def finish(self) -> bool:
-        """Keep what was written so far, after a signal or an exception (S11).
-
-        With at least one row the log is flushed, fsync-ed and moved into place like
-        :meth:`close`; without rows it is dropped. Never raises (the caller is already handling
-        a failure): a log that cannot be moved into place is dropped, its temporary file
-        removed. Returns True when the log was kept.
-        """
-        if self.rows == 0:
-            self.abort()
-            return False
-        try:
-            self.close()
-        except LogError:  # the temporary file is already removed
-            return False
-        return True
-
-    def __enter__(self) -> "CsvLog":
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> Literal[False]:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:

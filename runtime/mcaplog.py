@@ -45,13 +45,12 @@ import struct
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from .atomicfile import AtomicFile, OutputError
-from .log import CsvLog, LogError
+from .log import CsvLog, LogError, _LogLifecycle
 from .version import __version__
 
 __all__ = ["MAGIC", "McapLog", "open_log", "read_mcap_log", "POSE_IN_FRAME_SCHEMA",
@@ -196,7 +195,7 @@ def _line_entity(ns: int, ident: str, points: np.ndarray, *, loop: bool, color: 
                        "color": dict(zip("rgba", color)), "colors": [], "indices": []}]}
 
 
-class McapLog:
+class McapLog(_LogLifecycle):
     """Streaming MCAP writer of step records (the interface of :class:`runtime.log.CsvLog`).
 
     Parameters
@@ -475,30 +474,6 @@ class McapLog:
     def abort(self) -> None:
         """Drop the partial log (the target path is left untouched)."""
         self._out.abort()
-
-    def finish(self) -> bool:
-        """Keep what was written so far, after a signal or an exception (S11): with at least
-        one row the file is closed (a whole MCAP file) and moved into place, else dropped.
-        Never raises; returns True when the log was kept."""
-        if self.rows == 0:
-            self.abort()
-            return False
-        try:
-            self.close()
-        except LogError:
-            return False
-        return True
-
-    def __enter__(self) -> "McapLog":
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> Literal[False]:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None,
