@@ -58,7 +58,7 @@ import shlex
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -336,6 +336,15 @@ def build_library(manifest: Manifest, *, cache: Path | None = None) -> Path:
         key.update(name.encode() + b"\0" + manifest.sources[name].encode() + b"\0")
     key.update(" ".join(compile_command(compiler, Path("."), Path("lib.so"))).encode())
     target = root / key.hexdigest()[:32] / "libchairpilot_step.so"
+    return compile_cached(target, lambda out: compile_command(compiler, manifest.directory, out),
+                          sources=manifest.directory, timeout_s=300.0)
+
+
+def compile_cached(target: Path, command: Callable[[Path], list[str]], *, sources: Path,
+                   timeout_s: float = 600.0) -> Path:
+    """``target`` if the cache holds it, else compiled by ``command(output)`` to a temporary
+    name beside it and renamed (a concurrent or interrupted build never leaves a half-written
+    library). ``sources`` names the directory in the compiler's error line."""
     if target.is_file():
         return target
     try:
@@ -347,11 +356,11 @@ def build_library(manifest: Manifest, *, cache: Path | None = None) -> Path:
                            f"({e.strerror or e}); set XDG_CACHE_HOME to a writable "
                            "directory") from None
     try:
-        cmd = compile_command(compiler, manifest.directory, Path(tmp))
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        proc = subprocess.run(command(Path(tmp)), capture_output=True, text=True,
+                              timeout=timeout_s)
         if proc.returncode != 0:
             first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
-            raise CEngineError(f"{manifest.directory}: the C compiler failed: {first}")
+            raise CEngineError(f"{sources}: the C compiler failed: {first}")
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):

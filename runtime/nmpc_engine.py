@@ -17,14 +17,11 @@ import ctypes
 import hashlib
 import json
 import math
-import os
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .cengine import CEngineError, cache_dir, find_compiler
+from .cengine import CEngineError, cache_dir, compile_cached, find_compiler
 from .nmpc import (NU, NX, NmpcParams, NmpcPlan, NmpcResult, feasible_previous)
 
 __all__ = ["KIND", "VERSION", "MANIFEST", "SOURCES", "API_SOURCE", "fingerprint", "in_size",
@@ -95,26 +92,10 @@ def _build(directory: Path, doc: dict) -> Path:
         key.update(name.encode() + b"\0" + doc["sources"][name].encode() + b"\0")
     key.update(" ".join([*compiler, *CFLAGS]).encode())
     target = cache_dir() / ("nmpc-" + key.hexdigest()[:32]) / "libchairpilot_nmpc.so"
-    if target.is_file():
-        return target
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".build-", suffix=".so", dir=target.parent)
-        os.close(fd)
-    except OSError as e:
-        raise CEngineError(f"{target.parent}: cannot create the build cache ({e})") from None
-    try:
-        cmd = [*compiler, *CFLAGS, f"-I{directory}", *(str(directory / s) for s in SOURCES),
-               "-o", tmp, "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if proc.returncode != 0:
-            first = (proc.stderr.strip().splitlines() or ["(no output)"])[0]
-            raise CEngineError(f"{directory}: the C compiler failed: {first}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
+    return compile_cached(
+        target, lambda out: [*compiler, *CFLAGS, f"-I{directory}",
+                             *(str(directory / s) for s in SOURCES), "-o", str(out), "-lm"],
+        sources=directory)
 
 
 class NmpcEngine:
