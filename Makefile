@@ -3,9 +3,11 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
-PACKAGES := runtime hw_io simulation design chairpilot
+# the folders that install as chairpilot.<name> (pyproject's package-dir)
+SUBPACKAGES := runtime hw_io simulation design
+DEVTREE := build/pkg
 
-.PHONY: test lint test-slow report bench docs clean
+.PHONY: test lint test-slow report bench docs clean dev-tree
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,13 +15,21 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test,ros,physics]'
 	touch $(STAMP)
 
-# the static checks first (fast), then the suite with every module's doctests
+# the static checks first (fast), then the suite (every module's doctests: tests/test_doctests.py)
 test: $(STAMP) lint
-	$(PY) -m pytest -q -m "not slow" --doctest-modules tests $(PACKAGES)
+	$(PY) -m pytest -q -m "not slow" tests
 
-lint: $(STAMP)
+lint: $(STAMP) dev-tree
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+
+# build/pkg/chairpilot: the installed package's tree as symlinks to this checkout's folders.
+# mypy reads it (it cannot follow the editable install's import hook), and a second checkout
+# (a git worktree sharing one .venv) runs its own code with PYTHONPATH=$$PWD/build/pkg.
+dev-tree:
+	rm -rf $(DEVTREE) && mkdir -p $(DEVTREE)/chairpilot
+	for f in chairpilot/*; do ln -s ../../../$$f $(DEVTREE)/chairpilot/; done
+	for d in $(SUBPACKAGES); do ln -s ../../../$$d $(DEVTREE)/chairpilot/$$d; done
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from design.calibration import Run, SquareCalibration, predict_return
-from simulation.bsp import bidirectional_square
-from runtime.model import Geometry
+from chairpilot.design.calibration import Run, SquareCalibration, predict_return
+from chairpilot.simulation.bsp import bidirectional_square
+from chairpilot.runtime.model import Geometry
 
 NOMINAL = Geometry(0.35, 0.35, 0.55)
 TRUE = Geometry(0.349734, 0.350266, 0.528661)  # the simulated truth (paper (3.7))

@@ -1,9 +1,9 @@
 """Any chair, measured: design -> train -> simulate on every chair of tests/data/chairs/.
 
 For each chair model file (or the files given): ``chairpilot design``'s export and ``train``'s
-work (:func:`design.acceptance.train_design`: the network, the PID pair, the tracker designed for
+work (:func:`chairpilot.design.acceptance.train_design`: the network, the PID pair, the tracker designed for
 the chair, the S9 gate, the acceptance on the tasks) in memory, then the whole runtime loop on
-the simulated nominal chair (:func:`simulation.harness.simulate_run`, the NN) along the square,
+the simulated nominal chair (:func:`chairpilot.simulation.harness.simulate_run`, the NN) along the square,
 the door and an S-route starting at (10, 10). Printed per chair: the tracker gains chosen (and
 how), the square's max cross-track and the door's clearance (nominal, and the family's worst
 from the acceptance), the S-route's max cross-track, the v-step overshoot of the NN at 2, 10,
@@ -31,7 +31,7 @@ CHAIRS = Path(__file__).resolve().parents[1] / "tests" / "data" / "chairs"
 
 def s_route(limits, wheelbase):
     """An S-shaped waypoint path starting at (10, 10) heading +x (12 m, +-1.5 m)."""
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.trajectory import waypoint_trajectory
 
     x = np.arange(0.0, 12.0 + 1e-9, 0.5)
     pts = np.column_stack([10.0 + x, 10.0 + 1.5 * np.sin(2 * np.pi * x / 12.0)])
@@ -39,13 +39,13 @@ def s_route(limits, wheelbase):
 
 
 def one_chair(path: Path, keep: Path | None = None) -> str:
-    from design.acceptance import train_design
-    from runtime.errors import ChairpilotError
-    from design.export import build_design
-    from runtime.artefact import dump_artefact
-    from runtime.model import load_model
-    from runtime.trajectory import load_path
-    from simulation.harness import simulate_run
+    from chairpilot.design.acceptance import train_design
+    from chairpilot.runtime.errors import ChairpilotError
+    from chairpilot.design.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.harness import simulate_run
 
     t0 = time.process_time()
     try:

@@ -1,8 +1,8 @@
 """Closed-loop simulation throughput in chair-steps per second.
 
-* single: the full runtime loop (runtime.loop.run_loop: odometry, tracker, supervisor, limits,
-  drive, gate) over the simulated chair (simulation.sim_chair), as ``chairpilot simulate`` runs it;
-* batched: simulation.batch.simulate_batch -- the runtime's drive step broadcast over N plants
+* single: the full runtime loop (chairpilot.runtime.loop.run_loop: odometry, tracker, supervisor, limits,
+  drive, gate) over the simulated chair (chairpilot.simulation.sim_chair), as ``chairpilot simulate`` runs it;
+* batched: chairpilot.simulation.batch.simulate_batch -- the runtime's drive step broadcast over N plants
   of the family -- for several N.
 
 Prints the figures; no assertion. Run: ``.venv/bin/python benchmarks/bench_closed_loop.py``.
@@ -21,13 +21,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from bench_montecarlo import trained_design
 
-    from simulation.batch import simulate_batch
-    from simulation.family import family_plants
-    from simulation.harness import simulate_run
-    from simulation.plant import SampledPlant
-    from simulation.family import PlantFamily
-    from runtime.model import load_model
-    from runtime.trajectory import door_trajectory
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import family_plants
+    from chairpilot.simulation.harness import simulate_run
+    from chairpilot.simulation.plant import SampledPlant
+    from chairpilot.simulation.family import PlantFamily
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import door_trajectory
 
     design = trained_design(args.design)
     model = load_model()

@@ -3,8 +3,8 @@
 The step is the whole control step of one period: tracker (3.4)-(3.5), S4 limits, drive loops
 (neural with online learning, or PID) and the compensator. Measured here:
 
-* the Python step: :func:`runtime.tracker.tracker_step`, :func:`runtime.limits.limit_velocity`
-  and :func:`runtime.drive.drive_step` on one chair (floats, the chair's hot path);
+* the Python step: :func:`chairpilot.runtime.tracker.tracker_step`, :func:`chairpilot.runtime.limits.limit_velocity`
+  and :func:`chairpilot.runtime.drive.drive_step` on one chair (floats, the chair's hot path);
 * the C step through ctypes: fill the flat input, call, carry the state (as the loop would);
 * the C step in a C loop: the generated ``harness.c`` replaying the vectors (no Python).
 
@@ -30,13 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from design import codegen
-from runtime.artefact import dump_artefact, load_design
-from runtime.cengine import load_engine
-from runtime.drive import drive_init, drive_step
-from runtime.limits import LimiterState, limit_velocity
-from runtime.model import load_model
-from runtime.tracker import tracker_step
+from chairpilot.design import codegen
+from chairpilot.runtime.artefact import dump_artefact, load_design
+from chairpilot.runtime.cengine import load_engine
+from chairpilot.runtime.drive import drive_init, drive_step
+from chairpilot.runtime.limits import LimiterState, limit_velocity
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.tracker import tracker_step
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = 200

@@ -1,13 +1,13 @@
 """Benchmark: the collision monitor's cost per period at 360 beams, and the random-room sweep.
 
-1. Cost: :func:`runtime.collision.monitor_step` (every period) and
-   :func:`runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
+1. Cost: :func:`chairpilot.runtime.collision.monitor_step` (every period) and
+   :func:`chairpilot.runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
    random room, for typical commands (straight, an arc, a turn on the spot, a fast arc near a
    box), median and p99 over repeated calls; the one-numpy-operation cost on 360 floats is
    printed beside them (the machine's yardstick). Then the loop's Python step
-   (:func:`runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
+   (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
    median per period: the cost the monitor adds to the step.
-2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`simulation.courses`) in
+2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`chairpilot.simulation.courses`) in
    ``assist`` and ``auto``: collisions, courses with a monitor stop, the largest increase of a
    user's command, the smallest clearance; and the door and the 1.5 m corridor through the
    real loop (false stops).
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.collision import MonitorConfig, monitor_init, monitor_observe, monitor_step
-from simulation.courses import USER_MODELS, random_room, run_course
-from simulation.lidar import Lidar
+from chairpilot.runtime.collision import MonitorConfig, monitor_init, monitor_observe, monitor_step
+from chairpilot.simulation.courses import USER_MODELS, random_room, run_course
+from chairpilot.simulation.lidar import Lidar
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,9 +68,9 @@ def step_cost(seconds: float = 8.0) -> None:
     sys.path.insert(0, str(ROOT / "tests" / "runtime"))
     from loop_fixtures import write_design  # the runtime tests' small valid design
 
-    from runtime.model import load_model
-    from runtime.world import load_world
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.world import load_world
+    from chairpilot.simulation.harness import simulate_run
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:
@@ -91,7 +91,7 @@ def step_cost(seconds: float = 8.0) -> None:
 
 
 def _corridor(design):
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.trajectory import waypoint_trajectory
     return waypoint_trajectory([(0.0, 0.0), (10.0, 0.0)], limits=design.limits, speed=0.8,
                                wheelbase=design.geometry.wheelbase)
 

@@ -3,12 +3,12 @@
 1. A bag of ``--minutes`` of driving at ``--rate`` Hz (sensor_msgs/JointState of the two wheels,
    geometry_msgs/PoseStamped ground truth and geometry_msgs/Twist commands, one of each per
    period), written with rosbags in each storage (MCAP, sqlite3); the time to read it as
-   ``calibrate --logs`` does (:func:`design.bags.read_drive_bag`: joint states + ground truth)
-   and as ``identify --logs`` does (:func:`design.bags.read_experiment_bag`: joint states +
+   ``calibrate --logs`` does (:func:`chairpilot.design.bags.read_drive_bag`: joint states + ground truth)
+   and as ``identify --logs`` does (:func:`chairpilot.design.bags.read_experiment_bag`: joint states +
    commands). Target: a 10-minute bag at 100 Hz in <= 5 s.
 2. The cost per period of writing the simulated run's log rows (every column of
-   ``simulate --log``) as MCAP (:class:`runtime.mcaplog.McapLog`) and, for comparison, as CSV
-   (:class:`runtime.log.CsvLog`), in alternating blocks (machine load affects both alike),
+   ``simulate --log``) as MCAP (:class:`chairpilot.runtime.mcaplog.McapLog`) and, for comparison, as CSV
+   (:class:`chairpilot.runtime.log.CsvLog`), in alternating blocks (machine load affects both alike),
    the closing of the file included. Target: <= 10 us per period for MCAP.
 
 Prints the figures; asserts nothing.
@@ -26,18 +26,18 @@ import tempfile
 import time
 from pathlib import Path
 
-from design.bags import read_drive_bag, read_experiment_bag
-from design.drive_calibration import simulate_drive_log
-from runtime.log import CsvLog
-from runtime.mcaplog import McapLog
-from runtime.model import BagJoints, Geometry, load_model
+from chairpilot.design.bags import read_drive_bag, read_experiment_bag
+from chairpilot.design.drive_calibration import simulate_drive_log
+from chairpilot.runtime.log import CsvLog
+from chairpilot.runtime.mcaplog import McapLog
+from chairpilot.runtime.model import BagJoints, Geometry, load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = 2000  # rows per timed block
 
 
 def _bag_writer():
-    """The tests' bag writer (tests/rosbag_logs.py: rosbags, independent of design.bags)."""
+    """The tests' bag writer (tests/rosbag_logs.py: rosbags, independent of chairpilot.design.bags)."""
     spec = importlib.util.spec_from_file_location("rosbag_logs", ROOT / "tests" / "rosbag_logs.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -89,8 +89,8 @@ def bench_bags(minutes: float, rate: float) -> None:
 
 def _rows(n: int) -> tuple[tuple, tuple]:
     """``n`` rows with the columns of ``simulate --log`` (values of a simulated door run)."""
-    from runtime.artefact import load_design
-    from simulation.harness import SIMULATED_LOG_FIELDS, simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import SIMULATED_LOG_FIELDS, simulate_run
 
     design = load_design(ROOT / "tests" / "data" / "sim" / "design_minimal.json")
     run = simulate_run(design, "door", controller="pid")
@@ -105,7 +105,7 @@ def _rows(n: int) -> tuple[tuple, tuple]:
 
 
 def bench_log(steps: int) -> None:
-    from runtime.trajectory import load_path
+    from chairpilot.runtime.trajectory import load_path
 
     fields, rows = _rows(steps)
     m = load_model()

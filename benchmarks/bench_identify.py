@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from design.identify import ChairIdentifier, family_covers, read_experiment
-from runtime.lti import TransferFunction
-from runtime.model import ENTRY_NAMES, Plant, load_model
+from chairpilot.design.identify import ChairIdentifier, family_covers, read_experiment
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import ENTRY_NAMES, Plant, load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUE_CHAIR = ROOT / "tests" / "data" / "models" / "valid" / "identify_true_chair.toml"

@@ -16,12 +16,12 @@ from pathlib import Path
 
 def trained_design(path: str | None):
     """Load ``path`` or produce a trained design with the main job's stages."""
-    from runtime.artefact import load_design
+    from chairpilot.runtime.artefact import load_design
 
     if path:
         return load_design(path)
-    from design import experiments as ex
-    from runtime.model import load_model
+    from chairpilot.design import experiments as ex
+    from chairpilot.runtime.model import load_model
 
     out = Path(tempfile.mkdtemp(prefix="chairpilot-bench-"))
     t = time.perf_counter()
@@ -37,12 +37,12 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", choices=("nn", "pid"), default="nn")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    from simulation.batch import simulate_batch
-    from simulation.family import family_plants
-    from simulation.plant import SampledPlant
-    from simulation.family import PlantFamily
-    from runtime.model import load_model
-    from runtime.trajectory import square_trajectory
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import family_plants
+    from chairpilot.simulation.plant import SampledPlant
+    from chairpilot.simulation.family import PlantFamily
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import square_trajectory
 
     design = trained_design(args.design)
     model = load_model()

@@ -30,7 +30,7 @@ TARGET_PLANTS = 100_000
 
 def _run(design, traj, spec, workers: int) -> tuple[object, float]:
     """One Monte Carlo on a fresh LocalCluster of ``workers`` processes; (result, start-up s)."""
-    from simulation.distributed import SchedulerSpec, open_client, run_montecarlo
+    from chairpilot.simulation.distributed import SchedulerSpec, open_client, run_montecarlo
 
     t0 = time.perf_counter()
     with open_client(SchedulerSpec("processes"), workers=workers) as client:
@@ -61,9 +61,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    from runtime.artefact import load_design
-    from runtime.trajectory import square_trajectory
-    from simulation.distributed import MonteCarloSpec
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.trajectory import square_trajectory
+    from chairpilot.simulation.distributed import MonteCarloSpec
 
     design = load_design(args.design)
     traj = square_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)

@@ -10,7 +10,7 @@ path is followed), solve time
 median / max [ms] (wall clock, this host), solves over the budget, fallbacks.
 
 The lock-step simulation does not let the host's load change the run (the budget is not
-enforced, :class:`runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
+enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
 on this host would have used Kanayama's command instead.
 
 Prints the table; no assertion. Run:
@@ -60,12 +60,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
     args = ap.parse_args(argv)
 
-    from design.nmpc import nmpc_params
-    from design.nmpc_codegen import generate_nmpc
-    from runtime.artefact import load_design
-    from runtime.nmpc import NmpcTracker
-    from runtime.nmpc_engine import load_nmpc_engine
-    from simulation.harness import simulate_run
+    from chairpilot.design.nmpc import nmpc_params
+    from chairpilot.design.nmpc_codegen import generate_nmpc
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.nmpc import NmpcTracker
+    from chairpilot.runtime.nmpc_engine import load_nmpc_engine
+    from chairpilot.simulation.harness import simulate_run
 
     design = load_design(args.design)
     t = time.perf_counter()

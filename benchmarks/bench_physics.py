@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from hw_io.base import Command
-from runtime.artefact import load_design
-from runtime.model import load_model
-from runtime.world import World, load_world
-from simulation.harness import simulate_run
-from simulation.physics.chair import PhysicsChair, dc_gain
+from chairpilot.hw_io.base import Command
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.world import World, load_world
+from chairpilot.simulation.harness import simulate_run
+from chairpilot.simulation.physics.chair import PhysicsChair, dc_gain
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,9 +3,9 @@
 The path-following loop of the Monte Carlo (tracking law, motion limits, PID drive loops with
 the compensator K, exactly sampled chair, arc pose update) is written once as a discrete-time
 ``control.nlsys`` whose update function calls the runtime's OWN step functions
-(runtime.tracker.tracker_step, runtime.limits.limit_velocity, runtime.drive.drive_step,
-runtime.odometry.pose_update) for one plant, and simulated plant by plant with
-``control.input_output_response``; our engine (simulation.batch.simulate_batch) runs the same
+(chairpilot.runtime.tracker.tracker_step, chairpilot.runtime.limits.limit_velocity, chairpilot.runtime.drive.drive_step,
+chairpilot.runtime.odometry.pose_update) for one plant, and simulated plant by plant with
+``control.input_output_response``; our engine (chairpilot.simulation.batch.simulate_batch) runs the same
 loop for all plants at once. Both give the same trajectories (checked: final poses printed).
 python-control is timed on ``--pc-plants`` plants and scaled linearly (its per-plant runs are
 independent and sequential); prints the ratio (target >= 50x). No assertion.
@@ -24,11 +24,11 @@ def nlsys_for(design, sampled, traj):
     """A discrete-time control.nlsys of the closed loop around one sampled plant."""
     import control
 
-    from runtime.drive import DriveState, drive_coeffs, drive_init, drive_step
-    from runtime.limits import LimiterState, limit_velocity, motion_limits
-    from runtime.odometry import pose_update
-    from runtime.tracker import tracker_step
-    from runtime.trajectory import reference_at
+    from chairpilot.runtime.drive import DriveState, drive_coeffs, drive_init, drive_step
+    from chairpilot.runtime.limits import LimiterState, limit_velocity, motion_limits
+    from chairpilot.runtime.odometry import pose_update
+    from chairpilot.runtime.tracker import tracker_step
+    from chairpilot.runtime.trajectory import reference_at
 
     coeffs = drive_coeffs(design, "pid")
     lim = motion_limits(design.limits, design.geometry)
@@ -81,12 +81,12 @@ def main(argv=None) -> int:
     import control
     from bench_montecarlo import trained_design
 
-    from simulation.batch import simulate_batch
-    from simulation.family import family_plants
-    from simulation.plant import SampledPlant
-    from simulation.family import PlantFamily
-    from runtime.model import load_model
-    from runtime.trajectory import door_trajectory
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import family_plants
+    from chairpilot.simulation.plant import SampledPlant
+    from chairpilot.simulation.family import PlantFamily
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import door_trajectory
 
     design = trained_design(args.design)
     model = load_model()

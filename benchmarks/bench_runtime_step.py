@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from simulation.sim_chair import SimChair
-from runtime.artefact import load_design
-from runtime.model import load_model
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.model import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "c8dada7"  # runtime/{drive,supervisor,loop,...}.py before the speed work
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     model = load_model()
     path, src = _design_path(model)
-    current = {m: importlib.import_module(f"runtime.{m}") for m in ("artefact", "loop",
+    current = {m: importlib.import_module(f"chairpilot.runtime.{m}") for m in ("artefact", "loop",
                                                                     "trajectory")}
     base = _baseline_package(args.baseline) if args.baseline else None
     if args.baseline and base is None:

@@ -26,8 +26,8 @@ T_FAULT = 12.0
 
 
 def _row(design, fault: str, speed: float, controller: str) -> str:
-    from runtime.trajectory import waypoint_trajectory
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.trajectory import waypoint_trajectory
+    from chairpilot.simulation.harness import simulate_run
 
     lim = design.limits
     if fault == "swapped_encoders":
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", default="0.5,1.08", help="cruising speeds [m/s]")
     ap.add_argument("--faults", default=",".join(FAULTS))
     args = ap.parse_args(argv)
-    from runtime.artefact import load_design
+    from chairpilot.runtime.artefact import load_design
 
     design = load_design(args.design)
     print(f"design {args.design} ({args.controller}), a_dec {design.limits.a_max:g} m/s^2, "

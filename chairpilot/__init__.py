@@ -21,7 +21,7 @@ Examples
 
 from typing import Any
 
-from runtime.version import __version__
+from chairpilot.runtime.version import __version__
 
 #: the public API (:mod:`chairpilot.api`), re-exported on first use
 _API = ("load_model", "parse_model", "model_from_control", "model_text", "load_design",

@@ -1,9 +1,9 @@
 """The chairpilot toolbox from Python: the workflow of the command line as functions.
 
 Every step of the workflow is one function that takes and returns typed, frozen records: the
-artefact records of :mod:`runtime.artefact` (:class:`~runtime.artefact.DriveDesign`,
-:class:`~runtime.artefact.CalibrationResult`) and the model of :mod:`runtime.model`
-(:class:`~runtime.model.ChairModel`); nothing here prints, nothing writes unless a path is
+artefact records of :mod:`chairpilot.runtime.artefact` (:class:`~chairpilot.runtime.artefact.DriveDesign`,
+:class:`~chairpilot.runtime.artefact.CalibrationResult`) and the model of :mod:`chairpilot.runtime.model`
+(:class:`~chairpilot.runtime.model.ChairModel`); nothing here prints, nothing writes unless a path is
 given. The names follow python-control (plain functions that return new objects) and
 scikit-learn (the fitters :class:`SquareCalibration`, :class:`DriveCalibration`,
 :class:`ChairIdentifier` and :class:`NeuralTrainer` learn in ``fit(data) -> self``, expose
@@ -28,7 +28,7 @@ Monte Carlo            :func:`monte_carlo`
 report                 :func:`report`
 =====================  ====================================================================
 
-Every error a caller can cause is a :class:`runtime.errors.ChairpilotError` (a
+Every error a caller can cause is a :class:`chairpilot.runtime.errors.ChairpilotError` (a
 ``ValueError`` for bad files and values) whose one-line message names the file, key and value.
 Importing this module is light (the standard library, numpy and the runtime): the design stage
 and its libraries (casadi, cvxpy, scipy, python-control) load when a function needs them.
@@ -64,20 +64,20 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from runtime.artefact import (CALIBRATION_KIND, DESIGN_KIND, CalibrationLink, CalibrationResult,
+from chairpilot.runtime.artefact import (CALIBRATION_KIND, DESIGN_KIND, CalibrationLink, CalibrationResult,
                               DriveDesign, canonical_json, dump_artefact, load_artefact,
                               load_calibration, load_design, seal, validate)
-from runtime.errors import ChairpilotError, ChairpilotWarning
-from runtime.model import ChairModel, Geometry, Plant, load_model, parse_model
+from chairpilot.runtime.errors import ChairpilotError, ChairpilotWarning
+from chairpilot.runtime.model import ChairModel, Geometry, Plant, load_model, parse_model
 
 if TYPE_CHECKING:  # the design stage is imported when a function or a name needs it
-    from design.calibration import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
-    from design.control_objects import model_from_control, model_text, to_control  # noqa: F401
-    from design.drive_calibration import DriveCalibration, read_drive_log  # noqa: F401
-    from design.identify import ChairIdentifier, read_experiment  # noqa: F401
-    from design.training import NeuralTrainer  # noqa: F401
-    from simulation.batch import BatchResult
-    from simulation.harness import SimulationRun
+    from chairpilot.design.calibration import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
+    from chairpilot.design.control_objects import model_from_control, model_text, to_control  # noqa: F401
+    from chairpilot.design.drive_calibration import DriveCalibration, read_drive_log  # noqa: F401
+    from chairpilot.design.identify import ChairIdentifier, read_experiment  # noqa: F401
+    from chairpilot.design.training import NeuralTrainer  # noqa: F401
+    from chairpilot.simulation.batch import BatchResult
+    from chairpilot.simulation.harness import SimulationRun
 
 __all__ = [
     # model and artefacts
@@ -100,13 +100,13 @@ __all__ = [
 ]
 
 #: names re-exported from the design stage, imported on first use: name -> module
-_LAZY = {"SquareCalibration": "design.calibration", "read_runs_file": "design.calibration",
-         "DriveCalibration": "design.drive_calibration",
-         "read_drive_log": "design.drive_calibration",
-         "ChairIdentifier": "design.identify", "read_experiment": "design.identify",
-         "NeuralTrainer": "design.training", "to_control": "design.control_objects",
-         "model_from_control": "design.control_objects",
-         "model_text": "design.control_objects"}
+_LAZY = {"SquareCalibration": "chairpilot.design.calibration", "read_runs_file": "chairpilot.design.calibration",
+         "DriveCalibration": "chairpilot.design.drive_calibration",
+         "read_drive_log": "chairpilot.design.drive_calibration",
+         "ChairIdentifier": "chairpilot.design.identify", "read_experiment": "chairpilot.design.identify",
+         "NeuralTrainer": "chairpilot.design.training", "to_control": "chairpilot.design.control_objects",
+         "model_from_control": "chairpilot.design.control_objects",
+         "model_text": "chairpilot.design.control_objects"}
 
 
 def __getattr__(name: str) -> Any:
@@ -156,7 +156,7 @@ def check(artefact: Any, *, kind: str | None = None) -> Any:
     Parameters
     ----------
     artefact : path, document (dict) or record
-        a file, a parsed document or a record (:class:`~runtime.artefact.DriveDesign`, ...);
+        a file, a parsed document or a record (:class:`~chairpilot.runtime.artefact.DriveDesign`, ...);
         a record or document without a seal is sealed first.
     kind : {"chairpilot.design", "chairpilot.calibration", "chairpilot.weights"}, optional
         the kind it must be.
@@ -192,7 +192,7 @@ def save(artefact: Any, path: str | Path) -> Any:
     Parameters
     ----------
     artefact : record or document
-        e.g. the :class:`~runtime.artefact.DriveDesign` of :func:`derive_design`.
+        e.g. the :class:`~chairpilot.runtime.artefact.DriveDesign` of :func:`derive_design`.
     path : path
         the JSON file to write [nothing is written when validation fails].
 
@@ -243,7 +243,7 @@ def derive_design(model: ChairModel | str | Path | None = None, *, seed: int = 0
     >>> d.compensator.method, d.ts, d.verification.family.n_samples
     ('tustin', 0.02, 2)
     """
-    from design import export
+    from chairpilot.design import export
 
     m = _as_model(model)
     kw: dict[str, Any] = {"seed": seed}
@@ -295,7 +295,7 @@ def with_reference_pi(design: DriveDesign) -> DriveDesign:
     >>> with_reference_pi(paper_design()).pid.method
     'reference_pi'
     """
-    from design.control_objects import controller_gains
+    from chairpilot.design.control_objects import controller_gains
 
     gv, gw = controller_gains(design, "reference_pi")
     doc = design.to_dict()
@@ -306,7 +306,7 @@ def with_reference_pi(design: DriveDesign) -> DriveDesign:
 # --------------------------------------------------------------------------- calibration
 
 def _runs(runs: Any) -> tuple["RunsFile | None", Sequence[Any], str]:
-    from design.calibration import RunsFile, read_runs_file
+    from chairpilot.design.calibration import RunsFile, read_runs_file
 
     if isinstance(runs, (str, Path)):
         rf = read_runs_file(runs)
@@ -317,7 +317,7 @@ def _runs(runs: Any) -> tuple["RunsFile | None", Sequence[Any], str]:
 
 
 def _provenance(model: ChairModel | None, design: DriveDesign | None, **extra: Any) -> dict:
-    from runtime.version import __version__
+    from chairpilot.runtime.version import __version__
 
     prov: dict[str, Any] = dict(toolbox_version=__version__, created_utc=_now(), **extra)
     src = model if model is not None else None
@@ -369,7 +369,7 @@ def calibrate_runs(runs: Any, *, design: DriveDesign | str | Path | None = None,
     >>> round(cal.wheelbase.value, 4), cal.wheelbase.std < 1e-4   # [m]
     (0.5287, True)
     """
-    from design.calibration import (SquareCalibration, check_runs_nominal, nominal_geometry,
+    from chairpilot.design.calibration import (SquareCalibration, check_runs_nominal, nominal_geometry,
                                     runs_side)
 
     d = _as_design(design) if design is not None else None
@@ -421,15 +421,15 @@ def calibrate_logs(logs: Sequence[Any], *, design: DriveDesign | str | Path | No
 
     Examples
     --------
-    >>> from design.drive_calibration import simulate_drive_log
+    >>> from chairpilot.design.drive_calibration import simulate_drive_log
     >>> true = Geometry(0.351, 0.349, 0.552)            # [m]
     >>> logs = [simulate_drive_log(true, duration=30.0, seed=s) for s in (0, 1)]
     >>> cal = calibrate_logs(logs)
     >>> round(cal.wheelbase.value, 3), cal.held_out.n_segments > 0
     (0.552, True)
     """
-    from design.calibration import design_nominal_geometry
-    from design.drive_calibration import DriveCalibration, read_drive_log
+    from chairpilot.design.calibration import design_nominal_geometry
+    from chairpilot.design.drive_calibration import DriveCalibration, read_drive_log
 
     nominal_given = nominal
     d = _as_design(design) if design is not None else None
@@ -480,7 +480,7 @@ def apply_calibration(design: DriveDesign | str | Path,
     >>> d.nominal_geometry.wheelbase, d.geometry.wheelbase == cal.wheelbase.value
     (0.55, True)
     """
-    from design.calibration import calibrated_design
+    from chairpilot.design.calibration import calibrated_design
 
     d = _as_design(design)
     cal = (calibration if isinstance(calibration, CalibrationResult)
@@ -520,7 +520,7 @@ def simulate_square(design: DriveDesign | str | Path, *, true_geometry: Geometry
     HardwareError
         a speed above the design's v_max, a side outside [2 wheelbases, 100 m], more than
         1000 runs or too long a simulation (as ``chairpilot bsp``); a short side is a
-        :class:`runtime.errors.ChairpilotWarning`.
+        :class:`chairpilot.runtime.errors.ChairpilotWarning`.
 
     Examples
     --------
@@ -528,8 +528,8 @@ def simulate_square(design: DriveDesign | str | Path, *, true_geometry: Geometry
     >>> [r.direction for r in rf.runs], rf.side
     (['cw', 'ccw'], 8.0)
     """
-    from design.calibration import RunsFile, design_nominal_geometry
-    from simulation.bsp import bidirectional_square, check_plan, simulated_true_geometry
+    from chairpilot.design.calibration import RunsFile, design_nominal_geometry
+    from chairpilot.simulation.bsp import bidirectional_square, check_plan, simulated_true_geometry
 
     d = _as_design(design)
     nominal = design_nominal_geometry(d)
@@ -540,7 +540,7 @@ def simulate_square(design: DriveDesign | str | Path, *, true_geometry: Geometry
     res = bidirectional_square(true, nominal, side=float(side), speed=float(speed),
                                runs=int(runs), noise=float(noise), seed=int(seed), ts=d.ts,
                                record=False)
-    from design.calibration import Run
+    from chairpilot.design.calibration import Run
 
     items = tuple(Run(r.direction, r.x, r.y, r.x_odo, r.y_odo) for r in res.runs)
     return RunsFile(runs=items, side=float(side),
@@ -597,11 +597,11 @@ def excite(out: str | Path, *, chair: ChairModel | str | Path | None = None,
     >>> [p.name for p in excite(tempfile.mkdtemp(), duration=20.0, repeats=1)]
     ['excite_01.csv']
     """
-    from runtime.clock import SimClock
-    from runtime.excite import excite_config, plan_excitation, run_excitation
-    from runtime.model import Uncertainty
-    from simulation.family import PlantFamily
-    from simulation.sim_chair import SimChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.excite import excite_config, plan_excitation, run_excitation
+    from chairpilot.runtime.model import Uncertainty
+    from chairpilot.simulation.family import PlantFamily
+    from chairpilot.simulation.sim_chair import SimChair
 
     b = _as_model(base, require_plant=False)
     true = _as_model(chair) if chair is not None else b
@@ -665,7 +665,7 @@ def identify(logs: Sequence[Any], *, order: int = 2, base: ChairModel | str | Pa
     >>> round(m.plant.g11.dcgain(), 2), round(m.plant.g22.dcgain(), 2)   # [m/s], [rad/s] per unit
     (1.4, 1.8)
     """
-    from design.identify import ChairIdentifier, read_experiment
+    from chairpilot.design.identify import ChairIdentifier, read_experiment
 
     exps = [read_experiment(p) if isinstance(p, (str, Path)) else p for p in logs]
     ident = ChairIdentifier(order=order, base=_as_model(base, require_plant=False),
@@ -713,8 +713,8 @@ def train(design: DriveDesign | str | Path, *, seed: int = 0, method: str = "epi
     >>> trained.evaluation.target.met                  # doctest: +SKIP
     True
     """
-    from design.acceptance import TRAINING_METHODS, train_design
-    from design.training import NeuralTrainer
+    from chairpilot.design.acceptance import TRAINING_METHODS, train_design
+    from chairpilot.design.training import NeuralTrainer
 
     if method not in TRAINING_METHODS:
         raise ChairpilotError(f"unknown training method {method!r} (expected one of "
@@ -767,9 +767,9 @@ class SimulationResult:
 def _physics_chair(design: DriveDesign, plant: Any, seed: int,
                    pose: tuple[float, float, float], world: Any):
     """The physics chair (the physics extra) of a model file, a ChairModel or the design."""
-    from runtime.world import World, load_world
-    from simulation.harness import physics_chair_for
-    from simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.world import World, load_world
+    from chairpilot.simulation.harness import physics_chair_for
+    from chairpilot.simulation.physics.chair import PhysicsChair
 
     w = world if isinstance(world, World) or world is None else load_world(world)
     if isinstance(plant, ChairModel):
@@ -782,8 +782,8 @@ def _physics_chair(design: DriveDesign, plant: Any, seed: int,
 
 
 def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float, float]):
-    from simulation.harness import sim_chair_for
-    from simulation.sim_chair import SimChair
+    from chairpilot.simulation.harness import sim_chair_for
+    from chairpilot.simulation.sim_chair import SimChair
 
     if plant is None or isinstance(plant, (str, Path)):
         return sim_chair_for(design, plant_file=None if plant is None else str(plant),
@@ -799,7 +799,7 @@ def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float,
 
 
 def _trajectory(design: DriveDesign, path: Any):
-    from runtime.trajectory import Trajectory, load_path
+    from chairpilot.runtime.trajectory import Trajectory, load_path
 
     if isinstance(path, Trajectory):
         return path
@@ -840,7 +840,7 @@ def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controll
         the linear simulated chair, or the rigid-body chair in MuJoCo (``--backend physics``,
         the physics extra): built from ``plant`` (a model file or a ChairModel: its plant's DC
         gain and its physical sections; default the design's plant).
-    world : world file or runtime.world.World, optional
+    world : world file or chairpilot.runtime.world.World, optional
         the physics chair's world (default: a flat floor).
 
     Returns
@@ -853,9 +853,9 @@ def simulate(design: DriveDesign | str | Path, path: Any = "square", *, controll
     >>> r.completed, r.min_door_clearance_m > 0.08     # [m]
     (True, True)
     """
-    from runtime.trajectory import check_start_pose
-    from simulation.faults import Fault, parse_faults
-    from simulation.harness import check_controller, simulate_run, task_failure
+    from chairpilot.runtime.trajectory import check_start_pose
+    from chairpilot.simulation.faults import Fault, parse_faults
+    from chairpilot.simulation.harness import check_controller, simulate_run, task_failure
 
     d = _as_design(design)
     check_controller(d, controller)
@@ -913,8 +913,8 @@ def family_plants(design: DriveDesign | str | Path, *, n_corners: int = 16,
     >>> len(family_plants(paper_design(), n_corners=4, n_samples=3))
     8
     """
-    from simulation.family import design_family
-    from simulation.family import family_plants as fp
+    from chairpilot.simulation.family import design_family
+    from chairpilot.simulation.family import family_plants as fp
 
     d = _as_design(design)
     return list(fp(design_family(d), n_corners=n_corners, n_samples=n_samples, seed=seed,
@@ -957,8 +957,8 @@ def simulate_batch(design: DriveDesign | str | Path, plants: Sequence[Plant],
     >>> res.pose.shape[0], bool(res.metrics["completed"].all())
     (4, True)
     """
-    from simulation.batch import simulate_batch as sb
-    from simulation.harness import check_controller
+    from chairpilot.simulation.batch import simulate_batch as sb
+    from chairpilot.simulation.harness import check_controller
 
     d = _as_design(design)
     check_controller(d, controller)
@@ -975,7 +975,7 @@ class MonteCarloResult:
     n_plants : int
         plants simulated (the nominal, corners and samples).
     results : Mapping
-        ``results[task][controller]`` is the :class:`~simulation.batch.BatchResult` of one
+        ``results[task][controller]`` is the :class:`~chairpilot.simulation.batch.BatchResult` of one
         task (``"square"``, ``"door"``) with one controller (``"nn"``, ``"pid"``).
     time_s : Mapping
         wall time of each ``"task/controller"`` [s].
@@ -995,7 +995,7 @@ class MonteCarloResult:
         >>> mc.summary("door", "pid", "min_door_clearance_m")["min"] > 0.05
         True
         """
-        from design.experiments import summarise
+        from chairpilot.design.experiments import summarise
 
         return summarise(np.asarray(self.results[task][controller].metrics[metric], float))
 
@@ -1030,9 +1030,9 @@ def monte_carlo(design: DriveDesign | str | Path, *, n_corners: int = 64, n_samp
     >>> mc.n_plants, bool(mc.results["square"]["pid"].metrics["completed"].all())
     (4, True)
     """
-    from simulation.batch import simulate_batch as sb
-    from simulation.harness import check_controller
-    from simulation.plant import SampledPlant
+    from chairpilot.simulation.batch import simulate_batch as sb
+    from chairpilot.simulation.harness import check_controller
+    from chairpilot.simulation.plant import SampledPlant
 
     d = _as_design(design)
     for c in controllers:
@@ -1087,7 +1087,7 @@ def report(out: str | Path, *, model: str | Path | None = None, runs: str | Path
     >>> report("reports/mine", quick=True)             # doctest: +SKIP
     PosixPath('reports/mine/index.html')
     """
-    from design.report import build_report
+    from chairpilot.design.report import build_report
 
     return build_report(out, seed=seed, quick=quick, progress=progress,
                         model=None if model is None else str(model),

@@ -11,7 +11,7 @@ What the user sees on stderr:
   anything unexpected: one line and status 70 (``CHAIRPILOT_DEBUG=1`` for the traceback);
 * before any work, the options are checked centrally (:func:`check_options`): every output
   path (:data:`OUTPUT_DESTS`; docs/safety.md D4) and every seed (:data:`INTEGER_RANGES`);
-* chairpilot's own warnings (:class:`runtime.errors.ChairpilotWarning`, e.g. an unusual value
+* chairpilot's own warnings (:class:`chairpilot.runtime.errors.ChairpilotWarning`, e.g. an unusual value
   in a model file): one line each, ``chairpilot COMMAND: warning: ...``, once per message;
 * warnings of the libraries underneath (scipy, numpy, casadi, cvxpy: Python warnings and log
   records) are not the user's business and are not shown; ``CHAIRPILOT_DEBUG=1`` shows them.
@@ -30,10 +30,10 @@ import warnings
 from types import TracebackType
 from typing import Any
 
-from runtime.atomicfile import OutputError, abort_open_files, check_output_dir, check_output_path
-from runtime.errors import ChairpilotError, ChairpilotWarning
-from runtime.termination import Terminated
-from runtime.version import __version__
+from chairpilot.runtime.atomicfile import OutputError, abort_open_files, check_output_dir, check_output_path
+from chairpilot.runtime.errors import ChairpilotError, ChairpilotWarning
+from chairpilot.runtime.termination import Terminated
+from chairpilot.runtime.version import __version__
 
 __all__ = ["main", "build_parser", "check_options", "output_options", "OUTPUT_DESTS",
            "DIRECTORY_OUT", "REWRITTEN_INPUTS", "INTEGER_RANGES"]
@@ -189,7 +189,7 @@ def check_options(args: argparse.Namespace) -> None:
     Raises
     ------
     ChairpilotError
-        a seed out of range, or (:class:`runtime.atomicfile.OutputError`) an output path that
+        a seed out of range, or (:class:`chairpilot.runtime.atomicfile.OutputError`) an output path that
         cannot be written: an existing symbolic link, directory, FIFO or device (never
         replaced), a missing or read-only directory, a path under a regular file, two outputs
         or an output and an input naming the same file; an input that is a FIFO, a device or

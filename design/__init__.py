@@ -9,6 +9,6 @@ Importing this package is cheap: heavy libraries (casadi, control, cvxpy, matplo
 by the modules that need them.
 """
 
-from runtime.version import __version__
+from chairpilot.runtime.version import __version__
 
 __all__ = ["__version__"]

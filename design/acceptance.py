@@ -1,14 +1,14 @@
 """Acceptance of trained controllers: train, design the PID pair and verify them on the family.
 
 The gate of SAFETY S9 for trained controllers: :func:`train_design` trains the neural pair on the
-nominal chair (:class:`design.training.NeuralTrainer`), designs both PID baselines
-(:func:`design.pid.design_pids`), evaluates every controller on the full 2x2 chair over the
-uncertainty family (:func:`design.evaluation.evaluate`) and refuses (``TrainingError``) unless
+nominal chair (:class:`chairpilot.design.training.NeuralTrainer`), designs both PID baselines
+(:func:`chairpilot.design.pid.design_pids`), evaluates every controller on the full 2x2 chair over the
+uncertainty family (:func:`chairpilot.design.evaluation.evaluate`) and refuses (``TrainingError``) unless
 training converged and every controller is stable on every checked plant, with the margins
 (GM >= 6 dB, PM >= 30 deg) and bounded responses, and unless both exported pairs -- the neural
-pair and the chosen PID pair -- meet the same design bounds of :mod:`design.bounds`: the
+pair and the chosen PID pair -- meet the same design bounds of :mod:`chairpilot.design.bounds`: the
 sensitivity peak Ms <= 1.8 (3 % allowance for the evaluation's finer grid; for the network at
-every operating point it met, :func:`design.evaluation.nn_operating_margins`) and the
+every operating point it met, :func:`chairpilot.design.evaluation.nn_operating_margins`) and the
 passenger-comfort bounds (v step overshoot <= 10 %, realised jerk within the model's limits, on
 the nominal chair). The root-locus PID is the paper's method, kept as a reference: it must be
 stable with the margins, and its comfort is reported (it is not exported as the pair).
@@ -42,15 +42,15 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
     evaluation result with its ``acceptance``).
 
     After the S9 gate, the trained design is run on the reference tasks over the family
-    (:func:`design.task_acceptance.task_acceptance`, ``accept_corners`` corners and
+    (:func:`chairpilot.design.task_acceptance.task_acceptance`, ``accept_corners`` corners and
     ``accept_samples`` Monte Carlo plants, by default its :data:`MC_CORNERS` and
     :data:`MC_SAMPLES`): its ``acceptance`` section says whether it may drive a real chair
     (S16). A design that is not accepted is still returned (the command writes it, so that
     it can be simulated and studied, and exits 1).
 
-    The new sections are built as the artefact's records (:class:`runtime.artefact.NeuralWeights`,
+    The new sections are built as the artefact's records (:class:`chairpilot.runtime.artefact.NeuralWeights`,
     ``PidPair``, ``Evaluation`` and ``provenance.training``), each validated as it is built;
-    the document is unsealed (write it with :func:`runtime.artefact.dump_artefact`).
+    the document is unsealed (write it with :func:`chairpilot.runtime.artefact.dump_artefact`).
 
     Raises
     ------
@@ -60,8 +60,8 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
     """
     from dataclasses import replace
 
-    from runtime.artefact import Evaluation, NeuralWeights, PidPair
-    from runtime.schema import freeze_json
+    from chairpilot.runtime.artefact import Evaluation, NeuralWeights, PidPair
+    from chairpilot.runtime.schema import freeze_json
 
     from .errors import TrainingError
     from .evaluation import evaluate
@@ -106,7 +106,7 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
         "n_plants": res["n_plants"], "plants": res["plants"]}
     accepted = replace(trained, evaluation=evaluation,
                        provenance=replace(design.provenance, training=freeze_json(training)))
-    from runtime.artefact import Acceptance
+    from chairpilot.runtime.artefact import Acceptance
 
     from .task_acceptance import MC_CORNERS, MC_SAMPLES, task_acceptance
 
@@ -121,10 +121,10 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
 
 def _designed_tracker(design, *, seed: int):
     """``design`` with its tracking gains optimised for the chair when its ``tracker_design``
-    asks for it (:func:`design.tracker_design.optimise_tracker`), else unchanged."""
+    asks for it (:func:`chairpilot.design.tracker_design.optimise_tracker`), else unchanged."""
     from dataclasses import replace
 
-    from runtime.schema import freeze_json
+    from chairpilot.runtime.schema import freeze_json
 
     from .tracker_design import optimise_tracker
 
@@ -164,7 +164,7 @@ def _require_accepted(res: dict, *, source: str) -> None:
 
 def _require_bounds(res: dict, names: tuple[str, ...], *, source: str) -> None:
     """Refuse (TrainingError) unless every exported controller meets the design bounds of
-    :mod:`design.bounds` (the same for the neural pair and the PID pair): the sensitivity peak
+    :mod:`chairpilot.design.bounds` (the same for the neural pair and the PID pair): the sensitivity peak
     (for the network, over its operating points), the margins, and the passenger-comfort
     bounds on the nominal chair (SAFETY S9)."""
     from .errors import TrainingError

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.lti import TransferFunction
-from runtime.model import Plant, load_model
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import Plant, load_model
 
 from . import rational as ra
 from .decoupling import decouple

@@ -9,7 +9,7 @@ file (``.db3``, ``.mcap``); it is read with the ``rosbags`` package (no ROS inst
     cmd=/cmd_vel                   geometry_msgs/msg/Twist: the chair's two inputs (identify)
 
 The wheels are the joints named by the model file's ``[bag] left_joint, right_joint``
-(:class:`runtime.model.BagJoints`); their position is the wheel angle [rad] (``units =
+(:class:`chairpilot.runtime.model.BagJoints`); their position is the wheel angle [rad] (``units =
 "rad"``, ROS's convention) or the raw encoder counter (``units = "ticks"``, an integral value
 that wraps per ``[geometry] counter_bits``).
 
@@ -27,10 +27,10 @@ at row k), zero before the first one (the chair starts at rest).
 
 What comes out
 --------------
-:func:`read_drive_bag`: a :class:`design.drive_calibration.DriveLog` (``t, ticks_left,
+:func:`read_drive_bag`: a :class:`chairpilot.design.drive_calibration.DriveLog` (``t, ticks_left,
 ticks_right, x_gt, y_gt, theta_gt``; wheel angles in radians become fractional counts of the
 model's ``ticks_per_rev``, which do not wrap). :func:`read_experiment_bag`: a
-:class:`design.identify.Experiment` (``t, u1, u2, v, w``): ``u1, u2`` are the Twist's
+:class:`chairpilot.design.identify.Experiment` (``t, u1, u2, v, w``): ``u1, u2`` are the Twist's
 ``linear.x`` and ``angular.z``; ``v, w`` the mean speeds over each period from the change of
 the wheel angles (paper 3.1 with the model's geometry) divided by the log's period. The first
 JointState only anchors the wheel angles: an experiment has one row fewer than the bag has
@@ -51,8 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.errors import ChairpilotError
-from runtime.model import BagJoints, Geometry
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.model import BagJoints, Geometry
 
 __all__ = ["BagError", "TOPIC_ROLES", "MESSAGE_TYPES", "GT_MAX_GAP", "is_bag", "parse_topics",
            "BagSeries", "read_bag_series", "read_drive_bag", "read_experiment_bag",
@@ -368,7 +368,7 @@ def read_drive_bag(path: str | Path, topics: Mapping[str, str], *, joints: BagJo
 
     Returns
     -------
-    design.drive_calibration.DriveLog
+    chairpilot.design.drive_calibration.DriveLog
     """
     from .drive_calibration import DriveLog
 
@@ -397,7 +397,7 @@ def read_experiment_bag(path: str | Path, topics: Mapping[str, str], *, joints: 
 
     Returns
     -------
-    design.identify.Experiment (checked as :func:`design.identify.read_experiment` checks a
+    chairpilot.design.identify.Experiment (checked as :func:`chairpilot.design.identify.read_experiment` checks a
     CSV log).
     """
     from .identify import MIN_DURATION_S, Experiment
@@ -497,7 +497,7 @@ def load_bag_joints(model: str | Path | None) -> BagJoints:
     without it). The file is expected to be valid TOML (its loader has read it)."""
     import tomllib
 
-    from runtime.model import bag_joints
+    from chairpilot.runtime.model import bag_joints
 
     if model is None:
         return BagJoints()

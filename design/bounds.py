@@ -1,7 +1,7 @@
 """The bounds every drive-level controller is designed to and accepted against (one place).
 
-The neural pair (:mod:`design.training`), the PID synthesis (:mod:`design.pid`) and the S9
-acceptance gate (:mod:`design.acceptance`, through :mod:`design.evaluation`) all read these
+The neural pair (:mod:`chairpilot.design.training`), the PID synthesis (:mod:`chairpilot.design.pid`) and the S9
+acceptance gate (:mod:`chairpilot.design.acceptance`, through :mod:`chairpilot.design.evaluation`) all read these
 constants, so that the NN and the PID baseline are designed under the SAME bounds and compared
 like for like.
 
@@ -14,7 +14,7 @@ bounds it on the family; the neural pair is trained with it at the zero-error li
 at the linearisations at constant errors up to :data:`NN_ERROR_RANGE` of each loop's range
 (the network's local gains change with the error: tanh' < 1); the gate checks the local
 linearisation at every operating point the network met in the nonlinear simulations
-(:func:`design.evaluation.nn_operating_margins`).
+(:func:`chairpilot.design.evaluation.nn_operating_margins`).
 
 Passenger comfort
 -----------------
@@ -22,7 +22,7 @@ Passenger comfort
 more than 10 % of the step. Checked on the nominal chair, with the runtime's structure
 (reference feed-forward included), on two kinds of step: the evaluation's raw step of the
 target (the loop's own step response) and the commanded step -- the same request passed
-through the runtime's motion limiter (:func:`runtime.limits.limit_velocity`), which is what the
+through the runtime's motion limiter (:func:`chairpilot.runtime.limits.limit_velocity`), which is what the
 drive loops actually receive on the chair. The family's largest overshoot is reported next to
 it (not bounded: with the static feed-forward ``1 / p(0)``, a chair whose gain is 20 % above
 nominal gets 20 % too much feed-forward, and no loop within :data:`MS_MAX` takes all of it back
@@ -66,7 +66,7 @@ one (2 m/s^3 is a value often quoted for ride comfort, but we found no source th
 it for a wheelchair): the bound is the chair's declared jerk limit, which a user sets in the
 model file, and the measured jerks are reported so that a stricter value can be judged.
 The jerk is computed exactly from the continuous-time chair between samples (module
-:mod:`design.evaluation`), not from a finite difference of sampled speeds.
+:mod:`chairpilot.design.evaluation`), not from a finite difference of sampled speeds.
 
 Integral action
 ---------------

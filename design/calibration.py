@@ -28,7 +28,7 @@ return error by ~1 + dD/D): it stays at the nominal mean unless ``straight=`` --
 true length of an odometry-straight run of L metres -- is supplied, which adds one residual.
 Unknowns: D_r = D + delta, D_l = D - delta, b. The residuals and their exact Jacobian are
 built with CasADi (algorithmic differentiation of the arc composition, written once for floats
-and for CasADi expressions against the runtime's ops namespaces, :mod:`runtime.numerics`); a
+and for CasADi expressions against the runtime's ops namespaces, :mod:`chairpilot.runtime.numerics`); a
 damped Gauss-Newton iteration (Levenberg-Marquardt) starts from Borenstein's closed form.
 Parameter standard deviations: cov = s^2 (J^T J)^-1 with s^2 = RSS / (m - n).
 
@@ -68,7 +68,7 @@ calibration that contradicts them.
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> nominal = Geometry(0.35, 0.35, 0.55)
 >>> truth = Geometry(0.3495, 0.3505, 0.53)
 >>> runs = [Run(d, *predict_return(truth, nominal, side=4.0, direction=d)) for d in ("cw", "ccw")]
@@ -87,11 +87,11 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from runtime.crosscheck import check_same_geometry
-from runtime.errors import MismatchError
-from runtime.crosscheck import design_nominal_geometry as _design_nominal
-from runtime.model import Geometry
-from runtime.numerics import SCALAR, Ops, ops_namespace, sinc
+from chairpilot.runtime.crosscheck import check_same_geometry
+from chairpilot.runtime.errors import MismatchError
+from chairpilot.runtime.crosscheck import design_nominal_geometry as _design_nominal
+from chairpilot.runtime.model import Geometry
+from chairpilot.runtime.numerics import SCALAR, Ops, ops_namespace, sinc
 
 from .errors import CalibrationError
 
@@ -361,9 +361,9 @@ def check_runs_nominal(runs_file: RunsFile, nominal: Geometry, *, nominal_source
 
 
 def design_nominal_geometry(design) -> Geometry:
-    """The nominal geometry of a design artefact (:class:`runtime.artefact.DriveDesign`): its
+    """The nominal geometry of a design artefact (:class:`chairpilot.runtime.artefact.DriveDesign`): its
     ``nominal_geometry`` once a calibration has been written in, else its ``geometry``
-    (:func:`runtime.crosscheck.design_nominal_geometry`)."""
+    (:func:`chairpilot.runtime.crosscheck.design_nominal_geometry`)."""
     return _design_nominal(design)
 
 
@@ -371,16 +371,16 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
     """The nominal geometry of a calibration and where it comes from.
 
     From ``design`` (:func:`design_nominal_geometry`) when given, from ``model``
-    (:class:`runtime.model.ChairModel`) otherwise; the paper's model when neither is given.
+    (:class:`chairpilot.runtime.model.ChairModel`) otherwise; the paper's model when neither is given.
 
     Raises
     ------
     CalibrationError
         ``model`` and ``design`` are both given and their nominal geometries differ (the one
-        check of :func:`runtime.crosscheck.check_same_geometry`, which ``simulate`` and ``run``
+        check of :func:`chairpilot.runtime.crosscheck.check_same_geometry`, which ``simulate`` and ``run``
         apply to a calibration artefact too).
     """
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     if design is None:
         m = model if model is not None else load_model()
@@ -396,10 +396,10 @@ def nominal_geometry(model=None, design=None) -> tuple[Geometry, str]:
 
 
 def calibrated_design(design, geometry: Geometry, link):
-    """``design`` (:class:`runtime.artefact.DriveDesign`) with the calibrated diameters and
+    """``design`` (:class:`chairpilot.runtime.artefact.DriveDesign`) with the calibrated diameters and
     wheelbase of ``geometry`` [m] (its own encoder kept), its nominal geometry remembered in
-    ``nominal_geometry`` and ``link`` (:class:`runtime.artefact.CalibrationLink`) in its
-    provenance; unsealed (write it with :func:`runtime.artefact.dump_artefact`)."""
+    ``nominal_geometry`` and ``link`` (:class:`chairpilot.runtime.artefact.CalibrationLink`) in its
+    provenance; unsealed (write it with :func:`chairpilot.runtime.artefact.dump_artefact`)."""
     from dataclasses import replace
 
     enc = design.geometry
@@ -450,7 +450,7 @@ def square_segments(side: float, direction: str, *, last_leg: float | None = Non
 
 
 def _casadi_ops() -> Ops:
-    """The runtime's ops namespace (:mod:`runtime.numerics`) for CasADi expressions: the same
+    """The runtime's ops namespace (:mod:`chairpilot.runtime.numerics`) for CasADi expressions: the same
     formulas (the arc composition, the shared sinc) give exact Jacobians of the residuals."""
     import casadi as ca
 
@@ -659,7 +659,7 @@ class SquareCalibration:
 
     def to_artefact(self, *, provenance: dict | None = None) -> dict:
         """The calibration artefact document (kind ``chairpilot.calibration``), unsealed;
-        write it with :func:`runtime.artefact.dump_artefact`."""
+        write it with :func:`chairpilot.runtime.artefact.dump_artefact`."""
         g, s = self.geometry_, self.std_
         cf = self.closed_form_
         return {

@@ -25,7 +25,7 @@ def square_trajectories_figure(before: Sequence, after: Sequence | None = None, 
 
     Parameters
     ----------
-    before, after : sequences of :class:`simulation.bsp.BspRun` (recorded with ``record=True``)
+    before, after : sequences of :class:`chairpilot.simulation.bsp.BspRun` (recorded with ``record=True``)
         Runs driven with the nominal and with the calibrated odometry; ``after`` may be None.
     side : float
         Square side [m] (the reference square is drawn for both directions).
@@ -69,7 +69,7 @@ def square_trajectories_figure(before: Sequence, after: Sequence | None = None, 
 
 def parameter_table(cal, *, truth=None) -> list[dict]:
     """Rows {parameter, nominal, least_squares, std, closed_form[, truth, ls_error,
-    cf_error]} [m] from a fitted :class:`design.calibration.SquareCalibration`."""
+    cf_error]} [m] from a fitted :class:`chairpilot.design.calibration.SquareCalibration`."""
     rows = []
     for key, label in _PARAMS:
         ls = getattr(cal.geometry_, key)

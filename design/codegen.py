@@ -3,7 +3,7 @@
 What is generated
 -----------------
 One C file ``chairpilot_step.c`` (and its header) holds four CasADi functions, each with one
-flat input and one flat output vector (layouts in :mod:`runtime.cengine`):
+flat input and one flat output vector (layouts in :mod:`chairpilot.runtime.cengine`):
 
 * ``chairpilot_track``: the tracking law (3.4)-(3.5);
 * ``chairpilot_limit``: the S4 motion limits of the targets (speed, wheel rim speed with the
@@ -14,11 +14,11 @@ flat input and one flat output vector (layouts in :mod:`runtime.cengine`):
 * ``chairpilot_step``: the three in sequence, as the loop chains them.
 
 The tracker and the limiter are not transcribed: the runtime's own kernels
-(:func:`runtime.tracker.tracker_step`, :func:`runtime.limits.limit_velocity`) are evaluated on
+(:func:`chairpilot.runtime.tracker.tracker_step`, :func:`chairpilot.runtime.limits.limit_velocity`) are evaluated on
 CasADi symbols through a CasADi ops namespace (:func:`casadi_ops`; the kernels' guards answer
 "undecided", so every general branch is kept, and a select is ``casadi.if_else``). The drive step
 is written here on symbols operation by operation in the order of
-:func:`runtime.drive.drive_step` (its numpy form, with packed weights and shortcuts, has no ops
+:func:`chairpilot.runtime.drive.drive_step` (its numpy form, with packed weights and shortcuts, has no ops
 namespace); the test vectors -- produced by running the Python runtime itself -- and the
 equality tests hold the two together.
 
@@ -32,7 +32,7 @@ Also written: ``Makefile`` (the shared library, the harness, ``make check``), ``
 replays ``vectors.bin`` and reports the largest relative difference and the time per step),
 ``vectors.bin`` (test vectors, :func:`write_vectors`) and the manifest
 ``chairpilot_codegen.json`` (sha256 of every source, the design's sha256, the controller, the
-coefficient fingerprint and the state layout) that :mod:`runtime.cengine` checks before it
+coefficient fingerprint and the state layout) that :mod:`chairpilot.runtime.cengine` checks before it
 builds and loads the library.
 
 Floating point: the C step agrees with the Python step to about 1e-15 relative per step; the
@@ -43,7 +43,7 @@ only differences are the order of the sums of products (numpy's ``vecdot``) and 
 
 Example
 -------
->>> from runtime.artefact import load_design
+>>> from chairpilot.runtime.artefact import load_design
 >>> res = generate(load_design("build/design.json"), "nn", "build/codegen")  # doctest: +SKIP
 >>> sorted(res.files)                                                        # doctest: +SKIP
 """
@@ -62,19 +62,19 @@ from typing import Any
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.atomicfile import check_output_path, write_bytes_atomic, write_text_atomic
-from runtime.cengine import (DRIVE_IN_EXTRA, DRIVE_OUT_EXTRA, LIMIT_IN, LIMIT_OUT, MANIFEST_KIND,
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.atomicfile import check_output_path, write_bytes_atomic, write_text_atomic
+from chairpilot.runtime.cengine import (DRIVE_IN_EXTRA, DRIVE_OUT_EXTRA, LIMIT_IN, LIMIT_OUT, MANIFEST_KIND,
                              MANIFEST_NAME, MANIFEST_VERSION, STEP_IN_EXTRA, STEP_OUT_EXTRA,
                              STEP_STATE_EXTRA,
                              TRACK_IN, TRACK_OUT, DriveLayout, coefficients_fingerprint,
                              drive_layout, drive_state_from_vector, drive_state_vector)
-from runtime.drive import (FALLBACK_ERROR_GROWTH, FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND,
+from chairpilot.runtime.drive import (FALLBACK_ERROR_GROWTH, FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND,
                            DriveCoeffs, drive_coeffs, drive_init, drive_step)
-from runtime.limits import LimiterState, MotionLimits, limit_velocity, motion_limits
-from runtime.model import TrackerGains
-from runtime.numerics import Ops, ops_namespace
-from runtime.tracker import tracker_step
+from chairpilot.runtime.limits import LimiterState, MotionLimits, limit_velocity, motion_limits
+from chairpilot.runtime.model import TrackerGains
+from chairpilot.runtime.numerics import Ops, ops_namespace
+from chairpilot.runtime.tracker import tracker_step
 
 from .errors import DesignError
 
@@ -101,7 +101,7 @@ def _casadi():
 
 
 def casadi_ops() -> Ops:
-    """The runtime's ops namespace (:mod:`runtime.numerics`) for CasADi SX expressions.
+    """The runtime's ops namespace (:mod:`chairpilot.runtime.numerics`) for CasADi SX expressions.
 
     ``real_or_zero`` maps NaN to 0 with ``|x| <= inf`` (CasADi folds ``x == x`` to true);
     the guards ``any``/``all`` answer "undecided" (True/False), so a kernel keeps its general
@@ -374,7 +374,7 @@ def _gradients(sym: _Sym, nn_out: dict[str, Any], free, zk) -> list:
 
 
 def _symbolic_drive(spec: StepSpec, x, target, measured, learn) -> tuple[list, list, list]:
-    """The drive step on symbols, in the operations and order of runtime.drive.drive_step.
+    """The drive step on symbols, in the operations and order of chairpilot.runtime.drive.drive_step.
 
     Returns (u_chair[2], u[2], new state[n]) as lists of SX scalars.
     """
@@ -416,15 +416,15 @@ def _limiter_pieces(spec: StepSpec, ops: Ops) -> tuple[Any, Any]:
     """The S4 limiter in two SX functions, so that C runs the bisection only when needed.
 
     ``front``: (v, w, a, alpha, v_t, w_t, scale) -> (pv, pw, feasible): the body of
-    :func:`runtime.limits.limit_velocity` up to its feasibility guard, with the runtime's own
+    :func:`chairpilot.runtime.limits.limit_velocity` up to its feasibility guard, with the runtime's own
     pieces; ``bisect``: (v, w, a, alpha, scale, pv, pw) -> (pv, pw) after
-    :func:`runtime.limits._bisect` (called where the preferred accelerations are infeasible).
+    :func:`chairpilot.runtime.limits._bisect` (called where the preferred accelerations are infeasible).
     The new state is then (v + pv ts, w + pw ts, pv, pw). Python runs every branch of the
     limiter as selects; the generated C skips the bisection's twelve feasibility tests in the
     periods that do not need them (the equality tests cover both).
     """
     ca = _casadi()
-    from runtime import limits as L
+    from chairpilot.runtime import limits as L
 
     lim, dt = spec.limits, spec.ts
     tol = 1.0 + L._EPS
@@ -989,16 +989,16 @@ def engine_for(design: DriveDesign, controller: str, *, feedforward: bool = True
     """The compiled engine of ``design`` and ``controller``, the sources generated once.
 
     The sources go to ``<cache>/sources/<key>`` (default cache:
-    :func:`runtime.cengine.cache_dir`), keyed by the design's sha256, the controller, the
+    :func:`chairpilot.runtime.cengine.cache_dir`), keyed by the design's sha256, the controller, the
     feed-forward option and the toolbox and CasADi versions; a directory that is already there
     and validates is reused.
 
     Returns
     -------
-    runtime.cengine.CEngine
+    chairpilot.runtime.cengine.CEngine
     """
-    from runtime.cengine import CEngineError, cache_dir, load_engine, read_manifest
-    from runtime.version import __version__
+    from chairpilot.runtime.cengine import CEngineError, cache_dir, load_engine, read_manifest
+    from chairpilot.runtime.version import __version__
 
     ca = _casadi()
     root = cache if cache is not None else cache_dir()

@@ -7,7 +7,7 @@ half of v_max the chair's inputs saturate and hide the loop's overshoot, while t
 a chair makes all day show it whole (measured on the reference design's PID v loop: 8.1 % at
 0.5 v_max, 13.5 % at 0.02 v_max). So the comfort bounds are met on steps of every amplitude of
 :data:`COMFORT_AMPLITUDES` (fractions of v_max, and of w_max), raw and through the motion
-limiter (:func:`design.evaluation.comfort_figures`).
+limiter (:func:`chairpilot.design.evaluation.comfort_figures`).
 
 numpy only.
 

@@ -1,6 +1,6 @@
 """A design's blocks as python-control objects, and a chair model from python-control objects.
 
-Every transfer function and state-space block of a drive-level design (:class:`runtime.artefact
+Every transfer function and state-space block of a drive-level design (:class:`chairpilot.runtime.artefact
 .DriveDesign`) is available as a ``control.TransferFunction`` or ``control.StateSpace``
 (:func:`to_control`), so the whole of python-control applies to it: Bode and Nyquist plots,
 margins, step responses, interconnections. Continuous blocks have ``dt = 0``; discrete blocks
@@ -34,8 +34,8 @@ discretisation (present in every design); ``None`` (the default) the PID pair wh
 is trained, else the reference PI pair.
 
 :func:`model_from_control` goes the other way: a 2x2 continuous ``control.TransferFunction``
-(or ``StateSpace``) becomes a validated :class:`runtime.model.ChairModel`, checked by the same
-loader as a model file (:func:`runtime.model.parse_model`), with the other sections from a base
+(or ``StateSpace``) becomes a validated :class:`chairpilot.runtime.model.ChairModel`, checked by the same
+loader as a model file (:func:`chairpilot.runtime.model.parse_model`), with the other sections from a base
 model. :func:`model_text` writes any model as model-file text.
 
 Examples
@@ -61,10 +61,10 @@ from typing import Any
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.errors import ChairpilotError, ModelError
-from runtime.lti import TransferFunction
-from runtime.model import ChairModel, Plant, load_model, parse_model
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import ChairModel, Plant, load_model, parse_model
 
 from .rational import cancel_common
 
@@ -95,14 +95,14 @@ def tf(g: TransferFunction, dt: float | None = 0) -> Any:
 
     Parameters
     ----------
-    g : runtime.lti.TransferFunction
+    g : chairpilot.runtime.lti.TransferFunction
         coefficients in descending powers of s (or of z, with ``dt``).
     dt : float or None
         0: continuous; a period [s]: discrete.
 
     Examples
     --------
-    >>> from runtime.model import load_model
+    >>> from chairpilot.runtime.model import load_model
     >>> G = tf(load_model().plant.g11)
     >>> round(float(G.dcgain()), 3)
     1.4
@@ -219,7 +219,7 @@ def to_control(design: DriveDesign, block: str, *, controller: str | None = None
     Parameters
     ----------
     design : DriveDesign
-        from :func:`runtime.artefact.load_design` or :func:`chairpilot.api.derive_design`.
+        from :func:`chairpilot.runtime.artefact.load_design` or :func:`chairpilot.api.derive_design`.
     block : str
         one of :data:`BLOCKS`.
     controller : {"pid", "nn", "reference_pi"} or None
@@ -325,7 +325,7 @@ def _ss_to_tf(G: Any) -> Any:
 
 
 def plant_from_control(G: Any, *, source: str = "<python-control>") -> Plant:
-    """A 2x2 continuous python-control system as the chair's :class:`runtime.model.Plant`.
+    """A 2x2 continuous python-control system as the chair's :class:`chairpilot.runtime.model.Plant`.
 
     Parameters
     ----------
@@ -394,7 +394,7 @@ def model_text(model: ChairModel) -> str:
 
     Examples
     --------
-    >>> from runtime.model import load_model
+    >>> from chairpilot.runtime.model import load_model
     >>> m = load_model()
     >>> parse_model(model_text(m)).plant == m.plant
     True
@@ -429,7 +429,7 @@ def model_from_control(G: Any, *, base: ChairModel | None = None, ts: float | No
     """A chair model whose plant is the python-control system ``G``, validated as a file is.
 
     The model is written as model-file text (:func:`model_text`) and read back by the runtime's
-    own loader (:func:`runtime.model.parse_model`), so every check of a model file applies:
+    own loader (:func:`chairpilot.runtime.model.parse_model`), so every check of a model file applies:
     right-half-plane zeros of g11, implausible sampling, and so on.
 
     Parameters
@@ -457,7 +457,7 @@ def model_from_control(G: Any, *, base: ChairModel | None = None, ts: float | No
     Examples
     --------
     >>> import control
-    >>> from runtime.model import load_model
+    >>> from chairpilot.runtime.model import load_model
     >>> paper = load_model()
     >>> G = control.tf([[[1.4], [0.125]], [[0.1], [1.8]]],
     ...                [[[0.18, 1.025, 1.0], [0.06, 0.55, 1.0]],

@@ -5,20 +5,20 @@ P0 = G0 D is lower triangular, P0 = [[g11, 0], [g21, det G0 / g11]]; with V(s) =
 c = -P0_21 / P0_22, the compensated plant P_D = P0 V = diag(g11, P0_22) is diagonal, and the
 compensator that goes in front of the chair is K = D V = [[1 + d12 c, d12], [c, 1]].
 
-The algebra is exact rational arithmetic (:mod:`design.rational`); P0_22 is formed as
+The algebra is exact rational arithmetic (:mod:`chairpilot.design.rational`); P0_22 is formed as
 g22 + g21 d12 (which is det G0 / g11 without the extra common factors). An independent
 symbolic derivation in CasADi SX (:func:`symbolic_check`) re-derives D, V, P0 and P_D from the
 model entries and evaluates them, together with the exported rational d12 and c, on a frequency
 grid; triangularity and diagonality are then measured, not assumed.
 
-Refusals (docs/safety.md D2) raise :class:`design.errors.DesignError` naming the model file and the
+Refusals (docs/safety.md D2) raise :class:`chairpilot.design.errors.DesignError` naming the model file and the
 entry: g11 identically zero or with a zero in the closed right half-plane (d12 unstable), an
 improper d12 or c, a singular model (det G0 identically zero), P0_22 with a right-half-plane zero
 (c unstable).
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> dec = decouple(load_model().plant, source="paper.toml")
 >>> round(dec.d12.dcgain(), 4)
 -0.0893
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.lti import TransferFunction
-from runtime.model import Plant
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import Plant
 
 from . import rational as ra
 from .errors import DesignError

@@ -17,7 +17,7 @@
 
 Example
 -------
->>> from design.rational import tf
+>>> from chairpilot.design.rational import tf
 >>> d = discretise(tf([7.7778], [1.0, 5.6944, 5.5556]), 0.02)
 >>> round(d.b[1], 5), round(-d.a[1], 3)
 (0.0015, 1.89)
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.lti import StateSpace, TransferFunction, c2d_zoh, mimo_tf_to_ss, tf_to_ss
-from runtime.model import Plant
+from chairpilot.runtime.lti import StateSpace, TransferFunction, c2d_zoh, mimo_tf_to_ss, tf_to_ss
+from chairpilot.runtime.model import Plant
 
 from .errors import DesignError
 
@@ -94,7 +94,7 @@ def discretise(g: TransferFunction, ts: float, *, method: str = "zoh") -> Discre
 
     Examples
     --------
-    >>> from design.rational import tf
+    >>> from chairpilot.design.rational import tf
     >>> discretise(tf([1.0], [1.0, 1.0]), 0.1).a
     (1.0, -0.9048374180359595)
     """

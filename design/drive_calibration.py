@@ -24,7 +24,7 @@ starts at the first row with ground truth, each ends at the first row with groun
 ``segment`` seconds after its start, and the next starts there. A segment whose end lies beyond
 1.5 ``segment`` (a gap in the ground truth) is dropped and the next starts after the gap; the tail
 shorter than ``segment`` is not used. Every segment is re-anchored at the ground-truth pose of its
-start; the odometry (exact constant-curvature arcs, as :func:`runtime.odometry.pose_update`)
+start; the odometry (exact constant-curvature arcs, as :func:`chairpilot.runtime.odometry.pose_update`)
 integrates its tick increments with a candidate geometry, and the residual is the predicted end
 minus the ground truth at its end: the position (``residual="position"``, the default) or the
 whole pose (``residual="pose"``, the heading difference wrapped to (-pi, pi]).
@@ -74,7 +74,7 @@ of the held-out segments compared between the nominal and the calibrated geometr
 Example
 -------
 >>> import numpy as np
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> true, nominal = Geometry(0.3497, 0.3503, 0.53), Geometry(0.35, 0.35, 0.55)
 >>> log = simulate_drive_log(true, duration=60.0, ts=0.05)   # noise-free, exact ground truth
 >>> cal = DriveCalibration(nominal=nominal).fit([log])
@@ -95,9 +95,9 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from runtime.errors import ChairpilotWarning, ModelError
-from runtime.model import Geometry, load_model, parse_model
-from runtime.numerics import BATCH, sinc, wrap_angle
+from chairpilot.runtime.errors import ChairpilotWarning, ModelError
+from chairpilot.runtime.model import Geometry, load_model, parse_model
+from chairpilot.runtime.numerics import BATCH, sinc, wrap_angle
 
 from .errors import CalibrationError
 
@@ -149,7 +149,7 @@ class DriveLog:
         Time [s], strictly increasing.
     ticks_left, ticks_right : ndarray (n,) of int64, or of float
         Raw encoder counter values [counts] (they may wrap); float: counts from wheel angles
-        (a ROS 2 bag's joint states in radians, :mod:`design.bags`), which do not wrap.
+        (a ROS 2 bag's joint states in radians, :mod:`chairpilot.design.bags`), which do not wrap.
     pose_gt : ndarray (n, 3)
         Ground-truth pose (x [m], y [m], theta [rad]) of the axle midpoint; NaN rows where
         nothing was observed.
@@ -321,7 +321,7 @@ def _toml_value(v: Any) -> str:
 def load_log_model(path: str | Path | None) -> Geometry:
     """The nominal geometry and encoder of a model file (``None``: the paper's chair).
 
-    The file is validated by the runtime's loader (:func:`runtime.model.load_model`); a model
+    The file is validated by the runtime's loader (:func:`chairpilot.runtime.model.load_model`); a model
     file needs only ``[geometry]``. Unlike the runtime, the calibration from driving accepts a
     fractional ``ticks_per_rev`` (a gear ratio such as 43.7 x 64 counts): such a file is validated
     without that key, and the returned geometry carries the exact value.
@@ -334,7 +334,7 @@ def load_log_model(path: str | Path | None) -> Geometry:
 
     Raises
     ------
-    runtime.errors.ModelError
+    chairpilot.runtime.errors.ModelError
         naming the file and key.
     """
     if path is None:
@@ -799,7 +799,7 @@ class DriveCalibration:
 
     def to_artefact(self, *, provenance: dict | None = None) -> dict:
         """The calibration artefact document (kind ``chairpilot.calibration``), unsealed; write
-        it with :func:`runtime.artefact.dump_artefact`."""
+        it with :func:`chairpilot.runtime.artefact.dump_artefact`."""
         g, s = self.geometry_, self.std_
         doc = {
             "schema_version": 1,

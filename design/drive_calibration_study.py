@@ -1,6 +1,6 @@
 """The calibration-from-driving study of the design report (``chairpilot report``).
 
-What :class:`design.drive_calibration.DriveCalibration` is worth, measured on held-out data: each
+What :class:`chairpilot.design.drive_calibration.DriveCalibration` is worth, measured on held-out data: each
 dataset's segments (re-anchored at the ground truth at their start, :data:`SEGMENT_S` long) are
 predicted by a geometry fitted WITHOUT them, and their end-position errors are compared with
 those of the nominal geometry -- the residuals per segment before and after.
@@ -15,8 +15,8 @@ those of the nominal geometry -- the residuals per segment before and after.
   ``benchmarks/bench_drive_calibration.py`` prints the same comparison and more.
 * Otherwise the logs come from the simulated chair: the report's design drives the square and
   the door (PID pair) on a chair whose TRUE geometry differs from the nominal one
-  (:func:`simulation.bsp.simulated_true_geometry`, with wheel slip), ``simulate --log`` style
-  (:func:`simulation.harness.simulate_run`, the log read back by ``calibrate --logs``'s
+  (:func:`chairpilot.simulation.bsp.simulated_true_geometry`, with wheel slip), ``simulate --log`` style
+  (:func:`chairpilot.simulation.harness.simulate_run`, the log read back by ``calibrate --logs``'s
   reader); each log is predicted by the geometry fitted on the others, and the fit on all of
   them is checked against the truth.
 
@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.model import Geometry
+from chairpilot.runtime.model import Geometry
 
 from .drive_calibration import (DriveCalibration, DriveLog, load_log_model, read_drive_log,
                                 segment_end_errors)
@@ -211,9 +211,9 @@ def simulated_study(design, out_dir: str | Path, *, seed: int = 0, quick: bool =
                     segment: float = SEGMENT_S) -> DrivingStudy:
     """Leave one log out on logs of the simulated chair (see the module docstring); the logs
     are written under ``out_dir/drive_logs/``."""
-    from simulation.bsp import simulated_true_geometry
-    from simulation.harness import simulate_run
-    from simulation.sim_chair import SimChair
+    from chairpilot.simulation.bsp import simulated_true_geometry
+    from chairpilot.simulation.harness import simulate_run
+    from chairpilot.simulation.sim_chair import SimChair
 
     t0 = time.perf_counter()
     nominal = design.geometry if design.nominal_geometry is None else design.nominal_geometry

@@ -1,6 +1,6 @@
 """Exceptions of the design stage (each subclasses a built-in)."""
 
-from runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.errors import ChairpilotError, ModelError
 
 __all__ = ["ModelError", "DesignError", "CalibrationError", "TrainingError"]
 

@@ -1,8 +1,8 @@
 """Evaluation of the drive-level controllers on the FULL 2x2 chair with the compensator (S9).
 
 Everything here runs the same code as the chair: the closed drive loop of
-:mod:`simulation.drive_loop` (the runtime's :func:`runtime.drive.drive_step` on the exact sampled
-chair of :mod:`simulation.plant`, batched over a stack of family plants), so that nominal and
+:mod:`chairpilot.simulation.drive_loop` (the runtime's :func:`chairpilot.runtime.drive.drive_step` on the exact sampled
+chair of :mod:`chairpilot.simulation.plant`, batched over a stack of family plants), so that nominal and
 family results come from one vectorised simulation per test.
 
 * Time-domain tests (:func:`simulate_tests`): a velocity step and a ramp for each loop (the
@@ -27,7 +27,7 @@ family results come from one vectorised simulation per test.
   phase margins at the worst point. It is a frozen-operating-point check (each local loop is
   linear time-invariant), not a proof of stability of the nonlinear loop; the nonlinear loop is
   checked by the simulations themselves (bounded, converged).
-* Passenger comfort (:func:`comfort_report`, bounds in :mod:`design.bounds`): overshoot of a
+* Passenger comfort (:func:`comfort_report`, bounds in :mod:`chairpilot.design.bounds`): overshoot of a
   velocity step (the raw step of the tests and the commanded step through the runtime's motion
   limiter) and the chair's realised jerk on the commanded step, computed exactly from the
   continuous-time chair at both ends of every period (the jerk is continuous within a period,
@@ -40,14 +40,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.drive import DriveCoeffs, drive_coeffs
-from runtime.limits import limit_velocity, limiter_init, motion_limits
-from runtime.lti import mimo_tf_to_ss
-from runtime.model import Plant
-from simulation.drive_loop import DriveLoop, drive_loop_init, simulate_drive
-from simulation.family import design_family, family_plants
-from simulation.plant import SampledPlant, plant_init, plant_step
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.drive import DriveCoeffs, drive_coeffs
+from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
+from chairpilot.runtime.lti import mimo_tf_to_ss
+from chairpilot.runtime.model import Plant
+from chairpilot.simulation.drive_loop import DriveLoop, drive_loop_init, simulate_drive
+from chairpilot.simulation.family import design_family, family_plants
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_step
 
 from .comfort import COMFORT_AMPLITUDES, overshoot_pct
 from .bounds import (COMFORT_STEP, JERK_FACTOR, MS_MAX, MS_TOLERANCE, OVERSHOOT_BOUNDED,
@@ -248,7 +248,7 @@ def commanded_steps(design: DriveDesign, *, duration_s: float = 5.0,
     """The commanded comfort steps: targets (n, 2) [m/s, rad/s] of ``step_v`` and ``step_w``.
 
     A request of ``size`` x the loop's range (v_max, w_max) from sample 5 on, passed through the
-    runtime's motion limiter (:func:`runtime.limits.limit_velocity` with the design's limits:
+    runtime's motion limiter (:func:`chairpilot.runtime.limits.limit_velocity` with the design's limits:
     acceleration and jerk limited), which is what the drive loops receive on the chair.
     """
     lim = motion_limits(design.limits, design.geometry)
@@ -306,7 +306,7 @@ def chair_jerk(plants: list[Plant], command: np.ndarray, *, ts: float,
 
 
 def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
-    """The comfort jerk bounds (v [m/s^3], omega [rad/s^3]): :data:`design.bounds.JERK_FACTOR`
+    """The comfort jerk bounds (v [m/s^3], omega [rad/s^3]): :data:`chairpilot.design.bounds.JERK_FACTOR`
     x the model's ``jerk_max`` and ``angular_jerk_max``."""
     lim = design.limits
     return (JERK_FACTOR * float(lim.jerk_max), JERK_FACTOR * float(lim.angular_jerk_max))
@@ -317,12 +317,12 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
                     ) -> dict[str, np.ndarray]:
     """The comfort figures of one loop (0 = v, 1 = omega) on each of ``plants``: (N,) arrays,
     the largest over the step ``amplitudes`` (fractions of the loop's range,
-    :data:`design.comfort.COMFORT_AMPLITUDES`: small steps show the overshoot that the
+    :data:`chairpilot.design.comfort.COMFORT_AMPLITUDES`: small steps show the overshoot that the
     saturation of large ones hides).
 
     ``overshoot_raw_pct`` on the raw step of each amplitude (the target jumps),
     ``overshoot_commanded_pct`` on the commanded step (the same request through the runtime's
-    motion limiter, :func:`commanded_steps`), both :func:`design.comfort.overshoot_pct`, and
+    motion limiter, :func:`commanded_steps`), both :func:`chairpilot.design.comfort.overshoot_pct`, and
     ``jerk``, the chair's largest realised jerk on the commanded steps (:func:`chair_jerk`)
     [m/s^3 or rad/s^3]; ``by_amplitude``: (A, N) arrays of the three. With one plant,
     ``coeffs`` may carry per-run PID gains ((M, 2) kp, ki, kd): M candidates on that chair, in
@@ -359,7 +359,7 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
 def comfort_passed(design: DriveDesign, figures: dict[str, np.ndarray], loop: int
                    ) -> np.ndarray:
     """Which entries of :func:`comfort_figures` meet the comfort bounds (bool array): the jerk
-    bound, and the overshoot bound where it applies (:data:`design.bounds.OVERSHOOT_BOUNDED`)."""
+    bound, and the overshoot bound where it applies (:data:`chairpilot.design.bounds.OVERSHOOT_BOUNDED`)."""
     ok = figures["jerk"] <= jerk_bounds(design)[loop]
     if OVERSHOOT_BOUNDED[loop]:
         ok = ok & ((figures["overshoot_raw_pct"] <= OVERSHOOT_MAX_PCT)
@@ -373,7 +373,7 @@ def loop_comfort(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant], 
 
     The figures of :func:`comfort_figures` on the nominal chair and the largest over
     ``plants``; ``passed``: on the nominal chair the jerk <= the bound (:func:`jerk_bounds`)
-    and, for the v loop, both overshoots <= :data:`design.bounds.OVERSHOOT_MAX_PCT`
+    and, for the v loop, both overshoots <= :data:`chairpilot.design.bounds.OVERSHOOT_MAX_PCT`
     (``overshoot_bound``: None where it does not apply).
     """
     f = comfort_figures(design, coeffs, plants, loop)
@@ -399,7 +399,7 @@ def loop_comfort(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant], 
 
 def comfort_report(design: DriveDesign, controllers: dict[str, DriveCoeffs],
                    plants: list[Plant]) -> dict:
-    """Passenger comfort of each controller on velocity steps (bounds in :mod:`design.bounds`):
+    """Passenger comfort of each controller on velocity steps (bounds in :mod:`chairpilot.design.bounds`):
     ``{name: {"tests": {"step_v": ..., "step_w": ...}, "passed"}}`` with the figures of
     :func:`loop_comfort` for each loop."""
     out: dict = {}
@@ -515,9 +515,9 @@ def met_nn_inputs(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
     ``square_part`` of its duration: the start, the first side and the first rounded corner
     (its four sides and corners are the same manoeuvre, so the loops meet the same errors).
     """
-    from runtime.drive import nn_inputs
-    from runtime.trajectory import door_trajectory, reference_at, square_trajectory
-    from simulation.batch import batch_init, batch_loop, batch_step
+    from chairpilot.runtime.drive import nn_inputs
+    from chairpilot.runtime.trajectory import door_trajectory, reference_at, square_trajectory
+    from chairpilot.simulation.batch import batch_init, batch_loop, batch_step
 
     sc = coeffs.input_scale
     pts: list[list[np.ndarray]] = [[], []]
@@ -608,7 +608,7 @@ def evaluate(design: DriveDesign, *, seed: int = 0, n_corners: int = 64, n_sampl
 
 
 def bounds_check(design: DriveDesign, stability: dict, comfort: dict, local: dict) -> dict:
-    """Each controller against the design bounds (:mod:`design.bounds`), one record each.
+    """Each controller against the design bounds (:mod:`chairpilot.design.bounds`), one record each.
 
     ``{name: {"ms_max", "ms_bound", "ms_ok", "margins_ok", "comfort_ok", "passed"}}``; for
     the neural pair the sensitivity peak is the largest over its operating points

@@ -12,12 +12,12 @@
   after calibration; :func:`calibration_from_runs` the same from runs measured on a real chair.
 * :func:`montecarlo_experiment` -- a seeded Monte Carlo over the uncertainty family (corners and
   samples) for both tasks and both controllers, with the batched simulation of
-  :mod:`simulation.batch` (the runtime's own kernels on a batch axis).
+  :mod:`chairpilot.simulation.batch` (the runtime's own kernels on a batch axis).
 
 Every closed loop here runs the project's engines, never a loop of its own: the velocity loops
-:func:`simulation.drive_loop.simulate_drive`, the path following :func:`simulation.harness.
-simulate_run` (one chair, the full runtime loop) and :func:`simulation.batch.simulate_batch`
-(a batch of chairs); cross-track errors are :func:`runtime.metrics.point_to_polyline`.
+:func:`chairpilot.simulation.drive_loop.simulate_drive`, the path following :func:`chairpilot.simulation.harness.
+simulate_run` (one chair, the full runtime loop) and :func:`chairpilot.simulation.batch.simulate_batch`
+(a batch of chairs); cross-track errors are :func:`chairpilot.runtime.metrics.point_to_polyline`.
 
 Everything is computed here from the design artefact and the model; nothing is typed in.
 """
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.artefact import DriveDesign, dump_artefact
-from runtime.model import ChairModel, Geometry
+from chairpilot.runtime.artefact import DriveDesign, dump_artefact
+from chairpilot.runtime.model import ChairModel, Geometry
 
 __all__ = [
     "DecouplingAnalysis",
@@ -112,7 +112,7 @@ def _simulate_compensated(design: DriveDesign, n: int, *, with_compensator: bool
     no saturation)."""
     import control
 
-    from simulation.plant import SampledPlant
+    from chairpilot.simulation.plant import SampledPlant
 
     p = SampledPlant.from_plant(design.plant, design.ts, u_max=(1e9, 1e9))
     sys = control.ss(p.A, p.B, p.C, p.D, design.ts)
@@ -201,7 +201,7 @@ def training_stage(design: DriveDesign, out_dir: Path, *, seed: int = 0,
 
 
 def _train_document(design: DriveDesign, *, seed: int) -> dict:
-    """The trained design document: :func:`design.acceptance.train_design` (NN
+    """The trained design document: :func:`chairpilot.design.acceptance.train_design` (NN
     training, both PID designs, S9 verification and the evaluation over the family)."""
     from .acceptance import train_design
     from .training import NeuralTrainer
@@ -217,13 +217,13 @@ class CalibrationExperiment:
     """The bidirectional-square calibration of the report.
 
     ``nominal`` is the odometry geometry (the model's), ``fit`` the fitted
-    :class:`design.calibration.SquareCalibration`, ``calibrated`` its geometry. ``truth`` says
+    :class:`chairpilot.design.calibration.SquareCalibration`, ``calibrated`` its geometry. ``truth`` says
     what ``true`` is: ``"simulated"`` -- the simulated chair's true geometry, the ground truth
-    the runs were simulated with (:func:`simulation.bsp.simulated_true_geometry`; for the
+    the runs were simulated with (:func:`chairpilot.simulation.bsp.simulated_true_geometry`; for the
     paper's chair its result (3.7)); ``"fitted"`` -- the runs were measured on a real chair
     (``measured``), whose true geometry is unknown, and the simulations take the fitted geometry
     as the chair's. ``before``/``after`` are the bidirectional-square runs
-    (simulation.bsp.BspResult) on the chair with ``true`` with nominal and with calibrated
+    (chairpilot.simulation.bsp.BspResult) on the chair with ``true`` with nominal and with calibrated
     odometry.
     """
 
@@ -231,7 +231,7 @@ class CalibrationExperiment:
     nominal: Geometry
     calibrated: Geometry
     fit: object
-    artefact: object  # runtime.artefact.CalibrationResult
+    artefact: object  # chairpilot.runtime.artefact.CalibrationResult
     before: object
     after: object
     side: float
@@ -240,7 +240,7 @@ class CalibrationExperiment:
     runs_path: Path
     artefact_path: Path
     truth: str = "simulated"
-    measured: tuple = ()  # design.calibration.Run of a real chair (truth == "fitted")
+    measured: tuple = ()  # chairpilot.design.calibration.Run of a real chair (truth == "fitted")
 
     @property
     def simulated(self) -> bool:
@@ -266,14 +266,14 @@ def calibration_experiment(model: ChairModel, out_dir: Path, *, seed: int = 0,
     at 0.3 m/s.
 
     The simulated chair's TRUE geometry is the model's nominal geometry with the paper's
-    deviations (:func:`simulation.bsp.simulated_true_geometry`: for the paper's chair its
+    deviations (:func:`chairpilot.simulation.bsp.simulated_true_geometry`: for the paper's chair its
     calibrated geometry (3.7)); it drives by odometry with the nominal geometry, with typical
     non-systematic errors (``noise``, seeded). The runs are written to ``runs.csv`` (with their
     side and nominal geometry), fitted by the least squares
-    (:class:`design.calibration.SquareCalibration`) and the result written to
+    (:class:`chairpilot.design.calibration.SquareCalibration`) and the result written to
     ``calibration.json``; the square is then driven again with the calibrated odometry.
     """
-    from simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
+    from chairpilot.simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
                                 write_runs_csv)
 
     from .calibration import SquareCalibration, read_runs
@@ -306,15 +306,15 @@ def calibration_from_runs(model: ChairModel, out_dir: Path, runs_file: str | Pat
     """The calibration of a real chair from its measured runs (a runs CSV).
 
     The runs must have been driven with the model's nominal geometry and, when the file records
-    them, on the square side ``side`` (:func:`design.calibration.runs_side`,
-    :func:`design.calibration.check_runs_nominal`). The file is copied to ``runs.csv``, the fit
+    them, on the square side ``side`` (:func:`chairpilot.design.calibration.runs_side`,
+    :func:`chairpilot.design.calibration.check_runs_nominal`). The file is copied to ``runs.csv``, the fit
     written to ``calibration.json``. The true geometry of a real chair is unknown: the figures'
     squares are simulated (noise-free, up to ``max_runs`` per direction) on a chair with the
     fitted geometry, with nominal and with calibrated odometry -- a prediction, not a
     measurement.
     """
-    from runtime.atomicfile import write_text_atomic
-    from simulation.bsp import bidirectional_square
+    from chairpilot.runtime.atomicfile import write_text_atomic
+    from chairpilot.simulation.bsp import bidirectional_square
 
     from .calibration import SquareCalibration, check_runs_nominal, read_runs_file, runs_side
 
@@ -368,11 +368,11 @@ def drive_targets(ts: float, *, v_step: float = 0.5, w_step: float = 0.5) -> np.
 
 
 def _drive_run(design: DriveDesign, plants, target: np.ndarray, controller: str) -> np.ndarray:
-    """Closed velocity loops of a stack of plants (:func:`simulation.drive_loop.simulate_drive`,
+    """Closed velocity loops of a stack of plants (:func:`chairpilot.simulation.drive_loop.simulate_drive`,
     the sampled output measured), (N, n, 2)."""
-    from runtime.drive import drive_coeffs
-    from simulation.drive_loop import DriveLoop, simulate_drive
-    from simulation.plant import SampledPlant
+    from chairpilot.runtime.drive import drive_coeffs
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
 
     sp = SampledPlant.stack(list(plants), design.ts, u_max=design.limits.u_max)
     run = simulate_drive(DriveLoop(drive_coeffs(design, controller), sp), target)
@@ -381,7 +381,7 @@ def _drive_run(design: DriveDesign, plants, target: np.ndarray, controller: str)
 
 def _loop_scores(t: np.ndarray, target: np.ndarray, y: np.ndarray) -> dict:
     """IAE [unit s] per loop and the largest overshoot over the step [-], per loop
-    (:func:`design.comfort.overshoot_pct`)."""
+    (:func:`chairpilot.design.comfort.overshoot_pct`)."""
     from .comfort import overshoot_pct
 
     dt = t[1] - t[0]
@@ -390,7 +390,7 @@ def _loop_scores(t: np.ndarray, target: np.ndarray, y: np.ndarray) -> dict:
     for j, (t_on, t_off) in enumerate(((1.0, 7.0), (4.0, 10.0))):
         m = (t >= t_on) & (t < t_off)
         lvl = target[m, j].max()
-        # the one definition of overshoot (design.comfort), as a fraction
+        # the one definition of overshoot (chairpilot.design.comfort), as a fraction
         over.append(overshoot_pct(y[..., m, j], lvl, axis=-1) / 100.0)
     return {"iae_v": iae[..., 0], "iae_w": iae[..., 1], "overshoot_v": over[0],
             "overshoot_w": over[1]}
@@ -399,7 +399,7 @@ def _loop_scores(t: np.ndarray, target: np.ndarray, y: np.ndarray) -> dict:
 def drive_experiment(design: DriveDesign, model: ChairModel, *, seed: int = 0,
                      quick: bool = False) -> DriveExperiment:
     """NN vs PID velocity loops on the nominal chair and over the uncertainty family."""
-    from simulation.family import PlantFamily, family_plants
+    from chairpilot.simulation.family import PlantFamily, family_plants
 
     target = drive_targets(design.ts)
     t = design.ts * np.arange(len(target))
@@ -422,7 +422,7 @@ def drive_experiment(design: DriveDesign, model: ChairModel, *, seed: int = 0,
 
 
 def _c_evaluation(design: DriveDesign, model: ChairModel, *, seed: int, quick: bool) -> dict:
-    """Engineer C's NN-vs-PID evaluation (:func:`design.evaluation.evaluate`: time-domain tests
+    """Engineer C's NN-vs-PID evaluation (:func:`chairpilot.design.evaluation.evaluate`: time-domain tests
     and stability margins over the family); an empty dict when unavailable."""
     if design.evaluation is not None:  # computed by the training stage of this run
         return design.evaluation.to_dict()
@@ -445,17 +445,17 @@ def montecarlo_experiment(design: DriveDesign, model: ChairModel, *, seed: int =
     :data:`MC_QUICK`); ``trajectories`` = {"square": ..., "door": ...} the default tasks.
 
     Returns ``{"n_plants", "n_corners", "n_samples", "time_s", "square": {ctrl: metrics},
-    "door": {ctrl: metrics}}`` with (N,) arrays per metric (simulation.batch.BatchResult).
+    "door": {ctrl: metrics}}`` with (N,) arrays per metric (chairpilot.simulation.batch.BatchResult).
     """
-    from simulation.family import PlantFamily, family_plants
-    from runtime.trajectory import door_trajectory, square_trajectory
+    from chairpilot.simulation.family import PlantFamily, family_plants
+    from chairpilot.runtime.trajectory import door_trajectory, square_trajectory
 
-    from simulation.batch import simulate_batch
+    from chairpilot.simulation.batch import simulate_batch
 
     nc, ns = sizes or (MC_QUICK if quick else MC_FULL)
     fam = PlantFamily(design.plant, model.uncertainty)
     plants = family_plants(fam, n_corners=nc, n_samples=ns, seed=seed)
-    from simulation.plant import SampledPlant
+    from chairpilot.simulation.plant import SampledPlant
 
     sp = SampledPlant.stack(plants, design.ts, u_max=design.limits.u_max)
     wb = design.geometry.wheelbase
@@ -496,7 +496,7 @@ class TrackingRun:
     TRUE pose, ``odometry`` (n, 3) what the odometry believed, ``cross_track`` (n,) distance of
     the true pose to the reference path [m] and ``signed_cross_track`` (n,) with the sign of the
     side (left positive), ``clearance`` (n,) footprint-to-door-frame distance near the wall
-    (NaN elsewhere; door task only), ``metrics`` the runtime.metrics document and
+    (NaN elsewhere; door task only), ``metrics`` the chairpilot.runtime.metrics document and
     ``loop_stats`` the loop's counters and step timing.
     """
 
@@ -517,7 +517,7 @@ def tracking_run(design: DriveDesign, model: ChairModel, traj, *, controller: st
                  true_geometry: Geometry | None = None, odometry_geometry: Geometry | None = None,
                  seed: int = 0) -> TrackingRun:
     """One run of ``traj`` through the code of ``chairpilot simulate``
-    (:func:`simulation.harness.simulate_run`: runtime.loop over simulation.sim_chair, metrics on the
+    (:func:`chairpilot.simulation.harness.simulate_run`: chairpilot.runtime.loop over chairpilot.simulation.sim_chair, metrics on the
     true pose).
 
     Parameters
@@ -526,7 +526,7 @@ def tracking_run(design: DriveDesign, model: ChairModel, traj, *, controller: st
         trained design; the simulated chair has its (nominal) plant.
     model : ChairModel
         the chair model (limits of the simulated chair).
-    traj : runtime.trajectory.Trajectory
+    traj : chairpilot.runtime.trajectory.Trajectory
     controller : {"nn", "pid"}
     true_geometry : Geometry, optional
         the simulated chair's TRUE geometry (default: the design's nominal geometry).
@@ -535,9 +535,9 @@ def tracking_run(design: DriveDesign, model: ChairModel, traj, *, controller: st
     seed : int
         seed of the simulated chair.
     """
-    from simulation.harness import simulate_run
-    from simulation.sim_chair import SimChair
-    from runtime.metrics import door_clearance, extended_path, point_to_polyline
+    from chairpilot.simulation.harness import simulate_run
+    from chairpilot.simulation.sim_chair import SimChair
+    from chairpilot.runtime.metrics import door_clearance, extended_path, point_to_polyline
 
     chair = SimChair(plant=design.plant, geometry=true_geometry or design.geometry,
                      ts=design.ts, limits=design.limits, seed=seed)
@@ -546,7 +546,7 @@ def tracking_run(design: DriveDesign, model: ChairModel, traj, *, controller: st
     recs = run.result.records
     q = run.truth[:, :3]
     odo = np.array([(r.x, r.y, r.theta) for r in recs])
-    # as runtime.metrics (+ left of the path's direction, - right)
+    # as chairpilot.runtime.metrics (+ left of the path's direction, - right)
     signed = point_to_polyline(q[:, :2], extended_path(traj.path_xy), signed=True)
     dist = np.abs(signed)
     clearance = None
@@ -577,7 +577,7 @@ def tracking_experiments(design: DriveDesign, model: ChairModel, *, seed: int = 
     "door": {ctrl: TrackingRun}, "calibration": {"before"|"after": {task: {ctrl: TrackingRun}}}}``
     (``"calibration"`` only with ``calibration``).
     """
-    from runtime.trajectory import door_trajectory, square_trajectory
+    from chairpilot.runtime.trajectory import door_trajectory, square_trajectory
 
     wb = design.geometry.wheelbase
     trajs = {"square": square_trajectory(limits=design.limits, wheelbase=wb),

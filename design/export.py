@@ -1,14 +1,14 @@
 """The drive-level design stage end to end: derive, reduce, sample, verify, audit, export.
 
 :func:`build_design` builds the design as the artefact's typed records
-(:class:`runtime.artefact.DriveDesign` and its sections) and returns its unsealed document;
+(:class:`chairpilot.runtime.artefact.DriveDesign` and its sections) and returns its unsealed document;
 :func:`export_design` seals, validates (runtime loader) and writes it atomically, and returns the
-loaded :class:`runtime.artefact.DriveDesign`. Nothing is written for a model that is refused or a
+loaded :class:`chairpilot.runtime.artefact.DriveDesign`. Nothing is written for a model that is refused or a
 design that does not verify (S9, D2).
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> doc = build_design(load_model())                  # doctest: +SKIP
 >>> doc["verification"]["passed"], doc["compensator"]["method"]   # doctest: +SKIP
 (True, 'tustin')
@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.artefact import (AuditRow, Compensator, CompensatorCandidate, Decoupled,
+from chairpilot.runtime.artefact import (AuditRow, Compensator, CompensatorCandidate, Decoupled,
                               Decoupler, Discrete, DiscreteFilter, DriveDesign, Feedforward,
                               Jacobian, Precompensator, Provenance, Reduction, Verification,
                               dump_artefact)
-from runtime.model import ChairModel
-from runtime.schema import freeze_json
+from chairpilot.runtime.model import ChairModel
+from chairpilot.runtime.schema import freeze_json
 
 from . import discretise as dz
 from .audit import is_paper_plant, paper_audit
@@ -45,7 +45,7 @@ STEPS = ("decouple", "reduce", "discretise", "verify", "audit")
 
 def toolbox_version() -> str:
     """The toolbox version recorded in every artefact's provenance."""
-    from runtime.version import __version__
+    from chairpilot.runtime.version import __version__
 
     return __version__
 
@@ -85,7 +85,7 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
     Parameters
     ----------
     model : ChairModel
-        from :func:`runtime.model.load_model` (needs ``plant``).
+        from :func:`chairpilot.runtime.model.load_model` (needs ``plant``).
     progress : object with ``update(n, note=)``, optional
         advanced once per step of :data:`STEPS`.
     rtol, max_error : float
@@ -95,7 +95,7 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
     tracker : {None, "design", "paper"}
         ``"paper"``: the paper's tracking gains as given; otherwise a model file's
         ``[tracker]`` is used as given and, without one, the gains are optimised for the chair
-        when it is trained (:func:`design.tracker_design.tracker_choice`).
+        when it is trained (:func:`chairpilot.design.tracker_design.tracker_choice`).
 
     Returns
     -------
@@ -199,7 +199,7 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
 
 
 def _paper_tracker():
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     return load_model().tracker
 

@@ -44,7 +44,7 @@ reflective within bounds, finite-difference Jacobian) on the residual y_i - yhat
 log; for given time constants the gains K_i1, K_i2 enter linearly and are solved for (variable
 projection). The two outputs separate (v depends on g11, g12 only). The time constants are
 held within [tau_min, the longest log]: tau_min is the fastest a model file sampled at the
-base model's period accepts (ts <= :data:`runtime.model.TS_PER_TIME_CONSTANT` tau); an entry
+base model's period accepts (ts <= :data:`chairpilot.runtime.model.TS_PER_TIME_CONSTANT` tau); an entry
 held there is reported.
 
 Initialisation does not depend on luck:
@@ -101,9 +101,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.errors import ChairpilotError, ModelError
-from runtime.lti import TransferFunction, expm, tf_to_ss
-from runtime.model import (ENTRY_NAMES, TS_PER_TIME_CONSTANT, TS_RANGE, UNCERTAINTY_MAX, ChairModel,
+from chairpilot.runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.lti import TransferFunction, expm, tf_to_ss
+from chairpilot.runtime.model import (ENTRY_NAMES, TS_PER_TIME_CONSTANT, TS_RANGE, UNCERTAINTY_MAX, ChairModel,
                            Plant, Uncertainty, load_model, parse_model)
 
 __all__ = [
@@ -282,7 +282,7 @@ def _uniform_period(t: np.ndarray, lines: Sequence[int], source: str) -> float:
 
 
 def check_log_period(ts: float, source: str) -> None:
-    """Refuse a log period the runtime loop cannot run at (:data:`runtime.model.TS_RANGE`),
+    """Refuse a log period the runtime loop cannot run at (:data:`chairpilot.runtime.model.TS_RANGE`),
     and say so when the time column looks like milliseconds (SAFETY D6)."""
     lo, hi = TS_RANGE
     if lo <= ts * (1 + 1e-9) and ts <= hi * (1 + 1e-9):

@@ -9,7 +9,7 @@
   constants), the fits per log and output, the family, the starts, the data's provenance.
 
 matplotlib with the Agg backend; every figure's data is written beside it (JSON), every file
-atomically (:func:`design.report_figures.save_figure`, :mod:`runtime.atomicfile`).
+atomically (:func:`chairpilot.design.report_figures.save_figure`, :mod:`chairpilot.runtime.atomicfile`).
 
 The design report's identification section (``chairpilot report``) is the same page in one
 section: :func:`identification_study` generates the experiments on a simulated chair -- the
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.atomicfile import write_text_atomic
-from runtime.model import ENTRY_NAMES, ChairModel, Plant, Uncertainty
-from simulation.family import PlantFamily, family_plants
+from chairpilot.runtime.atomicfile import write_text_atomic
+from chairpilot.runtime.model import ENTRY_NAMES, ChairModel, Plant, Uncertainty
+from chairpilot.simulation.family import PlantFamily, family_plants
 
 from .identify import ChairIdentifier, Experiment
 from .report import ReportPage, Section, render_html
@@ -277,14 +277,14 @@ def identification_study(model: ChairModel, out_dir: str | Path, *, seed: int = 
     family +-:data:`STUDY_LOAD` around it (drawn with ``seed``: load and floor vary between
     experiments), with encoder quantisation and :data:`STUDY_NOISE` noise on each wheel's
     increment. The signals are those ``chairpilot excite`` plans (PRBS, seeded) and run through
-    the same runner (:func:`runtime.excite.run_excitation`); :data:`STUDY_FULL` or
+    the same runner (:func:`chairpilot.runtime.excite.run_excitation`); :data:`STUDY_FULL` or
     :data:`STUDY_QUICK` estimation experiments and one validation experiment. Writes the logs
     (``identify/excite_NN.csv``) and the identified model file (``identify/identified.toml``)
     under ``out_dir``.
     """
-    from runtime.clock import SimClock
-    from runtime.excite import excite_config, plan_excitation, run_excitation
-    from simulation.sim_chair import SimChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.excite import excite_config, plan_excitation, run_excitation
+    from chairpilot.simulation.sim_chair import SimChair
 
     from .identify import IdentificationError, read_experiment
 

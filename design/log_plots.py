@@ -1,5 +1,5 @@
 """Figures of a run log: the CSV that ``chairpilot simulate --log`` and ``chairpilot run --log``
-write (:mod:`runtime.log`; every column is described in ``docs/log.md``).
+write (:mod:`chairpilot.runtime.log`; every column is described in ``docs/log.md``).
 
 * :func:`load_run_log` reads and validates a log into a :class:`RunLog` (one line naming the
   file, the line and the column for anything that is not a chairpilot run log);
@@ -15,7 +15,7 @@ log, the chair's true pose; with ``door`` the door task's wall and the chair's f
 cross-track error over time (distance to the logged reference path, for each pose), v and w
 against their targets (reference, tracker target, limited target), the drive inputs (chair
 inputs u1, u2 and the loop outputs u_v, u_w), the supervisor's lifecycle state and mode as a
-step plot, and one row per flag bit raised (``runtime.supervisor.FLAG_*``) and per bad encoder
+step plot, and one row per flag bit raised (``chairpilot.runtime.supervisor.FLAG_*``) and per bad encoder
 frame. A log of a real chair has no ground truth; its figures show the odometry alone.
 
 matplotlib (Agg, object-oriented API, no pyplot state) is imported inside the functions.
@@ -43,18 +43,18 @@ from types import MappingProxyType
 
 import numpy as np
 
-from runtime.collision import Action, MonitorConfig
-from runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
+from chairpilot.runtime.collision import Action, MonitorConfig
+from chairpilot.runtime.atomicfile import OutputError, check_output_path, write_bytes_atomic, \
     write_text_atomic
-from runtime.log import LogError, read_log
-from runtime.mcaplog import read_mcap_log
-from runtime.loop import FAULT_FLAGS, StepRecord
-from runtime.metrics import extended_path, footprint_corners, min_door_clearance, \
+from chairpilot.runtime.log import LogError, read_log
+from chairpilot.runtime.mcaplog import read_mcap_log
+from chairpilot.runtime.loop import FAULT_FLAGS, StepRecord
+from chairpilot.runtime.metrics import extended_path, footprint_corners, min_door_clearance, \
     point_to_polyline
-from runtime.supervisor import FRAME_BAD, FRAME_MISSING, Lifecycle, Mode, flag_names
-from runtime.trajectory import Door, Footprint
-from runtime.world import World
-from simulation.harness import TRUTH_FIELDS
+from chairpilot.runtime.supervisor import FRAME_BAD, FRAME_MISSING, Lifecycle, Mode, flag_names
+from chairpilot.runtime.trajectory import Door, Footprint
+from chairpilot.runtime.world import World
+from chairpilot.simulation.harness import TRUTH_FIELDS
 
 __all__ = ["REQUIRED_COLUMNS", "OUTPUT_KINDS", "CHORD_TOLERANCE", "CHORD_SPACING", "RunLog", "LogSummary", "load_run_log",
            "cross_track", "reference_polyline", "flag_label", "summarise", "draw_path", "draw_cross_track", "draw_v",
@@ -62,7 +62,7 @@ __all__ = ["REQUIRED_COLUMNS", "OUTPUT_KINDS", "CHORD_TOLERANCE", "CHORD_SPACING
            "path_figure", "signals_figure", "png_bytes", "log_page_html", "output_kind",
            "write_log_plot"]
 
-#: the columns a log needs to be plotted (the others of ``runtime.loop.StepRecord`` and the
+#: the columns a log needs to be plotted (the others of ``chairpilot.runtime.loop.StepRecord`` and the
 #: ground truth add traces when present)
 REQUIRED_COLUMNS = ("t", "x_r", "y_r", "x", "y", "v", "w", "v_c", "w_c", "u1", "u2", "state",
                     "mode", "flags")
@@ -91,13 +91,13 @@ class RunLog:
     ----------
     source : the file it was read from
     columns : every numeric column by name (float arrays, NaN for empty cells)
-    state : (n,) the supervisor's lifecycle state per row (``runtime.supervisor.Lifecycle``
+    state : (n,) the supervisor's lifecycle state per row (``chairpilot.runtime.supervisor.Lifecycle``
         values)
-    mode : (n,) the mode inside ACTIVE ("" outside; ``runtime.supervisor.Mode`` values)
-    flags : (n,) int, the bits of ``runtime.supervisor.FLAG_*``
+    mode : (n,) the mode inside ACTIVE ("" outside; ``chairpilot.runtime.supervisor.Mode`` values)
+    flags : (n,) int, the bits of ``chairpilot.runtime.supervisor.FLAG_*``
     cut_line : the line of a log cut off mid-row (a killed run: its last line has no line
         end), left out; None for a complete log
-    monitor : (n,) the collision monitor's action per row (``runtime.collision.Action``
+    monitor : (n,) the collision monitor's action per row (``chairpilot.runtime.collision.Action``
         values, "" without a monitor; all "" in a log without the column)
     """
 
@@ -234,7 +234,7 @@ def _ends_mid_row(p: Path) -> bool:
 
 def _read_complete_rows(p: Path) -> tuple[dict[str, np.ndarray], int]:
     """The columns of a log cut off mid-row, without its last (partial) line, and that
-    line's number; cells become columns by :func:`runtime.log.read_log`'s rule (float where
+    line's number; cells become columns by :func:`chairpilot.runtime.log.read_log`'s rule (float where
     every cell is a number, empty cells NaN; text otherwise)."""
     try:
         with open(p, newline="") as f:
@@ -273,7 +273,7 @@ def load_run_log(path: str | Path) -> RunLog:
 
     Raises
     ------
-    runtime.log.LogError
+    chairpilot.runtime.log.LogError
         the file is missing or unreadable, is not a run log, lacks one of
         :data:`REQUIRED_COLUMNS`, has no rows, or a cell is not what its column holds (the
         message names the file, the line and the column). A log whose last line has no line
@@ -344,7 +344,7 @@ def cross_track(log: RunLog) -> dict[str, np.ndarray]:
     """Cross-track error per row [m]: the distance of each pose to the logged reference path.
 
     The reference path is :func:`reference_polyline` with its ends extended straight (as
-    :func:`runtime.metrics.path_metrics` does), so that running past the end is not counted as
+    :func:`chairpilot.runtime.metrics.path_metrics` does), so that running past the end is not counted as
     lateral error. Computed once per log. Returns {"odometry": (n,)[, "true": (n,)]}.
     """
     return log.cross_track_m
@@ -375,7 +375,7 @@ class LogSummary:
         odometry pose [m] (NaN without a reference)
     max_cross_track_odometry_m : of the odometry pose [m]
     final_state, final_mode : the supervisor's state and mode in the last row
-    faults : names of the fault flags raised (``runtime.loop.FAULT_FLAGS``), in bit order
+    faults : names of the fault flags raised (``chairpilot.runtime.loop.FAULT_FLAGS``), in bit order
     flags : names of every flag raised, in bit order
     first_fault_s : loop time of the first fault flag [s] (None: none)
     bad_frames, missing_frames : encoder frames classified bad / missing
@@ -466,7 +466,7 @@ def _flags_seen(flags: np.ndarray) -> tuple[int, ...]:
 
 
 def flag_label(bit: int) -> str:
-    """The flag's name (``runtime.supervisor.flag_names``) or ``bit N`` for an unknown bit."""
+    """The flag's name (``chairpilot.runtime.supervisor.flag_names``) or ``bit N`` for an unknown bit."""
     names = flag_names(1 << bit)
     return names[0] if names else f"bit {bit}"
 
@@ -560,7 +560,7 @@ def _footprints(ax, q: np.ndarray, door: Door, footprint: Footprint, colour: str
 def _world_map(ax, log: RunLog, world: World, footprint: Footprint) -> None:
     """The world's obstacles, and where the collision monitor started a stop: the footprint,
     its stop zone and the scan a lidar at that pose sees (cast from the world)."""
-    from simulation.lidar import Lidar
+    from chairpilot.simulation.lidar import Lidar
 
     for i, o in enumerate(world.obstacles):
         xy = np.asarray(o.polygon + o.polygon[:1])
@@ -876,7 +876,7 @@ def output_kind(out: str | Path) -> str:
 
     Raises
     ------
-    runtime.atomicfile.OutputError
+    chairpilot.runtime.atomicfile.OutputError
         any other extension.
     """
     kind = OUTPUT_KINDS.get(Path(out).suffix.lower())
@@ -918,7 +918,7 @@ def write_log_plot(log_path: str | Path, out: str | Path | None = None, *,
 
     Raises
     ------
-    runtime.log.LogError, runtime.atomicfile.OutputError
+    chairpilot.runtime.log.LogError, chairpilot.runtime.atomicfile.OutputError
         bad log or output path; nothing is written (the output is written atomically, after
         every check).
     """

@@ -1,17 +1,17 @@
 """The NMPC tracker's design: the drive-level lag, the parameters, the optimum (CasADi + Ipopt).
 
 * :func:`fit_lag` fits each drive loop's closed-loop response (target -> measured, the design's
-  controller on the nominal sampled chair, :mod:`simulation.drive_loop`) with a second-order lag
+  controller on the nominal sampled chair, :mod:`chairpilot.simulation.drive_loop`) with a second-order lag
   ``y'' = wn^2 (u - y) - 2 zeta wn y'`` sampled with a zero-order hold (scipy least squares);
-* :func:`nmpc_params` gives the frozen :class:`runtime.nmpc.NmpcParams` of a design (horizon,
+* :func:`nmpc_params` gives the frozen :class:`chairpilot.runtime.nmpc.NmpcParams` of a design (horizon,
   tolerances, the chair's limits, the solver's fixed iteration count) and :func:`with_nmpc`
   the design with them as ``tracker.nmpc``;
 * :func:`optimal_plan` solves the same optimal-control problem to convergence (Opti, multiple
   shooting, Ipopt): the reference against which the runtime's fixed-iteration scheme is
   checked (tests).
 
-The runtime scheme itself (numpy) is :mod:`runtime.nmpc`; its generated C is built in
-:mod:`design.codegen`. casadi and scipy are imported inside the functions that need them.
+The runtime scheme itself (numpy) is :mod:`chairpilot.runtime.nmpc`; its generated C is built in
+:mod:`chairpilot.design.codegen`. casadi and scipy are imported inside the functions that need them.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from runtime.artefact import DriveDesign, PidPair
-from runtime.drive import drive_coeffs
-from runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
+from chairpilot.runtime.artefact import DriveDesign, PidPair
+from chairpilot.runtime.drive import drive_coeffs
+from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
                           NmpcWeights, feasible_previous)
 
 from .errors import DesignError
@@ -91,12 +91,12 @@ def fit_lag(design: DriveDesign, controller: str = "pid", *, feedforward: bool =
     ----------
     design : a loaded design (``controller`` "nn" needs the trained pair; "pid" uses the
         design's PID pair, or its reference PI pair before training)
-    feedforward : as the loop runs (:func:`runtime.drive.drive_coeffs`)
+    feedforward : as the loop runs (:func:`chairpilot.runtime.drive.drive_coeffs`)
     """
     from scipy.optimize import least_squares
 
-    from simulation.drive_loop import DriveLoop, simulate_drive
-    from simulation.plant import SampledPlant
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
 
     d = _design_with_pid(design) if controller == "pid" else design
     coeffs = drive_coeffs(d, controller, adapt=False, feedforward=feedforward)
@@ -154,7 +154,7 @@ def with_nmpc(design: DriveDesign, params: NmpcParams) -> DriveDesign:
 # --------------------------------------------------------------------------- the optimum
 
 def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2):
-    """The cost's residuals as CasADi expressions (the same as runtime.nmpc's)."""
+    """The cost's residuals as CasADi expressions (the same as chairpilot.runtime.nmpc's)."""
     w, n, ts = p.weights, p.horizon, p.ts
     terms = []
     for k in range(1, n + 1):
@@ -194,7 +194,7 @@ def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1
     Parameters
     ----------
     p, s0 (7,), ref (N+1, 5) (theta on s0's turn), u_prev, u_prev2 (2,) as in
-    :func:`runtime.nmpc.nmpc_solve` (u_prev2 defaults to u_prev).
+    :func:`chairpilot.runtime.nmpc.nmpc_solve` (u_prev2 defaults to u_prev).
 
     Returns
     -------

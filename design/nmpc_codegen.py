@@ -3,17 +3,17 @@
 ``chairpilot codegen --tracker nmpc`` writes, for the design's ``tracker.nmpc``:
 
 * ``chairpilot_nmpc.c`` / ``.h``: CasADi's C99 code of one real-time iteration -- the same
-  steps as :func:`runtime.nmpc.nmpc_solve`: the Gauss-Newton linearisation about the shifted
+  steps as :func:`chairpilot.runtime.nmpc.nmpc_solve`: the Gauss-Newton linearisation about the shifted
   plan (multiple shooting), the condensing, and exactly ``qp_iterations`` interior-point
   iterations (one CasADi function, called ``qp_iterations`` times: the loop is unrolled, the
   work per period fixed); linear systems by CasADi's own LDL' factorisation (no heap, no
   BLAS);
 * ``nmpc_api.c``: ``int chairpilot_nmpc_solve(const double *in, double *out)`` over static work
-  arrays (the layout in :mod:`runtime.nmpc_engine`);
+  arrays (the layout in :mod:`chairpilot.runtime.nmpc_engine`);
 * ``chairpilot_nmpc.json``: the manifest (the parameters' fingerprint, the sizes, the sha256 of
   every source);
 * ``nmpc_vectors.npz``: recorded inputs of the numpy scheme along a closed-loop run and its
-  outputs (the equality test of :mod:`runtime.nmpc_engine` replays them).
+  outputs (the equality test of :mod:`chairpilot.runtime.nmpc_engine` replays them).
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.atomicfile import write_bytes_atomic, write_text_atomic
-from runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, constraint_matrix,
+from chairpilot.runtime.atomicfile import write_bytes_atomic, write_text_atomic
+from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, constraint_matrix,
                           nmpc_solve)
-from runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
+from chairpilot.runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
                                  in_size, out_size)
 
 __all__ = ["symbolic_solve", "generate_nmpc", "nmpc_engine_for", "record_vectors"]
@@ -48,7 +48,7 @@ def _max_step(ca, v, dv):
 
 
 def _feasible_start(ca, p: NmpcParams, u_prev, uk):
-    """:func:`runtime.nmpc.feasible_start` in CasADi (the same operations)."""
+    """:func:`chairpilot.runtime.nmpc.feasible_start` in CasADi (the same operations)."""
     lim = p.limits
     rv, rw = lim.a_max * p.ts, lim.alpha_max * p.ts
     pv, pw = u_prev[0], u_prev[1]
@@ -105,8 +105,8 @@ def _ipm_iteration(ca, p: NmpcParams):
 
 def symbolic_solve(p: NmpcParams):
     """The CasADi Function ``chairpilot_nmpc``: flat input -> flat output (see
-    :mod:`runtime.nmpc_engine` for the layout), the same iteration as
-    :func:`runtime.nmpc.nmpc_solve` (after its move of the previous command into the limits,
+    :mod:`chairpilot.runtime.nmpc_engine` for the layout), the same iteration as
+    :func:`chairpilot.runtime.nmpc.nmpc_solve` (after its move of the previous command into the limits,
     which the caller does)."""
     import casadi as ca
 
@@ -206,9 +206,9 @@ def _api_source(f) -> str:
 def record_vectors(p: NmpcParams, n_steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
     """Inputs and outputs of the numpy scheme along a closed loop on the model itself (a
     curve with an initial offset, the commands through the limits): (ins (n, in), outs)."""
-    from runtime.nmpc import feasible_previous, initial_state, nmpc_cold, nmpc_shift, unwrap_to
-    from runtime.nmpc import _f  # the model the plan predicts with
-    from runtime.nmpc_engine import pack_input, pack_output
+    from chairpilot.runtime.nmpc import feasible_previous, initial_state, nmpc_cold, nmpc_shift, unwrap_to
+    from chairpilot.runtime.nmpc import _f  # the model the plan predicts with
+    from chairpilot.runtime.nmpc_engine import pack_input, pack_output
 
     ts = p.ts
     k = np.arange(n_steps + p.horizon + 1)
@@ -277,8 +277,8 @@ def generate_nmpc(p: NmpcParams, out_dir: str | Path, *, n_vectors: int = 200) -
 
 def nmpc_engine_for(p: NmpcParams):
     """The compiled engine of ``p``, generated once into the cache (needs casadi)."""
-    from runtime.cengine import cache_dir
-    from runtime.nmpc_engine import load_nmpc_engine
+    from chairpilot.runtime.cengine import cache_dir
+    from chairpilot.runtime.nmpc_engine import load_nmpc_engine
 
     key = fingerprint(p)[:32]
     directory = cache_dir() / "nmpc-sources" / key

@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulation.plant import SampledPlant
-from runtime.artefact import DriveDesign
-from simulation.family import design_family, family_plants
-from runtime.model import Plant
+from chairpilot.simulation.plant import SampledPlant
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.simulation.family import design_family, family_plants
+from chairpilot.runtime.model import Plant
 
 from .bounds import INTEGRAL_TIME_MAX_S, MS_MAX
 from .errors import TrainingError
@@ -62,7 +62,7 @@ __all__ = [
 
 ZETA_MIN = 0.7
 # MS_MAX: the sensitivity-peak bound of the robust synthesis over the family, the one constant of
-# design.bounds that the neural pair is trained with too. Measured on the 10 m square (nominal
+# chairpilot.design.bounds that the neural pair is trained with too. Measured on the 10 m square (nominal
 # plant, with the design's reference feed-forward, before the comfort bound): Ms 1.6 -> max
 # cross-track 2.29 cm, 1.7 -> 2.03 cm, 1.8 -> 1.85 cm.
 
@@ -276,12 +276,12 @@ def robust_pid(P: np.ndarray, w: np.ndarray, ts: float, start: PidDesign, *,
 
 
 def pid_pair_coeffs(design: DriveDesign, gains_v: dict, gains_w: dict):
-    """The runtime's drive coefficients (:func:`runtime.drive.drive_coeffs`, PID, no learning,
+    """The runtime's drive coefficients (:func:`chairpilot.runtime.drive.drive_coeffs`, PID, no learning,
     with the design's feed-forward) for a candidate PID pair."""
     from dataclasses import replace
 
-    from runtime.artefact import PidPair
-    from runtime.drive import drive_coeffs
+    from chairpilot.runtime.artefact import PidPair
+    from chairpilot.runtime.drive import drive_coeffs
 
     pair = PidPair.from_dict({"method": "candidate", "v": dict(gains_v), "w": dict(gains_w)},
                              source=design.source, key="pid")
@@ -291,15 +291,15 @@ def pid_pair_coeffs(design: DriveDesign, gains_v: dict, gains_w: dict):
 def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
                 free: PidDesign, other: dict, *, ms: float = MS_MAX, n_kp: int = 24,
                 n_rho: int = 20) -> PidDesign:
-    """The robust PID of one loop under the passenger-comfort bounds (:mod:`design.bounds`).
+    """The robust PID of one loop under the passenger-comfort bounds (:mod:`chairpilot.design.bounds`).
 
     The comfort bounds (overshoot of the raw and of the commanded step, realised jerk; nominal
     chair, the runtime's drive step with the design's feed-forward:
-    :func:`design.evaluation.comfort_figures`) are not convex in the gains, so the search is in
+    :func:`chairpilot.design.evaluation.comfort_figures`) are not convex in the gains, so the search is in
     two steps:
 
     1. a grid over kp (up to twice ``free``'s) and the integral corner rho = ki / kp (from
-       1 / :data:`design.bounds.INTEGRAL_TIME_MAX_S` up to ``free``'s), with kd = 0 or
+       1 / :data:`chairpilot.design.bounds.INTEGRAL_TIME_MAX_S` up to ``free``'s), with kd = 0 or
        ``free``'s kd / kp ratio: every candidate's sensitivity peak
        on the family (``P``) and its Nyquist gain (the same noise bound as ``free``) are
        computed, and the comfort of those within them is simulated (all candidates in one
@@ -325,7 +325,7 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
     if bool(comfort_passed(design, c_free, loop)[0]):
         return replace_notes(free, comfort=_first(c_free), comfort_constraint=None)
     kps = np.geomspace(0.02, 2.0, n_kp) * free.kp
-    rho_min = 1.0 / INTEGRAL_TIME_MAX_S  # the integral-action floor of design.bounds
+    rho_min = 1.0 / INTEGRAL_TIME_MAX_S  # the integral-action floor of chairpilot.design.bounds
     rhos = np.geomspace(rho_min, max(free.ki / free.kp, rho_min), n_rho)
     tau = free.kd / free.kp if free.kp > 0 else 0.0
     cand = np.array([[kp, r * kp, t * kp] for kp in kps for r in rhos for t in {0.0, tau}])
@@ -368,14 +368,14 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
 
 
 def jerk_bound(design: DriveDesign, loop: int) -> float:
-    """The comfort jerk bound of ``loop`` (:func:`design.evaluation.jerk_bounds`)."""
+    """The comfort jerk bound of ``loop`` (:func:`chairpilot.design.evaluation.jerk_bounds`)."""
     from .evaluation import jerk_bounds
 
     return jerk_bounds(design)[loop]
 
 
 def _comfort_of(design: DriveDesign, loop: int, gains: np.ndarray, other: dict) -> dict:
-    """Comfort figures (:func:`design.evaluation.comfort_figures`) of candidate gains (M, 3)
+    """Comfort figures (:func:`chairpilot.design.evaluation.comfort_figures`) of candidate gains (M, 3)
     of ``loop`` on the nominal chair, all in one batched run."""
     from dataclasses import replace
 
@@ -389,7 +389,7 @@ def _comfort_of(design: DriveDesign, loop: int, gains: np.ndarray, other: dict) 
     return comfort_figures(design, coeffs, [design.plant], loop)
 
 
-#: the per-candidate comfort figures of :func:`design.evaluation.comfort_figures` (the largest
+#: the per-candidate comfort figures of :func:`chairpilot.design.evaluation.comfort_figures` (the largest
 #: over the amplitudes)
 COMFORT_KEYS = ("overshoot_raw_pct", "overshoot_commanded_pct", "jerk")
 

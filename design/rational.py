@@ -1,11 +1,11 @@
-"""Exact rational-function algebra on :class:`runtime.lti.TransferFunction`.
+"""Exact rational-function algebra on :class:`chairpilot.runtime.lti.TransferFunction`.
 
 Sums, products and quotients of SISO transfer functions are formed on their coefficient
 polynomials (``numpy.convolve`` / ``numpy.polyadd``) and then cleared of common pole-zero
 factors. Plain polynomial arithmetic is the natural tool here: the entries of a 2x2 chair model
 are low-order polynomials with real coefficients, the results must be exported as coefficient
 lists, and a symbolic engine (CasADi SX) cannot factor or cancel polynomials. CasADi is used in
-:mod:`design.decoupling` as an independent symbolic-numeric cross-check of the same algebra.
+:mod:`chairpilot.design.decoupling` as an independent symbolic-numeric cross-check of the same algebra.
 
 Two kinds of cancellation are offered:
 
@@ -13,11 +13,11 @@ Two kinds of cancellation are offered:
   does not change the function, only its representation.
 * :func:`cancel_pair` replaces one *nearly* coinciding pole-zero pair (s - z)/(s - p) by its
   value at s = 0, z/p, which changes the function slightly but keeps its DC gain. The
-  reduction stage (:mod:`design.reduction`) decides which pairs to cancel and reports the error.
+  reduction stage (:mod:`chairpilot.design.reduction`) decides which pairs to cancel and reports the error.
 
 Example
 -------
->>> from runtime.lti import TransferFunction as TF
+>>> from chairpilot.runtime.lti import TransferFunction as TF
 >>> g = TF.from_coeffs([1.0], [1.0, 1.0])
 >>> h = mul(g, div(TF.from_coeffs([1.0, 1.0], [1.0]), g))   # (s+1) g / g ... = s+1 over 1
 >>> [round(x, 9) for x in h.num], h.den
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.lti import TransferFunction
+from chairpilot.runtime.lti import TransferFunction
 
 __all__ = [
     "ROOT_RTOL",

@@ -19,7 +19,7 @@ DC-gain error.
 
 Example
 -------
->>> from design.rational import tf
+>>> from chairpilot.design.rational import tf
 >>> g = tf([1.0, 2.01], [1.0, 5.0, 6.0])          # (s + 2.01) / ((s + 2)(s + 3))
 >>> r = reduce(g, rtol=0.02)
 >>> len(r.reduced.den) - 1, r.method        # both reach order 1; truncation's error is smaller
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.lti import TransferFunction, tf_to_ss
+from chairpilot.runtime.lti import TransferFunction, tf_to_ss
 
 from . import rational as ra
 from .errors import DesignError

@@ -10,9 +10,9 @@ writes, under ``out_dir``:
   bidirectional-square runs, or the chair's measured runs when given), ``calibration.json``,
   and ``metrics.json`` (the summary of every number the page shows);
 * the identification experiments (``identify/excite_NN.csv``) and the model file identified
-  from them (``identify/identified.toml``: :mod:`design.identify_report`), and, when the real
+  from them (``identify/identified.toml``: :mod:`chairpilot.design.identify_report`), and, when the real
   driving recordings are not on this machine, the simulated chair's driving logs
-  (``drive_logs/*.csv``: :mod:`design.drive_calibration_study`).
+  (``drive_logs/*.csv``: :mod:`chairpilot.design.drive_calibration_study`).
 
 Every number on the page is computed by this run; the paper's printed values appear only in the
 audit table (as the values the derivation is checked against), which exists for the paper's
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.atomicfile import AtomicDir, write_json_atomic, write_text_atomic
+from chairpilot.runtime.atomicfile import AtomicDir, write_json_atomic, write_text_atomic
 
 __all__ = ["SECTIONS", "build_report", "run_main_job", "assemble", "render_html", "ReportPage",
            "Section", "MainJob"]
@@ -159,7 +159,7 @@ def table(headers, rows, *, left: int = 1, row_classes=None, value_cols=(), text
 
 
 def figure_html(f) -> str:
-    """A <figure> for a :class:`design.report_figures.FigureFile`."""
+    """A <figure> for a :class:`chairpilot.design.report_figures.FigureFile`."""
     return (f'<figure><img src="{esc(f.png)}" alt="{esc(f.name)}">'
             f'<figcaption>{esc(f.caption)} <a href="{esc(f.data)}">data</a></figcaption>'
             "</figure>")
@@ -181,7 +181,7 @@ def render_html(page: ReportPage) -> str:
 # --------------------------------------------------------------------------- stages
 
 class _Stages:
-    """Progress of the main job: a bar (design.progress) plus one line per finished stage."""
+    """Progress of the main job: a bar (chairpilot.design.progress) plus one line per finished stage."""
 
     def __init__(self, names: list[str], enabled: bool):
         self.names = names
@@ -231,9 +231,9 @@ class MainJob:
     drive: dict = field(default_factory=dict)
     tracking: dict = field(default_factory=dict)
     montecarlo: dict = field(default_factory=dict)
-    identification: object = None  # design.identify_report.IdentificationStudy
-    driving: object = None  # design.drive_calibration_study.DrivingStudy
-    physics: object = None  # simulation.physics.check.physics_check's result, or why not
+    identification: object = None  # chairpilot.design.identify_report.IdentificationStudy
+    driving: object = None  # chairpilot.design.drive_calibration_study.DrivingStudy
+    physics: object = None  # chairpilot.simulation.physics.check.physics_check's result, or why not
     timing: dict = field(default_factory=dict)
     runs_source: str | None = None  # the measured runs file, when given
 
@@ -259,10 +259,10 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
     geometry differs from the nominal one) with its square side ``side`` [m] (default: the
     file's, else 8). Writes ``design.json``, ``runs.csv`` and ``calibration.json`` under
     ``out_dir``, and the identification's and the driving study's files
-    (:func:`design.identify_report.identification_study`,
-    :func:`design.drive_calibration_study.driving_study`).
+    (:func:`chairpilot.design.identify_report.identification_study`,
+    :func:`chairpilot.design.drive_calibration_study.driving_study`).
     """
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     from . import experiments as ex
     from .drive_calibration_study import driving_study
@@ -313,10 +313,10 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
 
 def _optional(stage: str, fn, *args, **kwargs):
     """Run a stage that demonstrates a method on simulated (or recorded) data: a refusal of it
-    (a :class:`runtime.errors.ChairpilotError`, e.g. an excitation the chair's limits do not
+    (a :class:`chairpilot.runtime.errors.ChairpilotError`, e.g. an excitation the chair's limits do not
     allow) is one warning line and the page's section says why, instead of ending the report.
     Returns the stage's result or the reason (a str)."""
-    from runtime.errors import ChairpilotError
+    from chairpilot.runtime.errors import ChairpilotError
 
     try:
         return fn(*args, **kwargs)
@@ -373,10 +373,10 @@ def check_report_dir(out_dir: str | Path) -> Path:
 
     Raises
     ------
-    runtime.atomicfile.OutputError
+    chairpilot.runtime.atomicfile.OutputError
         a path that is not a directory, or a directory of other files (never replaced).
     """
-    from runtime.atomicfile import OutputError, check_output_dir
+    from chairpilot.runtime.atomicfile import OutputError, check_output_dir
 
     p = check_output_dir(out_dir, option="--out")
     if p.is_dir():
@@ -470,7 +470,7 @@ def _cm(x) -> str:
 
 def _section_identification(job: MainJob, out: Path) -> tuple[str, dict]:
     """Where a model file comes from: excite + identify on a simulated chair
-    (:func:`design.identify_report.study_section`)."""
+    (:func:`chairpilot.design.identify_report.study_section`)."""
     from .identify_report import study_section
 
     if isinstance(job.identification, str):
@@ -534,7 +534,7 @@ def _driving_fit_html(study) -> tuple[str, dict]:
 
 def _section_driving(job: MainJob, out: Path) -> tuple[str, dict]:
     """Calibration from driving: held-out residuals per segment before/after and the
-    parameter table (:mod:`design.drive_calibration_study`)."""
+    parameter table (:mod:`chairpilot.design.drive_calibration_study`)."""
     from . import report_figures as rf
 
     study = job.driving
@@ -817,7 +817,7 @@ def _calibration_tasks_html(job: MainJob, nom_label: str) -> str:
 
 
 def _calibration_plot(cal, out: Path):
-    """Paper Fig. 3 drawn by :func:`design.calibration_plots.square_trajectories_figure`, saved
+    """Paper Fig. 3 drawn by :func:`chairpilot.design.calibration_plots.square_trajectories_figure`, saved
     with its data; None if that function is unavailable."""
     try:
         from .calibration_plots import square_trajectories_figure
@@ -904,7 +904,7 @@ def _feedforward_html(job: MainJob) -> str:
 
 
 def _evaluation_html(ev: dict) -> str:
-    """The acceptance evaluation (:func:`design.evaluation.evaluate`): test table, stability."""
+    """The acceptance evaluation (:func:`chairpilot.design.evaluation.evaluate`): test table, stability."""
     cols = [("controller", "controller"), ("test", "test"), ("iae_nominal", "IAE nominal"),
             ("iae_family_max", "IAE family max"), ("overshoot_pct_nominal", "overshoot % nom."),
             ("overshoot_pct_family_max", "overshoot % max"),
@@ -925,7 +925,7 @@ def _evaluation_html(ev: dict) -> str:
             f"{esc(t)} {fmt(v['nominal'], 3)} (family max {fmt(v['family_max'], 3)})"
             for t, v in ratios.items()) + ".</p>")
     return (f"<h3>Evaluation over {ev.get('n_plants', '?')} plants "
-            "(<code>design.evaluation</code>)</h3>"
+            "(<code>chairpilot.design.evaluation</code>)</h3>"
             "<p>Velocity steps and ramps per loop on the full 2&times;2 chair with the "
             "compensator (nominal = first plant), NN with frozen weights vs both PID designs:</p>"
             + table([h for _, h in cols], rows, left=2)
@@ -937,7 +937,7 @@ def _evaluation_html(ev: dict) -> str:
 
 
 def _comfort_sweep_html(comfort: dict) -> str:
-    """Comfort at every amplitude (:mod:`design.comfort`): the overshoot of each controller's
+    """Comfort at every amplitude (:mod:`chairpilot.design.comfort`): the overshoot of each controller's
     speed steps (raw / through the motion limiter, nominal chair; the family's largest) and
     the realised jerk, per step size; the same figures as ``chairpilot train`` prints."""
     rows = []
@@ -953,13 +953,13 @@ def _comfort_sweep_html(comfort: dict) -> str:
     return ("<p>Comfort at every amplitude: overshoot [%] of speed steps of each size (of v_max "
             "or &omega;_max), raw and through the motion limiter, nominal chair, and the "
             "family's largest; realised jerk on the limited step (one definition of overshoot "
-            "throughout: <code>design.comfort</code>):</p>"
+            "throughout: <code>chairpilot.design.comfort</code>):</p>"
             + table(["controller", "test", "step", "overshoot raw", "overshoot limited",
                      "family max", "jerk"], rows, left=3))
 
 
 def _acceptance_html(acc) -> str:
-    """The acceptance on the tasks (:mod:`design.task_acceptance`), when the design has one."""
+    """The acceptance on the tasks (:mod:`chairpilot.design.task_acceptance`), when the design has one."""
     if acc is None:
         return ""
     rows = [(esc(name), esc(c.metric), fmt(c.nominal, 4), fmt(c.family_worst, 4),
@@ -1075,10 +1075,10 @@ PHYSICS_IDENTIFICATION = (2, 60.0)
 
 
 def _physics_check(design, model, out: Path | None = None, *, quick: bool = False):
-    """The physics check's runs (:func:`simulation.physics.check.physics_check`) and the
+    """The physics check's runs (:func:`chairpilot.simulation.physics.check.physics_check`) and the
     chair identified on physics: excite the physics chair (the first experiment estimates, the
     second validates), identify, and compare the identified DC gain with the model's."""
-    from simulation.physics.check import physics_check
+    from chairpilot.simulation.physics.check import physics_check
 
     res = {"tasks": physics_check(design, model)}
     res["identification"] = _physics_identification(model, out, quick=quick)
@@ -1086,9 +1086,9 @@ def _physics_check(design, model, out: Path | None = None, *, quick: bool = Fals
 
 
 def _physics_identification(model, out: Path | None, *, quick: bool) -> dict:
-    from runtime.clock import SimClock
-    from runtime.excite import excite_config, plan_excitation, run_excitation
-    from simulation.physics.chair import PhysicsChair, dc_gain
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.excite import excite_config, plan_excitation, run_excitation
+    from chairpilot.simulation.physics.chair import PhysicsChair, dc_gain
 
     from .identify import ChairIdentifier, read_experiment
 
@@ -1208,7 +1208,7 @@ def _section_montecarlo(job: MainJob, out: Path) -> tuple[str, dict]:
             f"corners of the {mc['n_family_parameters']}-parameter box and {mc['n_samples']} "
             f"seeded uniform samples; {_family_words(job.model)}), "
             "both tasks, both controllers, simulated in one batch per task and controller with "
-            "the runtime's step code (<code>simulation.batch</code>). Batched chairs have exact "
+            "the runtime's step code (<code>chairpilot.simulation.batch</code>). Batched chairs have exact "
             "odometry and no supervisor, so nothing stops them at the end of the path: a run "
             "counts as completed when, 3 s after the reference ended, the chair is within "
             "10 cm of the end point and slower than 2 cm/s (and, for the door, never touched "

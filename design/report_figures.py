@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.atomicfile import AtomicFile, write_text_atomic
-from runtime.metrics import footprint_corners
-from runtime.trajectory import Door, Footprint
+from chairpilot.runtime.atomicfile import AtomicFile, write_text_atomic
+from chairpilot.runtime.metrics import footprint_corners
+from chairpilot.runtime.trajectory import Door, Footprint
 
 __all__ = [
     "FigureFile",

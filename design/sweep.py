@@ -4,21 +4,21 @@ through design -> train -> Monte Carlo on the one batched engine, a table and a 
 The parameters (:data:`PARAMETERS`):
 
 * ``ms`` -- the robustness bound: the sensitivity peak Ms every loop is designed to on the
-  plant family (the PID synthesis :func:`design.pid.design_pids`; the network's training
+  plant family (the PID synthesis :func:`chairpilot.design.pid.design_pids`; the network's training
   ``ms_max``). The S9 acceptance gate of the neural pair keeps its own bound
-  (:data:`design.bounds.MS_MAX`), so a network trained to a looser bound may be refused.
+  (:data:`chairpilot.design.bounds.MS_MAX`), so a network trained to a looser bound may be refused.
 * ``kx``, ``ky``, ``ktheta`` -- the tracking-law gains written into the design.
 * ``overshoot`` -- the comfort bound [%] on the v step overshoot of the nominal chair. The
-  synthesis itself keeps the bound of :mod:`design.bounds`; a sweep point MEETS this bound when
+  synthesis itself keeps the bound of :mod:`chairpilot.design.bounds`; a sweep point MEETS this bound when
   its measured overshoot (raw and commanded step) is within it (``comfort_ok``).
 * ``seed`` -- the seed of the design step (the PID synthesis' plants, the network's weights).
 
 Per point: the design artefact with the point's tracker gains (validated by the artefact's own
 loader); the PID pair designed (``--controller pid``) or the network trained and accepted
-(``nn``: :func:`design.acceptance.train_design`); its robustness (the largest sensitivity peak
-over a seeded subset of the family, :func:`design.evaluation.stability_report`) and comfort
-(:func:`design.evaluation.comfort_report`, nominal chair); then the Monte Carlo of
-:mod:`simulation.distributed` -- the same plants (the sweep's Monte Carlo seed) for every point,
+(``nn``: :func:`chairpilot.design.acceptance.train_design`); its robustness (the largest sensitivity peak
+over a seeded subset of the family, :func:`chairpilot.design.evaluation.stability_report`) and comfort
+(:func:`chairpilot.design.evaluation.comfort_report`, nominal chair); then the Monte Carlo of
+:mod:`chairpilot.simulation.distributed` -- the same plants (the sweep's Monte Carlo seed) for every point,
 so the points are compared on common random numbers. A point the design or the training refuses
 is a row with ``status = "refused"`` and the reason.
 
@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 __all__ = ["PARAMETERS", "ParameterSpec", "SweepError", "parse_parameter", "grid_points",
            "sample_points", "evaluate_point", "pareto_mask", "run_sweep", "table_columns",
@@ -206,8 +206,8 @@ def _pair(design, controller: str) -> tuple[dict, dict]:
 def _measures(design, controller: str, *, seed: int) -> dict:
     """Robustness (largest Ms over a seeded subset of the family) and comfort (nominal v step)
     of the point's controller."""
-    from runtime.drive import drive_coeffs
-    from simulation.family import design_family, family_plants
+    from chairpilot.runtime.drive import drive_coeffs
+    from chairpilot.simulation.family import design_family, family_plants
 
     from .evaluation import comfort_report, stability_report
 
@@ -232,7 +232,7 @@ def evaluate_point(base_doc: dict, point: dict, *, controller: str, traj, mc_spe
                    stop: Callable[[], bool] | None = None) -> dict:
     """One row of the sweep: the point, its design, robustness, comfort and Monte Carlo
     (``cache``: see :func:`_point_design`; ``stop`` ends the Monte Carlo early: ``partial``)."""
-    from simulation.distributed import run_montecarlo, summarise
+    from chairpilot.simulation.distributed import run_montecarlo, summarise
 
     from .bounds import MS_MAX, OVERSHOOT_MAX_PCT
 

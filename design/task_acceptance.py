@@ -3,7 +3,7 @@
 A design is *accepted* (SAFETY S16: only an accepted design drives a real chair) only when,
 with each exported controller (the neural pair and the PID pair), on the nominal chair and on
 the family (a seeded subset of its corners and a seeded Monte Carlo sample of at least
-:data:`MC_SAMPLES` plants, :func:`simulation.family.family_plants`):
+:data:`MC_SAMPLES` plants, :func:`chairpilot.simulation.family.family_plants`):
 
 * the 10 m square keeps the max cross-track error <= :data:`SQUARE_MAX_CROSS_TRACK_M`;
 * the door keeps >= :data:`DOOR_MIN_CLEARANCE_M` between the chair's own footprint
@@ -11,11 +11,11 @@ the family (a seeded subset of its corners and a seeded Monte Carlo sample of at
 * every run completes;
 * the neural controller never falls back to the PID on the nominal chair.
 
-Every run is the batch engine (:func:`simulation.batch.simulate_batch`: the chair's own
+Every run is the batch engine (:func:`chairpilot.simulation.batch.simulate_batch`: the chair's own
 kernels on a batch axis, online adaptation as on the chair) along the reference the chair
-itself follows (:func:`runtime.trajectory.load_path`: the task's speed for this chair, its
+itself follows (:func:`chairpilot.runtime.trajectory.load_path`: the task's speed for this chair, its
 wheelbase and footprint). :func:`task_acceptance` returns the ``acceptance`` section of the
-artefact (:class:`runtime.artefact.Acceptance`); each failed check is one line of
+artefact (:class:`chairpilot.runtime.artefact.Acceptance`); each failed check is one line of
 ``reasons`` naming the task, the controller and the figure against its bound.
 """
 
@@ -96,10 +96,10 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
     dict
         ``{accepted, tasks: {"square/nn": {...}, ...}, reasons: [...], plants: {...}}``.
     """
-    from runtime.trajectory import load_path
-    from simulation.batch import simulate_batch
-    from simulation.family import design_family, family_plants
-    from simulation.plant import SampledPlant
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import design_family, family_plants
+    from chairpilot.simulation.plant import SampledPlant
 
     if controllers is None:
         controllers = ("nn", "pid") if design.nn is not None else ("pid",)

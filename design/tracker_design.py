@@ -3,9 +3,9 @@
 The paper's gains (kx = 1, ky = 3, ktheta = 2) are one chair's. :func:`optimise_tracker` chooses
 them for the chair at hand by optimising the whole closed loop -- the tracking law, the motion
 limits, the designed drive loops and the chair, through the batch engine
-(:func:`simulation.batch.simulate_batch`) -- on the square over the family: the objective is
+(:func:`chairpilot.simulation.batch.simulate_batch`) -- on the square over the family: the objective is
 the WORST max cross-track error over the nominal chair and the family plants where the
-starting gains do worst (the tail that decides acceptance, :mod:`design.task_acceptance`), plus
+starting gains do worst (the tail that decides acceptance, :mod:`chairpilot.design.task_acceptance`), plus
 a small share of the nominal chair's, so that a robust and accurate design is preferred. The
 search runs the first :data:`SQUARE_PART` of the square; the whole square then decides between
 the starting and the found gains, with the PID pair and the network (measured: on a fast chair
@@ -61,7 +61,7 @@ def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | Non
 def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float, *,
                  controller: str = "pid") -> np.ndarray:
     """Max cross-track [m] of each plant on the first ``steps_s`` of the square."""
-    from simulation.batch import simulate_batch
+    from chairpilot.simulation.batch import simulate_batch
 
     kx, ky, kt = (float(g) for g in gains)
     d = replace(design, tracker=replace(design.tracker, kx=kx, ky=ky, ktheta=kt))
@@ -75,7 +75,7 @@ def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float, *,
 def _truncated(traj, duration_s: float):
     """The reference up to ``duration_s`` (its path up to where it is then): the tracking error
     along the start, the first corner and the next side, without the rest of the square."""
-    from runtime.trajectory import Trajectory
+    from chairpilot.runtime.trajectory import Trajectory
 
     k = min(len(traj.t), int(round(duration_s / traj.dt)) + 1)
     end = np.array([traj.x[k - 1], traj.y[k - 1]])
@@ -95,9 +95,9 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     """
     from scipy.optimize import minimize
 
-    from runtime.trajectory import load_path
-    from simulation.family import design_family, family_plants
-    from simulation.plant import SampledPlant
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.family import design_family, family_plants
+    from chairpilot.simulation.plant import SampledPlant
 
     t0 = time.process_time()
     if max_evaluations is None:

@@ -11,7 +11,7 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
     drive step written in CasADi, :func:`symbolic_drive_step`: incremental structure,
     anti-windup hold, loop-output and chair-input saturation, the design's static reference
     feed-forward, the nominal discrete compensator K = D V; the exact ZOH chair of
-    :mod:`simulation.plant`) over a curriculum of reference episodes (steps of three sizes, a
+    :mod:`chairpilot.simulation.plant`) over a curriculum of reference episodes (steps of three sizes, a
     ramp within the acceleration limit, the commanded comfort step through the runtime's motion
     limiter, a step reversal to the other sign; network and saturations are odd, so mirrored
     episodes would add nothing) and over a batch of plants: the nominal chair, weighted
@@ -26,14 +26,14 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
     network's omega loop learned an integral gain 24x below the PID's and the 10 m square's
     cross-track was 3.7 cm against the PID's 1.2 cm; with it 1.4 cm), divided by the episode's
     amplitude; for the v loop
-    (whose step overshoot is bounded, :mod:`design.bounds`) plus ``comfort_weight`` x how far
+    (whose step overshoot is bounded, :mod:`chairpilot.design.bounds`) plus ``comfort_weight`` x how far
     the nominal chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the
     overshoot bound. CasADi unrolls the episodes symbolically (exact reverse-mode gradient of
     the mean loss); a feasible-path L-BFGS (:meth:`NeuralTrainer._solve_loop`) minimises it plus
     a small log barrier, and accepts only iterates that satisfy, on every training plant, the
-    bounds the PID pair is designed to (:mod:`design.bounds`):
+    bounds the PID pair is designed to (:mod:`chairpilot.design.bounds`):
 
-    * the sensitivity peak ``|S| <= ms_max`` (= :data:`design.bounds.MS_MAX`, 1.8) of the
+    * the sensitivity peak ``|S| <= ms_max`` (= :data:`chairpilot.design.bounds.MS_MAX`, 1.8) of the
       network's local linearisation at zero error AND at the constant errors of
       :meth:`NeuralTrainer.operating_errors` (0.25 to 1 x ``ms_error_range`` of the loop's
       range): the network's local gains change with the error (tanh' < 1), so the bound at
@@ -51,12 +51,12 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
     * a stable sampled closed loop (spectral radius < 1; the other loop: its root-locus PI);
     * the noise gain: the Nyquist-frequency gain of EVERY local linearisation of the network,
       bounded by ``sum_i |o_i (H_i . scale * [1, 1/2, 2])|``, at most ``hf_factor`` times the
-      root-locus PI's -- the bound the robust PID synthesis has (:func:`design.pid.robust_pid`).
+      root-locus PI's -- the bound the robust PID synthesis has (:func:`chairpilot.design.pid.robust_pid`).
       Measured: without it the optimiser reaches kd/ts ~ 80 (a ~50x noise gain: chatter on a
       real encoder), so it is not optional.
 
     After the optimiser stops, the loop's guard simulates the comfort tests exactly (the
-    runtime's drive step on the nominal chair: :func:`design.evaluation.loop_comfort`); a loop
+    runtime's drive step on the nominal chair: :func:`chairpilot.design.evaluation.loop_comfort`); a loop
     that misses them is optimised again from where it stopped with a 4x heavier comfort weight
     (``comfort_rounds`` times), then retrained from the next seeded start.
 
@@ -69,9 +69,9 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
     Each loop is trained on its own channel (the other loop's output held at zero; the residual
     coupling of family plants is left to the evaluation). The training model of the loop is the
     runtime's step, anti-windup hold included: :func:`symbolic_drive_step` mirrors
-    :func:`runtime.drive.drive_step` operation by operation and equals it to rounding (tested,
+    :func:`chairpilot.runtime.drive.drive_step` operation by operation and equals it to rounding (tested,
     with saturated states where the hold acts), and :func:`episode_function` equals the
-    runtime simulation :func:`episode_losses` of :mod:`simulation.drive_loop`. The hold makes
+    runtime simulation :func:`episode_losses` of :mod:`chairpilot.simulation.drive_loop`. The hold makes
     the loss piecewise smooth in the weights (a held increment has no gradient; the loss
     jumps where a chair input reaches ``u_max`` and the hold switches); the Armijo line search
     of the feasible-path L-BFGS only accepts steps that decrease it, so an iterate next to an
@@ -94,8 +94,8 @@ Online method: the paper's procedure, Steps 1-5, on the NOMINAL model:
 
 1. small random weights (seeded, normal with standard deviation ``init_std``);
 2. drive the FULL 2x2 chair G0 through the compensator K = D V (exact ZOH sampling), in the
-   closed drive loop of :mod:`simulation.drive_loop` (the same runtime step as the chair,
-   :func:`runtime.drive.drive_step`, with its own learning switched off), following a rich
+   closed drive loop of :mod:`chairpilot.simulation.drive_loop` (the same runtime step as the chair,
+   :func:`chairpilot.runtime.drive.drive_step`, with its own learning switched off), following a rich
    excitation of velocity targets for both loops at once: piecewise-constant levels, reached
    by steps or by ramps within the acceleration limits, held for a random time;
 3. update the weights online after every period by gradient descent on
@@ -133,7 +133,7 @@ d2S_y]``, ``S_y(k) = sum b_i S_u(k-i) - sum a_i S_y(k-i)``), normalised as in NL
 (``dw = alpha (e S_y - rho du G) / (eps + |S_y|^2 + rho |G|^2)``), and the increment penalty
 ``rho`` (without it the optimum for step targets is a bang-bang relay). J = b1 is the first
 term of that recursion. The learning rate is the paper's 0.015. The on-chair online adaptation
-in :mod:`runtime.drive` keeps the paper's one-step rule, with the S7 guards.
+in :mod:`chairpilot.runtime.drive` keeps the paper's one-step rule, with the S7 guards.
 
 Input scaling (the paper gives none): each loop's inputs are divided by the loop's range
 (``input_scale = input_gain / v_max`` or ``/ w_max``, ``input_gain = (1, 1, 1)``), so that a
@@ -152,11 +152,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from runtime.artefact import DriveDesign, seal, validate
-from runtime.drive import DriveCoeffs, compensator_dc_sign, nn_inputs
-from simulation.drive_loop import DriveLoop, drive_loop_init, drive_loop_step, simulate_drive
-from simulation.family import design_family, family_plants
-from simulation.plant import SampledPlant
+from chairpilot.runtime.artefact import DriveDesign, seal, validate
+from chairpilot.runtime.drive import DriveCoeffs, compensator_dc_sign, nn_inputs
+from chairpilot.simulation.drive_loop import DriveLoop, drive_loop_init, drive_loop_step, simulate_drive
+from chairpilot.simulation.family import design_family, family_plants
+from chairpilot.simulation.plant import SampledPlant
 
 from .bounds import (COMFORT_STEP, INTEGRAL_TIME_MAX_S, MS_MAX, MS_TOLERANCE,
                      NN_ERROR_RANGE, OVERSHOOT_BOUNDED, OVERSHOOT_MAX_PCT)
@@ -232,7 +232,7 @@ def excitation(n_steps: int, *, ts: float, v_max: float, w_max: float, a_max: fl
 # ---------------------------------------------------------------------------- the drive step in CasADi
 
 class SymbolicDriveState(NamedTuple):
-    """The signals of :class:`runtime.drive.DriveState` that the chair's inputs depend on, as
+    """The signals of :class:`chairpilot.runtime.drive.DriveState` that the chair's inputs depend on, as
     CasADi column vectors (SX, or DM for numbers).
 
     Attributes
@@ -255,7 +255,7 @@ class SymbolicDriveState(NamedTuple):
 
 
 def symbolic_drive_init(coeffs: DriveCoeffs) -> SymbolicDriveState:
-    """The rest state (zeros), as :func:`runtime.drive.drive_init` gives it."""
+    """The rest state (zeros), as :func:`chairpilot.runtime.drive.drive_init` gives it."""
     import casadi as ca
 
     z2 = ca.SX.zeros(2, 1)
@@ -264,7 +264,7 @@ def symbolic_drive_init(coeffs: DriveCoeffs) -> SymbolicDriveState:
 
 def symbolic_drive_step(coeffs: DriveCoeffs, state: SymbolicDriveState, target, measured, *,
                         weights=None) -> tuple[Any, SymbolicDriveState]:
-    """:func:`runtime.drive.drive_step` as CasADi expressions (the model of the loop that
+    """:func:`chairpilot.runtime.drive.drive_step` as CasADi expressions (the model of the loop that
     training differentiates).
 
     The same operations in the same order as the runtime step, with the step's own constants
@@ -342,7 +342,7 @@ def _symbolic_nn_increment(weights, scale, e, e1, e2):
 
 LOOPS = ("v", "w")
 #: the raw step to 0.5 of the range, the commanded comfort step and the small raw step (the
-#: comfort bounds hold at every amplitude: design.comfort)
+#: comfort bounds hold at every amplitude: chairpilot.design.comfort)
 COMFORT_EPISODES = (1, 4, 6)
 
 
@@ -352,15 +352,15 @@ def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: 
 
     Steps to 0.25, 0.5 and 0.85 of the loop's range; a ramp at 0.4 of its acceleration limit up
     to 0.5 of the range; the commanded comfort step (a request of
-    :data:`design.bounds.COMFORT_STEP` of the range through the runtime's motion limiter, as the
+    :data:`chairpilot.design.bounds.COMFORT_STEP` of the range through the runtime's motion limiter, as the
     loops receive it on the chair: acceleration and jerk limited); a step to 0.5 reversed to
     -0.3 halfway; a small step, to the smallest amplitude of
-    :data:`design.comfort.COMFORT_AMPLITUDES` (where no input saturates: the loop's own
+    :data:`chairpilot.design.comfort.COMFORT_AMPLITUDES` (where no input saturates: the loop's own
     overshoot). Every episode starts at rest and moves at sample ``delay``.
     """
     from .comfort import COMFORT_AMPLITUDES
 
-    from runtime.limits import limit_velocity, limiter_init, motion_limits
+    from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
 
     lim = design.limits
     vmax, amax = ((lim.v_max, lim.a_max), (lim.w_max, lim.alpha_max))[loop]
@@ -551,7 +551,7 @@ def other_ki_reference(design: DriveDesign, loop: int) -> float:
 
 def hf_gain_bound(design: DriveDesign, loop: int, *, factor: float) -> float:
     """``factor`` x the Nyquist-frequency gain C(-1) of the loop's root-locus PI (the robust PID's
-    noise bound, :func:`design.pid.robust_pid`)."""
+    noise bound, :func:`chairpilot.design.pid.robust_pid`)."""
     from .pid import root_locus_pid
 
     f = (design.discrete_v, design.discrete_w)[loop]
@@ -796,7 +796,7 @@ class NeuralTrainer:
         episode method uses the design's, as the runtime runs the chair: the comfort bounds are
         about the response the passenger gets; trained with it, a loop learns to leave the work
         to it and drops its integral action, which the integral-time floor of
-        :mod:`design.bounds` prevents).
+        :mod:`chairpilot.design.bounds` prevents).
         """
         k, lim = design.compensator, design.limits
         z2 = np.zeros(2)
@@ -969,7 +969,7 @@ class NeuralTrainer:
     def closed_loop_cost(self, design: DriveDesign, hidden, output, scales) -> float:
         """The online method's convergence measure: the frozen networks' closed-loop cost.
 
-        The sum over the evaluation's four tests (:func:`design.evaluation.reference_signals`:
+        The sum over the evaluation's four tests (:func:`chairpilot.design.evaluation.reference_signals`:
         a step and a ramp per loop) of IAE / step size [s], on the nominal chair, as the runtime
         runs it (the design's feed-forward, no learning). The same fixed runs every epoch, so a
         change is the networks' doing, not the excitation's.
@@ -1290,7 +1290,7 @@ class NeuralTrainer:
         """Stability guard of one loop on the training plants (the other loop: ``other``);
         with ``weights`` (hidden, output) also the sensitivity peaks at the operating errors
         and the comfort bounds on the nominal chair (exact runtime step, with the design's
-        feed-forward when the training uses it: :func:`design.evaluation.loop_comfort`)."""
+        feed-forward when the training uses it: :func:`chairpilot.design.evaluation.loop_comfort`)."""
         from .evaluation import closed_loop_matrix, loop_comfort, nn_local_gains
         from .pid import _c_basis
 
@@ -1458,7 +1458,7 @@ class NeuralTrainer:
 
     def _met_refinement(self, design, ctx: dict, weights: dict) -> dict:
         """The operating points the trained pair meets in the gate's nonlinear runs
-        (:func:`design.evaluation.met_nn_inputs`, on the training plants), and per loop the
+        (:func:`chairpilot.design.evaluation.met_nn_inputs`, on the training plants), and per loop the
         largest sensitivity peak of the local linearisations there (training plants, fine
         grid) with the ``n_operating_points`` worst points: ``{loop: {"max_ms", "n_points",
         "worst"}}``."""
@@ -1574,7 +1574,7 @@ def _with_weights(design: DriveDesign, weights: dict, scales: dict,
     when it has no PID pair yet, ``fallback`` (v, w gains) as the pair the runtime requires."""
     from dataclasses import replace
 
-    from runtime.artefact import MAX_WEIGHT_BOUND, NeuralWeights, PidPair
+    from chairpilot.runtime.artefact import MAX_WEIGHT_BOUND, NeuralWeights, PidPair
 
     if design.pid is None:
         pid = {"v": dict(fallback[0]), "w": dict(fallback[1]), "method": "root_locus"}

@@ -18,7 +18,7 @@ Checks, each recorded with its measured value and limit:
   residual coupling: it is measured and reported (``family_coupling``), not required to be small.
 
 The trained controllers (NN, PID) are verified again by the training stage; the reference PI pair
-here (:func:`design.discretise.reference_pi`) shows that the decoupled loops can be closed
+here (:func:`chairpilot.design.discretise.reference_pi`) shows that the decoupled loops can be closed
 robustly with the exported compensator.
 """
 
@@ -28,9 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulation.family import PlantFamily
-from runtime.lti import StateSpace, TransferFunction
-from runtime.model import ChairModel, Plant
+from chairpilot.simulation.family import PlantFamily
+from chairpilot.runtime.lti import StateSpace, TransferFunction
+from chairpilot.runtime.model import ChairModel, Plant
 
 from . import discretise as dz
 from .decoupling import frequency_grid, structure_check

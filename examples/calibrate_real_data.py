@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 
 from chairpilot import api
-from runtime.model import Geometry
+from chairpilot.runtime.model import Geometry
 
 QUICK = bool(os.environ.get("QUICK"))
 try:
@@ -86,7 +86,7 @@ assert worst < 1.0
 
 # %%
 if (LOGS / "runs.csv").is_file():
-    from design.drive_calibration import load_log_model
+    from chairpilot.design.drive_calibration import load_log_model
 
     dirs = sorted(p for p in (LOGS / "square").iterdir() if p.is_dir())[: 1 if QUICK else 4]
     for d in dirs:

@@ -1,6 +1,6 @@
 """The model file's ``[backend.NAME]`` sections, validated, and the device backends they open.
 
-The runtime keeps each section as written (:attr:`runtime.model.ChairModel.backends`); the
+The runtime keeps each section as written (:attr:`chairpilot.runtime.model.ChairModel.backends`); the
 hardware layer knows the devices, so it validates them here: :func:`check_backend_sections`
 (every section of a model file: ``chairpilot check --model``) and :func:`backend_settings`
 (one backend's settings, its defaults when the section is absent). :func:`open_backend` builds
@@ -10,12 +10,12 @@ loop configures and activates it).
 Sections:
 
 * ``[backend.serial]``: ``baudrate`` [bit/s] (default 115200).
-* ``[backend.whill]``: see :class:`hw_io.whill.WhillSettings`.
-* ``[backend.odrive]``: see ``hw_io.odrive.OdriveSettings`` (two ODrive axes over CAN).
+* ``[backend.whill]``: see :class:`chairpilot.hw_io.whill.WhillSettings`.
+* ``[backend.odrive]``: see ``chairpilot.hw_io.odrive.OdriveSettings`` (two ODrive axes over CAN).
 
 Example
 -------
->>> from runtime.model import parse_model
+>>> from chairpilot.runtime.model import parse_model
 >>> m = parse_model('[backend.whill]\\nmode = "velocity"\\n', source="chair.toml",
 ...                 require_plant=False)
 >>> backend_settings(m, "whill").mode
@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from runtime.model import BACKEND_NAMES, ChairModel, Geometry
+from chairpilot.runtime.model import BACKEND_NAMES, ChairModel, Geometry
 
 from .errors import HardwareError
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from runtime.loop import Command  # the one definition (re-exported here)
+from chairpilot.runtime.loop import Command  # the one definition (re-exported here)
 
 __all__ = ["Measurement", "Command", "Backend", "BackendContext", "DeviceContext"]
 

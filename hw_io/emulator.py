@@ -35,8 +35,8 @@ must refuse.
 
 Example
 -------
->>> from runtime.model import load_model
->>> from hw_io.protocol import FrameParser, Hello, encode_frame
+>>> from chairpilot.runtime.model import load_model
+>>> from chairpilot.hw_io.protocol import FrameParser, Hello, encode_frame
 >>> dev = ChairDevice.from_model(load_model())
 >>> dev.start()
 >>> FrameParser().feed(dev.receive(encode_frame(Hello(), seq=0), now=0.0))[0].message.counter_bits
@@ -92,7 +92,7 @@ class ChairDevice:
     lockstep : bool
         test/emulation mode: every received SetPoint advances the chair one period and
         :meth:`receive` returns the Encoder frame at its end (no :meth:`tick` needed).
-    faults : (name, t) pairs of :data:`hw_io.encoder_faults.ENCODER_FAULTS` (frozen, glitched
+    faults : (name, t) pairs of :data:`chairpilot.hw_io.encoder_faults.ENCODER_FAULTS` (frozen, glitched
         or swapped counters in valid frames from device time t [s] on; S17)
     """
 
@@ -130,7 +130,7 @@ class ChairDevice:
                    watchdog_fixed: bool = False, lockstep: bool = False,
                    faults: Sequence[tuple[str, float]] = (), **sim_kwargs) -> "ChairDevice":
         """A device driving ``SimChair.from_model(model, seed=seed, **sim_kwargs)``."""
-        from simulation.sim_chair import SimChair
+        from chairpilot.simulation.sim_chair import SimChair
 
         chair = SimChair.from_model(model, seed=seed, **sim_kwargs)
         g = chair.geometry

@@ -1,6 +1,6 @@
 """Exceptions of the hardware layer."""
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 __all__ = ["HardwareError", "ProtocolError"]
 

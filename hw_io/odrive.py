@@ -1,7 +1,7 @@
 """The ODrive backend: two ODrive axes (one per drive wheel) over CAN, CANSimple, python-can.
 
 :class:`OdriveSettings` is the model file's ``[backend.odrive]`` section;
-:class:`OdriveChair` implements :class:`hw_io.base.Backend` on a python-can bus (any interface:
+:class:`OdriveChair` implements :class:`chairpilot.hw_io.base.Backend` on a python-can bus (any interface:
 ``socketcan``, ``slcan``, ``virtual``, ...; nothing here depends on which).
 
 The map from the drive level's inputs u = (u1, u2) to the wheels (u1 drives both wheels alike,
@@ -42,7 +42,7 @@ States::
   silent axis or heartbeat the set-points never grow again (the loop's stop ramps them down).
 * ``setpoint_map(geometry, limits)`` tells the loop the rim speeds a command asks for
   (``vel_per_u``, the wheel diameters) and the limit: the chair's ``wheel_speed_max`` and the
-  axes' ``vel_limit`` when declared (S12, :mod:`runtime.setpoints`).
+  axes' ``vel_limit`` when declared (S12, :mod:`chairpilot.runtime.setpoints`).
 * ``deactivate()`` sends zero set-points first (the axes' velocity loops ramp the wheels
   down) and keeps sending them every T until the encoder estimates of BOTH axes say rest
   (|wheel speed| < :data:`REST_WHEEL_TURNS_S` in three consecutive fresh estimates of each),
@@ -71,8 +71,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from runtime.errors import ChairpilotWarning, ModelError
-from runtime.setpoints import SetpointMap
+from chairpilot.runtime.errors import ChairpilotWarning, ModelError
+from chairpilot.runtime.setpoints import SetpointMap
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -223,7 +223,7 @@ class OdriveSettings:
 
         Raises
         ------
-        runtime.errors.ModelError
+        chairpilot.runtime.errors.ModelError
             naming ``source``, the key and the value.
         """
         if not isinstance(section, Mapping):
@@ -340,7 +340,7 @@ class _Axis:
 
 
 class OdriveChair(DeviceContext):
-    """Two ODrive axes over CANSimple as a :class:`hw_io.base.Backend`.
+    """Two ODrive axes over CANSimple as a :class:`chairpilot.hw_io.base.Backend`.
 
     Parameters
     ----------

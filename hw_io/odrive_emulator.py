@@ -2,10 +2,10 @@
 
 :class:`OdriveEmulator` plays the two ODrive axes of a chair (one per wheel) in a thread on a
 python-can virtual bus channel (in-process; these machines have no vcan). It is independent of
-the client (:mod:`hw_io.odrive`, :mod:`hw_io.odrive_protocol`): it packs and unpacks the
+the client (:mod:`chairpilot.hw_io.odrive`, :mod:`chairpilot.hw_io.odrive_protocol`): it packs and unpacks the
 CANSimple frames itself, from the vendor's tables.
 
-The axes drive :class:`simulation.sim_chair.SimChair` (the 2x2 drive model from u to (v, w)):
+The axes drive :class:`chairpilot.simulation.sim_chair.SimChair` (the 2x2 drive model from u to (v, w)):
 each axis' Input_Vel [motor turn/s] becomes a wheel speed (``direction``, ``gear_ratio``), the
 pair becomes u = ((n_r + n_l) / 2, (n_r - n_l) / 2) / ``vel_per_u``, and the chair's wheel
 angles come back as Pos_Estimate [motor turn].
@@ -49,7 +49,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from runtime.model import Geometry, Limits, Plant
+from chairpilot.runtime.model import Geometry, Limits, Plant
 
 from .base import Command
 from .encoder_faults import GLITCH_TICKS, EncoderFaults
@@ -97,7 +97,7 @@ class OdriveEmulator:
     ts : float
         the chair's period [s] (the simulated chair's sampling; lock-step step).
     plant, geometry, limits
-        the TRUE chair (:mod:`runtime.model`).
+        the TRUE chair (:mod:`chairpilot.runtime.model`).
     firmware : "0.5" or "0.6"
     right_node, left_node, gear_ratio, right_direction, left_direction, vel_per_u
         the chair's wiring (as in ``[backend.odrive]``).
@@ -119,9 +119,9 @@ class OdriveEmulator:
         the chair's TRUE start pose [m, m, rad].
     initial_turns : (float, float)
         Pos_Estimate of each motor at start [turn].
-    faults : (name, t) pairs of :data:`hw_io.encoder_faults.ENCODER_FAULTS`: frozen, glitched
+    faults : (name, t) pairs of :data:`chairpilot.hw_io.encoder_faults.ENCODER_FAULTS`: frozen, glitched
         (the right wheel's estimate jumps by the angle of
-        :data:`hw_io.encoder_faults.GLITCH_TICKS` ticks) or swapped wheel estimates from
+        :data:`chairpilot.hw_io.encoder_faults.GLITCH_TICKS` ticks) or swapped wheel estimates from
         emulator time t [s] on (S17)
     """
 
@@ -187,7 +187,7 @@ class OdriveEmulator:
     def start(self) -> "OdriveEmulator":
         import can
 
-        from simulation.sim_chair import SimChair  # lazily: the simulation imports hw_io
+        from chairpilot.simulation.sim_chair import SimChair  # lazily: the simulation imports hw_io
 
         self.chair = SimChair(**self._chair_args)
         self.chair.configure()

@@ -1,6 +1,6 @@
-"""The serial motor-controller backend: the chair behind the binary protocol (hw_io.protocol).
+"""The serial motor-controller backend: the chair behind the binary protocol (chairpilot.hw_io.protocol).
 
-:class:`SerialChair` implements :class:`hw_io.base.Backend` over pyserial (imported lazily, in
+:class:`SerialChair` implements :class:`chairpilot.hw_io.base.Backend` over pyserial (imported lazily, in
 :meth:`SerialChair.configure`; the runtime never imports it).
 
 States::

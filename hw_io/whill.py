@@ -1,7 +1,7 @@
 """The WHILL Model CR / CR2 backend: the research wheelchair over its serial interface.
 
-:class:`WhillChair` implements :class:`hw_io.base.Backend` over pyserial (38400 bit/s 8N1,
-imported lazily in :meth:`WhillChair.configure`) with the frames of :mod:`hw_io.whill_protocol`.
+:class:`WhillChair` implements :class:`chairpilot.hw_io.base.Backend` over pyserial (38400 bit/s 8N1,
+imported lazily in :meth:`WhillChair.configure`) with the frames of :mod:`chairpilot.hw_io.whill_protocol`.
 
 * ``configure()`` opens the port, sends StopSendingData, SetPower(on) twice 200 ms apart (as
   the vendor's SDK does), then StartSendingData for data set 1 every ``floor(1000 ts)`` ms (at
@@ -282,7 +282,7 @@ class WhillChair(DeviceContext):
     def joystick(self) -> tuple[int, int, int] | None:
         """The chair's own joystick in the newest data set 1: (front, side, sequence number);
         front and side in [-100, 100], side > 0 to the right; None before the first data set
-        (``runtime.userinput.WhillJoystick`` reads it as the user's input)."""
+        (``chairpilot.runtime.userinput.WhillJoystick`` reads it as the user's input)."""
         d = self.last_data
         return None if d is None else (d.joy_front, d.joy_side, self._seq)
 

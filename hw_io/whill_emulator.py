@@ -1,9 +1,9 @@
 """A simulated WHILL Model CR on a pseudo-terminal (``chairpilot emulate --device whill``).
 
-Independent of the client (:mod:`hw_io.whill`, :mod:`hw_io.whill_protocol`): the frames are
+Independent of the client (:mod:`chairpilot.hw_io.whill`, :mod:`chairpilot.hw_io.whill_protocol`): the frames are
 built and parsed here from this module's own table of the vendor's layout, so a mistake in
 the client is not mirrored by the emulator. The pty server is the one of the serial emulator
-(:class:`hw_io.emulator.Emulator`), which serves any device with ``receive``/``tick``.
+(:class:`chairpilot.hw_io.emulator.Emulator`), which serves any device with ``receive``/``tick``.
 
 :class:`WhillDevice` is the chair's controller without I/O (times are passed in):
 
@@ -13,7 +13,7 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
 * StartSendingData (data set 1, interval >= 10 ms) streams data set 1 on a 10 ms device clock;
   StopSendingData stops it. Current firmware sends 30 payload bytes (length 31) with the time
   stamp (ms modulo 201); ``old_firmware=True`` sends 29 (length 30, no time stamp).
-* SetJoystick / SetVelocity drive the simulated 2x2 chair (:class:`simulation.sim_chair.
+* SetJoystick / SetVelocity drive the simulated 2x2 chair (:class:`chairpilot.simulation.sim_chair.
   SimChair`): the native command is mapped back to the drive inputs (u1 = front / front_per_u,
   u2 = -side / side_per_u; side > 0 turns clockwise) with the maps of the model file's
   ``[backend.whill]`` section, read here with this module's own defaults. A neutral command
@@ -30,11 +30,11 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
   error code; the chair stops), ``power_off``, ``silence`` (no more frames), ``slow`` (the
   stream at 3x its interval), ``speed`` (reported speeds doubled: a bad speed sensor);
   ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` (S17: the motor angles freeze
-  with zero speeds, jump once, or come swapped, in valid data sets; :mod:`hw_io.encoder_faults`).
+  with zero speeds, jump once, or come swapped, in valid data sets; :mod:`chairpilot.hw_io.encoder_faults`).
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> dev = WhillDevice.from_model(load_model(), powered=True)
 >>> dev.start()
 >>> _ = dev.receive(bytes([0xAF, 0x06, 0, 1, 0, 20, 0, 0xAF ^ 6 ^ 1 ^ 20]), now=0.0)
@@ -175,7 +175,7 @@ class WhillDevice:
     def from_model(cls, model, *, seed: int = 0, **kwargs) -> "WhillDevice":
         """A device driving ``SimChair.from_model(model, seed=seed)``, with the maps of the
         model's ``[backend.whill]`` section (its own reading, with its own defaults)."""
-        from simulation.sim_chair import SimChair
+        from chairpilot.simulation.sim_chair import SimChair
 
         section = dict(getattr(model, "backends", {}).get("whill", {}))
         tread = _positive(section, "tread", 0.496, model)

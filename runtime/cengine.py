@@ -1,6 +1,6 @@
 """The compiled control step: the generated C of ``chairpilot codegen``, loaded through ctypes.
 
-The design stage (:mod:`design.codegen`) builds the control step symbolically in CasADi from the
+The design stage (:mod:`chairpilot.design.codegen`) builds the control step symbolically in CasADi from the
 runtime's own kernels and writes C99 sources (no heap: every function has one flat input and
 one flat output array, the work arrays are static), a manifest and test vectors into a
 directory. This module -- standard library and numpy only, like the whole runtime -- turns such
@@ -15,8 +15,8 @@ a directory into something the loop can call:
 3. :class:`CEngine` loads it with ctypes and offers the two pieces the loop runs between the
    Python supervisor's decisions -- :meth:`CEngine.track` (the tracking law) and
    :meth:`CEngine.drive_step` (drive loops, anti-windup, the PID fallback, the compensator),
-   with the signatures of :func:`runtime.tracker.tracker_step` and
-   :func:`runtime.drive.drive_step` -- and the whole step :meth:`CEngine.step_flat` (tracker,
+   with the signatures of :func:`chairpilot.runtime.tracker.tracker_step` and
+   :func:`chairpilot.runtime.drive.drive_step` -- and the whole step :meth:`CEngine.step_flat` (tracker,
    S4 limits, drive, compensator) for benchmarks and the equality tests.
 
 Where the sources come from: the runtime never generates them (that needs CasADi, the design
@@ -24,7 +24,7 @@ stage). ``chairpilot codegen --design D --controller C --out DIR`` writes them o
 machine with the design extra; ``simulate|run --engine c --c-sources DIR`` then needs only a C
 compiler, the standard library and numpy. Without ``--c-sources``, the command asks the design
 stage to generate them into ``$XDG_CACHE_HOME/chairpilot/cengine/sources/<key>``
-(:func:`design.codegen.engine_for`), which needs casadi.
+(:func:`chairpilot.design.codegen.engine_for`), which needs casadi.
 
 The C coefficients are baked in. :func:`coefficients_fingerprint` (a sha256 over every number
 the C step folds in) is written into the manifest by the generator and compared with the
@@ -35,7 +35,7 @@ Flat layouts (``[...]`` = number of values):
 
 * drive state (:class:`DriveLayout`): e1[2] e2[2] u[2] u_chair[2] xk[nk] weights[2 H 4]
   gradients[2 H 4] t_lag[2] env[2] grow_count[2] fallback[1] reason[1] (packed weights as in
-  :mod:`runtime.drive`, H = the larger hidden layer, 0 without a neural pair);
+  :mod:`chairpilot.runtime.drive`, H = the larger hidden layer, 0 without a neural pair);
 * ``track``: in x y theta x_r y_r theta_r v_r w_r, out v_t w_t;
 * ``limit``: in v w a alpha (the limiter state) v_t w_t scale, out v_c w_c and the new state[4];
 * ``drive``: in state, target[2], measured[2], learn (0 or 1); out u_chair[2] u[2] new state;
@@ -103,7 +103,7 @@ class CEngineError(ChairpilotError, RuntimeError):
 
 @dataclass(frozen=True)
 class DriveLayout:
-    """Where each part of :class:`runtime.drive.DriveState` lies in the flat C state.
+    """Where each part of :class:`chairpilot.runtime.drive.DriveState` lies in the flat C state.
 
     Attributes
     ----------
@@ -148,7 +148,7 @@ def drive_layout(coeffs: DriveCoeffs) -> DriveLayout:
 
 
 def drive_state_vector(layout: DriveLayout, state: DriveState) -> np.ndarray:
-    """The flat C drive state of one chair's :class:`runtime.drive.DriveState`."""
+    """The flat C drive state of one chair's :class:`chairpilot.runtime.drive.DriveState`."""
     p, g = _state_packed(state)
     return np.concatenate([
         state.e1, state.e2, state.u, state.u_chair, np.reshape(state.xk, -1),
@@ -158,7 +158,7 @@ def drive_state_vector(layout: DriveLayout, state: DriveState) -> np.ndarray:
 
 
 def drive_state_from_vector(layout: DriveLayout, x: np.ndarray) -> DriveState:
-    """The :class:`runtime.drive.DriveState` of a flat C drive state (one chair)."""
+    """The :class:`chairpilot.runtime.drive.DriveState` of a flat C drive state (one chair)."""
     o = layout.offsets()
 
     def part(name: str) -> np.ndarray:
@@ -208,7 +208,7 @@ def coefficients_fingerprint(coeffs: DriveCoeffs, gains: TrackerGains,
 
 @dataclass(frozen=True)
 class Manifest:
-    """A validated ``chairpilot_codegen.json`` (see :mod:`design.codegen`)."""
+    """A validated ``chairpilot_codegen.json`` (see :mod:`chairpilot.design.codegen`)."""
 
     directory: Path
     design_sha256: str
@@ -493,7 +493,7 @@ class CEngine:
         return inp, out, call, current
 
     def track(self, gains: TrackerGains, pose, ref: Sequence[float]) -> tuple[float, float]:
-        """The tracking law (3.5), as :func:`runtime.tracker.tracker_step` for one chair.
+        """The tracking law (3.5), as :func:`chairpilot.runtime.tracker.tracker_step` for one chair.
 
         ``gains`` are the generated ones (checked by :meth:`check`), accepted for the
         signature's sake.
@@ -511,7 +511,7 @@ class CEngine:
     def drive_step(self, coeffs: DriveCoeffs, state: DriveState, target, measured, *,
                    learn: bool = True) -> tuple[np.ndarray, DriveState]:
         """One period of the drive loops and the compensator, as
-        :func:`runtime.drive.drive_step` for one chair (the state is converted both ways)."""
+        :func:`chairpilot.runtime.drive.drive_step` for one chair (the state is converted both ways)."""
         n = self.layout.size
         a_in, a_out, p_in, p_out = self._buf["drive"]
         a_in[:n] = drive_state_vector(self.layout, state)

@@ -3,7 +3,7 @@
 Whatever the controller or the user asks, the monitor only ever **reduces** the motion command
 (v, w) -- it scales both by one factor s in [0, 1], so the chair keeps the commanded arc (the
 same curvature) and only goes slower along it. Three zones, all around the footprint rectangle
-(:class:`runtime.trajectory.Footprint`, in the chair frame: x forward, y left, origin at the
+(:class:`chairpilot.runtime.trajectory.Footprint`, in the chair frame: x forward, y left, origin at the
 drive axle's centre):
 
 * **stop**: the footprint grown by ``stop_margin``. The command is stopped (s = 0) when it
@@ -30,7 +30,7 @@ stores each new scan's points in the odometry frame (at the pose of that period)
 scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair (a blind monitor is
 a stop, S14).
 
-Where it acts (:func:`runtime.loop.loop_step`): on the motion command the controller produced
+Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
 limiter shapes it: the final limits, the controlled stop and the S10 plausibility check then all
 see the command the chair really gets, and a monitor stop decelerates at the chair's a_dec (the
@@ -44,7 +44,7 @@ stdlib + numpy; pure functions and frozen records.
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> cfg = monitor_config(load_model().limits)
 >>> ang = np.radians(np.arange(360.0))
 >>> scan = Scan(t=0.0, ranges=np.where(np.cos(ang) > 0.99, 1.5, np.inf), angles=ang)

@@ -1,9 +1,9 @@
 """Files that belong together, checked together (SAFETY D6): nothing from another chair gets in.
 
-Each file is validated on its own by its loader (:mod:`runtime.model`, :mod:`runtime.artefact`);
+Each file is validated on its own by its loader (:mod:`chairpilot.runtime.model`, :mod:`chairpilot.runtime.artefact`);
 these functions check that two valid files describe the same chair, and refuse one that was made
 for another chair with one line naming both files and what differs
-(:class:`runtime.errors.MismatchError`):
+(:class:`chairpilot.runtime.errors.MismatchError`):
 
 * :func:`check_same_geometry`: a nominal geometry against another file's (a calibration's
   model against the design it is written into: ``calibrate --design``);
@@ -11,18 +11,18 @@ for another chair with one line naming both files and what differs
 * :func:`calibration_for_design`: a calibration artefact applied to a design (``simulate`` and
   ``run --calibration``): the nominal geometry and encoder the calibration was fitted with
   must be the design's, and the calibrated geometry must be a chair's
-  (:data:`runtime.model.PHYSICAL_BOUNDS`);
+  (:data:`chairpilot.runtime.model.PHYSICAL_BOUNDS`);
 * :func:`check_plant_for_design`: a TRUE model file (``--plant``) simulated under a design: the
   same encoder and, when it states one, the same sampling period.
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> check_same_encoder(Geometry(0.35, 0.35, 0.55, 4096, 32), "a.toml",
 ...                    Geometry(0.35, 0.35, 0.55, 2048, 32), "d.json")
 Traceback (most recent call last):
     ...
-runtime.errors.MismatchError: a.toml: encoder 4096 ticks per revolution, 32-bit counters differs from d.json (2048 ticks per revolution, 32-bit counters): the files belong to different chairs
+chairpilot.runtime.errors.MismatchError: a.toml: encoder 4096 ticks per revolution, 32-bit counters differs from d.json (2048 ticks per revolution, 32-bit counters): the files belong to different chairs
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def same_dims(a: Geometry | Sequence[float], b: Geometry | Sequence[float]) -> b
 
 
 def design_nominal_geometry(design) -> Geometry:
-    """The nominal geometry of a design artefact (:class:`runtime.artefact.DriveDesign`): its
+    """The nominal geometry of a design artefact (:class:`chairpilot.runtime.artefact.DriveDesign`): its
     ``nominal_geometry`` once a calibration has been written in, else its ``geometry``."""
     return design.nominal_geometry if design.nominal_geometry is not None else design.geometry
 

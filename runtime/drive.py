@@ -290,7 +290,7 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
     Parameters
     ----------
     design : DriveDesign
-        from :func:`runtime.artefact.load_design`; must contain ``pid`` (the neural controller's
+        from :func:`chairpilot.runtime.artefact.load_design`; must contain ``pid`` (the neural controller's
         fallback) and, for ``controller="nn"``, ``nn``.
     controller : {"nn", "pid"}
     adapt : bool

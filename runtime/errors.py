@@ -7,7 +7,7 @@ possible but unusual (a sampling period of 80 ms, a speed limit the wheel limit 
 chair reach) is accepted and reported through Python's :mod:`warnings` with a
 :class:`ChairpilotWarning` category, which the command line prints as one
 ``chairpilot COMMAND: warning: ...`` line each; the library also keeps them on the object they
-concern (e.g. :attr:`runtime.model.ChairModel.warnings`).
+concern (e.g. :attr:`chairpilot.runtime.model.ChairModel.warnings`).
 """
 
 import sys

@@ -1,8 +1,8 @@
 """The open-loop identification experiment on any backend (``chairpilot excite``).
 
-:func:`run_excitation` plays one :class:`runtime.excitation.Excitation` on the chair's two
-inputs, open loop, under the safety supervisor (:mod:`runtime.supervisor`), and streams the log
-that :mod:`design.identify` fits the drive model to: CSV columns ``t,u1,u2,v,w`` [s, input
+:func:`run_excitation` plays one :class:`chairpilot.runtime.excitation.Excitation` on the chair's two
+inputs, open loop, under the safety supervisor (:mod:`chairpilot.runtime.supervisor`), and streams the log
+that :mod:`chairpilot.design.identify` fits the drive model to: CSV columns ``t,u1,u2,v,w`` [s, input
 units, m/s, rad/s] and the odometry pose ``x,y,theta`` (extra columns, ignored by the fit).
 ``u(k)`` is the input written at ``t(k)`` and held until ``t(k+1)``; ``v(k)``, ``w(k)`` are what
 the wheel encoders measure: the change of the wheel angles over the period ending at ``t(k)``,
@@ -11,8 +11,8 @@ not the speed at t(k).
 
 Per period (one :func:`excite_step`, pure, explicit state):
 
-1. the encoder frame is classified (:func:`runtime.supervisor.check_frame`) and integrated by
-   the odometry (:mod:`runtime.odometry`);
+1. the encoder frame is classified (:func:`chairpilot.runtime.supervisor.check_frame`) and integrated by
+   the odometry (:mod:`chairpilot.runtime.odometry`);
 2. the runner's own stop checks (:func:`stop_cause`) -- the supervisor has no open-loop mode
    yet, so what needs one is here:
 
@@ -31,20 +31,20 @@ Per period (one :func:`excite_step`, pure, explicit state):
    deceleration limits a_dec, alpha_dec (:class:`InputRamp`), and the supervisor is asked to
    stop ("stop"): it ends in STOPPED (brakes on, a new re-arm needed, S6) once the chair is at
    rest;
-3. the supervisor (:func:`runtime.supervisor.supervisor_step`): lifecycle, re-arm (S1, S6),
+3. the supervisor (:func:`chairpilot.runtime.supervisor.supervisor_step`): lifecycle, re-arm (S1, S6),
    stale and implausible data (S2, S3: its own open-loop stop from the last good inputs), the
    deadline monitor (S5) and overspeed (S10). It gets no velocity targets (zero: an open-loop
    experiment has none), so its checks that compare the measured motion with a velocity
    command are switched off (:func:`excite_config`); the radius and speed checks above stand in;
 4. the chair inputs -- the signal, the runner's stop ramp, or nothing -- pass the supervisor's
-   gate (:func:`runtime.supervisor.supervisor_gate`: S3 on the values, +-u_max, zero and brakes
+   gate (:func:`chairpilot.runtime.supervisor.supervisor_gate`: S3 on the values, +-u_max, zero and brakes
    unless moving in ACTIVE, the first command of a run zero).
 
 What should move into the supervisor later: an open-loop mode (the chair inputs as the command:
 an input ramp as its controlled stop, and the S10 wheel checks against a model of the response
 instead of a velocity target), and the radius check.
 
-:func:`run_excitation` owns time like :func:`runtime.loop.run_loop` (a clock paces the steps;
+:func:`run_excitation` owns time like :func:`chairpilot.runtime.loop.run_loop` (a clock paces the steps;
 the backend is always braked and deactivated at the end) and keeps the log it wrote when the
 run ends early or is interrupted (it holds only uniform, measured rows).
 :func:`plan_excitation` chooses the signals and their amplitude before anything moves: the
@@ -52,9 +52,9 @@ nominal chair's predicted motion (:func:`predict_motion`) must stay within the l
 
 Example
 -------
->>> from runtime.model import load_model
->>> from runtime.excitation import excitation_signal
->>> from runtime.clock import SimClock
+>>> from chairpilot.runtime.model import load_model
+>>> from chairpilot.runtime.excitation import excitation_signal
+>>> from chairpilot.runtime.clock import SimClock
 >>> m = load_model()
 >>> x = excitation_signal("prbs", duration=20.0, ts=m.ts, amplitude=(0.3, 0.3))
 >>> res = run_excitation(chair, x, excite_config(m), clock=SimClock(m.ts))  # doctest: +SKIP
@@ -178,7 +178,7 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
     """The runner's configuration from the nominal model (``--model BASE``).
 
     The supervisor's parameters come from the model's limits and geometry
-    (:func:`runtime.supervisor.supervisor_config`) with its velocity-command checks switched
+    (:func:`chairpilot.runtime.supervisor.supervisor_config`) with its velocity-command checks switched
     off (see the module docstring); ``supervisor_overrides`` set any other field. The drive's
     lag ``lag_s`` is the sum of the time constants of the nominal g11 (the mean delay of a
     low-pass; :data:`DEFAULT_LAG_S` without a plant).
@@ -262,7 +262,7 @@ class ExciteRecord(NamedTuple):
     t [s]; u1, u2 the chair inputs written [input units]; v [m/s], w [rad/s] the measured mean
     speeds over the period ending at t (NaN when the frame was not good); x, y, theta the
     odometry pose [m, m, rad]; enable; the phase, supervisor state and mode; flags
-    (``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); logged: the row
+    (``chairpilot.runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); logged: the row
     belongs in the log.
     """
 
@@ -434,7 +434,7 @@ def excite_step(config: ExciteConfig, signal: Excitation, state: ExciteState,
     measurement : the encoder frame (t, ticks_right, ticks_left, seq, valid)
     t : loop time [s]
     cycle_time : time since the previous period started [s] (default: one period)
-    late : how much later than due this cycle started [s] (``runtime.clock.Tick.late``)
+    late : how much later than due this cycle started [s] (``chairpilot.runtime.clock.Tick.late``)
     stop_request : a reason to stop from outside (None: none)
 
     Returns
@@ -539,12 +539,12 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
 
     Parameters
     ----------
-    backend : a Backend (``hw_io.base`` protocol); configured and activated here, always
+    backend : a Backend (``chairpilot.hw_io.base`` protocol); configured and activated here, always
         braked and deactivated on return
     signal : the excitation (its ``ts`` must be the configuration's)
     config : :class:`ExciteConfig`
-    clock : :class:`runtime.clock.SimClock` (as fast as possible) or
-        :class:`runtime.clock.RealClock` (the chair)
+    clock : :class:`chairpilot.runtime.clock.SimClock` (as fast as possible) or
+        :class:`chairpilot.runtime.clock.RealClock` (the chair)
     log : the CSV log to write (:data:`LOG_FIELDS`; atomically, kept when the run ends early
         or is interrupted, dropped when nothing was logged)
     on_record : called with every :class:`ExciteRecord`
@@ -690,7 +690,7 @@ class ExcitePlan:
 
     Attributes
     ----------
-    signals : one :class:`runtime.excitation.Excitation` per experiment (seeds seed, seed+1,
+    signals : one :class:`chairpilot.runtime.excitation.Excitation` per experiment (seeds seed, seed+1,
         ...)
     amplitude : (a1, a2) [input units]
     prediction : the nominal chair's motion, the worst over the signals

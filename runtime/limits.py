@@ -34,7 +34,7 @@ target. Non-finite targets are treated as a request to stop (0); huge ones satur
 One chair or a batch
 --------------------
 :func:`limit_velocity` (and :func:`wheel_saturate`, :func:`stop_distance`) is written once
-against an ops namespace (:mod:`runtime.numerics`): Python floats for the chair (the default,
+against an ops namespace (:mod:`chairpilot.runtime.numerics`): Python floats for the chair (the default,
 its 20 ms hot path), numpy arrays along a leading batch axis with ``ops=BATCH`` for the Monte
 Carlo (:func:`limiter_init` with ``batch_shape`` gives the state; ``scale`` may be one per
 chair). Each chair of a batch gets the bits it would get alone (tested); branches are selects,
@@ -43,7 +43,7 @@ clips where nothing is out of range).
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> m = load_model()
 >>> lim = motion_limits(m.limits, m.geometry)
 >>> s = limiter_init()
@@ -168,8 +168,8 @@ def wheel_saturate(v: Real, w: Real, *, half_track: float, wheel_speed_max: Real
     v_max, w_max
         Optional body-speed limits [m/s], [rad/s].
     ops
-        :data:`runtime.numerics.SCALAR` (floats, the default) or
-        :data:`runtime.numerics.BATCH` (arrays).
+        :data:`chairpilot.runtime.numerics.SCALAR` (floats, the default) or
+        :data:`chairpilot.runtime.numerics.BATCH` (arrays).
 
     Returns
     -------
@@ -281,8 +281,8 @@ def limit_velocity(lim: MotionLimits, state: LimiterState, v_target: Real, w_tar
         wheel_speed_max are multiplied by it; accelerations and jerks are not. For a batch a
         float or an array (one scale per chair).
     ops
-        :data:`runtime.numerics.SCALAR` (floats, the default: the chair) or
-        :data:`runtime.numerics.BATCH` (targets, state and scale as arrays of the batch shape).
+        :data:`chairpilot.runtime.numerics.SCALAR` (floats, the default: the chair) or
+        :data:`chairpilot.runtime.numerics.BATCH` (targets, state and scale as arrays of the batch shape).
 
     Returns
     -------

@@ -1,14 +1,14 @@
 """CSV log of every signal of the paper's Fig. 1, one row per period, streamed to a file.
 
 The writer streams rows (header first) to a temporary file beside the target and moves it into
-place on :meth:`CsvLog.close` (:class:`runtime.atomicfile.AtomicFile`), so the target path holds
+place on :meth:`CsvLog.close` (:class:`chairpilot.runtime.atomicfile.AtomicFile`), so the target path holds
 either nothing new or a whole log (nothing half-written). A run ended by a signal or an
 exception keeps the rows written so far: :meth:`CsvLog.finish` moves them into place (whole
 rows only) and leaves no temporary file (S11). A run's log is ``live``: it is in place under its
 own name from its first row and every row reaches the OS in its period, so even a killed run
 leaves a readable log; a failed write (a full disk) never stops the run: the log keeps the rows
 written so far and says why in one warning line (S18). Records are any named tuples
-(``runtime.loop.StepRecord``); the header is their field names. Floats are written with full precision (``repr``), booleans as 0/1.
+(``chairpilot.runtime.loop.StepRecord``); the header is their field names. Floats are written with full precision (``repr``), booleans as 0/1.
 
 :func:`read_log` reads a log back into columns (numpy arrays; numeric columns as float, the
 others as str) for tests and reports.

@@ -2,47 +2,47 @@
 
 Per period (one :func:`loop_step`, pure, explicit state):
 
-1. **read** (the caller): one encoder frame; :func:`runtime.supervisor.check_frame` classifies it
+1. **read** (the caller): one encoder frame; :func:`chairpilot.runtime.supervisor.check_frame` classifies it
    (missing, non-finite, an increment beyond the physical maximum);
 2. **odometry** integrates good frames into the pose estimate q and the measured (v, w);
 3. **path generator**: the reference q_r, (v_r, w_r) at the trajectory time (which runs only while
    tracking, so a stop pauses the path);
 4. **tracker** (Kanayama): the targets (v_t, w_t), and the tracking error (cross-track in the
    reference's frame, heading error) the supervisor's S10 check watches;
-5. **supervisor** (:func:`runtime.supervisor.supervisor_step`): state machine, S2/S3/S5/S10
+5. **supervisor** (:func:`chairpilot.runtime.supervisor.supervisor_step`): state machine, S2/S3/S5/S10
    checks and the S4 limits on the targets -> the limited targets (v_c, w_c) or a
    controlled-stop ramp;
-6. **drive loops** + compensator (:func:`runtime.drive.drive_step`) -> chair inputs (u1, u2);
-7. **gate** (:func:`runtime.supervisor.supervisor_gate`): S3 on the chair inputs, +-u_max, zero
+6. **drive loops** + compensator (:func:`chairpilot.runtime.drive.drive_step`) -> chair inputs (u1, u2);
+7. **gate** (:func:`chairpilot.runtime.supervisor.supervisor_gate`): S3 on the chair inputs, +-u_max, zero
    and brakes unless moving in ACTIVE;
-8. **set-points within the chair** (S12, :mod:`runtime.setpoints`): the command is scaled down
+8. **set-points within the chair** (S12, :mod:`chairpilot.runtime.setpoints`): the command is scaled down
    as a whole when it would ask either wheel for more than ``wheel_speed_max`` or the device's
    own velocity limit (``setpoint_clamped`` in the record), and it is zero with the brakes on
    from the period the device reports itself disarmed (an axis error, out of closed loop) ->
    the :class:`Command` to **write**.
 
 :func:`run_loop` owns time (STYLE: ros2_control's read(time, period) / write(time, period)): it
-paces the steps with a clock (:mod:`runtime.clock`; a late cycle is never made up by a burst),
+paces the steps with a clock (:mod:`chairpilot.runtime.clock`; a late cycle is never made up by a burst),
 sequences the lifecycle explicitly (:class:`Phase`: configure -> activate -> re-arm with neutral
 input for 0.5 s -> track -> stop at the end of the path -> hold -> deactivate), measures the read /
 step / write durations and always deactivates the backend (brakes on), even on an exception.
 
-Termination (S11): a stop request (:class:`runtime.termination.StopRequest`, set by SIGINT,
-SIGTERM or SIGHUP inside :func:`runtime.termination.handle_termination`) is read once per
+Termination (S11): a stop request (:class:`chairpilot.runtime.termination.StopRequest`, set by SIGINT,
+SIGTERM or SIGHUP inside :func:`chairpilot.runtime.termination.handle_termination`) is read once per
 period; it turns the sequencer to a deactivation -- a controlled stop through the backend and
 the hold when moving, then INACTIVE -- and the loop returns normally (``LoopEvents.terminated`` names the
 signal), so the caller keeps its log and metrics. On an exception the backend gets a zero
 set-point with the brakes on and is deactivated, and a log the loop writes keeps the rows
-written so far (:meth:`runtime.log.CsvLog.finish`).
+written so far (:meth:`chairpilot.runtime.log.CsvLog.finish`).
 
 The step allocates no more than its results: the records it builds (the supervisor's inputs,
 the next :class:`LoopState`, the :class:`StepRecord`) are keyword-only named tuples
-(:func:`runtime.records.keyword_only`), the drive's input arrays are the state's two
+(:func:`chairpilot.runtime.records.keyword_only`), the drive's input arrays are the state's two
 preallocated ``scratch`` buffers, and :func:`run_loop` keeps only the last frame read (for a
 failed read), not a copy per period.
 
 An encoder frame whose increment is implausible (S3: a jump) is not integrated: odometry is
-re-referenced to it (:func:`runtime.odometry.odometry_rebase`), so a counter jump never enters
+re-referenced to it (:func:`chairpilot.runtime.odometry.odometry_rebase`), so a counter jump never enters
 the pose, and the next increment is checked against one period, not against the time since
 the last good frame (which would let a persistent jump pass as plausible after a few periods).
 
@@ -57,7 +57,7 @@ gone there is nothing left to watch).
 
 The runtime does not import hw_io: backends are duck-typed (:class:`Backend`: ``configure,
 activate, read(t, dt) -> frame with t, ticks_right, ticks_left, seq, valid``, ``write(t, dt,
-command)``, ``deactivate``). :class:`Command` is defined here, once; ``hw_io.base`` re-exports
+command)``, ``deactivate``). :class:`Command` is defined here, once; ``chairpilot.hw_io.base`` re-exports
 it.
 
 Example
@@ -150,7 +150,7 @@ class Command:
     """The chair's two inputs (after the compensator and every limit), and the enable flag.
 
     ``enable=False`` means brakes on / drive inhibited whatever the set-points say. The one
-    definition: ``hw_io.base.Command`` is this class.
+    definition: ``chairpilot.hw_io.base.Command`` is this class.
     """
 
     u1: float
@@ -159,7 +159,7 @@ class Command:
 
 
 class EncoderFrame(Protocol):
-    """What the loop reads from a backend each period (``hw_io.base.Measurement``)."""
+    """What the loop reads from a backend each period (``chairpilot.hw_io.base.Measurement``)."""
 
     @property
     def t(self) -> float: ...
@@ -178,7 +178,7 @@ class EncoderFrame(Protocol):
 
 
 class Backend(Protocol):
-    """The hardware-backend protocol as the loop uses it (``hw_io.base.Backend``)."""
+    """The hardware-backend protocol as the loop uses it (``chairpilot.hw_io.base.Backend``)."""
 
     def configure(self) -> None: ...
 
@@ -192,7 +192,7 @@ class Backend(Protocol):
 
 
 class ControlEngine(Protocol):
-    """Where the loop's control step runs (:class:`runtime.cengine.CEngine`: generated C)."""
+    """Where the loop's control step runs (:class:`chairpilot.runtime.cengine.CEngine`: generated C)."""
 
     def check(self, design: DriveDesign, coeffs: DriveCoeffs) -> None: ...
 
@@ -203,7 +203,7 @@ class ControlEngine(Protocol):
 
 
 class TrackerStrategy(Protocol):
-    """A tracker other than Kanayama's law, chosen by the config (:class:`runtime.nmpc.NmpcTracker`)."""
+    """A tracker other than Kanayama's law, chosen by the config (:class:`chairpilot.runtime.nmpc.NmpcTracker`)."""
 
     def init(self, pose) -> object: ...
 
@@ -213,7 +213,7 @@ class TrackerStrategy(Protocol):
 
 
 class RecordSink(Protocol):
-    """Anything that takes one :class:`StepRecord` per period (a :class:`runtime.log.CsvLog`)."""
+    """Anything that takes one :class:`StepRecord` per period (a :class:`chairpilot.runtime.log.CsvLog`)."""
 
     def write(self, record: StepRecord) -> None: ...
 
@@ -236,9 +236,9 @@ class StepRecord(NamedTuple):
     odometry q = (x, y, theta); tracker targets (v_t, w_t); limited targets fed to the drive
     loops (v_c, w_c); loop errors e_v = v_c - v, e_w = w_c - w; loop outputs (u_v, u_w); chair
     inputs written (u1, u2) and enable; measured (v, w) (the last good values when the frame was
-    not); supervisor state (a :class:`runtime.supervisor.Lifecycle`, a str), mode (the
-    :class:`runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
-    ``runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
+    not); supervisor state (a :class:`chairpilot.runtime.supervisor.Lifecycle`, a str), mode (the
+    :class:`chairpilot.runtime.supervisor.Mode`'s value, "" outside ACTIVE), flags (bits of
+    ``chairpilot.runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); trajectory time
     ref_time [s]; cycle time [s]; drive_fallback (S7); tracker_fallback (the NMPC tracker used
     Kanayama's command this period) and tracker_solve_ms (its solve time [ms], 0 for
     Kanayama: no solve); setpoint_clamped: the command was scaled down to keep the rim
@@ -278,7 +278,7 @@ class StepRecord(NamedTuple):
     drive_fallback: bool
     tracker_fallback: bool = False
     tracker_solve_ms: float = 0.0
-    # shared control (runtime.shared_control): the user's joystick (x forward, y left), the
+    # shared control (chairpilot.runtime.shared_control): the user's joystick (x forward, y left), the
     # command asked before the collision monitor (the user's or the tracker's), the monitor's
     # action, factor and the footprint's clearance to the scan [m] (at most the scan's range;
     # -1: no monitor or no scan); paused: the user paused the path
@@ -300,7 +300,7 @@ class LoopConfig:
     Attributes
     ----------
     design : the loaded drive design
-    trajectory : the reference (read through :func:`runtime.trajectory.reference_at`)
+    trajectory : the reference (read through :func:`chairpilot.runtime.trajectory.reference_at`)
     controller : "nn" or "pid"
     coeffs : the drive coefficients (from the design)
     geometry : odometry geometry (nominal or calibrated)
@@ -317,16 +317,16 @@ class LoopConfig:
     start_pose : where the chair stands when armed (x [m], y [m], theta [rad]): odometry starts
         there (None: the trajectory's start pose)
     engine : the control step's engine (None: the Python kernels); an object with ``track``
-        and ``drive_step`` of the signatures of :func:`runtime.tracker.tracker_step` and
-        :func:`runtime.drive.drive_step` (:class:`runtime.cengine.CEngine`, the generated C)
+        and ``drive_step`` of the signatures of :func:`chairpilot.runtime.tracker.tracker_step` and
+        :func:`chairpilot.runtime.drive.drive_step` (:class:`chairpilot.runtime.cengine.CEngine`, the generated C)
     tracker_strategy : None (Kanayama's law, the default) or a strategy with
         ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
-        fallback) -> runtime.nmpc.TrackerOutput`` (:class:`runtime.nmpc.NmpcTracker`);
+        fallback) -> chairpilot.runtime.nmpc.TrackerOutput`` (:class:`chairpilot.runtime.nmpc.NmpcTracker`);
         ``fallback()`` gives Kanayama's command for the period
-    shared : shared control (:mod:`runtime.shared_control`: the mode, the collision monitor);
+    shared : shared control (:mod:`chairpilot.runtime.shared_control`: the mode, the collision monitor);
         None: path following alone, the input neutral
     setpoints : the rim-speed map and limit every command is clamped to (S12,
-        :mod:`runtime.setpoints`); None: no clamp. :func:`run_loop` replaces it by the
+        :mod:`chairpilot.runtime.setpoints`); None: no clamp. :func:`run_loop` replaces it by the
         backend's own (``backend.setpoint_map(geometry, limits)``) when the backend has one
     """
 
@@ -366,7 +366,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
-    ``supervisor`` defaults to :func:`runtime.supervisor.supervisor_config` of the design's
+    ``supervisor`` defaults to :func:`chairpilot.runtime.supervisor.supervisor_config` of the design's
     limits and geometry at the design's period. ``feedforward=False`` leaves out the design's
     static reference feed-forward (the paper's structure of Fig. 1). ``settle_s``,
     ``post_fault_s``, ``arm_timeout_s``, ``hold_s`` and ``hold_timeout_s`` [s]: see
@@ -374,7 +374,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     control step's engine, checked against these coefficients (``engine.check``).
     ``tracker_strategy``: see :class:`LoopConfig` (None: Kanayama).
     ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
-    (:func:`runtime.setpoints.plant_setpoint_map`), None none.
+    (:func:`chairpilot.runtime.setpoints.plant_setpoint_map`), None none.
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
@@ -511,11 +511,11 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     measurement : the encoder frame (t, ticks_right, ticks_left, seq, valid)
     t : loop time of this period [s]
     request : None or a lifecycle request for the supervisor (a
-        :class:`runtime.supervisor.Request` value: "configure", "activate", "arm", "stop",
+        :class:`chairpilot.runtime.supervisor.Request` value: "configure", "activate", "arm", "stop",
         "deactivate", "reset")
     cycle_time : time since the previous period started [s]; default: from the previous ``t``
-    user : the user's input this period (:class:`runtime.userinput.UserInput`; default neutral)
-    scan : the newest range scan (:class:`runtime.collision.Scan`) or None
+    user : the user's input this period (:class:`chairpilot.runtime.userinput.UserInput`; default neutral)
+    scan : the newest range scan (:class:`chairpilot.runtime.collision.Scan`) or None
     disarmed : the device reports an axis error or left closed-loop control: the command is
         zero with the brakes on (S12), whatever the supervisor decided
 
@@ -1041,21 +1041,21 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
 
     Parameters
     ----------
-    backend : a Backend (hw_io.base protocol); configured and activated here, always
+    backend : a Backend (chairpilot.hw_io.base protocol); configured and activated here, always
         deactivated on return (brakes on)
     config : :class:`LoopConfig`
-    clock : :class:`runtime.clock.RealClock` or :class:`runtime.clock.SimClock`
+    clock : :class:`chairpilot.runtime.clock.RealClock` or :class:`chairpilot.runtime.clock.SimClock`
     duration : hard limit of loop time [s]; default: path duration (over the S5 fallback's
         speed factor) + settle + arming + 60 s
     on_record : called with every :class:`StepRecord` (outside the timed step)
-    log : a path (a :class:`runtime.log.CsvLog` is written there; for a ``.mcap`` path a
-        :class:`runtime.mcaplog.McapLog`) or an object with ``write(record)``
+    log : a path (a :class:`chairpilot.runtime.log.CsvLog` is written there; for a ``.mcap`` path a
+        :class:`chairpilot.runtime.mcaplog.McapLog`) or an object with ``write(record)``
     keep_records : keep every record in the result (False for long soak runs)
     stop : a stop request read once per period (S11); default: that of the active
-        :func:`runtime.termination.handle_termination` block, if any
+        :func:`chairpilot.runtime.termination.handle_termination` block, if any
     user_input : the user's input device, polled once per period (non-blocking; None:
         neutral); the backend's optional ``scan()`` gives the range scan of the collision
-        monitor (:mod:`runtime.collision`)
+        monitor (:mod:`chairpilot.runtime.collision`)
 
     Returns
     -------

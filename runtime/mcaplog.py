@@ -23,7 +23,7 @@ The file: magic, Header, the Schema and Channel records, then Chunk records (unc
 the CRC of their records) each followed by its MessageIndex records, DataEnd (with the CRC of
 the data section), and a summary (Schema, Channel, Statistics and ChunkIndex records, their
 SummaryOffsets) so that a reader seeks instead of scanning; the Footer carries the summary's
-CRC. Like :class:`runtime.log.CsvLog` it is written to a temporary file and moved into place on
+CRC. Like :class:`chairpilot.runtime.log.CsvLog` it is written to a temporary file and moved into place on
 :meth:`McapLog.close` (nothing half-written); :meth:`McapLog.finish` closes a run ended by a
 signal or an exception with the rows written so far (S11).
 
@@ -33,7 +33,7 @@ and packs the record headers with :mod:`struct`; the rare row with a non-finite 
 the slow path that writes it as null.
 
 :func:`read_mcap_log` reads the ``/log`` channel of such a file back into columns (as
-:func:`runtime.log.read_log` reads a CSV log) for ``chairpilot plot``.
+:func:`chairpilot.runtime.log.read_log` reads a CSV log) for ``chairpilot plot``.
 """
 
 from __future__ import annotations
@@ -196,13 +196,13 @@ def _line_entity(ns: int, ident: str, points: np.ndarray, *, loop: bool, color: 
 
 
 class McapLog(_LogLifecycle):
-    """Streaming MCAP writer of step records (the interface of :class:`runtime.log.CsvLog`).
+    """Streaming MCAP writer of step records (the interface of :class:`chairpilot.runtime.log.CsvLog`).
 
     Parameters
     ----------
     path : target file
     fields : column names (the record's fields, in order)
-    scene : the run's trajectory (:class:`runtime.trajectory.Trajectory`), optional: its path,
+    scene : the run's trajectory (:class:`chairpilot.runtime.trajectory.Trajectory`), optional: its path,
         door frame and footprint are drawn on ``/scene``
     scene_every : periods between two footprint updates on ``/scene`` (>= 1)
     """
@@ -479,7 +479,7 @@ class McapLog(_LogLifecycle):
 def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None,
              live: bool = False) -> CsvLog | McapLog:
     """The run log at ``path``: :class:`McapLog` for a ``.mcap`` file (``scene``: the run's
-    trajectory, drawn on ``/scene``), else :class:`runtime.log.CsvLog` (``live``: in place
+    trajectory, drawn on ``/scene``), else :class:`chairpilot.runtime.log.CsvLog` (``live``: in place
     from its first row and written through every period, see there; an MCAP file needs its
     summary at the end and is always moved into place when closed)."""
     if Path(path).suffix.lower() == ".mcap":
@@ -535,7 +535,7 @@ def read_mcap_log(path: str | Path) -> dict[str, np.ndarray]:
 
     Returns
     -------
-    dict column name -> ndarray, as :func:`runtime.log.read_log`: float for numeric columns
+    dict column name -> ndarray, as :func:`chairpilot.runtime.log.read_log`: float for numeric columns
     (null becomes NaN), str for the text columns.
 
     Raises

@@ -30,7 +30,7 @@ non-finite number: :func:`json_safe` writes null instead and names the reason in
 
 The path-following part is batched: :func:`path_metrics` takes one run (K, 3) or a batch of
 runs (N, K, 3) -- :func:`evaluate` for ``chairpilot simulate`` and the Monte Carlo engine
-(:mod:`simulation.batch`) both use it -- on :func:`point_to_polyline` (the one cross-track
+(:mod:`chairpilot.simulation.batch`) both use it -- on :func:`point_to_polyline` (the one cross-track
 implementation: exact, spatially pruned, optionally signed), :func:`end_overshoot` and
 :func:`min_door_clearance`.
 

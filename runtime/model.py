@@ -5,10 +5,10 @@ Sections: ``[plant]`` with g11, g12, g21, g22 as ``{num = [...], den = [...]}``
 or ``[uncertainty]`` ranges; ``[sampling] ts``; ``[geometry]``; ``[tracker]``; ``[limits]``; ``[footprint]`` (the chair's
 outline, used by the door task and its clearance);
 ``[backend.NAME]`` sections configure a hardware backend (kept here as written, validated by
-the hardware layer: ``hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
-bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``design.bags``); the optional
+the hardware layer: ``chairpilot.hw_io.backend_sections``); ``[bag]`` names the wheel joints of a ROS 2
+bag's sensor_msgs/JointState (:class:`BagJoints`, read by ``chairpilot.design.bags``); the optional
 ``[body]``, ``[wheels]``, ``[casters]`` and ``[motors]`` sections describe the chair's rigid body
-for the physics world (:mod:`runtime.physical`, with documented defaults; the drive-level design
+for the physics world (:mod:`chairpilot.runtime.physical`, with documented defaults; the drive-level design
 never reads them).
 A section that is absent takes the paper's default (see :data:`PAPER_MODEL_PATH`), except
 ``[plant]`` when the caller requires it; so does a key missing from ``[limits]``.
@@ -19,7 +19,7 @@ Plausibility (docs/safety.md D5): values no wheelchair can have are refused with
 applies too: wheel diameters 0.1 to 0.8 m, wheelbase 0.3 to 1.2 m, ``v_max`` at most 4.2 m/s,
 the 15 km/h class limit of ISO 7176, ``a_max`` at most 3 m/s^2); values that are possible but
 unusual are accepted with a warning (:attr:`ChairModel.warnings`, also issued as a
-:class:`runtime.errors.ModelWarning`, which the command line prints as one line each).
+:class:`chairpilot.runtime.errors.ModelWarning`, which the command line prints as one line each).
 
 Example
 -------
@@ -143,7 +143,7 @@ class Bound:
 
 
 #: The physical bounds of a chair: one table for the model file (:func:`parse_model`) and the
-#: artefact loader (the ``Geometry`` and ``Limits`` records of :mod:`runtime.artefact` declare
+#: artefact loader (the ``Geometry`` and ``Limits`` records of :mod:`chairpilot.runtime.artefact` declare
 #: their keys with these bounds). A value outside is refused, naming the range and its reason.
 PHYSICAL_BOUNDS: dict[str, Bound] = {
     "geometry.d_right": Bound(0.1, 0.8, "m", "the drive wheels of powered wheelchairs"),
@@ -321,13 +321,13 @@ class ChairModel:
         sections (``"sampling"``) and keys (``"limits.a_max"``) that took the paper's values.
     physical : PhysicalChair or None
         the optional ``[body]``, ``[wheels]``, ``[casters]``, ``[motors]`` sections with their
-        defaults (:mod:`runtime.physical`): the rigid-body chair of the physics world.
+        defaults (:mod:`chairpilot.runtime.physical`): the rigid-body chair of the physics world.
     footprint : Footprint
         the chair's outline (``[footprint]``; the paper's when absent).
     backends : mapping
         ``[backend.NAME]`` sections (NAME in :data:`BACKEND_NAMES`), each a table of plain
         values as written: the hardware layer validates their keys and values
-        (``hw_io.backend_sections``), since the runtime does not know the devices.
+        (``chairpilot.hw_io.backend_sections``), since the runtime does not know the devices.
     bag : BagJoints
         the ``[bag]`` section (its defaults when absent).
     warnings : tuple of str
@@ -364,8 +364,8 @@ _SECTION_KEYS = {
                "wheel_speed_max", "u_max"},
 }
 _FREE_SECTIONS = ("backend", "bag", "input")  # checked by _backends, bag_joints and
-# runtime.userinput
-_PHYSICAL = tuple(PHYSICAL_SECTIONS)  # optional, validated by runtime.physical
+# chairpilot.runtime.userinput
+_PHYSICAL = tuple(PHYSICAL_SECTIONS)  # optional, validated by chairpilot.runtime.physical
 
 
 class _Reader:
@@ -444,7 +444,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     """Parse and validate the text of a model file. See :func:`load_model`.
 
     Each entry of the result's ``warnings`` is also issued as a
-    :class:`runtime.errors.ModelWarning`.
+    :class:`chairpilot.runtime.errors.ModelWarning`.
     """
     r = _Reader(source)
     try:
@@ -475,7 +475,7 @@ def parse_model(text: str, *, source: str = "<model>", require_plant: bool = Tru
     ts = (_ts(r, r.table(doc, "sampling")) if "sampling" in doc
           else default("sampling").ts)
     _check_ts_against_plant(r, ts, plant, given="sampling" in doc)
-    if "input" in doc:  # the user's input device (runtime.userinput), checked here too
+    if "input" in doc:  # the user's input device (chairpilot.runtime.userinput), checked here too
         input_config(doc["input"], source=source)
     geometry = (_geometry(r, r.table(doc, "geometry"),
                           geometry_only=not require_plant and "plant" not in doc)
@@ -750,7 +750,7 @@ def load_model(path: str | Path | None = None, *, require_plant: bool = True) ->
     Missing sections other than ``[plant]``, and missing keys of ``[limits]``, take the
     paper's defaults (listed in ``defaults_used``). With ``require_plant=False``
     (calibration) a file with only ``[geometry]`` is valid. Unusual values are listed in
-    ``warnings`` and issued as :class:`runtime.errors.ModelWarning`.
+    ``warnings`` and issued as :class:`chairpilot.runtime.errors.ModelWarning`.
 
     Raises
     ------

@@ -1,8 +1,8 @@
 """The NMPC tracker: a real-time iteration of a nonlinear MPC with a fixed worst case.
 
-The optimal alternative to Kanayama's law (:mod:`runtime.tracker`): every period it plans the
+The optimal alternative to Kanayama's law (:mod:`chairpilot.runtime.tracker`): every period it plans the
 next ``horizon`` periods of the target velocities (v_t, w_t) under the chair's limits, and
-returns the first. The design stage (:mod:`design.nmpc`, CasADi) fits the model and writes the
+returns the first. The design stage (:mod:`chairpilot.design.nmpc`, CasADi) fits the model and writes the
 frozen parameters (:class:`NmpcParams`, the artefact's ``tracker.nmpc``); this module runs
 the scheme with numpy only.
 
@@ -37,7 +37,7 @@ One period (:func:`nmpc_step`) is one real-time iteration, with a fixed worst ca
 
 No loop in this module depends on the data: the work per period is the same every period.
 
-The generated C (``chairpilot codegen --tracker nmpc``, :mod:`design.codegen`) is the same
+The generated C (``chairpilot codegen --tracker nmpc``, :mod:`chairpilot.design.codegen`) is the same
 iteration, built by CasADi from the same steps; :func:`nmpc_solve` is its reference.
 """
 
@@ -211,7 +211,7 @@ def reference_horizon(traj, t0: float, n: int, ts: float, *, advancing: bool = T
                       ) -> np.ndarray:
     """(n+1, 5) references (x, y, theta, v, w) at t0 + k ts, k = 0..n (``advancing=False``:
     all at t0, the path paused), held at the start and the end like
-    :func:`runtime.trajectory.reference_at`."""
+    :func:`chairpilot.runtime.trajectory.reference_at`."""
     t = t0 + ts * np.arange(n + 1) if advancing else np.full(n + 1, float(t0))
     t = np.clip(t, 0.0, traj.duration)
     return np.stack([np.interp(t, traj.t, a) for a in (traj.x, traj.y, traj.theta, traj.v,
@@ -608,7 +608,7 @@ class TrackerOutput(NamedTuple):
 
 class Solver(NamedTuple):
     """Where a solve runs: ``solve(params, s0, ref, plan) -> NmpcResult`` (numpy, or the
-    generated C through :class:`runtime.cengine.NmpcEngine`)."""
+    generated C through :class:`chairpilot.runtime.cengine.NmpcEngine`)."""
 
     solve: Callable[[NmpcParams, np.ndarray, np.ndarray, NmpcPlan], NmpcResult]
 

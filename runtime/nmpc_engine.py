@@ -1,10 +1,10 @@
 """The NMPC tracker's generated C (``chairpilot codegen --tracker nmpc``), loaded through ctypes.
 
-The design stage (:mod:`design.nmpc_codegen`) writes one real-time iteration of
-:func:`runtime.nmpc.nmpc_solve` as C99 (CasADi) with a manifest ``chairpilot_nmpc.json``; this
+The design stage (:mod:`chairpilot.design.nmpc_codegen`) writes one real-time iteration of
+:func:`chairpilot.runtime.nmpc.nmpc_solve` as C99 (CasADi) with a manifest ``chairpilot_nmpc.json``; this
 module (standard library and numpy only) checks the manifest against the parameters it is
 asked to run (:func:`fingerprint`), compiles the sources once into the cache of
-:mod:`runtime.cengine` and calls ``chairpilot_nmpc_solve(in, out)``.
+:mod:`chairpilot.runtime.cengine` and calls ``chairpilot_nmpc_solve(in, out)``.
 
 Flat layouts (``[...]`` = number of values, N the horizon): in = s0[7] ref[(N+1) 5]
 plan.s[(N+1) 7] plan.u[N 2] u_prev[2] u_prev2[2]; out = u[N 2] s[(N+1) 7] violation[1]
@@ -100,7 +100,7 @@ def _build(directory: Path, doc: dict) -> Path:
 
 class NmpcEngine:
     """The compiled iteration: :meth:`solve` has the signature of
-    :func:`runtime.nmpc.nmpc_solve` (for :class:`runtime.nmpc.NmpcTracker`)."""
+    :func:`chairpilot.runtime.nmpc.nmpc_solve` (for :class:`chairpilot.runtime.nmpc.NmpcTracker`)."""
 
     def __init__(self, params: NmpcParams, library: Path):
         self.params = params
@@ -123,7 +123,7 @@ class NmpcEngine:
 
     def solve(self, p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan
               ) -> NmpcResult:
-        """One real-time iteration in C (see :func:`runtime.nmpc.nmpc_solve`)."""
+        """One real-time iteration in C (see :func:`chairpilot.runtime.nmpc.nmpc_solve`)."""
         if p is not self.params and fingerprint(p) != fingerprint(self.params):
             raise CEngineError("the compiled NMPC was generated for other parameters")
         u_prev = feasible_previous(p, plan.u_prev)

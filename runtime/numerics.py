@@ -1,7 +1,7 @@
 """One formula, two number systems: the numerics shared by the runtime kernels.
 
-The runtime's kernels -- the tracking law (:mod:`runtime.tracker`), the motion limits
-(:mod:`runtime.limits`) and the pose update (:mod:`runtime.odometry`) -- exist once. Each is
+The runtime's kernels -- the tracking law (:mod:`chairpilot.runtime.tracker`), the motion limits
+(:mod:`chairpilot.runtime.limits`) and the pose update (:mod:`chairpilot.runtime.odometry`) -- exist once. Each is
 written against a tiny *ops namespace* passed as ``ops=``, which supplies the few functions
 whose implementation differs between number systems (:data:`OPS_FUNCTIONS`: ``where``,
 ``clip``, ``abs``, ``sqrt``, ``floor``, ``sin``, ``cos``, ``copysign``, ``remainder``, the
@@ -13,7 +13,7 @@ they are, because Python floats and numpy arrays both support them.
   (``where(c, a, b) = a if c else b``), never a numpy call on a float (``np.where`` or
   ``np.clip`` on Python floats cost microseconds).
 * :data:`BATCH` -- a leading batch axis, numpy arrays: a select is ``np.where``. The Monte Carlo
-  engine (:mod:`simulation.batch`) steps a thousand simulated chairs with the very functions
+  engine (:mod:`chairpilot.simulation.batch`) steps a thousand simulated chairs with the very functions
   the chair runs: ``tracker_step(gains, (x, y, theta), ref, ops=BATCH)`` with three (N,)
   arrays, ``limit_velocity(lim, state, v, w, dt, scale=s, ops=BATCH)`` with an array state
   (``limiter_init(batch_shape=(N,))``), ``pose_update(pose, ds, dth, ops=BATCH)``.

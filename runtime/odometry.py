@@ -14,12 +14,12 @@ Two pose updates are offered:
   heading it had at the *start* of the period, then turns by ``dth``.
 * ``method="arc"`` (**the default**) -- the exact constant-curvature update: if the wheel rates
   are constant over the period the midpoint moves along a circular arc, and the chord is
-  ``ds * sinc(dth/2)`` long at heading ``theta + dth/2`` (:func:`runtime.numerics.sinc`). It
+  ``ds * sinc(dth/2)`` long at heading ``theta + dth/2`` (:func:`chairpilot.runtime.numerics.sinc`). It
   is exact for constant wheel rates (hence for every straight line, on-the-spot turn and
   circle) and reduces to Euler as dth -> 0.
 
 :func:`pose_update` is written once for one chair (floats) and for a batch of chairs (arrays,
-``ops=BATCH``, :mod:`runtime.numerics`); the encoder side (:func:`odometry_step`) is the chair's.
+``ops=BATCH``, :mod:`chairpilot.runtime.numerics`); the encoder side (:func:`odometry_step`) is the chair's.
 
 The heading ``theta`` is kept continuous (not wrapped), so that whole turns can be counted;
 the tracker wraps the heading *error* to (-pi, pi].
@@ -32,7 +32,7 @@ is kept), so that a counter jump never enters the pose, not even later.
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> g = Geometry(0.35, 0.35, 0.55, ticks_per_rev=4096, counter_bits=32)
 >>> s = odometry_init()
 >>> s, v, w = odometry_step(g, s, 0, 0, 0.02)           # first frame: only remembers the counters
@@ -138,7 +138,7 @@ def pose_update(pose: tuple[Real, Real, Real], ds: Real, dth: Real, *, method: s
 
     ``method="arc"`` (default) is exact for a constant-curvature motion; ``"euler"`` is (3.3).
     One chair: floats (``ops=SCALAR``, the default); a batch: ``pose`` is three arrays of the
-    batch shape and ``ops=BATCH`` (:mod:`runtime.numerics`), with the same bits per chair.
+    batch shape and ``ops=BATCH`` (:mod:`chairpilot.runtime.numerics`), with the same bits per chair.
     """
     x, y, th = pose
     if method == "arc":

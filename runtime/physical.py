@@ -1,6 +1,6 @@
 """The chair's physical description: the model file's optional ``[body]``, ``[wheels]``,
 ``[casters]`` and ``[motors]`` sections (all SI units), from which the physics world builds a
-rigid-body chair (``simulation.physics``). The drive-level design never reads them.
+rigid-body chair (``chairpilot.simulation.physics``). The drive-level design never reads them.
 
 Every key is optional; a missing key takes the documented default below, and a model file
 without these sections loads as before (a default is never refused). The defaults describe
@@ -47,7 +47,7 @@ Wheel encoders are ``[geometry] ticks_per_rev`` and ``counter_bits`` as on the c
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> p = parse_physical({"body": {"passenger_mass": 0}}, source="chair.toml",
 ...                    geometry=Geometry(0.35, 0.35, 0.55))
 >>> p.body.passenger_mass, p.wheels.radius_right, p.motors.drive
@@ -218,7 +218,7 @@ def _positions(source: str, t: dict, count: int) -> tuple[tuple[float, float], .
 def parse_physical(doc: dict[str, Any], *, source: str, geometry: Any) -> PhysicalChair:
     """Validate the four sections of a parsed model file (absent ones take the defaults).
 
-    ``geometry`` is the file's :class:`runtime.model.Geometry` (wheel radii and track default
+    ``geometry`` is the file's :class:`chairpilot.runtime.model.Geometry` (wheel radii and track default
     to it). Bad values raise :class:`ModelError` naming the file, section and key.
     """
     t = _table(source, doc, "body")

@@ -6,13 +6,13 @@ bounds the reader enforces). From that one declaration:
 
 * ``record.to_dict()`` gives the JSON object (writers build records and call it);
 * ``Cls.parse(reader, obj, key)`` (or ``Cls.from_dict(obj)``) validates a parsed JSON object and
-  builds the record, raising :class:`runtime.errors.ArtefactError` that names the file and the
+  builds the record, raising :class:`chairpilot.runtime.errors.ArtefactError` that names the file and the
   key path (``discrete.v.a[0]``); a record's :meth:`Record.check` adds the checks that involve
   several fields;
 * :func:`schema_rows` lists every key with its type and description (the documentation table).
 
 Field types understood: ``float``, ``int``, ``bool``, ``str``, ``np.ndarray``,
-:class:`runtime.lti.TransferFunction` (``{num, den}``), a :class:`Record` subclass,
+:class:`chairpilot.runtime.lti.TransferFunction` (``{num, den}``), a :class:`Record` subclass,
 ``tuple[T, ...]`` (a JSON list), fixed ``tuple[T, T]``, ``Mapping[str, T]`` (a JSON object with
 free names), ``Any`` (free-form JSON, kept read-only) and ``T | None``.
 
@@ -39,7 +39,7 @@ Example
 >>> Gains.from_dict({"kp": -1, "ki": 0.5}, source="g.json", key="pid.v")
 Traceback (most recent call last):
     ...
-runtime.errors.ArtefactError: g.json: pid.v.kp: -1.0 is out of bounds [0.0, inf]
+chairpilot.runtime.errors.ArtefactError: g.json: pid.v.kp: -1.0 is out of bounds [0.0, inf]
 """
 
 from __future__ import annotations

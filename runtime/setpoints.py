@@ -16,7 +16,7 @@ A command beyond the limit is scaled down as a whole (both inputs by the same fa
 ratio of the wheel speeds -- the curvature the tracker asked for -- is kept; the loop logs the
 period as ``setpoint_clamped`` (docs/log.md). A device that reports an axis error or leaves
 closed-loop control (``disarmed`` on the backend) gets zero set-points from that period on
-(:func:`runtime.loop.loop_step`'s ``disarmed``): a drive that keeps its last set-point must never
+(:func:`chairpilot.runtime.loop.loop_step`'s ``disarmed``): a drive that keeps its last set-point must never
 be handed a non-zero one while disarmed.
 
 Only the standard library.

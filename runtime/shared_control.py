@@ -4,11 +4,11 @@ period, between the tracker and the supervisor (S14, S15).
 Modes (``--mode``, :class:`DriveMode`):
 
 * ``manual``: the joystick through the chair's limits: full deflection is v_max forward and
-  w_max to the left (x, y of :class:`runtime.userinput.UserInput`); the supervisor's S4 limits
+  w_max to the left (x, y of :class:`chairpilot.runtime.userinput.UserInput`); the supervisor's S4 limits
   shape it as every command. No collision monitor: the chair with no range sensor, or driving
   up to a table or a bed, closer than the monitor's stop zone allows.
 * ``assist``: the joystick as in ``manual``, through the collision monitor
-  (:mod:`runtime.collision`): the command is only ever scaled down along its own arc, never
+  (:mod:`chairpilot.runtime.collision`): the command is only ever scaled down along its own arc, never
   increased.
 * ``auto`` (the default): path following (the tracker's command), through the collision
   monitor when there is a scan. A joystick deflection beyond the deadzone **pauses** the path

@@ -4,7 +4,7 @@ plausibility (SAFETY S1-S6, S10, S13, S17, S18).
 Two pure functions run every period, around the drive loops:
 
 * :func:`supervisor_step` (before the drive loops) decides the lifecycle state, the mode, the
-  **limited** targets for the drive loops (S4: :mod:`runtime.limits` acts here), how the drive
+  **limited** targets for the drive loops (S4: :mod:`chairpilot.runtime.limits` acts here), how the drive
   loops run (:class:`Drive`: not at all, closed-loop, or open-loop on a stop ramp) and whether
   their states are reset.
 * :func:`supervisor_gate` (after the drive loops) checks the chair inputs the controller
@@ -37,7 +37,7 @@ Modes inside ACTIVE (:class:`Mode`)::
 
 Entering ACTIVE, entering RUNNING, completing a stop and leaving ACTIVE reset the drive loops'
 integrators, NN increments and filter states (``Decision.reset_drive``, S1; the loop calls
-:func:`runtime.drive.drive_reset`). A closed-loop stop keeps them (the stop is bumpless).
+:func:`chairpilot.runtime.drive.drive_reset`). A closed-loop stop keeps them (the stop is bumpless).
 
 One period of :func:`supervisor_step`, in order (each step is one function):
 
@@ -153,7 +153,7 @@ Faults and their reactions:
 Typed data: the lifecycle state, the mode, the drive mode and the requests are
 :class:`~enum.StrEnum` s (their members compare equal to, and print as, the strings that logs,
 metrics and callers use: ``"fault"``, ``"stopped"``, ``"arm"``); the state and the decision are
-keyword-only named tuples (:func:`runtime.records.keyword_only`) with nested records for the
+keyword-only named tuples (:func:`chairpilot.runtime.records.keyword_only`) with nested records for the
 stop ramp, the re-arm, a scheduled stop and the deadline monitor, built by name and updated
 with ``_replace``, never filled positionally; the configuration is a keyword-only frozen
 dataclass. An activation starts a fresh run: the previous run's reason and any stop it had
@@ -161,7 +161,7 @@ scheduled are forgotten.
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> m = load_model()
 >>> cfg = supervisor_config(m.limits, m.geometry, m.ts)
 >>> st = supervisor_init(cfg)
@@ -480,7 +480,7 @@ def _drive_model(gain: tuple[float, float, float, float] | None,
 def drive_model_of(plant: Any) -> tuple[tuple[float, float, float, float],
                                         tuple[float, float, float, float]]:
     """``(drive_gain, drive_lags)`` of :class:`SupervisorConfig` from a
-    :class:`runtime.model.Plant`: the steady-state gains of the four entries and the two
+    :class:`chairpilot.runtime.model.Plant`: the steady-state gains of the four entries and the two
     largest time constants of the diagonal entries g11 (v) and g22 (w) (from the real poles;
     0 for a missing one)."""
     gain = tuple(float(g.dcgain()) for g in (plant.g11, plant.g12, plant.g21, plant.g22))
@@ -503,7 +503,7 @@ def supervisor_config(limits: Limits, geometry: Geometry, ts: float, *,
     implausible beyond ``plausibility_margin`` times v_max / w_max. The wheelbase of the S10
     rim speeds is the geometry's. ``overrides`` set any other field of
     :class:`SupervisorConfig` (e.g. ``cross_track_max``: the S10 bounds are supervisor
-    parameters, not model-file keys). ``plant`` (a :class:`runtime.model.Plant`, the design's):
+    parameters, not model-file keys). ``plant`` (a :class:`chairpilot.runtime.model.Plant`, the design's):
     the drive model of the S17 checks, the governor and the open-loop stop
     (:func:`drive_model_of`); without it those fall back to the S10 band and a scaled copy
     of the last inputs. The S17 acceleration check allows three encoder ticks per period of

@@ -3,7 +3,7 @@
 A signal must never cut the loop off mid-period: the chair would keep its last set-point until
 the device's watchdog fires, the log would be lost and a temporary file left behind. Inside
 :func:`handle_termination` the three signals only *record* themselves in a :class:`StopRequest`
-(the handler does nothing else: no I/O, no allocation); :func:`runtime.loop.run_loop` reads that
+(the handler does nothing else: no I/O, no allocation); :func:`chairpilot.runtime.loop.run_loop` reads that
 request once per period (one attribute) and turns it into a controlled stop through the backend
 followed by a deactivation, then returns normally, so the caller writes its log and metrics as
 after any other run. Leaving the block after a signal raises :class:`Terminated`, which carries

@@ -18,11 +18,11 @@ increase along the closed loop; linearised about zero error with omega_r = 0 the
 
 Pure functions, written once for one chair (Python floats, the default) and for a batch of
 chairs (numpy arrays along leading axes, ``ops=BATCH``) with the same bits for both; see
-:mod:`runtime.numerics`. The hot path allocates nothing beyond a tuple.
+:mod:`chairpilot.runtime.numerics`. The hot path allocates nothing beyond a tuple.
 
 Example
 -------
->>> from runtime.model import TrackerGains
+>>> from chairpilot.runtime.model import TrackerGains
 >>> g = TrackerGains(kx=1.0, ky=3.0, ktheta=2.0)
 >>> tracker_step(g, (0.0, 0.0, 0.0), (0.1, 0.0, 0.0, 0.5, 0.0))
 (0.6, 0.0)
@@ -50,11 +50,11 @@ def tracking_error(pose, ref: Sequence[Real], *, ops: Ops = SCALAR) -> tuple[Rea
         ``theta``, e.g. an odometry state); for a batch, three arrays of the batch shape.
     ref
         The reference: at least (x_r [m], y_r [m], theta_r [rad]) (a
-        :class:`runtime.trajectory.Reference` works); floats, or arrays that broadcast with the
+        :class:`chairpilot.runtime.trajectory.Reference` works); floats, or arrays that broadcast with the
         pose.
     ops
-        :data:`runtime.numerics.SCALAR` (floats, the default) or
-        :data:`runtime.numerics.BATCH` (arrays, leading batch axes).
+        :data:`chairpilot.runtime.numerics.SCALAR` (floats, the default) or
+        :data:`chairpilot.runtime.numerics.BATCH` (arrays, leading batch axes).
 
     Returns
     -------

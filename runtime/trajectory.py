@@ -31,7 +31,7 @@ whole turn is made in the two ramps: the smoothest corner with that minimum radi
 halves the lateral error of a lagging drive compared with a circular arc). The reference
 accelerates at a quarter of a_max, averaged over ``WINDOW`` = 1 s (gentle starts and stops:
 the along-track overshoot of the lagging drive loops at the end scales with them). The door
-task is :class:`Door` below, with the chair's :class:`runtime.model.Footprint` (the model
+task is :class:`Door` below, with the chair's :class:`chairpilot.runtime.model.Footprint` (the model
 file's ``[footprint]``).
 
 Frames and bounds: every trajectory is in a world frame and starts at rest at its
@@ -45,7 +45,7 @@ numpy only.
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> tr = square_trajectory(limits=load_model().limits)
 >>> ref = reference_at(tr, 10.0)
 >>> round(ref.v, 2)
@@ -383,7 +383,7 @@ def _check_turns(points: np.ndarray, source: str) -> None:
 
 def _spline_geometry(points: np.ndarray, tolerance: float, *, source: str
                      ) -> tuple[_Path, np.ndarray, np.ndarray]:
-    """The smooth path near the waypoints (:func:`runtime.spline.fit_path`), sampled every DS
+    """The smooth path near the waypoints (:func:`chairpilot.runtime.spline.fit_path`), sampled every DS
     in its own arc length; with the waypoints' polyline parameter at each sample and the
     waypoints' distances to the path [m]."""
     _check_turns(points, source)
@@ -437,7 +437,7 @@ def task_speed(task: str, limits: Limits) -> float:
     of the chair's v_max (:data:`TASK_SPEED_FRACTION`): the tasks ask of every chair what
     they ask of the paper's.
 
-    >>> from runtime.model import load_model
+    >>> from chairpilot.runtime.model import load_model
     >>> task_speed("square", load_model().limits), task_speed("door", load_model().limits)
     (0.5, 0.4)
     """
@@ -810,7 +810,7 @@ def check_waypoint_speeds(pts: np.ndarray, *, limits: Limits, source: str,
                           lines: Sequence[int] | None = None, clip: bool = False) -> np.ndarray:
     """Waypoint speeds ``pts[:, 2]`` [m/s] above the chair's ``v_max``: refused (one line
     naming the waypoint's line), or with ``clip`` limited to ``v_max`` with one
-    :class:`runtime.errors.ChairpilotWarning` each. Returns the points (clipped)."""
+    :class:`chairpilot.runtime.errors.ChairpilotWarning` each. Returns the points (clipped)."""
     v = pts[:, 2]
     above = np.flatnonzero(np.isfinite(v) & (v > limits.v_max))
     if above.size == 0:
@@ -898,7 +898,7 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float | None = None,
         a waypoint speed ``v`` above ``limits.v_max`` is limited to it with a warning
         (default: refused, :func:`check_waypoint_speeds`).
 
-    The path is a smoothing quintic spline near the waypoints (:mod:`runtime.spline`):
+    The path is a smoothing quintic spline near the waypoints (:mod:`chairpilot.runtime.spline`):
     curvature and its rate are continuous, dense waypoints along an arc give that arc, and a
     sharp corner is rounded as tightly as the tolerance asks (the speed profile slows for
     it). The waypoints are in a world frame: the reference starts at the first waypoint

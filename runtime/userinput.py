@@ -26,7 +26,7 @@ shell (non-blocking reads, never waiting for the device):
   is a device gone.
 
 :func:`open_input` builds a source from the ``--input`` text. Bad input is one line naming the
-file, the row or key and the value (:class:`runtime.errors.ModelError`).
+file, the row or key and the value (:class:`chairpilot.runtime.errors.ModelError`).
 
 Example
 -------

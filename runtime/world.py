@@ -33,7 +33,7 @@ Sections (every one optional; an empty file is a flat floor with nothing on it):
     polygon = [[0.0, -1.0], [1.0, -1.0], [1.0, 1.0], [0.0, 1.0]]
     friction = 0.3
 
-Bad input is one line naming the file, the entry and the key (:class:`runtime.errors.ModelError`).
+Bad input is one line naming the file, the entry and the key (:class:`chairpilot.runtime.errors.ModelError`).
 
 Example
 -------

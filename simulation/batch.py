@@ -1,20 +1,20 @@
 """Batched closed-loop path following over many plants at once (the Monte Carlo engine).
 
 One call simulates N chairs -- N plants of the uncertainty family, stacked by
-:meth:`simulation.plant.SampledPlant.stack` -- following the same reference trajectory with the
+:meth:`chairpilot.simulation.plant.SampledPlant.stack` -- following the same reference trajectory with the
 SAME step code as the chair. Every runtime kernel is the chair's own function, run on a leading
-batch axis (``ops=BATCH``, see :mod:`runtime.numerics`); nothing is transcribed. Per period k
+batch axis (``ops=BATCH``, see :mod:`chairpilot.runtime.numerics`); nothing is transcribed. Per period k
 (:func:`batch_step`):
 
-1. the reference r(t_k) (:func:`runtime.trajectory.reference_at`, one for all chairs);
-2. the tracking law (3.4)-(3.5) on the true pose: :func:`runtime.tracker.tracker_step`;
+1. the reference r(t_k) (:func:`chairpilot.runtime.trajectory.reference_at`, one for all chairs);
+2. the tracking law (3.4)-(3.5) on the true pose: :func:`chairpilot.runtime.tracker.tracker_step`;
 3. the final motion limits (speed, wheel rim speed with the curvature kept, acceleration,
-   jerk): :func:`runtime.limits.limit_velocity`;
+   jerk): :func:`chairpilot.runtime.limits.limit_velocity`;
 4. the drive loops, the compensator K and the exact ZOH step of every plant, measured as the
-   mean over the period (what encoder odometry measures): :func:`simulation.drive_loop.
-   drive_loop_step` (:func:`runtime.drive.drive_step` on :func:`simulation.plant.plant_step`);
+   mean over the period (what encoder odometry measures): :func:`chairpilot.simulation.drive_loop.
+   drive_loop_step` (:func:`chairpilot.runtime.drive.drive_step` on :func:`chairpilot.simulation.plant.plant_step`);
 5. the pose advances along the exact constant-curvature arc of the measured motion:
-   :func:`runtime.odometry.pose_update`.
+   :func:`chairpilot.runtime.odometry.pose_update`.
 
 A chair alone and the same chair inside a batch get the same bits (tested against a loop of
 the float kernels).
@@ -25,7 +25,7 @@ and no supervisor state machine (they are ACTIVE from the first period; nothing 
 
 Example
 -------
->>> from runtime.artefact import load_design                        # doctest: +SKIP
+>>> from chairpilot.runtime.artefact import load_design                        # doctest: +SKIP
 >>> res = simulate_batch(design, plants, traj, controller="nn")      # doctest: +SKIP
 >>> res.metrics["max_cross_track_m"].shape                           # doctest: +SKIP
 (1000,)
@@ -40,15 +40,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.drive import drive_coeffs
-from runtime.limits import LimiterState, MotionLimits, limit_velocity, limiter_init, motion_limits
-from runtime.metrics import path_metrics
-from runtime.model import Plant, TrackerGains
-from runtime.numerics import BATCH
-from runtime.odometry import pose_update
-from runtime.tracker import tracker_step
-from runtime.trajectory import Reference, Trajectory, reference_at
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.drive import drive_coeffs
+from chairpilot.runtime.limits import LimiterState, MotionLimits, limit_velocity, limiter_init, motion_limits
+from chairpilot.runtime.metrics import path_metrics
+from chairpilot.runtime.model import Plant, TrackerGains
+from chairpilot.runtime.numerics import BATCH
+from chairpilot.runtime.odometry import pose_update
+from chairpilot.runtime.tracker import tracker_step
+from chairpilot.runtime.trajectory import Reference, Trajectory, reference_at
 
 from .drive_loop import DriveLoop, DriveLoopState, drive_loop_init, drive_loop_step
 from .plant import SampledPlant
@@ -153,7 +153,7 @@ class BatchResult:
     ``t`` (K,) are the recorded times [s], ``pose`` (N, K, 3) the true poses there (every
     ``record_every`` periods), ``metrics`` a dict of (N,) arrays: ``rms_cross_track_m``,
     ``max_cross_track_m``, ``end_overshoot_m``, ``final_position_error_m``,
-    ``final_speed_mps`` (:func:`runtime.metrics.path_metrics`, the metrics of ``chairpilot
+    ``final_speed_mps`` (:func:`chairpilot.runtime.metrics.path_metrics`, the metrics of ``chairpilot
     simulate``), ``completed`` (bool), ``fallback`` (bool, the neural controller switched to
     PID), and for the door task ``min_door_clearance_m``. ``steps`` is the number of simulated
     periods per chair.
@@ -177,7 +177,7 @@ def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
     design : DriveDesign
         a trained design (``nn`` and ``pid``); tracker gains, limits and geometry come from it.
     plants : sequence of Plant, or a stacked SampledPlant
-        the TRUE drive plants (equal order), e.g. from :func:`simulation.family.family_plants`.
+        the TRUE drive plants (equal order), e.g. from :func:`chairpilot.simulation.family.family_plants`.
     traj : Trajectory
         the reference (the same for every chair).
     controller : {"nn", "pid"}
@@ -225,7 +225,7 @@ def _record(row: np.ndarray, state: BatchState) -> None:
 
 def _batch_metrics(traj: Trajectory, pose: np.ndarray, speed: np.ndarray,
                    fallback: np.ndarray) -> dict:
-    """The metrics of every chair (:func:`runtime.metrics.path_metrics`); a chair whose
+    """The metrics of every chair (:func:`chairpilot.runtime.metrics.path_metrics`); a chair whose
     simulation diverged (a NaN or Inf pose) gets NaN and is not completed."""
     finite = np.all(np.isfinite(pose), axis=(1, 2))
     safe = np.where(np.isfinite(pose), pose, 0.0)

@@ -5,7 +5,7 @@ TRUE geometry differs: straight legs between odometric waypoints and on-the-spot
 at each corner, right turns for ``cw`` and left turns for ``ccw``, and a final turn back to the
 start heading. Simulation is at the wheel level, one step per sampling period ``ts``:
 
-* the controller reads the odometry (:mod:`runtime.odometry`, nominal geometry, integer encoder
+* the controller reads the odometry (:mod:`chairpilot.runtime.odometry`, nominal geometry, integer encoder
   counters that wrap), and commands (v, w) in *nominal* terms: accelerate to ``speed``, hold the
   odometric line (heading and lateral feedback), decelerate and stop when the odometry says the
   leg is done (within ``stop_tolerance``: like a real controller it stops a little short); turns
@@ -29,7 +29,7 @@ than two wheelbases) or beyond the bound of the simulated driving (:data:`MAX_PE
 
 Example
 -------
->>> from runtime.model import Geometry
+>>> from chairpilot.runtime.model import Geometry
 >>> res = bidirectional_square(Geometry(0.3497, 0.3503, 0.53), Geometry(0.35, 0.35, 0.55),
 ...                            side=2.0, runs=1, record=False)
 >>> [r.direction for r in res.runs]
@@ -45,12 +45,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from runtime.artefact import write_text_atomic
-from runtime.model import Geometry
-from runtime.numerics import wrap_angle
-from runtime.odometry import body_to_wheel_rates, odometry_init, odometry_step, pose_update
+from chairpilot.runtime.artefact import write_text_atomic
+from chairpilot.runtime.model import Geometry
+from chairpilot.runtime.numerics import wrap_angle
+from chairpilot.runtime.odometry import body_to_wheel_rates, odometry_init, odometry_step, pose_update
 
-from hw_io.errors import HardwareError
+from chairpilot.hw_io.errors import HardwareError
 
 __all__ = ["BspRun", "BspResult", "NoiseModel", "drive_square", "bidirectional_square",
            "write_runs_csv", "simulated_true_geometry", "check_plan", "estimated_periods",

@@ -3,12 +3,12 @@
 :func:`random_room` draws a walled room with boxes in it; :data:`USER_MODELS` are five ways a
 person may drive a joystick towards a goal -- attentive, with a tremor, reacting slowly,
 sip-and-puff's discrete commands, and careless (full speed at the nearest obstacle);
-:func:`run_course` drives one of them through shared control (:func:`runtime.shared_control.
+:func:`run_course` drives one of them through shared control (:func:`chairpilot.runtime.shared_control.
 shared_step`, the runtime's own step with its collision monitor), the chair's S4 limiter
-(:func:`runtime.limits.limit_velocity`) and a kinematic chair whose speeds follow the limited
+(:func:`chairpilot.runtime.limits.limit_velocity`) and a kinematic chair whose speeds follow the limited
 command with a first-order lag, seeing the room with the simulated lidar
-(:class:`simulation.lidar.Lidar`). The result is judged on the true poses
-(:func:`runtime.obstacle_metrics.obstacle_clearance`). Fast (no drive model): about a tenth of
+(:class:`chairpilot.simulation.lidar.Lidar`). The result is judged on the true poses
+(:func:`chairpilot.runtime.obstacle_metrics.obstacle_clearance`). Fast (no drive model): about a tenth of
 a second per 20 s course, so hundreds of courses fit in a test.
 
 In ``auto`` the chair follows a straight path from the start to the goal (the runtime's
@@ -25,15 +25,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.limits import limit_velocity, limiter_init, motion_limits
-from runtime.model import load_model
-from runtime.obstacle_metrics import contact_count, obstacle_clearance
-from runtime.shared_control import shared_config, shared_init, shared_step
-from runtime.supervisor import RUNNING, STOPPED, Request
-from runtime.tracker import tracker_step
-from runtime.trajectory import reference_at, waypoint_trajectory
-from runtime.userinput import InputConfig, InputSample, shape
-from runtime.world import Obstacle, World
+from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.obstacle_metrics import contact_count, obstacle_clearance
+from chairpilot.runtime.shared_control import shared_config, shared_init, shared_step
+from chairpilot.runtime.supervisor import RUNNING, STOPPED, Request
+from chairpilot.runtime.tracker import tracker_step
+from chairpilot.runtime.trajectory import reference_at, waypoint_trajectory
+from chairpilot.runtime.userinput import InputConfig, InputSample, shape
+from chairpilot.runtime.world import Obstacle, World
 
 from .lidar import Lidar
 

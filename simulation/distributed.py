@@ -1,6 +1,6 @@
 """The Monte Carlo over the plant family in chunks on Dask (``dask.distributed``).
 
-The work is the one batched closed-loop engine (:func:`simulation.batch.simulate_batch`), run on
+The work is the one batched closed-loop engine (:func:`chairpilot.simulation.batch.simulate_batch`), run on
 chunks of plants; Dask only schedules the chunks:
 
 * ``local`` (default): a scheduler and one worker thread in this process;
@@ -13,7 +13,7 @@ parameter box for ``i < n_corners``, a uniform sample of the box otherwise -- an
 a batch is computed independently of the others (the engine gives a chair alone and inside a
 batch the same bits), so the metrics are the same whichever scheduler, worker count or chunk
 size ran them. The batched chairs have no sensor noise (exact odometry; see
-:mod:`simulation.batch`), so nothing else is random.
+:mod:`chairpilot.simulation.batch`), so nothing else is random.
 
 A run that did not finish every chunk -- interrupted (Ctrl-C, SIGTERM), a chunk that failed, a
 worker lost for good, the scheduler gone -- returns what finished with ``complete = False`` and
@@ -43,9 +43,9 @@ from typing import Any
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.errors import ChairpilotError
-from runtime.trajectory import Trajectory
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.trajectory import Trajectory
 
 from .batch import simulate_batch
 from .family import PlantFamily, design_family

@@ -2,8 +2,8 @@
 
 Every simulation of the drive loops -- the design-stage evaluation, the training episodes, the
 Monte Carlo and tracking experiments -- runs this module: the runtime's drive step
-(:func:`runtime.drive.drive_step`: neural or PID loops, anti-windup, feed-forward, compensator
-K = D V, saturation) on the exact sampled chair (:func:`simulation.plant.plant_step`). Nothing here
+(:func:`chairpilot.runtime.drive.drive_step`: neural or PID loops, anti-windup, feed-forward, compensator
+K = D V, saturation) on the exact sampled chair (:func:`chairpilot.simulation.plant.plant_step`). Nothing here
 re-implements a piece of either.
 
 One period k (:func:`drive_loop_step`):
@@ -18,7 +18,7 @@ One period k (:func:`drive_loop_step`):
    angles over Ts).
 
 The step broadcasts like the drive step: one chair (an unstacked plant, any ``batch_shape`` of
-chairs that share it) or a stack of N plants (:meth:`simulation.plant.SampledPlant.stack`, batch
+chairs that share it) or a stack of N plants (:meth:`chairpilot.simulation.plant.SampledPlant.stack`, batch
 shape ``(N,)``), so a whole plant family runs in one vectorised call. numpy only.
 
 Example
@@ -26,8 +26,8 @@ Example
 A PI pair on the paper's chair (identity compensator), a 0.5 m/s step for 10 s:
 
 >>> import numpy as np
->>> from runtime.model import load_model
->>> from simulation.plant import SampledPlant
+>>> from chairpilot.runtime.model import load_model
+>>> from chairpilot.simulation.plant import SampledPlant
 >>> m = load_model()
 >>> sp = SampledPlant.from_plant(m.plant, m.ts, u_max=m.limits.u_max)
 >>> z = np.zeros
@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from runtime.drive import DriveCoeffs, DriveState, drive_init, drive_step
+from chairpilot.runtime.drive import DriveCoeffs, DriveState, drive_init, drive_step
 
 from .plant import SampledPlant, plant_init, plant_output, plant_step
 
@@ -66,7 +66,7 @@ class DriveLoop:
     Attributes
     ----------
     coeffs : DriveCoeffs
-        the drive level (:func:`runtime.drive.drive_coeffs`, or training coefficients).
+        the drive level (:func:`chairpilot.runtime.drive.drive_coeffs`, or training coefficients).
     plant : SampledPlant
         one sampled chair, or a stack of N (then every state has batch shape ``(N,)``).
     period_mean : bool
@@ -85,7 +85,7 @@ class DriveLoopState(NamedTuple):
     Attributes
     ----------
     drive : DriveState
-        the drive level's state (:mod:`runtime.drive`).
+        the drive level's state (:mod:`chairpilot.runtime.drive`).
     plant : ndarray, (..., n)
         the sampled chair's state x(k).
     output : ndarray, (..., 2)
@@ -135,7 +135,7 @@ def _batch_shape(plant: SampledPlant, batch_shape: tuple[int, ...]) -> tuple[int
 
 
 def drive_loop_init(loop: DriveLoop, batch_shape: tuple[int, ...] = ()) -> DriveLoopState:
-    """The loop at rest: drive state of :func:`runtime.drive.drive_init`, the chair at rest.
+    """The loop at rest: drive state of :func:`chairpilot.runtime.drive.drive_init`, the chair at rest.
 
     Parameters
     ----------
@@ -167,7 +167,7 @@ def drive_loop_step(loop: DriveLoop, state: DriveLoopState, target, *, learn: bo
     target : array_like, (..., 2)
         velocity targets (v [m/s], omega [rad/s]) of period k, broadcast to the batch.
     learn : bool
-        online learning of the neural weights (as :func:`runtime.drive.drive_step`).
+        online learning of the neural weights (as :func:`chairpilot.runtime.drive.drive_step`).
 
     Returns
     -------

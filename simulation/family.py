@@ -15,7 +15,7 @@ numpy only: the simulated chair samples plants from here, and so does the design
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> m = load_model()
 >>> fam = PlantFamily(m.plant, m.uncertainty)
 >>> plants = family_plants(fam, n_corners=3, n_samples=2, seed=0, include_nominal=True)
@@ -32,11 +32,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from runtime.lti import TransferFunction
-from runtime.model import ENTRY_NAMES, Plant, Uncertainty
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import ENTRY_NAMES, Plant, Uncertainty
 
 if TYPE_CHECKING:
-    from runtime.artefact import DriveDesign
+    from chairpilot.runtime.artefact import DriveDesign
 
 __all__ = ["PlantFamily", "family_plants", "design_family"]
 

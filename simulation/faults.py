@@ -12,7 +12,7 @@ Faults act from loop time SECONDS on (the ``t`` the loop passes to ``read``/``wr
   maximum per period (a wheel whose rim runs at ``wheel_speed_max``) and keeps counting from
   there (S3: implausible increment).
 * ``stuck_wheel`` -- the right wheel stops turning (the simulated chair then pivots about it:
-  :meth:`simulation.sim_chair.SimChair.stick_wheel`; a backend without that method gets a frozen
+  :meth:`chairpilot.simulation.sim_chair.SimChair.stick_wheel`; a backend without that method gets a frozen
   right counter instead).
 * ``reversed_encoder`` -- the right wheel's encoder counts the wrong way from the onset (a
   swapped encoder channel after a repair, a wrongly set direction bit): each increment after
@@ -21,13 +21,13 @@ Faults act from loop time SECONDS on (the ``t`` the loop passes to ``read``/``wr
 * ``overrun`` -- from then on every cycle's work takes :data:`OVERRUN_CYCLE` T in total, i.e.
   longer than 1.5 T (S5). The loop's clock owns time, so this fault is delivered to the
   simulated clock: pass :meth:`FaultyBackend.delay_fn` (or :func:`overrun_delay_fn`) as
-  ``runtime.clock.SimClock(ts, delay_fn=...)``.
+  ``chairpilot.runtime.clock.SimClock(ts, delay_fn=...)``.
 * ``disconnect`` -- the device is gone: ``read`` and ``write`` raise
-  :class:`hw_io.errors.HardwareError` as a closed port would (H4). The chair behind it keeps
+  :class:`chairpilot.hw_io.errors.HardwareError` as a closed port would (H4). The chair behind it keeps
   moving physically and is braked by its own command watchdog.
 * ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` -- valid frames with frozen
-  counters, one plausible counter jump (:data:`hw_io.encoder_faults.GLITCH_TICKS`), the two
-  counters swapped (:mod:`hw_io.encoder_faults`, the same faults the emulators inject; S17).
+  counters, one plausible counter jump (:data:`chairpilot.hw_io.encoder_faults.GLITCH_TICKS`), the two
+  counters swapped (:mod:`chairpilot.hw_io.encoder_faults`, the same faults the emulators inject; S17).
 * ``target_reverse`` -- the tracker commands a plausible -v_max (its turn rate unchanged);
 * ``output_pinned`` -- the drive's first chair input is pinned at +u_max.
   These two act in the control step, on any backend: :class:`FaultyEngine` is the loop's
@@ -49,11 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hw_io.base import BackendContext, Command, Measurement
-from hw_io.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
-from hw_io.errors import HardwareError
-from runtime.drive import drive_step
-from runtime.tracker import tracker_step
+from chairpilot.hw_io.base import BackendContext, Command, Measurement
+from chairpilot.hw_io.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.runtime.drive import drive_step
+from chairpilot.runtime.tracker import tracker_step
 
 __all__ = ["FAULT_NAMES", "CONTROL_FAULTS", "Fault", "FaultSpecError", "parse_fault",
            "parse_faults", "FaultyBackend", "FaultyEngine", "controller_engine",
@@ -112,7 +112,7 @@ def parse_faults(specs: Iterable[str]) -> tuple[Fault, ...]:
 
 def overrun_delay_fn(faults: Sequence[Fault], ts: float, *, cycle: float = OVERRUN_CYCLE
                      ) -> Callable[[int, float], float] | None:
-    """``delay_fn(k, t)`` for :class:`runtime.clock.SimClock`: each cycle's work takes
+    """``delay_fn(k, t)`` for :class:`chairpilot.runtime.clock.SimClock`: each cycle's work takes
     ``cycle`` T from the onset of an ``overrun`` fault (the clock then starts the next cycle
     late, at once); None when there is no overrun fault."""
     onsets = [f.t for f in faults if f.name == "overrun"]
@@ -176,7 +176,7 @@ class FaultyBackend(BackendContext):
         return self.faults[0].t if self.faults else None
 
     def delay_fn(self, k: int, t: float) -> float:
-        """The overrun fault for ``runtime.clock.SimClock(delay_fn=...)``."""
+        """The overrun fault for ``chairpilot.runtime.clock.SimClock(delay_fn=...)``."""
         fn = overrun_delay_fn(self.faults, self.ts)
         return fn(k, t) if fn is not None else 0.0
 
@@ -248,7 +248,7 @@ class FaultyBackend(BackendContext):
 
 
 class FaultyEngine:
-    """The loop's control step (``runtime.loop.LoopConfig.engine``) with the control faults
+    """The loop's control step (``chairpilot.runtime.loop.LoopConfig.engine``) with the control faults
     of :data:`CONTROL_FAULTS` from their onsets on: ``target_reverse`` (the tracker's speed
     target -v_max, a plausible value) and ``output_pinned`` (the first chair input +u_max).
 

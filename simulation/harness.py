@@ -1,10 +1,10 @@
 """The runtime loop wired to a backend, with metrics: the work behind ``chairpilot simulate``
 and ``chairpilot run``.
 
-:func:`simulate_run` runs the loop of :mod:`runtime.loop` over the simulated chair
-(:class:`simulation.sim_chair.SimChair`) on a simulated clock (as fast as the machine allows),
-or in real time with ``realtime=True``, optionally with injected faults (:mod:`simulation.faults`),
-and computes the metrics from the chair's TRUE pose (:func:`runtime.metrics.evaluate`); on
+:func:`simulate_run` runs the loop of :mod:`chairpilot.runtime.loop` over the simulated chair
+(:class:`chairpilot.simulation.sim_chair.SimChair`) on a simulated clock (as fast as the machine allows),
+or in real time with ``realtime=True``, optionally with injected faults (:mod:`chairpilot.simulation.faults`),
+and computes the metrics from the chair's TRUE pose (:func:`chairpilot.runtime.metrics.evaluate`); on
 request it streams a CSV log of every signal with the true pose appended (``x_true, y_true,
 theta_true, v_true, w_true``), the raw encoder counters as the loop read them (``ticks_left,
 ticks_right``) and the true pose once more under the names of a calibration log (``x_gt, y_gt,
@@ -12,7 +12,7 @@ theta_gt``): the log is a driving log that ``chairpilot calibrate --logs`` reads
 (:data:`SIMULATED_LOG_FIELDS`).
 
 :func:`serial_run` runs the same loop in real time over the serial backend
-(:class:`hw_io.serial_chair.SerialChair`). There is no ground truth there: the tracking metrics
+(:class:`chairpilot.hw_io.serial_chair.SerialChair`). There is no ground truth there: the tracking metrics
 are the odometry's (``metrics_source: "odometry"``, keys ``odometry_*``), with the loop's
 events, timing and link counters (``ground_truth: false``); its log has the loop's columns and
 the raw encoder counters (:data:`RUN_LOG_FIELDS`). The serial backend is told the
@@ -26,7 +26,7 @@ simulation's 3 s: with the device gone there is nothing left to watch); the metr
 
 Frames: a run starts the chair (the simulated one), its odometry and the metrics at the path's
 start pose, or at ``start`` within the start tolerance of it
-(:func:`runtime.trajectory.check_start_pose`); on a real chair the path is thereby expressed
+(:func:`chairpilot.runtime.trajectory.check_start_pose`); on a real chair the path is thereby expressed
 relative to where the chair stands when it is armed.
 
 :func:`task_failure` says in one line why a run that ran did not succeed (not completed, a
@@ -53,23 +53,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.artefact import DriveDesign, load_calibration
-from runtime.clock import RealClock, SimClock
-from runtime.crosscheck import calibration_for_design, check_plant_for_design
-from runtime.errors import (AcceptanceWarning, ArtefactError, ChairpilotError,
+from chairpilot.runtime.artefact import DriveDesign, load_calibration
+from chairpilot.runtime.clock import RealClock, SimClock
+from chairpilot.runtime.crosscheck import calibration_for_design, check_plant_for_design
+from chairpilot.runtime.errors import (AcceptanceWarning, ArtefactError, ChairpilotError,
                              ChairpilotWarning, SafetyError)
-from runtime.log import LogWarning
-from runtime.mcaplog import open_log
-from runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
-from runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
+from chairpilot.runtime.log import LogWarning
+from chairpilot.runtime.mcaplog import open_log
+from chairpilot.runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
+from chairpilot.runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
                              odometry_metrics)
-from runtime.nmpc import tracker_metrics
-from runtime.model import Geometry, load_model
-from runtime.obstacle_metrics import SharedMetricsStream
-from runtime.shared_control import shared_config
-from runtime.trajectory import Trajectory, check_start_pose, load_path
-from runtime.userinput import InputSource
-from runtime.world import World
+from chairpilot.runtime.nmpc import tracker_metrics
+from chairpilot.runtime.model import Geometry, load_model
+from chairpilot.runtime.obstacle_metrics import SharedMetricsStream
+from chairpilot.runtime.shared_control import shared_config
+from chairpilot.runtime.trajectory import Trajectory, check_start_pose, load_path
+from chairpilot.runtime.userinput import InputSource
+from chairpilot.runtime.world import World
 
 from .family import design_family
 from .faults import Fault, FaultyBackend, controller_engine, overrun_delay_fn, parse_faults
@@ -137,9 +137,9 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
     The chair is sampled at the design's period; its input range and brake limits come from
     the model file when given (else the design's limits); a model file whose encoder, or
     whose ``[sampling] ts``, differs from the design's is refused
-    (:func:`runtime.crosscheck.check_plant_for_design`). ``family`` (without ``plant_file``)
+    (:func:`chairpilot.runtime.crosscheck.check_plant_for_design`). ``family`` (without ``plant_file``)
     picks a member of the design's uncertainty family: parameters in [-1, 1]^n (see
-    :class:`simulation.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
+    :class:`chairpilot.simulation.family.PlantFamily`) or ``"sample"`` (uniform, drawn with ``seed``).
     """
     if plant_file is None:
         plant = design.plant
@@ -158,13 +158,13 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
 
 def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
                       world_file: str | None = None, seed: int = 0, world=None, **kwargs):
-    """The physics chair (:class:`simulation.physics.chair.PhysicsChair`, the ``physics``
+    """The physics chair (:class:`chairpilot.simulation.physics.chair.PhysicsChair`, the ``physics``
     extra): a TRUE model file's plant (DC gain), physical sections and encoder, or the
     design's plant and geometry with the default physical sections; in the world of
-    ``world_file`` or ``world`` (a :class:`runtime.world.World`; default: a flat floor).
+    ``world_file`` or ``world`` (a :class:`chairpilot.runtime.world.World`; default: a flat floor).
     ``kwargs`` go to the chair (``pose``, ...)."""
-    from runtime.physical import default_physical
-    from runtime.world import load_world
+    from chairpilot.runtime.physical import default_physical
+    from chairpilot.runtime.world import load_world
 
     from .physics.chair import PhysicsChair
 
@@ -184,7 +184,7 @@ def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
     """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
     refused when the calibration was fitted for another chair
-    (:func:`runtime.crosscheck.calibration_for_design`)."""
+    (:func:`chairpilot.runtime.crosscheck.calibration_for_design`)."""
     if calibration is None:
         return design.geometry
     return calibration_for_design(load_calibration(calibration), design)
@@ -222,29 +222,29 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     keep_records : bool
         keep every period (the loop's records, ``SimulationRun.t``, ``ref_time`` and
         ``truth``); False for long runs (D3): the metrics are then streamed
-        (:class:`runtime.metrics.MetricsStream`, equal up to rounding) and those arrays are
+        (:class:`chairpilot.runtime.metrics.MetricsStream`, equal up to rounding) and those arrays are
         empty, so memory does not grow with the run's length.
     start : (x, y, theta), optional
         where the chair starts [m, m, rad] in the path's world frame (default: the path's start
         pose); the chair, its odometry and the metrics start there. Refused
-        (:class:`runtime.trajectory.PathError`) beyond the start tolerance of the path.
+        (:class:`chairpilot.runtime.trajectory.PathError`) beyond the start tolerance of the path.
     progress : callable, optional
         ``progress(fraction, ref_time_s, duration_s)``, about once per simulated second.
     world : World, optional
-        obstacles around the chair (:mod:`runtime.world`): a simulated lidar
-        (:class:`simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
+        obstacles around the chair (:mod:`chairpilot.runtime.world`): a simulated lidar
+        (:class:`chairpilot.simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
         chair's seed) feeds the collision monitor, and the metrics count collisions on the
         true pose.
-    mode : "auto", "manual" or "assist" (:mod:`runtime.shared_control`)
-    user_input : the user's input (:mod:`runtime.userinput`), polled once per period
+    mode : "auto", "manual" or "assist" (:mod:`chairpilot.runtime.shared_control`)
+    user_input : the user's input (:mod:`chairpilot.runtime.userinput`), polled once per period
     **loop_kwargs
-        passed to :func:`runtime.loop.make_loop_config` (e.g. ``odometry_method``,
+        passed to :func:`chairpilot.runtime.loop.make_loop_config` (e.g. ``odometry_method``,
         ``supervisor``, ``settle_s``).
 
-    The metrics are those of :func:`runtime.metrics.evaluate` on the chair's TRUE pose
+    The metrics are those of :func:`chairpilot.runtime.metrics.evaluate` on the chair's TRUE pose
     (``metrics_source: "ground_truth"``), the same of the odometry's belief
-    (:func:`runtime.metrics.odometry_metrics`, keys ``odometry_*``) and the loop's summary;
-    never a non-finite number (:func:`runtime.metrics.json_safe`).
+    (:func:`chairpilot.runtime.metrics.odometry_metrics`, keys ``odometry_*``) and the loop's summary;
+    never a non-finite number (:func:`chairpilot.runtime.metrics.json_safe`).
     """
     check_controller(design, controller)
     refused = design.acceptance_failure()
@@ -353,7 +353,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
 def faults_after_the_end(faults: Sequence[Fault], end_s: float) -> list[str]:
     """The faults (``NAME@SECONDS``) scheduled after a run that ended at loop time ``end_s``
     [s]: they were never injected, so the run tested nothing of them; each is also issued as
-    a :class:`runtime.errors.ChairpilotWarning` (the commands print it and exit 1)."""
+    a :class:`chairpilot.runtime.errors.ChairpilotWarning` (the commands print it and exit 1)."""
     late = [f"{f.name}@{f.t:g}" for f in faults if f.t > end_s]
     for spec in late:
         warnings.warn(f"fault {spec} is scheduled after the run ended (t = {end_s:.2f} s): it "
@@ -407,7 +407,7 @@ class _CounterTap:
 
 class _TickLog:
     """The serial run's log: each StepRecord with the counters of its frame (:data:`RUN_LOG_FIELDS`),
-    a :class:`runtime.log.CsvLog` or :class:`runtime.mcaplog.McapLog` the caller closes (or
+    a :class:`chairpilot.runtime.log.CsvLog` or :class:`chairpilot.runtime.mcaplog.McapLog` the caller closes (or
     finishes after a failure, S11)."""
 
     def __init__(self, path: str, tap: _CounterTap, scene: Trajectory | None = None):
@@ -424,7 +424,7 @@ class _Belief:
     pose, the measured speed, the enable flag), and the progress calls.
 
     ``keep=False`` (long runs, D3): the odometry metrics are streamed
-    (:class:`runtime.metrics.MetricsStream`) and only the last :data:`_TAIL` periods are kept,
+    (:class:`chairpilot.runtime.metrics.MetricsStream`) and only the last :data:`_TAIL` periods are kept,
     so memory does not grow with the run's length."""
 
     def __init__(self, traj: Trajectory, progress: Progress | None, *, keep: bool = True):
@@ -477,7 +477,7 @@ class _Belief:
                                 theta=a[:, 4], v=a[:, 5])
 
     def tracker(self, cfg) -> dict:
-        """The tracker metrics (:func:`runtime.nmpc.tracker_metrics`)."""
+        """The tracker metrics (:func:`chairpilot.runtime.nmpc.tracker_metrics`)."""
         strategy = cfg.tracker_strategy
         if strategy is None:
             return tracker_metrics("kanayama", self.solve_ms, self.tracker_fallbacks)
@@ -509,7 +509,7 @@ class SerialRun:
 
 
 def require_accepted(design: DriveDesign) -> None:
-    """Refuse (:class:`runtime.errors.SafetyError`, one line naming the failed task) a design
+    """Refuse (:class:`chairpilot.runtime.errors.SafetyError`, one line naming the failed task) a design
     whose acceptance on the tasks failed: only an accepted design drives a real chair (S16).
     A design never checked (trained before the acceptance existed) is not refused."""
     refused = design.acceptance_failure()
@@ -527,7 +527,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                **loop_kwargs) -> SerialRun:
     """Run the loop over the motor controller on serial ``port`` (the path of ``run --backend
     serial``), or over another device backend given as ``backend`` (WHILL, ODrive: built by
-    ``hw_io.backend_sections.open_backend``; ``port`` then names it in the messages).
+    ``chairpilot.hw_io.backend_sections.open_backend``; ``port`` then names it in the messages).
 
     Parameters
     ----------
@@ -550,7 +550,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     read_timeout_s : float, optional
         the backend's read time-out [s] (default T/2, at most T).
     baudrate : int, optional
-        [bit/s] (default :data:`hw_io.serial_chair.DEFAULT_BAUDRATE`).
+        [bit/s] (default :data:`chairpilot.hw_io.serial_chair.DEFAULT_BAUDRATE`).
     start : (x, y, theta), optional
         where the chair stands when armed, in the path's frame [m, m, rad] (default: the path's
         start pose, i.e. the path is expressed relative to where the chair stands); refused
@@ -559,9 +559,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         ``progress(fraction, ref_time_s, duration_s)``, about once per second.
     user_input : callable, optional
         ``user_input(backend) -> InputSource``: the user's input device
-        (:mod:`runtime.userinput`; the WHILL's own joystick needs the backend)
+        (:mod:`chairpilot.runtime.userinput`; the WHILL's own joystick needs the backend)
     **loop_kwargs
-        passed to :func:`runtime.loop.make_loop_config` (``shared``: shared control);
+        passed to :func:`chairpilot.runtime.loop.make_loop_config` (``shared``: shared control);
         ``post_fault_s`` defaults to
         :data:`SERIAL_POST_FAULT_S`.
 
@@ -579,7 +579,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         frame period (H7) is refused. A disconnect DURING the run does not raise: see
         ``metrics["disconnected"]``.
     """
-    from hw_io.serial_chair import DEFAULT_BAUDRATE, SerialChair
+    from chairpilot.hw_io.serial_chair import DEFAULT_BAUDRATE, SerialChair
 
     check_controller(design, controller)
     require_accepted(design)
@@ -648,7 +648,7 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
 
 def _stopped_by(backend, belief: _Belief) -> str:
     """Who stopped the chair at the end of a serial run (see :func:`serial_run`)."""
-    from hw_io.protocol import STATUS_WATCHDOG_TRIPPED
+    from chairpilot.hw_io.protocol import STATUS_WATCHDOG_TRIPPED
 
     if backend.stats.disconnects:
         # after the loss nothing the runtime sends reaches the device

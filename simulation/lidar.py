@@ -1,16 +1,16 @@
 """A simulated 2D lidar: rays cast from the chair's true pose against the world's obstacles.
 
 :func:`cast` intersects every beam with every obstacle edge of a world
-(:meth:`runtime.world.World.segments`) at once (numpy, (beams x edges)) and returns the nearest
+(:meth:`chairpilot.runtime.world.World.segments`) at once (numpy, (beams x edges)) and returns the nearest
 hit per beam (inf: nothing within range). :class:`Lidar` adds the sensor: 360 beams at 1 deg by
 default, range 8 m, a scan every 1/rate_hz s (10-40 Hz), seeded Gaussian range noise.
 :class:`LidarChair` puts one on a backend (the simulated chair): the backend's ``scan()`` -- the
-interface the loop reads (:class:`runtime.collision.Scan`, in the chair frame) -- returns the
+interface the loop reads (:class:`chairpilot.runtime.collision.Scan`, in the chair frame) -- returns the
 newest scan, taken at the chair's true pose when ``read`` reached its time.
 
 Example
 -------
->>> from runtime.world import parse_world
+>>> from chairpilot.runtime.world import parse_world
 >>> w = parse_world('[[obstacle]]\\npolygon = [[2, -1], [3, -1], [3, 1], [2, 1]]')
 >>> r = cast(w.segments(), (0.0, 0.0, 0.0), np.radians([0.0, 90.0]), range_max=8.0)
 >>> float(r[0]), bool(np.isinf(r[1]))
@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from runtime.collision import Scan
-from runtime.world import World
+from chairpilot.runtime.collision import Scan
+from chairpilot.runtime.world import World
 
 __all__ = ["cast", "Lidar", "LidarChair", "RATE_RANGE_HZ"]
 

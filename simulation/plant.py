@@ -8,12 +8,12 @@ k+1 (the plant is strictly proper).
 
 A :class:`SampledPlant` holds one plant, or a stack of N plants of equal order (arrays with a
 leading N axis), so that the evaluation can simulate the nominal chair and a whole family in one
-vectorised call. numpy only; the simulated chair (``simulation.sim_chair``) and the design-stage
+vectorised call. numpy only; the simulated chair (``chairpilot.simulation.sim_chair``) and the design-stage
 evaluation both use it.
 
 Example
 -------
->>> from runtime.model import load_model
+>>> from chairpilot.runtime.model import load_model
 >>> m = load_model()
 >>> p = SampledPlant.from_plant(m.plant, m.ts, u_max=m.limits.u_max)
 >>> x = plant_init(p)
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.lti import c2d_zoh, mimo_tf_to_ss
-from runtime.model import Plant
+from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
+from chairpilot.runtime.model import Plant
 
 __all__ = ["SampledPlant", "plant_init", "plant_step", "plant_output"]
 

@@ -1,9 +1,9 @@
-"""The simulated chair: a full :class:`hw_io.base.Backend`, not a test double.
+"""The simulated chair: a full :class:`chairpilot.hw_io.base.Backend`, not a test double.
 
 Physics per period (the loop owns time; the chair integrates up to the time of each ``read``):
 
 * the 2x2 continuous drive model G(s) (nominal, from a ``--plant`` model file, or a member of
-  the uncertainty family) is sampled exactly with zero-order hold (:mod:`simulation.plant`); the
+  the uncertainty family) is sampled exactly with zero-order hold (:mod:`chairpilot.simulation.plant`); the
   input written last is held (saturated at ``limits.u_max``) until the next ``write``;
 * the body velocities (v, omega) = C x are integrated EXACTLY over each step (augmented matrix
   exponential) into the distance ds and heading change dth of the axle midpoint, and the TRUE
@@ -25,8 +25,8 @@ Physics per period (the loop owns time; the chair integrates up to the time of e
 
 Example
 -------
->>> from runtime.model import load_model
->>> from hw_io.base import Command
+>>> from chairpilot.runtime.model import load_model
+>>> from chairpilot.hw_io.base import Command
 >>> chair = SimChair.from_model(load_model())
 >>> with chair:
 ...     for k in range(100):                      # 2 s at Ts = 20 ms
@@ -43,13 +43,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from simulation.family import PlantFamily
-from runtime.lti import expm, mimo_tf_to_ss
-from runtime.model import ChairModel, Geometry, Limits, Plant
-from runtime.numerics import sinc
+from chairpilot.simulation.family import PlantFamily
+from chairpilot.runtime.lti import expm, mimo_tf_to_ss
+from chairpilot.runtime.model import ChairModel, Geometry, Limits, Plant
+from chairpilot.runtime.numerics import sinc
 
-from hw_io.base import BackendContext, Command, Measurement
-from hw_io.errors import HardwareError
+from chairpilot.hw_io.base import BackendContext, Command, Measurement
+from chairpilot.hw_io.errors import HardwareError
 from .plant import SampledPlant, plant_init
 
 __all__ = ["SimChair"]
@@ -134,11 +134,11 @@ class SimChair(BackendContext):
         Parameters
         ----------
         model : ChairModel
-            from :func:`runtime.model.load_model` (None path: the paper's chair).
+            from :func:`chairpilot.runtime.model.load_model` (None path: the paper's chair).
         family : None, "sample" or array_like
             None: the nominal plant; ``"sample"``: a uniform random member of the model's
             uncertainty family drawn with ``seed``; an array: the family parameters in
-            [-1, 1]^n (see :class:`simulation.family.PlantFamily`).
+            [-1, 1]^n (see :class:`chairpilot.simulation.family.PlantFamily`).
         geometry : Geometry, optional
             override the model's geometry (the TRUE one).
         **kwargs

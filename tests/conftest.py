@@ -19,7 +19,7 @@ def umbmark_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def paper_model():
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     return load_model()
 

@@ -1,6 +1,6 @@
 """ROS 2 bags written with ``rosbags`` from chairpilot's CSV logs, for the bag-reading tests.
 
-The writer is independent of :mod:`design.bags` (it builds the messages from the typestore
+The writer is independent of :mod:`chairpilot.design.bags` (it builds the messages from the typestore
 itself), so a shared mistake of units or times cannot make a round trip pass.
 """
 

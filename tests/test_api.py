@@ -18,8 +18,8 @@ import pytest
 import chairpilot
 from chairpilot import api
 from chairpilot.cli import main
-from runtime.artefact import CalibrationResult, DriveDesign, load_calibration, load_design
-from runtime.errors import ArtefactError, ChairpilotError, ModelError
+from chairpilot.runtime.artefact import CalibrationResult, DriveDesign, load_calibration, load_design
+from chairpilot.runtime.errors import ArtefactError, ChairpilotError, ModelError
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -49,7 +49,7 @@ def test_importing_chairpilot_and_its_api_loads_no_design_stage():
             "chairpilot.load_model; chairpilot.simulate\n"
             "bad = [n for n in ('casadi', 'cvxpy', 'scipy', 'control', 'matplotlib', 'design')"
             " if n in sys.modules]\n"
-            "bad += [n for n in sys.modules if n.startswith('design.')]\n"
+            "bad += [n for n in sys.modules if n.startswith('chairpilot.design.')]\n"
             "print(bad)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=ROOT, check=True)
@@ -160,8 +160,8 @@ def test_bad_runs_are_one_line(tmp_path):
 
 
 def test_calibrate_logs_recovers_the_true_geometry():
-    from design.drive_calibration import simulate_drive_log
-    from runtime.model import Geometry
+    from chairpilot.design.drive_calibration import simulate_drive_log
+    from chairpilot.runtime.model import Geometry
 
     true = Geometry(0.3505, 0.3490, 0.553)
     logs = [simulate_drive_log(true, duration=40.0, seed=s) for s in (0, 1)]
@@ -241,8 +241,8 @@ def test_simulate_refuses_what_the_cli_refuses(design, pid_design):
 
 
 def test_a_plant_and_a_calibration_change_the_run(pid_design):
-    from simulation.bsp import simulated_true_geometry
-    from runtime.model import load_model
+    from chairpilot.simulation.bsp import simulated_true_geometry
+    from chairpilot.runtime.model import load_model
     from dataclasses import replace
 
     true = replace(load_model(), geometry=simulated_true_geometry(pid_design.geometry))
@@ -277,7 +277,7 @@ def test_report_refuses_a_bad_model_before_any_work(tmp_path):
 def test_simulate_on_the_physics_chair():
     """``api.simulate(..., backend="physics")``: the loop over the rigid-body chair (MuJoCo)."""
     pytest.importorskip("mujoco")
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     design = Path(__file__).resolve().parent / "data" / "physics" / "design.json"
     r = api.simulate(design, "door", controller="pid", backend="physics", plant=load_model())

@@ -11,7 +11,7 @@ CHAIRS = sorted((Path(__file__).resolve().parent / "data" / "chairs").glob("*.to
 
 
 def test_the_set_spans_the_chairs_it_should():
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     models = [load_model(p) for p in CHAIRS]
     assert len(models) >= 8
@@ -25,11 +25,11 @@ def test_the_set_spans_the_chairs_it_should():
 @pytest.mark.slow
 @pytest.mark.parametrize("path", CHAIRS, ids=[p.stem for p in CHAIRS])
 def test_design_train_simulate_is_accepted(path, tmp_path):
-    from design.acceptance import train_design
-    from design.export import build_design
-    from runtime.artefact import dump_artefact
-    from runtime.model import load_model
-    from simulation.harness import simulate_run
+    from chairpilot.design.acceptance import train_design
+    from chairpilot.design.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.harness import simulate_run
 
     design = dump_artefact(tmp_path / "design.json", build_design(load_model(path)))
     doc, _ = train_design(design)

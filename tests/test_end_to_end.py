@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import dump_artefact, load_design
+from chairpilot.runtime.artefact import dump_artefact, load_design
 
 ROOT = Path(__file__).resolve().parents[1]
 MINIMAL = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -123,9 +123,9 @@ def test_calibration_brings_the_true_chair_back_onto_the_square(true_chair_37, t
 
 
 def _door_on_corners(design_path: Path, n: int, controllers=("nn", "pid"), seed: int = 0):
-    from simulation.family import design_family
-    from simulation.harness import sim_chair_for, simulate_run
-    from runtime.trajectory import door_trajectory
+    from chairpilot.simulation.family import design_family
+    from chairpilot.simulation.harness import sim_chair_for, simulate_run
+    from chairpilot.runtime.trajectory import door_trajectory
 
     design = load_design(design_path)
     fam = design_family(design)
@@ -177,10 +177,10 @@ def test_trained_square_within_2cm(trained, tmp_path, controller):
 def test_trained_door_every_corner_plant(trained):
     """All 4096 corners with the batched engine (exact odometry, no supervisor); the tightest
     corners and a seeded subset again through the full loop over the simulated chair."""
-    from simulation.batch import simulate_batch
-    from simulation.family import design_family
-    from simulation.harness import sim_chair_for, simulate_run
-    from runtime.trajectory import door_trajectory
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import design_family
+    from chairpilot.simulation.harness import sim_chair_for, simulate_run
+    from chairpilot.runtime.trajectory import door_trajectory
 
     design = load_design(trained)
     fam = design_family(design)

@@ -6,7 +6,7 @@ process:
 
 1. **Lock-step** (deterministic): the emulator advances its chair one period per received
    set-point (``--lockstep``, a test mode) and the host runs the loop on a simulated clock
-   (:func:`simulation.harness.serial_run` with ``SimClock``). This is the call sequence of
+   (:func:`chairpilot.simulation.harness.serial_run` with ``SimClock``). This is the call sequence of
    ``chairpilot simulate`` (read(t_k), write(t_k), read(t_k+1) on the same SimChair), only
    through the protocol, so the metrics must agree with the in-process simulation to within
    float32 set-point quantisation (and a rare frame missed under load): measured 0-6 µm apart;
@@ -47,8 +47,8 @@ DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid desi
 # JSON when it is told to stop (SIGTERM).
 EMULATOR = r"""
 import json, signal, sys
-from runtime.model import load_model
-from hw_io.emulator import ChairDevice, Emulator
+from chairpilot.runtime.model import load_model
+from chairpilot.hw_io.emulator import ChairDevice, Emulator
 
 link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 dev = ChairDevice.from_model(load_model(), lockstep=mode == "lockstep")
@@ -110,9 +110,9 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def _truth_metrics(truth_file: Path) -> dict:
-    from runtime.artefact import load_design
-    from runtime.metrics import evaluate
-    from runtime.trajectory import load_path
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.metrics import evaluate
+    from chairpilot.runtime.trajectory import load_path
 
     design = load_design(DESIGN)
     traj = load_path(str(PATH_CSV), limits=design.limits, wheelbase=design.geometry.wheelbase)
@@ -124,8 +124,8 @@ def _truth_metrics(truth_file: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def sim_metrics():
-    from runtime.artefact import load_design
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import simulate_run
 
     return simulate_run(load_design(DESIGN), str(PATH_CSV), controller="pid").metrics
 
@@ -139,9 +139,9 @@ def _compare(got: dict, ref: dict, label: str) -> str:
 def test_lockstep_serial_run_matches_the_simulation(tmp_path, sim_metrics):
     """Deterministic: the same loop on a simulated clock, through the protocol, gives the
     simulation's metrics (float32 set-points are the only difference)."""
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from simulation.harness import serial_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.simulation.harness import serial_run
 
     design = load_design(DESIGN)
     emu, link, truth_file = _start_emulator(tmp_path, "lockstep")
@@ -284,7 +284,7 @@ def test_disconnect_mid_run_controlled_stop_and_clear_exit(tmp_path):
     t_disc, t_fault = m["disconnect_t_s"], m["fault_detected_s"]
     assert 0.5 < t_disc < 5.0
     assert 0.0 < t_fault - t_disc <= 0.2  # stale after 3T (S2), plus scheduling slack
-    from runtime.log import read_log
+    from chairpilot.runtime.log import read_log
 
     cols = read_log(log)
     assert cols["t"][-1] >= t_fault and not cols["enable"][-1]

@@ -2,7 +2,7 @@
 
 1. **Lock-step** (deterministic, default): the emulated WHILL advances its chair one stream
    interval per received set-point and the host runs the loop on a simulated clock
-   (:func:`simulation.harness.serial_run` with a WhillChair and ``SimClock``): the square and the
+   (:func:`chairpilot.simulation.harness.serial_run` with a WhillChair and ``SimClock``): the square and the
    door task, evaluated on the emulated chair's TRUE pose, agree with the same run on the
    simulated chair within 1 cm of max cross-track (measured 0.01-0.02 cm; the joystick's
    integer steps of 1/60 of an input unit and the WHILL's stop on a centred stick are the
@@ -34,8 +34,8 @@ DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid desi
 # The emulated WHILL, its true pose recorded after every step, dumped as JSON on SIGTERM.
 EMULATOR = r"""
 import json, signal, sys
-from runtime.model import load_model
-from hw_io.whill_emulator import WhillDevice, WhillEmulator
+from chairpilot.runtime.model import load_model
+from chairpilot.hw_io.whill_emulator import WhillDevice, WhillEmulator
 
 link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 dev = WhillDevice.from_model(load_model(), lockstep=mode == "lockstep")
@@ -80,7 +80,7 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def _truth_metrics(truth_file: Path, traj) -> dict:
-    from runtime.metrics import evaluate
+    from chairpilot.runtime.metrics import evaluate
 
     q = np.array(json.loads(truth_file.read_text()))
     return evaluate(traj, t=q[:, 0], x=q[:, 1], y=q[:, 2], theta=q[:, 3], v=q[:, 4])
@@ -92,10 +92,10 @@ def _truth_metrics(truth_file: Path, traj) -> dict:
     "drive model predicts; the stall check must allow for the backend's measured latency"))
 @pytest.mark.parametrize("path,controller", [("square", "pid"), ("door", "nn")])
 def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
-    from hw_io.whill import WhillChair
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from simulation.harness import serial_run, simulate_run
+    from chairpilot.hw_io.whill import WhillChair
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.simulation.harness import serial_run, simulate_run
 
     design = load_design(DESIGN)
     sim = simulate_run(design, path, controller=controller).metrics
@@ -183,8 +183,8 @@ def test_run_refuses_a_wrong_encoder_scale_in_one_line(tmp_path):
 
 @pytest.mark.slow  # wall-clock real time in two processes (a loaded machine can starve either)
 def test_run_cli_free_running_completes_and_power_loss_stops_with_its_name(tmp_path):
-    from runtime.artefact import load_design
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import simulate_run
 
     sim = simulate_run(load_design(DESIGN), str(PATH_CSV), controller="pid").metrics
     for attempt in range(3):

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.log import read_log
-from runtime.model import PAPER_MODEL_PATH
+from chairpilot.runtime.log import read_log
+from chairpilot.runtime.model import PAPER_MODEL_PATH
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "tests" / "data" / "drive" / "trained_design.json"
@@ -74,7 +74,7 @@ def chair_runs(tmp_path_factory):
 
 
 def test_the_simulated_log_has_the_counters_and_the_true_pose(chair_runs):
-    from simulation.harness import SIMULATED_LOG_FIELDS, TRUTH_FIELDS
+    from chairpilot.simulation.harness import SIMULATED_LOG_FIELDS, TRUTH_FIELDS
 
     path = chair_runs["log"]
     header = path.read_text().splitlines()[0].split(",")
@@ -117,11 +117,11 @@ def test_the_square_and_the_logs_agree_on_that_chair(chair_runs):
 def test_counters_wrap_and_the_fit_does_not_notice(tmp_path):
     """Counters that start just below 2**32 wrap during the run (H3); the log keeps the raw
     values, and the fit from it equals the fit from the same run without the wrap."""
-    from design.drive_calibration import DriveCalibration, load_log_model, read_drive_log
-    from runtime.artefact import load_design
-    from runtime.model import load_model
-    from simulation.harness import simulate_run
-    from simulation.sim_chair import SimChair
+    from chairpilot.design.drive_calibration import DriveCalibration, load_log_model, read_drive_log
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.harness import simulate_run
+    from chairpilot.simulation.sim_chair import SimChair
 
     design = load_design(DESIGN)
     true = load_model(_true_chair(tmp_path / "true.toml"))
@@ -145,12 +145,12 @@ def test_a_serial_run_logs_the_counters_it_read(tmp_path):
     """``run --backend serial --log``: the loop's columns and the raw counters of each frame
     (no ground truth over the line); lock-step emulator in-process, simulated clock."""
     pytest.importorskip("serial")
-    from hw_io.emulator import ChairDevice, Emulator
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from runtime.model import load_model
-    from simulation.harness import RUN_LOG_FIELDS, serial_run
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.harness import RUN_LOG_FIELDS, serial_run
+    from chairpilot.simulation.sim_chair import SimChair
 
     design = load_design(MINIMAL_DESIGN)
     dev = ChairDevice(SimChair.from_model(load_model()), ts=design.ts, lockstep=True)

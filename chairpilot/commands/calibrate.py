@@ -15,7 +15,7 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -68,11 +68,11 @@ def command(args) -> int:
 
 def command_runs(args) -> int:
     """``calibrate --runs``: fit, write the calibration and, with ``--design``, the design."""
-    from runtime.artefact import dump_artefact, load_design
-    from runtime.atomicfile import check_output_path
-    from runtime.model import load_model
+    from chairpilot.runtime.artefact import dump_artefact, load_design
+    from chairpilot.runtime.atomicfile import check_output_path
+    from chairpilot.runtime.model import load_model
 
-    from design.calibration import (SquareCalibration, check_runs_nominal,
+    from chairpilot.design.calibration import (SquareCalibration, check_runs_nominal,
                                     nominal_geometry, read_runs_file, runs_side)
 
     side = None if args.side is None else _positive("side", args.side)
@@ -102,9 +102,9 @@ def command_runs(args) -> int:
 
 def _write_into_design(path, design, geometry, calibration_file, calibration_sha256) -> None:
     """Write the calibrated ``geometry`` into the design at ``path`` (its nominal is kept)."""
-    from runtime.artefact import CalibrationLink, dump_artefact
+    from chairpilot.runtime.artefact import CalibrationLink, dump_artefact
 
-    from design.calibration import calibrated_design
+    from chairpilot.design.calibration import calibrated_design
 
     link = CalibrationLink(file=str(calibration_file), sha256=calibration_sha256, time=_now())
     dump_artefact(path, calibrated_design(design, geometry, link))
@@ -123,8 +123,8 @@ def _nominal_for_logs(model_path: str | None, design):
 
     With both, their encoders must agree (the calibrated diameters are in the model's ticks).
     """
-    from design.calibration import design_nominal_geometry
-    from design.drive_calibration import _encoder_text, load_log_model
+    from chairpilot.design.calibration import design_nominal_geometry
+    from chairpilot.design.drive_calibration import _encoder_text, load_log_model
 
     if model_path is None:
         if design is not None:
@@ -147,11 +147,11 @@ def command_logs(args) -> int:
     The nominal geometry and the encoder come from ``--model``, else from ``--design``'s
     nominal geometry, else from the paper's chair.
     """
-    from runtime.artefact import dump_artefact, load_design
-    from runtime.version import __version__
+    from chairpilot.runtime.artefact import dump_artefact, load_design
+    from chairpilot.runtime.version import __version__
 
-    from design.bags import log_sha256, read_drive_logs
-    from design.drive_calibration import DriveCalibration, _encoder_text, format_report
+    from chairpilot.design.bags import log_sha256, read_drive_logs
+    from chairpilot.design.drive_calibration import DriveCalibration, _encoder_text, format_report
 
     segment = _check_segment(args.segment)
     for option in ("side", "straight"):
@@ -180,7 +180,7 @@ def command_logs(args) -> int:
 
 
 def _provenance(runs, model, design, nominal_source: str) -> dict:
-    from runtime.version import __version__
+    from chairpilot.runtime.version import __version__
 
     prov = dict(toolbox_version=__version__, created_utc=_now(), runs_file=str(runs),
                 runs_sha256=_sha256(runs), nominal_geometry_from=nominal_source)
@@ -191,7 +191,7 @@ def _provenance(runs, model, design, nominal_source: str) -> dict:
                                        ("model_sha256", design.provenance.model_sha256))
                      if v is not None})
     else:
-        from runtime.model import load_model
+        from chairpilot.runtime.model import load_model
 
         paper = load_model()
         prov.update(model_source=paper.source, model_sha256=paper.sha256)
@@ -201,9 +201,9 @@ def _provenance(runs, model, design, nominal_source: str) -> dict:
 def command_bsp(args) -> int:
     """Handler of ``chairpilot bsp``: the bidirectional square on the simulated chair (or on
     the physics chair with ``--backend physics``)."""
-    from runtime.atomicfile import check_output_path
-    from runtime.model import load_model
-    from simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
+    from chairpilot.runtime.atomicfile import check_output_path
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
                                 write_runs_csv)
 
     nominal_model = load_model(args.model, require_plant=False)
@@ -213,7 +213,7 @@ def command_bsp(args) -> int:
         if args.noise:
             raise ChairpilotError("option --noise: the physics chair has its own slip and "
                                   "floor; --noise is for --backend sim")
-        from simulation.physics.bsp import physical_true_geometry
+        from chairpilot.simulation.physics.bsp import physical_true_geometry
 
         true_model = load_model(args.plant) if args.plant else nominal_model
         if true_model.plant is None:
@@ -236,7 +236,7 @@ def command_bsp(args) -> int:
     check_output_path(args.out)
     with _progress(2 * args.runs) as bar:
         if physics:
-            from simulation.physics.bsp import bidirectional_square_physics
+            from chairpilot.simulation.physics.bsp import bidirectional_square_physics
 
             res = bidirectional_square_physics(true_model, nominal, side=side, speed=speed,
                                                runs=args.runs, ts=nominal_model.ts,
@@ -267,7 +267,7 @@ class _progress:
     def __init__(self, total: int):
         self._bar = None
         if sys.stderr.isatty():
-            from design.progress import Progress
+            from chairpilot.design.progress import Progress
 
             self._bar = Progress(total, "chairpilot bsp")
 

@@ -14,8 +14,8 @@ def command(args: argparse.Namespace) -> int:
     ``--model M.toml`` checks a model file, its ``[backend.NAME]`` sections included."""
     if getattr(args, "model", None):
         return _check_model(args)
-    from runtime.artefact import load_artefact
-    from runtime.errors import ChairpilotError
+    from chairpilot.runtime.artefact import load_artefact
+    from chairpilot.runtime.errors import ChairpilotError
 
     if args.file is None:
         raise ChairpilotError("give FILE.json (an artefact) or --model M.toml (a model file)")
@@ -26,9 +26,9 @@ def command(args: argparse.Namespace) -> int:
 
 
 def _check_model(args: argparse.Namespace) -> int:
-    from hw_io.backend_sections import check_backend_sections
-    from runtime.errors import ChairpilotError
-    from runtime.model import load_model
+    from chairpilot.hw_io.backend_sections import check_backend_sections
+    from chairpilot.runtime.errors import ChairpilotError
+    from chairpilot.runtime.model import load_model
 
     if args.file is not None:
         raise ChairpilotError("give either FILE.json or --model M.toml, not both")

@@ -1,6 +1,6 @@
 """``chairpilot design``: derive, verify and export the drive-level design.
 
-Loads ``--model`` (default: the paper's chair), builds the design (:func:`design.export
+Loads ``--model`` (default: the paper's chair), builds the design (:func:`chairpilot.design.export
 .build_design`), writes ``--out`` atomically, then prints the paper audit as an aligned table and
 a one-line summary (nothing with ``--quiet``). A refused model or a design that does not verify
 raises a one-line error (exit 2) and writes nothing.
@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from . import add_command
 
 if TYPE_CHECKING:
-    from runtime.artefact import DriveDesign
+    from chairpilot.runtime.artefact import DriveDesign
 
 __all__ = ["command", "summary"]
 
@@ -37,12 +37,12 @@ def summary(design: "DriveDesign", out: str) -> str:
 
 def command(args) -> int:
     """Handler of ``chairpilot design [--model M.toml] [--out design.json] [--quiet]``."""
-    from runtime.artefact import dump_artefact
-    from runtime.model import load_model
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.model import load_model
 
-    from design.audit import format_table
-    from design.export import STEPS, design_record
-    from design.progress import Progress
+    from chairpilot.design.audit import format_table
+    from chairpilot.design.export import STEPS, design_record
+    from chairpilot.design.progress import Progress
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
@@ -56,7 +56,7 @@ def command(args) -> int:
         with Progress(len(STEPS), "design") as bar:
             record = design_record(model, progress=bar, tracker=gains)
     if mode == "nmpc":
-        from design.nmpc import nmpc_params, with_nmpc
+        from chairpilot.design.nmpc import nmpc_params, with_nmpc
 
         record = with_nmpc(record, nmpc_params(record))
     design = dump_artefact(args.out, record.to_dict())

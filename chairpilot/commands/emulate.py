@@ -7,9 +7,9 @@ import math
 import signal
 import sys
 
-from hw_io.emulator import Emulator, _check_watchdog_ms
-from hw_io.encoder_faults import parse_encoder_faults
-from hw_io.errors import HardwareError
+from chairpilot.hw_io.emulator import Emulator, _check_watchdog_ms
+from chairpilot.hw_io.encoder_faults import parse_encoder_faults
+from chairpilot.hw_io.errors import HardwareError
 
 from . import add_command
 
@@ -21,7 +21,7 @@ def command_emulate(args) -> int:
     [--duration S] [--lockstep]`` (serial: ``[--watchdog-ms MS]``; whill: ``[--powered]
     [--old-firmware] [--command-timeout-ms MS] [--error-code N]``; both ``[--fault KIND@S ...]``): print
     the pty path on the first line of stdout, then serve."""
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     duration = args.duration
     if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -70,8 +70,8 @@ def _check_device_options(args, device: str) -> None:
 
 
 def _whill_emulator(args, model):
-    """The simulated WHILL Model CR (hw_io.whill_emulator) and its one-line description."""
-    from hw_io.whill_emulator import WhillEmulator, parse_device_faults
+    """The simulated WHILL Model CR (chairpilot.hw_io.whill_emulator) and its one-line description."""
+    from chairpilot.hw_io.whill_emulator import WhillEmulator, parse_device_faults
 
     faults = parse_device_faults(args.fault or ())
     timeout_ms = 200.0 if args.command_timeout_ms is None else args.command_timeout_ms

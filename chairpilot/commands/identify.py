@@ -1,16 +1,16 @@
 """``chairpilot excite`` and ``chairpilot identify``: where a model file comes from.
 
 ``excite`` drives the chair's two inputs open loop with a designed signal (the work is in
-:mod:`runtime.excite` and :mod:`runtime.excitation`) and writes one log per experiment into
+:mod:`chairpilot.runtime.excite` and :mod:`chairpilot.runtime.excitation`) and writes one log per experiment into
 ``--out DIR`` (``excite_01.csv``, ...) and a summary ``excite.json``. It runs on the chair, so
 it imports the runtime, hw_io and the simulation only -- never the design stage. The backends
 are a table (:data:`EXCITE_BACKENDS`): each is one function that opens the backend for
 experiment r and names its clock; whill and odrive take their settings from ``--model``'s
 ``[backend.NAME]`` section.
 
-``identify`` fits the chair's 2x2 model to the logs (:mod:`design.identify`) and writes a model
+``identify`` fits the chair's 2x2 model to the logs (:mod:`chairpilot.design.identify`) and writes a model
 file that ``chairpilot design`` accepts as it is; ``--report DIR`` adds figures and an HTML page
-(:mod:`design.identify_report`).
+(:mod:`chairpilot.design.identify_report`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -48,10 +48,10 @@ def _sim_backend(args, base, true) -> Opener:
     experiments by ``--load-variation`` (a member of that family per experiment, drawn with
     the seed), with encoder quantisation and ``--noise``: the relative error of each wheel's
     measured increment per period (the encoder sees it, the chair does not)."""
-    from runtime.clock import SimClock
-    from runtime.model import Uncertainty
-    from simulation.family import PlantFamily
-    from simulation.sim_chair import SimChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.model import Uncertainty
+    from chairpilot.simulation.family import PlantFamily
+    from chairpilot.simulation.sim_chair import SimChair
 
     spread = float(args.load_variation)
     fam = PlantFamily(true.plant, Uncertainty(spread, spread))
@@ -71,9 +71,9 @@ def _sim_backend(args, base, true) -> Opener:
 def _physics_backend(args, base, true) -> Opener:
     """The physics chair (a rigid body in MuJoCo, the physics extra): ``--plant``'s plant (its
     DC gain), physical sections and encoder (default: the base model), in ``--world``."""
-    from runtime.clock import SimClock
-    from runtime.world import load_world
-    from simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.world import load_world
+    from chairpilot.simulation.physics.chair import PhysicsChair
 
     world = load_world(args.world) if getattr(args, "world", None) else None
 
@@ -86,8 +86,8 @@ def _physics_backend(args, base, true) -> Opener:
 
 def _serial_backend(args, base, true) -> Opener:
     """The motor controller behind chairpilot's serial protocol, in real time."""
-    from hw_io.serial_chair import SerialChair
-    from runtime.clock import RealClock
+    from chairpilot.hw_io.serial_chair import SerialChair
+    from chairpilot.runtime.clock import RealClock
 
     geo = base.geometry
 
@@ -100,9 +100,9 @@ def _serial_backend(args, base, true) -> Opener:
 
 def _device_backend(args, base, true) -> Opener:
     """A WHILL or an ODrive chair in real time, configured by ``--model``'s
-    ``[backend.whill]`` / ``[backend.odrive]`` section (hw_io.backend_sections)."""
-    from hw_io.backend_sections import backend_settings, check_backend_geometry, open_backend
-    from runtime.clock import RealClock
+    ``[backend.whill]`` / ``[backend.odrive]`` section (chairpilot.hw_io.backend_sections)."""
+    from chairpilot.hw_io.backend_sections import backend_settings, check_backend_geometry, open_backend
+    from chairpilot.runtime.clock import RealClock
 
     backend_settings(base, args.backend)  # a bad section is refused before anything moves
     check_backend_geometry(base, args.backend, base.geometry,
@@ -189,9 +189,9 @@ class _Progress:
 
 def command_excite(args) -> int:
     """Handler of ``chairpilot excite``: see the module docstring. SIGINT, SIGTERM and SIGHUP
-    stop the chair in a controlled way (:mod:`runtime.termination`); the logs so far and the
+    stop the chair in a controlled way (:mod:`chairpilot.runtime.termination`); the logs so far and the
     summary are kept, and the exit status is 130, 143 or 129."""
-    from runtime.termination import Terminated, handle_termination
+    from chairpilot.runtime.termination import Terminated, handle_termination
 
     try:
         with handle_termination() as stop:
@@ -204,9 +204,9 @@ def command_excite(args) -> int:
 
 
 def _excite(args, stop_request: Callable[[], str | None]) -> int:
-    from runtime.atomicfile import check_output_dir, check_output_path, write_json_atomic
-    from runtime.excite import excite_config, plan_excitation, run_excitation
-    from runtime.model import load_model
+    from chairpilot.runtime.atomicfile import check_output_dir, check_output_path, write_json_atomic
+    from chairpilot.runtime.excite import excite_config, plan_excitation, run_excitation
+    from chairpilot.runtime.model import load_model
 
     _check_backend_options(args)
     base = load_model(args.model, require_plant=False)
@@ -307,8 +307,8 @@ def _encoder_of_plant(base, true, *, model_given: bool):
     that states a sampling period must state the model's."""
     from dataclasses import replace
 
-    from runtime.crosscheck import check_same_encoder
-    from runtime.errors import MismatchError
+    from chairpilot.runtime.crosscheck import check_same_encoder
+    from chairpilot.runtime.errors import MismatchError
 
     if model_given and "geometry" not in base.defaults_used:
         check_same_encoder(true.geometry, f"{true.source}: [geometry]", base.geometry,
@@ -329,11 +329,11 @@ def _encoder_of_plant(base, true, *, model_given: bool):
 
 def command_identify(args) -> int:
     """Handler of ``chairpilot identify``: see the module docstring."""
-    from runtime.atomicfile import check_output_dir, check_output_path, write_text_atomic
-    from runtime.model import load_model
+    from chairpilot.runtime.atomicfile import check_output_dir, check_output_path, write_text_atomic
+    from chairpilot.runtime.model import load_model
 
-    from design.bags import read_experiments
-    from design.identify import ChairIdentifier, format_summary
+    from chairpilot.design.bags import read_experiments
+    from chairpilot.design.identify import ChairIdentifier, format_summary
 
     out = check_output_path(args.out, option="--out")
     report = check_output_dir(args.report, option="--report") if args.report else None
@@ -349,7 +349,7 @@ def command_identify(args) -> int:
     text = ident.model_text(validation=fits, out=str(out))
     write_text_atomic(out, text)
     if report is not None:
-        from design.identify_report import write_report
+        from chairpilot.design.identify_report import write_report
 
         write_report(report, ident, val or exps, fits=fits, model_file=str(out))
     print(format_summary(ident, fits))
@@ -358,7 +358,7 @@ def command_identify(args) -> int:
 
 
 def register(sub) -> None:
-    from runtime.excitation import SIGNALS
+    from chairpilot.runtime.excitation import SIGNALS
 
     s = add_command(sub, "excite", command_excite,
                     help="drive both chair inputs open loop with a designed signal and log the "

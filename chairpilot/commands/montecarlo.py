@@ -1,10 +1,10 @@
 """``chairpilot montecarlo``: the Monte Carlo over the plant family in chunks on Dask.
 
-The work is in :mod:`simulation.distributed` (chunks of the one batched engine, seeded per
+The work is in :mod:`chairpilot.simulation.distributed` (chunks of the one batched engine, seeded per
 plant); this handler loads the design and the path, runs it, writes the JSON document (how it
 ran, the summary, the distributions), with ``--plants-csv`` the per-plant metrics, and with
 ``--figure`` the distributions as the report's Monte Carlo figure
-(:func:`design.report_figures.montecarlo_figure`, which also writes the data beside it).
+(:func:`chairpilot.design.report_figures.montecarlo_figure`, which also writes the data beside it).
 A progress bar shows on a terminal.
 
 Exit status: 0 when every plant ran; 1 when the run is partial (a chunk failed, a worker was
@@ -19,7 +19,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -61,13 +61,13 @@ def summary_line(doc: dict, out: str) -> str:
 
 def command(args: argparse.Namespace) -> int:
     """Handler of ``chairpilot montecarlo`` (module docstring)."""
-    from runtime.artefact import load_design
-    from runtime.atomicfile import write_json_atomic, write_text_atomic
-    from runtime.termination import handle_termination
-    from runtime.trajectory import load_path
-    from simulation.distributed import (MonteCarloSpec, montecarlo_document, parse_scheduler,
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.atomicfile import write_json_atomic, write_text_atomic
+    from chairpilot.runtime.termination import handle_termination
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.distributed import (MonteCarloSpec, montecarlo_document, parse_scheduler,
                                         plants_table, require_dask, run_montecarlo)
-    from simulation.harness import check_controller
+    from chairpilot.simulation.harness import check_controller
 
     check_figure_path(args.figure)
     sched = parse_scheduler(args.scheduler)
@@ -79,7 +79,7 @@ def command(args: argparse.Namespace) -> int:
     check_controller(design, args.controller)
     traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
                      footprint=design.footprint)
-    from design.progress import Progress
+    from chairpilot.design.progress import Progress
 
     # the progress bar outermost: after a signal it sees the Terminated and prints no "done"
     with Progress(spec.n_plants, "montecarlo") as bar, handle_termination() as stop:
@@ -113,7 +113,7 @@ def check_workers(workers: int | None) -> None:
 
 
 def _figure(res, path: str) -> None:
-    from design.report_figures import montecarlo_figure
+    from chairpilot.design.report_figures import montecarlo_figure
 
     p = Path(path)
     montecarlo_figure(figure_values(res.metrics, res.done, res.spec.controller), p.parent,

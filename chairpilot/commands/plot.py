@@ -1,7 +1,7 @@
 """``chairpilot plot LOG.csv [--out FILE.png|FILE.html] [--door] [--world W.toml]``: a run log
 as figures.
 
-The work is in :mod:`design.log_plots` (matplotlib), imported when the command runs.
+The work is in :mod:`chairpilot.design.log_plots` (matplotlib), imported when the command runs.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ __all__ = ["command", "register"]
 
 def command(args: argparse.Namespace) -> int:
     """Plot the log; print one line with the summary and the file written."""
-    from design.log_plots import write_log_plot
-    from runtime.trajectory import Door
+    from chairpilot.design.log_plots import write_log_plot
+    from chairpilot.runtime.trajectory import Door
 
     world = None
     if args.world:
-        from runtime.world import load_world
+        from chairpilot.runtime.world import load_world
         world = load_world(args.world)
     summary = write_log_plot(args.log, args.out, door=Door() if args.door else None,
                              world=world)

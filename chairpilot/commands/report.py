@@ -5,7 +5,7 @@ Writes under ``--out`` (default ``reports/latest``): ``index.html`` with its fig
 excitation logs and identified model (``identify/``) and the driving logs of the calibration from
 driving (``drive_logs/``, when the real recordings are absent). For one's own chair,
 ``--model`` gives its model file and ``--runs`` its measured bidirectional-square runs. See
-:func:`design.report.build_report`.
+:func:`chairpilot.design.report.build_report`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -25,7 +25,7 @@ __all__ = ["command"]
 def command(args) -> int:
     """Handler of ``chairpilot report [--model M.toml] [--runs R.csv [--side L]] [--out DIR]
     [--quick] [--seed N]``; returns 0."""
-    from design.report import build_report, check_report_dir
+    from chairpilot.design.report import build_report, check_report_dir
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -51,11 +51,11 @@ def command(args) -> int:
 def _check_inputs(model: str | None, runs: str | None) -> None:
     """Validate the model file and the runs file before the long work starts (one line)."""
     if model is not None:
-        from runtime.model import load_model
+        from chairpilot.runtime.model import load_model
 
         load_model(model)
     if runs is not None:
-        from design.calibration import read_runs_file
+        from chairpilot.design.calibration import read_runs_file
 
         read_runs_file(runs)
 

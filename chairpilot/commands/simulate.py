@@ -1,6 +1,6 @@
 """``chairpilot simulate`` and ``chairpilot run``: parse, call the harness, write the metrics.
 
-The work is in :mod:`simulation.harness`; these handlers import the runtime, hw_io and the
+The work is in :mod:`chairpilot.simulation.harness`; these handlers import the runtime, hw_io and the
 simulation only -- never the design stage or its libraries, with one exception the user asks for:
 ``--engine c`` without ``--c-sources`` generates the C sources through the design stage (casadi).
 
@@ -18,18 +18,18 @@ import math
 import sys
 import time
 
-from hw_io.serial_chair import DEFAULT_BAUDRATE
-from runtime.artefact import load_design
-from runtime.atomicfile import write_json_atomic
-from runtime.errors import ChairpilotError
-from runtime.shared_control import DRIVE_MODES, shared_config
-from runtime.termination import handle_termination
-from runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
+from chairpilot.hw_io.serial_chair import DEFAULT_BAUDRATE
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.atomicfile import write_json_atomic
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.shared_control import DRIVE_MODES, shared_config
+from chairpilot.runtime.termination import handle_termination
+from chairpilot.runtime.trajectory import (START_TOLERANCE_M, START_TOLERANCE_RAD, check_start_pose,
                                 load_path, parse_start_pose)
-from runtime.userinput import input_config_from_file, open_input
-from runtime.world import load_world
-from simulation.faults import parse_faults
-from simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
+from chairpilot.runtime.userinput import input_config_from_file, open_input
+from chairpilot.runtime.world import load_world
+from chairpilot.simulation.faults import parse_faults
+from chairpilot.simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
                                 require_accepted, serial_run, sim_chair_for, simulate_run,
                                 task_failure, task_warning)
 
@@ -145,7 +145,7 @@ def _feedforward(args) -> bool:
 def _stops_on_signals(handler):
     """SIGINT, SIGTERM, SIGHUP during the command: the loop stops the chair (controlled stop,
     then deactivate), the log and metrics are written, then the command ends with
-    :class:`runtime.termination.Terminated` (exit status 130, 143, 129)."""
+    :class:`chairpilot.runtime.termination.Terminated` (exit status 130, 143, 129)."""
     @functools.wraps(handler)
     def handle(args) -> int:
         with handle_termination():
@@ -233,16 +233,16 @@ def _serial_baudrate(args) -> int:
     """``[backend.serial] baudrate`` of ``--model`` (default :data:`DEFAULT_BAUDRATE`)."""
     if not getattr(args, "model", None):
         return DEFAULT_BAUDRATE
-    from hw_io.backend_sections import backend_settings
-    from runtime.model import load_model
+    from chairpilot.hw_io.backend_sections import backend_settings
+    from chairpilot.runtime.model import load_model
 
     return backend_settings(load_model(args.model, require_plant=False), "serial").baudrate
 
 
 def _device_run(args, design, odo, traj, pose):
     """The run over the WHILL or the ODrive backend (their settings from ``--model``)."""
-    from hw_io.backend_sections import open_backend
-    from runtime.model import load_model
+    from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.runtime.model import load_model
 
     for opt, given in (("--plant", args.plant), ("--baud", args.baud),
                        ("--world", getattr(args, "world", None))):
@@ -415,10 +415,10 @@ def _engine(args, design):
             raise ChairpilotError("--c-sources is only used with --engine c")
         return None
     if sources:
-        from runtime.cengine import load_engine
+        from chairpilot.runtime.cengine import load_engine
 
         return load_engine(sources)
-    from design.codegen import engine_for  # the design stage generates the sources
+    from chairpilot.design.codegen import engine_for  # the design stage generates the sources
 
     return engine_for(design, args.controller, feedforward=_feedforward(args))
 
@@ -429,7 +429,7 @@ def _tracker(args, design, *, realtime: bool):
     the lock-step simulation measures the solve times only."""
     if getattr(args, "tracker", "kanayama") != "nmpc":
         return None
-    from runtime.nmpc import NmpcTracker
+    from chairpilot.runtime.nmpc import NmpcTracker
 
     params = design.tracker.nmpc
     if params is None:
@@ -442,11 +442,11 @@ def _tracker(args, design, *, realtime: bool):
         return NmpcTracker(params, enforce_budget=realtime)
     sources = getattr(args, "nmpc_sources", None)
     if sources:
-        from runtime.nmpc_engine import load_nmpc_engine
+        from chairpilot.runtime.nmpc_engine import load_nmpc_engine
 
         engine = load_nmpc_engine(sources, params)
     else:
-        from design.nmpc_codegen import nmpc_engine_for  # the design stage generates them
+        from chairpilot.design.nmpc_codegen import nmpc_engine_for  # the design stage generates them
 
         engine = nmpc_engine_for(params)
     return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime)

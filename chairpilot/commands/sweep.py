@@ -1,8 +1,8 @@
 """``chairpilot sweep``: a grid or a random sample over named design parameters, each point
 through design -> train -> Monte Carlo, a table and a Pareto plot.
 
-The work is in :mod:`design.sweep` (the points, the design and training of each point, the
-Pareto front, the figure) and :mod:`simulation.distributed` (the Monte Carlo chunks on Dask;
+The work is in :mod:`chairpilot.design.sweep` (the points, the design and training of each point, the
+Pareto front, the figure) and :mod:`chairpilot.simulation.distributed` (the Monte Carlo chunks on Dask;
 one client for the whole sweep). ``--out`` ending in ``.json`` gives the JSON document, any
 other name the CSV table.
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -29,7 +29,7 @@ POINTS_MAX = 10_000
 
 def points_of(params: list[str], samples: int | None, seed: int) -> list[dict]:
     """The sweep's points from the ``--param`` options and ``--samples``."""
-    from design.sweep import grid_points, parse_parameter, sample_points
+    from chairpilot.design.sweep import grid_points, parse_parameter, sample_points
 
     parsed: dict = {}
     for text in params:
@@ -53,11 +53,11 @@ def points_of(params: list[str], samples: int | None, seed: int) -> list[dict]:
 
 def command(args: argparse.Namespace) -> int:
     """Handler of ``chairpilot sweep`` (module docstring)."""
-    from runtime.artefact import load_design
-    from runtime.atomicfile import write_json_atomic, write_text_atomic
-    from runtime.termination import handle_termination
-    from runtime.trajectory import load_path
-    from simulation.distributed import (MonteCarloSpec, open_client, parse_scheduler,
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.atomicfile import write_json_atomic, write_text_atomic
+    from chairpilot.runtime.termination import handle_termination
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.distributed import (MonteCarloSpec, open_client, parse_scheduler,
                                         require_dask)
 
     from .montecarlo import check_figure_path, check_workers
@@ -69,8 +69,8 @@ def command(args: argparse.Namespace) -> int:
     spec = MonteCarloSpec(n_plants=args.plants, seed=args.seed, controller=args.controller,
                           chunk=args.chunk)
     require_dask()
-    from design.progress import Progress
-    from design.sweep import pareto_figure, run_sweep, sweep_document, table_csv
+    from chairpilot.design.progress import Progress
+    from chairpilot.design.sweep import pareto_figure, run_sweep, sweep_document, table_csv
 
     design = load_design(args.design)
     traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))  # the packages, when the project is not installed
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from runtime.version import __version__  # noqa: E402
+from chairpilot.runtime.version import __version__  # noqa: E402
 
 project = "chairpilot"
 author = "the chairpilot authors"

@@ -1,6 +1,6 @@
 """The bidirectional square (UMBmark) on the physics chair: ``chairpilot bsp --backend physics``.
 
-The procedure of :mod:`simulation.bsp` -- legs between odometric waypoints, quarter turns on the
+The procedure of :mod:`chairpilot.simulation.bsp` -- legs between odometric waypoints, quarter turns on the
 spot, the odometry with the NOMINAL geometry -- driven through the :class:`PhysicsChair`
 backend: each period the controller's (v, omega) become the chair's inputs through the inverse
 of the plant's DC gain, the chair's own velocity loop and the physics move it, and the encoders
@@ -9,7 +9,7 @@ loop of ``[motors] bandwidth``), so every leg and turn ends with a settling phas
 operator does: a slow proportional approach (:data:`CREEP_GAIN`, at most :data:`CREEP_SPEED`),
 forwards or backwards, until the odometry is within the tolerance of the waypoint (heading) and
 the chair has stood still for :data:`REST_S`. The odometric path is then the square the
-calibration models (:func:`design.calibration.predict_return`), and the TRUE geometry -- the
+calibration models (:func:`chairpilot.design.calibration.predict_return`), and the TRUE geometry -- the
 physics chair's wheel radii and track -- shows in where the chair really returns.
 
 Each run starts from rest at the origin on a flat floor (a fresh chair per run); the return
@@ -23,11 +23,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hw_io.base import Command
-from hw_io.errors import HardwareError
-from runtime.model import ChairModel, Geometry
-from runtime.numerics import wrap_angle
-from runtime.odometry import odometry_init, odometry_step
+from chairpilot.hw_io.base import Command
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.runtime.model import ChairModel, Geometry
+from chairpilot.runtime.numerics import wrap_angle
+from chairpilot.runtime.odometry import odometry_init, odometry_step
 
 from ..bsp import BspResult, BspRun
 from .chair import PhysicsChair, dc_gain

@@ -1,4 +1,4 @@
-"""The physics chair: a rigid-body chair in MuJoCo behind the :class:`hw_io.base.Backend`
+"""The physics chair: a rigid-body chair in MuJoCo behind the :class:`chairpilot.hw_io.base.Backend`
 Protocol -- the independent check of a design made from the linear model.
 
 From the chair's two inputs to its wheels (the linear model is the small-signal description):
@@ -18,8 +18,8 @@ wheels then do is physics:
   V = gear kt w_set (the set-point is the no-load speed), within the supply
   ``voltage_per_u * max(u_max)``: load and slope slow it down;
 * the chassis, passenger, casters (swivelling with trail), tyre friction, ramps, thresholds and
-  obstacles are MuJoCo's (:mod:`simulation.physics.mjcf`); the physics runs in steps of
-  :data:`simulation.physics.mjcf.TIMESTEP` up to the time of each ``read`` (lock-step with the
+  obstacles are MuJoCo's (:mod:`chairpilot.simulation.physics.mjcf`); the physics runs in steps of
+  :data:`chairpilot.simulation.physics.mjcf.TIMESTEP` up to the time of each ``read`` (lock-step with the
   loop's clock: faster than real time on a simulated clock).
 
 Stopping and holding (S13): ``Command.enable = False``, ``deactivate()``, a command older than
@@ -56,12 +56,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hw_io.base import BackendContext, Command, Measurement
-from hw_io.errors import HardwareError
-from runtime.errors import ChairpilotError
-from runtime.model import ChairModel, Geometry, Limits, Plant
-from runtime.physical import PhysicalChair, default_physical
-from runtime.world import World
+from chairpilot.hw_io.base import BackendContext, Command, Measurement
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.model import ChairModel, Geometry, Limits, Plant
+from chairpilot.runtime.physical import PhysicalChair, default_physical
+from chairpilot.runtime.world import World
 
 from .mjcf import TIMESTEP, WHEEL_MASS, chair_mjcf
 
@@ -103,7 +103,7 @@ class PhysicsChair(BackendContext):
     Parameters
     ----------
     physical : PhysicalChair
-        body, wheels, casters and motors (:mod:`runtime.physical`).
+        body, wheels, casters and motors (:mod:`chairpilot.runtime.physical`).
     plant : Plant
         the model file's plant: its DC gain maps the inputs to the wheel-speed set-points.
     geometry : Geometry

@@ -22,10 +22,10 @@ import math
 
 import numpy as np
 
-from runtime.artefact import DriveDesign
-from runtime.model import ChairModel
-import runtime.trajectory as rt
-from runtime.world import parse_world
+from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.model import ChairModel
+import chairpilot.runtime.trajectory as rt
+from chairpilot.runtime.world import parse_world
 
 __all__ = ["COURSE", "TASKS", "physics_check", "course_trajectories"]
 
@@ -87,8 +87,8 @@ def physics_check(design: DriveDesign, model: ChairModel, *,
     docstring). The linear chair is the design's nominal plant; the physics chair is built from
     ``model`` (its plant's DC gain and its physical sections), in :data:`COURSE` for the course
     legs and on a flat floor otherwise. Needs the physics extra (one line naming it if not)."""
-    from simulation.harness import simulate_run
-    from simulation.sim_chair import SimChair
+    from chairpilot.simulation.harness import simulate_run
+    from chairpilot.simulation.sim_chair import SimChair
 
     from .chair import PhysicsChair
 

@@ -1,6 +1,6 @@
 """The chair and its world as MJCF text (MuJoCo's XML): pure, no mujoco import.
 
-The chair (:class:`runtime.physical.PhysicalChair`):
+The chair (:class:`chairpilot.runtime.physical.PhysicalChair`):
 
 * ``chassis``: a free body whose frame is the drive axle centre (x forward, y left, z up),
   carrying the chair's mass at (com_forward, 0, com_height) above the floor with its yaw
@@ -12,18 +12,18 @@ The chair (:class:`runtime.physical.PhysicalChair`):
 * ``count`` casters: a swivel hinge about the vertical at each position (damped by
   ``swivel_damping``) and a free-spinning caster wheel ``trail`` behind it.
 
-The world (:class:`runtime.world.World`): the floor plane; each ramp a wedge (a convex mesh)
+The world (:class:`chairpilot.runtime.world.World`): the floor plane; each ramp a wedge (a convex mesh)
 rising from (x0, y0) to (x1, y1); each threshold a box of its height, :data:`THRESHOLD_DEPTH`
 deep across the segment; each obstacle a prism over its polygon (triangulated, so concave
 polygons are exact). Friction patches have no geometry: the backend sets the tyres' friction
-from :meth:`runtime.world.World.friction_at` under each wheel.
+from :meth:`chairpilot.runtime.world.World.friction_at` under each wheel.
 
 Chair geoms collide with the world only (contype 2, conaffinity 1), never with each other.
 
 Example
 -------
->>> from runtime.model import load_model
->>> from runtime.world import World
+>>> from chairpilot.runtime.model import load_model
+>>> from chairpilot.runtime.world import World
 >>> xml = chair_mjcf(load_model().physical, World(), pose=(0.0, 0.0, 0.0))
 >>> xml.count('type="hinge"'), 'name="motor_right"' in xml   # 2 wheels, 2 casters x 2
 (6, True)
@@ -34,8 +34,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from runtime.physical import PASSENGER_COM_HEIGHT, FOOTPRINT, PhysicalChair
-from runtime.world import Ramp, World
+from chairpilot.runtime.physical import PASSENGER_COM_HEIGHT, FOOTPRINT, PhysicalChair
+from chairpilot.runtime.world import Ramp, World
 
 __all__ = ["chair_mjcf", "ground_at", "triangulate", "TIMESTEP", "THRESHOLD_DEPTH",
            "WHEEL_MASS", "CASTER_MASS", "CHASSIS_CLEARANCE"]

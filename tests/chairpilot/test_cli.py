@@ -73,7 +73,7 @@ def test_chair_side_commands_load_neither_the_design_stage_nor_its_libraries(nam
         f"h = sub.choices[{name!r}].get_default('handler')\n"
         "bad = [n for n in ('casadi', 'cvxpy', 'scipy', 'control', 'matplotlib', 'design')\n"
         "       if n in sys.modules]\n"
-        "bad += [n for n in sys.modules if n.startswith('design.')]\n"
+        "bad += [n for n in sys.modules if n.startswith('chairpilot.design.')]\n"
         "print(','.join(bad))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -276,8 +276,8 @@ def test_logs_and_metrics_get_the_users_umask(tmp_path, capsys):
 
 def test_a_writer_left_open_by_a_failing_command_leaves_no_temporary(tmp_path, capsys,
                                                                       monkeypatch):
-    from runtime.atomicfile import AtomicFile
-    from runtime.errors import ChairpilotError
+    from chairpilot.runtime.atomicfile import AtomicFile
+    from chairpilot.runtime.errors import ChairpilotError
 
     def handler(args):
         f = AtomicFile(args.out)
@@ -372,7 +372,7 @@ def test_library_warnings_do_not_break_the_one_line_error(capsys, monkeypatch):
 
 
 def test_chairpilot_warnings_are_one_line_each_once(capsys, monkeypatch):
-    from runtime.errors import ModelWarning
+    from chairpilot.runtime.errors import ModelWarning
 
     def handler(args):
         for _ in range(3):

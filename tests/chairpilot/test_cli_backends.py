@@ -30,7 +30,7 @@ def odrive(paper_model):
     """``odrive(**emulator kwargs)`` -> (emulator, channel); stopped at the end."""
     pytest.importorskip("can")
     try:
-        from hw_io.odrive_emulator import OdriveEmulator
+        from chairpilot.hw_io.odrive_emulator import OdriveEmulator
     except ImportError as exc:
         pytest.skip(f"the ODrive emulator is missing: {exc}")
     started = []
@@ -52,11 +52,11 @@ def odrive(paper_model):
 
 
 def test_lockstep_odrive_run_through_the_wiring_completes_like_the_simulation(odrive):
-    from hw_io.backend_sections import open_backend
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from runtime.model import parse_model
-    from simulation.harness import serial_run, simulate_run
+    from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.model import parse_model
+    from chairpilot.simulation.harness import serial_run, simulate_run
 
     design = load_design(DESIGN)
     emu, ch = odrive(lockstep=True)

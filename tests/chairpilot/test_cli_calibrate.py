@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from chairpilot.cli import main
-from runtime.artefact import dump_artefact, load_calibration, load_design
-from runtime.model import load_model
+from chairpilot.runtime.artefact import dump_artefact, load_calibration, load_design
+from chairpilot.runtime.model import load_model
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "runs"
 
@@ -270,8 +270,8 @@ OWN = "[geometry]\nd_right = 0.32\nd_left = 0.32\nwheelbase = 0.6\n"
 
 
 def test_calibrate_design_uses_and_keeps_the_designs_nominal_geometry(tmp_path, capsys):
-    from runtime.model import Geometry
-    from simulation.bsp import simulated_true_geometry
+    from chairpilot.runtime.model import Geometry
+    from chairpilot.simulation.bsp import simulated_true_geometry
 
     own = tmp_path / "own.toml"
     own.write_text(OWN)

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from chairpilot.cli import main
-from design.drive_calibration import DriveLog, simulate_drive_log
-from runtime.artefact import load_calibration, load_design
-from runtime.model import Geometry
+from chairpilot.design.drive_calibration import DriveLog, simulate_drive_log
+from chairpilot.runtime.artefact import load_calibration, load_design
+from chairpilot.runtime.model import Geometry
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # geometry 0.35/0.35/0.55

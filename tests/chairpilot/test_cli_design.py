@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from chairpilot.cli import main
-from runtime.artefact import load_design
+from chairpilot.runtime.artefact import load_design
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "design"
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from chairpilot import cli
-from runtime.model import load_model
+from chairpilot.runtime.model import load_model
 
 ROOT = Path(__file__).resolve().parents[2]
 TRUE_CHAIR = ROOT / "tests" / "data" / "models" / "valid" / "identify_true_chair.toml"
@@ -61,11 +61,11 @@ def test_excite_loads_neither_the_design_stage_nor_its_libraries():
         "p = cli.build_parser()\n"
         "sub = next(a for a in p._actions if a.dest == 'command')\n"
         "h = sub.choices['excite'].get_default('handler')\n"
-        "import runtime.excite, runtime.excitation, simulation.sim_chair, hw_io.serial_chair\n"
+        "import chairpilot.runtime.excite, chairpilot.runtime.excitation, chairpilot.simulation.sim_chair, chairpilot.hw_io.serial_chair\n"
         "identify._sim_backend\n"
         "bad = [n for n in ('casadi', 'cvxpy', 'scipy', 'control', 'matplotlib', 'design')\n"
         "       if n in sys.modules]\n"
-        "bad += [n for n in sys.modules if n.startswith('design.')]\n"
+        "bad += [n for n in sys.modules if n.startswith('chairpilot.design.')]\n"
         "print(','.join(bad))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120, cwd=ROOT)

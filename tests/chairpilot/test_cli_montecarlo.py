@@ -77,7 +77,7 @@ def test_a_signal_mid_run_writes_a_partial_document_and_exits_130(tmp_path, monk
                                                                   capsys):
     """SIGINT after the first chunk: the chunks still pending are cancelled, the document says
     complete: false with the counts, and the exit status is 130."""
-    from design.progress import Progress
+    from chairpilot.design.progress import Progress
 
     real = Progress.update
 
@@ -97,7 +97,7 @@ def test_a_signal_mid_run_writes_a_partial_document_and_exits_130(tmp_path, monk
 
 
 def test_a_failed_chunk_gives_exit_1_and_an_incomplete_document(tmp_path, monkeypatch, capsys):
-    from simulation import distributed as sd
+    from chairpilot.simulation import distributed as sd
 
     real = sd.run_chunk
 
@@ -138,8 +138,8 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extr
 
 
 def test_a_design_without_the_controller_is_refused(tmp_path, capsys, paper_model):
-    from design.export import build_design
-    from runtime.artefact import dump_artefact
+    from chairpilot.design.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
 
     bare = tmp_path / "bare.json"
     dump_artefact(bare, build_design(paper_model, n_corners=8, n_samples=4))
@@ -153,7 +153,7 @@ def test_a_design_without_the_controller_is_refused(tmp_path, capsys, paper_mode
 def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
     import socket
 
-    monkeypatch.setattr("simulation.distributed.CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr("chairpilot.simulation.distributed.CONNECT_TIMEOUT_S", 1.0)
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

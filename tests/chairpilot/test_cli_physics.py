@@ -90,7 +90,7 @@ def test_excite_identify_design_on_the_physics_chair(tmp_path, capsys):
     code, _, err = _main(capsys, "identify", "--logs", logs / "excite_01.csv", "--validate",
                          logs / "excite_02.csv", "--out", model)
     assert code == 0, err
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     m = load_model(model)
     assert m.plant.g11.dcgain() == pytest.approx(1.4, rel=0.15)

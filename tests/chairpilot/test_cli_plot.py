@@ -156,8 +156,8 @@ def test_the_command_line_entry_point(log_copy, tmp_path):
 def test_building_the_parser_loads_no_plotting_library():
     code = ("import sys\nimport chairpilot.commands.plot\nfrom chairpilot import cli\n"
             "cli.build_parser()\n"
-            "print(','.join(n for n in sys.modules if n == 'matplotlib' or n == 'design'"
-            " or n.startswith('design.')))\n")
+            "print(','.join(n for n in sys.modules if n == 'matplotlib' or n == 'chairpilot.design'"
+            " or n.startswith('chairpilot.design.')))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import dump_artefact, seal
+from chairpilot.runtime.artefact import dump_artefact, seal
 from test_bad_inputs import _assert_one_line_exit_2, _main, _snapshot  # tests/chairpilot on sys.path
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -234,9 +234,9 @@ def test_excite_takes_the_encoder_of_the_plant_and_force_replaces_only_its_files
 
 def test_identify_without_a_model_takes_ts_from_the_logs(tmp_path):
     """10 ms logs without --model: the model file says ts = 0.01 (never the paper's 0.02)."""
-    from design.identify import ChairIdentifier, read_experiment, simulate
-    from runtime.excitation import excitation_signal
-    from runtime.model import load_model, parse_model
+    from chairpilot.design.identify import ChairIdentifier, read_experiment, simulate
+    from chairpilot.runtime.excitation import excitation_signal
+    from chairpilot.runtime.model import load_model, parse_model
 
     plant = parse_model(PLANT, source="p.toml").plant
     ts = 0.01

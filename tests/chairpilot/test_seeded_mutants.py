@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from test_bad_inputs import _main, _snapshot  # tests/chairpilot on sys.path
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 N = 60  # mutants per file type
@@ -123,11 +123,11 @@ def _run_log(tmp: Path) -> str:
 
 def _library_read(kind: str, path: Path) -> None:
     """The readers whose valid inputs would start a long run: read (and plan) only."""
-    from design.drive_calibration import read_drive_log
-    from design.identify import read_experiment
-    from design.log_plots import load_run_log, summarise
-    from runtime.model import load_model
-    from runtime.trajectory import load_path
+    from chairpilot.design.drive_calibration import read_drive_log
+    from chairpilot.design.identify import read_experiment
+    from chairpilot.design.log_plots import load_run_log, summarise
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import load_path
 
     if kind == "waypoints":
         load_path(str(path), limits=load_model().limits, wheelbase=0.55)

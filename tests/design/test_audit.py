@@ -2,9 +2,9 @@
 
 import pytest
 
-from design.audit import audit_row, format_table, is_paper_plant, printed_resolution, verdict
-from design.export import build_design
-from runtime.model import load_model
+from chairpilot.design.audit import audit_row, format_table, is_paper_plant, printed_resolution, verdict
+from chairpilot.design.export import build_design
+from chairpilot.runtime.model import load_model
 
 
 @pytest.fixture(scope="module")

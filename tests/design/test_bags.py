@@ -1,4 +1,4 @@
-"""design.bags: ROS 2 bags (sqlite3 and MCAP storage, written here with rosbags) as the logs of
+"""chairpilot.design.bags: ROS 2 bags (sqlite3 and MCAP storage, written here with rosbags) as the logs of
 calibrate --logs and identify --logs; the same data give the same fit as the CSV path."""
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ pytest.importorskip("rosbags")
 from rosbag_logs import (BagWriter, drive_log_bag, experiment_bag,  # noqa: E402
                          seconds_to_ns)  # tests/ is on sys.path (its conftest)
 
-from design.bags import (BagError, is_bag, parse_topics, read_drive_bag,  # noqa: E402
+from chairpilot.design.bags import (BagError, is_bag, parse_topics, read_drive_bag,  # noqa: E402
                          read_drive_logs, read_experiment_bag)
-from design.drive_calibration import DriveCalibration, DriveLog, simulate_drive_log  # noqa: E402
-from runtime.model import BagJoints, Geometry, load_model  # noqa: E402
+from chairpilot.design.drive_calibration import DriveCalibration, DriveLog, simulate_drive_log  # noqa: E402
+from chairpilot.runtime.model import BagJoints, Geometry, load_model  # noqa: E402
 
 TRUE = Geometry(0.3497, 0.3503, 0.53)
 NOMINAL = Geometry(0.35, 0.35, 0.55)
@@ -114,7 +114,7 @@ def test_ground_truth_between_stamps_is_interpolated_but_not_across_a_gap(tmp_pa
 
 
 def test_an_identification_bag_gives_the_fit_of_its_csv_log(tmp_path):
-    from design.identify import ChairIdentifier, parse_experiment
+    from chairpilot.design.identify import ChairIdentifier, parse_experiment
 
     base = load_model()
     rng = np.random.default_rng(1)
@@ -139,7 +139,7 @@ def test_an_identification_bag_gives_the_fit_of_its_csv_log(tmp_path):
 
 def _excite_csv(base, rng, *, seconds: float) -> str:
     """A log of the paper's chair under random steps (exact period-mean outputs)."""
-    from design.identify import simulate
+    from chairpilot.design.identify import simulate
 
     ts = base.ts
     n = int(round(seconds / ts))
@@ -274,7 +274,7 @@ REAL = Path(__file__).resolve().parents[1] / "data" / "optiodom-logs" / "circula
 def test_a_real_recording_as_a_bag_calibrates_as_its_csv_logs(tmp_path):
     """A motion-capture session (ticks_per_rev 2796.8: wheel angles become fractional counts)
     as MCAP bags of joint states in radians and PoseStamped ground truth."""
-    from design.drive_calibration import load_log_model, read_drive_log
+    from chairpilot.design.drive_calibration import load_log_model, read_drive_log
 
     model = REAL / f"{REAL.name}.toml"
     geo = load_log_model(model)

@@ -1,4 +1,4 @@
-"""Least-squares bidirectional-square calibration (design.calibration) against the simulated chair."""
+"""Least-squares bidirectional-square calibration (chairpilot.design.calibration) against the simulated chair."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from design.calibration import (
+from chairpilot.design.calibration import (
     Run,
     SquareCalibration,
     closed_form,
@@ -16,10 +16,10 @@ from design.calibration import (
     predict_return,
     predict_straight,
 )
-from design.errors import CalibrationError
-from simulation.bsp import bidirectional_square
-from runtime.artefact import dump_artefact, load_calibration
-from runtime.model import Geometry
+from chairpilot.design.errors import CalibrationError
+from chairpilot.simulation.bsp import bidirectional_square
+from chairpilot.runtime.artefact import dump_artefact, load_calibration
+from chairpilot.runtime.model import Geometry
 
 NOMINAL = Geometry(0.35, 0.35, 0.55)  # (3.6)
 TRUE = Geometry(0.349734, 0.350266, 0.528661)  # (3.7), used here as the simulated truth
@@ -221,7 +221,7 @@ def test_bad_parameters_are_refused(noisy_runs, kw):
 
 def test_the_casadi_residuals_are_the_float_procedure_model():
     """The fit's CasADi residuals and predict_return are one formula on two number systems
-    (runtime.numerics' ops): equal at any geometry, to round-off."""
+    (chairpilot.runtime.numerics' ops): equal at any geometry, to round-off."""
     runs = [Run("cw", 0.1, -0.2, 0.002, -0.001), Run("ccw", -0.3, 0.05)]
     cal = SquareCalibration(side=4.0, nominal=NOMINAL, straight=4.01)
     fun, _ = cal._build(runs, free_mean=True)
@@ -241,7 +241,7 @@ def test_the_jacobian_is_exact_where_the_legs_are_almost_straight():
     """Near equal wheel diameters a leg's heading change is below the sinc cut-off: the CasADi
     Jacobian there (through the shared sinc's Taylor branch) matches central differences of
     the float model."""
-    from runtime.numerics import SINC_CUTOFF
+    from chairpilot.runtime.numerics import SINC_CUTOFF
 
     runs = [Run("cw", 0.0, 0.0), Run("ccw", 0.0, 0.0)]
     cal = SquareCalibration(side=4.0, nominal=NOMINAL, straight=4.0)
@@ -259,8 +259,8 @@ def test_the_jacobian_is_exact_where_the_legs_are_almost_straight():
 
 
 def test_calibration_has_no_sinc_or_ops_of_its_own():
-    import design.calibration as dc
-    from runtime.numerics import sinc
+    import chairpilot.design.calibration as dc
+    from chairpilot.runtime.numerics import sinc
 
     assert dc.sinc is sinc
     for name in ("_sinc_float", "_Ops", "_FLOAT_OPS"):
@@ -270,8 +270,8 @@ def test_calibration_has_no_sinc_or_ops_of_its_own():
 # --------------------------------------------------------------------------- the runs file records its square
 
 def test_runs_file_metadata_round_trip(tmp_path):
-    from design.calibration import read_runs, read_runs_file
-    from simulation.bsp import write_runs_csv
+    from chairpilot.design.calibration import read_runs, read_runs_file
+    from chairpilot.simulation.bsp import write_runs_csv
 
     res = bidirectional_square(TRUE, NOMINAL, side=2.0, runs=1, record=False)
     p = tmp_path / "runs.csv"
@@ -284,7 +284,7 @@ def test_runs_file_metadata_round_trip(tmp_path):
 
 
 def test_runs_side_and_nominal_checks():
-    from design.calibration import RunsFile, check_runs_nominal, runs_side
+    from chairpilot.design.calibration import RunsFile, check_runs_nominal, runs_side
 
     runs = (Run("cw", 0.0, 0.0), Run("ccw", 0.0, 0.0))
     assert runs_side(RunsFile(runs)) == 8.0
@@ -323,9 +323,9 @@ def test_a_fit_far_beyond_the_scatter_is_refused_where_the_consistency_test_pass
 def test_nominal_geometry_of_a_design_and_a_model(tmp_path):
     from dataclasses import replace
 
-    from design.calibration import design_nominal_geometry, nominal_geometry
-    from runtime.artefact import load_design
-    from runtime.model import load_model
+    from chairpilot.design.calibration import design_nominal_geometry, nominal_geometry
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.model import load_model
 
     d = load_design(__import__("pathlib").Path(__file__).resolve().parents[1] / "data" /
                     "drive" / "trained_design.json")

@@ -1,17 +1,17 @@
-"""Calibration figures and tables (design.calibration_plots)."""
+"""Calibration figures and tables (chairpilot.design.calibration_plots)."""
 
 from __future__ import annotations
 
 import pytest
 
-from design.calibration import Run, SquareCalibration
-from design.calibration_plots import (
+from chairpilot.design.calibration import Run, SquareCalibration
+from chairpilot.design.calibration_plots import (
     parameter_table,
     parameter_table_markdown,
     square_trajectories_figure,
 )
-from simulation.bsp import bidirectional_square
-from runtime.model import Geometry
+from chairpilot.simulation.bsp import bidirectional_square
+from chairpilot.runtime.model import Geometry
 
 NOMINAL = Geometry(0.35, 0.35, 0.55)
 TRUE = Geometry(0.3497, 0.3503, 0.53)

@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from design.calibration import SquareCalibration, closed_form, predict_return, read_runs
-from design.errors import CalibrationError
-from runtime.model import Geometry
+from chairpilot.design.calibration import SquareCalibration, closed_form, predict_return, read_runs
+from chairpilot.design.errors import CalibrationError
+from chairpilot.runtime.model import Geometry
 
 
 def datasets(umbmark_dir):

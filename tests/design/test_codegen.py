@@ -1,4 +1,4 @@
-"""The generated C step (design.codegen, chairpilot codegen): compiles warning-free, replays the
+"""The generated C step (chairpilot.design.codegen, chairpilot codegen): compiles warning-free, replays the
 Python runtime's vectors to 1e-12 relative, and covers saturation, rate limits, anti-windup and
 the PID fallback."""
 
@@ -14,11 +14,11 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from design import codegen  # noqa: E402
-from runtime.artefact import dump_artefact, load_design  # noqa: E402
-from runtime.cengine import STEP_IN_EXTRA, STEP_OUT_EXTRA, load_engine  # noqa: E402
+from chairpilot.design import codegen  # noqa: E402
+from chairpilot.runtime.artefact import dump_artefact, load_design  # noqa: E402
+from chairpilot.runtime.cengine import STEP_IN_EXTRA, STEP_OUT_EXTRA, load_engine  # noqa: E402
 
-# columns of the step's inputs and outputs (runtime.cengine's layout)
+# columns of the step's inputs and outputs (chairpilot.runtime.cengine's layout)
 SCALE, MEAS_V, MEAS_W, LEARN = 8, 9, 10, 11
 V_T, V_C, U_CHAIR, U_LOOP = 0, 2, slice(4, 6), slice(6, 8)
 LIMITER = slice(STEP_OUT_EXTRA, STEP_OUT_EXTRA + 4)
@@ -224,7 +224,7 @@ def test_a_symlink_in_the_output_directory_is_never_replaced(design, tmp_path):
     target = tmp_path / "elsewhere"
     target.write_text("keep")
     (out / "harness.c").symlink_to(target)
-    from runtime.atomicfile import OutputError
+    from chairpilot.runtime.atomicfile import OutputError
 
     with pytest.raises(OutputError, match="harness.c"):
         codegen.generate(design, "pid", out, n_vectors=10)

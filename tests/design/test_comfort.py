@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.comfort import COMFORT_AMPLITUDES, overshoot_pct
-from design.evaluation import comfort_figures, loop_comfort
-from runtime.artefact import load_design
-from runtime.drive import drive_coeffs
+from chairpilot.design.comfort import COMFORT_AMPLITUDES, overshoot_pct
+from chairpilot.design.evaluation import comfort_figures, loop_comfort
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.drive import drive_coeffs
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
 
@@ -46,8 +46,8 @@ def test_a_loop_that_passes_at_half_range_but_overshoots_small_steps_fails():
 
 def test_the_sweep_is_the_definition_an_independent_simulation_gives():
     """The figures of the sweep are those of the runtime's drive loop on a plain step."""
-    from simulation.drive_loop import DriveLoop, simulate_drive
-    from simulation.plant import SampledPlant
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
 
     d = load_design(REFERENCE)
     co = drive_coeffs(d, "nn", adapt=False)
@@ -64,7 +64,7 @@ def test_the_sweep_is_the_definition_an_independent_simulation_gives():
 def test_the_pid_search_keeps_a_grid_candidate_with_its_figures(monkeypatch):
     """When the convex refinement misses the bounds, the grid candidate is kept with its own
     comfort figures (the sweep's per-amplitude records are not candidate arrays)."""
-    import design.pid as pid
+    import chairpilot.design.pid as pid
 
     d = load_design(REFERENCE)
     real = pid.robust_pid

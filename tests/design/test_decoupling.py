@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.decoupling import (decouple, frequency_grid, structure_check, symbolic_check,
+from chairpilot.design.decoupling import (decouple, frequency_grid, structure_check, symbolic_check,
                                triangular_decoupler)
-from design.errors import DesignError
-from runtime.model import load_model
+from chairpilot.design.errors import DesignError
+from chairpilot.runtime.model import load_model
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "design"
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from design import discretise as dz
-from design.decoupling import compensator_entries, decouple, frequency_grid
-from design.errors import DesignError
-from design.rational import tf
-from design.reduction import reduce
+from chairpilot.design import discretise as dz
+from chairpilot.design.decoupling import compensator_entries, decouple, frequency_grid
+from chairpilot.design.errors import DesignError
+from chairpilot.design.rational import tf
+from chairpilot.design.reduction import reduce
 
 
 def test_zoh_first_order_is_analytic():

@@ -1,4 +1,4 @@
-"""Calibration from driving logs (design.drive_calibration): the log reader, the model file, the
+"""Calibration from driving logs (chairpilot.design.drive_calibration): the log reader, the model file, the
 segments, the odometry model and its Jacobian, the fit on simulated chairs (noise-free, robust
 to outliers and gaps, at the Cramer-Rao bound), and its agreement with the square calibration."""
 
@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.calibration import Run, SquareCalibration
-from design.drive_calibration import (DriveCalibration, DriveLog, _predict, _steps,
+from chairpilot.design.calibration import Run, SquareCalibration
+from chairpilot.design.drive_calibration import (DriveCalibration, DriveLog, _predict, _steps,
                                       load_log_model, parse_drive_log, read_drive_log,
                                       segment_end_errors, segment_rows)
-from design.errors import CalibrationError
-from runtime.errors import ModelError
-from runtime.model import Geometry
-from runtime.odometry import odometry_init, odometry_step
-from simulation.sim_chair import SimChair
+from chairpilot.design.errors import CalibrationError
+from chairpilot.runtime.errors import ModelError
+from chairpilot.runtime.model import Geometry
+from chairpilot.runtime.odometry import odometry_init, odometry_step
+from chairpilot.simulation.sim_chair import SimChair
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -185,7 +185,7 @@ def test_segments_skip_gaps_in_the_ground_truth():
 
 
 def test_segment_prediction_is_the_runtime_odometry():
-    """The vectorised segment integration equals runtime.odometry.odometry_step row by row
+    """The vectorised segment integration equals chairpilot.runtime.odometry.odometry_step row by row
     (exact arcs, 16-bit counters that wrap) from the ground truth at each segment start."""
     log = chair_log(duration=80.0, seed=3, slip=1e-3, gt_position=1e-3, gt_heading=2e-3)
     assert np.any(np.abs(np.diff(log.ticks_right)) > 30000)  # the counters do wrap
@@ -451,8 +451,8 @@ class RecordingChair(SimChair):
 def simulated_chair_logs(true: Geometry, paths=("square", "door"), *, slip: float = 0.002):
     """Closed-loop runs of the runtime on the simulated chair of geometry ``true`` (odometry
     with the design's nominal geometry), as logs, and the design."""
-    from runtime.artefact import load_design
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import simulate_run
 
     design = load_design(DESIGN)
     logs = []
@@ -484,9 +484,9 @@ def test_the_simulators_own_log_calibrates(tmp_path):
     """A log as ``simulate --log`` writes it (every loop signal, the true pose as x_true,
     y_true, theta_true) with the encoder counters beside it is read through the column mapping
     and gives the same fit as the same data in the log format."""
-    from runtime.artefact import load_design
-    from runtime.log import read_log
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.log import read_log
+    from chairpilot.simulation.harness import simulate_run
 
     design = load_design(DESIGN)
     true = Geometry(0.3482, 0.3491, 0.5290, 4096, 32)
@@ -525,7 +525,7 @@ def test_the_square_and_the_log_calibrations_agree():
     nominal one, so that the square can see all of it), calibrated twice: bidirectional squares
     with slip and floor errors, and driving logs with ground truth. The two fits agree within
     their combined standard deviations (3 sigma), each with the truth."""
-    from simulation.bsp import PAPER_TRUE_GEOMETRY, bidirectional_square
+    from chairpilot.simulation.bsp import PAPER_TRUE_GEOMETRY, bidirectional_square
 
     true = Geometry(*PAPER_TRUE_GEOMETRY, 4096, 32)
     nominal = Geometry(0.35, 0.35, 0.55, 4096, 32)
@@ -543,7 +543,7 @@ def test_the_square_and_the_log_calibrations_agree():
 
 
 def test_the_artefact_validates_with_the_held_out_error(tmp_path):
-    from runtime.artefact import dump_artefact, load_calibration
+    from chairpilot.runtime.artefact import dump_artefact, load_calibration
 
     logs = [chair_log(seed=s, slip=1e-3, gt_position=5e-4, gt_heading=2e-3) for s in range(2)]
     cal = DriveCalibration(nominal=NOMINAL).fit(logs)

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.drive_calibration import (DriveCalibration, load_log_model, read_drive_log,
+from chairpilot.design.drive_calibration import (DriveCalibration, load_log_model, read_drive_log,
                                       segment_end_errors)
-from runtime.model import Geometry
+from chairpilot.runtime.model import Geometry
 
 ROOT = Path(__file__).resolve().parents[2]
 LOGS_DIR = ROOT / "tests" / "data" / "optiodom-logs"

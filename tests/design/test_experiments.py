@@ -1,4 +1,4 @@
-"""Experiments of the main job (design.experiments), short versions."""
+"""Experiments of the main job (chairpilot.design.experiments), short versions."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from design import experiments as ex
-from runtime.model import Geometry, load_model
+from chairpilot.design import experiments as ex
+from chairpilot.runtime.model import Geometry, load_model
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def untrained(tmp_path_factory, model):
 def design(tmp_path_factory, untrained):
     """The verified design with the design stage's reference PI pair as ``pid`` and small seeded
     random weights as ``nn`` (no training: fast, independent of it)."""
-    from runtime.artefact import dump_artefact
+    from chairpilot.runtime.artefact import dump_artefact
 
     doc = untrained.to_dict()
     doc = with_stand_in_controllers(doc, seed=0)
@@ -57,7 +57,7 @@ def test_decoupling_analysis_shows_the_compensator_decouples(untrained):
 
 
 def test_calibration_experiment_recovers_the_true_geometry(tmp_path, model):
-    from runtime.artefact import load_calibration
+    from chairpilot.runtime.artefact import load_calibration
 
     cal = ex.calibration_experiment(model, tmp_path, side=4.0, runs=2, noise=0.0, speed=0.4)
     assert (tmp_path / "runs.csv").read_text().startswith("direction,x,y")
@@ -90,7 +90,7 @@ def test_drive_experiment_scores_and_envelope(design, model, monkeypatch):
 
 @pytest.fixture(scope="module")
 def short_square(model):
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(side=2.0, speed=0.4, corner_radius=0.5, limits=model.limits,
                              wheelbase=model.geometry.wheelbase)
@@ -111,7 +111,7 @@ def test_tracking_run_measures_on_the_true_pose(design, model, short_square):
 
 def test_tracking_run_with_a_wrong_geometry_drifts_and_calibration_fixes_it(design, model,
                                                                              short_square):
-    from simulation.bsp import PAPER_TRUE_GEOMETRY
+    from chairpilot.simulation.bsp import PAPER_TRUE_GEOMETRY
 
     true = Geometry(*PAPER_TRUE_GEOMETRY)
     bad = ex.tracking_run(design, model, short_square, controller="pid", true_geometry=true)
@@ -124,7 +124,7 @@ def test_tracking_run_with_a_wrong_geometry_drifts_and_calibration_fixes_it(desi
 
 
 def test_tracking_run_door_reports_clearance(design, model):
-    from runtime.trajectory import door_trajectory
+    from chairpilot.runtime.trajectory import door_trajectory
 
     tr = door_trajectory(limits=model.limits, wheelbase=model.geometry.wheelbase)
     r = ex.tracking_run(design, model, tr, controller="pid")
@@ -134,7 +134,7 @@ def test_tracking_run_door_reports_clearance(design, model):
 
 
 def test_montecarlo_experiment_structure(design, model, short_square):
-    from runtime.trajectory import Door, door_trajectory
+    from chairpilot.runtime.trajectory import Door, door_trajectory
 
     door = door_trajectory(limits=model.limits, door=Door(wall_x=3.0), lane_start=0.5,
                            lane_end=2.5, stop_x=4.0)
@@ -153,8 +153,8 @@ def test_montecarlo_experiment_structure(design, model, short_square):
 
 
 def test_experiments_run_the_engines_not_loops_of_their_own():
-    """The closed loops of the experiments are the project's engines (simulation.drive_loop,
-    simulation.harness, simulation.batch) and the cross-track is runtime.metrics'."""
+    """The closed loops of the experiments are the project's engines (chairpilot.simulation.drive_loop,
+    chairpilot.simulation.harness, chairpilot.simulation.batch) and the cross-track is chairpilot.runtime.metrics'."""
     import inspect
 
     src = inspect.getsource(ex)
@@ -166,8 +166,8 @@ def test_experiments_run_the_engines_not_loops_of_their_own():
 def test_drive_experiment_is_the_velocity_loop_of_the_chair(design, model, monkeypatch):
     """The nominal responses equal, bit for bit, the runtime's drive step closed around the
     sampled nominal plant, period by period."""
-    from runtime.drive import drive_coeffs, drive_init, drive_step
-    from simulation.plant import SampledPlant, plant_init, plant_output, plant_step
+    from chairpilot.runtime.drive import drive_coeffs, drive_init, drive_step
+    from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, plant_step
 
     monkeypatch.setattr(ex, "ENVELOPE_QUICK", (1, 1))
     monkeypatch.setattr(ex, "_c_evaluation", lambda *a, **k: {})
@@ -185,7 +185,7 @@ def test_drive_experiment_is_the_velocity_loop_of_the_chair(design, model, monke
 
 
 def test_signed_cross_track_is_the_runtime_metric(design, model, short_square):
-    from runtime.metrics import extended_path, point_to_polyline
+    from chairpilot.runtime.metrics import extended_path, point_to_polyline
 
     r = ex.tracking_run(design, model, short_square, controller="pid")
     want = point_to_polyline(r.pose[:, :2], extended_path(short_square.path_xy), signed=True)

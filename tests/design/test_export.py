@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.errors import DesignError
-from design.export import build_design, export_design
-from runtime.artefact import load_design
-from runtime.model import load_model
+from chairpilot.design.errors import DesignError
+from chairpilot.design.export import build_design, export_design
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.model import load_model
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "design"
 SMALL = dict(n_corners=8, n_samples=4)
@@ -81,10 +81,10 @@ def test_document_is_plain_json(paper_doc):
 
 
 def test_the_writer_builds_the_records_the_loader_reads(paper_model, tmp_path):
-    from runtime.artefact import DriveDesign, Feedforward, seal, validate
-    from runtime.schema import thaw_json
+    from chairpilot.runtime.artefact import DriveDesign, Feedforward, seal, validate
+    from chairpilot.runtime.schema import thaw_json
 
-    from design.export import design_record
+    from chairpilot.design.export import design_record
 
     record = design_record(paper_model, **SMALL)
     assert isinstance(record, DriveDesign) and record.sha256 is None
@@ -107,14 +107,14 @@ def test_the_writer_builds_the_records_the_loader_reads(paper_model, tmp_path):
 def test_the_models_footprint_is_carried_into_the_design(paper_model, paper_doc, tmp_path):
     from dataclasses import replace
 
-    from runtime.model import Footprint
+    from chairpilot.runtime.model import Footprint
 
     assert paper_doc["footprint"] == {"width": 0.65, "length": 1.1, "axle_from_rear": 0.35}
     chair = replace(paper_model, footprint=Footprint(0.7, 1.25, 0.4))
     loaded = export_design(chair, tmp_path / "d.json", **SMALL)
     assert load_design(tmp_path / "d.json").footprint == Footprint(0.7, 1.25, 0.4)
     old = {k: v for k, v in paper_doc.items() if k != "footprint"}  # a design written before
-    from runtime.artefact import seal, validate
+    from chairpilot.runtime.artefact import seal, validate
 
     assert validate(seal(old)).footprint is None  # the paper's, where it is used
     assert loaded.footprint.width == 0.7

@@ -1,4 +1,4 @@
-"""design.log_plots: a run log read, validated, summarised and drawn; docs/log.md covers every
+"""chairpilot.design.log_plots: a run log read, validated, summarised and drawn; docs/log.md covers every
 column, flag, state and mode the runtime writes."""
 
 from __future__ import annotations
@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
-from design.log_plots import (CHORD_SPACING, CHORD_TOLERANCE, REQUIRED_COLUMNS, cross_track,
+from chairpilot.design.log_plots import (CHORD_SPACING, CHORD_TOLERANCE, REQUIRED_COLUMNS, cross_track,
                               flag_label, load_run_log, log_figure, log_page_html, path_figure,
                               png_bytes, reference_polyline, signals_figure, summarise,
                               write_log_plot)
-from runtime import supervisor
-from runtime.log import LogError, read_log
-from runtime.loop import FAULT_FLAGS, StepRecord
-from runtime.metrics import point_to_polyline
-from runtime.supervisor import Lifecycle, Mode
-from runtime.trajectory import Door
-from simulation.harness import TRUTH_FIELDS
+from chairpilot.runtime import supervisor
+from chairpilot.runtime.log import LogError, read_log
+from chairpilot.runtime.loop import FAULT_FLAGS, StepRecord
+from chairpilot.runtime.metrics import point_to_polyline
+from chairpilot.runtime.supervisor import Lifecycle, Mode
+from chairpilot.runtime.trajectory import Door
+from chairpilot.simulation.harness import TRUTH_FIELDS
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"

@@ -12,11 +12,11 @@ import pytest
 pytest.importorskip("casadi")
 pytest.importorskip("scipy")
 
-from design.nmpc import nmpc_params, optimal_plan, plan_cost, sampled_lag  # noqa: E402
-from runtime.artefact import load_design  # noqa: E402
-from runtime.nmpc import (feasible_previous, initial_state, nmpc_cold, nmpc_solve,  # noqa: E402
+from chairpilot.design.nmpc import nmpc_params, optimal_plan, plan_cost, sampled_lag  # noqa: E402
+from chairpilot.runtime.artefact import load_design  # noqa: E402
+from chairpilot.runtime.nmpc import (feasible_previous, initial_state, nmpc_cold, nmpc_solve,  # noqa: E402
                           reference_horizon, unwrap_to)
-from runtime.trajectory import load_path  # noqa: E402
+from chairpilot.runtime.trajectory import load_path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
@@ -89,7 +89,7 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
     assert cost == pytest.approx(best, rel=1e-6)
     assert np.max(np.abs(res.plan.u - u_opt)) < 1e-4
     if name == "limits":
-        from runtime.nmpc import _a_mul, constraint_bounds
+        from chairpilot.runtime.nmpc import _a_mul, constraint_bounds
 
         lo, hi = constraint_bounds(p, u_prev)
         ax = _a_mul(p.limits.half_track, u_opt).reshape(-1)
@@ -103,8 +103,8 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
 def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
     """chairpilot codegen --tracker nmpc's C gives the numpy scheme's plan on its recorded
     vectors (a closed loop with limits active) to 1e-9."""
-    from design.nmpc_codegen import generate_nmpc
-    from runtime.nmpc_engine import load_nmpc_engine
+    from chairpilot.design.nmpc_codegen import generate_nmpc
+    from chairpilot.runtime.nmpc_engine import load_nmpc_engine
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     m = generate_nmpc(params, tmp_path / "c", n_vectors=60)
@@ -120,7 +120,7 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
                                                         rel=1e-3)
     # a changed parameter is refused
     other = params.__class__(**{**params.__dict__, "horizon": n + 1})
-    from runtime.cengine import CEngineError
+    from chairpilot.runtime.cengine import CEngineError
 
     with pytest.raises(CEngineError, match="fingerprint"):
         load_nmpc_engine(tmp_path / "c", other)
@@ -130,8 +130,8 @@ def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
     """The closed loop on the simulated chair (lock-step, the budget not enforced): the door
     passes with at most 0.6 x Kanayama's max cross-track and no smaller clearance, no
     fallback."""
-    from runtime.nmpc import NmpcTracker
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.nmpc import NmpcTracker
+    from chairpilot.simulation.harness import simulate_run
 
     kan = simulate_run(design, "door", controller="nn").metrics
     nm = simulate_run(design, "door", controller="nn",

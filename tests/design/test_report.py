@@ -1,4 +1,4 @@
-"""The design report (design.report, design.report_figures, chairpilot.commands.report).
+"""The design report (chairpilot.design.report, chairpilot.design.report_figures, chairpilot.commands.report).
 
 The default tests render a quick report with stand-in controllers (no training, a tiny Monte
 Carlo) and check the page: sections, images, data files, artefacts, no external resources.
@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from design import experiments as ex
-from design import report as rp
+from chairpilot.design import experiments as ex
+from chairpilot.design import report as rp
 
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = ROOT / "reports" / "reference"
@@ -54,7 +54,7 @@ def quick_report(tmp_path_factory):
     mp.setattr(ex, "_c_evaluation", lambda *a, **k: {})
     import functools
 
-    import runtime.trajectory as rt
+    import chairpilot.runtime.trajectory as rt
 
     mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=3.0))
     out = tmp_path_factory.mktemp("report")
@@ -119,8 +119,8 @@ def test_page_is_self_contained(quick_report):
 
 
 def test_artefacts_of_the_run_are_written_and_valid(quick_report):
-    from design.calibration import read_runs
-    from runtime.artefact import load_calibration, load_design
+    from chairpilot.design.calibration import read_runs
+    from chairpilot.runtime.artefact import load_calibration, load_design
 
     out = quick_report.parent
     d = load_design(out / "design.json")
@@ -210,7 +210,7 @@ def _assert_audit_matches(ref: dict, counts: dict, recovery: dict) -> None:
 
 def test_reference_design_and_calibration_numbers_are_reproduced(tmp_path):
     """Short variant: the deterministic design and calibration stages of a fresh run."""
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     ref = _reference()
     model = load_model()
@@ -256,7 +256,7 @@ def test_reference_key_numbers_match_a_fresh_quick_regeneration(tmp_path):
 # --------------------------------------------------------------------------- figure helpers
 
 def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
-    from design.report_figures import write_data
+    from chairpilot.design.report_figures import write_data
 
     assert write_data(tmp_path, "a", {"t": np.arange(3.0), "y": [1.0, 2.0, 3.0]}) == "a.csv"
     rows = list(csv.reader((tmp_path / "a.csv").open()))
@@ -268,7 +268,7 @@ def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
 
 
 def test_training_figure_writes_png_and_history(tmp_path):
-    from design.report_figures import training_figure
+    from chairpilot.design.report_figures import training_figure
 
     hist = [{"epoch": k, "iae_v": 10.0 / k, "iae_w": 8.0 / k, "weight_change": 0.5 ** k}
             for k in range(1, 8)]
@@ -293,7 +293,7 @@ def test_page_speaks_of_the_project_and_leaves_no_temporary_file(quick_report):
 
 def test_sections_read_the_typed_design():
     """The model, audit, drive and evaluation sections from a trained design's records."""
-    from runtime.artefact import load_design
+    from chairpilot.runtime.artefact import load_design
 
     d = load_design(ROOT / "tests" / "data" / "drive" / "trained_design.json")
     assert rp.tf_html(d.p22) == rp.tf_html(d.decoupled.p22.to_dict())
@@ -338,7 +338,7 @@ def test_calibration_table_shows_the_fitted_geometry(quick_report):
 
 
 def test_audit_does_not_count_the_simulated_truth(quick_report):
-    from runtime.artefact import load_design
+    from chairpilot.runtime.artefact import load_design
 
     out = quick_report.parent
     m = json.loads((out / "metrics.json").read_text())
@@ -358,7 +358,7 @@ def test_audit_does_not_count_the_simulated_truth(quick_report):
 def test_sections_for_a_chair_that_is_not_the_papers(tmp_path):
     """Another chair: no audit (the page says why), a simulated true geometry that differs from
     its own nominal one, recovered by the fit and shown as a recovery check."""
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     model = load_model(OWN_CHAIR)
     design = ex.design_stage(model, tmp_path)
@@ -401,9 +401,9 @@ def _own_chair_workflow(tmp_path, capsys) -> dict:
     """design -> bsp (a simulated chair whose true geometry differs) -> calibrate --design ->
     report --model --runs, every step through the command line."""
     from chairpilot.cli import main
-    from runtime.artefact import load_calibration, load_design
-    from runtime.model import load_model
-    from simulation.bsp import simulated_true_geometry
+    from chairpilot.runtime.artefact import load_calibration, load_design
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.bsp import simulated_true_geometry
 
     model = load_model(OWN_CHAIR)
     d, runs, cal = tmp_path / "design.json", tmp_path / "runs.csv", tmp_path / "cal.json"
@@ -441,7 +441,7 @@ def test_own_chair_from_design_to_report(tmp_path, capsys, monkeypatch):
     Monte Carlo (fast); the slow variant trains."""
     import functools
 
-    import runtime.trajectory as rt
+    import chairpilot.runtime.trajectory as rt
 
     monkeypatch.setattr(ex, "_train_document", _stand_in_training)
     monkeypatch.setattr(ex, "MC_QUICK", (2, 2))
@@ -470,8 +470,8 @@ def test_identification_section_shows_outputs_bode_and_fit_table(quick_report):
     between experiments): measured vs simulated outputs on the validation log, Bode plots of
     the identified entries with the family band, the fit table; the model file it wrote is one
     ``design`` accepts."""
-    from design.identify_report import STUDY_QUICK
-    from runtime.model import ENTRY_NAMES, load_model
+    from chairpilot.design.identify_report import STUDY_QUICK
+    from chairpilot.runtime.model import ENTRY_NAMES, load_model
 
     out = quick_report.parent
     sec = _section_html(_html(quick_report), "identification")
@@ -501,7 +501,7 @@ def test_identification_section_shows_outputs_bode_and_fit_table(quick_report):
 def test_driving_section_on_the_real_recordings(quick_report):
     """With the recordings on this machine: held-out residuals per segment before/after, the
     parameter table against the published UMBmark / Jung & Chung / OptiOdom values."""
-    from design import drive_calibration_study as dcs
+    from chairpilot.design import drive_calibration_study as dcs
 
     if not dcs.recordings_present():
         pytest.skip("the optiodom-logs recordings are not on this machine")
@@ -529,8 +529,8 @@ def test_driving_section_on_the_real_recordings(quick_report):
 def test_driving_section_on_a_simulated_chair_without_the_recordings(tmp_path, monkeypatch):
     """Without the recordings: the simulated chair's logs (``simulate --log``), the page says
     so, the fit on every log recovers the chair's true geometry."""
-    from design import drive_calibration_study as dcs
-    from runtime.artefact import load_design
+    from chairpilot.design import drive_calibration_study as dcs
+    from chairpilot.runtime.artefact import load_design
 
     monkeypatch.setattr(dcs, "RECORDINGS", tmp_path / "absent" / "optiodom-logs")
     assert not dcs.recordings_present()
@@ -553,7 +553,7 @@ def test_a_section_that_cannot_run_says_why_and_the_report_goes_on(capsys):
     """A refusal inside the identification or the driving study (a ChairpilotError, e.g. an
     excitation the chair's limits do not allow) is one warning line, and its section says
     why; an internal error is not swallowed."""
-    from runtime.excitation import ExcitationError
+    from chairpilot.runtime.excitation import ExcitationError
 
     def refuse(*a, **k):
         raise ExcitationError("--amplitude 0.9: the nominal chair would exceed v_max")
@@ -576,7 +576,7 @@ def test_the_physics_check_section_sets_linear_against_physics():
     check could not run."""
     from pathlib import Path
 
-    import design.report as rp
+    import chairpilot.design.report as rp
 
     lin = {"completed": True, "max_cross_track_m": 0.01, "final_position_error_m": 0.002,
            "min_door_clearance_m": None, "min_speed_mps": -0.01}

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from design import report as rp
-from runtime.atomicfile import AtomicDir, OutputError
+from chairpilot.design import report as rp
+from chairpilot.runtime.atomicfile import AtomicDir, OutputError
 
 
 def _tree(root: Path) -> dict[str, bytes]:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from design.tracker_design import optimise_tracker, tracker_choice
-from runtime.artefact import load_design
+from chairpilot.design.tracker_design import optimise_tracker, tracker_choice
+from chairpilot.runtime.artefact import load_design
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
 
@@ -26,12 +26,12 @@ def test_which_gains_and_why():
 
 
 def test_design_records_the_tracker_choice(paper_model, tmp_path):
-    from design.export import build_design
+    from chairpilot.design.export import build_design
 
     doc = build_design(paper_model, n_corners=4, n_samples=2, tracker="paper")
     assert doc["tracker_design"]["method"] == "paper"
     assert doc["tracker"] == {"kx": 1.0, "ky": 3.0, "ktheta": 2.0}
-    from runtime.model import PAPER_MODEL_PATH, load_model
+    from chairpilot.runtime.model import PAPER_MODEL_PATH, load_model
 
     f = tmp_path / "m.toml"
     f.write_text(PAPER_MODEL_PATH.read_text().replace("kx = 1.0 ", "kx = 1.5 "))
@@ -54,7 +54,7 @@ def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop():
 def test_the_chosen_gains_are_never_worse_on_the_whole_square():
     """From other starting gains: what is kept is never worse than the start on the whole
     square, whatever the part searched says."""
-    from runtime.model import TrackerGains
+    from chairpilot.runtime.model import TrackerGains
 
     d = replace(load_design(REFERENCE), tracker=TrackerGains(1.0, 1.0, 0.8))
     gains, rec = optimise_tracker(d, n_corners=2, n_samples=2, max_evaluations=15)

@@ -20,9 +20,9 @@ from typing import Callable
 
 import pytest
 
-from hw_io.base import Backend, BackendContext, Command
-from hw_io.errors import HardwareError
-from runtime.odometry import odometry_init, odometry_step
+from chairpilot.hw_io.base import Backend, BackendContext, Command
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.runtime.odometry import odometry_init, odometry_step
 
 TS = 0.02
 
@@ -59,7 +59,7 @@ class Rig:
 
 
 def _sim(model):
-    from simulation.sim_chair import SimChair
+    from chairpilot.simulation.sim_chair import SimChair
 
     chair = SimChair.from_model(model)
     return Rig(chair, chair, realtime=False), None
@@ -67,7 +67,7 @@ def _sim(model):
 
 def _physics(model):
     pytest.importorskip("mujoco")
-    from simulation.physics.chair import PhysicsChair
+    from chairpilot.simulation.physics.chair import PhysicsChair
 
     chair = PhysicsChair.from_model(model)
     return Rig(chair, chair, realtime=False), None
@@ -75,8 +75,8 @@ def _physics(model):
 
 def _serial(model):
     pytest.importorskip("serial")
-    from hw_io.emulator import Emulator
-    from hw_io.serial_chair import SerialChair
+    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.hw_io.serial_chair import SerialChair
 
     emu = Emulator.from_model(model).start()
     chair = SerialChair(emu.path, ts=TS)
@@ -85,8 +85,8 @@ def _serial(model):
 
 def _whill(model):
     pytest.importorskip("serial")
-    from hw_io.whill import WhillChair
-    from hw_io.whill_emulator import WhillEmulator
+    from chairpilot.hw_io.whill import WhillChair
+    from chairpilot.hw_io.whill_emulator import WhillEmulator
 
     emu = WhillEmulator.from_model(model).start()
     chair = WhillChair(emu.path, ts=TS, ticks_per_rev=model.geometry.ticks_per_rev,
@@ -111,8 +111,8 @@ def _odrive(model):
     import uuid
 
     try:
-        from hw_io.odrive import OdriveChair, OdriveSettings
-        from hw_io.odrive_emulator import OdriveEmulator
+        from chairpilot.hw_io.odrive import OdriveChair, OdriveSettings
+        from chairpilot.hw_io.odrive_emulator import OdriveEmulator
     except ImportError as exc:
         pytest.skip(f"the ODrive backend or its emulator is missing: {exc}")
     channel = "conformance-" + uuid.uuid4().hex

@@ -7,9 +7,9 @@ import struct
 
 import pytest
 
-from hw_io.emulator import ChairDevice
-from hw_io.errors import HardwareError
-from hw_io.protocol import (FLAG, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED, Brake,
+from chairpilot.hw_io.emulator import ChairDevice
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.hw_io.protocol import (FLAG, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED, Brake,
                             DeviceInfo, Encoder, FrameParser, Hello, SetPoint, WatchdogConfig,
                             WatchdogQuery, WatchdogStatus, encode_body, encode_frame, stuff)
 
@@ -159,8 +159,8 @@ def test_late_tick_keeps_real_time_and_sends_one_frame(device):
 def test_lockstep_advances_one_period_per_set_point(paper_model):
     """Lock-step: each SetPoint is applied for exactly one period and answered by the frame at
     its end -- the call sequence of the in-process simulated chair."""
-    from hw_io.base import Command
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.base import Command
+    from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice.from_model(paper_model, lockstep=True)
     dev.start()

@@ -22,8 +22,8 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
 
 
 def test_prints_the_pty_path_first_and_serves(tmp_path):
-    from hw_io.base import Command
-    from hw_io.serial_chair import SerialChair
+    from chairpilot.hw_io.base import Command
+    from chairpilot.hw_io.serial_chair import SerialChair
 
     link = tmp_path / "chair"
     proc = _cli("--port", str(link), "--duration", "20")
@@ -85,7 +85,7 @@ def test_refuses_to_replace_a_regular_file(tmp_path):
 
 def test_lockstep_option_advances_per_set_point(tmp_path):
     """``--lockstep``: no frames on its own; each set-point is answered by one frame."""
-    from hw_io.protocol import Encoder, FrameParser, SetPoint, encode_frame
+    from chairpilot.hw_io.protocol import Encoder, FrameParser, SetPoint, encode_frame
 
     proc = _cli("--lockstep", "--duration", "20")
     try:

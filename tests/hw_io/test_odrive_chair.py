@@ -1,4 +1,4 @@
-"""The ODrive backend (hw_io.odrive) against the ODrive emulator on python-can's virtual bus.
+"""The ODrive backend (chairpilot.hw_io.odrive) against the ODrive emulator on python-can's virtual bus.
 
 Every refusal (H5, H7) and stop condition (H4) of both firmware generations, the order of the
 frames the vendor's firmware needs (velocity mode before set-points, zero set-points before
@@ -19,11 +19,11 @@ import pytest
 
 can = pytest.importorskip("can")
 
-from hw_io.base import Backend, Command  # noqa: E402
-from hw_io.errors import HardwareError  # noqa: E402
-from hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings, OdriveState  # noqa: E402
-from hw_io.odrive_emulator import OdriveEmulator  # noqa: E402
-from runtime.errors import ChairpilotError, ModelError  # noqa: E402
+from chairpilot.hw_io.base import Backend, Command  # noqa: E402
+from chairpilot.hw_io.errors import HardwareError  # noqa: E402
+from chairpilot.hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings, OdriveState  # noqa: E402
+from chairpilot.hw_io.odrive_emulator import OdriveEmulator  # noqa: E402
+from chairpilot.runtime.errors import ChairpilotError, ModelError  # noqa: E402
 
 TS = 0.02
 WD = {"0.5": 0x800, "0.6": 0x01000000}  # WATCHDOG_TIMER_EXPIRED (vendor tables)
@@ -516,12 +516,12 @@ def test_closed_loop_square_on_the_emulator_meets_the_simulation(side):
     max 1.1 mm, final 1.0 mm. The target is 1 cm of max cross-track."""
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from runtime.loop import make_loop_config, run_loop
-    from runtime.metrics import evaluate
-    from runtime.trajectory import check_start_pose, door_trajectory, square_trajectory
-    from simulation.harness import sim_chair_for, simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.loop import make_loop_config, run_loop
+    from chairpilot.runtime.metrics import evaluate
+    from chairpilot.runtime.trajectory import check_start_pose, door_trajectory, square_trajectory
+    from chairpilot.simulation.harness import sim_chair_for, simulate_run
 
     design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" /
                          "design_minimal.json")
@@ -634,10 +634,10 @@ def _loop_on_emulator(section: dict, *, inject_at: float | None = None, code: in
     emulator frames, loop time of the injection's detection)."""
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.clock import SimClock
-    from runtime.loop import make_loop_config, run_loop
-    from runtime.trajectory import check_start_pose, square_trajectory
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.loop import make_loop_config, run_loop
+    from chairpilot.runtime.trajectory import check_start_pose, square_trajectory
 
     design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" /
                          "design_minimal.json")

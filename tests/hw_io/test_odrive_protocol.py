@@ -1,4 +1,4 @@
-"""The CANSimple layout of hw_io.odrive_protocol, checked against DBC descriptions.
+"""The CANSimple layout of chairpilot.hw_io.odrive_protocol, checked against DBC descriptions.
 
 Two independent oracles, decoded with cantools (never with our code):
 
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from hw_io import odrive_protocol as op
-from hw_io.errors import ProtocolError
+from chairpilot.hw_io import odrive_protocol as op
+from chairpilot.hw_io.errors import ProtocolError
 
 cantools = pytest.importorskip("cantools")
 

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hw_io.errors import ProtocolError
-from hw_io.protocol import (FLAG, MAX_BODY, MESSAGE_TYPES, Brake, DeviceInfo, Encoder, Frame,
+from chairpilot.hw_io.errors import ProtocolError
+from chairpilot.hw_io.protocol import (FLAG, MAX_BODY, MESSAGE_TYPES, Brake, DeviceInfo, Encoder, Frame,
                             FrameParser, Hello, ParserState, SetPoint, WatchdogConfig,
                             WatchdogQuery, WatchdogStatus, crc16_ccitt_false, decode_body,
                             encode_body, encode_frame, seq_delta, stuff, unstuff)
-from runtime.odometry import tick_delta
+from chairpilot.runtime.odometry import tick_delta
 
 
 def _crc_bitwise(data: bytes) -> int:

@@ -14,11 +14,11 @@ import pytest
 
 pytest.importorskip("serial")
 
-from hw_io.base import Command  # noqa: E402
-from hw_io.emulator import Emulator  # noqa: E402
-from hw_io.errors import HardwareError  # noqa: E402
-from hw_io.protocol import STATUS_WATCHDOG_TRIPPED, Hello, encode_frame  # noqa: E402
-from hw_io.serial_chair import SerialChair, SerialState  # noqa: E402
+from chairpilot.hw_io.base import Command  # noqa: E402
+from chairpilot.hw_io.emulator import Emulator  # noqa: E402
+from chairpilot.hw_io.errors import HardwareError  # noqa: E402
+from chairpilot.hw_io.protocol import STATUS_WATCHDOG_TRIPPED, Hello, encode_frame  # noqa: E402
+from chairpilot.hw_io.serial_chair import SerialChair, SerialState  # noqa: E402
 
 TS = 0.02
 
@@ -227,8 +227,8 @@ def test_read_returns_the_newest_of_a_burst_then_invalid(paper_model):
     """Frames that arrived during the whole previous period are all decoded and the newest is
     returned (none counted lost); the next read, with nothing new, waits at most the read
     time-out and is invalid."""
-    from hw_io.emulator import ChairDevice
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.emulator import ChairDevice
+    from chairpilot.simulation.sim_chair import SimChair
 
     master, slave = os.openpty()
     try:
@@ -289,8 +289,8 @@ def test_a_device_streaming_slower_than_the_loop_is_refused(paper_model, device_
     """H7: the DeviceInfo's frame period is checked against the design's period T: a device
     streaming slower than T would leave the loop without measurements; faster is fine (the
     backend returns the newest frame of each period)."""
-    from hw_io.emulator import ChairDevice
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.emulator import ChairDevice
+    from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=device_ts)
     with Emulator(dev) as emu:

@@ -10,12 +10,12 @@ import math
 
 import pytest
 
-from hw_io.base import Command
-from hw_io.errors import HardwareError
-from hw_io.whill import COMMAND_TIMEOUT_NOTE, WhillChair, WhillSettings, WhillState
-from hw_io.whill_emulator import WhillEmulator
-from runtime.errors import ChairpilotError, ModelError
-from runtime.model import load_model, parse_model
+from chairpilot.hw_io.base import Command
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.hw_io.whill import COMMAND_TIMEOUT_NOTE, WhillChair, WhillSettings, WhillState
+from chairpilot.hw_io.whill_emulator import WhillEmulator
+from chairpilot.runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.model import load_model, parse_model
 
 pytest.importorskip("serial")
 TS = 0.02
@@ -120,8 +120,8 @@ def test_check_model_applies_every_rule_run_applies(tmp_path, capsys, text, expe
 
 
 def test_run_refuses_a_section_that_disagrees_with_the_designs_geometry(tmp_path):
-    from hw_io.backend_sections import open_backend
-    from runtime.model import load_model, parse_model
+    from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.runtime.model import load_model, parse_model
 
     m = parse_model("[backend.whill]\nwheel_diameter = 0.265\n", source="w.toml",
                     require_plant=False)
@@ -350,7 +350,7 @@ def test_free_running_stream_is_read_in_real_time(emulated):
 
 
 def test_the_chairs_own_joystick_comes_with_data_set_1(emulated):
-    from runtime.userinput import WhillJoystick
+    from chairpilot.runtime.userinput import WhillJoystick
 
     emu, chair = emulated()
     src = WhillJoystick(chair)

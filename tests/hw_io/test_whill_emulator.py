@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from hw_io.errors import HardwareError
-from hw_io.whill_emulator import WhillDevice, parse_device_faults
-from runtime.model import load_model, parse_model
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.hw_io.whill_emulator import WhillDevice, parse_device_faults
+from chairpilot.runtime.model import load_model, parse_model
 
 SRC = Path(__file__).resolve().parents[2] / "hw_io" / "whill_emulator.py"
 

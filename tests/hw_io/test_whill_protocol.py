@@ -15,8 +15,8 @@ import tty
 
 import pytest
 
-from hw_io.errors import ProtocolError
-from hw_io.whill_protocol import (DataSet1, WhillParser, frame, parse_data_set_1, set_joystick,
+from chairpilot.hw_io.errors import ProtocolError
+from chairpilot.hw_io.whill_protocol import (DataSet1, WhillParser, frame, parse_data_set_1, set_joystick,
                                   set_power, set_velocity, start_sending_data,
                                   stop_sending_data, timestamp_diff_ms)
 
@@ -121,8 +121,8 @@ def test_out_of_range_commands_are_refused(bad):
 
 def _emulated_data_set_1(**device_kwargs) -> tuple[bytes, object]:
     """One data set 1 of the emulated chair after 1.5 s of SetJoystick(60, 30)."""
-    from hw_io.whill_emulator import WhillDevice
-    from runtime.model import load_model
+    from chairpilot.hw_io.whill_emulator import WhillDevice
+    from chairpilot.runtime.model import load_model
 
     dev = WhillDevice.from_model(load_model(), powered=True, **device_kwargs)
     dev.start()
@@ -168,8 +168,8 @@ def test_old_firmware_data_set_1_has_length_30_and_no_time_stamp():
 
 
 def test_power_on_notice_is_dispatched_by_the_sdk(sdk):
-    from hw_io.whill_emulator import WhillDevice
-    from runtime.model import load_model
+    from chairpilot.hw_io.whill_emulator import WhillDevice
+    from chairpilot.runtime.model import load_model
 
     dev = WhillDevice.from_model(load_model())
     dev.start()

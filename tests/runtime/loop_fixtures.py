@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.artefact import DESIGN_KIND, SCHEMA_VERSION, DriveDesign, dump_artefact
-from runtime.lti import c2d_zoh, tf_to_ss
-from runtime.model import ChairModel
+from chairpilot.runtime.artefact import DESIGN_KIND, SCHEMA_VERSION, DriveDesign, dump_artefact
+from chairpilot.runtime.lti import c2d_zoh, tf_to_ss
+from chairpilot.runtime.model import ChairModel
 
 KP = (1.6, 1.4)
 KI = (2.0, 2.8)

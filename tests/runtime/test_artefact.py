@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
-from runtime.artefact import (VERDICTS, AuditRow, PidGains, PidLoopDesign, artefact_schema,
+from chairpilot.runtime.artefact import (VERDICTS, AuditRow, PidGains, PidLoopDesign, artefact_schema,
                               artefact_schema_markdown, canonical_json, content_hash,
                               load_artefact, load_design, seal, validate)
-from runtime.errors import ArtefactError
+from chairpilot.runtime.errors import ArtefactError
 
 N_MUTATIONS = 200
 
 
 @pytest.fixture(scope="module")
 def valid(tmp_path_factory):
-    from design.export import export_design
-    from runtime.model import load_model
+    from chairpilot.design.export import export_design
+    from chairpilot.runtime.model import load_model
 
     path = tmp_path_factory.mktemp("art") / "design.json"
     export_design(load_model(), path, n_corners=4, n_samples=2)

@@ -10,11 +10,11 @@ import stat
 
 import pytest
 
-import runtime.atomicfile as atomicfile
-from runtime.atomicfile import (AtomicFile, OutputError, abort_open_files, check_output_dir,
+import chairpilot.runtime.atomicfile as atomicfile
+from chairpilot.runtime.atomicfile import (AtomicFile, OutputError, abort_open_files, check_output_dir,
                                 check_output_path, write_bytes_atomic, write_json_atomic,
                                 write_text_atomic)
-from runtime.errors import ChairpilotError
+from chairpilot.runtime.errors import ChairpilotError
 
 
 def _entries(d):

@@ -1,4 +1,4 @@
-"""runtime.cengine: the compiled step's manifest, build cache, state layout and the loop with
+"""chairpilot.runtime.cengine: the compiled step's manifest, build cache, state layout and the loop with
 ``engine=`` (the generated C) against the Python kernels."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from loop_fixtures import minimal_design_doc  # tests/runtime is on sys.path
-from runtime import cengine
-from runtime.artefact import dump_artefact
-from runtime.drive import drive_coeffs, drive_init, drive_step
+from chairpilot.runtime import cengine
+from chairpilot.runtime.artefact import dump_artefact
+from chairpilot.runtime.drive import drive_coeffs, drive_init, drive_step
 
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc, clang) on the PATH")
@@ -36,7 +36,7 @@ def design(paper_model, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sources(design, tmp_path_factory):
-    codegen = pytest.importorskip("design.codegen")
+    codegen = pytest.importorskip("chairpilot.design.codegen")
     d = tmp_path_factory.mktemp("src")
     codegen.generate(design, "nn", d, n_vectors=20)
     return d
@@ -108,10 +108,10 @@ def test_engine_refuses_another_controller_or_options(design, sources, tmp_path)
 
 @needs_cc
 def test_loop_with_the_c_engine_follows_the_python_loop(paper_model, design, sources, tmp_path):
-    from runtime.clock import SimClock
-    from runtime.loop import make_loop_config, run_loop
-    from runtime.trajectory import waypoint_trajectory
-    from simulation.sim_chair import SimChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.loop import make_loop_config, run_loop
+    from chairpilot.runtime.trajectory import waypoint_trajectory
+    from chairpilot.simulation.sim_chair import SimChair
 
     traj = waypoint_trajectory([(0.0, 0.0), (3.0, 0.0), (3.0, 2.0)], limits=paper_model.limits,
                                speed=0.6, wheelbase=paper_model.geometry.wheelbase,
@@ -131,8 +131,8 @@ def test_loop_with_the_c_engine_follows_the_python_loop(paper_model, design, sou
 
 
 def test_cengine_imports_no_heavy_library():
-    code = ("import sys, runtime.cengine; bad = [m for m in ('casadi', 'scipy', 'control', "
-            "'cvxpy', 'matplotlib', 'serial', 'design') if m in sys.modules]; print(bad)")
+    code = ("import sys, chairpilot.runtime.cengine; bad = [m for m in ('casadi', 'scipy', 'control', "
+            "'cvxpy', 'matplotlib', 'serial', 'chairpilot.design') if m in sys.modules]; print(bad)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from runtime.clock import RealClock, SimClock
+from chairpilot.runtime.clock import RealClock, SimClock
 
 T = 0.02
 

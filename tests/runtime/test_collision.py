@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.collision import (Action, MonitorConfig, Scan, footprint_clearance, monitor_config,
+from chairpilot.runtime.collision import (Action, MonitorConfig, Scan, footprint_clearance, monitor_config,
                                monitor_init, monitor_observe, monitor_step)
-from runtime.model import load_model
+from chairpilot.runtime.model import load_model
 
 ANGLES = np.radians(np.arange(360.0))
 ORIGIN = (0.0, 0.0, 0.0)
@@ -160,7 +160,7 @@ def test_a_chair_faster_than_its_new_command_is_braked_at_once(cfg):
        st.floats(-1.2, 1.2), st.floats(-1.5, 1.5))
 def test_pruning_never_drops_a_point_that_matters(points, v, w):
     """The cheap preselection (band, annulus, swept sector) gives the answer of all points."""
-    from runtime import collision as C
+    from chairpilot.runtime import collision as C
 
     cfg = MonitorConfig()
     p = np.asarray(points, dtype=float)

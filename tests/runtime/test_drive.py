@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simulation.plant import SampledPlant, plant_init, plant_output, plant_step
-from runtime.artefact import load_design, seal, validate
-from runtime.drive import (FALLBACK_ERROR_GROWTH, FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND,
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, plant_step
+from chairpilot.runtime.artefact import load_design, seal, validate
+from chairpilot.runtime.drive import (FALLBACK_ERROR_GROWTH, FALLBACK_NONFINITE, FALLBACK_WEIGHT_BOUND,
                            DriveCoeffs, drive_coeffs, drive_init, drive_reset, drive_step,
                            nn_forward, nn_inputs)
-from runtime.errors import ArtefactError
-from runtime.lti import TransferFunction
-from runtime.model import Plant
+from chairpilot.runtime.errors import ArtefactError
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import Plant
 
 #: a design exported by ``chairpilot design`` and trained by ``chairpilot train --seed 0``
 #: (regenerate with those two commands when the artefact schema changes)
@@ -150,7 +150,7 @@ def test_online_update_uses_the_gradient_of_the_previous_step(chair):
 
 def test_numpy_gradient_equals_casadi_gradient_used_in_training():
     pytest.importorskip("casadi")
-    from design.training import gradient_function
+    from chairpilot.design.training import gradient_function
 
     rng = np.random.default_rng(1)
     for nh in (4, 5):
@@ -322,7 +322,7 @@ def test_drive_coeffs_needs_the_trained_sections():
 
 def test_trained_design_batch_over_plants_matches_singles():
     d = _trained()
-    from simulation.family import design_family
+    from chairpilot.simulation.family import design_family
 
     plants = [d.plant] + list(design_family(d).samples(2, seed=4))
     c = drive_coeffs(d, "nn")
@@ -369,7 +369,7 @@ def test_output_always_finite_and_saturated(chair):
 
 
 def test_runtime_drive_imports_no_heavy_library():
-    code = ("import sys, runtime.drive; bad = {'casadi', 'scipy', 'control', 'cvxpy', "
+    code = ("import sys, chairpilot.runtime.drive; bad = {'casadi', 'scipy', 'control', 'cvxpy', "
             "'matplotlib', 'serial'} & set(sys.modules); print(sorted(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
@@ -399,7 +399,7 @@ def test_reference_feedforward_reaches_the_compensator_and_can_be_switched_off(c
 
 
 def _deviation(coeffs, st):
-    from runtime.drive import _state_packed
+    from chairpilot.runtime.drive import _state_packed
 
     p, _ = _state_packed(st)
     d = (p - coeffs.consts.packed).reshape(2, -1)
@@ -414,8 +414,8 @@ def test_online_learning_stays_near_the_trained_weights_with_the_anchor(anchored
     the anchor holds them within max_deviation of the trained ones."""
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.drive import ANCHOR_EVERY, drive_anchor
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.drive import ANCHOR_EVERY, drive_anchor
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
     coeffs = drive_coeffs(d, "nn", learning_rate=20.0)
@@ -442,8 +442,8 @@ def test_online_learning_stays_near_the_trained_weights_with_the_anchor(anchored
 def test_the_anchor_leaves_pid_and_frozen_controllers_alone():
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.drive import drive_anchor
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.drive import drive_anchor
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
     for coeffs in (drive_coeffs(d, "pid"), drive_coeffs(d, "nn", adapt=False)):

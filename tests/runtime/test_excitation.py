@@ -1,4 +1,4 @@
-"""runtime.excitation: both inputs excited, uncorrelated, in band, within the amplitude, and
+"""chairpilot.runtime.excitation: both inputs excited, uncorrelated, in band, within the amplitude, and
 sign-alternating so that the chair comes back to where it started."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from runtime.excitation import (BAND, INTEGRAL_BOUND_S, SIGNALS, ExcitationError,
+from chairpilot.runtime.excitation import (BAND, INTEGRAL_BOUND_S, SIGNALS, ExcitationError,
                                 band_power_fraction, cross_correlation_peak, excitation_signal,
                                 integral_peak)
-from runtime.lti import c2d_zoh, mimo_tf_to_ss
+from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 
 TS = 0.02
 AMP = (0.4, 0.3)
@@ -70,7 +70,7 @@ def test_sign_alternation_brings_both_integrals_back_to_zero(kind):
 
 def _pose_radius(u):
     """The largest distance from the start of the paper's chair driven by ``u``."""
-    from runtime.model import load_model
+    from chairpilot.runtime.model import load_model
 
     d = c2d_zoh(mimo_tf_to_ss(load_model().plant.entries), TS)
     x = np.zeros(d.A.shape[0])

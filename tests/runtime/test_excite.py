@@ -1,4 +1,4 @@
-"""runtime.excite: the open-loop experiment under the supervisor, on the simulated chair.
+"""chairpilot.runtime.excite: the open-loop experiment under the supervisor, on the simulated chair.
 
 The log holds what the encoders measured (the period mean) against the inputs held over each
 period, uniformly sampled; every stop the supervisor has no open-loop form for (the radius,
@@ -15,13 +15,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hw_io.base import Command
-from runtime.clock import SimClock
-from runtime.excitation import ExcitationError, excitation_signal
-from runtime.excite import (LOG_FIELDS, ExcitePhase, excite_config, plan_excitation,
+from chairpilot.hw_io.base import Command
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.excitation import ExcitationError, excitation_signal
+from chairpilot.runtime.excite import (LOG_FIELDS, ExcitePhase, excite_config, plan_excitation,
                             predict_motion, run_excitation)
-from simulation.faults import FaultyBackend
-from simulation.sim_chair import SimChair
+from chairpilot.simulation.faults import FaultyBackend
+from chairpilot.simulation.sim_chair import SimChair
 
 TS = 0.02
 
@@ -270,8 +270,8 @@ def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     on a simulated clock: the call sequence of the simulation, through the protocol -- the
     same log to float32 set-point precision (a rare missed frame under load ends it early)."""
     pytest.importorskip("serial")
-    from hw_io.emulator import Emulator
-    from hw_io.serial_chair import SerialChair
+    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.hw_io.serial_chair import SerialChair
 
     sig = _signal(paper_model, duration=16.0)
     ref, _, _ = _run(paper_model, sig, tmp_path)

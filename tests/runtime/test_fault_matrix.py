@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simulation.harness import simulate_run
-from simulation.faults import Fault, FaultyBackend
-from simulation.sim_chair import SimChair
-from runtime.artefact import load_design
-from runtime.supervisor import FAULT as FAULT_STATE
-from runtime.supervisor import FLAG_FALLBACK, FLAG_HOLD
-from runtime.trajectory import waypoint_trajectory
+from chairpilot.simulation.harness import simulate_run
+from chairpilot.simulation.faults import Fault, FaultyBackend
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.supervisor import FAULT as FAULT_STATE
+from chairpilot.runtime.supervisor import FLAG_FALLBACK, FLAG_HOLD
+from chairpilot.runtime.trajectory import waypoint_trajectory
 
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 T = DESIGN.ts
@@ -125,7 +125,7 @@ def _check_latch(run, k0):
 
 def _run_with_backend(chair, fault, **kw):
     """Like _run, but with an explicit FaultyBackend configuration (jump size)."""
-    import simulation.harness as cli_sim
+    import chairpilot.simulation.harness as cli_sim
 
     orig = cli_sim.FaultyBackend
 
@@ -212,11 +212,11 @@ WHILL_FAULTS = {  # kind: (words of the cause, detection allowance [s])
 @pytest.mark.parametrize("kind", sorted(WHILL_FAULTS))
 def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     pytest.importorskip("serial")
-    from hw_io.whill import WhillChair
-    from hw_io.whill_emulator import WhillEmulator
-    from runtime.clock import SimClock
-    from runtime.model import load_model
-    from simulation.harness import serial_run, task_failure
+    from chairpilot.hw_io.whill import WhillChair
+    from chairpilot.hw_io.whill_emulator import WhillEmulator
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.harness import serial_run, task_failure
 
     t_fault = 8.0
     emu = WhillEmulator.from_model(load_model(), lockstep=True, faults=[(kind, t_fault)],
@@ -267,8 +267,8 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
         "on the healthy wheel is the fix to make")))])
 def test_physics_chair_faults_at_speed_stop_in_budget(fault):
     pytest.importorskip("mujoco")
-    from simulation.physics.chair import PhysicsChair
-    from runtime.model import load_model
+    from chairpilot.simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.model import load_model
 
     chair = PhysicsChair.from_model(load_model(), ts=T)
     run, k0 = _run(f"{fault}@{T_FAULT}", chair=chair)
@@ -287,10 +287,10 @@ def test_physics_chair_faults_at_speed_stop_in_budget(fault):
 def test_physics_chair_wheel_lift_off_is_a_named_latched_fault():
     """Off the high end of a wedge: the backend's device fault stops the run and names it."""
     pytest.importorskip("mujoco")
-    from simulation.harness import task_failure
-    from simulation.physics.chair import PhysicsChair
-    from runtime.model import load_model
-    from runtime.world import parse_world
+    from chairpilot.simulation.harness import task_failure
+    from chairpilot.simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.world import parse_world
 
     world = parse_world("[[ramp]]\nx0 = -1\ny0 = 0\nx1 = 4\ny1 = 0\nwidth = 3\nslope_deg = 8\n")
     chair = PhysicsChair.from_model(load_model(), ts=T, world=world)

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.clock import SimClock
-from runtime.model import load_model
-from runtime.trajectory import waypoint_trajectory
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.trajectory import waypoint_trajectory
 
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 T = DESIGN.ts
@@ -52,7 +52,7 @@ def _check(truth: np.ndarray, reasons: list[str], extra_s: float = 0.0,
 
 def _control_faults(fault: str):
     """The loop's engine for a control fault (the tracker or the controller output)."""
-    from simulation.faults import FaultyEngine, parse_fault
+    from chairpilot.simulation.faults import FaultyEngine, parse_fault
 
     clock = SimClock(T)
     if fault not in ("target_reverse", "output_pinned"):
@@ -65,8 +65,8 @@ def _control_faults(fault: str):
 @pytest.mark.parametrize("fault", FAULTS)
 def test_serial_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
-    from hw_io.emulator import Emulator
-    from simulation.harness import serial_run
+    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.simulation.harness import serial_run
 
     enc = [(fault, T_FAULT)] if fault.startswith("encoder") else []
     emu = Emulator.from_model(load_model(), lockstep=True, faults=enc)
@@ -95,9 +95,9 @@ def test_serial_emulator_faults_stop_in_budget(fault):
 @pytest.mark.parametrize("fault", ["encoder_freeze", "encoder_glitch"])
 def test_whill_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
-    from hw_io.whill import WhillChair
-    from hw_io.whill_emulator import WhillEmulator
-    from simulation.harness import serial_run
+    from chairpilot.hw_io.whill import WhillChair
+    from chairpilot.hw_io.whill_emulator import WhillEmulator
+    from chairpilot.simulation.harness import serial_run
 
     emu = WhillEmulator.from_model(load_model(), lockstep=True, faults=[(fault, T_FAULT)])
     dev, truth = emu.device, []
@@ -129,9 +129,9 @@ def test_whill_emulator_faults_stop_in_budget(fault):
 @pytest.mark.parametrize("fault", ["encoder_freeze", "encoder_glitch", "swapped_encoders"])
 def test_odrive_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("can")
-    from hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings
-    from hw_io.odrive_emulator import OdriveEmulator
-    from runtime.loop import make_loop_config, run_loop
+    from chairpilot.hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings
+    from chairpilot.hw_io.odrive_emulator import OdriveEmulator
+    from chairpilot.runtime.loop import make_loop_config, run_loop
 
     m = load_model()
     ch = "odrive-" + uuid.uuid4().hex

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 from loop_fixtures import write_design  # tests/runtime is on sys.path
-from runtime.artefact import load_design
-from runtime.model import load_model
-from runtime.supervisor import FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_MOTION
-from runtime.trajectory import waypoint_trajectory
-from simulation.faults import FaultyBackend
-from simulation.harness import simulate_run, task_failure
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.supervisor import FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_MOTION
+from chairpilot.runtime.trajectory import waypoint_trajectory
+from chairpilot.simulation.faults import FaultyBackend
+from chairpilot.simulation.harness import simulate_run, task_failure
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 MODELS = {"identified": DATA / "models" / "valid" / "identify_true_chair.toml",
@@ -156,7 +156,7 @@ def test_a_plausible_counter_jump_is_a_bad_frame_and_no_oscillation_grows(chairs
                                                                          ticks):
     """One jump below the increment bound (71-143 ticks; both counters -226): an acceleration
     the chair cannot do, a bad frame, an open-loop stop; the turn rate never grows."""
-    import simulation.harness as harness
+    import chairpilot.simulation.harness as harness
 
     design = chairs["paper"]
     monkeypatch.setattr(harness, "FaultyBackend",
@@ -216,7 +216,7 @@ def test_the_end_of_the_path_is_a_stop_without_reversing_and_names_itself(chairs
 
 
 def test_a_fallback_the_run_went_on_through_is_a_warning_not_a_failure():
-    from simulation.harness import task_warning
+    from chairpilot.simulation.harness import task_warning
 
     done = {"completed": True, "loop_completed": True, "final_state": "inactive",
             "reasons": ["end of the path reached"],
@@ -232,7 +232,7 @@ def test_a_fallback_the_run_went_on_through_is_a_warning_not_a_failure():
 def test_stop_requested_only_for_a_requested_stop(chairs):
     """A signal's stop says "stop requested"; the end of the path says so; a fault names
     itself (the loop's own requests are not "stop requested")."""
-    from runtime.termination import StopRequest
+    from chairpilot.runtime.termination import StopRequest
 
     design = chairs["paper"]
     req = StopRequest()
@@ -242,9 +242,9 @@ def test_stop_requested_only_for_a_requested_stop(chairs):
         calls.append(rec.t)
         if rec.t >= 4.0 and not req.signum:
             req.request(15)  # SIGTERM mid-run
-    from runtime.clock import SimClock
-    from runtime.loop import make_loop_config, run_loop
-    from simulation.harness import sim_chair_for
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.loop import make_loop_config, run_loop
+    from chairpilot.simulation.harness import sim_chair_for
 
     traj = _straight(design)
     cfg = make_loop_config(design, traj, controller="pid")

@@ -23,13 +23,14 @@ def _loaded_heavy(code: str) -> list[str]:
 
 def test_runtime_package_and_every_module_are_light():
     assert RUNTIME_MODULES, "no runtime modules found"
-    code = "import runtime\n" + "\n".join(f"import runtime.{m}" for m in RUNTIME_MODULES)
+    code = "import chairpilot.runtime\n" + "\n".join(f"import chairpilot.runtime.{m}"
+                                                   for m in RUNTIME_MODULES)
     assert _loaded_heavy(code) == []
 
 
 @pytest.mark.parametrize("module", RUNTIME_MODULES)
 def test_each_runtime_module_alone_is_light(module):
-    assert _loaded_heavy(f"import runtime.{module}") == []
+    assert _loaded_heavy(f"import chairpilot.runtime.{module}") == []
 
 
 def test_cli_import_and_run_help_parser_are_light():

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.limits import (LimiterState, limit_chair_inputs, limit_velocity, limiter_init,
+from chairpilot.runtime.limits import (LimiterState, limit_chair_inputs, limit_velocity, limiter_init,
                             limiter_track, motion_limits, stop_distance, wheel_saturate)
 
 TS = 0.02
@@ -145,7 +145,7 @@ def _bits(x):
 def _limit_both(lim, batch, states, target, scale):
     """One period for a batch (ops=BATCH) and for each of its chairs alone (floats); asserts
     the same bits for every output and state field. Returns the new (batch, states)."""
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     v, w, batch = limit_velocity(lim, batch, target[:, 0], target[:, 1], TS, scale=scale,
                                  ops=BATCH)
@@ -166,8 +166,8 @@ def test_batched_limiter_equals_the_float_limiter_bit_for_bit(lim, monkeypatch):
     (jerk, acceleration and wheel branches), a per-chair reduced-speed ``scale`` and a scalar
     one, states left by the stop ramp (limiter_track), and chairs at the corner of the reduced
     box where the preferred accelerations are infeasible (the bisection)."""
-    import runtime.limits as limits
-    from runtime.numerics import BATCH
+    import chairpilot.runtime.limits as limits
+    from chairpilot.runtime.numerics import BATCH
 
     bisected = []
     bisect = limits._bisect
@@ -217,7 +217,7 @@ def test_batched_limiter_equals_the_float_limiter_bit_for_bit(lim, monkeypatch):
 def test_batched_limiter_keeps_a_chair_in_step_however_the_others_behave(lim):
     """Chair 0 gets the same targets in two batches whose other chairs differ: its outputs
     are the same bits (no reduction or guard leaks across the batch)."""
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     rng = np.random.default_rng(3)
     a_state = b_state = limiter_init(batch_shape=(3,))
@@ -231,7 +231,7 @@ def test_batched_limiter_keeps_a_chair_in_step_however_the_others_behave(lim):
 
 
 def test_batched_wheel_saturation_and_stop_distance_equal_the_float_ones(lim):
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     rng = np.random.default_rng(4)
     v, w = rng.normal(0, 2, 500), rng.normal(0, 3, 500)

@@ -9,7 +9,7 @@ from collections import namedtuple
 import numpy as np
 import pytest
 
-from runtime.log import CsvLog, LogError, read_log
+from chairpilot.runtime.log import CsvLog, LogError, read_log
 
 Rec = namedtuple("Rec", "t v enable state flags")
 
@@ -125,7 +125,7 @@ def test_docs_describe_every_column_of_both_logs_in_order():
     """docs/log.md's column table holds every column a simulated run and a real chair's run
     write (with a unit and a meaning), in the order of the simulated log; the ticks and the
     ground truth under a calibration log's names are among them."""
-    from simulation.harness import RUN_LOG_FIELDS, SIMULATED_LOG_FIELDS
+    from chairpilot.simulation.harness import RUN_LOG_FIELDS, SIMULATED_LOG_FIELDS
 
     rows = _documented_columns()
     for name in SIMULATED_LOG_FIELDS + RUN_LOG_FIELDS:
@@ -164,7 +164,7 @@ class _FullDisk:
 
 @pytest.mark.parametrize("live", [False, True])
 def test_a_full_disk_keeps_the_whole_rows_and_warns_once(tmp_path, live):
-    from runtime.log import LogWarning
+    from chairpilot.runtime.log import LogWarning
 
     p = tmp_path / "log.csv"
     log = CsvLog(p, Rec._fields, flush_every=1, live=live)
@@ -206,11 +206,11 @@ def test_a_killed_run_leaves_its_log_readable_under_its_own_name(tmp_path):
     p = tmp_path / "run.csv"
     code = f"""
 import os, signal
-from runtime.artefact import load_design
-from runtime.clock import SimClock
-from runtime.loop import make_loop_config, run_loop
-from runtime.trajectory import waypoint_trajectory
-from simulation.sim_chair import SimChair
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.loop import make_loop_config, run_loop
+from chairpilot.runtime.trajectory import waypoint_trajectory
+from chairpilot.simulation.sim_chair import SimChair
 d = load_design({str(root / "tests/data/sim/design_minimal.json")!r})
 traj = waypoint_trajectory([(0.0, 0.0), (4.0, 0.0)], limits=d.limits, speed=0.5)
 chair = SimChair(plant=d.plant, geometry=d.geometry, ts=d.ts, limits=d.limits)

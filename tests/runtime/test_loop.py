@@ -12,16 +12,16 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from hw_io.errors import HardwareError
-from simulation.sim_chair import SimChair
-from runtime.clock import SimClock
-from runtime.log import read_log
-from runtime.metrics import GOAL_TOLERANCE
-from runtime.loop import (Command, LoopState, StepRecord, loop_init, loop_step,
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.log import read_log
+from chairpilot.runtime.metrics import GOAL_TOLERANCE
+from chairpilot.runtime.loop import (Command, LoopState, StepRecord, loop_init, loop_step,
                           make_loop_config, run_loop)
-from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_FALLBACK, FLAG_OVERRUN, INACTIVE,
+from chairpilot.runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_FALLBACK, FLAG_OVERRUN, INACTIVE,
                                 RUNNING, STOPPED, STOPPING)
-from runtime.trajectory import Trajectory, waypoint_trajectory
+from chairpilot.runtime.trajectory import Trajectory, waypoint_trajectory
 
 from loop_fixtures import write_design  # tests/runtime is on sys.path (rootdir-less test dirs)
 
@@ -305,19 +305,19 @@ def test_soak_one_hour(paper_model, design):
 
 
 def test_runtime_modules_import_no_heavy_libraries():
-    code = ("import sys, runtime.limits, runtime.supervisor, runtime.clock, runtime.loop, "
-            "runtime.log; bad = [m for m in ('casadi', 'cvxpy', 'scipy', 'control', "
-            "'matplotlib', 'serial', 'design', 'hw_io') if m in sys.modules]; print(bad)")
+    code = ("import sys, chairpilot.runtime.limits, chairpilot.runtime.supervisor, chairpilot.runtime.clock, chairpilot.runtime.loop, "
+            "chairpilot.runtime.log; bad = [m for m in ('casadi', 'cvxpy', 'scipy', 'control', "
+            "'matplotlib', 'serial', 'chairpilot.design', 'chairpilot.hw_io') if m in sys.modules]; print(bad)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
 
 
 def test_command_has_one_definition():
-    import hw_io.base
+    import chairpilot.hw_io.base
 
-    assert hw_io.base.Command is Command
-    assert Command(0.1, 0.2, True) == hw_io.base.Command(u1=0.1, u2=0.2, enable=True)
+    assert chairpilot.hw_io.base.Command is Command
+    assert Command(0.1, 0.2, True) == chairpilot.hw_io.base.Command(u1=0.1, u2=0.2, enable=True)
 
 
 @pytest.mark.parametrize("record", [StepRecord, LoopState], ids=lambda r: r.__name__)
@@ -382,7 +382,7 @@ def test_after_the_end_of_path_stop_the_loop_holds_at_rest_before_deactivating(
 
 
 def test_a_signal_stop_holds_at_rest_before_deactivating(paper_model, design, line):
-    from runtime.termination import StopRequest
+    from chairpilot.runtime.termination import StopRequest
 
     req = StopRequest()
     cfg = make_loop_config(design, line, controller="pid")
@@ -423,7 +423,7 @@ class _FullSink:
 def test_a_log_that_fails_mid_run_never_brakes_the_chair(paper_model, design, line):
     """S18: ENOSPC under the log while driving at speed: one warning line, the run goes on to
     the end of the path (no brake, no stop), the records and what the sink took are kept."""
-    from runtime.log import LogWarning
+    from chairpilot.runtime.log import LogWarning
 
     sink = _FullSink(250)  # 5 s: the chair drives at 0.5 m/s
     with pytest.warns(LogWarning) as caught:
@@ -446,10 +446,10 @@ def test_a_full_disk_under_a_simulated_run_keeps_the_log_and_the_metrics(tmp_pat
     back (with ``log_error``), the log holds the whole rows written before."""
     from pathlib import Path
 
-    import runtime.atomicfile as af
-    from runtime.artefact import load_design
-    from runtime.log import LogWarning
-    from simulation.harness import simulate_run
+    import chairpilot.runtime.atomicfile as af
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.log import LogWarning
+    from chairpilot.simulation.harness import simulate_run
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
     budget = [200_000]  # bytes: some 600 rows of the simulated log's columns

@@ -1,9 +1,9 @@
-"""runtime.lti: realisations, exact sampling and the numpy matrix exponential."""
+"""chairpilot.runtime.lti: realisations, exact sampling and the numpy matrix exponential."""
 
 import numpy as np
 import pytest
 
-from runtime.lti import TransferFunction, c2d_zoh, expm, mimo_tf_to_ss, tf_to_ss
+from chairpilot.runtime.lti import TransferFunction, c2d_zoh, expm, mimo_tf_to_ss, tf_to_ss
 
 
 def test_from_coeffs_normalises_and_trims():

@@ -1,4 +1,4 @@
-"""runtime.mcaplog: the run log as MCAP, written with the standard library and read back with the
+"""chairpilot.runtime.mcaplog: the run log as MCAP, written with the standard library and read back with the
 ``mcap`` library (CRCs checked, indexed and streamed), Foxglove's schemas on the channels."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import sys
 import numpy as np
 import pytest
 
-from runtime.log import CsvLog, LogError, read_log
-from runtime.mcaplog import McapLog, open_log, read_mcap_log
-from runtime.model import load_model
-from runtime.trajectory import load_path
+from chairpilot.runtime.log import CsvLog, LogError, read_log
+from chairpilot.runtime.mcaplog import McapLog, open_log, read_mcap_log
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.trajectory import load_path
 
 mcap_reader = pytest.importorskip("mcap.reader")
 
@@ -158,7 +158,7 @@ def test_a_truncated_or_foreign_file_is_one_line(written, tmp_path):
 
 
 def test_the_runtime_still_imports_no_heavy_library():
-    code = ("import sys, runtime.mcaplog, runtime.loop; bad = [m for m in ('mcap', 'rosbags', "
+    code = ("import sys, chairpilot.runtime.mcaplog, chairpilot.runtime.loop; bad = [m for m in ('mcap', 'rosbags', "
             "'casadi', 'scipy', 'matplotlib') if m in sys.modules]; print(bad)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
@@ -184,8 +184,8 @@ def test_non_finite_values_in_any_column_are_null(tmp_path):
 def _design_and_line():
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.trajectory import waypoint_trajectory
 
     design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim"
                          / "design_minimal.json")
@@ -195,9 +195,9 @@ def _design_and_line():
 
 
 def test_an_exception_in_the_loop_keeps_a_whole_mcap_log(tmp_path):
-    from runtime.clock import SimClock
-    from runtime.loop import StepRecord, make_loop_config, run_loop
-    from simulation.sim_chair import SimChair
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.loop import StepRecord, make_loop_config, run_loop
+    from chairpilot.simulation.sim_chair import SimChair
 
     design, line = _design_and_line()
     chair = SimChair(plant=design.plant, geometry=design.geometry, ts=design.ts,
@@ -222,8 +222,8 @@ def test_an_exception_in_the_loop_keeps_a_whole_mcap_log(tmp_path):
 
 
 def test_a_simulated_run_that_crashes_keeps_its_mcap_log_with_the_truth(tmp_path):
-    from simulation.harness import SIMULATED_LOG_FIELDS, simulate_run
-    from simulation.sim_chair import SimChair
+    from chairpilot.simulation.harness import SIMULATED_LOG_FIELDS, simulate_run
+    from chairpilot.simulation.sim_chair import SimChair
 
     design, line = _design_and_line()
     chair = SimChair(plant=design.plant, geometry=design.geometry, ts=design.ts,

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from runtime.metrics import (ODOMETRY_KEYS, door_clearance, door_segments, evaluate,
+from chairpilot.runtime.metrics import (ODOMETRY_KEYS, door_clearance, door_segments, evaluate,
                              extended_path, footprint_corners, json_safe, odometry_metrics,
                              point_to_polyline)
-from runtime.model import load_model
-from runtime.trajectory import Door, Footprint, door_trajectory, square_trajectory
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.trajectory import Door, Footprint, door_trajectory, square_trajectory
 
 DOOR = Door()
 FP = Footprint()
@@ -162,7 +162,7 @@ def test_non_finite_true_pose_is_refused():
 
 
 def test_running_past_the_end_is_overshoot_not_cross_track():
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.trajectory import waypoint_trajectory
     tr = waypoint_trajectory(np.array([[0.0, 0.0], [5.0, 0.0]]), limits=LIM)
     f = _follow(tr)
     # the chair runs 5 cm past the end, 2 cm to the left, then comes back to the end point
@@ -180,7 +180,7 @@ def test_running_past_the_end_is_overshoot_not_cross_track():
 
 
 def test_extended_path():
-    from runtime.metrics import extended_path
+    from chairpilot.runtime.metrics import extended_path
     p = extended_path(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 2.0)
     assert p.tolist() == [[-2.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 3.0]]
 
@@ -248,7 +248,7 @@ def test_cross_track_leaves_non_finite_points_as_nan():
 
 
 def test_min_door_clearance_is_the_minimum_over_every_pose():
-    from runtime.metrics import min_door_clearance
+    from chairpilot.runtime.metrics import min_door_clearance
 
     tr = door_trajectory(limits=LIM)
     rng = np.random.default_rng(5)
@@ -262,7 +262,7 @@ def test_min_door_clearance_is_the_minimum_over_every_pose():
 
 
 def test_end_overshoot_of_a_batch():
-    from runtime.metrics import end_overshoot
+    from chairpilot.runtime.metrics import end_overshoot
 
     poly = np.array([[0.0, 0.0], [4.0, 0.0]])
     runs = np.zeros((3, 5, 2))
@@ -273,7 +273,7 @@ def test_end_overshoot_of_a_batch():
 
 
 def test_path_metrics_of_a_batch_are_the_metrics_of_each_run():
-    from runtime.metrics import path_metrics
+    from chairpilot.runtime.metrics import path_metrics
 
     tr = door_trajectory(limits=LIM)
     runs = [_follow(tr, dy=dy, stop_at=s) for dy, s in ((0.0, None), (0.05, None),
@@ -369,9 +369,9 @@ def test_streamed_metrics_equal_the_whole_run_evaluation(path, fault):
     odometry's metrics."""
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.metrics import MetricsStream, evaluate, odometry_metrics
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.metrics import MetricsStream, evaluate, odometry_metrics
+    from chairpilot.simulation.harness import simulate_run
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
     run = simulate_run(d, path, controller="pid", faults=[fault] if fault else [])
@@ -409,8 +409,8 @@ def test_streamed_metrics_equal_the_whole_run_evaluation(path, fault):
 def test_a_simulated_run_without_records_streams_its_metrics():
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import simulate_run
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
     kept = simulate_run(d, "door", controller="pid").metrics

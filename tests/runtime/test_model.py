@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from runtime.errors import ModelError
-from runtime.model import load_model, parse_model
+from chairpilot.runtime.errors import ModelError
+from chairpilot.runtime.model import load_model, parse_model
 
 CORPUS = sorted((Path(__file__).resolve().parents[1] / "data" / "models").glob("*.toml"))
 
@@ -56,8 +56,8 @@ def test_parse_model_names_given_source():
 import math  # noqa: E402
 import warnings  # noqa: E402
 
-from runtime.errors import ModelWarning  # noqa: E402
-from runtime.model import (LIMIT_RANGES, TS_RANGE, fastest_time_constant,  # noqa: E402
+from chairpilot.runtime.errors import ModelWarning  # noqa: E402
+from chairpilot.runtime.model import (LIMIT_RANGES, TS_RANGE, fastest_time_constant,  # noqa: E402
                            unusual_values)
 
 PAPER_PLANT = """g11 = { num = [1.4],   den = [0.18, 1.025, 1.0] }
@@ -189,7 +189,7 @@ def test_bad_backend_sections_name_file_section_and_key(text, expect):
 
 # --------------------------------------------------------------------------- footprint
 def test_footprint_defaults_to_the_papers_chair_and_is_read_from_the_model(tmp_path):
-    from runtime.model import PAPER_MODEL_PATH, Footprint
+    from chairpilot.runtime.model import PAPER_MODEL_PATH, Footprint
 
     assert load_model().footprint == Footprint(0.65, 1.1, 0.35)
     f = tmp_path / "narrow.toml"

@@ -1,4 +1,4 @@
-"""The NMPC tracker's numpy scheme (runtime.nmpc): hard limits on the command, a fixed amount of
+"""The NMPC tracker's numpy scheme (chairpilot.runtime.nmpc): hard limits on the command, a fixed amount of
 work per period, the Kanayama fallback on a failed or late solve, and the artefact section."""
 
 from __future__ import annotations
@@ -9,15 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from runtime.artefact import ArtefactError
-from runtime.model import TrackerGains
-from runtime.nmpc import (NU, LagModel, NmpcLimits, NmpcParams, NmpcSolver, NmpcTracker,
+from chairpilot.runtime.artefact import ArtefactError
+from chairpilot.runtime.model import TrackerGains
+from chairpilot.runtime.nmpc import (NU, LagModel, NmpcLimits, NmpcParams, NmpcSolver, NmpcTracker,
                           NmpcWeights, _a_mul, constraint_bounds, constraint_matrix,
                           initial_state, nmpc_cold, nmpc_shift, nmpc_solve, nmpc_step,
                           reference_horizon, tracker_metrics)
-from runtime.schema import Reader
-from runtime.tracker import tracker_step
-from runtime.trajectory import Trajectory
+from chairpilot.runtime.schema import Reader
+from chairpilot.runtime.tracker import tracker_step
+from chairpilot.runtime.trajectory import Trajectory
 
 TS = 0.02
 # sampled second-order lags close to what the design stage fits on the paper's chair
@@ -85,7 +85,7 @@ def test_the_first_command_keeps_every_hard_limit(offset):
 def test_work_per_period_is_fixed(monkeypatch):
     """Two linear solves per interior-point iteration, whatever the problem (a fixed worst
     case): an easy and a hard problem cost the same number of solves."""
-    import runtime.nmpc as nmpc
+    import chairpilot.runtime.nmpc as nmpc
 
     p = params(qp_iterations=7)
     calls = []

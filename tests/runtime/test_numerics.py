@@ -1,4 +1,4 @@
-"""runtime.numerics: the one wrap_angle, the one sinc, and the ops namespaces (one chair, batch)."""
+"""chairpilot.runtime.numerics: the one wrap_angle, the one sinc, and the ops namespaces (one chair, batch)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from runtime.numerics import (BATCH, OPS_FUNCTIONS, SCALAR, SINC_CUTOFF, TWO_PI, ops_namespace,
+from chairpilot.runtime.numerics import (BATCH, OPS_FUNCTIONS, SCALAR, SINC_CUTOFF, TWO_PI, ops_namespace,
                               sinc, wrap_angle)
 
 

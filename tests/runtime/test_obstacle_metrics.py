@@ -6,9 +6,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from runtime.obstacle_metrics import (_CHUNK, SharedMetricsStream, contact_count,
+from chairpilot.runtime.obstacle_metrics import (_CHUNK, SharedMetricsStream, contact_count,
                                       obstacle_clearance)
-from runtime.world import parse_world
+from chairpilot.runtime.world import parse_world
 
 BOX = parse_world("[[obstacle]]\npolygon = [[3.0, -0.2], [3.4, -0.2], [3.4, 0.2], [3.0, 0.2]]")
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.model import Geometry
-from runtime.odometry import (
+from chairpilot.runtime.model import Geometry
+from chairpilot.runtime.odometry import (
     METHODS,
     OdometryState,
     body_to_wheel_rates,
@@ -198,7 +198,7 @@ def test_batched_pose_update_equals_the_float_update_bit_for_bit(method):
     """ops=BATCH on (N,) arrays gives each chair the bits of its float update: turns, straight
     runs (dth exactly 0), tiny turns on either side of the sinc cut-off, batches that are all
     straight or all turning."""
-    from runtime.numerics import BATCH, SINC_CUTOFF
+    from chairpilot.runtime.numerics import BATCH, SINC_CUTOFF
 
     rng = np.random.default_rng(8)
     n = 3000
@@ -215,7 +215,7 @@ def test_batched_pose_update_equals_the_float_update_bit_for_bit(method):
 
 
 def test_pose_update_straight_run_is_exact_in_a_batch():
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     x, y, th = pose_update((np.zeros(2), np.zeros(2), np.array([0.0, math.pi / 2])),
                            np.array([1.0, 2.0]), np.zeros(2), ops=BATCH)

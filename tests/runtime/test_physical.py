@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from runtime.errors import ModelError
-from runtime.model import PAPER_MODEL_PATH, load_model, parse_model
+from chairpilot.runtime.errors import ModelError
+from chairpilot.runtime.model import PAPER_MODEL_PATH, load_model, parse_model
 
 PAPER = load_model()
 PAPER_TEXT = Path(PAPER_MODEL_PATH).read_text()

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from runtime.artefact import load_design, seal, validate
-from runtime.errors import ArtefactError, ModelError
-from runtime.model import (GEOMETRY_ONLY_BOUNDS, PHYSICAL_BOUNDS, Geometry, Limits,
+from chairpilot.runtime.artefact import load_design, seal, validate
+from chairpilot.runtime.errors import ArtefactError, ModelError
+from chairpilot.runtime.model import (GEOMETRY_ONLY_BOUNDS, PHYSICAL_BOUNDS, Geometry, Limits,
                            parse_model)
-from runtime.schema import _fields
+from chairpilot.runtime.schema import _fields
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -55,7 +55,7 @@ def test_a_chair_outside_the_bounds_is_refused_with_the_range(body, expected):
     assert str(exc.value).startswith("m.toml: ") and expected in str(exc.value)
 
 
-@pytest.mark.filterwarnings("ignore::runtime.errors.ModelWarning")
+@pytest.mark.filterwarnings("ignore::chairpilot.runtime.errors.ModelWarning")
 def test_the_edges_are_accepted():
     m = parse_model(PLANT + "[geometry]\nd_right = 0.1\nd_left = 0.8\nwheelbase = 1.2\n"
                     "[limits]\na_max = 3.0\n", source="m.toml")

@@ -17,16 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_MOTION,
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_IMPLAUSIBLE_MOTION,
                                 FLAG_LATCHED,
                                 FLAG_OPEN_LOOP, INACTIVE, RUNNING, STOPPING, Plausibility,
                                 SupervisorInputs,
                                 supervisor_config, supervisor_gate, supervisor_init,
                                 supervisor_step)
-from runtime.trajectory import square_trajectory, waypoint_trajectory
-from runtime.metrics import GOAL_TOLERANCE
-from simulation.harness import sim_chair_for, simulate_run, task_failure
+from chairpilot.runtime.trajectory import square_trajectory, waypoint_trajectory
+from chairpilot.runtime.metrics import GOAL_TOLERANCE
+from chairpilot.simulation.harness import sim_chair_for, simulate_run, task_failure
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 DESIGN = load_design(DATA / "sim" / "design_minimal.json")
@@ -187,7 +187,7 @@ def test_s10_never_trips_in_clean_driving_over_the_family(design, controller, pl
 
 
 def test_the_stand_in_family_has_the_parameters_the_test_assumes():
-    from simulation.family import design_family
+    from chairpilot.simulation.family import design_family
 
     assert design_family(DESIGN).n_params == N_PARAMS
 

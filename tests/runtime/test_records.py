@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import pytest
 
-from runtime.records import keyword_only
+from chairpilot.runtime.records import keyword_only
 
 
 @keyword_only

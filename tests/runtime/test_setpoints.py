@@ -1,4 +1,4 @@
-"""S12: set-points within the chair (runtime.setpoints and the loop's last guard)."""
+"""S12: set-points within the chair (chairpilot.runtime.setpoints and the loop's last guard)."""
 
 from __future__ import annotations
 
@@ -8,18 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.errors import ChairpilotError
-from runtime.loop import loop_init, loop_step, make_loop_config
-from runtime.setpoints import SetpointMap, clamp_setpoints, plant_setpoint_map, rim_speeds
-from runtime.trajectory import square_trajectory
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.loop import loop_init, loop_step, make_loop_config
+from chairpilot.runtime.setpoints import SetpointMap, clamp_setpoints, plant_setpoint_map, rim_speeds
+from chairpilot.runtime.trajectory import square_trajectory
 
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 
 
 def test_the_plant_map_is_where_the_simulated_chair_settles():
-    from hw_io.base import Command
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.base import Command
+    from chairpilot.simulation.sim_chair import SimChair
 
     m = plant_setpoint_map(DESIGN.plant, DESIGN.geometry, DESIGN.limits)
     chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=DESIGN.ts,
@@ -58,7 +58,7 @@ def test_a_bad_map_is_refused(rim, limit):
 
 def _running(cfg, n=200):
     """Arm and track for n periods on frames of a chair at rest."""
-    from hw_io.base import Measurement
+    from chairpilot.hw_io.base import Measurement
 
     s = loop_init(cfg)
     out = []
@@ -88,7 +88,7 @@ def test_the_loop_clamps_every_command_and_flags_it():
 
 
 def test_a_disarmed_device_gets_zero_with_the_brakes_on():
-    from hw_io.base import Measurement
+    from chairpilot.hw_io.base import Measurement
 
     traj = square_trajectory(side=4.0, corner_radius=1.0, limits=DESIGN.limits,
                              wheelbase=DESIGN.geometry.wheelbase)

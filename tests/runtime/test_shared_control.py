@@ -6,11 +6,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.collision import Scan
-from runtime.model import load_model
-from runtime.shared_control import shared_config, shared_init, shared_step
-from runtime.supervisor import RUNNING, STOPPED, STOPPING, Request
-from runtime.userinput import UserInput
+from chairpilot.runtime.collision import Scan
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.shared_control import shared_config, shared_init, shared_step
+from chairpilot.runtime.supervisor import RUNNING, STOPPED, STOPPING, Request
+from chairpilot.runtime.userinput import UserInput
 
 LIMITS = load_model().limits
 ANG = np.radians(np.arange(360.0))

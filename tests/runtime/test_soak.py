@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simulation.sim_chair import SimChair
-from runtime.artefact import load_design
-from runtime.clock import SimClock
-from runtime.loop import make_loop_config, run_loop
-from runtime.trajectory import waypoint_trajectory
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.loop import make_loop_config, run_loop
+from chairpilot.runtime.trajectory import waypoint_trajectory
 
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 
@@ -115,7 +115,7 @@ def _learning_soak(seconds: float, *, window_s: float = 120.0, trace_s: float = 
     peak loop outputs |u_v|, |u_w| and the largest true cross-track error; the end-of-run
     metrics streamed (MetricsStream) as a long run computes them; tracemalloc over the last
     ``trace_s`` of tracking (the loop, the stream and this probe's fixed buffers)."""
-    from runtime.metrics import MetricsStream, extended_path, point_to_polyline
+    from chairpilot.runtime.metrics import MetricsStream, extended_path, point_to_polyline
 
     traj = _laps_path(seconds)
     chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=DESIGN.ts,

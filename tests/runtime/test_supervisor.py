@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
-from runtime.records import keyword_only
-from runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT,
+from chairpilot.runtime.records import keyword_only
+from chairpilot.runtime.supervisor import (ACTIVE, ARMING, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT,
                                 FLAG_FALLBACK, FLAG_HOLD, FLAG_LATCHED, FLAG_OPEN_LOOP, FLAG_STALE,
                                 FRAME_BAD, FRAME_MISSING, FRAME_OK, INACTIVE, MODES, REQUESTS,
                                 RUNNING, STATES, STOPPED, STOPPING, UNCONFIGURED, Arming, Deadline,
@@ -118,7 +118,7 @@ class SupervisorMachine(RuleBasedStateMachine):
 
     def __init__(self):
         super().__init__()
-        from runtime.model import load_model
+        from chairpilot.runtime.model import load_model
 
         m = load_model()
         self.cfg = supervisor_config(m.limits, m.geometry, m.ts)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from runtime.supervisor import (FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_IMPLAUSIBLE_MOTION,
+from chairpilot.runtime.supervisor import (FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_IMPLAUSIBLE_MOTION,
                                 RUNNING, STOPPING, SupervisorInputs, drive_model_of,
                                 supervisor_config, supervisor_gate, supervisor_init,
                                 supervisor_step)
@@ -234,9 +234,9 @@ def test_odometry_judges_motion_on_the_devices_time_stamps(paper_model):
     frames stamped on the device's 20 ms grid: the measured speed stays the chair's."""
     from pathlib import Path
 
-    from runtime.artefact import load_design
-    from runtime.loop import loop_init, loop_step, make_loop_config
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.loop import loop_init, loop_step, make_loop_config
+    from chairpilot.runtime.trajectory import waypoint_trajectory
 
     design = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" /
                          "design_minimal.json")

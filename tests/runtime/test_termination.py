@@ -2,7 +2,7 @@
 loop -> a controlled stop through the backend, then deactivate; the log and metrics written so
 far are kept (closed, flushed, renamed), no temporary file is left; exit 130 / 143 / 129.
 
-In-process: :mod:`runtime.termination` and :func:`runtime.loop.run_loop` with a stop request or
+In-process: :mod:`chairpilot.runtime.termination` and :func:`chairpilot.runtime.loop.run_loop` with a stop request or
 an exception mid-run. Subprocesses: a real signal sent mid-run to ``chairpilot simulate`` and to
 ``chairpilot run --backend sim``.
 """
@@ -20,15 +20,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.clock import SimClock
-from runtime.log import read_log
-from runtime.loop import StepRecord, make_loop_config, run_loop
-from runtime.supervisor import ACTIVE, INACTIVE, RUNNING, STOPPED, STOPPING
-from runtime.termination import (EXIT_STATUS, StopRequest, Terminated, current_stop,
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.log import read_log
+from chairpilot.runtime.loop import StepRecord, make_loop_config, run_loop
+from chairpilot.runtime.supervisor import ACTIVE, INACTIVE, RUNNING, STOPPED, STOPPING
+from chairpilot.runtime.termination import (EXIT_STATUS, StopRequest, Terminated, current_stop,
                                  handle_termination)
-from runtime.trajectory import waypoint_trajectory
-from simulation.sim_chair import SimChair
+from chairpilot.runtime.trajectory import waypoint_trajectory
+from chairpilot.simulation.sim_chair import SimChair
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN_PATH = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -258,7 +258,7 @@ def test_an_exception_keeps_the_log_and_the_backend_sees_zero_and_brakes(tmp_pat
 
 def test_an_exception_in_a_simulated_run_keeps_its_log(tmp_path):
     """The harness's log (with the true pose) too: the rows written so far are kept."""
-    from simulation.harness import simulate_run
+    from chairpilot.simulation.harness import simulate_run
 
     chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=TS, limits=DESIGN.limits)
     read = chair.read

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from runtime.model import TrackerGains
-from runtime.tracker import (error_dynamics, linearised_poles, lyapunov, tracker_step,
+from chairpilot.runtime.model import TrackerGains
+from chairpilot.runtime.tracker import (error_dynamics, linearised_poles, lyapunov, tracker_step,
                              tracking_error, wrap_angle)
 
 PAPER = TrackerGains(kx=1.0, ky=3.0, ktheta=2.0)
@@ -167,7 +167,7 @@ def _bits(x):
 def test_batched_tracker_equals_the_float_tracker_bit_for_bit(gains):
     """ops=BATCH on (N,) arrays gives, per chair, the bits of the chair's float step -- also
     where the heading error is exactly +-pi (the wrap convention) or a multiple of 2 pi."""
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     rng = np.random.default_rng(5)
     n = 4000
@@ -192,7 +192,7 @@ def test_batched_tracker_equals_the_float_tracker_bit_for_bit(gains):
 
 
 def test_heading_error_of_exactly_pi_is_pi_in_a_batch_too():
-    from runtime.numerics import BATCH
+    from chairpilot.runtime.numerics import BATCH
 
     th = np.array([0.0, 2 * math.pi, -2 * math.pi])
     _, _, the = tracking_error((np.zeros(3), np.zeros(3), th), (0.0, 0.0, math.pi), ops=BATCH)

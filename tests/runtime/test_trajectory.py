@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from runtime.errors import ChairpilotWarning
+from chairpilot.runtime.errors import ChairpilotWarning
 
-from runtime.metrics import door_clearance, point_to_polyline
-from runtime.model import load_model
-from runtime.trajectory import (MAX_DURATION_S, MAX_PATH_LENGTH_M, START_TOLERANCE_M,
+from chairpilot.runtime.metrics import door_clearance, point_to_polyline
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.trajectory import (MAX_DURATION_S, MAX_PATH_LENGTH_M, START_TOLERANCE_M,
                                 START_TOLERANCE_RAD, Door, PathError, Reference, check_limits,
                                 check_start_pose, door_trajectory, load_path, parse_start_pose,
                                 read_waypoints, reference_at, square_trajectory,
@@ -309,8 +309,8 @@ def test_path_length_and_duration_are_bounded_before_any_work(tmp_path):
 
 
 def test_load_path_carries_the_chairs_footprint():
-    from runtime.model import Footprint, load_model
-    from runtime.trajectory import load_path
+    from chairpilot.runtime.model import Footprint, load_model
+    from chairpilot.runtime.trajectory import load_path
 
     lim = load_model().limits
     fp = Footprint(0.6, 1.0, 0.3)
@@ -352,7 +352,7 @@ def test_a_sharp_corner_is_rounded_within_the_tolerance_and_slowed_for():
 
 
 def test_task_speeds_scale_with_the_chair():
-    from runtime.trajectory import task_speed
+    from chairpilot.runtime.trajectory import task_speed
 
     assert square_trajectory(limits=LIM).v.max() == pytest.approx(0.5)
     assert door_trajectory(limits=LIM).v.max() == pytest.approx(0.4)
@@ -366,7 +366,7 @@ def test_task_speeds_scale_with_the_chair():
 def test_a_speed_the_chair_cannot_hold_is_reported():
     import warnings
 
-    from runtime.trajectory import PathWarning
+    from chairpilot.runtime.trajectory import PathWarning
 
     with pytest.warns(PathWarning, match=r"requested speed 1\.5 m/s .* at most 1\.08 m/s"):
         tr = waypoint_trajectory([(0, 0), (20, 0)], limits=LIM, speed=1.5)

@@ -6,8 +6,8 @@ import struct
 
 import pytest
 
-from runtime.errors import ChairpilotError, ModelError
-from runtime.userinput import (EV_ABS, EVENT, CsvInput, EvdevJoystick, InputConfig, InputSample,
+from chairpilot.runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.userinput import (EV_ABS, EVENT, CsvInput, EvdevJoystick, InputConfig, InputSample,
                                WhillJoystick, input_config, open_input, shape)
 
 CFG = InputConfig()
@@ -156,8 +156,8 @@ def test_open_input_specs(tmp_path):
 
 
 def test_the_model_file_checks_its_input_section(tmp_path):
-    from runtime.model import load_model
-    from runtime.userinput import input_config_from_file
+    from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.userinput import input_config_from_file
 
     good = tmp_path / "good.toml"
     good.write_text('[input]\nx_axis = "ABS_RY"\ndeadzone = 0.15\n')

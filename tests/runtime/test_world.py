@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.errors import ModelError
-from runtime.world import load_world, parse_world, point_in_polygon
+from chairpilot.runtime.errors import ModelError
+from chairpilot.runtime.world import load_world, parse_world, point_in_polygon
 
 COURSE = Path(__file__).resolve().parents[1] / "data" / "worlds" / "ramp_course.toml"
 

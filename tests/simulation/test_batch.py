@@ -1,4 +1,4 @@
-"""The batched closed loop (simulation.batch): the chair's own kernels on a batch axis.
+"""The batched closed loop (chairpilot.simulation.batch): the chair's own kernels on a batch axis.
 
 A chair alone, stepped with the float kernels the chair runs, and the same chair inside a batch
 of 1,000 give the same bits along a whole square; batch metrics are the runtime's metrics; the
@@ -13,22 +13,22 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from runtime.drive import drive_coeffs, drive_init, drive_step
-from runtime.limits import limit_velocity, limiter_init, motion_limits
-from runtime.odometry import pose_update
-from runtime.tracker import tracker_step
-from runtime.trajectory import reference_at
-from simulation import batch as sb
-from simulation.family import PlantFamily, family_plants
-from simulation.plant import SampledPlant, plant_init, plant_output, plant_step
+from chairpilot.runtime.drive import drive_coeffs, drive_init, drive_step
+from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
+from chairpilot.runtime.odometry import pose_update
+from chairpilot.runtime.tracker import tracker_step
+from chairpilot.runtime.trajectory import reference_at
+from chairpilot.simulation import batch as sb
+from chairpilot.simulation.family import PlantFamily, family_plants
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, plant_step
 
 
 @pytest.fixture(scope="module")
 def design(tmp_path_factory, paper_model):
     """A verified design with the design stage's reference PI pair as ``pid`` and small seeded
     random weights as ``nn`` (no training: fast and independent of it)."""
-    from design.export import build_design
-    from runtime.artefact import dump_artefact
+    from chairpilot.design.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
 
     doc = with_stand_in_controllers(build_design(paper_model), seed=0)
     return dump_artefact(tmp_path_factory.mktemp("batch") / "design.json", doc)
@@ -36,14 +36,14 @@ def design(tmp_path_factory, paper_model):
 
 @pytest.fixture(scope="module")
 def square(paper_model):
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(limits=paper_model.limits, wheelbase=paper_model.geometry.wheelbase)
 
 
 @pytest.fixture(scope="module")
 def short_path(paper_model):
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(side=2.0, speed=0.4, corner_radius=0.5, limits=paper_model.limits,
                              wheelbase=paper_model.geometry.wheelbase)
@@ -144,8 +144,8 @@ def test_batch_equals_loop_of_single_runs(design, paper_model, short_path, contr
 # --------------------------------------------------------------------------- metrics
 
 def test_batch_metrics_are_the_runtime_metrics(design, paper_model, short_path):
-    """Each chair's metrics are runtime.metrics.evaluate's on its recorded true poses."""
-    from runtime.metrics import evaluate
+    """Each chair's metrics are chairpilot.runtime.metrics.evaluate's on its recorded true poses."""
+    from chairpilot.runtime.metrics import evaluate
 
     fam = PlantFamily(design.plant, paper_model.uncertainty)
     plants = [design.plant] + family_plants(fam, n_corners=2, n_samples=2, seed=1)
@@ -187,7 +187,7 @@ def test_a_diverged_chair_gets_nan_metrics_and_is_not_completed(design, short_pa
 def test_batch_agrees_with_the_runtime_loop_on_the_nominal_chair(design, short_path):
     """The batched engine (exact odometry, no supervisor) and the full loop of chairpilot
     simulate (encoders, supervisor, arming) follow the path alike: cross-track within 1 cm."""
-    from simulation.harness import simulate_run
+    from chairpilot.simulation.harness import simulate_run
 
     res = sb.simulate_batch(design, [design.plant], short_path, controller="pid")
     run = simulate_run(design, short_path, controller="pid")
@@ -196,8 +196,8 @@ def test_batch_agrees_with_the_runtime_loop_on_the_nominal_chair(design, short_p
 
 
 def test_door_clearance_matches_runtime_metric(design, paper_model):
-    from runtime.metrics import door_clearance
-    from runtime.trajectory import door_trajectory
+    from chairpilot.runtime.metrics import door_clearance
+    from chairpilot.runtime.trajectory import door_trajectory
 
     tr = door_trajectory(limits=paper_model.limits, wheelbase=paper_model.geometry.wheelbase)
     res = sb.simulate_batch(design, [design.plant], tr, controller="pid")
@@ -220,15 +220,15 @@ ADAPTERS = ("batch_tracker_step", "batch_limit_velocity", "BatchLimiterState",
 
 
 def test_the_numpy_transcriptions_of_the_runtime_are_gone():
-    import runtime.limits
-    import runtime.odometry
-    import runtime.tracker
+    import chairpilot.runtime.limits
+    import chairpilot.runtime.odometry
+    import chairpilot.runtime.tracker
 
     for name in ADAPTERS:
-        assert not hasattr(sb, name), f"simulation.batch still defines {name}"
+        assert not hasattr(sb, name), f"chairpilot.simulation.batch still defines {name}"
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module("design.montecarlo")
     # the engine steps with the chair's own functions
-    assert sb.tracker_step is runtime.tracker.tracker_step
-    assert sb.limit_velocity is runtime.limits.limit_velocity
-    assert sb.pose_update is runtime.odometry.pose_update
+    assert sb.tracker_step is chairpilot.runtime.tracker.tracker_step
+    assert sb.limit_velocity is chairpilot.runtime.limits.limit_velocity
+    assert sb.pose_update is chairpilot.runtime.odometry.pose_update

@@ -1,4 +1,4 @@
-"""The bidirectional square on the simulated chair (simulation.bsp)."""
+"""The bidirectional square on the simulated chair (chairpilot.simulation.bsp)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from design.calibration import predict_return
-from simulation.bsp import bidirectional_square, drive_square, write_runs_csv
-from hw_io.errors import HardwareError
-from runtime.model import Geometry
+from chairpilot.design.calibration import predict_return
+from chairpilot.simulation.bsp import bidirectional_square, drive_square, write_runs_csv
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.runtime.model import Geometry
 
 NOMINAL = Geometry(0.35, 0.35, 0.55)
 TRUE = Geometry(0.349734, 0.350266, 0.528661)
@@ -99,12 +99,12 @@ def test_bad_options_are_refused(kw):
 
 
 def test_the_heading_hold_wraps_with_the_runtime_convention():
-    """The leg controller's heading error is runtime.numerics.wrap_angle (one wrap, (-pi, pi]):
+    """The leg controller's heading error is chairpilot.runtime.numerics.wrap_angle (one wrap, (-pi, pi]):
     a ccw run whose odometric heading passes +pi and 2 pi holds its legs as well as a cw run
     passing -pi; the heading at the end is the fourth turn, not a wrapped copy of it."""
-    import simulation.bsp as bsp
-    from runtime.metrics import point_to_polyline
-    from runtime.numerics import wrap_angle
+    import chairpilot.simulation.bsp as bsp
+    from chairpilot.runtime.metrics import point_to_polyline
+    from chairpilot.runtime.numerics import wrap_angle
 
     assert bsp.wrap_angle is wrap_angle and not hasattr(bsp, "_wrap")
     for d, sign in (("ccw", 1.0), ("cw", -1.0)):
@@ -117,7 +117,7 @@ def test_the_heading_hold_wraps_with_the_runtime_convention():
 
 
 def test_simulated_truth_is_the_papers_deviation_of_any_nominal():
-    from simulation.bsp import PAPER_TRUE_GEOMETRY, simulated_true_geometry
+    from chairpilot.simulation.bsp import PAPER_TRUE_GEOMETRY, simulated_true_geometry
 
     t = simulated_true_geometry(NOMINAL)
     assert (t.d_right, t.d_left, t.wheelbase) == PAPER_TRUE_GEOMETRY  # exactly (3.7)
@@ -138,7 +138,7 @@ def test_write_runs_csv_records_side_and_nominal(tmp_path, paper_runs):
 
 
 def test_progress_and_bound():
-    from simulation.bsp import MAX_PERIODS, estimated_periods
+    from chairpilot.simulation.bsp import MAX_PERIODS, estimated_periods
 
     seen = []
     res = bidirectional_square(TRUE, NOMINAL, side=2.0, runs=2, record=False,
@@ -159,7 +159,7 @@ def test_progress_and_bound():
     (dict(runs=1000, side=50.0), "the bound is"),
 ])
 def test_check_plan_refuses_what_a_chair_cannot_drive(kw, match):
-    from simulation.bsp import check_plan
+    from chairpilot.simulation.bsp import check_plan
 
     args = dict(side=8.0, speed=0.3, runs=5, ts=0.02, nominal=NOMINAL, v_max=1.2)
     assert check_plan(**args) == []
@@ -168,7 +168,7 @@ def test_check_plan_refuses_what_a_chair_cannot_drive(kw, match):
 
 
 def test_check_plan_warns_of_a_short_side():
-    from simulation.bsp import check_plan
+    from chairpilot.simulation.bsp import check_plan
 
     w = check_plan(side=1.5, speed=0.3, runs=5, ts=0.02, nominal=NOMINAL, v_max=1.2)
     assert len(w) == 1 and "short" in w[0]

@@ -6,7 +6,7 @@ The default suite runs a few courses per user model; the full sweep (200 rooms x
 
 import pytest
 
-from simulation.courses import USER_MODELS, random_room, run_course
+from chairpilot.simulation.courses import USER_MODELS, random_room, run_course
 
 MODELS = sorted(USER_MODELS)
 
@@ -21,7 +21,7 @@ def _check(results):
 def test_rooms_are_seeded_and_keep_the_start_clear():
     a, b = random_room(3), random_room(3)
     assert a.world == b.world and a.world != random_room(4).world
-    from runtime.obstacle_metrics import obstacle_clearance
+    from chairpilot.runtime.obstacle_metrics import obstacle_clearance
     assert obstacle_clearance([a.start], a.world)[0] > 0.5
 
 

@@ -1,4 +1,4 @@
-"""The Monte Carlo on Dask (simulation.distributed): seeded per plant, so the same metrics bit for
+"""The Monte Carlo on Dask (chairpilot.simulation.distributed): seeded per plant, so the same metrics bit for
 bit in-process and on a 2-worker LocalCluster, for any chunk size; a partial run is never
 reported as complete."""
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from simulation import distributed as sd
-from simulation.distributed import (DistributedError, MonteCarloSpec, SchedulerSpec,
+from chairpilot.simulation import distributed as sd
+from chairpilot.simulation.distributed import (DistributedError, MonteCarloSpec, SchedulerSpec,
                                     montecarlo_document, open_client, parse_scheduler,
                                     plant_parameters, plants_table, run_montecarlo)
 
@@ -22,8 +22,8 @@ pytest.importorskip("distributed")
 @pytest.fixture(scope="module")
 def design(tmp_path_factory, paper_model):
     """A verified design with stand-in controllers (no training: fast)."""
-    from design.export import build_design
-    from runtime.artefact import dump_artefact
+    from chairpilot.design.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
 
     doc = with_stand_in_controllers(build_design(paper_model), seed=0)
     return dump_artefact(tmp_path_factory.mktemp("mc") / "design.json", doc)
@@ -31,21 +31,21 @@ def design(tmp_path_factory, paper_model):
 
 @pytest.fixture(scope="module")
 def square(design):
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)
 
 
 @pytest.fixture(scope="module")
 def door(design):
-    from runtime.trajectory import door_trajectory
+    from chairpilot.runtime.trajectory import door_trajectory
 
     return door_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)
 
 
 @pytest.fixture(scope="module")
 def short_path(design):
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(side=2.0, speed=0.4, corner_radius=0.5, limits=design.limits,
                              wheelbase=design.geometry.wheelbase)
@@ -54,7 +54,7 @@ def short_path(design):
 @pytest.fixture(scope="module")
 def tiny_path(design):
     """A 1 m square: the quickest closed loop, for the plumbing tests."""
-    from runtime.trajectory import square_trajectory
+    from chairpilot.runtime.trajectory import square_trajectory
 
     return square_trajectory(side=1.0, speed=0.3, corner_radius=0.3, limits=design.limits,
                              wheelbase=design.geometry.wheelbase)
@@ -164,8 +164,8 @@ def test_metrics_do_not_depend_on_the_chunk_size(design, tiny_path, inproc):
 
 def test_a_chunk_equals_the_batch_engine_on_the_same_plants(design, tiny_path):
     """The chunk is the one batched engine on the plants of (seed, i): nothing of its own."""
-    from simulation.batch import simulate_batch
-    from simulation.family import design_family
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import design_family
 
     spec = MonteCarloSpec(n_plants=8, seed=4, controller="pid")
     fam = design_family(design)
@@ -272,7 +272,7 @@ def test_nothing_in_the_runtime_or_the_engine_imports_dask():
     import subprocess
     import sys
 
-    code = ("import sys, runtime.loop, runtime.drive, simulation.batch, simulation.distributed;"
+    code = ("import sys, chairpilot.runtime.loop, chairpilot.runtime.drive, chairpilot.simulation.batch, chairpilot.simulation.distributed;"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout.strip()

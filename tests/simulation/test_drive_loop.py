@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.drive import drive_coeffs, drive_init, drive_step
-from simulation.drive_loop import (DriveLoop, drive_loop_init, drive_loop_step,
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.drive import drive_coeffs, drive_init, drive_step
+from chairpilot.simulation.drive_loop import (DriveLoop, drive_loop_init, drive_loop_step,
                                    simulate_drive)
-from simulation.family import design_family
-from simulation.plant import SampledPlant, plant_init, plant_output, plant_step
+from chairpilot.simulation.family import design_family
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, plant_step
 
 #: a design exported by ``chairpilot design`` and trained by ``chairpilot train --seed 0``
 TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"

@@ -1,11 +1,11 @@
-"""simulation.family: the uncertainty family around the nominal model, and its sampling."""
+"""chairpilot.simulation.family: the uncertainty family around the nominal model, and its sampling."""
 
 import numpy as np
 import pytest
 
-from runtime.lti import TransferFunction
-from runtime.model import parse_model
-from simulation.family import PlantFamily, design_family, family_plants
+from chairpilot.runtime.lti import TransferFunction
+from chairpilot.runtime.model import parse_model
+from chairpilot.simulation.family import PlantFamily, design_family, family_plants
 
 
 def _taus(g):
@@ -93,8 +93,8 @@ def test_family_plants_one_convention(paper_model):
 def test_design_family_is_the_artefacts_uncertainty(paper_model, tmp_path):
     from dataclasses import replace
 
-    from runtime.artefact import dump_artefact, load_design
-    from runtime.model import Uncertainty
+    from chairpilot.runtime.artefact import dump_artefact, load_design
+    from chairpilot.runtime.model import Uncertainty
     from tests.runtime.loop_fixtures import minimal_design_doc
 
     d = dump_artefact(tmp_path / "d.json", minimal_design_doc(paper_model))
@@ -117,7 +117,7 @@ def test_design_family_is_the_artefacts_uncertainty(paper_model, tmp_path):
 
 
 def _write(path, doc):
-    from runtime.artefact import dump_artefact
+    from chairpilot.runtime.artefact import dump_artefact
 
     dump_artefact(path, doc)
     return path

@@ -6,14 +6,14 @@ import math
 
 import pytest
 
-from hw_io.base import Command
-from hw_io.errors import HardwareError
-from simulation.faults import (FAULT_NAMES, JUMP_FACTOR, Fault, FaultSpecError, FaultyBackend,
+from chairpilot.hw_io.base import Command
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.simulation.faults import (FAULT_NAMES, JUMP_FACTOR, Fault, FaultSpecError, FaultyBackend,
                           overrun_delay_fn, parse_fault, parse_faults)
-from simulation.sim_chair import SimChair
-from runtime.clock import SimClock
-from runtime.errors import ChairpilotError
-from runtime.model import load_model
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.model import load_model
 
 M = load_model()
 TS = M.ts

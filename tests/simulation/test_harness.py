@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
-from runtime.artefact import dump_artefact
-from runtime.errors import ChairpilotError
-from runtime.log import read_log
+from chairpilot.runtime.artefact import dump_artefact
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.log import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -184,7 +184,7 @@ def test_run_sim_in_real_time(capsys, tmp_path):
 @pytest.mark.skipif(os.environ.get("CHAIRPILOT_DEBUG") is not None,
                     reason="debug mode re-raises internal errors")
 def test_internal_errors_do_not_leave_a_log_behind(capsys, tmp_path, monkeypatch, short_csv):
-    import simulation.harness as cli_sim
+    import chairpilot.simulation.harness as cli_sim
 
     def boom(*a, **k):
         raise RuntimeError("simulated crash")
@@ -201,8 +201,8 @@ def test_run_serial_refuses_a_device_with_another_encoder(capsys, tmp_path, pape
     """The odometry geometry's encoder (ticks_per_rev, counter_bits) is passed to the serial
     backend: a device reporting another encoder is refused at start-up, one line, exit 2."""
     pytest.importorskip("serial")
-    from hw_io.emulator import ChairDevice, Emulator
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=paper_model.ts, ticks_per_rev=1024)
     out = tmp_path / "m.json"
@@ -235,10 +235,10 @@ def test_no_feedforward_runs_the_papers_structure(tmp_path):
 def test_the_simulated_chair_is_drawn_from_the_designs_family(tmp_path):
     from dataclasses import replace
 
-    from runtime.artefact import load_design
-    from runtime.model import Uncertainty
-    from simulation.family import design_family
-    from simulation.harness import calibrated_geometry, sim_chair_for
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.model import Uncertainty
+    from chairpilot.simulation.family import design_family
+    from chairpilot.simulation.harness import calibrated_geometry, sim_chair_for
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "drive" /
                     "trained_design.json")
@@ -322,8 +322,8 @@ def test_start_near_the_path_starts_the_chair_and_its_odometry_there(capsys, tmp
 
 
 def test_a_given_chair_elsewhere_than_the_start_is_refused():
-    from runtime.artefact import load_design
-    from simulation.harness import sim_chair_for, simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import sim_chair_for, simulate_run
 
     d = load_design(DESIGN)
     with pytest.raises(ChairpilotError, match=r"stands at \(0, 0, 0 rad\), but the run starts "
@@ -332,8 +332,8 @@ def test_a_given_chair_elsewhere_than_the_start_is_refused():
 
 
 def _traj(points):
-    from runtime.artefact import load_design
-    from runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.trajectory import waypoint_trajectory
 
     return waypoint_trajectory(np.array(points, float), limits=load_design(DESIGN).limits)
 
@@ -413,8 +413,8 @@ def test_bad_seed_and_baud_are_one_line_errors(capsys, tmp_path, argv, pattern):
 
 def test_progress_is_reported_along_the_path_and_only_on_a_terminal(capsys, tmp_path,
                                                                     monkeypatch, short_csv):
-    from runtime.artefact import load_design
-    from simulation.harness import simulate_run
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.simulation.harness import simulate_run
 
     calls = []
     run = simulate_run(load_design(DESIGN), str(short_csv), controller="pid",
@@ -460,7 +460,7 @@ _SERIAL = {"port": "/dev/ttyX", "disconnected": True, "disconnect_t_s": 3.21,
 
 
 def test_the_disconnect_line_says_truthfully_who_stopped_the_chair():
-    from simulation.harness import disconnect_message, task_failure
+    from chairpilot.simulation.harness import disconnect_message, task_failure
 
     moving = dict(_SERIAL, stopped_by="device_watchdog")
     line = task_failure(moving)
@@ -475,7 +475,7 @@ def test_the_disconnect_line_says_truthfully_who_stopped_the_chair():
 
 
 def test_task_failure_names_the_reason_of_every_failed_run():
-    from simulation.harness import task_failure
+    from chairpilot.simulation.harness import task_failure
 
     ok = {"completed": True, "final_state": "inactive", "reasons": [], "loop_completed": True}
     assert task_failure(ok) is None
@@ -507,8 +507,8 @@ def test_run_serial_refuses_a_device_streaming_slower_than_the_design(capsys, tm
     ts (20 ms): refused at start-up, one line, exit 2, nothing written, the chair never
     enabled; ``--baud`` reaches the backend."""
     pytest.importorskip("serial")
-    from hw_io.emulator import ChairDevice, Emulator
-    from simulation.sim_chair import SimChair
+    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=0.04)
     out = tmp_path / "m.json"

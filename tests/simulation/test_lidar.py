@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from runtime.world import parse_world
-from simulation.lidar import Lidar, LidarChair, cast
+from chairpilot.runtime.world import parse_world
+from chairpilot.simulation.lidar import Lidar, LidarChair, cast
 
 BOX = parse_world("[[obstacle]]\npolygon = [[2, -1], [3, -1], [3, 1], [2, 1]]")
 

@@ -12,16 +12,16 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from hw_io.base import Command  # noqa: E402
-from hw_io.errors import HardwareError  # noqa: E402
-from runtime.artefact import load_design  # noqa: E402
-from runtime.clock import SimClock  # noqa: E402
-from runtime.loop import make_loop_config, run_loop  # noqa: E402
-from runtime.model import load_model, parse_model  # noqa: E402
-from runtime.termination import StopRequest  # noqa: E402
-from runtime.trajectory import waypoint_trajectory  # noqa: E402
-from runtime.world import parse_world  # noqa: E402
-from simulation.physics.chair import PhysicsChair, dc_gain  # noqa: E402
+from chairpilot.hw_io.base import Command  # noqa: E402
+from chairpilot.hw_io.errors import HardwareError  # noqa: E402
+from chairpilot.runtime.artefact import load_design  # noqa: E402
+from chairpilot.runtime.clock import SimClock  # noqa: E402
+from chairpilot.runtime.loop import make_loop_config, run_loop  # noqa: E402
+from chairpilot.runtime.model import load_model, parse_model  # noqa: E402
+from chairpilot.runtime.termination import StopRequest  # noqa: E402
+from chairpilot.runtime.trajectory import waypoint_trajectory  # noqa: E402
+from chairpilot.runtime.world import parse_world  # noqa: E402
+from chairpilot.simulation.physics.chair import PhysicsChair, dc_gain  # noqa: E402
 
 TS = 0.02
 PAPER = load_model()

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from runtime.artefact import load_design
-from runtime.model import load_model
-from runtime.world import load_world, parse_world
-from simulation.physics.check import COURSE, course_trajectories, physics_check
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.model import load_model
+from chairpilot.runtime.world import load_world, parse_world
+from chairpilot.simulation.physics.check import COURSE, course_trajectories, physics_check
 
 ROOT = Path(__file__).resolve().parents[2]
 DESIGN = load_design(ROOT / "tests" / "data" / "sim" / "design_minimal.json")

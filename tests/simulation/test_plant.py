@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from simulation.plant import SampledPlant, plant_init, plant_output, plant_step
-from simulation.family import PlantFamily
-from runtime.lti import mimo_tf_to_ss
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, plant_step
+from chairpilot.simulation.family import PlantFamily
+from chairpilot.runtime.lti import mimo_tf_to_ss
 
 
 @pytest.fixture(scope="module")

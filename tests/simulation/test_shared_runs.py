@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.trajectory import waypoint_trajectory
-from runtime.userinput import CsvInput, EvdevJoystick
-from runtime.world import load_world, parse_world
-from simulation.harness import simulate_run, task_failure
+from chairpilot.runtime.trajectory import waypoint_trajectory
+from chairpilot.runtime.userinput import CsvInput, EvdevJoystick
+from chairpilot.runtime.world import load_world, parse_world
+from chairpilot.simulation.harness import simulate_run, task_failure
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
 from loop_fixtures import write_design  # noqa: E402
@@ -68,7 +68,7 @@ def test_a_wall_across_the_path_stops_the_chair_before_it(design, line):
 
 def test_auto_without_the_monitor_drives_into_the_wall(design, line):
     """The same wall and path without a scan: ground truth sees the collision."""
-    from runtime.shared_control import shared_config
+    from chairpilot.runtime.shared_control import shared_config
     m = simulate_run(design, line, controller="pid", world=WALL,
                      shared=shared_config(design.limits, mode="auto", monitor=False)).metrics
     assert m["collisions"] >= 1 and m["collision"]

@@ -8,14 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hw_io.base import Backend, Command
-from hw_io.errors import HardwareError
-from simulation.plant import SampledPlant, plant_init, plant_step
-from simulation.sim_chair import SimChair
-from simulation.family import PlantFamily
-from runtime.lti import mimo_tf_to_ss
-from runtime.model import Geometry, load_model
-from runtime.odometry import odometry_init, odometry_step, tick_delta
+from chairpilot.hw_io.base import Backend, Command
+from chairpilot.hw_io.errors import HardwareError
+from chairpilot.simulation.plant import SampledPlant, plant_init, plant_step
+from chairpilot.simulation.sim_chair import SimChair
+from chairpilot.simulation.family import PlantFamily
+from chairpilot.runtime.lti import mimo_tf_to_ss
+from chairpilot.runtime.model import Geometry, load_model
+from chairpilot.runtime.odometry import odometry_init, odometry_step, tick_delta
 
 M = load_model()
 TS = M.ts
