@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from chairpilot.design.calibration import Run, SquareCalibration, predict_return
+from chairpilot.design.calibration.square import Run, SquareCalibration, predict_return
 from chairpilot.simulation.bsp import bidirectional_square
 from chairpilot.runtime.model import Geometry
 

@@ -1,7 +1,7 @@
 """Any chair, measured: design -> train -> simulate on every chair of tests/data/chairs/.
 
 For each chair model file (or the files given): ``chairpilot design``'s export and ``train``'s
-work (:func:`chairpilot.design.acceptance.train_design`: the network, the PID pair, the tracker designed for
+work (:func:`chairpilot.design.control.acceptance.train_design`: the network, the PID pair, the tracker designed for
 the chair, the S9 gate, the acceptance on the tasks) in memory, then the whole runtime loop on
 the simulated nominal chair (:func:`chairpilot.simulation.harness.simulate_run`, the NN) along the square,
 the door and an S-route starting at (10, 10). Printed per chair: the tracker gains chosen (and
@@ -39,9 +39,9 @@ def s_route(limits, wheelbase):
 
 
 def one_chair(path: Path, keep: Path | None = None) -> str:
-    from chairpilot.design.acceptance import train_design
+    from chairpilot.design.control.acceptance import train_design
     from chairpilot.runtime.errors import ChairpilotError
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.artefact import dump_artefact
     from chairpilot.runtime.model import load_model
     from chairpilot.runtime.trajectory import load_path

@@ -1,4 +1,4 @@
-"""Design regeneration time: ``chairpilot.design.export.build_design`` on the paper's model.
+"""Design regeneration time: ``chairpilot.design.derivation.export.build_design`` on the paper's model.
 
 Prints the wall-clock time of each repetition and the median; no assertion (a benchmark).
 Run: ``.venv/bin/python benchmarks/bench_design.py [--repeat N]``.
@@ -16,11 +16,11 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.model import load_model
 
     model = load_model()
-    print(f"import chairpilot.design.export + load model: {time.perf_counter() - t0:.2f} s")
+    print(f"import chairpilot.design.derivation.export + load model: {time.perf_counter() - t0:.2f} s")
     times = []
     for i in range(args.repeat):
         t = time.perf_counter()

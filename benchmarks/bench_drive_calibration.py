@@ -3,7 +3,7 @@
 The recordings (tests/data/optiodom-logs, see its README) are 98 runs in 21 datasets of one
 small differential-drive robot: UMBmark squares and circles, in June and December 2020. Each
 held-out dataset is predicted by a geometry fitted on the OTHER datasets of its group, in
-segments of 10 s re-anchored at the ground truth (:class:`chairpilot.design.drive_calibration
+segments of 10 s re-anchored at the ground truth (:class:`chairpilot.design.calibration.driving
 .DriveCalibration`, default settings), and compared by the RMS end-position error of its
 segments with
 
@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from chairpilot.design.drive_calibration import (DriveCalibration, DriveLog, load_log_model, read_drive_log,
+from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, load_log_model, read_drive_log,
                                       segment_end_errors)
-from chairpilot.design.drive_calibration_study import published_parameters
+from chairpilot.design.report.calibration_study import published_parameters
 from chairpilot.runtime.model import Geometry
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "optiodom-logs"

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from chairpilot.design.bags import read_drive_bag, read_experiment_bag
-from chairpilot.design.drive_calibration import simulate_drive_log
+from chairpilot.design.calibration.driving import simulate_drive_log
 from chairpilot.runtime.log import CsvLog
 from chairpilot.runtime.mcaplog import McapLog
 from chairpilot.runtime.model import BagJoints, Geometry, load_model

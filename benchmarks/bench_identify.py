@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chairpilot.design.identify import ChairIdentifier, family_covers, read_experiment
+from chairpilot.design.identification.identifier import ChairIdentifier, family_covers, read_experiment
 from chairpilot.runtime.lti import TransferFunction
 from chairpilot.runtime.model import ENTRY_NAMES, Plant, load_model
 

@@ -20,7 +20,7 @@ def trained_design(path: str | None):
 
     if path:
         return load_design(path)
-    from chairpilot.design import experiments as ex
+    from chairpilot.design.report import experiments as ex
     from chairpilot.runtime.model import load_model
 
     out = Path(tempfile.mkdtemp(prefix="chairpilot-bench-"))

@@ -60,8 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
     args = ap.parse_args(argv)
 
-    from chairpilot.design.nmpc import nmpc_params
-    from chairpilot.design.nmpc_codegen import generate_nmpc
+    from chairpilot.design.control.nmpc import nmpc_params
+    from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.nmpc import NmpcTracker
     from chairpilot.runtime.nmpc_engine import load_nmpc_engine

@@ -5,9 +5,9 @@ For each seed, on the paper's model (``chairpilot design``'s export, built in me
 * ``paper``: the paper's online rule (``chairpilot train --method paper``: gradient through the
   plant Jacobian, constant learning rate 0.015) run to its epoch cap; its closed-loop cost at
   the start and the end, whether it converged (the plateau criterion of
-  :class:`chairpilot.design.training.NeuralTrainer`), and -- evaluated WITHOUT the acceptance gate, which
+  :class:`chairpilot.design.control.training.NeuralTrainer`), and -- evaluated WITHOUT the acceptance gate, which
   refuses it -- its IAE ratio to the best PID per test (nominal chair and the family's worst);
-* ``episode``: the default training through the acceptance gate (:func:`chairpilot.design.acceptance.
+* ``episode``: the default training through the acceptance gate (:func:`chairpilot.design.control.acceptance.
   train_design`), the same ratios, the comfort figures (v step overshoot raw / commanded,
   realised jerk v / omega on the nominal chair), Ms, GM, PM of NN and PID, the training time,
   and the 10 m square's max cross-track and the door's min clearance (nominal chair, the whole
@@ -24,8 +24,8 @@ import time
 
 
 def _design():
-    from chairpilot.design.export import build_design
-    from chairpilot.design.training import as_design
+    from chairpilot.design.derivation.export import build_design
+    from chairpilot.design.control.training import as_design
     from chairpilot.runtime.model import load_model
 
     return as_design(build_design(load_model()))
@@ -40,10 +40,10 @@ def paper_rule(design, seed: int) -> None:
     """The paper's rule to its cap, evaluated without the gate."""
     from dataclasses import replace
 
-    from chairpilot.design.acceptance import TRAINING_METHODS
-    from chairpilot.design.evaluation import evaluate
-    from chairpilot.design.pid import design_pids
-    from chairpilot.design.training import NeuralTrainer
+    from chairpilot.design.control.acceptance import TRAINING_METHODS
+    from chairpilot.design.control.evaluation import evaluate
+    from chairpilot.design.control.pid import design_pids
+    from chairpilot.design.control.training import NeuralTrainer
     from chairpilot.runtime.artefact import NeuralWeights, PidPair
 
     tr = NeuralTrainer(seed=seed, progress=False, **TRAINING_METHODS["paper"]).fit(design)
@@ -59,8 +59,8 @@ def paper_rule(design, seed: int) -> None:
 
 def episode(design, seed: int) -> None:
     """The default training through the acceptance gate, with comfort and tracking."""
-    from chairpilot.design.acceptance import train_design
-    from chairpilot.design.training import NeuralTrainer
+    from chairpilot.design.control.acceptance import train_design
+    from chairpilot.design.control.training import NeuralTrainer
     from chairpilot.runtime.artefact import DriveDesign, seal, validate
     from chairpilot.runtime.trajectory import door_trajectory, square_trajectory
     from chairpilot.simulation.batch import simulate_batch

@@ -19,9 +19,47 @@ Examples
 0.02
 """
 
+import importlib.util
+import sys
+from pathlib import Path
 from typing import Any
 
-from chairpilot.runtime.version import __version__
+
+class _CheckoutFolders:
+    """Import finder of a source checkout: ``chairpilot.runtime`` is the ``runtime/`` folder beside
+    this one (pyproject's package-dir mapping), from the same checkout as this file.
+
+    An installed wheel holds the subpackages inside ``chairpilot/`` and needs no finder; an
+    editable install maps them to the checkout it was made from. This finder, first on
+    ``sys.meta_path`` only when ``chairpilot/`` has the folders beside it and not inside it, makes
+    every checkout (a second clone or a git worktree sharing one environment) import its own
+    code, whatever the current directory.
+    """
+
+    def __init__(self, folders: dict[str, Path]) -> None:
+        self.folders = folders
+
+    def find_spec(self, fullname: str, path: object = None, target: object = None) -> Any:
+        folder = self.folders.get(fullname)
+        if folder is None:
+            return None
+        return importlib.util.spec_from_file_location(
+            fullname, folder / "__init__.py", submodule_search_locations=[str(folder)])
+
+
+def _checkout_folders() -> dict[str, Path]:
+    here = Path(__file__).resolve().parent
+    names = ("runtime", "hw_io", "simulation", "design")
+    if (here / "runtime").is_dir() or not (here.parent / "pyproject.toml").is_file():
+        return {}
+    return {f"{__name__}.{n}": here.parent / n for n in names
+            if (here.parent / n / "__init__.py").is_file()}
+
+
+if _folders := _checkout_folders():
+    sys.meta_path.insert(0, _CheckoutFolders(_folders))
+
+from chairpilot.runtime.version import __version__  # noqa: E402  (after the finder)
 
 #: the public API (:mod:`chairpilot.api`), re-exported on first use
 _API = ("load_model", "parse_model", "model_from_control", "model_text", "load_design",

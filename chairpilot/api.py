@@ -71,11 +71,11 @@ from chairpilot.runtime.errors import ChairpilotError, ChairpilotWarning
 from chairpilot.runtime.model import ChairModel, Geometry, Plant, load_model, parse_model
 
 if TYPE_CHECKING:  # the design stage is imported when a function or a name needs it
-    from chairpilot.design.calibration import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
-    from chairpilot.design.control_objects import model_from_control, model_text, to_control  # noqa: F401
-    from chairpilot.design.drive_calibration import DriveCalibration, read_drive_log  # noqa: F401
-    from chairpilot.design.identify import ChairIdentifier, read_experiment  # noqa: F401
-    from chairpilot.design.training import NeuralTrainer  # noqa: F401
+    from chairpilot.design.calibration.square import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
+    from chairpilot.design.derivation.control_objects import model_from_control, model_text, to_control  # noqa: F401
+    from chairpilot.design.calibration.driving import DriveCalibration, read_drive_log  # noqa: F401
+    from chairpilot.design.identification.identifier import ChairIdentifier, read_experiment  # noqa: F401
+    from chairpilot.design.control.training import NeuralTrainer  # noqa: F401
     from chairpilot.simulation.batch import BatchResult
     from chairpilot.simulation.harness import SimulationRun
 
@@ -100,13 +100,13 @@ __all__ = [
 ]
 
 #: names re-exported from the design stage, imported on first use: name -> module
-_LAZY = {"SquareCalibration": "chairpilot.design.calibration", "read_runs_file": "chairpilot.design.calibration",
-         "DriveCalibration": "chairpilot.design.drive_calibration",
-         "read_drive_log": "chairpilot.design.drive_calibration",
-         "ChairIdentifier": "chairpilot.design.identify", "read_experiment": "chairpilot.design.identify",
-         "NeuralTrainer": "chairpilot.design.training", "to_control": "chairpilot.design.control_objects",
-         "model_from_control": "chairpilot.design.control_objects",
-         "model_text": "chairpilot.design.control_objects"}
+_LAZY = {"SquareCalibration": "chairpilot.design.calibration.square", "read_runs_file": "chairpilot.design.calibration.square",
+         "DriveCalibration": "chairpilot.design.calibration.driving",
+         "read_drive_log": "chairpilot.design.calibration.driving",
+         "ChairIdentifier": "chairpilot.design.identification.identifier", "read_experiment": "chairpilot.design.identification.identifier",
+         "NeuralTrainer": "chairpilot.design.control.training", "to_control": "chairpilot.design.derivation.control_objects",
+         "model_from_control": "chairpilot.design.derivation.control_objects",
+         "model_text": "chairpilot.design.derivation.control_objects"}
 
 
 def __getattr__(name: str) -> Any:
@@ -243,7 +243,7 @@ def derive_design(model: ChairModel | str | Path | None = None, *, seed: int = 0
     >>> d.compensator.method, d.ts, d.verification.family.n_samples
     ('tustin', 0.02, 2)
     """
-    from chairpilot.design import export
+    from chairpilot.design.derivation import export
 
     m = _as_model(model)
     kw: dict[str, Any] = {"seed": seed}
@@ -295,7 +295,7 @@ def with_reference_pi(design: DriveDesign) -> DriveDesign:
     >>> with_reference_pi(paper_design()).pid.method
     'reference_pi'
     """
-    from chairpilot.design.control_objects import controller_gains
+    from chairpilot.design.derivation.control_objects import controller_gains
 
     gv, gw = controller_gains(design, "reference_pi")
     doc = design.to_dict()
@@ -306,7 +306,7 @@ def with_reference_pi(design: DriveDesign) -> DriveDesign:
 # --------------------------------------------------------------------------- calibration
 
 def _runs(runs: Any) -> tuple["RunsFile | None", Sequence[Any], str]:
-    from chairpilot.design.calibration import RunsFile, read_runs_file
+    from chairpilot.design.calibration.square import RunsFile, read_runs_file
 
     if isinstance(runs, (str, Path)):
         rf = read_runs_file(runs)
@@ -369,7 +369,7 @@ def calibrate_runs(runs: Any, *, design: DriveDesign | str | Path | None = None,
     >>> round(cal.wheelbase.value, 4), cal.wheelbase.std < 1e-4   # [m]
     (0.5287, True)
     """
-    from chairpilot.design.calibration import (SquareCalibration, check_runs_nominal, nominal_geometry,
+    from chairpilot.design.calibration.square import (SquareCalibration, check_runs_nominal, nominal_geometry,
                                     runs_side)
 
     d = _as_design(design) if design is not None else None
@@ -421,15 +421,15 @@ def calibrate_logs(logs: Sequence[Any], *, design: DriveDesign | str | Path | No
 
     Examples
     --------
-    >>> from chairpilot.design.drive_calibration import simulate_drive_log
+    >>> from chairpilot.design.calibration.driving import simulate_drive_log
     >>> true = Geometry(0.351, 0.349, 0.552)            # [m]
     >>> logs = [simulate_drive_log(true, duration=30.0, seed=s) for s in (0, 1)]
     >>> cal = calibrate_logs(logs)
     >>> round(cal.wheelbase.value, 3), cal.held_out.n_segments > 0
     (0.552, True)
     """
-    from chairpilot.design.calibration import design_nominal_geometry
-    from chairpilot.design.drive_calibration import DriveCalibration, read_drive_log
+    from chairpilot.design.calibration.square import design_nominal_geometry
+    from chairpilot.design.calibration.driving import DriveCalibration, read_drive_log
 
     nominal_given = nominal
     d = _as_design(design) if design is not None else None
@@ -480,7 +480,7 @@ def apply_calibration(design: DriveDesign | str | Path,
     >>> d.nominal_geometry.wheelbase, d.geometry.wheelbase == cal.wheelbase.value
     (0.55, True)
     """
-    from chairpilot.design.calibration import calibrated_design
+    from chairpilot.design.calibration.square import calibrated_design
 
     d = _as_design(design)
     cal = (calibration if isinstance(calibration, CalibrationResult)
@@ -528,7 +528,7 @@ def simulate_square(design: DriveDesign | str | Path, *, true_geometry: Geometry
     >>> [r.direction for r in rf.runs], rf.side
     (['cw', 'ccw'], 8.0)
     """
-    from chairpilot.design.calibration import RunsFile, design_nominal_geometry
+    from chairpilot.design.calibration.square import RunsFile, design_nominal_geometry
     from chairpilot.simulation.bsp import bidirectional_square, check_plan, simulated_true_geometry
 
     d = _as_design(design)
@@ -540,7 +540,7 @@ def simulate_square(design: DriveDesign | str | Path, *, true_geometry: Geometry
     res = bidirectional_square(true, nominal, side=float(side), speed=float(speed),
                                runs=int(runs), noise=float(noise), seed=int(seed), ts=d.ts,
                                record=False)
-    from chairpilot.design.calibration import Run
+    from chairpilot.design.calibration.square import Run
 
     items = tuple(Run(r.direction, r.x, r.y, r.x_odo, r.y_odo) for r in res.runs)
     return RunsFile(runs=items, side=float(side),
@@ -665,7 +665,7 @@ def identify(logs: Sequence[Any], *, order: int = 2, base: ChairModel | str | Pa
     >>> round(m.plant.g11.dcgain(), 2), round(m.plant.g22.dcgain(), 2)   # [m/s], [rad/s] per unit
     (1.4, 1.8)
     """
-    from chairpilot.design.identify import ChairIdentifier, read_experiment
+    from chairpilot.design.identification.identifier import ChairIdentifier, read_experiment
 
     exps = [read_experiment(p) if isinstance(p, (str, Path)) else p for p in logs]
     ident = ChairIdentifier(order=order, base=_as_model(base, require_plant=False),
@@ -713,8 +713,8 @@ def train(design: DriveDesign | str | Path, *, seed: int = 0, method: str = "epi
     >>> trained.evaluation.target.met                  # doctest: +SKIP
     True
     """
-    from chairpilot.design.acceptance import TRAINING_METHODS, train_design
-    from chairpilot.design.training import NeuralTrainer
+    from chairpilot.design.control.acceptance import TRAINING_METHODS, train_design
+    from chairpilot.design.control.training import NeuralTrainer
 
     if method not in TRAINING_METHODS:
         raise ChairpilotError(f"unknown training method {method!r} (expected one of "
@@ -995,7 +995,7 @@ class MonteCarloResult:
         >>> mc.summary("door", "pid", "min_door_clearance_m")["min"] > 0.05
         True
         """
-        from chairpilot.design.experiments import summarise
+        from chairpilot.design.report.experiments import summarise
 
         return summarise(np.asarray(self.results[task][controller].metrics[metric], float))
 
@@ -1087,7 +1087,7 @@ def report(out: str | Path, *, model: str | Path | None = None, runs: str | Path
     >>> report("reports/mine", quick=True)             # doctest: +SKIP
     PosixPath('reports/mine/index.html')
     """
-    from chairpilot.design.report import build_report
+    from chairpilot.design.report.document import build_report
 
     return build_report(out, seed=seed, quick=quick, progress=progress,
                         model=None if model is None else str(model),

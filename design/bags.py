@@ -27,10 +27,10 @@ at row k), zero before the first one (the chair starts at rest).
 
 What comes out
 --------------
-:func:`read_drive_bag`: a :class:`chairpilot.design.drive_calibration.DriveLog` (``t, ticks_left,
+:func:`read_drive_bag`: a :class:`chairpilot.design.calibration.driving.DriveLog` (``t, ticks_left,
 ticks_right, x_gt, y_gt, theta_gt``; wheel angles in radians become fractional counts of the
 model's ``ticks_per_rev``, which do not wrap). :func:`read_experiment_bag`: a
-:class:`chairpilot.design.identify.Experiment` (``t, u1, u2, v, w``): ``u1, u2`` are the Twist's
+:class:`chairpilot.design.identification.identifier.Experiment` (``t, u1, u2, v, w``): ``u1, u2`` are the Twist's
 ``linear.x`` and ``angular.z``; ``v, w`` the mean speeds over each period from the change of
 the wheel angles (paper 3.1 with the model's geometry) divided by the log's period. The first
 JointState only anchors the wheel angles: an experiment has one row fewer than the bag has
@@ -368,9 +368,9 @@ def read_drive_bag(path: str | Path, topics: Mapping[str, str], *, joints: BagJo
 
     Returns
     -------
-    chairpilot.design.drive_calibration.DriveLog
+    chairpilot.design.calibration.driving.DriveLog
     """
-    from .drive_calibration import DriveLog
+    from chairpilot.design.calibration.driving import DriveLog
 
     topics = _only(topics, ("joint_states", "ground_truth"), "calibrate --logs")
     s = read_bag_series(path, topics, joints=joints)
@@ -397,10 +397,10 @@ def read_experiment_bag(path: str | Path, topics: Mapping[str, str], *, joints: 
 
     Returns
     -------
-    chairpilot.design.identify.Experiment (checked as :func:`chairpilot.design.identify.read_experiment` checks a
+    chairpilot.design.identification.identifier.Experiment (checked as :func:`chairpilot.design.identification.identifier.read_experiment` checks a
     CSV log).
     """
-    from .identify import MIN_DURATION_S, Experiment
+    from chairpilot.design.identification.identifier import MIN_DURATION_S, Experiment
 
     topics = _only(topics, ("joint_states", "cmd"), "identify --logs")
     s = read_bag_series(path, topics, joints=joints)
@@ -426,7 +426,7 @@ def _uniform_period(t_ns: np.ndarray, t: np.ndarray, source: str, topic: str) ->
     """The period [s] of the rows ``t`` [s] (the median step, as identify takes a CSV log's);
     refuses non-uniform stamps (``t_ns``, the anchor included) as identify refuses a CSV log's
     time column."""
-    from .identify import UNIFORM_RTOL
+    from chairpilot.design.identification.identifier import UNIFORM_RTOL
 
     dt = np.diff(t_ns)
     ts_ns = float(np.median(dt))
@@ -523,7 +523,7 @@ def read_drive_logs(paths: Sequence[str | Path], *, topics: Sequence[str] | None
                     model: str | Path | None, geometry: Geometry) -> list:
     """The logs of ``calibrate --logs``: CSV files and bags (``topics``: the ``--topics``
     items; ``model``: the model file with ``[bag]``; ``geometry``: its encoder)."""
-    from .drive_calibration import read_drive_log
+    from chairpilot.design.calibration.driving import read_drive_log
 
     roles = ("joint_states", "ground_truth")
     bags, roles_topics = _split(paths, topics, roles, "calibrate --logs")
@@ -536,7 +536,7 @@ def read_experiments(paths: Sequence[str | Path], *, topics: Sequence[str] | Non
                      joints: BagJoints, geometry: Geometry) -> list:
     """The logs of ``identify --logs`` / ``--validate``: CSV files and bags (``joints``,
     ``geometry``: the base model's ``[bag]`` and ``[geometry]``)."""
-    from .identify import read_experiment
+    from chairpilot.design.identification.identifier import read_experiment
 
     bags, roles_topics = _split(paths, topics, ("joint_states", "cmd"), "identify --logs")
     return [read_experiment_bag(p, roles_topics, joints=joints, geometry=geometry) if b

@@ -86,7 +86,7 @@ assert worst < 1.0
 
 # %%
 if (LOGS / "runs.csv").is_file():
-    from chairpilot.design.drive_calibration import load_log_model
+    from chairpilot.design.calibration.driving import load_log_model
 
     dirs = sorted(p for p in (LOGS / "square").iterdir() if p.is_dir())[: 1 if QUICK else 4]
     for d in dirs:

@@ -34,7 +34,7 @@ import control
 import numpy as np
 
 from chairpilot import api
-from chairpilot.design.audit import format_table
+from chairpilot.design.derivation.audit import format_table
 
 warnings.filterwarnings("ignore", message="stability_margins", category=UserWarning)
 QUICK = bool(os.environ.get("QUICK"))

@@ -6,7 +6,7 @@ Artefacts are JSON data, never code: a design (``kind = "chairpilot.design"``), 
 everything else (keys sorted, no white space, no NaN).
 
 Every section of an artefact is a typed frozen record (:mod:`chairpilot.runtime.schema`): the writers
-(``design/export.py``, ``design/acceptance.py``, ``chairpilot calibrate --design``) build the
+(``design/derivation/export.py``, ``design/control/acceptance.py``, ``chairpilot calibrate --design``) build the
 records and call ``to_dict``; the loader validates a file into the same records, refusing a file
 whose schema, hash, keys, shapes or values are wrong and naming the file and the key. Consumers
 read typed fields. Writers go through :func:`dump_artefact`, which seals, validates (a round trip
@@ -179,7 +179,7 @@ class Provenance(Record):
     defaults_used: tuple[str, ...] | None = key(
         "model-file sections that took the paper's defaults", optional=True)
     calibration: CalibrationLink | None = key("the calibration applied", optional=True)
-    training: Any = key("the training record (chairpilot.design.training: method, seed, convergence, "
+    training: Any = key("the training record (chairpilot.design.control.training: method, seed, convergence, "
                         "timing, history, measured ratios); free-form", optional=True)
     extras: JsonMap = free_form("further details (e.g. the runs file of a calibration)")
 
@@ -197,7 +197,7 @@ class ReductionError(Record):
 
 @dataclass(frozen=True)
 class Reduction(Record):
-    """How an exact entry was reduced and the error that introduced (chairpilot.design.reduction)."""
+    """How an exact entry was reduced and the error that introduced (chairpilot.design.derivation.reduction)."""
 
     method: str = key("reduction method")
     rtol: float = key("pole-zero cancellation distance (relative)", lo=0.0)
@@ -562,7 +562,7 @@ class PlantCounts(Record):
 
 @dataclass(frozen=True)
 class Evaluation(Record):
-    """NN vs both PID designs on the full 2x2 chair over the family (chairpilot.design.evaluation)."""
+    """NN vs both PID designs on the full 2x2 chair over the family (chairpilot.design.control.evaluation)."""
 
     stability: Mapping[str, StabilitySummary] = key("per controller", entry="controller")
     table: tuple[EvaluationRow, ...] = key("per controller and test")

@@ -1,6 +1,6 @@
 """The compiled control step: the generated C of ``chairpilot codegen``, loaded through ctypes.
 
-The design stage (:mod:`chairpilot.design.codegen`) builds the control step symbolically in CasADi from the
+The design stage (:mod:`chairpilot.design.codegen.drive_step`) builds the control step symbolically in CasADi from the
 runtime's own kernels and writes C99 sources (no heap: every function has one flat input and
 one flat output array, the work arrays are static), a manifest and test vectors into a
 directory. This module -- standard library and numpy only, like the whole runtime -- turns such
@@ -24,7 +24,7 @@ stage). ``chairpilot codegen --design D --controller C --out DIR`` writes them o
 machine with the design extra; ``simulate|run --engine c --c-sources DIR`` then needs only a C
 compiler, the standard library and numpy. Without ``--c-sources``, the command asks the design
 stage to generate them into ``$XDG_CACHE_HOME/chairpilot/cengine/sources/<key>``
-(:func:`chairpilot.design.codegen.engine_for`), which needs casadi.
+(:func:`chairpilot.design.codegen.drive_step.engine_for`), which needs casadi.
 
 The C coefficients are baked in. :func:`coefficients_fingerprint` (a sha256 over every number
 the C step folds in) is written into the manifest by the generator and compared with the
@@ -208,7 +208,7 @@ def coefficients_fingerprint(coeffs: DriveCoeffs, gains: TrackerGains,
 
 @dataclass(frozen=True)
 class Manifest:
-    """A validated ``chairpilot_codegen.json`` (see :mod:`chairpilot.design.codegen`)."""
+    """A validated ``chairpilot_codegen.json`` (see :mod:`chairpilot.design.codegen.drive_step`)."""
 
     directory: Path
     design_sha256: str

@@ -1,7 +1,7 @@
 """Excitation signals for identifying the chair's 2x2 drive model (``chairpilot excite``).
 
 An experiment drives both chair inputs (u1, u2) open loop with a designed signal and records
-what the encoders measure; :mod:`chairpilot.design.identify` fits the model to the records. The signals
+what the encoders measure; :mod:`chairpilot.design.identification.identifier` fits the model to the records. The signals
 here are made for that fit and for the room the chair has:
 
 * **both inputs excited, mutually uncorrelated** -- each input has its own random (seeded)

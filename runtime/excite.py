@@ -2,7 +2,7 @@
 
 :func:`run_excitation` plays one :class:`chairpilot.runtime.excitation.Excitation` on the chair's two
 inputs, open loop, under the safety supervisor (:mod:`chairpilot.runtime.supervisor`), and streams the log
-that :mod:`chairpilot.design.identify` fits the drive model to: CSV columns ``t,u1,u2,v,w`` [s, input
+that :mod:`chairpilot.design.identification.identifier` fits the drive model to: CSV columns ``t,u1,u2,v,w`` [s, input
 units, m/s, rad/s] and the odometry pose ``x,y,theta`` (extra columns, ignored by the fit).
 ``u(k)`` is the input written at ``t(k)`` and held until ``t(k+1)``; ``v(k)``, ``w(k)`` are what
 the wheel encoders measure: the change of the wheel angles over the period ending at ``t(k)``,

@@ -2,7 +2,7 @@
 
 The optimal alternative to Kanayama's law (:mod:`chairpilot.runtime.tracker`): every period it plans the
 next ``horizon`` periods of the target velocities (v_t, w_t) under the chair's limits, and
-returns the first. The design stage (:mod:`chairpilot.design.nmpc`, CasADi) fits the model and writes the
+returns the first. The design stage (:mod:`chairpilot.design.control.nmpc`, CasADi) fits the model and writes the
 frozen parameters (:class:`NmpcParams`, the artefact's ``tracker.nmpc``); this module runs
 the scheme with numpy only.
 
@@ -37,7 +37,7 @@ One period (:func:`nmpc_step`) is one real-time iteration, with a fixed worst ca
 
 No loop in this module depends on the data: the work per period is the same every period.
 
-The generated C (``chairpilot codegen --tracker nmpc``, :mod:`chairpilot.design.codegen`) is the same
+The generated C (``chairpilot codegen --tracker nmpc``, :mod:`chairpilot.design.codegen.drive_step`) is the same
 iteration, built by CasADi from the same steps; :func:`nmpc_solve` is its reference.
 """
 

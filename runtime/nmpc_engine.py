@@ -1,6 +1,6 @@
 """The NMPC tracker's generated C (``chairpilot codegen --tracker nmpc``), loaded through ctypes.
 
-The design stage (:mod:`chairpilot.design.nmpc_codegen`) writes one real-time iteration of
+The design stage (:mod:`chairpilot.design.codegen.nmpc_step`) writes one real-time iteration of
 :func:`chairpilot.runtime.nmpc.nmpc_solve` as C99 (CasADi) with a manifest ``chairpilot_nmpc.json``; this
 module (standard library and numpy only) checks the manifest against the parameters it is
 asked to run (:func:`fingerprint`), compiles the sources once into the cache of

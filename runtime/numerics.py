@@ -17,7 +17,7 @@ they are, because Python floats and numpy arrays both support them.
   the chair runs: ``tracker_step(gains, (x, y, theta), ref, ops=BATCH)`` with three (N,)
   arrays, ``limit_velocity(lim, state, v, w, dt, scale=s, ops=BATCH)`` with an array state
   (``limiter_init(batch_shape=(N,))``), ``pose_update(pose, ds, dth, ops=BATCH)``.
-* CasADi (symbolic, for gradients) lives in the design stage (``design/calibration.py``): the
+* CasADi (symbolic, for gradients) lives in the design stage (``design/calibration/square.py``): the
   runtime never imports casadi. :func:`ops_namespace` builds that namespace too, with
   ``casadi.if_else`` as ``where``; its guards answer "undecided", so a kernel keeps its general
   branch for a symbol.

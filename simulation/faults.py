@@ -26,8 +26,8 @@ Faults act from loop time SECONDS on (the ``t`` the loop passes to ``read``/``wr
   :class:`chairpilot.hw_io.errors.HardwareError` as a closed port would (H4). The chair behind it keeps
   moving physically and is braked by its own command watchdog.
 * ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` -- valid frames with frozen
-  counters, one plausible counter jump (:data:`chairpilot.hw_io.encoder_faults.GLITCH_TICKS`), the two
-  counters swapped (:mod:`chairpilot.hw_io.encoder_faults`, the same faults the emulators inject; S17).
+  counters, one plausible counter jump (:data:`chairpilot.simulation.encoder_faults.GLITCH_TICKS`), the two
+  counters swapped (:mod:`chairpilot.simulation.encoder_faults`, the same faults the emulators inject; S17).
 * ``target_reverse`` -- the tracker commands a plausible -v_max (its turn rate unchanged);
 * ``output_pinned`` -- the drive's first chair input is pinned at +u_max.
   These two act in the control step, on any backend: :class:`FaultyEngine` is the loop's
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chairpilot.hw_io.base import BackendContext, Command, Measurement
-from chairpilot.hw_io.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
+from chairpilot.simulation.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.drive import drive_step
 from chairpilot.runtime.tracker import tracker_step

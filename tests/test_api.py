@@ -160,7 +160,7 @@ def test_bad_runs_are_one_line(tmp_path):
 
 
 def test_calibrate_logs_recovers_the_true_geometry():
-    from chairpilot.design.drive_calibration import simulate_drive_log
+    from chairpilot.design.calibration.driving import simulate_drive_log
     from chairpilot.runtime.model import Geometry
 
     true = Geometry(0.3505, 0.3490, 0.553)

@@ -25,8 +25,8 @@ def test_the_set_spans_the_chairs_it_should():
 @pytest.mark.slow
 @pytest.mark.parametrize("path", CHAIRS, ids=[p.stem for p in CHAIRS])
 def test_design_train_simulate_is_accepted(path, tmp_path):
-    from chairpilot.design.acceptance import train_design
-    from chairpilot.design.export import build_design
+    from chairpilot.design.control.acceptance import train_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.artefact import dump_artefact
     from chairpilot.runtime.model import load_model
     from chairpilot.simulation.harness import simulate_run

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 
-import chairpilot
 
 SUBPACKAGES = ("chairpilot", "chairpilot.runtime", "chairpilot.hw_io", "chairpilot.simulation",
                "chairpilot.design")
@@ -41,7 +40,7 @@ WITH_EXAMPLES = [m for m in MODULES if _has_examples(m)]
 def test_every_package_is_walked():
     for name in ("chairpilot.api", "chairpilot.cli", "chairpilot.commands.simulate",
                  "chairpilot.runtime.loop", "chairpilot.hw_io.base",
-                 "chairpilot.simulation.physics.chair", "chairpilot.design.pid"):
+                 "chairpilot.simulation.physics.chair", "chairpilot.design.control.pid"):
         assert name in MODULES, name
     assert all(m.startswith("chairpilot") for m in MODULES)
     assert len(WITH_EXAMPLES) > 20

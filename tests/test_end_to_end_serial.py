@@ -48,7 +48,7 @@ DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid desi
 EMULATOR = r"""
 import json, signal, sys
 from chairpilot.runtime.model import load_model
-from chairpilot.hw_io.emulator import ChairDevice, Emulator
+from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
 
 link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 dev = ChairDevice.from_model(load_model(), lockstep=mode == "lockstep")

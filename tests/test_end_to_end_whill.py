@@ -35,7 +35,7 @@ DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid desi
 EMULATOR = r"""
 import json, signal, sys
 from chairpilot.runtime.model import load_model
-from chairpilot.hw_io.whill_emulator import WhillDevice, WhillEmulator
+from chairpilot.simulation.emulators.whill import WhillDevice, WhillEmulator
 
 link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 dev = WhillDevice.from_model(load_model(), lockstep=mode == "lockstep")

@@ -117,7 +117,7 @@ def test_the_square_and_the_logs_agree_on_that_chair(chair_runs):
 def test_counters_wrap_and_the_fit_does_not_notice(tmp_path):
     """Counters that start just below 2**32 wrap during the run (H3); the log keeps the raw
     values, and the fit from it equals the fit from the same run without the wrap."""
-    from chairpilot.design.drive_calibration import DriveCalibration, load_log_model, read_drive_log
+    from chairpilot.design.calibration.driving import DriveCalibration, load_log_model, read_drive_log
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.model import load_model
     from chairpilot.simulation.harness import simulate_run
@@ -145,7 +145,7 @@ def test_a_serial_run_logs_the_counters_it_read(tmp_path):
     """``run --backend serial --log``: the loop's columns and the raw counters of each frame
     (no ground truth over the line); lock-step emulator in-process, simulated clock."""
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import load_model

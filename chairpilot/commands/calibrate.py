@@ -72,7 +72,7 @@ def command_runs(args) -> int:
     from chairpilot.runtime.atomicfile import check_output_path
     from chairpilot.runtime.model import load_model
 
-    from chairpilot.design.calibration import (SquareCalibration, check_runs_nominal,
+    from chairpilot.design.calibration.square import (SquareCalibration, check_runs_nominal,
                                     nominal_geometry, read_runs_file, runs_side)
 
     side = None if args.side is None else _positive("side", args.side)
@@ -104,7 +104,7 @@ def _write_into_design(path, design, geometry, calibration_file, calibration_sha
     """Write the calibrated ``geometry`` into the design at ``path`` (its nominal is kept)."""
     from chairpilot.runtime.artefact import CalibrationLink, dump_artefact
 
-    from chairpilot.design.calibration import calibrated_design
+    from chairpilot.design.calibration.square import calibrated_design
 
     link = CalibrationLink(file=str(calibration_file), sha256=calibration_sha256, time=_now())
     dump_artefact(path, calibrated_design(design, geometry, link))
@@ -123,8 +123,8 @@ def _nominal_for_logs(model_path: str | None, design):
 
     With both, their encoders must agree (the calibrated diameters are in the model's ticks).
     """
-    from chairpilot.design.calibration import design_nominal_geometry
-    from chairpilot.design.drive_calibration import _encoder_text, load_log_model
+    from chairpilot.design.calibration.square import design_nominal_geometry
+    from chairpilot.design.calibration.driving import _encoder_text, load_log_model
 
     if model_path is None:
         if design is not None:
@@ -151,7 +151,7 @@ def command_logs(args) -> int:
     from chairpilot.runtime.version import __version__
 
     from chairpilot.design.bags import log_sha256, read_drive_logs
-    from chairpilot.design.drive_calibration import DriveCalibration, _encoder_text, format_report
+    from chairpilot.design.calibration.driving import DriveCalibration, _encoder_text, format_report
 
     segment = _check_segment(args.segment)
     for option in ("side", "straight"):

@@ -3,7 +3,7 @@
     chairpilot codegen --design design.json [--controller nn|pid] [--no-feedforward]
                        [--vectors N] [--tracker nmpc] --out DIR
 
-The work is in :mod:`chairpilot.design.codegen` (imported when the command runs, never at module level).
+The work is in :mod:`chairpilot.design.codegen.drive_step` (imported when the command runs, never at module level).
 ``--out`` is a directory (created when missing; an existing entry that is not a directory, or
 a file in it that is not a regular file, is refused and never replaced). The generated
 directory is what ``chairpilot simulate|run --engine c --c-sources DIR`` loads.
@@ -22,7 +22,7 @@ def command(args) -> int:
     """Handler of ``chairpilot codegen``."""
     from chairpilot.runtime.artefact import load_design
 
-    from chairpilot.design.codegen import generate
+    from chairpilot.design.codegen.drive_step import generate
 
     design = load_design(args.design)
     if getattr(args, "tracker", "kanayama") == "nmpc":
@@ -44,7 +44,7 @@ def _nmpc(args, design) -> int:
     from chairpilot.runtime.atomicfile import check_output_dir
     from chairpilot.runtime.errors import ChairpilotError
 
-    from chairpilot.design.nmpc_codegen import generate_nmpc
+    from chairpilot.design.codegen.nmpc_step import generate_nmpc
 
     params = design.tracker.nmpc
     if params is None:

@@ -1,6 +1,6 @@
 """``chairpilot design``: derive, verify and export the drive-level design.
 
-Loads ``--model`` (default: the paper's chair), builds the design (:func:`chairpilot.design.export
+Loads ``--model`` (default: the paper's chair), builds the design (:func:`chairpilot.design.derivation.export
 .build_design`), writes ``--out`` atomically, then prints the paper audit as an aligned table and
 a one-line summary (nothing with ``--quiet``). A refused model or a design that does not verify
 raises a one-line error (exit 2) and writes nothing.
@@ -40,8 +40,8 @@ def command(args) -> int:
     from chairpilot.runtime.artefact import dump_artefact
     from chairpilot.runtime.model import load_model
 
-    from chairpilot.design.audit import format_table
-    from chairpilot.design.export import STEPS, design_record
+    from chairpilot.design.derivation.audit import format_table
+    from chairpilot.design.derivation.export import STEPS, design_record
     from chairpilot.design.progress import Progress
 
     model = load_model(getattr(args, "model", None))
@@ -56,7 +56,7 @@ def command(args) -> int:
         with Progress(len(STEPS), "design") as bar:
             record = design_record(model, progress=bar, tracker=gains)
     if mode == "nmpc":
-        from chairpilot.design.nmpc import nmpc_params, with_nmpc
+        from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
 
         record = with_nmpc(record, nmpc_params(record))
     design = dump_artefact(args.out, record.to_dict())

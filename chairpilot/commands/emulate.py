@@ -7,8 +7,8 @@ import math
 import signal
 import sys
 
-from chairpilot.hw_io.emulator import Emulator, _check_watchdog_ms
-from chairpilot.hw_io.encoder_faults import parse_encoder_faults
+from chairpilot.simulation.emulators.serial import Emulator, _check_watchdog_ms
+from chairpilot.simulation.encoder_faults import parse_encoder_faults
 from chairpilot.hw_io.errors import HardwareError
 
 from . import add_command
@@ -70,8 +70,8 @@ def _check_device_options(args, device: str) -> None:
 
 
 def _whill_emulator(args, model):
-    """The simulated WHILL Model CR (chairpilot.hw_io.whill_emulator) and its one-line description."""
-    from chairpilot.hw_io.whill_emulator import WhillEmulator, parse_device_faults
+    """The simulated WHILL Model CR (chairpilot.simulation.emulators.whill) and its one-line description."""
+    from chairpilot.simulation.emulators.whill import WhillEmulator, parse_device_faults
 
     faults = parse_device_faults(args.fault or ())
     timeout_ms = 200.0 if args.command_timeout_ms is None else args.command_timeout_ms

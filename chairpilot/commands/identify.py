@@ -8,9 +8,9 @@ are a table (:data:`EXCITE_BACKENDS`): each is one function that opens the backe
 experiment r and names its clock; whill and odrive take their settings from ``--model``'s
 ``[backend.NAME]`` section.
 
-``identify`` fits the chair's 2x2 model to the logs (:mod:`chairpilot.design.identify`) and writes a model
+``identify`` fits the chair's 2x2 model to the logs (:mod:`chairpilot.design.identification.identifier`) and writes a model
 file that ``chairpilot design`` accepts as it is; ``--report DIR`` adds figures and an HTML page
-(:mod:`chairpilot.design.identify_report`).
+(:mod:`chairpilot.design.report.identification`).
 """
 
 from __future__ import annotations
@@ -333,7 +333,7 @@ def command_identify(args) -> int:
     from chairpilot.runtime.model import load_model
 
     from chairpilot.design.bags import read_experiments
-    from chairpilot.design.identify import ChairIdentifier, format_summary
+    from chairpilot.design.identification.identifier import ChairIdentifier, format_summary
 
     out = check_output_path(args.out, option="--out")
     report = check_output_dir(args.report, option="--report") if args.report else None
@@ -349,7 +349,7 @@ def command_identify(args) -> int:
     text = ident.model_text(validation=fits, out=str(out))
     write_text_atomic(out, text)
     if report is not None:
-        from chairpilot.design.identify_report import write_report
+        from chairpilot.design.report.identification import write_report
 
         write_report(report, ident, val or exps, fits=fits, model_file=str(out))
     print(format_summary(ident, fits))

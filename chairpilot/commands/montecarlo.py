@@ -4,7 +4,7 @@ The work is in :mod:`chairpilot.simulation.distributed` (chunks of the one batch
 plant); this handler loads the design and the path, runs it, writes the JSON document (how it
 ran, the summary, the distributions), with ``--plants-csv`` the per-plant metrics, and with
 ``--figure`` the distributions as the report's Monte Carlo figure
-(:func:`chairpilot.design.report_figures.montecarlo_figure`, which also writes the data beside it).
+(:func:`chairpilot.design.report.figures.montecarlo_figure`, which also writes the data beside it).
 A progress bar shows on a terminal.
 
 Exit status: 0 when every plant ran; 1 when the run is partial (a chunk failed, a worker was
@@ -113,7 +113,7 @@ def check_workers(workers: int | None) -> None:
 
 
 def _figure(res, path: str) -> None:
-    from chairpilot.design.report_figures import montecarlo_figure
+    from chairpilot.design.report.figures import montecarlo_figure
 
     p = Path(path)
     montecarlo_figure(figure_values(res.metrics, res.done, res.spec.controller), p.parent,

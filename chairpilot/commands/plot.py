@@ -1,7 +1,7 @@
 """``chairpilot plot LOG.csv [--out FILE.png|FILE.html] [--door] [--world W.toml]``: a run log
 as figures.
 
-The work is in :mod:`chairpilot.design.log_plots` (matplotlib), imported when the command runs.
+The work is in :mod:`chairpilot.design.report.log_plots` (matplotlib), imported when the command runs.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ __all__ = ["command", "register"]
 
 def command(args: argparse.Namespace) -> int:
     """Plot the log; print one line with the summary and the file written."""
-    from chairpilot.design.log_plots import write_log_plot
+    from chairpilot.design.report.log_plots import write_log_plot
     from chairpilot.runtime.trajectory import Door
 
     world = None

@@ -5,7 +5,7 @@ Writes under ``--out`` (default ``reports/latest``): ``index.html`` with its fig
 excitation logs and identified model (``identify/``) and the driving logs of the calibration from
 driving (``drive_logs/``, when the real recordings are absent). For one's own chair,
 ``--model`` gives its model file and ``--runs`` its measured bidirectional-square runs. See
-:func:`chairpilot.design.report.build_report`.
+:func:`chairpilot.design.report.document.build_report`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ __all__ = ["command"]
 def command(args) -> int:
     """Handler of ``chairpilot report [--model M.toml] [--runs R.csv [--side L]] [--out DIR]
     [--quick] [--seed N]``; returns 0."""
-    from chairpilot.design.report import build_report, check_report_dir
+    from chairpilot.design.report.document import build_report, check_report_dir
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -55,7 +55,7 @@ def _check_inputs(model: str | None, runs: str | None) -> None:
 
         load_model(model)
     if runs is not None:
-        from chairpilot.design.calibration import read_runs_file
+        from chairpilot.design.calibration.square import read_runs_file
 
         read_runs_file(runs)
 

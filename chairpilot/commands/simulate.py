@@ -418,7 +418,7 @@ def _engine(args, design):
         from chairpilot.runtime.cengine import load_engine
 
         return load_engine(sources)
-    from chairpilot.design.codegen import engine_for  # the design stage generates the sources
+    from chairpilot.design.codegen.drive_step import engine_for  # the design stage generates the sources
 
     return engine_for(design, args.controller, feedforward=_feedforward(args))
 
@@ -446,7 +446,7 @@ def _tracker(args, design, *, realtime: bool):
 
         engine = load_nmpc_engine(sources, params)
     else:
-        from chairpilot.design.nmpc_codegen import nmpc_engine_for  # the design stage generates them
+        from chairpilot.design.codegen.nmpc_step import nmpc_engine_for  # the design stage generates them
 
         engine = nmpc_engine_for(params)
     return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime)

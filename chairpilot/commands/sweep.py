@@ -1,7 +1,7 @@
 """``chairpilot sweep``: a grid or a random sample over named design parameters, each point
 through design -> train -> Monte Carlo, a table and a Pareto plot.
 
-The work is in :mod:`chairpilot.design.sweep` (the points, the design and training of each point, the
+The work is in :mod:`chairpilot.design.control.sweep` (the points, the design and training of each point, the
 Pareto front, the figure) and :mod:`chairpilot.simulation.distributed` (the Monte Carlo chunks on Dask;
 one client for the whole sweep). ``--out`` ending in ``.json`` gives the JSON document, any
 other name the CSV table.
@@ -29,7 +29,7 @@ POINTS_MAX = 10_000
 
 def points_of(params: list[str], samples: int | None, seed: int) -> list[dict]:
     """The sweep's points from the ``--param`` options and ``--samples``."""
-    from chairpilot.design.sweep import grid_points, parse_parameter, sample_points
+    from chairpilot.design.control.sweep import grid_points, parse_parameter, sample_points
 
     parsed: dict = {}
     for text in params:
@@ -70,7 +70,7 @@ def command(args: argparse.Namespace) -> int:
                           chunk=args.chunk)
     require_dask()
     from chairpilot.design.progress import Progress
-    from chairpilot.design.sweep import pareto_figure, run_sweep, sweep_document, table_csv
+    from chairpilot.design.control.sweep import pareto_figure, run_sweep, sweep_document, table_csv
 
     design = load_design(args.design)
     traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,

@@ -1,16 +1,16 @@
 """``chairpilot train``: train NNC_v / NNC_w, design the PID pair, verify S9, write the artefact.
 
 Steps: load the design artefact (the runtime's validating loader); train the neural pair on the
-nominal chair (:class:`chairpilot.design.training.NeuralTrainer`, progress bar); design both PID baselines
-(:func:`chairpilot.design.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
-uncertainty family (:func:`chairpilot.design.evaluation.evaluate`); refuse (TrainingError, nothing written)
+nominal chair (:class:`chairpilot.design.control.training.NeuralTrainer`, progress bar); design both PID baselines
+(:func:`chairpilot.design.control.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
+uncertainty family (:func:`chairpilot.design.control.evaluation.evaluate`); refuse (TrainingError, nothing written)
 unless training converged, every controller is stable on every checked plant, with the margins
 (GM >= 6 dB, PM >= 30 deg) and bounded responses, and both exported pairs meet the same design
 bounds (Ms <= 1.8, the network at every operating point it met; v step overshoot <= 10 % and
-realised jerk within the model's limits: :mod:`chairpilot.design.bounds`); write ``nn``, ``pid``,
+realised jerk within the model's limits: :mod:`chairpilot.design.control.bounds`); write ``nn``, ``pid``,
 ``evaluation`` and ``provenance.training`` (with the measured NN / best-PID IAE ratios and
 whether the target -- nominal <= 1, family <= 1.2 -- is met) atomically; print the evaluation
-table. Then the acceptance on the tasks (:mod:`chairpilot.design.task_acceptance`: square and door with
+table. Then the acceptance on the tasks (:mod:`chairpilot.design.control.task_acceptance`: square and door with
 the NN and the PID, nominal chair and family): written as ``acceptance``; when the design is not
 accepted the command exits 1 with one line naming the failed task and figure (the artefact is
 written all the same: it can be simulated, never run on a real chair, S16).
@@ -29,9 +29,9 @@ def command(args) -> int:
     """Handler of ``chairpilot train [--design D] [--out D] [--seed N] [--method M]``."""
     from chairpilot.runtime.artefact import dump_artefact, load_design
 
-    from chairpilot.design.acceptance import TRAINING_METHODS, train_design
-    from chairpilot.design.evaluation import format_table
-    from chairpilot.design.training import NeuralTrainer
+    from chairpilot.design.control.acceptance import TRAINING_METHODS, train_design
+    from chairpilot.design.control.evaluation import format_table
+    from chairpilot.design.control.training import NeuralTrainer
 
     design = load_design(args.design)
     out = args.out or args.design

@@ -9,7 +9,7 @@ loop of ``[motors] bandwidth``), so every leg and turn ends with a settling phas
 operator does: a slow proportional approach (:data:`CREEP_GAIN`, at most :data:`CREEP_SPEED`),
 forwards or backwards, until the odometry is within the tolerance of the waypoint (heading) and
 the chair has stood still for :data:`REST_S`. The odometric path is then the square the
-calibration models (:func:`chairpilot.design.calibration.predict_return`), and the TRUE geometry -- the
+calibration models (:func:`chairpilot.design.calibration.square.predict_return`), and the TRUE geometry -- the
 physics chair's wheel radii and track -- shows in where the chair really returns.
 
 Each run starts from rest at the origin on a flat floor (a fresh chair per run); the return

@@ -30,7 +30,7 @@ def odrive(paper_model):
     """``odrive(**emulator kwargs)`` -> (emulator, channel); stopped at the end."""
     pytest.importorskip("can")
     try:
-        from chairpilot.hw_io.odrive_emulator import OdriveEmulator
+        from chairpilot.simulation.emulators.odrive import OdriveEmulator
     except ImportError as exc:
         pytest.skip(f"the ODrive emulator is missing: {exc}")
     started = []

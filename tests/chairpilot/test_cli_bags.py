@@ -12,7 +12,7 @@ pytest.importorskip("rosbags")
 from rosbag_logs import drive_log_bag, experiment_bag  # noqa: E402  (tests/ is on sys.path)
 
 from chairpilot.cli import main  # noqa: E402
-from chairpilot.design.drive_calibration import simulate_drive_log  # noqa: E402
+from chairpilot.design.calibration.driving import simulate_drive_log  # noqa: E402
 from chairpilot.runtime.model import Geometry, load_model  # noqa: E402
 
 TRUE = Geometry(0.3482, 0.3491, 0.5290, 4096, 32)
@@ -66,7 +66,7 @@ def test_calibrate_from_bags_writes_the_artefact_of_the_csv_logs(drives, model, 
 
 
 def test_identify_from_a_bag(tmp_path, capsys):
-    from chairpilot.design.identify import parse_experiment, simulate
+    from chairpilot.design.identification.identifier import parse_experiment, simulate
 
     base = load_model()
     rng = np.random.default_rng(4)

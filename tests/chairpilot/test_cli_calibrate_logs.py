@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from chairpilot.cli import main
-from chairpilot.design.drive_calibration import DriveLog, simulate_drive_log
+from chairpilot.design.calibration.driving import DriveLog, simulate_drive_log
 from chairpilot.runtime.artefact import load_calibration, load_design
 from chairpilot.runtime.model import Geometry
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
-from chairpilot.design.log_plots import load_run_log
+from chairpilot.design.report.log_plots import load_run_log
 
 pytest.importorskip("matplotlib")
 

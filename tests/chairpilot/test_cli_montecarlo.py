@@ -138,7 +138,7 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extr
 
 
 def test_a_design_without_the_controller_is_refused(tmp_path, capsys, paper_model):
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.artefact import dump_artefact
 
     bare = tmp_path / "bare.json"

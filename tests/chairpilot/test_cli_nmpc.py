@@ -45,7 +45,7 @@ def test_a_design_without_nmpc_is_refused_in_one_line(tmp_path, capsys, command)
 
 
 def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, capsys):
-    from chairpilot.design.nmpc import nmpc_params, with_nmpc
+    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
 
     d = load_design(TRAINED)
     design = tmp_path / "d.json"
@@ -74,7 +74,7 @@ def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, c
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                     reason="no C compiler")
 def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, capsys):
-    from chairpilot.design.nmpc import nmpc_params, with_nmpc
+    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
 
     d = load_design(TRAINED)
     design = tmp_path / "d.json"

@@ -90,7 +90,7 @@ def test_plot_draws_the_world_and_reads_the_monitor_column(design, tmp_path, cap
     cli.main(["simulate", "--design", design, "--controller", "pid", "--path", "door",
               "--mode", "assist", "--input", f"csv:{stream}", "--world", str(world),
               "--log", str(log), "--out", str(tmp_path / "m.json")])
-    from chairpilot.design.log_plots import load_run_log
+    from chairpilot.design.report.log_plots import load_run_log
     assert "stop" in set(load_run_log(log).monitor)
     assert cli.main(["plot", str(log), "--world", str(world), "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000

@@ -234,7 +234,7 @@ def test_excite_takes_the_encoder_of_the_plant_and_force_replaces_only_its_files
 
 def test_identify_without_a_model_takes_ts_from_the_logs(tmp_path):
     """10 ms logs without --model: the model file says ts = 0.01 (never the paper's 0.02)."""
-    from chairpilot.design.identify import ChairIdentifier, read_experiment, simulate
+    from chairpilot.design.identification.identifier import ChairIdentifier, read_experiment, simulate
     from chairpilot.runtime.excitation import excitation_signal
     from chairpilot.runtime.model import load_model, parse_model
 

@@ -123,9 +123,9 @@ def _run_log(tmp: Path) -> str:
 
 def _library_read(kind: str, path: Path) -> None:
     """The readers whose valid inputs would start a long run: read (and plan) only."""
-    from chairpilot.design.drive_calibration import read_drive_log
-    from chairpilot.design.identify import read_experiment
-    from chairpilot.design.log_plots import load_run_log, summarise
+    from chairpilot.design.calibration.driving import read_drive_log
+    from chairpilot.design.identification.identifier import read_experiment
+    from chairpilot.design.report.log_plots import load_run_log, summarise
     from chairpilot.runtime.model import load_model
     from chairpilot.runtime.trajectory import load_path
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-from chairpilot.design.audit import audit_row, format_table, is_paper_plant, printed_resolution, verdict
-from chairpilot.design.export import build_design
+from chairpilot.design.derivation.audit import audit_row, format_table, is_paper_plant, printed_resolution, verdict
+from chairpilot.design.derivation.export import build_design
 from chairpilot.runtime.model import load_model
 
 

@@ -17,7 +17,7 @@ from rosbag_logs import (BagWriter, drive_log_bag, experiment_bag,  # noqa: E402
 
 from chairpilot.design.bags import (BagError, is_bag, parse_topics, read_drive_bag,  # noqa: E402
                          read_drive_logs, read_experiment_bag)
-from chairpilot.design.drive_calibration import DriveCalibration, DriveLog, simulate_drive_log  # noqa: E402
+from chairpilot.design.calibration.driving import DriveCalibration, DriveLog, simulate_drive_log  # noqa: E402
 from chairpilot.runtime.model import BagJoints, Geometry, load_model  # noqa: E402
 
 TRUE = Geometry(0.3497, 0.3503, 0.53)
@@ -114,7 +114,7 @@ def test_ground_truth_between_stamps_is_interpolated_but_not_across_a_gap(tmp_pa
 
 
 def test_an_identification_bag_gives_the_fit_of_its_csv_log(tmp_path):
-    from chairpilot.design.identify import ChairIdentifier, parse_experiment
+    from chairpilot.design.identification.identifier import ChairIdentifier, parse_experiment
 
     base = load_model()
     rng = np.random.default_rng(1)
@@ -139,7 +139,7 @@ def test_an_identification_bag_gives_the_fit_of_its_csv_log(tmp_path):
 
 def _excite_csv(base, rng, *, seconds: float) -> str:
     """A log of the paper's chair under random steps (exact period-mean outputs)."""
-    from chairpilot.design.identify import simulate
+    from chairpilot.design.identification.identifier import simulate
 
     ts = base.ts
     n = int(round(seconds / ts))
@@ -274,7 +274,7 @@ REAL = Path(__file__).resolve().parents[1] / "data" / "optiodom-logs" / "circula
 def test_a_real_recording_as_a_bag_calibrates_as_its_csv_logs(tmp_path):
     """A motion-capture session (ticks_per_rev 2796.8: wheel angles become fractional counts)
     as MCAP bags of joint states in radians and PoseStamped ground truth."""
-    from chairpilot.design.drive_calibration import load_log_model, read_drive_log
+    from chairpilot.design.calibration.driving import load_log_model, read_drive_log
 
     model = REAL / f"{REAL.name}.toml"
     geo = load_log_model(model)

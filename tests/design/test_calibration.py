@@ -1,4 +1,4 @@
-"""Least-squares bidirectional-square calibration (chairpilot.design.calibration) against the simulated chair."""
+"""Least-squares bidirectional-square calibration (chairpilot.design.calibration.square) against the simulated chair."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from chairpilot.design.calibration import (
+from chairpilot.design.calibration.square import (
     Run,
     SquareCalibration,
     closed_form,
@@ -259,7 +259,7 @@ def test_the_jacobian_is_exact_where_the_legs_are_almost_straight():
 
 
 def test_calibration_has_no_sinc_or_ops_of_its_own():
-    import chairpilot.design.calibration as dc
+    import chairpilot.design.calibration.square as dc
     from chairpilot.runtime.numerics import sinc
 
     assert dc.sinc is sinc
@@ -270,7 +270,7 @@ def test_calibration_has_no_sinc_or_ops_of_its_own():
 # --------------------------------------------------------------------------- the runs file records its square
 
 def test_runs_file_metadata_round_trip(tmp_path):
-    from chairpilot.design.calibration import read_runs, read_runs_file
+    from chairpilot.design.calibration.square import read_runs, read_runs_file
     from chairpilot.simulation.bsp import write_runs_csv
 
     res = bidirectional_square(TRUE, NOMINAL, side=2.0, runs=1, record=False)
@@ -284,7 +284,7 @@ def test_runs_file_metadata_round_trip(tmp_path):
 
 
 def test_runs_side_and_nominal_checks():
-    from chairpilot.design.calibration import RunsFile, check_runs_nominal, runs_side
+    from chairpilot.design.calibration.square import RunsFile, check_runs_nominal, runs_side
 
     runs = (Run("cw", 0.0, 0.0), Run("ccw", 0.0, 0.0))
     assert runs_side(RunsFile(runs)) == 8.0
@@ -323,7 +323,7 @@ def test_a_fit_far_beyond_the_scatter_is_refused_where_the_consistency_test_pass
 def test_nominal_geometry_of_a_design_and_a_model(tmp_path):
     from dataclasses import replace
 
-    from chairpilot.design.calibration import design_nominal_geometry, nominal_geometry
+    from chairpilot.design.calibration.square import design_nominal_geometry, nominal_geometry
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.model import load_model
 

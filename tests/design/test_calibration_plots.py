@@ -1,11 +1,11 @@
-"""Calibration figures and tables (chairpilot.design.calibration_plots)."""
+"""Calibration figures and tables (chairpilot.design.calibration.plots)."""
 
 from __future__ import annotations
 
 import pytest
 
-from chairpilot.design.calibration import Run, SquareCalibration
-from chairpilot.design.calibration_plots import (
+from chairpilot.design.calibration.square import Run, SquareCalibration
+from chairpilot.design.calibration.plots import (
     parameter_table,
     parameter_table_markdown,
     square_trajectories_figure,

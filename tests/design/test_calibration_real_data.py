@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from chairpilot.design.calibration import SquareCalibration, closed_form, predict_return, read_runs
+from chairpilot.design.calibration.square import SquareCalibration, closed_form, predict_return, read_runs
 from chairpilot.design.errors import CalibrationError
 from chairpilot.runtime.model import Geometry
 

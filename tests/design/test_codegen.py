@@ -1,4 +1,4 @@
-"""The generated C step (chairpilot.design.codegen, chairpilot codegen): compiles warning-free, replays the
+"""The generated C step (chairpilot.design.codegen.drive_step, chairpilot codegen): compiles warning-free, replays the
 Python runtime's vectors to 1e-12 relative, and covers saturation, rate limits, anti-windup and
 the PID fallback."""
 
@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from chairpilot.design import codegen  # noqa: E402
+from chairpilot.design.codegen.drive_step import drive_step as codegen  # noqa: E402
 from chairpilot.runtime.artefact import dump_artefact, load_design  # noqa: E402
 from chairpilot.runtime.cengine import STEP_IN_EXTRA, STEP_OUT_EXTRA, load_engine  # noqa: E402
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chairpilot.design.comfort import COMFORT_AMPLITUDES, overshoot_pct
-from chairpilot.design.evaluation import comfort_figures, loop_comfort
+from chairpilot.design.control.comfort import COMFORT_AMPLITUDES, overshoot_pct
+from chairpilot.design.control.evaluation import comfort_figures, loop_comfort
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.drive import drive_coeffs
 
@@ -64,7 +64,7 @@ def test_the_sweep_is_the_definition_an_independent_simulation_gives():
 def test_the_pid_search_keeps_a_grid_candidate_with_its_figures(monkeypatch):
     """When the convex refinement misses the bounds, the grid candidate is kept with its own
     comfort figures (the sweep's per-amplitude records are not candidate arrays)."""
-    import chairpilot.design.pid as pid
+    import chairpilot.design.control.pid as pid
 
     d = load_design(REFERENCE)
     real = pid.robust_pid

@@ -1,4 +1,4 @@
-"""chairpilot.design.control_objects: a design's blocks as python-control objects, and back.
+"""chairpilot.design.derivation.control_objects: a design's blocks as python-control objects, and back.
 
 Each block is checked against an independent computation from the artefact (the algebra of
 the decoupling, the difference equations, the runtime's compensator matrices, the design's own
@@ -15,7 +15,7 @@ from chairpilot.runtime.errors import ChairpilotError, ModelError
 from chairpilot.runtime.model import load_model, parse_model
 
 from chairpilot import api
-from chairpilot.design.control_objects import (BLOCKS, blocks, controller_gains, model_from_control,
+from chairpilot.design.derivation.control_objects import (BLOCKS, blocks, controller_gains, model_from_control,
                                     model_text, plant_from_control, to_control)
 
 S = 1j * np.geomspace(0.05, 20.0, 40)  # [rad/s]
@@ -112,7 +112,7 @@ def test_the_loop_margins_are_the_designs_own(design):
 
 
 def test_the_closed_loop_poles_are_those_of_the_pid_design(trained):
-    from chairpilot.design.pid import closed_loop_poles
+    from chairpilot.design.control.pid import closed_loop_poles
 
     for loop, f in (("v", trained.discrete_v), ("w", trained.discrete_w)):
         g = getattr(trained.pid, loop)
@@ -128,7 +128,7 @@ def test_the_closed_loop_poles_are_those_of_the_pid_design(trained):
 def test_the_nn_controller_is_its_linearisation(design):
     from conftest import with_stand_in_controllers
 
-    from chairpilot.design.evaluation import nn_equivalent_gains
+    from chairpilot.design.control.evaluation import nn_equivalent_gains
 
     doc = with_stand_in_controllers(design.to_dict())
     doc.pop("sha256")  # changed: sealed again by check

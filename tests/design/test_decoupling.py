@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chairpilot.design.decoupling import (decouple, frequency_grid, structure_check, symbolic_check,
+from chairpilot.design.derivation.decoupling import (decouple, frequency_grid, structure_check, symbolic_check,
                                triangular_decoupler)
 from chairpilot.design.errors import DesignError
 from chairpilot.runtime.model import load_model

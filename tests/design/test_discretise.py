@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from chairpilot.design import discretise as dz
-from chairpilot.design.decoupling import compensator_entries, decouple, frequency_grid
+from chairpilot.design.derivation import discretise as dz
+from chairpilot.design.derivation.decoupling import compensator_entries, decouple, frequency_grid
 from chairpilot.design.errors import DesignError
-from chairpilot.design.rational import tf
-from chairpilot.design.reduction import reduce
+from chairpilot.design.derivation.rational import tf
+from chairpilot.design.derivation.reduction import reduce
 
 
 def test_zoh_first_order_is_analytic():

@@ -1,4 +1,4 @@
-"""Calibration from driving logs (chairpilot.design.drive_calibration): the log reader, the model file, the
+"""Calibration from driving logs (chairpilot.design.calibration.driving): the log reader, the model file, the
 segments, the odometry model and its Jacobian, the fit on simulated chairs (noise-free, robust
 to outliers and gaps, at the Cramer-Rao bound), and its agreement with the square calibration."""
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chairpilot.design.calibration import Run, SquareCalibration
-from chairpilot.design.drive_calibration import (DriveCalibration, DriveLog, _predict, _steps,
+from chairpilot.design.calibration.square import Run, SquareCalibration
+from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _predict, _steps,
                                       load_log_model, parse_drive_log, read_drive_log,
                                       segment_end_errors, segment_rows)
 from chairpilot.design.errors import CalibrationError

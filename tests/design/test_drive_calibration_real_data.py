@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from chairpilot.design.drive_calibration import (DriveCalibration, load_log_model, read_drive_log,
+from chairpilot.design.calibration.driving import (DriveCalibration, load_log_model, read_drive_log,
                                       segment_end_errors)
 from chairpilot.runtime.model import Geometry
 

@@ -1,4 +1,4 @@
-"""design/evaluation.py: closed-loop matrices, NN linearisation, batched tests, table."""
+"""design/control/evaluation.py: closed-loop matrices, NN linearisation, batched tests, table."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from chairpilot.design.evaluation import (_metrics, closed_loop_matrix, evaluate, format_table,
+from chairpilot.design.control.evaluation import (_metrics, closed_loop_matrix, evaluate, format_table,
                                nn_equivalent_gains, reference_signals, simulate_tests,
                                stability_report, target_check)
-from chairpilot.design.pid import design_pids
-from chairpilot.design.training import NeuralTrainer, as_design
+from chairpilot.design.control.pid import design_pids
+from chairpilot.design.control.training import NeuralTrainer, as_design
 from chairpilot.runtime.artefact import seal, validate
 from chairpilot.runtime.drive import drive_coeffs, nn_forward
 from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
@@ -21,7 +21,7 @@ from chairpilot.simulation.plant import SampledPlant
 
 @pytest.fixture(scope="module")
 def trained(paper_model):
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
 
     doc = build_design(paper_model, n_corners=16, n_samples=8)
     d = as_design(doc)
@@ -154,7 +154,7 @@ def test_evaluate_reports_the_target(trained):
 def test_chair_jerk_is_the_continuous_chairs_second_derivative(trained):
     """The exact jerk at the sample instants agrees with a fine finite difference of the
     continuous chair's speed (the chair's inputs held constant over each period)."""
-    from chairpilot.design.evaluation import chair_jerk
+    from chairpilot.design.control.evaluation import chair_jerk
     from chairpilot.runtime.lti import mimo_tf_to_ss
 
     d = trained
@@ -177,7 +177,7 @@ def test_chair_jerk_is_the_continuous_chairs_second_derivative(trained):
 
 
 def test_commanded_steps_keep_the_runtime_limits(trained):
-    from chairpilot.design.evaluation import commanded_steps
+    from chairpilot.design.control.evaluation import commanded_steps
 
     d = trained
     for j, (test, tg) in enumerate(commanded_steps(d).items()):
@@ -194,8 +194,8 @@ def test_commanded_steps_keep_the_runtime_limits(trained):
 def test_comfort_report_measures_the_overshoot_of_both_steps(trained):
     """A fast PI pair (large integral gain) overshoots a v step far beyond 10 %: the report
     says so for the raw and the commanded step; the jerk bounds are the model's limits."""
-    from chairpilot.design.bounds import OVERSHOOT_MAX_PCT
-    from chairpilot.design.evaluation import comfort_report, jerk_bounds
+    from chairpilot.design.control.bounds import OVERSHOOT_MAX_PCT
+    from chairpilot.design.control.evaluation import comfort_report, jerk_bounds
 
     d = trained
     base = drive_coeffs(d, "pid")
@@ -212,7 +212,7 @@ def test_comfort_report_measures_the_overshoot_of_both_steps(trained):
 
 
 def test_nn_local_gains_at_zero_are_the_equivalent_pid(trained):
-    from chairpilot.design.evaluation import nn_local_gains
+    from chairpilot.design.control.evaluation import nn_local_gains
 
     nn = trained.nn.v
     g = nn_local_gains(nn.hidden, nn.output, nn.input_scale, np.zeros((1, 3)), trained.ts)[0]
@@ -233,7 +233,7 @@ def test_operating_margins_see_a_gain_that_grows_with_the_error(trained):
     grows many times: the operating-point check finds the larger Ms there."""
     from dataclasses import replace as dc_replace
 
-    from chairpilot.design.evaluation import nn_operating_margins
+    from chairpilot.design.control.evaluation import nn_operating_margins
     from chairpilot.runtime.artefact import NeuralLoop
 
     d = trained

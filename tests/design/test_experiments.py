@@ -1,4 +1,4 @@
-"""Experiments of the main job (chairpilot.design.experiments), short versions."""
+"""Experiments of the main job (chairpilot.design.report.experiments), short versions."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from chairpilot.design import experiments as ex
+from chairpilot.design.report import experiments as ex
 from chairpilot.runtime.model import Geometry, load_model
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from chairpilot.design.errors import DesignError
-from chairpilot.design.export import build_design, export_design
+from chairpilot.design.derivation.export import build_design, export_design
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.model import load_model
 
@@ -84,7 +84,7 @@ def test_the_writer_builds_the_records_the_loader_reads(paper_model, tmp_path):
     from chairpilot.runtime.artefact import DriveDesign, Feedforward, seal, validate
     from chairpilot.runtime.schema import thaw_json
 
-    from chairpilot.design.export import design_record
+    from chairpilot.design.derivation.export import design_record
 
     record = design_record(paper_model, **SMALL)
     assert isinstance(record, DriveDesign) and record.sha256 is None

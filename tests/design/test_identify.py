@@ -1,4 +1,4 @@
-"""chairpilot.design.identify: the chair's 2x2 model from experiments on the simulated chair.
+"""chairpilot.design.identification.identifier: the chair's 2x2 model from experiments on the simulated chair.
 
 The logs come from the real runner (chairpilot.runtime.excite) on the simulated chair (encoder
 quantisation; 1 % measurement noise on each wheel's increment; for the chair that is not the
@@ -29,8 +29,8 @@ from chairpilot.runtime.model import Plant, Uncertainty, load_model, parse_model
 from chairpilot.simulation.family import PlantFamily
 from chairpilot.simulation.sim_chair import SimChair
 
-import chairpilot.design.identify as identify
-from chairpilot.design.identify import (ChairIdentifier, IdentificationError, family_covers, fit_percent,
+import chairpilot.design.identification.identifier as identify
+from chairpilot.design.identification.identifier import (ChairIdentifier, IdentificationError, family_covers, fit_percent,
                              parse_experiment, period_mean_filter, read_experiment,
                              sample_filter, simulate)
 
@@ -412,7 +412,7 @@ def test_slow_paper_round_trip_through_the_design(paper_model, tmp_path):
     within 1 %, the discrete v and w loops' coefficients within 0.1 %, the same reduced order
     of P_D22 (measured: 0.3 %, 0.5 %, 0.013 %; the compensator's discretisation, a tie-break on
     measured decoupling, may differ)."""
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
 
     logs = experiments(tmp_path, paper_model, [paper_model.plant] * 4, duration=60.0, seed=0)
     ident = ChairIdentifier().fit([read_experiment(p) for p in logs])
@@ -442,8 +442,8 @@ def test_slow_design_from_the_identified_chair_tracks_the_square_on_the_true_cha
     loses -- the integrated error -- the NN missed it at 3.7 cm whichever model it came from).
     """
     from chairpilot.runtime.artefact import dump_artefact
-    from chairpilot.design.acceptance import train_design
-    from chairpilot.design.export import build_design
+    from chairpilot.design.control.acceptance import train_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.simulation.harness import simulate_run
 
     plants = load_plants(true_chair, 4, seed=0)

@@ -1,4 +1,4 @@
-"""chairpilot.design.log_plots: a run log read, validated, summarised and drawn; docs/log.md covers every
+"""chairpilot.design.report.log_plots: a run log read, validated, summarised and drawn; docs/log.md covers every
 column, flag, state and mode the runtime writes."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
-from chairpilot.design.log_plots import (CHORD_SPACING, CHORD_TOLERANCE, REQUIRED_COLUMNS, cross_track,
+from chairpilot.design.report.log_plots import (CHORD_SPACING, CHORD_TOLERANCE, REQUIRED_COLUMNS, cross_track,
                               flag_label, load_run_log, log_figure, log_page_html, path_figure,
                               png_bytes, reference_polyline, signals_figure, summarise,
                               write_log_plot)

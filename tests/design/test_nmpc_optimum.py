@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("casadi")
 pytest.importorskip("scipy")
 
-from chairpilot.design.nmpc import nmpc_params, optimal_plan, plan_cost, sampled_lag  # noqa: E402
+from chairpilot.design.control.nmpc import nmpc_params, optimal_plan, plan_cost, sampled_lag  # noqa: E402
 from chairpilot.runtime.artefact import load_design  # noqa: E402
 from chairpilot.runtime.nmpc import (feasible_previous, initial_state, nmpc_cold, nmpc_solve,  # noqa: E402
                           reference_horizon, unwrap_to)
@@ -103,7 +103,7 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
 def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
     """chairpilot codegen --tracker nmpc's C gives the numpy scheme's plan on its recorded
     vectors (a closed loop with limits active) to 1e-9."""
-    from chairpilot.design.nmpc_codegen import generate_nmpc
+    from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.nmpc_engine import load_nmpc_engine
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))

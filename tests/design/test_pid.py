@@ -1,4 +1,4 @@
-"""design/pid.py: root-locus and robust (cvxpy) PID baselines on the real decoupled design."""
+"""design/control/pid.py: root-locus and robust (cvxpy) PID baselines on the real decoupled design."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from chairpilot.design.errors import TrainingError
-from chairpilot.design.pid import (MS_MAX, ZETA_MIN, _c_basis, channel_responses, closed_loop_poles,
+from chairpilot.design.control.pid import (MS_MAX, ZETA_MIN, pid_basis, channel_responses, closed_loop_poles,
                         design_pids, pid_tf, robust_pid, root_locus_pid)
-from chairpilot.design.training import as_design
+from chairpilot.design.control.training import as_design
 from chairpilot.simulation.family import design_family, family_plants
 
 
 @pytest.fixture(scope="module")
 def design(paper_model):
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
 
     return as_design(build_design(paper_model, n_corners=16, n_samples=8))
 
@@ -70,7 +70,7 @@ def test_robust_design_bounds_the_sensitivity_on_every_family_plant(design, pids
                            include_nominal=True)
     w = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 300)
     P = channel_responses(design, plants, w)
-    basis = _c_basis(w, design.ts)
+    basis = pid_basis(w, design.ts)
     for j, k in enumerate(("v", "w")):
         g = pids["designs"]["robust_cvxpy"][k]
         C = basis @ np.array([g["kp"], g["ki"], g["kd"]])
@@ -113,11 +113,11 @@ def test_design_pids_section_shape(pids):
 
 def test_comfort_design_meets_the_comfort_bounds_on_the_runtime_loop(design, pids, free_pids):
     """The chosen pair, simulated by the runtime's drive step with the design's feed-forward,
-    meets the comfort bounds of chairpilot.design.bounds; the free robust design does not (v overshoot),
+    meets the comfort bounds of chairpilot.design.control.bounds; the free robust design does not (v overshoot),
     and the comfort one keeps the integral-action floor."""
-    from chairpilot.design.bounds import INTEGRAL_TIME_MAX_S, OVERSHOOT_MAX_PCT
-    from chairpilot.design.evaluation import loop_comfort
-    from chairpilot.design.pid import pid_pair_coeffs
+    from chairpilot.design.control.bounds import INTEGRAL_TIME_MAX_S, OVERSHOOT_MAX_PCT
+    from chairpilot.design.control.evaluation import loop_comfort
+    from chairpilot.design.control.pid import pid_pair_coeffs
 
     chosen = pid_pair_coeffs(design, pids["v"], pids["w"])
     free = pid_pair_coeffs(design, free_pids["v"], free_pids["w"])
@@ -135,7 +135,7 @@ def test_comfort_design_meets_the_comfort_bounds_on_the_runtime_loop(design, pid
 
 def test_batched_root_locus_equals_the_polynomial_roots(design):
     """The vectorised locus (companion matrices) gives the poles of closed_loop_poles."""
-    from chairpilot.design.pid import _locus_poles
+    from chairpilot.design.control.pid import _locus_poles
 
     f = design.discrete_v
     kp, ki = np.array([0.3, 1.2, 2.5]), np.array([0.4, 1.5, 3.0])

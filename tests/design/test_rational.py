@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from chairpilot.design import rational as ra
+from chairpilot.design.derivation import rational as ra
 
 PTS = np.array([0.3 + 0.7j, 1.9 - 0.2j, -0.4 + 2.5j, 5.0 + 0.0j])
 

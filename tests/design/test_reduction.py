@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from chairpilot.design.decoupling import decouple
+from chairpilot.design.derivation.decoupling import decouple
 from chairpilot.design.errors import DesignError
-from chairpilot.design.rational import tf
-from chairpilot.design.reduction import balanced_truncation, reduce, reduction_error
+from chairpilot.design.derivation.rational import tf
+from chairpilot.design.derivation.reduction import balanced_truncation, reduce, reduction_error
 
 
 def test_paper_p22_reduces_to_second_order_with_exact_dc(paper_model):

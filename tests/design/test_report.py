@@ -1,4 +1,4 @@
-"""The design report (chairpilot.design.report, chairpilot.design.report_figures, chairpilot.commands.report).
+"""The design report (chairpilot.design.report.document, chairpilot.design.report.figures, chairpilot.commands.report).
 
 The default tests render a quick report with stand-in controllers (no training, a tiny Monte
 Carlo) and check the page: sections, images, data files, artefacts, no external resources.
@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from conftest import with_stand_in_controllers
-from chairpilot.design import experiments as ex
-from chairpilot.design import report as rp
+from chairpilot.design.report import experiments as ex
+from chairpilot.design.report import document as rp
 
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = ROOT / "reports" / "reference"
@@ -119,7 +119,7 @@ def test_page_is_self_contained(quick_report):
 
 
 def test_artefacts_of_the_run_are_written_and_valid(quick_report):
-    from chairpilot.design.calibration import read_runs
+    from chairpilot.design.calibration.square import read_runs
     from chairpilot.runtime.artefact import load_calibration, load_design
 
     out = quick_report.parent
@@ -256,7 +256,7 @@ def test_reference_key_numbers_match_a_fresh_quick_regeneration(tmp_path):
 # --------------------------------------------------------------------------- figure helpers
 
 def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
-    from chairpilot.design.report_figures import write_data
+    from chairpilot.design.report.figures import write_data
 
     assert write_data(tmp_path, "a", {"t": np.arange(3.0), "y": [1.0, 2.0, 3.0]}) == "a.csv"
     rows = list(csv.reader((tmp_path / "a.csv").open()))
@@ -268,7 +268,7 @@ def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
 
 
 def test_training_figure_writes_png_and_history(tmp_path):
-    from chairpilot.design.report_figures import training_figure
+    from chairpilot.design.report.figures import training_figure
 
     hist = [{"epoch": k, "iae_v": 10.0 / k, "iae_w": 8.0 / k, "weight_change": 0.5 ** k}
             for k in range(1, 8)]
@@ -470,7 +470,7 @@ def test_identification_section_shows_outputs_bode_and_fit_table(quick_report):
     between experiments): measured vs simulated outputs on the validation log, Bode plots of
     the identified entries with the family band, the fit table; the model file it wrote is one
     ``design`` accepts."""
-    from chairpilot.design.identify_report import STUDY_QUICK
+    from chairpilot.design.report.identification import STUDY_QUICK
     from chairpilot.runtime.model import ENTRY_NAMES, load_model
 
     out = quick_report.parent
@@ -501,7 +501,7 @@ def test_identification_section_shows_outputs_bode_and_fit_table(quick_report):
 def test_driving_section_on_the_real_recordings(quick_report):
     """With the recordings on this machine: held-out residuals per segment before/after, the
     parameter table against the published UMBmark / Jung & Chung / OptiOdom values."""
-    from chairpilot.design import drive_calibration_study as dcs
+    from chairpilot.design.report import calibration_study as dcs
 
     if not dcs.recordings_present():
         pytest.skip("the optiodom-logs recordings are not on this machine")
@@ -529,7 +529,7 @@ def test_driving_section_on_the_real_recordings(quick_report):
 def test_driving_section_on_a_simulated_chair_without_the_recordings(tmp_path, monkeypatch):
     """Without the recordings: the simulated chair's logs (``simulate --log``), the page says
     so, the fit on every log recovers the chair's true geometry."""
-    from chairpilot.design import drive_calibration_study as dcs
+    from chairpilot.design.report import calibration_study as dcs
     from chairpilot.runtime.artefact import load_design
 
     monkeypatch.setattr(dcs, "RECORDINGS", tmp_path / "absent" / "optiodom-logs")
@@ -576,7 +576,7 @@ def test_the_physics_check_section_sets_linear_against_physics():
     check could not run."""
     from pathlib import Path
 
-    import chairpilot.design.report as rp
+    import chairpilot.design.report.document as rp
 
     lin = {"completed": True, "max_cross_track_m": 0.01, "final_position_error_m": 0.002,
            "min_door_clearance_m": None, "min_speed_mps": -0.01}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from chairpilot.design import report as rp
+from chairpilot.design.report import document as rp
 from chairpilot.runtime.atomicfile import AtomicDir, OutputError
 
 

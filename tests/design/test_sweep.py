@@ -1,4 +1,4 @@
-"""chairpilot.design.sweep: parameters, grid and seeded samples, the Pareto front, the table (no
+"""chairpilot.design.control.sweep: parameters, grid and seeded samples, the Pareto front, the table (no
 simulation here; the whole sweep is tested through ``chairpilot sweep``)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import io
 
 import pytest
 
-from chairpilot.design.sweep import (PARAMETERS, SweepError, grid_points, pareto_mask, parse_parameter,
+from chairpilot.design.control.sweep import (PARAMETERS, SweepError, grid_points, pareto_mask, parse_parameter,
                           sample_points, table_csv)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from chairpilot.design.task_acceptance import DOOR_MIN_CLEARANCE_M, task_acceptance
+from chairpilot.design.control.task_acceptance import DOOR_MIN_CLEARANCE_M, task_acceptance
 from chairpilot.runtime.artefact import Acceptance, dump_artefact, load_design
 from chairpilot.runtime.model import Footprint
 
@@ -78,7 +78,7 @@ def test_simulate_runs_an_unaccepted_design_with_a_warning(design, tmp_path, cap
 
 
 def test_the_report_shows_the_acceptance_and_the_comfort_sweep():
-    from chairpilot.design.report import _acceptance_html, _comfort_sweep_html
+    from chairpilot.design.report.document import _acceptance_html, _comfort_sweep_html
 
     d = load_design(Path(__file__).resolve().parents[1] / "data" / "drive"
                     / "bounded_design.json")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chairpilot.design.tracker_design import optimise_tracker, tracker_choice
+from chairpilot.design.control.tracker import optimise_tracker, tracker_choice
 from chairpilot.runtime.artefact import load_design
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
@@ -26,7 +26,7 @@ def test_which_gains_and_why():
 
 
 def test_design_records_the_tracker_choice(paper_model, tmp_path):
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
 
     doc = build_design(paper_model, n_corners=4, n_samples=2, tracker="paper")
     assert doc["tracker_design"]["method"] == "paper"

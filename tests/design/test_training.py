@@ -1,4 +1,4 @@
-"""design/training.py: the episode method (default) and the online method of NNC_v / NNC_w."""
+"""design/control/training.py: the episode method (default) and the online method of NNC_v / NNC_w."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ import pytest
 from pathlib import Path
 
 from chairpilot.design.errors import TrainingError
-from chairpilot.design.training import (HIDDEN_SIZES, NeuralTrainer, as_design, episode_function,
+from chairpilot.design.control.training import (HIDDEN_SIZES, NeuralTrainer, as_design, episode_function,
                              excitation, hf_gain_bound, local_hf_gain, training_references)
-from chairpilot.design.bounds import MS_MAX, MS_TOLERANCE
+from chairpilot.design.control.bounds import MS_MAX, MS_TOLERANCE
 from chairpilot.runtime.artefact import seal, validate
 
 
 @pytest.fixture(scope="module")
 def design(paper_model):
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
 
     return as_design(build_design(paper_model, n_corners=16, n_samples=8))
 
@@ -75,7 +75,7 @@ def test_plateau_criterion_of_the_online_method():
 def test_the_papers_rule_does_not_converge_when_its_cost_keeps_moving(design):
     """The paper's rule (constant rate 0.015): the criterion sees the closed-loop cost drift
     and reports the cap; the previous weight-change test passed after 2 epochs."""
-    from chairpilot.design.acceptance import TRAINING_METHODS
+    from chairpilot.design.control.acceptance import TRAINING_METHODS
 
     tr = NeuralTrainer(seed=0, progress=False, **{**TRAINING_METHODS["paper"], "epoch_s": 8.0,
                                                   "max_epochs": 4, "patience": 2,
@@ -120,7 +120,7 @@ def test_training_mirrors_the_runtime_online_rule(design):
     from chairpilot.simulation.plant import SampledPlant
 
     tr = NeuralTrainer(seed=1, gradient="paper", learning_rate=0.5, progress=False)
-    from chairpilot.design.training import gradient_function
+    from chairpilot.design.control.training import gradient_function
 
     scales = tr.input_scales(design)
     plant = SampledPlant.from_plant(design.plant, design.ts, u_max=design.limits.u_max)
@@ -187,7 +187,7 @@ def _episode(**kw) -> NeuralTrainer:
 
 
 def _family_check(design, tr):
-    from chairpilot.design.evaluation import nn_equivalent_gains, stability_report
+    from chairpilot.design.control.evaluation import nn_equivalent_gains, stability_report
     from chairpilot.simulation.family import design_family, family_plants
 
     gains = tuple(nn_equivalent_gains(*tr.weights_[k], tr.input_scale_[k], design.ts)
@@ -233,7 +233,7 @@ def test_episode_training_is_seeded_and_learns(design):
 def test_episode_loss_equals_the_runtime_simulation(design):
     """The CasADi episode (the training's model of the loop, anti-windup hold included) is the
     runtime's drive step on the chair (chairpilot.simulation.drive_loop), for a stack of plants."""
-    from chairpilot.design.training import (LOOPS, _plant_values, _row_structure, episode_losses,
+    from chairpilot.design.control.training import (LOOPS, _plant_values, _row_structure, episode_losses,
                                  loop_feedforward)
     from chairpilot.simulation.drive_loop import DriveLoop, drive_loop_init, drive_loop_step
     from chairpilot.simulation.family import design_family, family_plants
@@ -310,7 +310,7 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
     import casadi as ca
     from dataclasses import replace
 
-    from chairpilot.design.training import SymbolicDriveState, symbolic_drive_step
+    from chairpilot.design.control.training import SymbolicDriveState, symbolic_drive_step
     from chairpilot.runtime.drive import drive_init, drive_step
 
     rng = np.random.default_rng(11 if controller == "nn" else 12)
@@ -372,7 +372,7 @@ def test_local_hf_gain_bounds_every_local_linearisation():
 
 
 def test_hf_bound_is_the_robust_pid_one(design):
-    from chairpilot.design.pid import root_locus_pid
+    from chairpilot.design.control.pid import root_locus_pid
 
     f = design.discrete_v
     rl = root_locus_pid(f.b, f.a, design.ts)
@@ -381,7 +381,7 @@ def test_hf_bound_is_the_robust_pid_one(design):
 
 
 def test_references_cover_steps_ramps_and_both_signs(design):
-    from chairpilot.design.evaluation import commanded_steps
+    from chairpilot.design.control.evaluation import commanded_steps
 
     r = training_references(design, 0, n_steps=150)
     lim = design.limits
@@ -414,7 +414,7 @@ def test_default_episode_training_meets_the_target_for_five_seeds(design, seed):
     the network's starts AND the family plants the PID is synthesised and both are checked on,
     as benchmarks/bench_training.py runs it; with the plants of seed 0 for every network seed,
     step v measured 1.06-1.12)."""
-    from chairpilot.design.acceptance import train_design
+    from chairpilot.design.control.acceptance import train_design
 
     doc, res = train_design(design, seed=seed, trainer=NeuralTrainer(seed=seed, progress=False),
                             n_corners=64, n_samples=32)
@@ -452,8 +452,9 @@ def test_met_operating_points_become_constraints(design):
     """The operating points the pair meets in the nonlinear runs: the largest local sensitivity
     peak there is found, and once the worst points are added to a loop's constraints, a network
     whose peak there exceeds the bound is infeasible (while it is feasible without them)."""
-    from chairpilot.design.pid import channel_responses, root_locus_pid
-    from chairpilot.design.training import LOOPS, hf_gain_bound
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.design.control.training import LOOPS, hf_gain_bound
     from chairpilot.runtime.artefact import load_design
     from chairpilot.simulation.plant import SampledPlant
 
@@ -481,11 +482,11 @@ def test_met_operating_points_become_constraints(design):
     h, o = weights[name]
     wv = np.concatenate([h.ravel(order="F"), o])
     # the peak reported is the peak at the worst point returned (training plants, fine grid)
-    from chairpilot.design.evaluation import nn_local_gains
-    from chairpilot.design.pid import _c_basis
+    from chairpilot.design.control.evaluation import nn_local_gains
+    from chairpilot.design.control.frequency import pid_basis
 
     def peak(points, P, grid):
-        g = nn_local_gains(h, o, scales[name], points, design.ts) @ _c_basis(grid, design.ts).T
+        g = nn_local_gains(h, o, scales[name], points, design.ts) @ pid_basis(grid, design.ts).T
         return np.max(1.0 / np.abs(1.0 + P[None, :, j] * g[:, None, :]), axis=(1, 2))
 
     assert peak(f["worst"][:1], ctx["P_fine"], w_fine)[0] == pytest.approx(f["max_ms"])

@@ -2,11 +2,11 @@
 
 import pytest
 
-from chairpilot.design import discretise as dz
-from chairpilot.design.decoupling import decouple
+from chairpilot.design.derivation import discretise as dz
+from chairpilot.design.derivation.decoupling import decouple
 from chairpilot.design.errors import DesignError
-from chairpilot.design.reduction import reduce
-from chairpilot.design.verify import family_report, is_minimum_phase, is_stable, require_passed, verify
+from chairpilot.design.derivation.reduction import reduce
+from chairpilot.design.derivation.verify import family_report, is_minimum_phase, is_stable, require_passed, verify
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_destabilising_loop_gain_fails_family_and_nominal(parts):
 
 
 def test_stability_predicates():
-    from chairpilot.design.rational import tf
+    from chairpilot.design.derivation.rational import tf
     assert is_stable(tf([1.0], [1.0, 2.0])) and not is_stable(tf([1.0], [1.0, -2.0]))
     assert is_minimum_phase(tf([1.0, 1.0], [1.0, 2.0]))
     assert not is_minimum_phase(tf([1.0, -1.0], [1.0, 2.0]))

@@ -75,7 +75,7 @@ def _physics(model):
 
 def _serial(model):
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.simulation.emulators.serial import Emulator
     from chairpilot.hw_io.serial_chair import SerialChair
 
     emu = Emulator.from_model(model).start()
@@ -86,7 +86,7 @@ def _serial(model):
 def _whill(model):
     pytest.importorskip("serial")
     from chairpilot.hw_io.whill import WhillChair
-    from chairpilot.hw_io.whill_emulator import WhillEmulator
+    from chairpilot.simulation.emulators.whill import WhillEmulator
 
     emu = WhillEmulator.from_model(model).start()
     chair = WhillChair(emu.path, ts=TS, ticks_per_rev=model.geometry.ticks_per_rev,
@@ -112,7 +112,7 @@ def _odrive(model):
 
     try:
         from chairpilot.hw_io.odrive import OdriveChair, OdriveSettings
-        from chairpilot.hw_io.odrive_emulator import OdriveEmulator
+        from chairpilot.simulation.emulators.odrive import OdriveEmulator
     except ImportError as exc:
         pytest.skip(f"the ODrive backend or its emulator is missing: {exc}")
     channel = "conformance-" + uuid.uuid4().hex

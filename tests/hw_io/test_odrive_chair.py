@@ -22,7 +22,7 @@ can = pytest.importorskip("can")
 from chairpilot.hw_io.base import Backend, Command  # noqa: E402
 from chairpilot.hw_io.errors import HardwareError  # noqa: E402
 from chairpilot.hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings, OdriveState  # noqa: E402
-from chairpilot.hw_io.odrive_emulator import OdriveEmulator  # noqa: E402
+from chairpilot.simulation.emulators.odrive import OdriveEmulator  # noqa: E402
 from chairpilot.runtime.errors import ChairpilotError, ModelError  # noqa: E402
 
 TS = 0.02

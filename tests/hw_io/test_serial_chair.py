@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("serial")
 
 from chairpilot.hw_io.base import Command  # noqa: E402
-from chairpilot.hw_io.emulator import Emulator  # noqa: E402
+from chairpilot.simulation.emulators.serial import Emulator  # noqa: E402
 from chairpilot.hw_io.errors import HardwareError  # noqa: E402
 from chairpilot.hw_io.protocol import STATUS_WATCHDOG_TRIPPED, Hello, encode_frame  # noqa: E402
 from chairpilot.hw_io.serial_chair import SerialChair, SerialState  # noqa: E402
@@ -227,7 +227,7 @@ def test_read_returns_the_newest_of_a_burst_then_invalid(paper_model):
     """Frames that arrived during the whole previous period are all decoded and the newest is
     returned (none counted lost); the next read, with nothing new, waits at most the read
     time-out and is invalid."""
-    from chairpilot.hw_io.emulator import ChairDevice
+    from chairpilot.simulation.emulators.serial import ChairDevice
     from chairpilot.simulation.sim_chair import SimChair
 
     master, slave = os.openpty()
@@ -289,7 +289,7 @@ def test_a_device_streaming_slower_than_the_loop_is_refused(paper_model, device_
     """H7: the DeviceInfo's frame period is checked against the design's period T: a device
     streaming slower than T would leave the loop without measurements; faster is fine (the
     backend returns the newest frame of each period)."""
-    from chairpilot.hw_io.emulator import ChairDevice
+    from chairpilot.simulation.emulators.serial import ChairDevice
     from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=device_ts)

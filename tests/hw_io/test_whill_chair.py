@@ -13,7 +13,7 @@ import pytest
 from chairpilot.hw_io.base import Command
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.hw_io.whill import COMMAND_TIMEOUT_NOTE, WhillChair, WhillSettings, WhillState
-from chairpilot.hw_io.whill_emulator import WhillEmulator
+from chairpilot.simulation.emulators.whill import WhillEmulator
 from chairpilot.runtime.errors import ChairpilotError, ModelError
 from chairpilot.runtime.model import load_model, parse_model
 

@@ -121,7 +121,7 @@ def test_out_of_range_commands_are_refused(bad):
 
 def _emulated_data_set_1(**device_kwargs) -> tuple[bytes, object]:
     """One data set 1 of the emulated chair after 1.5 s of SetJoystick(60, 30)."""
-    from chairpilot.hw_io.whill_emulator import WhillDevice
+    from chairpilot.simulation.emulators.whill import WhillDevice
     from chairpilot.runtime.model import load_model
 
     dev = WhillDevice.from_model(load_model(), powered=True, **device_kwargs)
@@ -168,7 +168,7 @@ def test_old_firmware_data_set_1_has_length_30_and_no_time_stamp():
 
 
 def test_power_on_notice_is_dispatched_by_the_sdk(sdk):
-    from chairpilot.hw_io.whill_emulator import WhillDevice
+    from chairpilot.simulation.emulators.whill import WhillDevice
     from chairpilot.runtime.model import load_model
 
     dev = WhillDevice.from_model(load_model())

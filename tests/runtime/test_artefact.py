@@ -25,7 +25,7 @@ N_MUTATIONS = 200
 
 @pytest.fixture(scope="module")
 def valid(tmp_path_factory):
-    from chairpilot.design.export import export_design
+    from chairpilot.design.derivation.export import export_design
     from chairpilot.runtime.model import load_model
 
     path = tmp_path_factory.mktemp("art") / "design.json"

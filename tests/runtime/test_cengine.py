@@ -36,7 +36,7 @@ def design(paper_model, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sources(design, tmp_path_factory):
-    codegen = pytest.importorskip("chairpilot.design.codegen")
+    codegen = pytest.importorskip("chairpilot.design.codegen.drive_step")
     d = tmp_path_factory.mktemp("src")
     codegen.generate(design, "nn", d, n_vectors=20)
     return d

@@ -150,7 +150,7 @@ def test_online_update_uses_the_gradient_of_the_previous_step(chair):
 
 def test_numpy_gradient_equals_casadi_gradient_used_in_training():
     pytest.importorskip("casadi")
-    from chairpilot.design.training import gradient_function
+    from chairpilot.design.control.training import gradient_function
 
     rng = np.random.default_rng(1)
     for nh in (4, 5):

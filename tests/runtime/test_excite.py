@@ -270,7 +270,7 @@ def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     on a simulated clock: the call sequence of the simulation, through the protocol -- the
     same log to float32 set-point precision (a rare missed frame under load ends it early)."""
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.simulation.emulators.serial import Emulator
     from chairpilot.hw_io.serial_chair import SerialChair
 
     sig = _signal(paper_model, duration=16.0)

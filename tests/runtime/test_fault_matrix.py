@@ -213,7 +213,7 @@ WHILL_FAULTS = {  # kind: (words of the cause, detection allowance [s])
 def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     pytest.importorskip("serial")
     from chairpilot.hw_io.whill import WhillChair
-    from chairpilot.hw_io.whill_emulator import WhillEmulator
+    from chairpilot.simulation.emulators.whill import WhillEmulator
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import load_model
     from chairpilot.simulation.harness import serial_run, task_failure

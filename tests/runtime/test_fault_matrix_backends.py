@@ -65,7 +65,7 @@ def _control_faults(fault: str):
 @pytest.mark.parametrize("fault", FAULTS)
 def test_serial_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import Emulator
+    from chairpilot.simulation.emulators.serial import Emulator
     from chairpilot.simulation.harness import serial_run
 
     enc = [(fault, T_FAULT)] if fault.startswith("encoder") else []
@@ -96,7 +96,7 @@ def test_serial_emulator_faults_stop_in_budget(fault):
 def test_whill_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
     from chairpilot.hw_io.whill import WhillChair
-    from chairpilot.hw_io.whill_emulator import WhillEmulator
+    from chairpilot.simulation.emulators.whill import WhillEmulator
     from chairpilot.simulation.harness import serial_run
 
     emu = WhillEmulator.from_model(load_model(), lockstep=True, faults=[(fault, T_FAULT)])
@@ -130,7 +130,7 @@ def test_whill_emulator_faults_stop_in_budget(fault):
 def test_odrive_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("can")
     from chairpilot.hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings
-    from chairpilot.hw_io.odrive_emulator import OdriveEmulator
+    from chairpilot.simulation.emulators.odrive import OdriveEmulator
     from chairpilot.runtime.loop import make_loop_config, run_loop
 
     m = load_model()

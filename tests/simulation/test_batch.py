@@ -27,7 +27,7 @@ from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, 
 def design(tmp_path_factory, paper_model):
     """A verified design with the design stage's reference PI pair as ``pid`` and small seeded
     random weights as ``nn`` (no training: fast and independent of it)."""
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.artefact import dump_artefact
 
     doc = with_stand_in_controllers(build_design(paper_model), seed=0)

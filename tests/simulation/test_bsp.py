@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from chairpilot.design.calibration import predict_return
+from chairpilot.design.calibration.square import predict_return
 from chairpilot.simulation.bsp import bidirectional_square, drive_square, write_runs_csv
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.model import Geometry

@@ -22,7 +22,7 @@ pytest.importorskip("distributed")
 @pytest.fixture(scope="module")
 def design(tmp_path_factory, paper_model):
     """A verified design with stand-in controllers (no training: fast)."""
-    from chairpilot.design.export import build_design
+    from chairpilot.design.derivation.export import build_design
     from chairpilot.runtime.artefact import dump_artefact
 
     doc = with_stand_in_controllers(build_design(paper_model), seed=0)

@@ -201,7 +201,7 @@ def test_run_serial_refuses_a_device_with_another_encoder(capsys, tmp_path, pape
     """The odometry geometry's encoder (ticks_per_rev, counter_bits) is passed to the serial
     backend: a device reporting another encoder is refused at start-up, one line, exit 2."""
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
     from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=paper_model.ts, ticks_per_rev=1024)
@@ -507,7 +507,7 @@ def test_run_serial_refuses_a_device_streaming_slower_than_the_design(capsys, tm
     ts (20 ms): refused at start-up, one line, exit 2, nothing written, the chair never
     enabled; ``--baud`` reaches the backend."""
     pytest.importorskip("serial")
-    from chairpilot.hw_io.emulator import ChairDevice, Emulator
+    from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
     from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice(SimChair.from_model(paper_model), ts=0.04)

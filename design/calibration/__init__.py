@@ -1,0 +1,1 @@
+"""Odometry calibration: the bidirectional square and calibration from driving."""

@@ -1,0 +1,1 @@
+"""Generated C: the drive step and the NMPC step."""

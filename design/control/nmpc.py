@@ -1,0 +1,240 @@
+"""The NMPC tracker's design: the drive-level lag, the parameters, the optimum (CasADi + Ipopt).
+
+* :func:`fit_lag` fits each drive loop's closed-loop response (target -> measured, the design's
+  controller on the nominal sampled chair, :mod:`chairpilot.simulation.drive_loop`) with a second-order lag
+  ``y'' = wn^2 (u - y) - 2 zeta wn y'`` sampled with a zero-order hold (scipy least squares);
+* :func:`nmpc_params` gives the frozen :class:`chairpilot.runtime.nmpc.NmpcParams` of a design (horizon,
+  tolerances, the chair's limits, the solver's fixed iteration count) and :func:`with_nmpc`
+  the design with them as ``tracker.nmpc``;
+* :func:`optimal_plan` solves the same optimal-control problem to convergence (Opti, multiple
+  shooting, Ipopt): the reference against which the runtime's fixed-iteration scheme is
+  checked (tests).
+
+The runtime scheme itself (numpy) is :mod:`chairpilot.runtime.nmpc`; its generated C is built in
+:mod:`chairpilot.design.codegen.drive_step`. casadi and scipy are imported inside the functions that need them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from chairpilot.runtime.artefact import DriveDesign, PidPair
+from chairpilot.runtime.drive import drive_coeffs
+from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
+                          NmpcWeights, feasible_previous)
+
+from chairpilot.design.errors import DesignError
+
+__all__ = ["DEFAULT_HORIZON", "fit_lag", "sampled_lag", "nmpc_params", "with_nmpc",
+           "optimal_plan", "plan_cost"]
+
+DEFAULT_HORIZON = 20  # 0.4 s at 20 ms
+
+
+def sampled_lag(wn: float, zeta: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A (2, 2), b (2,)) of ``y'' = wn^2 (u - y) - 2 zeta wn y'`` behind a zero-order hold."""
+    from scipy.linalg import expm
+
+    ac = np.array([[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]])
+    bc = np.array([[0.0], [wn * wn]])
+    m = np.zeros((3, 3))
+    m[:2, :2], m[:2, 2:] = ac, bc
+    e = expm(m * ts)
+    return e[:2, :2], e[:2, 2]
+
+
+def _lag_response(wn: float, zeta: float, ts: float, u: np.ndarray) -> np.ndarray:
+    a, b = sampled_lag(wn, zeta, ts)
+    x = np.zeros(2)
+    y = np.empty(len(u))
+    for k in range(len(u)):
+        y[k] = x[0]
+        x = a @ x + b * u[k]
+    return y
+
+
+def _design_with_pid(design: DriveDesign) -> DriveDesign:
+    """The design's drive loops: its PID pair, or the design stage's reference PI pair."""
+    if design.pid is not None:
+        return design
+    ref = design.verification.extras.get("reference_pi")
+    if ref is None:
+        raise DesignError(f"{design.source}: neither pid nor verification.reference_pi: no "
+                          "drive loop to fit the NMPC's lag to")
+    pid = {"method": "reference_pi", **{k: {"kp": ref[k]["kp"], "ki": ref[k]["ki"], "kd": 0.0}
+                                        for k in ("v", "w")}}
+    return replace(design, pid=PidPair.from_dict(pid, source=design.source, key="pid"))
+
+
+def _targets(limits, ts: float, channel: int) -> np.ndarray:
+    """Test targets for one loop: a rate-limited ramp to 40 % of the limit, hold, back to
+    zero, then a small step (what the supervisor's limiter passes on, and a hard case)."""
+    vmax, amax = (limits.v_max, limits.a_max) if channel == 0 else (limits.w_max,
+                                                                   limits.alpha_max)
+    peak = 0.4 * vmax
+    up = np.arange(0.0, peak, amax * ts)
+    seg = np.concatenate([np.zeros(5), up, np.full(60, peak), up[::-1], np.zeros(60),
+                          np.full(60, 0.1 * vmax), np.zeros(60)])
+    t = np.zeros((len(seg), 2))
+    t[:, channel] = seg
+    return t
+
+
+def fit_lag(design: DriveDesign, controller: str = "pid", *, feedforward: bool = True
+            ) -> tuple[LagModel, LagModel]:
+    """The second-order lags of the v and w loops (see the module docstring).
+
+    Parameters
+    ----------
+    design : a loaded design (``controller`` "nn" needs the trained pair; "pid" uses the
+        design's PID pair, or its reference PI pair before training)
+    feedforward : as the loop runs (:func:`chairpilot.runtime.drive.drive_coeffs`)
+    """
+    from scipy.optimize import least_squares
+
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
+
+    d = _design_with_pid(design) if controller == "pid" else design
+    coeffs = drive_coeffs(d, controller, adapt=False, feedforward=feedforward)
+    plant = SampledPlant.from_plant(d.plant, d.ts, u_max=d.limits.u_max)
+    out = []
+    for ch in (0, 1):
+        tg = _targets(d.limits, d.ts, ch)
+        y = simulate_drive(DriveLoop(coeffs, plant), tg).measured[:, ch]
+        u = tg[:, ch]
+        scale = float(np.max(np.abs(u)))
+
+        def resid(p, u=u, y=y, scale=scale):
+            return (_lag_response(p[0], p[1], d.ts, u) - y) / scale
+        sol = least_squares(resid, x0=[8.0, 0.7], bounds=([0.1, 0.05], [0.5 * math.pi / d.ts,
+                                                                         5.0]))
+        wn, zeta = (float(v) for v in sol.x)
+        a, b = sampled_lag(wn, zeta, d.ts)
+        rms = float(np.sqrt(np.mean(resid(sol.x) ** 2)))
+        out.append(LagModel(a=a, b=b, wn=wn, zeta=zeta, fit_rms=rms))
+    return out[0], out[1]
+
+
+def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = DEFAULT_HORIZON,
+                qp_iterations: int = 12, budget_ms: float | None = None,
+                feedforward: bool = True) -> NmpcParams:
+    """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
+
+    Tolerances: 5 mm cross-track, 5 cm progress, 0.05 rad heading; the command's rates and
+    jerks weighted at the chair's limits; the hard limits are the chair's (``[limits]``, the
+    wheelbase). ``budget_ms`` defaults to half the period.
+    """
+    lim = design.limits
+    lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
+    weights = NmpcWeights(cross_track_m=0.005, progress_m=0.05, heading_rad=0.05,
+                          speed_mps=0.2, turn_rate_radps=0.3, accel_mps2=float(lim.a_max),
+                          angular_accel_radps2=float(lim.alpha_max),
+                          jerk_mps3=float(lim.jerk_max),
+                          angular_jerk_radps3=float(lim.angular_jerk_max), terminal=5.0)
+    limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
+                        alpha_max=float(lim.alpha_max),
+                        wheel_speed_max=float(lim.wheel_speed_max),
+                        half_track=0.5 * float(design.geometry.wheelbase))
+    solver = NmpcSolver(qp_iterations=int(qp_iterations), violation_tol=1e-3,
+                        budget_ms=float(budget_ms) if budget_ms is not None
+                        else 500.0 * float(design.ts))
+    return NmpcParams(horizon=int(horizon), ts=float(design.ts), lag_v=lag_v, lag_w=lag_w,
+                      weights=weights, limits=limits, solver=solver)
+
+
+def with_nmpc(design: DriveDesign, params: NmpcParams) -> DriveDesign:
+    """The design with ``tracker.nmpc`` set (unsealed: write it with ``dump_artefact``)."""
+    return replace(design, sha256=None, tracker=replace(design.tracker, nmpc=params))
+
+
+# --------------------------------------------------------------------------- the optimum
+
+def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2):
+    """The cost's residuals as CasADi expressions (the same as chairpilot.runtime.nmpc's)."""
+    w, n, ts = p.weights, p.horizon, p.ts
+    terms = []
+    for k in range(1, n + 1):
+        f = math.sqrt(w.terminal) if k == n else 1.0
+        xr, yr, thr, vr, wr = (float(v) for v in ref[k])
+        dx, dy = s[0, k] - xr, s[1, k] - yr
+        terms += [f * (-math.sin(thr) * dx + math.cos(thr) * dy) / w.cross_track_m,
+                  f * (math.cos(thr) * dx + math.sin(thr) * dy) / w.progress_m,
+                  f * (s[2, k] - thr) / w.heading_rad,
+                  f * (s[3, k] - vr) / w.speed_mps,
+                  f * (s[5, k] - wr) / w.turn_rate_radps]
+    prev = [ca.DM(u_prev2), ca.DM(u_prev)]
+    cols = prev + [u[:, k] for k in range(n)]
+    scales = ((w.accel_mps2, w.jerk_mps3), (w.angular_accel_radps2, w.angular_jerk_radps3))
+    for k in range(n):
+        a = cols[k + 2] - cols[k + 1]
+        j = cols[k + 2] - 2 * cols[k + 1] + cols[k]
+        for ch in range(NU):
+            terms += [a[ch] / (ts * scales[ch][0]), j[ch] / (ts * ts * scales[ch][1])]
+    return ca.vertcat(*terms)
+
+
+def _model(ca, p: NmpcParams, s, u):
+    ts = p.ts
+    av, bv = ca.DM(p.lag_v.a), ca.DM(p.lag_v.b)
+    aw, bw = ca.DM(p.lag_w.a), ca.DM(p.lag_w.b)
+    lv = ca.mtimes(av, s[3:5]) + bv * u[0]
+    lw = ca.mtimes(aw, s[5:7]) + bw * u[1]
+    return ca.vertcat(s[0] + ts * s[3] * ca.cos(s[2]), s[1] + ts * s[3] * ca.sin(s[2]),
+                      s[2] + ts * s[5], lv, lw)
+
+
+def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1e-10
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The converged optimum of the NMPC problem (multiple shooting, Ipopt).
+
+    Parameters
+    ----------
+    p, s0 (7,), ref (N+1, 5) (theta on s0's turn), u_prev, u_prev2 (2,) as in
+    :func:`chairpilot.runtime.nmpc.nmpc_solve` (u_prev2 defaults to u_prev).
+
+    Returns
+    -------
+    (u (N, 2), s (N+1, 7)).
+    """
+    import casadi as ca
+
+    n, lim = p.horizon, p.limits
+    u_prev = feasible_previous(p, u_prev)
+    u_prev2 = u_prev if u_prev2 is None else np.asarray(u_prev2, float)
+    opti = ca.Opti()
+    s = opti.variable(NX, n + 1)
+    u = opti.variable(NU, n)
+    opti.subject_to(s[:, 0] == ca.DM(np.asarray(s0, float)))
+    for k in range(n):
+        opti.subject_to(s[:, k + 1] == _model(ca, p, s[:, k], u[:, k]))
+        opti.subject_to(opti.bounded(-lim.v_max, u[0, k], lim.v_max))
+        opti.subject_to(opti.bounded(-lim.w_max, u[1, k], lim.w_max))
+        for sign in (1.0, -1.0):
+            opti.subject_to(opti.bounded(-lim.wheel_speed_max,
+                                         u[0, k] + sign * lim.half_track * u[1, k],
+                                         lim.wheel_speed_max))
+        prev = ca.DM(u_prev) if k == 0 else u[:, k - 1]
+        opti.subject_to(opti.bounded(-lim.a_max * p.ts, u[0, k] - prev[0], lim.a_max * p.ts))
+        opti.subject_to(opti.bounded(-lim.alpha_max * p.ts, u[1, k] - prev[1],
+                                     lim.alpha_max * p.ts))
+    r = _residual_terms(ca, p, s, u, np.asarray(ref, float), u_prev, u_prev2)
+    opti.minimize(0.5 * ca.sumsqr(r))
+    opti.set_initial(u, np.tile(u_prev, (n, 1)).T)
+    opti.solver("ipopt", {"print_time": False},
+                {"print_level": 0, "tol": tol, "sb": "yes", "max_iter": 500})
+    sol = opti.solve()
+    return np.asarray(sol.value(u)).T.reshape(n, NU), np.asarray(sol.value(s)).T
+
+
+def plan_cost(p: NmpcParams, s: np.ndarray, u: np.ndarray, ref, u_prev, u_prev2=None) -> float:
+    """The cost of a plan (states s (N+1, 7), commands u (N, 2)) as the optimum measures it."""
+    import casadi as ca
+
+    u_prev = feasible_previous(p, u_prev)
+    u_prev2 = u_prev if u_prev2 is None else np.asarray(u_prev2, float)
+    r = _residual_terms(ca, p, ca.DM(s.T), ca.DM(u.T), np.asarray(ref, float), u_prev, u_prev2)
+    return 0.5 * float(ca.sumsqr(r))

@@ -1,0 +1,1 @@
+"""Identification of a chair's drive model from excitation experiments."""

@@ -1,0 +1,1 @@
+"""The design report of the main job: its experiments, figures and sections."""
