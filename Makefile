@@ -16,8 +16,11 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # the static checks first (fast), then the suite (every module's doctests: tests/test_doctests.py)
+# on up to two processes (pytest-xdist; one on a one-core machine); the tests of one module stay
+# on one worker (--dist loadscope), so a module's fixtures are built once
+TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope
 test: $(STAMP) lint
-	$(PY) -m pytest -q -m "not slow" tests
+	$(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" tests
 
 lint: $(STAMP) dev-tree
 	$(VENV)/bin/ruff check .
