@@ -85,7 +85,6 @@ def test_chair_side_commands_load_neither_the_design_stage_nor_its_libraries(nam
 import os  # noqa: E402
 import shutil  # noqa: E402
 import stat  # noqa: E402
-import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -241,6 +240,15 @@ def _console_script() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "chairpilot.cli"]
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's finished children (not the wall clock: a loaded machine
+    stretches that)."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def test_the_real_commands_refuse_before_any_work(tmp_path):
     """Console script: nothing on stdout, no progress line, well before the work would end."""
     os.mkfifo(tmp_path / "fifo.json")
@@ -249,10 +257,10 @@ def test_the_real_commands_refuse_before_any_work(tmp_path):
     for argv, target in ((_argv("train", tmp_path) + ["--out", str(link)], link),
                          (_argv("simulate", tmp_path) + ["--out", str(tmp_path / "fifo.json")],
                           tmp_path / "fifo.json")):
-        t0 = time.monotonic()
+        cpu0 = _children_cpu_s()
         r = subprocess.run([*_console_script(), *argv], capture_output=True, text=True,
                            timeout=120)
-        elapsed = time.monotonic() - t0
+        elapsed = _children_cpu_s() - cpu0  # CPU time: the same on a busy machine
         assert r.returncode == 2 and r.stdout == "", r.stderr
         assert r.stderr.count("\n") == 1 and f"--out {target}: " in r.stderr
         assert "done in" not in r.stderr and elapsed < 8.0  # training alone takes ~10 s

@@ -45,7 +45,8 @@ def _soak(seconds: float, *, trace_s: float) -> dict:
     mem = np.full(n_max, np.nan)
     t_trace = traj.duration - trace_s
     count = [0]
-    perf = time.perf_counter
+    perf = time.process_time  # CPU time per step: what another process on the machine does
+    # (a loaded machine) does not stretch it, a loop that slows down does
 
     def on_record(rec):
         k = count[0]
@@ -80,7 +81,7 @@ def _check(s: dict, *, max_growth_bytes: float, max_drift: float) -> None:
     # live memory allocated since tracing began: flat after the first third of the window
     growth = float(mem[-1] - mem[len(mem) // 3])
     assert growth < max_growth_bytes, f"memory grew by {growth / 1e3:.0f} kB"
-    # loop time while tracking: the median wall time per step at the end is not above the
+    # loop time while tracking: the median CPU time per step at the end is not above the
     # start's (first and last tenth of the untraced tracking steps)
     ps = s["per_step"]
     q = max(50, len(ps) // 10)
