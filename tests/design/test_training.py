@@ -28,6 +28,7 @@ def _short(**kw) -> NeuralTrainer:
     return NeuralTrainer(**base)
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_seeded_training_is_reproducible(design):
     a = _short(max_epochs=2).fit(design)
     b = _short(max_epochs=2).fit(design)
@@ -38,6 +39,7 @@ def test_seeded_training_is_reproducible(design):
         assert not np.array_equal(a.weights_[k][0], c.weights_[k][0])
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_short_online_training_learns_and_reports_its_convergence(design):
     tr = _short().fit(design)
     # the weights moved far from the small random start, and the closed loop got better
@@ -72,6 +74,7 @@ def test_plateau_criterion_of_the_online_method():
     assert not tr._plateau(flat, live, [True, True, True, False, True, True])[0]
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_the_papers_rule_does_not_converge_when_its_cost_keeps_moving(design):
     """The paper's rule (constant rate 0.015): the criterion sees the closed-loop cost drift
     and reports the cap; the previous weight-change test passed after 2 epochs."""
@@ -86,12 +89,14 @@ def test_the_papers_rule_does_not_converge_when_its_cost_keeps_moving(design):
     assert tr.provenance()["converged"] is False
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_not_converged_is_reported(design):
     tr = _short(max_epochs=1, tol=1e-12).fit(design)
     assert not tr.converged_ and tr.epochs_ == 1
     assert tr.provenance()["converged"] is False
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_to_artefact_shapes_and_it_validates(design):
     tr = _short(max_epochs=2).fit(design)
     nn = tr.to_artefact()
@@ -197,6 +202,7 @@ def _family_check(design, tr):
     return stability_report(design, {"nn": gains}, plants)["nn"]
 
 
+@pytest.mark.slow  # trains
 @pytest.mark.parametrize("seed", [0, 2])
 def test_episode_training_is_stable_on_the_family_for_two_seeds(design, seed):
     tr = _episode(seed=seed).fit(design)
@@ -216,6 +222,9 @@ def test_episode_training_is_stable_on_the_family_for_two_seeds(design, seed):
 
 
 def test_episode_training_is_seeded_and_learns(design):
+    """The default suite's one training (a smoke test of the trainer: one corner, 1 s
+    episodes, 15 iterations); every other training test is slow, and the other tests load the
+    trained designs of tests/data/designs."""
     short = dict(seed=1, max_iter=15, n_train_corners=1, episode_s=1.0)
     a = _episode(**short).fit(design)
     b = _episode(**short).fit(design)
@@ -399,6 +408,7 @@ def test_references_cover_steps_ramps_and_both_signs(design):
     assert jerk <= lim.jerk_max * (1 + 1e-6)
 
 
+@pytest.mark.slow  # trains (the default suite's one training: the episode smoke test)
 def test_guard_failure_is_not_converged(design):
     """An impossible sensitivity bound leaves no feasible start: reported, not exported."""
     tr = _episode(ms_max=1.0001, n_restarts=0, max_iter=5, n_train_corners=1,

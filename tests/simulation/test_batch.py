@@ -64,7 +64,9 @@ def assert_same_bits(got, want, what: str) -> None:
 
 # --------------------------------------------------------------------------- one chair vs batch
 
-@pytest.mark.parametrize("controller", ["pid", "nn"])
+# the PI pair under -m slow (the longest simulation test); its batch is checked against single
+# runs below in the default suite too
+@pytest.mark.parametrize("controller", [pytest.param("pid", marks=pytest.mark.slow), "nn"])
 def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, paper_model, square,
                                                                      controller):
     """The batch engine (kernels with ops=BATCH, 1,000 different plants) against a loop of the

@@ -151,15 +151,14 @@ def test_200_plants_agree_on_the_10_m_square(design, square, cluster, controller
     _same_in_process_and_on_the_cluster(design, square, cluster, controller)
 
 
-def test_metrics_do_not_depend_on_the_chunk_size(design, tiny_path, inproc):
+@pytest.mark.parametrize("controller", ["nn", pytest.param("pid", marks=pytest.mark.slow)])
+def test_metrics_do_not_depend_on_the_chunk_size(design, tiny_path, inproc, controller):
     runs = [run_montecarlo(design, tiny_path, MonteCarloSpec(n_plants=7, seed=2, n_corners=3,
-                                                             controller=c, chunk=k),
+                                                             controller=controller, chunk=k),
                            client=inproc)
-            for c in ("pid", "nn") for k in (1, 3, 7)]
-    for r in runs[1:3]:
+            for k in (1, 3, 7)]
+    for r in runs[1:]:
         assert_same_metrics(runs[0].metrics, r.metrics)
-    for r in runs[4:]:
-        assert_same_metrics(runs[3].metrics, r.metrics)
 
 
 def test_a_chunk_equals_the_batch_engine_on_the_same_plants(design, tiny_path):
