@@ -126,6 +126,8 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
         load_nmpc_engine(tmp_path / "c", other)
 
 
+@pytest.mark.slow  # two door runs (numpy NMPC): the default suite runs NMPC on the door in
+# tests/chairpilot/test_cli_nmpc.py
 def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
     """The closed loop on the simulated chair (lock-step, the budget not enforced): the door
     passes with at most 0.6 x Kanayama's max cross-track and no smaller clearance, no
