@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chairpilot.design.codegen.drive_step import drive_step as codegen
+from chairpilot.design.codegen import drive_step as codegen
 from chairpilot.runtime.artefact import dump_artefact, load_design
 from chairpilot.runtime.cengine import load_engine
 from chairpilot.runtime.drive import drive_init, drive_step

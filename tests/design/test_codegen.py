@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from chairpilot.design.codegen.drive_step import drive_step as codegen  # noqa: E402
+from chairpilot.design.codegen import drive_step as codegen  # noqa: E402
 from chairpilot.runtime.artefact import dump_artefact, load_design  # noqa: E402
 from chairpilot.runtime.cengine import STEP_IN_EXTRA, STEP_OUT_EXTRA, load_engine  # noqa: E402
 
