@@ -1,4 +1,9 @@
-"""Shared fixtures. The real recordings the tests use ship in tests/data (MIT, with their licence)."""
+"""Shared fixtures. The real recordings the tests use ship in tests/data (MIT, with their licence).
+
+Trained designs come from tests/data/designs (made by its make.py): the default suite never
+trains except in one smoke test of the trainer; training runs in the slow tests. Session
+fixtures are per process (per worker under ``pytest -n``): each worker loads its own copy.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,44 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TEST_DATA = ROOT / "tests" / "data"
 UMBMARK_DIR = TEST_DATA / "optiodom-umbmark"
+STORED_DESIGNS = TEST_DATA / "designs"
+REGENERATE = "python tests/data/designs/make.py"
+
+
+def stored_design_path(name: str) -> Path:
+    """tests/data/designs/<name>.json, failing (not skipping) with the command that makes it."""
+    path = STORED_DESIGNS / f"{name}.json"
+    if not path.is_file():
+        pytest.fail(f"tests/data/designs/{name}.json is missing: regenerate it with "
+                    f"`{REGENERATE} {name}`", pytrace=False)
+    return path
+
+
+def load_stored_design(name: str):
+    """The stored design ``name``, loaded and validated by the runtime's loader; a stored
+    design the loader no longer reads fails loudly with the command that regenerates it."""
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.errors import ChairpilotError
+
+    path = stored_design_path(name)
+    try:
+        return load_design(path)
+    except ChairpilotError as e:
+        pytest.fail(f"tests/data/designs/{name}.json is stale ({e}): regenerate it with "
+                    f"`{REGENERATE} {name}`", pytrace=False)
+
+
+@pytest.fixture(scope="session")
+def stored_trained_design_path() -> Path:
+    """``chairpilot design`` + ``chairpilot train`` at their defaults (stored: not retrained)."""
+    load_stored_design("trained")
+    return stored_design_path("trained")
+
+
+@pytest.fixture(scope="session")
+def stored_evaluation_design():
+    """The paper's design with a short episode training and the PID pair (stored)."""
+    return load_stored_design("evaluation")
 
 
 @pytest.fixture

@@ -150,9 +150,11 @@ def test_door_clearance_on_seeded_corner_plants():
 
 
 @pytest.fixture(scope="module")
-def trained(exported, tmp_path_factory) -> Path:
+def trained(stored_trained_design_path, tmp_path_factory) -> Path:
+    """``chairpilot design`` + ``chairpilot train`` at their defaults, stored (made by
+    tests/data/designs/make.py; training itself runs in the slow tests of ``chairpilot train``)."""
     out = tmp_path_factory.mktemp("trained") / "trained.json"
-    ok(cli("train", "--design", exported, "--out", out, timeout=1800))
+    shutil.copy(stored_trained_design_path, out)
     return out
 
 

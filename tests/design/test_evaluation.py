@@ -10,9 +10,6 @@ import pytest
 from chairpilot.design.control.evaluation import (_metrics, closed_loop_matrix, evaluate, format_table,
                                nn_equivalent_gains, reference_signals, simulate_tests,
                                stability_report, target_check)
-from chairpilot.design.control.pid import design_pids
-from chairpilot.design.control.training import NeuralTrainer, as_design
-from chairpilot.runtime.artefact import seal, validate
 from chairpilot.runtime.drive import drive_coeffs, nn_forward
 from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
 from chairpilot.simulation.family import design_family, family_plants
@@ -20,16 +17,10 @@ from chairpilot.simulation.plant import SampledPlant
 
 
 @pytest.fixture(scope="module")
-def trained(paper_model):
-    from chairpilot.design.derivation.export import build_design
-
-    doc = build_design(paper_model, n_corners=16, n_samples=8)
-    d = as_design(doc)
-    tr = NeuralTrainer(seed=0, n_train_corners=4, n_train_samples=0, episode_s=2.0,
-                       max_iter=80, progress=False).fit(d)
-    doc["nn"] = tr.to_artefact()
-    doc["pid"] = design_pids(d, n_corners=8, n_samples=4)
-    return validate(seal(doc), source="trained")
+def trained(stored_evaluation_design):
+    """The paper's design with a short episode training and the PID pair (stored: made by
+    tests/data/designs/make.py, not retrained here)."""
+    return stored_evaluation_design
 
 
 def _family(design, *, n_corners, n_samples, seed=0):
