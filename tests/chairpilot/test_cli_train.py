@@ -38,6 +38,21 @@ def _small_acceptance(monkeypatch):
     monkeypatch.setattr(ta, "MC_SAMPLES", 16)
 
 
+@pytest.fixture(autouse=True)
+def _small_family(monkeypatch, request):
+    """The PID synthesis and the S9 gate over 16 corners and 8 samples of the family (the
+    command's 64 and 32 run in the slow tests)."""
+    import functools
+
+    import chairpilot.design.control.acceptance as acc
+
+    # the slow tests, and the refusal whose message names the peak over the command's family
+    full = {"test_gate_refuses_a_network_outside_the_comfort_bounds"}
+    if request.node.get_closest_marker("slow") is None and request.function.__name__ not in full:
+        monkeypatch.setattr(acc, "train_design", functools.partial(
+            acc.train_design, n_corners=16, n_samples=8))
+
+
 @pytest.fixture
 def design_file(tmp_path, design_doc):
     p = tmp_path / "design.json"
