@@ -53,7 +53,6 @@ The workflow of the README in Python (the design is the paper's chair's):
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import time
 import warnings
@@ -122,14 +121,6 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))
-
-
-def _sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _now() -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
 def _record(doc: Mapping[str, Any], *, source: str, kind: str) -> Any:
@@ -305,31 +296,6 @@ def with_reference_pi(design: DriveDesign) -> DriveDesign:
 
 # --------------------------------------------------------------------------- calibration
 
-def _runs(runs: Any) -> tuple["RunsFile | None", Sequence[Any], str]:
-    from chairpilot.design.calibration.square import RunsFile, read_runs_file
-
-    if isinstance(runs, (str, Path)):
-        rf = read_runs_file(runs)
-        return rf, rf.runs, str(runs)
-    if isinstance(runs, RunsFile):
-        return runs, runs.runs, "<runs>"
-    return None, tuple(runs), "<runs>"
-
-
-def _provenance(model: ChairModel | None, design: DriveDesign | None, **extra: Any) -> dict:
-    from chairpilot.runtime.version import __version__
-
-    prov: dict[str, Any] = dict(toolbox_version=__version__, created_utc=_now(), **extra)
-    src = model if model is not None else None
-    if src is not None:
-        prov.update(model_source=src.source, model_sha256=src.sha256)
-    elif design is not None:
-        prov.update({k: v for k, v in (("model_source", design.provenance.model_source),
-                                       ("model_sha256", design.provenance.model_sha256))
-                     if v is not None})
-    return prov
-
-
 def calibrate_runs(runs: Any, *, design: DriveDesign | str | Path | None = None,
                    model: ChairModel | str | Path | None = None,
                    nominal: Geometry | None = None, side: float | None = None,
@@ -369,29 +335,13 @@ def calibrate_runs(runs: Any, *, design: DriveDesign | str | Path | None = None,
     >>> round(cal.wheelbase.value, 4), cal.wheelbase.std < 1e-4   # [m]
     (0.5287, True)
     """
-    from chairpilot.design.calibration.square import (SquareCalibration, check_runs_nominal, nominal_geometry,
-                                    runs_side)
+    from chairpilot.workflow.calibration import fit_square
 
     d = _as_design(design) if design is not None else None
     m = _as_model(model, require_plant=False) if model is not None else None
-    if nominal is not None:
-        if d is not None or m is not None:
-            raise ChairpilotError("calibrate_runs: give the nominal geometry once (nominal, "
-                                  "or design / model)")
-        nominal_source = "nominal"
-    else:
-        nominal, nominal_source = nominal_geometry(m, d)
-    rf, items, source = _runs(runs)
-    if rf is not None:
-        side = runs_side(rf, side)
-        check_runs_nominal(rf, nominal, nominal_source=nominal_source)
-    cal = SquareCalibration(side=8.0 if side is None else float(side), nominal=nominal,
-                            straight=straight, source=source).fit(items)
-    extra: dict[str, Any] = {"runs_file": source, "nominal_geometry_from": nominal_source}
-    if isinstance(runs, (str, Path)):
-        extra["runs_sha256"] = _sha256(runs)
-    doc = cal.to_artefact(provenance=_provenance(m, d, **extra))
-    return _record(doc, source=f"calibration of {source}", kind=CALIBRATION_KIND)
+    fit = fit_square(runs, model=m, design=d, nominal=nominal, side=side, straight=straight)
+    source = str(runs) if isinstance(runs, (str, Path)) else "<runs>"
+    return _record(fit.document, source=f"calibration of {source}", kind=CALIBRATION_KIND)
 
 
 def calibrate_logs(logs: Sequence[Any], *, design: DriveDesign | str | Path | None = None,
@@ -412,7 +362,8 @@ def calibrate_logs(logs: Sequence[Any], *, design: DriveDesign | str | Path | No
     segment : float
         segment length [s]; each segment is re-anchored at the ground truth at its start.
     held_out : bool
-        also measure the leave-one-log-out error (``held_out`` of the result; needs 2 logs).
+        also measure the leave-one-log-out error (``held_out`` of the result; a single log:
+        its first half against its second).
 
     Returns
     -------
@@ -428,32 +379,11 @@ def calibrate_logs(logs: Sequence[Any], *, design: DriveDesign | str | Path | No
     >>> round(cal.wheelbase.value, 3), cal.held_out.n_segments > 0
     (0.552, True)
     """
-    from chairpilot.design.calibration.square import design_nominal_geometry
-    from chairpilot.design.calibration.driving import DriveCalibration, read_drive_log
+    from chairpilot.workflow.calibration import fit_logs
 
-    nominal_given = nominal
     d = _as_design(design) if design is not None else None
-    if nominal is None:
-        nominal = (design_nominal_geometry(d) if d is not None
-                   else load_model(require_plant=False).geometry)
-    elif d is not None and ((d.geometry.ticks_per_rev, d.geometry.counter_bits)
-                            != (nominal.ticks_per_rev, nominal.counter_bits)):
-        raise ChairpilotError(
-            f"{d.source}: geometry.ticks_per_rev = {d.geometry.ticks_per_rev}, counter_bits = "
-            f"{d.geometry.counter_bits}, but the nominal geometry has "
-            f"{nominal.ticks_per_rev}, {nominal.counter_bits}: the calibrated diameters would "
-            "not fit this design's encoder")
-    items = [read_drive_log(p) if isinstance(p, (str, Path)) else p for p in logs]
-    names = [str(p) for p in logs if isinstance(p, (str, Path))]
-    cal = DriveCalibration(nominal=nominal, segment=float(segment),
-                           source=", ".join(names) or "logs").fit(items)
-    if held_out and len(items) >= 2:
-        cal.cross_validate()
-    doc = cal.to_artefact(provenance=_provenance(
-        None, d, logs=names, logs_sha256=[_sha256(p) for p in names],
-        nominal_geometry_from=d.source if d is not None and nominal_given is None
-        else "nominal"))
-    return _record(doc, source="calibration of driving logs", kind=CALIBRATION_KIND)
+    fit = fit_logs(logs, design=d, nominal=nominal, segment=segment, held_out=held_out)
+    return _record(fit.document, source="calibration of driving logs", kind=CALIBRATION_KIND)
 
 
 def apply_calibration(design: DriveDesign | str | Path,
@@ -481,13 +411,14 @@ def apply_calibration(design: DriveDesign | str | Path,
     (0.55, True)
     """
     from chairpilot.design.calibration.square import calibrated_design
+    from chairpilot.workflow.provenance import now_utc
 
     d = _as_design(design)
     cal = (calibration if isinstance(calibration, CalibrationResult)
            else load_calibration(calibration))
     sha = cal.sha256 if cal.sha256 is not None else json.loads(
         canonical_json(seal(cal.to_dict())))["sha256"]
-    link = CalibrationLink(file=str(cal.source), sha256=sha, time=_now())
+    link = CalibrationLink(file=str(cal.source), sha256=sha, time=now_utc())
     out = calibrated_design(d, cal.geometry(d.geometry), link)
     return _record(out.to_dict(), source=d.source, kind=DESIGN_KIND)
 

@@ -9,31 +9,16 @@ simulated chair and writes a runs file that records its side and nominal geometr
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
-from datetime import datetime, timezone
-from pathlib import Path
 
+from chairpilot.runtime.atomicfile import check_output_path
 from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.workflow import calibration as workflow
 
 from . import add_command
 
 __all__ = ["command", "command_runs", "command_bsp", "format_comparison"]
-
-
-def _positive(name: str, v, source: str = "option") -> float:
-    if v is None or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-        raise ChairpilotError(f"{source} --{name}: {v!r} must be a positive finite number")
-    return float(v)
-
-
-def _sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def format_comparison(cal) -> str:
@@ -68,46 +53,31 @@ def command(args) -> int:
 
 def command_runs(args) -> int:
     """``calibrate --runs``: fit, write the calibration and, with ``--design``, the design."""
-    from chairpilot.runtime.artefact import dump_artefact, load_design
-    from chairpilot.runtime.atomicfile import check_output_path
-    from chairpilot.runtime.model import load_model
+    from chairpilot.api import load_design, load_model, save
 
-    from chairpilot.design.calibration.square import (SquareCalibration, check_runs_nominal,
-                                    nominal_geometry, read_runs_file, runs_side)
-
-    side = None if args.side is None else _positive("side", args.side)
-    straight = None if args.straight is None else _positive("straight", args.straight)
+    side = None if args.side is None else workflow.positive("side", args.side)
+    straight = None if args.straight is None else workflow.positive("straight", args.straight)
     for path in (args.out, args.design):
         if path:
             check_output_path(path)
     model = load_model(args.model, require_plant=False) if args.model else None
     design = load_design(args.design) if args.design else None
-    nominal, nominal_source = nominal_geometry(model, design)
-    runs_file = read_runs_file(args.runs)
-    side = runs_side(runs_file, side)
-    check_runs_nominal(runs_file, nominal, nominal_source=nominal_source)
-    cal = SquareCalibration(side=side, nominal=nominal, straight=straight,
-                            source=str(args.runs)).fit(runs_file.runs)
-    result = dump_artefact(args.out, cal.to_artefact(provenance=_provenance(
-        args.runs, model, design, nominal_source)))
-    print(f"calibration of {args.runs} (L = {side:g} m, {len(runs_file.runs)} runs; nominal "
-          f"geometry of {nominal_source}; mean diameter "
+    fit = workflow.fit_square(args.runs, model=model, design=design, side=side,
+                              straight=straight)
+    result = save(fit.document, args.out)
+    print(f"calibration of {args.runs} (L = {fit.side:g} m, {fit.n_runs} runs; nominal "
+          f"geometry of {fit.nominal_source}; mean diameter "
           f"{'fitted from --straight' if straight is not None else 'kept at nominal'}):")
-    print(format_comparison(cal))
+    print(format_comparison(fit.fitter))
     print(f"wrote {args.out}")
     if design is not None:
-        _write_into_design(args.design, design, cal.geometry_, args.out, result.sha256)
+        _write_into_design(args.design, design, fit.fitter.geometry_, args.out, result.sha256)
     return 0
 
 
 def _write_into_design(path, design, geometry, calibration_file, calibration_sha256) -> None:
     """Write the calibrated ``geometry`` into the design at ``path`` (its nominal is kept)."""
-    from chairpilot.runtime.artefact import CalibrationLink, dump_artefact
-
-    from chairpilot.design.calibration.square import calibrated_design
-
-    link = CalibrationLink(file=str(calibration_file), sha256=calibration_sha256, time=_now())
-    dump_artefact(path, calibrated_design(design, geometry, link))
+    workflow.write_into_design(path, design, geometry, calibration_file, calibration_sha256)
     print(f"updated the geometry of {path} (its nominal geometry is kept in nominal_geometry)")
 
 
@@ -118,40 +88,13 @@ def _check_segment(v) -> float:
     return float(v)
 
 
-def _nominal_for_logs(model_path: str | None, design):
-    """The nominal geometry and encoder: the model file's, else the design's, else the paper's.
-
-    With both, their encoders must agree (the calibrated diameters are in the model's ticks).
-    """
-    from chairpilot.design.calibration.square import design_nominal_geometry
-    from chairpilot.design.calibration.driving import _encoder_text, load_log_model
-
-    if model_path is None:
-        if design is not None:
-            return design_nominal_geometry(design), str(design.source)
-        return load_log_model(None), "paper.toml"
-    nominal = load_log_model(model_path)
-    if design is not None:
-        enc = (design.geometry.ticks_per_rev, design.geometry.counter_bits)
-        if enc != (nominal.ticks_per_rev, nominal.counter_bits):
-            raise ChairpilotError(
-                f"{design.source}: geometry.ticks_per_rev = {enc[0]}, counter_bits = {enc[1]}, "
-                f"but {model_path} gives {_encoder_text(nominal)}: the calibrated diameters "
-                "would not fit this design's encoder")
-    return nominal, str(model_path)
-
-
 def command_logs(args) -> int:
     """``chairpilot calibrate --logs``: fit, hold out, print, write the artefact (and the design).
 
     The nominal geometry and the encoder come from ``--model``, else from ``--design``'s
     nominal geometry, else from the paper's chair.
     """
-    from chairpilot.runtime.artefact import dump_artefact, load_design
-    from chairpilot.runtime.version import __version__
-
-    from chairpilot.design.bags import log_sha256, read_drive_logs
-    from chairpilot.design.calibration.driving import DriveCalibration, _encoder_text, format_report
+    from chairpilot.api import load_design, save
 
     segment = _check_segment(args.segment)
     for option in ("side", "straight"):
@@ -159,95 +102,33 @@ def command_logs(args) -> int:
             raise ChairpilotError(f"option --{option}: belongs to --runs (the square), not to "
                                   "--logs")
     design = load_design(args.design) if args.design else None
-    nominal, nominal_source = _nominal_for_logs(args.model, design)
-    logs = read_drive_logs(args.logs, topics=args.topics, model=args.model, geometry=nominal)
-    names = ", ".join(str(p) for p in args.logs[:3]) + (" ..." if len(args.logs) > 3 else "")
-    cal = DriveCalibration(nominal=nominal, segment=segment, source=names).fit(logs)
-    cal.cross_validate()
-    prov = dict(toolbox_version=__version__, created_utc=_now(),
-                logs=[str(p) for p in args.logs], logs_sha256=[log_sha256(p) for p in args.logs],
-                nominal_geometry_from=nominal_source)
-    if args.model:
-        prov.update(model_source=str(args.model), model_sha256=_sha256(args.model))
-    result = dump_artefact(args.out, cal.to_artefact(provenance=prov))
-    print(f"calibration from {len(logs)} log(s), segments of {segment:g} s (nominal geometry "
-          f"of {nominal_source}, {_encoder_text(nominal)}):")
-    print(format_report(cal))
+    fit = workflow.fit_logs(args.logs, model=args.model, design=design, segment=segment,
+                            topics=args.topics)
+    result = save(fit.document, args.out)
+    print(f"calibration from {fit.n_logs} log(s), segments of {segment:g} s (nominal geometry "
+          f"of {fit.nominal_source}, {workflow.encoder_text(fit.nominal)}):")
+    print(workflow.logs_report(fit.fitter))
     print(f"wrote {args.out}")
     if design is not None:
-        _write_into_design(args.design, design, cal.geometry_, args.out, result.sha256)
+        _write_into_design(args.design, design, fit.fitter.geometry_, args.out, result.sha256)
     return 0
-
-
-def _provenance(runs, model, design, nominal_source: str) -> dict:
-    from chairpilot.runtime.version import __version__
-
-    prov = dict(toolbox_version=__version__, created_utc=_now(), runs_file=str(runs),
-                runs_sha256=_sha256(runs), nominal_geometry_from=nominal_source)
-    if model is not None:
-        prov.update(model_source=model.source, model_sha256=model.sha256)
-    elif design is not None:
-        prov.update({k: v for k, v in (("model_source", design.provenance.model_source),
-                                       ("model_sha256", design.provenance.model_sha256))
-                     if v is not None})
-    else:
-        from chairpilot.runtime.model import load_model
-
-        paper = load_model()
-        prov.update(model_source=paper.source, model_sha256=paper.sha256)
-    return prov
 
 
 def command_bsp(args) -> int:
     """Handler of ``chairpilot bsp``: the bidirectional square on the simulated chair (or on
     the physics chair with ``--backend physics``)."""
-    from chairpilot.runtime.atomicfile import check_output_path
-    from chairpilot.runtime.model import load_model
-    from chairpilot.simulation.bsp import (bidirectional_square, check_plan, simulated_true_geometry,
-                                write_runs_csv)
-
-    nominal_model = load_model(args.model, require_plant=False)
-    nominal = nominal_model.geometry
-    physics = getattr(args, "backend", "sim") == "physics"
-    if physics:
-        if args.noise:
-            raise ChairpilotError("option --noise: the physics chair has its own slip and "
-                                  "floor; --noise is for --backend sim")
-        from chairpilot.simulation.physics.bsp import physical_true_geometry
-
-        true_model = load_model(args.plant) if args.plant else nominal_model
-        if true_model.plant is None:
-            raise ChairpilotError(f"{true_model.source}: [plant] is needed for the physics "
-                                  "chair (its DC gain maps the inputs to the wheels)")
-        true = physical_true_geometry(true_model)
-    else:
-        true = (load_model(args.plant, require_plant=False).geometry if args.plant
-                else simulated_true_geometry(nominal))
-    side = _positive("side", args.side)
-    speed = _positive("speed", args.speed)
-    if isinstance(args.runs, bool) or args.runs < 1 or args.runs > 1000:
-        raise ChairpilotError(f"option --runs: {args.runs!r} must be in [1, 1000]")
-    if not (math.isfinite(args.noise) and args.noise >= 0):
-        raise ChairpilotError(f"option --noise: {args.noise!r} must be >= 0")
-    for line in check_plan(side=side, speed=speed, runs=args.runs, ts=nominal_model.ts,
-                           nominal=nominal, v_max=nominal_model.limits.v_max,
-                           source=nominal_model.source):
-        print(f"chairpilot bsp: warning: {line.removeprefix('bsp: ')}", file=sys.stderr)
+    plan = workflow.plan_square(model=args.model, plant=args.plant,
+                                backend=getattr(args, "backend", "sim"), side=args.side,
+                                speed=args.speed, runs=args.runs, noise=args.noise,
+                                seed=args.seed)
+    for line in plan.warnings:
+        print(f"chairpilot bsp: warning: {line}", file=sys.stderr)
     check_output_path(args.out)
     with _progress(2 * args.runs) as bar:
-        if physics:
-            from chairpilot.simulation.physics.bsp import bidirectional_square_physics
-
-            res = bidirectional_square_physics(true_model, nominal, side=side, speed=speed,
-                                               runs=args.runs, ts=nominal_model.ts,
-                                               seed=args.seed, progress=bar)
-        else:
-            res = bidirectional_square(true, nominal, side=side, speed=speed, runs=args.runs,
-                                       noise=args.noise, seed=args.seed, ts=nominal_model.ts,
-                                       record=False, progress=bar)
-    write_runs_csv(args.out, res.runs, side=side, nominal=nominal)
+        res = workflow.drive_square(plan, args.out, progress=bar)
+    side, speed, nominal, true = plan.side, plan.speed, plan.nominal, plan.true_geometry
     print(f"bidirectional square {side:g} m at {speed:g} m/s, {args.runs} cw + {args.runs} ccw, "
-          + ("on the physics chair" if physics else f"noise {args.noise:g}")
+          + ("on the physics chair" if plan.physics else f"noise {args.noise:g}")
           + f", seed {args.seed}")
     print(f"true geometry  d_right {true.d_right:.6f}  d_left {true.d_left:.6f}  "
           f"wheelbase {true.wheelbase:.6f} m")
