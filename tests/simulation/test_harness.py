@@ -525,7 +525,7 @@ def test_run_serial_refuses_a_device_streaming_slower_than_the_design(capsys, tm
 def test_run_passes_baud_and_start_to_the_serial_run(capsys, tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    import chairpilot.commands.simulate as cmd
+    import chairpilot.workflow.drive as cmd
 
     seen = {}
 
