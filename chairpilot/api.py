@@ -644,16 +644,11 @@ def train(design: DriveDesign | str | Path, *, seed: int = 0, method: str = "epi
     >>> trained.evaluation.target.met                  # doctest: +SKIP
     True
     """
-    from chairpilot.design.control.acceptance import TRAINING_METHODS, train_design
-    from chairpilot.design.control.training import NeuralTrainer
+    from chairpilot.workflow.design import train_document
 
-    if method not in TRAINING_METHODS:
-        raise ChairpilotError(f"unknown training method {method!r} (expected one of "
-                              f"{', '.join(TRAINING_METHODS)})")
     d = _as_design(design)
-    trainer = NeuralTrainer(seed=int(seed), **TRAINING_METHODS[method])
-    doc, _ = train_design(d, seed=int(seed), trainer=trainer, n_corners=n_corners,
-                          n_samples=n_samples)
+    doc, _ = train_document(d, seed=seed, method=method, n_corners=n_corners,
+                            n_samples=n_samples)
     return _record(doc, source=d.source, kind=DESIGN_KIND)
 
 

@@ -14,7 +14,7 @@ def command(args: argparse.Namespace) -> int:
     ``--model M.toml`` checks a model file, its ``[backend.NAME]`` sections included."""
     if getattr(args, "model", None):
         return _check_model(args)
-    from chairpilot.runtime.artefact import load_artefact
+    from chairpilot.api import load_artefact
     from chairpilot.runtime.errors import ChairpilotError
 
     if args.file is None:
@@ -26,14 +26,12 @@ def command(args: argparse.Namespace) -> int:
 
 
 def _check_model(args: argparse.Namespace) -> int:
-    from chairpilot.hw_io.backend_sections import check_backend_sections
     from chairpilot.runtime.errors import ChairpilotError
-    from chairpilot.runtime.model import load_model
+    from chairpilot.workflow.artefacts import check_model_file
 
     if args.file is not None:
         raise ChairpilotError("give either FILE.json or --model M.toml, not both")
-    model = load_model(args.model, require_plant=False)
-    sections = check_backend_sections(model)
+    model, sections = check_model_file(args.model)
     extra = f", backends: {', '.join(sections)}" if sections else ""
     print(f"{args.model}: valid model file (sha256 {model.sha256[:12]}{extra})")
     return 0

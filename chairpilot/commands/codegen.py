@@ -3,7 +3,8 @@
     chairpilot codegen --design design.json [--controller nn|pid] [--no-feedforward]
                        [--vectors N] [--tracker nmpc] --out DIR
 
-The work is in :mod:`chairpilot.design.codegen.drive_step` (imported when the command runs, never at module level).
+The work is in :mod:`chairpilot.workflow.design` (the design stage's code generation, imported
+when the command runs, never at module level).
 ``--out`` is a directory (created when missing; an existing entry that is not a directory, or
 a file in it that is not a regular file, is refused and never replaced). The generated
 directory is what ``chairpilot simulate|run --engine c --c-sources DIR`` loads.
@@ -20,15 +21,14 @@ __all__ = ["command", "register"]
 
 def command(args) -> int:
     """Handler of ``chairpilot codegen``."""
-    from chairpilot.runtime.artefact import load_design
-
-    from chairpilot.design.codegen.drive_step import generate
+    from chairpilot.api import load_design
+    from chairpilot.workflow.design import generate_step
 
     design = load_design(args.design)
     if getattr(args, "tracker", "kanayama") == "nmpc":
         return _nmpc(args, design)
-    res = generate(design, args.controller, args.out, feedforward=not args.no_feedforward,
-                   n_vectors=args.vectors)
+    res = generate_step(design, args.controller, args.out,
+                        feedforward=not args.no_feedforward, n_vectors=args.vectors)
     step = res.manifest["functions"]["chairpilot_step"]
     ins = res.manifest["instructions"]
     ops = ins["track"] + ins["limit_front"] + ins["drive"]
@@ -41,17 +41,10 @@ def command(args) -> int:
 
 def _nmpc(args, design) -> int:
     """``--tracker nmpc``: the NMPC iteration of the design's tracker.nmpc as C."""
-    from chairpilot.runtime.atomicfile import check_output_dir
-    from chairpilot.runtime.errors import ChairpilotError
+    from chairpilot.workflow.design import generate_nmpc_step
 
-    from chairpilot.design.codegen.nmpc_step import generate_nmpc
-
-    params = design.tracker.nmpc
-    if params is None:
-        raise ChairpilotError(f"{args.design}: tracker.nmpc: missing (make the design with "
-                              "chairpilot design --tracker nmpc)")
-    out = check_output_dir(args.out, option="--out")
-    m = generate_nmpc(params, out, n_vectors=min(args.vectors, 2000))
+    out, m = generate_nmpc_step(design, args.out, n_vectors=args.vectors,
+                                source=str(args.design))
     print(f"{out}: NMPC iteration of {args.design} in C: horizon {m['horizon']}, "
           f"{m['qp_iterations']} interior-point iterations, chairpilot_nmpc_solve "
           f"{m['n_in']} inputs -> {m['n_out']} outputs, {m['n_vectors']} test vectors; used by "

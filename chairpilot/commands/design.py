@@ -1,7 +1,7 @@
 """``chairpilot design``: derive, verify and export the drive-level design.
 
-Loads ``--model`` (default: the paper's chair), builds the design (:func:`chairpilot.design.derivation.export
-.build_design`), writes ``--out`` atomically, then prints the paper audit as an aligned table and
+Loads ``--model`` (default: the paper's chair), builds the design
+(:func:`chairpilot.workflow.design.write_design`), writes ``--out`` atomically, then prints the paper audit as an aligned table and
 a one-line summary (nothing with ``--quiet``). A refused model or a design that does not verify
 raises a one-line error (exit 2) and writes nothing.
 """
@@ -37,34 +37,24 @@ def summary(design: "DriveDesign", out: str) -> str:
 
 def command(args) -> int:
     """Handler of ``chairpilot design [--model M.toml] [--out design.json] [--quiet]``."""
-    from chairpilot.runtime.artefact import dump_artefact
-    from chairpilot.runtime.model import load_model
-
-    from chairpilot.design.derivation.audit import format_table
-    from chairpilot.design.derivation.export import STEPS, design_record
+    from chairpilot.api import load_model
     from chairpilot.design.progress import Progress
+    from chairpilot.workflow.design import audit_table, design_steps, write_design
 
     model = load_model(getattr(args, "model", None))
     quiet = bool(getattr(args, "quiet", False))
     mode = getattr(args, "tracker", None) or "kanayama"
-    # Kanayama's gains: the paper's as given, or chosen for the chair (also under the NMPC,
-    # whose fallback they are)
-    gains = "paper" if mode == "paper" else ("design" if mode == "design" else None)
     if quiet:
-        record = design_record(model, tracker=gains)
+        design = write_design(model, args.out, tracker=mode)
     else:
-        with Progress(len(STEPS), "design") as bar:
-            record = design_record(model, progress=bar, tracker=gains)
-    if mode == "nmpc":
-        from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
-
-        record = with_nmpc(record, nmpc_params(record))
-    design = dump_artefact(args.out, record.to_dict())
+        with Progress(design_steps(), "design") as bar:
+            design = write_design(model, args.out, tracker=mode,
+                                  progress=bar)
     if not quiet:
         if design.audit:
             print("Paper audit: the value the paper prints next to the one derived from the "
                   "model")
-            print(format_table([row.to_dict() for row in design.audit]))
+            print(audit_table(design))
         print(summary(design, str(args.out)))
     return 0
 

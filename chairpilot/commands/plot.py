@@ -1,7 +1,8 @@
 """``chairpilot plot LOG.csv [--out FILE.png|FILE.html] [--door] [--world W.toml]``: a run log
 as figures.
 
-The work is in :mod:`chairpilot.design.report.log_plots` (matplotlib), imported when the command runs.
+The work is in :func:`chairpilot.workflow.artefacts.plot_log` (matplotlib, imported when the
+command runs).
 """
 
 from __future__ import annotations
@@ -16,15 +17,9 @@ __all__ = ["command", "register"]
 
 def command(args: argparse.Namespace) -> int:
     """Plot the log; print one line with the summary and the file written."""
-    from chairpilot.design.report.log_plots import write_log_plot
-    from chairpilot.runtime.trajectory import Door
+    from chairpilot.workflow.artefacts import plot_log
 
-    world = None
-    if args.world:
-        from chairpilot.runtime.world import load_world
-        world = load_world(args.world)
-    summary = write_log_plot(args.log, args.out, door=Door() if args.door else None,
-                             world=world)
+    summary = plot_log(args.log, args.out, door=bool(args.door), world=args.world)
     if summary.cut_line is not None:  # a killed run's log: drawn up to its last whole row
         print(f"chairpilot plot: warning: {args.log}: {summary.cut_text()}", file=sys.stderr)
     print(f"{args.log}: {summary.line()} -> {summary.out}")

@@ -5,17 +5,14 @@ Writes under ``--out`` (default ``reports/latest``): ``index.html`` with its fig
 excitation logs and identified model (``identify/``) and the driving logs of the calibration from
 driving (``drive_logs/``, when the real recordings are absent). For one's own chair,
 ``--model`` gives its model file and ``--runs`` its measured bidirectional-square runs. See
-:func:`chairpilot.design.report.document.build_report`.
+:func:`chairpilot.api.report` and :func:`chairpilot.design.report.document.build_report`.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
-
-from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
 
@@ -25,39 +22,17 @@ __all__ = ["command"]
 def command(args) -> int:
     """Handler of ``chairpilot report [--model M.toml] [--runs R.csv [--side L]] [--out DIR]
     [--quick] [--seed N]``; returns 0."""
-    from chairpilot.design.report.document import build_report, check_report_dir
+    from chairpilot.api import report
+    from chairpilot.workflow.artefacts import check_report_inputs
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ChairpilotError(f"--out {out}: exists and is not a directory")
-    check_report_dir(out)  # new, empty or a previous report: it is replaced whole
     seed = int(args.seed)
-    if seed < 0:
-        raise ChairpilotError(f"--seed {seed}: must be a non-negative whole number")
-    side = args.side
-    if side is not None and not (math.isfinite(side) and side > 0):
-        raise ChairpilotError(f"--side {side!r}: must be a positive finite number")
-    if side is not None and args.runs is None:
-        raise ChairpilotError("--side: applies to --runs only (the simulated square is 8 m)")
-    _check_inputs(args.model, args.runs)
+    check_report_inputs(args.out, model=args.model, runs=args.runs, side=args.side, seed=seed)
     t0 = time.monotonic()
-    index = build_report(out, seed=seed, quick=bool(args.quick), progress=True,
-                         model=args.model, runs=args.runs, side=side)
+    index = report(Path(args.out), seed=seed, quick=bool(args.quick), progress=True,
+                   model=args.model, runs=args.runs, side=args.side)
     print(f"report written to {index} in {time.monotonic() - t0:.1f} s", file=sys.stderr)
     print(index)
     return 0
-
-
-def _check_inputs(model: str | None, runs: str | None) -> None:
-    """Validate the model file and the runs file before the long work starts (one line)."""
-    if model is not None:
-        from chairpilot.runtime.model import load_model
-
-        load_model(model)
-    if runs is not None:
-        from chairpilot.design.calibration.square import read_runs_file
-
-        read_runs_file(runs)
 
 
 def register(sub) -> None:

@@ -27,19 +27,14 @@ __all__ = ["command", "register", "acceptance_table"]
 
 def command(args) -> int:
     """Handler of ``chairpilot train [--design D] [--out D] [--seed N] [--method M]``."""
-    from chairpilot.runtime.artefact import dump_artefact, load_design
-
-    from chairpilot.design.control.acceptance import TRAINING_METHODS, train_design
-    from chairpilot.design.control.evaluation import format_table
-    from chairpilot.design.control.training import NeuralTrainer
+    from chairpilot.api import load_design
+    from chairpilot.workflow.design import evaluation_table, write_trained
 
     design = load_design(args.design)
     out = args.out or args.design
-    method = getattr(args, "method", "episode")
-    trainer = NeuralTrainer(seed=int(args.seed), **TRAINING_METHODS[method])
-    doc, res = train_design(design, seed=int(args.seed), trainer=trainer)
-    trained = dump_artefact(out, doc)
-    print(format_table(res))
+    trained, res = write_trained(design, out, seed=int(args.seed),
+                                 method=getattr(args, "method", "episode"))
+    print(evaluation_table(res))
     t = trained.provenance.training
     unit = "iterations" if t.get("method") == "episode" else "epochs"
     print(f"trained ({t.get('method', 'online')}, seed {t['seed']}) in {t['time_s']:.1f} s wall, "
