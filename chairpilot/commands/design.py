@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from . import add_command
 
 if TYPE_CHECKING:
-    from chairpilot.runtime.artefact import DriveDesign
+    from chairpilot.api import DriveDesign
 
 __all__ = ["command", "summary"]
 

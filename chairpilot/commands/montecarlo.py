@@ -16,30 +16,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
-from pathlib import Path
 
-from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.workflow.montecarlo import check_figure_path, check_workers, figure_values
 
 from . import add_command
 
 __all__ = ["command", "register", "figure_values", "summary_line", "check_figure_path",
            "check_workers"]
-
-_LABELS = {"max_cross_track_m": "max cross-track", "rms_cross_track_m": "rms cross-track",
-           "min_door_clearance_m": "min door clearance"}
-
-
-def check_figure_path(path: str | None) -> None:
-    """``--figure`` must name a .png file (its data is written beside it)."""
-    if path is not None and Path(path).suffix.lower() != ".png":
-        raise ChairpilotError(f"option --figure: {path!r} must be a .png file")
-
-
-def figure_values(metrics: dict, done, controller: str) -> dict:
-    """``{label: {controller: values}}`` of the plants that ran, for the Monte Carlo figure."""
-    return {label: {controller: metrics[k][done]} for k, label in _LABELS.items()
-            if k in metrics}
 
 
 def summary_line(doc: dict, out: str) -> str:
@@ -61,63 +44,36 @@ def summary_line(doc: dict, out: str) -> str:
 
 def command(args: argparse.Namespace) -> int:
     """Handler of ``chairpilot montecarlo`` (module docstring)."""
-    from chairpilot.runtime.artefact import load_design
+    from chairpilot.design.progress import Progress
     from chairpilot.runtime.atomicfile import write_json_atomic, write_text_atomic
     from chairpilot.runtime.termination import handle_termination
-    from chairpilot.runtime.trajectory import load_path
-    from chairpilot.simulation.distributed import (MonteCarloSpec, montecarlo_document, parse_scheduler,
-                                        plants_table, require_dask, run_montecarlo)
-    from chairpilot.simulation.harness import check_controller
+    from chairpilot.workflow import montecarlo as workflow
 
-    check_figure_path(args.figure)
-    sched = parse_scheduler(args.scheduler)
-    spec = MonteCarloSpec(n_plants=args.plants, seed=args.seed, n_corners=args.corners,
-                          controller=args.controller, chunk=args.chunk)
-    check_workers(args.workers)
-    require_dask()
-    design = load_design(args.design)
-    check_controller(design, args.controller)
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
-                     footprint=design.footprint)
-    from chairpilot.design.progress import Progress
-
+    setup = workflow.setup_montecarlo(
+        design=args.design, path=args.path, plants=args.plants, seed=args.seed,
+        corners=args.corners, controller=args.controller, chunk=args.chunk,
+        scheduler=args.scheduler, workers=args.workers, figure=args.figure)
+    n_plants = setup.spec.n_plants
     # the progress bar outermost: after a signal it sees the Terminated and prints no "done"
-    with Progress(spec.n_plants, "montecarlo") as bar, handle_termination() as stop:
+    with Progress(n_plants, "montecarlo") as bar, handle_termination() as stop:
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.done, note=f"{done}/{total} plants")
 
-        res = run_montecarlo(design, traj, spec, scheduler=sched, workers=args.workers,
-                             progress=progress, stop=lambda: stop.requested)
-        if stop.requested and not res.complete:
-            res = replace(res, stopped=f"interrupted ({stop.name})")
-        doc = montecarlo_document(res, setup={"design": str(args.design),
-                                              "design_sha256": design.sha256,
-                                              "path": traj.name, "path_option": args.path})
+        res, doc = workflow.run_montecarlo(
+            setup, workers=args.workers, design_file=str(args.design), path_option=args.path,
+            progress=progress, stop=lambda: stop.requested,
+            stopped=lambda: f"interrupted ({stop.name})" if stop.requested else None)
         write_json_atomic(args.out, doc)
         if args.plants_csv:
-            write_text_atomic(args.plants_csv, plants_table(res))
+            write_text_atomic(args.plants_csv, workflow.plants_table(res))
         if args.figure and res.n_done:
-            _figure(res, args.figure)
+            workflow.montecarlo_figure(res, args.figure)
     print(summary_line(doc, str(args.out)))
     if not res.complete:
-        print(f"chairpilot montecarlo: NOT complete: {res.n_done} of {spec.n_plants} plants "
+        print(f"chairpilot montecarlo: NOT complete: {res.n_done} of {n_plants} plants "
               f"ran ({res.stopped})", file=sys.stderr)
         return 1
     return 0
-
-
-def check_workers(workers: int | None) -> None:
-    """``--workers`` is a whole number in [1, 1024]."""
-    if workers is not None and not 1 <= workers <= 1024:
-        raise ChairpilotError(f"option --workers: {workers} must be a whole number in [1, 1024]")
-
-
-def _figure(res, path: str) -> None:
-    from chairpilot.design.report.figures import montecarlo_figure
-
-    p = Path(path)
-    montecarlo_figure(figure_values(res.metrics, res.done, res.spec.controller), p.parent,
-                      name=p.stem, n_plants=res.n_done)
 
 
 def register(sub) -> None:

@@ -17,82 +17,46 @@ from __future__ import annotations
 import argparse
 import sys
 
-from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.workflow.montecarlo import POINTS_MAX, sweep_points
 
 from . import add_command
 
-__all__ = ["command", "register", "points_of"]
-
-#: the largest number of points of one sweep (a bound on the work)
-POINTS_MAX = 10_000
+__all__ = ["command", "register", "points_of", "POINTS_MAX"]
 
 
 def points_of(params: list[str], samples: int | None, seed: int) -> list[dict]:
     """The sweep's points from the ``--param`` options and ``--samples``."""
-    from chairpilot.design.control.sweep import grid_points, parse_parameter, sample_points
-
-    parsed: dict = {}
-    for text in params:
-        name, values = parse_parameter(text)
-        if name in parsed:
-            raise ChairpilotError(f"option --param: {name} is given twice")
-        parsed[name] = values
-    if not parsed:
-        raise ChairpilotError("option --param: give at least one NAME=V1,V2,... or NAME=LO:HI")
-    if samples is not None:
-        if not 1 <= samples <= POINTS_MAX:
-            raise ChairpilotError(f"option --samples: {samples} must be a whole number in "
-                                  f"[1, {POINTS_MAX}]")
-        return sample_points(parsed, samples, seed=seed)
-    points = grid_points(parsed)
-    if len(points) > POINTS_MAX:
-        raise ChairpilotError(f"option --param: the grid has {len(points)} points, more than "
-                              f"{POINTS_MAX}")
-    return points
+    return sweep_points(params, samples, seed)
 
 
 def command(args: argparse.Namespace) -> int:
     """Handler of ``chairpilot sweep`` (module docstring)."""
-    from chairpilot.runtime.artefact import load_design
+    from chairpilot.design.progress import Progress
     from chairpilot.runtime.atomicfile import write_json_atomic, write_text_atomic
     from chairpilot.runtime.termination import handle_termination
-    from chairpilot.runtime.trajectory import load_path
-    from chairpilot.simulation.distributed import (MonteCarloSpec, open_client, parse_scheduler,
-                                        require_dask)
+    from chairpilot.workflow import montecarlo as workflow
 
-    from .montecarlo import check_figure_path, check_workers
-
-    check_figure_path(args.figure)
-    check_workers(args.workers)
-    points = points_of(args.param or [], args.samples, args.seed)
-    sched = parse_scheduler(args.scheduler)
-    spec = MonteCarloSpec(n_plants=args.plants, seed=args.seed, controller=args.controller,
-                          chunk=args.chunk)
-    require_dask()
-    from chairpilot.design.progress import Progress
-    from chairpilot.design.control.sweep import pareto_figure, run_sweep, sweep_document, table_csv
-
-    design = load_design(args.design)
-    traj = load_path(args.path, limits=design.limits, wheelbase=design.geometry.wheelbase,
-                     footprint=design.footprint)
-    base = design.to_dict()
-    setup = {"design": str(args.design), "design_sha256": design.sha256, "path": traj.name,
-             "controller": args.controller, "mc_plants": args.plants, "mc_seed": args.seed,
-             "scheduler": sched.label, "params": list(args.param or []),
-             "samples": args.samples, "points": len(points)}
-    with Progress(len(points), "sweep") as bar, handle_termination() as stop, \
-            open_client(sched, workers=args.workers) as client:
-        rows, complete = run_sweep(base, points, controller=args.controller, traj=traj,
-                                   mc_spec=spec, client=client,
-                                   progress=lambda k, n, row: bar.update(
-                                       1, note=f"point {k}/{n} {row['status']}"),
-                                   stop=lambda: stop.requested)
-        if str(args.out).lower().endswith(".json"):
-            write_json_atomic(args.out, sweep_document(rows, complete=complete, setup=setup))
+    setup = workflow.setup_sweep(
+        design=args.design, path=args.path, params=args.param or [], samples=args.samples,
+        seed=args.seed, plants=args.plants, controller=args.controller, chunk=args.chunk,
+        scheduler=args.scheduler, workers=args.workers, figure=args.figure)
+    points, sched, traj = setup.points, setup.scheduler, setup.traj
+    record = {"design": str(args.design), "design_sha256": setup.design.sha256,
+              "path": traj.name, "controller": args.controller, "mc_plants": args.plants,
+              "mc_seed": args.seed, "scheduler": sched.label, "params": list(args.param or []),
+              "samples": args.samples, "points": len(points)}
+    with Progress(len(points), "sweep") as bar, handle_termination() as stop:
+        rows, complete = workflow.run_sweep(
+            setup, controller=args.controller, workers=args.workers,
+            progress=lambda k, n, row: bar.update(1, note=f"point {k}/{n} {row['status']}"),
+            stop=lambda: stop.requested)
+        output = workflow.sweep_output(rows, args.out, complete=complete, setup=record)
+        if isinstance(output, str):
+            write_text_atomic(args.out, output)
         else:
-            write_text_atomic(args.out, table_csv(rows))
+            write_json_atomic(args.out, output)
         if args.figure:
-            pareto_figure(rows, args.figure)
+            workflow.pareto_figure(rows, args.figure)
     front = [r["point"] for r in rows if r.get("pareto")]
     refused = sum(1 for r in rows if r["status"] == "refused")
     print(f"{len(rows)} of {len(points)} points ({args.controller}, {traj.name}, "
