@@ -7,7 +7,7 @@ Each function imports the design stage (casadi, cvxpy, scipy, python-control) wh
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from chairpilot.runtime.artefact import DriveDesign, dump_artefact
 from chairpilot.runtime.errors import ChairpilotError
@@ -81,7 +81,8 @@ def train_document(design: DriveDesign, *, seed: int = 0, method: str = "episode
     if method not in TRAINING_METHODS:
         raise ChairpilotError(f"unknown training method {method!r} (expected one of "
                               f"{', '.join(TRAINING_METHODS)})")
-    trainer = NeuralTrainer(seed=int(seed), **TRAINING_METHODS[method])
+    settings = cast("dict[str, Any]", TRAINING_METHODS[method])
+    trainer = NeuralTrainer(seed=int(seed), **settings)
     doc, res = train_design(design, seed=int(seed), trainer=trainer, **family)
     return doc, res
 
