@@ -528,28 +528,23 @@ def excite(out: str | Path, *, chair: ChairModel | str | Path | None = None,
     >>> [p.name for p in excite(tempfile.mkdtemp(), duration=20.0, repeats=1)]
     ['excite_01.csv']
     """
-    from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.excite import excite_config, plan_excitation, run_excitation
-    from chairpilot.runtime.model import Uncertainty
-    from chairpilot.simulation.family import PlantFamily
-    from chairpilot.simulation.sim_chair import SimChair
+    from chairpilot.workflow.excitation import sim_opener
 
     b = _as_model(base, require_plant=False)
     true = _as_model(chair) if chair is not None else b
     plan = plan_excitation(b, kind=signal, duration=float(duration), repeats=int(repeats),
                            seed=int(seed), amplitude=amplitude)
-    fam = PlantFamily(true.plant, Uncertainty(float(load_variation), float(load_variation)))
-    xs = fam.sample_parameters(int(repeats), seed=int(seed))
+    opener = sim_opener(b, true, load_variation=float(load_variation), repeats=int(repeats),
+                        seed=int(seed), noise=float(noise))
     cfg = excite_config(b)
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     logs = []
     for r, sig in enumerate(plan.signals):
-        plant = fam.plant_at(xs[r]) if load_variation > 0 else true.plant
-        sim = SimChair(plant=plant, geometry=true.geometry, ts=b.ts, limits=true.limits,
-                       seed=int(seed) + r, slip=float(noise))
+        opened = opener(r)
         log = d / f"excite_{r + 1:02d}.csv"
-        res = run_excitation(sim, sig, cfg, clock=SimClock(b.ts), log=log)
+        res = run_excitation(opened.backend, sig, cfg, clock=opened.clock, log=log)
         if not res.completed:
             raise ChairpilotError(f"{log}: experiment {r + 1} ended early: {res.reason}")
         logs.append(log)
@@ -715,6 +710,9 @@ def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float,
         return sim_chair_for(design, plant_file=None if plant is None else str(plant),
                              seed=seed, pose=pose)
     if isinstance(plant, ChairModel):
+        if plant.plant is None:
+            raise ChairpilotError(f"plant: {plant.source} has no [plant]: the simulated chair "
+                                  "needs its drive plant")
         return SimChair(plant=plant.plant, geometry=plant.geometry, ts=design.ts,
                         limits=plant.limits, seed=seed, pose=pose)
     if isinstance(plant, Plant):

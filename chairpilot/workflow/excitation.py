@@ -24,7 +24,8 @@ from typing import Any
 from chairpilot.runtime.errors import ChairpilotError
 from chairpilot.runtime.excitation import SIGNALS
 
-__all__ = ["EXCITE_BACKENDS", "SIGNALS", "Prepared", "prepare", "execute"]
+__all__ = ["EXCITE_BACKENDS", "SIGNALS", "Opened", "sim_opener", "Prepared", "prepare",
+           "execute"]
 
 @dataclass(frozen=True)
 class Opened:
@@ -41,22 +42,31 @@ Opener = Callable[[int], Opened]
 
 def _sim_backend(args, base, true) -> Opener:
     """The simulated chair: ``--plant`` (default: the base model), its load varying between
-    experiments by ``--load-variation`` (a member of that family per experiment, drawn with
-    the seed), with encoder quantisation and ``--noise``: the relative error of each wheel's
-    measured increment per period (the encoder sees it, the chair does not)."""
+    experiments by ``--load-variation``, with ``--noise`` (:func:`sim_opener`)."""
+    return sim_opener(base, true, load_variation=float(args.load_variation),
+                      repeats=int(args.repeats), seed=int(args.seed), noise=float(args.noise))
+
+
+def sim_opener(base: Any, true: Any, *, load_variation: float, repeats: int, seed: int,
+               noise: float) -> Opener:
+    """The simulated chair ``true`` (a model with a plant) at ``base``'s period, its load
+    varying between experiments by up to +- ``load_variation`` (a member of that family per
+    experiment, drawn with the seed), with encoder quantisation and ``noise``: the relative
+    error of each wheel's measured increment per period (the encoder sees it, the chair does
+    not). Experiment r's chair has the seed ``seed + r``."""
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import Uncertainty
     from chairpilot.simulation.family import PlantFamily
     from chairpilot.simulation.sim_chair import SimChair
 
-    spread = float(args.load_variation)
+    spread = float(load_variation)
     fam = PlantFamily(true.plant, Uncertainty(spread, spread))
-    xs = fam.sample_parameters(int(args.repeats), seed=int(args.seed))
+    xs = fam.sample_parameters(int(repeats), seed=int(seed))
 
     def open_(r: int) -> Opened:
         plant = fam.plant_at(xs[r]) if spread > 0 else true.plant
         chair = SimChair(plant=plant, geometry=true.geometry, ts=base.ts, limits=true.limits,
-                         seed=int(args.seed) + r, slip=float(args.noise))
+                         seed=int(seed) + r, slip=float(noise))
         info = {"chair": {n: getattr(plant, n).to_dict() for n in ("g11", "g12", "g21", "g22")},
                 "geometry": {"d_right": true.geometry.d_right, "d_left": true.geometry.d_left,
                              "wheelbase": true.geometry.wheelbase}}
