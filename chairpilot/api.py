@@ -28,6 +28,13 @@ Monte Carlo            :func:`monte_carlo`
 report                 :func:`report`
 =====================  ====================================================================
 
+The steps the command line shares with these functions live in :mod:`chairpilot.workflow`
+(one module per task; the handlers of :mod:`chairpilot.commands` only parse, call and print);
+the shared ones are re-exported here on first use: :func:`provenance` (the one provenance
+builder), :func:`nominal_for_logs` and :func:`check_design_encoder` (the nominal geometry and its
+encoder check), :func:`fit_square`, :func:`fit_logs` (the fitters with their documents) and
+:func:`train_document`.
+
 Every error a caller can cause is a :class:`chairpilot.runtime.errors.ChairpilotError` (a
 ``ValueError`` for bad files and values) whose one-line message names the file, key and value.
 Importing this module is light (the standard library, numpy and the runtime): the design stage
@@ -105,7 +112,14 @@ _LAZY = {"SquareCalibration": "chairpilot.design.calibration.square", "read_runs
          "ChairIdentifier": "chairpilot.design.identification.identifier", "read_experiment": "chairpilot.design.identification.identifier",
          "NeuralTrainer": "chairpilot.design.control.training", "to_control": "chairpilot.design.derivation.control_objects",
          "model_from_control": "chairpilot.design.derivation.control_objects",
-         "model_text": "chairpilot.design.derivation.control_objects"}
+         "model_text": "chairpilot.design.derivation.control_objects",
+         # the workflow the command line shares (light modules; the design stage loads inside)
+         "provenance": "chairpilot.workflow.provenance",
+         "nominal_for_logs": "chairpilot.workflow.calibration",
+         "check_design_encoder": "chairpilot.workflow.calibration",
+         "fit_square": "chairpilot.workflow.calibration",
+         "fit_logs": "chairpilot.workflow.calibration",
+         "train_document": "chairpilot.workflow.design"}
 
 
 def __getattr__(name: str) -> Any:
