@@ -84,6 +84,7 @@ import numpy as np
 
 from .artefact import DriveDesign
 from .clock import RealClock, SimClock
+from .drive_lag import drive_lag
 from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_coeffs,
                     drive_init, drive_reset, drive_step)
 from .errors import ChairpilotError
@@ -323,6 +324,10 @@ class LoopConfig:
         ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
         fallback) -> runtime.nmpc.TrackerOutput`` (:class:`runtime.nmpc.NmpcTracker`);
         ``fallback()`` gives Kanayama's command for the period
+    lead_s : how far ahead of the reference's time the tracker reads the reference speed v_r
+        [s]: the drive loops' lag (:func:`runtime.drive_lag.drive_lag`), so the chair's speed
+        keeps up with the reference's and it comes to rest at the end of its path instead of
+        past it (S13: a stop never reverses, so an overshoot stays); 0: none
     shared : shared control (:mod:`runtime.shared_control`: the mode, the collision monitor);
         None: path following alone, the input neutral
     setpoints : the rim-speed map and limit every command is clamped to (S12,
@@ -349,6 +354,7 @@ class LoopConfig:
     tracker_strategy: TrackerStrategy | None = None
     shared: SharedConfig | None = None
     setpoints: SetpointMap | None = None
+    lead_s: float = 0.0
 
 
 def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller: str = "nn",
@@ -362,7 +368,8 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                      engine: ControlEngine | None = None,
                      tracker_strategy: TrackerStrategy | None = None,
                      shared: SharedConfig | None = None,
-                     setpoints: SetpointMap | None | str = "plant") -> LoopConfig:
+                     setpoints: SetpointMap | None | str = "plant",
+                     lead: float | None = None) -> LoopConfig:
     """Build a :class:`LoopConfig` from a design and a trajectory.
 
     ``geometry`` defaults to the design's (pass a calibrated one to use it for odometry);
@@ -375,6 +382,9 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     ``tracker_strategy``: see :class:`LoopConfig` (None: Kanayama).
     ``setpoints``: the S12 clamp's map; "plant" (default) the design's plant at rest
     (:func:`runtime.setpoints.plant_setpoint_map`), None none.
+    ``lead`` [s]: the tracker's look-ahead of the reference speed (:class:`LoopConfig`
+    ``lead_s``); None (default) the drive loops' lag measured on the design's nominal plant
+    (:func:`runtime.drive_lag.drive_lag`), 0 none.
     """
     if odometry_method not in METHODS:
         raise ChairpilotError(f"odometry method {odometry_method!r} is unknown "
@@ -394,6 +404,9 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
             raise ChairpilotError(f"setpoints {setpoints!r} is unknown (expected 'plant', a "
                                   "SetpointMap or None)")
         setpoints = plant_setpoint_map(design.plant, geometry, design.limits)
+    lead_s = drive_lag(design, coeffs) if lead is None else float(lead)
+    if not (math.isfinite(lead_s) and lead_s >= 0.0):
+        raise ChairpilotError(f"lead {lead!r} must be a non-negative number of seconds")
     return LoopConfig(design=design, trajectory=trajectory, controller=controller, coeffs=coeffs,
                       geometry=geometry, odometry_method=odometry_method, supervisor=sup,
                       tracker=design.tracker, ts=float(design.ts), settle_s=float(settle_s),
@@ -402,7 +415,7 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
                       start_pose=None if start_pose is None else (
                           float(start_pose[0]), float(start_pose[1]), float(start_pose[2])),
                       engine=engine, tracker_strategy=tracker_strategy, shared=shared,
-                      setpoints=setpoints)
+                      setpoints=setpoints, lead_s=lead_s)
 
 
 @keyword_only
@@ -537,12 +550,13 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
         pose = (odo.x, odo.y, odo.theta)
+        fed = _led(c, ref, ref_time)
         if c.tracker_strategy is None:
-            v, w = track(c.tracker, pose, ref)
+            v, w = track(c.tracker, pose, fed)
         else:
             out = c.tracker_strategy.step(
                 t_state, c.trajectory, ref_time, s.prev_mode == RUNNING, pose, v_m, w_m,
-                lambda: track(c.tracker, pose, ref))
+                lambda: track(c.tracker, pose, fed))
             v, w, t_state, t_fallback, t_ms = out
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error
@@ -604,6 +618,21 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared,
                     tracker_state=t_state)
     return Command(u1, u2, enable), new, rec
+
+
+def _led(c: LoopConfig, ref, ref_time: float):
+    """The reference the tracker follows: its pose and w_r at ``ref_time``; its speed v_r
+    the lower of now and ``lead_s`` ahead (the drive loops' lag: where the reference slows
+    down the chair's speed then keeps up with it, and the chair comes to rest at the end of
+    the path, not past it). The lead only ever lowers the speed fed forward (a speed-up is
+    followed as it comes), and it stops at the reference's last speed: it never adds a stop
+    to a reference that ends moving."""
+    traj = c.trajectory
+    if c.lead_s <= 0.0 or ref_time >= traj.duration:
+        return ref
+    ahead = ref_time + c.lead_s
+    v = reference_at(traj, ahead).v if ahead < traj.duration else float(traj.v[-1])
+    return ref._replace(v=min(ref.v, v)) if ref.v >= 0.0 else ref
 
 
 def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:

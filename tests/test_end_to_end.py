@@ -161,9 +161,9 @@ def test_trained_pipeline(trained, tmp_path):
         sq = simulate(trained, "square", c, tmp_path / f"sq_{c}.json")
         door = simulate(trained, "door", c, tmp_path / f"door_{c}.json")
         assert sq["completed"] and door["completed"], c
-        # a stop never reverses (S13): a chair that runs past the end stops there (measured up
-        # to 6.4 cm) instead of backing up; within the goal tolerance
-        assert sq["final_position_error_m"] < 0.08 and door["final_position_error_m"] < 0.08
+        # a stop never reverses (S13) and the reference speed is led by the drive loops' lag:
+        # the chair comes to rest at the end (measured 0.2-0.6 cm; 6.4-7.5 cm without the lead)
+        assert sq["final_position_error_m"] < 0.02 and door["final_position_error_m"] < 0.02
         assert door["min_door_clearance_m"] >= 0.08, c
 
 
