@@ -18,6 +18,14 @@ Firmware behaviour emulated (``firmware`` "0.5" or "0.6"):
   VELOCITY_CONTROL); Set_Axis_State CLOSED_LOOP_CONTROL is refused while an error is set;
   in IDLE the drive is disabled (the simulated chair slows at its brake limits; a real idle
   wheel coasts, which is why the client stops with zero set-points before IDLE);
+* the velocity loop holds a zero set-point: an axis in VELOCITY_CONTROL turns the error
+  between Input_Vel and its measured speed into torque (the firmware's PI on the velocity
+  error, ``vel_gain`` and ``vel_integrator_gain``) up to its current limit, so with both
+  set-points at zero the pair brakes the chair towards rest at the deceleration that current
+  limit gives -- emulated as that deceleration (``torque_decel`` [m/s^2], ``torque_alpha``
+  [rad/s^2]) down to rest, then held -- and a moving chair does not coast on zero
+  set-points. Non-zero set-points drive the chair through its drive model (the identified
+  response of the chair with its velocity loops), so a run follows the simulated chair;
 * its own command watchdog: an axis in closed loop that is not fed for ``watchdog_timeout``
   sets WATCHDOG_TIMER_EXPIRED (0x800 on 0.5, 0x01000000 on 0.6) and drops to IDLE. On 0.5 any
   frame to the axis feeds it, on 0.6 only set-points do; ``watchdog_enabled=False`` emulates a
@@ -119,6 +127,10 @@ class OdriveEmulator:
         the chair's TRUE start pose [m, m, rad].
     initial_turns : (float, float)
         Pos_Estimate of each motor at start [turn].
+    torque_decel, torque_alpha : float, optional
+        [m/s^2], [rad/s^2] the deceleration the axes' current limit gives the chair when the
+        velocity loops hold zero set-points (default: 1.5 a_max and 1.5 alpha_max of
+        ``limits``, the simulated chair's brake limits)
     faults : (name, t) pairs of :data:`hw_io.encoder_faults.ENCODER_FAULTS`: frozen, glitched
         (the right wheel's estimate jumps by the angle of
         :data:`hw_io.encoder_faults.GLITCH_TICKS` ticks) or swapped wheel estimates from
@@ -136,6 +148,7 @@ class OdriveEmulator:
                  persistent_errors: Mapping[str, int] | None = None, boot_state: int = IDLE,
                  lockstep: bool = False, pose: Sequence[float] = (0.0, 0.0, 0.0),
                  initial_turns: Sequence[float] = (0.0, 0.0),
+                 torque_decel: float | None = None, torque_alpha: float | None = None,
                  faults: Sequence[tuple[str, float]] = ()) -> None:
         if firmware not in WATCHDOG_BIT:
             raise HardwareError(f"OdriveEmulator: firmware must be '0.5' or '0.6', "
@@ -162,8 +175,16 @@ class OdriveEmulator:
                      _EmuAxis("left", left_node, left_direction, boot_state,
                               errs.get("left", 0)))
         self._by_node = {a.node: a for a in self.axes}
+        decel = 1.5 * limits.a_max if torque_decel is None else float(torque_decel)
+        alpha = 1.5 * limits.alpha_max if torque_alpha is None else float(torque_alpha)
+        if not (math.isfinite(decel) and decel > 0 and math.isfinite(alpha) and alpha > 0):
+            raise HardwareError(f"OdriveEmulator: torque_decel and torque_alpha must be "
+                                f"positive, got {decel!r} and {alpha!r}")
+        # the chair's brake limits are the axes' current-limited deceleration: the velocity
+        # loops holding zero set-points (and, simplified, IDLE) slow it at those
         self._chair_args: dict[str, Any] = dict(plant=plant, geometry=geometry, ts=ts,
-                                                limits=limits, pose=tuple(pose), watchdog_s=1e6)
+                                                limits=limits, pose=tuple(pose), watchdog_s=1e6,
+                                                brake_decel=decel, brake_alpha=alpha)
         self._offsets = (float(initial_turns[0]), float(initial_turns[1]))
         rad = 2.0 * math.pi / geometry.ticks_per_rev
         self.encoder_faults = EncoderFaults(
@@ -383,11 +404,16 @@ class OdriveEmulator:
 
     # ------------------------------------------------------------------ physics
 
+    def _holding(self) -> bool:
+        """Both velocity loops hold a zero set-point (they brake the chair to rest)."""
+        return all(a.state == CLOSED_LOOP and a.control_mode == VELOCITY_CONTROL
+                   and a.input_vel == 0.0 for a in self.axes)
+
     def _command(self) -> Command:
         n_r = self.axes[0].wheel_target(self.gear_ratio)
         n_l = self.axes[1].wheel_target(self.gear_ratio)
         enable = any(a.state == CLOSED_LOOP and a.control_mode == VELOCITY_CONTROL
-                     for a in self.axes)
+                     for a in self.axes) and not self._holding()
         k = self.vel_per_u
         return Command(0.5 * (n_r + n_l) / k, 0.5 * (n_r - n_l) / k, enable)
 
