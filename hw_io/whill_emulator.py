@@ -18,7 +18,8 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
   u2 = -side / side_per_u; side > 0 turns clockwise) with the maps of the model file's
   ``[backend.whill]`` section, read here with this module's own defaults. A neutral command
   (front = side = 0) stops the chair at its brake limits, as the WHILL's controller does with
-  a centred stick. Its own command timeout (``command_timeout_s``, default 0.2 s): without a
+  a centred stick, and its brakes hold it at rest; a command that moves again while it still
+  rolls is followed at once from the speed it has (a zero on the way down is not a latch). Its own command timeout (``command_timeout_s``, default 0.2 s): without a
   set-point for that long the chair stops the same way.
 * motor angles: the wheel angles wrapped at +-pi in 0.001 rad, the right one negated (it
   decreases forward); motor speeds: the rim speed of each wheel with the firmware's wheel
@@ -65,6 +66,9 @@ _KMH_UNIT = 0.004
 _DEFAULTS = {"joystick": (60.0, 60.0), "velocity": (900.0, None)}  # None: 900 * tread
 FAULT_KINDS = ("error", "power_off", "silence", "slow", "speed", *ENCODER_FAULTS)
 _NEUTRAL = Command(0.0, 0.0, False)
+#: [m/s], [rad/s] below these the chair stands: a neutral's brakes hold it there until a
+#: command moves it again (a real WHILL holds with its brakes at neutral)
+_REST_V, _REST_W = 0.005, 0.01
 
 
 def _checksum(data: bytes | bytearray) -> int:
@@ -298,6 +302,12 @@ class WhillDevice:
             return
         fpu, spu = self.maps[mode]
         self.command = Command(front / fpu, -side / spu, True)
+        # the WHILL's controller follows a new command at once: a neutral on the way (one
+        # zero set-point of a stop ramp crossing zero) does not latch its brakes until rest
+        release = getattr(self.chair, "release_brakes", None)
+        v, w = getattr(self.chair, "true_velocity", (0.0, 0.0))
+        if release is not None and (abs(v) >= _REST_V or abs(w) >= _REST_W):
+            release()
 
     def _stop_chair(self) -> None:
         self.command = _NEUTRAL

@@ -263,6 +263,19 @@ class SimChair(BackendContext):
 
     # ------------------------------------------------------------------ physics
 
+    def release_brakes(self) -> None:
+        """Hand a braking chair back to its drive at the speed it has now (the drive model's
+        steady state at that speed): a controller that brakes at neutral but follows the next
+        command at once (the WHILL's). Nothing when not braking."""
+        if self._brake_vel is None:
+            return
+        p = self.sampled
+        n = p.A.shape[0]
+        dc = p.C @ np.linalg.solve(np.eye(n) - p.A, p.B)  # the steady-state gain G(0)
+        u_ss = np.linalg.lstsq(dc, np.asarray(self._brake_vel, dtype=float), rcond=None)[0]
+        self._x = np.linalg.solve(np.eye(n) - p.A, p.B @ u_ss)
+        self._brake_vel = None
+
     def _engage_brakes(self) -> None:
         if self._brake_vel is None:
             self._brake_vel = self._vel

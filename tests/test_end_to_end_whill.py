@@ -4,9 +4,11 @@
    interval per received set-point and the host runs the loop on a simulated clock
    (:func:`simulation.harness.serial_run` with a WhillChair and ``SimClock``): the square and the
    door task, evaluated on the emulated chair's TRUE pose, agree with the same run on the
-   simulated chair within 1 cm of max cross-track (measured 0.01-0.02 cm; the joystick's
-   integer steps of 1/60 of an input unit and the WHILL's stop on a centred stick are the
-   differences: the final error grows from 0.4 to 1.5-1.8 cm, ~100 periods longer to settle).
+   simulated chair within 1 cm of max cross-track (measured 0.005-0.017 cm; the joystick's
+   integer steps of 1/60 of an input unit are the difference: final error 0.45 / 0.53 cm vs
+   0.43 / 0.50 cm on the simulated chair). A centred stick on the way (a set-point rounding to
+   zero) no longer latches the emulated brakes while the chair rolls: that stopped the chair
+   under a moving command, and S17's stall check tripped early in the run.
 2. ``chairpilot run --backend whill`` refuses a chair that is not ready (error code, silent)
    with one line and exit status 2, and ``chairpilot excite --backend whill`` likewise.
 3. **Real time** (slow): ``chairpilot run --backend whill`` against ``chairpilot emulate --device
@@ -61,7 +63,7 @@ with open(out, "w") as f:
 
 TOL_MAX_M = 0.01  # max cross-track vs the simulated chair (the issue's target)
 TOL_RMS_M = 0.005
-FINAL_MAX_M = 0.025  # final position error on the emulated WHILL (sim: 0.4 cm)
+FINAL_MAX_M = 0.01  # final position error on the emulated WHILL (measured 0.45-0.53 cm)
 
 
 def _start_emulator(work: Path, mode: str):
@@ -86,10 +88,6 @@ def _truth_metrics(truth_file: Path, traj) -> dict:
     return evaluate(traj, t=q[:, 0], x=q[:, 1], y=q[:, 2], theta=q[:, 3], v=q[:, 4])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: on the lock-stepped WHILL emulator S17's stall check trips ('commanded motion, "
-    "measured none or far less') early in the run: the emulator answers a period later than the "
-    "drive model predicts; the stall check must allow for the backend's measured latency"))
 @pytest.mark.parametrize("path,controller", [("square", "pid"), ("door", "nn")])
 def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
     from hw_io.whill import WhillChair

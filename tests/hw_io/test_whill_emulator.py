@@ -141,6 +141,34 @@ def test_neutral_and_the_command_timeout_stop_the_chair():
     assert not dev.command.enable  # a centred stick stops the chair at its brake limits
 
 
+def test_a_neutral_on_the_way_down_does_not_latch_the_brakes_and_rest_is_held():
+    """A real WHILL brakes at a centred stick and holds with its brakes at rest, but follows
+    the next command at once. Before, one neutral frame at speed latched the emulated brakes
+    down to rest, the commands meanwhile ignored; at rest they released into the stop ramp's
+    reverse set-points and the chair rolled back (7.4 mm/s measured in the fault matrix)."""
+    dev = _device(powered=True)
+    dev.receive(START_20MS, now=0.0)
+    _drive(dev, joystick(60, 0), 2.0)
+    v0 = dev.chair.true_velocity[0]
+    assert v0 > 0.5
+    _drive(dev, joystick(0, 0), 0.02, t0=2.0)  # one neutral frame: braking
+    assert dev.chair.braking
+    v1 = dev.chair.true_velocity[0]
+    assert 0.0 < v1 < v0
+    _drive(dev, joystick(30, 0), 0.02, t0=2.02)  # the next command takes over from there
+    assert not dev.chair.braking
+    assert abs(dev.chair.true_velocity[0] - v1) < 0.05  # no jump in speed
+    # slowing down with a reverse stick, the way a stop ramp through zero does, then neutral
+    _drive(dev, joystick(-20, 0), 0.6, t0=2.04)
+    _drive(dev, joystick(0, 0), 3.0, t0=2.64)
+    v = []
+    for k in range(300):  # neutral at rest: the brakes hold, nothing rolls
+        dev.receive(joystick(0, 0), now=5.64 + 0.01 * k)
+        dev.tick(now=5.64 + 0.01 * k)
+        v.append(dev.chair.true_velocity[0])
+    assert dev.chair.braking and max(abs(x) for x in v) == 0.0
+
+
 @pytest.mark.parametrize("kind", ["error", "power_off", "silence", "slow", "speed"])
 def test_injected_faults(kind):
     dev = _device(powered=True, faults=[(kind, 1.0)], error_code=0x22)

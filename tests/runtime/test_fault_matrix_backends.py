@@ -118,10 +118,11 @@ def test_whill_emulator_faults_stop_in_budget(fault):
     for _ in range(150):
         dev.advance()
     # the WHILL streams every 60 ms at best; its neutral stick (a zero set-point on the way
-    # down) is not a brake; once neutral, the emulated chair rolls back by up to 7.4 mm/s
-    # (measured; the device side's own stop is what ends that)
+    # down) is not a brake the chair stays in: the next command is followed at once, and at
+    # rest the brakes hold (before, that zero latched the emulated brakes to rest, and the
+    # stop ramp's reverse set-points then rolled the chair back by up to 7.4 mm/s)
     stopped = _check(np.array(truth), run.metrics["reasons"], extra_s=3 * T, brakes=False,
-                     roll_back=0.01)
+                     roll_back=0.0)
     print(f"\nwhill {fault}: stood still {stopped:.2f} s after the fault; "
           f"{run.metrics['reasons'][0]}")
 
