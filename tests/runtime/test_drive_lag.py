@@ -103,3 +103,58 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
         end = run.ref_time >= tr.duration - 1e-9
         assert m["completed"] and m["final_position_error_m"] < 0.4 * GOAL_TOLERANCE, (i, m)
         assert np.min(run.truth[end, 3]) >= 0.0, i
+
+
+def _drive_only(design, controller, v_target, w_target):
+    """The drive loops on the design's nominal plant without tracker or supervisor: the true
+    speed for the given target sequences (learning frozen)."""
+    from runtime.drive import drive_init, drive_step
+    from runtime.lti import c2d_zoh, mimo_tf_to_ss
+
+    coeffs = drive_coeffs(design, controller, adapt=False)
+    plant = c2d_zoh(mimo_tf_to_ss(design.plant.entries), design.ts)
+    x = np.zeros(plant.A.shape[0])
+    state, measured, v = drive_init(coeffs), np.zeros(2), []
+    for r in zip(v_target, w_target):
+        u, state = drive_step(coeffs, state, np.array(r), measured, learn=False)
+        x = plant.A @ x + plant.B @ np.asarray(u)
+        measured = plant.C @ x
+        v.append(measured[0])
+    return np.array(v)
+
+
+def test_turning_on_the_spot_creeps_back_through_the_drive_level_not_the_tracker(minimal):
+    """Turning on the spot in a stop-and-turn square the chair creeps backwards (measured
+    18 mm/s, 15 mm per turn on this design; 21 mm/s, 20 mm on a freshly trained one) although
+    the tracker and the supervisor never ask for a negative speed there. The drive level does
+    it: the v loop undershoots after the leg's stop and the turn input leaks into v through
+    the plant's coupling. Bounded here; the cure is in the drive loops, not in the path."""
+    from simulation.harness import simulate_run
+
+    tr = square_trajectory(side=3.0, limits=minimal.limits,
+                           wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
+    run = simulate_run(minimal, tr, controller="pid")
+    recs = run.result.records
+    assert run.metrics["completed"]
+    v_r = np.array([r.v_r for r in recs])
+    w_r = np.array([r.w_r for r in recs])
+    v_c = np.array([r.v_c for r in recs])
+    running = np.array([r.mode == "running" for r in recs])
+    turn = running & (np.abs(v_r) < 1e-9) & (np.abs(w_r) > 1e-3)
+    v = run.truth[:, 3]
+    assert turn.sum() > 100
+    assert np.min(v_c[turn]) >= 0.0  # the command never reverses in a turn
+    assert -0.025 <= np.min(v[turn]) < -0.005  # the creep, bounded
+    idx = np.flatnonzero(turn)
+    for seg in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+        assert -np.sum(np.minimum(v[seg], 0.0)) * minimal.ts <= 0.02  # [m] per turn
+    # the drive loops alone reproduce both parts: the v loop's undershoot after a stop from
+    # the leg's speed, and the turn's coupling into v with a zero v target
+    ts, n = minimal.ts, int(6.0 / minimal.ts)
+    t = np.arange(n) * ts
+    stop = 0.5 * np.clip(1.0 - (t - 1.0) / 2.5, 0.0, 1.0)
+    stop[t < 1.0] = 0.5
+    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n))) < -0.005
+    k = int(np.argmax((np.abs(tr.v) < 1e-9) & (np.abs(tr.w) > 1e-3)))
+    w_turn = np.interp(t + tr.t[k], tr.t, tr.w)
+    assert np.min(_drive_only(minimal, "pid", np.zeros(n), w_turn)) < -0.005
