@@ -14,14 +14,14 @@ up, a long cruise so that slow modes settle, the ramp down to rest), and the lag
 distance the chair covers beyond the target from the start of the ramp down until it first
 stands, over the cruising speed -- for a linear loop whose response does not undershoot, its
 ramp lag ``integral of (1 - step response) dt``. The loop feeds the tracker the reference
-speed that far ahead (:func:`runtime.loop.loop_step`): the chair's speed then keeps up with
+speed that far ahead (:func:`chairpilot.runtime.loop.loop_step`): the chair's speed then keeps up with
 the reference's, and it comes to rest at the end of its path instead of past it.
 
 numpy only.
 
 Example
 -------
->>> from runtime.artefact import load_design                             # doctest: +SKIP
+>>> from chairpilot.runtime.artefact import load_design                             # doctest: +SKIP
 >>> design = load_design("tests/data/drive/trained_design.json")          # doctest: +SKIP
 >>> round(drive_lag(design, drive_coeffs(design, "pid", adapt=False)), 2)  # doctest: +SKIP
 """

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.artefact import load_design
-from runtime.drive import drive_coeffs
-from runtime.drive_lag import LAG_MAX_S, drive_lag
-from runtime.errors import ChairpilotError
-from runtime.loop import _led, make_loop_config
-from runtime.trajectory import square_trajectory, waypoint_trajectory
+from chairpilot.runtime.artefact import load_design
+from chairpilot.runtime.drive import drive_coeffs
+from chairpilot.runtime.drive_lag import LAG_MAX_S, drive_lag
+from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.loop import _led, make_loop_config
+from chairpilot.runtime.trajectory import square_trajectory, waypoint_trajectory
 
 ROOT = Path(__file__).resolve().parents[2]
 MINIMAL = ROOT / "tests" / "data" / "sim" / "design_minimal.json"
@@ -52,7 +52,7 @@ def test_make_loop_config_takes_the_measured_lag_or_a_given_lead(minimal):
 def test_the_lead_only_lowers_the_speed_fed_forward(minimal):
     tr = waypoint_trajectory([(0.0, 0.0), (3.0, 0.0)], limits=minimal.limits, speed=0.5)
     cfg = make_loop_config(minimal, tr, controller="pid", lead=0.4)
-    from runtime.trajectory import reference_at
+    from chairpilot.runtime.trajectory import reference_at
     t = tr.t
     acc = int(np.argmax(tr.v > 0.25))  # speeding up: the speed as it comes
     dec = len(t) - 1 - int(np.argmax(tr.v[::-1] > 0.25))  # slowing down: 0.4 s ahead
@@ -70,7 +70,7 @@ def test_the_lead_only_lowers_the_speed_fed_forward(minimal):
 def test_the_square_ends_at_its_goal_without_overshoot_or_reversing(minimal, controller):
     """The lagging drive loops of the small design: without the lead the chair runs ~6.7 cm
     past the end of the square (and, never reversing, stays there); with it, within 1 cm."""
-    from simulation.harness import simulate_run
+    from chairpilot.simulation.harness import simulate_run
 
     tr = square_trajectory(limits=minimal.limits, wheelbase=minimal.geometry.wheelbase)
     out = {}
@@ -90,9 +90,9 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
     """Chairs at corners of the design's family lag more or less than the nominal one: the
     lead is the nominal chair's, the overshoot is what is left of the difference (measured:
     up to 3 cm on these corners, 5-10 cm without the lead), within the goal tolerance."""
-    from runtime.metrics import GOAL_TOLERANCE
-    from simulation.family import design_family
-    from simulation.harness import sim_chair_for, simulate_run
+    from chairpilot.runtime.metrics import GOAL_TOLERANCE
+    from chairpilot.simulation.family import design_family
+    from chairpilot.simulation.harness import sim_chair_for, simulate_run
 
     tr = square_trajectory(limits=minimal.limits, wheelbase=minimal.geometry.wheelbase)
     xs = design_family(minimal).corner_parameters()
@@ -108,8 +108,8 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
 def _drive_only(design, controller, v_target, w_target):
     """The drive loops on the design's nominal plant without tracker or supervisor: the true
     speed for the given target sequences (learning frozen)."""
-    from runtime.drive import drive_init, drive_step
-    from runtime.lti import c2d_zoh, mimo_tf_to_ss
+    from chairpilot.runtime.drive import drive_init, drive_step
+    from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 
     coeffs = drive_coeffs(design, controller, adapt=False)
     plant = c2d_zoh(mimo_tf_to_ss(design.plant.entries), design.ts)
@@ -129,7 +129,7 @@ def test_turning_on_the_spot_creeps_back_through_the_drive_level_not_the_tracker
     the tracker and the supervisor never ask for a negative speed there. The drive level does
     it: the v loop undershoots after the leg's stop and the turn input leaks into v through
     the plant's coupling. Bounded here; the cure is in the drive loops, not in the path."""
-    from simulation.harness import simulate_run
+    from chairpilot.simulation.harness import simulate_run
 
     tr = square_trajectory(side=3.0, limits=minimal.limits,
                            wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
