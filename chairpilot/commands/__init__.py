@@ -1,10 +1,12 @@
-"""The subcommands of ``chairpilot``: one module per group, each a thin layer over a library.
+"""The subcommands of ``chairpilot``: one module per group, each a thin layer over the API.
 
 Every module defines ``register(sub)``, which adds its subcommand parsers to the ``chairpilot``
-parser and sets each one's ``handler`` (``handler(args) -> int``). A handler parses, calls
-library functions and prints; the work lives in ``design``, ``simulation``, ``hw_io`` or
-``runtime``. Modules import nothing from the design stage at module level, so building the
-parser (and running the chair-side commands) never loads it.
+parser and sets each one's ``handler`` (``handler(args) -> int``). A handler parses its
+options, calls :mod:`chairpilot.api` or the workflow behind it (:mod:`chairpilot.workflow`)
+and prints; of the layers underneath it uses only the errors, the version, the signal handling,
+the atomic writer and the progress bar (tests/chairpilot/test_handlers_use_the_api.py). Modules
+import nothing from the design stage at module level, so building the parser (and running the
+chair-side commands) never loads it.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """``chairpilot montecarlo``: the Monte Carlo over the plant family in chunks on Dask.
 
-The work is in :mod:`chairpilot.simulation.distributed` (chunks of the one batched engine, seeded per
-plant); this handler loads the design and the path, runs it, writes the JSON document (how it
-ran, the summary, the distributions), with ``--plants-csv`` the per-plant metrics, and with
-``--figure`` the distributions as the report's Monte Carlo figure
-(:func:`chairpilot.design.report.figures.montecarlo_figure`, which also writes the data beside it).
+The work is in :mod:`chairpilot.workflow.montecarlo` (over :mod:`chairpilot.simulation.distributed`:
+chunks of the one batched engine, seeded per plant); this handler has it load the design and the
+path and run, writes the JSON document (how it ran, the summary, the distributions), with
+``--plants-csv`` the per-plant metrics, and with ``--figure`` the distributions as the report's
+Monte Carlo figure (which also writes the data beside it).
 A progress bar shows on a terminal.
 
 Exit status: 0 when every plant ran; 1 when the run is partial (a chunk failed, a worker was

@@ -1,9 +1,10 @@
 """``chairpilot sweep``: a grid or a random sample over named design parameters, each point
 through design -> train -> Monte Carlo, a table and a Pareto plot.
 
-The work is in :mod:`chairpilot.design.control.sweep` (the points, the design and training of each point, the
-Pareto front, the figure) and :mod:`chairpilot.simulation.distributed` (the Monte Carlo chunks on Dask;
-one client for the whole sweep). ``--out`` ending in ``.json`` gives the JSON document, any
+The work is in :mod:`chairpilot.workflow.montecarlo`, over :mod:`chairpilot.design.control.sweep`
+(the points, the design and training of each point, the Pareto front, the figure) and
+:mod:`chairpilot.simulation.distributed` (the Monte Carlo chunks on Dask; one client for the
+whole sweep). ``--out`` ending in ``.json`` gives the JSON document, any
 other name the CSV table.
 
 Exit status: 0 when every point was evaluated (a point the design or the training refuses is a

@@ -1,6 +1,7 @@
 """``chairpilot train``: train NNC_v / NNC_w, design the PID pair, verify S9, write the artefact.
 
-Steps: load the design artefact (the runtime's validating loader); train the neural pair on the
+The work is in :mod:`chairpilot.workflow.design`. Steps: load the design artefact (the
+runtime's validating loader); train the neural pair on the
 nominal chair (:class:`chairpilot.design.control.training.NeuralTrainer`, progress bar); design both PID baselines
 (:func:`chairpilot.design.control.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
 uncertainty family (:func:`chairpilot.design.control.evaluation.evaluate`); refuse (TrainingError, nothing written)
