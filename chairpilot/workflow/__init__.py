@@ -12,9 +12,7 @@ module             what
 =================  ==========================================================================
 provenance         the one provenance builder of the artefacts this package writes
 calibration        the nominal geometry and its encoder check; calibration from runs and logs
-design             derive and write a design
-training           train a design and write it
-codegen            the generated C of the drive step and of the NMPC iteration
+design             derive, train and write a design; its generated C (drive step, NMPC)
 drive              simulate and run: the chair, the path, the engine, the tracker, the metrics
 emulation          the device emulators served on a pty
 excitation         the excite experiments on a backend
