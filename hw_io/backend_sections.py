@@ -1,7 +1,8 @@
 """The model file's ``[backend.NAME]`` sections, validated, and the device backends they open.
 
 The runtime keeps each section as written (:attr:`chairpilot.runtime.model.ChairModel.backends`); the
-hardware layer knows the devices, so it validates them here: :func:`check_backend_sections`
+hardware layer knows the devices, so it validates them here, each by its entry in the backend
+registry (:mod:`chairpilot.hw_io.backends`: its settings class, its rules, its opener): :func:`check_backend_sections`
 (every section of a model file: ``chairpilot check --model``) and :func:`backend_settings`
 (one backend's settings, its defaults when the section is absent). :func:`open_backend` builds
 the device backend of ``chairpilot run|excite --backend serial|whill|odrive`` (unopened: the
@@ -28,16 +29,20 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from chairpilot.runtime.model import BACKEND_NAMES, ChairModel, Geometry
+from chairpilot.runtime.model import ChairModel, Geometry
 
+from . import backends as registry
+from .backends import device_backends, resolve
+from .base import DeviceContext
 from .errors import HardwareError
 
 __all__ = ["SerialSettings", "DEVICE_BACKENDS", "DIMENSION_RTOL", "WHILL_TS_MIN",
            "backend_settings", "check_backend_sections", "check_backend_geometry",
-           "open_backend"]
+           "check_whill_section", "open_backend", "open_serial", "open_whill", "open_odrive"]
 
-#: backends that drive a device (each takes ``--port`` or a bus from its section)
-DEVICE_BACKENDS = ("serial", "whill", "odrive")
+#: backends that drive a device (each takes ``--port`` or a bus from its section): the
+#: registry's (:func:`chairpilot.hw_io.backends.device_backends`)
+DEVICE_BACKENDS = device_backends()
 
 
 @dataclass(frozen=True)
@@ -61,20 +66,15 @@ class SerialSettings:
 
 
 def _settings_class(name: str) -> Any:
-    if name == "serial":
-        return SerialSettings
-    if name == "whill":
-        from .whill import WhillSettings
-
-        return WhillSettings
-    if name == "odrive":
-        try:
-            from .odrive import OdriveSettings
-        except ImportError as exc:
-            raise HardwareError(f"[backend.odrive] cannot be checked: the ODrive backend is not "
-                                f"available ({exc}; pip install 'chairpilot[hw]')") from None
-        return OdriveSettings
-    raise HardwareError(f"unknown backend {name!r} (expected one of {', '.join(BACKEND_NAMES)})")
+    """The settings class of device backend ``name`` (:data:`chairpilot.hw_io.backends.BACKENDS`)."""
+    spec = registry.BACKENDS.get(name)
+    if spec is None or spec.settings is None:
+        raise HardwareError(f"unknown backend {name!r} (expected one of "
+                            f"{', '.join(device_backends())})")
+    try:
+        return resolve(spec.settings, spec=spec)
+    except HardwareError as exc:
+        raise HardwareError(f"[backend.{name}] cannot be checked: {exc}") from None
 
 
 def backend_settings(model: ChairModel, name: str) -> Any:
@@ -86,10 +86,9 @@ def backend_settings(model: ChairModel, name: str) -> Any:
         naming the model file, the section, the key and the value.
     """
     section = getattr(model, "backends", {}).get(name)
-    if name == "odrive" and section is None:
-        raise HardwareError(f"{model.source}: no [backend.odrive] section: the ODrive backend "
-                            "needs interface, channel, right_node, left_node, ... (see the "
-                            "README, 'Driving an ODrive chair')")
+    needs = getattr(registry.BACKENDS.get(name), "needs_section", None)
+    if needs is not None and section is None:
+        raise HardwareError(f"{model.source}: no [backend.{name}] section: {needs}")
     return _settings_class(name).from_section(section or {}, source=model.source)
 
 
@@ -115,21 +114,31 @@ WHILL_TS_MIN = 0.01
 def check_backend_geometry(model: ChairModel, name: str, geometry: Geometry, *,
                            geometry_source: str, ts: float) -> None:
     """Refuse a ``[backend.NAME]`` section of ``model`` that disagrees with the odometry
-    ``geometry`` (of ``geometry_source``) or the loop period ``ts`` [s]: for the WHILL, its
-    encoder scale (``ticks_per_rev``, default 4096) must be the geometry's, a
-    ``wheel_diameter`` or ``tread`` it gives must be within :data:`DIMENSION_RTOL` of the
-    geometry's diameters and wheelbase, and ts at least :data:`WHILL_TS_MIN`. ``run`` and
-    ``excite`` apply it with the design's geometry, ``check --model`` with the file's own.
+    ``geometry`` (of ``geometry_source``) or the loop period ``ts`` [s], by the backend's own
+    rules (its registry entry's ``section_check``; the WHILL's: :func:`check_whill_section`).
+    ``run`` and ``excite`` apply it with the design's geometry, ``check --model`` with the
+    file's own.
 
     Raises
     ------
     HardwareError
         one line naming the file, the key, both values.
     """
-    if name != "whill":
+    spec = registry.BACKENDS.get(name)
+    if spec is None or spec.section_check is None:
         return
-    settings = backend_settings(model, name)
-    section = dict(getattr(model, "backends", {}).get(name) or {})
+    check = resolve(spec.section_check, spec=spec)
+    check(model, backend_settings(model, name), dict(getattr(model, "backends", {}).get(name)
+                                                     or {}),
+          geometry, geometry_source=geometry_source, ts=ts)
+
+
+def check_whill_section(model: ChairModel, settings: Any, section: Mapping, geometry: Geometry,
+                        *, geometry_source: str, ts: float) -> None:
+    """The WHILL's rules: its encoder scale (``ticks_per_rev``, default 4096) must be the
+    geometry's, a ``wheel_diameter`` or ``tread`` it gives must be within
+    :data:`DIMENSION_RTOL` of the geometry's diameters and wheelbase, and ts at least
+    :data:`WHILL_TS_MIN`."""
     if settings.ticks_per_rev != geometry.ticks_per_rev:
         raise HardwareError(f"{model.source}: [backend.whill] ticks_per_rev = "
                             f"{settings.ticks_per_rev}"
@@ -154,11 +163,12 @@ def check_backend_geometry(model: ChairModel, name: str, geometry: Geometry, *,
 def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
                  port: str | None = None, baudrate: int | None = None,
                  geometry_source: str = "the odometry geometry") -> Any:
-    """The (unopened) device backend ``name`` configured from ``model``'s section.
+    """The (unopened) device backend ``name`` configured from ``model``'s section, by its
+    registry entry (:data:`chairpilot.hw_io.backends.BACKENDS`: its opener).
 
     Parameters
     ----------
-    name : "serial", "whill" or "odrive"
+    name : a device backend: "serial", "whill" or "odrive"
     model : the model file holding the ``[backend.NAME]`` section (defaults when absent;
         the ODrive needs its section)
     ts : the loop period [s]
@@ -169,25 +179,45 @@ def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
     geometry_source : where ``geometry`` comes from (named when the section disagrees with it:
         :func:`check_backend_geometry`)
     """
-    if name in ("serial", "whill") and not port:
-        raise HardwareError(f"--backend {name} needs --port DEV (the chair's serial device)")
-    if name == "odrive" and port:
-        raise HardwareError("--port is not used with --backend odrive: the CAN interface and "
-                            "channel come from [backend.odrive] in --model")
+    spec = registry.BACKENDS.get(name)
+    if spec is None or spec.opener is None:
+        raise HardwareError(f"unknown backend {name!r} (expected one of "
+                            f"{', '.join(device_backends())})")
+    if spec.port is not None and not port:
+        raise HardwareError(f"--backend {name} needs --port DEV ({spec.port})")
+    if spec.port is None and port:
+        raise HardwareError(f"--port is not used with --backend {name}: the "
+                            + ("CAN interface and channel" if spec.transport == "can"
+                               else "device")
+                            + f" come from [backend.{name}] in --model")
     settings = backend_settings(model, name)
     check_backend_geometry(model, name, geometry, geometry_source=geometry_source, ts=ts)
-    if name == "serial":
-        from .serial_chair import SerialChair
+    opener = resolve(spec.opener, spec=spec)
+    return opener(settings, port=port, ts=ts, geometry=geometry, baudrate=baudrate)
 
-        return SerialChair(str(port), ts=ts, baudrate=baudrate or settings.baudrate,
-                           counter_bits=geometry.counter_bits,
-                           ticks_per_rev=geometry.ticks_per_rev)
-    if name == "whill":
-        from .whill import WhillChair
 
-        return WhillChair(str(port), ts=ts, settings=settings,
-                          ticks_per_rev=geometry.ticks_per_rev,
-                          counter_bits=geometry.counter_bits)
+def open_serial(settings: SerialSettings, *, port: str | None, ts: float, geometry: Geometry,
+                baudrate: int | None) -> Any:
+    """The serial motor controller on ``port`` (``baudrate`` overrides the section's)."""
+    from .serial_chair import SerialChair
+
+    return SerialChair(str(port), ts=ts, baudrate=baudrate or settings.baudrate,
+                       counter_bits=geometry.counter_bits, ticks_per_rev=geometry.ticks_per_rev)
+
+
+def open_whill(settings: Any, *, port: str | None, ts: float, geometry: Geometry,
+               baudrate: int | None) -> Any:
+    """The WHILL Model CR on ``port`` (its line speed is fixed: no ``baudrate``)."""
+    from .whill import WhillChair
+
+    return WhillChair(str(port), ts=ts, settings=settings, ticks_per_rev=geometry.ticks_per_rev,
+                      counter_bits=geometry.counter_bits)
+
+
+def open_odrive(settings: Any, *, port: str | None, ts: float, geometry: Geometry,
+                baudrate: int | None) -> Any:
+    """The two ODrive axes of the section's CAN bus, seen with the run's reporting
+    attributes (:class:`_DeviceView`)."""
     from .odrive import OdriveChair
 
     return _DeviceView(OdriveChair(settings, ts=ts, ticks_per_rev=geometry.ticks_per_rev,
@@ -203,9 +233,10 @@ class _NoStats:
     device_trips: int = 0
 
 
-class _DeviceView:
+class _DeviceView(DeviceContext):
     """A backend seen with the run's reporting attributes (``stats``, ``disconnect_*``,
-    ``trip_*``, ``fault_reason``, ``close``): those it lacks read as "nothing happened"."""
+    ``trip_*``, ``fault_reason``, ``close``): those it lacks read as "nothing happened".
+    ``with`` configures and activates; leaving deactivates and closes."""
 
     def __init__(self, backend: Any) -> None:
         self.backend = backend
@@ -248,11 +279,3 @@ class _DeviceView:
         if name == "trip_status":
             return getattr(self.backend, name, 0)
         return getattr(self.backend, name)
-
-    def __enter__(self):
-        self.configure()
-        self.activate()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

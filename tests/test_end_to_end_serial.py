@@ -6,7 +6,7 @@ process:
 
 1. **Lock-step** (deterministic): the emulator advances its chair one period per received
    set-point (``--lockstep``, a test mode) and the host runs the loop on a simulated clock
-   (:func:`chairpilot.simulation.harness.serial_run` with ``SimClock``). This is the call sequence of
+   (:func:`chairpilot.hw_io.device_run.device_run` with ``SimClock``). This is the call sequence of
    ``chairpilot simulate`` (read(t_k), write(t_k), read(t_k+1) on the same SimChair), only
    through the protocol, so the metrics must agree with the in-process simulation to within
    float32 set-point quantisation (and a rare frame missed under load): measured 0-6 µm apart;
@@ -141,12 +141,12 @@ def test_lockstep_serial_run_matches_the_simulation(tmp_path, sim_metrics):
     simulation's metrics (float32 set-points are the only difference)."""
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
-    from chairpilot.simulation.harness import serial_run
+    from chairpilot.hw_io.device_run import device_run
 
     design = load_design(DESIGN)
     emu, link, truth_file = _start_emulator(tmp_path, "lockstep")
     try:
-        run = serial_run(design, str(PATH_CSV), port=str(link), controller="pid",
+        run = device_run(design, str(PATH_CSV), port=str(link), controller="pid",
                          clock=SimClock(design.ts), read_timeout_s=design.ts)
     finally:
         _stop(emu)

@@ -2,7 +2,7 @@
 
 1. **Lock-step** (deterministic, default): the emulated WHILL advances its chair one stream
    interval per received set-point and the host runs the loop on a simulated clock
-   (:func:`chairpilot.simulation.harness.serial_run` with a WhillChair and ``SimClock``): the square and the
+   (:func:`chairpilot.hw_io.device_run.device_run` with a WhillChair and ``SimClock``): the square and the
    door task, evaluated on the emulated chair's TRUE pose, agree with the same run on the
    simulated chair within 1 cm of max cross-track (measured 0.01-0.02 cm; the joystick's
    integer steps of 1/60 of an input unit and the WHILL's stop on a centred stick are the
@@ -95,7 +95,8 @@ def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
     from chairpilot.hw_io.whill import WhillChair
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
-    from chairpilot.simulation.harness import serial_run, simulate_run
+    from chairpilot.hw_io.device_run import device_run
+    from chairpilot.simulation.harness import simulate_run
 
     design = load_design(DESIGN)
     sim = simulate_run(design, path, controller=controller).metrics
@@ -108,7 +109,7 @@ def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
             chair = WhillChair(str(link), ts=design.ts, read_timeout_s=design.ts,
                                ticks_per_rev=design.geometry.ticks_per_rev,
                                counter_bits=design.geometry.counter_bits)
-            run = serial_run(design, path, port=str(link), backend=chair,
+            run = device_run(design, path, port=str(link), backend=chair,
                              controller=controller, clock=SimClock(design.ts))
         finally:
             _stop(emu)

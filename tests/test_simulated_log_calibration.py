@@ -149,14 +149,14 @@ def test_a_serial_run_logs_the_counters_it_read(tmp_path):
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import load_model
-    from chairpilot.simulation.harness import RUN_LOG_FIELDS, serial_run
+    from chairpilot.hw_io.device_run import RUN_LOG_FIELDS, device_run
     from chairpilot.simulation.sim_chair import SimChair
 
     design = load_design(MINIMAL_DESIGN)
     dev = ChairDevice(SimChair.from_model(load_model()), ts=design.ts, lockstep=True)
     log = tmp_path / "run.csv"
     with Emulator(dev) as emu:
-        run = serial_run(design, str(SHORT_PATH), port=emu.path, controller="pid",
+        run = device_run(design, str(SHORT_PATH), port=emu.path, controller="pid",
                          clock=SimClock(design.ts), read_timeout_s=design.ts, log=str(log))
     assert run.metrics["loop_completed"]
     assert tuple(log.read_text().splitlines()[0].split(",")) == RUN_LOG_FIELDS

@@ -7,13 +7,14 @@ import math
 import signal
 import sys
 
-from chairpilot.simulation.emulators.serial import Emulator, _check_watchdog_ms
-from chairpilot.simulation.encoder_faults import parse_encoder_faults
+from chairpilot.hw_io.backends import pty_emulated
 from chairpilot.hw_io.errors import HardwareError
+from chairpilot.simulation.emulators.serial import _check_watchdog_ms
+from chairpilot.simulation.encoder_faults import parse_encoder_faults
 
 from . import add_command
 
-__all__ = ["command_emulate", "register"]
+__all__ = ["EMULATORS", "command_emulate", "register"]
 
 
 def command_emulate(args) -> int:
@@ -29,18 +30,7 @@ def command_emulate(args) -> int:
     device = getattr(args, "device", "serial")
     _check_device_options(args, device)
     model = load_model(args.plant)
-    if device == "whill":
-        emu, what = _whill_emulator(args, model)
-    else:
-        watchdog_ms = _check_watchdog_ms(100.0 if args.watchdog_ms is None else args.watchdog_ms)
-        lockstep = bool(getattr(args, "lockstep", False))
-        faults = parse_encoder_faults(getattr(args, "fault", None) or ())
-        emu = Emulator.from_model(model, seed=args.seed, watchdog_ms=watchdog_ms,
-                                  watchdog_fixed=watchdog_ms == 0, link=args.port,
-                                  lockstep=lockstep, faults=faults)
-        what = (f"the simulated chair, ts {model.ts * 1e3:g} ms, watchdog {watchdog_ms} ms"
-                + (", lock-step (one period per set-point; a test mode)" if lockstep else "")
-                + "".join(f", {k} at {t:g} s" for k, t in faults))
+    emu, what = EMULATORS[device](args, model)
     previous = signal.signal(signal.SIGTERM, lambda *_: emu._stop.set())
     try:
         emu.start()
@@ -57,21 +47,44 @@ def command_emulate(args) -> int:
     return 0
 
 
-_SERIAL_ONLY = (("watchdog_ms", "--watchdog-ms"),)
-_WHILL_ONLY = (("powered", "--powered"), ("old_firmware", "--old-firmware"),
-               ("command_timeout_ms", "--command-timeout-ms"), ("error_code", "--error-code"))
+#: the options of one device only, by device
+_DEVICE_ONLY = {"serial": (("watchdog_ms", "--watchdog-ms"),),
+                "whill": (("powered", "--powered"), ("old_firmware", "--old-firmware"),
+                          ("command_timeout_ms", "--command-timeout-ms"),
+                          ("error_code", "--error-code"))}
 
 
 def _check_device_options(args, device: str) -> None:
-    """Refuse an option of the other device (one line)."""
-    for attr, opt in (_WHILL_ONLY if device == "serial" else _SERIAL_ONLY):
-        if getattr(args, attr, None) not in (None, False, []):
-            raise HardwareError(f"{opt} is not an option of --device {device}")
+    """Refuse an option of another device (one line)."""
+    for other, options in _DEVICE_ONLY.items():
+        if other == device:
+            continue
+        for attr, opt in options:
+            if getattr(args, attr, None) not in (None, False, []):
+                raise HardwareError(f"{opt} is not an option of --device {device}")
+
+
+def _serial_emulator(args, model):
+    """The simulated chair behind chairpilot's serial protocol and its one-line description."""
+    from chairpilot.simulation.emulators import emulator_class
+
+    watchdog_ms = _check_watchdog_ms(100.0 if args.watchdog_ms is None else args.watchdog_ms)
+    lockstep = bool(getattr(args, "lockstep", False))
+    faults = parse_encoder_faults(getattr(args, "fault", None) or ())
+    emu = emulator_class("serial").from_model(model, seed=args.seed, watchdog_ms=watchdog_ms,
+                                              watchdog_fixed=watchdog_ms == 0, link=args.port,
+                                              lockstep=lockstep, faults=faults)
+    what = (f"the simulated chair, ts {model.ts * 1e3:g} ms, watchdog {watchdog_ms} ms"
+            + (", lock-step (one period per set-point; a test mode)" if lockstep else "")
+            + "".join(f", {k} at {t:g} s" for k, t in faults))
+    return emu, what
 
 
 def _whill_emulator(args, model):
     """The simulated WHILL Model CR (chairpilot.simulation.emulators.whill) and its one-line description."""
-    from chairpilot.simulation.emulators.whill import WhillEmulator, parse_device_faults
+    from chairpilot.simulation.emulators import emulator_class
+    from chairpilot.simulation.emulators.whill import parse_device_faults
+
 
     faults = parse_device_faults(args.fault or ())
     timeout_ms = 200.0 if args.command_timeout_ms is None else args.command_timeout_ms
@@ -80,11 +93,10 @@ def _whill_emulator(args, model):
     code = 0x11 if args.error_code is None else args.error_code
     if not 1 <= code <= 255:
         raise HardwareError(f"--error-code {code!r}: expected 1 to 255 (0 means no error)")
-    emu = WhillEmulator.from_model(model, seed=args.seed, link=args.port,
-                                   powered=bool(args.powered),
-                                   old_firmware=bool(args.old_firmware),
-                                   command_timeout_s=timeout_ms * 1e-3, error_code=code,
-                                   faults=faults, lockstep=bool(args.lockstep))
+    emu = emulator_class("whill").from_model(
+        model, seed=args.seed, link=args.port, powered=bool(args.powered),
+        old_firmware=bool(args.old_firmware), command_timeout_s=timeout_ms * 1e-3,
+        error_code=code, faults=faults, lockstep=bool(args.lockstep))
     what = (f"a simulated WHILL Model CR ({'on' if args.powered else 'off'} until SetPower, "
             f"command timeout {timeout_ms:g} ms"
             + (", old firmware" if args.old_firmware else "")
@@ -94,11 +106,15 @@ def _whill_emulator(args, model):
     return emu, what
 
 
+#: the device emulators ``--device`` serves (the registry's pty devices), with their options
+EMULATORS = {"serial": _serial_emulator, "whill": _whill_emulator}
+
+
 def register(sub) -> None:
     s = add_command(sub, "emulate", command_emulate,
                     help="serve the simulated chair on a pty (chairpilot's serial protocol, or "
                     "a WHILL Model CR)")
-    s.add_argument("--device", choices=("serial", "whill"), default="serial",
+    s.add_argument("--device", choices=pty_emulated(), default="serial",
                    help="what the pty speaks: chairpilot's serial protocol (default) or the "
                    "WHILL Model CR's")
     s.add_argument("--port", default=None, metavar="PTY",

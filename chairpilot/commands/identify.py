@@ -5,7 +5,7 @@
 ``--out DIR`` (``excite_01.csv``, ...) and a summary ``excite.json``. It runs on the chair, so
 it imports the runtime, hw_io and the simulation only -- never the design stage. The backends
 are a table (:data:`EXCITE_BACKENDS`): each is one function that opens the backend for
-experiment r and names its clock; whill and odrive take their settings from ``--model``'s
+experiment r and names its clock; the device backends (the registry's) take their settings from ``--model``'s
 ``[backend.NAME]`` section.
 
 ``identify`` fits the chair's 2x2 model to the logs (:mod:`chairpilot.design.identification.identifier`) and writes a model
@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from chairpilot.hw_io.backends import device_backends, port_backends
 from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
@@ -84,23 +85,9 @@ def _physics_backend(args, base, true) -> Opener:
     return open_
 
 
-def _serial_backend(args, base, true) -> Opener:
-    """The motor controller behind chairpilot's serial protocol, in real time."""
-    from chairpilot.hw_io.serial_chair import SerialChair
-    from chairpilot.runtime.clock import RealClock
-
-    geo = base.geometry
-
-    def open_(r: int) -> Opened:
-        chair = SerialChair(args.port, ts=base.ts, counter_bits=geo.counter_bits,
-                            ticks_per_rev=geo.ticks_per_rev)
-        return Opened(chair, RealClock(base.ts), {"port": args.port})
-    return open_
-
-
 def _device_backend(args, base, true) -> Opener:
-    """A WHILL or an ODrive chair in real time, configured by ``--model``'s
-    ``[backend.whill]`` / ``[backend.odrive]`` section (chairpilot.hw_io.backend_sections)."""
+    """A device backend of the registry (serial, whill, odrive) in real time, configured by
+    ``--model``'s ``[backend.NAME]`` section (chairpilot.hw_io.backend_sections)."""
     from chairpilot.hw_io.backend_sections import backend_settings, check_backend_geometry, open_backend
     from chairpilot.runtime.clock import RealClock
 
@@ -117,13 +104,12 @@ def _device_backend(args, base, true) -> Opener:
 
 
 #: backend name -> function(args, base model, true model) -> opener of experiment r
-EXCITE_BACKENDS: dict[str, Callable[..., Opener]] = {"sim": _sim_backend,
-                                                     "physics": _physics_backend,
-                                                     "serial": _serial_backend,
-                                                     "whill": _device_backend,
-                                                     "odrive": _device_backend}
+#: (the simulated chairs have their own; every device backend of the registry opens alike)
+EXCITE_BACKENDS: dict[str, Callable[..., Opener]] = {
+    "sim": _sim_backend, "physics": _physics_backend,
+    **{name: _device_backend for name in device_backends()}}
 _SIM_ONLY = ("plant", "noise", "load_variation")
-_PORT_BACKENDS = ("serial", "whill")  # the others take no --port
+_PORT_BACKENDS = port_backends()  # the others take no --port
 
 
 def _check_backend_options(args) -> None:

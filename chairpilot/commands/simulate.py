@@ -1,6 +1,8 @@
 """``chairpilot simulate`` and ``chairpilot run``: parse, call the harness, write the metrics.
 
-The work is in :mod:`chairpilot.simulation.harness`; these handlers import the runtime, hw_io and the
+The work is in :mod:`chairpilot.simulation.harness` (the simulated chairs) and
+:mod:`chairpilot.hw_io.device_run` (a device backend, chosen from the backend registry
+:mod:`chairpilot.hw_io.backends`); these handlers import the runtime, hw_io and the
 simulation only -- never the design stage or its libraries, with one exception the user asks for:
 ``--engine c`` without ``--c-sources`` generates the C sources through the design stage (casadi).
 
@@ -18,6 +20,9 @@ import math
 import sys
 import time
 
+from chairpilot.hw_io.backends import (backend_names, backend_spec, baud_backends,
+                                      device_backends, port_backends, simulated_backends)
+from chairpilot.hw_io.device_run import device_run, require_accepted
 from chairpilot.hw_io.serial_chair import DEFAULT_BAUDRATE
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.atomicfile import write_json_atomic
@@ -30,8 +35,7 @@ from chairpilot.runtime.userinput import input_config_from_file, open_input
 from chairpilot.runtime.world import load_world
 from chairpilot.simulation.faults import parse_faults
 from chairpilot.simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
-                                require_accepted, serial_run, sim_chair_for, simulate_run,
-                                task_failure, task_warning)
+                                sim_chair_for, simulate_run, task_failure, task_warning)
 
 from . import add_command
 
@@ -180,15 +184,18 @@ def command_run(args) -> int:
     (serial, whill, odrive; configured by ``--model``'s ``[backend.NAME]`` section)."""
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
+    spec = backend_spec(args.backend)
     if args.backend != "sim":  # S16, before any device is opened
         require_accepted(design)
-    if args.backend in ("whill", "odrive"):
+    if not spec.simulated:
         run_one = _device_run(args, design, odo, traj, pose)
-    elif args.backend in ("sim", "physics"):
+    else:
         if args.port:
-            raise ChairpilotError("--port is only used with --backend serial|whill")
+            raise ChairpilotError(f"--port is only used with --backend "
+                                  f"{'|'.join(port_backends())}")
         if args.baud is not None:
-            raise ChairpilotError("--baud is only used with --backend serial")
+            raise ChairpilotError(f"--baud is only used with --backend "
+                                  f"{'|'.join(baud_backends())}")
         if getattr(args, "model", None):
             raise ChairpilotError("--model configures a device backend ([backend.NAME]); "
                                   "the simulated chair takes --plant")
@@ -197,18 +204,6 @@ def command_run(args) -> int:
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
             start=pose, keep_records=False, **_shared_sim(args, design))
-    else:
-        if not args.port:
-            raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
-                                  "serial device)")
-        if args.plant or args.world:
-            raise ChairpilotError(f"{'--plant' if args.plant else '--world'} describes a "
-                                  "simulated chair; it cannot be used with --backend serial")
-        run_one = functools.partial(
-            serial_run, design, traj, port=args.port, controller=args.controller,
-            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
-            baudrate=args.baud if args.baud is not None else _serial_baudrate(args),
-            **_shared_device(args, design))
     progress = _progress("run")
     try:
         metrics = run_one(progress=progress, engine=_engine(args, design),
@@ -229,34 +224,29 @@ def _simulated_chair(args, design, pose, *, seed: int = 0):
     return sim_chair_for(design, plant_file=args.plant, seed=seed, pose=pose)
 
 
-def _serial_baudrate(args) -> int:
-    """``[backend.serial] baudrate`` of ``--model`` (default :data:`DEFAULT_BAUDRATE`)."""
-    if not getattr(args, "model", None):
-        return DEFAULT_BAUDRATE
-    from chairpilot.hw_io.backend_sections import backend_settings
-    from chairpilot.runtime.model import load_model
-
-    return backend_settings(load_model(args.model, require_plant=False), "serial").baudrate
-
-
 def _device_run(args, design, odo, traj, pose):
-    """The run over the WHILL or the ODrive backend (their settings from ``--model``)."""
+    """The run over a device backend of the registry (serial, whill, odrive; their settings
+    from ``--model``'s ``[backend.NAME]`` section, ``--baud`` overriding a serial line's)."""
     from chairpilot.hw_io.backend_sections import open_backend
     from chairpilot.runtime.model import load_model
 
-    for opt, given in (("--plant", args.plant), ("--baud", args.baud),
-                       ("--world", getattr(args, "world", None))):
+    takes_baud = backend_spec(args.backend).baudrate
+    for opt, given in (("--plant", args.plant), ("--world", getattr(args, "world", None)),
+                       ("--baud", None if takes_baud else args.baud)):
         if given is not None:
-            raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
+            raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}"
+                                  + ("" if opt == "--baud" else
+                                     " (it describes a simulated chair)"))
     model = load_model(getattr(args, "model", None), require_plant=False)
     backend = open_backend(args.backend, model=model, ts=design.ts, geometry=odo,
-                           port=args.port, geometry_source=f"{design.source} geometry")
+                           port=args.port, baudrate=args.baud,
+                           geometry_source=f"{design.source} geometry")
     note = getattr(backend, "note", None)
     if note:
         print(f"chairpilot run: note: {note}", file=sys.stderr)
     name = args.port or f"{args.backend} ({model.source})"
     return functools.partial(
-        serial_run, design, traj, port=name, backend=backend, controller=args.controller,
+        device_run, design, traj, port=name, backend=backend, controller=args.controller,
         odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
         **_shared_device(args, design, backend))
 
@@ -367,18 +357,18 @@ def register(sub) -> None:
                    "encoder_jump, stuck_wheel, reversed_encoder, overrun, disconnect")
     s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the simulated chair (a non-negative integer)")
-    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+    s.add_argument("--backend", choices=simulated_backends(), default="sim",
                    help="the simulated chair: sim (the linear model) or physics (a rigid-body "
                    "chair in MuJoCo; the physics extra)")
 
     s = add_command(sub, "run", command_run,
                     help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)
-    s.add_argument("--backend", choices=("sim", "physics", "serial", "whill", "odrive"),
-                   default="sim", help="chair backend")
-    s.add_argument("--port", help="serial device (backends serial, whill)")
+    s.add_argument("--backend", choices=backend_names(), default="sim", help="chair backend")
+    s.add_argument("--port", help=f"serial device (backends {', '.join(port_backends())})")
     s.add_argument("--model", help="model file whose [backend.NAME] section configures the "
-                   "device backend (serial, whill, odrive; default: the section's defaults)")
+                   f"device backend ({', '.join(device_backends())}; default: the section's "
+                   "defaults)")
     s.add_argument("--baud", type=_baud, default=None, metavar="BIT/S",
                    help=f"serial line speed (backend serial; default {DEFAULT_BAUDRATE})")
     s.add_argument("--plant", help="model file of the TRUE chair (backends sim, physics)")

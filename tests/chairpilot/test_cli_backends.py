@@ -56,13 +56,14 @@ def test_lockstep_odrive_run_through_the_wiring_completes_like_the_simulation(od
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import parse_model
-    from chairpilot.simulation.harness import serial_run, simulate_run
+    from chairpilot.hw_io.device_run import device_run
+    from chairpilot.simulation.harness import simulate_run
 
     design = load_design(DESIGN)
     emu, ch = odrive(lockstep=True)
     model = parse_model(_odrive_section(ch), source="od.toml", require_plant=False)
     backend = open_backend("odrive", model=model, ts=design.ts, geometry=design.geometry)
-    run = serial_run(design, str(PATH_CSV), port="odrive", backend=backend, controller="pid",
+    run = device_run(design, str(PATH_CSV), port="odrive", backend=backend, controller="pid",
                      clock=SimClock(design.ts))
     sim = simulate_run(design, str(PATH_CSV), controller="pid").metrics
     m = run.metrics

@@ -1,12 +1,16 @@
-"""H6: ONE conformance suite, parametrised over every backend.
+"""H6: ONE conformance suite, parametrised over every backend of the registry
+(:data:`chairpilot.hw_io.backends.BACKENDS`: a backend added there is tested here).
 
-* ``sim``: the simulated chair in-process (simulated time, no sleeping);
-* ``physics``: the rigid-body chair in MuJoCo in-process (simulated time; it settles onto its
-  wheels when configured, so "no motion" means within 1 mm and "at rest" within 1 mm/s);
-* ``serial``: SerialChair <-> the emulator over a real pseudo-terminal (real time);
-* ``whill``: WhillChair <-> the WHILL emulator over a real pseudo-terminal (real time, the
-  chair off until the backend powers it);
-* ``odrive``: OdriveChair <-> the ODrive emulator on python-can's virtual bus (real time).
+Each backend is built the way its entry says:
+
+* a simulated chair (``sim``; ``physics``, the rigid-body chair in MuJoCo) in-process, its class
+  ``from_model`` (simulated time, no sleeping; a physics chair settles onto its wheels when
+  configured, so "no motion" means within 1 mm and "at rest" within 1 mm/s);
+* a device with a pty emulator (``serial``; ``whill``, the chair off until the backend powers
+  it): the emulator ``from_model`` on a real pseudo-terminal, the backend opened by the
+  registry's opener (:func:`chairpilot.hw_io.backend_sections.open_backend`), in real time;
+* a device with a CAN emulator (``odrive``): the emulator on python-can's virtual bus, the
+  backend opened from a ``[backend.odrive]`` section naming that bus (real time).
 
 The ground truth ("probe") is the simulated chair itself, behind whichever transport.
 """
@@ -20,6 +24,7 @@ from typing import Callable
 
 import pytest
 
+from chairpilot.hw_io.backends import BACKENDS
 from chairpilot.hw_io.base import Backend, BackendContext, Command
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.odometry import odometry_init, odometry_step
@@ -58,44 +63,29 @@ class Rig:
             self.probe.read(self.t, TS)  # the simulated chair advances to the new time
 
 
-def _sim(model):
-    from chairpilot.simulation.sim_chair import SimChair
+def _simulated(spec, model):
+    """A simulated chair of the registry, in-process."""
+    from chairpilot.hw_io.backends import resolve
 
-    chair = SimChair.from_model(model)
+    if spec.extra is not None:
+        pytest.importorskip({"physics": "mujoco"}.get(spec.extra, spec.extra))
+    chair = resolve(spec.chair).from_model(model)
     return Rig(chair, chair, realtime=False), None
 
 
-def _physics(model):
-    pytest.importorskip("mujoco")
-    from chairpilot.simulation.physics.chair import PhysicsChair
-
-    chair = PhysicsChair.from_model(model)
-    return Rig(chair, chair, realtime=False), None
-
-
-def _serial(model):
+def _pty(spec, model):
+    """A device backend <-> its emulator on a pseudo-terminal."""
     pytest.importorskip("serial")
-    from chairpilot.simulation.emulators.serial import Emulator
-    from chairpilot.hw_io.serial_chair import SerialChair
+    from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.simulation.emulators import emulator_class
 
-    emu = Emulator.from_model(model).start()
-    chair = SerialChair(emu.path, ts=TS)
-    return Rig(chair, emu.device.chair, realtime=True, lose=emu.stop), emu
-
-
-def _whill(model):
-    pytest.importorskip("serial")
-    from chairpilot.hw_io.whill import WhillChair
-    from chairpilot.simulation.emulators.whill import WhillEmulator
-
-    emu = WhillEmulator.from_model(model).start()
-    chair = WhillChair(emu.path, ts=TS, ticks_per_rev=model.geometry.ticks_per_rev,
-                       counter_bits=model.geometry.counter_bits)
+    emu = emulator_class(spec.name).from_model(model).start()
+    chair = open_backend(spec.name, model=model, ts=TS, geometry=model.geometry, port=emu.path)
     return Rig(chair, emu.device.chair, realtime=True, lose=emu.stop), emu
 
 
 class _OdriveRig:
-    """The ODrive emulator, stopped once (``lose`` and the teardown both stop it)."""
+    """A CAN emulator, stopped once (``lose`` and the teardown both stop it)."""
 
     def __init__(self, emu):
         self.emu, self.error = emu, None
@@ -106,32 +96,36 @@ class _OdriveRig:
             self.emu = None
 
 
-def _odrive(model):
+def _can(spec, model):
+    """A device backend <-> its emulator on python-can's virtual bus (the ODrive's section)."""
     pytest.importorskip("can")
+    import dataclasses
     import uuid
 
+    from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.hw_io.errors import HardwareError
+    from chairpilot.simulation.emulators import emulator_class
+
     try:
-        from chairpilot.hw_io.odrive import OdriveChair, OdriveSettings
-        from chairpilot.simulation.emulators.odrive import OdriveEmulator
-    except ImportError as exc:
-        pytest.skip(f"the ODrive backend or its emulator is missing: {exc}")
+        emulator = emulator_class(spec.name)
+    except HardwareError as exc:
+        pytest.skip(f"the {spec.name} backend or its emulator is missing: {exc}")
     channel = "conformance-" + uuid.uuid4().hex
     # the emulator's own watchdog is set long: a loaded machine stalls tests for > 0.1 s
-    emu = OdriveEmulator(channel, ts=TS, plant=model.plant, geometry=model.geometry,
-                         limits=model.limits, watchdog_timeout=1.0)
+    emu = emulator(channel, ts=TS, plant=model.plant, geometry=model.geometry,
+                   limits=model.limits, watchdog_timeout=1.0)
     emu.start()
-    settings = OdriveSettings.from_section(
-        {"interface": "virtual", "channel": channel, "right_node": 0, "left_node": 1,
-         "right_direction": 1, "left_direction": -1, "firmware": "0.6", "vel_per_u": 1.0,
-         "watchdog_timeout": 0.1}, source="conformance")
-    chair = OdriveChair(settings, ts=TS, ticks_per_rev=model.geometry.ticks_per_rev,
-                        counter_bits=model.geometry.counter_bits)
+    section = {"interface": "virtual", "channel": channel, "right_node": 0, "left_node": 1,
+               "right_direction": 1, "left_direction": -1, "firmware": "0.6",
+               "vel_per_u": 1.0, "watchdog_timeout": 0.1}
+    chair = open_backend(spec.name, model=dataclasses.replace(model, backends={
+        spec.name: section}), ts=TS, geometry=model.geometry)
     holder = _OdriveRig(emu)
     return Rig(chair, _LiveChair(emu), realtime=True, lose=holder.stop), holder
 
 
 class _LiveChair:
-    """The ODrive emulator's simulated chair (created when the emulator starts)."""
+    """A CAN emulator's simulated chair (created when the emulator starts)."""
 
     def __init__(self, emu):
         self._emu = emu
@@ -140,10 +134,16 @@ class _LiveChair:
         return getattr(self._emu.chair, name)
 
 
-@pytest.fixture(params=["sim", "physics", "serial", "whill", "odrive"])
+#: how a backend is built for the suite, by its emulator's transport (None: simulated)
+RIGS = {None: _simulated, "pty": _pty, "can": _can}
+
+
+@pytest.fixture(params=list(BACKENDS))
 def rig(request, paper_model):
-    r, emu = {"sim": _sim, "physics": _physics, "serial": _serial, "whill": _whill,
-              "odrive": _odrive}[request.param](paper_model)
+    spec = BACKENDS[request.param]
+    build = RIGS.get(spec.transport)
+    assert build is not None, f"no conformance rig for backend {spec.name} ({spec.transport})"
+    r, emu = build(spec, paper_model)
     yield r
     close = getattr(r.backend, "close", None)
     if close is not None:

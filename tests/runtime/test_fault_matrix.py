@@ -216,7 +216,8 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     from chairpilot.simulation.emulators.whill import WhillEmulator
     from chairpilot.runtime.clock import SimClock
     from chairpilot.runtime.model import load_model
-    from chairpilot.simulation.harness import serial_run, task_failure
+    from chairpilot.hw_io.device_run import device_run
+    from chairpilot.simulation.harness import task_failure
 
     t_fault = 8.0
     emu = WhillEmulator.from_model(load_model(), lockstep=True, faults=[(kind, t_fault)],
@@ -232,7 +233,7 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     emu.start()
     try:
         chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01)
-        run = serial_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
+        run = device_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
                          clock=SimClock(T))
     finally:
         emu.stop()

@@ -66,7 +66,7 @@ def _control_faults(fault: str):
 def test_serial_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
     from chairpilot.simulation.emulators.serial import Emulator
-    from chairpilot.simulation.harness import serial_run
+    from chairpilot.hw_io.device_run import device_run
 
     enc = [(fault, T_FAULT)] if fault.startswith("encoder") else []
     emu = Emulator.from_model(load_model(), lockstep=True, faults=enc)
@@ -81,7 +81,7 @@ def test_serial_emulator_faults_stop_in_budget(fault):
     clock, kw = _control_faults(fault)
     emu.start()
     try:
-        run = serial_run(DESIGN, STRAIGHT, port=emu.path, controller="pid", clock=clock,
+        run = device_run(DESIGN, STRAIGHT, port=emu.path, controller="pid", clock=clock,
                          read_timeout_s=T, **kw)
     finally:
         emu.stop()
@@ -97,7 +97,7 @@ def test_whill_emulator_faults_stop_in_budget(fault):
     pytest.importorskip("serial")
     from chairpilot.hw_io.whill import WhillChair
     from chairpilot.simulation.emulators.whill import WhillEmulator
-    from chairpilot.simulation.harness import serial_run
+    from chairpilot.hw_io.device_run import device_run
 
     emu = WhillEmulator.from_model(load_model(), lockstep=True, faults=[(fault, T_FAULT)])
     dev, truth = emu.device, []
@@ -111,7 +111,7 @@ def test_whill_emulator_faults_stop_in_budget(fault):
     emu.start()
     try:
         chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01)
-        run = serial_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
+        run = device_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
                          clock=SimClock(T))
     finally:
         emu.stop()

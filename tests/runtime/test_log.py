@@ -125,7 +125,8 @@ def test_docs_describe_every_column_of_both_logs_in_order():
     """docs/log.md's column table holds every column a simulated run and a real chair's run
     write (with a unit and a meaning), in the order of the simulated log; the ticks and the
     ground truth under a calibration log's names are among them."""
-    from chairpilot.simulation.harness import RUN_LOG_FIELDS, SIMULATED_LOG_FIELDS
+    from chairpilot.hw_io.device_run import RUN_LOG_FIELDS
+    from chairpilot.simulation.harness import SIMULATED_LOG_FIELDS
 
     rows = _documented_columns()
     for name in SIMULATED_LOG_FIELDS + RUN_LOG_FIELDS:

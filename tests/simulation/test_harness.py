@@ -522,23 +522,23 @@ def test_run_serial_refuses_a_device_streaming_slower_than_the_design(capsys, tm
     assert not out.exists() and not dev.command.enable
 
 
-def test_run_passes_baud_and_start_to_the_serial_run(capsys, tmp_path, monkeypatch):
+def test_run_passes_baud_and_start_to_the_device_run(capsys, tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     import chairpilot.commands.simulate as cmd
 
     seen = {}
 
-    def fake_serial_run(design, traj, **kw):
+    def fake_device_run(design, traj, **kw):
         seen.update(kw)
         return SimpleNamespace(metrics={"path": traj.name, "completed": True,
                                         "final_state": "inactive", "loop_completed": True})
-    monkeypatch.setattr(cmd, "serial_run", fake_serial_run)
+    monkeypatch.setattr(cmd, "device_run", fake_device_run)
     out = tmp_path / "m.json"
     for extra, baud in (([], 115200), (["--baud", "57600"], 57600)):
         rc, _, err = _cli(capsys, "run", "--design", DESIGN, "--path", "square", "--backend",
                           "serial", "--port", "/dev/ttyX", "--start", "0.02,0,0.01", *extra,
                           "--controller", "pid", "--out", out)
         assert rc == 0, err
-        assert seen["baudrate"] == baud and seen["start"] == (0.02, 0.0, 0.01)
+        assert seen["backend"].baudrate == baud and seen["start"] == (0.02, 0.0, 0.01)
         assert seen["port"] == "/dev/ttyX"
