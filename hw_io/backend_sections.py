@@ -1,10 +1,11 @@
 """The model file's ``[backend.NAME]`` sections, validated, and the device backends they open.
 
-The runtime keeps each section as written (:attr:`chairpilot.runtime.model.ChairModel.backends`); the
-hardware layer knows the devices, so it validates them here, each by its entry in the backend
-registry (:mod:`chairpilot.hw_io.backends`: its settings class, its rules, its opener): :func:`check_backend_sections`
-(every section of a model file: ``chairpilot check --model``) and :func:`backend_settings`
-(one backend's settings, its defaults when the section is absent). :func:`open_backend` builds
+The runtime keeps each section as written
+(:attr:`chairpilot.runtime.model.ChairModel.backends`); the hardware layer knows the devices,
+so it validates them here, each by its entry in the backend registry
+(:mod:`chairpilot.hw_io.backends`: its settings class, its rules, its opener):
+:func:`check_backend_sections` (every section of a model file: ``chairpilot check --model``)
+and :func:`backend_settings` (one backend's settings, its defaults when the section is absent). :func:`open_backend` builds
 the device backend of ``chairpilot run|excite --backend serial|whill|odrive`` (unopened: the
 loop configures and activates it).
 
@@ -66,7 +67,7 @@ class SerialSettings:
 
 
 def _settings_class(name: str) -> Any:
-    """The settings class of device backend ``name`` (:data:`chairpilot.hw_io.backends.BACKENDS`)."""
+    """The settings class of device backend ``name`` (its registry entry's)."""
     spec = registry.BACKENDS.get(name)
     if spec is None or spec.settings is None:
         raise HardwareError(f"unknown backend {name!r} (expected one of "

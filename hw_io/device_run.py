@@ -67,9 +67,9 @@ class DeviceRun:
 
 
 def require_accepted(design: DriveDesign) -> None:
-    """Refuse (:class:`chairpilot.runtime.errors.SafetyError`, one line naming the failed task) a design
-    whose acceptance on the tasks failed: only an accepted design drives a real chair (S16).
-    A design never checked (trained before the acceptance existed) is not refused."""
+    """Refuse (:class:`chairpilot.runtime.errors.SafetyError`, one line naming the failed task)
+    a design whose acceptance on the tasks failed: only an accepted design drives a real chair
+    (S16). A design never checked (trained before the acceptance existed) is not refused."""
     refused = design.acceptance_failure()
     if refused is not None:
         raise SafetyError(f"{refused}; it is refused on a real chair (SAFETY S16): improve the "
@@ -205,7 +205,8 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
 
 class _TickLog:
     """A device run's log: each StepRecord with the counters of its frame (:data:`RUN_LOG_FIELDS`),
-    a :class:`chairpilot.runtime.log.CsvLog` or :class:`chairpilot.runtime.mcaplog.McapLog` the caller closes (or
+    a :class:`chairpilot.runtime.log.CsvLog` or :class:`chairpilot.runtime.mcaplog.McapLog` the
+    caller closes (or
     finishes after a failure, S11)."""
 
     def __init__(self, path: str, tap: CounterTap, scene: Trajectory | None = None):

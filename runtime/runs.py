@@ -88,8 +88,8 @@ class Belief:
     pose, the measured speed, the enable flag), and the progress calls.
 
     ``keep=False`` (long runs, D3): the odometry metrics are streamed
-    (:class:`chairpilot.runtime.metrics.MetricsStream`) and only the last :data:`BELIEF_TAIL` periods are kept,
-    so memory does not grow with the run's length."""
+    (:class:`chairpilot.runtime.metrics.MetricsStream`) and only the last :data:`BELIEF_TAIL`
+    periods are kept, so memory does not grow with the run's length."""
 
     def __init__(self, traj: Trajectory, progress: Progress | None, *, keep: bool = True):
         self.traj = traj

@@ -5,8 +5,8 @@
 ``--out DIR`` (``excite_01.csv``, ...) and a summary ``excite.json``. It runs on the chair, so
 it imports the runtime, hw_io and the simulation only -- never the design stage. The backends
 are a table (:data:`EXCITE_BACKENDS`): each is one function that opens the backend for
-experiment r and names its clock; the device backends (the registry's) take their settings from ``--model``'s
-``[backend.NAME]`` section.
+experiment r and names its clock; the device backends (the registry's) take their settings
+from ``--model``'s ``[backend.NAME]`` section.
 
 ``identify`` fits the chair's 2x2 model to the logs (:mod:`chairpilot.design.identification.identifier`) and writes a model
 file that ``chairpilot design`` accepts as it is; ``--report DIR`` adds figures and an HTML page
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from chairpilot.hw_io.backends import device_backends, port_backends
+from chairpilot.hw_io.backends import device_backends, port_backends, simulated_backends
 from chairpilot.runtime.errors import ChairpilotError
 
 from . import add_command
@@ -197,7 +197,7 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
     _check_backend_options(args)
     base = load_model(args.model, require_plant=False)
     true = base
-    if args.backend in ("sim", "physics") and args.plant:
+    if args.backend in simulated_backends() and args.plant:
         true = load_model(args.plant)
         base = _encoder_of_plant(base, true, model_given=bool(args.model))
     plan = plan_excitation(base, kind=args.signal, duration=float(args.duration),
@@ -249,7 +249,7 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
             "kind": "chairpilot.excite", "backend": args.backend, "signal": args.signal,
             "amplitude": list(plan.amplitude), "duration_s": float(args.duration),
             "ts": base.ts, "seed": args.seed, "model": base.source,
-            "plant": true.source if args.backend in ("sim", "physics") else None,
+            "plant": true.source if args.backend in simulated_backends() else None,
             "load_variation": getattr(args, "load_variation", None),
             "noise": getattr(args, "noise", None), "runs": runs})
     if runs and not runs[-1]["completed"] and stop_request() is None:

@@ -129,3 +129,21 @@ def test_a_new_entry_is_opened_and_offered_by_the_command_line(with_fake, paper_
     for command, dest in (("simulate", "backend"), ("emulate", "device")):
         action = next(a for a in sub.choices[command]._actions if a.dest == dest)
         assert "fake" not in action.choices  # not simulated, no pty emulator
+
+
+def test_the_registry_and_the_device_run_load_no_driver_and_no_simulation():
+    """Importing the registry imports no backend (pyserial, python-can, MuJoCo stay
+    unloaded); the run on a device needs neither the simulation nor the design stage."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import chairpilot.hw_io.backends, chairpilot.hw_io.device_run\n"
+            "bad = [n for n in ('serial', 'can', 'mujoco', 'scipy', 'casadi')\n"
+            "       if n in sys.modules]\n"
+            "bad += [n for n in sys.modules if n.startswith(('chairpilot.simulation',\n"
+            "                                                'chairpilot.design'))]\n"
+            "print(','.join(sorted(bad)))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == ""
