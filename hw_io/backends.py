@@ -53,7 +53,6 @@ class BackendSpec:
     ----------
     name : the name of ``--backend NAME`` and of the section ``[backend.NAME]``
     title : how messages name it ("the WHILL backend")
-    summary : one line: what it drives
     simulated : a simulated chair in-process (no device, no section)
     chair : import path of the backend class
     settings : import path of the section's settings class (``from_section(section, *,
@@ -75,7 +74,6 @@ class BackendSpec:
 
     name: str
     title: str
-    summary: str
     simulated: bool
     chair: str
     settings: str | None = None
@@ -103,26 +101,25 @@ _SIM = "chairpilot.simulation"
 
 #: every backend, by name, in the order the command line lists them
 BACKENDS: Mapping[str, BackendSpec] = MappingProxyType({s.name: s for s in (
-    BackendSpec("sim", "sim", "the linear 2x2 model, in-process",
-                simulated=True, chair=f"{_SIM}.sim_chair:SimChair"),
-    BackendSpec("physics", "physics", "a rigid-body chair in MuJoCo, in-process",
-                simulated=True, chair=f"{_SIM}.physics.chair:PhysicsChair", extra="physics"),
-    BackendSpec("serial", "serial",
-                "a motor controller behind chairpilot's serial protocol",
-                simulated=False, chair=f"{_HW}.serial_chair:SerialChair",
+    BackendSpec("sim", "sim", simulated=True,  # the linear 2x2 model, in-process
+                chair=f"{_SIM}.sim_chair:SimChair"),
+    BackendSpec("physics", "physics", simulated=True,  # a rigid-body chair in MuJoCo
+                chair=f"{_SIM}.physics.chair:PhysicsChair", extra="physics"),
+    BackendSpec("serial", "serial", simulated=False,  # chairpilot's serial protocol
+                chair=f"{_HW}.serial_chair:SerialChair",
                 settings=f"{_HW}.backend_sections:SerialSettings",
                 opener=f"{_HW}.backend_sections:open_serial",
                 port="the motor controller's serial device", baudrate=True,
                 emulator=f"{_SIM}.emulators.serial:Emulator", transport="pty", extra="hw"),
-    BackendSpec("whill", "WHILL", "a WHILL Model CR over its serial interface",
-                simulated=False, chair=f"{_HW}.whill:WhillChair",
+    BackendSpec("whill", "WHILL", simulated=False,  # a WHILL Model CR, serial
+                chair=f"{_HW}.whill:WhillChair",
                 settings=f"{_HW}.whill:WhillSettings",
                 opener=f"{_HW}.backend_sections:open_whill",
                 section_check=f"{_HW}.backend_sections:check_whill_section",
                 port="the chair's serial device",
                 emulator=f"{_SIM}.emulators.whill:WhillEmulator", transport="pty", extra="hw"),
-    BackendSpec("odrive", "ODrive", "two ODrive axes over CAN",
-                simulated=False, chair=f"{_HW}.odrive:OdriveChair",
+    BackendSpec("odrive", "ODrive", simulated=False,  # two ODrive axes over CAN
+                chair=f"{_HW}.odrive:OdriveChair",
                 settings=f"{_HW}.odrive:OdriveSettings",
                 opener=f"{_HW}.backend_sections:open_odrive",
                 needs_section="the ODrive backend needs interface, channel, right_node, "

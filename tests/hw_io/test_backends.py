@@ -59,7 +59,7 @@ def test_an_unknown_backend_and_an_inconsistent_entry_are_refused():
                        r"physics, serial, whill, odrive\)"):
         backend_spec("rnet")
     with pytest.raises(ValueError, match="settings and an opener"):
-        BackendSpec("x", "X", "x", simulated=False, chair="m:C")
+        BackendSpec("x", "X", simulated=False, chair="m:C")
     with pytest.raises(ValueError, match="transport"):
         dataclasses.replace(BACKENDS["whill"], transport="usb")
 
@@ -98,7 +98,7 @@ def open_fake(settings, *, port, ts, geometry, baudrate):
 
 @pytest.fixture
 def with_fake(monkeypatch):
-    spec = BackendSpec("fake", "fake", "a device of the tests", simulated=False,
+    spec = BackendSpec("fake", "fake", simulated=False,
                        chair=f"{__name__}:FakeChair", settings=f"{__name__}:FakeSettings",
                        opener=f"{__name__}:open_fake", port="the fake's port")
     monkeypatch.setattr(backends, "BACKENDS", {**BACKENDS, "fake": spec})
