@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import sys
 
-from chairpilot.workflow.emulation import open_emulator, serve
+from chairpilot.workflow.emulation import EMULATORS, open_emulator, pty_emulated, serve
 
 from . import add_command
 
-__all__ = ["command_emulate", "register"]
+__all__ = ["EMULATORS", "command_emulate", "register"]
 
 
 def command_emulate(args) -> int:
@@ -34,7 +34,7 @@ def register(sub) -> None:
     s = add_command(sub, "emulate", command_emulate,
                     help="serve the simulated chair on a pty (chairpilot's serial protocol, or "
                     "a WHILL Model CR)")
-    s.add_argument("--device", choices=("serial", "whill"), default="serial",
+    s.add_argument("--device", choices=pty_emulated(), default="serial",
                    help="what the pty speaks: chairpilot's serial protocol (default) or the "
                    "WHILL Model CR's")
     s.add_argument("--port", default=None, metavar="PTY",

@@ -1,7 +1,8 @@
 """``chairpilot simulate`` and ``chairpilot run``: parse, call the workflow, write the metrics.
 
 The work is in :mod:`chairpilot.workflow.drive` (the chair, the path, the engine, the tracker;
-the loop of :mod:`chairpilot.simulation.harness`); these handlers load the runtime, hw_io and the
+the loop of :mod:`chairpilot.simulation.harness`, a device backend of the registry
+:mod:`chairpilot.hw_io.backends`); these handlers load the runtime, hw_io and the
 simulation only -- never the design stage or its libraries, with one exception the user asks for:
 ``--engine c`` without ``--c-sources`` generates the C sources through the design stage (casadi).
 
@@ -23,7 +24,8 @@ from chairpilot.runtime.atomicfile import write_json_atomic
 from chairpilot.runtime.termination import handle_termination
 from chairpilot.workflow import drive
 from chairpilot.workflow.drive import (DEFAULT_BAUDRATE, DRIVE_MODES, START_TOLERANCE_M,
-                                       START_TOLERANCE_RAD)
+                                       START_TOLERANCE_RAD, backend_names, device_backends,
+                                       port_backends, simulated_backends)
 
 from . import add_command
 
@@ -210,18 +212,18 @@ def register(sub) -> None:
                    "encoder_jump, stuck_wheel, reversed_encoder, overrun, disconnect")
     s.add_argument("--seed", type=_seed, default=0,
                    help="seed of the simulated chair (a non-negative integer)")
-    s.add_argument("--backend", choices=("sim", "physics"), default="sim",
+    s.add_argument("--backend", choices=simulated_backends(), default="sim",
                    help="the simulated chair: sim (the linear model) or physics (a rigid-body "
                    "chair in MuJoCo; the physics extra)")
 
     s = add_command(sub, "run", command_run,
                     help="run the loop on a backend (the chair or the simulator)")
     _add_run_options(s)
-    s.add_argument("--backend", choices=("sim", "physics", "serial", "whill", "odrive"),
-                   default="sim", help="chair backend")
-    s.add_argument("--port", help="serial device (backends serial, whill)")
+    s.add_argument("--backend", choices=backend_names(), default="sim", help="chair backend")
+    s.add_argument("--port", help=f"serial device (backends {', '.join(port_backends())})")
     s.add_argument("--model", help="model file whose [backend.NAME] section configures the "
-                   "device backend (serial, whill, odrive; default: the section's defaults)")
+                   f"device backend ({', '.join(device_backends())}; default: the section's "
+                   "defaults)")
     s.add_argument("--baud", type=_baud, default=None, metavar="BIT/S",
                    help=f"serial line speed (backend serial; default {DEFAULT_BAUDRATE})")
     s.add_argument("--plant", help="model file of the TRUE chair (backends sim, physics)")

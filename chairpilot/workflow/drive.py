@@ -4,7 +4,9 @@ The workflow of ``chairpilot simulate`` and ``chairpilot run`` (the handlers in
 :mod:`chairpilot.commands.simulate` parse the options and print): :func:`simulate` and
 :func:`run` take the command's parsed options (an :class:`argparse.Namespace` with the options
 of ``chairpilot simulate --help`` / ``run --help``) and return the run's metrics document. The
-work is in :mod:`chairpilot.simulation.harness` (the loop on a simulated chair or a backend).
+work is in :mod:`chairpilot.simulation.harness` (the simulated chairs) and
+:mod:`chairpilot.hw_io.device_run` (a device backend, chosen from the backend registry
+:mod:`chairpilot.hw_io.backends`).
 Only the runtime, hw_io and the simulation are imported -- never the design stage or its
 libraries, with one exception the user asks for: ``--engine c`` without ``--c-sources``
 generates the C sources through the design stage (casadi).
@@ -16,6 +18,9 @@ import functools
 from collections.abc import Callable
 from typing import Any
 
+from chairpilot.hw_io.backends import (backend_names, backend_spec, baud_backends,
+                                      device_backends, port_backends, simulated_backends)
+from chairpilot.hw_io.device_run import device_run, require_accepted
 from chairpilot.hw_io.serial_chair import DEFAULT_BAUDRATE
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.errors import ChairpilotError
@@ -26,11 +31,11 @@ from chairpilot.runtime.userinput import input_config_from_file, open_input
 from chairpilot.runtime.world import load_world
 from chairpilot.simulation.faults import parse_faults
 from chairpilot.simulation.harness import (calibrated_geometry, check_controller, physics_chair_for,
-                                require_accepted, serial_run, sim_chair_for, simulate_run,
-                                task_failure, task_warning)
+                                sim_chair_for, simulate_run, task_failure, task_warning)
 
 __all__ = ["simulate", "run", "outcome", "DEFAULT_BAUDRATE", "DRIVE_MODES",
-           "START_TOLERANCE_M", "START_TOLERANCE_RAD"]
+           "START_TOLERANCE_M", "START_TOLERANCE_RAD", "backend_names", "device_backends",
+           "port_backends", "simulated_backends"]
 
 #: a progress callback: (fraction of the path, reference time [s], duration [s])
 Progress = Callable[[float, float, float], None]
@@ -66,15 +71,18 @@ def run(args: Any, *, progress: Progress | None = None,
     the metrics. ``note``: receives what a backend says when it opens (one line)."""
     design, odo, traj = _prepare(args)
     pose = check_start_pose(traj, _start(args))
+    spec = backend_spec(args.backend)
     if args.backend != "sim":  # S16, before any device is opened
         require_accepted(design)
-    if args.backend in ("whill", "odrive"):
+    if not spec.simulated:
         run_one = _device_run(args, design, odo, traj, pose, note=note)
-    elif args.backend in ("sim", "physics"):
+    else:
         if args.port:
-            raise ChairpilotError("--port is only used with --backend serial|whill")
+            raise ChairpilotError(f"--port is only used with --backend "
+                                  f"{'|'.join(port_backends())}")
         if args.baud is not None:
-            raise ChairpilotError("--baud is only used with --backend serial")
+            raise ChairpilotError(f"--baud is only used with --backend "
+                                  f"{'|'.join(baud_backends())}")
         if getattr(args, "model", None):
             raise ChairpilotError("--model configures a device backend ([backend.NAME]); "
                                   "the simulated chair takes --plant")
@@ -83,18 +91,6 @@ def run(args: Any, *, progress: Progress | None = None,
             simulate_run, design, traj, controller=args.controller, chair=chair,
             odometry_geometry=odo, log=args.log, realtime=True, feedforward=_feedforward(args),
             start=pose, keep_records=False, **_shared_sim(args, design))
-    else:
-        if not args.port:
-            raise ChairpilotError("--backend serial needs --port DEV (the motor controller's "
-                                  "serial device)")
-        if args.plant or args.world:
-            raise ChairpilotError(f"{'--plant' if args.plant else '--world'} describes a "
-                                  "simulated chair; it cannot be used with --backend serial")
-        run_one = functools.partial(
-            serial_run, design, traj, port=args.port, controller=args.controller,
-            odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
-            baudrate=args.baud if args.baud is not None else _serial_baudrate(args),
-            **_shared_device(args, design))
     return dict(run_one(progress=progress, engine=_engine(args, design),
                         tracker_strategy=_tracker(args, design, realtime=True)).metrics)
 
@@ -130,34 +126,29 @@ def _simulated_chair(args, design, pose, *, seed: int = 0):
     return sim_chair_for(design, plant_file=args.plant, seed=seed, pose=pose)
 
 
-def _serial_baudrate(args) -> int:
-    """``[backend.serial] baudrate`` of ``--model`` (default :data:`DEFAULT_BAUDRATE`)."""
-    if not getattr(args, "model", None):
-        return DEFAULT_BAUDRATE
-    from chairpilot.hw_io.backend_sections import backend_settings
-    from chairpilot.runtime.model import load_model
-
-    return backend_settings(load_model(args.model, require_plant=False), "serial").baudrate
-
-
 def _device_run(args, design, odo, traj, pose, *, note=None):
-    """The run over the WHILL or the ODrive backend (their settings from ``--model``)."""
+    """The run over a device backend of the registry (serial, whill, odrive; their settings
+    from ``--model``'s ``[backend.NAME]`` section, ``--baud`` overriding a serial line's)."""
     from chairpilot.hw_io.backend_sections import open_backend
     from chairpilot.runtime.model import load_model
 
-    for opt, given in (("--plant", args.plant), ("--baud", args.baud),
-                       ("--world", getattr(args, "world", None))):
+    takes_baud = backend_spec(args.backend).baudrate
+    for opt, given in (("--plant", args.plant), ("--world", getattr(args, "world", None)),
+                       ("--baud", None if takes_baud else args.baud)):
         if given is not None:
-            raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}")
+            raise ChairpilotError(f"{opt} cannot be used with --backend {args.backend}"
+                                  + ("" if opt == "--baud" else
+                                     " (it describes a simulated chair)"))
     model = load_model(getattr(args, "model", None), require_plant=False)
     backend = open_backend(args.backend, model=model, ts=design.ts, geometry=odo,
-                           port=args.port, geometry_source=f"{design.source} geometry")
+                           port=args.port, baudrate=args.baud,
+                           geometry_source=f"{design.source} geometry")
     said = getattr(backend, "note", None)
     if said and note is not None:
         note(said)
     name = args.port or f"{args.backend} ({model.source})"
     return functools.partial(
-        serial_run, design, traj, port=name, backend=backend, controller=args.controller,
+        device_run, design, traj, port=name, backend=backend, controller=args.controller,
         odometry_geometry=odo, log=args.log, feedforward=_feedforward(args), start=pose,
         **_shared_device(args, design, backend))
 
