@@ -35,10 +35,9 @@ class Progress:
     def __enter__(self) -> "Progress":
         return self
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc) -> None:
         if self.enabled:
             self.stream.write("\n")
             self.stream.flush()
         elif exc[0] is None:
             self.stream.write(f"{self.label}: done in {time.monotonic() - self.t0:.1f} s\n")
-        return False

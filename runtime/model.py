@@ -72,6 +72,7 @@ __all__ = [
     "fastest_time_constant",
     "unusual_values",
     "load_model",
+    "nominal_plant",
     "bag_joints",
     "parse_model",
 ]
@@ -742,6 +743,21 @@ def _paper() -> ChairModel:
     if _PAPER is None:
         _PAPER = parse_model(PAPER_MODEL_PATH.read_text(), source="paper.toml", _bootstrap=True)
     return _PAPER
+
+
+def nominal_plant(model: ChairModel) -> Plant:
+    """The nominal chair G0 of ``model``, which a model file loaded with ``require_plant=False``
+    (a geometry-only file) may lack.
+
+    Raises
+    ------
+    ModelError
+        naming the file, when it has no ``[plant]`` section.
+    """
+    if model.plant is None:
+        raise ModelError(f"{model.source}: [plant]: missing section (g11, g12, g21, g22 are "
+                         "needed here)")
+    return model.plant
 
 
 def load_model(path: str | Path | None = None, *, require_plant: bool = True) -> ChairModel:

@@ -84,7 +84,10 @@ class BatchLoop:
 
     @property
     def n_plants(self) -> int:
-        return int(self.drive.plant.n_plants)
+        n = self.drive.plant.n_plants
+        if n is None:
+            raise ValueError("a batch loop runs a stack of plants (SampledPlant.stack)")
+        return int(n)
 
 
 class BatchStep(NamedTuple):
@@ -128,8 +131,8 @@ def batch_loop(design: DriveDesign, plants: Sequence[Plant] | SampledPlant, *,
 def batch_init(loop: BatchLoop, start_pose: Sequence[float]) -> BatchState:
     """Every chair at rest at ``start_pose`` (x [m], y [m], theta [rad])."""
     n = (loop.n_plants,)
-    pose = tuple(np.full(n, float(c)) for c in start_pose)
-    return BatchState(pose, limiter_init(batch_shape=n), drive_loop_init(loop.drive))
+    x, y, theta = (np.full(n, float(c)) for c in start_pose)
+    return BatchState((x, y, theta), limiter_init(batch_shape=n), drive_loop_init(loop.drive))
 
 
 def batch_step(loop: BatchLoop, state: BatchState, ref: Reference

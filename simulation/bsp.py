@@ -83,11 +83,11 @@ def simulated_true_geometry(nominal: Geometry) -> Geometry:
     The encoder is the nominal one."""
     dims = (nominal.d_right, nominal.d_left, nominal.wheelbase)
     if dims == PAPER_NOMINAL_GEOMETRY:
-        true = PAPER_TRUE_GEOMETRY
+        d_right, d_left, wheelbase = PAPER_TRUE_GEOMETRY
     else:
-        true = tuple(n * t / p for n, t, p in zip(dims, PAPER_TRUE_GEOMETRY,
-                                                 PAPER_NOMINAL_GEOMETRY))
-    return Geometry(*true, nominal.ticks_per_rev, nominal.counter_bits)
+        d_right, d_left, wheelbase = (n * t / p for n, t, p in zip(dims, PAPER_TRUE_GEOMETRY,
+                                                                   PAPER_NOMINAL_GEOMETRY))
+    return Geometry(d_right, d_left, wheelbase, nominal.ticks_per_rev, nominal.counter_bits)
 
 
 def estimated_periods(*, side: float, speed: float, runs: int, ts: float,
@@ -265,7 +265,7 @@ def drive_square(true: Geometry, nominal: Geometry, *, direction: str, side: flo
     odo = odometry_step(nominal, odometry_init(), *chair.ticks(), ts)[0]
     turn = -0.5 * math.pi if direction == "cw" else 0.5 * math.pi
     max_steps = int((max_time or 20.0 * (4 * side / speed + 4 * math.pi / turn_rate)) / ts)
-    traj, otraj = ([chair.pose], [odo.pose]) if record else (None, None)
+    traj, otraj = [chair.pose], [odo.pose]  # returned when ``record``
     steps = 0
 
     def advance(v_cmd: float, w_cmd: float):

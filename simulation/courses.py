@@ -80,7 +80,7 @@ def random_room(seed: int, *, boxes: tuple[int, int] = (3, 7)) -> Room:
     t = 0.1
     walls = [_box(-t, -t, w + t, 0.0), _box(-t, h, w + t, h + t), _box(-t, 0.0, 0.0, h),
              _box(w, 0.0, w + t, h)]
-    obstacles = []
+    obstacles: list[Obstacle] = []
     while len(obstacles) < rng.integers(boxes[0], boxes[1] + 1):
         sx, sy = rng.uniform(0.3, 1.2, 2)
         cx, cy = rng.uniform(2.6, w - 0.6), rng.uniform(0.6, h - 0.6)

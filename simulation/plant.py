@@ -111,8 +111,8 @@ class SampledPlant:
         if len(orders) != 1:
             raise ValueError(f"cannot stack plants of different orders {sorted(orders)}")
         s0 = singles[0]
-        return cls(*(_frozen(np.stack([getattr(s, k) for s in singles])) for k in "ABCD"),
-                   s0.ts, s0.u_max)
+        A, B, C, D = (_frozen(np.stack([getattr(s, k) for s in singles])) for k in "ABCD")
+        return cls(A, B, C, D, s0.ts, s0.u_max)
 
 
 def _check_common(ts: float, u_max) -> tuple[float, np.ndarray]:

@@ -118,7 +118,7 @@ class SimChair(BackendContext):
         if len(init_pose) != 3 or not all(math.isfinite(p) for p in init_pose):
             raise HardwareError(f"SimChair: pose must be three finite numbers (x [m], y [m], "
                                 f"theta [rad]), got {tuple(pose)!r}")
-        self._init_pose: tuple[float, float, float] = init_pose  # type: ignore[assignment]
+        self._init_pose: tuple[float, float, float] = init_pose
         self._init_ticks = (int(initial_ticks[0]), int(initial_ticks[1]))
         self.configured = False
         self.active = False

@@ -273,7 +273,8 @@ def parse_drive_log(text: str, *, source: str = "<log>") -> DriveLog:
     hline, header = numbered[0]
     idx = _header_columns([h.strip().lower() for h in header], hline, source)
     width = len(header)
-    lines, cols = [], {c: [] for c in LOG_COLUMNS}
+    lines: list[int] = []
+    cols: dict[str, list[str]] = {c: [] for c in LOG_COLUMNS}
     for line, row in numbered[1:]:
         if len(row) != width:
             raise CalibrationError(f"{source}: line {line}: {len(row)} fields, expected {width}")
@@ -347,14 +348,17 @@ def load_log_model(path: str | Path | None) -> Geometry:
         return load_model(p, require_plant=False).geometry  # its one-line error
     geo = doc.get("geometry")
     tpr = geo.get("ticks_per_rev") if isinstance(geo, dict) else None
-    if not (isinstance(tpr, float) and math.isfinite(tpr) and not tpr.is_integer()):
+    if not (isinstance(geo, dict) and isinstance(tpr, float) and math.isfinite(tpr)
+            and not tpr.is_integer()):
         return load_model(p, require_plant=False).geometry
     if not 1.0 <= tpr <= 1e7:
         raise ModelError(f"{p}: [geometry] ticks_per_rev: {tpr!r} is outside [1, 1e7]")
     rest = dict(doc, geometry={k: v for k, v in geo.items() if k != "ticks_per_rev"})
     text_without = "\n".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in rest.items())
     model = parse_model(text_without, source=str(p), require_plant=False)
-    return replace(model.geometry, ticks_per_rev=tpr)
+    # the runtime's Geometry declares a whole ticks_per_rev; this geometry carries the exact
+    # fractional one (see above), which the odometry of the calibration accepts
+    return replace(model.geometry, ticks_per_rev=tpr)  # type: ignore[arg-type]
 
 
 def _encoder_text(g: Geometry) -> str:
@@ -479,6 +483,20 @@ class _Prediction:
     end: np.ndarray
     jac: np.ndarray | None = None
     comps: np.ndarray | None = None
+
+    @property
+    def jacobian(self) -> np.ndarray:
+        """``jac``, of a prediction made with ``derivatives=True``."""
+        if self.jac is None:
+            raise ValueError("the prediction was made without derivatives")
+        return self.jac
+
+    @property
+    def covariances(self) -> np.ndarray:
+        """``comps``, of a prediction made with ``noise=True``."""
+        if self.comps is None:
+            raise ValueError("the prediction was made without the noise model")
+        return self.comps
 
 
 _P_COMP = np.diag([2.0, 2.0, 0.0])  # ground-truth position noise at both ends
@@ -909,10 +927,10 @@ class DriveCalibration:
             n_iter += k
         pred = _predict(p, st, derivatives=True, noise=True)
         r = _residual(pred.end, st)
-        wmat = self._weights(q, pred.comps)
+        wmat = self._weights(q, pred.covariances)
         d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, wmat, r), 0.0))
         w = _robust_weights(d, self.loss, float(self.loss_scale))
-        hess = np.einsum("nki,nkl,nlj->ij", pred.jac, w[:, None, None] * wmat, pred.jac)
+        hess = np.einsum("nki,nkl,nlj->ij", pred.jacobian, w[:, None, None] * wmat, pred.jacobian)
         self._check_solution(p, hess)
         return _Solution(p, q, w, d, r, hess, n_iter)
 
@@ -920,7 +938,7 @@ class DriveCalibration:
         """Mahalanobis distance of every segment at geometry p and noise levels q."""
         pred = _predict(p, st, derivatives=True, noise=True)
         r = _residual(pred.end, st)
-        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, self._weights(q, pred.comps),
+        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, self._weights(q, pred.covariances),
                                             r), 0.0))
 
     def _m_estimate(self, st: _Steps, p: np.ndarray, keep: np.ndarray, *,
@@ -934,7 +952,7 @@ class DriveCalibration:
         for _ in range(max(1, int(self.noise_rounds if rounds is None else rounds))):
             pred = _predict(p, st, derivatives=True, noise=True)
             r = _residual(pred.end, st)[keep][:, obs]
-            comps = pred.comps[:, keep][:, :, obs, obs]
+            comps = pred.covariances[:, keep][:, :, obs, obs]
             if self.loss == "linear":
                 q = _fit_noise(r, comps, np.ones(len(r)),
                                _initial_noise(r, len(comps)) if q is None else q)
@@ -951,12 +969,12 @@ class DriveCalibration:
         covariances taken at the start) until the step is below ``tol``."""
         pred = _predict(p, st, derivatives=True, noise=True)
         r = _residual(pred.end, st)
-        wmat = self._weights(q, pred.comps) * keep[:, None, None]
+        wmat = self._weights(q, pred.covariances) * keep[:, None, None]
         k = 0
         for k in range(1, self.max_iter + 1):
             d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, wmat, r), 0.0))
             w = _robust_weights(d, self.loss, float(self.loss_scale))
-            step = self._gauss_newton_step(p, st, pred.jac, r, w[:, None, None] * wmat)
+            step = self._gauss_newton_step(p, st, pred.jacobian, r, w[:, None, None] * wmat)
             p = p + step
             pred = _predict(p, st, derivatives=True)
             r = _residual(pred.end, st)
@@ -1025,7 +1043,7 @@ class DriveCalibration:
         self.residual_ = dict(rms_m=_rms(self.errors_), max_m=float(self.errors_.max()),
                               rms_heading_rad=_rms(r[:, 2]), n_segments=len(st.segments),
                               dof=dof, reduced_chi2=s2, nominal_rms_m=_rms(self.nominal_errors_))
-        self.down_weighted_ = [
+        self.down_weighted_: list[dict[str, Any]] = [
             {"log": self.logs_[s.log].source, "segment": i, "t_start": s.t_start,
              "t_end": s.t_end, "weight": float(w[i]), "mahalanobis": float(d[i]),
              "position_error_m": float(self.errors_[i])}

@@ -83,7 +83,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -301,10 +301,11 @@ def parse_runs_file(text: str, *, source: str = "<runs>") -> RunsFile:
     if not runs:
         raise CalibrationError(f"{source}: no runs after the header")
     consts = {c: _file_constant(meta[c], c, source) for c in METADATA_COLUMNS}
+    d_right, d_left, wheelbase = (consts[c] for c in _NOMINAL_COLUMNS)
     nominal = None
-    if consts["wheelbase_nominal"] is not None:
-        nominal = tuple(float(consts[c]) for c in _NOMINAL_COLUMNS)
-    return RunsFile(tuple(runs), consts["side"], nominal, source)  # type: ignore[arg-type]
+    if d_right is not None and d_left is not None and wheelbase is not None:  # all or none
+        nominal = (float(d_right), float(d_left), float(wheelbase))
+    return RunsFile(tuple(runs), consts["side"], nominal, source)
 
 
 # --------------------------------------------------------------------------- what the runs need
@@ -838,7 +839,8 @@ class SquareCalibration:
             if len(idx) >= OUTLIER_MIN_RUNS:
                 dev[idx] = res[idx] - np.median(res[idx], axis=0)
         judged = np.flatnonzero(np.isfinite(dev[:, 0]))
-        self.outliers_ = dict(scale_m=None, max_z=self.max_outlier_z, worst=None)
+        self.outliers_: dict[str, Any] = dict(scale_m=None, max_z=self.max_outlier_z,
+                                              worst=None)
         self._robust_scale = None
         everyone = np.abs(dev[judged]).ravel()
         everyone = everyone[everyone > 0.0]
@@ -847,14 +849,14 @@ class SquareCalibration:
         if judged.size == 0:
             return
         z, scales = np.zeros(len(runs)), np.zeros(len(runs))
-        for k in judged:
+        for j in judged:
             # the others' deviations; a median run's own (exactly zero) carries no scatter
-            others = np.abs(dev[[i for i in judged if i != k]]).ravel()
+            others = np.abs(dev[[i for i in judged if i != j]]).ravel()
             others = others[others > 0.0]
             if others.size < OUTLIER_MIN_DEVIATIONS:
                 continue  # too few others to know their scatter
-            scales[k] = max(MAD_TO_SIGMA * float(np.median(others)), self.noise_floor)
-            z[k] = float(np.max(np.abs(dev[k]))) / scales[k]
+            scales[j] = max(MAD_TO_SIGMA * float(np.median(others)), self.noise_floor)
+            z[j] = float(np.max(np.abs(dev[j]))) / scales[j]
         k = int(np.argmax(z))
         worst, scale = float(z[k]), float(scales[k])
         if scale == 0.0:

@@ -789,9 +789,9 @@ def reference_eval(spec: StepSpec, name: str, x: np.ndarray) -> np.ndarray:
     if name == "track":
         return np.array(tracker_step(spec.gains, (x[0], x[1], x[2]), x[3:8].tolist()))
     if name == "limit":
-        v, w, st = limit_velocity(spec.limits, LimiterState(*x[0:4].tolist()), float(x[4]),
-                                  float(x[5]), spec.ts, scale=float(x[6]))
-        return np.array([v, w, *st], dtype=float)
+        v, w, lim = limit_velocity(spec.limits, LimiterState(*x[0:4].tolist()), float(x[4]),
+                                   float(x[5]), spec.ts, scale=float(x[6]))
+        return np.array([v, w, *lim], dtype=float)
     if name == "drive":
         st = drive_state_from_vector(lay, x[:n])
         uc, st = drive_step(spec.coeffs, st, x[n:n + 2], x[n + 2:n + 4], learn=bool(x[n + 4]))

@@ -40,8 +40,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from chairpilot.runtime.artefact import DriveDesign
+from chairpilot.runtime.artefact import DriveDesign, NeuralWeights, PidPair
 from chairpilot.runtime.drive import DriveCoeffs, drive_coeffs
+from chairpilot.runtime.errors import ArtefactError
 from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
 from chairpilot.runtime.lti import mimo_tf_to_ss
 from chairpilot.runtime.model import Plant
@@ -86,6 +87,18 @@ MIN_PHASE_MARGIN_DEG = 30.0
 SETTLE_BAND = 0.02
 TARGET_NOMINAL = 1.0  # the target: NN IAE / best PID IAE on the nominal plant
 TARGET_FAMILY = 1.2  # ... and on every plant of the family
+
+
+def _trained_nn(design: DriveDesign) -> NeuralWeights:
+    if design.nn is None:
+        raise ArtefactError(f"{design.source}: nn: missing (run chairpilot train)")
+    return design.nn
+
+
+def _trained_pid(design: DriveDesign) -> PidPair:
+    if design.pid is None:
+        raise ArtefactError(f"{design.source}: pid: missing (run chairpilot train)")
+    return design.pid
 
 
 def nn_equivalent_gains(hidden, output, input_scale, ts: float) -> dict:
@@ -161,7 +174,9 @@ def stability_report(design: DriveDesign, controllers: dict[str, tuple[dict, dic
     for name, gains in controllers.items():
         radii = [float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(sp, design, gains)))))
                  for sp in sps]
-        gms, pms, mss = [], [], [[], []]
+        gms: list[float] = []
+        pms: list[float] = []
+        mss: list[list[float]] = [[], []]
         for j in range(2):
             x = np.array([gains[j]["kp"], gains[j]["ki"], gains[j]["kd"]])
             C = basis @ x
@@ -442,7 +457,7 @@ def nn_operating_margins(design: DriveDesign, plants: list[Plant],
         ``checked`` (what was checked, in words).
     """
     ts = design.ts
-    nn = design.nn
+    nn = _trained_nn(design)
     nets = ((nn.v.hidden, nn.v.output, nn.v.input_scale), (nn.w.hidden, nn.w.output,
                                                            nn.w.input_scale))
     w = np.logspace(-2, np.log10(0.999 * np.pi / ts), n_freq)
@@ -556,8 +571,8 @@ def evaluate(design: DriveDesign, *, seed: int = 0, n_corners: int = 64, n_sampl
     plants = family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
                            seed=seed, include_nominal=True)
     ts = design.ts
-    nn = design.nn
-    designs = design.pid.designs or {}
+    nn = _trained_nn(design)
+    designs = _trained_pid(design).designs or {}
     base = drive_coeffs(design, "pid")
     coeffs = {"nn": drive_coeffs(design, "nn", adapt=False)}
     lin = {"nn": (nn_equivalent_gains(nn.v.hidden, nn.v.output, nn.v.input_scale, ts),
@@ -641,7 +656,7 @@ def _nn_ratios(rows, among: list[str] | None = None) -> dict:
     passes those that meet the same bounds as the NN).
     """
     out = {}
-    by = {}
+    by: dict = {}
     for r in rows:
         by.setdefault(r["test"], {})[r["controller"]] = r["_iae"]
     for test, d in by.items():

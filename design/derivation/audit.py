@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from chairpilot.runtime.lti import TransferFunction
-from chairpilot.runtime.model import Plant, load_model
+from chairpilot.runtime.model import Plant, load_model, nominal_plant
 
 from chairpilot.design.derivation import rational as ra
 from chairpilot.design.derivation.decoupling import decouple
@@ -75,7 +75,7 @@ def audit_row(quantity: str, printed: str, derived: float, *, paper: float | Non
 
 def is_paper_plant(plant: Plant, *, rtol: float = 1e-9) -> bool:
     """True when ``plant`` is the paper's nominal model (4.1) (the audit applies to it only)."""
-    ref = load_model().plant
+    ref = nominal_plant(load_model())
     for a, b in zip((plant.g11, plant.g12, plant.g21, plant.g22),
                     (ref.g11, ref.g12, ref.g21, ref.g22)):
         if len(a.num) != len(b.num) or len(a.den) != len(b.den):

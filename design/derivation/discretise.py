@@ -240,6 +240,8 @@ def closed_loop(plant_d: StateSpace, k_d: StateSpace, pis: tuple[PiGains, PiGain
     The PI state q(k+1) = q(k) + e(k) gives u = ki ts q + (kp + ki ts) e (the incremental law).
     """
     ts = plant_d.dt
+    if ts is None:
+        raise DesignError("the chair must be sampled (a discrete state space)")
     Ap, Bp, Cp = plant_d.A, plant_d.B, plant_d.C
     if np.any(plant_d.D != 0):
         raise DesignError("the sampled chair must be strictly proper")

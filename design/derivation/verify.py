@@ -30,7 +30,7 @@ import numpy as np
 
 from chairpilot.simulation.family import PlantFamily
 from chairpilot.runtime.lti import StateSpace, TransferFunction
-from chairpilot.runtime.model import ChairModel, Plant
+from chairpilot.runtime.model import ChairModel, Plant, nominal_plant
 
 from chairpilot.design.derivation import discretise as dz
 from chairpilot.design.derivation.decoupling import frequency_grid, structure_check
@@ -91,7 +91,7 @@ def family_report(model: ChairModel, d12: TransferFunction, c: TransferFunction,
 
     Returns counts, the worst closed-loop spectral radius and the coupling statistics.
     """
-    fam = PlantFamily(model.plant, model.uncertainty)
+    fam = PlantFamily(nominal_plant(model), model.uncertainty)
     corners = list(fam.corners(limit=n_corners, seed=seed))
     samples = list(fam.samples(n_samples, seed=seed + 1))
     w = frequency_grid(ts=model.ts, n=120)
@@ -103,7 +103,7 @@ def family_report(model: ChairModel, d12: TransferFunction, c: TransferFunction,
         if r >= 1.0:
             unstable.append(k)
         coupling.append(structure_check(g, d12, c, w=w).coupling)
-    coupling = np.asarray(coupling)
+    couplings = np.asarray(coupling)
     n_total = 2 ** fam.n_params
     return {
         "n_params": fam.n_params,
@@ -113,15 +113,15 @@ def family_report(model: ChairModel, d12: TransferFunction, c: TransferFunction,
         "seed": seed,
         "n_unstable": len(unstable),
         "worst_spectral_radius": float(max(radii)),
-        "coupling_max": float(coupling.max()),
-        "coupling_median": float(np.median(coupling)),
-        "coupling_p95": float(np.percentile(coupling, 95)),
+        "coupling_max": float(couplings.max()),
+        "coupling_median": float(np.median(couplings)),
+        "coupling_p95": float(np.percentile(couplings, 95)),
     }
 
 
 def _nominal_margins(model: ChairModel, k_d: StateSpace, pis) -> list[dict]:
     w = np.logspace(-3, np.log10(0.999 * np.pi / model.ts), 3000)
-    P = dz.ss_response(dz.plant_zoh(model.plant, model.ts), w) @ dz.ss_response(k_d, w)
+    P = dz.ss_response(dz.plant_zoh(nominal_plant(model), model.ts), w) @ dz.ss_response(k_d, w)
     z = np.exp(1j * w * model.ts)
     out = []
     for i, pi in enumerate(pis):
@@ -137,7 +137,7 @@ def verify(model: ChairModel, *, d12: TransferFunction, c: TransferFunction,
            seed: int = 0) -> dict:
     """Run every S9 check; returns the ``verification`` object (``passed`` and details)."""
     src = model.source
-    g: Plant = model.plant
+    g: Plant = nominal_plant(model)
     checks: list[Check] = []
     checks.append(Check("g11_minimum_phase", is_minimum_phase(g.g11),
                         detail=f"zeros of g11: {np.round(g.g11.zeros(), 6).tolist()}"))

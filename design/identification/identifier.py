@@ -100,6 +100,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from chairpilot.runtime.errors import ChairpilotError, ModelError
 from chairpilot.runtime.lti import TransferFunction, expm, tf_to_ss
@@ -342,7 +343,7 @@ def check_excitation(exp: Experiment, *, order: int) -> None:
 # --------------------------------------------------------------------------- the model
 
 def _zoh_integral(a: np.ndarray, b: np.ndarray, c: np.ndarray, ts: float
-                  ) -> tuple[np.ndarray, ...]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Exact ZOH over ts of x' = a x + b u, y = c x: Ad, Bd, Qx, Qu, where Qx x + Qu u is the
     integral of y over the period (augmented matrix exponential)."""
     n = a.shape[0]
@@ -385,7 +386,7 @@ def _filter(ad: np.ndarray, bd: np.ndarray, cx: np.ndarray, du: float, delay: in
     return np.concatenate((np.zeros(delay), b)), a
 
 
-def period_mean_filter(den_asc: Sequence[float], ts: float) -> tuple[np.ndarray, np.ndarray]:
+def period_mean_filter(den_asc: ArrayLike, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """The discrete filter (b, a) from an input held over each period to the MEAN of the
     output of 1/den(s) over the period ending at each sample (unit gain).
 
@@ -396,7 +397,7 @@ def period_mean_filter(den_asc: Sequence[float], ts: float) -> tuple[np.ndarray,
     return _filter(ad, bd, qx / ts, qu / ts, 1)
 
 
-def sample_filter(den_asc: Sequence[float], ts: float) -> tuple[np.ndarray, np.ndarray]:
+def sample_filter(den_asc: ArrayLike, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """The filter to the output AT the samples, y(t_k) (the wrong model for encoder data:
     kept to show the bias of ignoring the period mean)."""
     a, b, c = _canonical(np.asarray(den_asc, dtype=float))
@@ -476,7 +477,7 @@ def _den(theta: np.ndarray) -> np.ndarray:
     return d
 
 
-def time_constants(den_asc: Sequence[float]) -> np.ndarray:
+def time_constants(den_asc: ArrayLike) -> np.ndarray:
     """The time constants of a denominator, longest first [s]: -1/p for a real pole p, 1/|p|
     for each pole of a complex pair."""
     poles = np.roots(np.asarray(den_asc, dtype=float)[::-1])
@@ -915,7 +916,7 @@ def _lag(taus: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 1.0 / np.prod(np.sqrt(1.0 + wt * wt), axis=1), -np.sum(np.arctan(wt), axis=1)
 
 
-def family_band(gain: float, taus: Sequence[float], unc: Uncertainty, w: np.ndarray
+def family_band(gain: float, taus: ArrayLike, unc: Uncertainty, w: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The band of K / prod(1 + tau_i s) over an ``[uncertainty]`` family: (lowest, highest
     magnitude, lowest, highest phase [rad]) at ``w`` [rad/s].

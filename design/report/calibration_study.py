@@ -188,12 +188,13 @@ def recordings_study(root: Path | None = None, *, quick: bool = False,
         for fold in held["folds"]:
             fitted[fold["group"]] = _fold_geometry(fold, encoder)
     out = []
-    for name, group, nominal, logs in data:
+    for name, group, nominal, dataset_logs in data:
         geos = {"nominal": nominal}
         geos.update({key: pub[(key, name)] for key, _ in PUBLISHED if (key, name) in pub})
         if name in fitted:
             geos["calibrated"] = fitted[name]
-        errs = {k: segment_end_errors(g, logs, segment=segment) for k, g in geos.items()}
+        errs = {k: segment_end_errors(g, dataset_logs, segment=segment)
+                for k, g in geos.items()}
         out.append(HeldOut(name, group, errs, geos))
     n_runs = sum(len(d[3]) for d in data)
     where = (f"the real recordings <code>{root.name}</code> ({len(data)} datasets, {n_runs} "
@@ -236,11 +237,11 @@ def simulated_study(design, out_dir: str | Path, *, seed: int = 0, quick: bool =
     held = cal.cross_validate(logs, groups=names)
     fold_geo = {f["group"]: _fold_geometry(f, nominal) for f in held["folds"]}
     out = []
-    for name, log in zip(names, logs):
+    for name, drive_log in zip(names, logs):
         geos = {"nominal": nominal, "true": true}
         if name in fold_geo:
             geos["calibrated"] = fold_geo[name]
-        errs = {k: segment_end_errors(g, [log], segment=segment, encoder=nominal)
+        errs = {k: segment_end_errors(g, [drive_log], segment=segment, encoder=nominal)
                 for k, g in geos.items()}
         out.append(HeldOut(name, name.split("_")[0], errs, geos))
     where = (f"logs of the simulated chair ({n_square} squares and {n_door} door passes by the "

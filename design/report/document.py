@@ -39,12 +39,23 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from chairpilot.design.report.html import (ReportPage, Section, esc, figure_html, fmt,
                                            render_html, table)
 from chairpilot.runtime.atomicfile import AtomicDir, write_json_atomic, write_text_atomic
+
+if TYPE_CHECKING:
+    from chairpilot.design.report.calibration_study import DrivingStudy
+    from chairpilot.design.report.experiments import (CalibrationExperiment,
+                                                      DecouplingAnalysis, DriveExperiment)
+    from chairpilot.design.report.identification import IdentificationStudy
+    from chairpilot.runtime.artefact import DriveDesign
+    from chairpilot.runtime.model import ChairModel
+
+_T = TypeVar("_T")
 
 __all__ = ["SECTIONS", "build_report", "run_main_job", "assemble", "render_html", "ReportPage",
            "Section", "MainJob"]
@@ -111,17 +122,17 @@ class MainJob:
     out_dir: Path
     seed: int
     quick: bool
-    model: object = None
-    design: object = None  # trained DriveDesign
+    model: ChairModel | None = None
+    design: DriveDesign | None = None  # the trained design
     design_path: Path | None = None
-    calibration: dict = field(default_factory=dict)
-    decoupling: object = None
-    drive: dict = field(default_factory=dict)
+    calibration: CalibrationExperiment | None = None
+    decoupling: DecouplingAnalysis | None = None
+    drive: DriveExperiment | None = None
     tracking: dict = field(default_factory=dict)
     montecarlo: dict = field(default_factory=dict)
-    identification: object = None  # chairpilot.design.report.identification.IdentificationStudy
-    driving: object = None  # chairpilot.design.report.calibration_study.DrivingStudy
-    physics: object = None  # chairpilot.simulation.physics.check.physics_check's result, or why not
+    identification: IdentificationStudy | str | None = None  # a study, or why it was not run
+    driving: DrivingStudy | str | None = None  # a study, or why it was not run
+    physics: dict | str | None = None  # _physics_check's result, or why it was not run
     timing: dict = field(default_factory=dict)
     runs_source: str | None = None  # the measured runs file, when given
 
@@ -135,6 +146,13 @@ class MainJob:
         """The model file the report was made for."""
         src = getattr(self.model, "source", None)
         return str(src) if src else "the paper's model"
+
+
+def _required(value: _T | None, stage: str) -> _T:
+    """``value``, the result of the main job's ``stage``, once it is known to have run."""
+    if value is None:
+        raise ValueError(f"the report's {stage} stage has not run")
+    return value
 
 
 def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
@@ -163,35 +181,34 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
                   "calibration from driving", "decoupling analysis", "drive level", "tracking",
                   "physics check", "Monte Carlo"], progress)
     try:
-        job.model = load_model(model)
-        untrained = ex.design_stage(job.model, out)
+        job.model = chair = load_model(model)
+        untrained = ex.design_stage(chair, out)
         st.done("design")
-        job.identification = _optional("identification", identification_study, job.model,
+        job.identification = _optional("identification", identification_study, chair,
                                        out, seed=seed, quick=quick)
         st.done("identification")
         if runs is None:
-            job.calibration = ex.calibration_experiment(job.model, out, seed=seed, quick=quick)
+            cal = ex.calibration_experiment(chair, out, seed=seed, quick=quick)
         else:
-            job.calibration = ex.calibration_from_runs(job.model, out, runs, side=side,
-                                                       seed=seed)
+            cal = ex.calibration_from_runs(chair, out, runs, side=side, seed=seed)
+        job.calibration = cal
         st.done("calibration")
-        job.design, job.design_path = ex.training_stage(untrained, out, seed=seed,
-                                                         calibration=job.calibration)
+        design, job.design_path = ex.training_stage(untrained, out, seed=seed, calibration=cal)
+        job.design = design
         st.done("training")
-        job.driving = _optional("calibration from driving", driving_study, job.design, out,
+        job.driving = _optional("calibration from driving", driving_study, design, out,
                                 seed=seed, quick=quick)
         st.done("calibration from driving")
-        job.decoupling = ex.decoupling_analysis(job.design)
+        job.decoupling = ex.decoupling_analysis(design)
         st.done("decoupling analysis")
-        job.drive = ex.drive_experiment(job.design, job.model, seed=seed, quick=quick)
+        job.drive = ex.drive_experiment(design, chair, seed=seed, quick=quick)
         st.done("drive level")
-        job.tracking = ex.tracking_experiments(job.design, job.model, seed=seed,
-                                               calibration=job.calibration)
+        job.tracking = ex.tracking_experiments(design, chair, seed=seed, calibration=cal)
         st.done("tracking")
-        job.physics = _optional("physics check", _physics_check, job.design, job.model, out,
+        job.physics = _optional("physics check", _physics_check, design, chair, out,
                                 quick=quick)
         st.done("physics check")
-        job.montecarlo = ex.montecarlo_experiment(job.design, job.model, seed=seed, quick=quick)
+        job.montecarlo = ex.montecarlo_experiment(design, chair, seed=seed, quick=quick)
         st.done("Monte Carlo")
     finally:
         st.close()
@@ -281,7 +298,7 @@ def provenance_rows(job: MainJob) -> list[tuple[str, str]]:
     """Toolbox, Python and library versions, hashes, seed and time."""
     import importlib.metadata as md
 
-    def ver(pkg):
+    def ver(pkg: str) -> str:
         try:
             return md.version(pkg)
         except md.PackageNotFoundError:
@@ -293,10 +310,10 @@ def provenance_rows(job: MainJob) -> list[tuple[str, str]]:
             ("platform", platform.platform())]
     rows += [(p, ver(p)) for p in ("numpy", "scipy", "casadi", "control", "cvxpy",
                                    "matplotlib")]
-    d = job.design
-    rows += [("design artefact sha256", d.sha256),
-             ("model", d.provenance.model_source or job.model.source),
-             ("model sha256", job.model.sha256),
+    d, chair = _required(job.design, "training"), _required(job.model, "design")
+    rows += [("design artefact sha256", str(d.sha256)),
+             ("model", d.provenance.model_source or chair.source),
+             ("model sha256", chair.sha256),
              ("calibration runs", job.runs_source or "simulated (runs.csv)"),
              ("seed", str(job.seed)),
              ("quick", "yes" if job.quick else "no"),
@@ -363,7 +380,7 @@ def _section_identification(job: MainJob, out: Path) -> tuple[str, dict]:
 
     if isinstance(job.identification, str):
         return _not_run("The identification", job.identification)
-    return study_section(job.identification, out)
+    return study_section(_required(job.identification, "identification"), out)
 
 
 def _mm(x) -> str:
@@ -425,9 +442,9 @@ def _section_driving(job: MainJob, out: Path) -> tuple[str, dict]:
     parameter table (:mod:`chairpilot.design.report.calibration_study`)."""
     from chairpilot.design.report import figures as rf
 
-    study = job.driving
-    if isinstance(study, str):
-        return _not_run("The calibration from driving", study)
+    if isinstance(job.driving, str):
+        return _not_run("The calibration from driving", job.driving)
+    study = _required(job.driving, "calibration from driving")
     real = study.source == "recordings"
     what = "datasets" if real else "logs"
     errors = {"nominal": study.errors("nominal"), "chairpilot": study.errors("calibrated")}
@@ -479,7 +496,7 @@ def _section_driving(job: MainJob, out: Path) -> tuple[str, dict]:
 def _section_model(job: MainJob, out: Path) -> tuple[str, dict]:
     from chairpilot.design.report import figures as rf
 
-    d, a = job.design, job.decoupling
+    d, a = _required(job.design, "training"), _required(job.decoupling, "decoupling analysis")
     figs = [rf.coupling_figure(a.freq, a.coupling, out),
             rf.step_figure(a.t, a.steps, out)]
     eq = " (4.1)" if job.paper_audit else ""  # the paper's equation, for the paper's chair
@@ -531,7 +548,7 @@ def _section_audit(job: MainJob) -> tuple[str, dict]:
                 "this model.</p>")
         return body, {"counts": counts, "n_rows": 0, "applies": False}
     rows, classes = [], []
-    for e in job.design.audit:
+    for e in _required(job.design, "training").audit:
         counts[e.verdict] = counts.get(e.verdict, 0) + 1
         rows.append((esc(e.quantity), esc(e.printed if e.printed is not None else fmt(e.paper)),
                      fmt(e.derived, 6), fmt(e.rel_diff, 2), esc(e.verdict), esc(e.note or "")))
@@ -578,7 +595,7 @@ def recovery_rows(cal) -> list[dict]:
 def _section_calibration(job: MainJob, out: Path) -> tuple[str, dict]:
     from chairpilot.design.report import figures as rf
 
-    cal = job.calibration
+    cal = _required(job.calibration, "calibration")
     paths = {}
     for phase in ("before", "after"):
         for d in ("cw", "ccw"):
@@ -677,7 +694,7 @@ def _section_calibration(job: MainJob, out: Path) -> tuple[str, dict]:
 
 def _true_chair(job: MainJob) -> str:
     """Words for the chair of the before/after tasks."""
-    cal = job.calibration
+    cal = _required(job.calibration, "calibration")
     if not cal.simulated:
         return "the chair with the fitted geometry"
     return "the (3.7) chair" if job.paper_audit else "the simulated true chair"
@@ -731,10 +748,10 @@ def _calibration_plot(cal, out: Path):
 def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
     from chairpilot.design.report import figures as rf
 
-    de = job.drive
+    de, design = _required(job.drive, "drive level"), _required(job.design, "training")
     figs = [rf.drive_response_figure(de.t, de.target, de.nominal, out),
             rf.envelope_figure(de.t, de.target, de.envelope, out, n_plants=de.n_plants)]
-    pid = job.design.pid
+    pid = _required(design.pid, "PID design")
     rows = []
     for ctrl in ("nn", "pid"):
         s = de.scores[ctrl]
@@ -743,8 +760,8 @@ def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
             v = s[which]
             rows.append((ctrl.upper(), lab, fmt(v["iae_v"]), fmt(v["iae_w"]),
                          f"{100 * v['overshoot_v']:.1f} %", f"{100 * v['overshoot_w']:.1f} %"))
-    nn = job.design.nn
-    training = job.design.provenance.training
+    nn = design.nn
+    training = design.provenance.training
     prov = training if isinstance(training, Mapping) else {}
     hist = [dict(h) for h in (prov.get("history") or []) if isinstance(h, Mapping)]
     if hist:
@@ -764,7 +781,7 @@ def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
     gains = table(["loop", "kp", "ki [1/s]", "kd [s]"],
                   [(n, fmt(g.kp), fmt(g.ki), fmt(g.kd)) for n, g in (("v", pid.v), ("w", pid.w))])
     extra = ((_evaluation_html(de.evaluation) if de.evaluation else "")
-             + _acceptance_html(job.design.acceptance))
+             + _acceptance_html(design.acceptance))
     body = (
         f"<p>Neural controllers NNC_v {{3, 4, 1}} and NNC_&omega; {{3, 5, 1}} (learning rate "
         f"{fmt(nn.learning_rate if nn else None)}, weight bound "
@@ -779,7 +796,7 @@ def _section_drive(job: MainJob, out: Path) -> tuple[str, dict]:
 
 def _feedforward_html(job: MainJob) -> str:
     """A sentence on the design's static reference feed-forward (chairpilot's extension)."""
-    ff = job.design.feedforward
+    ff = _required(job.design, "training").feedforward
     if ff is None:
         return "<p>No reference feed-forward (the paper's structure of Fig. 1).</p>"
     return (f"<p>Beyond the paper's Fig. 1, the design adds a static reference feed-forward "
@@ -1017,7 +1034,8 @@ def _section_physics(job: MainJob) -> tuple[str, dict]:
         return _not_run("The physics check", res or "it was not run")
     ident = res.get("identification")
     res = res["tasks"]
-    rows, summary = [], {}
+    rows: list[tuple] = []
+    summary: dict[str, Any] = {}
 
     def pair(a, b, f):
         return f"{f(a)} / {f(b)}"
@@ -1078,7 +1096,7 @@ def _section_montecarlo(job: MainJob, out: Path) -> tuple[str, dict]:
     for task in ("square", "door"):
         for ctrl in ("nn", "pid"):
             m = mc[task][ctrl]
-            s = {k: summarise(m[k]) for k in ("max_cross_track_m", "rms_cross_track_m",
+            s: dict[str, Any] = {k: summarise(m[k]) for k in ("max_cross_track_m", "rms_cross_track_m",
                                               "final_position_error_m", "min_door_clearance_m")
                  if k in m}
             s["completed_fraction"] = float(np.mean(m["completed"]))
@@ -1169,7 +1187,7 @@ def _section_summary(summary: dict, job: MainJob) -> str:
     origin = ("the paper's nominal model" if job.paper_audit else
               f"the model <code>{esc(job.model_name)}</code> (not the paper's chair: no paper "
               "audit)")
-    calibrated = ("on a simulated chair" if job.calibration.simulated else
+    calibrated = ("on a simulated chair" if _required(job.calibration, "calibration").simulated else
                   f"from the runs measured on the chair (<code>{esc(job.runs_source)}</code>)")
     return (f"<p>Design regenerated from {origin}, odometry calibrated {calibrated}, "
             "controllers trained and evaluated; every number below was computed by this "
@@ -1181,7 +1199,8 @@ def assemble(job: MainJob) -> tuple[ReportPage, dict]:
     out = job.out_dir
     summary: dict = {"schema": "chairpilot.report-metrics", "schema_version": 1,
                      "seed": job.seed, "quick": job.quick,
-                     "design_sha256": job.design.sha256, "model_sha256": job.model.sha256}
+                     "design_sha256": _required(job.design, "training").sha256,
+                     "model_sha256": _required(job.model, "design").sha256}
     bodies = {}
     bodies["model"], summary["design"] = _section_model(job, out)
     bodies["identification"], summary["identification"] = _section_identification(job, out)

@@ -28,11 +28,17 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from chairpilot.runtime.artefact import DriveDesign, dump_artefact
 from chairpilot.runtime.model import ChairModel, Geometry
+
+if TYPE_CHECKING:
+    from chairpilot.design.calibration.square import SquareCalibration
+    from chairpilot.runtime.artefact import CalibrationResult
+    from chairpilot.simulation.bsp import BspResult
 
 __all__ = [
     "DecouplingAnalysis",
@@ -136,7 +142,7 @@ def _simulate_filter(b: np.ndarray, a: np.ndarray, n: int) -> np.ndarray:
 
 
 def decoupling_analysis(design: DriveDesign, *, n_freq: int = 300, w_min: float = 1e-2,
-                        w_max: float = None, t_end: float = 4.0) -> DecouplingAnalysis:
+                        w_max: float | None = None, t_end: float = 4.0) -> DecouplingAnalysis:
     """Coupling of G0, P0, P_D over frequency and step responses of G0 vs G0 K.
 
     Parameters
@@ -230,10 +236,10 @@ class CalibrationExperiment:
     true: Geometry
     nominal: Geometry
     calibrated: Geometry
-    fit: object
-    artefact: object  # chairpilot.runtime.artefact.CalibrationResult
-    before: object
-    after: object
+    fit: SquareCalibration
+    artefact: CalibrationResult
+    before: BspResult
+    after: BspResult
     side: float
     speed: float
     noise: float

@@ -354,9 +354,9 @@ def driving_residuals_figure(errors: dict[str, np.ndarray], datasets: list[tuple
     width = 0.8 / max(len(labels), 1)
     for i, label in enumerate(labels):
         vals = np.array([1e3 * rms[label].get(n, math.nan) for n in names], dtype=float)
-        col = {"nominal": "#b8860b", "chairpilot": "#2e8b57"}.get(label)
+        bar_colour = {"nominal": "#b8860b", "chairpilot": "#2e8b57"}.get(label)
         ax.bar(np.arange(len(names)) + (i - (len(labels) - 1) / 2) * width, vals, width,
-               label=label, color=col)
+               label=label, color=bar_colour)
         data[f"rms_mm_{label}"] = vals
     ax.set_xticks(np.arange(len(names)))
     ax.set_xticklabels([n.split("/")[-1] for n in names], rotation=90, fontsize=6)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from chairpilot.runtime.atomicfile import write_text_atomic
-from chairpilot.runtime.model import ENTRY_NAMES, ChairModel, Plant, Uncertainty
+from chairpilot.runtime.model import ENTRY_NAMES, ChairModel, Plant, Uncertainty, nominal_plant
 from chairpilot.simulation.family import PlantFamily, family_plants
 
 from chairpilot.design.identification.identifier import ChairIdentifier, Experiment
@@ -292,7 +292,7 @@ def identification_study(model: ChairModel, out_dir: str | Path, *, seed: int = 
     d = Path(out_dir) / "identify"
     d.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    fam = PlantFamily(model.plant, Uncertainty(STUDY_LOAD, STUDY_LOAD))
+    fam = PlantFamily(nominal_plant(model), Uncertainty(STUDY_LOAD, STUDY_LOAD))
     plants = [fam.plant_at(x) for x in fam.sample_parameters(n_est + 1, seed=seed)]
     plan = plan_excitation(model, kind="prbs", duration=duration, repeats=n_est + 1, seed=seed)
     cfg = excite_config(model)

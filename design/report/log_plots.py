@@ -778,7 +778,7 @@ def _flag_panel_height(log: RunLog) -> float:
 
 
 def _time_panels(fig, grid, log: RunLog, first: int) -> None:
-    axes = []
+    axes: list = []
     for i, draw in enumerate(_TIME_PANELS):
         ax = fig.add_subplot(grid[first + i], sharex=axes[0] if axes else None)
         draw(ax, log)

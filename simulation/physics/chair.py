@@ -156,7 +156,7 @@ class PhysicsChair(BackendContext):
         init_pose = tuple(float(p) for p in pose)
         if len(init_pose) != 3 or not all(math.isfinite(p) for p in init_pose):
             raise HardwareError(f"PhysicsChair: pose must be three finite numbers, got {pose!r}")
-        self._init_pose: tuple[float, float, float] = init_pose  # type: ignore[assignment]
+        self._init_pose: tuple[float, float, float] = init_pose
         self._init_ticks = (int(initial_ticks[0]), int(initial_ticks[1]))
         self._gain = dc_gain(plant)
         self._gain_rows = tuple(tuple(float(g) for g in row) for row in self._gain)

@@ -171,9 +171,9 @@ def _world_xml(world: World) -> tuple[list[str], list[str]]:
                     f'euler="0 0 {yaw:.9g}" contype="1" conaffinity="1"/>')
     for i, o in enumerate(world.obstacles):
         for j, (a, b, c) in enumerate(triangulate(o.polygon)):
-            v = [c2 for k in (a, b, c) for z in (0.0, o.height)
-                 for c2 in (o.polygon[k][0], o.polygon[k][1], z)]
-            assets.append(f'<mesh name="obstacle{i}_{j}" vertex="{_f(*v)}"/>')
+            verts = [c2 for k in (a, b, c) for z in (0.0, o.height)
+                     for c2 in (o.polygon[k][0], o.polygon[k][1], z)]
+            assets.append(f'<mesh name="obstacle{i}_{j}" vertex="{_f(*verts)}"/>')
             body.append(f'<geom name="obstacle{i}_{j}" type="mesh" mesh="obstacle{i}_{j}" '
                         'contype="1" conaffinity="1"/>')
     return assets, body
