@@ -746,8 +746,8 @@ def _paper() -> ChairModel:
 
 
 def nominal_plant(model: ChairModel) -> Plant:
-    """The nominal chair G0 of ``model``, which a model file loaded with ``require_plant=False``
-    (a geometry-only file) may lack.
+    """The nominal chair G0 of ``model`` (``model.plant`` is None only for a geometry-only file
+    read without defaults), for the steps that need its transfer functions.
 
     Raises
     ------

@@ -47,6 +47,18 @@ def test_missing_file_and_sections_taking_defaults(tmp_path):
         load_model(f)
 
 
+def test_nominal_plant_names_a_geometry_only_file():
+    from chairpilot.runtime.model import nominal_plant
+
+    paper = load_model()
+    assert nominal_plant(paper) is paper.plant
+    from dataclasses import replace
+
+    geo = replace(paper, source="geo.toml", plant=None)  # a model read without defaults
+    with pytest.raises(ModelError, match=r"^geo.toml: \[plant\]: missing section"):
+        nominal_plant(geo)
+
+
 def test_parse_model_names_given_source():
     with pytest.raises(ModelError, match="^mem.toml: invalid TOML"):
         parse_model("[plant", source="mem.toml")
