@@ -17,6 +17,7 @@ stable with the margins, and its comfort is reported (it is not exported as the 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 __all__ = ["train_design", "TRAINING_METHODS"]
 
@@ -27,7 +28,7 @@ __all__ = ["train_design", "TRAINING_METHODS"]
 # the online rule with the closed-loop gradient.
 # ``paper`` runs the paper's rule as the paper states it: a constant learning rate (no decay),
 # 20 epochs of 20 s at most.
-TRAINING_METHODS = {
+TRAINING_METHODS: dict[str, dict[str, Any]] = {
     "episode": {"method": "episode"},
     "online": {"method": "online", "gradient": "closed_loop"},
     "paper": {"method": "online", "gradient": "paper", "decay": 1.0, "epoch_s": 20.0,

@@ -1,9 +1,12 @@
 """Training of the neural velocity controllers NNC_v {3, 4, 1} and NNC_w {3, 5, 1}.
 
-Two methods share the network (no biases, inputs ``input_scale * [e - e1, e, e - 2 e1 + e2]``,
-tanh hidden layer, linear output = the increment du) and the artefact schema.
+Two trainers share the network (no biases, inputs ``input_scale * [e - e1, e, e - 2 e1 + e2]``,
+tanh hidden layer, linear output = the increment du) and the artefact schema; each takes a
+frozen, validated configuration record. :class:`NeuralTrainer` builds either from the
+keywords of one call (``method=``). Why the methods are built as they are, and the figures
+measured on the way: docs/design-notes.md (Training the neural pair).
 
-``method="episode"`` (default)
+:class:`EpisodeTrainer` (:class:`EpisodeConfig`; ``method="episode"``, the default)
     Offline on the design's model: the paper's Steps 1-5 with a better optimiser. Step 1:
     small seeded random weights (the output sign is chosen so that the network starts as
     negative feedback; the network is odd, so this only picks one of two mirror images).
@@ -11,31 +14,29 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
     drive step written in CasADi, :func:`symbolic_drive_step`: incremental structure,
     anti-windup hold, loop-output and chair-input saturation, the design's static reference
     feed-forward, the nominal discrete compensator K = D V; the exact ZOH chair of
-    :mod:`chairpilot.simulation.plant`) over a curriculum of reference episodes (steps of three sizes, a
-    ramp within the acceleration limit, the commanded comfort step through the runtime's motion
-    limiter, a step reversal to the other sign; network and saturations are odd, so mirrored
-    episodes would add nothing) and over a batch of plants: the nominal chair, weighted
-    ``nominal_weight`` times, plus seeded corners and samples of the uncertainty family drawn
-    with ``plant_seed``, distinct from the evaluation's seed (the evaluation plants are not the
-    training plants; the sensitivity bound below is imposed on them with a headroom,
-    ``ms_headroom``, so that it holds on the gate's plants). Episode loss: the loop's IAE with errors past the target (overshoot)
-    counted ``1 + overshoot_weight`` times, plus, for the omega loop, ``integral_weight`` x
-    the integral of the absolute integrated error (the heading the chair lost against its
-    target: the path tracker sees it as cross-track error, so a loop that never pays it back
-    tracks a corner late -- measured on a chair that is not the paper's, without this term the
-    network's omega loop learned an integral gain 24x below the PID's and the 10 m square's
-    cross-track was 3.7 cm against the PID's 1.2 cm; with it 1.4 cm), divided by the episode's
-    amplitude; for the v loop
-    (whose step overshoot is bounded, :mod:`chairpilot.design.control.bounds`) plus ``comfort_weight`` x how far
-    the nominal chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the
-    overshoot bound. CasADi unrolls the episodes symbolically (exact reverse-mode gradient of
-    the mean loss); a feasible-path L-BFGS (:meth:`NeuralTrainer._solve_loop`) minimises it plus
-    a small log barrier, and accepts only iterates that satisfy, on every training plant, the
+    :mod:`chairpilot.simulation.plant`) over a curriculum of reference episodes
+    (:func:`training_references`: steps of three sizes, a ramp within the acceleration limit,
+    the commanded comfort step through the runtime's motion limiter, a step reversal to the
+    other sign; network and saturations are odd, so mirrored episodes would add nothing) and
+    over a batch of plants: the nominal chair, weighted ``nominal_weight`` times, plus seeded
+    corners and samples of the uncertainty family drawn with ``plant_seed``, distinct from the
+    evaluation's seed (the evaluation plants are not the training plants; the sensitivity
+    bound below is imposed on them with a headroom, ``ms_headroom``, so that it holds on the
+    gate's plants). Episode loss: the loop's IAE with errors past the target (overshoot)
+    counted ``1 + overshoot_weight`` times, plus ``integral_weight`` x the integral of the
+    absolute integrated error (for the omega loop: the heading the chair lost against its
+    target, which the path tracker sees as cross-track error), divided by the episode's
+    amplitude; for the v loop (whose step overshoot is bounded,
+    :mod:`chairpilot.design.control.bounds`) plus ``comfort_weight`` x how far the nominal
+    chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the overshoot
+    bound. CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
+    loss); a feasible-path L-BFGS (:meth:`EpisodeTrainer._solve_loop`) minimises it plus a
+    small log barrier, and accepts only iterates that satisfy, on every training plant, the
     bounds the PID pair is designed to (:mod:`chairpilot.design.control.bounds`):
 
-    * the sensitivity peak ``|S| <= ms_max`` (= :data:`chairpilot.design.control.bounds.MS_MAX`, 1.8) of the
-      network's local linearisation at zero error AND at the constant errors of
-      :meth:`NeuralTrainer.operating_errors` (0.25 to 1 x ``ms_error_range`` of the loop's
+    * the sensitivity peak ``|S| <= ms_max`` (= :data:`chairpilot.design.control.bounds.MS_MAX`,
+      1.8) of the network's local linearisation at zero error AND at the constant errors of
+      :meth:`EpisodeTrainer.operating_errors` (0.25 to 1 x ``ms_error_range`` of the loop's
       range): the network's local gains change with the error (tanh' < 1), so the bound at
       zero error alone does not hold where the loop operates;
     * integral action: the zero-error linearisation's integral time kp / ki at most
@@ -43,97 +44,85 @@ tanh hidden layer, linear output = the increment du) and the artefact schema.
       without this floor the optimiser drives ki to 1e-10: a marginally stable loop);
     * the same sensitivity bound at the network inputs the pair met in the gate's nonlinear
       runs (error differences included, not only constant errors): after both loops are
-      trained, the pair runs them on the training plants (:meth:`NeuralTrainer._met_refinement`)
-      and a loop whose local peak there exceeds the bound (by more than ``met_tolerance``) is
-      trained again with its ``n_operating_points`` worst inputs added to the constraints, at
-      most ``operating_rounds`` times (measured: 1 of 5 seeds needed one round; before, the
-      gate refused it at Ms 2.86);
+      trained, the pair runs them on the training plants
+      (:meth:`EpisodeTrainer._met_refinement`) and a loop whose local peak there exceeds the
+      bound (by more than ``met_tolerance``) is trained again with its ``n_operating_points``
+      worst inputs added to the constraints, at most ``operating_rounds`` times;
     * a stable sampled closed loop (spectral radius < 1; the other loop: its root-locus PI);
     * the noise gain: the Nyquist-frequency gain of EVERY local linearisation of the network,
       bounded by ``sum_i |o_i (H_i . scale * [1, 1/2, 2])|``, at most ``hf_factor`` times the
-      root-locus PI's -- the bound the robust PID synthesis has (:func:`chairpilot.design.control.pid.robust_pid`).
-      Measured: without it the optimiser reaches kd/ts ~ 80 (a ~50x noise gain: chatter on a
-      real encoder), so it is not optional.
+      root-locus PI's -- the bound the robust PID synthesis has
+      (:func:`chairpilot.design.control.pid.robust_pid`).
 
     After the optimiser stops, the loop's guard simulates the comfort tests exactly (the
-    runtime's drive step on the nominal chair: :func:`chairpilot.design.control.evaluation.loop_comfort`); a loop
-    that misses them is optimised again from where it stopped with a 4x heavier comfort weight
-    (``comfort_rounds`` times), then retrained from the next seeded start.
-
-    Measured on the way (why not IPOPT): an interior-point solver (IPOPT, limited-memory
-    Hessian) on the same problem returned infeasible or unstable iterates for 2 of 5 seeds
-    (an unstable high-gain loop also satisfies |1 + L| >= 1/Ms), took 400 iterations and 30-80 s;
-    starting from a stable point and never leaving the feasible set keeps the Nyquist curve
-    from crossing -1, and takes 130-340 iterations, 3-6 s.
+    runtime's drive step on the nominal chair:
+    :func:`chairpilot.design.control.evaluation.loop_comfort`); a loop that misses them is
+    optimised again from where it stopped with a 4x heavier comfort weight (``comfort_rounds``
+    times), then retrained from the next seeded start.
 
     Each loop is trained on its own channel (the other loop's output held at zero; the residual
     coupling of family plants is left to the evaluation). The training model of the loop is the
     runtime's step, anti-windup hold included: :func:`symbolic_drive_step` mirrors
-    :func:`chairpilot.runtime.drive.drive_step` operation by operation and equals it to rounding (tested,
-    with saturated states where the hold acts), and :func:`episode_function` equals the
-    runtime simulation :func:`episode_losses` of :mod:`chairpilot.simulation.drive_loop`. The hold makes
-    the loss piecewise smooth in the weights (a held increment has no gradient; the loss
-    jumps where a chair input reaches ``u_max`` and the hold switches); the Armijo line search
-    of the feasible-path L-BFGS only accepts steps that decrease it, so an iterate next to an
-    upward jump ends the search ("line search failed", a local minimum of the loss the
+    :func:`chairpilot.runtime.drive.drive_step` operation by operation and equals it to rounding
+    (tested, with saturated states where the hold acts), and :func:`episode_function` equals the
+    runtime simulation :func:`episode_losses` of :mod:`chairpilot.simulation.drive_loop`. The
+    hold makes the loss piecewise smooth in the weights (a held increment has no gradient; the
+    loss jumps where a chair input reaches ``u_max`` and the hold switches); the Armijo line
+    search of the feasible-path L-BFGS only accepts steps that decrease it, so an iterate next
+    to an upward jump ends the search ("line search failed", a local minimum of the loss the
     runtime has). A solution is kept only if the guard passes on the training plants (sampled
     closed loop of the pair with spectral radius < ``max_radius``, |S| <= 1.05 ms_max on a fine
     grid at zero error and at the operating errors, noise gain within the bound, the comfort
     tests); otherwise the loop is retrained from the next seeded start (``n_restarts``).
     ``converged_``: for both loops the objective improved by less than ``plateau_tol``
     (relative) over the last ``plateau_iter`` iterations (or no feasible descent step was
-    left), and the guard passed. Measured figures (seeds 0-2: ratios to the best PID under the
-    same bounds, overshoot, jerk, Ms, tracking, training time) are printed by
-    ``benchmarks/bench_training.py``.
+    left), and the guard passed. ``benchmarks/bench_training.py`` prints the figures (ratios to
+    the best PID under the same bounds, overshoot, jerk, Ms, tracking, training time).
 
-``method="online"`` (the previous default, kept as an option)
-    The paper's online procedure below, with ``gradient="closed_loop"`` or the paper's own
-    rule ``gradient="paper"`` (which equals the runtime's online update exactly).
+:class:`OnlineTrainer` (:class:`OnlineConfig`; ``method="online"``)
+    The paper's procedure, Steps 1-5, on the NOMINAL model, with ``gradient="closed_loop"`` or
+    the paper's own rule ``gradient="paper"`` (which equals the runtime's online update
+    exactly):
 
-Online method: the paper's procedure, Steps 1-5, on the NOMINAL model:
+    1. small random weights (seeded, normal with standard deviation ``init_std``);
+    2. drive the FULL 2x2 chair G0 through the compensator K = D V (exact ZOH sampling), in
+       the closed drive loop of :mod:`chairpilot.simulation.drive_loop` (the same runtime step
+       as the chair, :func:`chairpilot.runtime.drive.drive_step`, with its own learning
+       switched off), following a rich excitation of velocity targets for both loops at once
+       (:func:`excitation`: piecewise-constant levels, reached by steps or by ramps within the
+       acceleration limits, held for a random time);
+    3. update the weights online after every period by gradient descent on
+       ``E(k) = (e(k)^2 + rho du(k-1)^2) / 2``. ``du/dw`` comes from CasADi
+       (:func:`gradient_function`: the forward pass ``du = output . tanh(hidden @ x)``
+       differentiated with respect to the weights and to the inputs; the runtime's numpy
+       gradient is tested equal to it). As on the chair, e(k) answers the increments applied
+       up to step k-1, and a gradient whose increment was held by the anti-windup or clipped
+       by the chair's input saturation is dropped;
+    4. repeat over epochs (each a fresh excitation of ``epoch_s`` seconds from rest, the
+       learning rate multiplied by ``decay`` after each epoch) until the closed loop
+       converges: after every epoch the frozen networks run the evaluation's four tests on the
+       nominal chair (the same runs every epoch, :meth:`OnlineTrainer.closed_loop_cost`), and
+       the training has converged when that cost changed by at most ``tol`` (relative) over
+       the last ``patience`` epochs while the learning rate was still at least
+       ``min_rate_fraction`` of its start. ``max_epochs`` caps it; at the cap, or when the
+       decayed rate falls below that fraction first, ``converged_`` is False, ``status_`` says
+       why (with the cost at the start and the end), and ``chairpilot train`` refuses. An
+       epoch whose weights would make the linearised loop unstable, or its sensitivity peak
+       exceed ``max_ms``, on the nominal chair or a few family corners is discarded and the
+       rate halved (stability guard, see ``max_radius``);
+    5. freeze: :meth:`_Trainer.to_artefact` exports the weights (the ``nn`` section).
 
-1. small random weights (seeded, normal with standard deviation ``init_std``);
-2. drive the FULL 2x2 chair G0 through the compensator K = D V (exact ZOH sampling), in the
-   closed drive loop of :mod:`chairpilot.simulation.drive_loop` (the same runtime step as the chair,
-   :func:`chairpilot.runtime.drive.drive_step`, with its own learning switched off), following a rich
-   excitation of velocity targets for both loops at once: piecewise-constant levels, reached
-   by steps or by ramps within the acceleration limits, held for a random time;
-3. update the weights online after every period by gradient descent on
-   ``E(k) = (e(k)^2 + rho du(k-1)^2) / 2``. ``du/dw`` comes from CasADi: the forward pass
-   ``du = output . tanh(hidden @ x)`` is an SX expression differentiated with
-   ``casadi.jacobian`` with respect to the weights and to the inputs (no hand-written
-   derivative here; the runtime's numpy gradient is tested equal to it). As on the chair, e(k)
-   answers the increments applied up to step k-1, and a gradient whose increment was held by the
-   anti-windup or clipped by the chair's input saturation is dropped;
-4. repeat over epochs (each a fresh excitation of ``epoch_s`` seconds from rest, the learning
-   rate multiplied by ``decay`` after each epoch) until the closed loop converges: after every
-   epoch the frozen networks run the evaluation's four tests on the nominal chair (the same
-   runs every epoch, :meth:`NeuralTrainer.closed_loop_cost`), and the training has converged
-   when that cost changed by at most ``tol`` (relative) over the last ``patience`` epochs while
-   the learning rate was still at least ``min_rate_fraction`` of its start. ``max_epochs`` caps
-   it; at the cap, or when the decayed rate falls below that fraction first, ``converged_`` is
-   False, ``status_`` says why (with the cost at the start and the end), and ``chairpilot
-   train`` refuses. (The previous test, a relative weight change below 2 % for 2 epochs, was
-   met by construction: the paper's rule moves the weights about 0.7 % per epoch whatever it
-   does to the loop -- measured, its closed-loop cost rose every epoch.)
-   An epoch whose weights would make the linearised loop unstable, or its sensitivity peak
-   exceed ``max_ms``, on the nominal chair or a few family corners is discarded and the rate
-   halved (stability guard, see ``max_radius``);
-5. freeze: :meth:`NeuralTrainer.to_artefact` exports the weights (the ``nn`` section).
-
-**Decision (documented deviation, measured better).** The paper's rule takes
-``dy(k)/dw = J du(k-1)/dw`` (J = b1, the one-step plant Jacobian, ``gradient="paper"``). With
-incremental inputs this is an MIT-rule: the integral weight only ever grows with e^2, and on our
-chair the weights never converged (measured: the NN's equivalent ki rose by ~4/s per 40 s epoch
-and the IAE stayed 2-3x the PID's). The default ``gradient="closed_loop"`` keeps the paper's
-chain rule but computes the full sensitivity ``dy(k)/dw`` through the nominal discrete
-decoupled plant (b, a) and the controller's own inputs (real-time recurrent learning:
-``S_u(k) = S_u(k-1) + d du(k)/dw``, ``d du/dw = d du/dw|_x - d du/dx . scale * [dS_y, S_y,
-d2S_y]``, ``S_y(k) = sum b_i S_u(k-i) - sum a_i S_y(k-i)``), normalised as in NLMS
-(``dw = alpha (e S_y - rho du G) / (eps + |S_y|^2 + rho |G|^2)``), and the increment penalty
-``rho`` (without it the optimum for step targets is a bang-bang relay). J = b1 is the first
-term of that recursion. The learning rate is the paper's 0.015. The on-chair online adaptation
-in :mod:`chairpilot.runtime.drive` keeps the paper's one-step rule, with the S7 guards.
+    The gradient. The paper's rule takes ``dy(k)/dw = J du(k-1)/dw`` (J = b1, the one-step
+    plant Jacobian, ``gradient="paper"``). The default ``gradient="closed_loop"`` (a documented
+    deviation: docs/design-notes.md) keeps the paper's chain rule but computes the full
+    sensitivity ``dy(k)/dw`` through the nominal discrete decoupled plant (b, a) and the
+    controller's own inputs (real-time recurrent learning: ``S_u(k) = S_u(k-1) + d du(k)/dw``,
+    ``d du/dw = d du/dw|_x - d du/dx . scale * [dS_y, S_y, d2S_y]``, ``S_y(k) = sum b_i
+    S_u(k-i) - sum a_i S_y(k-i)``), normalised as in NLMS (``dw = alpha (e S_y - rho du G) /
+    (eps + |S_y|^2 + rho |G|^2)``), and the increment penalty ``rho`` (without it the optimum
+    for step targets is a bang-bang relay). J = b1 is the first term of that recursion. The
+    learning rate is the paper's 0.015. The on-chair online adaptation in
+    :mod:`chairpilot.runtime.drive` keeps the paper's one-step rule, with the S7 guards.
 
 Input scaling (the paper gives none): each loop's inputs are divided by the loop's range
 (``input_scale = input_gain / v_max`` or ``/ w_max``, ``input_gain = (1, 1, 1)``), so that a
@@ -141,13 +130,17 @@ full-range error is an input of order one for the tanh layer in both loops.
 
 Example
 -------
->>> tr = NeuralTrainer(seed=0).fit(design)          # doctest: +SKIP
->>> nn_section = tr.to_artefact()                   # doctest: +SKIP
+>>> tr = NeuralTrainer(seed=0).fit(design)                          # doctest: +SKIP
+>>> tr = EpisodeTrainer(EpisodeConfig(seed=0, n_restarts=1)).fit(design)  # doctest: +SKIP
+>>> nn_section = tr.to_artefact()                                   # doctest: +SKIP
 """
+
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -163,8 +156,9 @@ from chairpilot.design.control.bounds import (COMFORT_STEP, INTEGRAL_TIME_MAX_S,
 from chairpilot.design.errors import TrainingError
 from chairpilot.design.progress import Progress
 
-__all__ = ["NeuralTrainer", "excitation", "gradient_function", "as_design", "HIDDEN_SIZES",
-           "training_references", "episode_function", "episode_losses", "hf_gain_bound",
+__all__ = ["NeuralTrainer", "EpisodeTrainer", "OnlineTrainer", "EpisodeConfig", "OnlineConfig",
+           "TRAINERS", "training_coeffs", "excitation", "gradient_function", "as_design",
+           "HIDDEN_SIZES", "training_references", "episode_function", "episode_losses", "hf_gain_bound",
            "local_hf_gain", "SymbolicDriveState", "symbolic_drive_init", "symbolic_drive_step"]
 
 HIDDEN_SIZES = (4, 5)  # NNC_v {3, 4, 1}, NNC_w {3, 5, 1}
@@ -175,7 +169,10 @@ def as_design(design) -> DriveDesign:
     if isinstance(design, DriveDesign):
         return design
     if isinstance(design, dict):
-        return validate(seal(design), source="<design>")
+        doc = validate(seal(design), source="<design>")
+        if isinstance(doc, DriveDesign):
+            return doc
+        raise TypeError(f"expected a design document, got a {type(doc).__name__} document")
     raise TypeError(f"expected a DriveDesign or a design document, got {type(design).__name__}")
 
 
@@ -570,8 +567,168 @@ def local_hf_gain(hidden, output, scale) -> float:
     return float(np.sum(np.abs(np.asarray(output) * (np.asarray(hidden) @ v))))
 
 
-class NeuralTrainer:
-    """Training of NNC_v and NNC_w (paper Steps 1-5): episode optimisation or online rule.
+# --------------------------------------------------------------------------- configuration
+
+def _coerce(record: Any) -> None:
+    """Each field of the frozen ``record`` as its declared type (the keywords may be given as
+    ints, lists, numpy scalars)."""
+    for f in fields(record):
+        convert = _CONVERTERS.get(str(f.type))
+        if convert is not None:
+            object.__setattr__(record, f.name, convert(getattr(record, f.name)))
+
+
+_CONVERTERS: dict[str, Callable[[Any], Any]] = {
+    "int": int, "float": float, "bool": bool,
+    "tuple[float, ...]": lambda v: tuple(float(x) for x in v)}
+
+
+@dataclass(frozen=True)
+class _SharedConfig:
+    """The fields both trainers have (see :class:`EpisodeConfig` and :class:`OnlineConfig`)."""
+
+    seed: int = 0
+    learning_rate: float = 0.015
+    input_gain: tuple[float, ...] = (1.0, 1.0, 1.0)
+    init_std: float = 0.1
+    weight_bound_factor: float = 3.0
+    max_radius: float = 0.9995
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        _coerce(self)
+        if not (0.0 < self.learning_rate <= 1.0):
+            raise TrainingError(f"learning_rate {self.learning_rate!r} must be in (0, 1]")
+        if len(self.input_gain) != 3 or min(self.input_gain) <= 0:
+            raise TrainingError(f"input_gain {self.input_gain!r} must be three positive numbers")
+        if self.init_std <= 0:
+            raise TrainingError(f"init_std {self.init_std!r} must be positive")
+
+
+@dataclass(frozen=True)
+class EpisodeConfig(_SharedConfig):
+    """The episode trainer's settings (:class:`EpisodeTrainer`), validated.
+
+    Parameters
+    ----------
+    seed : int
+        seed of the initial weights (and of the restarts).
+    learning_rate : float
+        alpha of the on-chair online rule written to the artefact (the paper's 0.015; the
+        episode method itself has no learning rate).
+    input_gain : 3 floats
+        per-input gain g; the loop's ``input_scale = g / range`` (module docstring).
+    init_std : float
+        standard deviation of the initial weights (Step 1).
+    weight_bound_factor : float
+        the exported ``weight_bound`` (norm bound of each loop's weights, SAFETY S7) is this
+        factor times the larger trained weight norm.
+    max_radius : float
+        the guard's bound on the sampled closed loop's spectral radius.
+    ms_max : float
+        bound of the sensitivity peak of the linearised loops on the training plants.
+    ms_headroom : float
+        the optimiser bounds the sensitivity peak at ``ms_max x (1 - ms_headroom)`` on the
+        training plants, so that it holds at ``ms_max`` on the gate's family plants, which
+        the network was not trained on (docs/design-notes.md).
+    hf_factor : float
+        noise-gain bound: this factor times the root-locus PI's Nyquist-frequency gain.
+    n_train_corners, n_train_samples, plant_seed
+        training plants (besides the nominal chair), drawn with ``plant_seed``.
+    episode_s : float
+        length of each training episode [s].
+    overshoot_weight, nominal_weight
+        extra weight of errors past the target; weight of the nominal chair's episodes.
+    integral_weight : (float, float)
+        weight [1/s] of the integrated-error term of the v and omega loops' episode loss.
+    max_iter, plateau_iter, plateau_tol
+        iteration limit and convergence test of the feasible-path L-BFGS.
+    barrier : float
+        weight of the log barrier on the constraints.
+    n_restarts : int
+        retrainings from new seeded starts when a loop fails the guard.
+    min_attempts : int
+        seeded starts tried per loop even when the first passes the guard; the accepted one
+        with the lowest objective is kept (the loss has local minima: docs/design-notes.md).
+    n_freq : int
+        frequencies of the sensitivity constraint grid.
+    ms_error_range : float
+        the constant errors at which the sensitivity peak is bounded too, as a fraction of
+        the loop's range (:meth:`EpisodeTrainer.operating_errors`).
+    integral_time_max : float
+        the zero-error linearisation's integral time kp / ki at most this [s].
+    feedforward : bool
+        train the episodes with the design's static reference feed-forward (as the runtime).
+    comfort, comfort_weight, comfort_rounds, comfort_margin
+        the v loop's overshoot term (module docstring): on/off, its weight, the heavier
+        retries when the exact comfort check fails, and the fraction of the bound aimed at.
+    operating_rounds, n_operating_points, met_tolerance
+        the retraining rounds at the operating points met in the nonlinear runs, how many of
+        the worst are added per round, and the tolerance on the peak there (module docstring).
+    progress : bool
+        show a progress bar on stderr.
+
+    Raises
+    ------
+    TrainingError
+        naming the first value out of its range.
+    """
+
+    ms_max: float = MS_MAX
+    ms_headroom: float = 0.03
+    hf_factor: float = 3.0
+    n_train_corners: int = 8
+    n_train_samples: int = 2
+    plant_seed: int = 1001
+    episode_s: float = 5.0
+    overshoot_weight: float = 1.0
+    nominal_weight: float = 3.0
+    integral_weight: tuple[float, ...] = (0.0, 1.0)
+    max_iter: int = 300
+    plateau_iter: int = 25
+    plateau_tol: float = 1e-3
+    barrier: float = 1e-3
+    n_restarts: int = 3
+    min_attempts: int = 3
+    n_freq: int = 60
+    ms_error_range: float = NN_ERROR_RANGE
+    integral_time_max: float = INTEGRAL_TIME_MAX_S
+    feedforward: bool = True
+    comfort: bool = True
+    comfort_weight: float = 40.0
+    comfort_rounds: int = 2
+    comfort_margin: float = 0.9
+    operating_rounds: int = 2
+    n_operating_points: int = 12
+    met_tolerance: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.ms_max > 1.0 or self.hf_factor <= 0 or self.episode_s <= 0:
+            raise TrainingError(f"ms_max {self.ms_max!r} must be > 1, hf_factor and episode_s "
+                                "positive")
+        if not 0.0 <= self.ms_headroom < 0.5:
+            raise TrainingError(f"ms_headroom {self.ms_headroom!r} must be in [0, 0.5)")
+        if len(self.integral_weight) != 2 or min(self.integral_weight) < 0 \
+                or self.operating_rounds < 0 or self.n_operating_points < 1 \
+                or self.met_tolerance < 0:
+            raise TrainingError("integral_weight must be two weights >= 0, operating_rounds "
+                                ">= 0, n_operating_points >= 1 and met_tolerance >= 0")
+        if not (0.0 < self.comfort_margin <= 1.0) or self.comfort_weight < 0 \
+                or self.comfort_rounds < 0 or self.integral_time_max <= 0 \
+                or self.ms_error_range < 0:
+            raise TrainingError("comfort_margin must be in (0, 1], comfort_weight, "
+                                "comfort_rounds and ms_error_range >= 0, and "
+                                "integral_time_max > 0")
+        if min(self.n_train_corners, self.n_train_samples, self.n_restarts) < 0 \
+                or self.max_iter < 1 or self.nominal_weight < 0 or self.overshoot_weight < 0:
+            raise TrainingError("n_train_corners, n_train_samples, n_restarts, nominal_weight and "
+                                "overshoot_weight must be >= 0 and max_iter >= 1")
+
+
+@dataclass(frozen=True)
+class OnlineConfig(_SharedConfig):
+    """The online trainer's settings (:class:`OnlineTrainer`), validated.
 
     Parameters
     ----------
@@ -579,19 +736,19 @@ class NeuralTrainer:
         seed of the initial weights and of the excitation.
     learning_rate : float
         alpha of the update rule (the paper's 0.015).
-    input_gain : sequence of 3 floats
+    input_gain : 3 floats
         per-input gain g; the loop's ``input_scale = g / range`` (module docstring).
     init_std : float
         standard deviation of the initial weights (Step 1).
-    epoch_s : float
-        length of one excitation epoch [s].
-    max_epochs, tol, patience, min_rate_fraction
-        convergence test of Step 4 (online method): the closed-loop cost changes by at most
-        ``tol`` (relative) over ``patience`` epochs, at a learning rate of at least
-        ``min_rate_fraction`` of its start; at most ``max_epochs`` epochs.
     weight_bound_factor : float
         the exported ``weight_bound`` (norm bound of each loop's weights, SAFETY S7) is this
         factor times the larger trained weight norm.
+    epoch_s : float
+        length of one excitation epoch [s].
+    max_epochs, tol, patience, min_rate_fraction
+        convergence test of Step 4: the closed-loop cost changes by at most ``tol``
+        (relative) over ``patience`` epochs, at a learning rate of at least
+        ``min_rate_fraction`` of its start; at most ``max_epochs`` epochs.
     gradient : {"closed_loop", "paper"}
         sensitivity used in Step 3 (module docstring).
     rho : float
@@ -609,214 +766,208 @@ class NeuralTrainer:
         spectral radius stays below ``max_radius`` and each loop's sensitivity peak below
         ``max_ms`` (or the violation decreases); otherwise it is discarded and the rate
         halved. Convergence also needs the final weights to pass it. ``max_ms`` is off by
-        default: measured, a bound of 2 strangles the learning from the small initial weights
-        (NN IAE 3-4x the PID's); the sensitivity peaks are reported by the evaluation.
-    method : {"episode", "online"}
-        training method (module docstring); the parameters above are the online method's,
-        those below the episode method's.
-    ms_max : float
-        bound of the sensitivity peak of the linearised loops on the training plants.
-    hf_factor : float
-        noise-gain bound: this factor times the root-locus PI's Nyquist-frequency gain.
-    n_train_corners, n_train_samples, plant_seed
-        training plants (besides the nominal chair), drawn with ``plant_seed``.
-    episode_s : float
-        length of each training episode [s].
-    overshoot_weight, nominal_weight
-        extra weight of errors past the target; weight of the nominal chair's episodes.
-    max_iter, plateau_iter, plateau_tol
-        iteration limit and convergence test of the feasible-path L-BFGS.
-    barrier : float
-        weight of the log barrier on the constraints.
-    n_restarts : int
-        retrainings from new seeded starts when a loop fails the guard.
-    min_attempts : int
-        seeded starts tried per loop even when the first passes the guard; the accepted one
-        with the lowest objective is kept (measured: the loss has local minima -- one start's
-        omega loop stopped at Ms 1.54 (objective 2.29, 3.3 cm on the square), its third start
-        at Ms 1.82 (objective 2.01); the other seeds gave 1.6-1.7 cm).
-    n_freq : int
-        frequencies of the sensitivity constraint grid.
-    ms_error_range : float
-        the constant errors at which the sensitivity peak is bounded too, as a fraction of
-        the loop's range (:meth:`operating_errors`).
-    integral_time_max : float
-        the zero-error linearisation's integral time kp / ki at most this [s].
-    feedforward : bool
-        train the episodes with the design's static reference feed-forward (as the runtime).
-    comfort, comfort_weight, comfort_rounds, comfort_margin
-        the v loop's overshoot term (module docstring): on/off, its weight, the heavier
-        retries when the exact comfort check fails, and the fraction of the bound aimed at.
-    operating_rounds, n_operating_points, met_tolerance
-        the retraining rounds at the operating points met in the nonlinear runs, how many of
-        the worst are added per round, and the tolerance on the peak there (module docstring).
-    ms_headroom : float
-        the optimiser bounds the sensitivity peak at ``ms_max x (1 - ms_headroom)`` on the
-        training plants, so that it holds at ``ms_max`` on the gate's family plants, which
-        the network was not trained on (the PID synthesis is done on those plants
-        themselves). Measured: trained at 1.8 on its plants, the network reached 1.87-1.88 on
-        the gate's (seeds 1-3); training on the gate's 97 plants directly cost 5x the time.
-    integral_weight : (float, float)
-        weight [1/s] of the integrated-error term of the v and omega loops' episode loss.
+        default (docs/design-notes.md); the sensitivity peaks are reported by the evaluation.
     progress : bool
         show a progress bar on stderr.
 
-    Attributes (after :meth:`fit`)
-    ------------------------------
+    Raises
+    ------
+    TrainingError
+        naming the first value out of its range.
+    """
+
+    epoch_s: float = 40.0
+    max_epochs: int = 30
+    tol: float = 0.005
+    patience: int = 5
+    min_rate_fraction: float = 0.1
+    gradient: str = "closed_loop"
+    rho: float = 3.0
+    nlms_eps: float = 1e-3
+    decay: float = 0.85
+    batch: int = 8
+    max_ms: float = float("inf")
+    n_check_corners: int = 8
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.gradient not in ("closed_loop", "paper"):
+            raise TrainingError(f"gradient {self.gradient!r} is unknown (closed_loop or paper)")
+        if self.max_epochs < 1 or self.epoch_s <= 0 or self.batch < 1:
+            raise TrainingError("max_epochs, epoch_s and batch must be positive")
+        if self.patience < 1 or self.tol < 0:
+            raise TrainingError("tol must be >= 0 and patience >= 1")
+
+
+# --------------------------------------------------------------------------- the trainers
+
+def training_coeffs(design: DriveDesign, hidden, output, scales, *,
+                    feedforward=(0.0, 0.0)) -> DriveCoeffs:
+    """Runtime coefficients for training: no own learning, no fallback (no PID yet).
+
+    ``feedforward``: the static reference feed-forward gains the episodes run with (the
+    episode method uses the design's, as the runtime runs the chair: the comfort bounds are
+    about the response the passenger gets; trained with it, a loop learns to leave the work
+    to it and drops its integral action, which the integral-time floor of
+    :mod:`chairpilot.design.control.bounds` prevents).
+    """
+    k, lim = design.compensator, design.limits
+    z2 = np.zeros(2)
+    return DriveCoeffs(
+        controller="nn", adapt=False, ts=design.ts, u_max=np.array(lim.u_max), kp=z2,
+        ki=z2, kd=z2, jacobian=np.array([design.jacobian_v, design.jacobian_w]),
+        hidden=tuple(hidden), output=tuple(output),
+        input_scale=(scales["v"], scales["w"]), learning_rate=0.0, weight_bound=1e300,
+        comp_A=np.asarray(k.A), comp_B=np.asarray(k.B), comp_C=np.asarray(k.C),
+        comp_D=np.asarray(k.D), comp_sign=compensator_dc_sign(k.A, k.B, k.C, k.D),
+        feedforward=np.asarray(feedforward, dtype=float),
+        growth_steps=2**62)
+
+
+class _Trainer:
+    """What both trainers share: the inputs' scaling, Step 1's weights, the runtime
+    coefficients for training, and the artefact's ``nn`` section and training provenance.
+
+    Attributes (after ``fit``)
+    --------------------------
     weights_ : dict
         ``{"v": (hidden, output), "w": (hidden, output)}``
     input_scale_ : dict
         ``{"v": (3,), "w": (3,)}``
     history_ : list of dict
-        per epoch: epoch, iae_v, iae_w [unit*s], weight_change (relative), weight_norm_v/_w.
+        per iteration record (episode: per loop and start; online: per epoch).
     converged_ : bool
     epochs_ : int
     time_s_, cpu_s_ : float
         wall-clock and CPU training time [s].
     status_ : str
         one-line convergence status.
-    guard_, hf_bound_ : dict
-        episode method: the accepted loops' guard figures and noise-gain bounds.
+    design_ : DriveDesign
+        the design trained.
     """
 
-    def __init__(self, *, seed: int = 0, method: str = "episode", learning_rate: float = 0.015,
-                 input_gain=(1.0, 1.0, 1.0), init_std: float = 0.1, epoch_s: float = 40.0,
-                 max_epochs: int = 30, tol: float = 0.005, patience: int = 5,
-                 weight_bound_factor: float = 3.0, gradient: str = "closed_loop",
-                 rho: float = 3.0, nlms_eps: float = 1e-3, decay: float = 0.85,
-                 max_radius: float = 0.9995, max_ms: float = float("inf"), n_check_corners: int = 8,
-                 batch: int = 8,
-                 ms_max: float = MS_MAX, hf_factor: float = 3.0, n_train_corners: int = 8,
-                 n_train_samples: int = 2, plant_seed: int = 1001, episode_s: float = 5.0,
-                 overshoot_weight: float = 1.0, nominal_weight: float = 3.0,
-                 max_iter: int = 300, plateau_iter: int = 25, plateau_tol: float = 1e-3,
-                 barrier: float = 1e-3,
-                 n_restarts: int = 3, n_freq: int = 60,
-                 ms_error_range: float = NN_ERROR_RANGE,
-                 integral_time_max: float = INTEGRAL_TIME_MAX_S, feedforward: bool = True,
-                 comfort: bool = True, comfort_weight: float = 40.0, comfort_rounds: int = 2,
-                 comfort_margin: float = 0.9, min_attempts: int = 3,
-                 min_rate_fraction: float = 0.1, operating_rounds: int = 2,
-                 n_operating_points: int = 12, met_tolerance: float = 0.0,
-                 integral_weight=(0.0, 1.0), ms_headroom: float = 0.03,
-                 progress: bool = True):
-        self.seed = int(seed)
-        self.method = method
-        self.learning_rate = float(learning_rate)
-        self.input_gain = tuple(float(g) for g in input_gain)
-        self.init_std = float(init_std)
-        self.epoch_s = float(epoch_s)
-        self.max_epochs = int(max_epochs)
-        self.tol = float(tol)
-        self.patience = int(patience)
-        self.weight_bound_factor = float(weight_bound_factor)
-        self.gradient = gradient
-        self.rho = float(rho)
-        self.nlms_eps = float(nlms_eps)
-        self.decay = float(decay)
-        self.max_radius = float(max_radius)
-        self.max_ms = float(max_ms)
-        self.n_check_corners = int(n_check_corners)
-        self.batch = int(batch)
-        self.ms_max = float(ms_max)
-        self.hf_factor = float(hf_factor)
-        self.n_train_corners = int(n_train_corners)
-        self.n_train_samples = int(n_train_samples)
-        self.plant_seed = int(plant_seed)
-        self.episode_s = float(episode_s)
-        self.overshoot_weight = float(overshoot_weight)
-        self.nominal_weight = float(nominal_weight)
-        self.max_iter = int(max_iter)
-        self.barrier = float(barrier)
-        self.plateau_iter = int(plateau_iter)
-        self.plateau_tol = float(plateau_tol)
-        self.n_restarts = int(n_restarts)
-        self.n_freq = int(n_freq)
-        self.ms_error_range = float(ms_error_range)
-        self.integral_time_max = float(integral_time_max)
-        self.feedforward = bool(feedforward)
-        self.comfort = bool(comfort)
-        self.comfort_weight = float(comfort_weight)
-        self.comfort_rounds = int(comfort_rounds)
-        self.comfort_margin = float(comfort_margin)
-        self.min_attempts = int(min_attempts)
-        self.min_rate_fraction = float(min_rate_fraction)
-        self.operating_rounds = int(operating_rounds)
-        self.n_operating_points = int(n_operating_points)
-        self.met_tolerance = float(met_tolerance)
-        self.integral_weight = tuple(float(x) for x in integral_weight)
-        self.ms_headroom = float(ms_headroom)
-        self.progress = bool(progress)
+    method: str = ""
+    training_coeffs = staticmethod(training_coeffs)
+    # the results of fit (declared for the readers of a fitted trainer)
+    weights_: dict
+    input_scale_: dict
+    history_: list
+    converged_: bool
+    epochs_: int
+    time_s_: float
+    cpu_s_: float
+    status_: str
+    design_: DriveDesign
 
-    # ------------------------------------------------------------------ helpers
-    def _check(self) -> None:
-        if not (0.0 < self.learning_rate <= 1.0):
-            raise TrainingError(f"learning_rate {self.learning_rate!r} must be in (0, 1]")
-        if len(self.input_gain) != 3 or min(self.input_gain) <= 0:
-            raise TrainingError(f"input_gain {self.input_gain!r} must be three positive numbers")
-        if self.gradient not in ("closed_loop", "paper"):
-            raise TrainingError(f"gradient {self.gradient!r} is unknown (closed_loop or paper)")
-        if self.max_epochs < 1 or self.epoch_s <= 0 or self.init_std <= 0 or self.batch < 1:
-            raise TrainingError("max_epochs, epoch_s and init_std must be positive")
-        if self.method not in ("episode", "online"):
-            raise TrainingError(f"method {self.method!r} is unknown (episode or online)")
-        if not self.ms_max > 1.0 or self.hf_factor <= 0 or self.episode_s <= 0:
-            raise TrainingError(f"ms_max {self.ms_max!r} must be > 1, hf_factor and episode_s "
-                                "positive")
-        if not 0.0 <= self.ms_headroom < 0.5:
-            raise TrainingError(f"ms_headroom {self.ms_headroom!r} must be in [0, 0.5)")
-        if len(self.integral_weight) != 2 or min(self.integral_weight) < 0 \
-                or self.operating_rounds < 0 or self.n_operating_points < 1 \
-                or self.met_tolerance < 0:
-            raise TrainingError("integral_weight must be two weights >= 0, operating_rounds "
-                                ">= 0, n_operating_points >= 1 and met_tolerance >= 0")
-        if not (0.0 < self.comfort_margin <= 1.0) or self.comfort_weight < 0 \
-                or self.comfort_rounds < 0 or self.integral_time_max <= 0 \
-                or self.ms_error_range < 0 or self.patience < 1 or self.tol < 0:
-            raise TrainingError("comfort_margin must be in (0, 1], comfort_weight, "
-                                "comfort_rounds, ms_error_range and tol >= 0, "
-                                "integral_time_max > 0 and patience >= 1")
-        if min(self.n_train_corners, self.n_train_samples, self.n_restarts) < 0 \
-                or self.max_iter < 1 or self.nominal_weight < 0 or self.overshoot_weight < 0:
-            raise TrainingError("n_train_corners, n_train_samples, n_restarts, nominal_weight and "
-                                "overshoot_weight must be >= 0 and max_iter >= 1")
+    def __init__(self, config: _SharedConfig):
+        self.config = config
+
+    @property
+    def seed(self) -> int:
+        """The seed of the configuration."""
+        return self.config.seed
+
+    def fit(self, design) -> "_Trainer":
+        raise NotImplementedError
 
     def input_scales(self, design: DriveDesign) -> dict[str, np.ndarray]:
         """``input_scale`` per loop: ``input_gain / range`` (range = v_max or w_max)."""
-        g = np.array(self.input_gain)
+        g = np.array(self.config.input_gain)
         lim = design.limits
         return {"v": g / lim.v_max, "w": g / lim.w_max}
 
-    @staticmethod
-    def training_coeffs(design: DriveDesign, hidden, output, scales, *,
-                        feedforward=(0.0, 0.0)) -> DriveCoeffs:
-        """Runtime coefficients for training: no own learning, no fallback (no PID yet).
+    def initial_weights(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Step 1: small seeded random weights."""
+        rng = np.random.default_rng(self.config.seed)
+        hidden = [rng.normal(0.0, self.config.init_std, (h, 3)) for h in HIDDEN_SIZES]
+        output = [rng.normal(0.0, self.config.init_std, h) for h in HIDDEN_SIZES]
+        return hidden, output
 
-        ``feedforward``: the static reference feed-forward gains the episodes run with (the
-        episode method uses the design's, as the runtime runs the chair: the comfort bounds are
-        about the response the passenger gets; trained with it, a loop learns to leave the work
-        to it and drops its integral action, which the integral-time floor of
-        :mod:`chairpilot.design.control.bounds` prevents).
-        """
-        k, lim = design.compensator, design.limits
-        z2 = np.zeros(2)
-        return DriveCoeffs(
-            controller="nn", adapt=False, ts=design.ts, u_max=np.array(lim.u_max), kp=z2,
-            ki=z2, kd=z2, jacobian=np.array([design.jacobian_v, design.jacobian_w]),
-            hidden=tuple(hidden), output=tuple(output),
-            input_scale=(scales["v"], scales["w"]), learning_rate=0.0, weight_bound=1e300,
-            comp_A=np.asarray(k.A), comp_B=np.asarray(k.B), comp_C=np.asarray(k.C),
-            comp_D=np.asarray(k.D), comp_sign=compensator_dc_sign(k.A, k.B, k.C, k.D),
-            feedforward=np.asarray(feedforward, dtype=float),
-            growth_steps=2**62)
+    def to_artefact(self) -> dict:
+        """The ``nn`` section of the design artefact (docs/architecture.md)."""
+        if not hasattr(self, "weights_"):
+            raise TrainingError("NeuralTrainer.to_artefact() called before fit()")
+        norms = [_norm(*self.weights_[k]) for k in ("v", "w")]
+        bound = float(np.ceil(self.config.weight_bound_factor * max(norms) * 100.0) / 100.0)
+        out = {"learning_rate": self.config.learning_rate, "weight_bound": bound,
+               "structure": {"v": [3, HIDDEN_SIZES[0], 1], "w": [3, HIDDEN_SIZES[1], 1]},
+               "inputs": "input_scale * [e(k)-e(k-1), e(k), e(k)-2e(k-1)+e(k-2)]",
+               "activation": {"hidden": "tanh", "output": "linear", "output_is": "increment"},
+               "input_gain": list(self.config.input_gain), "training_method": self.method,
+               "online_rule": "paper: dw = alpha e(k) J du(k-1)/dw"}
+        out.update(self._artefact_method())
+        for k in ("v", "w"):
+            h, o = self.weights_[k]
+            out[k] = {"hidden": np.asarray(h).tolist(), "output": np.asarray(o).tolist(),
+                      "input_scale": np.asarray(self.input_scale_[k]).tolist()}
+        return out
 
+    def provenance(self) -> dict:
+        """``provenance.training``: seed, method, iterations/epochs, CPU and wall time,
+        convergence, and the per-loop (episode) or per-epoch (online) history."""
+        common = {"seed": self.config.seed, "method": self.method, "epochs": self.epochs_,
+                  "time_s": round(self.time_s_, 3),
+                  "cpu_s": round(getattr(self, "cpu_s_", float("nan")), 3),
+                  "converged": bool(self.converged_), "status": getattr(self, "status_", ""),
+                  "learning_rate": self.config.learning_rate}
+        return {**common, **self._provenance_method()}
+
+    def _artefact_method(self) -> dict:
+        """The method's own keys of the ``nn`` section."""
+        return {}
+
+    def _provenance_method(self) -> dict:
+        """The method's own keys of ``provenance.training``."""
+        return {}
+
+
+class OnlineTrainer(_Trainer):
+    """The online method (module docstring) with an :class:`OnlineConfig`.
+
+    Attributes (after :meth:`fit`), besides those of every trainer: ``costs_`` (the
+    closed-loop cost before training and after each epoch).
+
+    Example
+    -------
+    >>> tr = OnlineTrainer(OnlineConfig(seed=0, gradient="paper")).fit(design)  # doctest: +SKIP
+    """
+
+    method = "online"
+    config: OnlineConfig
+    costs_: list[float]
+
+    def __init__(self, config: OnlineConfig | None = None):
+        super().__init__(OnlineConfig() if config is None else config)
+
+    def fit(self, design) -> "OnlineTrainer":
+        """Train both controllers (Steps 1-4) on the nominal chair of ``design``."""
+        return self._fit(as_design(design))
+
+    def _artefact_method(self) -> dict:
+        return {"training_gradient": self.config.gradient}
+
+    def _provenance_method(self) -> dict:
+        c = self.config
+        last = self.history_[-1] if self.history_ else {}
+        return {"epoch_s": c.epoch_s,
+                "criterion": f"closed-loop cost (sum of IAE / step over the four "
+                             f"evaluation tests, nominal chair, frozen weights) changes by "
+                             f"<= {c.tol:.2%} over {c.patience} epochs, at a learning "
+                             f"rate >= {c.min_rate_fraction:g} x its start; at most "
+                             f"{c.max_epochs} epochs",
+                "cost_start": self.costs_[0], "cost_end": self.costs_[-1],
+                "final_weight_change": last.get("weight_change"),
+                "gradient": c.gradient, "rho": c.rho, "decay": c.decay,
+                "history": [{k: round(v, 6) for k, v in h.items()} for h in self.history_]}
+
+    # ------------------------------------------------------------------ the online method
     def _check_plants(self, design: DriveDesign):
         """Nominal chair and a seeded subset of family corners for the stability guard:
         their sampled models and the frequency responses of the compensated channels."""
         from chairpilot.design.control.frequency import channel_responses
 
-        plants = family_plants(design_family(design), n_corners=self.n_check_corners,
-                               n_samples=0, seed=self.seed, include_nominal=True)
+        plants = family_plants(design_family(design), n_corners=self.config.n_check_corners,
+                               n_samples=0, seed=self.config.seed, include_nominal=True)
         w = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 120)
         return ([SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max)
                  for p in plants], w, channel_responses(design, plants, w))
@@ -830,8 +981,8 @@ class NeuralTrainer:
         from chairpilot.design.control.frequency import pid_basis
 
         sps, w, P = check
-        gains = tuple(nn_equivalent_gains(hidden[j], output[j], scales[k], design.ts)
-                      for j, k in enumerate(("v", "w")))
+        gains = (nn_equivalent_gains(hidden[0], output[0], scales["v"], design.ts),
+                 nn_equivalent_gains(hidden[1], output[1], scales["w"], design.ts))
         radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
                                                                               gains)))))
                      for p in sps)
@@ -842,15 +993,8 @@ class NeuralTrainer:
             ms = max(ms, float(np.max(1.0 / np.abs(1.0 + P[:, j] * C[None, :]))))
         if radius >= 1.0:
             ms = max(ms, 1e3)  # the sensitivity peak means nothing for an unstable loop
-        viol = max(radius - self.max_radius, 0.0) + max(ms - self.max_ms, 0.0)
+        viol = max(radius - self.config.max_radius, 0.0) + max(ms - self.config.max_ms, 0.0)
         return viol, radius, ms
-
-    def initial_weights(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Step 1: small seeded random weights."""
-        rng = np.random.default_rng(self.seed)
-        hidden = [rng.normal(0.0, self.init_std, (h, 3)) for h in HIDDEN_SIZES]
-        output = [rng.normal(0.0, self.init_std, h) for h in HIDDEN_SIZES]
-        return hidden, output
 
     def run_epoch(self, design: DriveDesign, plant: SampledPlant, hidden, output, scales,
                   targets: np.ndarray, funcs, *, learn: bool = True,
@@ -868,7 +1012,7 @@ class NeuralTrainer:
         output = [np.array(o, float) for o in output]
         coeffs = self.training_coeffs(design, hidden, output, scales)
         jac = coeffs.jacobian
-        alpha = self.learning_rate if rate is None else float(rate)
+        alpha = self.config.learning_rate if rate is None else float(rate)
         if plant.n_plants not in (None, B) or (plant.n_plants is None and B != 1):
             raise ValueError("plant stack and targets disagree on the batch size")
         loop = DriveLoop(coeffs, plant)
@@ -876,9 +1020,9 @@ class NeuralTrainer:
         nwt = [hidden[j].size + output[j].size for j in range(2)]
         g_prev = [np.zeros((B, nwt[j])) for j in range(2)]  # total d du(k-1)/dw, 0 if held
         du_prev = np.zeros((B, 2))
-        rho = self.rho
+        rho = self.config.rho
         sc = (scales["v"], scales["w"])
-        closed = self.gradient == "closed_loop"
+        closed = self.config.gradient == "closed_loop"
         fmap = [f.map(B) for f in funcs] if B > 1 else funcs
         filt = [(np.asarray(f.b, float), np.asarray(f.a, float))
                 for f in (design.discrete_v, design.discrete_w)]
@@ -909,7 +1053,7 @@ class NeuralTrainer:
                     if learn:  # -dE/dw of E = (e^2 + rho du(k-1)^2) / 2, normalised (NLMS)
                         G = g_prev[j]
                         num = e[:, j, None] * sy - rho * du_prev[:, j, None] * G
-                        norm = self.nlms_eps + np.sum(sy * sy, axis=1) + rho * np.sum(G * G,
+                        norm = self.config.nlms_eps + np.sum(sy * sy, axis=1) + rho * np.sum(G * G,
                                                                                       axis=1)
                         step = alpha * np.mean(num / norm[:, None], axis=0)
                 elif learn:  # the paper's rule: dy(k)/dw = J du(k-1)/dw
@@ -935,10 +1079,9 @@ class NeuralTrainer:
                                + gx[:, 1, None] * sc[j][1] * sy0
                                + gx[:, 2, None] * sc[j][2] * (sy0 - 2 * sy1 + sy2))
                 grads.append((du, gr))
-            st = st._replace(hidden=tuple(np.broadcast_to(h, (B,) + h.shape).copy()
-                                          for h in hidden),
-                             output=tuple(np.broadcast_to(o, (B,) + o.shape).copy()
-                                          for o in output))
+            h_v, h_w = (np.broadcast_to(h, (B,) + h.shape).copy() for h in hidden)
+            o_v, o_w = (np.broadcast_to(o, (B,) + o.shape).copy() for o in output)
+            st = st._replace(hidden=(h_v, h_w), output=(o_v, o_w))
             u_old = st.u
             u, ls = drive_loop_step(loop, ls._replace(drive=st), tgt)
             st = ls.drive
@@ -956,15 +1099,6 @@ class NeuralTrainer:
             raise TrainingError("training diverged (non-finite weights); lower the learning "
                                 "rate or the input gain")
         return hidden, output, iae, (ys[:, 0] if single else ys)
-
-    # ------------------------------------------------------------------ fit
-    def fit(self, design) -> "NeuralTrainer":
-        """Train both controllers (Steps 1-4) by ``method`` (module docstring)."""
-        self._check()
-        design = as_design(design)
-        if self.method == "episode":
-            return self._fit_episode(design)
-        return self._fit_online(design)
 
     def closed_loop_cost(self, design: DriveDesign, hidden, output, scales) -> float:
         """The online method's convergence measure: the frozen networks' closed-loop cost.
@@ -989,16 +1123,16 @@ class NeuralTrainer:
         least ``min_rate_fraction`` of the initial one, every one of those epochs kept by the
         stability guard (a plateau made by a vanished step size, or by discarded epochs that
         left the weights where they were, is not convergence)."""
-        n = self.patience
+        n = self.config.patience
         if len(costs) < n + 1:
             return False, float("nan")
         last = costs[-(n + 1):]
         change = (max(last) - min(last)) / max(min(last), 1e-300)
-        live = min(rates[-n:]) >= self.min_rate_fraction * self.learning_rate
+        live = min(rates[-n:]) >= self.config.min_rate_fraction * self.config.learning_rate
         kept = accepted is None or all(accepted[-n:])
-        return bool(change <= self.tol and live and kept), float(change)
+        return bool(change <= self.config.tol and live and kept), float(change)
 
-    def _fit_online(self, design: DriveDesign) -> "NeuralTrainer":
+    def _fit(self, design: DriveDesign) -> "OnlineTrainer":
         """The online method on the nominal chair of ``design``.
 
         Convergence (Step 4): the closed-loop cost (:meth:`closed_loop_cost`) reaches a plateau
@@ -1010,35 +1144,35 @@ class NeuralTrainer:
         c0 = time.process_time()
         t0 = time.monotonic()
         scales = self.input_scales(design)
-        if self.batch > 1:
-            plant = SampledPlant.stack([design.plant] * self.batch, design.ts,
+        if self.config.batch > 1:
+            plant = SampledPlant.stack([design.plant] * self.config.batch, design.ts,
                                        u_max=design.limits.u_max)
         else:
             plant = SampledPlant.from_plant(design.plant, design.ts, u_max=design.limits.u_max)
         funcs = [gradient_function(h) for h in HIDDEN_SIZES]
         hidden, output = self.initial_weights()
         lim = design.limits
-        n = int(round(self.epoch_s / design.ts))
+        n = int(round(self.config.epoch_s / design.ts))
         history: list[dict] = []
         w_old = _flat(hidden, output)
         costs = [self.closed_loop_cost(design, hidden, output, scales)]
         rates: list[float] = []
         self.converged_ = False
-        why = f"the epoch cap ({self.max_epochs}) was reached"
+        why = f"the epoch cap ({self.config.max_epochs}) was reached"
         change = float("nan")
-        with Progress(self.max_epochs, "training NNC", force=False) if self.progress \
+        with Progress(self.config.max_epochs, "training NNC", force=False) if self.config.progress \
                 else _Null() as bar:
             check = self._check_plants(design)
             viol, _, _ = self._violation(design, check, hidden, output, scales)
             factor = 1.0
-            for epoch in range(1, self.max_epochs + 1):
+            for epoch in range(1, self.config.max_epochs + 1):
                 tg = np.stack([excitation(n, ts=design.ts, v_max=lim.v_max, w_max=lim.w_max,
                                           a_max=lim.a_max, alpha_max=lim.alpha_max,
-                                          seed=(self.seed * 100003 + epoch) * 64 + b)
-                               for b in range(self.batch)], axis=1)
-                if self.batch == 1:
+                                          seed=(self.config.seed * 100003 + epoch) * 64 + b)
+                               for b in range(self.config.batch)], axis=1)
+                if self.config.batch == 1:
                     tg = tg[:, 0]
-                rate = self.learning_rate * self.decay ** (epoch - 1) * factor
+                rate = self.config.learning_rate * self.config.decay ** (epoch - 1) * factor
                 h_new, o_new, iae, _ = self.run_epoch(design, plant, hidden, output, scales,
                                                       tg, funcs, rate=rate)
                 v_new, r_new, ms_new = self._violation(design, check, h_new, o_new, scales)
@@ -1051,8 +1185,8 @@ class NeuralTrainer:
                 else:
                     factor *= 0.5
                 w_new = _flat(hidden, output)
-                wchange = float(np.linalg.norm(w_new - w_old) / max(np.linalg.norm(w_new),
-                                                                     1e-300))
+                wchange = float(np.linalg.norm(w_new - w_old)
+                                / max(float(np.linalg.norm(w_new)), 1e-300))
                 w_old = w_new
                 costs.append(self.closed_loop_cost(design, hidden, output, scales))
                 rates.append(rate)
@@ -1069,8 +1203,8 @@ class NeuralTrainer:
                 if plateau and viol == 0.0:
                     self.converged_ = True
                     break
-                if rate < self.min_rate_fraction * self.learning_rate:
-                    why = (f"the learning rate decayed to {rate / self.learning_rate:.1%} of its "
+                if rate < self.config.min_rate_fraction * self.config.learning_rate:
+                    why = (f"the learning rate decayed to {rate / self.config.learning_rate:.1%} of its "
                            "start before a plateau")
                     break
         self.weights_ = {"v": (hidden[0], output[0]), "w": (hidden[1], output[1])}
@@ -1082,18 +1216,93 @@ class NeuralTrainer:
         self.cpu_s_ = time.process_time() - c0
         rel = (costs[-1] - costs[0]) / costs[0]
         head = (f"closed-loop cost {costs[0]:.4g} -> {costs[-1]:.4g} ({rel:+.1%}) over "
-                f"{len(history)} epochs; change over the last {self.patience} epochs "
-                f"{change:.2%} (plateau: <= {self.tol:.2%})")
+                f"{len(history)} epochs; change over the last {self.config.patience} epochs "
+                f"{change:.2%} (plateau: <= {self.config.tol:.2%})")
         self.status_ = head + (": converged" if self.converged_ else f": not converged, {why}")
         self.design_ = design
         return self
 
-    # ------------------------------------------------------------------ episode method
+
+class EpisodeTrainer(_Trainer):
+    """The episode method (module docstring) with an :class:`EpisodeConfig`.
+
+    Attributes (after :meth:`fit`), besides those of every trainer: ``guard_`` and
+    ``hf_bound_`` (the accepted loops' guard figures and noise-gain bounds),
+    ``refinements_`` (the rounds at the operating points met), ``extra_points_``,
+    ``operating_errors_``, ``n_train_plants_``.
+
+    Example
+    -------
+    >>> tr = EpisodeTrainer(EpisodeConfig(seed=0)).fit(design)      # doctest: +SKIP
+    >>> nn_section = tr.to_artefact()                               # doctest: +SKIP
+    """
+
+    method = "episode"
+    config: EpisodeConfig
+    guard_: dict
+    hf_bound_: dict
+    refinements_: list
+    extra_points_: dict
+    operating_errors_: dict
+    n_train_plants_: int
+
+    def __init__(self, config: EpisodeConfig | None = None):
+        super().__init__(EpisodeConfig() if config is None else config)
+
+    def fit(self, design) -> "EpisodeTrainer":
+        """Train both controllers (Steps 1-4) on the training plants of ``design``."""
+        return self._fit(as_design(design))
+
+    def _artefact_method(self) -> dict:
+        c = self.config
+        return {"training_constraints": {
+            "ms_max": c.ms_max, "hf_gain_max": dict(getattr(self, "hf_bound_", {})),
+            "hf_factor": c.hf_factor}}
+
+    def _provenance_method(self) -> dict:
+        c = self.config
+        return {
+            "optimiser": "feasible-path L-BFGS on CasADi reverse-mode gradients",
+            "objective": f"mean over plants x episodes of IAE / amplitude, overshoot x "
+                         f"{1 + c.overshoot_weight:g}, integrated error x "
+                         f"{c.integral_weight[0]:g} (v) / {c.integral_weight[1]:g} "
+                         f"(omega) per s, nominal weight {c.nominal_weight:g}",
+            "criterion": f"relative objective change < {c.plateau_tol:g} over "
+                         f"{c.plateau_iter} iterations; stability guard passed",
+            "constraints": {"ms_max": c.ms_max, "ms_headroom": c.ms_headroom,
+                            "hf_factor": c.hf_factor,
+                            "hf_gain_max": dict(getattr(self, "hf_bound_", {})),
+                            "ms_operating_errors": dict(getattr(self, "operating_errors_",
+                                                                {})),
+                            "ms_met_points": {
+                                "rounds": [_jsonable_tree(r) for r in
+                                           getattr(self, "refinements_", [])],
+                                "points_added": dict(getattr(self, "extra_points_", {})),
+                                "what": "local linearisations at the network inputs met in "
+                                        "the nonlinear runs of the acceptance gate "
+                                        "(training plants); the worst added to the "
+                                        "constraints and the loop retrained"},
+                            "integral_time_max_s": c.integral_time_max,
+                            "feedforward": c.feedforward,
+                            "comfort": {"overshoot_max_pct": OVERSHOOT_MAX_PCT,
+                                        "loops": [k for j, k in enumerate(LOOPS)
+                                                  if OVERSHOOT_BOUNDED[j]],
+                                        "training_margin": c.comfort_margin,
+                                        "weight": c.comfort_weight}},
+            "training_plants": {"nominal": 1, "corners": c.n_train_corners,
+                                "samples": c.n_train_samples,
+                                "plant_seed": c.plant_seed},
+            "episodes": {"per_loop": 6, "episode_s": c.episode_s,
+                         "curriculum": "steps 0.25/0.5/0.85, ramp 0.4 a_max, commanded "
+                                       "comfort step, reversal"},
+            "history": [_jsonable(h) for h in self.history_]}
+
+    # ------------------------------------------------------------------ the episode method
     def training_plants(self, design: DriveDesign) -> list:
         """Nominal chair + ``n_train_corners`` corners + ``n_train_samples`` samples of the
         family, drawn with ``plant_seed`` (not the evaluation's seed)."""
-        return family_plants(design_family(design), n_corners=self.n_train_corners,
-                             n_samples=self.n_train_samples, seed=self.plant_seed,
+        return family_plants(design_family(design), n_corners=self.config.n_train_corners,
+                             n_samples=self.config.n_train_samples, seed=self.config.plant_seed,
                              include_nominal=True)
 
     def _episode_start(self, loop: int, attempt: int, dc_sign: float, feasible,
@@ -1101,11 +1310,11 @@ class NeuralTrainer:
         """Step 1: small seeded random weights, output sign chosen for negative feedback,
         redrawn until the loop is feasible (stable, within the bounds) on the training plants:
         the feasible-path optimiser needs a stable start."""
-        rng = np.random.default_rng((self.seed, loop, attempt))
+        rng = np.random.default_rng((self.config.seed, loop, attempt))
         nh = HIDDEN_SIZES[loop]
         for _ in range(n_draws):
-            hidden = rng.normal(0.0, self.init_std, (nh, 3))
-            output = rng.normal(0.0, self.init_std, nh)
+            hidden = rng.normal(0.0, self.config.init_std, (nh, 3))
+            output = rng.normal(0.0, self.config.init_std, nh)
             if dc_sign * float(output @ hidden @ np.array([1.0, 1.0, 0.0])) < 0:
                 output = -output
             w = np.concatenate([hidden.ravel(order="F"), output])
@@ -1120,7 +1329,7 @@ class NeuralTrainer:
         the training plants, sampled closed loop stable: ``problem.feasible``); a trial step
         that is not, or that does not decrease the objective enough (Armijo), is halved. The
         path from the (stable) start therefore never jumps into an unstable region, which an
-        interior-point solver's infeasible iterates did (measured: 2 of 5 seeds unstable).
+        interior-point solver's infeasible iterates did (docs/design-notes.md).
         Stops when the objective improved by less than ``plateau_tol`` (relative) over the
         last ``plateau_iter`` iterations (converged) or after ``max_iter`` iterations.
         """
@@ -1134,7 +1343,7 @@ class NeuralTrainer:
         S, Y = [], []
         obj = [f]
         status, it = "max_iter", 0
-        for it in range(1, self.max_iter + 1):
+        for it in range(1, self.config.max_iter + 1):
             d = _lbfgs_direction(g, S, Y)
             if not float(d @ g) < 0:
                 S, Y = [], []
@@ -1166,8 +1375,8 @@ class NeuralTrainer:
                     Y.pop(0)
             w, f, g = wt, ft, gt
             obj.append(f)
-            n = self.plateau_iter
-            if len(obj) > n and obj[-1 - n] - f <= self.plateau_tol * abs(f):
+            n = self.config.plateau_iter
+            if len(obj) > n and obj[-1 - n] - f <= self.config.plateau_tol * abs(f):
                 status = "plateau"
                 break
         plateau = status in ("plateau", "line search failed")
@@ -1178,9 +1387,10 @@ class NeuralTrainer:
     def operating_errors(self, design: DriveDesign, loop: int) -> np.ndarray:
         """The constant errors at which the loop's local linearisation is bounded in training
         (besides zero): ``(0.25, 0.5, 0.75, 1) x ms_error_range x`` the loop's range [m/s or
-        rad/s] (measured: with only 0.5 and 1, the peak between them reached 1.89 for a seed)."""
+        rad/s]; four, since the peak between two of them can exceed the bound
+        (docs/design-notes.md)."""
         rng = (design.limits.v_max, design.limits.w_max)[loop]
-        return np.array([0.25, 0.5, 0.75, 1.0]) * self.ms_error_range * rng
+        return np.array([0.25, 0.5, 0.75, 1.0]) * self.config.ms_error_range * rng
 
     def operating_points(self, design: DriveDesign, loop: int, scale,
                          extra: np.ndarray | None = None) -> np.ndarray:
@@ -1214,19 +1424,19 @@ class NeuralTrainer:
         from chairpilot.design.control.frequency import pid_basis
 
         nh = HIDDEN_SIZES[loop]
-        n_steps = int(round(self.episode_s / design.ts))
+        n_steps = int(round(self.config.episode_s / design.ts))
         structure = _row_structure(sps, loop)
-        ff = loop_feedforward(design, loop) if self.feedforward else 0.0
+        ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
         E = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
-                             n_steps=n_steps, overshoot_weight=self.overshoot_weight,
-                             integral_weight=self.integral_weight[loop],
+                             n_steps=n_steps, overshoot_weight=self.config.overshoot_weight,
+                             integral_weight=self.config.integral_weight[loop],
                              feedforward=ff,
-                             overshoot_max=self.comfort_margin * OVERSHOOT_MAX_PCT / 100.0)
+                             overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0)
         refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
         scen = [(i, q) for i in range(len(sps)) for q in range(len(refs))]
-        wts = np.array([(self.nominal_weight if i == 0 else 1.0) / amps[q] for i, q in scen])
+        wts = np.array([(self.config.nominal_weight if i == 0 else 1.0) / amps[q] for i, q in scen])
         wts = wts / np.sum(wts) * len(refs)
         # the comfort excess: the nominal chair's raw and commanded comfort steps (the ones the
         # gate checks), in the loop whose overshoot is bounded
@@ -1244,7 +1454,7 @@ class NeuralTrainer:
         pr = ca.DM(P[:, loop].real.reshape(-1))
         pi = ca.DM(P[:, loop].imag.reshape(-1))
         x_op = self.operating_points(design, loop, scale, extra)
-        ms_opt = self.ms_max * (1.0 - self.ms_headroom)
+        ms_opt = self.config.ms_max * (1.0 - self.config.ms_headroom)
         ki_ref = max(abs(other_ki_reference(design, loop)), 1e-9)
         g_ms = []
         for x in x_op:  # local linearisation at the scaled network input x
@@ -1260,8 +1470,8 @@ class NeuralTrainer:
         v = ca.DM(np.asarray(scale) * np.array([1.0, 0.5, 2.0]))
         g_hf = 1.0 - ca.sum1(ca.fabs(o * ca.mtimes(H, v))) / hf_max  # >= 0
         K0 = ca.mtimes(H.T, o) * ca.DM(scale)  # zero-error gains: kp = K0[0], ki = K0[1] / ts
-        g_int = (K0[1] / design.ts - K0[0] / self.integral_time_max) / ki_ref  # >= 0
-        barrier = -self.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
+        g_int = (K0[1] / design.ts - K0[0] / self.config.integral_time_max) / ki_ref  # >= 0
+        barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
         F = ca.Function(f"train_{LOOPS[loop]}", [w, cw], [total, ca.gradient(total, w)])
@@ -1273,7 +1483,7 @@ class NeuralTrainer:
             if local_hf_gain(hidden, output, scale) >= hf_max:
                 return False
             gains = nn_local_gains(hidden, output, scale, x_op, design.ts)  # (n_errors, 3)
-            if gains[0, 1] - gains[0, 0] / self.integral_time_max <= 0.0:
+            if gains[0, 1] - gains[0, 0] / self.config.integral_time_max <= 0.0:
                 return False
             C = gains @ basis.T
             if np.max(1.0 / np.abs(1.0 + P[None, :, loop] * C[:, None, :])) >= ms_opt:
@@ -1302,16 +1512,16 @@ class NeuralTrainer:
         ks = [np.array([gains["kp"], gains["ki"], gains["kd"]])]
         if weights is not None:
             x_op = self.operating_points(design, loop, scale, extra)[1:]
-            ks += list(nn_local_gains(*weights, scale, x_op, design.ts))
+            ks += list(nn_local_gains(weights[0], weights[1], scale, x_op, design.ts))
         ms = max(float(np.max(1.0 / np.abs(1.0 + P_fine[:, loop] * (basis @ k)[None, :])))
                  for k in ks)
         if radius >= 1.0:
             ms = float("inf")
-        ok = radius < self.max_radius and ms <= (1.0 + MS_TOLERANCE) * self.ms_max
+        ok = radius < self.config.max_radius and ms <= (1.0 + MS_TOLERANCE) * self.config.ms_max
         out = {"radius": radius, "ms": ms, "passed": bool(ok)}
-        if weights is not None and self.comfort:
+        if weights is not None and self.config.comfort:
             nh = HIDDEN_SIZES[loop]
-            ff = loop_feedforward(design, loop) if self.feedforward else 0.0
+            ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
             coeffs = _episode_coeffs(design, loop, n_hidden=nh, scale=scale, feedforward=ff)
             hidden = list(coeffs.hidden)
             output = list(coeffs.output)
@@ -1327,7 +1537,7 @@ class NeuralTrainer:
             out["passed"] = bool(ok and c["passed"])
         return out
 
-    def _fit_episode(self, design: DriveDesign) -> "NeuralTrainer":
+    def _fit(self, design: DriveDesign) -> "EpisodeTrainer":
         """The episode method (module docstring).
 
         Each loop is trained (:meth:`_train_loop`); then the pair runs the nonlinear
@@ -1344,7 +1554,7 @@ class NeuralTrainer:
         plants = self.training_plants(design)
         sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max)
                for p in plants]
-        w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), self.n_freq)
+        w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), self.config.n_freq)
         w_fine = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 400)
         robust = plants
         ctx = {"plants": plants, "sps": sps, "w_grid": w_grid, "w_fine": w_fine,
@@ -1358,13 +1568,13 @@ class NeuralTrainer:
         weights, guards, hf, ok_loop = {}, {}, {}, {}
         extra: dict[str, np.ndarray] = {k: np.zeros((0, 3)) for k in LOOPS}
         refinements: list[dict] = []
-        total = 2 * (1 + self.n_restarts)
-        with Progress(total, "training NNC", force=False) if self.progress else _Null() as bar:
+        total = 2 * (1 + self.config.n_restarts)
+        with Progress(total, "training NNC", force=False) if self.config.progress else _Null() as bar:
             todo, met_ok = list(range(len(LOOPS))), False
-            for rnd in range(1 + self.operating_rounds):
+            for rnd in range(1 + self.config.operating_rounds):
                 for j in todo:
                     name = LOOPS[j]
-                    hf[name] = hf_gain_bound(design, j, factor=self.hf_factor)
+                    hf[name] = hf_gain_bound(design, j, factor=self.config.hf_factor)
                     best, hist = self._train_loop(design, j, ctx, hf[name], extra[name], bar,
                                                   refinement=rnd)
                     history += hist
@@ -1376,12 +1586,12 @@ class NeuralTrainer:
                 refinements.append({"round": rnd, **{k: {"max_ms": f["max_ms"],
                                                           "n_points": f["n_points"]}
                                                       for k, f in found.items()}})
-                limit = self.ms_max * (1.0 + self.met_tolerance)
+                limit = self.config.ms_max * (1.0 + self.config.met_tolerance)
                 todo = [j for j, k in enumerate(LOOPS) if found[k]["max_ms"] > limit]
                 if not todo:
                     met_ok = True
                     break
-                if rnd == self.operating_rounds:
+                if rnd == self.config.operating_rounds:
                     break
                 for j in todo:
                     extra[LOOPS[j]] = np.vstack([extra[LOOPS[j]], found[LOOPS[j]]["worst"]])
@@ -1407,7 +1617,7 @@ class NeuralTrainer:
             last = refinements[-1]
             self.status_ += ("; guard failed at the operating points met in the nonlinear runs "
                              f"after {len(refinements)} rounds (Ms v {last['v']['max_ms']:.2f}, "
-                             f"w {last['w']['max_ms']:.2f} > {self.ms_max:g})")
+                             f"w {last['w']['max_ms']:.2f} > {self.config.ms_max:g})")
         self.design_ = design
         return self
 
@@ -1424,10 +1634,10 @@ class NeuralTrainer:
                                             extra=extra)
         dc_sign = float(np.sign(np.real(ctx["P"][0, j, 0])) or 1.0)
         best, history = None, []
-        for attempt in range(1 + self.n_restarts):
+        for attempt in range(1 + self.config.n_restarts):
             w = self._episode_start(j, attempt, dc_sign, feasible)
-            cw = self.comfort_weight if self.comfort else 0.0
-            for rnd in range(1 + (self.comfort_rounds if self.comfort else 0)):
+            cw = self.config.comfort_weight if self.config.comfort else 0.0
+            for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)):
                 w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
                 gains = nn_equivalent_gains(hidden, output, scale, design.ts)
@@ -1451,10 +1661,10 @@ class NeuralTrainer:
             if best is None or (ok and not best[3]) or (
                     ok == best[3] and info["objective"] < best[2]["objective"]):
                 best = (hidden, output, info, ok, guard)
-            if best[3] and attempt + 1 >= self.min_attempts:
+            if best[3] and attempt + 1 >= self.config.min_attempts:
                 break  # the best accepted of the first min_attempts starts
-        if refinement == 0 and self.n_restarts - attempt > 0:
-            bar.update(self.n_restarts - attempt)
+        if refinement == 0 and self.config.n_restarts - attempt > 0:
+            bar.update(self.config.n_restarts - attempt)
         return best, history
 
     def _met_refinement(self, design, ctx: dict, weights: dict) -> dict:
@@ -1467,7 +1677,7 @@ class NeuralTrainer:
         from chairpilot.design.control.frequency import pid_basis
 
         scales = ctx["scales"]
-        ff = design.feedforward if (self.feedforward and design.feedforward is not None) \
+        ff = design.feedforward if (self.config.feedforward and design.feedforward is not None) \
             else (0.0, 0.0)
         coeffs = self.training_coeffs(design, [weights[k][0] for k in LOOPS],
                                       [weights[k][1] for k in LOOPS], scales, feedforward=ff)
@@ -1477,96 +1687,104 @@ class NeuralTrainer:
         out = {}
         for j, name in enumerate(LOOPS):
             X = np.asarray(met[j], float)
-            gains = nn_local_gains(*weights[name], scales[name], X, design.ts)
+            hidden, output = weights[name]
+            gains = nn_local_gains(hidden, output, scales[name], X, design.ts)
             ms = np.empty(len(X))
             for a in range(0, len(X), 64):
                 C = gains[a:a + 64] @ basis.T
                 ms[a:a + 64] = np.max(1.0 / np.abs(1.0 + ctx["P_fine"][None, :, j, :]
                                                    * C[:, None, :]), axis=(1, 2))
-            order = np.argsort(ms)[::-1][:self.n_operating_points]
+            order = np.argsort(ms)[::-1][:self.config.n_operating_points]
             out[name] = {"max_ms": float(ms[order[0]]) if len(X) else 0.0,
                          "n_points": int(len(X)), "worst": X[order]}
         return out
 
+
+# --------------------------------------------------------------------------- one call
+
+#: the trainer of each ``method``
+TRAINERS: dict[str, tuple[type[_Trainer], type[_SharedConfig]]] = {
+    "episode": (EpisodeTrainer, EpisodeConfig), "online": (OnlineTrainer, OnlineConfig)}
+
+
+class NeuralTrainer:
+    """The trainer of NNC_v and NNC_w from the keywords of one call (the form
+    ``chairpilot.api.train`` and ``chairpilot train`` use).
+
+    ``method`` (``"episode"``, the default, or ``"online"``) picks :class:`EpisodeTrainer` or
+    :class:`OnlineTrainer`; every other keyword is a field of :class:`EpisodeConfig` or
+    :class:`OnlineConfig` (the fields both have go to both). Both records are built, so a
+    keyword out of its range is refused whichever method runs. Attribute reads go to the
+    chosen trainer, then to its configuration, then to the other trainer (whose helpers, such
+    as :meth:`OnlineTrainer.run_epoch`, stay reachable); the results ``fit`` sets are the
+    chosen trainer's.
+
+    Raises
+    ------
+    TrainingError
+        an unknown ``method``, or a keyword out of its range.
+    TypeError
+        a keyword that is neither trainer's.
+
+    Example
+    -------
+    >>> tr = NeuralTrainer(seed=0).fit(design)          # doctest: +SKIP
+    >>> nn_section = tr.to_artefact()                   # doctest: +SKIP
+    """
+
+    training_coeffs = staticmethod(training_coeffs)
+    _OWN = ("method", "trainer", "other")
+
+    def __init__(self, *, method: str = "episode", **keywords: Any):
+        if method not in TRAINERS:
+            raise TrainingError(f"method {method!r} is unknown (episode or online)")
+        names = {f.name for _, config in TRAINERS.values() for f in fields(config)}
+        unknown = sorted(set(keywords) - names)
+        if unknown:
+            raise TypeError(f"NeuralTrainer() got an unexpected keyword argument {unknown[0]!r}")
+        built = {}
+        for name, (trainer, config) in TRAINERS.items():
+            own = {f.name for f in fields(config)}
+            built[name] = trainer(config(**{k: v for k, v in keywords.items() if k in own}))
+        object.__setattr__(self, "method", method)
+        object.__setattr__(self, "trainer", built.pop(method))
+        object.__setattr__(self, "other", next(iter(built.values())))
+
+    def __getattr__(self, name: str) -> Any:
+        trainer = self.__dict__.get("trainer")
+        if trainer is None or name.startswith("__"):
+            raise AttributeError(name)
+        other = self.__dict__["other"]
+        for obj in (trainer, trainer.config, other, other.config):
+            try:
+                return getattr(obj, name)
+            except AttributeError:
+                continue
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in self._OWN:
+            object.__setattr__(self, name, value)
+        else:  # the results of fit (or of a subclass's own fit) are the chosen trainer's
+            setattr(self.trainer, name, value)
+
+    @property
+    def config(self) -> _SharedConfig:
+        """The chosen trainer's configuration record."""
+        return self.trainer.config
+
+    def fit(self, design) -> "NeuralTrainer":
+        """Train both controllers (Steps 1-4) by ``method`` (module docstring)."""
+        self.trainer.fit(design)
+        return self
+
     def to_artefact(self) -> dict:
         """The ``nn`` section of the design artefact (docs/architecture.md)."""
-        if not hasattr(self, "weights_"):
-            raise TrainingError("NeuralTrainer.to_artefact() called before fit()")
-        norms = [_norm(*self.weights_[k]) for k in ("v", "w")]
-        bound = float(np.ceil(self.weight_bound_factor * max(norms) * 100.0) / 100.0)
-        out = {"learning_rate": self.learning_rate, "weight_bound": bound,
-               "structure": {"v": [3, HIDDEN_SIZES[0], 1], "w": [3, HIDDEN_SIZES[1], 1]},
-               "inputs": "input_scale * [e(k)-e(k-1), e(k), e(k)-2e(k-1)+e(k-2)]",
-               "activation": {"hidden": "tanh", "output": "linear", "output_is": "increment"},
-               "input_gain": list(self.input_gain), "training_method": self.method,
-               "online_rule": "paper: dw = alpha e(k) J du(k-1)/dw"}
-        if self.method == "online":
-            out["training_gradient"] = self.gradient
-        else:
-            out["training_constraints"] = {
-                "ms_max": self.ms_max, "hf_gain_max": dict(getattr(self, "hf_bound_", {})),
-                "hf_factor": self.hf_factor}
-        for k in ("v", "w"):
-            h, o = self.weights_[k]
-            out[k] = {"hidden": np.asarray(h).tolist(), "output": np.asarray(o).tolist(),
-                      "input_scale": np.asarray(self.input_scale_[k]).tolist()}
-        return out
+        return self.trainer.to_artefact()
 
     def provenance(self) -> dict:
-        """``provenance.training``: seed, method, iterations/epochs, CPU and wall time,
-        convergence, and the per-loop (episode) or per-epoch (online) history."""
-        common = {"seed": self.seed, "method": self.method, "epochs": self.epochs_,
-                  "time_s": round(self.time_s_, 3),
-                  "cpu_s": round(getattr(self, "cpu_s_", float("nan")), 3),
-                  "converged": bool(self.converged_), "status": getattr(self, "status_", ""),
-                  "learning_rate": self.learning_rate}
-        if self.method == "online":
-            last = self.history_[-1] if self.history_ else {}
-            return {**common, "epoch_s": self.epoch_s,
-                    "criterion": f"closed-loop cost (sum of IAE / step over the four "
-                                 f"evaluation tests, nominal chair, frozen weights) changes by "
-                                 f"<= {self.tol:.2%} over {self.patience} epochs, at a learning "
-                                 f"rate >= {self.min_rate_fraction:g} x its start; at most "
-                                 f"{self.max_epochs} epochs",
-                    "cost_start": self.costs_[0], "cost_end": self.costs_[-1],
-                    "final_weight_change": last.get("weight_change"),
-                    "gradient": self.gradient, "rho": self.rho, "decay": self.decay,
-                    "history": [{k: round(v, 6) for k, v in h.items()} for h in self.history_]}
-        return {**common,
-                "optimiser": "feasible-path L-BFGS on CasADi reverse-mode gradients",
-                "objective": f"mean over plants x episodes of IAE / amplitude, overshoot x "
-                             f"{1 + self.overshoot_weight:g}, integrated error x "
-                             f"{self.integral_weight[0]:g} (v) / {self.integral_weight[1]:g} "
-                             f"(omega) per s, nominal weight {self.nominal_weight:g}",
-                "criterion": f"relative objective change < {self.plateau_tol:g} over "
-                             f"{self.plateau_iter} iterations; stability guard passed",
-                "constraints": {"ms_max": self.ms_max, "ms_headroom": self.ms_headroom,
-                                "hf_factor": self.hf_factor,
-                                "hf_gain_max": dict(getattr(self, "hf_bound_", {})),
-                                "ms_operating_errors": dict(getattr(self, "operating_errors_",
-                                                                    {})),
-                                "ms_met_points": {
-                                    "rounds": [_jsonable_tree(r) for r in
-                                               getattr(self, "refinements_", [])],
-                                    "points_added": dict(getattr(self, "extra_points_", {})),
-                                    "what": "local linearisations at the network inputs met in "
-                                            "the nonlinear runs of the acceptance gate "
-                                            "(training plants); the worst added to the "
-                                            "constraints and the loop retrained"},
-                                "integral_time_max_s": self.integral_time_max,
-                                "feedforward": self.feedforward,
-                                "comfort": {"overshoot_max_pct": OVERSHOOT_MAX_PCT,
-                                            "loops": [k for j, k in enumerate(LOOPS)
-                                                      if OVERSHOOT_BOUNDED[j]],
-                                            "training_margin": self.comfort_margin,
-                                            "weight": self.comfort_weight}},
-                "training_plants": {"nominal": 1, "corners": self.n_train_corners,
-                                    "samples": self.n_train_samples,
-                                    "plant_seed": self.plant_seed},
-                "episodes": {"per_loop": 6, "episode_s": self.episode_s,
-                             "curriculum": "steps 0.25/0.5/0.85, ramp 0.4 a_max, commanded "
-                                           "comfort step, reversal"},
-                "history": [_jsonable(h) for h in self.history_]}
+        """``provenance.training`` (:meth:`_Trainer.provenance`)."""
+        return self.trainer.provenance()
 
 
 def _with_weights(design: DriveDesign, weights: dict, scales: dict,
@@ -1607,7 +1825,7 @@ def _jsonable_tree(x):
 
 
 def _jsonable(d: dict) -> dict:
-    out = {}
+    out: dict[str, Any] = {}
     for k, v in d.items():
         if isinstance(v, (bool, np.bool_)):
             out[k] = bool(v)
