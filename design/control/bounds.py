@@ -73,8 +73,8 @@ Integral action
 :data:`INTEGRAL_TIME_MAX_S` = 8 s: every loop keeps integral action with an integral time
 ``Ti = kp / ki <= 8 s`` (for the network: of its zero-error linearisation). With the static
 feed-forward the nominal chair needs no integral action, so a loop optimised for the step
-responses alone drops it (measured: the training drives ki to 1e-10, a marginally stable
-loop); but a slope, a load or a chair whose gain is off nominal leaves a steady error that only
+responses alone drops it (ki driven towards zero: a marginally stable loop,
+docs/design-notes.md); but a slope, a load or a chair whose gain is off nominal leaves a steady error that only
 the integral removes, with a time constant of about Ti. The comfort bounds push the other way
 (the integral's recovery after a step is what overshoots), so both designs get the same floor.
 

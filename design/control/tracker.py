@@ -8,8 +8,8 @@ the WORST max cross-track error over the nominal chair and the family plants whe
 starting gains do worst (the tail that decides acceptance, :mod:`chairpilot.design.control.task_acceptance`), plus
 a small share of the nominal chair's, so that a robust and accurate design is preferred. The
 search runs the first :data:`SQUARE_PART` of the square; the whole square then decides between
-the starting and the found gains, with the PID pair and the network (measured: on a fast chair
-the gains best on the first corner with the PID let the network leave the square, 72 cm). A run
+the starting and the found gains, with the PID pair and the network (gains that are best on the
+first corner with one controller may not be with the other: docs/design-notes.md). A run
 that does not complete or that diverges costs 1 m. The search is scipy's Nelder-Mead in the
 logarithms of the gains, within :data:`GAIN_RANGE` of the starting gains (the stability of
 (3.5) needs positive gains), from the starting gains; the result is kept only when it beats
