@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from chairpilot.design.report import document as rp
+from chairpilot.design.report import html as html_blocks
 from chairpilot.runtime.atomicfile import AtomicDir, OutputError
 
 
@@ -108,6 +109,6 @@ def test_labels_are_escaped_once_and_code_is_dark_on_light():
     assert "&amp;" not in html and "\u03c9" in html
     # every rule that gives code a light background also gives it a dark colour (in the dark
     # header, an inherited white would be light on light)
-    for rule in re.findall(r"code\{([^}]*)\}", rp.CSS):
+    for rule in re.findall(r"code\{([^}]*)\}", html_blocks.CSS):
         if "background" in rule:
             assert "color:#222" in rule, rule
