@@ -50,6 +50,7 @@ from array import array
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -64,7 +65,7 @@ from chairpilot.runtime.loop import LoopResult, StepRecord, make_loop_config, ru
 from chairpilot.runtime.metrics import (GOAL_TOLERANCE, STOP_SPEED, MetricsStream, evaluate, json_safe,
                              odometry_metrics)
 from chairpilot.runtime.nmpc import tracker_metrics
-from chairpilot.runtime.model import Geometry, load_model
+from chairpilot.runtime.model import Geometry, load_model, nominal_plant
 from chairpilot.runtime.obstacle_metrics import SharedMetricsStream
 from chairpilot.runtime.shared_control import shared_config
 from chairpilot.runtime.trajectory import Trajectory, check_start_pose, load_path
@@ -75,6 +76,9 @@ from .family import design_family
 from .faults import Fault, FaultyBackend, controller_engine, overrun_delay_fn, parse_faults
 from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
+
+if TYPE_CHECKING:
+    from .physics.chair import PhysicsChair
 
 __all__ = ["require_accepted", "SimulationRun", "SerialRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "RUN_LOG_FIELDS", "SERIAL_POST_FAULT_S", "Progress",
@@ -152,7 +156,7 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
                         limits=design.limits, seed=seed, **kwargs)
     model = load_model(plant_file)
     check_plant_for_design(model, design)
-    return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
+    return SimChair(plant=nominal_plant(model), geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
 
 
@@ -177,7 +181,7 @@ def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
     model = load_model(plant_file)
     check_plant_for_design(model, design)
     return PhysicsChair(physical=model.physical or default_physical(model.geometry),
-                        plant=model.plant, geometry=model.geometry, ts=design.ts,
+                        plant=nominal_plant(model), geometry=model.geometry, ts=design.ts,
                         limits=model.limits, world=world, seed=seed, **kwargs)
 
 
@@ -191,7 +195,7 @@ def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometr
 
 
 def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",
-                 chair: SimChair | None = None, faults: tuple[Fault, ...] | list = (),
+                 chair: SimChair | PhysicsChair | None = None, faults: tuple[Fault, ...] | list = (),
                  odometry_geometry: Geometry | None = None, log: str | None = None,
                  realtime: bool = False, keep_records: bool = True,
                  start: Sequence[float] | None = None, progress: Progress | None = None,
@@ -271,6 +275,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                                                        monitor=world is not None))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
+    clock: RealClock | SimClock
     if realtime:
         clock = RealClock(cfg.ts)
     else:
@@ -612,8 +617,9 @@ def serial_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     else:
         if sink is not None:
             sink.log.close()
-            if getattr(sink.log, "error", None):
-                metrics_log_error = sink.log.error
+            log_failure = getattr(sink.log, "error", None)  # a CsvLog's write failure
+            if log_failure:
+                metrics_log_error = log_failure
     finally:
         backend.close()
     ev, st = res.events, backend.stats
