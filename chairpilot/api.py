@@ -68,7 +68,8 @@ from chairpilot.runtime.artefact import (CALIBRATION_KIND, DESIGN_KIND, Calibrat
                               DriveDesign, canonical_json, dump_artefact, load_artefact,
                               load_calibration, load_design, seal, validate)
 from chairpilot.runtime.errors import ChairpilotError, ChairpilotWarning
-from chairpilot.runtime.model import ChairModel, Geometry, Plant, load_model, parse_model
+from chairpilot.runtime.model import (ChairModel, Geometry, Plant, load_model, nominal_plant,
+                                      parse_model)
 
 if TYPE_CHECKING:  # the design stage is imported when a function or a name needs it
     from chairpilot.design.calibration.square import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
@@ -607,14 +608,15 @@ def excite(out: str | Path, *, chair: ChairModel | str | Path | None = None,
     true = _as_model(chair) if chair is not None else b
     plan = plan_excitation(b, kind=signal, duration=float(duration), repeats=int(repeats),
                            seed=int(seed), amplitude=amplitude)
-    fam = PlantFamily(true.plant, Uncertainty(float(load_variation), float(load_variation)))
+    fam = PlantFamily(nominal_plant(true), Uncertainty(float(load_variation),
+                                                       float(load_variation)))
     xs = fam.sample_parameters(int(repeats), seed=int(seed))
     cfg = excite_config(b)
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     logs = []
     for r, sig in enumerate(plan.signals):
-        plant = fam.plant_at(xs[r]) if load_variation > 0 else true.plant
+        plant = fam.plant_at(xs[r]) if load_variation > 0 else nominal_plant(true)
         sim = SimChair(plant=plant, geometry=true.geometry, ts=b.ts, limits=true.limits,
                        seed=int(seed) + r, slip=float(noise))
         log = d / f"excite_{r + 1:02d}.csv"
@@ -789,7 +791,7 @@ def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float,
         return sim_chair_for(design, plant_file=None if plant is None else str(plant),
                              seed=seed, pose=pose)
     if isinstance(plant, ChairModel):
-        return SimChair(plant=plant.plant, geometry=plant.geometry, ts=design.ts,
+        return SimChair(plant=nominal_plant(plant), geometry=plant.geometry, ts=design.ts,
                         limits=plant.limits, seed=seed, pose=pose)
     if isinstance(plant, Plant):
         return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,

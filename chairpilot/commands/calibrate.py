@@ -274,13 +274,13 @@ class _progress:
     def __enter__(self):
         return self if self._bar is not None else None
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc) -> None:
         if self._bar is not None:
             self._bar.__exit__(*exc)
-        return False
 
     def __call__(self, done: int, total: int) -> None:
-        self._bar.update(done - self._bar.done, note=f"run {done}/{total}")
+        if self._bar is not None:  # only entered (and called) with a bar
+            self._bar.update(done - self._bar.done, note=f"run {done}/{total}")
 
 
 def register(sub) -> None:

@@ -21,7 +21,9 @@ def command(args: argparse.Namespace) -> int:
         raise ChairpilotError("give FILE.json (an artefact) or --model M.toml (a model file)")
 
     obj = load_artefact(args.file)
-    print(f"{args.file}: valid ({type(obj).__name__}, sha256 {obj.sha256[:12]})")
+    sha = getattr(obj, "sha256", None)  # learned weights load as their nn section, unsealed
+    print(f"{args.file}: valid ({type(obj).__name__}"
+          + (f", sha256 {sha[:12]})" if sha else ")"))
     return 0
 
 
