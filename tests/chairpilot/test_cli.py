@@ -48,6 +48,22 @@ def test_check_missing_file_is_one_line(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+def test_check_names_each_artefact_kind_and_its_seal(tmp_path, capsys):
+    """A design prints its seal; learned weights load as their unsealed nn section."""
+    from pathlib import Path
+
+    from chairpilot.runtime.artefact import WeightsArtefact, dump_artefact, load_design
+
+    src = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"
+    d = load_design(src)
+    assert cli.main(["check", str(src)]) == 0
+    assert capsys.readouterr().out.strip() == f"{src}: valid (DriveDesign, sha256 {d.sha256[:12]})"
+    w = tmp_path / "weights.json"
+    dump_artefact(w, WeightsArtefact(sha256=None, provenance=d.provenance, nn=d.nn))
+    assert cli.main(["check", str(w)]) == 0
+    assert capsys.readouterr().out.strip() == f"{w}: valid (NeuralWeights)"
+
+
 def test_unexpected_exception_becomes_one_line(monkeypatch, capsys):
     def boom(args):
         raise ZeroDivisionError("oops")
