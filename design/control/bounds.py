@@ -30,12 +30,8 @@ before the peak).
 
 The turn-rate loop (omega) is bounded in jerk (below) but NOT in step overshoot
 (:data:`OVERSHOOT_BOUNDED`), because that bound and the tracking target exclude each other
-with this structure. Measured on the paper's chair (PI omega loops, the comfort-bounded v loop,
-the design's static feed-forward, nominal chair; max cross-track on the 10 m square):
-ki / kp = 0.15 / 0.9 -> step overshoot 9 % raw, 8 % commanded, 5.4 cm; 0.15 / 1.2 -> 12 %,
-10 %, 4.2 cm; 2 / 2 -> 31 %, 27 %, 1.96 cm; 3 / 1.6 -> 39 %, 36 %, 1.63 cm; no PI loop in a
-grid of 30 (kp 0.6-2.5, ki 0.15-3) meets both 10 % and 2 cm, and the trained network bounded
-at 10 % gave 4.6 cm. The reason: at each corner the heading lost while omega lags its target
+with this structure (the grid of omega loops measured on the paper's chair:
+docs/design-notes.md). The reason: at each corner the heading lost while omega lags its target
 (the chair's lag, about 0.7 s) has to be caught up, and catching it up IS the overshoot of
 omega (with the static feed-forward the integral action makes the error integrate to zero on
 the nominal chair). A dynamic feed-forward (a lead on the reference) would remove the lag and

@@ -4,8 +4,7 @@ Every figure of overshoot the toolbox prints -- the ``train`` table, the design 
 benchmarks, the sweeps -- is :func:`overshoot_pct` of a response to a step, so the same
 controller never shows two different overshoots. A check at one amplitude says little: at
 half of v_max the chair's inputs saturate and hide the loop's overshoot, while the small steps
-a chair makes all day show it whole (measured on the reference design's PID v loop: 8.1 % at
-0.5 v_max, 13.5 % at 0.02 v_max). So the comfort bounds are met on steps of every amplitude of
+a chair makes all day show it whole (docs/design-notes.md). So the comfort bounds are met on steps of every amplitude of
 :data:`COMFORT_AMPLITUDES` (fractions of v_max, and of w_max), raw and through the motion
 limiter (:func:`chairpilot.design.control.evaluation.comfort_figures`).
 
