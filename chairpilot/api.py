@@ -74,7 +74,8 @@ from chairpilot.runtime.artefact import (CALIBRATION_KIND, DESIGN_KIND, Calibrat
                               DriveDesign, canonical_json, dump_artefact, load_artefact,
                               load_calibration, load_design, seal, validate)
 from chairpilot.runtime.errors import ChairpilotError, ChairpilotWarning
-from chairpilot.runtime.model import ChairModel, Geometry, Plant, load_model, parse_model
+from chairpilot.runtime.model import (ChairModel, Geometry, Plant, load_model, nominal_plant,
+                                      parse_model)
 
 if TYPE_CHECKING:  # the design stage is imported when a function or a name needs it
     from chairpilot.design.calibration.square import RunsFile, SquareCalibration, read_runs_file  # noqa: F401
@@ -724,10 +725,7 @@ def _chair(design: DriveDesign, plant: Any, seed: int, pose: tuple[float, float,
         return sim_chair_for(design, plant_file=None if plant is None else str(plant),
                              seed=seed, pose=pose)
     if isinstance(plant, ChairModel):
-        if plant.plant is None:
-            raise ChairpilotError(f"plant: {plant.source} has no [plant]: the simulated chair "
-                                  "needs its drive plant")
-        return SimChair(plant=plant.plant, geometry=plant.geometry, ts=design.ts,
+        return SimChair(plant=nominal_plant(plant), geometry=plant.geometry, ts=design.ts,
                         limits=plant.limits, seed=seed, pose=pose)
     if isinstance(plant, Plant):
         return SimChair(plant=plant, geometry=design.geometry, ts=design.ts,

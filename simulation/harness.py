@@ -36,6 +36,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -47,7 +48,7 @@ from chairpilot.runtime.log import LogWarning
 from chairpilot.runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from chairpilot.runtime.mcaplog import open_log
 from chairpilot.runtime.metrics import MetricsStream, evaluate, json_safe
-from chairpilot.runtime.model import Geometry, load_model
+from chairpilot.runtime.model import Geometry, load_model, nominal_plant
 from chairpilot.runtime.obstacle_metrics import SharedMetricsStream
 from chairpilot.runtime.runs import (TICK_FIELDS, Belief, CounterTap, Progress, check_controller,
                                      device_trip_message, disconnect_message, loop_summary,
@@ -61,6 +62,9 @@ from .family import design_family
 from .faults import Fault, FaultyBackend, controller_engine, overrun_delay_fn, parse_faults
 from .lidar import Lidar, LidarChair
 from .sim_chair import SimChair
+
+if TYPE_CHECKING:
+    from .physics.chair import PhysicsChair
 
 # check_controller, task_failure, task_warning and the two device messages are the runtime's
 # (chairpilot.runtime.runs), named here too: a simulated run's commands use them
@@ -115,7 +119,7 @@ def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: i
                         limits=design.limits, seed=seed, **kwargs)
     model = load_model(plant_file)
     check_plant_for_design(model, design)
-    return SimChair(plant=model.plant, geometry=model.geometry, ts=design.ts,
+    return SimChair(plant=nominal_plant(model), geometry=model.geometry, ts=design.ts,
                     limits=model.limits, seed=seed, **kwargs)
 
 
@@ -140,7 +144,7 @@ def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
     model = load_model(plant_file)
     check_plant_for_design(model, design)
     return PhysicsChair(physical=model.physical or default_physical(model.geometry),
-                        plant=model.plant, geometry=model.geometry, ts=design.ts,
+                        plant=nominal_plant(model), geometry=model.geometry, ts=design.ts,
                         limits=model.limits, world=world, seed=seed, **kwargs)
 
 
@@ -154,7 +158,7 @@ def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometr
 
 
 def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str = "nn",
-                 chair: SimChair | None = None, faults: tuple[Fault, ...] | list = (),
+                 chair: SimChair | PhysicsChair | None = None, faults: tuple[Fault, ...] | list = (),
                  odometry_geometry: Geometry | None = None, log: str | None = None,
                  realtime: bool = False, keep_records: bool = True,
                  start: Sequence[float] | None = None, progress: Progress | None = None,
@@ -234,6 +238,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
                                                        monitor=world is not None))
     cfg = make_loop_config(design, traj, controller=controller, geometry=odometry_geometry,
                            start_pose=pose, **loop_kwargs)
+    clock: RealClock | SimClock
     if realtime:
         clock = RealClock(cfg.ts)
     else:

@@ -37,10 +37,11 @@ def command(args) -> int:
                                  method=getattr(args, "method", "episode"))
     print(evaluation_table(res))
     t = trained.provenance.training
+    pid = trained.pid.method if trained.pid is not None else "none"
     unit = "iterations" if t.get("method") == "episode" else "epochs"
     print(f"trained ({t.get('method', 'online')}, seed {t['seed']}) in {t['time_s']:.1f} s wall, "
           f"{t.get('cpu_s', float('nan')):.1f} s CPU ({t['epochs']} {unit}, converged: "
-          f"{t['converged']}); PID pair: {trained.pid.method}; wrote {out}")
+          f"{t['converged']}); PID pair: {pid}; wrote {out}")
     print(acceptance_table(res["acceptance"]))
     failure = trained.acceptance_failure()
     if failure is not None:
