@@ -81,9 +81,12 @@ two first-order lags per channel fed with the chair inputs actually written and 
 measurements say: a wheel that measures far less than predicted while commanded (frozen
 counts, a stuck wheel; within ``stall_s``, sooner at speed) or turns against it, a turn rate
 against the predicted one (swapped counters) trip; the governor keeps the steady-state speed
-of the inputs within ``v_max + governor_gain (v_max - |v|)`` and an output it keeps cutting for
-``stall_s`` is a bad output; the open-loop stop writes the inputs that decelerate the model at
-``open_loop_decel`` a_dec (lead r + tau r', fading out near rest), and its brakes -- as the S2
+of the inputs within ``v_max + governor_gain (v_max - |v|)`` (its cut alone is no fault: a
+healthy loop accelerates at its limit towards v_max), and an output that drives the chair away
+from its commanded speed for ``runaway_s`` (:func:`_runaway`) is a bad output; the open-loop
+stop writes the inputs that make the model follow a ramp at ``open_loop_decel`` a_dec (from the
+model's states, pulled onto the ramp within ``open_loop_track_s``; the lead fading out near
+rest), and its brakes -- as the S2
 and S10 latches -- wait for the predicted standstill (``brake_speed``). Without a drive model
 (a configuration without ``drive_gain``) those checks are off and the open-loop stop scales
 the last inputs.
@@ -292,7 +295,8 @@ _ACCEL = ("implausible motion: right wheel speed jumped beyond what the chair ca
           "wheel or an encoder fault)",
           "implausible motion: both wheel speeds jumped beyond what the chair can do (frozen "
           "encoders or an encoder fault)")
-_GOVERNED = "bad controller output: it drives the chair beyond its speed limit (governor)"
+_RUNAWAY = ("bad controller output: it drives the chair away from its commanded speed (an "
+            "output pinned or running away)")
 
 
 def flag_names(flags: int) -> tuple[str, ...]:
@@ -375,8 +379,17 @@ class SupervisorConfig:
         out over the last this much of the speed, so that the drive model's inner states are
         near zero when the brakes or a device's zero set-points take over (no roll-back on a
         drive that coasts)
+    open_loop_track_s [s] : the open-loop stop's feed-forward pulls the drive model's states
+        onto its ramp with this time constant (0: the lead r + tau r' alone, blind to a chair
+        still accelerating when the stop begins)
     observer_s [s] : time constant with which the drive model's prediction is pulled towards
         the measured velocities while the loops run closed (its error stays bounded)
+    runaway_speed [m/s], runaway_push, runaway_speed_push [m/s], runaway_s [s] : S17: the measured speed beyond the commanded one by
+        more than ``runaway_speed`` while the controller's inputs (their steady-state speed
+        G(0) u) push it further away, beyond the measured and the predicted speed by more
+        than ``runaway_push`` times that speed plus ``runaway_speed + runaway_speed_push``
+        (the drive model's gain is uncertain), for ``runaway_s``: a bad output (pinned at
+        the limit or running away) -- an open-loop stop
     reverse_brake, reverse_speed_slow [m/s] : S13: commanded to rest and slower than
         ``reverse_speed_slow``, the steady-state speed of the chair inputs is never below
         ``-reverse_brake`` times the measured speed in the direction of travel (well damped
@@ -437,7 +450,12 @@ class SupervisorConfig:
     latch_extra_s: float = 1.0
     open_loop_decel: float = 1.15
     open_loop_fade: float = 0.24
+    open_loop_track_s: float = 0.2
     observer_s: float = 3.0
+    runaway_speed: float = 0.03
+    runaway_push: float = 0.3
+    runaway_speed_push: float = 0.1
+    runaway_s: float = 0.06
     reverse_brake: float = 0.5
     reverse_speed_slow: float = 0.05
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
@@ -464,7 +482,7 @@ def _drive_model(gain: tuple[float, float, float, float] | None,
     """The S17 drive model's constants: the steady-state gain G(0) (row-major: v, w from
     u1, u2), its inverse, the per-period factors of the two first-order lags of each channel
     (1 - exp(-T / tau), 1 when tau is 0), each channel's total lag tau1 + tau2 [s] and the
-    observer's per-period gain; None without a gain or with a singular one."""
+    observer's per-period gain, then the four lags [s]; None without a gain or with a singular one."""
     if gain is None:
         return None
     g11, g12, g21, g22 = (float(x) for x in gain)
@@ -474,7 +492,7 @@ def _drive_model(gain: tuple[float, float, float, float] | None,
     inv = (g22 / det, -g12 / det, -g21 / det, g11 / det)
     k = tuple(1.0 - math.exp(-ts / tau) if tau > 0.0 else 1.0 for tau in lags)
     return (g11, g12, g21, g22, *inv, *k, lags[0] + lags[1], lags[2] + lags[3],
-            1.0 - math.exp(-ts / observer_s))
+            1.0 - math.exp(-ts / observer_s), *(float(tau) for tau in lags))
 
 
 def drive_model_of(plant: Any) -> tuple[tuple[float, float, float, float],
@@ -741,7 +759,9 @@ class SupervisorState(NamedTuple):
     pred : the drive model's states (v stage 1, v, w stage 1, w): the velocities the chair
         inputs written produce on the model (S17, S18)
     path_dir : the path's direction of travel (+1, -1; 0 before the path moved)
-    governed : consecutive periods in which the S17 governor cut the chair inputs
+    governed : consecutive periods in which the controller's inputs ran away from the
+        commanded speed (S17, :func:`_runaway`)
+    cutting : consecutive periods in which the governor cut them with the chair at its command
     """
 
     state: Lifecycle = UNCONFIGURED
@@ -766,6 +786,7 @@ class SupervisorState(NamedTuple):
     pred: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     path_dir: float = 0.0
     governed: int = 0
+    cutting: int = 0
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -1565,7 +1586,8 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
     if d.drive == _OPEN:
         ramp = st.stop
         if m is not None:  # S18: the inputs that decelerate the drive model at a_dec
-            u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade), umax)
+            u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade, st.pred,
+                                                     config.open_loop_track_s), umax)
         else:
             r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
             u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
@@ -1585,24 +1607,62 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
             pred=_predict(m, st.pred, u1, u2))
     u1, u2 = limit_chair_inputs(good, umax)
     if m is not None:
-        u1, u2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
-        if cut or st.governed:
-            st = _governed(config, st, d.t, cut)
-            if st.pending is not None and st.pending.reason == _GOVERNED:
-                flags |= FLAG_BAD_OUTPUT
+        g1, g2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
+        away = d.mode == RUNNING and _runaway(config, st, u1, u2, cut)
+        held = (cut and d.mode == RUNNING and _at_command(config, st)
+                and (abs(good[0]) >= umax[0] or abs(good[1]) >= umax[1]))
+        if away or held or st.governed or st.cutting:
+            st = _governed(config, st, d.t, away, held)
+        u1, u2 = g1, g2
+        if st.pending is not None and st.pending.reason == _RUNAWAY:
+            flags |= FLAG_BAD_OUTPUT
     return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=_predict(
         m, st.pred, u1, u2, (st.v_good, st.w_good)))
 
 
-def _governed(c: SupervisorConfig, st: SupervisorState, t: float, cut: bool
+def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool
+             ) -> bool:
+    """S17: the controller's inputs (``u1, u2``, before the governor) drive the chair away
+    from its commanded speed -- the measured speed beyond the command (the drive loops'
+    target, the limiter's) by more than ``runaway_speed`` while the inputs' steady-state
+    speed G(0) u lies beyond the measured and the predicted speed by a margin for the
+    model's uncertain gain (``runaway_push``, ``runaway_speed_push``), on the same side (they
+    keep accelerating the chair away from it), or the governor ``cut`` them. A healthy loop's saturated
+    acceleration towards its target (the chair below the command: governed, not a fault) or
+    its overshoot (inputs already braking towards the command) is not."""
+    m = c._model
+    assert m is not None
+    zv = m[0] * u1 + m[1] * u2
+    vc, v, p = st.limiter.v, st.v_good, st.pred[1]
+    d = 1.0 if (vc if vc != 0.0 else v) >= 0.0 else -1.0
+    ahead = d * (v - vc)  # the chair faster than its command (in the command's direction)
+    band = c.runaway_speed
+    push = c.runaway_push * max(d * v, d * p, 0.0) + band + c.runaway_speed_push
+    return ahead > band and (cut or (d * zv > d * v + push and d * zv > d * p + push))
+
+
+def _at_command(c: SupervisorConfig, st: SupervisorState) -> bool:
+    """The measured speed is not below the commanded one by more than ``runaway_speed``."""
+    vc, v = st.limiter.v, st.v_good
+    d = 1.0 if (vc if vc != 0.0 else v) >= 0.0 else -1.0
+    return d * (v - vc) >= -c.runaway_speed
+
+
+def _governed(c: SupervisorConfig, st: SupervisorState, t: float, away: bool, held: bool
               ) -> SupervisorState:
-    """S17: the governor cut the controller's inputs for ``stall_s``: the controller drives the
-    chair beyond its limit -- an open-loop stop starts the next period (as after a bad
-    output, S3)."""
-    n = st.governed + 1 if cut else 0
-    st = st._replace(governed=n)
-    if n >= _periods(c, c.stall_s) and st.pending is None and st.mode == RUNNING:
-        st = _note(st, _GOVERNED, t)._replace(pending=PendingStop(reason=_GOVERNED,
+    """S17: the controller's inputs ran away from the commanded speed for ``runaway_s``
+    (:func:`_runaway`), or the governor kept cutting them as long while one was
+    pinned at its limit u_max with the chair at (not below) its command (``held``): a bad
+    output -- an open-loop stop starts the next
+    period (as after a non-finite output, S3). A cut while the chair is below its command is
+    not: the governor keeps the speed within its limit while a healthy loop accelerates at
+    its limit towards v_max."""
+    n = st.governed + 1 if away else 0
+    k = st.cutting + 1 if held else 0
+    st = st._replace(governed=n, cutting=k)
+    if (max(n, k) >= _periods(c, c.runaway_s)
+            and st.pending is None and st.mode == RUNNING):
+        st = _note(st, _RUNAWAY, t)._replace(pending=PendingStop(reason=_RUNAWAY,
                                                                   open_loop=True))
     return st
 
@@ -1633,12 +1693,15 @@ def _from_speeds(m: tuple[float, ...], zv: float, zw: float) -> tuple[float, flo
     return m[4] * zv + m[5] * zw, m[6] * zv + m[7] * zw
 
 
-def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float) -> tuple[float, float]:
+def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
+                 pred: tuple[float, float, float, float], track_s: float
+                 ) -> tuple[float, float]:
     """S18: the open-loop stop as a feed-forward through the drive model: the chair inputs
-    whose steady-state velocities are the ramp's (v0, w0) s led by each channel's total lag
-    (``r + tau r'``: a first-order lag tau follows the ramp r exactly), a braking input never
-    beyond the one that would hold the starting velocities reversed; zero at the ramp's end
-    (the brakes come at the predicted standstill, :func:`_rolling`)."""
+    whose steady-state velocities make each channel of the model follow the ramp's (v0, w0) s
+    (:func:`_follow`: from the model's states, so a chair still accelerating when the stop
+    begins -- an output that ran away -- is braked at once), a braking input never beyond the
+    one that would hold the starting velocities reversed and never more than the ramp ahead;
+    zero at the ramp's end (the brakes come at the predicted standstill, :func:`_rolling`)."""
     s = ramp.s
     if s <= 0.0:
         return 0.0, 0.0
@@ -1646,8 +1709,32 @@ def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float) -> tuple[flo
     # the lead fades out over the last ``fade`` m/s: the model's inner states are near zero
     # when the brakes (or a device's zero set-point) take over -- no roll-back
     rate *= min(1.0, s * abs(ramp.v0) / fade) if fade > 0.0 else 1.0
-    lead_v, lead_w = max(s - m[12] * rate, -1.0), max(s - m[13] * rate, -1.0)
-    return _from_speeds(m, ramp.v0 * lead_v, ramp.w0 * lead_w)
+    zv = _follow(ramp.v0, s, rate, pred[0], pred[1], m[15], m[16], track_s)
+    zw = _follow(ramp.w0, s, rate, pred[2], pred[3], m[17], m[18], track_s)
+    return _from_speeds(m, zv, zw)
+
+
+def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, tau2: float,
+            track_s: float) -> float:
+    """The steady-state speed that makes one channel of the drive model (two first-order
+    lags, tau1 then tau2, states x1 and x) follow the ramp r = r0 s (r' = -r0 rate): the
+    lead ``r + (tau1 + tau2) r'`` when ``track_s`` is 0; otherwise a cascade on the model's
+    states that pulls x onto the ramp with the time constant ``track_s`` (x' = r' + (r - x) /
+    track_s; the first stage likewise onto the value giving that), clamped to
+    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0)."""
+    if r0 == 0.0:
+        return 0.0
+    r, dr = r0 * s, -r0 * rate
+    if track_s <= 0.0:
+        z = r + (tau1 + tau2) * dr
+    else:
+        if tau2 > 0.0:  # the first stage's value that moves x as wanted
+            x1d = x + tau2 * (dr + (r - x) / track_s)
+        else:
+            x1, x1d = x, r
+        z = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
+    lead = z / r0
+    return r0 * min(max(lead, -1.0), s)
 
 
 def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float, u2: float

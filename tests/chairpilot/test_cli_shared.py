@@ -83,8 +83,8 @@ def test_plot_draws_the_world_and_reads_the_monitor_column(design, tmp_path, cap
     world = tmp_path / "wall.toml"
     world.write_text("[[obstacle]]\npolygon = [[4.0, -2.0], [4.1, -2.0], [4.1, 3.0], [4.0, 3.0]]\n")
     stream = tmp_path / "in.csv"
-    # 0.8 of full deflection (at full deflection the S17 speed governor stops the run first)
-    stream.write_text("t,x,y\n" + "".join(f"{0.05 * k:.2f},{0.8 if k > 20 else 0},0\n"
+    # full deflection
+    stream.write_text("t,x,y\n" + "".join(f"{0.05 * k:.2f},{1.0 if k > 20 else 0},0\n"
                                            for k in range(300)))
     log, png = tmp_path / "log.csv", tmp_path / "log.png"
     cli.main(["simulate", "--design", design, "--controller", "pid", "--path", "door",

@@ -103,6 +103,28 @@ def test_new_faults_at_speed_stop_in_budget_on_every_chair(chairs, chair, fault,
           f"{stopped:.2f} s after the fault (budget {v0 / design.limits.a_max + 0.5:.2f} s)")
 
 
+@pytest.mark.parametrize("chair", ["paper", "own_40ms", pytest.param("identified", marks=(
+    pytest.mark.xfail(strict=True, reason=((
+        "measured: at rest 1.42 s after the fault (budget 1.12 s): on this sluggish chair the "
+        "open-loop stop's braking input, never beyond the one that would hold the starting "
+        "speed reversed, decelerates it at about 0.5 m/s^2")))))])
+def test_an_output_pinned_at_half_speed_stops_in_budget(chairs, chair):
+    """Far below v_max (the governor has headroom) a pinned output is caught as it drives the
+    chair away from its command, and the stop brakes the still accelerating chair: at rest
+    within v0/a_dec + 0.5 s of the fault (the simulated clock's time)."""
+    design = chairs[chair]
+    lim = design.limits
+    t0 = 7.0
+    path = waypoint_trajectory(np.array([[0.0, 0.0], [16.0, 0.0]]), limits=lim, speed=0.5,
+                               wheelbase=design.geometry.wheelbase, name="half")
+    run = simulate_run(design, path, controller="pid", faults=[f"output_pinned@{t0:g}"])
+    stopped, v0 = _check_good_stop(run, design, t0)
+    assert v0 == pytest.approx(0.5, abs=0.05)
+    assert "away from its commanded speed" in run.metrics["reasons"][0]
+    print(f"\n{chair} output_pinned at 0.5 m/s: detected {run.metrics['fault_detected_s']:.2f} "
+          f"s, stood still {stopped:.2f} s (budget {v0 / lim.a_max + 0.5:.2f} s)")
+
+
 @pytest.mark.parametrize("chair", ["paper", "identified", "own_40ms"])
 def test_frozen_counts_from_rest_are_caught_before_0_35_m_s(chairs, chair):
     """Frozen counts from the start: caught within 0.3 s of the chair moving (0.02 m/s), the

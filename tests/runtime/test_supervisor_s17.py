@@ -184,7 +184,8 @@ def test_a_target_against_the_path_is_clamped_and_held_is_a_fault(cfg):
 
 def test_the_governor_keeps_the_speed_within_1_05_v_max_whatever_the_output(cfg):
     """A controller output pinned at +u_max: the governor cuts the inputs on the measured
-    (and predicted) speed; kept cutting, it is a bad output and an open-loop stop."""
+    (and predicted) speed; driving the chair away from its command, it is a bad output and an
+    open-loop stop."""
     ch = Chair(cfg)
     ch.start()
     ch.cruise(1.0)
@@ -195,7 +196,47 @@ def test_the_governor_keeps_the_speed_within_1_05_v_max_whatever_the_output(cfg)
         if d.mode == STOPPING:
             break
     assert peak <= 1.05 * cfg.limits.v_max
-    assert d.mode == STOPPING and "governor" in d.reason
+    assert d.mode == STOPPING and "away from its commanded speed" in d.reason
+
+
+def test_a_saturated_acceleration_towards_v_max_is_governed_not_a_fault(cfg):
+    """Full deflection: a healthy loop accelerates at +u_max while the chair is below its
+    (limited) command (the governor caps the speed) and comes off the limit near it:
+    no trip, the speed within 1.05 v_max."""
+    ch = Chair(cfg)
+    ch.start()
+    v_max = cfg.limits.v_max
+    peak, cut, vc = 0.0, 0, 0.0
+    for _ in range(600):
+        # a P loop on the steady state, saturated at +u_max far below the command
+        u = np.clip(np.linalg.solve(ch.g, [vc + 4.0 * (vc - ch.v), 0.0]), -1.5, 1.5)
+        d, cmd, flags = ch.step(target=(v_max, 0.0), u=u)
+        vc = d.v_target
+        cut += cmd[0] < 1.5 - 1e-9 and ch.v < v_max
+        peak = max(peak, ch.v)
+        assert d.mode == RUNNING and not flags & FLAG_BAD_OUTPUT, d.reason
+    assert cut > 0  # the governor did act
+    assert ch.v > 0.95 * v_max and peak <= 1.05 * v_max
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.0])
+def test_an_output_pinned_below_v_max_is_caught_at_once(cfg, speed):
+    """Far below v_max the governor has headroom: the pinned output is caught as it drives
+    the chair away from its command (measured: 0.18 s at 0.5 m/s and 0.22 s at 1 m/s on this
+    chair that is the drive model), and the open-loop stop brakes at once (the chair is
+    still accelerating: the feed-forward starts from the model's states)."""
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(speed)
+    t0 = ch.t
+    for _ in range(50):
+        d, cmd, flags = ch.step(target=(speed, 0.0), v_ref=speed, u=(1.5, 0.0))
+        if d.mode == STOPPING:
+            break
+    assert d.mode == STOPPING and "away from its commanded speed" in d.reason
+    assert ch.t - t0 <= 0.25
+    d, cmd, flags = ch.step(target=(speed, 0.0), v_ref=speed, u=(1.5, 0.0))
+    assert cmd[0] < 0.0  # braking from the first period of the stop
 
 
 def test_the_open_loop_stop_is_a_feed_forward_through_the_model(cfg):

@@ -157,9 +157,9 @@ def test_assist_stops_a_careless_user_before_the_wall(design, line, tmp_path):
 
 
 def test_manual_drives_the_careless_user_into_the_wall(design, line, tmp_path):
-    # 0.8 of full deflection: at full deflection the small test design's PID overshoots
-    # v_max long enough for the speed governor to stop the run (S17) before the wall
-    src = _stream(tmp_path, _held(0.0, 1.0, 0.0) + _held(1.0, 12.0, 0.8))
+    # full deflection: the small test design's PID accelerates at its limit towards v_max,
+    # which the speed governor (S17) caps without stopping the run before the wall
+    src = _stream(tmp_path, _held(0.0, 1.0, 0.0) + _held(1.0, 12.0, 1.0))
     m = simulate_run(design, line, controller="pid", mode="manual", user_input=src,
                      world=WALL).metrics
     assert m["collisions"] >= 1, m["reasons"]
