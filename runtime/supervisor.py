@@ -394,6 +394,11 @@ class SupervisorConfig:
         ``reverse_speed_slow``, the steady-state speed of the chair inputs is never below
         ``-reverse_brake`` times the measured speed in the direction of travel (well damped
         on the drive model: no reversal)
+    slope_gain, slope_band [m/s] : S13: ... unless the chair rolls faster in the direction of
+        travel than the drive model predicts (a slope the model does not know keeps it
+        rolling) by more than ``slope_band``: then braking up to ``slope_gain`` times that
+        excess more is allowed (braking against the slope, not reversing: only while the
+        chair still moves in the direction of travel by more than ``slope_band``)
     """
 
     ts: float
@@ -458,6 +463,8 @@ class SupervisorConfig:
     runaway_s: float = 0.06
     reverse_brake: float = 0.5
     reverse_speed_slow: float = 0.05
+    slope_gain: float = 10.0
+    slope_band: float = 0.008
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
     # overspeed_factor * (v_max, w_max)
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
@@ -1744,7 +1751,9 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     beyond it less), whatever the controller outputs; slower than ``reverse_speed_slow`` (a
     closed-loop stop, the end of the path, a stop-and-turn corner) it brakes no harder than
     ``reverse_brake`` times the measured speed against the direction of travel (the stop's,
-    or the path's): the chair comes to rest without reversing (S13). Returns
+    or the path's): the chair comes to rest without reversing (S13) -- plus ``slope_gain``
+    times the speed by which the chair, still rolling in that direction, outruns the drive
+    model's prediction (a slope keeps it rolling: braking against it is allowed). Returns
     (u1, u2, whether the speed limit cut them)."""
     m = c._model
     assert m is not None
@@ -1760,6 +1769,11 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
         # S13: slow: brake no harder than reverse_brake times the speed (never against the
         # direction of travel once at rest)
         floor = -c.reverse_brake * max(d * st.v_good, 0.0)
+        # ... unless something the drive model does not know (a slope) keeps the chair rolling
+        # faster than it predicts: braking against that is allowed, reversing is not
+        ahead = d * st.v_good - max(d * st.pred[1], 0.0) - c.slope_band
+        if ahead > 0.0 and d * st.v_good > c.slope_band:
+            floor -= c.slope_gain * ahead
         if d > 0.0:
             lo = max(lo, floor)
         else:

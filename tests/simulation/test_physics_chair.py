@@ -239,21 +239,18 @@ def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
 
 
 @pytest.mark.xfail(strict=True, reason="measured: the small test design, made for the paper's "
-                   "linear chair, brings the physics chair to rest about 0.3 s later than "
-                   "v0/a_dec + 0.5 s (the slow tail of its drive loops on this chair); the "
-                   "design identified on the physics chair does it (test_with_a_design_identified_"
-                   "on_physics_the_downhill_stop_is_within_the_budget)")
+                   "linear chair, brings the physics chair to rest 2.22 s after the stop began "
+                   "(budget v0/a_dec + 0.5 s = 1.54 s): its drive loops lag the stop ramp by "
+                   "0.2-0.3 m/s on this chair (at 0.23 m/s when the ramp reaches zero, their "
+                   "output -0.23), before the no-reverse rule acts; the design identified on the "
+                   "physics chair does it (test_with_a_design_identified_on_physics_the_downhill_"
+                   "stop_is_within_the_budget: 1.20 / 1.24 s)")
 def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
     q, k0, _ = _downhill_stop()
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
     assert t_rest <= q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: at rest 1.70 / 1.84 s after the stop began on the 10 degree downhill (budget "
-    "1.49 s; 1.10 s before the supervisor stopped pushing against the direction of travel below "
-    "0.05 m/s): near rest gravity wins and the last centimetres per second fade slowly; the "
-    "no-reverse rule must brake against a slope that keeps the chair rolling"))
 @pytest.mark.parametrize("controller", ["pid", "nn"])
 def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget(controller):
     """S13 with the chair's own design (excite -> identify -> design -> train on the physics
