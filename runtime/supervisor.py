@@ -379,9 +379,10 @@ class SupervisorConfig:
         out over the last this much of the speed, so that the drive model's inner states are
         near zero when the brakes or a device's zero set-points take over (no roll-back on a
         drive that coasts)
-    open_loop_track_s [s] : the open-loop stop's feed-forward pulls the drive model's states
-        onto its ramp with this time constant (0: the lead r + tau r' alone, blind to a chair
-        still accelerating when the stop begins)
+    open_loop_track_s [s] : the open-loop stop of an output that ran away (its chair still
+        accelerating) pulls the drive model's states onto its ramp with this time constant
+        (0: the lead r + tau r' alone, as every other open-loop stop: on or behind its ramp
+        the model's inner states reach zero with it, no roll-back on a drive that coasts)
     observer_s [s] : time constant with which the drive model's prediction is pulled towards
         the measured velocities while the loops run closed (its error stays bounded)
     runaway_speed [m/s], runaway_push, runaway_speed_push [m/s], runaway_s [s] : S17: the measured speed beyond the commanded one by
@@ -399,6 +400,12 @@ class SupervisorConfig:
         rolling) by more than ``slope_band``: then braking up to ``slope_gain`` times that
         excess more is allowed (braking against the slope, not reversing: only while the
         chair still moves in the direction of travel by more than ``slope_band``)
+    device_neutral : (|u1|, |u2|) at most which the device sends its neutral set-point and
+        itself brakes the chair to rest (a WHILL's centred stick), declared by the backend
+        (``neutral_inputs``); None: none. After such a set-point the drive model follows the
+        measured velocities (braked, as with the drive disabled) until the chair is at rest,
+        for at most the time it needs at a_dec: the S17 checks do not read the device's own
+        stop as a stalled chair
     """
 
     ts: float
@@ -465,6 +472,7 @@ class SupervisorConfig:
     reverse_speed_slow: float = 0.05
     slope_gain: float = 10.0
     slope_band: float = 0.008
+    device_neutral: tuple[float, float] | None = None
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
     # overspeed_factor * (v_max, w_max)
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
@@ -641,6 +649,9 @@ class StopRamp(NamedTuple):
     u0 : chair inputs the open-loop ramp scales (the last good ones)
     s0 : the factor when the ramp went open-loop
     end_t : when the factor reached zero [s] (None before)
+    track : the open-loop feed-forward also pulls the drive model's states onto the ramp
+        (``open_loop_track_s``): the stop of an output that ran away, whose chair is still
+        accelerating when the stop begins
     """
 
     open_loop: bool = False
@@ -652,6 +663,7 @@ class StopRamp(NamedTuple):
     u0: tuple[float, float] = (0.0, 0.0)
     s0: float = 1.0
     end_t: float | None = None
+    track: bool = False
 
 
 @keyword_only
@@ -769,6 +781,9 @@ class SupervisorState(NamedTuple):
     governed : consecutive periods in which the controller's inputs ran away from the
         commanded speed (S17, :func:`_runaway`)
     cutting : consecutive periods in which the governor cut them with the chair at its command
+    device_brake : after a set-point the device sends as its neutral (it brakes the chair to
+        rest itself, ``SupervisorConfig.device_neutral``): until when the model follows the
+        measurement [s] (None: not braking)
     """
 
     state: Lifecycle = UNCONFIGURED
@@ -794,6 +809,7 @@ class SupervisorState(NamedTuple):
     path_dir: float = 0.0
     governed: int = 0
     cutting: int = 0
+    device_brake: float | None = None
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -1001,7 +1017,7 @@ def _activate(st: SupervisorState, t: float) -> SupervisorState:
         state=ACTIVE, mode=ARMING, limiter=limiter_init(), arming=Arming(),
         deadline=st.deadline._replace(times=(), fallback=False), deactivate_pending=False,
         pending=None, reason="", fault_t=None, stopped_t=None, u_good=(0.0, 0.0),
-        encoder_untrusted=False, motion=_CLEAR,
+        encoder_untrusted=False, motion=_CLEAR, device_brake=None,
         # staleness counts from the activation at the latest
         last_valid_t=t if st.last_valid_t is None else st.last_valid_t)
 
@@ -1463,8 +1479,9 @@ def _start_stop(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, f
     sr = max(abs(v0) / (2.0 * tau * tau * lim.jerk_max),
              abs(w0) / (2.0 * tau * tau * lim.angular_jerk_max))
     u = st.u_good if u0 is None else u0
+    track = st.pending is not None and st.pending.reason == _RUNAWAY
     ramp = StopRamp(open_loop=open_loop, s=1.0, tau=tau, sr=min(1.0, max(sr, 1e-9)), v0=v0,
-                    w0=w0, u0=(float(u[0]), float(u[1])), s0=1.0, end_t=None)
+                    w0=w0, u0=(float(u[0]), float(u[1])), s0=1.0, end_t=None, track=track)
     return st._replace(mode=STOPPING, stop=ramp, pending=None)
 
 
@@ -1593,8 +1610,9 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
     if d.drive == _OPEN:
         ramp = st.stop
         if m is not None:  # S18: the inputs that decelerate the drive model at a_dec
+            track_s = config.open_loop_track_s if ramp.track else 0.0
             u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade, st.pred,
-                                                     config.open_loop_track_s), umax)
+                                                     track_s), umax)
         else:
             r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
             u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
@@ -1623,8 +1641,31 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         u1, u2 = g1, g2
         if st.pending is not None and st.pending.reason == _RUNAWAY:
             flags |= FLAG_BAD_OUTPUT
+    if config.device_neutral is not None and m is not None:
+        st = _device_neutral(config, st, d.t, u1, u2)
+        if st.device_brake is not None:  # the device brakes by itself: the model follows
+            return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=(
+                st.v_good, st.v_good, st.w_good, st.w_good))
     return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=_predict(
         m, st.pred, u1, u2, (st.v_good, st.w_good)))
+
+
+def _device_neutral(c: SupervisorConfig, st: SupervisorState, t: float, u1: float,
+                    u2: float) -> SupervisorState:
+    """S17 on a device that brakes the chair to rest by itself when it receives its neutral
+    set-point (``device_neutral``: a WHILL's centred stick, which small inputs round to):
+    from such a period until the chair is at rest (below the neutral thresholds) -- at most
+    the time it needs to stop at a_dec plus ``stall_s`` (a frozen measurement cannot keep
+    the checks blind) -- ``device_brake`` holds the time the watch ends."""
+    n = c.device_neutral
+    assert n is not None
+    end = st.device_brake
+    if abs(u1) <= n[0] and abs(u2) <= n[1] and end is None:
+        end = t + abs(st.v_good) / c.a_dec + abs(st.w_good) / c.alpha_dec + c.stall_s
+    if end is not None and (t >= end or (abs(st.v_good) < c.neutral_v
+                                         and abs(st.w_good) < c.neutral_w)):
+        end = None
+    return st if end == st.device_brake else st._replace(device_brake=end)
 
 
 def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool
@@ -1725,21 +1766,23 @@ def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, 
             track_s: float) -> float:
     """The steady-state speed that makes one channel of the drive model (two first-order
     lags, tau1 then tau2, states x1 and x) follow the ramp r = r0 s (r' = -r0 rate): the
-    lead ``r + (tau1 + tau2) r'`` when ``track_s`` is 0; otherwise a cascade on the model's
-    states that pulls x onto the ramp with the time constant ``track_s`` (x' = r' + (r - x) /
-    track_s; the first stage likewise onto the value giving that), clamped to
-    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0)."""
+    lead ``r + (tau1 + tau2) r'``; while x is ahead of the ramp (a chair still accelerating
+    when the stop began) and ``track_s`` is not 0, the harder braking of a cascade on the
+    model's states that pulls x onto the ramp with the time constant ``track_s`` (x' = r' +
+    (r - x) / track_s; the first stage likewise onto the value giving that); clamped to
+    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0). On or behind the ramp the lead alone
+    (the inner states reach zero with the ramp: no roll-back)."""
     if r0 == 0.0:
         return 0.0
     r, dr = r0 * s, -r0 * rate
-    if track_s <= 0.0:
-        z = r + (tau1 + tau2) * dr
-    else:
+    z = r + (tau1 + tau2) * dr  # the lead: a two-lag channel on the ramp follows it
+    if track_s > 0.0 and (x - r) * r0 > 0.0:  # the model ahead of the ramp: pull it back
         if tau2 > 0.0:  # the first stage's value that moves x as wanted
             x1d = x + tau2 * (dr + (r - x) / track_s)
         else:
             x1, x1d = x, r
-        z = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
+        zt = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
+        z = min(z, zt) if r0 > 0.0 else max(z, zt)  # only ever more braking than the lead
     lead = z / r0
     return r0 * min(max(lead, -1.0), s)
 
