@@ -84,10 +84,10 @@ against the predicted one (swapped counters) trip; the governor keeps the steady
 of the inputs within ``v_max + governor_gain (v_max - |v|)`` (its cut alone is no fault: a
 healthy loop accelerates at its limit towards v_max), and an output that drives the chair away
 from its commanded speed for ``runaway_s`` (:func:`_runaway`) is a bad output; the open-loop
-stop writes the inputs that make the model follow a ramp at ``open_loop_decel`` a_dec (from the
-model's states, pulled onto the ramp within ``open_loop_track_s``; the lead fading out near
-rest), and its brakes -- as the S2
-and S10 latches -- wait for the predicted standstill (``brake_speed``). Without a drive model
+stop writes the inputs that make the model follow a ramp at ``open_loop_decel`` a_dec (lead
+r + tau r', fading out near rest; after an output that ran away, the model's states are also
+pulled onto the ramp within ``open_loop_track_s``: that chair is still accelerating), and its
+brakes -- as the S2 and S10 latches -- wait for the predicted standstill (``brake_speed``). Without a drive model
 (a configuration without ``drive_gain``) those checks are off and the open-loop stop scales
 the last inputs.
 
@@ -1766,23 +1766,23 @@ def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, 
             track_s: float) -> float:
     """The steady-state speed that makes one channel of the drive model (two first-order
     lags, tau1 then tau2, states x1 and x) follow the ramp r = r0 s (r' = -r0 rate): the
-    lead ``r + (tau1 + tau2) r'``; while x is ahead of the ramp (a chair still accelerating
-    when the stop began) and ``track_s`` is not 0, the harder braking of a cascade on the
-    model's states that pulls x onto the ramp with the time constant ``track_s`` (x' = r' +
-    (r - x) / track_s; the first stage likewise onto the value giving that); clamped to
-    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0). On or behind the ramp the lead alone
-    (the inner states reach zero with the ramp: no roll-back)."""
+    lead ``r + (tau1 + tau2) r'`` when ``track_s`` is 0 (every stop but a runaway's: the
+    inner states reach zero with the ramp, no roll-back on a drive that coasts); otherwise
+    a cascade on the model's states that pulls x onto the ramp with the time constant
+    ``track_s`` (x' = r' + (r - x) / track_s; the first stage likewise onto the value giving
+    that: a chair still accelerating when the stop began is braked at once); clamped to
+    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0)."""
     if r0 == 0.0:
         return 0.0
     r, dr = r0 * s, -r0 * rate
-    z = r + (tau1 + tau2) * dr  # the lead: a two-lag channel on the ramp follows it
-    if track_s > 0.0 and (x - r) * r0 > 0.0:  # the model ahead of the ramp: pull it back
+    if track_s <= 0.0:
+        z = r + (tau1 + tau2) * dr  # the lead: a two-lag channel on the ramp follows it
+    else:
         if tau2 > 0.0:  # the first stage's value that moves x as wanted
             x1d = x + tau2 * (dr + (r - x) / track_s)
         else:
             x1, x1d = x, r
-        zt = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
-        z = min(z, zt) if r0 > 0.0 else max(z, zt)  # only ever more braking than the lead
+        z = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
     lead = z / r0
     return r0 * min(max(lead, -1.0), s)
 
