@@ -279,13 +279,6 @@ class WhillChair(DeviceContext):
         c = dict(self._counts, bad_frames=self._parser.bad_frames)
         return WhillStats(**c)
 
-    @property
-    def neutral_inputs(self) -> tuple[float, float]:
-        """The chair inputs (|u1|, |u2|) at most which the set-point rounds to the neutral
-        (0, 0), on which the WHILL's controller brakes the chair to rest as on a centred stick
-        (the supervisor's drive model must not read that stop as a stalled chair, S17)."""
-        return 0.5 / self.settings.front_per_u, 0.5 / self.settings.side_per_u
-
     def joystick(self) -> tuple[int, int, int] | None:
         """The chair's own joystick in the newest data set 1: (front, side, sequence number);
         front and side in [-100, 100], side > 0 to the right; None before the first data set

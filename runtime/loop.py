@@ -992,13 +992,7 @@ def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = No
 
 def _device_setpoints(config: LoopConfig, backend: Backend) -> LoopConfig:
     """The config with the backend's own set-point map (S12), when it declares one
-    (``backend.setpoint_map(geometry, limits) -> SetpointMap | None``), and the chair inputs
-    it sends as the device's neutral set-point, on which the device brakes to rest by itself
-    (``backend.neutral_inputs``: the supervisor's ``device_neutral``, S17)."""
-    neutral = getattr(backend, "neutral_inputs", None)  # S17: the device's own neutral stop
-    if isinstance(neutral, tuple) and len(neutral) == 2:
-        config = replace(config, supervisor=replace(config.supervisor, device_neutral=(
-            float(neutral[0]), float(neutral[1]))))
+    (``backend.setpoint_map(geometry, limits) -> SetpointMap | None``)."""
     declare = getattr(backend, "setpoint_map", None)
     if not callable(declare):
         return config

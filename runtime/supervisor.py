@@ -87,9 +87,9 @@ from its commanded speed for ``runaway_s`` (:func:`_runaway`) is a bad output; t
 stop writes the inputs that make the model follow a ramp at ``open_loop_decel`` a_dec (lead
 r + tau r', fading out near rest; after an output that ran away, the model's states are also
 pulled onto the ramp within ``open_loop_track_s``: that chair is still accelerating), and its
-brakes -- as the S2 and S10 latches -- wait for the predicted standstill (``brake_speed``). Without a drive model
-(a configuration without ``drive_gain``) those checks are off and the open-loop stop scales
-the last inputs.
+brakes -- as the S2 and S10 latches -- wait for the predicted standstill (``brake_speed``).
+Without a drive model (a configuration without ``drive_gain``) those checks are off and the
+open-loop stop scales the last inputs.
 
 Controlled stop. The targets (v0, w0) at the start of the stop (the commanded ones, so the target
 stays continuous within the S4 deceleration limit; or the measured ones when they are smaller,
@@ -400,12 +400,6 @@ class SupervisorConfig:
         rolling) by more than ``slope_band``: then braking up to ``slope_gain`` times that
         excess more is allowed (braking against the slope, not reversing: only while the
         chair still moves in the direction of travel by more than ``slope_band``)
-    device_neutral : (|u1|, |u2|) at most which the device sends its neutral set-point and
-        itself brakes the chair to rest (a WHILL's centred stick), declared by the backend
-        (``neutral_inputs``); None: none. After such a set-point the drive model follows the
-        measured velocities (braked, as with the drive disabled) until the chair is at rest,
-        for at most the time it needs at a_dec: the S17 checks do not read the device's own
-        stop as a stalled chair
     """
 
     ts: float
@@ -472,7 +466,6 @@ class SupervisorConfig:
     reverse_speed_slow: float = 0.05
     slope_gain: float = 10.0
     slope_band: float = 0.008
-    device_neutral: tuple[float, float] | None = None
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
     # overspeed_factor * (v_max, w_max)
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
@@ -781,9 +774,6 @@ class SupervisorState(NamedTuple):
     governed : consecutive periods in which the controller's inputs ran away from the
         commanded speed (S17, :func:`_runaway`)
     cutting : consecutive periods in which the governor cut them with the chair at its command
-    device_brake : after a set-point the device sends as its neutral (it brakes the chair to
-        rest itself, ``SupervisorConfig.device_neutral``): until when the model follows the
-        measurement [s] (None: not braking)
     """
 
     state: Lifecycle = UNCONFIGURED
@@ -809,7 +799,6 @@ class SupervisorState(NamedTuple):
     path_dir: float = 0.0
     governed: int = 0
     cutting: int = 0
-    device_brake: float | None = None
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -1017,7 +1006,7 @@ def _activate(st: SupervisorState, t: float) -> SupervisorState:
         state=ACTIVE, mode=ARMING, limiter=limiter_init(), arming=Arming(),
         deadline=st.deadline._replace(times=(), fallback=False), deactivate_pending=False,
         pending=None, reason="", fault_t=None, stopped_t=None, u_good=(0.0, 0.0),
-        encoder_untrusted=False, motion=_CLEAR, device_brake=None,
+        encoder_untrusted=False, motion=_CLEAR,
         # staleness counts from the activation at the latest
         last_valid_t=t if st.last_valid_t is None else st.last_valid_t)
 
@@ -1641,31 +1630,8 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         u1, u2 = g1, g2
         if st.pending is not None and st.pending.reason == _RUNAWAY:
             flags |= FLAG_BAD_OUTPUT
-    if config.device_neutral is not None and m is not None:
-        st = _device_neutral(config, st, d.t, u1, u2)
-        if st.device_brake is not None:  # the device brakes by itself: the model follows
-            return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=(
-                st.v_good, st.v_good, st.w_good, st.w_good))
     return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=_predict(
         m, st.pred, u1, u2, (st.v_good, st.w_good)))
-
-
-def _device_neutral(c: SupervisorConfig, st: SupervisorState, t: float, u1: float,
-                    u2: float) -> SupervisorState:
-    """S17 on a device that brakes the chair to rest by itself when it receives its neutral
-    set-point (``device_neutral``: a WHILL's centred stick, which small inputs round to):
-    from such a period until the chair is at rest (below the neutral thresholds) -- at most
-    the time it needs to stop at a_dec plus ``stall_s`` (a frozen measurement cannot keep
-    the checks blind) -- ``device_brake`` holds the time the watch ends."""
-    n = c.device_neutral
-    assert n is not None
-    end = st.device_brake
-    if abs(u1) <= n[0] and abs(u2) <= n[1] and end is None:
-        end = t + abs(st.v_good) / c.a_dec + abs(st.w_good) / c.alpha_dec + c.stall_s
-    if end is not None and (t >= end or (abs(st.v_good) < c.neutral_v
-                                         and abs(st.w_good) < c.neutral_w)):
-        end = None
-    return st if end == st.device_brake else st._replace(device_brake=end)
 
 
 def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool

@@ -87,11 +87,9 @@ def _truth_metrics(truth_file: Path, traj) -> dict:
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "measured: the runs complete (no S17 trip: the WHILL backend declares the inputs it sends "
-    "as a centred stick, on which the WHILL brakes to rest by itself) and match the simulated "
-    "chair's cross-track within 0.02 cm (max 3.506 / 2.550 cm, sim 3.501 / 2.533), but end "
-    "5.1 / 9.9 cm from the goal (bound 2.5 cm): the simulated chair itself now ends 6.7 cm from "
-    "it (the end of the path)"))
+    "measured: on the lock-stepped WHILL emulator S17's stall check trips ('commanded motion, "
+    "measured none or far less') early in the run: the emulator answers a period later than the "
+    "drive model predicts; the stall check must allow for the backend's measured latency"))
 @pytest.mark.parametrize("path,controller", [("square", "pid"), ("door", "nn")])
 def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
     from chairpilot.hw_io.whill import WhillChair

@@ -3,7 +3,6 @@ the paper's plant (no loop, no simulated chair), and the loop's device time stam
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -238,69 +237,6 @@ def test_an_output_pinned_below_v_max_is_caught_at_once(cfg, speed):
     assert ch.t - t0 <= 0.25
     d, cmd, flags = ch.step(target=(speed, 0.0), v_ref=speed, u=(1.5, 0.0))
     assert cmd[0] < 0.0  # braking from the first period of the stop
-
-
-class NeutralBrakingChair(Chair):
-    """A device that brakes the chair to rest by itself (1.2 m/s^2, the drive state reset)
-    from a period whose inputs are within ``band`` (its neutral set-point, as a WHILL's
-    centred stick), whatever it is sent until then."""
-
-    band = (0.5 / 60, 0.5 / 60)
-
-    def __init__(self, cfg):
-        super().__init__(cfg)
-        self.braking = False
-
-    def step(self, *, u=None, **kw):
-        if not self.braking:
-            d, cmd, flags = super().step(u=u, **kw)
-            self.braking = cmd[2] and abs(cmd[0]) <= self.band[0] and abs(cmd[1]) <= self.band[1]
-            return d, cmd, flags
-        v = self.v
-        d, cmd, flags = super().step(u=u, **kw)
-        self.v = max(0.0, v - 1.2 * self.cfg.ts)
-        self.w, self.inner[:] = 0.0, 0.0
-        self.braking = self.v > 0.0
-        return d, cmd, flags
-
-
-@pytest.mark.parametrize("declared", [False, True])
-def test_a_devices_own_neutral_stop_is_not_a_stalled_chair(cfg, declared):
-    """One period of inputs the device sends as its neutral (a WHILL rounds them to a centred
-    stick): it brakes the chair to rest by itself while the loop asks for motion again. With
-    the device's neutral declared (``device_neutral``, from the backend's ``neutral_inputs``)
-    the drive model follows the braked chair and the run goes on; without, S17 reads the stop
-    as 'commanded motion, measured none'."""
-    c = dataclasses.replace(cfg, device_neutral=NeutralBrakingChair.band) if declared else cfg
-    ch = NeutralBrakingChair(c)
-    ch.start()
-    ch.cruise(0.3)
-    inv = np.linalg.solve(ch.g, [0.3, 0.0])
-    tripped = ""
-    for k in range(150):
-        d, cmd, flags = ch.step(target=(0.3, 0.0), v_ref=0.3, u=(0.001, 0.0) if k == 0 else inv)
-        tripped = tripped or (d.reason if flags & FLAG_IMPLAUSIBLE_MOTION else "")
-    if declared:
-        assert not tripped and d.mode == RUNNING and ch.v > 0.2, d.reason
-    else:
-        assert "measured none or far less" in tripped
-
-
-def test_a_declared_neutral_does_not_blind_the_check_to_frozen_counts(cfg):
-    """Frozen counts after a neutral period: the model follows the measurement only for the
-    time the chair needs to brake at a_dec (plus stall_s); then the frozen counts trip."""
-    c = dataclasses.replace(cfg, device_neutral=(0.5 / 60, 0.5 / 60))
-    ch = Chair(c)  # the device does NOT brake: the chair drives on, its counts froze
-    ch.start()
-    ch.cruise(0.5)
-    v0 = ch.v
-    for k in range(100):
-        d, cmd, flags = ch.step(target=(0.5, 0.0), v_ref=0.5, u=(0.0, 0.0) if k == 0 else None,
-                                meas=lambda v, w: (0.0, 0.0))
-        if flags & FLAG_IMPLAUSIBLE_MOTION:
-            break
-    assert flags & FLAG_IMPLAUSIBLE_MOTION
-    assert (k + 1) * c.ts <= v0 / c.a_dec + c.stall_s + 0.4
 
 
 def test_the_open_loop_stop_is_a_feed_forward_through_the_model(cfg):
