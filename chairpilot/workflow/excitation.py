@@ -218,18 +218,20 @@ def execute(args: Any, prepared: Prepared, *, stop_request: Callable[[], str | N
             on_end: Callable[[], None] | None = None,
             on_run: Callable[[Path, Any], None] | None = None) -> list[dict]:
     """Drive the experiments one after the other, each under the supervisor, until one ends
-    early; write the summary whatever happens (the runs so far). Returns the summary's runs.
+    early; once the first experiment has begun (its log exists), write the summary whatever
+    happens (the runs so far). A chair that cannot be opened or configured for the first one
+    leaves nothing behind (no summary, no directory this call created). Returns the summary's runs.
 
     ``on_start(r)`` / ``on_end()`` bracket experiment r; ``on_record`` sees every period's
     record; ``on_run(log, result)`` each finished experiment.
     """
-    from chairpilot.runtime.atomicfile import write_json_atomic
     from chairpilot.runtime.excite import run_excitation
 
-    base, true, plan = prepared.base, prepared.true, prepared.plan
+    plan = prepared.plan
     opener, config = prepared.opener, prepared.config
     for p in prepared.remove:  # --force: the previous excite's own files, and nothing else
         p.unlink()
+    created = not prepared.out.exists()
     prepared.out.mkdir(parents=True, exist_ok=True)
     runs: list[dict] = []
     try:
@@ -254,14 +256,25 @@ def execute(args: Any, prepared: Prepared, *, stop_request: Callable[[], str | N
             if not res.completed:
                 break
     finally:
-        write_json_atomic(prepared.summary, {
-            "kind": "chairpilot.excite", "backend": args.backend, "signal": args.signal,
-            "amplitude": list(plan.amplitude), "duration_s": float(args.duration),
-            "ts": base.ts, "seed": args.seed, "model": base.source,
-            "plant": true.source if args.backend in simulated_backends() else None,
-            "load_variation": getattr(args, "load_variation", None),
-            "noise": getattr(args, "noise", None), "runs": runs})
+        if runs or any(log.exists() for log in prepared.logs):  # an experiment has begun
+            _write_summary(args, prepared, runs)
+        elif created and not any(prepared.out.iterdir()):
+            prepared.out.rmdir()
     return runs
+
+
+def _write_summary(args: Any, prepared: Prepared, runs: list[dict]) -> None:
+    """``excite.json``: the experiments' settings and the runs so far."""
+    from chairpilot.runtime.atomicfile import write_json_atomic
+
+    base, true, plan = prepared.base, prepared.true, prepared.plan
+    write_json_atomic(prepared.summary, {
+        "kind": "chairpilot.excite", "backend": args.backend, "signal": args.signal,
+        "amplitude": list(plan.amplitude), "duration_s": float(args.duration),
+        "ts": base.ts, "seed": args.seed, "model": base.source,
+        "plant": true.source if args.backend in simulated_backends() else None,
+        "load_variation": getattr(args, "load_variation", None),
+        "noise": getattr(args, "noise", None), "runs": runs})
 
 
 #: the files an excite writes into its directory (what --force may remove)

@@ -167,6 +167,20 @@ def test_outputs_are_checked_before_any_work(tmp_path, capsys):
     assert (tmp_path / "file").read_text() == "x"
 
 
+def test_a_chair_that_cannot_be_opened_leaves_nothing_behind(tmp_path, capsys):
+    """The device is opened for the first experiment: when that fails, no excite.json with no
+    runs is left in --out (a next excite would refuse the directory as not empty)."""
+    out = tmp_path / "new" / "excite"
+    code, _, err = _main(capsys, "excite", "--backend", "serial", "--port",
+                         str(tmp_path / "no-such-port"), "--out", str(out))
+    assert code == 2 and err.count("\n") == 1 and "no-such-port" in err, err
+    assert not out.exists()
+    out.mkdir(parents=True)
+    code, _, _ = _main(capsys, "excite", "--backend", "serial", "--port",
+                       str(tmp_path / "no-such-port"), "--out", str(out))
+    assert code == 2 and out.is_dir() and not any(out.iterdir())  # the user's directory stays
+
+
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143),
                                          (signal.SIGHUP, 129)])
 def test_a_signal_stops_the_chair_and_keeps_the_logs(tmp_path, sig, status):
