@@ -19,9 +19,11 @@ $(STAMP): pyproject.toml
 test: $(STAMP) lint
 	$(PY) -m pytest -q -m "not slow" tests
 
+# ruff, mypy on every package, and the layer contract (imports one way, no cycles)
 lint: $(STAMP) dev-tree
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	$(PY) -m pytest -q -p no:cacheprovider tests/test_layers.py
 
 # build/pkg/chairpilot: the installed package's tree as symlinks to this checkout's folders.
 # mypy reads it (it cannot follow the editable install's import hook), and a second checkout
