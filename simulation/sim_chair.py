@@ -118,7 +118,7 @@ class SimChair(BackendContext):
         if len(init_pose) != 3 or not all(math.isfinite(p) for p in init_pose):
             raise HardwareError(f"SimChair: pose must be three finite numbers (x [m], y [m], "
                                 f"theta [rad]), got {tuple(pose)!r}")
-        self._init_pose: tuple[float, float, float] = init_pose  # type: ignore[assignment]
+        self._init_pose: tuple[float, float, float] = init_pose
         self._init_ticks = (int(initial_ticks[0]), int(initial_ticks[1]))
         self.configured = False
         self.active = False
@@ -262,6 +262,19 @@ class SimChair(BackendContext):
             self._engage_brakes()
 
     # ------------------------------------------------------------------ physics
+
+    def release_brakes(self) -> None:
+        """Hand a braking chair back to its drive at the speed it has now (the drive model's
+        steady state at that speed): a controller that brakes at neutral but follows the next
+        command at once (the WHILL's). Nothing when not braking."""
+        if self._brake_vel is None:
+            return
+        p = self.sampled
+        n = p.A.shape[0]
+        dc = p.C @ np.linalg.solve(np.eye(n) - p.A, p.B)  # the steady-state gain G(0)
+        u_ss = np.linalg.lstsq(dc, np.asarray(self._brake_vel, dtype=float), rcond=None)[0]
+        self._x = np.linalg.solve(np.eye(n) - p.A, p.B @ u_ss)
+        self._brake_vel = None
 
     def _engage_brakes(self) -> None:
         if self._brake_vel is None:

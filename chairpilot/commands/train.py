@@ -1,6 +1,7 @@
 """``chairpilot train``: train NNC_v / NNC_w, design the PID pair, verify S9, write the artefact.
 
-Steps: load the design artefact (the runtime's validating loader); train the neural pair on the
+The work is in :mod:`chairpilot.workflow.design`. Steps: load the design artefact (the
+runtime's validating loader); train the neural pair on the
 nominal chair (:class:`chairpilot.design.control.training.NeuralTrainer`, progress bar); design both PID baselines
 (:func:`chairpilot.design.control.pid.design_pids`); evaluate every controller on the full 2x2 chair over the
 uncertainty family (:func:`chairpilot.design.control.evaluation.evaluate`); refuse (TrainingError, nothing written)
@@ -27,24 +28,20 @@ __all__ = ["command", "register", "acceptance_table"]
 
 def command(args) -> int:
     """Handler of ``chairpilot train [--design D] [--out D] [--seed N] [--method M]``."""
-    from chairpilot.runtime.artefact import dump_artefact, load_design
-
-    from chairpilot.design.control.acceptance import TRAINING_METHODS, train_design
-    from chairpilot.design.control.evaluation import format_table
-    from chairpilot.design.control.training import NeuralTrainer
+    from chairpilot.api import load_design
+    from chairpilot.workflow.design import evaluation_table, write_trained
 
     design = load_design(args.design)
     out = args.out or args.design
-    method = getattr(args, "method", "episode")
-    trainer = NeuralTrainer(seed=int(args.seed), **TRAINING_METHODS[method])
-    doc, res = train_design(design, seed=int(args.seed), trainer=trainer)
-    trained = dump_artefact(out, doc)
-    print(format_table(res))
+    trained, res = write_trained(design, out, seed=int(args.seed),
+                                 method=getattr(args, "method", "episode"))
+    print(evaluation_table(res))
     t = trained.provenance.training
+    pid = trained.pid.method if trained.pid is not None else "none"
     unit = "iterations" if t.get("method") == "episode" else "epochs"
     print(f"trained ({t.get('method', 'online')}, seed {t['seed']}) in {t['time_s']:.1f} s wall, "
           f"{t.get('cpu_s', float('nan')):.1f} s CPU ({t['epochs']} {unit}, converged: "
-          f"{t['converged']}); PID pair: {trained.pid.method}; wrote {out}")
+          f"{t['converged']}); PID pair: {pid}; wrote {out}")
     print(acceptance_table(res["acceptance"]))
     failure = trained.acceptance_failure()
     if failure is not None:

@@ -58,11 +58,12 @@ def test_excite_loads_neither_the_design_stage_nor_its_libraries():
         "import sys\n"
         "from chairpilot import cli\n"
         "from chairpilot.commands import identify\n"
+        "from chairpilot.workflow import excitation\n"
         "p = cli.build_parser()\n"
         "sub = next(a for a in p._actions if a.dest == 'command')\n"
         "h = sub.choices['excite'].get_default('handler')\n"
         "import chairpilot.runtime.excite, chairpilot.runtime.excitation, chairpilot.simulation.sim_chair, chairpilot.hw_io.serial_chair\n"
-        "identify._sim_backend\n"
+        "identify.command_excite, excitation._sim_backend\n"
         "bad = [n for n in ('casadi', 'cvxpy', 'scipy', 'control', 'matplotlib', 'design')\n"
         "       if n in sys.modules]\n"
         "bad += [n for n in sys.modules if n.startswith('chairpilot.design.')]\n"
@@ -164,6 +165,20 @@ def test_outputs_are_checked_before_any_work(tmp_path, capsys):
     code, _, err = _main(capsys, "excite", "--backend", "sim", "--out", str(tmp_path / "logs"))
     assert code == 2 and "excite_01.csv" in err and "symbolic link" in err
     assert (tmp_path / "file").read_text() == "x"
+
+
+def test_a_chair_that_cannot_be_opened_leaves_nothing_behind(tmp_path, capsys):
+    """The device is opened for the first experiment: when that fails, no excite.json with no
+    runs is left in --out (a next excite would refuse the directory as not empty)."""
+    out = tmp_path / "new" / "excite"
+    code, _, err = _main(capsys, "excite", "--backend", "serial", "--port",
+                         str(tmp_path / "no-such-port"), "--out", str(out))
+    assert code == 2 and err.count("\n") == 1 and "no-such-port" in err, err
+    assert not out.exists()
+    out.mkdir(parents=True)
+    code, _, _ = _main(capsys, "excite", "--backend", "serial", "--port",
+                       str(tmp_path / "no-such-port"), "--out", str(out))
+    assert code == 2 and out.is_dir() and not any(out.iterdir())  # the user's directory stays
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143),
