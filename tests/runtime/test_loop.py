@@ -258,7 +258,7 @@ def _soak(paper_model, design, seconds):
     n_max = int(seconds / TS) + 100
     wall = np.full(n_max, np.nan)  # wall time [s] of every record while tracking (preallocated:
     marks = []  # the probe itself must not allocate per period)
-    perf = time.perf_counter
+    perf = time.process_time  # CPU time per period: a loaded machine does not stretch it
     tracemalloc.start()
 
     def probe(rec):
