@@ -119,6 +119,9 @@ class MonitorConfig:
     _box: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
     _radius: float = field(init=False, repr=False, compare=False)
     _keep: float = field(init=False, repr=False, compare=False)
+    # (half length, half width) x 1024, the footprint's centre: the sweep's constants
+    _half: np.ndarray = field(init=False, repr=False, compare=False)
+    _centre: complex = field(init=False, repr=False, compare=False)
 
     @property
     def keep_radius(self) -> float:
@@ -139,6 +142,11 @@ class MonitorConfig:
         fp = self.footprint
         box = (-fp.axle_from_rear, fp.length - fp.axle_from_rear, -fp.width / 2, fp.width / 2)
         object.__setattr__(self, "_box", box)
+        half = np.tile([0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])], 1024)
+        half.flags.writeable = False
+        object.__setattr__(self, "_half", half)
+        object.__setattr__(self, "_centre", complex(0.5 * (box[0] + box[1]),
+                                                    0.5 * (box[2] + box[3])))
         radius = math.hypot(max(-box[0], box[1]), box[3])
         object.__setattr__(self, "_radius", radius)
         # the longest horizon at full speed (braking from v_max after the latency, or the
@@ -173,11 +181,16 @@ class Scan(NamedTuple):
 
 class MonitorState(NamedTuple):
     """The last scan's points in the odometry frame (X, Y arrays) and its time [s] (None: no
-    scan yet)."""
+    scan yet); ``R``: each point's distance [m] from ``at``, the axle's position (odometry) when
+    the scan was stored, ascending (the points are stored in that order: a step takes the
+    prefix it can reach with one search)."""
 
     t: float | None = None
     X: np.ndarray = np.zeros(0)
     Y: np.ndarray = np.zeros(0)
+    R: np.ndarray = np.zeros(0)
+    at: tuple[float, float] = (0.0, 0.0)
+    Z: np.ndarray = np.zeros(0, dtype=complex)  # X + iY (a step works on complex numbers)
 
 
 class MonitorOutput(NamedTuple):
@@ -212,7 +225,26 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     py = scan.origin[1] + r * np.sin(a)
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    return MonitorState(t=float(scan.t), X=x + c * px - s * py, Y=y + s * px + c * py)
+    X, Y = x + c * px - s * py, y + s * px + c * py
+    d = np.hypot(X - x, Y - y)
+    order = np.argsort(d, kind="stable")
+    Z = np.empty(order.size, dtype=complex)
+    Z.real, Z.imag = X[order], Y[order]
+    return MonitorState(t=float(scan.t), X=Z.real, Y=Z.imag, R=d[order],
+                        at=(float(x), float(y)), Z=Z)
+
+
+def _nearby(state: MonitorState, pose: tuple[float, float, float], bound: float) -> np.ndarray:
+    """The stored points that can be within ``bound`` [m] of the axle, in the chair's frame at
+    ``pose`` (complex, x + iy): a point farther than bound + the axle's travel since the scan
+    from where the axle was then is farther than bound now (the triangle inequality; 1 um of
+    slack for the rounding)."""
+    x, y, th = pose
+    ax, ay = state.at
+    n = int(np.searchsorted(state.R, bound + math.hypot(x - ax, y - ay) + 1e-6, side="right"))
+    if n == 0:
+        return state.Z[:0]
+    return (state.Z[:n] - complex(x, y)) * complex(math.cos(th), -math.sin(th))
 
 
 def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -243,9 +275,6 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     v_now = v_now if math.isfinite(v_now) else 0.0
     w_now = w_now if math.isfinite(w_now) else 0.0
     x, y, th = pose
-    c, s = math.cos(th), math.sin(th)
-    dx, dy = state.X - x, state.Y - y
-    px, py = c * dx + s * dy, c * dy - s * dx
     # the horizon (in seconds of the full command) covers the time to collision, and the
     # braking at the full command or from the chair's current motion along this arc
     rate = min(config.a_dec / abs(v) if v else math.inf,
@@ -255,18 +284,13 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     now = (max(math.copysign(v_now, v) if v else abs(v_now), 0.0) + r * abs(w_now)) / (
         abs(v) + r * abs(w))
     horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
-    lane = _in_lane(config, px, py, v)
-    near = _reachable(config, px, py, v, w, horizon) | lane
-    if not near.any():
+    if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    found = _candidates(config, state, pose, v, _region(config, v, w, horizon))
+    if found is None:
         return v, w, _PASS
-    px, py, lane = px[near], py[near], lane[near]
-    c0 = footprint_clearance(config, px, py)
-    own = c0 < 0.0  # the chair itself
-    if own.all():
-        return v, w, _PASS
-    if own.any():
-        px, py, c0, lane = px[~own], py[~own], c0[~own], lane[~own]
-    t_c, closer = _time_to_contact(config, px, py, c0, v, w, horizon, lane)
+    pz, c0, lane = found
+    t_c, closer = _contact(config, pz, c0, v, w, horizon, lane)
     scale = 1.0
     action = Action.NONE
     if closer:
@@ -301,40 +325,82 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
     lat = config.latency_s
     brake = lat + 0.5 / rate  # seconds of the current motion until at rest
     x, y, th = pose
-    c, s = math.cos(th), math.sin(th)
-    dx, dy = state.X - x, state.Y - y
-    px, py = c * dx + s * dy, c * dy - s * dx
-    near = _reachable(config, px, py, v_now, w_now, brake)
-    if not near.any():
+    pz = _nearby(state, pose, (region := _region(config, v_now, w_now, brake))[-1])
+    if pz.size == 0:
         return False
-    px, py = px[near], py[near]
-    c0 = footprint_clearance(config, px, py)
+    pz = pz[_in_region(region, pz)]
+    if pz.size == 0:
+        return False
+    c0 = _clearance(config, pz)
     keep = c0 >= 0.0
     if not keep.any():
         return False
-    t_now, _ = _time_to_contact(config, px[keep], py[keep], c0[keep], v_now, w_now, brake,
-                                np.zeros(int(keep.sum()), dtype=bool))
+    t_now, _ = _contact(config, pz[keep], c0[keep], v_now, w_now, brake, None)
     return t_now < brake
+
+
+def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                v: float, region: _Region) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The points that matter to the command (in the region or the slowdown lane, outside the
+    footprint) in the chair frame (complex), their clearance [m], and which are in the lane;
+    None when there is none."""
+    m, s = config.stop_margin, config.slowdown_margin
+    pz = _nearby(state, pose, max(region[-1], config._radius + s + m))  # (the lane's reach)
+    if pz.size == 0:
+        return None
+    x0, x1, _, y1 = config._box
+    if region[0] == "band":  # the lane joins the band: one test for both
+        lo, hi = (region[1], max(region[2], x1 + s)) if v > 0 else (min(region[1], x0 - s),
+                                                                   region[2])
+        px, py = pz.real, pz.imag
+        near = (np.abs(py) <= region[3]) & (px >= lo) & (px <= hi)
+        lane = None
+    else:
+        lane = _in_lane(config, pz, v)
+        near = _in_region(region, pz)
+        near |= lane
+    pz = pz[near]
+    if pz.size == 0:
+        return None
+    c0 = _clearance(config, pz)
+    keep = c0 >= 0.0  # (inside: the chair itself)
+    if not keep.all():
+        if not keep.any():
+            return None
+        pz, c0 = pz[keep], c0[keep]
+        near[near] = keep
+    return pz, c0, _in_lane(config, pz, v) if lane is None else lane[near]
 
 
 def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,
                horizon: float) -> np.ndarray:
     """The points the footprint grown by the stop margin can come near within the horizon (a
     cheap superset: a band for a straight line, an annulus about the turning centre)."""
+    return _in_region(_region(config, v, w, horizon), px + 1j * py)
+
+
+# the region of :func:`_reachable`, as numbers: ("band", lo, hi, half-width, bound), ("ring", R,
+# r_in^2, r_out^2, bound) or ("sector", R, r_in^2, r_out^2, start, width, bound); ``bound``
+# [m]: no point of the region is farther from the chair's origin
+_Region = tuple
+
+
+def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Region:
+    """What :func:`_reachable` keeps for the command (v, w) over the horizon (no arrays)."""
     m = config.stop_margin
     x0, x1, y0, y1 = config._box
     reach = abs(v) * horizon
     if abs(v) > 1e3 * abs(w):  # (nearly) straight
         lo, hi = (x0 - m, x1 + m + reach) if v > 0 else (x0 - m - reach, x1 + m)
-        return (np.abs(py) <= y1 + config.stop_margin) & (px >= lo) & (px <= hi)
+        # (the band's farthest corner, within the footprint's reach + the travel + 2 margins)
+        return ("band", lo, hi, y1 + config.stop_margin, config._radius + reach + 2.0 * m)
     R = v / w  # the turning centre (0, R)
     corners = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
     r_out = max(math.hypot(cx, cy - R) for cx, cy in corners) + m
     r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
-    d2 = px * px + (py - R) * (py - R)
-    ring = (d2 <= r_out * r_out) & (d2 >= r_in * r_in)
     if abs(R) <= y1 + m:
-        return ring  # the turning centre is in the grown footprint: it sweeps every angle
+        # the turning centre is in the grown footprint: it sweeps every angle
+        return ("ring", R, r_in * r_in, r_out * r_out, _ring_bound(R, r_in, r_out, math.pi))
     # the sector the grown footprint sweeps about the turning centre: its own angular extent
     # (from its corners, relative to the chair's origin), widened by the turn w * horizon
     a0 = math.atan2(-R, 0.0)
@@ -346,54 +412,114 @@ def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, 
     else:
         lo += w * horizon
     if hi - lo >= 2 * math.pi:
+        return ("ring", R, r_in * r_in, r_out * r_out, _ring_bound(R, r_in, r_out, math.pi))
+    # (an angle in [lo, hi] from the origin's direction is at most max(|lo|, |hi|) from it)
+    return ("sector", R, r_in * r_in, r_out * r_out, a0 + lo, hi - lo,
+            _ring_bound(R, r_in, r_out, min(max(abs(lo), abs(hi)), math.pi)))
+
+
+def _ring_bound(R: float, r_in: float, r_out: float, phi: float) -> float:
+    """[m] the farthest a point at r_in..r_out from the turning centre (0, R), at most ``phi``
+    (<= pi) from the direction to the chair's origin, can be from the origin (the distance
+    grows with the angle, and is convex in the radius: the largest at an end)."""
+    c = math.cos(phi)
+    return max(math.sqrt(max(rho * rho + R * R - 2.0 * rho * abs(R) * c, 0.0))
+               for rho in (r_in, r_out)) + 1e-9
+
+
+def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
+    """The points of the chair frame (complex) in the region of :func:`_region`."""
+    if region[0] == "band":
+        _, lo, hi, half, _ = region
+        px = pz.real
+        return (np.abs(pz.imag) <= half) & (px >= lo) & (px <= hi)
+    u = pz - complex(0.0, region[1])  # (about the turning centre)
+    d2 = u.real * u.real
+    d2 += u.imag * u.imag
+    ring = (d2 <= region[3]) & (d2 >= region[2])
+    if region[0] == "ring":
         return ring
-    d = np.mod(np.arctan2(py - R, px) - (a0 + lo), 2 * math.pi)
-    return ring & (d <= hi - lo)
+    d = np.angle(u)
+    d -= region[4]
+    return ring & (np.mod(d, 2 * math.pi, out=d) <= region[5])
 
 
-def _in_lane(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float) -> np.ndarray:
-    """The points in the slowdown zone: the lane ahead when v > 0, behind when v < 0."""
+def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
+    """The points (complex, chair frame) in the slowdown zone: the lane ahead when v > 0,
+    behind when v < 0."""
     x0, x1, _, y1 = config._box
-    lane = np.abs(py) <= y1 + config.stop_margin
+    if v == 0.0:
+        return np.zeros(pz.shape, dtype=bool)
+    px = pz.real
+    lane = np.abs(pz.imag) <= y1 + config.stop_margin
     if v > 0.0:
         return lane & (px > x1) & (px <= x1 + config.slowdown_margin)
-    if v < 0.0:
-        return lane & (px < x0) & (px >= x0 - config.slowdown_margin)
-    return np.zeros(px.shape, dtype=bool)
+    return lane & (px < x0) & (px >= x0 - config.slowdown_margin)
+
+
+def _clearance(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
+    """:func:`footprint_clearance` of complex points."""
+    x0, x1, y0, y1 = config._box
+    px, py = pz.real, pz.imag
+    dx = np.maximum(x0 - px, px - x1)
+    dy = np.maximum(y0 - py, py - y1)
+    out = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    return out + np.minimum(np.maximum(dx, dy), 0.0)
 
 
 def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: np.ndarray,
                      v: float, w: float, horizon: float, slow: np.ndarray
                      ) -> tuple[float, bool]:
+    """:func:`_contact` of points given by their coordinates."""
+    return _contact(config, px + 1j * py, c0, v, w, horizon, slow)
+
+
+def _contact(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray, v: float, w: float,
+             horizon: float, slow: np.ndarray | None) -> tuple[float, bool]:
     """(t_c, closer): the last sampled time [s] before the footprint, moving along the arc of
-    (v, w), brings a point into the stop zone (or, for a point already in it, closer than now);
-    the horizon when none. ``closer``: some point of ``slow`` (the slowdown zone) gets
-    closer."""
+    (v, w), brings a point (complex, chair frame) into the stop zone (or, for a point already
+    in it, closer than now); the horizon when none. ``closer``: some point of ``slow`` (the
+    slowdown zone) gets closer."""
     n = max(1, math.ceil(max(abs(v) * horizon / config.step_m,
                              abs(w) * horizon / config.step_rad)))
-    tk = np.linspace(horizon / n, horizon, n)[:, None]  # (K, 1)
-    th = w * tk
-    if abs(w) > 1e-9:
-        xk, yk = v / w * np.sin(th), v / w * (1.0 - np.cos(th))
-    else:
-        xk, yk = v * tk, np.zeros_like(tk)
-    ck, sk = np.cos(th), np.sin(th)
-    ox, oy = ck * xk + sk * yk, ck * yk - sk * xk  # the chair's origin in its later frames
-    x0, x1, y0, y1 = config._box
-    # the points in the chair's frame at each sampled time; their squared distance outside
-    # the footprint (0 inside), compared with the squared threshold
-    qx = ck * px + sk * py - ox
-    qy = ck * py - sk * px - oy
-    dx = np.maximum(np.maximum(x0 - qx, qx - x1), 0.0)
-    dy = np.maximum(np.maximum(y0 - qy, qy - y1), 0.0)
-    d2 = dx * dx + dy * dy
+    tk = _samples(horizon, n)
+    # the rotation into the chair's later frames (e = exp(-i w t)), and the chair's origin there
+    # (o = i v/w (e - 1) on an arc, e v t straight) plus the footprint's centre: q = e p - o is
+    # a point's offset from the footprint's centre in the later frames
+    e: np.ndarray = np.exp(tk * complex(0.0, -w))
+    o: np.ndarray = (e - 1.0) * complex(0.0, v / w) if abs(w) > 1e-9 else e * (v * tk)
+    o = o + config._centre
+    q = np.multiply.outer(e, pz)
+    q -= o[:, None]
+    # their squared distance outside the footprint (0 inside), against the squared threshold
+    a = np.abs(q.view(float))  # (K, 2N): |x|, |y| of each point
+    half = config._half  # (half length, half width) repeated
+    a -= half[:a.shape[1]] if a.shape[1] <= half.size else np.resize(half, a.shape[1])
+    np.maximum(a, 0.0, out=a)
+    a *= a
+    d2 = a[:, 0::2] + a[:, 1::2]  # (K, N)
     threshold = np.maximum(np.minimum(config.stop_margin, c0 - 1e-3), 1e-4)
     contact = (d2 < threshold * threshold).any(axis=1)
     closer = False
-    if slow.any():
+    if slow is not None and slow.any():
         c = c0[slow] - 1e-3
         closer = bool((d2[:, slow] < c * c).any())
     if not contact.any():
         return horizon, closer
     k = int(np.argmax(contact))
-    return (0.0 if k == 0 else float(tk[k - 1, 0])), closer
+    return (0.0 if k == 0 else float(tk[k - 1])), closer
+
+
+_STEPS = np.arange(4096.0)
+
+
+def _samples(horizon: float, n: int) -> np.ndarray:
+    """``np.linspace(horizon / n, horizon, n)``, the same numbers without its overhead."""
+    start = horizon / n
+    if n == 1:
+        return np.array([start])
+    y = _STEPS[:n] * ((horizon - start) / (n - 1)) if n <= _STEPS.size else (
+        np.arange(n, dtype=float) * ((horizon - start) / (n - 1)))
+    y += start
+    y[-1] = horizon
+    return y

@@ -4,12 +4,14 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from chairpilot.runtime.collision import (Action, MonitorConfig, Scan, footprint_clearance, monitor_config,
                                monitor_init, monitor_observe, monitor_step)
 from chairpilot.runtime.model import load_model
+
+import collision_oracle as oracle  # the monitor before its per-step cost was cut
 
 ANGLES = np.radians(np.arange(360.0))
 ORIGIN = (0.0, 0.0, 0.0)
@@ -136,7 +138,10 @@ def test_the_command_is_never_increased(points, v, w, theta):
     st_ = monitor_observe(cfg, monitor_init(), scan, pose)
     kept = [p for p, (x, y) in zip(world, points)
             if 0.05 <= math.hypot(x, y) <= min(8.0, cfg.keep_radius)]
-    assert np.allclose(np.c_[st_.X, st_.Y], np.reshape(kept, (-1, 2)))
+    # (stored nearest first: compare as sets of points)
+    got, want = np.c_[st_.X, st_.Y], np.reshape(kept, (-1, 2))
+    assert np.allclose(got[np.lexsort(got.round(6).T)], want[np.lexsort(want.round(6).T)])
+    assert np.all(np.diff(st_.R) >= 0.0)
     vo, wo, out = monitor_step(cfg, st_, pose, v, w, t=0.0)
     assert 0.0 <= out.scale <= 1.0
     assert abs(vo) <= abs(v) and abs(wo) <= abs(w)
@@ -195,3 +200,65 @@ def test_the_current_motion_counts_when_the_command_swings_away(cfg):
     # slowly on the same straight line, far enough to brake: the command passes
     v, w, out = monitor_step(cfg, st_, ORIGIN, 0.1, 1.5, t=0.0, v_now=0.2, w_now=0.0)
     assert v > 0.0
+
+
+_coord = st.floats(-3.0, 3.0)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.tuples(_coord, _coord), min_size=1, max_size=80),
+       st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi)),
+       st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
+       st.floats(-1.2, 1.2), st.floats(-1.5, 1.5), st.floats(-1.2, 1.2), st.floats(-1.5, 1.5),
+       st.sampled_from([0.0, 1e-4, 0.01, 0.3]), st.floats(0.0, 0.25))
+def test_the_decisions_are_those_of_the_old_monitor(points, at, moved, v, w, v_now, w_now,
+                                                     w_small, t):
+    """On random scans, poses since the scan, commands and current motions, the monitor decides
+    exactly as before its cost was cut: the same action, factor, clearance and time to
+    collision (the old implementation, kept in collision_oracle.py, is the oracle)."""
+    cfg = monitor_config(load_model().limits)
+    w = math.copysign(w_small, w) if w_small else w  # (also nearly straight arcs)
+    # (a vanishing command on a moving chair overflowed the old monitor's horizon: see below)
+    assume(v == 0.0 and w == 0.0 or abs(v) + abs(w) > 1e-100)
+    scan = _points_scan(points)
+    new_state = monitor_observe(cfg, monitor_init(), scan, at)
+    old_cfg = _oracle_config(cfg)
+    old_state = oracle.monitor_observe(old_cfg, oracle.monitor_init(), scan, at)
+    pose = (at[0] + moved[0], at[1] + moved[1], at[2] + moved[2])
+    new = monitor_step(cfg, new_state, pose, v, w, t=t, v_now=v_now, w_now=w_now)
+    old = oracle.monitor_step(old_cfg, old_state, pose, v, w, t=t, v_now=v_now, w_now=w_now)
+    assert new[:2] == old[:2]
+    assert (new[2].action.value, new[2].scale) == (old[2].action.value, old[2].scale)
+    assert _same(new[2].ttc, old[2].ttc)
+    # (the clearance is logged: the same to the rounding of the complex products)
+    assert _same(new[2].clearance, old[2].clearance) or new[2].clearance == pytest.approx(
+        old[2].clearance, rel=0.0, abs=1e-12)
+
+
+def _same(a, b):
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _oracle_config(cfg):
+    return oracle.MonitorConfig(**{f: getattr(cfg, f) for f in (
+        "footprint", "stop_margin", "slowdown_margin", "slowdown_scale", "ttc_s", "a_dec",
+        "alpha_dec", "latency_s", "step_m", "step_rad", "range_min", "range_max",
+        "scan_timeout_s", "v_max", "w_max")})
+
+
+def test_the_oracle_comparison_can_fail(cfg):
+    """The comparison above sees a change: a longer time to collision decides otherwise."""
+    scan = _wall_scan(1.4)
+    old_cfg = _oracle_config(monitor_config(load_model().limits, ttc_s=2.0))
+    old = oracle.monitor_step(old_cfg, oracle.monitor_observe(old_cfg, oracle.monitor_init(),
+                                                              scan, ORIGIN), ORIGIN, 0.8, 0.0,
+                              t=0.0)
+    new = _step(cfg, scan, 0.8, 0.0)
+    assert new[2].scale != old[2].scale
+
+
+def test_a_vanishing_command_on_a_moving_chair_stops(cfg):
+    """A turn rate of 1e-278 while the chair turns: the horizon overflows; a stop, no error."""
+    st_ = monitor_observe(cfg, monitor_init(), _points_scan([[0.0, 0.5]]), ORIGIN)
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 8.9e-278, t=0.0, w_now=1.0)
+    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
