@@ -4,8 +4,9 @@ Every source gives, once per period, a :class:`UserInput`: the deflection (x for
 both in [-1, 1], after the deadzone), whether it is **neutral** (within the deadzone: S6's
 neutral input comes from here, S15) and whether the device is still **present** (a device that
 disappears stops the chair). The pure part is :func:`shape`: the deadzone, and the rule that a
-stream silent for more than ``silence_s`` (0.2 s) is neutral. The sources are the imperative
-shell (non-blocking reads, never waiting for the device):
+stream (CSV, the WHILL's data sets) silent for more than ``silence_s`` (0.2 s) is neutral -- not
+an evdev device, which reports changes only (its silence is a stick held still). The sources are
+the imperative shell (non-blocking reads, never waiting for the device):
 
 * :class:`EvdevJoystick` -- ``--input joystick:/dev/input/eventN``: ``struct input_event``
   records (``llHHi``: time, type, code, value) read with ``os.read`` in non-blocking mode from
@@ -14,8 +15,13 @@ shell (non-blocking reads, never waiting for the device):
   which evdev reports as negative ABS_Y, is forward), ``y_axis`` (default ``"-ABS_X"``: left),
   ``scale`` (the raw value of a full deflection, default 32767), ``deadzone`` (default 0.1 of
   full deflection, radial). evdev reports changes only: a held stick sends nothing, so the
-  position holds while the device is there; ``ENODEV`` (unplugged) or an end of file (a pipe
-  whose writer went away) is a device that disappeared.
+  last reported position (the device's state) holds while the device is there, however long
+  it is silent; ``ENODEV`` (unplugged), any other read error, or an end of file (a pipe whose
+  writer went away) is a device that disappeared. The state is read from the device
+  (``EVIOCGABS``) at opening (a stick already held) and after ``SYN_DROPPED`` (the kernel's
+  buffer overflowed: changes were lost); where it cannot be read (a pipe), a lost change makes
+  the position neutral until the axis reports again -- a release that was dropped never leaves
+  the chair driving.
 * :class:`CsvInput` -- ``--input csv:FILE``: rows ``t,x,y`` (t [s] of loop time from the start
   of the run, non-decreasing; x, y in [-1, 1]); the newest row not later than the loop time is
   the input; the gaps between rows longer than 0.2 s, and the time after the last row, are
@@ -38,11 +44,14 @@ True
 (1.0, False)
 >>> shape(cfg, InputSample(t=0.0, x=1.0, y=0.0), t=0.3, present=True).neutral  # silent
 True
+>>> shape(cfg, InputSample(t=0.0, x=1.0, y=0.0), t=3.0, present=True, held=True).x  # evdev
+1.0
 """
 
 from __future__ import annotations
 
 import errno
+import fcntl
 import math
 import os
 import stat
@@ -55,12 +64,20 @@ from typing import Any, NamedTuple, Protocol
 from .errors import ChairpilotError, ModelError
 
 __all__ = ["InputConfig", "InputSample", "UserInput", "InputSource", "ABS_CODES", "EVENT",
-           "EV_ABS", "shape", "input_config", "input_config_from_file", "EvdevJoystick",
+           "EV_ABS", "SYN_DROPPED", "eviocgabs", "shape", "input_config", "input_config_from_file", "EvdevJoystick",
            "CsvInput", "WhillJoystick", "open_input", "NO_INPUT"]
 
 #: ``struct input_event`` on Linux: struct timeval (two longs), type, code (u16), value (s32)
 EVENT = struct.Struct("llHHi")
 EV_SYN, EV_KEY, EV_ABS = 0, 1, 3
+SYN_REPORT, SYN_DROPPED = 0, 3
+#: ``struct input_absinfo``: value, minimum, maximum, fuzz, flat, resolution (s32 each)
+ABSINFO = struct.Struct("6i")
+
+
+def eviocgabs(code: int) -> int:
+    """The ioctl request ``EVIOCGABS(code)``: _IOR('E', 0x40 + code, struct input_absinfo)."""
+    return (2 << 30) | (ABSINFO.size << 16) | (ord("E") << 8) | (0x40 + code)
 ABS_CODES = {"ABS_X": 0, "ABS_Y": 1, "ABS_Z": 2, "ABS_RX": 3, "ABS_RY": 4, "ABS_RZ": 5,
              "ABS_THROTTLE": 6, "ABS_RUDDER": 7, "ABS_WHEEL": 8, "ABS_GAS": 9, "ABS_BRAKE": 10,
              "ABS_HAT0X": 16, "ABS_HAT0Y": 17}
@@ -109,17 +126,20 @@ NO_INPUT = UserInput()  # the loop without an input device: neutral, as before
 
 
 def shape(config: InputConfig, sample: InputSample | None, *, t: float, present: bool,
-          gone: str = "") -> UserInput:
+          gone: str = "", held: bool = False) -> UserInput:
     """The :class:`UserInput` of the newest sample at loop time ``t`` [s] (pure).
 
-    Absent device: zero, not neutral, not present. No sample, a sample older than
-    ``silence_s``, or a non-finite one: zero and neutral. Otherwise the radial deadzone: within
-    it zero and neutral; beyond, the deflection rescaled so that the deadzone's edge is 0 and
-    full deflection is 1 (clipped to the unit circle).
+    Absent device: zero, not neutral, not present. No sample, a non-finite one, or -- for a
+    stream (``held`` False: every sample is a message, and messages stopped) -- a sample older
+    than ``silence_s``: zero and neutral. ``held``: the sample is the device's state, which it
+    reports only when it changes (evdev): its age does not matter, a stick held deflected stays
+    deflected while the device is there. Otherwise the radial deadzone: within it zero and
+    neutral; beyond, the deflection rescaled so that the deadzone's edge is 0 and full
+    deflection is 1 (clipped to the unit circle).
     """
     if not present:
         return UserInput(0.0, 0.0, False, False, gone or "the input device disappeared")
-    if sample is None or t - sample.t > config.silence_s:
+    if sample is None or (not held and t - sample.t > config.silence_s):
         return NO_INPUT
     x, y = float(sample.x), float(sample.y)
     if not (math.isfinite(x) and math.isfinite(y)):
@@ -199,8 +219,11 @@ class EvdevJoystick:
         self._raw = [0.0, 0.0]
         self._buf = b""
         self._t: float | None = None
+        self._dropped = False  # after SYN_DROPPED, until the next SYN_REPORT
         self.gone = ""
         self.events = 0
+        if self._state():
+            self._t = 0.0  # the device's state at opening: a stick already held counts
 
     def poll(self, t: float) -> UserInput:
         """Read every record available now (never blocks) and shape the position."""
@@ -211,9 +234,9 @@ class EvdevJoystick:
         (_, sx), (_, sy) = self._codes
         s = self.config.scale
         sample = None if self._t is None else InputSample(
-            t, max(-1.0, min(1.0, sx * self._raw[0] / s)),
+            self._t, max(-1.0, min(1.0, sx * self._raw[0] / s)),
             max(-1.0, min(1.0, sy * self._raw[1] / s)))
-        return shape(self.config, sample, t=t, present=True)
+        return shape(self.config, sample, t=t, present=True, held=True)
 
     def _drain(self, t: float) -> None:
         assert self._fd is not None
@@ -237,13 +260,37 @@ class EvdevJoystick:
             self._buf = self._buf[n:]
 
     def _event(self, typ: int, code: int, value: int, t: float) -> None:
-        if typ != EV_ABS:
+        if typ == EV_SYN and code == SYN_DROPPED:
+            # changes were lost: the position is unknown (neutral) until the state is read
+            # again, and the events up to the next report are an incomplete frame
+            self._dropped = True
+            self._raw = [0.0, 0.0]
+            return
+        if typ == EV_SYN and code == SYN_REPORT and self._dropped:
+            self._dropped = False
+            self._state()
+            return
+        if typ != EV_ABS or self._dropped:
             return
         self.events += 1
         for i, (c, _) in enumerate(self._codes):
             if code == c:
                 self._raw[i] = float(value)
                 self._t = t
+
+    def _state(self) -> bool:
+        """Read the axes' current values from the device (EVIOCGABS); False where it cannot
+        be (not an evdev device: a pipe, a pty, a file)."""
+        assert self._fd is not None
+        raw = []
+        for code, _ in self._codes:
+            try:
+                info = fcntl.ioctl(self._fd, eviocgabs(code), bytes(ABSINFO.size))
+            except OSError:
+                return False
+            raw.append(float(ABSINFO.unpack(info)[0]))
+        self._raw = raw
+        return True
 
     def _lost(self, why: str) -> None:
         self.gone = why

@@ -7,8 +7,10 @@ import struct
 import pytest
 
 from chairpilot.runtime.errors import ChairpilotError, ModelError
-from chairpilot.runtime.userinput import (EV_ABS, EVENT, CsvInput, EvdevJoystick, InputConfig, InputSample,
-                               WhillJoystick, input_config, open_input, shape)
+from chairpilot.runtime import userinput
+from chairpilot.runtime.userinput import (EV_ABS, EVENT, SYN_DROPPED, CsvInput, EvdevJoystick,
+                                          InputConfig, InputSample, WhillJoystick, eviocgabs,
+                                          input_config, open_input, shape)
 
 CFG = InputConfig()
 
@@ -167,3 +169,101 @@ def test_the_model_file_checks_its_input_section(tmp_path):
     bad.write_text('[input]\ndeadzone = 2\n')
     with pytest.raises(ModelError, match=r"bad.toml: \[input\] deadzone = 2 is outside"):
         load_model(bad, require_plant=False)
+
+
+def _pipe_joystick():
+    r, w = os.pipe()
+    return r, w, EvdevJoystick(f"/proc/self/fd/{r}", CFG)
+
+
+def test_a_held_evdev_stick_stays_deflected_however_long_it_is_silent():
+    """evdev reports changes only: the last reported position is the device's state."""
+    r, w, joy = _pipe_joystick()
+    os.write(w, _ev(1, -32767) + _syn())  # pushed fully forward, then held: nothing more
+    assert joy.poll(0.02).x == pytest.approx(1.0)
+    for t in (0.3, 1.0, 60.0):  # far beyond the 0.2 s of a stream's silence
+        u = joy.poll(t)
+        assert (u.x, u.neutral, u.present) == (pytest.approx(1.0), False, True)
+    os.write(w, _ev(1, 0) + _syn())  # released
+    assert joy.poll(60.02).neutral and joy.poll(120.0).neutral
+    os.close(w)  # the device goes away (end of stream): not neutral, gone
+    u = joy.poll(120.02)
+    assert (u.present, u.neutral, u.x) == (False, False, 0.0) and "end of stream" in u.gone
+    os.close(r)
+
+
+def test_streams_still_go_neutral_when_silent():
+    """Only evdev holds: a stream's sample (held=False) older than 0.2 s is neutral."""
+    s = InputSample(0.0, 1.0, 0.0)
+    assert shape(CFG, s, t=5.0, present=True).neutral
+    assert not shape(CFG, s, t=5.0, present=True, held=True).neutral
+    assert not shape(CFG, s, t=5.0, present=False, held=True).present
+
+
+def test_a_held_stick_on_a_pty_until_the_device_fails():
+    """A pty of packed events: the deflection holds while silent; a read error (the other end
+    closed: EIO) is a device that disappeared."""
+    import time
+    import tty
+
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    joy = EvdevJoystick(os.ttyname(slave), CFG)
+    os.write(master, _ev(0, -32767) + _syn())  # full right, held
+    for _ in range(50):  # the pty delivers asynchronously
+        u = joy.poll(0.0)
+        if not u.neutral:
+            break
+        time.sleep(0.01)
+    assert u.y == pytest.approx(1.0) or u.y == pytest.approx(-1.0)
+    assert joy.poll(10.0).y == u.y and not joy.poll(10.0).neutral
+    os.close(master)
+    for _ in range(50):
+        gone = joy.poll(10.02)
+        if not gone.present:
+            break
+        time.sleep(0.01)
+    assert not gone.present and "disappeared" in gone.gone and not gone.neutral
+    joy.close()
+    os.close(slave)
+
+
+def test_lost_changes_make_the_position_neutral_until_the_axis_reports_again():
+    """SYN_DROPPED (the kernel's buffer overflowed) where the state cannot be read back (a
+    pipe): a release that was lost must not leave the chair driving."""
+    r, w, joy = _pipe_joystick()
+    os.write(w, _ev(1, -32767) + _syn())
+    assert joy.poll(0.0).x == pytest.approx(1.0)
+    os.write(w, EVENT.pack(0, 0, 0, SYN_DROPPED, 0) + _ev(1, -32767))
+    assert joy.poll(0.02).neutral  # dropped, and the frame's rest is incomplete: ignored
+    os.write(w, _syn())
+    assert joy.poll(0.04).neutral  # still unknown: neutral
+    os.write(w, _ev(1, -16384) + _syn())
+    assert joy.poll(0.06).x > 0.4  # the axis reported again
+    os.close(w)
+    os.close(r)
+
+
+def test_the_state_is_read_from_the_device_at_opening_and_after_a_drop(monkeypatch, tmp_path):
+    """On an evdev device EVIOCGABS gives the axes' values: a stick already held when the run
+    starts counts, and after SYN_DROPPED the position is read back."""
+    assert eviocgabs(0) == 0x80184540  # linux/input.h: _IOR('E', 0x40 + abs, input_absinfo)
+    state = {0: 0, 1: -32767}  # ABS_X, ABS_Y of the (fake) device
+
+    def ioctl(fd, request, arg):
+        code = request & 0xFF
+        assert request == eviocgabs(code - 0x40) and len(arg) == userinput.ABSINFO.size
+        return userinput.ABSINFO.pack(state[code - 0x40], -32768, 32767, 16, 128, 0)
+
+    monkeypatch.setattr(userinput.fcntl, "ioctl", ioctl)
+    r, w = os.pipe()
+    joy = EvdevJoystick(f"/proc/self/fd/{r}", CFG)
+    assert joy.poll(0.0).x == pytest.approx(1.0)  # held before the first event
+    state[1] = 0  # released while the events were lost
+    os.write(w, EVENT.pack(0, 0, 0, SYN_DROPPED, 0) + _syn())
+    assert joy.poll(0.02).neutral
+    state[0] = 32767  # pushed right while lost
+    os.write(w, EVENT.pack(0, 0, 0, SYN_DROPPED, 0) + _syn())
+    assert joy.poll(0.04).y == pytest.approx(-1.0)
+    os.close(w)
+    os.close(r)
