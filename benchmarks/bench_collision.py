@@ -3,8 +3,10 @@
 1. Cost: :func:`chairpilot.runtime.collision.monitor_step` (every period) and
    :func:`chairpilot.runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
    random room, for typical commands (straight, an arc, a turn on the spot, a fast arc near a
-   box), median and p99 over repeated calls; the one-numpy-operation cost on 360 floats is
-   printed beside them (the machine's yardstick). Then the loop's Python step
+   box), median and p99 over repeated calls, and the CPU time per call beside that of the
+   previous implementation (tests/runtime/collision_oracle.py), measured alternately so that a
+   busy machine weighs on both alike; the one-numpy-operation cost on 360 floats is printed
+   with them (the machine's yardstick). Then the loop's Python step
    (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
    median per period: the cost the monitor adds to the step.
 2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`chairpilot.simulation.courses`) in
@@ -40,14 +42,33 @@ def _timed(fn, calls: int) -> tuple[float, float]:
     return 1e6 * float(np.median(out)), 1e6 * float(np.percentile(out, 99))
 
 
+def _cpu_us(fn, calls: int, rounds: int = 9) -> float:
+    """CPU time [us] per call (this thread's: the time the machine gave to other work is not
+    counted), the median of ``rounds`` batches."""
+    per = max(1, calls // rounds)
+    out = []
+    for _ in range(rounds):
+        t0 = time.thread_time_ns()
+        for _ in range(per):
+            fn()
+        out.append((time.thread_time_ns() - t0) / per / 1e3)
+    return float(np.median(out))
+
+
 def monitor_cost(calls: int) -> None:
+    sys.path.insert(0, str(ROOT / "tests" / "runtime"))
+    import collision_oracle as old  # the monitor before its per-step cost was cut
+
     cfg = MonitorConfig()
+    old_cfg = old.MonitorConfig()
     room = random_room(8)
     lidar = Lidar(room.world, noise_m=0.01)
     x = np.zeros(360)
     op, _ = _timed(lambda: x * 2.0, calls)
-    print(f"one numpy operation on 360 floats: {op:.2f} us (median)")
-    print("monitor_step at 360 beams (us, median / p99):")
+    print(f"one numpy operation on 360 floats: {op:.2f} us (median), "
+          f"{_cpu_us(lambda: x * 2.0, calls):.2f} us CPU")
+    print("monitor_step at 360 beams (us: wall median / p99; CPU per call, this and the previous "
+          "implementation, alternating; the decision):")
     cases = [("straight 0.8 m/s", (1.0, 4.0, 0.0), 0.8, 0.0),
              ("arc 0.8 m/s, 0.5 rad/s", (1.0, 4.0, 0.0), 0.8, 0.5),
              ("turn on the spot 1.5 rad/s", (1.0, 4.0, 0.0), 0.0, 1.5),
@@ -55,10 +76,20 @@ def monitor_cost(calls: int) -> None:
     for name, pose, v, w in cases:
         scan = lidar.measure(0.0, pose)
         st = monitor_observe(cfg, monitor_init(), scan, pose)
+        ost = old.monitor_observe(old_cfg, old.monitor_init(), old.Scan(*scan), pose)
         med, p99 = _timed(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=v, w_now=w),
                           calls)
+        new_cpu, old_cpu = [], []
+        for _ in range(5):
+            new_cpu.append(_cpu_us(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=v,
+                                                         w_now=w), calls // 5))
+            old_cpu.append(_cpu_us(lambda: old.monitor_step(old_cfg, ost, pose, v, w, t=0.0,
+                                                            v_now=v, w_now=w), calls // 5))
         act = monitor_step(cfg, st, pose, v, w, t=0.0)[2].action.value
-        print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   ({act})")
+        same = (monitor_step(cfg, st, pose, v, w, t=0.0)[2].scale
+                == old.monitor_step(old_cfg, ost, pose, v, w, t=0.0)[2].scale)
+        print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   CPU {np.median(new_cpu):6.1f} "
+              f"(previous {np.median(old_cpu):6.1f})   ({act}{'' if same else ', DIFFERS'})")
     scan = lidar.measure(0.0, cases[0][1])
     med, p99 = _timed(lambda: monitor_observe(cfg, monitor_init(), scan, cases[0][1]), calls)
     print(f"monitor_observe (once per scan): {med:.1f} / {p99:.1f} us")

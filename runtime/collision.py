@@ -306,7 +306,7 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
     if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now):
         scale, action = 0.0, Action.STOP
-    out = MonitorOutput(action, scale, float(np.min(c0)), t_c if t_c < horizon else math.inf)
+    out = MonitorOutput(action, scale, float(c0.min()), t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
 
 
@@ -439,7 +439,7 @@ def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
     ring = (d2 <= region[3]) & (d2 >= region[2])
     if region[0] == "ring":
         return ring
-    d = np.angle(u)
+    d = np.arctan2(u.imag, u.real)
     d -= region[4]
     return ring & (np.mod(d, 2 * math.pi, out=d) <= region[5])
 
@@ -504,9 +504,9 @@ def _contact(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray, v: float, w:
     if slow is not None and slow.any():
         c = c0[slow] - 1e-3
         closer = bool((d2[:, slow] < c * c).any())
-    if not contact.any():
+    k = int(contact.argmax())  # (the first contact; 0 also when there is none)
+    if not contact[k]:
         return horizon, closer
-    k = int(np.argmax(contact))
     return (0.0 if k == 0 else float(tk[k - 1])), closer
 
 
