@@ -395,8 +395,8 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Regio
         # (the band's farthest corner, within the footprint's reach + the travel + 2 margins)
         return ("band", lo, hi, y1 + config.stop_margin, config._radius + reach + 2.0 * m)
     R = v / w  # the turning centre (0, R)
-    corners = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
-    r_out = max(math.hypot(cx, cy - R) for cx, cy in corners) + m
+    # (the farthest corner: the larger |x|, the larger |y - R|; hypot grows with both)
+    r_out = math.hypot(max(abs(x0), abs(x1)), max(abs(y0 - R), abs(y1 - R))) + m
     r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
     if abs(R) <= y1 + m:
         # the turning centre is in the grown footprint: it sweeps every angle
@@ -404,9 +404,11 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Regio
     # the sector the grown footprint sweeps about the turning centre: its own angular extent
     # (from its corners, relative to the chair's origin), widened by the turn w * horizon
     a0 = math.atan2(-R, 0.0)
-    rel = [math.remainder(math.atan2(cy - R, cx) - a0, 2 * math.pi)
-           for cx in (x0 - m, x1 + m) for cy in (y0 - m, y1 + m)]
-    lo, hi = min(rel), max(rel)
+    atan2, rem, tau = math.atan2, math.remainder, 2 * math.pi
+    xa, xb, ya, yb = x0 - m, x1 + m, y0 - m - R, y1 + m - R
+    r1, r2 = rem(atan2(ya, xa) - a0, tau), rem(atan2(yb, xa) - a0, tau)
+    r3, r4 = rem(atan2(ya, xb) - a0, tau), rem(atan2(yb, xb) - a0, tau)
+    lo, hi = min(r1, r2, r3, r4), max(r1, r2, r3, r4)
     if w > 0:
         hi += w * horizon
     else:
