@@ -28,7 +28,10 @@ The scan arrives at its own rate (10-40 Hz) while the loop runs at 1/T: :func:`m
 stores each new scan's points in the odometry frame (at the pose of that period), and every
 :func:`monitor_step` moves them into the chair's current frame, so the chair's own motion between
 scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair (a blind monitor is
-a stop, S14).
+a stop, S14). The stored points are sorted by their distance from where the axle was, so a step
+takes, with one search, only the prefix its sweep can reach (the region's farthest point from the
+axle, plus the axle's travel since the scan); it works on them as complex numbers x + iy (a
+rotation and a shift are one product and one difference).
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
