@@ -383,7 +383,7 @@ def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, 
 
 
 # the region of :func:`_reachable`, as numbers: ("band", lo, hi, half-width, bound), ("ring", R,
-# r_in^2, r_out^2, bound) or ("sector", R, r_in^2, r_out^2, start, width, bound); ``bound``
+# r_in^2, r_out^2, bound) or ("sector", R, r_in^2, r_out^2, middle, width, bound); ``bound``
 # [m]: no point of the region is farther from the chair's origin
 _Region = tuple
 
@@ -419,7 +419,7 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Regio
     if hi - lo >= 2 * math.pi:
         return ("ring", R, r_in * r_in, r_out * r_out, _ring_bound(R, r_in, r_out, math.pi))
     # (an angle in [lo, hi] from the origin's direction is at most max(|lo|, |hi|) from it)
-    return ("sector", R, r_in * r_in, r_out * r_out, a0 + lo, hi - lo,
+    return ("sector", R, r_in * r_in, r_out * r_out, a0 + 0.5 * (lo + hi), hi - lo,
             _ring_bound(R, r_in, r_out, min(max(abs(lo), abs(hi)), math.pi)))
 
 
@@ -444,9 +444,13 @@ def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
     ring = (d2 <= region[3]) & (d2 >= region[2])
     if region[0] == "ring":
         return ring
-    d = np.arctan2(u.imag, u.real)
-    d -= region[4]
-    return ring & (np.mod(d, 2 * math.pi, out=d) <= region[5])
+    # within the sector: at most half its width from its middle direction, i.e. the point
+    # turned by minus that direction has x >= |u| cos(half the width) (one product, no angle)
+    mid, half = region[4], 0.5 * region[5]
+    along = (u * complex(math.cos(mid), -math.sin(mid))).real
+    np.sqrt(d2, out=d2)
+    d2 *= math.cos(half)
+    return ring & (along >= d2)
 
 
 def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
