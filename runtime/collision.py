@@ -358,6 +358,9 @@ def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, f
         px, py = pz.real, pz.imag
         near = (np.abs(py) <= region[3]) & (px >= lo) & (px <= hi)
         lane = None
+    elif v == 0.0:  # (no lane when turning on the spot)
+        near = _in_region(region, pz)
+        lane = None
     else:
         lane = _in_lane(config, pz, v)
         near = _in_region(region, pz)
