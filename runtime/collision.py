@@ -470,13 +470,16 @@ def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
 
 
 def _clearance(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
-    """:func:`footprint_clearance` of complex points."""
-    x0, x1, y0, y1 = config._box
-    px, py = pz.real, pz.imag
-    dx = np.maximum(x0 - px, px - x1)
-    dy = np.maximum(y0 - py, py - y1)
-    out = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
-    return out + np.minimum(np.maximum(dx, dy), 0.0)
+    """:func:`footprint_clearance` of complex points (from their offsets to the centre)."""
+    q = pz - config._centre
+    a = np.abs(q.view(float))  # |x|, |y| interleaved
+    half = config._half
+    a -= half[:a.size] if a.size <= half.size else np.resize(half, a.size)
+    dx, dy = a[0::2], a[1::2]  # (beyond the footprint's edges: negative inside)
+    inside = np.maximum(dx, dy)
+    np.minimum(inside, 0.0, out=inside)
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(dx, dy) + inside
 
 
 def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: np.ndarray,
