@@ -214,8 +214,9 @@ _coord = st.floats(-3.0, 3.0)
 def test_the_decisions_are_those_of_the_old_monitor(points, at, moved, v, w, v_now, w_now,
                                                      w_small, t):
     """On random scans, poses since the scan, commands and current motions, the monitor decides
-    exactly as before its cost was cut: the same action, factor, clearance and time to
-    collision (the old implementation, kept in collision_oracle.py, is the oracle)."""
+    exactly as before its cost was cut: the same action, factor and time to collision, the
+    logged clearance to the rounding (the old implementation, kept in collision_oracle.py, is
+    the oracle)."""
     cfg = monitor_config(load_model().limits)
     w = math.copysign(w_small, w) if w_small else w  # (also nearly straight arcs)
     # (a vanishing command on a moving chair overflowed the old monitor's horizon: see below)
