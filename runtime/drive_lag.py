@@ -35,8 +35,9 @@ import numpy as np
 
 from .drive import DriveCoeffs, drive_init, drive_step
 from .lti import c2d_zoh, mimo_tf_to_ss
+from .trajectory import Reference, Trajectory, reference_at
 
-__all__ = ["drive_lag", "LAG_MAX_S"]
+__all__ = ["drive_lag", "lead_reference", "LAG_MAX_S"]
 
 #: [s] the longest lag taken as the drive's (a longer one is not a lag but a loop that does
 #: not follow; the lead is then limited to it)
@@ -111,3 +112,21 @@ def _measure(design, coeffs: DriveCoeffs, speed: float, accel: float, cruise_s: 
     if not math.isfinite(lag):
         return 0.0
     return min(max(lag, 0.0), LAG_MAX_S)
+
+
+def lead_reference(trajectory: Trajectory, lead_s: float, ref: Reference, ref_time: float
+                   ) -> Reference:
+    """The reference the tracker follows with a lead of ``lead_s`` [s]: ``ref`` (the
+    reference at ``ref_time`` [s]) with its speed v_r the lower of now and ``lead_s`` ahead
+    (the drive loops' lag: where the reference slows down the chair's speed then keeps up
+    with it, and the chair comes to rest at the end of the path, not past it). The lead only
+    ever lowers the speed fed forward (a speed-up is followed as it comes), and it stops at
+    the reference's last speed: it never adds a stop to a reference that ends moving. The
+    pose and w_r are not moved. What the loop and the batched engine feed their trackers.
+    """
+    if lead_s <= 0.0 or ref_time >= trajectory.duration:
+        return ref
+    ahead = ref_time + lead_s
+    v = (reference_at(trajectory, ahead).v if ahead < trajectory.duration
+         else float(trajectory.v[-1]))
+    return ref._replace(v=min(ref.v, v)) if ref.v >= 0.0 else ref

@@ -4,9 +4,13 @@ One call simulates N chairs -- N plants of the uncertainty family, stacked by
 :meth:`chairpilot.simulation.plant.SampledPlant.stack` -- following the same reference trajectory with the
 SAME step code as the chair. Every runtime kernel is the chair's own function, run on a leading
 batch axis (``ops=BATCH``, see :mod:`chairpilot.runtime.numerics`); nothing is transcribed. Per period k
-(:func:`batch_step`):
+(:func:`batch_reference`, :func:`batch_step`):
 
-1. the reference r(t_k) (:func:`chairpilot.runtime.trajectory.reference_at`, one for all chairs);
+1. the reference r(t_k) (:func:`chairpilot.runtime.trajectory.reference_at`, one for all chairs),
+   its speed read the drive loops' lag ahead as the chair's loop reads it
+   (:func:`chairpilot.runtime.drive_lag.lead_reference` with the lag
+   :func:`chairpilot.runtime.drive_lag.drive_lag` of the design and controller): the chairs come
+   to rest at the end of the path as the chair does, not past it;
 2. the tracking law (3.4)-(3.5) on the true pose: :func:`chairpilot.runtime.tracker.tracker_step`;
 3. the final motion limits (speed, wheel rim speed with the curvature kept, acceleration,
    jerk): :func:`chairpilot.runtime.limits.limit_velocity`;
@@ -42,6 +46,7 @@ import numpy as np
 
 from chairpilot.runtime.artefact import DriveDesign
 from chairpilot.runtime.drive import drive_coeffs
+from chairpilot.runtime.drive_lag import drive_lag, lead_reference
 from chairpilot.runtime.limits import LimiterState, MotionLimits, limit_velocity, limiter_init, motion_limits
 from chairpilot.runtime.metrics import path_metrics
 from chairpilot.runtime.model import Plant, TrackerGains
@@ -54,7 +59,7 @@ from .drive_loop import DriveLoop, DriveLoopState, drive_loop_init, drive_loop_s
 from .plant import SampledPlant
 
 __all__ = ["BatchLoop", "BatchState", "BatchStep", "BatchResult", "batch_loop", "batch_init",
-           "batch_step", "simulate_batch"]
+           "batch_reference", "batch_step", "simulate_batch"]
 
 #: the metrics that are NaN for a chair whose simulation diverged
 _DIVERGED_NAN = ("rms_cross_track_m", "max_cross_track_m", "end_overshoot_m",
@@ -75,12 +80,16 @@ class BatchLoop:
         the drive loops on the stacked plants, measured as the period mean.
     ts : float
         sampling period [s].
+    lead_s : float
+        the tracker's look-ahead of the reference speed [s] (the chair loop's ``lead_s``:
+        :func:`chairpilot.runtime.drive_lag.drive_lag` of the design's drive loops; 0 none).
     """
 
     tracker: TrackerGains
     limits: MotionLimits
     drive: DriveLoop
     ts: float
+    lead_s: float = 0.0
 
     @property
     def n_plants(self) -> int:
@@ -109,13 +118,19 @@ class BatchState(NamedTuple):
 
 
 def batch_loop(design: DriveDesign, plants: Sequence[Plant] | SampledPlant, *,
-               controller: str = "nn", adapt: bool = True) -> BatchLoop:
+               controller: str = "nn", adapt: bool = True, lead: float | None = None
+               ) -> BatchLoop:
     """The batch loop of ``design`` around ``plants`` (a list, or a stack already sampled).
+
+    ``lead`` [s]: the tracker's look-ahead of the reference speed; None (default) the drive
+    loops' lag measured on the design's nominal plant, as the chair's loop takes it
+    (:func:`chairpilot.runtime.drive_lag.drive_lag` of these drive coefficients), 0 none.
 
     Raises
     ------
     ValueError
-        if ``plants`` is a single sampled plant rather than a stack.
+        if ``plants`` is a single sampled plant rather than a stack, or ``lead`` is not a
+        non-negative number of seconds.
     """
     if isinstance(plants, SampledPlant):
         sp = plants
@@ -124,8 +139,18 @@ def batch_loop(design: DriveDesign, plants: Sequence[Plant] | SampledPlant, *,
     if sp.n_plants is None:
         raise ValueError("simulate_batch needs a stack of plants (SampledPlant.stack)")
     coeffs = drive_coeffs(design, controller, adapt=adapt)
+    lead_s = drive_lag(design, coeffs) if lead is None else float(lead)
+    if not (math.isfinite(lead_s) and lead_s >= 0.0):
+        raise ValueError(f"lead {lead!r} must be a non-negative number of seconds")
     return BatchLoop(design.tracker, motion_limits(design.limits, design.geometry),
-                     DriveLoop(coeffs, sp, period_mean=True), float(design.ts))
+                     DriveLoop(coeffs, sp, period_mean=True), float(design.ts), lead_s)
+
+
+def batch_reference(loop: BatchLoop, traj: Trajectory, t: float) -> Reference:
+    """The reference the N chairs' tracker follows at time ``t`` [s] of ``traj``: r(t) with
+    its speed read ``loop.lead_s`` ahead (:func:`chairpilot.runtime.drive_lag.lead_reference`,
+    the chair loop's own)."""
+    return lead_reference(traj, loop.lead_s, reference_at(traj, t), t)
 
 
 def batch_init(loop: BatchLoop, start_pose: Sequence[float]) -> BatchState:
@@ -171,8 +196,8 @@ class BatchResult:
 
 def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
                    traj: Trajectory, *, controller: str = "nn", adapt: bool = True,
-                   tail_s: float = 3.0, record_every: int = 1, metrics: bool = True
-                   ) -> BatchResult:
+                   tail_s: float = 3.0, record_every: int = 1, metrics: bool = True,
+                   lead: float | None = None) -> BatchResult:
     """Closed-loop path following of N chairs (one per plant) along ``traj``.
 
     Parameters
@@ -192,12 +217,15 @@ def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
         record the true pose every this many periods (metrics use every recorded pose).
     metrics : bool
         compute the metrics (False: ``metrics`` holds only ``fallback``; for benchmarks).
+    lead : float or None
+        the tracker's look-ahead of the reference speed [s] (:func:`batch_loop`); None
+        (default) the drive loops' lag, as the chair's loop takes it; 0 none.
 
     Returns
     -------
     BatchResult
     """
-    loop = batch_loop(design, plants, controller=controller, adapt=adapt)
+    loop = batch_loop(design, plants, controller=controller, adapt=adapt, lead=lead)
     n, ts = loop.n_plants, loop.ts
     steps = int(math.ceil((traj.duration + tail_s) / ts))
     state = batch_init(loop, traj.start_pose)
@@ -210,7 +238,7 @@ def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
             _record(rec[r], state)
             rec_t[r] = k * ts
             r += 1
-        _, state = batch_step(loop, state, reference_at(traj, k * ts))
+        _, state = batch_step(loop, state, batch_reference(loop, traj, k * ts))
     _record(rec[r], state)
     rec_t[r] = steps * ts
     rec = rec[:r + 1].transpose(2, 0, 1)  # (N, K, 4)

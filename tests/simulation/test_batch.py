@@ -68,14 +68,21 @@ def assert_same_bits(got, want, what: str) -> None:
 def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, paper_model, square,
                                                                      controller):
     """The batch engine (kernels with ops=BATCH, 1,000 different plants) against a loop of the
-    float kernels the chair runs, for one of those plants: tracker targets, limited targets,
-    drive-step outputs and poses, every period of a whole 10 m square."""
+    float kernels the chair runs, for one of those plants: the reference the tracker is fed
+    (the runtime loop's lead of the reference speed, the loop's own lag), tracker targets,
+    limited targets, drive-step outputs and poses, every period of a whole 10 m square and
+    the 3 s after its end, where the chair comes to rest at its goal."""
+    from chairpilot.runtime.loop import _led, make_loop_config
+    from chairpilot.runtime.metrics import path_metrics
+
     fam = PlantFamily(design.plant, paper_model.uncertainty)
     plants = family_plants(fam, n_corners=200, n_samples=800, seed=11)
     i = 617
     loop = sb.batch_loop(design, plants, controller=controller)
     state = sb.batch_init(loop, square.start_pose)
     assert loop.n_plants == 1000
+    cfg = make_loop_config(design, square, controller=controller)  # the chair's loop
+    assert loop.lead_s == cfg.lead_s > 0.05
 
     # the chair alone: Python floats through the runtime's own step functions
     ts, gains = design.ts, design.tracker
@@ -88,11 +95,14 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
     y = plant_output(one, x)
     measured = y
     steps = int(np.ceil((square.duration + 3.0) / ts))
-    moved = 0.0
+    moved, led, poses, speeds = 0.0, 0, [], []
     for k in range(steps):
-        ref = reference_at(square, k * ts)
-        step, state = sb.batch_step(loop, state, ref)
+        fed = sb.batch_reference(loop, square, k * ts)
+        step, state = sb.batch_step(loop, state, fed)
 
+        ref = _led(cfg, reference_at(square, k * ts), k * ts)  # what the loop feeds
+        assert_same_bits(fed, ref, f"reference fed at k={k}")
+        led += ref.v < reference_at(square, k * ts).v
         v_t, w_t = tracker_step(gains, pose, ref)
         v, w, lstate = limit_velocity(lim, lstate, v_t, w_t, ts)
         u, dstate = drive_step(coeffs, dstate, np.array([v, w]), measured)
@@ -108,7 +118,15 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
         assert_same_bits(step.u_chair[i], u, f"drive step at k={k}")
         assert_same_bits([c[i] for c in state.pose], pose, f"pose at k={k}")
         moved = max(moved, pose[0])
+        poses.append(pose)
+        speeds.append(float(measured[0]))
     assert moved > 9.0  # it drove the square, not a few centimetres
+    assert led > 10  # the lead was in play (every slow-down, the end of the path)
+    # the end of the path: the chair alone stops at its goal, not past it (measured: 0.04 mm
+    # past the end with the lead, 18 mm without)
+    m = path_metrics(square, np.array(poses)[None], np.array(speeds)[None])
+    assert m["reached"][0] and m["final_position_error_m"][0] < 0.02, m
+    assert m["end_overshoot_m"][0] < 0.002, m
     # and the others really are other chairs
     assert np.unique(np.round(state.pose[0], 9)).size > 500
 
@@ -123,7 +141,7 @@ def test_simulate_batch_records_the_steps_of_batch_step(design, paper_model, sho
     for k in range(res.steps):
         if k % 3 == 0:
             assert_same_bits(res.pose[:, k // 3], np.stack(state.pose, axis=-1), f"k={k}")
-        _, state = sb.batch_step(loop, state, reference_at(short_path, k * design.ts))
+        _, state = sb.batch_step(loop, state, sb.batch_reference(loop, short_path, k * design.ts))
     assert_same_bits(res.pose[:, -1], np.stack(state.pose, axis=-1), "end")
     assert res.t[-1] == pytest.approx(res.steps * design.ts)
 
