@@ -204,13 +204,20 @@ def test_a_diverged_chair_gets_nan_metrics_and_is_not_completed(design, short_pa
 
 def test_batch_agrees_with_the_runtime_loop_on_the_nominal_chair(design, short_path):
     """The batched engine (exact odometry, no supervisor) and the full loop of chairpilot
-    simulate (encoders, supervisor, arming) follow the path alike: cross-track within 1 cm."""
+    simulate (encoders, supervisor, arming) follow the path alike: cross-track within 1 cm;
+    and both stop where the path ends, the same lead of the reference speed fed to their
+    trackers (measured: 0.0 / 0.001 cm past the end, final position error 0.72 / 0.28 cm;
+    without the batch engine's lead it ran 1.3 cm past)."""
     from chairpilot.simulation.harness import simulate_run
 
     res = sb.simulate_batch(design, [design.plant], short_path, controller="pid")
     run = simulate_run(design, short_path, controller="pid")
     assert abs(res.metrics["max_cross_track_m"][0] - run.metrics["max_cross_track_m"]) < 0.01
     assert abs(res.metrics["rms_cross_track_m"][0] - run.metrics["rms_cross_track_m"]) < 0.005
+    for m in (run.metrics, {k: float(v[0]) for k, v in res.metrics.items()}):
+        assert m["end_overshoot_m"] < 0.002, m
+    assert abs(res.metrics["final_position_error_m"][0]
+               - run.metrics["final_position_error_m"]) < 0.006
 
 
 def test_door_clearance_matches_runtime_metric(design, paper_model):
