@@ -62,6 +62,11 @@ function                      what it does                                      
                               :func:`_overspeed`, :func:`_tracking_growth`) and the
                               drive model's prediction (:func:`_stalled`,
                               :func:`_turn_against`)
+:func:`_open_running`         RUNNING in the open-loop mode (``open_loop``: the chair   S10,
+                              inputs are the command): the S10/S17 checks against the  S17,
+                              drive model's prediction, every stop the S18 one          S18
+:func:`_open_loop_bound`      the open-loop mode: a measured speed beyond its limit,    S10
+                              the geofence (distance + the stop's way vs ``radius_m``)
 :func:`_path_target`          the tracker's target never against the path's direction   S13,
                               of travel (clamped to zero; held -> a fault)              S17
 :func:`_stopping`             STOPPING: one period of the stop ramp; an S10 stop        S2, S3,
@@ -400,6 +405,16 @@ class SupervisorConfig:
         rolling) by more than ``slope_band``: then braking up to ``slope_gain`` times that
         excess more is allowed (braking against the slope, not reversing: only while the
         chair still moves in the direction of travel by more than ``slope_band``)
+    open_loop : the open-loop mode (an identification experiment, :func:`_open_running`):
+        the chair inputs the caller gives the gate are the command -- no velocity targets, no
+        drive loops; the S10/S17 wheel checks compare the measured motion with the drive
+        model's prediction; every stop is the S18 feed-forward stop; a measured speed beyond
+        its limit and the geofence stop the chair (:func:`_open_loop_bound`)
+    radius_m [m], geofence_lag_s [s] : the open-loop mode's geofence: the chair stops before
+        its distance from where RUNNING began (``SupervisorInputs.x, y``) plus the way a stop
+        from now takes -- v^2 / (2 a_dec) plus ``geofence_lag_s`` of travel, at the larger of
+        the measured speed and the steady-state speed of the inputs written, G(0) u --
+        reaches ``radius_m`` (inf: no geofence)
     """
 
     ts: float
@@ -466,6 +481,9 @@ class SupervisorConfig:
     reverse_speed_slow: float = 0.05
     slope_gain: float = 10.0
     slope_band: float = 0.008
+    open_loop: bool = False
+    radius_m: float = math.inf
+    geofence_lag_s: float = 1.0
     # derived (__post_init__): the S10 hot path's constants, (b/2, tau/2, wheel_band) and
     # overspeed_factor * (v_max, w_max)
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
@@ -576,6 +594,7 @@ class SupervisorInputs(NamedTuple):
         (-pi, pi]) (S10)
     along_track [m] : the along-track error (the pose ahead of the reference, in its frame)
     v_ref [m/s] : the reference's speed (its sign is the path's direction of travel; S17)
+    x, y [m] : the odometry position (the open-loop mode's geofence)
     """
 
     t: float
@@ -593,6 +612,8 @@ class SupervisorInputs(NamedTuple):
     heading_error: float = 0.0
     along_track: float = 0.0
     v_ref: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
 
 
 @keyword_only
@@ -774,6 +795,8 @@ class SupervisorState(NamedTuple):
     governed : consecutive periods in which the controller's inputs ran away from the
         commanded speed (S17, :func:`_runaway`)
     cutting : consecutive periods in which the governor cut them with the chair at its command
+    origin : the open-loop mode: where the chair stood when RUNNING began [m] (the geofence's
+        centre; None before)
     """
 
     state: Lifecycle = UNCONFIGURED
@@ -799,6 +822,7 @@ class SupervisorState(NamedTuple):
     path_dir: float = 0.0
     governed: int = 0
     cutting: int = 0
+    origin: tuple[float, float] | None = None
 
 
 def supervisor_init(config: SupervisorConfig) -> SupervisorState:
@@ -1132,7 +1156,7 @@ def _await_rearm(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, 
         return _decision(st, t, flags, reset), st
     st = st._replace(mode=RUNNING, arming=Arming(since=None, first_zero=True),
                      limiter=limiter_init(), pending=None, reason="", fault_t=None,
-                     motion=_CLEAR)
+                     motion=_CLEAR, origin=(float(x.x), float(x.y)) if c.open_loop else None)
     return _running(c, st, x, t, flags, True)
 
 
@@ -1144,8 +1168,11 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
     last period's hold (S3), or on request; a bad frame or an implausible reference or target
     this period is held (flag HOLD: the last good value is used) and schedules the stop for the
     next period (S3). Implausible motion (S10, :func:`_check_motion`) starts an open-loop stop
-    that ends in a latched FAULT. The first command of a run is zero (S1).
+    that ends in a latched FAULT. The first command of a run is zero (S1). In the open-loop
+    mode: :func:`_open_running`.
     """
+    if c.open_loop:
+        return _open_running(c, st, x, t, flags, reset)
     why, open_loop = _stop_cause(st, x, flags)
     first_zero = st.arming.first_zero
     mon, fault = (st.motion, "") if first_zero else _check_motion(c, st, x, t, flags)
@@ -1183,6 +1210,86 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
     st = st._replace(limiter=limiter)
     return _decision(st, t, flags, reset, drive=_CLOSED, v=float(v), w=float(w),
                      learn=not fallback), st
+
+
+# --------------------------------------------------------------------------- open loop
+
+def _open_running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: float,
+                  flags: int, reset: bool) -> tuple[Decision, SupervisorState]:
+    """RUNNING in the open-loop mode (``open_loop``): the chair inputs the caller gives the
+    gate are the command (an identification signal), or a controlled stop starts.
+
+    The "command" the S10/S17 wheel checks (:func:`_check_motion`) compare the measured
+    motion with is the drive model's prediction of the inputs written (the limiter follows
+    it; without a drive model the measured velocities, so those checks see nothing). Every
+    stop is open-loop, the S18 feed-forward through the drive model (:func:`_start_stop`):
+    S2 stale data, an S3 stop held from last period, a request, implausible motion (S10/S17:
+    a latched FAULT at its end), a measured speed beyond its limit or the geofence
+    (:func:`_open_loop_bound`: a stop, no fault). A bad frame is held and schedules the stop
+    for the next period (S3); the first command of a run is zero (S1).
+    """
+    why, _ = _stop_cause(st, x, flags)
+    first_zero = st.arming.first_zero
+    m = c._model
+    pv, pw = (st.pred[1], st.pred[3]) if m is not None else (st.v_good, st.w_good)
+    st = st._replace(limiter=limiter_init() if first_zero
+                     else limiter_track(st.limiter, pv, pw, c.ts))
+    mon, fault = (st.motion, "") if first_zero else _check_motion(c, st, x, t, flags)
+    if fault:
+        flags |= FLAG_IMPLAUSIBLE_MOTION
+        latch_at = t + c.motion_latch_periods * c.ts * (1.0 - 1e-6)
+        st = _note(st, fault, t)._replace(motion=mon._replace(latch_at=latch_at))
+        st = _start_stop(c, st, x, flags, open_loop=True, u0=mon.u_ok, measured=False)
+        return _stopping(c, st, x, t, flags, reset)
+    is_fault = why not in ("", _STOP_REQUESTED, _END_OF_PATH)
+    if not why and not first_zero:
+        why = _open_loop_bound(c, st, x, flags)
+    if why:
+        st = _note(st, why, t, fault=is_fault)
+        st = _start_stop(c, st, x, flags, open_loop=True, fault=is_fault)
+        return _stopping(c, st, x, t, flags, reset)
+    if flags & FLAG_BAD_FRAME:
+        st = _hold(st, t, flags)
+        flags |= FLAG_HOLD
+    if mon is not st.motion:
+        st = st._replace(motion=mon)
+    if first_zero:
+        return _decision(st, t, flags | FLAG_FIRST_ZERO, reset, drive=_CLOSED), st
+    return _decision(st, t, flags, reset, drive=_CLOSED, v=float(pv), w=float(pw)), st
+
+
+def _open_loop_bound(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
+                     flags: int) -> str:
+    """The open-loop mode's bounds on a trusted frame ("" within them): a measured |v|, |w|
+    or wheel rim speed beyond its limit (the limit itself: the inputs are no controller's,
+    nothing holds the chair below it), or the geofence -- the distance from ``origin`` plus
+    the way a stop from now takes (v^2 / (2 a_dec) plus ``geofence_lag_s`` of travel, at the
+    larger of the measured speed and the steady-state speed G(0) u of the inputs written)
+    reaching ``radius_m``."""
+    if not _frame_ok(x, flags):
+        return ""
+    lim = c.limits
+    v, w = st.v_good, st.w_good
+    rim = abs(v) + 0.5 * c.wheelbase * abs(w)
+    if abs(v) > lim.v_max:
+        return f"measured |v| {abs(v):.2f} m/s beyond v_max {lim.v_max:g} m/s"
+    if abs(w) > lim.w_max:
+        return f"measured |w| {abs(w):.2f} rad/s beyond w_max {lim.w_max:g} rad/s"
+    if rim > lim.wheel_speed_max:
+        return (f"measured wheel rim speed {rim:.2f} m/s beyond wheel_speed_max "
+                f"{lim.wheel_speed_max:g} m/s")
+    o = st.origin
+    if o is None or not math.isfinite(c.radius_m):
+        return ""
+    r = math.hypot(x.x - o[0], x.y - o[1])
+    m = c._model
+    u = st.u_good
+    ve = max(abs(v), abs(m[0] * u[0] + m[1] * u[1]) if m is not None else 0.0)
+    ahead = ve * ve / (2.0 * c.a_dec) + ve * c.geofence_lag_s
+    if r + ahead >= c.radius_m:
+        return (f"the chair would leave the {c.radius_m:g} m radius around its start "
+                f"(odometry: {r:.2f} m away at {abs(v):.2f} m/s)")
+    return ""
 
 
 # --------------------------------------------------------------------------- S10
@@ -1622,8 +1729,8 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
     u1, u2 = limit_chair_inputs(good, umax)
     if m is not None:
         g1, g2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
-        away = d.mode == RUNNING and _runaway(config, st, u1, u2, cut)
-        held = (cut and d.mode == RUNNING and _at_command(config, st)
+        away = d.mode == RUNNING and not config.open_loop and _runaway(config, st, u1, u2, cut)
+        held = (cut and d.mode == RUNNING and not config.open_loop and _at_command(config, st)
                 and (abs(good[0]) >= umax[0] or abs(good[1]) >= umax[1]))
         if away or held or st.governed or st.cutting:
             st = _governed(config, st, d.t, away, held)
