@@ -13,36 +13,22 @@ Per period (one :func:`excite_step`, pure, explicit state):
 
 1. the encoder frame is classified (:func:`chairpilot.runtime.supervisor.check_frame`) and integrated by
    the odometry (:mod:`chairpilot.runtime.odometry`);
-2. the runner's own stop checks (:func:`stop_cause`) -- the supervisor has no open-loop mode
-   yet, so what needs one is here:
-
-   * the chair would leave the ``radius_m`` circle around where it started (odometry): the
-     distance plus the way a stop from now takes reaches the radius -- v^2 / (2 a_dec) plus
-     ``lag_s`` of travel (the drive's lag), at the larger of the measured speed and the one
-     the inputs held now lead to;
-   * a measured |v|, |w| or wheel rim speed beyond its limit;
-   * a frame that is missing or implausible, or a cycle that started late: the log would no
-     longer be uniform and measured, so it ends there and the experiment stops;
-   * a stop requested from outside (SIGINT, SIGTERM: ``stop_request``);
-   * the end of the signal;
-
-   each starts the runner's stop: the last chair inputs written are scaled down to zero at the
-   rate that brings the static response (``dc_gain``) and the measured speed to rest at the
-   deceleration limits a_dec, alpha_dec (:class:`InputRamp`), and the supervisor is asked to
-   stop ("stop"): it ends in STOPPED (brakes on, a new re-arm needed, S6) once the chair is at
-   rest;
-3. the supervisor (:func:`chairpilot.runtime.supervisor.supervisor_step`): lifecycle, re-arm (S1, S6),
-   stale and implausible data (S2, S3: its own open-loop stop from the last good inputs), the
-   deadline monitor (S5) and overspeed (S10). It gets no velocity targets (zero: an open-loop
-   experiment has none), so its checks that compare the measured motion with a velocity
-   command are switched off (:func:`excite_config`); the radius and speed checks above stand in;
-4. the chair inputs -- the signal, the runner's stop ramp, or nothing -- pass the supervisor's
-   gate (:func:`chairpilot.runtime.supervisor.supervisor_gate`: S3 on the values, +-u_max, zero and brakes
-   unless moving in ACTIVE, the first command of a run zero).
-
-What should move into the supervisor later: an open-loop mode (the chair inputs as the command:
-an input ramp as its controlled stop, and the S10 wheel checks against a model of the response
-instead of a velocity target), and the radius check.
+2. what only the log needs (:func:`stop_cause`): a frame that is missing or implausible, or a
+   cycle that started late, leaves the log no longer uniform and measured, so it ends there and
+   the supervisor is asked to stop; so does a stop requested from outside (SIGINT, SIGTERM:
+   ``stop_request``) and the end of the signal;
+3. the supervisor in its open-loop mode (:func:`chairpilot.runtime.supervisor.supervisor_step`,
+   ``SupervisorConfig.open_loop``; :func:`excite_config`): lifecycle, re-arm (S1, S6), stale and
+   implausible data (S2, S3), the deadline monitor (S5), the S10/S17 wheel checks against the
+   drive model's prediction of the inputs written, a measured |v|, |w| or rim speed beyond its
+   limit and the geofence (the distance from where the signal began plus the way a stop from
+   now takes reaching ``radius_m``); every stop is its S18 feed-forward stop through the drive
+   model (inputs that bring the model to rest at the deceleration limits), ending in STOPPED
+   (brakes on, a new re-arm needed, S6) or, after implausible motion, in FAULT;
+4. the chair inputs -- the signal while RUNNING -- pass the supervisor's gate
+   (:func:`chairpilot.runtime.supervisor.supervisor_gate`: S3 on the values, +-u_max, the S17
+   governor, the stop's inputs, zero and brakes unless moving in ACTIVE, the first command of a
+   run zero).
 
 :func:`run_excitation` owns time like :func:`chairpilot.runtime.loop.run_loop` (a clock paces the steps;
 the backend is always braked and deactivated at the end) and keeps the log it wrote when the
@@ -78,7 +64,7 @@ from .clock import RealClock, SimClock
 from .errors import ChairpilotError
 from .excitation import Excitation, ExcitationError
 from .log import CsvLog
-from .loop import Backend, Command, EncoderFrame
+from .loop import REST_V, REST_W, Backend, Command, EncoderFrame
 from .lti import c2d_zoh, mimo_tf_to_ss
 from .model import ChairModel, Geometry, Limits, Plant
 from .odometry import OdometryState, odometry_init, odometry_rebase, odometry_step
@@ -93,7 +79,6 @@ __all__ = [
     "RADIUS_M",
     "ExcitePhase",
     "ExciteConfig",
-    "InputRamp",
     "ExciteState",
     "ExciteRecord",
     "ExciteResult",
@@ -116,11 +101,6 @@ RADIUS_M = 3.0
 #: the drive's lag assumed for the radius check when the model has no plant [s]
 DEFAULT_LAG_S = 1.0
 
-#: SupervisorConfig fields of the checks that compare the measured motion with a velocity
-#: command (S10's wheel band and wrong-way wheel): an open-loop experiment has no velocity
-#: command, so they are switched off while it runs (overspeed stays)
-_NO_COMMAND_CHECKS = {"wheel_band": math.inf, "reverse_speed": math.inf}
-
 
 class ExcitePhase(StrEnum):
     """The runner's sequence."""
@@ -129,14 +109,16 @@ class ExcitePhase(StrEnum):
     ACTIVATE = "activate"
     ARM = "arm"  # the neutral re-arm (S6)
     EXCITE = "excite"  # the signal
-    STOP = "stop"  # the runner's stop ramp, until the supervisor has stopped
+    STOP = "stop"  # the supervisor's stop, until it has stopped
+    HOLD = "hold"  # stopped, braked, until measured at rest for hold_s (S13)
     DEACTIVATE = "deactivate"
     DONE = "done"
 
 
 _REQUEST = {ExcitePhase.CONFIGURE: Request.CONFIGURE, ExcitePhase.ACTIVATE: Request.ACTIVATE,
             ExcitePhase.ARM: Request.ARM, ExcitePhase.EXCITE: None,
-            ExcitePhase.STOP: Request.STOP, ExcitePhase.DEACTIVATE: Request.DEACTIVATE,
+            ExcitePhase.STOP: Request.STOP, ExcitePhase.HOLD: None,
+            ExcitePhase.DEACTIVATE: Request.DEACTIVATE,
             ExcitePhase.DONE: None}
 
 
@@ -149,14 +131,14 @@ class ExciteConfig:
     ts : period [s]
     geometry : the odometry geometry (the nominal one: the log is what the encoders measure
         through it)
-    limits : the chair's limits (speeds for the stop checks, u_max)
-    supervisor : the supervisor's parameters
-    dc_gain : the static gains of the nominal plant, ((g11, g12), (g21, g22)) [m/s, rad/s per
-        input unit], for the stop ramp (None: only the measured speed sets the ramp)
-    radius_m : the chair stays within this distance of where it started [m]
-    lag_s : travel time allowed for the drive's lag in the radius check [s]
+    limits : the chair's limits
+    supervisor : the supervisor's parameters, in its open-loop mode (its ``radius_m`` and
+        ``geofence_lag_s``: the geofence)
     arm_timeout_s : give up when the re-arm has not completed within this time [s]
     stop_timeout_s : brake when the stop has not completed within this time [s]
+    hold_s : after the stop, time the chair must be measured at rest (braked, |v| <
+        :data:`chairpilot.runtime.loop.REST_V`, |w| < ``REST_W``) before the deactivation (S13) [s]
+    hold_timeout_s : longest hold [s]; after it the runner deactivates (brakes on) anyway
     odometry_method : "arc" or "euler"
     """
 
@@ -164,11 +146,10 @@ class ExciteConfig:
     geometry: Geometry
     limits: Limits
     supervisor: SupervisorConfig
-    dc_gain: tuple[tuple[float, float], tuple[float, float]] | None
-    radius_m: float = RADIUS_M
-    lag_s: float = DEFAULT_LAG_S
     arm_timeout_s: float = 5.0
     stop_timeout_s: float = 10.0
+    hold_s: float = 1.0
+    hold_timeout_s: float = 5.0
     odometry_method: str = "arc"
 
 
@@ -177,11 +158,11 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
                   ) -> ExciteConfig:
     """The runner's configuration from the nominal model (``--model BASE``).
 
-    The supervisor's parameters come from the model's limits and geometry
-    (:func:`chairpilot.runtime.supervisor.supervisor_config`) with its velocity-command checks switched
-    off (see the module docstring); ``supervisor_overrides`` set any other field. The drive's
-    lag ``lag_s`` is the sum of the time constants of the nominal g11 (the mean delay of a
-    low-pass; :data:`DEFAULT_LAG_S` without a plant).
+    The supervisor's parameters come from the model's limits, geometry and plant (its drive
+    model: :func:`chairpilot.runtime.supervisor.supervisor_config`) in the open-loop mode with the
+    geofence ``radius_m``; ``supervisor_overrides`` set any other field. The geofence's
+    drive lag ``geofence_lag_s`` is the sum of the time constants of the nominal g11 (the mean
+    delay of a low-pass; :data:`DEFAULT_LAG_S` without a plant).
 
     Raises
     ------
@@ -191,37 +172,17 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
     if not (isinstance(radius_m, (int, float)) and math.isfinite(radius_m) and radius_m > 0):
         raise ChairpilotError(f"radius {radius_m!r} m: must be a positive number of metres")
     geo = geometry if geometry is not None else model.geometry
-    names = {f.name for f in dataclasses.fields(SupervisorConfig)}
-    overrides: dict[str, Any] = {k: v for k, v in _NO_COMMAND_CHECKS.items() if k in names}
-    overrides.update(supervisor_overrides)
-    sup = supervisor_config(model.limits, geo, model.ts, **overrides)
-    dc, lag = None, DEFAULT_LAG_S
+    lag = DEFAULT_LAG_S
     if model.plant is not None:
-        p = model.plant
-        dc = ((p.g11.dcgain(), p.g12.dcgain()), (p.g21.dcgain(), p.g22.dcgain()))
-        den = p.g11.den_array
+        den = model.plant.g11.den_array
         lag = float(den[-2] / den[-1]) if len(den) > 1 and den[-1] != 0 else DEFAULT_LAG_S
-    return ExciteConfig(ts=float(model.ts), geometry=geo, limits=model.limits, supervisor=sup,
-                        dc_gain=dc, radius_m=float(radius_m), lag_s=max(0.0, lag))
+    overrides: dict[str, Any] = {"open_loop": True, "radius_m": float(radius_m),
+                                 "geofence_lag_s": max(0.0, lag), **supervisor_overrides}
+    sup = supervisor_config(model.limits, geo, model.ts, plant=model.plant, **overrides)
+    return ExciteConfig(ts=float(model.ts), geometry=geo, limits=model.limits, supervisor=sup)
 
 
 # --------------------------------------------------------------------------- records
-
-@keyword_only
-class InputRamp(NamedTuple):
-    """The runner's stop: the chair inputs ``u0 * s``, ``s`` falling from 1 to 0 at ``rate``.
-
-    Attributes
-    ----------
-    u0 : the chair inputs when the stop began [input units]
-    s : the factor (1 to 0, never increasing)
-    rate : how fast it falls [1/s]
-    """
-
-    u0: tuple[float, float]
-    s: float
-    rate: float
-
 
 @keyword_only
 class ExciteState(NamedTuple):
@@ -234,12 +195,12 @@ class ExciteState(NamedTuple):
     frame_t : time of the frame whose counters odometry holds [s] (None before the first)
     sup : the supervisor
     k_sig : samples of the signal played
-    ramp : the runner's stop ramp (None before a stop)
     reason : why the experiment ended before the end of the signal ("" none)
     logging : rows are still written (False from the first period that is not uniform,
         measured and driven)
     origin : where odometry stood when the signal began (None before) [m]
     max_radius : the largest distance from ``origin`` so far [m]
+    rest_since : since when the chair has been measured at rest, braked (the hold) [s]
     """
 
     phase: ExcitePhase
@@ -248,11 +209,11 @@ class ExciteState(NamedTuple):
     sup: SupervisorState
     frame_t: float | None = None
     k_sig: int = 0
-    ramp: InputRamp | None = None
     reason: str = ""
     logging: bool = True
     origin: tuple[float, float] | None = None
     max_radius: float = 0.0
+    rest_since: float | None = None
 
 
 @keyword_only
@@ -312,47 +273,12 @@ def _measure(c: ExciteConfig, st: ExciteState, m: EncoderFrame, t: float
     return frame, odo, st.frame_t, math.nan, math.nan
 
 
-def _speed_excess(c: ExciteConfig, v: float, w: float) -> str:
-    """Why the measured speeds are beyond the chair's limits ("" when they are not)."""
-    lim = c.limits
-    rim = abs(v) + 0.5 * c.geometry.wheelbase * abs(w)
-    if abs(v) > lim.v_max:
-        return f"measured |v| {abs(v):.2f} m/s beyond v_max {lim.v_max:g} m/s"
-    if abs(w) > lim.w_max:
-        return f"measured |w| {abs(w):.2f} rad/s beyond w_max {lim.w_max:g} rad/s"
-    if rim > lim.wheel_speed_max:
-        return (f"measured wheel rim speed {rim:.2f} m/s beyond wheel_speed_max "
-                f"{lim.wheel_speed_max:g} m/s")
-    return ""
-
-
-def _static_speeds(c: ExciteConfig, u: tuple[float, float]) -> tuple[float, float]:
-    """|v|, |w| the nominal chair settles at under the inputs ``u`` (0 without a model)."""
-    if c.dc_gain is None:
-        return 0.0, 0.0
-    (a, b), (p, q) = c.dc_gain
-    return abs(a * u[0] + b * u[1]), abs(p * u[0] + q * u[1])
-
-
-def _radius_excess(c: ExciteConfig, st: ExciteState, v: float) -> str:
-    """Why the chair must stop to stay within the radius ("" when it need not): the distance
-    from the start plus the way a stop from now would take -- at the larger of the measured
-    speed and the one the inputs held now lead to, the ramp to rest at a_dec plus ``lag_s``."""
-    if st.origin is None:
-        return ""
-    r = math.hypot(st.odo.x - st.origin[0], st.odo.y - st.origin[1])
-    ve = max(abs(v), _static_speeds(c, st.sup.u_good)[0])
-    ahead = ve * ve / (2.0 * c.supervisor.a_dec) + ve * c.lag_s
-    if r + ahead >= c.radius_m:
-        return (f"the chair would leave the {c.radius_m:g} m radius around its start "
-                f"(odometry: {r:.2f} m away at {abs(v):.2f} m/s)")
-    return ""
-
-
-def stop_cause(c: ExciteConfig, signal: Excitation, st: ExciteState, frame: int, v: float,
-               w: float, *, late: float, requested: str | None) -> str:
-    """Why the experiment must stop this period ("" when it goes on; "end of signal" at the
-    end). Checked only while the signal plays (see the module docstring)."""
+def stop_cause(c: ExciteConfig, signal: Excitation, st: ExciteState, frame: int, *,
+               late: float, requested: str | None) -> str:
+    """Why the experiment must stop this period for its log ("" when it goes on; "end of
+    signal" at the end): a request, a late cycle, a frame that is not good (the log would no
+    longer be uniform and measured). Checked only while the signal plays; the supervisor's own
+    stops (the geofence, the speeds, S2, S3, S10, S17) are its open-loop mode's."""
     if requested:
         return requested
     if late > 0.0:
@@ -360,47 +286,34 @@ def stop_cause(c: ExciteConfig, signal: Excitation, st: ExciteState, frame: int,
     if frame != FRAME_OK:
         return ("encoder frame missing: the log ends there" if frame != FRAME_BAD
                 else "implausible encoder frame: the log ends there")
-    why = _speed_excess(c, v, w) or _radius_excess(c, st, v)
-    if why:
-        return why
     return "end of signal" if st.k_sig >= signal.n else ""
 
 
-def _begin_stop(c: ExciteConfig, st: ExciteState, why: str, v: float, w: float, t: float
-                ) -> ExciteState:
-    """EXCITE -> STOP: the input ramp from the last inputs written, at the rate that brings
-    their static response and the measured speed to rest at the deceleration limits."""
-    u0 = st.sup.u_good
-    sc = c.supervisor
-    vs, ws = _static_speeds(c, u0)
-    vs = max(vs, abs(v) if math.isfinite(v) else 0.0)
-    ws = max(ws, abs(w) if math.isfinite(w) else 0.0)
-    tau = max(vs / sc.a_dec, ws / sc.alpha_dec, c.ts)
-    return st._replace(phase=ExcitePhase.STOP, since=t, ramp=InputRamp(u0=u0, s=1.0,
-                                                                          rate=1.0 / tau),
+def _begin_stop(st: ExciteState, why: str, t: float) -> ExciteState:
+    """EXCITE -> STOP: the supervisor is asked to stop (its S18 open-loop stop)."""
+    return st._replace(phase=ExcitePhase.STOP, since=t,
                        reason="" if why == "end of signal" else why)
 
 
-def _inputs(c: ExciteConfig, signal: Excitation, st: ExciteState, drive: Drive, mode: object
+def _inputs(signal: Excitation, st: ExciteState, drive: Drive, mode: object
             ) -> tuple[tuple[float, float], ExciteState]:
-    """The chair inputs for the drive: the signal while RUNNING, the stop ramp, else zero."""
+    """The chair inputs for the gate: the signal while RUNNING, else zero (in a stop the gate
+    writes the supervisor's stop inputs)."""
     if drive != Drive.CLOSED:
         return (0.0, 0.0), st
     if st.phase in (ExcitePhase.ARM, ExcitePhase.EXCITE) and mode == RUNNING:
         if st.origin is None:
             st = st._replace(origin=(st.odo.x, st.odo.y), phase=ExcitePhase.EXCITE)
         return signal.at(st.k_sig), st._replace(k_sig=st.k_sig + 1)
-    if st.ramp is not None:
-        r = st.ramp
-        s = max(0.0, r.s - r.rate * c.ts)
-        st = st._replace(ramp=r._replace(s=s))
-        return (r.u0[0] * s, r.u0[1] * s), st
     return (0.0, 0.0), st
 
 
-def _next_phase(c: ExciteConfig, st: ExciteState, state: str, mode: object, t: float
-                ) -> ExciteState:
-    """The sequencer: the phase for the next period."""
+def _next_phase(c: ExciteConfig, st: ExciteState, state: str, mode: object, t: float,
+                frame: int = FRAME_OK) -> ExciteState:
+    """The sequencer: the phase for the next period (the hold as
+    :func:`chairpilot.runtime.loop.run_loop`'s: braked until measured at rest for ``hold_s``,
+    at most ``hold_timeout_s``; after a fault, only while the frames are good -- with the
+    encoders gone there is nothing left to watch)."""
     p = st.phase
     nxt: ExcitePhase | None = None
     why = ""
@@ -410,8 +323,14 @@ def _next_phase(c: ExciteConfig, st: ExciteState, state: str, mode: object, t: f
         nxt = ExcitePhase.ARM
     elif p == ExcitePhase.ARM and t - st.since > c.arm_timeout_s:
         nxt, why = ExcitePhase.DEACTIVATE, "the re-arm did not complete"
-    elif p in (ExcitePhase.EXCITE, ExcitePhase.STOP) and (
-            state in (INACTIVE, FAULT) or mode == STOPPED):
+    elif p in (ExcitePhase.EXCITE, ExcitePhase.STOP) and state == INACTIVE:
+        nxt = ExcitePhase.DEACTIVATE
+    elif p in (ExcitePhase.EXCITE, ExcitePhase.STOP) and (state == FAULT or mode == STOPPED):
+        nxt = ExcitePhase.HOLD
+    elif p == ExcitePhase.HOLD and (
+            (st.rest_since is not None and t - st.rest_since >= c.hold_s - 1e-9)
+            or t - st.since >= c.hold_timeout_s - 1e-9 or state == INACTIVE
+            or (state == FAULT and frame != FRAME_OK)):
         nxt = ExcitePhase.DEACTIVATE
     elif p == ExcitePhase.STOP and t - st.since > c.stop_timeout_s:
         nxt, why = ExcitePhase.DEACTIVATE, "the stop did not complete in time"
@@ -449,29 +368,32 @@ def excite_step(config: ExciteConfig, signal: Excitation, state: ExciteState,
         r = math.hypot(odo.x - st.origin[0], odo.y - st.origin[1])
         st = st._replace(max_radius=max(st.max_radius, r))
     if st.phase == ExcitePhase.EXCITE:
-        why = stop_cause(c, signal, st, frame, v, w, late=late, requested=stop_request)
+        why = stop_cause(c, signal, st, frame, late=late, requested=stop_request)
         if why:
-            st = _begin_stop(c, st, why, v, w, t)
+            st = _begin_stop(st, why, t)
     elif stop_request and st.phase in (ExcitePhase.CONFIGURE, ExcitePhase.ACTIVATE,
                                        ExcitePhase.ARM):
         st = st._replace(phase=ExcitePhase.DEACTIVATE, since=t, reason=stop_request)
     d, sup = supervisor_step(c.supervisor, st.sup, SupervisorInputs(
         t=t, request=_REQUEST[st.phase], frame=frame, v_meas=v, w_meas=w, reference_ok=True,
         v_target=0.0, w_target=0.0, cycle_time=c.ts if cycle_time is None else cycle_time,
-        neutral=True))
+        neutral=True, x=odo.x, y=odo.y))
     if st.phase == ExcitePhase.EXCITE and d.mode != RUNNING:  # the supervisor stopped it
-        st = _begin_stop(c, st, sup.reason or "the supervisor stopped the chair", v, w, t)
-    u, st = _inputs(c, signal, st, d.drive, d.mode)
+        st = _begin_stop(st, sup.reason or "the supervisor stopped the chair", t)
+    u, st = _inputs(signal, st, d.drive, d.mode)
     u1, u2, enable, flags, sup = supervisor_gate(c.supervisor, sup, d, u)
     started = st.origin is not None
     row_ok = (enable and frame == FRAME_OK and late <= 0.0
               and st.phase in (ExcitePhase.EXCITE, ExcitePhase.STOP))
     logged = st.logging and started and row_ok
-    st = st._replace(sup=sup, logging=st.logging and (row_ok or not started))
+    resting = (not enable and frame == FRAME_OK and abs(v) < REST_V and abs(w) < REST_W)
+    st = st._replace(sup=sup, logging=st.logging and (row_ok or not started),
+                     rest_since=(st.rest_since if st.rest_since is not None else t) if resting
+                     else None)
     rec = ExciteRecord(t=t, u1=u1, u2=u2, v=v, w=w, x=odo.x, y=odo.y, theta=odo.theta,
                        enable=enable, phase=st.phase.value, state=str(d.state),
                        mode=str(d.mode or ""), flags=flags, frame=frame, logged=logged)
-    return Command(u1, u2, enable), _next_phase(c, st, d.state, d.mode, t), rec
+    return Command(u1, u2, enable), _next_phase(c, st, d.state, d.mode, t, frame), rec
 
 
 # --------------------------------------------------------------------------- run
@@ -560,7 +482,8 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
         raise ExcitationError(f"the signal's period {signal.ts:g} s differs from the chair's "
                               f"{config.ts:g} s")
     ts = config.ts
-    limit = signal.duration + config.arm_timeout_s + config.stop_timeout_s + 10.0
+    limit = (signal.duration + config.arm_timeout_s + config.stop_timeout_s
+             + config.hold_timeout_s + 10.0)
     sink = CsvLog(log, LOG_FIELDS) if log is not None else None
     state = excite_init(config)
     last: EncoderFrame = _Frame(0.0, 0, 0, -1, False)

@@ -134,11 +134,18 @@ def test_leaving_the_radius_stops_at_the_deceleration_limit(paper_model, tmp_pat
     assert len(stop) > 3
     u = np.array([(r.u1, r.u2) for r in stop])
     assert np.all(np.abs(np.diff(u, axis=0)) <= np.abs(u[0]) * TS / cfg.ts / 0.1 + 1e-12)
-    assert np.all(np.abs(u[1:]) <= np.abs(u[:-1]) + 1e-12)  # never increasing
+    # the supervisor's S18 stop: within u_max, and the chair slows down from where it began
+    # (up to one encoder tick of the measured speed)
+    assert np.all(np.abs(u) <= np.asarray(paper_model.limits.u_max) + 1e-12)
+    vm = np.abs([r.v for r in stop])
+    g = paper_model.geometry
+    assert np.all(np.diff(vm) <= math.pi * g.d_right / g.ticks_per_rev / TS + 1e-9)
     v = truth[:, 5]
     k0 = next(i for i, r in enumerate(rec.records) if r.phase == "stop")
-    decel = np.diff(np.abs(v[k0:])) / TS
+    k1 = next(i for i, r in enumerate(rec.records) if i > k0 and not r.enable)  # the brakes
+    decel = np.diff(np.abs(v[k0:k1])) / TS
     assert np.max(-decel) <= paper_model.limits.a_max * 1.25  # within the limit (+ lag)
+    assert all(r.phase == "hold" for r in rec.records[k1 + 1:-2])  # braked until at rest (S13)
     assert abs(chair.true_velocity[0]) < 0.02
     log = _read_log(tmp_path / "log.csv")
     assert np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
