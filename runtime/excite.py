@@ -56,7 +56,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -64,7 +64,8 @@ from .clock import RealClock, SimClock
 from .errors import ChairpilotError
 from .excitation import Excitation, ExcitationError
 from .log import CsvLog
-from .loop import REST_V, REST_W, Backend, Command, EncoderFrame
+from .loop import (NO_FRAME, REST_V, REST_W, Backend, Command, EncoderFrame, brake, read_frame,
+                   write_command)
 from .lti import c2d_zoh, mimo_tf_to_ss
 from .model import ChairModel, Geometry, Limits, Plant
 from .odometry import OdometryState, odometry_init, odometry_rebase, odometry_step
@@ -426,33 +427,6 @@ class ExciteResult:
     log: str | None
 
 
-class _Frame(NamedTuple):
-    """A missing frame (used when the backend's read raised)."""
-
-    t: float
-    ticks_right: int
-    ticks_left: int
-    seq: int
-    valid: bool
-
-
-def _brake(backend: Backend, t: float, ts: float) -> None:
-    """Zero set-point, then deactivate (brakes on), whatever happened before."""
-    try:
-        backend.write(t, ts, Command(0.0, 0.0, False))
-    except Exception:  # noqa: BLE001 - the brakes below must still be applied
-        pass
-    backend.deactivate()
-
-
-def _io(fn: Callable[[], object]) -> tuple[object, bool]:
-    """Call a backend method: (its result, whether it raised an I/O error)."""
-    try:
-        return fn(), False
-    except (ChairpilotError, OSError):
-        return None, True
-
-
 def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *,
                    clock: RealClock | SimClock, log: str | Path | None = None,
                    on_record: Callable[[ExciteRecord], None] | None = None,
@@ -486,7 +460,7 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
              + config.hold_timeout_s + 10.0)
     sink = CsvLog(log, LOG_FIELDS) if log is not None else None
     state = excite_init(config)
-    last: EncoderFrame = _Frame(0.0, 0, 0, -1, False)
+    last: EncoderFrame = NO_FRAME
     steps = io_errors = 0
     span = [math.inf, -math.inf]
     t = 0.0
@@ -497,13 +471,11 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
         while tick.t <= limit and state.phase != ExcitePhase.DONE:
             t = tick.t
             dt = tick.cycle if tick.k else ts
-            got, failed = _io(lambda: backend.read(t, dt))
-            m = (cast(EncoderFrame, got) if not failed
-                 else _Frame(t, last.ticks_right, last.ticks_left, last.seq, False))
+            m, failed = read_frame(backend, t, dt, last)
             cmd, state, rec = excite_step(config, signal, state, m, t,
                                           cycle_time=dt if tick.k else None, late=tick.late,
                                           stop_request=stop_request() if stop_request else None)
-            _, write_failed = _io(lambda: backend.write(t, dt, cmd))
+            write_failed = write_command(backend, t, dt, cmd)
             last, steps, io_errors = m, steps + 1, io_errors + failed + write_failed
             if rec.logged and sink is not None:
                 sink.write(rec[:len(LOG_FIELDS)])
@@ -514,7 +486,7 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
                 break
             tick = clock.wait_next()
     finally:
-        _brake(backend, t, ts)
+        brake(backend, t, ts)
         if sink is not None:
             if sink.rows:
                 sink.close()

@@ -128,6 +128,10 @@ __all__ = [
     "loop_init",
     "loop_step",
     "run_loop",
+    "read_frame",
+    "write_command",
+    "brake",
+    "NO_FRAME",
 ]
 
 _CLOSED = Drive.CLOSED  # (a global is faster than an Enum attribute in the hot path)
@@ -1058,6 +1062,15 @@ def _brake(backend: Backend, t: float, ts: float) -> None:
     except Exception:  # noqa: BLE001 - the brakes below must still be applied
         pass
     backend.deactivate()
+
+
+#: the shell's backend I/O, also that of the open-loop experiment's runner
+#: (:func:`chairpilot.runtime.excite.run_excitation`): one definition of a failed read (a
+#: missing frame repeating the last counters, H4), a failed write (the loop goes on) and the
+#: final brake (S11)
+read_frame, write_command, brake = _read, _write, _brake
+#: the "last frame" before the first read (what a failed first read repeats)
+NO_FRAME: EncoderFrame = _Frame(0.0, 0, 0, -1, False)
 
 
 def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimClock,
