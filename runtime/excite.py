@@ -30,9 +30,17 @@ Per period (one :func:`excite_step`, pure, explicit state):
    governor, the stop's inputs, zero and brakes unless moving in ACTIVE, the first command of a
    run zero).
 
+After the stop the chair is held braked until measured at rest for ``hold_s`` (S13, the
+hold of :func:`chairpilot.runtime.loop.run_loop`), then deactivated.
+
 :func:`run_excitation` owns time like :func:`chairpilot.runtime.loop.run_loop` (a clock paces the steps;
-the backend is always braked and deactivated at the end) and keeps the log it wrote when the
-run ends early or is interrupted (it holds only uniform, measured rows).
+the backend I/O is the loop's: :func:`chairpilot.runtime.loop.read_frame`,
+:func:`chairpilot.runtime.loop.write_command`, :func:`chairpilot.runtime.loop.brake` -- always braked
+and deactivated at the end) and keeps the log it wrote when the run ends early or is
+interrupted (it holds only uniform, measured rows). Its sequencer (:class:`ExcitePhase`) and
+:func:`excite_step` are still its own, beside :func:`chairpilot.runtime.loop.loop_step`: the
+loop's step is built around a drive design and a path, which an experiment on a bare model
+has not.
 :func:`plan_excitation` chooses the signals and their amplitude before anything moves: the
 nominal chair's predicted motion (:func:`predict_motion`) must stay within the limits.
 

@@ -1,9 +1,10 @@
 """chairpilot.runtime.excite: the open-loop experiment under the supervisor, on the simulated chair.
 
 The log holds what the encoders measured (the period mean) against the inputs held over each
-period, uniformly sampled; every stop the supervisor has no open-loop form for (the radius,
-a measured speed beyond its limit, a request) ramps the inputs down, and stale or bad data,
-late cycles and interrupts end the log where they happen while the chair is stopped.
+period, uniformly sampled; every stop is the supervisor's open-loop one (S18: the radius and a
+measured speed beyond its limit are its open-loop mode's S10 checks, a request asks for it),
+stale or bad data, late cycles and interrupts end the log where they happen while the chair
+is stopped, and the chair is held braked until at rest before the deactivation (S13).
 """
 
 from __future__ import annotations
