@@ -86,6 +86,7 @@ from .supervisor import (ACTIVE, FAULT, FRAME_BAD, FRAME_OK, INACTIVE, RUNNING, 
 __all__ = [
     "LOG_FIELDS",
     "RADIUS_M",
+    "EXCITE_STALL_SPEED",
     "ExcitePhase",
     "ExciteConfig",
     "ExciteState",
@@ -109,6 +110,12 @@ LOG_FIELDS = ("t", "u1", "u2", "v", "w", "x", "y", "theta")
 RADIUS_M = 3.0
 #: the drive's lag assumed for the radius check when the model has no plant [s]
 DEFAULT_LAG_S = 1.0
+#: the supervisor's ``stall_speed`` in an experiment, at least [m/s]: the chair differs from
+#: the nominal drive model (that is why it is identified), and near a zero crossing of the
+#: signal a predicted rim speed of a few cm/s may have the other sign than the measured one
+#: (the physics chair of the paper's model: 0.056 m/s for 0.2 s); frozen or stuck wheels are
+#: still caught from a predicted rim speed of twice this
+EXCITE_STALL_SPEED = 0.06
 
 
 class ExcitePhase(StrEnum):
@@ -169,7 +176,8 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
 
     The supervisor's parameters come from the model's limits, geometry and plant (its drive
     model: :func:`chairpilot.runtime.supervisor.supervisor_config`) in the open-loop mode with the
-    geofence ``radius_m``; ``supervisor_overrides`` set any other field. The geofence's
+    geofence ``radius_m`` and ``stall_speed`` at least :data:`EXCITE_STALL_SPEED`;
+    ``supervisor_overrides`` set any other field. The geofence's
     drive lag ``geofence_lag_s`` is the sum of the time constants of the nominal g11 (the mean
     delay of a low-pass; :data:`DEFAULT_LAG_S` without a plant).
 
@@ -188,6 +196,8 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
     overrides: dict[str, Any] = {"open_loop": True, "radius_m": float(radius_m),
                                  "geofence_lag_s": max(0.0, lag), **supervisor_overrides}
     sup = supervisor_config(model.limits, geo, model.ts, plant=model.plant, **overrides)
+    if "stall_speed" not in supervisor_overrides:
+        sup = dataclasses.replace(sup, stall_speed=max(sup.stall_speed, EXCITE_STALL_SPEED))
     return ExciteConfig(ts=float(model.ts), geometry=geo, limits=model.limits, supervisor=sup)
 
 
