@@ -87,6 +87,7 @@ __all__ = [
     "LOG_FIELDS",
     "RADIUS_M",
     "EXCITE_STALL_SPEED",
+    "EXCITE_STALL_RATIO",
     "ExcitePhase",
     "ExciteConfig",
     "ExciteState",
@@ -116,6 +117,11 @@ DEFAULT_LAG_S = 1.0
 #: (the physics chair of the paper's model: 0.056 m/s for 0.2 s); frozen or stuck wheels are
 #: still caught from a predicted rim speed of twice this
 EXCITE_STALL_SPEED = 0.06
+#: ... and its ``stall_ratio`` at most: a wheel is judged stalled only when it measures less
+#: than this fraction of its predicted rim speed (an unknown chair's couplings differ: the
+#: identification tests' true chair, g12 of the other sign, measured a quarter of the
+#: prediction on one wheel for 0.2 s); frozen counts (zero) are still caught
+EXCITE_STALL_RATIO = 0.1
 
 
 class ExcitePhase(StrEnum):
@@ -176,7 +182,8 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
 
     The supervisor's parameters come from the model's limits, geometry and plant (its drive
     model: :func:`chairpilot.runtime.supervisor.supervisor_config`) in the open-loop mode with the
-    geofence ``radius_m`` and ``stall_speed`` at least :data:`EXCITE_STALL_SPEED`;
+    geofence ``radius_m``, ``stall_speed`` at least :data:`EXCITE_STALL_SPEED` and
+    ``stall_ratio`` at most :data:`EXCITE_STALL_RATIO`;
     ``supervisor_overrides`` set any other field. The geofence's
     drive lag ``geofence_lag_s`` is the sum of the time constants of the nominal g11 (the mean
     delay of a low-pass; :data:`DEFAULT_LAG_S` without a plant).
@@ -198,6 +205,8 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
     sup = supervisor_config(model.limits, geo, model.ts, plant=model.plant, **overrides)
     if "stall_speed" not in supervisor_overrides:
         sup = dataclasses.replace(sup, stall_speed=max(sup.stall_speed, EXCITE_STALL_SPEED))
+    if "stall_ratio" not in supervisor_overrides:
+        sup = dataclasses.replace(sup, stall_ratio=min(sup.stall_ratio, EXCITE_STALL_RATIO))
     return ExciteConfig(ts=float(model.ts), geometry=geo, limits=model.limits, supervisor=sup)
 
 
