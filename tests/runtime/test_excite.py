@@ -18,6 +18,7 @@ import pytest
 
 from chairpilot.hw_io.base import Command
 from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.supervisor import FLAG_IMPLAUSIBLE_MOTION
 from chairpilot.runtime.excitation import ExcitationError, excitation_signal
 from chairpilot.runtime.excite import (LOG_FIELDS, ExcitePhase, excite_config, plan_excitation,
                             predict_motion, run_excitation)
@@ -297,3 +298,20 @@ def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     assert n > 300 and np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
     assert np.allclose(log[:n, 1:3], ref_log[:n, 1:3], atol=1e-6)  # float32 set-points
     assert np.max(np.abs(log[:n, 3] - ref_log[:n, 3])) < 0.02  # a tick, at most
+
+
+@pytest.mark.parametrize("fault", ["encoder_freeze@6", "stuck_wheel@6"])
+def test_frozen_encoders_or_a_stuck_wheel_are_caught_in_an_experiment_too(paper_model, tmp_path,
+                                                                         fault):
+    """S17 in the open-loop mode (the wheel checks against the drive model's prediction, with
+    the experiment's wider stall ratio): valid frames that stop counting, or a wheel that stops
+    turning, while the signal drives the chair -> a stop that ends in a latched fault."""
+    chair = SimChair.from_model(paper_model)
+    backend = FaultyBackend(chair, [fault], ts=TS)
+    rec = _Recorder(chair)
+    res = run_excitation(backend, _signal(paper_model), excite_config(paper_model),
+                         clock=SimClock(TS), log=tmp_path / "log.csv", on_record=rec)
+    assert not res.completed and "implausible motion" in res.reason
+    assert res.final_state == "fault"
+    trip = next(r.t for r in rec.records if r.flags & FLAG_IMPLAUSIBLE_MOTION)
+    assert 6.0 < trip < 6.0 + 1.0, trip
