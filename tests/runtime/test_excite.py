@@ -1,9 +1,10 @@
 """chairpilot.runtime.excite: the open-loop experiment under the supervisor, on the simulated chair.
 
 The log holds what the encoders measured (the period mean) against the inputs held over each
-period, uniformly sampled; every stop the supervisor has no open-loop form for (the radius,
-a measured speed beyond its limit, a request) ramps the inputs down, and stale or bad data,
-late cycles and interrupts end the log where they happen while the chair is stopped.
+period, uniformly sampled; every stop is the supervisor's open-loop one (S18: the radius and a
+measured speed beyond its limit are its open-loop mode's S10 checks, a request asks for it),
+stale or bad data, late cycles and interrupts end the log where they happen while the chair
+is stopped, and the chair is held braked until at rest before the deactivation (S13).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 
 from chairpilot.hw_io.base import Command
 from chairpilot.runtime.clock import SimClock
+from chairpilot.runtime.supervisor import FLAG_IMPLAUSIBLE_MOTION
 from chairpilot.runtime.excitation import ExcitationError, excitation_signal
 from chairpilot.runtime.excite import (LOG_FIELDS, ExcitePhase, excite_config, plan_excitation,
                             predict_motion, run_excitation)
@@ -134,11 +136,18 @@ def test_leaving_the_radius_stops_at_the_deceleration_limit(paper_model, tmp_pat
     assert len(stop) > 3
     u = np.array([(r.u1, r.u2) for r in stop])
     assert np.all(np.abs(np.diff(u, axis=0)) <= np.abs(u[0]) * TS / cfg.ts / 0.1 + 1e-12)
-    assert np.all(np.abs(u[1:]) <= np.abs(u[:-1]) + 1e-12)  # never increasing
+    # the supervisor's S18 stop: within u_max, and the chair slows down from where it began
+    # (up to one encoder tick of the measured speed)
+    assert np.all(np.abs(u) <= np.asarray(paper_model.limits.u_max) + 1e-12)
+    vm = np.abs([r.v for r in stop])
+    g = paper_model.geometry
+    assert np.all(np.diff(vm) <= math.pi * g.d_right / g.ticks_per_rev / TS + 1e-9)
     v = truth[:, 5]
     k0 = next(i for i, r in enumerate(rec.records) if r.phase == "stop")
-    decel = np.diff(np.abs(v[k0:])) / TS
+    k1 = next(i for i, r in enumerate(rec.records) if i > k0 and not r.enable)  # the brakes
+    decel = np.diff(np.abs(v[k0:k1])) / TS
     assert np.max(-decel) <= paper_model.limits.a_max * 1.25  # within the limit (+ lag)
+    assert all(r.phase == "hold" for r in rec.records[k1 + 1:-2])  # braked until at rest (S13)
     assert abs(chair.true_velocity[0]) < 0.02
     log = _read_log(tmp_path / "log.csv")
     assert np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
@@ -289,3 +298,20 @@ def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     assert n > 300 and np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
     assert np.allclose(log[:n, 1:3], ref_log[:n, 1:3], atol=1e-6)  # float32 set-points
     assert np.max(np.abs(log[:n, 3] - ref_log[:n, 3])) < 0.02  # a tick, at most
+
+
+@pytest.mark.parametrize("fault", ["encoder_freeze@6", "stuck_wheel@6"])
+def test_frozen_encoders_or_a_stuck_wheel_are_caught_in_an_experiment_too(paper_model, tmp_path,
+                                                                         fault):
+    """S17 in the open-loop mode (the wheel checks against the drive model's prediction, with
+    the experiment's wider stall ratio): valid frames that stop counting, or a wheel that stops
+    turning, while the signal drives the chair -> a stop that ends in a latched fault."""
+    chair = SimChair.from_model(paper_model)
+    backend = FaultyBackend(chair, [fault], ts=TS)
+    rec = _Recorder(chair)
+    res = run_excitation(backend, _signal(paper_model), excite_config(paper_model),
+                         clock=SimClock(TS), log=tmp_path / "log.csv", on_record=rec)
+    assert not res.completed and "implausible motion" in res.reason
+    assert res.final_state == "fault"
+    trip = next(r.t for r in rec.records if r.flags & FLAG_IMPLAUSIBLE_MOTION)
+    assert 6.0 < trip < 6.0 + 1.0, trip
