@@ -84,7 +84,7 @@ import numpy as np
 
 from .artefact import DriveDesign
 from .clock import RealClock, SimClock
-from .drive_lag import drive_lag
+from .drive_lag import drive_lag, lead_reference
 from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_coeffs,
                     drive_init, drive_reset, drive_step)
 from .errors import ChairpilotError
@@ -625,18 +625,9 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
 
 
 def _led(c: LoopConfig, ref, ref_time: float):
-    """The reference the tracker follows: its pose and w_r at ``ref_time``; its speed v_r
-    the lower of now and ``lead_s`` ahead (the drive loops' lag: where the reference slows
-    down the chair's speed then keeps up with it, and the chair comes to rest at the end of
-    the path, not past it). The lead only ever lowers the speed fed forward (a speed-up is
-    followed as it comes), and it stops at the reference's last speed: it never adds a stop
-    to a reference that ends moving."""
-    traj = c.trajectory
-    if c.lead_s <= 0.0 or ref_time >= traj.duration:
-        return ref
-    ahead = ref_time + c.lead_s
-    v = reference_at(traj, ahead).v if ahead < traj.duration else float(traj.v[-1])
-    return ref._replace(v=min(ref.v, v)) if ref.v >= 0.0 else ref
+    """The reference the tracker follows: ``lead_s`` ahead in speed only
+    (:func:`chairpilot.runtime.drive_lag.lead_reference`, as the batched engine feeds it)."""
+    return lead_reference(c.trajectory, c.lead_s, ref, ref_time)
 
 
 def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:
