@@ -48,7 +48,7 @@ __all__ = ["RECORDINGS", "PUBLISHED", "QUICK_GROUPS", "SEGMENT_S", "HeldOut", "D
 
 #: the optiodom motion-capture recordings, shipped with the tests (MIT; see their README); an
 #: installed package without the tests falls back to simulated logs
-RECORDINGS = Path(__file__).resolve().parents[1] / "tests" / "data" / "optiodom-logs"
+RECORDINGS = Path(__file__).resolve().parents[2] / "tests" / "data" / "optiodom-logs"
 #: (key in published_parameters.csv, label) of the published calibrations
 PUBLISHED = (("umbmark", "UMBmark"), ("jung-chung", "Jung & Chung"), ("optiodom", "OptiOdom"))
 #: the groups of datasets held out by a quick study of the recordings
