@@ -27,13 +27,7 @@ Per period k (docs/architecture.md):
    the current u).
 5. Anti-windup for both controllers: the increment is dropped (no integration) while the loop
    output, or the chair input it mainly drives, is saturated in the direction the increment
-   pushes; loop outputs are clipped at ``u_max``. At a stop -- while the v target is exactly
-   zero -- the v loop's output u_v decays toward zero with time constant ``rest_tau`` before
-   the increment is added: an integrator wound up braking the chair to rest would otherwise
-   hold its braking input and drive the chair backwards after it stopped (the undershoot of a
-   stop, and a creep backwards while the chair turns on the spot). The chair at rest on level
-   ground needs no v input; the proportional and the remaining integral action still answer a
-   measured motion.
+   pushes; loop outputs are clipped at ``u_max``.
 6. The discrete compensator K = D V maps the loop outputs (u_v, u_w) to the chair's two inputs,
    which are saturated at ``limits.u_max``.
 
@@ -182,7 +176,6 @@ class _StepConstants:
     ix_output: tuple  # index of the output weights, (..., 2, H)
     ix_views: tuple  # per-loop indices (hidden_v, hidden_w, output_v, output_w)
     anchor_radius: np.ndarray  # (2,) largest distance of each loop's weights from the trained
-    rest: np.ndarray  # (2,) per-period factor of each loop output while its target is zero
 
 
 @dataclass(frozen=True)
@@ -224,9 +217,6 @@ class DriveCoeffs:
     # (inf: no leak) and stay within max_deviation x |trained| of them (inf: no ball)
     anchor_tau: float = 600.0
     max_deviation: float = 0.5
-    # at a stop: while the v target is zero the v loop's output decays toward zero with this
-    # time constant [s] (inf or <= 0: it holds, a plain integrator)
-    rest_tau: float = 0.25
     consts: _StepConstants = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -256,8 +246,7 @@ class DriveCoeffs:
             ix_weights=(Ellipsis, slice(0, 3)), ix_output=(Ellipsis, 3),
             ix_views=_view_index((hidden[0].shape[-2], hidden[1].shape[-2])),
             anchor_radius=_ro(_anchor_radius(hidden, output, self.max_deviation,
-                                             self.weight_bound)),
-            rest=_ro([_rest_factor(self.rest_tau, ts), 1.0]))
+                                             self.weight_bound)))
         object.__setattr__(self, "consts", k)
 
 
@@ -354,12 +343,6 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
                         else (0.0, 0.0)),
         growth_floor=_ro([0.1 * lim.v_max, 0.1 * lim.w_max]),
     )
-
-
-def _rest_factor(tau: float, ts: float) -> float:
-    """exp(-ts / tau): the per-period decay of a time constant ``tau`` [s] (1: none)."""
-    tau = float(tau)
-    return float(np.exp(-ts / tau)) if np.isfinite(tau) and tau > 0.0 else 1.0
 
 
 def _anchor_radius(hidden, output, max_deviation: float, weight_bound: float) -> np.ndarray:
@@ -585,7 +568,6 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
         push = np.sign(du)
         u0 = s.u
-        u0 = where(t_ok == k.zero, u0 * k.rest, u0)  # at a stop the v output decays
         u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
         free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
         u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)

@@ -9,9 +9,8 @@ flat input and one flat output vector (layouts in :mod:`chairpilot.runtime.cengi
 * ``chairpilot_limit``: the S4 motion limits of the targets (speed, wheel rim speed with the
   curvature kept, acceleration, jerk);
 * ``chairpilot_drive``: both drive loops (the neural pair with its online learning, weight
-  projection and divergence guards, or the PID pair), the anti-windup hold, the decay of the v
-  output at a stop, the latched PID fallback, the reference feed-forward, the compensator
-  K = D V and the input saturation;
+  projection and divergence guards, or the PID pair), the anti-windup hold, the latched PID
+  fallback, the reference feed-forward, the compensator K = D V and the input saturation;
 * ``chairpilot_step``: the three in sequence, as the loop chains them.
 
 The tracker and the limiter are not transcribed: the runtime's own kernels
@@ -340,12 +339,9 @@ def _output_stage(sym: _Sym, du, t_ok) -> tuple[list, list, list, list]:
         push = ca.sign(dj)
         umax = float(k.u_max[j])
         uff = float(c.feedforward[j]) * t_ok[j]
-        u0 = sym["u"][j]
-        if float(k.rest[j]) != 1.0:  # at a stop (a zero target) the loop output decays
-            u0 = ca.if_else(t_ok[j] == 0.0, u0 * float(k.rest[j]), u0)
-        fr = ca.logic_not(ca.logic_or((u0 + uff) * push >= umax,
+        fr = ca.logic_not(ca.logic_or((sym["u"][j] + uff) * push >= umax,
                                       sym["u_chair"][j] * (float(k.sign[j]) * push) >= umax))
-        uj = _clamp(ca, u0 + ca.if_else(fr, dj, 0.0), umax)
+        uj = _clamp(ca, sym["u"][j] + ca.if_else(fr, dj, 0.0), umax)
         free.append(fr)
         u.append(uj)
         u_in.append(_clamp(ca, uj + uff, umax))
@@ -818,8 +814,7 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
     A seeded drive that visits every branch: a reference faster than the limits (speed and
     wheel saturation), jumps of the reference (rate and jerk limits), a stuck and a reversed
     wheel (saturated chair inputs, the anti-windup hold, the error-growth fallback of the
-    neural pair), non-finite measurements, learning off, the reduced-speed scale, a stop with
-    a turn on the spot (a zero v target: the decay of the v output). The
+    neural pair), non-finite measurements, learning off, the reduced-speed scale. The
     measurement follows the limited targets with a lag (the closed loop is not needed to
     exercise the step).
     """
@@ -835,8 +830,6 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
         phase = (k // 250) % 8
         v_r = 0.6 * lim.v_max * (1.0 + np.sin(0.004 * k)) + (0.8 if phase == 1 else 0.0)
         w_r = 0.8 * lim.w_max * np.sin(0.003 * k + 0.5) * (2.0 if phase == 2 else 1.0)
-        if phase == 3:  # a stop and a turn on the spot (below: the reference holds the pose)
-            v_r = 0.0
         xr += ts * v_r * np.cos(thr)
         yr += ts * v_r * np.sin(thr)
         thr += ts * w_r
@@ -847,8 +840,6 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
         x += ts * v_m * np.cos(th) + rng.normal(0.0, 1e-3)
         y += ts * v_m * np.sin(th) + rng.normal(0.0, 1e-3)
         th += ts * w_m
-        if phase == 3:
-            xr, yr, thr = x, y, th
         scale = 0.5 if phase == 3 else 1.0
         learn = 0.0 if phase == 4 else 1.0
         # the measurement follows the last limited targets, or a fault

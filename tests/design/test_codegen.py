@@ -133,8 +133,6 @@ def test_vectors_cover_saturation_rate_limits_anti_windup_and_the_fallback(desig
     assert np.all(np.diff(fb) >= 0)
     assert np.any(np.isnan(ext[:, MEAS_V])) and np.any(np.isinf(ext[:, MEAS_W]))
     assert np.any(ext[:, SCALE] == 0.5) and np.any(ext[:, LEARN] == 0.0)
-    # a stop and a turn on the spot: zero v targets (the v output decays) while w is not
-    assert np.sum(v_c == 0.0) > 50 and np.any(np.abs(outs[:, V_C + 1]) > 0.1)
 
 
 def _replay_ctypes(engine, x0, ext):

@@ -101,32 +101,6 @@ def test_zero_error_gives_zero_increment(chair):
         assert np.any(u_before != 0)
 
 
-@pytest.mark.parametrize("ctl", ["nn", "pid"])
-def test_at_a_stop_the_v_output_decays_and_the_w_output_holds(chair, ctl):
-    """While the v target is zero the v loop's output decays toward zero (time constant
-    ``rest_tau``): an integrator wound up braking does not drive the chair backwards after it
-    stopped. The w output, and the v output under a moving target, hold."""
-    c = _coeffs(chair, ctl)
-    st = drive_init(c)._replace(u=np.array([0.1, 0.1]))
-    _, rest = drive_step(c, st, [0.0, 0.0], [0.0, 0.0])  # zero errors: zero increments
-    assert rest.u[0] == 0.1 * np.exp(-TS / c.rest_tau) and rest.u[1] == 0.1
-    _, moving = drive_step(c, st, [0.2, 0.0], [0.2, 0.0])
-    np.testing.assert_array_equal(moving.u, [0.1, 0.1])
-    held = replace(c, rest_tau=float("inf"))
-    _, plain = drive_step(held, st, [0.0, 0.0], [0.0, 0.0])
-    np.testing.assert_array_equal(plain.u, [0.1, 0.1])
-    # at rest after n periods: decayed by exp(-n ts / tau); a batch mixing stopped and moving
-    # chairs gives each the numbers of its single run
-    b = drive_init(c, (2,))._replace(u=np.array([[0.1, 0.1], [0.1, 0.1]]))
-    tb = np.array([[0.0, 0.0], [0.2, 0.0]])
-    for _ in range(25):
-        _, b = drive_step(c, b, tb, tb)
-        _, st = drive_step(c, st, tb[0], tb[0])
-    np.testing.assert_array_equal(b.u[0], st.u)
-    np.testing.assert_array_equal(b.u[1], [0.1, 0.1])
-    assert st.u[0] == pytest.approx(0.1 * np.exp(-25 * TS / c.rest_tau), rel=1e-12)
-
-
 def test_pid_increment_formula(chair):
     c = _coeffs(chair, "pid")
     st = drive_init(c)

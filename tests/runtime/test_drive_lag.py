@@ -105,16 +105,13 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
         assert np.min(run.truth[end, 3]) >= 0.0, i
 
 
-def _drive_only(design, controller, v_target, w_target, **coeffs):
+def _drive_only(design, controller, v_target, w_target):
     """The drive loops on the design's nominal plant without tracker or supervisor: the true
-    speed for the given target sequences (learning frozen; ``coeffs`` replace drive
-    coefficients, e.g. ``rest_tau``)."""
-    import dataclasses
-
+    speed for the given target sequences (learning frozen)."""
     from chairpilot.runtime.drive import drive_init, drive_step
     from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 
-    coeffs = dataclasses.replace(drive_coeffs(design, controller, adapt=False), **coeffs)
+    coeffs = drive_coeffs(design, controller, adapt=False)
     plant = c2d_zoh(mimo_tf_to_ss(design.plant.entries), design.ts)
     x = np.zeros(plant.A.shape[0])
     state, measured, v = drive_init(coeffs), np.zeros(2), []
@@ -126,16 +123,19 @@ def _drive_only(design, controller, v_target, w_target, **coeffs):
     return np.array(v)
 
 
-def _turn_creep(design, controller="pid"):
-    """Stop-and-turn square: (the lowest true speed [m/s] while turning on the spot, the
-    largest distance [m] covered backwards in one turn, the run's metrics); the command in a
-    turn never reverses."""
+def test_turning_on_the_spot_creeps_back_through_the_drive_level_not_the_tracker(minimal):
+    """Turning on the spot in a stop-and-turn square the chair creeps backwards (measured
+    18 mm/s, 15 mm per turn on this design; 21 mm/s, 20 mm on a freshly trained one) although
+    the tracker and the supervisor never ask for a negative speed there. The drive level does
+    it: the v loop undershoots after the leg's stop and the turn input leaks into v through
+    the plant's coupling. Bounded here; the cure is in the drive loops, not in the path."""
     from chairpilot.simulation.harness import simulate_run
 
-    tr = square_trajectory(side=3.0, limits=design.limits,
-                           wheelbase=design.geometry.wheelbase, stop_and_turn=True)
-    run = simulate_run(design, tr, controller=controller)
+    tr = square_trajectory(side=3.0, limits=minimal.limits,
+                           wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
+    run = simulate_run(minimal, tr, controller="pid")
     recs = run.result.records
+    assert run.metrics["completed"]
     v_r = np.array([r.v_r for r in recs])
     w_r = np.array([r.w_r for r in recs])
     v_c = np.array([r.v_c for r in recs])
@@ -143,62 +143,18 @@ def _turn_creep(design, controller="pid"):
     turn = running & (np.abs(v_r) < 1e-9) & (np.abs(w_r) > 1e-3)
     v = run.truth[:, 3]
     assert turn.sum() > 100
-    assert np.min(v_c[turn]) >= -1e-12  # the command never reverses in a turn (to rounding)
+    assert np.min(v_c[turn]) >= 0.0  # the command never reverses in a turn
+    assert -0.025 <= np.min(v[turn]) < -0.005  # the creep, bounded
     idx = np.flatnonzero(turn)
-    back = max(-np.sum(np.minimum(v[seg], 0.0)) * design.ts
-               for seg in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1))
-    return float(np.min(v[turn])), float(back), run.metrics
-
-
-def _without_the_rest_decay(monkeypatch):
-    """The loop's drive coefficients with the v output held at a stop (a plain integrator)."""
-    import dataclasses
-
-    import chairpilot.runtime.loop as loop
-
-    plain = loop.drive_coeffs
-    monkeypatch.setattr(loop, "drive_coeffs", lambda *a, **k: dataclasses.replace(
-        plain(*a, **k), rest_tau=float("inf")))
-
-
-def test_turning_on_the_spot_hardly_creeps_back(minimal):
-    """Turning on the spot in a stop-and-turn square the chair crept backwards (measured
-    16 mm/s, 15 mm per turn on this design) although the tracker and the supervisor never ask
-    for a negative speed there. The drive level did it: the v loop undershot after the leg's
-    stop (its integrator, wound up braking, held), and the turn input leaks into v through the
-    plant's coupling. With the v output decaying while the v target is zero, the undershoot is
-    gone (measured: 11.5 mm/s, 8.8 mm per turn left, the coupling's part)."""
-    min_v, back, m = _turn_creep(minimal)
-    assert m["completed"]
-    assert -0.013 <= min_v and back <= 0.010, (min_v, back)
-    # the drive loops alone: the stop from the leg's speed undershoots with the v output held
-    # and not with it decaying; the turn's coupling into v with a zero v target remains
+    for seg in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+        assert -np.sum(np.minimum(v[seg], 0.0)) * minimal.ts <= 0.02  # [m] per turn
+    # the drive loops alone reproduce both parts: the v loop's undershoot after a stop from
+    # the leg's speed, and the turn's coupling into v with a zero v target
     ts, n = minimal.ts, int(6.0 / minimal.ts)
     t = np.arange(n) * ts
     stop = 0.5 * np.clip(1.0 - (t - 1.0) / 2.5, 0.0, 1.0)
     stop[t < 1.0] = 0.5
-    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n), rest_tau=float("inf"))) < -0.005
-    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n))) >= 0.0
-    tr = square_trajectory(side=3.0, limits=minimal.limits,
-                           wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
+    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n))) < -0.005
     k = int(np.argmax((np.abs(tr.v) < 1e-9) & (np.abs(tr.w) > 1e-3)))
     w_turn = np.interp(t + tr.t[k], tr.t, tr.w)
     assert np.min(_drive_only(minimal, "pid", np.zeros(n), w_turn)) < -0.005
-
-
-@pytest.mark.parametrize("controller", ["pid", "nn"])
-def test_the_trained_chair_turns_on_the_spot_without_creeping_back(monkeypatch, controller):
-    """The trained design (the paper's chair): measured 16.7 / 17.4 mm/s and 18 / 16 mm per
-    turn backwards (pid / nn) with the v output held at a stop, 6.1 / 3.0 mm/s and 5.0 / 2.4
-    mm with it decaying; the path is followed better, not worse (rms cross-track 3.6 -> 0.8
-    mm, pid)."""
-    fast = load_design(TRAINED)
-    min_v, back, m = _turn_creep(fast, controller)
-    assert m["completed"]
-    assert -0.008 <= min_v and back <= 0.0065, (min_v, back)
-    with monkeypatch.context() as mp:
-        _without_the_rest_decay(mp)
-        min_v0, back0, m0 = _turn_creep(fast, controller)
-    assert min_v0 < -0.012 and back0 > 0.012, (min_v0, back0)  # what the decay removes
-    assert m["rms_cross_track_m"] <= m0["rms_cross_track_m"]
-    assert m["max_cross_track_m"] <= m0["max_cross_track_m"]
