@@ -428,7 +428,7 @@ def drive_experiment(design: DriveDesign, model: ChairModel, *, seed: int = 0,
 
 
 def _c_evaluation(design: DriveDesign, model: ChairModel, *, seed: int, quick: bool) -> dict:
-    """Engineer C's NN-vs-PID evaluation (:func:`chairpilot.design.control.evaluation.evaluate`: time-domain tests
+    """The NN-vs-PID evaluation (:func:`chairpilot.design.control.evaluation.evaluate`: time-domain tests
     and stability margins over the family); an empty dict when unavailable."""
     if design.evaluation is not None:  # computed by the training stage of this run
         return design.evaluation.to_dict()
