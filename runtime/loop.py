@@ -554,7 +554,7 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     if ref_ok:
         track = tracker_step if c.engine is None else c.engine.track
         pose = (odo.x, odo.y, odo.theta)
-        fed = _led(c, ref, ref_time)
+        fed = lead_reference(c.trajectory, c.lead_s, ref, ref_time)
         if c.tracker_strategy is None:
             v, w = track(c.tracker, pose, fed)
         else:
@@ -622,12 +622,6 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared,
                     tracker_state=t_state)
     return Command(u1, u2, enable), new, rec
-
-
-def _led(c: LoopConfig, ref, ref_time: float):
-    """The reference the tracker follows: ``lead_s`` ahead in speed only
-    (:func:`chairpilot.runtime.drive_lag.lead_reference`, as the batched engine feeds it)."""
-    return lead_reference(c.trajectory, c.lead_s, ref, ref_time)
 
 
 def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:

@@ -10,9 +10,9 @@ import pytest
 
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.drive import drive_coeffs
-from chairpilot.runtime.drive_lag import LAG_MAX_S, drive_lag
+from chairpilot.runtime.drive_lag import LAG_MAX_S, drive_lag, lead_reference
 from chairpilot.runtime.errors import ChairpilotError
-from chairpilot.runtime.loop import _led, make_loop_config
+from chairpilot.runtime.loop import make_loop_config
 from chairpilot.runtime.trajectory import square_trajectory, waypoint_trajectory
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,13 +57,13 @@ def test_the_lead_only_lowers_the_speed_fed_forward(minimal):
     acc = int(np.argmax(tr.v > 0.25))  # speeding up: the speed as it comes
     dec = len(t) - 1 - int(np.argmax(tr.v[::-1] > 0.25))  # slowing down: 0.4 s ahead
     r = reference_at(tr, t[acc])
-    assert _led(cfg, r, t[acc]) == r
+    assert lead_reference(cfg.trajectory, cfg.lead_s, r, t[acc]) == r
     r = reference_at(tr, t[dec])
-    led = _led(cfg, r, t[dec])
+    led = lead_reference(cfg.trajectory, cfg.lead_s, r, t[dec])
     assert led.v == pytest.approx(reference_at(tr, t[dec] + 0.4).v) and led.v < r.v - 0.05
     assert led[:3] == r[:3] and led.w == r.w  # the pose and the turn rate are not moved
     end = reference_at(tr, tr.duration)
-    assert _led(cfg, end, tr.duration) == end
+    assert lead_reference(cfg.trajectory, cfg.lead_s, end, tr.duration) == end
 
 
 @pytest.mark.parametrize("controller", ["nn", "pid"])

@@ -9,10 +9,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from drive_model_chair import DriveModelChair  # tests/runtime is on sys.path
+
 from chairpilot.runtime.supervisor import (FAULT, FLAG_IMPLAUSIBLE_MOTION, FLAG_OPEN_LOOP,
                                            RUNNING, STOPPED, STOPPING, Drive,
-                                           SupervisorInputs, supervisor_config,
-                                           supervisor_gate, supervisor_init, supervisor_step)
+                                           supervisor_config)
 
 
 def _cfg(model, **kw):
@@ -20,40 +21,15 @@ def _cfg(model, **kw):
                              open_loop=True, **kw)
 
 
-class Chair:
-    """supervisor_step -> supervisor_gate around a chair that is the drive model itself,
-    driving straight ahead (its position integrates v), whose measurement the test may
-    replace: ``meas(v, w)``."""
-
-    def __init__(self, cfg):
-        self.cfg, self.st, self.t = cfg, supervisor_init(cfg), 0.0
-        self.v = self.w = self.x = 0.0
-        self.inner = np.zeros(2)
-        self.g = np.array(cfg.drive_gain).reshape(2, 2)
-        self.k = 1.0 - np.exp(-cfg.ts / np.array(cfg.drive_lags).reshape(2, 2))
+class Chair(DriveModelChair):
+    """The drive-model chair in an experiment: the inputs are the command, the position goes
+    to the supervisor (the geofence)."""
 
     def step(self, u=(0.0, 0.0), *, request=None, meas=None):
-        mv, mw = (self.v, self.w) if meas is None else meas(self.v, self.w)
-        d, self.st = supervisor_step(self.cfg, self.st, SupervisorInputs(
-            t=self.t, request=request, v_meas=mv, w_meas=mw, cycle_time=self.cfg.ts,
-            x=self.x, y=0.0))
-        u1, u2, en, flags, self.st = supervisor_gate(self.cfg, self.st, d, u)
-        z = self.g @ [u1, u2] if en else np.zeros(2)
-        self.inner += (z - self.inner) * self.k[:, 0]
-        self.v += (self.inner[0] - self.v) * self.k[0, 1]
-        self.w += (self.inner[1] - self.w) * self.k[1, 1]
-        if not en:  # the brakes
-            self.inner[:] = 0.0
-            self.v, self.w = self.v * 0.9, self.w * 0.9
-        self.x += self.v * self.cfg.ts
-        self.t = round(self.t + self.cfg.ts, 9)
-        return d, (u1, u2, en), flags
+        return super().step(request=request, meas=meas, u=u, x=self.x, y=0.0)
 
     def start(self):
-        self.step(request="configure")
-        self.step(request="activate")
-        for _ in range(27):
-            d, *_ = self.step(request="arm")
+        d = super().start()
         assert d.mode == RUNNING and self.st.origin == (self.x, 0.0)
 
 

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from drive_model_chair import DriveModelChair  # tests/runtime is on sys.path
+
 from chairpilot.runtime.supervisor import (FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_IMPLAUSIBLE_MOTION,
-                                RUNNING, STOPPING, SupervisorInputs, drive_model_of,
-                                supervisor_config, supervisor_gate, supervisor_init,
-                                supervisor_step)
+                                RUNNING, STOPPING, drive_model_of,
+                                supervisor_config)
 
 
 @pytest.fixture(scope="module")
@@ -22,44 +23,9 @@ def cfg(paper_model):
                              plant=paper_model.plant, wheel_band=10.0)
 
 
-class Chair:
-    """supervisor_step -> supervisor_gate around a chair that is the drive model itself (its
-    steady state through its two lags per channel), whose measurement the test may replace:
-    ``meas(v, w)``."""
-
-    def __init__(self, cfg):
-        self.cfg = cfg
-        self.st = supervisor_init(cfg)
-        self.t = 0.0
-        self.v = self.w = 0.0
-        self.inner = np.zeros(2)
-        self.g = np.array(cfg.drive_gain).reshape(2, 2)
-        lags = np.array(cfg.drive_lags).reshape(2, 2)
-        self.k = 1.0 - np.exp(-cfg.ts / lags)
-
-    def step(self, *, request=None, target=(0.0, 0.0), meas=None, u=None, **kw):
-        mv, mw = (self.v, self.w) if meas is None else meas(self.v, self.w)
-        d, self.st = supervisor_step(self.cfg, self.st, SupervisorInputs(
-            t=self.t, request=request, v_meas=mv, w_meas=mw, v_target=target[0],
-            w_target=target[1], cycle_time=self.cfg.ts, **kw))
-        if u is None:  # a controller that inverts the steady state: u = G(0)^-1 target
-            u = np.linalg.solve(self.g, [d.v_target, d.w_target])
-        u1, u2, en, flags, self.st = supervisor_gate(self.cfg, self.st, d, u)
-        z = self.g @ [u1, u2] if en else np.zeros(2)
-        self.inner += (z - self.inner) * self.k[:, 0]
-        self.v += (self.inner[0] - self.v) * self.k[0, 1]
-        self.w += (self.inner[1] - self.w) * self.k[1, 1]
-        if not en:  # the brakes
-            self.inner[:] = 0.0
-            self.v, self.w = self.v * 0.9, self.w * 0.9
-        self.t = round(self.t + self.cfg.ts, 9)
-        return d, (u1, u2, en), flags
-
+class Chair(DriveModelChair):
     def start(self):
-        self.step(request="configure")
-        self.step(request="activate")
-        for _ in range(27):
-            d, *_ = self.step(request="arm")
+        d = super().start()
         assert d.mode == RUNNING
 
     def cruise(self, v=1.0, n=200, **kw):

@@ -74,7 +74,8 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
     (the runtime loop's lead of the reference speed, the loop's own lag), tracker targets,
     limited targets, drive-step outputs and poses, every period of a whole 10 m square and
     the 3 s after its end, where the chair comes to rest at its goal."""
-    from chairpilot.runtime.loop import _led, make_loop_config
+    from chairpilot.runtime.drive_lag import lead_reference
+    from chairpilot.runtime.loop import make_loop_config
     from chairpilot.runtime.metrics import path_metrics
 
     fam = PlantFamily(design.plant, paper_model.uncertainty)
@@ -102,7 +103,8 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
         fed = sb.batch_reference(loop, square, k * ts)
         step, state = sb.batch_step(loop, state, fed)
 
-        ref = _led(cfg, reference_at(square, k * ts), k * ts)  # what the loop feeds
+        # what the loop feeds
+        ref = lead_reference(cfg.trajectory, cfg.lead_s, reference_at(square, k * ts), k * ts)
         assert_same_bits(fed, ref, f"reference fed at k={k}")
         led += ref.v < reference_at(square, k * ts).v
         v_t, w_t = tracker_step(gains, pose, ref)
