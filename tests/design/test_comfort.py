@@ -12,7 +12,10 @@ from chairpilot.design.control.evaluation import comfort_figures, loop_comfort
 from chairpilot.runtime.artefact import load_design
 from chairpilot.runtime.drive import drive_coeffs
 
-REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
+# a design whose PID v loop passes the comfort bound at half range and overshoots small steps
+# (the reference report's design of an earlier tree, kept for this property)
+REFERENCE = (Path(__file__).resolve().parents[1] / "data" / "design"
+             / "pid_overshoots_small_steps.json")
 
 
 def test_overshoot_is_the_peak_past_the_final_target_in_percent():
