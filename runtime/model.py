@@ -224,6 +224,10 @@ class Limits(Record):
                                  **_b("limits.wheel_speed_max"))
     u_max: tuple[float, float] = key("saturation of the chair's two inputs [input units]",
                                      lo=0.0, hi=1e6, lo_open=True)
+    task_speed_scale: float | None = key(
+        "the reference tasks' cruising speed as a fraction of their usual share of v_max "
+        "(chosen by train for this chair so that it holds the tasks; absent: 1)",
+        optional=True, lo=0.0, hi=1.0, lo_open=True)
 
 
 #: where the ``[footprint]`` entries may lie [m]: refused above (no wheelchair is larger)

@@ -435,13 +435,15 @@ def task_speed(task: str, limits: Limits) -> float:
     The task's speed on the paper's chair (square 0.5 m/s, door 0.4 m/s, a waypoint path
     without speeds 0.5 m/s) as the same fraction
     of the chair's v_max (:data:`TASK_SPEED_FRACTION`): the tasks ask of every chair what
-    they ask of the paper's.
+    they ask of the paper's; times ``limits.task_speed_scale`` when the design chose a slower
+    speed for a chair whose drive loops cannot hold the tasks at that share.
 
     >>> from chairpilot.runtime.model import load_model
     >>> task_speed("square", load_model().limits), task_speed("door", load_model().limits)
     (0.5, 0.4)
     """
-    return round(TASK_SPEED_FRACTION[task] * limits.v_max, 12)
+    scale = 1.0 if limits.task_speed_scale is None else limits.task_speed_scale
+    return round(TASK_SPEED_FRACTION[task] * limits.v_max * scale, 12)
 
 
 # --------------------------------------------------------------------------- speed profiles

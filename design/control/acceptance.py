@@ -121,8 +121,9 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
 
 
 def _designed_tracker(design, *, seed: int):
-    """``design`` with its tracking gains optimised for the chair when its ``tracker_design``
-    asks for it (:func:`chairpilot.design.control.tracker.optimise_tracker`), else unchanged."""
+    """``design`` with its tracking gains and its tasks' speed (``limits.task_speed_scale``)
+    optimised for the chair when its ``tracker_design`` asks for it
+    (:func:`chairpilot.design.control.tracker.optimise_tracker`), else unchanged."""
     from dataclasses import replace
 
     from chairpilot.runtime.schema import freeze_json
@@ -134,7 +135,10 @@ def _designed_tracker(design, *, seed: int):
         return design
     gains, record = optimise_tracker(design, seed=seed)
     kx, ky, kt = (float(g) for g in gains)  # the NMPC's parameters, if any, are kept
+    scale = float(record["speed_scale"])
     return replace(design, tracker=replace(design.tracker, kx=kx, ky=ky, ktheta=kt),
+                   limits=replace(design.limits,
+                                  task_speed_scale=None if scale >= 1.0 else scale),
                    tracker_design=freeze_json(record))
 
 

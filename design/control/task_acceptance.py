@@ -8,7 +8,7 @@ the family (a seeded subset of its corners and a seeded Monte Carlo sample of at
 * the 10 m square keeps the max cross-track error <= :data:`SQUARE_MAX_CROSS_TRACK_M`;
 * the door keeps >= :data:`DOOR_MIN_CLEARANCE_M` between the chair's own footprint
   (``[footprint]`` of the model) and the door frame;
-* every run completes;
+* every run completes (at rest at the goal within :data:`TAIL_S` after the reference ends);
 * the neural controller never falls back to the PID on the nominal chair.
 
 Every run is the batch engine (:func:`chairpilot.simulation.batch.simulate_batch`: the chair's own
@@ -27,12 +27,16 @@ import time
 import numpy as np
 
 __all__ = ["task_acceptance", "SQUARE_MAX_CROSS_TRACK_M", "DOOR_MIN_CLEARANCE_M",
-           "MC_SAMPLES", "MC_CORNERS", "TASKS"]
+           "MC_SAMPLES", "MC_CORNERS", "TASKS", "TAIL_S"]
 
 SQUARE_MAX_CROSS_TRACK_M = 0.03  # [m] the square's max cross-track error, every plant
 DOOR_MIN_CLEARANCE_M = 0.08  # [m] footprint-to-frame clearance at the door, every plant
 MC_SAMPLES = 200  # seeded Monte Carlo plants of the family
 MC_CORNERS = 64  # seeded corners of the family (all of them when it has fewer)
+#: [s] simulated after the end of the reference for the chair to come to rest: a chair with
+#: slow loops on a slow family corner stops later (measured, slow LUCI chair: PID runs 2-5 mm
+#: from the goal still creeping at 2.1-2.8 cm/s 3 s after the end, at rest within 6 s)
+TAIL_S = 6.0
 #: task -> (bounded metric, bound [m], the bound is an upper bound)
 TASKS = {"square": ("max_cross_track_m", SQUARE_MAX_CROSS_TRACK_M, True),
          "door": ("min_door_clearance_m", DOOR_MIN_CLEARANCE_M, False)}
@@ -113,7 +117,7 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
                          footprint=design.footprint)
         speeds[task] = float(np.max(traj.v))
         for ctrl in controllers:
-            res = simulate_batch(design, sp, traj, controller=ctrl)
+            res = simulate_batch(design, sp, traj, controller=ctrl, tail_s=TAIL_S)
             doc, why = _check(task, ctrl, res.metrics)
             checks[f"{task}/{ctrl}"] = doc
             reasons += why

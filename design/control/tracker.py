@@ -1,23 +1,40 @@
-"""The tracker designed for the chair: Kanayama's gains kx, ky, ktheta chosen on the closed loop.
+"""The tracker designed for the chair: Kanayama's gains and the tasks' speed, on the closed loop.
 
-The paper's gains (kx = 1, ky = 3, ktheta = 2) are one chair's. :func:`optimise_tracker` chooses
-them for the chair at hand by optimising the whole closed loop -- the tracking law, the motion
-limits, the designed drive loops and the chair, through the batch engine
-(:func:`chairpilot.simulation.batch.simulate_batch`) -- on the square over the family: the objective is
-the WORST max cross-track error over the nominal chair and the family plants where the
-starting gains do worst (the tail that decides acceptance, :mod:`chairpilot.design.control.task_acceptance`), plus
-a small share of the nominal chair's, so that a robust and accurate design is preferred. The
-search runs the first :data:`SQUARE_PART` of the square; the whole square then decides between
-the starting and the found gains, with the PID pair and the network (gains that are best on the
-first corner with one controller may not be with the other: docs/design-notes.md). A run
-that does not complete or that diverges costs 1 m. The search is scipy's Nelder-Mead in the
-logarithms of the gains, within :data:`GAIN_RANGE` of the starting gains (the stability of
-(3.5) needs positive gains), from the starting gains; the result is kept only when it beats
-them.
+The paper's gains (kx = 1, ky = 3, ktheta = 2) and the paper's task speeds (a share of v_max)
+are one chair's. :func:`optimise_tracker` chooses both for the chair at hand on the whole
+closed loop -- the tracking law, the motion limits, the designed drive loops and the chair,
+through the batch engine's kernels (:mod:`chairpilot.simulation.batch`) -- on the square over
+the family, with every exported controller (the PID pair and the network):
+
+1. the plants: the nominal chair and the :data:`N_WORST` family plants where the starting gains
+   do worst on the whole square (of ``n_corners`` corners and ``n_samples`` Monte Carlo plants);
+2. the gains at the paper's speed share: scipy's differential evolution in the logarithms of
+   the gains, within :data:`GAIN_RANGE` of the starting gains (the stability of (3.5) needs
+   positive gains), from the starting gains, on the first :data:`SQUARE_PART` of the square.
+   Each generation is ONE batch run of every candidate on every plant (the gains ride on the
+   batch axis), so the search costs a few runs, not one per candidate. The objective is the
+   worst max cross-track over the plants and both controllers plus :data:`NOMINAL_SHARE` of
+   the nominal chair's; a run that does not complete or diverges costs 1 m. The whole square
+   decides between the starting and the found gains (a gain good on the first corner may let
+   a later one grow); the found ones are kept only when they beat them;
+3. the speed: a chair whose drive loops lag more than the paper's cannot hold the square at
+   the paper's share of v_max whatever its gains (the cross-track error of a lagging chair
+   grows with about the square of the speed: 2.4 measured on the slow LUCI chair of
+   tests/data/chairs). When the whole square's worst is above :data:`SPEED_TRIGGER_M`, the
+   tasks' speed is scaled by ``s < 1`` (``limits.task_speed_scale``) with those gains (a
+   lower speed for gains that hold the faster square: the safe direction): the largest ``s``
+   at which the worst is within :data:`SPEED_TARGET_M` (a margin under the acceptance's 3 cm,
+   which runs more plants), by secant steps on the measured power law
+   (:data:`SPEED_ITERATIONS` at most, not below :data:`MIN_SPEED_SCALE`: a chair that would
+   need slower is left to the acceptance's "no"). The gains are then searched again at that
+   speed, a candidate that loses the chair on the same part of a square
+   :data:`ROBUST_SPEED_FACTOR` times faster refused (measured: gains optimised at the slow
+   speed alone raised ky tenfold and lost the chair 20 % above the speed they were chosen
+   at); the whole square at that speed picks among the starting gains and the two found.
 
 Where the model file gives ``[tracker]`` (or ``chairpilot design --tracker paper``), the gains
-are used as given and nothing is optimised; the artefact's ``tracker_design`` records which
-and why.
+and the speed are used as given and nothing is optimised; the artefact's ``tracker_design``
+records which and why.
 """
 
 from __future__ import annotations
@@ -25,18 +42,27 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
 __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUARE_PART",
-           "MAX_EVALUATIONS", "NOMINAL_SHARE"]
+           "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
+           "MIN_SPEED_SCALE", "SPEED_ITERATIONS", "ROBUST_SPEED_FACTOR",
+           "SPEED_TRIGGER_M"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
 N_WORST = 12  # family plants in the objective: where the starting gains do worst
-SQUARE_PART = 0.4  # share of the square run in the objective (start, first corner, side two)
-MAX_EVALUATIONS = 40  # closed-loop evaluations of the optimiser
+SQUARE_PART = 0.3  # share of the square run in the objective (start, first corner, side two)
+POPULATION = 12  # candidate gains per generation of the search (one batch run each)
+MAX_EVALUATIONS = 48  # candidate gains evaluated by the search (POPULATION per generation)
 NOMINAL_SHARE = 0.25  # weight of the nominal chair's cross-track next to the worst plant's
 FAILED_RUN_M = 1.0  # [m] cost of a run that did not complete or diverged
+SPEED_TARGET_M = 0.02  # [m] worst whole-square cross-track the chosen speed aims at
+MIN_SPEED_SCALE = 0.4  # the tasks' speed is not scaled below this share
+SPEED_ITERATIONS = 3  # secant steps of the speed at most
+SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slower tasks
+ROBUST_SPEED_FACTOR = 1.5  # candidate gains must keep the chair on a square this much faster
 
 
 def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | None,
@@ -53,23 +79,52 @@ def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | Non
     if requested != "design" and "tracker" not in model_defaults_used and \
             model_source != "paper.toml":
         return {"method": "model file", "why": f"[tracker] of {model_source}, used as given"}
-    return {"method": "to be optimised", "why": "no [tracker] given: the gains are chosen for "
-            "this chair by optimising the closed loop on the square over the family when the "
-            "design is trained (the paper's until then)"}
+    return {"method": "to be optimised", "why": "no [tracker] given: the gains and the tasks' "
+            "speed are chosen for this chair by optimising the closed loop on the square over "
+            "the family when the design is trained (the paper's until then)"}
 
 
-def _square_cost(design, plants, traj, gains: np.ndarray, steps_s: float, *,
-                 controller: str = "pid") -> np.ndarray:
-    """Max cross-track [m] of each plant on the first ``steps_s`` of the square."""
-    from chairpilot.simulation.batch import simulate_batch
+class _BatchGains(NamedTuple):
+    """Tracker gains with one value per batched chair (what :func:`tracker_step` reads)."""
 
-    kx, ky, kt = (float(g) for g in gains)
-    d = replace(design, tracker=replace(design.tracker, kx=kx, ky=ky, ktheta=kt))
-    part = _truncated(traj, steps_s)
-    m = simulate_batch(d, plants, part, controller=controller, adapt=False,
-                       tail_s=0.5).metrics
-    xt = np.asarray(m["max_cross_track_m"], float)
-    return np.where(np.isfinite(xt) & (xt < FAILED_RUN_M), xt, FAILED_RUN_M)
+    kx: np.ndarray
+    ky: np.ndarray
+    ktheta: np.ndarray
+
+
+def _cross_track(design, plants: list, traj, gains: np.ndarray, *, controller: str,
+                 duration_s: float | None = None) -> np.ndarray:
+    """Max cross-track [m] of every candidate on every plant: (n_candidates, n_plants).
+
+    ``gains`` (S, 3) candidates; the S x P runs are ONE batch (the batch engine's loop with the
+    gains on its batch axis), along ``traj`` up to ``duration_s`` (default all of it, with the
+    engine's 0.5 s to come to rest). A run that diverged or went 1 m off costs 1 m."""
+    from chairpilot.runtime.metrics import path_metrics
+    from chairpilot.simulation.batch import batch_init, batch_loop, batch_reference, batch_step
+    from chairpilot.simulation.plant import SampledPlant
+
+    g = np.atleast_2d(np.asarray(gains, float))
+    S, P = len(g), len(plants)
+    part = traj if duration_s is None else _truncated(traj, duration_s)
+    sp = SampledPlant.stack(list(plants) * S, design.ts, u_max=design.limits.u_max)
+    loop = batch_loop(design, sp, controller=controller, adapt=False)
+    gains_axis = _BatchGains(*(np.repeat(g[:, i], P) for i in range(3)))
+    loop = replace(loop, tracker=gains_axis)  # type: ignore[arg-type]  # read as arrays
+    steps = int(math.ceil((part.duration + 0.5) / design.ts))
+    state = batch_init(loop, part.start_pose)
+    pose = np.empty((S * P, steps + 1, 3))
+    speed = np.empty((S * P, steps + 1))
+    for k in range(steps):
+        pose[:, k] = np.column_stack(state.pose)
+        speed[:, k] = state.drive.measured[:, 0]
+        _, state = batch_step(loop, state, batch_reference(loop, part, k * design.ts))
+    pose[:, steps] = np.column_stack(state.pose)
+    speed[:, steps] = state.drive.measured[:, 0]
+    finite = np.all(np.isfinite(pose), axis=(1, 2))
+    xt = path_metrics(part, np.where(np.isfinite(pose), pose, 0.0),
+                      np.where(np.isfinite(speed), speed, 0.0))["max_cross_track_m"]
+    xt = np.where(finite & np.isfinite(xt) & (xt < FAILED_RUN_M), xt, FAILED_RUN_M)
+    return xt.reshape(S, P)
 
 
 def _truncated(traj, duration_s: float):
@@ -86,77 +141,166 @@ def _truncated(traj, duration_s: float):
                       footprint=traj.footprint, params=dict(traj.params))
 
 
+def _speed(measure, points: list[dict], gains: str) -> float:
+    """The largest tasks' speed scale in (0, 1] whose worst whole-square cross-track
+    ``measure(scale)`` is within :data:`SPEED_TARGET_M`: secant steps on the power law
+    ``J = a scale^p`` through the nearest measured points above and below the target
+    (``points``: the measurements so far with these gains, appended to). Not below
+    :data:`MIN_SPEED_SCALE`; when even that misses, :data:`MIN_SPEED_SCALE`."""
+    mine = [p for p in points if p["gains"] == gains]
+    for _ in range(SPEED_ITERATIONS):
+        ok = [p for p in mine if p["square_worst_m"] <= SPEED_TARGET_M]
+        bad = [p for p in mine if p["square_worst_m"] > SPEED_TARGET_M]
+        lo = max(ok, key=lambda p: p["scale"]) if ok else None
+        hi = min(bad, key=lambda p: p["scale"]) if bad else None
+        if lo is not None and (lo["scale"] >= 1.0 or (
+                hi is not None and hi["scale"] / lo["scale"] < 1.08)):
+            break
+        if lo is None and (hi is None or hi["scale"] <= MIN_SPEED_SCALE):
+            break
+        if lo is not None and hi is not None:
+            p = math.log(hi["square_worst_m"] / max(lo["square_worst_m"], 1e-6)) / math.log(
+                hi["scale"] / lo["scale"])
+        else:
+            p = 2.0  # the lag's cross-track grows with the square of the speed
+        p = min(max(p, 1.0), 4.0)
+        ref = lo if lo is not None else hi
+        assert ref is not None
+        s = ref["scale"] * (0.97 * SPEED_TARGET_M / ref["square_worst_m"]) ** (1.0 / p)
+        s = min(s, 1.0 if hi is None else hi["scale"] / 1.04)
+        if lo is not None:
+            s = max(s, lo["scale"] * 1.04)
+        s = min(1.0, max(MIN_SPEED_SCALE, s))
+        rec = {"scale": s, "square_worst_m": measure(s), "gains": gains}
+        points.append(rec)
+        mine.append(rec)
+    ok = [p for p in mine if p["square_worst_m"] <= SPEED_TARGET_M]
+    return max(p["scale"] for p in ok) if ok else MIN_SPEED_SCALE
+
+
+def _objective(xt: np.ndarray) -> np.ndarray:
+    """Per candidate: worst max cross-track + NOMINAL_SHARE x the nominal chair's (plant 0)."""
+    return np.max(xt, axis=-1) + NOMINAL_SHARE * xt[..., 0]
+
+
 def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: int = 64,
                      max_evaluations: int | None = None) -> tuple[np.ndarray, dict]:
-    """Tracker gains (kx, ky, ktheta) for ``design`` (with ``pid``); (gains, record).
+    """Tracker gains (kx, ky, ktheta) and the tasks' speed for ``design`` (with ``pid``, and
+    ``nn`` when trained); (gains, record).
 
-    ``record`` is the artefact's ``tracker_design``: method, why, the objective with the
-    starting and the chosen gains, the plants and the evaluations.
+    ``record`` is the artefact's ``tracker_design``: method, why, the speed scale chosen
+    (``speed_scale``, 1 when the paper's share holds) with its measurements, the objective
+    with the starting and the chosen gains, the plants and the evaluations.
     """
-    from scipy.optimize import minimize
+    from scipy.optimize import differential_evolution
 
     from chairpilot.runtime.trajectory import load_path
     from chairpilot.simulation.family import design_family, family_plants
-    from chairpilot.simulation.plant import SampledPlant
 
     t0 = time.process_time()
     if max_evaluations is None:
         max_evaluations = MAX_EVALUATIONS
+    ctrls = ("pid", "nn") if design.nn is not None else ("pid",)
     start = np.array([design.tracker.kx, design.tracker.ky, design.tracker.ktheta], float)
     plants = family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
                            seed=seed, include_nominal=True)
-    traj = load_path("square", limits=design.limits, wheelbase=design.geometry.wheelbase,
-                     footprint=design.footprint)
-    horizon = SQUARE_PART * traj.duration
-    first = _square_cost(design, SampledPlant.stack(plants, design.ts,
-                                                    u_max=design.limits.u_max),
-                         traj, start, horizon)
-    worst = np.argsort(first[1:])[::-1][:N_WORST] + 1
-    sub = SampledPlant.stack([plants[0]] + [plants[i] for i in worst], design.ts,
-                             u_max=design.limits.u_max)
+
+    def square(scale: float):
+        lim = replace(design.limits, task_speed_scale=None if scale >= 1.0 else scale)
+        return load_path("square", limits=lim, wheelbase=design.geometry.wheelbase,
+                         footprint=design.footprint)
+
+    def worst(ps, traj, g, duration=None) -> np.ndarray:
+        """(S, P): the larger of the controllers' max cross-track."""
+        return np.max([_cross_track(design, ps, traj, g, controller=c, duration_s=duration)
+                       for c in ctrls], axis=0)
+
+    runs = 0
+    # 1. the plants where the starting gains do worst (whole square, the paper's speed share)
+    first = worst(plants, square(1.0), start[None])[0]
+    runs += len(ctrls)
+    order = np.argsort(first[1:])[::-1][:N_WORST] + 1
+    sub = [plants[0]] + [plants[i] for i in order]
     log_lo, log_hi = np.log(start * GAIN_RANGE[0]), np.log(start * GAIN_RANGE[1])
     history: list[float] = []
+    generations = max(1, int(max_evaluations) // POPULATION)
 
-    def cost(z: np.ndarray) -> float:
-        g = np.exp(np.clip(z, log_lo, log_hi))
-        xt = _square_cost(design, sub, traj, g, horizon)
-        j = float(np.max(xt) + NOMINAL_SHARE * xt[0])
-        history.append(j)
-        return j
+    def search(scale: float, x0: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """Differential evolution of the gains at ``scale`` from ``x0``: (best, J(x0), J)."""
+        nonlocal runs
+        traj = square(scale)
+        part = SQUARE_PART * traj.duration
+        fast_scale = min(1.0, ROBUST_SPEED_FACTOR * scale)
+        fast = square(fast_scale) if fast_scale > scale else None
 
-    j0 = cost(np.log(start))
-    res = minimize(cost, np.log(start), method="Nelder-Mead",
-                   bounds=list(zip(log_lo, log_hi)),
-                   options={"maxfev": max_evaluations, "xatol": 0.02, "fatol": 1e-4,
-                            "initial_simplex": np.log(start) + np.vstack(
-                                [np.zeros(3), 0.4 * np.eye(3)])})
-    best = np.exp(np.clip(res.x, log_lo, log_hi))
-    # the search saw part of the square: the whole square decides between the two (a gain
-    # that is good on the first corner may let a later one grow)
-    # with every exported controller (measured: gains tuned with the PID pair alone made
-    # the network of a fast chair leave the square)
-    ctrls = ("pid", "nn") if design.nn is not None else ("pid",)
+        def cost(z: np.ndarray) -> np.ndarray:  # z (3, S): the candidates of a generation
+            nonlocal runs
+            g = np.exp(np.clip(np.asarray(z, float).T, log_lo, log_hi))
+            j = _objective(worst(sub, traj, g, part))
+            runs += len(ctrls)
+            if fast is not None:  # robust in speed: gains that lose the chair faster: refused
+                lost = np.any(worst(sub, fast, g, SQUARE_PART * fast.duration)
+                              >= FAILED_RUN_M, axis=-1)
+                j = j + FAILED_RUN_M * lost
+                runs += len(ctrls)
+            history.extend(j.tolist())
+            return j
 
-    def whole(g: np.ndarray) -> float:
-        return max(float(np.max(xt) + NOMINAL_SHARE * xt[0]) for xt in (
-            _square_cost(design, sub, traj, g, traj.duration, controller=c) for c in ctrls))
-    full = {"start": whole(start), "best": whole(best)}
-    j1 = float(res.fun)
-    keep = j1 < j0 and full["best"] < full["start"]
-    gains = best if keep else start
+        j_x0 = float(cost(np.log(x0)[:, None])[0])
+        res = differential_evolution(cost, list(zip(log_lo, log_hi)), x0=np.log(x0),
+                                     popsize=max(1, POPULATION // 3), maxiter=generations - 1,
+                                     init="latinhypercube", polish=False, tol=1e-3, seed=seed,
+                                     vectorized=True, updating="deferred")
+        return np.exp(np.clip(res.x, log_lo, log_hi)), j_x0, float(res.fun)
+
+    def decide(scale: float, candidates: list[np.ndarray]) -> np.ndarray:
+        """(n, P) whole-square cross-track of the candidates at ``scale`` (one batch)."""
+        nonlocal runs
+        runs += len(ctrls)
+        return worst(sub, square(scale), np.vstack(candidates))
+
+    # 2. the gains at the paper's speed share; the whole square decides
+    best, j0, j1 = search(1.0, start)
+    whole = decide(1.0, [start, best])
+    keep = bool(j1 < j0 and _objective(whole[1]) < _objective(whole[0]) and math.isfinite(j1))
+    gains, scale = (best if keep else start), 1.0
+    j_whole = float(np.max(whole[1] if keep else whole[0]))
+    speeds = [{"scale": 1.0, "square_worst_m": j_whole, "gains": "chosen"}]
+    objective: dict[str, Any] = {"start": j0, "chosen": j1 if keep else j0}
+    whole_m = {"start": float(_objective(whole[0])),
+               "chosen": float(_objective(whole[1] if keep else whole[0]))}
+    if j_whole > SPEED_TRIGGER_M:
+        # 3. too fast for the chair's loops: lower the speed with those gains (lowering the
+        # speed of gains that hold the faster square is the safe direction), then search
+        # the gains again at that speed
+        scale = _speed(lambda sc: float(np.max(decide(sc, [gains]))), speeds, "chosen")
+        again, j0s, j1s = search(scale, gains)
+        whole = decide(scale, [start, gains, again])
+        obj = _objective(whole)
+        pick = int(np.argmin(obj))
+        gains = [start, gains, again][pick]
+        keep = pick > 0
+        speeds.append({"scale": scale, "square_worst_m": float(np.max(whole[pick])),
+                       "gains": ["start", "chosen at 1", "chosen here"][pick]})
+        objective["at_speed"] = {"from": j0s, "found": j1s}
+        whole_m = {"start": float(obj[0]), "chosen": float(obj[pick])}
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "
-                      f"the {len(worst)} of {len(plants) - 1} family plants where the starting "
-                      f"gains do worst (first {100 * SQUARE_PART:g} % of the square, PID pair); "
-                      "scipy Nelder-Mead in log gains"),
+                      f"the {len(order)} of {len(plants) - 1} family plants where the starting "
+                      f"gains do worst, with {' and '.join(ctrls)} (first "
+                      f"{100 * SQUARE_PART:g} % of the square); scipy differential evolution "
+                      "in log gains, one batch run per generation, at the paper's speed "
+                      f"share, and when the whole square's worst there is above "
+                      f"{100 * SPEED_TRIGGER_M:g} cm, again at the tasks' speed scaled until "
+                      f"it is within {100 * SPEED_TARGET_M:g} cm"),
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
-              "objective_start_m": j0, "objective_m": j1 if keep else j0,
-              "whole_square_m": {"start": full["start"], "chosen": full["best" if keep
-                                                                     else "start"]},
-              "evaluations": len(history), "cpu_s": time.process_time() - t0,
+              "speed_scale": scale, "speed_search": speeds,
+              "objective_start_m": objective["start"], "objective_m": objective["chosen"],
+              "objective_at_speed_m": objective.get("at_speed"),
+              "whole_square_m": whole_m,
+              "evaluations": len(history), "batch_runs": runs,
+              "cpu_s": time.process_time() - t0,
               "plants": {"corners": n_corners, "samples": n_samples, "seed": seed,
-                         "in_objective": 1 + len(worst)}}
-    if not math.isfinite(j1):
-        record["method"] = "optimised (the starting gains kept)"
+                         "in_objective": 1 + len(order)}}
     return gains, record

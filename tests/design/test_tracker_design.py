@@ -65,3 +65,56 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square():
         assert rec["objective_m"] < rec["objective_start_m"]
     else:
         assert np.allclose(gains, [1.0, 1.0, 0.8])
+
+
+def test_the_speed_is_the_largest_that_holds_the_target():
+    """The secant on the power law finds the largest scale within the target, from above;
+    1 when the paper's share holds; the floor when nothing does."""
+    from chairpilot.design.control.tracker import MIN_SPEED_SCALE, SPEED_TARGET_M, _speed
+
+    calls = []
+
+    def lag(s):  # a lagging chair: cross-track ~ speed^2.4
+        calls.append(s)
+        return 0.12 * s ** 2.4
+
+    pts = [{"scale": 1.0, "square_worst_m": lag(1.0), "gains": "start"}]
+    s = _speed(lag, pts, "start")
+    root = (SPEED_TARGET_M / 0.12) ** (1 / 2.4)
+    assert lag(s) <= SPEED_TARGET_M and s > 0.9 * root and len(calls) <= 1 + 3 + 1
+    assert _speed(lag, [{"scale": 1.0, "square_worst_m": 0.01, "gains": "g"}], "g") == 1.0
+    hopeless = [{"scale": 1.0, "square_worst_m": 5.0, "gains": "g"}]
+    assert _speed(lambda s: 1.0, hopeless, "g") == MIN_SPEED_SCALE
+
+
+def test_the_tasks_speed_follows_the_designed_scale():
+    from chairpilot.runtime.trajectory import load_path
+
+    d = load_design(REFERENCE)
+    full = load_path("square", limits=d.limits)
+    slow = load_path("square", limits=replace(d.limits, task_speed_scale=0.5))
+    assert np.isclose(np.max(slow.v), 0.5 * np.max(full.v))
+    door = load_path("door", limits=replace(d.limits, task_speed_scale=0.5))
+    assert np.max(door.v) < np.max(load_path("door", limits=d.limits).v)
+
+
+def test_candidates_on_the_batch_axis_run_as_the_batch_engine_runs_each():
+    """The gains riding on the batch axis give each candidate what simulate_batch gives it."""
+    from chairpilot.design.control.tracker import _cross_track
+    from chairpilot.runtime.trajectory import load_path
+    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.family import design_family, family_plants
+
+    d = load_design(REFERENCE)
+    plants = family_plants(design_family(d), n_corners=2, n_samples=0, seed=0,
+                           include_nominal=True)
+    traj = load_path("square", limits=d.limits, wheelbase=d.geometry.wheelbase)
+    g = np.array([[1.0, 3.0, 2.0], [2.0, 6.0, 3.0]])
+    xt = _cross_track(d, plants, traj, g, controller="pid", duration_s=12.0)
+    from chairpilot.design.control.tracker import _truncated
+
+    for i, (kx, ky, kt) in enumerate(g):
+        di = replace(d, tracker=replace(d.tracker, kx=kx, ky=ky, ktheta=kt))
+        m = simulate_batch(di, plants, _truncated(traj, 12.0), controller="pid", adapt=False,
+                           tail_s=0.5).metrics
+        assert np.allclose(xt[i], m["max_cross_track_m"], rtol=1e-9, atol=1e-12)
