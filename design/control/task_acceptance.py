@@ -59,12 +59,17 @@ def _check(task: str, controller: str, m: dict) -> tuple[dict, list[str]]:
     reasons = []
     what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
     label = f"{task} with {controller}"
+    fell = np.asarray(m["fallback"], bool)
     if not np.all(within):
         k = int(np.argmax(vals) if upper else np.argmin(np.where(finite, vals, -np.inf)))
         where = "the nominal chair" if k == 0 else f"family plant {k} of {len(vals) - 1}"
+        # the cause when it is the drive loops: the network fell back to the PID there
+        cause = (f"; the neural controller fell back to the PID on {int(np.sum(fell[1:]))} of "
+                 f"{len(vals) - 1} family plants, that one among them"
+                 if controller == "nn" and k > 0 and fell[k] else "")
         reasons.append(f"{label}: {what[metric]} {100 * vals[k]:.1f} cm on {where}, needed "
                        f"{'<=' if upper else '>='} {100 * bound:g} cm (nominal "
-                       f"{100 * vals[0]:.1f} cm)")
+                       f"{100 * vals[0]:.1f} cm{cause})")
     if not np.all(done):
         reasons.append(f"{label}: {int(np.sum(~done))} of {len(done)} runs did not complete"
                        + (" (the nominal chair among them)" if not done[0] else ""))

@@ -16,7 +16,9 @@ the family, with every exported controller (the PID pair and the network):
    worst max cross-track over the plants and both controllers plus :data:`NOMINAL_SHARE` of
    the nominal chair's; a run that does not complete or diverges costs 1 m. The whole square
    decides between the starting and the found gains (a gain good on the first corner may let
-   a later one grow); the found ones are kept only when they beat them;
+   a later one grow); the found ones are kept only when they beat them. Skipped when the
+   starting gains' worst is above :data:`HOPELESS_FACTOR` x :data:`SPEED_TRIGGER_M`: no gains
+   take that back (measured on the slow LUCI chair: 12.2 cm -> 7.4 cm);
 3. the speed: a chair whose drive loops lag more than the paper's cannot hold the square at
    the paper's share of v_max whatever its gains (the cross-track error of a lagging chair
    grows with about the square of the speed: 2.4 measured on the slow LUCI chair of
@@ -49,7 +51,7 @@ import numpy as np
 __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUARE_PART",
            "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
            "MIN_SPEED_SCALE", "SPEED_ITERATIONS", "ROBUST_SPEED_FACTOR",
-           "SPEED_TRIGGER_M"]
+           "SPEED_TRIGGER_M", "HOPELESS_FACTOR"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
 N_WORST = 12  # family plants in the objective: where the starting gains do worst
@@ -62,6 +64,7 @@ SPEED_TARGET_M = 0.02  # [m] worst whole-square cross-track the chosen speed aim
 MIN_SPEED_SCALE = 0.4  # the tasks' speed is not scaled below this share
 SPEED_ITERATIONS = 3  # secant steps of the speed at most
 SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slower tasks
+HOPELESS_FACTOR = 2.0  # starting gains worse than this x the trigger: no search at full speed
 ROBUST_SPEED_FACTOR = 1.5  # candidate gains must keep the chair on a square this much faster
 
 
@@ -259,16 +262,28 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         runs += len(ctrls)
         return worst(sub, square(scale), np.vstack(candidates))
 
-    # 2. the gains at the paper's speed share; the whole square decides
-    best, j0, j1 = search(1.0, start)
-    whole = decide(1.0, [start, best])
-    keep = bool(j1 < j0 and _objective(whole[1]) < _objective(whole[0]) and math.isfinite(j1))
-    gains, scale = (best if keep else start), 1.0
-    j_whole = float(np.max(whole[1] if keep else whole[0]))
+    # 2. the gains at the paper's speed share; the whole square decides. Skipped when the
+    # starting gains miss by more than HOPELESS_FACTOR: no gains take that back (measured,
+    # slow LUCI chair: 12.2 cm -> 7.4 cm), the speed has to come down
+    j_first = float(np.max(first[np.r_[0, order]]))
+    if j_first <= HOPELESS_FACTOR * SPEED_TRIGGER_M:
+        best, j0, j1 = search(1.0, start)
+        whole = decide(1.0, [start, best])
+        keep = bool(j1 < j0 and _objective(whole[1]) < _objective(whole[0])
+                    and math.isfinite(j1))
+        gains = best if keep else start
+        j_whole = float(np.max(whole[1] if keep else whole[0]))
+        whole_m = {"start": float(_objective(whole[0])),
+                   "chosen": float(_objective(whole[1] if keep else whole[0]))}
+    else:
+        gains, keep, j0 = start, False, math.nan
+        j1, j_whole = j0, j_first
+        whole_m = {"start": float(_objective(first[np.r_[0, order]])),
+                   "chosen": float(_objective(first[np.r_[0, order]]))}
+    scale = 1.0
     speeds = [{"scale": 1.0, "square_worst_m": j_whole, "gains": "chosen"}]
-    objective: dict[str, Any] = {"start": j0, "chosen": j1 if keep else j0}
-    whole_m = {"start": float(_objective(whole[0])),
-               "chosen": float(_objective(whole[1] if keep else whole[0]))}
+    objective: dict[str, Any] = {"start": j0 if math.isfinite(j0) else None,
+                                 "chosen": (j1 if keep else j0) if math.isfinite(j0) else None}
     if j_whole > SPEED_TRIGGER_M:
         # 3. too fast for the chair's loops: lower the speed with those gains (lowering the
         # speed of gains that hold the faster square is the safe direction), then search

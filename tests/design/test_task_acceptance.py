@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from chairpilot.design.control.task_acceptance import DOOR_MIN_CLEARANCE_M, task_acceptance
@@ -87,3 +88,17 @@ def test_the_report_shows_the_acceptance_and_the_comfort_sweep():
     sweep = _comfort_sweep_html(d.evaluation.to_dict()["comfort"])
     assert sweep.count("<tr") >= 1 + 3 * 2 * 4  # three controllers, two loops, four sizes
     assert "2 %" in sweep and "100 %" in sweep
+
+
+def test_a_failed_task_names_the_networks_fallback_on_the_family_as_its_cause():
+    from chairpilot.design.control.task_acceptance import _check
+
+    m = {"max_cross_track_m": np.array([0.004, 0.01, 0.176, 0.02]),
+         "completed": np.ones(4, bool), "fallback": np.array([False, False, True, True])}
+    doc, (why,) = _check("square", "nn", m)
+    assert not doc["passed"] and why.startswith("square with nn: max cross-track 17.6 cm on "
+                                                "family plant 2 of 3, needed <= 3 cm")
+    assert "fell back to the PID on 2 of 3 family plants, that one among them" in why
+    m["fallback"] = np.zeros(4, bool)
+    _, (why,) = _check("square", "nn", m)
+    assert "fell back" not in why
