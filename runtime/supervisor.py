@@ -91,7 +91,10 @@ healthy loop accelerates at its limit towards v_max), and an output that drives 
 from its commanded speed for ``runaway_s`` (:func:`_runaway`) is a bad output; the open-loop
 stop writes the inputs that make the model follow a ramp at ``open_loop_decel`` a_dec (lead
 r + tau r', fading out near rest; after an output that ran away, the model's states are also
-pulled onto the ramp within ``open_loop_track_s``: that chair is still accelerating), and its
+pulled onto the ramp within ``open_loop_track_s``: that chair is still accelerating, and while
+the model and a trusted measurement both say it rolls forward it may brake with the full input
+range, not only down to the input that holds the starting speed reversed: a sluggish drive
+cannot follow the ramp otherwise), and its
 brakes -- as the S2 and S10 latches -- wait for the predicted standstill (``brake_speed``).
 Without a drive model (a configuration without ``drive_gain``) those checks are off and the
 open-loop stop scales the last inputs.
@@ -1708,7 +1711,8 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         if m is not None:  # S18: the inputs that decelerate the drive model at a_dec
             track_s = config.open_loop_track_s if ramp.track else 0.0
             u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade, st.pred,
-                                                     track_s), umax)
+                                                     track_s, umax, _fresh_v(config, st, d.t)),
+                                      umax)
         else:
             r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
             u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
@@ -1739,6 +1743,15 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
             flags |= FLAG_BAD_OUTPUT
     return u1, u2, True, flags, st._replace(u_good=(u1, u2), pred=_predict(
         m, st.pred, u1, u2, (st.v_good, st.w_good)))
+
+
+def _fresh_v(c: SupervisorConfig, st: SupervisorState, t: float) -> float:
+    """The measured speed of this period's trusted frame, 0 without one (S18: the
+    open-loop stop's full braking range needs the measurement to say forward)."""
+    last = st.last_valid_t
+    if st.encoder_untrusted or last is None or t - last > 0.5 * c.ts:
+        return 0.0
+    return st.v_good
 
 
 def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool
@@ -1815,14 +1828,19 @@ def _from_speeds(m: tuple[float, ...], zv: float, zw: float) -> tuple[float, flo
 
 
 def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
-                 pred: tuple[float, float, float, float], track_s: float
+                 pred: tuple[float, float, float, float], track_s: float,
+                 umax: tuple[float, float] = (math.inf, math.inf), v_meas: float = 0.0
                  ) -> tuple[float, float]:
     """S18: the open-loop stop as a feed-forward through the drive model: the chair inputs
     whose steady-state velocities make each channel of the model follow the ramp's (v0, w0) s
     (:func:`_follow`: from the model's states, so a chair still accelerating when the stop
-    begins -- an output that ran away -- is braked at once), a braking input never beyond the
-    one that would hold the starting velocities reversed and never more than the ramp ahead;
-    zero at the ramp's end (the brakes come at the predicted standstill, :func:`_rolling`)."""
+    begins -- an output that ran away -- is braked at once), never more than the ramp ahead;
+    a braking input never beyond the one that would hold the starting velocities reversed,
+    except in the stop of an output that ran away (``track_s`` > 0) while the drive model and
+    the measured speed ``v_meas`` both say the chair still rolls in the stop's direction: then
+    the speed channel may brake with the full input range (+-``umax``; a sluggish drive
+    cannot follow the ramp otherwise); zero at the ramp's end (the brakes come at the
+    predicted standstill, :func:`_rolling`)."""
     s = ramp.s
     if s <= 0.0:
         return 0.0, 0.0
@@ -1830,13 +1848,31 @@ def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
     # the lead fades out over the last ``fade`` m/s: the model's inner states are near zero
     # when the brakes (or a device's zero set-point) take over -- no roll-back
     rate *= min(1.0, s * abs(ramp.v0) / fade) if fade > 0.0 else 1.0
-    zv = _follow(ramp.v0, s, rate, pred[0], pred[1], m[15], m[16], track_s)
+    free = track_s > 0.0 and ramp.v0 * pred[1] > 0.0 and ramp.v0 * v_meas > 0.0
     zw = _follow(ramp.w0, s, rate, pred[2], pred[3], m[17], m[18], track_s)
+    zv = _follow(ramp.v0, s, rate, pred[0], pred[1], m[15], m[16], track_s,
+                 floor=-math.inf if free else -1.0)
+    if free:
+        lo, hi = _speed_range(m, zw, umax)
+        zv = min(max(zv, lo), hi)
     return _from_speeds(m, zv, zw)
 
 
+def _speed_range(m: tuple[float, ...], zw: float, umax: tuple[float, float]
+                 ) -> tuple[float, float]:
+    """The steady-state speeds zv whose chair inputs G(0)^-1 (zv, zw) lie within +-umax
+    (an empty range when zw alone needs more: then the inputs are clamped as they are)."""
+    lo, hi = -math.inf, math.inf
+    for a, b, top in ((m[4], m[5], umax[0]), (m[6], m[7], umax[1])):
+        if a == 0.0:
+            continue
+        e1, e2 = (-top - b * zw) / a, (top - b * zw) / a
+        lo, hi = max(lo, min(e1, e2)), min(hi, max(e1, e2))
+    return (lo, hi) if lo <= hi else (0.0, 0.0)
+
+
 def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, tau2: float,
-            track_s: float) -> float:
+            track_s: float, floor: float = -1.0) -> float:
     """The steady-state speed that makes one channel of the drive model (two first-order
     lags, tau1 then tau2, states x1 and x) follow the ramp r = r0 s (r' = -r0 rate): the
     lead ``r + (tau1 + tau2) r'`` when ``track_s`` is 0 (every stop but a runaway's: the
@@ -1844,7 +1880,8 @@ def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, 
     a cascade on the model's states that pulls x onto the ramp with the time constant
     ``track_s`` (x' = r' + (r - x) / track_s; the first stage likewise onto the value giving
     that: a chair still accelerating when the stop began is braked at once); clamped to
-    [-|r0|, |r0| s] in r0's direction (0 when r0 is 0)."""
+    [floor |r0|, |r0| s] in r0's direction (``floor`` -1: never beyond the starting speed
+    reversed; 0 when r0 is 0)."""
     if r0 == 0.0:
         return 0.0
     r, dr = r0 * s, -r0 * rate
@@ -1857,7 +1894,7 @@ def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, 
             x1, x1d = x, r
         z = x1 + tau1 * (dr + (x1d - x1) / track_s) if tau1 > 0.0 else x1d
     lead = z / r0
-    return r0 * min(max(lead, -1.0), s)
+    return r0 * min(max(lead, floor), s)
 
 
 def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float, u2: float

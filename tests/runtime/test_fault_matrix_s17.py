@@ -103,11 +103,7 @@ def test_new_faults_at_speed_stop_in_budget_on_every_chair(chairs, chair, fault,
           f"{stopped:.2f} s after the fault (budget {v0 / design.limits.a_max + 0.5:.2f} s)")
 
 
-@pytest.mark.parametrize("chair", ["paper", "own_40ms", pytest.param("identified", marks=(
-    pytest.mark.xfail(strict=True, reason=((
-        "measured: at rest 1.42 s after the fault (budget 1.12 s): on this sluggish chair the "
-        "open-loop stop's braking input, never beyond the one that would hold the starting "
-        "speed reversed, decelerates it at about 0.5 m/s^2")))))])
+@pytest.mark.parametrize("chair", ["paper", "identified", "own_40ms"])
 def test_an_output_pinned_at_half_speed_stops_in_budget(chairs, chair):
     """Far below v_max (the governor has headroom) a pinned output is caught as it drives the
     chair away from its command, and the stop brakes the still accelerating chair: at rest

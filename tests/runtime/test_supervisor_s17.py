@@ -205,6 +205,66 @@ def test_an_output_pinned_below_v_max_is_caught_at_once(cfg, speed):
     assert cmd[0] < 0.0  # braking from the first period of the stop
 
 
+@pytest.fixture(scope="module")
+def sluggish_cfg():
+    """The drive model of a sluggish chair (tests/data: the identification's true chair,
+    lags 1.0 + 0.3 s in v)."""
+    from pathlib import Path
+
+    from chairpilot.runtime.model import load_model
+
+    m = load_model(Path(__file__).resolve().parents[1] / "data" / "models" / "valid"
+                   / "identify_true_chair.toml")
+    return supervisor_config(m.limits, m.geometry, m.ts, plant=m.plant, wheel_band=10.0)
+
+
+def _pinned_stop(cfg, meas=None):
+    """Cruise at 0.5 m/s, pin the output at +u_max until the stop; the stop's inputs and the
+    chair's speeds (``meas``: the measurement during the stop)."""
+    ch = Chair(cfg)
+    ch.start()
+    ch.cruise(0.5)
+    t0, v0 = ch.t, ch.v
+    for _ in range(50):
+        d, cmd, flags = ch.step(target=(0.5, 0.0), v_ref=0.5, u=(1.5, 0.0))
+        if d.mode == STOPPING:
+            break
+    assert d.mode == STOPPING and "away from its commanded speed" in d.reason
+    start = ch.t - t0
+    inputs, speeds = [], []
+    for _ in range(150):
+        d, cmd, flags = ch.step(target=(0.5, 0.0), v_ref=0.5, u=(1.5, 0.0), meas=meas)
+        inputs.append(cmd)
+        speeds.append(ch.v)
+    return np.array(inputs), np.array(speeds), start, v0
+
+
+def test_a_sluggish_chairs_runaway_stop_brakes_with_the_full_input_range(sluggish_cfg):
+    """A pinned output on a sluggish chair: while the drive model and the measurement both say
+    forward, the stop brakes with the full input range (beyond the input that would hold the
+    starting speed reversed), and the chair is at rest within v0/a_dec + 0.5 s of the fault,
+    never reversing, the brakes at the predicted standstill."""
+    cfg = sluggish_cfg
+    inputs, speeds, start, v0 = _pinned_stop(cfg)
+    hold = cfg._model[4] * 0.6  # the input of the steady state -0.6 m/s, a bit beyond v0
+    assert np.min(inputs[:, 0]) <= -0.95 * cfg.limits.u_max[0] < -hold
+    assert np.min(speeds) >= 0.0
+    braked = int(np.argmin(inputs[:, 2]))  # the first period without enable
+    assert not inputs[braked, 2] and not np.any(inputs[braked:, 2])
+    assert abs(speeds[braked - 1]) <= 0.15  # the brakes only at standstill
+    rest = start + cfg.ts * (1 + np.argmax(np.abs(speeds) < 0.02))
+    assert np.any(np.abs(speeds) < 0.02) and rest <= v0 / cfg.a_dec + 0.5, rest
+
+
+def test_the_full_range_needs_the_measurement_to_say_forward(sluggish_cfg):
+    """The same stop with a measurement that says the chair stands (a jump to zero: an
+    untrusted frame): the drive model alone is not enough to brake beyond the starting speed
+    reversed."""
+    cfg = sluggish_cfg
+    inputs, *_ = _pinned_stop(cfg, meas=lambda v, w: (0.0, w))
+    assert np.min(inputs[:, 0]) >= -cfg._model[4] * 0.6
+
+
 def test_the_open_loop_stop_is_a_feed_forward_through_the_model(cfg):
     """Data lost at 1 m/s: the inputs written decelerate the model (not a scaled copy of the
     last inputs), the brakes wait for the predicted standstill."""
