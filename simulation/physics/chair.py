@@ -30,7 +30,10 @@ parking brakes engage (a dry friction of :data:`BRAKE_TORQUE_RATIO` times ``torq
 wheel). The brakes release only when enabled again.
 
 Wheel lift-off (a drive wheel without load for :data:`LIFT_OFF_S`) is a device fault, reported
-as the device backends do: :attr:`PhysicsChair.fault_reason` names it in one line, ``trip_t``
+as the device backends do (once a read finds a wheel under :data:`LIFT_OFF_N`, its load is
+checked at every physics step until it is back on the floor: a wheel that touched the floor
+within a period was not off it -- a locked tyre skidding at speed hops at about 25 Hz, and a
+load sampled once a period could read that chatter as a lift-off): :attr:`PhysicsChair.fault_reason` names it in one line, ``trip_t``
 is when, every frame from then on is invalid (the loop performs its controlled stop and latches,
 S2), the chair holds and brakes, and ``activate()`` is refused until ``configure()``.
 
@@ -258,6 +261,7 @@ class PhysicsChair(BackendContext):
         self._last_cmd_t = -math.inf
         self._seq = 0
         self._off_floor = [0.0, 0.0]
+        self._touched = [False, False]  # a wheel read off the floor touched it since that read
         self.fault_reason: str | None = None
         self.trip_t: float | None = None
         self.device_trips = 0
@@ -430,6 +434,9 @@ class PhysicsChair(BackendContext):
         mj, m, d = self._mj, self._m, self._d
         self._floor_friction()
         t = self.t
+        watch = [f > 0.0 for f in self._off_floor]  # wheels the last read found off the floor
+        touched = self._touched
+        touched[0] = touched[1] = False
         for _ in range(n):
             if not self._hold and t - self._last_cmd_t >= self.watchdog_s - 1e-9:
                 self.watchdog_trips += 1
@@ -438,6 +445,10 @@ class PhysicsChair(BackendContext):
             self._drive()
             mj.mj_step(m, d)
             t += self.h
+            if watch[0] or watch[1]:
+                loads = self._tyre_loads()
+                for k in (0, 1):
+                    touched[k] = touched[k] or (watch[k] and loads[k] >= LIFT_OFF_N)
 
     def _drive(self) -> None:
         """One physics step of both wheel drives (torques into ``ctrl``)."""
@@ -502,14 +513,7 @@ class PhysicsChair(BackendContext):
         mj, m, d = self._mj, self._m, self._d
         self._theta = self._heading()
         self._pose = self._measure_pose()
-        loads = [0.0, 0.0]
-        f = self._f6
-        for i in range(d.ncon):
-            c = d.contact[i]
-            for k in (0, 1):
-                if self._tyres[k] in (c.geom1, c.geom2):
-                    mj.mj_contactForce(m, d, i, f)
-                    loads[k] += abs(float(f[0]))
+        loads = self._tyre_loads()
         if not self.active:
             return
         st = self._stats
@@ -525,7 +529,8 @@ class PhysicsChair(BackendContext):
         st["max_pitch_deg"] = max(st["max_pitch_deg"],
                                   abs(math.degrees(math.asin(max(-1.0, min(1.0, R[6]))))))
         for k, side in ((0, "right"), (1, "left")):
-            self._off_floor[k] = self._off_floor[k] + span if loads[k] < LIFT_OFF_N else 0.0
+            off = loads[k] < LIFT_OFF_N and not self._touched[k]
+            self._off_floor[k] = self._off_floor[k] + span if off else 0.0
             if self._off_floor[k] >= LIFT_OFF_S - 1e-9 and self.fault_reason is None:
                 self.fault_reason = (f"the {side} drive wheel lifted off the floor (under "
                                      f"{LIFT_OFF_N:g} N for {1e3 * self._off_floor[k]:.0f} ms)")
@@ -533,6 +538,19 @@ class PhysicsChair(BackendContext):
                 self.trip_t = self._t
                 self._enable = False
                 self._hold = True
+
+    def _tyre_loads(self) -> list[float]:
+        """The normal loads on the two drive tyres now [N] (right, left)."""
+        mj, m, d = self._mj, self._m, self._d
+        loads = [0.0, 0.0]
+        f = self._f6
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for k in (0, 1):
+                if self._tyres[k] in (c.geom1, c.geom2):
+                    mj.mj_contactForce(m, d, i, f)
+                    loads[k] += abs(float(f[0]))
+        return loads
 
     def _ticks(self) -> tuple[int, int]:
         k = self.geometry.ticks_per_rev / (2.0 * math.pi)

@@ -260,14 +260,7 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
 # from the physics must fall below 0.02 m/s within v0/a_dec + 0.5 s and never reverse.
 
 @pytest.mark.parametrize("fault", [
-    "encoder_dropout", "encoder_nan", "disconnect", "reversed_encoder",
-    pytest.param("stuck_wheel", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured: the stop is within budget (0.9 s) and never reverses, but the blocked right "
-        "wheel lifts off (device_trips 1, under 1 N from the block at 12.00 s to the trip at "
-        "12.14 s; both wheels leave the floor for 60 ms as the wheel blocks at 1.08 m/s): with "
-        "zero inputs from the detection on, or the ramp's steady state without its braking "
-        "lead, it stays on the floor but the chair, pivoting, stands still only after 1.98 / "
-        "2.30 s (budget 1.85 s); a lead that never goes below zero input still lifts it")))])
+    "encoder_dropout", "encoder_nan", "disconnect", "reversed_encoder", "stuck_wheel"])
 def test_physics_chair_faults_at_speed_stop_in_budget(fault):
     pytest.importorskip("mujoco")
     from chairpilot.simulation.physics.chair import PhysicsChair

@@ -29,6 +29,10 @@ G0 = dc_gain(PAPER.plant)
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 
 
+#: [N] the load on each drive wheel of the paper's chair at rest (its weight's share, measured)
+PAPER_WHEEL_LOAD = 500.0
+
+
 def _inputs(v: float, w: float) -> Command:
     """The inputs whose steady state is (v, w) by the plant's DC gain."""
     u = np.linalg.solve(G0, [v, w])
@@ -337,6 +341,34 @@ def test_a_stuck_wheel_is_held_by_the_physics_and_the_chair_pivots_about_it():
     assert chair.true_pose[2] < th0 - 0.1  # the left wheel drives on: it turns right
     with pytest.raises(HardwareError):
         chair.stick_wheel("front")
+
+
+def test_a_wheel_locking_at_1_08_m_s_chatters_on_the_floor_but_is_no_lift_off():
+    """A wheel that locks at 1.08 m/s skids and hops (its load jumps between 0 and ~3 kN at
+    about 25 Hz, here with zero inputs from the lock on) but touches the floor every few
+    physics steps: never off it for LIFT_OFF_S, so no device fault -- a load read once a
+    period would alias that chatter into a lift-off (measured: "under 1 N for 160 ms")."""
+    from chairpilot.simulation.physics.chair import LIFT_OFF_N, LIFT_OFF_S
+
+    chair = PhysicsChair.from_model(PAPER)
+    chair.configure()
+    chair.activate()
+    t = _drive(chair, _inputs(1.08, 0.0), 8.0)
+    assert chair.true_velocity[0] > 1.05
+    loads = []
+    drive = chair._drive
+
+    def probe():
+        drive()
+        loads.append(chair._tyre_loads()[0])
+    chair._drive = probe
+    chair.stick_wheel("right")
+    _drive(chair, Command(0.0, 0.0, True), 1.0, t)
+    off = np.array(loads) < LIFT_OFF_N
+    assert 0.05 < off.mean() < 0.5 and max(loads) > 4.0 * PAPER_WHEEL_LOAD  # it chatters
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, off.astype(int), 0])))[::2]
+    assert runs.max() * chair.h < 0.5 * LIFT_OFF_S  # but it is never off the floor for long
+    assert chair.fault_reason is None and chair.device_trips == 0
 
 
 def test_voltage_drive_slows_under_load_where_the_velocity_loop_does_not():
