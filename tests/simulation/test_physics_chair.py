@@ -242,13 +242,19 @@ def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
     assert chair._braked  # the parking brakes engaged
 
 
-@pytest.mark.xfail(strict=True, reason="measured: the small test design, made for the paper's "
-                   "linear chair, brings the physics chair to rest 2.22 s after the stop began "
-                   "(budget v0/a_dec + 0.5 s = 1.54 s): its drive loops lag the stop ramp by "
-                   "0.2-0.3 m/s on this chair (at 0.23 m/s when the ramp reaches zero, their "
-                   "output -0.23), before the no-reverse rule acts; the design identified on the "
-                   "physics chair does it (test_with_a_design_identified_on_physics_the_downhill_"
-                   "stop_is_within_the_budget: 1.20 / 1.24 s)")
+@pytest.mark.xfail(strict=True, reason=(
+    "measured: the small test design, made for the paper's linear chair, brings the physics "
+    "chair to rest 2.22 s after the stop began (budget v0/a_dec + 0.5 s = 1.54 s): its drive "
+    "loops lag the stop ramp by 0.2-0.3 m/s on this chair (at 0.23 m/s when the ramp reaches "
+    "zero, their output -0.23), while the chair decelerates faster than the drive model "
+    "predicts (by up to 0.1 m/s): the loops brake too little, the chair is not slow. Capping "
+    "the loops' inputs at the open-loop stop's feed-forward winds up their integrators (at "
+    "rest after 3.90 s); turning a stop that lags its ramp by 0.1 m/s into the feed-forward "
+    "stop gives 1.20-1.28 s here but drops the feedback a slope needs (a voltage drive on "
+    "this downhill then brakes at 0.35 m/s) and fires on the nominal chair too (its loops "
+    "lag the ramp by 0.31-0.34 m/s there); the design identified on the physics chair does "
+    "it (test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget: "
+    "1.20 / 1.24 s)"))
 def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
     q, k0, _ = _downhill_stop()
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
