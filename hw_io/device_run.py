@@ -157,6 +157,7 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     tap = CounterTap(backend)
     sink: _TickLog | None = None
     metrics_log_error = ""
+    log_dropped = 0  # rows the MCAP logger dropped (it fell behind)
     try:
         sink = _TickLog(log, tap, traj) if log else None
         res = run_loop(tap, cfg, clock=clock if clock is not None else RealClock(cfg.ts),
@@ -171,6 +172,7 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         if sink is not None:
             sink.log.close()
             metrics_log_error = getattr(sink.log, "error", None) or ""
+            log_dropped = int(getattr(sink.log, "dropped", 0))
     finally:
         backend.close()
     ev, st = res.events, backend.stats
@@ -198,6 +200,8 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     log_error = metrics_log_error or res.events.log_error
     if log_error:  # S18: the run went on; the metrics say what the log lacks
         metrics["log_error"] = log_error
+    if log_dropped:
+        metrics["log_dropped_rows"] = log_dropped
     metrics.update(belief.tracker(cfg))
     metrics["feedforward"] = bool(cfg.coeffs.feedforward.any())
     return DeviceRun(json_safe(metrics), res, traj, backend)

@@ -89,6 +89,7 @@ from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_c
                     drive_init, drive_reset, drive_step)
 from .errors import ChairpilotError
 from .log import CsvLog, LogWarning
+from .logproc import ProcessLog
 from .mcaplog import McapLog, open_log
 from .model import Geometry, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
@@ -998,12 +999,15 @@ def _write(backend: Backend, t: float, dt: float, cmd: Command) -> bool:
     return False
 
 
-def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = None
-              ) -> tuple[CsvLog | McapLog | None, RecordSink | None]:
+def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = None,
+              simulated: bool = False) -> tuple[CsvLog | McapLog | ProcessLog | None,
+                                                RecordSink | None]:
     """(the log run_loop owns, the sink it writes to): a path is opened here, as a CsvLog or,
-    for a ``.mcap`` path, an McapLog that also draws ``scene``."""
+    for a ``.mcap`` path, an MCAP log that also draws ``scene`` (``simulated``: a run on a
+    simulated clock waits for its logger rather than drop a row)."""
     if isinstance(log, (str, Path)):
-        own = open_log(log, StepRecord._fields, scene=scene, live=True)
+        own = open_log(log, StepRecord._fields, scene=scene, live=True,
+                       when_full="wait" if simulated else "drop")
         return own, own
     return None, log
 
@@ -1093,7 +1097,7 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     if duration is None:  # (the S5 fallback slows the reference: room for that too)
         duration = (config.trajectory.duration / config.supervisor.fallback_scale
                     + config.settle_s + config.arm_timeout_s + 60.0)
-    own_log, sink = _open_log(log, config.trajectory)
+    own_log, sink = _open_log(log, config.trajectory, isinstance(clock, SimClock))
     request = stop if stop is not None else current_stop()
     tally = _Tally(int(duration / ts) + 16)
     records: list[StepRecord] = []

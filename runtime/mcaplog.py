@@ -45,12 +45,13 @@ import struct
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from .atomicfile import AtomicFile, OutputError
 from .log import CsvLog, LogError, _LogLifecycle
+from .logproc import ProcessLog, process_log_available
 from .version import __version__
 
 __all__ = ["MAGIC", "McapLog", "open_log", "read_mcap_log", "POSE_IN_FRAME_SCHEMA",
@@ -477,12 +478,24 @@ class McapLog(_LogLifecycle):
 
 
 def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None,
-             live: bool = False) -> CsvLog | McapLog:
-    """The run log at ``path``: :class:`McapLog` for a ``.mcap`` file (``scene``: the run's
-    trajectory, drawn on ``/scene``), else :class:`chairpilot.runtime.log.CsvLog` (``live``: in place
+             live: bool = False, process: bool | None = None,
+             when_full: Literal["drop", "wait"] = "drop") -> CsvLog | McapLog | ProcessLog:
+    """The run log at ``path``: for a ``.mcap`` file (``scene``: the run's trajectory, drawn on
+    ``/scene``) an MCAP log, else :class:`chairpilot.runtime.log.CsvLog` (``live``: in place
     from its first row and written through every period, see there; an MCAP file needs its
-    summary at the end and is always moved into place when closed)."""
+    summary at the end and is always moved into place when closed).
+
+    The MCAP log is written by a logger process (:class:`chairpilot.runtime.logproc.ProcessLog`
+    running :class:`McapLog`: the loop only copies each period's numbers into shared memory;
+    ``when_full``: what the loop does when the logger lags a ring's length behind, see there)
+    where the platform has one (``process=None``), else (or with ``process=False``) by
+    :class:`McapLog` in this process; the two write the same bytes."""
     if Path(path).suffix.lower() == ".mcap":
+        if process is None:
+            process = process_log_available()
+        if process:
+            return ProcessLog(path, fields, writer=f"{__name__}:McapLog",
+                              options={"scene": scene}, when_full=when_full)
         return McapLog(path, fields, scene=scene)
     return CsvLog(path, fields, live=live)
 

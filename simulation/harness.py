@@ -248,7 +248,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     fault_t = faults[0].t if faults else None
     stream = None if keep_records else MetricsStream(traj, fault_time_s=fault_t)
     shared_stream = (SharedMetricsStream(world, mode=mode) if cfg.shared is not None else None)
-    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj, live=True) if log else None
+    sink = open_log(log, SIMULATED_LOG_FIELDS, scene=traj, live=True,
+                    when_full="drop" if realtime else "wait") if log else None
     log_failure: list[str] = []  # S18: a log that raised (a CSV log keeps its own error)
 
     def on_record(rec: StepRecord) -> None:
@@ -315,6 +316,8 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         error = getattr(sink, "error", None) or (log_failure[0] if log_failure else None)
         if error:  # S18: the run went on; the metrics say what the log lacks
             metrics["log_error"] = error
+        if getattr(sink, "dropped", 0):  # the MCAP logger fell behind
+            metrics["log_dropped_rows"] = int(getattr(sink, "dropped"))
     return SimulationRun(json_safe(metrics), res, traj, tt[:, 0], tt[:, 1], q)
 
 

@@ -124,7 +124,7 @@ def test_read_back_it_gives_the_columns_of_the_csv_log(written, tmp_path):
 
 
 def test_open_log_picks_the_writer_by_the_suffix(tmp_path):
-    assert isinstance(open_log(tmp_path / "a.MCAP", FIELDS), McapLog)
+    assert isinstance(open_log(tmp_path / "a.MCAP", FIELDS, process=False), McapLog)
     assert isinstance(open_log(tmp_path / "a.csv", FIELDS), CsvLog)
 
 
