@@ -6,10 +6,15 @@
    ``calibrate --logs`` does (:func:`chairpilot.design.bags.read_drive_bag`: joint states + ground truth)
    and as ``identify --logs`` does (:func:`chairpilot.design.bags.read_experiment_bag`: joint states +
    commands). Target: a 10-minute bag at 100 Hz in <= 5 s.
-2. The cost per period of writing the simulated run's log rows (every column of
-   ``simulate --log``) as MCAP (:class:`chairpilot.runtime.mcaplog.McapLog`) and, for comparison, as CSV
-   (:class:`chairpilot.runtime.log.CsvLog`), in alternating blocks (machine load affects both alike),
-   the closing of the file included. Target: <= 10 us per period for MCAP.
+2. The loop's cost per period of logging the simulated run's rows (every column of
+   ``simulate --log``) in one run, in alternating order (machine load affects all alike): MCAP
+   through the logger process (:class:`chairpilot.runtime.logproc.ProcessLog`: the loop copies
+   the numbers into shared memory), MCAP written in the loop's process
+   (:class:`chairpilot.runtime.mcaplog.McapLog`) and CSV (:class:`chairpilot.runtime.log.CsvLog`),
+   with their ratios; the open and close of each file (once per run) apart; and the logger
+   process's own CPU per row (the encoding moved off the loop: it still costs a core). Checks
+   that the logger process wrote the same bytes as the in-process writer. Target: <= 10 us per
+   period on the loop for MCAP.
 
 Prints the figures; asserts nothing.
 
@@ -21,6 +26,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
+import resource
 import statistics
 import tempfile
 import time
@@ -29,11 +35,11 @@ from pathlib import Path
 from chairpilot.design.bags import read_drive_bag, read_experiment_bag
 from chairpilot.design.calibration.driving import simulate_drive_log
 from chairpilot.runtime.log import CsvLog
+from chairpilot.runtime.logproc import ProcessLog, process_log_available
 from chairpilot.runtime.mcaplog import McapLog
 from chairpilot.runtime.model import BagJoints, Geometry, load_model
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCK = 2000  # rows per timed block
 
 
 def _bag_writer():
@@ -104,35 +110,83 @@ def _rows(n: int) -> tuple[tuple, tuple]:
     return tuple(SIMULATED_LOG_FIELDS), tuple(out)
 
 
+def _child_cpu() -> float:
+    """CPU time [s] of this process's ended (waited-for) children: the logger processes."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _open(kind: str, path: Path, fields: tuple, door, capacity: int):
+    if kind == "process":
+        return ProcessLog(path, fields, writer="chairpilot.runtime.mcaplog:McapLog",
+                          options={"scene": door}, capacity=capacity)
+    if kind == "mcap":
+        return McapLog(path, fields, scene=door)
+    return CsvLog(path, fields)
+
+
 def bench_log(steps: int) -> None:
     from chairpilot.runtime.trajectory import load_path
 
     fields, rows = _rows(steps)
     m = load_model()
     door = load_path("door", limits=m.limits, wheelbase=m.geometry.wheelbase)
-    costs: dict[str, list[float]] = {"mcap": [], "csv": []}  # CPU time per period [us]
-    walls: dict[str, list[float]] = {"mcap": [], "csv": []}  # wall time per period [us]
+    kinds = ("process", "mcap", "csv") if process_log_available() else ("mcap", "csv")
+    loop: dict[str, list[float]] = {k: [] for k in kinds}  # this process's CPU per period [us]
+    wall: dict[str, list[float]] = {k: [] for k in kinds}  # its wall time per period [us]
+    end: dict[str, list[float]] = {k: [] for k in kinds}  # open + close, CPU of this process [ms]
+    child: list[float] = []  # the logger's CPU per row [us] (its start-up taken off)
+    start: list[float] = []  # the logger's CPU to start and end with no row [ms]
+    same = True
     with tempfile.TemporaryDirectory() as d:
         for rep in range(3):
-            for kind in (("mcap", "csv") if rep % 2 == 0 else ("csv", "mcap")):
+            order = kinds if rep % 2 == 0 else kinds[::-1]
+            for kind in order:
                 path = Path(d) / f"run.{kind}"
-                log = McapLog(path, fields, scene=door) if kind == "mcap" else CsvLog(path,
-                                                                                        fields)
-                c0, t0 = time.process_time(), time.perf_counter()
+                k0, c0 = _child_cpu(), time.process_time()
+                log = _open(kind, path, fields, door, capacity=len(rows) + 1)
+                c1, t1 = time.process_time(), time.perf_counter()
                 for r in rows:
                     log.write(r)
+                c2, t2 = time.process_time(), time.perf_counter()
                 log.close()
-                costs[kind].append((time.process_time() - c0) / len(rows) * 1e6)
-                walls[kind].append((time.perf_counter() - t0) / len(rows) * 1e6)
-            size = {k: (Path(d) / f"run.{k}").stat().st_size / len(rows) for k in costs}
-    print(f"run log, {len(fields)} columns, {steps} periods (3 runs each, file closed "
-          "included; CPU time of this process, wall time in brackets):")
-    for kind, c in costs.items():
-        print(f"  {kind:<5} {statistics.median(c):6.2f} us per period (runs: "
-              f"{', '.join(f'{x:.2f}' for x in c)}; wall {statistics.median(walls[kind]):.2f})"
-              f", {size[kind]:.0f} bytes per period")
-    print(f"  MCAP / CSV: {statistics.median(costs['mcap']) / statistics.median(costs['csv']):.2f}")
-    print("  target: MCAP <= 10 us per period")
+                c3, k3 = time.process_time(), _child_cpu()
+                loop[kind].append((c2 - c1) / len(rows) * 1e6)
+                wall[kind].append((t2 - t1) / len(rows) * 1e6)
+                end[kind].append((c1 - c0 + c3 - c2) * 1e3)
+                if kind == "process":
+                    assert log.dropped == 0 and log.error is None
+                    k4 = _child_cpu()
+                    _open(kind, Path(d) / "empty.mcap", fields, door, capacity=2).close()
+                    idle = _child_cpu() - k4
+                    start.append(idle * 1e3)
+                    child.append((k3 - k0 - idle) / len(rows) * 1e6)
+            if "process" in kinds:
+                same = same and ((Path(d) / "run.process").read_bytes()
+                                 == (Path(d) / "run.mcap").read_bytes())
+        size = {k: (Path(d) / f"run.{k}").stat().st_size / len(rows) for k in kinds}
+    label = {"process": "MCAP, logger process", "mcap": "MCAP, in this process",
+             "csv": "CSV, in this process"}
+    med = {k: statistics.median(v) for k, v in loop.items()}
+    print(f"run log, {len(fields)} columns, {steps} periods, 3 runs each in alternating order; "
+          "the loop's cost per period = CPU time of this process in write() (wall in brackets);")
+    print("  open + close (once per run) apart:")
+    for kind in kinds:
+        print(f"  {label[kind]:<22} {med[kind]:6.2f} us per period (runs: "
+              f"{', '.join(f'{x:.2f}' for x in loop[kind])}; wall "
+              f"{statistics.median(wall[kind]):.2f}); open + close "
+              f"{statistics.median(end[kind]):.1f} ms; {size[kind]:.0f} bytes per period")
+    for kind in kinds:
+        if kind != "csv":
+            print(f"  {label[kind]} / CSV: {med[kind] / med['csv']:.2f}")
+    if "process" in kinds:
+        print(f"  in-process MCAP / logger process: {med['mcap'] / med['process']:.1f}")
+        print(f"  the logger process's own CPU: {statistics.median(child):.2f} us per row "
+              f"(runs: {', '.join(f'{x:.2f}' for x in child)}), plus "
+              f"{statistics.median(start):.0f} ms to start and end; the encoding moved off the "
+              "loop, it did not vanish")
+        print(f"  same bytes as the in-process writer: {'yes' if same else 'NO'}")
+    print("  target: MCAP <= 10 us per period on the loop")
 
 
 def main() -> None:
