@@ -48,6 +48,7 @@ import subprocess
 import sys
 import time
 import warnings
+import weakref
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -164,6 +165,7 @@ class ProcessLog(_LogLifecycle):
         ring = np.frombuffer(self._mm, dtype=np.float64, offset=_HEAD).reshape(self._cap,
                                                                                self._width)
         self._slots = list(ring)  # one view per slot (no indexing in the hot path)
+        _OPEN.add(self)
         try:
             self._ctrl.send(("open", str(self.path), self.fields, writer, options or {},
                              self._cap, self._width))
@@ -206,8 +208,10 @@ class ProcessLog(_LogLifecycle):
             self._take_failure()
 
     def _room(self, seq: int) -> bool:
-        """Wait for room (``when_full="wait"``), or count the record as dropped."""
-        while self._wait:
+        """Wait for room (``when_full="wait"``, ``timeout_s`` at most), or count the record as
+        dropped."""
+        deadline = time.monotonic() + self._timeout
+        while self._wait and time.monotonic() < deadline:
             if self._failed[0] or self._proc is None or self._proc.poll() is not None:
                 break
             time.sleep(0.0005)
@@ -281,6 +285,7 @@ class ProcessLog(_LogLifecycle):
         self._cleanup()
 
     def _cleanup(self) -> None:
+        _OPEN.discard(self)
         for name in ("_ctrl", "_status"):
             conn = getattr(self, name, None)
             if conn is not None:
@@ -338,6 +343,29 @@ class ProcessLog(_LogLifecycle):
     def logger_pid(self) -> int | None:
         """The logger process's id (None: it did not start)."""
         return None if self._proc is None else self._proc.pid
+
+
+#: the logs whose logger runs: a process forked from the loop's closes its copy of their pipes,
+#: so that the logger still sees the end of its pipe when the loop's process dies
+_OPEN: "weakref.WeakSet[ProcessLog]" = weakref.WeakSet()
+
+
+def _after_fork_in_child() -> None:
+    for log in list(_OPEN):
+        for name in ("_ctrl", "_status"):
+            conn = getattr(log, name, None)
+            if conn is not None:
+                try:
+                    conn.close()
+                except OSError:
+                    pass
+        log._off = log._done = True
+        log._proc = None
+    _OPEN.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _getter(idx: Sequence[int]):

@@ -275,3 +275,24 @@ def test_a_log_that_cannot_be_created_is_one_line_and_leaves_no_process(tmp_path
         ProcessLog(tmp_path / "dir.mcap", FIELDS, writer=WRITER)
     assert "dir.mcap" in str(exc.value) and "\n" not in str(exc.value)
     assert _loggers() == []
+
+
+def test_a_process_forked_from_the_loop_lets_go_of_the_loggers_pipe(tmp_path):
+    """A fork of the loop's process (a helper, a multiprocessing worker) closes its copy of the
+    pipe: the logger still sees its end when the loop's process dies; the log stays the
+    parent's."""
+    log = ProcessLog(tmp_path / "run.mcap", FIELDS, writer=WRITER)
+    for r in rows(10):
+        log.write(r)
+    pid = os.fork()
+    if pid == 0:  # the child: its copy is closed, writing and closing do nothing
+        ok = log._ctrl.closed and log._status.closed
+        log.write(next(rows(1)))
+        log.close()
+        os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    for r in list(rows(20))[10:]:
+        log.write(r)
+    log.close()
+    assert len(read_mcap_log(log.path)["k"]) == 20
