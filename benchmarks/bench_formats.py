@@ -135,6 +135,7 @@ def bench_log(steps: int) -> None:
     loop: dict[str, list[float]] = {k: [] for k in kinds}  # this process's CPU per period [us]
     wall: dict[str, list[float]] = {k: [] for k in kinds}  # its wall time per period [us]
     end: dict[str, list[float]] = {k: [] for k in kinds}  # open + close, CPU of this process [ms]
+    opened: dict[str, list[float]] = {k: [] for k in kinds}  # open, wall time [ms]
     child: list[float] = []  # the logger's CPU per row [us] (its start-up taken off)
     start: list[float] = []  # the logger's CPU to start and end with no row [ms]
     same = True
@@ -143,7 +144,7 @@ def bench_log(steps: int) -> None:
             order = kinds if rep % 2 == 0 else kinds[::-1]
             for kind in order:
                 path = Path(d) / f"run.{kind}"
-                k0, c0 = _child_cpu(), time.process_time()
+                k0, c0, t0 = _child_cpu(), time.process_time(), time.perf_counter()
                 log = _open(kind, path, fields, door, capacity=len(rows) + 1)
                 c1, t1 = time.process_time(), time.perf_counter()
                 for r in rows:
@@ -154,6 +155,7 @@ def bench_log(steps: int) -> None:
                 loop[kind].append((c2 - c1) / len(rows) * 1e6)
                 wall[kind].append((t2 - t1) / len(rows) * 1e6)
                 end[kind].append((c1 - c0 + c3 - c2) * 1e3)
+                opened[kind].append((t1 - t0) * 1e3)
                 if kind == "process":
                     assert log.dropped == 0 and log.error is None
                     k4 = _child_cpu()
@@ -175,7 +177,8 @@ def bench_log(steps: int) -> None:
         print(f"  {label[kind]:<22} {med[kind]:6.2f} us per period (runs: "
               f"{', '.join(f'{x:.2f}' for x in loop[kind])}; wall "
               f"{statistics.median(wall[kind]):.2f}); open + close "
-              f"{statistics.median(end[kind]):.1f} ms; {size[kind]:.0f} bytes per period")
+              f"{statistics.median(end[kind]):.1f} ms CPU (open {statistics.median(opened[kind]):.0f}"
+              f" ms wall); {size[kind]:.0f} bytes per period")
     for kind in kinds:
         if kind != "csv":
             print(f"  {label[kind]} / CSV: {med[kind] / med['csv']:.2f}")
