@@ -38,6 +38,7 @@ the slow path that writes it as null.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import operator
@@ -239,11 +240,16 @@ class McapLog(_LogLifecycle):
         self._summary_head = b""
         self._channels: dict[str, int] = {}
         self._closed = False
+        self._broken = False  # a write to the file failed: it cannot be finished
         self._emit(MAGIC + _record(_HEADER, _string("") + _string(f"chairpilot {__version__}")))
 
     # ------------------------------------------------------------------ the file
     def _emit(self, data: bytes) -> None:
-        self._f.write(data)
+        try:
+            self._f.write(data)
+        except OSError:
+            self._broken = True  # part of a record may have reached the file
+            raise
         self._crc = zlib.crc32(data, self._crc)
         self._pos += len(data)
 
@@ -464,9 +470,12 @@ class McapLog(_LogLifecycle):
             the log cannot be written or moved into place (the partial log is removed).
         """
         try:
+            if self._broken:
+                raise OSError(errno.EIO, "a write failed before")
             self._finish_file()
             self._out.commit()
         except OutputError as exc:
+            self._out.abort()
             raise LogError(str(exc)) from None
         except OSError as exc:
             self._out.abort()

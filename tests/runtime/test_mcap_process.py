@@ -296,3 +296,35 @@ def test_a_process_forked_from_the_loop_lets_go_of_the_loggers_pipe(tmp_path):
         log.write(r)
     log.close()
     assert len(read_mcap_log(log.path)["k"]) == 20
+
+
+FULL = r"""
+import json, resource, signal, sys, warnings
+sys.path[:] = json.loads(sys.argv[1])
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))  # (the logger inherits it)
+from test_mcaplog import FIELDS, rows
+from chairpilot.runtime.mcaplog import open_log
+log = open_log(sys.argv[2], FIELDS)
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    for r in rows(3000):
+        log.write(r)
+    log.close()
+print(json.dumps({"warnings": [str(w.message) for w in caught], "error": log.error,
+                  "rows": log.rows, "pid": log.logger_pid}))
+"""
+
+
+def test_a_real_write_failure_in_the_logger_leaves_no_broken_file(tmp_path):
+    """The file system refuses the logger's writes past 1 MB (RLIMIT_FSIZE, EFBIG; no fake):
+    one warning line, the loop goes on, and the file, cut inside a chunk, is not finished into
+    something that looks whole: nothing is left, no temporary file either."""
+    path = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, "-c", FULL, json.dumps(sys.path), str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert len(out["warnings"]) == 1 and "File too large" in out["warnings"][0]
+    assert out["error"] == out["warnings"][0] and out["rows"] == 3000
+    assert _gone(out["pid"]) and list(tmp_path.iterdir()) == []
