@@ -38,11 +38,13 @@ writer otherwise.
 
 from __future__ import annotations
 
+import fcntl
 import importlib
 import json
 import mmap
 import operator
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -63,7 +65,8 @@ __all__ = ["ProcessLog", "process_log_available", "DEFAULT_CAPACITY"]
 #: ring slots: 4096 periods, 41 s at 100 Hz (1.6 MB for the 47 columns of a simulated run)
 DEFAULT_CAPACITY = 4096
 _HEAD = 256  # bytes before the slots: the counters, each on its own cache line
-_WRITTEN, _CONSUMED, _FAILED = 0, 8, 16  # int64 indexes: written by the loop / the logger
+# int64 indexes: written by the loop / by the logger (records read, bytes taken from the pipe)
+_WRITTEN, _CONSUMED, _FAILED, _RECEIVED = 0, 8, 16, 24
 _POLL_S = 0.01  # the logger's wait for new slots (it wakes at once on a message or EOF)
 _CHILD = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
           "from chairpilot.runtime.logproc import _logger_main; "
@@ -75,17 +78,22 @@ def process_log_available() -> bool:
     return hasattr(os, "memfd_create")
 
 
+class _NoRoom(Exception):
+    """The pipe to the logger has no room for a message now (writing would block)."""
+
+
 class _Codes(dict):
     """text -> its code in the ring; a new text is registered (sent to the logger) on its
     first use."""
 
-    def __init__(self, register):
+    def __init__(self, send):
         super().__init__()
-        self._register = register
+        self._send = send
 
     def __missing__(self, key):
         code = float(len(self))
-        self._register(code, key)
+        if not self._send(("text", code, key)):
+            raise _NoRoom
         self[key] = code
         return code
 
@@ -133,7 +141,11 @@ class ProcessLog(_LogLifecycle):
         self._off = False  # a reported failure: records are only counted
         self._done = False
         self._final: tuple | None = None
-        self._codes = _Codes(self._register)
+        self._codes = _Codes(self._send)
+        self._sent = 0  # bytes sent to the logger after the open message
+        # what the pipe surely takes without blocking: half its capacity (a write the last
+        # page cannot take whole starts a new page, so at worst every page is half full)
+        self._pipe_room = 65536 // 2
         size = _HEAD + 8 * self._width * self._cap
         ring_fd = os.memfd_create("chairpilot-log", os.MFD_CLOEXEC)
         c_r = c_w = s_r = s_w = -1
@@ -143,6 +155,10 @@ class ProcessLog(_LogLifecycle):
             self._mm = mmap.mmap(ring_fd, size)
             c_r, c_w = os.pipe()
             s_r, s_w = os.pipe()
+            try:
+                self._pipe_room = fcntl.fcntl(c_w, getattr(fcntl, "F_GETPIPE_SZ", 1032)) // 2
+            except OSError:
+                pass
             self._ctrl = Connection(c_w, readable=False)
             self._status = Connection(s_r, writable=False)
             c_w = s_r = -1
@@ -162,6 +178,7 @@ class ProcessLog(_LogLifecycle):
         self._written = head[_WRITTEN:_WRITTEN + 1]
         self._consumed = head[_CONSUMED:_CONSUMED + 1]
         self._failed = head[_FAILED:_FAILED + 1]
+        self._received = head[_RECEIVED:_RECEIVED + 1]
         ring = np.frombuffer(self._mm, dtype=np.float64, offset=_HEAD).reshape(self._cap,
                                                                                self._width)
         self._slots = list(ring)  # one view per slot (no indexing in the hot path)
@@ -184,13 +201,8 @@ class ProcessLog(_LogLifecycle):
         if self._off:
             return
         seq = self._seq
-        if self._first:  # whole over the pipe: the writer sees its exact types
-            self._first = False
-            txt = [i for i, x in enumerate(record) if isinstance(x, str)]
-            num = [i for i in range(len(record)) if i not in txt]
-            self._getnum, self._gettxt = _getter(num), _getter(txt)
-            self._send(("first", tuple(record), num, txt))
-            self._seq = seq + 1
+        if self._first:
+            self._first_record(seq, record)
             return
         if seq >= self._limit:
             self._limit = int(self._consumed[0]) + self._cap
@@ -201,11 +213,34 @@ class ProcessLog(_LogLifecycle):
             slot[:] = self._getnum(record) + tuple(map(self._codes.__getitem__,
                                                       self._gettxt(record))) + (seq,)
         except (TypeError, ValueError):  # a value that is no number: the record goes whole
-            self._send(("odd", seq, tuple(record)))
+            if not self._whole(("odd", seq, tuple(record)), seq):
+                return
             slot[-1] = -1.0 - seq
+        except _NoRoom:  # a new text the pipe has no room for now
+            self._whole(None, seq)
+            return
         self._seq = self._written[0] = seq + 1
         if not seq & 63 and self._failed[0]:
             self._take_failure()
+
+    def _first_record(self, seq: int, record: Sequence) -> None:
+        """The first record goes whole over the pipe: the writer sees its exact types (the
+        columns that hold text in it are the text columns)."""
+        txt = [i for i, x in enumerate(record) if isinstance(x, str)]
+        num = [i for i in range(len(record)) if i not in txt]
+        if self._whole(("first", tuple(record), num, txt), seq):
+            self._first = False
+            self._getnum, self._gettxt = _getter(num), _getter(txt)
+            self._seq = seq + 1
+
+    def _whole(self, msg: tuple | None, seq: int) -> bool:
+        """Send a record whole (None: it could not be sent); a record the pipe has no room
+        for is dropped and counted."""
+        if msg is not None and self._send(msg):
+            return True
+        if not self._off:
+            self._drop(seq)
+        return False
 
     def _room(self, seq: int) -> bool:
         """Wait for room (``when_full="wait"``, ``timeout_s`` at most), or count the record as
@@ -226,24 +261,34 @@ class ProcessLog(_LogLifecycle):
                        f"{self._proc.returncode}) after {seq} rows; the run goes on without "
                        "its log")
             return False
+        self._drop(seq)
+        return False
+
+    def _drop(self, seq: int) -> None:
+        """Count a record that found no room (the logger fell behind); warn at the first."""
         self.dropped += 1
         if self.dropped == 1:
             warnings.warn(f"{self.path}: the logger fell behind (its ring of {self._cap} "
                           f"periods was full after {seq} rows): rows are dropped and counted; "
-                          "the run goes on", LogWarning, stacklevel=4)
-        return False
+                          "the run goes on", LogWarning, stacklevel=5)
 
-    def _send(self, msg: tuple) -> None:
+    def _send(self, msg: tuple) -> bool:
+        """Send a message to the logger if the pipe has room for it now (a write never
+        blocks); False: no room, or the logger is gone (then reported, once)."""
+        data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+        n = len(data) + 4  # (the connection's length header)
+        if self._sent - int(self._received[0]) + n > self._pipe_room:
+            return False
         try:
-            self._ctrl.send(msg)
+            self._ctrl.send_bytes(data)
         except (OSError, ValueError):  # the logger is gone: say so (once)
             if self.error is None:
                 self._fail(f"{self.path}: the logger process ended after {self._seq} rows; "
                            "the run goes on without its log")
             self._off = True
-
-    def _register(self, code: float, text: Any) -> None:
-        self._send(("text", code, text))
+            return False
+        self._sent += n
+        return True
 
     # ------------------------------------------------------------------ failures
     def _fail(self, message: str) -> None:
@@ -255,7 +300,7 @@ class ProcessLog(_LogLifecycle):
         """The logger reported a write failure: warn once, stop copying."""
         msg = None
         try:  # (the logger sends its message before it raises the flag)
-            if self._status.poll(1.0):
+            if self._status.poll(0):
                 reply = self._status.recv()
                 msg = str(reply[1]) if reply[0] == "error" else None
         except (OSError, EOFError):
@@ -291,7 +336,8 @@ class ProcessLog(_LogLifecycle):
             if conn is not None:
                 conn.close()
         self._slots = []
-        self._written = self._consumed = self._failed = np.zeros(1, dtype=np.int64)
+        self._written = self._consumed = self._failed = self._received = np.zeros(
+            1, dtype=np.int64)
         mm = getattr(self, "_mm", None)
         if mm is not None:
             try:
@@ -440,10 +486,12 @@ class _Logger:
         """Every message that is in the pipe now."""
         while self.end is None and self.ctrl.poll(0):
             try:
-                msg = self.ctrl.recv()
+                data = self.ctrl.recv_bytes()
             except EOFError:  # the parent is gone: finish the file with what the ring holds
                 self.end = "finish"
                 return
+            self.head[_RECEIVED] += len(data) + 4  # room in the pipe again
+            msg = pickle.loads(data)
             kind = msg[0]
             if kind == "first":
                 num, txt = msg[2], msg[3]

@@ -328,3 +328,35 @@ def test_a_real_write_failure_in_the_logger_leaves_no_broken_file(tmp_path):
     assert len(out["warnings"]) == 1 and "File too large" in out["warnings"][0]
     assert out["error"] == out["warnings"][0] and out["rows"] == 3000
     assert _gone(out["pid"]) and list(tmp_path.iterdir()) == []
+
+
+class StuckMcap(McapLog):
+    """The MCAP writer on a disk that hangs for 3 s at the first record."""
+
+    def write(self, record):
+        if self.rows == 0:
+            time.sleep(3.0)
+        super().write(record)
+
+
+def test_a_full_pipe_drops_and_counts_rows_and_never_blocks(tmp_path):
+    """Records that go whole over the pipe (a value that is no number) while the logger hangs:
+    once the pipe would be full they are dropped and counted; no write waits (a blocked write
+    would keep the thread alive)."""
+    import threading
+
+    log = ProcessLog(tmp_path / "run.mcap", FIELDS, writer=f"{__name__}:StuckMcap")
+    odd = [r[:8] + ("n/a",) + r[9:] if r[1] else r for r in rows(1000)]
+
+    def loop():
+        for r in odd:
+            log.write(r)
+    with pytest.warns(LogWarning) as caught:  # (the warnings filters are the process's)
+        thread = threading.Thread(target=loop, daemon=True)
+        thread.start()
+        thread.join(2.5)  # the logger hangs 3 s: a write that waited for it is still in there
+        assert not thread.is_alive(), "a write blocked on the full pipe"
+        log.close()
+    assert len(caught) == 1 and "fell behind" in str(caught[0].message)
+    assert 0 < log.dropped < 1000
+    assert len(read_mcap_log(log.path)["k"]) == 1000 - log.dropped
