@@ -18,7 +18,10 @@ What holds on every path (S11, S18):
 * The loop never blocks (``when_full="drop"``, a real-time run): when the ring is full (the
   logger fell behind) the record is dropped and counted (:attr:`ProcessLog.dropped`), the
   first drop is one warning line (:class:`chairpilot.runtime.log.LogWarning`); nothing is lost
-  silently. A simulated run (``when_full="wait"``) waits for room instead: its log is whole.
+  silently. A message over the pipe is sent only when the pipe surely takes it without
+  blocking (the logger counts the bytes it took in the shared memory), else its record is
+  dropped the same way. A simulated run (``when_full="wait"``) waits for room instead: its log
+  is whole.
 * A write failure of the logger (ENOSPC, EIO) comes back as one warning line and
   :attr:`ProcessLog.error` (the run's ``log_error``); the run goes on, the loop stops copying.
 * The logger ends the file when it is told to (:meth:`ProcessLog.close`, :meth:`finish`) and
