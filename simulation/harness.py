@@ -70,7 +70,7 @@ if TYPE_CHECKING:
 # (chairpilot.runtime.runs), named here too: a simulated run's commands use them
 __all__ = ["SimulationRun", "TRUTH_FIELDS", "TICK_FIELDS", "GROUND_TRUTH_FIELDS",
            "SIMULATED_LOG_FIELDS", "Progress",
-           "check_controller", "calibrated_geometry", "sim_chair_for", "physics_chair_for",
+           "check_controller", "calibrated_geometry", "lidar_for", "sim_chair_for", "physics_chair_for",
            "simulate_run", "disconnect_message", "device_trip_message", "task_failure",
            "task_warning", "faults_after_the_end"]
 
@@ -148,6 +148,15 @@ def physics_chair_for(design: DriveDesign, *, plant_file: str | None = None,
                         limits=model.limits, world=world, seed=seed, **kwargs)
 
 
+def lidar_for(chair, world, **kwargs):
+    """The chair's simulated 2D lidar: the physics chair's own (its ``rangefinder``:
+    MuJoCo's ray casting, :class:`chairpilot.simulation.physics.rangefinder.Rangefinder`), else
+    a ray cast over ``world``'s obstacle map (:class:`chairpilot.simulation.lidar.Lidar`);
+    ``kwargs``: beams, range_max, rate_hz, noise_m, seed."""
+    own = getattr(chair, "rangefinder", None)
+    return own(**kwargs) if callable(own) else Lidar(world, **kwargs)
+
+
 def calibrated_geometry(design: DriveDesign, calibration: str | None) -> Geometry:
     """The odometry geometry: the design's, or a calibration artefact's (``--calibration``),
     refused when the calibration was fitted for another chair
@@ -199,9 +208,9 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
         ``progress(fraction, ref_time_s, duration_s)``, about once per simulated second.
     world : World, optional
         obstacles around the chair (:mod:`chairpilot.runtime.world`): a simulated lidar
-        (:class:`chairpilot.simulation.lidar.Lidar`, keyword arguments ``lidar``; seeded with the
-        chair's seed) feeds the collision monitor, and the metrics count collisions on the
-        true pose.
+        (:func:`lidar_for`: MuJoCo's rays on the physics chair, a ray cast over the world's
+        map otherwise; keyword arguments ``lidar``; seeded with the chair's seed) feeds the
+        collision monitor, and the metrics count collisions on the true pose.
     mode : "auto", "manual" or "assist" (:mod:`chairpilot.runtime.shared_control`)
     user_input : the user's input (:mod:`chairpilot.runtime.userinput`), polled once per period
     **loop_kwargs
@@ -231,7 +240,7 @@ def simulate_run(design: DriveDesign, path: str | Trajectory, *, controller: str
     if faulty is not None:  # the control faults act in the loop's step (S17)
         loop_kwargs["engine"] = controller_engine(faults, faulty, design.limits,
                                                   loop_kwargs.get("engine"))
-    backend = tap if world is None else LidarChair(tap, Lidar(world, **{
+    backend = tap if world is None else LidarChair(tap, lidar_for(chair, world, **{
         "seed": int(getattr(chair, "seed", 0)), **(lidar or {})}))
     if world is not None or mode != "auto" or user_input is not None:
         loop_kwargs.setdefault("shared", shared_config(design.limits, mode=mode,

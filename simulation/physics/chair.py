@@ -317,6 +317,14 @@ class PhysicsChair(BackendContext):
         """The axle centre's height above the world floor [m] (a ramp or a threshold lifts it)."""
         return float(self._d.xpos[self._chassis][2])
 
+    def rangefinder(self, **kwargs):
+        """A 2D lidar on this chair, cast by MuJoCo
+        (:class:`chairpilot.simulation.physics.rangefinder.Rangefinder`; ``kwargs``: beams,
+        range_max, rate_hz, noise_m, seed, height_m)."""
+        from .rangefinder import Rangefinder
+
+        return Rangefinder(self, **kwargs)
+
     def stick_wheel(self, side: str | None) -> None:
         """Block the ``"right"`` or ``"left"`` wheel (fault injection: its brake locks it
         whatever the drive does); None releases it."""

@@ -5,7 +5,8 @@ The chair (:class:`chairpilot.runtime.physical.PhysicalChair`):
 * ``chassis``: a free body whose frame is the drive axle centre (x forward, y left, z up),
   carrying the chair's mass at (com_forward, 0, com_height) above the floor with its yaw
   inertia about the axle centre, and a rigidly attached ``passenger`` body; a collision box over
-  the footprint (from 0.12 m above the floor) touches obstacles, never the floor;
+  the footprint (from 0.12 m above the floor) touches obstacles, never the floor (it is what
+  hits an obstacle: the tyres and casters touch only the ground);
 * two driven wheels ``wheel_right``, ``wheel_left`` on hinges about the axle at +-track/2 (torque
   actuators ``motor_right``, ``motor_left``: the drive law is the backend's), tyres as spheres of
   the wheel radius (one contact point on the tread line, so the track is exact);
@@ -15,10 +16,15 @@ The chair (:class:`chairpilot.runtime.physical.PhysicalChair`):
 The world (:class:`chairpilot.runtime.world.World`): the floor plane; each ramp a wedge (a convex mesh)
 rising from (x0, y0) to (x1, y1); each threshold a box of its height, :data:`THRESHOLD_DEPTH`
 deep across the segment; each obstacle a prism over its polygon (triangulated, so concave
-polygons are exact). Friction patches have no geometry: the backend sets the tyres' friction
-from :meth:`chairpilot.runtime.world.World.friction_at` under each wheel.
+polygons are exact; geom group :data:`OBSTACLE_GROUP`, the one the rangefinder sees).
+Friction patches have no geometry: the backend sets the tyres' friction from
+:meth:`chairpilot.runtime.world.World.friction_at` under each wheel.
 
-Chair geoms collide with the world only (contype 2, conaffinity 1), never with each other.
+Chair geoms collide with the world only, never with each other: the tyres and casters with the
+ground (floor, ramps, thresholds: contype 1, conaffinity 1), the chassis box also with the
+obstacles (contype 4, conaffinity 4). A tyre is a sphere of the wheel's radius, as wide as it is
+tall, so it must not touch an obstacle: beside a door post it would stand out 0.175 m past the
+footprint, where the real tyre does not.
 
 Example
 -------
@@ -38,7 +44,7 @@ from chairpilot.runtime.physical import PASSENGER_COM_HEIGHT, FOOTPRINT, Physica
 from chairpilot.runtime.world import Ramp, World
 
 __all__ = ["chair_mjcf", "ground_at", "triangulate", "TIMESTEP", "THRESHOLD_DEPTH",
-           "WHEEL_MASS", "CASTER_MASS", "CHASSIS_CLEARANCE"]
+           "WHEEL_MASS", "CASTER_MASS", "CHASSIS_CLEARANCE", "OBSTACLE_GROUP"]
 
 #: [s] the physics step (5 steps per 20 ms period)
 TIMESTEP = 0.004
@@ -53,6 +59,9 @@ CASTER_MASS = 0.8
 SOLIMP = "0.99 0.999 0.001"
 #: [m] the chassis box's underside above the floor
 CHASSIS_CLEARANCE = 0.12
+#: the obstacles' geom group: what the rangefinder sees (the floor, ramps, thresholds and the
+#: chair itself are in group 0)
+OBSTACLE_GROUP = 1
 
 
 def _f(*xs: float) -> str:
@@ -175,7 +184,7 @@ def _world_xml(world: World) -> tuple[list[str], list[str]]:
                      for c2 in (o.polygon[k][0], o.polygon[k][1], z)]
             assets.append(f'<mesh name="obstacle{i}_{j}" vertex="{_f(*verts)}"/>')
             body.append(f'<geom name="obstacle{i}_{j}" type="mesh" mesh="obstacle{i}_{j}" '
-                        'contype="1" conaffinity="1"/>')
+                        f'group="{OBSTACLE_GROUP}" contype="4" conaffinity="4"/>')
     return assets, body
 
 
@@ -240,7 +249,7 @@ def chair_mjcf(p: PhysicalChair, world: World, *, pose: Sequence[float] = (0.0, 
                + _chassis_inertia(p, r)
                + f'<geom name="frame" type="box" size="{_f(0.5 * length, 0.5 * width, 0.5 * box_h)}" '
                f'pos="{_f(0.5 * length - behind, 0.0, CHASSIS_CLEARANCE + 0.5 * box_h - r)}" '
-               'mass="0" contype="2" conaffinity="1"/>'
+               'mass="0" contype="2" conaffinity="5"/>'
                + passenger
                + _wheel_xml("right", -0.5 * w.track, w.radius_right, r, p)
                + _wheel_xml("left", 0.5 * w.track, w.radius_left, r, p)
