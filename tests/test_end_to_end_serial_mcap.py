@@ -53,3 +53,34 @@ def test_a_serial_run_logs_every_period_as_mcap_and_plot_reads_it(tmp_path):
                           timeout=120)
     assert plot.returncode == 0, plot.stderr
     assert f"{len(rows)} periods" in plot.stdout and (tmp_path / "run.png").stat().st_size > 0
+
+
+def test_a_ctrl_c_mid_run_keeps_a_whole_mcap_log(tmp_path):
+    """Ctrl-C reaches the whole process group (the command and its logger process): the loop
+    stops the chair and closes the log, the logger does not die of it first (S11): exit 130,
+    a whole file with every period the loop ran."""
+    import os
+    import signal
+    import time
+
+    emu, link, _ = _start_emulator(tmp_path, "lockstep")
+    log, out = tmp_path / "run.mcap", tmp_path / "run.json"
+    try:
+        run = subprocess.Popen([sys.executable, "-m", "chairpilot.cli", "run", "--backend",
+                                "serial", "--port", str(link), "--design", str(DESIGN),
+                                "--path", str(PATH_CSV), "--controller", "pid", "--log",
+                                str(log), "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+        time.sleep(6.0)  # (the start takes a few seconds on a loaded machine; the path ~9 s)
+        os.killpg(run.pid, signal.SIGINT)
+        _, err = run.communicate(timeout=60)
+    finally:
+        _stop(emu)
+    metrics = json.loads(out.read_text())
+    if metrics.get("completed"):  # the path ended before the signal: nothing to test
+        pytest.skip("the run ended before the signal (a slow start)")
+    assert run.returncode == 130, err
+    with open(log, "rb") as f:
+        reader = mcap_reader.make_reader(f, validate_crcs=True)
+        n = sum(1 for _ in reader.iter_messages(topics=["/log"]))
+    assert n == metrics["steps"] > 0 and "log_error" not in metrics
