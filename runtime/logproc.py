@@ -77,8 +77,9 @@ _CHILD = ("import sys, json; sys.path[:] = json.loads(sys.argv[1]); "
 
 
 def process_log_available() -> bool:
-    """True where a :class:`ProcessLog` can run (anonymous shared memory: Linux)."""
-    return hasattr(os, "memfd_create")
+    """True where a :class:`ProcessLog` can run (anonymous shared memory: Linux; an
+    interpreter to start)."""
+    return hasattr(os, "memfd_create") and bool(sys.executable)
 
 
 class _NoRoom(Exception):
@@ -166,7 +167,7 @@ class ProcessLog(_LogLifecycle):
             self._status = Connection(s_r, writable=False)
             c_w = s_r = -1
             self._proc = subprocess.Popen(
-                [sys.executable, "-c", _CHILD, json.dumps(sys.path), str(c_r), str(s_w),
+                [sys.executable, "-c", _CHILD, json.dumps([str(p) for p in sys.path]), str(c_r), str(s_w),
                  str(ring_fd)], pass_fds=(c_r, s_w, ring_fd), stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, close_fds=True)
         except OSError as exc:

@@ -26,6 +26,12 @@ SummaryOffsets) so that a reader seeks instead of scanning; the Footer carries t
 CRC. Like :class:`chairpilot.runtime.log.CsvLog` it is written to a temporary file and moved into place on
 :meth:`McapLog.close` (nothing half-written); :meth:`McapLog.finish` closes a run ended by a
 signal or an exception with the rows written so far (S11).
+A file a write of which failed is never finished (part of a record may have reached it):
+:meth:`McapLog.close` removes it and raises.
+
+:func:`open_log` hands the writer to a logger process where the platform has one
+(:class:`chairpilot.runtime.logproc.ProcessLog`: the loop only copies each period's numbers
+into shared memory, the logger process runs :class:`McapLog` on them, same bytes).
 
 The hot path formats one JSON object with a precomputed template (``%.17g`` of the numbers:
 17 significant digits give back every float exactly, and format 1.5 times faster than ``repr``)
