@@ -521,9 +521,12 @@ class _Logger:
             row = ring[seq % self.cap].tolist()
             stamp = row[-1]
             if stamp == seq:
-                vals = row[:n_num] + [texts[c] for c in row[n_num:len(order)]]
+                try:
+                    vals = row[:n_num] + [texts[c] for c in row[n_num:len(order)]]
+                except KeyError:  # its text's message not read yet: read the slot again later
+                    break
                 self.put([vals[j] for j in order])
-            elif stamp == -1.0 - seq:
+            elif stamp == -1.0 - seq and seq in self.odd:
                 self.put(self.odd.pop(seq))
             else:  # not visible yet (a torn slot): read it again later
                 break
