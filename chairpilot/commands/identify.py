@@ -112,6 +112,10 @@ def command_identify(args) -> int:
                         model=args.model, order=args.order, report=report)
     print(res.summary)
     print(f"wrote {out}" + (f" and the report {Path(report) / 'index.html'}" if report else ""))
+    if args.model is None:
+        print(f"chairpilot identify: warning: without --model, {out}'s [geometry], [limits] and "
+              "[footprint] are the defaults (the paper's chair): give your chair's model file "
+              "with --model", file=sys.stderr)
     return 0
 
 
