@@ -9,40 +9,27 @@ the wheel encoders measure: the change of the wheel angles over the period endin
 through the odometry geometry, divided by the period -- the MEAN speed over [t(k-1), t(k)],
 not the speed at t(k).
 
-Per period (one :func:`excite_step`, pure, explicit state):
+The experiment runs in the loop of ``chairpilot run``: :func:`chairpilot.runtime.loop.run_loop`
+with an :class:`chairpilot.runtime.loop.OpenLoopConfig` whose command source is the signal
+(:class:`ExciteSource`). The loop owns time, the backend I/O (always braked and deactivated at
+the end), the sequencer (configure, activate, the neutral re-arm S6, the signal, its stop, the
+S13 hold until measured at rest, the deactivation), S11 termination (SIGINT, SIGTERM, SIGHUP:
+a controlled stop, the run returns normally) and, per period
+(:func:`chairpilot.runtime.loop.open_loop_step`), the odometry, the supervisor in its open-loop
+mode (:func:`excite_config`: every stop the S18 feed-forward stop through the drive model, the
+S10/S17 wheel checks against the drive model's prediction, a measured speed beyond its limit,
+the geofence ``radius_m``) and the gate. What is excite's own:
 
-1. the encoder frame is classified (:func:`chairpilot.runtime.supervisor.check_frame`) and integrated by
-   the odometry (:mod:`chairpilot.runtime.odometry`);
-2. what only the log needs (:func:`stop_cause`): a frame that is missing or implausible, or a
-   cycle that started late, leaves the log no longer uniform and measured, so it ends there and
-   the supervisor is asked to stop; so does a stop requested from outside (SIGINT, SIGTERM:
-   ``stop_request``) and the end of the signal;
-3. the supervisor in its open-loop mode (:func:`chairpilot.runtime.supervisor.supervisor_step`,
-   ``SupervisorConfig.open_loop``; :func:`excite_config`): lifecycle, re-arm (S1, S6), stale and
-   implausible data (S2, S3), the deadline monitor (S5), the S10/S17 wheel checks against the
-   drive model's prediction of the inputs written, a measured |v|, |w| or rim speed beyond its
-   limit and the geofence (the distance from where the signal began plus the way a stop from
-   now takes reaching ``radius_m``); every stop is its S18 feed-forward stop through the drive
-   model (inputs that bring the model to rest at the deceleration limits), ending in STOPPED
-   (brakes on, a new re-arm needed, S6) or, after implausible motion, in FAULT;
-4. the chair inputs -- the signal while RUNNING -- pass the supervisor's gate
-   (:func:`chairpilot.runtime.supervisor.supervisor_gate`: S3 on the values, +-u_max, the S17
-   governor, the stop's inputs, zero and brakes unless moving in ACTIVE, the first command of a
-   run zero).
-
-After the stop the chair is held braked until measured at rest for ``hold_s`` (S13, the
-hold of :func:`chairpilot.runtime.loop.run_loop`), then deactivated.
-
-:func:`run_excitation` owns time like :func:`chairpilot.runtime.loop.run_loop` (a clock paces the steps;
-the backend I/O is the loop's: :func:`chairpilot.runtime.loop.read_frame`,
-:func:`chairpilot.runtime.loop.write_command`, :func:`chairpilot.runtime.loop.brake` -- always braked
-and deactivated at the end) and keeps the log it wrote when the run ends early or is
-interrupted (it holds only uniform, measured rows). Its sequencer (:class:`ExcitePhase`) and
-:func:`excite_step` are still its own, beside :func:`chairpilot.runtime.loop.loop_step`: the
-loop's step is built around a drive design and a path, which an experiment on a bare model
-has not.
-:func:`plan_excitation` chooses the signals and their amplitude before anything moves: the
-nominal chair's predicted motion (:func:`predict_motion`) must stay within the limits.
+* the source's stop rule (:meth:`ExciteSource.stop_cause`): a frame that is missing or
+  implausible, or a cycle that started late, leaves the log no longer uniform and measured, so
+  the experiment stops there;
+* the log (:class:`ExciteLog`, the loop's record sink): rows from the first period the signal
+  plays, while the drive is enabled, the frame good and trusted and the cycle on time; the
+  first period that is not ends the log there (a log holds only uniform, measured rows, also
+  when the run ends early or is interrupted);
+* :func:`plan_excitation`, which chooses the signals and their amplitude before anything
+  moves: the nominal chair's predicted motion (:func:`predict_motion`) must stay within the
+  limits (:func:`amplitude_scale`); and the result record (:class:`ExciteResult`).
 
 Example
 -------
@@ -62,9 +49,8 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -72,32 +58,24 @@ from .clock import RealClock, SimClock
 from .errors import ChairpilotError
 from .excitation import Excitation, ExcitationError
 from .log import CsvLog
-from .loop import (NO_FRAME, REST_V, REST_W, Backend, Command, EncoderFrame, brake, read_frame,
-                   write_command)
+from .loop import (Backend, OpenLoopConfig, OpenLoopState, StepRecord, late_by, run_loop)
 from .lti import c2d_zoh, mimo_tf_to_ss
 from .model import ChairModel, Geometry, Limits, Plant
-from .odometry import OdometryState, odometry_init, odometry_rebase, odometry_step
-from .records import keyword_only
-from .supervisor import (ACTIVE, FAULT, FRAME_BAD, FRAME_OK, INACTIVE, RUNNING, STOPPED, Drive,
-                         Request, SupervisorConfig, SupervisorInputs, SupervisorState,
-                         check_frame, supervisor_config, supervisor_gate, supervisor_init,
-                         supervisor_step)
+from .supervisor import (FLAG_BAD_FRAME, FRAME_BAD, FRAME_OK, RUNNING, SupervisorConfig,
+                         supervisor_config)
+from .termination import StopRequest
 
 __all__ = [
     "LOG_FIELDS",
     "RADIUS_M",
     "EXCITE_STALL_SPEED",
     "EXCITE_STALL_RATIO",
-    "ExcitePhase",
     "ExciteConfig",
-    "ExciteState",
-    "ExciteRecord",
+    "ExciteSource",
+    "ExciteLog",
     "ExciteResult",
     "MotionPrediction",
     "excite_config",
-    "excite_init",
-    "excite_step",
-    "stop_cause",
     "run_excitation",
     "predict_motion",
     "amplitude_scale",
@@ -124,29 +102,9 @@ EXCITE_STALL_SPEED = 0.06
 EXCITE_STALL_RATIO = 0.1
 
 
-class ExcitePhase(StrEnum):
-    """The runner's sequence."""
-
-    CONFIGURE = "configure"
-    ACTIVATE = "activate"
-    ARM = "arm"  # the neutral re-arm (S6)
-    EXCITE = "excite"  # the signal
-    STOP = "stop"  # the supervisor's stop, until it has stopped
-    HOLD = "hold"  # stopped, braked, until measured at rest for hold_s (S13)
-    DEACTIVATE = "deactivate"
-    DONE = "done"
-
-
-_REQUEST = {ExcitePhase.CONFIGURE: Request.CONFIGURE, ExcitePhase.ACTIVATE: Request.ACTIVATE,
-            ExcitePhase.ARM: Request.ARM, ExcitePhase.EXCITE: None,
-            ExcitePhase.STOP: Request.STOP, ExcitePhase.HOLD: None,
-            ExcitePhase.DEACTIVATE: Request.DEACTIVATE,
-            ExcitePhase.DONE: None}
-
-
 @dataclass(frozen=True, kw_only=True)
 class ExciteConfig:
-    """What the runner needs (build with :func:`excite_config`).
+    """What the experiment needs besides its signal (build with :func:`excite_config`).
 
     Attributes
     ----------
@@ -157,10 +115,12 @@ class ExciteConfig:
     supervisor : the supervisor's parameters, in its open-loop mode (its ``radius_m`` and
         ``geofence_lag_s``: the geofence)
     arm_timeout_s : give up when the re-arm has not completed within this time [s]
-    stop_timeout_s : brake when the stop has not completed within this time [s]
     hold_s : after the stop, time the chair must be measured at rest (braked, |v| <
         :data:`chairpilot.runtime.loop.REST_V`, |w| < ``REST_W``) before the deactivation (S13) [s]
-    hold_timeout_s : longest hold [s]; after it the runner deactivates (brakes on) anyway
+    hold_timeout_s : longest hold [s]; after it the loop deactivates (brakes on) anyway
+    post_fault_s : after a stop the loop did not ask for (the supervisor's, or the log's own:
+        :meth:`ExciteSource.stop_cause`) the chair is held braked at least this long, and
+        then until measured at rest while the frames are good (the loop's POST) [s]
     odometry_method : "arc" or "euler"
     """
 
@@ -169,16 +129,16 @@ class ExciteConfig:
     limits: Limits
     supervisor: SupervisorConfig
     arm_timeout_s: float = 5.0
-    stop_timeout_s: float = 10.0
     hold_s: float = 1.0
     hold_timeout_s: float = 5.0
+    post_fault_s: float = 3.0
     odometry_method: str = "arc"
 
 
 def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
                   geometry: Geometry | None = None, **supervisor_overrides: Any
                   ) -> ExciteConfig:
-    """The runner's configuration from the nominal model (``--model BASE``).
+    """The experiment's configuration from the nominal model (``--model BASE``).
 
     The supervisor's parameters come from the model's limits, geometry and plant (its drive
     model: :func:`chairpilot.runtime.supervisor.supervisor_config`) in the open-loop mode with the
@@ -210,218 +170,97 @@ def excite_config(model: ChairModel, *, radius_m: float = RADIUS_M,
     return ExciteConfig(ts=float(model.ts), geometry=geo, limits=model.limits, supervisor=sup)
 
 
-# --------------------------------------------------------------------------- records
+# --------------------------------------------------------------------------- the source, the log
 
-@keyword_only
-class ExciteState(NamedTuple):
-    """Explicit state of :func:`excite_step`.
+@dataclass(frozen=True)
+class ExciteSource:
+    """The signal as the loop's open-loop command source
+    (:class:`chairpilot.runtime.loop.CommandSource`): sample k is the chair inputs of the k-th
+    period the supervisor runs."""
 
-    Attributes
-    ----------
-    phase, since : the runner's phase and when it began [s]
-    odo : odometry (from (0, 0, 0): the log's pose is relative to where the chair stood)
-    frame_t : time of the frame whose counters odometry holds [s] (None before the first)
-    sup : the supervisor
-    k_sig : samples of the signal played
-    reason : why the experiment ended before the end of the signal ("" none)
-    logging : rows are still written (False from the first period that is not uniform,
-        measured and driven)
-    origin : where odometry stood when the signal began (None before) [m]
-    max_radius : the largest distance from ``origin`` so far [m]
-    rest_since : since when the chair has been measured at rest, braked (the hold) [s]
-    """
+    signal: Excitation
 
-    phase: ExcitePhase
-    since: float
-    odo: OdometryState
-    sup: SupervisorState
-    frame_t: float | None = None
-    k_sig: int = 0
-    reason: str = ""
-    logging: bool = True
-    origin: tuple[float, float] | None = None
-    max_radius: float = 0.0
-    rest_since: float | None = None
+    @property
+    def n(self) -> int:
+        """Samples in the signal."""
+        return self.signal.n
+
+    def at(self, k: int) -> tuple[float, float]:
+        """The chair inputs (u1, u2) of sample ``k`` [input units]."""
+        return self.signal.at(k)
+
+    def stop_cause(self, k: int, frame: int, late: float) -> str:
+        """Why the experiment must stop this period for its log ("" when it goes on): a late
+        cycle, a frame that is not good -- the log would no longer be uniform and measured.
+        (The end of the signal is the loop's; the supervisor's own stops -- the geofence, the
+        speeds, S2, S3, S10, S17 -- are its open-loop mode's.)"""
+        if late > 0.0:
+            return f"a cycle started {1e3 * late:.1f} ms late: the log ends there"
+        if frame != FRAME_OK:
+            return ("encoder frame missing: the log ends there" if frame != FRAME_BAD
+                    else "implausible encoder frame: the log ends there")
+        return ""
 
 
-@keyword_only
-class ExciteRecord(NamedTuple):
-    """One period: the log's row (``t .. theta``) and what happened.
+class ExciteLog:
+    """The loop's record sink that writes the experiment's log (:data:`LOG_FIELDS`).
 
-    t [s]; u1, u2 the chair inputs written [input units]; v [m/s], w [rad/s] the measured mean
-    speeds over the period ending at t (NaN when the frame was not good); x, y, theta the
-    odometry pose [m, m, rad]; enable; the phase, supervisor state and mode; flags
-    (``chairpilot.runtime.supervisor.FLAG_*``); frame status (0 ok, 1 missing, 2 bad); logged: the row
-    belongs in the log.
-    """
-
-    t: float
-    u1: float
-    u2: float
-    v: float
-    w: float
-    x: float
-    y: float
-    theta: float
-    enable: bool
-    phase: str
-    state: str
-    mode: str
-    flags: int
-    frame: int
-    logged: bool
-
-
-def excite_init(config: ExciteConfig) -> ExciteState:
-    """The runner before configuration."""
-    return ExciteState(phase=ExcitePhase.CONFIGURE, since=0.0, odo=odometry_init(),
-                       sup=supervisor_init(config.supervisor))
-
-
-# --------------------------------------------------------------------------- the step
-
-def _measure(c: ExciteConfig, st: ExciteState, m: EncoderFrame, t: float
-             ) -> tuple[int, OdometryState, float | None, float, float]:
-    """Classify the frame (S2/S3) and integrate it when good: (frame, odometry, frame time,
-    v [m/s], w [rad/s]); v, w are NaN unless the frame is good (as in the loop)."""
-    elapsed = t - st.frame_t if st.frame_t is not None else c.ts
-    if not elapsed > 0.0:
-        elapsed = c.ts
-    odo = st.odo
-    frame = check_frame(c.supervisor, bool(m.valid), m.ticks_right, m.ticks_left,
-                        odo.ticks_right, odo.ticks_left, elapsed)
-    if frame == FRAME_OK:
-        odo, v, w = odometry_step(c.geometry, odo, int(m.ticks_right), int(m.ticks_left),
-                                  elapsed, method=c.odometry_method)
-        return frame, odo, t, v, w
-    if (frame == FRAME_BAD and odo.ticks_right is not None and check_frame(
-            c.supervisor, True, m.ticks_right, m.ticks_left, None, None, 0.0) == FRAME_OK):
-        odo = odometry_rebase(odo, int(m.ticks_right), int(m.ticks_left))  # S3: a jump
-        return frame, odo, t, math.nan, math.nan
-    return frame, odo, st.frame_t, math.nan, math.nan
-
-
-def stop_cause(c: ExciteConfig, signal: Excitation, st: ExciteState, frame: int, *,
-               late: float, requested: str | None) -> str:
-    """Why the experiment must stop this period for its log ("" when it goes on; "end of
-    signal" at the end): a request, a late cycle, a frame that is not good (the log would no
-    longer be uniform and measured). Checked only while the signal plays; the supervisor's own
-    stops (the geofence, the speeds, S2, S3, S10, S17) are its open-loop mode's."""
-    if requested:
-        return requested
-    if late > 0.0:
-        return f"a cycle started {1e3 * late:.1f} ms late: the log ends there"
-    if frame != FRAME_OK:
-        return ("encoder frame missing: the log ends there" if frame != FRAME_BAD
-                else "implausible encoder frame: the log ends there")
-    return "end of signal" if st.k_sig >= signal.n else ""
-
-
-def _begin_stop(st: ExciteState, why: str, t: float) -> ExciteState:
-    """EXCITE -> STOP: the supervisor is asked to stop (its S18 open-loop stop)."""
-    return st._replace(phase=ExcitePhase.STOP, since=t,
-                       reason="" if why == "end of signal" else why)
-
-
-def _inputs(signal: Excitation, st: ExciteState, drive: Drive, mode: object
-            ) -> tuple[tuple[float, float], ExciteState]:
-    """The chair inputs for the gate: the signal while RUNNING, else zero (in a stop the gate
-    writes the supervisor's stop inputs)."""
-    if drive != Drive.CLOSED:
-        return (0.0, 0.0), st
-    if st.phase in (ExcitePhase.ARM, ExcitePhase.EXCITE) and mode == RUNNING:
-        if st.origin is None:
-            st = st._replace(origin=(st.odo.x, st.odo.y), phase=ExcitePhase.EXCITE)
-        return signal.at(st.k_sig), st._replace(k_sig=st.k_sig + 1)
-    return (0.0, 0.0), st
-
-
-def _next_phase(c: ExciteConfig, st: ExciteState, state: str, mode: object, t: float,
-                frame: int = FRAME_OK) -> ExciteState:
-    """The sequencer: the phase for the next period (the hold as
-    :func:`chairpilot.runtime.loop.run_loop`'s: braked until measured at rest for ``hold_s``,
-    at most ``hold_timeout_s``; after a fault, only while the frames are good -- with the
-    encoders gone there is nothing left to watch)."""
-    p = st.phase
-    nxt: ExcitePhase | None = None
-    why = ""
-    if p == ExcitePhase.CONFIGURE and state == INACTIVE:
-        nxt = ExcitePhase.ACTIVATE
-    elif p == ExcitePhase.ACTIVATE and state == ACTIVE:
-        nxt = ExcitePhase.ARM
-    elif p == ExcitePhase.ARM and t - st.since > c.arm_timeout_s:
-        nxt, why = ExcitePhase.DEACTIVATE, "the re-arm did not complete"
-    elif p in (ExcitePhase.EXCITE, ExcitePhase.STOP) and state == INACTIVE:
-        nxt = ExcitePhase.DEACTIVATE
-    elif p in (ExcitePhase.EXCITE, ExcitePhase.STOP) and (state == FAULT or mode == STOPPED):
-        nxt = ExcitePhase.HOLD
-    elif p == ExcitePhase.HOLD and (
-            (st.rest_since is not None and t - st.rest_since >= c.hold_s - 1e-9)
-            or t - st.since >= c.hold_timeout_s - 1e-9 or state == INACTIVE
-            or (state == FAULT and frame != FRAME_OK)):
-        nxt = ExcitePhase.DEACTIVATE
-    elif p == ExcitePhase.STOP and t - st.since > c.stop_timeout_s:
-        nxt, why = ExcitePhase.DEACTIVATE, "the stop did not complete in time"
-    elif p == ExcitePhase.DEACTIVATE and state in (INACTIVE, FAULT):
-        nxt = ExcitePhase.DONE
-    if nxt is None:
-        return st
-    return st._replace(phase=nxt, since=t, reason=st.reason or why)
-
-
-def excite_step(config: ExciteConfig, signal: Excitation, state: ExciteState,
-                measurement: EncoderFrame, t: float, *, cycle_time: float | None = None,
-                late: float = 0.0, stop_request: str | None = None
-                ) -> tuple[Command, ExciteState, ExciteRecord]:
-    """One period of the experiment (pure: everything it depends on is in its arguments).
+    A row per period from the first one the supervisor runs the signal in, while the drive is
+    enabled, the frame is good and trusted and the cycle started on time; the first period
+    that is not ends the log (it holds only uniform, measured rows). Also keeps the largest
+    distance from where the signal began [m] (``max_radius``) and the logged span.
 
     Parameters
     ----------
-    config, signal, state
-    measurement : the encoder frame (t, ticks_right, ticks_left, seq, valid)
-    t : loop time [s]
-    cycle_time : time since the previous period started [s] (default: one period)
-    late : how much later than due this cycle started [s] (``chairpilot.runtime.clock.Tick.late``)
-    stop_request : a reason to stop from outside (None: none)
-
-    Returns
-    -------
-    (Command, ExciteState, ExciteRecord)
+    path : the CSV log (written atomically; None: no file, only the distance)
+    ts : the period [s]
     """
-    c, st = config, state
-    t = float(t)
-    frame, odo, frame_t, v, w = _measure(c, st, measurement, t)
-    st = st._replace(odo=odo, frame_t=frame_t)
-    if st.origin is not None:
-        r = math.hypot(odo.x - st.origin[0], odo.y - st.origin[1])
-        st = st._replace(max_radius=max(st.max_radius, r))
-    if st.phase == ExcitePhase.EXCITE:
-        why = stop_cause(c, signal, st, frame, late=late, requested=stop_request)
-        if why:
-            st = _begin_stop(st, why, t)
-    elif stop_request and st.phase in (ExcitePhase.CONFIGURE, ExcitePhase.ACTIVATE,
-                                       ExcitePhase.ARM):
-        st = st._replace(phase=ExcitePhase.DEACTIVATE, since=t, reason=stop_request)
-    d, sup = supervisor_step(c.supervisor, st.sup, SupervisorInputs(
-        t=t, request=_REQUEST[st.phase], frame=frame, v_meas=v, w_meas=w, reference_ok=True,
-        v_target=0.0, w_target=0.0, cycle_time=c.ts if cycle_time is None else cycle_time,
-        neutral=True, x=odo.x, y=odo.y))
-    if st.phase == ExcitePhase.EXCITE and d.mode != RUNNING:  # the supervisor stopped it
-        st = _begin_stop(st, sup.reason or "the supervisor stopped the chair", t)
-    u, st = _inputs(signal, st, d.drive, d.mode)
-    u1, u2, enable, flags, sup = supervisor_gate(c.supervisor, sup, d, u)
-    started = st.origin is not None
-    row_ok = (enable and frame == FRAME_OK and late <= 0.0
-              and st.phase in (ExcitePhase.EXCITE, ExcitePhase.STOP))
-    logged = st.logging and started and row_ok
-    resting = (not enable and frame == FRAME_OK and abs(v) < REST_V and abs(w) < REST_W)
-    st = st._replace(sup=sup, logging=st.logging and (row_ok or not started),
-                     rest_since=(st.rest_since if st.rest_since is not None else t) if resting
-                     else None)
-    rec = ExciteRecord(t=t, u1=u1, u2=u2, v=v, w=w, x=odo.x, y=odo.y, theta=odo.theta,
-                       enable=enable, phase=st.phase.value, state=str(d.state),
-                       mode=str(d.mode or ""), flags=flags, frame=frame, logged=logged)
-    return Command(u1, u2, enable), _next_phase(c, st, d.state, d.mode, t, frame), rec
+
+    def __init__(self, path: str | Path | None, ts: float):
+        self.csv = CsvLog(path, LOG_FIELDS) if path is not None else None
+        self.ts = float(ts)
+        self.origin: tuple[float, float] | None = None
+        self.logging = True
+        self.max_radius = 0.0
+        self.first = self.last = math.nan
+
+    @property
+    def rows(self) -> int:
+        """Rows in the log."""
+        return self.csv.rows if self.csv is not None else 0
+
+    def write(self, rec: StepRecord) -> None:
+        """One period's record."""
+        if self.origin is None:
+            if rec.mode != RUNNING:
+                return
+            self.origin = (rec.x, rec.y)
+        else:
+            self.max_radius = max(self.max_radius, math.hypot(rec.x - self.origin[0],
+                                                              rec.y - self.origin[1]))
+        if not self.logging:
+            return
+        if not (rec.enable and rec.frame == FRAME_OK and not rec.flags & FLAG_BAD_FRAME
+                and not late_by(rec.cycle_time, self.ts)):
+            self.logging = False
+            return
+        if self.csv is not None:
+            self.csv.write((rec.t, rec.u1, rec.u2, rec.v, rec.w, rec.x, rec.y, rec.theta))
+            if self.csv.rows == 1:
+                self.first = rec.t
+            self.last = rec.t
+
+    def close(self, *, failed: bool = False) -> None:
+        """Keep the log when it holds rows (after a failure too, never raising then), else
+        drop it."""
+        if self.csv is None:
+            return
+        if failed:
+            self.csv.finish()
+        elif self.csv.rows:
+            self.csv.close()
+        else:
+            self.csv.abort()
 
 
 # --------------------------------------------------------------------------- run
@@ -456,9 +295,10 @@ class ExciteResult:
 
 def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *,
                    clock: RealClock | SimClock, log: str | Path | None = None,
-                   on_record: Callable[[ExciteRecord], None] | None = None,
-                   stop_request: Callable[[], str | None] | None = None) -> ExciteResult:
-    """Play ``signal`` on ``backend`` and log the response.
+                   on_record: Callable[[StepRecord], None] | None = None,
+                   stop: StopRequest | None = None) -> ExciteResult:
+    """Play ``signal`` on ``backend`` and log the response (in
+    :func:`chairpilot.runtime.loop.run_loop`).
 
     Parameters
     ----------
@@ -470,9 +310,11 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
         :class:`chairpilot.runtime.clock.RealClock` (the chair)
     log : the CSV log to write (:data:`LOG_FIELDS`; atomically, kept when the run ends early
         or is interrupted, dropped when nothing was logged)
-    on_record : called with every :class:`ExciteRecord`
-    stop_request : polled every period; a non-empty string stops the experiment with that
-        reason (a signal handler sets it)
+    on_record : called with every period's :class:`chairpilot.runtime.loop.StepRecord`
+        (``ref_time``: the signal's time played [s])
+    stop : the stop request read once per period (S11: a controlled stop, the log so far is
+        kept); default: that of the active
+        :func:`chairpilot.runtime.termination.handle_termination` block, if any
 
     Raises
     ------
@@ -482,59 +324,36 @@ def run_excitation(backend: Backend, signal: Excitation, config: ExciteConfig, *
     if abs(signal.ts - config.ts) > 1e-12:
         raise ExcitationError(f"the signal's period {signal.ts:g} s differs from the chair's "
                               f"{config.ts:g} s")
-    ts = config.ts
-    limit = (signal.duration + config.arm_timeout_s + config.stop_timeout_s
-             + config.hold_timeout_s + 10.0)
-    sink = CsvLog(log, LOG_FIELDS) if log is not None else None
-    state = excite_init(config)
-    last: EncoderFrame = NO_FRAME
-    steps = io_errors = 0
-    span = [math.inf, -math.inf]
-    t = 0.0
+    cfg = OpenLoopConfig(source=ExciteSource(signal), geometry=config.geometry,
+                         limits=config.limits, supervisor=config.supervisor, ts=config.ts,
+                         odometry_method=config.odometry_method,
+                         arm_timeout_s=config.arm_timeout_s, hold_s=config.hold_s,
+                         hold_timeout_s=config.hold_timeout_s,
+                         post_fault_s=config.post_fault_s)
+    sink = ExciteLog(log, config.ts)
     try:
-        backend.configure()
-        backend.activate()
-        tick = clock.start()
-        while tick.t <= limit and state.phase != ExcitePhase.DONE:
-            t = tick.t
-            dt = tick.cycle if tick.k else ts
-            m, failed = read_frame(backend, t, dt, last)
-            cmd, state, rec = excite_step(config, signal, state, m, t,
-                                          cycle_time=dt if tick.k else None, late=tick.late,
-                                          stop_request=stop_request() if stop_request else None)
-            write_failed = write_command(backend, t, dt, cmd)
-            last, steps, io_errors = m, steps + 1, io_errors + failed + write_failed
-            if rec.logged and sink is not None:
-                sink.write(rec[:len(LOG_FIELDS)])
-                span = [min(span[0], t), max(span[1], t)]
-            if on_record is not None:
-                on_record(rec)
-            if state.phase == ExcitePhase.DONE:
-                break
-            tick = clock.wait_next()
-    finally:
-        brake(backend, t, ts)
-        if sink is not None:
-            if sink.rows:
-                sink.close()
-            else:
-                sink.abort()
-    return _result(state, signal, steps, io_errors, sink, span, log)
-
-
-def _result(st: ExciteState, signal: Excitation, steps: int, io_errors: int,
-            sink: CsvLog | None, span: Sequence[float], log: str | Path | None
-            ) -> ExciteResult:
-    rows = sink.rows if sink is not None else 0
-    played = st.k_sig >= signal.n
-    reason = st.reason or ("" if played else "the signal was not played to its end")
-    return ExciteResult(completed=played and not st.reason and st.phase == ExcitePhase.DONE
-                        and st.sup.state == INACTIVE,
-                        reason=reason, samples=rows,
-                        log_span_s=float(span[1] - span[0]) if rows else 0.0,
-                        max_radius_m=float(st.max_radius), final_state=str(st.sup.state),
-                        steps=steps, io_errors=io_errors,
-                        log=str(log) if log is not None and rows else None)
+        res = run_loop(backend, cfg, clock=clock, log=sink, on_record=on_record,
+                       keep_records=False, stop=stop)
+    except BaseException:
+        sink.close(failed=True)
+        raise
+    sink.close()
+    state = res.state
+    assert isinstance(state, OpenLoopState)
+    ev = res.events
+    played = state.played >= signal.n
+    completed = (played and not state.reason and ev.final_state == "inactive"
+                 and ev.phase == "done")
+    reason = state.reason
+    if not completed and not reason:
+        reason = (f"interrupted ({ev.terminated})" if ev.terminated and not played
+                  else "the signal was not played to its end" if not played
+                  else ev.reasons[-1] if ev.reasons else "the chair was not deactivated")
+    return ExciteResult(completed=completed, reason=reason, samples=sink.rows,
+                        log_span_s=float(sink.last - sink.first) if sink.rows else 0.0,
+                        max_radius_m=float(sink.max_radius), final_state=ev.final_state,
+                        steps=res.steps, io_errors=res.timing.io_errors,
+                        log=str(log) if log is not None and sink.rows else None)
 
 
 # --------------------------------------------------------------------------- prediction

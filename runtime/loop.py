@@ -1,4 +1,5 @@
-"""The real-time loop of the paper's Fig. 1: read -> odometry -> tracker -> drive -> write at Ts.
+"""The real-time loop of the paper's Fig. 1: read -> odometry -> tracker -> drive -> write at Ts
+(or, open loop, read -> odometry -> a command source -> write).
 
 Per period (one :func:`loop_step`, pure, explicit state):
 
@@ -55,6 +56,18 @@ shows that the chair stays put, and only then deactivates -- at rest. The hold g
 braked wait (``post_fault_s``) ends by the same rule while the frames are good (with a device
 gone there is nothing left to watch).
 
+One shell, two command sources. :func:`run_loop` runs either configuration: a
+:class:`LoopConfig` follows its path (steps 3-6 above: the path generator, the tracker, the
+drive loops), an :class:`OpenLoopConfig` plays an open-loop :class:`CommandSource` -- the
+identification experiment of ``chairpilot excite``
+(:class:`chairpilot.runtime.excite.ExciteSource`) -- through :func:`open_loop_step`: the same
+odometry, the supervisor in its open-loop mode (the chair inputs are the command; every stop its
+S18 feed-forward stop), the next sample while RUNNING, the same gate and S12 clamp. The
+sequencer's TRACK plays the source to its last sample, then STOP (a requested stop), HOLD and
+the deactivation; a stop the source asks for itself (``stop_cause``: its own rule, applied in
+the period it is seen) or the supervisor's is POST, as a safety stop of a path. The clock, the
+backend I/O, S11 termination, the S13 hold and the log are the same code.
+
 The runtime does not import hw_io: backends are duck-typed (:class:`Backend`: ``configure,
 activate, read(t, dt) -> frame with t, ticks_right, ticks_left, seq, valid``, ``write(t, dt,
 command)``, ``deactivate``). :class:`Command` is defined here, once; ``chairpilot.hw_io.base`` re-exports
@@ -78,7 +91,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
-from typing import NamedTuple, Protocol
+from typing import NamedTuple, Protocol, cast
 
 import numpy as np
 
@@ -90,7 +103,7 @@ from .drive import (ANCHOR_EVERY, DriveCoeffs, DriveState, drive_anchor, drive_c
 from .errors import ChairpilotError
 from .log import CsvLog, LogWarning
 from .mcaplog import McapLog, open_log
-from .model import Geometry, TrackerGains
+from .model import Geometry, Limits, TrackerGains
 from .odometry import METHODS, OdometryState, odometry_init, odometry_rebase, odometry_step
 from .records import keyword_only
 from .shared_control import SharedConfig, SharedState, shared_init, shared_step
@@ -114,6 +127,9 @@ __all__ = [
     "RecordSink",
     "LoopConfig",
     "LoopState",
+    "CommandSource",
+    "OpenLoopConfig",
+    "OpenLoopState",
     "StepRecord",
     "Stats",
     "TimingStats",
@@ -127,11 +143,10 @@ __all__ = [
     "make_loop_config",
     "loop_init",
     "loop_step",
+    "open_loop_init",
+    "open_loop_step",
+    "late_by",
     "run_loop",
-    "read_frame",
-    "write_command",
-    "brake",
-    "NO_FRAME",
 ]
 
 _CLOSED = Drive.CLOSED  # (a global is faster than an Enum attribute in the hot path)
@@ -468,7 +483,8 @@ def loop_init(config: LoopConfig) -> LoopState:
                      shared=None if config.shared is None else shared_init())
 
 
-def _odometry(c: LoopConfig, s: LoopState, measurement: EncoderFrame, t: float
+def _odometry(c: LoopConfig | OpenLoopConfig, s: LoopState | OpenLoopState,
+              measurement: EncoderFrame, t: float
               ) -> tuple[int, OdometryState, float | None, float | None, float, float]:
     """Classify the frame (S2/S3) and integrate it when good.
 
@@ -641,8 +657,8 @@ def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:
     return s.ref_time + dt if s.prev_mode == RUNNING else s.ref_time
 
 
-def _within_the_chair(c: LoopConfig, u1: float, u2: float, enable: bool, disarmed: bool
-                      ) -> tuple[float, float, bool, bool]:
+def _within_the_chair(c: LoopConfig | OpenLoopConfig, u1: float, u2: float, enable: bool,
+                      disarmed: bool) -> tuple[float, float, bool, bool]:
     """S12, after the drive level: zero with the brakes on while the device is disarmed (a
     drive that keeps its last set-point must never be handed a non-zero one), else the command
     clamped to the chair's rim-speed limits. Returns (u1, u2, enable, clamped)."""
@@ -652,6 +668,167 @@ def _within_the_chair(c: LoopConfig, u1: float, u2: float, enable: bool, disarme
         u1, u2, clamped = clamp_setpoints(c.setpoints, u1, u2)
         return u1, u2, enable, clamped
     return u1, u2, enable, False
+
+
+# --------------------------------------------------------------------------- the open loop
+
+class CommandSource(Protocol):
+    """The open-loop command source: chair inputs sample by sample, played one per period
+    while the supervisor runs (an identification signal:
+    :class:`chairpilot.runtime.excite.ExciteSource`), and why its experiment must stop.
+
+    ``n`` samples; ``at(k)`` the chair inputs (u1, u2) of sample k [input units];
+    ``stop_cause(k, frame, late)`` why to stop while sample k is next ("" none) given this
+    period's frame status (FRAME_OK, ...) and how late the cycle started [s].
+    """
+
+    @property
+    def n(self) -> int: ...
+
+    def at(self, k: int) -> tuple[float, float]: ...
+
+    def stop_cause(self, k: int, frame: int, late: float) -> str: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class OpenLoopConfig:
+    """What :func:`run_loop` needs to play an open-loop :class:`CommandSource` instead of
+    following a path (:func:`open_loop_step`).
+
+    Attributes
+    ----------
+    source : the command source
+    geometry, odometry_method, ts : as in :class:`LoopConfig`
+    limits : the chair's limits (a backend's own S12 set-point map is built from them)
+    supervisor : the supervisor in its open-loop mode (``open_loop``: the geofence, the speed
+        bounds, every stop the S18 feed-forward one)
+    arm_timeout_s, hold_s, hold_timeout_s, post_fault_s, setpoints : as in
+        :class:`LoopConfig` (``post_fault_s`` 0: after a stop the chair is held braked only
+        until measured at rest, S13)
+    """
+
+    source: CommandSource
+    geometry: Geometry
+    limits: Limits
+    supervisor: SupervisorConfig
+    ts: float
+    odometry_method: str = "arc"
+    arm_timeout_s: float = 5.0
+    hold_s: float = 1.0
+    hold_timeout_s: float = 5.0
+    post_fault_s: float = 0.0
+    setpoints: SetpointMap | None = None
+
+    def __post_init__(self) -> None:
+        if not self.supervisor.open_loop:
+            raise ChairpilotError("an open-loop run needs the supervisor in its open-loop mode "
+                                  "(SupervisorConfig.open_loop)")
+        if self.odometry_method not in METHODS:
+            raise ChairpilotError(f"odometry method {self.odometry_method!r} is unknown "
+                                  f"(expected one of {', '.join(METHODS)})")
+
+    @property
+    def duration(self) -> float:
+        """The source's length [s]."""
+        return self.source.n * self.ts
+
+
+@keyword_only
+class OpenLoopState(NamedTuple):
+    """Explicit state of :func:`open_loop_step` (the fields it shares with :class:`LoopState`
+    mean the same).
+
+    Attributes
+    ----------
+    played : samples of the source played
+    reason : why the source stopped before its end ("" none): its own stop cause, or the
+        supervisor's reason when the supervisor stopped it
+    """
+
+    odo: OdometryState
+    sup: SupervisorState
+    frame_t: float | None = None
+    frame_dev_t: float | None = None
+    prev_t: float | None = None
+    prev_mode: Mode | None = None
+    k: int = 0
+    played: int = 0
+    reason: str = ""
+    shared: None = None
+
+
+#: the configuration of either kind of run
+AnyLoopConfig = LoopConfig | OpenLoopConfig
+
+
+def open_loop_init(config: OpenLoopConfig) -> OpenLoopState:
+    """Before configuration: odometry at (0, 0, 0) (the pose is relative to where the chair
+    stood), nothing played."""
+    return OpenLoopState(odo=odometry_init(), sup=supervisor_init(config.supervisor))
+
+
+#: a cycle whose start came more than this after one period [s] started late (float noise of
+#: the clock's sums is far below it)
+LATE_TOLERANCE = 1e-9
+
+
+def late_by(cycle_time: float, ts: float) -> float:
+    """How much later than due a cycle of ``cycle_time`` started [s] (0.0 when on time): the
+    clock starts a cycle one period after the previous one, or later (never earlier)."""
+    late = cycle_time - ts
+    return late if late > LATE_TOLERANCE else 0.0
+
+
+def open_loop_step(config: OpenLoopConfig, state: OpenLoopState, measurement: EncoderFrame,
+                   t: float, *, request: str | None = None, cycle_time: float | None = None,
+                   disarmed: bool = False) -> tuple[Command, OpenLoopState, StepRecord]:
+    """One period of an open-loop run (pure): :func:`loop_step` with the command source in
+    place of the tracker and the drive loops.
+
+    The frame is classified and integrated as in :func:`loop_step`; while the source plays,
+    its own stop cause (``source.stop_cause``) turns this period's request into a stop; the
+    supervisor in its open-loop mode decides; while RUNNING the next sample is the chair
+    inputs; the gate and S12 follow as in :func:`loop_step`. The record is a
+    :class:`StepRecord` without a reference (zero) whose ``ref_time`` is the source's time
+    played [s], ``v_c, w_c`` the supervisor's drive-model prediction and ``u_v, u_w`` the
+    source's inputs before the gate.
+
+    Parameters and returns as :func:`loop_step` (no user input, no scan).
+    """
+    c, s = config, state
+    t = float(t)
+    frame, odo, frame_t, frame_dev_t, v_m, w_m = _odometry(c, s, measurement, t)
+    if cycle_time is None:
+        cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
+    reason, asked = s.reason, request
+    playing = s.prev_mode == RUNNING
+    if playing and not reason:
+        reason = c.source.stop_cause(s.played, frame, late_by(cycle_time, c.ts))
+        if reason and request is None:
+            request = Request.STOP
+    d, sup = supervisor_step(c.supervisor, s.sup, SupervisorInputs(
+        t=t, request=request, frame=frame, v_meas=v_m, w_meas=w_m, cycle_time=cycle_time,
+        x=odo.x, y=odo.y))
+    if playing and not reason and asked is None and d.mode != RUNNING:
+        reason = sup.reason or "the supervisor stopped the chair"
+    played = s.played
+    u = (0.0, 0.0)
+    if d.drive == _CLOSED and d.mode == RUNNING and played < c.source.n:
+        u = c.source.at(played)
+        played += 1
+    u1, u2, enable, flags, sup = supervisor_gate(c.supervisor, sup, d, u)
+    u1, u2, enable, clamped = _within_the_chair(c, u1, u2, enable, disarmed)
+    rec = StepRecord(
+        t=t, k=s.k, x_r=0.0, y_r=0.0, theta_r=0.0, v_r=0.0, w_r=0.0,
+        x=odo.x, y=odo.y, theta=odo.theta, v_t=0.0, w_t=0.0, v_c=d.v_target, w_c=d.w_target,
+        e_v=0.0, e_w=0.0, u_v=float(u[0]), u_w=float(u[1]), u1=u1, u2=u2, enable=enable,
+        v=d.v_meas, w=d.w_meas, state=d.state, mode=d.mode or "", flags=flags, frame=frame,
+        ref_time=played * c.ts, cycle_time=cycle_time, drive_fallback=False,
+        setpoint_clamped=clamped)
+    new = OpenLoopState(odo=odo, sup=sup, frame_t=frame_t, frame_dev_t=frame_dev_t, prev_t=t,
+                        prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1,
+                        played=played, reason=reason)
+    return Command(u1, u2, enable), new, rec
 
 
 # --------------------------------------------------------------------------- run_loop
@@ -724,13 +901,13 @@ class LoopEvents:
 @dataclass(frozen=True, kw_only=True)
 class LoopResult:
     """The outcome of :func:`run_loop`: periods stepped, the records (if kept), timing, events
-    and the final state."""
+    and the final state (an :class:`OpenLoopState` for an open-loop run)."""
 
     steps: int
     records: tuple[StepRecord, ...]
     timing: TimingStats
     events: LoopEvents
-    state: LoopState
+    state: LoopState | OpenLoopState
 
 
 class Phase(StrEnum):
@@ -753,9 +930,9 @@ _PHASE_REQUEST: dict[Phase, str | None] = {
     Phase.TRACK: None, Phase.STOP: Request.FINISH, Phase.DEACTIVATE: Request.DEACTIVATE,
     Phase.HOLD: None, Phase.POST: None, Phase.DONE: None}
 
-def _phase_request(phase: Phase, terminated: str) -> str | None:
-    """The phase's request; the stop of a signal is a requested stop ("stop requested"), the
-    end of the path's is not."""
+def _phase_request(phase: Phase, terminated: str | bool) -> str | None:
+    """The phase's request; the stop of a signal (or of an open-loop source's end) is a
+    requested stop ("stop requested"), the end of the path's is not."""
     if phase == Phase.STOP and terminated:
         return Request.STOP
     return _PHASE_REQUEST[phase]
@@ -803,17 +980,18 @@ def _safety_stopped(phase: Phase, rec: StepRecord) -> bool:
                                   and rec.mode in (STOPPING, STOPPED) and not rec.paused)
 
 
-def _after_arm(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+def _after_arm(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
                ) -> Phase | None:
     if rec.mode == RUNNING:
         return Phase.TRACK
     return Phase.DEACTIVATE if rec.t - since > config.arm_timeout_s else None
 
 
-def _note_timeout(config: LoopConfig, tally: _Tally, prev: Phase, phase: Phase,
+def _note_timeout(config: LoopConfig | OpenLoopConfig, tally: _Tally, prev: Phase, phase: Phase,
                   rec: StepRecord) -> None:
     """The end-of-path stop began because the settle time ran out: the run says so."""
-    if prev == Phase.TRACK and phase == Phase.STOP and not _came_to_rest(config, rec):
+    if (prev == Phase.TRACK and phase == Phase.STOP and isinstance(config, LoopConfig)
+            and not _came_to_rest(config, rec)):
         tally.reasons.append(TIMEOUT_REASON)
 
 
@@ -824,8 +1002,9 @@ def _came_to_rest(config: LoopConfig, rec: StepRecord) -> bool:
     return abs(rec.v) < sc.neutral_v and abs(rec.v_c) < sc.neutral_v
 
 
-def _after_track(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+def _after_track(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
                  ) -> Phase | None:
+    assert isinstance(config, LoopConfig)  # (the open loop's is _after_signal)
     end = config.trajectory.duration
     if rec.ref_time < end:
         return None
@@ -833,17 +1012,17 @@ def _after_track(config: LoopConfig, rec: StepRecord, since: float, rest_s: floa
     return Phase.STOP if resting or rec.ref_time >= end + config.settle_s else None
 
 
-def _held(config: LoopConfig, rec: StepRecord, since: float, rest_s: float) -> bool:
+def _held(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float) -> bool:
     """The hold is over: at rest for ``hold_s``, or ``hold_timeout_s`` since ``since``."""
     return rest_s >= config.hold_s - 1e-9 or rec.t - since >= config.hold_timeout_s - 1e-9
 
 
-def _after_hold(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+def _after_hold(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
                 ) -> Phase | None:
     return Phase.DEACTIVATE if _held(config, rec, since, rest_s) else None
 
 
-def _after_post(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+def _after_post(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
                 ) -> Phase | None:
     if not (rec.state == FAULT or rec.mode == STOPPED or rec.state == INACTIVE):
         return Phase.POST  # restart the wait while the stop is still running
@@ -854,12 +1033,12 @@ def _after_post(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
     return Phase.DEACTIVATE if rec.state == ACTIVE else Phase.DONE
 
 
-_After = Callable[[LoopConfig, StepRecord, float, float], "Phase | None"]
+_After = Callable[[AnyLoopConfig, StepRecord, float, float], "Phase | None"]
 
 
 def _phase_when(condition: Callable[[StepRecord], bool], then: Phase) -> _After:
     """A phase that ends as soon as ``condition(record)`` holds."""
-    def after(config: LoopConfig, rec: StepRecord, since: float, rest_s: float
+    def after(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
               ) -> Phase | None:
         return then if condition(rec) else None
     return after
@@ -880,6 +1059,18 @@ _AFTER: dict[Phase, _After] = {
 }
 
 
+def _after_signal(config: AnyLoopConfig, rec: StepRecord, since: float, rest_s: float
+                  ) -> Phase | None:
+    """TRACK of an open-loop run: the source plays until its last sample has been played;
+    then its stop (a requested one, S18 through the drive model)."""
+    assert isinstance(config, OpenLoopConfig)
+    return Phase.STOP if rec.ref_time >= config.duration - 1e-9 else None
+
+
+#: the sequencer of an open-loop run: TRACK plays the command source
+_AFTER_OPEN: dict[Phase, _After] = {**_AFTER, Phase.TRACK: _after_signal}
+
+
 def _terminate(phase: Phase, rec: StepRecord) -> Phase:
     """S11: the phase a stop request (a signal) turns ``phase`` into: a deactivation -- a
     controlled stop and the hold first when moving (S13), then INACTIVE -- or the end when
@@ -893,13 +1084,14 @@ def _terminate(phase: Phase, rec: StepRecord) -> Phase:
     return Phase.STOP if rec.mode in (RUNNING, STOPPING) else Phase.DEACTIVATE
 
 
-def _next_phase(config: LoopConfig, phase: Phase, rec: StepRecord, since: float,
+def _next_phase(config: AnyLoopConfig, phase: Phase, rec: StepRecord, since: float,
                 rest_s: float = 0.0) -> tuple[Phase, float]:
     """The lifecycle sequencer of :func:`run_loop`: (phase, time the phase started [s]);
     ``rest_s``: how long the chair has been measured at rest without interruption [s]."""
     if _safety_stopped(phase, rec):
         return Phase.POST, rec.t
-    nxt = _AFTER[phase](config, rec, since, rest_s)
+    nxt = (_AFTER_OPEN if isinstance(config, OpenLoopConfig) else _AFTER)[phase](
+        config, rec, since, rest_s)
     return (phase, since) if nxt is None else (nxt, rec.t)
 
 
@@ -1008,13 +1200,14 @@ def _open_log(log: str | Path | RecordSink | None, scene: Trajectory | None = No
     return None, log
 
 
-def _device_setpoints(config: LoopConfig, backend: Backend) -> LoopConfig:
+def _device_setpoints(config: AnyLoopConfig, backend: Backend) -> AnyLoopConfig:
     """The config with the backend's own set-point map (S12), when it declares one
     (``backend.setpoint_map(geometry, limits) -> SetpointMap | None``)."""
     declare = getattr(backend, "setpoint_map", None)
     if not callable(declare):
         return config
-    m = declare(config.geometry, config.design.limits)
+    m = declare(config.geometry, config.limits if isinstance(config, OpenLoopConfig)
+                else config.design.limits)
     if m is None:
         return config
     return replace(config, setpoints=m)
@@ -1049,16 +1242,7 @@ def _brake(backend: Backend, t: float, ts: float) -> None:
     backend.deactivate()
 
 
-#: the shell's backend I/O, also that of the open-loop experiment's runner
-#: (:func:`chairpilot.runtime.excite.run_excitation`): one definition of a failed read (a
-#: missing frame repeating the last counters, H4), a failed write (the loop goes on) and the
-#: final brake (S11)
-read_frame, write_command, brake = _read, _write, _brake
-#: the "last frame" before the first read (what a failed first read repeats)
-NO_FRAME: EncoderFrame = _Frame(0.0, 0, 0, -1, False)
-
-
-def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimClock,
+def run_loop(backend: Backend, config: AnyLoopConfig, *, clock: RealClock | SimClock,
              duration: float | None = None,
              on_record: Callable[[StepRecord], None] | None = None,
              log: str | Path | RecordSink | None = None,
@@ -1066,14 +1250,21 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
              user_input: InputSource | None = None) -> LoopResult:
     """Run the loop on a backend until the path is done (or ``duration`` [s] of loop time).
 
+    The command source is the config's: a :class:`LoopConfig` follows its path
+    (:func:`loop_step`), an :class:`OpenLoopConfig` plays its :class:`CommandSource`
+    (:func:`open_loop_step`: TRACK plays it, then STOP, HOLD and the deactivation; a stop the
+    sequencer did not ask for, its source's own included, is POST) -- the same clock, I/O,
+    sequencer, S11 termination, S13 hold and log.
+
     Parameters
     ----------
     backend : a Backend (chairpilot.hw_io.base protocol); configured and activated here, always
         deactivated on return (brakes on)
-    config : :class:`LoopConfig`
+    config : :class:`LoopConfig` or :class:`OpenLoopConfig`
     clock : :class:`chairpilot.runtime.clock.RealClock` or :class:`chairpilot.runtime.clock.SimClock`
     duration : hard limit of loop time [s]; default: path duration (over the S5 fallback's
-        speed factor) + settle + arming + 60 s
+        speed factor) + settle + arming + 60 s; for an open-loop source its length + arming +
+        the hold's timeout + 20 s
     on_record : called with every :class:`StepRecord` (outside the timed step)
     log : a path (a :class:`chairpilot.runtime.log.CsvLog` is written there; for a ``.mcap`` path a
         :class:`chairpilot.runtime.mcaplog.McapLog`) or an object with ``write(record)``
@@ -1090,14 +1281,13 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     """
     config = _device_setpoints(config, backend)
     ts = config.ts
-    if duration is None:  # (the S5 fallback slows the reference: room for that too)
-        duration = (config.trajectory.duration / config.supervisor.fallback_scale
-                    + config.settle_s + config.arm_timeout_s + 60.0)
-    own_log, sink = _open_log(log, config.trajectory)
+    # the command source: an open-loop one (open_cfg), or the path (path_cfg)
+    open_cfg = config if isinstance(config, OpenLoopConfig) else None
+    path_cfg = config if isinstance(config, LoopConfig) else None
+    state, duration, own_log, sink = _start(config, duration, log)
     request = stop if stop is not None else current_stop()
     tally = _Tally(int(duration / ts) + 16)
     records: list[StepRecord] = []
-    state = loop_init(config)
     phase, since = Phase.CONFIGURE, 0.0
     last: EncoderFrame = _Frame(0.0, 0, 0, -1, False)  # the last frame read (for a failed read)
     perf = time.perf_counter
@@ -1106,7 +1296,8 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     rest_since: float | None = None  # loop time since which the chair is at rest (S13) [s]
     rest_pose: tuple[float, float, float] | None = None  # the odometry pose since then
     ok = False
-    scan_of = getattr(backend, "scan", None) if config.shared is not None else None
+    scan_of = (getattr(backend, "scan", None)
+               if path_cfg is not None and path_cfg.shared is not None else None)
     try:
         backend.configure()
         backend.activate()
@@ -1117,12 +1308,19 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
             r0 = perf()
             m, read_failed = _read(backend, t, dt, last)
             r1 = perf()
-            user = user_input.poll(t) if user_input is not None else NO_INPUT
-            cmd, state, rec = loop_step(config, state, m, t,
-                                        request=_phase_request(phase, tally.terminated),
-                                        cycle_time=dt if tick.k else None, user=user,
-                                        scan=scan_of() if scan_of is not None else None,
-                                        disarmed=_disarmed(backend))
+            if open_cfg is not None:
+                cmd, state, rec = open_loop_step(open_cfg, cast(OpenLoopState, state), m, t,
+                                                 request=_phase_request(phase, True),
+                                                 cycle_time=dt if tick.k else None,
+                                                 disarmed=_disarmed(backend))
+            else:
+                user = user_input.poll(t) if user_input is not None else NO_INPUT
+                cmd, state, rec = loop_step(cast(LoopConfig, path_cfg), cast(LoopState, state),
+                                            m, t,
+                                            request=_phase_request(phase, tally.terminated),
+                                            cycle_time=dt if tick.k else None, user=user,
+                                            scan=scan_of() if scan_of is not None else None,
+                                            disarmed=_disarmed(backend))
             r2 = perf()
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()
@@ -1165,7 +1363,22 @@ def run_loop(backend: Backend, config: LoopConfig, *, clock: RealClock | SimCloc
     return _result(tally, records, state, phase, int(getattr(clock, "missed_total", 0)))
 
 
-def _result(tally: _Tally, records: list[StepRecord], state: LoopState, phase: Phase,
+def _start(config: AnyLoopConfig, duration: float | None, log: str | Path | RecordSink | None
+           ) -> tuple[LoopState | OpenLoopState, float, CsvLog | McapLog | None,
+                      RecordSink | None]:
+    """A run's initial state, its time limit [s] and its log (:func:`run_loop`)."""
+    if isinstance(config, OpenLoopConfig):
+        if duration is None:
+            duration = config.duration + config.arm_timeout_s + config.hold_timeout_s + 20.0
+        return (open_loop_init(config), duration) + _open_log(log)
+    if duration is None:  # (the S5 fallback slows the reference: room for that too)
+        duration = (config.trajectory.duration / config.supervisor.fallback_scale
+                    + config.settle_s + config.arm_timeout_s + 60.0)
+    return (loop_init(config), duration) + _open_log(log, config.trajectory)
+
+
+def _result(tally: _Tally, records: list[StepRecord], state: LoopState | OpenLoopState,
+            phase: Phase,
             missed: int) -> LoopResult:
     """The :class:`LoopResult` of a finished run (states and phase as their plain values)."""
     sup = state.sup
@@ -1187,12 +1400,16 @@ def _clearance(c: SharedConfig, clearance: float) -> float:
     return min(clearance, c.monitor.range_max)
 
 
-def _reason(state: LoopState) -> str:
+def _reason(state: LoopState | OpenLoopState) -> str:
     """The stop reason of this period: shared control's (a pause, a device gone, a blocked
-    path) before the supervisor's."""
+    path) or an open-loop source's before the supervisor's."""
+    if isinstance(state, OpenLoopState):
+        return state.reason or state.sup.reason
     sh = state.shared
     return sh.reason if sh is not None and sh.reason else state.sup.reason
 
 
-def _tracked_to_end(config: LoopConfig, rec: StepRecord) -> bool:
-    return rec.ref_time >= config.trajectory.duration - 1e-9
+def _tracked_to_end(config: AnyLoopConfig, rec: StepRecord) -> bool:
+    """The path was followed, or the source played, to its end."""
+    end = config.duration if isinstance(config, OpenLoopConfig) else config.trajectory.duration
+    return rec.ref_time >= end - 1e-9

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from chairpilot.runtime.atomicfile import check_output_dir, check_output_path
@@ -41,7 +40,7 @@ class _Progress:
         self.r, self._k = r, 0
 
     def __call__(self, rec) -> None:
-        if rec.phase != "excite":
+        if rec.mode != "running":  # the signal plays
             return
         self._k += 1
         now = time.monotonic()
@@ -68,15 +67,14 @@ def command_excite(args) -> int:
 
     try:
         with handle_termination() as stop:
-            return _excite(args, lambda: f"interrupted ({stop.name})" if stop.requested
-                           else None)
+            return _excite(args, stop)
     except Terminated as exc:
         print(f"chairpilot excite: {exc}: the chair was stopped, the logs so far are kept",
               file=sys.stderr)
         return exc.exit_code
 
 
-def _excite(args, stop_request: Callable[[], str | None]) -> int:
+def _excite(args, stop) -> int:
     prepared = excitation.prepare(args)
     for w in prepared.warnings:
         print(f"chairpilot excite: warning: {w}", file=sys.stderr)
@@ -92,10 +90,10 @@ def _excite(args, stop_request: Callable[[], str | None]) -> int:
               f"{res.max_radius_m:.2f} m from the start"
               + ("" if res.completed else f"; ended early: {res.reason}"), flush=True)
 
-    runs = excitation.execute(args, prepared, stop_request=stop_request,
+    runs = excitation.execute(args, prepared, stop=stop,
                               on_start=progress.start, on_record=progress,
                               on_end=progress.end, on_run=done)
-    if runs and not runs[-1]["completed"] and stop_request() is None:
+    if runs and not runs[-1]["completed"] and not stop.requested:
         print(f"chairpilot excite: experiment {len(runs)} ended early ({runs[-1]['reason']}); "
               "its log holds the part before", file=sys.stderr)
         return 1

@@ -212,7 +212,7 @@ def prepare(args: Any) -> Prepared:
                     excite_config(base))
 
 
-def execute(args: Any, prepared: Prepared, *, stop_request: Callable[[], str | None],
+def execute(args: Any, prepared: Prepared, *, stop: Any = None,
             on_start: Callable[[int], None] | None = None,
             on_record: Callable[[Any], None] | None = None,
             on_end: Callable[[], None] | None = None,
@@ -222,8 +222,11 @@ def execute(args: Any, prepared: Prepared, *, stop_request: Callable[[], str | N
     happens (the runs so far). A chair that cannot be opened or configured for the first one
     leaves nothing behind (no summary, no directory this call created). Returns the summary's runs.
 
-    ``on_start(r)`` / ``on_end()`` bracket experiment r; ``on_record`` sees every period's
-    record; ``on_run(log, result)`` each finished experiment.
+    ``stop``: the stop request of the runs (S11; a
+    :class:`chairpilot.runtime.termination.StopRequest`, default that of the active
+    ``handle_termination`` block). ``on_start(r)`` / ``on_end()`` bracket experiment r;
+    ``on_record`` sees every period's record (a :class:`chairpilot.runtime.loop.StepRecord`);
+    ``on_run(log, result)`` each finished experiment.
     """
     from chairpilot.runtime.excite import run_excitation
 
@@ -241,7 +244,7 @@ def execute(args: Any, prepared: Prepared, *, stop_request: Callable[[], str | N
                 on_start(r)
             try:
                 res = run_excitation(opened.backend, signal_r, config, clock=opened.clock,
-                                     log=log, on_record=on_record, stop_request=stop_request)
+                                     log=log, on_record=on_record, stop=stop)
             finally:
                 if on_end is not None:
                     on_end()

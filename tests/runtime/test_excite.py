@@ -1,10 +1,12 @@
 """chairpilot.runtime.excite: the open-loop experiment under the supervisor, on the simulated chair.
 
-The log holds what the encoders measured (the period mean) against the inputs held over each
-period, uniformly sampled; every stop is the supervisor's open-loop one (S18: the radius and a
-measured speed beyond its limit are its open-loop mode's S10 checks, a request asks for it),
-stale or bad data, late cycles and interrupts end the log where they happen while the chair
-is stopped, and the chair is held braked until at rest before the deactivation (S13).
+The experiment runs in the loop of ``run`` (:func:`chairpilot.runtime.loop.run_loop` with the
+signal as its open-loop command source). The log holds what the encoders measured (the period
+mean) against the inputs held over each period, uniformly sampled; every stop is the
+supervisor's open-loop one (S18: the radius and a measured speed beyond its limit are its
+open-loop mode's S10 checks, a request asks for it), stale or bad data, late cycles and
+interrupts end the log where they happen while the chair is stopped, and the chair is held
+braked until at rest before the deactivation (S13).
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ from chairpilot.hw_io.base import Command
 from chairpilot.runtime.clock import SimClock
 from chairpilot.runtime.supervisor import FLAG_IMPLAUSIBLE_MOTION
 from chairpilot.runtime.excitation import ExcitationError, excitation_signal
-from chairpilot.runtime.excite import (LOG_FIELDS, ExcitePhase, excite_config, plan_excitation,
-                            predict_motion, run_excitation)
+from chairpilot.runtime.excite import (LOG_FIELDS, excite_config, plan_excitation, predict_motion,
+                                       run_excitation)
+from chairpilot.runtime.termination import StopRequest
 from chairpilot.simulation.faults import FaultyBackend
 from chairpilot.simulation.sim_chair import SimChair
 
@@ -107,7 +110,8 @@ def test_a_whole_experiment_logs_the_period_mean_against_the_held_inputs(paper_m
         assert (c.u1, c.u2, c.enable) == (row[1], row[2], True)
     # v(k), w(k): the change of the wheel angles over the period ending at t(k) (mean speed),
     # not the speed at t(k); equal up to the encoder's quantisation
-    truth = np.array([tr for r, tr in zip(rec.records, rec.truth) if r.logged])
+    logged = {round(t, 9) for t in log[:, 0]}
+    truth = np.array([tr for r, tr in zip(rec.records, rec.truth) if round(r.t, 9) in logged])
     g = paper_model.geometry
     dphi = np.diff(truth[:, :2], axis=0)
     v_mean = (g.d_right * dphi[:, 0] + g.d_left * dphi[:, 1]) / 4.0 / TS
@@ -118,7 +122,8 @@ def test_a_whole_experiment_logs_the_period_mean_against_the_held_inputs(paper_m
     v_inst = truth[1:, 5]  # the speed at t(k) is the wrong quantity: further off
     assert np.std(log[1:, 3] - v_mean) < 0.8 * np.std(log[1:, 3] - v_inst)
     # no motion command outside the experiment, and the chair ends at rest near its start
-    assert all(not r.enable for r in rec.records if r.phase in ("configure", "activate"))
+    first = next(i for i, r in enumerate(rec.records) if r.mode == "running")
+    assert not any(r.enable for r in rec.records[:first])
     assert res.max_radius_m < 1.5
     assert math.hypot(*chair.true_pose[:2]) < 0.5 and abs(chair.true_velocity[0]) < 0.02
 
@@ -132,7 +137,7 @@ def test_leaving_the_radius_stops_at_the_deceleration_limit(paper_model, tmp_pat
     assert not res.completed and "radius" in res.reason
     truth = np.array(rec.truth)
     assert np.max(np.hypot(truth[:, 2], truth[:, 3])) <= 0.9
-    stop = [r for r in rec.records if r.phase == "stop" and r.enable]
+    stop = [r for r in rec.records if r.mode == "stopping" and r.enable]
     assert len(stop) > 3
     u = np.array([(r.u1, r.u2) for r in stop])
     assert np.all(np.abs(np.diff(u, axis=0)) <= np.abs(u[0]) * TS / cfg.ts / 0.1 + 1e-12)
@@ -143,11 +148,14 @@ def test_leaving_the_radius_stops_at_the_deceleration_limit(paper_model, tmp_pat
     g = paper_model.geometry
     assert np.all(np.diff(vm) <= math.pi * g.d_right / g.ticks_per_rev / TS + 1e-9)
     v = truth[:, 5]
-    k0 = next(i for i, r in enumerate(rec.records) if r.phase == "stop")
+    k0 = next(i for i, r in enumerate(rec.records) if r.mode == "stopping")
     k1 = next(i for i, r in enumerate(rec.records) if i > k0 and not r.enable)  # the brakes
     decel = np.diff(np.abs(v[k0:k1])) / TS
     assert np.max(-decel) <= paper_model.limits.a_max * 1.25  # within the limit (+ lag)
-    assert all(r.phase == "hold" for r in rec.records[k1 + 1:-2])  # braked until at rest (S13)
+    after = rec.records[k1 + 1:]  # braked, stopped, until at rest (S13), then deactivated
+    assert not any(r.enable for r in after) and after[-1].state == "inactive"
+    assert all(r.mode == "stopped" for r in after[:-1])
+    assert after[-1].t - rec.records[k1].t >= excite_config(paper_model).post_fault_s - 1e-9
     assert abs(chair.true_velocity[0]) < 0.02
     log = _read_log(tmp_path / "log.csv")
     assert np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
@@ -196,15 +204,25 @@ def test_a_late_cycle_ends_the_log_before_it(paper_model, tmp_path):
 
 
 def test_a_stop_request_stops_the_chair_and_keeps_the_log(paper_model, tmp_path):
-    calls = {"n": 0}
+    """S11 through the loop's termination: a signal mid-experiment is a controlled stop, the
+    log so far is kept and the run returns normally, naming the signal."""
+    stop = StopRequest()
+    chair = SimChair.from_model(paper_model)
+    rec = _Recorder(chair)
 
-    def request():
-        calls["n"] += 1
-        return "interrupted" if calls["n"] > 300 else None
-    res, rec, chair = _run(paper_model, _signal(paper_model), tmp_path, stop_request=request)
-    assert not res.completed and res.reason == "interrupted"
+    def on_record(r):
+        rec(r)
+        if len(rec.records) == 300:
+            stop.request(2)  # SIGINT
+    res = run_excitation(chair, _signal(paper_model), excite_config(paper_model),
+                         clock=SimClock(TS), log=tmp_path / "log.csv", on_record=on_record,
+                         stop=stop)
+    assert not res.completed and res.reason == "interrupted (SIGINT)"
     log = _read_log(tmp_path / "log.csv")
     assert 200 < log.shape[0] < 400 and res.log == str(tmp_path / "log.csv")
+    assert np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
+    # the stop began the next period, as a requested one (S18 through the drive model)
+    assert rec.records[300].mode == "stopping" and rec.records[299].mode == "running"
     assert abs(chair.true_velocity[0]) < 0.02 and res.final_state == "inactive"
 
 
@@ -231,7 +249,7 @@ def test_nothing_moves_before_the_re_arm_and_the_first_command_is_zero(paper_mod
     first = next(i for i, r in enumerate(rec.records) if r.enable)
     assert rec.records[first].u1 == rec.records[first].u2 == 0.0
     assert rec.records[first].t >= 0.5 - 1e-9  # the neutral re-arm (S6)
-    assert [r.phase for r in rec.records[:2]] == [ExcitePhase.CONFIGURE, ExcitePhase.ACTIVATE]
+    assert [r.state for r in rec.records[:2]] == ["inactive", "active"]  # configure, activate
 
 
 def test_the_prediction_is_the_nominal_chair(paper_model):
