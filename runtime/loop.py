@@ -703,8 +703,9 @@ class OpenLoopConfig:
     supervisor : the supervisor in its open-loop mode (``open_loop``: the geofence, the speed
         bounds, every stop the S18 feed-forward one)
     arm_timeout_s, hold_s, hold_timeout_s, post_fault_s, setpoints : as in
-        :class:`LoopConfig` (``post_fault_s`` 0: after a stop the chair is held braked only
-        until measured at rest, S13)
+        :class:`LoopConfig` (``post_fault_s``: after a stop the sequencer did not ask for --
+        the supervisor's, or the source's own -- the chair is held braked at least this long,
+        then until measured at rest while the frames are good, S13)
     """
 
     source: CommandSource
@@ -716,7 +717,7 @@ class OpenLoopConfig:
     arm_timeout_s: float = 5.0
     hold_s: float = 1.0
     hold_timeout_s: float = 5.0
-    post_fault_s: float = 0.0
+    post_fault_s: float = 3.0
     setpoints: SetpointMap | None = None
 
     def __post_init__(self) -> None:
@@ -726,6 +727,8 @@ class OpenLoopConfig:
         if self.odometry_method not in METHODS:
             raise ChairpilotError(f"odometry method {self.odometry_method!r} is unknown "
                                   f"(expected one of {', '.join(METHODS)})")
+        if not (math.isfinite(self.ts) and self.ts > 0.0):
+            raise ChairpilotError(f"period {self.ts!r} s must be a positive number of seconds")
 
     @property
     def duration(self) -> float:

@@ -118,7 +118,7 @@ def test_the_run_loop_plays_any_source_and_holds_the_chair_after_its_stop(paper_
     """The shell with an open-loop source: its stop starts in the period it asks for it, the
     supervisor's S18 stop brings the chair to rest, it is held braked for post_fault_s and
     until at rest (S13), then deactivated."""
-    cfg = _open(paper_model, _StopsAt(1000, 150), post_fault_s=1.0)
+    cfg = _open(paper_model, _StopsAt(1000, 150), post_fault_s=1.0)  # (default 3 s)
     chair = SimChair.from_model(paper_model)
     res = run_loop(chair, cfg, clock=SimClock(TS))
     recs = res.records
@@ -187,7 +187,7 @@ def test_the_same_log_through_the_loop_as_a_sink(paper_model, tmp_path):
                          excite_config(paper_model), clock=SimClock(TS),
                          log=tmp_path / "a.csv")
     sink = ExciteLog(tmp_path / "b.csv", TS)
-    run_loop(SimChair.from_model(paper_model), _open(paper_model, src, post_fault_s=3.0),
+    run_loop(SimChair.from_model(paper_model), _open(paper_model, src),
              clock=SimClock(TS), log=sink)
     sink.close()
     assert res.completed and res.samples == src.n
