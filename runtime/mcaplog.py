@@ -26,6 +26,12 @@ SummaryOffsets) so that a reader seeks instead of scanning; the Footer carries t
 CRC. Like :class:`chairpilot.runtime.log.CsvLog` it is written to a temporary file and moved into place on
 :meth:`McapLog.close` (nothing half-written); :meth:`McapLog.finish` closes a run ended by a
 signal or an exception with the rows written so far (S11).
+A file a write of which failed is never finished (part of a record may have reached it):
+:meth:`McapLog.close` removes it and raises.
+
+:func:`open_log` hands the writer to a logger process where the platform has one
+(:class:`chairpilot.runtime.logproc.ProcessLog`: the loop only copies each period's numbers
+into shared memory, the logger process runs :class:`McapLog` on them, same bytes).
 
 The hot path formats one JSON object with a precomputed template (``%.17g`` of the numbers:
 17 significant digits give back every float exactly, and format 1.5 times faster than ``repr``)
@@ -38,6 +44,7 @@ the slow path that writes it as null.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import operator
@@ -45,12 +52,13 @@ import struct
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from .atomicfile import AtomicFile, OutputError
 from .log import CsvLog, LogError, _LogLifecycle
+from .logproc import ProcessLog, process_log_available
 from .version import __version__
 
 __all__ = ["MAGIC", "McapLog", "open_log", "read_mcap_log", "POSE_IN_FRAME_SCHEMA",
@@ -238,11 +246,16 @@ class McapLog(_LogLifecycle):
         self._summary_head = b""
         self._channels: dict[str, int] = {}
         self._closed = False
+        self._broken = False  # a write to the file failed: it cannot be finished
         self._emit(MAGIC + _record(_HEADER, _string("") + _string(f"chairpilot {__version__}")))
 
     # ------------------------------------------------------------------ the file
     def _emit(self, data: bytes) -> None:
-        self._f.write(data)
+        try:
+            self._f.write(data)
+        except OSError:
+            self._broken = True  # part of a record may have reached the file
+            raise
         self._crc = zlib.crc32(data, self._crc)
         self._pos += len(data)
 
@@ -463,9 +476,12 @@ class McapLog(_LogLifecycle):
             the log cannot be written or moved into place (the partial log is removed).
         """
         try:
+            if self._broken:
+                raise OSError(errno.EIO, "a write failed before")
             self._finish_file()
             self._out.commit()
         except OutputError as exc:
+            self._out.abort()
             raise LogError(str(exc)) from None
         except OSError as exc:
             self._out.abort()
@@ -477,12 +493,24 @@ class McapLog(_LogLifecycle):
 
 
 def open_log(path: str | Path, fields: Sequence[str], *, scene: Any = None,
-             live: bool = False) -> CsvLog | McapLog:
-    """The run log at ``path``: :class:`McapLog` for a ``.mcap`` file (``scene``: the run's
-    trajectory, drawn on ``/scene``), else :class:`chairpilot.runtime.log.CsvLog` (``live``: in place
+             live: bool = False, process: bool | None = None,
+             when_full: Literal["drop", "wait"] = "drop") -> CsvLog | McapLog | ProcessLog:
+    """The run log at ``path``: for a ``.mcap`` file (``scene``: the run's trajectory, drawn on
+    ``/scene``) an MCAP log, else :class:`chairpilot.runtime.log.CsvLog` (``live``: in place
     from its first row and written through every period, see there; an MCAP file needs its
-    summary at the end and is always moved into place when closed)."""
+    summary at the end and is always moved into place when closed).
+
+    The MCAP log is written by a logger process (:class:`chairpilot.runtime.logproc.ProcessLog`
+    running :class:`McapLog`: the loop only copies each period's numbers into shared memory;
+    ``when_full``: what the loop does when the logger lags a ring's length behind, see there)
+    where the platform has one (``process=None``), else (or with ``process=False``) by
+    :class:`McapLog` in this process; the two write the same bytes."""
     if Path(path).suffix.lower() == ".mcap":
+        if process is None:
+            process = process_log_available()
+        if process:
+            return ProcessLog(path, fields, writer=f"{__name__}:McapLog",
+                              options={"scene": scene}, when_full=when_full)
         return McapLog(path, fields, scene=scene)
     return CsvLog(path, fields, live=live)
 
