@@ -5,7 +5,7 @@ work (:func:`chairpilot.design.control.acceptance.train_design`: the network, th
 the chair, the S9 gate, the acceptance on the tasks) in memory, then the whole runtime loop on
 the simulated nominal chair (:func:`chairpilot.simulation.harness.simulate_run`, the NN) along the square,
 the door and an S-route starting at (10, 10). Printed per chair: the tracker gains chosen (and
-how), the square's max cross-track and the door's clearance (nominal, and the family's worst
+how), the tasks' speed scale chosen for the chair (and the square's speed), the square's max cross-track and the door's clearance (nominal, and the family's worst
 from the acceptance), the S-route's max cross-track, the v-step overshoot of the NN at 2, 10,
 50 and 100 % of v_max (nominal chair; raw / through the motion limiter), the Monte Carlo
 completion of the acceptance, whether the design is accepted (or why not), and the CPU time of
@@ -69,6 +69,7 @@ def one_chair(path: Path, keep: Path | None = None) -> str:
         traj = load_path(task, limits=trained.limits, wheelbase=trained.geometry.wheelbase,
                          footprint=trained.footprint)
         figs[task] = simulate_run(trained, traj, controller="nn", keep_records=False).metrics
+        figs[f"{task}_speed"] = float(np.max(traj.v))
     s = simulate_run(trained, s_route(trained.limits, trained.geometry.wheelbase),
                      controller="nn", keep_records=False).metrics
     c = res["comfort"]["nn"]["tests"]["step_v"]["by_amplitude"]
@@ -80,8 +81,10 @@ def one_chair(path: Path, keep: Path | None = None) -> str:
     def cm(x):
         return "-" if x is None or not math.isfinite(x) else f"{100 * x:.2f}"
     verdict = "accepted" if acc.accepted else f"NOT accepted ({acc.reasons[0]})"
+    scale = trained.limits.task_speed_scale or 1.0
     return (f"{path.stem:<18} ts {trained.ts * 1000:.0f} ms | gains {tr.kx:.2f} {tr.ky:.2f} "
-            f"{tr.ktheta:.2f} ({how.get('method', '?')}) | square {cm(figs['square']['max_cross_track_m'])}"
+            f"{tr.ktheta:.2f} ({how.get('method', '?')}) | tasks' speed x{scale:.2f} "
+            f"(square {figs['square_speed']:.2f} m/s) | square {cm(figs['square']['max_cross_track_m'])}"
             f" cm (family {cm(sq.family_worst)}) | door {cm(figs['door'].get('min_door_clearance_m'))}"
             f" cm (family {cm(door.family_worst)}) | S-route {cm(s['max_cross_track_m'])} cm"
             f" {'completed' if s['completed'] else 'NOT completed'} | v overshoot {over} | MC "

@@ -28,11 +28,11 @@ the family, with every exported controller (the PID pair and the network):
    at which the worst is within :data:`SPEED_TARGET_M` (a margin under the acceptance's 3 cm,
    which runs more plants), by secant steps on the measured power law
    (:data:`SPEED_ITERATIONS` at most, not below :data:`MIN_SPEED_SCALE`: a chair that would
-   need slower is left to the acceptance's "no"). The gains are then searched again at that
-   speed, a candidate that loses the chair on the same part of a square
-   :data:`ROBUST_SPEED_FACTOR` times faster refused (measured: gains optimised at the slow
-   speed alone raised ky tenfold and lost the chair 20 % above the speed they were chosen
-   at); the whole square at that speed picks among the starting gains and the two found.
+   need slower is left to the acceptance's "no"). The gains are not searched again at that
+   speed: measured on the light research chair, gains searched at the lower speed overfit the
+   plants of the objective (the network fell back to the PID on 15 of 264 family plants and
+   the chair was lost at the paper's speed share), while gains that hold the faster square
+   stay robust when the speed comes down.
 
 Where the model file gives ``[tracker]`` (or ``chairpilot design --tracker paper``), the gains
 and the speed are used as given and nothing is optimised; the artefact's ``tracker_design``
@@ -50,7 +50,7 @@ import numpy as np
 
 __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUARE_PART",
            "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
-           "MIN_SPEED_SCALE", "SPEED_ITERATIONS", "ROBUST_SPEED_FACTOR",
+           "MIN_SPEED_SCALE", "SPEED_ITERATIONS",
            "SPEED_TRIGGER_M", "HOPELESS_FACTOR"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
@@ -65,7 +65,6 @@ MIN_SPEED_SCALE = 0.4  # the tasks' speed is not scaled below this share
 SPEED_ITERATIONS = 3  # secant steps of the speed at most
 SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slower tasks
 HOPELESS_FACTOR = 2.0  # starting gains worse than this x the trigger: no search at full speed
-ROBUST_SPEED_FACTOR = 1.5  # candidate gains must keep the chair on a square this much faster
 
 
 def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | None,
@@ -233,19 +232,11 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         nonlocal runs
         traj = square(scale)
         part = SQUARE_PART * traj.duration
-        fast_scale = min(1.0, ROBUST_SPEED_FACTOR * scale)
-        fast = square(fast_scale) if fast_scale > scale else None
-
         def cost(z: np.ndarray) -> np.ndarray:  # z (3, S): the candidates of a generation
             nonlocal runs
             g = np.exp(np.clip(np.asarray(z, float).T, log_lo, log_hi))
             j = _objective(worst(sub, traj, g, part))
             runs += len(ctrls)
-            if fast is not None:  # robust in speed: gains that lose the chair faster: refused
-                lost = np.any(worst(sub, fast, g, SQUARE_PART * fast.duration)
-                              >= FAILED_RUN_M, axis=-1)
-                j = j + FAILED_RUN_M * lost
-                runs += len(ctrls)
             history.extend(j.tolist())
             return j
 
@@ -286,19 +277,13 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                                  "chosen": (j1 if keep else j0) if math.isfinite(j0) else None}
     if j_whole > SPEED_TRIGGER_M:
         # 3. too fast for the chair's loops: lower the speed with those gains (lowering the
-        # speed of gains that hold the faster square is the safe direction), then search
-        # the gains again at that speed
+        # speed of gains that hold the faster square is the safe direction). The gains are
+        # NOT searched again at the lower speed: measured on the light research chair, gains
+        # searched there (ky 12, ktheta 9.1) held the 13 plants of the objective at 0.43 cm
+        # but made the network fall back to the PID on 15 of 264 family plants (9.7 cm) and
+        # lost the chair at the paper's speed share (179 cm), where the paper's gains at the
+        # same lower speed kept every plant within 1.97 cm without a fallback
         scale = _speed(lambda sc: float(np.max(decide(sc, [gains]))), speeds, "chosen")
-        again, j0s, j1s = search(scale, gains)
-        whole = decide(scale, [start, gains, again])
-        obj = _objective(whole)
-        pick = int(np.argmin(obj))
-        gains = [start, gains, again][pick]
-        keep = pick > 0
-        speeds.append({"scale": scale, "square_worst_m": float(np.max(whole[pick])),
-                       "gains": ["start", "chosen at 1", "chosen here"][pick]})
-        objective["at_speed"] = {"from": j0s, "found": j1s}
-        whole_m = {"start": float(obj[0]), "chosen": float(obj[pick])}
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "
@@ -306,13 +291,12 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                       f"gains do worst, with {' and '.join(ctrls)} (first "
                       f"{100 * SQUARE_PART:g} % of the square); scipy differential evolution "
                       "in log gains, one batch run per generation, at the paper's speed "
-                      f"share, and when the whole square's worst there is above "
-                      f"{100 * SPEED_TRIGGER_M:g} cm, again at the tasks' speed scaled until "
-                      f"it is within {100 * SPEED_TARGET_M:g} cm"),
+                      f"share; when the whole square's worst there is above "
+                      f"{100 * SPEED_TRIGGER_M:g} cm, the tasks' speed scaled with those "
+                      f"gains until it is within {100 * SPEED_TARGET_M:g} cm"),
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
               "speed_scale": scale, "speed_search": speeds,
               "objective_start_m": objective["start"], "objective_m": objective["chosen"],
-              "objective_at_speed_m": objective.get("at_speed"),
               "whole_square_m": whole_m,
               "evaluations": len(history), "batch_runs": runs,
               "cpu_s": time.process_time() - t0,

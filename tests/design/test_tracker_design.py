@@ -60,11 +60,8 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square():
     gains, rec = optimise_tracker(d, n_corners=2, n_samples=2, max_evaluations=15)
     whole = rec["whole_square_m"]
     assert whole["chosen"] <= whole["start"]
-    # the search at the paper's speed share is skipped when these gains miss by far; the
-    # search at the lowered speed starts from the gains it had: it never ends worse
+    # the search at the paper's speed share is skipped when these gains miss by far
     assert rec["objective_start_m"] is None or rec["objective_m"] <= rec["objective_start_m"]
-    at = rec["objective_at_speed_m"]
-    assert at is None or at["found"] <= at["from"]
     assert 0.4 <= rec["speed_scale"] <= 1.0
     if rec["method"] == "optimised":
         assert not np.allclose(gains, [1.0, 1.0, 0.8])
