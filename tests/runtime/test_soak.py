@@ -2,7 +2,8 @@
 online learning that stays bounded (output peaks and tracking error do not grow).
 
 The loop drives laps of the 10 m square on the simulated chair. The default runs are about one
-and twenty simulated minutes; the full hour and three hours are ``-m slow``.
+and eight simulated minutes; twenty minutes of learning, the full hour and three hours are
+``-m slow``.
 """
 
 from __future__ import annotations
@@ -181,6 +182,12 @@ def _check_learning(s: dict) -> None:
     assert rate < 10e6
 
 
+def test_soak_eight_simulated_minutes_of_learning():
+    # one-minute windows (three corners each), nine of them
+    _check_learning(_learning_soak(480.0, window_s=60.0))
+
+
+@pytest.mark.slow
 def test_soak_twenty_simulated_minutes_of_learning():
     _check_learning(_learning_soak(1200.0))
 
