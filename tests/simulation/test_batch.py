@@ -1,8 +1,8 @@
 """The batched closed loop (chairpilot.simulation.batch): the chair's own kernels on a batch axis.
 
 A chair alone, stepped with the float kernels the chair runs, and the same chair inside a batch
-of 1,000 give the same bits along a whole square; batch metrics are the runtime's metrics; the
-numpy transcriptions ("adapters") of the runtime functions are gone.
+of 100 (1,000 under ``-m slow``) give the same bits along a whole square; batch metrics are the
+runtime's metrics; the numpy transcriptions ("adapters") of the runtime functions are gone.
 """
 
 from __future__ import annotations
@@ -64,13 +64,15 @@ def assert_same_bits(got, want, what: str) -> None:
 
 # --------------------------------------------------------------------------- one chair vs batch
 
-# the PI pair under -m slow (the longest simulation test); its batch is checked against single
-# runs below in the default suite too
+# the PI pair and the batch of 1,000 under -m slow (the longest simulation test); the PI pair's
+# batch is checked against single runs below in the default suite too
+@pytest.mark.parametrize("first, last", [(600, 700), pytest.param(0, 1000, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("controller", [pytest.param("pid", marks=pytest.mark.slow), "nn"])
-def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, paper_model, square,
-                                                                     controller):
-    """The batch engine (kernels with ops=BATCH, 1,000 different plants) against a loop of the
-    float kernels the chair runs, for one of those plants: the reference the tracker is fed
+def test_a_chair_alone_and_inside_a_batch_agree_bit_for_bit(design, paper_model, square,
+                                                             controller, first, last):
+    """The batch engine (kernels with ops=BATCH, 100 or 1,000 different plants of a family of
+    1,000) against a loop of the float kernels the chair runs, for one of those plants (the
+    same one in both batches): the reference the tracker is fed
     (the runtime loop's lead of the reference speed, the loop's own lag), tracker targets,
     limited targets, drive-step outputs and poses, every period of a whole 10 m square and
     the 3 s after its end, where the chair comes to rest at its goal."""
@@ -79,11 +81,11 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
     from chairpilot.runtime.metrics import path_metrics
 
     fam = PlantFamily(design.plant, paper_model.uncertainty)
-    plants = family_plants(fam, n_corners=200, n_samples=800, seed=11)
-    i = 617
+    plants = family_plants(fam, n_corners=200, n_samples=800, seed=11)[first:last]
+    i = 617 - first
     loop = sb.batch_loop(design, plants, controller=controller)
     state = sb.batch_init(loop, square.start_pose)
-    assert loop.n_plants == 1000
+    assert loop.n_plants == last - first
     cfg = make_loop_config(design, square, controller=controller)  # the chair's loop
     assert loop.lead_s == cfg.lead_s > 0.05
 
@@ -132,7 +134,7 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
     assert m["reached"][0] and m["final_position_error_m"][0] < 0.02, m
     assert m["end_overshoot_m"][0] < 0.002, m
     # and the others really are other chairs
-    assert np.unique(np.round(state.pose[0], 9)).size > 500
+    assert np.unique(np.round(state.pose[0], 9)).size > loop.n_plants // 2
 
 
 def test_simulate_batch_records_the_steps_of_batch_step(design, paper_model, short_path):
