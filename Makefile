@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 
 # the static checks first (fast), then the suite (every module's doctests: tests/test_doctests.py)
 # on up to two processes (pytest-xdist; one on a one-core machine); the tests of one module stay
-# on one worker (--dist loadscope), so a module's fixtures are built once
-TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope
+# on one worker (--dist loadscope), so a module's fixtures are built once; the workers take the
+# modules in the order tests/conftest.py gives them, the longest first (--no-loadscope-reorder:
+# xdist would otherwise order them by their number of tests), so no long one starts last
+TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
 test: $(STAMP) lint
 	$(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" tests
 

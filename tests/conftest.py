@@ -18,6 +18,27 @@ STORED_DESIGNS = TEST_DATA / "designs"
 REGENERATE = "python tests/data/designs/make.py"
 
 
+# The longest modules of the default suite, longest first (CPU seconds on the 2-core machine,
+# measured with --durations per module). `make test` runs the suite on two workers with
+# `--dist loadscope --no-loadscope-reorder`: a module's tests stay on one worker, and the workers
+# take the modules in collection order, so these go first and the many short modules fill the
+# end (one long module started last would keep one worker busy while the other idles).
+LONGEST_FIRST = (
+    "tests/design/test_report.py",
+    "tests/design/test_report_own_chair.py",
+    "tests/runtime/test_soak.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules of LONGEST_FIRST first, in its order; the others and the tests inside every
+    module keep their collection order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    order = sorted(range(len(items)),
+                   key=lambda k: (rank.get(items[k].nodeid.split("::")[0], len(rank)), k))
+    items[:] = [items[k] for k in order]
+
+
 def stored_design_path(name: str) -> Path:
     """tests/data/designs/<name>.json, failing (not skipping) with the command that makes it."""
     path = STORED_DESIGNS / f"{name}.json"
@@ -84,3 +105,22 @@ def with_stand_in_controllers(doc: dict, *, seed: int = 0) -> dict:
                         "output": (0.01 * rng.normal(size=h)).tolist(),
                         "input_scale": [1.0, 1.0, 1.0]} for k, h in (("v", 4), ("w", 5))}}
     return doc
+
+
+def quick_report_stand_ins(mp: pytest.MonkeyPatch) -> None:
+    """Make a quick report quicker, on the MonkeyPatch ``mp``: stand-in controllers (the
+    reference PI pair and seeded random NN weights) instead of training, a 2 x 2 Monte Carlo
+    and envelope, no C evaluation, a 3 m square. The slow tests build the report unpatched."""
+    import functools
+
+    import chairpilot.runtime.trajectory as rt
+    from chairpilot.design.report import experiments as ex
+
+    def stand_in_training(design, *, seed):
+        return with_stand_in_controllers(design.to_dict(), seed=seed)
+
+    mp.setattr(ex, "_train_document", stand_in_training)
+    mp.setattr(ex, "MC_QUICK", (2, 2))
+    mp.setattr(ex, "ENVELOPE_QUICK", (2, 2))
+    mp.setattr(ex, "_c_evaluation", lambda *a, **k: {})
+    mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=3.0))

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import with_stand_in_controllers
+from conftest import quick_report_stand_ins
 from chairpilot.design.report import experiments as ex
 from chairpilot.design.report import document as rp
 
@@ -38,25 +38,10 @@ TOL_MC_FRACTION = 0.15  # completion fractions: quick (100 plants) vs full (1000
 TOL_MC_MEDIAN_REL = 0.30  # medians of the Monte Carlo distributions, quick vs full
 
 
-def _stand_in_training(design, *, seed):
-    """Reference PI pair and small seeded random NN weights instead of training (fast)."""
-    doc = design.to_dict()
-    doc = with_stand_in_controllers(doc, seed=seed)
-    return doc
-
-
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
     mp = pytest.MonkeyPatch()
-    mp.setattr(ex, "_train_document", _stand_in_training)
-    mp.setattr(ex, "MC_QUICK", (2, 2))
-    mp.setattr(ex, "ENVELOPE_QUICK", (2, 2))
-    mp.setattr(ex, "_c_evaluation", lambda *a, **k: {})
-    import functools
-
-    import chairpilot.runtime.trajectory as rt
-
-    mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=3.0))
+    quick_report_stand_ins(mp)
     out = tmp_path_factory.mktemp("report")
     try:
         index = rp.build_report(out, seed=0, quick=True, progress=False)
@@ -312,9 +297,6 @@ def test_sections_read_the_typed_design():
 
 # --------------------------------------------------------------------------- calibration and audit
 
-OWN_CHAIR = ROOT / "tests" / "data" / "models" / "valid" / "own_chair.toml"
-
-
 def _table_after(html: str, first_header: str) -> tuple[list[str], list[list[str]]]:
     """The header cells and the rows of the table whose first header is ``first_header``."""
     start = html.index(f'<th class="l">{first_header}</th>')
@@ -355,30 +337,6 @@ def test_audit_does_not_count_the_simulated_truth(quick_report):
     assert "Recovery check of the simulation (not an audit of the paper)" in _html(quick_report)
 
 
-def test_sections_for_a_chair_that_is_not_the_papers(tmp_path):
-    """Another chair: no audit (the page says why), a simulated true geometry that differs from
-    its own nominal one, recovered by the fit and shown as a recovery check."""
-    from chairpilot.runtime.model import load_model
-
-    model = load_model(OWN_CHAIR)
-    design = ex.design_stage(model, tmp_path)
-    assert design.audit == () and design.ts == 0.04
-    cal = ex.calibration_experiment(model, tmp_path, side=4.0, runs=2, noise=0.0, speed=0.4)
-    assert cal.simulated and cal.nominal == model.geometry
-    assert abs(cal.true.wheelbase - model.geometry.wheelbase) > 0.02
-    job = rp.MainJob(tmp_path, 0, True, model=model, design=design, calibration=cal)
-    body, audit = rp._section_audit(job)
-    assert audit == {"counts": {"agrees": 0, "rounding": 0, "inconsistent": 0}, "n_rows": 0,
-                     "applies": False}
-    assert "applies to the paper's model only" in body and "own_chair.toml" in body
-    body, summary = rp._section_calibration(job, tmp_path)
-    assert "(3.6)" not in body.split("<table>")[1] and "simulated true" in body
-    assert summary["recovery"]["counts"] == {"recovered": 3, "not_recovered": 0}
-    for k in ("d_right", "d_left", "wheelbase"):
-        assert rp.fmt(getattr(cal.calibrated, k), 6) in body
-        assert summary["nominal"][k] == getattr(model.geometry, k)
-
-
 def test_cli_report_checks_its_inputs_first(tmp_path, capsys):
     from chairpilot.cli import main
 
@@ -393,69 +351,6 @@ def test_cli_report_checks_its_inputs_first(tmp_path, capsys):
     assert main(["report", "--model", str(tmp_path / "none.toml"), "--out", str(out)]) == 2
     assert "none.toml" in capsys.readouterr().err
     assert not out.exists()
-
-
-# --------------------------------------------------------------------------- one's own chair
-
-def _own_chair_workflow(tmp_path, capsys) -> dict:
-    """design -> bsp (a simulated chair whose true geometry differs) -> calibrate --design ->
-    report --model --runs, every step through the command line."""
-    from chairpilot.cli import main
-    from chairpilot.runtime.artefact import load_calibration, load_design
-    from chairpilot.runtime.model import load_model
-    from chairpilot.simulation.bsp import simulated_true_geometry
-
-    model = load_model(OWN_CHAIR)
-    d, runs, cal = tmp_path / "design.json", tmp_path / "runs.csv", tmp_path / "cal.json"
-    steps = [["design", "--model", OWN_CHAIR, "--out", d, "--quiet"],
-             ["bsp", "--model", OWN_CHAIR, "--noise", "1", "--out", runs],
-             ["calibrate", "--runs", runs, "--design", d, "--out", cal],
-             ["report", "--model", OWN_CHAIR, "--runs", runs, "--quick", "--out",
-              tmp_path / "report"]]
-    for argv in steps:
-        rc = main([str(a) for a in argv])
-        assert rc == 0, (argv[0], capsys.readouterr().err)
-    design = load_design(d)
-    true = simulated_true_geometry(model.geometry)
-    fitted = load_calibration(cal)
-    assert design.ts == 0.04 and design.nominal_geometry == model.geometry
-    assert design.geometry.wheelbase == fitted.wheelbase.value
-    assert design.geometry.d_right == fitted.d_right.value
-    assert abs(design.geometry.wheelbase - true.wheelbase) < 1e-3  # 24 mm from nominal
-    assert abs(design.geometry.wheelbase - model.geometry.wheelbase) > 0.02
-    out = tmp_path / "report"
-    m = json.loads((out / "metrics.json").read_text())
-    page = (out / "index.html").read_text()
-    assert not m["audit"]["applies"] and "applies to the paper's model only" in page
-    assert m["calibration"]["truth"] == "fitted" and "recovery" not in m["calibration"]
-    for k in ("d_right", "d_left", "wheelbase"):  # the report fits the same runs the same way
-        assert m["calibration"]["fitted"][k] == pytest.approx(getattr(fitted, k).value,
-                                                              abs=1e-12)
-    assert load_design(out / "design.json").ts == 0.04
-    assert (out / "runs.csv").read_text() == runs.read_text()
-    return m
-
-
-def test_own_chair_from_design_to_report(tmp_path, capsys, monkeypatch):
-    """The workflow for a chair that is not the paper's, with stand-in controllers and a tiny
-    Monte Carlo (fast); the slow variant trains."""
-    import functools
-
-    import chairpilot.runtime.trajectory as rt
-
-    monkeypatch.setattr(ex, "_train_document", _stand_in_training)
-    monkeypatch.setattr(ex, "MC_QUICK", (2, 2))
-    monkeypatch.setattr(ex, "ENVELOPE_QUICK", (2, 2))
-    monkeypatch.setattr(ex, "_c_evaluation", lambda *a, **k: {})
-    monkeypatch.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory,
-                                                                   side=3.0))
-    _own_chair_workflow(tmp_path, capsys)
-
-
-@pytest.mark.slow
-def test_own_chair_from_design_to_report_trained(tmp_path, capsys):
-    m = _own_chair_workflow(tmp_path, capsys)
-    assert m["door"]["pid"]["completed"]
 
 
 # --------------------------------------------------------------------------- identification
