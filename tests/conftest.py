@@ -24,20 +24,20 @@ REGENERATE = "python tests/data/designs/make.py"
 # take the modules in collection order, so these go first and the many short modules fill the
 # end (one long module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
-    "tests/design/test_report_own_chair.py",
     "tests/chairpilot/test_cli_train.py",  # ~70 s
-    "tests/hw_io/test_odrive_chair.py",
-    "tests/chairpilot/test_cli_montecarlo.py",
-    "tests/hw_io/test_protocol.py",
-    "tests/design/test_drive_calibration.py",
-    "tests/hw_io/test_conformance.py",
-    "tests/runtime/test_termination.py",
+    "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
     "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes
-    "tests/runtime/test_loop.py",
-    "tests/runtime/test_soak.py",
-    "tests/chairpilot/test_cli_identify.py",
-    "tests/simulation/test_batch.py",  # ~15 s and less: the collection order
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~33 s and its cluster's processes
+    "tests/design/test_report_own_chair.py",  # ~30 s
+    "tests/design/test_drive_calibration.py",  # ~30 s
+    "tests/runtime/test_soak.py",  # ~20 s
+    "tests/simulation/test_batch.py",  # ~19 s
+    "tests/hw_io/test_protocol.py",
+    "tests/hw_io/test_odrive_chair.py",
+    "tests/chairpilot/test_cli_identify.py",  # ~18 s
+    "tests/runtime/test_termination.py",  # real-time runs in subprocesses
+    "tests/hw_io/test_conformance.py",
+    "tests/runtime/test_loop.py",  # ~15 s and less: the collection order
 )
 
 
