@@ -31,10 +31,13 @@ LONGEST_FIRST = (
     "tests/design/test_report_own_chair.py",  # ~30 s
     "tests/design/test_drive_calibration.py",  # ~30 s
     "tests/runtime/test_soak.py",  # ~20 s
+    "tests/test_examples.py",  # ~20 s in subprocesses
     "tests/simulation/test_batch.py",  # ~19 s
     "tests/hw_io/test_protocol.py",
     "tests/hw_io/test_odrive_chair.py",
     "tests/chairpilot/test_cli_identify.py",  # ~18 s
+    "tests/test_docs_build.py",  # ~16 s
+    "tests/test_doctests.py",  # ~14 s
     "tests/runtime/test_termination.py",  # real-time runs in subprocesses
     "tests/hw_io/test_conformance.py",
     "tests/runtime/test_loop.py",  # ~15 s and less: the collection order
