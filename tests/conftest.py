@@ -28,6 +28,7 @@ LONGEST_FIRST = (
     "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
     "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes
     "tests/chairpilot/test_cli_montecarlo.py",  # ~33 s and its cluster's processes
+    "tests/test_end_to_end.py",  # ~32 s
     "tests/design/test_report_own_chair.py",  # ~30 s
     "tests/design/test_drive_calibration.py",  # ~30 s
     "tests/runtime/test_soak.py",  # ~20 s
