@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock
 from chairpilot.runtime.model import ChairModel, Geometry
 
 from . import backends as registry
@@ -163,7 +164,8 @@ def check_whill_section(model: ChairModel, settings: Any, section: Mapping, geom
 
 def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
                  port: str | None = None, baudrate: int | None = None,
-                 geometry_source: str = "the odometry geometry") -> Any:
+                 geometry_source: str = "the odometry geometry",
+                 clock: DeviceClock = WALL_TIME) -> Any:
     """The (unopened) device backend ``name`` configured from ``model``'s section, by its
     registry entry (:data:`chairpilot.hw_io.backends.BACKENDS`: its opener).
 
@@ -179,6 +181,8 @@ def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
     baudrate : overrides ``[backend.serial] baudrate``
     geometry_source : where ``geometry`` comes from (named when the section disagrees with it:
         :func:`check_backend_geometry`)
+    clock : the backend's time (:class:`chairpilot.runtime.clock.DeviceClock`): the wall clock,
+        or a lock-step emulator's (:meth:`chairpilot.runtime.clock.SimClock.device_time`)
     """
     spec = registry.BACKENDS.get(name)
     if spec is None or spec.opener is None:
@@ -194,35 +198,36 @@ def open_backend(name: str, *, model: ChairModel, ts: float, geometry: Geometry,
     settings = backend_settings(model, name)
     check_backend_geometry(model, name, geometry, geometry_source=geometry_source, ts=ts)
     opener = resolve(spec.opener, spec=spec)
-    return opener(settings, port=port, ts=ts, geometry=geometry, baudrate=baudrate)
+    return opener(settings, port=port, ts=ts, geometry=geometry, baudrate=baudrate, clock=clock)
 
 
 def open_serial(settings: SerialSettings, *, port: str | None, ts: float, geometry: Geometry,
-                baudrate: int | None) -> Any:
+                baudrate: int | None, clock: DeviceClock = WALL_TIME) -> Any:
     """The serial motor controller on ``port`` (``baudrate`` overrides the section's)."""
     from .serial_chair import SerialChair
 
     return SerialChair(str(port), ts=ts, baudrate=baudrate or settings.baudrate,
-                       counter_bits=geometry.counter_bits, ticks_per_rev=geometry.ticks_per_rev)
+                       counter_bits=geometry.counter_bits, ticks_per_rev=geometry.ticks_per_rev,
+                       clock=clock)
 
 
 def open_whill(settings: Any, *, port: str | None, ts: float, geometry: Geometry,
-               baudrate: int | None) -> Any:
+               baudrate: int | None, clock: DeviceClock = WALL_TIME) -> Any:
     """The WHILL Model CR on ``port`` (its line speed is fixed: no ``baudrate``)."""
     from .whill import WhillChair
 
     return WhillChair(str(port), ts=ts, settings=settings, ticks_per_rev=geometry.ticks_per_rev,
-                      counter_bits=geometry.counter_bits)
+                      counter_bits=geometry.counter_bits, clock=clock)
 
 
 def open_odrive(settings: Any, *, port: str | None, ts: float, geometry: Geometry,
-                baudrate: int | None) -> Any:
+                baudrate: int | None, clock: DeviceClock = WALL_TIME) -> Any:
     """The two ODrive axes of the section's CAN bus, seen with the run's reporting
     attributes (:class:`_DeviceView`)."""
     from .odrive import OdriveChair
 
     return _DeviceView(OdriveChair(settings, ts=ts, ticks_per_rev=geometry.ticks_per_rev,
-                                   counter_bits=geometry.counter_bits))
+                                   counter_bits=geometry.counter_bits, clock=clock))
 
 
 @dataclass(frozen=True)

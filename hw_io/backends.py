@@ -16,7 +16,8 @@ simulation layer resolves the others (:func:`chairpilot.simulation.emulators.emu
 
 Adding a backend: its module (a class implementing :class:`chairpilot.hw_io.base.Backend`,
 a settings class with ``from_section(section, *, source)``, an opener
-``open(settings, *, port, ts, geometry, baudrate)``), its emulator, one entry below, and its
+``open(settings, *, port, ts, geometry, baudrate, clock)``, where ``clock`` is the backend's
+time, :class:`chairpilot.runtime.clock.DeviceClock`), its emulator, one entry below, and its
 section name in :data:`chairpilot.runtime.model.BACKEND_NAMES` (the runtime's parser lists the
 sections it accepts; a test checks the two agree).
 
@@ -57,8 +58,8 @@ class BackendSpec:
     chair : import path of the backend class
     settings : import path of the section's settings class (``from_section(section, *,
         source)``; None for simulated chairs)
-    opener : import path of ``open(settings, *, port, ts, geometry, baudrate)``, the unopened
-        backend (devices)
+    opener : import path of ``open(settings, *, port, ts, geometry, baudrate, clock)``, the
+        unopened backend (devices) keeping its time on ``clock``
     section_check : import path of ``check(model, settings, section, geometry, *,
         geometry_source, ts)``: the section's rules against the odometry geometry and the loop
         period (None: none)

@@ -31,7 +31,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from chairpilot.runtime.artefact import DriveDesign
-from chairpilot.runtime.clock import RealClock
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock, RealClock
 from chairpilot.runtime.errors import SafetyError
 from chairpilot.runtime.loop import LoopResult, StepRecord, make_loop_config, run_loop
 from chairpilot.runtime.mcaplog import open_log
@@ -78,7 +78,8 @@ def require_accepted(design: DriveDesign) -> None:
 
 def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                controller: str = "nn", odometry_geometry: Geometry | None = None,
-               log: str | None = None, clock=None, read_timeout_s: float | None = None,
+               log: str | None = None, clock=None, device_clock: DeviceClock = WALL_TIME,
+               read_timeout_s: float | None = None,
                baudrate: int | None = None, start: Sequence[float] | None = None,
                progress: Progress | None = None, backend=None,
                user_input: Callable[[object], InputSource] | None = None,
@@ -105,6 +106,9 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
         default: the wall clock (``RealClock``). A ``SimClock`` with a lock-step device
         (``chairpilot emulate --lockstep``) makes the run deterministic: exactly the call
         sequence of :func:`chairpilot.simulation.harness.simulate_run`, through the protocol.
+    device_clock : DeviceClock, optional
+        the default serial backend's time (its time-outs): the wall clock, or with a lock-step
+        emulator its ``device_time(clock)`` (then no judgement depends on the machine's load).
     read_timeout_s : float, optional
         the backend's read time-out [s] (default T/2, at most T).
     baudrate : int, optional
@@ -149,7 +153,8 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     if backend is None:
         backend = SerialChair(port, ts=design.ts, read_timeout_s=read_timeout_s,
                               baudrate=DEFAULT_BAUDRATE if baudrate is None else baudrate,
-                              counter_bits=geo.counter_bits, ticks_per_rev=geo.ticks_per_rev)
+                              counter_bits=geo.counter_bits, ticks_per_rev=geo.ticks_per_rev,
+                              clock=device_clock)
     loop_kwargs.setdefault("post_fault_s", DEVICE_POST_FAULT_S)
     cfg = make_loop_config(design, traj, controller=controller, geometry=geo, start_pose=pose,
                            **loop_kwargs)

@@ -65,12 +65,12 @@ from __future__ import annotations
 
 import enum
 import math
-import time
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock
 from chairpilot.runtime.errors import ChairpilotWarning, ModelError
 from chairpilot.runtime.setpoints import SetpointMap
 
@@ -330,11 +330,11 @@ class _Axis:
     node: int
     direction: int
     heartbeat: op.Heartbeat | None = None
-    heartbeat_t: float | None = None  # [s, monotonic] of the last heartbeat
+    heartbeat_t: float | None = None  # [s, on the clock] of the last heartbeat
     pos: float | None = None  # [motor turn]
     vel: float | None = None  # [motor turn/s]
     fresh: bool = False  # an estimate arrived since the last read
-    estimate_t: float | None = None  # [s, monotonic] of the last estimate
+    estimate_t: float | None = None  # [s, on the clock] of the last estimate
     stamps: list[float] = field(default_factory=list)  # estimate times during configure
     sent: float = 0.0  # the last Input_Vel sent [motor turn/s]
 
@@ -358,12 +358,17 @@ class OdriveChair(DeviceContext):
         longest wait for heartbeats and state changes in configure/activate [s].
     stop_timeout_s : float
         longest wait in :meth:`deactivate` for both wheels to come to rest before IDLE [s].
+    clock : DeviceClock, optional
+        the time every time-out and heartbeat / estimate age is kept on (default the
+        monotonic wall clock; a lock-step emulator's:
+        :meth:`chairpilot.runtime.clock.SimClock.device_time`).
     """
 
     def __init__(self, settings: OdriveSettings, *, ts: float, ticks_per_rev: int,
                  counter_bits: int, bus: Any = None, read_timeout_s: float | None = None,
                  handshake_timeout_s: float = 1.0,
-                 stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S) -> None:
+                 stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S,
+                 clock: DeviceClock = WALL_TIME) -> None:
         if not isinstance(settings, OdriveSettings):
             raise HardwareError(f"OdriveChair needs OdriveSettings, got {settings!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
@@ -378,6 +383,7 @@ class OdriveChair(DeviceContext):
         if counter_bits not in (16, 32):
             raise HardwareError(f"ODrive: counter_bits must be 16 or 32, got {counter_bits!r}")
         self.settings = settings
+        self.clock = clock
         self.ts = float(ts)
         self.ticks_per_rev = ticks_per_rev
         self.counter_bits = counter_bits
@@ -516,12 +522,12 @@ class OdriveChair(DeviceContext):
         self._io_t = t
         if self._bus is None:
             return self._invalid()
-        deadline = time.monotonic() + self.read_timeout_s
+        deadline = self.clock.now() + self.read_timeout_s
         while True:
             self._pump(0.0)
             if all(a.fresh for a in self._axes) or self._bus is None:
                 break
-            left = deadline - time.monotonic()
+            left = deadline - self.clock.now()
             if left <= 0:
                 break
             self._pump(left, first_only=True)
@@ -633,10 +639,10 @@ class OdriveChair(DeviceContext):
         for a in self._axes:
             a.heartbeat = a.heartbeat_t = a.pos = None
             a.stamps = []
-        end = time.monotonic() + self.handshake_timeout_s
+        end = self.clock.now() + self.handshake_timeout_s
         want = 6
-        while time.monotonic() < end and self._bus is not None:
-            self._pump(min(0.02, max(0.0, end - time.monotonic())), record=True)
+        while self.clock.now() < end and self._bus is not None:
+            self._pump(min(0.02, max(0.0, end - self.clock.now())), record=True)
             if all(a.heartbeat is not None and len(a.stamps) >= want for a in self._axes):
                 return
         self._check_connected("configure")
@@ -663,8 +669,8 @@ class OdriveChair(DeviceContext):
             self._send(op.encode_clear_errors(a.node, fw))
             self._counts["clear_errors"] += 1
             a.heartbeat = None
-        end = time.monotonic() + self.handshake_timeout_s
-        while time.monotonic() < end and self._bus is not None:
+        end = self.clock.now() + self.handshake_timeout_s
+        while self.clock.now() < end and self._bus is not None:
             self._pump(0.02)
             # a heartbeat already on its way may still show the old error: wait for a newer one
             if all(a.heartbeat is not None and a.heartbeat.axis_error != wd for a in stale):
@@ -755,17 +761,17 @@ class OdriveChair(DeviceContext):
 
     def _sdo_read(self, a: _Axis, endpoint: int) -> op.SdoReply:
         self._sdo.pop(a.node, None)
-        end = time.monotonic() + self.handshake_timeout_s
+        end = self.clock.now() + self.handshake_timeout_s
         while True:
             self._send(op.encode_sdo_read(a.node, endpoint))
-            resend = min(end, time.monotonic() + 0.1)
-            while time.monotonic() < resend and self._bus is not None:
+            resend = min(end, self.clock.now() + 0.1)
+            while self.clock.now() < resend and self._bus is not None:
                 self._pump(0.01)
                 reply = self._sdo.get(a.node)
                 if reply is not None and reply.endpoint_id == endpoint:
                     return reply
             self._check_connected("configure")
-            if time.monotonic() >= end:
+            if self.clock.now() >= end:
                 raise HardwareError(f"{self._where()}: no SDO answer from the {self._ax(a)} "
                                     f"for endpoint {endpoint} within "
                                     f"{self.handshake_timeout_s:g} s (check watchdog_endpoint "
@@ -776,8 +782,8 @@ class OdriveChair(DeviceContext):
         fw = self.settings.firmware
         for a in self._axes:
             a.heartbeat = None
-        end = time.monotonic() + self.handshake_timeout_s
-        next_feed = time.monotonic() + self.ts
+        end = self.clock.now() + self.handshake_timeout_s
+        next_feed = self.clock.now() + self.ts
         while self._bus is not None:
             self._pump(0.005)
             for a in self._axes:
@@ -791,7 +797,7 @@ class OdriveChair(DeviceContext):
                    and a.heartbeat.axis_state == op.AxisState.CLOSED_LOOP_CONTROL
                    for a in self._axes):
                 return
-            now = time.monotonic()
+            now = self.clock.now()
             if now >= end:
                 break
             if now >= next_feed:  # zero set-points keep the watchdog of an armed axis fed
@@ -818,7 +824,7 @@ class OdriveChair(DeviceContext):
         if self.fault is not None:
             return
         fw = self.settings.firmware
-        now = time.monotonic()
+        now = self.clock.now()
         for a in self._axes:
             hb = a.heartbeat
             problem = None if hb is None else _heartbeat_problem(hb, fw)
@@ -881,10 +887,10 @@ class OdriveChair(DeviceContext):
         at_rest = {a.node: 0 for a in self._axes}
         for a in self._axes:
             a.fresh = False  # only estimates that arrive after the zero set-points count
-        now = time.monotonic()
+        now = self.clock.now()
         end, next_feed = now + self.stop_timeout_s, now + self.ts
         while self._bus is not None:
-            self._pump(max(0.0, min(next_feed, end) - time.monotonic()), first_only=True)
+            self._pump(max(0.0, min(next_feed, end) - self.clock.now()), first_only=True)
             for a in self._axes:
                 if a.fresh:
                     a.fresh = False
@@ -893,7 +899,7 @@ class OdriveChair(DeviceContext):
             self.idle_wheel_speed = max(self._wheel_speed(a) for a in self._axes)
             if all(n >= _REST_ESTIMATES for n in at_rest.values()):
                 return True
-            now = time.monotonic()
+            now = self.clock.now()
             if now >= end:
                 return False
             if now >= next_feed:  # keep the watchdog fed while the wheels come to rest
@@ -915,8 +921,9 @@ class OdriveChair(DeviceContext):
         ``timeout`` [s] (``first_only``: return after one frame of our nodes)."""
         wait = max(0.0, timeout)
         while self._bus is not None:
+            bus = self._bus
             try:
-                msg = self._bus.recv(timeout=wait)
+                msg = self.clock.wait(lambda seconds: bus.recv(timeout=seconds), wait)
             except Exception as exc:  # python-can raises CanOperationError etc. on loss
                 self._lost(f"receive failed: {_reason(exc)}")
                 return
@@ -937,7 +944,7 @@ class OdriveChair(DeviceContext):
         try:
             if cmd == op.Cmd.HEARTBEAT:
                 a.heartbeat = op.decode_heartbeat(bytes(msg.data), self.settings.firmware)
-                a.heartbeat_t = time.monotonic()
+                a.heartbeat_t = self.clock.now()
                 self._counts["heartbeats"] += 1
             elif cmd == op.Cmd.GET_ENCODER_ESTIMATES:
                 self._estimate(a, op.decode_encoder_estimates(bytes(msg.data)), msg, record)
@@ -955,11 +962,11 @@ class OdriveChair(DeviceContext):
             self._counts["bad_frames"] += 1
             return
         a.pos, a.vel, a.fresh = est.pos_estimate, est.vel_estimate, True
-        a.estimate_t = time.monotonic()
+        a.estimate_t = self.clock.now()
         self._counts["estimates"] += 1
         if record:
             stamp = float(getattr(msg, "timestamp", 0.0) or 0.0)
-            a.stamps.append(stamp if stamp > 0 else time.monotonic())
+            a.stamps.append(stamp if stamp > 0 else self.clock.now())
 
     def _send(self, frame: op.CanFrame) -> None:
         bus = self._bus

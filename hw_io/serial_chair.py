@@ -39,9 +39,10 @@ from __future__ import annotations
 import enum
 import math
 import select
-import time
 from dataclasses import dataclass
 from typing import Any
+
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -104,12 +105,15 @@ class SerialChair(DeviceContext):
         Longest wait for each answer during :meth:`configure` [s].
     counter_bits, ticks_per_rev : int, optional
         When given, the DeviceInfo must report these (the odometry geometry's encoder).
+    clock : DeviceClock, optional
+        the time every time-out is kept on (default the monotonic wall clock; a lock-step
+        emulator's: :meth:`chairpilot.runtime.clock.SimClock.device_time`).
     """
 
     def __init__(self, port: str, *, ts: float, baudrate: int = DEFAULT_BAUDRATE,
                  watchdog_max_s: float | None = None, read_timeout_s: float | None = None,
                  handshake_timeout_s: float = 1.0, counter_bits: int | None = None,
-                 ticks_per_rev: int | None = None) -> None:
+                 ticks_per_rev: int | None = None, clock: DeviceClock = WALL_TIME) -> None:
         if not isinstance(port, str) or not port:
             raise HardwareError(f"serial port must be a device path, got {port!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0 < ts <= 1):
@@ -125,6 +129,7 @@ class SerialChair(DeviceContext):
         if not (isinstance(baudrate, int) and baudrate > 0):
             raise HardwareError(f"{port}: baudrate must be a positive integer, got {baudrate!r}")
         self.port = port
+        self.clock = clock
         self.ts = float(ts)
         self.baudrate = baudrate
         self.watchdog_max_s = float(wd)
@@ -221,7 +226,7 @@ class SerialChair(DeviceContext):
         """
         self._io_t = t
         if self._serial is not None:
-            deadline = time.monotonic() + self.read_timeout_s
+            deadline = self.clock.now() + self.read_timeout_s
             new = self._pump(deadline)
         else:
             new = False
@@ -309,10 +314,10 @@ class SerialChair(DeviceContext):
 
     def _request(self, msg, reply_type: type, what: str):
         """Send ``msg`` (resend every 100 ms) until a ``reply_type`` frame arrives."""
-        end = time.monotonic() + self.handshake_timeout_s
+        end = self.clock.now() + self.handshake_timeout_s
         while True:
             self._send(msg)
-            resend = min(end, time.monotonic() + 0.1)
+            resend = min(end, self.clock.now() + 0.1)
             while True:
                 if self._serial is None:
                     raise HardwareError(f"serial port {self.port} failed while waiting for the "
@@ -320,9 +325,9 @@ class SerialChair(DeviceContext):
                 for frame in self._receive(resend):
                     if isinstance(frame.message, reply_type):
                         return frame.message
-                if time.monotonic() >= resend:
+                if self.clock.now() >= resend:
                     break
-            if time.monotonic() >= end:
+            if self.clock.now() >= end:
                 raise HardwareError(f"{self.port}: no {what} from the motor controller within "
                                     f"{self.handshake_timeout_s:g} s (is it powered and on this "
                                     "port?)")
@@ -331,7 +336,7 @@ class SerialChair(DeviceContext):
         """Frames available now, or waiting at most until ``deadline`` for some bytes."""
         data = self._read_available()
         if not data and self._serial is not None:
-            self._wait_readable(deadline - time.monotonic())
+            self._wait_readable(deadline - self.clock.now())
             data = self._read_available()
         return self._parser.feed(data) if data else []
 
@@ -346,7 +351,7 @@ class SerialChair(DeviceContext):
                     pass  # late answers of the handshake
                 else:
                     self._counts["unexpected"] += 1
-            if new or self._serial is None or time.monotonic() >= deadline:
+            if new or self._serial is None or self.clock.now() >= deadline:
                 return new
 
     def _accept_encoder(self, frame) -> bool:
@@ -389,10 +394,13 @@ class SerialChair(DeviceContext):
         try:
             fd = self._serial.fileno()
         except Exception:
-            time.sleep(min(timeout, 0.001))
+            self.clock.sleep(min(timeout, 0.001))
             return
+
+        def readable(seconds: float) -> bool | None:
+            return True if select.select([fd], [], [], seconds)[0] else None
         try:
-            select.select([fd], [], [], timeout)
+            self.clock.wait(readable, timeout)
         except (OSError, ValueError) as exc:
             self._lost(f"select failed: {io_reason(exc)}")
 

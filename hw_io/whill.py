@@ -44,10 +44,11 @@ from __future__ import annotations
 import enum
 import math
 import select
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -221,12 +222,15 @@ class WhillChair(DeviceContext):
         longest wait for the stream during :meth:`configure` [s].
     power_on_wait_s : float
         the pause between the two SetPower frames [s] (the SDK's 200 ms).
+    clock : DeviceClock, optional
+        the time every time-out, frame gap and silence is judged on (default the monotonic
+        wall clock; a lock-step emulator's: :meth:`chairpilot.runtime.clock.SimClock.device_time`).
     """
 
     def __init__(self, port: str, *, ts: float, settings: WhillSettings | None = None,
                  ticks_per_rev: int | None = None, counter_bits: int = 32,
                  read_timeout_s: float | None = None, handshake_timeout_s: float = 1.5,
-                 power_on_wait_s: float = 0.2) -> None:
+                 power_on_wait_s: float = 0.2, clock: DeviceClock = WALL_TIME) -> None:
         if not isinstance(port, str) or not port:
             raise HardwareError(f"WHILL serial port must be a device path, got {port!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0.01 <= ts <= 1):
@@ -246,6 +250,7 @@ class WhillChair(DeviceContext):
             raise HardwareError(f"{port}: read_timeout_s must be in [0, T = {ts:g}] s, got "
                                 f"{rt!r}")
         self.port = port
+        self.clock = clock
         self.ts = float(ts)
         self.baudrate = BAUDRATE
         self.interval_ms = max(INTERVAL_MIN_MS, int(math.floor(ts * 1000 + 1e-9)))
@@ -312,7 +317,7 @@ class WhillChair(DeviceContext):
             ser.reset_input_buffer()
             self._send(stop_sending_data())
             self._send(set_power(True))
-            time.sleep(self.power_on_wait_s)
+            self.clock.sleep(self.power_on_wait_s)
             self._send(set_power(True))
             self._start_stream()
         except HardwareError:
@@ -350,9 +355,9 @@ class WhillChair(DeviceContext):
     def read(self, t: float, dt: float) -> Measurement:
         """Newest data set 1 since the previous read (``valid=False`` when none or faulted)."""
         self._io_t = t
-        new = self._pump(time.monotonic() + self.read_timeout_s) if self._serial else False
+        new = self._pump(self.clock.now() + self.read_timeout_s) if self._serial else False
         if self.state is WhillState.ACTIVE and not new and self.fault_reason is None:
-            silent = time.monotonic() - self._last_arrival
+            silent = self.clock.now() - self._last_arrival
             if silent > 3 * self.ts:
                 self._fault(f"the chair went silent: no data set 1 for {1e3 * silent:.0f} ms "
                             f"(more than 3 periods of {1e3 * self.ts:g} ms)")
@@ -405,7 +410,7 @@ class WhillChair(DeviceContext):
         self._last = Measurement(0.0, 0, 0, 0, valid=False)
         self._seq = 0
         self._device_ms = 0
-        self._last_arrival = time.monotonic()
+        self._last_arrival = self.clock.now()
         self._streaming = False
         self._slow = self._speed_bad = 0
 
@@ -416,14 +421,14 @@ class WhillChair(DeviceContext):
         self._reset_stream()
         self._send(start_sending_data(self.interval_ms, data_set=1))
         self._streaming = True
-        end = time.monotonic() + self.handshake_timeout_s
+        end = self.clock.now() + self.handshake_timeout_s
         arrivals: list[float] = []
         stamps: list[int] = []
-        while len(arrivals) < 6 and time.monotonic() < end:
+        while len(arrivals) < 6 and self.clock.now() < end:
             if self._serial is None:
                 raise HardwareError(f"WHILL port {self.port} failed while starting the stream: "
                                     f"{self.disconnect_reason}")
-            if self._pump(min(end, time.monotonic() + self.ts)):
+            if self._pump(min(end, self.clock.now() + self.ts)):
                 arrivals.append(self._last_arrival)
                 stamps.append(self._device_ms)
             self._setpoint(0, 0)  # neutral set-points flow from the start
@@ -468,7 +473,7 @@ class WhillChair(DeviceContext):
                     new = self._accept(payload) or new
                 else:
                     self._counts["unexpected"] += 1
-            if new or self._serial is None or time.monotonic() >= deadline:
+            if new or self._serial is None or self.clock.now() >= deadline:
                 return new
 
     def _accept(self, payload: bytes) -> bool:
@@ -477,7 +482,7 @@ class WhillChair(DeviceContext):
         except ProtocolError:
             self._counts["unexpected"] += 1
             return False
-        now = time.monotonic()
+        now = self.clock.now()
         gap_s = self._gap(d, now)
         self._last_arrival = now
         self._counts["encoder_frames"] += 1
@@ -554,10 +559,14 @@ class WhillChair(DeviceContext):
     def _receive(self, deadline: float) -> list[bytes]:
         data = self._read_available()
         if not data and self._serial is not None:
-            timeout = deadline - time.monotonic()
+            timeout = deadline - self.clock.now()
             if timeout > 0:
                 try:
-                    select.select([self._serial.fileno()], [], [], timeout)
+                    fd = self._serial.fileno()
+
+                    def readable(seconds: float) -> bool | None:
+                        return True if select.select([fd], [], [], seconds)[0] else None
+                    self.clock.wait(readable, timeout)
                 except (OSError, ValueError, TypeError) as exc:
                     self._lost(f"select failed: {io_reason(exc)}")
                     return []

@@ -23,6 +23,19 @@ Example
 >>> tick = c.wait_next()
 >>> round(tick.t, 6), tick.missed, round(tick.cycle, 6)
 (0.05, 1, 0.05)
+
+The device backends keep their own time on a :class:`DeviceClock` (``now``, ``sleep``,
+``wait``): their time-outs, stale-data ages and silence judgements. :data:`WALL_TIME` is the
+monotonic wall clock (a real chair); :meth:`SimClock.device_time` is the lock-step view of a
+simulated clock, for a device emulator that answers every request at once: a wait then never
+ends on wall time while an answer is on its way, and it costs its full time-out in simulated
+time only when the emulator says no answer is coming (:class:`LockstepTime`). So what a
+backend judges in lock-step does not depend on how busy the machine is.
+
+>>> sim = SimClock(0.02)
+>>> dev = sim.device_time(silence=lambda: True)   # an emulator that says "no answer"
+>>> dev.wait(lambda seconds: None, 0.01) is None, round(dev.now(), 6)
+(True, 0.01)
 """
 
 from __future__ import annotations
@@ -31,8 +44,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
-__all__ = ["Tick", "RealClock", "SimClock"]
+_R = TypeVar("_R")
+
+__all__ = ["Tick", "RealClock", "SimClock", "DeviceClock", "WallTime", "WALL_TIME",
+           "LockstepTime"]
 
 _SLEEP_RESOLUTION = 1e-6  # [s] closer than this to the due time counts as due
 # a wake-up later than this fraction of T after the due time is reported as a late start
@@ -121,6 +138,10 @@ class RealClock(_Schedule):
         self._time, self._sleep = time_fn, sleep_fn
         self._t0 = 0.0
 
+    def device_time(self) -> "WallTime":
+        """The backends' time on this clock's time source (:class:`WallTime`)."""
+        return WallTime(self._time, self._sleep)
+
     def start(self) -> Tick:
         """Start the schedule now; returns the first tick (t = 0)."""
         self._t0 = self._time()
@@ -160,11 +181,22 @@ class SimClock(_Schedule):
                  delay_fn: Callable[[int, float], float] | None = None):
         super().__init__(period)
         self._now = 0.0
+        self._base = 0.0
         self._delay_fn = delay_fn
 
     def start(self) -> Tick:
+        self._base += self._now  # device time (:meth:`device_time`) never goes back
         self._now = 0.0
         return self._first()
+
+    def elapsed(self) -> float:
+        """Simulated time [s] since the clock was made (monotone across :meth:`start`)."""
+        return self._base + self._now
+
+    def device_time(self, *, silence: Callable[[], bool] | None = None,
+                    grace_s: float = 5.0) -> "LockstepTime":
+        """The backends' time in lock-step with this clock (:class:`LockstepTime`)."""
+        return LockstepTime(self, silence=silence, grace_s=grace_s)
 
     def now(self) -> float:
         return self._now
@@ -183,3 +215,106 @@ class SimClock(_Schedule):
         target, tick = self._next(self._now)
         self._now = max(self._now, target)
         return tick
+
+
+class DeviceClock(Protocol):
+    """The time a device backend keeps: every time-out, age and silence judgement of it.
+
+    ``now()`` [s] (any origin, monotone), ``sleep(seconds)``, and ``wait(poll, timeout)``:
+    wait at most ``timeout`` [s] for input, where ``poll(seconds)`` waits at most that long
+    on wall time and returns what is ready (None: nothing); ``wait`` returns it, or None.
+    """
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+    def wait(self, poll: Callable[[float], _R | None], timeout: float) -> _R | None: ...
+
+
+class WallTime:
+    """A device's time on the monotonic wall clock (a real chair; free-running emulators).
+
+    Parameters
+    ----------
+    time_fn, sleep_fn : the time source [s] and the sleep (defaults: the real ones)
+    """
+
+    def __init__(self, time_fn: Callable[[], float] = time.monotonic,
+                 sleep_fn: Callable[[float], None] = time.sleep):
+        self._time, self._sleep = time_fn, sleep_fn
+
+    def now(self) -> float:
+        return self._time()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            self._sleep(seconds)
+
+    def wait(self, poll: Callable[[float], _R | None], timeout: float) -> _R | None:
+        return poll(max(0.0, timeout))
+
+
+#: the wall clock every backend keeps by default
+WALL_TIME = WallTime()
+
+_POLL_SLICE_S = 0.002  # [s of wall time] between two looks at the emulator's "no answer"
+
+
+class LockstepTime:
+    """A device's time in lock-step with a :class:`SimClock` (made by
+    :meth:`SimClock.device_time`), for an emulator that answers each request at once.
+
+    ``now()`` is the simulated clock's time (monotone across its ``start``); ``sleep`` moves it
+    on (simulated work). ``wait(poll, timeout)`` returns what ``poll`` finds as soon as it is
+    there, however long that takes on the wall clock (a busy machine delays the emulator's
+    answer, it does not lose it), and costs no simulated time. Only when ``silence()`` says
+    the emulator will not answer (a silent device, a skipped frame), or after ``grace_s`` of
+    wall time with nothing (an emulator that is not lock-stepped, or hung), does it return None,
+    the whole ``timeout`` spent in simulated time, as a real device's silent wait would.
+
+    Parameters
+    ----------
+    clock : the simulated clock
+    silence : ``silence() -> bool``, True (once per unanswered request) when the emulator
+        answered a request with nothing; None: only the grace ends a wait with nothing
+    grace_s : [s of wall time] the longest wait for an answer that may still come
+    """
+
+    def __init__(self, clock: SimClock, *, silence: Callable[[], bool] | None = None,
+                 grace_s: float = 5.0):
+        grace_s = float(grace_s)
+        if not (math.isfinite(grace_s) and grace_s >= 0.0):
+            raise ValueError(f"grace_s must be a non-negative number of seconds, "
+                             f"got {grace_s!r}")
+        self.clock = clock
+        self._silence = silence
+        self.grace_s = grace_s
+        self.graces = 0  # waits that ended on the wall-clock grace (not on the emulator's word)
+
+    def now(self) -> float:
+        return self.clock.elapsed()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            self.clock.inject_delay(seconds)
+
+    def wait(self, poll: Callable[[float], _R | None], timeout: float) -> _R | None:
+        got = poll(0.0)
+        if got is not None or timeout <= 0:  # a zero time-out takes what is there
+            return got
+        end = time.monotonic() + self.grace_s
+        while True:
+            if self._silence is not None and self._silence():
+                got = poll(0.0)  # what was sent before the emulator said so
+                if got is not None:
+                    return got
+                break
+            if time.monotonic() >= end:
+                self.graces += 1
+                break
+            got = poll(_POLL_SLICE_S)
+            if got is not None:
+                return got
+        self.sleep(max(0.0, float(timeout)))
+        return None

@@ -41,8 +41,13 @@ quiet), ``leftover_errors`` (errors present at connection, e.g. a watchdog left 
 
 Lock-step (``lockstep=True``, a test mode): once both axes are in closed loop, the chair
 advances exactly one period ``ts`` per received pair of set-points and the estimates of the end
-of that period are sent at once; the watchdog is then not emulated (time only moves with
-set-points). Before that the estimates stream on the wall clock as usual.
+of that period are sent at once, the heartbeats every ``heartbeat_period`` of that time; the
+watchdog is then not emulated (time only moves with set-points). Before that the estimates
+and heartbeats stream on the wall clock as usual. A pair answered with nothing (a silent bus)
+ends the host's wait at once on its lock-step clock (:meth:`OdriveEmulator.device_time`).
+
+Every frame carries the emulator's time stamp (python-can's ``timestamp``, on the device's
+grid: a late thread does not stretch the stream period the host measures from them).
 
 Every frame received is kept in :attr:`OdriveEmulator.received` as ``(node, cmd, data)``; the
 chair's true pose after every step in :attr:`OdriveEmulator.truth` as ``(t, x, y, theta, v)``.
@@ -202,6 +207,9 @@ class OdriveEmulator:
         self.chair: Any = None
         self._t = 0.0  # chair time [s]
         self._was_closed = False
+        self._epoch = 0.0  # [s, time.time()] of the emulator's t = 0 (the frames' stamps)
+        self._stamp = 0.0  # [s] emulator time of the frames being sent
+        self._next_hb_lock = 0.0  # lock-step: emulator time of the next heartbeat
 
     # ------------------------------------------------------------------ control
 
@@ -216,7 +224,8 @@ class OdriveEmulator:
         self.chair.read(0.0, self.ts)
         self._t = 0.0
         self._update_estimates(0.0)
-        self._bus = can.Bus(interface="virtual", channel=self.channel)
+        self._epoch = time.time()
+        self._bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="odrive-emulator", daemon=True)
         self._thread.start()
@@ -230,6 +239,20 @@ class OdriveEmulator:
         bus, self._bus = self._bus, None
         if bus is not None:
             bus.shutdown()
+
+    def device_time(self, clock):
+        """The host backend's clock in lock-step with this emulator and the simulated ``clock``
+        (:meth:`chairpilot.runtime.clock.SimClock.device_time`): once lock-stepped, a wait
+        ends with nothing when the emulator has handled every frame the host sent (the
+        virtual bus delivers at once, so every answer is then already on the host's queue)."""
+        return clock.device_time(silence=self.idle)
+
+    def idle(self) -> bool:
+        """Lock-stepped, and every frame sent to the emulator handled (nothing more will come
+        until the host sends again)."""
+        bus = self._bus
+        return (bus is None or self._silent
+                or (self.lockstep and self._both_closed() and bus.queue.unfinished_tasks == 0))
 
     def __enter__(self) -> "OdriveEmulator":
         return self.start()
@@ -294,11 +317,14 @@ class OdriveEmulator:
             with self._lock:
                 if msg is not None:
                     self._receive(msg, time.monotonic())
+                    self._bus.queue.task_done()  # handled: its answers are on the bus
                 now = time.monotonic()
+                self._stamp = now - t0
                 if now >= next_hb:
                     next_hb = max(next_hb + self.heartbeat_period, now)
-                    for a in self.axes:
-                        self._send_heartbeat(a)
+                    if self._streaming_on_clock():  # lock-step: on the emulator's time
+                        for a in self.axes:
+                            self._send_heartbeat(a)
                 if now >= next_enc:
                     next_enc = max(next_enc + self.encoder_period, now)
                     self._tick(now - t0, now)
@@ -312,14 +338,16 @@ class OdriveEmulator:
     def _tick(self, elapsed: float, now: float) -> None:
         if not self._streaming_on_clock():
             return
+        grid = math.floor(elapsed / self.encoder_period + 1e-9) * self.encoder_period
         if not self.lockstep:
             self._watchdog(now)
-            t = max(self._t, math.floor(elapsed / self.encoder_period) * self.encoder_period)
+            t = max(self._t, grid)
             if t > self._t:
                 self.chair.read(t, t - self._t)
                 self._update_estimates(t - self._t)
                 self._t = t
                 self._record_truth()
+        self._stamp = grid  # the estimates of this tick of the device's grid
         self._send_estimates()
 
     def _watchdog(self, now: float) -> None:
@@ -363,6 +391,7 @@ class OdriveEmulator:
         self._apply()
         self._send_heartbeat(a)
         if self.lockstep and self._both_closed() and not self._was_closed:
+            self._next_hb_lock = self._t + self.heartbeat_period
             self._send_estimates()  # the host's first read of the lock-stepped run
         self._was_closed = self._both_closed()
 
@@ -429,6 +458,11 @@ class OdriveEmulator:
         self.chair.read(self._t, self.ts)
         self._update_estimates(self.ts)
         self._record_truth()
+        self._stamp = self._t
+        if self._t + 1e-9 >= self._next_hb_lock:
+            self._next_hb_lock = self._t + self.heartbeat_period
+            for a in self.axes:
+                self._send_heartbeat(a)
         self._send_estimates()
 
     def _update_estimates(self, dt: float) -> None:
@@ -469,7 +503,8 @@ class OdriveEmulator:
         import can
 
         try:
-            self._bus.send(can.Message(arbitration_id=node << 5 | cmd, data=data,
+            self._bus.send(can.Message(timestamp=self._epoch + self._stamp,
+                                       arbitration_id=node << 5 | cmd, data=data,
                                        is_extended_id=False))
         except Exception:
             pass

@@ -55,6 +55,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from chairpilot.hw_io.base import Backend, Command
+from chairpilot.simulation.emulators.lockstep import Unanswered
 from chairpilot.simulation.encoder_faults import EncoderFaults
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.hw_io.protocol import (PROTOCOL_VERSION, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED,
@@ -123,6 +124,8 @@ class ChairDevice:
         self._k = 0  # index of the next period (frame) on the device's grid
         self.lockstep = bool(lockstep)
         self.skipped_periods = 0  # periods a late tick advanced without sending their frame
+        # lock-step: set-points answered with no frame (the host's clock ends its wait at once)
+        self.unanswered = Unanswered()
         self.encoder_faults = EncoderFaults(faults, counter_bits=counter_bits)
 
     @classmethod
@@ -162,8 +165,12 @@ class ChairDevice:
             if isinstance(msg, SetPoint):
                 self._setpoint(msg, now)
                 if self.lockstep:
-                    out.append(self.advance())
+                    answer = self.advance()
+                    out.append(answer)
+                    if not answer:
+                        self.unanswered.add()
             elif isinstance(msg, Hello):
+                self.unanswered.clear()  # a new session
                 out.append(self._frame(self.info))
             elif isinstance(msg, WatchdogConfig):
                 if not self.watchdog_fixed and msg.timeout_ms > 0:
@@ -333,6 +340,11 @@ class Emulator:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         self._close()
+
+    def device_time(self, clock):
+        """The host backend's clock in lock-step with this emulator and the simulated ``clock``
+        (:meth:`chairpilot.runtime.clock.SimClock.device_time`, told of unanswered requests)."""
+        return clock.device_time(silence=self.device.unanswered.take)
 
     @property
     def running(self) -> bool:

@@ -50,6 +50,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 from chairpilot.hw_io.base import Backend, Command
+from chairpilot.simulation.emulators.lockstep import Unanswered
 from chairpilot.simulation.emulators.serial import Emulator
 from chairpilot.simulation.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
 from chairpilot.hw_io.errors import HardwareError
@@ -172,6 +173,7 @@ class WhillDevice:
         self._next_frame_t = 0.0
         self._buf = bytearray()
         self._now = 0.0
+        self.unanswered = Unanswered()  # lock-step: set-points answered with no data set
         self._lock_t = 0.0  # lock-step device time [s]
         self._lock_k = 0  # lock-step intervals
 
@@ -261,9 +263,13 @@ class WhillDevice:
                 ms = (args[1] << 8) | args[2]
                 self.interval_ms = max(10, ms)
                 self._next_frame_t = now
+                if self.lockstep:  # the stream starts with the data set of now
+                    self.unanswered.clear()
+                    return self._answer(self._lock_frame())
             return b""
         if cmd == _STOP:
             self.interval_ms = None
+            self.unanswered.clear()
             return b""
         if cmd == _JOYSTICK:
             if args[0] == 1:  # the chair's own joystick takes over (centred: stop)
@@ -275,8 +281,14 @@ class WhillDevice:
             side = int.from_bytes(args[3:5], "big", signed=True)
             self._set_native("velocity", front, side, now)
         if self.lockstep and self.interval_ms is not None:
-            return self.advance()
+            return self._answer(self.advance())
         return b""
+
+    def _answer(self, frame: bytes) -> bytes:
+        """Lock-step: an answer of nothing is told to the host's clock."""
+        if not frame:
+            self.unanswered.add()
+        return frame
 
     def advance(self) -> bytes:
         """Lock-step: hold the command for one stream interval, return the frame at its end
@@ -289,8 +301,14 @@ class WhillDevice:
         while self.faults and self.faults[0][1] <= self._lock_t:
             self.inject(self.faults.pop(0)[0])
         self._lock_k += 1
-        if self.silent or self._lock_k % self.slow_factor:
-            return b""  # silent, or a slow stream's skipped interval
+        if self._lock_k % self.slow_factor:
+            return b""  # a slow stream's skipped interval
+        return self._lock_frame()
+
+    def _lock_frame(self) -> bytes:
+        """Lock-step: the data set 1 of now (none when silent)."""
+        if self.silent:
+            return b""
         self.frames_sent += 1
         return _out(self._data_set_1(self._lock_t))
 

@@ -1,7 +1,9 @@
 """SAFETY S17/S18 on the device backends: the emulators inject the new encoder faults (frozen
 counts, a plausible counter jump, swapped counters) into valid frames, and the runtime stops
 the emulated chair within v0/a_dec + 0.5 s (lock-step, on a simulated clock: deterministic),
-the brakes only at <= 0.15 m/s, never reversing, naming the cause.
+the brakes only at <= 0.15 m/s, never reversing, naming the cause. The backends keep their
+time on the emulators' lock-step clocks (``device_time``): no wait of theirs ends on the wall
+clock, so a loaded machine changes nothing here.
 """
 
 from __future__ import annotations
@@ -82,7 +84,7 @@ def test_serial_emulator_faults_stop_in_budget(fault):
     emu.start()
     try:
         run = device_run(DESIGN, STRAIGHT, port=emu.path, controller="pid", clock=clock,
-                         read_timeout_s=T, **kw)
+                         device_clock=emu.device_time(clock), read_timeout_s=T, **kw)
     finally:
         emu.stop()
     for _ in range(100):  # the chair goes on after the host let go (lock-step: step it here)
@@ -109,10 +111,12 @@ def test_whill_emulator_faults_stop_in_budget(fault):
         return frame
     dev.advance = recording
     emu.start()
+    clock = SimClock(T)
     try:
-        chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01)
+        chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01,
+                           clock=emu.device_time(clock))
         run = device_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
-                         clock=SimClock(T))
+                         clock=clock)
     finally:
         emu.stop()
     for _ in range(150):
@@ -147,14 +151,15 @@ def test_odrive_emulator_faults_stop_in_budget(fault):
            "watchdog_timeout": 0.1}
     with OdriveEmulator(ch, ts=T, plant=m.plant, geometry=m.geometry, limits=m.limits,
                         firmware="0.6", lockstep=True, faults=[(fault, T_FAULT)]) as emu:
+        clock = SimClock(T)
         chair = OdriveChair(OdriveSettings.from_section(sec, source="chair.toml"), ts=T,
                             ticks_per_rev=g.ticks_per_rev, counter_bits=g.counter_bits,
-                            read_timeout_s=T)
+                            read_timeout_s=T, clock=emu.device_time(clock))
         cfg = make_loop_config(DESIGN, path, controller="pid", geometry=g)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", OdriveNotice)
             try:
-                res = run_loop(chair, cfg, clock=SimClock(T), keep_records=False)
+                res = run_loop(chair, cfg, clock=clock, keep_records=False)
             finally:
                 chair.close()
         q = np.array(emu.truth)  # t, x, y, theta, v

@@ -209,10 +209,27 @@ def test_fault_specs_are_checked():
 
 def test_lockstep_answers_each_set_point_with_one_interval():
     dev = _device(powered=True, lockstep=True)
-    assert dev.receive(START_20MS, now=0.0) == b""
+    first = _frames(dev.receive(START_20MS, now=0.0))  # the stream starts with the data set of now
+    assert len(first) == 1 and first[0][29] == 0 and dev.chair.t == 0.0
     frames = [_frames(dev.receive(joystick(60, 0), now=0.0)) for _ in range(50)]
     assert all(len(f) == 1 for f in frames)
     assert dev.chair.t == pytest.approx(1.0)
     stamps = [f[0][29] for f in frames]
     assert {(b - a) % 201 for a, b in zip(stamps, stamps[1:])} == {20}
     assert dev.chair.true_pose[0] > 0.2  # one second of u1 = 1 (g21 bends it slightly)
+
+
+def test_lockstep_tells_the_host_clock_of_each_unanswered_set_point():
+    """A silent (or slow) lock-step WHILL answers set-points with nothing and says so, once
+    per set-point: the host's lock-step clock then ends that wait at once."""
+    dev = _device(powered=True, lockstep=True, faults=[("slow", 0.0)])
+    dev.receive(START_20MS, now=0.0)
+    answers = [dev.receive(joystick(60, 0), now=0.0) for _ in range(6)]
+    assert [bool(a) for a in answers] == [False, False, True, False, False, True]
+    assert len(dev.unanswered) == 4
+    assert [dev.unanswered.take() for _ in range(5)] == [True] * 4 + [False]
+    dev.inject("silence")
+    assert dev.receive(joystick(60, 0), now=0.0) == b"" and dev.unanswered.take()
+    dev.receive(joystick(60, 0), now=0.0)
+    dev.receive(STOP, now=0.0)  # a stream stopped: what went unanswered before is forgotten
+    assert not dev.unanswered.take()
