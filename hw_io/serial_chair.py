@@ -341,17 +341,19 @@ class SerialChair(DeviceContext):
         return self._parser.feed(data) if data else []
 
     def _pump(self, deadline: float) -> bool:
-        """Read and handle frames; True once a new encoder frame arrived (or at the deadline)."""
-        new = False
+        """Read and handle frames until an encoder frame arrived or the deadline; True when a
+        new usable one did (a stale or tripped device's frame arrives but is not)."""
+        new = arrived = False
         while True:
             for frame in self._receive(deadline):
                 if isinstance(frame.message, Encoder):
+                    arrived = True
                     new = self._accept_encoder(frame) or new
                 elif isinstance(frame.message, (DeviceInfo, WatchdogStatus)):
                     pass  # late answers of the handshake
                 else:
                     self._counts["unexpected"] += 1
-            if new or self._serial is None or self.clock.now() >= deadline:
+            if arrived or self._serial is None or self.clock.now() >= deadline:
                 return new
 
     def _accept_encoder(self, frame) -> bool:

@@ -73,6 +73,7 @@ _SPEED_FRAMES = 3  # consecutive speed cross-check failures that make a fault
 _SPEED_TOL_MPS = 0.15  # [m/s] + 25 % of the speed: reported vs angle-derived rim speed
 _SPEED_TOL_REL = 0.25
 _MODES = ("joystick", "velocity")
+_CLOCK_TOL_S = 1e-6  # [s] a sum of periods on a simulated clock is exact to this
 
 
 # ---------------------------------------------------------------------- settings
@@ -358,7 +359,7 @@ class WhillChair(DeviceContext):
         new = self._pump(self.clock.now() + self.read_timeout_s) if self._serial else False
         if self.state is WhillState.ACTIVE and not new and self.fault_reason is None:
             silent = self.clock.now() - self._last_arrival
-            if silent > 3 * self.ts:
+            if silent > 3 * self.ts + _CLOCK_TOL_S:
                 self._fault(f"the chair went silent: no data set 1 for {1e3 * silent:.0f} ms "
                             f"(more than 3 periods of {1e3 * self.ts:g} ms)")
         ok = new and self.fault_reason is None and self.state in (WhillState.INACTIVE,
@@ -465,15 +466,17 @@ class WhillChair(DeviceContext):
         return None
 
     def _pump(self, deadline: float) -> bool:
-        """Read and decode frames until a new data set 1 arrived or ``deadline``."""
-        new = False
+        """Read and decode frames until a data set 1 arrived or ``deadline``; True when a
+        usable one did (a faulted chair's frames arrive but are not)."""
+        new = arrived = False
         while True:
             for payload in self._receive(deadline):
                 if payload[:1] == b"\x01":
+                    arrived = True
                     new = self._accept(payload) or new
                 else:
                     self._counts["unexpected"] += 1
-            if new or self._serial is None or self.clock.now() >= deadline:
+            if arrived or self._serial is None or self.clock.now() >= deadline:
                 return new
 
     def _accept(self, payload: bytes) -> bool:

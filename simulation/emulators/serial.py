@@ -411,15 +411,15 @@ class Emulator:
                     break
                 out += dev.receive(data, now=time.monotonic() - t0)
             now = time.monotonic()
-            if now >= next_tick:
-                if dev.lockstep:  # no timer: frames answer set-points; noise every period
-                    next_tick = now + ts
-                else:
-                    skipped = dev.skipped_periods
-                    out += dev.tick(now=now - t0)
-                    if dev.skipped_periods > skipped:  # late: periods went by without a frame
-                        self.overruns += 1
-                    next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
+            if dev.lockstep:  # no timer: frames answer set-points, noise follows the answer
+                next_tick = now + ts
+            elif now >= next_tick:
+                skipped = dev.skipped_periods
+                out += dev.tick(now=now - t0)
+                if dev.skipped_periods > skipped:  # late: periods went by without a frame
+                    self.overruns += 1
+                next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
+            if self._inject:  # noise goes out after the frames of now, between two frames
                 with self._lock:
                     for chunk in self._inject:
                         out += chunk

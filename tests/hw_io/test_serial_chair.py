@@ -1,6 +1,8 @@
 """SerialChair over a real pseudo-terminal, the emulator serving in a thread (H2, H4, H5).
 
-Each test runs a second or less of real time.
+Each test runs a second or less of real time. What is not about real time (motion, noise on
+the line) runs in lock-step: the emulator advances one period per set-point and the backend
+keeps its time on the emulator's lock-step clock, so a loaded machine changes nothing.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from chairpilot.simulation.emulators.serial import Emulator  # noqa: E402
 from chairpilot.hw_io.errors import HardwareError  # noqa: E402
 from chairpilot.hw_io.protocol import STATUS_WATCHDOG_TRIPPED, Hello, encode_frame  # noqa: E402
 from chairpilot.hw_io.serial_chair import SerialChair, SerialState  # noqa: E402
+from chairpilot.runtime.clock import SimClock  # noqa: E402
 
 TS = 0.02
 
@@ -37,6 +40,31 @@ def chair(emulator):
     c.configure()
     yield c
     c.close()
+
+
+@pytest.fixture
+def stepped(paper_model):
+    """(emulator, chair, clock): a lock-step emulator and a configured chair on its clock."""
+    emu = Emulator.from_model(paper_model, lockstep=True).start()
+    clock = SimClock(TS)
+    c = SerialChair(emu.path, ts=TS, clock=emu.device_time(clock))
+    try:
+        c.configure()
+        yield emu, c, clock
+    finally:
+        c.close()
+        emu.stop()
+    assert emu.error is None
+
+
+def step(chair, clock, command, n):
+    """Read and write ``n`` periods on the simulated clock; return the measurements."""
+    out = []
+    for _ in range(n):
+        out.append(chair.read(clock.now(), TS))
+        chair.write(clock.now(), TS, command)
+        clock.wait_next()
+    return out
 
 
 def run(chair, command, n, *, t0=0.0):
@@ -58,20 +86,25 @@ def test_configure_reads_device_info_and_watchdog(chair):
     assert 2 * TS * 1000 <= chair.watchdog_ms <= 5 * TS * 1000
 
 
-def test_motion_over_the_pty(chair, emulator):
+def test_motion_over_the_pty(stepped):
+    emulator, chair, clock = stepped
     chair.activate()
-    ms = run(chair, Command(1.0, 0.0, True), 40)
+    clock.start()
+    ms = step(chair, clock, Command(1.0, 0.0, True), 40)
     valid = [m for m in ms if m.valid]
-    assert len(valid) >= 30
+    assert len(valid) == 40  # lock-step: every period's frame, whatever the load
     assert valid[-1].ticks_right > valid[0].ticks_right
     assert emulator.device.chair.true_pose[0] > 0.05
     assert [m.seq for m in valid] == sorted({m.seq for m in valid})  # strictly increasing
 
 
-def test_noise_on_the_pty_every_later_frame_decodes(chair, emulator):
+def test_noise_on_the_pty_every_later_frame_decodes(stepped):
     """H2: bursts of garbage (flags and escapes included) in both directions; afterwards every
     frame still decodes: no sequence gap on the host, every set-point reaches the device."""
+    emulator, chair, clock = stepped
     chair.activate()
+    clock.start()
+    run = lambda chair, command, n: step(chair, clock, command, n)  # noqa: E731
     run(chair, Command(0.5, 0.0, True), 10)
     rng = random.Random(4)
     bursts = 8

@@ -15,6 +15,7 @@ from chairpilot.hw_io.errors import HardwareError
 from chairpilot.hw_io.whill import COMMAND_TIMEOUT_NOTE, WhillChair, WhillSettings, WhillState
 from chairpilot.simulation.emulators.whill import WhillEmulator
 from chairpilot.runtime.errors import ChairpilotError, ModelError
+from chairpilot.runtime.clock import WALL_TIME, SimClock
 from chairpilot.runtime.model import load_model, parse_model
 
 pytest.importorskip("serial")
@@ -154,8 +155,11 @@ def emulated():
     def make(settings=None, **kw):
         kw.setdefault("lockstep", True)
         emu = WhillEmulator.from_model(load_model(), **kw).start()
+        # lock-step: the chair keeps its time on the emulator's clock (nothing here depends
+        # on the machine's load); free-running: the wall clock
+        clock = emu.device_time(SimClock(TS)) if kw["lockstep"] else WALL_TIME
         chair = WhillChair(emu.path, ts=TS, settings=settings, read_timeout_s=TS,
-                           power_on_wait_s=0.01)
+                           power_on_wait_s=0.01, clock=clock)
         opened.append((emu, chair))
         return emu, chair
     yield make
@@ -180,10 +184,13 @@ def _eventually(predicate, timeout_s: float = 2.0) -> bool:
 
 
 def _cycle(chair, command: Command, n: int, t0: float = 0.0) -> list:
+    """n periods of read -> write, each one period long on the chair's clock."""
     out = []
     for k in range(n):
+        start = chair.clock.now()
         out.append(chair.read(t0 + k * TS, TS))
         chair.write(t0 + k * TS, TS, command)
+        chair.clock.sleep(start + TS - chair.clock.now())
     return out
 
 
@@ -299,9 +306,6 @@ def test_faults_while_driving_invalidate_frames_and_name_the_cause(emulated, kin
     ms = _cycle(chair, Command(1.0, 0.0, True), 60)  # ~1.2 s, before the fault
     assert all(m.valid for m in ms[2:]) and chair.fault_reason is None
     after = _cycle(chair, Command(1.0, 0.0, True), 30, t0=1.2)
-    if kind == "silence":
-        chair._last_arrival -= 1.0  # lock-step: wall time runs faster than the chair's
-        after += _cycle(chair, Command(1.0, 0.0, True), 2, t0=1.8)
     assert expect in (chair.fault_reason or ""), chair.fault_reason
     assert not after[-1].valid and not any(m.valid for m in after[-10:])
     assert chair.stats.device_trips == 1 and chair.trip_t is not None
