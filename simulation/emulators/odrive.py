@@ -42,8 +42,9 @@ quiet), ``leftover_errors`` (errors present at connection, e.g. a watchdog left 
 Lock-step (``lockstep=True``, a test mode): once both axes are in closed loop, the chair
 advances exactly one period ``ts`` per received pair of set-points and the estimates of the end
 of that period are sent at once, the heartbeats every ``heartbeat_period`` of that time; the
-watchdog is then not emulated (time only moves with set-points). Before that the estimates
-and heartbeats stream on the wall clock as usual. A pair answered with nothing (a silent bus)
+watchdog is then not emulated (time only moves with set-points). An axis that leaves closed
+loop (an error) does not stop that time; the host's IDLE of both axes does. Before and after,
+the estimates and heartbeats stream on the wall clock as usual. A pair answered with nothing (a silent bus)
 ends the host's wait at once on its lock-step clock (:meth:`OdriveEmulator.device_time`).
 
 Every frame carries the emulator's time stamp (python-can's ``timestamp``, on the device's
@@ -207,6 +208,9 @@ class OdriveEmulator:
         self.chair: Any = None
         self._t = 0.0  # chair time [s]
         self._was_closed = False
+        # lock-step: time moves with set-point pairs from both axes' first closed loop until
+        # the host sets both IDLE (an axis that drops out on its own does not stop the clock)
+        self._stepped = False
         self._epoch = 0.0  # [s, time.time()] of the emulator's t = 0 (the frames' stamps)
         self._stamp = 0.0  # [s] emulator time of the frames being sent
         self._next_hb_lock = 0.0  # lock-step: emulator time of the next heartbeat
@@ -252,7 +256,7 @@ class OdriveEmulator:
         until the host sends again)."""
         bus = self._bus
         return (bus is None or self._silent
-                or (self.lockstep and self._both_closed() and bus.queue.unfinished_tasks == 0))
+                or (self._stepped and bus.queue.unfinished_tasks == 0))
 
     def __enter__(self) -> "OdriveEmulator":
         return self.start()
@@ -330,7 +334,7 @@ class OdriveEmulator:
                     self._tick(now - t0, now)
 
     def _streaming_on_clock(self) -> bool:
-        return not (self.lockstep and self._both_closed())
+        return not self._stepped
 
     def _both_closed(self) -> bool:
         return all(a.state == CLOSED_LOOP for a in self.axes)
@@ -391,9 +395,12 @@ class OdriveEmulator:
         self._apply()
         self._send_heartbeat(a)
         if self.lockstep and self._both_closed() and not self._was_closed:
+            self._stepped = True
             self._next_hb_lock = self._t + self.heartbeat_period
             self._send_estimates()  # the host's first read of the lock-stepped run
         self._was_closed = self._both_closed()
+        if all(x.state == IDLE for x in self.axes):
+            self._stepped = False  # the host let go of both axes: the wall clock again
 
     def _on_mode(self, a: _EmuAxis, data: bytes, now: float) -> None:
         if len(data) >= 8:
@@ -409,7 +416,7 @@ class OdriveEmulator:
             return
         a.input_vel = vel
         a.fresh_pair = True
-        if self.lockstep and self._both_closed():
+        if self._stepped:
             if all(x.fresh_pair for x in self.axes):
                 self._step()
         else:

@@ -24,6 +24,7 @@ from chairpilot.hw_io.errors import HardwareError  # noqa: E402
 from chairpilot.hw_io.odrive import OdriveChair, OdriveNotice, OdriveSettings, OdriveState  # noqa: E402
 from chairpilot.simulation.emulators.odrive import OdriveEmulator  # noqa: E402
 from chairpilot.runtime.errors import ChairpilotError, ModelError  # noqa: E402
+from chairpilot.runtime.clock import SimClock  # noqa: E402
 
 TS = 0.02
 WD = {"0.5": 0x800, "0.6": 0x01000000}  # WATCHDOG_TIMER_EXPIRED (vendor tables)
@@ -67,14 +68,16 @@ def rig(paper_model):
     """make(fw, emulator kwargs, section overrides, chair kwargs) -> (emulator, chair, spy)."""
     started: list = []
 
-    def make(fw="0.6", emu=None, sec=None, spy=True, **chair_kw):
+    def make(fw="0.6", emu=None, sec=None, spy=True, lockstep=False, **chair_kw):
         ch = "odrive-" + uuid.uuid4().hex
         m = paper_model
         emu_kw = {"watchdog_timeout": 1.0, **(emu or {})}  # the declared 0.1 s is not verified:
         # a real 0.1 s device watchdog would trip whenever this loaded machine stalls the test
         e = OdriveEmulator(ch, ts=m.ts, plant=m.plant, geometry=m.geometry, limits=m.limits,
-                           firmware=fw, **emu_kw)
+                           firmware=fw, lockstep=lockstep, **emu_kw)
         e.start()
+        if lockstep:  # the chair on the emulator's lock-step clock: load-independent
+            chair_kw["clock"] = e.device_time(SimClock(m.ts))
         started.append(e)
         settings = OdriveSettings.from_section(_section(fw, channel=ch, **(sec or {})),
                                                source="chair.toml")
@@ -95,15 +98,28 @@ def rig(paper_model):
 
 
 def _drive(chair, u1, u2, seconds, t0=0.0):
-    """Read/write in real time for ``seconds``; the measurements."""
+    """Read/write for ``seconds``, one period each on the chair's clock (real time on the
+    wall clock); the measurements."""
     out = []
     t = t0
     for _ in range(int(round(seconds / TS))):
+        start = chair.clock.now()
         out.append(chair.read(t, TS))
         chair.write(t, TS, Command(u1, u2, True))
-        time.sleep(TS)
+        chair.clock.sleep(start + TS - chair.clock.now())
         t += TS
     return out
+
+
+def _eventually(predicate, timeout_s: float = 2.0) -> bool:
+    """True once ``predicate()`` is (the emulator handles what the chair sent last, without
+    an answer the chair waits for, in its own thread)."""
+    end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.005)
+    return True
 
 
 def _frames(emu, node, cmd):
@@ -174,7 +190,7 @@ def test_section_level_refusals(over, why):
 
 @pytest.mark.parametrize("fw", ["0.5", "0.6"])
 def test_drives_both_wheels_in_velocity_mode_and_stops_before_idle(rig, fw):
-    emu, chair, spy = rig(fw)
+    emu, chair, spy = rig(fw, lockstep=True)
     assert isinstance(chair, Backend)
     assert emu.axis_state("right") == (1, 0, 3)  # booted IDLE, in POSITION_CONTROL
     with pytest.warns(OdriveNotice, match="cannot be read back.*not verified"):
@@ -191,8 +207,8 @@ def test_drives_both_wheels_in_velocity_mode_and_stops_before_idle(rig, fw):
     assert emu.chair.true_velocity[0] > 0.1  # forward: the mirrored left motor turns backwards
     assert emu.axes[1].pos < 0 < emu.axes[0].pos
     chair.deactivate()
-    time.sleep(0.05)
-    assert emu.axis_state("right")[0] == 1 and emu.axis_state("left")[0] == 1
+    assert _eventually(lambda: emu.axis_state("right")[0] == 1
+                       and emu.axis_state("left")[0] == 1)
     for node in (0, 1):
         modes = _frames(emu, node, SET_CONTROLLER_MODE)
         states = _frames(emu, node, SET_AXIS_STATE)
@@ -211,7 +227,7 @@ def test_drives_both_wheels_in_velocity_mode_and_stops_before_idle(rig, fw):
 
 def test_gear_ratio_directions_and_counter_wrap(rig):
     emu, chair, _ = rig("0.6", emu={"gear_ratio": 4.0, "initial_turns": (63.99, -64.01)},
-                        sec={"gear_ratio": 4.0})
+                        sec={"gear_ratio": 4.0}, lockstep=True)
     chair.counter_bits = 16  # wheel 16 turns x 4096 ticks = 65536: right at the 16-bit wrap
     chair.configure()
     chair.activate()
@@ -540,13 +556,15 @@ def test_closed_loop_square_on_the_emulator_meets_the_simulation(side):
                         pose=pose, initial_turns=(3.3, -7.1)) as emu:
         s = OdriveSettings.from_section(_section("0.6", channel=ch, gear_ratio=2.0),
                                         source="chair.toml")
+        clock = SimClock(design.ts)
         chair = OdriveChair(s, ts=design.ts, ticks_per_rev=g.ticks_per_rev,
-                            counter_bits=g.counter_bits, read_timeout_s=design.ts)
+                            counter_bits=g.counter_bits, read_timeout_s=design.ts,
+                            clock=emu.device_time(clock))
         cfg = make_loop_config(design, traj, controller="pid", geometry=g, start_pose=pose)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", OdriveNotice)
             try:
-                res = run_loop(chair, cfg, clock=SimClock(design.ts), keep_records=False)
+                res = run_loop(chair, cfg, clock=clock, keep_records=False)
             finally:
                 chair.close()
         q = np.array(emu.truth)
@@ -594,7 +612,7 @@ def _speeds_at_idle(emu) -> list[float]:
 def test_idle_only_once_both_estimates_say_rest(rig, fw):
     """Stopping from about 1 m/s: zero set-points until both wheels are at rest, then IDLE
     (an idle wheel coasts). Before, IDLE went out after a fixed wait, the chair still rolling."""
-    emu, chair, _ = rig(fw, stop_timeout_s=8.0)
+    emu, chair, _ = rig(fw, stop_timeout_s=8.0, lockstep=True)
     chair.configure()
     chair.activate()
     _drive(chair, 1.0, 0.0, 1.5)
@@ -602,8 +620,7 @@ def test_idle_only_once_both_estimates_say_rest(rig, fw):
     assert v0 > 0.8
     seen = _speeds_at_idle(emu)
     chair.deactivate()
-    time.sleep(0.05)
-    assert seen, "no IDLE was sent"
+    assert _eventually(lambda: len(seen) >= 2), "no IDLE was sent"
     assert max(seen) < 0.01, f"IDLE sent at {max(seen):.3f} m/s (from {v0:.2f} m/s)"
     assert chair.stats.idle_while_moving == 0
     assert chair.idle_wheel_speed < 0.01
@@ -651,8 +668,10 @@ def _loop_on_emulator(section: dict, *, inject_at: float | None = None, code: in
                         firmware="0.6", lockstep=True, pose=pose) as emu:
         s = OdriveSettings.from_section(_section("0.6", channel=ch, **section),
                                         source="chair.toml")
+        clock = SimClock(design.ts)
         chair = OdriveChair(s, ts=design.ts, ticks_per_rev=g.ticks_per_rev,
-                            counter_bits=g.counter_bits, read_timeout_s=design.ts)
+                            counter_bits=g.counter_bits, read_timeout_s=design.ts,
+                            clock=emu.device_time(clock))
         cfg = make_loop_config(design, traj, controller="pid", geometry=g, start_pose=pose)
 
         def on_record(rec):
@@ -664,7 +683,7 @@ def _loop_on_emulator(section: dict, *, inject_at: float | None = None, code: in
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", OdriveNotice)
             try:
-                res = run_loop(chair, cfg, clock=SimClock(design.ts), on_record=on_record,
+                res = run_loop(chair, cfg, clock=clock, on_record=on_record,
                                duration=None if inject_at is None else inject_at + 3.0)
             finally:
                 chair.close()
