@@ -41,7 +41,8 @@ quiet), ``leftover_errors`` (errors present at connection, e.g. a watchdog left 
 
 Lock-step (``lockstep=True``, a test mode): once both axes are in closed loop, the chair
 advances exactly one period ``ts`` per received pair of set-points and the estimates of the end
-of that period are sent at once, the heartbeats every ``heartbeat_period`` of that time; the
+of that period are sent at once, the heartbeats every ``heartbeat_period`` of that time (and of
+the wall clock, for a host on the wall clock); the
 watchdog is then not emulated (time only moves with set-points). An axis that leaves closed
 loop (an error) does not stop that time; the host's IDLE of both axes does. Before and after,
 the estimates and heartbeats stream on the wall clock as usual. A pair answered with nothing (a silent bus)
@@ -326,9 +327,8 @@ class OdriveEmulator:
                 self._stamp = now - t0
                 if now >= next_hb:
                     next_hb = max(next_hb + self.heartbeat_period, now)
-                    if self._streaming_on_clock():  # lock-step: on the emulator's time
-                        for a in self.axes:
-                            self._send_heartbeat(a)
+                    for a in self.axes:  # (lock-step: also on the emulator's time)
+                        self._send_heartbeat(a)
                 if now >= next_enc:
                     next_enc = max(next_enc + self.encoder_period, now)
                     self._tick(now - t0, now)
