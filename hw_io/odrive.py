@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import enum
 import math
+import statistics
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -703,8 +704,8 @@ class OdriveChair(DeviceContext):
     def _check_stream_period(self) -> None:
         periods = []
         for a in self._axes:
-            st = a.stamps
-            p = (st[-1] - st[0]) / (len(st) - 1)
+            st = a.stamps  # the median interval: one late frame does not make a stream slow
+            p = statistics.median(y - x for x, y in zip(st, st[1:]))
             periods.append(p)
             if p > 1.2 * self.ts:
                 raise HardwareError(f"{self._where()}: the {self._ax(a)} sends encoder "

@@ -44,6 +44,7 @@ from __future__ import annotations
 import enum
 import math
 import select
+import statistics
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -449,11 +450,12 @@ class WhillChair(DeviceContext):
                                 f"{1e3 * self.ts:g} ms; refusing to start (SAFETY H7)")
 
     def _period(self, arrivals: list[float], stamps: list[int]) -> float:
-        """The stream period [s]: from the chair's time stamps when present, else arrivals."""
-        n = len(arrivals) - 1
+        """The stream period [s]: the median interval of the chair's time stamps when present,
+        else of the arrivals (one late frame -- the host or the link stalled -- does not make
+        a stream slow; a stream that is slow throughout is)."""
         if self.last_data is not None and self.last_data.timestamp_ms is not None:
-            return (stamps[-1] - stamps[0]) * 1e-3 / n
-        return (arrivals[-1] - arrivals[0]) / n
+            return 1e-3 * statistics.median(b - a for a, b in zip(stamps, stamps[1:]))
+        return statistics.median(b - a for a, b in zip(arrivals, arrivals[1:]))
 
     @staticmethod
     def _not_ready(d: DataSet1 | None) -> str | None:

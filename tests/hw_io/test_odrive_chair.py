@@ -724,3 +724,18 @@ def test_zero_set_points_from_the_period_an_axis_reports_an_error():
         assert first_zero <= 3  # within the period or two the heartbeat takes to arrive
         nonzero = [v for v in after[first_zero:] if v != 0.0]
         assert nonzero == [], f"{len(nonzero)} non-zero Set_Input_Vel after the axis error"
+
+
+def test_one_late_estimate_does_not_make_the_stream_slow(paper_model):
+    """The encoder stream's period at start-up is the median interval of its time stamps: one
+    late estimate (a stalled host or thread) does not refuse a 10 ms stream; a slow one is."""
+    s = OdriveSettings.from_section(_section("0.6", channel="unused"), source="chair.toml")
+    chair = OdriveChair(s, ts=0.02, ticks_per_rev=4096, counter_bits=32)
+    for a in chair._axes:
+        a.stamps = [0.0, 0.01, 0.02, 0.08, 0.09, 0.10]  # one 60 ms gap
+    chair._check_stream_period()
+    assert chair.stream_period_s == pytest.approx(0.01)
+    for a in chair._axes:
+        a.stamps = [0.03 * k for k in range(6)]
+    with pytest.raises(HardwareError, match="every 30 ms"):
+        chair._check_stream_period()

@@ -370,3 +370,14 @@ def test_the_chairs_own_joystick_comes_with_data_set_1(emulated):
     front, side, _ = chair.joystick()
     assert (front, side) == (80, -40)
     assert u is not None and not u.neutral and u.x > 0.6 and u.y > 0.3
+
+
+def test_one_late_frame_does_not_make_the_stream_slow():
+    """The start-up stream period is the median interval (measured on a loaded machine: one
+    frame 50 ms late made a 20 ms stream read as 28 ms, and start-up was refused)."""
+    chair = WhillChair("/dev/nonexistent", ts=TS)
+    assert chair.last_data is None  # no time stamps: the arrivals
+    late = [0.0, 0.02, 0.04, 0.09, 0.11, 0.13]
+    assert chair._period(late, [0] * 6) == pytest.approx(0.02)
+    slow = [0.0, 0.06, 0.12, 0.18, 0.24, 0.30]
+    assert chair._period(slow, [0] * 6) == pytest.approx(0.06)
