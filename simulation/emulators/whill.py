@@ -350,7 +350,10 @@ class WhillDevice:
         if self.interval_ms is None or self.silent or t + 1e-9 < self._next_frame_t:
             return b""
         period = self.interval_ms * self.slow_factor * 1e-3
-        self._next_frame_t = max(self._next_frame_t + period, t + 0.5 * period)
+        # the stream keeps its own grid, as the firmware does: a late tick sends the frame of
+        # now and skips the ones that went by (no catch-up burst, no drift of the period)
+        missed = math.floor((t - self._next_frame_t) / period + 1e-6)
+        self._next_frame_t += (missed + 1) * period
         self.frames_sent += 1
         return _out(self._data_set_1(t))
 

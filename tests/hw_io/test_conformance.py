@@ -8,9 +8,13 @@ Each backend is built the way its entry says:
   configured, so "no motion" means within 1 mm and "at rest" within 1 mm/s);
 * a device with a pty emulator (``serial``; ``whill``, the chair off until the backend powers
   it): the emulator ``from_model`` on a real pseudo-terminal, the backend opened by the
-  registry's opener (:func:`chairpilot.hw_io.backend_sections.open_backend`), in real time;
+  registry's opener (:func:`chairpilot.hw_io.backend_sections.open_backend`);
 * a device with a CAN emulator (``odrive``): the emulator on python-can's virtual bus, the
-  backend opened from a ``[backend.odrive]`` section naming that bus (real time).
+  backend opened from a ``[backend.odrive]`` section naming that bus.
+
+The devices run in lock-step (the emulator advances one period per set-point, the backend
+keeps its time on the emulator's clock: nothing depends on the machine's load), except for the
+tests in :data:`REALTIME`, which let time pass without the host and so run in real time.
 
 The ground truth ("probe") is the simulated chair itself, behind whichever transport.
 """
@@ -32,12 +36,17 @@ from chairpilot.runtime.odometry import odometry_init, odometry_step
 TS = 0.02
 
 
+#: tests that let time pass without the host (``settle``): their devices run in real time
+REALTIME = {"test_context_exit_deactivates_brakes_on", "test_deactivate_is_idempotent_and_stops"}
+
+
 @dataclass
 class Rig:
     backend: Backend
     probe: object  # the SimChair holding the true state
     realtime: bool
     lose: Callable[[], None] | None = None  # make the device disappear
+    clock: object = None  # a lock-step device's clock (one period per cycle on it)
     t: float = 0.0
     _next: float = field(default_factory=time.monotonic)
 
@@ -46,9 +55,12 @@ class Rig:
         out = []
         self._next = time.monotonic()
         for _ in range(n):
+            start = None if self.clock is None else self.clock.now()
             out.append(self.backend.read(self.t, TS))
             self.backend.write(self.t, TS, command)
             self.t += TS
+            if start is not None:
+                self.clock.sleep(start + TS - self.clock.now())
             if self.realtime:
                 self._next += TS
                 time.sleep(max(0.0, self._next - time.monotonic()))
@@ -63,7 +75,7 @@ class Rig:
             self.probe.read(self.t, TS)  # the simulated chair advances to the new time
 
 
-def _simulated(spec, model):
+def _simulated(spec, model, lockstep):
     """A simulated chair of the registry, in-process."""
     from chairpilot.hw_io.backends import resolve
 
@@ -73,15 +85,19 @@ def _simulated(spec, model):
     return Rig(chair, chair, realtime=False), None
 
 
-def _pty(spec, model):
+def _pty(spec, model, lockstep):
     """A device backend <-> its emulator on a pseudo-terminal."""
     pytest.importorskip("serial")
     from chairpilot.hw_io.backend_sections import open_backend
+    from chairpilot.runtime.clock import WALL_TIME, SimClock
     from chairpilot.simulation.emulators import emulator_class
 
-    emu = emulator_class(spec.name).from_model(model).start()
-    chair = open_backend(spec.name, model=model, ts=TS, geometry=model.geometry, port=emu.path)
-    return Rig(chair, emu.device.chair, realtime=True, lose=emu.stop), emu
+    emu = emulator_class(spec.name).from_model(model, lockstep=lockstep).start()
+    clock = emu.device_time(SimClock(TS)) if lockstep else WALL_TIME
+    chair = open_backend(spec.name, model=model, ts=TS, geometry=model.geometry, port=emu.path,
+                         clock=clock)
+    return Rig(chair, emu.device.chair, realtime=not lockstep, lose=emu.stop,
+               clock=clock if lockstep else None), emu
 
 
 class _OdriveRig:
@@ -96,7 +112,7 @@ class _OdriveRig:
             self.emu = None
 
 
-def _can(spec, model):
+def _can(spec, model, lockstep):
     """A device backend <-> its emulator on python-can's virtual bus (the ODrive's section)."""
     pytest.importorskip("can")
     import dataclasses
@@ -104,6 +120,7 @@ def _can(spec, model):
 
     from chairpilot.hw_io.backend_sections import open_backend
     from chairpilot.hw_io.errors import HardwareError
+    from chairpilot.runtime.clock import WALL_TIME, SimClock
     from chairpilot.simulation.emulators import emulator_class
 
     try:
@@ -113,15 +130,17 @@ def _can(spec, model):
     channel = "conformance-" + uuid.uuid4().hex
     # the emulator's own watchdog is set long: a loaded machine stalls tests for > 0.1 s
     emu = emulator(channel, ts=TS, plant=model.plant, geometry=model.geometry,
-                   limits=model.limits, watchdog_timeout=1.0)
+                   limits=model.limits, watchdog_timeout=1.0, lockstep=lockstep)
     emu.start()
+    clock = emu.device_time(SimClock(TS)) if lockstep else WALL_TIME
     section = {"interface": "virtual", "channel": channel, "right_node": 0, "left_node": 1,
                "right_direction": 1, "left_direction": -1, "firmware": "0.6",
                "vel_per_u": 1.0, "watchdog_timeout": 0.1}
     chair = open_backend(spec.name, model=dataclasses.replace(model, backends={
-        spec.name: section}), ts=TS, geometry=model.geometry)
+        spec.name: section}), ts=TS, geometry=model.geometry, clock=clock)
     holder = _OdriveRig(emu)
-    return Rig(chair, _LiveChair(emu), realtime=True, lose=holder.stop), holder
+    return Rig(chair, _LiveChair(emu), realtime=not lockstep, lose=holder.stop,
+               clock=clock if lockstep else None), holder
 
 
 class _LiveChair:
@@ -143,7 +162,7 @@ def rig(request, paper_model):
     spec = BACKENDS[request.param]
     build = RIGS.get(spec.transport)
     assert build is not None, f"no conformance rig for backend {spec.name} ({spec.transport})"
-    r, emu = build(spec, paper_model)
+    r, emu = build(spec, paper_model, request.node.originalname not in REALTIME)
     yield r
     close = getattr(r.backend, "close", None)
     if close is not None:
