@@ -286,6 +286,7 @@ class Emulator:
         self.path: str | None = None
         self.error: BaseException | None = None
         self.overruns = 0
+        self.longest_tick_gap_s = 0.0  # [s, wall] the longest time between two free-running ticks
         self.dropped_bytes = 0
         self._master: int | None = None
         self._slave: int | None = None
@@ -394,7 +395,7 @@ class Emulator:
         dev, ts, master = self.device, self.device.ts, self._master
         assert master is not None, "_serve runs only after start() opened the pty"
         t0 = time.monotonic()
-        next_tick = t0
+        next_tick = last_tick = t0
         out = bytearray()
         while not self._stop.is_set():
             # bytes that arrived while this process was not scheduled are handled BEFORE the
@@ -414,6 +415,9 @@ class Emulator:
             if dev.lockstep:  # no timer: frames answer set-points, noise follows the answer
                 next_tick = now + ts
             elif now >= next_tick:
+                if dev._k:
+                    self.longest_tick_gap_s = max(self.longest_tick_gap_s, now - last_tick)
+                last_tick = now
                 skipped = dev.skipped_periods
                 out += dev.tick(now=now - t0)
                 if dev.skipped_periods > skipped:  # late: periods went by without a frame

@@ -92,7 +92,7 @@ class FakeChair:
         self.settings, self.port, self.ts = settings, port, ts
 
 
-def open_fake(settings, *, port, ts, geometry, baudrate):
+def open_fake(settings, *, port, ts, geometry, baudrate, clock):
     return FakeChair(settings, port, ts)
 
 
