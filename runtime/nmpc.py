@@ -328,13 +328,17 @@ _STEP = 0.99  # fraction of the step to the boundary
 
 class _Constants(NamedTuple):
     a: np.ndarray  # (6N, 2N)
-    kkt_index: tuple[np.ndarray, ...]  # see _kkt_index
+    g: np.ndarray  # (12N, 2N) [A; -A]
+    gt: np.ndarray  # (2N, 12N) its transpose (contiguous)
+    kkt_index: np.ndarray  # see _kkt_scatter
+    kkt_map: np.ndarray  # see _kkt_scatter
     p_u: np.ndarray  # (2N, 2N)
     l1: np.ndarray  # (2N, 2)
     l2: np.ndarray  # (2N, 2)
     b_in: np.ndarray  # (7, 2)
     wdiag: np.ndarray  # (N, 5) residual scales per node (lat, lon, theta, v, w)
     jac: np.ndarray  # (N, 7, 7) the model's Jacobian without its pose terms
+    lift: np.ndarray  # (N, 7, 2N+1) B in the columns of command k (the condensing)
 
 
 _CACHE: dict[int, tuple[NmpcParams, _Constants]] = {}
@@ -358,9 +362,15 @@ def _constants(p: NmpcParams) -> _Constants:
     base[5:7, 5:7] = p.lag_w.a
     base[2, 5] = p.ts
     jac = np.broadcast_to(base, (p.horizon, NX, NX)).copy()
-    c = _Constants(a=a, kkt_index=_kkt_index(p.horizon), p_u=p_u, l1=l1, l2=l2, b_in=b_in,
-                   wdiag=w, jac=jac)
-    for arr in (a, p_u, l1, l2, b_in, w, jac, *c.kkt_index):
+    lift = np.zeros((p.horizon, NX, p.horizon * NU + 1))
+    for k in range(p.horizon):
+        lift[k, :, k * NU:(k + 1) * NU] = b_in
+    g = np.vstack([a, -a])
+    index, scatter = _kkt_scatter(a)
+    c = _Constants(a=a, g=g, gt=np.ascontiguousarray(g.T), kkt_index=index, kkt_map=scatter,
+                   p_u=p_u, l1=l1, l2=l2, b_in=b_in,
+                   wdiag=w, jac=jac, lift=lift)
+    for arr in (a, c.g, c.gt, index, scatter, p_u, l1, l2, b_in, w, jac, lift):
         arr.setflags(write=False)
     _CACHE[id(p)] = (p, c)
     return c
@@ -386,17 +396,19 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     jac[:, 0, 3] = ts * cs
     jac[:, 1, 2] = ts * v * cs
     jac[:, 1, 3] = ts * sn
-    # condensing: dS_(k+1) = A_k dS_k + B dU_k + defect_k, dS_0 = s0 - sb_0
-    big_g = np.zeros((n, NX, n * NU))
-    small_g = np.zeros((n, NX))
-    gk = s0 - sb[0]
-    gm = np.zeros((NX, n * NU))
+    # condensing: dS_(k+1) = A_k dS_k + B dU_k + defect_k, dS_0 = s0 - sb_0; the columns of
+    # [G_k | g_k] (the commands' and the constant's) propagate together
+    m = n * NU
+    aug = np.empty((n + 1, NX, m + 1))
+    aug[0, :, :m] = 0.0
+    aug[0, :, m] = s0 - sb[0]
+    lift = c.lift.copy()
+    lift[:, :, m] = defect
     for k in range(n):
-        gm = jac[k] @ gm
-        gm[:, k * NU:(k + 1) * NU] += c.b_in
-        gk = jac[k] @ gk + defect[k]
-        big_g[k] = gm
-        small_g[k] = gk
+        np.matmul(jac[k], aug[k], out=aug[k + 1])
+        aug[k + 1] += lift[k]
+    big_g = aug[1:, :, :m]
+    small_g = aug[1:, :, m]
     # residual Jacobians per node k = 1..N: rows (lat, lon, theta, v, w) of (S - R)
     rth = ref[1:, 2]
     cr, sr = np.cos(rth), np.sin(rth)
@@ -423,13 +435,6 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     return h, q, big_g, small_g
 
 
-def _max_step(v: np.ndarray, dv: np.ndarray) -> float:
-    """The largest step in [0, 1] that keeps ``v + step dv >= 0``."""
-    neg = dv < 0.0
-    ratio = np.where(neg, -v / np.where(neg, dv, -1.0), 1.0)
-    return float(min(1.0, ratio.min()))
-
-
 def _a_mul(h: float, x: np.ndarray) -> np.ndarray:
     """A x of :func:`constraint_matrix` for x (N, 2): (N, 6), without the dense matrix."""
     v, w = x[:, 0], x[:, 1]
@@ -441,90 +446,57 @@ def _a_mul(h: float, x: np.ndarray) -> np.ndarray:
     return out
 
 
-def _at_mul(h: float, y: np.ndarray) -> np.ndarray:
-    """A' y for y (N, 6): (N, 2)."""
-    out = np.empty((y.shape[0], NU))
-    out[:, 0] = y[:, 0] + y[:, 2] + y[:, 3] + y[:, 4]
-    out[:, 1] = y[:, 1] + h * (y[:, 2] - y[:, 3]) + y[:, 5]
-    out[:-1] -= y[1:, 4:6]
-    return out
-
-
-def _kkt_index(n: int) -> tuple[np.ndarray, ...]:
-    """Flat indices into a (2N, 2N) matrix: diagonals v, w; the (v, w) pair; the couplings of
-    command k with k-1 (v and w)."""
-    k = np.arange(n)
-    m = NU * n
-    vv, ww = (2 * k) * m + 2 * k, (2 * k + 1) * m + 2 * k + 1
-    vw, wv = (2 * k) * m + 2 * k + 1, (2 * k + 1) * m + 2 * k
-    j = np.arange(1, n)
-    v_lo, v_up = (2 * j) * m + 2 * j - 2, (2 * j - 2) * m + 2 * j
-    w_lo, w_up = (2 * j + 1) * m + 2 * j - 1, (2 * j - 1) * m + 2 * j + 1
-    return vv, ww, vw, wv, v_lo, v_up, w_lo, w_up
-
-
-def _ata_add(kkt: np.ndarray, h: float, d: np.ndarray, index: tuple[np.ndarray, ...]) -> None:
-    """kkt += A' diag(d) A for d (N, 6), in place, by its band structure."""
-    vv, ww, vw, wv, v_lo, v_up, w_lo, w_up = index
-    dv = d[:, 0] + d[:, 2] + d[:, 3] + d[:, 4]
-    dv[:-1] += d[1:, 4]
-    dw = d[:, 1] + h * h * (d[:, 2] + d[:, 3]) + d[:, 5]
-    dw[:-1] += d[1:, 5]
-    c = h * (d[:, 2] - d[:, 3])
-    flat = kkt.reshape(-1)
-    flat[vv] += dv
-    flat[ww] += dw
-    flat[vw] += c
-    flat[wv] += c
-    flat[v_lo] -= d[1:, 4]
-    flat[v_up] -= d[1:, 4]
-    flat[w_lo] -= d[1:, 5]
-    flat[w_up] -= d[1:, 5]
+def _kkt_scatter(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index, map): A' diag(d) A = the (2N, 2N) zero matrix with ``map @ d`` at the flat
+    ``index`` (the few entries A's band structure lets be non-zero)."""
+    outer = np.einsum("ri,rj->rij", a, a).reshape(a.shape[0], -1)  # row r: A_r' A_r
+    index = np.flatnonzero(np.any(outer != 0.0, axis=0))
+    return index, np.ascontiguousarray(outer[:, index].T)
 
 
 def _ipm(p: NmpcParams, c: _Constants, h: np.ndarray, q: np.ndarray, x: np.ndarray,
-         lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+         b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``qp_iterations`` Mehrotra predictor-corrector iterations of a primal-dual interior
-    point method on min 1/2 x'Hx + q'x s.t. lo <= A x <= hi, written as G x <= b with
-    G = [A; -A] (both sides of every row: slacks and multipliers (2, N, 6)); infeasible start
-    at ``x``. Every product with A uses its band structure. Returns (x (2N,), slacks)."""
-    n, hh = p.horizon, p.limits.half_track
-    b = np.stack([hi.reshape(n, NC), -lo.reshape(n, NC)])
+    point method on min 1/2 x'Hx + q'x s.t. G x <= b with G = [A; -A] (both sides of every
+    row of :func:`constraint_matrix`: slacks and multipliers (12N,)); infeasible start at
+    ``x``. One (2N, 2N) system per iteration, built from H and the few entries of
+    A' diag(d) A (:func:`_kkt_scatter`), solved twice (predictor, corrector). Returns
+    (x (2N,), slacks)."""
+    g, gt, index, scatter = c.g, c.gt, c.kkt_index, c.kkt_map
+    half = b.size // 2
     m = float(b.size)
-    xs = x.reshape(n, NU)
-    ax = _a_mul(hh, xs)
-    sl = np.maximum(b - np.stack([ax, -ax]), _SLACK0)
+    solve, minimum, maximum = np.linalg.solve, np.minimum.reduce, np.maximum.reduce
+    sl = np.maximum(b - g @ x, _SLACK0)
     lam = np.ones_like(b)
+    # residuals of the KKT conditions; a Newton step of length a scales both by (1 - a)
+    rp = g @ x + sl - b  # primal: G x + sl - b
+    rd = h @ x + q + gt @ lam  # dual: H x + q + G' lam
     for _ in range(p.solver.qp_iterations):
-        ax = _a_mul(hh, xs)
-        xf = xs.reshape(-1)
-        rd = h @ xf + q + _at_mul(hh, lam[0] - lam[1]).reshape(-1)
-        rp = np.stack([ax, -ax]) + sl - b
-        mu = float(np.vdot(sl, lam)) / m
         d = lam / sl
         kkt = h.copy()
-        _ata_add(kkt, hh, d[0] + d[1], c.kkt_index)
-        # predictor (affine scaling), then the corrector with the same matrix
-        rc = sl * lam
-        t = (-rc + lam * rp) / sl
-        dx = np.linalg.solve(kkt, -rd - _at_mul(hh, t[0] - t[1]).reshape(-1)).reshape(n, NU)
-        gdx = _a_mul(hh, dx)
-        ds = -rp - np.stack([gdx, -gdx])
-        dl = (-rc - lam * ds) / sl
-        a_aff = min(_max_step(sl, ds), _max_step(lam, dl))
-        mu_aff = float(np.vdot(sl + a_aff * ds, lam + a_aff * dl)) / m
+        kkt.reshape(-1)[index] += scatter @ (d[:half] + d[half:])
+        mu = float(np.dot(sl, lam)) / m
+        # predictor (affine scaling): dx = -dxn, ds, dl = -ndl
+        t = d * rp - lam
+        dxn = solve(kkt, gt @ t + rd)
+        ds = g @ dxn - rp
+        ndl = d * ds + lam
+        a_aff = 1.0 / max(1.0, -float(minimum(ds / sl)), float(maximum(ndl / lam)))
+        mu_aff = float(np.dot(sl + a_aff * ds, lam - a_aff * ndl)) / m
         centre = (mu_aff / mu) ** 3
-        rc = rc + ds * dl - centre * mu
-        t = (-rc + lam * rp) / sl
-        dx = np.linalg.solve(kkt, -rd - _at_mul(hh, t[0] - t[1]).reshape(-1)).reshape(n, NU)
-        gdx = _a_mul(hh, dx)
-        ds = -rp - np.stack([gdx, -gdx])
-        dl = (-rc - lam * ds) / sl
-        step = _STEP * min(_max_step(sl, ds), _max_step(lam, dl))
-        xs = xs + step * dx
+        # corrector: complementarity target sl lam + ds dl - centre mu
+        e = (ds * ndl + centre * mu) / sl
+        t += e
+        dxn = solve(kkt, gt @ t + rd)
+        ds = g @ dxn - rp
+        ndl = d * ds + (lam - e)
+        step = _STEP / max(1.0, -float(minimum(ds / sl)), float(maximum(ndl / lam)))
+        x = x - step * dxn
         sl = sl + step * ds
-        lam = lam + step * dl
-    return xs.reshape(-1), sl
+        lam = lam - step * ndl
+        rp *= 1.0 - step
+        rd *= 1.0 - step
+    return x, sl
 
 
 def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -> NmpcResult:
@@ -549,7 +521,7 @@ def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -
     h, q, big_g, small_g = _qp(p, c, s0, ref, plan)
     lo, hi = constraint_bounds(p, u_prev)
     start = feasible_start(p, u_prev, plan.u)
-    x, _slack = _ipm(p, c, h, q, start.reshape(-1), lo, hi)
+    x, _slack = _ipm(p, c, h, q, start.reshape(-1), np.concatenate([hi, -lo]))
     du = x - plan.u.reshape(-1)
     s = np.empty((n + 1, NX))
     s[0] = s0
