@@ -2,14 +2,17 @@
 
 ``chairpilot codegen --tracker nmpc`` writes, for the design's ``tracker.nmpc``:
 
-* ``chairpilot_nmpc.c`` / ``.h``: CasADi's C99 code of one real-time iteration -- the same
-  steps as :func:`chairpilot.runtime.nmpc.nmpc_solve`: the Gauss-Newton linearisation about the shifted
-  plan (multiple shooting), the condensing, and exactly ``qp_iterations`` interior-point
-  iterations (one CasADi function, called ``qp_iterations`` times: the loop is unrolled, the
-  work per period fixed); linear systems by CasADi's own LDL' factorisation (no heap, no
-  BLAS);
-* ``nmpc_api.c``: ``int chairpilot_nmpc_solve(const double *in, double *out)`` over static work
-  arrays (the layout in :mod:`chairpilot.runtime.nmpc_engine`);
+* ``chairpilot_nmpc.c`` / ``.h``: CasADi's C99 code of the linearisation (:func:`symbolic_qp`):
+  the Gauss-Newton step about the shifted plan (multiple shooting) condensed to the dense QP
+  in the 2N commands, the interior point's feasible start and the states' affine map -- the
+  same steps as :func:`chairpilot.runtime.nmpc.nmpc_solve`;
+* ``nmpc_api.c``: ``int chairpilot_nmpc_solve(const double *in, double *out)`` (the layout in
+  :mod:`chairpilot.runtime.nmpc_engine`), written here from the parameters: that QP, then
+  exactly ``qp_iterations`` iterations of the same interior-point method as
+  :func:`chairpilot.runtime.nmpc._ipm` (one Cholesky factorisation of the (2N, 2N) KKT
+  matrix per iteration for both of its solves; the products with the constraint matrix by
+  its band structure), the plan's states and the constraint check; static work arrays only
+  (no heap, no BLAS), the constants folded in;
 * ``chairpilot_nmpc.json``: the manifest (the parameters' fingerprint, the sizes, the sha256 of
   every source);
 * ``nmpc_vectors.npz``: recorded inputs of the numpy scheme along a closed-loop run and its
@@ -26,12 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from chairpilot.runtime.atomicfile import write_bytes_atomic, write_text_atomic
-from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, constraint_matrix,
-                          nmpc_solve)
+from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, nmpc_solve)
 from chairpilot.runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
                                  in_size, out_size)
 
-__all__ = ["symbolic_solve", "generate_nmpc", "nmpc_engine_for", "record_vectors"]
+__all__ = ["symbolic_qp", "generate_nmpc", "nmpc_engine_for", "record_vectors"]
 
 
 def _model(ca, p: NmpcParams, s, u):
@@ -40,11 +42,6 @@ def _model(ca, p: NmpcParams, s, u):
     lw = ca.mtimes(ca.DM(p.lag_w.a), s[5:7]) + ca.DM(p.lag_w.b) * u[1]
     return ca.vertcat(s[0] + ts * s[3] * ca.cos(s[2]), s[1] + ts * s[3] * ca.sin(s[2]),
                       s[2] + ts * s[5], lv, lw)
-
-
-def _max_step(ca, v, dv):
-    neg = dv < 0
-    return ca.fmin(1.0, ca.mmin(ca.if_else(neg, -v / ca.if_else(neg, dv, -1.0), 1.0)))
 
 
 def _feasible_start(ca, p: NmpcParams, u_prev, uk):
@@ -68,46 +65,14 @@ def _feasible_start(ca, p: NmpcParams, u_prev, uk):
     return ca.vertcat(*out)
 
 
-def _ipm_iteration(ca, p: NmpcParams):
-    """One interior-point iteration as a CasADi Function (x, sl, lam, H, q, b) -> (x, sl, lam)."""
-    n = p.horizon * NU
-    m = 2 * p.horizon * NC
-    a = ca.sparsify(ca.DM(constraint_matrix(p)))
-    g = ca.vertcat(a, -a)
-    x = ca.MX.sym("x", n)
-    sl = ca.MX.sym("sl", m)
-    lam = ca.MX.sym("lam", m)
-    h = ca.MX.sym("h", n, n)
-    q = ca.MX.sym("q", n)
-    b = ca.MX.sym("b", m)
-    rd = ca.mtimes(h, x) + q + ca.mtimes(g.T, lam)
-    rp = ca.mtimes(g, x) + sl - b
-    mu = ca.dot(sl, lam) / m
-    d = lam / sl
-    kkt = h + ca.mtimes(g.T, ca.mtimes(ca.diag(d), g))
-    rc = sl * lam
-    t = (-rc + lam * rp) / sl
-    dx = ca.solve(kkt, -rd - ca.mtimes(g.T, t), "ldl")
-    ds = -rp - ca.mtimes(g, dx)
-    dl = (-rc - lam * ds) / sl
-    a_aff = ca.fmin(_max_step(ca, sl, ds), _max_step(ca, lam, dl))
-    mu_aff = ca.dot(sl + a_aff * ds, lam + a_aff * dl) / m
-    centre = (mu_aff / mu) ** 3
-    rc = rc + ds * dl - centre * mu
-    t = (-rc + lam * rp) / sl
-    dx = ca.solve(kkt, -rd - ca.mtimes(g.T, t), "ldl")
-    ds = -rp - ca.mtimes(g, dx)
-    dl = (-rc - lam * ds) / sl
-    step = _STEP * ca.fmin(_max_step(ca, sl, ds), _max_step(ca, lam, dl))
-    return ca.Function("chairpilot_nmpc_ipm", [x, sl, lam, h, q, b],
-                       [x + step * dx, sl + step * ds, lam + step * dl])
-
-
-def symbolic_solve(p: NmpcParams):
-    """The CasADi Function ``chairpilot_nmpc``: flat input -> flat output (see
-    :mod:`chairpilot.runtime.nmpc_engine` for the layout), the same iteration as
-    :func:`chairpilot.runtime.nmpc.nmpc_solve` (after its move of the previous command into the limits,
-    which the caller does)."""
+def symbolic_qp(p: NmpcParams):
+    """The CasADi Function ``chairpilot_nmpc_qp``: the flat input (the layout of
+    :mod:`chairpilot.runtime.nmpc_engine`) -> the condensed QP of the Gauss-Newton step, as
+    :func:`chairpilot.runtime.nmpc._qp` builds it (after its move of the previous command into
+    the limits, which the caller does), all dense: H (2N, 2N), q (2N,), b (12N,) of
+    G x <= b with G = [A; -A], the interior point's start x0 (2N,) (the feasible start), and
+    the states' affine map S_k = base_k + sens_k (x - plan.u): base (7N,), sens (7N, 2N)
+    (column-major, like every CasADi output)."""
     import casadi as ca
 
     n, ts, lim = p.horizon, p.ts, p.limits
@@ -128,13 +93,12 @@ def symbolic_solve(p: NmpcParams):
     u_prev2 = take(NU)
     node = [sb[k * NX:(k + 1) * NX] for k in range(n + 1)]
     uk = [ub[k * NU:(k + 1) * NU] for k in range(n)]
-    b_in = ca.DM(c.b_in)
     w = c.wdiag
     gm = ca.MX(NX, n * NU)
     gk = s0 - node[0]
     h_s = ca.MX(n * NU, n * NU)
     q_s = ca.MX(n * NU, 1)
-    sens = []
+    base, sens = [], []
     for k in range(n):
         th, v = node[k][2], node[k][3]
         jac = ca.MX(ca.DM.eye(NX))
@@ -149,7 +113,8 @@ def symbolic_solve(p: NmpcParams):
         sel[:, k * NU:(k + 1) * NU] = np.eye(NU)
         gm = ca.mtimes(jac, gm) + ca.sparsify(ca.DM(c.b_in @ sel))
         gk = ca.mtimes(jac, gk) + _model(ca, p, node[k], uk[k]) - node[k + 1]
-        sens.append((gm, gk))
+        base.append(node[k + 1] + gk)
+        sens.append(gm)
         r = ref[(k + 1) * 5:(k + 2) * 5]
         cr, sr = ca.cos(r[2]), ca.sin(r[2])
         zero = ca.MX(1, 1)
@@ -164,43 +129,236 @@ def symbolic_solve(p: NmpcParams):
         jg = ca.mtimes(jr, gm)
         h_s = h_s + ca.mtimes(jg.T, jg)
         q_s = q_s + ca.mtimes(jg.T, ca.mtimes(jr, e))
-    del b_in
     h = h_s + ca.sparsify(ca.DM(c.p_u))
-    q = q_s - ca.mtimes(h_s, ub) - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev) - ca.mtimes(ca.sparsify(ca.DM(c.l2)),
-                                                                              u_prev2)
+    q = (q_s - ca.mtimes(h_s, ub) - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
+         - ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2))
     hi_row = [lim.v_max, lim.w_max, lim.wheel_speed_max, lim.wheel_speed_max,
               lim.a_max * ts, lim.alpha_max * ts]
     shift = ca.vertcat(ca.MX(4, 1), u_prev, ca.MX(NC * (n - 1), 1))
     hi = ca.DM(np.tile(hi_row, n)) + shift
     lo = -ca.DM(np.tile(hi_row, n)) + shift
-    bb = ca.vertcat(hi, -lo)
-    a = ca.sparsify(ca.DM(constraint_matrix(p)))
-    g = ca.vertcat(a, -a)
-    x = _feasible_start(ca, p, u_prev, uk)
-    sl = ca.fmax(bb - ca.mtimes(g, x), _SLACK0)
-    lam = ca.DM.ones(2 * n * NC)
-    it = _ipm_iteration(ca, p)
-    for _ in range(p.solver.qp_iterations):
-        x, sl, lam = it(x, sl, lam, h, q, bb)
-    du = x - ub
-    states = [s0] + [node[k + 1] + sens[k][1] + ca.mtimes(sens[k][0], du) for k in range(n)]
-    ax = ca.mtimes(a, x)
-    over = ca.fmax(ax - hi, lo - ax)
-    out = ca.vertcat(x, *states, ca.mmax(over[:NC]), ca.mmax(over))
-    return ca.Function("chairpilot_nmpc", [z], [out])
+    x0 = _feasible_start(ca, p, u_prev, uk)
+    outs = [h, q, ca.vertcat(hi, -lo), x0, ca.vertcat(*base), ca.vertcat(*sens)]
+    return ca.Function("chairpilot_nmpc_qp", [z], [ca.densify(o) for o in outs])
 
 
-def _api_source(f) -> str:
-    return "\n".join([
-        "/* chairpilot: the NMPC iteration over static work arrays (generated). */",
-        '#include "chairpilot_nmpc.h"', "",
-        f"static const casadi_real *arg_[{max(1, f.sz_arg())}];",
-        f"static casadi_real *res_[{max(1, f.sz_res())}];",
-        f"static casadi_int iw_[{max(1, f.sz_iw())}];",
-        f"static casadi_real w_[{max(1, f.sz_w())}];", "",
-        "int chairpilot_nmpc_solve(const double *in, double *out) {",
-        "    arg_[0] = in;", "    res_[0] = out;",
-        "    return chairpilot_nmpc(arg_, res_, iw_, w_, 0);", "}", ""])
+def _ipm_source(p: NmpcParams, f) -> str:
+    """The C of the rest of one iteration, over static work arrays: the QP
+    (``chairpilot_nmpc_qp``), exactly ``qp_iterations`` interior-point iterations (the same
+    as :func:`chairpilot.runtime.nmpc._ipm`: one Cholesky factorisation of the (2N, 2N)
+    KKT matrix per iteration for both of its solves, the products with A by its band
+    structure), the plan's states and the constraint check (as
+    :func:`chairpilot.runtime.nmpc.nmpc_solve`)."""
+    n = p.horizon
+    nin = in_size(p)
+    return f"""/* chairpilot: the NMPC real-time iteration over static work arrays (generated). */
+#include <math.h>
+#include "chairpilot_nmpc.h"
+
+#define NH {n}            /* horizon */
+#define NV {NU * n}       /* commands */
+#define NA {NC * n}       /* rows of A */
+#define NB {2 * NC * n}   /* rows of G = [A; -A] */
+#define NS {NX * n}       /* planned states after the first */
+#define NITER {p.solver.qp_iterations}
+#define OFF_S0 0
+#define OFF_SB {NX + (n + 1) * 5}
+#define OFF_UB {NX + (n + 1) * 5 + (n + 1) * NX}
+#define N_IN {nin}
+
+static const double HT = {p.limits.half_track!r};  /* b/2 */
+static const double SLACK0 = {_SLACK0!r};
+static const double STEP = {_STEP!r};
+
+static const casadi_real *arg_[{max(1, f.sz_arg())}];
+static casadi_real *res_[{max(1, f.sz_res())}];
+static casadi_int iw_[{max(1, f.sz_iw())}];
+static casadi_real w_[{max(1, f.sz_w())}];
+
+static double H[NV * NV], Q[NV], B[NB], X[NV], BASE[NS], SENS[NS * NV];
+static double L[NV * NV], SL[NB], LAM[NB], RP[NB], RD[NV], D[NB], T[NB], E[NB], DS[NB],
+    NDL[NB], R[NV], DXN[NV], AX[NA];
+
+/* y (NB) = G x = [A x; -A x] */
+static void g_mul(const double *x, double *y) {{
+    int k, i;
+    for (k = 0; k < NH; ++k) {{
+        double v = x[2 * k], w = x[2 * k + 1];
+        double pv = k ? x[2 * k - 2] : 0.0, pw = k ? x[2 * k - 1] : 0.0;
+        double *a = y + 6 * k;
+        a[0] = v; a[1] = w; a[2] = v + HT * w; a[3] = v - HT * w;
+        a[4] = v - pv; a[5] = w - pw;
+    }}
+    for (i = 0; i < NA; ++i) y[NA + i] = -y[i];
+}}
+
+/* x (NV) = G' y = A' (y_hi - y_lo) */
+static void gt_mul(const double *y, double *x) {{
+    int k;
+    for (k = 0; k < NH; ++k) {{
+        const double *a = y + 6 * k, *b = y + NA + 6 * k;
+        double z0 = a[0] - b[0], z1 = a[1] - b[1], z2 = a[2] - b[2], z3 = a[3] - b[3];
+        double z4 = a[4] - b[4], z5 = a[5] - b[5];
+        x[2 * k] = z0 + z2 + z3 + z4;
+        x[2 * k + 1] = z1 + HT * (z2 - z3) + z5;
+        if (k + 1 < NH) {{
+            x[2 * k] -= a[10] - b[10];
+            x[2 * k + 1] -= a[11] - b[11];
+        }}
+    }}
+}}
+
+/* L (lower, row-major) = chol(H + A' diag(D_hi + D_lo) A) */
+static void factor(void) {{
+    int i, j, k, m;
+    for (i = 0; i < NV; ++i)
+        for (j = 0; j <= i; ++j) L[i * NV + j] = H[j * NV + i];
+    for (k = 0; k < NH; ++k) {{
+        double dd[6];
+        for (m = 0; m < 6; ++m) dd[m] = D[6 * k + m] + D[NA + 6 * k + m];
+        L[(2 * k) * NV + 2 * k] += dd[0] + dd[2] + dd[3] + dd[4];
+        L[(2 * k + 1) * NV + 2 * k + 1] += dd[1] + HT * HT * (dd[2] + dd[3]) + dd[5];
+        L[(2 * k + 1) * NV + 2 * k] += HT * (dd[2] - dd[3]);
+        if (k) {{
+            L[(2 * k - 2) * NV + 2 * k - 2] += dd[4];
+            L[(2 * k - 1) * NV + 2 * k - 1] += dd[5];
+            L[(2 * k) * NV + 2 * k - 2] -= dd[4];
+            L[(2 * k + 1) * NV + 2 * k - 1] -= dd[5];
+        }}
+    }}
+    for (i = 0; i < NV; ++i) {{
+        double *li = L + i * NV;
+        for (j = 0; j <= i; ++j) {{
+            const double *lj = L + j * NV;
+            double s = li[j];
+            for (m = 0; m < j; ++m) s -= li[m] * lj[m];
+            li[j] = (i == j) ? sqrt(s) : s / lj[j];
+        }}
+    }}
+}}
+
+/* x = (L L')^-1 r */
+static void backsolve(const double *r, double *x) {{
+    int i, m;
+    for (i = 0; i < NV; ++i) {{
+        double s = r[i];
+        for (m = 0; m < i; ++m) s -= L[i * NV + m] * x[m];
+        x[i] = s / L[i * NV + i];
+    }}
+    for (i = NV - 1; i >= 0; --i) {{
+        double s = x[i];
+        for (m = i + 1; m < NV; ++m) s -= L[m * NV + i] * x[m];
+        x[i] = s / L[i * NV + i];
+    }}
+}}
+
+/* 1 / max(1, -min(ds / sl), max(ndl / lam)): the step to the boundary */
+static double boundary(void) {{
+    double worst = 1.0;
+    int i;
+    for (i = 0; i < NB; ++i) {{
+        double a = -DS[i] / SL[i], b = NDL[i] / LAM[i];
+        if (a > worst) worst = a;
+        if (b > worst) worst = b;
+    }}
+    return 1.0 / worst;
+}}
+
+static void ipm(void) {{
+    int it, i;
+    g_mul(X, RP);
+    for (i = 0; i < NB; ++i) {{
+        SL[i] = B[i] - RP[i];
+        if (SL[i] < SLACK0) SL[i] = SLACK0;
+        LAM[i] = 1.0;
+        RP[i] = RP[i] + SL[i] - B[i];
+    }}
+    gt_mul(LAM, RD);
+    for (i = 0; i < NV; ++i) {{
+        double s = 0.0;
+        int j;
+        for (j = 0; j < NV; ++j) s += H[j * NV + i] * X[j];
+        RD[i] += s + Q[i];
+    }}
+    for (it = 0; it < NITER; ++it) {{
+        double mu = 0.0, mu_aff = 0.0, a_aff, centre, step;
+        for (i = 0; i < NB; ++i) {{
+            D[i] = LAM[i] / SL[i];
+            mu += SL[i] * LAM[i];
+            T[i] = D[i] * RP[i] - LAM[i];
+        }}
+        mu /= NB;
+        factor();
+        gt_mul(T, R);
+        for (i = 0; i < NV; ++i) R[i] += RD[i];
+        backsolve(R, DXN);
+        g_mul(DXN, DS);
+        for (i = 0; i < NB; ++i) {{
+            DS[i] -= RP[i];
+            NDL[i] = D[i] * DS[i] + LAM[i];
+        }}
+        a_aff = boundary();
+        for (i = 0; i < NB; ++i) mu_aff += (SL[i] + a_aff * DS[i]) * (LAM[i] - a_aff * NDL[i]);
+        mu_aff /= NB;
+        centre = mu_aff / mu;
+        centre = centre * centre * centre;
+        for (i = 0; i < NB; ++i) {{
+            E[i] = (DS[i] * NDL[i] + centre * mu) / SL[i];
+            T[i] += E[i];
+        }}
+        gt_mul(T, R);
+        for (i = 0; i < NV; ++i) R[i] += RD[i];
+        backsolve(R, DXN);
+        g_mul(DXN, DS);
+        for (i = 0; i < NB; ++i) {{
+            DS[i] -= RP[i];
+            NDL[i] = D[i] * DS[i] + (LAM[i] - E[i]);
+        }}
+        step = STEP * boundary();
+        for (i = 0; i < NV; ++i) {{
+            X[i] -= step * DXN[i];
+            RD[i] *= 1.0 - step;
+        }}
+        for (i = 0; i < NB; ++i) {{
+            SL[i] += step * DS[i];
+            LAM[i] -= step * NDL[i];
+            RP[i] *= 1.0 - step;
+        }}
+    }}
+}}
+
+int chairpilot_nmpc_solve(const double *in, double *out) {{
+    int i, j, rc;
+    double violation = -INFINITY, worst = -INFINITY;
+    double *du = DXN;
+    arg_[0] = in;
+    res_[0] = H; res_[1] = Q; res_[2] = B; res_[3] = X; res_[4] = BASE; res_[5] = SENS;
+    rc = chairpilot_nmpc_qp(arg_, res_, iw_, w_, 0);
+    if (rc) return rc;
+    ipm();
+    for (i = 0; i < NV; ++i) {{
+        out[i] = X[i];
+        du[i] = X[i] - in[OFF_UB + i];
+    }}
+    for (i = 0; i < 7; ++i) out[NV + i] = in[OFF_S0 + i];
+    for (i = 0; i < NS; ++i) {{
+        double s = BASE[i];
+        for (j = 0; j < NV; ++j) s += SENS[j * NS + i] * du[j];
+        out[NV + 7 + i] = s;
+    }}
+    g_mul(X, D);
+    for (i = 0; i < NA; ++i) {{
+        double over = D[i] - B[i], under = -B[NA + i] - D[i];
+        double v = over > under ? over : under;
+        if (over != over || under != under) v = NAN;
+        if (i < 6 && !(v <= violation)) violation = v;
+        if (!(v <= worst)) worst = v;
+    }}
+    out[NV + 7 + NS] = violation;
+    out[NV + 7 + NS + 1] = worst;
+    return 0;
+}}
+"""
 
 
 def record_vectors(p: NmpcParams, n_steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +403,7 @@ def generate_nmpc(p: NmpcParams, out_dir: str | Path, *, n_vectors: int = 200) -
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    f = symbolic_solve(p)
+    f = symbolic_qp(p)
     gen = ca.CodeGenerator("chairpilot_nmpc.c", {"with_header": True, "casadi_real": "double",
                                                  "casadi_int": "long long int"})
     gen.add(f)
@@ -254,7 +412,7 @@ def generate_nmpc(p: NmpcParams, out_dir: str | Path, *, n_vectors: int = 200) -
     gen.generate(str(tmp) + "/")
     files = {"chairpilot_nmpc.c": (tmp / "chairpilot_nmpc.c").read_bytes(),
              "chairpilot_nmpc.h": (tmp / "chairpilot_nmpc.h").read_bytes(),
-             API_SOURCE: _api_source(f).encode()}
+             API_SOURCE: _ipm_source(p, f).encode()}
     for name in ("chairpilot_nmpc.c", "chairpilot_nmpc.h"):
         (tmp / name).unlink()
     tmp.rmdir()

@@ -11,7 +11,7 @@
   checked (tests).
 
 The runtime scheme itself (numpy) is :mod:`chairpilot.runtime.nmpc`; its generated C is built in
-:mod:`chairpilot.design.codegen.drive_step`. casadi and scipy are imported inside the functions that need them.
+:mod:`chairpilot.design.codegen.nmpc_step`. casadi and scipy are imported inside the functions that need them.
 """
 
 from __future__ import annotations
