@@ -6,8 +6,10 @@ chair (lock-step) three times: Kanayama (the design's gains), the NMPC in numpy 
 the generated C (``chairpilot codegen --tracker nmpc``, compiled once into a temporary cache).
 Printed per run: max cross-track [cm] (and the ratio to Kanayama's), door clearance [cm],
 comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3] while the
-path is followed), solve time
-median / max [ms] (wall clock, this host), solves over the budget, fallbacks.
+path is followed), final position error [cm], solve time median / max [ms] as wall clock
+(this host, as the loop measures it) and as the thread's CPU time (``time.thread_time``: what
+the solve itself costs, without the periods the shared host gave to other processes), solves
+over the budget, fallbacks; the load average before and after.
 
 The lock-step simulation does not let the host's load change the run (the budget is not
 enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
@@ -53,6 +55,20 @@ def _comfort(run, ts: float) -> tuple[float, float]:
     return float(np.max(np.abs(jv[sel]))), float(np.max(np.abs(jw[sel])))
 
 
+class _CpuTimed:
+    """A solve that also records its CPU time [ms] (the thread's)."""
+
+    def __init__(self, solve):
+        self.solve, self.ms = solve, []
+
+    def __call__(self, p, s0, ref, plan):
+        t = time.thread_time()
+        try:
+            return self.solve(p, s0, ref, plan)
+        finally:
+            self.ms.append(1e3 * (time.thread_time() - t))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
@@ -63,7 +79,7 @@ def main(argv=None) -> int:
     from chairpilot.design.control.nmpc import nmpc_params
     from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.artefact import load_design
-    from chairpilot.runtime.nmpc import NmpcTracker
+    from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve
     from chairpilot.runtime.nmpc_engine import load_nmpc_engine
     from chairpilot.simulation.harness import simulate_run
 
@@ -84,18 +100,23 @@ def main(argv=None) -> int:
         print(f"generated and compiled the C iteration: {time.perf_counter() - t:.1f} s")
     tasks = {"square": "square", "door": "door", "s": _s_route(work),
              "far": _s_route(work, origin=(1250.0, -870.0), name="far_s_route")}
+    print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
     head = (f"{'task':8} {'tracker':10} {'max xt cm':>9} {'ratio':>6} {'door cm':>7} "
-            f"{'jerk v':>7} {'jerk w':>7} {'solve ms med/max':>17} {'over':>5} {'fallb':>5}")
+            f"{'jerk v':>7} {'jerk w':>7} {'final cm':>8} {'wall ms med/max':>16} "
+            f"{'cpu ms med/max':>15} {'over':>5} {'fallb':>5}")
     print(head)
     print("-" * len(head))
     for name in args.tasks.split(","):
         path = tasks[name]
         kan = None
-        runs = [("kanayama", None), ("nmpc py", NmpcTracker(params, enforce_budget=False))]
+        runs = [("kanayama", None, None)]
+        timed = _CpuTimed(nmpc_solve)
+        runs.append(("nmpc py", NmpcTracker(params, solve=timed, enforce_budget=False), timed))
         if engine is not None:
-            runs.append(("nmpc C", NmpcTracker(params, solve=engine.solve,
-                                               enforce_budget=False)))
-        for label, strategy in runs:
+            timed_c = _CpuTimed(engine.solve)
+            runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False),
+                         timed_c))
+        for label, strategy, cpu in runs:
             run = simulate_run(design, path, controller="nn", tracker_strategy=strategy)
             m = run.metrics
             xt = 100.0 * m["max_cross_track_m"]
@@ -104,11 +125,16 @@ def main(argv=None) -> int:
             jv, jw = _comfort(run, design.ts)
             med, mx = m["tracker_solve_ms_median"], m["tracker_solve_ms_max"]
             solve = "-" if med is None else f"{med:.2f}/{mx:.2f}"
+            cpu_ms = "-" if cpu is None else (f"{np.median(cpu.ms):.2f}/"
+                                              f"{np.max(cpu.ms):.2f}")
+            final = 100.0 * m["final_position_error_m"]
             print(f"{name:8} {label:10} {xt:9.2f} {xt / kan:6.2f} "
                   f"{'-' if door is None else f'{100 * door:.1f}':>7} {jv:7.2f} {jw:7.2f} "
-                  f"{solve:>17} {m.get('tracker_over_budget', 0):5d} "
+                  f"{final:8.2f} {solve:>16} {cpu_ms:>15} "
+                  f"{m.get('tracker_over_budget', 0):5d} "
                   f"{m['tracker_fallbacks']:5d}{'' if m['completed'] else '  NOT COMPLETED'}",
                   flush=True)
+    print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
     return 0
 
 

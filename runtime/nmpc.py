@@ -18,7 +18,9 @@ the drive level's closed-loop response (``lag_v``, ``lag_w``).
 Cost (Gauss-Newton: a sum of squared residuals, each an error divided by its tolerance):
 cross-track and along-track (progress) errors in the reference's frame, heading error, speed
 errors against the reference at every node k = 1..N (node N times ``terminal``), and the rate
-(acceleration) and second difference (jerk, the soft comfort term) of the commands.
+(acceleration) and second difference (jerk, the soft comfort term) of the commands, each
+relative to the reference's own (:func:`reference_rates`: following the reference's speed
+profile costs nothing, every departure from it does).
 Hard constraints on every command u_k: |v| <= v_max, |w| <= w_max, rim speeds
 |v +- w b/2| <= wheel_speed_max, |v_k - v_(k-1)| <= a_max ts, |w_k - w_(k-1)| <= alpha_max ts.
 
@@ -57,8 +59,8 @@ from .schema import Reader, Record, key
 
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
-           "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "NmpcTracker",
-           "TrackerOutput", "tracker_metrics"]
+           "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "reference_rates",
+           "NmpcTracker", "TrackerOutput", "tracker_metrics"]
 
 NX = 7  # state: x, y, theta, v, v', w, w'
 NU = 2  # input: v_t, w_t
@@ -298,14 +300,18 @@ class NmpcResult(NamedTuple):
 
 
 def _control_cost(p: NmpcParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(P, Lp, Lp2): the commands' quadratic ``1/2 U' P U - (Lp u_prev + Lp2 u_prev2)' U``
-    from the rate and jerk residuals; and the per-channel scales."""
+    """(P, Lp, Lp2, Lr): the commands' quadratic
+    ``1/2 U' P U - (Lp u_prev + Lp2 u_prev2 + Lr r)' U`` from the rate and jerk residuals,
+    each relative to the reference's own (following the reference costs nothing); r (2(N+1),)
+    the references' (v, w) at the nodes 0..N, interleaved (:func:`reference_rates`)."""
     n, ts, wt = p.horizon, p.ts, p.weights
     d1 = np.eye(n) - np.eye(n, k=-1)
     d2 = np.eye(n) - 2.0 * np.eye(n, k=-1) + np.eye(n, k=-2)
+    dr1, dr2 = _reference_differences(n)
     big = np.zeros((n * NU, n * NU))
     lin1 = np.zeros((n * NU, NU))
     lin2 = np.zeros((n * NU, NU))
+    linr = np.zeros((n * NU, (n + 1) * NU))
     e1 = np.zeros(n)
     e1[0] = 1.0
     e2 = np.zeros(n)
@@ -313,14 +319,37 @@ def _control_cost(p: NmpcParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     for ch, (ra, rj) in enumerate(((wt.accel_mps2, wt.jerk_mps3),
                                    (wt.angular_accel_radps2, wt.angular_jerk_radps3))):
         sa, sj = 1.0 / (ts * ra), 1.0 / (ts * ts * rj)
-        # residuals: sa (D1 U - e1 u_prev), sj (D2 U - (2 e1 - e2) u_prev - e1 u_prev2)
+        # residuals: sa (D1 U - e1 u_prev - Dr1 r), sj (D2 U - (2 e1 - e2) u_prev - e1 u_prev2
+        # - Dr2 r)
         pc = sa * sa * d1.T @ d1 + sj * sj * d2.T @ d2
         l1 = sa * sa * d1.T @ e1 + sj * sj * d2.T @ (2.0 * e1 - e2)
         l2 = -sj * sj * d2.T @ e1
         big[ch::NU, ch::NU] = pc
         lin1[ch::NU, ch] = l1
         lin2[ch::NU, ch] = l2
-    return big, lin1, lin2, np.array([1.0])
+        linr[ch::NU, ch::NU] = sa * sa * d1.T @ dr1 + sj * sj * d2.T @ dr2
+    return big, lin1, lin2, linr
+
+
+def _reference_differences(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Dr1, Dr2), (N, N+1) each: the reference's rate and jerk over the command intervals,
+    from one channel's references r_0..r_N: Dr1 r = r_(k+1) - r_k, Dr2 r = the difference of
+    consecutive rates (0 for the first interval, whose earlier rate the horizon does not
+    hold)."""
+    dr1 = np.zeros((n, n + 1))
+    k = np.arange(n)
+    dr1[k, k + 1], dr1[k, k] = 1.0, -1.0
+    dr2 = np.zeros((n, n + 1))
+    dr2[1:] = dr1[1:] - dr1[:-1]
+    return dr1, dr2
+
+
+def reference_rates(p: NmpcParams, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The references' rate and jerk per command interval, (N, 2) each [m/s, rad/s per period
+    and per period squared]: what the rate and jerk residuals are measured against."""
+    dr1, dr2 = _reference_differences(p.horizon)
+    r = np.asarray(ref, dtype=float)[:, 3:5]
+    return dr1 @ r, dr2 @ r
 
 
 _SLACK0 = 1e-2  # smallest initial slack of the interior point method
@@ -337,6 +366,7 @@ class _Constants(NamedTuple):
     p_u: np.ndarray  # (2N, 2N)
     l1: np.ndarray  # (2N, 2)
     l2: np.ndarray  # (2N, 2)
+    lr: np.ndarray  # (2N, 2(N+1)) the references' (v, w) in the linear term
     b_in: np.ndarray  # (7, 2)
     wdiag: np.ndarray  # (N, 5) residual scales per node (lat, lon, theta, v, w)
     jac: np.ndarray  # (N, 7, 7) the model's Jacobian without its pose terms
@@ -351,7 +381,7 @@ def _constants(p: NmpcParams) -> _Constants:
     if hit is not None and hit[0] is p:
         return hit[1]
     a = constraint_matrix(p)
-    p_u, l1, l2, _ = _control_cost(p)
+    p_u, l1, l2, lr = _control_cost(p)
     b_in = np.zeros((NX, NU))
     b_in[3:5, 0] = p.lag_v.b
     b_in[5:7, 1] = p.lag_w.b
@@ -370,9 +400,9 @@ def _constants(p: NmpcParams) -> _Constants:
     g = np.vstack([a, -a])
     index, scatter = _kkt_scatter(a)
     c = _Constants(a=a, g=g, gt=np.ascontiguousarray(g.T), kkt_index=index, kkt_map=scatter,
-                   p_u=p_u, l1=l1, l2=l2, b_in=b_in,
+                   p_u=p_u, l1=l1, l2=l2, lr=lr, b_in=b_in,
                    wdiag=w, jac=jac, lift=lift)
-    for arr in (a, c.g, c.gt, index, scatter, p_u, l1, l2, b_in, w, jac, lift):
+    for arr in (a, c.g, c.gt, index, scatter, p_u, l1, l2, lr, b_in, w, jac, lift):
         arr.setflags(write=False)
     _CACHE[id(p)] = (p, c)
     return c
@@ -433,7 +463,8 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     q_s = jg2.T @ re.reshape(-1)
     uflat = ub.reshape(-1)
     h = h_s + c.p_u
-    q = q_s - h_s @ uflat - c.l1 @ plan.u_prev - c.l2 @ plan.u_prev2
+    q = (q_s - h_s @ uflat - c.l1 @ plan.u_prev - c.l2 @ plan.u_prev2
+         - c.lr @ ref[:, 3:5].reshape(-1))
     return h, q, big_g, small_g
 
 

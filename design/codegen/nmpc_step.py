@@ -130,8 +130,10 @@ def symbolic_qp(p: NmpcParams):
         h_s = h_s + ca.mtimes(jg.T, jg)
         q_s = q_s + ca.mtimes(jg.T, ca.mtimes(jr, e))
     h = h_s + ca.sparsify(ca.DM(c.p_u))
+    ref_vw = ca.vertcat(*[ref[k * 5 + 3:k * 5 + 5] for k in range(n + 1)])
     q = (q_s - ca.mtimes(h_s, ub) - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
-         - ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2))
+         - ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2)
+         - ca.mtimes(ca.sparsify(ca.DM(c.lr)), ref_vw))
     hi_row = [lim.v_max, lim.w_max, lim.wheel_speed_max, lim.wheel_speed_max,
               lim.a_max * ts, lim.alpha_max * ts]
     shift = ca.vertcat(ca.MX(4, 1), u_prev, ca.MX(NC * (n - 1), 1))

@@ -24,7 +24,7 @@ import numpy as np
 from chairpilot.runtime.artefact import DriveDesign, PidPair
 from chairpilot.runtime.drive import drive_coeffs
 from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
-                          NmpcWeights, feasible_previous)
+                          NmpcWeights, feasible_previous, reference_rates)
 
 from chairpilot.design.errors import DesignError
 
@@ -169,11 +169,13 @@ def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2):
     prev = [ca.DM(u_prev2), ca.DM(u_prev)]
     cols = prev + [u[:, k] for k in range(n)]
     scales = ((w.accel_mps2, w.jerk_mps3), (w.angular_accel_radps2, w.angular_jerk_radps3))
+    rate, jerk = reference_rates(p, ref)  # rate and jerk relative to the reference's own
     for k in range(n):
         a = cols[k + 2] - cols[k + 1]
         j = cols[k + 2] - 2 * cols[k + 1] + cols[k]
         for ch in range(NU):
-            terms += [a[ch] / (ts * scales[ch][0]), j[ch] / (ts * ts * scales[ch][1])]
+            terms += [(a[ch] - rate[k, ch]) / (ts * scales[ch][0]),
+                      (j[ch] - jerk[k, ch]) / (ts * ts * scales[ch][1])]
     return ca.vertcat(*terms)
 
 

@@ -216,3 +216,29 @@ def test_parameters_round_trip_and_bad_values_are_named():
                                                   "nmpc": doc}, "tracker")
     assert gains.nmpc is not None and gains.to_dict()["nmpc"] == doc
     assert "nmpc" not in GAINS.to_dict()
+
+
+def test_rate_and_jerk_are_measured_against_the_reference():
+    """Commands that follow the reference's own speed profile (a jerk-limited start) cost
+    nothing in the rate and jerk terms: the gradient of the commands' quadratic vanishes
+    there, and does not for commands held at the previous one."""
+    from chairpilot.runtime.nmpc import _control_cost, reference_rates
+
+    p = params()
+    n = p.horizon
+    k = np.arange(n + 1)
+    ref = np.zeros((n + 1, 5))
+    ref[:, 3] = 0.002 * k ** 2  # speeding up
+    ref[:, 4] = 0.3 - 0.01 * k  # turning less
+    big, l1, l2, lr = _control_cost(p)
+    r = ref[:, 3:5]
+    u_prev, u_prev2 = r[0], 2.0 * r[0] - r[1]  # no jerk at the first interval
+    follow = r[1:].reshape(-1)
+    grad = big @ follow - l1 @ u_prev - l2 @ u_prev2 - lr @ r.reshape(-1)
+    assert np.max(np.abs(grad)) < 1e-6 * np.max(np.abs(lr @ r.reshape(-1)))
+    held = np.tile(u_prev, n)
+    grad_held = big @ held - l1 @ u_prev - l2 @ u_prev2 - lr @ r.reshape(-1)
+    assert np.max(np.abs(grad_held)) > 1.0
+    rate, jerk = reference_rates(p, ref)
+    assert rate[:, 0] == pytest.approx(np.diff(ref[:, 3]))
+    assert jerk[0] == pytest.approx([0.0, 0.0]) and jerk[1:, 0] == pytest.approx(0.004)
