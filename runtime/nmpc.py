@@ -60,7 +60,7 @@ from .schema import Reader, Record, key
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
            "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "reference_rates",
-           "NmpcTracker", "TrackerOutput", "tracker_metrics"]
+           "progress_tolerance", "NmpcTracker", "TrackerOutput", "tracker_metrics"]
 
 NX = 7  # state: x, y, theta, v, v', w, w'
 NU = 2  # input: v_t, w_t
@@ -106,15 +106,33 @@ class NmpcWeights(Record):
                            lo_open=True)
     turn_rate_radps: float = key("turn-rate error against the reference [rad/s]", lo=0.0,
                                  hi=100.0, lo_open=True)
-    accel_mps2: float = key("rate of the speed command [m/s^2]", lo=0.0, hi=1e4, lo_open=True)
-    angular_accel_radps2: float = key("rate of the turn-rate command [rad/s^2]", lo=0.0,
-                                      hi=1e4, lo_open=True)
-    jerk_mps3: float = key("jerk of the speed command (soft comfort) [m/s^3]", lo=0.0,
-                           hi=1e5, lo_open=True)
-    angular_jerk_radps3: float = key("jerk of the turn-rate command (soft comfort) "
-                                     "[rad/s^3]", lo=0.0, hi=1e5, lo_open=True)
+    accel_mps2: float = key("rate of the speed command against the reference's [m/s^2]",
+                            lo=0.0, hi=1e4, lo_open=True)
+    angular_accel_radps2: float = key("rate of the turn-rate command against the reference's "
+                                      "[rad/s^2]", lo=0.0, hi=1e4, lo_open=True)
+    jerk_mps3: float = key("jerk of the speed command against the reference's (soft "
+                           "comfort) [m/s^3]", lo=0.0, hi=1e5, lo_open=True)
+    angular_jerk_radps3: float = key("jerk of the turn-rate command against the "
+                                     "reference's (soft comfort) [rad/s^3]", lo=0.0, hi=1e5,
+                                     lo_open=True)
     terminal: float = key("factor on the squared state residuals at the last node", lo=0.0,
                           hi=1e4, lo_open=True)
+    progress_stop_m: float | None = key(
+        "along-track (progress) error where the reference stands still [m]: the tolerance "
+        "goes linearly from it to progress_m as the reference speeds up to "
+        "progress_speed_mps (so the chair closes on the end of the path); absent: progress_m "
+        "everywhere", optional=True, lo=0.0, hi=100.0, lo_open=True)
+    progress_speed_mps: float | None = key(
+        "reference speed from which the progress tolerance is progress_m [m/s] (with "
+        "progress_stop_m)", optional=True, lo=0.0, hi=100.0, lo_open=True)
+
+    def check(self, r: Reader, key: str) -> None:
+        """progress_stop_m and progress_speed_mps come together."""
+        if (self.progress_stop_m is None) != (self.progress_speed_mps is None):
+            missing = "progress_speed_mps" if self.progress_speed_mps is None else \
+                "progress_stop_m"
+            raise r.fail(f"{key}.{missing}", "is missing (progress_stop_m and "
+                         "progress_speed_mps come together)")
 
 
 @dataclass(frozen=True)
@@ -344,6 +362,18 @@ def _reference_differences(n: int) -> tuple[np.ndarray, np.ndarray]:
     return dr1, dr2
 
 
+def progress_tolerance(p: NmpcParams, ref_speed: np.ndarray) -> np.ndarray:
+    """The along-track tolerance [m] at nodes whose reference speed is ``ref_speed``:
+    ``progress_stop_m`` where the reference stands still, linearly up to ``progress_m`` at
+    ``progress_speed_mps`` and beyond (``progress_m`` everywhere without them)."""
+    wt = p.weights
+    v = np.abs(np.asarray(ref_speed, dtype=float))
+    if wt.progress_stop_m is None or wt.progress_speed_mps is None:
+        return np.full(v.shape, wt.progress_m)
+    frac = np.minimum(1.0, v / wt.progress_speed_mps)
+    return wt.progress_stop_m + (wt.progress_m - wt.progress_stop_m) * frac
+
+
 def reference_rates(p: NmpcParams, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The references' rate and jerk per command interval, (N, 2) each [m/s, rad/s per period
     and per period squared]: what the rate and jerk residuals are measured against."""
@@ -451,6 +481,8 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     jr[:, 3, 3] = 1.0
     jr[:, 4, 5] = 1.0
     jr *= c.wdiag[:, :, None]
+    if p.weights.progress_stop_m is not None:  # the progress tolerance by the reference's speed
+        jr[:, 1, :] *= (p.weights.progress_m / progress_tolerance(p, ref[1:, 3]))[:, None]
     rs = np.zeros((n, NX))
     rs[:, 0:3] = ref[1:, 0:3]
     rs[:, 3] = ref[1:, 3]

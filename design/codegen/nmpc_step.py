@@ -93,7 +93,7 @@ def symbolic_qp(p: NmpcParams):
     u_prev2 = take(NU)
     node = [sb[k * NX:(k + 1) * NX] for k in range(n + 1)]
     uk = [ub[k * NU:(k + 1) * NU] for k in range(n)]
-    w = c.wdiag
+    w, wt = c.wdiag, p.weights
     gm = ca.MX(NX, n * NU)
     gk = s0 - node[0]
     h_s = ca.MX(n * NU, n * NU)
@@ -118,9 +118,12 @@ def symbolic_qp(p: NmpcParams):
         r = ref[(k + 1) * 5:(k + 2) * 5]
         cr, sr = ca.cos(r[2]), ca.sin(r[2])
         zero = ca.MX(1, 1)
+        w_lon = w[k, 1] if wt.progress_stop_m is None else (
+            w[k, 1] * wt.progress_m / (wt.progress_stop_m + (wt.progress_m - wt.progress_stop_m)
+                                       * ca.fmin(1.0, ca.fabs(r[3]) / wt.progress_speed_mps)))
         jr = ca.vertcat(
             ca.horzcat(-sr * w[k, 0], cr * w[k, 0], zero, zero, zero, zero, zero),
-            ca.horzcat(cr * w[k, 1], sr * w[k, 1], zero, zero, zero, zero, zero),
+            ca.horzcat(cr * w_lon, sr * w_lon, zero, zero, zero, zero, zero),
             ca.horzcat(zero, zero, w[k, 2], zero, zero, zero, zero),
             ca.horzcat(zero, zero, zero, w[k, 3], zero, zero, zero),
             ca.horzcat(zero, zero, zero, zero, zero, w[k, 4], zero))

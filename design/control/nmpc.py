@@ -24,7 +24,8 @@ import numpy as np
 from chairpilot.runtime.artefact import DriveDesign, PidPair
 from chairpilot.runtime.drive import drive_coeffs
 from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
-                          NmpcWeights, feasible_previous, reference_rates)
+                          NmpcWeights, feasible_previous, progress_tolerance,
+                          reference_rates)
 
 from chairpilot.design.errors import DesignError
 
@@ -124,8 +125,10 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
                 feedforward: bool = True) -> NmpcParams:
     """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
 
-    Tolerances: 5 mm cross-track, 5 cm progress, 0.05 rad heading; the command's rates and
-    jerks weighted at the chair's limits; the hard limits are the chair's (``[limits]``, the
+    Tolerances: 5 mm cross-track, 5 cm progress (1 cm where the reference stands still,
+    linearly up to 5 cm at 0.3 m/s: the chair closes on the end of the path), 0.05 rad
+    heading; the command's rates and jerks (against the reference's) weighted at the chair's
+    limits; the hard limits are the chair's (``[limits]``, the
     wheelbase). ``budget_ms`` defaults to half the period.
     """
     lim = design.limits
@@ -134,7 +137,8 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
                           speed_mps=0.2, turn_rate_radps=0.3, accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
                           jerk_mps3=float(lim.jerk_max),
-                          angular_jerk_radps3=float(lim.angular_jerk_max), terminal=5.0)
+                          angular_jerk_radps3=float(lim.angular_jerk_max), terminal=5.0,
+                          progress_stop_m=0.01, progress_speed_mps=0.3)
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
                         wheel_speed_max=float(lim.wheel_speed_max),
@@ -157,12 +161,13 @@ def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2):
     """The cost's residuals as CasADi expressions (the same as chairpilot.runtime.nmpc's)."""
     w, n, ts = p.weights, p.horizon, p.ts
     terms = []
+    lon = progress_tolerance(p, np.asarray(ref, float)[:, 3])
     for k in range(1, n + 1):
         f = math.sqrt(w.terminal) if k == n else 1.0
         xr, yr, thr, vr, wr = (float(v) for v in ref[k])
         dx, dy = s[0, k] - xr, s[1, k] - yr
         terms += [f * (-math.sin(thr) * dx + math.cos(thr) * dy) / w.cross_track_m,
-                  f * (math.cos(thr) * dx + math.sin(thr) * dy) / w.progress_m,
+                  f * (math.cos(thr) * dx + math.sin(thr) * dy) / float(lon[k]),
                   f * (s[2, k] - thr) / w.heading_rad,
                   f * (s[3, k] - vr) / w.speed_mps,
                   f * (s[5, k] - wr) / w.turn_rate_radps]

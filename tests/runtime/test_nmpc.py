@@ -242,3 +242,33 @@ def test_rate_and_jerk_are_measured_against_the_reference():
     rate, jerk = reference_rates(p, ref)
     assert rate[:, 0] == pytest.approx(np.diff(ref[:, 3]))
     assert jerk[0] == pytest.approx([0.0, 0.0]) and jerk[1:, 0] == pytest.approx(0.004)
+
+
+def test_progress_tolerance_closes_on_a_standing_reference():
+    """Where the reference stands still (the end of the path) the along-track tolerance is
+    progress_stop_m, from progress_speed_mps on progress_m, linear in between; without the
+    pair progress_m everywhere. One key of the pair alone is refused, by name."""
+    from dataclasses import replace
+
+    from chairpilot.runtime.nmpc import progress_tolerance
+
+    p = params()
+    speeds = np.array([0.0, 0.15, -0.15, 0.3, 1.0])
+    assert progress_tolerance(p, speeds) == pytest.approx(np.full(5, 0.05))
+    q = replace(p, weights=replace(p.weights, progress_stop_m=0.01, progress_speed_mps=0.3))
+    assert progress_tolerance(q, speeds) == pytest.approx([0.01, 0.03, 0.03, 0.05, 0.05])
+    doc = q.to_dict()
+    assert NmpcParams.parse(Reader("x.json"), doc, "tracker.nmpc").to_dict() == doc
+    del doc["weights"]["progress_speed_mps"]
+    with pytest.raises(ArtefactError, match=r"tracker.nmpc.weights.progress_speed_mps: is "
+                                            "missing"):
+        NmpcParams.parse(Reader("x.json"), doc, "tracker.nmpc")
+    # the standing reference pulls the plan closer: a chair 3 cm short of the end of a path
+    pose = (0.97, 0.0, 0.0)
+    ref = np.zeros((p.horizon + 1, 5))
+    ref[:, 0] = 1.0  # standing at x = 1 m
+    gaps = []
+    for r in (p, q):
+        res = nmpc_step(r, nmpc_cold(r, pose), pose, 0.0, 0.0, ref)
+        gaps.append(1.0 - res.plan.s[-1, 0])
+    assert gaps[1] < 0.8 * gaps[0]
