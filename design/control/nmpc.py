@@ -128,7 +128,9 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     Tolerances: 5 mm cross-track, 5 cm progress (1 cm where the reference stands still,
     linearly up to 5 cm at 0.3 m/s: the chair closes on the end of the path), 0.05 rad
     heading; the command's rates and jerks (against the reference's) weighted at the chair's
-    limits; the hard limits are the chair's (``[limits]``, the
+    limits, the turn rate's jerk at twice its limit (a tighter weight made the chair's
+    measured angular jerk larger on the reference tasks, not smaller:
+    ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
     wheelbase). ``budget_ms`` defaults to half the period.
     """
     lim = design.limits
@@ -137,7 +139,8 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
                           speed_mps=0.2, turn_rate_radps=0.3, accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
                           jerk_mps3=float(lim.jerk_max),
-                          angular_jerk_radps3=float(lim.angular_jerk_max), terminal=5.0,
+                          angular_jerk_radps3=2.0 * float(lim.angular_jerk_max),
+                          terminal=5.0,
                           progress_stop_m=0.01, progress_speed_mps=0.3)
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
