@@ -131,13 +131,22 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
 def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
     """The closed loop on the simulated chair (lock-step, the budget not enforced): the door
     passes with at most 0.6 x Kanayama's max cross-track and no smaller clearance, no
-    fallback."""
+    fallback, no larger jerk of the true speed or turn rate while the path is followed, and
+    no larger final position error."""
     from chairpilot.runtime.nmpc import NmpcTracker
     from chairpilot.simulation.harness import simulate_run
 
-    kan = simulate_run(design, "door", controller="nn").metrics
-    nm = simulate_run(design, "door", controller="nn",
-                      tracker_strategy=NmpcTracker(params, enforce_budget=False)).metrics
+    def jerks(run):
+        on = (run.ref_time > 0.0) & (run.ref_time < run.trajectory.duration)
+        j = np.diff(run.truth[:, 3:5], 2, axis=0) / design.ts ** 2
+        return np.max(np.abs(j[on[1:-1]]), axis=0)
+
+    kan_run = simulate_run(design, "door", controller="nn")
+    nm_run = simulate_run(design, "door", controller="nn",
+                          tracker_strategy=NmpcTracker(params, enforce_budget=False))
+    kan, nm = kan_run.metrics, nm_run.metrics
+    assert np.all(jerks(nm_run) <= jerks(kan_run))
+    assert nm["final_position_error_m"] <= kan["final_position_error_m"]
     assert nm["completed"] and kan["completed"]
     assert nm["max_cross_track_m"] <= 0.6 * kan["max_cross_track_m"]
     assert nm["min_door_clearance_m"] >= kan["min_door_clearance_m"]
