@@ -48,7 +48,7 @@ def _nmpc(args, design) -> int:
     print(f"{out}: NMPC iteration of {args.design} in C: horizon {m['horizon']}, "
           f"{m['qp_iterations']} interior-point iterations, chairpilot_nmpc_solve "
           f"{m['n_in']} inputs -> {m['n_out']} outputs, {m['n_vectors']} test vectors; used by "
-          "simulate|run --tracker nmpc --engine c --c-sources DIR")
+          "simulate|run --tracker nmpc --engine c --nmpc-sources DIR")
     return 0
 
 
