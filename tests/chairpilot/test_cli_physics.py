@@ -126,6 +126,47 @@ def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys)
     assert m["max_cross_track_m"] <= 0.04
 
 
+@pytest.mark.slow
+def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_physics(
+        tmp_path, capsys):
+    """The workflow on a physics chair that is not the paper's (tests/data/physics/
+    other_chair.toml: its own wheels, track, mass, drives and limits), the model file given to
+    identify as the base: both controllers track the square within 4 cm and pass the door
+    with 8 cm on the physics chair, and the ramp and threshold legs end without rolling back.
+    Measured by hand on these steps: square 2.48 / 1.29 cm (nn / pid), door 11.3 / 11.9 cm,
+    lowest speed on the legs -0.001 m/s, held 0.18 mm."""
+    pytest.importorskip("casadi")
+    chair = ROOT / "tests" / "data" / "physics" / "other_chair.toml"
+    logs = tmp_path / "logs"
+    assert _main(capsys, "excite", "--backend", "physics", "--plant", chair, "--model", chair,
+                 "--duration", "60", "--repeats", "2", "--out", logs)[0] == 0
+    model = tmp_path / "phys.toml"
+    assert _main(capsys, "identify", "--logs", logs / "excite_01.csv", "--validate",
+                 logs / "excite_02.csv", "--model", chair, "--out", model)[0] == 0
+    design = tmp_path / "design.json"
+    assert _main(capsys, "design", "--model", model, "--quiet", "--out", design)[0] == 0
+    code, out, err = _main(capsys, "train", "--design", design, "--out", design)
+    assert code in (0, 1) and design.is_file(), err  # 1: the tasks' acceptance (printed)
+    for c in ("nn", "pid"):
+        for path, key, ok in (("square", "max_cross_track_m", lambda x: x <= 0.04),
+                              ("door", "min_door_clearance_m", lambda x: x >= 0.08)):
+            m_file = tmp_path / f"{c}_{path}.json"
+            _main(capsys, "simulate", "--design", design, "--controller", c, "--path", path,
+                  "--backend", "physics", "--plant", chair, "--out", m_file)
+            m = json.loads(m_file.read_text())
+            assert m["completed"] and ok(m[key]), (c, path, m[key])
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.model import load_model
+    from chairpilot.simulation.physics.check import physics_check
+
+    legs = physics_check(load_design(design), load_model(chair), tasks=("ramp", "threshold"))
+    for task, per in legs.items():
+        for c, r in per.items():
+            p = r["physics"]
+            assert p["completed"], (task, c, p["reasons"])
+            assert p["min_speed_mps"] >= -0.005 and p["held_mm"] <= 5.0, (task, c)
+
+
 def test_without_mujoco_the_physics_backend_names_the_extra(tmp_path):
     code = textwrap.dedent(f"""
         import importlib.abc, sys
