@@ -27,7 +27,13 @@ Per period k (docs/architecture.md):
    the current u).
 5. Anti-windup for both controllers: the increment is dropped (no integration) while the loop
    output, or the chair input it mainly drives, is saturated in the direction the increment
-   pushes; loop outputs are clipped at ``u_max``.
+   pushes; loop outputs are clipped at ``u_max``. At rest -- the chair measured at rest (the v
+   error below ``rest_speed`` this period and the two before) and the v target zero, or below
+   ``rest_speed`` with the v output pushing against it -- the v loop's output bleeds toward
+   zero with time constant ``rest_tau`` before the increment is added: an integrator wound up
+   braking the chair to rest would otherwise hold its braking input and drive the stopped
+   chair backwards (after a stop, while it turns on the spot). A chair still rolling keeps its
+   loop's full braking; the w loop never bleeds.
 6. The discrete compensator K = D V maps the loop outputs (u_v, u_w) to the chair's two inputs,
    which are saturated at ``limits.u_max``.
 
@@ -66,6 +72,7 @@ Only the standard library and numpy are used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -176,6 +183,9 @@ class _StepConstants:
     ix_output: tuple  # index of the output weights, (..., 2, H)
     ix_views: tuple  # per-loop indices (hidden_v, hidden_w, output_v, output_w)
     anchor_radius: np.ndarray  # (2,) largest distance of each loop's weights from the trained
+    rest: np.ndarray  # (2,) per-period factor of the loop outputs at rest (w: 1, never bled)
+    rest_speed: np.ndarray  # () the v error below which the chair counts as at rest
+    bleeds: bool  # the v output bleeds at rest (rest[0] < 1)
 
 
 @dataclass(frozen=True)
@@ -217,6 +227,11 @@ class DriveCoeffs:
     # (inf: no leak) and stay within max_deviation x |trained| of them (inf: no ball)
     anchor_tau: float = 600.0
     max_deviation: float = 0.5
+    # at rest: while the v target is zero and the v error stays below rest_speed [m/s] for three
+    # periods (e, e1, e2: the chair measured at rest), the v loop's output bleeds toward zero
+    # with time constant rest_tau [s] (inf or <= 0: it holds, a plain integrator)
+    rest_speed: float = 0.01
+    rest_tau: float = 0.25
     consts: _StepConstants = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -246,7 +261,9 @@ class DriveCoeffs:
             ix_weights=(Ellipsis, slice(0, 3)), ix_output=(Ellipsis, 3),
             ix_views=_view_index((hidden[0].shape[-2], hidden[1].shape[-2])),
             anchor_radius=_ro(_anchor_radius(hidden, output, self.max_deviation,
-                                             self.weight_bound)))
+                                             self.weight_bound)),
+            rest=_ro([_rest_factor(self.rest_tau, ts), 1.0]), rest_speed=_ro(self.rest_speed),
+            bleeds=_rest_factor(self.rest_tau, ts) != 1.0)
         object.__setattr__(self, "consts", k)
 
 
@@ -343,6 +360,12 @@ def drive_coeffs(design: DriveDesign, controller: str = "nn", *, adapt: bool = T
                         else (0.0, 0.0)),
         growth_floor=_ro([0.1 * lim.v_max, 0.1 * lim.w_max]),
     )
+
+
+def _rest_factor(tau: float, ts: float) -> float:
+    """exp(-ts / tau): the per-period factor of a time constant ``tau`` [s] (1: none)."""
+    tau = float(tau)
+    return float(np.exp(-ts / tau)) if math.isfinite(tau) and tau > 0.0 else 1.0
 
 
 def _anchor_radius(hidden, output, max_deviation: float, weight_bound: float) -> np.ndarray:
@@ -568,6 +591,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
         push = np.sign(du)
         u0 = s.u
+        u0 = _bleed_at_rest(k, u0, t_ok, e, e1, e2)
         u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
         free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
         u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)
@@ -599,6 +623,21 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         e1=e, e2=e1, u=u, u_chair=u_chair, xk=zk[..., 2:], hidden=hid, output=out,
         grad_hidden=ghid, grad_output=gout, t_lag=t_lag, env=env, grow_count=grow_count,
         fallback=fallback, reason=reason, packed=packed)
+
+
+def _bleed_at_rest(k: _StepConstants, u0: np.ndarray, t_ok: np.ndarray, e: np.ndarray,
+                   e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """The loop outputs ``u0`` with the v output bled where the chair is measured at rest
+    (the v error below ``rest_speed`` this period and the two before) and the v target is zero,
+    or below ``rest_speed`` with the v output pushing against it (module docstring, 5.)."""
+    if not k.bleeds:
+        return u0
+    rs, tv, uv = k.rest_speed, t_ok[..., 0], u0[..., 0]
+    still = ((np.abs(tv) < rs) & (np.abs(e[..., 0]) < rs) & (np.abs(e1[..., 0]) < rs)
+             & (np.abs(e2[..., 0]) < rs) & ((tv == k.zero) | (uv * tv < k.zero)))
+    if not np.count_nonzero(still):
+        return u0
+    return np.where(still[..., None], u0 * k.rest, u0)
 
 
 # --------------------------------------------------------------------------- bounded (D3)

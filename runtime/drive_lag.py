@@ -56,7 +56,8 @@ def _digest(design, coeffs: DriveCoeffs, args: tuple) -> str:
                              coeffs.controller)).encode())
     for a in (coeffs.u_max, coeffs.kp, coeffs.ki, coeffs.kd, coeffs.jacobian, *coeffs.hidden,
               *coeffs.output, *coeffs.input_scale, coeffs.comp_A, coeffs.comp_B,
-              coeffs.comp_C, coeffs.comp_D, coeffs.comp_sign, coeffs.feedforward):
+              coeffs.comp_C, coeffs.comp_D, coeffs.comp_sign, coeffs.feedforward,
+              coeffs.consts.rest, coeffs.consts.rest_speed):
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     return h.hexdigest()
 

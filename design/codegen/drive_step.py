@@ -9,8 +9,9 @@ flat input and one flat output vector (layouts in :mod:`chairpilot.runtime.cengi
 * ``chairpilot_limit``: the S4 motion limits of the targets (speed, wheel rim speed with the
   curvature kept, acceleration, jerk);
 * ``chairpilot_drive``: both drive loops (the neural pair with its online learning, weight
-  projection and divergence guards, or the PID pair), the anti-windup hold, the latched PID
-  fallback, the reference feed-forward, the compensator K = D V and the input saturation;
+  projection and divergence guards, or the PID pair), the v output's bleed at rest, the
+  anti-windup hold, the latched PID fallback, the reference feed-forward, the compensator
+  K = D V and the input saturation;
 * ``chairpilot_step``: the three in sequence, as the loop chains them.
 
 The tracker and the limiter are not transcribed: the runtime's own kernels
@@ -327,9 +328,10 @@ def _neural(sym: _Sym, e, finite_e, xin, du_pid, env, learn) -> dict[str, Any]:
             "reason": ca.if_else(trig, code, reason0)}
 
 
-def _output_stage(sym: _Sym, du, t_ok) -> tuple[list, list, list, list]:
-    """Anti-windup, loop-output saturation, feed-forward, compensator K and the chair's
-    saturation: (u, free, compensator output z = [u_raw; xk(k+1)], u_chair)."""
+def _output_stage(sym: _Sym, du, t_ok, e) -> tuple[list, list, list, list]:
+    """The v output's bleed at rest, anti-windup, loop-output saturation, feed-forward,
+    compensator K and the chair's saturation: (u, free, compensator output
+    z = [u_raw; xk(k+1)], u_chair)."""
     ca = _casadi()
     c = sym.spec.coeffs
     k = c.consts
@@ -339,9 +341,18 @@ def _output_stage(sym: _Sym, du, t_ok) -> tuple[list, list, list, list]:
         push = ca.sign(dj)
         umax = float(k.u_max[j])
         uff = float(c.feedforward[j]) * t_ok[j]
-        fr = ca.logic_not(ca.logic_or((sym["u"][j] + uff) * push >= umax,
+        u0 = sym["u"][j]
+        if k.bleeds and j == 0:  # measured at rest with a zero v target: the v output bleeds
+            rs, tv = float(k.rest_speed), t_ok[0]
+            still = ca.logic_and(
+                ca.logic_and(ca.logic_and(ca.fabs(tv) < rs, ca.fabs(e[0]) < rs),
+                             ca.logic_and(ca.fabs(sym["e1"][0]) < rs,
+                                          ca.fabs(sym["e2"][0]) < rs)),
+                ca.logic_or(tv == 0.0, u0 * tv < 0.0))
+            u0 = ca.if_else(still, u0 * float(k.rest[0]), u0)
+        fr = ca.logic_not(ca.logic_or((u0 + uff) * push >= umax,
                                       sym["u_chair"][j] * (float(k.sign[j]) * push) >= umax))
-        uj = _clamp(ca, sym["u"][j] + ca.if_else(fr, dj, 0.0), umax)
+        uj = _clamp(ca, u0 + ca.if_else(fr, dj, 0.0), umax)
         free.append(fr)
         u.append(uj)
         u_in.append(_clamp(ca, uj + uff, umax))
@@ -391,7 +402,7 @@ def _symbolic_drive(spec: StepSpec, x, target, measured, learn) -> tuple[list, l
         nn_out = _neural(sym, e, finite_e, xin, du_pid, env, learn)
         du, p_new, grow = nn_out["du"], nn_out["weights"], nn_out["grow"]
         fallback, reason = nn_out["fallback"], nn_out["reason"]
-    u, free, zk, u_chair = _output_stage(sym, du, t_ok)
+    u, free, zk, u_chair = _output_stage(sym, du, t_ok, e)
     if nn and c.adapt:
         g_new = _gradients(sym, nn_out, free, zk)
     state = (e + sym["e1"] + u + u_chair + zk[2:] + p_new + g_new + t_lag + env + grow
@@ -814,9 +825,10 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
     A seeded drive that visits every branch: a reference faster than the limits (speed and
     wheel saturation), jumps of the reference (rate and jerk limits), a stuck and a reversed
     wheel (saturated chair inputs, the anti-windup hold, the error-growth fallback of the
-    neural pair), non-finite measurements, learning off, the reduced-speed scale. The
-    measurement follows the limited targets with a lag (the closed loop is not needed to
-    exercise the step).
+    neural pair), non-finite measurements, learning off, the reduced-speed scale with a stop
+    and a turn on the spot (a zero v reference, the chair measured at rest: the v output's
+    bleed). The measurement follows the limited targets with a lag (the closed loop is not
+    needed to exercise the step).
     """
     rng = np.random.default_rng(seed)
     lim = spec.limits
@@ -830,6 +842,8 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
         phase = (k // 250) % 8
         v_r = 0.6 * lim.v_max * (1.0 + np.sin(0.004 * k)) + (0.8 if phase == 1 else 0.0)
         w_r = 0.8 * lim.w_max * np.sin(0.003 * k + 0.5) * (2.0 if phase == 2 else 1.0)
+        if phase == 3:  # a stop and a turn on the spot (below: the reference holds the pose)
+            v_r = 0.0
         xr += ts * v_r * np.cos(thr)
         yr += ts * v_r * np.sin(thr)
         thr += ts * w_r
@@ -840,10 +854,12 @@ def scenario_inputs(spec: StepSpec, n_steps: int, *, seed: int = 0) -> np.ndarra
         x += ts * v_m * np.cos(th) + rng.normal(0.0, 1e-3)
         y += ts * v_m * np.sin(th) + rng.normal(0.0, 1e-3)
         th += ts * w_m
+        if phase == 3:
+            xr, yr = x, y
         scale = 0.5 if phase == 3 else 1.0
         learn = 0.0 if phase == 4 else 1.0
         # the measurement follows the last limited targets, or a fault
-        v_m += 0.15 * (v_prev - v_m) + rng.normal(0.0, 0.01)
+        v_m += 0.15 * (v_prev - v_m) + rng.normal(0.0, 0.001 if phase == 3 else 0.01)
         w_m += 0.15 * (w_prev - w_m) + rng.normal(0.0, 0.01)
         meas_v, meas_w = v_m, w_m
         if phase == 5:  # stuck wheels

@@ -135,6 +135,26 @@ def test_vectors_cover_saturation_rate_limits_anti_windup_and_the_fallback(desig
     assert np.any(ext[:, SCALE] == 0.5) and np.any(ext[:, LEARN] == 0.0)
 
 
+@pytest.mark.parametrize("ctl", ["nn", "pid"])
+def test_vectors_cover_the_v_outputs_bleed_at_rest(design, generated, ctl):
+    """A stop with a turn on the spot, the chair measured at rest: the v output bleeds in the
+    vectors the C replays (the same inputs with the bleed off give other v outputs there, the
+    omega outputs before the first bleeding period alike)."""
+    import dataclasses
+
+    spec = codegen.step_spec(design, ctl)
+    x0, ext, outs = codegen.read_vectors(generated[ctl] / "vectors.bin")
+    held = dataclasses.replace(spec, coeffs=dataclasses.replace(spec.coeffs,
+                                                                rest_tau=float("inf")))
+    _, _, plain = codegen.reference_vectors(held, len(ext))
+    differ = outs[:, U_LOOP.start] != plain[:, U_LOOP.start]
+    assert differ.sum() > 20
+    first = int(np.argmax(differ))
+    assert ext[first, SCALE] == 0.5  # in the stop-and-turn phase
+    np.testing.assert_array_equal(outs[:first], plain[:first])
+    assert np.any(np.abs(outs[ext[:, SCALE] == 0.5, U_LOOP.start + 1]) > 0.05)  # turning
+
+
 def _replay_ctypes(engine, x0, ext):
     a_in, a_out, call = engine.step_flat()
     n_ext = STEP_IN_EXTRA

@@ -101,6 +101,50 @@ def test_zero_error_gives_zero_increment(chair):
         assert np.any(u_before != 0)
 
 
+@pytest.mark.parametrize("ctl", ["nn", "pid"])
+def test_measured_at_rest_with_a_zero_v_target_the_v_output_bleeds(chair, ctl):
+    """The v loop's output bleeds toward zero (time constant ``rest_tau``) only while the chair
+    is measured at rest -- the v error below ``rest_speed`` this period and the two before --
+    and the v target is zero (or small and the output pushes against it): a braking input
+    wound up by a stop does not drive the stopped chair backwards. A chair still rolling
+    (3 cm/s) keeps its braking input; the w output never bleeds."""
+    c = _coeffs(chair, ctl)
+    f = np.exp(-TS / c.rest_tau)
+    st = drive_init(c)._replace(u=np.array([-0.1, 0.1]))  # zero errors: zero increments
+    _, rest = drive_step(c, st, [0.0, 0.3], [0.0, 0.3])
+    assert rest.u[0] == -0.1 * f and rest.u[1] == 0.1
+    for v in (0.03, -0.03):  # rolling: the loop brakes, no bleed (its increment is -kp e ...)
+        rolling = st._replace(e1=np.array([-v, 0.0]), e2=np.array([-v, 0.0]))
+        _, out = drive_step(c, rolling, [0.0, 0.0], [v, 0.0])
+        _, kept = drive_step(replace(c, rest_tau=float("inf")), rolling, [0.0, 0.0], [v, 0.0])
+        np.testing.assert_array_equal(out.u, kept.u)
+    # at rest now, but not for three periods: no bleed yet
+    moved = st._replace(e2=np.array([-0.02, 0.0]))
+    _, out = drive_step(c, moved, [0.0, 0.0], [0.0, 0.0])
+    _, kept = drive_step(replace(c, rest_tau=float("inf")), moved, [0.0, 0.0], [0.0, 0.0])
+    np.testing.assert_array_equal(out.u, kept.u)
+    # a small forward target: a backward output bleeds, a forward one (driving toward it) not
+    small = st._replace(e1=np.array([0.004, 0.0]), e2=np.array([0.004, 0.0]))
+    _, back = drive_step(c, small, [0.004, 0.0], [0.0, 0.0])
+    _, back0 = drive_step(replace(c, rest_tau=float("inf")), small, [0.004, 0.0], [0.0, 0.0])
+    assert back.u[0] - back0.u[0] == pytest.approx(0.1 * (1.0 - f), rel=1e-9)
+    fwd = small._replace(u=np.array([0.1, 0.1]))
+    _, out = drive_step(c, fwd, [0.004, 0.0], [0.0, 0.0])
+    _, kept = drive_step(replace(c, rest_tau=float("inf")), fwd, [0.004, 0.0], [0.0, 0.0])
+    np.testing.assert_array_equal(out.u, kept.u)
+    # n periods at rest: bled by exp(-n ts / tau); a batch mixing resting and rolling chairs
+    # gives each the numbers of its single run
+    b = drive_init(c, (2,))._replace(u=np.array([[-0.1, 0.1], [-0.1, 0.1]]))
+    tg, ms = np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.0], [0.03, 0.0]])
+    one = st._replace(u=np.array([-0.1, 0.1]))
+    for _ in range(25):
+        _, b = drive_step(c, b, tg, ms)
+        _, one = drive_step(c, one, tg[0], ms[0])
+    np.testing.assert_array_equal(b.u[0], one.u)
+    assert one.u[0] == pytest.approx(-0.1 * f ** 25, rel=1e-12) and one.u[1] == 0.1
+    assert b.u[1, 0] < -0.1  # the rolling chair's loop brakes harder, it does not let go
+
+
 def test_pid_increment_formula(chair):
     c = _coeffs(chair, "pid")
     st = drive_init(c)

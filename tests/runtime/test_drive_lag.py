@@ -105,13 +105,16 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
         assert np.min(run.truth[end, 3]) >= 0.0, i
 
 
-def _drive_only(design, controller, v_target, w_target):
+def _drive_only(design, controller, v_target, w_target, **coeffs):
     """The drive loops on the design's nominal plant without tracker or supervisor: the true
-    speed for the given target sequences (learning frozen)."""
+    speed for the given target sequences (learning frozen; ``coeffs`` replace drive
+    coefficients, e.g. ``rest_tau``)."""
+    import dataclasses
+
     from chairpilot.runtime.drive import drive_init, drive_step
     from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 
-    coeffs = drive_coeffs(design, controller, adapt=False)
+    coeffs = dataclasses.replace(drive_coeffs(design, controller, adapt=False), **coeffs)
     plant = c2d_zoh(mimo_tf_to_ss(design.plant.entries), design.ts)
     x = np.zeros(plant.A.shape[0])
     state, measured, v = drive_init(coeffs), np.zeros(2), []
@@ -123,19 +126,16 @@ def _drive_only(design, controller, v_target, w_target):
     return np.array(v)
 
 
-def test_turning_on_the_spot_creeps_back_through_the_drive_level_not_the_tracker(minimal):
-    """Turning on the spot in a stop-and-turn square the chair creeps backwards (measured
-    18 mm/s, 15 mm per turn on this design; 21 mm/s, 20 mm on a freshly trained one) although
-    the tracker and the supervisor never ask for a negative speed there. The drive level does
-    it: the v loop undershoots after the leg's stop and the turn input leaks into v through
-    the plant's coupling. Bounded here; the cure is in the drive loops, not in the path."""
+def _turn_creep(design, controller="pid"):
+    """Stop-and-turn square: (the lowest true speed [m/s] while turning on the spot, the
+    largest distance [m] covered backwards in one turn, the run's metrics); the command in a
+    turn never reverses."""
     from chairpilot.simulation.harness import simulate_run
 
-    tr = square_trajectory(side=3.0, limits=minimal.limits,
-                           wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
-    run = simulate_run(minimal, tr, controller="pid")
+    tr = square_trajectory(side=3.0, limits=design.limits,
+                           wheelbase=design.geometry.wheelbase, stop_and_turn=True)
+    run = simulate_run(design, tr, controller=controller)
     recs = run.result.records
-    assert run.metrics["completed"]
     v_r = np.array([r.v_r for r in recs])
     w_r = np.array([r.w_r for r in recs])
     v_c = np.array([r.v_c for r in recs])
@@ -144,17 +144,114 @@ def test_turning_on_the_spot_creeps_back_through_the_drive_level_not_the_tracker
     v = run.truth[:, 3]
     assert turn.sum() > 100
     assert np.min(v_c[turn]) >= 0.0  # the command never reverses in a turn
-    assert -0.025 <= np.min(v[turn]) < -0.005  # the creep, bounded
     idx = np.flatnonzero(turn)
-    for seg in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
-        assert -np.sum(np.minimum(v[seg], 0.0)) * minimal.ts <= 0.02  # [m] per turn
+    back = max(-np.sum(np.minimum(v[seg], 0.0)) * design.ts
+               for seg in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1))
+    return float(np.min(v[turn])), float(back), run.metrics
+
+
+def _coeffs_replaced(monkeypatch, **kw):
+    """The loop's drive coefficients with ``kw`` replaced (e.g. the bleed at rest off)."""
+    import dataclasses
+
+    import chairpilot.runtime.loop as loop
+
+    plain = loop.drive_coeffs
+    monkeypatch.setattr(loop, "drive_coeffs", lambda *a, **k: dataclasses.replace(
+        plain(*a, **k), **kw))
+
+
+def test_turning_on_the_spot_creeps_back_only_by_the_turns_coupling(minimal):
+    """Turning on the spot in a stop-and-turn square this design crept backwards at 15.6 mm/s,
+    15.1 mm per turn, although the tracker and the supervisor never ask for a negative speed
+    there. The drive level did it: the v loop's braking input, wound up by the leg's stop,
+    held, and the turn input leaks into v through the plant's coupling (the decoupler is
+    static). With the v output bleeding while the chair is measured at rest the first part is
+    gone (measured: 10.9 mm/s, 9.9 mm per turn left: this design's coupling)."""
+    min_v, back, m = _turn_creep(minimal)
+    assert m["completed"]
+    assert -0.012 <= min_v and back <= 0.011, (min_v, back)
     # the drive loops alone reproduce both parts: the v loop's undershoot after a stop from
-    # the leg's speed, and the turn's coupling into v with a zero v target
+    # the leg's speed (with the v output held at rest), and the turn's coupling into v with a
+    # zero v target, bleed or not (measured: 13.3 / 11.6 mm backwards, held / bled)
     ts, n = minimal.ts, int(6.0 / minimal.ts)
     t = np.arange(n) * ts
     stop = 0.5 * np.clip(1.0 - (t - 1.0) / 2.5, 0.0, 1.0)
     stop[t < 1.0] = 0.5
-    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n))) < -0.005
+    assert np.min(_drive_only(minimal, "pid", stop, np.zeros(n), rest_tau=float("inf"))) < -0.005
+    tr = square_trajectory(side=3.0, limits=minimal.limits,
+                           wheelbase=minimal.geometry.wheelbase, stop_and_turn=True)
     k = int(np.argmax((np.abs(tr.v) < 1e-9) & (np.abs(tr.w) > 1e-3)))
     w_turn = np.interp(t + tr.t[k], tr.t, tr.w)
-    assert np.min(_drive_only(minimal, "pid", np.zeros(n), w_turn)) < -0.005
+    coupled = _drive_only(minimal, "pid", np.zeros(n), w_turn)
+    assert np.min(coupled) < -0.005 and -np.sum(np.minimum(coupled, 0.0)) * ts > 0.008
+    # the trained chair's loops decouple the turn (no creep from it with a zero v target):
+    # there the creep was all the held braking input, which the bleed removes (next test)
+    fast = load_design(TRAINED)
+    assert np.min(_drive_only(fast, "pid", np.zeros(n), w_turn)) > -1e-4
+
+
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_the_trained_chair_turns_on_the_spot_without_creeping_back(monkeypatch, controller):
+    """The trained design (the paper's chair): measured 16.7 / 17.4 mm/s and 18.0 / 16.1 mm per
+    turn backwards (pid / nn) with the v output held at rest, 1.2 / 2.4 mm/s and 0.4 / 0.7 mm
+    with it bleeding; the path is followed better, not worse (rms cross-track 3.6 / 3.2 ->
+    1.3 / 1.4 mm)."""
+    fast = load_design(TRAINED)
+    min_v, back, m = _turn_creep(fast, controller)
+    assert m["completed"] and m["final_position_error_m"] < 0.01
+    assert -0.004 <= min_v and back <= 0.002, (min_v, back)
+    with monkeypatch.context() as mp:
+        _coeffs_replaced(mp, rest_tau=float("inf"))
+        min_v0, back0, m0 = _turn_creep(fast, controller)
+    assert min_v0 < -0.012 and back0 > 0.012, (min_v0, back0)  # what the bleed removes
+    assert m["rms_cross_track_m"] <= m0["rms_cross_track_m"]
+    assert m["max_cross_track_m"] <= m0["max_cross_track_m"]
+
+
+def _paused_run(design):
+    """The stick deflected for 0.5 s at 3 s on a 0.8 m/s line: the path pauses, the chair
+    brakes to rest. (the time the pause began [s], the stop's budget v0 / a_dec + 0.5 s [s],
+    the run)."""
+    from chairpilot.runtime.trajectory import waypoint_trajectory
+    from chairpilot.runtime.userinput import CsvInput
+    from chairpilot.simulation.harness import simulate_run
+
+    line = waypoint_trajectory([(0.0, 0.0), (5.0, 0.0)], limits=design.limits, speed=0.8,
+                               wheelbase=design.geometry.wheelbase, name="line")
+    rows = [(t, -0.8 if 3.0 <= t < 3.5 else 0.0) for t in np.arange(0.0, 30.0, 0.05)]
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "input.csv"
+        p.write_text("t,x,y\n" + "".join(f"{t:g},{x:g},0\n" for t, x in rows))
+        run = simulate_run(design, line, controller="pid", user_input=CsvInput(p),
+                           keep_records=True)
+    paused = np.array([r.paused for r in run.result.records])
+    first = float(run.t[int(np.argmax(paused))])
+    return first, first + 0.8 / design.limits.a_max + 0.5, run, paused
+
+
+def test_a_paused_chair_still_rolling_brakes_within_the_stops_budget(monkeypatch, paper_model,
+                                                                     tmp_path):
+    """The bleed at rest waits for the chair to be measured at rest: a paused chair that still
+    rolls when its target reaches zero (3 cm/s and more: the loops lag the stop ramp) is
+    braked by its loop, at rest (below 2 cm/s) within v0 / a_dec + 0.5 s and never reversing.
+    A bleed whenever the v target is zero let it coast instead (measured: still 5.9 cm/s past
+    the budget, 1.2 cm/s 2.3 s after it)."""
+    from loop_fixtures import write_design  # tests/runtime is on sys.path
+
+    design = write_design(paper_model, tmp_path / "design.json")
+    out = {}
+    for name, kw in (("at rest", {}), ("target zero", {"rest_speed": float("inf")})):
+        with monkeypatch.context() as mp:
+            _coeffs_replaced(mp, **kw)
+            first, budget, run, paused = _paused_run(design)
+        t, v = run.t, run.truth[:, 3]
+        ramp_end = t[int(np.argmax(paused & (np.array([r.v_c for r in run.result.records])
+                                             == 0.0)))]
+        rolling = float(np.interp(ramp_end, t, v))
+        out[name] = (rolling, float(np.max(np.abs(v[(t > budget) & paused]))),
+                     float(np.min(v[paused])))
+    rolling, late, lowest = out["at rest"]
+    assert rolling > 0.03 and late < 0.02 and lowest > -0.005, out
+    assert out["target zero"][0] > 0.03 and out["target zero"][1] > 0.04, out
