@@ -12,20 +12,31 @@ batch axis (``ops=BATCH``, see :mod:`chairpilot.runtime.numerics`); nothing is t
    :func:`chairpilot.runtime.drive_lag.drive_lag` of the design and controller): the chairs come
    to rest at the end of the path as the chair does, not past it;
 2. the tracking law (3.4)-(3.5) on the true pose: :func:`chairpilot.runtime.tracker.tracker_step`;
+   a speed target against the path's direction of travel (the sign of the last reference
+   speed beyond 1 mm/s) is held at zero, as the chair's supervisor holds it (S13: past the
+   end of a path it overshot the chair stops, it does not back up);
 3. the final motion limits (speed, wheel rim speed with the curvature kept, acceleration,
    jerk): :func:`chairpilot.runtime.limits.limit_velocity`;
 4. the drive loops, the compensator K and the exact ZOH step of every plant, measured as the
    mean over the period (what encoder odometry measures): :func:`chairpilot.simulation.drive_loop.
    drive_loop_step` (:func:`chairpilot.runtime.drive.drive_step` on :func:`chairpilot.simulation.plant.plant_step`);
 5. the pose advances along the exact constant-curvature arc of the measured motion:
-   :func:`chairpilot.runtime.odometry.pose_update`.
+   :func:`chairpilot.runtime.odometry.pose_update`;
+6. the end of the path as the chair's loop ends it (``ended``: the reference is at its end): a
+   chair measured below the supervisor's ``neutral_v`` with its limited speed target below it
+   too is held from the next period on -- zero command, brakes on (the chair stands: its plant
+   state at rest, measured zero, its pose kept) -- as the loop's stop and hold at the end of
+   the path do (:data:`REST_V`).
 
 A chair alone and the same chair inside a batch get the same bits (tested against a loop of
 the float kernels).
 
 Simplifications against the full loop of ``chairpilot simulate`` (stated in the report): the
 batched chairs have exact odometry (true geometry = nominal geometry, no encoder quantisation)
-and no supervisor state machine (they are ACTIVE from the first period; nothing faults).
+and no supervisor state machine (they are ACTIVE from the first period; nothing faults); of
+the supervisor they have the path-direction rule and the end of path's hold (steps 2 and 6),
+not the governor's bounds on the chair inputs nor the settle timeout (a chair still moving
+``settle_s`` after the end is not stopped: the batch runs ``tail_s`` past the end and ends).
 
 Example
 -------
@@ -52,14 +63,24 @@ from chairpilot.runtime.metrics import path_metrics
 from chairpilot.runtime.model import Plant, TrackerGains
 from chairpilot.runtime.numerics import BATCH
 from chairpilot.runtime.odometry import pose_update
+from chairpilot.runtime.drive import drive_step
+from chairpilot.runtime.supervisor import SupervisorConfig, drive_model_of
 from chairpilot.runtime.tracker import tracker_step
 from chairpilot.runtime.trajectory import Reference, Trajectory, reference_at
 
-from .drive_loop import DriveLoop, DriveLoopState, drive_loop_init, drive_loop_step
-from .plant import SampledPlant
+from .drive_loop import DriveLoop, DriveLoopState, drive_loop_init
+from .plant import SampledPlant, plant_output, plant_step
 
 __all__ = ["BatchLoop", "BatchState", "BatchStep", "BatchResult", "batch_loop", "batch_init",
-           "batch_reference", "batch_step", "simulate_batch"]
+           "batch_reference", "batch_step", "path_direction", "path_target", "Governor",
+           "governor_of", "govern_inputs", "simulate_batch", "REST_V"]
+
+#: [m/s] the end of the path's "at rest": the supervisor's ``neutral_v`` (the loop's stop at
+#: the end of the path begins once the measured speed and the limited target are below it)
+REST_V = float(SupervisorConfig.neutral_v)
+
+#: [m/s] a reference speed beyond this sets the path's direction of travel (the supervisor's)
+_PATH_MOVES = 1e-3
 
 #: the metrics that are NaN for a chair whose simulation diverged
 _DIVERGED_NAN = ("rms_cross_track_m", "max_cross_track_m", "end_overshoot_m",
@@ -83,6 +104,9 @@ class BatchLoop:
     lead_s : float
         the tracker's look-ahead of the reference speed [s] (the chair loop's ``lead_s``:
         :func:`chairpilot.runtime.drive_lag.drive_lag` of the design's drive loops; 0 none).
+    governor : Governor or None
+        the supervisor's no-reverse bound on the chair inputs when slow (:func:`govern_inputs`);
+        None: not applied.
     """
 
     tracker: TrackerGains
@@ -90,6 +114,7 @@ class BatchLoop:
     drive: DriveLoop
     ts: float
     lead_s: float = 0.0
+    governor: "Governor | None" = None
 
     @property
     def n_plants(self) -> int:
@@ -97,6 +122,56 @@ class BatchLoop:
         if n is None:
             raise ValueError("a batch loop runs a stack of plants (SampledPlant.stack)")
         return int(n)
+
+
+class Governor(NamedTuple):
+    """The supervisor's S13 bound on the chair inputs (its governor's slow branch): the
+    steady-state gain G(0) of the design's drive model (v, w from u1, u2, row-major) and its
+    inverse, ``reverse_brake`` and ``reverse_speed_slow`` [m/s], the chair inputs' ``u_max``."""
+
+    gain: tuple[float, float, float, float]
+    inverse: tuple[float, float, float, float]
+    reverse_brake: float
+    reverse_speed_slow: float
+    u_max: np.ndarray
+
+
+def governor_of(design: DriveDesign) -> Governor | None:
+    """The :class:`Governor` of ``design`` (the supervisor's defaults and drive model), None
+    when its G(0) is singular."""
+    (g11, g12, g21, g22), _ = drive_model_of(design.plant)
+    det = g11 * g22 - g12 * g21
+    if not (math.isfinite(det) and abs(det) > 1e-9):
+        return None
+    return Governor((g11, g12, g21, g22), (g22 / det, -g12 / det, -g21 / det, g11 / det),
+                    float(SupervisorConfig.reverse_brake),
+                    float(SupervisorConfig.reverse_speed_slow),
+                    np.asarray(design.limits.u_max, dtype=float))
+
+
+def govern_inputs(gov: Governor, u: np.ndarray, v: np.ndarray, path_dir: float) -> np.ndarray:
+    """The chair inputs ``u`` (..., 2) bounded as the supervisor's governor bounds them when
+    slow: a chair slower than ``reverse_speed_slow`` in the path's direction (measured speed
+    ``v`` (...,) [m/s]) is braked no harder than ``reverse_brake`` times its speed -- the
+    steady-state speed G(0) u of the inputs is kept at or above that floor, the turn's kept --
+    so it comes to rest without reversing (S13). (The supervisor's allowance for a slope that
+    keeps a chair rolling faster than its model predicts is not modelled: no slopes here.)
+    Element-wise: a batch gives each chair the numbers of its single run."""
+    d = path_dir
+    if not d:
+        return u
+    g, inv = gov.gain, gov.inverse
+    u1, u2 = u[..., 0], u[..., 1]
+    zv = g[0] * u1 + g[1] * u2
+    floor = -gov.reverse_brake * np.maximum(d * v, 0.0)
+    cut = (d * v < gov.reverse_speed_slow) & (d * zv < floor)
+    if not np.count_nonzero(cut):
+        return u
+    zw = g[2] * u1 + g[3] * u2
+    zv = d * floor
+    out = np.stack((inv[0] * zv + inv[1] * zw, inv[2] * zv + inv[3] * zw), axis=-1)
+    out = np.minimum(np.maximum(out, -gov.u_max), gov.u_max)
+    return np.where(cut[..., None], out, u)
 
 
 class BatchStep(NamedTuple):
@@ -110,11 +185,15 @@ class BatchStep(NamedTuple):
 
 class BatchState(NamedTuple):
     """The N chairs at sample k: true pose (three (N,) arrays x [m], y [m], theta [rad]), the
-    limiter and the drive loops (with the plants)."""
+    limiter, the drive loops (with the plants), the path's direction of travel (+1, -1; 0
+    before the reference moved) and which chairs are held at the end of the path ((N,) bool:
+    zero command, brakes on)."""
 
     pose: tuple[np.ndarray, np.ndarray, np.ndarray]
     limiter: LimiterState
     drive: DriveLoopState
+    path_dir: float = 0.0
+    held: np.ndarray | None = None
 
 
 def batch_loop(design: DriveDesign, plants: Sequence[Plant] | SampledPlant, *,
@@ -143,7 +222,8 @@ def batch_loop(design: DriveDesign, plants: Sequence[Plant] | SampledPlant, *,
     if not (math.isfinite(lead_s) and lead_s >= 0.0):
         raise ValueError(f"lead {lead!r} must be a non-negative number of seconds")
     return BatchLoop(design.tracker, motion_limits(design.limits, design.geometry),
-                     DriveLoop(coeffs, sp, period_mean=True), float(design.ts), lead_s)
+                     DriveLoop(coeffs, sp, period_mean=True), float(design.ts), lead_s,
+                     governor_of(design))
 
 
 def batch_reference(loop: BatchLoop, traj: Trajectory, t: float) -> Reference:
@@ -157,21 +237,54 @@ def batch_init(loop: BatchLoop, start_pose: Sequence[float]) -> BatchState:
     """Every chair at rest at ``start_pose`` (x [m], y [m], theta [rad])."""
     n = (loop.n_plants,)
     x, y, theta = (np.full(n, float(c)) for c in start_pose)
-    return BatchState((x, y, theta), limiter_init(batch_shape=n), drive_loop_init(loop.drive))
+    return BatchState((x, y, theta), limiter_init(batch_shape=n), drive_loop_init(loop.drive),
+                      0.0, np.zeros(n, dtype=bool))
 
 
-def batch_step(loop: BatchLoop, state: BatchState, ref: Reference
+def path_direction(path_dir: float, v_ref: float) -> float:
+    """The path's direction of travel after a reference speed ``v_ref`` [m/s]: its sign when
+    beyond 1 mm/s, else ``path_dir`` (the supervisor's rule)."""
+    if v_ref > _PATH_MOVES or v_ref < -_PATH_MOVES:
+        return 1.0 if v_ref > 0.0 else -1.0
+    return path_dir
+
+
+def path_target(v_t, path_dir: float):
+    """The tracker's speed target ``v_t`` [m/s] held at zero where it runs against the
+    path's direction of travel (the supervisor's rule, S13)."""
+    return np.where(v_t * path_dir < 0.0, 0.0, v_t)
+
+
+def batch_step(loop: BatchLoop, state: BatchState, ref: Reference, *, ended: bool = False
                ) -> tuple[BatchStep, BatchState]:
-    """One period of the N chairs (module docstring): tracker, limits, drive loops and plants,
-    pose update. Returns what they did and the new state; ``state`` is not modified."""
+    """One period of the N chairs (module docstring): tracker, the path-direction rule,
+    limits, drive loops and plants, pose update, the end of the path's hold (``ended``: the
+    reference is at the end of its path). Returns what they did and the new state; ``state``
+    is not modified. ``BatchStep.target`` is the tracker's (before the path-direction rule)."""
     v_t, w_t = tracker_step(loop.tracker, state.pose, ref, ops=BATCH)
-    v_l, w_l, limiter = limit_velocity(loop.limits, state.limiter, v_t, w_t, loop.ts, ops=BATCH)
+    path_dir = path_direction(state.path_dir, float(ref.v))
+    v_p = path_target(v_t, path_dir)
+    v_l, w_l, limiter = limit_velocity(loop.limits, state.limiter, v_p, w_t, loop.ts, ops=BATCH)
     limited = np.stack((v_l, w_l), axis=-1)
-    u, drive = drive_loop_step(loop.drive, state.drive, limited)
+    dl, held = state.drive, state.held
+    u, dstate = drive_step(loop.drive.coeffs, dl.drive, limited, dl.measured)
+    if loop.governor is not None:
+        u = govern_inputs(loop.governor, u, dl.measured[:, 0], path_dir)
+    braked = held if held is not None and np.count_nonzero(held) else None
+    if braked is not None:  # zero command, brakes on: the chair stands
+        u = np.where(braked[:, None], 0.0, u)
+    _, x = plant_step(loop.drive.plant, dl.plant, u)
+    if braked is not None:
+        x = np.where(braked.reshape(braked.shape + (1,) * (x.ndim - 1)), 0.0, x)
+    y = plant_output(loop.drive.plant, x)
+    drive = DriveLoopState(dstate, x, y, 0.5 * (dl.output + y))
+    if ended:  # the loop's stop at the end of the path: at rest and targeted to rest
+        rest = (np.abs(state.drive.measured[:, 0]) < REST_V) & (np.abs(v_l) < REST_V)
+        held = rest if held is None else held | rest
     ts, measured = loop.ts, drive.measured
     pose = pose_update(state.pose, ts * measured[:, 0], ts * measured[:, 1], ops=BATCH)
     return (BatchStep(np.stack((v_t, w_t), axis=-1), limited, u),
-            BatchState(pose, limiter, drive))
+            BatchState(pose, limiter, drive, path_dir, held))
 
 
 @dataclass(frozen=True)
@@ -184,7 +297,7 @@ class BatchResult:
     ``final_speed_mps`` (:func:`chairpilot.runtime.metrics.path_metrics`, the metrics of ``chairpilot
     simulate``), ``completed`` (bool), ``fallback`` (bool, the neural controller switched to
     PID), and for the door task ``min_door_clearance_m``. ``steps`` is the number of simulated
-    periods per chair.
+    periods per chair; ``speed`` (N, K) the measured speed [m/s] at the recorded times.
     """
 
     t: np.ndarray
@@ -192,6 +305,7 @@ class BatchResult:
     metrics: dict
     steps: int
     n_plants: int
+    speed: np.ndarray | None = None
 
 
 def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
@@ -238,14 +352,15 @@ def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
             _record(rec[r], state)
             rec_t[r] = k * ts
             r += 1
-        _, state = batch_step(loop, state, batch_reference(loop, traj, k * ts))
+        _, state = batch_step(loop, state, batch_reference(loop, traj, k * ts),
+                              ended=k * ts >= traj.duration)
     _record(rec[r], state)
     rec_t[r] = steps * ts
     rec = rec[:r + 1].transpose(2, 0, 1)  # (N, K, 4)
     pose, speed = np.ascontiguousarray(rec[..., :3]), rec[..., 3]
     fallback = np.asarray(state.drive.drive.fallback, bool).copy()
     m = _batch_metrics(traj, pose, speed, fallback) if metrics else {"fallback": fallback}
-    return BatchResult(rec_t[:r + 1], pose, m, steps, n)
+    return BatchResult(rec_t[:r + 1], pose, m, steps, n, np.ascontiguousarray(speed))
 
 
 def _record(row: np.ndarray, state: BatchState) -> None:

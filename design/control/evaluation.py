@@ -531,8 +531,8 @@ def met_nn_inputs(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
     (its four sides and corners are the same manoeuvre, so the loops meet the same errors).
     """
     from chairpilot.runtime.drive import nn_inputs
-    from chairpilot.runtime.trajectory import door_trajectory, reference_at, square_trajectory
-    from chairpilot.simulation.batch import batch_init, batch_loop, batch_step
+    from chairpilot.runtime.trajectory import door_trajectory, square_trajectory
+    from chairpilot.simulation.batch import batch_init, batch_loop, batch_reference, batch_step
 
     sc = coeffs.input_scale
     pts: list[list[np.ndarray]] = [[], []]
@@ -553,7 +553,8 @@ def met_nn_inputs(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
         state = batch_init(loop, traj.start_pose)
         for k in range(int(np.ceil(part * traj.duration / design.ts))):
             drive = state.drive.drive
-            step, nxt = batch_step(loop, state, reference_at(traj, k * design.ts))
+            # the reference as the chair's loop feeds it (its speed led by the drive's lag)
+            step, nxt = batch_step(loop, state, batch_reference(loop, traj, k * design.ts))
             e = step.limited - state.drive.measured
             for j in range(2):
                 pts[j].append(nn_inputs(sc[j], e[:, j], drive.e1[:, j], drive.e2[:, j]))

@@ -8,6 +8,7 @@ numpy transcriptions ("adapters") of the runtime functions are gone.
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,19 +100,31 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
     measured = y
     steps = int(np.ceil((square.duration + 3.0) / ts))
     moved, led, poses, speeds = 0.0, 0, [], []
+    path_dir, held, held_at, governed = 0.0, False, None, 0
+    assert loop.governor is not None
     for k in range(steps):
         fed = sb.batch_reference(loop, square, k * ts)
-        step, state = sb.batch_step(loop, state, fed)
+        ended = k * ts >= square.duration
+        step, state = sb.batch_step(loop, state, fed, ended=ended)
 
         # what the loop feeds
         ref = lead_reference(cfg.trajectory, cfg.lead_s, reference_at(square, k * ts), k * ts)
         assert_same_bits(fed, ref, f"reference fed at k={k}")
         led += ref.v < reference_at(square, k * ts).v
         v_t, w_t = tracker_step(gains, pose, ref)
-        v, w, lstate = limit_velocity(lim, lstate, v_t, w_t, ts)
+        path_dir = sb.path_direction(path_dir, ref.v)  # the supervisor's rules
+        v, w, lstate = limit_velocity(lim, lstate, float(sb.path_target(v_t, path_dir)), w_t,
+                                      ts)
         u, dstate = drive_step(coeffs, dstate, np.array([v, w]), measured)
+        g = sb.govern_inputs(loop.governor, u, np.asarray(measured[0]), path_dir)
+        governed += g is not u
+        u = np.zeros(2) if held else g
         _, x = plant_step(one, x, u)
+        if held:
+            x = np.zeros_like(x)
         y_next = plant_output(one, x)
+        if ended and not held and abs(measured[0]) < sb.REST_V and abs(v) < sb.REST_V:
+            held, held_at = True, k
         measured, y = 0.5 * (y + y_next), y_next
         pose = pose_update(pose, ts * float(measured[0]), ts * float(measured[1]))
 
@@ -125,6 +138,8 @@ def test_a_chair_alone_and_inside_a_batch_of_1000_agree_bit_for_bit(design, pape
         poses.append(pose)
         speeds.append(float(measured[0]))
     assert moved > 9.0  # it drove the square, not a few centimetres
+    assert governed and held_at is not None and steps - held_at > 50  # braked at its end
+    assert bool(state.held[i]) and np.all(state.drive.measured[i] == 0.0)
     assert led > 10  # the lead was in play (every slow-down, the end of the path)
     # the end of the path: the chair alone stops at its goal, not past it (measured: 0.04 mm
     # past the end with the lead, 18 mm without)
@@ -145,7 +160,8 @@ def test_simulate_batch_records_the_steps_of_batch_step(design, paper_model, sho
     for k in range(res.steps):
         if k % 3 == 0:
             assert_same_bits(res.pose[:, k // 3], np.stack(state.pose, axis=-1), f"k={k}")
-        _, state = sb.batch_step(loop, state, sb.batch_reference(loop, short_path, k * design.ts))
+        _, state = sb.batch_step(loop, state, sb.batch_reference(loop, short_path, k * design.ts),
+                                 ended=k * design.ts >= short_path.duration)
     assert_same_bits(res.pose[:, -1], np.stack(state.pose, axis=-1), "end")
     assert res.t[-1] == pytest.approx(res.steps * design.ts)
 
@@ -261,3 +277,52 @@ def test_the_numpy_transcriptions_of_the_runtime_are_gone():
     assert sb.tracker_step is chairpilot.runtime.tracker.tracker_step
     assert sb.limit_velocity is chairpilot.runtime.limits.limit_velocity
     assert sb.pose_update is chairpilot.runtime.odometry.pose_update
+
+
+# --------------------------------------------------------------------------- the end of a path
+
+def _min_speed_after_end(design, plants, traj, controller, *, end_rules=True):
+    """(N,) the lowest measured speed [m/s] of each chair from the end of ``traj`` on, the
+    batch stepped 3 s past it; ``end_rules=False``: without the governor's no-reverse bound
+    and the end of path's hold (the path-direction rule stays)."""
+    import dataclasses
+
+    loop = sb.batch_loop(design, plants, controller=controller)
+    if not end_rules:
+        loop = dataclasses.replace(loop, governor=None)
+    state = sb.batch_init(loop, traj.start_pose)
+    ts, lowest = design.ts, np.full(len(plants), np.inf)
+    for k in range(int(np.ceil((traj.duration + 3.0) / ts))):
+        ended = k * ts >= traj.duration
+        if ended:
+            lowest = np.minimum(lowest, state.drive.measured[:, 0])
+        _, state = sb.batch_step(loop, state, sb.batch_reference(loop, traj, k * ts),
+                                 ended=ended and end_rules)
+    assert not end_rules or np.all(state.held)  # every chair braked at the end of its path
+    return lowest
+
+
+@pytest.mark.parametrize("which,controller", [("trained", "nn"), ("minimal", "pid")])
+def test_past_the_end_of_the_path_the_corner_chairs_do_not_back_up(which, controller):
+    """The batched engine ends a path as the chair's loop does: a speed target against the
+    path's direction held at zero, the governor's bound braking a slow chair no harder than
+    half its speed, and the hold once at rest past the end (zero command, brakes). Measured on
+    every 64th corner of the family (64 chairs): lowest speed after the end -6.0 / -6.8 mm/s
+    (trained nn / small design pid; trained pid -5.0), 8 of 64 chairs beyond -5 mm/s, where
+    the plant's own transient still rolls a chair back with its inputs at zero before the path
+    ends; without the bound and the hold -34.3 / -27.0 mm/s, 48 / 24 of 64 beyond -5 mm/s
+    (-50 mm/s on the small design with no rule at all)."""
+    from chairpilot.runtime.artefact import load_design
+    from chairpilot.runtime.trajectory import square_trajectory
+    from chairpilot.simulation.family import design_family
+
+    root = Path(__file__).resolve().parents[1] / "data"
+    design = load_design(root / ("drive/trained_design.json" if which == "trained"
+                                 else "sim/design_minimal.json"))
+    fam = design_family(design)
+    plants = [fam.plant_at(x) for x in fam.corner_parameters()[::64]]
+    tr = square_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)
+    ended = _min_speed_after_end(design, plants, tr, controller)
+    assert np.min(ended) >= -0.007 and np.sum(ended < -0.005) <= 8, np.sort(ended)[:10]
+    plain = _min_speed_after_end(design, plants, tr, controller, end_rules=False)
+    assert np.min(plain) < -0.02 and np.sum(plain < -0.005) >= 20, np.sort(plain)[:10]
