@@ -261,3 +261,32 @@ def test_evaluate_reports_bounds_comfort_and_operating_points(trained):
     txt = format_table(res)
     assert "comfort on velocity steps" in txt and "design bounds (Ms <= 1.8" in txt
     assert "frozen operating points" in txt
+
+
+def test_the_path_runs_of_the_operating_points_are_fed_the_loops_led_reference(trained,
+                                                                                monkeypatch):
+    """The square and the door met by the neural pair run on the batch engine with the
+    reference the chair's loop feeds its tracker (the speed led by the drive loops' lag), not
+    the bare reference: the inputs met while slowing down are the chair's."""
+    from chairpilot.design.control.evaluation import met_nn_inputs
+    from chairpilot.runtime.trajectory import reference_at
+    from chairpilot.simulation import batch as sb
+
+    coeffs = drive_coeffs(trained, "nn", adapt=False)
+    plants = [trained.plant]
+    led = met_nn_inputs(trained, coeffs, plants, n_corners_paths=0)
+    calls = []
+    real = sb.batch_reference
+
+    def counted(loop, traj, t):
+        calls.append(loop.lead_s)
+        return real(loop, traj, t)
+
+    monkeypatch.setattr(sb, "batch_reference", counted)
+    again = met_nn_inputs(trained, coeffs, plants, n_corners_paths=0)
+    assert len(calls) > 100 and all(c > 0.0 for c in calls)
+    np.testing.assert_array_equal(led[0], again[0])
+    # the bare reference gives other inputs where the path slows down
+    monkeypatch.setattr(sb, "batch_reference", lambda loop, traj, t: reference_at(traj, t))
+    bare = met_nn_inputs(trained, coeffs, plants, n_corners_paths=0)
+    assert led[0].shape == bare[0].shape and not np.array_equal(led[0], bare[0])
