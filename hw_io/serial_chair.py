@@ -42,7 +42,7 @@ import select
 from dataclasses import dataclass
 from typing import Any
 
-from chairpilot.runtime.clock import WALL_TIME, DeviceClock
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock, WallTime
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -177,7 +177,7 @@ class SerialChair(DeviceContext):
         serial = import_pyserial(self.port, "serial")
         try:
             ser = serial.Serial(self.port, self.baudrate, timeout=0,
-                                write_timeout=0.5 * self.ts)
+                                write_timeout=self._write_timeout())
         except (serial.SerialException, OSError, ValueError) as exc:
             if self.state is not SerialState.DISCONNECTED:
                 self.state = SerialState.UNCONFIGURED
@@ -264,6 +264,12 @@ class SerialChair(DeviceContext):
             self.state = SerialState.UNCONFIGURED
 
     # ---------------------------------------------------------------- internals
+
+    def _write_timeout(self) -> float:
+        """pyserial's write time-out [s]: half a period on the wall clock; on a lock-step
+        clock the handshake time-out (pyserial counts it on the wall clock, and a loaded
+        machine must not turn a slow write into a lost device there)."""
+        return 0.5 * self.ts if isinstance(self.clock, WallTime) else self.handshake_timeout_s
 
     def _reset_frames(self) -> None:
         self._io_t = None

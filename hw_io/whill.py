@@ -49,7 +49,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from chairpilot.runtime.clock import WALL_TIME, DeviceClock
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock, WallTime
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -306,7 +306,7 @@ class WhillChair(DeviceContext):
         serial = import_pyserial(self.port, "WHILL")
         try:
             ser = serial.Serial(self.port, BAUDRATE, bytesize=8, parity="N", stopbits=1,
-                                timeout=0, write_timeout=0.5 * self.ts)
+                                timeout=0, write_timeout=self._write_timeout())
         except (serial.SerialException, OSError, ValueError) as exc:
             if self.state is not WhillState.DISCONNECTED:
                 self.state = WhillState.UNCONFIGURED
@@ -406,6 +406,12 @@ class WhillChair(DeviceContext):
             self.state = WhillState.UNCONFIGURED
 
     # ------------------------------------------------------------------ stream
+
+    def _write_timeout(self) -> float:
+        """pyserial's write time-out [s]: half a period on the wall clock; on a lock-step
+        clock the handshake time-out (pyserial counts it on the wall clock, and a loaded
+        machine must not turn a slow write into a lost device there)."""
+        return 0.5 * self.ts if isinstance(self.clock, WallTime) else self.handshake_timeout_s
 
     def _reset_stream(self) -> None:
         self._wheels = _Wheels()
