@@ -44,10 +44,12 @@ from __future__ import annotations
 import enum
 import math
 import select
-import time
+import statistics
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from chairpilot.runtime.clock import WALL_TIME, DeviceClock, WallTime
 
 from .base import Command, DeviceContext, Measurement
 from .errors import HardwareError, ProtocolError
@@ -72,6 +74,7 @@ _SPEED_FRAMES = 3  # consecutive speed cross-check failures that make a fault
 _SPEED_TOL_MPS = 0.15  # [m/s] + 25 % of the speed: reported vs angle-derived rim speed
 _SPEED_TOL_REL = 0.25
 _MODES = ("joystick", "velocity")
+_CLOCK_TOL_S = 1e-6  # [s] a sum of periods on a simulated clock is exact to this
 
 
 # ---------------------------------------------------------------------- settings
@@ -221,12 +224,15 @@ class WhillChair(DeviceContext):
         longest wait for the stream during :meth:`configure` [s].
     power_on_wait_s : float
         the pause between the two SetPower frames [s] (the SDK's 200 ms).
+    clock : DeviceClock, optional
+        the time every time-out, frame gap and silence is judged on (default the monotonic
+        wall clock; a lock-step emulator's: :meth:`chairpilot.runtime.clock.SimClock.device_time`).
     """
 
     def __init__(self, port: str, *, ts: float, settings: WhillSettings | None = None,
                  ticks_per_rev: int | None = None, counter_bits: int = 32,
                  read_timeout_s: float | None = None, handshake_timeout_s: float = 1.5,
-                 power_on_wait_s: float = 0.2) -> None:
+                 power_on_wait_s: float = 0.2, clock: DeviceClock = WALL_TIME) -> None:
         if not isinstance(port, str) or not port:
             raise HardwareError(f"WHILL serial port must be a device path, got {port!r}")
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and 0.01 <= ts <= 1):
@@ -246,6 +252,7 @@ class WhillChair(DeviceContext):
             raise HardwareError(f"{port}: read_timeout_s must be in [0, T = {ts:g}] s, got "
                                 f"{rt!r}")
         self.port = port
+        self.clock = clock
         self.ts = float(ts)
         self.baudrate = BAUDRATE
         self.interval_ms = max(INTERVAL_MIN_MS, int(math.floor(ts * 1000 + 1e-9)))
@@ -299,7 +306,7 @@ class WhillChair(DeviceContext):
         serial = import_pyserial(self.port, "WHILL")
         try:
             ser = serial.Serial(self.port, BAUDRATE, bytesize=8, parity="N", stopbits=1,
-                                timeout=0, write_timeout=0.5 * self.ts)
+                                timeout=0, write_timeout=self._write_timeout())
         except (serial.SerialException, OSError, ValueError) as exc:
             if self.state is not WhillState.DISCONNECTED:
                 self.state = WhillState.UNCONFIGURED
@@ -312,7 +319,7 @@ class WhillChair(DeviceContext):
             ser.reset_input_buffer()
             self._send(stop_sending_data())
             self._send(set_power(True))
-            time.sleep(self.power_on_wait_s)
+            self.clock.sleep(self.power_on_wait_s)
             self._send(set_power(True))
             self._start_stream()
         except HardwareError:
@@ -350,10 +357,10 @@ class WhillChair(DeviceContext):
     def read(self, t: float, dt: float) -> Measurement:
         """Newest data set 1 since the previous read (``valid=False`` when none or faulted)."""
         self._io_t = t
-        new = self._pump(time.monotonic() + self.read_timeout_s) if self._serial else False
+        new = self._pump(self.clock.now() + self.read_timeout_s) if self._serial else False
         if self.state is WhillState.ACTIVE and not new and self.fault_reason is None:
-            silent = time.monotonic() - self._last_arrival
-            if silent > 3 * self.ts:
+            silent = self.clock.now() - self._last_arrival
+            if silent > 3 * self.ts + _CLOCK_TOL_S:
                 self._fault(f"the chair went silent: no data set 1 for {1e3 * silent:.0f} ms "
                             f"(more than 3 periods of {1e3 * self.ts:g} ms)")
         ok = new and self.fault_reason is None and self.state in (WhillState.INACTIVE,
@@ -400,12 +407,18 @@ class WhillChair(DeviceContext):
 
     # ------------------------------------------------------------------ stream
 
+    def _write_timeout(self) -> float:
+        """pyserial's write time-out [s]: half a period on the wall clock; on a lock-step
+        clock the handshake time-out (pyserial counts it on the wall clock, and a loaded
+        machine must not turn a slow write into a lost device there)."""
+        return 0.5 * self.ts if isinstance(self.clock, WallTime) else self.handshake_timeout_s
+
     def _reset_stream(self) -> None:
         self._wheels = _Wheels()
         self._last = Measurement(0.0, 0, 0, 0, valid=False)
         self._seq = 0
         self._device_ms = 0
-        self._last_arrival = time.monotonic()
+        self._last_arrival = self.clock.now()
         self._streaming = False
         self._slow = self._speed_bad = 0
 
@@ -416,14 +429,14 @@ class WhillChair(DeviceContext):
         self._reset_stream()
         self._send(start_sending_data(self.interval_ms, data_set=1))
         self._streaming = True
-        end = time.monotonic() + self.handshake_timeout_s
+        end = self.clock.now() + self.handshake_timeout_s
         arrivals: list[float] = []
         stamps: list[int] = []
-        while len(arrivals) < 6 and time.monotonic() < end:
+        while len(arrivals) < 6 and self.clock.now() < end:
             if self._serial is None:
                 raise HardwareError(f"WHILL port {self.port} failed while starting the stream: "
                                     f"{self.disconnect_reason}")
-            if self._pump(min(end, time.monotonic() + self.ts)):
+            if self._pump(min(end, self.clock.now() + self.ts)):
                 arrivals.append(self._last_arrival)
                 stamps.append(self._device_ms)
             self._setpoint(0, 0)  # neutral set-points flow from the start
@@ -443,11 +456,12 @@ class WhillChair(DeviceContext):
                                 f"{1e3 * self.ts:g} ms; refusing to start (SAFETY H7)")
 
     def _period(self, arrivals: list[float], stamps: list[int]) -> float:
-        """The stream period [s]: from the chair's time stamps when present, else arrivals."""
-        n = len(arrivals) - 1
+        """The stream period [s]: the median interval of the chair's time stamps when present,
+        else of the arrivals (one late frame -- the host or the link stalled -- does not make
+        a stream slow; a stream that is slow throughout is)."""
         if self.last_data is not None and self.last_data.timestamp_ms is not None:
-            return (stamps[-1] - stamps[0]) * 1e-3 / n
-        return (arrivals[-1] - arrivals[0]) / n
+            return 1e-3 * statistics.median(b - a for a, b in zip(stamps, stamps[1:]))
+        return statistics.median(b - a for a, b in zip(arrivals, arrivals[1:]))
 
     @staticmethod
     def _not_ready(d: DataSet1 | None) -> str | None:
@@ -460,15 +474,17 @@ class WhillChair(DeviceContext):
         return None
 
     def _pump(self, deadline: float) -> bool:
-        """Read and decode frames until a new data set 1 arrived or ``deadline``."""
-        new = False
+        """Read and decode frames until a data set 1 arrived or ``deadline``; True when a
+        usable one did (a faulted chair's frames arrive but are not)."""
+        new = arrived = False
         while True:
             for payload in self._receive(deadline):
                 if payload[:1] == b"\x01":
+                    arrived = True
                     new = self._accept(payload) or new
                 else:
                     self._counts["unexpected"] += 1
-            if new or self._serial is None or time.monotonic() >= deadline:
+            if arrived or self._serial is None or self.clock.now() >= deadline:
                 return new
 
     def _accept(self, payload: bytes) -> bool:
@@ -477,7 +493,7 @@ class WhillChair(DeviceContext):
         except ProtocolError:
             self._counts["unexpected"] += 1
             return False
-        now = time.monotonic()
+        now = self.clock.now()
         gap_s = self._gap(d, now)
         self._last_arrival = now
         self._counts["encoder_frames"] += 1
@@ -554,10 +570,14 @@ class WhillChair(DeviceContext):
     def _receive(self, deadline: float) -> list[bytes]:
         data = self._read_available()
         if not data and self._serial is not None:
-            timeout = deadline - time.monotonic()
+            timeout = deadline - self.clock.now()
             if timeout > 0:
                 try:
-                    select.select([self._serial.fileno()], [], [], timeout)
+                    fd = self._serial.fileno()
+
+                    def readable(seconds: float) -> bool | None:
+                        return True if select.select([fd], [], [], seconds)[0] else None
+                    self.clock.wait(readable, timeout)
                 except (OSError, ValueError, TypeError) as exc:
                     self._lost(f"select failed: {io_reason(exc)}")
                     return []
