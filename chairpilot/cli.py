@@ -211,6 +211,7 @@ class _Stderr:
         self.seen: set[str] = set()
         self._catch = warnings.catch_warnings()
         self._handler: logging.Handler | None = None
+        self._disabled = logging.NOTSET
 
     def __enter__(self) -> "_Stderr":
         self._catch.__enter__()
@@ -218,6 +219,9 @@ class _Stderr:
         warnings.showwarning = self._route
         self._handler = _DebugHandler() if self.debug else _QuietHandler()
         logging.getLogger().addHandler(self._handler)
+        self._disabled = logging.root.manager.disable
+        if not self.debug:  # (also a library's logger with its own handler, cvxpy's among them)
+            logging.disable(logging.CRITICAL)
         return self
 
     def _route(self, message: Warning | str, category: type[Warning], filename: str,
@@ -234,6 +238,7 @@ class _Stderr:
                  tb: TracebackType | None) -> None:
         if self._handler is not None:
             logging.getLogger().removeHandler(self._handler)
+            logging.disable(self._disabled)
         self._catch.__exit__(exc_type, exc, tb)
 
 

@@ -24,10 +24,6 @@ REGENERATE = "python tests/data/designs/make.py"
 # take the modules in collection order, so these go first and the many short modules fill the
 # end (one long module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    # not long, but first: its check that the libraries' log records never reach the user fails
-    # after cvxpy was first imported under an earlier test's captured stderr (cvxpy binds a
-    # StreamHandler to the sys.stderr of its import); to fix in that test or the CLI
-    "tests/chairpilot/test_cli.py",
     "tests/chairpilot/test_cli_train.py",  # ~70 s
     "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
     "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes

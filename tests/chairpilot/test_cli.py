@@ -364,7 +364,11 @@ def test_library_warnings_do_not_reach_the_user(capsys, monkeypatch):
                                module="scipy.signal._x")
         warnings.warn("cvxpy: Solution may be inaccurate.", UserWarning)
         np.log(np.zeros(1))  # numpy's divide-by-zero RuntimeWarning
-        logging.getLogger("__cvxpy__").warning("a library's log record")
+        logging.getLogger("a_library").warning("a library's log record")
+        own = logging.getLogger("a_library_with_its_own_handler")  # as cvxpy's logger is
+        own.propagate = False
+        own.handlers = [logging.StreamHandler(sys.stderr)]
+        own.warning("its own handler's record")
         print("ok")
         return 0
 
@@ -380,6 +384,7 @@ def test_library_warnings_do_not_reach_the_user(capsys, monkeypatch):
     out, err = capsys.readouterr()
     assert "the scipy kind" in err and "Solution may be inaccurate" in err
     assert "divide by zero" in err and "a library's log record" in err
+    assert "its own handler's record" in err
 
 
 def test_library_warnings_do_not_break_the_one_line_error(capsys, monkeypatch):
