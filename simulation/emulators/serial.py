@@ -55,6 +55,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from chairpilot.hw_io.base import Backend, Command
+from chairpilot.simulation.emulators.lockstep import Unanswered
 from chairpilot.simulation.encoder_faults import EncoderFaults
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.hw_io.protocol import (PROTOCOL_VERSION, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED,
@@ -123,6 +124,8 @@ class ChairDevice:
         self._k = 0  # index of the next period (frame) on the device's grid
         self.lockstep = bool(lockstep)
         self.skipped_periods = 0  # periods a late tick advanced without sending their frame
+        # lock-step: set-points answered with no frame (the host's clock ends its wait at once)
+        self.unanswered = Unanswered()
         self.encoder_faults = EncoderFaults(faults, counter_bits=counter_bits)
 
     @classmethod
@@ -162,8 +165,12 @@ class ChairDevice:
             if isinstance(msg, SetPoint):
                 self._setpoint(msg, now)
                 if self.lockstep:
-                    out.append(self.advance())
+                    answer = self.advance()
+                    out.append(answer)
+                    if not answer:
+                        self.unanswered.add()
             elif isinstance(msg, Hello):
+                self.unanswered.clear()  # a new session
                 out.append(self._frame(self.info))
             elif isinstance(msg, WatchdogConfig):
                 if not self.watchdog_fixed and msg.timeout_ms > 0:
@@ -279,6 +286,7 @@ class Emulator:
         self.path: str | None = None
         self.error: BaseException | None = None
         self.overruns = 0
+        self.longest_tick_gap_s = 0.0  # [s, wall] the longest time between two free-running ticks
         self.dropped_bytes = 0
         self._master: int | None = None
         self._slave: int | None = None
@@ -334,6 +342,11 @@ class Emulator:
             self._thread.join(timeout=2.0)
         self._close()
 
+    def device_time(self, clock):
+        """The host backend's clock in lock-step with this emulator and the simulated ``clock``
+        (:meth:`chairpilot.runtime.clock.SimClock.device_time`, told of unanswered requests)."""
+        return clock.device_time(silence=self.device.unanswered.take)
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
@@ -382,7 +395,7 @@ class Emulator:
         dev, ts, master = self.device, self.device.ts, self._master
         assert master is not None, "_serve runs only after start() opened the pty"
         t0 = time.monotonic()
-        next_tick = t0
+        next_tick = last_tick = t0
         out = bytearray()
         while not self._stop.is_set():
             # bytes that arrived while this process was not scheduled are handled BEFORE the
@@ -399,15 +412,18 @@ class Emulator:
                     break
                 out += dev.receive(data, now=time.monotonic() - t0)
             now = time.monotonic()
-            if now >= next_tick:
-                if dev.lockstep:  # no timer: frames answer set-points; noise every period
-                    next_tick = now + ts
-                else:
-                    skipped = dev.skipped_periods
-                    out += dev.tick(now=now - t0)
-                    if dev.skipped_periods > skipped:  # late: periods went by without a frame
-                        self.overruns += 1
-                    next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
+            if dev.lockstep:  # no timer: frames answer set-points, noise follows the answer
+                next_tick = now + ts
+            elif now >= next_tick:
+                if dev._k:
+                    self.longest_tick_gap_s = max(self.longest_tick_gap_s, now - last_tick)
+                last_tick = now
+                skipped = dev.skipped_periods
+                out += dev.tick(now=now - t0)
+                if dev.skipped_periods > skipped:  # late: periods went by without a frame
+                    self.overruns += 1
+                next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
+            if self._inject:  # noise goes out after the frames of now, between two frames
                 with self._lock:
                     for chunk in self._inject:
                         out += chunk
