@@ -3,8 +3,8 @@
 Each chair's model file is designed and trained as a user does (``build_design`` then
 ``train_design`` from the default seed) and the trained design must be accepted on the tasks
 (the square, the door, every run of the family complete); the NN then drives the simulated
-nominal chair along the square within the acceptance's bound. About 2 min of CPU per chair:
-``pytest -m slow tests/design/test_chairs.py``.
+nominal chair along the square within the acceptance's bound. About 2 min of CPU per chair,
+so it runs only when selected: ``pytest -m slow tests/design/test_chairs.py``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ def test_the_set_spans_the_chairs_the_method_claims():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", CHAIRS, ids=[p.stem for p in CHAIRS])
-def test_every_chair_is_accepted_from_the_default_seed(path, tmp_path):
+def test_every_chair_is_accepted_from_the_default_seed(path, tmp_path, request):
+    if "slow" not in (request.config.getoption("markexpr") or ""):
+        pytest.skip("trains the chair (about 2 min of CPU): select with -m slow")
     from chairpilot.design.control.acceptance import train_design
     from chairpilot.design.control.task_acceptance import SQUARE_MAX_CROSS_TRACK_M
     from chairpilot.design.derivation.export import build_design
