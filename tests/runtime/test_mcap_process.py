@@ -205,7 +205,7 @@ import json, os, signal, sys
 sys.path[:] = json.loads(sys.argv[1])
 from test_mcaplog import FIELDS, rows
 from chairpilot.runtime.mcaplog import open_log
-log = open_log(sys.argv[2], FIELDS)
+log = open_log(sys.argv[2], FIELDS, when_full="wait")  # (every row: a slow start drops none)
 for r in rows(500):
     log.write(r)
 print(log.logger_pid, flush=True)

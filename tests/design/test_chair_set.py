@@ -4,7 +4,7 @@ Each chair's model file is designed and trained as a user does (``build_design``
 ``train_design`` from the default seed) and the trained design must be accepted on the tasks
 (the square, the door, every run of the family complete); the NN then drives the simulated
 nominal chair along the square within the acceptance's bound. About 2 min of CPU per chair,
-so it runs only when selected: ``pytest -m slow tests/design/test_chairs.py``.
+so it runs only when selected: ``pytest -m slow tests/design/test_chair_set.py``.
 """
 
 from __future__ import annotations
