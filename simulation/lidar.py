@@ -26,7 +26,7 @@ import numpy as np
 from chairpilot.runtime.collision import Scan
 from chairpilot.runtime.world import World
 
-__all__ = ["cast", "Lidar", "LidarChair", "RATE_RANGE_HZ"]
+__all__ = ["cast", "ScanSensor", "Lidar", "LidarChair", "RATE_RANGE_HZ"]
 
 RATE_RANGE_HZ = (10.0, 40.0)
 
@@ -51,16 +51,16 @@ def cast(segments: np.ndarray, pose: tuple[float, float, float], angles: np.ndar
     return np.where(hit, t, np.inf).min(axis=1)
 
 
-class Lidar:
-    """A 2D lidar at the axle centre: ``beams`` over 360 deg, ``range_max`` [m], one scan every
-    1 / ``rate_hz`` s, Gaussian range noise of ``noise_m`` [m] (seeded)."""
+class ScanSensor:
+    """What every simulated 2D lidar shares: ``beams`` over 360 deg, ``range_max`` [m], one scan
+    every 1 / ``rate_hz`` s (10-40 Hz), Gaussian range noise of ``noise_m`` [m] (seeded); a
+    sensor casts its beams in ``measure``."""
 
-    def __init__(self, world: World, *, beams: int = 360, range_max: float = 8.0,
-                 rate_hz: float = 20.0, noise_m: float = 0.01, seed: int = 0):
+    def __init__(self, *, beams: int = 360, range_max: float = 8.0, rate_hz: float = 20.0,
+                 noise_m: float = 0.01, seed: int = 0):
         lo, hi = RATE_RANGE_HZ
         if not lo <= rate_hz <= hi:
             raise ValueError(f"lidar rate {rate_hz!r} Hz is outside [{lo:g}, {hi:g}]")
-        self.segments = world.segments()
         self.angles = np.linspace(0.0, 2.0 * math.pi, beams, endpoint=False)
         self.angles.setflags(write=False)
         self.range_max = float(range_max)
@@ -68,12 +68,23 @@ class Lidar:
         self.noise_m = float(noise_m)
         self.rng = np.random.default_rng(seed)
 
+    def scan(self, t: float, ranges: np.ndarray) -> Scan:
+        """The scan of the cast ``ranges`` [m] at time ``t`` [s], the noise added."""
+        if self.noise_m > 0.0:
+            ranges = ranges + self.rng.normal(0.0, self.noise_m, ranges.shape)
+        return Scan(t=float(t), ranges=ranges, angles=self.angles)
+
+
+class Lidar(ScanSensor):
+    """A 2D lidar at the axle centre over the world's 2D map (see :class:`ScanSensor`)."""
+
+    def __init__(self, world: World, **sensor):
+        super().__init__(**sensor)
+        self.segments = world.segments()
+
     def measure(self, t: float, pose: tuple[float, float, float]) -> Scan:
         """One scan at time ``t`` [s] from ``pose`` (ground truth)."""
-        r = cast(self.segments, pose, self.angles, range_max=self.range_max)
-        if self.noise_m > 0.0:
-            r = r + self.rng.normal(0.0, self.noise_m, r.shape)
-        return Scan(t=float(t), ranges=r, angles=self.angles)
+        return self.scan(t, cast(self.segments, pose, self.angles, range_max=self.range_max))
 
 
 class LidarChair:

@@ -24,7 +24,7 @@ import numpy as np
 
 from chairpilot.runtime.collision import Scan
 
-from ..lidar import RATE_RANGE_HZ
+from ..lidar import ScanSensor
 from .mjcf import OBSTACLE_GROUP
 
 __all__ = ["Rangefinder", "LIDAR_HEIGHT_M"]
@@ -33,26 +33,17 @@ __all__ = ["Rangefinder", "LIDAR_HEIGHT_M"]
 LIDAR_HEIGHT_M = 0.3
 
 
-class Rangefinder:
-    """A 2D lidar on ``chair`` (a :class:`~chairpilot.simulation.physics.chair.PhysicsChair`):
-    ``beams`` over 360 deg, ``range_max`` [m], one scan every 1 / ``rate_hz`` s, Gaussian range
-    noise of ``noise_m`` [m] (seeded), the beam plane ``height_m`` above the floor."""
+class Rangefinder(ScanSensor):
+    """A 2D lidar on ``chair`` (a :class:`~chairpilot.simulation.physics.chair.PhysicsChair`),
+    its beam plane ``height_m`` above the floor (the sensor's other keywords: see
+    :class:`chairpilot.simulation.lidar.ScanSensor`)."""
 
-    def __init__(self, chair, *, beams: int = 360, range_max: float = 8.0,
-                 rate_hz: float = 20.0, noise_m: float = 0.01, seed: int = 0,
-                 height_m: float = LIDAR_HEIGHT_M):
-        lo, hi = RATE_RANGE_HZ
-        if not lo <= rate_hz <= hi:
-            raise ValueError(f"lidar rate {rate_hz!r} Hz is outside [{lo:g}, {hi:g}]")
+    def __init__(self, chair, *, height_m: float = LIDAR_HEIGHT_M, **sensor):
+        super().__init__(**sensor)
         if not (math.isfinite(height_m) and height_m > 0.0):
             raise ValueError(f"lidar height {height_m!r} m must be positive")
         self.chair = chair
-        self.angles = np.linspace(0.0, 2.0 * math.pi, beams, endpoint=False)
-        self.angles.setflags(write=False)
-        self.range_max = float(range_max)
-        self.period = 1.0 / float(rate_hz)
-        self.noise_m = float(noise_m)
-        self.rng = np.random.default_rng(seed)
+        beams = self.angles.size
         # the beams in the chassis frame (x forward, y left); the origin's height in that frame
         # (its origin is the drive axle's centre, a wheel radius above the floor)
         self._local = np.column_stack([np.cos(self.angles), np.sin(self.angles),
@@ -76,6 +67,4 @@ class Rangefinder:
                        self._local.shape[0], self.range_max)
         r = np.where((self._geom >= 0) & (self._dist >= 0.0) & (self._dist <= self.range_max),
                      self._dist, np.inf)
-        if self.noise_m > 0.0:
-            r = r + self.rng.normal(0.0, self.noise_m, r.shape)
-        return Scan(t=float(t), ranges=r, angles=self.angles)
+        return self.scan(t, r)
