@@ -538,14 +538,20 @@ class _Logger:
         while self.end is None:
             written = int(self.head[_WRITTEN])
             self.messages()  # every message sent before the counter was read is here now
+            if self.end is None and os.getppid() != self.parent:
+                self.rest()  # the parent is gone: what it sent is all in the pipe and the ring
             if self.end is not None:
                 written = int(self.head[_WRITTEN])  # the last counter: every record is in
             self.slots(written)
             if self.end is None:
-                if os.getppid() != self.parent:
-                    self.end = "finish"
-                else:
-                    self.ctrl.poll(_POLL_S)  # wakes at once on a message or EOF
+                self.ctrl.poll(_POLL_S)  # wakes at once on a message or EOF
+
+    def rest(self) -> None:
+        """The parent is gone (its id changed, maybe before its pipe's end shows): the messages
+        still in the pipe, then "finish" (or the parent's own last word, when it sent one)."""
+        self.messages()
+        if self.end is None:
+            self.end = "finish"
 
     def finish(self) -> tuple:
         """End the file as told; the answer to the parent."""
