@@ -5,11 +5,11 @@ ExciteLog): one real-time shell for ``run`` and ``excite``."""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
-
+from dataclasses import replace
 import numpy as np
 import pytest
 
+from chairpilot.hw_io.base import Measurement
 from chairpilot.runtime.clock import SimClock
 from chairpilot.runtime.errors import ChairpilotError
 from chairpilot.runtime.excitation import excitation_signal
@@ -20,14 +20,6 @@ from chairpilot.runtime.supervisor import FLAG_BAD_FRAME, supervisor_config
 from chairpilot.simulation.sim_chair import SimChair
 
 TS = 0.02
-
-
-class _Frame(NamedTuple):
-    t: float
-    ticks_right: int
-    ticks_left: int
-    seq: int
-    valid: bool
 
 
 def _open(model, source, **kw):
@@ -48,7 +40,7 @@ def _to_running(cfg):
     for k in range(200):
         t = k * TS
         req = "configure" if k == 0 else "activate" if k == 1 else "arm"
-        _, st, rec = open_loop_step(cfg, st, _Frame(t, 0, 0, k, True), t, request=req)
+        _, st, rec = open_loop_step(cfg, st, Measurement(t, 0, 0, k, True), t, request=req)
         recs.append(rec)
         if rec.mode == "running":
             return st, t, recs
@@ -62,7 +54,7 @@ def test_the_source_plays_one_sample_per_running_period_and_none_before(paper_mo
     assert st.played == 1 and recs[-1].enable and recs[-1].u1 == recs[-1].u2 == 0.0  # S1
     for k in range(1, 50):
         t += TS
-        cmd, st, rec = open_loop_step(cfg, st, _Frame(t, 0, 0, 0, True), t)
+        cmd, st, rec = open_loop_step(cfg, st, Measurement(t, 0, 0, 0, True), t)
         if rec.mode != "running":
             break
         assert st.played == k + 1 and rec.ref_time == pytest.approx((k + 1) * TS)
@@ -71,21 +63,21 @@ def test_the_source_plays_one_sample_per_running_period_and_none_before(paper_mo
 
 
 @pytest.mark.parametrize("frame, cycle, words", [
-    (_Frame(0.0, 0, 0, 0, False), TS, "encoder frame missing"),
-    (_Frame(0.0, 0, 0, 0, True), 2.5 * TS, "30.0 ms late"),
+    (Measurement(0.0, 0, 0, 0, False), TS, "encoder frame missing"),
+    (Measurement(0.0, 0, 0, 0, True), 2.5 * TS, "30.0 ms late"),
 ])
 def test_the_sources_own_stop_starts_in_the_same_period(paper_model, frame, cycle, words):
     cfg = _open(paper_model, _source(paper_model))
     st, t, _ = _to_running(cfg)
     for _ in range(20):
         t += TS
-        _, st, rec = open_loop_step(cfg, st, _Frame(t, 0, 0, 0, True), t)
+        _, st, rec = open_loop_step(cfg, st, Measurement(t, 0, 0, 0, True), t)
     played = st.played
     t += cycle
-    _, st, rec = open_loop_step(cfg, st, frame._replace(t=t), t, cycle_time=cycle)
+    _, st, rec = open_loop_step(cfg, st, replace(frame, t=t), t, cycle_time=cycle)
     assert rec.mode in ("stopping", "stopped") and words in st.reason and st.played == played
     t += TS  # the reason is kept; the stop goes on
-    _, st2, _ = open_loop_step(cfg, st, _Frame(t, 0, 0, 0, True), t)
+    _, st2, _ = open_loop_step(cfg, st, Measurement(t, 0, 0, 0, True), t)
     assert st2.reason == st.reason
 
 
