@@ -269,6 +269,20 @@ static double boundary(void) {{
     return 1.0 / worst;
 }}
 
+/* the Newton direction of the system factored last, for the right-hand side T: DXN, the
+   slacks' DS and the multipliers' -NDL (``shift``: E of the corrector, 0 for the predictor) */
+static void direction(const double *shift) {{
+    int i;
+    gt_mul(T, R);
+    for (i = 0; i < NV; ++i) R[i] += RD[i];
+    backsolve(R, DXN);
+    g_mul(DXN, DS);
+    for (i = 0; i < NB; ++i) {{
+        DS[i] -= RP[i];
+        NDL[i] = D[i] * DS[i] + (shift ? LAM[i] - shift[i] : LAM[i]);
+    }}
+}}
+
 static void ipm(void) {{
     int it, i;
     g_mul(X, RP);
@@ -294,14 +308,7 @@ static void ipm(void) {{
         }}
         mu /= NB;
         factor();
-        gt_mul(T, R);
-        for (i = 0; i < NV; ++i) R[i] += RD[i];
-        backsolve(R, DXN);
-        g_mul(DXN, DS);
-        for (i = 0; i < NB; ++i) {{
-            DS[i] -= RP[i];
-            NDL[i] = D[i] * DS[i] + LAM[i];
-        }}
+        direction(0);
         a_aff = boundary();
         for (i = 0; i < NB; ++i) mu_aff += (SL[i] + a_aff * DS[i]) * (LAM[i] - a_aff * NDL[i]);
         mu_aff /= NB;
@@ -311,14 +318,7 @@ static void ipm(void) {{
             E[i] = (DS[i] * NDL[i] + centre * mu) / SL[i];
             T[i] += E[i];
         }}
-        gt_mul(T, R);
-        for (i = 0; i < NV; ++i) R[i] += RD[i];
-        backsolve(R, DXN);
-        g_mul(DXN, DS);
-        for (i = 0; i < NB; ++i) {{
-            DS[i] -= RP[i];
-            NDL[i] = D[i] * DS[i] + (LAM[i] - E[i]);
-        }}
+        direction(E);
         step = STEP * boundary();
         for (i = 0; i < NV; ++i) {{
             X[i] -= step * DXN[i];
