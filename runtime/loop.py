@@ -417,6 +417,9 @@ def make_loop_config(design: DriveDesign, trajectory: Trajectory, *, controller:
     if sup.drive_gain is None:  # S17/S18: the supervisor's drive model is the design's
         gain, lags = drive_model_of(design.plant)
         sup = dataclasses.replace(sup, drive_gain=gain, drive_lags=lags)
+    static = bool(np.any(np.asarray(coeffs.feedforward) != 0.0))  # S13: the stop's lead only
+    if sup.loop_feedforward != static:
+        sup = dataclasses.replace(sup, loop_feedforward=static)
     if engine is not None:
         engine.check(design, coeffs)
     if isinstance(setpoints, str):

@@ -376,8 +376,9 @@ class SupervisorConfig:
     brake_speed [m/s] : S18: an open-loop stop or a latched fault engages the brakes only
         once the predicted or measured speed is below this (or ``latch_extra_s`` after the
         ramp's end)
-    stop_rest_v [m/s], stop_rest_w [rad/s] : S13: a closed-loop stop is complete at rest
-        below these
+    stop_rest_v [m/s], stop_rest_w [rad/s] : S13: a stop from slower than ``stop_rest_v``
+        has no direction of travel for the governor; a closed-loop stop is complete turning
+        slower than ``stop_rest_w`` (and slower than ``stop_brake_v``)
     latch_extra_s [s] : the longest an open-loop stop waits for the predicted standstill
         after its ramp's end
     open_loop_decel : the open-loop stop's ramp (with a drive model) decelerates at this
@@ -391,6 +392,20 @@ class SupervisorConfig:
         accelerating) pulls the drive model's states onto its ramp with this time constant
         (0: the lead r + tau r' alone, as every other open-loop stop: on or behind its ramp
         the model's inner states reach zero with it, no roll-back on a drive that coasts)
+    stop_feedforward : S13: a closed-loop stop (with a drive model) adds this times the
+        change of the open-loop stop's feed-forward since the stop began to the drive loops'
+        chair inputs (:func:`_stop_feedforward`: the loops follow the ramp instead of lagging
+        it; 0: none). Below 1: the full lead leaves a two-lag chair a_dec tau1 tau2 ahead of
+        the ramp (the lead's uncancelled second-order term), which the loops' integrators then
+        brake on top (the nominal chair decelerated at 1.08 m/s^2 for a_dec 0.8; 0.99 at 0.8)
+    loop_feedforward : the drive loops feed their target forward themselves (a design's
+        static reference feed-forward; set by :func:`chairpilot.runtime.loop.make_loop_config`):
+        the closed-loop stop then adds only the lead of its ramp
+    stop_brake_v [m/s] : S13: a closed-loop stop is complete -- the drive off, the brakes
+        on -- once the chair is measured slower than this (and turning slower than
+        ``stop_rest_w``), at the ramp's end or before it: from there the brakes bring it to
+        rest at once, where the drive loops, braking no harder than ``reverse_brake`` times
+        the speed, would creep and a plant's own transient could roll it back
     observer_s [s] : time constant with which the drive model's prediction is pulled towards
         the measured velocities while the loops run closed (its error stays bounded)
     runaway_speed [m/s], runaway_push, runaway_speed_push [m/s], runaway_s [s] : S17: the measured speed beyond the commanded one by
@@ -475,6 +490,9 @@ class SupervisorConfig:
     open_loop_decel: float = 1.15
     open_loop_fade: float = 0.24
     open_loop_track_s: float = 0.2
+    stop_feedforward: float = 0.8
+    loop_feedforward: bool = False
+    stop_brake_v: float = 0.03
     observer_s: float = 3.0
     runaway_speed: float = 0.03
     runaway_push: float = 0.3
@@ -1639,13 +1657,18 @@ def _stopping(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: 
 
 def _stop_complete(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: float,
                    flags: int, ramp: StopRamp) -> bool:
-    """The factor is zero and the stop open-loop, the chair at rest, or the settle time over."""
+    """Open-loop: the factor is zero and the predicted standstill reached. Closed-loop: the
+    chair measured slower than ``stop_brake_v`` (turning slower than ``stop_rest_w``) -- also
+    before the factor is zero: a chair that stands ahead of its ramp is braked there, before
+    its drive's own transient can roll it back -- or the settle time over after the ramp."""
+    if not ramp.open_loop and (_frame_ok(x, flags) and abs(st.v_good) < c.stop_brake_v
+                               and abs(st.w_good) < c.stop_rest_w):
+        return True
     if ramp.end_t is None:  # the factor is not zero yet
         return False
     if ramp.open_loop:
         return not _rolling(c, st._replace(stop=ramp), t)
-    return (_frame_ok(x, flags) and abs(st.v_good) < c.stop_rest_v
-            and abs(st.w_good) < c.stop_rest_w) or t - ramp.end_t >= c.stop_settle_s
+    return t - ramp.end_t >= c.stop_settle_s
 
 
 def _go_open_loop(c: SupervisorConfig, st: SupervisorState, ramp: StopRamp) -> StopRamp:
@@ -1731,6 +1754,10 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         return u1, u2, True, flags | FLAG_BAD_OUTPUT | FLAG_HOLD, st._replace(
             pred=_predict(m, st.pred, u1, u2))
     u1, u2 = limit_chair_inputs(good, umax)
+    if m is not None and d.mode == STOPPING and config.stop_feedforward > 0.0:
+        f1, f2 = _stop_feedforward(m, st.stop, config.stop_feedforward,  # S13
+                                   config.loop_feedforward, config.open_loop_fade)
+        u1, u2 = limit_chair_inputs((u1 + f1, u2 + f2), umax)
     if m is not None:
         g1, g2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
         away = d.mode == RUNNING and not config.open_loop and _runaway(config, st, u1, u2, cut)
@@ -1855,6 +1882,31 @@ def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
     if free:
         lo, hi = _speed_range(m, zw, umax)
         zv = min(max(zv, lo), hi)
+    return _from_speeds(m, zv, zw)
+
+
+def _stop_feedforward(m: tuple[float, ...], ramp: StopRamp, gain: float, static: bool,
+                      fade: float) -> tuple[float, float]:
+    """S13: what a closed-loop stop adds to the drive loops' chair inputs: ``gain`` times the
+    change of the open-loop stop's feed-forward since the stop began, G(0)^-1 of
+    ``(r - r0) + (tau1 + tau2) r'`` per channel (the ramp r = r0 s and its rate r', the drive
+    model's lags); ``static``: the loops feed their target forward themselves (a design's
+    static reference feed-forward follows r - r0), only the lead ``(tau1 + tau2) r'`` is added.
+    The loops' outputs held the chair at r0 when the stop began; with this added they only
+    correct what the model does not know (a slope, a chair faster or slower than the model)
+    instead of lagging the ramp by its rate times their own lag, and their integrators see
+    that correction only (no wind-up). Nothing added at the start but the lead, which fades
+    out over the last ``fade`` m/s of the ramp as the open-loop stop's does (the model's lags
+    are the plant's slowest: a plant that answers faster than them, led all the way, would
+    overshoot the ramp and reverse)."""
+    if ramp.v0 == 0.0 and ramp.w0 == 0.0:
+        return 0.0, 0.0
+    s = ramp.s
+    rate = 1.0 / ramp.tau if s >= ramp.sr else math.sqrt(s / ramp.sr) / ramp.tau
+    rate *= min(1.0, s * abs(ramp.v0) / fade) if fade > 0.0 else 1.0
+    drop = 0.0 if static else s - 1.0
+    zv = gain * ramp.v0 * (drop - m[12] * rate)
+    zw = gain * ramp.w0 * (drop - m[13] * rate)
     return _from_speeds(m, zv, zw)
 
 

@@ -163,12 +163,13 @@ def test_end_of_path_stop_from_cruising_speed(paper_model, design, controller, s
     v_end = truth[k_end, 3]
     assert v_end > 0.95  # the chair really was cruising at the end of the path
     # the targets fed to the drive loops keep the S4 acceleration limits throughout the stop
+    # (while they run: a chair measured at rest ahead of its ramp is braked there, S13)
     lim = paper_model.limits
-    vc = np.array([r.v_c for r in recs[k_end:]])
-    wc = np.array([r.w_c for r in recs[k_end:]])
+    vc = np.array([r.v_c for r in recs[k_end:] if r.enable])
+    wc = np.array([r.w_c for r in recs[k_end:] if r.enable])
     assert np.max(np.abs(np.diff(vc))) <= lim.a_max * TS * (1 + 1e-9)
     assert np.max(np.abs(np.diff(wc))) <= lim.alpha_max * TS * (1 + 1e-9)
-    stopping = np.array([r.mode == STOPPING for r in recs[k_end:]])
+    stopping = np.array([r.mode == STOPPING for r in recs[k_end:] if r.enable])
     # (with 3 s of settling the chair stops past the end by itself, without reversing: the
     # stop requested at rest then completes within its first period)
     assert stopping.any() or settle_s > 0.0
@@ -180,7 +181,8 @@ def test_end_of_path_stop_from_cruising_speed(paper_model, design, controller, s
     # settling the chair stops past the end pose: a stop never reverses, S13)
     v = truth[k_end:, 3]
     assert np.max(np.abs(v)) <= v_end + 0.01 and np.min(v) >= -0.005
-    assert np.max(np.abs(np.diff(v))) / TS <= 1.25 * lim.a_max  # S4 acts on the targets
+    driven = v[[r.enable for r in recs[k_end:]]]  # (the brakes, below 3 cm/s, are the chair's)
+    assert np.max(np.abs(np.diff(driven))) / TS <= 1.25 * lim.a_max  # S4 acts on the targets
     assert abs(truth[-1, 3]) < 0.02 and abs(truth[-1, 4]) < 0.05
     modes = [(r.state, r.mode) for r in recs[k_end:]]
     i_stopped = modes.index((ACTIVE, STOPPED))

@@ -3,6 +3,7 @@ wheel lifting off; every figure comes from the physics, checked against geometry
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 from pathlib import Path
@@ -194,9 +195,10 @@ PHYSICS_DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "phy
                              / "design.json")
 
 
-def _downhill_stop(controller: str = "pid", design=DESIGN):
+def _downhill_stop(controller: str = "pid", design=DESIGN, supervisor=None):
     """The loop drives down a 10 degree slope; a stop is requested at speed (t = 6 s); after
     the loop has deactivated the backend, the chair is read on for 2 s (the backend holds).
+    ``supervisor``: fields of the loop's supervisor configuration to replace.
     Returns (rows of t, v, w, x, y; index of the request)."""
     world = parse_world(_ramp(10.0))
     start = (10.0, 0.0, math.pi)  # heading down the slope
@@ -204,6 +206,9 @@ def _downhill_stop(controller: str = "pid", design=DESIGN):
                                speed=0.8, name="downhill")
     chair = PhysicsChair.from_model(PAPER, world=world, pose=start)
     cfg = make_loop_config(design, traj, controller=controller, start_pose=start)
+    if supervisor:
+        cfg = dataclasses.replace(cfg, supervisor=dataclasses.replace(cfg.supervisor,
+                                                                      **supervisor))
     stop = StopRequest()
     t_stop = 6.0
     rows = []
@@ -242,29 +247,32 @@ def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
     assert chair._braked  # the parking brakes engaged
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: the small test design, made for the paper's linear chair, brings the physics "
-    "chair to rest 2.22 s after the stop began (budget v0/a_dec + 0.5 s = 1.54 s): its drive "
-    "loops lag the stop ramp by 0.2-0.3 m/s on this chair (at 0.23 m/s when the ramp reaches "
-    "zero, their output -0.23), while the chair decelerates faster than the drive model "
-    "predicts (by up to 0.1 m/s): the loops brake too little, the chair is not slow. Capping "
-    "the loops' inputs at the open-loop stop's feed-forward winds up their integrators (at "
-    "rest after 3.90 s); turning a stop that lags its ramp by 0.1 m/s into the feed-forward "
-    "stop gives 1.20-1.28 s here but drops the feedback a slope needs (a voltage drive on "
-    "this downhill then brakes at 0.35 m/s) and fires on the nominal chair too (its loops "
-    "lag the ramp by 0.31-0.34 m/s there); the design identified on the physics chair does "
-    "it (test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget: "
-    "1.20 / 1.24 s)"))
 def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
+    """S13 with the small test design (made for the paper's linear chair, whose drive model
+    is slower than this chair): the stop's feed-forward leads its loops onto the ramp and the
+    brakes take over below ``stop_brake_v``. Measured: at rest 1.46 s after the request
+    (budget 1.54 s; 2.22 s before); 1.82 s without the feed-forward, 1.88 s waiting for the
+    measured rest (test below)."""
     q, k0, _ = _downhill_stop()
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
     assert t_rest <= q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
+    assert np.min(q[k0:, 1]) >= -0.005
+
+
+@pytest.mark.parametrize("without", [{"stop_feedforward": 0.0}, {"stop_brake_v": 0.01}])
+def test_without_the_stops_feed_forward_or_its_brake_speed_the_downhill_stop_is_late(without):
+    """The check above can fail: drive loops lagging the ramp (no feed-forward), or a stop
+    that waits for the measured rest while the loops let the chair creep below 5 cm/s."""
+    q, k0, _ = _downhill_stop(supervisor=without)
+    t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
+    assert t_rest > q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
 
 
 @pytest.mark.parametrize("controller", ["pid", "nn"])
 def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget(controller):
     """S13 with the chair's own design (excite -> identify -> design -> train on the physics
-    chair, tests/data/physics): at rest within v0/a_dec + 0.5 s, never reversing, held."""
+    chair, tests/data/physics): at rest within v0/a_dec + 0.5 s, never reversing, held
+    (measured: 1.10 / 1.16 s, budget 1.49 / 1.50 s)."""
     q, k0, chair = _downhill_stop(controller, PHYSICS_DESIGN)
     v0 = q[k0, 1]
     assert v0 > 0.6
