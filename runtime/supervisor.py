@@ -421,8 +421,13 @@ class SupervisorConfig:
     slope_gain, slope_band [m/s] : S13: ... unless the chair rolls faster in the direction of
         travel than the drive model predicts (a slope the model does not know keeps it
         rolling) by more than ``slope_band``: then braking up to ``slope_gain`` times that
-        excess more is allowed (braking against the slope, not reversing: only while the
-        chair still moves in the direction of travel by more than ``slope_band``)
+        excess more is allowed (braking against the slope, not reversing: only in a stop,
+        while the chair still moves in the direction of travel by more than ``slope_band``)
+    reverse_speed_path [m/s] : S13 while RUNNING (the path's direction of travel: its end, a
+        stop-and-turn corner): the ``reverse_brake`` bound applies from this speed on, without
+        the slope allowance -- a chair of the family slower than the drive model would
+        otherwise read as one on a slope, be braked hard near rest, and its own transient
+        roll it back with its inputs at zero
     open_loop : the open-loop mode (an identification experiment, :func:`_open_running`):
         the chair inputs the caller gives the gate are the command -- no velocity targets, no
         drive loops; the S10/S17 wheel checks compare the measured motion with the drive
@@ -502,6 +507,7 @@ class SupervisorConfig:
     reverse_speed_slow: float = 0.05
     slope_gain: float = 10.0
     slope_band: float = 0.008
+    reverse_speed_path: float = 0.07
     open_loop: bool = False
     radius_m: float = math.inf
     geofence_lag_s: float = 1.0
@@ -1953,12 +1959,13 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
             ) -> tuple[float, float, bool]:
     """S17 governor on the measured (and predicted) speed: the steady-state speed of the chair
     inputs, G(0) u, is kept within ``v_max + governor_gain (v_max - |v|)`` (at v_max: v_max;
-    beyond it less), whatever the controller outputs; slower than ``reverse_speed_slow`` (a
-    closed-loop stop, the end of the path, a stop-and-turn corner) it brakes no harder than
-    ``reverse_brake`` times the measured speed against the direction of travel (the stop's,
-    or the path's): the chair comes to rest without reversing (S13) -- plus ``slope_gain``
-    times the speed by which the chair, still rolling in that direction, outruns the drive
-    model's prediction (a slope keeps it rolling: braking against it is allowed). Returns
+    beyond it less), whatever the controller outputs; slower than ``reverse_speed_slow`` in
+    a closed-loop stop, or ``reverse_speed_path`` while RUNNING (the end of the path, a
+    stop-and-turn corner), it brakes no harder than ``reverse_brake`` times the measured
+    speed against the direction of travel (the stop's, or the path's): the chair comes to
+    rest without reversing (S13) -- in a stop plus ``slope_gain`` times the speed by which
+    the chair, still rolling in that direction, outruns the drive model's prediction (a
+    slope keeps it rolling: braking against it is allowed). Returns
     (u1, u2, whether the speed limit cut them)."""
     m = c._model
     assert m is not None
@@ -1970,14 +1977,15 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     v0 = st.stop.v0
     d = (0.0 if abs(v0) <= c.stop_rest_v else math.copysign(1.0, v0)) if stopping \
         else st.path_dir
-    if d and d * st.v_good < c.reverse_speed_slow:
+    if d and d * st.v_good < (c.reverse_speed_slow if stopping else c.reverse_speed_path):
         # S13: slow: brake no harder than reverse_brake times the speed (never against the
         # direction of travel once at rest)
         floor = -c.reverse_brake * max(d * st.v_good, 0.0)
-        # ... unless something the drive model does not know (a slope) keeps the chair rolling
-        # faster than it predicts: braking against that is allowed, reversing is not
+        # ... unless, in a stop, something the drive model does not know (a slope) keeps the
+        # chair rolling faster than it predicts: braking against that is allowed, reversing is
+        # not (not while RUNNING: a chair slower than its model there is no slope)
         ahead = d * st.v_good - max(d * st.pred[1], 0.0) - c.slope_band
-        if ahead > 0.0 and d * st.v_good > c.slope_band:
+        if stopping and ahead > 0.0 and d * st.v_good > c.slope_band:
             floor -= c.slope_gain * ahead
         if d > 0.0:
             lo = max(lo, floor)

@@ -127,7 +127,8 @@ class BatchLoop:
 class Governor(NamedTuple):
     """The supervisor's S13 bound on the chair inputs (its governor's slow branch): the
     steady-state gain G(0) of the design's drive model (v, w from u1, u2, row-major) and its
-    inverse, ``reverse_brake`` and ``reverse_speed_slow`` [m/s], the chair inputs' ``u_max``."""
+    inverse, ``reverse_brake`` and the speed below which it applies [m/s] (the supervisor's
+    ``reverse_speed_path``: the bound while RUNNING), the chair inputs' ``u_max``."""
 
     gain: tuple[float, float, float, float]
     inverse: tuple[float, float, float, float]
@@ -145,17 +146,18 @@ def governor_of(design: DriveDesign) -> Governor | None:
         return None
     return Governor((g11, g12, g21, g22), (g22 / det, -g12 / det, -g21 / det, g11 / det),
                     float(SupervisorConfig.reverse_brake),
-                    float(SupervisorConfig.reverse_speed_slow),
+                    float(SupervisorConfig.reverse_speed_path),
                     np.asarray(design.limits.u_max, dtype=float))
 
 
 def govern_inputs(gov: Governor, u: np.ndarray, v: np.ndarray, path_dir: float) -> np.ndarray:
     """The chair inputs ``u`` (..., 2) bounded as the supervisor's governor bounds them when
-    slow: a chair slower than ``reverse_speed_slow`` in the path's direction (measured speed
+    slow: a chair slower than ``reverse_speed_slow`` (the supervisor's ``reverse_speed_path``)
+    in the path's direction (measured speed
     ``v`` (...,) [m/s]) is braked no harder than ``reverse_brake`` times its speed -- the
     steady-state speed G(0) u of the inputs is kept at or above that floor, the turn's kept --
     so it comes to rest without reversing (S13). (The supervisor's allowance for a slope that
-    keeps a chair rolling faster than its model predicts is not modelled: no slopes here.)
+    keeps a chair rolling faster than its model predicts applies in a stop only, as there.)
     Element-wise: a batch gives each chair the numbers of its single run."""
     d = path_dir
     if not d:

@@ -143,11 +143,13 @@ def test_a_chair_alone_and_inside_a_batch_agree_bit_for_bit(design, paper_model,
     assert governed and held_at is not None and steps - held_at > 50  # braked at its end
     assert bool(state.held[i]) and np.all(state.drive.measured[i] == 0.0)
     assert led > 10  # the lead was in play (every slow-down, the end of the path)
-    # the end of the path: the chair alone stops at its goal, not past it (measured: 0.04 mm
-    # past the end with the lead, 18 mm without)
+    # the end of the path: the chair alone stops at its goal, not past it (measured: 6.6 mm
+    # past the end with the lead, the governor braking it no harder than half its speed from
+    # 7 cm/s; 0.04 mm with that bound from 5 cm/s, which let corner chairs roll back; 18 mm
+    # without the lead)
     m = path_metrics(square, np.array(poses)[None], np.array(speeds)[None])
     assert m["reached"][0] and m["final_position_error_m"][0] < 0.02, m
-    assert m["end_overshoot_m"][0] < 0.002, m
+    assert m["end_overshoot_m"][0] < 0.01, m
     # and the others really are other chairs
     assert np.unique(np.round(state.pose[0], 9)).size > loop.n_plants // 2
 
@@ -307,13 +309,14 @@ def _min_speed_after_end(design, plants, traj, controller, *, end_rules=True):
 @pytest.mark.parametrize("which,controller", [("trained", "nn"), ("minimal", "pid")])
 def test_past_the_end_of_the_path_the_corner_chairs_do_not_back_up(which, controller):
     """The batched engine ends a path as the chair's loop does: a speed target against the
-    path's direction held at zero, the governor's bound braking a slow chair no harder than
-    half its speed, and the hold once at rest past the end (zero command, brakes). Measured on
-    every 64th corner of the family (64 chairs): lowest speed after the end -6.0 / -6.8 mm/s
-    (trained nn / small design pid; trained pid -5.0), 8 of 64 chairs beyond -5 mm/s, where
-    the plant's own transient still rolls a chair back with its inputs at zero before the path
-    ends; without the bound and the hold -34.3 / -27.0 mm/s, 48 / 24 of 64 beyond -5 mm/s
-    (-50 mm/s on the small design with no rule at all)."""
+    path's direction held at zero, the governor's bound braking a chair slower than 7 cm/s
+    no harder than half its speed, and the hold once at rest past the end (zero command,
+    brakes). Measured on every 64th corner of the family (64 chairs): lowest speed after the
+    end -1.5 / -1.5 mm/s (trained nn / small design pid), none beyond -5 mm/s (with the bound
+    from 5 cm/s -6.0 / -6.8 mm/s, 8 of 64 beyond -5 mm/s: the plant's own transient rolled
+    them back with their inputs at zero before the path ended); without the bound and the
+    hold -34.3 / -27.0 mm/s, 48 / 24 of 64 beyond -5 mm/s (-50 mm/s on the small design with
+    no rule at all)."""
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.trajectory import square_trajectory
     from chairpilot.simulation.family import design_family
@@ -325,6 +328,6 @@ def test_past_the_end_of_the_path_the_corner_chairs_do_not_back_up(which, contro
     plants = [fam.plant_at(x) for x in fam.corner_parameters()[::64]]
     tr = square_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)
     ended = _min_speed_after_end(design, plants, tr, controller)
-    assert np.min(ended) >= -0.007 and np.sum(ended < -0.005) <= 8, np.sort(ended)[:10]
+    assert np.min(ended) >= -0.005, np.sort(ended)[:10]
     plain = _min_speed_after_end(design, plants, tr, controller, end_rules=False)
     assert np.min(plain) < -0.02 and np.sum(plain < -0.005) >= 20, np.sort(plain)[:10]
