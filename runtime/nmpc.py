@@ -60,7 +60,9 @@ from .schema import Reader, Record, key
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
            "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "reference_rates",
-           "progress_tolerance", "NmpcTracker", "TrackerOutput", "tracker_metrics"]
+           "progress_tolerance", "NmpcTracker", "TrackerOutput", "tracker_metrics",
+           "NmpcObstacles", "ObstacleMap", "obstacle_map", "obstacle_halfplanes",
+           "circle_centres"]
 
 NX = 7  # state: x, y, theta, v, v', w, w'
 NU = 2  # input: v_t, w_t
@@ -160,6 +162,40 @@ class NmpcSolver(Record):
 
 
 @dataclass(frozen=True)
+class NmpcObstacles(Record):
+    """The soft obstacle clearance (used with a world file's obstacles). The footprint (a
+    rectangle) is covered by ``circles`` circles along its length; per node and circle, the
+    ``halfplanes`` nearest obstacles each give a half-plane through their point nearest to the
+    circle's centre, normal to it; the circle is to keep ``margin_m`` from it. The shortfall
+    c costs r^2 with r = (smoothing_m / slack_m) softplus((margin_m - c) / smoothing_m): a
+    slack-penalised constraint whose slack is eliminated (tolerance ``slack_m``), its onset
+    smoothed over ``smoothing_m`` (so the linearisation sees a circle before it is too
+    close)."""
+
+    margin_m: float = key("clearance kept from the obstacles' edges [m]", lo=0.0, hi=5.0)
+    slack_m: float = key("tolerance of the clearance's slack [m]", lo=0.0, hi=1.0,
+                         lo_open=True)
+    smoothing_m: float = key("width of the penalty's smooth onset [m]", lo=0.0, hi=1.0,
+                             lo_open=True)
+    halfplanes: int = key("half-planes per node and circle (the nearest obstacles)", lo=1,
+                          hi=8)
+    circles: int = key("circles covering the footprint", lo=1, hi=8)
+    corners: np.ndarray = key("the footprint's corners in the chair frame (x forward, y left, "
+                              "the pose point at 0; an axis-aligned rectangle) [m]",
+                              shape=(4, 2), bound=10.0)
+
+    def cover(self) -> tuple[np.ndarray, float]:
+        """(centres (K, 2) in the chair frame, radius [m]): equal circles along the
+        rectangle's length whose union covers it."""
+        lo, hi = np.min(self.corners, axis=0), np.max(self.corners, axis=0)
+        k = self.circles
+        seg = (hi[0] - lo[0]) / k
+        cx = lo[0] + seg * (np.arange(k) + 0.5)
+        centres = np.stack([cx, np.full(k, 0.5 * (lo[1] + hi[1]))], axis=1)
+        return centres, float(math.hypot(0.5 * seg, 0.5 * (hi[1] - lo[1])))
+
+
+@dataclass(frozen=True)
 class NmpcParams(Record):
     """The frozen parameters of the NMPC tracker (the artefact's ``tracker.nmpc``)."""
 
@@ -170,6 +206,8 @@ class NmpcParams(Record):
     weights: NmpcWeights = key("cost tolerances")
     limits: NmpcLimits = key("hard constraints")
     solver: NmpcSolver = key("QP solver and real-time checks")
+    obstacles: NmpcObstacles | None = key("soft obstacle clearance with a world file; absent: "
+                                          "the tracker does not see obstacles", optional=True)
 
 
 # --------------------------------------------------------------------------- the plan
@@ -305,6 +343,121 @@ def constraint_bounds(p: NmpcParams, u_prev: np.ndarray) -> tuple[np.ndarray, np
     return lo.reshape(-1), hi.reshape(-1)
 
 
+# --------------------------------------------------------------------------- obstacles
+
+_FAR = 1e6  # [m] the offset of an unused half-plane (never active)
+
+
+class ObstacleMap(NamedTuple):
+    """A world's obstacles for the NMPC: polygons padded to one vertex count (the last vertex
+    repeated), ``vertices`` (M, V, 2); built once (:func:`obstacle_map`)."""
+
+    vertices: np.ndarray
+
+
+def obstacle_map(world) -> ObstacleMap | None:
+    """The obstacles of a :class:`chairpilot.runtime.world.World` (None: it has none)."""
+    polys = [np.asarray(o.polygon, dtype=float) for o in world.obstacles]
+    if not polys:
+        return None
+    nv = max(len(q) for q in polys)
+    out = np.empty((len(polys), nv, 2))
+    for i, q in enumerate(polys):
+        out[i, :len(q)] = q
+        out[i, len(q):] = q[-1]
+    out.setflags(write=False)
+    return ObstacleMap(vertices=out)
+
+
+def _nearest_on_segments(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The nearest points to ``pts`` (..., 2) on the segments a-b (broadcast, (..., 2))."""
+    ab = b - a
+    den = np.maximum(np.sum(ab * ab, axis=-1), _TINY)
+    t = np.clip(np.sum((pts - a) * ab, axis=-1) / den, 0.0, 1.0)
+    return a + t[..., None] * ab
+
+
+def _obstacle_section(p: NmpcParams) -> NmpcObstacles:
+    if p.obstacles is None:
+        raise ValueError("tracker.nmpc.obstacles: missing (the NMPC does not see obstacles)")
+    return p.obstacles
+
+
+def circle_centres(p: NmpcParams, s: np.ndarray) -> np.ndarray:
+    """(n, K, 2) the centres of the footprint's circles (:meth:`NmpcObstacles.cover`) in
+    the world at the states s (n, 7)."""
+    c, _r = _obstacle_section(p).cover()
+    th = s[:, 2:3]
+    cs, sn = np.cos(th), np.sin(th)
+    x = s[:, 0:1] + cs * c[:, 0] - sn * c[:, 1]
+    y = s[:, 1:2] + sn * c[:, 0] + cs * c[:, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def obstacle_halfplanes(p: NmpcParams, obstacles: ObstacleMap | None, s: np.ndarray
+                        ) -> np.ndarray:
+    """(N, K H, 3) half-planes (nx, ny, b) of the nodes 1..N, free where nx x + ny y >= b:
+    per node and circle k (rows k H .. k H + H - 1) the ``halfplanes`` obstacles nearest to
+    the circle's centre at ``s`` (N, 7), each through its point nearest to the centre, its
+    normal towards the centre. Unused slots (fewer obstacles) are never active. The same
+    work every period (no branch on the data)."""
+    ob = _obstacle_section(p)
+    n, nh, nk = s.shape[0], ob.halfplanes, ob.circles
+    out = np.zeros((n, nk, nh, 3))
+    out[..., 0] = 1.0
+    out[..., 2] = -_FAR
+    if obstacles is None:
+        return out.reshape(n, nk * nh, 3)
+    ov = obstacles.vertices  # (M, V, 2)
+    m = ov.shape[0]
+    cc = circle_centres(p, s)[:, :, None, None, :]  # (N, K, 1, 1, 2)
+    q = _nearest_on_segments(cc, ov, np.roll(ov, -1, axis=1))  # (N, K, M, V, 2)
+    d = np.sum((cc - q) ** 2, axis=-1)  # (N, K, M, V)
+    i = np.argmin(d, axis=-1)
+    dist = np.take_along_axis(d, i[..., None], -1)[..., 0]  # (N, K, M)
+    o = np.take_along_axis(q, i[..., None, None], 3)[:, :, :, 0]  # (N, K, M, 2)
+    dirn = cc[:, :, :, 0] - o
+    dirn = dirn / np.maximum(np.linalg.norm(dirn, axis=-1, keepdims=True), 1e-9)
+    k = min(nh, m)
+    order = np.argsort(dist, axis=2, kind="stable")[:, :, :k]  # the nearest obstacles
+    nsel = np.take_along_axis(dirn, order[..., None], 2)
+    osel = np.take_along_axis(o, order[..., None], 2)
+    out[:, :, :k, 0:2] = nsel
+    out[:, :, :k, 2] = np.sum(nsel * osel, axis=-1)
+    return out.reshape(n, nk * nh, 3)
+
+
+def _obstacle_terms(p: NmpcParams, sb: np.ndarray, small_g: np.ndarray, big_g: np.ndarray,
+                    hp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Jo (N K H, 2N), r0 (N K H,)): the clearance residuals of every circle against its
+    half-planes (:class:`NmpcObstacles`), linearised about the plan (nodes ``sb`` (N, 7) and
+    their predicted moves ``small_g``)."""
+    ob = _obstacle_section(p)
+    centres, radius = ob.cover()
+    n = sb.shape[0]
+    th = sb[:, 2]
+    cs, sn = np.cos(th)[:, None], np.sin(th)[:, None]
+    cxw = cs * centres[:, 0] - sn * centres[:, 1]  # (N, K)
+    cyw = sn * centres[:, 0] + cs * centres[:, 1]
+    h = hp.reshape(n, ob.circles, ob.halfplanes, 3)
+    nx, ny, b = h[..., 0], h[..., 1], h[..., 2]  # (N, K, H)
+    px = (sb[:, 0:1] + cxw)[:, :, None]
+    py = (sb[:, 1:2] + cyw)[:, :, None]
+    c0 = nx * px + ny * py - b - radius
+    dth = ny * cxw[:, :, None] - nx * cyw[:, :, None]
+    c_lin = c0 + nx * small_g[:, None, None, 0] + ny * small_g[:, None, None, 1] \
+        + dth * small_g[:, None, None, 2]
+    z = (ob.margin_m - c_lin) / ob.smoothing_m
+    sp = np.logaddexp(0.0, z)
+    r0 = (ob.smoothing_m / ob.slack_m) * sp
+    act = np.exp(z - sp) / ob.slack_m  # -d r / d c
+    # d r / d S (x, y, theta only) times G
+    sx, sy, st = -act * nx, -act * ny, -act * dth
+    rows = (sx.reshape(n, -1, 1) * big_g[:, None, 0, :] + sy.reshape(n, -1, 1)
+            * big_g[:, None, 1, :] + st.reshape(n, -1, 1) * big_g[:, None, 2, :])
+    return rows.reshape(-1, big_g.shape[2]), r0.reshape(-1)
+
+
 # --------------------------------------------------------------------------- the solve
 
 class NmpcResult(NamedTuple):
@@ -385,6 +538,8 @@ def reference_rates(p: NmpcParams, ref: np.ndarray) -> tuple[np.ndarray, np.ndar
 _SLACK0 = 1e-2  # smallest initial slack of the interior point method
 _TINY = 1e-300  # guards a division by a zero step
 _STEP = 0.99  # fraction of the step to the boundary
+_D_MAX = 1e12  # largest multiplier-to-slack ratio in the KKT matrix (beyond it two active
+# rows of one command, e.g. v_max and a rim speed, made it singular to rounding)
 
 
 class _Constants(NamedTuple):
@@ -446,7 +601,8 @@ def qp_matrices(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan
     return _qp(p, _constants(p), s0, ref, plan)[:3]
 
 
-def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan):
+def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
+        halfplanes: np.ndarray | None = None):
     n, ts = p.horizon, p.ts
     sb, ub = plan.s, plan.u
     th, v = sb[:n, 2], sb[:n, 3]
@@ -493,6 +649,10 @@ def _qp(p: NmpcParams, c: _Constants, s0: np.ndarray, ref: np.ndarray, plan: Nmp
     jg2 = jg.reshape(n * 5, n * NU)
     h_s = jg2.T @ jg2
     q_s = jg2.T @ re.reshape(-1)
+    if halfplanes is not None:  # the soft obstacle clearance (a world's obstacles)
+        jo, r0 = _obstacle_terms(p, sb[1:], small_g, big_g, halfplanes)
+        h_s += jo.T @ jo
+        q_s += jo.T @ r0
     uflat = ub.reshape(-1)
     h = h_s + c.p_u
     q = (q_s - h_s @ uflat - c.l1 @ plan.u_prev - c.l2 @ plan.u_prev2
@@ -537,7 +697,7 @@ def _ipm(p: NmpcParams, c: _Constants, h: np.ndarray, q: np.ndarray, x: np.ndarr
     rp = g @ x + sl - b  # primal: G x + sl - b
     rd = h @ x + q + gt @ lam  # dual: H x + q + G' lam
     for _ in range(p.solver.qp_iterations):
-        d = lam / sl
+        d = np.minimum(lam / sl, _D_MAX)
         kkt = h.copy()
         kkt.reshape(-1)[index] += scatter @ (d[:half] + d[half:])
         mu = float(np.dot(sl, lam)) / m
@@ -564,7 +724,8 @@ def _ipm(p: NmpcParams, c: _Constants, h: np.ndarray, q: np.ndarray, x: np.ndarr
     return x, sl
 
 
-def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -> NmpcResult:
+def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
+               halfplanes: np.ndarray | None = None) -> NmpcResult:
     """One real-time iteration from the (already shifted) warm start ``plan``.
 
     Parameters
@@ -573,6 +734,8 @@ def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -
     s0 : (7,) the state now (pose from odometry, velocities measured, their rates predicted)
     ref : (N+1, 5) :func:`reference_horizon` (theta continuous; unwrapped here to s0's turn)
     plan : the warm start (theta of its nodes on s0's turn: :func:`nmpc_step` does both)
+    halfplanes : (N, H, 3) :func:`obstacle_halfplanes` of the nodes 1..N (with
+        ``p.obstacles``); None: no obstacle term (the QP without it)
 
     Returns
     -------
@@ -583,7 +746,9 @@ def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -
     n = p.horizon
     u_prev = feasible_previous(p, plan.u_prev)
     plan = plan._replace(u_prev=u_prev)
-    h, q, big_g, small_g = _qp(p, c, s0, ref, plan)
+    if p.obstacles is None:
+        halfplanes = None
+    h, q, big_g, small_g = _qp(p, c, s0, ref, plan, halfplanes)
     lo, hi = constraint_bounds(p, u_prev)
     start = feasible_start(p, u_prev, plan.u)
     x, _slack = _ipm(p, c, h, q, start.reshape(-1), np.concatenate([hi, -lo]))
@@ -624,11 +789,15 @@ def unwrap_to(plan: NmpcPlan, ref: np.ndarray, theta: float) -> tuple[NmpcPlan, 
 
 
 def nmpc_step(p: NmpcParams, plan: NmpcPlan, pose, v_meas: float, w_meas: float,
-              ref: np.ndarray) -> NmpcResult:
-    """Shift the previous plan, take the state now and solve (one period, numpy)."""
+              ref: np.ndarray, obstacles: ObstacleMap | None = None) -> NmpcResult:
+    """Shift the previous plan, take the state now and solve (one period, numpy; with
+    ``obstacles`` and ``p.obstacles``: the half-planes of the shifted plan's nodes)."""
     plan = nmpc_shift(p, plan)
     plan, ref = unwrap_to(plan, ref, float(pose[2]))
-    return nmpc_solve(p, initial_state(plan, pose, v_meas, w_meas), ref, plan)
+    s0 = initial_state(plan, pose, v_meas, w_meas)
+    if p.obstacles is None or obstacles is None:
+        return nmpc_solve(p, s0, ref, plan)
+    return nmpc_solve(p, s0, ref, plan, obstacle_halfplanes(p, obstacles, plan.s[1:]))
 
 
 # --------------------------------------------------------------------------- in the loop
@@ -659,13 +828,17 @@ class NmpcTracker:
     violated hard constraint) or took longer than ``budget_ms`` (when ``enforce_budget``: on
     the chair, in real time; a lock-step simulation measures the solve times but does not let
     the host's load change the run). A failed solve restarts the plan cold from Kanayama's
-    command. ``timer`` [s] is injectable (tests).
+    command. ``timer`` [s] is injectable (tests). ``obstacles`` (:func:`obstacle_map` of the
+    world file) with ``params.obstacles``: the soft clearance from them, the half-planes of
+    the shifted plan's nodes (:func:`obstacle_halfplanes`, within the timed solve) passed
+    to ``solve`` as its fifth argument.
     """
 
     params: NmpcParams
-    solve: Callable[[NmpcParams, np.ndarray, np.ndarray, NmpcPlan], NmpcResult] = nmpc_solve
+    solve: Callable[..., NmpcResult] = nmpc_solve
     timer: Callable[[], float] = time.perf_counter
     enforce_budget: bool = True
+    obstacles: ObstacleMap | None = None
 
     def init(self, pose) -> NmpcPlan:
         """The plan before the first period: at rest at ``pose``."""
@@ -683,7 +856,12 @@ class NmpcTracker:
             ref = reference_horizon(traj, ref_time, p.horizon, p.ts, advancing=advancing)
             shifted = nmpc_shift(p, plan)
             shifted, ref = unwrap_to(shifted, ref, float(pose[2]))
-            res = self.solve(p, initial_state(shifted, pose, v_meas, w_meas), ref, shifted)
+            s0 = initial_state(shifted, pose, v_meas, w_meas)
+            if p.obstacles is None or self.obstacles is None:
+                res = self.solve(p, s0, ref, shifted)
+            else:
+                res = self.solve(p, s0, ref, shifted,
+                                 obstacle_halfplanes(p, self.obstacles, shifted.s[1:]))
             ok = res.ok
         except (FloatingPointError, ValueError, np.linalg.LinAlgError):
             ok = False

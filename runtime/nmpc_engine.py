@@ -9,7 +9,8 @@ library and numpy only) checks the manifest against the parameters it is asked t
 and calls ``chairpilot_nmpc_solve(in, out)``.
 
 Flat layouts (``[...]`` = number of values, N the horizon): in = s0[7] ref[(N+1) 5]
-plan.s[(N+1) 7] plan.u[N 2] u_prev[2] u_prev2[2]; out = u[N 2] s[(N+1) 7] violation[1]
+plan.s[(N+1) 7] plan.u[N 2] u_prev[2] u_prev2[2] (with obstacles: halfplanes[N K H 3], see
+:func:`chairpilot.runtime.nmpc.obstacle_halfplanes`); out = u[N 2] s[(N+1) 7] violation[1]
 max_violation[1] (the first command's and the plan's largest constraint violation).
 """
 
@@ -24,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from .cengine import CEngineError, cache_dir, compile_cached, find_compiler
-from .nmpc import (NU, NX, NmpcParams, NmpcPlan, NmpcResult, feasible_previous)
+from .nmpc import (NU, NX, NmpcParams, NmpcPlan, NmpcResult, feasible_previous,
+                   obstacle_halfplanes)
 
 __all__ = ["KIND", "VERSION", "MANIFEST", "SOURCES", "API_SOURCE", "fingerprint", "in_size",
+           "halfplane_size",
            "out_size", "pack_input", "pack_output", "NmpcEngine", "load_nmpc_engine"]
 
 KIND = "chairpilot.nmpc_codegen"
@@ -43,9 +46,15 @@ def fingerprint(p: NmpcParams) -> str:
     return hashlib.sha256(json.dumps(p.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
+def halfplane_size(p: NmpcParams) -> int:
+    """The values of the obstacles' half-planes in the input (0 without ``p.obstacles``)."""
+    ob = p.obstacles
+    return 0 if ob is None else p.horizon * ob.circles * ob.halfplanes * 3
+
+
 def in_size(p: NmpcParams) -> int:
     n = p.horizon
-    return NX + (n + 1) * 5 + (n + 1) * NX + n * NU + 2 * NU
+    return NX + (n + 1) * 5 + (n + 1) * NX + n * NU + 2 * NU + halfplane_size(p)
 
 
 def out_size(p: NmpcParams) -> int:
@@ -53,10 +62,16 @@ def out_size(p: NmpcParams) -> int:
     return n * NU + (n + 1) * NX + 2
 
 
-def pack_input(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan) -> np.ndarray:
-    """The flat input of the C iteration (``plan.u_prev`` already within the limits)."""
-    return np.concatenate([np.asarray(s0, float), np.asarray(ref, float).reshape(-1),
-                           plan.s.reshape(-1), plan.u.reshape(-1), plan.u_prev, plan.u_prev2])
+def pack_input(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
+               halfplanes: np.ndarray | None = None) -> np.ndarray:
+    """The flat input of the C iteration (``plan.u_prev`` already within the limits; with
+    ``p.obstacles`` the half-planes, none active when ``halfplanes`` is None)."""
+    parts = [np.asarray(s0, float), np.asarray(ref, float).reshape(-1), plan.s.reshape(-1),
+             plan.u.reshape(-1), plan.u_prev, plan.u_prev2]
+    if p.obstacles is not None:
+        hp = obstacle_halfplanes(p, None, plan.s[1:]) if halfplanes is None else halfplanes
+        parts.append(np.asarray(hp, float).reshape(-1))
+    return np.concatenate(parts)
 
 
 def pack_output(p: NmpcParams, res: NmpcResult) -> np.ndarray:
@@ -123,14 +138,14 @@ class NmpcEngine:
             raise CEngineError(f"{self.library}: chairpilot_nmpc_solve returned {rc}")
         return self._out.copy()
 
-    def solve(self, p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan
-              ) -> NmpcResult:
+    def solve(self, p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
+              halfplanes: np.ndarray | None = None) -> NmpcResult:
         """One real-time iteration in C (see :func:`chairpilot.runtime.nmpc.nmpc_solve`)."""
         if p is not self.params and fingerprint(p) != fingerprint(self.params):
             raise CEngineError("the compiled NMPC was generated for other parameters")
         u_prev = feasible_previous(p, plan.u_prev)
         plan = plan._replace(u_prev=u_prev)
-        out = self.eval(pack_input(p, s0, ref, plan))
+        out = self.eval(pack_input(p, s0, ref, plan, halfplanes))
         n = p.horizon
         u = out[:n * NU].reshape(n, NU)
         s = out[n * NU:n * NU + (n + 1) * NX].reshape(n + 1, NX)

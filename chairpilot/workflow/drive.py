@@ -233,8 +233,12 @@ def _tracker(args, design, *, realtime: bool):
     if abs(params.ts - design.ts) > 1e-12:
         raise ChairpilotError(f"{design.source}: tracker.nmpc.ts: {params.ts:g} s is not the "
                               f"design's ts {design.ts:g} s")
+    from chairpilot.runtime.nmpc import obstacle_map
+
+    world = getattr(args, "world", None)  # the plan keeps its clearance from the obstacles
+    obstacles = obstacle_map(load_world(world)) if world else None
     if getattr(args, "engine", "python") != "c":
-        return NmpcTracker(params, enforce_budget=realtime)
+        return NmpcTracker(params, enforce_budget=realtime, obstacles=obstacles)
     sources = getattr(args, "nmpc_sources", None)
     if sources:
         from chairpilot.runtime.nmpc_engine import load_nmpc_engine
@@ -244,4 +248,4 @@ def _tracker(args, design, *, realtime: bool):
         from chairpilot.design.codegen.nmpc_step import nmpc_engine_for  # the design stage generates them
 
         engine = nmpc_engine_for(params)
-    return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime)
+    return NmpcTracker(params, solve=engine.solve, enforce_budget=realtime, obstacles=obstacles)

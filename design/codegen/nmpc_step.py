@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from chairpilot.runtime.atomicfile import write_bytes_atomic, write_text_atomic
-from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _SLACK0, _STEP, _TINY, nmpc_solve)
+from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _D_MAX, _SLACK0, _STEP, _TINY, nmpc_solve)
 from chairpilot.runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
                                  in_size, out_size)
 
@@ -65,6 +65,35 @@ def _feasible_start(ca, p: NmpcParams, u_prev, uk):
     return ca.vertcat(*out)
 
 
+def _softplus(ca, z):
+    """log(1 + exp(z)) as numpy's logaddexp(0, z) computes it."""
+    return ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+
+def _obstacle_rows(ca, ob, centres, radius, node, gk, hp):
+    """The clearance residuals of one node (its circles against their half-planes ``hp``,
+    (K H 3,) flat) linearised about the plan's ``node`` moved by ``gk``: (J (K H, 7), r0)."""
+    th = node[2]
+    cs, sn = ca.cos(th), ca.sin(th)
+    rows, res = [], []
+    for ci in range(ob.circles):
+        cx, cy = float(centres[ci, 0]), float(centres[ci, 1])
+        cxw, cyw = cs * cx - sn * cy, sn * cx + cs * cy
+        for j in range(ob.halfplanes):
+            r = 3 * (ci * ob.halfplanes + j)
+            nx, ny, b = hp[r], hp[r + 1], hp[r + 2]
+            c0 = nx * (node[0] + cxw) + ny * (node[1] + cyw) - b - radius
+            dth = ny * cxw - nx * cyw
+            c_lin = c0 + nx * gk[0] + ny * gk[1] + dth * gk[2]
+            z = (ob.margin_m - c_lin) / ob.smoothing_m
+            sp = _softplus(ca, z)
+            act = ca.exp(z - sp) / ob.slack_m
+            zero = ca.MX(1, 1)
+            rows.append(ca.horzcat(-act * nx, -act * ny, -act * dth, zero, zero, zero, zero))
+            res.append((ob.smoothing_m / ob.slack_m) * sp)
+    return ca.vertcat(*rows), ca.vertcat(*res)
+
+
 def symbolic_qp(p: NmpcParams):
     """The CasADi Function ``chairpilot_nmpc_qp``: the flat input (the layout of
     :mod:`chairpilot.runtime.nmpc_engine`) -> the condensed QP of the Gauss-Newton step, as
@@ -91,6 +120,11 @@ def symbolic_qp(p: NmpcParams):
     ub = take(n * NU)
     u_prev = take(NU)
     u_prev2 = take(NU)
+    ob = p.obstacles
+    if ob is not None:
+        nkh = ob.circles * ob.halfplanes
+        hps = take(n * nkh * 3)
+        centres, radius = ob.cover()
     node = [sb[k * NX:(k + 1) * NX] for k in range(n + 1)]
     uk = [ub[k * NU:(k + 1) * NU] for k in range(n)]
     w, wt = c.wdiag, p.weights
@@ -132,6 +166,12 @@ def symbolic_qp(p: NmpcParams):
         jg = ca.mtimes(jr, gm)
         h_s = h_s + ca.mtimes(jg.T, jg)
         q_s = q_s + ca.mtimes(jg.T, ca.mtimes(jr, e))
+        if ob is not None:  # the soft obstacle clearance (chairpilot.runtime.nmpc._obstacle_terms)
+            jo, ro = _obstacle_rows(ca, ob, centres, radius, node[k + 1], gk,
+                                    hps[k * nkh * 3:(k + 1) * nkh * 3])
+            jog = ca.mtimes(jo, gm)
+            h_s = h_s + ca.mtimes(jog.T, jog)
+            q_s = q_s + ca.mtimes(jog.T, ro)
     h = h_s + ca.sparsify(ca.DM(c.p_u))
     ref_vw = ca.vertcat(*[ref[k * 5 + 3:k * 5 + 5] for k in range(n + 1)])
     q = (q_s - ca.mtimes(h_s, ub) - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
@@ -174,6 +214,7 @@ def _ipm_source(p: NmpcParams, f) -> str:
 static const double HT = {p.limits.half_track!r};  /* b/2 */
 static const double SLACK0 = {_SLACK0!r};
 static const double STEP = {_STEP!r};
+static const double DMAX = {_D_MAX!r};
 
 static const casadi_real *arg_[{max(1, f.sz_arg())}];
 static casadi_real *res_[{max(1, f.sz_res())}];
@@ -302,7 +343,7 @@ static void ipm(void) {{
     for (it = 0; it < NITER; ++it) {{
         double mu = 0.0, mu_aff = 0.0, a_aff, centre, step;
         for (i = 0; i < NB; ++i) {{
-            D[i] = LAM[i] / SL[i];
+            D[i] = fmin(LAM[i] / SL[i], DMAX);
             mu += SL[i] * LAM[i];
             T[i] = D[i] * RP[i] - LAM[i];
         }}
@@ -368,8 +409,11 @@ int chairpilot_nmpc_solve(const double *in, double *out) {{
 
 def record_vectors(p: NmpcParams, n_steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
     """Inputs and outputs of the numpy scheme along a closed loop on the model itself (a
-    curve with an initial offset, the commands through the limits): (ins (n, in), outs)."""
-    from chairpilot.runtime.nmpc import feasible_previous, initial_state, nmpc_cold, nmpc_shift, unwrap_to
+    curve with an initial offset, the commands through the limits; with ``p.obstacles`` a box
+    beside the curve closer than the margin, so that the clearance terms act):
+    (ins (n, in), outs)."""
+    from chairpilot.runtime.nmpc import (ObstacleMap, feasible_previous, initial_state, nmpc_cold,
+                                         nmpc_shift, obstacle_halfplanes, unwrap_to)
     from chairpilot.runtime.nmpc import _f  # the model the plan predicts with
     from chairpilot.runtime.nmpc_engine import pack_input, pack_output
 
@@ -382,6 +426,16 @@ def record_vectors(p: NmpcParams, n_steps: int = 200) -> tuple[np.ndarray, np.nd
     x = np.concatenate([[0.0], np.cumsum(v[:-1] * np.cos(th[:-1]) * ts)])
     y = np.concatenate([[0.0], np.cumsum(v[:-1] * np.sin(th[:-1]) * ts)])
     refs = np.stack([x, y, th, v, w], axis=1)
+    box = None
+    if p.obstacles is not None:  # a 0.4 m box on the left of the curve, 2 cm off the footprint
+        i = min(len(k) - 1, n_steps // 2 + p.horizon)
+        side = float(np.max(p.obstacles.corners[:, 1])) + 0.02
+        nrm = np.array([-np.sin(th[i]), np.cos(th[i])])
+        tan = np.array([np.cos(th[i]), np.sin(th[i])])
+        o = np.array([x[i], y[i]]) + side * nrm
+        box = ObstacleMap(vertices=np.array([[o - 0.2 * tan, o + 0.2 * tan,
+                                              o + 0.2 * tan + 0.4 * nrm,
+                                              o - 0.2 * tan + 0.4 * nrm]]))
     state = np.array([0.0, 0.08, 0.1, 0.0, 0.0, 0.0, 0.0])
     plan = nmpc_cold(p, state[:3])
     ins, outs = [], []
@@ -390,8 +444,9 @@ def record_vectors(p: NmpcParams, n_steps: int = 200) -> tuple[np.ndarray, np.nd
                                  float(state[2]))
         s0 = initial_state(shifted, state[:3], float(state[3]), float(state[5]))
         shifted = shifted._replace(u_prev=feasible_previous(p, shifted.u_prev))
-        res = nmpc_solve(p, s0, ref, shifted)
-        ins.append(pack_input(p, s0, ref, shifted))
+        hp = None if box is None else obstacle_halfplanes(p, box, shifted.s[1:])
+        res = nmpc_solve(p, s0, ref, shifted, hp)
+        ins.append(pack_input(p, s0, ref, shifted, hp))
         outs.append(pack_output(p, res))
         plan = res.plan
         state = _f(p, state[None], res.plan.u[:1])[0]

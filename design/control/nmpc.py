@@ -23,8 +23,8 @@ import numpy as np
 
 from chairpilot.runtime.artefact import DriveDesign, PidPair
 from chairpilot.runtime.drive import drive_coeffs
-from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcParams, NmpcSolver,
-                          NmpcWeights, feasible_previous, progress_tolerance,
+from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcObstacles, NmpcParams,
+                          NmpcSolver, NmpcWeights, feasible_previous, progress_tolerance,
                           reference_rates)
 
 from chairpilot.design.errors import DesignError
@@ -33,6 +33,7 @@ __all__ = ["DEFAULT_HORIZON", "fit_lag", "sampled_lag", "nmpc_params", "with_nmp
            "optimal_plan", "plan_cost"]
 
 DEFAULT_HORIZON = 20  # 0.4 s at 20 ms
+DEFAULT_MARGIN_M = 0.06  # clearance of the circles covering the footprint from the obstacles
 
 
 def sampled_lag(wn: float, zeta: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +123,7 @@ def fit_lag(design: DriveDesign, controller: str = "pid", *, feedforward: bool =
 
 def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = DEFAULT_HORIZON,
                 qp_iterations: int = 12, budget_ms: float | None = None,
-                feedforward: bool = True) -> NmpcParams:
+                feedforward: bool = True, margin_m: float = DEFAULT_MARGIN_M) -> NmpcParams:
     """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
 
     Tolerances: 5 mm cross-track, 5 cm progress (1 cm where the reference stands still,
@@ -131,7 +132,10 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     limits, the turn rate's jerk at twice its limit (a tighter weight made the chair's
     measured angular jerk larger on the reference tasks, not smaller:
     ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
-    wheelbase). ``budget_ms`` defaults to half the period.
+    wheelbase). ``budget_ms`` defaults to half the period. With a world file the plan keeps
+    the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
+    constraint of 3 mm tolerance, its onset smoothed over 1 cm, the two nearest obstacles
+    per node and circle (:class:`chairpilot.runtime.nmpc.NmpcObstacles`).
     """
     lim = design.limits
     lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
@@ -149,8 +153,13 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     solver = NmpcSolver(qp_iterations=int(qp_iterations), violation_tol=1e-3,
                         budget_ms=float(budget_ms) if budget_ms is not None
                         else 500.0 * float(design.ts))
+    from chairpilot.runtime.model import Footprint
+
+    footprint = design.footprint if design.footprint is not None else Footprint()
+    obstacles = NmpcObstacles(margin_m=float(margin_m), slack_m=0.003, smoothing_m=0.01,
+                              halfplanes=2, circles=3, corners=footprint.corners_body())
     return NmpcParams(horizon=int(horizon), ts=float(design.ts), lag_v=lag_v, lag_w=lag_w,
-                      weights=weights, limits=limits, solver=solver)
+                      weights=weights, limits=limits, solver=solver, obstacles=obstacles)
 
 
 def with_nmpc(design: DriveDesign, params: NmpcParams) -> DriveDesign:
@@ -160,10 +169,33 @@ def with_nmpc(design: DriveDesign, params: NmpcParams) -> DriveDesign:
 
 # --------------------------------------------------------------------------- the optimum
 
-def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2):
-    """The cost's residuals as CasADi expressions (the same as chairpilot.runtime.nmpc's)."""
+def _obstacle_terms(ca, p: NmpcParams, ob: NmpcObstacles, s, halfplanes):
+    """The soft clearance's residuals (:class:`chairpilot.runtime.nmpc.NmpcObstacles`) of
+    the nodes 1..N against ``halfplanes`` (N, K H, 3), as CasADi expressions of the states
+    (the runtime linearises them)."""
+    centres, radius = ob.cover()
+    hp = np.asarray(halfplanes, float).reshape(p.horizon, ob.circles, ob.halfplanes, 3)
+    terms = []
+    for k in range(1, p.horizon + 1):
+        cs, sn = ca.cos(s[2, k]), ca.sin(s[2, k])
+        for ci in range(ob.circles):
+            cx, cy = (float(v) for v in centres[ci])
+            px, py = s[0, k] + cs * cx - sn * cy, s[1, k] + sn * cx + cs * cy
+            for j in range(ob.halfplanes):
+                nx, ny, b = (float(v) for v in hp[k - 1, ci, j])
+                z = (ob.margin_m - (nx * px + ny * py - b - radius)) / ob.smoothing_m
+                sp = ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
+                terms.append((ob.smoothing_m / ob.slack_m) * sp)
+    return terms
+
+
+def _residual_terms(ca, p: NmpcParams, s, u, ref, u_prev, u_prev2, halfplanes=None):
+    """The cost's residuals as CasADi expressions (the same as chairpilot.runtime.nmpc's;
+    with ``halfplanes`` and ``p.obstacles`` the soft clearance's too)."""
     w, n, ts = p.weights, p.horizon, p.ts
     terms = []
+    if halfplanes is not None and p.obstacles is not None:
+        terms += _obstacle_terms(ca, p, p.obstacles, s, halfplanes)
     lon = progress_tolerance(p, np.asarray(ref, float)[:, 3])
     for k in range(1, n + 1):
         f = math.sqrt(w.terminal) if k == n else 1.0
@@ -197,14 +229,15 @@ def _model(ca, p: NmpcParams, s, u):
                       s[2] + ts * s[5], lv, lw)
 
 
-def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1e-10
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1e-10,
+                 halfplanes=None) -> tuple[np.ndarray, np.ndarray]:
     """The converged optimum of the NMPC problem (multiple shooting, Ipopt).
 
     Parameters
     ----------
-    p, s0 (7,), ref (N+1, 5) (theta on s0's turn), u_prev, u_prev2 (2,) as in
-    :func:`chairpilot.runtime.nmpc.nmpc_solve` (u_prev2 defaults to u_prev).
+    p, s0 (7,), ref (N+1, 5) (theta on s0's turn), u_prev, u_prev2 (2,), halfplanes
+    (N, K H, 3) as in :func:`chairpilot.runtime.nmpc.nmpc_solve` (u_prev2 defaults to
+    u_prev; halfplanes fixed: the obstacles' soft clearance from them).
 
     Returns
     -------
@@ -231,7 +264,7 @@ def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1
         opti.subject_to(opti.bounded(-lim.a_max * p.ts, u[0, k] - prev[0], lim.a_max * p.ts))
         opti.subject_to(opti.bounded(-lim.alpha_max * p.ts, u[1, k] - prev[1],
                                      lim.alpha_max * p.ts))
-    r = _residual_terms(ca, p, s, u, np.asarray(ref, float), u_prev, u_prev2)
+    r = _residual_terms(ca, p, s, u, np.asarray(ref, float), u_prev, u_prev2, halfplanes)
     opti.minimize(0.5 * ca.sumsqr(r))
     opti.set_initial(u, np.tile(u_prev, (n, 1)).T)
     opti.solver("ipopt", {"print_time": False},
@@ -240,11 +273,13 @@ def optimal_plan(p: NmpcParams, s0, ref, u_prev, u_prev2=None, *, tol: float = 1
     return np.asarray(sol.value(u)).T.reshape(n, NU), np.asarray(sol.value(s)).T
 
 
-def plan_cost(p: NmpcParams, s: np.ndarray, u: np.ndarray, ref, u_prev, u_prev2=None) -> float:
+def plan_cost(p: NmpcParams, s: np.ndarray, u: np.ndarray, ref, u_prev, u_prev2=None,
+              halfplanes=None) -> float:
     """The cost of a plan (states s (N+1, 7), commands u (N, 2)) as the optimum measures it."""
     import casadi as ca
 
     u_prev = feasible_previous(p, u_prev)
     u_prev2 = u_prev if u_prev2 is None else np.asarray(u_prev2, float)
-    r = _residual_terms(ca, p, ca.DM(s.T), ca.DM(u.T), np.asarray(ref, float), u_prev, u_prev2)
+    r = _residual_terms(ca, p, ca.DM(s.T), ca.DM(u.T), np.asarray(ref, float), u_prev, u_prev2,
+                        halfplanes)
     return 0.5 * float(ca.sumsqr(r))
