@@ -99,6 +99,44 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
                               ref, u_prev)
 
 
+def test_with_obstacles_a_few_periods_reach_the_converged_optimum(design, params):
+    """The soft clearance with fixed half-planes (a wall 5 cm beside the footprint on the
+    "offset" problem, closer than the margin): the real-time iterations reach Ipopt's optimum
+    of the same cost (the smoothed slack penalty as a residual) after a few periods, and the
+    wall moves the optimum's plan away from it (less shortfall than the optimum without
+    it)."""
+    from chairpilot.runtime.nmpc import circle_centres
+
+    p = params
+    s0, ref, plan = _problem(design, p, "offset")
+    u_prev = feasible_previous(p, plan.u_prev)
+    # a wall parallel to the reference's heading, 5 cm left of the footprint at the start
+    th = float(ref[0, 2])
+    nrm = np.array([np.sin(th), -np.cos(th)])  # pointing from the wall to the chair
+    o = s0[:2] - nrm * (float(np.max(p.obstacles.corners[:, 1])) + 0.05)
+    hp = np.zeros((p.horizon, p.obstacles.circles * p.obstacles.halfplanes, 3))
+    hp[:, :, 0:2] = nrm
+    hp[:, :, 2] = float(nrm @ o)
+    hp[:, 1::2] = [1.0, 0.0, -1e6]  # the second slot unused
+    u_opt, s_opt = optimal_plan(p, s0, ref, u_prev, halfplanes=hp)
+    best = plan_cost(p, s_opt, u_opt, ref, u_prev, halfplanes=hp)
+    for _ in range(6):
+        res = nmpc_solve(p, s0, ref, plan, hp)
+        assert res.ok
+        plan = res.plan._replace(u_prev=u_prev, u_prev2=u_prev)
+    cost = plan_cost(p, res.plan.s, res.plan.u, ref, u_prev, halfplanes=hp)
+    assert cost == pytest.approx(best, rel=1e-6)
+    assert np.max(np.abs(res.plan.u - u_opt)) < 1e-4
+    u_free, s_free = optimal_plan(p, s0, ref, u_prev)
+    centres, radius = p.obstacles.cover()
+
+    def shortfall(s):  # the circles' summed shortfall from the margin over the horizon
+        c = circle_centres(p, s[1:]) @ nrm - nrm @ o - radius
+        return float(np.sum(np.maximum(0.0, p.obstacles.margin_m - c)))
+    # (within 0.4 s the lags let the chair move a little only: about 2 % less shortfall)
+    assert shortfall(s_opt) < 0.99 * shortfall(s_free)
+
+
 @pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc, clang) on the PATH")
 def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
     """chairpilot codegen --tracker nmpc's C gives the numpy scheme's plan on its recorded
@@ -118,6 +156,18 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
     v0 = vec["outs"][:, 0]
     assert np.max(np.abs(np.diff(v0))) == pytest.approx(params.limits.a_max * params.ts,
                                                         rel=1e-3)
+    # the obstacle's clearance acted along the run: with its half-planes unused the C's plan
+    # differs (and then equals the numpy scheme's without obstacles)
+    from chairpilot.runtime.nmpc_engine import halfplane_size
+
+    nh = halfplane_size(params)
+    assert nh == n * params.obstacles.circles * params.obstacles.halfplanes * 3
+    moved = 0
+    for i, o in zip(vec["ins"], vec["outs"]):
+        j = i.copy()
+        j[-nh:].reshape(-1, 3)[:] = [1.0, 0.0, -1e6]
+        moved += float(np.max(np.abs(eng.eval(j)[:2 * n] - o[:2 * n]))) > 1e-4
+    assert moved >= 10
     # a changed parameter is refused
     other = params.__class__(**{**params.__dict__, "horizon": n + 1})
     from chairpilot.runtime.cengine import CEngineError
@@ -152,3 +202,40 @@ def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
     assert nm["min_door_clearance_m"] >= kan["min_door_clearance_m"]
     assert nm["tracker"] == "nmpc" and nm["tracker_fallbacks"] == 0
     assert nm["tracker_solve_ms_max"] > 0 and kan["tracker"] == "kanayama"
+
+
+@pytest.mark.slow  # four runs of about 20 s (numpy NMPC) each
+def test_nmpc_keeps_its_margin_from_a_box_that_kanayama_passes_too_close(design, params,
+                                                                         tmp_path):
+    """A straight whose footprint passes 4.5 cm from a box (the world file's obstacle): the
+    NMPC with the world keeps the circles' margin (the footprint at least as far), completes
+    the path with no fallback; Kanayama passes closer than the margin (the collision monitor
+    stops it). On the door (its world) the NMPC's clearance is no smaller than without the
+    world's obstacles."""
+    from chairpilot.runtime.nmpc import NmpcTracker, obstacle_map
+    from chairpilot.runtime.world import load_world, parse_world
+    from chairpilot.simulation.harness import simulate_run
+
+    path = tmp_path / "line.csv"
+    path.write_text("x,y\n0,0\n5,0\n10,0\n", encoding="utf-8")
+    world = parse_world("[[obstacle]]\npolygon = [[2.5, 0.37], [3.5, 0.37], [3.5, 1.0], "
+                        "[2.5, 1.0]]")
+    margin = params.obstacles.margin_m
+    kan = simulate_run(design, str(path), controller="nn", world=world).metrics
+    nm = simulate_run(design, str(path), controller="nn", world=world,
+                      tracker_strategy=NmpcTracker(params, enforce_budget=False,
+                                                   obstacles=obstacle_map(world))).metrics
+    assert kan["min_obstacle_clearance_m"] < margin
+    assert nm["min_obstacle_clearance_m"] >= margin
+    assert nm["completed"] and nm["tracker_fallbacks"] == 0 and nm["collisions"] == 0
+    assert nm["monitor_stops"] == 0
+    door = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+    with_world = simulate_run(design, "door", controller="nn", world=door,
+                              tracker_strategy=NmpcTracker(params, enforce_budget=False,
+                                                           obstacles=obstacle_map(door)))
+    without = simulate_run(design, "door", controller="nn", world=door,
+                           tracker_strategy=NmpcTracker(params, enforce_budget=False))
+    a, b = with_world.metrics, without.metrics
+    assert a["completed"] and a["tracker_fallbacks"] == 0
+    assert a["min_obstacle_clearance_m"] >= b["min_obstacle_clearance_m"] - 1e-4
+    assert a["min_door_clearance_m"] >= b["min_door_clearance_m"] - 1e-4
