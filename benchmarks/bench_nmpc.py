@@ -1,10 +1,15 @@
 """NMPC tracker against Kanayama's law: tracking, comfort and solve times on the reference tasks.
 
-For each task -- the square, the door, an S-route (a sine from a waypoint CSV) and the same
-S-route far from the origin -- the same design and limits run the closed loop on the simulated
-chair (lock-step) three times: Kanayama (the design's gains), the NMPC in numpy and the NMPC in
-the generated C (``chairpilot codegen --tracker nmpc``, compiled once into a temporary cache).
-Printed per run: max cross-track [cm] (and the ratio to Kanayama's), door clearance [cm],
+For each task -- the square, the door, an S-route (a sine from a waypoint CSV), the same
+S-route far from the origin, a 10 m straight whose footprint passes 4.5 cm from a box (``box``,
+in a world with that box: the NMPC keeps its obstacle margin) and the door in its world
+(``doorw``, tests/data/worlds/door.toml) -- the same design and limits run the closed loop on
+the simulated chair (lock-step) three times: Kanayama (the design's gains), the NMPC in numpy
+and the NMPC in the generated C (``chairpilot codegen --tracker nmpc``, compiled once into a
+temporary cache); with a world, the simulated chair has its lidar and collision monitor and
+the NMPC the world's obstacles.
+Printed per run: max cross-track [cm] (and the ratio to Kanayama's), the clearance [cm] (the
+door's, or with a world the obstacles'),
 comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3] while the
 path is followed), final position error [cm], solve time median / max [ms] as wall clock
 (this host, as the loop measures it) and as the thread's CPU time (``time.thread_time``: what
@@ -16,7 +21,7 @@ enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says ho
 on this host would have used Kanayama's command instead.
 
 Prints the table; no assertion. Run:
-``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far]``.
+``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]``.
 """
 
 from __future__ import annotations
@@ -61,10 +66,10 @@ class _CpuTimed:
     def __init__(self, solve):
         self.solve, self.ms = solve, []
 
-    def __call__(self, p, s0, ref, plan):
+    def __call__(self, p, s0, ref, plan, *halfplanes):
         t = time.thread_time()
         try:
-            return self.solve(p, s0, ref, plan)
+            return self.solve(p, s0, ref, plan, *halfplanes)
         finally:
             self.ms.append(1e3 * (time.thread_time() - t))
 
@@ -72,14 +77,15 @@ class _CpuTimed:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
-    ap.add_argument("--tasks", default="square,door,s,far")
+    ap.add_argument("--tasks", default="square,door,s,far,box,doorw")
     ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
     args = ap.parse_args(argv)
 
     from chairpilot.design.control.nmpc import nmpc_params
     from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.artefact import load_design
-    from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve
+    from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve, obstacle_map
+    from chairpilot.runtime.world import load_world, parse_world
     from chairpilot.runtime.nmpc_engine import load_nmpc_engine
     from chairpilot.simulation.harness import simulate_run
 
@@ -98,30 +104,40 @@ def main(argv=None) -> int:
         generate_nmpc(params, work / "c", n_vectors=20)
         engine = load_nmpc_engine(work / "c", params)
         print(f"generated and compiled the C iteration: {time.perf_counter() - t:.1f} s")
-    tasks = {"square": "square", "door": "door", "s": _s_route(work),
-             "far": _s_route(work, origin=(1250.0, -870.0), name="far_s_route")}
+    line = work / "line.csv"
+    line.write_text("x,y\n0,0\n5,0\n10,0\n", encoding="utf-8")
+    box = parse_world("[[obstacle]]\npolygon = [[2.5, 0.37], [3.5, 0.37], [3.5, 1.0], "
+                      "[2.5, 1.0]]", source="box")
+    tasks = {"square": ("square", None), "door": ("door", None), "s": (_s_route(work), None),
+             "far": (_s_route(work, origin=(1250.0, -870.0), name="far_s_route"), None),
+             "box": (str(line), box),
+             "doorw": ("door", load_world(ROOT / "tests" / "data" / "worlds" / "door.toml"))}
     print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
-    head = (f"{'task':8} {'tracker':10} {'max xt cm':>9} {'ratio':>6} {'door cm':>7} "
+    head = (f"{'task':8} {'tracker':10} {'max xt cm':>9} {'ratio':>6} {'clear cm':>8} "
             f"{'jerk v':>7} {'jerk w':>7} {'final cm':>8} {'wall ms med/max':>16} "
             f"{'cpu ms med/max':>15} {'over':>5} {'fallb':>5}")
     print(head)
     print("-" * len(head))
     for name in args.tasks.split(","):
-        path = tasks[name]
+        path, world = tasks[name]
+        obstacles = None if world is None else obstacle_map(world)
         kan = None
         runs = [("kanayama", None, None)]
         timed = _CpuTimed(nmpc_solve)
-        runs.append(("nmpc py", NmpcTracker(params, solve=timed, enforce_budget=False), timed))
+        runs.append(("nmpc py", NmpcTracker(params, solve=timed, enforce_budget=False,
+                                            obstacles=obstacles), timed))
         if engine is not None:
             timed_c = _CpuTimed(engine.solve)
-            runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False),
-                         timed_c))
+            runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False,
+                                               obstacles=obstacles), timed_c))
         for label, strategy, cpu in runs:
-            run = simulate_run(design, path, controller="nn", tracker_strategy=strategy)
+            run = simulate_run(design, path, controller="nn", tracker_strategy=strategy,
+                               world=world)
             m = run.metrics
             xt = 100.0 * m["max_cross_track_m"]
             kan = xt if kan is None else kan
-            door = m.get("min_door_clearance_m")
+            door = m.get("min_obstacle_clearance_m") if world is not None else \
+                m.get("min_door_clearance_m")
             jv, jw = _comfort(run, design.ts)
             med, mx = m["tracker_solve_ms_median"], m["tracker_solve_ms_max"]
             solve = "-" if med is None else f"{med:.2f}/{mx:.2f}"
@@ -129,7 +145,7 @@ def main(argv=None) -> int:
                                               f"{np.max(cpu.ms):.2f}")
             final = 100.0 * m["final_position_error_m"]
             print(f"{name:8} {label:10} {xt:9.2f} {xt / kan:6.2f} "
-                  f"{'-' if door is None else f'{100 * door:.1f}':>7} {jv:7.2f} {jw:7.2f} "
+                  f"{'-' if door is None else f'{100 * door:.1f}':>8} {jv:7.2f} {jw:7.2f} "
                   f"{final:8.2f} {solve:>16} {cpu_ms:>15} "
                   f"{m.get('tracker_over_budget', 0):5d} "
                   f"{m['tracker_fallbacks']:5d}{'' if m['completed'] else '  NOT COMPLETED'}",

@@ -172,7 +172,8 @@ class NmpcObstacles(Record):
     smoothed over ``smoothing_m`` (so the linearisation sees a circle before it is too
     close)."""
 
-    margin_m: float = key("clearance kept from the obstacles' edges [m]", lo=0.0, hi=5.0)
+    margin_m: float = key("clearance of the footprint's covering circles from the obstacles' "
+                          "edges [m]", lo=0.0, hi=5.0)
     slack_m: float = key("tolerance of the clearance's slack [m]", lo=0.0, hi=1.0,
                          lo_open=True)
     smoothing_m: float = key("width of the penalty's smooth onset [m]", lo=0.0, hi=1.0,
