@@ -166,7 +166,7 @@ class NmpcObstacles(Record):
     """The soft obstacle clearance (used with a world file's obstacles). The footprint (a
     rectangle) is covered by ``circles`` circles along its length; per node and circle, the
     ``halfplanes`` nearest obstacles each give a half-plane through their point nearest to the
-    circle's centre, normal to it; the circle is to keep ``margin_m`` from it. The shortfall
+    circle's centre, normal to it (at every ``node_stride``-th node: :meth:`nodes`); the circle is to keep ``margin_m`` from it. The shortfall
     c costs r^2 with r = (smoothing_m / slack_m) softplus((margin_m - c) / smoothing_m): a
     slack-penalised constraint whose slack is eliminated (tolerance ``slack_m``), its onset
     smoothed over ``smoothing_m`` (so the linearisation sees a circle before it is too
@@ -181,9 +181,15 @@ class NmpcObstacles(Record):
     halfplanes: int = key("half-planes per node and circle (the nearest obstacles)", lo=1,
                           hi=8)
     circles: int = key("circles covering the footprint", lo=1, hi=8)
+    node_stride: int = key("the clearance at every node_stride-th node (node_stride, "
+                           "2 node_stride, ... up to N)", lo=1, hi=200)
     corners: np.ndarray = key("the footprint's corners in the chair frame (x forward, y left, "
                               "the pose point at 0; an axis-aligned rectangle) [m]",
                               shape=(4, 2), bound=10.0)
+
+    def nodes(self, horizon: int) -> np.ndarray:
+        """The nodes (1..N) that carry the clearance."""
+        return np.arange(self.node_stride, horizon + 1, self.node_stride)
 
     def cover(self) -> tuple[np.ndarray, float]:
         """(centres (K, 2) in the chair frame, radius [m]): equal circles along the
@@ -397,12 +403,14 @@ def circle_centres(p: NmpcParams, s: np.ndarray) -> np.ndarray:
 
 def obstacle_halfplanes(p: NmpcParams, obstacles: ObstacleMap | None, s: np.ndarray
                         ) -> np.ndarray:
-    """(N, K H, 3) half-planes (nx, ny, b) of the nodes 1..N, free where nx x + ny y >= b:
-    per node and circle k (rows k H .. k H + H - 1) the ``halfplanes`` obstacles nearest to
-    the circle's centre at ``s`` (N, 7), each through its point nearest to the centre, its
-    normal towards the centre. Unused slots (fewer obstacles) are never active. The same
-    work every period (no branch on the data)."""
+    """(n, K H, 3) half-planes (nx, ny, b) of the n nodes that carry the clearance
+    (:meth:`NmpcObstacles.nodes`), free where nx x + ny y >= b: per node and circle k (rows
+    k H .. k H + H - 1) the ``halfplanes`` obstacles nearest to the circle's centre at the
+    node's state (``s`` (N, 7): the nodes 1..N), each through its point nearest to the
+    centre, its normal towards the centre. Unused slots (fewer obstacles) are never active.
+    The same work every period (no branch on the data)."""
     ob = _obstacle_section(p)
+    s = s[ob.nodes(s.shape[0]) - 1]
     n, nh, nk = s.shape[0], ob.halfplanes, ob.circles
     out = np.zeros((n, nk, nh, 3))
     out[..., 0] = 1.0
@@ -430,11 +438,13 @@ def obstacle_halfplanes(p: NmpcParams, obstacles: ObstacleMap | None, s: np.ndar
 
 def _obstacle_terms(p: NmpcParams, sb: np.ndarray, small_g: np.ndarray, big_g: np.ndarray,
                     hp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(Jo (N K H, 2N), r0 (N K H,)): the clearance residuals of every circle against its
-    half-planes (:class:`NmpcObstacles`), linearised about the plan (nodes ``sb`` (N, 7) and
-    their predicted moves ``small_g``)."""
+    """(Jo (n K H, 2N), r0 (n K H,)): the clearance residuals of every circle against its
+    half-planes (:class:`NmpcObstacles`) at the n nodes that carry them, linearised about the
+    plan (nodes ``sb`` (N, 7) and their predicted moves ``small_g``)."""
     ob = _obstacle_section(p)
     centres, radius = ob.cover()
+    idx = ob.nodes(sb.shape[0]) - 1
+    sb, small_g, big_g = sb[idx], small_g[idx], big_g[idx]
     n = sb.shape[0]
     th = sb[:, 2]
     cs, sn = np.cos(th)[:, None], np.sin(th)[:, None]
@@ -735,7 +745,7 @@ def nmpc_solve(p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
     s0 : (7,) the state now (pose from odometry, velocities measured, their rates predicted)
     ref : (N+1, 5) :func:`reference_horizon` (theta continuous; unwrapped here to s0's turn)
     plan : the warm start (theta of its nodes on s0's turn: :func:`nmpc_step` does both)
-    halfplanes : (N, H, 3) :func:`obstacle_halfplanes` of the nodes 1..N (with
+    halfplanes : (n, K H, 3) :func:`obstacle_halfplanes` of the shifted plan (with
         ``p.obstacles``); None: no obstacle term (the QP without it)
 
     Returns

@@ -9,7 +9,7 @@ library and numpy only) checks the manifest against the parameters it is asked t
 and calls ``chairpilot_nmpc_solve(in, out)``.
 
 Flat layouts (``[...]`` = number of values, N the horizon): in = s0[7] ref[(N+1) 5]
-plan.s[(N+1) 7] plan.u[N 2] u_prev[2] u_prev2[2] (with obstacles: halfplanes[N K H 3], see
+plan.s[(N+1) 7] plan.u[N 2] u_prev[2] u_prev2[2] (with obstacles: halfplanes[n K H 3], see
 :func:`chairpilot.runtime.nmpc.obstacle_halfplanes`); out = u[N 2] s[(N+1) 7] violation[1]
 max_violation[1] (the first command's and the plan's largest constraint violation).
 """
@@ -49,7 +49,7 @@ def fingerprint(p: NmpcParams) -> str:
 def halfplane_size(p: NmpcParams) -> int:
     """The values of the obstacles' half-planes in the input (0 without ``p.obstacles``)."""
     ob = p.obstacles
-    return 0 if ob is None else p.horizon * ob.circles * ob.halfplanes * 3
+    return 0 if ob is None else len(ob.nodes(p.horizon)) * ob.circles * ob.halfplanes * 3
 
 
 def in_size(p: NmpcParams) -> int:

@@ -123,7 +123,8 @@ def symbolic_qp(p: NmpcParams):
     ob = p.obstacles
     if ob is not None:
         nkh = ob.circles * ob.halfplanes
-        hps = take(n * nkh * 3)
+        carry = [int(v) for v in ob.nodes(n)]
+        hps = take(len(carry) * nkh * 3)
         centres, radius = ob.cover()
     node = [sb[k * NX:(k + 1) * NX] for k in range(n + 1)]
     uk = [ub[k * NU:(k + 1) * NU] for k in range(n)]
@@ -166,9 +167,11 @@ def symbolic_qp(p: NmpcParams):
         jg = ca.mtimes(jr, gm)
         h_s = h_s + ca.mtimes(jg.T, jg)
         q_s = q_s + ca.mtimes(jg.T, ca.mtimes(jr, e))
-        if ob is not None:  # the soft obstacle clearance (chairpilot.runtime.nmpc._obstacle_terms)
+        if ob is not None and k + 1 in carry:  # the soft obstacle clearance
+            # (chairpilot.runtime.nmpc._obstacle_terms)
+            i = carry.index(k + 1)
             jo, ro = _obstacle_rows(ca, ob, centres, radius, node[k + 1], gk,
-                                    hps[k * nkh * 3:(k + 1) * nkh * 3])
+                                    hps[i * nkh * 3:(i + 1) * nkh * 3])
             jog = ca.mtimes(jo, gm)
             h_s = h_s + ca.mtimes(jog.T, jog)
             q_s = q_s + ca.mtimes(jog.T, ro)

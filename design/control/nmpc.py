@@ -134,8 +134,8 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
     wheelbase). ``budget_ms`` defaults to half the period. With a world file the plan keeps
     the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
-    constraint of 3 mm tolerance, its onset smoothed over 1 cm, the two nearest obstacles
-    per node and circle (:class:`chairpilot.runtime.nmpc.NmpcObstacles`).
+    constraint of 1.5 mm tolerance, its onset smoothed over 1 cm, the two nearest obstacles
+    per circle at every fourth node (:class:`chairpilot.runtime.nmpc.NmpcObstacles`).
     """
     lim = design.limits
     lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
@@ -156,8 +156,9 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     from chairpilot.runtime.model import Footprint
 
     footprint = design.footprint if design.footprint is not None else Footprint()
-    obstacles = NmpcObstacles(margin_m=float(margin_m), slack_m=0.003, smoothing_m=0.01,
-                              halfplanes=2, circles=3, corners=footprint.corners_body())
+    obstacles = NmpcObstacles(margin_m=float(margin_m), slack_m=0.0015, smoothing_m=0.01,
+                              halfplanes=2, circles=3, node_stride=4,
+                              corners=footprint.corners_body())
     return NmpcParams(horizon=int(horizon), ts=float(design.ts), lag_v=lag_v, lag_w=lag_w,
                       weights=weights, limits=limits, solver=solver, obstacles=obstacles)
 
@@ -171,18 +172,19 @@ def with_nmpc(design: DriveDesign, params: NmpcParams) -> DriveDesign:
 
 def _obstacle_terms(ca, p: NmpcParams, ob: NmpcObstacles, s, halfplanes):
     """The soft clearance's residuals (:class:`chairpilot.runtime.nmpc.NmpcObstacles`) of
-    the nodes 1..N against ``halfplanes`` (N, K H, 3), as CasADi expressions of the states
-    (the runtime linearises them)."""
+    the nodes that carry it against ``halfplanes`` (n, K H, 3), as CasADi expressions of the
+    states (the runtime linearises them)."""
     centres, radius = ob.cover()
-    hp = np.asarray(halfplanes, float).reshape(p.horizon, ob.circles, ob.halfplanes, 3)
+    nodes = [int(v) for v in ob.nodes(p.horizon)]
+    hp = np.asarray(halfplanes, float).reshape(len(nodes), ob.circles, ob.halfplanes, 3)
     terms = []
-    for k in range(1, p.horizon + 1):
+    for i, k in enumerate(nodes):
         cs, sn = ca.cos(s[2, k]), ca.sin(s[2, k])
         for ci in range(ob.circles):
             cx, cy = (float(v) for v in centres[ci])
             px, py = s[0, k] + cs * cx - sn * cy, s[1, k] + sn * cx + cs * cy
             for j in range(ob.halfplanes):
-                nx, ny, b = (float(v) for v in hp[k - 1, ci, j])
+                nx, ny, b = (float(v) for v in hp[i, ci, j])
                 z = (ob.margin_m - (nx * px + ny * py - b - radius)) / ob.smoothing_m
                 sp = ca.fmax(z, 0.0) + ca.log1p(ca.exp(-ca.fabs(z)))
                 terms.append((ob.smoothing_m / ob.slack_m) * sp)

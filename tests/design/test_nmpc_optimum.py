@@ -114,7 +114,8 @@ def test_with_obstacles_a_few_periods_reach_the_converged_optimum(design, params
     th = float(ref[0, 2])
     nrm = np.array([np.sin(th), -np.cos(th)])  # pointing from the wall to the chair
     o = s0[:2] - nrm * (float(np.max(p.obstacles.corners[:, 1])) + 0.05)
-    hp = np.zeros((p.horizon, p.obstacles.circles * p.obstacles.halfplanes, 3))
+    nodes = p.obstacles.nodes(p.horizon)
+    hp = np.zeros((len(nodes), p.obstacles.circles * p.obstacles.halfplanes, 3))
     hp[:, :, 0:2] = nrm
     hp[:, :, 2] = float(nrm @ o)
     hp[:, 1::2] = [1.0, 0.0, -1e6]  # the second slot unused
@@ -131,7 +132,7 @@ def test_with_obstacles_a_few_periods_reach_the_converged_optimum(design, params
     centres, radius = p.obstacles.cover()
 
     def shortfall(s):  # the circles' summed shortfall from the margin over the horizon
-        c = circle_centres(p, s[1:]) @ nrm - nrm @ o - radius
+        c = circle_centres(p, s[nodes]) @ nrm - nrm @ o - radius
         return float(np.sum(np.maximum(0.0, p.obstacles.margin_m - c)))
     # (within 0.4 s the lags let the chair move a little only: about 2 % less shortfall)
     assert shortfall(s_opt) < 0.99 * shortfall(s_free)
@@ -161,7 +162,7 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
     from chairpilot.runtime.nmpc_engine import halfplane_size
 
     nh = halfplane_size(params)
-    assert nh == n * params.obstacles.circles * params.obstacles.halfplanes * 3
+    assert nh == 5 * params.obstacles.circles * params.obstacles.halfplanes * 3
     moved = 0
     for i, o in zip(vec["ins"], vec["outs"]):
         j = i.copy()

@@ -23,7 +23,7 @@ from chairpilot.runtime.world import parse_world
 from test_nmpc import TS, line, params
 
 OBST = NmpcObstacles(margin_m=0.06, slack_m=0.003, smoothing_m=0.01, halfplanes=2, circles=3,
-                     corners=Footprint().corners_body())
+                     node_stride=4, corners=Footprint().corners_body())
 
 
 def with_obstacles(**changes) -> NmpcParams:
@@ -53,15 +53,20 @@ def test_halfplanes_of_the_nearest_obstacles_face_the_circles():
     normal towards it, nearest first; a world of one box leaves its second slot unused
     (never active)."""
     p = with_obstacles()
+    assert list(p.obstacles.nodes(p.horizon)) == [4, 8, 12, 16, 20]
     world = parse_world(box(-1.0, 0.5, 2.0, 1.0) + box(-1.0, -3.0, 2.0, -0.9))
     s = np.zeros((p.horizon, 7))
-    hp = obstacle_halfplanes(p, obstacle_map(world), s).reshape(p.horizon, 3, 2, 3)
-    assert hp[:, :, 0] == pytest.approx(np.broadcast_to([0.0, -1.0, -0.5], (20, 3, 3)))
-    assert hp[:, :, 1] == pytest.approx(np.broadcast_to([0.0, 1.0, -0.9], (20, 3, 3)))
+    hp = obstacle_halfplanes(p, obstacle_map(world), s).reshape(5, 3, 2, 3)
+    assert hp[:, :, 0] == pytest.approx(np.broadcast_to([0.0, -1.0, -0.5], (5, 3, 3)))
+    assert hp[:, :, 1] == pytest.approx(np.broadcast_to([0.0, 1.0, -0.9], (5, 3, 3)))
     one = obstacle_halfplanes(p, obstacle_map(parse_world(box(-1.0, 0.5, 2.0, 1.0))), s)
-    unused = one.reshape(p.horizon, 3, 2, 3)[:, :, 1]
-    c = circle_centres(p, s)
+    unused = one.reshape(5, 3, 2, 3)[:, :, 1]
+    c = circle_centres(p, s[:5])
     assert np.all(np.sum(unused[..., :2] * c, axis=-1) - unused[..., 2] > 1e5)
+    # each node's own state: a node moved 1 m along x keeps its half-planes' normals
+    s[7, 0] = 1.0  # node 8
+    moved = obstacle_halfplanes(p, obstacle_map(world), s).reshape(5, 3, 2, 3)
+    assert moved[1] == pytest.approx(hp[1]) and moved[0] == pytest.approx(hp[0])
     assert obstacle_map(parse_world("")) is None
 
 
@@ -109,9 +114,9 @@ def _circle_clearance(p, poses, y_face, x0, x1):
 
 def test_the_plan_keeps_its_margin_from_a_box_beside_the_path():
     """A box whose face is 4.5 cm from the footprint on the straight: on the model itself the
-    circles keep the margin (within the slack's tolerance, 1 mm here) where the path's own
+    circles keep the margin (within the slack's tolerance, 0.5 mm here) where the path's own
     clearance is below it, and the chair is back on the path after the box."""
-    p = with_obstacles(slack_m=0.001)
+    p = with_obstacles(slack_m=0.0005)
     world = obstacle_map(parse_world(box(3.0, 0.37, 4.0, 1.0)))
     poses = _closed_loop(p, world, seconds=12.0)
     free = _circle_clearance(p, np.zeros((1, 3)) + [3.5, 0.0, 0.0], 0.37, 3.0, 4.0)
@@ -135,7 +140,7 @@ def test_the_tracker_passes_the_halfplanes_to_its_solve():
         None, line(), 1.0, True, pose, 0.5, 0.0, lambda: (0.5, 0.0))
     NmpcTracker(p, solve=solve, timer=lambda: 0.0).step(
         None, line(), 1.0, True, pose, 0.5, 0.0, lambda: (0.5, 0.0))
-    assert len(seen[0]) == 1 and seen[0][0].shape == (p.horizon, 6, 3) and seen[1] == ()
+    assert len(seen[0]) == 1 and seen[0][0].shape == (5, 6, 3) and seen[1] == ()
     expect = obstacle_halfplanes(p, world, nmpc_shift(p, nmpc_cold(p, pose)).s[1:])
     assert np.array_equal(seen[0][0], expect)
 
