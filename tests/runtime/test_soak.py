@@ -25,12 +25,15 @@ from chairpilot.runtime.trajectory import waypoint_trajectory
 DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "sim" / "design_minimal.json")
 
 
-def _laps_path(seconds: float):
+def _laps_path(seconds: float, *, speed: float = 0.5, laps: int | None = None):
+    """Laps of the 10 m square at 0.5 m/s lasting at least ``seconds`` (a lap takes ~80 s), or
+    ``laps`` of them at ``speed``; the single square with its last leg cut short for a run under
+    78 s."""
     lap = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)]
-    n = max(1, math.ceil(seconds / 75.0))  # a lap takes ~80 s
+    n = laps if laps is not None else max(1, math.ceil(seconds / 75.0))
     pts = np.array(lap * n + [(0.0, 0.0)]) if seconds > 78.0 else np.array(
         [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 8.0)])
-    return waypoint_trajectory(pts, limits=DESIGN.limits, speed=0.5, name="laps")
+    return waypoint_trajectory(pts, limits=DESIGN.limits, speed=speed, name="laps")
 
 
 def _soak(seconds: float, *, trace_s: float) -> dict:
@@ -112,14 +115,15 @@ def test_soak_one_simulated_hour():
 # ---------------------------------------------------------------------------- learning (D3)
 
 
-def _learning_soak(seconds: float, *, window_s: float = 120.0, trace_s: float = 30.0) -> dict:
+def _learning_soak(seconds: float, *, window_s: float = 120.0, trace_s: float = 30.0,
+                   speed: float = 0.5, laps: int | None = None) -> dict:
     """Drive ``seconds`` of laps with the adapting network; per window of ``window_s``: the
     peak loop outputs |u_v|, |u_w| and the largest true cross-track error; the end-of-run
     metrics streamed (MetricsStream) as a long run computes them; tracemalloc over the last
     ``trace_s`` of tracking (the loop, the stream and this probe's fixed buffers)."""
     from chairpilot.runtime.metrics import MetricsStream, extended_path, point_to_polyline
 
-    traj = _laps_path(seconds)
+    traj = _laps_path(seconds, speed=speed, laps=laps)
     chair = SimChair(plant=DESIGN.plant, geometry=DESIGN.geometry, ts=DESIGN.ts,
                      limits=DESIGN.limits)
     cfg = make_loop_config(DESIGN, traj, controller="nn")
@@ -194,4 +198,7 @@ def test_soak_twenty_simulated_minutes_of_learning():
 
 @pytest.mark.slow
 def test_soak_three_simulated_hours_of_learning():
-    _check_learning(_learning_soak(3 * 3600.0, window_s=600.0, trace_s=120.0))
+    # the longest run a path may ask for lasts 3 h and is at most 5000 m long (3 h at 0.5 m/s
+    # would need 5400 m): 104 laps at 0.4 m/s, 4160 m in 2 h 59 min
+    _check_learning(_learning_soak(3 * 3600.0, window_s=600.0, trace_s=120.0, speed=0.4,
+                                   laps=104))
