@@ -20,7 +20,10 @@ cross-track and along-track (progress) errors in the reference's frame, heading 
 errors against the reference at every node k = 1..N (node N times ``terminal``), and the rate
 (acceleration) and second difference (jerk, the soft comfort term) of the commands, each
 relative to the reference's own (:func:`reference_rates`: following the reference's speed
-profile costs nothing, every departure from it does).
+profile costs nothing, every departure from it does). With a world's obstacles
+(:class:`NmpcObstacles`, :func:`obstacle_halfplanes`): the soft clearance of the circles
+covering the footprint from half-planes of the nearest obstacles, fixed per period (so the
+QP's size is the same with or without a world).
 Hard constraints on every command u_k: |v| <= v_max, |w| <= w_max, rim speeds
 |v +- w b/2| <= wheel_speed_max, |v_k - v_(k-1)| <= a_max ts, |w_k - w_(k-1)| <= alpha_max ts.
 
@@ -164,10 +167,10 @@ class NmpcSolver(Record):
 @dataclass(frozen=True)
 class NmpcObstacles(Record):
     """The soft obstacle clearance (used with a world file's obstacles). The footprint (a
-    rectangle) is covered by ``circles`` circles along its length; per node and circle, the
-    ``halfplanes`` nearest obstacles each give a half-plane through their point nearest to the
-    circle's centre, normal to it (at every ``node_stride``-th node: :meth:`nodes`); the circle is to keep ``margin_m`` from it. The shortfall
-    c costs r^2 with r = (smoothing_m / slack_m) softplus((margin_m - c) / smoothing_m): a
+    rectangle) is covered by ``circles`` circles along its length; at every ``node_stride``-th
+    node (:meth:`nodes`) and per circle, the ``halfplanes`` nearest obstacles each give a
+    half-plane through their point nearest to the circle's centre, normal to it; the circle
+    is to keep ``margin_m`` from it. The clearance c costs r^2 with r = (smoothing_m / slack_m) softplus((margin_m - c) / smoothing_m): a
     slack-penalised constraint whose slack is eliminated (tolerance ``slack_m``), its onset
     smoothed over ``smoothing_m`` (so the linearisation sees a circle before it is too
     close)."""

@@ -88,3 +88,22 @@ def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, caps
             "nmpc_vectors.npz"} <= names
     manifest = json.loads((out / "chairpilot_nmpc.json").read_text())
     assert manifest["n_vectors"] == 5 and manifest["horizon"] == 20
+
+
+def test_the_world_file_gives_the_nmpc_its_obstacles(tmp_path):
+    """``--world W.toml`` with ``--tracker nmpc``: the tracker gets the world's obstacles (the
+    numpy engine here; the C engine is given the same); without it, none."""
+    from argparse import Namespace
+
+    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
+    from chairpilot.workflow.drive import _tracker
+
+    d = load_design(TRAINED)
+    design = with_nmpc(d, nmpc_params(d, controller="nn"))
+    world = ROOT / "tests" / "data" / "worlds" / "door.toml"
+    args = Namespace(tracker="nmpc", engine="python", world=str(world))
+    tracker = _tracker(args, design, realtime=False)
+    assert tracker.obstacles is not None and tracker.obstacles.vertices.shape[0] == 2
+    assert tracker.obstacles.vertices[0, 0] == pytest.approx([6.0, -4.0])
+    args = Namespace(tracker="nmpc", engine="python", world=None)
+    assert _tracker(args, design, realtime=False).obstacles is None
