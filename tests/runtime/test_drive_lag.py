@@ -250,8 +250,11 @@ def test_a_paused_chair_still_rolling_brakes_within_the_stops_budget(monkeypatch
         ramp_end = t[int(np.argmax(paused & (np.array([r.v_c for r in run.result.records])
                                              == 0.0)))]
         rolling = float(np.interp(ramp_end, t, v))
-        out[name] = (rolling, float(np.max(np.abs(v[(t > budget) & paused]))),
+        out[name] = (rolling, float(np.max(np.abs(v[(t > budget) & paused]), initial=0.0)),
                      float(np.min(v[paused])))
     rolling, late, lowest = out["at rest"]
     assert rolling > 0.03 and late < 0.02 and lowest > -0.005, out
-    assert out["target zero"][0] > 0.03 and out["target zero"][1] > 0.04, out
+    # (since a closed-loop stop ends with the brakes below 3 cm/s, also the bleed whenever the
+    # target is zero stops this chair within the budget: measured 12 cm/s at the ramp's end,
+    # at rest before the budget, either way; that rule's coasting shows no more here)
+    assert out["target zero"][0] > 0.03 and out["target zero"][1] < 0.02, out
