@@ -6,11 +6,28 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from chairpilot.design.control.tracker import optimise_tracker, tracker_choice
 from chairpilot.runtime.artefact import load_design
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
+
+# the square of the searches: a 3 m one in the default suite (the properties checked hold on
+# any square), the tasks' 10 m one in the slow tests
+SQUARE_SIDES = [3.0, pytest.param(10.0, marks=pytest.mark.slow)]
+
+
+@pytest.fixture
+def square_side(request, monkeypatch):
+    """The side [m] of the square ``load_path("square")`` gives (the parameter)."""
+    import functools
+
+    import chairpilot.runtime.trajectory as rt
+
+    monkeypatch.setattr(rt, "square_trajectory",
+                        functools.partial(rt.square_trajectory, side=request.param))
+    return request.param
 
 
 def test_which_gains_and_why():
@@ -40,7 +57,8 @@ def test_design_records_the_tracker_choice(paper_model, tmp_path):
     assert doc["tracker_design"]["method"] == "model file" and doc["tracker"]["kx"] == 1.5
 
 
-def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop():
+@pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
+def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_side):
     d = load_design(REFERENCE)
     gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
     assert rec["objective_m"] <= rec["objective_start_m"]
@@ -51,7 +69,8 @@ def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop():
     assert np.all(gains >= 0.3 * start - 1e-12) and np.all(gains <= 5.0 * start + 1e-12)
 
 
-def test_the_chosen_gains_are_never_worse_on_the_whole_square():
+@pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
+def test_the_chosen_gains_are_never_worse_on_the_whole_square(square_side):
     """From other starting gains: what is kept is never worse than the start on the whole
     square, whatever the part searched says."""
     from chairpilot.runtime.model import TrackerGains
