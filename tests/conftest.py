@@ -7,6 +7,8 @@ fixtures are per process (per worker under ``pytest -n``): each worker loads its
 
 from __future__ import annotations
 
+import copy
+import json
 from pathlib import Path
 
 import pytest
@@ -88,6 +90,33 @@ def stored_trained_design_path() -> Path:
 def stored_evaluation_design():
     """The paper's design with a short episode training and the PID pair (stored)."""
     return load_stored_design("evaluation")
+
+
+# what tests/data/designs/make.py's recipe of evaluation.json adds to the design stage's document
+EVALUATION_TRAINING = ("nn", "pid", "sha256")
+_PAPER_DESIGN_DOCUMENT: list[dict] = []
+
+
+def paper_design_document() -> dict:
+    """The design stage's document of the paper's chair at 16 corners and 8 samples (what
+    ``build_design(load_model(), n_corners=16, n_samples=8)`` returns): the stored
+    evaluation.json without what its recipe adds (nn, pid, the seal), read once per test
+    process, a fresh copy per call. tests/test_stored_designs.py checks it against the design
+    stage (its creation time and the tracker's ``why`` aside)."""
+    if not _PAPER_DESIGN_DOCUMENT:
+        load_stored_design("evaluation")  # it loads, or the failure names the command
+        doc = json.loads(stored_design_path("evaluation").read_text())
+        _PAPER_DESIGN_DOCUMENT.append({k: v for k, v in doc.items()
+                                       if k not in EVALUATION_TRAINING})
+    return copy.deepcopy(_PAPER_DESIGN_DOCUMENT[0])
+
+
+@pytest.fixture(scope="session")
+def paper_design():
+    """:func:`paper_design_document` as the design stage's frozen design (``as_design``)."""
+    from chairpilot.design.control.training import as_design
+
+    return as_design(paper_design_document())
 
 
 @pytest.fixture

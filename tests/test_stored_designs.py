@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REGENERATE, STORED_DESIGNS, load_stored_design
+from conftest import REGENERATE, STORED_DESIGNS, load_stored_design, paper_design_document
 
 
 def _make_module():
@@ -97,7 +97,15 @@ def test_the_stored_evaluation_design_is_the_design_stages():
     design = load_stored_design("evaluation")
     assert design.nn is not None and design.pid is not None
     stored = json.loads((STORED_DESIGNS / "evaluation.json").read_text())
-    _fail_if_stale("evaluation", design_stage_differences(stored, MAKE.evaluation_base()))
+    fresh = json.loads(json.dumps(MAKE.evaluation_base()))
+    _fail_if_stale("evaluation", design_stage_differences(stored, fresh))
+    # the paper's design the tests share (conftest.paper_design_document) is the design stage's
+    # whole document, its tracker included (its creation time and the tracker's why aside)
+    shared = paper_design_document()
+    for doc in (shared, fresh):
+        doc["provenance"].pop("created_utc")
+        doc["tracker_design"].pop("why")
+    _fail_if_stale("evaluation", differences(shared, fresh))
 
 
 def test_a_stale_stored_design_fails_with_the_command(tmp_path, monkeypatch):

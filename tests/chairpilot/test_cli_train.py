@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from chairpilot.cli import main
+from conftest import paper_design_document
 from chairpilot.design.control.training import NeuralTrainer
 from chairpilot.runtime.artefact import dump_artefact, load_design
 
@@ -18,12 +19,11 @@ TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "bounded_desi
 
 
 @pytest.fixture(scope="module")
-def design_doc(paper_model):
-    """The paper's design with the tracking gains that training designed for it (stored, as
-    the weights are: keeps the CLI test fast; the optimisation is tested on its own)."""
-    from chairpilot.design.derivation.export import build_design
-
-    doc = build_design(paper_model, n_corners=16, n_samples=8)
+def design_doc():
+    """The paper's design (16 corners, 8 samples: stored, tests/conftest.py) with the tracking
+    gains that training designed for it (stored, as the weights are: keeps the CLI test fast;
+    the optimisation is tested on its own)."""
+    doc = paper_design_document()
     doc["tracker"] = load_design(TRAINED).tracker.to_dict()
     doc["tracker_design"] = {"method": "model file", "why": "stored gains of the test"}
     return doc
@@ -80,7 +80,17 @@ class _Stored(NeuralTrainer):
 
 def test_train_writes_nn_pid_provenance_and_prints_the_table(monkeypatch, design_file,
                                                               tmp_path, capsys):
+    import chairpilot.workflow.design as wf
+
     monkeypatch.setattr("chairpilot.design.control.training.NeuralTrainer", _Stored)
+    trained = {}
+
+    def recorded(design, **kw):
+        trained["doc, res"] = real(design, **kw)
+        return trained["doc, res"]
+
+    real = wf.train_document
+    monkeypatch.setattr(wf, "train_document", recorded)
     out = tmp_path / "trained.json"
     rc = main(["train", "--design", str(design_file), "--out", str(out), "--seed", "0"])
     assert rc == 0
@@ -105,7 +115,9 @@ def test_train_writes_nn_pid_provenance_and_prints_the_table(monkeypatch, design
     assert meas["nn_vs_best_pid"] == raw["evaluation"]["nn_vs_best_pid"]
     assert meas["target"]["met"] is (not meas["target"]["failing"])
     assert meas["nn_stability"]["stable_all"] is True
-    # --out defaults to overwriting --design
+    # --out defaults to overwriting --design (the training above, not run again: this checks
+    # where the command writes)
+    monkeypatch.setattr(wf, "train_document", lambda design, **kw: trained["doc, res"])
     rc = main(["train", "--design", str(design_file)])
     assert rc == 0 and load_design(design_file).nn is not None
 

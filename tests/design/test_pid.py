@@ -8,15 +8,13 @@ import pytest
 from chairpilot.design.errors import TrainingError
 from chairpilot.design.control.pid import (MS_MAX, ZETA_MIN, pid_basis, channel_responses, closed_loop_poles,
                         design_pids, pid_tf, robust_pid, root_locus_pid)
-from chairpilot.design.control.training import as_design
 from chairpilot.simulation.family import design_family, family_plants
 
 
 @pytest.fixture(scope="module")
-def design(paper_model):
-    from chairpilot.design.derivation.export import build_design
-
-    return as_design(build_design(paper_model, n_corners=16, n_samples=8))
+def design(paper_design):
+    """The paper's design at 16 corners and 8 samples (stored: tests/conftest.py)."""
+    return paper_design
 
 
 @pytest.fixture(scope="module")

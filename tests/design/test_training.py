@@ -14,10 +14,9 @@ from chairpilot.runtime.artefact import seal, validate
 
 
 @pytest.fixture(scope="module")
-def design(paper_model):
-    from chairpilot.design.derivation.export import build_design
-
-    return as_design(build_design(paper_model, n_corners=16, n_samples=8))
+def design(paper_design):
+    """The paper's design at 16 corners and 8 samples (stored: tests/conftest.py)."""
+    return paper_design
 
 
 def _short(**kw) -> NeuralTrainer:

@@ -9,16 +9,14 @@ import numpy as np
 import pytest
 
 from chairpilot.design.control.training import (TRAINERS, EpisodeConfig, EpisodeTrainer,
-                                                NeuralTrainer, OnlineConfig, OnlineTrainer,
-                                                as_design)
+                                                NeuralTrainer, OnlineConfig, OnlineTrainer)
 from chairpilot.design.errors import TrainingError
 
 
 @pytest.fixture(scope="module")
-def design(paper_model):
-    from chairpilot.design.derivation.export import build_design
-
-    return as_design(build_design(paper_model, n_corners=16, n_samples=8))
+def design(paper_design):
+    """The paper's design at 16 corners and 8 samples (stored: tests/conftest.py)."""
+    return paper_design
 
 
 def test_the_configurations_are_frozen_validated_records():
