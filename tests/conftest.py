@@ -26,7 +26,7 @@ REGENERATE = "python tests/data/designs/make.py"
 # take the modules in collection order, so these go first and the many short modules fill the
 # end (one long module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    "tests/chairpilot/test_cli_train.py",  # ~70 s
+    "tests/chairpilot/test_cli_train.py",  # ~60 s
     "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
     "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes
     "tests/chairpilot/test_cli_montecarlo.py",  # ~33 s and its cluster's processes
