@@ -261,6 +261,13 @@ def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -
 
 _PASS = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
 
+# [m] a point nearer the footprint than this touches it: it is judged by sampling the motion
+# (what "1 mm closer" means there, with its 0.1 mm floor, depends on the first sampled instant)
+_TOUCH = 1.1e-3
+# the straight motion's contact is that of arcs longer than this many times the speed [m]
+# (exact on shorter ones, about their centre, where the rounding allows)
+_STRAIGHT = 1e4
+
 
 def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
                  v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0
@@ -277,7 +284,6 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
         return v, w, _PASS
     v_now = v_now if math.isfinite(v_now) else 0.0
     w_now = w_now if math.isfinite(w_now) else 0.0
-    x, y, th = pose
     # the horizon (in seconds of the full command) covers the time to collision, and the
     # braking at the full command or from the chair's current motion along this arc
     rate = min(config.a_dec / abs(v) if v else math.inf,
@@ -289,11 +295,12 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
-    found = _candidates(config, state, pose, v, _region(config, v, w, horizon))
-    if found is None:
+    near = _candidates(config, state, pose, v, w, horizon, lane=True)
+    if near is None:  # (nothing near the command's arc: the current motion's may still be)
+        if _cannot_brake(config, state, pose, v, w, v_now, w_now):
+            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.inf, math.inf)
         return v, w, _PASS
-    pz, c0, lane = found
-    t_c, closer = _contact(config, pz, c0, v, w, horizon, lane)
+    t_c, closer = _contact(config, near, v, w, horizon)
     scale = 1.0
     action = Action.NONE
     if closer:
@@ -309,7 +316,7 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
     if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now):
         scale, action = 0.0, Action.STOP
-    out = MonitorOutput(action, scale, float(c0.min()), t_c if t_c < horizon else math.inf)
+    out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
 
 
@@ -325,57 +332,67 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
         return False  # (nearly) the command's arc: judged above
     rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
                config.alpha_dec / abs(w_now) if w_now else math.inf)
-    lat = config.latency_s
-    brake = lat + 0.5 / rate  # seconds of the current motion until at rest
-    x, y, th = pose
-    pz = _nearby(state, pose, (region := _region(config, v_now, w_now, brake))[-1])
-    if pz.size == 0:
+    brake = config.latency_s + 0.5 / rate  # seconds of the current motion until at rest
+    near = _candidates(config, state, pose, v_now, w_now, brake, lane=False)
+    if near is None:
         return False
-    pz = pz[_in_region(region, pz)]
-    if pz.size == 0:
-        return False
-    c0 = _clearance(config, pz)
-    keep = c0 >= 0.0
-    if not keep.any():
-        return False
-    t_now, _ = _contact(config, pz[keep], c0[keep], v_now, w_now, brake, None)
+    t_now, _ = _contact(config, near, v_now, w_now, brake)
     return t_now < brake
 
 
+class _Near(NamedTuple):
+    """The points that matter to a motion (v, w) over a horizon, outside the footprint: in the
+    chair frame (complex x + iy), their clearance to the footprint [m] and its smallest value,
+    which are in the slowdown lane (None: no lane), and on an arc their offset from the turning
+    centre (0, v/w) and its length (None when (nearly) straight)."""
+
+    pz: np.ndarray
+    c0: np.ndarray
+    clearance: float
+    lane: np.ndarray | None
+    u: np.ndarray | None
+    rho: np.ndarray | None
+
+
 def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                v: float, region: _Region) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The points that matter to the command (in the region or the slowdown lane, outside the
-    footprint) in the chair frame (complex), their clearance [m], and which are in the lane;
-    None when there is none."""
-    m, s = config.stop_margin, config.slowdown_margin
-    pz = _nearby(state, pose, max(region[-1], config._radius + s + m))  # (the lane's reach)
+                v: float, w: float, horizon: float, *, lane: bool) -> _Near | None:
+    """The points of the region (:func:`_region`, with the slowdown lane when ``lane``) outside
+    the footprint; None when there is none. On an arc the test is on the points' polar
+    coordinates about the turning centre (the ring, then the sector), which the contact uses."""
+    lane = lane and v != 0.0
+    region = _region(config, v, w, horizon, lane)
+    pz = _nearby(state, pose, region[-1])
     if pz.size == 0:
         return None
-    x0, x1, _, y1 = config._box
-    if region[0] == "band":  # the lane joins the band: one test for both
-        lo, hi = (region[1], max(region[2], x1 + s)) if v > 0 else (min(region[1], x0 - s),
-                                                                   region[2])
-        px, py = pz.real, pz.imag
-        near = (np.abs(py) <= region[3]) & (px >= lo) & (px <= hi)
-        lane = None
-    elif v == 0.0:  # (no lane when turning on the spot)
-        near = _in_region(region, pz)
-        lane = None
+    u = rho = None
+    if region[0] == "band":
+        pz = pz[_in_region(region, pz)]
+        if w != 0.0 and abs(v) <= _STRAIGHT * abs(w):  # (a long arc: exact about its centre)
+            u = pz - complex(0.0, v / w)
+            rho = np.abs(u)
     else:
-        lane = _in_lane(config, pz, v)
-        near = _in_region(region, pz)
-        near |= lane
-    pz = pz[near]
+        u = pz - complex(0.0, region[1])
+        rho = np.abs(u)
+        near = np.abs(rho - region[2]) <= region[3]
+        if region[0] == "sector":
+            near &= (u * region[4]).real >= rho * region[5]
+        pz, u, rho = pz[near], u[near], rho[near]
     if pz.size == 0:
         return None
-    c0 = _clearance(config, pz)
-    keep = c0 >= 0.0  # (inside: the chair itself)
-    if not keep.all():
+    c0 = _outside(config, pz)
+    low = float(c0.min())
+    if low == 0.0:  # (inside: the chair itself)
+        keep = _clearance(config, pz) >= 0.0
         if not keep.any():
             return None
         pz, c0 = pz[keep], c0[keep]
-        near[near] = keep
-    return pz, c0, _in_lane(config, pz, v) if lane is None else lane[near]
+        if u is not None and rho is not None:
+            u, rho = u[keep], rho[keep]
+        low = float(c0.min())
+    # (a point of the lane is at most hypot(slowdown margin, stop margin) from the footprint)
+    if lane and low > math.hypot(config.slowdown_margin, config.stop_margin):
+        lane = False
+    return _Near(pz, c0, low, _in_lane(config, pz, v) if lane else None, u, rho)
 
 
 def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,
@@ -386,32 +403,46 @@ def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, 
 
 
 # the region of :func:`_reachable`, as numbers: ("band", lo, hi, half-width, bound), ("ring", R,
-# r_in^2, r_out^2, bound) or ("sector", R, r_in^2, r_out^2, middle, width, bound); ``bound``
-# [m]: no point of the region is farther from the chair's origin
+# middle radius, half its width, bound) or ("sector", R, middle radius, half its width,
+# exp(-i middle direction), cos(half the sector's angle), bound); ``bound`` [m]: no point of
+# the region is farther from the chair's origin
 _Region = tuple
 
 
-def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Region:
-    """What :func:`_reachable` keeps for the command (v, w) over the horizon (no arrays)."""
+def _region(config: MonitorConfig, v: float, w: float, horizon: float,
+            lane: bool = False) -> _Region:
+    """What :func:`_reachable` keeps for the command (v, w) over the horizon (no arrays); with
+    ``lane`` (v != 0) it also holds the slowdown lane."""
     m = config.stop_margin
     x0, x1, y0, y1 = config._box
     reach = abs(v) * horizon
+    # the grown footprint, and with the lane, its length ahead (behind when reversing)
+    xa, xb = x0 - m, x1 + m
+    if lane:
+        xa, xb = (xa, x1 + config.slowdown_margin) if v > 0 else (x0 - config.slowdown_margin, xb)
     if abs(v) > 1e3 * abs(w):  # (nearly) straight
-        lo, hi = (x0 - m, x1 + m + reach) if v > 0 else (x0 - m - reach, x1 + m)
+        lo, hi = ((x0 - m, max(xb if lane else x1 + m, x1 + m + reach)) if v > 0
+                  else (min(xa if lane else x0 - m, x0 - m - reach), x1 + m))
         # (the band's farthest corner, within the footprint's reach + the travel + 2 margins)
-        return ("band", lo, hi, y1 + config.stop_margin, config._radius + reach + 2.0 * m)
+        bound = config._radius + reach + 2.0 * m
+        if lane:  # (and the lane's farthest corner)
+            bound = max(bound, math.hypot(max(-xa, xb), y1 + m))
+        return ("band", lo, hi, y1 + m, bound)
     R = v / w  # the turning centre (0, R)
     # (the farthest corner: the larger |x|, the larger |y - R|; hypot grows with both)
     r_out = math.hypot(max(abs(x0), abs(x1)), max(abs(y0 - R), abs(y1 - R))) + m
+    if lane:
+        r_out = max(r_out, math.hypot(max(-xa, xb), max(abs(y0 - m - R), abs(y1 + m - R))))
     r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
+    mid, half = 0.5 * (r_out + r_in), 0.5 * (r_out - r_in) + 1e-12
     if abs(R) <= y1 + m:
         # the turning centre is in the grown footprint: it sweeps every angle
-        return ("ring", R, r_in * r_in, r_out * r_out, _ring_bound(R, r_in, r_out, math.pi))
-    # the sector the grown footprint sweeps about the turning centre: its own angular extent
-    # (from its corners, relative to the chair's origin), widened by the turn w * horizon
+        return ("ring", R, mid, half, _ring_bound(R, r_in, r_out, math.pi))
+    # the sector the grown footprint (and lane) sweeps about the turning centre: its own
+    # angular extent (from its corners, relative to the chair's origin), widened by the turn
     a0 = math.atan2(-R, 0.0)
     atan2, rem, tau = math.atan2, math.remainder, 2 * math.pi
-    xa, xb, ya, yb = x0 - m, x1 + m, y0 - m - R, y1 + m - R
+    ya, yb = y0 - m - R, y1 + m - R
     r1, r2 = rem(atan2(ya, xa) - a0, tau), rem(atan2(yb, xa) - a0, tau)
     r3, r4 = rem(atan2(ya, xb) - a0, tau), rem(atan2(yb, xb) - a0, tau)
     lo, hi = min(r1, r2, r3, r4), max(r1, r2, r3, r4)
@@ -420,9 +451,12 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float) -> _Regio
     else:
         lo += w * horizon
     if hi - lo >= 2 * math.pi:
-        return ("ring", R, r_in * r_in, r_out * r_out, _ring_bound(R, r_in, r_out, math.pi))
-    # (an angle in [lo, hi] from the origin's direction is at most max(|lo|, |hi|) from it)
-    return ("sector", R, r_in * r_in, r_out * r_out, a0 + 0.5 * (lo + hi), hi - lo,
+        return ("ring", R, mid, half, _ring_bound(R, r_in, r_out, math.pi))
+    # (within the sector: at most half its width from its middle direction, i.e. the point
+    # turned by minus that direction has x >= |u| cos(half the width): one product, no angle)
+    centre = a0 + 0.5 * (lo + hi)
+    return ("sector", R, mid, half, complex(math.cos(centre), -math.sin(centre)),
+            math.cos(0.5 * (hi - lo)),
             _ring_bound(R, r_in, r_out, min(max(abs(lo), abs(hi)), math.pi)))
 
 
@@ -442,18 +476,11 @@ def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
         px = pz.real
         return (np.abs(pz.imag) <= half) & (px >= lo) & (px <= hi)
     u = pz - complex(0.0, region[1])  # (about the turning centre)
-    d2 = u.real * u.real
-    d2 += u.imag * u.imag
-    ring = (d2 <= region[3]) & (d2 >= region[2])
+    rho = np.abs(u)
+    ring = np.abs(rho - region[2]) <= region[3]
     if region[0] == "ring":
         return ring
-    # within the sector: at most half its width from its middle direction, i.e. the point
-    # turned by minus that direction has x >= |u| cos(half the width) (one product, no angle)
-    mid, half = region[4], 0.5 * region[5]
-    along = (u * complex(math.cos(mid), -math.sin(mid))).real
-    np.sqrt(d2, out=d2)
-    d2 *= math.cos(half)
-    return ring & (along >= d2)
+    return ring & ((u * region[4]).real >= rho * region[5])
 
 
 def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
@@ -467,6 +494,15 @@ def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
     if v > 0.0:
         return lane & (px > x1) & (px <= x1 + config.slowdown_margin)
     return lane & (px < x0) & (px >= x0 - config.slowdown_margin)
+
+
+def _outside(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
+    """[m] how far complex points (chair frame) are outside the footprint (0 inside)."""
+    a = np.abs((pz - config._centre).view(float))  # |x|, |y| from the centre, interleaved
+    half = config._half
+    a -= half[:a.size] if a.size <= half.size else np.resize(half, a.size)
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(a[0::2], a[1::2])
 
 
 def _clearance(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
@@ -485,18 +521,198 @@ def _clearance(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
 def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: np.ndarray,
                      v: float, w: float, horizon: float, slow: np.ndarray
                      ) -> tuple[float, bool]:
-    """:func:`_contact` of points given by their coordinates."""
-    return _contact(config, px + 1j * py, c0, v, w, horizon, slow)
+    """:func:`_contact` of points given by their coordinates (outside the footprint), with
+    ``slow`` marking those in the slowdown lane."""
+    pz = px + 1j * py
+    c0 = np.asarray(c0, dtype=float)
+    u = rho = None
+    if w != 0.0 and abs(v) <= _STRAIGHT * abs(w):
+        u = pz - complex(0.0, v / w)
+        rho = np.abs(u)
+    low = float(c0.min()) if c0.size else math.inf
+    return _contact(config, _Near(pz, c0, low, np.asarray(slow, dtype=bool), u, rho), v, w,
+                    horizon)
 
 
-def _contact(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray, v: float, w: float,
-             horizon: float, slow: np.ndarray | None) -> tuple[float, bool]:
-    """(t_c, closer): the last sampled time [s] before the footprint, moving along the arc of
-    (v, w), brings a point (complex, chair frame) into the stop zone (or, for a point already
-    in it, closer than now); the horizon when none. ``closer``: some point of ``slow`` (the
-    slowdown zone) gets closer."""
+def _contact(config: MonitorConfig, near: _Near, v: float, w: float, horizon: float
+             ) -> tuple[float, bool]:
+    """(t_c, closer): when the footprint, moving along the arc of (v, w), first brings a point
+    into the stop zone (or, for a point already in it, 1 mm closer than now), as the last
+    instant before it of the propagation grid (``horizon / n``, n from ``step_m`` and
+    ``step_rad``), so never later than the contact; the horizon when none. ``closer``: some
+    point of the slowdown lane gets 1 mm closer within the horizon.
+
+    The contact is exact (:func:`_arc_times`, :func:`_straight_times`); points that touch the
+    footprint already (nearer than 1.1 mm) are judged by sampling the motion at the grid's
+    instants (:func:`_sampled_contact`)."""
+    c0, lane = near.c0, near.lane
     n = max(1, math.ceil(max(abs(v) * horizon / config.step_m,
                              abs(w) * horizon / config.step_rad)))
+    t_touch, closer = horizon, False
+    pz, u, rho = near.pz, near.u, near.rho
+    if near.clearance < _TOUCH:
+        touch = c0 < _TOUCH
+        t_touch, closer = _sampled_contact(config, pz[touch], c0[touch], v, w, horizon, n,
+                                           None if lane is None else lane[touch])
+        far = ~touch
+        if not far.any():
+            return t_touch, closer
+        pz, c0 = pz[far], c0[far]
+        lane = None if lane is None else lane[far]
+        if u is not None and rho is not None:
+            u, rho = u[far], rho[far]
+    # the thresholds: the stop zone (1 mm closer for a point already in it), and for the lane's
+    # points (a second column each) 1 mm closer
+    m = config.stop_margin
+    k = c0.size
+    lane_any = lane is not None and bool(lane.any())
+    thr: np.ndarray | float = (m if not lane_any and float(c0.min()) - 1e-3 >= m
+                               else np.minimum(c0 - 1e-3, m))
+    if lane is not None and lane_any:
+        thr = np.broadcast_to(thr, c0.shape)
+        thr = np.concatenate((thr, c0[lane] - 1e-3))
+        pz = np.concatenate((pz, pz[lane]))
+        c0 = np.concatenate((c0, c0[lane]))
+        if u is not None and rho is not None:
+            u, rho = np.concatenate((u, u[lane])), np.concatenate((rho, rho[lane]))
+    if u is None or rho is None:  # (seconds, or the angle turned: its time is that over |w|)
+        times, per = _straight_times(config, pz, c0, thr, v, w, horizon), 1.0
+    else:
+        times, per = _arc_times(config, u, rho, thr, v, w), abs(w)
+    if k == times.shape[-1]:
+        first = float(times.min()) / per
+    else:
+        first = float(times[..., :k].min()) / per
+        closer = closer or float(times[..., k:].min()) / per < horizon
+    return min(_on_grid(first, horizon, n), t_touch), closer
+
+
+def _on_grid(t: float, horizon: float, n: int) -> float:
+    """The last instant of the grid :func:`_samples` (horizon, n) before a contact at ``t`` [s]
+    (0 before the first; the horizon when t is not before it). A contact within 1 ns of an
+    instant is taken as before it (the rounding of the exact time)."""
+    t -= 1e-9
+    if not t < horizon:
+        return horizon
+    start = horizon / n
+    if n == 1 or t < start:
+        return 0.0
+    step = (horizon - start) / (n - 1)
+    k = min(int((t - start) // step), n - 2)  # the instants k * step + start <= t
+    while k > 0 and k * step + start > t:
+        k -= 1
+    while k + 1 < n - 1 and (k + 1) * step + start <= t:
+        k += 1
+    return k * step + start
+
+
+# the footprint's boundary grown by a threshold, about the turning centre: 4 edges (front,
+# rear, left, right: the directions of their outward normals) and 4 rounded corners. For each,
+# the points' circles about the centre cross it where cos = num / rho, num = a (rho^2 - thr^2)
+# + b (+ thr on an edge); the travel to there is the angle from the point (+ the arc cosine on
+# an edge, - on a corner)
+def _pieces(config: MonitorConfig, R: float, sign: float) -> tuple[np.ndarray, int]:
+    """The (6, P, 1) constants of the P <= 8 pieces a point can enter the zone through first,
+    for the turning centre (0, R) of a motion turning left (the chair's frame mirrored for one
+    turning right), and how many of them are edges (first): a, b, the direction (times
+    ``sign``: negated in the mirrored frame), the range [low^2, high^2] of the crossing's height
+    squared (on an edge the crossing must lie on the footprint's side; on a corner any counts),
+    and +1 (edge) or -1 (corner). An edge whose side is all beyond the centre, and a corner
+    whose rounded part only moves outwards, are never entered first: left out."""
+    x0, x1, y0, y1 = config._box
+    ya, yb = y0 - R, y1 - R  # the box about the turning centre
+    rows: list[tuple[float, float, float, float, float, float]] = []
+    # (edge: offset of the line from the centre, the crossing's height range [lo, hi]; the
+    # crossing is at height -sqrt(rho^2 - num^2), so sqrt(...) in [max(-hi, 0), -lo])
+    for normal, off, lo, hi in ((0.0, x1, ya, yb), (math.pi, -x0, -yb, -ya),
+                                (0.5 * math.pi, yb, -x1, -x0), (-0.5 * math.pi, -ya, x0, x1)):
+        low = -hi if hi < 0.0 else 0.0
+        if -lo >= low:
+            rows.append((0.0, off, sign * normal, low * low, lo * lo, 1.0))
+    edges = len(rows)
+    atan2, hypot, inf = math.atan2, math.hypot, math.inf
+    # (corner (cx, cy) about the centre, its quadrant (sx, sy): the clockwise motion there is
+    # (y, -x), outwards on all the rounded part when sx cy >= 0 and sy cx <= 0)
+    for cx, cy, sx, sy in ((x0, ya, -1.0, -1.0), (x0, yb, -1.0, 1.0), (x1, ya, 1.0, -1.0),
+                           (x1, yb, 1.0, 1.0)):
+        if sx * cy >= 0.0 and sy * cx <= 0.0:
+            continue
+        rc = max(hypot(cx, cy), 1e-12)
+        rows.append((0.5 / rc, 0.5 * rc, sign * atan2(cy, cx), 0.0, inf, -1.0))
+    return np.array(rows).T[:, :, None], edges
+
+
+def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.ndarray | float,
+               v: float, w: float) -> np.ndarray:
+    """The angle [rad] the chair turns, moving with (v, w), before the footprint first comes
+    within ``thr`` [m] of each point (u: its offset from the turning centre (0, v/w), rho = |u|)
+    through each of the pieces of :func:`_pieces`, (P, N) (inf: never; the contact's time is the
+    smallest over |w|); the points are outside that distance now.
+
+    In the chair's frame a point goes round the turning centre on its circle, by -w t. The
+    footprint grown by thr is 4 edges and 4 quarter circles: the circle crosses an edge's line
+    where cos = d / rho (d: the line's distance from the centre), inwards on one side; it
+    enters a corner's disc where cos = (rho^2 + r^2 - thr^2) / (2 rho r) from the corner's
+    direction (r its distance). The first entry over the 8 pieces is the contact (the first
+    instant within thr is on one of them); the angle to it over |w| is its time. For a right
+    turn the frame is mirrored (the footprint is symmetric): the same, with the angles negated.
+    """
+    sign = 1.0 if w > 0 else -1.0
+    R = v / abs(w)  # (the turning centre of the mirrored motion)
+    (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign)
+    rho2 = rho * rho
+    num = a * (rho2 - thr * thr)
+    num += b
+    num[:edges] += thr  # (the edges move out by thr)
+    q = np.subtract(rho2, num * num)  # (rho sin)^2 at the crossing
+    ok = q >= low2
+    ok &= q <= high2
+    np.sqrt(q, out=q, where=ok)
+    ang = np.arctan2(q, num)
+    ang *= signs
+    # the angle the point travels (clockwise in the mirrored frame) to each crossing
+    travel = np.subtract(np.angle(u), off) if sign > 0 else np.subtract(off, np.angle(u))
+    travel += ang
+    np.remainder(travel, 2 * math.pi, out=travel)
+    return np.where(ok, travel, np.inf)
+
+
+def _straight_times(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray,
+                    thr: np.ndarray | float, v: float, w: float, horizon: float) -> np.ndarray:
+    """[s] when each point (chair frame, complex; c0 its clearance) first comes within ``thr``
+    [m] of the footprint, moving straight at v (inf: never). On a nearly straight arc (w != 0,
+    |v| > 10^4 |w|) the zone is grown by how far the arc can stray from the straight line near
+    the footprint within the horizon (a point within that of the zone now: at once)."""
+    x0, x1, _, y1 = config._box
+    turn = abs(w) * horizon  # (at most 1/1000 of the travel over the reach)
+    grow = 0.0
+    if turn > 0.0:  # |z| phi + |R| phi^2 / 2, z within the zone: |z| <= r + s + grow
+        grow = (turn * (config._radius + config.slowdown_margin) + 0.5 * abs(v) * horizon * turn
+                ) / (1.0 - turn) + 1e-12
+    side = np.abs(pz.imag)
+    side -= y1
+    np.maximum(side, 0.0, out=side)  # (beside the footprint's sides)
+    e = thr + grow if grow else thr
+    reach = e * e - side * side
+    ok = reach > 0.0  # (within the zone's width)
+    np.maximum(reach, 0.0, out=reach)
+    np.sqrt(reach, out=reach)
+    # the way the front (rear when reversing) of the zone still has to go to the point
+    gap = np.subtract(pz.real, x1) if v > 0 else np.subtract(x0, pz.real)
+    gap -= reach
+    ahead = gap >= 0.0
+    if grow:
+        ahead |= c0 < e
+        np.maximum(gap, 0.0, out=gap)
+    ok &= ahead
+    return np.where(ok, gap, np.inf) / abs(v)
+
+
+def _sampled_contact(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray, v: float, w: float,
+                     horizon: float, n: int, slow: np.ndarray | None) -> tuple[float, bool]:
+    """(t_c, closer) of :func:`_contact` by sampling the motion at the grid's n instants: the
+    last instant before one at which a point (complex, chair frame) is in the stop zone (or, for
+    a point already in it, closer than now); ``closer``: some point of ``slow`` gets closer."""
     tk = _samples(horizon, n)
     # the rotation into the chair's later frames (e = exp(-i w t)), and the chair's origin there
     # (o = i v/w (e - 1) on an arc, e v t straight) plus the footprint's centre: q = e p - o is

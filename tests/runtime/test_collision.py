@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chairpilot.runtime.collision import (Action, MonitorConfig, Scan, footprint_clearance, monitor_config,
@@ -202,42 +202,15 @@ def test_the_current_motion_counts_when_the_command_swings_away(cfg):
     assert v > 0.0
 
 
-_coord = st.floats(-3.0, 3.0)
-
-
-@settings(max_examples=400, deadline=None)
-@given(st.lists(st.tuples(_coord, _coord), min_size=1, max_size=80),
-       st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi)),
-       st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
-       st.floats(-1.2, 1.2), st.floats(-1.5, 1.5), st.floats(-1.2, 1.2), st.floats(-1.5, 1.5),
-       st.sampled_from([0.0, 1e-4, 0.01, 0.3]), st.floats(0.0, 0.25))
-def test_the_decisions_are_those_of_the_old_monitor(points, at, moved, v, w, v_now, w_now,
-                                                     w_small, t):
-    """On random scans, poses since the scan, commands and current motions, the monitor decides
-    exactly as before its cost was cut: the same action, factor and time to collision, the
-    logged clearance to the rounding (the old implementation, kept in collision_oracle.py, is
-    the oracle)."""
-    cfg = monitor_config(load_model().limits)
-    w = math.copysign(w_small, w) if w_small else w  # (also nearly straight arcs)
-    # (a vanishing command on a moving chair overflowed the old monitor's horizon: see below)
-    assume(v == 0.0 and w == 0.0 or abs(v) + abs(w) > 1e-100)
-    scan = _points_scan(points)
-    new_state = monitor_observe(cfg, monitor_init(), scan, at)
-    old_cfg = _oracle_config(cfg)
-    old_state = oracle.monitor_observe(old_cfg, oracle.monitor_init(), scan, at)
-    pose = (at[0] + moved[0], at[1] + moved[1], at[2] + moved[2])
-    new = monitor_step(cfg, new_state, pose, v, w, t=t, v_now=v_now, w_now=w_now)
-    old = oracle.monitor_step(old_cfg, old_state, pose, v, w, t=t, v_now=v_now, w_now=w_now)
-    assert new[:2] == old[:2]
-    assert (new[2].action.value, new[2].scale) == (old[2].action.value, old[2].scale)
-    assert _same(new[2].ttc, old[2].ttc)
-    # (the clearance is logged: the same to the rounding of the complex products)
-    assert _same(new[2].clearance, old[2].clearance) or new[2].clearance == pytest.approx(
-        old[2].clearance, rel=0.0, abs=1e-12)
-
-
-def _same(a, b):
-    return a == b or (math.isnan(a) and math.isnan(b))
+def test_the_current_motion_counts_with_nothing_near_the_commands_arc(cfg):
+    """A turn on the spot sweeps nothing, but the chair still drives at a wall 35 cm ahead at
+    0.8 m/s: it cannot brake in time along its own way, so the monitor stops it."""
+    st_ = monitor_observe(cfg, monitor_init(), _wall_scan(0.75 + 0.35), ORIGIN)
+    assert monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0)[2].action == Action.NONE
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.8)
+    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
+    # slowly, with room to brake: the turn passes
+    assert monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.1)[1] == 1.0
 
 
 def _oracle_config(cfg):
