@@ -14,7 +14,8 @@
    user's command, the smallest clearance; and the door and the 1.5 m corridor through the
    real loop (false stops).
 
-    .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000]
+    .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000] [--first 0]
+        [--mode assist|auto|both] [--sweep-only]   (a long sweep in parts: --first 100 ...)
 """
 
 from __future__ import annotations
@@ -127,18 +128,19 @@ def _corridor(design):
                                wheelbase=design.geometry.wheelbase)
 
 
-def sweep(rooms: int) -> None:
-    for mode in ("assist", "auto"):
+def sweep(rooms: int, first: int = 0, modes: tuple[str, ...] = ("assist", "auto")) -> None:
+    for mode in modes:
         t0 = time.perf_counter()
         rows = []
         for model in USER_MODELS:
-            res = [run_course(seed, model, mode=mode) for seed in range(rooms)]
+            res = [run_course(seed, model, mode=mode) for seed in range(first, first + rooms)]
             rows.append((model, sum(r.collisions for r in res),
                          sum(r.monitor_stops > 0 for r in res),
                          max(r.max_increase for r in res), min(r.min_clearance for r in res),
                          float(np.mean([r.travelled for r in res]))))
         dt = time.perf_counter() - t0
-        print(f"{mode}: {rooms} rooms x {len(USER_MODELS)} user models ({dt:.0f} s)")
+        print(f"{mode}: {rooms} rooms (seeds {first}-{first + rooms - 1}) x {len(USER_MODELS)} "
+              f"user models ({dt:.0f} s)")
         print(f"  {'model':14s} collisions  stopped  max increase  min clearance  travelled")
         for model, col, stopped, inc, clr, trav in rows:
             print(f"  {model:14s} {col:10d} {stopped:8d} {inc:13.2g} {100 * clr:11.1f} cm "
@@ -149,10 +151,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rooms", type=int, default=20)
     ap.add_argument("--calls", type=int, default=2000)
+    ap.add_argument("--first", type=int, default=0, help="the sweep's first seed")
+    ap.add_argument("--mode", choices=("assist", "auto", "both"), default="both",
+                    help="the sweep's modes")
+    ap.add_argument("--sweep-only", action="store_true", help="no cost part")
     args = ap.parse_args()
-    monitor_cost(args.calls)
-    step_cost()
-    sweep(args.rooms)
+    if not args.sweep_only:
+        monitor_cost(args.calls)
+        step_cost()
+    sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 
 
 if __name__ == "__main__":

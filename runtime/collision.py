@@ -376,6 +376,8 @@ def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, f
         near = np.abs(rho - region[2]) <= region[3]
         if region[0] == "sector":
             near &= (u * region[4]).real >= rho * region[5]
+        if not near.any():
+            return None
         pz, u, rho = pz[near], u[near], rho[near]
     if pz.size == 0:
         return None
@@ -566,7 +568,8 @@ def _contact(config: MonitorConfig, near: _Near, v: float, w: float, horizon: fl
     m = config.stop_margin
     k = c0.size
     lane_any = lane is not None and bool(lane.any())
-    thr: np.ndarray | float = (m if not lane_any and float(c0.min()) - 1e-3 >= m
+    low = near.clearance if c0.size == near.c0.size else float(c0.min())
+    thr: np.ndarray | float = (m if not lane_any and low - 1e-3 >= m
                                else np.minimum(c0 - 1e-3, m))
     if lane is not None and lane_any:
         thr = np.broadcast_to(thr, c0.shape)
@@ -575,15 +578,21 @@ def _contact(config: MonitorConfig, near: _Near, v: float, w: float, horizon: fl
         c0 = np.concatenate((c0, c0[lane]))
         if u is not None and rho is not None:
             u, rho = np.concatenate((u, u[lane])), np.concatenate((rho, rho[lane]))
-    if u is None or rho is None:  # (seconds, or the angle turned: its time is that over |w|)
-        times, per = _straight_times(config, pz, c0, thr, v, w, horizon), 1.0
-    else:
-        times, per = _arc_times(config, u, rho, thr, v, w), abs(w)
-    if k == times.shape[-1]:
-        first = float(times.min()) / per
-    else:
-        first = float(times[..., :k].min()) / per
-        closer = closer or float(times[..., k:].min()) / per < horizon
+    if u is None or rho is None:
+        times = _straight_times(config, pz, c0, thr, v, w, horizon)
+        first = float(times[:k].min())
+        if k < times.size:
+            closer = closer or float(times[k:].min()) < horizon
+    else:  # (the angle turned: the time is that over |w|)
+        travel, ok = _arc_times(config, u, rho, thr, v, w)
+        least = np.minimum.reduce
+        if k == travel.shape[1]:
+            first = float(least(travel, axis=None, where=ok, initial=math.inf)) / abs(w)
+        else:
+            first = float(least(travel[:, :k], axis=None, where=ok[:, :k],
+                                initial=math.inf)) / abs(w)
+            closer = closer or float(least(travel[:, k:], axis=None, where=ok[:, k:],
+                                           initial=math.inf)) / abs(w) < horizon
     return min(_on_grid(first, horizon, n), t_touch), closer
 
 
@@ -611,14 +620,16 @@ def _on_grid(t: float, horizon: float, n: int) -> float:
 # the points' circles about the centre cross it where cos = num / rho, num = a (rho^2 - thr^2)
 # + b (+ thr on an edge); the travel to there is the angle from the point (+ the arc cosine on
 # an edge, - on a corner)
-def _pieces(config: MonitorConfig, R: float, sign: float) -> tuple[np.ndarray, int]:
+def _pieces(config: MonitorConfig, R: float, sign: float, thr: float = 0.0
+            ) -> tuple[np.ndarray, int]:
     """The (6, P, 1) constants of the P <= 8 pieces a point can enter the zone through first,
     for the turning centre (0, R) of a motion turning left (the chair's frame mirrored for one
     turning right), and how many of them are edges (first): a, b, the direction (times
     ``sign``: negated in the mirrored frame), the range [low^2, high^2] of the crossing's height
     squared (on an edge the crossing must lie on the footprint's side; on a corner any counts),
     and +1 (edge) or -1 (corner). An edge whose side is all beyond the centre, and a corner
-    whose rounded part only moves outwards, are never entered first: left out."""
+    whose rounded part only moves outwards, are never entered first: left out. With ``thr``
+    [m], b holds the threshold (num = a rho^2 + b)."""
     x0, x1, y0, y1 = config._box
     ya, yb = y0 - R, y1 - R  # the box about the turning centre
     rows: list[tuple[float, float, float, float, float, float]] = []
@@ -628,7 +639,7 @@ def _pieces(config: MonitorConfig, R: float, sign: float) -> tuple[np.ndarray, i
                                 (0.5 * math.pi, yb, -x1, -x0), (-0.5 * math.pi, -ya, x0, x1)):
         low = -hi if hi < 0.0 else 0.0
         if -lo >= low:
-            rows.append((0.0, off, sign * normal, low * low, lo * lo, 1.0))
+            rows.append((0.0, off + thr, sign * normal, low * low, lo * lo, 1.0))
     edges = len(rows)
     atan2, hypot, inf = math.atan2, math.hypot, math.inf
     # (corner (cx, cy) about the centre, its quadrant (sx, sy): the clockwise motion there is
@@ -638,16 +649,17 @@ def _pieces(config: MonitorConfig, R: float, sign: float) -> tuple[np.ndarray, i
         if sx * cy >= 0.0 and sy * cx <= 0.0:
             continue
         rc = max(hypot(cx, cy), 1e-12)
-        rows.append((0.5 / rc, 0.5 * rc, sign * atan2(cy, cx), 0.0, inf, -1.0))
+        rows.append((0.5 / rc, 0.5 * (rc - thr * thr / rc), sign * atan2(cy, cx), 0.0, inf,
+                     -1.0))
     return np.array(rows).T[:, :, None], edges
 
 
 def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.ndarray | float,
-               v: float, w: float) -> np.ndarray:
+               v: float, w: float) -> tuple[np.ndarray, np.ndarray]:
     """The angle [rad] the chair turns, moving with (v, w), before the footprint first comes
     within ``thr`` [m] of each point (u: its offset from the turning centre (0, v/w), rho = |u|)
-    through each of the pieces of :func:`_pieces`, (P, N) (inf: never; the contact's time is the
-    smallest over |w|); the points are outside that distance now.
+    through each of the pieces of :func:`_pieces`, (P, N), and where that crossing exists (the
+    contact's time is the smallest of those over |w|); the points are outside thr now.
 
     In the chair's frame a point goes round the turning centre on its circle, by -w t. The
     footprint grown by thr is 4 edges and 4 quarter circles: the circle crosses an edge's line
@@ -659,11 +671,15 @@ def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.nd
     """
     sign = 1.0 if w > 0 else -1.0
     R = v / abs(w)  # (the turning centre of the mirrored motion)
-    (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign)
     rho2 = rho * rho
-    num = a * (rho2 - thr * thr)
+    if isinstance(thr, float):  # (one threshold: in the constants)
+        (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign, thr)
+        num = a * rho2
+    else:
+        (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign)
+        num = a * (rho2 - thr * thr)
+        num[:edges] += thr  # (the edges move out by thr)
     num += b
-    num[:edges] += thr  # (the edges move out by thr)
     q = np.subtract(rho2, num * num)  # (rho sin)^2 at the crossing
     ok = q >= low2
     ok &= q <= high2
@@ -674,7 +690,7 @@ def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.nd
     travel = np.subtract(np.angle(u), off) if sign > 0 else np.subtract(off, np.angle(u))
     travel += ang
     np.remainder(travel, 2 * math.pi, out=travel)
-    return np.where(ok, travel, np.inf)
+    return travel, ok
 
 
 def _straight_times(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray,

@@ -47,7 +47,8 @@ def _random_points(rng, n):
 
 def _arc(pz, thr, v, w):
     u = pz - 1j * (v / w)
-    return C._arc_times(CFG, u, np.abs(u), thr, v, w).min(axis=0) / abs(w)
+    travel, ok = C._arc_times(CFG, u, np.abs(u), thr, v, w)
+    return np.where(ok, travel, np.inf).min(axis=0) / abs(w)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -101,10 +102,12 @@ def test_the_pieces_left_out_are_never_entered_first():
         for R in (-3.0, -0.5, -0.33, 0.0, 0.2, 0.325, 0.4, 1.0, 50.0):
             pz, c0 = _random_points(rng, 200)
             thr = np.minimum(c0 - 1e-3, CFG.stop_margin)
-            u = pz - 1j * R
-            pruned = C._arc_times(CFG, u, np.abs(u), thr, R, 1.0).min(axis=0)
+            pruned = _arc(pz, thr, R, 1.0)
+            # (one threshold for all: held in the constants, the same times)
+            np.testing.assert_allclose(_arc(pz, 0.05, R, 1.0), _arc(pz, np.full(pz.size, 0.05),
+                                                                     R, 1.0), rtol=0, atol=1e-9)
             C._pieces = _all_pieces
-            every = C._arc_times(CFG, u, np.abs(u), thr, R, 1.0).min(axis=0)
+            every = _arc(pz, thr, R, 1.0)
             C._pieces = full
             assert len(full(CFG, R, 1.0)[0][0]) < 8 or abs(R) < 1.0
             np.testing.assert_allclose(pruned, every, rtol=0, atol=1e-12)
@@ -112,7 +115,7 @@ def test_the_pieces_left_out_are_never_entered_first():
         C._pieces = full
 
 
-def _all_pieces(config, R, sign):
+def _all_pieces(config, R, sign, thr=0.0):
     """:func:`C._pieces` without leaving any piece out (an empty range where none)."""
     x0, x1, y0, y1 = config._box
     ya, yb = y0 - R, y1 - R
@@ -121,10 +124,11 @@ def _all_pieces(config, R, sign):
                                 (0.5 * math.pi, yb, -x1, -x0), (-0.5 * math.pi, -ya, x0, x1)):
         low = -hi if hi < 0.0 else 0.0
         lim = (low * low, lo * lo) if -lo >= low else (math.inf, -math.inf)
-        rows.append((0.0, off, sign * normal, *lim, 1.0))
+        rows.append((0.0, off + thr, sign * normal, *lim, 1.0))
     for cx, cy in ((x0, ya), (x0, yb), (x1, ya), (x1, yb)):
         rc = math.hypot(cx, cy)
-        rows.append((0.5 / rc, 0.5 * rc, sign * math.atan2(cy, cx), 0.0, math.inf, -1.0))
+        rows.append((0.5 / rc, 0.5 * (rc - thr * thr / rc), sign * math.atan2(cy, cx), 0.0,
+                     math.inf, -1.0))
     return np.array(rows).T[:, :, None], 4
 
 
