@@ -4,7 +4,8 @@
    :func:`chairpilot.runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
    random room, for typical commands (straight, an arc, a turn on the spot, a fast arc near a
    box), median and p99 over repeated calls, and the CPU time per call beside that of the
-   previous implementation (tests/runtime/collision_oracle.py), measured alternately so that a
+   previous implementation (tests/runtime/collision_oracle.py, or ``--against REV``: a git
+   revision's runtime/collision.py), measured alternately so that a
    busy machine weighs on both alike; the one-numpy-operation cost on 360 floats is printed
    with them (the machine's yardstick). Then the loop's Python step
    (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
@@ -15,14 +16,17 @@
    real loop (false stops).
 
     .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000] [--first 0]
-        [--mode assist|auto|both] [--sweep-only]   (a long sweep in parts: --first 100 ...)
+        [--mode assist|auto|both] [--sweep-only] [--against REV]
+    (a long sweep in parts: --first 100 ...; --against: the cost beside a git revision's monitor)
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -56,10 +60,28 @@ def _cpu_us(fn, calls: int, rounds: int = 9) -> float:
     return float(np.median(out))
 
 
-def monitor_cost(calls: int) -> None:
-    sys.path.insert(0, str(ROOT / "tests" / "runtime"))
-    import collision_oracle as old  # the monitor before its per-step cost was cut
+def _monitor_at(rev: str | None):
+    """The collision monitor of a git revision (its runtime/collision.py, as a module), or with
+    None the oldest kept one (tests/runtime/collision_oracle.py)."""
+    if rev is None:
+        sys.path.insert(0, str(ROOT / "tests" / "runtime"))
+        import collision_oracle  # the monitor before its per-step cost was first cut
 
+        return collision_oracle
+    try:
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:runtime/collision.py"],
+                             check=True, capture_output=True, text=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        sys.exit(f"bench_collision: --against {rev}: no runtime/collision.py there ({exc})")
+    mod = types.ModuleType("chairpilot.runtime._collision_before")
+    mod.__package__ = "chairpilot.runtime"
+    sys.modules[mod.__name__] = mod  # (its dataclasses look their module up)
+    exec(compile(src, f"{rev}:runtime/collision.py", "exec"), mod.__dict__)
+    return mod
+
+
+def monitor_cost(calls: int, against: str | None = None) -> None:
+    old = _monitor_at(against)
     cfg = MonitorConfig()
     old_cfg = old.MonitorConfig()
     room = random_room(8)
@@ -69,7 +91,8 @@ def monitor_cost(calls: int) -> None:
     print(f"one numpy operation on 360 floats: {op:.2f} us (median), "
           f"{_cpu_us(lambda: x * 2.0, calls):.2f} us CPU")
     print("monitor_step at 360 beams (us: wall median / p99; CPU per call, this and the previous "
-          "implementation, alternating; the decision):")
+          f"implementation ({against or 'tests/runtime/collision_oracle.py'}), alternating; "
+          "the decision):")
     cases = [("straight 0.8 m/s", (1.0, 4.0, 0.0), 0.8, 0.0),
              ("arc 0.8 m/s, 0.5 rad/s", (1.0, 4.0, 0.0), 0.8, 0.5),
              ("turn on the spot 1.5 rad/s", (1.0, 4.0, 0.0), 0.0, 1.5),
@@ -109,13 +132,33 @@ def step_cost(seconds: float = 8.0) -> None:
         design = write_design(load_model(), Path(d) / "design.json")
     world = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
     plain = simulate_run(design, "door", controller="pid").metrics
-    watched = simulate_run(design, "door", controller="pid", world=world).metrics
+    import chairpilot.runtime.shared_control as shared
+
+    spent: list[int] = []  # CPU time [ns] of the monitor in each period (step + observe)
+    calls = (shared.monitor_step, shared.monitor_observe)
+
+    def timed(fn):
+        def call(*args, **kw):
+            t0 = time.thread_time_ns()
+            out = fn(*args, **kw)
+            spent.append(time.thread_time_ns() - t0)
+            return out
+        return call
+
+    shared.monitor_step, shared.monitor_observe = (timed(f) for f in calls)
+    try:
+        watched = simulate_run(design, "door", controller="pid", world=world).metrics
+    finally:
+        shared.monitor_step, shared.monitor_observe = calls
+    per = np.add(spent[0::2], spent[1::2]) / 1e3  # (observe then step, every period)
     corridor = simulate_run(design, _corridor(design), controller="pid",
                             world=load_world(ROOT / "tests" / "data" / "worlds" /
                                              "corridor.toml")).metrics
     print(f"loop step (door task, Python, median): {plain['step_us_median']:.0f} us without "
           f"the monitor, {watched['step_us_median']:.0f} us with it: "
-          f"+{watched['step_us_median'] - plain['step_us_median']:.0f} us")
+          f"+{watched['step_us_median'] - plain['step_us_median']:.0f} us (the shared control "
+          f"with it); the monitor itself (observe + step, CPU): median {np.median(per):.1f} us, "
+          f"p90 {np.percentile(per, 90):.1f} us per period")
     for name, m in (("door", watched), ("1.5 m corridor", corridor)):
         print(f"{name}: completed {m['completed']}, collisions {m['collisions']}, monitor stops "
               f"{m['monitor_stops']} (false stops), slowdowns {m['monitor_slowdowns']}, "
@@ -155,9 +198,11 @@ def main() -> None:
     ap.add_argument("--mode", choices=("assist", "auto", "both"), default="both",
                     help="the sweep's modes")
     ap.add_argument("--sweep-only", action="store_true", help="no cost part")
+    ap.add_argument("--against", metavar="REV", help="the cost beside the monitor of this git "
+                    "revision (default: tests/runtime/collision_oracle.py)")
     args = ap.parse_args()
     if not args.sweep_only:
-        monitor_cost(args.calls)
+        monitor_cost(args.calls, args.against)
         step_cost()
     sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 

@@ -466,9 +466,10 @@ def _ring_bound(R: float, r_in: float, r_out: float, phi: float) -> float:
     """[m] the farthest a point at r_in..r_out from the turning centre (0, R), at most ``phi``
     (<= pi) from the direction to the chair's origin, can be from the origin (the distance
     grows with the angle, and is convex in the radius: the largest at an end)."""
-    c = math.cos(phi)
-    return max(math.sqrt(max(rho * rho + R * R - 2.0 * rho * abs(R) * c, 0.0))
-               for rho in (r_in, r_out)) + 1e-9
+    c2 = 2.0 * abs(R) * math.cos(phi)
+    R2 = R * R
+    return math.sqrt(max(r_in * r_in + R2 - r_in * c2, r_out * r_out + R2 - r_out * c2, 0.0)
+                     ) + 1e-9
 
 
 def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
