@@ -13,8 +13,8 @@ drive axle's centre):
   forward (behind its rear edge when reversing), as wide as the stop zone: a point there that the
   command brings closer limits s to ``slowdown_scale``. It is no wider than the stop zone, so
   a door with 12.5 cm per side, or a 1.5 m corridor, does not slow a chair that passes straight;
-* **approach**: the footprint is propagated along the commanded arc for ``ttc_s``; the first
-  time t_c (at the full command) at which it would reach the stop zone of any point gives
+* **approach**: the footprint moves along the commanded arc; the first time t_c (at the full
+  command) at which it would reach the stop zone of any point gives
   s <= t_c / ttc_s (the time to collision at the scaled command stays ``ttc_s``) and
   s <= what the chair can still brake from within t_c: ``s latency_s + s^2 / (2 a_r) <= t_c``
   with a_r the command's deceleration rate (a_dec / |v| or alpha_dec / |w|, the slower).
@@ -22,7 +22,16 @@ drive axle's centre):
 Points inside the bare footprint are the chair itself (its own frame, the user's legs) and are
 ignored; ranges that are not finite or beyond ``range_max`` are no return. The braking is judged
 from the chair's current motion too: a chair that moves faster than the scaled command along
-the arc, and could not brake from that speed before the contact, gets s = 0 at once.
+the arc, and could not brake from that speed before the contact, gets s = 0 at once (also when
+nothing is near the command's own arc).
+
+The time to contact is exact, in closed form: in the chair's frame a point of the scan goes round
+the arc's turning centre on its circle, and the angle the chair turns before that circle first
+meets the stop zone follows from where it crosses the zone's edges and rounded corners
+(:func:`_arc_times`; straight on, :func:`_straight_times`; on the spot the centre is the axle's).
+It is reported as the last instant before it of a grid of ``step_m`` / ``step_rad`` of the
+motion (that of the earlier propagation), so never later than the contact, and the decisions on
+it are those of the earlier, sampled monitor, except where its samples stepped over a contact.
 
 The scan arrives at its own rate (10-40 Hz) while the loop runs at 1/T: :func:`monitor_observe`
 stores each new scan's points in the odometry frame (at the pose of that period), and every
@@ -31,7 +40,8 @@ scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair (a 
 a stop, S14). The stored points are sorted by their distance from where the axle was, so a step
 takes, with one search, only the prefix its sweep can reach (the region's farthest point from the
 axle, plus the axle's travel since the scan); it works on them as complex numbers x + iy (a
-rotation and a shift are one product and one difference).
+rotation and a shift are one product and one difference), and on an arc keeps those in the
+annulus and the sector the zone sweeps about the turning centre.
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
@@ -688,7 +698,8 @@ def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.nd
     ang = np.arctan2(q, num)
     ang *= signs
     # the angle the point travels (clockwise in the mirrored frame) to each crossing
-    travel = np.subtract(np.angle(u), off) if sign > 0 else np.subtract(off, np.angle(u))
+    alpha = np.arctan2(u.imag, u.real)  # (each point's direction from the centre)
+    travel = np.subtract(alpha, off) if sign > 0 else np.subtract(off, alpha)
     travel += ang
     np.remainder(travel, 2 * math.pi, out=travel)
     return travel, ok
