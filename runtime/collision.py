@@ -22,8 +22,9 @@ drive axle's centre):
 Points inside the bare footprint are the chair itself (its own frame, the user's legs) and are
 ignored; ranges that are not finite or beyond ``range_max`` are no return. The braking is judged
 from the chair's current motion too: a chair that moves faster than the scaled command along
-the arc, and could not brake from that speed before the contact, gets s = 0 at once (also when
-nothing is near the command's own arc).
+the arc, and could not brake from that speed before the contact, gets s = 0 at once (when
+something is near the command's own arc: a clear arc may steer the chair away, where a stop
+would brake it along its current way).
 
 The time to contact is exact, in closed form: in the chair's frame a point of the scan goes round
 the arc's turning centre on its circle, and the angle the chair turns before that circle first
@@ -306,9 +307,7 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     near = _candidates(config, state, pose, v, w, horizon, lane=True)
-    if near is None:  # (nothing near the command's arc: the current motion's may still be)
-        if _cannot_brake(config, state, pose, v, w, v_now, w_now):
-            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.inf, math.inf)
+    if near is None:  # (nothing near the command's arc: it may steer the chair away)
         return v, w, _PASS
     t_c, closer = _contact(config, near, v, w, horizon)
     scale = 1.0
@@ -324,22 +323,28 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
-    if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now):
+    if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon):
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
 
 
 def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                  v: float, w: float, v_now: float, w_now: float) -> bool:
+                  v: float, w: float, v_now: float, w_now: float, near: _Near,
+                  horizon: float) -> bool:
     """The chair's current motion (v_now, w_now), on another arc than the command's (a
     trembling hand's command swings while the chair still goes straight): would the footprint
-    reach the stop zone of a point along that arc before the chair could brake from it?"""
+    reach the stop zone of a point along that arc before the chair could brake from it? Asked
+    only when a point is near the command's arc (``near``: its region's points) or in its lane:
+    a clear arc may steer the chair away, where a stop would brake it along its way."""
     if v_now == 0.0 and w_now == 0.0:
         return False
     r = config._radius
     if abs(v * w_now - w * v_now) <= 0.05 * (abs(v) + r * abs(w)) * (abs(v_now) + r * abs(w_now)):
         return False  # (nearly) the command's arc: judged above
+    if not ((near.lane is not None and near.lane.any())
+            or _in_region(_region(config, v, w, horizon), near.pz).any()):
+        return False  # (the command's own region, without the lane's extent, is clear)
     rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
                config.alpha_dec / abs(w_now) if w_now else math.inf)
     brake = config.latency_s + 0.5 / rate  # seconds of the current motion until at rest

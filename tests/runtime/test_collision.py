@@ -202,15 +202,12 @@ def test_the_current_motion_counts_when_the_command_swings_away(cfg):
     assert v > 0.0
 
 
-def test_the_current_motion_counts_with_nothing_near_the_commands_arc(cfg):
-    """A turn on the spot sweeps nothing, but the chair still drives at a wall 35 cm ahead at
-    0.8 m/s: it cannot brake in time along its own way, so the monitor stops it."""
+def test_a_clear_arc_that_steers_away_is_not_stopped_for_the_current_motion(cfg):
+    """A turn on the spot sweeps nothing while the chair still drives at a wall 35 cm ahead:
+    the clear command may steer it away (a stop would brake it along its way into the wall)."""
     st_ = monitor_observe(cfg, monitor_init(), _wall_scan(0.75 + 0.35), ORIGIN)
-    assert monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0)[2].action == Action.NONE
     v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.8)
-    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
-    # slowly, with room to brake: the turn passes
-    assert monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.1)[1] == 1.0
+    assert (v, w, out.action) == (0.0, 1.0, Action.NONE)
 
 
 def _oracle_config(cfg):
