@@ -348,10 +348,10 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
     rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
                config.alpha_dec / abs(w_now) if w_now else math.inf)
     brake = config.latency_s + 0.5 / rate  # seconds of the current motion until at rest
-    near = _candidates(config, state, pose, v_now, w_now, brake, lane=False)
-    if near is None:
+    ahead = _candidates(config, state, pose, v_now, w_now, brake, lane=False)
+    if ahead is None:
         return False
-    t_now, _ = _contact(config, near, v_now, w_now, brake)
+    t_now, _ = _contact(config, ahead, v_now, w_now, brake)
     return t_now < brake
 
 
