@@ -267,7 +267,10 @@ def symbolic_drive_step(coeffs: DriveCoeffs, state: SymbolicDriveState, target, 
     The same operations in the same order as the runtime step, with the step's own constants
     (``coeffs.consts``): the error ``e = target - measured``; the increment (neural: ``du =
     output . tanh(hidden @ (scale * [e - e1, e, e - 2 e1 + e2]))``; PID: ``du = (kp + ki ts +
-    kd/ts) e - (kp + 2 kd/ts) e1 + (kd/ts) e2``); the anti-windup hold (no increment while the
+    kd/ts) e - (kp + 2 kd/ts) e1 + (kd/ts) e2``); the rest bleed (the v loop's output times
+    exp(-ts / rest_tau) while the chair is measured at rest -- v error below ``rest_speed``
+    this period and the two before -- and its v target is zero, or below ``rest_speed`` with
+    the v output pushing against it); the anti-windup hold (no increment while the
     loop output plus its feed-forward, or the chair input the loop drives, is at ``u_max`` in
     the direction the increment pushes); the loop output clipped at ``u_max``; the static
     reference feed-forward ``u_ff = feedforward * target`` added and clipped; the compensator
@@ -311,6 +314,7 @@ def symbolic_drive_step(coeffs: DriveCoeffs, state: SymbolicDriveState, target, 
     else:
         du = ca.DM(k.pid_e) * e + ca.DM(k.pid_e1) * e1 + ca.DM(k.pid_e2) * e2
     push = ca.sign(du)
+    u0 = _symbolic_bleed_at_rest(k, u0, target, e, e1, e2)
     u_ff = ca.DM(coeffs.feedforward) * target
     free = ca.logic_not(ca.logic_or((u0 + u_ff) * push >= umax,
                                     uc0 * (ca.DM(k.sign) * push) >= umax))
@@ -322,6 +326,24 @@ def symbolic_drive_step(coeffs: DriveCoeffs, state: SymbolicDriveState, target, 
         zk = zk + ca.mtimes(ca.DM(k.comp_x), xk)
     u_chair = ca.fmin(ca.fmax(zk[:2], -umax), umax)
     return u_chair, SymbolicDriveState(e, e1, u, u_chair, zk[2:])
+
+
+def _symbolic_bleed_at_rest(k, u0, target, e, e1, e2):
+    """The loop outputs ``u0`` with the v output bled at rest, as the runtime's
+    ``_bleed_at_rest``: times ``k.rest[0]`` (exp(-ts / rest_tau)) where the v error is below
+    ``k.rest_speed`` this period and the two before, and the v target is zero, or below
+    ``rest_speed`` with the v output pushing against it; the w output never bleeds."""
+    import casadi as ca
+
+    if not k.bleeds:
+        return u0
+    rs = float(k.rest_speed)
+    tv, uv = target[0], u0[0]
+    still = ca.logic_and(
+        ca.logic_and(ca.logic_and(ca.fabs(tv) < rs, ca.fabs(e[0]) < rs),
+                     ca.logic_and(ca.fabs(e1[0]) < rs, ca.fabs(e2[0]) < rs)),
+        ca.logic_or(tv == 0.0, uv * tv < 0.0))
+    return ca.vertcat(ca.if_else(still, uv * float(k.rest[0]), uv), u0[1])
 
 
 def _symbolic_nn_increment(weights, scale, e, e1, e2):

@@ -340,6 +340,13 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
     targets = rng.uniform(-1.2, 1.2, (n, 2)) * [design.limits.v_max, design.limits.w_max]
     measured = targets + rng.normal(0, 0.6, (n, 2))
     measured[n // 2:n // 2 + 8] = targets[n // 2:n // 2 + 8]  # zero errors: du = 0 exactly
+    # the chair measured at rest (v error below rest_speed for three periods and more): with a
+    # zero v target, and with a small v target of either sign (the bleed acts where the v
+    # output pushes against it)
+    rs = coeffs.rest_speed
+    for a, tv in ((n // 4, 0.0), (3 * n // 4, 0.4 * rs), (3 * n // 4 + 12, -0.4 * rs)):
+        targets[a:a + 12, 0] = tv
+        measured[a:a + 12, 0] = tv + rng.uniform(-0.5 * rs, 0.5 * rs, 12)
 
     sym = SymbolicDriveState(*(ca.SX.sym(name, m) for name, m in
                                (("e1", 2), ("e2", 2), ("u", 2), ("u_chair", 2), ("xk", nk))))
@@ -353,10 +360,12 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
                      targets.T, measured.T)).T
 
     held = np.zeros(2, int)
+    bled = 0
     ref = []
     for k in range(n):
         at_output, at_chair = _hold_flags(coeffs, st, targets[k], measured[k])
         held += [int(np.sum(at_output)), int(np.sum(at_chair))]
+        bled += int(_at_rest(coeffs, st, targets[k], measured[k]) and abs(st.u[0]) > 1e-6)
         u_chair, st = drive_step(coeffs, st, targets[k], measured[k])
         ref.append(np.concatenate([u_chair, st.e1, st.e2, st.u, st.u_chair, st.xk]))
     ref = np.array(ref)
@@ -366,6 +375,17 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
     # the saturation of both
     assert held[0] >= 3 and held[1] >= 3, held
     assert np.any(np.abs(ref[:, 6:8]) == umax) and np.any(np.abs(ref[:, :2]) == umax)
+    # and the rest bleed of the v output, on a non-zero output
+    assert bled >= 10, bled
+
+
+def _at_rest(coeffs, st, target, measured) -> bool:
+    """Whether the runtime bleeds the v output in this period: the v error below rest_speed
+    this period and the two before, the v target zero or small and pushed against."""
+    rs, tv = coeffs.rest_speed, target[0]
+    e = target[0] - measured[0]
+    return bool(abs(tv) < rs and max(abs(e), abs(st.e1[0]), abs(st.e2[0])) < rs
+                and (tv == 0.0 or st.u[0] * tv < 0.0))
 
 
 def test_local_hf_gain_bounds_every_local_linearisation():
