@@ -13,8 +13,16 @@ For each seed, on the paper's model (``chairpilot design``'s export, built in me
   and the 10 m square's max cross-track and the door's min clearance (nominal chair, the whole
   runtime loop, batched engine).
 
+With ``--chairs MODEL.toml ...`` (``paper`` for the paper's model), for each chair instead:
+``design``'s export and ``train``'s whole work at the default seed, the CPU time of each part
+(the export, the PID pair, the neural training, the tracker design, the evaluation, the
+acceptance on the tasks, and their total), the seeded starts the training tried per loop (kept
+or refused, and why), and whether the design was accepted.
+
 Prints the figures; no assertion. Run:
-``.venv/bin/python benchmarks/bench_training.py [--seeds 0 1 2] [--method paper|episode|both]``.
+``.venv/bin/python benchmarks/bench_training.py [--seeds 0 1 2] [--method paper|episode|both]``
+or ``nice -n 5 .venv/bin/python benchmarks/bench_training.py --chairs paper
+tests/data/chairs/luci_quickie.toml`` (1-3 CPU-minutes per chair).
 """
 
 from __future__ import annotations
@@ -109,11 +117,96 @@ def episode(design, seed: int) -> None:
               f"{100 * float(door['min_door_clearance_m'][0]):.1f} cm (batched engine, nominal)")
 
 
+class _Clock:
+    """CPU seconds spent in named functions of named modules (wrapped for one run)."""
+
+    def __init__(self, parts):
+        import importlib
+
+        self.cpu: dict[str, float] = {}
+        self._undo = []
+        for label, (module, owner, name) in parts.items():
+            mod = importlib.import_module(module)
+            obj = getattr(mod, owner) if owner else mod
+            f = getattr(obj, name)
+            self._undo.append((obj, name, f))
+            setattr(obj, name, self._wrap(label, f))
+
+    def _wrap(self, label, f):
+        def timed(*a, **k):
+            t = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                self.cpu[label] = self.cpu.get(label, 0.0) + time.process_time() - t
+        return timed
+
+    def close(self) -> None:
+        for obj, name, f in self._undo:
+            setattr(obj, name, f)
+
+
+_PARTS = {"pid pair": ("chairpilot.design.control.pid", None, "design_pids"),
+          "nn training": ("chairpilot.design.control.training", "EpisodeTrainer", "fit"),
+          "tracker": ("chairpilot.design.control.tracker", None, "optimise_tracker"),
+          "evaluation": ("chairpilot.design.control.evaluation", None, "evaluate"),
+          "task acceptance": ("chairpilot.design.control.task_acceptance", None,
+                              "task_acceptance")}
+
+
+def chair(path: str) -> None:
+    """``design`` + ``train`` of one chair at the default seed: CPU per part, starts tried."""
+    import tempfile
+    import warnings
+    from pathlib import Path
+
+    from chairpilot.design.control.acceptance import train_design
+    from chairpilot.design.derivation.export import build_design
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.errors import ChairpilotError
+    from chairpilot.runtime.model import load_model
+
+    name = "paper" if path == "paper" else Path(path).stem
+    clock = _Clock(_PARTS)
+    t0 = time.process_time()
+    try:
+        with warnings.catch_warnings(), tempfile.TemporaryDirectory() as tmp:
+            warnings.simplefilter("ignore")
+            design = dump_artefact(Path(tmp) / "design.json",
+                                   build_design(load_model(None if path == "paper" else path)))
+            clock.cpu["design export"] = time.process_time() - t0
+            doc, res = train_design(design)
+    except ChairpilotError as exc:
+        print(f"{name}: REFUSED after {time.process_time() - t0:.0f} s CPU: {exc}")
+        return
+    finally:
+        clock.close()
+    total = time.process_time() - t0
+    parts = ", ".join(f"{k} {v:.1f}" for k, v in clock.cpu.items())
+    acc = res["acceptance"]
+    print(f"{name}: design + train {total:.1f} s CPU ({parts}); "
+          f"{'accepted' if acc['accepted'] else 'NOT accepted: ' + acc['reasons'][0]}")
+    print(f"{name}: NN IAE / best PID (nominal/family max): {_ratios(res)}")
+    t = doc["provenance"]["training"]
+    for a in t.get("attempts", []):
+        verdict = "accepted" if a["accepted"] else f"refused: {a['refused']}"
+        ratio = ("" if a["iae_ratio_max"] is None else
+                 f", IAE {a['iae_ratio_nominal']:.2f}/{a['iae_ratio_max']:.2f} x the PID's")
+        print(f"{name}:   {a['loop']} round {a['refinement']} start {a['attempt']}: "
+              f"{a['iterations']} iterations, J {a['objective']}{ratio}; {verdict}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--method", choices=("paper", "episode", "both"), default="both")
+    ap.add_argument("--chairs", nargs="+", metavar="MODEL",
+                    help="design + train these model files (paper: the paper's) instead")
     args = ap.parse_args(argv)
+    if args.chairs:
+        for path in args.chairs:
+            chair(path)
+        return 0
     design = _design()
     t0 = time.perf_counter()
     for seed in args.seeds:

@@ -71,7 +71,12 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
 
     design = as_design(design)
     src = design.source
-    tr = (trainer or NeuralTrainer(seed=seed)).fit(design)
+    # the PID pair first: the trainer refuses a network much worse than it (restarts inside)
+    pid = design_pids(design, seed=seed, n_corners=n_corners, n_samples=n_samples)
+    tr = trainer or NeuralTrainer(seed=seed)
+    if callable(getattr(tr, "use_reference", None)):
+        tr.use_reference(pid)
+    tr = tr.fit(design)
     if not tr.converged_:
         raise TrainingError(f"{src}: the neural controllers did not converge "
                             f"(seed {tr.seed}: {_status(tr)}); nothing written")
@@ -80,8 +85,7 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
     trained = replace(
         design, sha256=None,
         nn=NeuralWeights.from_dict(tr.to_artefact(), source=src, key="nn"),
-        pid=PidPair.from_dict(design_pids(design, seed=seed, n_corners=n_corners,
-                                          n_samples=n_samples), source=src, key="pid"),
+        pid=PidPair.from_dict(pid, source=src, key="pid"),
         provenance=replace(design.provenance, training=freeze_json(training)))
     trained = _designed_tracker(trained, seed=seed)
     res = evaluate(trained, seed=seed, n_corners=n_corners, n_samples=n_samples)

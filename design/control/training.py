@@ -668,10 +668,20 @@ class EpisodeConfig(_SharedConfig):
     barrier : float
         weight of the log barrier on the constraints.
     n_restarts : int
-        retrainings from new seeded starts when a loop fails the guard.
+        retrainings from new seeded starts when a loop fails the guard (at most
+        ``1 + n_restarts`` starts per loop).
     min_attempts : int
         seeded starts tried per loop even when the first passes the guard; the accepted one
-        with the lowest objective is kept (the loss has local minima: docs/design-notes.md).
+        with the lowest objective is kept (the loss has local minima: docs/design-notes.md),
+        unless one is clearly good first (``good_ratio``).
+    iae_ratio_max : float
+        a start is refused when its loop's step or ramp IAE (the evaluation's 0.5-range step
+        and ramp, the loop alone) exceeds this times the reference PID's, on the nominal chair
+        or on any training plant (the reference: the PID pair of the design
+        (:meth:`EpisodeTrainer.use_reference`), else the root-locus PI).
+    good_ratio : (float, float)
+        an accepted start whose IAE ratios to the reference PID are at most these (nominal
+        chair, every training plant) ends the loop's search at once (the evaluation's target).
     n_freq : int
         frequencies of the sensitivity constraint grid.
     ms_error_range : float
@@ -712,6 +722,8 @@ class EpisodeConfig(_SharedConfig):
     barrier: float = 1e-3
     n_restarts: int = 3
     min_attempts: int = 3
+    iae_ratio_max: float = 1.5
+    good_ratio: tuple[float, ...] = (1.0, 1.2)
     n_freq: int = 60
     ms_error_range: float = NN_ERROR_RANGE
     integral_time_max: float = INTEGRAL_TIME_MAX_S
@@ -742,6 +754,10 @@ class EpisodeConfig(_SharedConfig):
             raise TrainingError("comfort_margin must be in (0, 1], comfort_weight, "
                                 "comfort_rounds and ms_error_range >= 0, and "
                                 "integral_time_max > 0")
+        if not self.iae_ratio_max > 0 or len(self.good_ratio) != 2 \
+                or min(self.good_ratio) <= 0:
+            raise TrainingError(f"iae_ratio_max {self.iae_ratio_max!r} must be > 0 and "
+                                f"good_ratio {self.good_ratio!r} two numbers > 0")
         if min(self.n_train_corners, self.n_train_samples, self.n_restarts) < 0 \
                 or self.max_iter < 1 or self.nominal_weight < 0 or self.overshoot_weight < 0:
             raise TrainingError("n_train_corners, n_train_samples, n_restarts, nominal_weight and "
@@ -883,6 +899,17 @@ class _Trainer:
 
     def __init__(self, config: _SharedConfig):
         self.config = config
+        self.reference_pid_: dict | None = None
+
+    def use_reference(self, pid: dict | None) -> "_Trainer":
+        """Compare the trained loops with this PID pair (``{"v": {"kp", "ki", "kd"}, "w":
+        {...}}``, e.g. the artefact's ``pid`` section, its ``method`` naming it); None: the
+        root-locus PI. The episode method refuses a start whose loop is much worse than it
+        (``iae_ratio_max``); the online method does not use it."""
+        self.reference_pid_ = None if pid is None else {
+            "name": str(pid.get("method", "pid")),
+            **{k: {g: float(pid[k][g]) for g in ("kp", "ki", "kd")} for k in LOOPS}}
+        return self
 
     @property
     def seed(self) -> int:
@@ -1317,6 +1344,14 @@ class EpisodeTrainer(_Trainer):
             "episodes": {"per_loop": 6, "episode_s": c.episode_s,
                          "curriculum": "steps 0.25/0.5/0.85, ramp 0.4 a_max, commanded "
                                        "comfort step, reversal"},
+            "reference_pid": dict(getattr(self, "reference_", {})),
+            "restarts": {"iae_ratio_max": c.iae_ratio_max, "good_ratio": list(c.good_ratio),
+                         "n_restarts": c.n_restarts, "min_attempts": c.min_attempts,
+                         "what": "a seeded start is refused when it misses the guard or its "
+                                 "loop's step or ramp IAE exceeds iae_ratio_max x the "
+                                 "reference PID's on a training plant; the first start "
+                                 "within good_ratio (nominal, every training plant) is kept"},
+            "attempts": [_jsonable_tree(a) for a in getattr(self, "attempts_", [])],
             "history": [_jsonable(h) for h in self.history_]}
 
     # ------------------------------------------------------------------ the episode method
@@ -1542,22 +1577,84 @@ class EpisodeTrainer(_Trainer):
         ok = radius < self.config.max_radius and ms <= (1.0 + MS_TOLERANCE) * self.config.ms_max
         out = {"radius": radius, "ms": ms, "passed": bool(ok)}
         if weights is not None and self.config.comfort:
-            nh = HIDDEN_SIZES[loop]
-            ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
-            coeffs = _episode_coeffs(design, loop, n_hidden=nh, scale=scale, feedforward=ff)
-            hidden = list(coeffs.hidden)
-            output = list(coeffs.output)
-            hidden[loop], output[loop] = weights
-            scales = {"v": coeffs.input_scale[0], "w": coeffs.input_scale[1]}
-            coeffs = self.training_coeffs(design, hidden, output, scales,
-                                          feedforward=coeffs.feedforward)
+            coeffs = self._loop_coeffs(design, loop, weights, scale)
             c = loop_comfort(design, coeffs, [design.plant], loop)
             out.update({"comfort": bool(c["passed"]),
                         "overshoot_raw_pct": c["overshoot_raw_pct_nominal"],
                         "overshoot_commanded_pct": c["overshoot_commanded_pct_nominal"],
                         "jerk": c["jerk_nominal"]})
+            if not c["passed"]:
+                out["comfort_why"] = _comfort_why(c)
             out["passed"] = bool(ok and c["passed"])
         return out
+
+    def _loop_coeffs(self, design: DriveDesign, loop: int, weights, scale) -> DriveCoeffs:
+        """The runtime coefficients of one trained loop alone (the other loop off), with the
+        feed-forward the training uses."""
+        nh = HIDDEN_SIZES[loop]
+        ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
+        coeffs = _episode_coeffs(design, loop, n_hidden=nh, scale=scale, feedforward=ff)
+        hidden, output = list(coeffs.hidden), list(coeffs.output)
+        hidden[loop], output[loop] = weights
+        scales = {"v": coeffs.input_scale[0], "w": coeffs.input_scale[1]}
+        return self.training_coeffs(design, hidden, output, scales,
+                                    feedforward=coeffs.feedforward)
+
+    def _reference_coeffs(self, design: DriveDesign, loop: int, gains: dict) -> DriveCoeffs:
+        """The runtime coefficients of the reference PID's loop ``loop`` alone (the other
+        loop's gains zero), with the feed-forward the training uses."""
+        from dataclasses import replace
+
+        nh = HIDDEN_SIZES[loop]
+        ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
+        base = _episode_coeffs(design, loop, n_hidden=nh, scale=np.ones(3), feedforward=ff)
+        g = {k: np.zeros(2) for k in ("kp", "ki", "kd")}
+        for k in g:
+            g[k][loop] = float(gains[k])
+        return replace(base, controller="pid", **g)
+
+    def _loop_iae(self, design: DriveDesign, stack: SampledPlant, loop: int,
+                  coeffs: DriveCoeffs) -> np.ndarray:
+        """(2, n_plants) IAE of the loop alone on the evaluation's step and ramp of the loop
+        (:func:`chairpilot.design.control.evaluation.reference_signals`), per plant of
+        ``stack`` [m or rad]."""
+        from chairpilot.design.control.evaluation import reference_signals
+
+        sig = reference_signals(design)
+        out = []
+        for test in (f"step_{LOOPS[loop]}", f"ramp_{LOOPS[loop]}"):
+            tg = sig[test]
+            y = simulate_drive(DriveLoop(coeffs, stack), tg, learn=False).measured[..., loop]
+            out.append(np.sum(np.abs(tg[:, loop, None] - y), axis=0) * design.ts)
+        return np.array(out)
+
+    def _refusal(self, info: dict, guard: dict, hf_max: float, finite: bool) -> str | None:
+        """Why a trained start is refused (the first bound it fails, with its value), or
+        None when it is accepted."""
+        c = self.config
+        if not finite:
+            return "non-finite weights"
+        if info["status"] == "infeasible start":
+            return ("no feasible seeded start (Ms, noise gain, integral time or stability "
+                    "bound already missed at the start)")
+        if not (info["solved"] or info["plateau"]):
+            return f"the optimiser stopped at {info['status']} ({info['iterations']} iterations)"
+        if guard["radius"] >= c.max_radius:
+            return f"closed-loop spectral radius {guard['radius']:.4f} >= {c.max_radius:g}"
+        lim = (1.0 + MS_TOLERANCE) * c.ms_max
+        if guard["ms"] > lim:
+            return f"sensitivity peak Ms {guard['ms']:.3f} > {lim:.3f}"
+        if guard.get("hf_gain", 0.0) > 1.01 * hf_max:
+            return f"noise gain {guard['hf_gain']:.3g} > {1.01 * hf_max:.3g}"
+        if not guard.get("comfort", True):
+            return guard.get("comfort_why", "comfort bounds missed")
+        r = guard.get("iae_ratio_max")
+        if r is not None and r > c.iae_ratio_max:
+            where = ("the nominal chair" if guard["iae_ratio_nominal"] >= r
+                     else "a training plant")
+            return (f"IAE {r:.2f} x the reference PID's on {where} (bound "
+                    f"{c.iae_ratio_max:g})")
+        return None
 
     def _fit(self, design: DriveDesign) -> "EpisodeTrainer":
         """The episode method (module docstring).
@@ -1586,7 +1683,18 @@ class EpisodeTrainer(_Trainer):
                "rl": [root_locus_pid(f.b, f.a, design.ts).gains()
                       for f in (design.discrete_v, design.discrete_w)],
                "scales": scales}
+        # the PID the loops are compared with (a start much worse than it is refused), and
+        # its IAE on the step and ramp of each loop, per training plant
+        ref = self.reference_pid_
+        ctx["reference"] = (ref["name"] if ref else "root_locus",
+                            [ref[k] if ref else ctx["rl"][j] for j, k in enumerate(LOOPS)])
+        ctx["stack"] = SampledPlant.stack(plants, design.ts, u_max=design.limits.u_max)
+        ctx["reference_iae"] = [
+            self._loop_iae(design, ctx["stack"], j,
+                           self._reference_coeffs(design, j, ctx["reference"][1][j]))
+            for j in range(len(LOOPS))]
         history: list[dict] = []
+        attempts: list[dict] = []
         weights, guards, hf, ok_loop = {}, {}, {}, {}
         extra: dict[str, np.ndarray] = {k: np.zeros((0, 3)) for k in LOOPS}
         refinements: list[dict] = []
@@ -1597,9 +1705,10 @@ class EpisodeTrainer(_Trainer):
                 for j in todo:
                     name = LOOPS[j]
                     hf[name] = hf_gain_bound(design, j, factor=self.config.hf_factor)
-                    best, hist = self._train_loop(design, j, ctx, hf[name], extra[name], bar,
-                                                  refinement=rnd)
+                    best, hist, tried = self._train_loop(design, j, ctx, hf[name],
+                                                         extra[name], bar, refinement=rnd)
                     history += hist
+                    attempts += tried
                     hidden, output, info, ok_loop[name], guards[name] = best
                     weights[name] = (hidden, output)
                 if not all(ok_loop.values()):
@@ -1631,10 +1740,12 @@ class EpisodeTrainer(_Trainer):
         self.n_train_plants_ = len(plants)
         self.operating_errors_ = {k: self.operating_errors(design, j).tolist()
                                   for j, k in enumerate(LOOPS)}
-        self.status_ = "; ".join(
-            f"{h['loop']}#{h['attempt']}: {h['status']} after {h['iterations']} iterations, "
-            f"J {h['objective']:.4g}, guard {'passed' if h['passed'] else 'failed'} "
-            f"(radius {h['radius']:.4f}, Ms {h['ms']:.2f})" for h in history)
+        self.attempts_ = attempts
+        self.reference_ = {"name": ctx["reference"][0],
+                           **{k: dict(ctx["reference"][1][j]) for j, k in enumerate(LOOPS)}}
+        self.status_ = "; ".join(_loop_status(name, [a for a in attempts if a["loop"] == name],
+                                              self.config)
+                                 for name in LOOPS if name in ok_loop)
         if all(ok_loop.values()) and not met_ok:
             last = refinements[-1]
             self.status_ += ("; guard failed at the operating points met in the nonlinear runs "
@@ -1646,7 +1757,12 @@ class EpisodeTrainer(_Trainer):
     def _train_loop(self, design, j: int, ctx: dict, hf_max: float, extra, bar, *,
                     refinement: int = 0):
         """Train one loop from seeded starts: ((hidden, output, info, accepted, guard), the
-        history records). The best accepted of the first ``min_attempts`` starts is kept."""
+        history records, one record per start tried). A start is accepted when it passes the
+        guard (:meth:`_loop_guard`, the noise gain) and its IAE on the loop's step and ramp is
+        within ``iae_ratio_max`` x the reference PID's on every training plant; otherwise the
+        next seeded start is trained (at most ``1 + n_restarts``). The first accepted start
+        within ``good_ratio`` of the reference ends the search, else the best accepted of the
+        first ``min_attempts`` starts is kept."""
         from chairpilot.design.control.evaluation import nn_equivalent_gains
 
         name, nh = LOOPS[j], HIDDEN_SIZES[j]
@@ -1655,7 +1771,9 @@ class EpisodeTrainer(_Trainer):
                                             ctx["w_grid"], scale, hf_max, rl[1 - j],
                                             extra=extra)
         dc_sign = float(np.sign(np.real(ctx["P"][0, j, 0])) or 1.0)
-        best, history = None, []
+        best, history, tried = None, [], []
+        best_key: tuple = (False, False, -np.inf)
+        c = self.config
         for attempt in range(1 + self.config.n_restarts):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
@@ -1669,25 +1787,41 @@ class EpisodeTrainer(_Trainer):
                 lhf = local_hf_gain(hidden, output, scale)
                 guard["hf_gain"] = lhf
                 guard["passed"] = guard["passed"] and lhf <= 1.01 * hf_max
-                ok = bool(guard["passed"] and np.all(np.isfinite(w))
-                          and (info["solved"] or info["plateau"]))
+                finite = bool(np.all(np.isfinite(w)))
+                if finite:  # the loop against the reference PID, on the same runs
+                    ratio = self._loop_iae(design, ctx["stack"], j, self._loop_coeffs(
+                        design, j, (hidden, output), scale)) / ctx["reference_iae"][j]
+                    guard["iae_ratio_nominal"] = float(np.max(ratio[:, 0]))
+                    guard["iae_ratio_max"] = float(np.max(ratio))
+                why = self._refusal(info, guard, hf_max, finite)
+                ok = why is None
+                guard["passed"] = guard["passed"] and ok
                 history.append({"loop": name, "refinement": refinement, "attempt": attempt,
                                 "round": rnd, "comfort_weight": cw,
                                 "operating_points": int(len(extra)) if extra is not None else 0,
-                                **{k: v for k, v in info.items()}, **guard, "accepted": ok})
+                                **{k: v for k, v in info.items()}, **guard, "accepted": ok,
+                                "refused": why})
                 if ok or guard.get("comfort", True) or not info["iterations"]:
                     break
                 cw = 4.0 * cw  # comfort missed: continue with a heavier penalty
+            good = ok and guard["iae_ratio_nominal"] <= c.good_ratio[0] \
+                and guard["iae_ratio_max"] <= c.good_ratio[1]
+            tried.append({"loop": name, "refinement": refinement, "attempt": attempt,
+                          "start_seed": [int(c.seed), j, attempt], "accepted": ok,
+                          "good": bool(good), "refused": why,
+                          "objective": info["objective"], "iterations": info["iterations"],
+                          "iae_ratio_nominal": guard.get("iae_ratio_nominal"),
+                          "iae_ratio_max": guard.get("iae_ratio_max")})
             if refinement == 0:
                 bar.update(1, note=f"{name}#{attempt} J {info['objective']:.4f}")
-            if best is None or (ok and not best[3]) or (
-                    ok == best[3] and info["objective"] < best[2]["objective"]):
-                best = (hidden, output, info, ok, guard)
-            if best[3] and attempt + 1 >= self.config.min_attempts:
-                break  # the best accepted of the first min_attempts starts
+            key = (ok, good, -info["objective"])
+            if best is None or key > best_key:
+                best, best_key = (hidden, output, info, ok, guard), key
+            if best[3] and (best_key[1] or attempt + 1 >= c.min_attempts):
+                break  # clearly good, or the best accepted of the first min_attempts starts
         if refinement == 0 and self.config.n_restarts - attempt > 0:
             bar.update(self.config.n_restarts - attempt)
-        return best, history
+        return best, history, tried
 
     def _met_refinement(self, design, ctx: dict, weights: dict) -> dict:
         """The operating points the trained pair meets in the gate's nonlinear runs
@@ -1706,18 +1840,18 @@ class EpisodeTrainer(_Trainer):
         probe = _with_weights(design, weights, scales, ctx["rl"])
         met = met_nn_inputs(probe, coeffs, ctx["robust"])
         basis = pid_basis(ctx["w_fine"], design.ts)
+        coarse = pid_basis(ctx["w_grid"], design.ts)
         out = {}
         for j, name in enumerate(LOOPS):
             X = np.asarray(met[j], float)
             hidden, output = weights[name]
             gains = nn_local_gains(hidden, output, scales[name], X, design.ts)
-            ms = np.empty(len(X))
-            for a in range(0, len(X), 64):
-                C = gains[a:a + 64] @ basis.T
-                ms[a:a + 64] = np.max(1.0 / np.abs(1.0 + ctx["P_fine"][None, :, j, :]
-                                                   * C[:, None, :]), axis=(1, 2))
-            order = np.argsort(ms)[::-1][:self.config.n_operating_points]
-            out[name] = {"max_ms": float(ms[order[0]]) if len(X) else 0.0,
+            # screened on the optimiser's grid, then the most sensitive points on the fine one
+            ms = _peak_sensitivity(gains, ctx["P"][:, j, :], coarse)
+            keep = np.argsort(ms)[::-1][:max(256, 8 * self.config.n_operating_points)]
+            ms_fine = _peak_sensitivity(gains[keep], ctx["P_fine"][:, j, :], basis)
+            order = keep[np.argsort(ms_fine)[::-1][:self.config.n_operating_points]]
+            out[name] = {"max_ms": float(np.max(ms_fine)) if len(X) else 0.0,
                          "n_points": int(len(X)), "worst": X[order]}
         return out
 
@@ -1807,6 +1941,50 @@ class NeuralTrainer:
     def provenance(self) -> dict:
         """``provenance.training`` (:meth:`_Trainer.provenance`)."""
         return self.trainer.provenance()
+
+
+def _peak_sensitivity(gains: np.ndarray, P: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """(M,) the largest ``|1 / (1 + P C)|`` over the plants and frequencies of ``P``
+    (n_plants, n_freq) for each of the PID gains ``gains`` (M, 3) (``basis``: (n_freq, 3), the
+    PID's frequency responses per gain)."""
+    out = np.empty(len(gains))
+    for a in range(0, len(gains), 128):
+        C = gains[a:a + 128] @ basis.T
+        out[a:a + 128] = 1.0 / np.min(np.abs(1.0 + P[None] * C[:, None, :]), axis=(1, 2))
+    return out
+
+
+def _loop_status(name: str, tried: list[dict], config) -> str:
+    """One loop's training in one short clause: the start kept and its IAE ratio to the
+    reference PID, or, when none was accepted, how many starts were refused and the bound the
+    best of them failed, with its value."""
+    if not tried:
+        return f"{name}: not trained"
+    last = max(a["refinement"] for a in tried)
+    tried = [a for a in tried if a["refinement"] == last]
+    ok = [a for a in tried if a["accepted"]]
+    if ok:
+        a = max(ok, key=lambda a: (a["good"], -a["objective"]))
+        return (f"{name}: start {a['attempt']} accepted of {len(tried)} tried (IAE "
+                f"{a['iae_ratio_max']:.2f} x the reference PID's at most, J "
+                f"{a['objective']:.4g})")
+    a = min(tried, key=lambda a: a["objective"] if np.isfinite(a["objective"]) else np.inf)
+    return (f"{name}: guard failed on all {len(tried)} seeded starts (seed {config.seed}); "
+            f"the best: {a['refused']}")
+
+
+def _comfort_why(c: dict) -> str:
+    """The comfort bound a loop missed, with its value (a record of
+    :func:`chairpilot.design.control.evaluation.loop_comfort`)."""
+    bound = c.get("overshoot_bound")
+    if bound is not None:
+        worst = max(((a, kind, r[f"overshoot_{kind}_pct_nominal"])
+                     for a, r in c["by_amplitude"].items() for kind in ("raw", "commanded")),
+                    key=lambda x: x[2])
+        if worst[2] > bound:
+            return (f"overshoot {worst[2]:.1f} % > {bound:g} % ({worst[1]} step of {worst[0]} "
+                    "x the range, nominal chair)")
+    return f"jerk {c['jerk_nominal']:.2f} > {c['jerk_bound']:g} {c['jerk_unit']}"
 
 
 def _with_weights(design: DriveDesign, weights: dict, scales: dict,

@@ -536,3 +536,68 @@ def test_met_operating_points_become_constraints(design):
     _, feasible_met = tr._episode_problem(design, j, plants, sps, ctx["P"], w_grid,
                                           scales[name], hf, rl[0], extra=x_star)
     assert feasible(wv) and not feasible_met(wv)
+
+
+def _tiny(**kw) -> NeuralTrainer:
+    """The episode method on the nominal chair alone, 0.5 s episodes, a few iterations."""
+    base = dict(seed=3, n_train_corners=0, n_train_samples=0, episode_s=0.5, max_iter=8,
+                plateau_iter=2, plateau_tol=0.5,
+                operating_rounds=0, comfort=False, progress=False)
+    base.update(kw)
+    return NeuralTrainer(**base)
+
+
+def test_a_start_much_worse_than_the_pid_is_refused_and_the_next_seeded_start_trained(design):
+    """Restarts inside: with an IAE bound no network meets, every seeded start is refused, the
+    provenance lists each start's seed and why it was refused, and the status names the bound
+    with its value in one short clause per loop."""
+    tr = _tiny(iae_ratio_max=0.01, n_restarts=1, min_attempts=1).fit(design)
+    assert not tr.converged_
+    tried = tr.provenance()["attempts"]
+    assert [(a["loop"], a["attempt"]) for a in tried] == [("v", 0), ("v", 1), ("w", 0),
+                                                          ("w", 1)]
+    assert len({tuple(a["start_seed"]) for a in tried}) == 4
+    for a in tried:
+        assert not a["accepted"] and a["iae_ratio_max"] > 0.01
+        assert a["refused"].startswith(f"IAE {a['iae_ratio_max']:.2f} x the reference PID's")
+        assert "(bound 0.01)" in a["refused"]
+    assert "guard failed on all 2 seeded starts" in tr.status_ and "(bound 0.01)" in tr.status_
+    assert len(tr.status_) < 400 and "\n" not in tr.status_
+    # the same starts with a bound they meet: accepted, no restart needed
+    ok = _tiny(iae_ratio_max=1e6, good_ratio=(1e6, 1e6), n_restarts=1, min_attempts=2).fit(
+        design)
+    tried_ok = ok.provenance()["attempts"]
+    assert [a["loop"] for a in tried_ok] == ["v", "w"] and all(a["accepted"] for a in tried_ok)
+    assert tried_ok[0]["iae_ratio_max"] == pytest.approx(tried[0]["iae_ratio_max"])
+
+
+def test_the_first_clearly_good_start_ends_the_search_else_min_attempts_are_tried(design):
+    """``good_ratio``: a start within it is kept at once; otherwise ``min_attempts`` starts are
+    trained and the best accepted kept."""
+    every = _tiny(iae_ratio_max=1e6, good_ratio=(1e-9, 1e-9), n_restarts=2,
+                  min_attempts=2).fit(design)
+    assert [a["attempt"] for a in every.attempts_] == [0, 1, 0, 1]
+    assert not any(a["good"] for a in every.attempts_)
+
+
+def test_the_reference_pid_is_the_one_given(design):
+    """``use_reference``: the loops are compared with the given PID pair (recorded)."""
+    from chairpilot.design.control.pid import root_locus_pid
+
+    rl = {k: root_locus_pid(f.b, f.a, design.ts).gains()
+          for k, f in (("v", design.discrete_v), ("w", design.discrete_w))}
+    a = _tiny(iae_ratio_max=1e6, n_restarts=0).fit(design)
+    assert a.provenance()["reference_pid"]["name"] == "root_locus"
+    sluggish = {"method": "sluggish", **{k: {"kp": 0.05 * g["kp"], "ki": 0.05 * g["ki"],
+                                            "kd": 0.0} for k, g in rl.items()}}
+    b = _tiny(iae_ratio_max=1e6, n_restarts=0)
+    b.use_reference(sluggish)
+    b.fit(design)
+    ref = b.provenance()["reference_pid"]
+    assert ref["name"] == "sluggish" and ref["v"]["kp"] == pytest.approx(0.05 * rl["v"]["kp"])
+    # the same networks (the reference does not change the training), compared with a
+    # sluggish PID: better against it (measured 0.77 x the ratio to the root-locus PI; the
+    # feed-forward does most of the work in both)
+    for x, y in zip(a.attempts_, b.attempts_):
+        assert x["objective"] == y["objective"]
+        assert y["iae_ratio_max"] < 0.9 * x["iae_ratio_max"]
