@@ -681,7 +681,11 @@ class EpisodeConfig(_SharedConfig):
         (:meth:`EpisodeTrainer.use_reference`), else the root-locus PI).
     good_ratio : (float, float)
         an accepted start whose IAE ratios to the reference PID are at most these (nominal
-        chair, every training plant) ends the loop's search at once (the evaluation's target).
+        chair, every training plant) ends the loop's search at once: by default, as good as
+        the PID on the nominal chair (the evaluation's nominal target) and within
+        ``iae_ratio_max`` on the others (on the paper's chair the v loop's three starts
+        measured 0.80 / 1.21-1.37 at objectives within 1.3 % of each other: further starts
+        cost CPU and changed nothing).
     n_freq : int
         frequencies of the sensitivity constraint grid.
     ms_error_range : float
@@ -723,7 +727,7 @@ class EpisodeConfig(_SharedConfig):
     n_restarts: int = 3
     min_attempts: int = 3
     iae_ratio_max: float = 1.5
-    good_ratio: tuple[float, ...] = (1.0, 1.2)
+    good_ratio: tuple[float, ...] = (1.0, 1.5)
     n_freq: int = 60
     ms_error_range: float = NN_ERROR_RANGE
     integral_time_max: float = INTEGRAL_TIME_MAX_S
