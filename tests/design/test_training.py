@@ -601,3 +601,19 @@ def test_the_reference_pid_is_the_one_given(design):
     for x, y in zip(a.attempts_, b.attempts_):
         assert x["objective"] == y["objective"]
         assert y["iae_ratio_max"] < 0.9 * x["iae_ratio_max"]
+
+
+def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(design):
+    """``train_design`` compares the loops with the PID pair it designs (recorded as the
+    reference) and, when no seeded start passes, refuses in one line naming the loop, the
+    bound and the value."""
+    from chairpilot.design.control.acceptance import train_design
+
+    tr = _tiny(iae_ratio_max=0.02, n_restarts=0)
+    with pytest.raises(TrainingError) as exc:
+        train_design(design, trainer=tr, n_corners=4, n_samples=0)
+    msg = str(exc.value)
+    assert "\n" not in msg and len(msg) < 600, msg
+    assert "did not converge" in msg and "v: guard failed on all 1 seeded starts" in msg
+    assert "x the reference PID's" in msg and "(bound 0.02)" in msg
+    assert tr.reference_["name"] == "robust_cvxpy"
