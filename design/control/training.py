@@ -1844,18 +1844,14 @@ class EpisodeTrainer(_Trainer):
         probe = _with_weights(design, weights, scales, ctx["rl"])
         met = met_nn_inputs(probe, coeffs, ctx["robust"])
         basis = pid_basis(ctx["w_fine"], design.ts)
-        coarse = pid_basis(ctx["w_grid"], design.ts)
         out = {}
         for j, name in enumerate(LOOPS):
             X = np.asarray(met[j], float)
             hidden, output = weights[name]
             gains = nn_local_gains(hidden, output, scales[name], X, design.ts)
-            # screened on the optimiser's grid, then the most sensitive points on the fine one
-            ms = _peak_sensitivity(gains, ctx["P"][:, j, :], coarse)
-            keep = np.argsort(ms)[::-1][:max(256, 8 * self.config.n_operating_points)]
-            ms_fine = _peak_sensitivity(gains[keep], ctx["P_fine"][:, j, :], basis)
-            order = keep[np.argsort(ms_fine)[::-1][:self.config.n_operating_points]]
-            out[name] = {"max_ms": float(np.max(ms_fine)) if len(X) else 0.0,
+            ms = _peak_sensitivity(gains, ctx["P_fine"][:, j, :], basis)
+            order = np.argsort(ms)[::-1][:self.config.n_operating_points]
+            out[name] = {"max_ms": float(ms[order[0]]) if len(X) else 0.0,
                          "n_points": int(len(X)), "worst": X[order]}
         return out
 
