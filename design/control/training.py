@@ -681,11 +681,11 @@ class EpisodeConfig(_SharedConfig):
         (:meth:`EpisodeTrainer.use_reference`), else the root-locus PI).
     good_ratio : (float, float)
         an accepted start whose IAE ratios to the reference PID are at most these (nominal
-        chair, every training plant) ends the loop's search at once: by default, as good as
-        the PID on the nominal chair (the evaluation's nominal target) and within
-        ``iae_ratio_max`` on the others (on the paper's chair the v loop's three starts
-        measured 0.80 / 1.21-1.37 at objectives within 1.3 % of each other: further starts
-        cost CPU and changed nothing).
+        chair, every training plant) ends the loop's search at once; (0, 0), the default: off.
+        Measured with (1.0, 1.5): the paper's chair's neural training 58.9 -> 31.6 s CPU with
+        the same networks (its v loop's three starts were within 1.3 % in objective), but on
+        the LUCI chair it kept a first omega start that the gate then refused (Ms 1.914 at an
+        operating point on the family, > 1.854), where the best of three was accepted.
     n_freq : int
         frequencies of the sensitivity constraint grid.
     ms_error_range : float
@@ -727,7 +727,7 @@ class EpisodeConfig(_SharedConfig):
     n_restarts: int = 3
     min_attempts: int = 3
     iae_ratio_max: float = 1.5
-    good_ratio: tuple[float, ...] = (1.0, 1.5)
+    good_ratio: tuple[float, ...] = (0.0, 0.0)
     n_freq: int = 60
     ms_error_range: float = NN_ERROR_RANGE
     integral_time_max: float = INTEGRAL_TIME_MAX_S
@@ -759,9 +759,9 @@ class EpisodeConfig(_SharedConfig):
                                 "comfort_rounds and ms_error_range >= 0, and "
                                 "integral_time_max > 0")
         if not self.iae_ratio_max > 0 or len(self.good_ratio) != 2 \
-                or min(self.good_ratio) <= 0:
+                or min(self.good_ratio) < 0:
             raise TrainingError(f"iae_ratio_max {self.iae_ratio_max!r} must be > 0 and "
-                                f"good_ratio {self.good_ratio!r} two numbers > 0")
+                                f"good_ratio {self.good_ratio!r} two numbers >= 0")
         if min(self.n_train_corners, self.n_train_samples, self.n_restarts) < 0 \
                 or self.max_iter < 1 or self.nominal_weight < 0 or self.overshoot_weight < 0:
             raise TrainingError("n_train_corners, n_train_samples, n_restarts, nominal_weight and "
