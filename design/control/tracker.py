@@ -51,7 +51,8 @@ import numpy as np
 __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUARE_PART",
            "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
            "MIN_SPEED_SCALE", "SPEED_ITERATIONS",
-           "SPEED_TRIGGER_M", "HOPELESS_FACTOR"]
+           "SPEED_TRIGGER_M", "HOPELESS_FACTOR", "DOOR_TARGET_M", "DOOR_TRIGGER_M",
+           "door_allowance"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
 N_WORST = 12  # family plants in the objective: where the starting gains do worst
@@ -65,6 +66,8 @@ MIN_SPEED_SCALE = 0.4  # the tasks' speed is not scaled below this share
 SPEED_ITERATIONS = 3  # secant steps of the speed at most
 SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slower tasks
 HOPELESS_FACTOR = 2.0  # starting gains worse than this x the trigger: no search at full speed
+DOOR_TARGET_M = 0.09  # [m] worst door clearance the chosen speed and gains aim at (bound: 8 cm)
+DOOR_TRIGGER_M = 0.085  # [m] below this worst at the paper's speed share, slower tasks
 
 
 def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | None,
@@ -94,13 +97,15 @@ class _BatchGains(NamedTuple):
     ktheta: np.ndarray
 
 
-def _cross_track(design, plants: list, traj, gains: np.ndarray, *, controller: str,
-                 duration_s: float | None = None) -> np.ndarray:
-    """Max cross-track [m] of every candidate on every plant: (n_candidates, n_plants).
+def _run_figures(design, plants: list, traj, gains: np.ndarray, *, controller: str,
+                 duration_s: float | None = None) -> dict[str, np.ndarray]:
+    """Max cross-track [m] (and, on the door, the footprint's door clearance [m]) of every
+    candidate on every plant: each (n_candidates, n_plants).
 
     ``gains`` (S, 3) candidates; the S x P runs are ONE batch (the batch engine's loop with the
     gains on its batch axis), along ``traj`` up to ``duration_s`` (default all of it, with the
-    engine's 0.5 s to come to rest). A run that diverged or went 1 m off costs 1 m."""
+    engine's 0.5 s to come to rest). A run that diverged or went 1 m off costs 1 m of
+    cross-track and has no clearance (0 m)."""
     from chairpilot.runtime.metrics import path_metrics
     from chairpilot.simulation.batch import batch_init, batch_loop, batch_reference, batch_step
     from chairpilot.simulation.plant import SampledPlant
@@ -123,10 +128,34 @@ def _cross_track(design, plants: list, traj, gains: np.ndarray, *, controller: s
     pose[:, steps] = np.column_stack(state.pose)
     speed[:, steps] = state.drive.measured[:, 0]
     finite = np.all(np.isfinite(pose), axis=(1, 2))
-    xt = path_metrics(part, np.where(np.isfinite(pose), pose, 0.0),
-                      np.where(np.isfinite(speed), speed, 0.0))["max_cross_track_m"]
-    xt = np.where(finite & np.isfinite(xt) & (xt < FAILED_RUN_M), xt, FAILED_RUN_M)
-    return xt.reshape(S, P)
+    m = path_metrics(part, np.where(np.isfinite(pose), pose, 0.0),
+                     np.where(np.isfinite(speed), speed, 0.0))
+    xt = m["max_cross_track_m"]
+    ok = finite & np.isfinite(xt) & (xt < FAILED_RUN_M)
+    out = {"max_cross_track_m": np.where(ok, xt, FAILED_RUN_M).reshape(S, P)}
+    if "min_door_clearance_m" in m:
+        clr = np.asarray(m["min_door_clearance_m"], float)
+        out["min_door_clearance_m"] = np.where(ok & np.isfinite(clr), clr, 0.0).reshape(S, P)
+    return out
+
+
+def _cross_track(design, plants: list, traj, gains: np.ndarray, *, controller: str,
+                 duration_s: float | None = None) -> np.ndarray:
+    """Max cross-track [m] of every candidate on every plant: (n_candidates, n_plants)
+    (:func:`_run_figures`; a run that diverged or went 1 m off costs 1 m)."""
+    return _run_figures(design, plants, traj, gains, controller=controller,
+                        duration_s=duration_s)["max_cross_track_m"]
+
+
+def door_allowance(traj) -> tuple[float, float]:
+    """(c0, allowance) [m] of the door task ``traj``: c0 the clearance of the chair's footprint
+    on the reference itself (no tracking error), the allowance ``c0 - DOOR_TARGET_M`` the
+    tracking error the door leaves the speed search (<= 0: no speed passes the door)."""
+    from chairpilot.runtime.metrics import min_door_clearance
+
+    ref = np.column_stack([traj.x, traj.y, traj.theta])
+    c0 = float(min_door_clearance(ref, traj.door, traj.footprint))
+    return c0, c0 - DOOR_TARGET_M
 
 
 def _truncated(traj, duration_s: float):
@@ -144,15 +173,17 @@ def _truncated(traj, duration_s: float):
 
 
 def _speed(measure, points: list[dict], gains: str) -> float:
-    """The largest tasks' speed scale in (0, 1] whose worst whole-square cross-track
-    ``measure(scale)`` is within :data:`SPEED_TARGET_M`: secant steps on the power law
-    ``J = a scale^p`` through the nearest measured points above and below the target
-    (``points``: the measurements so far with these gains, appended to). Not below
-    :data:`MIN_SPEED_SCALE`; when even that misses, :data:`MIN_SPEED_SCALE`."""
+    """The largest tasks' speed scale in (0, 1] whose ``miss`` is within 1: ``measure(scale)``
+    gives ``{"miss": ...}`` (and the figures behind it), the larger of the worst whole-square
+    cross-track over :data:`SPEED_TARGET_M` and the door's lost clearance over what the door
+    allows (:func:`_miss`). Secant steps on the power law ``miss = a scale^p`` through the
+    nearest measured points above and below 1 (``points``: the measurements so far with these
+    gains, appended to). Not below :data:`MIN_SPEED_SCALE`; when even that misses,
+    :data:`MIN_SPEED_SCALE`."""
     mine = [p for p in points if p["gains"] == gains]
     for _ in range(SPEED_ITERATIONS):
-        ok = [p for p in mine if p["square_worst_m"] <= SPEED_TARGET_M]
-        bad = [p for p in mine if p["square_worst_m"] > SPEED_TARGET_M]
+        ok = [p for p in mine if p["miss"] <= 1.0]
+        bad = [p for p in mine if p["miss"] > 1.0]
         lo = max(ok, key=lambda p: p["scale"]) if ok else None
         hi = min(bad, key=lambda p: p["scale"]) if bad else None
         if lo is not None and (lo["scale"] >= 1.0 or (
@@ -161,23 +192,37 @@ def _speed(measure, points: list[dict], gains: str) -> float:
         if lo is None and (hi is None or hi["scale"] <= MIN_SPEED_SCALE):
             break
         if lo is not None and hi is not None:
-            p = math.log(hi["square_worst_m"] / max(lo["square_worst_m"], 1e-6)) / math.log(
+            p = math.log(hi["miss"] / max(lo["miss"], 1e-6)) / math.log(
                 hi["scale"] / lo["scale"])
         else:
             p = 2.0  # the lag's cross-track grows with the square of the speed
         p = min(max(p, 1.0), 4.0)
         ref = lo if lo is not None else hi
         assert ref is not None
-        s = ref["scale"] * (0.97 * SPEED_TARGET_M / ref["square_worst_m"]) ** (1.0 / p)
+        s = ref["scale"] * (0.97 / max(ref["miss"], 1e-6)) ** (1.0 / p)
         s = min(s, 1.0 if hi is None else hi["scale"] / 1.04)
         if lo is not None:
             s = max(s, lo["scale"] * 1.04)
         s = min(1.0, max(MIN_SPEED_SCALE, s))
-        rec = {"scale": s, "square_worst_m": measure(s), "gains": gains}
+        rec = {"scale": s, **measure(s), "gains": gains}
         points.append(rec)
         mine.append(rec)
-    ok = [p for p in mine if p["square_worst_m"] <= SPEED_TARGET_M]
+    ok = [p for p in mine if p["miss"] <= 1.0]
     return max(p["scale"] for p in ok) if ok else MIN_SPEED_SCALE
+
+
+def _miss(square_worst_m: float, door_worst_m: float | None, c0: float, *,
+          square_target: float = SPEED_TARGET_M, door_target: float = DOOR_TARGET_M) -> float:
+    """How far a speed misses the tasks (<= 1: holds them): the larger of the square's worst
+    max cross-track over ``square_target`` and the door clearance the tracking lost (``c0``,
+    the footprint's clearance on the reference, less the worst clearance) over what the door
+    allows down to ``door_target``. Both grow with the speed like the tracking error; a door
+    that leaves nothing at ``door_target`` even on the reference (``c0 <= door_target``) is
+    not the speed's to meet and counts no more (the acceptance names it)."""
+    m = square_worst_m / square_target
+    if door_worst_m is not None and c0 > door_target:
+        m = max(m, (c0 - door_worst_m) / (c0 - door_target))
+    return float(m)
 
 
 def _objective(xt: np.ndarray) -> np.ndarray:
@@ -207,16 +252,21 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     plants = family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
                            seed=seed, include_nominal=True)
 
-    def square(scale: float):
+    def task(name: str, scale: float):
         lim = replace(design.limits, task_speed_scale=None if scale >= 1.0 else scale)
-        return load_path("square", limits=lim, wheelbase=design.geometry.wheelbase,
+        return load_path(name, limits=lim, wheelbase=design.geometry.wheelbase,
                          footprint=design.footprint)
+
+    def square(scale: float):
+        return task("square", scale)
 
     def worst(ps, traj, g, duration=None) -> np.ndarray:
         """(S, P): the larger of the controllers' max cross-track."""
         return np.max([_cross_track(design, ps, traj, g, controller=c, duration_s=duration)
                        for c in ctrls], axis=0)
 
+    door_ref = task("door", 1.0)
+    c0, allowance = door_allowance(door_ref)
     runs = 0
     # 1. the plants where the starting gains do worst (whole square, the paper's speed share)
     first = worst(plants, square(1.0), start[None])[0]
@@ -247,43 +297,67 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                                      vectorized=True, updating="deferred")
         return np.exp(np.clip(res.x, log_lo, log_hi)), j_x0, float(res.fun)
 
-    def decide(scale: float, candidates: list[np.ndarray]) -> np.ndarray:
-        """(n, P) whole-square cross-track of the candidates at ``scale`` (one batch)."""
+    def door(scale: float, candidates: list[np.ndarray]) -> np.ndarray:
+        """(n, P) the door clearance of the candidates at ``scale``, the smaller over the
+        controllers (one batch each)."""
         nonlocal runs
         runs += len(ctrls)
-        return worst(sub, square(scale), np.vstack(candidates))
+        traj = task("door", scale)
+        return np.min([_run_figures(design, sub, traj, np.vstack(candidates), controller=c)[
+            "min_door_clearance_m"] for c in ctrls], axis=0)
 
-    # 2. the gains at the paper's speed share; the whole square decides. Skipped when the
-    # starting gains miss by more than HOPELESS_FACTOR: no gains take that back (measured,
-    # slow LUCI chair: 12.2 cm -> 7.4 cm), the speed has to come down
+    def decide(scale: float, candidates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(n, P) whole-square cross-track and (n, P) door clearance of the candidates at
+        ``scale``."""
+        nonlocal runs
+        runs += len(ctrls)
+        return worst(sub, square(scale), np.vstack(candidates)), door(scale, candidates)
+
+    # 2. the gains at the paper's speed share; the whole square and the door decide (found
+    # gains that lose the door are not kept). Skipped when the starting gains miss by more
+    # than HOPELESS_FACTOR: no gains take that back (measured, slow LUCI chair: 12.2 cm ->
+    # 7.4 cm), the speed has to come down
     j_first = float(np.max(first[np.r_[0, order]]))
     if j_first <= HOPELESS_FACTOR * SPEED_TRIGGER_M:
         best, j0, j1 = search(1.0, start)
-        whole = decide(1.0, [start, best])
+        whole, doors = decide(1.0, [start, best])
+        d_start, d_best = float(np.min(doors[0])), float(np.min(doors[1]))
         keep = bool(j1 < j0 and _objective(whole[1]) < _objective(whole[0])
-                    and math.isfinite(j1))
+                    and math.isfinite(j1) and d_best >= min(d_start, DOOR_TARGET_M))
         gains = best if keep else start
         j_whole = float(np.max(whole[1] if keep else whole[0]))
+        d_whole = d_best if keep else d_start
         whole_m = {"start": float(_objective(whole[0])),
                    "chosen": float(_objective(whole[1] if keep else whole[0]))}
+        door_m = {"start": d_start, "chosen": d_whole}
     else:
         gains, keep, j0 = start, False, math.nan
         j1, j_whole = j0, j_first
+        d_whole = float(np.min(door(1.0, [start])))
         whole_m = {"start": float(_objective(first[np.r_[0, order]])),
                    "chosen": float(_objective(first[np.r_[0, order]]))}
+        door_m = {"start": d_whole, "chosen": d_whole}
     scale = 1.0
-    speeds = [{"scale": 1.0, "square_worst_m": j_whole, "gains": "chosen"}]
+    speeds = [{"scale": 1.0, "miss": _miss(j_whole, d_whole, c0), "square_worst_m": j_whole,
+               "door_worst_clearance_m": d_whole, "gains": "chosen"}]
     objective: dict[str, Any] = {"start": j0 if math.isfinite(j0) else None,
                                  "chosen": (j1 if keep else j0) if math.isfinite(j0) else None}
-    if j_whole > SPEED_TRIGGER_M:
+    if _miss(j_whole, d_whole, c0, square_target=SPEED_TRIGGER_M,
+             door_target=DOOR_TRIGGER_M) > 1.0:
         # 3. too fast for the chair's loops: lower the speed with those gains (lowering the
-        # speed of gains that hold the faster square is the safe direction). The gains are
-        # NOT searched again at the lower speed: measured on the light research chair, gains
-        # searched there (ky 12, ktheta 9.1) held the 13 plants of the objective at 0.43 cm
-        # but made the network fall back to the PID on 15 of 264 family plants (9.7 cm) and
-        # lost the chair at the paper's speed share (179 cm), where the paper's gains at the
-        # same lower speed kept every plant within 1.97 cm without a fallback
-        scale = _speed(lambda sc: float(np.max(decide(sc, [gains]))), speeds, "chosen")
+        # speed of gains that hold the faster square is the safe direction) until both the
+        # square and the door hold. The gains are NOT searched again at the lower speed:
+        # measured on the light research chair, gains searched there (ky 12, ktheta 9.1) held
+        # the 13 plants of the objective at 0.43 cm but made the network fall back to the PID
+        # on 15 of 264 family plants (9.7 cm) and lost the chair at the paper's speed share
+        # (179 cm), where the paper's gains at the same lower speed kept every plant within
+        # 1.97 cm without a fallback
+        def measure(sc: float) -> dict:
+            sq, dr = decide(sc, [gains])
+            j, d = float(np.max(sq)), float(np.min(dr))
+            return {"miss": _miss(j, d, c0), "square_worst_m": j, "door_worst_clearance_m": d}
+
+        scale = _speed(measure, speeds, "chosen")
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "
@@ -291,13 +365,19 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                       f"gains do worst, with {' and '.join(ctrls)} (first "
                       f"{100 * SQUARE_PART:g} % of the square); scipy differential evolution "
                       "in log gains, one batch run per generation, at the paper's speed "
-                      f"share; when the whole square's worst there is above "
-                      f"{100 * SPEED_TRIGGER_M:g} cm, the tasks' speed scaled with those "
-                      f"gains until it is within {100 * SPEED_TARGET_M:g} cm"),
+                      "share, kept when they beat the starting gains on the whole square "
+                      f"without losing the door (clearance >= {100 * DOOR_TARGET_M:g} cm); "
+                      f"when the whole square's worst there is above "
+                      f"{100 * SPEED_TRIGGER_M:g} cm or the door's clearance below "
+                      f"{100 * DOOR_TRIGGER_M:g} cm, the tasks' speed scaled with those "
+                      f"gains until the square is within {100 * SPEED_TARGET_M:g} cm and the "
+                      f"door clears {100 * DOOR_TARGET_M:g} cm"),
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
               "speed_scale": scale, "speed_search": speeds,
               "objective_start_m": objective["start"], "objective_m": objective["chosen"],
-              "whole_square_m": whole_m,
+              "whole_square_m": whole_m, "door_clearance_m": door_m,
+              "door": {"clearance_on_reference_m": c0, "target_m": DOOR_TARGET_M,
+                       "allowance_m": allowance, "counts": bool(c0 > DOOR_TARGET_M)},
               "evaluations": len(history), "batch_runs": runs,
               "cpu_s": time.process_time() - t0,
               "plants": {"corners": n_corners, "samples": n_samples, "seed": seed,

@@ -78,15 +78,35 @@ def test_the_speed_is_the_largest_that_holds_the_target():
 
     def lag(s):  # a lagging chair: cross-track ~ speed^2.4
         calls.append(s)
-        return 0.12 * s ** 2.4
+        return {"miss": 0.12 * s ** 2.4 / SPEED_TARGET_M}
 
-    pts = [{"scale": 1.0, "square_worst_m": lag(1.0), "gains": "start"}]
+    pts = [{"scale": 1.0, **lag(1.0), "gains": "start"}]
     s = _speed(lag, pts, "start")
     root = (SPEED_TARGET_M / 0.12) ** (1 / 2.4)
-    assert lag(s) <= SPEED_TARGET_M and s > 0.9 * root and len(calls) <= 1 + 3 + 1
-    assert _speed(lag, [{"scale": 1.0, "square_worst_m": 0.01, "gains": "g"}], "g") == 1.0
-    hopeless = [{"scale": 1.0, "square_worst_m": 5.0, "gains": "g"}]
-    assert _speed(lambda s: 1.0, hopeless, "g") == MIN_SPEED_SCALE
+    assert lag(s)["miss"] <= 1.0 and s > 0.9 * root and len(calls) <= 1 + 3 + 1
+    assert _speed(lag, [{"scale": 1.0, "miss": 0.5, "gains": "g"}], "g") == 1.0
+    hopeless = [{"scale": 1.0, "miss": 250.0, "gains": "g"}]
+    assert _speed(lambda s: {"miss": 50.0}, hopeless, "g") == MIN_SPEED_SCALE
+
+
+def test_the_door_counts_in_what_the_speed_must_hold():
+    """A speed whose square holds but whose door clearance is short misses; a door the
+    footprint cannot clear even on the reference is not the speed's to meet."""
+    from chairpilot.design.control.tracker import (DOOR_TARGET_M, SPEED_TARGET_M, _miss,
+                                                   door_allowance)
+    from chairpilot.runtime.model import Footprint
+    from chairpilot.runtime.trajectory import load_path
+
+    d = load_design(REFERENCE)
+    c0, allowance = door_allowance(load_path("door", limits=d.limits, footprint=d.footprint))
+    assert np.isclose(c0, (0.90 - d.footprint.width) / 2, atol=2e-3)
+    assert np.isclose(allowance, c0 - DOOR_TARGET_M)
+    assert _miss(0.5 * SPEED_TARGET_M, c0 - 0.5 * allowance, c0) == 0.5
+    short = _miss(0.5 * SPEED_TARGET_M, DOOR_TARGET_M - 0.01, c0)
+    assert short > 1.0 and np.isclose(short, (c0 - DOOR_TARGET_M + 0.01) / allowance)
+    wide = load_path("door", limits=d.limits, footprint=Footprint(0.76, 1.1, 0.35))
+    c_wide, a_wide = door_allowance(wide)
+    assert a_wide < 0 and _miss(0.5 * SPEED_TARGET_M, 0.0, c_wide) == 0.5
 
 
 def test_the_tasks_speed_follows_the_designed_scale():
