@@ -429,6 +429,28 @@ def _warn_speed(source: str, requested: float, limits: Limits) -> None:
                       f"= {limits.v_max:g} m/s); it runs slower", PathWarning, stacklevel=3)
 
 
+def _cap_to_designed(pts: np.ndarray, speed: float, limits: Limits, source: str
+                     ) -> tuple[np.ndarray, float]:
+    """Waypoint speeds ``pts[:, 2]`` and the cruising ``speed`` capped to the speed the
+    design holds on this chair, when its design chose a slower one
+    (``limits.task_speed_scale``: :func:`task_speed` of ``"path"``), with one
+    :class:`PathWarning` naming the speed requested and the speed held."""
+    if limits.task_speed_scale is None:
+        return pts, speed
+    held = task_speed("path", limits)
+    v = pts[:-1, 2]
+    asked = np.concatenate([v[np.isfinite(v)], [speed] if np.any(~np.isfinite(v)) else []])
+    if not len(asked) or float(np.max(asked)) <= held * (1.0 + 1e-9):
+        return pts, speed
+    warnings.warn(f"{source}: requested speed {float(np.max(asked)):g} m/s is more than this "
+                  f"chair's design holds: capped to {held:.3g} m/s (the tasks' speed scale "
+                  f"{limits.task_speed_scale:g} chosen by train for this chair)", PathWarning,
+                  stacklevel=3)
+    out = pts.copy()
+    out[:, 2] = np.where(np.isfinite(out[:, 2]), np.minimum(out[:, 2], held), np.nan)
+    return out, min(speed, held)
+
+
 def task_speed(task: str, limits: Limits) -> float:
     """The cruising speed [m/s] of a reference task on a chair with ``limits``.
 
@@ -893,7 +915,10 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float | None = None,
     speed : float, optional
         cruising speed where no ``v`` is given [m/s] (default :func:`task_speed` of
         ``"path"``: 0.5 m/s on the paper's chair); speeds above the limits are lowered, with
-        a :class:`PathWarning` naming the speed the chair cannot hold.
+        a :class:`PathWarning` naming the speed the chair cannot hold. On a design that chose
+        a slower tasks' speed for the chair (``limits.task_speed_scale``), this speed and the
+        waypoint speeds are capped to :func:`task_speed` of ``"path"`` (a
+        :class:`PathWarning` naming the requested and the held speed).
     tolerance : float
         the path passes within this of every waypoint [m] (:data:`WAYPOINT_TOLERANCE`).
     clip_speeds : bool
@@ -935,8 +960,10 @@ def waypoint_trajectory(points, *, limits: Limits, speed: float | None = None,
                             [speed] if np.any(~np.isfinite(col)) else []])
     pts = check_waypoint_speeds(pts, limits=limits, source=source, lines=lines,
                                 clip=clip_speeds)
-    if len(asked):
-        _warn_speed(source, float(np.max(asked)), limits)
+    pts, speed = _cap_to_designed(pts, speed, limits, source)
+    if len(asked):  # (what is left after the design's cap: that one warning is enough)
+        _warn_speed(source, min(float(np.max(asked)), float(np.nanmax(
+            np.concatenate([pts[:-1, 2], [speed]])))), limits)
     xy = pts[:, :2]
     vs = np.where(np.isfinite(pts[:, 2]), pts[:, 2], speed)
     legs = np.hypot(*np.diff(xy, axis=0).T)

@@ -377,3 +377,34 @@ def test_a_speed_the_chair_cannot_hold_is_reported():
         warnings.simplefilter("error", PathWarning)
         square_trajectory(limits=LIM)  # the task's own speed: no warning
         waypoint_trajectory([(0, 0), (20, 0)], limits=LIM, speed=1.0)
+
+
+def test_waypoint_speeds_above_the_designed_speed_are_capped_and_reported(tmp_path):
+    """On a design that chose a slower tasks' speed for its chair, a waypoint speed above it
+    runs at the held speed, with one warning naming both; below it nothing changes."""
+    import warnings
+
+    from chairpilot.runtime.trajectory import PathWarning, task_speed
+
+    slow = replace(LIM, task_speed_scale=0.6)
+    held = task_speed("path", slow)
+    assert held == pytest.approx(0.3)
+    f = tmp_path / "p.csv"
+    f.write_text("x,y,v\n0,0,0.8\n10,0,0.2\n20,0,0.2\n")
+    with pytest.warns(PathWarning) as caught:
+        tr = waypoint_trajectory(f, limits=slow)
+    assert [str(w.message) for w in caught] == [
+        f"{f}: requested speed 0.8 m/s is more than this chair's design holds: capped to "
+        "0.3 m/s (the tasks' speed scale 0.6 chosen by train for this chair)"]
+    assert np.max(tr.v) <= held + 1e-9 and np.max(tr.v) > 0.9 * held
+    assert np.max(tr.v[tr.x > 12.0]) <= 0.2 + 1e-9  # the slower leg keeps its own speed
+    with pytest.warns(PathWarning, match=r"requested speed 0\.5 m/s .* capped to 0\.3 m/s"):
+        tr = waypoint_trajectory([(0, 0), (20, 0)], limits=slow, speed=0.5)
+    assert np.max(tr.v) <= held + 1e-9
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PathWarning)
+        waypoint_trajectory([(0, 0), (20, 0)], limits=slow)  # the designed speed itself
+        f.write_text("x,y,v\n0,0,0.25\n10,0,0.2\n")
+        assert np.max(waypoint_trajectory(f, limits=slow).v) > 0.2  # below it: as asked
+        tr = waypoint_trajectory([(0, 0, 0.8), (20, 0, 0.8)], limits=LIM)  # no designed cap
+    assert np.max(tr.v) > 0.75
