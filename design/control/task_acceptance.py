@@ -47,8 +47,33 @@ def _fin(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _check(task: str, controller: str, m: dict) -> tuple[dict, list[str]]:
-    """The TaskCheck document of one batch run (index 0 = nominal) and its reasons."""
+def _causes(design, task: str, traj) -> str:
+    """What the design knows of why ``task`` can miss on this chair ("" when nothing): the
+    footprint that cannot clear the door even on the reference, or the tasks' speed already
+    at the tracker design's floor without holding the tasks (the drive loops lag too much)."""
+    from chairpilot.design.control.tracker import MIN_SPEED_SCALE, door_allowance
+
+    out = ""
+    if task == "door" and traj.door is not None:
+        c0, _ = door_allowance(traj)
+        if c0 < DOOR_MIN_CLEARANCE_M:
+            out += (f"; the footprint ({design.footprint.width:g} m wide) clears the "
+                    f"{traj.door.width:g} m door by only {100 * c0:.1f} cm on the reference "
+                    "itself: no speed or gains take that back")
+    td = design.tracker_design or {}
+    search = td.get("speed_search") or []
+    scale = td.get("speed_scale")
+    if scale is not None and scale <= MIN_SPEED_SCALE + 1e-9 and search and \
+            min(float(p.get("miss", math.inf)) for p in search) > 1.0:
+        out += (f"; the tasks' speed is at the tracker design's floor ({MIN_SPEED_SCALE:g} x "
+                "the usual share of v_max) and still missed there: the chair's drive loops "
+                "lag too much for the task")
+    return out
+
+
+def _check(task: str, controller: str, m: dict, cause: str = "") -> tuple[dict, list[str]]:
+    """The TaskCheck document of one batch run (index 0 = nominal) and its reasons (a failed
+    figure followed by ``cause``, what the design knows of why)."""
     metric, bound, upper = TASKS[task]
     vals = np.asarray(m[metric], float)
     done = np.asarray(m["completed"], bool)
@@ -64,12 +89,12 @@ def _check(task: str, controller: str, m: dict) -> tuple[dict, list[str]]:
         k = int(np.argmax(vals) if upper else np.argmin(np.where(finite, vals, -np.inf)))
         where = "the nominal chair" if k == 0 else f"family plant {k} of {len(vals) - 1}"
         # the cause when it is the drive loops: the network fell back to the PID there
-        cause = (f"; the neural controller fell back to the PID on {int(np.sum(fell[1:]))} of "
-                 f"{len(vals) - 1} family plants, that one among them"
-                 if controller == "nn" and k > 0 and fell[k] else "")
+        fell_back = (f"; the neural controller fell back to the PID on {int(np.sum(fell[1:]))}"
+                     f" of {len(vals) - 1} family plants, that one among them"
+                     if controller == "nn" and k > 0 and fell[k] else "")
         reasons.append(f"{label}: {what[metric]} {100 * vals[k]:.1f} cm on {where}, needed "
                        f"{'<=' if upper else '>='} {100 * bound:g} cm (nominal "
-                       f"{100 * vals[0]:.1f} cm{cause})")
+                       f"{100 * vals[0]:.1f} cm{fell_back}{cause})")
     if not np.all(done):
         reasons.append(f"{label}: {int(np.sum(~done))} of {len(done)} runs did not complete"
                        + (" (the nominal chair among them)" if not done[0] else ""))
@@ -121,9 +146,10 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
         traj = load_path(task, limits=design.limits, wheelbase=design.geometry.wheelbase,
                          footprint=design.footprint)
         speeds[task] = float(np.max(traj.v))
+        cause = _causes(design, task, traj)
         for ctrl in controllers:
             res = simulate_batch(design, sp, traj, controller=ctrl, tail_s=TAIL_S)
-            doc, why = _check(task, ctrl, res.metrics)
+            doc, why = _check(task, ctrl, res.metrics, cause)
             checks[f"{task}/{ctrl}"] = doc
             reasons += why
             if progress is not None:

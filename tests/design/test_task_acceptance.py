@@ -38,6 +38,27 @@ def test_a_wider_chair_fails_the_door_with_one_reason_naming_it(design):
     assert acc["accepted"] is False
     (why,) = acc["reasons"]
     assert why.startswith("door with pid: door clearance ") and "needed >= 8 cm" in why
+    # the real cause: the footprint itself, not the speed or the gains
+    assert why.endswith("; the footprint (0.78 m wide) clears the 0.9 m door by only 6.0 cm "
+                        "on the reference itself: no speed or gains take that back)")
+
+
+def test_a_task_missed_at_the_speed_floor_names_the_lagging_loops(design):
+    from chairpilot.design.control.task_acceptance import _causes
+    from chairpilot.runtime.schema import freeze_json
+    from chairpilot.runtime.trajectory import load_path
+
+    traj = load_path("square", limits=design.limits)
+    floor = {"speed_scale": 0.4, "speed_search": [{"scale": 1.0, "miss": 3.1},
+                                                  {"scale": 0.4, "miss": 1.3}]}
+    why = _causes(replace(design, tracker_design=freeze_json(floor)), "square", traj)
+    assert why == ("; the tasks' speed is at the tracker design's floor (0.4 x the usual share "
+                   "of v_max) and still missed there: the chair's drive loops lag too much "
+                   "for the task")
+    held = {"speed_scale": 0.4, "speed_search": [{"scale": 0.4, "miss": 0.9}]}
+    assert _causes(replace(design, tracker_design=freeze_json(held)), "square", traj) == ""
+    assert _causes(design, "door", load_path("door", limits=design.limits,
+                                             footprint=design.footprint)) == ""
 
 
 def _unaccepted(design, tmp_path):
