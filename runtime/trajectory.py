@@ -444,7 +444,7 @@ def _cap_to_designed(pts: np.ndarray, speed: float, limits: Limits, source: str
         return pts, speed
     warnings.warn(f"{source}: requested speed {float(np.max(asked)):g} m/s is more than this "
                   f"chair's design holds: capped to {held:.3g} m/s (the tasks' speed scale "
-                  f"{limits.task_speed_scale:g} chosen by train for this chair)", PathWarning,
+                  f"{limits.task_speed_scale:.3g} chosen by train for this chair)", PathWarning,
                   stacklevel=3)
     out = pts.copy()
     out[:, 2] = np.where(np.isfinite(out[:, 2]), np.minimum(out[:, 2], held), np.nan)
