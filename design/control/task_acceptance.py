@@ -65,9 +65,20 @@ def _causes(design, task: str, traj) -> str:
     scale = td.get("speed_scale")
     if scale is not None and scale <= MIN_SPEED_SCALE + 1e-9 and search and \
             min(float(p.get("miss", math.inf)) for p in search) > 1.0:
-        out += (f"; the tasks' speed is at the tracker design's floor ({MIN_SPEED_SCALE:g} x "
-                "the usual share of v_max) and still missed there: the chair's drive loops "
-                "lag too much for the task")
+        at = min(search, key=lambda p: float(p.get("scale", 1.0)))
+        per = at.get("by_controller") or {}
+        floor = (f"; the tasks' speed is at the tracker design's floor ({MIN_SPEED_SCALE:g} x "
+                 "the usual share of v_max)")
+        if "nn" in per and "pid" in per and per["pid"]["miss"] <= 1.0 < per["nn"]["miss"]:
+            out += (f"{floor}, where the PID holds the tasks (square "
+                    f"{100 * per['pid']['square_worst_m']:.1f} cm, door "
+                    f"{100 * per['pid']['door_worst_clearance_m']:.1f} cm on the tracker "
+                    "design's plants) and the network does not (square "
+                    f"{100 * per['nn']['square_worst_m']:.1f} cm, door "
+                    f"{100 * per['nn']['door_worst_clearance_m']:.1f} cm): the network's "
+                    "training, not the speed")
+        else:
+            out += f"{floor} and still missed there: the chair's drive loops lag too much"
     return out
 
 

@@ -297,21 +297,36 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                                      vectorized=True, updating="deferred")
         return np.exp(np.clip(res.x, log_lo, log_hi)), j_x0, float(res.fun)
 
-    def door(scale: float, candidates: list[np.ndarray]) -> np.ndarray:
-        """(n, P) the door clearance of the candidates at ``scale``, the smaller over the
-        controllers (one batch each)."""
+    def figures(scale: float, candidates: list[np.ndarray], *, tasks=("square", "door")
+                ) -> dict[str, np.ndarray]:
+        """Per task, (C, n, P): the whole square's max cross-track and the door's clearance of
+        the candidates at ``scale``, with each controller (one batch run each)."""
         nonlocal runs
-        runs += len(ctrls)
-        traj = task("door", scale)
-        return np.min([_run_figures(design, sub, traj, np.vstack(candidates), controller=c)[
-            "min_door_clearance_m"] for c in ctrls], axis=0)
+        out = {}
+        for name in tasks:
+            traj = task(name, scale)
+            key = "max_cross_track_m" if name == "square" else "min_door_clearance_m"
+            out[name] = np.array([_run_figures(design, sub, traj, np.vstack(candidates),
+                                               controller=c)[key] for c in ctrls])
+            runs += len(ctrls)
+        return out
 
     def decide(scale: float, candidates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(n, P) whole-square cross-track and (n, P) door clearance of the candidates at
-        ``scale``."""
-        nonlocal runs
-        runs += len(ctrls)
-        return worst(sub, square(scale), np.vstack(candidates)), door(scale, candidates)
+        """(n, P) whole-square cross-track (the larger over the controllers) and (n, P) door
+        clearance (the smaller) of the candidates at ``scale``."""
+        f = figures(scale, candidates)
+        return np.max(f["square"], axis=0), np.min(f["door"], axis=0)
+
+    def point(f: dict[str, np.ndarray]) -> dict:
+        """A speed-search record of ONE candidate's figures: the miss, the worst figures,
+        and the same per controller (which of them misses)."""
+        per = {}
+        for i, c in enumerate(ctrls):
+            j, d = float(np.max(f["square"][i])), float(np.min(f["door"][i]))
+            per[c] = {"miss": _miss(j, d, c0), "square_worst_m": j, "door_worst_clearance_m": d}
+        j, d = float(np.max(f["square"])), float(np.min(f["door"]))
+        return {"miss": _miss(j, d, c0), "square_worst_m": j, "door_worst_clearance_m": d,
+                "by_controller": per}
 
     # 2. the gains at the paper's speed share; the whole square and the door decide (found
     # gains that lose the door are not kept). Skipped when the starting gains miss by more
@@ -333,7 +348,7 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     else:
         gains, keep, j0 = start, False, math.nan
         j1, j_whole = j0, j_first
-        d_whole = float(np.min(door(1.0, [start])))
+        d_whole = float(np.min(figures(1.0, [start], tasks=("door",))["door"]))
         whole_m = {"start": float(_objective(first[np.r_[0, order]])),
                    "chosen": float(_objective(first[np.r_[0, order]]))}
         door_m = {"start": d_whole, "chosen": d_whole}
@@ -352,12 +367,7 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         # on 15 of 264 family plants (9.7 cm) and lost the chair at the paper's speed share
         # (179 cm), where the paper's gains at the same lower speed kept every plant within
         # 1.97 cm without a fallback
-        def measure(sc: float) -> dict:
-            sq, dr = decide(sc, [gains])
-            j, d = float(np.max(sq)), float(np.min(dr))
-            return {"miss": _miss(j, d, c0), "square_worst_m": j, "door_worst_clearance_m": d}
-
-        scale = _speed(measure, speeds, "chosen")
+        scale = _speed(lambda sc: point(figures(sc, [gains])), speeds, "chosen")
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "

@@ -60,6 +60,16 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square():
     gains, rec = optimise_tracker(d, n_corners=2, n_samples=2, max_evaluations=15)
     whole = rec["whole_square_m"]
     assert whole["chosen"] <= whole["start"]
+    # nor do they lose the door; every speed tried is measured on the square and the door
+    from chairpilot.design.control.tracker import DOOR_TARGET_M, _miss
+
+    door = rec["door_clearance_m"]
+    assert door["chosen"] >= min(door["start"], DOOR_TARGET_M)
+    c0 = rec["door"]["clearance_on_reference_m"]
+    assert 0.10 < c0 < 0.13 and rec["door"]["counts"]
+    for p in rec["speed_search"]:
+        assert p["miss"] == _miss(p["square_worst_m"], p["door_worst_clearance_m"], c0)
+        assert 0.0 <= p["door_worst_clearance_m"] <= c0 + 1e-9
     # the search at the paper's speed share is skipped when these gains miss by far
     assert rec["objective_start_m"] is None or rec["objective_m"] <= rec["objective_start_m"]
     assert 0.4 <= rec["speed_scale"] <= 1.0
