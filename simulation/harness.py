@@ -96,6 +96,28 @@ class SimulationRun:
     ref_time: np.ndarray
     truth: np.ndarray
 
+    def path_jerk(self) -> tuple[float, float]:
+        """Comfort while the path is followed: max |d^2 v/dt^2| [m/s^3] and max |d^2 w/dt^2|
+        [rad/s^3] of the true speeds, from the start of the reference to its end (the stop
+        after the end is left out); NaN for a run without records (``keep_records=False``)
+        or shorter than three periods.
+
+        >>> import numpy as np
+        >>> t = np.arange(6) * 0.1
+        >>> run = SimulationRun({}, None, type("T", (), {"duration": 1.0})(), t, t,
+        ...                     np.column_stack([t, 0 * t, 0 * t, t ** 2, 0 * t]))
+        >>> [round(j, 6) for j in run.path_jerk()]
+        [2.0, 0.0]
+        """
+        on = (self.ref_time > 0.0) & (self.ref_time < self.trajectory.duration)
+        if len(self.t) < 3 or not on[1:-1].any():
+            return math.nan, math.nan
+        dt = float(np.median(np.diff(self.t)))
+        sel = on[1:-1]
+        jv = np.diff(self.truth[:, 3], 2)[sel] / dt ** 2
+        jw = np.diff(self.truth[:, 4], 2)[sel] / dt ** 2
+        return float(np.max(np.abs(jv))), float(np.max(np.abs(jw)))
+
 
 def sim_chair_for(design: DriveDesign, *, plant_file: str | None = None, seed: int = 0,
                   family=None, **kwargs) -> SimChair:

@@ -72,6 +72,7 @@ SECTIONS = (
     ("square", "Square tracking"),
     ("door", "Door passing"),
     ("metrics", "Metrics"),
+    ("tracker", "Optimal tracker (NMPC)"),
     ("physics", "Physics check"),
     ("montecarlo", "Monte Carlo over the plant family"),
     ("provenance", "Provenance"),
@@ -133,6 +134,7 @@ class MainJob:
     identification: IdentificationStudy | str | None = None  # a study, or why it was not run
     driving: DrivingStudy | str | None = None  # a study, or why it was not run
     physics: dict | str | None = None  # _physics_check's result, or why it was not run
+    tracker: dict | str | None = None  # the tracker comparison, or why it was not run
     timing: dict = field(default_factory=dict)
     runs_source: str | None = None  # the measured runs file, when given
 
@@ -179,7 +181,7 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
     job = MainJob(out, int(seed), bool(quick), runs_source=None if runs is None else str(runs))
     st = _Stages(["design", "identification", "calibration", "training",
                   "calibration from driving", "decoupling analysis", "drive level", "tracking",
-                  "physics check", "Monte Carlo"], progress)
+                  "NMPC tracker", "physics check", "Monte Carlo"], progress)
     try:
         job.model = chair = load_model(model)
         untrained = ex.design_stage(chair, out)
@@ -205,6 +207,8 @@ def run_main_job(out_dir: str | Path, *, seed: int = 0, quick: bool = False,
         st.done("drive level")
         job.tracking = ex.tracking_experiments(design, chair, seed=seed, calibration=cal)
         st.done("tracking")
+        job.tracker = _optional("NMPC tracker", ex.tracker_comparison, design, quick=quick)
+        st.done("NMPC tracker")
         job.physics = _optional("physics check", _physics_check, design, chair, out,
                                 quick=quick)
         st.done("physics check")
@@ -975,6 +979,47 @@ def _section_metrics(job: MainJob) -> tuple[str, dict]:
     return body, {}
 
 
+_TRACKER_HEAD = ["task", "drive", "tracker", "completed", "max cross-track", "ratio",
+                 "door clearance", "final error", "max |jerk| v [m/s&sup3;]",
+                 "max |jerk| &omega; [rad/s&sup3;]", "solve CPU median / max [ms]",
+                 "solve wall median / max [ms]", "fallbacks"]
+
+
+def _section_tracker(job: MainJob) -> tuple[str, dict]:
+    """Kanayama's law against the NMPC tracker on the reference tasks."""
+    res = job.tracker
+    if res is None or isinstance(res, str):
+        return _not_run("The tracker comparison", res or "it was not run")
+    rows = []
+
+    def pair(a, b):
+        return "&ndash;" if a is None else f"{a:.2f} / {b:.2f}"
+    for task, by_ctrl in res["tasks"].items():
+        for ctrl, by in by_ctrl.items():
+            kan = by["kanayama"]["max_cross_track_m"]
+            for tracker, m in by.items():
+                rows.append((task, ctrl.upper(), "NMPC" if tracker == "nmpc" else "Kanayama",
+                             fmt(m["completed"]), _cm(m["max_cross_track_m"]),
+                             fmt(m["max_cross_track_m"] / kan, 3),
+                             _cm(m["min_door_clearance_m"]), _cm(m["final_position_error_m"]),
+                             fmt(m["jerk_v_mps3"], 3), fmt(m["jerk_w_radps3"], 3),
+                             pair(m["solve_cpu_ms_median"], m["solve_cpu_ms_max"]),
+                             pair(m["tracker_solve_ms_median"], m["tracker_solve_ms_max"]),
+                             fmt(m["tracker_fallbacks"])))
+    body = ("<p>The design's tracker (Kanayama's law with the design's gains) and the NMPC "
+            f"tracker (<code>--tracker nmpc</code>: horizon {res['horizon']} periods, "
+            f"{res['qp_iterations']} interior-point iterations per period, budget "
+            f"{res['budget_ms']:g} ms; its drive-level lag fitted to the drive controllers it "
+            "runs on) on the reference tasks, through the runtime loop on the nominal "
+            "simulated chair in lock-step. The ratio is the max cross-track error over "
+            "Kanayama's with the same drive controllers. Comfort is the largest jerk of the "
+            "true speeds while the path is followed. The solve's CPU time is the solving "
+            "thread's; its wall time is what this machine gave it (the lock-step run does not "
+            "enforce the budget, so a slow period does not change the run).</p>"
+            + table(_TRACKER_HEAD, rows, left=3))
+    return body, res
+
+
 #: the physics check's identification: (experiments, seconds each) of excite on physics
 PHYSICS_IDENTIFICATION = (2, 60.0)
 
@@ -1211,6 +1256,7 @@ def assemble(job: MainJob) -> tuple[ReportPage, dict]:
     bodies["square"], summary["square"] = _section_square(job, out)
     bodies["door"], summary["door"] = _section_door(job, out)
     bodies["metrics"], _ = _section_metrics(job)
+    bodies["tracker"], summary["tracker"] = _section_tracker(job)
     bodies["physics"], summary["physics"] = _section_physics(job)
     bodies["montecarlo"], summary["montecarlo"] = _section_montecarlo(job, out)
     bodies["provenance"] = _section_provenance(job)

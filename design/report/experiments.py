@@ -10,6 +10,8 @@
   model's nominal one (for the paper's chair: (3.7) against (3.6)) driven with nominal
   odometry, the bidirectional-square runs, the least-squares fit, and the square before and
   after calibration; :func:`calibration_from_runs` the same from runs measured on a real chair.
+* :func:`tracker_comparison` -- Kanayama's law (the design's gains) and the NMPC tracker on the
+  reference tasks (the square, the door, an S-route): tracking, comfort and solve times.
 * :func:`montecarlo_experiment` -- a seeded Monte Carlo over the uncertainty family (corners and
   samples) for both tasks and both controllers, with the batched simulation of
   :mod:`chairpilot.simulation.batch` (the runtime's own kernels on a batch axis).
@@ -55,6 +57,9 @@ __all__ = [
     "TrackingRun",
     "tracking_run",
     "tracking_experiments",
+    "s_route",
+    "tracker_comparison",
+    "TRACKER_TASKS",
     "montecarlo_experiment",
     "MC_FULL",
     "MC_QUICK",
@@ -602,3 +607,94 @@ def tracking_experiments(design: DriveDesign, model: ChairModel, *, seed: int = 
                            for c in ("nn", "pid")} for task, tr in trajs.items()}
             for phase, g in odo.items()}
     return out
+
+
+# --------------------------------------------------------------------------- trackers
+
+#: the reference tasks of the tracker comparison (the quick report: the door only)
+TRACKER_TASKS = ("square", "door", "s_route")
+
+
+def s_route(design: DriveDesign):
+    """The S-route: a sine of two 1.5 m bends over 16 m, given as waypoints 2 m apart and
+    followed as a curvature-continuous reference at the design's path speed."""
+    from chairpilot.runtime.trajectory import waypoint_trajectory
+
+    x = np.linspace(0.0, 16.0, 9)
+    pts = np.column_stack([x, 1.5 * np.sin(2.0 * np.pi * x / 16.0)])
+    return waypoint_trajectory(pts, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                               name="s_route")
+
+
+class _CpuTimedSolve:
+    """A solve that also records its CPU time [ms] (this thread's: what the solve costs,
+    whatever else the machine runs)."""
+
+    def __init__(self, solve):
+        self.solve, self.ms = solve, []
+
+    def __call__(self, *args):
+        t = time.thread_time()
+        try:
+            return self.solve(*args)
+        finally:
+            self.ms.append(1e3 * (time.thread_time() - t))
+
+
+def tracker_comparison(design: DriveDesign, *, quick: bool = False) -> dict:
+    """Kanayama's law (the design's gains) and the NMPC tracker (numpy, its drive-level lag
+    fitted to the loops it runs on, :func:`chairpilot.design.control.nmpc.nmpc_params`) on the
+    reference tasks (:data:`TRACKER_TASKS`) with the NN and the PID drive controllers (the quick
+    report: the door with the PID), each through the runtime loop over the nominal simulated
+    chair in lock-step (the solve's time budget is not enforced: the solve times are measured,
+    not allowed to change the run).
+
+    Returns ``{"horizon", "qp_iterations", "budget_ms", "tasks": {task: {controller:
+    {"kanayama"|"nmpc": {max_cross_track_m, min_door_clearance_m, final_position_error_m,
+    jerk_v_mps3, jerk_w_radps3, completed, tracker_fallbacks, solve_cpu_ms_median,
+    solve_cpu_ms_max, tracker_solve_ms_median, tracker_solve_ms_max}}}}}`` (jerks: the largest
+    of the true speeds' while the path is followed,
+    :meth:`chairpilot.simulation.harness.SimulationRun.path_jerk`).
+    """
+    from chairpilot.design.control.nmpc import nmpc_params
+    from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve
+    from chairpilot.runtime.trajectory import door_trajectory, square_trajectory
+    from chairpilot.simulation.harness import simulate_run
+
+    controllers = ("pid",) if quick else ("nn", "pid")
+    params = {c: nmpc_params(design, controller=c) for c in controllers}
+    wb = design.geometry.wheelbase
+    make = {"square": lambda: square_trajectory(limits=design.limits, wheelbase=wb),
+            "door": lambda: door_trajectory(limits=design.limits, wheelbase=wb,
+                                            footprint=design.footprint),
+            "s_route": lambda: s_route(design)}
+    tasks: dict = {}
+    for task in (("door",) if quick else TRACKER_TASKS):
+        traj = make[task]()
+        tasks[task] = {}
+        for ctrl in controllers:
+            tasks[task][ctrl] = {}
+            for tracker in ("kanayama", "nmpc"):
+                timed = _CpuTimedSolve(nmpc_solve)
+                strategy = (NmpcTracker(params[ctrl], solve=timed, enforce_budget=False)
+                            if tracker == "nmpc" else None)
+                run = simulate_run(design, traj, controller=ctrl, tracker_strategy=strategy)
+                tasks[task][ctrl][tracker] = _tracker_figures(run, timed.ms)
+    p = params[controllers[0]]
+    return {"horizon": p.horizon, "qp_iterations": p.solver.qp_iterations,
+            "budget_ms": p.solver.budget_ms, "tasks": tasks}
+
+
+def _tracker_figures(run, cpu_ms: list) -> dict:
+    m = run.metrics
+    jv, jw = run.path_jerk()
+    cpu = np.asarray(cpu_ms, float)
+    return {"max_cross_track_m": m["max_cross_track_m"],
+            "min_door_clearance_m": m.get("min_door_clearance_m"),
+            "final_position_error_m": m["final_position_error_m"],
+            "jerk_v_mps3": jv, "jerk_w_radps3": jw, "completed": bool(m["completed"]),
+            "tracker_fallbacks": m.get("tracker_fallbacks", 0),
+            "solve_cpu_ms_median": float(np.median(cpu)) if cpu.size else None,
+            "solve_cpu_ms_max": float(np.max(cpu)) if cpu.size else None,
+            "tracker_solve_ms_median": m.get("tracker_solve_ms_median"),
+            "tracker_solve_ms_max": m.get("tracker_solve_ms_max")}

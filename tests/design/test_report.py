@@ -493,6 +493,39 @@ def test_the_physics_check_section_sets_linear_against_physics():
     assert "needs the mujoco package" in body and summary["error"]
 
 
+def test_the_tracker_section_compares_kanayama_and_the_nmpc_on_the_door(quick_report):
+    """The quick report drives the door with both trackers on the PID loops; the page shows
+    what metrics.json holds, both complete, the NMPC's solve times are measured (CPU and wall)
+    and it does not fall back."""
+    m = json.loads((quick_report.parent / "metrics.json").read_text())["tracker"]
+    html = _html(quick_report)
+    section = html.split('<section id="tracker">')[1].split("</section>")[0]
+    assert m["horizon"] >= 20 and list(m["tasks"]) == ["door"]
+    door = m["tasks"]["door"]["pid"]
+    for tracker, label in (("kanayama", "Kanayama"), ("nmpc", "NMPC")):
+        r = door[tracker]
+        assert r["completed"] and r["tracker_fallbacks"] == 0
+        assert f'<td class="l">{label}</td>' in section
+        assert f"{100 * r['max_cross_track_m']:.1f} cm" in section
+        assert f"{100 * r['min_door_clearance_m']:.1f} cm" in section
+        assert r["jerk_w_radps3"] > 0.0
+    n = door["nmpc"]
+    assert 0.0 < n["solve_cpu_ms_median"] <= n["solve_cpu_ms_max"]
+    assert f"{n['solve_cpu_ms_median']:.2f} / {n['solve_cpu_ms_max']:.2f}" in section
+    assert door["kanayama"]["solve_cpu_ms_median"] is None and "&ndash;" in section
+
+
+def test_a_tracker_comparison_that_could_not_run_says_why():
+    from pathlib import Path
+
+    import chairpilot.design.report.document as rp
+
+    job = rp.MainJob(Path("."), 0, True)
+    job.tracker = "tracker.nmpc: the lag fit failed"
+    body, summary = rp._section_tracker(job)
+    assert "could not be run" in body and "lag fit failed" in body and summary["error"]
+
+
 def test_the_page_prints_no_escaped_entity_and_no_negative_zero(quick_report):
     """The labels are escaped once (a literal "&omega;" never shows), and no number on the page
     reads "-0.00"; the report's files are named relative to it (it is built in a staging
