@@ -48,18 +48,6 @@ def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
     return str(path)
 
 
-def _comfort(run, ts: float) -> tuple[float, float]:
-    """max |d^2 v/dt^2| [m/s^3] and max |d^2 w/dt^2| [rad/s^3] of the true velocities while
-    the path is followed (from the start of the path to its end: the end-of-path stop, the
-    same for both trackers, is left out)."""
-    q = run.truth
-    on = (run.ref_time > 0.0) & (run.ref_time < run.trajectory.duration)
-    jv = np.diff(q[:, 3], 2) / ts ** 2
-    jw = np.diff(q[:, 4], 2) / ts ** 2
-    sel = on[1:-1]
-    return float(np.max(np.abs(jv[sel]))), float(np.max(np.abs(jw[sel])))
-
-
 class _CpuTimed:
     """A solve that also records its CPU time [ms] (the thread's)."""
 
@@ -138,7 +126,7 @@ def main(argv=None) -> int:
             kan = xt if kan is None else kan
             door = m.get("min_obstacle_clearance_m") if world is not None else \
                 m.get("min_door_clearance_m")
-            jv, jw = _comfort(run, design.ts)
+            jv, jw = run.path_jerk()
             med, mx = m["tracker_solve_ms_median"], m["tracker_solve_ms_max"]
             solve = "-" if med is None else f"{med:.2f}/{mx:.2f}"
             cpu_ms = "-" if cpu is None else (f"{np.median(cpu.ms):.2f}/"
