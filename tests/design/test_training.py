@@ -340,6 +340,13 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
     targets = rng.uniform(-1.2, 1.2, (n, 2)) * [design.limits.v_max, design.limits.w_max]
     measured = targets + rng.normal(0, 0.6, (n, 2))
     measured[n // 2:n // 2 + 8] = targets[n // 2:n // 2 + 8]  # zero errors: du = 0 exactly
+    # the chair measured at rest (v error below rest_speed for three periods and more): with a
+    # zero v target, and with a small v target of either sign (the bleed acts where the v
+    # output pushes against it)
+    rs = coeffs.rest_speed
+    for a, tv in ((n // 4, 0.0), (3 * n // 4, 0.4 * rs), (3 * n // 4 + 12, -0.4 * rs)):
+        targets[a:a + 12, 0] = tv
+        measured[a:a + 12, 0] = tv + rng.uniform(-0.5 * rs, 0.5 * rs, 12)
 
     sym = SymbolicDriveState(*(ca.SX.sym(name, m) for name, m in
                                (("e1", 2), ("e2", 2), ("u", 2), ("u_chair", 2), ("xk", nk))))
@@ -353,10 +360,12 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
                      targets.T, measured.T)).T
 
     held = np.zeros(2, int)
+    bled = 0
     ref = []
     for k in range(n):
         at_output, at_chair = _hold_flags(coeffs, st, targets[k], measured[k])
         held += [int(np.sum(at_output)), int(np.sum(at_chair))]
+        bled += int(_at_rest(coeffs, st, targets[k], measured[k]) and abs(st.u[0]) > 1e-6)
         u_chair, st = drive_step(coeffs, st, targets[k], measured[k])
         ref.append(np.concatenate([u_chair, st.e1, st.e2, st.u, st.u_chair, st.xk]))
     ref = np.array(ref)
@@ -366,6 +375,17 @@ def test_symbolic_drive_step_equals_the_runtime_step(design, controller):
     # the saturation of both
     assert held[0] >= 3 and held[1] >= 3, held
     assert np.any(np.abs(ref[:, 6:8]) == umax) and np.any(np.abs(ref[:, :2]) == umax)
+    # and the rest bleed of the v output, on a non-zero output
+    assert bled >= 10, bled
+
+
+def _at_rest(coeffs, st, target, measured) -> bool:
+    """Whether the runtime bleeds the v output in this period: the v error below rest_speed
+    this period and the two before, the v target zero or small and pushed against."""
+    rs, tv = coeffs.rest_speed, target[0]
+    e = target[0] - measured[0]
+    return bool(abs(tv) < rs and max(abs(e), abs(st.e1[0]), abs(st.e2[0])) < rs
+                and (tv == 0.0 or st.u[0] * tv < 0.0))
 
 
 def test_local_hf_gain_bounds_every_local_linearisation():
@@ -516,3 +536,84 @@ def test_met_operating_points_become_constraints(design):
     _, feasible_met = tr._episode_problem(design, j, plants, sps, ctx["P"], w_grid,
                                           scales[name], hf, rl[0], extra=x_star)
     assert feasible(wv) and not feasible_met(wv)
+
+
+def _tiny(**kw) -> NeuralTrainer:
+    """The episode method on the nominal chair alone, 0.5 s episodes, a few iterations."""
+    base = dict(seed=3, n_train_corners=0, n_train_samples=0, episode_s=0.5, max_iter=8,
+                plateau_iter=2, plateau_tol=0.5,
+                operating_rounds=0, comfort=False, progress=False)
+    base.update(kw)
+    return NeuralTrainer(**base)
+
+
+def test_a_start_much_worse_than_the_pid_is_refused_and_the_next_seeded_start_trained(design):
+    """Restarts inside: with an IAE bound no network meets, every seeded start is refused, the
+    provenance lists each start's seed and why it was refused, and the status names the bound
+    with its value in one short clause per loop."""
+    tr = _tiny(iae_ratio_max=0.01, n_restarts=1, min_attempts=1).fit(design)
+    assert not tr.converged_
+    tried = tr.provenance()["attempts"]
+    assert [(a["loop"], a["attempt"]) for a in tried] == [("v", 0), ("v", 1), ("w", 0),
+                                                          ("w", 1)]
+    assert len({tuple(a["start_seed"]) for a in tried}) == 4
+    for a in tried:
+        assert not a["accepted"] and a["iae_ratio_max"] > 0.01
+        assert a["refused"].startswith(f"IAE {a['iae_ratio_max']:.2f} x the reference PID's")
+        assert "(bound 0.01)" in a["refused"]
+    assert "guard failed on all 2 seeded starts" in tr.status_ and "(bound 0.01)" in tr.status_
+    assert len(tr.status_) < 400 and "\n" not in tr.status_
+    # the same starts with a bound they meet: accepted, no restart needed
+    ok = _tiny(iae_ratio_max=1e6, good_ratio=(1e6, 1e6), n_restarts=1, min_attempts=2).fit(
+        design)
+    tried_ok = ok.provenance()["attempts"]
+    assert [a["loop"] for a in tried_ok] == ["v", "w"] and all(a["accepted"] for a in tried_ok)
+    assert tried_ok[0]["iae_ratio_max"] == pytest.approx(tried[0]["iae_ratio_max"])
+
+
+def test_the_first_clearly_good_start_ends_the_search_else_min_attempts_are_tried(design):
+    """``good_ratio``: a start within it is kept at once; otherwise ``min_attempts`` starts are
+    trained and the best accepted kept."""
+    every = _tiny(iae_ratio_max=1e6, good_ratio=(1e-9, 1e-9), n_restarts=2,
+                  min_attempts=2).fit(design)
+    assert [a["attempt"] for a in every.attempts_] == [0, 1, 0, 1]
+    assert not any(a["good"] for a in every.attempts_)
+
+
+def test_the_reference_pid_is_the_one_given(design):
+    """``use_reference``: the loops are compared with the given PID pair (recorded)."""
+    from chairpilot.design.control.pid import root_locus_pid
+
+    rl = {k: root_locus_pid(f.b, f.a, design.ts).gains()
+          for k, f in (("v", design.discrete_v), ("w", design.discrete_w))}
+    a = _tiny(iae_ratio_max=1e6, n_restarts=0).fit(design)
+    assert a.provenance()["reference_pid"]["name"] == "root_locus"
+    sluggish = {"method": "sluggish", **{k: {"kp": 0.05 * g["kp"], "ki": 0.05 * g["ki"],
+                                            "kd": 0.0} for k, g in rl.items()}}
+    b = _tiny(iae_ratio_max=1e6, n_restarts=0)
+    b.use_reference(sluggish)
+    b.fit(design)
+    ref = b.provenance()["reference_pid"]
+    assert ref["name"] == "sluggish" and ref["v"]["kp"] == pytest.approx(0.05 * rl["v"]["kp"])
+    # the same networks (the reference does not change the training), compared with a
+    # sluggish PID: better against it (measured 0.77 x the ratio to the root-locus PI; the
+    # feed-forward does most of the work in both)
+    for x, y in zip(a.attempts_, b.attempts_):
+        assert x["objective"] == y["objective"]
+        assert y["iae_ratio_max"] < 0.9 * x["iae_ratio_max"]
+
+
+def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(design):
+    """``train_design`` compares the loops with the PID pair it designs (recorded as the
+    reference) and, when no seeded start passes, refuses in one line naming the loop, the
+    bound and the value."""
+    from chairpilot.design.control.acceptance import train_design
+
+    tr = _tiny(iae_ratio_max=0.02, n_restarts=0)
+    with pytest.raises(TrainingError) as exc:
+        train_design(design, trainer=tr, n_corners=4, n_samples=0)
+    msg = str(exc.value)
+    assert "\n" not in msg and len(msg) < 600, msg
+    assert "did not converge" in msg and "v: guard failed on all 1 seeded starts" in msg
+    assert "x the reference PID's" in msg and "(bound 0.02)" in msg
+    assert tr.reference_["name"] == "robust_cvxpy"
