@@ -1579,7 +1579,7 @@ class EpisodeTrainer(_Trainer):
         if radius >= 1.0:
             ms = float("inf")
         ok = radius < self.config.max_radius and ms <= (1.0 + MS_TOLERANCE) * self.config.ms_max
-        out = {"radius": radius, "ms": ms, "passed": bool(ok)}
+        out: dict[str, Any] = {"radius": radius, "ms": ms, "passed": bool(ok)}
         if weights is not None and self.config.comfort:
             coeffs = self._loop_coeffs(design, loop, weights, scale)
             c = loop_comfort(design, coeffs, [design.plant], loop)
@@ -1615,7 +1615,7 @@ class EpisodeTrainer(_Trainer):
         g = {k: np.zeros(2) for k in ("kp", "ki", "kd")}
         for k in g:
             g[k][loop] = float(gains[k])
-        return replace(base, controller="pid", **g)
+        return replace(base, controller="pid", kp=g["kp"], ki=g["ki"], kd=g["kd"])
 
     def _loop_iae(self, design: DriveDesign, stack: SampledPlant, loop: int,
                   coeffs: DriveCoeffs) -> np.ndarray:
@@ -1680,7 +1680,7 @@ class EpisodeTrainer(_Trainer):
         w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), self.config.n_freq)
         w_fine = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 400)
         robust = plants
-        ctx = {"plants": plants, "sps": sps, "w_grid": w_grid, "w_fine": w_fine,
+        ctx: dict[str, Any] = {"plants": plants, "sps": sps, "w_grid": w_grid, "w_fine": w_fine,
                "robust": robust,
                "P": channel_responses(design, robust, w_grid),
                "P_fine": channel_responses(design, robust, w_fine),
