@@ -428,6 +428,11 @@ class SupervisorConfig:
         the slope allowance -- a chair of the family slower than the drive model would
         otherwise read as one on a slope, be braked hard near rest, and its own transient
         roll it back with its inputs at zero
+    turn_slope_w [rad/s] : ... except while the tracker turns the chair faster than this (a
+        stop-and-turn corner's turn on the spot): there the slope allowance applies as in a
+        stop, so the turn's coupling does not creep the chair backwards (measured on the
+        trained chair, pid: 3.4 mm per turn without it, 0.6 mm with it; at the end of a path the
+        target's turn rate is about zero and the path rule holds)
     open_loop : the open-loop mode (an identification experiment, :func:`_open_running`):
         the chair inputs the caller gives the gate are the command -- no velocity targets, no
         drive loops; the S10/S17 wheel checks compare the measured motion with the drive
@@ -508,6 +513,7 @@ class SupervisorConfig:
     slope_gain: float = 10.0
     slope_band: float = 0.008
     reverse_speed_path: float = 0.07
+    turn_slope_w: float = 0.1
     open_loop: bool = False
     radius_m: float = math.inf
     geofence_lag_s: float = 1.0
@@ -1985,7 +1991,8 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
         # chair rolling faster than it predicts: braking against that is allowed, reversing is
         # not (not while RUNNING: a chair slower than its model there is no slope)
         ahead = d * st.v_good - max(d * st.pred[1], 0.0) - c.slope_band
-        if stopping and ahead > 0.0 and d * st.v_good > c.slope_band:
+        if (stopping or abs(st.wt_good) > c.turn_slope_w) and ahead > 0.0 \
+                and d * st.v_good > c.slope_band:
             floor -= c.slope_gain * ahead
         if d > 0.0:
             lo = max(lo, floor)
