@@ -157,7 +157,8 @@ def govern_inputs(gov: Governor, u: np.ndarray, v: np.ndarray, path_dir: float) 
     ``v`` (...,) [m/s]) is braked no harder than ``reverse_brake`` times its speed -- the
     steady-state speed G(0) u of the inputs is kept at or above that floor, the turn's kept --
     so it comes to rest without reversing (S13). (The supervisor's allowance for a slope that
-    keeps a chair rolling faster than its model predicts applies in a stop only, as there.)
+    keeps a chair rolling faster than its model predicts, in a stop and in a turn on the spot,
+    is left out: the batch has no drive-model prediction; its runs are followed paths.)
     Element-wise: a batch gives each chair the numbers of its single run."""
     d = path_dir
     if not d:
