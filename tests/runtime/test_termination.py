@@ -345,7 +345,9 @@ def test_a_signal_mid_run_of_run_backend_sim_stops_keeps_log_and_metrics(tmp_pat
     path = _laps(tmp_path, 1)
     proc = _start(tmp_path, "run", "--backend", "sim", "--design", str(DESIGN_PATH), "--path",
                   str(path), "--controller", "pid", "--log", "log.csv", "--out", "m.json")
-    _wait_for_rows(proc, tmp_path, 16_000)  # ~1 s of wall-clock periods: past the re-arm
+    # ~2 s of wall-clock periods: past the re-arm, and with the sleep the chair faster than the
+    # speed below which a stop brakes at once (so that the stop ramps through the backend)
+    _wait_for_rows(proc, tmp_path, 40_000)
     time.sleep(0.5)
     proc.send_signal(signum)
     _check_terminated_run(proc, tmp_path, status, signal.Signals(signum).name)
