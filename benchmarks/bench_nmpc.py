@@ -48,20 +48,6 @@ def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
     return str(path)
 
 
-class _CpuTimed:
-    """A solve that also records its CPU time [ms] (the thread's)."""
-
-    def __init__(self, solve):
-        self.solve, self.ms = solve, []
-
-    def __call__(self, p, s0, ref, plan, *halfplanes):
-        t = time.thread_time()
-        try:
-            return self.solve(p, s0, ref, plan, *halfplanes)
-        finally:
-            self.ms.append(1e3 * (time.thread_time() - t))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
@@ -70,6 +56,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from chairpilot.design.control.nmpc import nmpc_params
+    from chairpilot.design.report.experiments import CpuTimedSolve
     from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve, obstacle_map
@@ -111,11 +98,11 @@ def main(argv=None) -> int:
         obstacles = None if world is None else obstacle_map(world)
         kan = None
         runs = [("kanayama", None, None)]
-        timed = _CpuTimed(nmpc_solve)
+        timed = CpuTimedSolve(nmpc_solve)
         runs.append(("nmpc py", NmpcTracker(params, solve=timed, enforce_budget=False,
                                             obstacles=obstacles), timed))
         if engine is not None:
-            timed_c = _CpuTimed(engine.solve)
+            timed_c = CpuTimedSolve(engine.solve)
             runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False,
                                                obstacles=obstacles), timed_c))
         for label, strategy, cpu in runs:

@@ -59,6 +59,7 @@ __all__ = [
     "tracking_experiments",
     "s_route",
     "tracker_comparison",
+    "CpuTimedSolve",
     "TRACKER_TASKS",
     "montecarlo_experiment",
     "MC_FULL",
@@ -626,7 +627,7 @@ def s_route(design: DriveDesign):
                                name="s_route")
 
 
-class _CpuTimedSolve:
+class CpuTimedSolve:
     """A solve that also records its CPU time [ms] (this thread's: what the solve costs,
     whatever else the machine runs)."""
 
@@ -675,7 +676,7 @@ def tracker_comparison(design: DriveDesign, *, quick: bool = False) -> dict:
         for ctrl in controllers:
             tasks[task][ctrl] = {}
             for tracker in ("kanayama", "nmpc"):
-                timed = _CpuTimedSolve(nmpc_solve)
+                timed = CpuTimedSolve(nmpc_solve)
                 strategy = (NmpcTracker(params[ctrl], solve=timed, enforce_budget=False)
                             if tracker == "nmpc" else None)
                 run = simulate_run(design, traj, controller=ctrl, tracker_strategy=strategy)
