@@ -406,6 +406,13 @@ class SupervisorConfig:
         ``stop_rest_w``), at the ramp's end or before it: from there the brakes bring it to
         rest at once, where the drive loops, braking no harder than ``reverse_brake`` times
         the speed, would creep and a plant's own transient could roll it back
+    stop_end_v [m/s] : S13, S18: ... and a closed-loop stop other than the end of the path is
+        complete once its ramp has ended and the chair is measured slower than this at both
+        rims (a standstill the brakes take over from, as ``brake_speed``): the backend's hold
+        (zero speed, then the brakes) stops a chair its loops would let creep -- a chair the
+        design does not know (a voltage drive on a 10 degree downhill crept at 0.05 m/s for
+        1.4 s after the ramp's end). The end of the path's stop waits for ``stop_brake_v``:
+        its loops bring the chair to the goal
     observer_s [s] : time constant with which the drive model's prediction is pulled towards
         the measured velocities while the loops run closed (its error stays bounded)
     runaway_speed [m/s], runaway_push, runaway_speed_push [m/s], runaway_s [s] : S17: the measured speed beyond the commanded one by
@@ -503,6 +510,7 @@ class SupervisorConfig:
     stop_feedforward: float = 0.8
     loop_feedforward: bool = False
     stop_brake_v: float = 0.03
+    stop_end_v: float = 0.12
     observer_s: float = 3.0
     runaway_speed: float = 0.03
     runaway_push: float = 0.3
@@ -699,6 +707,8 @@ class StopRamp(NamedTuple):
     track : the open-loop feed-forward also pulls the drive model's states onto the ramp
         (``open_loop_track_s``): the stop of an output that ran away, whose chair is still
         accelerating when the stop begins
+    goal : the stop at the end of the path (its loops bring the chair to rest at the goal:
+        no brake at ``stop_end_v``)
     """
 
     open_loop: bool = False
@@ -711,6 +721,7 @@ class StopRamp(NamedTuple):
     s0: float = 1.0
     end_t: float | None = None
     track: bool = False
+    goal: bool = False
 
 
 @keyword_only
@@ -1224,7 +1235,8 @@ def _running(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, t: f
     if why:
         is_fault = why not in (_STOP_REQUESTED, _END_OF_PATH)
         st = _note(st, why, t, fault=is_fault)
-        st = _start_stop(c, st, x, flags, open_loop=open_loop, fault=is_fault)
+        st = _start_stop(c, st, x, flags, open_loop=open_loop, fault=is_fault,
+                         goal=why == _END_OF_PATH)
         return _stopping(c, st, x, t, flags, reset)
     if flags & (FLAG_BAD_FRAME | FLAG_BAD_REFERENCE | FLAG_BAD_TARGET):
         st = _hold(st, t, flags)
@@ -1589,13 +1601,15 @@ def _stop_cause(st: SupervisorState, x: SupervisorInputs, flags: int) -> tuple[s
 
 def _start_stop(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, flags: int, *,
                 open_loop: bool, u0: tuple[float, float] | None = None,
-                measured: bool = True, fault: bool = True) -> SupervisorState:
+                measured: bool = True, fault: bool = True,
+                goal: bool = False) -> SupervisorState:
     """RUNNING -> STOPPING: the stop ramp from the commanded (or the lagging measured) targets.
     The drive loops keep their state: a bumpless stop. ``u0``: the chair inputs an open-loop
     ramp scales (default: the last written); ``measured=False``: the measured velocities are
     not plausible (S10), the ramp starts from the commanded targets. With a drive model, the
     stop of a fault (``fault``) ramps at ``open_loop_decel`` a_dec (the chair's lag keeps its
-    mean deceleration about a_dec); a requested stop at a_dec."""
+    mean deceleration about a_dec); a requested stop at a_dec. ``goal``: the stop at the end
+    of the path (:attr:`StopRamp.goal`)."""
     valid = measured and _frame_ok(x, flags)
     k = c.open_loop_decel if fault and c._model is not None else 1.0
     if open_loop and c._model is not None:  # S18: from what the drive model predicts
@@ -1610,7 +1624,8 @@ def _start_stop(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs, f
     u = st.u_good if u0 is None else u0
     track = st.pending is not None and st.pending.reason == _RUNAWAY
     ramp = StopRamp(open_loop=open_loop, s=1.0, tau=tau, sr=min(1.0, max(sr, 1e-9)), v0=v0,
-                    w0=w0, u0=(float(u[0]), float(u[1])), s0=1.0, end_t=None, track=track)
+                    w0=w0, u0=(float(u[0]), float(u[1])), s0=1.0, end_t=None, track=track,
+                    goal=goal)
     return st._replace(mode=STOPPING, stop=ramp, pending=None)
 
 
@@ -1672,7 +1687,9 @@ def _stop_complete(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs
     """Open-loop: the factor is zero and the predicted standstill reached. Closed-loop: the
     chair measured slower than ``stop_brake_v`` (turning slower than ``stop_rest_w``) -- also
     before the factor is zero: a chair that stands ahead of its ramp is braked there, before
-    its drive's own transient can roll it back -- or the settle time over after the ramp."""
+    its drive's own transient can roll it back --, after the ramp (except at the end of the
+    path) measured slower than ``stop_end_v`` at both rims, or the settle time over after the
+    ramp."""
     if not ramp.open_loop and (_frame_ok(x, flags) and abs(st.v_good) < c.stop_brake_v
                                and abs(st.w_good) < c.stop_rest_w):
         return True
@@ -1680,6 +1697,9 @@ def _stop_complete(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs
         return False
     if ramp.open_loop:
         return not _rolling(c, st._replace(stop=ramp), t)
+    if (not ramp.goal and _frame_ok(x, flags)
+            and abs(st.v_good) + c._wheel[0] * abs(st.w_good) < c.stop_end_v):
+        return True
     return t - ramp.end_t >= c.stop_settle_s
 
 

@@ -255,6 +255,7 @@ class PhysicsChair(BackendContext):
         self._w_ref = [0.0, 0.0]
         self._integ = [0.0, 0.0]
         self._hold = True
+        self._holding = True  # the drive law of the last physics step was the hold's
         self._braked = True
         self._enable = False
         self._t: float | None = None
@@ -467,6 +468,9 @@ class PhysicsChair(BackendContext):
         voltage = self.physical.motors.drive == "voltage" and not hold
         w_ref, w_set, integ_s = self._w_ref, self._w_set, self._integ
         tau_max = self._tau_max
+        if hold and not self._holding:
+            self._enter_hold()
+        self._holding = hold
         rest = True
         for i in (0, 1):
             w = float(qvel[self._vadr[i]])
@@ -496,6 +500,21 @@ class PhysicsChair(BackendContext):
         elif not hold and self._braked:
             self._hill_hold()
             self._set_brakes(False)
+
+    def _enter_hold(self) -> None:
+        """The hold takes over from the drive (bumpless): its speed target ramps down from
+        each wheel's own speed, and the speed loop's integrator starts with the torque the
+        wheel carried, less what accelerated it (its load: the slope's share). A voltage
+        drive's filtered set-point is not its speed (load and slope move it off its no-load
+        speed: downhill a stopping chair rolls faster than the set-point, which may already
+        be below zero); a hold ramping from that set-point would drive the wheel backwards."""
+        if self.physical.motors.drive != "voltage":
+            return
+        d = self._d
+        for i, a in enumerate(self._vadr):
+            self._w_ref[i] = float(d.qvel[a])
+            load = float(d.ctrl[i]) - self._inertia * float(d.qacc[a])
+            self._integ[i] = max(-self._tau_max, min(self._tau_max, load)) / self._ki
 
     def _hill_hold(self) -> None:
         """Before the brakes release, the speed loop takes over the torque they carry (its

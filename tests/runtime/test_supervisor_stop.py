@@ -88,13 +88,37 @@ def test_the_feed_forward_is_the_ramps_change_and_lead_through_the_drive_model(c
 
 def test_a_closed_loop_stop_ends_with_the_brakes_once_slower_than_the_brake_speed(cfg):
     """The stop is complete (STOPPED, the drive off) the first period the chair is measured
-    slower than ``stop_brake_v``, and not while it is faster (until the settle time)."""
-    slow = cfg.stop_brake_v
-    for meas_v, done in ((0.5 * slow, True), (1.5 * slow, False)):
+    slower than ``stop_brake_v``; measured slower than ``stop_end_v`` (but not than
+    ``stop_brake_v``), the period its ramp ends; faster, not until the settle time."""
+    slow, end = cfg.stop_brake_v, cfg.stop_end_v
+    assert 1.5 * slow < end
+    for meas_v, done in ((0.5 * slow, "early"), (1.5 * slow, "ramp"), (1.2 * end, None)):
         # the chair measured as it goes, but never slower than meas_v
         rows = _stop(cfg, meas=lambda v, w, m=meas_v: (max(v, m), w), limit_s=2.0)
         assert all(r[1] == STOPPING and r[5] for r in rows[:-1])
-        if done:
-            assert rows[-1][1] == STOPPED and not rows[-1][5]
-        else:
+        if done is None:
             assert rows[-1][1] == STOPPING and rows[-1][0] - rows[0][0] > 1.9
+            continue
+        assert rows[-1][1] == STOPPED and not rows[-1][5]
+        ended = [r[2] == 0.0 for r in rows[:-1]]
+        if done == "early":  # before the ramp's end
+            assert not any(ended)
+        else:  # STOPPING through the ramp, STOPPED the period it ends
+            assert not any(ended) and rows[-2][2] > 0.0
+            assert rows[-1][0] - rows[0][0] == pytest.approx(1.0 / cfg.a_dec, abs=0.1)
+
+
+def test_the_end_of_the_paths_stop_does_not_brake_at_the_ramps_end(cfg):
+    """At the end of the path the loops bring the chair to its goal: a chair measured slower
+    than ``stop_end_v`` but not than ``stop_brake_v`` is not braked at the ramp's end."""
+    meas_v = 1.5 * cfg.stop_brake_v
+    chair = DriveModelChair(cfg)
+    assert chair.start().mode == RUNNING
+    for _ in range(250):
+        chair.step(target=(1.0, 0.0), v_ref=1.0)
+    d, *_ = chair.step(request="finish", target=(1.0, 0.0), v_ref=1.0)
+    t0 = chair.t
+    while d.mode == STOPPING and chair.t < t0 + 2.0:
+        d, *_ = chair.step(target=(0.0, 0.0), v_ref=0.0,
+                           meas=lambda v, w: (max(v, meas_v), w))
+    assert d.mode == STOPPING and chair.t - t0 > 1.9

@@ -195,16 +195,18 @@ PHYSICS_DESIGN = load_design(Path(__file__).resolve().parents[1] / "data" / "phy
                              / "design.json")
 
 
-def _downhill_stop(controller: str = "pid", design=DESIGN, supervisor=None):
-    """The loop drives down a 10 degree slope; a stop is requested at speed (t = 6 s); after
-    the loop has deactivated the backend, the chair is read on for 2 s (the backend holds).
-    ``supervisor``: fields of the loop's supervisor configuration to replace.
+def _downhill_stop(controller: str = "pid", design=DESIGN, supervisor=None, *, model=PAPER,
+                   slope: float = 10.0):
+    """The loop drives down a ``slope`` degree ramp (0: a flat floor) on the physics chair of
+    ``model``; a stop is requested at speed (t = 6 s); after the loop has deactivated the
+    backend, the chair is read on for 2 s (the backend holds). ``supervisor``: fields of the
+    loop's supervisor configuration to replace.
     Returns (rows of t, v, w, x, y; index of the request)."""
-    world = parse_world(_ramp(10.0))
+    world = parse_world(_ramp(slope)) if slope > 0.0 else None
     start = (10.0, 0.0, math.pi)  # heading down the slope
     traj = waypoint_trajectory(np.array([[10.0, 0.0], [2.0, 0.0]]), limits=design.limits,
                                speed=0.8, name="downhill")
-    chair = PhysicsChair.from_model(PAPER, world=world, pose=start)
+    chair = PhysicsChair.from_model(model, world=world, pose=start)
     cfg = make_loop_config(design, traj, controller=controller, start_pose=start)
     if supervisor:
         cfg = dataclasses.replace(cfg, supervisor=dataclasses.replace(cfg.supervisor,
@@ -249,20 +251,25 @@ def test_controlled_stop_on_a_10_degree_downhill_never_reverses_and_holds():
 
 def test_controlled_stop_on_a_10_degree_downhill_is_within_the_budget():
     """S13 with the small test design (made for the paper's linear chair, whose drive model
-    is slower than this chair): the stop's feed-forward leads its loops onto the ramp and the
-    brakes take over below ``stop_brake_v``. Measured: at rest 1.46 s after the request
-    (budget 1.54 s; 2.22 s before); 1.82 s without the feed-forward, 1.88 s waiting for the
-    measured rest (test below)."""
+    is slower than this chair): the stop's feed-forward leads its loops onto the ramp, the
+    brakes take over below ``stop_brake_v`` or, at the ramp's end, below ``stop_end_v``.
+    Measured: at rest 1.22 s after the request (budget 1.54 s; 1.46 s without the brake at
+    the ramp's end, 2.22 s before the feed-forward); with neither that brake nor the
+    feed-forward 1.82 s, with neither that brake nor ``stop_brake_v`` (waiting for the
+    measured rest) 1.88 s (test below). Without only the feed-forward or only
+    ``stop_brake_v``: 1.46 / 1.22 s, in the budget."""
     q, k0, _ = _downhill_stop()
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
     assert t_rest <= q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
     assert np.min(q[k0:, 1]) >= -0.005
 
 
-@pytest.mark.parametrize("without", [{"stop_feedforward": 0.0}, {"stop_brake_v": 0.01}])
+@pytest.mark.parametrize("without", [{"stop_feedforward": 0.0, "stop_end_v": 0.0},
+                                     {"stop_brake_v": 0.01, "stop_end_v": 0.0}])
 def test_without_the_stops_feed_forward_or_its_brake_speed_the_downhill_stop_is_late(without):
     """The check above can fail: drive loops lagging the ramp (no feed-forward), or a stop
-    that waits for the measured rest while the loops let the chair creep below 5 cm/s."""
+    that waits for the measured rest while the loops let the chair creep below 5 cm/s, each
+    without the brake at the ramp's end."""
     q, k0, _ = _downhill_stop(supervisor=without)
     t_rest = q[_rest_index(q, k0), 0] - q[k0, 0]
     assert t_rest > q[k0, 1] / DESIGN.limits.a_max + 0.5, t_rest
@@ -399,6 +406,63 @@ def test_voltage_drive_slows_under_load_where_the_velocity_loop_does_not():
         speeds[drive] = chair.true_velocity[0]
     assert speeds["velocity"] == pytest.approx(0.5, rel=0.03)
     assert speeds["voltage"] < 0.45
+
+
+def _voltage_model():
+    return parse_model(PAPER_TEXT + '[motors]\ndrive = "voltage"\n', source="voltage.toml")
+
+
+def _stop_figures(q, k0):
+    """(v0, time to rest [s], lowest speed from the request on [m/s], metres moved in the
+    second from rest on) of a :func:`_downhill_stop`."""
+    kr = _rest_index(q, k0)
+    k1 = int(np.searchsorted(q[:, 0], q[kr, 0] + 1.0 - 1e-9))
+    assert k1 < len(q)
+    return (q[k0, 1], q[kr, 0] - q[k0, 0], float(np.min(q[k0:, 1])),
+            math.hypot(q[k1, 3] - q[kr, 3], q[k1, 4] - q[kr, 4]))
+
+
+@pytest.mark.parametrize("slope", [0.0, 6.0, 10.0])
+def test_a_voltage_drive_stop_never_reverses_is_within_the_budget_and_holds(slope):
+    """S13 on the DC-motor chair (its set-point is the no-load speed: downhill the chair rolls
+    faster than it) with the small test design, which is not this chair's: a stop requested at
+    speed, on a flat floor and down 6 and 10 degrees, never reverses (the true speed from the
+    request on, the brake and the hold included, >= -5 mm/s), is at rest within
+    v0/a_dec + 0.5 s and then moves <= 5 mm in a second, braked. Measured (flat / 6 / 10
+    degrees): at rest 1.24 / 1.20 / 1.20 s (budget 1.54 / 1.53 / 1.52 s), lowest speed
+    -2.0 / -3.3 / -1.2 mm/s, 0.0 / 0.1 / 0.3 mm in the second; before, the hold ramped from
+    the filtered voltage set-point and the loop let the chair creep until the brake speed: at
+    rest 2.20 / 2.02 / 2.40 s, and down 10 degrees it reversed to -0.19 m/s after the brake."""
+    q, k0, chair = _downhill_stop(model=_voltage_model(), slope=slope)
+    v0, t_rest, v_min, moved = _stop_figures(q, k0)
+    print(f"\nslope {slope}: v0 {v0:.3f} m/s, at rest {t_rest:.2f} s, lowest {v_min:.4f} m/s, "
+          f"{1e3 * moved:.1f} mm")
+    assert v0 > 0.6, "the stop must come at speed"
+    assert v_min >= -0.005, "the stop never reverses"
+    assert t_rest <= v0 / DESIGN.limits.a_max + 0.5
+    assert moved <= 5e-3 and chair._braked
+
+
+@pytest.mark.parametrize("without", ["hold_from_the_wheel", "stop_end_v"])
+def test_without_the_holds_start_or_the_brake_at_the_ramps_end_the_voltage_stop_fails(
+        without, monkeypatch):
+    """The checks above can fail: a hold that ramps down from the voltage drive's filtered
+    set-point (below the wheel's speed downhill, and below zero) drives the chair backwards
+    after the brake; a closed-loop stop that waits for ``stop_brake_v`` after its ramp lets
+    the chair creep past the budget. Measured down 10 degrees: -0.070 m/s and 8.6 mm in the
+    hold's second; at rest 2.40 s (budget 1.52 s)."""
+    if without == "hold_from_the_wheel":
+        monkeypatch.setattr(PhysicsChair, "_enter_hold", lambda self: None)
+        q, k0, _ = _downhill_stop(model=_voltage_model(), slope=10.0)
+        v0, t_rest, v_min, moved = _stop_figures(q, k0)
+        print(f"\nlowest {v_min:.4f} m/s, {1e3 * moved:.1f} mm")
+        assert v_min < -0.05
+    else:
+        q, k0, _ = _downhill_stop(model=_voltage_model(), slope=10.0,
+                                  supervisor={"stop_end_v": 0.0})
+        v0, t_rest, v_min, moved = _stop_figures(q, k0)
+        print(f"\nat rest {t_rest:.2f} s")
+        assert t_rest > v0 / DESIGN.limits.a_max + 0.5
 
 
 PAPER_TEXT = Path(PAPER.source if Path(PAPER.source).is_file() else
