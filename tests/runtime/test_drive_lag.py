@@ -3,6 +3,7 @@ the end of its path, not past it, and never reverses to get there (S13)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -238,8 +239,11 @@ def test_a_paused_chair_still_rolling_brakes_within_the_stops_budget(monkeypatch
     """The bleed at rest waits for the chair to be measured at rest: a paused chair that still
     rolls when its target reaches zero (3 cm/s and more: the loops lag the stop ramp) is
     braked by its loop, at rest (below 2 cm/s) within v0 / a_dec + 0.5 s and never reversing.
-    A bleed whenever the v target is zero let it coast instead (measured: still 5.9 cm/s past
-    the budget, 1.2 cm/s 2.3 s after it)."""
+    In the loop the supervisor's brakes now take over at the ramp's end (below 0.12 m/s) with
+    either rule; the drive loops alone show what a bleed whenever the v target is zero did
+    wrong: it lets the chair coast (measured on this design's loops, a stop ramp from 0.8 m/s
+    at a_dec: 0.30 / 0.34 m/s at the ramp's end, then below 2 cm/s after 0.42 / 2.02 s,
+    40 / 214 mm rolled, at rest / target zero)."""
     from loop_fixtures import write_design  # tests/runtime is on sys.path
 
     design = write_design(paper_model, tmp_path / "design.json")
@@ -256,7 +260,21 @@ def test_a_paused_chair_still_rolling_brakes_within_the_stops_budget(monkeypatch
                      float(np.min(v[paused])))
     rolling, late, lowest = out["at rest"]
     assert rolling > 0.03 and late < 0.02 and lowest > -0.005, out
-    # (since a closed-loop stop ends with the brakes below 3 cm/s, also the bleed whenever the
-    # target is zero stops this chair within the budget: measured 12 cm/s at the ramp's end,
-    # at rest before the budget, either way; that rule's coasting shows no more here)
     assert out["target zero"][0] > 0.03 and out["target zero"][1] < 0.02, out
+    # the drive loops alone (no supervisor, no brakes) on the stop ramp from 0.8 m/s
+    ts, a = design.ts, design.limits.a_max
+    n = int(8.0 / ts)
+    tt = np.arange(n) * ts
+    ke = int(round((3.0 + 0.8 / a) / ts))  # the ramp's end
+    target = np.where(tt < 3.0, 0.8, np.clip(0.8 - a * (tt - 3.0), 0.0, None))
+    coast = {}
+    for name, kw in (("at rest", {}), ("target zero", {"rest_speed": float("inf")})):
+        vd = _drive_only(design, "pid", target, np.zeros(n), **kw)
+        slow = np.flatnonzero(np.abs(vd[ke:]) < 0.02)
+        coast[name] = (float(vd[ke]), float(slow[0] * ts) if slow.size else math.inf,
+                       float(np.sum(vd[ke:]) * ts))
+    print(f"\nrolling at the ramp's end, below 2 cm/s after [s], rolled after it [m]: {coast}")
+    at_rest, target_zero = coast["at rest"], coast["target zero"]
+    assert at_rest[0] > 0.2 and target_zero[0] > 0.2  # both lag the ramp
+    assert at_rest[1] <= 0.5 and at_rest[2] < 0.06, coast  # braked to rest within the budget
+    assert target_zero[1] > 1.5 and target_zero[2] > 0.15, coast  # the old rule coasts
