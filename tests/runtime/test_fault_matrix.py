@@ -198,7 +198,9 @@ def test_faults_before_the_run_starts_are_safe():
 # The WHILL backend on its emulator (lock-step: deterministic), each device fault at speed.
 # The emulated chair's true speed must fall below 0.02 m/s within the S2 budget plus the time
 # the backend needs to see the fault (a slow stream: three 60 ms frames; a speed cross-check:
-# three frames), and the run's one line names the cause.
+# three frames), and the run's one line names the cause. The backend keeps its time on the
+# emulator's lock-step clock, as the loop does: a starved emulator thread on a loaded machine
+# is no silence (on the wall clock it read as "no data for 64 ms", a different case each run).
 
 WHILL_FAULTS = {  # kind: (words of the cause, detection allowance [s])
     "error": ("error code 17", 0.0),
@@ -231,10 +233,12 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
         return frame
     dev.advance = recording
     emu.start()
+    clock = SimClock(T)
     try:
-        chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01)
+        chair = WhillChair(emu.path, ts=T, read_timeout_s=T, power_on_wait_s=0.01,
+                           clock=emu.device_time(clock))
         run = device_run(DESIGN, STRAIGHT, port=emu.path, backend=chair, controller="pid",
-                         clock=SimClock(T))
+                         clock=clock)
     finally:
         emu.stop()
     for _ in range(150):  # the chair goes on after the host let go (lock-step: step it here)
@@ -253,6 +257,7 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
     print(f"\n{kind}: stopped {stopped:.2f} s after the fault (budget {_budget(v0) + allowance:.2f} s)")
     assert stopped <= _budget(v0) + allowance, (stopped, _budget(v0) + allowance)
     assert np.all(np.abs(q[k0 + slow[0]:, 1]) < 0.02), "and it stays stopped"
+    assert chair.clock.graces == 0, "every wait ended on the emulator's word, not the wall"
 
 
 # ---------------------------------------------------------------------------------------------
