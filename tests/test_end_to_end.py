@@ -178,7 +178,17 @@ def test_trained_square_within_2cm(trained, tmp_path, controller):
 @pytest.mark.slow
 def test_trained_door_every_corner_plant(trained):
     """All 4096 corners with the batched engine (exact odometry, no supervisor); the tightest
-    corners and a seeded subset again through the full loop over the simulated chair."""
+    corners and a seeded subset again through the full loop over the simulated chair.
+
+    Every corner chair comes to rest at its goal: within the goal tolerance, as ``completed``
+    has it. A stop never reverses (S13), so a corner whose drive loops lag more than the
+    nominal chair's (the tracker's lead is measured on the nominal plant) stops past the end
+    of the path and stays there: measured on the stored trained design, the worst corners'
+    PID loops lag 0.60 s against the nominal 0.34 s, and they stand 5.64 cm past the end
+    (NN 3.93 cm) -- the full loop on the worst (1979) the same, 5.66 cm. (Before the batched
+    engine ended a path as the loop does, those chairs backed up to their goal at up to
+    34 mm/s, and the largest final error was 3.6 cm.)"""
+    from chairpilot.runtime.metrics import GOAL_TOLERANCE
     from chairpilot.simulation.batch import simulate_batch
     from chairpilot.simulation.family import design_family
     from chairpilot.simulation.harness import sim_chair_for, simulate_run
@@ -194,8 +204,11 @@ def test_trained_door_every_corner_plant(trained):
         m = simulate_batch(design, plants, traj, controller=c, record_every=2).metrics
         clearance = m["min_door_clearance_m"]
         assert np.min(clearance) >= 0.08, c
-        # (the batch has no supervisor stop: a slow plant may still creep at the end)
-        assert np.max(m["final_position_error_m"]) < 0.05, c
+        # at rest at the goal (the batch has no supervisor stop, but the loop's end of a path)
+        assert np.all(m["completed"]), c
+        assert np.max(m["final_position_error_m"]) <= GOAL_TOLERANCE, c
+        print(f"\n{c}: largest final position error "
+              f"{100 * np.max(m['final_position_error_m']):.2f} cm")
         for i in np.argsort(clearance)[:3]:
             full = simulate_run(design, traj, controller=c,
                                 chair=sim_chair_for(design, family=xs[i])).metrics
