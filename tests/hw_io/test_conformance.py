@@ -13,8 +13,10 @@ Each backend is built the way its entry says:
   backend opened from a ``[backend.odrive]`` section naming that bus.
 
 The devices run in lock-step (the emulator advances one period per set-point, the backend
-keeps its time on the emulator's clock: nothing depends on the machine's load), except for the
-tests in :data:`REALTIME`, which let time pass without the host and so run in real time.
+keeps its time on the emulator's clock: nothing depends on the machine's load). Time that passes
+without the host (:meth:`Rig.settle`) passes on the device's own clock: the simulated chair is
+advanced to it, and a device behind a transport first handles every byte or frame the host
+sent, then holds the command it was left with for that long, period by period.
 
 The ground truth ("probe") is the simulated chair itself, behind whichever transport.
 """
@@ -22,8 +24,9 @@ The ground truth ("probe") is the simulated chair itself, behind whichever trans
 from __future__ import annotations
 
 import math
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import pytest
@@ -36,24 +39,20 @@ from chairpilot.runtime.odometry import odometry_init, odometry_step
 TS = 0.02
 
 
-#: tests that let time pass without the host (``settle``): their devices run in real time
-REALTIME = {"test_context_exit_deactivates_brakes_on", "test_deactivate_is_idempotent_and_stops"}
-
 
 @dataclass
 class Rig:
     backend: Backend
     probe: object  # the SimChair holding the true state
-    realtime: bool
     lose: Callable[[], None] | None = None  # make the device disappear
     clock: object = None  # a lock-step device's clock (one period per cycle on it)
+    #: ``pass_time(seconds)``: the device alone on its own clock (None: the in-process chair)
+    pass_time: Callable[[float], None] | None = None
     t: float = 0.0
-    _next: float = field(default_factory=time.monotonic)
 
     def cycle(self, command: Command, n: int) -> list:
         """n periods of read -> write, as the loop does."""
         out = []
-        self._next = time.monotonic()
         for _ in range(n):
             start = None if self.clock is None else self.clock.now()
             out.append(self.backend.read(self.t, TS))
@@ -61,43 +60,89 @@ class Rig:
             self.t += TS
             if start is not None:
                 self.clock.sleep(start + TS - self.clock.now())
-            if self.realtime:
-                self._next += TS
-                time.sleep(max(0.0, self._next - time.monotonic()))
         return out
 
     def settle(self, seconds: float) -> None:
         """Let time pass without commands from the host (the chair keeps its last state)."""
-        if self.realtime:
-            time.sleep(seconds)
+        if self.pass_time is not None:
+            self.pass_time(seconds)
         else:
             self.t += seconds
             self.probe.read(self.t, TS)  # the simulated chair advances to the new time
 
 
-def _simulated(spec, model, lockstep):
+#: [s of wall time] the longest a device may take to handle what the host sent (a condition
+#: waited for, not a time: a loaded machine only makes the wait longer)
+HANDLED_WITHIN_S = 30.0
+
+
+def _pty_pass_time(emu) -> Callable[[float], None]:
+    """Time without the host for a lock-step device on a pty: its serving thread is stopped
+    (so nothing else touches the device), the bytes the host wrote that the thread had not
+    read yet are handled as the thread handles them, and the device then holds its command
+    period by period (a lock-step device has no timer: its time moves only when told)."""
+
+    def pass_time(seconds: float) -> None:
+        emu._stop.set()
+        emu._thread.join(timeout=HANDLED_WITHIN_S)
+        assert not emu._thread.is_alive(), "the emulator's thread did not stop"
+        dev = emu.device
+        while True:
+            try:
+                data = os.read(emu._master, 4096)
+            except BlockingIOError:
+                break
+            if not data:
+                break
+            dev.receive(data, now=dev.chair.t)
+        end = dev.chair.t + seconds
+        while dev.chair.t < end - 1e-9:
+            dev.advance()
+
+    return pass_time
+
+
+def _can_pass_time(holder) -> Callable[[float], None]:
+    """Time without the host for a lock-step CAN device: once the emulator has handled every
+    frame the host sent (the virtual bus delivers at once), its chair is advanced under the
+    emulator's lock with the command the emulator last applied (after the host's IDLE a
+    lock-step ODrive emulator does not move its chair on its own)."""
+
+    def pass_time(seconds: float) -> None:
+        emu = holder.emu
+        end = time.monotonic() + HANDLED_WITHIN_S
+        while emu._bus.queue.unfinished_tasks and time.monotonic() < end:
+            time.sleep(0.002)
+        assert not emu._bus.queue.unfinished_tasks, "the emulator did not handle the frames"
+        with emu._lock:
+            emu.chair.read(emu.chair.t + seconds, TS)
+
+    return pass_time
+
+
+def _simulated(spec, model):
     """A simulated chair of the registry, in-process."""
     from chairpilot.hw_io.backends import resolve
 
     if spec.extra is not None:
         pytest.importorskip({"physics": "mujoco"}.get(spec.extra, spec.extra))
     chair = resolve(spec.chair).from_model(model)
-    return Rig(chair, chair, realtime=False), None
+    return Rig(chair, chair), None
 
 
-def _pty(spec, model, lockstep):
+def _pty(spec, model):
     """A device backend <-> its emulator on a pseudo-terminal."""
     pytest.importorskip("serial")
     from chairpilot.hw_io.backend_sections import open_backend
-    from chairpilot.runtime.clock import WALL_TIME, SimClock
+    from chairpilot.runtime.clock import SimClock
     from chairpilot.simulation.emulators import emulator_class
 
-    emu = emulator_class(spec.name).from_model(model, lockstep=lockstep).start()
-    clock = emu.device_time(SimClock(TS)) if lockstep else WALL_TIME
+    emu = emulator_class(spec.name).from_model(model, lockstep=True).start()
+    clock = emu.device_time(SimClock(TS))
     chair = open_backend(spec.name, model=model, ts=TS, geometry=model.geometry, port=emu.path,
                          clock=clock)
-    return Rig(chair, emu.device.chair, realtime=not lockstep, lose=emu.stop,
-               clock=clock if lockstep else None), emu
+    return Rig(chair, emu.device.chair, lose=emu.stop, clock=clock,
+               pass_time=_pty_pass_time(emu)), emu
 
 
 class _OdriveRig:
@@ -112,7 +157,7 @@ class _OdriveRig:
             self.emu = None
 
 
-def _can(spec, model, lockstep):
+def _can(spec, model):
     """A device backend <-> its emulator on python-can's virtual bus (the ODrive's section)."""
     pytest.importorskip("can")
     import dataclasses
@@ -120,7 +165,7 @@ def _can(spec, model, lockstep):
 
     from chairpilot.hw_io.backend_sections import open_backend
     from chairpilot.hw_io.errors import HardwareError
-    from chairpilot.runtime.clock import WALL_TIME, SimClock
+    from chairpilot.runtime.clock import SimClock
     from chairpilot.simulation.emulators import emulator_class
 
     try:
@@ -130,17 +175,17 @@ def _can(spec, model, lockstep):
     channel = "conformance-" + uuid.uuid4().hex
     # the emulator's own watchdog is set long: a loaded machine stalls tests for > 0.1 s
     emu = emulator(channel, ts=TS, plant=model.plant, geometry=model.geometry,
-                   limits=model.limits, watchdog_timeout=1.0, lockstep=lockstep)
+                   limits=model.limits, watchdog_timeout=1.0, lockstep=True)
     emu.start()
-    clock = emu.device_time(SimClock(TS)) if lockstep else WALL_TIME
+    clock = emu.device_time(SimClock(TS))
     section = {"interface": "virtual", "channel": channel, "right_node": 0, "left_node": 1,
                "right_direction": 1, "left_direction": -1, "firmware": "0.6",
                "vel_per_u": 1.0, "watchdog_timeout": 0.1}
     chair = open_backend(spec.name, model=dataclasses.replace(model, backends={
         spec.name: section}), ts=TS, geometry=model.geometry, clock=clock)
     holder = _OdriveRig(emu)
-    return Rig(chair, _LiveChair(emu), realtime=not lockstep, lose=holder.stop,
-               clock=clock if lockstep else None), holder
+    return Rig(chair, _LiveChair(emu), lose=holder.stop, clock=clock,
+               pass_time=_can_pass_time(holder)), holder
 
 
 class _LiveChair:
@@ -162,7 +207,7 @@ def rig(request, paper_model):
     spec = BACKENDS[request.param]
     build = RIGS.get(spec.transport)
     assert build is not None, f"no conformance rig for backend {spec.name} ({spec.transport})"
-    r, emu = build(spec, paper_model, request.node.originalname not in REALTIME)
+    r, emu = build(spec, paper_model)
     yield r
     close = getattr(r.backend, "close", None)
     if close is not None:
