@@ -1,12 +1,19 @@
-"""Jitter is not a fault (SAFETY S10): free-running emulator runs on the wall clock complete
-their path with a busy process beside them on this 2-core machine.
+"""Jitter is not a fault (SAFETY S10): runs over a free-running serial device whose frames and
+the host's cycles come late complete their path with no fault.
 
-Each test starts its own busy process (a Python loop at the test's own priority), runs the
-short path (tests/data/hw_io/short_path.csv, ~4 s at 0.6 m/s) through the loop in real time
-over the free-running emulator on a pseudo-terminal, and always kills the busy process. The
-emulator and the backend then see each other late, in bursts and with skipped periods: the
-run must still complete with no fault, judged on the device's own time stamps and measured
-periods, not on when the frames happened to arrive.
+The default tests are deterministic, on simulated time: the device (the emulator's
+:class:`ChairDevice`, free-running on its period grid) ticks up to 2.5 T late now and then
+(periods skipped, one frame stamped with the grid time), the loop's cycles are up to 3 T late
+now and then (deadlines missed, the device's frames read in bursts), seeded, through the real
+serial backend and loop; nothing depends on the machine's load.
+
+Under ``-m slow`` the same on the wall clock: each test starts its own busy process (a Python
+loop at the test's own priority), runs the short path (tests/data/hw_io/short_path.csv, ~4 s at
+0.6 m/s) through the loop in real time over the free-running emulator on a pseudo-terminal, and
+always kills the busy process. These need the machine not to starve the emulator's thread for
+more than 3 periods (a starved emulator is retried, three starved runs fail). Every run must
+complete with no fault, judged on the device's own time stamps and measured periods, not on
+when the frames happened to arrive.
 """
 
 from __future__ import annotations
@@ -81,6 +88,7 @@ def _attempts(make_run, what: str) -> None:
                 f"{starved}")
 
 
+@pytest.mark.slow
 def test_free_running_serial_run_completes_beside_a_busy_process(busy):
     from chairpilot.hw_io.device_run import device_run
     from chairpilot.simulation.emulators.serial import Emulator
@@ -92,6 +100,7 @@ def test_free_running_serial_run_completes_beside_a_busy_process(busy):
     assert busy.poll() is None, "the busy process ran beside the runs"
 
 
+@pytest.mark.slow
 def test_free_running_whill_run_completes_beside_a_busy_process(busy):
     from chairpilot.hw_io.device_run import device_run
     from chairpilot.hw_io.errors import HardwareError
@@ -108,3 +117,127 @@ def test_free_running_whill_run_completes_beside_a_busy_process(busy):
                 return None, emu, exc
     _attempts(make_run, "WHILL")
     assert busy.poll() is None, "the busy process ran beside the runs"
+
+
+# --------------------------------------------------------------------------- on simulated time
+
+class _Link:
+    """The serial link to a free-running :class:`ChairDevice` on simulated time.
+
+    The device ticks on its own period grid of the simulated clock, each tick late by a seeded
+    amount (its thread not scheduled, up to ``device_late_s``): a late tick advances the chair
+    by every period that went by and sends one frame, as the free-running emulator does. What
+    the device sent up to now waits in the link until the host reads it (a host that comes late
+    reads a burst)."""
+
+    def __init__(self, device, clock, *, device_late_s: float, seed: int):
+        import numpy as np
+
+        self.dev, self.clock = device, clock
+        self.rng = np.random.default_rng(seed)
+        self.late_s = float(device_late_s)
+        self.rx = bytearray()
+        self.due = 0.0  # the next tick's grid time
+        self.at = self._late(0.0)  # when that tick runs
+        self.longest_gap_s = 0.0
+        self._last_tick = None
+
+    def _late(self, due: float) -> float:
+        r = self.rng.random()
+        late = self.late_s * self.rng.random() if r < 0.08 else 0.004 * self.rng.random()
+        return due + late
+
+    def run_until(self, now: float) -> None:
+        while self.at <= now:
+            if self._last_tick is not None:
+                self.longest_gap_s = max(self.longest_gap_s, self.at - self._last_tick)
+            self._last_tick = self.at
+            self.rx += self.dev.tick(now=self.at)
+            self.due = self.dev._k * self.dev.ts  # the device's next grid boundary
+            self.at = max(self._late(self.due), self.at)
+
+
+class _Port:
+    """A pyserial ``Serial`` stand-in on the :class:`_Link` (no file descriptor: the backend
+    then waits by sleeping on its device clock, which moves the simulated time)."""
+
+    def __init__(self, link: _Link):
+        self.link = link
+
+    def _now(self) -> float:
+        t = self.link.clock.elapsed()
+        self.link.run_until(t)
+        return t
+
+    def reset_input_buffer(self) -> None:
+        self._now()
+        self.link.rx.clear()
+
+    @property
+    def in_waiting(self) -> int:
+        self._now()
+        return len(self.link.rx)
+
+    def read(self, n: int) -> bytes:
+        self._now()
+        out = bytes(self.link.rx[:n])
+        del self.link.rx[:n]
+        return out
+
+    def write(self, data: bytes) -> int:
+        self.link.rx += self.link.dev.receive(bytes(data), now=self._now())
+        return len(data)
+
+    def fileno(self) -> int:
+        raise OSError("a simulated link has no file descriptor")
+
+    def close(self) -> None:
+        pass
+
+
+def _host_jitter(seed: int, late_s: float):
+    """The loop's work time per cycle (``SimClock``'s ``delay_fn``): mostly a few ms, now and
+    then the host descheduled for up to ``late_s`` (its deadlines missed, the device's frames
+    queued up meanwhile)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+
+    def delay(k: int, t: float) -> float:
+        return late_s * rng.random() if rng.random() < 0.08 else 0.006 * rng.random()
+
+    return delay
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_jitter_on_both_sides_of_the_link_is_not_a_fault(monkeypatch, seed):
+    """The same short path over the serial protocol, deterministic on simulated time: the
+    device free-runs on its grid with its ticks up to 2.5 T late, the host's cycles up to 3 T
+    late (bursts of frames, skipped periods, frames older than a period when read); the run
+    completes with no fault, judged as the real-time runs are."""
+    import types
+
+    from chairpilot.hw_io import serial_chair
+    from chairpilot.hw_io.device_run import device_run
+    from chairpilot.runtime.clock import SimClock
+    from chairpilot.simulation.emulators.serial import ChairDevice
+
+    ts = DESIGN.ts
+    clock = SimClock(ts, delay_fn=_host_jitter(seed, 3 * ts))
+    dev = ChairDevice.from_model(load_model(), seed=seed)
+    dev.start()
+    link = _Link(dev, clock, device_late_s=2.5 * ts, seed=100 + seed)
+    fake = types.SimpleNamespace(Serial=lambda *a, **k: _Port(link),
+                                 SerialException=OSError)
+    monkeypatch.setattr(serial_chair, "import_pyserial", lambda port, device: fake)
+    run = device_run(DESIGN, PATH_CSV, port="simulated-link", controller="pid", clock=clock,
+                     device_clock=clock.device_time())
+    _check(run, None)
+    m = run.metrics
+    # the jitter was there: the device skipped periods, the loop missed deadlines
+    assert dev.skipped_periods > 0 and m["missed_deadlines"] > 0, (dev.skipped_periods, m)
+    assert link.longest_gap_s > 2 * ts
+    print(f"\nsimulated jitter (seed {seed}): {m['reasons']}, device skipped periods "
+          f"{dev.skipped_periods}, device silent up to {1e3 * link.longest_gap_s:.0f} ms, "
+          f"missed deadlines {m['missed_deadlines']}, overruns {m['overruns']}, "
+          f"warnings {m.get('warnings')}")
