@@ -154,10 +154,12 @@ def with_stand_in_controllers(doc: dict, *, seed: int = 0) -> dict:
 def quick_report_stand_ins(mp: pytest.MonkeyPatch) -> None:
     """Make a quick report quicker, on the MonkeyPatch ``mp``: stand-in controllers (the
     reference PI pair and seeded random NN weights) instead of training, a 2 x 2 Monte Carlo
-    and envelope, no C evaluation, a 3 m square. The slow tests build the report unpatched."""
+    and envelope, no C evaluation, a 3 m square; the physics check drives the PID pair only
+    (the stand-in "NN" is no controller). The slow tests build the report unpatched."""
     import functools
 
     import chairpilot.runtime.trajectory as rt
+    import chairpilot.simulation.physics.check as pc
     from chairpilot.design.report import experiments as ex
 
     def stand_in_training(design, *, seed):
@@ -168,3 +170,23 @@ def quick_report_stand_ins(mp: pytest.MonkeyPatch) -> None:
     mp.setattr(ex, "ENVELOPE_QUICK", (2, 2))
     mp.setattr(ex, "_c_evaluation", lambda *a, **k: {})
     mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=3.0))
+    mp.setattr(pc, "physics_check", functools.partial(pc.physics_check, controllers=("pid",)))
+
+
+def stored_paper_design_stage(mp: pytest.MonkeyPatch) -> None:
+    """The report's design stage of the paper's chair from the stored design (on the
+    MonkeyPatch ``mp``): :func:`paper_design_document` written as the report's design.json
+    instead of deriving it again; tests/test_stored_designs.py checks the stored document
+    against the design stage. Any other chair's model is refused (its design is not stored)."""
+    from chairpilot.design.report import experiments as ex
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.model import load_model
+
+    paper = load_model()
+
+    def design_stage(model, out_dir):
+        assert model.plant == paper.plant and model.geometry == paper.geometry, \
+            "the stored design stage is the paper's chair's"
+        return dump_artefact(Path(out_dir) / "design.json", paper_design_document())
+
+    mp.setattr(ex, "design_stage", design_stage)

@@ -158,9 +158,17 @@ def trained(stored_trained_design_path, tmp_path_factory) -> Path:
     return out
 
 
-def test_trained_pipeline(trained, tmp_path):
+@pytest.fixture(scope="module")
+def trained_square(trained, tmp_path_factory) -> dict:
+    """``chairpilot simulate`` of the trained design on the square, per controller (run once:
+    two tests read it)."""
+    d = tmp_path_factory.mktemp("trained_square")
+    return {c: simulate(trained, "square", c, d / f"sq_{c}.json") for c in ("nn", "pid")}
+
+
+def test_trained_pipeline(trained, trained_square, tmp_path):
     for c in ("nn", "pid"):
-        sq = simulate(trained, "square", c, tmp_path / f"sq_{c}.json")
+        sq = trained_square[c]
         door = simulate(trained, "door", c, tmp_path / f"door_{c}.json")
         assert sq["completed"] and door["completed"], c
         # a stop never reverses (S13) and the reference speed is led by the drive loops' lag:
@@ -170,9 +178,8 @@ def test_trained_pipeline(trained, tmp_path):
 
 
 @pytest.mark.parametrize("controller", ["nn", "pid"])
-def test_trained_square_within_2cm(trained, tmp_path, controller):
-    m = simulate(trained, "square", controller, tmp_path / "sq.json")
-    assert m["max_cross_track_m"] <= 0.02
+def test_trained_square_within_2cm(trained_square, controller):
+    assert trained_square[controller]["max_cross_track_m"] <= 0.02
 
 
 @pytest.mark.slow

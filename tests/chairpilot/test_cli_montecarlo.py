@@ -137,12 +137,14 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extr
     assert not out.exists()
 
 
-def test_a_design_without_the_controller_is_refused(tmp_path, capsys, paper_model):
-    from chairpilot.design.derivation.export import build_design
+def test_a_design_without_the_controller_is_refused(tmp_path, capsys):
     from chairpilot.runtime.artefact import dump_artefact
+    from conftest import paper_design_document
 
-    bare = tmp_path / "bare.json"
-    dump_artefact(bare, build_design(paper_model, n_corners=8, n_samples=4))
+    bare = tmp_path / "bare.json"  # the design stage's document (stored): no nn, no pid
+    doc = paper_design_document()
+    assert "nn" not in doc and "pid" not in doc
+    dump_artefact(bare, doc)
     out = tmp_path / "mc.json"
     rc = main(["montecarlo", "--design", str(bare), "--controller", "nn", "--out", str(out)])
     assert rc == 2
@@ -184,11 +186,21 @@ def test_without_the_dask_extra_montecarlo_names_the_extra(tmp_path):
 
 # --------------------------------------------------------------------------- sweep
 
-def test_a_tiny_pid_sweep_gives_the_table_the_front_and_the_plot(tmp_path, capsys):
-    """Two robustness bounds x two along-track gains, PID designed per point, 8 plants each
-    (the door task).
+@pytest.mark.parametrize("family", ["small", pytest.param("command", marks=pytest.mark.slow)])
+def test_a_tiny_pid_sweep_gives_the_table_the_front_and_the_plot(tmp_path, capsys, monkeypatch,
+                                                                 family):
+    """Two robustness bounds x two along-track gains, PID designed per point (over 16 corners
+    and 8 samples of the family by default, the command's 64 and 32 under -m slow), 8 plants
+    each (the door task).
     A looser robustness bound gives a larger measured Ms and tighter tracking (the trade-off
     the sweep is for); the front holds exactly the non-dominated points."""
+    import functools
+
+    import chairpilot.design.control.pid as pid
+
+    if family == "small":
+        monkeypatch.setattr(pid, "design_pids", functools.partial(pid.design_pids,
+                                                                  n_corners=16, n_samples=8))
     out, fig = tmp_path / "sweep.json", tmp_path / "pareto.png"
     rc = main(["sweep", "--design", str(TRAINED), "--param", "ms=1.5,2.1", "--param",
                "kx=0.5,1.5", "--plants", "8", "--path", "door", "--out", str(out),

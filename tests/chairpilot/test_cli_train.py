@@ -53,6 +53,33 @@ def _small_family(monkeypatch, request):
             acc.train_design, n_corners=16, n_samples=8))
 
 
+#: the PID pairs this module's commands synthesised, by (design, sizes): see _pid_pair_once
+_PID_PAIRS: dict = {}
+
+
+@pytest.fixture(autouse=True)
+def _pid_pair_once(monkeypatch):
+    """The PID synthesis of one design at one family size runs once in this module: every
+    command here trains the same stored design, and what the tests tell apart comes after the
+    synthesis (the stored networks, the gate, the acceptance). Each call gets its own copy
+    (a test may change it); the synthesis itself is tested in tests/design/test_pid*.py."""
+    import copy
+
+    import chairpilot.design.control.pid as pid
+
+    real = pid.design_pids
+
+    def once(design, **kw):
+        if design.sha256 is None:
+            return real(design, **kw)
+        key = (design.sha256, tuple(sorted(kw.items())))
+        if key not in _PID_PAIRS:
+            _PID_PAIRS[key] = real(design, **kw)
+        return copy.deepcopy(_PID_PAIRS[key])
+
+    monkeypatch.setattr(pid, "design_pids", once)
+
+
 @pytest.fixture
 def design_file(tmp_path, design_doc):
     p = tmp_path / "design.json"

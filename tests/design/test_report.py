@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import quick_report_stand_ins
+from conftest import quick_report_stand_ins, stored_paper_design_stage
 from chairpilot.design.report import experiments as ex
 from chairpilot.design.report import document as rp
 
@@ -42,6 +42,7 @@ TOL_MC_MEDIAN_REL = 0.30  # medians of the Monte Carlo distributions, quick vs f
 def quick_report(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     quick_report_stand_ins(mp)
+    stored_paper_design_stage(mp)
     out = tmp_path_factory.mktemp("report")
     try:
         index = rp.build_report(out, seed=0, quick=True, progress=False)
@@ -513,6 +514,17 @@ def test_the_tracker_section_compares_kanayama_and_the_nmpc_on_the_door(quick_re
     assert 0.0 < n["solve_cpu_ms_median"] <= n["solve_cpu_ms_max"]
     assert f"{n['solve_cpu_ms_median']:.2f} / {n['solve_cpu_ms_max']:.2f}" in section
     assert door["kanayama"]["solve_cpu_ms_median"] is None and "&ndash;" in section
+
+
+def test_the_quick_reports_physics_check_ran(quick_report):
+    """The physics section of the quick report holds a physics check's result (its stand-ins
+    drive the PID pair only) and the identification on physics, not a reason it could not run."""
+    pytest.importorskip("mujoco")
+    m = json.loads((quick_report.parent / "metrics.json").read_text())["physics"]
+    assert "error" not in m, m.get("error")
+    assert {"square", "door", "ramp", "threshold", "identification"} <= set(m), sorted(m)
+    assert all(set(m[task]) == {"pid"} for task in ("square", "door", "ramp", "threshold"))
+    assert m["identification"]["fit_v_percent"] > 0
 
 
 def test_a_tracker_comparison_that_could_not_run_says_why():

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import with_stand_in_controllers
+from conftest import paper_design_document, with_stand_in_controllers
 from chairpilot.runtime.drive import drive_coeffs, drive_init, drive_step
 from chairpilot.runtime.limits import limit_velocity, limiter_init, motion_limits
 from chairpilot.runtime.odometry import pose_update
@@ -25,13 +25,13 @@ from chairpilot.simulation.plant import SampledPlant, plant_init, plant_output, 
 
 
 @pytest.fixture(scope="module")
-def design(tmp_path_factory, paper_model):
-    """A verified design with the design stage's reference PI pair as ``pid`` and small seeded
-    random weights as ``nn`` (no training: fast and independent of it)."""
-    from chairpilot.design.derivation.export import build_design
+def design(tmp_path_factory):
+    """The paper's verified design (stored, tests/conftest.py) with the design stage's reference
+    PI pair as ``pid`` and small seeded random weights as ``nn`` (no design stage, no training:
+    fast and independent of it)."""
     from chairpilot.runtime.artefact import dump_artefact
 
-    doc = with_stand_in_controllers(build_design(paper_model), seed=0)
+    doc = with_stand_in_controllers(paper_design_document(), seed=0)
     return dump_artefact(tmp_path_factory.mktemp("batch") / "design.json", doc)
 
 

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from conftest import with_stand_in_controllers
+from conftest import paper_design_document, with_stand_in_controllers
 from chairpilot.simulation import distributed as sd
 from chairpilot.simulation.distributed import (DistributedError, MonteCarloSpec, SchedulerSpec,
                                     montecarlo_document, open_client, parse_scheduler,
@@ -20,12 +20,12 @@ pytest.importorskip("distributed")
 
 
 @pytest.fixture(scope="module")
-def design(tmp_path_factory, paper_model):
-    """A verified design with stand-in controllers (no training: fast)."""
-    from chairpilot.design.derivation.export import build_design
+def design(tmp_path_factory):
+    """The paper's verified design (stored, tests/conftest.py) with stand-in controllers (no
+    design stage, no training: fast)."""
     from chairpilot.runtime.artefact import dump_artefact
 
-    doc = with_stand_in_controllers(build_design(paper_model), seed=0)
+    doc = with_stand_in_controllers(paper_design_document(), seed=0)
     return dump_artefact(tmp_path_factory.mktemp("mc") / "design.json", doc)
 
 
@@ -117,11 +117,17 @@ def test_chunk_ranges_cover_every_plant_once():
 
 # --------------------------------------------------------------------------- schedulers agree
 
-def _same_in_process_and_on_the_cluster(design, traj, cluster, controller: str) -> None:
-    local = run_montecarlo(design, traj, MonteCarloSpec(n_plants=200, seed=5,
-                                                        controller=controller, chunk=200))
-    spread = run_montecarlo(design, traj, MonteCarloSpec(n_plants=200, seed=5,
-                                                         controller=controller, chunk=100),
+#: plants of the in-process / cluster comparison: the default suite's (two chunks of 20) and
+#: the slow tests' (two chunks of 100)
+PLANTS, PLANTS_SLOW = 40, 200
+
+
+def _same_in_process_and_on_the_cluster(design, traj, cluster, controller: str,
+                                        n: int = PLANTS) -> None:
+    local = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
+                                                        controller=controller, chunk=n))
+    spread = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
+                                                         controller=controller, chunk=n // 2),
                             client=cluster, scheduler="processes")
     assert local.complete and spread.complete
     assert local.n_workers == 1 and spread.n_workers == 2
@@ -129,26 +135,34 @@ def _same_in_process_and_on_the_cluster(design, traj, cluster, controller: str) 
     assert_same_metrics(local.metrics, spread.metrics)
     assert plants_table(local) == plants_table(spread)
     assert np.isfinite(local.metrics["max_cross_track_m"]).all()
-    assert local.metrics["max_cross_track_m"].std() > 0  # 200 different plants
+    assert local.metrics["max_cross_track_m"].std() > 0  # n different plants
 
 
-def test_200_plants_give_the_same_metrics_in_process_and_on_a_2_worker_local_cluster(
+def test_plants_give_the_same_metrics_in_process_and_on_a_2_worker_local_cluster(
         design, door, cluster):
-    """200 plants, PID, the door task: one chunk in-process against two chunks of 100 on
-    two worker processes; every metric of every plant equal bit for bit."""
+    """PID, the door task: one chunk in-process against two chunks on two worker processes;
+    every metric of every plant equal bit for bit (40 plants; 200 under -m slow)."""
     _same_in_process_and_on_the_cluster(design, door, cluster, "pid")
 
 
-def test_200_plants_with_the_adapting_network_agree_on_a_short_path(design, short_path,
-                                                                    cluster):
+def test_plants_with_the_adapting_network_agree_on_a_short_path(design, short_path, cluster):
     """The same with the neural controller learning online (its state is per chair)."""
     _same_in_process_and_on_the_cluster(design, short_path, cluster, "nn")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_200_plants_agree_on_the_door_and_a_short_path(design, door, short_path, cluster,
+                                                       controller):
+    """The default suite's comparisons at 200 plants (two chunks of 100)."""
+    traj = door if controller == "pid" else short_path
+    _same_in_process_and_on_the_cluster(design, traj, cluster, controller, n=PLANTS_SLOW)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["pid", "nn"])
 def test_200_plants_agree_on_the_10_m_square(design, square, cluster, controller):
-    _same_in_process_and_on_the_cluster(design, square, cluster, controller)
+    _same_in_process_and_on_the_cluster(design, square, cluster, controller, n=PLANTS_SLOW)
 
 
 @pytest.mark.parametrize("controller", ["nn", pytest.param("pid", marks=pytest.mark.slow)])
