@@ -26,20 +26,20 @@ REGENERATE = "python tests/data/designs/make.py"
 # take the modules in collection order, so these go first and the many short modules fill the
 # end (one long module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    "tests/chairpilot/test_cli_train.py",  # ~60 s
+    "tests/chairpilot/test_cli_train.py",  # ~55 s
     "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
-    "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~33 s and its cluster's processes
-    "tests/test_end_to_end.py",  # ~32 s
-    "tests/design/test_report_own_chair.py",  # ~30 s
-    "tests/design/test_drive_calibration.py",  # ~30 s
+    "tests/simulation/test_distributed.py",  # ~29 s and ~21 s in its cluster's processes
+    "tests/design/test_report_own_chair.py",  # ~37 s
+    "tests/design/test_drive_calibration.py",  # ~35 s
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~27 s and ~7 s in its cluster's processes
+    "tests/test_end_to_end.py",  # ~34 s, most of it in subprocesses
+    "tests/simulation/test_batch.py",  # ~33 s
+    "tests/test_examples.py",  # ~22 s in subprocesses
+    "tests/chairpilot/test_cli_identify.py",  # ~22 s
     "tests/runtime/test_soak.py",  # ~20 s
-    "tests/test_examples.py",  # ~20 s in subprocesses
-    "tests/simulation/test_batch.py",  # ~19 s
+    "tests/test_docs_build.py",  # ~17 s in subprocesses
     "tests/hw_io/test_protocol.py",
     "tests/hw_io/test_odrive_chair.py",
-    "tests/chairpilot/test_cli_identify.py",  # ~18 s
-    "tests/test_docs_build.py",  # ~16 s
     "tests/test_doctests.py",  # ~14 s
     "tests/runtime/test_termination.py",  # real-time runs in subprocesses
     "tests/hw_io/test_conformance.py",
