@@ -26,20 +26,20 @@ REGENERATE = "python tests/data/designs/make.py"
 # take the modules in collection order, so these go first and the many short modules fill the
 # end (one long module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    "tests/chairpilot/test_cli_train.py",  # ~60 s
+    "tests/chairpilot/test_cli_train.py",  # ~55 s
     "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
-    "tests/simulation/test_distributed.py",  # ~46 s and its cluster's processes
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~33 s and its cluster's processes
-    "tests/test_end_to_end.py",  # ~32 s
-    "tests/design/test_report_own_chair.py",  # ~30 s
-    "tests/design/test_drive_calibration.py",  # ~30 s
+    "tests/simulation/test_distributed.py",  # ~29 s and ~21 s in its cluster's processes
+    "tests/design/test_report_own_chair.py",  # ~37 s
+    "tests/design/test_drive_calibration.py",  # ~35 s
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~27 s and ~7 s in its cluster's processes
+    "tests/test_end_to_end.py",  # ~34 s, most of it in subprocesses
+    "tests/simulation/test_batch.py",  # ~33 s
+    "tests/test_examples.py",  # ~22 s in subprocesses
+    "tests/chairpilot/test_cli_identify.py",  # ~22 s
     "tests/runtime/test_soak.py",  # ~20 s
-    "tests/test_examples.py",  # ~20 s in subprocesses
-    "tests/simulation/test_batch.py",  # ~19 s
+    "tests/test_docs_build.py",  # ~17 s in subprocesses
     "tests/hw_io/test_protocol.py",
     "tests/hw_io/test_odrive_chair.py",
-    "tests/chairpilot/test_cli_identify.py",  # ~18 s
-    "tests/test_docs_build.py",  # ~16 s
     "tests/test_doctests.py",  # ~14 s
     "tests/runtime/test_termination.py",  # real-time runs in subprocesses
     "tests/hw_io/test_conformance.py",
@@ -154,10 +154,12 @@ def with_stand_in_controllers(doc: dict, *, seed: int = 0) -> dict:
 def quick_report_stand_ins(mp: pytest.MonkeyPatch) -> None:
     """Make a quick report quicker, on the MonkeyPatch ``mp``: stand-in controllers (the
     reference PI pair and seeded random NN weights) instead of training, a 2 x 2 Monte Carlo
-    and envelope, no C evaluation, a 3 m square. The slow tests build the report unpatched."""
+    and envelope, no C evaluation, a 3 m square; the physics check drives the PID pair only
+    (the stand-in "NN" is no controller). The slow tests build the report unpatched."""
     import functools
 
     import chairpilot.runtime.trajectory as rt
+    import chairpilot.simulation.physics.check as pc
     from chairpilot.design.report import experiments as ex
 
     def stand_in_training(design, *, seed):
@@ -168,3 +170,23 @@ def quick_report_stand_ins(mp: pytest.MonkeyPatch) -> None:
     mp.setattr(ex, "ENVELOPE_QUICK", (2, 2))
     mp.setattr(ex, "_c_evaluation", lambda *a, **k: {})
     mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=3.0))
+    mp.setattr(pc, "physics_check", functools.partial(pc.physics_check, controllers=("pid",)))
+
+
+def stored_paper_design_stage(mp: pytest.MonkeyPatch) -> None:
+    """The report's design stage of the paper's chair from the stored design (on the
+    MonkeyPatch ``mp``): :func:`paper_design_document` written as the report's design.json
+    instead of deriving it again; tests/test_stored_designs.py checks the stored document
+    against the design stage. Any other chair's model is refused (its design is not stored)."""
+    from chairpilot.design.report import experiments as ex
+    from chairpilot.runtime.artefact import dump_artefact
+    from chairpilot.runtime.model import load_model
+
+    paper = load_model()
+
+    def design_stage(model, out_dir):
+        assert model.plant == paper.plant and model.geometry == paper.geometry, \
+            "the stored design stage is the paper's chair's"
+        return dump_artefact(Path(out_dir) / "design.json", paper_design_document())
+
+    mp.setattr(ex, "design_stage", design_stage)
