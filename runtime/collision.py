@@ -26,6 +26,21 @@ the arc, and could not brake from that speed before the contact, gets s = 0 at o
 something is near the command's own arc: a clear arc may steer the chair away, where a stop
 would brake it along its current way).
 
+**The limiter's way** (braking-safe over the transition): a command passes only if the chair
+can still brake clear along the way the S4 limiter will really take to it. From the limiter's
+state now (its speeds *and* accelerations, ``v_now, w_now, a_now, alpha_now``) each channel
+goes towards the (scaled) command for ``latency_s`` -- the rate ramped at the jerk limit
+towards the deceleration, held, ramped back so that it lands on the command, as the limiter's
+stop point rule does -- then towards 0 the same way (the stop), until at rest
+(:func:`_transition`, in continuous time). The footprint is moved along that way, sampled
+every half ``step_m`` of the travel of its farthest point; between two samples a point's
+clearance can fall by at most that travel, so it stays above (c_k + c_k+1 - travel) / 2: the
+check is never later than the model's contact. A point that the way brings into the stop zone
+(one already in it: 1 mm closer at a sample, or within half its clearance between samples)
+stops the command (s = 0): a trembling hand's commands that swing between arcs, or a stop that
+comes while the limiter still accelerates, no longer carry the chair into what it sees. A clear
+arc that steers away still passes when the braking along the real way stays clear.
+
 The time to contact is exact, in closed form: in the chair's frame a point of the scan goes round
 the arc's turning centre on its circle, and the angle the chair turns before that circle first
 meets the stop zone follows from where it crosses the zone's edges and rounded corners
@@ -107,6 +122,8 @@ class MonitorConfig:
     ttc_s [s] : the approach zone's time to collision
     a_dec [m/s^2], alpha_dec [rad/s^2] : the chair's deceleration (the S4 limits)
     latency_s [s] : from the command to the start of braking (drive lag, jerk onset)
+    jerk [m/s^3], angular_jerk [rad/s^3] : the limiter's jerk limits (the S4 limits): its
+        transition toward a command, and the onset of the stop's deceleration
     step_m [m], step_rad [rad] : resolution of the propagation along the arc
     range_min [m], range_max [m] : returns outside are none
     scan_timeout_s [s] : an older scan stops the chair
@@ -122,6 +139,8 @@ class MonitorConfig:
     a_dec: float = 0.8
     alpha_dec: float = 2.0
     latency_s: float = 0.3
+    jerk: float = 4.0
+    angular_jerk: float = 10.0
     step_m: float = 0.04
     step_rad: float = 0.04
     range_min: float = 0.05
@@ -143,8 +162,8 @@ class MonitorConfig:
         return self._keep
 
     def __post_init__(self) -> None:
-        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec",
-                     "step_m", "step_rad", "range_max", "scan_timeout_s"):
+        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec", "jerk",
+                     "angular_jerk", "step_m", "step_rad", "range_max", "scan_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"collision monitor: {name} = {value!r} must be positive")
@@ -177,6 +196,8 @@ def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footp
     """The monitor for a chair: its deceleration from ``limits`` (the model's ``[limits]``)."""
     base = {} if limits is None else {"a_dec": float(limits.a_max),
                                       "alpha_dec": float(limits.alpha_max),
+                                      "jerk": float(limits.jerk_max),
+                                      "angular_jerk": float(limits.angular_jerk_max),
                                       "v_max": float(limits.v_max),
                                       "w_max": float(limits.w_max)}
     base.update(overrides)
@@ -281,20 +302,22 @@ _STRAIGHT = 1e4
 
 
 def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0
+                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0,
+                 a_now: float = 0.0, alpha_now: float = 0.0
                  ) -> tuple[float, float, MonitorOutput]:
     """The command (v [m/s], w [rad/s]) through the monitor at loop time ``t`` [s], the chair at
-    ``pose`` (odometry), moving now at (v_now, w_now) (the current command: the chair brakes
-    from there, whatever the new command). Returns (v, w, :class:`MonitorOutput`); v and w are
-    the inputs times one factor in [0, 1]."""
+    ``pose`` (odometry), moving now at (v_now, w_now) with the accelerations (a_now [m/s^2],
+    alpha_now [rad/s^2]) (the limiter's state, :class:`chairpilot.runtime.limits.LimiterState`:
+    the chair brakes from there, whatever the new command). Returns (v, w,
+    :class:`MonitorOutput`); v and w are the inputs times one factor in [0, 1]."""
     if state.t is None or t - state.t > config.scan_timeout_s:
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if not (math.isfinite(v) and math.isfinite(w)):
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if v == 0.0 and w == 0.0 or state.X.size == 0:
         return v, w, _PASS
-    v_now = v_now if math.isfinite(v_now) else 0.0
-    w_now = w_now if math.isfinite(w_now) else 0.0
+    now_state = _finite(v_now, w_now, a_now, alpha_now)  # (the limiter's state)
+    v_now, w_now = now_state[0], now_state[1]
     # the horizon (in seconds of the full command) covers the time to collision, and the
     # braking at the full command or from the chair's current motion along this arc
     rate = min(config.a_dec / abs(v) if v else math.inf,
@@ -307,7 +330,10 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     near = _candidates(config, state, pose, v, w, horizon, lane=True)
-    if near is None:  # (nothing near the command's arc: it may steer the chair away)
+    if near is None:  # (nothing near the command's arc: it may steer the chair away ...
+        hit = _transition_hits(config, state, pose, v, w, now_state)
+        if hit is not None:  # ... unless the limiter's way there cannot brake clear)
+            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, hit, math.inf)
         return v, w, _PASS
     t_c, closer = _contact(config, near, v, w, horizon)
     scale = 1.0
@@ -323,10 +349,20 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
-    if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon):
+    # (and the limiter's way towards the command that passes must brake clear)
+    if scale > 0.0 and (_cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon)
+                        or _transition_hits(config, state, pose, v * scale, w * scale,
+                                            now_state) is not None):
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
+
+
+def _finite(v: float, w: float, a: float, alpha: float) -> tuple[float, float, float, float]:
+    """The limiter's state, a value that is not finite as 0."""
+    fin = math.isfinite
+    return (v if fin(v) else 0.0, w if fin(w) else 0.0, a if fin(a) else 0.0,
+            alpha if fin(alpha) else 0.0)
 
 
 def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
@@ -353,6 +389,176 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
         return False
     t_now, _ = _contact(config, ahead, v_now, w_now, brake)
     return t_now < brake
+
+
+# ------------------------------------------------------------------ the limiter's transition
+#
+# A command that passes is followed by the limiter (S4): each channel (v, w) moves from its
+# current value and rate towards the command, at most at the deceleration and the jerk limit,
+# for the latency; then the stop brakes it to rest at the same limits. The chair sweeps that
+# way, not the command's arc: the check below samples it (the pose exactly in time, every
+# half ``step_m`` of a footprint point's travel) and bounds the clearance between the samples.
+
+_BLOCK = 8  # fine intervals per block of the first, coarse pass
+
+
+def _approach(x: float, a: float, target: float, amax: float, jerk: float
+              ) -> list[tuple[float, float]]:
+    """One channel's jerk-limited way from its value ``x`` and rate ``a`` (|a| <= amax) to
+    ``target``, in continuous time: [(duration [s], jerk)], at rest at the target after them.
+    The rate goes at ``jerk`` towards +-amax, holds there, and is ramped back to 0 so that the
+    channel lands on the target (the limiter's stop point rule, :mod:`chairpilot.runtime.limits`)."""
+    gap = target - (x + a * abs(a) / (2.0 * jerk))  # (from the stop point: a ramped to 0 now)
+    if gap == 0.0:
+        return [(abs(a) / jerk, -math.copysign(jerk, a))] if a else []
+    sg = 1.0 if gap > 0.0 else -1.0
+    a0, d = sg * a, sg * (target - x)
+    peak = math.sqrt(max(jerk * d + 0.5 * a0 * a0, 0.0))  # (the rate's peak without a hold)
+    if peak <= amax:
+        return [(max(peak - a0, 0.0) / jerk, sg * jerk), (peak / jerk, -sg * jerk)]
+    hold = (d - (amax * amax - 0.5 * a0 * a0) / jerk) / amax
+    return [(max(amax - a0, 0.0) / jerk, sg * jerk), (max(hold, 0.0), 0.0),
+            (amax / jerk, -sg * jerk)]
+
+
+def _channel(x: float, a: float, target: float, amax: float, jerk: float, latency: float
+             ) -> np.ndarray:
+    """One channel of the transition: towards ``target`` for ``latency`` [s], then towards 0
+    (the stop) until at rest. The (5, P) knots of its pieces of constant jerk: start time [s],
+    value, rate, jerk, and the value's integral from 0; the last knot: at rest."""
+    rows: list[tuple[float, float, float, float, float]] = []
+    t = s = 0.0
+    for goal, end in ((target, latency), (0.0, math.inf)):
+        for dur, j in _approach(x, a, goal, amax, jerk):
+            dur = min(dur, end - t)
+            if dur > 0.0:
+                rows.append((t, x, a, j, s))
+                s += dur * (x + dur * (0.5 * a + dur * j / 6.0))
+                x += dur * (a + 0.5 * dur * j)
+                a += dur * j
+                t += dur
+        if t < end < math.inf:  # (on the target before the latency is over: it holds there)
+            x, a = goal, 0.0
+            rows.append((t, x, 0.0, 0.0, s))
+            s += (end - t) * x
+            t = end
+    rows.append((t, 0.0, 0.0, 0.0, s))
+    return np.array(rows).T
+
+
+def _at(knots: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A channel's value and its integral from 0 at the times ``t`` (:func:`_channel`)."""
+    start, x, a, j, s = knots
+    i = np.searchsorted(start, t, side="right") - 1
+    tau = t - start[i]
+    x, a, j = x[i], a[i], j[i]
+    return (x + tau * (a + 0.5 * tau * j),
+            s[i] + tau * (x + tau * (0.5 * a + tau * (j / 6.0))))
+
+
+def _transition(config: MonitorConfig, v: float, w: float,
+                now: tuple[float, float, float, float]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
+    alpha): towards the command for the latency, then the stop, until at rest (continuous
+    time). Returns the poses at K + 1 instants from now to the end, in the chair's frame now
+    (complex positions z, headings th), and for each of the K intervals between them a bound
+    [m] of how far any point of the footprint moves (at most half ``step_m``)."""
+    v0, w0, a0, alpha0 = now
+    lat = config.latency_s
+    kv = _channel(v0, a0, v, config.a_dec, config.jerk, lat)
+    kw = _channel(w0, alpha0, w, config.alpha_dec, config.angular_jerk, lat)
+    end = max(float(kv[0, -1]), float(kw[0, -1]))
+    r = config._radius
+    # (the speeds never exceed the knots' by more than a rate ramped to 0: amax^2 / (2 J))
+    fast = (float(np.abs(kv[1]).max()) + config.a_dec ** 2 / (2.0 * config.jerk)
+            + r * (float(np.abs(kw[1]).max())
+                   + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    k = min(max(math.ceil(fast * end / (0.5 * config.step_m)), 1), 1024)
+    t = np.linspace(0.0, end, 2 * k + 1)  # (the instants and the middles between them)
+    vel, s = _at(kv, t)
+    rate, th = _at(kw, t)
+    # the pose: exact heading and travel; each interval's chord along its middle heading
+    z = np.zeros(k + 1, dtype=complex)
+    np.cumsum(np.diff(s[0::2]) * np.exp(1j * th[1::2]), out=z[1:])
+    dt = end / k
+    av, aw = np.abs(vel), np.abs(rate)
+    fastest = (np.maximum(np.maximum(av[0:-1:2], av[1::2]), av[2::2])
+               + r * np.maximum(np.maximum(aw[0:-1:2], aw[1::2]), aw[2::2]))
+    # (between samples dt / 2 apart a speed exceeds theirs by at most its rate's bound there)
+    moved = dt * (fastest + 0.25 * dt * (config.a_dec + r * config.alpha_dec))
+    return z, th[0::2], moved
+
+
+def _outside_at(config: MonitorConfig, z: np.ndarray, th: np.ndarray, pz: np.ndarray
+                ) -> np.ndarray:
+    """(K, N) [m] how far the points (complex, the chair's frame now) are outside the footprint
+    at the poses (z, th) (0 inside)."""
+    e = np.exp(-1j * th)
+    q = np.multiply.outer(e, pz)
+    q -= (z * e + config._centre)[:, None]
+    a = np.abs(q.view(float))  # (K, 2N): |x|, |y| from the footprint's centre
+    half = config._half
+    a -= half[:a.shape[1]] if a.shape[1] <= half.size else np.resize(half, a.shape[1])
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(a[:, 0::2], a[:, 1::2])
+
+
+def _near_zone(c: np.ndarray, moved: np.ndarray, at_samples: np.ndarray, between: np.ndarray
+               ) -> np.ndarray:
+    """Per point (the columns of its (K + 1, N) clearances ``c`` at the samples): below
+    ``at_samples`` at a sample, or possibly below ``between`` between two (the clearance can
+    fall by at most ``moved`` [m] over each interval: it stays above (c_k + c_k+1 - moved) / 2)."""
+    low = c[:-1] + c[1:]
+    low -= moved[:, None]
+    low *= 0.5
+    return (c < at_samples).any(axis=0) | (low < between).any(axis=0)
+
+
+def _transition_hits(config: MonitorConfig, state: MonitorState,
+                     pose: tuple[float, float, float], v: float, w: float,
+                     now: tuple[float, float, float, float]) -> float | None:
+    """Would the chair, following the limiter's transition towards the command (v, w) for the
+    latency and then braking (:func:`_transition`), bring a point of the scan into the stop
+    zone -- a point already in it, 1 mm closer at a sample, or within half its clearance
+    between samples? The smallest clearance [m] of the points it could reach when it would
+    (a stop), else None.
+
+    Never later than the model's contact: between two samples a point's clearance changes by
+    at most how far the footprint moves (``moved``), so it stays above (c_k + c_k+1 - moved) / 2.
+    A coarse pass over blocks of 8 intervals clears most points; the rest are judged on every
+    interval."""
+    if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
+        return None
+    z, th, moved = _transition(config, v, w, now)
+    travel = float(moved.sum())
+    m = config.stop_margin
+    pz = _nearby(state, pose, travel + config._radius + m)
+    if pz.size == 0:
+        return None
+    c0 = _outside(config, pz)
+    keep = c0 < m + travel  # (the others stay out of the zone: their clearance falls by travel)
+    if not keep.any():
+        return None
+    pz, c0 = pz[keep], c0[keep]
+    if float(c0.min()) == 0.0:  # (inside: the chair itself)
+        keep = _clearance(config, pz) >= 0.0
+        if not keep.any():
+            return None
+        pz, c0 = pz[keep], c0[keep]
+    at_samples = np.minimum(c0 - 1e-3, m)
+    between = np.minimum(0.5 * c0, m)
+    starts = np.arange(0, moved.size, _BLOCK)
+    blocks = np.append(starts, moved.size)
+    # the coarse pass over blocks of intervals; then every interval, for the points it kept
+    flag = _near_zone(_outside_at(config, z[blocks], th[blocks], pz),
+                      np.add.reduceat(moved, starts), at_samples, between)
+    if not flag.any():
+        return None
+    pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
+    if not _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between).any():
+        return None
+    return float(c0.min())
 
 
 class _Near(NamedTuple):

@@ -598,7 +598,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                                  pose=(odo.x, odo.y, odo.theta), v_t=v_t, w_t=w_t,
                                  sup_mode=s.sup.mode if s.sup.state == ACTIVE else None,
                                  request=request, v_meas=v_m, v_ref=ref.v,
-                                 v_now=s.sup.limiter.v, w_now=s.sup.limiter.w)
+                                 v_now=s.sup.limiter.v, w_now=s.sup.limiter.w,
+                                 a_now=s.sup.limiter.a, alpha_now=s.sup.limiter.alpha)
         v_t, w_t, request = sh.v, sh.w, sh.request
     v_ref = ref.v if ref_ok else 0.0
     if sh is not None and not sh.tracking:  # the user drives: no path to judge tracking by

@@ -134,14 +134,17 @@ def shared_init() -> SharedState:
 def shared_step(c: SharedConfig, st: SharedState, *, t: float, user: UserInput,
                 scan: Scan | None, pose: tuple[float, float, float], v_t: float, w_t: float,
                 sup_mode: Mode | None, request: str | None, v_meas: float = 0.0,
-                v_ref: float = 0.0, v_now: float = 0.0, w_now: float = 0.0
+                v_ref: float = 0.0, v_now: float = 0.0, w_now: float = 0.0,
+                a_now: float = 0.0, alpha_now: float = 0.0
                 ) -> tuple[SharedStep, SharedState]:
     """One period: the command for the supervisor from the tracker's (v_t, w_t) or the user's.
 
     ``sup_mode``: the supervisor's mode after the previous period (None outside ACTIVE);
     ``request``: what the sequencer asks this period (kept unless shared control stops or
     resumes the chair); ``v_meas`` the measured speed, ``v_ref`` the reference's [m/s];
-    ``v_now`` [m/s], ``w_now`` [rad/s] the current (limited) command the chair brakes from.
+    ``v_now`` [m/s], ``w_now`` [rad/s] the current (limited) command the chair brakes from,
+    ``a_now`` [m/s^2], ``alpha_now`` [rad/s^2] its rates (the limiter's state: the monitor
+    judges the limiter's way from there).
     """
     neutral_since = (st.neutral_since if st.neutral_since is not None else t) \
         if user.neutral else None
@@ -166,7 +169,7 @@ def shared_step(c: SharedConfig, st: SharedState, *, t: float, user: UserInput,
             and math.isfinite(v_u) and math.isfinite(w_u)):  # (S3 judges a non-finite one)
         mon = monitor_observe(c.monitor, st.monitor, scan, pose)
         v, w, out = monitor_step(c.monitor, mon, pose, v_u, w_u, t=t, v_now=v_now,
-                                 w_now=w_now)
+                                 w_now=w_now, a_now=a_now, alpha_now=alpha_now)
         held = out.scale == 0.0 and (v_u != 0.0 or w_u != 0.0) and sup_mode == RUNNING
         since = (st.held_since if st.held_since is not None else t) if held else None
         st = st._replace(monitor=mon, scale=out.scale, held_since=since)

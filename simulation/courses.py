@@ -210,7 +210,8 @@ def run_course(seed: int, model: str, *, mode: str = "assist", duration: float =
             v_t, w_t = tracker_step(chair_model.tracker, (x, y, th), ref)
         out, st = shared_step(cfg, st, t=t, user=user, scan=scan, pose=(x, y, th), v_t=v_t,
                               w_t=w_t, sup_mode=sup_mode, request=None, v_meas=v,
-                              v_ref=v_ref, v_now=float(lstate.v), w_now=float(lstate.w))
+                              v_ref=v_ref, v_now=float(lstate.v), w_now=float(lstate.w),
+                              a_now=float(lstate.a), alpha_now=float(lstate.alpha))
         vc, wc = out.v, out.w
         if out.request == Request.STOP:  # the pause (auto): a stop at the limits
             vc = wc = 0.0

@@ -11,6 +11,7 @@ from chairpilot.runtime.collision import (Action, MonitorConfig, Scan, footprint
                                monitor_init, monitor_observe, monitor_step)
 from chairpilot.runtime.model import load_model
 
+import collision_dense as dense  # dense samplings of the limiter's way
 import collision_oracle as oracle  # the monitor before its per-step cost was cut
 
 ANGLES = np.radians(np.arange(360.0))
@@ -202,12 +203,77 @@ def test_the_current_motion_counts_when_the_command_swings_away(cfg):
     assert v > 0.0
 
 
-def test_a_clear_arc_that_steers_away_is_not_stopped_for_the_current_motion(cfg):
-    """A turn on the spot sweeps nothing while the chair still drives at a wall 35 cm ahead:
-    the clear command may steer it away (a stop would brake it along its way into the wall)."""
+def test_a_clear_arc_that_steers_away_passes_when_the_limiters_way_brakes_clear(cfg):
+    """A turn on the spot sweeps nothing while the chair still drives at 0.5 m/s at a wall 35 cm
+    ahead (its stop zone 30 cm ahead): going on straight it could not brake clear, but the
+    limiter's way to the turn (v falls to 0 at the jerk limit while w rises) and then the stop
+    stays clear, so the command passes. The rule, densely: the real limiter's way, period by
+    period, stays out of the stop zone; the straight way would not have."""
     st_ = monitor_observe(cfg, monitor_init(), _wall_scan(0.75 + 0.35), ORIGIN)
-    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.8)
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.5)
     assert (v, w, out.action) == (0.0, 1.0, Action.NONE)
+    turn = dense.clearances(cfg, st_.Z, *dense.limiter_poses(0.0, 1.0, (0.5, 0.0, 0.0, 0.0),
+                                                             cfg.latency_s))
+    on = dense.clearances(cfg, st_.Z, *dense.limiter_poses(0.5, 0.0, (0.5, 0.0, 0.0, 0.0),
+                                                           cfg.latency_s))
+    assert turn.min() > cfg.stop_margin > on.min()
+
+
+def test_a_clear_arc_is_stopped_when_the_limiters_way_there_cannot_brake_clear(cfg):
+    """The same turn at 0.6 m/s: the limiter's way towards it still carries the chair into the
+    stop zone before it is at rest (densely: 1.7 cm from the wall, inside the 5 cm zone), so
+    the command is stopped (the stop brakes at once, along the current way)."""
+    st_ = monitor_observe(cfg, monitor_init(), _wall_scan(0.75 + 0.35), ORIGIN)
+    v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.6)
+    assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
+    turn = dense.clearances(cfg, st_.Z, *dense.limiter_poses(0.0, 1.0, (0.6, 0.0, 0.0, 0.0),
+                                                             cfg.latency_s))
+    assert turn.min() < cfg.stop_margin
+
+
+def test_the_limiters_acceleration_counts(cfg):
+    """At 0.6 m/s, 45 cm from a wall, the turn passes while the limiter holds or brakes its
+    speed, and is stopped while it still accelerates (+0.8 m/s^2: the speed rises for 0.2 s
+    more before it can fall); densely, the real limiter's way from each state agrees."""
+    st_ = monitor_observe(cfg, monitor_init(), _wall_scan(0.75 + 0.45), ORIGIN)
+    for a_now, passes in ((-0.8, True), (0.0, True), (0.8, False)):
+        v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 1.0, t=0.0, v_now=0.6, a_now=a_now)
+        assert (w == 1.0) == passes and (out.action == Action.NONE) == passes, a_now
+        way = dense.clearances(cfg, st_.Z, *dense.limiter_poses(0.0, 1.0, (0.6, 0.0, a_now, 0.0),
+                                                                cfg.latency_s))
+        assert (way.min() > cfg.stop_margin) == passes, (a_now, way.min())
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.floats(-2.5, 2.5), st.floats(-2.5, 2.5)), min_size=1, max_size=40),
+       st.floats(-1.2, 1.2), st.floats(-1.5, 1.5), st.floats(-1.2, 1.2), st.floats(-1.5, 1.5),
+       st.floats(-0.8, 0.8), st.floats(-2.0, 2.0))
+def test_the_way_check_is_never_later_than_its_model(points, v, w, v_now, w_now, a_now,
+                                                     alpha_now):
+    """The monitor's check of the limiter's way against a dense sampling of its own model of
+    that way (every 1 ms): when it lets the command pass, no point comes into the stop zone
+    (one already in it: within half its clearance), with 0.5 mm for the dense integration;
+    when it stops it, a point does come within the zone or within the check's slack of it
+    (half the bound of the footprint's travel between its samples, at most step_m / 4)."""
+    from chairpilot.runtime import collision as C
+
+    cfg = MonitorConfig()
+    now = (v_now, w_now, a_now, alpha_now)
+    st_ = monitor_observe(cfg, monitor_init(), _points_scan(points), ORIGIN)
+    if st_.Z.size == 0 or v == 0.0 and w == 0.0:
+        return
+    hit = C._transition_hits(cfg, st_, ORIGIN, v, w, now)
+    pz = st_.Z
+    c0 = footprint_clearance(cfg, pz.real, pz.imag)
+    pz, c0 = pz[c0 >= 0.0], c0[c0 >= 0.0]
+    if pz.size == 0:
+        assert hit is None
+        return
+    c = dense.clearances(cfg, pz, *dense.model_poses(cfg, v, w, now)).min(axis=0)
+    if hit is None:
+        assert np.all(c >= np.minimum(0.5 * c0, cfg.stop_margin) - 5e-4)
+    else:
+        assert np.any(c < np.minimum(c0 - 1e-3, cfg.stop_margin) + 0.25 * cfg.step_m + 5e-4)
 
 
 def _oracle_config(cfg):

@@ -13,6 +13,7 @@ from chairpilot.runtime import collision as C
 from chairpilot.runtime.collision import Scan, footprint_clearance, monitor_config
 from chairpilot.runtime.model import load_model
 
+import collision_dense as dense
 import collision_oracle as oracle
 
 CFG = monitor_config(load_model().limits)
@@ -175,15 +176,39 @@ def _horizons(v, w, v_now, w_now):
     return h, h / n, brake
 
 
-def _compare(points, at, pose, v, w, v_now, w_now, t=0.0):
+# [m] how much nearer the stop zone the monitor's model of the limiter's way (continuous time,
+# sampled with a slack of up to step_m / 4 between its samples) may judge a point than the real
+# limiter's way (period by period) brings it: the stated tolerance of the comparison
+WAY_TOLERANCE = 0.03
+WAYS = []  # (the tolerance each explained stop needed, for the record)
+
+
+def _way_enters(pz, c0, v, w, now):
+    """Does the real limiter's way (:mod:`collision_dense`) towards (v, w) for the latency and
+    then to rest bring a point (complex, chair frame; c0 its clearance now) into the stop zone
+    (one already in it: 1 mm closer), within WAY_TOLERANCE?"""
+    if v == 0.0 and w == 0.0 or pz.size == 0:
+        return False
+    c = dense.clearances(CFG, pz, *dense.limiter_poses(v, w, now, CFG.latency_s)).min(axis=0)
+    # (a point already in the zone: the way must really bring it closer, no tolerance)
+    slack = np.where(c0 >= CFG.stop_margin, c - CFG.stop_margin, np.inf)
+    slack = np.minimum(slack, np.where(c < c0 - 1e-3, -1.0, np.inf))
+    WAYS.append(float(slack.min()))
+    return float(slack.min()) < WAY_TOLERANCE
+
+
+def _compare(points, at, pose, v, w, v_now, w_now, t=0.0, a_now=0.0, alpha_now=0.0):
     """The new and the old monitor on one case: the same decision, or a more cautious one that
     the dense sampling explains (a contact the old one's samples stepped over, or the current
-    motion's, which it did not look at with nothing near the command's arc). True: the same."""
+    motion's, which it did not look at with nothing near the command's arc, or the real
+    limiter's way towards the old one's command and then the stop, which comes into the stop
+    zone within WAY_TOLERANCE; the old monitor knows no accelerations). True: the same."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     scan = Scan(t=0.0, ranges=np.hypot(p[:, 0], p[:, 1]), angles=np.arctan2(p[:, 1], p[:, 0]))
     new_st = C.monitor_observe(CFG, C.monitor_init(), scan, at)
     old_st = oracle.monitor_observe(OLD, oracle.monitor_init(), scan, at)
-    new = C.monitor_step(CFG, new_st, pose, v, w, t=t, v_now=v_now, w_now=w_now)
+    new = C.monitor_step(CFG, new_st, pose, v, w, t=t, v_now=v_now, w_now=w_now, a_now=a_now,
+                         alpha_now=alpha_now)
     old = oracle.monitor_step(OLD, old_st, pose, v, w, t=t, v_now=v_now, w_now=w_now)
     same_ttc = new[2].ttc == old[2].ttc or (math.isnan(new[2].ttc) and math.isnan(old[2].ttc))
     if new[:2] == old[:2] and new[2].action == old[2].action and same_ttc:
@@ -202,9 +227,13 @@ def _compare(points, at, pose, v, w, v_now, w_now, t=0.0):
         true = float(_first_within(pz, thr, v, w, h).min())
         assert new[2].ttc <= true + 1e-9 and true <= new[2].ttc + step + 1e-3, (new, old, true)
         return False
-    # the same time to collision: stopped for the current motion, or slowed for the lane
+    # the same time to collision: stopped for the current motion or for the limiter's way to
+    # the old command, or slowed for the lane
     if new[2].action.value == "stop" and math.isfinite(brake):
         if float(_first_within(pz, thr, v_now, w_now, brake).min()) < brake + 1e-3:
+            return False
+    if new[2].action.value == "stop":
+        if _way_enters(pz, c0, old[0], old[1], (v_now, w_now, a_now, alpha_now)):
             return False
     lane = C._in_lane(CFG, pz, v)
     assert lane.any() and float(_first_within(pz[lane], c0[lane] - 1e-3, v, w, h).min()) < h, (
@@ -240,7 +269,11 @@ def test_the_decisions_are_those_of_the_old_monitor_on_600_cases():
             w = 0.0
         v_now, w_now = (v, w) if rng.random() < 0.6 else (rng.uniform(-1.2, 1.2),
                                                            rng.uniform(-1.5, 1.5))
-        same += _compare(pts, at, pose, v, w, v_now, w_now, t=rng.uniform(0.0, 0.25))
+        a_now, alpha_now = ((0.0, 0.0) if rng.random() < 0.5 else
+                            (rng.uniform(-CFG.a_dec, CFG.a_dec),
+                             rng.uniform(-CFG.alpha_dec, CFG.alpha_dec)))
+        same += _compare(pts, at, pose, v, w, v_now, w_now, t=rng.uniform(0.0, 0.25),
+                         a_now=a_now, alpha_now=alpha_now)
     assert same >= 0.9 * 600, same
 
 
@@ -252,15 +285,16 @@ _coord = st.floats(-3.0, 3.0)
        st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi)),
        st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
        st.floats(-1.2, 1.2), st.floats(-1.5, 1.5), st.floats(-1.2, 1.2), st.floats(-1.5, 1.5),
-       st.sampled_from([0.0, 1e-4, 0.01, 0.3]))
+       st.sampled_from([0.0, 1e-4, 0.01, 0.3]),
+       st.tuples(st.floats(-0.8, 0.8), st.floats(-2.0, 2.0)))
 def test_the_decisions_are_those_of_the_old_monitor_or_explained(points, at, moved, v, w, v_now,
-                                                                 w_now, w_small):
+                                                                 w_now, w_small, rates):
     """The same comparison on generated cases (hypothesis also tries the simple numbers)."""
     w = math.copysign(w_small, w) if w_small else w
     assume(v == 0.0 and w == 0.0 or abs(v) + abs(w) > 1e-100)
     assume(v_now == 0.0 and w_now == 0.0 or abs(v_now) + abs(w_now) > 1e-6)
     pose = (at[0] + moved[0], at[1] + moved[1], at[2] + moved[2])
-    _compare(points, at, pose, v, w, v_now, w_now)
+    _compare(points, at, pose, v, w, v_now, w_now, a_now=rates[0], alpha_now=rates[1])
 
 
 def test_the_comparison_can_fail():
