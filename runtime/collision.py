@@ -32,8 +32,9 @@ state now (its speeds *and* accelerations, ``v_now, w_now, a_now, alpha_now``) e
 goes towards the (scaled) command for ``latency_s`` -- the rate ramped at the jerk limit
 towards the deceleration, held, ramped back so that it lands on the command, as the limiter's
 stop point rule does -- then towards 0 the same way (the stop), until at rest
-(:func:`_transition`, in continuous time). The footprint is moved along that way, sampled
-every half ``step_m`` of the travel of its farthest point; between two samples a point's
+(:func:`_way`, in continuous time). The footprint is moved along that way, sampled every
+2 ``step_m`` of the travel of its farthest point, and where that leaves a point in doubt every
+half ``step_m``; between two samples a point's
 clearance can fall by at most that travel, so it stays above (c_k + c_k+1 - travel) / 2: the
 check is never later than the model's contact. A point that the way brings into the stop zone
 (one already in it: 1 mm closer at a sample, or within half its clearance between samples)
@@ -397,9 +398,10 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
 # current value and rate towards the command, at most at the deceleration and the jerk limit,
 # for the latency; then the stop brakes it to rest at the same limits. The chair sweeps that
 # way, not the command's arc: the check below samples it (the pose exactly in time, every
-# half ``step_m`` of a footprint point's travel) and bounds the clearance between the samples.
+# 2 ``step_m`` of a footprint point's travel, then every half step_m for the points still in
+# doubt) and bounds the clearance between the samples.
 
-_BLOCK = 8  # fine intervals per block of the first, coarse pass
+_COARSE = 2.0  # the coarse pass: samples every 2 step_m of the travel (the fine: step_m / 2)
 
 
 def _approach(x: float, a: float, target: float, amax: float, jerk: float
@@ -422,11 +424,11 @@ def _approach(x: float, a: float, target: float, amax: float, jerk: float
 
 
 def _channel(x: float, a: float, target: float, amax: float, jerk: float, latency: float
-             ) -> np.ndarray:
+             ) -> list[tuple[float, float, float, float, float]]:
     """One channel of the transition: towards ``target`` for ``latency`` [s], then towards 0
-    (the stop) until at rest. The (5, P) knots of its pieces of constant jerk: start time [s],
-    value, rate, jerk, and the value's integral from 0; the last knot: at rest."""
-    rows: list[tuple[float, float, float, float, float]] = []
+    (the stop) until at rest. The knots of its pieces of constant jerk: (start time [s],
+    value, rate, jerk, the value's integral from 0); the last one at rest."""
+    rows = []
     t = s = 0.0
     for goal, end in ((target, latency), (0.0, math.inf)):
         for dur, j in _approach(x, a, goal, amax, jerk):
@@ -443,51 +445,63 @@ def _channel(x: float, a: float, target: float, amax: float, jerk: float, latenc
             s += (end - t) * x
             t = end
     rows.append((t, 0.0, 0.0, 0.0, s))
-    return np.array(rows).T
+    return rows
 
 
-def _at(knots: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A channel's value and its integral from 0 at the times ``t`` (:func:`_channel`)."""
-    start, x, a, j, s = knots
-    i = np.searchsorted(start, t, side="right") - 1
-    tau = t - start[i]
-    x, a, j = x[i], a[i], j[i]
-    return (x + tau * (a + 0.5 * tau * j),
-            s[i] + tau * (x + tau * (0.5 * a + tau * (j / 6.0))))
+class _Way(NamedTuple):
+    """Both channels of the transition (:func:`_way`): their knots (5, P) (start time, value,
+    rate / 2, jerk / 6, the value's integral; w's after v's, its times shifted by ``shift``
+    [s]), when both are at rest [s], and a bound of the speed [m/s] of any point of the
+    footprint (|v| + r |w|)."""
+
+    knots: np.ndarray
+    shift: float
+    end: float
+    fast: float
 
 
-def _transition(config: MonitorConfig, v: float, w: float,
-                now: tuple[float, float, float, float]
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
+         ) -> _Way:
     """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
-    alpha): towards the command for the latency, then the stop, until at rest (continuous
-    time). Returns the poses at K + 1 instants from now to the end, in the chair's frame now
-    (complex positions z, headings th), and for each of the K intervals between them a bound
-    [m] of how far any point of the footprint moves (at most half ``step_m``)."""
-    v0, w0, a0, alpha0 = now
+    alpha): each channel towards the command for the latency, then the stop, until at rest."""
     lat = config.latency_s
-    kv = _channel(v0, a0, v, config.a_dec, config.jerk, lat)
-    kw = _channel(w0, alpha0, w, config.alpha_dec, config.angular_jerk, lat)
-    end = max(float(kv[0, -1]), float(kw[0, -1]))
-    r = config._radius
-    # (the speeds never exceed the knots' by more than a rate ramped to 0: amax^2 / (2 J))
-    fast = (float(np.abs(kv[1]).max()) + config.a_dec ** 2 / (2.0 * config.jerk)
-            + r * (float(np.abs(kw[1]).max())
-                   + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
-    k = min(max(math.ceil(fast * end / (0.5 * config.step_m)), 1), 1024)
-    t = np.linspace(0.0, end, 2 * k + 1)  # (the instants and the middles between them)
-    vel, s = _at(kv, t)
-    rate, th = _at(kw, t)
-    # the pose: exact heading and travel; each interval's chord along its middle heading
+    kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
+    kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
+    end = max(kv[-1][0], kw[-1][0])
+    shift = end + 1.0
+    # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
+    fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
+            + config._radius * (max(abs(row[1]) for row in kw)
+                                + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    # (rows: start, value, rate / 2, jerk / 6, the integral: the integral's Horner terms)
+    knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
+                     + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
+    return _Way(knots, shift, end, fast)
+
+
+def _poses(config: MonitorConfig, way: _Way, step: float
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The way's poses at K + 1 instants from now to its end, in the chair's frame now
+    (complex positions z, headings th: exact in time, each interval's chord along its middle
+    heading), and a bound [m] of how far any point of the footprint moves in one of the K
+    intervals (at most ``step``: the bound of its speed times the interval)."""
+    k = min(max(math.ceil(way.fast * way.end / step), 1), 1024)
+    n = 2 * k + 1  # (the instants and the middles between them)
+    t = _STEPS[:n] * (way.end / (2 * k)) if n <= _STEPS.size else (
+        np.arange(n, dtype=float) * (way.end / (2 * k)))
+    both = np.concatenate((t, t + way.shift))
+    g = way.knots[:, np.searchsorted(way.knots[0], both, side="right") - 1]
+    tau = both - g[0]
+    way_s = tau * g[3]  # (the integrals by Horner: the travel along the way, the heading)
+    way_s += g[2]
+    way_s *= tau
+    way_s += g[1]
+    way_s *= tau
+    way_s += g[4]
+    s, th = way_s[:n], way_s[n:]
     z = np.zeros(k + 1, dtype=complex)
     np.cumsum(np.diff(s[0::2]) * np.exp(1j * th[1::2]), out=z[1:])
-    dt = end / k
-    av, aw = np.abs(vel), np.abs(rate)
-    fastest = (np.maximum(np.maximum(av[0:-1:2], av[1::2]), av[2::2])
-               + r * np.maximum(np.maximum(aw[0:-1:2], aw[1::2]), aw[2::2]))
-    # (between samples dt / 2 apart a speed exceeds theirs by at most its rate's bound there)
-    moved = dt * (fastest + 0.25 * dt * (config.a_dec + r * config.alpha_dec))
-    return z, th[0::2], moved
+    return z, th[0::2], way.fast * way.end / k
 
 
 def _outside_at(config: MonitorConfig, z: np.ndarray, th: np.ndarray, pz: np.ndarray
@@ -504,13 +518,13 @@ def _outside_at(config: MonitorConfig, z: np.ndarray, th: np.ndarray, pz: np.nda
     return np.hypot(a[:, 0::2], a[:, 1::2])
 
 
-def _near_zone(c: np.ndarray, moved: np.ndarray, at_samples: np.ndarray, between: np.ndarray
+def _near_zone(c: np.ndarray, moved: float, at_samples: np.ndarray, between: np.ndarray
                ) -> np.ndarray:
     """Per point (the columns of its (K + 1, N) clearances ``c`` at the samples): below
     ``at_samples`` at a sample, or possibly below ``between`` between two (the clearance can
-    fall by at most ``moved`` [m] over each interval: it stays above (c_k + c_k+1 - moved) / 2)."""
+    fall by at most ``moved`` [m] over an interval: it stays above (c_k + c_k+1 - moved) / 2)."""
     low = c[:-1] + c[1:]
-    low -= moved[:, None]
+    low -= moved
     low *= 0.5
     return (c < at_samples).any(axis=0) | (low < between).any(axis=0)
 
@@ -519,28 +533,38 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
                      pose: tuple[float, float, float], v: float, w: float,
                      now: tuple[float, float, float, float]) -> float | None:
     """Would the chair, following the limiter's transition towards the command (v, w) for the
-    latency and then braking (:func:`_transition`), bring a point of the scan into the stop
-    zone -- a point already in it, 1 mm closer at a sample, or within half its clearance
-    between samples? The smallest clearance [m] of the points it could reach when it would
-    (a stop), else None.
+    latency and then braking (:func:`_way`), bring a point of the scan into the stop zone -- a
+    point already in it, 1 mm closer at a sample, or within half its clearance between
+    samples? The smallest clearance [m] of the points it could reach when it would (a stop),
+    else None.
 
     Never later than the model's contact: between two samples a point's clearance changes by
     at most how far the footprint moves (``moved``), so it stays above (c_k + c_k+1 - moved) / 2.
-    A coarse pass over blocks of 8 intervals clears most points; the rest are judged on every
-    interval."""
+    A coarse pass (samples every 2 step_m of the travel) clears most points; the rest are
+    judged on samples every step_m / 2."""
     if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
         return None
-    z, th, moved = _transition(config, v, w, now)
-    travel = float(moved.sum())
+    way = _way(config, v, w, now)
     m = config.stop_margin
-    pz = _nearby(state, pose, travel + config._radius + m)
+    pz = _nearby(state, pose, way.fast * way.end + config._radius + m)
     if pz.size == 0:
         return None
-    c0 = _outside(config, pz)
-    keep = c0 < m + travel  # (the others stay out of the zone: their clearance falls by travel)
+    z, th, moved = _poses(config, way, _COARSE * config.step_m)
+    # the box of the footprint's corners at the samples holds every footprint of the way
+    # grown by half an interval's travel (a point between two samples is within half of it of
+    # one of them): the points outside it by more than that and the margin are never reached
+    x0, x1, y0, y1 = config._box
+    cz = np.multiply.outer(np.exp(1j * th), np.array([complex(x0, y0), complex(x0, y1),
+                                                      complex(x1, y0), complex(x1, y1)]))
+    cz += z[:, None]
+    grow = m + 0.5 * moved
+    px, py = pz.real, pz.imag
+    keep = ((px > float(cz.real.min()) - grow) & (px < float(cz.real.max()) + grow)
+            & (py > float(cz.imag.min()) - grow) & (py < float(cz.imag.max()) + grow))
     if not keep.any():
         return None
-    pz, c0 = pz[keep], c0[keep]
+    pz = pz[keep]
+    c0 = _outside(config, pz)
     if float(c0.min()) == 0.0:  # (inside: the chair itself)
         keep = _clearance(config, pz) >= 0.0
         if not keep.any():
@@ -548,16 +572,13 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
         pz, c0 = pz[keep], c0[keep]
     at_samples = np.minimum(c0 - 1e-3, m)
     between = np.minimum(0.5 * c0, m)
-    starts = np.arange(0, moved.size, _BLOCK)
-    blocks = np.append(starts, moved.size)
-    # the coarse pass over blocks of intervals; then every interval, for the points it kept
-    flag = _near_zone(_outside_at(config, z[blocks], th[blocks], pz),
-                      np.add.reduceat(moved, starts), at_samples, between)
-    if not flag.any():
-        return None
-    pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
-    if not _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between).any():
-        return None
+    for fine in (False, True):  # (the coarse pass, then samples every half step_m)
+        if fine:
+            z, th, moved = _poses(config, way, 0.5 * config.step_m)
+        flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
+        if not flag.any():
+            return None
+        pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
     return float(c0.min())
 
 

@@ -1,7 +1,7 @@
 """Dense samplings of the chair's way after a command, for the collision monitor's tests: the
 real S4 limiter (:func:`chairpilot.runtime.limits.limit_velocity`, period by period) towards
 the command for the latency and then towards 0, and the monitor's own continuous model of it
-(:func:`chairpilot.runtime.collision._transition`'s channels), both sampled finely along the
+(:func:`chairpilot.runtime.collision._way`'s channels), both sampled finely along the
 way. Not imported by the project."""
 
 from __future__ import annotations
@@ -51,16 +51,26 @@ def _poses(speeds, ts, sub):
     return np.array(z), np.array(th)
 
 
+def _at(rows, t):
+    """A channel's value and integral at the times t, from its knots (:func:`C._channel`),
+    evaluated piece by piece here."""
+    start, x, a, j, s = np.array(rows).T
+    i = np.searchsorted(start, t, side="right") - 1
+    tau = t - start[i]
+    return (x[i] + a[i] * tau + j[i] * tau ** 2 / 2,
+            s[i] + x[i] * tau + a[i] * tau ** 2 / 2 + j[i] * tau ** 3 / 6)
+
+
 def model_poses(cfg, v, w, now, dt=1e-3):
     """The monitor's model of the way, densely: its channels (exact in time) integrated every
     ``dt`` [s] (the chord along the middle heading)."""
     kv = C._channel(now[0], now[2], v, cfg.a_dec, cfg.jerk, cfg.latency_s)
     kw = C._channel(now[1], now[3], w, cfg.alpha_dec, cfg.angular_jerk, cfg.latency_s)
-    end = max(float(kv[0, -1]), float(kw[0, -1]))
+    end = max(kv[-1][0], kw[-1][0])
     n = max(2, math.ceil(end / dt))
     t = np.linspace(0.0, end, 2 * n + 1)
-    _, s = C._at(kv, t)
-    _, th = C._at(kw, t)
+    _, s = _at(kv, t)
+    _, th = _at(kw, t)
     z = np.zeros(n + 1, dtype=complex)
     np.cumsum(np.diff(s[0::2]) * np.exp(1j * th[1::2]), out=z[1:])
     return z, th[0::2]
