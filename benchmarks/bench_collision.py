@@ -12,12 +12,14 @@
    median per period: the cost the monitor adds to the step.
 2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`chairpilot.simulation.courses`) in
    ``assist`` and ``auto``: collisions, courses with a monitor stop, the largest increase of a
-   user's command, the smallest clearance; and the door and the 1.5 m corridor through the
+   user's command, the smallest clearance, the mean distance covered and left to the goal (the
+   users' progress); and the door and the 1.5 m corridor through the
    real loop (false stops).
 
     .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000] [--first 0]
         [--mode assist|auto|both] [--sweep-only] [--against REV]
-    (a long sweep in parts: --first 100 ...; --against: the cost beside a git revision's monitor)
+    (a long sweep in parts: --first 100 ...; --rooms 0: no sweep; --against: the cost beside a
+    git revision's monitor)
 """
 
 from __future__ import annotations
@@ -93,25 +95,34 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
     print("monitor_step at 360 beams (us: wall median / p99; CPU per call, this and the previous "
           f"implementation ({against or 'tests/runtime/collision_oracle.py'}), alternating; "
           "the decision):")
-    cases = [("straight 0.8 m/s", (1.0, 4.0, 0.0), 0.8, 0.0),
-             ("arc 0.8 m/s, 0.5 rad/s", (1.0, 4.0, 0.0), 0.8, 0.5),
-             ("turn on the spot 1.5 rad/s", (1.0, 4.0, 0.0), 0.0, 1.5),
-             ("fast arc near a box", (1.6, 4.0, 0.0), 1.2, -0.3)]
-    for name, pose, v, w in cases:
+    # (name, pose, the command, the limiter's state: v, w, a, alpha; on the command's arc at
+    # its speed, or still accelerating from a slower one)
+    cases = [("straight 0.8 m/s", (1.0, 4.0, 0.0), 0.8, 0.0, (0.8, 0.0, 0.0, 0.0)),
+             ("arc 0.8 m/s, 0.5 rad/s", (1.0, 4.0, 0.0), 0.8, 0.5, (0.8, 0.5, 0.0, 0.0)),
+             ("turn on the spot 1.5 rad/s", (1.0, 4.0, 0.0), 0.0, 1.5, (0.0, 1.5, 0.0, 0.0)),
+             ("fast arc near a box", (1.6, 4.0, 0.0), 1.2, -0.3, (1.2, -0.3, 0.0, 0.0)),
+             ("accelerating, 0.6 -> 1.0 m/s", (1.0, 4.0, 0.0), 1.0, 0.2, (0.6, 0.1, 0.8, 0.5))]
+    for name, pose, v, w, now in cases:
         scan = lidar.measure(0.0, pose)
         st = monitor_observe(cfg, monitor_init(), scan, pose)
         ost = old.monitor_observe(old_cfg, old.monitor_init(), old.Scan(*scan), pose)
-        med, p99 = _timed(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=v, w_now=w),
-                          calls)
+        rates = dict(a_now=now[2], alpha_now=now[3])
+        med, p99 = _timed(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0],
+                                               w_now=now[1], **rates), calls)
         new_cpu, old_cpu = [], []
         for _ in range(5):
-            new_cpu.append(_cpu_us(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=v,
-                                                         w_now=w), calls // 5))
+            new_cpu.append(_cpu_us(lambda: monitor_step(cfg, st, pose, v, w, t=0.0,
+                                                         v_now=now[0], w_now=now[1], **rates),
+                                   calls // 5))
             old_cpu.append(_cpu_us(lambda: old.monitor_step(old_cfg, ost, pose, v, w, t=0.0,
-                                                            v_now=v, w_now=w), calls // 5))
-        act = monitor_step(cfg, st, pose, v, w, t=0.0)[2].action.value
-        same = (monitor_step(cfg, st, pose, v, w, t=0.0)[2].scale
-                == old.monitor_step(old_cfg, ost, pose, v, w, t=0.0)[2].scale)
+                                                            v_now=now[0], w_now=now[1]),
+                                   calls // 5))
+        act = monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0], w_now=now[1],
+                           **rates)[2].action.value
+        same = (monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0], w_now=now[1],
+                             **rates)[2].scale
+                == old.monitor_step(old_cfg, ost, pose, v, w, t=0.0, v_now=now[0],
+                                    w_now=now[1])[2].scale)
         print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   CPU {np.median(new_cpu):6.1f} "
               f"(previous {np.median(old_cpu):6.1f})   ({act}{'' if same else ', DIFFERS'})")
     scan = lidar.measure(0.0, cases[0][1])
@@ -180,14 +191,16 @@ def sweep(rooms: int, first: int = 0, modes: tuple[str, ...] = ("assist", "auto"
             rows.append((model, sum(r.collisions for r in res),
                          sum(r.monitor_stops > 0 for r in res),
                          max(r.max_increase for r in res), min(r.min_clearance for r in res),
-                         float(np.mean([r.travelled for r in res]))))
+                         float(np.mean([r.travelled for r in res])),
+                         float(np.mean([r.to_goal for r in res]))))
         dt = time.perf_counter() - t0
         print(f"{mode}: {rooms} rooms (seeds {first}-{first + rooms - 1}) x {len(USER_MODELS)} "
               f"user models ({dt:.0f} s)")
-        print(f"  {'model':14s} collisions  stopped  max increase  min clearance  travelled")
-        for model, col, stopped, inc, clr, trav in rows:
+        print(f"  {'model':14s} collisions  stopped  max increase  min clearance  travelled"
+              "  left (to the goal, mean)")
+        for model, col, stopped, inc, clr, trav, left in rows:
             print(f"  {model:14s} {col:10d} {stopped:8d} {inc:13.2g} {100 * clr:11.1f} cm "
-                  f"{trav:7.1f} m")
+                  f"{trav:7.1f} m {left:7.2f} m")
 
 
 def main() -> None:
@@ -204,7 +217,8 @@ def main() -> None:
     if not args.sweep_only:
         monitor_cost(args.calls, args.against)
         step_cost()
-    sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
+    if args.rooms > 0:  # (--rooms 0: the cost part only)
+        sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 
 
 if __name__ == "__main__":

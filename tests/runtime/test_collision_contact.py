@@ -180,7 +180,6 @@ def _horizons(v, w, v_now, w_now):
 # sampled with a slack of up to step_m / 4 between its samples) may judge a point than the real
 # limiter's way (period by period) brings it: the stated tolerance of the comparison
 WAY_TOLERANCE = 0.03
-WAYS = []  # (the tolerance each explained stop needed, for the record)
 
 
 def _way_enters(pz, c0, v, w, now):
@@ -193,7 +192,6 @@ def _way_enters(pz, c0, v, w, now):
     # (a point already in the zone: the way must really bring it closer, no tolerance)
     slack = np.where(c0 >= CFG.stop_margin, c - CFG.stop_margin, np.inf)
     slack = np.minimum(slack, np.where(c < c0 - 1e-3, -1.0, np.inf))
-    WAYS.append(float(slack.min()))
     return float(slack.min()) < WAY_TOLERANCE
 
 
@@ -244,10 +242,13 @@ def _compare(points, at, pose, v, w, v_now, w_now, t=0.0, a_now=0.0, alpha_now=0
 def test_the_decisions_are_those_of_the_old_monitor_on_600_cases():
     """600 seeded cases, most of them arcs (also nearly straight ones, turns on the spot and
     straight lines), scans around the chair and near its footprint, the chair moved since the
-    scan, current motions on the command's arc or another: the same action, factor, v, w and
-    time to collision as the old monitor in nearly all; where not, more cautious and explained
-    by a dense sampling (stated tolerance: the time to collision is never after the exact
-    contact and at most one step of the old grid, horizon / n, before it)."""
+    scan, current motions on the command's arc or another, half of them with the limiter
+    still accelerating or braking: the same action, factor, v, w and time to collision as the
+    old monitor in nearly all; where not, more cautious and explained by a dense sampling
+    (stated tolerances: the time to collision is never after the exact contact and at most one
+    step of the old grid, horizon / n, before it; a stop for the limiter's way: the real
+    limiter's way to the old monitor's command comes within WAY_TOLERANCE, 3 cm, of the stop
+    zone, or brings a point already in it closer)."""
     rng = np.random.default_rng(2026)
     same = 0
     for case in range(600):

@@ -81,3 +81,17 @@ def test_assist_never_increases_the_users_command(x, y, dist, direction):
     out, _ = _step(cfg, shared_init(), user=UserInput(x, y, False), scan=scan)
     assert abs(out.v) <= abs(out.v_user) and abs(out.w) <= abs(out.w_user)
     assert out.v * out.v_user >= 0.0 and out.w * out.w_user >= 0.0
+
+
+def test_the_monitor_judges_the_limiters_way_from_its_rates():
+    """assist: the user turns on the spot 45 cm before a wall while the chair still goes at
+    0.6 m/s: the turn passes while the limiter holds its speed, and is stopped while it still
+    accelerates (+0.8 m/s^2): the limiter's rates reach the monitor."""
+    cfg = shared_config(LIMITS, mode="assist", monitor=True)
+    user = UserInput(0.0, 1.0 / LIMITS.w_max, False)
+    kw = dict(t=0.0, user=user, scan=WALL, pose=POSE, v_t=0.0, w_t=0.0, sup_mode=RUNNING,
+              request=None, v_now=0.6)
+    held, _ = shared_step(cfg, shared_init(), **kw)
+    rising, _ = shared_step(cfg, shared_init(), a_now=0.8, **kw)
+    assert held.w == held.w_user > 0.0 and held.monitor.action == "none"
+    assert (rising.v, rising.w, rising.monitor.action) == (0.0, 0.0, "stop")
