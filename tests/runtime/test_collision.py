@@ -299,3 +299,31 @@ def test_a_vanishing_command_on_a_moving_chair_stops(cfg):
     st_ = monitor_observe(cfg, monitor_init(), _points_scan([[0.0, 0.5]]), ORIGIN)
     v, w, out = monitor_step(cfg, st_, ORIGIN, 0.0, 8.9e-278, t=0.0, w_now=1.0)
     assert (v, w, out.action) == (0.0, 0.0, Action.STOP)
+
+
+@pytest.mark.parametrize("channel", ["v", "w"])
+def test_the_ways_model_follows_the_real_limiter(channel):
+    """The monitor's model of one channel of the limiter's way (continuous time: the rate
+    ramped at the jerk limit, held, ramped back) against the real limiter period by period,
+    from 300 seeded states (speeds, accelerations) towards a command for the latency and then
+    to rest: within 0.03 m/s and 5 cm (0.08 rad/s and 0.06 rad for w) all along the way (the
+    stop zone's 5 cm margin holds that: what the model keeps out of the zone the real way does
+    not touch)."""
+    from chairpilot.runtime import collision as C
+
+    cfg = monitor_config(load_model().limits)
+    amax, jerk, top = ((cfg.a_dec, cfg.jerk, 1.2) if channel == "v"
+                       else (cfg.alpha_dec, cfg.angular_jerk, 1.5))
+    rng = np.random.default_rng(11)
+    worst_x = worst_s = 0.0
+    for _ in range(300):
+        x0, a0, target = rng.uniform(-top, top), rng.uniform(-amax, amax), rng.uniform(-top, top)
+        now = (x0, 0.0, a0, 0.0) if channel == "v" else (0.0, x0, 0.0, a0)
+        cmd = (target, 0.0) if channel == "v" else (0.0, target)
+        real = dense.limiter_speeds(*cmd, now, cfg.latency_s)[:, 0 if channel == "v" else 1]
+        t = (np.arange(real.size) + 1) * dense.TS
+        x, s = dense._at(C._channel(x0, a0, target, amax, jerk, cfg.latency_s), t)
+        worst_x = max(worst_x, float(np.abs(x - real).max()))
+        worst_s = max(worst_s, float(np.abs(s - np.cumsum(real) * dense.TS).max()))
+    tol = (0.03, 0.05) if channel == "v" else (0.08, 0.06)
+    assert worst_x < tol[0] and worst_s < tol[1], (worst_x, worst_s)
