@@ -31,10 +31,11 @@ can still brake clear along the way the S4 limiter will really take to it. From 
 state now (its speeds *and* accelerations, ``v_now, w_now, a_now, alpha_now``) each channel
 goes towards the (scaled) command for ``latency_s`` -- the rate ramped at the jerk limit
 towards the deceleration, held, ramped back so that it lands on the command, as the limiter's
-stop point rule does -- then towards 0 the same way (the stop), until at rest
-(:func:`_way`, in continuous time). The footprint is moved along that way, sampled every
-2 ``step_m`` of the travel of its farthest point, and where that leaves a point in doubt every
-half ``step_m``; between two samples a point's
+stop point rule does -- then towards 0 the same way (the stop), until at rest (:func:`_way`,
+in continuous time: within 0.03 m/s and 5 cm of the real limiter period by period, which the
+stop zone's margin holds; the limiter's wheel-speed coupling is left out). The footprint is
+moved along that way, sampled every 2 ``step_m`` of the travel of its farthest point, and
+every half ``step_m`` where that leaves a point in doubt; between two samples a point's
 clearance can fall by at most that travel, so it stays above (c_k + c_k+1 - travel) / 2: the
 check is never later than the model's contact. A point that the way brings into the stop zone
 (one already in it: 1 mm closer at a sample, or within half its clearance between samples)
