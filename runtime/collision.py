@@ -459,6 +459,77 @@ class _Way(NamedTuple):
     shift: float
     end: float
     fast: float
+    box: tuple[float, float, float, float]
+
+
+def _cos_range(lo: float, hi: float) -> tuple[float, float]:
+    """The smallest and largest cosine over the angles [lo, hi] [rad]."""
+    if hi - lo >= 2.0 * math.pi:
+        return -1.0, 1.0
+    a, b = math.cos(lo), math.cos(hi)
+    low, high = min(a, b), max(a, b)
+    tau = 2.0 * math.pi
+    if math.floor(hi / tau) * tau >= lo:  # (a multiple of 2 pi within)
+        high = 1.0
+    if math.floor((hi - math.pi) / tau) * tau + math.pi >= lo:
+        low = -1.0
+    return low, high
+
+
+def _ranges(rows: list[tuple[float, float, float, float, float]]
+            ) -> tuple[float, float, float, float]:
+    """The smallest and largest value of a channel (:func:`_channel`'s knots) and of its
+    integral over the whole way (at the knots, or inside a piece where the rate, or the
+    value, is 0)."""
+    lo = hi = rows[0][1]
+    ilo = ihi = rows[0][4]
+    for (t, x, a, j, s), nxt in zip(rows, rows[1:]):
+        dur = nxt[0] - t
+        lo, hi = min(lo, nxt[1]), max(hi, nxt[1])
+        ilo, ihi = min(ilo, nxt[4]), max(ihi, nxt[4])
+        if j != 0.0 and 0.0 < -a / j < dur:  # (the value's extreme inside)
+            e = x - 0.5 * a * a / j
+            lo, hi = min(lo, e), max(hi, e)
+        # (the integral's extremes: where the value x + a tau + j tau^2 / 2 is 0)
+        if j != 0.0:
+            disc = a * a - 2.0 * j * x
+            roots = [] if disc < 0.0 else [(-a + sg * math.sqrt(disc)) / j for sg in (1.0, -1.0)]
+        else:
+            roots = [-x / a] if a != 0.0 else []
+        for tau in roots:
+            if 0.0 < tau < dur:
+                e = s + tau * (x + tau * (0.5 * a + tau * j / 6.0))
+                ilo, ihi = min(ilo, e), max(ihi, e)
+    return lo, hi, ilo, ihi
+
+
+def _reach(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, th_lo: float,
+           th_hi: float) -> tuple[float, float, float, float]:
+    """A box (x0, x1, y0, y1) [m] in the chair's frame now that holds the footprint all along a
+    way on which the axle travels at most ``travel`` [m], its heading stays within [th_lo,
+    th_hi] [rad] and v within [v_lo, v_hi]: the axle stays in the cone of its headings (both
+    ways when v changes sign), each corner on its arc of headings."""
+    cl, ch = _cos_range(th_lo, th_hi)
+    sl, sh = _cos_range(th_lo - 0.5 * math.pi, th_hi - 0.5 * math.pi)
+    if v_lo >= 0.0:  # (forwards: within the cone, up to the travel)
+        ax = (travel * min(0.0, cl), travel * max(0.0, ch))
+        ay = (travel * min(0.0, sl), travel * max(0.0, sh))
+    elif v_hi <= 0.0:
+        ax = (-travel * max(0.0, ch), -travel * min(0.0, cl))
+        ay = (-travel * max(0.0, sh), -travel * min(0.0, sl))
+    else:
+        ex, ey = max(-cl, ch), max(-sl, sh)
+        ax, ay = (-travel * ex, travel * ex), (-travel * ey, travel * ey)
+    x0, x1, y0, y1 = config._box
+    fx, fy = [math.inf, -math.inf], [math.inf, -math.inf]
+    for cx, cy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):
+        rho, phi = math.hypot(cx, cy), math.atan2(cy, cx)
+        lo, hi = _cos_range(phi + th_lo, phi + th_hi)
+        fx = [min(fx[0], rho * lo), max(fx[1], rho * hi)]
+        lo, hi = _cos_range(phi + th_lo - 0.5 * math.pi, phi + th_hi - 0.5 * math.pi)
+        fy = [min(fy[0], rho * lo), max(fy[1], rho * hi)]
+    return (ax[0] + fx[0] - 1e-9, ax[1] + fx[1] + 1e-9, ay[0] + fy[0] - 1e-9,
+            ay[1] + fy[1] + 1e-9)
 
 
 def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
@@ -474,10 +545,15 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
             + config._radius * (max(abs(row[1]) for row in kw)
                                 + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    # (and the box of its footprints, from the exact ranges of v and the heading)
+    v_lo, v_hi, _, _ = _ranges(kv)
+    _, _, th_lo, th_hi = _ranges(kw)
+    travel = (kv[-1][4] if v_lo >= 0.0 else -kv[-1][4] if v_hi <= 0.0
+              else max(-v_lo, v_hi) * end)
     # (rows: start, value, rate / 2, jerk / 6, the integral: the integral's Horner terms)
     knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
                      + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
-    return _Way(knots, shift, end, fast)
+    return _Way(knots, shift, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
 
 
 def _poses(config: MonitorConfig, way: _Way, step: float
@@ -550,6 +626,13 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
     pz = _nearby(state, pose, way.fast * way.end + config._radius + m)
     if pz.size == 0:
         return None
+    # (first the box that holds the way's footprints, from its bounds alone, grown as below)
+    k = min(max(math.ceil(way.fast * way.end / (_COARSE * config.step_m)), 1), 1024)
+    grow = m + 0.5 * way.fast * way.end / k
+    bx0, bx1, by0, by1 = way.box
+    px, py = pz.real, pz.imag
+    if not ((px > bx0 - grow) & (px < bx1 + grow) & (py > by0 - grow) & (py < by1 + grow)).any():
+        return None
     z, th, moved = _poses(config, way, _COARSE * config.step_m)
     # the box of the footprint's corners at the samples holds every footprint of the way
     # grown by half an interval's travel (a point between two samples is within half of it of
@@ -559,7 +642,6 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
                                                       complex(x1, y0), complex(x1, y1)]))
     cz += z[:, None]
     grow = m + 0.5 * moved
-    px, py = pz.real, pz.imag
     keep = ((px > float(cz.real.min()) - grow) & (px < float(cz.real.max()) + grow)
             & (py > float(cz.imag.min()) - grow) & (py < float(cz.imag.max()) + grow))
     if not keep.any():

@@ -327,3 +327,24 @@ def test_the_ways_model_follows_the_real_limiter(channel):
         worst_s = max(worst_s, float(np.abs(s - np.cumsum(real) * dense.TS).max()))
     tol = (0.03, 0.05) if channel == "v" else (0.08, 0.06)
     assert worst_x < tol[0] and worst_s < tol[1], (worst_x, worst_s)
+
+
+def test_the_box_of_the_way_holds_its_footprints():
+    """The box the check first rejects points by (from the way's ranges of v and the heading
+    alone) holds the footprint's corners at every instant of a dense sampling of the way, from
+    300 seeded states and commands (a check that could leave a point out would not be one)."""
+    from chairpilot.runtime import collision as C
+
+    cfg = monitor_config(load_model().limits)
+    x0, x1, y0, y1 = cfg._box
+    corners = np.array([complex(x0, y0), complex(x0, y1), complex(x1, y0), complex(x1, y1)])
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        now = (rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5), rng.uniform(-0.8, 0.8),
+               rng.uniform(-2.0, 2.0))
+        v, w = rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5) * (rng.random() < 0.7)
+        z, th = dense.model_poses(cfg, v, w, now, dt=2e-3)
+        cz = z[:, None] + np.exp(1j * th)[:, None] * corners
+        bx0, bx1, by0, by1 = C._way(cfg, v, w, now).box
+        assert cz.real.min() >= bx0 - 1e-6 and cz.real.max() <= bx1 + 1e-6, (v, w, now)
+        assert cz.imag.min() >= by0 - 1e-6 and cz.imag.max() <= by1 + 1e-6, (v, w, now)
