@@ -26,6 +26,23 @@ the arc, and could not brake from that speed before the contact, gets s = 0 at o
 something is near the command's own arc: a clear arc may steer the chair away, where a stop
 would brake it along its current way).
 
+**The limiter's way** (braking-safe over the transition): a command passes only if the chair
+can still brake clear along the way the S4 limiter will really take to it. From the limiter's
+state now (its speeds *and* accelerations, ``v_now, w_now, a_now, alpha_now``) each channel
+goes towards the (scaled) command for ``latency_s`` -- the rate ramped at the jerk limit
+towards the deceleration, held, ramped back so that it lands on the command, as the limiter's
+stop point rule does -- then towards 0 the same way (the stop), until at rest (:func:`_way`,
+in continuous time: within 0.03 m/s and 5 cm of the real limiter period by period, which the
+stop zone's margin holds; the limiter's wheel-speed coupling is left out). The footprint is
+moved along that way, sampled every 2 ``step_m`` of the travel of its farthest point, and
+every half ``step_m`` where that leaves a point in doubt; between two samples a point's
+clearance can fall by at most that travel, so it stays above (c_k + c_k+1 - travel) / 2: the
+check is never later than the model's contact. A point that the way brings into the stop zone
+(one already in it: 1 mm closer at a sample, or within half its clearance between samples)
+stops the command (s = 0): a trembling hand's commands that swing between arcs, or a stop that
+comes while the limiter still accelerates, no longer carry the chair into what it sees. A clear
+arc that steers away still passes when the braking along the real way stays clear.
+
 The time to contact is exact, in closed form: in the chair's frame a point of the scan goes round
 the arc's turning centre on its circle, and the angle the chair turns before that circle first
 meets the stop zone follows from where it crosses the zone's edges and rounded corners
@@ -107,6 +124,8 @@ class MonitorConfig:
     ttc_s [s] : the approach zone's time to collision
     a_dec [m/s^2], alpha_dec [rad/s^2] : the chair's deceleration (the S4 limits)
     latency_s [s] : from the command to the start of braking (drive lag, jerk onset)
+    jerk [m/s^3], angular_jerk [rad/s^3] : the limiter's jerk limits (the S4 limits): its
+        transition toward a command, and the onset of the stop's deceleration
     step_m [m], step_rad [rad] : resolution of the propagation along the arc
     range_min [m], range_max [m] : returns outside are none
     scan_timeout_s [s] : an older scan stops the chair
@@ -122,6 +141,8 @@ class MonitorConfig:
     a_dec: float = 0.8
     alpha_dec: float = 2.0
     latency_s: float = 0.3
+    jerk: float = 4.0
+    angular_jerk: float = 10.0
     step_m: float = 0.04
     step_rad: float = 0.04
     range_min: float = 0.05
@@ -143,8 +164,8 @@ class MonitorConfig:
         return self._keep
 
     def __post_init__(self) -> None:
-        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec",
-                     "step_m", "step_rad", "range_max", "scan_timeout_s"):
+        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec", "jerk",
+                     "angular_jerk", "step_m", "step_rad", "range_max", "scan_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"collision monitor: {name} = {value!r} must be positive")
@@ -177,6 +198,8 @@ def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footp
     """The monitor for a chair: its deceleration from ``limits`` (the model's ``[limits]``)."""
     base = {} if limits is None else {"a_dec": float(limits.a_max),
                                       "alpha_dec": float(limits.alpha_max),
+                                      "jerk": float(limits.jerk_max),
+                                      "angular_jerk": float(limits.angular_jerk_max),
                                       "v_max": float(limits.v_max),
                                       "w_max": float(limits.w_max)}
     base.update(overrides)
@@ -281,20 +304,22 @@ _STRAIGHT = 1e4
 
 
 def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0
+                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0,
+                 a_now: float = 0.0, alpha_now: float = 0.0
                  ) -> tuple[float, float, MonitorOutput]:
     """The command (v [m/s], w [rad/s]) through the monitor at loop time ``t`` [s], the chair at
-    ``pose`` (odometry), moving now at (v_now, w_now) (the current command: the chair brakes
-    from there, whatever the new command). Returns (v, w, :class:`MonitorOutput`); v and w are
-    the inputs times one factor in [0, 1]."""
+    ``pose`` (odometry), moving now at (v_now, w_now) with the accelerations (a_now [m/s^2],
+    alpha_now [rad/s^2]) (the limiter's state, :class:`chairpilot.runtime.limits.LimiterState`:
+    the chair brakes from there, whatever the new command). Returns (v, w,
+    :class:`MonitorOutput`); v and w are the inputs times one factor in [0, 1]."""
     if state.t is None or t - state.t > config.scan_timeout_s:
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if not (math.isfinite(v) and math.isfinite(w)):
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if v == 0.0 and w == 0.0 or state.X.size == 0:
         return v, w, _PASS
-    v_now = v_now if math.isfinite(v_now) else 0.0
-    w_now = w_now if math.isfinite(w_now) else 0.0
+    now_state = _finite(v_now, w_now, a_now, alpha_now)  # (the limiter's state)
+    v_now, w_now = now_state[0], now_state[1]
     # the horizon (in seconds of the full command) covers the time to collision, and the
     # braking at the full command or from the chair's current motion along this arc
     rate = min(config.a_dec / abs(v) if v else math.inf,
@@ -307,7 +332,10 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     near = _candidates(config, state, pose, v, w, horizon, lane=True)
-    if near is None:  # (nothing near the command's arc: it may steer the chair away)
+    if near is None:  # (nothing near the command's arc: it may steer the chair away ...
+        hit = _transition_hits(config, state, pose, v, w, now_state)
+        if hit is not None:  # ... unless the limiter's way there cannot brake clear)
+            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, hit, math.inf)
         return v, w, _PASS
     t_c, closer = _contact(config, near, v, w, horizon)
     scale = 1.0
@@ -323,10 +351,20 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
-    if scale > 0.0 and _cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon):
+    # (and the limiter's way towards the command that passes must brake clear)
+    if scale > 0.0 and (_cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon)
+                        or _transition_hits(config, state, pose, v * scale, w * scale,
+                                            now_state) is not None):
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
+
+
+def _finite(v: float, w: float, a: float, alpha: float) -> tuple[float, float, float, float]:
+    """The limiter's state, a value that is not finite as 0."""
+    fin = math.isfinite
+    return (v if fin(v) else 0.0, w if fin(w) else 0.0, a if fin(a) else 0.0,
+            alpha if fin(alpha) else 0.0)
 
 
 def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
@@ -353,6 +391,278 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
         return False
     t_now, _ = _contact(config, ahead, v_now, w_now, brake)
     return t_now < brake
+
+
+# ------------------------------------------------------------------ the limiter's transition
+#
+# A command that passes is followed by the limiter (S4): each channel (v, w) moves from its
+# current value and rate towards the command, at most at the deceleration and the jerk limit,
+# for the latency; then the stop brakes it to rest at the same limits. The chair sweeps that
+# way, not the command's arc: the check below samples it (the pose exactly in time, every
+# 2 ``step_m`` of a footprint point's travel, then every half step_m for the points still in
+# doubt) and bounds the clearance between the samples.
+
+_COARSE = 2.0  # the coarse pass: samples every 2 step_m of the travel (the fine: step_m / 2)
+
+
+def _approach(x: float, a: float, target: float, amax: float, jerk: float
+              ) -> list[tuple[float, float]]:
+    """One channel's jerk-limited way from its value ``x`` and rate ``a`` (|a| <= amax) to
+    ``target``, in continuous time: [(duration [s], jerk)], at rest at the target after them.
+    The rate goes at ``jerk`` towards +-amax, holds there, and is ramped back to 0 so that the
+    channel lands on the target (the limiter's stop point rule, :mod:`chairpilot.runtime.limits`)."""
+    gap = target - (x + a * abs(a) / (2.0 * jerk))  # (from the stop point: a ramped to 0 now)
+    if gap == 0.0:
+        return [(abs(a) / jerk, -math.copysign(jerk, a))] if a else []
+    sg = 1.0 if gap > 0.0 else -1.0
+    a0, d = sg * a, sg * (target - x)
+    peak = math.sqrt(max(jerk * d + 0.5 * a0 * a0, 0.0))  # (the rate's peak without a hold)
+    if peak <= amax:
+        return [(max(peak - a0, 0.0) / jerk, sg * jerk), (peak / jerk, -sg * jerk)]
+    hold = (d - (amax * amax - 0.5 * a0 * a0) / jerk) / amax
+    return [(max(amax - a0, 0.0) / jerk, sg * jerk), (max(hold, 0.0), 0.0),
+            (amax / jerk, -sg * jerk)]
+
+
+def _channel(x: float, a: float, target: float, amax: float, jerk: float, latency: float
+             ) -> list[tuple[float, float, float, float, float]]:
+    """One channel of the transition: towards ``target`` for ``latency`` [s], then towards 0
+    (the stop) until at rest. The knots of its pieces of constant jerk: (start time [s],
+    value, rate, jerk, the value's integral from 0); the last one at rest."""
+    rows = []
+    t = s = 0.0
+    for goal, end in ((target, latency), (0.0, math.inf)):
+        for dur, j in _approach(x, a, goal, amax, jerk):
+            dur = min(dur, end - t)
+            if dur > 0.0:
+                rows.append((t, x, a, j, s))
+                s += dur * (x + dur * (0.5 * a + dur * j / 6.0))
+                x += dur * (a + 0.5 * dur * j)
+                a += dur * j
+                t += dur
+        if t < end < math.inf:  # (on the target before the latency is over: it holds there)
+            x, a = goal, 0.0
+            rows.append((t, x, 0.0, 0.0, s))
+            s += (end - t) * x
+            t = end
+    rows.append((t, 0.0, 0.0, 0.0, s))
+    return rows
+
+
+class _Way(NamedTuple):
+    """Both channels of the transition (:func:`_way`): their knots (5, P) (start time, value,
+    rate / 2, jerk / 6, the value's integral; w's after v's, its times shifted by ``shift``
+    [s]), when both are at rest [s], and a bound of the speed [m/s] of any point of the
+    footprint (|v| + r |w|)."""
+
+    knots: np.ndarray
+    shift: float
+    end: float
+    fast: float
+    box: tuple[float, float, float, float]
+
+
+def _cos_range(lo: float, hi: float) -> tuple[float, float]:
+    """The smallest and largest cosine over the angles [lo, hi] [rad]."""
+    if hi - lo >= 2.0 * math.pi:
+        return -1.0, 1.0
+    a, b = math.cos(lo), math.cos(hi)
+    low, high = min(a, b), max(a, b)
+    tau = 2.0 * math.pi
+    if math.floor(hi / tau) * tau >= lo:  # (a multiple of 2 pi within)
+        high = 1.0
+    if math.floor((hi - math.pi) / tau) * tau + math.pi >= lo:
+        low = -1.0
+    return low, high
+
+
+def _ranges(rows: list[tuple[float, float, float, float, float]]
+            ) -> tuple[float, float, float, float]:
+    """The smallest and largest value of a channel (:func:`_channel`'s knots) and of its
+    integral over the whole way (at the knots, or inside a piece where the rate, or the
+    value, is 0)."""
+    lo = hi = rows[0][1]
+    ilo = ihi = rows[0][4]
+    for (t, x, a, j, s), nxt in zip(rows, rows[1:]):
+        dur = nxt[0] - t
+        lo, hi = min(lo, nxt[1]), max(hi, nxt[1])
+        ilo, ihi = min(ilo, nxt[4]), max(ihi, nxt[4])
+        if j != 0.0 and 0.0 < -a / j < dur:  # (the value's extreme inside)
+            e = x - 0.5 * a * a / j
+            lo, hi = min(lo, e), max(hi, e)
+        # (the integral's extremes: where the value x + a tau + j tau^2 / 2 is 0)
+        if j != 0.0:
+            disc = a * a - 2.0 * j * x
+            roots = [] if disc < 0.0 else [(-a + sg * math.sqrt(disc)) / j for sg in (1.0, -1.0)]
+        else:
+            roots = [-x / a] if a != 0.0 else []
+        for tau in roots:
+            if 0.0 < tau < dur:
+                e = s + tau * (x + tau * (0.5 * a + tau * j / 6.0))
+                ilo, ihi = min(ilo, e), max(ihi, e)
+    return lo, hi, ilo, ihi
+
+
+def _reach(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, th_lo: float,
+           th_hi: float) -> tuple[float, float, float, float]:
+    """A box (x0, x1, y0, y1) [m] in the chair's frame now that holds the footprint all along a
+    way on which the axle travels at most ``travel`` [m], its heading stays within [th_lo,
+    th_hi] [rad] and v within [v_lo, v_hi]: the axle stays in the cone of its headings (both
+    ways when v changes sign), each corner on its arc of headings."""
+    cl, ch = _cos_range(th_lo, th_hi)
+    sl, sh = _cos_range(th_lo - 0.5 * math.pi, th_hi - 0.5 * math.pi)
+    if v_lo >= 0.0:  # (forwards: within the cone, up to the travel)
+        ax = (travel * min(0.0, cl), travel * max(0.0, ch))
+        ay = (travel * min(0.0, sl), travel * max(0.0, sh))
+    elif v_hi <= 0.0:
+        ax = (-travel * max(0.0, ch), -travel * min(0.0, cl))
+        ay = (-travel * max(0.0, sh), -travel * min(0.0, sl))
+    else:
+        ex, ey = max(-cl, ch), max(-sl, sh)
+        ax, ay = (-travel * ex, travel * ex), (-travel * ey, travel * ey)
+    x0, x1, y0, y1 = config._box
+    fx, fy = [math.inf, -math.inf], [math.inf, -math.inf]
+    for cx, cy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):
+        rho, phi = math.hypot(cx, cy), math.atan2(cy, cx)
+        lo, hi = _cos_range(phi + th_lo, phi + th_hi)
+        fx = [min(fx[0], rho * lo), max(fx[1], rho * hi)]
+        lo, hi = _cos_range(phi + th_lo - 0.5 * math.pi, phi + th_hi - 0.5 * math.pi)
+        fy = [min(fy[0], rho * lo), max(fy[1], rho * hi)]
+    return (ax[0] + fx[0] - 1e-9, ax[1] + fx[1] + 1e-9, ay[0] + fy[0] - 1e-9,
+            ay[1] + fy[1] + 1e-9)
+
+
+def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
+         ) -> _Way:
+    """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
+    alpha): each channel towards the command for the latency, then the stop, until at rest."""
+    lat = config.latency_s
+    kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
+    kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
+    end = max(kv[-1][0], kw[-1][0])
+    shift = end + 1.0
+    # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
+    fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
+            + config._radius * (max(abs(row[1]) for row in kw)
+                                + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    # (and the box of its footprints, from the exact ranges of v and the heading)
+    v_lo, v_hi, _, _ = _ranges(kv)
+    _, _, th_lo, th_hi = _ranges(kw)
+    travel = (kv[-1][4] if v_lo >= 0.0 else -kv[-1][4] if v_hi <= 0.0
+              else max(-v_lo, v_hi) * end)
+    # (rows: start, value, rate / 2, jerk / 6, the integral: the integral's Horner terms)
+    knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
+                     + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
+    return _Way(knots, shift, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
+
+
+def _poses(config: MonitorConfig, way: _Way, step: float
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The way's poses at K + 1 instants from now to its end, in the chair's frame now
+    (complex positions z, headings th: exact in time, each interval's chord along its middle
+    heading), and a bound [m] of how far any point of the footprint moves in one of the K
+    intervals (at most ``step``: the bound of its speed times the interval)."""
+    k = min(max(math.ceil(way.fast * way.end / step), 1), 1024)
+    n = 2 * k + 1  # (the instants and the middles between them)
+    t = _STEPS[:n] * (way.end / (2 * k)) if n <= _STEPS.size else (
+        np.arange(n, dtype=float) * (way.end / (2 * k)))
+    both = np.concatenate((t, t + way.shift))
+    g = way.knots[:, np.searchsorted(way.knots[0], both, side="right") - 1]
+    tau = both - g[0]
+    way_s = tau * g[3]  # (the integrals by Horner: the travel along the way, the heading)
+    way_s += g[2]
+    way_s *= tau
+    way_s += g[1]
+    way_s *= tau
+    way_s += g[4]
+    s, th = way_s[:n], way_s[n:]
+    z = np.zeros(k + 1, dtype=complex)
+    np.cumsum(np.diff(s[0::2]) * np.exp(1j * th[1::2]), out=z[1:])
+    return z, th[0::2], way.fast * way.end / k
+
+
+def _outside_at(config: MonitorConfig, z: np.ndarray, th: np.ndarray, pz: np.ndarray
+                ) -> np.ndarray:
+    """(K, N) [m] how far the points (complex, the chair's frame now) are outside the footprint
+    at the poses (z, th) (0 inside)."""
+    e = np.exp(-1j * th)
+    q = np.multiply.outer(e, pz)
+    q -= (z * e + config._centre)[:, None]
+    a = np.abs(q.view(float))  # (K, 2N): |x|, |y| from the footprint's centre
+    half = config._half
+    a -= half[:a.shape[1]] if a.shape[1] <= half.size else np.resize(half, a.shape[1])
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(a[:, 0::2], a[:, 1::2])
+
+
+def _near_zone(c: np.ndarray, moved: float, at_samples: np.ndarray, between: np.ndarray
+               ) -> np.ndarray:
+    """Per point (the columns of its (K + 1, N) clearances ``c`` at the samples): below
+    ``at_samples`` at a sample, or possibly below ``between`` between two (the clearance can
+    fall by at most ``moved`` [m] over an interval: it stays above (c_k + c_k+1 - moved) / 2)."""
+    low = c[:-1] + c[1:]
+    low -= moved
+    low *= 0.5
+    return (c < at_samples).any(axis=0) | (low < between).any(axis=0)
+
+
+def _transition_hits(config: MonitorConfig, state: MonitorState,
+                     pose: tuple[float, float, float], v: float, w: float,
+                     now: tuple[float, float, float, float]) -> float | None:
+    """Would the chair, following the limiter's transition towards the command (v, w) for the
+    latency and then braking (:func:`_way`), bring a point of the scan into the stop zone -- a
+    point already in it, 1 mm closer at a sample, or within half its clearance between
+    samples? The smallest clearance [m] of the points it could reach when it would (a stop),
+    else None.
+
+    Never later than the model's contact: between two samples a point's clearance changes by
+    at most how far the footprint moves (``moved``), so it stays above (c_k + c_k+1 - moved) / 2.
+    A coarse pass (samples every 2 step_m of the travel) clears most points; the rest are
+    judged on samples every step_m / 2."""
+    if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
+        return None
+    way = _way(config, v, w, now)
+    m = config.stop_margin
+    pz = _nearby(state, pose, way.fast * way.end + config._radius + m)
+    if pz.size == 0:
+        return None
+    # (first the box that holds the way's footprints, from its bounds alone, grown as below)
+    k = min(max(math.ceil(way.fast * way.end / (_COARSE * config.step_m)), 1), 1024)
+    grow = m + 0.5 * way.fast * way.end / k
+    bx0, bx1, by0, by1 = way.box
+    px, py = pz.real, pz.imag
+    if not ((px > bx0 - grow) & (px < bx1 + grow) & (py > by0 - grow) & (py < by1 + grow)).any():
+        return None
+    z, th, moved = _poses(config, way, _COARSE * config.step_m)
+    # the box of the footprint's corners at the samples holds every footprint of the way
+    # grown by half an interval's travel (a point between two samples is within half of it of
+    # one of them): the points outside it by more than that and the margin are never reached
+    x0, x1, y0, y1 = config._box
+    cz = np.multiply.outer(np.exp(1j * th), np.array([complex(x0, y0), complex(x0, y1),
+                                                      complex(x1, y0), complex(x1, y1)]))
+    cz += z[:, None]
+    grow = m + 0.5 * moved
+    keep = ((px > float(cz.real.min()) - grow) & (px < float(cz.real.max()) + grow)
+            & (py > float(cz.imag.min()) - grow) & (py < float(cz.imag.max()) + grow))
+    if not keep.any():
+        return None
+    pz = pz[keep]
+    c0 = _outside(config, pz)
+    if float(c0.min()) == 0.0:  # (inside: the chair itself)
+        keep = _clearance(config, pz) >= 0.0
+        if not keep.any():
+            return None
+        pz, c0 = pz[keep], c0[keep]
+    at_samples = np.minimum(c0 - 1e-3, m)
+    between = np.minimum(0.5 * c0, m)
+    for fine in (False, True):  # (the coarse pass, then samples every half step_m)
+        if fine:
+            z, th, moved = _poses(config, way, 0.5 * config.step_m)
+        flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
+        if not flag.any():
+            return None
+        pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
+    return float(c0.min())
 
 
 class _Near(NamedTuple):
