@@ -21,7 +21,9 @@ enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says ho
 on this host would have used Kanayama's command instead.
 
 Prints the table; no assertion. Run:
-``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]``.
+``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]``
+(``--design`` any trained design: the NMPC's parameters are designed for it,
+:func:`chairpilot.design.control.nmpc.nmpc_params`, its horizon and tolerances printed first).
 """
 
 from __future__ import annotations
@@ -32,7 +34,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# one BLAS thread, as on the chair: numpy's dense solves of N >= 50 otherwise spread over
+# threads that the loaded 2-core host preempts (measured: 85 ms median per solve at N = 50
+# instead of 6 ms)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
@@ -67,10 +75,14 @@ def main(argv=None) -> int:
     design = load_design(args.design)
     t = time.perf_counter()
     params = nmpc_params(design, controller="nn")
+    wn = min(params.lag_v.wn, params.lag_w.wn)
     print(f"NMPC parameters (lag fit on the nn loops): {time.perf_counter() - t:.1f} s; "
-          f"horizon {params.horizon} x {params.ts * 1e3:g} ms, "
-          f"{params.solver.qp_iterations} interior-point iterations, budget "
-          f"{params.solver.budget_ms:g} ms")
+          f"horizon {params.horizon} x {params.ts * 1e3:g} ms = "
+          f"{params.horizon * params.ts:.2f} s ({params.horizon * params.ts * wn:.2f} time "
+          f"constants of the slower loop: wn v {params.lag_v.wn:.2f}, w {params.lag_w.wn:.2f} "
+          f"rad/s), {params.solver.qp_iterations} interior-point iterations, budget "
+          f"{params.solver.budget_ms:g} ms; tolerances: speed {params.weights.speed_mps:.3g} "
+          f"m/s, turn rate {params.weights.turn_rate_radps:.3g} rad/s")
     work = Path(tempfile.mkdtemp(prefix="chairpilot-bench-nmpc-"))
     engine = None
     if not args.no_c:

@@ -29,10 +29,19 @@ from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcObstacles
 
 from chairpilot.design.errors import DesignError
 
-__all__ = ["DEFAULT_HORIZON", "fit_lag", "sampled_lag", "nmpc_params", "with_nmpc",
-           "optimal_plan", "plan_cost"]
+__all__ = ["DEFAULT_HORIZON", "MAX_HORIZON", "HORIZON_TIME_CONSTANTS", "design_horizon",
+           "fit_lag", "sampled_lag", "nmpc_params", "with_nmpc", "optimal_plan", "plan_cost"]
 
-DEFAULT_HORIZON = 20  # 0.4 s at 20 ms
+DEFAULT_HORIZON = 20  # the fewest shooting intervals (0.4 s at 20 ms)
+#: the most shooting intervals: the QP's 2N unknowns stay at most 100 (numpy's dense solves
+#: per period measured single-threaded on the 2-core host: about 4.6 ms CPU at N = 40, 6.1 ms
+#: at 50, 12.7 ms at 60)
+MAX_HORIZON = 50
+#: the horizon spans at least this many time constants 1/wn of the slower drive loop: a plan
+#: shorter than the loop's own response cannot see where its commands lead (measured on the
+#: chair set: the chairs whose NMPC diverged or stalled had N ts wn of about 1, those that
+#: tracked 2 to 2.5)
+HORIZON_TIME_CONSTANTS = 2.0
 DEFAULT_MARGIN_M = 0.06  # clearance of the circles covering the footprint from the obstacles
 
 
@@ -73,13 +82,15 @@ def _design_with_pid(design: DriveDesign) -> DriveDesign:
 
 def _targets(limits, ts: float, channel: int) -> np.ndarray:
     """Test targets for one loop: a rate-limited ramp to 40 % of the limit, hold, back to
-    zero, then a small step (what the supervisor's limiter passes on, and a hard case)."""
+    zero, then a small step (what the supervisor's limiter passes on, and a hard case); each
+    hold at least 1.2 s, so that the loop settles in it at every period."""
     vmax, amax = (limits.v_max, limits.a_max) if channel == 0 else (limits.w_max,
                                                                    limits.alpha_max)
     peak = 0.4 * vmax
     up = np.arange(0.0, peak, amax * ts)
-    seg = np.concatenate([np.zeros(5), up, np.full(60, peak), up[::-1], np.zeros(60),
-                          np.full(60, 0.1 * vmax), np.zeros(60)])
+    hold = max(60, math.ceil(1.2 / ts - 1e-9))  # 1.2 s at least (60 periods at 20 ms)
+    seg = np.concatenate([np.zeros(5), up, np.full(hold, peak), up[::-1], np.zeros(hold),
+                          np.full(hold, 0.1 * vmax), np.zeros(hold)])
     t = np.zeros((len(seg), 2))
     t[:, channel] = seg
     return t
@@ -121,31 +132,67 @@ def fit_lag(design: DriveDesign, controller: str = "pid", *, feedforward: bool =
     return out[0], out[1]
 
 
-def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = DEFAULT_HORIZON,
+def design_horizon(ts: float, lags, *, spans: float = HORIZON_TIME_CONSTANTS,
+                   lo: int = DEFAULT_HORIZON, hi: int = MAX_HORIZON) -> int:
+    """The shooting intervals N of a chair: the horizon N ts spans ``spans`` time constants
+    1/wn of the slower of ``lags`` (:class:`chairpilot.runtime.nmpc.LagModel`), between
+    ``lo`` and ``hi`` intervals.
+
+    >>> from types import SimpleNamespace as L
+    >>> design_horizon(0.02, [L(wn=5.1), L(wn=6.2)]), design_horizon(0.02, [L(wn=2.6), L(wn=3.1)])
+    (20, 39)
+    >>> design_horizon(0.01, [L(wn=1.0), L(wn=3.0)])
+    50
+    """
+    wn = min(float(lag.wn) for lag in lags)
+    return int(min(hi, max(lo, math.ceil(spans / (wn * ts) - 1e-9))))
+
+
+#: the NMPC's speed tolerances as fractions of the tasks' cruising speed (the square's,
+#: :func:`chairpilot.runtime.trajectory.task_speed`; 0.5 m/s on the paper's chair): the speed
+#: error's, the turn rate error's [rad/s per m/s] and the reference speed from which the
+#: progress tolerance is progress_m; the paper's chair: 0.2 m/s, 0.3 rad/s, 0.3 m/s
+SPEED_TOLERANCE_SHARE = 0.4
+TURN_RATE_TOLERANCE_SHARE = 0.6
+PROGRESS_SPEED_SHARE = 0.6
+
+
+def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | None = None,
                 qp_iterations: int = 12, budget_ms: float | None = None,
                 feedforward: bool = True, margin_m: float = DEFAULT_MARGIN_M) -> NmpcParams:
     """The frozen NMPC parameters of ``design`` (the lag fitted to its ``controller``'s loops).
 
+    Horizon: ``horizon`` intervals, by default :func:`design_horizon` of the fitted lags (at
+    least two time constants of the slower loop; 20 on the paper's chair).
     Tolerances: 5 mm cross-track, 5 cm progress (1 cm where the reference stands still,
-    linearly up to 5 cm at 0.3 m/s: the chair closes on the end of the path), 0.05 rad
-    heading; the command's rates and jerks (against the reference's) weighted at the chair's
-    limits, the turn rate's jerk at twice its limit (a tighter weight made the chair's
-    measured angular jerk larger on the reference tasks, not smaller:
+    linearly up to 5 cm at 0.6 x the tasks' speed: the chair closes on the end of the path),
+    0.05 rad heading; speed and turn-rate errors 0.4 x and 0.6 x the tasks' speed
+    (:data:`SPEED_TOLERANCE_SHARE`, :data:`TURN_RATE_TOLERANCE_SHARE`: a chair whose design
+    chose a slower tasks' speed, ``limits.task_speed_scale``, weighs its speed errors as the
+    paper's chair does at its own); the command's rates and jerks (against the reference's)
+    weighted at the chair's limits, the turn rate's jerk at twice its limit (a tighter weight
+    made the chair's measured angular jerk larger on the reference tasks, not smaller:
     ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
     wheelbase). ``budget_ms`` defaults to half the period. With a world file the plan keeps
     the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
     constraint of 1.5 mm tolerance, its onset smoothed over 1 cm, the two nearest obstacles
     per circle at every fourth node (:class:`chairpilot.runtime.nmpc.NmpcObstacles`).
     """
+    from chairpilot.runtime.trajectory import task_speed
+
     lim = design.limits
     lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
+    n = design_horizon(float(design.ts), (lag_v, lag_w)) if horizon is None else int(horizon)
+    speed = task_speed("square", lim)
     weights = NmpcWeights(cross_track_m=0.005, progress_m=0.05, heading_rad=0.05,
-                          speed_mps=0.2, turn_rate_radps=0.3, accel_mps2=float(lim.a_max),
+                          speed_mps=SPEED_TOLERANCE_SHARE * speed,
+                          turn_rate_radps=TURN_RATE_TOLERANCE_SHARE * speed,
+                          accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
                           jerk_mps3=float(lim.jerk_max),
                           angular_jerk_radps3=2.0 * float(lim.angular_jerk_max),
-                          terminal=5.0,
-                          progress_stop_m=0.01, progress_speed_mps=0.3)
+                          terminal=5.0, progress_stop_m=0.01,
+                          progress_speed_mps=PROGRESS_SPEED_SHARE * speed)
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
                         wheel_speed_max=float(lim.wheel_speed_max),
@@ -159,7 +206,7 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int = 
     obstacles = NmpcObstacles(margin_m=float(margin_m), slack_m=0.0015, smoothing_m=0.01,
                               halfplanes=2, circles=3, node_stride=4,
                               corners=footprint.corners_body())
-    return NmpcParams(horizon=int(horizon), ts=float(design.ts), lag_v=lag_v, lag_w=lag_w,
+    return NmpcParams(horizon=n, ts=float(design.ts), lag_v=lag_v, lag_w=lag_w,
                       weights=weights, limits=limits, solver=solver, obstacles=obstacles)
 
 
