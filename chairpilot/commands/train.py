@@ -12,7 +12,9 @@ realised jerk within the model's limits: :mod:`chairpilot.design.control.bounds`
 ``evaluation`` and ``provenance.training`` (with the measured NN / best-PID IAE ratios and
 whether the target -- nominal <= 1, family <= 1.2 -- is met) atomically; print the evaluation
 table. Then the acceptance on the tasks (:mod:`chairpilot.design.control.task_acceptance`: square and door with
-the NN and the PID, nominal chair and family): written as ``acceptance``; when the design is not
+the NN and the PID, nominal chair and family; with ``tracker.nmpc`` the NMPC too, its parameters
+fitted again to the trained network, :mod:`chairpilot.design.control.nmpc_acceptance`): written
+as ``acceptance``; when the design is not
 accepted the command exits 1 with one line naming the failed task and figure (the artefact is
 written all the same: it can be simulated, never run on a real chair, S16).
 """

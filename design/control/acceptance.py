@@ -87,7 +87,7 @@ def train_design(design, *, seed: int = 0, trainer=None, n_corners: int = 64,
         nn=NeuralWeights.from_dict(tr.to_artefact(), source=src, key="nn"),
         pid=PidPair.from_dict(pid, source=src, key="pid"),
         provenance=replace(design.provenance, training=freeze_json(training)))
-    trained = _designed_tracker(trained, seed=seed)
+    trained = _designed_nmpc(_designed_tracker(trained, seed=seed))
     res = evaluate(trained, seed=seed, n_corners=n_corners, n_samples=n_samples)
     _require_accepted(res, source=src)
     _require_bounds(res, ("nn", f"pid_{trained.pid.method}"), source=src)
@@ -144,6 +144,18 @@ def _designed_tracker(design, *, seed: int):
                    limits=replace(design.limits,
                                   task_speed_scale=None if scale >= 1.0 else scale),
                    tracker_design=freeze_json(record))
+
+
+def _designed_nmpc(design):
+    """``design`` with its NMPC's parameters (``tracker.nmpc``, when it has them) fitted again
+    to the trained network's drive loops and the tasks' speed chosen for the chair
+    (:func:`chairpilot.design.control.nmpc.nmpc_params`: the design stage fitted them to the
+    reference PI loops), else unchanged."""
+    if design.tracker.nmpc is None or design.nn is None:
+        return design
+    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
+
+    return with_nmpc(design, nmpc_params(design, controller="nn"))
 
 
 def _require_accepted(res: dict, *, source: str) -> None:

@@ -9,7 +9,10 @@ the family (a seeded subset of its corners and a seeded Monte Carlo sample of at
 * the door keeps >= :data:`DOOR_MIN_CLEARANCE_M` between the chair's own footprint
   (``[footprint]`` of the model) and the door frame;
 * every run completes (at rest at the goal within :data:`TAIL_S` after the reference ends);
-* the neural controller never falls back to the PID on the nominal chair.
+* the neural controller never falls back to the PID on the nominal chair;
+* with the NMPC as the design's tracker (``tracker.nmpc``): the NMPC holds the same tasks in
+  the runtime loop, on the nominal chair and on the family corners where Kanayama's law did
+  worst (:mod:`chairpilot.design.control.nmpc_acceptance`).
 
 Every run is the batch engine (:func:`chairpilot.simulation.batch.simulate_batch`: the chair's own
 kernels on a batch axis, online adaptation as on the chair) along the reference the chair
@@ -146,13 +149,18 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
     from chairpilot.simulation.family import design_family, family_plants
     from chairpilot.simulation.plant import SampledPlant
 
+    from .nmpc_acceptance import nmpc_checks, worst_corners
+
     if controllers is None:
         controllers = ("nn", "pid") if design.nn is not None else ("pid",)
-    plants = family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
+    family = design_family(design)
+    plants = family_plants(family, n_corners=n_corners, n_samples=n_samples,
                            seed=seed, include_nominal=True)
     sp = SampledPlant.stack(plants, design.ts, u_max=design.limits.u_max)
+    n_corners_run = min(n_corners, len(family.corner_parameters()))  # the corners among plants
     t0 = time.process_time()
     checks, reasons, speeds = {}, [], {}
+    worst = {}  # task -> the corners where Kanayama did worst (for the NMPC's checks)
     for task in tasks:
         traj = load_path(task, limits=design.limits, wheelbase=design.geometry.wheelbase,
                          footprint=design.footprint)
@@ -163,8 +171,16 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
             doc, why = _check(task, ctrl, res.metrics, cause)
             checks[f"{task}/{ctrl}"] = doc
             reasons += why
+            if ctrl == controllers[0]:
+                worst[task] = worst_corners(res.metrics[TASKS[task][0]], n_corners_run,
+                                            TASKS[task][2])
             if progress is not None:
                 progress.update(1, note=f"{task}/{ctrl}")
+    if getattr(design.tracker, "nmpc", None) is not None:
+        more, why = nmpc_checks(design, plants, worst, controller=controllers[0],
+                                progress=progress)
+        checks.update(more)
+        reasons += why
     return {"accepted": not reasons, "tasks": checks, "reasons": reasons,
             "plants": {"nominal": 1, "corners": n_corners, "samples": n_samples, "seed": seed},
             "reference_speed_mps": speeds, "cpu_s": time.process_time() - t0}

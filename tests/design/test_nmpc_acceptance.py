@@ -1,0 +1,93 @@
+"""The NMPC's acceptance on the tasks: a good NMPC design is accepted, a bad one refused with one
+line naming the task and the figure; the horizon and the tolerances per chair."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+pytest.importorskip("scipy")
+
+from chairpilot.design.control.nmpc import (MAX_HORIZON, design_horizon, nmpc_params,  # noqa: E402
+                                            sampled_lag, with_nmpc)
+from chairpilot.design.control.nmpc_acceptance import nmpc_checks, worst_corners  # noqa: E402
+from chairpilot.design.control.task_acceptance import (DOOR_MIN_CLEARANCE_M,  # noqa: E402
+                                                       task_acceptance)
+from chairpilot.runtime.artefact import Acceptance, load_design  # noqa: E402
+
+TRAINED = Path(__file__).resolve().parents[2] / "tests" / "data" / "drive" / "trained_design.json"
+
+
+@pytest.fixture(scope="module")
+def design():
+    d = load_design(TRAINED)
+    return with_nmpc(d, nmpc_params(d, controller="nn"))
+
+
+def test_the_horizon_spans_two_time_constants_of_the_slower_loop():
+    lag = SimpleNamespace
+    # the paper's chair (loops of about 5 and 6 rad/s at 20 ms): 20 intervals, 0.4 s
+    assert design_horizon(0.02, [lag(wn=5.1), lag(wn=6.15)]) == 20
+    # a chair whose turn loop is slow (2.6 rad/s): 0.78 s, 39 intervals
+    assert design_horizon(0.02, [lag(wn=4.0), lag(wn=2.6)]) == 39
+    # at 10 ms the same loops need twice the intervals; never beyond the QP's bound
+    assert design_horizon(0.01, [lag(wn=4.0), lag(wn=2.6)]) == MAX_HORIZON == 50
+    assert design_horizon(0.04, [lag(wn=20.0), lag(wn=30.0)]) == 20
+
+
+def test_the_speed_tolerances_follow_the_tasks_speed(design):
+    p = design.tracker.nmpc
+    assert (p.weights.speed_mps, p.weights.turn_rate_radps,
+            p.weights.progress_speed_mps) == pytest.approx((0.2, 0.3, 0.3))
+    slow = replace(design, limits=replace(design.limits, task_speed_scale=0.5))
+    q = nmpc_params(slow, controller="nn")
+    assert (q.weights.speed_mps, q.weights.turn_rate_radps,
+            q.weights.progress_speed_mps) == pytest.approx((0.1, 0.15, 0.15))
+    assert q.horizon == p.horizon == 20  # the same loops: the same horizon
+
+
+def test_worst_corners_are_the_corners_only():
+    # index 0 (the nominal chair) and the samples after the corners are never picked
+    assert worst_corners([9.0, 0.01, 0.03, 0.02, 5.0], 3, True) == [2, 3]
+    assert worst_corners([0.0, 0.12, 0.09, 0.10], 3, False, k=1) == [2]
+    assert worst_corners([0.0, 0.1], 1, True, k=3) == [1]
+
+
+def test_a_good_nmpc_is_accepted_on_the_nominal_chair_and_the_worst_corners(design):
+    acc = task_acceptance(design, tasks=("door",), controllers=("nn",), n_corners=3,
+                          n_samples=0)
+    assert set(acc["tasks"]) == {"door/nn", "door/nmpc"}
+    c = acc["tasks"]["door/nmpc"]
+    assert c["n_plants"] == 1 + 2 and c["completed_fraction"] == 1.0
+    assert c["nominal"] >= DOOR_MIN_CLEARANCE_M and c["family_worst"] >= DOOR_MIN_CLEARANCE_M
+    assert c["passed"] and acc["accepted"] and acc["reasons"] == []
+    rec = Acceptance.from_dict(acc)  # the artefact's record accepts the NMPC's entries
+    assert rec.tasks["door/nmpc"].controller == "nn"
+
+
+def _slower(lag, factor, ts):
+    a, b = sampled_lag(lag.wn * factor, lag.zeta, ts)
+    return replace(lag, a=a, b=b, wn=lag.wn * factor)
+
+
+def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design):
+    """An NMPC whose lag is not the chair's (its model of the drive loops 2.5 x slower than the
+    loops the chair has: a design carried over from a slower chair) overdrives the turns and
+    touches the door frame: refused, each line names the task, the chair and the figure."""
+    p = design.tracker.nmpc
+    bad = with_nmpc(design, replace(p, lag_v=_slower(p.lag_v, 0.4, p.ts),
+                                    lag_w=_slower(p.lag_w, 0.4, p.ts)))
+    checks, reasons = nmpc_checks(bad, [bad.plant], {"door": []})
+    c = checks["door/nmpc"]
+    assert c["passed"] is False and c["completed_fraction"] == 0.0
+    assert c["nominal"] < DOOR_MIN_CLEARANCE_M
+    assert reasons[0].startswith("door with the NMPC: did not complete on the nominal chair (")
+    assert any(r.startswith("door with the NMPC: door clearance ") and
+               "on the nominal chair, needed >= 8 cm" in r for r in reasons)
+    # the design's own lag: the same check passes
+    good, none = nmpc_checks(design, [design.plant], {"door": []})
+    assert none == [] and good["door/nmpc"]["passed"]
+    assert good["door/nmpc"]["nominal"] >= DOOR_MIN_CLEARANCE_M
