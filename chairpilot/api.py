@@ -635,7 +635,9 @@ def train(design: DriveDesign | str | Path, *, seed: int = 0, method: str = "epi
     -------
     DriveDesign
         sealed, with ``nn``, ``pid``, ``evaluation``, ``provenance.training``, the tracker
-        designed for the chair (``tracker_design``) and the ``acceptance`` on the tasks (a
+        designed for the chair (``tracker_design``; with ``tracker.nmpc`` the NMPC's
+        parameters fitted again to the trained network, and its own checks in the
+        acceptance) and the ``acceptance`` on the tasks (a
         design that is not accepted is returned too: ``acceptance_failure()`` says why; it is
         refused on a real chair).
 
