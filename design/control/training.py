@@ -29,7 +29,11 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     amplitude; for the v loop (whose step overshoot is bounded,
     :mod:`chairpilot.design.control.bounds`) plus ``comfort_weight`` x how far the nominal
     chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the overshoot
-    bound. CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
+    bound; for both loops plus ``comfort_weight`` x how far the nominal chair's realised jerk
+    on the commanded step went past ``comfort_margin`` x the jerk bound (the guard checks
+    both loops' jerk: without this term a loop missing it only, as the omega loop of a chair
+    with a fast drive can, had no gradient towards it and its heavier retries changed
+    nothing). CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
     loss); a feasible-path L-BFGS (:meth:`EpisodeTrainer._solve_loop`) minimises it plus a
     small log barrier, and accepts only iterates that satisfy, on every training plant, the
     bounds the PID pair is designed to (:mod:`chairpilot.design.control.bounds`):
@@ -363,6 +367,9 @@ LOOPS = ("v", "w")
 #: the raw step to 0.5 of the range, the commanded comfort step and the small raw step (the
 #: comfort bounds hold at every amplitude: chairpilot.design.control.comfort)
 COMFORT_EPISODES = (1, 4, 6)
+#: the commanded comfort step: the chair's jerk is bounded on commanded steps (the motion
+#: limiter's output), in both loops
+JERK_EPISODES = (4,)
 
 
 def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: int = 3
@@ -436,7 +443,7 @@ def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, .
 def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int,
                      scale: np.ndarray, n_steps: int, overshoot_weight: float,
                      feedforward: float = 0.0, overshoot_max: float | None = None,
-                     integral_weight: float = 0.0):
+                     integral_weight: float = 0.0, jerk_max: float | None = None):
     """CasADi function ``(w, a, b, c, r) -> loss`` of one closed-loop episode of one loop.
 
     ``w = [vec(hidden); output]`` (column-major vec); ``a, b, c`` the nonzeros of the plant
@@ -456,6 +463,14 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     With ``overshoot_max`` (a fraction, e.g. 0.1) the function has a second output ``excess =
     ts * sum(max(0, sign(r) (y - r) - overshoot_max |r|))``: how far the response went past
     the comfort bound on overshoot (zero when it stays within it).
+    With ``jerk_max`` [m/s^3 or rad/s^3] the function takes two more inputs, ``jx`` (the
+    structure's states) and ``ju`` (2): the output row of ``C A^2`` and ``C A B`` of the
+    continuous chair in the sampled model's coordinates (:func:`jerk_values`), so that the
+    chair's jerk is ``jx . x + ju . u`` (exact, as in
+    :func:`chairpilot.design.control.evaluation.chair_jerk`, at both ends of every period); and
+    it has one more output, ``jerk_excess = range x ts x sum(max(0, |jerk| / jerk_max - 1))``
+    over both ends of every period: how far the chair's jerk went past ``jerk_max``, in the
+    loop's units like ``excess`` (``range``: v_max or w_max).
     """
     import casadi as ca
 
@@ -470,9 +485,11 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     weights[j] = (ca.reshape(w[:3 * n_hidden], n_hidden, 3), w[3 * n_hidden:])
     av, bv, cv = (ca.SX.sym(n, len(nz)) for n, nz in (("a", a_nz), ("b", b_nz), ("c", c_nz)))
     R = ca.SX.sym("r", n_steps)
+    jxv, juv = ca.SX.sym("jx", ns), ca.SX.sym("ju", 2)
+    rng = (design.limits.v_max, design.limits.w_max)[j]
     xp = [ca.SX(0.0)] * ns
     drive = symbolic_drive_init(coeffs)
-    total, excess, integ = 0, 0, 0
+    total, excess, integ, jerk_excess = 0, 0, 0, 0
     for i in range(n_steps):
         r = R[i]
         y = sum(cv[m] * xp[q] for m, q in enumerate(c_nz))
@@ -493,12 +510,42 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
             xn[row] = xn[row] + av[m] * xp[col]
         for m, (row, col) in enumerate(b_nz):
             xn[row] = xn[row] + bv[m] * u_chair[col]
+        if jerk_max is not None:
+            held = juv[0] * u_chair[0] + juv[1] * u_chair[1]
+            for xs in (xp, xn):  # the jerk at both ends of the period (the input held)
+                jerk = held + sum(jxv[q] * xs[q] for q in range(ns))
+                jerk_excess = jerk_excess + rng * design.ts * ca.fmax(
+                    0.0, ca.fabs(jerk) / jerk_max - 1.0)
         xp = xn
-    if overshoot_max is None:
-        return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total],
-                           ["w", "a", "b", "c", "r"], ["loss"])
-    return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total, excess],
-                       ["w", "a", "b", "c", "r"], ["loss", "excess"])
+    ins, names = [w, av, bv, cv, R], ["w", "a", "b", "c", "r"]
+    outs, onames = [total], ["loss"]
+    if overshoot_max is not None:
+        outs, onames = outs + [excess], onames + ["excess"]
+    if jerk_max is not None:
+        ins, names = ins + [jxv, juv], names + ["jx", "ju"]
+        outs, onames = outs + [jerk_excess], onames + ["jerk_excess"]
+    return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames)
+
+
+def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
+    """The ``jx``, ``ju`` inputs of :func:`episode_function` for one continuous chair: the
+    output ``loop``'s row of ``C A^2`` on the structure's states and of ``C A B`` (2), in the
+    coordinates of the sampled model (:class:`chairpilot.simulation.plant.SampledPlant`).
+
+    Raises
+    ------
+    ValueError
+        if the jerk depends on a state outside the structure (it cannot for a chair whose
+        sampled and continuous models share their sparsity).
+    """
+    from chairpilot.runtime.lti import mimo_tf_to_ss
+
+    ss = mimo_tf_to_ss(plant.entries)
+    jx = (ss.C @ ss.A @ ss.A)[loop]
+    st = structure[0]
+    if np.any(np.delete(jx, st) != 0.0):
+        raise ValueError("the chair's jerk depends on a state outside the loop's structure")
+    return np.asarray(jx[st], float), np.asarray((ss.C @ ss.A @ ss.B)[loop], float)
 
 
 def _episode_coeffs(design: DriveDesign, loop: int, *, n_hidden: int, scale,
@@ -1472,7 +1519,8 @@ class EpisodeTrainer(_Trainer):
         feasible: w -> bool).
 
         ``J`` = weighted mean episode loss + ``comfort weight`` x the nominal chair's overshoot
-        excess over the comfort bound + a small log barrier on the constraints (so that the
+        excess over the comfort bound (v loop) and its jerk excess on the commanded comfort
+        step (both loops: :data:`JERK_EPISODES`) + a small log barrier on the constraints (so that the
         optimiser keeps a distance to them; :meth:`_solve_loop` keeps every iterate feasible).
         The constraints: the sensitivity peak of the network's local linearisation at zero
         error and at the operating points of :meth:`operating_points` (constant errors, and
@@ -1481,7 +1529,8 @@ class EpisodeTrainer(_Trainer):
         """
         import casadi as ca
 
-        from chairpilot.design.control.evaluation import closed_loop_matrix, nn_local_gains
+        from chairpilot.design.control.evaluation import (closed_loop_matrix, jerk_bounds,
+                                                          nn_local_gains)
         from chairpilot.design.control.frequency import pid_basis
 
         nh = HIDDEN_SIZES[loop]
@@ -1493,6 +1542,13 @@ class EpisodeTrainer(_Trainer):
                              integral_weight=self.config.integral_weight[loop],
                              feedforward=ff,
                              overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0)
+        # the jerk excess: the nominal chair's commanded comfort step, one more run of the
+        # episode (its own function, so that the other scenarios' runs carry no jerk terms)
+        EJ = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
+                              n_steps=n_steps, overshoot_weight=self.config.overshoot_weight,
+                              integral_weight=self.config.integral_weight[loop],
+                              feedforward=ff, jerk_max=self.config.comfort_margin
+                              * jerk_bounds(design)[loop])
         refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
@@ -1509,6 +1565,11 @@ class EpisodeTrainer(_Trainer):
         losses, excess = E.map(len(scen), "serial")(
             w, *args, np.stack([refs[q] for _, q in scen], axis=1))
         J = ca.mtimes(losses, ca.DM(wts)) + cw * ca.mtimes(excess, ca.DM(cwts))
+        if self.config.comfort:
+            jx, ju = jerk_values(plants[0], loop, structure)
+            for q in JERK_EPISODES:
+                jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[1]
+                J = J + cw * jerk_excess / amps[q]
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
         basis = pid_basis(w_grid, design.ts)

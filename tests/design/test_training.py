@@ -616,3 +616,45 @@ def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(
     assert "did not converge" in msg and "v: guard failed on all 1 seeded starts" in msg
     assert "x the reference PID's" in msg and "(bound 0.02)" in msg
     assert tr.reference_["name"] == "robust_cvxpy"
+
+
+def test_the_episodes_jerk_excess_is_the_chairs_realised_jerk(design):
+    """The jerk the training bounds (``jerk_max``: the commanded comfort step's jerk excess) is
+    the chair's realised jerk of the evaluation (chair_jerk, the runtime's loop): the excess
+    is zero just above the runtime run's peak and positive just below it, in both loops."""
+    from chairpilot.design.control.evaluation import chair_jerk
+    from chairpilot.design.control.training import (JERK_EPISODES, LOOPS, _plant_values,
+                                                    _row_structure, jerk_values, loop_feedforward)
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
+
+    tr = NeuralTrainer(seed=5)
+    scales = tr.input_scales(design)
+    rng = np.random.default_rng(1)
+    hidden = [rng.normal(0, 1.0, (h, 3)) for h in HIDDEN_SIZES]
+    output = [rng.normal(0, 1.0, h) for h in HIDDEN_SIZES]
+    sp = SampledPlant.from_plant(design.plant, design.ts, u_max=design.limits.u_max)
+    n = 150
+    for j in range(2):
+        r = training_references(design, j, n_steps=n)[JERK_EPISODES[0]]
+        st_ = _row_structure([sp], j)
+        w = np.concatenate([hidden[j].ravel(order="F"), output[j]])
+        h2 = [np.zeros_like(h) for h in hidden]
+        o2 = [np.zeros_like(o) for o in output]
+        h2[j], o2[j] = hidden[j], output[j]
+        ff = [0.0, 0.0]
+        ff[j] = loop_feedforward(design, j)
+        coeffs = tr.training_coeffs(design, h2, o2, scales, feedforward=ff)
+        targets = np.zeros((n, 2))
+        targets[:, j] = r
+        res = simulate_drive(DriveLoop(coeffs, sp), targets, learn=False)
+        peak = float(chair_jerk([design.plant], res.command[:, None, :], ts=design.ts,
+                                u_max=design.limits.u_max)[0, j])
+        assert peak > 0.5, (LOOPS[j], peak)  # the network moves the chair
+        for factor, zero in ((1.0 + 1e-6, True), (0.99, False)):
+            E = episode_function(design, j, st_, n_hidden=HIDDEN_SIZES[j],
+                                 scale=scales[LOOPS[j]], n_steps=n, overshoot_weight=1.0,
+                                 feedforward=ff[j], jerk_max=factor * peak)
+            excess = float(E(w, *_plant_values(sp, j, st_), r,
+                             *jerk_values(design.plant, j, st_))[1])
+            assert (excess == 0.0) == zero, (LOOPS[j], factor, excess)
