@@ -1440,8 +1440,12 @@ class EpisodeTrainer(_Trainer):
         interior-point solver's infeasible iterates did (docs/design-notes.md).
         Stops when the objective improved by less than ``plateau_tol`` (relative) over the
         last ``plateau_iter`` iterations (converged) or after ``max_iter`` iterations.
+        ``problem``: (fg: w -> (J, dJ/dw), feasible: w -> bool[, value: w -> J]); with
+        ``value`` the line search's trial points are evaluated without their gradient (the
+        reverse sweep), which only the accepted step needs.
         """
-        fg, feasible = problem
+        fg, feasible = problem[:2]
+        value = problem[2] if len(problem) > 2 else (lambda wv: fg(wv)[0])
         w = np.asarray(w0, float)
         if not feasible(w):
             return w, {"status": "infeasible start", "iterations": 0, "objective": np.inf,
@@ -1461,9 +1465,8 @@ class EpisodeTrainer(_Trainer):
             accepted = False
             for _ in range(30):
                 wt = w + step * d
-                if feasible(wt):
-                    ft, gt = (np.asarray(a, float).ravel() for a in fg(wt))
-                    ft = float(ft[0])
+                if feasible(wt):  # the objective alone; its gradient where a step is taken
+                    ft = float(np.asarray(value(wt), float).ravel()[0])
                     if np.isfinite(ft) and ft <= f + 1e-4 * step * float(d @ g):
                         accepted = True
                         break
@@ -1474,6 +1477,7 @@ class EpisodeTrainer(_Trainer):
                     continue
                 status = "line search failed"
                 break
+            gt = np.asarray(fg(wt)[1], float).ravel()
             s_, y_ = wt - w, gt - g
             if float(s_ @ y_) > 1e-12 * float(y_ @ y_):
                 S.append(s_)
@@ -1596,7 +1600,9 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
-        F = ca.Function(f"train_{LOOPS[loop]}", [w, cw], [total, ca.gradient(total, w)])
+        F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw],
+                                   [total, ca.gradient(total, w)]),
+                       ca.Function(f"train_{LOOPS[loop]}_value", [w, cw], [total]))
 
         def feasible(wv: np.ndarray) -> bool:
             if not np.all(np.isfinite(wv)):
@@ -1843,7 +1849,8 @@ class EpisodeTrainer(_Trainer):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
             for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)):
-                w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible), w)
+                w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible,
+                                            lambda wv, c=cw: F.value(wv, c)), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
                 gains = nn_equivalent_gains(hidden, output, scale, design.ts)
                 guard = self._loop_guard(design, j, ctx["sps"], ctx["P_fine"], ctx["w_fine"],
@@ -2123,6 +2130,20 @@ def _flat(hidden, output) -> np.ndarray:
 
 def _norm(h, o) -> float:
     return float(np.sqrt(np.sum(np.square(h)) + np.sum(np.square(o))))
+
+
+class _Objective:
+    """One loop's training objective: ``(w, comfort weight) -> (J, dJ/dw)`` when called, and
+    ``value(w, comfort weight) -> J`` alone (the same expression, without the reverse sweep)."""
+
+    def __init__(self, fg, f):
+        self._fg, self._f = fg, f
+
+    def __call__(self, w, cw):
+        return self._fg(w, cw)
+
+    def value(self, w, cw):
+        return self._f(w, cw)
 
 
 class _Null:

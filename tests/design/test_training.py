@@ -658,3 +658,36 @@ def test_the_episodes_jerk_excess_is_the_chairs_realised_jerk(design):
             excess = float(E(w, *_plant_values(sp, j, st_), r,
                              *jerk_values(design.plant, j, st_))[1])
             assert (excess == 0.0) == zero, (LOOPS[j], factor, excess)
+
+
+def test_the_line_search_takes_gradients_only_where_it_steps():
+    """The feasible-path L-BFGS evaluates its trial points by the objective alone (the reverse
+    sweep is most of an evaluation's cost) and the gradient only at the steps it takes: the
+    same iterates as with the gradient everywhere, one gradient per iteration."""
+    from chairpilot.design.control.training import EpisodeConfig, EpisodeTrainer
+
+    A = np.diag([1.0, 30.0, 300.0])
+    calls = {"fg": 0, "value": 0}
+
+    def fg(w):
+        calls["fg"] += 1
+        return np.array([0.5 * w @ A @ w + np.sum(w ** 4)]), A @ w + 4 * w ** 3
+
+    def value(w):
+        calls["value"] += 1
+        return np.array([0.5 * w @ A @ w + np.sum(w ** 4)])
+
+    def feasible(w):
+        return bool(w[0] > -3.0)
+
+    tr = EpisodeTrainer(EpisodeConfig(progress=False, max_iter=40, plateau_tol=1e-9))
+    w0 = np.array([2.0, -1.0, 0.5])
+    w_all, info_all = tr._solve_loop((fg, feasible), w0)
+    n_all = calls["fg"]
+    calls.update(fg=0, value=0)
+    w_val, info_val = tr._solve_loop((fg, feasible, value), w0)
+    np.testing.assert_array_equal(w_val, w_all)
+    assert info_val["objective_trace"] == info_all["objective_trace"]
+    assert info_val["iterations"] == info_all["iterations"] > 5
+    assert calls["fg"] == 1 + len(info_val["objective_trace"]) - 1 < n_all
+    assert calls["value"] >= len(info_val["objective_trace"]) - 1
