@@ -433,6 +433,12 @@ def _row_structure(sps: list[SampledPlant], loop: int):
     return st, a_nz, b_nz, c_nz
 
 
+def structure_key(structure) -> tuple:
+    """A hashable form of a :func:`_row_structure` (to key the episode functions built)."""
+    st, a_nz, b_nz, c_nz = structure
+    return (tuple(int(i) for i in st), tuple(a_nz), tuple(b_nz), tuple(c_nz))
+
+
 def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, ...]:
     st, a_nz, b_nz, c_nz = structure
     A, B, C = sp.A[np.ix_(st, st)], sp.B[st], sp.C[loop, st]
@@ -443,7 +449,8 @@ def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, .
 def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int,
                      scale: np.ndarray, n_steps: int, overshoot_weight: float,
                      feedforward: float = 0.0, overshoot_max: float | None = None,
-                     integral_weight: float = 0.0, jerk_max: float | None = None):
+                     integral_weight: float = 0.0, jerk_max: float | None = None,
+                     plain_too: bool = False):
     """CasADi function ``(w, a, b, c, r) -> loss`` of one closed-loop episode of one loop.
 
     ``w = [vec(hidden); output]`` (column-major vec); ``a, b, c`` the nonzeros of the plant
@@ -470,7 +477,10 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     :func:`chairpilot.design.control.evaluation.chair_jerk`, at both ends of every period); and
     it has one more output, ``jerk_excess = range x ts x sum(max(0, |jerk| / jerk_max - 1))``
     over both ends of every period: how far the chair's jerk went past ``jerk_max``, in the
-    loop's units like ``excess`` (``range``: v_max or w_max).
+    loop's units like ``excess`` (``range``: v_max or w_max). With ``jerk_max`` and
+    ``plain_too``: (the function without the jerk inputs and output, the function with them),
+    both from one build of the unrolled episode (the build is most of a short training's
+    symbolic work).
     """
     import casadi as ca
 
@@ -521,10 +531,13 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     outs, onames = [total], ["loss"]
     if overshoot_max is not None:
         outs, onames = outs + [excess], onames + ["excess"]
-    if jerk_max is not None:
-        ins, names = ins + [jxv, juv], names + ["jx", "ju"]
-        outs, onames = outs + [jerk_excess], onames + ["jerk_excess"]
-    return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames)
+    if jerk_max is None:
+        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames)
+    with_jerk = ca.Function(f"episode_{LOOPS[j]}_jerk", ins + [jxv, juv], outs + [jerk_excess],
+                            names + ["jx", "ju"], onames + ["jerk_excess"])
+    if plain_too:
+        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames), with_jerk
+    return with_jerk
 
 
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
@@ -1518,7 +1531,7 @@ class EpisodeTrainer(_Trainer):
         return x
 
     def _episode_problem(self, design, loop, plants, sps, P, w_grid, scale, hf_max, other,
-                         extra=None):
+                         extra=None, episodes: dict | None = None):
         """One loop's objective and feasibility test: (fg: (w, comfort weight) -> (J, dJ/dw),
         feasible: w -> bool).
 
@@ -1529,7 +1542,9 @@ class EpisodeTrainer(_Trainer):
         The constraints: the sensitivity peak of the network's local linearisation at zero
         error and at the operating points of :meth:`operating_points` (constant errors, and
         ``extra`` met points) on every training plant and frequency, the noise gain, and
-        (feasibility only) a stable sampled closed loop.
+        (feasibility only) a stable sampled closed loop. ``episodes``: a dict in which the
+        loop's episode functions are kept once built (the rounds at the met operating points
+        reuse them: only the constraints change).
         """
         import casadi as ca
 
@@ -1541,18 +1556,22 @@ class EpisodeTrainer(_Trainer):
         n_steps = int(round(self.config.episode_s / design.ts))
         structure = _row_structure(sps, loop)
         ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
-        E = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
-                             n_steps=n_steps, overshoot_weight=self.config.overshoot_weight,
-                             integral_weight=self.config.integral_weight[loop],
-                             feedforward=ff,
-                             overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0)
         # the jerk excess: the nominal chair's commanded comfort step, one more run of the
-        # episode (its own function, so that the other scenarios' runs carry no jerk terms)
-        EJ = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
-                              n_steps=n_steps, overshoot_weight=self.config.overshoot_weight,
-                              integral_weight=self.config.integral_weight[loop],
-                              feedforward=ff, jerk_max=self.config.comfort_margin
-                              * jerk_bounds(design)[loop])
+        # episode (its own function, so that the other scenarios' runs carry no jerk terms);
+        # both built once per loop and kept for the later rounds (``episodes``)
+        key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, structure_key(structure))
+        if episodes is None or key not in episodes:
+            built = episode_function(
+                design, loop, structure, n_hidden=nh, scale=scale, n_steps=n_steps,
+                overshoot_weight=self.config.overshoot_weight,
+                integral_weight=self.config.integral_weight[loop], feedforward=ff,
+                overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0,
+                jerk_max=self.config.comfort_margin * jerk_bounds(design)[loop],
+                plain_too=True)
+            if episodes is None:
+                episodes = {}
+            episodes[key] = built
+        E, EJ = episodes[key]
         refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
@@ -1572,7 +1591,7 @@ class EpisodeTrainer(_Trainer):
         if self.config.comfort:
             jx, ju = jerk_values(plants[0], loop, structure)
             for q in JERK_EPISODES:
-                jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[1]
+                jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[2]  # loss, excess, jerk excess
                 J = J + cw * jerk_excess / amps[q]
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
@@ -1840,7 +1859,7 @@ class EpisodeTrainer(_Trainer):
         scale, rl = ctx["scales"][name], ctx["rl"]
         F, feasible = self._episode_problem(design, j, ctx["robust"], ctx["sps"], ctx["P"],
                                             ctx["w_grid"], scale, hf_max, rl[1 - j],
-                                            extra=extra)
+                                            extra=extra, episodes=ctx.setdefault("episodes", {}))
         dc_sign = float(np.sign(np.real(ctx["P"][0, j, 0])) or 1.0)
         best, history, tried = None, [], []
         best_key: tuple = (False, False, -np.inf)

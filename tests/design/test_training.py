@@ -537,6 +537,49 @@ def test_met_operating_points_become_constraints(design):
     assert feasible(wv) and not feasible_met(wv)
 
 
+def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
+    """The rounds at the met operating points change only the constraints: given the same
+    ``episodes`` dict, a loop's unrolled episode is built once, and the objective built from the
+    kept functions is the one built afresh (its value and its gradient)."""
+    import chairpilot.design.control.training as training
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.design.control.training import LOOPS, hf_gain_bound
+    from chairpilot.simulation.plant import SampledPlant
+
+    builds = []
+    real = training.episode_function
+    monkeypatch.setattr(training, "episode_function",
+                        lambda *a, **k: builds.append(a[1]) or real(*a, **k))
+    tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
+                       progress=False)
+    plants = tr.training_plants(design)
+    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
+    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+    P = channel_responses(design, plants, w_grid)
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    scales = tr.input_scales(design)
+    kept: dict = {}
+    rng = np.random.default_rng(2)
+    for j in (0, 1, 0, 1):
+        hf = hf_gain_bound(design, j, factor=tr.hf_factor)
+        extra = rng.normal(0, 0.1, (2, 3))
+        F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid,
+                                          scales[LOOPS[j]], hf, rl[1 - j], extra=extra,
+                                          episodes=kept)
+        F0, _ = tr._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]], hf,
+                                    rl[1 - j], extra=extra)
+        wv = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+        assert feasible(wv) and np.isfinite(float(np.asarray(F0(wv, 40.0)[0]).ravel()[0]))
+        for a, b in zip(F(wv, 40.0), F0(wv, 40.0)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+        value, full = (float(np.asarray(x).ravel()[0]) for x in (F.value(wv, 40.0),
+                                                                  F(wv, 40.0)[0]))
+        assert value == pytest.approx(full, rel=1e-12)
+    assert builds == [0, 0, 1, 1, 0, 1]  # kept v, fresh v, kept w, fresh w; then fresh only
+
+
 def _tiny(**kw) -> NeuralTrainer:
     """The episode method on the nominal chair alone, 0.5 s episodes, a few iterations."""
     base = dict(seed=3, n_train_corners=0, n_train_samples=0, episode_s=0.5, max_iter=8,
