@@ -734,3 +734,35 @@ def test_the_line_search_takes_gradients_only_where_it_steps():
     assert info_val["iterations"] == info_all["iterations"] > 5
     assert calls["fg"] == 1 + len(info_val["objective_trace"]) - 1 < n_all
     assert calls["value"] >= len(info_val["objective_trace"]) - 1
+
+
+def test_the_comfort_weight_acts_on_the_jerk_of_both_loops(design):
+    """The guard checks the chair's jerk in both loops, so the objective has a jerk term in
+    both: with a training jerk bound every start exceeds (comfort_margin 0.05), the objective
+    grows with the comfort weight, in the omega loop (which has no overshoot term) as in the
+    v loop; with comfort off it does not."""
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.design.control.training import LOOPS, hf_gain_bound
+    from chairpilot.simulation.plant import SampledPlant
+
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    for comfort in (True, False):
+        tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=1.0,
+                           comfort_margin=0.05, comfort=comfort, progress=False)
+        plants = tr.training_plants(design)
+        sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max)
+               for p in plants]
+        w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+        P = channel_responses(design, plants, w_grid)
+        scales = tr.input_scales(design)
+        for j in (0, 1):
+            F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid,
+                                              scales[LOOPS[j]],
+                                              hf_gain_bound(design, j, factor=tr.hf_factor),
+                                              rl[1 - j])
+            wv = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+            f0, f1 = (float(np.asarray(F.value(wv, cw)).ravel()[0]) for cw in (0.0, 40.0))
+            assert np.isfinite(f0)
+            assert (f1 > f0 * (1 + 1e-6)) == comfort, (LOOPS[j], comfort, f0, f1)
