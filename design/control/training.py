@@ -497,11 +497,9 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     R = ca.SX.sym("r", n_steps)
     jxv, juv = ca.SX.sym("jx", ns), ca.SX.sym("ju", 2)
     rng = (design.limits.v_max, design.limits.w_max)[j]
-    xp = [ca.SX(0.0)] * ns
-    drive = symbolic_drive_init(coeffs)
-    total, excess, integ, jerk_excess = 0, 0, 0, 0
-    for i in range(n_steps):
-        r = R[i]
+    def step(r, xp, drive, acc):
+        """One period: the drive step, the loss terms, the chair (lists of SX scalars)."""
+        total, excess, integ, jerk_excess = acc
         y = sum(cv[m] * xp[q] for m, q in enumerate(c_nz))
         tg, meas = ca.SX.zeros(2, 1), ca.SX.zeros(2, 1)
         tg[j], meas[j] = r, y
@@ -526,7 +524,23 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
                 jerk = held + sum(jxv[q] * xs[q] for q in range(ns))
                 jerk_excess = jerk_excess + rng * design.ts * ca.fmax(
                     0.0, ca.fabs(jerk) / jerk_max - 1.0)
-        xp = xn
+        return xn, drive, [total, excess, integ, jerk_excess]
+
+    # the period built once as a function of symbols, then unrolled by calling it on the
+    # previous period's expressions (CasADi inlines it: the same graph, built in C++)
+    nk = coeffs.comp_A.shape[0]
+    r_s, x_s, acc_s = ca.SX.sym("r_k"), ca.SX.sym("x", ns), ca.SX.sym("acc", 4)
+    d_s = SymbolicDriveState(*(ca.SX.sym(n, 2) for n in ("e1", "e2", "u", "uc")),
+                             ca.SX.sym("xk", nk))
+    xn_s, dn_s, accn_s = step(r_s, [x_s[q] for q in range(ns)], d_s,
+                              [acc_s[m] for m in range(4)])
+    period = ca.Function("period", [w, av, bv, cv, jxv, juv, r_s, x_s, *d_s, acc_s],
+                         [ca.vertcat(*xn_s), *dn_s, ca.vertcat(*accn_s)])
+    x, acc = ca.SX.zeros(ns), ca.SX.zeros(4)
+    drive = tuple(ca.SX(v) for v in symbolic_drive_init(coeffs))
+    for i in range(n_steps):
+        x, *drive, acc = period(w, av, bv, cv, jxv, juv, R[i], x, *drive, acc)
+    total, excess, jerk_excess = acc[0], acc[1], acc[3]
     ins, names = [w, av, bv, cv, R], ["w", "a", "b", "c", "r"]
     outs, onames = [total], ["loss"]
     if overshoot_max is not None:
