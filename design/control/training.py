@@ -760,6 +760,9 @@ class EpisodeConfig(_SharedConfig):
         the same networks (its v loop's three starts were within 1.3 % in objective), but on
         the LUCI chair it kept a first omega start that the gate then refused (Ms 1.914 at an
         operating point on the family, > 1.854), where the best of three was accepted.
+        Measured again with this the only change (no other setting moved): paper's chair
+        design + train 96.6 -> 85.2 s CPU (neural training 41.5 -> 29.6 s, the same
+        networks), LUCI refused in the same way (Ms 1.914): the early end is the cause.
     n_freq : int
         frequencies of the sensitivity constraint grid.
     ms_error_range : float
