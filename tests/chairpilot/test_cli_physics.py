@@ -103,8 +103,11 @@ def test_excite_identify_design_on_the_physics_chair(tmp_path, capsys):
 @pytest.mark.slow
 def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys):
     """The whole workflow on the physics chair: excite -> identify -> design -> train ->
-    the square, tracked within 4 cm by the trained PID on the physics chair it was identified
-    on (the paper's model file's)."""
+    the square, tracked within 4 cm by both trained controllers on the physics chair it was
+    identified on (the paper's model file's). ``train`` accepts the design from the default
+    seed: its omega loop's realised jerk is bounded in training (before, every start missed
+    the jerk guard at 10.0-11.2 > 10 rad/s^3 and train refused). Measured: square 1.62 cm
+    (pid), 1.95 cm (nn)."""
     pytest.importorskip("casadi")
     logs = tmp_path / "logs"
     assert _main(capsys, "excite", "--backend", "physics", "--duration", "60", "--repeats",
@@ -116,14 +119,16 @@ def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys)
     assert _main(capsys, "design", "--model", model, "--quiet", "--out", design)[0] == 0
     code, _, err = _main(capsys, "train", "--design", design, "--out", design)
     assert code == 0, err
-    out = tmp_path / "m.json"
-    code, _, err = _main(capsys, "simulate", "--design", design, "--controller", "pid",
-                         "--path", "square", "--backend", "physics", "--plant",
-                         ROOT / "runtime" / "data" / "paper.toml", "--out", out)
-    assert code == 0, err
-    m = json.loads(out.read_text())
-    print(f"\nsquare on physics (pid): max cross-track {100 * m['max_cross_track_m']:.2f} cm")
-    assert m["max_cross_track_m"] <= 0.04
+    for controller in ("pid", "nn"):
+        out = tmp_path / f"m_{controller}.json"
+        code, _, err = _main(capsys, "simulate", "--design", design, "--controller",
+                             controller, "--path", "square", "--backend", "physics", "--plant",
+                             ROOT / "runtime" / "data" / "paper.toml", "--out", out)
+        assert code == 0, err
+        m = json.loads(out.read_text())
+        print(f"\nsquare on physics ({controller}): max cross-track "
+              f"{100 * m['max_cross_track_m']:.2f} cm")
+        assert m["completed"] and m["max_cross_track_m"] <= 0.04, controller
 
 
 @pytest.mark.slow
