@@ -162,7 +162,8 @@ from chairpilot.design.progress import Progress
 
 __all__ = ["NeuralTrainer", "EpisodeTrainer", "OnlineTrainer", "EpisodeConfig", "OnlineConfig",
            "TRAINERS", "training_coeffs", "excitation", "gradient_function", "as_design",
-           "HIDDEN_SIZES", "training_references", "episode_function", "episode_losses", "hf_gain_bound",
+           "HIDDEN_SIZES", "training_references", "episode_function", "episode_losses",
+           "jerk_values", "hf_gain_bound",
            "local_hf_gain", "SymbolicDriveState", "symbolic_drive_init", "symbolic_drive_step"]
 
 HIDDEN_SIZES = (4, 5)  # NNC_v {3, 4, 1}, NNC_w {3, 5, 1}
@@ -433,7 +434,7 @@ def _row_structure(sps: list[SampledPlant], loop: int):
     return st, a_nz, b_nz, c_nz
 
 
-def structure_key(structure) -> tuple:
+def _structure_key(structure) -> tuple:
     """A hashable form of a :func:`_row_structure` (to key the episode functions built)."""
     st, a_nz, b_nz, c_nz = structure
     return (tuple(int(i) for i in st), tuple(a_nz), tuple(b_nz), tuple(c_nz))
@@ -497,6 +498,7 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     R = ca.SX.sym("r", n_steps)
     jxv, juv = ca.SX.sym("jx", ns), ca.SX.sym("ju", 2)
     rng = (design.limits.v_max, design.limits.w_max)[j]
+
     def step(r, xp, drive, acc):
         """One period: the drive step, the loss terms, the chair (lists of SX scalars)."""
         total, excess, integ, jerk_excess = acc
@@ -1576,7 +1578,7 @@ class EpisodeTrainer(_Trainer):
         # the jerk excess: the nominal chair's commanded comfort step, one more run of the
         # episode (its own function, so that the other scenarios' runs carry no jerk terms);
         # both built once per loop and kept for the later rounds (``episodes``)
-        key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, structure_key(structure))
+        key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, _structure_key(structure))
         if episodes is None or key not in episodes:
             built = episode_function(
                 design, loop, structure, n_hidden=nh, scale=scale, n_steps=n_steps,
