@@ -29,7 +29,11 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     amplitude; for the v loop (whose step overshoot is bounded,
     :mod:`chairpilot.design.control.bounds`) plus ``comfort_weight`` x how far the nominal
     chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the overshoot
-    bound. CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
+    bound; for both loops plus ``comfort_weight`` x how far the nominal chair's realised jerk
+    on the commanded step went past ``comfort_margin`` x the jerk bound (the guard checks
+    both loops' jerk: without this term a loop missing it only, as the omega loop of a chair
+    with a fast drive can, had no gradient towards it and its heavier retries changed
+    nothing). CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
     loss); a feasible-path L-BFGS (:meth:`EpisodeTrainer._solve_loop`) minimises it plus a
     small log barrier, and accepts only iterates that satisfy, on every training plant, the
     bounds the PID pair is designed to (:mod:`chairpilot.design.control.bounds`):
@@ -158,7 +162,8 @@ from chairpilot.design.progress import Progress
 
 __all__ = ["NeuralTrainer", "EpisodeTrainer", "OnlineTrainer", "EpisodeConfig", "OnlineConfig",
            "TRAINERS", "training_coeffs", "excitation", "gradient_function", "as_design",
-           "HIDDEN_SIZES", "training_references", "episode_function", "episode_losses", "hf_gain_bound",
+           "HIDDEN_SIZES", "training_references", "episode_function", "episode_losses",
+           "jerk_values", "hf_gain_bound",
            "local_hf_gain", "SymbolicDriveState", "symbolic_drive_init", "symbolic_drive_step"]
 
 HIDDEN_SIZES = (4, 5)  # NNC_v {3, 4, 1}, NNC_w {3, 5, 1}
@@ -363,6 +368,9 @@ LOOPS = ("v", "w")
 #: the raw step to 0.5 of the range, the commanded comfort step and the small raw step (the
 #: comfort bounds hold at every amplitude: chairpilot.design.control.comfort)
 COMFORT_EPISODES = (1, 4, 6)
+#: the commanded comfort step: the chair's jerk is bounded on commanded steps (the motion
+#: limiter's output), in both loops
+JERK_EPISODES = (4,)
 
 
 def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: int = 3
@@ -426,6 +434,12 @@ def _row_structure(sps: list[SampledPlant], loop: int):
     return st, a_nz, b_nz, c_nz
 
 
+def _structure_key(structure) -> tuple:
+    """A hashable form of a :func:`_row_structure` (to key the episode functions built)."""
+    st, a_nz, b_nz, c_nz = structure
+    return (tuple(int(i) for i in st), tuple(a_nz), tuple(b_nz), tuple(c_nz))
+
+
 def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, ...]:
     st, a_nz, b_nz, c_nz = structure
     A, B, C = sp.A[np.ix_(st, st)], sp.B[st], sp.C[loop, st]
@@ -436,7 +450,8 @@ def _plant_values(sp: SampledPlant, loop: int, structure) -> tuple[np.ndarray, .
 def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int,
                      scale: np.ndarray, n_steps: int, overshoot_weight: float,
                      feedforward: float = 0.0, overshoot_max: float | None = None,
-                     integral_weight: float = 0.0):
+                     integral_weight: float = 0.0, jerk_max: float | None = None,
+                     plain_too: bool = False):
     """CasADi function ``(w, a, b, c, r) -> loss`` of one closed-loop episode of one loop.
 
     ``w = [vec(hidden); output]`` (column-major vec); ``a, b, c`` the nonzeros of the plant
@@ -456,6 +471,17 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     With ``overshoot_max`` (a fraction, e.g. 0.1) the function has a second output ``excess =
     ts * sum(max(0, sign(r) (y - r) - overshoot_max |r|))``: how far the response went past
     the comfort bound on overshoot (zero when it stays within it).
+    With ``jerk_max`` [m/s^3 or rad/s^3] the function takes two more inputs, ``jx`` (the
+    structure's states) and ``ju`` (2): the output row of ``C A^2`` and ``C A B`` of the
+    continuous chair in the sampled model's coordinates (:func:`jerk_values`), so that the
+    chair's jerk is ``jx . x + ju . u`` (exact, as in
+    :func:`chairpilot.design.control.evaluation.chair_jerk`, at both ends of every period); and
+    it has one more output, ``jerk_excess = range x ts x sum(max(0, |jerk| / jerk_max - 1))``
+    over both ends of every period: how far the chair's jerk went past ``jerk_max``, in the
+    loop's units like ``excess`` (``range``: v_max or w_max). With ``jerk_max`` and
+    ``plain_too``: (the function without the jerk inputs and output, the function with them),
+    both from one build of the unrolled episode (the build is most of a short training's
+    symbolic work).
     """
     import casadi as ca
 
@@ -470,11 +496,12 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     weights[j] = (ca.reshape(w[:3 * n_hidden], n_hidden, 3), w[3 * n_hidden:])
     av, bv, cv = (ca.SX.sym(n, len(nz)) for n, nz in (("a", a_nz), ("b", b_nz), ("c", c_nz)))
     R = ca.SX.sym("r", n_steps)
-    xp = [ca.SX(0.0)] * ns
-    drive = symbolic_drive_init(coeffs)
-    total, excess, integ = 0, 0, 0
-    for i in range(n_steps):
-        r = R[i]
+    jxv, juv = ca.SX.sym("jx", ns), ca.SX.sym("ju", 2)
+    rng = (design.limits.v_max, design.limits.w_max)[j]
+
+    def step(r, xp, drive, acc):
+        """One period: the drive step, the loss terms, the chair (lists of SX scalars)."""
+        total, excess, integ, jerk_excess = acc
         y = sum(cv[m] * xp[q] for m, q in enumerate(c_nz))
         tg, meas = ca.SX.zeros(2, 1), ca.SX.zeros(2, 1)
         tg[j], meas[j] = r, y
@@ -493,12 +520,61 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
             xn[row] = xn[row] + av[m] * xp[col]
         for m, (row, col) in enumerate(b_nz):
             xn[row] = xn[row] + bv[m] * u_chair[col]
-        xp = xn
-    if overshoot_max is None:
-        return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total],
-                           ["w", "a", "b", "c", "r"], ["loss"])
-    return ca.Function(f"episode_{LOOPS[j]}", [w, av, bv, cv, R], [total, excess],
-                       ["w", "a", "b", "c", "r"], ["loss", "excess"])
+        if jerk_max is not None:
+            held = juv[0] * u_chair[0] + juv[1] * u_chair[1]
+            for xs in (xp, xn):  # the jerk at both ends of the period (the input held)
+                jerk = held + sum(jxv[q] * xs[q] for q in range(ns))
+                jerk_excess = jerk_excess + rng * design.ts * ca.fmax(
+                    0.0, ca.fabs(jerk) / jerk_max - 1.0)
+        return xn, drive, [total, excess, integ, jerk_excess]
+
+    # the period built once as a function of symbols, then unrolled by calling it on the
+    # previous period's expressions (CasADi inlines it: the same graph, built in C++)
+    nk = coeffs.comp_A.shape[0]
+    r_s, x_s, acc_s = ca.SX.sym("r_k"), ca.SX.sym("x", ns), ca.SX.sym("acc", 4)
+    d_s = SymbolicDriveState(*(ca.SX.sym(n, 2) for n in ("e1", "e2", "u", "uc")),
+                             ca.SX.sym("xk", nk))
+    xn_s, dn_s, accn_s = step(r_s, [x_s[q] for q in range(ns)], d_s,
+                              [acc_s[m] for m in range(4)])
+    period = ca.Function("period", [w, av, bv, cv, jxv, juv, r_s, x_s, *d_s, acc_s],
+                         [ca.vertcat(*xn_s), *dn_s, ca.vertcat(*accn_s)])
+    x, acc = ca.SX.zeros(ns), ca.SX.zeros(4)
+    drive = tuple(ca.SX(v) for v in symbolic_drive_init(coeffs))
+    for i in range(n_steps):
+        x, *drive, acc = period(w, av, bv, cv, jxv, juv, R[i], x, *drive, acc)
+    total, excess, jerk_excess = acc[0], acc[1], acc[3]
+    ins, names = [w, av, bv, cv, R], ["w", "a", "b", "c", "r"]
+    outs, onames = [total], ["loss"]
+    if overshoot_max is not None:
+        outs, onames = outs + [excess], onames + ["excess"]
+    if jerk_max is None:
+        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames)
+    with_jerk = ca.Function(f"episode_{LOOPS[j]}_jerk", ins + [jxv, juv], outs + [jerk_excess],
+                            names + ["jx", "ju"], onames + ["jerk_excess"])
+    if plain_too:
+        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames), with_jerk
+    return with_jerk
+
+
+def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
+    """The ``jx``, ``ju`` inputs of :func:`episode_function` for one continuous chair: the
+    output ``loop``'s row of ``C A^2`` on the structure's states and of ``C A B`` (2), in the
+    coordinates of the sampled model (:class:`chairpilot.simulation.plant.SampledPlant`).
+
+    Raises
+    ------
+    ValueError
+        if the jerk depends on a state outside the structure (it cannot for a chair whose
+        sampled and continuous models share their sparsity).
+    """
+    from chairpilot.runtime.lti import mimo_tf_to_ss
+
+    ss = mimo_tf_to_ss(plant.entries)
+    jx = (ss.C @ ss.A @ ss.A)[loop]
+    st = structure[0]
+    if np.any(np.delete(jx, st) != 0.0):
+        raise ValueError("the chair's jerk depends on a state outside the loop's structure")
+    return np.asarray(jx[st], float), np.asarray((ss.C @ ss.A @ ss.B)[loop], float)
 
 
 def _episode_coeffs(design: DriveDesign, loop: int, *, n_hidden: int, scale,
@@ -686,6 +762,9 @@ class EpisodeConfig(_SharedConfig):
         the same networks (its v loop's three starts were within 1.3 % in objective), but on
         the LUCI chair it kept a first omega start that the gate then refused (Ms 1.914 at an
         operating point on the family, > 1.854), where the best of three was accepted.
+        Measured again with this the only change (no other setting moved): paper's chair
+        design + train 96.6 -> 85.2 s CPU (neural training 41.5 -> 29.6 s, the same
+        networks), LUCI refused in the same way (Ms 1.914): the early end is the cause.
     n_freq : int
         frequencies of the sensitivity constraint grid.
     ms_error_range : float
@@ -1393,8 +1472,12 @@ class EpisodeTrainer(_Trainer):
         interior-point solver's infeasible iterates did (docs/design-notes.md).
         Stops when the objective improved by less than ``plateau_tol`` (relative) over the
         last ``plateau_iter`` iterations (converged) or after ``max_iter`` iterations.
+        ``problem``: (fg: w -> (J, dJ/dw), feasible: w -> bool[, value: w -> J]); with
+        ``value`` the line search's trial points are evaluated without their gradient (the
+        reverse sweep), which only the accepted step needs.
         """
-        fg, feasible = problem
+        fg, feasible = problem[:2]
+        value = problem[2] if len(problem) > 2 else (lambda wv: fg(wv)[0])
         w = np.asarray(w0, float)
         if not feasible(w):
             return w, {"status": "infeasible start", "iterations": 0, "objective": np.inf,
@@ -1414,9 +1497,8 @@ class EpisodeTrainer(_Trainer):
             accepted = False
             for _ in range(30):
                 wt = w + step * d
-                if feasible(wt):
-                    ft, gt = (np.asarray(a, float).ravel() for a in fg(wt))
-                    ft = float(ft[0])
+                if feasible(wt):  # the objective alone; its gradient where a step is taken
+                    ft = float(np.asarray(value(wt), float).ravel()[0])
                     if np.isfinite(ft) and ft <= f + 1e-4 * step * float(d @ g):
                         accepted = True
                         break
@@ -1427,6 +1509,7 @@ class EpisodeTrainer(_Trainer):
                     continue
                 status = "line search failed"
                 break
+            gt = np.asarray(fg(wt)[1], float).ravel()
             s_, y_ = wt - w, gt - g
             if float(s_ @ y_) > 1e-12 * float(y_ @ y_):
                 S.append(s_)
@@ -1467,32 +1550,47 @@ class EpisodeTrainer(_Trainer):
         return x
 
     def _episode_problem(self, design, loop, plants, sps, P, w_grid, scale, hf_max, other,
-                         extra=None):
+                         extra=None, episodes: dict | None = None):
         """One loop's objective and feasibility test: (fg: (w, comfort weight) -> (J, dJ/dw),
         feasible: w -> bool).
 
         ``J`` = weighted mean episode loss + ``comfort weight`` x the nominal chair's overshoot
-        excess over the comfort bound + a small log barrier on the constraints (so that the
+        excess over the comfort bound (v loop) and its jerk excess on the commanded comfort
+        step (both loops: :data:`JERK_EPISODES`) + a small log barrier on the constraints (so that the
         optimiser keeps a distance to them; :meth:`_solve_loop` keeps every iterate feasible).
         The constraints: the sensitivity peak of the network's local linearisation at zero
         error and at the operating points of :meth:`operating_points` (constant errors, and
         ``extra`` met points) on every training plant and frequency, the noise gain, and
-        (feasibility only) a stable sampled closed loop.
+        (feasibility only) a stable sampled closed loop. ``episodes``: a dict in which the
+        loop's episode functions are kept once built (the rounds at the met operating points
+        reuse them: only the constraints change).
         """
         import casadi as ca
 
-        from chairpilot.design.control.evaluation import closed_loop_matrix, nn_local_gains
+        from chairpilot.design.control.evaluation import (closed_loop_matrix, jerk_bounds,
+                                                          nn_local_gains)
         from chairpilot.design.control.frequency import pid_basis
 
         nh = HIDDEN_SIZES[loop]
         n_steps = int(round(self.config.episode_s / design.ts))
         structure = _row_structure(sps, loop)
         ff = loop_feedforward(design, loop) if self.config.feedforward else 0.0
-        E = episode_function(design, loop, structure, n_hidden=nh, scale=scale,
-                             n_steps=n_steps, overshoot_weight=self.config.overshoot_weight,
-                             integral_weight=self.config.integral_weight[loop],
-                             feedforward=ff,
-                             overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0)
+        # the jerk excess: the nominal chair's commanded comfort step, one more run of the
+        # episode (its own function, so that the other scenarios' runs carry no jerk terms);
+        # both built once per loop and kept for the later rounds (``episodes``)
+        key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, _structure_key(structure))
+        if episodes is None or key not in episodes:
+            built = episode_function(
+                design, loop, structure, n_hidden=nh, scale=scale, n_steps=n_steps,
+                overshoot_weight=self.config.overshoot_weight,
+                integral_weight=self.config.integral_weight[loop], feedforward=ff,
+                overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0,
+                jerk_max=self.config.comfort_margin * jerk_bounds(design)[loop],
+                plain_too=True)
+            if episodes is None:
+                episodes = {}
+            episodes[key] = built
+        E, EJ = episodes[key]
         refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
@@ -1509,6 +1607,11 @@ class EpisodeTrainer(_Trainer):
         losses, excess = E.map(len(scen), "serial")(
             w, *args, np.stack([refs[q] for _, q in scen], axis=1))
         J = ca.mtimes(losses, ca.DM(wts)) + cw * ca.mtimes(excess, ca.DM(cwts))
+        if self.config.comfort:
+            jx, ju = jerk_values(plants[0], loop, structure)
+            for q in JERK_EPISODES:
+                jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[2]  # loss, excess, jerk excess
+                J = J + cw * jerk_excess / amps[q]
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
         basis = pid_basis(w_grid, design.ts)
@@ -1535,7 +1638,9 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
-        F = ca.Function(f"train_{LOOPS[loop]}", [w, cw], [total, ca.gradient(total, w)])
+        F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw],
+                                   [total, ca.gradient(total, w)]),
+                       ca.Function(f"train_{LOOPS[loop]}_value", [w, cw], [total]))
 
         def feasible(wv: np.ndarray) -> bool:
             if not np.all(np.isfinite(wv)):
@@ -1773,7 +1878,7 @@ class EpisodeTrainer(_Trainer):
         scale, rl = ctx["scales"][name], ctx["rl"]
         F, feasible = self._episode_problem(design, j, ctx["robust"], ctx["sps"], ctx["P"],
                                             ctx["w_grid"], scale, hf_max, rl[1 - j],
-                                            extra=extra)
+                                            extra=extra, episodes=ctx.setdefault("episodes", {}))
         dc_sign = float(np.sign(np.real(ctx["P"][0, j, 0])) or 1.0)
         best, history, tried = None, [], []
         best_key: tuple = (False, False, -np.inf)
@@ -1782,7 +1887,8 @@ class EpisodeTrainer(_Trainer):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
             for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)):
-                w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible), w)
+                w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible,
+                                            lambda wv, c=cw: F.value(wv, c)), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
                 gains = nn_equivalent_gains(hidden, output, scale, design.ts)
                 guard = self._loop_guard(design, j, ctx["sps"], ctx["P_fine"], ctx["w_fine"],
@@ -2062,6 +2168,20 @@ def _flat(hidden, output) -> np.ndarray:
 
 def _norm(h, o) -> float:
     return float(np.sqrt(np.sum(np.square(h)) + np.sum(np.square(o))))
+
+
+class _Objective:
+    """One loop's training objective: ``(w, comfort weight) -> (J, dJ/dw)`` when called, and
+    ``value(w, comfort weight) -> J`` alone (the same expression, without the reverse sweep)."""
+
+    def __init__(self, fg, f):
+        self._fg, self._f = fg, f
+
+    def __call__(self, w, cw):
+        return self._fg(w, cw)
+
+    def value(self, w, cw):
+        return self._f(w, cw)
 
 
 class _Null:

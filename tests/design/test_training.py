@@ -537,6 +537,49 @@ def test_met_operating_points_become_constraints(design):
     assert feasible(wv) and not feasible_met(wv)
 
 
+def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
+    """The rounds at the met operating points change only the constraints: given the same
+    ``episodes`` dict, a loop's unrolled episode is built once, and the objective built from the
+    kept functions is the one built afresh (its value and its gradient)."""
+    import chairpilot.design.control.training as training
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.design.control.training import LOOPS, hf_gain_bound
+    from chairpilot.simulation.plant import SampledPlant
+
+    builds = []
+    real = training.episode_function
+    monkeypatch.setattr(training, "episode_function",
+                        lambda *a, **k: builds.append(a[1]) or real(*a, **k))
+    tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
+                       progress=False)
+    plants = tr.training_plants(design)
+    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
+    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+    P = channel_responses(design, plants, w_grid)
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    scales = tr.input_scales(design)
+    kept: dict = {}
+    rng = np.random.default_rng(2)
+    for j in (0, 1, 0, 1):
+        hf = hf_gain_bound(design, j, factor=tr.hf_factor)
+        extra = rng.normal(0, 0.1, (2, 3))
+        F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid,
+                                          scales[LOOPS[j]], hf, rl[1 - j], extra=extra,
+                                          episodes=kept)
+        F0, _ = tr._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]], hf,
+                                    rl[1 - j], extra=extra)
+        wv = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+        assert feasible(wv) and np.isfinite(float(np.asarray(F0(wv, 40.0)[0]).ravel()[0]))
+        for a, b in zip(F(wv, 40.0), F0(wv, 40.0)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+        value, full = (float(np.asarray(x).ravel()[0]) for x in (F.value(wv, 40.0),
+                                                                  F(wv, 40.0)[0]))
+        assert value == pytest.approx(full, rel=1e-12)
+    assert builds == [0, 0, 1, 1, 0, 1]  # kept v, fresh v, kept w, fresh w; then fresh only
+
+
 def _tiny(**kw) -> NeuralTrainer:
     """The episode method on the nominal chair alone, 0.5 s episodes, a few iterations."""
     base = dict(seed=3, n_train_corners=0, n_train_samples=0, episode_s=0.5, max_iter=8,
@@ -616,3 +659,110 @@ def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(
     assert "did not converge" in msg and "v: guard failed on all 1 seeded starts" in msg
     assert "x the reference PID's" in msg and "(bound 0.02)" in msg
     assert tr.reference_["name"] == "robust_cvxpy"
+
+
+def test_the_episodes_jerk_excess_is_the_chairs_realised_jerk(design):
+    """The jerk the training bounds (``jerk_max``: the commanded comfort step's jerk excess) is
+    the chair's realised jerk of the evaluation (chair_jerk, the runtime's loop): the excess
+    is zero just above the runtime run's peak and positive just below it, in both loops."""
+    from chairpilot.design.control.evaluation import chair_jerk
+    from chairpilot.design.control.training import (JERK_EPISODES, LOOPS, _plant_values,
+                                                    _row_structure, jerk_values, loop_feedforward)
+    from chairpilot.simulation.drive_loop import DriveLoop, simulate_drive
+    from chairpilot.simulation.plant import SampledPlant
+
+    tr = NeuralTrainer(seed=5)
+    scales = tr.input_scales(design)
+    rng = np.random.default_rng(1)
+    hidden = [rng.normal(0, 1.0, (h, 3)) for h in HIDDEN_SIZES]
+    output = [rng.normal(0, 1.0, h) for h in HIDDEN_SIZES]
+    sp = SampledPlant.from_plant(design.plant, design.ts, u_max=design.limits.u_max)
+    n = 150
+    for j in range(2):
+        r = training_references(design, j, n_steps=n)[JERK_EPISODES[0]]
+        st_ = _row_structure([sp], j)
+        w = np.concatenate([hidden[j].ravel(order="F"), output[j]])
+        h2 = [np.zeros_like(h) for h in hidden]
+        o2 = [np.zeros_like(o) for o in output]
+        h2[j], o2[j] = hidden[j], output[j]
+        ff = [0.0, 0.0]
+        ff[j] = loop_feedforward(design, j)
+        coeffs = tr.training_coeffs(design, h2, o2, scales, feedforward=ff)
+        targets = np.zeros((n, 2))
+        targets[:, j] = r
+        res = simulate_drive(DriveLoop(coeffs, sp), targets, learn=False)
+        peak = float(chair_jerk([design.plant], res.command[:, None, :], ts=design.ts,
+                                u_max=design.limits.u_max)[0, j])
+        assert peak > 0.5, (LOOPS[j], peak)  # the network moves the chair
+        for factor, zero in ((1.0 + 1e-6, True), (0.99, False)):
+            E = episode_function(design, j, st_, n_hidden=HIDDEN_SIZES[j],
+                                 scale=scales[LOOPS[j]], n_steps=n, overshoot_weight=1.0,
+                                 feedforward=ff[j], jerk_max=factor * peak)
+            excess = float(E(w, *_plant_values(sp, j, st_), r,
+                             *jerk_values(design.plant, j, st_))[1])
+            assert (excess == 0.0) == zero, (LOOPS[j], factor, excess)
+
+
+def test_the_line_search_takes_gradients_only_where_it_steps():
+    """The feasible-path L-BFGS evaluates its trial points by the objective alone (the reverse
+    sweep is most of an evaluation's cost) and the gradient only at the steps it takes: the
+    same iterates as with the gradient everywhere, one gradient per iteration."""
+    from chairpilot.design.control.training import EpisodeConfig, EpisodeTrainer
+
+    A = np.diag([1.0, 30.0, 300.0])
+    calls = {"fg": 0, "value": 0}
+
+    def fg(w):
+        calls["fg"] += 1
+        return np.array([0.5 * w @ A @ w + np.sum(w ** 4)]), A @ w + 4 * w ** 3
+
+    def value(w):
+        calls["value"] += 1
+        return np.array([0.5 * w @ A @ w + np.sum(w ** 4)])
+
+    def feasible(w):
+        return bool(w[0] > -3.0)
+
+    tr = EpisodeTrainer(EpisodeConfig(progress=False, max_iter=40, plateau_tol=1e-9))
+    w0 = np.array([2.0, -1.0, 0.5])
+    w_all, info_all = tr._solve_loop((fg, feasible), w0)
+    n_all = calls["fg"]
+    calls.update(fg=0, value=0)
+    w_val, info_val = tr._solve_loop((fg, feasible, value), w0)
+    np.testing.assert_array_equal(w_val, w_all)
+    assert info_val["objective_trace"] == info_all["objective_trace"]
+    assert info_val["iterations"] == info_all["iterations"] > 5
+    assert calls["fg"] == 1 + len(info_val["objective_trace"]) - 1 < n_all
+    assert calls["value"] >= len(info_val["objective_trace"]) - 1
+
+
+def test_the_comfort_weight_acts_on_the_jerk_of_both_loops(design):
+    """The guard checks the chair's jerk in both loops, so the objective has a jerk term in
+    both: with a training jerk bound every start exceeds (comfort_margin 0.05), the objective
+    grows with the comfort weight, in the omega loop (which has no overshoot term) as in the
+    v loop; with comfort off it does not."""
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.design.control.training import LOOPS, hf_gain_bound
+    from chairpilot.simulation.plant import SampledPlant
+
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    for comfort in (True, False):
+        tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=1.0,
+                           comfort_margin=0.05, comfort=comfort, progress=False)
+        plants = tr.training_plants(design)
+        sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max)
+               for p in plants]
+        w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+        P = channel_responses(design, plants, w_grid)
+        scales = tr.input_scales(design)
+        for j in (0, 1):
+            F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid,
+                                              scales[LOOPS[j]],
+                                              hf_gain_bound(design, j, factor=tr.hf_factor),
+                                              rl[1 - j])
+            wv = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+            f0, f1 = (float(np.asarray(F.value(wv, cw)).ravel()[0]) for cw in (0.0, 40.0))
+            assert np.isfinite(f0)
+            assert (f1 > f0 * (1 + 1e-6)) == comfort, (LOOPS[j], comfort, f0, f1)
