@@ -31,6 +31,7 @@ from chairpilot.runtime.schema import freeze_json
 from chairpilot.design.derivation import discretise as dz
 from chairpilot.design.derivation.audit import is_paper_plant, paper_audit
 from chairpilot.design.derivation.decoupling import decouple, frequency_grid, symbolic_check
+from chairpilot.design.derivation.family_pi import family_members, family_stable_pi, sampled_family
 from chairpilot.design.errors import DesignError
 from chairpilot.design.derivation.reduction import DEFAULT_MAX_ERROR, DEFAULT_RTOL, reduce
 from chairpilot.design.control.tracker import tracker_choice
@@ -135,12 +136,20 @@ def design_record(model: ChairModel, *, progress=None, rtol: float = DEFAULT_RTO
     pis = (dz.reference_pi(p11, ts), dz.reference_pi(p22, ts))
     w_half = frequency_grid(ts=ts, n=300, w_max=0.5 * np.pi / ts)
     best, kd, reports = dz.compare_methods(g, d12, c, ts, pis, w=w_half)
+    # the reference pair stable on the whole family (detuned only when it is not), and the
+    # compensator's method chosen again with the pair that is verified
+    members = family_members(model, n_corners=n_corners, n_samples=n_samples, seed=seed)
+    sampled = sampled_family(members, ts)
+    pis, detuning = family_stable_pi(members, sampled, kd, pis, source=src)
+    if detuning["factor"] < 1.0:
+        best, kd, reports = dz.compare_methods(g, d12, c, ts, pis, w=w_half)
     _step(progress, f"compensator {best.method}")
     # 4. verification (S9)
     ver = verify(model, d12=d12, c=c, p11=p11, p22_exact=dec.p22, p22=p22,
                  reductions={"d12": red_d12, "p22": red_p22, "c": red_c}, k_d=kd, pis=pis,
                  sampled_coupling=best.plant_coupling, n_corners=n_corners,
-                 n_samples=n_samples, seed=seed)
+                 n_samples=n_samples, seed=seed, detuning=detuning,
+                 sampled=sampled)
     ver["symbolic_check"] = sym
     require_passed(ver, source=src)
     _step(progress, "verified")

@@ -86,18 +86,24 @@ def _max_pole(g: TransferFunction) -> float | None:
 
 def family_report(model: ChairModel, d12: TransferFunction, c: TransferFunction,
                   k_d: StateSpace, pis, *, n_corners: int = DEFAULT_CORNERS,
-                  n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> dict:
+                  n_samples: int = DEFAULT_SAMPLES, seed: int = 0,
+                  sampled: list[StateSpace] | None = None) -> dict:
     """Closed-loop stability and residual coupling over the uncertainty family.
 
     Returns counts, the worst closed-loop spectral radius and the coupling statistics.
+    ``sampled``: the ZOH-sampled family plants when already computed (in the same order,
+    :func:`chairpilot.design.derivation.family_pi.family_members`).
     """
     fam = PlantFamily(nominal_plant(model), model.uncertainty)
     corners = list(fam.corners(limit=n_corners, seed=seed))
     samples = list(fam.samples(n_samples, seed=seed + 1))
+    members = corners + samples
+    if sampled is None or len(sampled) != len(members):
+        sampled = [dz.plant_zoh(g, model.ts) for g in members]
     w = frequency_grid(ts=model.ts, n=120)
     radii, coupling, unstable = [], [], []
-    for k, g in enumerate(corners + samples):
-        cl = dz.closed_loop(dz.plant_zoh(g, model.ts), k_d, pis)
+    for k, g in enumerate(members):
+        cl = dz.closed_loop(sampled[k], k_d, pis)
         r = dz.spectral_radius(cl)
         radii.append(r)
         if r >= 1.0:
@@ -134,8 +140,14 @@ def verify(model: ChairModel, *, d12: TransferFunction, c: TransferFunction,
            p11: TransferFunction, p22_exact: TransferFunction, p22: TransferFunction,
            reductions: dict, k_d: StateSpace, pis, sampled_coupling: float,
            n_corners: int = DEFAULT_CORNERS, n_samples: int = DEFAULT_SAMPLES,
-           seed: int = 0) -> dict:
-    """Run every S9 check; returns the ``verification`` object (``passed`` and details)."""
+           seed: int = 0, detuning: dict | None = None,
+           sampled: list[StateSpace] | None = None) -> dict:
+    """Run every S9 check; returns the ``verification`` object (``passed`` and details).
+
+    ``detuning``: the record of :func:`chairpilot.design.derivation.family_pi.family_stable_pi`
+    when ``pis`` is the reference pair detuned for the family (kept in ``reference_pi`` when
+    the pair was detuned);
+    ``sampled``: the sampled family plants, when already computed."""
     src = model.source
     g: Plant = nominal_plant(model)
     checks: list[Check] = []
@@ -172,7 +184,7 @@ def verify(model: ChairModel, *, d12: TransferFunction, c: TransferFunction,
                         f"{MIN_GAIN_MARGIN_DB}), phase margins {pm} deg (>= "
                         f"{MIN_PHASE_MARGIN_DEG})"))
     fam = family_report(model, d12, c, k_d, pis, n_corners=n_corners, n_samples=n_samples,
-                        seed=seed)
+                        seed=seed, sampled=sampled)
     checks.append(Check("family_closed_loop", fam["n_unstable"] == 0,
                         value=fam["worst_spectral_radius"], limit=1.0,
                         detail=f"{fam['n_unstable']} unstable of "
@@ -184,7 +196,12 @@ def verify(model: ChairModel, *, d12: TransferFunction, c: TransferFunction,
         "failed": [ch.name for ch in checks if not ch.passed],
         "structure_nominal": sc.to_dict(),
         "reference_pi": {"v": pis[0].to_dict(), "w": pis[1].to_dict(),
-                         "rule": "PM 60 deg loop shaping, Ti = 5/wc (design-time reference)"},
+                         "rule": "PM 60 deg loop shaping, Ti = 5/wc (design-time reference)"
+                                 + ("" if not detuning or detuning.get("factor", 1.0) >= 1.0
+                                    else f", detuned x {detuning['factor']:.3g} for the "
+                                         "family's stability"),
+                         **({"detuning": detuning} if detuning and detuning.get(
+                             "factor", 1.0) < 1.0 else {})},
         "margins": {"v": margins[0], "w": margins[1]},
         "family": fam,
         "model_source": src,
