@@ -18,8 +18,9 @@ linearisation at every operating point the network met in the nonlinear simulati
 
 Passenger comfort
 -----------------
-:data:`OVERSHOOT_MAX_PCT` = 10 %: the chair's speed v must not pass a requested new speed by
-more than 10 % of the step. Checked on the nominal chair, with the runtime's structure
+:data:`OVERSHOOT_MAX_PCT` = 10 %: the chair's speed v (and its turn rate omega) must not pass
+a requested new speed by more than 10 % of the step, at every step size of
+:data:`chairpilot.design.control.comfort.COMFORT_AMPLITUDES`. Checked on the nominal chair, with the runtime's structure
 (reference feed-forward included), on two kinds of step: the evaluation's raw step of the
 target (the loop's own step response) and the commanded step -- the same request passed
 through the runtime's motion limiter (:func:`chairpilot.runtime.limits.limit_velocity`), which is what the
@@ -28,14 +29,14 @@ it (not bounded: with the static feed-forward ``1 / p(0)``, a chair whose gain i
 nominal gets 20 % too much feed-forward, and no loop within :data:`MS_MAX` takes all of it back
 before the peak).
 
-The turn-rate loop (omega) is bounded in jerk (below) but NOT in step overshoot
-(:data:`OVERSHOOT_BOUNDED`), because that bound and the tracking target exclude each other
-with this structure (the grid of omega loops measured on the paper's chair:
-docs/design-notes.md). The reason: at each corner the heading lost while omega lags its target
-(the chair's lag, about 0.7 s) has to be caught up, and catching it up IS the overshoot of
-omega (with the static feed-forward the integral action makes the error integrate to zero on
-the nominal chair). A dynamic feed-forward (a lead on the reference) would remove the lag and
-the conflict; it is a change of the runtime's structure, not of the loops.
+The turn-rate loop (omega) is bounded like the v loop (:data:`OVERSHOOT_BOUNDED`): a passenger
+feels a turn-rate overshoot as a jerk of the turn, whatever the loop it comes from. With the
+static feed-forward, the heading lost at each corner while omega lags its target (the chair's
+lag, about 0.7 s on the paper's chair) has to be caught up, and an unbounded omega loop catches
+it up by overshooting (measured on the paper's chair: 39.5 % for the network, 42.6 % for the
+PID at the small steps); bounded, the omega loops are softer and the corner is caught up by the
+tracker instead, whose gains and tasks' speed are chosen for these loops on the closed loop
+(:mod:`chairpilot.design.control.tracker`; docs/design-notes.md).
 
 Jerk: the chair's realised jerk ``|d^2 v / dt^2|`` (and ``|d^2 omega / dt^2|``) on the commanded
 steps, nominal chair, must stay within the chair's own jerk limits of the model file
@@ -87,7 +88,7 @@ __all__ = ["MS_MAX", "MS_TOLERANCE", "OVERSHOOT_MAX_PCT", "OVERSHOOT_BOUNDED", "
 MS_MAX = 1.8  # sensitivity-peak bound of every loop on every family plant (NN and PID)
 MS_TOLERANCE = 0.03  # the gate's allowance: the bound is designed on coarser frequency grids
 OVERSHOOT_MAX_PCT = 10.0  # largest overshoot of a velocity step, nominal chair [%]
-OVERSHOOT_BOUNDED = (True, False)  # which loops (v, omega) the overshoot bound applies to
+OVERSHOOT_BOUNDED = (True, True)  # which loops (v, omega) the overshoot bound applies to
 JERK_FACTOR = 1.0  # realised jerk <= JERK_FACTOR x the model's jerk_max / angular_jerk_max
 NN_ERROR_RANGE = 0.4  # the NN is trained with Ms <= MS_MAX at constant errors up to this
 #                        fraction of its loop's range (v_max, w_max)

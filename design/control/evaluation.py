@@ -371,14 +371,16 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
     return out
 
 
-def comfort_passed(design: DriveDesign, figures: dict[str, np.ndarray], loop: int
-                   ) -> np.ndarray:
+def comfort_passed(design: DriveDesign, figures: dict[str, np.ndarray], loop: int, *,
+                   margin: float = 1.0) -> np.ndarray:
     """Which entries of :func:`comfort_figures` meet the comfort bounds (bool array): the jerk
-    bound, and the overshoot bound where it applies (:data:`chairpilot.design.control.bounds.OVERSHOOT_BOUNDED`)."""
-    ok = figures["jerk"] <= jerk_bounds(design)[loop]
+    bound, and the overshoot bound where it applies (:data:`chairpilot.design.control.bounds.OVERSHOOT_BOUNDED`);
+    ``margin`` (<= 1) scales both bounds (a design's margin: the gate checks at 1)."""
+    ok = figures["jerk"] <= margin * jerk_bounds(design)[loop]
     if OVERSHOOT_BOUNDED[loop]:
-        ok = ok & ((figures["overshoot_raw_pct"] <= OVERSHOOT_MAX_PCT)
-                   & (figures["overshoot_commanded_pct"] <= OVERSHOOT_MAX_PCT))
+        bound = margin * OVERSHOOT_MAX_PCT
+        ok = ok & ((figures["overshoot_raw_pct"] <= bound)
+                   & (figures["overshoot_commanded_pct"] <= bound))
     return ok
 
 
@@ -388,8 +390,9 @@ def loop_comfort(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant], 
 
     The figures of :func:`comfort_figures` on the nominal chair and the largest over
     ``plants``; ``passed``: on the nominal chair the jerk <= the bound (:func:`jerk_bounds`)
-    and, for the v loop, both overshoots <= :data:`chairpilot.design.control.bounds.OVERSHOOT_MAX_PCT`
-    (``overshoot_bound``: None where it does not apply).
+    and, for the loops of :data:`chairpilot.design.control.bounds.OVERSHOOT_BOUNDED` (both), both
+    overshoots <= :data:`chairpilot.design.control.bounds.OVERSHOOT_MAX_PCT` (``overshoot_bound``:
+    None where it does not apply).
     """
     f = comfort_figures(design, coeffs, plants, loop)
     by = f["by_amplitude"]
@@ -728,10 +731,10 @@ def _comfort_lines(result: dict) -> list[str]:
     lines: list[str] = []
     comfort = result.get("comfort")
     if comfort:
-        lines += ["", f"comfort on velocity steps (bounds on the nominal chair: v overshoot <= "
-                      f"{OVERSHOOT_MAX_PCT:g} % raw and commanded, realised jerk <= the "
-                      "model's jerk limits; omega overshoot reported, not bounded: see "
-                      "design/control/bounds.py)",
+        loops = " and ".join(k for j, k in enumerate(("v", "omega")) if OVERSHOOT_BOUNDED[j])
+        lines += ["", f"comfort on velocity steps (bounds on the nominal chair at every step "
+                      f"size: {loops} overshoot <= {OVERSHOOT_MAX_PCT:g} % raw and commanded, "
+                      "realised jerk <= the model's jerk limits; the largest over the sizes)",
                   f"{'controller':<20} {'test':<7} {'OS raw':>7} {'OS cmd':>7} "
                   f"{'fam raw':>8} {'fam cmd':>8} {'jerk':>6} {'jerk max':>8} {'bound':>6} ok"]
         for name, c in comfort.items():

@@ -57,9 +57,15 @@ __all__ = [
     "pid_pair_coeffs",
     "ZETA_MIN",
     "MS_MAX",
+    "COMFORT_DESIGN_MARGIN",
 ]
 
 ZETA_MIN = 0.7
+#: the comfort search designs each loop to this share of the comfort bounds: it checks one loop
+#: with the other loop's free robust gains, the gate the pair with both loops' chosen ones, and
+#: the other loop's residual coupling moves the figures (measured on the strong-coupling chair:
+#: the v loop's raw overshoot 9.9991 % in the search, 10.0007 % in the gate)
+COMFORT_DESIGN_MARGIN = 0.97
 # MS_MAX: the sensitivity-peak bound of the robust synthesis over the family, the one constant of
 # chairpilot.design.control.bounds that the neural pair is trained with too. Measured on the 10 m square (nominal
 # plant, with the design's reference feed-forward, before the comfort bound): Ms 1.6 -> max
@@ -259,7 +265,8 @@ def pid_pair_coeffs(design: DriveDesign, gains_v: dict, gains_w: dict):
 def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
                 free: PidDesign, other: dict, *, ms: float = MS_MAX, n_kp: int = 24,
                 n_rho: int = 20) -> PidDesign:
-    """The robust PID of one loop under the passenger-comfort bounds (:mod:`chairpilot.design.control.bounds`).
+    """The robust PID of one loop under the passenger-comfort bounds (:mod:`chairpilot.design.control.bounds`),
+    designed to :data:`COMFORT_DESIGN_MARGIN` of them.
 
     The comfort bounds (overshoot of the raw and of the commanded step, realised jerk; nominal
     chair, the runtime's drive step with the design's feed-forward:
@@ -290,7 +297,8 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
     ts = design.ts
     hf_max = free.notes["hf_max"]
     c_free = _comfort_of(design, loop, np.array([[free.kp, free.ki, free.kd]]), other)
-    if bool(comfort_passed(design, c_free, loop)[0]):
+    margin = COMFORT_DESIGN_MARGIN
+    if bool(comfort_passed(design, c_free, loop, margin=margin)[0]):
         return replace_notes(free, comfort=_first(c_free), comfort_constraint=None)
     kps = np.geomspace(0.02, 2.0, n_kp) * free.kp
     rho_min = 1.0 / INTEGRAL_TIME_MAX_S  # the integral-action floor of chairpilot.design.control.bounds
@@ -310,7 +318,7 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
                             f"|S| <= {ms} on the family in the comfort search")
     idx = np.flatnonzero(ok)
     figs = _comfort_of(design, loop, cand[idx], other)
-    good = comfort_passed(design, figs, loop)
+    good = comfort_passed(design, figs, loop, margin=margin)
     if not np.any(good):
         i = int(np.argmin(np.maximum(figs["overshoot_raw_pct"], figs["overshoot_commanded_pct"])))
         raise TrainingError(
@@ -327,7 +335,8 @@ def comfort_pid(design: DriveDesign, loop: int, P: np.ndarray, w: np.ndarray,
     d = robust_pid(P, w, ts, grid, ms=ms, ki_per_kp=rho, kp_max=float(x[0]), hf_max=hf_max)
     c_d = _comfort_of(design, loop, np.array([[d.kp, d.ki, d.kd]]), other)
     source = "convex synthesis within the comfort candidate's constraints"
-    if not bool(comfort_passed(design, c_d, loop)[0]) or d.ki < grid.ki * (1 - 1e-6):
+    if not bool(comfort_passed(design, c_d, loop, margin=margin)[0]) or \
+            d.ki < grid.ki * (1 - 1e-6):
         d, c_d, source = grid, {k: figs[k][best:best + 1] for k in COMFORT_KEYS}, "grid candidate"
     return replace_notes(d, comfort=_first(c_d), comfort_source=source,
                          comfort_constraint=f"ki <= {rho:.4g} kp, kp <= {x[0]:.4g}",

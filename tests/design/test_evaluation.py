@@ -199,7 +199,9 @@ def test_comfort_report_measures_the_overshoot_of_both_steps(trained):
     assert not rep["fast"]["passed"] and not v["passed"]
     assert (v["jerk_bound"], rep["fast"]["tests"]["step_w"]["jerk_bound"]) == jerk_bounds(d) \
         == (d.limits.jerk_max, d.limits.angular_jerk_max)
-    assert rep["fast"]["tests"]["step_w"]["overshoot_bound"] is None  # omega: reported only
+    w = rep["fast"]["tests"]["step_w"]  # the omega loop is bounded like the v loop
+    assert w["overshoot_bound"] == OVERSHOOT_MAX_PCT
+    assert w["overshoot_raw_pct_nominal"] > OVERSHOOT_MAX_PCT and not w["passed"]
 
 
 def test_nn_local_gains_at_zero_are_the_equivalent_pid(trained):

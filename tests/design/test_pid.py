@@ -129,6 +129,15 @@ def test_comfort_design_meets_the_comfort_bounds_on_the_runtime_loop(design, pid
     assert v_free["overshoot_commanded_pct_nominal"] > OVERSHOOT_MAX_PCT
     rb = pids["designs"]["robust_cvxpy"]["v"]
     assert rb["comfort_constraint"] and rb["comfort"]["overshoot_commanded_pct"] <= 10.0
+    # the omega loop too: the free robust design overshoots small turn-rate steps, the chosen
+    # one stays within the bound at every amplitude, raw and commanded
+    w_free = loop_comfort(design, free, [design.plant], 1)
+    assert w_free["overshoot_raw_pct_nominal"] > OVERSHOOT_MAX_PCT
+    w = loop_comfort(design, chosen, [design.plant], 1)
+    assert w["overshoot_bound"] == OVERSHOOT_MAX_PCT
+    assert all(r["overshoot_raw_pct_nominal"] <= OVERSHOOT_MAX_PCT
+               and r["overshoot_commanded_pct_nominal"] <= OVERSHOOT_MAX_PCT
+               for r in w["by_amplitude"].values())
 
 
 def test_batched_root_locus_equals_the_polynomial_roots(design):
