@@ -32,7 +32,17 @@ the family, with every exported controller (the PID pair and the network):
    speed: measured on the light research chair, gains searched at the lower speed overfit the
    plants of the objective (the network fell back to the PID on 15 of 264 family plants and
    the chair was lost at the paper's speed share), while gains that hold the faster square
-   stay robust when the speed comes down.
+   stay robust when the speed comes down. They are only stiffened in heading, one direction:
+   at every speed measured (the paper's share first), the :func:`heading_ladder` of those
+   gains (ktheta x f, ky x sqrt(f), f in :data:`HEADING_FACTORS`) runs in the same batch and
+   the least stiff rung that holds both tasks is taken, a rung counting only when the next
+   stiffer one still keeps every chair (a margin to the gain at which the tracker with the
+   chair's lag diverges). The drive loops bounded for comfort (omega overshoot <= 10 %) do
+   not catch up the heading a corner loses while omega lags; the heading terms do (measured
+   on the paper's chair with its comfort-bounded omega PID: the paper's gains miss the square
+   by 11.2 cm at the paper's share and 3.1 cm at the 0.4 floor; with the ladder (f 3.4) it
+   holds at 0.67 x the share: 1.1 / 2.0 cm nominal / family worst of 264 plants, PID;
+   docs/design-notes.md).
 
 Where the model file gives ``[tracker]`` (or ``chairpilot design --tracker paper``), the gains
 and the speed are used as given and nothing is optimised; the artefact's ``tracker_design``
@@ -52,7 +62,7 @@ __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUAR
            "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
            "MIN_SPEED_SCALE", "SPEED_ITERATIONS",
            "SPEED_TRIGGER_M", "HOPELESS_FACTOR", "DOOR_TARGET_M", "DOOR_TRIGGER_M",
-           "door_allowance"]
+           "HEADING_FACTORS", "heading_ladder", "door_allowance"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
 N_WORST = 12  # family plants in the objective: where the starting gains do worst
@@ -68,6 +78,22 @@ SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slow
 HOPELESS_FACTOR = 2.0  # starting gains worse than this x the trigger: no search at full speed
 DOOR_TARGET_M = 0.09  # [m] worst door clearance the chosen speed and gains aim at (bound: 8 cm)
 DOOR_TRIGGER_M = 0.085  # [m] below this worst at the paper's speed share, slower tasks
+#: the heading ladder of the speed step: ktheta x f and ky x sqrt(f) of the gains chosen at the
+#: paper's speed share (kx kept), tried at every speed the speed search measures
+HEADING_FACTORS = (1.0, 1.5, 2.25, 3.4, 5.0)
+
+
+def heading_ladder(gains: np.ndarray) -> np.ndarray:
+    """(len(HEADING_FACTORS), 3) tracker gains: ``gains`` with the heading stiffened by each
+    factor f of :data:`HEADING_FACTORS` (ktheta x f, ky x sqrt(f), kx kept), least stiff
+    first. The drive loops bounded for comfort (omega overshoot <= 10 %) do not catch up the
+    heading a corner loses while omega lags its target; the tracker's heading terms do, and
+    the stiffer they are the smaller the corner's error, up to a gain at which the loop with
+    the chair's lag becomes unstable (higher the slower the tasks: Kanayama's turn-rate
+    correction scales with the reference speed)."""
+    g = np.asarray(gains, float)
+    f = np.asarray(HEADING_FACTORS, float)
+    return np.column_stack([np.full_like(f, g[0]), g[1] * np.sqrt(f), g[2] * f])
 
 
 def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | None,
@@ -353,21 +379,42 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                    "chosen": float(_objective(first[np.r_[0, order]]))}
         door_m = {"start": d_whole, "chosen": d_whole}
     scale = 1.0
-    speeds = [{"scale": 1.0, "miss": _miss(j_whole, d_whole, c0), "square_worst_m": j_whole,
+    speeds: list[dict[str, Any]] = [{"scale": 1.0, "miss": _miss(j_whole, d_whole, c0), "square_worst_m": j_whole,
                "door_worst_clearance_m": d_whole, "gains": "chosen"}]
     objective: dict[str, Any] = {"start": j0 if math.isfinite(j0) else None,
                                  "chosen": (j1 if keep else j0) if math.isfinite(j0) else None}
+    heading = 1.0
     if _miss(j_whole, d_whole, c0, square_target=SPEED_TRIGGER_M,
              door_target=DOOR_TRIGGER_M) > 1.0:
-        # 3. too fast for the chair's loops: lower the speed with those gains (lowering the
-        # speed of gains that hold the faster square is the safe direction) until both the
-        # square and the door hold. The gains are NOT searched again at the lower speed:
-        # measured on the light research chair, gains searched there (ky 12, ktheta 9.1) held
-        # the 13 plants of the objective at 0.43 cm but made the network fall back to the PID
-        # on 15 of 264 family plants (9.7 cm) and lost the chair at the paper's speed share
-        # (179 cm), where the paper's gains at the same lower speed kept every plant within
-        # 1.97 cm without a fallback
-        scale = _speed(lambda sc: point(figures(sc, [gains])), speeds, "chosen")
+        # 3. too fast for the chair's loops: the heading ladder on those gains at every speed
+        # measured (the least stiff rung that holds both tasks, else the one that misses
+        # least), and the speed lowered until a rung holds. Searched freely at the lower speed
+        # the gains overfit the objective's plants (measured on the light research chair: ky
+        # 12, ktheta 9.1 held the 13 plants of the objective at 0.43 cm but made the network
+        # fall back to the PID on 15 of 264 family plants); the ladder is one direction from
+        # gains that hold the faster square, and its least stiff sufficient rung is kept
+        ladder = heading_ladder(gains)
+
+        def at(sc: float) -> dict:
+            f = figures(sc, list(ladder))
+            recs = [point({k: v[:, i] for k, v in f.items()}) for i in range(len(ladder))]
+            # a rung counts only with a margin: the next stiffer rung does not lose a chair
+            sound = [i == len(recs) - 1 or recs[i + 1]["square_worst_m"] < FAILED_RUN_M
+                     for i in range(len(recs))]
+            ok = [i for i, r in enumerate(recs) if r["miss"] <= 1.0 and sound[i]]
+            i = ok[0] if ok else int(np.argmin([r["miss"] if sound[i] else math.inf
+                                                for i, r in enumerate(recs)]))
+            return {**recs[i], "heading_factor": HEADING_FACTORS[i],
+                    "tracker_gains": [float(x) for x in ladder[i]],
+                    "ladder_miss": [float(r["miss"]) for r in recs]}
+
+        speeds = [{"scale": 1.0, **at(1.0), "gains": "chosen"}]
+        scale = _speed(at, speeds, "chosen")
+        pick = [p for p in speeds if "tracker_gains" in p and abs(p["scale"] - scale) < 1e-12]
+        if not pick:
+            pick = [min((p for p in speeds if "tracker_gains" in p), key=lambda p: p["miss"])]
+        gains = np.asarray(pick[0]["tracker_gains"], float)
+        heading = float(pick[0]["heading_factor"])
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "
@@ -380,10 +427,12 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                       f"when the whole square's worst there is above "
                       f"{100 * SPEED_TRIGGER_M:g} cm or the door's clearance below "
                       f"{100 * DOOR_TRIGGER_M:g} cm, the tasks' speed scaled with those "
-                      f"gains until the square is within {100 * SPEED_TARGET_M:g} cm and the "
+                      f"gains, their heading stiffened (ktheta x f, ky x sqrt(f), f in "
+                      f"{', '.join(f'{x:g}' for x in HEADING_FACTORS)}: the least f that holds), "
+                      f"until the square is within {100 * SPEED_TARGET_M:g} cm and the "
                       f"door clears {100 * DOOR_TARGET_M:g} cm"),
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
-              "speed_scale": scale, "speed_search": speeds,
+              "speed_scale": scale, "speed_search": speeds, "heading_factor": heading,
               "objective_start_m": objective["start"], "objective_m": objective["chosen"],
               "whole_square_m": whole_m, "door_clearance_m": door_m,
               "door": {"clearance_on_reference_m": c0, "target_m": DOOR_TARGET_M,

@@ -169,3 +169,39 @@ def test_candidates_on_the_batch_axis_run_as_the_batch_engine_runs_each():
         m = simulate_batch(di, plants, _truncated(traj, 12.0), controller="pid", adapt=False,
                            tail_s=0.5).metrics
         assert np.allclose(xt[i], m["max_cross_track_m"], rtol=1e-9, atol=1e-12)
+
+
+def test_the_heading_ladder_stiffens_ktheta_and_ky_from_the_chosen_gains():
+    from chairpilot.design.control.tracker import HEADING_FACTORS, heading_ladder
+
+    lad = heading_ladder(np.array([1.5, 3.0, 2.0]))
+    f = np.asarray(HEADING_FACTORS)
+    assert lad.shape == (len(f), 3) and np.allclose(lad[0], [1.5, 3.0, 2.0])
+    assert np.allclose(lad[:, 0], 1.5) and np.allclose(lad[:, 2], 2.0 * f)
+    assert np.allclose(lad[:, 1], 3.0 * np.sqrt(f)) and np.all(np.diff(lad[:, 2]) > 0)
+
+
+@pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
+def test_soft_omega_loops_get_a_stiffer_heading_before_a_slower_task(square_side, monkeypatch):
+    """A comfort-bounded (soft) omega loop lags the corners: at the paper's gains the square
+    misses and the speed would come down far; the heading ladder holds the tasks at a higher
+    speed, with the least stiff rung that holds and a stiffer one that still keeps every
+    chair."""
+    import chairpilot.design.control.tracker as tr
+    from chairpilot.runtime.artefact import PidGains
+
+    d = load_design(REFERENCE)
+    soft = replace(d.pid, w=PidGains(kp=0.76, ki=0.24, kd=0.0))
+    d = replace(d, nn=None, pid=soft)
+    gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    assert rec["heading_factor"] > 1.0
+    picked = [p for p in rec["speed_search"] if "tracker_gains" in p
+              and abs(p["scale"] - rec["speed_scale"]) < 1e-12]
+    assert picked and np.allclose(picked[0]["tracker_gains"], gains)
+    p = picked[0]
+    i = tr.HEADING_FACTORS.index(p["heading_factor"])
+    assert p["miss"] <= 1.0 and p["ladder_miss"][i] == p["miss"]
+    assert all(m > 1.0 for m in p["ladder_miss"][:i])  # the least stiff rung that holds
+    monkeypatch.setattr(tr, "HEADING_FACTORS", (1.0,))  # without the ladder: the speed alone
+    g_old, old = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    assert rec["speed_scale"] > old["speed_scale"]
