@@ -24,8 +24,11 @@ def design_doc():
     gains that training designed for it (stored, as the weights are: keeps the CLI test fast;
     the optimisation is tested on its own)."""
     doc = paper_design_document()
-    doc["tracker"] = load_design(TRAINED).tracker.to_dict()
+    stored = load_design(TRAINED)
+    doc["tracker"] = stored.tracker.to_dict()
     doc["tracker_design"] = {"method": "model file", "why": "stored gains of the test"}
+    if stored.limits.task_speed_scale is not None:  # and the tasks' speed designed with them
+        doc["limits"]["task_speed_scale"] = stored.limits.task_speed_scale
     return doc
 
 
