@@ -532,14 +532,14 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     # previous period's expressions (CasADi inlines it: the same graph, built in C++)
     nk = coeffs.comp_A.shape[0]
     r_s, x_s, acc_s = ca.SX.sym("r_k"), ca.SX.sym("x", ns), ca.SX.sym("acc", 4)
-    d_s = SymbolicDriveState(*(ca.SX.sym(n, 2) for n in ("e1", "e2", "u", "uc")),
-                             ca.SX.sym("xk", nk))
+    d_s = SymbolicDriveState(ca.SX.sym("e1", 2), ca.SX.sym("e2", 2), ca.SX.sym("u", 2),
+                             ca.SX.sym("uc", 2), ca.SX.sym("xk", nk))
     xn_s, dn_s, accn_s = step(r_s, [x_s[q] for q in range(ns)], d_s,
                               [acc_s[m] for m in range(4)])
     period = ca.Function("period", [w, av, bv, cv, jxv, juv, r_s, x_s, *d_s, acc_s],
                          [ca.vertcat(*xn_s), *dn_s, ca.vertcat(*accn_s)])
     x, acc = ca.SX.zeros(ns), ca.SX.zeros(4)
-    drive = tuple(ca.SX(v) for v in symbolic_drive_init(coeffs))
+    drive = [ca.SX(v) for v in symbolic_drive_init(coeffs)]
     for i in range(n_steps):
         x, *drive, acc = period(w, av, bv, cv, jxv, juv, R[i], x, *drive, acc)
     total, excess, jerk_excess = acc[0], acc[1], acc[3]
@@ -1620,7 +1620,7 @@ class EpisodeTrainer(_Trainer):
         x_op = self.operating_points(design, loop, scale, extra)
         ms_opt = self.config.ms_max * (1.0 - self.config.ms_headroom)
         ki_ref = max(abs(other_ki_reference(design, loop)), 1e-9)
-        g_ms = []
+        g_ms_rows = []
         for x in x_op:  # local linearisation at the scaled network input x
             d = 1.0 - ca.tanh(ca.mtimes(H, ca.DM(x))) ** 2
             K = ca.mtimes(H.T, o * d) * ca.DM(scale)
@@ -1629,8 +1629,8 @@ class EpisodeTrainer(_Trainer):
             ci = ca.mtimes(ca.DM(basis.imag), kvec)
             crr, cii = ca.repmat(cr, len(plants), 1), ca.repmat(ci, len(plants), 1)
             re, im = 1 + pr * crr - pi * cii, pr * cii + pi * crr
-            g_ms.append((re * re + im * im) * ms_opt ** 2 - 1.0)  # >= 0: |S| <= ms_opt
-        g_ms = ca.vertcat(*g_ms)
+            g_ms_rows.append((re * re + im * im) * ms_opt ** 2 - 1.0)  # >= 0: |S| <= ms_opt
+        g_ms = ca.vertcat(*g_ms_rows)
         v = ca.DM(np.asarray(scale) * np.array([1.0, 0.5, 2.0]))
         g_hf = 1.0 - ca.sum1(ca.fabs(o * ca.mtimes(H, v))) / hf_max  # >= 0
         K0 = ca.mtimes(H.T, o) * ca.DM(scale)  # zero-error gains: kp = K0[0], ki = K0[1] / ts
