@@ -54,7 +54,15 @@ def differences(stored, fresh, where: str = "", *, rtol: float = 1e-6, atol: flo
 def design_stage_differences(stored: dict, fresh: dict) -> list[str]:
     """The differences of the sections the design stage writes (not those training writes)."""
     keys = (set(stored) | set(fresh)) - MAKE.TRAINING_SECTIONS
-    return differences({k: stored.get(k) for k in keys}, {k: fresh.get(k) for k in keys})
+
+    def design_stage_part(doc: dict) -> dict:
+        part = {k: doc.get(k) for k in keys}
+        for section, fields in MAKE.TRAINING_FIELDS.items():
+            if isinstance(part.get(section), dict):
+                part[section] = {k: v for k, v in part[section].items() if k not in fields}
+        return part
+
+    return differences(design_stage_part(stored), design_stage_part(fresh))
 
 
 def test_the_comparison_finds_a_changed_number_a_key_and_a_length():
@@ -69,6 +77,10 @@ def test_the_comparison_finds_a_changed_number_a_key_and_a_length():
     assert design_stage_differences(a, {**a, "plant": {"k": [1.0, 2.0], "j": 1}})[0].startswith(
         "/plant: keys ['j'] differ")
     assert design_stage_differences(a, {**a, "audit": {}}) != []
+    b = {**a, "limits": {"v_max": 1.2}}
+    assert design_stage_differences(b, {**b, "limits": {"v_max": 1.2, "task_speed_scale": 0.6}}
+                                    ) == []  # training's field of the limits
+    assert design_stage_differences(b, {**b, "limits": {"v_max": 1.3}}) != []
 
 
 def _fail_if_stale(name: str, diffs: list[str]) -> None:

@@ -32,6 +32,9 @@ COMMAND = "python tests/data/designs/make.py"
 # other section of a stored design must equal what the design stage makes today
 TRAINING_SECTIONS = frozenset({"nn", "pid", "evaluation", "acceptance", "tracker",
                                "tracker_design", "provenance", "sha256"})
+# and the fields training writes inside a section the design stage makes (the tasks' speed the
+# tracker design chose)
+TRAINING_FIELDS = {"limits": frozenset({"task_speed_scale"})}
 
 
 def _cli(*args: str | Path) -> None:
