@@ -83,7 +83,8 @@ from __future__ import annotations
 
 __all__ = ["MS_MAX", "MS_TOLERANCE", "OVERSHOOT_MAX_PCT", "OVERSHOOT_BOUNDED", "JERK_FACTOR",
            "NN_ERROR_RANGE",
-           "COMFORT_STEP", "INTEGRAL_TIME_MAX_S"]
+           "COMFORT_STEP", "INTEGRAL_TIME_MAX_S", "SQUARE_MAX_CROSS_TRACK_M",
+           "DOOR_MIN_CLEARANCE_M", "TASKS"]
 
 MS_MAX = 1.8  # sensitivity-peak bound of every loop on every family plant (NN and PID)
 MS_TOLERANCE = 0.03  # the gate's allowance: the bound is designed on coarser frequency grids
@@ -94,3 +95,10 @@ NN_ERROR_RANGE = 0.4  # the NN is trained with Ms <= MS_MAX at constant errors u
 #                        fraction of its loop's range (v_max, w_max)
 COMFORT_STEP = 0.5  # size of the comfort steps, as a fraction of the loop's range
 INTEGRAL_TIME_MAX_S = 8.0  # integral time kp / ki of every loop at most this [s]
+
+# the reference tasks' acceptance bounds (every plant: the nominal chair and the family)
+SQUARE_MAX_CROSS_TRACK_M = 0.03  # [m] the square's max cross-track error
+DOOR_MIN_CLEARANCE_M = 0.08  # [m] footprint-to-frame clearance at the door
+#: task -> (bounded metric, bound [m], the bound is an upper bound)
+TASKS = {"square": ("max_cross_track_m", SQUARE_MAX_CROSS_TRACK_M, True),
+         "door": ("min_door_clearance_m", DOOR_MIN_CLEARANCE_M, False)}

@@ -11,7 +11,7 @@ run must
 
 * complete the task (at rest at the goal; no fault);
 * keep the task's figure within Kanayama's bound (the square's max cross-track, the door's
-  clearance: :data:`chairpilot.design.control.task_acceptance.TASKS`);
+  clearance: :data:`chairpilot.design.control.bounds.TASKS`);
 * on the nominal chair, use no Kanayama command (no NMPC fallback) and no PID (no NN fallback).
 
 Each failed check is one line of ``reasons`` naming the task, the chair and the figure
@@ -86,7 +86,7 @@ def nmpc_checks(design, plants, worst: dict, *, controller: str = "nn",
     from chairpilot.runtime.runs import task_failure
     from chairpilot.runtime.trajectory import load_path
 
-    from .task_acceptance import TASKS
+    from .bounds import TASKS
 
     what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
     checks: dict = {}

@@ -29,20 +29,17 @@ import time
 
 import numpy as np
 
+from .bounds import DOOR_MIN_CLEARANCE_M, SQUARE_MAX_CROSS_TRACK_M, TASKS
+
 __all__ = ["task_acceptance", "SQUARE_MAX_CROSS_TRACK_M", "DOOR_MIN_CLEARANCE_M",
            "MC_SAMPLES", "MC_CORNERS", "TASKS", "TAIL_S"]
 
-SQUARE_MAX_CROSS_TRACK_M = 0.03  # [m] the square's max cross-track error, every plant
-DOOR_MIN_CLEARANCE_M = 0.08  # [m] footprint-to-frame clearance at the door, every plant
 MC_SAMPLES = 200  # seeded Monte Carlo plants of the family
 MC_CORNERS = 64  # seeded corners of the family (all of them when it has fewer)
 #: [s] simulated after the end of the reference for the chair to come to rest: a chair with
 #: slow loops on a slow family corner stops later (measured, slow LUCI chair: PID runs 2-5 mm
 #: from the goal still creeping at 2.1-2.8 cm/s 3 s after the end, at rest within 6 s)
 TAIL_S = 6.0
-#: task -> (bounded metric, bound [m], the bound is an upper bound)
-TASKS = {"square": ("max_cross_track_m", SQUARE_MAX_CROSS_TRACK_M, True),
-         "door": ("min_door_clearance_m", DOOR_MIN_CLEARANCE_M, False)}
 
 
 def _fin(x) -> float | None:
