@@ -10,7 +10,7 @@ LocalCluster of worker processes (cluster start-up timed apart):
    extrapolation to 10^5 is labelled as one).
 
 Prints figures; no assertion. The design: ``--design`` (default: the trained design of the test
-data, ``tests/data/drive/bounded_design.json``).
+data, ``tests/data/designs/trained.json``).
 Run: ``.venv/bin/python benchmarks/bench_montecarlo_dask.py [--plants 100000] [--controller nn]
 [--chunk 1000] [--workers 2] [--scaling-plants 4000] [--skip-scaling]``.
 """
@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_DESIGN = ROOT / "tests" / "data" / "drive" / "bounded_design.json"
+DEFAULT_DESIGN = ROOT / "tests" / "data" / "designs" / "trained.json"
 TARGET_S = 600.0
 TARGET_PLANTS = 100_000
 

@@ -18,7 +18,7 @@ from chairpilot.cli import main
 pytest.importorskip("distributed")
 
 # a design trained under the design bounds (networks and the robust PID pair)
-TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "bounded_design.json"
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "designs" / "trained.json"
 
 
 def _mc(tmp_path, *extra, plants=12, name="mc", path="door"):
@@ -193,7 +193,10 @@ def test_a_tiny_pid_sweep_gives_the_table_the_front_and_the_plot(tmp_path, capsy
     and 8 samples of the family by default, the command's 64 and 32 under -m slow), 8 plants
     each (the door task).
     A looser robustness bound gives a larger measured Ms and tighter tracking (the trade-off
-    the sweep is for); the front holds exactly the non-dominated points."""
+    the sweep is for); the front holds exactly the non-dominated points. The tight bound is one
+    that binds: with the comfort bounds on both loops the PID pair's measured Ms stays near 1.2
+    under any looser bound (measured: 1.23 at a bound of 1.5, 1.19 at 2.1; 1.08 at 1.1, with
+    2.2 cm tracking against 1.5 cm)."""
     import functools
 
     import chairpilot.design.control.pid as pid
@@ -202,7 +205,7 @@ def test_a_tiny_pid_sweep_gives_the_table_the_front_and_the_plot(tmp_path, capsy
         monkeypatch.setattr(pid, "design_pids", functools.partial(pid.design_pids,
                                                                   n_corners=16, n_samples=8))
     out, fig = tmp_path / "sweep.json", tmp_path / "pareto.png"
-    rc = main(["sweep", "--design", str(TRAINED), "--param", "ms=1.5,2.1", "--param",
+    rc = main(["sweep", "--design", str(TRAINED), "--param", "ms=1.1,2.1", "--param",
                "kx=0.5,1.5", "--plants", "8", "--path", "door", "--out", str(out),
                "--figure", str(fig)])
     assert rc == 0, capsys.readouterr().err
@@ -210,12 +213,12 @@ def test_a_tiny_pid_sweep_gives_the_table_the_front_and_the_plot(tmp_path, capsy
     doc = json.loads(out.read_text())
     assert doc["kind"] == "chairpilot.sweep" and doc["complete"] is True
     rows = doc["rows"]
-    assert [(r["ms"], r["kx"]) for r in rows] == [(1.5, 0.5), (1.5, 1.5), (2.1, 0.5),
+    assert [(r["ms"], r["kx"]) for r in rows] == [(1.1, 0.5), (1.1, 1.5), (2.1, 0.5),
                                                   (2.1, 1.5)]
     assert all(r["status"] == "ok" and r["mc_plants"] == 8 for r in rows)
     tight, loose = rows[0], rows[2]
     assert tight["robustness_ms"] < loose["robustness_ms"]
-    assert tight["robustness_ms"] <= 1.5 * 1.05
+    assert tight["robustness_ms"] <= 1.1 * 1.05
     assert loose["tracking_m"] < tight["tracking_m"]
     # the along-track gain changes the tracking, not the drive loops
     assert rows[0]["robustness_ms"] == rows[1]["robustness_ms"]

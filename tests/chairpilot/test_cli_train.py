@@ -15,7 +15,9 @@ from chairpilot.runtime.artefact import dump_artefact, load_design
 
 # a design trained by the default episode method under the design bounds (seed 0): its networks
 # meet Ms <= 1.8 at their operating points and the comfort bounds, so the gate accepts them
-TRAINED = Path(__file__).resolve().parents[1] / "data" / "drive" / "bounded_design.json"
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "designs" / "trained.json"
+# an earlier training, before the design bounds (Ms 2.3, overshoot above 10 %)
+UNBOUNDED = Path(__file__).resolve().parents[1] / "data" / "drive" / "trained_design.json"
 
 
 @pytest.fixture(scope="module")
@@ -259,7 +261,7 @@ def test_gate_refuses_a_network_outside_the_comfort_bounds(monkeypatch, design_f
     class _Unbounded(_Stored):
         def fit(self, design):
             super().fit(design)
-            nn = load_design(TRAINED.parent / "trained_design.json").nn
+            nn = load_design(UNBOUNDED).nn
             self.weights_ = {"v": (np.array(nn.v.hidden), np.array(nn.v.output)),
                              "w": (np.array(nn.w.hidden), np.array(nn.w.output))}
             return self

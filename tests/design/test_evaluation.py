@@ -49,7 +49,8 @@ def test_closed_loop_matrix_agrees_with_the_runtime_simulation(trained):
     sp = SampledPlant.from_plant(d.plant, d.ts, u_max=(1e9, 1e9))
     base = drive_coeffs(d, "pid")
     big = replace(base, u_max=np.array([1e9, 1e9]))
-    for scale, stable in ((1.0, True), (40.0, False)):
+    # the comfort-bounded pair is mild: still stable at 40x (radius 0.995), unstable from ~75x
+    for scale, stable in ((1.0, True), (150.0, False)):
         gains = tuple({"kp": scale * base.kp[j], "ki": scale * base.ki[j], "kd": base.kd[j]}
                       for j in range(2))
         rad = np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(sp, d, gains))))

@@ -110,8 +110,8 @@ def test_simulate_runs_an_unaccepted_design_with_a_warning(design, tmp_path, cap
 def test_the_report_shows_the_acceptance_and_the_comfort_sweep():
     from chairpilot.design.report.document import _acceptance_html, _comfort_sweep_html
 
-    d = load_design(Path(__file__).resolve().parents[1] / "data" / "drive"
-                    / "bounded_design.json")
+    d = load_design(Path(__file__).resolve().parents[1] / "data" / "designs"
+                    / "trained.json")
     html = _acceptance_html(d.acceptance)
     assert "Acceptance on the tasks: accepted" in html and "square/nn" in html
     sweep = _comfort_sweep_html(d.evaluation.to_dict()["comfort"])
