@@ -1765,9 +1765,14 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         ramp = st.stop
         if m is not None:  # S18: the inputs that decelerate the drive model at a_dec
             track_s = config.open_loop_track_s if ramp.track else 0.0
+            fresh = _fresh(config, st, d.t)
             u1, u2 = limit_chair_inputs(_stop_inputs(m, ramp, config.open_loop_fade, st.pred,
-                                                     track_s, umax, _fresh_v(config, st, d.t)),
+                                                     track_s, umax, st.v_good if fresh else 0.0),
                                       umax)
+            if fresh and ramp.track:  # S13: a runaway's stop, measured slow: no harder
+                # than reverse_brake times the speed (the measurement is trusted there; a
+                # stall's frozen counts are not, though their frames are valid)
+                u1, u2 = _open_loop_no_reverse(config, st, u1, u2)
         else:
             r = ramp.s / ramp.s0 if ramp.s0 > 0 else 0.0
             u1, u2 = limit_chair_inputs((ramp.u0[0] * r, ramp.u0[1] * r), umax)
@@ -1804,13 +1809,28 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         m, st.pred, u1, u2, (st.v_good, st.w_good)))
 
 
-def _fresh_v(c: SupervisorConfig, st: SupervisorState, t: float) -> float:
-    """The measured speed of this period's trusted frame, 0 without one (S18: the
-    open-loop stop's full braking range needs the measurement to say forward)."""
+def _fresh(c: SupervisorConfig, st: SupervisorState, t: float) -> bool:
+    """Whether this period's frame is trusted (S18: the open-loop stop's full braking range
+    needs the measurement to say forward; S13: its bound near rest needs it at all)."""
     last = st.last_valid_t
-    if st.encoder_untrusted or last is None or t - last > 0.5 * c.ts:
-        return 0.0
-    return st.v_good
+    return not (st.encoder_untrusted or last is None or t - last > 0.5 * c.ts)
+
+
+def _open_loop_no_reverse(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float
+                          ) -> tuple[float, float]:
+    """S13 in the open-loop stop of an output that ran away (its measurements trusted):
+    the bound of :func:`_no_reverse` on the stop's chair inputs. The stop follows the drive
+    model, and a chair that decelerates faster than its model is measured at rest while the
+    model still says it rolls: braked on until the predicted standstill, it reversed (the
+    physics chair with the small test design, an output pinned at 0.5 m/s: -0.031 m/s)."""
+    m = c._model
+    assert m is not None
+    zv = m[0] * u1 + m[1] * u2
+    lo, hi = _no_reverse(c, st, True, -math.inf, math.inf)
+    if lo <= zv <= hi:
+        return u1, u2
+    out = _from_speeds(m, min(max(zv, lo), hi), m[2] * u1 + m[3] * u2)
+    return limit_chair_inputs(out, c.limits.u_max)
 
 
 def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool
@@ -1999,7 +2019,22 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     v_max = c.limits.v_max
     speed = max(abs(st.v_good), abs(st.pred[1]))
     top = max(0.0, v_max + c.governor_gain * (v_max - speed))
-    lo, hi = -top, top
+    lo, hi = _no_reverse(c, st, stopping, -top, top)
+    if lo <= zv <= hi:
+        return u1, u2, False
+    zw = m[2] * u1 + m[3] * u2
+    out = _from_speeds(m, min(max(zv, lo), hi), zw)
+    u1, u2 = limit_chair_inputs(out, c.limits.u_max)
+    return u1, u2, abs(zv) > top
+
+
+def _no_reverse(c: SupervisorConfig, st: SupervisorState, stopping: bool, lo: float,
+                hi: float) -> tuple[float, float]:
+    """S13: the range [lo, hi] of the chair inputs' steady-state speed, narrowed so that a
+    chair measured slower than ``reverse_speed_slow`` in a stop (``reverse_speed_path``
+    while RUNNING, in the path's direction) is braked no harder than ``reverse_brake`` times
+    that speed -- never against the direction of travel once at rest -- plus, in a stop, the
+    slope allowance (see :func:`_govern`). Needs a trusted measured speed."""
     v0 = st.stop.v0
     d = (0.0 if abs(v0) <= c.stop_rest_v else math.copysign(1.0, v0)) if stopping \
         else st.path_dir
@@ -2018,12 +2053,7 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
             lo = max(lo, floor)
         else:
             hi = min(hi, -floor)
-    if lo <= zv <= hi:
-        return u1, u2, False
-    zw = m[2] * u1 + m[3] * u2
-    out = _from_speeds(m, min(max(zv, lo), hi), zw)
-    u1, u2 = limit_chair_inputs(out, c.limits.u_max)
-    return u1, u2, abs(zv) > top
+    return lo, hi
 
 
 def _plausible_output(config: SupervisorConfig, u: Any) -> tuple[float, float] | None:

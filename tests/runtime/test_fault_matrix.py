@@ -265,7 +265,8 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
 # from the physics must fall below 0.02 m/s within v0/a_dec + 0.5 s and never reverse.
 
 @pytest.mark.parametrize("fault", [
-    "encoder_dropout", "encoder_nan", "disconnect", "reversed_encoder", "stuck_wheel"])
+    "encoder_dropout", "encoder_nan", "encoder_jump", "disconnect", "reversed_encoder",
+    "stuck_wheel", "encoder_freeze", "encoder_glitch", "target_reverse", "output_pinned"])
 def test_physics_chair_faults_at_speed_stop_in_budget(fault):
     pytest.importorskip("mujoco")
     from chairpilot.simulation.physics.chair import PhysicsChair
@@ -283,6 +284,31 @@ def test_physics_chair_faults_at_speed_stop_in_budget(fault):
     assert run.metrics["completed"] is False
     assert run.metrics["final_state"] in ("fault", "inactive")
     assert run.metrics["backend"] == "physics" and run.metrics["device_trips"] == 0
+
+
+def test_physics_chair_runaway_stop_at_half_speed_never_reverses():
+    """S13 on the physics chair, whose drive answers faster than the small test design's drive
+    model: the open-loop stop of an output pinned at +u_max brakes by that model, and the
+    chair is measured at rest while the model says it still rolls. Near rest it brakes no
+    harder than ``reverse_brake`` times the measured speed. Measured at 0.5 m/s: lowest speed
+    -0.6 mm/s, still 0.74 s after the fault (budget 1.13 s); braked on to the predicted
+    standstill, -31 mm/s (and -5.4 mm/s at 1.08 m/s)."""
+    pytest.importorskip("mujoco")
+    from chairpilot.simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.model import load_model
+
+    half = waypoint_trajectory(np.array([[0.0, 0.0], [30.0, 0.0]]), limits=DESIGN.limits,
+                               speed=0.5, name="half")
+    chair = PhysicsChair.from_model(load_model(), ts=T)
+    run = simulate_run(DESIGN, half, controller="pid", chair=chair,
+                       faults=[f"output_pinned@{T_FAULT}"])
+    k0 = int(np.searchsorted(run.t, T_FAULT - 1e-9))
+    v = run.truth[:, 3]
+    assert 0.45 < v[k0 - 1] < 0.55
+    assert "bad controller output" in run.metrics["reasons"][0]
+    slow = np.nonzero(np.abs(v[k0:]) < 0.02)[0]
+    assert slow.size and run.t[k0 + slow[0]] - T_FAULT <= v[k0 - 1] / A_DEC + 0.5
+    assert np.min(v[k0:]) >= -0.005, "a stop never reverses"
 
 
 def test_physics_chair_wheel_lift_off_is_a_named_latched_fault():
