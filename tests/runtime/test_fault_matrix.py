@@ -311,6 +311,33 @@ def test_physics_chair_runaway_stop_at_half_speed_never_reverses():
     assert np.min(v[k0:]) >= -0.005, "a stop never reverses"
 
 
+def test_physics_chair_swapped_counters_are_caught_in_the_turn():
+    """S17 on the physics chair: swapped counters (latent on a straight line) are caught once
+    the chair turns, and the stop is within v0/a_dec + 0.5 s of that moment, never reversing.
+    Measured at 1.08 m/s: caught 0.14 s after the turn passes 0.3 rad/s, still 1.32 s after
+    it (budget 1.85 s), lowest speed -0.9 mm/s."""
+    pytest.importorskip("mujoco")
+    from chairpilot.simulation.physics.chair import PhysicsChair
+    from chairpilot.runtime.model import load_model
+
+    path = waypoint_trajectory(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]),
+                               limits=DESIGN.limits, speed=1.08,
+                               wheelbase=DESIGN.geometry.wheelbase, name="L")
+    chair = PhysicsChair.from_model(load_model(), ts=T)
+    run = simulate_run(DESIGN, path, controller="pid", chair=chair,
+                       faults=["swapped_encoders@2"])
+    t, v, w = run.t, run.truth[:, 3], run.truth[:, 4]
+    onset = float(t[np.argmax((t >= 2.0) & (np.abs(w) > 0.3))])
+    k0 = int(np.searchsorted(t, onset - 1e-9))
+    assert abs(v[k0 - 1]) > 0.9, "the turn must come at speed"
+    assert "measured turn against the commanded one" in run.metrics["reasons"][0]
+    assert run.metrics["fault_detected_s"] + 2.0 - onset <= 0.3
+    moving = np.nonzero((np.abs(v[k0:]) >= 0.02) | (np.abs(w[k0:]) >= 0.05))[0]
+    assert moving.size and k0 + moving[-1] + 1 < len(t)
+    assert t[k0 + moving[-1] + 1] - onset <= abs(v[k0 - 1]) / A_DEC + 0.5
+    assert np.min(v[k0:]) >= -0.005, "a stop never reverses"
+
+
 def test_physics_chair_wheel_lift_off_is_a_named_latched_fault():
     """Off the high end of a wedge: the backend's device fault stops the run and names it."""
     pytest.importorskip("mujoco")
