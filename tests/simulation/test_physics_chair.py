@@ -55,6 +55,26 @@ def _ramp(slope: float, x1: float = 12.0) -> str:
     return f"[[ramp]]\nx0 = 0\ny0 = 0\nx1 = {x1}\ny1 = 0\nwidth = 3\nslope_deg = {slope}\n"
 
 
+def test_mujoco_is_imported_by_the_physics_package_alone():
+    """The physics world is its own extra: no module outside simulation/physics imports
+    ``mujoco`` (at the top of a file or inside a function)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    physics = root / "simulation" / "physics"
+    found = []
+    for folder in ("runtime", "hw_io", "simulation", "design", "chairpilot"):
+        for path in sorted((root / folder).rglob("*.py")):
+            if physics in path.parents:
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+                if any(n.split(".")[0] == "mujoco" for n in names):
+                    found.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert (physics / "chair.py").is_file() and not found, found
+
+
 def test_braked_chair_on_a_6_degree_ramp_stays_put():
     chair = PhysicsChair.from_model(PAPER, world=parse_world(_ramp(6.0)), pose=(5.0, 0.0, 0.0))
     chair.configure()
