@@ -77,7 +77,8 @@ left out of it (and reported).
 
 The result is a model file (:meth:`ChairIdentifier.model_text`) that ``chairpilot design``
 accepts as it is: ``[plant]`` identified, ``[uncertainty]`` from the spread, and
-``[sampling]``, ``[geometry]``, ``[tracker]``, ``[limits]`` from the base model; the standard
+``[sampling]``, ``[geometry]``, ``[limits]`` from the base model, ``[tracker]`` only when the
+base model gave its own (without ``--model`` the design chooses the tracker); the standard
 deviations and fits as comments, and it is checked by the runtime's loader before it is
 returned.
 
@@ -1102,8 +1103,11 @@ def format_model(ident: ChairIdentifier, *, validation: dict | None = None) -> s
                                           "wheelbase": g.wheelbase,
                                           "ticks_per_rev": int(g.ticks_per_rev),
                                           "counter_bits": int(g.counter_bits)})
-    tr = base.tracker
-    lines += [""] + _section("tracker", {"kx": tr.kx, "ky": tr.ky, "ktheta": tr.ktheta})
+    if base.source != "paper.toml" and "tracker" not in base.defaults_used:
+        # the base's own tracker gains; the default model's are the paper's, which a design
+        # given them would use as they are (tracker_choice) instead of choosing its own
+        tr = base.tracker
+        lines += [""] + _section("tracker", {"kx": tr.kx, "ky": tr.ky, "ktheta": tr.ktheta})
     lines += [""] + _section("limits", {
         "v_max": lim.v_max, "w_max": lim.w_max, "a_max": lim.a_max,
         "alpha_max": lim.alpha_max, "jerk_max": lim.jerk_max,

@@ -106,8 +106,12 @@ def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys)
     the square, tracked within 4 cm by both trained controllers on the physics chair it was
     identified on (the paper's model file's). ``train`` accepts the design from the default
     seed: its omega loop's realised jerk is bounded in training (before, every start missed
-    the jerk guard at 10.0-11.2 > 10 rad/s^3 and train refused). Measured: square 1.62 cm
-    (pid), 1.95 cm (nn)."""
+    the jerk guard at 10.0-11.2 > 10 rad/s^3 and train refused), and the identified model
+    file has no [tracker] (identify without --model), so the tracker is designed for the
+    chair's comfort-bounded loops (with the paper's gains, written into the file before, the
+    family's square was 4.0 / 5.4 cm nn / pid > 3 cm and train refused). Measured: accepted
+    (square 0.89 / 1.03 cm family worst, nn / pid); on physics square 1.29 cm (pid),
+    1.19 cm (nn)."""
     pytest.importorskip("casadi")
     logs = tmp_path / "logs"
     assert _main(capsys, "excite", "--backend", "physics", "--duration", "60", "--repeats",
@@ -138,8 +142,10 @@ def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_phy
     other_chair.toml: its own wheels, track, mass, drives and limits), the model file given to
     identify as the base: both controllers track the square within 4 cm and pass the door
     with 8 cm on the physics chair, and the ramp and threshold legs end without rolling back.
-    Measured by hand on these steps: square 2.48 / 1.29 cm (nn / pid), door 11.3 / 11.9 cm,
-    lowest speed on the legs -0.001 m/s, held 0.18 mm."""
+    Measured on these steps (the omega loops' overshoot bounded; train exit 1, the family's
+    square 3.4 / 3.8 cm > 3 cm with the model file's [tracker] gains as given): square 2.89 /
+    3.17 cm (nn / pid), door 12.9 / 12.8 cm, lowest speed on the legs -0.0002 m/s, held
+    0.18 mm."""
     pytest.importorskip("casadi")
     chair = ROOT / "tests" / "data" / "physics" / "other_chair.toml"
     logs = tmp_path / "logs"

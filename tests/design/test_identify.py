@@ -320,13 +320,41 @@ def test_another_chair_with_a_varying_load(loaded, loaded_fit, true_chair):
     assert not all(family_covers(ident.plant_, narrow, p) for p in plants[:4])
 
 
+def test_a_base_model_s_own_tracker_is_kept(loaded_fit, tmp_path):
+    """A base model file that gives its own ``[tracker]`` (the user's chair) keeps it."""
+    base_file = tmp_path / "base.toml"
+    paper = (ROOT / "runtime" / "data" / "paper.toml").read_text()
+    assert paper.count("ky = 3.0") == 1
+    base_file.write_text(paper.replace("ky = 3.0", "ky = 4.5"))
+    base = load_model(base_file)
+    assert base.tracker.ky == 4.5
+    old = loaded_fit.base
+    loaded_fit.base = base
+    try:
+        text = loaded_fit.model_text(validation=None, out=str(tmp_path / "chair.toml"))
+    finally:
+        loaded_fit.base = old
+    (tmp_path / "chair.toml").write_text(text)
+    m = load_model(tmp_path / "chair.toml")
+    assert "[tracker]" in text and m.tracker == base.tracker and m.defaults_used == ()
+
+
 def test_the_model_file_is_a_valid_model_with_the_base_sections(loaded_fit, tmp_path):
     text = loaded_fit.model_text(validation=None, out=str(tmp_path / "chair.toml"))
     (tmp_path / "chair.toml").write_text(text)
     m = load_model(tmp_path / "chair.toml")
     base = load_model()
     assert m.geometry == base.geometry and m.limits == base.limits and m.ts == base.ts
-    assert m.tracker == base.tracker and m.defaults_used == ()
+    # no [tracker]: the default model's gains are the paper's, and a model file that gave
+    # them would keep them in the design (used as given) instead of a tracker designed for
+    # the chair (the physics chair identified so: square 4.0 / 5.4 cm on the family with the
+    # paper's gains, train refused; 0.9 / 1.0 cm with the designed tracker, accepted)
+    assert m.tracker == base.tracker and m.defaults_used == ("tracker",)
+    assert "[tracker]" not in text
+    from chairpilot.design.control.tracker import tracker_choice
+
+    assert tracker_choice(m.defaults_used, requested=None,
+                          model_source=m.source)["method"] == "to be optimised"
     assert m.uncertainty.gain == loaded_fit.uncertainty_.gain
     for name, e in loaded_fit.entries_.items():
         g = getattr(m.plant, name)
