@@ -299,7 +299,7 @@ def test_without_the_stops_feed_forward_or_its_brake_speed_the_downhill_stop_is_
 def test_with_a_design_identified_on_physics_the_downhill_stop_is_within_the_budget(controller):
     """S13 with the chair's own design (excite -> identify -> design -> train on the physics
     chair, tests/data/physics): at rest within v0/a_dec + 0.5 s, never reversing, held
-    (measured: 1.10 / 1.16 s, budget 1.49 / 1.50 s)."""
+    (measured: 1.10 / 1.12 s, budget 1.49 / 1.50 s)."""
     q, k0, chair = _downhill_stop(controller, PHYSICS_DESIGN)
     v0 = q[k0, 1]
     assert v0 > 0.6
