@@ -63,10 +63,11 @@ def _say(what: str, run, emu) -> None:
 
 
 def _attempts(make_run, what: str) -> None:
-    """Up to 3 runs: a run that stops on stale data, or is refused at start-up, while the
-    emulator (a thread of this process, standing in for real-time firmware) was itself not
-    scheduled for more than 3 T is the emulator failing real time, not the backend reading
-    jitter as a fault, and is retried; any other failure fails at once."""
+    """Up to 3 runs: a run that stops on stale data (S2: a stop, or the latch of a chair
+    not yet running, "no encoder data"), or is refused at start-up, while the emulator (a
+    thread of this process, standing in for real-time firmware) was itself not scheduled for
+    more than 3 T is the emulator failing real time, not the backend reading jitter as a
+    fault, and is retried; any other failure fails at once."""
     from chairpilot.hw_io.errors import HardwareError
 
     starved = []
@@ -78,10 +79,13 @@ def _attempts(make_run, what: str) -> None:
             return
         perturbed = gap > 3 * DESIGN.ts and (
             isinstance(error, HardwareError) and "slower than the design's period" in str(error)
-            or error is None and run.metrics["reasons"][:1] == ["stale encoder data"])
+            or error is None and run.metrics["reasons"][:1] in (["stale encoder data"],
+                                                                ["no encoder data"]))
         if not perturbed:
             if error is not None:
                 raise error
+            assert run.metrics["reasons"] == ["end of the path reached"], (
+                run.metrics["reasons"], f"emulator silent up to {1e3 * gap:.0f} ms")
             _check(run, None)
         starved.append(f"{error or run.metrics['reasons']} (emulator silent {1e3 * gap:.0f} ms)")
     pytest.fail(f"{what}: 3 runs with the emulator itself starved (machine overloaded?): "
