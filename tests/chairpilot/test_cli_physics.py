@@ -62,6 +62,25 @@ def test_simulate_over_a_threshold_in_a_world_file(tmp_path, capsys):
     assert m["max_pitch_deg"] > 0.5  # it went over the bump
 
 
+@pytest.mark.slow  # wall-clock real time (a loaded machine may overrun: the S5 fallback, a warning)
+def test_run_on_the_physics_chair_in_real_time(tmp_path, capsys):
+    """``run --backend physics``: the loop at real time against the physics chair, ground
+    truth from the physics (measured at load 18: the 4 s short path in 16 s of wall time, the
+    reduced-speed fallback after 117 overruns, completed)."""
+    import time
+
+    out = tmp_path / "m.json"
+    t0 = time.monotonic()
+    code, _, err = _main(capsys, "run", "--design", DESIGN, "--backend", "physics",
+                         "--controller", "pid", "--path",
+                         ROOT / "tests" / "data" / "hw_io" / "short_path.csv", "--out", out)
+    wall = time.monotonic() - t0
+    assert code == 0, err
+    m = json.loads(out.read_text())
+    assert m["backend"] == "physics" and m["completed"] and m["ground_truth"] is True
+    assert wall >= 0.9 * m["duration_s"]  # real time: the loop waited for its periods
+
+
 @pytest.mark.parametrize("args, words", [
     (["simulate", "--world", "/no/such.toml"], "no such world file"),
     (["simulate", "--backend", "physics", "--world", "/no/such.toml"], "no such world file"),
