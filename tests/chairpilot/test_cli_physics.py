@@ -159,12 +159,14 @@ def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_phy
         tmp_path, capsys):
     """The workflow on a physics chair that is not the paper's (tests/data/physics/
     other_chair.toml: its own wheels, track, mass, drives and limits), the model file given to
-    identify as the base: both controllers track the square within 4 cm and pass the door
-    with 8 cm on the physics chair, and the ramp and threshold legs end without rolling back.
-    Measured on these steps (the omega loops' overshoot bounded; train exit 1, the family's
-    square 3.4 / 3.8 cm > 3 cm with the model file's [tracker] gains as given): square 2.89 /
-    3.17 cm (nn / pid), door 12.9 / 12.8 cm, lowest speed on the legs -0.0002 m/s, held
-    0.18 mm."""
+    identify as the base: train accepts the design, both controllers track the square within
+    4 cm and pass the door with 8 cm on the physics chair, and the ramp and threshold legs end
+    without rolling back.
+    The chair's file has no [tracker]: train designs the tracker and accepts the design
+    (family worst square 0.69 / 0.76 cm nn / pid; with the paper's gains in the file, used as
+    given, 3.4 / 3.8 cm > 3 cm and refused). Measured on these steps: square 0.98 / 1.05 cm
+    (nn / pid), door 13.8 / 13.8 cm, lowest speed on the legs -0.0002 m/s, held 0.18 mm
+    (with the paper's gains: 2.89 / 3.17 cm, door 12.9 / 12.8 cm)."""
     pytest.importorskip("casadi")
     chair = ROOT / "tests" / "data" / "physics" / "other_chair.toml"
     logs = tmp_path / "logs"
@@ -176,7 +178,7 @@ def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_phy
     design = tmp_path / "design.json"
     assert _main(capsys, "design", "--model", model, "--quiet", "--out", design)[0] == 0
     code, out, err = _main(capsys, "train", "--design", design, "--out", design)
-    assert code in (0, 1) and design.is_file(), err  # 1: the tasks' acceptance (printed)
+    assert code == 0, err  # accepted on the tasks
     for c in ("nn", "pid"):
         for path, key, ok in (("square", "max_cross_track_m", lambda x: x <= 0.04),
                               ("door", "min_door_clearance_m", lambda x: x >= 0.08)):
