@@ -62,6 +62,25 @@ def test_simulate_over_a_threshold_in_a_world_file(tmp_path, capsys):
     assert m["max_pitch_deg"] > 0.5  # it went over the bump
 
 
+@pytest.mark.slow  # wall-clock real time (a loaded machine may overrun: the S5 fallback, a warning)
+def test_run_on_the_physics_chair_in_real_time(tmp_path, capsys):
+    """``run --backend physics``: the loop at real time against the physics chair, ground
+    truth from the physics (measured at load 18: the 4 s short path in 16 s of wall time, the
+    reduced-speed fallback after 117 overruns, completed)."""
+    import time
+
+    out = tmp_path / "m.json"
+    t0 = time.monotonic()
+    code, _, err = _main(capsys, "run", "--design", DESIGN, "--backend", "physics",
+                         "--controller", "pid", "--path",
+                         ROOT / "tests" / "data" / "hw_io" / "short_path.csv", "--out", out)
+    wall = time.monotonic() - t0
+    assert code == 0, err
+    m = json.loads(out.read_text())
+    assert m["backend"] == "physics" and m["completed"] and m["ground_truth"] is True
+    assert wall >= 0.9 * m["duration_s"]  # real time: the loop waited for its periods
+
+
 @pytest.mark.parametrize("args, words", [
     (["simulate", "--world", "/no/such.toml"], "no such world file"),
     (["simulate", "--backend", "physics", "--world", "/no/such.toml"], "no such world file"),
@@ -106,8 +125,12 @@ def test_identify_design_train_and_track_the_square_on_physics(tmp_path, capsys)
     the square, tracked within 4 cm by both trained controllers on the physics chair it was
     identified on (the paper's model file's). ``train`` accepts the design from the default
     seed: its omega loop's realised jerk is bounded in training (before, every start missed
-    the jerk guard at 10.0-11.2 > 10 rad/s^3 and train refused). Measured: square 1.62 cm
-    (pid), 1.95 cm (nn)."""
+    the jerk guard at 10.0-11.2 > 10 rad/s^3 and train refused), and the identified model
+    file has no [tracker] (identify without --model), so the tracker is designed for the
+    chair's comfort-bounded loops (with the paper's gains, written into the file before, the
+    family's square was 4.0 / 5.4 cm nn / pid > 3 cm and train refused). Measured: accepted
+    (square 0.89 / 1.03 cm family worst, nn / pid); on physics square 1.29 cm (pid),
+    1.19 cm (nn)."""
     pytest.importorskip("casadi")
     logs = tmp_path / "logs"
     assert _main(capsys, "excite", "--backend", "physics", "--duration", "60", "--repeats",
@@ -136,10 +159,14 @@ def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_phy
         tmp_path, capsys):
     """The workflow on a physics chair that is not the paper's (tests/data/physics/
     other_chair.toml: its own wheels, track, mass, drives and limits), the model file given to
-    identify as the base: both controllers track the square within 4 cm and pass the door
-    with 8 cm on the physics chair, and the ramp and threshold legs end without rolling back.
-    Measured by hand on these steps: square 2.48 / 1.29 cm (nn / pid), door 11.3 / 11.9 cm,
-    lowest speed on the legs -0.001 m/s, held 0.18 mm."""
+    identify as the base: train accepts the design, both controllers track the square within
+    4 cm and pass the door with 8 cm on the physics chair, and the ramp and threshold legs end
+    without rolling back.
+    The chair's file has no [tracker]: train designs the tracker and accepts the design
+    (family worst square 0.69 / 0.76 cm nn / pid; with the paper's gains in the file, used as
+    given, 3.4 / 3.8 cm > 3 cm and refused). Measured on these steps: square 0.98 / 1.05 cm
+    (nn / pid), door 13.8 / 13.8 cm, lowest speed on the legs -0.0002 m/s, held 0.18 mm
+    (with the paper's gains: 2.89 / 3.17 cm, door 12.9 / 12.8 cm)."""
     pytest.importorskip("casadi")
     chair = ROOT / "tests" / "data" / "physics" / "other_chair.toml"
     logs = tmp_path / "logs"
@@ -151,7 +178,7 @@ def test_a_chair_that_is_not_the_papers_is_identified_designed_and_driven_on_phy
     design = tmp_path / "design.json"
     assert _main(capsys, "design", "--model", model, "--quiet", "--out", design)[0] == 0
     code, out, err = _main(capsys, "train", "--design", design, "--out", design)
-    assert code in (0, 1) and design.is_file(), err  # 1: the tasks' acceptance (printed)
+    assert code == 0, err  # accepted on the tasks
     for c in ("nn", "pid"):
         for path, key, ok in (("square", "max_cross_track_m", lambda x: x <= 0.04),
                               ("door", "min_door_clearance_m", lambda x: x >= 0.08)):
