@@ -21,9 +21,11 @@ enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says ho
 on this host would have used Kanayama's command instead.
 
 Prints the table; no assertion. Run:
-``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]``
+``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]
+[--horizon N] [--no-c]``
 (``--design`` any trained design: the NMPC's parameters are designed for it,
-:func:`chairpilot.design.control.nmpc.nmpc_params`, its horizon and tolerances printed first).
+:func:`chairpilot.design.control.nmpc.nmpc_params`, its horizon and tolerances printed first;
+``--horizon`` another N than the design's, e.g. 20 for the solve-time targets).
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
+# the stored trained design (tests/data/designs/make.py): the tracker tuned for the chair
+TRAINED = ROOT / "tests" / "data" / "designs" / "trained.json"
 
 
 def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
@@ -61,7 +64,12 @@ def main(argv=None) -> int:
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
     ap.add_argument("--tasks", default="square,door,s,far,box,doorw")
     ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
+    ap.add_argument("--horizon", type=int, default=None,
+                    help="shooting intervals N instead of the design's (the solve-time "
+                         "targets are stated at N = 20)")
     args = ap.parse_args(argv)
+    if args.horizon is not None and not 20 <= args.horizon <= 200:
+        ap.error(f"--horizon: 20 to 200 shooting intervals, got {args.horizon}")
 
     from chairpilot.design.control.nmpc import nmpc_params
     from chairpilot.design.report.experiments import CpuTimedSolve
@@ -74,7 +82,7 @@ def main(argv=None) -> int:
 
     design = load_design(args.design)
     t = time.perf_counter()
-    params = nmpc_params(design, controller="nn")
+    params = nmpc_params(design, controller="nn", horizon=args.horizon)
     wn = min(params.lag_v.wn, params.lag_w.wn)
     print(f"NMPC parameters (lag fit on the nn loops): {time.perf_counter() - t:.1f} s; "
           f"horizon {params.horizon} x {params.ts * 1e3:g} ms = "
