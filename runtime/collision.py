@@ -59,7 +59,10 @@ a stop, S14). The stored points are sorted by their distance from where the axle
 takes, with one search, only the prefix its sweep can reach (the region's farthest point from the
 axle, plus the axle's travel since the scan); it works on them as complex numbers x + iy (a
 rotation and a shift are one product and one difference), and on an arc keeps those in the
-annulus and the sector the zone sweeps about the turning centre.
+annulus and the sector the zone sweeps about the turning centre. Most steps see nothing near:
+one test of those points against a box that holds the command's region and the limiter's way
+(from bounds of the way's channels, no samples; a sector's points are tested as such) lets the
+command pass unchanged at once (:func:`_screen`), as the full check would.
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
@@ -157,6 +160,7 @@ class MonitorConfig:
     # (half length, half width) x 1024, the footprint's centre: the sweep's constants
     _half: np.ndarray = field(init=False, repr=False, compare=False)
     _centre: complex = field(init=False, repr=False, compare=False)
+    _sides: tuple[float, float] = field(init=False, repr=False, compare=False)  # (halves)
 
     @property
     def keep_radius(self) -> float:
@@ -182,6 +186,7 @@ class MonitorConfig:
         object.__setattr__(self, "_half", half)
         object.__setattr__(self, "_centre", complex(0.5 * (box[0] + box[1]),
                                                     0.5 * (box[2] + box[3])))
+        object.__setattr__(self, "_sides", (0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])))
         radius = math.hypot(max(-box[0], box[1]), box[3])
         object.__setattr__(self, "_radius", radius)
         # the longest horizon at full speed (braking from v_max after the latency, or the
@@ -271,17 +276,31 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
                         at=(float(x), float(y)), Z=Z)
 
 
-def _nearby(state: MonitorState, pose: tuple[float, float, float], bound: float) -> np.ndarray:
-    """The stored points that can be within ``bound`` [m] of the axle, in the chair's frame at
-    ``pose`` (complex, x + iy): a point farther than bound + the axle's travel since the scan
-    from where the axle was then is farther than bound now (the triangle inequality; 1 um of
-    slack for the rounding)."""
-    x, y, th = pose
-    ax, ay = state.at
-    n = int(np.searchsorted(state.R, bound + math.hypot(x - ax, y - ay) + 1e-6, side="right"))
-    if n == 0:
-        return state.Z[:0]
-    return (state.Z[:n] - complex(x, y)) * complex(math.cos(th), -math.sin(th))
+class _Local:
+    """The stored points in the chair's frame at ``pose``, for one step: :meth:`within` moves
+    the prefix a bound asks for once, and a shorter prefix is a slice of it (the same numbers:
+    elementwise)."""
+
+    __slots__ = ("R", "Z", "moved", "at", "rot", "pz")
+
+    def __init__(self, state: MonitorState, pose: tuple[float, float, float]) -> None:
+        x, y, th = pose
+        ax, ay = state.at
+        self.R, self.Z = state.R, state.Z
+        self.moved = math.hypot(x - ax, y - ay)  # (the axle's travel since the scan)
+        self.at = complex(x, y)
+        self.rot = complex(math.cos(th), -math.sin(th))
+        self.pz = state.Z[:0]
+
+    def within(self, bound: float) -> np.ndarray:
+        """The stored points that can be within ``bound`` [m] of the axle, in the chair's frame
+        (complex, x + iy): a point farther than bound + the axle's travel since the scan from
+        where the axle was then is farther than bound now (the triangle inequality; 1 um of
+        slack for the rounding)."""
+        n = int(np.searchsorted(self.R, bound + self.moved + 1e-6, side="right"))
+        if n > self.pz.size:
+            self.pz = (self.Z[:n] - self.at) * self.rot
+        return self.pz[:n]
 
 
 def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -331,12 +350,12 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
-    near = _candidates(config, state, pose, v, w, horizon, lane=True)
-    if near is None:  # (nothing near the command's arc: it may steer the chair away ...
-        hit = _transition_hits(config, state, pose, v, w, now_state)
-        if hit is not None:  # ... unless the limiter's way there cannot brake clear)
-            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, hit, math.inf)
+    local = _Local(state, pose)
+    near = _screen(config, state, pose, local, v, w, horizon, now_state)
+    if near is _PASS:
         return v, w, _PASS
+    if isinstance(near, MonitorOutput):  # (the limiter's way cannot brake clear)
+        return 0.0, 0.0, near
     t_c, closer = _contact(config, near, v, w, horizon)
     scale = 1.0
     action = Action.NONE
@@ -352,12 +371,84 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
     # (and the limiter's way towards the command that passes must brake clear)
-    if scale > 0.0 and (_cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon)
+    if scale > 0.0 and (_cannot_brake(config, local, v, w, v_now, w_now, near, horizon)
                         or _transition_hits(config, state, pose, v * scale, w * scale,
-                                            now_state) is not None):
+                                            now_state, local=local) is not None):
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
+
+
+def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+            local: _Local, v: float, w: float, horizon: float,
+            now: tuple[float, float, float, float]) -> _Near | MonitorOutput:
+    """The points near the command's region (:func:`_candidates`), or the decision when there
+    is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
+    limiter's way there cannot brake clear (a stop). The common case at once: no point near
+    the region nor the way (:func:`_way_hull`), first against the box that holds both (not
+    for a sector, whose box is wide), then against the region itself and the way's hull."""
+    region = _region(config, v, w, horizon, v != 0.0)
+    hull = _way_hull(config, v, w, now)
+    if hull is not None:
+        hx0, hx1, hy0, hy1 = hull
+        pz = local.within(max(region[-1], math.hypot(max(-hx0, hx1), max(-hy0, hy1))))
+        if pz.size == 0:
+            return _PASS
+        if region[0] != "sector":
+            rx0, rx1, ry0, ry1 = _region_box(region)
+            if not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0), max(hy1, ry1)):
+                return _PASS
+    near = _candidates(config, local, v, w, horizon, lane=True, region=region)
+    if near is not None:
+        return near
+    if hull is not None and not _any_in(pz, *hull):
+        return _PASS
+    hit = _transition_hits(config, state, pose, v, w, now, local=local)
+    return _PASS if hit is None else MonitorOutput(Action.STOP, 0.0, hit, math.inf)
+
+
+def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
+    """Is a point (complex) in the box [x0, x1] x [y0, y1]?"""
+    q = pz - complex(0.5 * (x0 + x1), 0.5 * (y0 + y1))
+    return bool(((np.abs(q.real) <= 0.5 * (x1 - x0)) & (np.abs(q.imag) <= 0.5 * (y1 - y0))).any())
+
+
+def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
+              ) -> tuple[float, float, float, float] | None:
+    """A box (x0, x1, y0, y1) [m] in the chair's frame now outside which no point is judged by
+    the check of the limiter's way (:func:`_transition_hits`), from its channels' knots
+    (:func:`_channel`) without their ranges: each channel's value stays between its value now,
+    its stop point (the rate ramped to 0 now), the command and 0, so where that range holds no
+    sign change the travel (the heading) is the integral at rest, else at most the largest
+    |value| times the time to rest. Those ranges give the box of :func:`_reach`, grown by the
+    stop margin, half the coarse pass's interval (at most step_m) and 1 um. None where the
+    bound of the value need not hold (a rate beyond the deceleration) or the coarse pass would
+    need more than 1024 samples."""
+    v0, w0, a0, b0 = now
+    am, jm, bm, km, lat = (config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk,
+                           config.latency_s)
+    if abs(a0) > am or abs(b0) > bm:
+        return None
+    sv, sw = v0 + a0 * abs(a0) / (2.0 * jm), w0 + b0 * abs(b0) / (2.0 * km)
+    v_lo, v_hi = min(v0, sv, v, 0.0), max(v0, sv, v, 0.0)
+    w_lo, w_hi = min(w0, sw, w, 0.0), max(w0, sw, w, 0.0)
+    kv = _channel(v0, a0, v, am, jm, lat)
+    kw = _channel(w0, b0, w, bm, km, lat)
+    end = max(kv[-1][0], kw[-1][0])
+    vm, wm = max(-v_lo, v_hi), max(-w_lo, w_hi)
+    if (vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))) * end > (
+            1000.0 * _COARSE * config.step_m):
+        return None
+    travel = abs(kv[-1][4]) if v_lo == 0.0 or v_hi == 0.0 else vm * end
+    if w_lo == 0.0:
+        th_lo, th_hi = 0.0, kw[-1][4]
+    elif w_hi == 0.0:
+        th_lo, th_hi = kw[-1][4], 0.0
+    else:
+        th_lo, th_hi = w_lo * end, w_hi * end
+    x0, x1, y0, y1 = _reach(config, v_lo, v_hi, travel, th_lo, th_hi)
+    grow = config.stop_margin + 0.5 * _COARSE * config.step_m + 1e-6
+    return x0 - grow, x1 + grow, y0 - grow, y1 + grow
 
 
 def _finite(v: float, w: float, a: float, alpha: float) -> tuple[float, float, float, float]:
@@ -367,9 +458,8 @@ def _finite(v: float, w: float, a: float, alpha: float) -> tuple[float, float, f
             alpha if fin(alpha) else 0.0)
 
 
-def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                  v: float, w: float, v_now: float, w_now: float, near: _Near,
-                  horizon: float) -> bool:
+def _cannot_brake(config: MonitorConfig, local: _Local, v: float, w: float, v_now: float,
+                  w_now: float, near: _Near, horizon: float) -> bool:
     """The chair's current motion (v_now, w_now), on another arc than the command's (a
     trembling hand's command swings while the chair still goes straight): would the footprint
     reach the stop zone of a point along that arc before the chair could brake from it? Asked
@@ -386,7 +476,7 @@ def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float,
     rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
                config.alpha_dec / abs(w_now) if w_now else math.inf)
     brake = config.latency_s + 0.5 / rate  # seconds of the current motion until at rest
-    ahead = _candidates(config, state, pose, v_now, w_now, brake, lane=False)
+    ahead = _candidates(config, local, v_now, w_now, brake, lane=False)
     if ahead is None:
         return False
     t_now, _ = _contact(config, ahead, v_now, w_now, brake)
@@ -450,13 +540,13 @@ def _channel(x: float, a: float, target: float, amax: float, jerk: float, latenc
 
 
 class _Way(NamedTuple):
-    """Both channels of the transition (:func:`_way`): their knots (5, P) (start time, value,
-    rate / 2, jerk / 6, the value's integral; w's after v's, its times shifted by ``shift``
-    [s]), when both are at rest [s], and a bound of the speed [m/s] of any point of the
-    footprint (|v| + r |w|)."""
+    """Both channels of the transition (:func:`_way`): their knots (:func:`_channel`'s rows,
+    v's and w's), when both are at rest [s], a bound of the speed [m/s] of any point of the
+    footprint (|v| + r |w|), and a box (x0, x1, y0, y1) [m] in the chair's frame now that holds
+    the footprint all along the way."""
 
-    knots: np.ndarray
-    shift: float
+    kv: list[tuple[float, float, float, float, float]]
+    kw: list[tuple[float, float, float, float, float]]
     end: float
     fast: float
     box: tuple[float, float, float, float]
@@ -507,8 +597,41 @@ def _reach(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, th_lo
            th_hi: float) -> tuple[float, float, float, float]:
     """A box (x0, x1, y0, y1) [m] in the chair's frame now that holds the footprint all along a
     way on which the axle travels at most ``travel`` [m], its heading stays within [th_lo,
-    th_hi] [rad] and v within [v_lo, v_hi]: the axle stays in the cone of its headings (both
-    ways when v changes sign), each corner on its arc of headings."""
+    th_hi] [rad] and v within [v_lo, v_hi], from the ends of the headings alone: an arc of
+    angle 2h <= pi and radius r lies within r (1 - cos h) of its chord, so the axle's cone of
+    headings (both ways when v changes sign) is within travel (1 - cos h) of the triangle of
+    the axle and its two ends, and each corner within its distance times that of its chord.
+    Wider ranges: :func:`_reach_wide`."""
+    h = 0.5 * (th_hi - th_lo)
+    if h > 0.5 * math.pi:
+        return _reach_wide(config, v_lo, v_hi, travel, th_lo, th_hi)
+    cos, sin = math.cos, math.sin
+    lo, hi = complex(cos(th_lo), sin(th_lo)), complex(cos(th_hi), sin(th_hi))
+    sag = 1.0 - cos(h)
+    a, b = travel * lo, travel * hi
+    if v_lo >= 0.0:  # (forwards: the cone from the axle)
+        ax0, ax1 = min(0.0, a.real, b.real), max(0.0, a.real, b.real)
+        ay0, ay1 = min(0.0, a.imag, b.imag), max(0.0, a.imag, b.imag)
+    elif v_hi <= 0.0:
+        ax0, ax1 = min(0.0, -a.real, -b.real), max(0.0, -a.real, -b.real)
+        ay0, ay1 = min(0.0, -a.imag, -b.imag), max(0.0, -a.imag, -b.imag)
+    else:  # (both ways: |x| and |y| within the cone's largest)
+        ex, ey = max(abs(a.real), abs(b.real)), max(abs(a.imag), abs(b.imag))
+        ax0, ax1, ay0, ay1 = -ex, ex, -ey, ey
+    grow = (travel + config._radius) * sag + 1e-9
+    # (the footprint's box at a heading: its centre turned, half its sides' projections)
+    (hx, hy), mid = config._sides, config._centre
+    c, d = mid * lo, mid * hi
+    ex, ey = hx * abs(lo.real) + hy * abs(lo.imag), hx * abs(lo.imag) + hy * abs(lo.real)
+    fx, fy = hx * abs(hi.real) + hy * abs(hi.imag), hx * abs(hi.imag) + hy * abs(hi.real)
+    return (ax0 + min(c.real - ex, d.real - fx) - grow, ax1 + max(c.real + ex, d.real + fx) + grow,
+            ay0 + min(c.imag - ey, d.imag - fy) - grow, ay1 + max(c.imag + ey, d.imag + fy) + grow)
+
+
+def _reach_wide(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, th_lo: float,
+                th_hi: float) -> tuple[float, float, float, float]:
+    """:func:`_reach` for any range of headings: the axle stays in the cone of its headings
+    (both ways when v changes sign), each corner on its arc of headings."""
     cl, ch = _cos_range(th_lo, th_hi)
     sl, sh = _cos_range(th_lo - 0.5 * math.pi, th_hi - 0.5 * math.pi)
     if v_lo >= 0.0:  # (forwards: within the cone, up to the travel)
@@ -540,7 +663,6 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
     kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
     end = max(kv[-1][0], kw[-1][0])
-    shift = end + 1.0
     # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
     fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
             + config._radius * (max(abs(row[1]) for row in kw)
@@ -550,24 +672,32 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     _, _, th_lo, th_hi = _ranges(kw)
     travel = (kv[-1][4] if v_lo >= 0.0 else -kv[-1][4] if v_hi <= 0.0
               else max(-v_lo, v_hi) * end)
-    # (rows: start, value, rate / 2, jerk / 6, the integral: the integral's Horner terms)
-    knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
-                     + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
-    return _Way(knots, shift, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
+    return _Way(kv, kw, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
 
 
-def _poses(config: MonitorConfig, way: _Way, step: float
+def _knots(way: _Way) -> tuple[np.ndarray, float]:
+    """The way's knots as one (5, P) array (start time, value, rate / 2, jerk / 6, the value's
+    integral: the integral's Horner terms; w's after v's, its times shifted by the second
+    number [s])."""
+    shift = way.end + 1.0
+    return np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in way.kv]
+                    + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in way.kw]).T, shift
+
+
+def _poses(config: MonitorConfig, way: _Way, knots: tuple[np.ndarray, float], step: float
            ) -> tuple[np.ndarray, np.ndarray, float]:
     """The way's poses at K + 1 instants from now to its end, in the chair's frame now
     (complex positions z, headings th: exact in time, each interval's chord along its middle
     heading), and a bound [m] of how far any point of the footprint moves in one of the K
-    intervals (at most ``step``: the bound of its speed times the interval)."""
+    intervals (at most ``step``: the bound of its speed times the interval); ``knots``:
+    :func:`_knots`."""
     k = min(max(math.ceil(way.fast * way.end / step), 1), 1024)
     n = 2 * k + 1  # (the instants and the middles between them)
     t = _STEPS[:n] * (way.end / (2 * k)) if n <= _STEPS.size else (
         np.arange(n, dtype=float) * (way.end / (2 * k)))
-    both = np.concatenate((t, t + way.shift))
-    g = way.knots[:, np.searchsorted(way.knots[0], both, side="right") - 1]
+    table, shift = knots
+    both = np.concatenate((t, t + shift))
+    g = table[:, np.searchsorted(table[0], both, side="right") - 1]
     tau = both - g[0]
     way_s = tau * g[3]  # (the integrals by Horner: the travel along the way, the heading)
     way_s += g[2]
@@ -606,9 +736,25 @@ def _near_zone(c: np.ndarray, moved: float, at_samples: np.ndarray, between: np.
     return (c < at_samples).any(axis=0) | (low < between).any(axis=0)
 
 
+def _way_bound(config: MonitorConfig, way: _Way) -> float:
+    """[m] no point of the way's footprints gets farther from the axle now (its travel at the
+    bound of its speed, the footprint's radius, the stop margin)."""
+    return way.fast * way.end + config._radius + config.stop_margin
+
+
+def _way_box(config: MonitorConfig, way: _Way) -> tuple[float, float, float, float]:
+    """The way's box (x0, x1, y0, y1) grown by the stop margin and half the coarse pass's
+    interval: a point strictly outside is never reached (:func:`_transition_hits`)."""
+    k = min(max(math.ceil(way.fast * way.end / (_COARSE * config.step_m)), 1), 1024)
+    grow = config.stop_margin + 0.5 * way.fast * way.end / k
+    bx0, bx1, by0, by1 = way.box
+    return bx0 - grow, bx1 + grow, by0 - grow, by1 + grow
+
+
 def _transition_hits(config: MonitorConfig, state: MonitorState,
                      pose: tuple[float, float, float], v: float, w: float,
-                     now: tuple[float, float, float, float]) -> float | None:
+                     now: tuple[float, float, float, float], *, local: _Local | None = None
+                     ) -> float | None:
     """Would the chair, following the limiter's transition towards the command (v, w) for the
     latency and then braking (:func:`_way`), bring a point of the scan into the stop zone -- a
     point already in it, 1 mm closer at a sample, or within half its clearance between
@@ -618,22 +764,22 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
     Never later than the model's contact: between two samples a point's clearance changes by
     at most how far the footprint moves (``moved``), so it stays above (c_k + c_k+1 - moved) / 2.
     A coarse pass (samples every 2 step_m of the travel) clears most points; the rest are
-    judged on samples every step_m / 2."""
+    judged on samples every step_m / 2. ``local``: the step's points (:class:`_Local`), when
+    already at hand."""
     if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
         return None
     way = _way(config, v, w, now)
     m = config.stop_margin
-    pz = _nearby(state, pose, way.fast * way.end + config._radius + m)
+    pz = (local or _Local(state, pose)).within(_way_bound(config, way))
     if pz.size == 0:
         return None
     # (first the box that holds the way's footprints, from its bounds alone, grown as below)
-    k = min(max(math.ceil(way.fast * way.end / (_COARSE * config.step_m)), 1), 1024)
-    grow = m + 0.5 * way.fast * way.end / k
-    bx0, bx1, by0, by1 = way.box
+    bx0, bx1, by0, by1 = _way_box(config, way)
     px, py = pz.real, pz.imag
-    if not ((px > bx0 - grow) & (px < bx1 + grow) & (py > by0 - grow) & (py < by1 + grow)).any():
+    if not ((px > bx0) & (px < bx1) & (py > by0) & (py < by1)).any():
         return None
-    z, th, moved = _poses(config, way, _COARSE * config.step_m)
+    knots = _knots(way)
+    z, th, moved = _poses(config, way, knots, _COARSE * config.step_m)
     # the box of the footprint's corners at the samples holds every footprint of the way
     # grown by half an interval's travel (a point between two samples is within half of it of
     # one of them): the points outside it by more than that and the margin are never reached
@@ -657,7 +803,7 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
     between = np.minimum(0.5 * c0, m)
     for fine in (False, True):  # (the coarse pass, then samples every half step_m)
         if fine:
-            z, th, moved = _poses(config, way, 0.5 * config.step_m)
+            z, th, moved = _poses(config, way, knots, 0.5 * config.step_m)
         flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
         if not flag.any():
             return None
@@ -679,14 +825,16 @@ class _Near(NamedTuple):
     rho: np.ndarray | None
 
 
-def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
-                v: float, w: float, horizon: float, *, lane: bool) -> _Near | None:
-    """The points of the region (:func:`_region`, with the slowdown lane when ``lane``) outside
-    the footprint; None when there is none. On an arc the test is on the points' polar
-    coordinates about the turning centre (the ring, then the sector), which the contact uses."""
+def _candidates(config: MonitorConfig, local: _Local, v: float, w: float, horizon: float, *,
+                lane: bool, region: _Region | None = None) -> _Near | None:
+    """The points of the region (:func:`_region`, with the slowdown lane when ``lane``; given
+    or computed) outside the footprint, of the step's points ``local``; None when there is
+    none. On an arc the test is on the points' polar coordinates about the turning centre (the
+    ring, then the sector), which the contact uses."""
     lane = lane and v != 0.0
-    region = _region(config, v, w, horizon, lane)
-    pz = _nearby(state, pose, region[-1])
+    if region is None:
+        region = _region(config, v, w, horizon, lane)
+    pz = local.within(region[-1])
     if pz.size == 0:
         return None
     u = rho = None
@@ -785,6 +933,35 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float,
     return ("sector", R, mid, half, complex(math.cos(centre), -math.sin(centre)),
             math.cos(0.5 * (hi - lo)),
             _ring_bound(R, r_in, r_out, min(max(abs(lo), abs(hi)), math.pi)))
+
+
+def _region_box(region: _Region) -> tuple[float, float, float, float]:
+    """A box (x0, x1, y0, y1) [m] that holds the region of :func:`_region`: the band itself;
+    the ring's square about the turning centre; the sector's ends at both radii and, where its
+    angles hold one, the outer radius along an axis."""
+    if region[0] == "band":
+        return region[1], region[2], -region[3], region[3]
+    R, ro = region[1], region[2] + region[3]
+    if region[0] == "ring":
+        return -ro, ro, R - ro, R + ro
+    ri = max(region[2] - region[3], 0.0)
+    back, cos_h = region[4].conjugate(), region[5]  # (the middle direction; the half angle)
+    sin_h = math.sqrt(max(1.0 - cos_h * cos_h, 0.0))
+    ends = (back * complex(cos_h, sin_h), back * complex(cos_h, -sin_h))
+    xs = [r * e.real for e in ends for r in (ri, ro)]
+    ys = [r * e.imag for e in ends for r in (ri, ro)]
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+    c = region[4]  # (an axis within the sector: its direction times c has real part >= cos h)
+    if c.real >= cos_h:
+        x1 = ro
+    if -c.real >= cos_h:
+        x0 = -ro
+    if -c.imag >= cos_h:  # (i c = -imag(c) + i real(c))
+        y1 = ro
+    if c.imag >= cos_h:
+        y0 = -ro
+    slack = 1e-9 * (1.0 + ro)
+    return x0 - slack, x1 + slack, R + y0 - slack, R + y1 + slack
 
 
 def _ring_bound(R: float, r_in: float, r_out: float, phi: float) -> float:

@@ -1,0 +1,1018 @@
+"""The collision monitor as it was before its common cases were cut to one quick test (no
+point near the command's region or the limiter's way): the reference of the equivalence
+test in test_collision_contact.py (the monitor must decide exactly as this one). A verbatim
+copy of its code, with absolute imports; not imported by the project.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import NamedTuple
+
+import numpy as np
+
+from chairpilot.runtime.model import Limits
+from chairpilot.runtime.trajectory import Footprint
+
+__all__ = ["Action", "MonitorConfig", "Scan", "MonitorState", "MonitorOutput",
+           "monitor_config", "monitor_init", "monitor_observe", "monitor_step",
+           "footprint_clearance"]
+
+
+class Action(StrEnum):
+    """What the monitor did to the command this period (the log's ``monitor`` column)."""
+
+    NONE = "none"  # the command passed unchanged
+    SLOWDOWN = "slowdown"  # a point in the slowdown zone, approached
+    APPROACH = "approach"  # the time to collision (or the braking distance) scaled it
+    STOP = "stop"  # stopped: the stop zone, or no recent scan
+
+
+@dataclass(frozen=True, kw_only=True)
+class MonitorConfig:
+    """The monitor's zones and the chair's braking (build with :func:`monitor_config`).
+
+    Attributes
+    ----------
+    footprint : the chair's rectangle (axle at the origin)
+    stop_margin [m] : growth of the footprint for the stop zone
+    slowdown_margin [m] : length of the slowdown zone ahead of (behind) the footprint
+    slowdown_scale : the command's factor in the slowdown zone
+    ttc_s [s] : the approach zone's time to collision
+    a_dec [m/s^2], alpha_dec [rad/s^2] : the chair's deceleration (the S4 limits)
+    latency_s [s] : from the command to the start of braking (drive lag, jerk onset)
+    jerk [m/s^3], angular_jerk [rad/s^3] : the limiter's jerk limits (the S4 limits): its
+        transition toward a command, and the onset of the stop's deceleration
+    step_m [m], step_rad [rad] : resolution of the propagation along the arc
+    range_min [m], range_max [m] : returns outside are none
+    scan_timeout_s [s] : an older scan stops the chair
+    v_max [m/s], w_max [rad/s] : the chair's limits: a scan keeps only the points the footprint
+        can reach before the next scan is due (the monitor's farthest concern)
+    """
+
+    footprint: Footprint = Footprint()
+    stop_margin: float = 0.05
+    slowdown_margin: float = 0.4
+    slowdown_scale: float = 0.5
+    ttc_s: float = 1.2
+    a_dec: float = 0.8
+    alpha_dec: float = 2.0
+    latency_s: float = 0.3
+    jerk: float = 4.0
+    angular_jerk: float = 10.0
+    step_m: float = 0.04
+    step_rad: float = 0.04
+    range_min: float = 0.05
+    range_max: float = 8.0
+    scan_timeout_s: float = 0.3
+    v_max: float = 1.2
+    w_max: float = 1.5
+    # derived: the footprint's box (x0, x1, y0, y1) and its largest corner distance
+    _box: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
+    _radius: float = field(init=False, repr=False, compare=False)
+    _keep: float = field(init=False, repr=False, compare=False)
+    # (half length, half width) x 1024, the footprint's centre: the sweep's constants
+    _half: np.ndarray = field(init=False, repr=False, compare=False)
+    _centre: complex = field(init=False, repr=False, compare=False)
+
+    @property
+    def keep_radius(self) -> float:
+        """[m] how far from the chair a scan's point can matter before the next scan is due."""
+        return self._keep
+
+    def __post_init__(self) -> None:
+        for name in ("stop_margin", "slowdown_margin", "ttc_s", "a_dec", "alpha_dec", "jerk",
+                     "angular_jerk", "step_m", "step_rad", "range_max", "scan_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"collision monitor: {name} = {value!r} must be positive")
+        if not 0.0 <= self.slowdown_scale <= 1.0:
+            raise ValueError(f"collision monitor: slowdown_scale = {self.slowdown_scale!r} "
+                             "is outside [0, 1]")
+        if self.slowdown_margin < self.stop_margin:
+            raise ValueError("collision monitor: slowdown_margin must be at least stop_margin")
+        fp = self.footprint
+        box = (-fp.axle_from_rear, fp.length - fp.axle_from_rear, -fp.width / 2, fp.width / 2)
+        object.__setattr__(self, "_box", box)
+        half = np.tile([0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])], 1024)
+        half.flags.writeable = False
+        object.__setattr__(self, "_half", half)
+        object.__setattr__(self, "_centre", complex(0.5 * (box[0] + box[1]),
+                                                    0.5 * (box[2] + box[3])))
+        radius = math.hypot(max(-box[0], box[1]), box[3])
+        object.__setattr__(self, "_radius", radius)
+        # the longest horizon at full speed (braking from v_max after the latency, or the
+        # time to collision), the travel until the scan is stale, the footprint and its zones
+        horizon = max(self.ttc_s, self.latency_s + max(self.v_max / self.a_dec,
+                                                       self.w_max / self.alpha_dec))
+        # (a point of the footprint never gets farther from where the axle was than v t + r)
+        object.__setattr__(self, "_keep", self.v_max * (horizon + self.scan_timeout_s)
+                           + radius + self.slowdown_margin)
+
+
+def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footprint(),
+                   **overrides: float) -> MonitorConfig:
+    """The monitor for a chair: its deceleration from ``limits`` (the model's ``[limits]``)."""
+    base = {} if limits is None else {"a_dec": float(limits.a_max),
+                                      "alpha_dec": float(limits.alpha_max),
+                                      "jerk": float(limits.jerk_max),
+                                      "angular_jerk": float(limits.angular_jerk_max),
+                                      "v_max": float(limits.v_max),
+                                      "w_max": float(limits.w_max)}
+    base.update(overrides)
+    return MonitorConfig(footprint=footprint, **base)
+
+
+class Scan(NamedTuple):
+    """One 2D range scan: ``ranges`` [m] (inf or NaN: no return) at ``angles`` [rad] in the
+    chair frame, measured at time ``t`` [s] about ``origin`` (x, y) [m] in the chair frame."""
+
+    t: float
+    ranges: np.ndarray
+    angles: np.ndarray
+    origin: tuple[float, float] = (0.0, 0.0)
+
+
+class MonitorState(NamedTuple):
+    """The last scan's points in the odometry frame (X, Y arrays) and its time [s] (None: no
+    scan yet); ``R``: each point's distance [m] from ``at``, the axle's position (odometry) when
+    the scan was stored, ascending (the points are stored in that order: a step takes the
+    prefix it can reach with one search)."""
+
+    t: float | None = None
+    X: np.ndarray = np.zeros(0)
+    Y: np.ndarray = np.zeros(0)
+    R: np.ndarray = np.zeros(0)
+    at: tuple[float, float] = (0.0, 0.0)
+    Z: np.ndarray = np.zeros(0, dtype=complex)  # X + iY (a step works on complex numbers)
+
+
+class MonitorOutput(NamedTuple):
+    """What :func:`monitor_step` did: the ``action``, the ``scale`` applied to the command, the
+    smallest clearance [m] between the footprint and a point of the scan (inf: none), and the
+    time to collision at the full command [s] (inf: none within the horizon)."""
+
+    action: Action
+    scale: float
+    clearance: float
+    ttc: float
+
+
+def monitor_init() -> MonitorState:
+    """No scan yet."""
+    return MonitorState()
+
+
+def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | None,
+                    pose: tuple[float, float, float]) -> MonitorState:
+    """Store a new scan's points in the odometry frame (the chair at ``pose`` = (x, y, theta));
+    the same scan again (same ``t``) or None keeps the state. Points farther than the chair can
+    come at full speed before the scan is stale are dropped."""
+    if scan is None or (state.t is not None and scan.t == state.t):
+        return state
+    r = np.asarray(scan.ranges, dtype=float)
+    a = np.asarray(scan.angles, dtype=float)
+    keep = (np.isfinite(r) & np.isfinite(a) & (r >= config.range_min)
+            & (r <= min(config.range_max, config._keep)))
+    r, a = r[keep], a[keep]
+    px = scan.origin[0] + r * np.cos(a)
+    py = scan.origin[1] + r * np.sin(a)
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    X, Y = x + c * px - s * py, y + s * px + c * py
+    d = np.hypot(X - x, Y - y)
+    order = np.argsort(d, kind="stable")
+    Z = np.empty(order.size, dtype=complex)
+    Z.real, Z.imag = X[order], Y[order]
+    return MonitorState(t=float(scan.t), X=Z.real, Y=Z.imag, R=d[order],
+                        at=(float(x), float(y)), Z=Z)
+
+
+def _nearby(state: MonitorState, pose: tuple[float, float, float], bound: float) -> np.ndarray:
+    """The stored points that can be within ``bound`` [m] of the axle, in the chair's frame at
+    ``pose`` (complex, x + iy): a point farther than bound + the axle's travel since the scan
+    from where the axle was then is farther than bound now (the triangle inequality; 1 um of
+    slack for the rounding)."""
+    x, y, th = pose
+    ax, ay = state.at
+    n = int(np.searchsorted(state.R, bound + math.hypot(x - ax, y - ay) + 1e-6, side="right"))
+    if n == 0:
+        return state.Z[:0]
+    return (state.Z[:n] - complex(x, y)) * complex(math.cos(th), -math.sin(th))
+
+
+def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Distance [m] from points in the chair frame to the footprint rectangle (negative inside)."""
+    x0, x1, y0, y1 = config._box
+    dx = np.maximum(x0 - px, px - x1)
+    dy = np.maximum(y0 - py, py - y1)
+    out = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    return out + np.minimum(np.maximum(dx, dy), 0.0)
+
+
+_PASS = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
+
+# [m] a point nearer the footprint than this touches it: it is judged by sampling the motion
+# (what "1 mm closer" means there, with its 0.1 mm floor, depends on the first sampled instant)
+_TOUCH = 1.1e-3
+# the straight motion's contact is that of arcs longer than this many times the speed [m]
+# (exact on shorter ones, about their centre, where the rounding allows)
+_STRAIGHT = 1e4
+
+
+def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                 v: float, w: float, *, t: float, v_now: float = 0.0, w_now: float = 0.0,
+                 a_now: float = 0.0, alpha_now: float = 0.0
+                 ) -> tuple[float, float, MonitorOutput]:
+    """The command (v [m/s], w [rad/s]) through the monitor at loop time ``t`` [s], the chair at
+    ``pose`` (odometry), moving now at (v_now, w_now) with the accelerations (a_now [m/s^2],
+    alpha_now [rad/s^2]) (the limiter's state, :class:`chairpilot.runtime.limits.LimiterState`:
+    the chair brakes from there, whatever the new command). Returns (v, w,
+    :class:`MonitorOutput`); v and w are the inputs times one factor in [0, 1]."""
+    if state.t is None or t - state.t > config.scan_timeout_s:
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    if not (math.isfinite(v) and math.isfinite(w)):
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    if v == 0.0 and w == 0.0 or state.X.size == 0:
+        return v, w, _PASS
+    now_state = _finite(v_now, w_now, a_now, alpha_now)  # (the limiter's state)
+    v_now, w_now = now_state[0], now_state[1]
+    # the horizon (in seconds of the full command) covers the time to collision, and the
+    # braking at the full command or from the chair's current motion along this arc
+    rate = min(config.a_dec / abs(v) if v else math.inf,
+               config.alpha_dec / abs(w) if w else math.inf)  # deceleration of the factor
+    lat = config.latency_s
+    r = config._radius  # the chair's speed along the arc: the corner's, now and commanded
+    now = (max(math.copysign(v_now, v) if v else abs(v_now), 0.0) + r * abs(w_now)) / (
+        abs(v) + r * abs(w))
+    horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
+    if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
+        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    near = _candidates(config, state, pose, v, w, horizon, lane=True)
+    if near is None:  # (nothing near the command's arc: it may steer the chair away ...
+        hit = _transition_hits(config, state, pose, v, w, now_state)
+        if hit is not None:  # ... unless the limiter's way there cannot brake clear)
+            return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, hit, math.inf)
+        return v, w, _PASS
+    t_c, closer = _contact(config, near, v, w, horizon)
+    scale = 1.0
+    action = Action.NONE
+    if closer:
+        scale, action = config.slowdown_scale, Action.SLOWDOWN
+    if t_c < horizon:
+        brake = rate * (math.sqrt(lat * lat + 2.0 * t_c / rate) - lat)
+        approach = min(t_c / config.ttc_s, brake)
+        # the chair moves now at `now` times the command along this arc: if it cannot brake
+        # from there before the contact, brake at once
+        if now > approach and now * lat + now * now / (2.0 * rate) >= t_c:
+            approach = 0.0
+        if approach < scale:
+            scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
+    # (and the limiter's way towards the command that passes must brake clear)
+    if scale > 0.0 and (_cannot_brake(config, state, pose, v, w, v_now, w_now, near, horizon)
+                        or _transition_hits(config, state, pose, v * scale, w * scale,
+                                            now_state) is not None):
+        scale, action = 0.0, Action.STOP
+    out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
+    return v * scale, w * scale, out
+
+
+def _finite(v: float, w: float, a: float, alpha: float) -> tuple[float, float, float, float]:
+    """The limiter's state, a value that is not finite as 0."""
+    fin = math.isfinite
+    return (v if fin(v) else 0.0, w if fin(w) else 0.0, a if fin(a) else 0.0,
+            alpha if fin(alpha) else 0.0)
+
+
+def _cannot_brake(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                  v: float, w: float, v_now: float, w_now: float, near: _Near,
+                  horizon: float) -> bool:
+    """The chair's current motion (v_now, w_now), on another arc than the command's (a
+    trembling hand's command swings while the chair still goes straight): would the footprint
+    reach the stop zone of a point along that arc before the chair could brake from it? Asked
+    only when a point is near the command's arc (``near``: its region's points) or in its lane:
+    a clear arc may steer the chair away, where a stop would brake it along its way."""
+    if v_now == 0.0 and w_now == 0.0:
+        return False
+    r = config._radius
+    if abs(v * w_now - w * v_now) <= 0.05 * (abs(v) + r * abs(w)) * (abs(v_now) + r * abs(w_now)):
+        return False  # (nearly) the command's arc: judged above
+    if not ((near.lane is not None and near.lane.any())
+            or _in_region(_region(config, v, w, horizon), near.pz).any()):
+        return False  # (the command's own region, without the lane's extent, is clear)
+    rate = min(config.a_dec / abs(v_now) if v_now else math.inf,
+               config.alpha_dec / abs(w_now) if w_now else math.inf)
+    brake = config.latency_s + 0.5 / rate  # seconds of the current motion until at rest
+    ahead = _candidates(config, state, pose, v_now, w_now, brake, lane=False)
+    if ahead is None:
+        return False
+    t_now, _ = _contact(config, ahead, v_now, w_now, brake)
+    return t_now < brake
+
+
+# ------------------------------------------------------------------ the limiter's transition
+#
+# A command that passes is followed by the limiter (S4): each channel (v, w) moves from its
+# current value and rate towards the command, at most at the deceleration and the jerk limit,
+# for the latency; then the stop brakes it to rest at the same limits. The chair sweeps that
+# way, not the command's arc: the check below samples it (the pose exactly in time, every
+# 2 ``step_m`` of a footprint point's travel, then every half step_m for the points still in
+# doubt) and bounds the clearance between the samples.
+
+_COARSE = 2.0  # the coarse pass: samples every 2 step_m of the travel (the fine: step_m / 2)
+
+
+def _approach(x: float, a: float, target: float, amax: float, jerk: float
+              ) -> list[tuple[float, float]]:
+    """One channel's jerk-limited way from its value ``x`` and rate ``a`` (|a| <= amax) to
+    ``target``, in continuous time: [(duration [s], jerk)], at rest at the target after them.
+    The rate goes at ``jerk`` towards +-amax, holds there, and is ramped back to 0 so that the
+    channel lands on the target (the limiter's stop point rule, :mod:`chairpilot.runtime.limits`)."""
+    gap = target - (x + a * abs(a) / (2.0 * jerk))  # (from the stop point: a ramped to 0 now)
+    if gap == 0.0:
+        return [(abs(a) / jerk, -math.copysign(jerk, a))] if a else []
+    sg = 1.0 if gap > 0.0 else -1.0
+    a0, d = sg * a, sg * (target - x)
+    peak = math.sqrt(max(jerk * d + 0.5 * a0 * a0, 0.0))  # (the rate's peak without a hold)
+    if peak <= amax:
+        return [(max(peak - a0, 0.0) / jerk, sg * jerk), (peak / jerk, -sg * jerk)]
+    hold = (d - (amax * amax - 0.5 * a0 * a0) / jerk) / amax
+    return [(max(amax - a0, 0.0) / jerk, sg * jerk), (max(hold, 0.0), 0.0),
+            (amax / jerk, -sg * jerk)]
+
+
+def _channel(x: float, a: float, target: float, amax: float, jerk: float, latency: float
+             ) -> list[tuple[float, float, float, float, float]]:
+    """One channel of the transition: towards ``target`` for ``latency`` [s], then towards 0
+    (the stop) until at rest. The knots of its pieces of constant jerk: (start time [s],
+    value, rate, jerk, the value's integral from 0); the last one at rest."""
+    rows = []
+    t = s = 0.0
+    for goal, end in ((target, latency), (0.0, math.inf)):
+        for dur, j in _approach(x, a, goal, amax, jerk):
+            dur = min(dur, end - t)
+            if dur > 0.0:
+                rows.append((t, x, a, j, s))
+                s += dur * (x + dur * (0.5 * a + dur * j / 6.0))
+                x += dur * (a + 0.5 * dur * j)
+                a += dur * j
+                t += dur
+        if t < end < math.inf:  # (on the target before the latency is over: it holds there)
+            x, a = goal, 0.0
+            rows.append((t, x, 0.0, 0.0, s))
+            s += (end - t) * x
+            t = end
+    rows.append((t, 0.0, 0.0, 0.0, s))
+    return rows
+
+
+class _Way(NamedTuple):
+    """Both channels of the transition (:func:`_way`): their knots (5, P) (start time, value,
+    rate / 2, jerk / 6, the value's integral; w's after v's, its times shifted by ``shift``
+    [s]), when both are at rest [s], and a bound of the speed [m/s] of any point of the
+    footprint (|v| + r |w|)."""
+
+    knots: np.ndarray
+    shift: float
+    end: float
+    fast: float
+    box: tuple[float, float, float, float]
+
+
+def _cos_range(lo: float, hi: float) -> tuple[float, float]:
+    """The smallest and largest cosine over the angles [lo, hi] [rad]."""
+    if hi - lo >= 2.0 * math.pi:
+        return -1.0, 1.0
+    a, b = math.cos(lo), math.cos(hi)
+    low, high = min(a, b), max(a, b)
+    tau = 2.0 * math.pi
+    if math.floor(hi / tau) * tau >= lo:  # (a multiple of 2 pi within)
+        high = 1.0
+    if math.floor((hi - math.pi) / tau) * tau + math.pi >= lo:
+        low = -1.0
+    return low, high
+
+
+def _ranges(rows: list[tuple[float, float, float, float, float]]
+            ) -> tuple[float, float, float, float]:
+    """The smallest and largest value of a channel (:func:`_channel`'s knots) and of its
+    integral over the whole way (at the knots, or inside a piece where the rate, or the
+    value, is 0)."""
+    lo = hi = rows[0][1]
+    ilo = ihi = rows[0][4]
+    for (t, x, a, j, s), nxt in zip(rows, rows[1:]):
+        dur = nxt[0] - t
+        lo, hi = min(lo, nxt[1]), max(hi, nxt[1])
+        ilo, ihi = min(ilo, nxt[4]), max(ihi, nxt[4])
+        if j != 0.0 and 0.0 < -a / j < dur:  # (the value's extreme inside)
+            e = x - 0.5 * a * a / j
+            lo, hi = min(lo, e), max(hi, e)
+        # (the integral's extremes: where the value x + a tau + j tau^2 / 2 is 0)
+        if j != 0.0:
+            disc = a * a - 2.0 * j * x
+            roots = [] if disc < 0.0 else [(-a + sg * math.sqrt(disc)) / j for sg in (1.0, -1.0)]
+        else:
+            roots = [-x / a] if a != 0.0 else []
+        for tau in roots:
+            if 0.0 < tau < dur:
+                e = s + tau * (x + tau * (0.5 * a + tau * j / 6.0))
+                ilo, ihi = min(ilo, e), max(ihi, e)
+    return lo, hi, ilo, ihi
+
+
+def _reach(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, th_lo: float,
+           th_hi: float) -> tuple[float, float, float, float]:
+    """A box (x0, x1, y0, y1) [m] in the chair's frame now that holds the footprint all along a
+    way on which the axle travels at most ``travel`` [m], its heading stays within [th_lo,
+    th_hi] [rad] and v within [v_lo, v_hi]: the axle stays in the cone of its headings (both
+    ways when v changes sign), each corner on its arc of headings."""
+    cl, ch = _cos_range(th_lo, th_hi)
+    sl, sh = _cos_range(th_lo - 0.5 * math.pi, th_hi - 0.5 * math.pi)
+    if v_lo >= 0.0:  # (forwards: within the cone, up to the travel)
+        ax = (travel * min(0.0, cl), travel * max(0.0, ch))
+        ay = (travel * min(0.0, sl), travel * max(0.0, sh))
+    elif v_hi <= 0.0:
+        ax = (-travel * max(0.0, ch), -travel * min(0.0, cl))
+        ay = (-travel * max(0.0, sh), -travel * min(0.0, sl))
+    else:
+        ex, ey = max(-cl, ch), max(-sl, sh)
+        ax, ay = (-travel * ex, travel * ex), (-travel * ey, travel * ey)
+    x0, x1, y0, y1 = config._box
+    fx, fy = [math.inf, -math.inf], [math.inf, -math.inf]
+    for cx, cy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1)):
+        rho, phi = math.hypot(cx, cy), math.atan2(cy, cx)
+        lo, hi = _cos_range(phi + th_lo, phi + th_hi)
+        fx = [min(fx[0], rho * lo), max(fx[1], rho * hi)]
+        lo, hi = _cos_range(phi + th_lo - 0.5 * math.pi, phi + th_hi - 0.5 * math.pi)
+        fy = [min(fy[0], rho * lo), max(fy[1], rho * hi)]
+    return (ax[0] + fx[0] - 1e-9, ax[1] + fx[1] + 1e-9, ay[0] + fy[0] - 1e-9,
+            ay[1] + fy[1] + 1e-9)
+
+
+def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
+         ) -> _Way:
+    """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
+    alpha): each channel towards the command for the latency, then the stop, until at rest."""
+    lat = config.latency_s
+    kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
+    kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
+    end = max(kv[-1][0], kw[-1][0])
+    shift = end + 1.0
+    # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
+    fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
+            + config._radius * (max(abs(row[1]) for row in kw)
+                                + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    # (and the box of its footprints, from the exact ranges of v and the heading)
+    v_lo, v_hi, _, _ = _ranges(kv)
+    _, _, th_lo, th_hi = _ranges(kw)
+    travel = (kv[-1][4] if v_lo >= 0.0 else -kv[-1][4] if v_hi <= 0.0
+              else max(-v_lo, v_hi) * end)
+    # (rows: start, value, rate / 2, jerk / 6, the integral: the integral's Horner terms)
+    knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
+                     + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
+    return _Way(knots, shift, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
+
+
+def _poses(config: MonitorConfig, way: _Way, step: float
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The way's poses at K + 1 instants from now to its end, in the chair's frame now
+    (complex positions z, headings th: exact in time, each interval's chord along its middle
+    heading), and a bound [m] of how far any point of the footprint moves in one of the K
+    intervals (at most ``step``: the bound of its speed times the interval)."""
+    k = min(max(math.ceil(way.fast * way.end / step), 1), 1024)
+    n = 2 * k + 1  # (the instants and the middles between them)
+    t = _STEPS[:n] * (way.end / (2 * k)) if n <= _STEPS.size else (
+        np.arange(n, dtype=float) * (way.end / (2 * k)))
+    both = np.concatenate((t, t + way.shift))
+    g = way.knots[:, np.searchsorted(way.knots[0], both, side="right") - 1]
+    tau = both - g[0]
+    way_s = tau * g[3]  # (the integrals by Horner: the travel along the way, the heading)
+    way_s += g[2]
+    way_s *= tau
+    way_s += g[1]
+    way_s *= tau
+    way_s += g[4]
+    s, th = way_s[:n], way_s[n:]
+    z = np.zeros(k + 1, dtype=complex)
+    np.cumsum(np.diff(s[0::2]) * np.exp(1j * th[1::2]), out=z[1:])
+    return z, th[0::2], way.fast * way.end / k
+
+
+def _outside_at(config: MonitorConfig, z: np.ndarray, th: np.ndarray, pz: np.ndarray
+                ) -> np.ndarray:
+    """(K, N) [m] how far the points (complex, the chair's frame now) are outside the footprint
+    at the poses (z, th) (0 inside)."""
+    e = np.exp(-1j * th)
+    q = np.multiply.outer(e, pz)
+    q -= (z * e + config._centre)[:, None]
+    a = np.abs(q.view(float))  # (K, 2N): |x|, |y| from the footprint's centre
+    half = config._half
+    a -= half[:a.shape[1]] if a.shape[1] <= half.size else np.resize(half, a.shape[1])
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(a[:, 0::2], a[:, 1::2])
+
+
+def _near_zone(c: np.ndarray, moved: float, at_samples: np.ndarray, between: np.ndarray
+               ) -> np.ndarray:
+    """Per point (the columns of its (K + 1, N) clearances ``c`` at the samples): below
+    ``at_samples`` at a sample, or possibly below ``between`` between two (the clearance can
+    fall by at most ``moved`` [m] over an interval: it stays above (c_k + c_k+1 - moved) / 2)."""
+    low = c[:-1] + c[1:]
+    low -= moved
+    low *= 0.5
+    return (c < at_samples).any(axis=0) | (low < between).any(axis=0)
+
+
+def _transition_hits(config: MonitorConfig, state: MonitorState,
+                     pose: tuple[float, float, float], v: float, w: float,
+                     now: tuple[float, float, float, float]) -> float | None:
+    """Would the chair, following the limiter's transition towards the command (v, w) for the
+    latency and then braking (:func:`_way`), bring a point of the scan into the stop zone -- a
+    point already in it, 1 mm closer at a sample, or within half its clearance between
+    samples? The smallest clearance [m] of the points it could reach when it would (a stop),
+    else None.
+
+    Never later than the model's contact: between two samples a point's clearance changes by
+    at most how far the footprint moves (``moved``), so it stays above (c_k + c_k+1 - moved) / 2.
+    A coarse pass (samples every 2 step_m of the travel) clears most points; the rest are
+    judged on samples every step_m / 2."""
+    if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
+        return None
+    way = _way(config, v, w, now)
+    m = config.stop_margin
+    pz = _nearby(state, pose, way.fast * way.end + config._radius + m)
+    if pz.size == 0:
+        return None
+    # (first the box that holds the way's footprints, from its bounds alone, grown as below)
+    k = min(max(math.ceil(way.fast * way.end / (_COARSE * config.step_m)), 1), 1024)
+    grow = m + 0.5 * way.fast * way.end / k
+    bx0, bx1, by0, by1 = way.box
+    px, py = pz.real, pz.imag
+    if not ((px > bx0 - grow) & (px < bx1 + grow) & (py > by0 - grow) & (py < by1 + grow)).any():
+        return None
+    z, th, moved = _poses(config, way, _COARSE * config.step_m)
+    # the box of the footprint's corners at the samples holds every footprint of the way
+    # grown by half an interval's travel (a point between two samples is within half of it of
+    # one of them): the points outside it by more than that and the margin are never reached
+    x0, x1, y0, y1 = config._box
+    cz = np.multiply.outer(np.exp(1j * th), np.array([complex(x0, y0), complex(x0, y1),
+                                                      complex(x1, y0), complex(x1, y1)]))
+    cz += z[:, None]
+    grow = m + 0.5 * moved
+    keep = ((px > float(cz.real.min()) - grow) & (px < float(cz.real.max()) + grow)
+            & (py > float(cz.imag.min()) - grow) & (py < float(cz.imag.max()) + grow))
+    if not keep.any():
+        return None
+    pz = pz[keep]
+    c0 = _outside(config, pz)
+    if float(c0.min()) == 0.0:  # (inside: the chair itself)
+        keep = _clearance(config, pz) >= 0.0
+        if not keep.any():
+            return None
+        pz, c0 = pz[keep], c0[keep]
+    at_samples = np.minimum(c0 - 1e-3, m)
+    between = np.minimum(0.5 * c0, m)
+    for fine in (False, True):  # (the coarse pass, then samples every half step_m)
+        if fine:
+            z, th, moved = _poses(config, way, 0.5 * config.step_m)
+        flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
+        if not flag.any():
+            return None
+        pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
+    return float(c0.min())
+
+
+class _Near(NamedTuple):
+    """The points that matter to a motion (v, w) over a horizon, outside the footprint: in the
+    chair frame (complex x + iy), their clearance to the footprint [m] and its smallest value,
+    which are in the slowdown lane (None: no lane), and on an arc their offset from the turning
+    centre (0, v/w) and its length (None when (nearly) straight)."""
+
+    pz: np.ndarray
+    c0: np.ndarray
+    clearance: float
+    lane: np.ndarray | None
+    u: np.ndarray | None
+    rho: np.ndarray | None
+
+
+def _candidates(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
+                v: float, w: float, horizon: float, *, lane: bool) -> _Near | None:
+    """The points of the region (:func:`_region`, with the slowdown lane when ``lane``) outside
+    the footprint; None when there is none. On an arc the test is on the points' polar
+    coordinates about the turning centre (the ring, then the sector), which the contact uses."""
+    lane = lane and v != 0.0
+    region = _region(config, v, w, horizon, lane)
+    pz = _nearby(state, pose, region[-1])
+    if pz.size == 0:
+        return None
+    u = rho = None
+    if region[0] == "band":
+        pz = pz[_in_region(region, pz)]
+        if w != 0.0 and abs(v) <= _STRAIGHT * abs(w):  # (a long arc: exact about its centre)
+            u = pz - complex(0.0, v / w)
+            rho = np.abs(u)
+    else:
+        u = pz - complex(0.0, region[1])
+        rho = np.abs(u)
+        near = np.abs(rho - region[2]) <= region[3]
+        if region[0] == "sector":
+            near &= (u * region[4]).real >= rho * region[5]
+        if not near.any():
+            return None
+        pz, u, rho = pz[near], u[near], rho[near]
+    if pz.size == 0:
+        return None
+    c0 = _outside(config, pz)
+    low = float(c0.min())
+    if low == 0.0:  # (inside: the chair itself)
+        keep = _clearance(config, pz) >= 0.0
+        if not keep.any():
+            return None
+        pz, c0 = pz[keep], c0[keep]
+        if u is not None and rho is not None:
+            u, rho = u[keep], rho[keep]
+        low = float(c0.min())
+    # (a point of the lane is at most hypot(slowdown margin, stop margin) from the footprint)
+    if lane and low > math.hypot(config.slowdown_margin, config.stop_margin):
+        lane = False
+    return _Near(pz, c0, low, _in_lane(config, pz, v) if lane else None, u, rho)
+
+
+def _reachable(config: MonitorConfig, px: np.ndarray, py: np.ndarray, v: float, w: float,
+               horizon: float) -> np.ndarray:
+    """The points the footprint grown by the stop margin can come near within the horizon (a
+    cheap superset: a band for a straight line, an annulus about the turning centre)."""
+    return _in_region(_region(config, v, w, horizon), px + 1j * py)
+
+
+# the region of :func:`_reachable`, as numbers: ("band", lo, hi, half-width, bound), ("ring", R,
+# middle radius, half its width, bound) or ("sector", R, middle radius, half its width,
+# exp(-i middle direction), cos(half the sector's angle), bound); ``bound`` [m]: no point of
+# the region is farther from the chair's origin
+_Region = tuple
+
+
+def _region(config: MonitorConfig, v: float, w: float, horizon: float,
+            lane: bool = False) -> _Region:
+    """What :func:`_reachable` keeps for the command (v, w) over the horizon (no arrays); with
+    ``lane`` (v != 0) it also holds the slowdown lane."""
+    m = config.stop_margin
+    x0, x1, y0, y1 = config._box
+    reach = abs(v) * horizon
+    # the grown footprint, and with the lane, its length ahead (behind when reversing)
+    xa, xb = x0 - m, x1 + m
+    if lane:
+        xa, xb = (xa, x1 + config.slowdown_margin) if v > 0 else (x0 - config.slowdown_margin, xb)
+    if abs(v) > 1e3 * abs(w):  # (nearly) straight
+        lo, hi = ((x0 - m, max(xb if lane else x1 + m, x1 + m + reach)) if v > 0
+                  else (min(xa if lane else x0 - m, x0 - m - reach), x1 + m))
+        # (the band's farthest corner, within the footprint's reach + the travel + 2 margins)
+        bound = config._radius + reach + 2.0 * m
+        if lane:  # (and the lane's farthest corner)
+            bound = max(bound, math.hypot(max(-xa, xb), y1 + m))
+        return ("band", lo, hi, y1 + m, bound)
+    R = v / w  # the turning centre (0, R)
+    # (the farthest corner: the larger |x|, the larger |y - R|; hypot grows with both)
+    r_out = math.hypot(max(abs(x0), abs(x1)), max(abs(y0 - R), abs(y1 - R))) + m
+    if lane:
+        r_out = max(r_out, math.hypot(max(-xa, xb), max(abs(y0 - m - R), abs(y1 + m - R))))
+    r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
+    mid, half = 0.5 * (r_out + r_in), 0.5 * (r_out - r_in) + 1e-12
+    if abs(R) <= y1 + m:
+        # the turning centre is in the grown footprint: it sweeps every angle
+        return ("ring", R, mid, half, _ring_bound(R, r_in, r_out, math.pi))
+    # the sector the grown footprint (and lane) sweeps about the turning centre: its own
+    # angular extent (from its corners, relative to the chair's origin), widened by the turn
+    a0 = math.atan2(-R, 0.0)
+    atan2, rem, tau = math.atan2, math.remainder, 2 * math.pi
+    ya, yb = y0 - m - R, y1 + m - R
+    r1, r2 = rem(atan2(ya, xa) - a0, tau), rem(atan2(yb, xa) - a0, tau)
+    r3, r4 = rem(atan2(ya, xb) - a0, tau), rem(atan2(yb, xb) - a0, tau)
+    lo, hi = min(r1, r2, r3, r4), max(r1, r2, r3, r4)
+    if w > 0:
+        hi += w * horizon
+    else:
+        lo += w * horizon
+    if hi - lo >= 2 * math.pi:
+        return ("ring", R, mid, half, _ring_bound(R, r_in, r_out, math.pi))
+    # (within the sector: at most half its width from its middle direction, i.e. the point
+    # turned by minus that direction has x >= |u| cos(half the width): one product, no angle)
+    centre = a0 + 0.5 * (lo + hi)
+    return ("sector", R, mid, half, complex(math.cos(centre), -math.sin(centre)),
+            math.cos(0.5 * (hi - lo)),
+            _ring_bound(R, r_in, r_out, min(max(abs(lo), abs(hi)), math.pi)))
+
+
+def _ring_bound(R: float, r_in: float, r_out: float, phi: float) -> float:
+    """[m] the farthest a point at r_in..r_out from the turning centre (0, R), at most ``phi``
+    (<= pi) from the direction to the chair's origin, can be from the origin (the distance
+    grows with the angle, and is convex in the radius: the largest at an end)."""
+    c2 = 2.0 * abs(R) * math.cos(phi)
+    R2 = R * R
+    return math.sqrt(max(r_in * r_in + R2 - r_in * c2, r_out * r_out + R2 - r_out * c2, 0.0)
+                     ) + 1e-9
+
+
+def _in_region(region: _Region, pz: np.ndarray) -> np.ndarray:
+    """The points of the chair frame (complex) in the region of :func:`_region`."""
+    if region[0] == "band":
+        _, lo, hi, half, _ = region
+        px = pz.real
+        return (np.abs(pz.imag) <= half) & (px >= lo) & (px <= hi)
+    u = pz - complex(0.0, region[1])  # (about the turning centre)
+    rho = np.abs(u)
+    ring = np.abs(rho - region[2]) <= region[3]
+    if region[0] == "ring":
+        return ring
+    return ring & ((u * region[4]).real >= rho * region[5])
+
+
+def _in_lane(config: MonitorConfig, pz: np.ndarray, v: float) -> np.ndarray:
+    """The points (complex, chair frame) in the slowdown zone: the lane ahead when v > 0,
+    behind when v < 0."""
+    x0, x1, _, y1 = config._box
+    if v == 0.0:
+        return np.zeros(pz.shape, dtype=bool)
+    px = pz.real
+    lane = np.abs(pz.imag) <= y1 + config.stop_margin
+    if v > 0.0:
+        return lane & (px > x1) & (px <= x1 + config.slowdown_margin)
+    return lane & (px < x0) & (px >= x0 - config.slowdown_margin)
+
+
+def _outside(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
+    """[m] how far complex points (chair frame) are outside the footprint (0 inside)."""
+    a = np.abs((pz - config._centre).view(float))  # |x|, |y| from the centre, interleaved
+    half = config._half
+    a -= half[:a.size] if a.size <= half.size else np.resize(half, a.size)
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(a[0::2], a[1::2])
+
+
+def _clearance(config: MonitorConfig, pz: np.ndarray) -> np.ndarray:
+    """:func:`footprint_clearance` of complex points (from their offsets to the centre)."""
+    q = pz - config._centre
+    a = np.abs(q.view(float))  # |x|, |y| interleaved
+    half = config._half
+    a -= half[:a.size] if a.size <= half.size else np.resize(half, a.size)
+    dx, dy = a[0::2], a[1::2]  # (beyond the footprint's edges: negative inside)
+    inside = np.maximum(dx, dy)
+    np.minimum(inside, 0.0, out=inside)
+    np.maximum(a, 0.0, out=a)
+    return np.hypot(dx, dy) + inside
+
+
+def _time_to_contact(config: MonitorConfig, px: np.ndarray, py: np.ndarray, c0: np.ndarray,
+                     v: float, w: float, horizon: float, slow: np.ndarray
+                     ) -> tuple[float, bool]:
+    """:func:`_contact` of points given by their coordinates (outside the footprint), with
+    ``slow`` marking those in the slowdown lane."""
+    pz = px + 1j * py
+    c0 = np.asarray(c0, dtype=float)
+    u = rho = None
+    if w != 0.0 and abs(v) <= _STRAIGHT * abs(w):
+        u = pz - complex(0.0, v / w)
+        rho = np.abs(u)
+    low = float(c0.min()) if c0.size else math.inf
+    return _contact(config, _Near(pz, c0, low, np.asarray(slow, dtype=bool), u, rho), v, w,
+                    horizon)
+
+
+def _contact(config: MonitorConfig, near: _Near, v: float, w: float, horizon: float
+             ) -> tuple[float, bool]:
+    """(t_c, closer): when the footprint, moving along the arc of (v, w), first brings a point
+    into the stop zone (or, for a point already in it, 1 mm closer than now), as the last
+    instant before it of the propagation grid (``horizon / n``, n from ``step_m`` and
+    ``step_rad``), so never later than the contact; the horizon when none. ``closer``: some
+    point of the slowdown lane gets 1 mm closer within the horizon.
+
+    The contact is exact (:func:`_arc_times`, :func:`_straight_times`); points that touch the
+    footprint already (nearer than 1.1 mm) are judged by sampling the motion at the grid's
+    instants (:func:`_sampled_contact`)."""
+    c0, lane = near.c0, near.lane
+    n = max(1, math.ceil(max(abs(v) * horizon / config.step_m,
+                             abs(w) * horizon / config.step_rad)))
+    t_touch, closer = horizon, False
+    pz, u, rho = near.pz, near.u, near.rho
+    if near.clearance < _TOUCH:
+        touch = c0 < _TOUCH
+        t_touch, closer = _sampled_contact(config, pz[touch], c0[touch], v, w, horizon, n,
+                                           None if lane is None else lane[touch])
+        far = ~touch
+        if not far.any():
+            return t_touch, closer
+        pz, c0 = pz[far], c0[far]
+        lane = None if lane is None else lane[far]
+        if u is not None and rho is not None:
+            u, rho = u[far], rho[far]
+    # the thresholds: the stop zone (1 mm closer for a point already in it), and for the lane's
+    # points (a second column each) 1 mm closer
+    m = config.stop_margin
+    k = c0.size
+    lane_any = lane is not None and bool(lane.any())
+    low = near.clearance if c0.size == near.c0.size else float(c0.min())
+    thr: np.ndarray | float = (m if not lane_any and low - 1e-3 >= m
+                               else np.minimum(c0 - 1e-3, m))
+    if lane is not None and lane_any:
+        thr = np.broadcast_to(thr, c0.shape)
+        thr = np.concatenate((thr, c0[lane] - 1e-3))
+        pz = np.concatenate((pz, pz[lane]))
+        c0 = np.concatenate((c0, c0[lane]))
+        if u is not None and rho is not None:
+            u, rho = np.concatenate((u, u[lane])), np.concatenate((rho, rho[lane]))
+    if u is None or rho is None:
+        times = _straight_times(config, pz, c0, thr, v, w, horizon)
+        first = float(times[:k].min())
+        if k < times.size:
+            closer = closer or float(times[k:].min()) < horizon
+    else:  # (the angle turned: the time is that over |w|)
+        travel, ok = _arc_times(config, u, rho, thr, v, w)
+        least = np.minimum.reduce
+        if k == travel.shape[1]:
+            first = float(least(travel, axis=None, where=ok, initial=math.inf)) / abs(w)
+        else:
+            first = float(least(travel[:, :k], axis=None, where=ok[:, :k],
+                                initial=math.inf)) / abs(w)
+            closer = closer or float(least(travel[:, k:], axis=None, where=ok[:, k:],
+                                           initial=math.inf)) / abs(w) < horizon
+    return min(_on_grid(first, horizon, n), t_touch), closer
+
+
+def _on_grid(t: float, horizon: float, n: int) -> float:
+    """The last instant of the grid :func:`_samples` (horizon, n) before a contact at ``t`` [s]
+    (0 before the first; the horizon when t is not before it). A contact within 1 ns of an
+    instant is taken as before it (the rounding of the exact time)."""
+    t -= 1e-9
+    if not t < horizon:
+        return horizon
+    start = horizon / n
+    if n == 1 or t < start:
+        return 0.0
+    step = (horizon - start) / (n - 1)
+    k = min(int((t - start) // step), n - 2)  # the instants k * step + start <= t
+    while k > 0 and k * step + start > t:
+        k -= 1
+    while k + 1 < n - 1 and (k + 1) * step + start <= t:
+        k += 1
+    return k * step + start
+
+
+# the footprint's boundary grown by a threshold, about the turning centre: 4 edges (front,
+# rear, left, right: the directions of their outward normals) and 4 rounded corners. For each,
+# the points' circles about the centre cross it where cos = num / rho, num = a (rho^2 - thr^2)
+# + b (+ thr on an edge); the travel to there is the angle from the point (+ the arc cosine on
+# an edge, - on a corner)
+def _pieces(config: MonitorConfig, R: float, sign: float, thr: float = 0.0
+            ) -> tuple[np.ndarray, int]:
+    """The (6, P, 1) constants of the P <= 8 pieces a point can enter the zone through first,
+    for the turning centre (0, R) of a motion turning left (the chair's frame mirrored for one
+    turning right), and how many of them are edges (first): a, b, the direction (times
+    ``sign``: negated in the mirrored frame), the range [low^2, high^2] of the crossing's height
+    squared (on an edge the crossing must lie on the footprint's side; on a corner any counts),
+    and +1 (edge) or -1 (corner). An edge whose side is all beyond the centre, and a corner
+    whose rounded part only moves outwards, are never entered first: left out. With ``thr``
+    [m], b holds the threshold (num = a rho^2 + b)."""
+    x0, x1, y0, y1 = config._box
+    ya, yb = y0 - R, y1 - R  # the box about the turning centre
+    rows: list[tuple[float, float, float, float, float, float]] = []
+    # (edge: offset of the line from the centre, the crossing's height range [lo, hi]; the
+    # crossing is at height -sqrt(rho^2 - num^2), so sqrt(...) in [max(-hi, 0), -lo])
+    for normal, off, lo, hi in ((0.0, x1, ya, yb), (math.pi, -x0, -yb, -ya),
+                                (0.5 * math.pi, yb, -x1, -x0), (-0.5 * math.pi, -ya, x0, x1)):
+        low = -hi if hi < 0.0 else 0.0
+        if -lo >= low:
+            rows.append((0.0, off + thr, sign * normal, low * low, lo * lo, 1.0))
+    edges = len(rows)
+    atan2, hypot, inf = math.atan2, math.hypot, math.inf
+    # (corner (cx, cy) about the centre, its quadrant (sx, sy): the clockwise motion there is
+    # (y, -x), outwards on all the rounded part when sx cy >= 0 and sy cx <= 0)
+    for cx, cy, sx, sy in ((x0, ya, -1.0, -1.0), (x0, yb, -1.0, 1.0), (x1, ya, 1.0, -1.0),
+                           (x1, yb, 1.0, 1.0)):
+        if sx * cy >= 0.0 and sy * cx <= 0.0:
+            continue
+        rc = max(hypot(cx, cy), 1e-12)
+        rows.append((0.5 / rc, 0.5 * (rc - thr * thr / rc), sign * atan2(cy, cx), 0.0, inf,
+                     -1.0))
+    return np.array(rows).T[:, :, None], edges
+
+
+def _arc_times(config: MonitorConfig, u: np.ndarray, rho: np.ndarray, thr: np.ndarray | float,
+               v: float, w: float) -> tuple[np.ndarray, np.ndarray]:
+    """The angle [rad] the chair turns, moving with (v, w), before the footprint first comes
+    within ``thr`` [m] of each point (u: its offset from the turning centre (0, v/w), rho = |u|)
+    through each of the pieces of :func:`_pieces`, (P, N), and where that crossing exists (the
+    contact's time is the smallest of those over |w|); the points are outside thr now.
+
+    In the chair's frame a point goes round the turning centre on its circle, by -w t. The
+    footprint grown by thr is 4 edges and 4 quarter circles: the circle crosses an edge's line
+    where cos = d / rho (d: the line's distance from the centre), inwards on one side; it
+    enters a corner's disc where cos = (rho^2 + r^2 - thr^2) / (2 rho r) from the corner's
+    direction (r its distance). The first entry over the 8 pieces is the contact (the first
+    instant within thr is on one of them); the angle to it over |w| is its time. For a right
+    turn the frame is mirrored (the footprint is symmetric): the same, with the angles negated.
+    """
+    sign = 1.0 if w > 0 else -1.0
+    R = v / abs(w)  # (the turning centre of the mirrored motion)
+    rho2 = rho * rho
+    if isinstance(thr, float):  # (one threshold: in the constants)
+        (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign, thr)
+        num = a * rho2
+    else:
+        (a, b, off, low2, high2, signs), edges = _pieces(config, R, sign)
+        num = a * (rho2 - thr * thr)
+        num[:edges] += thr  # (the edges move out by thr)
+    num += b
+    q = np.subtract(rho2, num * num)  # (rho sin)^2 at the crossing
+    ok = q >= low2
+    ok &= q <= high2
+    np.sqrt(q, out=q, where=ok)
+    ang = np.arctan2(q, num)
+    ang *= signs
+    # the angle the point travels (clockwise in the mirrored frame) to each crossing
+    alpha = np.arctan2(u.imag, u.real)  # (each point's direction from the centre)
+    travel = np.subtract(alpha, off) if sign > 0 else np.subtract(off, alpha)
+    travel += ang
+    np.remainder(travel, 2 * math.pi, out=travel)
+    return travel, ok
+
+
+def _straight_times(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray,
+                    thr: np.ndarray | float, v: float, w: float, horizon: float) -> np.ndarray:
+    """[s] when each point (chair frame, complex; c0 its clearance) first comes within ``thr``
+    [m] of the footprint, moving straight at v (inf: never). On a nearly straight arc (w != 0,
+    |v| > 10^4 |w|) the zone is grown by how far the arc can stray from the straight line near
+    the footprint within the horizon (a point within that of the zone now: at once)."""
+    x0, x1, _, y1 = config._box
+    turn = abs(w) * horizon  # (at most 1/1000 of the travel over the reach)
+    grow = 0.0
+    if turn > 0.0:  # |z| phi + |R| phi^2 / 2, z within the zone: |z| <= r + s + grow
+        grow = (turn * (config._radius + config.slowdown_margin) + 0.5 * abs(v) * horizon * turn
+                ) / (1.0 - turn) + 1e-12
+    side = np.abs(pz.imag)
+    side -= y1
+    np.maximum(side, 0.0, out=side)  # (beside the footprint's sides)
+    e = thr + grow if grow else thr
+    reach = e * e - side * side
+    ok = reach > 0.0  # (within the zone's width)
+    np.maximum(reach, 0.0, out=reach)
+    np.sqrt(reach, out=reach)
+    # the way the front (rear when reversing) of the zone still has to go to the point
+    gap = np.subtract(pz.real, x1) if v > 0 else np.subtract(x0, pz.real)
+    gap -= reach
+    ahead = gap >= 0.0
+    if grow:
+        ahead |= c0 < e
+        np.maximum(gap, 0.0, out=gap)
+    ok &= ahead
+    return np.where(ok, gap, np.inf) / abs(v)
+
+
+def _sampled_contact(config: MonitorConfig, pz: np.ndarray, c0: np.ndarray, v: float, w: float,
+                     horizon: float, n: int, slow: np.ndarray | None) -> tuple[float, bool]:
+    """(t_c, closer) of :func:`_contact` by sampling the motion at the grid's n instants: the
+    last instant before one at which a point (complex, chair frame) is in the stop zone (or, for
+    a point already in it, closer than now); ``closer``: some point of ``slow`` gets closer."""
+    tk = _samples(horizon, n)
+    # the rotation into the chair's later frames (e = exp(-i w t)), and the chair's origin there
+    # (o = i v/w (e - 1) on an arc, e v t straight) plus the footprint's centre: q = e p - o is
+    # a point's offset from the footprint's centre in the later frames
+    e: np.ndarray = np.exp(tk * complex(0.0, -w))
+    o: np.ndarray = (e - 1.0) * complex(0.0, v / w) if abs(w) > 1e-9 else e * (v * tk)
+    o = o + config._centre
+    q = np.multiply.outer(e, pz)
+    q -= o[:, None]
+    # their squared distance outside the footprint (0 inside), against the squared threshold
+    a = np.abs(q.view(float))  # (K, 2N): |x|, |y| of each point
+    half = config._half  # (half length, half width) repeated
+    a -= half[:a.shape[1]] if a.shape[1] <= half.size else np.resize(half, a.shape[1])
+    np.maximum(a, 0.0, out=a)
+    a *= a
+    d2 = a[:, 0::2] + a[:, 1::2]  # (K, N)
+    threshold = np.maximum(np.minimum(config.stop_margin, c0 - 1e-3), 1e-4)
+    contact = (d2 < threshold * threshold).any(axis=1)
+    closer = False
+    if slow is not None and slow.any():
+        c = c0[slow] - 1e-3
+        closer = bool((d2[:, slow] < c * c).any())
+    k = int(contact.argmax())  # (the first contact; 0 also when there is none)
+    if not contact[k]:
+        return horizon, closer
+    return (0.0 if k == 0 else float(tk[k - 1])), closer
+
+
+_STEPS = np.arange(4096.0)
+
+
+def _samples(horizon: float, n: int) -> np.ndarray:
+    """``np.linspace(horizon / n, horizon, n)``, the same numbers without its overhead."""
+    start = horizon / n
+    if n == 1:
+        return np.array([start])
+    y = _STEPS[:n] * ((horizon - start) / (n - 1)) if n <= _STEPS.size else (
+        np.arange(n, dtype=float) * ((horizon - start) / (n - 1)))
+    y += start
+    y[-1] = horizon
+    return y

@@ -1,0 +1,173 @@
+"""The collision monitor's quick test of the common case (no point near the command's region nor
+the limiter's way): the same decisions as the monitor before it, on thousands of seeded cases."""
+
+import math
+
+import numpy as np
+import pytest
+
+from chairpilot.runtime import collision as C
+from chairpilot.runtime.model import load_model
+
+import collision_reference as ref  # the monitor before the quick test
+
+CFG = C.monitor_config(load_model().limits)
+REF = ref.monitor_config(load_model().limits)
+
+
+def _scene(rng):
+    """Chair-frame points of one seeded scene: walls (a room's, a corridor's, a door's), a box,
+    scattered points, points close around the footprint, or nothing near."""
+    kind = rng.integers(0, 6)
+    if kind == 0:  # two parallel walls (a corridor, a door), at some angle
+        gap, ang = rng.uniform(0.35, 1.2), rng.uniform(-0.4, 0.4)
+        s = np.linspace(-4.0, 6.0, rng.integers(40, 200))
+        z = np.concatenate((s + 1j * gap, s - 1j * rng.uniform(0.35, 1.2))) * np.exp(1j * ang)
+    elif kind == 1:  # a room: four walls about a random centre
+        cx, cy = rng.uniform(-1.5, 1.5, 2)
+        hx, hy = rng.uniform(1.0, 4.0, 2)
+        s = np.linspace(-1.0, 1.0, 90)
+        z = np.concatenate((cx + hx + 1j * (cy + hy * s), cx - hx + 1j * (cy + hy * s),
+                            cx + hx * s + 1j * (cy + hy), cx + hx * s + 1j * (cy - hy)))
+    elif kind == 2:  # a box somewhere ahead or beside
+        c = complex(rng.uniform(-1.5, 3.0), rng.uniform(-2.0, 2.0))
+        s = np.linspace(-1.0, 1.0, 20) * rng.uniform(0.1, 0.5)
+        h = rng.uniform(0.1, 0.5)
+        z = c + np.concatenate((s + 1j * h, s - 1j * h, h + 1j * s, -h + 1j * s))
+    elif kind == 3:  # scattered
+        k = rng.integers(1, 360)
+        z = rng.uniform(-4.0, 4.0, k) + 1j * rng.uniform(-4.0, 4.0, k)
+    elif kind == 4:  # close around the footprint
+        k = rng.integers(1, 80)
+        z = rng.uniform(-0.8, 1.3, k) + 1j * rng.uniform(-0.8, 0.8, k)
+    else:  # only far points
+        k = rng.integers(1, 360)
+        z = rng.uniform(3.0, 7.0, k) * np.exp(1j * rng.uniform(-math.pi, math.pi, k))
+    return z + 0.01 * (rng.normal(size=z.size) + 1j * rng.normal(size=z.size))
+
+
+def _case(rng, case):
+    """(points, the scan's pose, the pose now, v, w, the limiter's state, t) of one case."""
+    z = _scene(rng)
+    at = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi))
+    mv = rng.uniform(-0.15, 0.15, 3) * (rng.random() < 0.7)
+    pose = (at[0] + mv[0], at[1] + mv[1], at[2] + mv[2])
+    v, w = rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5)
+    kind = case % 8
+    if kind in (0, 1):
+        w = 0.0  # straight
+    elif kind == 2:
+        v = 0.0  # on the spot
+    elif kind == 3:
+        w = math.copysign(rng.choice([1e-5, 1e-3, 0.02]), w)  # nearly straight
+    elif kind == 4:
+        v, w = rng.uniform(0.3, 1.2), rng.uniform(-0.6, 0.6)  # a forward arc
+    if rng.random() < 0.6:  # on the command's way, at rest or still changing
+        now = (v, w, 0.0, 0.0)
+        if rng.random() < 0.4:
+            now = (rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5), 0.0, 0.0)
+    else:
+        now = (rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5), rng.uniform(-0.8, 0.8),
+               rng.uniform(-2.0, 2.0))
+    return z, at, pose, v, w, now, rng.uniform(0.0, 0.25)
+
+
+def _decide(mod, cfg, z, at, pose, v, w, now, t):
+    """One monitor's decision: the points seen from ``at`` (a scan of the chair-frame points
+    z), the step at ``pose``."""
+    scan = mod.Scan(t=0.0, ranges=np.abs(z), angles=np.angle(z))
+    st = mod.monitor_observe(cfg, mod.monitor_init(), scan, at)
+    vo, wo, out = mod.monitor_step(cfg, st, pose, v, w, t=t, v_now=now[0], w_now=now[1],
+                                   a_now=now[2], alpha_now=now[3])
+    return vo, wo, out.action.value, out.scale, out.clearance, out.ttc
+
+
+def _same(a, b):
+    return all(x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
+               for x, y in zip(a, b))
+
+
+def _differences(cases, seed=2027):
+    rng = np.random.default_rng(seed)
+    diff, actions = [], {}
+    for case in range(cases):
+        args = _case(rng, case)
+        new, old = _decide(C, CFG, *args), _decide(ref, REF, *args)
+        actions[old[2]] = actions.get(old[2], 0) + 1
+        if not _same(new, old):
+            diff.append((case, new, old))
+    return diff, actions
+
+
+def test_the_decisions_are_those_of_the_monitor_before_on_4000_cases():
+    """4000 seeded cases (corridors, rooms, boxes, scattered points, points around the
+    footprint, far ones; straight, arcs, turns on the spot, nearly straight; the chair moved
+    since the scan, the limiter at the command or elsewhere, still accelerating): v, w, the
+    action, the factor, the clearance and the time to collision are exactly those of the
+    monitor before the quick test; the cases cover every action."""
+    diff, actions = _differences(4000)
+    assert not diff, diff[:5]
+    assert all(actions.get(a, 0) >= 20 for a in ("none", "slowdown", "approach", "stop")), actions
+
+
+def test_the_comparison_can_fail(monkeypatch):
+    """A quick test whose box left out the region's far end would be caught."""
+    box = C._region_box
+
+    def short(region):
+        x0, x1, y0, y1 = box(region)
+        return x0, x0 + 0.5 * (x1 - x0), y0, y1
+
+    monkeypatch.setattr(C, "_region_box", short)
+    diff, _ = _differences(400)
+    assert diff
+
+
+def test_the_regions_box_holds_its_points():
+    """Every point the region test keeps (band, ring, sector; with and without the lane) lies
+    in the region's box, on 300 seeded commands with 2000 points each."""
+    rng = np.random.default_rng(5)
+    for case in range(300):
+        v, w = rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5) * (case % 5 != 0)
+        if case % 7 == 0:
+            v = 0.0
+        if v == 0.0 and w == 0.0:
+            continue
+        region = C._region(CFG, v, w, rng.uniform(1.2, 3.0), bool(case % 2) and v != 0.0)
+        pz = rng.uniform(-5.0, 5.0, 2000) + 1j * rng.uniform(-5.0, 5.0, 2000)
+        pz = pz[C._in_region(region, pz)]
+        x0, x1, y0, y1 = C._region_box(region)
+        assert np.all((pz.real >= x0) & (pz.real <= x1) & (pz.imag >= y0) & (pz.imag <= y1)), (
+            region)
+
+
+def test_the_ways_box_holds_that_of_the_exact_ranges():
+    """The way's box from the ends of its headings holds the box of the exact ranges
+    (:func:`ref._reach`) within 1e-9 m, on 2000 seeded ranges (wider than pi: the same)."""
+    rng = np.random.default_rng(6)
+    for _ in range(2000):
+        v_lo, v_hi = sorted(rng.uniform(-1.2, 1.2, 2) * (rng.random() < 0.8))
+        if rng.random() < 0.5:
+            v_lo = max(v_lo, 0.0)
+        lo = rng.uniform(-4.0, 4.0)
+        hi = lo + rng.choice([0.0, rng.uniform(0.0, 0.3), rng.uniform(0.0, 4.0)])
+        travel = rng.uniform(0.0, 3.0)
+        new = C._reach(CFG, v_lo, v_hi, travel, lo, hi)
+        old = ref._reach(REF, v_lo, v_hi, travel, lo, hi)
+        assert new[0] <= old[0] + 1e-9 and new[2] <= old[2] + 1e-9, (new, old)
+        assert new[1] >= old[1] - 1e-9 and new[3] >= old[3] - 1e-9, (new, old)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 200])
+def test_a_shorter_prefix_is_the_same_numbers(seed):
+    """The step's points for a shorter bound are a slice of those of a longer one: the same
+    numbers as moving the shorter prefix alone."""
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-4, 4, 360) + 1j * rng.uniform(-4, 4, 360)
+    scan = C.Scan(t=0.0, ranges=np.abs(z), angles=np.angle(z))
+    st = C.monitor_observe(CFG, C.monitor_init(), scan, (0.3, -0.2, 0.4))
+    local = C._Local(st, (0.4, -0.1, 0.5))
+    local.within(6.0)
+    for bound in (0.5, 1.0, 2.5, 4.0, 6.0):
+        short = C._Local(st, (0.4, -0.1, 0.5)).within(bound)
+        assert np.array_equal(local.within(bound), short)
