@@ -4,8 +4,9 @@
    :func:`chairpilot.runtime.collision.monitor_observe` (once per scan) on a 360-beam scan in a seeded
    random room, for typical commands (straight, an arc, a turn on the spot, a fast arc near a
    box), median and p99 over repeated calls, and the CPU time per call beside that of the
-   previous implementation (tests/runtime/collision_oracle.py, or ``--against REV``: a git
-   revision's runtime/collision.py), measured alternately so that a
+   previous implementation (tests/runtime/collision_reference.py, the monitor before its quick
+   test of the common case, or ``--against REV``: a git revision's runtime/collision.py, or
+   ``--against oracle``: tests/runtime/collision_oracle.py, the oldest), measured alternately so that a
    busy machine weighs on both alike; the one-numpy-operation cost on 360 floats is printed
    with them (the machine's yardstick). Then the loop's Python step
    (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
@@ -25,6 +26,7 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import subprocess
 import sys
 import time
@@ -64,9 +66,14 @@ def _cpu_us(fn, calls: int, rounds: int = 9) -> float:
 
 def _monitor_at(rev: str | None):
     """The collision monitor of a git revision (its runtime/collision.py, as a module), or with
-    None the oldest kept one (tests/runtime/collision_oracle.py)."""
-    if rev is None:
+    None the one before the quick test (tests/runtime/collision_reference.py), with "oracle"
+    the oldest kept one (tests/runtime/collision_oracle.py)."""
+    if rev is None or rev == "oracle":
         sys.path.insert(0, str(ROOT / "tests" / "runtime"))
+        if rev is None:
+            import collision_reference  # the monitor before its quick test of the common case
+
+            return collision_reference
         import collision_oracle  # the monitor before its per-step cost was first cut
 
         return collision_oracle
@@ -93,7 +100,7 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
     print(f"one numpy operation on 360 floats: {op:.2f} us (median), "
           f"{_cpu_us(lambda: x * 2.0, calls):.2f} us CPU")
     print("monitor_step at 360 beams (us: wall median / p99; CPU per call, this and the previous "
-          f"implementation ({against or 'tests/runtime/collision_oracle.py'}), alternating; "
+          f"implementation ({against or 'tests/runtime/collision_reference.py'}), alternating; "
           "the decision):")
     # (name, pose, the command, the limiter's state: v, w, a, alpha; on the command's arc at
     # its speed, or still accelerating from a slower one)
@@ -107,6 +114,8 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
         st = monitor_observe(cfg, monitor_init(), scan, pose)
         ost = old.monitor_observe(old_cfg, old.monitor_init(), old.Scan(*scan), pose)
         rates = dict(a_now=now[2], alpha_now=now[3])
+        # (the limiter's rates where the previous monitor knows them: the oldest does not)
+        old_rates = rates if "a_now" in inspect.signature(old.monitor_step).parameters else {}
         med, p99 = _timed(lambda: monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0],
                                                w_now=now[1], **rates), calls)
         new_cpu, old_cpu = [], []
@@ -115,14 +124,15 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
                                                          v_now=now[0], w_now=now[1], **rates),
                                    calls // 5))
             old_cpu.append(_cpu_us(lambda: old.monitor_step(old_cfg, ost, pose, v, w, t=0.0,
-                                                            v_now=now[0], w_now=now[1]),
+                                                            v_now=now[0], w_now=now[1],
+                                                            **old_rates),
                                    calls // 5))
         act = monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0], w_now=now[1],
                            **rates)[2].action.value
         same = (monitor_step(cfg, st, pose, v, w, t=0.0, v_now=now[0], w_now=now[1],
                              **rates)[2].scale
                 == old.monitor_step(old_cfg, ost, pose, v, w, t=0.0, v_now=now[0],
-                                    w_now=now[1])[2].scale)
+                                    w_now=now[1], **old_rates)[2].scale)
         print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   CPU {np.median(new_cpu):6.1f} "
               f"(previous {np.median(old_cpu):6.1f})   ({act}{'' if same else ', DIFFERS'})")
     scan = lidar.measure(0.0, cases[0][1])
@@ -130,7 +140,38 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
     print(f"monitor_observe (once per scan): {med:.1f} / {p99:.1f} us")
 
 
-def step_cost(seconds: float = 8.0) -> None:
+def replay_cost(against: str | None, recorded: list) -> None:
+    """The door run's own monitor_step calls replayed, this and the previous monitor alternately
+    call by call: the median CPU time per call of each (the loop's real mix of cases)."""
+    import dataclasses
+
+    old = _monitor_at(against)
+    olds: dict[int, object] = {}
+    new_us, old_us = [], []
+    for _ in range(3):
+        for args, kw in recorded:
+            cfg, st = args[0], args[1]
+            if id(cfg) not in olds:
+                olds[id(cfg)] = old.MonitorConfig(**{f.name: getattr(cfg, f.name)
+                                                     for f in dataclasses.fields(cfg) if f.init})
+            ost = old.MonitorState(*st)
+            if "a_now" not in inspect.signature(old.monitor_step).parameters:
+                okw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
+            else:
+                okw = kw
+            t0 = time.thread_time_ns()
+            monitor_step(*args, **kw)
+            t1 = time.thread_time_ns()
+            old.monitor_step(olds[id(cfg)], ost, *args[2:], **okw)
+            t2 = time.thread_time_ns()
+            new_us.append((t1 - t0) / 1e3)
+            old_us.append((t2 - t1) / 1e3)
+    print(f"the door run's {len(recorded)} monitor_step calls replayed (x3, alternating; CPU per "
+          f"call): median {np.median(new_us):.1f} us (previous {np.median(old_us):.1f}), p90 "
+          f"{np.percentile(new_us, 90):.1f} us (previous {np.percentile(old_us, 90):.1f})")
+
+
+def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
     sys.path.insert(0, str(ROOT / "tests" / "runtime"))
     from loop_fixtures import write_design  # the runtime tests' small valid design
 
@@ -147,9 +188,12 @@ def step_cost(seconds: float = 8.0) -> None:
 
     spent: list[int] = []  # CPU time [ns] of the monitor in each period (step + observe)
     calls = (shared.monitor_step, shared.monitor_observe)
+    recorded: list = []  # (the steps' arguments, to replay them)
 
     def timed(fn):
         def call(*args, **kw):
+            if fn is calls[0]:
+                recorded.append((args, kw))
             t0 = time.thread_time_ns()
             out = fn(*args, **kw)
             spent.append(time.thread_time_ns() - t0)
@@ -170,6 +214,7 @@ def step_cost(seconds: float = 8.0) -> None:
           f"+{watched['step_us_median'] - plain['step_us_median']:.0f} us (the shared control "
           f"with it); the monitor itself (observe + step, CPU): median {np.median(per):.1f} us, "
           f"p90 {np.percentile(per, 90):.1f} us per period")
+    replay_cost(against, recorded)
     for name, m in (("door", watched), ("1.5 m corridor", corridor)):
         print(f"{name}: completed {m['completed']}, collisions {m['collisions']}, monitor stops "
               f"{m['monitor_stops']} (false stops), slowdowns {m['monitor_slowdowns']}, "
@@ -212,11 +257,12 @@ def main() -> None:
                     help="the sweep's modes")
     ap.add_argument("--sweep-only", action="store_true", help="no cost part")
     ap.add_argument("--against", metavar="REV", help="the cost beside the monitor of this git "
-                    "revision (default: tests/runtime/collision_oracle.py)")
+                    "revision, or 'oracle': tests/runtime/collision_oracle.py (default: "
+                    "tests/runtime/collision_reference.py)")
     args = ap.parse_args()
     if not args.sweep_only:
         monitor_cost(args.calls, args.against)
-        step_cost()
+        step_cost(args.against)
     if args.rooms > 0:  # (--rooms 0: the cost part only)
         sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 

@@ -60,9 +60,10 @@ takes, with one search, only the prefix its sweep can reach (the region's farthe
 axle, plus the axle's travel since the scan); it works on them as complex numbers x + iy (a
 rotation and a shift are one product and one difference), and on an arc keeps those in the
 annulus and the sector the zone sweeps about the turning centre. Most steps see nothing near:
-one test of those points against a box that holds the command's region and the limiter's way
-(from bounds of the way's channels, no samples; a sector's points are tested as such) lets the
-command pass unchanged at once (:func:`_screen`), as the full check would.
+no point as near as the farthest the command's region or the limiter's way can reach (a bound
+from the limiter's state alone), or none in a box that holds both (from bounds of the way's
+channels, no samples; a sector's points are tested as such), lets the command pass unchanged
+at once (:func:`_screen`), as the full check would.
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
@@ -385,26 +386,73 @@ def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float
     """The points near the command's region (:func:`_candidates`), or the decision when there
     is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
     limiter's way there cannot brake clear (a stop). The common case at once: no point near
-    the region nor the way (:func:`_way_hull`), first against the box that holds both (not
-    for a sector, whose box is wide), then against the region itself and the way's hull."""
+    the region nor the way (:func:`_way_hull`): a band or a ring and the way's hull are first
+    tested together (the box that holds both), a sector (whose box is wide) first as such."""
     region = _region(config, v, w, horizon, v != 0.0)
-    hull = _way_hull(config, v, w, now)
-    if hull is not None:
-        hx0, hx1, hy0, hy1 = hull
-        pz = local.within(max(region[-1], math.hypot(max(-hx0, hx1), max(-hy0, hy1))))
-        if pz.size == 0:
+    reach = _way_reach(config, v, w, now)
+    if reach is not None and local.within(max(region[-1], reach)).size == 0:
+        return _PASS  # (no point as near as the region's or the way's farthest)
+    if region[0] == "sector":
+        near = _candidates(config, local, v, w, horizon, lane=True, region=region)
+        if near is not None:
+            return near
+        hull = _way_hull(config, v, w, now)
+        if hull is not None and not _any_in(local.within(_farthest(hull)), *hull):
             return _PASS
-        if region[0] != "sector":
+    else:
+        hull = _way_hull(config, v, w, now)
+        if hull is not None:
+            pz = local.within(max(region[-1], _farthest(hull)))
             rx0, rx1, ry0, ry1 = _region_box(region)
-            if not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0), max(hy1, ry1)):
+            hx0, hx1, hy0, hy1 = hull
+            if pz.size == 0 or not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0),
+                                           max(hy1, ry1)):
                 return _PASS
-    near = _candidates(config, local, v, w, horizon, lane=True, region=region)
-    if near is not None:
-        return near
-    if hull is not None and not _any_in(pz, *hull):
-        return _PASS
+        near = _candidates(config, local, v, w, horizon, lane=True, region=region)
+        if near is not None:
+            return near
+        if hull is not None and not _any_in(pz, *hull):
+            return _PASS
     hit = _transition_hits(config, state, pose, v, w, now, local=local)
     return _PASS if hit is None else MonitorOutput(Action.STOP, 0.0, hit, math.inf)
+
+
+def _spans(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
+           ) -> tuple[float, float, float, float] | None:
+    """(v_lo, v_hi, w_lo, w_hi): each channel of the way (:func:`_channel`) stays between its
+    value now, its stop point (the rate ramped to 0 now), the command and 0 -- the rate goes
+    towards the command's side only once the stop point no longer moves, and lands the value
+    on it; None when a rate now is beyond the deceleration (where that need not hold)."""
+    v0, w0, a0, b0 = now
+    if abs(a0) > config.a_dec or abs(b0) > config.alpha_dec:
+        return None
+    sv = v0 + a0 * abs(a0) / (2.0 * config.jerk)
+    sw = w0 + b0 * abs(b0) / (2.0 * config.angular_jerk)
+    return min(v0, sv, v, 0.0), max(v0, sv, v, 0.0), min(w0, sw, w, 0.0), max(w0, sw, w, 0.0)
+
+
+def _way_reach(config: MonitorConfig, v: float, w: float,
+               now: tuple[float, float, float, float]) -> float | None:
+    """[m] a bound, from the limiter's state and the command alone, of the distance within
+    which the check of the limiter's way (:func:`_transition_hits`) looks at points (its
+    bound of the footprint's speed times the way's duration, plus the footprint's radius and
+    the stop margin): each channel's value stays within :func:`_spans`, and it is at rest
+    after the latency plus 2 amax / J + (its largest |value|) / amax -- ramping the rate from
+    any value to amax and back, and the rest at amax, bound the jerk-limited stop from any
+    state on the way. None where that need not hold (a rate beyond the deceleration)."""
+    spans = _spans(config, v, w, now)
+    if spans is None:
+        return None
+    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
+    end = config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
+    fast = vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))
+    return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
+
+
+def _farthest(box: tuple[float, float, float, float]) -> float:
+    """[m] the farthest a point of the box (x0, x1, y0, y1) can be from the origin."""
+    return math.hypot(max(-box[0], box[1]), max(-box[2], box[3]))
 
 
 def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
@@ -417,23 +465,21 @@ def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float
               ) -> tuple[float, float, float, float] | None:
     """A box (x0, x1, y0, y1) [m] in the chair's frame now outside which no point is judged by
     the check of the limiter's way (:func:`_transition_hits`), from its channels' knots
-    (:func:`_channel`) without their ranges: each channel's value stays between its value now,
-    its stop point (the rate ramped to 0 now), the command and 0, so where that range holds no
-    sign change the travel (the heading) is the integral at rest, else at most the largest
+    (:func:`_channel`) without their ranges: each channel's value stays within :func:`_spans`,
+    so where that holds no sign change the travel (the heading) is the integral at rest, else
+    at most the largest
     |value| times the time to rest. Those ranges give the box of :func:`_reach`, grown by the
     stop margin, half the coarse pass's interval (at most step_m) and 1 um. None where the
     bound of the value need not hold (a rate beyond the deceleration) or the coarse pass would
     need more than 1024 samples."""
-    v0, w0, a0, b0 = now
+    spans = _spans(config, v, w, now)
+    if spans is None:
+        return None
+    v_lo, v_hi, w_lo, w_hi = spans
     am, jm, bm, km, lat = (config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk,
                            config.latency_s)
-    if abs(a0) > am or abs(b0) > bm:
-        return None
-    sv, sw = v0 + a0 * abs(a0) / (2.0 * jm), w0 + b0 * abs(b0) / (2.0 * km)
-    v_lo, v_hi = min(v0, sv, v, 0.0), max(v0, sv, v, 0.0)
-    w_lo, w_hi = min(w0, sw, w, 0.0), max(w0, sw, w, 0.0)
-    kv = _channel(v0, a0, v, am, jm, lat)
-    kw = _channel(w0, b0, w, bm, km, lat)
+    kv = _channel(now[0], now[2], v, am, jm, lat)
+    kw = _channel(now[1], now[3], w, bm, km, lat)
     end = max(kv[-1][0], kw[-1][0])
     vm, wm = max(-v_lo, v_hi), max(-w_lo, w_hi)
     if (vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))) * end > (

@@ -171,3 +171,29 @@ def test_a_shorter_prefix_is_the_same_numbers(seed):
     for bound in (0.5, 1.0, 2.5, 4.0, 6.0):
         short = C._Local(st, (0.4, -0.1, 0.5)).within(bound)
         assert np.array_equal(local.within(bound), short)
+
+
+def test_the_ways_cheap_bounds_hold_the_exact_ones():
+    """On 3000 seeded limiter states and commands (rates up to the deceleration): the distance
+    bound from the state alone (:func:`C._way_reach`) is at least the way's own
+    (:func:`C._way_bound`), and the hull from the channels' ends (:func:`C._way_hull`) holds
+    the box of the footprint's corners at the way's coarse samples grown as the check grows
+    it (the points outside are never kept), and the fine samples' too."""
+    rng = np.random.default_rng(8)
+    x0, x1, y0, y1 = CFG._box
+    corners = np.array([complex(x0, y0), complex(x0, y1), complex(x1, y0), complex(x1, y1)])
+    for case in range(3000):
+        now = (rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5), rng.uniform(-1, 1) * CFG.a_dec,
+               rng.uniform(-1, 1) * CFG.alpha_dec)
+        v, w = rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5)
+        if case % 3 == 0:
+            now = (v, w * (case % 2), 0.0, 0.0)
+        way = C._way(CFG, v, w, now)
+        assert C._way_reach(CFG, v, w, now) >= C._way_bound(CFG, way), (v, w, now)
+        hx0, hx1, hy0, hy1 = C._way_hull(CFG, v, w, now)
+        for step in (C._COARSE * CFG.step_m, 0.5 * CFG.step_m):
+            z, th, moved = C._poses(CFG, way, C._knots(way), step)
+            cz = (z[:, None] + np.exp(1j * th)[:, None] * corners).ravel()
+            grow = CFG.stop_margin + 0.5 * moved
+            assert hx0 <= cz.real.min() - grow and hx1 >= cz.real.max() + grow, (v, w, now)
+            assert hy0 <= cz.imag.min() - grow and hy1 >= cz.imag.max() + grow, (v, w, now)
