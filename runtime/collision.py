@@ -385,32 +385,30 @@ def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float
             now: tuple[float, float, float, float]) -> _Near | MonitorOutput:
     """The points near the command's region (:func:`_candidates`), or the decision when there
     is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
-    limiter's way there cannot brake clear (a stop). The common case at once: no point near
-    the region nor the way (:func:`_way_hull`): a band or a ring and the way's hull are first
-    tested together (the box that holds both), a sector (whose box is wide) first as such."""
+    limiter's way there cannot brake clear (a stop). The common case at once: no point as near
+    as the region's bound or the way's (:func:`_way_reach`), or none near the region nor the
+    way's hull (:func:`_way_hull`) among them: a band or a ring and the hull are first tested
+    together (the box that holds both), a sector (whose box is wide) first as such."""
     region = _region(config, v, w, horizon, v != 0.0)
     reach = _way_reach(config, v, w, now)
-    if reach is not None and local.within(max(region[-1], reach)).size == 0:
-        return _PASS  # (no point as near as the region's or the way's farthest)
-    if region[0] == "sector":
-        near = _candidates(config, local, v, w, horizon, lane=True, region=region)
-        if near is not None:
-            return near
-        hull = _way_hull(config, v, w, now)
-        if hull is not None and not _any_in(local.within(_farthest(hull)), *hull):
+    hull = None
+    if reach is not None:  # (the points the region or the way's check can look at)
+        pz = local.within(max(region[-1], reach))
+        if pz.size == 0:
             return _PASS
-    else:
-        hull = _way_hull(config, v, w, now)
-        if hull is not None:
-            pz = local.within(max(region[-1], _farthest(hull)))
-            rx0, rx1, ry0, ry1 = _region_box(region)
-            hx0, hx1, hy0, hy1 = hull
-            if pz.size == 0 or not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0),
-                                           max(hy1, ry1)):
-                return _PASS
-        near = _candidates(config, local, v, w, horizon, lane=True, region=region)
-        if near is not None:
-            return near
+        if region[0] != "sector":
+            hull = _way_hull(config, v, w, now)
+            if hull is not None:
+                rx0, rx1, ry0, ry1 = _region_box(region)
+                hx0, hx1, hy0, hy1 = hull
+                if not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0), max(hy1, ry1)):
+                    return _PASS
+    near = _candidates(config, local, v, w, horizon, lane=True, region=region)
+    if near is not None:
+        return near
+    if reach is not None:
+        if region[0] == "sector":
+            hull = _way_hull(config, v, w, now)
         if hull is not None and not _any_in(pz, *hull):
             return _PASS
     hit = _transition_hits(config, state, pose, v, w, now, local=local)
@@ -448,11 +446,6 @@ def _way_reach(config: MonitorConfig, v: float, w: float,
     end = config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
     fast = vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))
     return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
-
-
-def _farthest(box: tuple[float, float, float, float]) -> float:
-    """[m] the farthest a point of the box (x0, x1, y0, y1) can be from the origin."""
-    return math.hypot(max(-box[0], box[1]), max(-box[2], box[3]))
 
 
 def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
