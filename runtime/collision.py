@@ -702,16 +702,21 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
     kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
     end = max(kv[-1][0], kw[-1][0])
-    # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
-    fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
-            + config._radius * (max(abs(row[1]) for row in kw)
-                                + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    fast = _channel_bound(kv) + config._radius * _channel_bound(kw)
     # (and the box of its footprints, from the exact ranges of v and the heading)
     v_lo, v_hi, _, _ = _ranges(kv)
     _, _, th_lo, th_hi = _ranges(kw)
     travel = (kv[-1][4] if v_lo >= 0.0 else -kv[-1][4] if v_hi <= 0.0
               else max(-v_lo, v_hi) * end)
     return _Way(kv, kw, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
+
+
+def _channel_bound(knots: list) -> float:
+    """A bound of a channel's |value| over its knots (t, value, rate, jerk, integral): a
+    segment's value passes its knots' only where its rate runs down to 0 under a jerk of the
+    other sign, by rate^2 / (2 |jerk|)."""
+    over = max((a * a / (2.0 * abs(j)) for _, _, a, j, _ in knots if a * j < 0.0), default=0.0)
+    return max(abs(row[1]) for row in knots) + over
 
 
 def _knots(way: _Way) -> tuple[np.ndarray, float]:
@@ -847,6 +852,15 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
         if not flag.any():
             return None
         pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
+    # a point nearer than that pass's travel is in doubt by the travel alone: judged again on
+    # samples at most half its clearance apart (a chair in the stop zone can still turn away)
+    finest = max(0.5 * float(c0.min()), 0.5e-3)
+    if finest < moved:
+        z, th, moved = _poses(config, way, knots, finest)
+        flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
+        if not flag.any():
+            return None
+        c0 = c0[flag]
     return float(c0.min())
 
 

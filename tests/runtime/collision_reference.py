@@ -1,7 +1,9 @@
 """The collision monitor as it was before its common cases were cut to one quick test (no
 point near the command's region or the limiter's way): the reference of the equivalence
 test in test_collision_contact.py (the monitor must decide exactly as this one). A verbatim
-copy of its code, with absolute imports; not imported by the project.
+copy of its code, with absolute imports, and with two later changes of the way's check that
+the quick test does not touch (the tighter bound of the way's speeds, the finest pass for the
+points nearer than the fine pass's travel); not imported by the project.
 """
 
 from __future__ import annotations
@@ -460,10 +462,7 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
     end = max(kv[-1][0], kw[-1][0])
     shift = end + 1.0
-    # (a speed never exceeds its knots' by more than a rate ramped to 0: amax^2 / (2 J))
-    fast = (max(abs(row[1]) for row in kv) + config.a_dec ** 2 / (2.0 * config.jerk)
-            + config._radius * (max(abs(row[1]) for row in kw)
-                                + config.alpha_dec ** 2 / (2.0 * config.angular_jerk)))
+    fast = _channel_bound(kv) + config._radius * _channel_bound(kw)
     # (and the box of its footprints, from the exact ranges of v and the heading)
     v_lo, v_hi, _, _ = _ranges(kv)
     _, _, th_lo, th_hi = _ranges(kw)
@@ -473,6 +472,12 @@ def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, flo
     knots = np.array([(t, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kv]
                      + [(t + shift, x, 0.5 * a, j / 6.0, s) for t, x, a, j, s in kw]).T
     return _Way(knots, shift, end, fast, _reach(config, v_lo, v_hi, travel, th_lo, th_hi))
+
+
+def _channel_bound(knots: list) -> float:
+    """A bound of a channel's |value| over its knots (as the monitor's)."""
+    over = max((a * a / (2.0 * abs(j)) for _, _, a, j, _ in knots if a * j < 0.0), default=0.0)
+    return max(abs(row[1]) for row in knots) + over
 
 
 def _poses(config: MonitorConfig, way: _Way, step: float
@@ -581,6 +586,13 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
         if not flag.any():
             return None
         pz, c0, at_samples, between = pz[flag], c0[flag], at_samples[flag], between[flag]
+    finest = max(0.5 * float(c0.min()), 0.5e-3)  # (as the monitor's finest pass)
+    if finest < moved:
+        z, th, moved = _poses(config, way, finest)
+        flag = _near_zone(_outside_at(config, z, th, pz), moved, at_samples, between)
+        if not flag.any():
+            return None
+        c0 = c0[flag]
     return float(c0.min())
 
 
