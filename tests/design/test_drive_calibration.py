@@ -448,9 +448,11 @@ class RecordingChair(SimChair):
         return m
 
 
-def simulated_chair_logs(true: Geometry, paths=("square", "door"), *, slip: float = 0.002):
+def simulated_chair_logs(true: Geometry, paths=("square", "door"), *, slip: float = 0.002,
+                         log_dir: Path | None = None):
     """Closed-loop runs of the runtime on the simulated chair of geometry ``true`` (odometry
-    with the design's nominal geometry), as logs, and the design."""
+    with the design's nominal geometry), as logs, and the design; with ``log_dir``, each run
+    also writes the simulator's own log there (``simulate --log``), as ``<path>.csv``."""
     from chairpilot.runtime.artefact import load_design
     from chairpilot.simulation.harness import simulate_run
 
@@ -459,19 +461,34 @@ def simulated_chair_logs(true: Geometry, paths=("square", "door"), *, slip: floa
     for seed, path in enumerate(paths):
         chair = RecordingChair(plant=design.plant, geometry=true, ts=design.ts,
                                limits=design.limits, seed=seed, slip=slip)
-        simulate_run(design, path, controller="pid", chair=chair, keep_records=False)
+        log = None if log_dir is None else str(log_dir / f"{path}.csv")
+        simulate_run(design, path, controller="pid", chair=chair, log=log, keep_records=False)
         a = np.array(chair.rows, dtype=float)
         logs.append(DriveLog(path, a[:, 0], a[:, 1].astype(np.int64), a[:, 2].astype(np.int64),
                              a[:, 3:6]))
     return logs, design
 
 
-def test_a_simulated_chair_of_known_geometry():
+#: the simulated chair of known geometry of the next two tests
+KNOWN = Geometry(0.3482, 0.3491, 0.5290, 4096, 32)
+
+
+@pytest.fixture(scope="module")
+def known_chair_runs(tmp_path_factory):
+    """The square and the door on the simulated chair of geometry KNOWN, run once for the two
+    tests that read them: the chair's rows as logs, the design, and the folder of the
+    simulator's own logs of the same runs (``<path>.csv``)."""
+    log_dir = tmp_path_factory.mktemp("known_chair")
+    logs, design = simulated_chair_logs(KNOWN, log_dir=log_dir)
+    return logs, design, log_dir
+
+
+def test_a_simulated_chair_of_known_geometry(known_chair_runs):
     """The runtime drives the square and the door on a simulated chair whose geometry differs
     from the design's (wheel slip, quantised counters, exact ground truth): the fit finds it
     within its standard deviations."""
-    true = Geometry(0.3482, 0.3491, 0.5290, 4096, 32)
-    logs, design = simulated_chair_logs(true)
+    true = KNOWN
+    logs, design, _ = known_chair_runs
     cal = DriveCalibration(nominal=design.geometry).fit(logs)
     z = (values(cal.geometry_) - values(true)) / np.array([cal.std_[k] for k in NAMES])
     assert np.all(np.abs(z) < 3.0), z
@@ -480,26 +497,19 @@ def test_a_simulated_chair_of_known_geometry():
     assert held["calibrated_rms_m"] < 0.2 * held["nominal_rms_m"]
 
 
-def test_the_simulators_own_log_calibrates(tmp_path):
+def test_the_simulators_own_log_calibrates(known_chair_runs, tmp_path):
     """A log as ``simulate --log`` writes it (every loop signal, the true pose as x_true,
     y_true, theta_true) with the encoder counters beside it is read through the column mapping
     and gives the same fit as the same data in the log format."""
-    from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.log import read_log
-    from chairpilot.simulation.harness import simulate_run
 
-    design = load_design(DESIGN)
-    true = Geometry(0.3482, 0.3491, 0.5290, 4096, 32)
+    chair_logs, design, log_dir = known_chair_runs
     logs, fits = [], []
-    for seed, path in enumerate(("square", "door")):
-        chair = RecordingChair(plant=design.plant, geometry=true, ts=design.ts,
-                               limits=design.limits, seed=seed, slip=0.002)
-        sim_log = tmp_path / f"{path}.csv"
-        simulate_run(design, path, controller="pid", chair=chair, log=str(sim_log),
-                     keep_records=False)
-        cols = read_log(sim_log)
+    for path, run in zip(("square", "door"), chair_logs):
+        cols = read_log(log_dir / f"{path}.csv")
         names = list(cols)
-        rows = np.array(chair.rows)
+        rows = np.column_stack([run.t, run.ticks_left, run.ticks_right,
+                                run.pose_gt])
         assert len(rows) == len(cols["t"]) and np.allclose(rows[:, 0], cols["t"])
         extra = [] if "ticks_left" in cols else [("ticks_left", rows[:, 1]),
                                                  ("ticks_right", rows[:, 2])]
