@@ -20,30 +20,41 @@ STORED_DESIGNS = TEST_DATA / "designs"
 REGENERATE = "python tests/data/designs/make.py"
 
 
-# The longest modules of the default suite, longest first (CPU seconds on the 2-core machine,
-# measured with --durations per module). `make test` runs the suite on two workers with
-# `--dist loadscope --no-loadscope-reorder`: a module's tests stay on one worker, and the workers
-# take the modules in collection order, so these go first and the many short modules fill the
-# end (one long module started last would keep one worker busy while the other idles).
+# The longest modules of the default suite, longest first (CPU seconds of the module's tests,
+# their subprocesses included, measured under `make test`'s two workers on the 2-core machine at
+# load ~16). `make test` runs the suite on two workers with `--dist loadscope
+# --no-loadscope-reorder`: a module's tests stay on one worker, and the workers take the modules
+# in collection order, so these go first and the many short modules fill the end (one long
+# module started last would keep one worker busy while the other idles).
 LONGEST_FIRST = (
-    "tests/chairpilot/test_cli_train.py",  # ~55 s
-    "tests/design/test_report.py",  # ~52 s, 40 of them its report fixture
-    "tests/simulation/test_distributed.py",  # ~29 s and ~21 s in its cluster's processes
-    "tests/design/test_report_own_chair.py",  # ~37 s
-    "tests/design/test_drive_calibration.py",  # ~35 s
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~27 s and ~7 s in its cluster's processes
-    "tests/test_end_to_end.py",  # ~34 s, most of it in subprocesses
-    "tests/simulation/test_batch.py",  # ~33 s
-    "tests/test_examples.py",  # ~22 s in subprocesses
-    "tests/chairpilot/test_cli_identify.py",  # ~22 s
-    "tests/runtime/test_soak.py",  # ~20 s
-    "tests/test_docs_build.py",  # ~17 s in subprocesses
-    "tests/hw_io/test_protocol.py",
-    "tests/hw_io/test_odrive_chair.py",
-    "tests/test_doctests.py",  # ~14 s
-    "tests/runtime/test_termination.py",  # real-time runs in subprocesses
-    "tests/hw_io/test_conformance.py",
-    "tests/runtime/test_loop.py",  # ~15 s and less: the collection order
+    "tests/design/test_tracker_design.py",  # ~45 s
+    "tests/design/test_training.py",  # ~37 s, 17 of them the trainer's smoke test
+    "tests/design/test_report.py",  # ~28 s, 22 of them its report fixture
+    "tests/test_end_to_end.py",  # ~25 s, most of it in subprocesses
+    "tests/design/test_report_own_chair.py",  # ~22 s
+    "tests/chairpilot/test_cli_train.py",  # ~22 s
+    "tests/simulation/test_distributed.py",  # ~21 s, 9 of them in its cluster's processes
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~21 s
+    "tests/simulation/test_batch.py",  # ~19 s
+    "tests/test_examples.py",  # ~19 s in subprocesses
+    "tests/design/test_nmpc_acceptance.py",  # ~18 s
+    "tests/design/test_drive_calibration_real_data.py",  # ~18 s
+    "tests/design/test_identify.py",  # ~18 s
+    "tests/design/test_drive_calibration.py",  # ~17 s
+    "tests/test_docs_build.py",  # ~16 s in subprocesses
+    "tests/chairpilot/test_cli_identify.py",  # ~16 s
+    "tests/runtime/test_soak.py",  # ~15 s
+    "tests/test_end_to_end_whill.py",  # ~14 s
+    "tests/design/test_evaluation.py",  # ~12 s
+    "tests/hw_io/test_protocol.py",  # ~11 s
+    "tests/runtime/test_mcap_process.py",  # ~11 s, most of it in subprocesses
+    "tests/runtime/test_import_isolation.py",  # ~11 s in subprocesses
+    "tests/runtime/test_drive_lag.py",  # ~11 s
+    "tests/hw_io/test_odrive_chair.py",  # ~10 s
+    "tests/test_api.py",  # ~10 s
+    "tests/test_doctests.py",  # ~9 s
+    "tests/runtime/test_termination.py",  # ~9 s, real-time runs in subprocesses
+    "tests/chairpilot/test_cli_nmpc.py",  # ~9 s; 8 s and less: the collection order
 )
 
 
