@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -44,7 +45,10 @@ DESIGN = ROOT / "tests" / "data" / "sim" / "design_minimal.json"  # a valid desi
 
 # The emulator process: the nominal simulated chair behind the protocol on a pty (argv[3]:
 # "lockstep" or "free"); it records the chair's true pose after every period and dumps it as
-# JSON when it is told to stop (SIGTERM).
+# JSON when it is told to stop (SIGTERM). It prints "moving" once its chair is MOVING_X along
+# the path's first leg (at the path's speed by then): the disconnect test waits for that line,
+# not for a wall-clock time that a loaded machine stretches.
+MOVING_X = 0.4  # [m] of the first leg's 1.2 m, driven at 0.6 m/s (reached after 0.23 m at 0.8 m/s²)
 EMULATOR = r"""
 import json, signal, sys
 from chairpilot.runtime.model import load_model
@@ -52,12 +56,15 @@ from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
 
 link, out, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 dev = ChairDevice.from_model(load_model(), lockstep=mode == "lockstep")
-truth = []
+truth, moving = [], []
 def recording(step):
     def wrapped(**kw):
         frame = step(**kw)
         x, y, th = dev.chair.true_pose
         truth.append((dev.chair.t, x, y, th, dev.chair.true_velocity[0]))
+        if not moving and x >= MOVING_X:
+            moving.append(dev.chair.t)
+            print("moving", flush=True)
         return frame
     return wrapped
 dev.tick, dev.advance = recording(dev.tick), recording(dev.advance)
@@ -69,7 +76,7 @@ emu.wait(60)
 emu.stop()
 with open(out, "w") as f:
     json.dump(truth, f)
-"""
+""".replace("MOVING_X", repr(MOVING_X))
 
 TOL_LOCKSTEP_M = 1e-3  # float32 set-points, a rare missed frame (measured 0-6 µm)
 TOL_RMS_M = 0.015  # free-running, see the module docstring
@@ -101,6 +108,21 @@ def _start_emulator(work: Path, mode: str):
     first = proc.stdout.readline().strip()
     assert first.startswith("/dev/"), proc.stderr.read()
     return proc, link, truth
+
+
+def _wait_until_moving(emu: subprocess.Popen, run: subprocess.Popen) -> bool:
+    """True once the emulator says its chair is MOVING_X into the path; False when the run
+    ended before that (it stopped for timing: the caller retries)."""
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        if run.poll() is not None:
+            return False
+        ready, _, _ = select.select([emu.stdout], [], [], 0.2)
+        if ready:
+            line = emu.stdout.readline().strip()
+            assert line == "moving", (line, emu.stderr.read() if not line else "")
+            return True
+    pytest.fail("the emulated chair was not moving 60 s after the run started")
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -242,10 +264,9 @@ def test_disconnect_mid_run_controlled_stop_and_clear_exit(tmp_path):
                           str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
                           "--out", str(out), "--log", str(log))
         try:
-            # well into the path (the CLI starts in ~1 s, arming takes 0.5 s): at speed, so the
-            # stale-data stop lasts past the 25T latch (S2) and the fault latches
-            time.sleep(4.0)
-            if run.poll() is not None:
+            # well into the path, at speed (however long the CLI takes to start on a loaded
+            # machine), so the stale-data stop lasts past the 25T latch (S2) and the fault latches
+            if not _wait_until_moving(emu, run) or run.poll() is not None:
                 run.communicate(timeout=10)
                 failures.append(_timing_failure(json.loads(out.read_text())))
                 continue
