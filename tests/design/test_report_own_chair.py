@@ -20,6 +20,35 @@ from chairpilot.design.report import document as rp
 ROOT = Path(__file__).resolve().parents[2]
 OWN_CHAIR = ROOT / "tests" / "data" / "models" / "valid" / "own_chair.toml"
 
+#: the design records this module's design stages derived, by (model file's sha256, arguments)
+_DESIGN_RECORDS: dict = {}
+
+
+@pytest.fixture(autouse=True)
+def _one_design_stage_per_chair(monkeypatch):
+    """The design stage of one chair with one set of arguments runs once in this module: the
+    sections test, ``chairpilot design`` and the report's own design stage all derive the own
+    chair's design (the same call on the same model file). A later call gets the same record
+    (frozen: its mappings are read-only); the derivation itself is tested in
+    tests/design/test_export.py and tests/test_stored_designs.py."""
+    import inspect
+
+    from chairpilot.design.derivation import export
+
+    real = export.design_record
+    signature = inspect.signature(real)
+
+    def once(model, **kw):
+        args = signature.bind(model, **kw)
+        args.apply_defaults()
+        key = (model.sha256, tuple((k, repr(v)) for k, v in args.arguments.items()
+                                   if k not in ("model", "progress")))
+        if key not in _DESIGN_RECORDS:
+            _DESIGN_RECORDS[key] = real(model, **kw)
+        return _DESIGN_RECORDS[key]
+
+    monkeypatch.setattr(export, "design_record", once)
+
 
 def test_sections_for_a_chair_that_is_not_the_papers(tmp_path):
     """Another chair: no audit (the page says why), a simulated true geometry that differs from
