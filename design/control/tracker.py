@@ -37,8 +37,9 @@ the family, with every exported controller (the PID pair and the network):
    gains (ktheta x f, ky x sqrt(f), f in :data:`HEADING_FACTORS`) runs in the same batch and
    the least stiff rung that holds both tasks is taken, a rung counting only when the next
    stiffer one still keeps every chair (a margin to the gain at which the tracker with the
-   chair's lag diverges). The drive loops bounded for comfort (omega overshoot <= 10 %) do
-   not catch up the heading a corner loses while omega lags; the heading terms do (measured
+   chair's lag diverges; the top rung has none to check). The drive loops bounded for
+   comfort (omega overshoot <= 10 %) do not catch up the heading a corner loses while omega
+   lags; the heading terms do (measured
    on the paper's chair with its comfort-bounded omega PID: the paper's gains miss the square
    by 11.2 cm at the paper's share and 3.1 cm at the 0.4 floor; with the ladder (f 3.4) it
    holds at 0.67 x the share: 1.1 / 2.0 cm nominal / family worst of 264 plants, PID;
@@ -374,13 +375,17 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     else:
         gains, keep, j0 = start, False, math.nan
         j1, j_whole = j0, j_first
-        d_whole = float(np.min(figures(1.0, [start], tasks=("door",))["door"]))
+        # the door with the starting gains at the paper's share is the heading ladder's
+        # first rung there (f = 1), run below: these gains miss the square by more than
+        # HOPELESS_FACTOR x the trigger, so the speed has to come down whatever the door
+        d_whole, door_m = None, None
         whole_m = {"start": float(_objective(first[np.r_[0, order]])),
                    "chosen": float(_objective(first[np.r_[0, order]]))}
-        door_m = {"start": d_whole, "chosen": d_whole}
+    assert d_whole is not None or _miss(j_whole, None, c0, square_target=SPEED_TRIGGER_M) > 1.0
     scale = 1.0
-    speeds: list[dict[str, Any]] = [{"scale": 1.0, "miss": _miss(j_whole, d_whole, c0), "square_worst_m": j_whole,
-               "door_worst_clearance_m": d_whole, "gains": "chosen"}]
+    speeds: list[dict[str, Any]] = [{"scale": 1.0, "miss": _miss(j_whole, d_whole, c0),
+                                     "square_worst_m": j_whole,
+                                     "door_worst_clearance_m": d_whole, "gains": "chosen"}]
     objective: dict[str, Any] = {"start": j0 if math.isfinite(j0) else None,
                                  "chosen": (j1 if keep else j0) if math.isfinite(j0) else None}
     heading = 1.0
@@ -394,10 +399,12 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         # fall back to the PID on 15 of 264 family plants); the ladder is one direction from
         # gains that hold the faster square, and its least stiff sufficient rung is kept
         ladder = heading_ladder(gains)
+        first_rung: dict[float, dict] = {}  # the speed -> the f = 1 rung's record there
 
         def at(sc: float) -> dict:
             f = figures(sc, list(ladder))
             recs = [point({k: v[:, i] for k, v in f.items()}) for i in range(len(ladder))]
+            first_rung[sc] = recs[0]
             # a rung counts only with a margin: the next stiffer rung does not lose a chair
             sound = [i == len(recs) - 1 or recs[i + 1]["square_worst_m"] < FAILED_RUN_M
                      for i in range(len(recs))]
@@ -409,6 +416,8 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                     "ladder_miss": [float(r["miss"]) for r in recs]}
 
         speeds = [{"scale": 1.0, **at(1.0), "gains": "chosen"}]
+        if d_whole is None:
+            d_whole = float(first_rung[1.0]["door_worst_clearance_m"])
         scale = _speed(at, speeds, "chosen")
         pick = [p for p in speeds if "tracker_gains" in p and abs(p["scale"] - scale) < 1e-12]
         if not pick:
@@ -434,7 +443,8 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
               "speed_scale": scale, "speed_search": speeds, "heading_factor": heading,
               "objective_start_m": objective["start"], "objective_m": objective["chosen"],
-              "whole_square_m": whole_m, "door_clearance_m": door_m,
+              "whole_square_m": whole_m,
+              "door_clearance_m": door_m or {"start": d_whole, "chosen": d_whole},
               "door": {"clearance_on_reference_m": c0, "target_m": DOOR_TARGET_M,
                        "allowance_m": allowance, "counts": bool(c0 > DOOR_TARGET_M)},
               "evaluations": len(history), "batch_runs": runs,

@@ -92,10 +92,13 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square(square_side):
     # the search at the paper's speed share is skipped when these gains miss by far
     assert rec["objective_start_m"] is None or rec["objective_m"] <= rec["objective_start_m"]
     assert 0.4 <= rec["speed_scale"] <= 1.0
+    # the gains kept (or found) at the paper's speed share, before the heading ladder's rung
+    f = rec["heading_factor"]
+    kept = gains / np.array([1.0, np.sqrt(f), f])
     if rec["method"] == "optimised":
-        assert not np.allclose(gains, [1.0, 1.0, 0.8])
+        assert not np.allclose(kept, [1.0, 1.0, 0.8])
     else:
-        assert np.allclose(gains, [1.0, 1.0, 0.8])
+        assert np.allclose(kept, [1.0, 1.0, 0.8])
 
 
 def test_the_speed_is_the_largest_that_holds_the_target():
