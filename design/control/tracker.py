@@ -37,13 +37,12 @@ the family, with every exported controller (the PID pair and the network):
    gains (ktheta x f, ky x sqrt(f), f in :data:`HEADING_FACTORS`) runs in the same batch and
    the least stiff rung that holds both tasks is taken, a rung counting only when the next
    stiffer one still keeps every chair (a margin to the gain at which the tracker with the
-   chair's lag diverges; the top rung has none to check). The drive loops bounded for
-   comfort (omega overshoot <= 10 %) do not catch up the heading a corner loses while omega
-   lags; the heading terms do (measured
-   on the paper's chair with its comfort-bounded omega PID: the paper's gains miss the square
-   by 11.2 cm at the paper's share and 3.1 cm at the 0.4 floor; with the ladder (f 3.4) it
-   holds at 0.67 x the share: 1.1 / 2.0 cm nominal / family worst of 264 plants, PID;
-   docs/design-notes.md).
+   chair's lag diverges; past the top rung, one more step of :data:`HEADING_MARGIN`). The
+   drive loops bounded for comfort (omega overshoot <= 10 %) do not catch up the heading a
+   corner loses while omega lags; the heading terms do (measured on the paper's chair with
+   its comfort-bounded omega PID: the paper's gains miss the square by 11.2 cm at the
+   paper's share and 3.1 cm at x0.4; with the ladder (f 3.4) it holds at 0.67 x the share:
+   1.1 / 2.0 cm nominal / family worst of 264 plants, PID; docs/design-notes.md).
 
 Where the model file gives ``[tracker]`` (or ``chairpilot design --tracker paper``), the gains
 and the speed are used as given and nothing is optimised; the artefact's ``tracker_design``
@@ -63,7 +62,7 @@ __all__ = ["optimise_tracker", "tracker_choice", "GAIN_RANGE", "N_WORST", "SQUAR
            "MAX_EVALUATIONS", "POPULATION", "NOMINAL_SHARE", "SPEED_TARGET_M",
            "MIN_SPEED_SCALE", "SPEED_ITERATIONS",
            "SPEED_TRIGGER_M", "HOPELESS_FACTOR", "DOOR_TARGET_M", "DOOR_TRIGGER_M",
-           "HEADING_FACTORS", "heading_ladder", "door_allowance"]
+           "HEADING_FACTORS", "HEADING_MARGIN", "heading_ladder", "door_allowance"]
 
 GAIN_RANGE = (0.3, 5.0)  # each gain within these factors of the starting gain
 N_WORST = 12  # family plants in the objective: where the starting gains do worst
@@ -73,7 +72,9 @@ MAX_EVALUATIONS = 48  # candidate gains evaluated by the search (POPULATION per 
 NOMINAL_SHARE = 0.25  # weight of the nominal chair's cross-track next to the worst plant's
 FAILED_RUN_M = 1.0  # [m] cost of a run that did not complete or diverged
 SPEED_TARGET_M = 0.02  # [m] worst whole-square cross-track the chosen speed aims at
-MIN_SPEED_SCALE = 0.4  # the tasks' speed is not scaled below this share
+#: the tasks' speed is not scaled below this share (measured, Quantum 6000: with the margin of
+#: the heading ladder's top rung nothing holds at x0.35; at x0.3 f 3.4 does, 1.66 cm worst)
+MIN_SPEED_SCALE = 0.3
 SPEED_ITERATIONS = 3  # secant steps of the speed at most
 SPEED_TRIGGER_M = 0.027  # [m] above this worst at the paper's speed share, slower tasks
 HOPELESS_FACTOR = 2.0  # starting gains worse than this x the trigger: no search at full speed
@@ -82,6 +83,9 @@ DOOR_TRIGGER_M = 0.085  # [m] below this worst at the paper's speed share, slowe
 #: the heading ladder of the speed step: ktheta x f and ky x sqrt(f) of the gains chosen at the
 #: paper's speed share (kx kept), tried at every speed the speed search measures
 HEADING_FACTORS = (1.0, 1.5, 2.25, 3.4, 5.0)
+#: the top rung counts only when the heading stiffened once more by this factor still keeps
+#: every chair (as every other rung counts only when the next one does)
+HEADING_MARGIN = 1.5
 
 
 def heading_ladder(gains: np.ndarray) -> np.ndarray:
@@ -399,21 +403,28 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         # fall back to the PID on 15 of 264 family plants); the ladder is one direction from
         # gains that hold the faster square, and its least stiff sufficient rung is kept
         ladder = heading_ladder(gains)
+        # the rungs and one stiffer, run only as the top rung's margin (never chosen): without
+        # it the top rung counts where a stiffer heading loses a chair, and the acceptance's
+        # family then does (measured: Quantum 6000 at x0.416 with f 5, 442 cm on one of 264
+        # family plants, where f 7.5 loses the nominal chair on the tracker's plants)
+        runs_ladder = np.vstack([ladder, ladder[-1] * np.array(
+            [1.0, math.sqrt(HEADING_MARGIN), HEADING_MARGIN])])
         first_rung: dict[float, dict] = {}  # the speed -> the f = 1 rung's record there
 
         def at(sc: float) -> dict:
-            f = figures(sc, list(ladder))
-            recs = [point({k: v[:, i] for k, v in f.items()}) for i in range(len(ladder))]
+            f = figures(sc, list(runs_ladder))
+            recs = [point({k: v[:, i] for k, v in f.items()}) for i in range(len(runs_ladder))]
             first_rung[sc] = recs[0]
             # a rung counts only with a margin: the next stiffer rung does not lose a chair
-            sound = [i == len(recs) - 1 or recs[i + 1]["square_worst_m"] < FAILED_RUN_M
-                     for i in range(len(recs))]
+            sound = [recs[i + 1]["square_worst_m"] < FAILED_RUN_M for i in range(len(ladder))]
+            recs, margin = recs[:len(ladder)], recs[-1]
             ok = [i for i, r in enumerate(recs) if r["miss"] <= 1.0 and sound[i]]
             i = ok[0] if ok else int(np.argmin([r["miss"] if sound[i] else math.inf
                                                 for i, r in enumerate(recs)]))
             return {**recs[i], "heading_factor": HEADING_FACTORS[i],
                     "tracker_gains": [float(x) for x in ladder[i]],
-                    "ladder_miss": [float(r["miss"]) for r in recs]}
+                    "ladder_miss": [float(r["miss"]) for r in recs],
+                    "margin_rung_miss": float(margin["miss"])}
 
         speeds = [{"scale": 1.0, **at(1.0), "gains": "chosen"}]
         if d_whole is None:

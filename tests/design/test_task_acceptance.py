@@ -48,22 +48,24 @@ def test_a_task_missed_at_the_speed_floor_names_the_lagging_loops(design):
     from chairpilot.runtime.schema import freeze_json
     from chairpilot.runtime.trajectory import load_path
 
+    from chairpilot.design.control.tracker import MIN_SPEED_SCALE as LO
+
     traj = load_path("square", limits=design.limits)
-    floor = {"speed_scale": 0.4, "speed_search": [{"scale": 1.0, "miss": 3.1},
-                                                  {"scale": 0.4, "miss": 1.3}]}
+    floor = {"speed_scale": LO, "speed_search": [{"scale": 1.0, "miss": 3.1},
+                                                 {"scale": LO, "miss": 1.3}]}
     why = _causes(replace(design, tracker_design=freeze_json(floor)), "square", traj)
-    assert why == ("; the tasks' speed is at the tracker design's floor (0.4 x the usual share "
-                   "of v_max) and still missed there: the chair's drive loops lag too much")
+    assert why == (f"; the tasks' speed is at the tracker design's floor ({LO:g} x the usual "
+                   "share of v_max) and still missed there: the chair's drive loops lag too much")
     # the PID holds the tasks at the floor and the network does not: its training
     per = {"pid": {"miss": 0.8, "square_worst_m": 0.016, "door_worst_clearance_m": 0.11},
            "nn": {"miss": 5.0, "square_worst_m": 0.1, "door_worst_clearance_m": 0.1}}
-    nn = {"speed_scale": 0.4, "speed_search": [{"scale": 1.0, "miss": 6.0},
-                                               {"scale": 0.4, "miss": 5.0, "by_controller": per}]}
+    nn = {"speed_scale": LO, "speed_search": [{"scale": 1.0, "miss": 6.0},
+                                              {"scale": LO, "miss": 5.0, "by_controller": per}]}
     why = _causes(replace(design, tracker_design=freeze_json(nn)), "square", traj)
     assert why.endswith("where the PID holds the tasks (square 1.6 cm, door 11.0 cm on the "
                         "tracker design's plants) and the network does not (square 10.0 cm, "
                         "door 10.0 cm): the network's training, not the speed")
-    held = {"speed_scale": 0.4, "speed_search": [{"scale": 0.4, "miss": 0.9}]}
+    held = {"speed_scale": LO, "speed_search": [{"scale": LO, "miss": 0.9}]}
     assert _causes(replace(design, tracker_design=freeze_json(held)), "square", traj) == ""
     assert _causes(design, "door", load_path("door", limits=design.limits,
                                              footprint=design.footprint)) == ""

@@ -91,7 +91,9 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square(square_side):
         assert 0.0 <= p["door_worst_clearance_m"] <= c0 + 1e-9
     # the search at the paper's speed share is skipped when these gains miss by far
     assert rec["objective_start_m"] is None or rec["objective_m"] <= rec["objective_start_m"]
-    assert 0.4 <= rec["speed_scale"] <= 1.0
+    from chairpilot.design.control.tracker import MIN_SPEED_SCALE
+
+    assert MIN_SPEED_SCALE <= rec["speed_scale"] <= 1.0
     # the gains kept (or found) at the paper's speed share, before the heading ladder's rung
     f = rec["heading_factor"]
     kept = gains / np.array([1.0, np.sqrt(f), f])
