@@ -435,6 +435,9 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
             pick = [min((p for p in speeds if "tracker_gains" in p), key=lambda p: p["miss"])]
         gains = np.asarray(pick[0]["tracker_gains"], float)
         heading = float(pick[0]["heading_factor"])
+    if door_m is None:  # the starting gains' door, read off the ladder's first rung
+        assert d_whole is not None
+        door_m = {"start": d_whole, "chosen": d_whole}
     record = {"method": "optimised" if keep else "optimised (the starting gains kept)",
               "why": ("the closed loop on the square over the family: worst max cross-track "
                       f"+ {NOMINAL_SHARE:g} x the nominal chair's, over the nominal chair and "
@@ -454,8 +457,7 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
               "start": {"kx": start[0], "ky": start[1], "ktheta": start[2]},
               "speed_scale": scale, "speed_search": speeds, "heading_factor": heading,
               "objective_start_m": objective["start"], "objective_m": objective["chosen"],
-              "whole_square_m": whole_m,
-              "door_clearance_m": door_m or {"start": d_whole, "chosen": d_whole},
+              "whole_square_m": whole_m, "door_clearance_m": door_m,
               "door": {"clearance_on_reference_m": c0, "target_m": DOOR_TARGET_M,
                        "allowance_m": allowance, "counts": bool(c0 > DOOR_TARGET_M)},
               "evaluations": len(history), "batch_runs": runs,
