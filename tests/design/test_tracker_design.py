@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +13,15 @@ from chairpilot.design.control.tracker import optimise_tracker, tracker_choice
 from chairpilot.runtime.artefact import load_design
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
+
+
+def _reference():
+    """The reference report's trained design from the start of a tracker design: the paper's
+    gains (the model's) and the tasks at their full speed, not the gains and the share that
+    its own tracker design chose."""
+    d = load_design(REFERENCE)
+    return replace(d, limits=replace(d.limits, task_speed_scale=None),
+                   tracker=replace(d.tracker, kx=1.0, ky=3.0, ktheta=2.0))
 
 # the square of the searches: a 3 m one in the default suite (the properties checked hold on
 # any square), the tasks' 10 m one in the slow tests
@@ -58,8 +68,14 @@ def test_design_records_the_tracker_choice(paper_model, tmp_path):
 
 
 @pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
-def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_side):
-    d = load_design(REFERENCE)
+def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_side, monkeypatch):
+    """The search at the paper's share never ends worse than its start on its objective (run
+    even where the starting gains miss by so much that the design skips it: with the
+    comfort-bounded omega loops the paper's gains miss the square by far at full speed)."""
+    import chairpilot.design.control.tracker as tr
+
+    monkeypatch.setattr(tr, "HOPELESS_FACTOR", math.inf)
+    d = _reference()
     gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
     assert rec["objective_m"] <= rec["objective_start_m"]
     assert rec["evaluations"] >= 12 and rec["plants"]["in_objective"] == 1 + 8
@@ -75,7 +91,7 @@ def test_the_chosen_gains_are_never_worse_on_the_whole_square(square_side):
     square, whatever the part searched says."""
     from chairpilot.runtime.model import TrackerGains
 
-    d = replace(load_design(REFERENCE), tracker=TrackerGains(1.0, 1.0, 0.8))
+    d = replace(_reference(), tracker=TrackerGains(1.0, 1.0, 0.8))
     gains, rec = optimise_tracker(d, n_corners=2, n_samples=2, max_evaluations=15)
     whole = rec["whole_square_m"]
     assert whole["chosen"] <= whole["start"]
@@ -131,7 +147,7 @@ def test_the_door_counts_in_what_the_speed_must_hold():
     from chairpilot.runtime.model import Footprint
     from chairpilot.runtime.trajectory import load_path
 
-    d = load_design(REFERENCE)
+    d = _reference()
     c0, allowance = door_allowance(load_path("door", limits=d.limits, footprint=d.footprint))
     assert np.isclose(c0, (0.90 - d.footprint.width) / 2, atol=2e-3)
     assert np.isclose(allowance, c0 - DOOR_TARGET_M)
@@ -146,7 +162,7 @@ def test_the_door_counts_in_what_the_speed_must_hold():
 def test_the_tasks_speed_follows_the_designed_scale():
     from chairpilot.runtime.trajectory import load_path
 
-    d = load_design(REFERENCE)
+    d = _reference()
     full = load_path("square", limits=d.limits)
     slow = load_path("square", limits=replace(d.limits, task_speed_scale=0.5))
     assert np.isclose(np.max(slow.v), 0.5 * np.max(full.v))
@@ -161,7 +177,7 @@ def test_candidates_on_the_batch_axis_run_as_the_batch_engine_runs_each():
     from chairpilot.simulation.batch import simulate_batch
     from chairpilot.simulation.family import design_family, family_plants
 
-    d = load_design(REFERENCE)
+    d = _reference()
     plants = family_plants(design_family(d), n_corners=2, n_samples=0, seed=0,
                            include_nominal=True)
     traj = load_path("square", limits=d.limits, wheelbase=d.geometry.wheelbase)
@@ -195,7 +211,7 @@ def test_soft_omega_loops_get_a_stiffer_heading_before_a_slower_task(square_side
     import chairpilot.design.control.tracker as tr
     from chairpilot.runtime.artefact import PidGains
 
-    d = load_design(REFERENCE)
+    d = _reference()
     soft = replace(d.pid, w=PidGains(kp=0.76, ki=0.24, kd=0.0))
     d = replace(d, nn=None, pid=soft)
     gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
