@@ -309,4 +309,6 @@ def test_disconnect_mid_run_controlled_stop_and_clear_exit(tmp_path):
 
     cols = read_log(log)
     assert cols["t"][-1] >= t_fault and not cols["enable"][-1]
-    assert not os.path.exists(link) or not os.path.realpath(link).startswith("/dev/pts")
+    # the device is gone (its pty closed with it; the link's /dev/pts number may already be
+    # another process's: the suite's other worker opens ptys too)
+    assert emu.poll() is not None
