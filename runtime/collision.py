@@ -444,8 +444,15 @@ def _way_reach(config: MonitorConfig, v: float, w: float,
     am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
     vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
     end = config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
-    fast = vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))
+    fast = _spans_speed(config, vm, wm)
     return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
+
+
+def _spans_speed(config: MonitorConfig, vm: float, wm: float) -> float:
+    """[m/s] a bound of the speed of any point of the footprint on a way whose channels stay
+    within |v| <= vm, |w| <= wm at their knots (a rate ramped to 0 adds amax^2 / (2 J))."""
+    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    return vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))
 
 
 def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
@@ -475,8 +482,7 @@ def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float
     kw = _channel(now[1], now[3], w, bm, km, lat)
     end = max(kv[-1][0], kw[-1][0])
     vm, wm = max(-v_lo, v_hi), max(-w_lo, w_hi)
-    if (vm + am * am / (2.0 * jm) + config._radius * (wm + bm * bm / (2.0 * km))) * end > (
-            1000.0 * _COARSE * config.step_m):
+    if _spans_speed(config, vm, wm) * end > 1000.0 * _COARSE * config.step_m:
         return None
     travel = abs(kv[-1][4]) if v_lo == 0.0 or v_hi == 0.0 else vm * end
     if w_lo == 0.0:

@@ -1823,10 +1823,17 @@ def _open_loop_no_reverse(c: SupervisorConfig, st: SupervisorState, u1: float, u
     model, and a chair that decelerates faster than its model is measured at rest while the
     model still says it rolls: braked on until the predicted standstill, it reversed (the
     physics chair with the small test design, an output pinned at 0.5 m/s: -0.031 m/s)."""
+    lo, hi = _no_reverse(c, st, True, -math.inf, math.inf)
+    return _speed_within(c, u1, u2, lo, hi)
+
+
+def _speed_within(c: SupervisorConfig, u1: float, u2: float, lo: float, hi: float
+                  ) -> tuple[float, float]:
+    """The chair inputs with their steady-state speed G(0) u kept within [lo, hi] (its turn
+    rate kept; unchanged when within)."""
     m = c._model
     assert m is not None
     zv = m[0] * u1 + m[1] * u2
-    lo, hi = _no_reverse(c, st, True, -math.inf, math.inf)
     if lo <= zv <= hi:
         return u1, u2
     out = _from_speeds(m, min(max(zv, lo), hi), m[2] * u1 + m[3] * u2)
@@ -2020,12 +2027,8 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     speed = max(abs(st.v_good), abs(st.pred[1]))
     top = max(0.0, v_max + c.governor_gain * (v_max - speed))
     lo, hi = _no_reverse(c, st, stopping, -top, top)
-    if lo <= zv <= hi:
-        return u1, u2, False
-    zw = m[2] * u1 + m[3] * u2
-    out = _from_speeds(m, min(max(zv, lo), hi), zw)
-    u1, u2 = limit_chair_inputs(out, c.limits.u_max)
-    return u1, u2, abs(zv) > top
+    u1, u2 = _speed_within(c, u1, u2, lo, hi)
+    return u1, u2, abs(zv) > top  # ([lo, hi] is within [-top, top])
 
 
 def _no_reverse(c: SupervisorConfig, st: SupervisorState, stopping: bool, lo: float,

@@ -66,6 +66,7 @@ __all__ = [
     "target_check",
     "commanded_steps",
     "chair_jerk",
+    "jerk_maps",
     "comfort_report",
     "loop_comfort",
     "comfort_figures",
@@ -282,7 +283,7 @@ def commanded_steps(design: DriveDesign, *, duration_s: float = 5.0,
     return out
 
 
-def _jerk_maps(plants: list[Plant]) -> tuple[np.ndarray, np.ndarray]:
+def jerk_maps(plants: list[Plant]) -> tuple[np.ndarray, np.ndarray]:
     """(C A^2, C A B) of each continuous chair, in the coordinates of its sampled model."""
     ss = [mimo_tf_to_ss(p.entries) for p in plants]
     return (np.stack([s.C @ s.A @ s.A for s in ss]), np.stack([s.C @ s.A @ s.B for s in ss]))
@@ -300,7 +301,7 @@ def chair_jerk(plants: list[Plant], command: np.ndarray, *, ts: float,
     """
     command = np.asarray(command, float)
     n_runs = command.shape[1]
-    jx, ju = _jerk_maps(plants)
+    jx, ju = jerk_maps(plants)
     if len(plants) == 1:
         sp = SampledPlant.from_plant(plants[0], ts, u_max=u_max)
         x = plant_init(sp, (n_runs,))

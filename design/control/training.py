@@ -567,14 +567,14 @@ def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
         if the jerk depends on a state outside the structure (it cannot for a chair whose
         sampled and continuous models share their sparsity).
     """
-    from chairpilot.runtime.lti import mimo_tf_to_ss
+    from chairpilot.design.control.evaluation import jerk_maps
 
-    ss = mimo_tf_to_ss(plant.entries)
-    jx = (ss.C @ ss.A @ ss.A)[loop]
+    jx_all, ju_all = jerk_maps([plant])
+    jx = jx_all[0, loop]
     st = structure[0]
     if np.any(np.delete(jx, st) != 0.0):
         raise ValueError("the chair's jerk depends on a state outside the loop's structure")
-    return np.asarray(jx[st], float), np.asarray((ss.C @ ss.A @ ss.B)[loop], float)
+    return np.asarray(jx[st], float), np.asarray(ju_all[0, loop], float)
 
 
 def _episode_coeffs(design: DriveDesign, loop: int, *, n_hidden: int, scale,
