@@ -27,7 +27,7 @@ import numpy as np
 
 from chairpilot.runtime.lti import StateSpace
 from chairpilot.runtime.model import ChairModel, nominal_plant
-from chairpilot.simulation.family import PlantFamily
+from chairpilot.simulation.family import PlantFamily, family_plants
 
 from chairpilot.design.derivation import discretise as dz
 from chairpilot.design.errors import DesignError
@@ -42,9 +42,8 @@ MIN_DETUNE = 0.3  # the pair is not detuned below this share of the rule's gains
 def family_members(model: ChairModel, *, n_corners: int, n_samples: int, seed: int) -> list:
     """The checked plants of the family: ``n_corners`` corners (a seeded subset when there are
     more) then ``n_samples`` seeded samples, in the order of the verification's family check."""
-    fam = PlantFamily(nominal_plant(model), model.uncertainty)
-    return list(fam.corners(limit=n_corners, seed=seed)) + list(fam.samples(n_samples,
-                                                                          seed=seed + 1))
+    return family_plants(PlantFamily(nominal_plant(model), model.uncertainty),
+                         n_corners=n_corners, n_samples=n_samples, seed=seed)
 
 
 def sampled_family(plants: list, ts: float) -> list[StateSpace]:

@@ -34,6 +34,7 @@ from chairpilot.runtime.model import ChairModel, Plant, nominal_plant
 
 from chairpilot.design.derivation import discretise as dz
 from chairpilot.design.derivation.decoupling import frequency_grid, structure_check
+from chairpilot.design.derivation.family_pi import sampled_family
 from chairpilot.design.errors import DesignError
 
 __all__ = [
@@ -99,7 +100,7 @@ def family_report(model: ChairModel, d12: TransferFunction, c: TransferFunction,
     samples = list(fam.samples(n_samples, seed=seed + 1))
     members = corners + samples
     if sampled is None or len(sampled) != len(members):
-        sampled = [dz.plant_zoh(g, model.ts) for g in members]
+        sampled = sampled_family(members, model.ts)
     w = frequency_grid(ts=model.ts, n=120)
     radii, coupling, unstable = [], [], []
     for k, g in enumerate(members):
