@@ -29,6 +29,7 @@ REGENERATE = "python tests/data/designs/make.py"
 LONGEST_FIRST = (
     "tests/design/test_tracker_design.py",  # ~45 s
     "tests/design/test_training.py",  # ~37 s, 17 of them the trainer's smoke test
+    "tests/runtime/test_soak.py",  # ~30 s, 24 of them the 20-minute learning soak
     "tests/design/test_report.py",  # ~28 s, 22 of them its report fixture
     "tests/test_end_to_end.py",  # ~25 s, most of it in subprocesses
     "tests/design/test_report_own_chair.py",  # ~22 s
@@ -43,7 +44,6 @@ LONGEST_FIRST = (
     "tests/design/test_drive_calibration.py",  # ~17 s
     "tests/test_docs_build.py",  # ~16 s in subprocesses
     "tests/chairpilot/test_cli_identify.py",  # ~16 s
-    "tests/runtime/test_soak.py",  # ~15 s
     "tests/test_end_to_end_whill.py",  # ~14 s
     "tests/design/test_evaluation.py",  # ~12 s
     "tests/hw_io/test_protocol.py",  # ~11 s

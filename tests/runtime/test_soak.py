@@ -168,13 +168,8 @@ def _check_learning(s: dict) -> None:
     assert rate < 10e6
 
 
-def test_soak_eight_simulated_minutes_of_learning():
-    # one-minute windows (three corners each), nine of them
-    _check_learning(_learning_soak(480.0, window_s=60.0))
-
-
-@pytest.mark.slow
 def test_soak_twenty_simulated_minutes_of_learning():
+    # two-minute windows (six corners each), ten of them
     _check_learning(_learning_soak(1200.0))
 
 
