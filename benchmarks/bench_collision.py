@@ -135,9 +135,20 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
                                     w_now=now[1], **old_rates)[2].scale)
         print(f"  {name:28s} {med:7.1f} / {p99:7.1f}   CPU {np.median(new_cpu):6.1f} "
               f"(previous {np.median(old_cpu):6.1f})   ({act}{'' if same else ', DIFFERS'})")
-    scan = lidar.measure(0.0, cases[0][1])
-    med, p99 = _timed(lambda: monitor_observe(cfg, monitor_init(), scan, cases[0][1]), calls)
-    print(f"monitor_observe (once per scan): {med:.1f} / {p99:.1f} us")
+    pose = cases[0][1]
+    scan = lidar.measure(0.0, pose)
+    last = monitor_observe(cfg, monitor_init(), scan, pose)  # (a scan at the same beams before)
+    again = scan._replace(t=1.0)
+    med, p99 = _timed(lambda: monitor_observe(cfg, last, again, pose), calls)
+    new_cpu, old_cpu = [], []
+    for _ in range(5):
+        new_cpu.append(_cpu_us(lambda: monitor_observe(cfg, last, again, pose), calls // 5))
+        old_cpu.append(_cpu_us(lambda: old.monitor_observe(old_cfg, old.monitor_init(),
+                                                           old.Scan(*again), pose), calls // 5))
+    first = _cpu_us(lambda: monitor_observe(cfg, monitor_init(), scan, pose), calls // 5)
+    print(f"monitor_observe (once per scan, the beams' angles as in the last): {med:.1f} / "
+          f"{p99:.1f} us   CPU {np.median(new_cpu):.1f} (previous {np.median(old_cpu):.1f}); "
+          f"the first scan (new angles) {first:.1f} us CPU")
 
 
 def replay_cost(against: str | None, recorded: list) -> None:
@@ -154,7 +165,7 @@ def replay_cost(against: str | None, recorded: list) -> None:
             if id(cfg) not in olds:
                 olds[id(cfg)] = old.MonitorConfig(**{f.name: getattr(cfg, f.name)
                                                      for f in dataclasses.fields(cfg) if f.init})
-            ost = old.MonitorState(*st)
+            ost = old.MonitorState(*st[:len(old.MonitorState._fields)])  # (its own fields)
             if "a_now" not in inspect.signature(old.monitor_step).parameters:
                 okw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
             else:
@@ -186,7 +197,8 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
     plain = simulate_run(design, "door", controller="pid").metrics
     import chairpilot.runtime.shared_control as shared
 
-    spent: list[int] = []  # CPU time [ns] of the monitor in each period (step + observe)
+    spent: list[int] = []  # CPU time [ns] of the monitor in each period (observe, step)
+    new_scan: list[bool] = []  # (observe stored a new scan in that period)
     calls = (shared.monitor_step, shared.monitor_observe)
     recorded: list = []  # (the steps' arguments, to replay them)
 
@@ -197,6 +209,8 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
             t0 = time.thread_time_ns()
             out = fn(*args, **kw)
             spent.append(time.thread_time_ns() - t0)
+            if fn is calls[1]:
+                new_scan.append(out is not args[1])
             return out
         return call
 
@@ -205,7 +219,9 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
         watched = simulate_run(design, "door", controller="pid", world=world).metrics
     finally:
         shared.monitor_step, shared.monitor_observe = calls
-    per = np.add(spent[0::2], spent[1::2]) / 1e3  # (observe then step, every period)
+    seen, stepped = np.array(spent[0::2]) / 1e3, np.array(spent[1::2]) / 1e3
+    per = seen + stepped  # (observe then step, every period)
+    new = np.array(new_scan)
     corridor = simulate_run(design, _corridor(design), controller="pid",
                             world=load_world(ROOT / "tests" / "data" / "worlds" /
                                              "corridor.toml")).metrics
@@ -213,7 +229,12 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
           f"the monitor, {watched['step_us_median']:.0f} us with it: "
           f"+{watched['step_us_median'] - plain['step_us_median']:.0f} us (the shared control "
           f"with it); the monitor itself (observe + step, CPU): median {np.median(per):.1f} us, "
-          f"p90 {np.percentile(per, 90):.1f} us per period")
+          f"mean {per.mean():.1f} us, p90 {np.percentile(per, 90):.1f} us per period")
+    print(f"  of which, over the {per.size} periods (a new scan in {new.sum()}: the lidar's rate "
+          f"over the loop's): monitor_observe of a new scan median {np.median(seen[new]):.1f} "
+          f"us (of the same scan {np.median(seen[~new]):.1f} us), monitor_step median "
+          f"{np.median(stepped):.1f} us, mean {stepped.mean():.1f} us; per period with a new "
+          f"scan median {np.median(per[new]):.1f} us, without {np.median(per[~new]):.1f} us")
     replay_cost(against, recorded)
     for name, m in (("door", watched), ("1.5 m corridor", corridor)):
         print(f"{name}: completed {m['completed']}, collisions {m['collisions']}, monitor stops "

@@ -52,18 +52,22 @@ motion (that of the earlier propagation), so never later than the contact, and t
 it are those of the earlier, sampled monitor, except where its samples stepped over a contact.
 
 The scan arrives at its own rate (10-40 Hz) while the loop runs at 1/T: :func:`monitor_observe`
-stores each new scan's points in the odometry frame (at the pose of that period), and every
-:func:`monitor_step` moves them into the chair's current frame, so the chair's own motion between
-scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair (a blind monitor is
-a stop, S14). The stored points are sorted by their distance from where the axle was, so a step
-takes, with one search, only the prefix its sweep can reach (the region's farthest point from the
-axle, plus the axle's travel since the scan); it works on them as complex numbers x + iy (a
-rotation and a shift are one product and one difference), and on an arc keeps those in the
-annulus and the sector the zone sweeps about the turning centre. Most steps see nothing near:
-no point as near as the farthest the command's region or the limiter's way can reach (a bound
-from the limiter's state alone), or none in a box that holds both (from bounds of the way's
-channels, no samples; a sector's points are tested as such), lets the command pass unchanged
-at once (:func:`_screen`), as the full check would.
+stores each new scan's points in the odometry frame (at the pose of that period; the cosines and
+sines of its angles are those of the last scan when its angles are the same numbers, a lidar's
+beams), and every :func:`monitor_step` moves them into the chair's current frame, so the chair's
+own motion between scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair
+(a blind monitor is a stop, S14). The stored points are sorted by their distance from where the
+axle was, so a step takes, with one search, only the prefix its sweep can reach (the region's
+farthest point from the axle, plus the axle's travel since the scan); it works on them as
+complex numbers x + iy (a rotation and a shift are one product and one difference), and on an
+arc keeps those in the annulus and the sector the zone sweeps about the turning centre. Most
+steps see nothing near: no point as near as the farthest the command's region or the limiter's
+way can reach (a bound from the limiter's state alone), or none in the region nor in a box that
+holds the way (from bounds of the way's channels, no samples) -- a few points judged one by one,
+more in arrays in a box that holds both (a wide sector's points are tested as such) -- lets the
+command pass unchanged at once (:func:`_screen`), as the full check would. The knots of the
+limiter's way are made once per step, and a command that passes whole with no point in that box
+needs no check of its way (the check would judge none).
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
@@ -226,7 +230,8 @@ class MonitorState(NamedTuple):
     """The last scan's points in the odometry frame (X, Y arrays) and its time [s] (None: no
     scan yet); ``R``: each point's distance [m] from ``at``, the axle's position (odometry) when
     the scan was stored, ascending (the points are stored in that order: a step takes the
-    prefix it can reach with one search)."""
+    prefix it can reach with one search); ``trig``: the last scan's angles, their cosines and
+    sines (a scan at the same angles reuses them)."""
 
     t: float | None = None
     X: np.ndarray = np.zeros(0)
@@ -234,6 +239,7 @@ class MonitorState(NamedTuple):
     R: np.ndarray = np.zeros(0)
     at: tuple[float, float] = (0.0, 0.0)
     Z: np.ndarray = np.zeros(0, dtype=complex)  # X + iY (a step works on complex numbers)
+    trig: tuple[bytes, np.ndarray, np.ndarray | None] | None = None  # (:func:`_trig`)
 
 
 class MonitorOutput(NamedTuple):
@@ -260,21 +266,44 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     if scan is None or (state.t is not None and scan.t == state.t):
         return state
     r = np.asarray(scan.ranges, dtype=float)
-    a = np.asarray(scan.angles, dtype=float)
-    keep = (np.isfinite(r) & np.isfinite(a) & (r >= config.range_min)
-            & (r <= min(config.range_max, config._keep)))
-    r, a = r[keep], a[keep]
-    px = scan.origin[0] + r * np.cos(a)
-    py = scan.origin[1] + r * np.sin(a)
+    trig = _trig(state.trig, scan.angles)
+    # (NaN and inf ranges fail the comparisons: no return)
+    keep = r >= config.range_min
+    keep &= r <= min(config.range_max, config._keep)
+    if trig[2] is not None:  # (some angle is not finite)
+        keep &= trig[2]
+    p = trig[1][keep]  # cos + i sin of the kept angles
+    p *= r[keep]  # (r cos, r sin: a complex times a real, each part one product)
+    ox, oy = scan.origin
+    if ox or oy:
+        p += complex(ox, oy)
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    X, Y = x + c * px - s * py, y + s * px + c * py
-    d = np.hypot(X - x, Y - y)
+    # X = x + c px - s py, Y = y + s px + c py, each in that order: (c + i s) px + (x + i y)
+    # is x + c px and y + s px (the products with the zero imaginary part are exact zeros),
+    # then (-s + i c) py added
+    Z = complex(c, s) * p.real
+    Z += complex(x, y)
+    Z += complex(-s, c) * p.imag
+    d = np.hypot(Z.real - x, Z.imag - y)
     order = np.argsort(d, kind="stable")
-    Z = np.empty(order.size, dtype=complex)
-    Z.real, Z.imag = X[order], Y[order]
-    return MonitorState(t=float(scan.t), X=Z.real, Y=Z.imag, R=d[order],
-                        at=(float(x), float(y)), Z=Z)
+    Z = Z[order]
+    return MonitorState(float(scan.t), Z.real, Z.imag, d[order], (float(x), float(y)), Z, trig)
+
+
+def _trig(last: tuple[bytes, np.ndarray, np.ndarray | None] | None, angles: np.ndarray
+          ) -> tuple[bytes, np.ndarray, np.ndarray | None]:
+    """(the angles' bytes, cos + i sin of each, which are finite (None: all)): the last scan's
+    when its angles are the same numbers (a lidar's beams), else computed (elementwise: those
+    of the kept angles are the same numbers as computed on them alone)."""
+    a = np.asarray(angles, dtype=float)
+    key = a.tobytes()
+    if last is not None and last[0] == key:
+        return last
+    e = np.cos(a) + 1j * np.sin(a)
+    e.flags.writeable = False
+    finite = np.isfinite(a)
+    return key, e, (None if finite.all() else finite)
 
 
 class _Local:
@@ -282,7 +311,7 @@ class _Local:
     the prefix a bound asks for once, and a shorter prefix is a slice of it (the same numbers:
     elementwise)."""
 
-    __slots__ = ("R", "Z", "moved", "at", "rot", "pz")
+    __slots__ = ("R", "Z", "moved", "at", "rot", "pz", "channels", "hull", "bound")
 
     def __init__(self, state: MonitorState, pose: tuple[float, float, float]) -> None:
         x, y, th = pose
@@ -292,16 +321,61 @@ class _Local:
         self.at = complex(x, y)
         self.rot = complex(math.cos(th), -math.sin(th))
         self.pz = state.Z[:0]
+        # the limiter's way's channels of a command (v, w) this step (:func:`_way_channels`),
+        # the quick test's hull of the command's way (None: not made) and its reach
+        self.channels: dict[tuple[float, float], tuple[list, list]] | None = None
+        self.hull: tuple[float, float, float, float] | None = None
+        self.bound = math.inf
+
+    def count(self, bound: float) -> int:
+        """How many stored points can be within ``bound`` [m] of the axle (the first ones): a
+        point farther than bound + the axle's travel since the scan from where the axle was
+        then is farther than bound now (the triangle inequality; 1 um of slack for the
+        rounding)."""
+        far = bound + self.moved + 1e-6
+        if self.R.size == 0 or self.R[0] > far:  # (none: the nearest is farther)
+            return 0
+        return int(self.R.searchsorted(far, "right"))
 
     def within(self, bound: float) -> np.ndarray:
-        """The stored points that can be within ``bound`` [m] of the axle, in the chair's frame
-        (complex, x + iy): a point farther than bound + the axle's travel since the scan from
-        where the axle was then is farther than bound now (the triangle inequality; 1 um of
-        slack for the rounding)."""
-        n = int(np.searchsorted(self.R, bound + self.moved + 1e-6, side="right"))
+        """The stored points that can be within ``bound`` [m] of the axle (:meth:`count`), in
+        the chair's frame (complex, x + iy)."""
+        n = self.count(bound)
         if n > self.pz.size:
             self.pz = (self.Z[:n] - self.at) * self.rot
         return self.pz[:n]
+
+    def clear(self, n: int, region: _Region, hull: tuple[float, float, float, float]) -> bool:
+        """None of the first ``n`` stored points is in the region (:func:`_in_region`) nor in
+        the box ``hull`` (x0, x1, y0, y1), both grown by :data:`_SLACK` -- so none is in
+        either by the arrays' own test (:func:`_candidates`, :func:`_any_in`): a few points
+        judged one by one, in Python's complex numbers (the same formulas; the slack holds
+        any difference of their rounding)."""
+        e = _SLACK
+        hx0, hx1, hy0, hy1 = hull[0] - e, hull[1] + e, hull[2] - e, hull[3] + e
+        at, rot = self.at, self.rot
+        kind = region[0]
+        if kind == "band":
+            lo, hi, half = region[1] - e, region[2] + e, region[3] + e
+            for z in self.Z[:n].tolist():
+                p = (z - at) * rot
+                x, y = p.real, p.imag
+                if (hx0 <= x <= hx1 and hy0 <= y <= hy1) or (lo <= x <= hi and -half <= y <= half):
+                    return False
+            return True
+        centre, mid, half = complex(0.0, region[1]), region[2], region[3] + e
+        sector = kind == "sector"
+        middle, cos_h = (region[4], region[5]) if sector else (1.0, -2.0)  # (a ring: any)
+        for z in self.Z[:n].tolist():
+            p = (z - at) * rot
+            x, y = p.real, p.imag
+            if hx0 <= x <= hx1 and hy0 <= y <= hy1:
+                return False
+            u = p - centre
+            rho = abs(u)
+            if abs(rho - mid) <= half and (u * middle).real + e >= rho * cos_h:
+                return False
+        return True
 
 
 def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -314,6 +388,13 @@ def footprint_clearance(config: MonitorConfig, px: np.ndarray, py: np.ndarray) -
 
 
 _PASS = MonitorOutput(Action.NONE, 1.0, math.inf, math.inf)
+
+# the quick test judges up to this many points one by one (:meth:`_Local.clear`), more in arrays
+_FEW = 24
+# [m] the growth of its region and box (far beyond the rounding of coordinates of a few metres)
+_SLACK = 1e-9
+# a sector whose half angle's cosine is at least this is narrow: its box is tested with the hull
+_NARROW = math.cos(0.35)
 
 # [m] a point nearer the footprint than this touches it: it is judged by sampling the motion
 # (what "1 mm closer" means there, with its 0.1 mm floor, depends on the first sampled instant)
@@ -371,10 +452,13 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
             approach = 0.0
         if approach < scale:
             scale, action = approach, Action.STOP if approach <= 0.0 else Action.APPROACH
-    # (and the limiter's way towards the command that passes must brake clear)
+    # (and the limiter's way towards the command that passes must brake clear; the whole
+    # command's, when no point is in the hull of its way, does: the check judges none)
     if scale > 0.0 and (_cannot_brake(config, local, v, w, v_now, w_now, near, horizon)
-                        or _transition_hits(config, state, pose, v * scale, w * scale,
-                                            now_state, local=local) is not None):
+                        or (not (scale == 1.0 and local.hull is not None
+                                 and not _any_in(local.within(local.bound), *local.hull))
+                            and _transition_hits(config, state, pose, v * scale, w * scale,
+                                                 now_state, local=local) is not None)):
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
@@ -390,26 +474,36 @@ def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float
     way's hull (:func:`_way_hull`) among them: a band or a ring and the hull are first tested
     together (the box that holds both), a sector (whose box is wide) first as such."""
     region = _region(config, v, w, horizon, v != 0.0)
-    reach = _way_reach(config, v, w, now)
+    spans = _spans(config, v, w, now)
     hull = None
-    if reach is not None:  # (the points the region or the way's check can look at)
-        pz = local.within(max(region[-1], reach))
-        if pz.size == 0:
+    if spans is not None:  # (the points the region or the way's check can look at)
+        bound = max(region[-1], _way_reach(config, v, w, now, spans))
+        n = local.count(bound)
+        if n == 0:
             return _PASS
-        if region[0] != "sector":
-            hull = _way_hull(config, v, w, now)
+        # (a few points one by one, none in the region nor the hull; more in arrays, none in
+        # the box that holds both -- on an arc only a narrow sector's: a wide one's box holds
+        # much more than the sector)
+        few = n <= _FEW
+        local.bound = bound
+        if few or region[0] != "sector" or region[5] >= _NARROW:
+            hull = local.hull = _way_hull(config, v, w, now, spans, local=local)
             if hull is not None:
-                rx0, rx1, ry0, ry1 = _region_box(region)
-                hx0, hx1, hy0, hy1 = hull
-                if not _any_in(pz, min(hx0, rx0), max(hx1, rx1), min(hy0, ry0), max(hy1, ry1)):
-                    return _PASS
+                if few:
+                    if local.clear(n, region, hull):
+                        return _PASS
+                else:
+                    rx0, rx1, ry0, ry1 = _region_box(region)
+                    hx0, hx1, hy0, hy1 = hull
+                    if not _any_in(local.within(bound), min(hx0, rx0), max(hx1, rx1),
+                                   min(hy0, ry0), max(hy1, ry1)):
+                        return _PASS
     near = _candidates(config, local, v, w, horizon, lane=True, region=region)
     if near is not None:
         return near
-    if reach is not None:
-        if region[0] == "sector":
-            hull = _way_hull(config, v, w, now)
-        if hull is not None and not _any_in(pz, *hull):
+    if spans is not None:
+        hull = local.hull = hull or _way_hull(config, v, w, now, spans, local=local)
+        if hull is not None and not _any_in(local.within(bound), *hull):
             return _PASS
     hit = _transition_hits(config, state, pose, v, w, now, local=local)
     return _PASS if hit is None else MonitorOutput(Action.STOP, 0.0, hit, math.inf)
@@ -430,15 +524,17 @@ def _spans(config: MonitorConfig, v: float, w: float, now: tuple[float, float, f
 
 
 def _way_reach(config: MonitorConfig, v: float, w: float,
-               now: tuple[float, float, float, float]) -> float | None:
+               now: tuple[float, float, float, float],
+               spans: tuple[float, float, float, float] | None = None) -> float | None:
     """[m] a bound, from the limiter's state and the command alone, of the distance within
     which the check of the limiter's way (:func:`_transition_hits`) looks at points (its
     bound of the footprint's speed times the way's duration, plus the footprint's radius and
     the stop margin): each channel's value stays within :func:`_spans`, and it is at rest
     after the latency plus 2 amax / J + (its largest |value|) / amax -- ramping the rate from
     any value to amax and back, and the rest at amax, bound the jerk-limited stop from any
-    state on the way. None where that need not hold (a rate beyond the deceleration)."""
-    spans = _spans(config, v, w, now)
+    state on the way. None where that need not hold (a rate beyond the deceleration).
+    ``spans``: :func:`_spans`, when already at hand."""
+    spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
     am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
@@ -461,8 +557,9 @@ def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
     return bool(((np.abs(q.real) <= 0.5 * (x1 - x0)) & (np.abs(q.imag) <= 0.5 * (y1 - y0))).any())
 
 
-def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
-              ) -> tuple[float, float, float, float] | None:
+def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float],
+              spans: tuple[float, float, float, float] | None = None, *,
+              local: _Local | None = None) -> tuple[float, float, float, float] | None:
     """A box (x0, x1, y0, y1) [m] in the chair's frame now outside which no point is judged by
     the check of the limiter's way (:func:`_transition_hits`), from its channels' knots
     (:func:`_channel`) without their ranges: each channel's value stays within :func:`_spans`,
@@ -471,15 +568,13 @@ def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float
     |value| times the time to rest. Those ranges give the box of :func:`_reach`, grown by the
     stop margin, half the coarse pass's interval (at most step_m) and 1 um. None where the
     bound of the value need not hold (a rate beyond the deceleration) or the coarse pass would
-    need more than 1024 samples."""
-    spans = _spans(config, v, w, now)
+    need more than 1024 samples. ``spans``: :func:`_spans`, when already at hand; ``local``:
+    the step's (:func:`_way_channels`)."""
+    spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
     v_lo, v_hi, w_lo, w_hi = spans
-    am, jm, bm, km, lat = (config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk,
-                           config.latency_s)
-    kv = _channel(now[0], now[2], v, am, jm, lat)
-    kw = _channel(now[1], now[3], w, bm, km, lat)
+    kv, kw = _way_channels(config, v, w, now, local)
     end = max(kv[-1][0], kw[-1][0])
     vm, wm = max(-v_lo, v_hi), max(-w_lo, w_hi)
     if _spans_speed(config, vm, wm) * end > 1000.0 * _COARSE * config.step_m:
@@ -700,13 +795,28 @@ def _reach_wide(config: MonitorConfig, v_lo: float, v_hi: float, travel: float, 
             ay[1] + fy[1] + 1e-9)
 
 
-def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
-         ) -> _Way:
-    """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
-    alpha): each channel towards the command for the latency, then the stop, until at rest."""
+def _way_channels(config: MonitorConfig, v: float, w: float,
+                  now: tuple[float, float, float, float], local: _Local | None = None
+                  ) -> tuple[list, list]:
+    """The knots (:func:`_channel`) of v and of w on the way towards the command (v, w) from
+    the limiter at ``now``; once per command in a step (``local``: the step's)."""
+    known = local.channels if local is not None else None
+    if known is not None and (v, w) in known:
+        return known[v, w]
     lat = config.latency_s
-    kv = _channel(now[0], now[2], v, config.a_dec, config.jerk, lat)
-    kw = _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
+    out = (_channel(now[0], now[2], v, config.a_dec, config.jerk, lat),
+           _channel(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat))
+    if local is not None:
+        local.channels = {**(known or {}), (v, w): out}
+    return out
+
+
+def _way(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float],
+         local: _Local | None = None) -> _Way:
+    """The chair's way when the command (v, w) passes now, the limiter at ``now`` = (v, w, a,
+    alpha): each channel towards the command for the latency, then the stop, until at rest
+    (``local``: the step's, where its channels may be at hand)."""
+    kv, kw = _way_channels(config, v, w, now, local)
     end = max(kv[-1][0], kw[-1][0])
     fast = _channel_bound(kv) + config._radius * _channel_bound(kw)
     # (and the box of its footprints, from the exact ranges of v and the heading)
@@ -818,9 +928,10 @@ def _transition_hits(config: MonitorConfig, state: MonitorState,
     already at hand."""
     if v == 0.0 and w == 0.0 and now == (0.0, 0.0, 0.0, 0.0):
         return None
-    way = _way(config, v, w, now)
+    local = local or _Local(state, pose)
+    way = _way(config, v, w, now, local)
     m = config.stop_margin
-    pz = (local or _Local(state, pose)).within(_way_bound(config, way))
+    pz = local.within(_way_bound(config, way))
     if pz.size == 0:
         return None
     # (first the box that holds the way's footprints, from its bounds alone, grown as below)

@@ -197,3 +197,76 @@ def test_the_ways_cheap_bounds_hold_the_exact_ones():
             grow = CFG.stop_margin + 0.5 * moved
             assert hx0 <= cz.real.min() - grow and hx1 >= cz.real.max() + grow, (v, w, now)
             assert hy0 <= cz.imag.min() - grow and hy1 >= cz.imag.max() + grow, (v, w, now)
+
+
+def _scans(rng, count):
+    """Seeded scans: a lidar's beams (the same angles again and again, as a sensor sends them),
+    beams at other angles (some not finite), ranges with no returns (inf, NaN), the scan's
+    origin at the axle or off it; with the chair's pose at each."""
+    beams = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    for case in range(count):
+        kind = case % 4
+        if kind < 2:  # (the lidar's own array, or a copy of it)
+            ang = beams if kind == 0 else beams.copy()
+        else:
+            ang = rng.uniform(-7.0, 7.0, int(rng.integers(1, 720)))
+            if kind == 3:
+                ang[rng.integers(0, ang.size, 3)] = np.nan
+        r = rng.uniform(0.0, 9.0, ang.size)
+        r[rng.random(ang.size) < 0.1] = np.inf
+        r[rng.random(ang.size) < 0.05] = np.nan
+        origin = (0.0, 0.0) if case % 3 else (rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3))
+        pose = (rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-7, 7))
+        yield C.Scan(t=float(case), ranges=r, angles=ang, origin=origin), pose
+
+
+def test_a_scan_is_stored_as_the_monitor_before_stored_it():
+    """On 3000 seeded scans, each stored over the state the last one left (so the cosines and
+    sines of a lidar's repeated beams are reused, and those of other angles are not), the
+    stored points, their order, their distances, the axle's position and the time are those of
+    the monitor before, bit for bit."""
+    rng = np.random.default_rng(11)
+    st = C.monitor_init()
+    reused = 0
+    for scan, pose in _scans(rng, 3000):
+        last = st.trig
+        st = C.monitor_observe(CFG, st, scan, pose)
+        reused += st.trig is last
+        old = ref.monitor_observe(REF, ref.monitor_init(), ref.Scan(*scan), pose)
+        assert st.t == old.t and st.at == old.at, (st.t, old.t)
+        for name in ("Z", "R", "X", "Y"):
+            assert np.array_equal(getattr(st, name), getattr(old, name)), (scan.t, name)
+    assert reused == 750, reused  # (every scan at the beams after one at the beams)
+
+
+def test_the_scan_comparison_can_fail(monkeypatch):
+    """Cosines kept from the last scan when its angles are as many, whatever they are (a
+    sensor that turned its beams by a degree), would be caught."""
+    trig = C._trig
+    monkeypatch.setattr(C, "_trig", lambda last, angles: (
+        last if last is not None and last[1].size == np.size(angles) else trig(last, angles)))
+    beams = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    st = C.monitor_init()
+    for k in range(2):
+        scan = C.Scan(t=float(k), ranges=np.full(360, 2.0), angles=beams + math.radians(k))
+        st = C.monitor_observe(CFG, st, scan, (0.0, 0.0, 0.0))
+    old = ref.monitor_observe(REF, ref.monitor_init(), ref.Scan(*scan), (0.0, 0.0, 0.0))
+    assert not np.array_equal(st.Z, old.Z)
+
+
+@pytest.mark.parametrize("few", [0, 10**6])
+def test_the_quick_test_one_by_one_and_in_arrays_decides_as_before(monkeypatch, few):
+    """The quick test with every step's points judged one by one in Python's numbers (``few``
+    large), and with all of them in arrays (0): the decisions of the monitor before on 2000
+    seeded cases."""
+    monkeypatch.setattr(C, "_FEW", few)
+    diff, _ = _differences(2000, seed=2031)
+    assert not diff, diff[:5]
+
+
+def test_the_one_by_one_comparison_can_fail(monkeypatch):
+    """A one-by-one test whose region and hull were 5 cm too small would be caught."""
+    monkeypatch.setattr(C, "_FEW", 10**6)
+    monkeypatch.setattr(C, "_SLACK", -0.05)
+    diff, _ = _differences(400)
+    assert diff
