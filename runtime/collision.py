@@ -322,7 +322,8 @@ class _Local:
         self.rot = complex(math.cos(th), -math.sin(th))
         self.pz = state.Z[:0]
         # the limiter's way's channels of a command (v, w) this step (:func:`_way_channels`),
-        # the quick test's hull of the command's way (None: not made) and its reach
+        # the quick test's hull of the command's way (None: not made, or none) and the reach
+        # of the region and the way
         self.channels: dict[tuple[float, float], tuple[list, list]] | None = None
         self.hull: tuple[float, float, float, float] | None = None
         self.bound = math.inf
