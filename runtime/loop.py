@@ -1131,8 +1131,9 @@ class _Tally:
         self.log_error = ""
 
     def count(self, rec: StepRecord, reason: str, times: tuple[float, float, float, float],
-              cycle: float, overrun: bool) -> None:
-        """Account for one period: durations from the four perf-counter ``times`` [s]."""
+              cycle: float, overrun: bool, read_error: str = "") -> None:
+        """Account for one period: durations from the four perf-counter ``times`` [s]. A stop
+        on stale data while the reads fail names the device's error first (its real cause)."""
         n = self.steps
         slot = n if n < self.n_cap else self._sample.randrange(n + 1)
         if slot < self.n_cap:
@@ -1156,6 +1157,10 @@ class _Tally:
         if self.fault_t is not None and self.stop_t is None and (
                 rec.mode == STOPPED or rec.state == FAULT):
             self.stop_t = rec.t
+        if read_error and rec.flags & FLAG_STALE:
+            cause = f"the device's reads failed: {read_error}"
+            if cause not in self.reasons:
+                self.reasons.append(cause)
         if reason and (not self.reasons or self.reasons[-1] != reason):
             self.reasons.append(reason)
 
@@ -1179,13 +1184,14 @@ class _Tally:
 
 
 def _read(backend: Backend, t: float, dt: float, last: EncoderFrame
-          ) -> tuple[EncoderFrame, bool]:
+          ) -> tuple[EncoderFrame, str]:
     """The backend's frame, or a missing one repeating the last counters when the read raised
-    (H4). Returns (frame, failed)."""
+    (H4). Returns (frame, the read's error in one line: "" when it did not raise)."""
     try:
-        return backend.read(t, dt), False
-    except (ChairpilotError, OSError):
-        return _Frame(t, last.ticks_right, last.ticks_left, last.seq, False), True
+        return backend.read(t, dt), ""
+    except (ChairpilotError, OSError) as exc:
+        why = " ".join(str(exc).split()) or type(exc).__name__
+        return _Frame(t, last.ticks_right, last.ticks_left, last.seq, False), why
 
 
 def _write(backend: Backend, t: float, dt: float, cmd: Command) -> bool:
@@ -1317,7 +1323,7 @@ def run_loop(backend: Backend, config: AnyLoopConfig, *, clock: RealClock | SimC
             t = tick.t
             dt = tick.cycle if tick.k else ts
             r0 = perf()
-            m, read_failed = _read(backend, t, dt, last)
+            m, read_error = _read(backend, t, dt, last)
             r1 = perf()
             if open_cfg is not None:
                 cmd, state, rec = open_loop_step(open_cfg, cast(OpenLoopState, state), m, t,
@@ -1336,9 +1342,9 @@ def run_loop(backend: Backend, config: AnyLoopConfig, *, clock: RealClock | SimC
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()
             last = m
-            tally.io_errors += read_failed + write_failed
+            tally.io_errors += bool(read_error) + write_failed
             tally.count(rec, _reason(state), (r0, r1, r2, r3), dt,
-                        bool(tick.k) and dt > overrun_s)
+                        bool(tick.k) and dt > overrun_s, read_error)
             if keep_records:
                 records.append(rec)
             if sink is not None and not _logged(sink, rec, tally):
