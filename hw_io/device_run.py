@@ -42,6 +42,8 @@ from chairpilot.runtime.runs import (TICK_FIELDS, Belief, CounterTap, Progress, 
 from chairpilot.runtime.trajectory import Trajectory, check_start_pose, load_path
 from chairpilot.runtime.userinput import InputSource
 
+from .errors import HardwareError
+
 __all__ = ["RUN_LOG_FIELDS", "DEVICE_POST_FAULT_S", "DeviceRun", "require_accepted",
            "device_run"]
 
@@ -74,6 +76,28 @@ def require_accepted(design: DriveDesign) -> None:
     if refused is not None:
         raise SafetyError(f"{refused}; it is refused on a real chair (SAFETY S16): improve the "
                           "design, or study it with chairpilot simulate")
+
+
+def _encoder_of(backend) -> tuple[int | None, int | None]:
+    """(counter_bits, ticks_per_rev) a backend reports its counts in (None: not declared)."""
+    bits = getattr(backend, "counter_bits", getattr(backend, "expected_counter_bits", None))
+    tpr = getattr(backend, "ticks_per_rev", None)
+    if tpr is None:
+        tpr = getattr(getattr(backend, "settings", None), "ticks_per_rev",
+                      getattr(backend, "expected_ticks_per_rev", None))
+    return bits, tpr
+
+
+def _check_encoder(backend, geo: Geometry, port: str) -> None:
+    """A backend built by the caller counts what the odometry counts, else start-up is refused
+    (a WHILL reporting 4096 counts per turn to an odometry of 2048 drove the chair at half
+    the speed the loop measured, and the run ended "end of the path reached" half-way)."""
+    for name, got, want in zip(("counter_bits", "ticks_per_rev"), _encoder_of(backend),
+                               (geo.counter_bits, geo.ticks_per_rev)):
+        if isinstance(got, int) and got != want:
+            raise HardwareError(f"{port}: the backend reports its counts with {name} = {got} "
+                                f"but the odometry geometry has {name} = {want}; refusing to "
+                                "start")
 
 
 def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
@@ -155,6 +179,8 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
                               baudrate=DEFAULT_BAUDRATE if baudrate is None else baudrate,
                               counter_bits=geo.counter_bits, ticks_per_rev=geo.ticks_per_rev,
                               clock=device_clock)
+    else:
+        _check_encoder(backend, geo, port)
     loop_kwargs.setdefault("post_fault_s", DEVICE_POST_FAULT_S)
     cfg = make_loop_config(design, traj, controller=controller, geometry=geo, start_pose=pose,
                            **loop_kwargs)
