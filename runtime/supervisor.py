@@ -1901,7 +1901,9 @@ def _predict(m: tuple[float, ...] | None, pred: tuple[float, float, float, float
     v1, v, w1, w = pred
     if meas is not None:
         k = m[14]
-        ev, ew = (meas[0] - v) * k, (meas[1] - w) * k
+        # a measured turn against the predicted one is not pulled in: the S17 turn check
+        # compares them (swapped counters dragged the prediction towards the negated turn)
+        ev, ew = (meas[0] - v) * k, (meas[1] - w) * k if meas[1] * w >= 0.0 else 0.0
         v1, v, w1, w = v1 + ev, v + ev, w1 + ew, w + ew
     v1 += (zv - v1) * m[8]
     w1 += (zw - w1) * m[10]
@@ -1911,6 +1913,11 @@ def _predict(m: tuple[float, ...] | None, pred: tuple[float, float, float, float
 def _from_speeds(m: tuple[float, ...], zv: float, zw: float) -> tuple[float, float]:
     """The chair inputs whose steady-state velocities are (zv, zw): G(0)^-1 (zv, zw)."""
     return m[4] * zv + m[5] * zw, m[6] * zv + m[7] * zw
+
+
+#: [s] after an open-loop stop's ramp the drive model still rolling is pulled to rest with
+#: this time constant (within the ramp's input bounds; its state in the ramp's direction)
+_TAIL_S = 0.2
 
 
 def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
@@ -1926,10 +1933,14 @@ def _stop_inputs(m: tuple[float, ...], ramp: StopRamp, fade: float,
     the measured speed ``v_meas`` both say the chair still rolls in the stop's direction: then
     the speed channel may brake with the full input range (+-``umax``; a sluggish drive
     cannot follow the ramp otherwise); zero at the ramp's end (the brakes come at the
-    predicted standstill, :func:`_rolling`)."""
+    predicted standstill, :func:`_rolling`) -- unless the model still rolls then (a braking
+    input held at its bound lets a sluggish drive lag the ramp): it is pulled to rest within
+    those same bounds (:data:`_TAIL_S`), never beyond it."""
     s = ramp.s
     if s <= 0.0:
-        return 0.0, 0.0
+        zw = _follow(ramp.w0, 0.0, 0.0, pred[2], pred[3], m[17], m[18], _TAIL_S, floor=-1.0)
+        zv = _follow(ramp.v0, 0.0, 0.0, pred[0], pred[1], m[15], m[16], _TAIL_S, floor=-1.0)
+        return _from_speeds(m, zv, zw)
     rate = 1.0 / ramp.tau if s >= ramp.sr else math.sqrt(s / ramp.sr) / ramp.tau
     # the lead fades out over the last ``fade`` m/s: the model's inner states are near zero
     # when the brakes (or a device's zero set-point) take over -- no roll-back
