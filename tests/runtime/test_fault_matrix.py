@@ -264,6 +264,7 @@ def test_whill_device_faults_at_speed_stop_in_budget_with_the_cause(kind):
 # The physics chair (MuJoCo): the same faults at speed through the same loop; the true speed
 # from the physics must fall below 0.02 m/s within v0/a_dec + 0.5 s and never reverse.
 
+@pytest.mark.slow  # (the fault matrix, test_fault_matrix_chairs.py, covers these by default)
 @pytest.mark.parametrize("fault", [
     "encoder_dropout", "encoder_nan", "encoder_jump", "disconnect", "reversed_encoder",
     "stuck_wheel", "encoder_freeze", "encoder_glitch", "target_reverse", "output_pinned"])

@@ -80,6 +80,7 @@ def _check_good_stop(run, design, t0: float, *, onset: float | None = None):
     return stopped, v0
 
 
+@pytest.mark.slow  # (the fault matrix, test_fault_matrix_chairs.py, covers these by default)
 @pytest.mark.parametrize("chair", ["paper", "identified", "own_40ms"])
 @pytest.mark.parametrize("fault, words", [
     ("encoder_freeze", "implausible motion"),
