@@ -565,7 +565,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     frame, odo, frame_t, frame_dev_t, v_m, w_m = _odometry(c, s, measurement, t)
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
-    ref_time = _advance_ref_time(c, s, t)
+    rate = _fallback_rate(c, s)
+    ref_time = _advance_ref_time(c, s, t, rate)
     ref = reference_at(c.trajectory, ref_time)
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
@@ -575,6 +576,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         track = tracker_step if c.engine is None else c.engine.track
         pose = (odo.x, odo.y, odo.theta)
         fed = lead_reference(c.trajectory, c.lead_s, ref, ref_time)
+        if rate < 1.0:  # the reference moves at its speed times the rate: so is it fed
+            fed = fed._replace(v=fed.v * rate, w=fed.w * rate)
         if c.tracker_strategy is None:
             v, w = track(c.tracker, pose, fed)
         else:
@@ -645,16 +648,30 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     return Command(u1, u2, enable), new, rec
 
 
-def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:
+def _fallback_rate(c: LoopConfig, s: LoopState) -> float:
+    """The reference's time rate this period: 1, and in the S5 fallback the chair's trusted
+    measured speed over the path's, within [``fallback_scale``, 1]: the reference slows with
+    the chair as the chair slows (S17). (A rate that dropped to the factor at once, the
+    tracker fed the path's full speed, left a chair slowing from 1.54 m/s 1.0 m ahead of its
+    reference, and the tracking check tripped; one that fell at a_dec left a sluggish chair
+    behind its ramp so far ahead that the tracker's target turned against the path.)"""
+    if not s.sup.deadline.fallback:
+        return 1.0
+    scale = c.supervisor.fallback_scale
+    v_path = abs(reference_at(c.trajectory, s.ref_time).v)
+    if v_path <= 1e-9:
+        return scale
+    return max(scale, min(1.0, abs(float(s.sup.v_good)) / v_path))
+
+
+def _advance_ref_time(c: LoopConfig, s: LoopState, t: float, rate: float = 1.0) -> float:
     """The reference's time this period: it runs while the path is followed (RUNNING); under
     shared control at the monitor's factor, and with the chair's own progress while the user
-    pauses the path; in the S5 fallback at its speed factor (S17: the reference slows with
-    the chair, it never runs ahead)."""
+    pauses the path; in the S5 fallback at ``rate`` (:func:`_fallback_rate`: the reference
+    slows with the chair, it never runs ahead)."""
     if s.prev_t is None:
         return s.ref_time
-    dt = t - s.prev_t
-    if s.sup.deadline.fallback:
-        dt *= c.supervisor.fallback_scale
+    dt = (t - s.prev_t) * rate
     if s.shared is not None:
         if s.prev_mode == RUNNING or s.shared.paused:
             return s.ref_time + dt * s.shared.rate
