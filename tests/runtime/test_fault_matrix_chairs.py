@@ -113,14 +113,14 @@ def glitch_ticks(model) -> int:
 
 
 def fault_time(fault: str) -> float:
+    """The fault's onset [s] (swapped counters from the start of the L's first leg)."""
     return 2.0 if fault == "swapped_encoders" else T_FAULT
 
 
 # --------------------------------------------------------------------------------- the runs
 
 def _sim_trace(backend: str, model, design, fault: str) -> Trace:
-    from chairpilot.simulation.harness import simulate_run
-
+    """A run over the simulated or the physics chair (the glitch sized for the chair)."""
     import chairpilot.simulation.harness as harness
     from chairpilot.simulation.faults import FaultyBackend
 
@@ -129,8 +129,8 @@ def _sim_trace(backend: str, model, design, fault: str) -> Trace:
     harness.FaultyBackend = functools.partial(FaultyBackend,
                                               glitch_ticks=(glitch_ticks(model), 0))
     try:
-        run = simulate_run(design, path_for(design, fault), controller="pid", chair=chair,
-                           faults=[f"{fault}@{fault_time(fault):g}"])
+        run = harness.simulate_run(design, path_for(design, fault), controller="pid",
+                                   chair=chair, faults=[f"{fault}@{fault_time(fault):g}"])
     finally:
         harness.FaultyBackend = sized
     m = run.metrics
