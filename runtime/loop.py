@@ -565,7 +565,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     frame, odo, frame_t, frame_dev_t, v_m, w_m = _odometry(c, s, measurement, t)
     if cycle_time is None:
         cycle_time = t - s.prev_t if s.prev_t is not None else c.ts
-    ref_time = _advance_ref_time(c, s, t)
+    rate = _fallback_rate(c, s)
+    ref_time = _advance_ref_time(c, s, t, rate)
     ref = reference_at(c.trajectory, ref_time)
     ref_ok = reference_plausible(c.supervisor, ref)
     v_t = w_t = math.nan
@@ -575,6 +576,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         track = tracker_step if c.engine is None else c.engine.track
         pose = (odo.x, odo.y, odo.theta)
         fed = lead_reference(c.trajectory, c.lead_s, ref, ref_time)
+        if rate < 1.0:  # the reference moves at its speed times the rate: so is it fed
+            fed = fed._replace(v=fed.v * rate, w=fed.w * rate)
         if c.tracker_strategy is None:
             v, w = track(c.tracker, pose, fed)
         else:
@@ -645,16 +648,30 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
     return Command(u1, u2, enable), new, rec
 
 
-def _advance_ref_time(c: LoopConfig, s: LoopState, t: float) -> float:
+def _fallback_rate(c: LoopConfig, s: LoopState) -> float:
+    """The reference's time rate this period: 1, and in the S5 fallback the chair's trusted
+    measured speed over the path's, within [``fallback_scale``, 1]: the reference slows with
+    the chair as the chair slows (S17). (A rate that dropped to the factor at once, the
+    tracker fed the path's full speed, left a chair slowing from 1.54 m/s 1.0 m ahead of its
+    reference, and the tracking check tripped; one that fell at a_dec left a sluggish chair
+    behind its ramp so far ahead that the tracker's target turned against the path.)"""
+    if not s.sup.deadline.fallback:
+        return 1.0
+    scale = c.supervisor.fallback_scale
+    v_path = abs(reference_at(c.trajectory, s.ref_time).v)
+    if v_path <= 1e-9:
+        return scale
+    return max(scale, min(1.0, abs(float(s.sup.v_good)) / v_path))
+
+
+def _advance_ref_time(c: LoopConfig, s: LoopState, t: float, rate: float = 1.0) -> float:
     """The reference's time this period: it runs while the path is followed (RUNNING); under
     shared control at the monitor's factor, and with the chair's own progress while the user
-    pauses the path; in the S5 fallback at its speed factor (S17: the reference slows with
-    the chair, it never runs ahead)."""
+    pauses the path; in the S5 fallback at ``rate`` (:func:`_fallback_rate`: the reference
+    slows with the chair, it never runs ahead)."""
     if s.prev_t is None:
         return s.ref_time
-    dt = t - s.prev_t
-    if s.sup.deadline.fallback:
-        dt *= c.supervisor.fallback_scale
+    dt = (t - s.prev_t) * rate
     if s.shared is not None:
         if s.prev_mode == RUNNING or s.shared.paused:
             return s.ref_time + dt * s.shared.rate
@@ -1131,8 +1148,9 @@ class _Tally:
         self.log_error = ""
 
     def count(self, rec: StepRecord, reason: str, times: tuple[float, float, float, float],
-              cycle: float, overrun: bool) -> None:
-        """Account for one period: durations from the four perf-counter ``times`` [s]."""
+              cycle: float, overrun: bool, read_error: str = "") -> None:
+        """Account for one period: durations from the four perf-counter ``times`` [s]. A stop
+        on stale data while the reads fail names the device's error first (its real cause)."""
         n = self.steps
         slot = n if n < self.n_cap else self._sample.randrange(n + 1)
         if slot < self.n_cap:
@@ -1156,6 +1174,10 @@ class _Tally:
         if self.fault_t is not None and self.stop_t is None and (
                 rec.mode == STOPPED or rec.state == FAULT):
             self.stop_t = rec.t
+        if read_error and rec.flags & FLAG_STALE:
+            cause = f"the device's reads failed: {read_error}"
+            if cause not in self.reasons:
+                self.reasons.append(cause)
         if reason and (not self.reasons or self.reasons[-1] != reason):
             self.reasons.append(reason)
 
@@ -1179,13 +1201,14 @@ class _Tally:
 
 
 def _read(backend: Backend, t: float, dt: float, last: EncoderFrame
-          ) -> tuple[EncoderFrame, bool]:
+          ) -> tuple[EncoderFrame, str]:
     """The backend's frame, or a missing one repeating the last counters when the read raised
-    (H4). Returns (frame, failed)."""
+    (H4). Returns (frame, the read's error in one line: "" when it did not raise)."""
     try:
-        return backend.read(t, dt), False
-    except (ChairpilotError, OSError):
-        return _Frame(t, last.ticks_right, last.ticks_left, last.seq, False), True
+        return backend.read(t, dt), ""
+    except (ChairpilotError, OSError) as exc:
+        why = " ".join(str(exc).split()) or type(exc).__name__
+        return _Frame(t, last.ticks_right, last.ticks_left, last.seq, False), why
 
 
 def _write(backend: Backend, t: float, dt: float, cmd: Command) -> bool:
@@ -1317,7 +1340,7 @@ def run_loop(backend: Backend, config: AnyLoopConfig, *, clock: RealClock | SimC
             t = tick.t
             dt = tick.cycle if tick.k else ts
             r0 = perf()
-            m, read_failed = _read(backend, t, dt, last)
+            m, read_error = _read(backend, t, dt, last)
             r1 = perf()
             if open_cfg is not None:
                 cmd, state, rec = open_loop_step(open_cfg, cast(OpenLoopState, state), m, t,
@@ -1336,9 +1359,9 @@ def run_loop(backend: Backend, config: AnyLoopConfig, *, clock: RealClock | SimC
             write_failed = _write(backend, t, dt, cmd)
             r3 = perf()
             last = m
-            tally.io_errors += read_failed + write_failed
+            tally.io_errors += bool(read_error) + write_failed
             tally.count(rec, _reason(state), (r0, r1, r2, r3), dt,
-                        bool(tick.k) and dt > overrun_s)
+                        bool(tick.k) and dt > overrun_s, read_error)
             if keep_records:
                 records.append(rec)
             if sink is not None and not _logged(sink, rec, tally):
