@@ -100,6 +100,14 @@ def dc_gain(plant: Plant) -> np.ndarray:
     return np.array([[g.dcgain() for g in row] for row in plant.entries], dtype=float)
 
 
+def _step_within(timestep: float, ts: float) -> float:
+    """The longest physics step up to ``timestep`` that divides the period ``ts`` [s]."""
+    if not (math.isfinite(timestep) and timestep > 0.0 and math.isfinite(ts) and ts > 0.0):
+        raise HardwareError(f"PhysicsChair: ts and timestep must be positive, got {ts!r}, "
+                            f"{timestep!r}")
+    return ts / max(1, math.ceil(ts / timestep - 1e-9))
+
+
 class PhysicsChair(BackendContext):
     """The chair as a rigid body in MuJoCo (see the module docstring).
 
@@ -130,7 +138,9 @@ class PhysicsChair(BackendContext):
     initial_ticks : (int, int)
         the counters at the start.
     timestep : float
-        the physics step [s].
+        the longest physics step [s]: the step is the longest that divides ``ts`` (each
+        period is a whole number of steps: 0.004 s stepped a 30 ms period 8 times, a 10 ms one
+        twice: the chair ran 7 % ahead of the loop's clock, 20 % behind it).
     """
 
     def __init__(self, *, physical: PhysicalChair, plant: Plant, geometry: Geometry, ts: float,
@@ -165,7 +175,7 @@ class PhysicsChair(BackendContext):
         self._gain_rows = tuple(tuple(float(g) for g in row) for row in self._gain)
         self._u_max = np.asarray(limits.u_max, dtype=float)
         self._u_lim = (float(limits.u_max[0]), float(limits.u_max[1]))
-        self.h = float(timestep)
+        self.h = _step_within(float(timestep), self.ts)
         self.xml = chair_mjcf(physical, self.world, pose=init_pose, timestep=self.h)
         try:
             self._m = mujoco.MjModel.from_xml_string(self.xml)

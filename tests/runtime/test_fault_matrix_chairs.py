@@ -393,11 +393,6 @@ NOT_HOSTED = {
 KNOWN = {
     ("physics", "quantum_6000", "swapped_encoders"): "at rest 0.88 s after the turn (budget "
                                                      "0.82 s; 0.23 m/s at the corner)",
-    **{("physics", "strong_coupling", f): "the open-loop stop brakes at 0.167-0.168 m/s: the "
-                                          "physics chair (its coupling G(0)'s only) rolls "
-                                          "to rest slower than the drive model predicts"
-       for f in ("encoder_dropout", "encoder_nan", "encoder_jump", "reversed_encoder",
-                 "encoder_freeze", "encoder_glitch")},
 }
 
 

@@ -41,13 +41,13 @@ def _inputs(v: float, w: float) -> Command:
 
 
 def _drive(chair: PhysicsChair, command: Command, seconds: float, t: float = 0.0,
-           every=None) -> float:
-    for _ in range(int(round(seconds / TS))):
-        chair.read(t, TS)
-        chair.write(t, TS, command)
+           every=None, ts: float = TS) -> float:
+    for _ in range(int(round(seconds / ts))):
+        chair.read(t, ts)
+        chair.write(t, ts, command)
         if every is not None:
             every(chair)
-        t += TS
+        t += ts
     return t
 
 
@@ -488,3 +488,27 @@ def test_without_the_holds_start_or_the_brake_at_the_ramps_end_the_voltage_stop_
 PAPER_TEXT = Path(PAPER.source if Path(PAPER.source).is_file() else
                   Path(__file__).resolve().parents[2] / "runtime" / "data" / "paper.toml"
                   ).read_text()
+
+
+@pytest.mark.parametrize("ts", [0.01, 0.03])
+def test_the_physics_keeps_the_loops_clock_on_a_period_no_whole_number_of_steps(ts):
+    """Each period is a whole number of physics steps (the longest step within the default
+    that divides it): at 0.004 s a 10 ms period was 2 steps, and the chair covered 0.64 m in
+    1 s at a true 0.80 m/s (the loop's clock 25 % ahead of the physics); a 30 ms period 8
+    steps, 0.84 m in 0.99 s (the physics 7 % ahead)."""
+    chair = PhysicsChair.from_model(PAPER, ts=ts)
+    chair.configure()
+    chair.activate()
+    command = _inputs(0.8, 0.0)
+    t = _drive(chair, command, 6.0, ts=ts)
+    p0, m0, t0 = chair.true_pose, chair.read(t, ts), t
+    t = _drive(chair, command, 1.0, t, ts=ts)
+    p1, m1 = chair.true_pose, chair.read(t, ts)
+    v = chair.true_velocity[0]  # (at steady state: 6 lags of the set-point loop on)
+    dist = math.hypot(p1[0] - p0[0], p1[1] - p0[1])
+    counted = (m1.ticks_right - m0.ticks_right) * math.pi * PAPER.geometry.d_right \
+        / PAPER.geometry.ticks_per_rev
+    assert v == pytest.approx(0.8, abs=0.02)
+    assert dist == pytest.approx(v * (t - t0), rel=0.005), (dist, v)
+    assert counted == pytest.approx(dist, rel=0.03), (counted, dist)
+
