@@ -5,7 +5,9 @@ From the chair's two inputs to its wheels (the linear model is the small-signal 
 the input written last is held (saturated at ``limits.u_max``); the model file's plant maps it
 to a steady-state body velocity through its DC gain, (v, omega) = G(0) u, and the wheel-speed
 set-points are those of that motion, w_r = (v + omega track / 2) / radius_right and
-w_l = (v - omega track / 2) / radius_left [rad/s], within ``[motors] velocity_max``. What the
+w_l = (v - omega track / 2) / radius_left [rad/s], within ``[motors] velocity_max``
+(``plant_dynamics``: the set-points follow the plant's own response G(s) u instead, its
+dynamic coupling included -- the model file's chair where it names no motors). What the
 wheels then do is physics:
 
 * ``drive = "velocity"``: each wheel's controller filters the set-point with a first-order loop
@@ -62,6 +64,7 @@ import numpy as np
 from chairpilot.hw_io.base import BackendContext, Command, Measurement
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.errors import ChairpilotError
+from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 from chairpilot.runtime.model import ChairModel, Geometry, Limits, Plant
 from chairpilot.runtime.physical import PhysicalChair, default_physical
 from chairpilot.runtime.world import World
@@ -108,6 +111,13 @@ def _step_within(timestep: float, ts: float) -> float:
     return ts / max(1, math.ceil(ts / timestep - 1e-9))
 
 
+def _sampled_plant(plant: Plant, h: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of the 2x2 plant sampled with a zero-order hold at the physics step."""
+    ss = c2d_zoh(mimo_tf_to_ss(plant.entries), h)
+    return ss.A, ss.B, ss.C, ss.D
+
+
 class PhysicsChair(BackendContext):
     """The chair as a rigid body in MuJoCo (see the module docstring).
 
@@ -131,6 +141,12 @@ class PhysicsChair(BackendContext):
         where the chair stands [m, m, rad] (on the ground there: a ramp tilts it).
     seed : int
         kept for the metrics (the physics is deterministic).
+    plant_dynamics : bool
+        (the velocity drive) the set-point loop is the plant itself: the wheel-speed set-points follow the body
+        velocity G(s) u of the model file's 2x2 plant (its dynamics and its dynamic coupling,
+        sampled exactly at the physics step) instead of G(0) u through one lag of ``[motors]
+        bandwidth`` per wheel (the default, the chair's own controller of ``[motors]``): the
+        model file's chair where it has no ``[motors]`` section.
     watchdog_s : float, optional
         hold when no command arrived for this long [s] (default 5 ts, H5).
     brake_decel : float, optional
@@ -146,7 +162,8 @@ class PhysicsChair(BackendContext):
     def __init__(self, *, physical: PhysicalChair, plant: Plant, geometry: Geometry, ts: float,
                  limits: Limits, world: World | None = None,
                  pose: Sequence[float] = (0.0, 0.0, 0.0), seed: int = 0,
-                 watchdog_s: float | None = None, brake_decel: float | None = None,
+                 plant_dynamics: bool = False, watchdog_s: float | None = None,
+                 brake_decel: float | None = None,
                  initial_ticks: Sequence[int] = (0, 0), timestep: float = TIMESTEP):
         mujoco = import_mujoco()
         self._mj = mujoco
@@ -176,6 +193,7 @@ class PhysicsChair(BackendContext):
         self._u_max = np.asarray(limits.u_max, dtype=float)
         self._u_lim = (float(limits.u_max[0]), float(limits.u_max[1]))
         self.h = _step_within(float(timestep), self.ts)
+        self._plant_ss = _sampled_plant(plant, self.h) if plant_dynamics else None
         self.xml = chair_mjcf(physical, self.world, pose=init_pose, timestep=self.h)
         try:
             self._m = mujoco.MjModel.from_xml_string(self.xml)
@@ -263,6 +281,7 @@ class PhysicsChair(BackendContext):
         self._u = np.zeros(2)
         self._w_set = [0.0, 0.0]
         self._w_ref = [0.0, 0.0]
+        self._xp = None if self._plant_ss is None else np.zeros(self._plant_ss[0].shape[0])
         self._integ = [0.0, 0.0]
         self._hold = True
         self._holding = True  # the drive law of the last physics step was the hold's
@@ -481,6 +500,8 @@ class PhysicsChair(BackendContext):
         if hold and not self._holding:
             self._enter_hold()
         self._holding = hold
+        if self._xp is not None and not voltage:
+            self._plant_step(hold)
         rest = True
         for i in (0, 1):
             w = float(qvel[self._vadr[i]])
@@ -489,6 +510,8 @@ class PhysicsChair(BackendContext):
                 step = self.brake_decel / self._radius[i] * h
                 new = math.copysign(max(abs(ref) - step, 0.0), ref)
                 rest = rest and new == 0.0 and abs(w) < _REST_W
+            elif self._xp is not None and not voltage:
+                new = self._w_plant[i]
             else:
                 new = ref + self._alpha * (w_set[i] - ref)
             w_ref[i] = new
@@ -510,6 +533,24 @@ class PhysicsChair(BackendContext):
         elif not hold and self._braked:
             self._hill_hold()
             self._set_brakes(False)
+
+    def _plant_step(self, hold: bool) -> None:
+        """``plant_dynamics``: one physics step of the plant on the held inputs, and the
+        wheel-speed set-points of its body velocity (within ``[motors] velocity_max``). A hold
+        resets its states (the drive re-enabled starts from rest: the hold ramps the wheels
+        down from their own set-points)."""
+        xp, ss = self._xp, self._plant_ss
+        assert xp is not None and ss is not None
+        if hold:
+            xp[:] = 0.0
+            return
+        A, B, C, D = ss
+        v, w = C @ xp + D @ self._u
+        self._xp = A @ xp + B @ self._u
+        half = 0.5 * self.physical.wheels.track
+        vmax = self.physical.motors.velocity_max
+        self._w_plant = (max(-vmax, min(vmax, (v + w * half) / self._radius[0])),
+                         max(-vmax, min(vmax, (v - w * half) / self._radius[1])))
 
     def _enter_hold(self) -> None:
         """The hold takes over from the drive (bumpless): its speed target ramps down from

@@ -17,8 +17,8 @@ WHILL's 60 ms stream), the true speed never beyond 1.05 v_max, the brakes (or ID
 S5 fallback halves the speed and the run goes on. Swapped counters are latent on a straight
 line: the chair turns, and the stop is timed from the moment it turns at 0.3 rad/s.
 
-The physics chair stands in for a model file's chair with one lag per wheel (the model's mean
-lag): where that is not the chair (a fault-free run trips) the pair is :data:`NOT_HOSTED`, with
+The physics chair stands in for a model file's chair, its wheels following the model's plant
+(:func:`physics_chair`): where that is not the chair (a fault-free run trips) the pair is :data:`NOT_HOSTED`, with
 the reason. The cases that fail and are not fixed are :data:`KNOWN` (strict xfail, with what
 was measured). The full product is marked slow; the default suite runs :data:`DEFAULT`, a
 deterministic covering subset (every backend x every chair, every fault x every backend, every
@@ -145,21 +145,25 @@ def physics_chair(model, ts: float):
     and the defaults' drive (a set-point loop of 1.16 rad/s, wheels up to 10 rad/s) is the
     paper's chair, not theirs: a stop fed forward through a model whose speed loop is twice as
     slow (heavy_slow) reversed that chair at 0.31 m/s, and the 0.265 m wheels of whill_cr did
-    not reach its speed. So its set-point loop is the model's slow speed pole, and its wheels
-    turn up to 1.25 wheel_speed_max."""
+    not reach its speed. So its wheels follow the model file's plant itself (its dynamics and
+    its coupling: one lag per wheel and G(0) let a fault-free straight trip on fast_10ms and
+    heavy_slow, and the strongly coupled chair roll on at 0.167 m/s where the open-loop stop
+    braked), their inner speed loops 10 times faster than the slow speed pole, and they turn
+    up to 1.25 wheel_speed_max."""
     pytest.importorskip("mujoco")
     from dataclasses import replace
 
     from chairpilot.simulation.physics.chair import PhysicsChair
 
     g, physical = model.geometry, model.physical
-    if "motors" not in physical.given:
+    own = "motors" not in physical.given
+    if own:
         top = 1.25 * model.limits.wheel_speed_max / (0.5 * min(g.d_right, g.d_left))
         physical = replace(physical, motors=replace(
             physical.motors, bandwidth=1.0 / sum(decoupled_loops(model)[0][1:]),
             velocity_max=top))
     return PhysicsChair(physical=physical, plant=model.plant, geometry=g, ts=ts,
-                        limits=model.limits)
+                        limits=model.limits, plant_dynamics=own)
 
 
 def _control_engine(fault: str, design, clock):
@@ -380,20 +384,17 @@ def _check_fallback(trace: Trace, design, f: Stop) -> Stop:
 
 # --------------------------------------------------------------------------- the test cases
 
-#: (backend, chair) pairs the backend cannot host, and why (tested: what it can)
-NOT_HOSTED = {
-    ("physics", "fast_10ms"): "the physics chair's drive (one lag per wheel, the model's mean "
-                              "lag) is not that chair: a fault-free straight trips 'tracking "
-                              "error growing'",
-    ("physics", "heavy_slow"): "the physics chair's drive (one lag per wheel, the model's mean "
-                               "lag) is not that chair: a fault-free straight trips 'bad "
-                               "controller output' (the drive model's runaway check)",
-}
-#: the cases the matrix found failing and that are not fixed, with what was measured
-KNOWN = {
-    ("physics", "quantum_6000", "swapped_encoders"): "at rest 0.88 s after the turn (budget "
-                                                     "0.82 s; 0.23 m/s at the corner)",
-}
+#: (backend, chair) pairs the backend cannot host, and why (tested: what it can). None now: the
+#: physics chair did not host fast_10ms and heavy_slow (a fault-free straight tripped "tracking
+#: error growing", "bad controller output") while its physics ran off the loop's clock on their
+#: periods (not a whole number of its steps) and its wheels lagged once each
+NOT_HOSTED: dict[tuple[str, str], str] = {}
+#: the cases the matrix found failing and that are not fixed, with what was measured. None now:
+#: the open-loop stops braking the strongly coupled physics chair at 0.167-0.168 m/s were its
+#: physics off the loop's clock, and swapped counters on quantum_6000 (at rest 0.88 s after the
+#: turn, budget 0.82 s) its one lag per wheel (now: braked at 0.146-0.147 m/s, as the simulated
+#: chair; at rest 1.36 s after the turn, budget 1.40 s)
+KNOWN: dict[tuple[str, str, str], str] = {}
 
 
 def _product() -> list[tuple[str, str, str]]:

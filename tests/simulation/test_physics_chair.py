@@ -490,6 +490,46 @@ PAPER_TEXT = Path(PAPER.source if Path(PAPER.source).is_file() else
                   ).read_text()
 
 
+def _plant_step_response(plant, u, seconds: float) -> np.ndarray:
+    """(v, w) of the linear plant after each period of the held inputs ``u``."""
+    from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
+
+    ss = c2d_zoh(mimo_tf_to_ss(plant.entries), TS)
+    x, out = np.zeros(ss.A.shape[0]), []
+    for _ in range(int(round(seconds / TS))):
+        x = ss.A @ x + ss.B @ np.asarray(u, dtype=float)
+        out.append(ss.C @ x + ss.D @ np.asarray(u, dtype=float))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("plant_dynamics", [True, False])
+def test_a_chair_built_on_its_plant_follows_the_plants_dynamics_and_coupling(plant_dynamics):
+    """``plant_dynamics``: the strongly coupled chair's wheels follow its plant G(s) u, the
+    speed input 2 gives through g12 included; the default drive (G(0) u through one lag per
+    wheel) does not: on a step of input 2 it was up to 0.077 m/s and 0.159 rad/s off the
+    plant (0.45 m/s and 1.5 rad/s at steady state); the plant's chair 0.001 m/s and
+    0.015 rad/s."""
+    from dataclasses import replace
+
+    from chairpilot.runtime.physical import default_physical
+
+    model = load_model(Path(__file__).resolve().parents[1] / "data" / "chairs"
+                       / "strong_coupling.toml")
+    physical = default_physical(model.geometry)
+    physical = replace(physical, motors=replace(physical.motors, bandwidth=1.0 / 1.065))
+    chair = PhysicsChair(physical=physical, plant=model.plant, geometry=model.geometry, ts=TS,
+                         limits=model.limits, plant_dynamics=plant_dynamics)
+    chair.configure()
+    chair.activate()
+    got = []
+    _drive(chair, Command(0.0, 1.0, True), 3.0, every=lambda c: got.append(c.true_velocity))
+    want = _plant_step_response(model.plant, (0.0, 1.0), 3.0)
+    off = np.max(np.abs(np.array(got)[1:] - want[:-1]), axis=0)  # (got: after each read)
+    print(f"\nplant_dynamics={plant_dynamics}: off the plant by {off[0]:.3f} m/s, "
+          f"{off[1]:.3f} rad/s")
+    assert bool(np.all(off < [0.03, 0.05])) is plant_dynamics, off
+
+
 @pytest.mark.parametrize("ts", [0.01, 0.03])
 def test_the_physics_keeps_the_loops_clock_on_a_period_no_whole_number_of_steps(ts):
     """Each period is a whole number of physics steps (the longest step within the default
