@@ -19,10 +19,14 @@ $(STAMP): pyproject.toml
 # on up to two processes (pytest-xdist; one on a one-core machine); the tests of one module stay
 # on one worker (--dist loadscope), so a module's fixtures are built once; the workers take the
 # modules in the order tests/conftest.py gives them, the longest first (--no-loadscope-reorder:
-# xdist would otherwise order them by their number of tests), so no long one starts last
+# xdist would otherwise order them by their number of tests), so no long one starts last.
+# The suite writes bytecode even where PYTHONDONTWRITEBYTECODE is set (empty is unset): without
+# the caches (__pycache__/, ignored by git) every worker compiles the package and rewrites the
+# test modules again (collection 16 s of CPU per process, 6.5 s with the caches), and so does
+# every subprocess of a test for what it imports
 TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
 test: $(STAMP) lint
-	$(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" tests
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" tests
 
 # ruff, mypy on every package, and the layer contract (imports one way, no cycles)
 lint: $(STAMP) dev-tree
