@@ -22,39 +22,41 @@ REGENERATE = "python tests/data/designs/make.py"
 
 # The longest modules of the default suite, longest first (CPU seconds of the module's tests,
 # their subprocesses included, measured under `make test`'s two workers on the 2-core machine at
-# load ~16). `make test` runs the suite on two workers with `--dist loadscope
-# --no-loadscope-reorder`: a module's tests stay on one worker, and the workers take the modules
-# in collection order, so these go first and the many short modules fill the end (one long
-# module started last would keep one worker busy while the other idles).
+# load ~13; the whole suite summed 788 s of CPU there). `make test` runs the suite on two
+# workers with `--dist loadscope --no-loadscope-reorder`: a module's tests stay on one worker,
+# and the workers take the modules in collection order, so these go first and the many short
+# modules fill the end (one long module started last would keep one worker busy while the other
+# idles).
 LONGEST_FIRST = (
-    "tests/design/test_tracker_design.py",  # ~45 s
-    "tests/design/test_training.py",  # ~37 s, 17 of them the trainer's smoke test
-    "tests/design/test_report.py",  # ~28 s, 22 of them its report fixture
+    "tests/design/test_tracker_design.py",  # ~51 s, three closed-loop searches ~13 s each
+    "tests/chairpilot/test_cli_train.py",  # ~43 s
+    "tests/design/test_report.py",  # ~33 s, most of it its report fixture
+    "tests/design/test_training.py",  # ~32 s, ~15 of them the trainer's smoke test
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~27 s
     "tests/test_end_to_end.py",  # ~25 s, most of it in subprocesses
     "tests/design/test_report_own_chair.py",  # ~22 s
-    "tests/chairpilot/test_cli_train.py",  # ~22 s
-    "tests/simulation/test_distributed.py",  # ~21 s, 9 of them in its cluster's processes
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~21 s
-    "tests/simulation/test_batch.py",  # ~19 s
+    "tests/simulation/test_distributed.py",  # ~20 s, 9 of them in its cluster's processes
     "tests/test_examples.py",  # ~19 s in subprocesses
-    "tests/design/test_nmpc_acceptance.py",  # ~18 s
     "tests/design/test_drive_calibration_real_data.py",  # ~18 s
-    "tests/design/test_identify.py",  # ~18 s
     "tests/design/test_drive_calibration.py",  # ~17 s
-    "tests/test_docs_build.py",  # ~16 s in subprocesses
-    "tests/chairpilot/test_cli_identify.py",  # ~16 s
-    "tests/runtime/test_soak.py",  # ~15 s
-    "tests/test_end_to_end_whill.py",  # ~14 s
+    "tests/design/test_identify.py",  # ~17 s
+    "tests/simulation/test_batch.py",  # ~17 s
+    "tests/design/test_nmpc_acceptance.py",  # ~16 s
+    "tests/chairpilot/test_cli_identify.py",  # ~15 s, half of it in subprocesses
+    "tests/test_docs_build.py",  # ~14 s in subprocesses
+    "tests/runtime/test_soak.py",  # ~14 s
     "tests/design/test_evaluation.py",  # ~12 s
-    "tests/hw_io/test_protocol.py",  # ~11 s
-    "tests/runtime/test_mcap_process.py",  # ~11 s, most of it in subprocesses
-    "tests/runtime/test_import_isolation.py",  # ~11 s in subprocesses
     "tests/runtime/test_drive_lag.py",  # ~11 s
-    "tests/hw_io/test_odrive_chair.py",  # ~10 s
+    "tests/runtime/test_collision_contact.py",  # ~11 s
+    "tests/test_end_to_end_whill.py",  # ~10 s, most of it in subprocesses
+    "tests/hw_io/test_protocol.py",  # ~10 s
     "tests/test_api.py",  # ~10 s
-    "tests/test_doctests.py",  # ~9 s
-    "tests/runtime/test_termination.py",  # ~9 s, real-time runs in subprocesses
-    "tests/chairpilot/test_cli_nmpc.py",  # ~9 s; 8 s and less: the collection order
+    "tests/runtime/test_mcap_process.py",  # ~9 s, most of it in subprocesses
+    "tests/hw_io/test_odrive_chair.py",  # ~9 s
+    "tests/design/test_codegen.py",  # ~9 s, most of it in subprocesses (the C compiler)
+    "tests/runtime/test_import_isolation.py",  # ~9 s in subprocesses
+    "tests/chairpilot/test_cli_nmpc.py",  # ~9 s
+    "tests/test_doctests.py",  # ~8 s; less than 8 s: the collection order
 )
 
 
