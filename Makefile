@@ -23,10 +23,12 @@ $(STAMP): pyproject.toml
 # The suite writes bytecode even where PYTHONDONTWRITEBYTECODE is set (empty is unset): without
 # the caches (__pycache__/, ignored by git) every worker compiles the package and rewrites the
 # test modules again (collection 16 s of CPU per process, 6.5 s with the caches), and so does
-# every subprocess of a test for what it imports
+# every subprocess of a test for what it imports. tests/test_layers.py is lint's: the suite
+# leaves it out (its import graph, read on collection, cost each worker 1.7 s of CPU again)
 TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
 test: $(STAMP) lint
-	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" tests
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" \
+	    --ignore=tests/test_layers.py tests
 
 # ruff, mypy on every package, and the layer contract (imports one way, no cycles)
 lint: $(STAMP) dev-tree
