@@ -143,7 +143,8 @@ def test_counters_wrap_and_the_fit_does_not_notice(tmp_path):
 
 def test_a_serial_run_logs_the_counters_it_read(tmp_path):
     """``run --backend serial --log``: the loop's columns and the raw counters of each frame
-    (no ground truth over the line); lock-step emulator in-process, simulated clock."""
+    (no ground truth over the line); lock-step emulator in-process, simulated clock, and the
+    backend's time-outs on the emulator's time (so that no read depends on the machine's load)."""
     pytest.importorskip("serial")
     from chairpilot.simulation.emulators.serial import ChairDevice, Emulator
     from chairpilot.runtime.artefact import load_design
@@ -155,9 +156,11 @@ def test_a_serial_run_logs_the_counters_it_read(tmp_path):
     design = load_design(MINIMAL_DESIGN)
     dev = ChairDevice(SimChair.from_model(load_model()), ts=design.ts, lockstep=True)
     log = tmp_path / "run.csv"
+    clock = SimClock(design.ts)
     with Emulator(dev) as emu:
-        run = device_run(design, str(SHORT_PATH), port=emu.path, controller="pid",
-                         clock=SimClock(design.ts), read_timeout_s=design.ts, log=str(log))
+        run = device_run(design, str(SHORT_PATH), port=emu.path, controller="pid", clock=clock,
+                         device_clock=emu.device_time(clock), read_timeout_s=design.ts,
+                         log=str(log))
     assert run.metrics["loop_completed"]
     assert tuple(log.read_text().splitlines()[0].split(",")) == RUN_LOG_FIELDS
     cols = read_log(log)
