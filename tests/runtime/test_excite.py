@@ -294,8 +294,9 @@ def test_the_signal_must_have_the_chairs_period(paper_model, tmp_path):
 
 def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     """The serial backend against the emulated chair in lock-step (one period per set-point)
-    on a simulated clock: the call sequence of the simulation, through the protocol -- the
-    same log to float32 set-point precision (a rare missed frame under load ends it early)."""
+    on a simulated clock, the backend's time-outs on the emulator's time (no read depends on
+    the machine's load): the call sequence of the simulation, through the protocol -- the
+    same log to float32 set-point precision."""
     pytest.importorskip("serial")
     from chairpilot.simulation.emulators.serial import Emulator
     from chairpilot.hw_io.serial_chair import SerialChair
@@ -303,15 +304,16 @@ def test_the_same_experiment_over_the_serial_protocol(paper_model, tmp_path):
     sig = _signal(paper_model, duration=16.0)
     ref, _, _ = _run(paper_model, sig, tmp_path)
     ref_log = _read_log(tmp_path / "log.csv")
+    clock = SimClock(TS)
     with Emulator.from_model(paper_model, lockstep=True) as emu:
-        chair = SerialChair(emu.path, ts=TS, read_timeout_s=TS)
+        chair = SerialChair(emu.path, ts=TS, read_timeout_s=TS, clock=emu.device_time(clock))
         try:
-            res = run_excitation(chair, sig, excite_config(paper_model), clock=SimClock(TS),
+            res = run_excitation(chair, sig, excite_config(paper_model), clock=clock,
                                  log=tmp_path / "serial.csv")
         finally:
             chair.close()
     log = _read_log(tmp_path / "serial.csv")
-    assert res.completed or "missing" in res.reason, res
+    assert res.completed, res
     n = min(len(log), len(ref_log))
     assert n > 300 and np.allclose(np.diff(log[:, 0]), TS, atol=1e-9)
     assert np.allclose(log[:n, 1:3], ref_log[:n, 1:3], atol=1e-6)  # float32 set-points
