@@ -229,8 +229,8 @@ class TrackerStrategy(Protocol):
     def init(self, pose) -> object: ...
 
     def step(self, state, trajectory: Trajectory, ref_time: float, advancing: bool, pose,
-             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]]
-             ) -> tuple[float, float, object, bool, float]: ...
+             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]],
+             issued: tuple[float, float]) -> tuple[float, float, object, bool, float]: ...
 
 
 class RecordSink(Protocol):
@@ -342,8 +342,9 @@ class LoopConfig:
         :func:`chairpilot.runtime.drive.drive_step` (:class:`chairpilot.runtime.cengine.CEngine`, the generated C)
     tracker_strategy : None (Kanayama's law, the default) or a strategy with
         ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
-        fallback) -> chairpilot.runtime.nmpc.TrackerOutput`` (:class:`chairpilot.runtime.nmpc.NmpcTracker`);
-        ``fallback()`` gives Kanayama's command for the period
+        fallback, issued) -> chairpilot.runtime.nmpc.TrackerOutput`` (:class:`chairpilot.runtime.nmpc.NmpcTracker`);
+        ``fallback()`` gives Kanayama's command for the period, ``issued`` the targets the
+        motion limiter passed on to the drive loops last period
     lead_s : how far ahead of the reference's time the tracker reads the reference speed v_r
         [s]: the drive loops' lag (:func:`chairpilot.runtime.drive_lag.drive_lag`), so the chair's speed
         keeps up with the reference's and it comes to rest at the end of its path instead of
@@ -580,7 +581,8 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
         else:
             out = c.tracker_strategy.step(
                 t_state, c.trajectory, ref_time, s.prev_mode == RUNNING, pose, v_m, w_m,
-                lambda: track(c.tracker, pose, fed))
+                lambda: track(c.tracker, pose, fed),
+                issued=(s.sup.limiter.v, s.sup.limiter.w))
             v, w, t_state, t_fallback, t_ms = out
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error

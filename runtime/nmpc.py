@@ -63,7 +63,7 @@ from .schema import Reader, Record, key
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
            "NX", "NU", "NC", "reference_horizon", "feasible_start", "nmpc_cold", "nmpc_shift", "nmpc_solve",
            "nmpc_step", "NmpcResult", "constraint_matrix", "constraint_bounds", "reference_rates",
-           "progress_tolerance", "NmpcTracker", "TrackerOutput", "tracker_metrics",
+           "progress_tolerance", "NmpcTracker", "limiter_target", "TrackerOutput", "tracker_metrics",
            "NmpcObstacles", "ObstacleMap", "obstacle_map", "obstacle_halfplanes",
            "circle_centres"]
 
@@ -151,6 +151,21 @@ class NmpcLimits(Record):
     wheel_speed_max: float = key("largest rim speed abs(v_t +- w_t b/2) [m/s]", lo=0.0,
                                  hi=1e3, lo_open=True)
     half_track: float = key("b/2 [m]", lo=0.0, hi=10.0, lo_open=True)
+    jerk_max: float | None = key(
+        "jerk limit of the supervisor's motion limiter on the speed target [m/s^3] (with "
+        "angular_jerk_max): the tracker issues the target whose stop point is the planned "
+        "command, so that the limiter passes the command on; absent: the command itself",
+        optional=True, lo=0.0, hi=1e5, lo_open=True)
+    angular_jerk_max: float | None = key(
+        "jerk limit of the motion limiter on the turn-rate target [rad/s^3] (with jerk_max)",
+        optional=True, lo=0.0, hi=1e5, lo_open=True)
+
+    def check(self, r: Reader, key: str) -> None:
+        """jerk_max and angular_jerk_max come together."""
+        if (self.jerk_max is None) != (self.angular_jerk_max is None):
+            missing = "angular_jerk_max" if self.angular_jerk_max is None else "jerk_max"
+            raise r.fail(f"{key}.{missing}", "is missing (jerk_max and angular_jerk_max "
+                         "come together)")
 
 
 @dataclass(frozen=True)
@@ -846,6 +861,19 @@ class NmpcTracker:
     world file) with ``params.obstacles``: the soft clearance from them, the half-planes of
     the shifted plan's nodes (:func:`obstacle_halfplanes`, within the timed solve) passed
     to ``solve`` as its fifth argument.
+
+    ``issued`` (the loop passes it): the targets the supervisor's motion limiter passed on to
+    the drive loops last period; the period's plan starts from them (its rate and jerk
+    constraints and costs), not from the tracker's own last command. The two differ where
+    the command jerks more than the limiter allows or where the supervisor holds it (the
+    stop's no-reverse bound): planned from its own command the NMPC took a rate it never got
+    for granted, and on a design with lightly damped loops
+    (``tests/data/drive/trained_design.json``, the door with a 1 cm along-track tolerance)
+    its along-track loop oscillated with a growing amplitude into a latched fault (5.3 m
+    from the goal). The target issued is the planned command's stop point
+    (:func:`limiter_target`), so that the limiter passes the command itself on; a pose more
+    than :data:`PROGRESS_REACH_M` along the path from the reference plans from the reference
+    that far from it (:func:`_within_reach`).
     """
 
     params: NmpcParams
@@ -859,15 +887,18 @@ class NmpcTracker:
         return nmpc_cold(self.params, pose)
 
     def step(self, plan: NmpcPlan | None, traj, ref_time: float, advancing: bool, pose,
-             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]]
-             ) -> TrackerOutput:
+             v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]],
+             issued: tuple[float, float] | None = None) -> TrackerOutput:
         """One period (see the class docstring)."""
         p = self.params
         if plan is None:
             plan = self.init(pose)
+        if issued is not None and all(math.isfinite(float(x)) for x in issued):
+            plan = plan._replace(u_prev=np.array([float(issued[0]), float(issued[1])]))
         t0 = self.timer()
         try:
             ref = reference_horizon(traj, ref_time, p.horizon, p.ts, advancing=advancing)
+            ref = _within_reach(traj, ref, ref_time, pose, p, advancing)
             shifted = nmpc_shift(p, plan)
             shifted, ref = unwrap_to(shifted, ref, float(pose[2]))
             s0 = initial_state(shifted, pose, v_meas, w_meas)
@@ -881,14 +912,53 @@ class NmpcTracker:
             ok = False
         ms = 1e3 * (self.timer() - t0)
         if ok and (ms <= p.solver.budget_ms or not self.enforce_budget):
-            u = res.plan.u[0]
-            return TrackerOutput(float(u[0]), float(u[1]), res.plan, False, ms)
+            v, w = limiter_target(p, res.plan.u[0], res.plan.u_prev2)
+            return TrackerOutput(v, w, res.plan, False, ms)
         v, w = fallback()
         v, w = float(v), float(w)
         vm = v_meas if math.isfinite(v_meas) else 0.0
         wm = w_meas if math.isfinite(w_meas) else 0.0
         cold = nmpc_cold(p, pose, feasible_previous(p, (v, w)), vm, wm)
         return TrackerOutput(v, w, cold, True, ms)
+
+
+#: the largest along-track offset [m] from the reference the plan is asked to close: a chair
+#: further behind (or ahead), e.g. where the loop slowed the reference for an obstacle, plans
+#: from the reference's point that far from it (a 1 cm along-track tolerance otherwise
+#: raced the chair to 0.85 m/s after the reference 30 cm ahead: ``benchmarks/bench_nmpc.py``,
+#: box)
+PROGRESS_REACH_M = 0.05
+
+
+def _within_reach(traj, ref: np.ndarray, ref_time: float, pose, p: NmpcParams,
+                  advancing: bool) -> np.ndarray:
+    """``ref`` or, when the pose is more than :data:`PROGRESS_REACH_M` along the path from
+    its first node (and the reference moves), the horizon from the time at which it is
+    that far (one step of the reference's speed)."""
+    th = float(ref[0, 2])
+    lead = math.cos(th) * (pose[0] - ref[0, 0]) + math.sin(th) * (pose[1] - ref[0, 1])
+    speed = float(ref[0, 3])
+    if abs(lead) <= PROGRESS_REACH_M or speed <= 0.05 * p.limits.v_max or not advancing:
+        return ref
+    t = ref_time + (lead - math.copysign(PROGRESS_REACH_M, lead)) / speed
+    return reference_horizon(traj, t, p.horizon, p.ts)
+
+
+def limiter_target(p: NmpcParams, u, u_prev) -> tuple[float, float]:
+    """The target (v_t, w_t) for which the supervisor's motion limiter passes on the command
+    ``u`` after ``u_prev``: its stop point (:func:`chairpilot.runtime.limits.stop_distance`
+    of the command's rate beyond it), as the limiter heads for the target's stop point, not
+    for the target (``u`` itself without ``p.limits.jerk_max``). The limiter gives ``u``
+    exactly when the rate changes by at most the jerk limit from the last period's."""
+    lim = p.limits
+    v, w = float(u[0]), float(u[1])
+    if lim.jerk_max is None or lim.angular_jerk_max is None:
+        return v, w
+    from .limits import stop_distance
+
+    ts = p.ts
+    return (v + float(stop_distance((v - float(u_prev[0])) / ts, ts, lim.jerk_max)),
+            w + float(stop_distance((w - float(u_prev[1])) / ts, ts, lim.angular_jerk_max)))
 
 
 def tracker_metrics(name: str, solve_ms, fallbacks: int, budget_ms: float | None = None

@@ -30,7 +30,8 @@ from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcObstacles
 from chairpilot.design.errors import DesignError
 
 __all__ = ["DEFAULT_HORIZON", "MAX_HORIZON", "HORIZON_TIME_CONSTANTS", "design_horizon",
-           "fit_lag", "sampled_lag", "nmpc_params", "with_nmpc", "optimal_plan", "plan_cost"]
+           "fit_lag", "sampled_lag", "nmpc_params", "progress_tolerances", "with_nmpc",
+           "optimal_plan", "plan_cost"]
 
 DEFAULT_HORIZON = 20  # the fewest shooting intervals (0.4 s at 20 ms)
 #: the most shooting intervals: the QP's 2N unknowns stay at most 100 (numpy's dense solves
@@ -155,6 +156,43 @@ def design_horizon(ts: float, lags, *, spans: float = HORIZON_TIME_CONSTANTS,
 SPEED_TOLERANCE_SHARE = 0.4
 TURN_RATE_TOLERANCE_SHARE = 0.6
 PROGRESS_SPEED_SHARE = 0.6
+#: the along-track tolerance [m] of a chair whose drive loops are damped (both fitted lags'
+#: zeta at least :data:`DAMPED_ZETA`), the same at every speed
+PROGRESS_TOLERANCE_M = 0.01
+#: the least damping of the fitted lags for :data:`PROGRESS_TOLERANCE_M`; the loops `train`
+#: accepts (step overshoot at most 10 %) have about 0.6 or more
+DAMPED_ZETA = 0.5
+
+
+def progress_tolerances(lags, speed: float, *, short: bool = False) -> dict:
+    """The along-track tolerance's keys of :class:`chairpilot.runtime.nmpc.NmpcWeights` for
+    drive loops with the fitted ``lags`` at the tasks' cruising speed ``speed`` [m/s]
+    (``short``: a horizon shorter than :func:`design_horizon`'s, as for lightly damped loops:
+    the paper's chair at N = 20 instead of 26 with 1 cm diverged on the square, 5.2x
+    Kanayama's cross-track).
+
+    Damped loops (every lag's zeta >= :data:`DAMPED_ZETA`): 1 cm everywhere, so the chair keeps
+    up with the reference along the whole path instead of closing a lead at its end (with 5
+    cm at speed the chair ran 1 cm ahead in the final deceleration and braked it away where
+    the supervisor's slow-speed brake bound cuts in: the paper's chair's speed jerk 0.85
+    against Kanayama's 0.47 m/s^3 on the door, 0.43 with 1 cm: ``benchmarks/bench_nmpc.py``).
+    Lightly damped loops: 5 cm at speed, 1 cm where the reference stands still, linear up to
+    0.6 x the tasks' speed (measured on ``tests/data/drive/trained_design.json``, zeta 0.31:
+    with 1, 1.5 or 2 cm the speed's jerk grew to 2.6-56 m/s^3, the square diverged at 1 cm).
+
+    >>> from types import SimpleNamespace as L
+    >>> progress_tolerances([L(zeta=0.61), L(zeta=0.60)], 0.31)
+    {'progress_m': 0.01, 'progress_stop_m': None, 'progress_speed_mps': None}
+    >>> progress_tolerances([L(zeta=0.31), L(zeta=0.60)], 0.5)
+    {'progress_m': 0.05, 'progress_stop_m': 0.01, 'progress_speed_mps': 0.3}
+    >>> progress_tolerances([L(zeta=0.61), L(zeta=0.60)], 0.5, short=True)['progress_m']
+    0.05
+    """
+    if not short and min(float(lag.zeta) for lag in lags) >= DAMPED_ZETA:
+        return {"progress_m": PROGRESS_TOLERANCE_M, "progress_stop_m": None,
+                "progress_speed_mps": None}
+    return {"progress_m": 0.05, "progress_stop_m": 0.01,
+            "progress_speed_mps": round(PROGRESS_SPEED_SHARE * float(speed), 12)}
 
 
 def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | None = None,
@@ -164,16 +202,18 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
 
     Horizon: ``horizon`` intervals, by default :func:`design_horizon` of the fitted lags (at
     least two time constants of the slower loop; 20 on the paper's chair).
-    Tolerances: 5 mm cross-track, 5 cm progress (1 cm where the reference stands still,
-    linearly up to 5 cm at 0.6 x the tasks' speed: the chair closes on the end of the path),
-    0.05 rad heading; speed and turn-rate errors 0.4 x and 0.6 x the tasks' speed
+    Tolerances: 5 mm cross-track, along-track (progress) by the loops' damping and the
+    horizon (:func:`progress_tolerances`: 1 cm for damped loops; 5 cm at speed tapering to
+    1 cm at rest for lightly damped ones or a horizon shorter than the design's), 0.05 rad
+    heading; speed and turn-rate errors 0.4 x and 0.6 x the tasks' speed
     (:data:`SPEED_TOLERANCE_SHARE`, :data:`TURN_RATE_TOLERANCE_SHARE`: a chair whose design
     chose a slower tasks' speed, ``limits.task_speed_scale``, weighs its speed errors as the
     paper's chair does at its own); the command's rates and jerks (against the reference's)
     weighted at the chair's limits, the turn rate's jerk at twice its limit (a tighter weight
     made the chair's measured angular jerk larger on the reference tasks, not smaller:
     ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
-    wheelbase). ``budget_ms`` defaults to half the period. With a world file the plan keeps
+    wheelbase), with the motion limiter's jerk limits (the tracker's targets are the planned
+    commands' stop points: :func:`chairpilot.runtime.nmpc.limiter_target`). ``budget_ms`` defaults to half the period. With a world file the plan keeps
     the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
     constraint of 1.5 mm tolerance, its onset smoothed over 1 cm, the two nearest obstacles
     per circle at every fourth node (:class:`chairpilot.runtime.nmpc.NmpcObstacles`).
@@ -182,21 +222,24 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
 
     lim = design.limits
     lag_v, lag_w = fit_lag(design, controller, feedforward=feedforward)
-    n = design_horizon(float(design.ts), (lag_v, lag_w)) if horizon is None else int(horizon)
+    full = design_horizon(float(design.ts), (lag_v, lag_w))
+    n = full if horizon is None else int(horizon)
     speed = task_speed("square", lim)
-    weights = NmpcWeights(cross_track_m=0.005, progress_m=0.05, heading_rad=0.05,
+    weights = NmpcWeights(cross_track_m=0.005, heading_rad=0.05,
+                          **progress_tolerances((lag_v, lag_w), speed, short=n < full),
                           speed_mps=SPEED_TOLERANCE_SHARE * speed,
                           turn_rate_radps=TURN_RATE_TOLERANCE_SHARE * speed,
                           accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
                           jerk_mps3=float(lim.jerk_max),
                           angular_jerk_radps3=2.0 * float(lim.angular_jerk_max),
-                          terminal=5.0, progress_stop_m=0.01,
-                          progress_speed_mps=PROGRESS_SPEED_SHARE * speed)
+                          terminal=5.0)
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
                         wheel_speed_max=float(lim.wheel_speed_max),
-                        half_track=0.5 * float(design.geometry.wheelbase))
+                        half_track=0.5 * float(design.geometry.wheelbase),
+                        jerk_max=float(lim.jerk_max),
+                        angular_jerk_max=float(lim.angular_jerk_max))
     solver = NmpcSolver(qp_iterations=int(qp_iterations), violation_tol=1e-3,
                         budget_ms=float(budget_ms) if budget_ms is not None
                         else 500.0 * float(design.ts))

@@ -77,15 +77,15 @@ def _slower(lag, factor, ts):
 def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design):
     """An NMPC whose lag is not the chair's (its model of the drive loops 2.5 x slower than the
     loops the chair has: a design carried over from a slower chair) overdrives the turns and
-    touches the door frame: refused, each line names the task, the chair and the figure."""
+    passes the door frame 1.5 cm off (measured; it completes, planning from the targets the
+    limiter passed on): refused, the line names the task, the chair and the figure."""
     p = design.tracker.nmpc
     bad = with_nmpc(design, replace(p, lag_v=_slower(p.lag_v, 0.4, p.ts),
                                     lag_w=_slower(p.lag_w, 0.4, p.ts)))
     checks, reasons = nmpc_checks(bad, [bad.plant], {"door": []})
     c = checks["door/nmpc"]
-    assert c["passed"] is False and c["completed_fraction"] == 0.0
-    assert c["nominal"] < DOOR_MIN_CLEARANCE_M
-    assert reasons[0].startswith("door with the NMPC: did not complete on the nominal chair (")
+    assert c["passed"] is False and c["nominal"] < 0.5 * DOOR_MIN_CLEARANCE_M
+    assert reasons and all(r.startswith("door with the NMPC: ") for r in reasons)
     assert any(r.startswith("door with the NMPC: door clearance ") and
                "on the nominal chair, needed >= 8 cm" in r for r in reasons)
     # the design's own lag: the same check passes
@@ -111,3 +111,25 @@ def test_the_lag_predicts_the_chairs_closed_loop_along_the_door(design):
             x = lag.a @ x + lag.b * u[k]
         true = run.truth[:, 3 + ch]
         assert np.sqrt(np.mean((y - true) ** 2)) < 0.04 * np.max(np.abs(true)), name
+
+
+@pytest.mark.slow
+def test_the_paper_chairs_nmpc_jerks_no_more_than_kanayama_on_the_door():
+    """The stored trained design (damped loops: the 1 cm along-track tolerance) follows the
+    door at a fraction of Kanayama's cross-track with the true speed's and turn rate's jerk
+    no larger (measured: 0.43 against 0.47 m/s^3, 0.61 against 0.67 rad/s^3; with the 5 cm
+    tolerance at speed the speed's jerk was 0.85-0.90 m/s^3, its end-of-path braking)."""
+    from chairpilot.runtime.nmpc import NmpcTracker
+    from chairpilot.simulation.harness import simulate_run
+
+    d = load_design(Path(__file__).resolve().parents[2] / "tests" / "data" / "designs"
+                    / "trained.json")
+    p = nmpc_params(d, controller="nn")
+    assert p.weights.progress_m == 0.01 and p.weights.progress_stop_m is None
+    kan = simulate_run(d, "door", controller="nn")
+    run = simulate_run(d, "door", controller="nn",
+                       tracker_strategy=NmpcTracker(p, enforce_budget=False))
+    assert run.metrics["completed"] and run.metrics["tracker_fallbacks"] == 0
+    assert run.metrics["max_cross_track_m"] <= 0.6 * kan.metrics["max_cross_track_m"]
+    (jv, jw), (kv, kw) = run.path_jerk(), kan.path_jerk()
+    assert jv <= kv and jw <= kw

@@ -272,3 +272,53 @@ def test_progress_tolerance_closes_on_a_standing_reference():
         res = nmpc_step(r, nmpc_cold(r, pose), pose, 0.0, 0.0, ref)
         gaps.append(1.0 - res.plan.s[-1, 0])
     assert gaps[1] < 0.8 * gaps[0]
+
+
+def _with_limiter_jerk(p: NmpcParams) -> NmpcParams:
+    from dataclasses import replace
+    return replace(p, limits=replace(p.limits, jerk_max=4.0, angular_jerk_max=10.0))
+
+
+@pytest.mark.parametrize("u, u_prev, rate", [
+    ((0.303, 0.02), (0.3, 0.0), (0.1, 0.9)),  # rates within the jerk window of the last
+    ((0.285, -0.1), (0.3, -0.09), (-0.7, -0.4)),
+    ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))])
+def test_the_limiter_passes_the_planned_command_on(u, u_prev, rate):
+    """The tracker's target is the command's stop point: the supervisor's jerk-limited
+    limiter, heading for the stop point, outputs the command itself (where the command's
+    rate changes by at most the jerk limit); the command as the target is not passed on
+    (the limiter stops short of it whenever the rate exceeds one jerk step)."""
+    from chairpilot.runtime.limits import LimiterState, MotionLimits, limit_velocity
+    from chairpilot.runtime.nmpc import limiter_target
+
+    p = _with_limiter_jerk(params())
+    lim = p.limits
+    motion = MotionLimits(lim.v_max, lim.w_max, lim.a_max, lim.alpha_max, lim.jerk_max,
+                          lim.angular_jerk_max, lim.wheel_speed_max, lim.half_track,
+                          (1.0, 1.0))
+    state = LimiterState(u_prev[0], u_prev[1], rate[0], rate[1])
+    v, w, _ = limit_velocity(motion, state, *limiter_target(p, u, u_prev), TS)
+    assert (v, w) == pytest.approx(u, abs=1e-12)
+    if any(abs(a - b) > TS * TS * j for a, b, j in zip(u, u_prev, (4.0, 10.0))):
+        v, w, _ = limit_velocity(motion, state, u[0], u[1], TS)
+        assert max(abs(v - u[0]), abs(w - u[1])) > 1e-5
+    assert limiter_target(params(), u, u_prev) == tuple(u)  # no limiter jerk: the command
+
+
+def test_the_plan_starts_from_the_issued_targets():
+    """The previous command the period plans from is what the limiter passed on (``issued``),
+    not the tracker's own last command."""
+    p = params()
+    seen = []
+
+    def solve(p, s0, ref, plan):
+        seen.append(plan.u_prev.copy())
+        return nmpc_solve(p, s0, ref, plan)
+    tracker = NmpcTracker(p, solve=solve, timer=still)
+    first = _step(tracker, None)
+    pose, ref = (0.0, 0.02, 0.0), (0.5, 0.0, 0.0, 0.5, 0.0)
+    tracker.step(first.state, line(), 1.0, True, pose, 0.5, 0.0,
+                 lambda: tracker_step(GAINS, pose, ref), issued=(0.123, -0.05))
+    tracker.step(first.state, line(), 1.0, True, pose, 0.5, 0.0,
+                 lambda: tracker_step(GAINS, pose, ref))
+    assert np.allclose(seen[1], (0.123, -0.05)) and np.allclose(seen[2], first.state.u[0])
