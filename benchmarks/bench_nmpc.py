@@ -14,7 +14,9 @@ comfort (max |jerk| of the true speed [m/s^3] and of the true turn rate [rad/s^3
 path is followed), final position error [cm], solve time median / max [ms] as wall clock
 (this host, as the loop measures it) and as the thread's CPU time (``time.thread_time``: what
 the solve itself costs, without the periods the shared host gave to other processes), solves
-over the budget, fallbacks; the load average before and after.
+over the budget, fallbacks; the load average before and after; per NMPC run the CPU time's
+percentiles (50, 90, 99, 99.9 %, max) of the solve and, for the C, of the ctypes call alone
+(the solve less the Python around it: packing the vectors, the result).
 
 The lock-step simulation does not let the host's load change the run (the budget is not
 enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
@@ -59,6 +61,22 @@ def _s_route(directory: Path, origin=(0.0, 0.0), name: str = "s_route") -> str:
     return str(path)
 
 
+def _timed_call(fn, out: list):
+    """``fn`` that appends its own CPU time [ms] (this thread's) to ``out``."""
+    def call(*args):
+        t = time.thread_time()
+        try:
+            return fn(*args)
+        finally:
+            out.append(1e3 * (time.thread_time() - t))
+    return call
+
+
+def _percentiles(ms) -> str:
+    a = np.asarray(ms, dtype=float)
+    return "/".join(f"{v:.2f}" for v in (*np.percentile(a, [50, 90, 99, 99.9]), a.max()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
@@ -93,12 +111,14 @@ def main(argv=None) -> int:
           f"m/s, turn rate {params.weights.turn_rate_radps:.3g} rad/s")
     work = Path(tempfile.mkdtemp(prefix="chairpilot-bench-nmpc-"))
     engine = None
+    call_ms: list[float] = []
     if not args.no_c:
         os.environ.setdefault("XDG_CACHE_HOME", str(work / "cache"))
         t = time.perf_counter()
         generate_nmpc(params, work / "c", n_vectors=20)
         engine = load_nmpc_engine(work / "c", params)
         print(f"generated and compiled the C iteration: {time.perf_counter() - t:.1f} s")
+        engine._fn = _timed_call(engine._fn, call_ms)  # the ctypes call alone, timed
     line = work / "line.csv"
     line.write_text("x,y\n0,0\n5,0\n10,0\n", encoding="utf-8")
     box = parse_world("[[obstacle]]\npolygon = [[2.5, 0.37], [3.5, 0.37], [3.5, 1.0], "
@@ -125,6 +145,7 @@ def main(argv=None) -> int:
             timed_c = CpuTimedSolve(engine.solve)
             runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False,
                                                obstacles=obstacles), timed_c))
+            call_ms.clear()
         for label, strategy, cpu in runs:
             run = simulate_run(design, path, controller="nn", tracker_strategy=strategy,
                                world=world)
@@ -145,6 +166,10 @@ def main(argv=None) -> int:
                   f"{m.get('tracker_over_budget', 0):5d} "
                   f"{m['tracker_fallbacks']:5d}{'' if m['completed'] else '  NOT COMPLETED'}",
                   flush=True)
+            if cpu is not None:
+                print(f"{'':8} {'':10} CPU ms percentiles 50/90/99/99.9/max: solve "
+                      f"{_percentiles(cpu.ms)}" + (f"; the C call alone {_percentiles(call_ms)}"
+                                                   if label == "nmpc C" else ""), flush=True)
     print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
     return 0
 

@@ -129,14 +129,24 @@ class NmpcEngine:
         self._fn = fn
         self._in = np.zeros(in_size(params))
         self._out = np.zeros(out_size(params))
+        self._in_ptr, self._out_ptr = self._in.ctypes.data, self._out.ctypes.data
+        # views of the input's parts (pack_input's layout), written in place by solve
+        n, parts, off = params.horizon, [], 0
+        for size in (NX, (n + 1) * 5, (n + 1) * NX, n * NU, NU, NU, halfplane_size(params)):
+            parts.append(self._in[off:off + size])
+            off += size
+        self._parts = parts
+
+    def _call(self) -> np.ndarray:
+        rc = self._fn(self._in_ptr, self._out_ptr)
+        if rc != 0:
+            raise CEngineError(f"{self.library}: chairpilot_nmpc_solve returned {rc}")
+        return self._out.copy()
 
     def eval(self, x: np.ndarray) -> np.ndarray:
         """The flat output for the flat input ``x`` (a copy)."""
         self._in[:] = x
-        rc = self._fn(self._in.ctypes.data, self._out.ctypes.data)
-        if rc != 0:
-            raise CEngineError(f"{self.library}: chairpilot_nmpc_solve returned {rc}")
-        return self._out.copy()
+        return self._call()
 
     def solve(self, p: NmpcParams, s0: np.ndarray, ref: np.ndarray, plan: NmpcPlan,
               halfplanes: np.ndarray | None = None) -> NmpcResult:
@@ -144,8 +154,18 @@ class NmpcEngine:
         if p is not self.params and fingerprint(p) != fingerprint(self.params):
             raise CEngineError("the compiled NMPC was generated for other parameters")
         u_prev = feasible_previous(p, plan.u_prev)
-        plan = plan._replace(u_prev=u_prev)
-        out = self.eval(pack_input(p, s0, ref, plan, halfplanes))
+        # the input written in place (pack_input's layout, without building a new vector)
+        x0, xr, xs, xu, xp, xp2, xh = self._parts
+        x0[:] = s0
+        xr[:] = np.asarray(ref, float).reshape(-1)
+        xs[:] = plan.s.reshape(-1)
+        xu[:] = plan.u.reshape(-1)
+        xp[:] = u_prev
+        xp2[:] = plan.u_prev2
+        if xh.size:
+            hp = obstacle_halfplanes(p, None, plan.s[1:]) if halfplanes is None else halfplanes
+            xh[:] = np.asarray(hp, float).reshape(-1)
+        out = self._call()
         n = p.horizon
         u = out[:n * NU].reshape(n, NU)
         s = out[n * NU:n * NU + (n + 1) * NX].reshape(n + 1, NX)

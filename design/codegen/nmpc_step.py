@@ -131,8 +131,7 @@ def symbolic_qp(p: NmpcParams):
     w, wt = c.wdiag, p.weights
     gm = ca.MX(NX, n * NU)
     gk = s0 - node[0]
-    h_s = ca.MX(n * NU, n * NU)
-    q_s = ca.MX(n * NU, 1)
+    rows, res = [], []  # the residuals' rows J (of dU) and their values at dU = 0
     base, sens = [], []
     for k in range(n):
         th, v = node[k][2], node[k][3]
@@ -164,20 +163,22 @@ def symbolic_qp(p: NmpcParams):
             ca.horzcat(zero, zero, zero, zero, zero, w[k, 4], zero))
         rs = ca.vertcat(r[0], r[1], r[2], r[3], 0.0, r[4], 0.0)
         e = node[k + 1] + gk - rs
-        jg = ca.mtimes(jr, gm)
-        h_s = h_s + ca.mtimes(jg.T, jg)
-        q_s = q_s + ca.mtimes(jg.T, ca.mtimes(jr, e))
+        rows.append(ca.mtimes(jr, gm))
+        res.append(ca.mtimes(jr, e))
         if ob is not None and k + 1 in carry:  # the soft obstacle clearance
             # (chairpilot.runtime.nmpc._obstacle_terms)
             i = carry.index(k + 1)
             jo, ro = _obstacle_rows(ca, ob, centres, radius, node[k + 1], gk,
                                     hps[i * nkh * 3:(i + 1) * nkh * 3])
-            jog = ca.mtimes(jo, gm)
-            h_s = h_s + ca.mtimes(jog.T, jog)
-            q_s = q_s + ca.mtimes(jog.T, ro)
-    h = h_s + ca.sparsify(ca.DM(c.p_u))
+            rows.append(ca.mtimes(jo, gm))
+            res.append(ro)
+    # one product of the stacked rows (not a sum of N outer products: a smaller work array
+    # and fewer operations in the generated C)
+    jall = ca.vertcat(*rows)
+    h = ca.mtimes(jall.T, jall) + ca.sparsify(ca.DM(c.p_u))
     ref_vw = ca.vertcat(*[ref[k * 5 + 3:k * 5 + 5] for k in range(n + 1)])
-    q = (q_s - ca.mtimes(h_s, ub) - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
+    q = (ca.mtimes(jall.T, ca.vertcat(*res) - ca.mtimes(jall, ub))
+         - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
          - ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2)
          - ca.mtimes(ca.sparsify(ca.DM(c.lr)), ref_vw))
     hi_row = [lim.v_max, lim.w_max, lim.wheel_speed_max, lim.wheel_speed_max,
