@@ -862,8 +862,9 @@ class NmpcTracker:
     the shifted plan's nodes (:func:`obstacle_halfplanes`, within the timed solve) passed
     to ``solve`` as its fifth argument.
 
-    ``issued`` (the loop passes it): the targets the supervisor's motion limiter passed on to
-    the drive loops last period; the period's plan starts from them (its rate and jerk
+    ``issued`` (the loop passes it; used with the limiter's jerk limits,
+    ``params.limits.jerk_max``, as the two go together): the targets the supervisor's motion
+    limiter passed on to the drive loops last period; the period's plan starts from them (its rate and jerk
     constraints and costs), not from the tracker's own last command. The two differ where
     the command jerks more than the limiter allows or where the supervisor holds it (the
     stop's no-reverse bound): planned from its own command the NMPC took a rate it never got
@@ -893,7 +894,8 @@ class NmpcTracker:
         p = self.params
         if plan is None:
             plan = self.init(pose)
-        if issued is not None and all(math.isfinite(float(x)) for x in issued):
+        if (issued is not None and p.limits.jerk_max is not None
+                and all(math.isfinite(float(x)) for x in issued)):
             plan = plan._replace(u_prev=np.array([float(issued[0]), float(issued[1])]))
         t0 = self.timer()
         try:

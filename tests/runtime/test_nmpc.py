@@ -307,8 +307,9 @@ def test_the_limiter_passes_the_planned_command_on(u, u_prev, rate):
 
 def test_the_plan_starts_from_the_issued_targets():
     """The previous command the period plans from is what the limiter passed on (``issued``),
-    not the tracker's own last command."""
-    p = params()
+    not the tracker's own last command (with the limiter's jerk limits: an older artefact
+    without them plans from its own command)."""
+    p = _with_limiter_jerk(params())
     seen = []
 
     def solve(p, s0, ref, plan):
@@ -322,3 +323,7 @@ def test_the_plan_starts_from_the_issued_targets():
     tracker.step(first.state, line(), 1.0, True, pose, 0.5, 0.0,
                  lambda: tracker_step(GAINS, pose, ref))
     assert np.allclose(seen[1], (0.123, -0.05)) and np.allclose(seen[2], first.state.u[0])
+    old = NmpcTracker(params(), solve=solve, timer=still)
+    old.step(first.state, line(), 1.0, True, pose, 0.5, 0.0,
+             lambda: tracker_step(GAINS, pose, ref), issued=(0.123, -0.05))
+    assert np.allclose(seen[3], first.state.u[0])
