@@ -25,11 +25,12 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     gate's plants). Episode loss: the loop's IAE with errors past the target (overshoot)
     counted ``1 + overshoot_weight`` times, plus ``integral_weight`` x the integral of the
     absolute integrated error (for the omega loop: the heading the chair lost against its
-    target, which the path tracker sees as cross-track error), divided by the episode's
-    amplitude; for the v loop (whose step overshoot is bounded,
+    target, which the path tracker sees as cross-track error), divided by the reference PID's
+    loss on the same episode and plant (``reference_weights``; by the episode's amplitude
+    without it); for the loops whose step overshoot is bounded (both,
     :mod:`chairpilot.design.control.bounds`) plus ``comfort_weight`` x how far the nominal
-    chair's raw 0.5 step and commanded step went past ``comfort_margin`` x the overshoot
-    bound; for both loops plus ``comfort_weight`` x how far the nominal chair's realised jerk
+    chair's raw steps (0.5 and 1 x the range, the small one) and commanded step went past
+    ``comfort_margin`` x the overshoot bound; for both loops plus ``comfort_weight`` x how far the nominal chair's realised jerk
     on the commanded step went past ``comfort_margin`` x the jerk bound (the guard checks
     both loops' jerk: without this term a loop missing it only, as the omega loop of a chair
     with a fast drive can, had no gradient towards it and its heavier retries changed
@@ -62,7 +63,9 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     runtime's drive step on the nominal chair:
     :func:`chairpilot.design.control.evaluation.loop_comfort`); a loop that misses them is
     optimised again from where it stopped with a 4x heavier comfort weight (``comfort_rounds``
-    times), then retrained from the next seeded start.
+    times), and a loop much worse than the reference PID on some training plants (step or ramp
+    IAE above ``iae_ratio_max`` x the PID's) again with those plants weighted 4x heavier
+    (``iae_rounds`` times), then retrained from the next seeded start.
 
     Each loop is trained on its own channel (the other loop's output held at zero; the residual
     coupling of family plants is left to the evaluation). The training model of the loop is the
@@ -365,9 +368,13 @@ def _symbolic_nn_increment(weights, scale, e, e1, e2):
 # ---------------------------------------------------------------------------- episode method
 
 LOOPS = ("v", "w")
-#: the raw step to 0.5 of the range, the commanded comfort step and the small raw step (the
-#: comfort bounds hold at every amplitude: chairpilot.design.control.comfort)
-COMFORT_EPISODES = (1, 4, 6)
+#: the raw steps to 0.5 and to the whole range, the commanded comfort step and the small raw
+#: step (the comfort bounds hold at every amplitude: chairpilot.design.control.comfort; the
+#: full-range step saturates the inputs, and the overshoot after it is the hold's, which the
+#: smaller steps do not show: measured on the light research chair, the omega loop's networks
+#: passed 0.5 and missed 1 x the range at 10.5-11.5 % when that step was at 0.85 and not
+#: bounded in training)
+COMFORT_EPISODES = (1, 2, 4, 6)
 #: the commanded comfort step: the chair's jerk is bounded on commanded steps (the motion
 #: limiter's output), in both loops
 JERK_EPISODES = (4,)
@@ -377,7 +384,7 @@ def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: 
                         ) -> np.ndarray:
     """The episode curriculum of one loop (0 = v, 1 = w): (7, n_steps) targets [m/s or rad/s].
 
-    Steps to 0.25, 0.5 and 0.85 of the loop's range; a ramp at 0.4 of its acceleration limit up
+    Steps to 0.25, 0.5 and 1 x the loop's range (the largest step of the comfort sweep); a ramp at 0.4 of its acceleration limit up
     to 0.5 of the range; the commanded comfort step (a request of
     :data:`chairpilot.design.control.bounds.COMFORT_STEP` of the range through the runtime's motion limiter, as the
     loops receive it on the chair: acceleration and jerk limited); a step to 0.5 reversed to
@@ -394,7 +401,7 @@ def training_references(design: DriveDesign, loop: int, *, n_steps: int, delay: 
     k = np.arange(n_steps)
     on = k >= delay
     t = (k - delay) * design.ts
-    eps = [np.where(on, a * vmax, 0.0) for a in (0.25, 0.5, 0.85)]
+    eps = [np.where(on, a * vmax, 0.0) for a in (0.25, 0.5, 1.0)]
     eps.append(np.clip(t * 0.4 * amax, 0.0, 0.5 * vmax))
     mlim, state = motion_limits(lim, design.geometry), limiter_init()
     cmd = np.zeros(n_steps)
@@ -738,7 +745,14 @@ class EpisodeConfig(_SharedConfig):
     overshoot_weight, nominal_weight
         extra weight of errors past the target; weight of the nominal chair's episodes.
     integral_weight : (float, float)
-        weight [1/s] of the integrated-error term of the v and omega loops' episode loss.
+        weight [1/s] of the integrated-error term of the v and omega loops' episode loss. The
+        v loop's (the distance the chair lost along its path) is 1 as the omega loop's:
+        without it the network met the nominal chair's steps with a fast start and weak
+        integral action, and on a family plant whose gain is 20 % below nominal removed the
+        feed-forward's error in seconds (measured, ts 10 ms chair: step IAE 1.94 x the
+        reference PID's on that training plant, bound 1.5, on all four seeded starts; with
+        the term 1.24 and 1.19 on the first two accepted, 21 s of CPU instead of 51 s; the
+        light research chair 1.75 -> 1.35).
     max_iter, plateau_iter, plateau_tol
         iteration limit and convergence test of the feasible-path L-BFGS.
     barrier : float
@@ -780,6 +794,17 @@ class EpisodeConfig(_SharedConfig):
     operating_rounds, n_operating_points, met_tolerance
         the retraining rounds at the operating points met in the nonlinear runs, how many of
         the worst are added per round, and the tolerance on the peak there (module docstring).
+    reference_weights : bool
+        each plant's episodes weighted by 1 / the reference PID's loss on them (the same
+        episode run with the PID, :func:`episode_losses`) instead of 1 / the episode's
+        amplitude: the objective is then the network's loss relative to the PID's, plant by
+        plant, as the restart test (``iae_ratio_max``) judges it. Measured on the light
+        research chair's v loop: the first two starts accepted at 1.32 and 1.35 x the PID's
+        IAE at most, 11.9 s of CPU (24.6 s by amplitude, 1.51 on its first start).
+    iae_rounds : int
+        when a start misses ``iae_ratio_max`` only, it is optimised again from where it
+        stopped with the plants where it missed weighted 4 x heavier, at most this many
+        times, before the next seeded start.
     progress : bool
         show a progress bar on stderr.
 
@@ -798,7 +823,7 @@ class EpisodeConfig(_SharedConfig):
     episode_s: float = 5.0
     overshoot_weight: float = 1.0
     nominal_weight: float = 3.0
-    integral_weight: tuple[float, ...] = (0.0, 1.0)
+    integral_weight: tuple[float, ...] = (1.0, 1.0)
     max_iter: int = 300
     plateau_iter: int = 25
     plateau_tol: float = 1e-3
@@ -818,6 +843,8 @@ class EpisodeConfig(_SharedConfig):
     operating_rounds: int = 2
     n_operating_points: int = 12
     met_tolerance: float = 0.0
+    reference_weights: bool = True
+    iae_rounds: int = 2
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -1393,9 +1420,10 @@ class EpisodeTrainer(_Trainer):
 
     def _provenance_method(self) -> dict:
         c = self.config
+        per = "the reference PID's loss" if c.reference_weights else "amplitude"
         return {
             "optimiser": "feasible-path L-BFGS on CasADi reverse-mode gradients",
-            "objective": f"mean over plants x episodes of IAE / amplitude, overshoot x "
+            "objective": f"mean over plants x episodes of IAE / {per}, overshoot x "
                          f"{1 + c.overshoot_weight:g}, integrated error x "
                          f"{c.integral_weight[0]:g} (v) / {c.integral_weight[1]:g} "
                          f"(omega) per s, nominal weight {c.nominal_weight:g}",
@@ -1424,8 +1452,8 @@ class EpisodeTrainer(_Trainer):
             "training_plants": {"nominal": 1, "corners": c.n_train_corners,
                                 "samples": c.n_train_samples,
                                 "plant_seed": c.plant_seed},
-            "episodes": {"per_loop": 6, "episode_s": c.episode_s,
-                         "curriculum": "steps 0.25/0.5/0.85, ramp 0.4 a_max, commanded "
+            "episodes": {"per_loop": 7, "episode_s": c.episode_s,
+                         "curriculum": "steps 0.25/0.5/1, ramp 0.4 a_max, commanded "
                                        "comfort step, reversal"},
             "reference_pid": dict(getattr(self, "reference_", {})),
             "restarts": {"iae_ratio_max": c.iae_ratio_max, "good_ratio": list(c.good_ratio),
@@ -1550,7 +1578,7 @@ class EpisodeTrainer(_Trainer):
         return x
 
     def _episode_problem(self, design, loop, plants, sps, P, w_grid, scale, hf_max, other,
-                         extra=None, episodes: dict | None = None):
+                         extra=None, episodes: dict | None = None, reference=None):
         """One loop's objective and feasibility test: (fg: (w, comfort weight) -> (J, dJ/dw),
         feasible: w -> bool).
 
@@ -1595,7 +1623,13 @@ class EpisodeTrainer(_Trainer):
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
         scen = [(i, q) for i in range(len(sps)) for q in range(len(refs))]
-        wts = np.array([(self.config.nominal_weight if i == 0 else 1.0) / amps[q] for i, q in scen])
+        # each episode of each plant against the reference PID's loss on it (when given: a
+        # network as good as the PID on every plant, not better on the nominal chair and
+        # worse on a few), else against the episode's amplitude
+        per = np.array([[amps[q] for q in range(len(refs))] for _ in sps]) \
+            if reference is None else np.asarray(reference, float)
+        wts = np.array([(self.config.nominal_weight if i == 0 else 1.0) / per[i, q]
+                        for i, q in scen])
         wts = wts / np.sum(wts) * len(refs)
         # the comfort excess: the nominal chair's raw and commanded comfort steps (the ones the
         # gate checks), in the loop whose overshoot is bounded
@@ -1603,10 +1637,18 @@ class EpisodeTrainer(_Trainer):
                          and OVERSHOOT_BOUNDED[loop] else 0.0 for i, q in scen])
         w = ca.MX.sym("w", 4 * nh)
         cw = ca.MX.sym("comfort_weight")
+        # the plants' extra weights (1 each; the rounds of :meth:`_train_loop` raise those of
+        # the plants where the loop is much worse than the reference PID), normalised so that
+        # the episodes' weights keep their sum
+        pw = ca.MX.sym("plant_weights", len(sps))
+        sel = np.zeros((len(scen), len(sps)))
+        sel[np.arange(len(scen)), [i for i, _ in scen]] = 1.0
+        ew = ca.DM(wts) * ca.mtimes(ca.DM(sel), pw)
+        ew = ew / ca.sum1(ew) * len(refs)
         args = [np.stack([vals[i][m] for i, _ in scen], axis=1) for m in range(3)]
         losses, excess = E.map(len(scen), "serial")(
             w, *args, np.stack([refs[q] for _, q in scen], axis=1))
-        J = ca.mtimes(losses, ca.DM(wts)) + cw * ca.mtimes(excess, ca.DM(cwts))
+        J = ca.mtimes(losses, ew) + cw * ca.mtimes(excess, ca.DM(cwts))
         if self.config.comfort:
             jx, ju = jerk_values(plants[0], loop, structure)
             for q in JERK_EPISODES:
@@ -1638,9 +1680,10 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
-        F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw],
+        F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw, pw],
                                    [total, ca.gradient(total, w)]),
-                       ca.Function(f"train_{LOOPS[loop]}_value", [w, cw], [total]))
+                       ca.Function(f"train_{LOOPS[loop]}_value", [w, cw, pw], [total]),
+                       len(sps))
 
         def feasible(wv: np.ndarray) -> bool:
             if not np.all(np.isfinite(wv)):
@@ -1736,6 +1779,18 @@ class EpisodeTrainer(_Trainer):
             y = simulate_drive(DriveLoop(coeffs, stack), tg, learn=False).measured[..., loop]
             out.append(np.sum(np.abs(tg[:, loop, None] - y), axis=0) * design.ts)
         return np.array(out)
+
+    def _reference_losses(self, design: DriveDesign, loop: int, ctx: dict) -> np.ndarray:
+        """(n_plants, n_episodes) the reference PID's episode losses (:func:`episode_losses`,
+        the loop alone, the training's feed-forward) on the training plants."""
+        n_steps = int(round(self.config.episode_s / design.ts))
+        refs = training_references(design, loop, n_steps=n_steps)
+        coeffs = self._reference_coeffs(design, loop, ctx["reference"][1][loop])
+        out = np.array([episode_losses(design, coeffs, ctx["stack"], loop, r,
+                                       overshoot_weight=self.config.overshoot_weight,
+                                       integral_weight=self.config.integral_weight[loop])
+                        for r in refs]).T
+        return np.maximum(out, 1e-9 * np.max(out))
 
     def _refusal(self, info: dict, guard: dict, hf_max: float, finite: bool) -> str | None:
         """Why a trained start is refused (the first bound it fails, with its value), or
@@ -1876,9 +1931,15 @@ class EpisodeTrainer(_Trainer):
 
         name, nh = LOOPS[j], HIDDEN_SIZES[j]
         scale, rl = ctx["scales"][name], ctx["rl"]
+        reference = None
+        if self.config.reference_weights:
+            reference = ctx.get(("reference_losses", j))
+            if reference is None:
+                reference = ctx[("reference_losses", j)] = self._reference_losses(design, j, ctx)
         F, feasible = self._episode_problem(design, j, ctx["robust"], ctx["sps"], ctx["P"],
                                             ctx["w_grid"], scale, hf_max, rl[1 - j],
-                                            extra=extra, episodes=ctx.setdefault("episodes", {}))
+                                            extra=extra, episodes=ctx.setdefault("episodes", {}),
+                                            reference=reference)
         dc_sign = float(np.sign(np.real(ctx["P"][0, j, 0])) or 1.0)
         best, history, tried = None, [], []
         best_key: tuple = (False, False, -np.inf)
@@ -1886,9 +1947,12 @@ class EpisodeTrainer(_Trainer):
         for attempt in range(1 + self.config.n_restarts):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
-            for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)):
-                w, info = self._solve_loop((lambda wv, c=cw: F(wv, c), feasible,
-                                            lambda wv, c=cw: F.value(wv, c)), w)
+            pw = np.ones(len(ctx["sps"]))
+            n_comfort = n_iae = 0
+            for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)
+                             + self.config.iae_rounds):
+                w, info = self._solve_loop((lambda wv, c=cw, p=pw: F(wv, c, p), feasible,
+                                            lambda wv, c=cw, p=pw: F.value(wv, c, p)), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
                 gains = nn_equivalent_gains(hidden, output, scale, design.ts)
                 guard = self._loop_guard(design, j, ctx["sps"], ctx["P_fine"], ctx["w_fine"],
@@ -1898,6 +1962,7 @@ class EpisodeTrainer(_Trainer):
                 guard["hf_gain"] = lhf
                 guard["passed"] = guard["passed"] and lhf <= 1.01 * hf_max
                 finite = bool(np.all(np.isfinite(w)))
+                ratio = None
                 if finite:  # the loop against the reference PID, on the same runs
                     ratio = self._loop_iae(design, ctx["stack"], j, self._loop_coeffs(
                         design, j, (hidden, output), scale)) / ctx["reference_iae"][j]
@@ -1908,12 +1973,25 @@ class EpisodeTrainer(_Trainer):
                 guard["passed"] = guard["passed"] and ok
                 history.append({"loop": name, "refinement": refinement, "attempt": attempt,
                                 "round": rnd, "comfort_weight": cw,
+                                "plant_weights": [float(x) for x in pw],
                                 "operating_points": int(len(extra)) if extra is not None else 0,
                                 **{k: v for k, v in info.items()}, **guard, "accepted": ok,
                                 "refused": why})
-                if ok or guard.get("comfort", True) or not info["iterations"]:
+                if ok or not info["iterations"]:
                     break
-                cw = 4.0 * cw  # comfort missed: continue with a heavier penalty
+                if not guard.get("comfort", True):
+                    if n_comfort >= self.config.comfort_rounds:
+                        break
+                    n_comfort += 1
+                    cw = 4.0 * cw  # comfort missed: continue with a heavier penalty
+                    continue
+                if ratio is None or not str(why).startswith("IAE") \
+                        or n_iae >= self.config.iae_rounds:
+                    break
+                # much worse than the reference PID on some plants: continue with those
+                # plants weighted 4 x heavier
+                n_iae += 1
+                pw = np.where(np.max(ratio, axis=0) > c.iae_ratio_max, 4.0 * pw, pw)
             good = ok and guard["iae_ratio_nominal"] <= c.good_ratio[0] \
                 and guard["iae_ratio_max"] <= c.good_ratio[1]
             tried.append({"loop": name, "refinement": refinement, "attempt": attempt,
@@ -2171,17 +2249,18 @@ def _norm(h, o) -> float:
 
 
 class _Objective:
-    """One loop's training objective: ``(w, comfort weight) -> (J, dJ/dw)`` when called, and
-    ``value(w, comfort weight) -> J`` alone (the same expression, without the reverse sweep)."""
+    """One loop's training objective: ``(w, comfort weight[, plant weights]) -> (J, dJ/dw)``
+    when called, and ``value(...) -> J`` alone (the same expression, without the reverse
+    sweep); the plant weights are 1 when not given."""
 
-    def __init__(self, fg, f):
-        self._fg, self._f = fg, f
+    def __init__(self, fg, f, n_plants: int):
+        self._fg, self._f, self._ones = fg, f, np.ones(n_plants)
 
-    def __call__(self, w, cw):
-        return self._fg(w, cw)
+    def __call__(self, w, cw, pw=None):
+        return self._fg(w, cw, self._ones if pw is None else pw)
 
-    def value(self, w, cw):
-        return self._f(w, cw)
+    def value(self, w, cw, pw=None):
+        return self._f(w, cw, self._ones if pw is None else pw)
 
 
 class _Null:

@@ -596,7 +596,8 @@ def test_a_start_much_worse_than_the_pid_is_refused_and_the_next_seeded_start_tr
     """Restarts inside: with an IAE bound no network meets, every seeded start is refused, the
     provenance lists each start's seed and why it was refused, and the status names the bound
     with its value in one short clause per loop."""
-    tr = _tiny(iae_ratio_max=0.01, n_restarts=1, min_attempts=1).fit(design)
+    # (no rounds with the plants reweighted: each start is the one the accepted run below trains)
+    tr = _tiny(iae_ratio_max=0.01, n_restarts=1, min_attempts=1, iae_rounds=0).fit(design)
     assert not tr.converged_
     tried = tr.provenance()["attempts"]
     assert [(a["loop"], a["attempt"]) for a in tried] == [("v", 0), ("v", 1), ("w", 0),
@@ -631,16 +632,17 @@ def test_the_reference_pid_is_the_one_given(design):
 
     rl = {k: root_locus_pid(f.b, f.a, design.ts).gains()
           for k, f in (("v", design.discrete_v), ("w", design.discrete_w))}
-    a = _tiny(iae_ratio_max=1e6, n_restarts=0).fit(design)
+    a = _tiny(iae_ratio_max=1e6, n_restarts=0, reference_weights=False).fit(design)
     assert a.provenance()["reference_pid"]["name"] == "root_locus"
     sluggish = {"method": "sluggish", **{k: {"kp": 0.05 * g["kp"], "ki": 0.05 * g["ki"],
                                             "kd": 0.0} for k, g in rl.items()}}
-    b = _tiny(iae_ratio_max=1e6, n_restarts=0)
+    b = _tiny(iae_ratio_max=1e6, n_restarts=0, reference_weights=False)
     b.use_reference(sluggish)
     b.fit(design)
     ref = b.provenance()["reference_pid"]
     assert ref["name"] == "sluggish" and ref["v"]["kp"] == pytest.approx(0.05 * rl["v"]["kp"])
-    # the same networks (the reference does not change the training), compared with a
+    # the same networks (with the episodes weighted by their amplitude, not by the reference's
+    # losses, the reference does not change the training), compared with a
     # sluggish PID: better against it (measured 0.77 x the ratio to the root-locus PI; the
     # feed-forward does most of the work in both)
     for x, y in zip(a.attempts_, b.attempts_):
