@@ -13,7 +13,7 @@ and omega_max (nominal chair; raw / through the motion limiter), the Monte Carlo
 the acceptance, whether the design is accepted (or why not), and the CPU time of design +
 train with its parts (as benchmarks/bench_training.py --chairs splits them). A chair the training refuses is printed with the one-line reason.
 
-Prints the figures; no assertion. Long (about 1.5 min of CPU per chair): run it niced,
+Prints the figures; no assertion. Long (1.5-2.5 min of CPU per chair): run it niced,
 ``nice -n 5 .venv/bin/python benchmarks/bench_chairs.py [tests/data/chairs/whill_cr.toml ...]``.
 """
 

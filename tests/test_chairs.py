@@ -1,4 +1,4 @@
-"""Every chair of tests/data/chairs: design -> train -> simulate, accepted (slow: ~1.5 min CPU
+"""Every chair of tests/data/chairs: design -> train -> simulate, accepted (slow: 1.5-2.5 min CPU
 per chair; the figures are printed by benchmarks/bench_chairs.py)."""
 
 from __future__ import annotations
