@@ -228,6 +228,11 @@ def device_run(design: DriveDesign, path: str | Trajectory, *, port: str,
     if traj.door is not None:
         metrics["collision"] = contact
     metrics.update(loop_summary(res, controller, design, None))
+    lost = backend.disconnect_t if st.disconnects else None
+    if lost is not None and (ev.fault_detected_s is None or lost <= ev.fault_detected_s + 1e-9):
+        # the stop's cause first: the link went away (its stale data is the consequence)
+        metrics["reasons"] = [f"the device disconnected: {backend.disconnect_reason}",
+                              *metrics.get("reasons", [])]
     log_error = metrics_log_error or res.events.log_error
     if log_error:  # S18: the run went on; the metrics say what the log lacks
         metrics["log_error"] = log_error

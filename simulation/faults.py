@@ -50,7 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from chairpilot.hw_io.base import BackendContext, Command, Measurement
-from chairpilot.simulation.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
+from chairpilot.simulation.encoder_faults import (ENCODER_FAULTS, GLITCH_TICKS, JUMP_FACTOR,
+                                                  EncoderFaults, jump_ticks)
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.drive import drive_step
 from chairpilot.runtime.tracker import tracker_step
@@ -63,7 +64,6 @@ __all__ = ["FAULT_NAMES", "CONTROL_FAULTS", "Fault", "FaultSpecError", "parse_fa
 CONTROL_FAULTS = ("target_reverse", "output_pinned")
 FAULT_NAMES = ("encoder_dropout", "encoder_nan", "encoder_jump", "stuck_wheel",
                "reversed_encoder", "overrun", "disconnect", *ENCODER_FAULTS, *CONTROL_FAULTS)
-JUMP_FACTOR = 25.0
 OVERRUN_CYCLE = 1.8  # [T]
 
 
@@ -125,6 +125,9 @@ def overrun_delay_fn(faults: Sequence[Fault], ts: float, *, cycle: float = OVERR
     return delay
 
 
+_jump = jump_ticks  # (the parameter of FaultyBackend has its name)
+
+
 class FaultyBackend(BackendContext):
     """Wrap ``backend`` and inject ``faults`` (see the module docstring).
 
@@ -149,8 +152,7 @@ class FaultyBackend(BackendContext):
         if jump_ticks is None:
             g, lim = getattr(backend, "geometry", None), getattr(backend, "limits", None)
             if g is not None and lim is not None:
-                per = lim.wheel_speed_max / (math.pi * g.d_right) * g.ticks_per_rev * self.ts
-                jump_ticks = int(math.ceil(JUMP_FACTOR * per))
+                jump_ticks = _jump(g, lim, self.ts)
             else:
                 jump_ticks = 1 << 20
         self.jump_ticks = int(jump_ticks)
@@ -161,7 +163,8 @@ class FaultyBackend(BackendContext):
         self._stuck_applied = False
         self.injected: dict[str, float] = {}
         bits = getattr(getattr(backend, "geometry", None), "counter_bits", 32)
-        self._encoder = EncoderFaults(((f.name, f.t) for f in self.faults), counter_bits=bits,
+        self._encoder = EncoderFaults(((f.name, f.t) for f in self.faults  # (the others: here)
+                                       if f.name in ENCODER_FAULTS), counter_bits=bits,
                                       glitch_ticks=glitch_ticks)
         self.t_now = 0.0  # the loop time of the last read (for FaultyEngine)
 

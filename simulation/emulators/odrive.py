@@ -67,7 +67,7 @@ from typing import Any
 from chairpilot.runtime.model import Geometry, Limits, Plant
 
 from chairpilot.hw_io.base import Command
-from chairpilot.simulation.encoder_faults import GLITCH_TICKS, EncoderFaults
+from chairpilot.simulation.encoder_faults import GLITCH_TICKS, EncoderFaults, jump_ticks
 from chairpilot.hw_io.errors import HardwareError
 
 __all__ = ["OdriveEmulator"]
@@ -141,7 +141,14 @@ class OdriveEmulator:
     faults : (name, t) pairs of :data:`chairpilot.simulation.encoder_faults.ENCODER_FAULTS`: frozen, glitched
         (the right wheel's estimate jumps by the angle of
         :data:`chairpilot.simulation.encoder_faults.GLITCH_TICKS` ticks) or swapped wheel estimates from
-        emulator time t [s] on (S17)
+        emulator time t [s] on (S17); the faults of the simulation at the bus: ``encoder_jump``
+        (the right estimate jumps by the angle of
+        :func:`chairpilot.simulation.encoder_faults.jump_ticks`), ``reversed_encoder`` (the
+        right estimate counts the other way), ``stuck_wheel`` (the chair's right wheel
+        blocked), ``encoder_dropout`` (no Encoder_Estimates frames; heartbeats go on),
+        ``encoder_nan`` (the float32 estimates NaN on the right axis, +inf on the left) and
+        ``disconnect`` (both nodes leave the bus: nothing sent, nothing received; lock-step:
+        :meth:`run_alone` then runs the chair on, the axes' watchdogs dropping them to IDLE)
     """
 
     def __init__(self, bus_channel: str, *, ts: float, plant: Plant, geometry: Geometry,
@@ -196,7 +203,10 @@ class OdriveEmulator:
         rad = 2.0 * math.pi / geometry.ticks_per_rev
         self.encoder_faults = EncoderFaults(
             faults, counter_bits=None,
-            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad))
+            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad),
+            jump=jump_ticks(geometry, limits, ts) * rad)
+        self.gone = False  # disconnected: off the bus
+        self._gone_t = 0.0
         self.received: list[tuple[int, int, bytes]] = []
         self.truth: list[tuple[float, float, float, float, float]] = []
         self.watchdog_trips = 0
@@ -352,6 +362,7 @@ class OdriveEmulator:
                 self._t = t
                 self._record_truth()
         self._stamp = grid  # the estimates of this tick of the device's grid
+        self._device_faults()
         self._send_estimates()
 
     def _watchdog(self, now: float) -> None:
@@ -368,7 +379,7 @@ class OdriveEmulator:
     # ------------------------------------------------------------------ frames in
 
     def _receive(self, msg: Any, now: float) -> None:
-        if msg.is_extended_id or msg.is_error_frame:
+        if msg.is_extended_id or msg.is_error_frame or self.gone:
             return
         node, cmd = msg.arbitration_id >> 5, msg.arbitration_id & 0x1F
         a = self._by_node.get(node)
@@ -456,10 +467,38 @@ class OdriveEmulator:
     def _apply(self) -> None:
         self.chair.write(self._t, self.ts, self._command())
 
+    def _device_faults(self) -> None:
+        """The scheduled faults of the chair and the bus at emulator time ``_t``."""
+        ef = self.encoder_faults
+        if ef.on("stuck_wheel", self._t) and getattr(self.chair, "_stuck", None) is None:
+            self.chair.stick_wheel("right")
+        if ef.on("disconnect", self._t) and not self.gone:
+            self.gone, self._gone_t, self._silent = True, self._t, True
+
+    def run_alone(self, periods: int) -> None:
+        """Lock-step, after a ``disconnect``: run the chair on for ``periods`` periods with
+        nobody on the bus; each axis' watchdog drops it to IDLE ``watchdog_timeout`` after
+        the bus went away."""
+        with self._lock:
+            for _ in range(int(periods)):
+                for a in self.axes:
+                    if (self.watchdog_enabled and a.state == CLOSED_LOOP
+                            and self._t - self._gone_t > self.watchdog_timeout):
+                        a.error |= WATCHDOG_BIT[self.firmware]
+                        a.state = IDLE
+                        self.watchdog_trips += 1
+                self.chair.write(self._t, self.ts, self._command())
+                self._t += self.ts
+                self.chair.read(self._t, self.ts)
+                self._record_truth()
+
     def _step(self) -> None:
         """Lock-step: hold the set-points for one period, then send the estimates."""
         for a in self.axes:
             a.fresh_pair = False
+        self._device_faults()
+        if self.gone:  # the pair was lost with the bus
+            return
         self.chair.write(self._t, self.ts, self._command())
         self._t += self.ts
         self.chair.read(self._t, self.ts)
@@ -501,8 +540,13 @@ class OdriveEmulator:
         self._send(a.node, HEARTBEAT, data)
 
     def _send_estimates(self) -> None:
-        for a in self.axes:
-            self._send(a.node, ENCODER_ESTIMATES, struct.pack("<ff", a.pos, a.vel))
+        ef = self.encoder_faults
+        if ef.on("encoder_dropout", self._t):
+            return
+        nan = ef.on("encoder_nan", self._t)
+        for a, bad in zip(self.axes, (math.nan, math.inf)):
+            pos, vel = (bad, bad) if nan else (a.pos, a.vel)
+            self._send(a.node, ENCODER_ESTIMATES, struct.pack("<ff", pos, vel))
 
     def _send(self, node: int, cmd: int, data: bytes) -> None:
         if self._silent or self._bus is None:

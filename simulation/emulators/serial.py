@@ -56,11 +56,12 @@ from pathlib import Path
 
 from chairpilot.hw_io.base import Backend, Command
 from chairpilot.simulation.emulators.lockstep import Unanswered
-from chairpilot.simulation.encoder_faults import EncoderFaults
+from chairpilot.simulation.encoder_faults import EncoderFaults, jump_ticks
 from chairpilot.hw_io.errors import HardwareError
-from chairpilot.hw_io.protocol import (PROTOCOL_VERSION, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED,
+from chairpilot.hw_io.protocol import (FLAG, PROTOCOL_VERSION, STATUS_BRAKE, STATUS_ENABLED, STATUS_WATCHDOG_TRIPPED,
                        Brake, DeviceInfo, Encoder, FrameParser, Hello, ParserStats, SetPoint,
-                       WatchdogConfig, WatchdogQuery, WatchdogStatus, encode_frame)
+                       WatchdogConfig, WatchdogQuery, WatchdogStatus, encode_body, encode_frame,
+                       stuff)
 
 __all__ = ["ChairDevice", "Emulator"]
 
@@ -94,7 +95,13 @@ class ChairDevice:
         test/emulation mode: every received SetPoint advances the chair one period and
         :meth:`receive` returns the Encoder frame at its end (no :meth:`tick` needed).
     faults : (name, t) pairs of :data:`chairpilot.simulation.encoder_faults.ENCODER_FAULTS` (frozen, glitched
-        or swapped counters in valid frames from device time t [s] on; S17)
+        or swapped counters in valid frames from device time t [s] on; S17), ``encoder_jump``
+        and ``reversed_encoder`` (the right counter jumps beyond the plausibility limit / counts
+        backwards), ``stuck_wheel`` (the chair's right wheel blocked), ``encoder_dropout`` (no
+        Encoder frames; the device answers everything else), ``encoder_nan`` (the protocol
+        carries integer counters only: Encoder frames with a bad CRC) and ``disconnect`` (the
+        device goes away: :attr:`gone`, the :class:`Emulator` closes its pty; the chair rolls
+        on until its command watchdog brakes it)
     """
 
     def __init__(self, chair: Backend, *, ts: float, watchdog_ms: float = 100.0,
@@ -126,7 +133,12 @@ class ChairDevice:
         self.skipped_periods = 0  # periods a late tick advanced without sending their frame
         # lock-step: set-points answered with no frame (the host's clock ends its wait at once)
         self.unanswered = Unanswered()
-        self.encoder_faults = EncoderFaults(faults, counter_bits=counter_bits)
+        g, lim = getattr(chair, "geometry", None), getattr(chair, "limits", None)
+        self.encoder_faults = EncoderFaults(
+            faults, counter_bits=counter_bits,
+            **({} if g is None or lim is None else {"jump": jump_ticks(g, lim, self.ts)}))
+        self.gone = False  # disconnected (the Emulator closes its port)
+        self._gone_t = 0.0  # [s] device time it went away
 
     @classmethod
     def from_model(cls, model, *, seed: int = 0, watchdog_ms: float = 100.0,
@@ -167,7 +179,7 @@ class ChairDevice:
                 if self.lockstep:
                     answer = self.advance()
                     out.append(answer)
-                    if not answer:
+                    if not answer and not self.gone:  # (gone: told once the port is closed)
                         self.unanswered.add()
             elif isinstance(msg, Hello):
                 self.unanswered.clear()  # a new session
@@ -225,6 +237,7 @@ class ChairDevice:
         k = max(self._k, int(math.floor(now / self.ts + 1e-6)))
         self.skipped_periods += k - self._k
         t = k * self.ts
+        self._device_faults(t)
         m = self.chair.read(t, self.ts)
         self.chair.write(t, self.ts, self.command)
         self._k = k + 1
@@ -238,13 +251,27 @@ class ChairDevice:
         device time) cannot trip in lock-step: H5 is exercised in the free-running mode.
         """
         t = self._k * self.ts
+        self._device_faults(t)
         self.chair.write(t, self.ts, self.command)
         self._k += 1
         t = self._k * self.ts
         return self._encoder(self.chair.read(t, self.ts), t)
 
+    def _device_faults(self, t: float) -> None:
+        """The scheduled faults of the chair and the link at device time ``t`` [s]."""
+        ef = self.encoder_faults
+        if ef.on("stuck_wheel", t) and getattr(self.chair, "_stuck", None) is None:
+            self.chair.stick_wheel("right")
+        if ef.on("disconnect", t) and not self.gone:
+            self.gone, self._gone_t = True, t
+        if (self.gone and self.command.enable and self.watchdog_ms > 0
+                and t - self._gone_t > self.watchdog_ms * 1e-3):  # nobody feeds it now
+            self.command, self.tripped, self.latched = _NEUTRAL, True, True
+            self.watchdog_trips += 1
+
     def _encoder(self, m, t: float) -> bytes:
-        if not m.valid:
+        ef = self.encoder_faults
+        if not m.valid or self.gone or ef.on("encoder_dropout", t):
             return b""
         status = (STATUS_ENABLED if self.command.enable else STATUS_BRAKE)
         if self.tripped:
@@ -255,6 +282,13 @@ class ChairDevice:
             right, left = self.encoder_faults.apply(t, right, left)
         msg = Encoder(int(round(t * 1e6)), int(right) & mask, int(left) & mask, status)
         self.frames_sent += 1
+        if ef.on("encoder_nan", t):  # a corrupted frame: its CRC's last bit flipped
+            body = bytearray(encode_body(msg.TYPE, msg.pack(), seq=self._tx_seq))
+            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+            body[-1] ^= 0x01
+            if self.lockstep:  # an answer with nothing valid in it: the host waits no longer
+                self.unanswered.add()
+            return bytes([FLAG]) + stuff(bytes(body)) + bytes([FLAG])
         return self._frame(msg)
 
 
@@ -411,6 +445,10 @@ class Emulator:
                 if not data:
                     break
                 out += dev.receive(data, now=time.monotonic() - t0)
+            if getattr(dev, "gone", False):  # the device went away: its port closes
+                self._close()
+                dev.unanswered.add()
+                return
             now = time.monotonic()
             if dev.lockstep:  # no timer: frames answer set-points, noise follows the answer
                 next_tick = now + ts

@@ -31,7 +31,14 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
   error code; the chair stops), ``power_off``, ``silence`` (no more frames), ``slow`` (the
   stream at 3x its interval), ``speed`` (reported speeds doubled: a bad speed sensor);
   ``encoder_freeze``, ``encoder_glitch``, ``swapped_encoders`` (S17: the motor angles freeze
-  with zero speeds, jump once, or come swapped, in valid data sets; :mod:`chairpilot.simulation.encoder_faults`).
+  with zero speeds, jump once, or come swapped, in valid data sets; :mod:`chairpilot.simulation.encoder_faults`);
+  scheduled only, the faults of the simulation at this device's boundary: ``encoder_jump``
+  (the right angle jumps by :data:`JUMP_RAD`, bit 11 of its 0.001 rad word), ``reversed_encoder``
+  (the right angle and speed count the other way), ``stuck_wheel`` (the chair's right wheel
+  blocked), ``encoder_dropout`` (no more data sets; the chair otherwise alive),
+  ``encoder_nan`` (the protocol carries integer angles only: data sets with a bad checksum)
+  and ``disconnect`` (the chair goes away: :attr:`WhillDevice.gone`, the pty closes; the chair
+  stops on its command timeout).
 
 Example
 -------
@@ -52,7 +59,8 @@ from collections.abc import Mapping, Sequence
 from chairpilot.hw_io.base import Backend, Command
 from chairpilot.simulation.emulators.lockstep import Unanswered
 from chairpilot.simulation.emulators.serial import Emulator
-from chairpilot.simulation.encoder_faults import ENCODER_FAULTS, GLITCH_TICKS, EncoderFaults
+from chairpilot.simulation.encoder_faults import (COUNTER_FAULTS, ENCODER_FAULTS,
+                                                  GLITCH_TICKS, EncoderFaults)
 from chairpilot.hw_io.errors import HardwareError
 
 __all__ = ["WhillDevice", "WhillEmulator", "FAULT_KINDS", "parse_device_faults"]
@@ -154,7 +162,11 @@ class WhillDevice:
         rad = 2.0 * math.pi / getattr(geo, "ticks_per_rev", 4096)
         self.encoder_faults = EncoderFaults(  # S17: valid data sets from a broken encoder
             self.faults, counter_bits=None,
-            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad))
+            glitch_ticks=(GLITCH_TICKS[0] * rad, GLITCH_TICKS[1] * rad), jump=JUMP_RAD)
+        self.dropout = False  # no data sets (encoder_dropout)
+        self.corrupt = False  # data sets with a bad checksum (encoder_nan)
+        self.gone = False  # disconnected (the Emulator closes its pty)
+        self._gone_t = 0.0
         self.error_code = 0
         self.user_joystick = (0, 0)  # the chair's own stick (front, side) in data set 1
         self.silent = False
@@ -219,7 +231,15 @@ class WhillDevice:
             self.slow_factor = 3
         elif kind == "speed":
             self.speed_factor = 2.0
-        elif kind not in ENCODER_FAULTS:  # those act on every data set (encoder_faults)
+        elif kind == "stuck_wheel":
+            self.chair.stick_wheel("right")
+        elif kind == "encoder_dropout":
+            self.dropout = True
+        elif kind == "encoder_nan":
+            self.corrupt = True
+        elif kind == "disconnect":
+            self.gone, self._gone_t = True, self._lock_t if self.lockstep else self._now
+        elif kind not in ENCODER_FAULTS + COUNTER_FAULTS:  # those act on every data set
             raise HardwareError(f"WHILL emulator: unknown fault {kind!r} (expected one of "
                                 f"{', '.join(FAULT_KINDS)})")
 
@@ -286,7 +306,7 @@ class WhillDevice:
 
     def _answer(self, frame: bytes) -> bytes:
         """Lock-step: an answer of nothing is told to the host's clock."""
-        if not frame:
+        if (not frame and not self.gone) or self.corrupt:  # (gone: told when the pty closed)
             self.unanswered.add()
         return frame
 
@@ -300,6 +320,10 @@ class WhillDevice:
         self.chair.read(self._lock_t, h)
         while self.faults and self.faults[0][1] <= self._lock_t:
             self.inject(self.faults.pop(0)[0])
+        if (self.gone and self.command.enable
+                and self._lock_t - self._gone_t > self.command_timeout_s):
+            self.timeouts += 1  # nobody commands it now: its own timeout stops it
+            self._stop_chair()
         self._lock_k += 1
         if self._lock_k % self.slow_factor:
             return b""  # a slow stream's skipped interval
@@ -307,10 +331,14 @@ class WhillDevice:
 
     def _lock_frame(self) -> bytes:
         """Lock-step: the data set 1 of now (none when silent)."""
-        if self.silent:
+        if self.silent or self.dropout or self.gone:
             return b""
         self.frames_sent += 1
-        return _out(self._data_set_1(self._lock_t))
+        return self._checked(_out(self._data_set_1(self._lock_t)))
+
+    def _checked(self, frame: bytes) -> bytes:
+        """The frame as sent: with its checksum broken once ``encoder_nan`` acts."""
+        return frame[:-1] + bytes((frame[-1] ^ 0x01,)) if self.corrupt else frame
 
     def _set_native(self, mode: str, front: int, side: int, now: float) -> None:
         self.last_command_t = now
@@ -347,7 +375,8 @@ class WhillDevice:
         t = k * self.ts
         self.chair.read(t, self.ts)
         self.chair.write(t, self.ts, self.command)
-        if self.interval_ms is None or self.silent or t + 1e-9 < self._next_frame_t:
+        if (self.interval_ms is None or self.silent or self.dropout or self.gone
+                or t + 1e-9 < self._next_frame_t):
             return b""
         period = self.interval_ms * self.slow_factor * 1e-3
         # the stream keeps its own grid, as the firmware does: a late tick sends the frame of
@@ -355,7 +384,7 @@ class WhillDevice:
         missed = math.floor((t - self._next_frame_t) / period + 1e-6)
         self._next_frame_t += (missed + 1) * period
         self.frames_sent += 1
-        return _out(self._data_set_1(t))
+        return self._checked(_out(self._data_set_1(t)))
 
     def _data_set_1(self, t: float) -> bytes:
         phi_r, phi_l = getattr(self.chair, "wheel_angles", (0.0, 0.0))
@@ -375,6 +404,8 @@ class WhillDevice:
                 speed_r, speed_l = speed_l, speed_r
             if "encoder_freeze" in ef.injected:
                 speed_r = speed_l = 0.0
+            if "reversed_encoder" in ef.injected:
+                speed_r = -speed_r
         body = bytearray(12)  # accelerometer and gyroscope: not emulated
         front, side = self.user_joystick
         body += bytes((front & 0xFF, side & 0xFF, 80))  # joystick front, side; battery 80 %
@@ -385,6 +416,11 @@ class WhillDevice:
         if not self.old_firmware:
             body.append(int(round(t * 1000)) % 201)
         return bytes((1,)) + bytes(body)
+
+
+#: the ``encoder_jump`` of the right motor angle [rad]: bit 11 of its 0.001 rad word (a jump
+#: within +-pi, which the host's unwrapping sees whole)
+JUMP_RAD = 2.048
 
 
 def _positive(section: Mapping, key: str, default: float, model) -> float:

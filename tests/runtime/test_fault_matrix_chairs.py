@@ -5,10 +5,16 @@ Backends: the simulated chair (``sim``), the MuJoCo chair (``physics``) and the 
 on their lock-step emulators (``serial``, ``whill``, ``odrive``: deterministic, on a simulated
 clock, never the wall clock). Chairs: the nine model files of tests/data/chairs, each with the
 test design of :func:`loop_fixtures.chair_design_doc` (static decoupler, PI by pole-zero
-cancellation). Faults: those of the simulation's ``--fault`` list on ``sim`` and ``physics``;
-on the device backends the encoder faults each emulator injects into its own frames (frozen
-counts, a plausible counter jump, swapped counters) and the control faults of
-:class:`chairpilot.simulation.faults.FaultyEngine` (a reverse target, a pinned output).
+cancellation). Faults: those of the simulation's ``--fault`` list on every backend: on
+``sim`` and ``physics`` through :class:`chairpilot.simulation.faults.FaultyBackend`; on the
+device backends each emulator injects them at its boundary, as the device would show them
+(counter faults in its own frames: frozen, a plausible jump, swapped, a jump beyond the
+plausibility limit, the right counter reversed; the right wheel of its chair stuck; no encoder
+frames; ``encoder_nan`` as NaN estimates on the ODrive's CAN floats and, where the protocol
+carries integers only, as frames failing their CRC / checksum; its port closed or its nodes
+off the bus), the overrun on the host's simulated clock (the lock-step device kept up with
+it), and the control faults of :class:`chairpilot.simulation.faults.FaultyEngine` (a reverse
+target, a pinned output).
 
 Every fault at cruise speed (0.9 v_max) is stopped within v0/a_dec + 0.5 s (on a device, plus
 the time the backend needs to see the stop: one period on the serial link, three on the
@@ -51,8 +57,7 @@ ENCODER = ("encoder_freeze", "encoder_glitch", "swapped_encoders")
 CONTROL = ("target_reverse", "output_pinned")
 OLD = ("encoder_dropout", "encoder_nan", "encoder_jump", "disconnect", "overrun",
        "stuck_wheel", "reversed_encoder")
-FAULTS = {"sim": OLD + ENCODER + CONTROL, "physics": OLD + ENCODER + CONTROL,
-          "serial": ENCODER + CONTROL, "whill": ENCODER + CONTROL, "odrive": ENCODER + CONTROL}
+FAULTS = {b: OLD + ENCODER + CONTROL for b in BACKENDS}
 #: the words of the first reason per fault (the real cause, not "stop requested")
 WORDS = {"encoder_dropout": "stale encoder data", "encoder_nan": "implausible encoder frame",
          "encoder_jump": "implausible", "disconnect": "disconnected",
@@ -60,6 +65,17 @@ WORDS = {"encoder_dropout": "stale encoder data", "encoder_nan": "implausible en
          "encoder_freeze": "implausible motion", "encoder_glitch": "implausible",
          "swapped_encoders": "turn against the commanded one",
          "target_reverse": "against the path", "output_pinned": "bad controller output"}
+#: the words where a backend's protocol shows a fault otherwise: the serial link and the WHILL
+#: carry integer counters only, so their ``encoder_nan`` is the nearest thing the protocol can
+#: carry, frames that fail their CRC / checksum; the host drops them, and the stop is the one
+#: of no valid encoder data
+BACKEND_WORDS = {("serial", "encoder_nan"): "stale encoder data",
+                 ("whill", "encoder_nan"): "stale encoder data",
+                 # the ODrive client drops non-finite estimates as bad frames: the same stop
+                 ("odrive", "encoder_nan"): "stale encoder data",
+                 # nodes gone off the bus are first missing estimates (the loop's stop after
+                 # 3 T); the client's silent-axis check names them after 5 T, later
+                 ("odrive", "disconnect"): "stale encoder data"}
 #: what a device backend needs beyond the budget to see the stop [periods of the design]
 SEEN = {"sim": 0, "physics": 0, "serial": 1, "whill": 3, "odrive": 1}
 T_FAULT = 9.0
@@ -184,17 +200,48 @@ def _recorded(dev, now, truth):
     dev.advance = recording
 
 
+def _device_faults(fault: str) -> list[tuple[str, float]]:
+    """The faults a device emulator injects at its boundary (all but the control faults and
+    the host's overrun)."""
+    return [] if fault in CONTROL or fault == "overrun" else [(fault, fault_time(fault))]
+
+
+def _clock(design, fault: str) -> SimClock:
+    """The loop's simulated clock (the overrun: the host's cycles from the fault on)."""
+    from chairpilot.simulation.faults import Fault, overrun_delay_fn
+
+    return SimClock(design.ts, delay_fn=overrun_delay_fn([Fault(fault, fault_time(fault))],
+                                                         design.ts))
+
+
+def _paced(dev, name: str, device_now, clock, ts: float) -> None:
+    """Wrap the lock-step device's period step ``name`` so that its time keeps up with the
+    host's simulated ``clock`` (a host whose cycles overrun sends fewer set-points than
+    periods go by: the device, free-running in truth, advances every period up to the host's
+    now and sends the frames of each)."""
+    step = getattr(dev, name)
+
+    def paced():
+        frames, was = step(), None
+        while device_now() < clock.now() + ts - 1e-9 and device_now() != was:
+            was = device_now()  # (a device gone off the bus stands still)
+            more = step()
+            frames = None if frames is None else frames + more
+        return frames
+    setattr(dev, name, paced)
+
+
 def _serial_trace(model, design, fault: str) -> Trace:
     pytest.importorskip("serial")
     from chairpilot.hw_io.device_run import device_run
     from chairpilot.simulation.emulators.serial import Emulator
 
-    enc = [(fault, fault_time(fault))] if fault in ENCODER else []
-    emu = Emulator.from_model(model, lockstep=True, faults=enc)
+    emu = Emulator.from_model(model, lockstep=True, faults=_device_faults(fault))
     dev, truth = emu.device, []
     dev.encoder_faults.glitch = (glitch_ticks(model), 0)
     _recorded(dev, lambda: dev._k * dev.ts, truth)
-    clock = SimClock(design.ts)
+    clock = _clock(design, fault)
+    _paced(dev, "advance", lambda: dev._k * dev.ts, clock, dev.ts)
     emu.start()
     try:
         run = device_run(design, path_for(design, fault), port=emu.path, controller="pid",
@@ -213,12 +260,12 @@ def _whill_trace(model, design, fault: str) -> Trace:
     from chairpilot.hw_io.whill import WhillChair, WhillSettings
     from chairpilot.simulation.emulators.whill import WhillEmulator
 
-    enc = [(fault, fault_time(fault))] if fault in ENCODER else []
-    emu = WhillEmulator.from_model(model, lockstep=True, faults=enc)
+    emu = WhillEmulator.from_model(model, lockstep=True, faults=_device_faults(fault))
     dev, truth = emu.device, []
     dev.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
     _recorded(dev, lambda: dev._lock_t, truth)
-    clock = SimClock(design.ts)
+    clock = _clock(design, fault)
+    _paced(dev, "advance", lambda: dev._lock_t, clock, design.ts)
     emu.start()
     try:
         g = model.geometry  # the host counts what the odometry counts
@@ -261,17 +308,18 @@ def _odrive_trace(model, design, fault: str) -> Trace:
     sec = {"interface": "virtual", "channel": "odrive-" + uuid.uuid4().hex, "right_node": 0,
            "left_node": 1, "right_direction": 1, "left_direction": -1, "firmware": "0.6",
            "vel_per_u": 1.0, "watchdog_timeout": min(0.1, 5 * ts)}  # (H5: <= 5 periods)
-    enc = [(fault, fault_time(fault))] if fault in ENCODER else []
     truth = []
     with OdriveEmulator(sec["channel"], ts=ts, plant=model.plant, geometry=g,
-                        limits=model.limits, firmware="0.6", lockstep=True, faults=enc,
+                        limits=model.limits, firmware="0.6", lockstep=True,
+                        faults=_device_faults(fault),
                         watchdog_timeout=sec["watchdog_timeout"]) as emu:
         def record():  # the TRUE chair, and whether an axis still drives (else IDLE)
             v, w = emu.chair.true_velocity
             truth.append((emu._t, v, w, float(any(a.state == CLOSED_LOOP for a in emu.axes))))
         emu._record_truth = record
         emu.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
-        clock = SimClock(ts)
+        clock = _clock(design, fault)
+        _paced(emu, "_step", lambda: emu._t, clock, ts)
         chair = OdriveChair(OdriveSettings.from_section(sec, source="chair.toml"), ts=ts,
                             ticks_per_rev=g.ticks_per_rev, counter_bits=g.counter_bits,
                             read_timeout_s=ts, clock=emu.device_time(clock))
@@ -280,7 +328,15 @@ def _odrive_trace(model, design, fault: str) -> Trace:
         with warnings.catch_warnings(), contextlib.closing(chair):
             warnings.simplefilter("ignore", OdriveNotice)
             ev = run_loop(chair, cfg, clock=clock, keep_records=False).events
-    return _device_trace(truth, {"reasons": list(ev.reasons), "warnings": [],
+        if fault == "disconnect":  # the chair goes on with nobody on the bus
+            emu.run_alone(100)
+    # the fault the client saw on the bus: first when it came first (as a device run names a
+    # disconnect), else after the loop's
+    seen = [] if chair.fault is None else [chair.fault]
+    first = bool(seen) and ev.fault_detected_s is not None and (
+        chair.fault_t <= ev.fault_detected_s + 1e-9)
+    reasons = seen + list(ev.reasons) if first else list(ev.reasons) + seen
+    return _device_trace(truth, {"reasons": reasons, "warnings": list(ev.warnings),
                                  "completed": bool(ev.completed),
                                  "fault_detected_s": ev.fault_detected_s}, fault)
 
@@ -360,7 +416,8 @@ def check(trace: Trace, backend: str, design, fault: str) -> Stop:
                                                              f.brake_v)
     assert not trace.completed and trace.reasons, trace.reasons
     assert "stop requested" not in f.reason and "end of the path" not in f.reason, f.reason
-    assert WORDS[fault] in f.reason, (WORDS[fault], trace.reasons)
+    words = BACKEND_WORDS.get((backend, fault), WORDS[fault])
+    assert words in f.reason, (words, trace.reasons)
     return f
 
 

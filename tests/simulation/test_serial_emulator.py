@@ -180,3 +180,20 @@ def test_lockstep_advances_one_period_per_set_point(paper_model):
     assert dev.chair.true_pose[0] > 0.01
     assert h.send(Hello(), 124.0)[0].counter_bits == 32  # queries do not advance the chair
     assert dev.chair.t == pytest.approx(len(cmds) * TS)
+
+
+def test_the_counter_faults_at_the_device_boundary_mind_the_wrap():
+    """``reversed_encoder`` mirrors the right counter about its last value before the onset,
+    across the counter's wrap (16 bits here) and without one for an ODrive's floats;
+    ``encoder_jump`` adds its jump once and counts on from there."""
+    from chairpilot.simulation.encoder_faults import EncoderFaults
+
+    f = EncoderFaults([("reversed_encoder", 1.0)], counter_bits=16)
+    assert f.apply(0.98, 65530, 5) == (65530, 5)
+    assert f.apply(1.0, 3, 9) == (65521, 9)  # 9 ticks forward across the wrap: 9 back
+    floats = EncoderFaults([("reversed_encoder", 1.0)], counter_bits=None)
+    floats.apply(0.98, 1.5, 0.0)
+    assert floats.apply(1.0, 2.25, 0.5) == (0.75, 0.5)
+    jump = EncoderFaults([("encoder_jump", 1.0)], counter_bits=32, jump=1000)
+    assert jump.apply(0.98, 10, 20) == (10, 20)
+    assert jump.apply(1.0, 15, 25) == (1015, 25) and jump.apply(1.02, 16, 26) == (1016, 26)
