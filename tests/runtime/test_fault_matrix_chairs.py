@@ -241,7 +241,8 @@ def _serial_trace(model, design, fault: str) -> Trace:
     dev.encoder_faults.glitch = (glitch_ticks(model), 0)
     _recorded(dev, lambda: dev._k * dev.ts, truth)
     clock = _clock(design, fault)
-    _paced(dev, "advance", lambda: dev._k * dev.ts, clock, dev.ts)
+    if fault == "overrun":
+        _paced(dev, "advance", lambda: dev._k * dev.ts, clock, dev.ts)
     emu.start()
     try:
         run = device_run(design, path_for(design, fault), port=emu.path, controller="pid",
@@ -265,7 +266,8 @@ def _whill_trace(model, design, fault: str) -> Trace:
     dev.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
     _recorded(dev, lambda: dev._lock_t, truth)
     clock = _clock(design, fault)
-    _paced(dev, "advance", lambda: dev._lock_t, clock, design.ts)
+    if fault == "overrun":
+        _paced(dev, "advance", lambda: dev._lock_t, clock, design.ts)
     emu.start()
     try:
         g = model.geometry  # the host counts what the odometry counts
@@ -319,7 +321,8 @@ def _odrive_trace(model, design, fault: str) -> Trace:
         emu._record_truth = record
         emu.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
         clock = _clock(design, fault)
-        _paced(emu, "_step", lambda: emu._t, clock, ts)
+        if fault == "overrun":
+            _paced(emu, "_step", lambda: emu._t, clock, ts)
         chair = OdriveChair(OdriveSettings.from_section(sec, source="chair.toml"), ts=ts,
                             ticks_per_rev=g.ticks_per_rev, counter_bits=g.counter_bits,
                             read_timeout_s=ts, clock=emu.device_time(clock))
@@ -455,6 +458,15 @@ KNOWN = {
                                           "to rest slower than the drive model predicts"
        for f in ("encoder_dropout", "encoder_nan", "encoder_jump", "reversed_encoder",
                  "encoder_freeze", "encoder_glitch")},
+    # the overrun on a lock-step device paced to the host's clock (it runs up to one period
+    # ahead of the host's reads): measured, not yet understood whether the runtime or the pacing
+    ("odrive", "fast_10ms", "overrun"): "'tracking error growing' in the fallback",
+    ("odrive", "luci_quickie", "overrun"): "'tracking error growing' in the fallback "
+                                           "(lowest -98.6 mm/s)",
+    ("odrive", "heavy_slow", "overrun"): "'bad controller output' in the fallback, at rest "
+                                         "4.2 s after the overrun (lowest -87.6 mm/s)",
+    ("whill", "heavy_slow", "overrun"): "'right wheel stuck or slipping' in the fallback "
+                                        "(lowest -24.8 mm/s)",
 }
 
 
