@@ -58,6 +58,10 @@ CONTROL = ("target_reverse", "output_pinned")
 OLD = ("encoder_dropout", "encoder_nan", "encoder_jump", "disconnect", "overrun",
        "stuck_wheel", "reversed_encoder")
 FAULTS = {b: OLD + ENCODER + CONTROL for b in BACKENDS}
+#: the WHILL's overrun is not run: the lock-step stream paced to the host's clock (read from
+#: the emulator's thread) was not deterministic there (heavy_slow failed in one full run and
+#: passed in the next, quantum_6000 the other way round)
+FAULTS["whill"] = tuple(f for f in FAULTS["whill"] if f != "overrun")
 #: the words of the first reason per fault (the real cause, not "stop requested")
 WORDS = {"encoder_dropout": "stale encoder data", "encoder_nan": "implausible encoder frame",
          "encoder_jump": "implausible", "disconnect": "disconnected",
@@ -465,8 +469,6 @@ KNOWN = {
                                            "(lowest -98.6 mm/s)",
     ("odrive", "heavy_slow", "overrun"): "'bad controller output' in the fallback, at rest "
                                          "4.2 s after the overrun (lowest -87.6 mm/s)",
-    ("whill", "heavy_slow", "overrun"): "'right wheel stuck or slipping' in the fallback "
-                                        "(lowest -24.8 mm/s)",
 }
 
 
