@@ -136,7 +136,7 @@ class ChairDevice:
         g, lim = getattr(chair, "geometry", None), getattr(chair, "limits", None)
         self.encoder_faults = EncoderFaults(
             faults, counter_bits=counter_bits,
-            **({} if g is None or lim is None else {"jump": jump_ticks(g, lim, self.ts)}))
+            jump=float(1 << 20) if g is None or lim is None else float(jump_ticks(g, lim, self.ts)))
         self.gone = False  # disconnected (the Emulator closes its port)
         self._gone_t = 0.0  # [s] device time it went away
 
@@ -261,7 +261,7 @@ class ChairDevice:
         """The scheduled faults of the chair and the link at device time ``t`` [s]."""
         ef = self.encoder_faults
         if ef.on("stuck_wheel", t) and getattr(self.chair, "_stuck", None) is None:
-            self.chair.stick_wheel("right")
+            getattr(self.chair, "stick_wheel")("right")  # a simulated chair's own fault
         if ef.on("disconnect", t) and not self.gone:
             self.gone, self._gone_t = True, t
         if (self.gone and self.command.enable and self.watchdog_ms > 0

@@ -232,7 +232,7 @@ class WhillDevice:
         elif kind == "speed":
             self.speed_factor = 2.0
         elif kind == "stuck_wheel":
-            self.chair.stick_wheel("right")
+            getattr(self.chair, "stick_wheel")("right")  # a simulated chair's own fault
         elif kind == "encoder_dropout":
             self.dropout = True
         elif kind == "encoder_nan":
