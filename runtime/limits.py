@@ -62,7 +62,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .model import Geometry, Limits
-from .numerics import SCALAR, Ops, Real
+from .numerics import SCALAR, Ops, Real, stop_distance
 
 __all__ = [
     "MotionLimits",
@@ -201,22 +201,6 @@ def _wheel_saturate(v: Real, w: Real, half_track: float, wheel_speed_max: Real, 
     return v * s, w * s  # s <= 1; s == 1 leaves v and w bit for bit
 
 
-def stop_distance(a: Real, dt: float, jerk: float, *, ops: Ops = SCALAR) -> Real:
-    """How far a channel still moves if its acceleration ``a`` is ramped to 0 at the jerk limit.
-
-    Discrete: accelerations a - jT, a - 2jT, ... (clipped at 0) each held for one period ``dt``
-    [s]. Units follow the channel (m/s for v with a in m/s^2 and jerk in m/s^3).
-    """
-    return _stop_distance(a, dt, jerk, ops)
-
-
-def _stop_distance(a: Real, dt: float, jerk: float, ops: Ops) -> Real:
-    j = jerk * dt
-    aa = ops.abs(a)
-    m = ops.floor(aa / j)
-    return ops.copysign(dt * (m * aa - 0.5 * j * m * (m + 1)), a)  # (a distance >= 0)
-
-
 def _accel_to_reach(delta: Real, dt: float, j: float, ops: Ops) -> Real:
     """The acceleration whose stop point lies ``delta`` away (inverse of a dt + D(a))."""
     d = ops.abs(delta)
@@ -254,8 +238,8 @@ def _feasible(lim: MotionLimits, box: tuple[Real, Real, Real], v: Real, w: Real,
     and the wheel diamond I_v + (b/2) I_w."""
     abs_, where = ops.abs, ops.where
     v, w = v + av * dt, w + aw * dt  # x_new
-    vn, vs = abs_(v), abs_(v + _stop_distance(av, dt, lim.jerk_max, ops))
-    wn, ws = abs_(w), abs_(w + _stop_distance(aw, dt, lim.angular_jerk_max, ops))
+    vn, vs = abs_(v), abs_(v + stop_distance(av, dt, lim.jerk_max, ops=ops))
+    wn, ws = abs_(w), abs_(w + stop_distance(aw, dt, lim.angular_jerk_max, ops=ops))
     iv, iw = where(vs > vn, vs, vn), where(ws > wn, ws, wn)
     vlim, wlim, wheel = box
     return (iv <= vlim) & (iw <= wlim) & (iv + lim.half_track * iw <= wheel)

@@ -58,6 +58,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .numerics import stop_distance
 from .schema import Reader, Record, key
 
 __all__ = ["LagModel", "NmpcWeights", "NmpcLimits", "NmpcSolver", "NmpcParams", "NmpcPlan",
@@ -956,7 +957,6 @@ def limiter_target(p: NmpcParams, u, u_prev) -> tuple[float, float]:
     v, w = float(u[0]), float(u[1])
     if lim.jerk_max is None or lim.angular_jerk_max is None:
         return v, w
-    from .limits import stop_distance
 
     ts = p.ts
     return (v + float(stop_distance((v - float(u_prev[0])) / ts, ts, lim.jerk_max)),

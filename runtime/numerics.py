@@ -74,7 +74,7 @@ from typing import Any, Callable
 import numpy as np
 
 __all__ = ["Ops", "OPS_FUNCTIONS", "ops_namespace", "SCALAR", "BATCH", "Real", "TWO_PI",
-           "SINC_CUTOFF", "wrap_angle", "sinc"]
+           "SINC_CUTOFF", "wrap_angle", "sinc", "stop_distance"]
 
 #: A number of the kernels: a Python float for one chair, an ndarray whose leading axes are the
 #: batch for a batch. (Typed Any: a kernel's result is a float exactly when its inputs are, which
@@ -218,3 +218,16 @@ def sinc(a: Real, ops: Ops = SCALAR) -> Real:
         return 1.0 - a * a / 6.0
     safe = a + small  # a itself where it is used (|a| >= the cut-off), near 1 (not 0) elsewhere
     return ops.where(small, 1.0 - a * a / 6.0, ops.sin(safe) / safe)
+
+
+def stop_distance(a: Real, dt: float, jerk: float, *, ops: Ops = SCALAR) -> Real:
+    """How far a jerk-limited channel still moves if its acceleration ``a`` is ramped to 0 at
+    the jerk limit (the motion limiter's stop point; :mod:`chairpilot.runtime.limits`).
+
+    Discrete: accelerations a - jT, a - 2jT, ... (clipped at 0) each held for one period ``dt``
+    [s]. Units follow the channel (m/s for v with a in m/s^2 and jerk in m/s^3).
+    """
+    j = jerk * dt
+    aa = ops.abs(a)
+    m = ops.floor(aa / j)
+    return ops.copysign(dt * (m * aa - 0.5 * j * m * (m + 1)), a)  # (a distance >= 0)
