@@ -164,8 +164,15 @@ class ChairDevice:
         if self.lockstep:
             self.chair.read(0.0, self.ts)  # the chair's state at t = 0: stepped per set-point
 
-    def _frame(self, msg) -> bytes:
-        out = encode_frame(msg, seq=self._tx_seq)
+    def _frame(self, msg, *, corrupt: bool = False) -> bytes:
+        """The next frame's wire bytes; ``corrupt``: its CRC's last bit flipped (before the
+        stuffing, so the framing stays intact)."""
+        if corrupt:
+            body = bytearray(encode_body(msg.TYPE, msg.pack(), seq=self._tx_seq))
+            body[-1] ^= 0x01
+            out = bytes([FLAG]) + stuff(bytes(body)) + bytes([FLAG])
+        else:
+            out = encode_frame(msg, seq=self._tx_seq)
         self._tx_seq = (self._tx_seq + 1) & 0xFFFF
         return out
 
@@ -283,12 +290,9 @@ class ChairDevice:
         msg = Encoder(int(round(t * 1e6)), int(right) & mask, int(left) & mask, status)
         self.frames_sent += 1
         if ef.on("encoder_nan", t):  # a corrupted frame: its CRC's last bit flipped
-            body = bytearray(encode_body(msg.TYPE, msg.pack(), seq=self._tx_seq))
-            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-            body[-1] ^= 0x01
             if self.lockstep:  # an answer with nothing valid in it: the host waits no longer
                 self.unanswered.add()
-            return bytes([FLAG]) + stuff(bytes(body)) + bytes([FLAG])
+            return self._frame(msg, corrupt=True)
         return self._frame(msg)
 
 
