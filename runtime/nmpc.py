@@ -957,7 +957,6 @@ def limiter_target(p: NmpcParams, u, u_prev) -> tuple[float, float]:
     v, w = float(u[0]), float(u[1])
     if lim.jerk_max is None or lim.angular_jerk_max is None:
         return v, w
-
     ts = p.ts
     return (v + float(stop_distance((v - float(u_prev[0])) / ts, ts, lim.jerk_max)),
             w + float(stop_distance((w - float(u_prev[1])) / ts, ts, lim.angular_jerk_max)))
