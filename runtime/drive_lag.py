@@ -22,6 +22,7 @@ numpy only.
 Example
 -------
 >>> from chairpilot.runtime.artefact import load_design                             # doctest: +SKIP
+>>> from chairpilot.runtime.drive import drive_coeffs                             # doctest: +SKIP
 >>> design = load_design("tests/data/drive/trained_design.json")          # doctest: +SKIP
 >>> round(drive_lag(design, drive_coeffs(design, "pid", adapt=False)), 2)  # doctest: +SKIP
 """

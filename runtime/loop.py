@@ -75,6 +75,8 @@ it.
 
 Example
 -------
+>>> from chairpilot.runtime.artefact import load_design                  # doctest: +SKIP
+>>> from chairpilot.simulation.sim_chair import SimChair                  # doctest: +SKIP
 >>> cfg = make_loop_config(load_design("build/design.json"), trajectory)   # doctest: +SKIP
 >>> result = run_loop(SimChair.from_model(model), cfg, clock=SimClock(cfg.ts))  # doctest: +SKIP
 >>> result.events.completed, result.timing.step.median                    # doctest: +SKIP
