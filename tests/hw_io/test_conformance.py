@@ -202,9 +202,8 @@ class _LiveChair:
 RIGS = {None: _simulated, "pty": _pty, "can": _can}
 
 
-@pytest.fixture(params=list(BACKENDS))
-def rig(request, paper_model):
-    spec = BACKENDS[request.param]
+def _rig(name, paper_model):
+    spec = BACKENDS[name]
     build = RIGS.get(spec.transport)
     assert build is not None, f"no conformance rig for backend {spec.name} ({spec.transport})"
     r, emu = build(spec, paper_model)
@@ -215,6 +214,17 @@ def rig(request, paper_model):
     if emu is not None:
         emu.stop()
         assert emu.error is None
+
+
+@pytest.fixture(params=list(BACKENDS))
+def rig(request, paper_model):
+    yield from _rig(request.param, paper_model)
+
+
+@pytest.fixture(params=[n for n, spec in BACKENDS.items() if spec.transport is not None])
+def device_rig(request, paper_model):
+    """A backend whose device can disappear (every one but the in-process simulations)."""
+    yield from _rig(request.param, paper_model)
 
 
 def _valid(ms):
@@ -319,9 +329,9 @@ def test_deactivate_is_idempotent_and_stops(rig):
     _at_rest(rig.probe)
 
 
-def test_reads_invalid_after_the_device_is_gone(rig):
-    if rig.lose is None:
-        pytest.skip("this backend has no device that can disappear (in-process simulation)")
+def test_reads_invalid_after_the_device_is_gone(device_rig):
+    rig = device_rig
+    assert rig.lose is not None
     rig.backend.configure()
     rig.backend.activate()
     rig.cycle(Command(0.5, 0.0, True), 10)
