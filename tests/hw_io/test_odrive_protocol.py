@@ -4,10 +4,9 @@ Two independent oracles, decoded with cantools (never with our code):
 
 * a DBC written here from the vendor's published CANSimple message table (command ids, start
   byte, type, width of every signal; little endian; 0.5's and 0.6's heartbeat each), always;
-* the vendor's own DBC file (``odrive-cansimple.dbc``, firmware 0.5.6; a 0.6 one when
-  available), when it is on this machine: in the directory named by ``CHAIRPILOT_ODRIVE_DBC_DIR``
-  or in ``../shared/data/odrive-cansimple/``. It is not shipped with the project; the test
-  skips without it.
+* the vendor's own DBC file (``tools/odrive-cansimple.dbc`` of the vendor's firmware repository,
+  0.5.6; a 0.6 one when available), in the directory named by ``CHAIRPILOT_ODRIVE_DBC_DIR``. It
+  is not shipped with the project (it is the vendor's file, not ours); the test skips without it.
 """
 
 from __future__ import annotations
@@ -24,7 +23,6 @@ from chairpilot.hw_io.errors import ProtocolError
 
 cantools = pytest.importorskip("cantools")
 
-ROOT = Path(__file__).resolve().parents[2]
 
 # Written from the vendor's CANSimple table: cmd id, direction, signal, start bit, length,
 # signedness; floats are IEEE 754 float32 (SIG_VALTYPE_ 1). Frame ids are the command ids
@@ -204,18 +202,15 @@ def test_bad_values_and_short_frames_are_refused(bad):
 
 def _vendor_dir() -> Path | None:
     env = os.environ.get("CHAIRPILOT_ODRIVE_DBC_DIR")
-    for d in ([Path(env)] if env else []) + [ROOT.parent / "shared" / "data" /
-                                              "odrive-cansimple"]:
-        if d.is_dir() and any(d.glob("*.dbc")):
-            return d
-    return None
+    d = Path(env) if env else None
+    return d if d is not None and d.is_dir() and any(d.glob("*.dbc")) else None
 
 
 def _vendor_dbcs() -> dict[str, object]:
     d = _vendor_dir()
     if d is None:
         pytest.skip("the vendor's odrive-cansimple DBC is not on this machine (set "
-                    "CHAIRPILOT_ODRIVE_DBC_DIR or put it in ../shared/data/odrive-cansimple/)")
+                    "CHAIRPILOT_ODRIVE_DBC_DIR to the directory holding it)")
     out = {}
     for path in sorted(d.glob("*.dbc")):
         db = cantools.database.load_file(str(path), strict=False)
