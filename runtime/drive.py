@@ -632,8 +632,17 @@ def _bleed_at_rest(k: _StepConstants, u0: np.ndarray, t_ok: np.ndarray, e: np.nd
     or below ``rest_speed`` with the v output pushing against it (module docstring, 5.)."""
     if not k.bleeds:
         return u0
+    if t_ok.ndim == 1:  # one chair (the runtime's step): the same test on floats
+        r, t = k.rest_speed.item(), t_ok.item(0)
+        if (abs(t) < r and abs(e.item(0)) < r and abs(e1.item(0)) < r and abs(e2.item(0)) < r
+                and (t == 0.0 or u0.item(0) * t < 0.0)):
+            return u0 * k.rest
+        return u0
     rs, tv, uv = k.rest_speed, t_ok[..., 0], u0[..., 0]
-    still = ((np.abs(tv) < rs) & (np.abs(e[..., 0]) < rs) & (np.abs(e1[..., 0]) < rs)
+    near = np.abs(tv) < rs  # (the common case, every chair moving: one test)
+    if not np.count_nonzero(near):
+        return u0
+    still = (near & (np.abs(e[..., 0]) < rs) & (np.abs(e1[..., 0]) < rs)
              & (np.abs(e2[..., 0]) < rs) & ((tv == k.zero) | (uv * tv < k.zero)))
     if not np.count_nonzero(still):
         return u0

@@ -496,3 +496,23 @@ def test_the_anchor_leaves_pid_and_frozen_controllers_alone():
     coeffs = drive_coeffs(d, "nn")
     st = drive_init(coeffs)
     assert np.all(_deviation(coeffs, drive_anchor(coeffs, st, periods=50)) == 0.0)
+
+
+@pytest.mark.parametrize("ctl", ["nn", "pid"])
+def test_one_chair_and_a_batch_of_one_bleed_alike_near_rest(chair, ctl):
+    """The single chair's rest test (on floats) and the batch's (on arrays) agree on states
+    drawn around the rest thresholds: every step gives the batch row's numbers exactly."""
+    c = _coeffs(chair, ctl)
+    rng = np.random.default_rng(3)
+    r = c.rest_speed
+    for _ in range(300):
+        e1, e2 = rng.choice([-2 * r, -0.5 * r, 0.0, 0.5 * r, 2 * r], size=(2, 2))
+        u = rng.uniform(-0.2, 0.2, 2)
+        target = np.array([rng.choice([0.0, 0.5 * r, -0.5 * r, 3 * r]), 0.0])
+        measured = target - rng.choice([0.0, 0.5 * r, -0.5 * r, 2 * r], size=2)
+        one = drive_init(c)._replace(u=u, e1=e1, e2=e2)
+        batch = drive_init(c, (1,))._replace(u=u[None], e1=e1[None], e2=e2[None])
+        u1, s1 = drive_step(c, one, target, measured)
+        ub, sb = drive_step(c, batch, target[None], measured[None])
+        np.testing.assert_array_equal(s1.u, sb.u[0])
+        np.testing.assert_array_equal(u1, ub[0])
