@@ -36,7 +36,7 @@ import numpy as np
 
 from .drive import DriveCoeffs, drive_init, drive_step
 from .lti import c2d_zoh, mimo_tf_to_ss
-from .trajectory import Reference, Trajectory, reference_at
+from .trajectory import Reference, Trajectory, speed_at
 
 __all__ = ["drive_lag", "lead_reference", "LAG_MAX_S"]
 
@@ -129,6 +129,7 @@ def lead_reference(trajectory: Trajectory, lead_s: float, ref: Reference, ref_ti
     if lead_s <= 0.0 or ref_time >= trajectory.duration:
         return ref
     ahead = ref_time + lead_s
-    v = (reference_at(trajectory, ahead).v if ahead < trajectory.duration
-         else float(trajectory.v[-1]))
-    return ref._replace(v=min(ref.v, v)) if ref.v >= 0.0 else ref
+    v = speed_at(trajectory, ahead) if ahead < trajectory.duration else float(trajectory.v[-1])
+    if ref.v < 0.0 or not v < ref.v:
+        return ref
+    return Reference(ref.x, ref.y, ref.theta, v, ref.w)  # (not _replace: slower)

@@ -59,6 +59,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from types import MappingProxyType
 from typing import NamedTuple
@@ -77,6 +78,7 @@ __all__ = [
     "Door",
     "Footprint",
     "Trajectory",
+    "speed_at",
     "reference_at",
     "square_trajectory",
     "door_trajectory",
@@ -197,11 +199,12 @@ class Trajectory:
     footprint: Footprint = field(default_factory=Footprint)
     params: dict = field(default_factory=dict)
 
-    @property
+    @cached_property
     def dt(self) -> float:
+        """The grid's step [s] (read every period: computed once)."""
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else DT
 
-    @property
+    @cached_property
     def duration(self) -> float:
         """[s]"""
         return float(self.t[-1])
@@ -234,10 +237,24 @@ def reference_at(traj: Trajectory, t: float) -> Reference:
         return Reference(float(traj.x[-1]), float(traj.y[-1]), float(traj.theta[-1]), 0.0, 0.0)
     a = f - i
     b = 1.0 - a
+    j = i + 1
+    x, y, th, v, w = traj.x, traj.y, traj.theta, traj.v, traj.w
+    return Reference(b * x.item(i) + a * x.item(j), b * y.item(i) + a * y.item(j),
+                     b * th.item(i) + a * th.item(j), b * v.item(i) + a * v.item(j),
+                     b * w.item(i) + a * w.item(j))
 
-    def lerp(arr):
-        return b * float(arr[i]) + a * float(arr[i + 1])
-    return Reference(lerp(traj.x), lerp(traj.y), lerp(traj.theta), lerp(traj.v), lerp(traj.w))
+
+def speed_at(traj: Trajectory, t: float) -> float:
+    """The reference speed v_r at time ``t`` [s]: ``reference_at(traj, t).v`` without the
+    pose (zero before the start and from the end on)."""
+    if not t > 0.0:
+        return 0.0
+    f = t / traj.dt
+    i = int(f)
+    if i >= len(traj.t) - 1:
+        return 0.0
+    a = f - i
+    return (1.0 - a) * traj.v.item(i) + a * traj.v.item(i + 1)
 
 
 # --------------------------------------------------------------------------- geometric paths

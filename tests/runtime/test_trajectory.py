@@ -15,7 +15,7 @@ from chairpilot.runtime.model import load_model
 from chairpilot.runtime.trajectory import (MAX_DURATION_S, MAX_PATH_LENGTH_M, START_TOLERANCE_M,
                                 START_TOLERANCE_RAD, Door, PathError, Reference, check_limits,
                                 check_start_pose, door_trajectory, load_path, parse_start_pose,
-                                read_waypoints, reference_at, square_trajectory,
+                                read_waypoints, reference_at, speed_at, square_trajectory,
                                 waypoint_trajectory)
 
 M = load_model()
@@ -408,3 +408,14 @@ def test_waypoint_speeds_above_the_designed_speed_are_capped_and_reported(tmp_pa
         assert np.max(waypoint_trajectory(f, limits=slow).v) > 0.2  # below it: as asked
         tr = waypoint_trajectory([(0, 0, 0.8), (20, 0, 0.8)], limits=LIM)  # no designed cap
     assert np.max(tr.v) > 0.75
+
+
+def test_speed_at_is_the_speed_of_reference_at_everywhere():
+    """The speed lookup of the drive lag's lead gives reference_at's v exactly, on the grid,
+    between it, before the start, at and after the end (and NaN: the start)."""
+    m = load_model()
+    tr = square_trajectory(limits=m.limits, wheelbase=m.geometry.wheelbase)
+    ts = np.concatenate([[-1.0, 0.0, math.nan, tr.duration, tr.duration + 1.0],
+                         np.random.default_rng(0).uniform(0.0, tr.duration, 500), tr.t[:50]])
+    for t in ts:
+        assert speed_at(tr, float(t)) == reference_at(tr, float(t)).v
