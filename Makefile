@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 SUBPACKAGES := runtime hw_io simulation design
 DEVTREE := build/pkg
 
-.PHONY: test lint test-slow report bench docs clean dev-tree
+.PHONY: test lint static suite test-slow report bench docs clean dev-tree
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test,ros,physics]'
 	touch $(STAMP)
 
-# the static checks first (fast), then the suite (every module's doctests: tests/test_doctests.py)
-# on up to two processes (pytest-xdist; one on a one-core machine); the tests of one module stay
+# the static checks and the suite side by side (make -j2, each job's output line by line):
+# mypy on a fresh clone (no cache) takes ~40 s of CPU, which the suite's two workers would
+# otherwise wait for; make test fails when either fails.
+# The suite (every module's doctests: tests/test_doctests.py) runs on up to two processes
+# (pytest-xdist; one on a one-core machine); the tests of one module stay
 # on one worker (--dist loadscope), so a module's fixtures are built once; the workers take the
 # modules in the order tests/conftest.py gives them, the longest first (--no-loadscope-reorder:
 # xdist would otherwise order them by their number of tests), so no long one starts last.
@@ -26,12 +29,18 @@ $(STAMP): pyproject.toml
 # every subprocess of a test for what it imports. tests/test_layers.py is lint's: the suite
 # leaves it out (its import graph, read on collection, cost each worker 1.7 s of CPU again)
 TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
-test: $(STAMP) lint
+test: $(STAMP) dev-tree
+	$(MAKE) --no-print-directory -j2 -Oline static suite
+
+suite: $(STAMP)
 	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" \
 	    --ignore=tests/test_layers.py tests
 
 # ruff, mypy on every package, and the layer contract (imports one way, no cycles)
 lint: $(STAMP) dev-tree
+	$(MAKE) --no-print-directory static
+
+static: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) -m pytest -q -p no:cacheprovider tests/test_layers.py
