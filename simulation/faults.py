@@ -50,8 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from chairpilot.hw_io.base import BackendContext, Command, Measurement
-from chairpilot.simulation.encoder_faults import (ENCODER_FAULTS, GLITCH_TICKS, JUMP_FACTOR,
-                                                  EncoderFaults, jump_ticks)
+from chairpilot.simulation.encoder_faults import (COUNTER_FAULTS, ENCODER_FAULTS, GLITCH_TICKS,
+                                                  JUMP_FACTOR, EncoderFaults, jump_ticks)
 from chairpilot.hw_io.errors import HardwareError
 from chairpilot.runtime.drive import drive_step
 from chairpilot.runtime.tracker import tracker_step
@@ -159,13 +159,15 @@ class FaultyBackend(BackendContext):
         self._onset = {f.name: f.t for f in reversed(self.faults)}  # earliest per name
         self._last: Measurement | None = None
         self._frozen_right: int | None = None
-        self._reverse_origin: int | None = None  # right counter the reversal mirrors about
         self._stuck_applied = False
         self.injected: dict[str, float] = {}
+        # the counter arithmetic as the emulators apply it at their device boundary (the
+        # other faults: here)
         bits = getattr(getattr(backend, "geometry", None), "counter_bits", 32)
-        self._encoder = EncoderFaults(((f.name, f.t) for f in self.faults  # (the others: here)
-                                       if f.name in ENCODER_FAULTS), counter_bits=bits,
-                                      glitch_ticks=glitch_ticks)
+        self._encoder = EncoderFaults(((f.name, f.t) for f in self.faults
+                                       if f.name in ENCODER_FAULTS + COUNTER_FAULTS),
+                                      counter_bits=bits, glitch_ticks=glitch_ticks,
+                                      jump=self.jump_ticks)
         self.t_now = 0.0  # the loop time of the last read (for FaultyEngine)
 
     def __getattr__(self, name):  # forward true_pose, true_velocity, t, geometry, ...
@@ -210,21 +212,14 @@ class FaultyBackend(BackendContext):
             elif self._last is not None:
                 self._frozen_right = self._last.ticks_right
         m = self.backend.read(t, dt)  # physics keeps going whatever the link does
-        if self._on("disconnect", t):
-            raise HardwareError("simulated chair: device disconnected (fault injection)")
+        self._link(t)
         if self._frozen_right is not None:
             m = Measurement(m.t, self._frozen_right, m.ticks_left, m.seq, m.valid)
-        if self._on("reversed_encoder", t):
-            m = self._reversed(m)
         if self._encoder:
             right, left = self._encoder.apply(t, m.ticks_right, m.ticks_left)
             m = Measurement(m.t, right, left, m.seq, m.valid)
             for name, t0 in self._encoder.injected.items():
                 self.injected.setdefault(name, t0)
-        if self._on("encoder_jump", t):
-            bits = getattr(getattr(self.backend, "geometry", None), "counter_bits", 32)
-            m = Measurement(m.t, (m.ticks_right + self.jump_ticks) % (1 << bits),
-                            m.ticks_left, m.seq, m.valid)
         if self._on("encoder_dropout", t):
             last = self._last
             if last is None:
@@ -235,18 +230,13 @@ class FaultyBackend(BackendContext):
         self._last = m
         return m
 
-    def _reversed(self, m: Measurement) -> Measurement:
-        """The right counter running backwards from the last frame before the onset."""
-        if self._reverse_origin is None:
-            self._reverse_origin = (self._last.ticks_right if self._last is not None
-                                    else m.ticks_right)
-        span = 1 << getattr(getattr(self.backend, "geometry", None), "counter_bits", 32)
-        right = (2 * self._reverse_origin - m.ticks_right) % span
-        return Measurement(m.t, right, m.ticks_left, m.seq, m.valid)
-
-    def write(self, t: float, dt: float, command: Command) -> None:
+    def _link(self, t: float) -> None:
+        """The ``disconnect`` fault: the link is gone from its onset on (reads and writes)."""
         if self._on("disconnect", t):
             raise HardwareError("simulated chair: device disconnected (fault injection)")
+
+    def write(self, t: float, dt: float, command: Command) -> None:
+        self._link(t)
         self.backend.write(t, dt, command)
 
 
