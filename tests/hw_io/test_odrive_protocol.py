@@ -181,6 +181,11 @@ def test_error_codes_and_names():
     assert op.error_names(0x40, "0.5") == "MOTOR_FAILED (0x00000040)"
     assert op.error_names(0x4, "0.5") == "BIT2 (0x00000004)"
     assert op.state_name(8) == "CLOSED_LOOP_CONTROL" and op.state_name(99) == "STATE_99"
+    # as the vendor's Python package names them (odrive 0.6.11, odrive.enums): the bit of a
+    # current command beyond the limits, and the calibration states of newer firmware
+    assert op.error_names(0x20000, "0.6") == "REQUESTED_CURRENT_TOO_HIGH (0x00020000)"
+    assert op.state_name(15) == "HARMONIC_CALIBRATION"
+    assert op.state_name(16) == "HARMONIC_CALIBRATION_COMMUTATION"
 
 
 @pytest.mark.parametrize("bad", [
