@@ -47,6 +47,9 @@ watchdog is then not emulated (time only moves with set-points). An axis that le
 loop (an error) does not stop that time; the host's IDLE of both axes does. Before and after,
 the estimates and heartbeats stream on the wall clock as usual. A pair answered with nothing (a silent bus)
 ends the host's wait at once on its lock-step clock (:meth:`OdriveEmulator.device_time`).
+Before a late read (a host whose cycles overrun) :meth:`OdriveEmulator.hold_to` has the axes
+hold their set-points up to the host's time and sends the estimates of every period's end on
+the way; a pair then holds to the end of the period that time is in.
 
 Every frame carries the emulator's time stamp (python-can's ``timestamp``, on the device's
 grid: a late thread does not stretch the stream period the host measures from them).
@@ -262,6 +265,14 @@ class OdriveEmulator:
         virtual bus delivers at once, so every answer is then already on the host's queue)."""
         return clock.device_time(silence=self.idle)
 
+    def settle(self, grace_s: float = 5.0) -> None:
+        """Wait, on the host's thread, until the emulator has handled every frame the host
+        sent (the virtual bus queued them at once; at most ``grace_s`` of wall time)."""
+        end = time.monotonic() + grace_s
+        while (self._bus is not None and self._bus.queue.unfinished_tasks
+               and time.monotonic() < end):
+            time.sleep(0.0002)
+
     def idle(self) -> bool:
         """Lock-stepped, and every frame sent to the emulator handled (nothing more will come
         until the host sends again)."""
@@ -408,6 +419,7 @@ class OdriveEmulator:
         if self.lockstep and self._both_closed() and not self._was_closed:
             self._stepped = True
             self._next_hb_lock = self._t + self.heartbeat_period
+            self._stamp = self._t  # (stamped on the emulator's time from now on)
             self._send_estimates()  # the host's first read of the lock-stepped run
         self._was_closed = self._both_closed()
         if all(x.state == IDLE for x in self.axes):
@@ -492,18 +504,59 @@ class OdriveEmulator:
                 self.chair.read(self._t, self.ts)
                 self._record_truth()
 
+    def hold_to(self, t: float) -> None:
+        """Lock-step, called from the host's thread before it reads at its time ``t`` [s]: the
+        axes hold the set-points they have from the emulator's time up to ``t``, and the
+        estimates of every period's end on the way go out (a host whose cycles overrun reads
+        and sends late; the drive keeps its own time, applies the last set-point until the
+        next one, and streams on). Nothing when not lock-stepped, off the bus, or ``t`` not
+        later than the emulator's time. The host's frames so far are handled first
+        (:meth:`settle`)."""
+        self.settle()
+        with self._lock:
+            if not self._stepped or self.gone:
+                return
+            while self._t + 1e-9 < float(t):
+                end = self._period_end()
+                whole = end <= float(t) + 1e-9  # a period's end on the way: its estimates
+                self._device_faults()
+                if self.gone:
+                    return
+                self._hold(end if whole else float(t))
+                if whole:
+                    self._send_period_end()
+
+    def _period_end(self) -> float:
+        """The end of the period the emulator's time is in (one period on from a period's
+        end: lock-step periods lie on the grid of ``ts`` from the first closed loop)."""
+        k = self._t / self.ts
+        if abs(k - round(k)) < 1e-6:  # on the grid (exactly one ts on: the chair's own step)
+            return self._t + self.ts
+        return math.ceil(k) * self.ts
+
+    def _hold(self, t: float) -> None:
+        """Hold the set-points from the emulator's time up to ``t`` [s] (the estimates of
+        then updated, not sent)."""
+        span = t - self._t
+        span = self.ts if abs(span - self.ts) < 1e-12 else span
+        self.chair.write(self._t, span, self._command())
+        self._t = t
+        self.chair.read(self._t, span)
+        self._update_estimates(span)
+        self._record_truth()
+
     def _step(self) -> None:
-        """Lock-step: hold the set-points for one period, then send the estimates."""
+        """Lock-step: hold the set-points to the end of the period, then send the estimates."""
         for a in self.axes:
             a.fresh_pair = False
         self._device_faults()
         if self.gone:  # the pair was lost with the bus
             return
-        self.chair.write(self._t, self.ts, self._command())
-        self._t += self.ts
-        self.chair.read(self._t, self.ts)
-        self._update_estimates(self.ts)
-        self._record_truth()
+        self._hold(self._period_end())
+        self._send_period_end()
+
+    def _send_period_end(self) -> None:
+        """The frames of a lock-step period's end: its estimates, and the heartbeats when due."""
         self._stamp = self._t
         if self._t + 1e-9 >= self._next_hb_lock:
             self._next_hb_lock = self._t + self.heartbeat_period

@@ -24,7 +24,9 @@ Two timing modes (docs/protocol.md, "Timing"):
   period, and the Encoder frame at the end of that period is sent at once. A host that reads,
   steps and writes once per period on a simulated clock then sees exactly what it sees over the
   in-process :class:`SimChair` (same call sequence read(t_k), write(t_k), read(t_k+1)), whatever
-  the load of the machine.
+  the load of the machine. A host whose cycles overrun calls :meth:`Emulator.hold_to` before
+  it reads late: the device holds its command up to the host's time and sends the frame of
+  every period's end on the way, as the free-running firmware streams on.
 
 The device's command watchdog (H5): it trips when the drive is enabled and no enabled SetPoint
 has arrived for ``watchdog_ms``; only SetPoints feed it (Hello, queries, Brake do not). A trip
@@ -251,8 +253,9 @@ class ChairDevice:
         return self._encoder(m, t)
 
     def advance(self) -> bytes:
-        """Lock-step: apply the current command for exactly one period, return the Encoder
-        frame at its end (called by :meth:`receive` for every SetPoint when ``lockstep``).
+        """Lock-step: apply the current command to the end of the period (exactly one period,
+        or its rest after :meth:`hold_to`), return the Encoder frame at its end (called by
+        :meth:`receive` for every SetPoint when ``lockstep``).
 
         Device time advances only with set-points here, so the command watchdog (which runs on
         device time) cannot trip in lock-step: H5 is exercised in the free-running mode.
@@ -263,6 +266,20 @@ class ChairDevice:
         self._k += 1
         t = self._k * self.ts
         return self._encoder(self.chair.read(t, self.ts), t)
+
+    def hold_to(self, t: float) -> bytes:
+        """Lock-step, before the host reads at its time ``t`` [s]: hold the command up to
+        ``t``, with the Encoder frame of every period's end on the way (returned; a host whose
+        cycles overrun reads and sends late, and the firmware keeps its own period and streams
+        on). The next SetPoint then holds its command to the end of the period ``t`` is in."""
+        frames = []
+        while (self._k + 1) * self.ts <= float(t) + 1e-9:
+            frames.append(self.advance())
+        if float(t) > self._k * self.ts + 1e-9:
+            self._device_faults(self._k * self.ts)
+            self.chair.write(self._k * self.ts, self.ts, self.command)
+            self.chair.read(float(t), self.ts)
+        return b"".join(frames)
 
     def _device_faults(self, t: float) -> None:
         """The scheduled faults of the chair and the link at device time ``t`` [s]."""
@@ -326,11 +343,14 @@ class Emulator:
         self.overruns = 0
         self.longest_tick_gap_s = 0.0  # [s, wall] the longest time between two free-running ticks
         self.dropped_bytes = 0
+        self.sent_bytes = 0  # written to the host
+        self._t0 = 0.0  # [s, time.monotonic()] of the device's power-up
         self._master: int | None = None
         self._slave: int | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._inject: list[bytes] = []
+        self._out = bytearray()  # bytes for the host not yet written
         self._lock = threading.Lock()
 
     @classmethod
@@ -369,6 +389,7 @@ class Emulator:
                                     f"({exc.strerror})") from None
         self.device.start()
         self._stop.clear()
+        self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._serve, name="chair-emulator", daemon=True)
         self._thread.start()
         return self
@@ -392,6 +413,24 @@ class Emulator:
     def wait(self, timeout: float | None = None) -> None:
         """Block until stopped (or ``timeout`` [s] passed)."""
         self._stop.wait(timeout)
+
+    def settle(self) -> None:
+        """Handle every byte the host wrote before this call, from the host's thread (a read
+        of the pty waits for the bytes the kernel still passes on, so none is left behind;
+        the serving thread reads and handles under the same lock)."""
+        with self._lock:
+            self._drain()
+
+    def hold_to(self, t: float) -> None:
+        """Lock-step, from the host's thread before it reads at its simulated time ``t`` [s]:
+        the host's bytes so far are handled (:meth:`settle`), the device holds its command up
+        to then and the frames it streams on the way go out at once (``device.hold_to``; a
+        host whose cycles overrun). :attr:`sent_bytes` counts what went out."""
+        with self._lock:
+            self._drain()
+            self._out += self.device.hold_to(t)
+            if self._out and self._master is not None:
+                self._out = self._write(self._master, self._out)
 
     def inject(self, data: bytes) -> None:
         """Send raw bytes (noise) to the host, between two frames."""
@@ -432,23 +471,19 @@ class Emulator:
     def _loop(self) -> None:
         dev, ts, master = self.device, self.device.ts, self._master
         assert master is not None, "_serve runs only after start() opened the pty"
-        t0 = time.monotonic()
+        t0 = self._t0
         next_tick = last_tick = t0
-        out = bytearray()
+        out = self._out
         while not self._stop.is_set():
             # bytes that arrived while this process was not scheduled are handled BEFORE the
             # tick: real firmware receives them on time, so its watchdog must not trip on them
             while True:
-                try:
-                    data = os.read(master, 4096)
-                except BlockingIOError:
-                    break
-                except OSError:
+                with self._lock:  # (:meth:`hold_to` steps the device from the host's thread)
+                    more = self._take_input(master)
+                if more is None:
                     time.sleep(0.001)
+                if not more:
                     break
-                if not data:
-                    break
-                out += dev.receive(data, now=time.monotonic() - t0)
             if getattr(dev, "gone", False):  # the device went away: its port closes
                 self._close()
                 dev.unanswered.add()
@@ -465,19 +500,37 @@ class Emulator:
                 if dev.skipped_periods > skipped:  # late: periods went by without a frame
                     self.overruns += 1
                 next_tick = t0 + dev._k * ts  # the next boundary of the device's grid
-            if self._inject:  # noise goes out after the frames of now, between two frames
-                with self._lock:
-                    for chunk in self._inject:
-                        out += chunk
-                    self._inject.clear()
-            if out:
-                out = self._write(master, out)
+            with self._lock:
+                for chunk in self._inject:  # noise after the frames of now, between two frames
+                    out += chunk
+                self._inject.clear()
+                if out:
+                    out = self._write(master, out)
             try:
                 readable, _, _ = select.select([master], [], [], max(0.0, next_tick - now))
             except (OSError, ValueError):
                 return  # the pty was closed under us
             if readable:
                 continue  # read at the top of the loop
+
+    def _drain(self) -> None:
+        """Handle the host's bytes until none is left (the caller holds the lock)."""
+        while self._master is not None and self._take_input(self._master):
+            pass
+
+    def _take_input(self, master: int) -> bool | None:
+        """Read the host's bytes there are and handle them (the caller holds the lock): True
+        when some were, False when none, None when the pty failed."""
+        try:
+            data = os.read(master, 4096)
+        except BlockingIOError:
+            return False
+        except OSError:
+            return None
+        if not data:
+            return False
+        self._out += self.device.receive(data, now=time.monotonic() - self._t0)
+        return True
 
     def _write(self, master: int, out: bytearray) -> bytearray:
         try:
@@ -487,6 +540,8 @@ class Emulator:
         except OSError:
             n = len(out)  # nobody listening
             self.dropped_bytes += n
+        else:
+            self.sent_bytes += n
         del out[:n]
         if len(out) > _MAX_BACKLOG:
             self.dropped_bytes += len(out)

@@ -26,7 +26,9 @@ the client is not mirrored by the emulator. The pty server is the one of the ser
   diameter in 0.004 km/h, the right one negated.
 * ``lockstep=True`` (a test mode; real chairs free-run): each set-point advances the chair by
   one stream interval and is answered at once by the data set 1 at its end, so a host on a
-  simulated clock sees exactly the call sequence of the in-process simulation.
+  simulated clock sees exactly the call sequence of the in-process simulation; before a late
+  read (a host whose cycles overrun) :meth:`WhillDevice.hold_to` has the chair follow its
+  command up to the host's time with the data set 1 of every interval's end on the way.
 * fault injection (:meth:`WhillDevice.inject`, or scheduled ``faults``): ``error`` (a non-zero
   error code; the chair stops), ``power_off``, ``silence`` (no more frames), ``slow`` (the
   stream at 3x its interval), ``speed`` (reported speeds doubled: a bad speed sensor);
@@ -311,23 +313,56 @@ class WhillDevice:
         return frame
 
     def advance(self) -> bytes:
-        """Lock-step: hold the command for one stream interval, return the frame at its end
-        (none when silent; every third one when slow). Scheduled faults run on this time."""
+        """Lock-step: hold the command to the end of the stream interval (one interval, or its
+        rest after :meth:`hold_to`), return the frame at its end (none when silent; every third
+        one when slow). Scheduled faults run on this time."""
         h = self.interval_ms * 1e-3 if self.interval_ms is not None else _TICK_S
         t = self._lock_t
         self.chair.write(t, h, self.command)
-        self._lock_t = t + h
+        self._lock_t = self._interval_end()
         self.chair.read(self._lock_t, h)
+        self._faults_on_lock_time()
+        self._lock_k += 1
+        if self._lock_k % self.slow_factor:
+            return b""  # a slow stream's skipped interval
+        return self._lock_frame()
+
+    def hold_to(self, t: float) -> bytes:
+        """Lock-step, before the host reads at its time ``t`` [s]: hold the command up to
+        ``t``, with the data set 1 of every interval's end on the way (returned; a host whose
+        cycles overrun reads and sends late, and the chair follows the last command and
+        streams on). The next set-point then holds its command to the end of the interval
+        ``t`` is in."""
+        if self.interval_ms is None:
+            return b""
+        frames = []
+        while self._interval_end() <= float(t) + 1e-9:
+            frames.append(self.advance())
+        if float(t) > self._lock_t + 1e-9:
+            self.chair.write(self._lock_t, self.interval_ms * 1e-3, self.command)
+            self._lock_t = float(t)
+            self.chair.read(self._lock_t, self.interval_ms * 1e-3)
+            self._faults_on_lock_time()
+        return b"".join(frames)
+
+    def _interval_end(self) -> float:
+        """Lock-step: the end of the stream interval the device's time is in (the intervals
+        lie on the stream's grid from its start)."""
+        h = self.interval_ms * 1e-3 if self.interval_ms is not None else _TICK_S
+        k = self._lock_t / h
+        if abs(k - round(k)) < 1e-6:  # on the grid: exactly one interval on
+            return self._lock_t + h
+        return math.ceil(k) * h
+
+    def _faults_on_lock_time(self) -> None:
+        """Lock-step: the scheduled faults due, and the command timeout of a chair nobody
+        commands any more."""
         while self.faults and self.faults[0][1] <= self._lock_t:
             self.inject(self.faults.pop(0)[0])
         if (self.gone and self.command.enable
                 and self._lock_t - self._gone_t > self.command_timeout_s):
             self.timeouts += 1  # nobody commands it now: its own timeout stops it
             self._stop_chair()
-        self._lock_k += 1
-        if self._lock_k % self.slow_factor:
-            return b""  # a slow stream's skipped interval
-        return self._lock_frame()
 
     def _lock_frame(self) -> bytes:
         """Lock-step: the data set 1 of now (none when silent)."""

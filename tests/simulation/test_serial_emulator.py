@@ -156,19 +156,25 @@ def test_late_tick_keeps_real_time_and_sends_one_frame(device):
     assert frames[1].device_time_us == 20_000
 
 
-def test_lockstep_advances_one_period_per_set_point(paper_model):
-    """Lock-step: each SetPoint is applied for exactly one period and answered by the frame at
-    its end -- the call sequence of the in-process simulated chair."""
-    from chairpilot.hw_io.base import Command
+def _lockstep_pair(paper_model):
+    """(a lock-step device, its host, the in-process simulated chair at t = 0 beside it)."""
     from chairpilot.simulation.sim_chair import SimChair
 
     dev = ChairDevice.from_model(paper_model, lockstep=True)
     dev.start()
-    h = Host(dev)
     ref = SimChair.from_model(paper_model)
     ref.configure()
     ref.activate()
     ref.read(0.0, TS)
+    return dev, Host(dev), ref
+
+
+def test_lockstep_advances_one_period_per_set_point(paper_model):
+    """Lock-step: each SetPoint is applied for exactly one period and answered by the frame at
+    its end -- the call sequence of the in-process simulated chair."""
+    from chairpilot.hw_io.base import Command
+
+    dev, h, ref = _lockstep_pair(paper_model)
     cmds = [SetPoint(0.0, 0.0, enable=False)] + [SetPoint(0.8, 0.1, enable=True)] * 20
     for k, sp in enumerate(cmds):
         (frame,) = h.send(sp, 123.0)  # wall time is irrelevant in lock-step
@@ -180,6 +186,41 @@ def test_lockstep_advances_one_period_per_set_point(paper_model):
     assert dev.chair.true_pose[0] > 0.01
     assert h.send(Hello(), 124.0)[0].counter_bits == 32  # queries do not advance the chair
     assert dev.chair.t == pytest.approx(len(cmds) * TS)
+
+
+def test_hold_to_streams_every_period_end_and_holds_the_command_between(paper_model):
+    """Lock-step with a host that reads late (``hold_to``): the device holds its command up to
+    the host's time with the frame of every period's end on the way, and the next SetPoint
+    holds to the end of the period that time is in. The chair moves as one holding the same
+    commands over the same spans; a time not later than the device's adds nothing."""
+    from chairpilot.hw_io.base import Command
+
+    dev, h, ref = _lockstep_pair(paper_model)
+    go, turn = SetPoint(0.8, 0.0, enable=True), SetPoint(0.6, 0.3, enable=True)
+
+    def ticks(m):
+        return (m.ticks_right, m.ticks_left)
+
+    def held(t):
+        return [f.message for f in h.parser.feed(dev.hold_to(t))]
+    h.send(SetPoint(0.0, 0.0, enable=False), 0.0)  # (motion only after a neutral one)
+    ref.write(0.0, TS, Command(0.0, 0.0, False))
+    ref.read(TS, TS)
+    for k in range(1, 10):  # up to speed
+        (frame,) = h.send(go, 0.0)
+        ref.write(k * TS, TS, Command(go.u1, go.u2, True))
+        assert ticks(frame) == ticks(ref.read((k + 1) * TS, TS))
+    (late,) = held(11.8 * TS)  # one period's end on the way, then held to 11.8 T
+    assert late.device_time_us == 220_000 and ticks(late) == ticks(ref.read(11 * TS, TS))
+    ref.read(11.8 * TS, TS)
+    assert dev.chair.t == pytest.approx(11.8 * TS) and held(11.8 * TS) == held(11 * TS) == []
+    (answer,) = h.send(turn, 0.0)  # to the end of the period 11.8 T is in
+    ref.write(11.8 * TS, TS, Command(turn.u1, turn.u2, True))
+    assert answer.device_time_us == 240_000 and ticks(answer) == ticks(ref.read(12 * TS, TS))
+    assert [f.device_time_us for f in held(14.5 * TS)] == [260_000, 280_000]
+    ref.read(14.5 * TS, TS)
+    assert dev.chair.true_pose == pytest.approx(ref.true_pose, abs=1e-6)
+    assert dev.chair.true_pose[0] > 0.01 and dev.chair.true_pose[2] > 1e-4  # it moved, turning
 
 
 def test_the_counter_faults_at_the_device_boundary_mind_the_wrap():

@@ -219,6 +219,21 @@ def test_lockstep_answers_each_set_point_with_one_interval():
     assert dev.chair.true_pose[0] > 0.2  # one second of u1 = 1 (g21 bends it slightly)
 
 
+def test_lockstep_hold_to_streams_every_interval_end_on_the_way():
+    """A host that reads late (``hold_to``): the chair follows the last command up to the
+    host's time with the data set 1 of every interval's end on the way (the real chair
+    streams on), and the next set-point holds to the end of the interval that time is in."""
+    dev = _device(powered=True, lockstep=True)
+    dev.receive(START_20MS, now=0.0)
+    assert len(_frames(dev.receive(joystick(60, 0), now=0.0))) == 1  # at 20 ms
+    late = _frames(dev.hold_to(0.056))
+    assert [f[29] for f in late] == [40] and dev.chair.t == pytest.approx(0.056)
+    assert dev.hold_to(0.056) == dev.hold_to(0.03) == b""
+    (answer,) = _frames(dev.receive(joystick(60, 0), now=0.0))
+    assert answer[29] == 60 and dev.chair.t == pytest.approx(0.06)
+    assert [f[29] for f in _frames(dev.hold_to(0.1))] == [80, 100]
+
+
 def test_lockstep_tells_the_host_clock_of_each_unanswered_set_point():
     """A silent (or slow) lock-step WHILL answers set-points with nothing and says so, once
     per set-point: the host's lock-step clock then ends that wait at once."""
