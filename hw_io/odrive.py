@@ -30,7 +30,10 @@ States::
   ignored), sends zero set-points, requests CLOSED_LOOP_CONTROL and waits until both heartbeats
   report it without error.
 * ``read(t, dt)`` returns the newest encoder estimates of both axes (waiting at most
-  ``read_timeout_s`` <= T); ``valid`` only when both are fresh. While ACTIVE, any axis error,
+  ``read_timeout_s`` <= T); ``valid`` only when both are fresh. The frame's time is when the
+  newer of them came (the bus's time stamp): a loop whose cycles overran measures the wheels
+  over the time between the estimates it took, not between its reads (with cycles of 1.8 T
+  the newest estimates are one and two periods apart in turn). While ACTIVE, any axis error,
   an axis that left CLOSED_LOOP_CONTROL, no encoder estimate for 5 T (the device is gone, H4) or
   a heartbeat missing for ``heartbeat_timeout`` is a device fault: :attr:`OdriveChair.fault` names the axis and the code in one line, every later
   read is invalid (the loop performs its controlled stop, S2) and the set-points sent never
@@ -336,6 +339,7 @@ class _Axis:
     vel: float | None = None  # [motor turn/s]
     fresh: bool = False  # an estimate arrived since the last read
     estimate_t: float | None = None  # [s, on the clock] of the last estimate
+    estimate_stamp: float = 0.0  # [s] the last estimate's time stamp (:meth:`OdriveChair._stamp`)
     stamps: list[float] = field(default_factory=list)  # estimate times during configure
     sent: float = 0.0  # the last Input_Vel sent [motor turn/s]
 
@@ -542,7 +546,8 @@ class OdriveChair(DeviceContext):
             a.fresh = False
         self._seq += 1
         r, left_ax = self._axes
-        self._last = Measurement(float(t), self._ticks(r), self._ticks(left_ax), self._seq)
+        stamp = max(r.estimate_stamp, left_ax.estimate_stamp)  # the newest estimates' time
+        self._last = Measurement(stamp, self._ticks(r), self._ticks(left_ax), self._seq)
         return self._last
 
     def write(self, t: float, dt: float, command: Command) -> None:
@@ -964,10 +969,16 @@ class OdriveChair(DeviceContext):
             return
         a.pos, a.vel, a.fresh = est.pos_estimate, est.vel_estimate, True
         a.estimate_t = self.clock.now()
+        a.estimate_stamp = self._stamp(msg)
         self._counts["estimates"] += 1
         if record:
-            stamp = float(getattr(msg, "timestamp", 0.0) or 0.0)
-            a.stamps.append(stamp if stamp > 0 else self.clock.now())
+            a.stamps.append(a.estimate_stamp)
+
+    def _stamp(self, msg: Any) -> float:
+        """[s] when ``msg`` came: the bus's time stamp (the kernel's on SocketCAN), else the
+        clock's now."""
+        stamp = float(getattr(msg, "timestamp", 0.0) or 0.0)
+        return stamp if stamp > 0 else self.clock.now()
 
     def _send(self, frame: op.CanFrame) -> None:
         bus = self._bus

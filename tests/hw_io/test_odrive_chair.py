@@ -243,6 +243,23 @@ def test_gear_ratio_directions_and_counter_wrap(rig):
     assert d_r == pytest.approx(wheel_turns * 4096, abs=60)
 
 
+def test_a_frame_is_timed_by_its_estimates_not_by_the_read(rig):
+    """Reads 1.8 T apart take estimates one and two periods apart in turn: each frame's time
+    is when its estimates came (the bus's stamps), so the loop measures the wheels over that.
+    Stamped with the read's time, a chair at constant speed measured 0.55 and 1.1 times it."""
+    emu, chair, _ = rig("0.6", lockstep=True)
+    chair.configure()
+    chair.activate()
+    t0 = emu._t
+    frames = [chair.read(0.0, TS)]
+    for k in (1, 2, 3):
+        chair.write(0.0, TS, Command(0.3, 0.0, True))  # held to the end of its period
+        emu.hold_to(t0 + 1.8 * TS * k)  # the host reads 1.8 T after it read before
+        frames.append(chair.read(1.8 * TS * k, 1.8 * TS))
+    assert all(m.valid for m in frames)
+    gaps = np.diff([m.t for m in frames]) / TS
+    assert gaps == pytest.approx([1.0, 2.0, 2.0], abs=1e-3), gaps
+
 def test_non_finite_commands_send_zero_set_points(rig):
     emu, chair, _ = rig("0.6")
     chair.configure()
