@@ -12,9 +12,10 @@ device backends each emulator injects them at its boundary, as the device would 
 plausibility limit, the right counter reversed; the right wheel of its chair stuck; no encoder
 frames; ``encoder_nan`` as NaN estimates on the ODrive's CAN floats and, where the protocol
 carries integers only, as frames failing their CRC / checksum; its port closed or its nodes
-off the bus), the overrun on the host's simulated clock (the lock-step device kept up with
-it), and the control faults of :class:`chairpilot.simulation.faults.FaultyEngine` (a reverse
-target, a pinned output).
+off the bus), the overrun on the host's simulated clock (before each late read the lock-step
+device holds its set-point up to the host's time and streams the frames of the periods' ends
+on the way, as a free-running device does: :func:`_held`), and the control faults of
+:class:`chairpilot.simulation.faults.FaultyEngine` (a reverse target, a pinned output).
 
 Every fault at cruise speed (0.9 v_max) is stopped within v0/a_dec + 0.5 s (on a device, plus
 the time the backend needs to see the stop: one period on the serial link, three on the
@@ -24,12 +25,13 @@ S5 fallback halves the speed and the run goes on. Swapped counters are latent on
 line: the chair turns, and the stop is timed from the moment it turns at 0.3 rad/s.
 
 The physics chair stands in for a model file's chair, its wheels following the model's plant
-(:func:`physics_chair`): where that is not the chair (a fault-free run trips) the pair is :data:`NOT_HOSTED`, with
-the reason. The cases that fail and are not fixed are :data:`KNOWN` (strict xfail, with what
-was measured). The full product is marked slow; the default suite runs :data:`DEFAULT`, a
-deterministic covering subset (every backend x every chair, every fault x every backend, every
-fault x every chair at least once; none of the known). ``python benchmarks/bench_safety.py
---matrix`` prints the figures.
+(:func:`physics_chair`): where that is not the chair (a fault-free run trips) the pair is
+:data:`NOT_HOSTED`, with the reason. The cases that fail and are not fixed would be
+:data:`KNOWN` (strict xfail, with what was measured): none now, the overrun included on
+every device backend. The full product is marked slow; the default suite runs
+:data:`DEFAULT`, a deterministic covering subset (every backend x every chair, every fault x
+every backend, every fault x every chair at least once; none of the known). ``python
+benchmarks/bench_safety.py --matrix`` prints the figures.
 """
 
 from __future__ import annotations
@@ -58,10 +60,6 @@ CONTROL = ("target_reverse", "output_pinned")
 OLD = ("encoder_dropout", "encoder_nan", "encoder_jump", "disconnect", "overrun",
        "stuck_wheel", "reversed_encoder")
 FAULTS = {b: OLD + ENCODER + CONTROL for b in BACKENDS}
-#: the WHILL's overrun is not run: the lock-step stream paced to the host's clock (read from
-#: the emulator's thread) was not deterministic there (heavy_slow failed in one full run and
-#: passed in the next, quantum_6000 the other way round)
-FAULTS["whill"] = tuple(f for f in FAULTS["whill"] if f != "overrun")
 #: the words of the first reason per fault (the real cause, not "stop requested")
 WORDS = {"encoder_dropout": "stale encoder data", "encoder_nan": "implausible encoder frame",
          "encoder_jump": "implausible", "disconnect": "disconnected",
@@ -197,15 +195,25 @@ def _control_engine(fault: str, design, clock):
 
 
 def _recorded(dev, now, truth):
-    """Wrap the lock-step device's ``advance`` to record the TRUE chair after each period."""
-    advance = dev.advance
+    """Wrap the lock-step device's ``advance`` and ``hold_to`` to record the TRUE chair
+    after each period and each hold."""
+    def record():
+        if not truth or now() > truth[-1][0]:
+            v, w = dev.chair.true_velocity
+            truth.append((now(), v, w, float(dev.command.enable)))
 
-    def recording():
+    advance, hold_to = dev.advance, dev.hold_to
+
+    def advancing():
         frame = advance()
-        v, w = dev.chair.true_velocity
-        truth.append((now(), v, w, float(dev.command.enable)))
+        record()
         return frame
-    dev.advance = recording
+
+    def holding(t: float) -> bytes:
+        frames = hold_to(t)
+        record()
+        return frames
+    dev.advance, dev.hold_to = advancing, holding
 
 
 def _device_faults(fault: str) -> list[tuple[str, float]]:
@@ -222,26 +230,60 @@ def _clock(design, fault: str) -> SimClock:
                                                          design.ts))
 
 
-def _paced(dev, name: str, device_now, clock, ts: float) -> None:
-    """Wrap the lock-step device's period step ``name`` so that its time keeps up with the
-    host's simulated ``clock`` (a host whose cycles overrun sends fewer set-points than
-    periods go by: the device, free-running in truth, advances every period up to the host's
-    now and sends the frames of each)."""
-    step = getattr(dev, name)
+def _held(backend, emu, device_now) -> None:
+    """Pace the lock-step device to a host whose cycles overrun: wrap the host backend's
+    ``read`` so that, in the host's thread and before it reads, the device holds the set-point
+    it has up to the host's simulated time (``emu.hold_to``) and sends the frames of the
+    periods' ends on the way. That is what such a host does to a device that keeps its own
+    time: the device applies the last set-point until the next one comes and streams on; the
+    host reads what came by then, and its next set-point holds to the end of the device's
+    period. Without an overrun it changes nothing.
 
-    def paced():
-        frames, was = step(), None
-        while device_now() < clock.now() + ts - 1e-9 and device_now() != was:
-            was = device_now()  # (a device gone off the bus stands still)
-            more = step()
-            frames = None if frames is None else frames + more
-        return frames
-    setattr(dev, name, paced)
+    Deterministic: the host's time is taken where the host keeps it; the emulator handles
+    every byte or frame the host sent before it holds (``emu.settle``), so the device's time
+    at the first read is that of the answered activation; and on a pty the host reads only
+    once every byte the emulator wrote has reached its side (:func:`_arrived`). How this
+    came about: docs/design-notes.md, "The overrun on a lock-step device"."""
+    read, origin = backend.read, []
+    arrived = _arrived(backend, emu) if hasattr(emu, "sent_bytes") else (lambda: None)
+
+    def held(t: float, dt: float):
+        if not origin:  # the device's time at the host's first read
+            emu.settle()
+            origin.append(device_now() - t)
+        emu.hold_to(t + origin[0])
+        arrived()
+        return read(t, dt)
+    backend.read = held
+
+
+def _arrived(backend, emu, grace_s: float = 5.0):
+    """``arrived()``: wait until every byte the pty emulator ``emu`` wrote is on the side of
+    the host ``backend`` (what it read plus what waits for it; at most ``grace_s`` of wall
+    time): the kernel passes a write on to the other side a little later, and a read before
+    that took an older frame."""
+    import time
+
+    took, read_available = [0], backend._read_available
+
+    def counted() -> bytes:
+        data = read_available()
+        took[0] += len(data)
+        return data
+    backend._read_available = counted
+
+    def arrived() -> None:
+        end = time.monotonic() + grace_s
+        while (backend._serial is not None and time.monotonic() < end
+               and took[0] + backend._serial.in_waiting < emu.sent_bytes):
+            time.sleep(0.0002)
+    return arrived
 
 
 def _serial_trace(model, design, fault: str) -> Trace:
     pytest.importorskip("serial")
     from chairpilot.hw_io.device_run import device_run
+    from chairpilot.hw_io.serial_chair import SerialChair
     from chairpilot.simulation.emulators.serial import Emulator
 
     emu = Emulator.from_model(model, lockstep=True, faults=_device_faults(fault))
@@ -249,14 +291,18 @@ def _serial_trace(model, design, fault: str) -> Trace:
     dev.encoder_faults.glitch = (glitch_ticks(model), 0)
     _recorded(dev, lambda: dev._k * dev.ts, truth)
     clock = _clock(design, fault)
-    if fault == "overrun":
-        _paced(dev, "advance", lambda: dev._k * dev.ts, clock, dev.ts)
     emu.start()
     try:
-        run = device_run(design, path_for(design, fault), port=emu.path, controller="pid",
-                         clock=clock, device_clock=emu.device_time(clock),
-                         read_timeout_s=design.ts, **_control_engine(fault, design, clock))
+        g = model.geometry
+        chair = SerialChair(emu.path, ts=design.ts, read_timeout_s=design.ts,
+                            counter_bits=g.counter_bits, ticks_per_rev=g.ticks_per_rev,
+                            clock=emu.device_time(clock))
+        if fault == "overrun":
+            _held(chair, emu, lambda: dev._k * dev.ts)
+        run = device_run(design, path_for(design, fault), port=emu.path, backend=chair,
+                         controller="pid", clock=clock, **_control_engine(fault, design, clock))
     finally:
+        emu.settle()  # what the host sent as it let go, handled before the device stops
         emu.stop()
     for _ in range(100):  # the chair goes on after the host let go (lock-step: step it here)
         dev.advance()
@@ -274,8 +320,6 @@ def _whill_trace(model, design, fault: str) -> Trace:
     dev.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
     _recorded(dev, lambda: dev._lock_t, truth)
     clock = _clock(design, fault)
-    if fault == "overrun":
-        _paced(dev, "advance", lambda: dev._lock_t, clock, design.ts)
     emu.start()
     try:
         g = model.geometry  # the host counts what the odometry counts
@@ -286,9 +330,12 @@ def _whill_trace(model, design, fault: str) -> Trace:
                            ticks_per_rev=g.ticks_per_rev, counter_bits=g.counter_bits,
                            read_timeout_s=design.ts, power_on_wait_s=0.01,
                            clock=emu.device_time(clock))
+        if fault == "overrun":
+            _held(chair, emu, lambda: dev._lock_t)
         run = device_run(design, path_for(design, fault), port=emu.path, backend=chair,
                          controller="pid", clock=clock, **_control_engine(fault, design, clock))
     finally:
+        emu.settle()  # what the host sent as it let go, handled before the device stops
         emu.stop()
     for _ in range(150):
         dev.advance()
@@ -329,16 +376,17 @@ def _odrive_trace(model, design, fault: str) -> Trace:
         emu._record_truth = record
         emu.encoder_faults.glitch = (glitch_ticks(model) * _rad_per_tick(model), 0.0)
         clock = _clock(design, fault)
-        if fault == "overrun":
-            _paced(emu, "_step", lambda: emu._t, clock, ts)
         chair = OdriveChair(OdriveSettings.from_section(sec, source="chair.toml"), ts=ts,
                             ticks_per_rev=g.ticks_per_rev, counter_bits=g.counter_bits,
                             read_timeout_s=ts, clock=emu.device_time(clock))
+        if fault == "overrun":
+            _held(chair, emu, lambda: emu._t)
         cfg = make_loop_config(design, path_for(design, fault), controller="pid", geometry=g,
                                **_control_engine(fault, design, clock))
         with warnings.catch_warnings(), contextlib.closing(chair):
             warnings.simplefilter("ignore", OdriveNotice)
             ev = run_loop(chair, cfg, clock=clock, keep_records=False).events
+        emu.settle()  # what the host sent as it let go, handled before the device stops
         if fault == "disconnect":  # the chair goes on with nobody on the bus
             emu.run_alone(100)
     # the fault the client saw on the bus: first when it came first (as a device run names a
@@ -457,16 +505,13 @@ NOT_HOSTED: dict[tuple[str, str], str] = {}
 #: physics chair's open-loop stops braking the strongly coupled chair at 0.167-0.168 m/s were its
 #: physics off the loop's clock, and swapped counters on quantum_6000 (at rest 0.88 s after the
 #: turn, budget 0.82 s) its one lag per wheel (now: braked at 0.146-0.147 m/s, as the simulated
-#: chair; at rest 1.36 s after the turn, budget 1.40 s)
-KNOWN: dict[tuple[str, str, str], str] = {
-    # the overrun on a lock-step device paced to the host's clock (it runs up to one period
-    # ahead of the host's reads): measured, not yet understood whether the runtime or the pacing
-    ("odrive", "fast_10ms", "overrun"): "'tracking error growing' in the fallback",
-    ("odrive", "luci_quickie", "overrun"): "'tracking error growing' in the fallback "
-                                           "(lowest -98.6 mm/s)",
-    ("odrive", "heavy_slow", "overrun"): "'bad controller output' in the fallback, at rest "
-                                         "4.2 s after the overrun (lowest -87.6 mm/s)",
-}
+#: chair; at rest 1.36 s after the turn, budget 1.40 s). The overrun on the ODrive (fast_10ms,
+#: luci_quickie, heavy_slow) was the pacing (see :func:`_held`) and the client's frame time:
+#: it stamped the estimates with its read's time, so with reads 1.8 T apart taking estimates
+#: one and two periods apart in turn the wheels measured 0.55 and 1.1 times their speed, and
+#: the 10 ms chair tripped "both wheel speeds jumped"; a frame now has the bus's time stamp of
+#: its estimates (docs/design-notes.md, "The overrun on a lock-step device")
+KNOWN: dict[tuple[str, str, str], str] = {}
 
 
 def _product() -> list[tuple[str, str, str]]:
