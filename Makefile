@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test,ros,physics]'
 	touch $(STAMP)
 
-# the static checks and the suite side by side (make -j2, each job's output line by line):
+# the static checks and the suite side by side (make -j2; the suite's progress shows as it runs):
 # mypy on a fresh clone (no cache) takes ~40 s of CPU, which the suite's two workers would
 # otherwise wait for; make test fails when either fails.
 # The suite (every module's doctests: tests/test_doctests.py) runs on up to two processes
@@ -30,7 +30,7 @@ $(STAMP): pyproject.toml
 # leaves it out (its import graph, read on collection, cost each worker 1.7 s of CPU again)
 TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
 test: $(STAMP) dev-tree
-	$(MAKE) --no-print-directory -j2 -Oline static suite
+	$(MAKE) --no-print-directory -j2 static suite
 
 suite: $(STAMP)
 	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q $(TEST_WORKERS) -m "not slow" \
