@@ -130,12 +130,21 @@ class NmpcEngine:
         self._in = np.zeros(in_size(params))
         self._out = np.zeros(out_size(params))
         self._in_ptr, self._out_ptr = self._in.ctypes.data, self._out.ctypes.data
-        # views of the input's parts (pack_input's layout), written in place by solve
+        # shaped views of the input's parts (pack_input's layout), written in place by solve:
+        # no per-call reshaping or conversion of the caller's arrays
         n, parts, off = params.horizon, [], 0
-        for size in (NX, (n + 1) * 5, (n + 1) * NX, n * NU, NU, NU, halfplane_size(params)):
-            parts.append(self._in[off:off + size])
+        for shape in ((NX,), (n + 1, 5), (n + 1, NX), (n, NU), (NU,), (NU,),
+                      (halfplane_size(params),)):
+            size = math.prod(shape)
+            parts.append(self._in[off:off + size].reshape(shape))
             off += size
         self._parts = parts
+        self._n_u = n * NU
+        self._n_s = (n + 1) * NX
+        self._tol = params.solver.violation_tol
+        # one call on the empty input: the library's pages and its static work arrays are
+        # touched here, not in the first period's solve
+        self._fn(self._in_ptr, self._out_ptr)
 
     def _call(self) -> np.ndarray:
         rc = self._fn(self._in_ptr, self._out_ptr)
@@ -154,24 +163,24 @@ class NmpcEngine:
         if p is not self.params and fingerprint(p) != fingerprint(self.params):
             raise CEngineError("the compiled NMPC was generated for other parameters")
         u_prev = feasible_previous(p, plan.u_prev)
-        # the input written in place (pack_input's layout, without building a new vector)
+        # the input written in place (pack_input's layout)
         x0, xr, xs, xu, xp, xp2, xh = self._parts
         x0[:] = s0
-        xr[:] = np.asarray(ref, float).reshape(-1)
-        xs[:] = plan.s.reshape(-1)
-        xu[:] = plan.u.reshape(-1)
+        xr[:] = ref
+        xs[:] = plan.s
+        xu[:] = plan.u
         xp[:] = u_prev
         xp2[:] = plan.u_prev2
         if xh.size:
             hp = obstacle_halfplanes(p, None, plan.s[1:]) if halfplanes is None else halfplanes
             xh[:] = np.asarray(hp, float).reshape(-1)
         out = self._call()
-        n = p.horizon
-        u = out[:n * NU].reshape(n, NU)
-        s = out[n * NU:n * NU + (n + 1) * NX].reshape(n + 1, NX)
+        nu, ns = self._n_u, self._n_s
+        u = out[:nu].reshape(-1, NU)
+        s = out[nu:nu + ns].reshape(-1, NX)
         violation, worst = float(out[-2]), float(out[-1])
         finite = bool(np.isfinite(out).all())
-        ok = finite and violation <= p.solver.violation_tol
+        ok = finite and violation <= self._tol
         new = NmpcPlan(s=s, u=u, u_prev=u[0].copy(), u_prev2=u_prev)
         return NmpcResult(plan=new, ok=ok, violation=violation if finite else math.inf,
                           max_violation=worst if finite else math.inf)

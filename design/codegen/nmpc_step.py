@@ -226,8 +226,8 @@ static casadi_int iw_[{max(1, f.sz_iw())}];
 static casadi_real w_[{max(1, f.sz_w())}];
 
 static double H[NV * NV], Q[NV], B[NB], X[NV], BASE[NS], SENS[NS * NV];
-static double L[NV * NV], SL[NB], LAM[NB], RP[NB], RD[NV], D[NB], T[NB], E[NB], DS[NB],
-    NDL[NB], R[NV], DXN[NV], AX[NA];
+static double L[NV * NV], LINV[NV], SL[NB], LAM[NB], RP[NB], RD[NV], D[NB], T[NB], E[NB],
+    DS[NB], NDL[NB], R[NV], DXN[NV], AX[NA];
 
 /* y (NB) = G x = [A x; -A x] */
 static void g_mul(const double *x, double *y) {{
@@ -258,7 +258,8 @@ static void gt_mul(const double *y, double *x) {{
     }}
 }}
 
-/* L (lower, row-major) = chol(H + A' diag(D_hi + D_lo) A) */
+/* L (lower, row-major) = chol(H + A' diag(D_hi + D_lo) A), LINV the reciprocals of its
+   diagonal */
 static void factor(void) {{
     int i, j, k, m;
     for (i = 0; i < NV; ++i)
@@ -280,9 +281,22 @@ static void factor(void) {{
         double *li = L + i * NV;
         for (j = 0; j <= i; ++j) {{
             const double *lj = L + j * NV;
-            double s = li[j];
-            for (m = 0; m < j; ++m) s -= li[m] * lj[m];
-            li[j] = (i == j) ? sqrt(s) : s / lj[j];
+            /* four partial sums: independent multiply-adds (one sum is one chain) */
+            double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+            for (m = 0; m + 3 < j; m += 4) {{
+                s0 += li[m] * lj[m];
+                s1 += li[m + 1] * lj[m + 1];
+                s2 += li[m + 2] * lj[m + 2];
+                s3 += li[m + 3] * lj[m + 3];
+            }}
+            for (; m < j; ++m) s0 += li[m] * lj[m];
+            s0 = li[j] - ((s0 + s1) + (s2 + s3));
+            if (i == j) {{
+                li[j] = sqrt(s0);
+                LINV[j] = 1.0 / li[j];
+            }} else {{
+                li[j] = s0 * LINV[j];  /* a product, not a division, on the rows' chain */
+            }}
         }}
     }}
 }}
@@ -293,12 +307,14 @@ static void backsolve(const double *r, double *x) {{
     for (i = 0; i < NV; ++i) {{
         double s = r[i];
         for (m = 0; m < i; ++m) s -= L[i * NV + m] * x[m];
-        x[i] = s / L[i * NV + i];
+        x[i] = s * LINV[i];
     }}
+    /* L' x = y by columns of L' (the rows of L, contiguous) */
     for (i = NV - 1; i >= 0; --i) {{
-        double s = x[i];
-        for (m = i + 1; m < NV; ++m) s -= L[m * NV + i] * x[m];
-        x[i] = s / L[i * NV + i];
+        const double *li = L + i * NV;
+        double xi = x[i] * LINV[i];
+        x[i] = xi;
+        for (m = 0; m < i; ++m) x[m] -= li[m] * xi;
     }}
 }}
 
