@@ -16,7 +16,9 @@ path is followed), final position error [cm], solve time median / max [ms] as wa
 the solve itself costs, without the periods the shared host gave to other processes), solves
 over the budget, fallbacks; the load average before and after; per NMPC run the CPU time's
 percentiles (50, 90, 99, 99.9 %, max) of the solve and, for the C, of the ctypes call alone
-(the solve less the Python around it: packing the vectors, the result).
+(the solve less the Python around it: packing the vectors, the result); where the largest
+solve was (its index, 0 the first) and the garbage collections that ran within solves (per
+generation; the largest solve without one and without the first solve).
 
 The lock-step simulation does not let the host's load change the run (the budget is not
 enforced, :class:`chairpilot.runtime.nmpc.NmpcTracker`); ``over budget`` says how often a real-time run
@@ -24,15 +26,18 @@ on this host would have used Kanayama's command instead.
 
 Prints the table; no assertion. Run:
 ``.venv/bin/python benchmarks/bench_nmpc.py [--design D] [--tasks square,door,s,far,box,doorw]
-[--horizon N] [--no-c]``
+[--horizon N] [--controller nn|pid] [--no-c]``
 (``--design`` any trained design: the NMPC's parameters are designed for it,
 :func:`chairpilot.design.control.nmpc.nmpc_params`, its horizon and tolerances printed first;
-``--horizon`` another N than the design's, e.g. 20 for the solve-time targets).
+``--horizon`` another N than the design's, e.g. 20 for the solve-time targets;
+``--controller pid`` the drive loops of the design's PID pair, or of its reference PI pair
+before training: a design of ``chairpilot design`` alone runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import tempfile
 import time
@@ -72,6 +77,54 @@ def _timed_call(fn, out: list):
     return call
 
 
+class _TimedSolve:
+    """A solve that records its CPU time [ms] (this thread's) and the generations of the
+    garbage collections that ran within it."""
+
+    def __init__(self, solve):
+        self.solve, self.ms, self.gcs = solve, [], []
+        self._seen: list[int] = []
+        self._worst: tuple = ()  # the arguments of the largest solve (never written to)
+        gc.callbacks.append(self._collected)
+
+    def _collected(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._seen.append(int(info["generation"]))
+
+    def __call__(self, *args):
+        self._seen.clear()
+        t = time.thread_time()
+        try:
+            return self.solve(*args)
+        finally:
+            self.ms.append(1e3 * (time.thread_time() - t))
+            self.gcs.append(tuple(self._seen))
+            if self.ms[-1] >= max(self.ms):
+                self._worst = args
+
+    def close(self) -> None:
+        gc.callbacks.remove(self._collected)
+
+    def where(self) -> str:
+        """The largest solve's index, the collections within solves, the largest solve
+        without either, and the largest solve's problem solved again (20 times, the median:
+        the same work, whether the host or the problem made it the largest)."""
+        again = []
+        for _ in range(20):
+            t = time.thread_time()
+            self.solve(*self._worst)
+            again.append(1e3 * (time.thread_time() - t))
+        a = np.asarray(self.ms)
+        i = int(np.argmax(a))
+        counts = [sum(g in c for c in self.gcs) for g in (0, 1, 2)]
+        clean = [m for k, (m, c) in enumerate(zip(self.ms, self.gcs)) if k and not c]
+        return (f"max at solve #{i} of {a.size}{' (a collection in it)' if self.gcs[i] else ''}"
+                f"; solves with a collection of generation 0/1/2: "
+                f"{counts[0]}/{counts[1]}/{counts[2]}; max without them and the first "
+                f"{max(clean) if clean else float('nan'):.2f}; its problem again "
+                f"{float(np.median(again)):.2f}")
+
+
 def _percentiles(ms) -> str:
     a = np.asarray(ms, dtype=float)
     return "/".join(f"{v:.2f}" for v in (*np.percentile(a, [50, 90, 99, 99.9]), a.max()))
@@ -82,6 +135,9 @@ def main(argv=None) -> int:
     ap.add_argument("--design", default=str(TRAINED), help="a trained design artefact")
     ap.add_argument("--tasks", default="square,door,s,far,box,doorw")
     ap.add_argument("--no-c", action="store_true", help="leave out the generated C")
+    ap.add_argument("--controller", choices=("nn", "pid"), default="nn",
+                    help="the drive loops the NMPC runs on (pid: the design's PID pair or, "
+                         "untrained, its reference PI pair)")
     ap.add_argument("--horizon", type=int, default=None,
                     help="shooting intervals N instead of the design's (the solve-time "
                          "targets are stated at N = 20)")
@@ -89,8 +145,7 @@ def main(argv=None) -> int:
     if args.horizon is not None and not 20 <= args.horizon <= 200:
         ap.error(f"--horizon: 20 to 200 shooting intervals, got {args.horizon}")
 
-    from chairpilot.design.control.nmpc import nmpc_params
-    from chairpilot.design.report.experiments import CpuTimedSolve
+    from chairpilot.design.control.nmpc import _design_with_pid, nmpc_params
     from chairpilot.design.codegen.nmpc_step import generate_nmpc
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.nmpc import NmpcTracker, nmpc_solve, obstacle_map
@@ -99,10 +154,15 @@ def main(argv=None) -> int:
     from chairpilot.simulation.harness import simulate_run
 
     design = load_design(args.design)
+    ctrl = args.controller
+    if ctrl == "pid":
+        design = _design_with_pid(design)
+    elif design.nn is None:
+        ap.error(f"--design: {args.design} is not trained (no nn); use --controller pid")
     t = time.perf_counter()
-    params = nmpc_params(design, controller="nn", horizon=args.horizon)
+    params = nmpc_params(design, controller=ctrl, horizon=args.horizon)
     wn = min(params.lag_v.wn, params.lag_w.wn)
-    print(f"NMPC parameters (lag fit on the nn loops): {time.perf_counter() - t:.1f} s; "
+    print(f"NMPC parameters (lag fit on the {ctrl} loops): {time.perf_counter() - t:.1f} s; "
           f"horizon {params.horizon} x {params.ts * 1e3:g} ms = "
           f"{params.horizon * params.ts:.2f} s ({params.horizon * params.ts * wn:.2f} time "
           f"constants of the slower loop: wn v {params.lag_v.wn:.2f}, w {params.lag_w.wn:.2f} "
@@ -138,16 +198,16 @@ def main(argv=None) -> int:
         obstacles = None if world is None else obstacle_map(world)
         kan = None
         runs = [("kanayama", None, None)]
-        timed = CpuTimedSolve(nmpc_solve)
+        timed = _TimedSolve(nmpc_solve)
         runs.append(("nmpc py", NmpcTracker(params, solve=timed, enforce_budget=False,
                                             obstacles=obstacles), timed))
         if engine is not None:
-            timed_c = CpuTimedSolve(engine.solve)
+            timed_c = _TimedSolve(engine.solve)
             runs.append(("nmpc C", NmpcTracker(params, solve=timed_c, enforce_budget=False,
                                                obstacles=obstacles), timed_c))
             call_ms.clear()
         for label, strategy, cpu in runs:
-            run = simulate_run(design, path, controller="nn", tracker_strategy=strategy,
+            run = simulate_run(design, path, controller=ctrl, tracker_strategy=strategy,
                                world=world)
             m = run.metrics
             xt = 100.0 * m["max_cross_track_m"]
@@ -170,6 +230,8 @@ def main(argv=None) -> int:
                 print(f"{'':8} {'':10} CPU ms percentiles 50/90/99/99.9/max: solve "
                       f"{_percentiles(cpu.ms)}" + (f"; the C call alone {_percentiles(call_ms)}"
                                                    if label == "nmpc C" else ""), flush=True)
+                print(f"{'':8} {'':10} {cpu.where()}", flush=True)
+                cpu.close()
     print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
     return 0
 

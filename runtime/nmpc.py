@@ -858,7 +858,9 @@ class NmpcTracker:
     violated hard constraint) or took longer than ``budget_ms`` (when ``enforce_budget``: on
     the chair, in real time; a lock-step simulation measures the solve times but does not let
     the host's load change the run). A failed solve restarts the plan cold from Kanayama's
-    command. ``timer`` [s] is injectable (tests). ``obstacles`` (:func:`obstacle_map` of the
+    command. ``timer`` [s] is injectable (tests). The scheme's constant matrices are built when
+    the tracker is made, not in its first solve (which otherwise cost 1.4-12 ms more than the
+    others). ``obstacles`` (:func:`obstacle_map` of the
     world file) with ``params.obstacles``: the soft clearance from them, the half-planes of
     the shifted plan's nodes (:func:`obstacle_halfplanes`, within the timed solve) passed
     to ``solve`` as its fifth argument.
@@ -883,6 +885,10 @@ class NmpcTracker:
     timer: Callable[[], float] = time.perf_counter
     enforce_budget: bool = True
     obstacles: ObstacleMap | None = None
+
+    def __post_init__(self) -> None:
+        # the scheme's constant matrices built here, not within the first period's solve
+        _constants(self.params)
 
     def init(self, pose) -> NmpcPlan:
         """The plan before the first period: at rest at ``pose``."""

@@ -183,6 +183,27 @@ def test_a_raising_solve_falls_back():
     assert out.fallback
 
 
+def test_the_first_solve_does_not_build_the_constant_matrices(monkeypatch):
+    """The tracker builds the scheme's constant matrices when it is made: its first solve
+    does the same work as every other (no constraint matrix, no cost matrices built)."""
+    import chairpilot.runtime.nmpc as nmpc
+
+    p = params()
+    tracker = NmpcTracker(p, timer=still)
+
+    def built(*args):
+        raise AssertionError("a constant matrix built within the solve")
+    monkeypatch.setattr(nmpc, "constraint_matrix", built)
+    monkeypatch.setattr(nmpc, "_control_cost", built)
+    out = _step(tracker, None)
+    assert not out.fallback and math.isfinite(out.v)
+    # (a parameter set the tracker was not made for builds them in its first solve)
+    with pytest.raises(AssertionError, match="constant matrix"):
+        other = params(qp_iterations=9)
+        nmpc_step(other, nmpc_cold(other, (0.0, 0.02, 0.0)), (0.0, 0.02, 0.0), 0.5, 0.0,
+                  reference_horizon(line(), 1.0, other.horizon, TS))
+
+
 def test_tracker_metrics():
     m = tracker_metrics("nmpc", [0.0, 1.0, 3.0, 2.0, 12.0], 2, 10.0)
     assert m == {"tracker": "nmpc", "tracker_solve_ms_median": 2.5,
