@@ -159,6 +159,14 @@ PROGRESS_SPEED_SHARE = 0.6
 #: the along-track tolerance [m] of a chair whose drive loops are damped (both fitted lags'
 #: zeta at least :data:`DAMPED_ZETA`), the same at every speed
 PROGRESS_TOLERANCE_M = 0.01
+#: the tolerances of the speed command's and the turn-rate command's jerks (against the
+#: reference's) as multiples of the motion limiter's jerk limits: a tighter tolerance made
+#: the chair's measured jerk larger, not smaller (the speed's on the door of
+#: ``tests/data/drive/trained_design.json``, Kanayama's 0.49 m/s^3: the NMPC's 2.2 at 0.5,
+#: 0.51 at 1, 0.48 at 1.5, 0.46 at 2; at 2 the 12 interior-point iterations of a period left
+#: the commands of a problem with 16 active limits 2.7e-4 from the converged optimum, at 1.5
+#: 2e-6; the turn rate's on the paper's chair: ``benchmarks/bench_nmpc.py``)
+JERK_TOLERANCE_FACTORS = (1.5, 2.0)
 #: the least damping of the fitted lags for :data:`PROGRESS_TOLERANCE_M`; the loops `train`
 #: accepts (step overshoot at most 10 %) have about 0.6 or more
 DAMPED_ZETA = 0.5
@@ -208,10 +216,9 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
     heading; speed and turn-rate errors 0.4 x and 0.6 x the tasks' speed
     (:data:`SPEED_TOLERANCE_SHARE`, :data:`TURN_RATE_TOLERANCE_SHARE`: a chair whose design
     chose a slower tasks' speed, ``limits.task_speed_scale``, weighs its speed errors as the
-    paper's chair does at its own); the command's rates and jerks (against the reference's)
-    weighted at the chair's limits, the turn rate's jerk at twice its limit (a tighter weight
-    made the chair's measured angular jerk larger on the reference tasks, not smaller:
-    ``benchmarks/bench_nmpc.py``); the hard limits are the chair's (``[limits]``, the
+    paper's chair does at its own); the command's rates (against the reference's) weighted
+    at the chair's limits, its jerks at :data:`JERK_TOLERANCE_FACTORS` times the motion
+    limiter's jerk limits (1.5 and 2); the hard limits are the chair's (``[limits]``, the
     wheelbase), with the motion limiter's jerk limits (the tracker's targets are the planned
     commands' stop points: :func:`chairpilot.runtime.nmpc.limiter_target`). ``budget_ms`` defaults to half the period. With a world file the plan keeps
     the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
@@ -231,8 +238,9 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
                           turn_rate_radps=TURN_RATE_TOLERANCE_SHARE * speed,
                           accel_mps2=float(lim.a_max),
                           angular_accel_radps2=float(lim.alpha_max),
-                          jerk_mps3=float(lim.jerk_max),
-                          angular_jerk_radps3=2.0 * float(lim.angular_jerk_max),
+                          jerk_mps3=JERK_TOLERANCE_FACTORS[0] * float(lim.jerk_max),
+                          angular_jerk_radps3=JERK_TOLERANCE_FACTORS[1]
+                          * float(lim.angular_jerk_max),
                           terminal=5.0)
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
