@@ -3,11 +3,12 @@
 ``chairpilot codegen --tracker nmpc`` writes, for the design's ``tracker.nmpc``:
 
 * ``chairpilot_nmpc.c`` / ``.h``: CasADi's C99 code of the linearisation (:func:`symbolic_qp`):
-  the Gauss-Newton step about the shifted plan (multiple shooting) condensed to the dense QP
-  in the 2N commands, the interior point's feasible start and the states' affine map -- the
-  same steps as :func:`chairpilot.runtime.nmpc.nmpc_solve`;
+  the Gauss-Newton step about the shifted plan (multiple shooting) condensed to the 2N
+  commands (the residuals' Jacobian and values), the interior point's feasible start and the
+  states' affine map -- the same steps as :func:`chairpilot.runtime.nmpc.nmpc_solve`;
 * ``nmpc_api.c``: ``int chairpilot_nmpc_solve(const double *in, double *out)`` (the layout in
-  :mod:`chairpilot.runtime.nmpc_engine`), written here from the parameters: that QP, then
+  :mod:`chairpilot.runtime.nmpc_engine`), written here from the parameters: the dense QP
+  from them (its Hessian's lower triangle), then
   exactly ``qp_iterations`` iterations of the same interior-point method as
   :func:`chairpilot.runtime.nmpc._ipm` (one Cholesky factorisation of the (2N, 2N) KKT
   matrix per iteration for both of its solves; the products with the constraint matrix by
@@ -33,7 +34,7 @@ from chairpilot.runtime.nmpc import (NC, NU, NX, NmpcParams, _constants, _D_MAX,
 from chairpilot.runtime.nmpc_engine import (API_SOURCE, KIND, MANIFEST, SOURCES, VERSION, fingerprint,
                                  in_size, out_size)
 
-__all__ = ["symbolic_qp", "generate_nmpc", "nmpc_engine_for", "record_vectors"]
+__all__ = ["residual_rows", "symbolic_qp", "generate_nmpc", "nmpc_engine_for", "record_vectors"]
 
 
 def _model(ca, p: NmpcParams, s, u):
@@ -94,14 +95,32 @@ def _obstacle_rows(ca, ob, centres, radius, node, gk, hp):
     return ca.vertcat(*rows), ca.vertcat(*res)
 
 
+def residual_rows(p: NmpcParams) -> tuple[list[int], int]:
+    """(first, rows): the stacked residual rows of :func:`symbolic_qp`'s J, node by node (the
+    five tracking residuals of node k + 1, then its clearance residuals when it carries
+    them); ``first[k]`` is the first row of node k + 1, the first that command k enters (the
+    rows before it do not depend on it: structural zeros of J's columns 2k and 2k + 1)."""
+    ob = p.obstacles
+    carry = set() if ob is None else {int(v) for v in ob.nodes(p.horizon)}
+    per = 0 if ob is None else ob.circles * ob.halfplanes
+    first, row = [], 0
+    for k in range(p.horizon):
+        first.append(row)
+        row += 5 + (per if k + 1 in carry else 0)
+    return first, row
+
+
 def symbolic_qp(p: NmpcParams):
     """The CasADi Function ``chairpilot_nmpc_qp``: the flat input (the layout of
     :mod:`chairpilot.runtime.nmpc_engine`) -> the condensed QP of the Gauss-Newton step, as
     :func:`chairpilot.runtime.nmpc._qp` builds it (after its move of the previous command into
-    the limits, which the caller does), all dense: H (2N, 2N), q (2N,), b (12N,) of
-    G x <= b with G = [A; -A], the interior point's start x0 (2N,) (the feasible start), and
-    the states' affine map S_k = base_k + sens_k (x - plan.u): base (7N,), sens (7N, 2N)
-    (column-major, like every CasADi output)."""
+    the limits, which the caller does), all dense: the Gauss-Newton residuals' stacked Jacobian J (R, 2N) (the rows of
+    :func:`residual_rows`) and their values e (R,) at x = 0, so that H = J'J + P and
+    q = J'e + q0 (the C forms J'J: the lower triangle, from the rows each command enters),
+    q0 (2N,) of the commands' rate and jerk terms, b (12N,) of G x <= b with G = [A; -A], the
+    interior point's start x0 (2N,) (the feasible start), and the states' affine map
+    S_k = base_k + sens_k (x - plan.u): base (7N,), sens (7N, 2N) (column-major, like every
+    CasADi output)."""
     import casadi as ca
 
     n, ts, lim = p.horizon, p.ts, p.limits
@@ -172,34 +191,39 @@ def symbolic_qp(p: NmpcParams):
                                     hps[i * nkh * 3:(i + 1) * nkh * 3])
             rows.append(ca.mtimes(jo, gm))
             res.append(ro)
-    # one product of the stacked rows (not a sum of N outer products: a smaller work array
-    # and fewer operations in the generated C)
     jall = ca.vertcat(*rows)
-    h = ca.mtimes(jall.T, jall) + ca.sparsify(ca.DM(c.p_u))
+    assert jall.size1() == residual_rows(p)[1]
     ref_vw = ca.vertcat(*[ref[k * 5 + 3:k * 5 + 5] for k in range(n + 1)])
-    q = (ca.mtimes(jall.T, ca.vertcat(*res) - ca.mtimes(jall, ub))
-         - ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
-         - ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2)
-         - ca.mtimes(ca.sparsify(ca.DM(c.lr)), ref_vw))
+    e_all = ca.vertcat(*res) - ca.mtimes(jall, ub)
+    q0 = -(ca.mtimes(ca.sparsify(ca.DM(c.l1)), u_prev)
+           + ca.mtimes(ca.sparsify(ca.DM(c.l2)), u_prev2)
+           + ca.mtimes(ca.sparsify(ca.DM(c.lr)), ref_vw))
     hi_row = [lim.v_max, lim.w_max, lim.wheel_speed_max, lim.wheel_speed_max,
               lim.a_max * ts, lim.alpha_max * ts]
     shift = ca.vertcat(ca.MX(4, 1), u_prev, ca.MX(NC * (n - 1), 1))
     hi = ca.DM(np.tile(hi_row, n)) + shift
     lo = -ca.DM(np.tile(hi_row, n)) + shift
     x0 = _feasible_start(ca, p, u_prev, uk)
-    outs = [h, q, ca.vertcat(hi, -lo), x0, ca.vertcat(*base), ca.vertcat(*sens)]
+    outs = [jall, e_all, q0, ca.vertcat(hi, -lo), x0, ca.vertcat(*base), ca.vertcat(*sens)]
     return ca.Function("chairpilot_nmpc_qp", [z], [ca.densify(o) for o in outs])
 
 
 def _ipm_source(p: NmpcParams, f) -> str:
-    """The C of the rest of one iteration, over static work arrays: the QP
-    (``chairpilot_nmpc_qp``), exactly ``qp_iterations`` interior-point iterations (the same
+    """The C of the rest of one iteration, over static work arrays: the QP from
+    ``chairpilot_nmpc_qp``'s J and e (H's lower triangle J'J + P and J'e, each column of J
+    from the first row its command enters, :func:`residual_rows`), exactly ``qp_iterations`` interior-point iterations (the same
     as :func:`chairpilot.runtime.nmpc._ipm`: one Cholesky factorisation of the (2N, 2N)
     KKT matrix per iteration for both of its solves, the products with A by its band
     structure), the plan's states and the constraint check (as
     :func:`chairpilot.runtime.nmpc.nmpc_solve`)."""
     n = p.horizon
     nin = in_size(p)
+    first, nr = residual_rows(p)
+    p_u = _constants(p).p_u
+    low = [(i, j) for j in range(n * NU) for i in range(j, n * NU) if p_u[i, j] != 0.0]
+    starts = ", ".join(str(first[c // NU]) for c in range(n * NU))
+    pu_index = ", ".join(str(j * n * NU + i) for i, j in low)
+    pu_value = ", ".join(repr(float(p_u[i, j])) for i, j in low)
     return f"""/* chairpilot: the NMPC real-time iteration over static work arrays (generated). */
 #include <math.h>
 #include "chairpilot_nmpc.h"
@@ -210,6 +234,8 @@ def _ipm_source(p: NmpcParams, f) -> str:
 #define NB {2 * NC * n}   /* rows of G = [A; -A] */
 #define NS {NX * n}       /* planned states after the first */
 #define NITER {p.solver.qp_iterations}
+#define NR {nr}           /* residual rows of J */
+#define NPU {len(low)}    /* non-zeros of P's lower triangle */
 #define OFF_S0 0
 #define OFF_SB {NX + (n + 1) * 5}
 #define OFF_UB {NX + (n + 1) * 5 + (n + 1) * NX}
@@ -219,15 +245,46 @@ static const double HT = {p.limits.half_track!r};  /* b/2 */
 static const double SLACK0 = {_SLACK0!r};
 static const double STEP = {_STEP!r};
 static const double DMAX = {_D_MAX!r};
+/* the first row of J that command c's column enters (the rows above are zero) */
+static const int FIRST[NV] = {{{starts}}};
+/* P (the commands' rate and jerk costs), lower triangle: flat column-major index, value */
+static const int PU_I[NPU] = {{{pu_index}}};
+static const double PU_V[NPU] = {{{pu_value}}};
 
 static const casadi_real *arg_[{max(1, f.sz_arg())}];
 static casadi_real *res_[{max(1, f.sz_res())}];
 static casadi_int iw_[{max(1, f.sz_iw())}];
 static casadi_real w_[{max(1, f.sz_w())}];
 
-static double H[NV * NV], Q[NV], B[NB], X[NV], BASE[NS], SENS[NS * NV];
+static double J[NR * NV], EV[NR], H[NV * NV], Q[NV], B[NB], X[NV], BASE[NS], SENS[NS * NV];
 static double L[NV * NV], LINV[NV], SL[NB], LAM[NB], RP[NB], RD[NV], D[NB], T[NB], E[NB],
-    DS[NB], NDL[NB], R[NV], DXN[NV], AX[NA];
+    DS[NB], NDL[NB], R[NV], DXN[NV];
+
+/* the sum of a[m] b[m], m = lo .. hi - 1, in four partial sums (independent multiply-adds:
+   one sum is one chain) */
+static inline double dot(const double *a, const double *b, int lo, int hi) {{
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int m;
+    for (m = lo; m + 3 < hi; m += 4) {{
+        s0 += a[m] * b[m];
+        s1 += a[m + 1] * b[m + 1];
+        s2 += a[m + 2] * b[m + 2];
+        s3 += a[m + 3] * b[m + 3];
+    }}
+    for (; m < hi; ++m) s0 += a[m] * b[m];
+    return (s0 + s1) + (s2 + s3);
+}}
+
+/* H's lower triangle = (J'J + P), q = J'e + q0 (Q holds q0), J column-major */
+static void normal_equations(void) {{
+    int i, j;
+    for (j = 0; j < NV; ++j) {{
+        const double *cj = J + j * NR;
+        for (i = j; i < NV; ++i) H[j * NV + i] = dot(J + i * NR, cj, FIRST[i], NR);
+        Q[j] += dot(cj, EV, FIRST[j], NR);
+    }}
+    for (i = 0; i < NPU; ++i) H[PU_I[i]] += PU_V[i];
+}}
 
 /* y (NB) = G x = [A x; -A x] */
 static void g_mul(const double *x, double *y) {{
@@ -280,22 +337,12 @@ static void factor(void) {{
     for (i = 0; i < NV; ++i) {{
         double *li = L + i * NV;
         for (j = 0; j <= i; ++j) {{
-            const double *lj = L + j * NV;
-            /* four partial sums: independent multiply-adds (one sum is one chain) */
-            double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
-            for (m = 0; m + 3 < j; m += 4) {{
-                s0 += li[m] * lj[m];
-                s1 += li[m + 1] * lj[m + 1];
-                s2 += li[m + 2] * lj[m + 2];
-                s3 += li[m + 3] * lj[m + 3];
-            }}
-            for (; m < j; ++m) s0 += li[m] * lj[m];
-            s0 = li[j] - ((s0 + s1) + (s2 + s3));
+            double s = li[j] - dot(li, L + j * NV, 0, j);
             if (i == j) {{
-                li[j] = sqrt(s0);
+                li[j] = sqrt(s);
                 LINV[j] = 1.0 / li[j];
             }} else {{
-                li[j] = s0 * LINV[j];  /* a product, not a division, on the rows' chain */
+                li[j] = s * LINV[j];  /* a product, not a division, on the rows' chain */
             }}
         }}
     }}
@@ -354,10 +401,11 @@ static void ipm(void) {{
         RP[i] = RP[i] + SL[i] - B[i];
     }}
     gt_mul(LAM, RD);
-    for (i = 0; i < NV; ++i) {{
+    for (i = 0; i < NV; ++i) {{  /* H x from H's lower triangle */
         double s = 0.0;
         int j;
-        for (j = 0; j < NV; ++j) s += H[j * NV + i] * X[j];
+        for (j = 0; j <= i; ++j) s += H[j * NV + i] * X[j];
+        for (; j < NV; ++j) s += H[i * NV + j] * X[j];
         RD[i] += s + Q[i];
     }}
     for (it = 0; it < NITER; ++it) {{
@@ -398,9 +446,11 @@ int chairpilot_nmpc_solve(const double *in, double *out) {{
     double violation = -INFINITY, worst = -INFINITY;
     double *du = DXN;
     arg_[0] = in;
-    res_[0] = H; res_[1] = Q; res_[2] = B; res_[3] = X; res_[4] = BASE; res_[5] = SENS;
+    res_[0] = J; res_[1] = EV; res_[2] = Q; res_[3] = B; res_[4] = X; res_[5] = BASE;
+    res_[6] = SENS;
     rc = chairpilot_nmpc_qp(arg_, res_, iw_, w_, 0);
     if (rc) return rc;
+    normal_equations();
     ipm();
     for (i = 0; i < NV; ++i) {{
         out[i] = X[i];
