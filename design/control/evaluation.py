@@ -36,7 +36,9 @@ family results come from one vectorised simulation per test.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +60,8 @@ from chairpilot.design.control.frequency import channel_responses, pid_basis
 __all__ = [
     "nn_equivalent_gains",
     "closed_loop_matrix",
+    "closed_loop_matrices",
+    "spectral_radii",
     "stability_report",
     "reference_signals",
     "simulate_tests",
@@ -66,6 +70,8 @@ __all__ = [
     "target_check",
     "commanded_steps",
     "chair_jerk",
+    "jerk_chairs",
+    "JerkChairs",
     "jerk_maps",
     "comfort_report",
     "loop_comfort",
@@ -119,8 +125,17 @@ def closed_loop_matrix(plant: SampledPlant, design: DriveDesign, gains: tuple[di
     State ``[x_plant, x_comp, u(k-1), e(k-1), e(k-2)]``; the reference does not enter the
     state matrix (stability only).
     """
+    return closed_loop_matrices([plant], design, gains)[0]
+
+
+def closed_loop_matrices(plants: Sequence[SampledPlant], design: DriveDesign,
+                         gains: tuple[dict, dict]) -> np.ndarray:
+    """(N, n, n) the :func:`closed_loop_matrix` of each of the sampled ``plants`` (all of
+    one state dimension), built as one stack."""
     ts = design.ts
-    Ap, Bp, Cp = plant.A, plant.B, plant.C
+    Ap = np.stack([p.A for p in plants])
+    Bp = np.stack([p.B for p in plants])
+    Cp = np.stack([p.C for p in plants])
     k = design.compensator
     Ak, Bk, Ck, Dk = (np.asarray(m, float) for m in (k.A, k.B, k.C, k.D))
     kp = np.array([g["kp"] for g in gains])
@@ -129,26 +144,40 @@ def closed_loop_matrix(plant: SampledPlant, design: DriveDesign, gains: tuple[di
     a0 = np.diag(kp + ki * ts + kd / ts)  # on e(k)
     a1 = np.diag(-(kp + 2 * kd / ts))  # on e(k-1)
     a2 = np.diag(kd / ts)  # on e(k-2)
-    n_p, n_k = Ap.shape[0], Ak.shape[0]
+    N, n_p, n_k = len(plants), Ap.shape[1], Ak.shape[0]
     idx = np.cumsum([0, n_p, n_k, 2, 2, 2])
     n = idx[-1]
     # u(k) = up + a0 e + a1 e1 + a2 e2, e = -Cp xp (r = 0)
-    U = np.zeros((2, n))
-    U[:, idx[0]:idx[1]] = -a0 @ Cp
-    U[:, idx[2]:idx[3]] = np.eye(2)
-    U[:, idx[3]:idx[4]] = a1
-    U[:, idx[4]:idx[5]] = a2
+    U = np.zeros((N, 2, n))
+    U[:, :, idx[0]:idx[1]] = -a0 @ Cp
+    U[:, :, idx[2]:idx[3]] = np.eye(2)
+    U[:, :, idx[3]:idx[4]] = a1
+    U[:, :, idx[4]:idx[5]] = a2
     uc = Dk @ U
-    uc[:, idx[1]:idx[2]] += Ck
-    A = np.zeros((n, n))
-    A[idx[0]:idx[1]] = Bp @ uc
-    A[idx[0]:idx[1], idx[0]:idx[1]] += Ap
-    A[idx[1]:idx[2]] = Bk @ U
-    A[idx[1]:idx[2], idx[1]:idx[2]] += Ak
-    A[idx[2]:idx[3]] = U
-    A[idx[3]:idx[4], idx[0]:idx[1]] = -Cp
-    A[idx[4]:idx[5], idx[3]:idx[4]] = np.eye(2)
+    uc[:, :, idx[1]:idx[2]] += Ck
+    A = np.zeros((N, n, n))
+    A[:, idx[0]:idx[1]] = Bp @ uc
+    A[:, idx[0]:idx[1], idx[0]:idx[1]] += Ap
+    A[:, idx[1]:idx[2]] = Bk @ U
+    A[:, idx[1]:idx[2], idx[1]:idx[2]] += Ak
+    A[:, idx[2]:idx[3]] = U
+    A[:, idx[3]:idx[4], idx[0]:idx[1]] = -Cp
+    A[:, idx[4]:idx[5], idx[3]:idx[4]] = np.eye(2)
     return A
+
+
+def spectral_radii(plants: Sequence[SampledPlant], design: DriveDesign,
+                   gains: tuple[dict, dict]) -> np.ndarray:
+    """(N,) the spectral radius of the sampled closed loop (:func:`closed_loop_matrix`) on each
+    of ``plants``: the plants of one state dimension as one stack, one eigenvalue call."""
+    out = np.empty(len(plants))
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(plants):
+        groups.setdefault(p.A.shape, []).append(i)
+    for idx in groups.values():
+        A = closed_loop_matrices([plants[i] for i in idx], design, gains)
+        out[idx] = np.max(np.abs(np.linalg.eigvals(A)), axis=-1)
+    return out
 
 
 def _margins(L: np.ndarray, w: np.ndarray) -> dict:
@@ -173,8 +202,7 @@ def stability_report(design: DriveDesign, controllers: dict[str, tuple[dict, dic
     sps = [SampledPlant.from_plant(p, ts, u_max=design.limits.u_max) for p in plants]
     out = {}
     for name, gains in controllers.items():
-        radii = [float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(sp, design, gains)))))
-                 for sp in sps]
+        radii = [float(r) for r in spectral_radii(sps, design, gains)]
         gms: list[float] = []
         pms: list[float] = []
         mss: list[list[float]] = [[], []]
@@ -290,25 +318,23 @@ def jerk_maps(plants: list[Plant]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def chair_jerk(plants: list[Plant], command: np.ndarray, *, ts: float,
-               u_max) -> np.ndarray:
+               u_max, chairs: "JerkChairs | None" = None) -> np.ndarray:
     """The largest realised jerk ``|d^2 y / dt^2|`` of each chair over a run: (N, 2).
 
     The continuous chairs ``plants`` (N, or one chair shared by the N runs of ``command``) are
     driven by the held inputs ``command`` (n, N, 2) (saturated at ``u_max`` as the chair does);
     the jerk of output y = (v, omega) is ``C A^2 x + C A B u`` (exact: the chair is strictly
     proper with relative degree 2, C B = 0), evaluated at both ends of every period
-    [m/s^3, rad/s^3].
+    [m/s^3, rad/s^3]. ``chairs``: :func:`jerk_chairs` of ``plants``, when made already.
     """
     command = np.asarray(command, float)
     n_runs = command.shape[1]
-    jx, ju = jerk_maps(plants)
-    if len(plants) == 1:
-        sp = SampledPlant.from_plant(plants[0], ts, u_max=u_max)
+    sp, jx, ju = jerk_chairs(plants, ts=ts, u_max=u_max) if chairs is None else chairs
+    if sp.n_plants is None:
         x = plant_init(sp, (n_runs,))
         jx, ju = np.broadcast_to(jx, (n_runs,) + jx.shape[1:]), np.broadcast_to(
             ju, (n_runs,) + ju.shape[1:])
     else:
-        sp = SampledPlant.stack(plants, ts, u_max=u_max)
         x = plant_init(sp)
     peak = np.zeros((n_runs, 2))
     for u in command:
@@ -319,6 +345,36 @@ def chair_jerk(plants: list[Plant], command: np.ndarray, *, ts: float,
         after = np.einsum("nij,nj->ni", jx, x) + held
         peak = np.maximum(peak, np.maximum(np.abs(before), np.abs(after)))
     return peak
+
+
+class JerkChairs(NamedTuple):
+    """The chairs of :func:`chair_jerk`: sampled (one plant alone, or a stack) and their
+    :func:`jerk_maps`."""
+
+    sampled: SampledPlant
+    jx: np.ndarray
+    ju: np.ndarray
+
+
+def jerk_chairs(plants: list[Plant], *, ts: float, u_max, repeat: int = 1) -> JerkChairs:
+    """``plants`` sampled for :func:`chair_jerk` with their :func:`jerk_maps` (one plant: that
+    plant alone; more: their stack), the whole list ``repeat`` times over when > 1 (a stack
+    of ``repeat`` x N chairs: several runs of each chair side by side)."""
+    jx, ju = jerk_maps(plants)
+    if len(plants) == 1 and repeat == 1:
+        return JerkChairs(SampledPlant.from_plant(plants[0], ts, u_max=u_max), jx, ju)
+    sp = _repeated(SampledPlant.stack(plants, ts, u_max=u_max), repeat)
+    return JerkChairs(sp, np.concatenate([jx] * repeat), np.concatenate([ju] * repeat))
+
+
+def _repeated(sp: SampledPlant, times: int) -> SampledPlant:
+    """The stack ``sp`` of N chairs ``times`` times over: a stack of ``times`` x N."""
+    if times == 1:
+        return sp
+    A, B, C, D = (np.concatenate([getattr(sp, k)] * times) for k in "ABCD")
+    for m in (A, B, C, D):
+        m.flags.writeable = False
+    return SampledPlant(A, B, C, D, sp.ts, sp.u_max)
 
 
 def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
@@ -345,27 +401,42 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
     one batched run.
     """
     test = ("step_v", "step_w")[loop]
-    if len(plants) == 1 and np.ndim(coeffs.kp) == 2:  # candidates on one chair
-        loop_ = DriveLoop(coeffs, SampledPlant.from_plant(plants[0], design.ts,
-                                                          u_max=design.limits.u_max))
-        start = drive_loop_init(loop_, (np.shape(coeffs.kp)[0],))
-    else:
-        loop_ = DriveLoop(coeffs, SampledPlant.stack(plants, design.ts,
-                                                     u_max=design.limits.u_max))
-        start = None
+    ts, u_max = design.ts, design.limits.u_max
     by: dict[str, list[np.ndarray]] = {"overshoot_raw_pct": [], "overshoot_commanded_pct": [],
                                        "jerk": []}
+    steps = []
     for a in amplitudes:
         cmd = commanded_steps(design, size=a)[test]
         raw = np.zeros_like(cmd)
         raw[5:, loop] = a * (design.limits.v_max, design.limits.w_max)[loop]
-        final = float(raw[-1, loop])
-        r_raw = simulate_drive(loop_, raw, state=start, learn=False)
-        r_cmd = simulate_drive(loop_, cmd, state=start, learn=False)
-        by["overshoot_raw_pct"].append(overshoot_pct(r_raw.measured[..., loop], final))
-        by["overshoot_commanded_pct"].append(overshoot_pct(r_cmd.measured[..., loop], final))
-        by["jerk"].append(chair_jerk(plants, r_cmd.command, ts=design.ts,
-                                     u_max=design.limits.u_max)[:, loop])
+        steps.append((raw, cmd, float(raw[-1, loop])))
+    if len(plants) == 1 and np.ndim(coeffs.kp) == 2:  # candidates on one chair
+        loop_ = DriveLoop(coeffs, SampledPlant.from_plant(plants[0], ts, u_max=u_max))
+        start = drive_loop_init(loop_, (np.shape(coeffs.kp)[0],))
+        chairs = jerk_chairs(plants, ts=ts, u_max=u_max)
+        for raw, cmd, final in steps:
+            r_raw = simulate_drive(loop_, raw, state=start, learn=False)
+            r_cmd = simulate_drive(loop_, cmd, state=start, learn=False)
+            by["overshoot_raw_pct"].append(overshoot_pct(r_raw.measured[..., loop], final))
+            by["overshoot_commanded_pct"].append(overshoot_pct(r_cmd.measured[..., loop],
+                                                               final))
+            by["jerk"].append(chair_jerk(plants, r_cmd.command, ts=ts, u_max=u_max,
+                                         chairs=chairs)[:, loop])
+    else:  # every step of every amplitude on every chair in one batched run
+        n, na = len(plants), len(steps)
+        sp = SampledPlant.stack(plants, ts, u_max=u_max)
+        targets = np.concatenate([np.broadcast_to(t[:, None, :], (len(t), n, 2))
+                                  for t in [r for r, _, _ in steps] + [c for _, c, _ in steps]],
+                                 axis=1)
+        run = simulate_drive(DriveLoop(coeffs, _repeated(sp, 2 * na)), targets, learn=False)
+        y = run.measured[..., loop]
+        jerk = chair_jerk(plants * na, run.command[:, na * n:], ts=ts, u_max=u_max,
+                          chairs=jerk_chairs(plants, ts=ts, u_max=u_max, repeat=na))
+        for i, (_, _, final) in enumerate(steps):
+            raw_i, cmd_i = slice(i * n, (i + 1) * n), slice((na + i) * n, (na + i + 1) * n)
+            by["overshoot_raw_pct"].append(overshoot_pct(y[:, raw_i], final))
+            by["overshoot_commanded_pct"].append(overshoot_pct(y[:, cmd_i], final))
+            by["jerk"].append(jerk[raw_i, loop])
     out: dict = {k: np.max(np.array(v), axis=0) for k, v in by.items()}
     out["by_amplitude"] = {k: np.array(v) for k, v in by.items()}
     out["amplitudes"] = tuple(float(a) for a in amplitudes)
@@ -505,8 +576,7 @@ def nn_operating_margins(design: DriveDesign, plants: list[Plant],
                      "min_pm_deg": float(np.min(pms)),
                      "kp_range": [float(gains[:, 0].min()), float(gains[:, 0].max())],
                      "ki_range": [float(gains[:, 1].min()), float(gains[:, 1].max())]}
-    radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(
-        sp, design, (worst_gains[0], worst_gains[1])))))) for sp in sps)
+    radius = float(np.max(spectral_radii(sps, design, (worst_gains[0], worst_gains[1]))))
     gm_ok = all(out[k]["min_gm_db"] is None or out[k]["min_gm_db"] >= MIN_GAIN_MARGIN_DB
                 for k in ("v", "w"))
     pm_ok = all(out[k]["min_pm_deg"] >= MIN_PHASE_MARGIN_DEG for k in ("v", "w"))

@@ -563,6 +563,25 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     return with_jerk
 
 
+def _episode_adjoint(E, built: dict | None = None, key=None):
+    """``E`` (:func:`episode_function`: ``(w, a, b, c, r) -> (loss, excess)``) with the
+    gradient of a weighted sum of its outputs: ``(w, a, b, c, r, wl, we) -> (loss, excess,
+    d(wl loss + we excess)/dw)``, one reverse sweep of the episode in SX. Kept in ``built``
+    under ``("adjoint", key)`` once made."""
+    import casadi as ca
+
+    if built is not None and ("adjoint", key) in built:
+        return built["adjoint", key]
+    sx = E.sx_in()
+    loss, excess = E.call(sx)
+    wl, we = ca.SX.sym("wl"), ca.SX.sym("we")
+    out = ca.Function(f"{E.name()}_adjoint", [*sx, wl, we],
+                      [loss, excess, ca.gradient(wl * loss + we * excess, sx[0])])
+    if built is not None:
+        built["adjoint", key] = out
+    return out
+
+
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
     """The ``jx``, ``ju`` inputs of :func:`episode_function` for one continuous chair: the
     output ``loop``'s row of ``C A^2`` on the structure's states and of ``C A B`` (2), in the
@@ -1136,15 +1155,13 @@ class OnlineTrainer(_Trainer):
 
         violation = max(radius - max_radius, 0) + max(ms - max_ms, 0); 0 means the guard passes.
         """
-        from chairpilot.design.control.evaluation import closed_loop_matrix, nn_equivalent_gains
+        from chairpilot.design.control.evaluation import nn_equivalent_gains, spectral_radii
         from chairpilot.design.control.frequency import pid_basis
 
         sps, w, P = check
         gains = (nn_equivalent_gains(hidden[0], output[0], scales["v"], design.ts),
                  nn_equivalent_gains(hidden[1], output[1], scales["w"], design.ts))
-        radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
-                                                                              gains)))))
-                     for p in sps)
+        radius = float(np.max(spectral_radii(sps, design, gains)))
         basis = pid_basis(w, design.ts)
         ms = 0.0
         for j in range(2):
@@ -1595,8 +1612,8 @@ class EpisodeTrainer(_Trainer):
         """
         import casadi as ca
 
-        from chairpilot.design.control.evaluation import (closed_loop_matrix, jerk_bounds,
-                                                          nn_local_gains)
+        from chairpilot.design.control.evaluation import (jerk_bounds, nn_local_gains,
+                                                          spectral_radii)
         from chairpilot.design.control.frequency import pid_basis
 
         nh = HIDDEN_SIZES[loop]
@@ -1646,14 +1663,23 @@ class EpisodeTrainer(_Trainer):
         ew = ca.DM(wts) * ca.mtimes(ca.DM(sel), pw)
         ew = ew / ca.sum1(ew) * len(refs)
         args = [np.stack([vals[i][m] for i, _ in scen], axis=1) for m in range(3)]
-        losses, excess = E.map(len(scen), "serial")(
-            w, *args, np.stack([refs[q] for _, q in scen], axis=1))
+        R = np.stack([refs[q] for _, q in scen], axis=1)
+        losses, excess = E.map(len(scen), "serial")(w, *args, R)
         J = ca.mtimes(losses, ew) + cw * ca.mtimes(excess, ca.DM(cwts))
+        # the same sum with its gradient: each episode's reverse sweep in SX, weighted by its
+        # own coefficients (the reverse mode of the map in MX costs half as much again)
+        ce = cw * ca.DM(cwts)
+        losses_g, excess_g, grads = _episode_adjoint(E, episodes, key).map(
+            len(scen), "serial")(w, *args, R, ew.T, ce.T)
+        J_g = ca.mtimes(losses_g, ew) + cw * ca.mtimes(excess_g, ca.DM(cwts))
+        rest = ca.MX(0.0)  # what the episodes' sum does not hold: the jerk terms, the barrier
         if self.config.comfort:
             jx, ju = jerk_values(plants[0], loop, structure)
             for q in JERK_EPISODES:
                 jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[2]  # loss, excess, jerk excess
                 J = J + cw * jerk_excess / amps[q]
+                J_g = J_g + cw * jerk_excess / amps[q]
+                rest = rest + cw * jerk_excess / amps[q]
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
         basis = pid_basis(w_grid, design.ts)
@@ -1680,8 +1706,9 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
+        gradient = ca.sum2(grads) + ca.gradient(rest + barrier, w)
         F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw, pw],
-                                   [total, ca.gradient(total, w)]),
+                                   [J_g + barrier, gradient]),
                        ca.Function(f"train_{LOOPS[loop]}_value", [w, cw, pw], [total]),
                        len(sps))
 
@@ -1699,8 +1726,7 @@ class EpisodeTrainer(_Trainer):
                 return False
             g0 = dict(zip(("kp", "ki", "kd"), gains[0]))
             pair = (g0, other) if loop == 0 else (other, g0)
-            return all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design, pair))))
-                       < 1.0 for p in sps)
+            return bool(np.all(spectral_radii(sps, design, pair) < 1.0))
 
         return F, feasible
 
@@ -1710,13 +1736,11 @@ class EpisodeTrainer(_Trainer):
         with ``weights`` (hidden, output) also the sensitivity peaks at the operating errors
         and the comfort bounds on the nominal chair (exact runtime step, with the design's
         feed-forward when the training uses it: :func:`chairpilot.design.control.evaluation.loop_comfort`)."""
-        from chairpilot.design.control.evaluation import closed_loop_matrix, loop_comfort, nn_local_gains
+        from chairpilot.design.control.evaluation import loop_comfort, nn_local_gains, spectral_radii
         from chairpilot.design.control.frequency import pid_basis
 
         pair = (gains, other) if loop == 0 else (other, gains)
-        radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
-                                                                              pair)))))
-                     for p in sps)
+        radius = float(np.max(spectral_radii(sps, design, pair)))
         basis = pid_basis(w_fine, design.ts)
         ks = [np.array([gains["kp"], gains["ki"], gains["kd"]])]
         if weights is not None:

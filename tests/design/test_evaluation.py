@@ -293,3 +293,53 @@ def test_the_path_runs_of_the_operating_points_are_fed_the_loops_led_reference(t
     monkeypatch.setattr(sb, "batch_reference", lambda loop, traj, t: reference_at(traj, t))
     bare = met_nn_inputs(trained, coeffs, plants, n_corners_paths=0)
     assert led[0].shape == bare[0].shape and not np.array_equal(led[0], bare[0])
+
+
+def test_spectral_radii_of_a_stack_are_each_plants_own(trained):
+    """The closed loops' radii over a stack of plants are those of each plant's own matrix
+    (one eigenvalue call for the stack; the same bits)."""
+    from chairpilot.design.control.evaluation import closed_loop_matrices, spectral_radii
+
+    d = trained
+    sps = [SampledPlant.from_plant(p, d.ts, u_max=d.limits.u_max)
+           for p in _family(d, n_corners=4, n_samples=3)]
+    base = drive_coeffs(d, "pid")
+    for scale in (1.0, 150.0):
+        gains = tuple({"kp": scale * base.kp[j], "ki": base.ki[j], "kd": base.kd[j]}
+                      for j in range(2))
+        stack = closed_loop_matrices(sps, d, gains)
+        radii = spectral_radii(sps, d, gains)
+        for i, sp in enumerate(sps):
+            alone = closed_loop_matrix(sp, d, gains)
+            assert np.array_equal(stack[i], alone)
+            assert radii[i] == np.max(np.abs(np.linalg.eigvals(alone)))
+    assert np.all(spectral_radii(sps, d, tuple({"kp": 150.0 * base.kp[j], "ki": base.ki[j],
+                                                  "kd": base.kd[j]} for j in range(2))) > 1.0)
+
+
+def test_the_comfort_sweep_in_one_batch_is_one_run_per_step(trained):
+    """The comfort figures of every amplitude, raw and commanded, run as one batch over the
+    family are those of the runs of each step alone (the same bits), jerk included."""
+    from chairpilot.design.control.comfort import overshoot_pct
+    from chairpilot.design.control.evaluation import chair_jerk, commanded_steps, comfort_figures
+
+    d = trained
+    plants = _family(d, n_corners=3, n_samples=2)
+    sp = SampledPlant.stack(plants, d.ts, u_max=d.limits.u_max)
+    for ctrl in ("nn", "pid"):
+        coeffs = drive_coeffs(d, ctrl, adapt=False)
+        for loop, test in enumerate(("step_v", "step_w")):
+            f = comfort_figures(d, coeffs, plants, loop, amplitudes=(0.1, 1.0))
+            for i, a in enumerate((0.1, 1.0)):
+                cmd = commanded_steps(d, size=a)[test]
+                raw = np.zeros_like(cmd)
+                raw[5:, loop] = a * (d.limits.v_max, d.limits.w_max)[loop]
+                r_raw = simulate_drive(DriveLoop(coeffs, sp), raw, learn=False)
+                r_cmd = simulate_drive(DriveLoop(coeffs, sp), cmd, learn=False)
+                by = f["by_amplitude"]
+                assert np.array_equal(by["overshoot_raw_pct"][i],
+                                      overshoot_pct(r_raw.measured[..., loop], raw[-1, loop]))
+                assert np.array_equal(by["overshoot_commanded_pct"][i],
+                                      overshoot_pct(r_cmd.measured[..., loop], raw[-1, loop]))
+                assert np.array_equal(by["jerk"][i], chair_jerk(
+                    plants, r_cmd.command, ts=d.ts, u_max=d.limits.u_max)[:, loop])

@@ -545,10 +545,7 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
     ``episodes`` dict, a loop's unrolled episode is built once, and the objective built from the
     kept functions is the one built afresh (its value and its gradient)."""
     import chairpilot.design.control.training as training
-    from chairpilot.design.control.frequency import channel_responses
-    from chairpilot.design.control.pid import root_locus_pid
     from chairpilot.design.control.training import LOOPS, hf_gain_bound
-    from chairpilot.simulation.plant import SampledPlant
 
     builds = []
     real = training.episode_function
@@ -556,13 +553,7 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
                         lambda *a, **k: builds.append(a[1]) or real(*a, **k))
     tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
                        progress=False)
-    plants = tr.training_plants(design)
-    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
-    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
-    P = channel_responses(design, plants, w_grid)
-    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
-          for f in (design.discrete_v, design.discrete_w)]
-    scales = tr.input_scales(design)
+    plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
     kept: dict = {}
     rng = np.random.default_rng(2)
     for j in (0, 1, 0, 1):
@@ -581,6 +572,54 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
                                                                   F(wv, 40.0)[0]))
         assert value == pytest.approx(full, rel=1e-12)
     assert builds == [0, 0, 1, 1, 0, 1]  # kept v, fresh v, kept w, fresh w; then fresh only
+
+
+def _problem_parts(design, tr):
+    """What a loop's objective is built from (:meth:`EpisodeTrainer._episode_problem`): the
+    training plants, sampled, a 20-point grid, the responses there, the root-locus pair and the
+    input scales."""
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.simulation.plant import SampledPlant
+
+    plants = tr.training_plants(design)
+    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
+    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+    P = channel_responses(design, plants, w_grid)
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    return plants, sps, w_grid, P, rl, tr.input_scales(design)
+
+
+def test_the_objective_gradient_is_the_reverse_mode_of_its_value(design):
+    """The objective's gradient (each episode's reverse sweep in SX, weighted by its
+    coefficients) is the reverse mode of the objective's value as a whole, and the objective
+    returned with it is its value, with comfort and plant weights that are not one."""
+    import casadi as ca
+
+    from chairpilot.design.control.training import LOOPS
+
+    tr = NeuralTrainer(seed=0, n_train_corners=2, n_train_samples=0, episode_s=0.4,
+                       progress=False)
+    plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
+    rng = np.random.default_rng(5)
+    for j in (0, 1):
+        hf = hf_gain_bound(design, j, factor=tr.hf_factor)
+        F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]],
+                                          hf, rl[1 - j])
+        w, cw, pw = (ca.MX.sym("w", F._fg.size1_in(0)), ca.MX.sym("cw"),
+                     ca.MX.sym("pw", len(sps)))
+        value = F._f(w, cw, pw)
+        reverse = ca.Function("reverse", [w, cw, pw], [ca.gradient(value, w)])
+        w0 = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+        for wv, c, p in ((w0, 40.0, np.ones(len(sps))),
+                         (w0 * (1 + 0.2 * rng.normal(size=w0.shape)), 640.0,
+                          np.array([1.0, 4.0, 16.0]))):
+            J, g = F(wv, c, p)
+            assert float(J) == float(F.value(wv, c, p))
+            np.testing.assert_allclose(np.asarray(g).ravel(),
+                                       np.asarray(reverse(wv, c, p)).ravel(), rtol=1e-12,
+                                       atol=1e-12 * float(np.max(np.abs(np.asarray(g)))))
 
 
 def _tiny(**kw) -> NeuralTrainer:
