@@ -313,20 +313,25 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         nonlocal runs
         traj = square(scale)
         part = SQUARE_PART * traj.duration
+        generation: list[np.ndarray] = []  # the first generation's objective (x0's first)
+
         def cost(z: np.ndarray) -> np.ndarray:  # z (3, S): the candidates of a generation
             nonlocal runs
             g = np.exp(np.clip(np.asarray(z, float).T, log_lo, log_hi))
             j = _objective(worst(sub, traj, g, part))
             runs += len(ctrls)
             history.extend(j.tolist())
+            if not generation:
+                generation.append(j)
             return j
 
-        j_x0 = float(cost(np.log(x0)[:, None])[0])
+        # the first generation is the initial population, x0 its first member: J(x0) is read
+        # off it (no run of its own)
         res = differential_evolution(cost, list(zip(log_lo, log_hi)), x0=np.log(x0),
                                      popsize=max(1, POPULATION // 3), maxiter=generations - 1,
                                      init="latinhypercube", polish=False, tol=1e-3, seed=seed,
                                      vectorized=True, updating="deferred")
-        return np.exp(np.clip(res.x, log_lo, log_hi)), j_x0, float(res.fun)
+        return np.exp(np.clip(res.x, log_lo, log_hi)), float(generation[0][0]), float(res.fun)
 
     def figures(scale: float, candidates: list[np.ndarray], *, tasks=("square", "door")
                 ) -> dict[str, np.ndarray]:

@@ -85,6 +85,34 @@ def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_si
     assert np.all(gains >= 0.3 * start - 1e-12) and np.all(gains <= 5.0 * start + 1e-12)
 
 
+@pytest.mark.parametrize("square_side", [3.0], indirect=True)
+def test_the_starting_gains_objective_is_the_first_generations_first_member(square_side,
+                                                                              monkeypatch):
+    """J of the starting gains is read off the search's first generation (the initial
+    population, the starting gains its first member): no batch run of its own."""
+    import chairpilot.design.control.tracker as tr
+
+    monkeypatch.setattr(tr, "HOPELESS_FACTOR", math.inf)
+    calls = []
+    real = tr._cross_track
+
+    def recorded(design, plants, traj, gains, *, controller, duration_s=None):
+        out = real(design, plants, traj, gains, controller=controller, duration_s=duration_s)
+        calls.append((np.atleast_2d(gains).copy(), duration_s, out))
+        return out
+
+    monkeypatch.setattr(tr, "_cross_track", recorded)
+    d = _reference()
+    _, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    search = [c for c in calls if c[1] is not None]  # the runs on the searched part
+    assert search and all(len(g) == 12 for g, _, _ in search)  # one generation each
+    first = np.max([out for _, _, out in search[:2]], axis=0)  # (S, P): both controllers
+    start = np.array([d.tracker.kx, d.tracker.ky, d.tracker.ktheta])
+    np.testing.assert_allclose(search[0][0][0], start, rtol=1e-12)
+    assert rec["objective_start_m"] == float(tr._objective(first)[0])
+    assert rec["evaluations"] == 12
+
+
 @pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
 def test_the_chosen_gains_are_never_worse_on_the_whole_square(square_side):
     """From other starting gains: what is kept is never worse than the start on the whole
