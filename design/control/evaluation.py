@@ -288,8 +288,10 @@ def simulate_tests(design: DriveDesign, controllers: dict, plants: list[Plant], 
 
 
 def commanded_steps(design: DriveDesign, *, duration_s: float = 5.0,
-                    size: float = COMFORT_STEP) -> dict[str, np.ndarray]:
-    """The commanded comfort steps: targets (n, 2) [m/s, rad/s] of ``step_v`` and ``step_w``.
+                    size: float = COMFORT_STEP, loops: tuple[int, ...] = (0, 1)
+                    ) -> dict[str, np.ndarray]:
+    """The commanded comfort steps: targets (n, 2) [m/s, rad/s] of ``step_v`` and ``step_w``
+    (of the ``loops`` asked for: 0 = v, 1 = omega).
 
     A request of ``size`` x the loop's range (v_max, w_max) from sample 5 on, passed through the
     runtime's motion limiter (:func:`chairpilot.runtime.limits.limit_velocity` with the design's limits:
@@ -298,7 +300,8 @@ def commanded_steps(design: DriveDesign, *, duration_s: float = 5.0,
     lim = motion_limits(design.limits, design.geometry)
     n = int(round(duration_s / design.ts))
     out = {}
-    for j, name in enumerate(("v", "w")):
+    for j in loops:
+        name = ("v", "w")[j]
         request = np.zeros(2)
         request[j] = size * (design.limits.v_max, design.limits.w_max)[j]
         state = limiter_init()
@@ -384,6 +387,11 @@ def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
     return (JERK_FACTOR * float(lim.jerk_max), JERK_FACTOR * float(lim.angular_jerk_max))
 
 
+#: the comfort sweep's runs side by side in one batch, at most this many chairs (or candidates)
+#: at once (past it a larger batch is no faster: measured, 960 candidates)
+_BATCH_RUNS = 1024
+
+
 def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant],
                     loop: int, *, amplitudes: tuple[float, ...] = COMFORT_AMPLITUDES
                     ) -> dict[str, np.ndarray]:
@@ -406,37 +414,48 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
                                        "jerk": []}
     steps = []
     for a in amplitudes:
-        cmd = commanded_steps(design, size=a)[test]
+        cmd = commanded_steps(design, size=a, loops=(loop,))[test]
         raw = np.zeros_like(cmd)
         raw[5:, loop] = a * (design.limits.v_max, design.limits.w_max)[loop]
         steps.append((raw, cmd, float(raw[-1, loop])))
-    if len(plants) == 1 and np.ndim(coeffs.kp) == 2:  # candidates on one chair
-        loop_ = DriveLoop(coeffs, SampledPlant.from_plant(plants[0], ts, u_max=u_max))
-        start = drive_loop_init(loop_, (np.shape(coeffs.kp)[0],))
-        chairs = jerk_chairs(plants, ts=ts, u_max=u_max)
-        for raw, cmd, final in steps:
-            r_raw = simulate_drive(loop_, raw, state=start, learn=False)
-            r_cmd = simulate_drive(loop_, cmd, state=start, learn=False)
-            by["overshoot_raw_pct"].append(overshoot_pct(r_raw.measured[..., loop], final))
-            by["overshoot_commanded_pct"].append(overshoot_pct(r_cmd.measured[..., loop],
-                                                               final))
-            by["jerk"].append(chair_jerk(plants, r_cmd.command, ts=ts, u_max=u_max,
-                                         chairs=chairs)[:, loop])
-    else:  # every step of every amplitude on every chair in one batched run
-        n, na = len(plants), len(steps)
-        sp = SampledPlant.stack(plants, ts, u_max=u_max)
-        targets = np.concatenate([np.broadcast_to(t[:, None, :], (len(t), n, 2))
-                                  for t in [r for r, _, _ in steps] + [c for _, c, _ in steps]],
-                                 axis=1)
-        run = simulate_drive(DriveLoop(coeffs, _repeated(sp, 2 * na)), targets, learn=False)
-        y = run.measured[..., loop]
-        jerk = chair_jerk(plants * na, run.command[:, na * n:], ts=ts, u_max=u_max,
-                          chairs=jerk_chairs(plants, ts=ts, u_max=u_max, repeat=na))
-        for i, (_, _, final) in enumerate(steps):
-            raw_i, cmd_i = slice(i * n, (i + 1) * n), slice((na + i) * n, (na + i + 1) * n)
-            by["overshoot_raw_pct"].append(overshoot_pct(y[:, raw_i], final))
-            by["overshoot_commanded_pct"].append(overshoot_pct(y[:, cmd_i], final))
-            by["jerk"].append(jerk[raw_i, loop])
+    # the steps of every amplitude (raw, then commanded) side by side on the batch axis, as
+    # many at once as keep a run within _BATCH_RUNS chairs (or candidates)
+    na = len(steps)
+    candidates = len(plants) == 1 and np.ndim(coeffs.kp) == 2
+    n = int(np.shape(coeffs.kp)[0]) if candidates else len(plants)
+    sp = (SampledPlant.from_plant(plants[0], ts, u_max=u_max) if candidates
+          else SampledPlant.stack(plants, ts, u_max=u_max))
+    per = max(1, _BATCH_RUNS // n)
+    targets = [r for r, _, _ in steps] + [c for _, c, _ in steps]
+    measured, commands = [], []
+    for a in range(0, 2 * na, per):
+        group = targets[a:a + per]
+        m = len(group)
+        if candidates:
+            tiled = replace(coeffs, kp=np.tile(coeffs.kp, (m, 1)),
+                            ki=np.tile(coeffs.ki, (m, 1)), kd=np.tile(coeffs.kd, (m, 1)))
+            loop_ = DriveLoop(tiled, sp)
+            start = drive_loop_init(loop_, (m * n,))
+        else:
+            loop_, start = DriveLoop(coeffs, _repeated(sp, m)), None
+        tg = np.concatenate([np.broadcast_to(t[:, None, :], (len(t), n, 2)) for t in group],
+                            axis=1)
+        run = simulate_drive(loop_, tg, state=start, learn=False)
+        for i in range(m):
+            measured.append(run.measured[:, i * n:(i + 1) * n, loop])
+            commands.append(run.command[:, i * n:(i + 1) * n])
+    jerk = []
+    for a in range(0, na, per):
+        group = commands[na + a:na + a + per]
+        chairs = jerk_chairs(plants, ts=ts, u_max=u_max,
+                             repeat=1 if candidates else len(group))
+        peak = chair_jerk(plants, np.concatenate(group, axis=1), ts=ts, u_max=u_max,
+                          chairs=chairs)
+        jerk += [peak[i * n:(i + 1) * n, loop] for i in range(len(group))]
+    for i, (_, _, final) in enumerate(steps):
+        by["overshoot_raw_pct"].append(overshoot_pct(measured[i], final))
+        by["overshoot_commanded_pct"].append(overshoot_pct(measured[na + i], final))
+        by["jerk"].append(jerk[i])
     out: dict = {k: np.max(np.array(v), axis=0) for k, v in by.items()}
     out["by_amplitude"] = {k: np.array(v) for k, v in by.items()}
     out["amplitudes"] = tuple(float(a) for a in amplitudes)
