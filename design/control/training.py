@@ -824,6 +824,11 @@ class EpisodeConfig(_SharedConfig):
         when a start misses ``iae_ratio_max`` only, it is optimised again from where it
         stopped with the plants where it missed weighted 4 x heavier, at most this many
         times, before the next seeded start.
+    max_iter_rounds : int
+        a round the optimiser ended at ``max_iter`` (still descending) is continued from
+        where it stopped, with the same weights, at most this many times per start, instead
+        of refusing the start as not converged (docs/design-notes.md: the light research
+        chair's best omega start).
     progress : bool
         show a progress bar on stderr.
 
@@ -864,9 +869,13 @@ class EpisodeConfig(_SharedConfig):
     met_tolerance: float = 0.0
     reference_weights: bool = True
     iae_rounds: int = 2
+    max_iter_rounds: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.max_iter_rounds < 0 or self.iae_rounds < 0:
+            raise TrainingError(f"max_iter_rounds {self.max_iter_rounds!r} and iae_rounds "
+                                f"{self.iae_rounds!r} must be >= 0")
         if not self.ms_max > 1.0 or self.hf_factor <= 0 or self.episode_s <= 0:
             raise TrainingError(f"ms_max {self.ms_max!r} must be > 1, hf_factor and episode_s "
                                 "positive")
@@ -1475,6 +1484,7 @@ class EpisodeTrainer(_Trainer):
             "reference_pid": dict(getattr(self, "reference_", {})),
             "restarts": {"iae_ratio_max": c.iae_ratio_max, "good_ratio": list(c.good_ratio),
                          "n_restarts": c.n_restarts, "min_attempts": c.min_attempts,
+                         "max_iter_rounds": c.max_iter_rounds,
                          "what": "a seeded start is refused when it misses the guard or its "
                                  "loop's step or ramp IAE exceeds iae_ratio_max x the "
                                  "reference PID's on a training plant; the first start "
@@ -1972,9 +1982,9 @@ class EpisodeTrainer(_Trainer):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
             pw = np.ones(len(ctx["sps"]))
-            n_comfort = n_iae = 0
+            n_comfort = n_iae = n_more = 0
             for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)
-                             + self.config.iae_rounds):
+                             + self.config.iae_rounds + self.config.max_iter_rounds):
                 w, info = self._solve_loop((lambda wv, c=cw, p=pw: F(wv, c, p), feasible,
                                             lambda wv, c=cw, p=pw: F.value(wv, c, p)), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
@@ -2008,6 +2018,9 @@ class EpisodeTrainer(_Trainer):
                         break
                     n_comfort += 1
                     cw = 4.0 * cw  # comfort missed: continue with a heavier penalty
+                    continue
+                if info["status"] == "max_iter" and n_more < self.config.max_iter_rounds:
+                    n_more += 1  # still descending at the iteration limit: go on from there
                     continue
                 if ratio is None or not str(why).startswith("IAE") \
                         or n_iae >= self.config.iae_rounds:

@@ -656,6 +656,27 @@ def test_a_start_much_worse_than_the_pid_is_refused_and_the_next_seeded_start_tr
     assert tried_ok[0]["iae_ratio_max"] == pytest.approx(tried[0]["iae_ratio_max"])
 
 
+def test_a_round_ended_at_the_iteration_limit_goes_on_from_where_it_stopped(design):
+    """``max_iter_rounds``: a round the optimiser ended at ``max_iter`` (still descending) is
+    continued from where it stopped with the same weights, not refused as not converged at
+    once; with no such round allowed the start is refused for it."""
+    kw = dict(iae_ratio_max=1e6, n_restarts=0, min_attempts=1, max_iter=3, plateau_iter=50)
+    on = _tiny(**kw).fit(design)
+    hist = [h for h in on.history_ if h["loop"] == "v"]
+    assert [h["round"] for h in hist] == [0, 1] and hist[0]["status"] == "max_iter"
+    assert hist[0]["refused"] == "the optimiser stopped at max_iter (3 iterations)"
+    assert hist[1]["comfort_weight"] == hist[0]["comfort_weight"]
+    assert hist[1]["plant_weights"] == hist[0]["plant_weights"]
+    assert hist[1]["objective_trace"][0] == hist[0]["objective_trace"][-1]
+    assert hist[1]["objective"] <= hist[0]["objective"]
+    off = _tiny(**kw, max_iter_rounds=0).fit(design)
+    first = [h for h in off.history_ if h["loop"] == "v"]
+    assert len(first) == 1 and first[0]["objective"] == hist[0]["objective"]
+    assert not off.attempts_[0]["accepted"] and "max_iter" in off.attempts_[0]["refused"]
+    with pytest.raises(TrainingError, match="max_iter_rounds"):
+        NeuralTrainer(max_iter_rounds=-1)
+
+
 def test_the_first_clearly_good_start_ends_the_search_else_min_attempts_are_tried(design):
     """``good_ratio``: a start within it is kept at once; otherwise ``min_attempts`` starts are
     trained and the best accepted kept."""
