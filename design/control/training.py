@@ -65,7 +65,9 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     optimised again from where it stopped with a 4x heavier comfort weight (``comfort_rounds``
     times), and a loop much worse than the reference PID on some training plants (step or ramp
     IAE above ``iae_ratio_max`` x the PID's) again with those plants weighted 4x heavier
-    (``iae_rounds`` times), then retrained from the next seeded start.
+    (``iae_rounds`` times), then retrained from the next seeded start; a round the optimiser
+    ended at ``max_iter``, still descending, goes on from where it stopped with the same
+    weights (``max_iter_rounds`` times) before the start counts as not converged.
 
     Each loop is trained on its own channel (the other loop's output held at zero; the residual
     coupling of family plants is left to the evaluation). The training model of the loop is the
