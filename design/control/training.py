@@ -65,7 +65,9 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     optimised again from where it stopped with a 4x heavier comfort weight (``comfort_rounds``
     times), and a loop much worse than the reference PID on some training plants (step or ramp
     IAE above ``iae_ratio_max`` x the PID's) again with those plants weighted 4x heavier
-    (``iae_rounds`` times), then retrained from the next seeded start.
+    (``iae_rounds`` times), then retrained from the next seeded start; a round the optimiser
+    ended at ``max_iter``, still descending, goes on from where it stopped with the same
+    weights (``max_iter_rounds`` times) before the start counts as not converged.
 
     Each loop is trained on its own channel (the other loop's output held at zero; the residual
     coupling of family plants is left to the evaluation). The training model of the loop is the
@@ -563,6 +565,25 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     return with_jerk
 
 
+def _episode_adjoint(E, built: dict | None = None, key=None):
+    """``E`` (:func:`episode_function`: ``(w, a, b, c, r) -> (loss, excess)``) with the
+    gradient of a weighted sum of its outputs: ``(w, a, b, c, r, wl, we) -> (loss, excess,
+    d(wl loss + we excess)/dw)``, one reverse sweep of the episode in SX. Kept in ``built``
+    under ``("adjoint", key)`` once made."""
+    import casadi as ca
+
+    if built is not None and ("adjoint", key) in built:
+        return built["adjoint", key]
+    sx = E.sx_in()
+    loss, excess = E.call(sx)
+    wl, we = ca.SX.sym("wl"), ca.SX.sym("we")
+    out = ca.Function(f"{E.name()}_adjoint", [*sx, wl, we],
+                      [loss, excess, ca.gradient(wl * loss + we * excess, sx[0])])
+    if built is not None:
+        built["adjoint", key] = out
+    return out
+
+
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
     """The ``jx``, ``ju`` inputs of :func:`episode_function` for one continuous chair: the
     output ``loop``'s row of ``C A^2`` on the structure's states and of ``C A B`` (2), in the
@@ -805,6 +826,11 @@ class EpisodeConfig(_SharedConfig):
         when a start misses ``iae_ratio_max`` only, it is optimised again from where it
         stopped with the plants where it missed weighted 4 x heavier, at most this many
         times, before the next seeded start.
+    max_iter_rounds : int
+        a round the optimiser ended at ``max_iter`` (still descending) is continued from
+        where it stopped, with the same weights, at most this many times per start, instead
+        of refusing the start as not converged (docs/design-notes.md: the light research
+        chair's best omega start).
     progress : bool
         show a progress bar on stderr.
 
@@ -845,9 +871,13 @@ class EpisodeConfig(_SharedConfig):
     met_tolerance: float = 0.0
     reference_weights: bool = True
     iae_rounds: int = 2
+    max_iter_rounds: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.max_iter_rounds < 0 or self.iae_rounds < 0:
+            raise TrainingError(f"max_iter_rounds {self.max_iter_rounds!r} and iae_rounds "
+                                f"{self.iae_rounds!r} must be >= 0")
         if not self.ms_max > 1.0 or self.hf_factor <= 0 or self.episode_s <= 0:
             raise TrainingError(f"ms_max {self.ms_max!r} must be > 1, hf_factor and episode_s "
                                 "positive")
@@ -1136,15 +1166,13 @@ class OnlineTrainer(_Trainer):
 
         violation = max(radius - max_radius, 0) + max(ms - max_ms, 0); 0 means the guard passes.
         """
-        from chairpilot.design.control.evaluation import closed_loop_matrix, nn_equivalent_gains
+        from chairpilot.design.control.evaluation import nn_equivalent_gains, spectral_radii
         from chairpilot.design.control.frequency import pid_basis
 
         sps, w, P = check
         gains = (nn_equivalent_gains(hidden[0], output[0], scales["v"], design.ts),
                  nn_equivalent_gains(hidden[1], output[1], scales["w"], design.ts))
-        radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
-                                                                              gains)))))
-                     for p in sps)
+        radius = float(np.max(spectral_radii(sps, design, gains)))
         basis = pid_basis(w, design.ts)
         ms = 0.0
         for j in range(2):
@@ -1458,6 +1486,7 @@ class EpisodeTrainer(_Trainer):
             "reference_pid": dict(getattr(self, "reference_", {})),
             "restarts": {"iae_ratio_max": c.iae_ratio_max, "good_ratio": list(c.good_ratio),
                          "n_restarts": c.n_restarts, "min_attempts": c.min_attempts,
+                         "max_iter_rounds": c.max_iter_rounds,
                          "what": "a seeded start is refused when it misses the guard or its "
                                  "loop's step or ramp IAE exceeds iae_ratio_max x the "
                                  "reference PID's on a training plant; the first start "
@@ -1595,8 +1624,8 @@ class EpisodeTrainer(_Trainer):
         """
         import casadi as ca
 
-        from chairpilot.design.control.evaluation import (closed_loop_matrix, jerk_bounds,
-                                                          nn_local_gains)
+        from chairpilot.design.control.evaluation import (jerk_bounds, nn_local_gains,
+                                                          spectral_radii)
         from chairpilot.design.control.frequency import pid_basis
 
         nh = HIDDEN_SIZES[loop]
@@ -1646,14 +1675,23 @@ class EpisodeTrainer(_Trainer):
         ew = ca.DM(wts) * ca.mtimes(ca.DM(sel), pw)
         ew = ew / ca.sum1(ew) * len(refs)
         args = [np.stack([vals[i][m] for i, _ in scen], axis=1) for m in range(3)]
-        losses, excess = E.map(len(scen), "serial")(
-            w, *args, np.stack([refs[q] for _, q in scen], axis=1))
+        R = np.stack([refs[q] for _, q in scen], axis=1)
+        losses, excess = E.map(len(scen), "serial")(w, *args, R)
         J = ca.mtimes(losses, ew) + cw * ca.mtimes(excess, ca.DM(cwts))
+        # the same sum with its gradient: each episode's reverse sweep in SX, weighted by its
+        # own coefficients (the reverse mode of the map in MX costs half as much again)
+        ce = cw * ca.DM(cwts)
+        losses_g, excess_g, grads = _episode_adjoint(E, episodes, key).map(
+            len(scen), "serial")(w, *args, R, ew.T, ce.T)
+        J_g = ca.mtimes(losses_g, ew) + cw * ca.mtimes(excess_g, ca.DM(cwts))
+        rest = ca.MX(0.0)  # what the episodes' sum does not hold: the jerk terms, the barrier
         if self.config.comfort:
             jx, ju = jerk_values(plants[0], loop, structure)
             for q in JERK_EPISODES:
                 jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[2]  # loss, excess, jerk excess
                 J = J + cw * jerk_excess / amps[q]
+                J_g = J_g + cw * jerk_excess / amps[q]
+                rest = rest + cw * jerk_excess / amps[q]
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
         basis = pid_basis(w_grid, design.ts)
@@ -1680,8 +1718,9 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
+        gradient = ca.sum2(grads) + ca.gradient(rest + barrier, w)
         F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw, pw],
-                                   [total, ca.gradient(total, w)]),
+                                   [J_g + barrier, gradient]),
                        ca.Function(f"train_{LOOPS[loop]}_value", [w, cw, pw], [total]),
                        len(sps))
 
@@ -1699,8 +1738,7 @@ class EpisodeTrainer(_Trainer):
                 return False
             g0 = dict(zip(("kp", "ki", "kd"), gains[0]))
             pair = (g0, other) if loop == 0 else (other, g0)
-            return all(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design, pair))))
-                       < 1.0 for p in sps)
+            return bool(np.all(spectral_radii(sps, design, pair) < 1.0))
 
         return F, feasible
 
@@ -1710,13 +1748,11 @@ class EpisodeTrainer(_Trainer):
         with ``weights`` (hidden, output) also the sensitivity peaks at the operating errors
         and the comfort bounds on the nominal chair (exact runtime step, with the design's
         feed-forward when the training uses it: :func:`chairpilot.design.control.evaluation.loop_comfort`)."""
-        from chairpilot.design.control.evaluation import closed_loop_matrix, loop_comfort, nn_local_gains
+        from chairpilot.design.control.evaluation import loop_comfort, nn_local_gains, spectral_radii
         from chairpilot.design.control.frequency import pid_basis
 
         pair = (gains, other) if loop == 0 else (other, gains)
-        radius = max(float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(p, design,
-                                                                              pair)))))
-                     for p in sps)
+        radius = float(np.max(spectral_radii(sps, design, pair)))
         basis = pid_basis(w_fine, design.ts)
         ks = [np.array([gains["kp"], gains["ki"], gains["kd"]])]
         if weights is not None:
@@ -1948,9 +1984,9 @@ class EpisodeTrainer(_Trainer):
             w = self._episode_start(j, attempt, dc_sign, feasible)
             cw = self.config.comfort_weight if self.config.comfort else 0.0
             pw = np.ones(len(ctx["sps"]))
-            n_comfort = n_iae = 0
+            n_comfort = n_iae = n_more = 0
             for rnd in range(1 + (self.config.comfort_rounds if self.config.comfort else 0)
-                             + self.config.iae_rounds):
+                             + self.config.iae_rounds + self.config.max_iter_rounds):
                 w, info = self._solve_loop((lambda wv, c=cw, p=pw: F(wv, c, p), feasible,
                                             lambda wv, c=cw, p=pw: F.value(wv, c, p)), w)
                 hidden, output = w[:3 * nh].reshape(3, nh).T.copy(), w[3 * nh:].copy()
@@ -1984,6 +2020,9 @@ class EpisodeTrainer(_Trainer):
                         break
                     n_comfort += 1
                     cw = 4.0 * cw  # comfort missed: continue with a heavier penalty
+                    continue
+                if info["status"] == "max_iter" and n_more < self.config.max_iter_rounds:
+                    n_more += 1  # still descending at the iteration limit: go on from there
                     continue
                 if ratio is None or not str(why).startswith("IAE") \
                         or n_iae >= self.config.iae_rounds:

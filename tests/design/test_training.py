@@ -545,10 +545,7 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
     ``episodes`` dict, a loop's unrolled episode is built once, and the objective built from the
     kept functions is the one built afresh (its value and its gradient)."""
     import chairpilot.design.control.training as training
-    from chairpilot.design.control.frequency import channel_responses
-    from chairpilot.design.control.pid import root_locus_pid
     from chairpilot.design.control.training import LOOPS, hf_gain_bound
-    from chairpilot.simulation.plant import SampledPlant
 
     builds = []
     real = training.episode_function
@@ -556,13 +553,7 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
                         lambda *a, **k: builds.append(a[1]) or real(*a, **k))
     tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
                        progress=False)
-    plants = tr.training_plants(design)
-    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
-    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
-    P = channel_responses(design, plants, w_grid)
-    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
-          for f in (design.discrete_v, design.discrete_w)]
-    scales = tr.input_scales(design)
+    plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
     kept: dict = {}
     rng = np.random.default_rng(2)
     for j in (0, 1, 0, 1):
@@ -581,6 +572,54 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
                                                                   F(wv, 40.0)[0]))
         assert value == pytest.approx(full, rel=1e-12)
     assert builds == [0, 0, 1, 1, 0, 1]  # kept v, fresh v, kept w, fresh w; then fresh only
+
+
+def _problem_parts(design, tr):
+    """What a loop's objective is built from (:meth:`EpisodeTrainer._episode_problem`): the
+    training plants, sampled, a 20-point grid, the responses there, the root-locus pair and the
+    input scales."""
+    from chairpilot.design.control.frequency import channel_responses
+    from chairpilot.design.control.pid import root_locus_pid
+    from chairpilot.simulation.plant import SampledPlant
+
+    plants = tr.training_plants(design)
+    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
+    w_grid = np.logspace(-2, np.log10(0.999 * np.pi / design.ts), 20)
+    P = channel_responses(design, plants, w_grid)
+    rl = [root_locus_pid(f.b, f.a, design.ts).gains()
+          for f in (design.discrete_v, design.discrete_w)]
+    return plants, sps, w_grid, P, rl, tr.input_scales(design)
+
+
+def test_the_objective_gradient_is_the_reverse_mode_of_its_value(design):
+    """The objective's gradient (each episode's reverse sweep in SX, weighted by its
+    coefficients) is the reverse mode of the objective's value as a whole, and the objective
+    returned with it is its value, with comfort and plant weights that are not one."""
+    import casadi as ca
+
+    from chairpilot.design.control.training import LOOPS
+
+    tr = NeuralTrainer(seed=0, n_train_corners=2, n_train_samples=0, episode_s=0.4,
+                       progress=False)
+    plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
+    rng = np.random.default_rng(5)
+    for j in (0, 1):
+        hf = hf_gain_bound(design, j, factor=tr.hf_factor)
+        F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]],
+                                          hf, rl[1 - j])
+        w, cw, pw = (ca.MX.sym("w", F._fg.size1_in(0)), ca.MX.sym("cw"),
+                     ca.MX.sym("pw", len(sps)))
+        value = F._f(w, cw, pw)
+        reverse = ca.Function("reverse", [w, cw, pw], [ca.gradient(value, w)])
+        w0 = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
+        for wv, c, p in ((w0, 40.0, np.ones(len(sps))),
+                         (w0 * (1 + 0.2 * rng.normal(size=w0.shape)), 640.0,
+                          np.array([1.0, 4.0, 16.0]))):
+            J, g = F(wv, c, p)
+            assert float(J) == float(F.value(wv, c, p))
+            np.testing.assert_allclose(np.asarray(g).ravel(),
+                                       np.asarray(reverse(wv, c, p)).ravel(), rtol=1e-12,
+                                       atol=1e-12 * float(np.max(np.abs(np.asarray(g)))))
 
 
 def _tiny(**kw) -> NeuralTrainer:
@@ -615,6 +654,27 @@ def test_a_start_much_worse_than_the_pid_is_refused_and_the_next_seeded_start_tr
     tried_ok = ok.provenance()["attempts"]
     assert [a["loop"] for a in tried_ok] == ["v", "w"] and all(a["accepted"] for a in tried_ok)
     assert tried_ok[0]["iae_ratio_max"] == pytest.approx(tried[0]["iae_ratio_max"])
+
+
+def test_a_round_ended_at_the_iteration_limit_goes_on_from_where_it_stopped(design):
+    """``max_iter_rounds``: a round the optimiser ended at ``max_iter`` (still descending) is
+    continued from where it stopped with the same weights, not refused as not converged at
+    once; with no such round allowed the start is refused for it."""
+    kw = dict(iae_ratio_max=1e6, n_restarts=0, min_attempts=1, max_iter=3, plateau_iter=50)
+    on = _tiny(**kw).fit(design)
+    hist = [h for h in on.history_ if h["loop"] == "v"]
+    assert [h["round"] for h in hist] == [0, 1] and hist[0]["status"] == "max_iter"
+    assert hist[0]["refused"] == "the optimiser stopped at max_iter (3 iterations)"
+    assert hist[1]["comfort_weight"] == hist[0]["comfort_weight"]
+    assert hist[1]["plant_weights"] == hist[0]["plant_weights"]
+    assert hist[1]["objective_trace"][0] == hist[0]["objective_trace"][-1]
+    assert hist[1]["objective"] <= hist[0]["objective"]
+    off = _tiny(**kw, max_iter_rounds=0).fit(design)
+    first = [h for h in off.history_ if h["loop"] == "v"]
+    assert len(first) == 1 and first[0]["objective"] == hist[0]["objective"]
+    assert not off.attempts_[0]["accepted"] and "max_iter" in off.attempts_[0]["refused"]
+    with pytest.raises(TrainingError, match="max_iter_rounds"):
+        NeuralTrainer(max_iter_rounds=-1)
 
 
 def test_the_first_clearly_good_start_ends_the_search_else_min_attempts_are_tried(design):
