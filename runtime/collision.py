@@ -166,6 +166,7 @@ class MonitorConfig:
     _half: np.ndarray = field(init=False, repr=False, compare=False)
     _centre: complex = field(init=False, repr=False, compare=False)
     _sides: tuple[float, float] = field(init=False, repr=False, compare=False)  # (halves)
+    _zone: tuple = field(init=False, repr=False, compare=False)  # (:meth:`_zone_numbers`)
 
     @property
     def keep_radius(self) -> float:
@@ -194,6 +195,7 @@ class MonitorConfig:
         object.__setattr__(self, "_sides", (0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])))
         radius = math.hypot(max(-box[0], box[1]), box[3])
         object.__setattr__(self, "_radius", radius)
+        object.__setattr__(self, "_zone", self._zone_numbers(box))
         # the longest horizon at full speed (braking from v_max after the latency, or the
         # time to collision), the travel until the scan is stale, the footprint and its zones
         horizon = max(self.ttc_s, self.latency_s + max(self.v_max / self.a_dec,
@@ -201,6 +203,19 @@ class MonitorConfig:
         # (a point of the footprint never gets farther from where the axle was than v t + r)
         object.__setattr__(self, "_keep", self.v_max * (horizon + self.scan_timeout_s)
                            + radius + self.slowdown_margin)
+
+
+    def _zone_numbers(self, box: tuple[float, float, float, float]) -> tuple:
+        """The zones' numbers for :func:`_region`: the stop margin, the box, the box grown by
+        it (x0 - m, x1 + m, y0 - m, y1 + m), the footprint's farthest |x|, and for the lane
+        ahead and behind (x0, x1 of the grown footprint with the lane, its farthest |x|, the
+        farthest corner of the band)."""
+        m, x0, x1, y0, y1 = self.stop_margin, *box
+        xm0, xm1, ym1 = x0 - m, x1 + m, y1 + m
+        lanes = []
+        for xa, xb in ((xm0, x1 + self.slowdown_margin), (x0 - self.slowdown_margin, xm1)):
+            lanes.append((xa, xb, max(-xa, xb), math.hypot(max(-xa, xb), ym1)))
+        return (m, x0, x1, y0, y1, xm0, xm1, y0 - m, ym1, max(abs(x0), abs(x1)), *lanes)
 
 
 def monitor_config(limits: Limits | None = None, *, footprint: Footprint = Footprint(),
@@ -240,6 +255,7 @@ class MonitorState(NamedTuple):
     at: tuple[float, float] = (0.0, 0.0)
     Z: np.ndarray = np.zeros(0, dtype=complex)  # X + iY (a step works on complex numbers)
     trig: tuple[bytes, np.ndarray, np.ndarray | None] | None = None  # (:func:`_trig`)
+    nearest: float = math.inf  # R[0] (inf: no point)
 
 
 class MonitorOutput(NamedTuple):
@@ -267,16 +283,22 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
         return state
     r = np.asarray(scan.ranges, dtype=float)
     trig = _trig(state.trig, scan.angles)
-    # (NaN and inf ranges fail the comparisons: no return)
-    keep = r >= config.range_min
-    keep &= r <= min(config.range_max, config._keep)
-    if trig[2] is not None:  # (some angle is not finite)
-        keep &= trig[2]
-    p = trig[1][keep]  # cos + i sin of the kept angles
-    p *= r[keep]  # (r cos, r sin: a complex times a real, each part one product)
+    if trig[2] is not None:  # (some angle is not finite: no return)
+        r = np.where(trig[2], r, math.nan)
+    # the returns by their range (NaN last): those kept are one run of them (NaN and inf fail
+    # the comparisons: no return)
+    order = np.argsort(r, kind="stable")
+    d = r[order]
+    lo = int(d.searchsorted(config.range_min, "left"))
+    d = d[lo:int(d.searchsorted(min(config.range_max, config._keep), "right"))]
+    # (r cos, r sin: cos + i sin of the kept angles times a real, each part one product)
+    p = trig[1][order[lo:lo + d.size]] * d
     ox, oy = scan.origin
-    if ox or oy:
+    if ox or oy:  # (the distances from the axle, and their order)
         p += complex(ox, oy)
+        d = np.abs(p)
+        order = np.argsort(d, kind="stable")
+        p, d = p[order], d[order]
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
     # X = x + c px - s py, Y = y + s px + c py, each in that order: (c + i s) px + (x + i y)
@@ -285,10 +307,8 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     Z = complex(c, s) * p.real
     Z += complex(x, y)
     Z += complex(-s, c) * p.imag
-    d = np.hypot(Z.real - x, Z.imag - y)
-    order = np.argsort(d, kind="stable")
-    Z = Z[order]
-    return MonitorState(float(scan.t), Z.real, Z.imag, d[order], (float(x), float(y)), Z, trig)
+    return MonitorState(float(scan.t), Z.real, Z.imag, d, (float(x), float(y)), Z, trig,
+                        float(d[0]) if d.size else math.inf)
 
 
 def _trig(last: tuple[bytes, np.ndarray, np.ndarray | None] | None, angles: np.ndarray
@@ -311,16 +331,18 @@ class _Local:
     the prefix a bound asks for once, and a shorter prefix is a slice of it (the same numbers:
     elementwise)."""
 
-    __slots__ = ("R", "Z", "moved", "at", "rot", "pz", "channels", "hull", "bound")
+    __slots__ = ("R", "Z", "nearest", "moved", "pose", "at", "rot", "pz", "channels", "hull",
+                 "bound")
 
     def __init__(self, state: MonitorState, pose: tuple[float, float, float]) -> None:
-        x, y, th = pose
+        x, y, _ = self.pose = pose
         ax, ay = state.at
-        self.R, self.Z = state.R, state.Z
+        self.R, self.Z, self.nearest = state.R, state.Z, state.nearest
         self.moved = math.hypot(x - ax, y - ay)  # (the axle's travel since the scan)
-        self.at = complex(x, y)
-        self.rot = complex(math.cos(th), -math.sin(th))
-        self.pz = state.Z[:0]
+        # (the frame at the pose, and the points moved into it: made by the first
+        # :meth:`within` or :meth:`clear`)
+        self.at = self.rot = 0j
+        self.pz: np.ndarray | None = None
         # the limiter's way's channels of a command (v, w) this step (:func:`_way_channels`),
         # the quick test's hull of the command's way (None: not made, or none) and the reach
         # of the region and the way
@@ -334,17 +356,27 @@ class _Local:
         then is farther than bound now (the triangle inequality; 1 um of slack for the
         rounding)."""
         far = bound + self.moved + 1e-6
-        if self.R.size == 0 or self.R[0] > far:  # (none: the nearest is farther)
+        if self.nearest > far:  # (none: the nearest is farther, or there is none)
             return 0
         return int(self.R.searchsorted(far, "right"))
+
+    def _frame(self) -> np.ndarray:
+        """The points moved so far (none at first), the frame at the pose made."""
+        if self.pz is None:
+            x, y, th = self.pose
+            self.at = complex(x, y)
+            self.rot = complex(math.cos(th), -math.sin(th))
+            self.pz = self.Z[:0]
+        return self.pz
 
     def within(self, bound: float) -> np.ndarray:
         """The stored points that can be within ``bound`` [m] of the axle (:meth:`count`), in
         the chair's frame (complex, x + iy)."""
         n = self.count(bound)
-        if n > self.pz.size:
-            self.pz = (self.Z[:n] - self.at) * self.rot
-        return self.pz[:n]
+        pz = self._frame()
+        if n > pz.size:
+            pz = self.pz = (self.Z[:n] - self.at) * self.rot
+        return pz[:n]
 
     def clear(self, n: int, region: _Region, hull: tuple[float, float, float, float]) -> bool:
         """None of the first ``n`` stored points is in the region (:func:`_in_region`) nor in
@@ -354,6 +386,7 @@ class _Local:
         any difference of their rounding)."""
         e = _SLACK
         hx0, hx1, hy0, hy1 = hull[0] - e, hull[1] + e, hull[2] - e, hull[3] + e
+        self._frame()
         at, rot = self.at, self.rot
         kind = region[0]
         if kind == "band":
@@ -471,9 +504,8 @@ def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float
     """The points near the command's region (:func:`_candidates`), or the decision when there
     is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
     limiter's way there cannot brake clear (a stop). The common case at once: no point as near
-    as the region's bound or the way's (:func:`_way_reach`), or none near the region nor the
-    way's hull (:func:`_way_hull`) among them: a band or a ring and the hull are first tested
-    together (the box that holds both), a sector (whose box is wide) first as such."""
+    as the region's bound or the way's (:func:`_way_reach`), or none near the region nor a box
+    of the way among them (:func:`_boxes_clear`)."""
     region = _region(config, v, w, horizon, v != 0.0)
     spans = _spans(config, v, w, now)
     hull = None
@@ -482,32 +514,48 @@ def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float
         n = local.count(bound)
         if n == 0:
             return _PASS
-        # (a few points one by one, none in the region nor the hull; more in arrays, none in
-        # the box that holds both -- on an arc only a narrow sector's: a wide one's box holds
-        # much more than the sector)
-        few = n <= _FEW
         local.bound = bound
-        if few or region[0] != "sector" or region[5] >= _NARROW:
-            hull = local.hull = _way_hull(config, v, w, now, spans, local=local)
-            if hull is not None:
-                if few:
-                    if local.clear(n, region, hull):
-                        return _PASS
-                else:
-                    rx0, rx1, ry0, ry1 = _region_box(region)
-                    hx0, hx1, hy0, hy1 = hull
-                    if not _any_in(local.within(bound), min(hx0, rx0), max(hx1, rx1),
-                                   min(hy0, ry0), max(hy1, ry1)):
-                        return _PASS
+        if _boxes_clear(config, local, n, v, w, now, region, spans):
+            return _PASS
+        hull = local.hull
     near = _candidates(config, local, v, w, horizon, lane=True, region=region)
     if near is not None:
         return near
     if spans is not None:
-        hull = local.hull = hull or _way_hull(config, v, w, now, spans, local=local)
-        if hull is not None and not _any_in(local.within(bound), *hull):
+        hull = local.hull = hull or _way_hull(config, v, w, now, spans)
+        if hull is not None and not _any_in(local.within(local.bound), *hull):
             return _PASS
     hit = _transition_hits(config, state, pose, v, w, now, local=local)
     return _PASS if hit is None else MonitorOutput(Action.STOP, 0.0, hit, math.inf)
+
+
+def _boxes_clear(config: MonitorConfig, local: _Local, n: int, v: float, w: float,
+                 now: tuple[float, float, float, float], region: _Region,
+                 spans: tuple[float, float, float, float]) -> bool:
+    """None of the first ``n`` stored points is near the region nor in a box of the limiter's
+    way: first the box from its spans alone (:func:`_spans_hull`, no channels), then its hull
+    (:func:`_way_hull`, kept in ``local``). A few points one by one, none in the region nor
+    the box (:meth:`_Local.clear`); more in arrays, none in the box that holds both -- on an
+    arc only a narrow sector's: a wide one's box holds much more than the sector (the region
+    is then tested as such)."""
+    few = n <= _FEW
+    if not (few or region[0] != "sector" or region[5] >= _NARROW):
+        return False
+    rx0, rx1, ry0, ry1 = _region_box(region) if not few else (0.0, 0.0, 0.0, 0.0)
+    for cheap in (True, False):
+        if cheap:
+            box = _spans_hull(config, spans)
+        else:
+            box = local.hull = _way_hull(config, v, w, now, spans)
+        if box is None:
+            continue
+        if few:
+            if local.clear(n, region, box):
+                return True
+        elif not _any_in(local.within(local.bound), min(box[0], rx0), max(box[1], rx1),
+                         min(box[2], ry0), max(box[3], ry1)):
+            return True
+    return False
 
 
 def _spans(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float]
@@ -538,11 +586,37 @@ def _way_reach(config: MonitorConfig, v: float, w: float,
     spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
-    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
-    vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
-    end = config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
+    vm, wm, end = _spans_end(config, spans)
     fast = _spans_speed(config, vm, wm)
     return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
+
+
+def _spans_end(config: MonitorConfig, spans: tuple[float, float, float, float]
+               ) -> tuple[float, float, float]:
+    """(vm, wm, end): the largest |v| and |w| of the way's channels within ``spans``
+    (:func:`_spans`), and when both are at rest at the latest [s] (:func:`_way_reach`)."""
+    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
+    return vm, wm, config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
+
+
+def _spans_hull(config: MonitorConfig, spans: tuple[float, float, float, float]
+                ) -> tuple[float, float, float, float] | None:
+    """A box like :func:`_way_hull`'s, from ``spans`` alone (no channels): :func:`_reach`
+    of bounds of the whole way -- v within the spans, the axle's travel at most the largest
+    |v| times the latest end (:func:`_spans_end`, 1 ns and a billionth later), the heading
+    within the spans of w times it --, grown as the hull is: no point outside is judged by
+    the check of the way (it holds the box of the footprint's corners at the check's samples,
+    grown as the check grows it). None where the hull could be None (more than 1024
+    samples)."""
+    v_lo, v_hi, w_lo, w_hi = spans
+    vm, wm, end = _spans_end(config, spans)
+    end = end * (1.0 + 1e-9) + 1e-9
+    if _spans_speed(config, vm, wm) * end > 1000.0 * _COARSE * config.step_m:
+        return None
+    x0, x1, y0, y1 = _reach(config, v_lo, v_hi, vm * end, w_lo * end, w_hi * end)
+    grow = config.stop_margin + 0.5 * _COARSE * config.step_m + 1e-6
+    return x0 - grow, x1 + grow, y0 - grow, y1 + grow
 
 
 def _spans_speed(config: MonitorConfig, vm: float, wm: float) -> float:
@@ -559,32 +633,32 @@ def _any_in(pz: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> bool:
 
 
 def _way_hull(config: MonitorConfig, v: float, w: float, now: tuple[float, float, float, float],
-              spans: tuple[float, float, float, float] | None = None, *,
-              local: _Local | None = None) -> tuple[float, float, float, float] | None:
+              spans: tuple[float, float, float, float] | None = None
+              ) -> tuple[float, float, float, float] | None:
     """A box (x0, x1, y0, y1) [m] in the chair's frame now outside which no point is judged by
-    the check of the limiter's way (:func:`_transition_hits`), from its channels' knots
-    (:func:`_channel`) without their ranges: each channel's value stays within :func:`_spans`,
-    so where that holds no sign change the travel (the heading) is the integral at rest, else
-    at most the largest
-    |value| times the time to rest. Those ranges give the box of :func:`_reach`, grown by the
+    the check of the limiter's way (:func:`_transition_hits`), from its channels' ends
+    (:func:`_channel_run`) without their ranges: each channel's value stays within
+    :func:`_spans`, so where that holds no sign change the travel (the heading) is the integral
+    at rest, else at most the largest |value| times the time to rest. Those ranges give the box of :func:`_reach`, grown by the
     stop margin, half the coarse pass's interval (at most step_m) and 1 um. None where the
     bound of the value need not hold (a rate beyond the deceleration) or the coarse pass would
-    need more than 1024 samples. ``spans``: :func:`_spans`, when already at hand; ``local``:
-    the step's (:func:`_way_channels`)."""
+    need more than 1024 samples. ``spans``: :func:`_spans`, when already at hand."""
     spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
     v_lo, v_hi, w_lo, w_hi = spans
-    kv, kw = _way_channels(config, v, w, now, local)
-    end = max(kv[-1][0], kw[-1][0])
+    lat = config.latency_s  # (the channels' ends: their knots are not needed here)
+    tv, sv = _channel_run(now[0], now[2], v, config.a_dec, config.jerk, lat)
+    tw, sw = _channel_run(now[1], now[3], w, config.alpha_dec, config.angular_jerk, lat)
+    end = max(tv, tw)
     vm, wm = max(-v_lo, v_hi), max(-w_lo, w_hi)
     if _spans_speed(config, vm, wm) * end > 1000.0 * _COARSE * config.step_m:
         return None
-    travel = abs(kv[-1][4]) if v_lo == 0.0 or v_hi == 0.0 else vm * end
+    travel = abs(sv) if v_lo == 0.0 or v_hi == 0.0 else vm * end
     if w_lo == 0.0:
-        th_lo, th_hi = 0.0, kw[-1][4]
+        th_lo, th_hi = 0.0, sw
     elif w_hi == 0.0:
-        th_lo, th_hi = kw[-1][4], 0.0
+        th_lo, th_hi = sw, 0.0
     else:
         th_lo, th_hi = w_lo * end, w_hi * end
     x0, x1, y0, y1 = _reach(config, v_lo, v_hi, travel, th_lo, th_hi)
@@ -660,24 +734,34 @@ def _channel(x: float, a: float, target: float, amax: float, jerk: float, latenc
     """One channel of the transition: towards ``target`` for ``latency`` [s], then towards 0
     (the stop) until at rest. The knots of its pieces of constant jerk: (start time [s],
     value, rate, jerk, the value's integral from 0); the last one at rest."""
-    rows = []
+    rows: list[tuple[float, float, float, float, float]] = []
+    t, s = _channel_run(x, a, target, amax, jerk, latency, rows)
+    rows.append((t, 0.0, 0.0, 0.0, s))
+    return rows
+
+
+def _channel_run(x: float, a: float, target: float, amax: float, jerk: float, latency: float,
+                 rows: list | None = None) -> tuple[float, float]:
+    """:func:`_channel`'s way to rest: (when at rest [s], the value's integral then), its
+    knots but the last appended to ``rows`` (None: not made; the same numbers)."""
     t = s = 0.0
     for goal, end in ((target, latency), (0.0, math.inf)):
         for dur, j in _approach(x, a, goal, amax, jerk):
             dur = min(dur, end - t)
             if dur > 0.0:
-                rows.append((t, x, a, j, s))
+                if rows is not None:
+                    rows.append((t, x, a, j, s))
                 s += dur * (x + dur * (0.5 * a + dur * j / 6.0))
                 x += dur * (a + 0.5 * dur * j)
                 a += dur * j
                 t += dur
         if t < end < math.inf:  # (on the target before the latency is over: it holds there)
             x, a = goal, 0.0
-            rows.append((t, x, 0.0, 0.0, s))
+            if rows is not None:
+                rows.append((t, x, 0.0, 0.0, s))
             s += (end - t) * x
             t = end
-    rows.append((t, 0.0, 0.0, 0.0, s))
-    return rows
+    return t, s
 
 
 class _Way(NamedTuple):
@@ -1059,36 +1143,35 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float,
             lane: bool = False) -> _Region:
     """What :func:`_reachable` keeps for the command (v, w) over the horizon (no arrays); with
     ``lane`` (v != 0) it also holds the slowdown lane."""
-    m = config.stop_margin
-    x0, x1, y0, y1 = config._box
+    m, x0, x1, y0, y1, xm0, xm1, ym0, ym1, far_x, ahead, behind = config._zone
     reach = abs(v) * horizon
-    # the grown footprint, and with the lane, its length ahead (behind when reversing)
-    xa, xb = x0 - m, x1 + m
-    if lane:
-        xa, xb = (xa, x1 + config.slowdown_margin) if v > 0 else (x0 - config.slowdown_margin, xb)
+    # the grown footprint, and with the lane, its length ahead (behind when reversing): its
+    # x range, its farthest |x| and the band's farthest lane corner
+    xa, xb, lane_x, lane_far = (ahead if v > 0 else behind) if lane else (xm0, xm1, 0.0, 0.0)
     if abs(v) > 1e3 * abs(w):  # (nearly) straight
-        lo, hi = ((x0 - m, max(xb if lane else x1 + m, x1 + m + reach)) if v > 0
-                  else (min(xa if lane else x0 - m, x0 - m - reach), x1 + m))
+        lo, hi = ((xm0, max(xb if lane else xm1, xm1 + reach)) if v > 0
+                  else (min(xa if lane else xm0, xm0 - reach), xm1))
         # (the band's farthest corner, within the footprint's reach + the travel + 2 margins)
         bound = config._radius + reach + 2.0 * m
         if lane:  # (and the lane's farthest corner)
-            bound = max(bound, math.hypot(max(-xa, xb), y1 + m))
-        return ("band", lo, hi, y1 + m, bound)
+            bound = max(bound, lane_far)
+        return ("band", lo, hi, ym1, bound)
     R = v / w  # the turning centre (0, R)
     # (the farthest corner: the larger |x|, the larger |y - R|; hypot grows with both)
-    r_out = math.hypot(max(abs(x0), abs(x1)), max(abs(y0 - R), abs(y1 - R))) + m
+    r_out = math.hypot(far_x, max(abs(y0 - R), abs(y1 - R))) + m
     if lane:
-        r_out = max(r_out, math.hypot(max(-xa, xb), max(abs(y0 - m - R), abs(y1 + m - R))))
+        r_out = max(r_out, math.hypot(lane_x, max(abs(ym0 - R), abs(ym1 - R))))
     r_in = 0.0 if y0 <= R <= y1 else max(min(abs(R - y0), abs(R - y1)) - m, 0.0)
     mid, half = 0.5 * (r_out + r_in), 0.5 * (r_out - r_in) + 1e-12
-    if abs(R) <= y1 + m:
+    if abs(R) <= ym1:
         # the turning centre is in the grown footprint: it sweeps every angle
         return ("ring", R, mid, half, _ring_bound(R, r_in, r_out, math.pi))
     # the sector the grown footprint (and lane) sweeps about the turning centre: its own
-    # angular extent (from its corners, relative to the chair's origin), widened by the turn
-    a0 = math.atan2(-R, 0.0)
+    # angular extent (from its corners, relative to the chair's origin, whose direction from
+    # the centre is a0 = atan2(-R, 0)), widened by the turn
+    a0 = -0.5 * math.pi if R > 0.0 else 0.5 * math.pi
     atan2, rem, tau = math.atan2, math.remainder, 2 * math.pi
-    ya, yb = y0 - m - R, y1 + m - R
+    ya, yb = ym0 - R, ym1 - R
     r1, r2 = rem(atan2(ya, xa) - a0, tau), rem(atan2(yb, xa) - a0, tau)
     r3, r4 = rem(atan2(ya, xb) - a0, tau), rem(atan2(yb, xb) - a0, tau)
     lo, hi = min(r1, r2, r3, r4), max(r1, r2, r3, r4)

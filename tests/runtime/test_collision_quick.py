@@ -176,9 +176,10 @@ def test_a_shorter_prefix_is_the_same_numbers(seed):
 def test_the_ways_cheap_bounds_hold_the_exact_ones():
     """On 3000 seeded limiter states and commands (rates up to the deceleration): the distance
     bound from the state alone (:func:`C._way_reach`) is at least the way's own
-    (:func:`C._way_bound`), and the hull from the channels' ends (:func:`C._way_hull`) holds
-    the box of the footprint's corners at the way's coarse samples grown as the check grows
-    it (the points outside are never kept), and the fine samples' too."""
+    (:func:`C._way_bound`), and the hull from the channels' ends (:func:`C._way_hull`) and
+    the box from the spans alone (:func:`C._spans_hull`) each hold the box of the
+    footprint's corners at the way's coarse samples grown as the check grows it (the points
+    outside are never kept), and the fine samples' too."""
     rng = np.random.default_rng(8)
     x0, x1, y0, y1 = CFG._box
     corners = np.array([complex(x0, y0), complex(x0, y1), complex(x1, y0), complex(x1, y1)])
@@ -190,13 +191,33 @@ def test_the_ways_cheap_bounds_hold_the_exact_ones():
             now = (v, w * (case % 2), 0.0, 0.0)
         way = C._way(CFG, v, w, now)
         assert C._way_reach(CFG, v, w, now) >= C._way_bound(CFG, way), (v, w, now)
-        hx0, hx1, hy0, hy1 = C._way_hull(CFG, v, w, now)
+        hull = C._way_hull(CFG, v, w, now)
+        cheap = C._spans_hull(CFG, C._spans(CFG, v, w, now))
+        assert hull is not None and cheap is not None, (v, w, now)
         for step in (C._COARSE * CFG.step_m, 0.5 * CFG.step_m):
             z, th, moved = C._poses(CFG, way, C._knots(way), step)
             cz = (z[:, None] + np.exp(1j * th)[:, None] * corners).ravel()
             grow = CFG.stop_margin + 0.5 * moved
-            assert hx0 <= cz.real.min() - grow and hx1 >= cz.real.max() + grow, (v, w, now)
-            assert hy0 <= cz.imag.min() - grow and hy1 >= cz.imag.max() + grow, (v, w, now)
+            for hx0, hx1, hy0, hy1 in (hull, cheap):
+                assert hx0 <= cz.real.min() - grow and hx1 >= cz.real.max() + grow, (v, w, now)
+                assert hy0 <= cz.imag.min() - grow and hy1 >= cz.imag.max() + grow, (v, w, now)
+
+
+def test_no_box_from_the_spans_where_the_hull_is_none():
+    """Where the way would need more than 1024 samples (no hull: the quick test does not pass
+    a command by its boxes), the box from the spans is None too; seeded chairs of other
+    limits, up to 40 m/s."""
+    rng = np.random.default_rng(9)
+    nones = 0
+    for case in range(2000):
+        cfg = C.monitor_config(load_model().limits, v_max=40.0, a_dec=rng.uniform(0.5, 3.0))
+        v, w = rng.uniform(-40.0, 40.0), rng.uniform(-1.5, 1.5)
+        now = (rng.uniform(-40.0, 40.0), w, 0.0, 0.0)
+        hull = C._way_hull(cfg, v, w, now)
+        nones += hull is None
+        if hull is None:
+            assert C._spans_hull(cfg, C._spans(cfg, v, w, now)) is None, (v, w, now)
+    assert nones > 100, nones
 
 
 def _scans(rng, count):
@@ -220,11 +241,18 @@ def _scans(rng, count):
         yield C.Scan(t=float(case), ranges=r, angles=ang, origin=origin), pose
 
 
+def _bits(z):
+    """Complex numbers as their bits, in one order (the same numbers: the same array)."""
+    return np.sort_complex(z).view(np.int64)
+
+
 def test_a_scan_is_stored_as_the_monitor_before_stored_it():
     """On 3000 seeded scans, each stored over the state the last one left (so the cosines and
     sines of a lidar's repeated beams are reused, and those of other angles are not), the
-    stored points, their order, their distances, the axle's position and the time are those of
-    the monitor before, bit for bit."""
+    stored points are those of the monitor before, bit for bit (in the order of their ranges,
+    not of the distances computed from them), their distances from the axle ascending and
+    within 1e-12 m of those, the nearest at hand, the axle's position and the time the
+    same."""
     rng = np.random.default_rng(11)
     st = C.monitor_init()
     reused = 0
@@ -234,8 +262,12 @@ def test_a_scan_is_stored_as_the_monitor_before_stored_it():
         reused += st.trig is last
         old = ref.monitor_observe(REF, ref.monitor_init(), ref.Scan(*scan), pose)
         assert st.t == old.t and st.at == old.at, (st.t, old.t)
-        for name in ("Z", "R", "X", "Y"):
-            assert np.array_equal(getattr(st, name), getattr(old, name)), (scan.t, name)
+        assert np.array_equal(_bits(st.Z), _bits(old.Z)), scan.t
+        assert np.array_equal(st.X, st.Z.real) and np.array_equal(st.Y, st.Z.imag)
+        assert np.all(np.diff(st.R) >= 0.0), scan.t
+        far = np.hypot(st.X - pose[0], st.Y - pose[1])
+        assert np.all(np.abs(st.R - far) <= 1e-12), scan.t
+        assert st.nearest == (st.R[0] if st.R.size else math.inf), scan.t
     assert reused == 750, reused  # (every scan at the beams after one at the beams)
 
 
@@ -251,7 +283,7 @@ def test_the_scan_comparison_can_fail(monkeypatch):
         scan = C.Scan(t=float(k), ranges=np.full(360, 2.0), angles=beams + math.radians(k))
         st = C.monitor_observe(CFG, st, scan, (0.0, 0.0, 0.0))
     old = ref.monitor_observe(REF, ref.monitor_init(), ref.Scan(*scan), (0.0, 0.0, 0.0))
-    assert not np.array_equal(st.Z, old.Z)
+    assert not np.array_equal(_bits(st.Z), _bits(old.Z))
 
 
 @pytest.mark.parametrize("few", [0, 10**6])
@@ -269,4 +301,68 @@ def test_the_one_by_one_comparison_can_fail(monkeypatch):
     monkeypatch.setattr(C, "_FEW", 10**6)
     monkeypatch.setattr(C, "_SLACK", -0.05)
     diff, _ = _differences(400)
+    assert diff
+
+
+def _lidar_differences(cases, seed=2041):
+    """The decisions of this monitor and of the monitor before on seeded lidar scans: 360
+    beams in a seeded random room (:func:`chairpilot.simulation.courses.random_room`), the
+    scan stored over the last one (its beams' cosines reused), the step a little later and a
+    few cm on, commands and limiter states as in :func:`_case`."""
+    from chairpilot.simulation.courses import random_room
+    from chairpilot.simulation.lidar import Lidar
+
+    rng = np.random.default_rng(seed)
+    diff, actions = [], {}
+    st = C.monitor_init()
+    for case in range(cases):
+        if case % 50 == 0:
+            lidar = Lidar(random_room(int(rng.integers(0, 1000))).world, noise_m=0.01,
+                          seed=case)
+        at = (rng.uniform(0.5, 9.5), rng.uniform(0.5, 7.5), rng.uniform(-math.pi, math.pi))
+        scan = lidar.measure(float(case), at)
+        st = C.monitor_observe(CFG, st, scan, at)
+        old_st = ref.monitor_observe(REF, ref.monitor_init(), ref.Scan(*scan), at)
+        _, _, pose, v, w, now, dt = _case(rng, case)
+        mv = rng.uniform(-0.05, 0.05, 3) * (rng.random() < 0.7)
+        pose = (at[0] + mv[0], at[1] + mv[1], at[2] + mv[2])
+        kw = dict(t=case + dt, v_now=now[0], w_now=now[1], a_now=now[2], alpha_now=now[3])
+        vo, wo, out = C.monitor_step(CFG, st, pose, v, w, **kw)
+        new = (vo, wo, out.action.value, out.scale, out.clearance, out.ttc)
+        vo, wo, out = ref.monitor_step(REF, old_st, pose, v, w, **kw)
+        old = (vo, wo, out.action.value, out.scale, out.clearance, out.ttc)
+        actions[old[2]] = actions.get(old[2], 0) + 1
+        if not _same(new, old):
+            diff.append((case, new, old))
+    return diff, actions
+
+
+def test_the_quick_test_decides_as_before_on_lidar_scans():
+    """1500 seeded lidar scans of random rooms (most steps see nothing near and pass at once,
+    by the nearest point, the boxes from the limiter's spans or the way's hull): v, w, the
+    action, the factor, the clearance and the time to collision are exactly those of the
+    monitor before the quick test, which judges every point."""
+    diff, actions = _lidar_differences(1500)
+    assert not diff, diff[:5]
+    assert actions.get("none", 0) >= 500 and actions.get("stop", 0) >= 20, actions
+
+
+def test_the_spans_box_comparison_can_fail(monkeypatch):
+    """A box from the spans that held nothing (the check of the limiter's way left out when
+    no point is near the command's region) would be caught."""
+    monkeypatch.setattr(C, "_spans_hull", lambda config, spans: (1.0, 0.0, 1.0, 0.0))
+    diff, _ = _differences(1000)
+    assert diff
+
+
+def test_the_nearest_point_comparison_can_fail(monkeypatch):
+    """A nearest point stored 1 m farther than it is would be caught."""
+    observe = C.monitor_observe
+
+    def far(config, state, scan, pose):
+        st = observe(config, state, scan, pose)
+        return st._replace(nearest=st.nearest + 1.0)
+
+    monkeypatch.setattr(C, "monitor_observe", far)
+    diff, _ = _differences(1000)
     assert diff
