@@ -285,12 +285,18 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     trig = _trig(state.trig, scan.angles)
     if trig[2] is not None:  # (some angle is not finite: no return)
         r = np.where(trig[2], r, math.nan)
+    far = min(config.range_max, config._keep)
+    x, y, th = pose
+    # (none near enough: no point; fmin passes over NaN, no return)
+    if np.fmin.reduce(r, initial=math.inf) > far:
+        return MonitorState(float(scan.t), _NO_POINT.real, _NO_POINT.imag, _NO_POINT.real,
+                            (float(x), float(y)), _NO_POINT, trig)
     # the returns by their range (NaN last): those kept are one run of them (NaN and inf fail
     # the comparisons: no return)
     order = np.argsort(r, kind="stable")
     d = r[order]
     lo = int(d.searchsorted(config.range_min, "left"))
-    d = d[lo:int(d.searchsorted(min(config.range_max, config._keep), "right"))]
+    d = d[lo:int(d.searchsorted(far, "right"))]
     # (r cos, r sin: cos + i sin of the kept angles times a real, each part one product)
     p = trig[1][order[lo:lo + d.size]] * d
     ox, oy = scan.origin
@@ -299,7 +305,6 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
         d = np.abs(p)
         order = np.argsort(d, kind="stable")
         p, d = p[order], d[order]
-    x, y, th = pose
     c, s = math.cos(th), math.sin(th)
     # X = x + c px - s py, Y = y + s px + c py, each in that order: (c + i s) px + (x + i y)
     # is x + c px and y + s px (the products with the zero imaginary part are exact zeros),
@@ -309,6 +314,10 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     Z += complex(-s, c) * p.imag
     return MonitorState(float(scan.t), Z.real, Z.imag, d, (float(x), float(y)), Z, trig,
                         float(d[0]) if d.size else math.inf)
+
+
+_NO_POINT = np.zeros(0, dtype=complex)
+_NO_POINT.flags.writeable = False
 
 
 def _trig(last: tuple[bytes, np.ndarray, np.ndarray | None] | None, angles: np.ndarray
@@ -1169,11 +1178,14 @@ def _region(config: MonitorConfig, v: float, w: float, horizon: float,
     # the sector the grown footprint (and lane) sweeps about the turning centre: its own
     # angular extent (from its corners, relative to the chair's origin, whose direction from
     # the centre is a0 = atan2(-R, 0)), widened by the turn
+    # (the corners' y about the centre have the sign of -R: the footprint is symmetric and
+    # |R| > y1 + m; so their directions are within pi / 2 of a0, and the remainder of their
+    # difference by 2 pi is that difference itself, exactly)
     a0 = -0.5 * math.pi if R > 0.0 else 0.5 * math.pi
-    atan2, rem, tau = math.atan2, math.remainder, 2 * math.pi
+    atan2 = math.atan2
     ya, yb = ym0 - R, ym1 - R
-    r1, r2 = rem(atan2(ya, xa) - a0, tau), rem(atan2(yb, xa) - a0, tau)
-    r3, r4 = rem(atan2(ya, xb) - a0, tau), rem(atan2(yb, xb) - a0, tau)
+    r1, r2 = atan2(ya, xa) - a0, atan2(yb, xa) - a0
+    r3, r4 = atan2(ya, xb) - a0, atan2(yb, xb) - a0
     lo, hi = min(r1, r2, r3, r4), max(r1, r2, r3, r4)
     if w > 0:
         hi += w * horizon
@@ -1201,9 +1213,9 @@ def _region_box(region: _Region) -> tuple[float, float, float, float]:
     ri = max(region[2] - region[3], 0.0)
     back, cos_h = region[4].conjugate(), region[5]  # (the middle direction; the half angle)
     sin_h = math.sqrt(max(1.0 - cos_h * cos_h, 0.0))
-    ends = (back * complex(cos_h, sin_h), back * complex(cos_h, -sin_h))
-    xs = [r * e.real for e in ends for r in (ri, ro)]
-    ys = [r * e.imag for e in ends for r in (ri, ro)]
+    e, f = back * complex(cos_h, sin_h), back * complex(cos_h, -sin_h)  # (its two ends)
+    xs = (ri * e.real, ro * e.real, ri * f.real, ro * f.real)
+    ys = (ri * e.imag, ro * e.imag, ri * f.imag, ro * f.imag)
     x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
     c = region[4]  # (an axis within the sector: its direction times c has real part >= cos h)
     if c.real >= cos_h:

@@ -141,6 +141,25 @@ def test_the_regions_box_holds_its_points():
             region)
 
 
+def test_the_regions_numbers_are_those_of_the_monitor_before():
+    """The region of a command (band, ring, sector; with and without the lane, nearly
+    straight arcs too), from the footprint's numbers made once and with no remainder of the
+    sector's corner directions by 2 pi, is that of the monitor before, bit for bit, on 20 000
+    seeded commands."""
+    rng = np.random.default_rng(12)
+    kinds = set()
+    for _ in range(20000):
+        v = rng.uniform(-1.5, 1.5) * (rng.random() < 0.9)
+        w = rng.uniform(-2.0, 2.0) * 10.0 ** rng.integers(-6, 1)
+        if v == 0.0 and w == 0.0:
+            continue
+        horizon, lane = rng.uniform(0.5, 5.0), bool(rng.random() < 0.5) and v != 0.0
+        new, old = C._region(CFG, v, w, horizon, lane), ref._region(REF, v, w, horizon, lane)
+        kinds.add(new[0])
+        assert new == old, (v, w, horizon, lane)
+    assert kinds == {"band", "ring", "sector"}
+
+
 def test_the_ways_box_holds_that_of_the_exact_ranges():
     """The way's box from the ends of its headings holds the box of the exact ranges
     (:func:`ref._reach`) within 1e-9 m, on 2000 seeded ranges (wider than pi: the same)."""
@@ -223,7 +242,8 @@ def test_no_box_from_the_spans_where_the_hull_is_none():
 def _scans(rng, count):
     """Seeded scans: a lidar's beams (the same angles again and again, as a sensor sends them),
     beams at other angles (some not finite), ranges with no returns (inf, NaN), the scan's
-    origin at the axle or off it; with the chair's pose at each."""
+    origin at the axle or off it, every 7th with no return within 8 m; with the chair's pose
+    at each."""
     beams = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
     for case in range(count):
         kind = case % 4
@@ -236,6 +256,8 @@ def _scans(rng, count):
         r = rng.uniform(0.0, 9.0, ang.size)
         r[rng.random(ang.size) < 0.1] = np.inf
         r[rng.random(ang.size) < 0.05] = np.nan
+        if case % 7 == 0:
+            r += 8.0
         origin = (0.0, 0.0) if case % 3 else (rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3))
         pose = (rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-7, 7))
         yield C.Scan(t=float(case), ranges=r, angles=ang, origin=origin), pose
