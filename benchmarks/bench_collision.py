@@ -20,7 +20,8 @@
     .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000] [--first 0]
         [--mode assist|auto|both] [--sweep-only] [--against REV]
     (a long sweep in parts: --first 100 ...; --rooms 0: no sweep; --against: the cost beside a
-    git revision's monitor)
+    git revision's monitor; --instructions 2: and the instructions per loop period under
+    valgrind's callgrind, load-independent, this monitor's and the previous one's)
 """
 
 from __future__ import annotations
@@ -182,18 +183,103 @@ def replay_cost(against: str | None, recorded: list) -> None:
           f"{np.percentile(new_us, 90):.1f} us (previous {np.percentile(old_us, 90):.1f})")
 
 
-def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
+def _door_design():
+    """The runtime tests' small valid design and the door world."""
     sys.path.insert(0, str(ROOT / "tests" / "runtime"))
     from loop_fixtures import write_design  # the runtime tests' small valid design
 
     from chairpilot.runtime.model import load_model
     from chairpilot.runtime.world import load_world
-    from chairpilot.simulation.harness import simulate_run
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:
         design = write_design(load_model(), Path(d) / "design.json")
-    world = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+    return design, load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+
+
+def door_calls() -> tuple[MonitorConfig, list]:
+    """The door run's monitor and its calls, period by period: (the scan observed, the pose
+    then, the pose of the step, v, w, the step's keywords)."""
+    from chairpilot.simulation.harness import simulate_run
+    import chairpilot.runtime.shared_control as shared
+
+    design, world = _door_design()
+    calls = (shared.monitor_step, shared.monitor_observe)
+    seen: list = []
+    periods: list = []
+
+    def observe(config, state, scan, pose):
+        seen[:] = [scan, pose, config]
+        return calls[1](config, state, scan, pose)
+
+    def step(config, state, pose, v, w, **kw):
+        periods.append((*seen[:2], pose, v, w, kw))
+        return calls[0](config, state, pose, v, w, **kw)
+
+    shared.monitor_step, shared.monitor_observe = step, observe
+    try:
+        simulate_run(design, "door", controller="pid", world=world)
+    finally:
+        shared.monitor_step, shared.monitor_observe = calls
+    return seen[2], periods
+
+
+def replay(mod, config: MonitorConfig, periods: list, rounds: int) -> None:
+    """The door run's periods through a monitor (this one or a previous one, with the same
+    numbers as ``config``), ``rounds`` times: observe then step, each period."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(mod.MonitorConfig) if f.init}
+    cfg = mod.MonitorConfig(**{f.name: getattr(config, f.name)
+                               for f in dataclasses.fields(config) if f.name in known})
+    plain = "a_now" not in inspect.signature(mod.monitor_step).parameters
+    for _ in range(rounds):
+        st = mod.monitor_init()
+        for scan, at, pose, v, w, kw in periods:
+            st = mod.monitor_observe(cfg, st, None if scan is None else mod.Scan(*scan), at)
+            if plain:  # (the oldest monitor knows no limiter rates)
+                kw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
+            mod.monitor_step(cfg, st, pose, v, w, **kw)
+
+
+def instructions(rounds: int, against: str | None) -> None:
+    """Instructions per loop period (valgrind's callgrind: load-independent) of the door run's
+    monitor calls replayed ``rounds`` times, this monitor and the previous one: each run
+    minus the same run replaying none (the recording, the imports)."""
+    import os
+    import re
+    import shutil
+
+    if shutil.which("valgrind") is None:
+        print("instructions: valgrind is not installed (apt-get install valgrind)")
+        return
+    periods = len(door_calls()[1])
+    counts = {}
+    for who in ("this", "previous"):
+        for n in (0, rounds):
+            cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
+                   sys.executable, __file__, "--replay", who, str(n)]
+            if against:
+                cmd += ["--against", against]
+            out = subprocess.run(cmd, capture_output=True, text=True,
+                                 env={**os.environ, "PYTHONHASHSEED": "0"})
+            found = re.search(r"Collected : (\d+)", out.stderr)
+            if out.returncode != 0 or found is None:
+                sys.exit(f"bench_collision: valgrind failed ({out.stderr.strip()[-200:]})")
+            counts[who, n] = int(found.group(1))
+    per = {who: (counts[who, rounds] - counts[who, 0]) / (rounds * periods)
+           for who in ("this", "previous")}
+    print(f"instructions per loop period (callgrind, the door run's {periods} periods x "
+          f"{rounds}, observe + step): {per['this'] / 1e3:.1f} k, the previous "
+          f"({against or 'tests/runtime/collision_reference.py'}) {per['previous'] / 1e3:.1f} k: "
+          f"ratio {per['this'] / per['previous']:.3f}")
+
+
+def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
+    from chairpilot.runtime.world import load_world
+    from chairpilot.simulation.harness import simulate_run
+
+    design, world = _door_design()
     plain = simulate_run(design, "door", controller="pid").metrics
     import chairpilot.runtime.shared_control as shared
 
@@ -280,10 +366,23 @@ def main() -> None:
     ap.add_argument("--against", metavar="REV", help="the cost beside the monitor of this git "
                     "revision, or 'oracle': tests/runtime/collision_oracle.py (default: "
                     "tests/runtime/collision_reference.py)")
+    ap.add_argument("--instructions", type=int, metavar="ROUNDS", default=0,
+                    help="and the instructions per period under valgrind's callgrind (the "
+                    "door run's calls replayed ROUNDS times, both monitors; minutes)")
+    ap.add_argument("--replay", nargs=2, metavar=("WHO", "ROUNDS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.replay:  # (one run under callgrind: --instructions)
+        import chairpilot.runtime.collision as this
+
+        config, periods = door_calls()
+        replay(this if args.replay[0] == "this" else _monitor_at(args.against), config, periods,
+               int(args.replay[1]))
+        return
     if not args.sweep_only:
         monitor_cost(args.calls, args.against)
         step_cost(args.against)
+        if args.instructions > 0:
+            instructions(args.instructions, args.against)
     if args.rooms > 0:  # (--rooms 0: the cost part only)
         sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 
