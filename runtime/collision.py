@@ -612,20 +612,35 @@ def _spans_end(config: MonitorConfig, spans: tuple[float, float, float, float]
 def _spans_hull(config: MonitorConfig, spans: tuple[float, float, float, float]
                 ) -> tuple[float, float, float, float] | None:
     """A box like :func:`_way_hull`'s, from ``spans`` alone (no channels): :func:`_reach`
-    of bounds of the whole way -- v within the spans, the axle's travel at most the largest
-    |v| times the latest end (:func:`_spans_end`, 1 ns and a billionth later), the heading
-    within the spans of w times it --, grown as the hull is: no point outside is judged by
-    the check of the way (it holds the box of the footprint's corners at the check's samples,
-    grown as the check grows it). None where the hull could be None (more than 1024
-    samples)."""
+    of bounds of the whole way -- v within the spans, the axle's travel at most
+    :func:`_run_bound` of v (and at most the largest |v| times the latest end of
+    :func:`_spans_end`, 1 ns and a billionth later), the heading within the spans of w times
+    that end and within +-:func:`_run_bound` of w --, grown as the hull is: no point outside
+    is judged by the check of the way (it holds the box of the footprint's corners at the
+    check's samples, grown as the check grows it). None where the hull could be None (more
+    than 1024 samples)."""
     v_lo, v_hi, w_lo, w_hi = spans
     vm, wm, end = _spans_end(config, spans)
     end = end * (1.0 + 1e-9) + 1e-9
     if _spans_speed(config, vm, wm) * end > 1000.0 * _COARSE * config.step_m:
         return None
-    x0, x1, y0, y1 = _reach(config, v_lo, v_hi, vm * end, w_lo * end, w_hi * end)
+    lat = config.latency_s
+    travel = min(vm * end, _run_bound(vm, config.a_dec, config.jerk, lat))
+    turn = _run_bound(wm, config.alpha_dec, config.angular_jerk, lat)
+    x0, x1, y0, y1 = _reach(config, v_lo, v_hi, travel, max(w_lo * end, -turn),
+                            min(w_hi * end, turn))
     grow = config.stop_margin + 0.5 * _COARSE * config.step_m + 1e-6
     return x0 - grow, x1 + grow, y0 - grow, y1 + grow
+
+
+def _run_bound(vm: float, amax: float, jerk: float, latency: float) -> float:
+    """A bound of a channel's |integral| (the axle's travel, the heading's change) over the
+    way when its |value| stays within ``vm``: vm (latency + amax / J) + vm (vm / amax +
+    amax / J) / 2 -- at most vm for the latency; then the stop: the value rising for at most
+    amax / J, and from its peak (at most vm) no slower to rest than a stop from vm at rate 0,
+    whose mean value is half the peak's; 1 ns and a billionth more."""
+    return (vm * (latency + amax / jerk) + 0.5 * vm * (vm / amax + amax / jerk)) * (
+        1.0 + 1e-9) + 1e-9
 
 
 def _spans_speed(config: MonitorConfig, vm: float, wm: float) -> float:

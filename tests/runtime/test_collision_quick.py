@@ -192,6 +192,18 @@ def test_a_shorter_prefix_is_the_same_numbers(seed):
         assert np.array_equal(local.within(bound), short)
 
 
+def _limiter_states(rng, count, v_top, w_top):
+    """(v, w, the limiter's state) of seeded commands and states up to +-v_top, +-w_top, the
+    rates up to the deceleration; every third at rest on the command (or on its v)."""
+    for case in range(count):
+        now = (rng.uniform(-v_top, v_top), rng.uniform(-w_top, w_top),
+               rng.uniform(-1, 1) * CFG.a_dec, rng.uniform(-1, 1) * CFG.alpha_dec)
+        v, w = rng.uniform(-v_top, v_top), rng.uniform(-w_top, w_top)
+        if case % 3 == 0:
+            now = (v, w * (case % 2), 0.0, 0.0)
+        yield v, w, now
+
+
 def test_the_ways_cheap_bounds_hold_the_exact_ones():
     """On 3000 seeded limiter states and commands (rates up to the deceleration): the distance
     bound from the state alone (:func:`C._way_reach`) is at least the way's own
@@ -202,12 +214,7 @@ def test_the_ways_cheap_bounds_hold_the_exact_ones():
     rng = np.random.default_rng(8)
     x0, x1, y0, y1 = CFG._box
     corners = np.array([complex(x0, y0), complex(x0, y1), complex(x1, y0), complex(x1, y1)])
-    for case in range(3000):
-        now = (rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5), rng.uniform(-1, 1) * CFG.a_dec,
-               rng.uniform(-1, 1) * CFG.alpha_dec)
-        v, w = rng.uniform(-1.2, 1.2), rng.uniform(-1.5, 1.5)
-        if case % 3 == 0:
-            now = (v, w * (case % 2), 0.0, 0.0)
+    for v, w, now in _limiter_states(rng, 3000, 1.2, 1.5):
         way = C._way(CFG, v, w, now)
         assert C._way_reach(CFG, v, w, now) >= C._way_bound(CFG, way), (v, w, now)
         hull = C._way_hull(CFG, v, w, now)
@@ -220,6 +227,29 @@ def test_the_ways_cheap_bounds_hold_the_exact_ones():
             for hx0, hx1, hy0, hy1 in (hull, cheap):
                 assert hx0 <= cz.real.min() - grow and hx1 >= cz.real.max() + grow, (v, w, now)
                 assert hy0 <= cz.imag.min() - grow and hy1 >= cz.imag.max() + grow, (v, w, now)
+
+
+def test_the_run_bound_holds_each_channels_travel():
+    """On 3000 seeded limiter states and commands (rates up to the deceleration, values up to
+    and beyond the chair's limits), the integral of |v| and of |w| over the way (its channels'
+    knots, sampled every 0.1 ms, the absolute value's integral by the trapezoid rule: 1 um of
+    slack) stays within :func:`C._run_bound` of the channel's largest |value|, and the values
+    within the spans (:func:`C._spans`) at the samples."""
+    import collision_dense as dense
+
+    rng = np.random.default_rng(10)
+    for v, w, now in _limiter_states(rng, 3000, 1.5, 2.0):
+        v_lo, v_hi, w_lo, w_hi = C._spans(CFG, v, w, now)
+        vm, wm, _ = C._spans_end(CFG, (v_lo, v_hi, w_lo, w_hi))
+        for (x0, a0, target, amax, jerk, lo, hi, top) in (
+                (now[0], now[2], v, CFG.a_dec, CFG.jerk, v_lo, v_hi, vm),
+                (now[1], now[3], w, CFG.alpha_dec, CFG.angular_jerk, w_lo, w_hi, wm)):
+            rows = C._channel(x0, a0, target, amax, jerk, CFG.latency_s)
+            t = np.arange(0.0, rows[-1][0] + 1e-4, 1e-4)
+            x, _ = dense._at(rows, t)
+            assert x.min() >= lo - 1e-9 and x.max() <= hi + 1e-9, (v, w, now)
+            run = float(np.sum(0.5 * (np.abs(x[1:]) + np.abs(x[:-1])) * np.diff(t)))
+            assert run <= C._run_bound(top, amax, jerk, CFG.latency_s) + 1e-6, (v, w, now)
 
 
 def test_no_box_from_the_spans_where_the_hull_is_none():
