@@ -10,7 +10,8 @@
    busy machine weighs on both alike; the one-numpy-operation cost on 360 floats is printed
    with them (the machine's yardstick). Then the loop's Python step
    (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
-   median per period: the cost the monitor adds to the step.
+   median per period: the cost the monitor adds to the step; and door loops with this and the
+   previous monitor in turn (its CPU per period).
 2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`chairpilot.simulation.courses`) in
    ``assist`` and ``auto``: collisions, courses with a monitor stop, the largest increase of a
    user's command, the smallest clearance, the mean distance covered and left to the goal (the
@@ -328,6 +329,68 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
               f"min clearance {100 * m['min_obstacle_clearance_m']:.1f} cm")
 
 
+def loop_alternating(against: str | None, runs: int = 3) -> None:
+    """The door loop's monitor (observe + step, CPU per period: what it adds to the step), this
+    monitor and the previous one in turn, ``runs`` times each: per period median and mean."""
+    import dataclasses
+
+    from chairpilot.simulation.harness import simulate_run
+    import chairpilot.runtime.shared_control as shared
+
+    old = _monitor_at(against)
+    design, world = _door_design()
+    calls = (shared.monitor_step, shared.monitor_observe)
+    plain = "a_now" not in inspect.signature(old.monitor_step).parameters
+    known = {f.name for f in dataclasses.fields(old.MonitorConfig) if f.init}
+    olds: dict[int, object] = {}
+
+    def old_config(cfg):
+        if id(cfg) not in olds:
+            olds[id(cfg)] = old.MonitorConfig(**{f.name: getattr(cfg, f.name)
+                                                 for f in dataclasses.fields(cfg)
+                                                 if f.name in known})
+        return olds[id(cfg)]
+
+    def old_step(cfg, state, pose, v, w, **kw):
+        if plain:
+            kw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
+        return old.monitor_step(old_config(cfg), state, pose, v, w, **kw)
+
+    def old_observe(cfg, state, scan, pose):
+        return old.monitor_observe(old_config(cfg), state,
+                                   None if scan is None else old.Scan(*scan), pose)
+
+    def per_period(step, observe) -> np.ndarray:
+        spent: list[int] = []
+
+        def timed(fn):
+            def call(*args, **kw):
+                t0 = time.thread_time_ns()
+                out = fn(*args, **kw)
+                spent.append(time.thread_time_ns() - t0)
+                return out
+            return call
+
+        shared.monitor_step, shared.monitor_observe = timed(step), timed(observe)
+        try:
+            simulate_run(design, "door", controller="pid", world=world)
+        finally:
+            shared.monitor_step, shared.monitor_observe = calls
+        return (np.array(spent[0::2]) + np.array(spent[1::2])) / 1e3
+
+    rows = {"this": [], "previous": []}
+    for _ in range(runs):
+        rows["this"].append(per_period(*calls))
+        rows["previous"].append(per_period(old_step, old_observe))
+    fmt = ", ".join
+    print(f"door loops in turn ({runs} each; the monitor's CPU per period, observe + step): "
+          f"median {fmt(f'{np.median(x):.1f}' for x in rows['this'])} us, mean "
+          f"{fmt(f'{x.mean():.1f}' for x in rows['this'])} us; the previous "
+          f"({against or 'tests/runtime/collision_reference.py'}) median "
+          f"{fmt(f'{np.median(x):.1f}' for x in rows['previous'])} us, mean "
+          f"{fmt(f'{x.mean():.1f}' for x in rows['previous'])} us")
+
+
 def _corridor(design):
     from chairpilot.runtime.trajectory import waypoint_trajectory
     return waypoint_trajectory([(0.0, 0.0), (10.0, 0.0)], limits=design.limits, speed=0.8,
@@ -381,6 +444,7 @@ def main() -> None:
     if not args.sweep_only:
         monitor_cost(args.calls, args.against)
         step_cost(args.against)
+        loop_alternating(args.against)
         if args.instructions > 0:
             instructions(args.instructions, args.against)
     if args.rooms > 0:  # (--rooms 0: the cost part only)
