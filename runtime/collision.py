@@ -57,17 +57,19 @@ sines of its angles are those of the last scan when its angles are the same numb
 beams), and every :func:`monitor_step` moves them into the chair's current frame, so the chair's
 own motion between scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair
 (a blind monitor is a stop, S14). The stored points are sorted by their distance from where the
-axle was, so a step takes, with one search, only the prefix its sweep can reach (the region's
-farthest point from the axle, plus the axle's travel since the scan); it works on them as
-complex numbers x + iy (a rotation and a shift are one product and one difference), and on an
-arc keeps those in the annulus and the sector the zone sweeps about the turning centre. Most
-steps see nothing near: no point as near as the farthest the command's region or the limiter's
-way can reach (a bound from the limiter's state alone), or none in the region nor in a box that
-holds the way (from bounds of the way's channels, no samples) -- a few points judged one by one,
-more in arrays in a box that holds both (a wide sector's points are tested as such) -- lets the
-command pass unchanged at once (:func:`_screen`), as the full check would. The knots of the
-limiter's way are made once per step, and a command that passes whole with no point in that box
-needs no check of its way (the check would judge none).
+axle was (a sensor at the axle: its ranges, one sort of the scan, the kept returns one run of
+it; a scan with none near enough is stored at once), so a step takes, with one search, only the
+prefix its sweep can reach (the region's farthest point from the axle, plus the axle's travel
+since the scan); it works on them as complex numbers x + iy (a rotation and a shift are one
+product and one difference), and on an arc keeps those in the annulus and the sector the zone
+sweeps about the turning centre. Most steps see nothing near: no point as near as the farthest
+the command's region or the limiter's way can reach (a bound from the limiter's state alone,
+against the nearest stored point), or none in the region nor in a box that holds the way (first
+one from the way's spans alone, then one from its channels' ends, no samples) -- a few points
+judged one by one, more in arrays in a box that holds both (a wide sector's points are tested as
+such) -- lets the command pass unchanged at once (:func:`_screen`), as the full check would.
+The knots of the limiter's way are made once per step, and a command that passes whole with no
+point in that box needs no check of its way (the check would judge none).
 
 Where it acts (:func:`chairpilot.runtime.loop.loop_step`): on the motion command the controller produced
 (the tracker's targets in ``auto``, the joystick's in ``assist``), every period, before the S4
