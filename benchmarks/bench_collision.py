@@ -251,23 +251,30 @@ def instructions(rounds: int, against: str | None) -> None:
     import re
     import shutil
 
+    import pickle
+    import tempfile
+
     if shutil.which("valgrind") is None:
         print("instructions: valgrind is not installed (apt-get install valgrind)")
         return
-    periods = len(door_calls()[1])
+    recorded = door_calls()  # (recorded here: the runs under valgrind only replay it)
+    periods = len(recorded[1])
     counts = {}
-    for who in ("this", "previous"):
-        for n in (0, rounds):
-            cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-                   sys.executable, __file__, "--replay", who, str(n)]
-            if against:
-                cmd += ["--against", against]
-            out = subprocess.run(cmd, capture_output=True, text=True,
-                                 env={**os.environ, "PYTHONHASHSEED": "0"})
-            found = re.search(r"Collected : (\d+)", out.stderr)
-            if out.returncode != 0 or found is None:
-                sys.exit(f"bench_collision: valgrind failed ({out.stderr.strip()[-200:]})")
-            counts[who, n] = int(found.group(1))
+    with tempfile.TemporaryDirectory() as d:
+        calls = Path(d) / "door_calls.pickle"
+        calls.write_bytes(pickle.dumps(recorded))
+        for who in ("this", "previous"):
+            for n in (0, rounds):
+                cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
+                       sys.executable, __file__, "--replay", who, str(n), str(calls)]
+                if against:
+                    cmd += ["--against", against]
+                out = subprocess.run(cmd, capture_output=True, text=True,
+                                     env={**os.environ, "PYTHONHASHSEED": "0"})
+                found = re.search(r"Collected : (\d+)", out.stderr)
+                if out.returncode != 0 or found is None:
+                    sys.exit(f"bench_collision: valgrind failed ({out.stderr.strip()[-200:]})")
+                counts[who, n] = int(found.group(1))
     per = {who: (counts[who, rounds] - counts[who, 0]) / (rounds * periods)
            for who in ("this", "previous")}
     print(f"instructions per loop period (callgrind, the door run's {periods} periods x "
@@ -432,12 +439,15 @@ def main() -> None:
     ap.add_argument("--instructions", type=int, metavar="ROUNDS", default=0,
                     help="and the instructions per period under valgrind's callgrind (the "
                     "door run's calls replayed ROUNDS times, both monitors; minutes)")
-    ap.add_argument("--replay", nargs=2, metavar=("WHO", "ROUNDS"), help=argparse.SUPPRESS)
+    ap.add_argument("--replay", nargs=3, metavar=("WHO", "ROUNDS", "CALLS"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.replay:  # (one run under callgrind: --instructions)
+        import pickle
+
         import chairpilot.runtime.collision as this
 
-        config, periods = door_calls()
+        config, periods = pickle.loads(Path(args.replay[2]).read_bytes())
         replay(this if args.replay[0] == "this" else _monitor_at(args.against), config, periods,
                int(args.replay[1]))
         return
