@@ -285,6 +285,8 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
         return state
     r = np.asarray(scan.ranges, dtype=float)
     trig = _trig(state.trig, scan.angles)
+    if r.shape != trig[1].shape:
+        raise ValueError(f"collision monitor: a scan of {r.size} ranges at {trig[1].size} angles")
     if trig[2] is not None:  # (some angle is not finite: no return)
         r = np.where(trig[2], r, math.nan)
     far = min(config.range_max, config._keep)

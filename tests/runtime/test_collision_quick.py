@@ -323,6 +323,15 @@ def test_a_scan_is_stored_as_the_monitor_before_stored_it():
     assert reused == 750, reused  # (every scan at the beams after one at the beams)
 
 
+@pytest.mark.parametrize("ranges", [300, 400])
+def test_a_scan_of_more_or_fewer_ranges_than_angles_is_refused(ranges):
+    """Ranges and angles in different numbers: one clear error, not points at other angles."""
+    beams = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    scan = C.Scan(t=0.0, ranges=np.full(ranges, 2.0), angles=beams)
+    with pytest.raises(ValueError, match=f"a scan of {ranges} ranges at 360 angles"):
+        C.monitor_observe(CFG, C.monitor_init(), scan, (0.0, 0.0, 0.0))
+
+
 def test_the_scan_comparison_can_fail(monkeypatch):
     """Cosines kept from the last scan when its angles are as many, whatever they are (a
     sensor that turned its beams by a degree), would be caught."""
