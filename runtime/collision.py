@@ -257,7 +257,7 @@ class MonitorState(NamedTuple):
     at: tuple[float, float] = (0.0, 0.0)
     Z: np.ndarray = np.zeros(0, dtype=complex)  # X + iY (a step works on complex numbers)
     trig: tuple[bytes, np.ndarray, np.ndarray | None] | None = None  # (:func:`_trig`)
-    nearest: float = math.inf  # R[0] (inf: no point)
+    nearest: float = -math.inf  # R[0] (inf: no point; -inf: not known, R is searched)
 
 
 class MonitorOutput(NamedTuple):
@@ -294,7 +294,7 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     # (none near enough: no point; fmin passes over NaN, no return)
     if np.fmin.reduce(r, initial=math.inf) > far:
         return MonitorState(float(scan.t), _NO_POINT.real, _NO_POINT.imag, _NO_POINT.real,
-                            (float(x), float(y)), _NO_POINT, trig)
+                            (float(x), float(y)), _NO_POINT, trig, math.inf)
     # the returns by their range (NaN last): those kept are one run of them (NaN and inf fail
     # the comparisons: no return)
     order = np.argsort(r, kind="stable")

@@ -323,6 +323,19 @@ def test_a_scan_is_stored_as_the_monitor_before_stored_it():
     assert reused == 750, reused  # (every scan at the beams after one at the beams)
 
 
+def test_a_state_made_by_hand_has_its_points_searched():
+    """A state made without its nearest point (not by :func:`C.monitor_observe`) is not taken
+    for one with no point: its points are searched, the same decision as the stored scan's."""
+    z = np.array([1.2 + 0.0j, 2.0 + 1.0j])
+    st = C.monitor_observe(CFG, C.monitor_init(),
+                           C.Scan(t=0.0, ranges=np.abs(z), angles=np.angle(z)), (0.0, 0.0, 0.0))
+    by_hand = C.MonitorState(*st[:-1])
+    assert by_hand.nearest == -math.inf
+    for state in (st, by_hand):
+        v, w, out = C.monitor_step(CFG, state, (0.0, 0.0, 0.0), 1.0, 0.0, t=0.0, v_now=1.0)
+        assert out.action.value == "stop" and v == 0.0, out
+
+
 @pytest.mark.parametrize("ranges", [300, 400])
 def test_a_scan_of_more_or_fewer_ranges_than_angles_is_refused(ranges):
     """Ranges and angles in different numbers: one clear error, not points at other angles."""
