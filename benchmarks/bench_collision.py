@@ -10,7 +10,8 @@
    busy machine weighs on both alike; the one-numpy-operation cost on 360 floats is printed
    with them (the machine's yardstick). Then the loop's Python step
    (:func:`chairpilot.runtime.loop.loop_step` on the simulated chair) with and without the monitor, its
-   median per period: the cost the monitor adds to the step.
+   median per period: the cost the monitor adds to the step; and door loops with this and the
+   previous monitor in turn (its CPU per period).
 2. Sweep: ``--rooms`` seeded rooms x the five user models (:mod:`chairpilot.simulation.courses`) in
    ``assist`` and ``auto``: collisions, courses with a monitor stop, the largest increase of a
    user's command, the smallest clearance, the mean distance covered and left to the goal (the
@@ -20,7 +21,8 @@
     .venv/bin/python benchmarks/bench_collision.py [--rooms 20] [--calls 2000] [--first 0]
         [--mode assist|auto|both] [--sweep-only] [--against REV]
     (a long sweep in parts: --first 100 ...; --rooms 0: no sweep; --against: the cost beside a
-    git revision's monitor)
+    git revision's monitor; --instructions 2: and the instructions per loop period under
+    valgrind's callgrind, load-independent, this monitor's and the previous one's)
 """
 
 from __future__ import annotations
@@ -182,18 +184,110 @@ def replay_cost(against: str | None, recorded: list) -> None:
           f"{np.percentile(new_us, 90):.1f} us (previous {np.percentile(old_us, 90):.1f})")
 
 
-def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
+def _door_design():
+    """The runtime tests' small valid design and the door world."""
     sys.path.insert(0, str(ROOT / "tests" / "runtime"))
     from loop_fixtures import write_design  # the runtime tests' small valid design
 
     from chairpilot.runtime.model import load_model
     from chairpilot.runtime.world import load_world
-    from chairpilot.simulation.harness import simulate_run
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:
         design = write_design(load_model(), Path(d) / "design.json")
-    world = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+    return design, load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
+
+
+def door_calls() -> tuple[MonitorConfig, list]:
+    """The door run's monitor and its calls, period by period: (the scan observed, the pose
+    then, the pose of the step, v, w, the step's keywords)."""
+    from chairpilot.simulation.harness import simulate_run
+    import chairpilot.runtime.shared_control as shared
+
+    design, world = _door_design()
+    calls = (shared.monitor_step, shared.monitor_observe)
+    seen: list = []
+    periods: list = []
+
+    def observe(config, state, scan, pose):
+        seen[:] = [scan, pose, config]
+        return calls[1](config, state, scan, pose)
+
+    def step(config, state, pose, v, w, **kw):
+        periods.append((*seen[:2], pose, v, w, kw))
+        return calls[0](config, state, pose, v, w, **kw)
+
+    shared.monitor_step, shared.monitor_observe = step, observe
+    try:
+        simulate_run(design, "door", controller="pid", world=world)
+    finally:
+        shared.monitor_step, shared.monitor_observe = calls
+    return seen[2], periods
+
+
+def replay(mod, config: MonitorConfig, periods: list, rounds: int) -> None:
+    """The door run's periods through a monitor (this one or a previous one, with the same
+    numbers as ``config``), ``rounds`` times: observe then step, each period."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(mod.MonitorConfig) if f.init}
+    cfg = mod.MonitorConfig(**{f.name: getattr(config, f.name)
+                               for f in dataclasses.fields(config) if f.name in known})
+    plain = "a_now" not in inspect.signature(mod.monitor_step).parameters
+    for _ in range(rounds):
+        st = mod.monitor_init()
+        for scan, at, pose, v, w, kw in periods:
+            st = mod.monitor_observe(cfg, st, None if scan is None else mod.Scan(*scan), at)
+            if plain:  # (the oldest monitor knows no limiter rates)
+                kw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
+            mod.monitor_step(cfg, st, pose, v, w, **kw)
+
+
+def instructions(rounds: int, against: str | None) -> None:
+    """Instructions per loop period (valgrind's callgrind: load-independent) of the door run's
+    monitor calls replayed ``rounds`` times, this monitor and the previous one: each run
+    minus the same run replaying none (the recording, the imports)."""
+    import os
+    import re
+    import shutil
+
+    import pickle
+    import tempfile
+
+    if shutil.which("valgrind") is None:
+        print("instructions: valgrind is not installed (apt-get install valgrind)")
+        return
+    recorded = door_calls()  # (recorded here: the runs under valgrind only replay it)
+    periods = len(recorded[1])
+    counts = {}
+    with tempfile.TemporaryDirectory() as d:
+        calls = Path(d) / "door_calls.pickle"
+        calls.write_bytes(pickle.dumps(recorded))
+        for who in ("this", "previous"):
+            for n in (0, rounds):
+                cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
+                       sys.executable, __file__, "--replay", who, str(n), str(calls)]
+                if against:
+                    cmd += ["--against", against]
+                out = subprocess.run(cmd, capture_output=True, text=True,
+                                     env={**os.environ, "PYTHONHASHSEED": "0"})
+                found = re.search(r"Collected : (\d+)", out.stderr)
+                if out.returncode != 0 or found is None:
+                    sys.exit(f"bench_collision: valgrind failed ({out.stderr.strip()[-200:]})")
+                counts[who, n] = int(found.group(1))
+    per = {who: (counts[who, rounds] - counts[who, 0]) / (rounds * periods)
+           for who in ("this", "previous")}
+    print(f"instructions per loop period (callgrind, the door run's {periods} periods x "
+          f"{rounds}, observe + step): {per['this'] / 1e3:.1f} k, the previous "
+          f"({against or 'tests/runtime/collision_reference.py'}) {per['previous'] / 1e3:.1f} k: "
+          f"ratio {per['this'] / per['previous']:.3f}")
+
+
+def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
+    from chairpilot.runtime.world import load_world
+    from chairpilot.simulation.harness import simulate_run
+
+    design, world = _door_design()
     plain = simulate_run(design, "door", controller="pid").metrics
     import chairpilot.runtime.shared_control as shared
 
@@ -242,6 +336,68 @@ def step_cost(against: str | None = None, seconds: float = 8.0) -> None:
               f"min clearance {100 * m['min_obstacle_clearance_m']:.1f} cm")
 
 
+def loop_alternating(against: str | None, runs: int = 3) -> None:
+    """The door loop's monitor (observe + step, CPU per period: what it adds to the step), this
+    monitor and the previous one in turn, ``runs`` times each: per period median and mean."""
+    import dataclasses
+
+    from chairpilot.simulation.harness import simulate_run
+    import chairpilot.runtime.shared_control as shared
+
+    old = _monitor_at(against)
+    design, world = _door_design()
+    calls = (shared.monitor_step, shared.monitor_observe)
+    plain = "a_now" not in inspect.signature(old.monitor_step).parameters
+    known = {f.name for f in dataclasses.fields(old.MonitorConfig) if f.init}
+    olds: dict[int, object] = {}
+
+    def old_config(cfg):
+        if id(cfg) not in olds:
+            olds[id(cfg)] = old.MonitorConfig(**{f.name: getattr(cfg, f.name)
+                                                 for f in dataclasses.fields(cfg)
+                                                 if f.name in known})
+        return olds[id(cfg)]
+
+    def old_step(cfg, state, pose, v, w, **kw):
+        if plain:
+            kw = {k: x for k, x in kw.items() if k not in ("a_now", "alpha_now")}
+        return old.monitor_step(old_config(cfg), state, pose, v, w, **kw)
+
+    def old_observe(cfg, state, scan, pose):
+        return old.monitor_observe(old_config(cfg), state,
+                                   None if scan is None else old.Scan(*scan), pose)
+
+    def per_period(step, observe) -> np.ndarray:
+        spent: list[int] = []
+
+        def timed(fn):
+            def call(*args, **kw):
+                t0 = time.thread_time_ns()
+                out = fn(*args, **kw)
+                spent.append(time.thread_time_ns() - t0)
+                return out
+            return call
+
+        shared.monitor_step, shared.monitor_observe = timed(step), timed(observe)
+        try:
+            simulate_run(design, "door", controller="pid", world=world)
+        finally:
+            shared.monitor_step, shared.monitor_observe = calls
+        return (np.array(spent[0::2]) + np.array(spent[1::2])) / 1e3
+
+    rows = {"this": [], "previous": []}
+    for _ in range(runs):
+        rows["this"].append(per_period(*calls))
+        rows["previous"].append(per_period(old_step, old_observe))
+    fmt = ", ".join
+    print(f"door loops in turn ({runs} each; the monitor's CPU per period, observe + step): "
+          f"median {fmt(f'{np.median(x):.1f}' for x in rows['this'])} us, mean "
+          f"{fmt(f'{x.mean():.1f}' for x in rows['this'])} us; the previous "
+          f"({against or 'tests/runtime/collision_reference.py'}) median "
+          f"{fmt(f'{np.median(x):.1f}' for x in rows['previous'])} us, mean "
+          f"{fmt(f'{x.mean():.1f}' for x in rows['previous'])} us")
+
+
 def _corridor(design):
     from chairpilot.runtime.trajectory import waypoint_trajectory
     return waypoint_trajectory([(0.0, 0.0), (10.0, 0.0)], limits=design.limits, speed=0.8,
@@ -280,10 +436,27 @@ def main() -> None:
     ap.add_argument("--against", metavar="REV", help="the cost beside the monitor of this git "
                     "revision, or 'oracle': tests/runtime/collision_oracle.py (default: "
                     "tests/runtime/collision_reference.py)")
+    ap.add_argument("--instructions", type=int, metavar="ROUNDS", default=0,
+                    help="and the instructions per period under valgrind's callgrind (the "
+                    "door run's calls replayed ROUNDS times, both monitors; minutes)")
+    ap.add_argument("--replay", nargs=3, metavar=("WHO", "ROUNDS", "CALLS"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.replay:  # (one run under callgrind: --instructions)
+        import pickle
+
+        import chairpilot.runtime.collision as this
+
+        config, periods = pickle.loads(Path(args.replay[2]).read_bytes())
+        replay(this if args.replay[0] == "this" else _monitor_at(args.against), config, periods,
+               int(args.replay[1]))
+        return
     if not args.sweep_only:
         monitor_cost(args.calls, args.against)
         step_cost(args.against)
+        loop_alternating(args.against)
+        if args.instructions > 0:
+            instructions(args.instructions, args.against)
     if args.rooms > 0:  # (--rooms 0: the cost part only)
         sweep(args.rooms, args.first, ("assist", "auto") if args.mode == "both" else (args.mode,))
 
