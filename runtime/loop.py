@@ -232,7 +232,7 @@ class TrackerStrategy(Protocol):
 
     def step(self, state, trajectory: Trajectory, ref_time: float, advancing: bool, pose,
              v_meas: float, w_meas: float, fallback: Callable[[], tuple[float, float]],
-             issued: tuple[float, float]) -> tuple[float, float, object, bool, float]: ...
+             issued: tuple[float, float] | None) -> tuple[float, float, object, bool, float]: ...
 
 
 class RecordSink(Protocol):
@@ -346,7 +346,8 @@ class LoopConfig:
         ``init(pose) -> state`` and ``step(state, trajectory, ref_time, advancing, pose, v, w,
         fallback, issued) -> chairpilot.runtime.nmpc.TrackerOutput`` (:class:`chairpilot.runtime.nmpc.NmpcTracker`);
         ``fallback()`` gives Kanayama's command for the period, ``issued`` the targets the
-        motion limiter passed on to the drive loops last period
+        motion limiter passed on to the drive loops last period, None where the collision
+        monitor scaled the tracker's command down (:func:`_issued`)
     lead_s : how far ahead of the reference's time the tracker reads the reference speed v_r
         [s]: the drive loops' lag (:func:`chairpilot.runtime.drive_lag.drive_lag`), so the chair's speed
         keeps up with the reference's and it comes to rest at the end of its path instead of
@@ -587,7 +588,7 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
             out = c.tracker_strategy.step(
                 t_state, c.trajectory, ref_time, s.prev_mode == RUNNING, pose, v_m, w_m,
                 lambda: track(c.tracker, pose, fed),
-                issued=(s.sup.limiter.v, s.sup.limiter.w))
+                issued=_issued(s))
             v, w, t_state, t_fallback, t_ms = out
         v_t, w_t = float(v), float(w)
         # the tracking error for S10: lateral offset in the reference's frame, heading error
@@ -650,6 +651,25 @@ def loop_step(config: LoopConfig, state: LoopState, measurement: EncoderFrame, t
                     prev_mode=d.mode if d.state == ACTIVE else None, k=s.k + 1, shared=shared,
                     tracker_state=t_state)
     return Command(u1, u2, enable), new, rec
+
+
+def _issued(s: LoopState) -> tuple[float, float] | None:
+    """The targets the motion limiter passed on last period, for the tracker to plan from, or
+    None where the collision monitor scaled the tracker's command down last period (its
+    factor below 1): the limiter then followed a command the tracker did not give, and a
+    tracker planning from it takes the monitor's factor for its own command and is scaled
+    again, period after period, to a standstill while its reference runs on.
+
+    >>> from types import SimpleNamespace as N
+    >>> lim = N(v=0.3, w=0.1)
+    >>> _issued(N(sup=N(limiter=lim), shared=None))
+    (0.3, 0.1)
+    >>> _issued(N(sup=N(limiter=lim), shared=N(scale=0.5))) is None
+    True
+    """
+    if s.shared is not None and s.shared.scale < 1.0:
+        return None
+    return s.sup.limiter.v, s.sup.limiter.w
 
 
 def _fallback_rate(c: LoopConfig, s: LoopState) -> float:

@@ -867,9 +867,10 @@ class NmpcTracker:
 
     ``issued`` (the loop passes it; used with the limiter's jerk limits,
     ``params.limits.jerk_max``, as the two go together): the targets the supervisor's motion
-    limiter passed on to the drive loops last period; the period's plan starts from them (its rate and jerk
-    constraints and costs), not from the tracker's own last command. The two differ where
-    the command jerks more than the limiter allows or where the supervisor holds it (the
+    limiter passed on to the drive loops last period; the period's plan starts from them (its
+    rate and jerk constraints and costs), not from the tracker's own last command (None, as
+    the loop passes it where the collision monitor scaled the command down: from the plan's
+    own). The two differ where the command jerks more than the limiter allows or where the supervisor holds it (the
     stop's no-reverse bound): planned from its own command the NMPC took a rate it never got
     for granted, and on a design with lightly damped loops
     (``tests/data/drive/trained_design.json``, the door with a 1 cm along-track tolerance)

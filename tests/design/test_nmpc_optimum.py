@@ -205,6 +205,43 @@ def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
     assert nm["tracker_solve_ms_max"] > 0 and kan["tracker"] == "kanayama"
 
 
+def _box_straight(tmp_path):
+    """A 10 m straight and a world whose box the chair's footprint passes 4.5 cm from."""
+    from chairpilot.runtime.world import parse_world
+
+    path = tmp_path / "line.csv"
+    path.write_text("x,y\n0,0\n5,0\n10,0\n", encoding="utf-8")
+    world = parse_world("[[obstacle]]\npolygon = [[2.5, 0.37], [3.5, 0.37], [3.5, 1.0], "
+                        "[2.5, 1.0]]")
+    return path, world
+
+
+def _nmpc_box_run(design, params, tmp_path) -> dict:
+    """The metrics of the NMPC with the world on :func:`_box_straight` (the monitor on)."""
+    from chairpilot.runtime.nmpc import NmpcTracker, obstacle_map
+    from chairpilot.simulation.harness import simulate_run
+
+    path, world = _box_straight(tmp_path)
+    return simulate_run(design, str(path), controller="nn", world=world, keep_records=False,
+                        tracker_strategy=NmpcTracker(params, enforce_budget=False,
+                                                     obstacles=obstacle_map(world))).metrics
+
+
+def _assert_passes_the_box(nm: dict, params) -> None:
+    assert nm["min_obstacle_clearance_m"] >= params.obstacles.margin_m
+    assert nm["completed"] and nm["tracker_fallbacks"] == 0 and nm["collisions"] == 0
+    assert nm["monitor_stops"] == 0
+
+
+def test_nmpc_slowed_by_the_monitor_passes_a_box(design, params, tmp_path):
+    """The collision monitor slows the NMPC's command to half before the box (its factor
+    below 1): the NMPC keeps planning from its own command, not the one the monitor scaled
+    down (taken for its own, the command shrank period after period to a standstill 1 m
+    before the box and the tracking check faulted as the reference ran on). It swerves,
+    keeps the circles' margin, completes with no fallback and no monitor stop."""
+    _assert_passes_the_box(_nmpc_box_run(design, params, tmp_path), params)
+
+
 @pytest.mark.slow  # four runs of about 20 s (numpy NMPC) each
 def test_nmpc_keeps_its_margin_from_a_box_that_kanayama_passes_too_close(design, params,
                                                                          tmp_path):
@@ -214,22 +251,13 @@ def test_nmpc_keeps_its_margin_from_a_box_that_kanayama_passes_too_close(design,
     stops it). On the door (its world) the NMPC's clearance is no smaller than without the
     world's obstacles."""
     from chairpilot.runtime.nmpc import NmpcTracker, obstacle_map
-    from chairpilot.runtime.world import load_world, parse_world
+    from chairpilot.runtime.world import load_world
     from chairpilot.simulation.harness import simulate_run
 
-    path = tmp_path / "line.csv"
-    path.write_text("x,y\n0,0\n5,0\n10,0\n", encoding="utf-8")
-    world = parse_world("[[obstacle]]\npolygon = [[2.5, 0.37], [3.5, 0.37], [3.5, 1.0], "
-                        "[2.5, 1.0]]")
-    margin = params.obstacles.margin_m
+    path, world = _box_straight(tmp_path)
     kan = simulate_run(design, str(path), controller="nn", world=world).metrics
-    nm = simulate_run(design, str(path), controller="nn", world=world,
-                      tracker_strategy=NmpcTracker(params, enforce_budget=False,
-                                                   obstacles=obstacle_map(world))).metrics
-    assert kan["min_obstacle_clearance_m"] < margin
-    assert nm["min_obstacle_clearance_m"] >= margin
-    assert nm["completed"] and nm["tracker_fallbacks"] == 0 and nm["collisions"] == 0
-    assert nm["monitor_stops"] == 0
+    assert kan["min_obstacle_clearance_m"] < params.obstacles.margin_m
+    _assert_passes_the_box(_nmpc_box_run(design, params, tmp_path), params)
     door = load_world(ROOT / "tests" / "data" / "worlds" / "door.toml")
     with_world = simulate_run(design, "door", controller="nn", world=door,
                               tracker_strategy=NmpcTracker(params, enforce_budget=False,
