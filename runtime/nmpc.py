@@ -50,6 +50,7 @@ with one Cholesky factorisation per iteration); :func:`nmpc_solve` is its refere
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -943,15 +944,31 @@ PROGRESS_REACH_M = 0.05
 def _within_reach(traj, ref: np.ndarray, ref_time: float, pose, p: NmpcParams,
                   advancing: bool) -> np.ndarray:
     """``ref`` or, when the pose is more than :data:`PROGRESS_REACH_M` along the path from
-    its first node (and the reference moves), the horizon from the time at which it is
-    that far (one step of the reference's speed)."""
+    its first node (and the path is followed), the horizon from the time at which the
+    reference is that far from the pose: where its distance along the path
+    (:func:`_travelled`) differs from the distance now by the pose's offset less the reach.
+    A pose behind the reference
+    plans from the path's part already passed, whatever the reference's speed now (at the
+    end of the path, a chair left behind was otherwise handed its whole offset there and
+    raced past the goal); one ahead only while the reference moves (a turn on the spot is
+    not skipped)."""
     th = float(ref[0, 2])
     lead = math.cos(th) * (pose[0] - ref[0, 0]) + math.sin(th) * (pose[1] - ref[0, 1])
-    speed = float(ref[0, 3])
-    if abs(lead) <= PROGRESS_REACH_M or speed <= 0.05 * p.limits.v_max or not advancing:
+    slow = float(ref[0, 3]) <= 0.05 * p.limits.v_max
+    if abs(lead) <= PROGRESS_REACH_M or not advancing or (lead > 0.0 and slow):
         return ref
-    t = ref_time + (lead - math.copysign(PROGRESS_REACH_M, lead)) / speed
-    return reference_horizon(traj, t, p.horizon, p.ts)
+    dist = _travelled(traj)
+    goal = float(np.interp(ref_time, traj.t, dist)) + lead - math.copysign(PROGRESS_REACH_M,
+                                                                            lead)
+    return reference_horizon(traj, float(np.interp(goal, dist, traj.t)), p.horizon, p.ts)
+
+
+@functools.lru_cache(maxsize=8)
+def _travelled(traj) -> np.ndarray:
+    """The reference's distance along its path at each sample of ``traj.t`` [m] (the
+    integral of its speed's magnitude: non-decreasing)."""
+    step = 0.5 * (np.abs(traj.v[1:]) + np.abs(traj.v[:-1])) * np.diff(traj.t)
+    return np.concatenate([[0.0], np.cumsum(step)])
 
 
 def limiter_target(p: NmpcParams, u, u_prev) -> tuple[float, float]:

@@ -15,6 +15,7 @@ from chairpilot.runtime.nmpc import (NU, LagModel, NmpcLimits, NmpcParams, NmpcS
                           NmpcWeights, _a_mul, constraint_bounds, constraint_matrix,
                           initial_state, nmpc_cold, nmpc_shift, nmpc_solve, nmpc_step,
                           reference_horizon, tracker_metrics)
+from chairpilot.runtime.nmpc import PROGRESS_REACH_M, _within_reach  # the reach of the plan
 from chairpilot.runtime.schema import Reader
 from chairpilot.runtime.tracker import tracker_step
 from chairpilot.runtime.trajectory import Trajectory
@@ -348,3 +349,43 @@ def test_the_plan_starts_from_the_issued_targets():
     old.step(first.state, line(), 1.0, True, pose, 0.5, 0.0,
              lambda: tracker_step(GAINS, pose, ref), issued=(0.123, -0.05))
     assert np.allclose(seen[3], first.state.u[0])
+
+
+def _to_rest(speed: float = 0.5, ramp: float = 1.0, cruise: float = 4.0) -> Trajectory:
+    """A straight along x: from rest up to ``speed`` in ``ramp`` s, ``cruise`` s at it, down
+    to rest in ``ramp`` s, then 2 s at rest at its end."""
+    t = np.arange(0.0, 2 * ramp + cruise + 2.0 + TS / 2, TS)
+    v = speed * np.clip(np.minimum(t, 2 * ramp + cruise - t) / ramp, 0.0, 1.0)
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * TS)])
+    z = np.zeros_like(t)
+    return Trajectory(t=t, x=x, y=z, theta=z, v=v, w=z, path_xy=np.stack([x, z], axis=1),
+                      name="to rest")
+
+
+@pytest.mark.parametrize("ref_time, behind", [(3.0, 0.3), (5.5, 0.6), (7.0, 0.8)])
+def test_a_chair_behind_plans_from_the_path_within_reach(ref_time, behind):
+    """A pose more than PROGRESS_REACH_M behind the reference -- cruising, where the
+    reference slows down, and with the reference at rest at the end of its path -- plans
+    from the reference's point PROGRESS_REACH_M ahead of it along the path, not from the
+    reference's own (the whole offset at the end raced the chair past the goal)."""
+    p, traj = params(), _to_rest()
+    ref = reference_horizon(traj, ref_time, p.horizon, p.ts)
+    pose = (float(ref[0, 0]) - behind, 0.0, 0.0)
+    near = _within_reach(traj, ref, ref_time, pose, p, True)
+    assert near[0, 0] == pytest.approx(pose[0] + PROGRESS_REACH_M, abs=1e-9)
+    assert np.all(np.diff(near[:, 0]) >= 0.0)
+    assert np.array_equal(_within_reach(traj, ref, ref_time, pose, p, False), ref)
+
+
+def test_a_chair_ahead_of_a_reference_at_rest_keeps_its_reference():
+    """Ahead of a reference at rest (the end of the path, a turn on the spot) the reference
+    is kept: the plan does not skip what the path does there; ahead of a moving one it
+    plans from the point PROGRESS_REACH_M behind the pose."""
+    p, traj = params(), _to_rest()
+    at_rest = reference_horizon(traj, 7.5, p.horizon, p.ts)
+    pose = (float(at_rest[0, 0]) + 0.3, 0.0, 0.0)
+    assert np.array_equal(_within_reach(traj, at_rest, 7.5, pose, p, True), at_rest)
+    moving = reference_horizon(traj, 3.0, p.horizon, p.ts)
+    pose = (float(moving[0, 0]) + 0.3, 0.0, 0.0)
+    near = _within_reach(traj, moving, 3.0, pose, p, True)
+    assert near[0, 0] == pytest.approx(pose[0] - PROGRESS_REACH_M, abs=1e-9)
