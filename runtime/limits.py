@@ -62,7 +62,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .model import Geometry, Limits
-from .numerics import SCALAR, Ops, Real, stop_distance
+from .numerics import BATCH, SCALAR, Ops, Real, stop_distance
 
 __all__ = [
     "MotionLimits",
@@ -201,14 +201,14 @@ def _wheel_saturate(v: Real, w: Real, half_track: float, wheel_speed_max: Real, 
     return v * s, w * s  # s <= 1; s == 1 leaves v and w bit for bit
 
 
-def _accel_to_reach(delta: Real, dt: float, j: float, ops: Ops) -> Real:
+def _accel_to_reach(delta: Real, dt: float, j: Real, ops: Ops) -> Real:
     """The acceleration whose stop point lies ``delta`` away (inverse of a dt + D(a))."""
     d = ops.abs(delta)
     m = ops.floor(0.5 * (ops.sqrt(1.0 + 8.0 * d / (dt * j)) - 1.0))
     return ops.copysign((d / dt + 0.5 * j * m * (m + 1)) / (1 + m), delta)
 
 
-def _preferred(x: Real, a: Real, target: Real, dt: float, a_max: float, j: float,
+def _preferred(x: Real, a: Real, target: Real, dt: float, a_max: Real, j: Real,
                ops: Ops) -> Real:
     """The acceleration heading for ``target``, inside [a - j, a + j] & [-a_max, a_max].
 
@@ -231,18 +231,57 @@ def _ramp_down(a: Real, j: float, ops: Ops) -> Real:
     return ops.clip(0.0, a - j, a + j)
 
 
-def _feasible(lim: MotionLimits, box: tuple[Real, Real, Real], v: Real, w: Real, av: Real,
-              aw: Real, dt: float, ops: Ops):
-    """Whether accelerations (av, aw) from (v, w) keep the invariant I = max(|x_new|, |stop
-    point|) of both channels inside ``box`` = (v limit, w limit, rim-speed limit): the speed box
-    and the wheel diamond I_v + (b/2) I_w."""
-    abs_, where = ops.abs, ops.where
-    v, w = v + av * dt, w + aw * dt  # x_new
-    vn, vs = abs_(v), abs_(v + stop_distance(av, dt, lim.jerk_max, ops=ops))
-    wn, ws = abs_(w), abs_(w + stop_distance(aw, dt, lim.angular_jerk_max, ops=ops))
-    iv, iw = where(vs > vn, vs, vn), where(ws > wn, ws, wn)
+def _invariant(x: Real, a: Real, dt: float, jerk: Real, ops: Ops) -> Real:
+    """The invariant I = max(|x_new|, |stop point|) of a channel at ``x`` [m/s or rad/s]
+    accelerating at ``a`` for ``dt`` (jerk limit ``jerk``): element-wise, so one call serves
+    one channel or both stacked on a last axis."""
+    x = x + a * dt  # x_new
+    xn, xs = ops.abs(x), ops.abs(x + stop_distance(a, dt, jerk, ops=ops))
+    return ops.where(xs > xn, xs, xn)
+
+
+def _within(lim: MotionLimits, box: tuple[Real, Real, Real], iv: Real, iw: Real):
+    """Whether the invariants (iv, iw) lie inside ``box`` = (v limit, w limit, rim-speed
+    limit): the speed box and the wheel diamond I_v + (b/2) I_w."""
     vlim, wlim, wheel = box
     return (iv <= vlim) & (iw <= wlim) & (iv + lim.half_track * iw <= wheel)
+
+
+def _feasible(lim: MotionLimits, box: tuple[Real, Real, Real], v: Real, w: Real, av: Real,
+              aw: Real, dt: float, ops: Ops):
+    """Whether accelerations (av, aw) from (v, w) keep the invariant of both channels inside
+    ``box`` (:func:`_invariant`, :func:`_within`)."""
+    return _within(lim, box, _invariant(v, av, dt, lim.jerk_max, ops),
+                   _invariant(w, aw, dt, lim.angular_jerk_max, ops))
+
+
+def _pair(a: Real, b: Real) -> np.ndarray:
+    """``a`` and ``b`` (arrays of one batch shape) stacked on a new last axis (..., 2)."""
+    out = np.empty(np.broadcast_shapes(np.shape(a), np.shape(b)) + (2,))
+    out[..., 0] = a
+    out[..., 1] = b
+    return out
+
+
+def _limit_pair(lim: MotionLimits, box: tuple[Real, Real, Real], state: LimiterState,
+                vt: Real, wt: Real, jv: float, jw: float, dt: float, ops: Ops
+                ) -> tuple[Real, Real, Real, Real, Real]:
+    """The preferred accelerations (pv, pw), whether they are feasible, and the targets they
+    reach (v, w). A batch steps both channels stacked on a last axis: the same element-wise
+    operations on the same numbers, in half the calls (a guard that skips a select for one
+    channel skips it for both only where it changes nothing in either)."""
+    v0, w0, a0, alpha0 = state
+    if ops is not BATCH:
+        pv = _preferred(v0, a0, vt, dt, lim.a_max, jv, ops)
+        pw = _preferred(w0, alpha0, wt, dt, lim.alpha_max, jw, ops)
+        return pv, pw, _feasible(lim, box, v0, w0, pv, pw, dt, ops), v0 + pv * dt, w0 + pw * dt
+    x = _pair(v0, w0)
+    p = _preferred(x, _pair(a0, alpha0), _pair(vt, wt), dt, np.array([lim.a_max, lim.alpha_max]),
+                   np.array([jv, jw]), ops)
+    inv = _invariant(x, p, dt, np.array([lim.jerk_max, lim.angular_jerk_max]), ops)
+    x = x + p * dt
+    return (p[..., 0], p[..., 1], _within(lim, box, inv[..., 0], inv[..., 1]), x[..., 0],
+            x[..., 1])
 
 
 def limit_velocity(lim: MotionLimits, state: LimiterState, v_target: Real, w_target: Real,
@@ -280,15 +319,13 @@ def limit_velocity(lim: MotionLimits, state: LimiterState, v_target: Real, w_tar
     vt, wt = _wheel_saturate(vt, wt, lim.half_track, wheel, vmax, wmax, ops)
     v0, w0, a0, alpha0 = state
     jv, jw = lim.jerk_max * dt, lim.angular_jerk_max * dt
-    pv = _preferred(v0, a0, vt, dt, lim.a_max, jv, ops)
-    pw = _preferred(w0, alpha0, wt, dt, lim.alpha_max, jw, ops)
     tol = 1.0 + _EPS
     box = (vmax * tol, wmax * tol, wheel * tol)
-    feasible = _feasible(lim, box, v0, w0, pv, pw, dt, ops)
+    pv, pw, feasible, v, w = _limit_pair(lim, box, state, vt, wt, jv, jw, dt, ops)
     if not ops.all(feasible):
         pv, pw = _bisect(lim, box, state, feasible, pv, pw, jv, jw, dt, ops)
-    v = v0 + pv * dt
-    w = w0 + pw * dt
+        v = v0 + pv * dt
+        w = w0 + pw * dt
     return v, w, LimiterState(v, w, pv, pw)
 
 
