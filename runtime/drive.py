@@ -562,7 +562,12 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
                 hit = norm > k.bound
                 if np.count_nonzero(hit):
                     p = p * (k.bound / np.fmax(norm, k.bound))[..., None, None]
-            xe = (k.scale * xin)[..., None, :]  # (..., 2, 1, 3)
+            # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
+            # row: the gradient below is then one product of contiguous rows
+            xe4 = np.empty(xin.shape[:-1] + (1, 4))
+            xe = xe4[..., :3]
+            np.multiply(k.scale, xin, out=xe4[..., 0, :3])
+            xe4[..., 3] = k.zero
             h = np.tanh(vecdot(p[k.ix_weights], xe))  # (..., 2, H)
             o = p[k.ix_output]
             du_nn = vecdot(o, h)  # (..., 2)
@@ -608,9 +613,8 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
             if c.adapt and learn:
                 # du(k)/dw, kept for the next step only if this increment reached the chair
                 applied = free & (np.abs(u_raw) <= k.u_max) & ok
-                gn = np.empty(p.shape)
-                np.multiply((o * (k.one - h * h))[..., None], xe, out=gn[k.ix_weights])
-                gn[k.ix_output] = h
+                gn = np.multiply((o * (k.one - h * h))[..., None], xe4)  # (..., 2, H, 4)
+                gn[k.ix_output] = h  # (the last column: d du / d output)
                 g = gn if np.count_nonzero(applied) == applied.size else where(
                     applied[..., None, None], gn, k.zero)
             elif c.adapt:
