@@ -182,11 +182,21 @@ def _clip_array(x: Any, lo: Any, hi: Any) -> np.ndarray:
     return np.where(x < lo, lo, np.where(x > hi, hi, x))
 
 
+def _any_array(c: Any) -> bool:
+    """Whether condition ``c`` holds anywhere (``np.any``; counting is the cheaper call)."""
+    return np.count_nonzero(c) != 0
+
+
+def _all_array(c: Any) -> bool:
+    """Whether condition ``c`` holds everywhere (``np.all``; counting is the cheaper call)."""
+    return np.count_nonzero(c) == np.size(c)
+
+
 BATCH = ops_namespace(
     "batch", "A batch of chairs: numpy arrays along leading axes.",
     real=_as_float_array, real_or_zero=_array_or_zero, abs=np.abs, sqrt=np.sqrt, floor=np.floor,
     sin=np.sin, cos=np.cos, copysign=np.copysign, remainder=_remainder_array, where=np.where,
-    clip=_clip_array, not_=np.logical_not, any=np.any, all=np.all)
+    clip=_clip_array, not_=np.logical_not, any=_any_array, all=_all_array)
 
 
 # --------------------------------------------------------------------------- the shared functions
