@@ -69,7 +69,7 @@ from chairpilot.runtime.tracker import tracker_step
 from chairpilot.runtime.trajectory import Reference, Trajectory, reference_at
 
 from .drive_loop import DriveLoop, DriveLoopState, drive_loop_init
-from .plant import SampledPlant, plant_output, plant_step
+from .plant import SampledPlant, plant_next, plant_output
 
 __all__ = ["BatchLoop", "BatchState", "BatchStep", "BatchResult", "batch_loop", "batch_init",
            "batch_reference", "batch_step", "path_direction", "path_target", "Governor",
@@ -264,11 +264,27 @@ def batch_step(loop: BatchLoop, state: BatchState, ref: Reference, *, ended: boo
     limits, drive loops and plants, pose update, the end of the path's hold (``ended``: the
     reference is at the end of its path). Returns what they did and the new state; ``state``
     is not modified. ``BatchStep.target`` is the tracker's (before the path-direction rule)."""
+    v_t, w_t, limited, u, new = _advance(loop, state, ref, ended)
+    return BatchStep(_columns(v_t, w_t), limited, u), new
+
+
+def _columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) arrays ``a`` and ``b`` as the columns of a new (N, 2) array."""
+    out = np.empty(a.shape + (2,))
+    out[:, 0] = a
+    out[:, 1] = b
+    return out
+
+
+def _advance(loop: BatchLoop, state: BatchState, ref: Reference, ended: bool
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, BatchState]:
+    """:func:`batch_step`: the tracker's targets v_t, w_t (N,), the limited targets and the
+    chair inputs (N, 2), and the new state."""
     v_t, w_t = tracker_step(loop.tracker, state.pose, ref, ops=BATCH)
     path_dir = path_direction(state.path_dir, float(ref.v))
     v_p = path_target(v_t, path_dir)
     v_l, w_l, limiter = limit_velocity(loop.limits, state.limiter, v_p, w_t, loop.ts, ops=BATCH)
-    limited = np.stack((v_l, w_l), axis=-1)
+    limited = _columns(v_l, w_l)
     dl, held = state.drive, state.held
     u, dstate = drive_step(loop.drive.coeffs, dl.drive, limited, dl.measured)
     if loop.governor is not None:
@@ -276,7 +292,7 @@ def batch_step(loop: BatchLoop, state: BatchState, ref: Reference, *, ended: boo
     braked = held if held is not None and np.count_nonzero(held) else None
     if braked is not None:  # zero command, brakes on: the chair stands
         u = np.where(braked[:, None], 0.0, u)
-    _, x = plant_step(loop.drive.plant, dl.plant, u)
+    x = plant_next(loop.drive.plant, dl.plant, u)  # (its output C x(k) is dl.output)
     if braked is not None:
         x = np.where(braked.reshape(braked.shape + (1,) * (x.ndim - 1)), 0.0, x)
     y = plant_output(loop.drive.plant, x)
@@ -286,8 +302,7 @@ def batch_step(loop: BatchLoop, state: BatchState, ref: Reference, *, ended: boo
         held = rest if held is None else held | rest
     ts, measured = loop.ts, drive.measured
     pose = pose_update(state.pose, ts * measured[:, 0], ts * measured[:, 1], ops=BATCH)
-    return (BatchStep(np.stack((v_t, w_t), axis=-1), limited, u),
-            BatchState(pose, limiter, drive, path_dir, held))
+    return v_t, w_t, limited, u, BatchState(pose, limiter, drive, path_dir, held)
 
 
 @dataclass(frozen=True)
@@ -355,8 +370,8 @@ def simulate_batch(design: DriveDesign, plants: Sequence[Plant] | SampledPlant,
             _record(rec[r], state)
             rec_t[r] = k * ts
             r += 1
-        _, state = batch_step(loop, state, batch_reference(loop, traj, k * ts),
-                              ended=k * ts >= traj.duration)
+        state = _advance(loop, state, batch_reference(loop, traj, k * ts),
+                         k * ts >= traj.duration)[-1]
     _record(rec[r], state)
     rec_t[r] = steps * ts
     rec = rec[:r + 1].transpose(2, 0, 1)  # (N, K, 4)

@@ -32,7 +32,7 @@ import numpy as np
 from chairpilot.runtime.lti import c2d_zoh, mimo_tf_to_ss
 from chairpilot.runtime.model import Plant
 
-__all__ = ["SampledPlant", "plant_init", "plant_step", "plant_output"]
+__all__ = ["SampledPlant", "plant_init", "plant_step", "plant_output", "plant_next"]
 
 
 def _frozen(a) -> np.ndarray:
@@ -159,10 +159,20 @@ def plant_step(p: SampledPlant, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarra
         if ``u`` contains NaN or Inf (a motor controller rejects such a set-point; the runtime's
         guards must never let one through).
     """
+    return plant_output(p, x), plant_next(p, x, u)
+
+
+def plant_next(p: SampledPlant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The state at sample k+1, ``A x + B sat(u)``, of :func:`plant_step` alone (for a caller
+    that has the measurement ``C x`` already).
+
+    Raises
+    ------
+    ValueError
+        if ``u`` contains NaN or Inf (:func:`plant_step`).
+    """
     u = np.asarray(u, dtype=float)
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         raise ValueError("plant input u contains NaN or Inf")
     us = np.clip(u, -p.u_max, p.u_max)
-    y = plant_output(p, x)
-    x_next = (p.A @ x[..., None])[..., 0] + (p.B @ us[..., None])[..., 0]
-    return y, x_next
+    return (p.A @ x[..., None])[..., 0] + (p.B @ us[..., None])[..., 0]
