@@ -115,11 +115,23 @@ class _Segments(NamedTuple):
                    np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1]))
 
     def squared(self, px: np.ndarray, py: np.ndarray, sel=slice(None)) -> np.ndarray:
-        """Squared distances (P, S) from points (P, 1) to the segments ``sel``."""
-        sx, sy, sbx, sby = self.ax[sel], self.ay[sel], self.abx[sel], self.aby[sel]
-        t = np.clip(((px - sx) * sbx + (py - sy) * sby) / self.l2[sel], 0.0, 1.0)
-        dx, dy = px - sx - t * sbx, py - sy - t * sby
-        return dx * dx + dy * dy
+        """Squared distances (S, P) from points (P,) to the segments ``sel`` (a row per
+        segment: element-wise work runs along the points, contiguous)."""
+        sx, sy, sbx, sby = (c[sel][:, None] for c in (self.ax, self.ay, self.abx, self.aby))
+        # t = clip(((px - sx) sbx + (py - sy) sby) / l2, 0, 1), dx = px - sx - t sbx (and dy):
+        # the same operations in the same order, on four (S, P) buffers
+        dx, dy = px - sx, py - sy
+        t = dx * sbx
+        tmp = np.multiply(dy, sby)
+        t += tmp
+        t /= self.l2[sel][:, None]
+        np.clip(t, 0.0, 1.0, out=t)
+        dx -= np.multiply(t, sbx, out=tmp)
+        dy -= np.multiply(t, sby, out=tmp)
+        dx *= dx
+        dy *= dy
+        dx += dy
+        return dx
 
 
 def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool = False,
@@ -170,9 +182,9 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
         idx, q = idx[order], q[order]
     for k in range(0, len(q), chunk):
         c = q[k:k + chunk]
-        px, py = c[:, 0:1], c[:, 1:2]
+        px, py = c[:, 0], c[:, 1]
         p0 = c[0]
-        ub = (np.sqrt(seg.squared(p0[0:1, None], p0[1:2, None]).min())
+        ub = (np.sqrt(seg.squared(p0[0:1], p0[1:2]).min())
               + np.sqrt(np.max((c[:, 0] - p0[0]) ** 2 + (c[:, 1] - p0[1]) ** 2)))
         x0, x1 = c[:, 0].min() - ub, c[:, 0].max() + ub
         y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
@@ -184,18 +196,18 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
             best = np.full(len(c), np.inf)
             for j in range(0, len(sel), _SEGMENTS_AT_ONCE):
                 d2 = seg.squared(px, py, sel[j:j + _SEGMENTS_AT_ONCE])
-                np.minimum(best, d2.min(axis=1), out=best)
+                np.minimum(best, d2.min(axis=0), out=best)
             out[idx[k:k + chunk]] = np.sqrt(best)
             continue
         d2 = seg.squared(px, py, sel)
         if signed:
-            j = np.argmin(d2, axis=1)
-            d = np.sqrt(d2[np.arange(len(c)), j])
+            j = np.argmin(d2, axis=0)  # (the first nearest, as along the segments)
+            d = np.sqrt(d2[j, np.arange(len(c))])
             s = sel[j]
             side = seg.abx[s] * (c[:, 1] - seg.ay[s]) - seg.aby[s] * (c[:, 0] - seg.ax[s])
             out[idx[k:k + chunk]] = np.where(side < 0.0, -d, d)
         else:
-            out[idx[k:k + chunk]] = np.sqrt(d2.min(axis=1))
+            out[idx[k:k + chunk]] = np.sqrt(d2.min(axis=0))
     return out.reshape(shape)
 
 
