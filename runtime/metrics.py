@@ -154,8 +154,8 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
         give the distance the sign of the side: + left of the path's direction (at the nearest
         segment), - right; 0 counts as left.
     chunk : int, optional
-        points per chunk (memory: ``chunk`` x the segments near the chunk); default: a 64th of
-        the points, within [64, 1024] (small chunks are compact, large ones cost less overhead).
+        points per chunk (memory: ``chunk`` x the segments near the chunk); default: a 128th of
+        the points, within [64, 512] (small chunks are compact, large ones cost less overhead).
 
     Returns
     -------
@@ -174,7 +174,7 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
     idx = np.flatnonzero(ok)
     q = p[idx]
     if chunk is None:
-        chunk = min(max(len(q) // 64, 64), 1024)
+        chunk = min(max(len(q) // 128, 64), 512)
     if len(q) > chunk:  # spatial order: chunks of neighbouring points
         lo, span = q.min(axis=0), np.ptp(q, axis=0).max()
         cell = np.floor((q - lo) * (65535.0 / max(span, 1e-300)))
@@ -186,6 +186,7 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
         p0 = c[0]
         ub = (np.sqrt(seg.squared(p0[0:1], p0[1:2]).min())
               + np.sqrt(np.max((c[:, 0] - p0[0]) ** 2 + (c[:, 1] - p0[1]) ** 2)))
+        ub = ub * (1.0 + 1e-9) + 1e-9  # a margin for the round-off of the bound itself
         x0, x1 = c[:, 0].min() - ub, c[:, 0].max() + ub
         y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
         sel = np.nonzero((seg.hi_x >= x0) & (seg.lo_x <= x1) & (seg.hi_y >= y0)

@@ -419,3 +419,18 @@ def test_a_simulated_run_without_records_streams_its_metrics():
     for k, v in kept.items():
         if isinstance(v, float) and not k.startswith("step_us"):
             assert streamed.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 512, 5000])
+def test_cross_track_does_not_depend_on_the_chunk_size(chunk):
+    """Any chunk size gives the brute-force minimum's bits (the chunks only prune)."""
+    rng = np.random.default_rng(21)
+    tr = square_trajectory(side=3.0, limits=LIM)
+    ext = extended_path(tr.path_xy)
+    k = np.linspace(0, len(tr.x) - 1, 300).astype(int)
+    runs = np.column_stack([tr.x[k], tr.y[k]])[None] + rng.normal(0, 0.3, (8, 300, 2))
+    want, want_signed = _brute_cross_track(runs, ext)
+    got = point_to_polyline(runs, ext, chunk=chunk)
+    signed = point_to_polyline(runs, ext, signed=True, chunk=chunk)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    assert np.array_equal(signed.view(np.int64), want_signed.view(np.int64))
