@@ -122,6 +122,15 @@ for _a in (_IN_E, _IN_E1, _IN_E2):
     _a.setflags(write=False)
 
 
+def _where(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.where(c, a, b)``; ``a`` itself when ``c`` holds everywhere and the select would
+    only copy it (``c`` of ``a``'s shape, ``b`` of it or 0-d): the common case."""
+    if np.count_nonzero(c) == c.size and c.shape == a.shape and (b.shape == a.shape
+                                                                   or not b.shape):
+        return a
+    return np.where(c, a, b)
+
+
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
@@ -532,7 +541,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
     with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below
         e = target - measured
         finite_e = isfinite(e)
-        e = where(finite_e, e, e1)
+        e = _where(finite_e, e, e1)
         if nn:  # incremental inputs [e - e1, e, e - 2 e1 + e2] of both loops, (..., 2, 3)
             xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
             du_pid = vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
@@ -587,11 +596,11 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
                 active = ~fallback[..., None] & k.true2
                 if c.adapt and learn:
                     ok = finite_e & active
-            du = where(fallback[..., None], du_pid, du_nn)
+            du = where(fallback[..., None], du_pid, du_nn) if np.count_nonzero(fallback) else du_nn
         else:
             du = du_pid
 
-        du = where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
+        du = _where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
         # anti-windup: no increment while the loop output, or the chair input it drives, is
         # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
         push = np.sign(du)
@@ -599,7 +608,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         u0 = _bleed_at_rest(k, u0, t_ok, e, e1, e2)
         u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
         free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
-        u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)
+        u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
         u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
 
         # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
