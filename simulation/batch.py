@@ -164,10 +164,14 @@ def govern_inputs(gov: Governor, u: np.ndarray, v: np.ndarray, path_dir: float) 
     if not d:
         return u
     g, inv = gov.gain, gov.inverse
+    dv = d * v
+    slow = dv < gov.reverse_speed_slow
+    if not np.count_nonzero(slow):  # (every chair faster: nothing is bounded)
+        return u
     u1, u2 = u[..., 0], u[..., 1]
     zv = g[0] * u1 + g[1] * u2
-    floor = -gov.reverse_brake * np.maximum(d * v, 0.0)
-    cut = (d * v < gov.reverse_speed_slow) & (d * zv < floor)
+    floor = -gov.reverse_brake * np.maximum(dv, 0.0)
+    cut = slow & (d * zv < floor)
     if not np.count_nonzero(cut):
         return u
     zw = g[2] * u1 + g[3] * u2
