@@ -131,6 +131,20 @@ def _where(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(c, a, b)
 
 
+#: above this many products, :func:`_outer` repeats its operands into contiguous arrays first
+_OUTER_REPEAT = 1024
+
+
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The products ``a_i * b_j`` (..., H, W) of ``a`` (..., H) and rows ``b`` (..., 1, W).
+    A large batch gets them from both operands repeated to the full shape (one contiguous
+    product instead of a broadcast one along short rows): the same products."""
+    h, w = a.shape[-1], b.shape[-1]
+    if a.size * w < _OUTER_REPEAT:
+        return np.multiply(a[..., None], b)
+    return np.repeat(a, w, axis=-1).reshape(a.shape + (w,)) * np.repeat(b, h, axis=-2)
+
+
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
@@ -622,7 +636,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
             if c.adapt and learn:
                 # du(k)/dw, kept for the next step only if this increment reached the chair
                 applied = free & (np.abs(u_raw) <= k.u_max) & ok
-                gn = np.multiply((o * (k.one - h * h))[..., None], xe4)  # (..., 2, H, 4)
+                gn = _outer(o * (k.one - h * h), xe4)  # (..., 2, H, 4)
                 gn[k.ix_output] = h  # (the last column: d du / d output)
                 g = gn if np.count_nonzero(applied) == applied.size else where(
                     applied[..., None, None], gn, k.zero)

@@ -516,3 +516,20 @@ def test_one_chair_and_a_batch_of_one_bleed_alike_near_rest(chair, ctl):
         ub, sb = drive_step(c, batch, target[None], measured[None])
         np.testing.assert_array_equal(s1.u, sb.u[0])
         np.testing.assert_array_equal(u1, ub[0])
+
+
+def test_outer_products_are_the_same_bits_for_a_small_and_a_large_batch():
+    """The gradient's products a_i * b_j: a broadcast product (small batches) and one of the
+    operands repeated to the full shape (large ones) give the same bits."""
+    from chairpilot.runtime import drive
+
+    rng = np.random.default_rng(4)
+    a, b = rng.standard_normal((300, 2, 4)), rng.standard_normal((300, 2, 1, 4))
+    b[::7] = 0.0  # zeros of either sign
+    b[::11] = -0.0
+    assert a.size * 4 >= drive._OUTER_REPEAT > a[:10].size * 4
+    big = drive._outer(a, b)
+    want = a[..., None] * b
+    assert big.shape == (300, 2, 4, 4)
+    assert np.array_equal(big.view(np.int64), want.view(np.int64))
+    assert np.array_equal(drive._outer(a[:10], b[:10]).view(np.int64), want[:10].view(np.int64))
