@@ -122,6 +122,29 @@ for _a in (_IN_E, _IN_E1, _IN_E2):
     _a.setflags(write=False)
 
 
+def _where(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.where(c, a, b)``; ``a`` itself when ``c`` holds everywhere and the select would
+    only copy it (``c`` of ``a``'s shape, ``b`` of it or 0-d): the common case."""
+    if np.count_nonzero(c) == c.size and c.shape == a.shape and (b.shape == a.shape
+                                                                   or not b.shape):
+        return a
+    return np.where(c, a, b)
+
+
+#: above this many products, :func:`_outer` repeats its operands into contiguous arrays first
+_OUTER_REPEAT = 1024
+
+
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The products ``a_i * b_j`` (..., H, W) of ``a`` (..., H) and rows ``b`` (..., 1, W).
+    A large batch gets them from both operands repeated to the full shape (one contiguous
+    product instead of a broadcast one along short rows): the same products."""
+    h, w = a.shape[-1], b.shape[-1]
+    if a.size * w < _OUTER_REPEAT:
+        return np.multiply(a[..., None], b)
+    return np.repeat(a, w, axis=-1).reshape(a.shape + (w,)) * np.repeat(b, h, axis=-2)
+
+
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
@@ -532,7 +555,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
     with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below
         e = target - measured
         finite_e = isfinite(e)
-        e = where(finite_e, e, e1)
+        e = _where(finite_e, e, e1)
         if nn:  # incremental inputs [e - e1, e, e - 2 e1 + e2] of both loops, (..., 2, 3)
             xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
             du_pid = vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
@@ -562,7 +585,12 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
                 hit = norm > k.bound
                 if np.count_nonzero(hit):
                     p = p * (k.bound / np.fmax(norm, k.bound))[..., None, None]
-            xe = (k.scale * xin)[..., None, :]  # (..., 2, 1, 3)
+            # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
+            # row: the gradient below is then one product of contiguous rows
+            xe4 = np.empty(xin.shape[:-1] + (1, 4))
+            xe = xe4[..., :3]
+            np.multiply(k.scale, xin, out=xe4[..., 0, :3])
+            xe4[..., 3] = k.zero
             h = np.tanh(vecdot(p[k.ix_weights], xe))  # (..., 2, H)
             o = p[k.ix_output]
             du_nn = vecdot(o, h)  # (..., 2)
@@ -582,11 +610,11 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
                 active = ~fallback[..., None] & k.true2
                 if c.adapt and learn:
                     ok = finite_e & active
-            du = where(fallback[..., None], du_pid, du_nn)
+            du = where(fallback[..., None], du_pid, du_nn) if np.count_nonzero(fallback) else du_nn
         else:
             du = du_pid
 
-        du = where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
+        du = _where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
         # anti-windup: no increment while the loop output, or the chair input it drives, is
         # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
         push = np.sign(du)
@@ -594,7 +622,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         u0 = _bleed_at_rest(k, u0, t_ok, e, e1, e2)
         u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
         free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
-        u = np.minimum(np.maximum(u0 + where(free, du, k.zero), k.u_min), k.u_max)
+        u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
         u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
 
         # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
@@ -608,9 +636,8 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
             if c.adapt and learn:
                 # du(k)/dw, kept for the next step only if this increment reached the chair
                 applied = free & (np.abs(u_raw) <= k.u_max) & ok
-                gn = np.empty(p.shape)
-                np.multiply((o * (k.one - h * h))[..., None], xe, out=gn[k.ix_weights])
-                gn[k.ix_output] = h
+                gn = _outer(o * (k.one - h * h), xe4)  # (..., 2, H, 4)
+                gn[k.ix_output] = h  # (the last column: d du / d output)
                 g = gn if np.count_nonzero(applied) == applied.size else where(
                     applied[..., None, None], gn, k.zero)
             elif c.adapt:
