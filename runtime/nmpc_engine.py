@@ -28,7 +28,7 @@ from .cengine import CEngineError, cache_dir, compile_cached, find_compiler
 from .nmpc import (NU, NX, NmpcParams, NmpcPlan, NmpcResult, feasible_previous,
                    obstacle_halfplanes)
 
-__all__ = ["KIND", "VERSION", "MANIFEST", "SOURCES", "API_SOURCE", "fingerprint", "in_size",
+__all__ = ["KIND", "VERSION", "MANIFEST", "SOURCES", "API_SOURCE", "fingerprint", "input_shapes", "in_size",
            "halfplane_size",
            "out_size", "pack_input", "pack_output", "NmpcEngine", "load_nmpc_engine"]
 
@@ -52,9 +52,15 @@ def halfplane_size(p: NmpcParams) -> int:
     return 0 if ob is None else len(ob.nodes(p.horizon)) * ob.circles * ob.halfplanes * 3
 
 
-def in_size(p: NmpcParams) -> int:
+def input_shapes(p: NmpcParams) -> tuple[tuple[int, ...], ...]:
+    """The parts of the C iteration's flat input, in order: the state, the reference, the
+    plan's states and commands, the previous two commands, the obstacles' half-planes."""
     n = p.horizon
-    return NX + (n + 1) * 5 + (n + 1) * NX + n * NU + 2 * NU + halfplane_size(p)
+    return ((NX,), (n + 1, 5), (n + 1, NX), (n, NU), (NU,), (NU,), (halfplane_size(p),))
+
+
+def in_size(p: NmpcParams) -> int:
+    return sum(math.prod(shape) for shape in input_shapes(p))
 
 
 def out_size(p: NmpcParams) -> int:
@@ -133,8 +139,7 @@ class NmpcEngine:
         # shaped views of the input's parts (pack_input's layout), written in place by solve:
         # no per-call reshaping or conversion of the caller's arrays
         n, parts, off = params.horizon, [], 0
-        for shape in ((NX,), (n + 1, 5), (n + 1, NX), (n, NU), (NU,), (NU,),
-                      (halfplane_size(params),)):
+        for shape in input_shapes(params):
             size = math.prod(shape)
             parts.append(self._in[off:off + size].reshape(shape))
             off += size

@@ -19,9 +19,24 @@ Example
 
 from __future__ import annotations
 
+import math
 import threading
 
-__all__ = ["Unanswered"]
+__all__ = ["Unanswered", "period_end"]
+
+
+def period_end(t: float, h: float) -> float:
+    """The end of the period of length ``h`` [s] that time ``t`` [s] is in, periods lying on
+    the grid of ``h`` from 0: one whole period on from a point of the grid (a device's own
+    step), else the grid's next point (the rest of a period after a late host's hold).
+
+    >>> period_end(0.04, 0.02), period_end(0.05, 0.02)
+    (0.06, 0.06)
+    """
+    k = t / h
+    if abs(k - round(k)) < 1e-6:
+        return t + h
+    return math.ceil(k) * h
 
 
 class Unanswered:

@@ -71,6 +71,7 @@ from chairpilot.runtime.model import Geometry, Limits, Plant
 
 from chairpilot.hw_io.base import Command
 from chairpilot.simulation.encoder_faults import GLITCH_TICKS, EncoderFaults, jump_ticks
+from chairpilot.simulation.emulators.lockstep import period_end
 from chairpilot.hw_io.errors import HardwareError
 
 __all__ = ["OdriveEmulator"]
@@ -517,7 +518,7 @@ class OdriveEmulator:
             if not self._stepped or self.gone:
                 return
             while self._t + 1e-9 < float(t):
-                end = self._period_end()
+                end = period_end(self._t, self.ts)
                 whole = end <= float(t) + 1e-9  # a period's end on the way: its estimates
                 self._device_faults()
                 if self.gone:
@@ -525,14 +526,6 @@ class OdriveEmulator:
                 self._hold(end if whole else float(t))
                 if whole:
                     self._send_period_end()
-
-    def _period_end(self) -> float:
-        """The end of the period the emulator's time is in (one period on from a period's
-        end: lock-step periods lie on the grid of ``ts`` from the first closed loop)."""
-        k = self._t / self.ts
-        if abs(k - round(k)) < 1e-6:  # on the grid (exactly one ts on: the chair's own step)
-            return self._t + self.ts
-        return math.ceil(k) * self.ts
 
     def _hold(self, t: float) -> None:
         """Hold the set-points from the emulator's time up to ``t`` [s] (the estimates of
@@ -552,7 +545,7 @@ class OdriveEmulator:
         self._device_faults()
         if self.gone:  # the pair was lost with the bus
             return
-        self._hold(self._period_end())
+        self._hold(period_end(self._t, self.ts))
         self._send_period_end()
 
     def _send_period_end(self) -> None:

@@ -59,7 +59,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 from chairpilot.hw_io.base import Backend, Command
-from chairpilot.simulation.emulators.lockstep import Unanswered
+from chairpilot.simulation.emulators.lockstep import Unanswered, period_end
 from chairpilot.simulation.emulators.serial import Emulator
 from chairpilot.simulation.encoder_faults import (COUNTER_FAULTS, ENCODER_FAULTS,
                                                   GLITCH_TICKS, EncoderFaults)
@@ -349,10 +349,7 @@ class WhillDevice:
         """Lock-step: the end of the stream interval the device's time is in (the intervals
         lie on the stream's grid from its start)."""
         h = self.interval_ms * 1e-3 if self.interval_ms is not None else _TICK_S
-        k = self._lock_t / h
-        if abs(k - round(k)) < 1e-6:  # on the grid: exactly one interval on
-            return self._lock_t + h
-        return math.ceil(k) * h
+        return period_end(self._lock_t, h)
 
     def _faults_on_lock_time(self) -> None:
         """Lock-step: the scheduled faults due, and the command timeout of a chair nobody
