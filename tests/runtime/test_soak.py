@@ -2,8 +2,8 @@
 stays bounded (output peaks and tracking error do not grow). The loop time per step (no drift)
 is a clock figure, which the machine's load moves: benchmarks/bench_soak.py prints it.
 
-The loop drives laps of the 10 m square on the simulated chair. The default runs are about one
-and eight simulated minutes; twenty minutes of learning, the full hour and three hours are
+The loop drives laps of the 10 m square on the simulated chair. The default runs are one
+simulated minute and twenty minutes of learning; the full hour and three hours of learning are
 ``-m slow``.
 """
 
