@@ -90,8 +90,9 @@ import math
 import tomllib
 import warnings
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -415,6 +416,14 @@ class _Steps:
     z1: np.ndarray
     segments: tuple[Segment, ...]
 
+    @cached_property
+    def fixed(self) -> "_FixedSums":
+        """What every prediction with these steps shares (made once)."""
+        excl_u, excl_w = self.excl(self.u), self.excl(self.w)
+        return _FixedSums(self.each(self.z0[:, 2]), self.each(self.z0[:, 0]),
+                          self.each(self.z0[:, 1]), excl_u, excl_w, excl_u + 0.5 * self.u,
+                          excl_w + 0.5 * self.w, self.total(self.u), self.total(self.w))
+
     def excl(self, v: np.ndarray) -> np.ndarray:
         """Sum of ``v`` over the earlier steps of the same segment (axis 0)."""
         cs = np.cumsum(v, axis=0)
@@ -437,6 +446,22 @@ class _Steps:
         length = self.length[keep]
         return _Steps(self.u[idx], self.w[idx], _starts(length), length, self.z0[keep],
                       self.z1[keep], tuple(self.segments[k] for k in keep))
+
+
+class _FixedSums(NamedTuple):
+    """What does not depend on the geometry, per step: each segment's start heading and
+    position; the sums of the wheels' rolls per unit diameter over the earlier steps, and up to
+    the middle of the step (``roll_*``); per segment: their totals."""
+
+    heading0: np.ndarray
+    x0: np.ndarray
+    y0: np.ndarray
+    excl_u: np.ndarray
+    excl_w: np.ndarray
+    roll_u: np.ndarray
+    roll_w: np.ndarray
+    total_u: np.ndarray
+    total_w: np.ndarray
 
 
 def _starts(length: np.ndarray) -> np.ndarray:
@@ -504,27 +529,35 @@ _P_COMP = np.diag([2.0, 2.0, 0.0])  # ground-truth position noise at both ends
 
 def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
              noise: bool = False) -> _Prediction:
-    """Integrate every segment from its ground-truth start with geometry p = (D_r, D_l, b)."""
+    """Integrate every segment from its ground-truth start with geometry p = (D_r, D_l, b).
+
+    The sums over a segment's earlier steps are linear in the geometry: they come from the
+    steps' own sums (:attr:`_Steps.fixed`), made once."""
     d_r, d_l, b = (float(v) for v in p)
+    fx = st.fixed
     s_r, s_l = d_r * st.u, d_l * st.w
     ds, dth = 0.5 * (s_r + s_l), (s_r - s_l) / b
+    excl_dth = (d_r * fx.excl_u - d_l * fx.excl_w) / b
     half = 0.5 * dth
     sc = sinc(half, BATCH)
     c = ds * sc
-    a = st.each(st.z0[:, 2]) + st.excl(dth) + half
+    a = fx.heading0 + excl_dth + half
     ca, sa = np.cos(a), np.sin(a)
     cx, cy = c * ca, c * sa
     end = st.z0 + np.column_stack([st.total(cx), st.total(cy), st.total(dth)])
     if not derivatives:
         return _Prediction(end)
-    zero = np.zeros_like(ds)
-    d_ds = np.column_stack([0.5 * st.u, 0.5 * st.w, zero])
-    d_dth = np.column_stack([st.u / b, -st.w / b, -dth / b])
-    d_c = d_ds * sc[:, None] + (0.5 * ds * _dsinc(half))[:, None] * d_dth
-    d_a = st.excl(d_dth) + 0.5 * d_dth
-    jac = np.stack([st.total(d_c * ca[:, None] - cy[:, None] * d_a),
-                    st.total(d_c * sa[:, None] + cx[:, None] * d_a),
-                    st.total(d_dth)], axis=1)
+    # d/d(D_r, D_l, b) of each step's chord c, direction a and turn dth, one column each
+    k = 0.5 * ds * _dsinc(half) / b
+    hs = 0.5 * sc
+    d_c = (st.u * (hs + k), st.w * (hs - k), -k * dth)
+    d_a = (fx.roll_u / b, -fx.roll_w / b, -(excl_dth + half) / b)
+    jac = np.empty((len(end), 3, 3))
+    for j in range(3):
+        jac[:, 0, j] = st.total(d_c[j] * ca - cy * d_a[j])
+        jac[:, 1, j] = st.total(d_c[j] * sa + cx * d_a[j])
+    jac[:, 2, 0], jac[:, 2, 1] = fx.total_u / b, -fx.total_w / b
+    jac[:, 2, 2] = -(end[:, 2] - st.z0[:, 2]) / b
     if not noise:
         return _Prediction(end, jac)
     # ground-truth heading at the start: the lever arm of the whole displacement; at the end
@@ -533,17 +566,18 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
     t_comp = lever[:, :, None] * lever[:, None, :]
     t_comp[:, 2, 2] += 1.0
     # slip: first-order propagation of each wheel's rolled distance to the segment end
-    ex = st.each(end[:, 0]) - (st.each(st.z0[:, 0]) + st.excl(cx) + cx)
-    ey = st.each(end[:, 1]) - (st.each(st.z0[:, 1]) + st.excl(cy) + cy)
-    g_ds = np.column_stack([ca, sa, zero])
-    g_dth = np.column_stack([-ey, ex, np.ones_like(ex)])
-    g_r, g_l = 0.5 * g_ds + g_dth / b, 0.5 * g_ds - g_dth / b
+    ex = st.each(end[:, 0]) - (fx.x0 + st.excl(cx) + cx)
+    ey = st.each(end[:, 1]) - (fx.y0 + st.excl(cy) + cy)
+    g_r = (0.5 * ca - ey / b, 0.5 * sa + ex / b)
+    g_l = (0.5 * ca + ey / b, 0.5 * sa - ex / b)
     a_r, a_l = np.abs(s_r), np.abs(s_l)
     s_comp = np.empty((len(end), 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            s_comp[:, i, j] = s_comp[:, j, i] = st.total(a_r * g_r[:, i] * g_r[:, j]
-                                                         + a_l * g_l[:, i] * g_l[:, j])
+    for i in range(2):
+        w_r, w_l = a_r * g_r[i], a_l * g_l[i]
+        for j in range(i, 2):
+            s_comp[:, i, j] = s_comp[:, j, i] = st.total(w_r * g_r[j] + w_l * g_l[j])
+        s_comp[:, i, 2] = s_comp[:, 2, i] = st.total(w_r - w_l) / b
+    s_comp[:, 2, 2] = st.total(a_r + a_l) / (b * b)
     return _Prediction(end, jac, np.stack([np.broadcast_to(_P_COMP, t_comp.shape), t_comp,
                                            s_comp]))
 
@@ -579,7 +613,7 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
     lo, hi = _LOG_VAR_BOUNDS
 
     def objective(q: np.ndarray) -> float:
-        sig = np.einsum("k,knij->nij", np.exp(q), comps)
+        sig = _covariance(np.exp(q), comps)
         sign, logdet = np.linalg.slogdet(sig)
         if np.any(sign <= 0):
             return math.inf
@@ -589,11 +623,13 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
     value = objective(q)
     for _ in range(max_iter):
         var = np.exp(q)
-        inv = np.linalg.inv(np.einsum("k,knij->nij", var, comps))
-        ir = np.einsum("nij,nj->ni", inv, r)
-        im = np.einsum("nij,knjl->knil", inv, comps)
-        grad = var * (np.einsum("knii->k", im) - np.einsum("n,ni,knij,nj->k", u, ir, comps, ir))
-        fisher = np.outer(var, var) * np.einsum("knij,lnji->kl", im, im)
+        inv = np.linalg.inv(_covariance(var, comps))
+        ir = (inv @ r[..., None])[..., 0]
+        im = inv[None] @ comps
+        quad = np.sum((comps @ ir[None, :, :, None])[..., 0] * ir[None], axis=2) @ u
+        grad = var * (np.trace(im, axis1=2, axis2=3).sum(axis=1) - quad)
+        flat = im.reshape(len(var), -1)
+        fisher = np.outer(var, var) * (flat @ np.swapaxes(im, 2, 3).reshape(len(var), -1).T)
         ridge = 1e-12 * max(float(np.trace(fisher)), 1e-300) * np.eye(len(q))
         step = -np.linalg.lstsq(fisher + ridge, grad, rcond=None)[0]
         for _ in range(30):
@@ -611,6 +647,12 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
     return q
 
 
+def _covariance(var: np.ndarray, comps: np.ndarray) -> np.ndarray:
+    """Each segment's covariance (N, m, m): the components (K, N, m, m) weighted by the
+    variances (K,)."""
+    return np.tensordot(var, comps, axes=1)
+
+
 def _distance2(r: np.ndarray, sig: np.ndarray) -> np.ndarray:
     """Squared Mahalanobis distances r_s^T Sigma_s^-1 r_s, (N,)."""
     return np.maximum(np.einsum("ni,ni->n", r, np.linalg.solve(sig, r[..., None])[..., 0]), 0.0)
@@ -626,10 +668,10 @@ def _robust_noise(r: np.ndarray, comps: np.ndarray, c: float) -> np.ndarray:
     point from a start that outliers do not distort (:func:`_initial_noise`, rescaled so that
     the median distance is the Gaussian median)."""
     q = _initial_noise(r, comps.shape[0])
-    d2 = _distance2(r, np.einsum("k,knij->nij", np.exp(q), comps))
+    d2 = _distance2(r, _covariance(np.exp(q), comps))
     q = q + math.log(max(float(np.median(d2)), 1e-300) / _CHI2_MEDIAN[r.shape[1]])
     for _ in range(50):
-        d2 = _distance2(r, np.einsum("k,knij->nij", np.exp(q), comps))
+        d2 = _distance2(r, _covariance(np.exp(q), comps))
         u = np.minimum(1.0, c * c / np.maximum(d2, 1e-300))
         q_new = _fit_noise(r, comps, u, q)
         done = float(np.max(np.abs(q_new - q))) < 1e-6
@@ -895,7 +937,7 @@ class DriveCalibration:
     def _weights(self, q: np.ndarray, comps: np.ndarray) -> np.ndarray:
         """Inverse covariance of each segment's observed components, (N, 3, 3), zero elsewhere."""
         obs = RESIDUALS[self.residual]
-        sig = np.einsum("k,knij->nij", np.exp(q), comps[:, :, obs, obs])
+        sig = _covariance(np.exp(q), comps[:, :, obs, obs])
         out = np.zeros(comps.shape[1:])
         out[:, obs, obs] = np.linalg.inv(sig)
         return out
