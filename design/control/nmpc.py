@@ -30,7 +30,8 @@ from chairpilot.runtime.nmpc import (NU, NX, LagModel, NmpcLimits, NmpcObstacles
 from chairpilot.design.errors import DesignError
 
 __all__ = ["DEFAULT_HORIZON", "MAX_HORIZON", "HORIZON_TIME_CONSTANTS", "design_horizon",
-           "fit_lag", "sampled_lag", "nmpc_params", "progress_tolerances", "with_nmpc",
+           "TERMINAL_FACTORS", "fit_lag", "sampled_lag", "nmpc_params", "progress_tolerances",
+           "with_nmpc",
            "optimal_plan", "plan_cost"]
 
 DEFAULT_HORIZON = 20  # the fewest shooting intervals (0.4 s at 20 ms)
@@ -170,6 +171,15 @@ JERK_TOLERANCE_FACTORS = (1.5, 2.0)
 #: the least damping of the fitted lags for :data:`PROGRESS_TOLERANCE_M`; the loops `train`
 #: accepts (step overshoot at most 10 %) have about 0.6 or more
 DAMPED_ZETA = 0.5
+#: the factor on the squared state residuals of the horizon's last node, which stands for the
+#: tracking cost beyond the horizon: (at the design's horizon, :func:`design_horizon`; at a
+#: shorter one, which leaves more of the slower loop's response beyond it) (the paper's chair
+#: at N = 20 instead of 25 with 5: ahead of the reference by up to 1.4 cm while braking, the
+#: lead braked away at the end of the path, the speed's jerk 0.79-0.98 against Kanayama's
+#: 0.47-0.51 m/s^3; with 50 at most 0.07 cm ahead, 0.40-0.45 m/s^3; 50 at the design's
+#: horizon made a lightly damped design's door jerk more than Kanayama's and its box run
+#: stop for the collision monitor; design notes)
+TERMINAL_FACTORS = (5.0, 50.0)
 
 
 def progress_tolerances(lags, speed: float, *, short: bool = False) -> dict:
@@ -218,7 +228,9 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
     chose a slower tasks' speed, ``limits.task_speed_scale``, weighs its speed errors as the
     paper's chair does at its own); the command's rates (against the reference's) weighted
     at the chair's limits, its jerks at :data:`JERK_TOLERANCE_FACTORS` times the motion
-    limiter's jerk limits (1.5 and 2); the hard limits are the chair's (``[limits]``, the
+    limiter's jerk limits (1.5 and 2); the last node's state residuals weighted
+    :data:`TERMINAL_FACTORS` times the others' (5, or 50 for a horizon shorter than the
+    design's); the hard limits are the chair's (``[limits]``, the
     wheelbase), with the motion limiter's jerk limits (the tracker's targets are the planned
     commands' stop points: :func:`chairpilot.runtime.nmpc.limiter_target`). ``budget_ms`` defaults to half the period. With a world file the plan keeps
     the footprint (three circles covering it) ``margin_m`` from the obstacles' edges, a soft
@@ -241,7 +253,7 @@ def nmpc_params(design: DriveDesign, *, controller: str = "pid", horizon: int | 
                           jerk_mps3=JERK_TOLERANCE_FACTORS[0] * float(lim.jerk_max),
                           angular_jerk_radps3=JERK_TOLERANCE_FACTORS[1]
                           * float(lim.angular_jerk_max),
-                          terminal=5.0)
+                          terminal=TERMINAL_FACTORS[int(n < full)])
     limits = NmpcLimits(v_max=float(lim.v_max), w_max=float(lim.w_max), a_max=float(lim.a_max),
                         alpha_max=float(lim.alpha_max),
                         wheel_speed_max=float(lim.wheel_speed_max),

@@ -12,14 +12,17 @@ import pytest
 
 pytest.importorskip("scipy")
 
-from chairpilot.design.control.nmpc import (MAX_HORIZON, design_horizon, nmpc_params,  # noqa: E402
-                                            sampled_lag, with_nmpc)
+from chairpilot.design.control.nmpc import (MAX_HORIZON, TERMINAL_FACTORS,  # noqa: E402
+                                            design_horizon, nmpc_params, sampled_lag,
+                                            with_nmpc)
 from chairpilot.design.control.nmpc_acceptance import nmpc_checks, worst_corners  # noqa: E402
 from chairpilot.design.control.task_acceptance import (DOOR_MIN_CLEARANCE_M,  # noqa: E402
                                                        task_acceptance)
 from chairpilot.runtime.artefact import Acceptance, load_design  # noqa: E402
 
 TRAINED = Path(__file__).resolve().parents[2] / "tests" / "data" / "drive" / "trained_design.json"
+#: the stored trained design of the paper's chair (tests/data/designs/make.py)
+STORED = Path(__file__).resolve().parents[2] / "tests" / "data" / "designs" / "trained.json"
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +51,17 @@ def test_the_speed_tolerances_follow_the_tasks_speed(design):
     assert (q.weights.speed_mps, q.weights.turn_rate_radps,
             q.weights.progress_speed_mps) == pytest.approx((0.1, 0.15, 0.15))
     assert q.horizon == p.horizon == 20  # the same loops: the same horizon
+
+
+def test_a_horizon_shorter_than_the_designs_weighs_its_last_node_more():
+    """The stored trained design's horizon is 25 (its slower loop's two time constants): at
+    25 the last node weighs 5 times the others, at the solve-time targets' 20 it weighs 50
+    (the tracking beyond the shorter horizon), with the tapered along-track tolerance."""
+    d = load_design(STORED)
+    full, short = nmpc_params(d, controller="nn"), nmpc_params(d, controller="nn", horizon=20)
+    assert full.horizon == 25 and full.weights.terminal == TERMINAL_FACTORS[0] == 5.0
+    assert short.horizon == 20 and short.weights.terminal == TERMINAL_FACTORS[1] == 50.0
+    assert full.weights.progress_stop_m is None and short.weights.progress_stop_m == 0.01
 
 
 def test_worst_corners_are_the_corners_only():
@@ -114,18 +128,20 @@ def test_the_lag_predicts_the_chairs_closed_loop_along_the_door(design):
 
 
 @pytest.mark.slow
-def test_the_paper_chairs_nmpc_jerks_no_more_than_kanayama_on_the_door():
-    """The stored trained design (damped loops: the 1 cm along-track tolerance) follows the
-    door at a fraction of Kanayama's cross-track with the true speed's and turn rate's jerk
-    no larger (measured: 0.43 against 0.47 m/s^3, 0.61 against 0.67 rad/s^3; with the 5 cm
-    tolerance at speed the speed's jerk was 0.85-0.90 m/s^3, its end-of-path braking)."""
+@pytest.mark.parametrize("horizon", [None, 20])
+def test_the_paper_chairs_nmpc_jerks_no_more_than_kanayama_on_the_door(horizon):
+    """The stored trained design follows the door at a fraction of Kanayama's cross-track with
+    the true speed's and turn rate's jerk no larger, at the design's horizon (25, damped
+    loops: the 1 cm along-track tolerance) and at the solve-time targets' N = 20 (the
+    tapered tolerance, the last node weighing 50) (measured: 0.41 and 0.45 against 0.51
+    m/s^3, 0.57 and 0.47 against 0.60 rad/s^3; at N = 20 with the last node weighing 5 the
+    speed's jerk was 0.98 m/s^3, its end-of-path braking)."""
     from chairpilot.runtime.nmpc import NmpcTracker
     from chairpilot.simulation.harness import simulate_run
 
-    d = load_design(Path(__file__).resolve().parents[2] / "tests" / "data" / "designs"
-                    / "trained.json")
-    p = nmpc_params(d, controller="nn")
-    assert p.weights.progress_m == 0.01 and p.weights.progress_stop_m is None
+    d = load_design(STORED)
+    p = nmpc_params(d, controller="nn", horizon=horizon)
+    assert (p.weights.progress_stop_m is None) == (horizon is None)
     kan = simulate_run(d, "door", controller="nn")
     run = simulate_run(d, "door", controller="nn",
                        tracker_strategy=NmpcTracker(p, enforce_budget=False))
