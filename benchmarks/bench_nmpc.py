@@ -16,7 +16,9 @@ path is followed), final position error [cm], solve time median / max [ms] as wa
 the solve itself costs, without the periods the shared host gave to other processes), solves
 over the budget, fallbacks; the load average before and after; per NMPC run the CPU time's
 percentiles (50, 90, 99, 99.9 %, max) of the solve and, for the C, of the ctypes call alone
-(the solve less the Python around it: packing the vectors, the result); where the largest
+(the solve less the Python around it: packing the vectors, the result), and the same
+percentiles of the solve's wall-clock time (the solve alone, without the reference horizon
+and the shift the loop's figure includes); where the largest
 solve was (its index, 0 the first) and the garbage collections that ran within solves (per
 generation; the largest solve without one and without the first solve).
 
@@ -78,11 +80,11 @@ def _timed_call(fn, out: list):
 
 
 class _TimedSolve:
-    """A solve that records its CPU time [ms] (this thread's) and the generations of the
-    garbage collections that ran within it."""
+    """A solve that records its CPU time [ms] (this thread's), its wall-clock time [ms] and
+    the generations of the garbage collections that ran within it."""
 
     def __init__(self, solve):
-        self.solve, self.ms, self.gcs = solve, [], []
+        self.solve, self.ms, self.wall, self.gcs = solve, [], [], []
         self._seen: list[int] = []
         self._worst: tuple = ()  # the arguments of the largest solve (never written to)
         gc.callbacks.append(self._collected)
@@ -93,11 +95,13 @@ class _TimedSolve:
 
     def __call__(self, *args):
         self._seen.clear()
+        w = time.perf_counter()
         t = time.thread_time()
         try:
             return self.solve(*args)
         finally:
             self.ms.append(1e3 * (time.thread_time() - t))
+            self.wall.append(1e3 * (time.perf_counter() - w))
             self.gcs.append(tuple(self._seen))
             if self.ms[-1] >= max(self.ms):
                 self._worst = args
@@ -230,6 +234,8 @@ def main(argv=None) -> int:
                 print(f"{'':8} {'':10} CPU ms percentiles 50/90/99/99.9/max: solve "
                       f"{_percentiles(cpu.ms)}" + (f"; the C call alone {_percentiles(call_ms)}"
                                                    if label == "nmpc C" else ""), flush=True)
+                print(f"{'':8} {'':10} wall ms percentiles 50/90/99/99.9/max: solve "
+                      f"{_percentiles(cpu.wall)}", flush=True)
                 print(f"{'':8} {'':10} {cpu.where()}", flush=True)
                 cpu.close()
     print("load average (1, 5, 15 min): " + ", ".join(f"{a:.1f}" for a in os.getloadavg()))
