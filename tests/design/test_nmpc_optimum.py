@@ -177,6 +177,26 @@ def test_generated_c_replays_the_numpy_scheme(params, tmp_path, monkeypatch):
         load_nmpc_engine(tmp_path / "c", other)
 
 
+@pytest.mark.slow  # one more C library generated and compiled
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc, clang) on the PATH")
+def test_generated_c_replays_the_numpy_scheme_at_a_horizon_shorter_than_the_designs(
+        tmp_path, monkeypatch):
+    """At a horizon shorter than the design's (the stored trained design at N = 20 instead
+    of 25: the last node weighing 50) the C gives the numpy scheme's plan to 1e-9 too."""
+    from chairpilot.design.codegen.nmpc_step import generate_nmpc
+    from chairpilot.runtime.nmpc_engine import load_nmpc_engine
+
+    stored = load_design(ROOT / "tests" / "data" / "designs" / "trained.json")
+    short = nmpc_params(stored, controller="nn", horizon=20)
+    assert short.weights.terminal == 50.0
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    generate_nmpc(short, tmp_path / "c", n_vectors=30)
+    eng = load_nmpc_engine(tmp_path / "c", short)
+    vec = np.load(tmp_path / "c" / "nmpc_vectors.npz")
+    worst = max(float(np.max(np.abs(eng.eval(i) - o))) for i, o in zip(vec["ins"], vec["outs"]))
+    assert worst < 1e-9
+
+
 @pytest.mark.slow  # two door runs (numpy NMPC): the default suite runs NMPC on the door in
 # tests/chairpilot/test_cli_nmpc.py
 def test_nmpc_tracks_the_door_closer_than_kanayama(design, params):
