@@ -99,6 +99,27 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
                               ref, u_prev)
 
 
+@pytest.mark.parametrize("name", ["offset", "corner", "start", "limits"])
+def test_at_a_horizon_shorter_than_the_designs_the_first_command_reaches_the_optimum(name):
+    """The stored trained design at N = 20 instead of its 25 (the last node weighing 50): after
+    a few periods the first command, the one issued, is within 1e-4 of Ipopt's converged
+    optimum and the cost within 1e-5 relative (measured: 1.7e-5 and 6.4e-6 on the problem with
+    16 active limits, where the last commands stay up to 1.4e-2 from the optimum after 12
+    interior-point iterations; 1.2e-5 with 16 iterations)."""
+    d = load_design(ROOT / "tests" / "data" / "designs" / "trained.json")
+    p = nmpc_params(d, controller="nn", horizon=20)
+    s0, ref, plan = _problem(d, p, name)
+    u_prev = feasible_previous(p, plan.u_prev)
+    u_opt, s_opt = optimal_plan(p, s0, ref, u_prev)
+    best = plan_cost(p, s_opt, u_opt, ref, u_prev)
+    for _ in range(4):
+        res = nmpc_solve(p, s0, ref, plan)
+        assert res.ok
+        plan = res.plan._replace(u_prev=u_prev, u_prev2=u_prev)
+    assert plan_cost(p, res.plan.s, res.plan.u, ref, u_prev) == pytest.approx(best, rel=1e-5)
+    assert np.max(np.abs(res.plan.u[0] - u_opt[0])) < 1e-4
+
+
 def test_with_obstacles_a_few_periods_reach_the_converged_optimum(design, params):
     """The soft clearance with fixed half-planes (a wall 5 cm beside the footprint on the
     "offset" problem, closer than the margin): the real-time iterations reach Ipopt's optimum
