@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -73,7 +73,8 @@ from .plant import SampledPlant, plant_next, plant_output
 
 __all__ = ["BatchLoop", "BatchState", "BatchStep", "BatchResult", "batch_loop", "batch_init",
            "batch_reference", "batch_step", "path_direction", "path_target", "Governor",
-           "governor_of", "govern_inputs", "simulate_batch", "REST_V"]
+           "governor_of", "govern_inputs", "simulate_batch", "REST_V", "BatchGains", "BatchGroup",
+           "simulate_groups"]
 
 #: [m/s] the end of the path's "at rest": the supervisor's ``neutral_v`` (the loop's stop at
 #: the end of the path begins once the measured speed and the limited target are below it)
@@ -284,29 +285,53 @@ def _advance(loop: BatchLoop, state: BatchState, ref: Reference, ended: bool
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, BatchState]:
     """:func:`batch_step`: the tracker's targets v_t, w_t (N,), the limited targets and the
     chair inputs (N, 2), and the new state."""
-    v_t, w_t = tracker_step(loop.tracker, state.pose, ref, ops=BATCH)
     path_dir = path_direction(state.path_dir, float(ref.v))
-    v_p = path_target(v_t, path_dir)
-    v_l, w_l, limiter = limit_velocity(loop.limits, state.limiter, v_p, w_t, loop.ts, ops=BATCH)
+    v_t, w_t, v_l, w_l, limiter = _targets(loop.tracker, loop.limits, loop.ts, state.pose,
+                                           state.limiter, ref, path_dir)
     limited = _columns(v_l, w_l)
-    dl, held = state.drive, state.held
+    dl = state.drive
     u, dstate = drive_step(loop.drive.coeffs, dl.drive, limited, dl.measured)
     if loop.governor is not None:
         u = govern_inputs(loop.governor, u, dl.measured[:, 0], path_dir)
+    u, x, y, measured, held, pose = _move(loop.drive.plant, loop.ts, state.pose, dl,
+                                          state.held, u, v_l, ended)
+    return v_t, w_t, limited, u, BatchState(pose, limiter, DriveLoopState(dstate, x, y, measured),
+                                            path_dir, held)
+
+
+def _targets(gains, limits: MotionLimits, ts: float, pose, limiter: LimiterState,
+             ref: Reference, path_dir) -> tuple:
+    """Steps 2-3 of a period: the tracker's targets v_t, w_t on the true pose, the
+    path-direction rule (``path_dir`` a float, or one per chair) and the motion limits: (v_t,
+    w_t, v_l, w_l, the new limiter state)."""
+    v_t, w_t = tracker_step(gains, pose, ref, ops=BATCH)
+    v_p = path_target(v_t, path_dir)
+    v_l, w_l, limiter = limit_velocity(limits, limiter, v_p, w_t, ts, ops=BATCH)
+    return v_t, w_t, v_l, w_l, limiter
+
+
+def _move(plant: SampledPlant, ts: float, pose, dl, held: np.ndarray | None, u: np.ndarray,
+          v_l: np.ndarray, ended) -> tuple:
+    """Steps 4-6 of a period after the drive loops' inputs ``u``: the chairs held at the end
+    of the path braked, the plants' step and the period-mean measurement, the end of the
+    path's hold (``ended`` a bool, or one per chair) and the pose: (u as applied, x, y,
+    measured, held, pose). ``dl`` the drive loops' state (its plant state, output and measurement are read)."""
     braked = held if held is not None and np.count_nonzero(held) else None
     if braked is not None:  # zero command, brakes on: the chair stands
         u = np.where(braked[:, None], 0.0, u)
-    x = plant_next(loop.drive.plant, dl.plant, u)  # (its output C x(k) is dl.output)
+    x = plant_next(plant, dl.plant, u)  # (its output C x(k) is dl.output)
     if braked is not None:
         x = np.where(braked.reshape(braked.shape + (1,) * (x.ndim - 1)), 0.0, x)
-    y = plant_output(loop.drive.plant, x)
-    drive = DriveLoopState(dstate, x, y, 0.5 * (dl.output + y))
-    if ended:  # the loop's stop at the end of the path: at rest and targeted to rest
-        rest = (np.abs(state.drive.measured[:, 0]) < REST_V) & (np.abs(v_l) < REST_V)
+    y = plant_output(plant, x)
+    measured = 0.5 * (dl.output + y)
+    if ended is True or (ended is not False and np.count_nonzero(ended)):
+        # the loop's stop at the end of the path: at rest and targeted to rest
+        rest = (np.abs(dl.measured[:, 0]) < REST_V) & (np.abs(v_l) < REST_V)
+        if ended is not True:
+            rest &= ended
         held = rest if held is None else held | rest
-    ts, measured = loop.ts, drive.measured
-    pose = pose_update(state.pose, ts * measured[:, 0], ts * measured[:, 1], ops=BATCH)
-    return v_t, w_t, limited, u, BatchState(pose, limiter, drive, path_dir, held)
+    pose = pose_update(pose, ts * measured[:, 0], ts * measured[:, 1], ops=BATCH)
+    return u, x, y, measured, held, pose
 
 
 @dataclass(frozen=True)
@@ -404,3 +429,231 @@ def _batch_metrics(traj: Trajectory, pose: np.ndarray, speed: np.ndarray,
     m["completed"] = finite & m.pop("reached")
     m["fallback"] = fallback
     return m
+
+
+class BatchGains(NamedTuple):
+    """Tracker gains with one value per batched chair ((N,) arrays; what
+    :func:`chairpilot.runtime.tracker.tracker_step` reads): candidates side by side."""
+
+    kx: np.ndarray
+    ky: np.ndarray
+    ktheta: np.ndarray
+
+
+class BatchGroup(NamedTuple):
+    """A group of chairs of :func:`simulate_groups`: their loop (:func:`batch_loop`: the
+    controller and its drive lag, the tracker gains -- floats, or one per chair -- and the
+    plants) and the reference they follow."""
+
+    loop: BatchLoop
+    traj: Trajectory
+
+
+def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
+                    metrics: bool = True, hold: bool = True) -> list[BatchResult]:
+    """:func:`simulate_batch` of every group (``adapt`` as its loop was built), the groups run
+    as ONE batch: per period, the reference and the path's direction of each group, then the
+    tracker, the motion limits, the plants and the poses of all chairs at once, and the drive
+    loops once per run of consecutive groups on the same drive coefficients (the same
+    :class:`~chairpilot.runtime.drive.DriveCoeffs` object). A group leaves the batch after
+    its own ``traj.duration + tail_s``, so a short reference costs no periods past its end.
+    Every chair gets the bits of its group's own :func:`simulate_batch` run (tested).
+    ``hold`` False: no chair is held at the end of its path (the loop's stop left out: every
+    chair runs to the end of its group's periods as :func:`batch_step` without ``ended``).
+
+    Raises
+    ------
+    ValueError
+        if there is no group, or the groups differ in the sampling period, the motion
+        limits or the plants' order.
+    """
+    gs = list(groups)
+    if not gs:
+        raise ValueError("simulate_groups needs at least one group")
+    ts, limits = gs[0].loop.ts, gs[0].loop.limits
+    order = {g.loop.drive.plant.n_states for g in gs}
+    if any(g.loop.ts != ts or g.loop.limits != limits for g in gs) or len(order) != 1:
+        raise ValueError("the groups of one batch share the sampling period, the motion "
+                         "limits and the plants' order")
+    sizes = np.array([g.loop.n_plants for g in gs])
+    ends = [int(math.ceil((g.traj.duration + tail_s) / ts)) for g in gs]
+    run = _GroupRun(gs, sizes)
+    kept: list[list] = [[] for _ in gs]  # per group: its (recorded rows, columns) per epoch
+    final_fallback: list[np.ndarray] = [np.zeros(0, bool)] * len(gs)
+    pdirs = [0.0] * len(gs)
+    epoch = _Epoch(run, 0, max(ends))
+    for k in range(max(ends) + 1):
+        epoch.record(k, run)
+        done = [i for i in run.alive if ends[i] == k]
+        if done:
+            for i in done:
+                final_fallback[i] = run.fallback(i)
+            epoch.close(k, kept)
+            run.drop(done)
+            if not run.alive:
+                break
+            epoch = _Epoch(run, k + 1, max(ends[i] for i in run.alive))
+        t = k * ts
+        refs = [batch_reference(gs[i].loop, gs[i].traj, t) for i in run.alive]
+        for j, i in enumerate(run.alive):
+            pdirs[i] = path_direction(pdirs[i], float(refs[j].v))
+        ended = [hold and t >= gs[i].traj.duration for i in run.alive]
+        run.advance(refs, [pdirs[i] for i in run.alive], ended)
+    out = []
+    for i, g in enumerate(gs):
+        rec = np.concatenate([buf[:, :, cols] for buf, cols in kept[i]]).transpose(2, 0, 1)
+        pose, speed = np.ascontiguousarray(rec[..., :3]), rec[..., 3]
+        fb = final_fallback[i]
+        m = (_batch_metrics(g.traj, pose, speed, fb) if metrics else {"fallback": fb})
+        out.append(BatchResult(np.arange(ends[i] + 1) * ts, pose, m, ends[i], int(sizes[i]),
+                               np.ascontiguousarray(speed)))
+    return out
+
+
+class _GroupRun:
+    """The chairs of the groups still running in :func:`simulate_groups`: one batch (the
+    groups' chairs side by side, in order) and the drive blocks (runs of consecutive groups
+    on the same coefficients, each with its own drive state)."""
+
+    def __init__(self, gs: list[BatchGroup], sizes: np.ndarray):
+        self.gs, self.sizes = gs, sizes
+        self.alive = list(range(len(gs)))
+        starts = [batch_init(g.loop, g.traj.start_pose) for g in gs]
+        cat = np.concatenate
+        self.pose = tuple(cat([s.pose[c] for s in starts]) for c in range(3))
+        self.limiter = LimiterState(*(cat([s.limiter[c] for s in starts]) for c in range(4)))
+        self.x, self.y, self.measured = (cat([s.drive[c] for s in starts]) for c in (1, 2, 3))
+        self.held = cat([s.held for s in starts])
+        self.gains = BatchGains(*(cat([np.broadcast_to(np.asarray(getattr(g.loop.tracker, n),
+                                                                       float), (int(m),))
+                                         for g, m in zip(gs, sizes)])
+                                    for n in ("kx", "ky", "ktheta")))
+        pl = [g.loop.drive.plant for g in gs]
+        self.plant = SampledPlant(cat([p.A for p in pl]), cat([p.B for p in pl]),
+                                  cat([p.C for p in pl]), cat([p.D for p in pl]), pl[0].ts,
+                                  pl[0].u_max)
+        # the drive blocks: [coeffs, groups, drive state]
+        self.blocks: list[list] = []
+        for i, (g, s) in enumerate(zip(gs, starts)):
+            b = self.blocks[-1] if self.blocks else None
+            if b is not None and b[0] is g.loop.drive.coeffs:
+                b[1].append(i)
+                b[2].append(s.drive.drive)
+            else:
+                self.blocks.append([g.loop.drive.coeffs, [i], [s.drive.drive]])
+        for b in self.blocks:
+            b[2] = _drive_states(lambda *a: np.concatenate(a), *b[2])
+
+    def columns(self, i: int) -> slice:
+        """Group ``i``'s chairs in the running batch."""
+        j = self.alive.index(i)
+        a = int(np.sum(self.sizes[self.alive[:j]]))
+        return slice(a, a + int(self.sizes[i]))
+
+    def fallback(self, i: int) -> np.ndarray:
+        """Group ``i``'s latched fallbacks now."""
+        for _, members, dstate in self.blocks:
+            if i in members:
+                a = int(np.sum(self.sizes[members[:members.index(i)]]))
+                return np.asarray(dstate.fallback[a:a + int(self.sizes[i])], bool).copy()
+        raise ValueError(f"group {i} is not running")
+
+    def drop(self, done: list[int]) -> None:
+        """Take the groups ``done`` out of the batch (their chairs' arrays with them)."""
+        keep = np.concatenate([np.arange(self.columns(i).start, self.columns(i).stop)
+                               for i in self.alive if i not in done] or [np.zeros(0, int)])
+        self.pose = tuple(c[keep] for c in self.pose)
+        self.limiter = LimiterState(*(c[keep] for c in self.limiter))
+        self.x, self.y, self.measured, self.held = (a[keep] for a in (self.x, self.y,
+                                                                      self.measured, self.held))
+        self.gains = BatchGains(*(c[keep] for c in self.gains))
+        p = self.plant
+        self.plant = SampledPlant(p.A[keep], p.B[keep], p.C[keep], p.D[keep], p.ts, p.u_max)
+        blocks = []
+        for coeffs, members, dstate in self.blocks:
+            left = [i for i in members if i not in done]
+            if left and len(left) < len(members):
+                off = np.cumsum([0] + [int(self.sizes[i]) for i in members])
+                idx = np.concatenate([np.arange(off[j], off[j + 1])
+                                      for j, i in enumerate(members) if i not in done])
+                dstate = _drive_states(lambda a: a[idx], dstate)
+            if left:
+                blocks.append([coeffs, left, dstate])
+        self.blocks = blocks
+        self.alive = [i for i in self.alive if i not in done]
+
+    def advance(self, refs: list[Reference], pdirs: list[float], ended: list[bool]) -> None:
+        """One period of every running chair: group j of the running ones follows
+        ``refs[j]`` in the path's direction ``pdirs[j]``, ``ended[j]`` its reference is at its
+        end (:func:`batch_step`'s period, the same kernels on the whole batch)."""
+        ref: Reference | Any
+        pdir: float | np.ndarray
+        end: bool | np.ndarray
+        if len(refs) == 1:
+            ref, pdir, end = refs[0], pdirs[0], ended[0]
+        else:  # one value per chair
+            n = self.sizes[self.alive]
+            ref = Reference(*(np.repeat(np.array(c, float), n)  # type: ignore[arg-type]
+                              for c in zip(*refs)))
+            pdir = np.repeat(np.array(pdirs, float), n)
+            end = np.repeat(np.array(ended, bool), n) if any(ended) else False
+        v_l, w_l, self.limiter = _targets(self.gains, self.gs[0].loop.limits,
+                                          self.gs[0].loop.ts, self.pose, self.limiter, ref,
+                                          pdir)[2:]
+        limited = _columns(v_l, w_l)
+        u = np.empty_like(limited)
+        a = 0
+        for b in self.blocks:
+            coeffs, members, dstate = b
+            m = int(np.sum(self.sizes[members]))
+            ub, b[2] = drive_step(coeffs, dstate, limited[a:a + m], self.measured[a:a + m])
+            c = 0
+            for i in members:
+                gov, sl = self.gs[i].loop.governor, slice(c, c + int(self.sizes[i]))
+                if gov is not None:
+                    ub[sl] = govern_inputs(gov, ub[sl], self.measured[a:a + m][sl, 0],
+                                           pdirs[self.alive.index(i)])
+                c += int(self.sizes[i])
+            u[a:a + m] = ub
+            a += m
+        dl = DriveLoopState(None, self.x, self.y, self.measured)  # type: ignore[arg-type]
+        _, self.x, self.y, self.measured, self.held, self.pose = _move(
+            self.plant, self.gs[0].loop.ts, self.pose, dl, self.held, u, v_l, end)
+
+
+class _Epoch:
+    """The records of :func:`simulate_groups` while the same groups run: from period ``k0``
+    to ``k1`` at most, the true pose and the measured speed of every running chair."""
+
+    def __init__(self, run: _GroupRun, k0: int, k1: int):
+        self.k0, self.alive = k0, list(run.alive)
+        self.cols = [run.columns(i) for i in self.alive]
+        self.buf = np.empty((k1 - k0 + 1, 4, len(run.held)))
+
+    def record(self, k: int, run: _GroupRun) -> None:
+        row = self.buf[k - self.k0]
+        row[0], row[1], row[2] = run.pose
+        row[3] = run.measured[:, 0]
+
+    def close(self, k: int, kept: list[list]) -> None:
+        """The rows up to period ``k`` to each group's records."""
+        rows = self.buf[:k - self.k0 + 1]
+        for i, cols in zip(self.alive, self.cols):
+            kept[i].append((rows, cols))
+
+
+def _drive_states(f, *states):
+    """A drive state of ``f`` applied to the fields of ``states`` (tuples field by field; the
+    packed arrays are rebuilt by the next step)."""
+    from chairpilot.runtime.drive import DriveState
+
+    fields = {}
+    for name in DriveState._fields:
+        if name == "packed":
+            continue
+        vals = [getattr(s, name) for s in states]
+        if isinstance(vals[0], tuple):
+            fields[name] = tuple(f(*(v[j] for v in vals)) for j in range(len(vals[0])))
+        else:
+            fields[name] = f(*vals)
+    return DriveState(**fields, packed=None)

@@ -15,7 +15,8 @@ the family (a seeded subset of its corners and a seeded Monte Carlo sample of at
   worst (:mod:`chairpilot.design.control.nmpc_acceptance`).
 
 Every run is the batch engine (:func:`chairpilot.simulation.batch.simulate_batch`: the chair's own
-kernels on a batch axis, online adaptation as on the chair) along the reference the chair
+kernels on a batch axis, online adaptation as on the chair; all tasks and controllers in one
+batch, :func:`chairpilot.simulation.batch.simulate_groups`) along the reference the chair
 itself follows (:func:`chairpilot.runtime.trajectory.load_path`: the task's speed for this chair, its
 wheelbase and footprint). :func:`task_acceptance` returns the ``acceptance`` section of the
 artefact (:class:`chairpilot.runtime.artefact.Acceptance`); each failed check is one line of
@@ -142,7 +143,7 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
         ``{accepted, tasks: {"square/nn": {...}, ...}, reasons: [...], plants: {...}}``.
     """
     from chairpilot.runtime.trajectory import load_path
-    from chairpilot.simulation.batch import simulate_batch
+    from chairpilot.simulation.batch import BatchGroup, batch_loop, simulate_groups
     from chairpilot.simulation.family import design_family, family_plants
     from chairpilot.simulation.plant import SampledPlant
 
@@ -158,13 +159,19 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
     t0 = time.process_time()
     checks, reasons, speeds = {}, [], {}
     worst = {}  # task -> the corners where Kanayama did worst (for the NMPC's checks)
+    trajs = {task: load_path(task, limits=design.limits, wheelbase=design.geometry.wheelbase,
+                             footprint=design.footprint) for task in tasks}
+    # every task with every controller: one batch (simulate_batch's runs, the same bits)
+    loops = {ctrl: batch_loop(design, sp, controller=ctrl) for ctrl in controllers}
+    cases = [(task, ctrl) for ctrl in controllers for task in tasks]
+    runs = dict(zip(cases, simulate_groups([BatchGroup(loops[c], trajs[t]) for t, c in cases],
+                                           tail_s=TAIL_S)))
     for task in tasks:
-        traj = load_path(task, limits=design.limits, wheelbase=design.geometry.wheelbase,
-                         footprint=design.footprint)
+        traj = trajs[task]
         speeds[task] = float(np.max(traj.v))
         cause = _causes(design, task, traj)
         for ctrl in controllers:
-            res = simulate_batch(design, sp, traj, controller=ctrl, tail_s=TAIL_S)
+            res = runs[(task, ctrl)]
             doc, why = _check(task, ctrl, res.metrics, cause)
             checks[f"{task}/{ctrl}"] = doc
             reasons += why

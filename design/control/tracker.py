@@ -54,7 +54,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -120,62 +120,55 @@ def tracker_choice(model_defaults_used: tuple[str, ...], *, requested: str | Non
             "the family when the design is trained (the paper's until then)"}
 
 
-class _BatchGains(NamedTuple):
-    """Tracker gains with one value per batched chair (what :func:`tracker_step` reads)."""
-
-    kx: np.ndarray
-    ky: np.ndarray
-    ktheta: np.ndarray
-
-
-def _run_figures(design, plants: list, traj, gains: np.ndarray, *, controller: str,
-                 duration_s: float | None = None) -> dict[str, np.ndarray]:
+def _run_figures(design, plants: list, trajs: list, gains: np.ndarray, *,
+                 controllers: tuple[str, ...], duration_s: float | None = None
+                 ) -> dict[tuple[int, str], dict[str, np.ndarray]]:
     """Max cross-track [m] (and, on the door, the footprint's door clearance [m]) of every
-    candidate on every plant: each (n_candidates, n_plants).
+    candidate on every plant, each (n_candidates, n_plants), per reference ``trajs[i]`` and
+    controller: ``{(i, controller): figures}``.
 
-    ``gains`` (S, 3) candidates; the S x P runs are ONE batch (the batch engine's loop with the
-    gains on its batch axis), along ``traj`` up to ``duration_s`` (default all of it, with the
-    engine's 0.5 s to come to rest). A run that diverged or went 1 m off costs 1 m of
-    cross-track and has no clearance (0 m)."""
-    from chairpilot.runtime.metrics import path_metrics
-    from chairpilot.simulation.batch import batch_init, batch_loop, batch_reference, batch_step
+    ``gains`` (S, 3) candidates; the S x P runs of every reference and controller are ONE
+    batch (:func:`chairpilot.simulation.batch.simulate_groups`: the gains on its batch axis,
+    a group per reference and controller), along each reference up to ``duration_s`` (default
+    all of it, with 0.5 s to come to rest; no chair held at the end). A run that diverged or
+    went 1 m off costs 1 m of cross-track and has no clearance (0 m)."""
+    from chairpilot.simulation.batch import BatchGains, BatchGroup, batch_loop, simulate_groups
     from chairpilot.simulation.plant import SampledPlant
 
     g = np.atleast_2d(np.asarray(gains, float))
     S, P = len(g), len(plants)
-    part = traj if duration_s is None else _truncated(traj, duration_s)
+    parts = [t if duration_s is None else _truncated(t, duration_s) for t in trajs]
     sp = SampledPlant.stack(list(plants) * S, design.ts, u_max=design.limits.u_max)
-    loop = batch_loop(design, sp, controller=controller, adapt=False)
-    gains_axis = _BatchGains(*(np.repeat(g[:, i], P) for i in range(3)))
-    loop = replace(loop, tracker=gains_axis)  # type: ignore[arg-type]  # read as arrays
-    steps = int(math.ceil((part.duration + 0.5) / design.ts))
-    state = batch_init(loop, part.start_pose)
-    pose = np.empty((S * P, steps + 1, 3))
-    speed = np.empty((S * P, steps + 1))
-    for k in range(steps):
-        pose[:, k] = np.column_stack(state.pose)
-        speed[:, k] = state.drive.measured[:, 0]
-        _, state = batch_step(loop, state, batch_reference(loop, part, k * design.ts))
-    pose[:, steps] = np.column_stack(state.pose)
-    speed[:, steps] = state.drive.measured[:, 0]
-    finite = np.all(np.isfinite(pose), axis=(1, 2))
-    m = path_metrics(part, np.where(np.isfinite(pose), pose, 0.0),
-                     np.where(np.isfinite(speed), speed, 0.0))
-    xt = m["max_cross_track_m"]
-    ok = finite & np.isfinite(xt) & (xt < FAILED_RUN_M)
-    out = {"max_cross_track_m": np.where(ok, xt, FAILED_RUN_M).reshape(S, P)}
-    if "min_door_clearance_m" in m:
-        clr = np.asarray(m["min_door_clearance_m"], float)
-        out["min_door_clearance_m"] = np.where(ok & np.isfinite(clr), clr, 0.0).reshape(S, P)
+    gains_axis = BatchGains(*(np.repeat(g[:, i], P) for i in range(3)))
+    cases, groups = [], []
+    for c in controllers:  # a controller's groups side by side: one drive step for them
+        loop = replace(batch_loop(design, sp, controller=c, adapt=False),
+                       tracker=gains_axis)  # type: ignore[arg-type]  # read as arrays
+        for i, part in enumerate(parts):
+            cases.append((i, c))
+            groups.append(BatchGroup(loop, part))
+    out = {}
+    for case, res in zip(cases, simulate_groups(groups, tail_s=0.5, hold=False)):
+        m = res.metrics
+        xt = m["max_cross_track_m"]  # (NaN where the run diverged)
+        ok = np.isfinite(xt) & (xt < FAILED_RUN_M)
+        fig = {"max_cross_track_m": np.where(ok, xt, FAILED_RUN_M).reshape(S, P)}
+        if "min_door_clearance_m" in m:
+            clr = np.asarray(m["min_door_clearance_m"], float)
+            fig["min_door_clearance_m"] = np.where(ok & np.isfinite(clr), clr,
+                                                   0.0).reshape(S, P)
+        out[case] = fig
     return out
 
 
-def _cross_track(design, plants: list, traj, gains: np.ndarray, *, controller: str,
-                 duration_s: float | None = None) -> np.ndarray:
-    """Max cross-track [m] of every candidate on every plant: (n_candidates, n_plants)
-    (:func:`_run_figures`; a run that diverged or went 1 m off costs 1 m)."""
-    return _run_figures(design, plants, traj, gains, controller=controller,
-                        duration_s=duration_s)["max_cross_track_m"]
+def _cross_track(design, plants: list, traj, gains: np.ndarray, *,
+                 controllers: tuple[str, ...], duration_s: float | None = None) -> np.ndarray:
+    """Max cross-track [m] of every candidate on every plant, the larger over the
+    ``controllers``: (n_candidates, n_plants) (:func:`_run_figures`, one batch; a run that
+    diverged or went 1 m off costs 1 m)."""
+    f = _run_figures(design, plants, [traj], gains, controllers=controllers,
+                     duration_s=duration_s)
+    return np.max([f[(0, c)]["max_cross_track_m"] for c in controllers], axis=0)
 
 
 def door_allowance(traj) -> tuple[float, float]:
@@ -292,16 +285,15 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         return task("square", scale)
 
     def worst(ps, traj, g, duration=None) -> np.ndarray:
-        """(S, P): the larger of the controllers' max cross-track."""
-        return np.max([_cross_track(design, ps, traj, g, controller=c, duration_s=duration)
-                       for c in ctrls], axis=0)
+        """(S, P): the larger of the controllers' max cross-track (one batch run)."""
+        return _cross_track(design, ps, traj, g, controllers=ctrls, duration_s=duration)
 
     door_ref = task("door", 1.0)
     c0, allowance = door_allowance(door_ref)
     runs = 0
     # 1. the plants where the starting gains do worst (whole square, the paper's speed share)
     first = worst(plants, square(1.0), start[None])[0]
-    runs += len(ctrls)
+    runs += 1
     order = np.argsort(first[1:])[::-1][:N_WORST] + 1
     sub = [plants[0]] + [plants[i] for i in order]
     log_lo, log_hi = np.log(start * GAIN_RANGE[0]), np.log(start * GAIN_RANGE[1])
@@ -319,7 +311,7 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
             nonlocal runs
             g = np.exp(np.clip(np.asarray(z, float).T, log_lo, log_hi))
             j = _objective(worst(sub, traj, g, part))
-            runs += len(ctrls)
+            runs += 1
             history.extend(j.tolist())
             if not generation:
                 generation.append(j)
@@ -336,16 +328,15 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
     def figures(scale: float, candidates: list[np.ndarray], *, tasks=("square", "door")
                 ) -> dict[str, np.ndarray]:
         """Per task, (C, n, P): the whole square's max cross-track and the door's clearance of
-        the candidates at ``scale``, with each controller (one batch run each)."""
+        the candidates at ``scale``, with each controller (every task and controller in one
+        batch run)."""
         nonlocal runs
-        out = {}
-        for name in tasks:
-            traj = task(name, scale)
-            key = "max_cross_track_m" if name == "square" else "min_door_clearance_m"
-            out[name] = np.array([_run_figures(design, sub, traj, np.vstack(candidates),
-                                               controller=c)[key] for c in ctrls])
-            runs += len(ctrls)
-        return out
+        f = _run_figures(design, sub, [task(name, scale) for name in tasks],
+                         np.vstack(candidates), controllers=ctrls)
+        runs += 1
+        key = {"square": "max_cross_track_m", "door": "min_door_clearance_m"}
+        return {name: np.array([f[(i, c)][key[name]] for c in ctrls])
+                for i, name in enumerate(tasks)}
 
     def decide(scale: float, candidates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(n, P) whole-square cross-track (the larger over the controllers) and (n, P) door

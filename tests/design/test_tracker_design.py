@@ -96,17 +96,18 @@ def test_the_starting_gains_objective_is_the_first_generations_first_member(squa
     calls = []
     real = tr._cross_track
 
-    def recorded(design, plants, traj, gains, *, controller, duration_s=None):
-        out = real(design, plants, traj, gains, controller=controller, duration_s=duration_s)
-        calls.append((np.atleast_2d(gains).copy(), duration_s, out))
+    def recorded(design, plants, traj, gains, *, controllers, duration_s=None):
+        out = real(design, plants, traj, gains, controllers=controllers, duration_s=duration_s)
+        calls.append((np.atleast_2d(gains).copy(), duration_s, out, controllers))
         return out
 
     monkeypatch.setattr(tr, "_cross_track", recorded)
     d = _reference()
     _, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
     search = [c for c in calls if c[1] is not None]  # the runs on the searched part
-    assert search and all(len(g) == 12 for g, _, _ in search)  # one generation each
-    first = np.max([out for _, _, out in search[:2]], axis=0)  # (S, P): both controllers
+    assert search and all(len(g) == 12 for g, _, _, _ in search)  # one generation each
+    assert all(c == ("pid", "nn") for *_, c in search)  # both controllers in each run
+    first = search[0][2]  # (S, P): the larger over both controllers
     start = np.array([d.tracker.kx, d.tracker.ky, d.tracker.ktheta])
     np.testing.assert_allclose(search[0][0][0], start, rtol=1e-12)
     assert rec["objective_start_m"] == float(tr._objective(first)[0])
@@ -210,7 +211,7 @@ def test_candidates_on_the_batch_axis_run_as_the_batch_engine_runs_each():
                            include_nominal=True)
     traj = load_path("square", limits=d.limits, wheelbase=d.geometry.wheelbase)
     g = np.array([[1.0, 3.0, 2.0], [2.0, 6.0, 3.0]])
-    xt = _cross_track(d, plants, traj, g, controller="pid", duration_s=12.0)
+    xt = _cross_track(d, plants, traj, g, controllers=("pid",), duration_s=12.0)
     from chairpilot.design.control.tracker import _truncated
 
     for i, (kx, ky, kt) in enumerate(g):

@@ -183,6 +183,60 @@ def test_batch_equals_loop_of_single_runs(design, paper_model, short_path, contr
                                           np.asarray(v[0], float), err_msg=k)
 
 
+def test_groups_in_one_batch_get_the_bits_of_their_own_runs(design, paper_model, short_path):
+    """Tasks and controllers side by side in one batch (the network's groups on one drive
+    step, a short reference leaving the batch at its end, groups of other sizes and of one
+    chair's gains per candidate): every group's figures are its own simulate_batch's."""
+    from dataclasses import replace
+
+    from chairpilot.runtime.trajectory import door_trajectory
+
+    fam = PlantFamily(design.plant, paper_model.uncertainty)
+    plants = family_plants(fam, n_corners=2, n_samples=3, seed=4)
+    door = door_trajectory(limits=paper_model.limits, wheelbase=paper_model.geometry.wheelbase)
+    nn = sb.batch_loop(design, plants, controller="nn")
+    few = sb.batch_loop(design, plants[:2], controller="pid")
+    stiff = replace(few, tracker=sb.BatchGains(*(np.array([1.5, 2.0]) * g for g in (1, 3, 2))))
+    cases = [(nn, short_path), (nn, door), (few, door), (stiff, short_path)]
+    got = sb.simulate_groups([sb.BatchGroup(loop, traj) for loop, traj in cases])
+    assert got[1].steps > got[0].steps  # the short square leaves the batch first
+    for (loop, traj), res in zip(cases, got):
+        if loop is stiff:  # each chair its own gains: its own design's run
+            want = [sb.simulate_batch(replace(design, tracker=replace(
+                design.tracker, kx=float(loop.tracker.kx[i]), ky=float(loop.tracker.ky[i]),
+                ktheta=float(loop.tracker.ktheta[i]))), [p], traj, controller="pid")
+                for i, p in enumerate(plants[:2])]
+        else:
+            n = loop.n_plants
+            want = [sb.simulate_batch(design, plants[:n], traj,
+                                      controller=loop.drive.coeffs.controller)]
+        pose = np.concatenate([w.pose for w in want])
+        assert res.steps == want[0].steps and res.n_plants == len(pose)
+        assert_same_bits(res.pose, pose, f"pose of {traj.name}")
+        assert_same_bits(res.speed, np.concatenate([w.speed for w in want]), "speed")
+        assert_same_bits(res.t, want[0].t, "t")
+        for k in want[0].metrics:
+            assert_same_bits(res.metrics[k], np.concatenate([w.metrics[k] for w in want]), k)
+
+
+def test_groups_without_the_hold_run_as_the_steps_without_ended(design, paper_model,
+                                                               short_path):
+    fam = PlantFamily(design.plant, paper_model.uncertainty)
+    plants = family_plants(fam, n_corners=1, n_samples=1, seed=1)
+    loop = sb.batch_loop(design, plants, controller="pid")
+    (res,) = sb.simulate_groups([sb.BatchGroup(loop, short_path)], tail_s=1.0, hold=False)
+    state = sb.batch_init(loop, short_path.start_pose)
+    for k in range(res.steps):
+        _, state = sb.batch_step(loop, state, sb.batch_reference(loop, short_path, k * design.ts))
+    assert_same_bits(res.pose[:, -1], np.stack(state.pose, axis=-1), "end")
+    with pytest.raises(ValueError, match="at least one group"):
+        sb.simulate_groups([])
+    slow = sb.batch_loop(design, plants, controller="pid")
+    other = sb.BatchGroup(type(slow)(slow.tracker, slow.limits, slow.drive, 2 * slow.ts), short_path)
+    with pytest.raises(ValueError, match="sampling period"):
+        sb.simulate_groups([sb.BatchGroup(loop, short_path), other])
+
+
 # --------------------------------------------------------------------------- metrics
 
 def test_batch_metrics_are_the_runtime_metrics(design, paper_model, short_path):
