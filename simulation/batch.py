@@ -59,7 +59,7 @@ from chairpilot.runtime.artefact import DriveDesign
 from chairpilot.runtime.drive import drive_coeffs
 from chairpilot.runtime.drive_lag import drive_lag, lead_reference
 from chairpilot.runtime.limits import LimiterState, MotionLimits, limit_velocity, limiter_init, motion_limits
-from chairpilot.runtime.metrics import path_metrics
+from chairpilot.runtime.metrics import extended_path, path_metrics, point_to_polyline
 from chairpilot.runtime.model import Plant, TrackerGains
 from chairpilot.runtime.numerics import BATCH
 from chairpilot.runtime.odometry import pose_update
@@ -450,7 +450,8 @@ class BatchGroup(NamedTuple):
 
 
 def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
-                    metrics: bool = True, hold: bool = True) -> list[BatchResult]:
+                    metrics: bool = True, hold: bool = True,
+                    give_up_m: float | None = None) -> list[BatchResult]:
     """:func:`simulate_batch` of every group (``adapt`` as its loop was built), the groups run
     as ONE batch: per period, the reference and the path's direction of each group, then the
     tracker, the motion limits, the plants and the poses of all chairs at once, and the drive
@@ -458,8 +459,14 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
     :class:`~chairpilot.runtime.drive.DriveCoeffs` object). A group leaves the batch after
     its own ``traj.duration + tail_s``, so a short reference costs no periods past its end.
     Every chair gets the bits of its group's own :func:`simulate_batch` run (tested).
+
     ``hold`` False: no chair is held at the end of its path (the loop's stop left out: every
     chair runs to the end of its group's periods as :func:`batch_step` without ``ended``).
+    ``give_up_m`` [m]: a chair found at least this far from its group's path (the metrics'
+    cross-track, looked at every :data:`GIVE_UP_EVERY_S`), or with a pose no longer finite,
+    leaves the batch there: its max cross-track is then known to be at least that far,
+    and its metrics are those of a diverged chair (NaN, not completed; its pose NaN from
+    there on).
 
     Raises
     ------
@@ -475,21 +482,25 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
     if any(g.loop.ts != ts or g.loop.limits != limits for g in gs) or len(order) != 1:
         raise ValueError("the groups of one batch share the sampling period, the motion "
                          "limits and the plants' order")
-    sizes = np.array([g.loop.n_plants for g in gs])
     ends = [int(math.ceil((g.traj.duration + tail_s) / ts)) for g in gs]
-    run = _GroupRun(gs, sizes)
-    kept: list[list] = [[] for _ in gs]  # per group: its (recorded rows, columns) per epoch
-    final_fallback: list[np.ndarray] = [np.zeros(0, bool)] * len(gs)
+    run = _GroupRun(gs)
+    recs = [np.full((ends[i] + 1, 4, g.loop.n_plants), np.nan) for i, g in enumerate(gs)]
+    fallback = [np.zeros(g.loop.n_plants, bool) for g in gs]
     pdirs = [0.0] * len(gs)
+    paths = [extended_path(g.traj.path_xy) for g in gs] if give_up_m is not None else []
+    every = max(1, int(round(GIVE_UP_EVERY_S / ts)))
     epoch = _Epoch(run, 0, max(ends))
     for k in range(max(ends) + 1):
         epoch.record(k, run)
         done = [i for i in run.alive if ends[i] == k]
-        if done:
-            for i in done:
-                final_fallback[i] = run.fallback(i)
-            epoch.close(k, kept)
-            run.drop(done)
+        lost = run.lost(paths, give_up_m) if give_up_m is not None and k % every == 0 else {}
+        if done or lost:
+            for i in run.alive:
+                chairs = run.members[i] if i in done else lost.get(i)
+                if chairs is not None and len(chairs):
+                    fallback[i][chairs] = run.fallback(i, chairs)
+            epoch.close(k, recs)
+            run.drop(done, lost)
             if not run.alive:
                 break
             epoch = _Epoch(run, k + 1, max(ends[i] for i in run.alive))
@@ -501,23 +512,32 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
         run.advance(refs, [pdirs[i] for i in run.alive], ended)
     out = []
     for i, g in enumerate(gs):
-        rec = np.concatenate([buf[:, :, cols] for buf, cols in kept[i]]).transpose(2, 0, 1)
+        rec = recs[i].transpose(2, 0, 1)
         pose, speed = np.ascontiguousarray(rec[..., :3]), rec[..., 3]
-        fb = final_fallback[i]
-        m = (_batch_metrics(g.traj, pose, speed, fb) if metrics else {"fallback": fb})
-        out.append(BatchResult(np.arange(ends[i] + 1) * ts, pose, m, ends[i], int(sizes[i]),
-                               np.ascontiguousarray(speed)))
+        m = (_batch_metrics(g.traj, pose, speed, fallback[i]) if metrics
+             else {"fallback": fallback[i]})
+        if metrics and "min_door_clearance_m" in m:  # (none for a chair given up)
+            m["min_door_clearance_m"] = np.where(np.all(np.isfinite(pose), axis=(1, 2)),
+                                                 m["min_door_clearance_m"], np.nan)
+        out.append(BatchResult(np.arange(ends[i] + 1) * ts, pose, m, ends[i],
+                               g.loop.n_plants, np.ascontiguousarray(speed)))
     return out
+
+
+#: [s] how often :func:`simulate_groups` looks for chairs to give up (``give_up_m``)
+GIVE_UP_EVERY_S = 1.0
 
 
 class _GroupRun:
     """The chairs of the groups still running in :func:`simulate_groups`: one batch (the
-    groups' chairs side by side, in order) and the drive blocks (runs of consecutive groups
-    on the same coefficients, each with its own drive state)."""
+    groups' running chairs side by side, in order; ``members[i]`` group i's, by their index
+    in the group) and the drive blocks (runs of consecutive groups on the same coefficients,
+    each with its own drive state)."""
 
-    def __init__(self, gs: list[BatchGroup], sizes: np.ndarray):
-        self.gs, self.sizes = gs, sizes
+    def __init__(self, gs: list[BatchGroup]):
+        self.gs = gs
         self.alive = list(range(len(gs)))
+        self.members = [np.arange(g.loop.n_plants) for g in gs]
         starts = [batch_init(g.loop, g.traj.start_pose) for g in gs]
         cat = np.concatenate
         self.pose = tuple(cat([s.pose[c] for s in starts]) for c in range(3))
@@ -525,8 +545,8 @@ class _GroupRun:
         self.x, self.y, self.measured = (cat([s.drive[c] for s in starts]) for c in (1, 2, 3))
         self.held = cat([s.held for s in starts])
         self.gains = BatchGains(*(cat([np.broadcast_to(np.asarray(getattr(g.loop.tracker, n),
-                                                                       float), (int(m),))
-                                         for g, m in zip(gs, sizes)])
+                                                                       float), (len(m),))
+                                         for g, m in zip(gs, self.members)])
                                     for n in ("kx", "ky", "ktheta")))
         pl = [g.loop.drive.plant for g in gs]
         self.plant = SampledPlant(cat([p.A for p in pl]), cat([p.B for p in pl]),
@@ -544,24 +564,52 @@ class _GroupRun:
         for b in self.blocks:
             b[2] = _drive_states(lambda *a: np.concatenate(a), *b[2])
 
-    def columns(self, i: int) -> slice:
-        """Group ``i``'s chairs in the running batch."""
-        j = self.alive.index(i)
-        a = int(np.sum(self.sizes[self.alive[:j]]))
-        return slice(a, a + int(self.sizes[i]))
+    def size(self, i: int) -> int:
+        return len(self.members[i])
 
-    def fallback(self, i: int) -> np.ndarray:
-        """Group ``i``'s latched fallbacks now."""
-        for _, members, dstate in self.blocks:
-            if i in members:
-                a = int(np.sum(self.sizes[members[:members.index(i)]]))
-                return np.asarray(dstate.fallback[a:a + int(self.sizes[i])], bool).copy()
+    def columns(self, i: int) -> slice:
+        """Group ``i``'s running chairs in the batch."""
+        j = self.alive.index(i)
+        a = sum(self.size(g) for g in self.alive[:j])
+        return slice(a, a + self.size(i))
+
+    def fallback(self, i: int, chairs: np.ndarray) -> np.ndarray:
+        """The latched fallbacks now of group ``i``'s running ``chairs`` (their indices in
+        the group)."""
+        for _, groups, dstate in self.blocks:
+            if i in groups:
+                a = sum(self.size(g) for g in groups[:groups.index(i)])
+                fb = np.asarray(dstate.fallback[a:a + self.size(i)], bool)
+                return fb[np.searchsorted(self.members[i], chairs)].copy()
         raise ValueError(f"group {i} is not running")
 
-    def drop(self, done: list[int]) -> None:
-        """Take the groups ``done`` out of the batch (their chairs' arrays with them)."""
-        keep = np.concatenate([np.arange(self.columns(i).start, self.columns(i).stop)
-                               for i in self.alive if i not in done] or [np.zeros(0, int)])
+    def lost(self, paths: list[np.ndarray], far: float) -> dict[int, np.ndarray]:
+        """Per running group, its chairs at least ``far`` [m] from its path ``paths[i]`` or
+        with a pose no longer finite (their indices in the group; only groups that have
+        some)."""
+        out = {}
+        for i in self.alive:
+            sl = self.columns(i)
+            xy = np.stack([self.pose[0][sl], self.pose[1][sl]], axis=-1)
+            d = point_to_polyline(xy, paths[i])
+            bad = ~(d < far) | ~np.isfinite(self.pose[2][sl])
+            if np.count_nonzero(bad):
+                out[i] = self.members[i][bad]
+        return out
+
+    def drop(self, done: list[int], lost: dict[int, np.ndarray]) -> None:
+        """Take the groups ``done`` and the chairs ``lost`` out of the batch (their arrays
+        with them)."""
+        keep_parts, block_keep = [], {}
+        for i in self.alive:
+            cols = self.columns(i)
+            if i in done:
+                mine = np.zeros(self.size(i), bool)
+            else:
+                mine = ~np.isin(self.members[i], lost.get(i, ()))
+            keep_parts.append(np.arange(cols.start, cols.stop)[mine])
+            block_keep[i] = mine
+        keep = np.concatenate(keep_parts)
         self.pose = tuple(c[keep] for c in self.pose)
         self.limiter = LimiterState(*(c[keep] for c in self.limiter))
         self.x, self.y, self.measured, self.held = (a[keep] for a in (self.x, self.y,
@@ -570,17 +618,17 @@ class _GroupRun:
         p = self.plant
         self.plant = SampledPlant(p.A[keep], p.B[keep], p.C[keep], p.D[keep], p.ts, p.u_max)
         blocks = []
-        for coeffs, members, dstate in self.blocks:
-            left = [i for i in members if i not in done]
-            if left and len(left) < len(members):
-                off = np.cumsum([0] + [int(self.sizes[i]) for i in members])
-                idx = np.concatenate([np.arange(off[j], off[j + 1])
-                                      for j, i in enumerate(members) if i not in done])
-                dstate = _drive_states(lambda a: a[idx], dstate)
+        for coeffs, groups, dstate in self.blocks:
+            mask = np.concatenate([block_keep[i] for i in groups])
+            if not np.all(mask):
+                dstate = _drive_states(lambda a: a[mask], dstate)
+            left = [i for i in groups if np.count_nonzero(block_keep[i])]
             if left:
                 blocks.append([coeffs, left, dstate])
         self.blocks = blocks
-        self.alive = [i for i in self.alive if i not in done]
+        for i in self.alive:
+            self.members[i] = self.members[i][block_keep[i]]
+        self.alive = [i for i in self.alive if len(self.members[i])]
 
     def advance(self, refs: list[Reference], pdirs: list[float], ended: list[bool]) -> None:
         """One period of every running chair: group j of the running ones follows
@@ -592,9 +640,9 @@ class _GroupRun:
         if len(refs) == 1:
             ref, pdir, end = refs[0], pdirs[0], ended[0]
         else:  # one value per chair
-            n = self.sizes[self.alive]
-            ref = Reference(*(np.repeat(np.array(c, float), n)  # type: ignore[arg-type]
-                              for c in zip(*refs)))
+            n = [self.size(i) for i in self.alive]
+            ref = Reference(*np.ascontiguousarray(
+                np.repeat(np.array(refs, float), n, axis=0).T))
             pdir = np.repeat(np.array(pdirs, float), n)
             end = np.repeat(np.array(ended, bool), n) if any(ended) else False
         v_l, w_l, self.limiter = _targets(self.gains, self.gs[0].loop.limits,
@@ -604,16 +652,22 @@ class _GroupRun:
         u = np.empty_like(limited)
         a = 0
         for b in self.blocks:
-            coeffs, members, dstate = b
-            m = int(np.sum(self.sizes[members]))
+            coeffs, groups, dstate = b
+            m = sum(self.size(i) for i in groups)
             ub, b[2] = drive_step(coeffs, dstate, limited[a:a + m], self.measured[a:a + m])
-            c = 0
-            for i in members:
-                gov, sl = self.gs[i].loop.governor, slice(c, c + int(self.sizes[i]))
+            v = self.measured[a:a + m, 0]
+            govs = {(id(self.gs[i].loop.governor), pdirs[self.alive.index(i)]) for i in groups}
+            if len(govs) == 1:  # (element-wise: the block at once, as each group alone)
+                gov = self.gs[groups[0]].loop.governor
                 if gov is not None:
-                    ub[sl] = govern_inputs(gov, ub[sl], self.measured[a:a + m][sl, 0],
-                                           pdirs[self.alive.index(i)])
-                c += int(self.sizes[i])
+                    ub = govern_inputs(gov, ub, v, pdirs[self.alive.index(groups[0])])
+            else:
+                c = 0
+                for i in groups:
+                    gov, sl = self.gs[i].loop.governor, slice(c, c + self.size(i))
+                    if gov is not None:
+                        ub[sl] = govern_inputs(gov, ub[sl], v[sl], pdirs[self.alive.index(i)])
+                    c += self.size(i)
             u[a:a + m] = ub
             a += m
         dl = DriveLoopState(None, self.x, self.y, self.measured)  # type: ignore[arg-type]
@@ -622,12 +676,12 @@ class _GroupRun:
 
 
 class _Epoch:
-    """The records of :func:`simulate_groups` while the same groups run: from period ``k0``
+    """The records of :func:`simulate_groups` while the same chairs run: from period ``k0``
     to ``k1`` at most, the true pose and the measured speed of every running chair."""
 
     def __init__(self, run: _GroupRun, k0: int, k1: int):
         self.k0, self.alive = k0, list(run.alive)
-        self.cols = [run.columns(i) for i in self.alive]
+        self.cols = [(run.columns(i), run.members[i]) for i in self.alive]
         self.buf = np.empty((k1 - k0 + 1, 4, len(run.held)))
 
     def record(self, k: int, run: _GroupRun) -> None:
@@ -635,11 +689,11 @@ class _Epoch:
         row[0], row[1], row[2] = run.pose
         row[3] = run.measured[:, 0]
 
-    def close(self, k: int, kept: list[list]) -> None:
-        """The rows up to period ``k`` to each group's records."""
+    def close(self, k: int, recs: list[np.ndarray]) -> None:
+        """The rows up to period ``k`` into each group's records ``recs[i]`` (K, 4, n)."""
         rows = self.buf[:k - self.k0 + 1]
-        for i, cols in zip(self.alive, self.cols):
-            kept[i].append((rows, cols))
+        for i, (cols, members) in zip(self.alive, self.cols):
+            recs[i][self.k0:k + 1, :, members] = rows[:, :, cols]
 
 
 def _drive_states(f, *states):

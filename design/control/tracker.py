@@ -131,7 +131,8 @@ def _run_figures(design, plants: list, trajs: list, gains: np.ndarray, *,
     batch (:func:`chairpilot.simulation.batch.simulate_groups`: the gains on its batch axis,
     a group per reference and controller), along each reference up to ``duration_s`` (default
     all of it, with 0.5 s to come to rest; no chair held at the end). A run that diverged or
-    went 1 m off costs 1 m of cross-track and has no clearance (0 m)."""
+    went 1 m off costs 1 m of cross-track and has no clearance (0 m); it leaves the batch
+    when it is found so (its figures are known then)."""
     from chairpilot.simulation.batch import BatchGains, BatchGroup, batch_loop, simulate_groups
     from chairpilot.simulation.plant import SampledPlant
 
@@ -148,7 +149,8 @@ def _run_figures(design, plants: list, trajs: list, gains: np.ndarray, *,
             cases.append((i, c))
             groups.append(BatchGroup(loop, part))
     out = {}
-    for case, res in zip(cases, simulate_groups(groups, tail_s=0.5, hold=False)):
+    for case, res in zip(cases, simulate_groups(groups, tail_s=0.5, hold=False,
+                                                give_up_m=FAILED_RUN_M)):
         m = res.metrics
         xt = m["max_cross_track_m"]  # (NaN where the run diverged)
         ok = np.isfinite(xt) & (xt < FAILED_RUN_M)

@@ -237,6 +237,27 @@ def test_groups_without_the_hold_run_as_the_steps_without_ended(design, paper_mo
         sb.simulate_groups([sb.BatchGroup(loop, short_path), other])
 
 
+def test_a_chair_given_up_is_one_that_went_that_far_and_the_others_keep_their_bits(
+        design, paper_model, short_path):
+    from dataclasses import replace
+
+    fam = PlantFamily(design.plant, paper_model.uncertainty)
+    plants = family_plants(fam, n_corners=2, n_samples=4, seed=6)
+    loop = sb.batch_loop(design, plants * 2, controller="pid")
+    soft = np.repeat([1.0, 0.05], len(plants))  # the second copies barely steer: they drift
+    loop = replace(loop, tracker=sb.BatchGains(soft, 3 * soft, 2 * soft))
+    full, = sb.simulate_groups([sb.BatchGroup(loop, short_path)])
+    far = float(np.median(full.metrics["max_cross_track_m"]))
+    cut, = sb.simulate_groups([sb.BatchGroup(loop, short_path)], give_up_m=far)
+    xt, lost = full.metrics["max_cross_track_m"], ~np.isfinite(cut.metrics["max_cross_track_m"])
+    assert 0 < np.count_nonzero(lost) < len(lost)  # some given up, not all
+    assert np.all(xt[lost] >= far) and not np.any(cut.metrics["completed"][lost])
+    for k, v in full.metrics.items():
+        assert_same_bits(cut.metrics[k][~lost], v[~lost], k)
+    assert_same_bits(cut.pose[~lost], full.pose[~lost], "pose")
+    assert np.all(np.isnan(cut.pose[lost, -1]))
+
+
 # --------------------------------------------------------------------------- metrics
 
 def test_batch_metrics_are_the_runtime_metrics(design, paper_model, short_path):
