@@ -74,7 +74,7 @@ from .plant import SampledPlant, plant_next, plant_output
 __all__ = ["BatchLoop", "BatchState", "BatchStep", "BatchResult", "batch_loop", "batch_init",
            "batch_reference", "batch_step", "path_direction", "path_target", "Governor",
            "governor_of", "govern_inputs", "simulate_batch", "REST_V", "BatchGains", "BatchGroup",
-           "simulate_groups"]
+           "simulate_groups", "repeat_stack"]
 
 #: [m/s] the end of the path's "at rest": the supervisor's ``neutral_v`` (the loop's stop at
 #: the end of the path begins once the measured speed and the limited target are below it)
@@ -429,6 +429,17 @@ def _batch_metrics(traj: Trajectory, pose: np.ndarray, speed: np.ndarray,
     m["completed"] = finite & m.pop("reached")
     m["fallback"] = fallback
     return m
+
+
+def repeat_stack(sp: SampledPlant, times: int) -> SampledPlant:
+    """The stack ``sp`` of N chairs ``times`` times over: a stack of ``times`` x N (each
+    plant sampled once, e.g. for every candidate of a search)."""
+    if times == 1:
+        return sp
+    A, B, C, D = (np.concatenate([getattr(sp, k)] * times) for k in "ABCD")
+    for m in (A, B, C, D):
+        m.flags.writeable = False
+    return SampledPlant(A, B, C, D, sp.ts, sp.u_max)
 
 
 class BatchGains(NamedTuple):

@@ -363,21 +363,13 @@ def jerk_chairs(plants: list[Plant], *, ts: float, u_max, repeat: int = 1) -> Je
     """``plants`` sampled for :func:`chair_jerk` with their :func:`jerk_maps` (one plant: that
     plant alone; more: their stack), the whole list ``repeat`` times over when > 1 (a stack
     of ``repeat`` x N chairs: several runs of each chair side by side)."""
+    from chairpilot.simulation.batch import repeat_stack
+
     jx, ju = jerk_maps(plants)
     if len(plants) == 1 and repeat == 1:
         return JerkChairs(SampledPlant.from_plant(plants[0], ts, u_max=u_max), jx, ju)
-    sp = _repeated(SampledPlant.stack(plants, ts, u_max=u_max), repeat)
+    sp = repeat_stack(SampledPlant.stack(plants, ts, u_max=u_max), repeat)
     return JerkChairs(sp, np.concatenate([jx] * repeat), np.concatenate([ju] * repeat))
-
-
-def _repeated(sp: SampledPlant, times: int) -> SampledPlant:
-    """The stack ``sp`` of N chairs ``times`` times over: a stack of ``times`` x N."""
-    if times == 1:
-        return sp
-    A, B, C, D = (np.concatenate([getattr(sp, k)] * times) for k in "ABCD")
-    for m in (A, B, C, D):
-        m.flags.writeable = False
-    return SampledPlant(A, B, C, D, sp.ts, sp.u_max)
 
 
 def jerk_bounds(design: DriveDesign) -> tuple[float, float]:
@@ -408,6 +400,8 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
     ``coeffs`` may carry per-run PID gains ((M, 2) kp, ki, kd): M candidates on that chair, in
     one batched run.
     """
+    from chairpilot.simulation.batch import repeat_stack
+
     test = ("step_v", "step_w")[loop]
     ts, u_max = design.ts, design.limits.u_max
     by: dict[str, list[np.ndarray]] = {"overshoot_raw_pct": [], "overshoot_commanded_pct": [],
@@ -437,7 +431,7 @@ def comfort_figures(design: DriveDesign, coeffs: DriveCoeffs, plants: list[Plant
             loop_ = DriveLoop(tiled, sp)
             start = drive_loop_init(loop_, (m * n,))
         else:
-            loop_, start = DriveLoop(coeffs, _repeated(sp, m)), None
+            loop_, start = DriveLoop(coeffs, repeat_stack(sp, m)), None
         tg = np.concatenate([np.broadcast_to(t[:, None, :], (len(t), n, 2)) for t in group],
                             axis=1)
         run = simulate_drive(loop_, tg, state=start, learn=False)

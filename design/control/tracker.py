@@ -133,13 +133,14 @@ def _run_figures(design, plants: list, trajs: list, gains: np.ndarray, *,
     all of it, with 0.5 s to come to rest; no chair held at the end). A run that diverged or
     went 1 m off costs 1 m of cross-track and has no clearance (0 m); it leaves the batch
     when it is found so (its figures are known then)."""
-    from chairpilot.simulation.batch import BatchGains, BatchGroup, batch_loop, simulate_groups
+    from chairpilot.simulation.batch import (BatchGains, BatchGroup, batch_loop, repeat_stack,
+                                             simulate_groups)
     from chairpilot.simulation.plant import SampledPlant
 
     g = np.atleast_2d(np.asarray(gains, float))
     S, P = len(g), len(plants)
     parts = [t if duration_s is None else _truncated(t, duration_s) for t in trajs]
-    sp = SampledPlant.stack(list(plants) * S, design.ts, u_max=design.limits.u_max)
+    sp = repeat_stack(SampledPlant.stack(list(plants), design.ts, u_max=design.limits.u_max), S)
     gains_axis = BatchGains(*(np.repeat(g[:, i], P) for i in range(3)))
     cases, groups = [], []
     for c in controllers:  # a controller's groups side by side: one drive step for them
