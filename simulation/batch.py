@@ -497,6 +497,7 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
     run = _GroupRun(gs)
     recs = [np.full((ends[i] + 1, 4, g.loop.n_plants), np.nan) for i, g in enumerate(gs)]
     fallback = [np.zeros(g.loop.n_plants, bool) for g in gs]
+    gave_up = [np.zeros(g.loop.n_plants, bool) for g in gs]
     pdirs = [0.0] * len(gs)
     paths = [extended_path(g.traj.path_xy) for g in gs] if give_up_m is not None else []
     every = max(1, int(round(GIVE_UP_EVERY_S / ts)))
@@ -510,6 +511,7 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
                 chairs = run.members[i] if i in done else lost.get(i)
                 if chairs is not None and len(chairs):
                     fallback[i][chairs] = run.fallback(i, chairs)
+                    gave_up[i][chairs] = i not in done
             epoch.close(k, recs)
             run.drop(done, lost)
             if not run.alive:
@@ -528,8 +530,7 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
         m = (_batch_metrics(g.traj, pose, speed, fallback[i]) if metrics
              else {"fallback": fallback[i]})
         if metrics and "min_door_clearance_m" in m:  # (none for a chair given up)
-            m["min_door_clearance_m"] = np.where(np.all(np.isfinite(pose), axis=(1, 2)),
-                                                 m["min_door_clearance_m"], np.nan)
+            m["min_door_clearance_m"] = np.where(gave_up[i], np.nan, m["min_door_clearance_m"])
         out.append(BatchResult(np.arange(ends[i] + 1) * ts, pose, m, ends[i],
                                g.loop.n_plants, np.ascontiguousarray(speed)))
     return out
