@@ -502,10 +502,12 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
     paths = [extended_path(g.traj.path_xy) for g in gs] if give_up_m is not None else []
     every = max(1, int(round(GIVE_UP_EVERY_S / ts)))
     epoch = _Epoch(run, 0, max(ends))
+    refs: list[Reference] = []  # the running groups' references of the last period
     for k in range(max(ends) + 1):
         epoch.record(k, run)
         done = [i for i in run.alive if ends[i] == k]
-        lost = run.lost(paths, give_up_m) if give_up_m is not None and k % every == 0 else {}
+        lost = (run.lost(paths, give_up_m, [(r.x, r.y) for r in refs])
+                if give_up_m is not None and k % every == 0 and k else {})
         if done or lost:
             for i in run.alive:
                 chairs = run.members[i] if i in done else lost.get(i)
@@ -595,18 +597,22 @@ class _GroupRun:
                 return fb[np.searchsorted(self.members[i], chairs)].copy()
         raise ValueError(f"group {i} is not running")
 
-    def lost(self, paths: list[np.ndarray], far: float) -> dict[int, np.ndarray]:
+    def lost(self, paths: list[np.ndarray], far: float, near: list) -> dict[int, np.ndarray]:
         """Per running group, its chairs at least ``far`` [m] from its path ``paths[i]`` or
         with a pose no longer finite (their indices in the group; only groups that have
-        some)."""
+        some). ``near[i]`` a point (x, y) on group i's path: a chair within ``far / 2`` of it
+        is nearer than ``far`` to the path (only the others are measured)."""
         out = {}
-        for i in self.alive:
+        for i, (xr, yr) in zip(self.alive, near):
             sl = self.columns(i)
-            xy = np.stack([self.pose[0][sl], self.pose[1][sl]], axis=-1)
-            d = point_to_polyline(xy, paths[i])
-            bad = ~(d < far) | ~np.isfinite(self.pose[2][sl])
+            x, y = self.pose[0][sl], self.pose[1][sl]
+            maybe = ~(np.hypot(x - xr, y - yr) < 0.5 * far) | ~np.isfinite(self.pose[2][sl])
+            if not np.count_nonzero(maybe):
+                continue
+            d = point_to_polyline(np.stack([x[maybe], y[maybe]], axis=-1), paths[i])
+            bad = ~(d < far) | ~np.isfinite(self.pose[2][sl][maybe])
             if np.count_nonzero(bad):
-                out[i] = self.members[i][bad]
+                out[i] = self.members[i][maybe][bad]
         return out
 
     def drop(self, done: list[int], lost: dict[int, np.ndarray]) -> None:
