@@ -495,7 +495,9 @@ def simulate_groups(groups: Sequence[BatchGroup], *, tail_s: float = 3.0,
                          "limits and the plants' order")
     ends = [int(math.ceil((g.traj.duration + tail_s) / ts)) for g in gs]
     run = _GroupRun(gs)
-    recs = [np.full((ends[i] + 1, 4, g.loop.n_plants), np.nan) for i, g in enumerate(gs)]
+    # every chair's records (a chair given up: NaN from there on; without give-ups all written)
+    fill = np.empty if give_up_m is None else (lambda shape: np.full(shape, np.nan))
+    recs = [fill((ends[i] + 1, 4, g.loop.n_plants)) for i, g in enumerate(gs)]
     fallback = [np.zeros(g.loop.n_plants, bool) for g in gs]
     gave_up = [np.zeros(g.loop.n_plants, bool) for g in gs]
     pdirs = [0.0] * len(gs)
@@ -711,7 +713,10 @@ class _Epoch:
         """The rows up to period ``k`` into each group's records ``recs[i]`` (K, 4, n)."""
         rows = self.buf[:k - self.k0 + 1]
         for i, (cols, members) in zip(self.alive, self.cols):
-            recs[i][self.k0:k + 1, :, members] = rows[:, :, cols]
+            n = len(members)
+            at = slice(members[0], members[0] + n) if n and members[-1] - members[0] == n - 1 \
+                else members  # (the usual case, no chair given up: a slice, no gather)
+            recs[i][self.k0:k + 1, :, at] = rows[:, :, cols]
 
 
 def _drive_states(f, *states):
