@@ -72,6 +72,7 @@ Only the standard library and numpy are used.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -209,6 +210,7 @@ class _StepConstants:
     rest: np.ndarray  # (2,) per-period factor of the loop outputs at rest (w: 1, never bled)
     rest_speed: np.ndarray  # () the v error below which the chair counts as at rest
     bleeds: bool  # the v output bleeds at rest (rest[0] < 1)
+    single: tuple  # the constants of :func:`_pid_one` as floats (a PID's single chair)
 
 
 @dataclass(frozen=True)
@@ -286,8 +288,8 @@ class DriveCoeffs:
             anchor_radius=_ro(_anchor_radius(hidden, output, self.max_deviation,
                                              self.weight_bound)),
             rest=_ro([_rest_factor(self.rest_tau, ts), 1.0]), rest_speed=_ro(self.rest_speed),
-            bleeds=_rest_factor(self.rest_tau, ts) != 1.0)
-        object.__setattr__(self, "consts", k)
+            bleeds=_rest_factor(self.rest_tau, ts) != 1.0, single=())
+        object.__setattr__(self, "consts", dataclasses.replace(k, single=_one_constants(self, k)))
 
 
 class DriveState(NamedTuple):
@@ -524,6 +526,108 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
     return du, d_hidden, h
 
 
+# --------------------------------------------------------------------------- one PID chair
+
+def _one_constants(c: DriveCoeffs, k: _StepConstants) -> tuple:
+    """The constants :func:`_pid_one` reads, as floats: per loop (v, w) the PID factors of
+    e, e1, e2, u_max, the compensator's sign and the feed-forward gain; the target envelope's
+    two factors, the rest test's speed and factor (None: no bleed); the rows of [D; B] (the
+    compensator's output and next state from the inputs) as pairs, and of [C; A] (from its
+    state) when it has one state (empty without one; None with more: numpy's own sums)."""
+    def pair(a) -> tuple[float, float]:
+        return float(a[0]), float(a[1])
+    nk = k.comp_x.shape[1]
+    return (pair(k.pid_e), pair(k.pid_e1), pair(k.pid_e2), pair(k.u_max), pair(k.sign),
+            pair(c.feedforward), float(k.beta), float(k.decay), float(k.rest_speed),
+            float(k.rest[0]) if k.bleeds else None, tuple(pair(r) for r in k.comp_u),
+            tuple(float(r[0]) for r in k.comp_x) if nk == 1 else () if nk == 0 else None)
+
+
+def _max(a: float, b: float) -> float:
+    """``np.maximum`` of two finite floats (of equal ones, ``b``: the sign of a zero too)."""
+    return a if a > b else b
+
+
+def _min(a: float, b: float) -> float:
+    """``np.minimum`` of two finite floats (of equal ones, ``b``)."""
+    return a if a < b else b
+
+
+def _pid_one(c: DriveCoeffs, s: DriveState, target, measured
+             ) -> tuple[np.ndarray, DriveState] | None:
+    """:func:`drive_step` of one chair's PID loops (batch shape ``()``) on floats: the numpy
+    step's operations element by element, in its order and with its rules (``np.where``'s
+    choice of a finite error, ``np.maximum``'s of equal values, a sum of products from +0),
+    so the same IEEE results. None when the state holds a non-finite value (the numpy step
+    handles it)."""
+    pe, pe1, pe2, umax, _, _, beta, decay, rest_speed, rest, comp_u, comp_x = c.consts.single
+    t0, t1 = target.tolist()
+    m0, m1 = measured.tolist()
+    a0, a1 = s.e1.tolist()
+    b0, b1 = s.e2.tolist()
+    l0, l1 = s.t_lag.tolist()
+    n0, n1 = s.env.tolist()
+    u0, u1 = s.u.tolist()
+    c0, c1 = s.u_chair.tolist()
+    xk = s.xk.tolist()
+    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1 + u0 + u1 + c0 + c1 + sum(xk)):
+        return None
+    e0, e1 = t0 - m0, t1 - m1
+    if not math.isfinite(e0):
+        e0 = a0
+    if not math.isfinite(e1):
+        e1 = a1
+    d0 = pe[0] * e0 + pe1[0] * a0 + pe2[0] * b0
+    d1 = pe[1] * e1 + pe1[1] * a1 + pe2[1] * b1
+    if not math.isfinite(t0):
+        t0 = l0
+    if not math.isfinite(t1):
+        t1 = l1
+    g0, g1 = l0 + beta * (t0 - l0), l1 + beta * (t1 - l1)
+    n0, n1 = _max(n0 * decay, abs(t0 - g0)), _max(n1 * decay, abs(t1 - g1))
+    if not math.isfinite(d0):
+        d0 = 0.0
+    if not math.isfinite(d1):
+        d1 = 0.0
+    if (rest is not None and abs(t0) < rest_speed and abs(e0) < rest_speed
+            and abs(a0) < rest_speed and abs(b0) < rest_speed and (t0 == 0.0 or u0 * t0 < 0.0)):
+        u0 = u0 * rest  # (the w loop's factor is 1: unchanged)
+    u_in = _pid_outputs(c.consts.single, (d0, d1), (u0, u1), (t0, t1), (c0, c1))
+    z = [0.0 + r0 * u_in[2] + r1 * u_in[3] for r0, r1 in comp_u]
+    if comp_x is None:  # several states: numpy's sums of [C; A] xk
+        z = [zi + xi for zi, xi in zip(z, _vecdot(c.consts.comp_x, s.xk[None, :]).tolist())]
+    elif comp_x:
+        x = xk[0]
+        z = [zi + (0.0 + ri * x) for zi, ri in zip(z, comp_x)]
+    z[0] = _min(_max(z[0], -umax[0]), umax[0])
+    z[1] = _min(_max(z[1], -umax[1]), umax[1])
+    out = np.array([e0, e1, u_in[0], u_in[1], g0, g1, n0, n1, *z])
+    u_chair = out[8:10]
+    return u_chair, DriveState(
+        e1=out[0:2], e2=s.e1, u=out[2:4], u_chair=u_chair, xk=out[10:], hidden=s.hidden,
+        output=s.output, grad_hidden=s.grad_hidden, grad_output=s.grad_output,
+        t_lag=out[4:6], env=out[6:8], grow_count=s.grow_count, fallback=s.fallback,
+        reason=s.reason, packed=s.packed)
+
+
+def _pid_outputs(k: tuple, du: tuple[float, float], u: tuple[float, float],
+                 t: tuple[float, float], u_chair: tuple[float, float]
+                 ) -> tuple[float, float, float, float]:
+    """:func:`_pid_one`'s anti-windup and limits: from the increments ``du``, the loop
+    outputs ``u`` (bled at rest), the targets ``t`` and the last chair command, the new loop
+    outputs and the compensator's inputs (with the feed-forward), (u_v, u_w, in_v, in_w)."""
+    umax, sign, ff = k[3], k[4], k[5]
+    out = []
+    for j in (0, 1):
+        d, f, top = du[j], ff[j] * t[j], umax[j]
+        p = 1.0 if d > 0.0 else -1.0 if d < 0.0 else 0.0  # np.sign
+        if (u[j] + f) * p >= top or u_chair[j] * (sign[j] * p) >= top:
+            d = 0.0  # (np.where's zero: +0)
+        v = _min(_max(u[j] + d, -top), top)
+        out.append((v, _min(_max(v + f, -top), top)))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
 # --------------------------------------------------------------------------- the step
 
 def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, learn: bool = True
@@ -546,10 +650,21 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         the chair's two inputs after the compensator, saturated at ``u_max``; always finite.
     state : DriveState
     """
-    c, s, k = coeffs, state, coeffs.consts
-    where, isfinite, vecdot = np.where, np.isfinite, _vecdot
+    c, s = coeffs, state
     target = np.asarray(target, dtype=float)
     measured = np.asarray(measured, dtype=float)
+    if c.controller == "pid" and not s.fallback.shape and target.shape == measured.shape == (2,):
+        one = _pid_one(c, s, target, measured)
+        if one is not None:
+            return one
+    return _step_arrays(c, s, target, measured, learn)
+
+
+def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray,
+                 learn: bool) -> tuple[np.ndarray, DriveState]:
+    """:func:`drive_step` on arrays: any batch, either controller."""
+    k = c.consts
+    where, isfinite, vecdot = np.where, np.isfinite, _vecdot
     e1, e2 = s.e1, s.e2
     nn = c.controller == "nn"
     with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below

@@ -533,3 +533,45 @@ def test_outer_products_are_the_same_bits_for_a_small_and_a_large_batch():
     assert big.shape == (300, 2, 4, 4)
     assert np.array_equal(big.view(np.int64), want.view(np.int64))
     assert np.array_equal(drive._outer(a[:10], b[:10]).view(np.int64), want[:10].view(np.int64))
+
+
+@pytest.mark.parametrize("nk", [0, 1, 3])
+def test_one_pid_chair_on_floats_gives_the_batch_rows_bits(chair, nk):
+    """A PID's single chair steps on floats: on states drawn at the saturation, rest and
+    zero-sign edges, with non-finite targets and measurements, it gives a batch row's
+    numbers bit for bit (every field of the state)."""
+    from chairpilot.runtime import drive
+
+    rng = np.random.default_rng(11 + nk)
+    a = 0.5 * np.eye(nk) + 0.05 * rng.standard_normal((nk, nk))
+    c = _coeffs(chair, "pid", comp_A=a, comp_B=rng.standard_normal((nk, 2)),
+                comp_C=rng.standard_normal((2, nk)), comp_D=np.eye(2) + 0.1,
+                feedforward=np.array([0.7, 0.4]))
+    assert c.consts.bleeds
+    edge = np.array([0.0, -0.0, 0.005, -0.005, 1.5, -1.5, 1.49, 0.3, -0.7, np.nan, np.inf])
+    for k in range(3000):
+        pool = edge[:-2] if k % 2 else edge[:2]  # every other draw: zeros of either sign
+        draw = lambda *shape: rng.choice(pool, size=shape)  # noqa: E731 - finite states
+        st = drive_init(c)._replace(e1=draw(2), e2=draw(2), u=draw(2), u_chair=draw(2),
+                                    t_lag=draw(2), env=np.abs(draw(2)), xk=draw(nk))
+        target = rng.choice(edge if k % 2 else edge[:2], size=2)
+        measured = rng.choice(edge if k % 2 else edge[:2], size=2)
+        one = drive._pid_one(c, st, target, measured)  # what drive_step returns for it
+        assert one is not None
+        u1, s1 = one
+        ub, sb = drive_step(c, _batch_of_one(st), target[None], measured[None])
+        assert np.array_equal(u1.view(np.int64), ub[0].view(np.int64))
+        for f in ("e1", "e2", "u", "u_chair", "xk", "t_lag", "env", "grow_count"):
+            assert np.array_equal(getattr(s1, f).view(np.int64),
+                                  getattr(sb, f)[0].view(np.int64)), f
+    st = drive_init(c)._replace(u=np.array([np.nan, 0.0]))  # a non-finite state: numpy's step
+    u1, _ = drive_step(c, st, np.zeros(2), np.zeros(2))
+    ub, _ = drive_step(c, _batch_of_one(st), np.zeros((1, 2)), np.zeros((1, 2)))
+    assert np.array_equal(u1, ub[0], equal_nan=True)
+
+
+def _batch_of_one(st):
+    """The one-chair state ``st`` as a batch of one."""
+    return st._replace(**{f: getattr(st, f)[None] for f in
+                          ("e1", "e2", "u", "u_chair", "xk", "t_lag", "env", "grow_count",
+                           "fallback", "reason")}, packed=None)
