@@ -75,7 +75,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -553,24 +553,21 @@ def _min(a: float, b: float) -> float:
     return a if a < b else b
 
 
-def _pid_one(c: DriveCoeffs, s: DriveState, target, measured
+def _pid_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
              ) -> tuple[np.ndarray, DriveState] | None:
     """:func:`drive_step` of one chair's PID loops (batch shape ``()``) on floats: the numpy
     step's operations element by element, in its order and with its rules (``np.where``'s
     choice of a finite error, ``np.maximum``'s of equal values, a sum of products from +0),
     so the same IEEE results. None when the state holds a non-finite value (the numpy step
     handles it)."""
-    pe, pe1, pe2, umax, _, _, beta, decay, rest_speed, rest, comp_u, comp_x = c.consts.single
+    pe, pe1, pe2, _, _, _, beta, decay = c.consts.single[:8]
     t0, t1 = target.tolist()
     m0, m1 = measured.tolist()
     a0, a1 = s.e1.tolist()
     b0, b1 = s.e2.tolist()
     l0, l1 = s.t_lag.tolist()
     n0, n1 = s.env.tolist()
-    u0, u1 = s.u.tolist()
-    c0, c1 = s.u_chair.tolist()
-    xk = s.xk.tolist()
-    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1 + u0 + u1 + c0 + c1 + sum(xk)):
+    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1):
         return None
     e0, e1 = t0 - m0, t1 - m1
     if not math.isfinite(e0):
@@ -585,6 +582,39 @@ def _pid_one(c: DriveCoeffs, s: DriveState, target, measured
         t1 = l1
     g0, g1 = l0 + beta * (t0 - l0), l1 + beta * (t1 - l1)
     n0, n1 = _max(n0 * decay, abs(t0 - g0)), _max(n1 * decay, abs(t1 - g1))
+    out = _outputs_one(c, s, (d0, d1), (t0, t1), (e0, a0, b0))
+    if out is None:
+        return None
+    u, z, _ = out
+    buf = np.array([e0, e1, u[0], u[1], g0, g1, n0, n1, *z])
+    u_chair = buf[8:10]
+    return u_chair, DriveState(
+        e1=buf[0:2], e2=s.e1, u=buf[2:4], u_chair=u_chair, xk=buf[10:], hidden=s.hidden,
+        output=s.output, grad_hidden=s.grad_hidden, grad_output=s.grad_output,
+        t_lag=buf[4:6], env=buf[6:8], grow_count=s.grow_count, fallback=s.fallback,
+        reason=s.reason, packed=s.packed)
+
+
+def _outputs_one(c: DriveCoeffs, s: DriveState, du: tuple[float, float],
+                 t: tuple[float, float], ev: tuple[float, float, float]
+                 ) -> tuple[tuple[float, float], list[float], tuple[bool, bool]] | None:
+    """The end of :func:`drive_step` for one chair on floats (the array step's operations and
+    rules, see :func:`_pid_one`): from the increments ``du`` (non-finite: 0), the targets
+    ``t`` (finite) and the v loop's errors ``ev`` = (e, e1, e2), the loop outputs bled at
+    rest, the anti-windup, the limits and the compensator. Returns ((u_v, u_w), [u1, u2,
+    xk...]: the chair inputs clamped to u_max and the compensator's next state, whether each
+    increment was free of the anti-windup and its chair input within u_max); None when the
+    state's outputs hold a non-finite value."""
+    k = c.consts.single
+    umax, rest_speed, rest, comp_u, comp_x = k[3], k[8], k[9], k[10], k[11]
+    u0, u1 = s.u.tolist()
+    c0, c1 = s.u_chair.tolist()
+    xk = s.xk.tolist()
+    e0, a0, b0 = ev
+    t0 = t[0]
+    if not math.isfinite(u0 + u1 + c0 + c1 + t0 + t[1] + e0 + a0 + b0 + sum(xk)):
+        return None
+    d0, d1 = du
     if not math.isfinite(d0):
         d0 = 0.0
     if not math.isfinite(d1):
@@ -592,40 +622,36 @@ def _pid_one(c: DriveCoeffs, s: DriveState, target, measured
     if (rest is not None and abs(t0) < rest_speed and abs(e0) < rest_speed
             and abs(a0) < rest_speed and abs(b0) < rest_speed and (t0 == 0.0 or u0 * t0 < 0.0)):
         u0 = u0 * rest  # (the w loop's factor is 1: unchanged)
-    u_in = _pid_outputs(c.consts.single, (d0, d1), (u0, u1), (t0, t1), (c0, c1))
+    u_in = _pid_outputs(k, (d0, d1), (u0, u1), t, (c0, c1))
     z = [0.0 + r0 * u_in[2] + r1 * u_in[3] for r0, r1 in comp_u]
     if comp_x is None:  # several states: numpy's sums of [C; A] xk
         z = [zi + xi for zi, xi in zip(z, _vecdot(c.consts.comp_x, s.xk[None, :]).tolist())]
     elif comp_x:
         x = xk[0]
         z = [zi + (0.0 + ri * x) for zi, ri in zip(z, comp_x)]
-    z[0] = _min(_max(z[0], -umax[0]), umax[0])
-    z[1] = _min(_max(z[1], -umax[1]), umax[1])
-    out = np.array([e0, e1, u_in[0], u_in[1], g0, g1, n0, n1, *z])
-    u_chair = out[8:10]
-    return u_chair, DriveState(
-        e1=out[0:2], e2=s.e1, u=out[2:4], u_chair=u_chair, xk=out[10:], hidden=s.hidden,
-        output=s.output, grad_hidden=s.grad_hidden, grad_output=s.grad_output,
-        t_lag=out[4:6], env=out[6:8], grow_count=s.grow_count, fallback=s.fallback,
-        reason=s.reason, packed=s.packed)
+    r0, r1 = z[0], z[1]
+    z[0] = _min(_max(r0, -umax[0]), umax[0])
+    z[1] = _min(_max(r1, -umax[1]), umax[1])
+    return ((u_in[0], u_in[1]), z, (u_in[4] and abs(r0) <= umax[0],
+                                    u_in[5] and abs(r1) <= umax[1]))
 
 
 def _pid_outputs(k: tuple, du: tuple[float, float], u: tuple[float, float],
                  t: tuple[float, float], u_chair: tuple[float, float]
-                 ) -> tuple[float, float, float, float]:
-    """:func:`_pid_one`'s anti-windup and limits: from the increments ``du``, the loop
+                 ) -> tuple[float, float, float, float, bool, bool]:
+    """:func:`_outputs_one`'s anti-windup and limits: from the increments ``du``, the loop
     outputs ``u`` (bled at rest), the targets ``t`` and the last chair command, the new loop
-    outputs and the compensator's inputs (with the feed-forward), (u_v, u_w, in_v, in_w)."""
+    outputs, the compensator's inputs (with the feed-forward) and whether each increment was
+    free, (u_v, u_w, in_v, in_w, free_v, free_w)."""
     umax, sign, ff = k[3], k[4], k[5]
     out = []
     for j in (0, 1):
         d, f, top = du[j], ff[j] * t[j], umax[j]
         p = 1.0 if d > 0.0 else -1.0 if d < 0.0 else 0.0  # np.sign
-        if (u[j] + f) * p >= top or u_chair[j] * (sign[j] * p) >= top:
-            d = 0.0  # (np.where's zero: +0)
-        v = _min(_max(u[j] + d, -top), top)
-        out.append((v, _min(_max(v + f, -top), top)))
-    return out[0][0], out[1][0], out[0][1], out[1][1]
+        free = not ((u[j] + f) * p >= top or u_chair[j] * (sign[j] * p) >= top)
+        v = _min(_max(u[j] + (d if free else 0.0), -top), top)  # (np.where's zero: +0)
+        out.append((v, _min(_max(v + f, -top), top), free))
+    return out[0][0], out[1][0], out[0][1], out[1][1], out[0][2], out[1][2]
 
 
 # --------------------------------------------------------------------------- the step
@@ -729,32 +755,15 @@ def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np
         else:
             du = du_pid
 
-        du = _where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
-        # anti-windup: no increment while the loop output, or the chair input it drives, is
-        # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
-        push = np.sign(du)
-        u0 = s.u
-        u0 = _bleed_at_rest(k, u0, t_ok, e, e1, e2)
-        u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
-        free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
-        u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
-        u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
-
-        # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
-        zk = vecdot(k.comp_u, u_in[..., None, :])
-        if k.comp_x.shape[1]:
-            zk = zk + vecdot(k.comp_x, s.xk[..., None, :])
-        u_raw = zk[..., :2]
-        u_chair = np.minimum(np.maximum(u_raw, k.u_min), k.u_max)
+        u, u_chair, xk, reached = _outputs(c, s, du, t_ok, e, e1, e2)
 
         if nn:
             if c.adapt and learn:
                 # du(k)/dw, kept for the next step only if this increment reached the chair
-                applied = free & (np.abs(u_raw) <= k.u_max) & ok
+                applied = _applied(reached, ok)
                 gn = _outer(o * (k.one - h * h), xe4)  # (..., 2, H, 4)
                 gn[k.ix_output] = h  # (the last column: d du / d output)
-                g = gn if np.count_nonzero(applied) == applied.size else where(
-                    applied[..., None, None], gn, k.zero)
+                g = gn if applied is None else where(applied[..., None, None], gn, k.zero)
             elif c.adapt:
                 g = np.zeros(p.shape)
             hid, out, ghid, gout, packed = _packed_fields(p, g, k.ix_views)
@@ -762,9 +771,52 @@ def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np
             hid, out, ghid, gout, packed = (s.hidden, s.output, s.grad_hidden, s.grad_output,
                                             s.packed)
     return u_chair, DriveState(
-        e1=e, e2=e1, u=u, u_chair=u_chair, xk=zk[..., 2:], hidden=hid, output=out,
+        e1=e, e2=e1, u=u, u_chair=u_chair, xk=xk, hidden=hid, output=out,
         grad_hidden=ghid, grad_output=gout, t_lag=t_lag, env=env, grow_count=grow_count,
         fallback=fallback, reason=reason, packed=packed)
+
+
+def _outputs(c: DriveCoeffs, s: DriveState, du: np.ndarray, t_ok: np.ndarray, e: np.ndarray,
+             e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+    """The end of the array step: from the increments ``du``, the targets ``t_ok`` and the
+    errors, the loop outputs (bled at rest, anti-windup, limits), the chair inputs and the
+    compensator's next state, and where each increment reached the chair (free of the
+    anti-windup, its chair input within u_max): for one chair on floats
+    (:func:`_outputs_one`: a pair of bools), else as arrays."""
+    if not s.fallback.shape:
+        ev, t = e.tolist(), t_ok.tolist()
+        one = _outputs_one(c, s, du.tolist(), t, (ev[0], e1.item(0), e2.item(0)))
+        if one is not None:
+            u, z, reached = one
+            buf = np.array([u[0], u[1], *z])
+            return buf[0:2], buf[2:4], buf[4:], reached
+    k = c.consts
+    du = _where(np.isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
+    # anti-windup: no increment while the loop output, or the chair input it drives, is
+    # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
+    push = np.sign(du)
+    u0 = _bleed_at_rest(k, s.u, t_ok, e, e1, e2)
+    u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
+    free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
+    u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
+    u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
+    # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
+    zk = _vecdot(k.comp_u, u_in[..., None, :])
+    if k.comp_x.shape[1]:
+        zk = zk + _vecdot(k.comp_x, s.xk[..., None, :])
+    u_raw = zk[..., :2]
+    u_chair = np.minimum(np.maximum(u_raw, k.u_min), k.u_max)
+    return u, u_chair, zk[..., 2:], free & (np.abs(u_raw) <= k.u_max)
+
+
+def _applied(reached: Any, ok: np.ndarray) -> np.ndarray | None:
+    """Where this period's increment reached the chair with a finite error in an active loop
+    (its gradient is kept): None everywhere (the usual case), else the mask."""
+    if isinstance(reached, tuple):
+        mask = [r and o for r, o in zip(reached, ok.tolist())]
+        return None if all(mask) else np.array(mask)
+    applied = reached & ok
+    return None if np.count_nonzero(applied) == applied.size else applied
 
 
 def _bleed_at_rest(k: _StepConstants, u0: np.ndarray, t_ok: np.ndarray, e: np.ndarray,

@@ -535,16 +535,18 @@ def test_outer_products_are_the_same_bits_for_a_small_and_a_large_batch():
     assert np.array_equal(drive._outer(a[:10], b[:10]).view(np.int64), want[:10].view(np.int64))
 
 
+@pytest.mark.parametrize("ctl", ["pid", "nn"])
 @pytest.mark.parametrize("nk", [0, 1, 3])
-def test_one_pid_chair_on_floats_gives_the_batch_rows_bits(chair, nk):
-    """A PID's single chair steps on floats: on states drawn at the saturation, rest and
-    zero-sign edges, with non-finite targets and measurements, it gives a batch row's
-    numbers bit for bit (every field of the state)."""
+def test_one_chair_on_floats_gives_the_batch_rows_bits(chair, nk, ctl):
+    """A single chair steps on floats (a PID's whole step, the network's outputs after its
+    increment): on states drawn at the saturation, rest and zero-sign edges, with non-finite
+    targets and measurements, it gives a batch row's numbers bit for bit (every field of the
+    state)."""
     from chairpilot.runtime import drive
 
     rng = np.random.default_rng(11 + nk)
     a = 0.5 * np.eye(nk) + 0.05 * rng.standard_normal((nk, nk))
-    c = _coeffs(chair, "pid", comp_A=a, comp_B=rng.standard_normal((nk, 2)),
+    c = _coeffs(chair, ctl, comp_A=a, comp_B=rng.standard_normal((nk, 2)),
                 comp_C=rng.standard_normal((2, nk)), comp_D=np.eye(2) + 0.1,
                 feedforward=np.array([0.7, 0.4]))
     assert c.consts.bleeds
@@ -556,14 +558,18 @@ def test_one_pid_chair_on_floats_gives_the_batch_rows_bits(chair, nk):
                                     t_lag=draw(2), env=np.abs(draw(2)), xk=draw(nk))
         target = rng.choice(edge if k % 2 else edge[:2], size=2)
         measured = rng.choice(edge if k % 2 else edge[:2], size=2)
-        one = drive._pid_one(c, st, target, measured)  # what drive_step returns for it
-        assert one is not None
-        u1, s1 = one
+        if ctl == "pid":  # (what drive_step returns for it)
+            assert drive._pid_one(c, st, target, measured) is not None
+        u1, s1 = drive_step(c, st, target, measured)
         ub, sb = drive_step(c, _batch_of_one(st), target[None], measured[None])
         assert np.array_equal(u1.view(np.int64), ub[0].view(np.int64))
         for f in ("e1", "e2", "u", "u_chair", "xk", "t_lag", "env", "grow_count"):
             assert np.array_equal(getattr(s1, f).view(np.int64),
                                   getattr(sb, f)[0].view(np.int64)), f
+        for f in ("hidden", "output", "grad_hidden", "grad_output") if ctl == "nn" else ():
+            for j in range(2):
+                assert np.array_equal(getattr(s1, f)[j].view(np.int64),
+                                      getattr(sb, f)[j][0].view(np.int64)), f
     st = drive_init(c)._replace(u=np.array([np.nan, 0.0]))  # a non-finite state: numpy's step
     u1, _ = drive_step(c, st, np.zeros(2), np.zeros(2))
     ub, _ = drive_step(c, _batch_of_one(st), np.zeros((1, 2)), np.zeros((1, 2)))
