@@ -533,14 +533,16 @@ def _one_constants(c: DriveCoeffs, k: _StepConstants) -> tuple:
     e, e1, e2, u_max, the compensator's sign and the feed-forward gain; the target envelope's
     two factors, the rest test's speed and factor (None: no bleed); the rows of [D; B] (the
     compensator's output and next state from the inputs) as pairs, and of [C; A] (from its
-    state) when it has one state (empty without one; None with more: numpy's own sums)."""
+    state) when it has one state (empty without one; None with more: numpy's own sums); per
+    loop the network's PID gains and input scales (lists of three)."""
     def pair(a) -> tuple[float, float]:
         return float(a[0]), float(a[1])
     nk = k.comp_x.shape[1]
     return (pair(k.pid_e), pair(k.pid_e1), pair(k.pid_e2), pair(k.u_max), pair(k.sign),
             pair(c.feedforward), float(k.beta), float(k.decay), float(k.rest_speed),
             float(k.rest[0]) if k.bleeds else None, tuple(pair(r) for r in k.comp_u),
-            tuple(float(r[0]) for r in k.comp_x) if nk == 1 else () if nk == 0 else None)
+            tuple(float(r[0]) for r in k.comp_x) if nk == 1 else () if nk == 0 else None,
+            tuple(zip(k.gains.tolist(), k.scale.tolist())))
 
 
 def _max(a: float, b: float) -> float:
@@ -560,29 +562,11 @@ def _pid_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.nda
     choice of a finite error, ``np.maximum``'s of equal values, a sum of products from +0),
     so the same IEEE results. None when the state holds a non-finite value (the numpy step
     handles it)."""
-    pe, pe1, pe2, _, _, _, beta, decay = c.consts.single[:8]
-    t0, t1 = target.tolist()
-    m0, m1 = measured.tolist()
-    a0, a1 = s.e1.tolist()
-    b0, b1 = s.e2.tolist()
-    l0, l1 = s.t_lag.tolist()
-    n0, n1 = s.env.tolist()
-    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1):
+    f = _front_floats(c, s, target, measured)
+    if f is None:
         return None
-    e0, e1 = t0 - m0, t1 - m1
-    if not math.isfinite(e0):
-        e0 = a0
-    if not math.isfinite(e1):
-        e1 = a1
-    d0 = pe[0] * e0 + pe1[0] * a0 + pe2[0] * b0
-    d1 = pe[1] * e1 + pe1[1] * a1 + pe2[1] * b1
-    if not math.isfinite(t0):
-        t0 = l0
-    if not math.isfinite(t1):
-        t1 = l1
-    g0, g1 = l0 + beta * (t0 - l0), l1 + beta * (t1 - l1)
-    n0, n1 = _max(n0 * decay, abs(t0 - g0)), _max(n1 * decay, abs(t1 - g1))
-    out = _outputs_one(c, s, (d0, d1), (t0, t1), (e0, a0, b0))
+    (e0, e1), _, du, t, (g0, g1), (n0, n1), ev, _ = f
+    out = _outputs_one(c, s, du, t, (e0, *ev))
     if out is None:
         return None
     u, z, _ = out
@@ -593,6 +577,94 @@ def _pid_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.nda
         output=s.output, grad_hidden=s.grad_hidden, grad_output=s.grad_output,
         t_lag=buf[4:6], env=buf[6:8], grow_count=s.grow_count, fallback=s.fallback,
         reason=s.reason, packed=s.packed)
+
+
+def _front_floats(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+                  ) -> tuple | None:
+    """The start of :func:`drive_step` for one chair on floats (the array step's operations
+    and rules, see :func:`_pid_one`): the errors (a non-finite one replaced by the last),
+    whether each was finite, the PID increments, the targets (a non-finite one replaced by
+    the lagged target), the lagged targets and their envelope, and for the network its
+    scaled inputs as two rows ``[[x0, x1, x2, 0]]``. None when the state holds a non-finite
+    value."""
+    k = c.consts
+    pe, pe1, pe2, _, _, _, beta, decay = k.single[:8]
+    t0, t1 = target.tolist()
+    m0, m1 = measured.tolist()
+    a0, a1 = s.e1.tolist()
+    b0, b1 = s.e2.tolist()
+    l0, l1 = s.t_lag.tolist()
+    n0, n1 = s.env.tolist()
+    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1):
+        return None
+    e0, e1 = t0 - m0, t1 - m1
+    f0, f1 = math.isfinite(e0), math.isfinite(e1)
+    if not f0:
+        e0 = a0
+    if not f1:
+        e1 = a1
+    rows = None
+    if c.controller == "nn":  # [e - e1, e, e - 2 e1 + e2] as e _IN_E + e1 _IN_E1 + e2 _IN_E2
+        rows, du = [], []
+        (g_v, sc_v), (g_w, sc_w) = k.single[12]
+        for e, a, b, g, sc in ((e0, a0, b0, g_v, sc_v), (e1, a1, b1, g_w, sc_w)):
+            x = (e * 1.0 + a * -1.0 + b * 0.0, e * 1.0 + a * 0.0 + b * 0.0,
+                 e * 1.0 + a * -2.0 + b * 1.0)
+            du.append(0.0 + g[0] * x[0] + g[1] * x[1] + g[2] * x[2])
+            rows.append([[sc[0] * x[0], sc[1] * x[1], sc[2] * x[2], 0.0]])
+        d0, d1 = du
+    else:
+        d0 = pe[0] * e0 + pe1[0] * a0 + pe2[0] * b0
+        d1 = pe[1] * e1 + pe1[1] * a1 + pe2[1] * b1
+    if not math.isfinite(t0):
+        t0 = l0
+    if not math.isfinite(t1):
+        t1 = l1
+    g0, g1 = l0 + beta * (t0 - l0), l1 + beta * (t1 - l1)
+    n0, n1 = _max(n0 * decay, abs(t0 - g0)), _max(n1 * decay, abs(t1 - g1))
+    return (e0, e1), (f0, f1), (d0, d1), (t0, t1), (g0, g1), (n0, n1), (a0, b0), rows
+
+
+def _front_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+               ) -> tuple | None:
+    """:func:`_front_floats` as the arrays the step goes on with (None: see there)."""
+    f = _front_floats(c, s, target, measured)
+    if f is None:
+        return None
+    e, fin, du, t, g, n, _, rows = f
+    buf = np.array([*e, *du, *t, *g, *n])
+    finite_e = c.consts.true2 if fin[0] and fin[1] else np.array(fin)
+    xe4 = None if rows is None else np.array(rows)
+    return buf[0:2], finite_e, buf[2:4], buf[4:6], buf[6:8], buf[8:10], xe4
+
+
+def _front_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+                  ) -> tuple:
+    """The start of the array step: (e, finite_e, du_pid, t_ok, t_lag, env, xe4) as
+    :func:`_front_one`'s (``xe4`` the network's scaled inputs, None for a PID)."""
+    k = c.consts
+    isfinite = np.isfinite
+    e1, e2 = s.e1, s.e2
+    e = target - measured
+    finite_e = isfinite(e)
+    e = _where(finite_e, e, e1)
+    xe4 = None
+    if c.controller == "nn":  # incremental inputs [e - e1, e, e - 2 e1 + e2], (..., 2, 3)
+        xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
+        du_pid = _vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
+        # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
+        # row: the gradient is then one product of contiguous rows
+        xe4 = np.empty(xin.shape[:-1] + (1, 4))
+        np.multiply(k.scale, xin, out=xe4[..., 0, :3])
+        xe4[..., 3] = k.zero
+    else:  # the same increment collected by e, e1, e2 (no neural inputs needed)
+        du_pid = k.pid_e * e + k.pid_e1 * e1 + k.pid_e2 * e2
+    # envelope of the target motion (for the error-growth detector)
+    t_lag0 = s.t_lag
+    t_ok = np.where(isfinite(target), target, t_lag0)
+    t_lag = t_lag0 + k.beta * (t_ok - t_lag0)
+    env = np.maximum(s.env * k.decay, np.abs(t_ok - t_lag))
+    return e, finite_e, du_pid, t_ok, t_lag, env, xe4
 
 
 def _outputs_one(c: DriveCoeffs, s: DriveState, du: tuple[float, float],
@@ -691,23 +763,12 @@ def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np
     """:func:`drive_step` on arrays: any batch, either controller."""
     k = c.consts
     where, isfinite, vecdot = np.where, np.isfinite, _vecdot
-    e1, e2 = s.e1, s.e2
+    e1 = s.e1
     nn = c.controller == "nn"
     with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below
-        e = target - measured
-        finite_e = isfinite(e)
-        e = _where(finite_e, e, e1)
-        if nn:  # incremental inputs [e - e1, e, e - 2 e1 + e2] of both loops, (..., 2, 3)
-            xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
-            du_pid = vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
-        else:  # the same increment collected by e, e1, e2 (no neural inputs needed)
-            du_pid = k.pid_e * e + k.pid_e1 * e1 + k.pid_e2 * e2
-
-        # envelope of the target motion (for the error-growth detector)
-        t_lag0 = s.t_lag
-        t_ok = where(isfinite(target), target, t_lag0)
-        t_lag = t_lag0 + k.beta * (t_ok - t_lag0)
-        env = np.maximum(s.env * k.decay, np.abs(t_ok - t_lag))
+        front = _front_one(c, s, target, measured) if not s.fallback.shape else None
+        e, finite_e, du_pid, t_ok, t_lag, env, xe4 = (
+            front if front is not None else _front_arrays(c, s, target, measured))
 
         fallback, reason, grow_count = s.fallback, s.reason, s.grow_count
         if nn:
@@ -726,12 +787,7 @@ def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np
                 hit = norm > k.bound
                 if np.count_nonzero(hit):
                     p = p * (k.bound / np.fmax(norm, k.bound))[..., None, None]
-            # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
-            # row: the gradient below is then one product of contiguous rows
-            xe4 = np.empty(xin.shape[:-1] + (1, 4))
             xe = xe4[..., :3]
-            np.multiply(k.scale, xin, out=xe4[..., 0, :3])
-            xe4[..., 3] = k.zero
             h = np.tanh(vecdot(p[k.ix_weights], xe))  # (..., 2, H)
             o = p[k.ix_output]
             du_nn = vecdot(o, h)  # (..., 2)
@@ -755,7 +811,7 @@ def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np
         else:
             du = du_pid
 
-        u, u_chair, xk, reached = _outputs(c, s, du, t_ok, e, e1, e2)
+        u, u_chair, xk, reached = _outputs(c, s, du, t_ok, e, e1, s.e2)
 
         if nn:
             if c.adapt and learn:
