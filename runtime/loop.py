@@ -120,7 +120,7 @@ from .supervisor import (ACTIVE, FAULT, FLAG_BAD_FRAME, FLAG_BAD_OUTPUT, FLAG_BA
                          reference_plausible, supervisor_config, supervisor_gate, supervisor_init, supervisor_step)
 from .termination import StopRequest, current_stop
 from .tracker import tracker_step
-from .trajectory import Trajectory, reference_at
+from .trajectory import Trajectory, reference_at, speed_at
 from .userinput import NO_INPUT, InputSource, UserInput
 
 __all__ = [
@@ -682,7 +682,7 @@ def _fallback_rate(c: LoopConfig, s: LoopState) -> float:
     if not s.sup.deadline.fallback:
         return 1.0
     scale = c.supervisor.fallback_scale
-    v_path = abs(reference_at(c.trajectory, s.ref_time).v)
+    v_path = abs(speed_at(c.trajectory, s.ref_time))
     if v_path <= 1e-9:
         return scale
     return max(scale, min(1.0, abs(float(s.sup.v_good)) / v_path))

@@ -530,6 +530,8 @@ class SupervisorConfig:
     _wheel: tuple[float, float, float] = dataclasses.field(init=False, repr=False,
                                                            compare=False)
     _speed: tuple[float, float] = dataclasses.field(init=False, repr=False, compare=False)
+    # the per-period checks' bounds (:func:`_check_bounds`)
+    _bounds: tuple[float, ...] = dataclasses.field(init=False, repr=False, compare=False)
     # the S17 drive model (:func:`_drive_model`): None without ``drive_gain``
     _model: tuple[float, ...] | None = dataclasses.field(init=False, repr=False, compare=False)
 
@@ -539,8 +541,20 @@ class SupervisorConfig:
                                             self.wheel_band))
         k = self.overspeed_factor
         object.__setattr__(self, "_speed", (k * self.limits.v_max, k * self.limits.w_max))
+        object.__setattr__(self, "_bounds", _check_bounds(self))
         object.__setattr__(self, "_model", _drive_model(self.drive_gain, self.drive_lags,
                                                         self.ts, self.observer_s))
+
+
+def _check_bounds(c: SupervisorConfig) -> tuple[float, ...]:
+    """The bounds the checks compare with every period, computed once: the age of the last
+    trusted frame beyond which the data are stale and at which S2 latches [s], the cycle time
+    of an overrun [s], the largest plausible target (v [m/s], w [rad/s]) and chair inputs."""
+    umax = c.limits.u_max
+    return (c.stale_stop_periods * c.ts * (1.0 + 1e-6), c.stale_latch_periods * c.ts * (1.0 - 1e-6),
+            c.overrun_factor * c.ts, c.target_factor * c.limits.v_max,
+            c.target_factor * c.limits.w_max, c.output_factor * umax[0],
+            c.output_factor * umax[1])
 
 
 def _drive_model(gain: tuple[float, float, float, float] | None,
@@ -953,8 +967,8 @@ def _plausible_targets(config: SupervisorConfig, v: Any, w: Any) -> tuple[float,
         vt, wt = float(v), float(w)
     except (TypeError, ValueError):
         return None
-    if (math.isfinite(vt) and math.isfinite(wt) and abs(vt) <= config.target_factor
-            * config.limits.v_max and abs(wt) <= config.target_factor * config.limits.w_max):
+    b = config._bounds
+    if math.isfinite(vt) and math.isfinite(wt) and abs(vt) <= b[3] and abs(wt) <= b[4]:
         return vt, wt
     return None
 
@@ -1000,8 +1014,8 @@ def _check_inputs(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
         flags = FLAG_BAD_FRAME
     untrusted = st.encoder_untrusted or (flags != 0 and st.state == ACTIVE)
     age = 0.0 if last_valid is None else t - last_valid
-    stale = age > c.stale_stop_periods * c.ts * (1.0 + 1e-6)
-    latch = age >= c.stale_latch_periods * c.ts * (1.0 - 1e-6)
+    stale = age > c._bounds[0]
+    latch = age >= c._bounds[1]
     if stale:
         flags |= FLAG_STALE
 
@@ -1095,7 +1109,7 @@ def _deadline_monitor(c: SupervisorConfig, st: SupervisorState, x: SupervisorInp
     """Count an overrun; more than ``overrun_max`` in ``overrun_window_s`` in ACTIVE ->
     reduced-speed fallback. Returns (state, flags with OVERRUN, FALLBACK, DRIVE_FALLBACK)."""
     dl = st.deadline
-    if x.cycle_time is not None and x.cycle_time > c.overrun_factor * c.ts:
+    if x.cycle_time is not None and x.cycle_time > c._bounds[2]:
         flags |= FLAG_OVERRUN
         times = tuple(q for q in dl.times if q > t - c.overrun_window_s) + (t,)
         times = times[-(c.overrun_max + 1):]
@@ -1790,14 +1804,17 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         u1, u2 = st.u_good
         return u1, u2, True, flags | FLAG_BAD_OUTPUT | FLAG_HOLD, st._replace(
             pred=_predict(m, st.pred, u1, u2))
-    u1, u2 = limit_chair_inputs(good, umax)
+    g1, g2 = good  # finite floats: clamped to +-u_max (S4) as limit_chair_inputs does
+    u1 = -umax[0] if g1 < -umax[0] else (umax[0] if g1 > umax[0] else g1)
+    u2 = -umax[1] if g2 < -umax[1] else (umax[1] if g2 > umax[1] else g2)
     if m is not None and d.mode == STOPPING and config.stop_feedforward > 0.0:
         f1, f2 = _stop_feedforward(m, st.stop, config.stop_feedforward,  # S13
                                    config.loop_feedforward, config.open_loop_fade)
         u1, u2 = limit_chair_inputs((u1 + f1, u2 + f2), umax)
     if m is not None:
-        g1, g2, cut = _govern(config, st, d.mode == STOPPING, u1, u2)
-        away = d.mode == RUNNING and not config.open_loop and _runaway(config, st, u1, u2, cut)
+        zv = m[0] * u1 + m[1] * u2  # the steady-state speed of the inputs (S17)
+        g1, g2, cut = _govern(config, st, d.mode == STOPPING, u1, u2, zv)
+        away = d.mode == RUNNING and not config.open_loop and _runaway(config, st, zv, cut)
         held = (cut and d.mode == RUNNING and not config.open_loop and _at_command(config, st)
                 and (abs(good[0]) >= umax[0] or abs(good[1]) >= umax[1]))
         if away or held or st.governed or st.cutting:
@@ -1824,35 +1841,32 @@ def _open_loop_no_reverse(c: SupervisorConfig, st: SupervisorState, u1: float, u
     model still says it rolls: braked on until the predicted standstill, it reversed (the
     physics chair with the small test design, an output pinned at 0.5 m/s: -0.031 m/s)."""
     lo, hi = _no_reverse(c, st, True, -math.inf, math.inf)
-    return _speed_within(c, u1, u2, lo, hi)
-
-
-def _speed_within(c: SupervisorConfig, u1: float, u2: float, lo: float, hi: float
-                  ) -> tuple[float, float]:
-    """The chair inputs with their steady-state speed G(0) u kept within [lo, hi] (its turn
-    rate kept; unchanged when within)."""
     m = c._model
     assert m is not None
-    zv = m[0] * u1 + m[1] * u2
+    return _speed_within(c, u1, u2, lo, hi, m[0] * u1 + m[1] * u2)
+
+
+def _speed_within(c: SupervisorConfig, u1: float, u2: float, lo: float, hi: float, zv: float
+                  ) -> tuple[float, float]:
+    """The chair inputs with their steady-state speed G(0) u (``zv``) kept within [lo, hi]
+    (its turn rate kept; unchanged when within)."""
+    m = c._model
+    assert m is not None
     if lo <= zv <= hi:
         return u1, u2
     out = _from_speeds(m, min(max(zv, lo), hi), m[2] * u1 + m[3] * u2)
     return limit_chair_inputs(out, c.limits.u_max)
 
 
-def _runaway(c: SupervisorConfig, st: SupervisorState, u1: float, u2: float, cut: bool
-             ) -> bool:
-    """S17: the controller's inputs (``u1, u2``, before the governor) drive the chair away
-    from its commanded speed -- the measured speed beyond the command (the drive loops'
-    target, the limiter's) by more than ``runaway_speed`` while the inputs' steady-state
-    speed G(0) u lies beyond the measured and the predicted speed by a margin for the
-    model's uncertain gain (``runaway_push``, ``runaway_speed_push``), on the same side (they
-    keep accelerating the chair away from it), or the governor ``cut`` them. A healthy loop's saturated
-    acceleration towards its target (the chair below the command: governed, not a fault) or
-    its overshoot (inputs already braking towards the command) is not."""
-    m = c._model
-    assert m is not None
-    zv = m[0] * u1 + m[1] * u2
+def _runaway(c: SupervisorConfig, st: SupervisorState, zv: float, cut: bool) -> bool:
+    """S17: the controller's inputs (before the governor) drive the chair away from its
+    commanded speed -- the measured speed beyond the command (the drive loops' target, the
+    limiter's) by more than ``runaway_speed`` while the inputs' steady-state speed G(0) u
+    (``zv``) lies beyond the measured and the predicted speed by a margin for the model's
+    uncertain gain (``runaway_push``, ``runaway_speed_push``), on the same side (they keep
+    accelerating the chair away from it), or the governor ``cut`` them. A healthy loop's
+    saturated acceleration towards its target (the chair below the command: governed, not a
+    fault) or its overshoot (inputs already braking towards the command) is not."""
     vc, v, p = st.limiter.v, st.v_good, st.pred[1]
     d = 1.0 if (vc if vc != 0.0 else v) >= 0.0 else -1.0
     ahead = d * (v - vc)  # the chair faster than its command (in the command's direction)
@@ -2019,8 +2033,8 @@ def _follow(r0: float, s: float, rate: float, x1: float, x: float, tau1: float, 
     return r0 * min(max(lead, floor), s)
 
 
-def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float, u2: float
-            ) -> tuple[float, float, bool]:
+def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float, u2: float,
+            zv: float) -> tuple[float, float, bool]:
     """S17 governor on the measured (and predicted) speed: the steady-state speed of the chair
     inputs, G(0) u, is kept within ``v_max + governor_gain (v_max - |v|)`` (at v_max: v_max;
     beyond it less), whatever the controller outputs; slower than ``reverse_speed_slow`` in
@@ -2030,15 +2044,12 @@ def _govern(c: SupervisorConfig, st: SupervisorState, stopping: bool, u1: float,
     rest without reversing (S13) -- in a stop plus ``slope_gain`` times the speed by which
     the chair, still rolling in that direction, outruns the drive model's prediction (a
     slope keeps it rolling: braking against it is allowed). Returns
-    (u1, u2, whether the speed limit cut them)."""
-    m = c._model
-    assert m is not None
-    zv = m[0] * u1 + m[1] * u2
+    (u1, u2, whether the speed limit cut them); ``zv``: their steady-state speed G(0) u."""
     v_max = c.limits.v_max
     speed = max(abs(st.v_good), abs(st.pred[1]))
     top = max(0.0, v_max + c.governor_gain * (v_max - speed))
     lo, hi = _no_reverse(c, st, stopping, -top, top)
-    u1, u2 = _speed_within(c, u1, u2, lo, hi)
+    u1, u2 = _speed_within(c, u1, u2, lo, hi, zv)
     return u1, u2, abs(zv) > top  # ([lo, hi] is within [-top, top])
 
 
@@ -2077,8 +2088,7 @@ def _plausible_output(config: SupervisorConfig, u: Any) -> tuple[float, float] |
         u1, u2 = float(u[0]), float(u[1])
     except (TypeError, ValueError, IndexError):
         return None
-    umax = config.limits.u_max
-    if (math.isfinite(u1) and math.isfinite(u2) and abs(u1) <= config.output_factor * umax[0]
-            and abs(u2) <= config.output_factor * umax[1]):
+    b = config._bounds
+    if math.isfinite(u1) and math.isfinite(u2) and abs(u1) <= b[5] and abs(u2) <= b[6]:
         return u1, u2
     return None
