@@ -7,9 +7,16 @@ Target: median under 100 us on the project's 2-core machine.
 For comparison the same closed loop also runs on the *previous* runtime implementation, read
 read-only from git (``--baseline``, default the commit before the speed work; ``--baseline ''``
 skips it). Both are stepped in alternating blocks of the same run, so machine load affects
-both alike; the ratio previous/current of the medians is printed.
+both alike; the ratio previous/current of the medians is printed, with the load average.
+
+``--instructions`` counts instead the instructions of one step (load-independent), with
+valgrind's callgrind: a child process records the square's frames of the simulated chair in
+closed loop, then replays them through the step alone (the same numbers: the step is pure), once
+for :data:`REPLAY` [0] and once for [1] steps; the difference over the steps between them is
+the step's instruction count, the process's start-up and the recording cancelling out.
 
     .venv/bin/python benchmarks/bench_runtime_step.py [--steps N] [--baseline COMMIT]
+    .venv/bin/python benchmarks/bench_runtime_step.py --instructions [--baseline COMMIT]
 """
 
 from __future__ import annotations
@@ -17,6 +24,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
+import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,6 +42,8 @@ from chairpilot.runtime.model import load_model
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "c8dada7"  # runtime/{drive,supervisor,loop,...}.py before the speed work
 BLOCK = 250  # steps per block when alternating the implementations
+#: steps replayed under callgrind (``--instructions``): the count per step is the difference
+REPLAY = (200, 1200)
 
 
 def _design_path(model) -> tuple[Path, str]:
@@ -114,6 +126,40 @@ class _Runner:
         self.mode = rec.mode
 
 
+def _replay(mods, design_path, model, controller: str, n: int) -> None:
+    """Record ``REPLAY[1]`` periods of the closed loop, then step the loop alone through the
+    first ``n`` recorded frames from the same state (what callgrind counts)."""
+    run = _Runner(mods, design_path, model, controller)
+    loop_step, cfg, chair = run.loop.loop_step, run.cfg, run.chair
+    start, t, frames = run.state, run.t, []
+    state = start
+    for _ in range(REPLAY[1]):
+        m = chair.read(t, cfg.ts)
+        cmd, state, _ = loop_step(cfg, state, m, t)
+        chair.write(t, cfg.ts, cmd)
+        frames.append((m, t))
+        t = round(t + cfg.ts, 9)
+    state = start
+    for m, t in frames[:n]:
+        _, state, _ = loop_step(cfg, state, m, t)
+
+
+def _instructions(tree: str, controller: str) -> float:
+    """Instructions per step of the step of ``tree`` ("" the current one, else a commit)."""
+    counts = []
+    for n in REPLAY:
+        cmd = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
+               __file__, "--replay", str(n), "--controller", controller, "--baseline", tree]
+        out = subprocess.run(cmd, capture_output=True, text=True,
+                             env={**os.environ, "PYTHONHASHSEED": "0"})
+        found = re.search(r"Collected : (\d+)", out.stderr)
+        if out.returncode or found is None:
+            raise SystemExit(f"callgrind of {' '.join(cmd[4:])} failed: "
+                             f"{(out.stderr.strip().splitlines() or ['?'])[-1]}")
+        counts.append(int(found.group(1)))
+    return (counts[1] - counts[0]) / (REPLAY[1] - REPLAY[0])
+
+
 def _stats(lat) -> tuple[float, float, float]:
     us = np.asarray(lat) * 1e6
     return float(np.median(us)), float(np.percentile(us, 99)), float(us.max())
@@ -124,14 +170,37 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--baseline", default=BASELINE,
                     help="git commit of the previous implementation ('' to skip)")
+    ap.add_argument("--instructions", action="store_true",
+                    help="count the instructions of one step with callgrind (needs valgrind)")
+    ap.add_argument("--replay", type=int, help=argparse.SUPPRESS)  # (the counted child)
+    ap.add_argument("--controller", default="pid", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.instructions:
+        if shutil.which("valgrind") is None:
+            print("--instructions needs valgrind (callgrind) on the PATH", file=sys.stderr)
+            return 1
+        for controller in ("pid", "nn"):
+            now = _instructions("", controller)
+            line = f"runtime step ({controller}): {now:.0f} instructions per step"
+            if args.baseline:
+                old = _instructions(args.baseline, controller)
+                line += f"; previous ({args.baseline}): {old:.0f} -> {old / now:.2f}x fewer"
+            print(line)
+        return 0
     model = load_model()
     path, src = _design_path(model)
     current = {m: importlib.import_module(f"chairpilot.runtime.{m}") for m in ("artefact", "loop",
                                                                     "trajectory")}
     base = _baseline_package(args.baseline) if args.baseline else None
+    if args.replay is not None:
+        if args.baseline and base is None:
+            print(f"baseline {args.baseline} not available from git", file=sys.stderr)
+            return 1
+        _replay(base if args.baseline else current, path, model, args.controller, args.replay)
+        return 0
     if args.baseline and base is None:
         print(f"(baseline {args.baseline} not available from git: current only)")
+    print("load average (1, 5, 15 min): " + ", ".join(f"{x:.1f}" for x in os.getloadavg()))
     for controller in ("pid", "nn"):
         now = _Runner(current, path, model, controller)
         old = _Runner(base, path, model, controller) if base else None
