@@ -65,7 +65,11 @@ constants of the step (PID gains as a (2, 3) matrix, the compensator as one stac
 ``learning_rate * jacobian``, ...) are computed once in :class:`DriveCoeffs`. Every sum of
 products is one ``np.vecdot`` over the last axis: numpy evaluates it row by row, with the same
 inner loop for every row whatever the batch, so a batch is bit-for-bit equal to single runs
-(tested), and one call replaces a chain of tiny-array operations.
+(tested), and one call replaces a chain of tiny-array operations. One chair (batch shape
+``()``) steps on floats where numpy would cost more than the arithmetic (:func:`_pid_one`: a
+PID's whole step; the network's inputs, PID shadow and outputs around its forward pass): the
+array step's operations element by element, in its order and with its rules, so the same bits
+(tested against a batch row).
 
 Only the standard library and numpy are used.
 """
@@ -210,7 +214,7 @@ class _StepConstants:
     rest: np.ndarray  # (2,) per-period factor of the loop outputs at rest (w: 1, never bled)
     rest_speed: np.ndarray  # () the v error below which the chair counts as at rest
     bleeds: bool  # the v output bleeds at rest (rest[0] < 1)
-    single: tuple  # the constants of :func:`_pid_one` as floats (a PID's single chair)
+    single: tuple  # the one-chair step's constants as floats (:func:`_one_constants`)
 
 
 @dataclass(frozen=True)
@@ -526,10 +530,10 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
     return du, d_hidden, h
 
 
-# --------------------------------------------------------------------------- one PID chair
+# --------------------------------------------------------------------------- one chair on floats
 
 def _one_constants(c: DriveCoeffs, k: _StepConstants) -> tuple:
-    """The constants :func:`_pid_one` reads, as floats: per loop (v, w) the PID factors of
+    """The constants the one-chair step reads, as floats: per loop (v, w) the PID factors of
     e, e1, e2, u_max, the compensator's sign and the feed-forward gain; the target envelope's
     two factors, the rest test's speed and factor (None: no bleed); the rows of [D; B] (the
     compensator's output and next state from the inputs) as pairs, and of [C; A] (from its
