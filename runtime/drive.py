@@ -65,16 +65,21 @@ constants of the step (PID gains as a (2, 3) matrix, the compensator as one stac
 ``learning_rate * jacobian``, ...) are computed once in :class:`DriveCoeffs`. Every sum of
 products is one ``np.vecdot`` over the last axis: numpy evaluates it row by row, with the same
 inner loop for every row whatever the batch, so a batch is bit-for-bit equal to single runs
-(tested), and one call replaces a chain of tiny-array operations.
+(tested), and one call replaces a chain of tiny-array operations. One chair (batch shape
+``()``) steps on floats where numpy would cost more than the arithmetic (:func:`_pid_one`: a
+PID's whole step; the network's inputs, PID shadow and outputs around its forward pass): the
+array step's operations element by element, in its order and with its rules, so the same bits
+(tested against a batch row).
 
 Only the standard library and numpy are used.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -209,6 +214,7 @@ class _StepConstants:
     rest: np.ndarray  # (2,) per-period factor of the loop outputs at rest (w: 1, never bled)
     rest_speed: np.ndarray  # () the v error below which the chair counts as at rest
     bleeds: bool  # the v output bleeds at rest (rest[0] < 1)
+    single: tuple  # the one-chair step's constants as floats (:func:`_one_constants`)
 
 
 @dataclass(frozen=True)
@@ -286,8 +292,8 @@ class DriveCoeffs:
             anchor_radius=_ro(_anchor_radius(hidden, output, self.max_deviation,
                                              self.weight_bound)),
             rest=_ro([_rest_factor(self.rest_tau, ts), 1.0]), rest_speed=_ro(self.rest_speed),
-            bleeds=_rest_factor(self.rest_tau, ts) != 1.0)
-        object.__setattr__(self, "consts", k)
+            bleeds=_rest_factor(self.rest_tau, ts) != 1.0, single=())
+        object.__setattr__(self, "consts", dataclasses.replace(k, single=_one_constants(self, k)))
 
 
 class DriveState(NamedTuple):
@@ -524,6 +530,206 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
     return du, d_hidden, h
 
 
+# --------------------------------------------------------------------------- one chair on floats
+
+def _one_constants(c: DriveCoeffs, k: _StepConstants) -> tuple:
+    """The constants the one-chair step reads, as floats: per loop (v, w) the PID factors of
+    e, e1, e2, u_max, the compensator's sign and the feed-forward gain; the target envelope's
+    two factors, the rest test's speed and factor (None: no bleed); the rows of [D; B] (the
+    compensator's output and next state from the inputs) as pairs, and of [C; A] (from its
+    state) when it has one state (empty without one; None with more: numpy's own sums); per
+    loop the network's PID gains and input scales (lists of three)."""
+    def pair(a) -> tuple[float, float]:
+        return float(a[0]), float(a[1])
+    nk = k.comp_x.shape[1]
+    return (pair(k.pid_e), pair(k.pid_e1), pair(k.pid_e2), pair(k.u_max), pair(k.sign),
+            pair(c.feedforward), float(k.beta), float(k.decay), float(k.rest_speed),
+            float(k.rest[0]) if k.bleeds else None, tuple(pair(r) for r in k.comp_u),
+            tuple(float(r[0]) for r in k.comp_x) if nk == 1 else () if nk == 0 else None,
+            tuple(zip(k.gains.tolist(), k.scale.tolist())))
+
+
+def _max(a: float, b: float) -> float:
+    """``np.maximum`` of two finite floats (of equal ones, ``b``: the sign of a zero too)."""
+    return a if a > b else b
+
+
+def _min(a: float, b: float) -> float:
+    """``np.minimum`` of two finite floats (of equal ones, ``b``)."""
+    return a if a < b else b
+
+
+def _pid_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+             ) -> tuple[np.ndarray, DriveState] | None:
+    """:func:`drive_step` of one chair's PID loops (batch shape ``()``) on floats: the numpy
+    step's operations element by element, in its order and with its rules (``np.where``'s
+    choice of a finite error, ``np.maximum``'s of equal values, a sum of products from +0),
+    so the same IEEE results. None when the state holds a non-finite value (the numpy step
+    handles it)."""
+    f = _front_floats(c, s, target, measured)
+    if f is None:
+        return None
+    (e0, e1), _, du, t, (g0, g1), (n0, n1), ev, _ = f
+    out = _outputs_one(c, s, du, t, (e0, *ev))
+    if out is None:
+        return None
+    u, z, _ = out
+    buf = np.array([e0, e1, u[0], u[1], g0, g1, n0, n1, *z])
+    u_chair = buf[8:10]
+    return u_chair, DriveState(
+        e1=buf[0:2], e2=s.e1, u=buf[2:4], u_chair=u_chair, xk=buf[10:], hidden=s.hidden,
+        output=s.output, grad_hidden=s.grad_hidden, grad_output=s.grad_output,
+        t_lag=buf[4:6], env=buf[6:8], grow_count=s.grow_count, fallback=s.fallback,
+        reason=s.reason, packed=s.packed)
+
+
+def _front_floats(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+                  ) -> tuple | None:
+    """The start of :func:`drive_step` for one chair on floats (the array step's operations
+    and rules, see :func:`_pid_one`): the errors (a non-finite one replaced by the last),
+    whether each was finite, the PID increments, the targets (a non-finite one replaced by
+    the lagged target), the lagged targets and their envelope, and for the network its
+    scaled inputs as two rows ``[[x0, x1, x2, 0]]``. None when the state holds a non-finite
+    value."""
+    k = c.consts
+    pe, pe1, pe2, _, _, _, beta, decay = k.single[:8]
+    t0, t1 = target.tolist()
+    m0, m1 = measured.tolist()
+    a0, a1 = s.e1.tolist()
+    b0, b1 = s.e2.tolist()
+    l0, l1 = s.t_lag.tolist()
+    n0, n1 = s.env.tolist()
+    if not math.isfinite(a0 + a1 + b0 + b1 + l0 + l1 + n0 + n1):
+        return None
+    e0, e1 = t0 - m0, t1 - m1
+    f0, f1 = math.isfinite(e0), math.isfinite(e1)
+    if not f0:
+        e0 = a0
+    if not f1:
+        e1 = a1
+    rows = None
+    if c.controller == "nn":  # [e - e1, e, e - 2 e1 + e2] as e _IN_E + e1 _IN_E1 + e2 _IN_E2
+        rows, du = [], []
+        (g_v, sc_v), (g_w, sc_w) = k.single[12]
+        for e, a, b, g, sc in ((e0, a0, b0, g_v, sc_v), (e1, a1, b1, g_w, sc_w)):
+            x = (e * 1.0 + a * -1.0 + b * 0.0, e * 1.0 + a * 0.0 + b * 0.0,
+                 e * 1.0 + a * -2.0 + b * 1.0)
+            du.append(0.0 + g[0] * x[0] + g[1] * x[1] + g[2] * x[2])
+            rows.append([[sc[0] * x[0], sc[1] * x[1], sc[2] * x[2], 0.0]])
+        d0, d1 = du
+    else:
+        d0 = pe[0] * e0 + pe1[0] * a0 + pe2[0] * b0
+        d1 = pe[1] * e1 + pe1[1] * a1 + pe2[1] * b1
+    if not math.isfinite(t0):
+        t0 = l0
+    if not math.isfinite(t1):
+        t1 = l1
+    g0, g1 = l0 + beta * (t0 - l0), l1 + beta * (t1 - l1)
+    n0, n1 = _max(n0 * decay, abs(t0 - g0)), _max(n1 * decay, abs(t1 - g1))
+    return (e0, e1), (f0, f1), (d0, d1), (t0, t1), (g0, g1), (n0, n1), (a0, b0), rows
+
+
+def _front_one(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+               ) -> tuple | None:
+    """:func:`_front_floats` as the arrays the step goes on with (None: see there)."""
+    f = _front_floats(c, s, target, measured)
+    if f is None:
+        return None
+    e, fin, du, t, g, n, _, rows = f
+    buf = np.array([*e, *du, *t, *g, *n])
+    finite_e = c.consts.true2 if fin[0] and fin[1] else np.array(fin)
+    xe4 = None if rows is None else np.array(rows)
+    return buf[0:2], finite_e, buf[2:4], buf[4:6], buf[6:8], buf[8:10], xe4
+
+
+def _front_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray
+                  ) -> tuple:
+    """The start of the array step: (e, finite_e, du_pid, t_ok, t_lag, env, xe4) as
+    :func:`_front_one`'s (``xe4`` the network's scaled inputs, None for a PID)."""
+    k = c.consts
+    isfinite = np.isfinite
+    e1, e2 = s.e1, s.e2
+    e = target - measured
+    finite_e = isfinite(e)
+    e = _where(finite_e, e, e1)
+    xe4 = None
+    if c.controller == "nn":  # incremental inputs [e - e1, e, e - 2 e1 + e2], (..., 2, 3)
+        xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
+        du_pid = _vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
+        # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
+        # row: the gradient is then one product of contiguous rows
+        xe4 = np.empty(xin.shape[:-1] + (1, 4))
+        np.multiply(k.scale, xin, out=xe4[..., 0, :3])
+        xe4[..., 3] = k.zero
+    else:  # the same increment collected by e, e1, e2 (no neural inputs needed)
+        du_pid = k.pid_e * e + k.pid_e1 * e1 + k.pid_e2 * e2
+    # envelope of the target motion (for the error-growth detector)
+    t_lag0 = s.t_lag
+    t_ok = np.where(isfinite(target), target, t_lag0)
+    t_lag = t_lag0 + k.beta * (t_ok - t_lag0)
+    env = np.maximum(s.env * k.decay, np.abs(t_ok - t_lag))
+    return e, finite_e, du_pid, t_ok, t_lag, env, xe4
+
+
+def _outputs_one(c: DriveCoeffs, s: DriveState, du: tuple[float, float],
+                 t: tuple[float, float], ev: tuple[float, float, float]
+                 ) -> tuple[tuple[float, float], list[float], tuple[bool, bool]] | None:
+    """The end of :func:`drive_step` for one chair on floats (the array step's operations and
+    rules, see :func:`_pid_one`): from the increments ``du`` (non-finite: 0), the targets
+    ``t`` (finite) and the v loop's errors ``ev`` = (e, e1, e2), the loop outputs bled at
+    rest, the anti-windup, the limits and the compensator. Returns ((u_v, u_w), [u1, u2,
+    xk...]: the chair inputs clamped to u_max and the compensator's next state, whether each
+    increment was free of the anti-windup and its chair input within u_max); None when the
+    state's outputs hold a non-finite value."""
+    k = c.consts.single
+    umax, rest_speed, rest, comp_u, comp_x = k[3], k[8], k[9], k[10], k[11]
+    u0, u1 = s.u.tolist()
+    c0, c1 = s.u_chair.tolist()
+    xk = s.xk.tolist()
+    e0, a0, b0 = ev
+    t0 = t[0]
+    if not math.isfinite(u0 + u1 + c0 + c1 + t0 + t[1] + e0 + a0 + b0 + sum(xk)):
+        return None
+    d0, d1 = du
+    if not math.isfinite(d0):
+        d0 = 0.0
+    if not math.isfinite(d1):
+        d1 = 0.0
+    if (rest is not None and abs(t0) < rest_speed and abs(e0) < rest_speed
+            and abs(a0) < rest_speed and abs(b0) < rest_speed and (t0 == 0.0 or u0 * t0 < 0.0)):
+        u0 = u0 * rest  # (the w loop's factor is 1: unchanged)
+    u_in = _pid_outputs(k, (d0, d1), (u0, u1), t, (c0, c1))
+    z = [0.0 + r0 * u_in[2] + r1 * u_in[3] for r0, r1 in comp_u]
+    if comp_x is None:  # several states: numpy's sums of [C; A] xk
+        z = [zi + xi for zi, xi in zip(z, _vecdot(c.consts.comp_x, s.xk[None, :]).tolist())]
+    elif comp_x:
+        x = xk[0]
+        z = [zi + (0.0 + ri * x) for zi, ri in zip(z, comp_x)]
+    r0, r1 = z[0], z[1]
+    z[0] = _min(_max(r0, -umax[0]), umax[0])
+    z[1] = _min(_max(r1, -umax[1]), umax[1])
+    return ((u_in[0], u_in[1]), z, (u_in[4] and abs(r0) <= umax[0],
+                                    u_in[5] and abs(r1) <= umax[1]))
+
+
+def _pid_outputs(k: tuple, du: tuple[float, float], u: tuple[float, float],
+                 t: tuple[float, float], u_chair: tuple[float, float]
+                 ) -> tuple[float, float, float, float, bool, bool]:
+    """:func:`_outputs_one`'s anti-windup and limits: from the increments ``du``, the loop
+    outputs ``u`` (bled at rest), the targets ``t`` and the last chair command, the new loop
+    outputs, the compensator's inputs (with the feed-forward) and whether each increment was
+    free, (u_v, u_w, in_v, in_w, free_v, free_w)."""
+    umax, sign, ff = k[3], k[4], k[5]
+    out = []
+    for j in (0, 1):
+        d, f, top = du[j], ff[j] * t[j], umax[j]
+        p = 1.0 if d > 0.0 else -1.0 if d < 0.0 else 0.0  # np.sign
+        free = not ((u[j] + f) * p >= top or u_chair[j] * (sign[j] * p) >= top)
+        v = _min(_max(u[j] + (d if free else 0.0), -top), top)  # (np.where's zero: +0)
+        out.append((v, _min(_max(v + f, -top), top), free))
+    return out[0][0], out[1][0], out[0][1], out[1][1], out[0][2], out[1][2]
+
+
 # --------------------------------------------------------------------------- the step
 
 def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, learn: bool = True
@@ -546,27 +752,27 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         the chair's two inputs after the compensator, saturated at ``u_max``; always finite.
     state : DriveState
     """
-    c, s, k = coeffs, state, coeffs.consts
-    where, isfinite, vecdot = np.where, np.isfinite, _vecdot
+    c, s = coeffs, state
     target = np.asarray(target, dtype=float)
     measured = np.asarray(measured, dtype=float)
-    e1, e2 = s.e1, s.e2
+    if c.controller == "pid" and not s.fallback.shape and target.shape == measured.shape == (2,):
+        one = _pid_one(c, s, target, measured)
+        if one is not None:
+            return one
+    return _step_arrays(c, s, target, measured, learn)
+
+
+def _step_arrays(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: np.ndarray,
+                 learn: bool) -> tuple[np.ndarray, DriveState]:
+    """:func:`drive_step` on arrays: any batch, either controller."""
+    k = c.consts
+    where, isfinite, vecdot = np.where, np.isfinite, _vecdot
+    e1 = s.e1
     nn = c.controller == "nn"
     with np.errstate(all="ignore"):  # absurd (finite) inputs may overflow: guarded below
-        e = target - measured
-        finite_e = isfinite(e)
-        e = _where(finite_e, e, e1)
-        if nn:  # incremental inputs [e - e1, e, e - 2 e1 + e2] of both loops, (..., 2, 3)
-            xin = e[..., None] * _IN_E + e1[..., None] * _IN_E1 + e2[..., None] * _IN_E2
-            du_pid = vecdot(k.gains, xin)  # kp (e - e1) + ki ts e + kd / ts (e - 2 e1 + e2)
-        else:  # the same increment collected by e, e1, e2 (no neural inputs needed)
-            du_pid = k.pid_e * e + k.pid_e1 * e1 + k.pid_e2 * e2
-
-        # envelope of the target motion (for the error-growth detector)
-        t_lag0 = s.t_lag
-        t_ok = where(isfinite(target), target, t_lag0)
-        t_lag = t_lag0 + k.beta * (t_ok - t_lag0)
-        env = np.maximum(s.env * k.decay, np.abs(t_ok - t_lag))
+        front = _front_one(c, s, target, measured) if not s.fallback.shape else None
+        e, finite_e, du_pid, t_ok, t_lag, env, xe4 = (
+            front if front is not None else _front_arrays(c, s, target, measured))
 
         fallback, reason, grow_count = s.fallback, s.reason, s.grow_count
         if nn:
@@ -585,12 +791,7 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
                 hit = norm > k.bound
                 if np.count_nonzero(hit):
                     p = p * (k.bound / np.fmax(norm, k.bound))[..., None, None]
-            # the scaled inputs (..., 2, 1, 3) as the first three columns of a (..., 2, 1, 4)
-            # row: the gradient below is then one product of contiguous rows
-            xe4 = np.empty(xin.shape[:-1] + (1, 4))
             xe = xe4[..., :3]
-            np.multiply(k.scale, xin, out=xe4[..., 0, :3])
-            xe4[..., 3] = k.zero
             h = np.tanh(vecdot(p[k.ix_weights], xe))  # (..., 2, H)
             o = p[k.ix_output]
             du_nn = vecdot(o, h)  # (..., 2)
@@ -614,32 +815,15 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
         else:
             du = du_pid
 
-        du = _where(isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
-        # anti-windup: no increment while the loop output, or the chair input it drives, is
-        # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
-        push = np.sign(du)
-        u0 = s.u
-        u0 = _bleed_at_rest(k, u0, t_ok, e, e1, e2)
-        u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
-        free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
-        u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
-        u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
-
-        # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
-        zk = vecdot(k.comp_u, u_in[..., None, :])
-        if k.comp_x.shape[1]:
-            zk = zk + vecdot(k.comp_x, s.xk[..., None, :])
-        u_raw = zk[..., :2]
-        u_chair = np.minimum(np.maximum(u_raw, k.u_min), k.u_max)
+        u, u_chair, xk, reached = _outputs(c, s, du, t_ok, e, e1, s.e2)
 
         if nn:
             if c.adapt and learn:
                 # du(k)/dw, kept for the next step only if this increment reached the chair
-                applied = free & (np.abs(u_raw) <= k.u_max) & ok
+                applied = _applied(reached, ok)
                 gn = _outer(o * (k.one - h * h), xe4)  # (..., 2, H, 4)
                 gn[k.ix_output] = h  # (the last column: d du / d output)
-                g = gn if np.count_nonzero(applied) == applied.size else where(
-                    applied[..., None, None], gn, k.zero)
+                g = gn if applied is None else where(applied[..., None, None], gn, k.zero)
             elif c.adapt:
                 g = np.zeros(p.shape)
             hid, out, ghid, gout, packed = _packed_fields(p, g, k.ix_views)
@@ -647,9 +831,52 @@ def drive_step(coeffs: DriveCoeffs, state: DriveState, target, measured, *, lear
             hid, out, ghid, gout, packed = (s.hidden, s.output, s.grad_hidden, s.grad_output,
                                             s.packed)
     return u_chair, DriveState(
-        e1=e, e2=e1, u=u, u_chair=u_chair, xk=zk[..., 2:], hidden=hid, output=out,
+        e1=e, e2=e1, u=u, u_chair=u_chair, xk=xk, hidden=hid, output=out,
         grad_hidden=ghid, grad_output=gout, t_lag=t_lag, env=env, grow_count=grow_count,
         fallback=fallback, reason=reason, packed=packed)
+
+
+def _outputs(c: DriveCoeffs, s: DriveState, du: np.ndarray, t_ok: np.ndarray, e: np.ndarray,
+             e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+    """The end of the array step: from the increments ``du``, the targets ``t_ok`` and the
+    errors, the loop outputs (bled at rest, anti-windup, limits), the chair inputs and the
+    compensator's next state, and where each increment reached the chair (free of the
+    anti-windup, its chair input within u_max): for one chair on floats
+    (:func:`_outputs_one`: a pair of bools), else as arrays."""
+    if not s.fallback.shape:
+        ev, t = e.tolist(), t_ok.tolist()
+        one = _outputs_one(c, s, du.tolist(), t, (ev[0], e1.item(0), e2.item(0)))
+        if one is not None:
+            u, z, reached = one
+            buf = np.array([u[0], u[1], *z])
+            return buf[0:2], buf[2:4], buf[4:], reached
+    k = c.consts
+    du = _where(np.isfinite(du), du, k.zero)  # overflow of absurd (finite) errors
+    # anti-windup: no increment while the loop output, or the chair input it drives, is
+    # saturated in the direction the increment pushes (push in {-1, 0, 1}, u_max > 0)
+    push = np.sign(du)
+    u0 = _bleed_at_rest(k, s.u, t_ok, e, e1, e2)
+    u_ff = c.feedforward * t_ok  # static reference feed-forward (zero without one)
+    free = ~(((u0 + u_ff) * push >= k.u_max) | (s.u_chair * (k.sign * push) >= k.u_max))
+    u = np.minimum(np.maximum(u0 + _where(free, du, k.zero), k.u_min), k.u_max)
+    u_in = np.minimum(np.maximum(u + u_ff, k.u_min), k.u_max)
+    # compensator K = D V: [u_raw; xk(k+1)] = [D; B] u_in + [C; A] xk, then the chair's limits
+    zk = _vecdot(k.comp_u, u_in[..., None, :])
+    if k.comp_x.shape[1]:
+        zk = zk + _vecdot(k.comp_x, s.xk[..., None, :])
+    u_raw = zk[..., :2]
+    u_chair = np.minimum(np.maximum(u_raw, k.u_min), k.u_max)
+    return u, u_chair, zk[..., 2:], free & (np.abs(u_raw) <= k.u_max)
+
+
+def _applied(reached: Any, ok: np.ndarray) -> np.ndarray | None:
+    """Where this period's increment reached the chair with a finite error in an active loop
+    (its gradient is kept): None everywhere (the usual case), else the mask."""
+    if isinstance(reached, tuple):
+        mask = [r and o for r, o in zip(reached, ok.tolist())]
+        return None if all(mask) else np.array(mask)
+    applied = reached & ok
+    return None if np.count_nonzero(applied) == applied.size else applied
 
 
 def _bleed_at_rest(k: _StepConstants, u0: np.ndarray, t_ok: np.ndarray, e: np.ndarray,
