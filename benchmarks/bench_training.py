@@ -154,6 +154,30 @@ _PARTS = {"pid pair": ("chairpilot.design.control.pid", None, "design_pids"),
                               "task_acceptance")}
 
 
+def _load() -> str:
+    import os
+
+    return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _records(res: dict) -> list[str]:
+    """The acceptance records of one chair, one line each: every task's metric (nominal /
+    family worst, completed fraction) and the NN's comfort sweep (overshoot raw / commanded per
+    amplitude, jerk) per loop."""
+    lines = []
+    for key, t in res["acceptance"]["tasks"].items():
+        lines.append(f"task {key:<11} {t['metric']} {t['nominal']:.4f} / {t['family_worst']:.4f}"
+                     f" (bound {t['bound']:g}), completed {t['completed_fraction']:.3f}"
+                     f"{'' if t['passed'] else ' FAILED'}")
+    for test, c in res["comfort"]["nn"]["tests"].items():
+        sweep = "  ".join(f"{a}: {r['overshoot_raw_pct_nominal']:.1f}/"
+                          f"{r['overshoot_commanded_pct_nominal']:.1f}"
+                          for a, r in c["by_amplitude"].items())
+        lines.append(f"comfort nn {test} overshoot % raw/commanded {sweep}; jerk "
+                     f"{c['jerk_nominal']:.2f} (family {c['jerk_family_max']:.2f}) {c['jerk_unit']}")
+    return lines
+
+
 def chair(path: str) -> None:
     """``design`` + ``train`` of one chair at the default seed: CPU per part, starts tried."""
     import tempfile
@@ -187,7 +211,11 @@ def chair(path: str) -> None:
     print(f"{name}: design + train {total:.1f} s CPU ({parts}); "
           f"{'accepted' if acc['accepted'] else 'NOT accepted: ' + acc['reasons'][0]}")
     print(f"{name}: NN IAE / best PID (nominal/family max): {_ratios(res)}")
+    for line in _records(res):
+        print(f"{name}: {line}")
     t = doc["provenance"]["training"]
+    print(f"{name}: training {t['cpu_s']:.1f} s CPU, {t['epochs']} iterations "
+          f"({_load()})")
     for a in t.get("attempts", []):
         verdict = "accepted" if a["accepted"] else f"refused: {a['refused']}"
         ratio = ("" if a["iae_ratio_max"] is None else
