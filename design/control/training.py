@@ -855,7 +855,7 @@ class EpisodeConfig(_SharedConfig):
     plateau_tol: float = 1e-3
     barrier: float = 1e-3
     n_restarts: int = 3
-    min_attempts: int = 3
+    min_attempts: int = 2
     iae_ratio_max: float = 1.5
     good_ratio: tuple[float, ...] = (0.0, 0.0)
     n_freq: int = 60
