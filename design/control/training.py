@@ -855,7 +855,7 @@ class EpisodeConfig(_SharedConfig):
     plateau_tol: float = 1e-3
     barrier: float = 1e-3
     n_restarts: int = 3
-    min_attempts: int = 2
+    min_attempts: int = 3
     iae_ratio_max: float = 1.5
     good_ratio: tuple[float, ...] = (0.0, 0.0)
     n_freq: int = 60
@@ -1523,11 +1523,10 @@ class EpisodeTrainer(_Trainer):
         """Feasible-path L-BFGS on one loop's barrier objective from ``w0``: (w, info).
 
         Every accepted iterate is feasible (sensitivity peak and noise gain within bounds on
-        the training plants, sampled closed loop stable: ``problem.feasible``): a trial step
-        that is not is halved, one that does not decrease the objective enough (Armijo) is
-        shortened by interpolation (:func:`_armijo_search`). The path from the (stable) start
-        therefore never jumps into an unstable region, which an interior-point solver's
-        infeasible iterates did (docs/design-notes.md).
+        the training plants, sampled closed loop stable: ``problem.feasible``); a trial step
+        that is not, or that does not decrease the objective enough (Armijo), is halved. The
+        path from the (stable) start therefore never jumps into an unstable region, which an
+        interior-point solver's infeasible iterates did (docs/design-notes.md).
         Stops when the objective improved by less than ``plateau_tol`` (relative) over the
         last ``plateau_iter`` iterations (converged) or after ``max_iter`` iterations.
         ``problem``: (fg: w -> (J, dJ/dw), feasible: w -> bool[, value: w -> J]); with
@@ -1540,7 +1539,8 @@ class EpisodeTrainer(_Trainer):
         if not feasible(w):
             return w, {"status": "infeasible start", "iterations": 0, "objective": np.inf,
                        "solved": False, "plateau": False, "objective_trace": []}
-        f, g = _value_gradient(fg, w)
+        f, g = (np.asarray(a, float).ravel() for a in fg(w))
+        f = float(f[0])
         S, Y = [], []
         obj = [f]
         status, it = "max_iter", 0
@@ -1551,15 +1551,22 @@ class EpisodeTrainer(_Trainer):
                 d = -g
             step = 1.0 if S else min(1.0, 0.1 * (np.linalg.norm(w) + 0.1)
                                      / max(np.linalg.norm(d), 1e-300))
-            found = _armijo_search(feasible, value, w, f, float(d @ g), d, step)
-            if found is None:
+            accepted = False
+            for _ in range(30):
+                wt = w + step * d
+                if feasible(wt):  # the objective alone; its gradient where a step is taken
+                    ft = float(np.asarray(value(wt), float).ravel()[0])
+                    if np.isfinite(ft) and ft <= f + 1e-4 * step * float(d @ g):
+                        accepted = True
+                        break
+                step *= 0.5
+            if not accepted:
                 if S:
                     S, Y = [], []  # retry once along the steepest descent
                     continue
                 status = "line search failed"
                 break
-            wt, ft = found
-            gt = _value_gradient(fg, wt)[1]
+            gt = np.asarray(fg(wt)[1], float).ravel()
             s_, y_ = wt - w, gt - g
             if float(s_ @ y_) > 1e-12 * float(y_ @ y_):
                 S.append(s_)
@@ -2270,46 +2277,6 @@ def _lbfgs_direction(g: np.ndarray, S: list, Y: list) -> np.ndarray:
         b = float(y @ q) / float(y @ s)
         q = q + (a - b) * s
     return -q
-
-
-#: the line search's smallest trial step, as a fraction of its first
-MIN_STEP_FRACTION = 0.5 ** 29
-
-
-def _armijo_search(feasible, value, w: np.ndarray, f: float, slope: float, d: np.ndarray,
-                   step: float, *, c1: float = 1e-4):
-    """The first feasible step along ``d`` from ``w`` (objective ``f``, directional derivative
-    ``slope`` < 0) that decreases the objective enough (Armijo, ``c1``): ``(w + t d, its
-    value)``, or None when none is left down to :data:`MIN_STEP_FRACTION` of ``step``. An
-    infeasible trial halves the step; a feasible one that decreases too little moves to the
-    minimiser of the quadratic through the values and the slope (:func:`_backtrack`)."""
-    floor = MIN_STEP_FRACTION * step
-    while step >= floor:
-        wt = w + step * d
-        if not feasible(wt):
-            step *= 0.5
-            continue
-        ft = float(np.asarray(value(wt), float).ravel()[0])  # its gradient where a step is taken
-        if np.isfinite(ft) and ft <= f + c1 * step * slope:
-            return wt, ft
-        step = _backtrack(step, f, slope, ft)
-    return None
-
-
-def _value_gradient(fg, w: np.ndarray) -> tuple[float, np.ndarray]:
-    """``fg(w)`` as (a float, a flat array)."""
-    f, g = (np.asarray(a, float).ravel() for a in fg(w))
-    return float(f[0]), g
-
-
-def _backtrack(step: float, f: float, slope: float, ft: float) -> float:
-    """The next trial step after ``step`` decreased the objective too little: the minimiser of
-    the quadratic with value ``f`` and slope ``slope`` at 0 and value ``ft`` at ``step``, kept
-    within [0.1, 0.5] x ``step`` (half of it when ``ft`` is not finite)."""
-    curvature = ft - f - slope * step
-    if not (np.isfinite(ft) and curvature > 0.0):
-        return 0.5 * step
-    return float(np.clip(-slope * step * step / (2.0 * curvature), 0.1 * step, 0.5 * step))
 
 
 def _flat(hidden, output) -> np.ndarray:

@@ -801,58 +801,6 @@ def test_the_line_search_takes_gradients_only_where_it_steps():
     assert calls["value"] >= len(info_val["objective_trace"]) - 1
 
 
-def test_a_rejected_step_moves_to_the_minimiser_of_the_quadratic_through_its_value():
-    """After a trial step that decreased the objective too little, the next is the minimiser
-    of the quadratic through the value and slope at 0 and the value at the trial, kept within
-    0.1 to 0.5 of the trial (half of it for a value that is not finite)."""
-    from chairpilot.design.control.training import _backtrack
-
-    def line(t):  # f(t) = 2 - 3 t + c t^2 along the direction
-        return 2.0 - 3.0 * t + c * t * t
-
-    for c, t, expect in ((5.0, 1.0, 0.3), (1.0, 4.0, 1.5), (50.0, 1.0, 0.1), (0.8, 2.0, 1.0)):
-        assert _backtrack(t, 2.0, -3.0, line(t)) == pytest.approx(expect)
-    assert _backtrack(1.0, 2.0, -3.0, float("nan")) == 0.5
-    assert _backtrack(1.0, 2.0, -3.0, -1.0) == 0.5  # on the tangent, no curvature: halve
-
-
-def test_the_line_search_interpolates_halves_infeasible_steps_and_stops_at_its_floor():
-    """The Armijo search along d: a unit step past a quadratic's minimum is followed by the
-    minimiser (one more value, where halving takes more); an infeasible trial costs no value
-    and halves the step; with no descent left it gives up at MIN_STEP_FRACTION of the first
-    step."""
-    from chairpilot.design.control.training import MIN_STEP_FRACTION, _armijo_search
-
-    A = np.diag([1.0, 40.0])
-    w0 = np.array([1.0, 1.0])
-    g0 = A @ w0
-    d = -g0 / 8.0  # the unit step overshoots along the stiff axis
-    calls = []
-
-    def value(w):
-        calls.append(w.copy())
-        return np.array([0.5 * w @ A @ w])
-
-    f0 = float(value(w0)[0])
-    calls.clear()
-    wt, ft = _armijo_search(lambda w: True, value, w0, f0, float(d @ g0), d, 1.0)
-    t_min = float(-(d @ g0) / (d @ A @ d))  # the exact minimiser along d
-    np.testing.assert_allclose(wt, w0 + t_min * d)
-    assert len(calls) == 2 and ft < f0
-    # an infeasible region beyond an eighth of the step: halved without a value, then taken
-    calls.clear()
-    wt, _ = _armijo_search(lambda w: bool(w[1] > 0.2), value, w0, f0, float(d @ g0), d, 1.0)
-    np.testing.assert_array_equal(wt, w0 + 0.125 * d)  # 1, 0.5, 0.25 infeasible
-    assert len(calls) == 1
-    # no descent along d (its slope is claimed, the objective rises): None, at the floor
-    calls.clear()
-    rising = -d
-    assert _armijo_search(lambda w: True, value, w0, f0, -1.0, rising, 1.0) is None
-    steps = [np.linalg.norm(w - w0) / np.linalg.norm(rising) for w in calls]
-    assert 0 < len(calls) <= 30 and min(steps) >= MIN_STEP_FRACTION * (1 - 1e-9)
-    assert min(steps) < 10 * MIN_STEP_FRACTION  # down to the floor, not short of it
-
-
 def test_the_comfort_weight_acts_on_the_jerk_of_both_loops(design):
     """The guard checks the chair's jerk in both loops, so the objective has a jerk term in
     both: with a training jerk bound every start exceeds (comfort_margin 0.05), the objective
