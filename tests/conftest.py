@@ -22,42 +22,42 @@ REGENERATE = "python tests/data/designs/make.py"
 
 # The longest modules of the default suite, longest first (CPU seconds of the module's tests,
 # their subprocesses included, measured under `make test`'s two workers on the 2-core machine at
-# load ~13; the whole suite summed 788 s of CPU there). `make test` runs the suite on two
+# load ~10; the whole suite summed 621 s of CPU there). `make test` runs the suite on two
 # workers with `--dist loadscope --no-loadscope-reorder`: a module's tests stay on one worker,
 # and the workers take the modules in collection order, so these go first and the many short
 # modules fill the end (one long module started last would keep one worker busy while the other
 # idles).
 LONGEST_FIRST = (
-    "tests/design/test_tracker_design.py",  # ~51 s, three closed-loop searches ~13 s each
-    "tests/chairpilot/test_cli_train.py",  # ~43 s
-    "tests/design/test_report.py",  # ~33 s, most of it its report fixture
-    "tests/design/test_training.py",  # ~32 s, ~15 of them the trainer's smoke test
-    "tests/runtime/test_soak.py",  # ~30 s, 24 of them the 20-minute learning soak
-    "tests/runtime/test_fault_matrix_chairs.py",  # ~30 s, the fault matrix's covering subset
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~27 s
-    "tests/test_end_to_end.py",  # ~25 s, most of it in subprocesses
-    "tests/design/test_report_own_chair.py",  # ~22 s
-    "tests/simulation/test_distributed.py",  # ~20 s, 9 of them in its cluster's processes
-    "tests/test_examples.py",  # ~19 s in subprocesses
-    "tests/design/test_drive_calibration_real_data.py",  # ~18 s
-    "tests/design/test_drive_calibration.py",  # ~17 s
+    "tests/design/test_tracker_design.py",  # ~30 s, its closed-loop searches
+    "tests/design/test_nmpc_acceptance.py",  # ~22 s
+    "tests/design/test_drive_calibration.py",  # ~21 s
+    "tests/design/test_report.py",  # ~19 s, most of it its report fixture
+    "tests/simulation/test_batch.py",  # ~18 s
+    "tests/design/test_drive_calibration_real_data.py",  # ~17 s
+    "tests/runtime/test_fault_matrix_chairs.py",  # ~17 s
     "tests/design/test_identify.py",  # ~17 s
-    "tests/simulation/test_batch.py",  # ~17 s
-    "tests/design/test_nmpc_acceptance.py",  # ~16 s
-    "tests/chairpilot/test_cli_identify.py",  # ~15 s, half of it in subprocesses
-    "tests/test_docs_build.py",  # ~14 s in subprocesses
-    "tests/design/test_evaluation.py",  # ~12 s
-    "tests/runtime/test_drive_lag.py",  # ~11 s
-    "tests/runtime/test_collision_contact.py",  # ~11 s
-    "tests/test_end_to_end_whill.py",  # ~10 s, most of it in subprocesses
-    "tests/hw_io/test_protocol.py",  # ~10 s
-    "tests/test_api.py",  # ~10 s
-    "tests/runtime/test_mcap_process.py",  # ~9 s, most of it in subprocesses
-    "tests/hw_io/test_odrive_chair.py",  # ~9 s
-    "tests/design/test_codegen.py",  # ~9 s, most of it in subprocesses (the C compiler)
-    "tests/runtime/test_import_isolation.py",  # ~9 s in subprocesses
-    "tests/chairpilot/test_cli_nmpc.py",  # ~9 s
-    "tests/test_doctests.py",  # ~8 s; less than 8 s: the collection order
+    "tests/chairpilot/test_cli_train.py",  # ~17 s
+    "tests/test_docs_build.py",  # ~16 s, in subprocesses
+    "tests/design/test_report_own_chair.py",  # ~16 s
+    "tests/chairpilot/test_cli_identify.py",  # ~16 s, half of it in subprocesses
+    "tests/design/test_training.py",  # ~15 s
+    "tests/runtime/test_soak.py",  # ~15 s, most of it the 20-minute learning soak
+    "tests/test_examples.py",  # ~14 s, in subprocesses
+    "tests/runtime/test_collision_quick.py",  # ~14 s
+    "tests/simulation/test_distributed.py",  # ~13 s, half of it in its cluster's processes
+    "tests/runtime/test_collision_contact.py",  # ~13 s
+    "tests/test_end_to_end.py",  # ~12 s, most of it in subprocesses
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~11 s
+    "tests/runtime/test_drive_lag.py",  # ~10 s
+    "tests/design/test_nmpc_optimum.py",  # ~10 s
+    "tests/test_end_to_end_whill.py",  # ~9 s
+    "tests/design/test_evaluation.py",  # ~9 s
+    "tests/chairpilot/test_cli_nmpc.py",  # ~8 s
+    "tests/hw_io/test_protocol.py",  # ~8 s
+    "tests/runtime/test_import_isolation.py",  # ~8 s, in subprocesses
+    "tests/test_api.py",  # ~7 s
+    "tests/runtime/test_termination.py",  # ~7 s
+    "tests/runtime/test_metrics.py",  # ~7 s; the others (less than 7 s): the collection order
 )
 
 
