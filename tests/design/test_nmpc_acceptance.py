@@ -90,9 +90,9 @@ def _slower(lag, factor, ts):
 
 def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design):
     """An NMPC whose lag is not the chair's (its model of the drive loops 2.5 x slower than the
-    loops the chair has: a design carried over from a slower chair) overdrives the turns and
-    passes the door frame 1.5 cm off (measured; it completes, planning from the targets the
-    limiter passed on): refused, the line names the task, the chair and the figure."""
+    loops the chair has: a design carried over from a slower chair) overdrives the turns,
+    passes the door frame 1.4 cm off and does not complete (measured: the supervisor's tracking
+    bound latches a fault): refused, the lines name the task, the chair and the figure."""
     p = design.tracker.nmpc
     bad = with_nmpc(design, replace(p, lag_v=_slower(p.lag_v, 0.4, p.ts),
                                     lag_w=_slower(p.lag_w, 0.4, p.ts)))
