@@ -214,7 +214,8 @@ class _StepConstants:
     rest: np.ndarray  # (2,) per-period factor of the loop outputs at rest (w: 1, never bled)
     rest_speed: np.ndarray  # () the v error below which the chair counts as at rest
     bleeds: bool  # the v output bleeds at rest (rest[0] < 1)
-    single: tuple  # the one-chair step's constants as floats (:func:`_one_constants`)
+    single: tuple | None  # the one-chair step's constants as floats (:func:`_one_constants`);
+    # None for coefficients with a batch axis of their own (per-chair gains: the array step)
 
 
 @dataclass(frozen=True)
@@ -293,7 +294,8 @@ class DriveCoeffs:
                                              self.weight_bound)),
             rest=_ro([_rest_factor(self.rest_tau, ts), 1.0]), rest_speed=_ro(self.rest_speed),
             bleeds=_rest_factor(self.rest_tau, ts) != 1.0, single=())
-        object.__setattr__(self, "consts", dataclasses.replace(k, single=_one_constants(self, k)))
+        single = _one_constants(self, k) if _per_chair(self, k) else None
+        object.__setattr__(self, "consts", dataclasses.replace(k, single=single))
 
 
 class DriveState(NamedTuple):
@@ -532,6 +534,13 @@ def nn_forward(hidden: np.ndarray, output: np.ndarray, x: np.ndarray
 
 # --------------------------------------------------------------------------- one chair on floats
 
+def _per_chair(c: DriveCoeffs, k: _StepConstants) -> bool:
+    """The coefficients are one chair's (no batch axis of their own, as a batch of candidate
+    gains has): the one-chair step can read them as floats."""
+    return (k.pid_e.shape == k.u_max.shape == k.sign.shape == np.shape(c.feedforward) == (2,)
+            and k.gains.shape == k.scale.shape == (2, 3) and k.comp_u.ndim == k.comp_x.ndim == 2)
+
+
 def _one_constants(c: DriveCoeffs, k: _StepConstants) -> tuple:
     """The constants the one-chair step reads, as floats: per loop (v, w) the PID factors of
     e, e1, e2, u_max, the compensator's sign and the feed-forward gain; the target envelope's
@@ -592,6 +601,8 @@ def _front_floats(c: DriveCoeffs, s: DriveState, target: np.ndarray, measured: n
     scaled inputs as two rows ``[[x0, x1, x2, 0]]``. None when the state holds a non-finite
     value."""
     k = c.consts
+    if k.single is None:
+        return None
     pe, pe1, pe2, _, _, _, beta, decay = k.single[:8]
     t0, t1 = target.tolist()
     m0, m1 = measured.tolist()
@@ -682,6 +693,8 @@ def _outputs_one(c: DriveCoeffs, s: DriveState, du: tuple[float, float],
     increment was free of the anti-windup and its chair input within u_max); None when the
     state's outputs hold a non-finite value."""
     k = c.consts.single
+    if k is None:
+        return None
     umax, rest_speed, rest, comp_u, comp_x = k[3], k[8], k[9], k[10], k[11]
     u0, u1 = s.u.tolist()
     c0, c1 = s.u_chair.tolist()
