@@ -10,6 +10,9 @@ the family (a seeded subset of its corners and a seeded Monte Carlo sample of at
   (``[footprint]`` of the model) and the door frame;
 * every run completes (at rest at the goal within :data:`TAIL_S` after the reference ends);
 * the neural controller never falls back to the PID on the nominal chair;
+* on the nominal chair the same holds through the runtime loop on the simulated chair (its
+  encoder counts, odometry and supervisor, which the batch engine leaves out): ``runtime_loop``
+  of the section holds each run's figure;
 * with the NMPC as the design's tracker (``tracker.nmpc``): the NMPC holds the same tasks in
   the runtime loop, on the nominal chair and on the family corners where Kanayama's law did
   worst (:mod:`chairpilot.design.control.nmpc_acceptance`).
@@ -180,6 +183,8 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
                                             TASKS[task][2])
             if progress is not None:
                 progress.update(1, note=f"{task}/{ctrl}")
+    loop, why = _runtime_loop_checks(design, trajs, controllers, checks)
+    reasons += why
     if getattr(design.tracker, "nmpc", None) is not None:
         more, why = nmpc_checks(design, plants, worst, controller=controllers[0],
                                 progress=progress)
@@ -187,4 +192,57 @@ def task_acceptance(design, *, seed: int = 0, n_corners: int = MC_CORNERS,
         reasons += why
     return {"accepted": not reasons, "tasks": checks, "reasons": reasons,
             "plants": {"nominal": 1, "corners": n_corners, "samples": n_samples, "seed": seed},
-            "reference_speed_mps": speeds, "cpu_s": time.process_time() - t0}
+            "reference_speed_mps": speeds, "runtime_loop": loop,
+            "cpu_s": time.process_time() - t0}
+
+
+def _runtime_loop_checks(design, trajs: dict, controllers, checks: dict
+                         ) -> tuple[dict, list[str]]:
+    """Every task with every controller once more on the nominal chair, through the runtime
+    loop on the simulated chair (:func:`chairpilot.simulation.harness.simulate_run`): what the
+    batch engine leaves out -- the encoder's counts, the odometry, the supervisor -- can make a
+    network weave that the batch found good. Each check the batch passed is run: one that
+    misses the task's bound, does not complete or falls back to the PID fails (``checks``
+    updated in place) with one line each; returns ``({"square/nn": {"figure", "completed",
+    "fallback"}, ...}, reasons)``."""
+    import warnings
+
+    from chairpilot.runtime.runs import task_failure
+    from chairpilot.simulation.harness import simulate_run
+
+    what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
+    loop: dict = {}
+    reasons: list[str] = []
+    for task, traj in trajs.items():
+        metric, bound, upper = TASKS[task]
+        for ctrl in controllers:
+            if not checks[f"{task}/{ctrl}"]["passed"]:
+                continue  # refused already, with its reason
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                m = simulate_run(design, traj, controller=ctrl, keep_records=False).metrics
+            x = m.get(metric)
+            v = math.nan if x is None else float(x)
+            fail = task_failure(m)
+            done = bool(m.get("completed")) and fail is None
+            fell = ctrl == "nn" and any("fell back to the PID" in w
+                                        for w in (m.get("warnings") or ()))
+            loop[f"{task}/{ctrl}"] = {"figure": _fin(v), "completed": done, "fallback": fell}
+            label = f"{task} with {ctrl} in the runtime loop"
+            why = []
+            if not (math.isfinite(v) and ((v <= bound) if upper else (v >= bound))):
+                batch = checks[f"{task}/{ctrl}"]["nominal"]
+                why.append(f"{label}: {what[metric]} {100 * v:.1f} cm on the nominal chair, "
+                           f"needed {'<=' if upper else '>='} {100 * bound:g} cm (the batch "
+                           "engine's nominal " + ("n/a" if batch is None else
+                                                  f"{100 * batch:.1f} cm") + ")")
+            if not done:
+                why.append(f"{label}: did not complete on the nominal chair "
+                           f"({fail or 'not completed'})")
+            if fell:
+                why.append(f"{label}: the neural controller fell back to the PID on the "
+                           "nominal chair")
+            if why:
+                checks[f"{task}/{ctrl}"]["passed"] = False
+                reasons += why
+    return loop, reasons

@@ -13,6 +13,7 @@ from chairpilot.runtime.artefact import Acceptance, dump_artefact, load_design
 from chairpilot.runtime.model import Footprint
 
 REFERENCE = Path(__file__).resolve().parents[2] / "reports" / "reference" / "design.json"
+WEAVING = Path(__file__).resolve().parents[1] / "data" / "acceptance" / "weaving_fast_10ms.json"
 FEW = dict(n_corners=2, n_samples=2)
 
 
@@ -30,6 +31,25 @@ def test_the_record_has_every_task_and_controller_on_nominal_and_family(design):
     assert c["passed"] and acc["accepted"] and acc["reasons"] == []
     rec = Acceptance.from_dict(acc)  # the artefact's record accepts the document
     assert rec.tasks["door/pid"].bound == DOOR_MIN_CLEARANCE_M
+
+
+def test_a_network_that_weaves_through_the_runtime_loop_is_refused_on_it():
+    """A design the batch engine rates well (the square's max cross-track 0.44 cm on the
+    nominal chair) whose network weaves through the runtime loop on the simulated chair (its
+    encoder's counts, odometry, supervisor: 4.3 cm, and a fallback to the PID on the door):
+    refused, each line naming the task, the controller and the runtime loop."""
+    weaving = load_design(WEAVING)
+    acc = task_acceptance(weaving, **FEW)
+    assert acc["accepted"] is False
+    assert acc["tasks"]["square/nn"]["nominal"] < 0.01  # the batch saw nothing wrong
+    assert acc["tasks"]["square/nn"]["passed"] is False
+    assert acc["runtime_loop"]["square/nn"]["figure"] > 0.03
+    assert acc["tasks"]["square/pid"]["passed"] and acc["tasks"]["door/pid"]["passed"]
+    assert any(r.startswith("square with nn in the runtime loop: max cross-track ")
+               and "needed <= 3 cm (the batch engine's nominal 0.4 cm)" in r
+               for r in acc["reasons"])
+    assert all(" in the runtime loop: " in r for r in acc["reasons"])
+    Acceptance.from_dict(acc)  # the artefact's record takes the document
 
 
 def test_a_wider_chair_fails_the_door_with_one_reason_naming_it(design):
