@@ -64,7 +64,8 @@ since the scan); it works on them as complex numbers x + iy (a rotation and a sh
 product and one difference), and on an arc keeps those in the annulus and the sector the zone
 sweeps about the turning centre. Most steps see nothing near: no point as near as the farthest
 the command's region or the limiter's way can reach (a bound from the limiter's state alone,
-against the nearest stored point), or none in the region nor in a box that holds the way (first
+against the nearest stored point; first a bound of both in a few float operations, no region
+made, :func:`_quick_reach`), or none in the region nor in a box that holds the way (first
 one from the way's spans alone, then one from its channels' ends, no samples) -- a few points
 judged one by one, more in arrays in a box that holds both (a wide sector's points are tested as
 such) -- lets the command pass unchanged at once (:func:`_screen`), as the full check would.
@@ -479,6 +480,12 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    # (the common case in floats alone: no stored point as near as a bound of all the step
+    # would look at; the same pass as the search of :meth:`_Local.count` under that bound)
+    x, y, _ = pose
+    if state.nearest > (_quick_reach(config, v, w, horizon, now_state)
+                        + math.hypot(x - state.at[0], y - state.at[1]) + 1e-6):
+        return v, w, _PASS
     local = _Local(state, pose)
     near = _screen(config, state, pose, local, v, w, horizon, now_state)
     if near is _PASS:
@@ -509,6 +516,36 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
         scale, action = 0.0, Action.STOP
     out = MonitorOutput(action, scale, near.clearance, t_c if t_c < horizon else math.inf)
     return v * scale, w * scale, out
+
+
+def _quick_reach(config: MonitorConfig, v: float, w: float, horizon: float,
+                 now: tuple[float, float, float, float]) -> float:
+    """[m] at least the distance from the axle within which the step looks at points (the
+    region's bound, :func:`_region`, and the way's, :func:`_way_reach`; :func:`_screen`), in
+    a few float operations: the way's bound itself, the region's with the largest angle of
+    its sector from the farthest |x| of the zone and the nearest edge of the footprint grown
+    by the margin (each corner's angle about the turning centre is at most that, and the
+    turn adds |w| horizon); 1 um and a billionth more. inf where a rate of the limiter is
+    beyond the deceleration (where the step does not bound the way)."""
+    v0, w0, a0, b0 = now
+    if abs(a0) > config.a_dec or abs(b0) > config.alpha_dec:
+        return math.inf
+    # (the largest |value| of each channel over :func:`_spans`: now, the stop point, command)
+    vm = max(abs(v0), abs(v0 + a0 * abs(a0) / (2.0 * config.jerk)), abs(v))
+    wm = max(abs(w0), abs(w0 + b0 * abs(b0) / (2.0 * config.angular_jerk)), abs(w))
+    way = _speeds_reach(config, vm, wm)
+    m, _, _, _, y1, _, _, _, ym1, far_x, ahead, behind = config._zone
+    _, _, lane_x, lane_far = ahead if v > 0 else behind
+    if abs(v) > 1e3 * abs(w):  # (the band)
+        region = max(config._radius + abs(v) * horizon + 2.0 * m, lane_far)
+    else:  # (about the turning centre: the footprint is symmetric, y0 = -y1)
+        R = v / w
+        r = abs(R)
+        r_out = max(math.hypot(far_x, r + y1) + m, math.hypot(lane_x, r + ym1))
+        phi = math.pi if r <= ym1 else min(math.atan2(lane_x, r - ym1) + abs(w) * horizon,
+                                             math.pi)
+        region = _ring_bound(R, max(r - y1 - m, 0.0), r_out, phi)
+    return max(region, way) * (1.0 + 1e-9) + 1e-6
 
 
 def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
@@ -599,18 +636,29 @@ def _way_reach(config: MonitorConfig, v: float, w: float,
     spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
-    vm, wm, end = _spans_end(config, spans)
+    return _speeds_reach(config, max(-spans[0], spans[1]), max(-spans[2], spans[3]))
+
+
+def _speeds_reach(config: MonitorConfig, vm: float, wm: float) -> float:
+    """[m] :func:`_way_reach` of a way whose channels' largest |v| and |w| are vm and wm."""
     fast = _spans_speed(config, vm, wm)
-    return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
+    return (fast * _rest(config, vm, wm) + config._radius + config.stop_margin) * (
+        1.0 + 1e-9) + 1e-9
 
 
 def _spans_end(config: MonitorConfig, spans: tuple[float, float, float, float]
                ) -> tuple[float, float, float]:
     """(vm, wm, end): the largest |v| and |w| of the way's channels within ``spans``
-    (:func:`_spans`), and when both are at rest at the latest [s] (:func:`_way_reach`)."""
-    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    (:func:`_spans`), and when both are at rest at the latest [s] (:func:`_rest`)."""
     vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
-    return vm, wm, config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
+    return vm, wm, _rest(config, vm, wm)
+
+
+def _rest(config: MonitorConfig, vm: float, wm: float) -> float:
+    """[s] when both channels of a way whose largest |v| and |w| are vm and wm are at rest at
+    the latest (:func:`_way_reach`)."""
+    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    return config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
 
 
 def _spans_hull(config: MonitorConfig, spans: tuple[float, float, float, float]

@@ -440,3 +440,94 @@ def test_the_nearest_point_comparison_can_fail(monkeypatch):
     monkeypatch.setattr(C, "monitor_observe", far)
     diff, _ = _differences(1000)
     assert diff
+
+
+def _bound_cases(rng, count):
+    """(v, w, horizon, the limiter's state) of seeded commands: straight, nearly straight, on
+    the spot, arcs about centres in and beside the footprint, beyond the chair's limits; the
+    rates up to and beyond the deceleration."""
+    for case in range(count):
+        v = rng.uniform(-3.0, 3.0) * (case % 6 != 0)
+        w = rng.uniform(-3.0, 3.0) * 10.0 ** rng.integers(-7, 1) * (case % 6 != 1)
+        if case % 6 == 2:  # (a turning centre near the footprint's sides)
+            w = v / rng.uniform(-0.5, 0.5)
+        if v == 0.0 and w == 0.0:
+            continue
+        top = rng.choice([1.0, 1.0, 1.0, 1.3])
+        now = (rng.uniform(-1.5, 1.5), rng.uniform(-2.0, 2.0),
+               rng.uniform(-top, top) * CFG.a_dec, rng.uniform(-top, top) * CFG.alpha_dec)
+        yield v, w, rng.uniform(0.3, 6.0), now
+
+
+def test_the_float_bound_holds_all_the_step_looks_at():
+    """On 20 000 seeded commands, horizons and limiter states, the bound of the quick pass in
+    floats (:func:`C._quick_reach`) is at least the region's bound (:func:`C._region`, with
+    the lane) and the way's (:func:`C._way_reach`), and inf where a rate is beyond the
+    deceleration; within a billionth and 2 um of them where the region is a band or a ring."""
+    rng = np.random.default_rng(13)
+    kinds = {}
+    for v, w, horizon, now in _bound_cases(rng, 20000):
+        quick = C._quick_reach(CFG, v, w, horizon, now)
+        way = C._way_reach(CFG, v, w, now)
+        if way is None:
+            assert quick == math.inf, (v, w, now)
+            continue
+        region = C._region(CFG, v, w, horizon, v != 0.0)
+        kinds[region[0]] = kinds.get(region[0], 0) + 1
+        exact = max(region[-1], way)
+        assert quick >= exact, (v, w, horizon, now)
+        if region[0] != "sector":
+            assert quick <= exact * (1.0 + 2e-9) + 2e-6, (v, w, horizon, now)
+    assert min(kinds.values()) >= 1000, kinds
+
+
+def _step_cases(rng, count):
+    """Seeded cases of :func:`_case`, every other one with its points farther away (0 to 2 m
+    more: near the float bound, where the quick pass may or may not hold)."""
+    for case in range(count):
+        z, *rest = _case(rng, case)
+        if case % 2:
+            z = z * (1.0 + rng.uniform(0.0, 2.0) / np.maximum(np.abs(z), 1e-3))
+        yield (z, *rest)
+
+
+def _quick_differences(monkeypatch, cases, seed=2053, shrink=0.0):
+    """The decisions of the step with its quick pass in floats and without it (the full
+    computation) on seeded cases: the differences, and how many passed by it (``shrink``
+    [m]: the float bound made that much smaller)."""
+    quick = C._quick_reach
+    passed = [0]
+
+    def full(config, v, w, horizon, now):
+        return math.inf
+
+    def counted(config, v, w, horizon, now):
+        passed[0] += 1
+        return quick(config, v, w, horizon, now) - shrink
+
+    rng = np.random.default_rng(seed)
+    diff = []
+    for args in _step_cases(rng, cases):
+        monkeypatch.setattr(C, "_quick_reach", full)
+        slow = _decide(C, CFG, *args)
+        monkeypatch.setattr(C, "_quick_reach", counted)
+        fast = _decide(C, CFG, *args)
+        if not _same(fast, slow):
+            diff.append((args[3:], fast, slow))
+    return diff, passed[0]
+
+
+def test_the_float_pass_decides_as_the_full_step(monkeypatch):
+    """On 3000 seeded scans, commands and limiter states (half of them with their points moved
+    out to near the float bound), the step with its quick pass in floats gives exactly the
+    decision of the full computation (v, w, the action, the factor, the clearance, the time to
+    collision), and the quick pass is tried in most of them."""
+    diff, tried = _quick_differences(monkeypatch, 3000)
+    assert not diff, diff[:5]
+    assert tried >= 1500, tried
+
+
+def test_the_float_pass_comparison_can_fail(monkeypatch):
+    """A float bound 80 cm short of what the step looks at would be caught."""
+    diff, _ = _quick_differences(monkeypatch, 1000, shrink=0.8)
+    assert diff
