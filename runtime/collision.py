@@ -57,8 +57,8 @@ sines of its angles are those of the last scan when its angles are the same numb
 beams), and every :func:`monitor_step` moves them into the chair's current frame, so the chair's
 own motion between scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair
 (a blind monitor is a stop, S14). The stored points are sorted by their distance from where the
-axle was (a sensor at the axle: its ranges, one sort of the scan, the kept returns one run of
-it; a scan with none near enough is stored at once), so a step takes, with one search, only the
+axle was (a sensor at the axle: its ranges, one sort of the kept returns alone; a scan with
+none near enough is stored at once), so a step takes, with one search, only the
 prefix its sweep can reach (the region's farthest point from the axle, plus the axle's travel
 since the scan); it works on them as complex numbers x + iy (a rotation and a shift are one
 product and one difference), and on an arc keeps those in the annulus and the sector the zone
@@ -296,14 +296,14 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     if np.fmin.reduce(r, initial=math.inf) > far:
         return MonitorState(float(scan.t), _NO_POINT.real, _NO_POINT.imag, _NO_POINT.real,
                             (float(x), float(y)), _NO_POINT, trig, math.inf)
-    # the returns by their range (NaN last): those kept are one run of them (NaN and inf fail
-    # the comparisons: no return)
-    order = np.argsort(r, kind="stable")
-    d = r[order]
-    lo = int(d.searchsorted(config.range_min, "left"))
-    d = d[lo:int(d.searchsorted(far, "right"))]
+    # the kept returns (NaN and inf fail the comparisons: no return) by their range, ties in
+    # the beams' order (one sort of those alone)
+    keep = ((r >= config.range_min) & (r <= far)).nonzero()[0]
+    d = r[keep]
+    order = d.argsort(kind="stable")
+    d = d[order]
     # (r cos, r sin: cos + i sin of the kept angles times a real, each part one product)
-    p = trig[1][order[lo:lo + d.size]] * d
+    p = trig[1][keep[order]] * d
     ox, oy = scan.origin
     if ox or oy:  # (the distances from the axle, and their order)
         p += complex(ox, oy)
@@ -461,9 +461,8 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     alpha_now [rad/s^2]) (the limiter's state, :class:`chairpilot.runtime.limits.LimiterState`:
     the chair brakes from there, whatever the new command). Returns (v, w,
     :class:`MonitorOutput`); v and w are the inputs times one factor in [0, 1]."""
-    if state.t is None or t - state.t > config.scan_timeout_s:
-        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
-    if not (math.isfinite(v) and math.isfinite(w)):
+    if (state.t is None or t - state.t > config.scan_timeout_s
+            or not (math.isfinite(v) and math.isfinite(w))):  # (blind, or no command)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if v == 0.0 and w == 0.0 or state.X.size == 0:
         return v, w, _PASS
