@@ -482,11 +482,11 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     # (the common case in floats alone: no stored point as near as a bound of all the step
     # would look at; the same pass as the search of :meth:`_Local.count` under that bound)
     x, y, _ = pose
-    if state.nearest > (_quick_reach(config, v, w, horizon, now_state)
-                        + math.hypot(x - state.at[0], y - state.at[1]) + 1e-6):
+    reach, way = _quick_reach(config, v, w, horizon, now_state)
+    if state.nearest > reach + math.hypot(x - state.at[0], y - state.at[1]) + 1e-6:
         return v, w, _PASS
     local = _Local(state, pose)
-    near = _screen(config, state, pose, local, v, w, horizon, now_state)
+    near = _screen(config, state, pose, local, v, w, horizon, now_state, way)
     if near is _PASS:
         return v, w, _PASS
     if isinstance(near, MonitorOutput):  # (the limiter's way cannot brake clear)
@@ -518,17 +518,18 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
 
 
 def _quick_reach(config: MonitorConfig, v: float, w: float, horizon: float,
-                 now: tuple[float, float, float, float]) -> float:
-    """[m] at least the distance from the axle within which the step looks at points (the
-    region's bound, :func:`_region`, and the way's, :func:`_way_reach`; :func:`_screen`), in
-    a few float operations: the way's bound itself, the region's with the largest angle of
-    its sector from the farthest |x| of the zone and the nearest edge of the footprint grown
-    by the margin (each corner's angle about the turning centre is at most that, and the
-    turn adds |w| horizon); 1 um and a billionth more. inf where a rate of the limiter is
-    beyond the deceleration (where the step does not bound the way)."""
+                 now: tuple[float, float, float, float]) -> tuple[float, float | None]:
+    """([m] at least the distance from the axle within which the step looks at points, the
+    way's bound): of the region's bound (:func:`_region`) and the way's (:func:`_way_reach`,
+    the same number; :func:`_screen`), in a few float operations: the way's itself, the
+    region's with the largest angle of its sector from the farthest |x| of the zone and the
+    nearest edge of the footprint grown by the margin (each corner's angle about the turning
+    centre is at most that, and the turn adds |w| horizon); 1 um and a billionth more. (inf,
+    None) where a rate of the limiter is beyond the deceleration (where the step does not
+    bound the way)."""
     v0, w0, a0, b0 = now
     if abs(a0) > config.a_dec or abs(b0) > config.alpha_dec:
-        return math.inf
+        return math.inf, None
     # (the largest |value| of each channel over :func:`_spans`: now, the stop point, command)
     vm = max(abs(v0), abs(v0 + a0 * abs(a0) / (2.0 * config.jerk)), abs(v))
     wm = max(abs(w0), abs(w0 + b0 * abs(b0) / (2.0 * config.angular_jerk)), abs(w))
@@ -544,22 +545,23 @@ def _quick_reach(config: MonitorConfig, v: float, w: float, horizon: float,
         phi = math.pi if r <= ym1 else min(math.atan2(lane_x, r - ym1) + abs(w) * horizon,
                                              math.pi)
         region = _ring_bound(R, max(r - y1 - m, 0.0), r_out, phi)
-    return max(region, way) * (1.0 + 1e-9) + 1e-6
+    return max(region, way) * (1.0 + 1e-9) + 1e-6, way
 
 
 def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
             local: _Local, v: float, w: float, horizon: float,
-            now: tuple[float, float, float, float]) -> _Near | MonitorOutput:
+            now: tuple[float, float, float, float], way: float | None = None
+            ) -> _Near | MonitorOutput:
     """The points near the command's region (:func:`_candidates`), or the decision when there
     is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
     limiter's way there cannot brake clear (a stop). The common case at once: no point as near
-    as the region's bound or the way's (:func:`_way_reach`), or none near the region nor a box
-    of the way among them (:func:`_boxes_clear`)."""
+    as the region's bound or the way's (:func:`_way_reach`; ``way``, when at hand), or none
+    near the region nor a box of the way among them (:func:`_boxes_clear`)."""
     region = _region(config, v, w, horizon, v != 0.0)
     spans = _spans(config, v, w, now)
     hull = None
     if spans is not None:  # (the points the region or the way's check can look at)
-        bound = max(region[-1], _way_reach(config, v, w, now, spans))
+        bound = max(region[-1], _way_reach(config, v, w, now, spans) if way is None else way)
         n = local.count(bound)
         if n == 0:
             return _PASS

@@ -463,12 +463,14 @@ def test_the_float_bound_holds_all_the_step_looks_at():
     """On 20 000 seeded commands, horizons and limiter states, the bound of the quick pass in
     floats (:func:`C._quick_reach`) is at least the region's bound (:func:`C._region`, with
     the lane) and the way's (:func:`C._way_reach`), and inf where a rate is beyond the
-    deceleration; within a billionth and 2 um of them where the region is a band or a ring."""
+    deceleration; within a billionth and 2 um of them where the region is a band or a ring;
+    the way's bound it gives is that number itself."""
     rng = np.random.default_rng(13)
     kinds = {}
     for v, w, horizon, now in _bound_cases(rng, 20000):
-        quick = C._quick_reach(CFG, v, w, horizon, now)
+        quick, same = C._quick_reach(CFG, v, w, horizon, now)
         way = C._way_reach(CFG, v, w, now)
+        assert same == way, (v, w, now)
         if way is None:
             assert quick == math.inf, (v, w, now)
             continue
@@ -498,12 +500,13 @@ def _quick_differences(monkeypatch, cases, seed=2053, shrink=0.0):
     quick = C._quick_reach
     passed = [0]
 
-    def full(config, v, w, horizon, now):
-        return math.inf
+    def full(config, v, w, horizon, now):  # (the way's bound computed again)
+        return math.inf, None
 
     def counted(config, v, w, horizon, now):
         passed[0] += 1
-        return quick(config, v, w, horizon, now) - shrink
+        reach, way = quick(config, v, w, horizon, now)
+        return reach - shrink, way
 
     rng = np.random.default_rng(seed)
     diff = []
