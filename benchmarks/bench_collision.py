@@ -141,12 +141,15 @@ def monitor_cost(calls: int, against: str | None = None) -> None:
     scan = lidar.measure(0.0, pose)
     last = monitor_observe(cfg, monitor_init(), scan, pose)  # (a scan at the same beams before)
     again = scan._replace(t=1.0)
+    # (the previous monitor's over its own state of that scan too, where it keeps one)
+    old_last, old_again = old.monitor_observe(old_cfg, old.monitor_init(), old.Scan(*scan),
+                                              pose), old.Scan(*again)
     med, p99 = _timed(lambda: monitor_observe(cfg, last, again, pose), calls)
     new_cpu, old_cpu = [], []
     for _ in range(5):
         new_cpu.append(_cpu_us(lambda: monitor_observe(cfg, last, again, pose), calls // 5))
-        old_cpu.append(_cpu_us(lambda: old.monitor_observe(old_cfg, old.monitor_init(),
-                                                           old.Scan(*again), pose), calls // 5))
+        old_cpu.append(_cpu_us(lambda: old.monitor_observe(old_cfg, old_last, old_again, pose),
+                               calls // 5))
     first = _cpu_us(lambda: monitor_observe(cfg, monitor_init(), scan, pose), calls // 5)
     print(f"monitor_observe (once per scan, the beams' angles as in the last): {med:.1f} / "
           f"{p99:.1f} us   CPU {np.median(new_cpu):.1f} (previous {np.median(old_cpu):.1f}); "
