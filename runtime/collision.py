@@ -57,14 +57,15 @@ sines of its angles are those of the last scan when its angles are the same numb
 beams), and every :func:`monitor_step` moves them into the chair's current frame, so the chair's
 own motion between scans is accounted for. A scan older than ``scan_timeout_s`` stops the chair
 (a blind monitor is a stop, S14). The stored points are sorted by their distance from where the
-axle was (a sensor at the axle: its ranges, one sort of the scan, the kept returns one run of
-it; a scan with none near enough is stored at once), so a step takes, with one search, only the
+axle was (a sensor at the axle: its ranges, one sort of the kept returns alone; a scan with
+none near enough is stored at once), so a step takes, with one search, only the
 prefix its sweep can reach (the region's farthest point from the axle, plus the axle's travel
 since the scan); it works on them as complex numbers x + iy (a rotation and a shift are one
 product and one difference), and on an arc keeps those in the annulus and the sector the zone
 sweeps about the turning centre. Most steps see nothing near: no point as near as the farthest
 the command's region or the limiter's way can reach (a bound from the limiter's state alone,
-against the nearest stored point), or none in the region nor in a box that holds the way (first
+against the nearest stored point; first a bound of both in a few float operations, no region
+made, :func:`_quick_reach`), or none in the region nor in a box that holds the way (first
 one from the way's spans alone, then one from its channels' ends, no samples) -- a few points
 judged one by one, more in arrays in a box that holds both (a wide sector's points are tested as
 such) -- lets the command pass unchanged at once (:func:`_screen`), as the full check would.
@@ -295,14 +296,14 @@ def monitor_observe(config: MonitorConfig, state: MonitorState, scan: Scan | Non
     if np.fmin.reduce(r, initial=math.inf) > far:
         return MonitorState(float(scan.t), _NO_POINT.real, _NO_POINT.imag, _NO_POINT.real,
                             (float(x), float(y)), _NO_POINT, trig, math.inf)
-    # the returns by their range (NaN last): those kept are one run of them (NaN and inf fail
-    # the comparisons: no return)
-    order = np.argsort(r, kind="stable")
-    d = r[order]
-    lo = int(d.searchsorted(config.range_min, "left"))
-    d = d[lo:int(d.searchsorted(far, "right"))]
+    # the kept returns (NaN and inf fail the comparisons: no return) by their range, ties in
+    # the beams' order (one sort of those alone)
+    keep = ((r >= config.range_min) & (r <= far)).nonzero()[0]
+    d = r[keep]
+    order = d.argsort(kind="stable")
+    d = d[order]
     # (r cos, r sin: cos + i sin of the kept angles times a real, each part one product)
-    p = trig[1][order[lo:lo + d.size]] * d
+    p = trig[1][keep[order]] * d
     ox, oy = scan.origin
     if ox or oy:  # (the distances from the axle, and their order)
         p += complex(ox, oy)
@@ -460,9 +461,8 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     alpha_now [rad/s^2]) (the limiter's state, :class:`chairpilot.runtime.limits.LimiterState`:
     the chair brakes from there, whatever the new command). Returns (v, w,
     :class:`MonitorOutput`); v and w are the inputs times one factor in [0, 1]."""
-    if state.t is None or t - state.t > config.scan_timeout_s:
-        return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
-    if not (math.isfinite(v) and math.isfinite(w)):
+    if (state.t is None or t - state.t > config.scan_timeout_s
+            or not (math.isfinite(v) and math.isfinite(w))):  # (blind, or no command)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
     if v == 0.0 and w == 0.0 or state.X.size == 0:
         return v, w, _PASS
@@ -479,8 +479,14 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     horizon = max(config.ttc_s, lat + 1.0 / rate, now * lat + now * now / (2.0 * rate))
     if not math.isfinite(horizon):  # a vanishing command on a moving chair (w ~ 1e-300)
         return 0.0, 0.0, MonitorOutput(Action.STOP, 0.0, math.nan, 0.0)
+    # (the common case in floats alone: no stored point as near as a bound of all the step
+    # would look at; the same pass as the search of :meth:`_Local.count` under that bound)
+    x, y, _ = pose
+    reach, way = _quick_reach(config, v, w, horizon, now_state)
+    if state.nearest > reach + math.hypot(x - state.at[0], y - state.at[1]) + 1e-6:
+        return v, w, _PASS
     local = _Local(state, pose)
-    near = _screen(config, state, pose, local, v, w, horizon, now_state)
+    near = _screen(config, state, pose, local, v, w, horizon, now_state, way)
     if near is _PASS:
         return v, w, _PASS
     if isinstance(near, MonitorOutput):  # (the limiter's way cannot brake clear)
@@ -511,19 +517,51 @@ def monitor_step(config: MonitorConfig, state: MonitorState, pose: tuple[float, 
     return v * scale, w * scale, out
 
 
+def _quick_reach(config: MonitorConfig, v: float, w: float, horizon: float,
+                 now: tuple[float, float, float, float]) -> tuple[float, float | None]:
+    """([m] at least the distance from the axle within which the step looks at points, the
+    way's bound): of the region's bound (:func:`_region`) and the way's (:func:`_way_reach`,
+    the same number; :func:`_screen`), in a few float operations: the way's itself, the
+    region's with the largest angle of its sector from the farthest |x| of the zone and the
+    nearest edge of the footprint grown by the margin (each corner's angle about the turning
+    centre is at most that, and the turn adds |w| horizon); 1 um and a billionth more. (inf,
+    None) where a rate of the limiter is beyond the deceleration (where the step does not
+    bound the way)."""
+    v0, w0, a0, b0 = now
+    if abs(a0) > config.a_dec or abs(b0) > config.alpha_dec:
+        return math.inf, None
+    # (the largest |value| of each channel over :func:`_spans`: now, the stop point, command)
+    vm = max(abs(v0), abs(v0 + a0 * abs(a0) / (2.0 * config.jerk)), abs(v))
+    wm = max(abs(w0), abs(w0 + b0 * abs(b0) / (2.0 * config.angular_jerk)), abs(w))
+    way = _speeds_reach(config, vm, wm)
+    m, _, _, _, y1, _, _, _, ym1, far_x, ahead, behind = config._zone
+    _, _, lane_x, lane_far = ahead if v > 0 else behind
+    if abs(v) > 1e3 * abs(w):  # (the band)
+        region = max(config._radius + abs(v) * horizon + 2.0 * m, lane_far)
+    else:  # (about the turning centre: the footprint is symmetric, y0 = -y1)
+        R = v / w
+        r = abs(R)
+        r_out = max(math.hypot(far_x, r + y1) + m, math.hypot(lane_x, r + ym1))
+        phi = math.pi if r <= ym1 else min(math.atan2(lane_x, r - ym1) + abs(w) * horizon,
+                                             math.pi)
+        region = _ring_bound(R, max(r - y1 - m, 0.0), r_out, phi)
+    return max(region, way) * (1.0 + 1e-9) + 1e-6, way
+
+
 def _screen(config: MonitorConfig, state: MonitorState, pose: tuple[float, float, float],
             local: _Local, v: float, w: float, horizon: float,
-            now: tuple[float, float, float, float]) -> _Near | MonitorOutput:
+            now: tuple[float, float, float, float], way: float | None = None
+            ) -> _Near | MonitorOutput:
     """The points near the command's region (:func:`_candidates`), or the decision when there
     is none: the command passes (:data:`_PASS`) -- it may steer the chair away -- unless the
     limiter's way there cannot brake clear (a stop). The common case at once: no point as near
-    as the region's bound or the way's (:func:`_way_reach`), or none near the region nor a box
-    of the way among them (:func:`_boxes_clear`)."""
+    as the region's bound or the way's (:func:`_way_reach`; ``way``, when at hand), or none
+    near the region nor a box of the way among them (:func:`_boxes_clear`)."""
     region = _region(config, v, w, horizon, v != 0.0)
     spans = _spans(config, v, w, now)
     hull = None
     if spans is not None:  # (the points the region or the way's check can look at)
-        bound = max(region[-1], _way_reach(config, v, w, now, spans))
+        bound = max(region[-1], _way_reach(config, v, w, now, spans) if way is None else way)
         n = local.count(bound)
         if n == 0:
             return _PASS
@@ -599,18 +637,29 @@ def _way_reach(config: MonitorConfig, v: float, w: float,
     spans = spans or _spans(config, v, w, now)
     if spans is None:
         return None
-    vm, wm, end = _spans_end(config, spans)
+    return _speeds_reach(config, max(-spans[0], spans[1]), max(-spans[2], spans[3]))
+
+
+def _speeds_reach(config: MonitorConfig, vm: float, wm: float) -> float:
+    """[m] :func:`_way_reach` of a way whose channels' largest |v| and |w| are vm and wm."""
     fast = _spans_speed(config, vm, wm)
-    return (fast * end + config._radius + config.stop_margin) * (1.0 + 1e-9) + 1e-9
+    return (fast * _rest(config, vm, wm) + config._radius + config.stop_margin) * (
+        1.0 + 1e-9) + 1e-9
 
 
 def _spans_end(config: MonitorConfig, spans: tuple[float, float, float, float]
                ) -> tuple[float, float, float]:
     """(vm, wm, end): the largest |v| and |w| of the way's channels within ``spans``
-    (:func:`_spans`), and when both are at rest at the latest [s] (:func:`_way_reach`)."""
-    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    (:func:`_spans`), and when both are at rest at the latest [s] (:func:`_rest`)."""
     vm, wm = max(-spans[0], spans[1]), max(-spans[2], spans[3])
-    return vm, wm, config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
+    return vm, wm, _rest(config, vm, wm)
+
+
+def _rest(config: MonitorConfig, vm: float, wm: float) -> float:
+    """[s] when both channels of a way whose largest |v| and |w| are vm and wm are at rest at
+    the latest (:func:`_way_reach`)."""
+    am, jm, bm, km = config.a_dec, config.jerk, config.alpha_dec, config.angular_jerk
+    return config.latency_s + max(2.0 * am / jm + vm / am, 2.0 * bm / km + wm / bm)
 
 
 def _spans_hull(config: MonitorConfig, spans: tuple[float, float, float, float]
