@@ -84,7 +84,7 @@ from __future__ import annotations
 __all__ = ["MS_MAX", "MS_TOLERANCE", "OVERSHOOT_MAX_PCT", "OVERSHOOT_BOUNDED", "JERK_FACTOR",
            "NN_ERROR_RANGE",
            "COMFORT_STEP", "INTEGRAL_TIME_MAX_S", "SQUARE_MAX_CROSS_TRACK_M",
-           "DOOR_MIN_CLEARANCE_M", "TASKS"]
+           "DOOR_MIN_CLEARANCE_M", "TASKS", "METRIC_NAMES"]
 
 MS_MAX = 1.8  # sensitivity-peak bound of every loop on every family plant (NN and PID)
 MS_TOLERANCE = 0.03  # the gate's allowance: the bound is designed on coarser frequency grids
@@ -102,3 +102,5 @@ DOOR_MIN_CLEARANCE_M = 0.08  # [m] footprint-to-frame clearance at the door
 #: task -> (bounded metric, bound [m], the bound is an upper bound)
 TASKS = {"square": ("max_cross_track_m", SQUARE_MAX_CROSS_TRACK_M, True),
          "door": ("min_door_clearance_m", DOOR_MIN_CLEARANCE_M, False)}
+#: a bounded metric's name in the acceptance's reasons
+METRIC_NAMES = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}

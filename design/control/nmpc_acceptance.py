@@ -22,14 +22,14 @@ acceptance's ``tasks``.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
+
+from .loop_runs import loop_metrics, nn_fell_back
 
 __all__ = ["NMPC_CORNERS", "worst_corners", "nmpc_checks"]
 
 NMPC_CORNERS = 2  # family corners per task on which the NMPC runs (Kanayama's worst)
-_NN_FALLBACK = "the network fell back to the PID"
 
 
 def worst_corners(values, n_corners: int, upper: bool, k: int = NMPC_CORNERS) -> list[int]:
@@ -48,25 +48,12 @@ def worst_corners(values, n_corners: int, upper: bool, k: int = NMPC_CORNERS) ->
     return [int(i) + 1 for i in order]
 
 
-def _chair(design, plant, pose):
-    from chairpilot.simulation.sim_chair import SimChair
-
-    return SimChair(plant=plant, geometry=design.geometry, ts=design.ts, limits=design.limits,
-                    seed=0, pose=pose)
-
-
 def _run(design, traj, plant, controller: str) -> dict:
     """The metrics of one NMPC run along ``traj`` on ``plant`` (None: the nominal chair)."""
     from chairpilot.runtime.nmpc import NmpcTracker
-    from chairpilot.simulation.harness import simulate_run
 
-    chair = None if plant is None else _chair(design, plant, tuple(traj.start_pose))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        run = simulate_run(design, traj, controller=controller, chair=chair, keep_records=False,
-                           tracker_strategy=NmpcTracker(design.tracker.nmpc,
-                                                        enforce_budget=False))
-    return run.metrics
+    return loop_metrics(design, traj, controller=controller, plant=plant,
+                        tracker_strategy=NmpcTracker(design.tracker.nmpc, enforce_budget=False))
 
 
 def nmpc_checks(design, plants, worst: dict, *, controller: str = "nn",
@@ -86,9 +73,8 @@ def nmpc_checks(design, plants, worst: dict, *, controller: str = "nn",
     from chairpilot.runtime.runs import task_failure
     from chairpilot.runtime.trajectory import load_path
 
-    from .bounds import TASKS
+    from .bounds import METRIC_NAMES, TASKS
 
-    what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
     checks: dict = {}
     reasons: list[str] = []
     for task in (tuple(worst) if tasks is None else tasks):
@@ -116,7 +102,7 @@ def nmpc_checks(design, plants, worst: dict, *, controller: str = "nn",
                 if nfb:
                     reasons.append(f"{label}: {nfb} periods used Kanayama's command on the "
                                    "nominal chair (the solve failed)")
-                nn_fb = any(_NN_FALLBACK in w for w in (m.get("warnings") or ()))
+                nn_fb = nn_fell_back(m)
                 if nn_fb and controller == "nn":
                     reasons.append(f"{label}: the neural controller fell back to the PID on "
                                    "the nominal chair")
@@ -126,7 +112,7 @@ def nmpc_checks(design, plants, worst: dict, *, controller: str = "nn",
         if not np.all(within):
             k = int(np.argmax(np.where(np.isfinite(v), v if upper else -v, np.inf)))
             where = "the nominal chair" if idx[k] == 0 else f"family plant {idx[k]} of {n_all}"
-            reasons.append(f"{label}: {what[metric]} {100 * v[k]:.1f} cm on {where}, needed "
+            reasons.append(f"{label}: {METRIC_NAMES[metric]} {100 * v[k]:.1f} cm on {where}, needed "
                            f"{'<=' if upper else '>='} {100 * bound:g} cm (nominal "
                            f"{100 * v[0]:.1f} cm)")
         worst_v = (float(np.max(v)) if upper else float(np.min(v))) if np.all(np.isfinite(v)) \

@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from .bounds import DOOR_MIN_CLEARANCE_M, SQUARE_MAX_CROSS_TRACK_M, TASKS
+from .bounds import DOOR_MIN_CLEARANCE_M, METRIC_NAMES, SQUARE_MAX_CROSS_TRACK_M, TASKS
 
 __all__ = ["task_acceptance", "SQUARE_MAX_CROSS_TRACK_M", "DOOR_MIN_CLEARANCE_M",
            "MC_SAMPLES", "MC_CORNERS", "TASKS", "TAIL_S"]
@@ -97,7 +97,6 @@ def _check(task: str, controller: str, m: dict, cause: str = "") -> tuple[dict, 
     within = finite & ((vals <= bound) if upper else (vals >= bound))
     fallback = bool(np.asarray(m["fallback"], bool)[0]) and controller == "nn"
     reasons = []
-    what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
     label = f"{task} with {controller}"
     fell = np.asarray(m["fallback"], bool)
     if not np.all(within):
@@ -107,7 +106,7 @@ def _check(task: str, controller: str, m: dict, cause: str = "") -> tuple[dict, 
         fell_back = (f"; the neural controller fell back to the PID on {int(np.sum(fell[1:]))}"
                      f" of {len(vals) - 1} family plants, that one among them"
                      if controller == "nn" and k > 0 and fell[k] else "")
-        reasons.append(f"{label}: {what[metric]} {100 * vals[k]:.1f} cm on {where}, needed "
+        reasons.append(f"{label}: {METRIC_NAMES[metric]} {100 * vals[k]:.1f} cm on {where}, needed "
                        f"{'<=' if upper else '>='} {100 * bound:g} cm (nominal "
                        f"{100 * vals[0]:.1f} cm{fell_back}{cause})")
     if not np.all(done):
@@ -205,12 +204,10 @@ def _runtime_loop_checks(design, trajs: dict, controllers, checks: dict
     misses the task's bound, does not complete or falls back to the PID fails (``checks``
     updated in place) with one line each; returns ``({"square/nn": {"figure", "completed",
     "fallback"}, ...}, reasons)``."""
-    import warnings
-
     from chairpilot.runtime.runs import task_failure
-    from chairpilot.simulation.harness import simulate_run
 
-    what = {"max_cross_track_m": "max cross-track", "min_door_clearance_m": "door clearance"}
+    from .loop_runs import loop_metrics, nn_fell_back
+
     loop: dict = {}
     reasons: list[str] = []
     for task, traj in trajs.items():
@@ -218,21 +215,18 @@ def _runtime_loop_checks(design, trajs: dict, controllers, checks: dict
         for ctrl in controllers:
             if not checks[f"{task}/{ctrl}"]["passed"]:
                 continue  # refused already, with its reason
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                m = simulate_run(design, traj, controller=ctrl, keep_records=False).metrics
+            m = loop_metrics(design, traj, controller=ctrl)
             x = m.get(metric)
             v = math.nan if x is None else float(x)
             fail = task_failure(m)
             done = bool(m.get("completed")) and fail is None
-            fell = ctrl == "nn" and any("fell back to the PID" in w
-                                        for w in (m.get("warnings") or ()))
+            fell = ctrl == "nn" and nn_fell_back(m)
             loop[f"{task}/{ctrl}"] = {"figure": _fin(v), "completed": done, "fallback": fell}
             label = f"{task} with {ctrl} in the runtime loop"
             why = []
             if not (math.isfinite(v) and ((v <= bound) if upper else (v >= bound))):
                 batch = checks[f"{task}/{ctrl}"]["nominal"]
-                why.append(f"{label}: {what[metric]} {100 * v:.1f} cm on the nominal chair, "
+                why.append(f"{label}: {METRIC_NAMES[metric]} {100 * v:.1f} cm on the nominal chair, "
                            f"needed {'<=' if upper else '>='} {100 * bound:g} cm (the batch "
                            "engine's nominal " + ("n/a" if batch is None else
                                                   f"{100 * batch:.1f} cm") + ")")
