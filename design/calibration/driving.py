@@ -544,7 +544,8 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
     a = fx.heading0 + excl_dth + half
     ca, sa = np.cos(a), np.sin(a)
     cx, cy = c * ca, c * sa
-    end = st.z0 + np.column_stack([st.total(cx), st.total(cy), st.total(dth)])
+    turn = st.total(dth)
+    end = st.z0 + np.column_stack([st.total(cx), st.total(cy), turn])
     if not derivatives:
         return _Prediction(end)
     # d/d(D_r, D_l, b) of each step's chord c, direction a and turn dth, one column each
@@ -557,7 +558,7 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
         jac[:, 0, j] = st.total(d_c[j] * ca - cy * d_a[j])
         jac[:, 1, j] = st.total(d_c[j] * sa + cx * d_a[j])
     jac[:, 2, 0], jac[:, 2, 1] = fx.total_u / b, -fx.total_w / b
-    jac[:, 2, 2] = -(end[:, 2] - st.z0[:, 2]) / b
+    jac[:, 2, 2] = -turn / b
     if not noise:
         return _Prediction(end, jac)
     # ground-truth heading at the start: the lever arm of the whole displacement; at the end
