@@ -531,7 +531,7 @@ class SupervisorConfig:
                                                            compare=False)
     _speed: tuple[float, float] = dataclasses.field(init=False, repr=False, compare=False)
     # the per-period checks' bounds (:func:`_check_bounds`)
-    _bounds: tuple[float, ...] = dataclasses.field(init=False, repr=False, compare=False)
+    _bounds: _CheckBounds = dataclasses.field(init=False, repr=False, compare=False)
     # the S17 drive model (:func:`_drive_model`): None without ``drive_gain``
     _model: tuple[float, ...] | None = dataclasses.field(init=False, repr=False, compare=False)
 
@@ -546,15 +546,25 @@ class SupervisorConfig:
                                                         self.ts, self.observer_s))
 
 
-def _check_bounds(c: SupervisorConfig) -> tuple[float, ...]:
-    """The bounds the checks compare with every period, computed once: the age of the last
-    trusted frame beyond which the data are stale and at which S2 latches [s], the cycle time
-    of an overrun [s], the largest plausible target (v [m/s], w [rad/s]) and chair inputs."""
+class _CheckBounds(NamedTuple):
+    """The bounds the checks compare with every period (:func:`_check_bounds`)."""
+
+    stale_after: float  # [s] the last trusted frame's age beyond which the data are stale
+    latch_at: float  # [s] the age at which S2 latches
+    overrun_after: float  # [s] the cycle time beyond which a period overran
+    target_v: float  # [m/s] the largest plausible speed target
+    target_w: float  # [rad/s] the largest plausible turn-rate target
+    output_1: float  # the largest plausible chair inputs
+    output_2: float
+
+
+def _check_bounds(c: SupervisorConfig) -> _CheckBounds:
+    """The per-period checks' bounds, computed once with the configuration."""
     umax = c.limits.u_max
-    return (c.stale_stop_periods * c.ts * (1.0 + 1e-6), c.stale_latch_periods * c.ts * (1.0 - 1e-6),
-            c.overrun_factor * c.ts, c.target_factor * c.limits.v_max,
-            c.target_factor * c.limits.w_max, c.output_factor * umax[0],
-            c.output_factor * umax[1])
+    return _CheckBounds(c.stale_stop_periods * c.ts * (1.0 + 1e-6),
+                        c.stale_latch_periods * c.ts * (1.0 - 1e-6), c.overrun_factor * c.ts,
+                        c.target_factor * c.limits.v_max, c.target_factor * c.limits.w_max,
+                        c.output_factor * umax[0], c.output_factor * umax[1])
 
 
 def _drive_model(gain: tuple[float, float, float, float] | None,
@@ -968,7 +978,7 @@ def _plausible_targets(config: SupervisorConfig, v: Any, w: Any) -> tuple[float,
     except (TypeError, ValueError):
         return None
     b = config._bounds
-    if math.isfinite(vt) and math.isfinite(wt) and abs(vt) <= b[3] and abs(wt) <= b[4]:
+    if math.isfinite(vt) and math.isfinite(wt) and abs(vt) <= b.target_v and abs(wt) <= b.target_w:
         return vt, wt
     return None
 
@@ -1014,8 +1024,8 @@ def _check_inputs(c: SupervisorConfig, st: SupervisorState, x: SupervisorInputs,
         flags = FLAG_BAD_FRAME
     untrusted = st.encoder_untrusted or (flags != 0 and st.state == ACTIVE)
     age = 0.0 if last_valid is None else t - last_valid
-    stale = age > c._bounds[0]
-    latch = age >= c._bounds[1]
+    stale = age > c._bounds.stale_after
+    latch = age >= c._bounds.latch_at
     if stale:
         flags |= FLAG_STALE
 
@@ -1109,7 +1119,7 @@ def _deadline_monitor(c: SupervisorConfig, st: SupervisorState, x: SupervisorInp
     """Count an overrun; more than ``overrun_max`` in ``overrun_window_s`` in ACTIVE ->
     reduced-speed fallback. Returns (state, flags with OVERRUN, FALLBACK, DRIVE_FALLBACK)."""
     dl = st.deadline
-    if x.cycle_time is not None and x.cycle_time > c._bounds[2]:
+    if x.cycle_time is not None and x.cycle_time > c._bounds.overrun_after:
         flags |= FLAG_OVERRUN
         times = tuple(q for q in dl.times if q > t - c.overrun_window_s) + (t,)
         times = times[-(c.overrun_max + 1):]
@@ -1804,9 +1814,7 @@ def supervisor_gate(config: SupervisorConfig, state: SupervisorState, decision: 
         u1, u2 = st.u_good
         return u1, u2, True, flags | FLAG_BAD_OUTPUT | FLAG_HOLD, st._replace(
             pred=_predict(m, st.pred, u1, u2))
-    g1, g2 = good  # finite floats: clamped to +-u_max (S4) as limit_chair_inputs does
-    u1 = -umax[0] if g1 < -umax[0] else (umax[0] if g1 > umax[0] else g1)
-    u2 = -umax[1] if g2 < -umax[1] else (umax[1] if g2 > umax[1] else g2)
+    u1, u2 = limit_chair_inputs(good, umax)
     if m is not None and d.mode == STOPPING and config.stop_feedforward > 0.0:
         f1, f2 = _stop_feedforward(m, st.stop, config.stop_feedforward,  # S13
                                    config.loop_feedforward, config.open_loop_fade)
@@ -2089,6 +2097,6 @@ def _plausible_output(config: SupervisorConfig, u: Any) -> tuple[float, float] |
     except (TypeError, ValueError, IndexError):
         return None
     b = config._bounds
-    if math.isfinite(u1) and math.isfinite(u2) and abs(u1) <= b[5] and abs(u2) <= b[6]:
+    if math.isfinite(u1) and math.isfinite(u2) and abs(u1) <= b.output_1 and abs(u2) <= b.output_2:
         return u1, u2
     return None
