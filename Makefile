@@ -9,10 +9,12 @@ DEVTREE := build/pkg
 
 .PHONY: test lint static suite test-slow report bench docs clean dev-tree
 
+# --no-compile: pip would compile every installed module to bytecode, one core busy ~20 s while
+# the other waits; the suite writes the bytecode of what it imports as it goes (below)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[design,hw,dask,docs,test,ros,physics]'
+	$(PY) -m pip install --quiet --no-compile -e '.[design,hw,dask,docs,test,ros,physics]'
 	touch $(STAMP)
 
 # the static checks and the suite side by side (make -j2; the suite's progress shows as it runs):
