@@ -355,9 +355,12 @@ class WhillChair(DeviceContext):
         self.state = WhillState.ACTIVE
 
     def read(self, t: float, dt: float) -> Measurement:
-        """Newest data set 1 since the previous read (``valid=False`` when none or faulted)."""
+        """Newest data set 1 since the previous read (``valid=False`` when none or faulted).
+        With the stream stopped (after :meth:`deactivate`) no data set is waited for: what
+        already arrived is read, and the read returns at once."""
         self._io_t = t
-        new = self._pump(self.clock.now() + self.read_timeout_s) if self._serial else False
+        wait = self.read_timeout_s if self._streaming else 0.0
+        new = self._pump(self.clock.now() + wait) if self._serial else False
         if self.state is WhillState.ACTIVE and not new and self.fault_reason is None:
             silent = self.clock.now() - self._last_arrival
             if silent > 3 * self.ts + _CLOCK_TOL_S:
