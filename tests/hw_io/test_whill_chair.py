@@ -245,6 +245,11 @@ def test_counts_follow_the_wheels_across_the_wrap_both_ways(emulated):
     chair.activate()
     start = 0.0
     for cmd, n in ((Command(1.2, 0.3, True), 200), (Command(-1.0, -0.5, True), 400)):
+        if start:
+            # the check below read the last set-point's answer, and a lock-step emulator
+            # answers set-points only (a read with none outstanding waits out the clock's
+            # grace): a neutral set-point first, as activate() sends
+            chair.write(0.0, TS, Command(0.0, 0.0, True))
         _cycle(chair, cmd, n)
         # the answer to the last set-point (the emulator's thread may still be sending it on a
         # loaded machine): after it the chair does not move until the next set-point
