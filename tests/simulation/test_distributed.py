@@ -115,55 +115,7 @@ def test_chunk_ranges_cover_every_plant_once():
     assert sd.chunk_ranges(3, 100) == [(0, 3)]
 
 
-# --------------------------------------------------------------------------- schedulers agree
-
-#: plants of the in-process / cluster comparison: the default suite's (two chunks of 20) and
-#: the slow tests' (two chunks of 100)
-PLANTS, PLANTS_SLOW = 40, 200
-
-
-def _same_in_process_and_on_the_cluster(design, traj, cluster, controller: str,
-                                        n: int = PLANTS) -> None:
-    local = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
-                                                        controller=controller, chunk=n))
-    spread = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
-                                                         controller=controller, chunk=n // 2),
-                            client=cluster, scheduler="processes")
-    assert local.complete and spread.complete
-    assert local.n_workers == 1 and spread.n_workers == 2
-    assert spread.chunks == {"total": 2, "done": 2, "failed": 0, "cancelled": 0}
-    assert_same_metrics(local.metrics, spread.metrics)
-    assert plants_table(local) == plants_table(spread)
-    assert np.isfinite(local.metrics["max_cross_track_m"]).all()
-    assert local.metrics["max_cross_track_m"].std() > 0  # n different plants
-
-
-def test_plants_give_the_same_metrics_in_process_and_on_a_2_worker_local_cluster(
-        design, door, cluster):
-    """PID, the door task: one chunk in-process against two chunks on two worker processes;
-    every metric of every plant equal bit for bit (40 plants; 200 under -m slow)."""
-    _same_in_process_and_on_the_cluster(design, door, cluster, "pid")
-
-
-def test_plants_with_the_adapting_network_agree_on_a_short_path(design, short_path, cluster):
-    """The same with the neural controller learning online (its state is per chair)."""
-    _same_in_process_and_on_the_cluster(design, short_path, cluster, "nn")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("controller", ["pid", "nn"])
-def test_200_plants_agree_on_the_door_and_a_short_path(design, door, short_path, cluster,
-                                                       controller):
-    """The default suite's comparisons at 200 plants (two chunks of 100)."""
-    traj = door if controller == "pid" else short_path
-    _same_in_process_and_on_the_cluster(design, traj, cluster, controller, n=PLANTS_SLOW)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("controller", ["pid", "nn"])
-def test_200_plants_agree_on_the_10_m_square(design, square, cluster, controller):
-    _same_in_process_and_on_the_cluster(design, square, cluster, controller, n=PLANTS_SLOW)
-
+# --------------------------------------------------------------------------- chunks
 
 @pytest.mark.parametrize("controller", ["nn", pytest.param("pid", marks=pytest.mark.slow)])
 def test_metrics_do_not_depend_on_the_chunk_size(design, tiny_path, inproc, controller):
@@ -290,3 +242,54 @@ def test_nothing_in_the_runtime_or_the_engine_imports_dask():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout.strip()
     assert out == "[]"
+
+
+# --------------------------------------------------------------------------- schedulers agree
+# (last in the module: the cluster's worker processes live until the module's teardown)
+
+#: plants of the in-process / cluster comparison: the default suite's (two chunks of 20) and
+#: the slow tests' (two chunks of 100)
+PLANTS, PLANTS_SLOW = 40, 200
+
+
+def _same_in_process_and_on_the_cluster(design, traj, cluster, controller: str,
+                                        n: int = PLANTS) -> None:
+    local = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
+                                                        controller=controller, chunk=n))
+    spread = run_montecarlo(design, traj, MonteCarloSpec(n_plants=n, seed=5,
+                                                         controller=controller, chunk=n // 2),
+                            client=cluster, scheduler="processes")
+    assert local.complete and spread.complete
+    assert local.n_workers == 1 and spread.n_workers == 2
+    assert spread.chunks == {"total": 2, "done": 2, "failed": 0, "cancelled": 0}
+    assert_same_metrics(local.metrics, spread.metrics)
+    assert plants_table(local) == plants_table(spread)
+    assert np.isfinite(local.metrics["max_cross_track_m"]).all()
+    assert local.metrics["max_cross_track_m"].std() > 0  # n different plants
+
+
+def test_plants_give_the_same_metrics_in_process_and_on_a_2_worker_local_cluster(
+        design, door, cluster):
+    """PID, the door task: one chunk in-process against two chunks on two worker processes;
+    every metric of every plant equal bit for bit (40 plants; 200 under -m slow)."""
+    _same_in_process_and_on_the_cluster(design, door, cluster, "pid")
+
+
+def test_plants_with_the_adapting_network_agree_on_a_short_path(design, short_path, cluster):
+    """The same with the neural controller learning online (its state is per chair)."""
+    _same_in_process_and_on_the_cluster(design, short_path, cluster, "nn")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_200_plants_agree_on_the_door_and_a_short_path(design, door, short_path, cluster,
+                                                       controller):
+    """The default suite's comparisons at 200 plants (two chunks of 100)."""
+    traj = door if controller == "pid" else short_path
+    _same_in_process_and_on_the_cluster(design, traj, cluster, controller, n=PLANTS_SLOW)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["pid", "nn"])
+def test_200_plants_agree_on_the_10_m_square(design, square, cluster, controller):
+    _same_in_process_and_on_the_cluster(design, square, cluster, controller, n=PLANTS_SLOW)
