@@ -85,6 +85,33 @@ def _pid_pair_once(monkeypatch):
     monkeypatch.setattr(pid, "design_pids", once)
 
 
+#: the evaluations this module's commands ran, by (trained design, sizes): see one_evaluation
+_EVALUATIONS: dict = {}
+
+
+@pytest.fixture
+def one_evaluation(monkeypatch):
+    """The S9 evaluation of one trained design at one family size runs once for the tests
+    that take this fixture: they train the same stored design with the same stored networks,
+    and what they tell apart comes after it (the acceptance on the tasks, where the command
+    writes). Each call gets its own copy (train adds the acceptance to it); the evaluation
+    itself is tested in tests/design/test_evaluation.py."""
+    import copy
+
+    import chairpilot.design.control.evaluation as ev
+
+    real = ev.evaluate
+
+    def once(design, **kw):
+        doc = {k: v for k, v in design.to_dict().items() if k != "provenance"}
+        key = (json.dumps(doc, sort_keys=True, default=repr), tuple(sorted(kw.items())))
+        if key not in _EVALUATIONS:
+            _EVALUATIONS[key] = real(design, **kw)
+        return copy.deepcopy(_EVALUATIONS[key])
+
+    monkeypatch.setattr(ev, "evaluate", once)
+
+
 @pytest.fixture
 def design_file(tmp_path, design_doc):
     p = tmp_path / "design.json"
@@ -111,7 +138,7 @@ class _Stored(NeuralTrainer):
 
 
 def test_train_writes_nn_pid_provenance_and_prints_the_table(monkeypatch, design_file,
-                                                              tmp_path, capsys):
+                                                              tmp_path, capsys, one_evaluation):
     import chairpilot.workflow.design as wf
 
     monkeypatch.setattr("chairpilot.design.control.training.NeuralTrainer", _Stored)
@@ -283,7 +310,7 @@ def test_unknown_method_is_one_line(design_file, capsys):
 
 
 def test_a_design_not_accepted_on_the_tasks_is_written_and_train_exits_1(
-        monkeypatch, design_file, tmp_path, capsys):
+        monkeypatch, design_file, tmp_path, capsys, one_evaluation):
     import chairpilot.design.control.task_acceptance as ta
 
     monkeypatch.setattr("chairpilot.design.control.training.NeuralTrainer", _Stored)
