@@ -37,11 +37,26 @@ def _one_error_line(capsys) -> str:
     return err[0]
 
 
-def test_montecarlo_writes_the_document_the_figure_and_the_per_plant_table(tmp_path, capsys):
-    fig, table = tmp_path / "mc.png", tmp_path / "plants.csv"
-    rc, out = _mc(tmp_path, "--figure", str(fig), "--plants-csv", str(table))
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """``chairpilot montecarlo`` of :func:`_mc` on the local scheduler, with the figure and the
+    per-plant table, run once: (exit status, its stdout, the directory); the document and
+    the table are checked below, the table again against the cluster's."""
+    import contextlib
+    import io
+
+    d = tmp_path_factory.mktemp("local")
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        rc, _ = _mc(d, "--figure", str(d / "mc.png"), "--plants-csv", str(d / "plants.csv"))
+    return rc, text.getvalue(), d
+
+
+def test_montecarlo_writes_the_document_the_figure_and_the_per_plant_table(local_run):
+    rc, stdout, d = local_run
+    out, fig, table = d / "mc.json", d / "mc.png", d / "plants.csv"
     assert rc == 0
-    line = capsys.readouterr().out.strip()
+    line = stdout.strip()
     assert line.startswith("12 of 12 plants (pid, door) on local (1 worker)"), line
     doc = json.loads(out.read_text())
     assert doc["kind"] == "chairpilot.montecarlo" and doc["complete"] is True
@@ -56,15 +71,15 @@ def test_montecarlo_writes_the_document_the_figure_and_the_per_plant_table(tmp_p
     assert sum(dist["counts"]) == 12 and len(dist["edges"]) == len(dist["counts"]) + 1
     assert doc["summary"]["min_door_clearance_m"]["min"] is not None
     assert fig.is_file() and fig.stat().st_size > 1000
-    assert (tmp_path / "mc.csv").is_file() or (tmp_path / "mc.json").is_file()  # data beside
+    assert (d / "mc.csv").is_file() or (d / "mc.json").is_file()  # data beside
     rows = list(csv.DictReader(table.open()))
     assert [int(r["plant"]) for r in rows] == list(range(12))
     assert max(float(r["max_cross_track_m"]) for r in rows) == pytest.approx(s["max"])
 
 
-def test_local_and_a_2_worker_cluster_give_the_same_plants(tmp_path, capsys):
-    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    rc1, _ = _mc(tmp_path, "--plants-csv", str(a), name="a")
+def test_local_and_a_2_worker_cluster_give_the_same_plants(local_run, tmp_path, capsys):
+    rc1, _, d = local_run
+    a, b = d / "plants.csv", tmp_path / "b.csv"
     rc2, out = _mc(tmp_path, "--plants-csv", str(b), "--scheduler", "processes", "--workers",
                    "2", "--chunk", "4", name="b")
     assert rc1 == rc2 == 0
