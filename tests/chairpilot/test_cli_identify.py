@@ -193,7 +193,7 @@ def test_a_signal_stops_the_chair_and_keeps_the_logs(tmp_path, sig, status):
                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
     first = p.stdout.readline()  # the plan: the experiment starts now
     assert "prbs on both inputs" in first
-    time.sleep(1.5)
+    time.sleep(0.5)  # (thousands of periods logged: the simulated chair runs unpaced)
     p.send_signal(sig)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == status, stderr
