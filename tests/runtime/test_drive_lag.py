@@ -26,6 +26,13 @@ def minimal():
     return load_design(MINIMAL)
 
 
+@pytest.fixture(scope="module")
+def square(minimal):
+    """A 3 m square: the chair ends it as it ends the 10 m task, with the lead and without."""
+    return square_trajectory(side=3.0, limits=minimal.limits,
+                             wheelbase=minimal.geometry.wheelbase)
+
+
 def test_the_lag_is_measured_on_the_design_and_remembered(minimal):
     lags = {}
     for c in ("nn", "pid"):
@@ -68,12 +75,13 @@ def test_the_lead_only_lowers_the_speed_fed_forward(minimal):
 
 
 @pytest.mark.parametrize("controller", ["nn", "pid"])
-def test_the_square_ends_at_its_goal_without_overshoot_or_reversing(minimal, controller):
-    """The lagging drive loops of the small design: without the lead the chair runs ~6.7 cm
+def test_the_square_ends_at_its_goal_without_overshoot_or_reversing(minimal, square,
+                                                                   controller):
+    """The lagging drive loops of the small design: without the lead the chair runs ~7.2 cm
     past the end of the square (and, never reversing, stays there); with it, within 1 cm."""
     from chairpilot.simulation.harness import simulate_run
 
-    tr = square_trajectory(limits=minimal.limits, wheelbase=minimal.geometry.wheelbase)
+    tr = square
     out = {}
     for lead in (None, 0.0):
         run = simulate_run(minimal, tr, controller=controller, lead=lead)
@@ -87,7 +95,7 @@ def test_the_square_ends_at_its_goal_without_overshoot_or_reversing(minimal, con
     assert plain["end_overshoot_m"] > 0.04  # what the lead removes
 
 
-def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
+def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal, square):
     """Chairs at corners of the design's family lag more or less than the nominal one: the
     lead is the nominal chair's, the overshoot is what is left of the difference (measured:
     up to 3 cm on these corners, 5-10 cm without the lead), within the goal tolerance."""
@@ -95,7 +103,7 @@ def test_corner_chairs_of_the_family_stop_within_the_goal_tolerance(minimal):
     from chairpilot.simulation.family import design_family
     from chairpilot.simulation.harness import sim_chair_for, simulate_run
 
-    tr = square_trajectory(limits=minimal.limits, wheelbase=minimal.geometry.wheelbase)
+    tr = square
     xs = design_family(minimal).corner_parameters()
     for i in (167, 1104):
         run = simulate_run(minimal, tr, controller="pid",
