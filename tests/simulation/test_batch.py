@@ -391,7 +391,8 @@ def test_past_the_end_of_the_path_the_corner_chairs_do_not_back_up(which, contro
     from 5 cm/s -6.0 / -6.8 mm/s, 8 of 64 beyond -5 mm/s: the plant's own transient rolled
     them back with their inputs at zero before the path ended); without the bound and the
     hold -34.3 / -27.0 mm/s, 48 / 24 of 64 beyond -5 mm/s (-50 mm/s on the small design with
-    no rule at all)."""
+    no rule at all). A 4 m square ends as the 10 m one these figures are of (on it: -1.5 /
+    -1.9 mm/s with the rules, -34.3 / -27.1 mm/s and 48 / 24 beyond -5 mm/s without)."""
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.trajectory import square_trajectory
     from chairpilot.simulation.family import design_family
@@ -401,7 +402,7 @@ def test_past_the_end_of_the_path_the_corner_chairs_do_not_back_up(which, contro
                                  else "sim/design_minimal.json"))
     fam = design_family(design)
     plants = [fam.plant_at(x) for x in fam.corner_parameters()[::64]]
-    tr = square_trajectory(limits=design.limits, wheelbase=design.geometry.wheelbase)
+    tr = square_trajectory(side=4.0, limits=design.limits, wheelbase=design.geometry.wheelbase)
     ended = _min_speed_after_end(design, plants, tr, controller)
     assert np.min(ended) >= -0.005, np.sort(ended)[:10]
     plain = _min_speed_after_end(design, plants, tr, controller, end_rules=False)
