@@ -32,23 +32,22 @@ LONGEST_FIRST = (
     "tests/design/test_nmpc_acceptance.py",  # ~22 s
     "tests/design/test_drive_calibration.py",  # ~21 s
     "tests/design/test_report.py",  # ~19 s, most of it its report fixture
-    "tests/simulation/test_batch.py",  # ~18 s
     "tests/design/test_drive_calibration_real_data.py",  # ~17 s
     "tests/runtime/test_fault_matrix_chairs.py",  # ~17 s
     "tests/design/test_identify.py",  # ~17 s
-    "tests/chairpilot/test_cli_train.py",  # ~17 s
+    "tests/chairpilot/test_cli_train.py",  # ~16 s
     "tests/test_docs_build.py",  # ~16 s, in subprocesses
     "tests/design/test_report_own_chair.py",  # ~16 s
-    "tests/chairpilot/test_cli_identify.py",  # ~16 s, half of it in subprocesses
     "tests/design/test_training.py",  # ~15 s
     "tests/runtime/test_soak.py",  # ~15 s, most of it the 20-minute learning soak
+    "tests/simulation/test_batch.py",  # ~14 s
     "tests/test_examples.py",  # ~14 s, in subprocesses
     "tests/runtime/test_collision_quick.py",  # ~14 s
-    "tests/simulation/test_distributed.py",  # ~13 s, half of it in its cluster's processes
     "tests/runtime/test_collision_contact.py",  # ~13 s
     "tests/test_end_to_end.py",  # ~12 s, most of it in subprocesses
-    "tests/chairpilot/test_cli_montecarlo.py",  # ~11 s
-    "tests/runtime/test_drive_lag.py",  # ~10 s
+    "tests/chairpilot/test_cli_identify.py",  # ~12 s, almost half of it in subprocesses
+    "tests/simulation/test_distributed.py",  # ~10 s, a third of it in its cluster's processes
+    "tests/chairpilot/test_cli_montecarlo.py",  # ~10 s
     "tests/design/test_nmpc_optimum.py",  # ~10 s
     "tests/test_end_to_end_whill.py",  # ~9 s
     "tests/design/test_evaluation.py",  # ~9 s
@@ -57,6 +56,7 @@ LONGEST_FIRST = (
     "tests/runtime/test_import_isolation.py",  # ~8 s, in subprocesses
     "tests/test_api.py",  # ~7 s
     "tests/runtime/test_termination.py",  # ~7 s
+    "tests/runtime/test_drive_lag.py",  # ~7 s
     "tests/runtime/test_metrics.py",  # ~7 s; the others (less than 7 s): the collection order
 )
 
