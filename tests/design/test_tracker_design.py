@@ -67,16 +67,41 @@ def test_design_records_the_tracker_choice(paper_model, tmp_path):
     assert doc["tracker_design"]["method"] == "model file" and doc["tracker"]["kx"] == 1.5
 
 
-@pytest.mark.parametrize("square_side", SQUARE_SIDES, indirect=True)
-def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_side, monkeypatch):
-    """The search at the paper's share never ends worse than its start on its objective (run
-    even where the starting gains miss by so much that the design skips it: with the
-    comfort-bounded omega loops the paper's gains miss the square by far at full speed)."""
-    import chairpilot.design.control.tracker as tr
+def _search_at_the_papers_share(side: float) -> tuple:
+    """The search at the paper's share on the square of ``side`` [m], run even where the
+    starting gains miss by so much that the design skips it (HOPELESS_FACTOR = inf), its
+    ``_cross_track`` calls recorded (gains, duration, cross-track, controllers):
+    ``(design, gains, record, calls)``."""
+    import functools
 
-    monkeypatch.setattr(tr, "HOPELESS_FACTOR", math.inf)
-    d = _reference()
-    gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    import chairpilot.design.control.tracker as tr
+    import chairpilot.runtime.trajectory as rt
+
+    calls: list = []
+    real = tr._cross_track
+
+    def recorded(design, plants, traj, gains, *, controllers, duration_s=None):
+        out = real(design, plants, traj, gains, controllers=controllers, duration_s=duration_s)
+        calls.append((np.atleast_2d(gains).copy(), duration_s, out, controllers))
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(rt, "square_trajectory", functools.partial(rt.square_trajectory, side=side))
+        mp.setattr(tr, "HOPELESS_FACTOR", math.inf)
+        mp.setattr(tr, "_cross_track", recorded)
+        d = _reference()
+        gains, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    return d, gains, rec, calls
+
+
+@pytest.fixture(scope="module")
+def search_on_the_3m_square():
+    """The search of :func:`_search_at_the_papers_share` on the 3 m square, run once for the
+    two tests that read it (its objective and its first generation)."""
+    return _search_at_the_papers_share(3.0)
+
+
+def _check_the_search_beats_its_start(d, gains, rec) -> None:
     assert rec["objective_m"] <= rec["objective_start_m"]
     assert rec["evaluations"] >= 12 and rec["plants"]["in_objective"] == 1 + 8
     start = np.array([d.tracker.kx, d.tracker.ky, d.tracker.ktheta])
@@ -85,25 +110,28 @@ def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(square_si
     assert np.all(gains >= 0.3 * start - 1e-12) and np.all(gains <= 5.0 * start + 1e-12)
 
 
-@pytest.mark.parametrize("square_side", [3.0], indirect=True)
-def test_the_starting_gains_objective_is_the_first_generations_first_member(square_side,
-                                                                              monkeypatch):
+def test_the_optimised_gains_beat_the_starting_ones_on_the_closed_loop(search_on_the_3m_square):
+    """The search at the paper's share never ends worse than its start on its objective (run
+    even where the starting gains miss by so much that the design skips it: with the
+    comfort-bounded omega loops the paper's gains miss the square by far at full speed)."""
+    d, gains, rec, _ = search_on_the_3m_square
+    _check_the_search_beats_its_start(d, gains, rec)
+
+
+@pytest.mark.slow
+def test_the_optimised_gains_beat_the_starting_ones_on_the_tasks_square():
+    """The same on the tasks' 10 m square."""
+    d, gains, rec, _ = _search_at_the_papers_share(10.0)
+    _check_the_search_beats_its_start(d, gains, rec)
+
+
+def test_the_starting_gains_objective_is_the_first_generations_first_member(
+        search_on_the_3m_square):
     """J of the starting gains is read off the search's first generation (the initial
     population, the starting gains its first member): no batch run of its own."""
     import chairpilot.design.control.tracker as tr
 
-    monkeypatch.setattr(tr, "HOPELESS_FACTOR", math.inf)
-    calls = []
-    real = tr._cross_track
-
-    def recorded(design, plants, traj, gains, *, controllers, duration_s=None):
-        out = real(design, plants, traj, gains, controllers=controllers, duration_s=duration_s)
-        calls.append((np.atleast_2d(gains).copy(), duration_s, out, controllers))
-        return out
-
-    monkeypatch.setattr(tr, "_cross_track", recorded)
-    d = _reference()
-    _, rec = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    d, _, rec, calls = search_on_the_3m_square
     search = [c for c in calls if c[1] is not None]  # the runs on the searched part
     assert search and all(len(g) == 12 for g, _, _, _ in search)  # one generation each
     assert all(c == ("pid", "nn") for *_, c in search)  # both controllers in each run
