@@ -71,9 +71,16 @@ def test_worst_corners_are_the_corners_only():
     assert worst_corners([0.0, 0.1], 1, True, k=3) == [1]
 
 
-def test_a_good_nmpc_is_accepted_on_the_nominal_chair_and_the_worst_corners(design):
-    acc = task_acceptance(design, tasks=("door",), controllers=("nn",), n_corners=3,
-                          n_samples=0)
+@pytest.fixture(scope="module")
+def door_acceptance(design):
+    """The door's acceptance of the good NMPC (the nominal chair and the worst corners), run
+    once for the test of its verdict and the bad NMPC's comparison with it."""
+    return task_acceptance(design, tasks=("door",), controllers=("nn",), n_corners=3,
+                           n_samples=0)
+
+
+def test_a_good_nmpc_is_accepted_on_the_nominal_chair_and_the_worst_corners(door_acceptance):
+    acc = door_acceptance
     assert set(acc["tasks"]) == {"door/nn", "door/nmpc"}
     c = acc["tasks"]["door/nmpc"]
     assert c["n_plants"] == 1 + 2 and c["completed_fraction"] == 1.0
@@ -88,7 +95,8 @@ def _slower(lag, factor, ts):
     return replace(lag, a=a, b=b, wn=lag.wn * factor)
 
 
-def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design):
+def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design,
+                                                                       door_acceptance):
     """An NMPC whose lag is not the chair's (its model of the drive loops 2.5 x slower than the
     loops the chair has: a design carried over from a slower chair) overdrives the turns,
     passes the door frame 1.4 cm off and does not complete (measured: the supervisor's tracking
@@ -102,10 +110,10 @@ def test_a_bad_nmpc_is_refused_with_one_line_naming_the_task_and_figure(design):
     assert reasons and all(r.startswith("door with the NMPC: ") for r in reasons)
     assert any(r.startswith("door with the NMPC: door clearance ") and
                "on the nominal chair, needed >= 8 cm" in r for r in reasons)
-    # the design's own lag: the same check passes
-    good, none = nmpc_checks(design, [design.plant], {"door": []})
-    assert none == [] and good["door/nmpc"]["passed"]
-    assert good["door/nmpc"]["nominal"] >= DOOR_MIN_CLEARANCE_M
+    # the design's own lag: the same check passes (the acceptance's, on the same nominal chair)
+    good = door_acceptance["tasks"]["door/nmpc"]
+    assert not [r for r in door_acceptance["reasons"] if r.startswith("door with the NMPC")]
+    assert good["passed"] and good["nominal"] >= DOOR_MIN_CLEARANCE_M
 
 
 def test_the_lag_predicts_the_chairs_closed_loop_along_the_door(design):
