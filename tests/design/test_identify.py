@@ -189,17 +189,20 @@ def test_the_period_mean_filter_is_the_exact_mean():
     assert b.sum() / a.sum() == pytest.approx(1.0, rel=1e-12) and b[0] == 0.0
     u = np.asarray(excitation_signal("prbs", duration=20.0, ts=TS, amplitude=(1, 1)).u)[:, 0]
     ss = c2d_zoh(tf_to_ss(TransferFunction.from_coeffs([1.0], den[::-1])), TS / 1000)
+    # the 1000 sub-steps of a period at its held input, x_j = P_j x + Q_j u, and their
+    # trapezoid sum, as matrices once (the same integration, not run again every period)
+    step, into = np.eye(2), np.zeros(2)
+    sum_x, sum_u = np.zeros((2, 2)), np.zeros(2)
+    for _ in range(1000):
+        step1, into1 = ss.A @ step, ss.A @ into + ss.B[:, 0]
+        sum_x += 0.5 * (step + step1)
+        sum_u += 0.5 * (into + into1)
+        step, into = step1, into1
     x = np.zeros(2)
-    mean = np.zeros(u.size)
-    for k in range(1, u.size):
-        acc = 0.0
-        for _ in range(1000):
-            x1 = ss.A @ x + ss.B[:, 0] * u[k - 1]
-            acc += 0.5 * float(ss.C[0] @ (x + x1))
-            x = x1
-        mean[k] = acc / 1000
-        if k > 200:
-            break
+    mean = np.zeros(201)
+    for k in range(1, 201):
+        mean[k] = float(ss.C[0] @ (sum_x @ x + sum_u * u[k - 1])) / 1000
+        x = step @ x + into * u[k - 1]
     ybar = signal.lfilter(b, a, u)[:201]
     assert np.max(np.abs(ybar - mean[:201])) < 1e-6
     b2, a2 = sample_filter(den, TS)  # the sample-instant output is something else
@@ -273,13 +276,13 @@ def test_the_starts_do_not_depend_on_the_base_model(paper_logs):
         assert np.allclose(ea.taus, eb.taus, rtol=1e-4)
 
 
-def test_ignoring_the_period_mean_biases_the_fast_entries(paper_logs, paper_model,
+def test_ignoring_the_period_mean_biases_the_fast_entries(paper_logs, paper_fit, paper_model,
                                                           monkeypatch):
     """Predicting v(t_k) instead of the mean over [t(k-1), t(k)]: g22 off by 5 % at 10 rad/s
     (measured 5.8 %; g11 5.0 %) where the right model is within 0.1 %."""
     exps = [read_experiment(p) for p in paper_logs]
     w = np.array([10.0j])
-    right = ChairIdentifier().fit(exps)
+    right = paper_fit  # the paper's model is the default base
     monkeypatch.setattr(identify, "period_mean_filter", sample_filter)
     wrong = ChairIdentifier().fit(exps)
     g = paper_model.plant.g22(w)
