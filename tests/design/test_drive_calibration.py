@@ -4,6 +4,7 @@ to outliers and gaps, at the Cramer-Rao bound), and its agreement with the squar
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -347,12 +348,14 @@ def segment_residuals(p, u_r, u_l, gt, segs) -> np.ndarray:
     return np.array(out)
 
 
-def cramer_rao_bound(residual: str) -> np.ndarray:
-    """CRB of (D_r, D_l, b) from the segment residuals of CRB_LOGS logs of the drive: the
-    Fisher information J^T C^-1 J with J = d residuals / d geometry at the truth and C the
-    covariance of the residuals that the injected noise gives -- slip on every step and
-    ground-truth noise on every row, the rows shared by consecutive segments included -- both by
-    central differences."""
+@functools.lru_cache(maxsize=1)
+def residual_sensitivities() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The segment residuals' derivatives (all three components of every segment) at the
+    truth, by central differences: with respect to the geometry (J), and to every noise the
+    logs inject -- slip on every step, ground-truth noise on every row, the rows shared by
+    consecutive segments included -- (M), and those noises' variances. A step or a row moves
+    only the residuals of the segments it is in (the others' columns are zero), so each
+    difference re-evaluates those segments alone. Computed once for both residual kinds."""
     s_r, s_l = wheel_distances(TRUE, CRB_DURATION, CRB_TS)
     gt = true_poses(TRUE, s_r, s_l)
     t = CRB_TS * np.arange(len(gt))
@@ -364,23 +367,43 @@ def cramer_rao_bound(residual: str) -> np.ndarray:
                             - segment_residuals(p0 - e, u_r, u_l, gt, segs)) / 2e-8
                            for e in 1e-8 * np.eye(3)])
     h, cols, var = 1e-7, [], []
+
+    def column(touched, residuals) -> np.ndarray:
+        """(r - r0) / h, r the residuals of the segments ``touched`` (indices) by
+        ``residuals(segments)`` and r0's elsewhere."""
+        col = np.zeros(len(r0))
+        for j in touched:
+            rows = slice(3 * j, 3 * j + 3)
+            col[rows] = (residuals([segs[j]]) - r0[rows]) / h
+        return col
+
     for wheel, (u, s, d) in enumerate(((u_r, s_r, TRUE.d_right), (u_l, s_l, TRUE.d_left))):
         for k in range(len(u)):
             du = u.copy()
             du[k] += h / d
-            r = segment_residuals(p0, du, u_l, gt, segs) if wheel == 0 else \
-                segment_residuals(p0, u_r, du, gt, segs)
-            cols.append((r - r0) / h)
+            touched = [j for j, (i0, i1) in enumerate(segs) if i0 <= k < i1]
+            cols.append(column(touched, (lambda sg: segment_residuals(p0, du, u_l, gt, sg))
+                               if wheel == 0 else
+                               (lambda sg: segment_residuals(p0, u_r, du, gt, sg))))
             var.append(SLIP ** 2 * abs(s[k]))
     for i in sorted({i for seg in segs for i in seg}):
         for j, sd in enumerate((GT_POSITION, GT_POSITION, GT_HEADING)):
             g = gt.copy()
             g[i, j] += h
-            cols.append((segment_residuals(p0, u_r, u_l, g, segs) - r0) / h)
+            touched = [n for n, seg in enumerate(segs) if i in seg]
+            cols.append(column(touched, lambda sg: segment_residuals(p0, u_r, u_l, g, sg)))
             var.append(sd ** 2)
-    m = np.column_stack(cols)
-    keep = np.ones(len(r0), bool) if residual == "pose" else np.arange(len(r0)) % 3 != 2
-    cov = (m[keep] * np.array(var)) @ m[keep].T
+    return jac, np.column_stack(cols), np.array(var)
+
+
+def cramer_rao_bound(residual: str) -> np.ndarray:
+    """CRB of (D_r, D_l, b) from the segment residuals of CRB_LOGS logs of the drive: the
+    Fisher information J^T C^-1 J with J = d residuals / d geometry at the truth and C the
+    covariance of the residuals that the injected noise gives
+    (:func:`residual_sensitivities`)."""
+    jac, m, var = residual_sensitivities()
+    keep = np.ones(len(jac), bool) if residual == "pose" else np.arange(len(jac)) % 3 != 2
+    cov = (m[keep] * var) @ m[keep].T
     info = CRB_LOGS * jac[keep].T @ np.linalg.solve(cov, jac[keep])
     return np.linalg.inv(info)
 
