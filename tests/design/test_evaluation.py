@@ -23,6 +23,13 @@ def trained(stored_evaluation_design):
     return stored_evaluation_design
 
 
+@pytest.fixture(scope="module")
+def evaluation(trained):
+    """``evaluate`` of the stored design (4 corners, 2 samples, 2 s tests), run once for the
+    tests that read its table, its target, its bounds and its operating points."""
+    return evaluate(trained, n_corners=4, n_samples=2, duration_s=2.0)
+
+
 def _family(design, *, n_corners, n_samples, seed=0):
     """The nominal plant, then seeded corners and samples of the design's family."""
     return family_plants(design_family(design), n_corners=n_corners, n_samples=n_samples,
@@ -106,8 +113,8 @@ def test_batched_family_simulation_equals_single_runs(trained):
                                                                  rel=1e-12)
 
 
-def test_evaluate_table_has_every_controller_and_test(trained):
-    res = evaluate(trained, n_corners=4, n_samples=2, duration_s=2.0)
+def test_evaluate_table_has_every_controller_and_test(trained, evaluation):
+    res = evaluation
     names = {r["controller"] for r in res["table"]}
     assert names == {"nn", "pid_root_locus", "pid_robust_cvxpy"}
     assert {r["test"] for r in res["table"]} == set(reference_signals(trained))
@@ -135,8 +142,8 @@ def test_target_check_names_the_failing_tests():
     assert not target_check({})["met"]
 
 
-def test_evaluate_reports_the_target(trained):
-    res = evaluate(trained, n_corners=4, n_samples=2, duration_s=2.0)
+def test_evaluate_reports_the_target(evaluation):
+    res = evaluation
     assert res["target"] == target_check(res["nn_vs_best_pid"])
     assert "target: nominal <= 1.00 and family <= 1.20: " in format_table(res)
 
@@ -250,8 +257,8 @@ def test_operating_margins_see_a_gain_that_grows_with_the_error(trained):
     assert "frozen operating points" in rep["checked"]
 
 
-def test_evaluate_reports_bounds_comfort_and_operating_points(trained):
-    res = evaluate(trained, n_corners=4, n_samples=2, duration_s=2.0)
+def test_evaluate_reports_bounds_comfort_and_operating_points(evaluation):
+    res = evaluation
     assert set(res["bounds"]) == set(res["stability"])
     for name, b in res["bounds"].items():
         assert b["passed"] == (b["ms_ok"] and b["margins_ok"] and b["comfort_ok"]
