@@ -710,15 +710,30 @@ def test_the_reference_pid_is_the_one_given(design):
         assert y["iae_ratio_max"] < 0.9 * x["iae_ratio_max"]
 
 
-def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(design):
+def test_train_design_refuses_in_one_line_naming_the_bound_when_no_start_passes(design,
+                                                                                monkeypatch):
     """``train_design`` compares the loops with the PID pair it designs (recorded as the
     reference) and, when no seeded start passes, refuses in one line naming the loop, the
-    bound and the value."""
-    from chairpilot.design.control.acceptance import train_design
+    bound and the value. The pair is the stored one ``design_pids`` made for this design
+    (tests/data/designs/evaluation.json; tests/design/test_pid.py designs pairs)."""
+    import json
 
+    import chairpilot.design.control.pid as pid_module
+    from chairpilot.design.control.acceptance import train_design
+    from conftest import stored_design_path
+
+    stored = json.loads(stored_design_path("evaluation").read_text())["pid"]
+    asked = []
+
+    def stored_pids(d, **kw):
+        asked.append((d, kw))
+        return stored
+
+    monkeypatch.setattr(pid_module, "design_pids", stored_pids)
     tr = _tiny(iae_ratio_max=0.02, n_restarts=0)
     with pytest.raises(TrainingError) as exc:
         train_design(design, trainer=tr, n_corners=4, n_samples=0)
+    assert asked == [(design, {"seed": 0, "n_corners": 4, "n_samples": 0})]
     msg = str(exc.value)
     assert "\n" not in msg and len(msg) < 600, msg
     assert "did not converge" in msg and "v: guard failed on all 1 seeded starts" in msg
