@@ -99,15 +99,23 @@ def test_a_few_periods_reach_the_converged_optimum(design, params, name):
                               ref, u_prev)
 
 
+@pytest.fixture(scope="module")
+def short_horizon():
+    """The stored trained design and its NMPC's parameters at N = 20 (the lags fitted once
+    for the four problems)."""
+    d = load_design(ROOT / "tests" / "data" / "designs" / "trained.json")
+    return d, nmpc_params(d, controller="nn", horizon=20)
+
+
 @pytest.mark.parametrize("name", ["offset", "corner", "start", "limits"])
-def test_at_a_horizon_shorter_than_the_designs_the_first_command_reaches_the_optimum(name):
+def test_at_a_horizon_shorter_than_the_designs_the_first_command_reaches_the_optimum(
+        short_horizon, name):
     """The stored trained design at N = 20 instead of its 25 (the last node weighing 50): after
     a few periods the first command, the one issued, is within 1e-4 of Ipopt's converged
     optimum and the cost within 1e-5 relative (measured: 1.7e-5 and 6.4e-6 on the problem with
     16 active limits, where the last commands stay up to 1.4e-2 from the optimum after 12
     interior-point iterations; 1.2e-5 with 16 iterations)."""
-    d = load_design(ROOT / "tests" / "data" / "designs" / "trained.json")
-    p = nmpc_params(d, controller="nn", horizon=20)
+    d, p = short_horizon
     s0, ref, plan = _problem(d, p, name)
     u_prev = feasible_previous(p, plan.u_prev)
     u_opt, s_opt = optimal_plan(p, s0, ref, u_prev)
