@@ -39,16 +39,31 @@ TOL_MC_MEDIAN_REL = 0.30  # medians of the Monte Carlo distributions, quick vs f
 
 
 @pytest.fixture(scope="module")
-def quick_report(tmp_path_factory):
+def quick_report_run(tmp_path_factory):
+    """The quick report of the paper's chair, built once: its index.html and the calls of the
+    calibration experiment its main job made ((model, seed, keywords), the experiment)."""
+    calls = []
+    real = ex.calibration_experiment
+
+    def recorded(model, out_dir, *, seed=0, **kw):
+        calls.append(((model, seed, kw), real(model, out_dir, seed=seed, **kw)))
+        return calls[-1][1]
+
     mp = pytest.MonkeyPatch()
     quick_report_stand_ins(mp)
     stored_paper_design_stage(mp)
+    mp.setattr(ex, "calibration_experiment", recorded)
     out = tmp_path_factory.mktemp("report")
     try:
         index = rp.build_report(out, seed=0, quick=True, progress=False)
     finally:
         mp.undo()
-    return index
+    return index, calls
+
+
+@pytest.fixture(scope="module")
+def quick_report(quick_report_run):
+    return quick_report_run[0]
 
 
 def _html(index: Path) -> str:
@@ -194,8 +209,10 @@ def _assert_audit_matches(ref: dict, counts: dict, recovery: dict) -> None:
         assert merged == ref["audit"]["counts"]
 
 
-def test_reference_design_and_calibration_numbers_are_reproduced(tmp_path):
-    """Short variant: the deterministic design and calibration stages of a fresh run."""
+def test_reference_design_and_calibration_numbers_are_reproduced(tmp_path, quick_report_run):
+    """Short variant: the deterministic design and calibration stages of a fresh run (the
+    calibration stage the quick report ran, when it ran the reference's: the paper's chair,
+    the same seed, the experiment's defaults; the stage does not depend on ``quick``)."""
     from chairpilot.runtime.model import load_model
 
     ref = _reference()
@@ -204,7 +221,9 @@ def test_reference_design_and_calibration_numbers_are_reproduced(tmp_path):
     a = ex.decoupling_analysis(design)
     for k, v in ref["design"]["peak_coupling"].items():
         assert a.peak_coupling[k] == pytest.approx(v, rel=TOL_COUPLING_REL, abs=1e-15), k
-    cal = ex.calibration_experiment(model, tmp_path, seed=ref["seed"])
+    ran = [c for (m, seed, kw), c in quick_report_run[1]
+           if m == model and seed == ref["seed"] and set(kw) <= {"quick"}]
+    cal = ran[0] if ran else ex.calibration_experiment(model, tmp_path, seed=ref["seed"])
     for k, v in ref["calibration"]["fitted"].items():
         assert getattr(cal.calibrated, k) == pytest.approx(v, abs=TOL_GEOMETRY_M), k
     job = rp.MainJob(tmp_path, ref["seed"], True, model=model, design=design, calibration=cal)
