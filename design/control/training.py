@@ -34,8 +34,10 @@ measured on the way: docs/design-notes.md (Training the neural pair).
     on the commanded step went past ``comfort_margin`` x the jerk bound (the guard checks
     both loops' jerk: without this term a loop missing it only, as the omega loop of a chair
     with a fast drive can, had no gradient towards it and its heavier retries changed
-    nothing). CasADi unrolls the episodes symbolically (exact reverse-mode gradient of the mean
-    loss); a feasible-path L-BFGS (:meth:`EpisodeTrainer._solve_loop`) minimises it plus a
+    nothing). Each episode is a chain of calls of one period's CasADi function (exact
+    reverse-mode gradient of the mean loss), compiled to C when a compiler is there
+    (:mod:`chairpilot.design.control.compiled`; CasADi's virtual machine otherwise, the same
+    bits); a feasible-path L-BFGS (:meth:`EpisodeTrainer._solve_loop`) minimises it plus a
     small log barrier, and accepts only iterates that satisfy, on every training plant, the
     bounds the PID pair is designed to (:mod:`chairpilot.design.control.bounds`):
 
@@ -162,6 +164,7 @@ from chairpilot.simulation.plant import SampledPlant
 
 from chairpilot.design.control.bounds import (COMFORT_STEP, INTEGRAL_TIME_MAX_S, MS_MAX, MS_TOLERANCE,
                      NN_ERROR_RANGE, OVERSHOOT_BOUNDED, OVERSHOOT_MAX_PCT)
+from chairpilot.design.control.compiled import COMPILE, CompileConfig, compiled_functions
 from chairpilot.design.errors import TrainingError
 from chairpilot.design.progress import Progress
 
@@ -488,10 +491,32 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     it has one more output, ``jerk_excess = range x ts x sum(max(0, |jerk| / jerk_max - 1))``
     over both ends of every period: how far the chair's jerk went past ``jerk_max``, in the
     loop's units like ``excess`` (``range``: v_max or w_max). With ``jerk_max`` and
-    ``plain_too``: (the function without the jerk inputs and output, the function with them),
-    both from one build of the unrolled episode (the build is most of a short training's
-    symbolic work).
+    ``plain_too``: (the function without the jerk inputs and output, the function with them).
+
+    The episode is a chain of ``n_steps`` calls of one period's function
+    (:func:`_episode_periods`) in an MX graph: CasADi's virtual machine runs it as it is; the
+    training compiles the period once and the chain as calls of it (:func:`_episode_functions`).
     """
+    plain, with_jerk = _episode_periods(
+        design, loop, structure, n_hidden=n_hidden, scale=scale,
+        overshoot_weight=overshoot_weight, feedforward=feedforward,
+        overshoot_max=overshoot_max, integral_weight=integral_weight, jerk_max=jerk_max)
+    name, excess = f"episode_{LOOPS[loop]}", overshoot_max is not None
+    E = _episode_chain(plain, n_steps, name=name, excess=excess)
+    if with_jerk is None:
+        return E
+    EJ = _episode_chain(with_jerk, n_steps, name=f"{name}_jerk", excess=excess, jerk=True)
+    return (E, EJ) if plain_too else EJ
+
+
+def _episode_periods(design: DriveDesign, loop: int, structure, *, n_hidden: int, scale,
+                     overshoot_weight: float, feedforward: float, overshoot_max: float | None,
+                     integral_weight: float, jerk_max: float | None):
+    """One period of :func:`episode_function`'s episode: the SX functions ``(s, w, a, b, c,
+    jx, ju, r_k) -> s(k+1)`` without the jerk terms (the jerk excess passed on unchanged) and
+    with them (None without ``jerk_max``). ``s = [x; e1; e2; u; u_chair; xk; loss, excess,
+    integrated error, jerk excess]``: the chair's states of the structure, the drive state
+    (:class:`SymbolicDriveState`), the sums; zero at rest."""
     import casadi as ca
 
     j = loop
@@ -504,7 +529,6 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
     weights = [(ca.SX.zeros(h, 3), ca.SX.zeros(h, 1)) for h in HIDDEN_SIZES]
     weights[j] = (ca.reshape(w[:3 * n_hidden], n_hidden, 3), w[3 * n_hidden:])
     av, bv, cv = (ca.SX.sym(n, len(nz)) for n, nz in (("a", a_nz), ("b", b_nz), ("c", c_nz)))
-    R = ca.SX.sym("r", n_steps)
     jxv, juv = ca.SX.sym("jx", ns), ca.SX.sym("ju", 2)
     rng = (design.limits.v_max, design.limits.w_max)[j]
 
@@ -537,51 +561,98 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
                     0.0, ca.fabs(jerk) / jerk_max - 1.0)
         return xn, drive, [total, excess, integ, jerk_excess]
 
-    # the period built once as a function of symbols, then unrolled by calling it on the
-    # previous period's expressions (CasADi inlines it: the same graph, built in C++)
     nk = coeffs.comp_A.shape[0]
     r_s, x_s, acc_s = ca.SX.sym("r_k"), ca.SX.sym("x", ns), ca.SX.sym("acc", 4)
     d_s = SymbolicDriveState(ca.SX.sym("e1", 2), ca.SX.sym("e2", 2), ca.SX.sym("u", 2),
                              ca.SX.sym("uc", 2), ca.SX.sym("xk", nk))
     xn_s, dn_s, accn_s = step(r_s, [x_s[q] for q in range(ns)], d_s,
                               [acc_s[m] for m in range(4)])
-    period = ca.Function("period", [w, av, bv, cv, jxv, juv, r_s, x_s, *d_s, acc_s],
-                         [ca.vertcat(*xn_s), *dn_s, ca.vertcat(*accn_s)])
-    x, acc = ca.SX.zeros(ns), ca.SX.zeros(4)
-    drive = [ca.SX(v) for v in symbolic_drive_init(coeffs)]
-    for i in range(n_steps):
-        x, *drive, acc = period(w, av, bv, cv, jxv, juv, R[i], x, *drive, acc)
-    total, excess, jerk_excess = acc[0], acc[1], acc[3]
-    ins, names = [w, av, bv, cv, R], ["w", "a", "b", "c", "r"]
-    outs, onames = [total], ["loss"]
-    if overshoot_max is not None:
-        outs, onames = outs + [excess], onames + ["excess"]
-    if jerk_max is None:
-        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames)
-    with_jerk = ca.Function(f"episode_{LOOPS[j]}_jerk", ins + [jxv, juv], outs + [jerk_excess],
-                            names + ["jx", "ju"], onames + ["jerk_excess"])
-    if plain_too:
-        return ca.Function(f"episode_{LOOPS[j]}", ins, outs, names, onames), with_jerk
-    return with_jerk
+    s_s, s_n = ca.vertcat(x_s, *d_s, acc_s), ca.vertcat(*xn_s, *dn_s, *accn_s)
+    ins = [s_s, w, av, bv, cv, jxv, juv, r_s]
+    name = f"period_{LOOPS[j]}"
+    plain = ca.Function(name, ins, [ca.vertcat(s_n[:-1], s_s[-1])])  # the jerk terms pruned
+    return plain, (None if jerk_max is None else ca.Function(f"{name}_jerk", ins, [s_n]))
 
 
-def _episode_adjoint(E, built: dict | None = None, key=None):
-    """``E`` (:func:`episode_function`: ``(w, a, b, c, r) -> (loss, excess)``) with the
-    gradient of a weighted sum of its outputs: ``(w, a, b, c, r, wl, we) -> (loss, excess,
-    d(wl loss + we excess)/dw)``, one reverse sweep of the episode in SX. Kept in ``built``
-    under ``("adjoint", key)`` once made."""
+def _episode_chain(period, n_steps: int, *, name: str, excess: bool, jerk: bool = False):
+    """The episode from rest: ``period`` (:func:`_episode_periods`, or its compiled form)
+    called ``n_steps`` times in an MX graph, ``(w, a, b, c, r[, jx, ju]) -> (loss[, excess][,
+    jerk_excess])`` (:func:`episode_function`)."""
     import casadi as ca
 
-    if built is not None and ("adjoint", key) in built:
-        return built["adjoint", key]
-    sx = E.sx_in()
-    loss, excess = E.call(sx)
-    wl, we = ca.SX.sym("wl"), ca.SX.sym("we")
-    out = ca.Function(f"{E.name()}_adjoint", [*sx, wl, we],
-                      [loss, excess, ca.gradient(wl * loss + we * excess, sx[0])])
-    if built is not None:
-        built["adjoint", key] = out
-    return out
+    s0, w, av, bv, cv, jxv, juv, _ = period.mx_in()
+    R = ca.MX.sym("r", n_steps)
+    jx, ju = (jxv, juv) if jerk else (ca.MX.zeros(jxv.shape), ca.MX.zeros(juv.shape))
+    s = ca.MX.zeros(s0.shape)
+    for i in range(n_steps):
+        s = period(s, w, av, bv, cv, jx, ju, R[i])
+    ins, names = [w, av, bv, cv, R], ["w", "a", "b", "c", "r"]
+    outs, onames = [s[-4]], ["loss"]
+    if excess:
+        outs, onames = outs + [s[-3]], onames + ["excess"]
+    if jerk:
+        ins, names = ins + [jxv, juv], names + ["jx", "ju"]
+        outs, onames = outs + [s[-1]], onames + ["jerk_excess"]
+    return ca.Function(name, ins, outs, names, onames)
+
+
+def _episode_adjoint(E):
+    """``E`` (:func:`episode_function`: ``(w, a, b, c, r[, jx, ju]) -> (loss, excess[,
+    jerk_excess])``) with the gradient of a weighted sum of its outputs: ``(..., one weight
+    per output) -> (the outputs, d(weighted sum)/dw)``, one reverse sweep of the episode."""
+    import casadi as ca
+
+    mx = E.mx_in()
+    outs = E(*mx)
+    seeds = [ca.MX.sym(f"weight_{E.name_out(i)}") for i in range(E.n_out())]
+    total = sum(s * o for s, o in zip(seeds, outs))
+    return ca.Function(f"{E.name()}_adjoint", [*mx, *seeds], [*outs, ca.gradient(total, mx[0])])
+
+
+class _Episodes(NamedTuple):
+    """One loop's episode functions as the training evaluates them (:func:`_episode_functions`).
+
+    ``value``: (w, a, b, c, r) -> (loss, excess); ``adjoint``: (w, a, b, c, r, wl, we) ->
+    (loss, excess, d(wl loss + we excess)/dw); ``jerk``: (w, a, b, c, r, jx, ju) -> (loss,
+    excess, jerk_excess); ``jerk_adjoint``: (w, a, b, c, r, jx, ju, wl, we, wj) -> (loss,
+    excess, jerk_excess, d(wl loss + we excess + wj jerk_excess)/dw) (:func:`_episode_adjoint`);
+    ``compiled``: C (True) or CasADi's virtual machine.
+    """
+
+    value: Any
+    adjoint: Any
+    jerk: Any
+    jerk_adjoint: Any
+    compiled: bool
+
+
+def _episode_functions(design: DriveDesign, loop: int, structure, *, n_steps: int,
+                       compile_config: CompileConfig = COMPILE, **period) -> _Episodes:
+    """:func:`episode_function`'s episodes (with ``jerk_max``) and their adjoint, compiled when
+    a compiler is there (:func:`chairpilot.design.control.compiled.compiled_functions`: the
+    period and its reverse sweep optimised, the chains of calls of them not), else as they
+    are, for CasADi's virtual machine: the same arithmetic, to the bit (tested; expanding the
+    chains into SX would make the machine faster but changes the rounding of a few gradient
+    entries). ``period``: the keywords of :func:`_episode_periods`."""
+    plain, with_jerk = _episode_periods(design, loop, structure, **period)
+    name = f"episode_{LOOPS[loop]}"
+    excess = period["overshoot_max"] is not None
+
+    def build(p, pj) -> tuple:
+        E = _episode_chain(p, n_steps, name=name, excess=excess)
+        EJ = _episode_chain(pj, n_steps, name=f"{name}_jerk", excess=excess, jerk=True)
+        return E, _episode_adjoint(E), EJ, _episode_adjoint(EJ)
+
+    kernels = [plain, plain.reverse(1), with_jerk, with_jerk.reverse(1)]
+    loaded = compiled_functions(f"period_{LOOPS[loop]}", kernels=kernels, config=compile_config)
+    if loaded is not None:  # the chains are built on the compiled periods, then compiled
+        chains = build(loaded[plain.name()], loaded[with_jerk.name()])
+        done = compiled_functions(name, kernels=kernels, calls=chains, config=compile_config)
+        if done is not None:
+            E, A, EJ, EJA = (done[f.name()] for f in chains)
+            return _Episodes(E, A, EJ, EJA, True)
+    E, A, EJ, EJA = build(plain, with_jerk)
+    return _Episodes(E, A, EJ, EJA, False)
 
 
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
@@ -833,6 +904,10 @@ class EpisodeConfig(_SharedConfig):
         chair's best omega start).
     progress : bool
         show a progress bar on stderr.
+    compiled : CompileConfig
+        how the episode functions are compiled to C (without a compiler, or with
+        ``CompileConfig(enabled=False)``, CasADi's virtual machine runs them: the same
+        arithmetic, to the bit, slower; :mod:`chairpilot.design.control.compiled`).
 
     Raises
     ------
@@ -872,9 +947,12 @@ class EpisodeConfig(_SharedConfig):
     reference_weights: bool = True
     iae_rounds: int = 2
     max_iter_rounds: int = 1
+    compiled: CompileConfig = COMPILE
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.compiled, CompileConfig):
+            raise TrainingError(f"compiled {self.compiled!r} must be a CompileConfig")
         if self.max_iter_rounds < 0 or self.iae_rounds < 0:
             raise TrainingError(f"max_iter_rounds {self.max_iter_rounds!r} and iae_rounds "
                                 f"{self.iae_rounds!r} must be >= 0")
@@ -1637,17 +1715,16 @@ class EpisodeTrainer(_Trainer):
         # both built once per loop and kept for the later rounds (``episodes``)
         key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, _structure_key(structure))
         if episodes is None or key not in episodes:
-            built = episode_function(
-                design, loop, structure, n_hidden=nh, scale=scale, n_steps=n_steps,
-                overshoot_weight=self.config.overshoot_weight,
+            built = _episode_functions(
+                design, loop, structure, n_steps=n_steps, compile_config=self.config.compiled,
+                n_hidden=nh, scale=scale, overshoot_weight=self.config.overshoot_weight,
                 integral_weight=self.config.integral_weight[loop], feedforward=ff,
                 overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0,
-                jerk_max=self.config.comfort_margin * jerk_bounds(design)[loop],
-                plain_too=True)
+                jerk_max=self.config.comfort_margin * jerk_bounds(design)[loop])
             if episodes is None:
                 episodes = {}
             episodes[key] = built
-        E, EJ = episodes[key]
+        E, A, EJ, EJA = episodes[key][:4]
         refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
@@ -1678,20 +1755,20 @@ class EpisodeTrainer(_Trainer):
         R = np.stack([refs[q] for _, q in scen], axis=1)
         losses, excess = E.map(len(scen), "serial")(w, *args, R)
         J = ca.mtimes(losses, ew) + cw * ca.mtimes(excess, ca.DM(cwts))
-        # the same sum with its gradient: each episode's reverse sweep in SX, weighted by its
-        # own coefficients (the reverse mode of the map in MX costs half as much again)
+        # the same sum with its gradient: each episode's reverse sweep, weighted by its own
+        # coefficients (the reverse mode of the map in MX costs half as much again)
         ce = cw * ca.DM(cwts)
-        losses_g, excess_g, grads = _episode_adjoint(E, episodes, key).map(
-            len(scen), "serial")(w, *args, R, ew.T, ce.T)
+        losses_g, excess_g, grads = A.map(len(scen), "serial")(w, *args, R, ew.T, ce.T)
         J_g = ca.mtimes(losses_g, ew) + cw * ca.mtimes(excess_g, ca.DM(cwts))
-        rest = ca.MX(0.0)  # what the episodes' sum does not hold: the jerk terms, the barrier
+        jerk_g = ca.MX.zeros(w.shape)  # the jerk terms' gradient (their own reverse sweeps)
         if self.config.comfort:
             jx, ju = jerk_values(plants[0], loop, structure)
             for q in JERK_EPISODES:
                 jerk_excess = EJ(w, *vals[0], refs[q], jx, ju)[2]  # loss, excess, jerk excess
                 J = J + cw * jerk_excess / amps[q]
+                *_, jerk_excess, g = EJA(w, *vals[0], refs[q], jx, ju, 0.0, 0.0, cw / amps[q])
                 J_g = J_g + cw * jerk_excess / amps[q]
-                rest = rest + cw * jerk_excess / amps[q]
+                jerk_g = jerk_g + g
         H = ca.reshape(w[:3 * nh], nh, 3)
         o = w[3 * nh:]
         basis = pid_basis(w_grid, design.ts)
@@ -1718,7 +1795,7 @@ class EpisodeTrainer(_Trainer):
         barrier = -self.config.barrier * (ca.sum1(ca.log(g_ms)) / g_ms.shape[0] + ca.log(g_hf)
                                    + ca.log(g_int))
         total = J + barrier
-        gradient = ca.sum2(grads) + ca.gradient(rest + barrier, w)
+        gradient = ca.sum2(grads) + jerk_g + ca.gradient(barrier, w)
         F = _Objective(ca.Function(f"train_{LOOPS[loop]}", [w, cw, pw],
                                    [J_g + barrier, gradient]),
                        ca.Function(f"train_{LOOPS[loop]}_value", [w, cw, pw], [total]),

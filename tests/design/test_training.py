@@ -542,14 +542,14 @@ def test_met_operating_points_become_constraints(design):
 
 def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
     """The rounds at the met operating points change only the constraints: given the same
-    ``episodes`` dict, a loop's unrolled episode is built once, and the objective built from the
+    ``episodes`` dict, a loop's episode functions are built once, and the objective built from the
     kept functions is the one built afresh (its value and its gradient)."""
     import chairpilot.design.control.training as training
     from chairpilot.design.control.training import LOOPS, hf_gain_bound
 
     builds = []
-    real = training.episode_function
-    monkeypatch.setattr(training, "episode_function",
+    real = training._episode_functions
+    monkeypatch.setattr(training, "_episode_functions",
                         lambda *a, **k: builds.append(a[1]) or real(*a, **k))
     tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
                        progress=False)
@@ -574,6 +574,77 @@ def test_the_episode_functions_are_built_once_per_loop(design, monkeypatch):
     assert builds == [0, 0, 1, 1, 0, 1]  # kept v, fresh v, kept w, fresh w; then fresh only
 
 
+def _episode_pair(design, j, n_steps, compiled):
+    """A loop's episode functions (``_episode_functions``) on two family plants, compiled or
+    not (``CompileConfig(enabled=...)``), with their inputs."""
+    from chairpilot.design.control.compiled import CompileConfig
+    from chairpilot.design.control.evaluation import jerk_bounds
+    from chairpilot.design.control.training import (LOOPS, _episode_functions, _plant_values,
+                                                    _row_structure, jerk_values, loop_feedforward)
+    from chairpilot.simulation.family import design_family, family_plants
+    from chairpilot.simulation.plant import SampledPlant
+
+    plants = family_plants(design_family(design), n_corners=1, n_samples=0, seed=3,
+                           include_nominal=True)
+    sps = [SampledPlant.from_plant(p, design.ts, u_max=design.limits.u_max) for p in plants]
+    st_ = _row_structure(sps, j)
+    ep = _episode_functions(design, j, st_, n_steps=n_steps,
+                            compile_config=CompileConfig(enabled=compiled),
+                            n_hidden=HIDDEN_SIZES[j], scale=NeuralTrainer().input_scales(
+                                design)[LOOPS[j]], overshoot_weight=1.0, integral_weight=1.0,
+                            feedforward=loop_feedforward(design, j), overshoot_max=0.09,
+                            jerk_max=0.5 * jerk_bounds(design)[j])
+    vals = [np.stack(v, axis=1) for v in zip(*(_plant_values(sp, j, st_) for sp in sps))]
+    return ep, vals, jerk_values(plants[0], j, st_)
+
+
+@pytest.mark.skipif(not any(map(__import__("shutil").which, ("cc", "gcc", "clang"))),
+                    reason="no C compiler")
+def test_the_compiled_episode_functions_are_the_virtual_machines_to_the_bit(design):
+    """The training's episodes compiled to C (the period and its reverse sweep) give the same
+    bits as CasADi's virtual machine running the same functions: the losses, the adjoint's
+    gradient and the jerk episode's gradient, on random weights that saturate the chair."""
+    n = 60
+    rng = np.random.default_rng(4)
+    for j in range(2):
+        vm, vals, (jx, ju) = _episode_pair(design, j, n, compiled=False)
+        cc, _, _ = _episode_pair(design, j, n, compiled=True)
+        assert cc.compiled and not vm.compiled
+        refs = training_references(design, j, n_steps=n)
+        R = np.repeat(refs, vals[0].shape[1], axis=0).T  # every reference on every plant
+        m = R.shape[1]
+        args = [np.tile(v, len(refs)) for v in vals]
+        for _ in range(3):
+            w = rng.normal(0.0, 1.0, 4 * HIDDEN_SIZES[j])
+            wl, we = rng.uniform(0.0, 1.0, (2, 1, m))
+            out = [[np.asarray(x) for x in (*f.value.map(m, "serial")(w, *args, R),
+                                           *f.adjoint.map(m, "serial")(w, *args, R, wl, we))]
+                   for f in (vm, cc)]
+            for f in (vm, cc):
+                nominal = (w, *(v[:, 0] for v in vals), refs[4], jx, ju)
+                out.append([np.asarray(x) for x in (*f.jerk(*nominal),
+                                                    *f.jerk_adjoint(*nominal, 0.3, 0.2, 0.7))])
+            assert np.all(out[0][0] > 0) and np.any(out[0][1] > 0)  # losses; past the bound
+            assert out[2][2] > 0 and np.any(out[2][-1] != 0)  # the jerk excess, its gradient
+            for a, b in zip(out[0] + out[2], out[1] + out[3]):
+                np.testing.assert_array_equal(a, b)
+
+
+def test_without_a_compiler_the_episodes_run_on_the_virtual_machine(design, monkeypatch):
+    """No compiler found: the episode functions are CasADi's own (not compiled), and they are
+    the runtime simulation's episode (test_episode_loss_equals_the_runtime_simulation)."""
+    import chairpilot.runtime.cengine as cengine
+    from chairpilot.runtime.cengine import CEngineError
+
+    def none():
+        raise CEngineError("no C compiler found")
+
+    monkeypatch.setattr(cengine, "find_compiler", none)
+    ep, vals, _ = _episode_pair(design, 0, 30, compiled=True)
+    assert not ep.compiled
+    assert ep.value.class_name() == "MXFunction" and ep.adjoint.class_name() == "MXFunction"
+
+
 def _problem_parts(design, tr):
     """What a loop's objective is built from (:meth:`EpisodeTrainer._episode_problem`): the
     training plants, sampled, a 20-point grid, the responses there, the root-locus pair and the
@@ -592,24 +663,30 @@ def _problem_parts(design, tr):
 
 
 def test_the_objective_gradient_is_the_reverse_mode_of_its_value(design):
-    """The objective's gradient (each episode's reverse sweep in SX, weighted by its
-    coefficients) is the reverse mode of the objective's value as a whole, and the objective
-    returned with it is its value, with comfort and plant weights that are not one."""
+    """The objective's gradient (each episode's reverse sweep, weighted by its coefficients)
+    is the reverse mode of the objective's value as a whole (taken on the virtual machine's
+    functions: the compiled value has no reverse of its own), and the objective returned with
+    it is its value, with comfort and plant weights that are not one."""
     import casadi as ca
 
+    from chairpilot.design.control.compiled import CompileConfig
     from chairpilot.design.control.training import LOOPS
 
     tr = NeuralTrainer(seed=0, n_train_corners=2, n_train_samples=0, episode_s=0.4,
                        progress=False)
+    vm = NeuralTrainer(seed=0, n_train_corners=2, n_train_samples=0, episode_s=0.4,
+                       progress=False, compiled=CompileConfig(enabled=False))
     plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
     rng = np.random.default_rng(5)
     for j in (0, 1):
         hf = hf_gain_bound(design, j, factor=tr.hf_factor)
         F, feasible = tr._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]],
                                           hf, rl[1 - j])
+        F_vm, _ = vm._episode_problem(design, j, plants, sps, P, w_grid, scales[LOOPS[j]],
+                                      hf, rl[1 - j])
         w, cw, pw = (ca.MX.sym("w", F._fg.size1_in(0)), ca.MX.sym("cw"),
                      ca.MX.sym("pw", len(sps)))
-        value = F._f(w, cw, pw)
+        value = F_vm._f(w, cw, pw)
         reverse = ca.Function("reverse", [w, cw, pw], [ca.gradient(value, w)])
         w0 = tr._episode_start(j, 0, float(np.sign(np.real(P[0, j, 0]))), feasible)
         for wv, c, p in ((w0, 40.0, np.ones(len(sps))),
