@@ -117,6 +117,15 @@ def episode(design, seed: int) -> None:
               f"{100 * float(door['min_door_clearance_m'][0]):.1f} cm (batched engine, nominal)")
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished child processes (the C compiler of the
+    episode functions: :mod:`chairpilot.design.control.compiled`)."""
+    import os
+
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 class _Clock:
     """CPU seconds spent in named functions of named modules (wrapped for one run)."""
 
@@ -134,11 +143,11 @@ class _Clock:
 
     def _wrap(self, label, f):
         def timed(*a, **k):
-            t = time.process_time()
+            t = _cpu()
             try:
                 return f(*a, **k)
             finally:
-                self.cpu[label] = self.cpu.get(label, 0.0) + time.process_time() - t
+                self.cpu[label] = self.cpu.get(label, 0.0) + _cpu() - t
         return timed
 
     def close(self) -> None:
@@ -180,6 +189,7 @@ def _records(res: dict) -> list[str]:
 
 def chair(path: str) -> None:
     """``design`` + ``train`` of one chair at the default seed: CPU per part, starts tried."""
+    import os
     import tempfile
     import warnings
     from pathlib import Path
@@ -192,30 +202,31 @@ def chair(path: str) -> None:
 
     name = "paper" if path == "paper" else Path(path).stem
     clock = _Clock(_PARTS)
-    t0 = time.process_time()
+    t0, k0 = _cpu(), os.times()
     try:
         with warnings.catch_warnings(), tempfile.TemporaryDirectory() as tmp:
             warnings.simplefilter("ignore")
             design = dump_artefact(Path(tmp) / "design.json",
                                    build_design(load_model(None if path == "paper" else path)))
-            clock.cpu["design export"] = time.process_time() - t0
+            clock.cpu["design export"] = _cpu() - t0
             doc, res = train_design(design)
     except ChairpilotError as exc:
-        print(f"{name}: REFUSED after {time.process_time() - t0:.0f} s CPU: {exc}")
+        print(f"{name}: REFUSED after {_cpu() - t0:.0f} s CPU: {exc}")
         return
     finally:
         clock.close()
-    total = time.process_time() - t0
+    total, k1 = _cpu() - t0, os.times()
+    kids = k1.children_user + k1.children_system - k0.children_user - k0.children_system
     parts = ", ".join(f"{k} {v:.1f}" for k, v in clock.cpu.items())
     acc = res["acceptance"]
-    print(f"{name}: design + train {total:.1f} s CPU ({parts}); "
+    print(f"{name}: design + train {total:.1f} s CPU ({parts}; child processes {kids:.1f}); "
           f"{'accepted' if acc['accepted'] else 'NOT accepted: ' + acc['reasons'][0]}")
     print(f"{name}: NN IAE / best PID (nominal/family max): {_ratios(res)}")
     for line in _records(res):
         print(f"{name}: {line}")
     t = doc["provenance"]["training"]
-    print(f"{name}: training {t['cpu_s']:.1f} s CPU, {t['epochs']} iterations "
-          f"({_load()})")
+    print(f"{name}: training {t['cpu_s']:.1f} s CPU in this process (with the compiler: nn "
+          f"training above), {t['epochs']} iterations ({_load()})")
     for a in t.get("attempts", []):
         verdict = "accepted" if a["accepted"] else f"refused: {a['refused']}"
         ratio = ("" if a["iae_ratio_max"] is None else
