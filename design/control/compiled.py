@@ -49,11 +49,18 @@ class CompileConfig:
         ``-ffp-contract=off`` keeps the virtual machine's rounding.
     timeout_s : float
         the compiler's time limit [s].
+    min_periods : int
+        for the caller: compile only what runs at least this many periods of an episode per
+        evaluation (episodes x steps; the training's objective). The compiler takes about
+        1-5 s per loop (125-500 steps); a short training (the tests': 14 episodes of 50
+        steps, 15 iterations) saves less than that. The production trainings run 9625
+        (11 plants x 7 episodes x 125 steps) to 38500.
     """
 
     enabled: bool = True
     flags: tuple[str, ...] = ("-O1", "-ffp-contract=off")
     timeout_s: float = 300.0
+    min_periods: int = 4000
 
     def __post_init__(self):
         if not isinstance(self.enabled, bool):
@@ -62,6 +69,8 @@ class CompileConfig:
             raise TypeError(f"flags must be a tuple of strings, got {self.flags!r}")
         if not self.timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {self.timeout_s!r}")
+        if not (isinstance(self.min_periods, int) and self.min_periods >= 0):
+            raise ValueError(f"min_periods must be an int >= 0, got {self.min_periods!r}")
 
 
 COMPILE = CompileConfig()

@@ -151,7 +151,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -1714,9 +1714,13 @@ class EpisodeTrainer(_Trainer):
         # episode (its own function, so that the other scenarios' runs carry no jerk terms);
         # both built once per loop and kept for the later rounds (``episodes``)
         key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, _structure_key(structure))
+        refs = training_references(design, loop, n_steps=n_steps)
+        cc = self.config.compiled  # compiled when one evaluation runs enough periods to pay
+        if len(sps) * len(refs) * n_steps < cc.min_periods:
+            cc = replace(cc, enabled=False)
         if episodes is None or key not in episodes:
             built = _episode_functions(
-                design, loop, structure, n_steps=n_steps, compile_config=self.config.compiled,
+                design, loop, structure, n_steps=n_steps, compile_config=cc,
                 n_hidden=nh, scale=scale, overshoot_weight=self.config.overshoot_weight,
                 integral_weight=self.config.integral_weight[loop], feedforward=ff,
                 overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0,
@@ -1725,7 +1729,6 @@ class EpisodeTrainer(_Trainer):
                 episodes = {}
             episodes[key] = built
         E, A, EJ, EJA = episodes[key][:4]
-        refs = training_references(design, loop, n_steps=n_steps)
         amps = np.max(np.abs(refs), axis=1)
         vals = [_plant_values(sp, loop, structure) for sp in sps]
         scen = [(i, q) for i in range(len(sps)) for q in range(len(refs))]

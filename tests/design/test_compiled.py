@@ -99,7 +99,8 @@ def test_a_compiler_that_fails_gives_none(tmp_path, monkeypatch):
     assert not list(tmp_path.glob("*/demo.so"))
 
 
-@pytest.mark.parametrize("kw", [{"enabled": 1}, {"flags": ["-O1"]}, {"timeout_s": 0.0}])
+@pytest.mark.parametrize("kw", [{"enabled": 1}, {"flags": ["-O1"]}, {"timeout_s": 0.0},
+                                {"min_periods": -1}, {"min_periods": 1.5}])
 def test_bad_settings_are_refused(kw):
     with pytest.raises((TypeError, ValueError)):
         CompileConfig(**kw)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from pathlib import Path
@@ -11,6 +13,8 @@ from chairpilot.design.control.training import (HIDDEN_SIZES, NeuralTrainer, as_
                              excitation, hf_gain_bound, local_hf_gain, training_references)
 from chairpilot.design.control.bounds import MS_MAX, MS_TOLERANCE
 from chairpilot.runtime.artefact import seal, validate
+
+CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
 
 @pytest.fixture(scope="module")
@@ -598,8 +602,7 @@ def _episode_pair(design, j, n_steps, compiled):
     return ep, vals, jerk_values(plants[0], j, st_)
 
 
-@pytest.mark.skipif(not any(map(__import__("shutil").which, ("cc", "gcc", "clang"))),
-                    reason="no C compiler")
+@pytest.mark.skipif(CC is None, reason="no C compiler")
 def test_the_compiled_episode_functions_are_the_virtual_machines_to_the_bit(design):
     """The training's episodes compiled to C (the period and its reverse sweep) give the same
     bits as CasADi's virtual machine running the same functions: the losses, the adjoint's
@@ -643,6 +646,31 @@ def test_without_a_compiler_the_episodes_run_on_the_virtual_machine(design, monk
     ep, vals, _ = _episode_pair(design, 0, 30, compiled=True)
     assert not ep.compiled
     assert ep.value.class_name() == "MXFunction" and ep.adjoint.class_name() == "MXFunction"
+
+
+def test_only_an_objective_that_runs_enough_periods_is_compiled(design, monkeypatch):
+    """A short training's episodes stay on the virtual machine (the compiler would cost more
+    than they save: ``CompileConfig.min_periods``); with the threshold at zero they are
+    compiled, and the objective is the same."""
+    import chairpilot.design.control.training as training
+    from chairpilot.design.control.compiled import CompileConfig
+
+    seen = []
+    real = training._episode_functions
+    monkeypatch.setattr(training, "_episode_functions", lambda *a, **k: seen.append(
+        k["compile_config"].enabled) or real(*a, **k))
+    objectives = []
+    for cc in (CompileConfig(), CompileConfig(min_periods=0)):
+        tr = NeuralTrainer(seed=0, n_train_corners=1, n_train_samples=0, episode_s=0.4,
+                           progress=False, compiled=cc)
+        plants, sps, w_grid, P, rl, scales = _problem_parts(design, tr)
+        F, feasible = tr._episode_problem(design, 0, plants, sps, P, w_grid, scales["v"],
+                                          hf_gain_bound(design, 0, factor=tr.hf_factor), rl[1])
+        wv = tr._episode_start(0, 0, float(np.sign(np.real(P[0, 0, 0]))), feasible)
+        objectives.append([np.asarray(x) for x in (*F(wv, 40.0), F.value(wv, 40.0))])
+    assert seen == [False, CC is not None]
+    for a, b in zip(*objectives):
+        np.testing.assert_array_equal(a, b)
 
 
 def _problem_parts(design, tr):
