@@ -136,4 +136,8 @@ def compiled_functions(name: str, *, kernels: Sequence[Any], calls: Sequence[Any
         return None
     import casadi as ca
 
-    return {f.name(): ca.external(f.name(), str(lib)) for f in [*kernels, *calls]}
+    try:
+        return {f.name(): ca.external(f.name(), str(lib)) for f in [*kernels, *calls]}
+    except RuntimeError:  # a library CasADi cannot load: dropped, built again next time
+        lib.unlink(missing_ok=True)
+        return None

@@ -104,3 +104,14 @@ def test_a_compiler_that_fails_gives_none(tmp_path, monkeypatch):
 def test_bad_settings_are_refused(kw):
     with pytest.raises((TypeError, ValueError)):
         CompileConfig(**kw)
+
+
+@needs_cc
+def test_a_cached_library_that_does_not_load_gives_none_and_is_built_again(tmp_path):
+    f, _ = _kernel_and_chain()
+    assert compiled_functions("demo", kernels=[f], cache=tmp_path) is not None
+    (lib,) = tmp_path.glob("*/demo.so")
+    lib.write_bytes(b"not a library")
+    assert compiled_functions("demo", kernels=[f], cache=tmp_path) is None
+    assert not lib.exists()  # dropped: the next call builds it again
+    assert compiled_functions("demo", kernels=[f], cache=tmp_path) is not None
