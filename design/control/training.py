@@ -627,13 +627,16 @@ class _Episodes(NamedTuple):
 
 
 def _episode_functions(design: DriveDesign, loop: int, structure, *, n_steps: int,
-                       compile_config: CompileConfig = COMPILE, **period) -> _Episodes:
+                       compile_config: CompileConfig = COMPILE, expand: bool = False,
+                       **period) -> _Episodes:
     """:func:`episode_function`'s episodes (with ``jerk_max``) and their adjoint, compiled when
     a compiler is there (:func:`chairpilot.design.control.compiled.compiled_functions`: the
     period and its reverse sweep optimised, the chains of calls of them not), else as they
     are, for CasADi's virtual machine: the same arithmetic, to the bit (tested; expanding the
     chains into SX would make the machine faster but changes the rounding of a few gradient
-    entries). ``period``: the keywords of :func:`_episode_periods`."""
+    entries). ``expand``: the virtual machine's functions expanded into SX (faster on the
+    machine, another rounding than the compiled ones: for a training that is never compiled).
+    ``period``: the keywords of :func:`_episode_periods`."""
     plain, with_jerk = _episode_periods(design, loop, structure, **period)
     name = f"episode_{LOOPS[loop]}"
     excess = period["overshoot_max"] is not None
@@ -651,8 +654,10 @@ def _episode_functions(design: DriveDesign, loop: int, structure, *, n_steps: in
         if done is not None:
             E, A, EJ, EJA = (done[f.name()] for f in chains)
             return _Episodes(E, A, EJ, EJA, True)
-    E, A, EJ, EJA = build(plain, with_jerk)
-    return _Episodes(E, A, EJ, EJA, False)
+    built = build(plain, with_jerk)
+    if expand:
+        built = tuple(f.expand() for f in built)
+    return _Episodes(*built, False)
 
 
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
@@ -1716,11 +1721,12 @@ class EpisodeTrainer(_Trainer):
         key = (loop, n_steps, tuple(np.asarray(scale, float)), ff, _structure_key(structure))
         refs = training_references(design, loop, n_steps=n_steps)
         cc = self.config.compiled  # compiled when one evaluation runs enough periods to pay
-        if len(sps) * len(refs) * n_steps < cc.min_periods:
+        short = len(sps) * len(refs) * n_steps < cc.min_periods
+        if short:  # never compiled: the virtual machine's fastest form
             cc = replace(cc, enabled=False)
         if episodes is None or key not in episodes:
             built = _episode_functions(
-                design, loop, structure, n_steps=n_steps, compile_config=cc,
+                design, loop, structure, n_steps=n_steps, compile_config=cc, expand=short,
                 n_hidden=nh, scale=scale, overshoot_weight=self.config.overshoot_weight,
                 integral_weight=self.config.integral_weight[loop], feedforward=ff,
                 overshoot_max=self.config.comfort_margin * OVERSHOOT_MAX_PCT / 100.0,
