@@ -654,10 +654,10 @@ def _episode_functions(design: DriveDesign, loop: int, structure, *, n_steps: in
         if done is not None:
             E, A, EJ, EJA = (done[f.name()] for f in chains)
             return _Episodes(E, A, EJ, EJA, True)
-    built = build(plain, with_jerk)
+    E, A, EJ, EJA = build(plain, with_jerk)
     if expand:
-        built = tuple(f.expand() for f in built)
-    return _Episodes(*built, False)
+        E, A, EJ, EJA = E.expand(), A.expand(), EJ.expand(), EJA.expand()
+    return _Episodes(E, A, EJ, EJA, False)
 
 
 def jerk_values(plant, loop: int, structure) -> tuple[np.ndarray, np.ndarray]:
