@@ -2,7 +2,7 @@
 
 1. **Lock-step** (deterministic, default): the emulated WHILL advances its chair one stream
    interval per received set-point and the host runs the loop on a simulated clock
-   (:func:`chairpilot.hw_io.device_run.device_run` with a WhillChair and ``SimClock``): the square and the
+   (:func:`chairpilot.hw_io.device_run.device_run` with a WhillChair and ``SimClock``): a 4 m square and the
    door task, evaluated on the emulated chair's TRUE pose, agree with the same run on the
    simulated chair within 1 cm of max cross-track (measured 0.005-0.017 cm; the joystick's
    integer steps of 1/60 of an input unit are the difference: final error 0.45 / 0.53 cm vs
@@ -90,13 +90,19 @@ def _truth_metrics(truth_file: Path, traj) -> dict:
 
 @pytest.mark.parametrize("path,controller", [("square", "pid"), ("door", "nn")])
 def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
+    """A 4 m square: its corners and end are the 10 m task's; a latching neutral fails it too."""
     from chairpilot.hw_io.whill import WhillChair
     from chairpilot.runtime.artefact import load_design
     from chairpilot.runtime.clock import SimClock
+    from chairpilot.runtime.trajectory import square_trajectory
     from chairpilot.hw_io.device_run import device_run
     from chairpilot.simulation.harness import simulate_run
 
     design = load_design(DESIGN)
+    name = path
+    if path == "square":
+        path = square_trajectory(side=4.0, limits=design.limits,
+                                 wheelbase=design.geometry.wheelbase)
     sim = simulate_run(design, path, controller=controller).metrics
     failures = []
     for attempt in range(3):  # a reply later than T under load costs a stale-data stop
@@ -122,7 +128,7 @@ def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
     assert m["device_trips"] == 0 and m["lost_frames"] == 0 and m["bad_frames"] == 0
     assert m["stopped_by"] == "runtime" and m["device_fault"] is None
     got = _truth_metrics(truth_file, run.trajectory)
-    print(f"\n{path}/{controller}: WHILL max {100 * got['max_cross_track_m']:.3f} cm, rms "
+    print(f"\n{name}/{controller}: WHILL max {100 * got['max_cross_track_m']:.3f} cm, rms "
           f"{100 * got['rms_cross_track_m']:.3f} cm, final "
           f"{100 * got['final_position_error_m']:.2f} cm; sim max "
           f"{100 * sim['max_cross_track_m']:.3f}, rms {100 * sim['rms_cross_track_m']:.3f}, "
@@ -130,7 +136,7 @@ def test_lockstep_whill_run_matches_the_simulation(tmp_path, path, controller):
     assert got["max_cross_track_m"] == pytest.approx(sim["max_cross_track_m"], abs=TOL_MAX_M)
     assert got["rms_cross_track_m"] == pytest.approx(sim["rms_cross_track_m"], abs=TOL_RMS_M)
     assert got["final_position_error_m"] <= FINAL_MAX_M
-    if path == "door":
+    if name == "door":
         assert not got["collision"] and got["min_door_clearance_m"] == pytest.approx(
             sim["min_door_clearance_m"], abs=TOL_MAX_M)
 
@@ -150,23 +156,32 @@ def _emulate_cli(work: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
     return proc, link
 
 
+def _main(capsys, *argv: str) -> tuple[int, str]:
+    """The command in this process (its exit status and stderr): the exit status of the
+    process itself is tested by test_run_refuses_a_wrong_encoder_scale_in_one_line."""
+    from chairpilot.cli import main
+
+    rc = main(list(argv))
+    return rc, capsys.readouterr().err
+
+
 @pytest.mark.parametrize("fault,expect", [("error@0", "error code 17 (0x11)"),
                                           ("silence@0", "no data set 1 within")])
-def test_run_and_excite_refuse_a_chair_that_is_not_ready(tmp_path, fault, expect):
+def test_run_and_excite_refuse_a_chair_that_is_not_ready(tmp_path, capsys, fault, expect):
     emu, link = _emulate_cli(tmp_path, "--fault", fault)
     try:
-        run = _chairpilot("run", "--backend", "whill", "--port", str(link), "--design",
-                          str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
-                          "--out", str(tmp_path / "run.json"))
-        exc = _chairpilot("excite", "--backend", "whill", "--port", str(link), "--duration",
-                          "20", "--repeats", "1", "--out", str(tmp_path / "exc"))
+        run = _main(capsys, "run", "--backend", "whill", "--port", str(link), "--design",
+                    str(DESIGN), "--path", str(PATH_CSV), "--controller", "pid",
+                    "--out", str(tmp_path / "run.json"))
+        exc = _main(capsys, "excite", "--backend", "whill", "--port", str(link), "--duration",
+                    "20", "--repeats", "1", "--out", str(tmp_path / "exc"))
     finally:
         _stop(emu)
-    for proc, name in ((run, "run"), (exc, "excite")):
-        lines = [ln for ln in proc.stderr.splitlines() if "note:" not in ln]
-        assert proc.returncode == 2, proc.stderr
+    for (rc, err), name in ((run, "run"), (exc, "excite")):
+        lines = [ln for ln in err.splitlines() if "note:" not in ln]
+        assert rc == 2, err
         assert len(lines) == 1 and expect in lines[0] and lines[0].startswith(
-            f"chairpilot {name}: error:"), proc.stderr
+            f"chairpilot {name}: error:"), err
     assert not (tmp_path / "run.json").exists()
 
 
