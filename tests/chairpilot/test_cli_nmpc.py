@@ -19,7 +19,37 @@ ROOT = Path(__file__).resolve().parents[2]
 TRAINED = ROOT / "tests" / "data" / "drive" / "trained_design.json"
 
 
-def test_design_tracker_nmpc_writes_the_section(tmp_path):
+@pytest.fixture(scope="module")
+def nmpc_design():
+    """The stored trained design with its NMPC parameters (fitted once for the module)."""
+    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
+
+    d = load_design(TRAINED)
+    return with_nmpc(d, nmpc_params(d, controller="nn"))
+
+
+@pytest.fixture
+def nmpc_design_file(tmp_path, nmpc_design) -> Path:
+    design = tmp_path / "d.json"
+    dump_artefact(design, nmpc_design.to_dict())
+    return design
+
+
+def test_design_tracker_nmpc_writes_the_section(tmp_path, monkeypatch):
+    """The two commands derive the same record (one call, the same arguments): it is derived
+    once, and only ``--tracker nmpc`` adds the section to it."""
+    from chairpilot.design.derivation import export
+
+    derive, calls, records = export.design_record, [], {}
+
+    def derive_once(model, **kw):
+        key = (model.sha256, tuple(sorted(kw.items())))
+        calls.append(key)
+        if key not in records:
+            records[key] = derive(model, **kw)
+        return records[key]
+
+    monkeypatch.setattr(export, "design_record", derive_once)
     out = tmp_path / "d.json"
     assert main(["design", "--quiet", "--tracker", "nmpc", "--out", str(out)]) == 0
     d = load_design(out)
@@ -30,6 +60,7 @@ def test_design_tracker_nmpc_writes_the_section(tmp_path):
     plain = tmp_path / "plain.json"
     assert main(["design", "--quiet", "--out", str(plain)]) == 0
     assert load_design(plain).tracker.nmpc is None
+    assert len(calls) == 2 and len(records) == 1
 
 
 @pytest.mark.parametrize("command", [
@@ -44,12 +75,9 @@ def test_a_design_without_nmpc_is_refused_in_one_line(tmp_path, capsys, command)
     assert not (tmp_path / "m.json").exists()
 
 
-def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, capsys):
-    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
-
-    d = load_design(TRAINED)
-    design = tmp_path / "d.json"
-    dump_artefact(design, with_nmpc(d, nmpc_params(d, controller="nn")).to_dict())
+def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, capsys,
+                                                                    nmpc_design_file):
+    design = nmpc_design_file
     out, log = tmp_path / "m.json", tmp_path / "log.csv"
     assert main(["simulate", "--design", str(design), "--path", "door", "--tracker", "nmpc",
                  "--log", str(log), "--out", str(out)]) == 0
@@ -73,12 +101,9 @@ def test_simulate_with_nmpc_reports_its_metrics_and_logs_its_columns(tmp_path, c
 
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                     reason="no C compiler")
-def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, capsys):
-    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
-
-    d = load_design(TRAINED)
-    design = tmp_path / "d.json"
-    dump_artefact(design, with_nmpc(d, nmpc_params(d, controller="nn")).to_dict())
+def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, capsys,
+                                                                 nmpc_design_file):
+    design = nmpc_design_file
     out = tmp_path / "nmpc"
     assert main(["codegen", "--design", str(design), "--tracker", "nmpc", "--vectors", "5",
                  "--out", str(out)]) == 0
@@ -90,16 +115,14 @@ def test_codegen_tracker_nmpc_writes_sources_manifest_and_vectors(tmp_path, caps
     assert manifest["n_vectors"] == 5 and manifest["horizon"] == 20
 
 
-def test_the_world_file_gives_the_nmpc_its_obstacles(tmp_path):
+def test_the_world_file_gives_the_nmpc_its_obstacles(nmpc_design):
     """``--world W.toml`` with ``--tracker nmpc``: the tracker gets the world's obstacles (the
     numpy engine here; the C engine is given the same); without it, none."""
     from argparse import Namespace
 
-    from chairpilot.design.control.nmpc import nmpc_params, with_nmpc
     from chairpilot.workflow.drive import _tracker
 
-    d = load_design(TRAINED)
-    design = with_nmpc(d, nmpc_params(d, controller="nn"))
+    design = nmpc_design
     world = ROOT / "tests" / "data" / "worlds" / "door.toml"
     args = Namespace(tracker="nmpc", engine="python", world=str(world))
     tracker = _tracker(args, design, realtime=False)
