@@ -196,7 +196,16 @@ def test_empty_or_ragged_runs_are_refused():
 # --------------------------------------------------------------------------- batched metrics
 
 def _brute_cross_track(points, poly):
-    """Distance to every segment, the smallest: the definition, with no pruning."""
+    """Distance to every segment, the smallest: the definition, with no pruning (500 points
+    at a time: the same values, without (N * K, segments) temporaries)."""
+    flat = points.reshape(-1, 2)
+    parts = [_brute_nearest(flat[i:i + 50], poly) for i in range(0, len(flat), 50)]
+    d, side = (np.concatenate(x) for x in zip(*parts))
+    return d.reshape(points.shape[:-1]), np.where(side < 0, -d, d).reshape(points.shape[:-1])
+
+
+def _brute_nearest(points, poly):
+    """(distance, side) of each of the (M, 2) ``points`` to its nearest segment of ``poly``."""
     a, b = poly[:-1], poly[1:]
     ab = b - a
     l2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
@@ -207,8 +216,7 @@ def _brute_cross_track(points, poly):
     d2 = dx * dx + dy * dy
     j = np.argmin(d2, axis=1)
     side = ab[j, 0] * (p[:, 0, 1] - a[j, 1]) - ab[j, 1] * (p[:, 0, 0] - a[j, 0])
-    d = np.sqrt(d2.min(axis=1))
-    return d.reshape(points.shape[:-1]), np.where(side < 0, -d, d).reshape(points.shape[:-1])
+    return np.sqrt(d2.min(axis=1)), side
 
 
 @pytest.mark.parametrize("seed", range(3))
