@@ -287,10 +287,13 @@ def test_vectors_exercise_the_limiters_bisection(design, generated):
 
 @needs_cc
 def test_simulate_with_the_c_engine(design, generated, tmp_path, monkeypatch, capsys):
+    """On the short waypoint path (a start, a bend, an end): the same run from either engine
+    shows on any path."""
     from chairpilot.cli import main
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    common = ["simulate", "--design", str(design.source), "--path", "square"]
+    path = Path(__file__).resolve().parents[1] / "data" / "hw_io" / "short_path.csv"
+    common = ["simulate", "--design", str(design.source), "--path", str(path)]
     out_py, out_c = tmp_path / "py.json", tmp_path / "c.json"
     assert main([*common, "--controller", "pid", "--out", str(out_py)]) == 0
     assert main([*common, "--controller", "pid", "--engine", "c", "--c-sources",
