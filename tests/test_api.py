@@ -241,14 +241,18 @@ def test_simulate_refuses_what_the_cli_refuses(design, pid_design):
 
 
 def test_a_plant_and_a_calibration_change_the_run(pid_design):
+    """On a 4 m square (the calibration cuts the final error to ~1 %, on 10 m to ~0.2 %)."""
     from chairpilot.simulation.bsp import simulated_true_geometry
     from chairpilot.runtime.model import load_model
+    from chairpilot.runtime.trajectory import square_trajectory
     from dataclasses import replace
 
     true = replace(load_model(), geometry=simulated_true_geometry(pid_design.geometry))
-    before = api.simulate(pid_design, "square", controller="pid", plant=true)
+    square = square_trajectory(side=4.0, limits=pid_design.limits,
+                               wheelbase=pid_design.geometry.wheelbase)
+    before = api.simulate(pid_design, square, controller="pid", plant=true)
     cal = api.calibrate_runs(api.simulate_square(pid_design, runs=1))
-    after = api.simulate(pid_design, "square", controller="pid", plant=true, calibration=cal)
+    after = api.simulate(pid_design, square, controller="pid", plant=true, calibration=cal)
     assert after.final_position_error_m < 0.2 * before.final_position_error_m
 
 
