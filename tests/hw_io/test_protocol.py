@@ -129,9 +129,9 @@ def _good(rng: random.Random, seq: int) -> tuple[Frame, bytes]:
     kind = rng.randrange(3)
     if kind == 0:
         msg = Encoder(rng.getrandbits(40), rng.getrandbits(32), rng.getrandbits(32),
-                      rng.randrange(16))
+                      rng.getrandbits(4))
     elif kind == 1:  # values chosen so that escapes (0x7D, 0x7E bytes) are frequent
-        msg = SetPoint(struct.unpack("<f", bytes([0x7E, 0x7D, rng.randrange(256), 0x3F]))[0],
+        msg = SetPoint(struct.unpack("<f", bytes([0x7E, 0x7D, rng.getrandbits(8), 0x3F]))[0],
                        _f32(rng.uniform(-2, 2)), enable=rng.random() < 0.5)
     else:
         msg = WatchdogStatus(rng.choice([0x7E7D, 0x7D7E, rng.getrandbits(16)]), rng.random() < .5)
@@ -140,7 +140,7 @@ def _good(rng: random.Random, seq: int) -> tuple[Frame, bytes]:
 
 def _not_flag(rng: random.Random, avoid: int | None = None) -> int:
     while True:
-        v = rng.randrange(256)
+        v = rng.getrandbits(8)
         if v != FLAG and v != avoid:
             return v
 
@@ -173,7 +173,7 @@ def _corrupt(rng: random.Random, frame: bytes) -> tuple[bytes, str]:
     elif kind == 6:  # valid CRC, wrong payload size for a known type
         t = rng.choice(list(MESSAGE_TYPES))
         size = MESSAGE_TYPES[t].FORMAT.size + rng.choice([-1, 1, 3])
-        payload = bytes(rng.randrange(256) for _ in range(max(size, 0)))
+        payload = rng.randbytes(max(size, 0))
         if MESSAGE_TYPES[t].FORMAT.size == 0:
             payload = b"\x00"
         return bytes([FLAG]) + stuff(encode_body(t, payload, seq=2)) + bytes([FLAG]), "length"
@@ -183,7 +183,7 @@ def _corrupt(rng: random.Random, frame: bytes) -> tuple[bytes, str]:
         return (bytes([FLAG]) + stuff(encode_body(SetPoint.TYPE, payload, seq=3)) +
                 bytes([FLAG])), "payload"
     else:  # a run longer than any frame without a closing flag
-        junk = bytes(_not_flag(rng) for _ in range(2 * MAX_BODY + rng.randint(1, 20)))
+        junk = rng.randbytes(2 * MAX_BODY + rng.randint(1, 20)).replace(bytes([FLAG]), b"\x00")
         return bytes([FLAG]) + junk + bytes([FLAG]), "overlong"
     return bytes([FLAG]) + bytes(body) + bytes([FLAG]), "random"
 
