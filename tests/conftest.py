@@ -49,15 +49,14 @@ LONGEST_FIRST = (
     "tests/simulation/test_distributed.py",  # ~10 s, a third of it in its cluster's processes
     "tests/chairpilot/test_cli_montecarlo.py",  # ~10 s
     "tests/design/test_nmpc_optimum.py",  # ~10 s
-    "tests/test_end_to_end_whill.py",  # ~9 s
     "tests/design/test_evaluation.py",  # ~9 s
-    "tests/chairpilot/test_cli_nmpc.py",  # ~8 s
     "tests/hw_io/test_protocol.py",  # ~8 s
-    "tests/runtime/test_import_isolation.py",  # ~8 s, in subprocesses
-    "tests/test_api.py",  # ~7 s
+    "tests/chairpilot/test_cli_nmpc.py",  # ~7 s
     "tests/runtime/test_termination.py",  # ~7 s
     "tests/runtime/test_drive_lag.py",  # ~7 s
-    "tests/runtime/test_metrics.py",  # ~7 s; the others (less than 7 s): the collection order
+    "tests/test_end_to_end_whill.py",  # ~6.5 s, most of it in subprocesses
+    "tests/test_api.py",  # ~6 s
+    "tests/runtime/test_metrics.py",  # ~5 s; the others: the collection order
 )
 
 
