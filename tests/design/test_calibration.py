@@ -82,12 +82,17 @@ def test_iterative_recalibration_from_a_calibrated_start(paper_experiment):
         cf["wheelbase"] - TRUE.wheelbase)
 
 
-def test_noisy_runs_seeded_short_version():
+@pytest.fixture(scope="module")
+def noisy_squares():
+    """Five noisy 8 m bidirectional squares per seed 0, 1, 2 (simulated once for the module)."""
+    return [bidirectional_square(TRUE, NOMINAL, side=8.0, runs=5, noise=1.0, seed=seed,
+                                 record=False) for seed in range(3)]
+
+
+def test_noisy_runs_seeded_short_version(noisy_squares):
     """LS beats the closed form, and its errors are in line with its reported std."""
     ls, cf, z = [], [], []
-    for seed in range(3):
-        res = bidirectional_square(TRUE, NOMINAL, side=8.0, runs=5, noise=1.0, seed=seed,
-                                   record=False)
+    for res in noisy_squares:
         cal = SquareCalibration(side=8.0, nominal=NOMINAL).fit(as_runs(res))
         ls.append(cal.geometry_.wheelbase - TRUE.wheelbase)
         cf.append(cal.closed_form_["wheelbase"] - TRUE.wheelbase)
@@ -308,11 +313,11 @@ def test_lack_of_fit_is_small_for_the_paper_experiment_and_recorded(paper_experi
     assert cal.to_artefact()["lack_of_fit"] == lof
 
 
-def test_a_fit_far_beyond_the_scatter_is_refused_where_the_consistency_test_passes():
+def test_a_fit_far_beyond_the_scatter_is_refused_where_the_consistency_test_passes(
+        noisy_squares):
     """8 m runs fitted as a 16 m square: the consistency statistic stays below its limit, the
     residual (~0.1 m against ~34 mm of scatter) does not."""
-    res = bidirectional_square(TRUE, NOMINAL, side=8.0, runs=5, noise=1.0, seed=0,
-                               record=False)
+    res = noisy_squares[0]
     loose = SquareCalibration(side=16.0, nominal=NOMINAL, max_z=1e9).fit(as_runs(res))
     assert loose.consistency_["z"] < 8.0 and loose.lack_of_fit_["chi2"] > 68.64
     with pytest.raises(CalibrationError, match=r"residual rms \d+\.\d mm against a run-to-run "
