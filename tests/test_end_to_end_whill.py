@@ -2,11 +2,11 @@
 
 1. **Lock-step** (deterministic, default): the emulated WHILL advances its chair one stream
    interval per received set-point and the host runs the loop on a simulated clock
-   (:func:`chairpilot.hw_io.device_run.device_run` with a WhillChair and ``SimClock``): a 4 m square and the
-   door task, evaluated on the emulated chair's TRUE pose, agree with the same run on the
-   simulated chair within 1 cm of max cross-track (measured 0.005-0.017 cm; the joystick's
-   integer steps of 1/60 of an input unit are the difference: final error 0.45 / 0.53 cm vs
-   0.43 / 0.50 cm on the simulated chair). A centred stick on the way (a set-point rounding to
+   (:func:`chairpilot.hw_io.device_run.device_run` with a WhillChair and ``SimClock``): a 4 m
+   square and the door task, evaluated on the emulated chair's TRUE pose, agree with the same
+   run on the simulated chair within 1 cm of max cross-track (measured 0.015-0.017 cm; the
+   joystick's integer steps of 1/60 of an input unit are the difference: final error 0.74 /
+   0.81 cm vs 0.87 / 0.83 cm on the simulated chair). A centred stick on the way (a set-point rounding to
    zero) no longer latches the emulated brakes while the chair rolls: that stopped the chair
    under a moving command, and S17's stall check tripped early in the run.
 2. ``chairpilot run --backend whill`` refuses a chair that is not ready (error code, silent)
@@ -63,7 +63,7 @@ with open(out, "w") as f:
 
 TOL_MAX_M = 0.01  # max cross-track vs the simulated chair (the issue's target)
 TOL_RMS_M = 0.005
-FINAL_MAX_M = 0.01  # final position error on the emulated WHILL (measured 0.45-0.53 cm)
+FINAL_MAX_M = 0.01  # final position error on the emulated WHILL (measured 0.74-0.81 cm)
 
 
 def _start_emulator(work: Path, mode: str):
