@@ -331,7 +331,9 @@ def _check_terminated_run(proc, tmp_path: Path, status: int, name: str) -> None:
 
 @pytest.mark.parametrize("signum, status", SIGNALS, ids=("SIGINT", "SIGTERM", "SIGHUP"))
 def test_a_signal_mid_run_of_simulate_stops_keeps_log_and_metrics(tmp_path, signum, status):
-    path = _laps(tmp_path, 6)
+    """Two laps: some 8000 periods, the signal comes after some 700 (six laps only took the
+    process longer to build its path)."""
+    path = _laps(tmp_path, 2)
     proc = _start(tmp_path, "simulate", "--design", str(DESIGN_PATH), "--path", str(path),
                   "--controller", "pid", "--log", "log.csv", "--out", "m.json")
     _wait_for_rows(proc, tmp_path, 200_000)  # some 700 periods: cruising on the first leg
