@@ -52,10 +52,10 @@ LONGEST_FIRST = (
     "tests/design/test_evaluation.py",  # ~9 s
     "tests/hw_io/test_protocol.py",  # ~8 s
     "tests/chairpilot/test_cli_nmpc.py",  # ~7 s
-    "tests/runtime/test_termination.py",  # ~7 s
     "tests/runtime/test_drive_lag.py",  # ~7 s
     "tests/test_end_to_end_whill.py",  # ~6.5 s, most of it in subprocesses
     "tests/test_api.py",  # ~6 s
+    "tests/runtime/test_termination.py",  # ~5 s, in subprocesses
     "tests/runtime/test_metrics.py",  # ~5 s; the others: the collection order
 )
 
