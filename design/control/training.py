@@ -501,11 +501,9 @@ def episode_function(design: DriveDesign, loop: int, structure, *, n_hidden: int
         design, loop, structure, n_hidden=n_hidden, scale=scale,
         overshoot_weight=overshoot_weight, feedforward=feedforward,
         overshoot_max=overshoot_max, integral_weight=integral_weight, jerk_max=jerk_max)
-    name, excess = f"episode_{LOOPS[loop]}", overshoot_max is not None
-    E = _episode_chain(plain, n_steps, name=name, excess=excess)
-    if with_jerk is None:
+    E, EJ = _episode_chains(plain, with_jerk, loop, n_steps, excess=overshoot_max is not None)
+    if EJ is None:
         return E
-    EJ = _episode_chain(with_jerk, n_steps, name=f"{name}_jerk", excess=excess, jerk=True)
     return (E, EJ) if plain_too else EJ
 
 
@@ -596,6 +594,16 @@ def _episode_chain(period, n_steps: int, *, name: str, excess: bool, jerk: bool 
     return ca.Function(name, ins, outs, names, onames)
 
 
+def _episode_chains(plain, with_jerk, loop: int, n_steps: int, *, excess: bool):
+    """The loop's episode without and with the jerk terms (None without ``with_jerk``): the
+    chains of :func:`_episode_chain` over the two periods of :func:`_episode_periods`."""
+    name = f"episode_{LOOPS[loop]}"
+    E = _episode_chain(plain, n_steps, name=name, excess=excess)
+    if with_jerk is None:
+        return E, None
+    return E, _episode_chain(with_jerk, n_steps, name=f"{name}_jerk", excess=excess, jerk=True)
+
+
 def _episode_adjoint(E):
     """``E`` (:func:`episode_function`: ``(w, a, b, c, r[, jx, ju]) -> (loss, excess[,
     jerk_excess])``) with the gradient of a weighted sum of its outputs: ``(..., one weight
@@ -638,19 +646,18 @@ def _episode_functions(design: DriveDesign, loop: int, structure, *, n_steps: in
     machine, another rounding than the compiled ones: for a training that is never compiled).
     ``period``: the keywords of :func:`_episode_periods`."""
     plain, with_jerk = _episode_periods(design, loop, structure, **period)
-    name = f"episode_{LOOPS[loop]}"
     excess = period["overshoot_max"] is not None
 
     def build(p, pj) -> tuple:
-        E = _episode_chain(p, n_steps, name=name, excess=excess)
-        EJ = _episode_chain(pj, n_steps, name=f"{name}_jerk", excess=excess, jerk=True)
+        E, EJ = _episode_chains(p, pj, loop, n_steps, excess=excess)
         return E, _episode_adjoint(E), EJ, _episode_adjoint(EJ)
 
     kernels = [plain, plain.reverse(1), with_jerk, with_jerk.reverse(1)]
     loaded = compiled_functions(f"period_{LOOPS[loop]}", kernels=kernels, config=compile_config)
     if loaded is not None:  # the chains are built on the compiled periods, then compiled
         chains = build(loaded[plain.name()], loaded[with_jerk.name()])
-        done = compiled_functions(name, kernels=kernels, calls=chains, config=compile_config)
+        done = compiled_functions(f"episode_{LOOPS[loop]}", kernels=kernels, calls=chains,
+                                  config=compile_config)
         if done is not None:
             E, A, EJ, EJA = (done[f.name()] for f in chains)
             return _Episodes(E, A, EJ, EJA, True)
