@@ -20,8 +20,10 @@ $(STAMP): pyproject.toml
 # the static checks and the suite side by side (make -j2; the suite's progress shows as it runs):
 # mypy on a fresh clone (no cache) takes ~40 s of CPU, which the suite's two workers would
 # otherwise wait for; make test fails when either fails.
-# The suite (every module's doctests: tests/test_doctests.py) runs on up to two processes
-# (pytest-xdist; one on a one-core machine); the tests of one module stay
+# The suite (every module's doctests: tests/test_doctests.py) runs on one process more than
+# the machine has cores, at most three (pytest-xdist): some ~90 s of the workers' time is spent
+# waiting on real-time runs (serial and CAN emulators, signals, real-time simulated runs), which
+# a third worker fills on two cores; the tests of one module stay
 # on one worker (--dist loadscope), so a module's fixtures are built once; the workers take the
 # modules in the order tests/conftest.py gives them, the longest first (--no-loadscope-reorder:
 # xdist would otherwise order them by their number of tests), so no long one starts last.
@@ -30,7 +32,8 @@ $(STAMP): pyproject.toml
 # test modules again (collection 16 s of CPU per process, 6.5 s with the caches), and so does
 # every subprocess of a test for what it imports. tests/test_layers.py is lint's: the suite
 # leaves it out (its import graph, read on collection, cost each worker 1.7 s of CPU again)
-TEST_WORKERS := -n auto --maxprocesses=2 --dist loadscope --no-loadscope-reorder
+CORES := $(shell nproc 2>/dev/null || echo 1)
+TEST_WORKERS := -n $(shell [ $(CORES) -ge 2 ] && echo 3 || echo 2) --dist loadscope --no-loadscope-reorder
 test: $(STAMP) dev-tree
 	$(MAKE) --no-print-directory -j2 static suite
 

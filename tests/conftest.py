@@ -22,11 +22,11 @@ REGENERATE = "python tests/data/designs/make.py"
 
 # The longest modules of the default suite, longest first (CPU seconds of the module's tests,
 # their subprocesses included, measured under `make test`'s two workers on the 2-core machine at
-# load ~10; the whole suite summed 621 s of CPU there). `make test` runs the suite on two
-# workers with `--dist loadscope --no-loadscope-reorder`: a module's tests stay on one worker,
-# and the workers take the modules in collection order, so these go first and the many short
-# modules fill the end (one long module started last would keep one worker busy while the other
-# idles).
+# load ~10; the whole suite summed 621 s of CPU there). `make test` runs the suite on three
+# workers (two cores) with `--dist loadscope --no-loadscope-reorder`: a module's tests stay on
+# one worker, and the workers take the modules in collection order, so these go first and the
+# many short modules fill the end (one long module started last would keep one worker busy while
+# the others idle).
 LONGEST_FIRST = (
     "tests/design/test_tracker_design.py",  # ~30 s, its closed-loop searches
     "tests/design/test_nmpc_acceptance.py",  # ~22 s
