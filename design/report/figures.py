@@ -29,6 +29,7 @@ from chairpilot.runtime.trajectory import Door, Footprint
 __all__ = [
     "FigureFile",
     "save_figure",
+    "tight_bbox",
     "write_data",
     "coupling_figure",
     "step_figure",
@@ -107,15 +108,49 @@ def write_data(out_dir: Path, name: str, data: dict) -> str:
     return fname
 
 
+def tight_bbox(fig, dpi: float):
+    """The area ``savefig(bbox_inches="tight", dpi=dpi)`` crops ``fig`` to (a Bbox in inches,
+    padded by ``savefig.pad_inches``); None when it cannot be known before a draw.
+
+    savefig draws a figure that has a layout engine once before it crops it, as that draw may
+    move its artists. A figure laid out once by ``tight_layout()`` keeps a placeholder engine,
+    which does nothing when drawn: it is removed here, and saving with this box then skips that
+    draw and writes the same image as ``bbox_inches="tight"``. None for an engine that acts
+    when drawn (e.g. constrained layout), when the rcParams would set one, or for a canvas
+    without a renderer of its own: save with ``bbox_inches="tight"`` then."""
+    import matplotlib
+    from matplotlib.layout_engine import PlaceHolderLayoutEngine
+
+    rc = matplotlib.rcParams
+    engine = fig.get_layout_engine()
+    get_renderer = getattr(fig.canvas, "get_renderer", None)
+    if get_renderer is None or (engine is not None and (
+            not isinstance(engine, PlaceHolderLayoutEngine)
+            or rc["figure.autolayout"] or rc["figure.constrained_layout.use"])):
+        return None
+    fig.set_layout_engine(None)
+    pad = rc["savefig.pad_inches"]
+    original = fig.dpi
+    if original != dpi:  # as savefig: the text's extents at the saved resolution
+        fig.dpi = dpi
+    try:
+        return fig.get_tightbbox(get_renderer()).padded(pad, pad)
+    finally:
+        if original != dpi:
+            fig.dpi = original
+
+
 def save_figure(fig, out_dir: Path, name: str, *, data: dict, caption: str) -> FigureFile:
-    """Write ``fig`` as ``name.png`` (atomically) and its data; close the figure."""
+    """Write ``fig`` as ``name.png`` (atomically), cropped to its tight bounding box
+    (:func:`tight_bbox`), and its data; close the figure."""
     plt = _plt()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     png = f"{name}.png"
     try:
         with AtomicFile(out_dir / png, binary=True) as f:
-            fig.savefig(f.file, dpi=DPI, bbox_inches="tight", format="png")
+            fig.savefig(f.file, dpi=DPI, bbox_inches=tight_bbox(fig, DPI) or "tight",
+                        format="png")
     finally:
         plt.close(fig)
     return FigureFile(name, png, write_data(out_dir, name, data), caption)

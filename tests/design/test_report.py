@@ -272,6 +272,50 @@ def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
     assert json.loads((tmp_path / "c.json").read_text()) == {"x": [None], "s": "text"}
 
 
+def _seeded_figure(seed: int, layout: str):
+    """A figure like the report's: log-log panels, legends, an equal-aspect panel, laid out by
+    ``tight_layout()`` (``layout="tight"``) or by the constrained layout."""
+    from chairpilot.design.report.figures import _plt
+
+    plt = _plt()
+    rng = np.random.default_rng(seed)
+    fig, axes = plt.subplots(1, 3, figsize=(9.0, 3.0),
+                             layout="constrained" if layout == "constrained" else None)
+    w = np.geomspace(1e-2, 1e2, 200)
+    for k in range(2):
+        axes[k].loglog(w, np.exp(rng.normal(size=200)) * 10.0 ** (-3 * k), label=f"c{k}")
+        axes[k].set_xlabel("frequency [rad/s]")
+    axes[0].legend()
+    axes[2].plot(*rng.normal(size=(2, 50)), label="path")
+    axes[2].set_aspect("equal")
+    axes[2].legend(loc="best")
+    if layout == "tight":
+        fig.tight_layout()
+    return fig
+
+
+@pytest.mark.parametrize("layout", ["tight", "constrained"])
+def test_save_figure_writes_the_image_of_a_tight_savefig(tmp_path, layout):
+    """save_figure crops to the box tight_bbox finds without savefig's first draw (no box for
+    a layout engine that acts when drawn): the same bytes as savefig(bbox_inches="tight")."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from chairpilot.design.report.figures import DPI, save_figure, tight_bbox
+
+    for seed in (0, 1):
+        ref, other = _seeded_figure(seed, layout), _seeded_figure(seed, layout)
+        buf = io.BytesIO()
+        ref.savefig(buf, dpi=DPI, bbox_inches="tight", format="png")
+        assert (tight_bbox(other, DPI) is None) == (layout == "constrained")
+        plt.close(ref)
+        plt.close(other)
+        f = save_figure(_seeded_figure(seed, layout), tmp_path, f"fig_{seed}", data={"x": [1.0]},
+                        caption="")
+        assert (tmp_path / f.png).read_bytes() == buf.getvalue(), (layout, seed)
+
+
 def test_training_figure_writes_png_and_history(tmp_path):
     from chairpilot.design.report.figures import training_figure
 
