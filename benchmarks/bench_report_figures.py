@@ -80,7 +80,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         makers = figure_makers(out, bode=args.bode)
-        rf._plt()
+        rf.report_pyplot()
         if args.way != "both":
             for name, make in makers.items() if args.way != "none" else ():
                 written(make, args.way, out / name)

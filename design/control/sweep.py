@@ -362,9 +362,9 @@ def sweep_document(rows: list[dict], *, complete: bool, setup: dict) -> dict:
 def pareto_figure(rows: Sequence[dict], path: str | Path) -> None:
     """Tracking vs robustness (colour: comfort) of the evaluated points, the Pareto front
     ringed; the PNG at ``path`` and its data beside it."""
-    from chairpilot.design.report.figures import _plt, save_figure
+    from chairpilot.design.report.figures import report_pyplot, save_figure
 
-    plt = _plt()
+    plt = report_pyplot()
     ok = [r for r in rows if r.get("status") == "ok" and r.get("tracking_m") is not None]
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     data: dict = {k: [r.get(k) for r in ok] for k in ("point", *MERITS, "pareto")}

@@ -59,7 +59,9 @@ class FigureFile:
     caption: str
 
 
-def _plt():
+def report_pyplot():
+    """matplotlib's pyplot on the file-only back-end, with the report's style and resolution
+    (every report figure is drawn after this, so a figure does not depend on which ran first)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -143,7 +145,7 @@ def tight_bbox(fig, dpi: float):
 def save_figure(fig, out_dir: Path, name: str, *, data: dict, caption: str) -> FigureFile:
     """Write ``fig`` as ``name.png`` (atomically), cropped to its tight bounding box
     (:func:`tight_bbox`), and its data; close the figure."""
-    plt = _plt()
+    plt = report_pyplot()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     png = f"{name}.png"
@@ -165,7 +167,7 @@ def coupling_figure(freq: np.ndarray, curves: dict[str, np.ndarray], out_dir: Pa
     ``curves[label]`` is an array (n_freq, 2): the relative coupling of output v
     (|P12|/|P11|) and of output omega (|P21|/|P22|) at ``freq`` [rad/s].
     """
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.2), sharey=True)
     data = {"freq_rad_s": freq}
     for label, c in curves.items():
@@ -191,7 +193,7 @@ def coupling_figure(freq: np.ndarray, curves: dict[str, np.ndarray], out_dir: Pa
 def step_figure(t: np.ndarray, responses: dict[str, np.ndarray], out_dir: Path, *,
                 name: str = "fig_steps", caption: str | None = None) -> FigureFile:
     """Unit-step responses of 2x2 systems: ``responses[label]`` (n, 2 inputs, 2 outputs)."""
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(8.4, 5.0), sharex=True)
     data = {"t_s": t}
     outs, ins = ("v [m/s]", "\u03c9 [rad/s]"), ("step on input 1", "step on input 2")
@@ -220,7 +222,7 @@ def step_figure(t: np.ndarray, responses: dict[str, np.ndarray], out_dir: Path, 
 def drive_response_figure(t: np.ndarray, ref: np.ndarray, runs: dict[str, np.ndarray],
                           out_dir: Path, *, name: str = "fig_drive_steps") -> FigureFile:
     """Closed velocity loops: targets ``ref`` (n, 2) and responses ``runs[label]`` (n, 2)."""
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.2), sharex=True)
     data = {"t_s": t, "target_v": ref[:, 0], "target_w": ref[:, 1]}
     for k, (ax, unit) in enumerate(zip(axes, ("v [m/s]", "\u03c9 [rad/s]"))):
@@ -245,7 +247,7 @@ def training_figure(history: list[dict], out_dir: Path, *, name: str = "fig_trai
     and per-loop optimisation records (``loop``, ``objective_trace``). Returns None when the
     history has neither (nothing to draw).
     """
-    plt = _plt()
+    plt = report_pyplot()
     traces = [h for h in history if isinstance(h.get("objective_trace"), list)]
     epochs = [h for h in history if "iae_v" in h or "weight_change" in h]
     if traces:
@@ -296,7 +298,7 @@ def envelope_figure(t: np.ndarray, ref: np.ndarray, bands: dict[str, dict[str, n
                     out_dir: Path, *, name: str = "fig_drive_envelope",
                     n_plants: int | None = None) -> FigureFile:
     """Robustness envelope: per controller, min/median/max response (n, 2) over the family."""
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.2), sharex=True)
     data = {"t_s": t, "target_v": ref[:, 0], "target_w": ref[:, 1]}
     for k, (ax, unit) in enumerate(zip(axes, ("v [m/s]", "\u03c9 [rad/s]"))):
@@ -325,7 +327,7 @@ def calibration_figure(runs: dict[str, list[np.ndarray]], out_dir: Path, *,
     ``runs`` maps "before_cw", "before_ccw", "after_cw", "after_ccw" to lists of (n, 2) true
     (x, y) paths [m] in the start frame.
     """
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(8.4, 4.0), sharex=True, sharey=True)
     data: dict = {}
     for ax, phase in zip(axes, ("before", "after")):
@@ -364,7 +366,7 @@ def driving_residuals_figure(errors: dict[str, np.ndarray], datasets: list[tuple
     maps each dataset name to its RMS error [m] (every label, drawn as bars; NaN: not
     available for that dataset).
     """
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.6), gridspec_kw={"width_ratios": [3, 2]})
     ax = axes[0]
     styles = {"nominal": ("#b8860b", "before (nominal)"), "chairpilot": ("#2e8b57",
@@ -423,7 +425,7 @@ def square_figure(ref: np.ndarray, runs: dict[str, dict], out_dir: Path, *,
 
     ``runs[label]`` has ``t`` (n,), ``xy`` (n, 2) true positions and ``cross_track`` (n,) [m].
     """
-    plt = _plt()
+    plt = report_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 4.0), gridspec_kw={"width_ratios": [1, 1.2]})
     _xy_panel(axes[0], ref, {k: v["xy"] for k, v in runs.items()})
     axes[0].legend(loc="center")
@@ -454,7 +456,7 @@ def door_figure(ref: np.ndarray, runs: dict[str, dict], out_dir: Path, *, door: 
     ``runs[label]`` has ``t`` (n,), ``pose`` (n, 3) true (x, y, theta) and optionally
     ``clearance`` (n,) [m].
     """
-    plt = _plt()
+    plt = report_pyplot()
     labels = list(runs)
     fig, axes = plt.subplots(len(labels) + 1, 1, figsize=(8.4, 2.3 * len(labels) + 2.4),
                              gridspec_kw={"height_ratios": [2] * len(labels) + [1.3]})
@@ -511,7 +513,7 @@ def door_figure(ref: np.ndarray, runs: dict[str, dict], out_dir: Path, *, door: 
 def montecarlo_figure(values: dict[str, dict[str, np.ndarray]], out_dir: Path, *,
                       name: str = "fig_montecarlo", n_plants: int) -> FigureFile:
     """Distributions over the plant family: ``values[metric][controller]`` arrays [m]."""
-    plt = _plt()
+    plt = report_pyplot()
     metrics = list(values)
     fig, axes = plt.subplots(2, len(metrics), figsize=(4.2 * len(metrics), 5.4), squeeze=False)
     data: dict = {}

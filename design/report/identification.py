@@ -37,7 +37,7 @@ from chairpilot.simulation.family import PlantFamily, family_plants
 
 from chairpilot.design.identification.identifier import ChairIdentifier, Experiment
 from chairpilot.design.report.html import ReportPage, Section, render_html
-from chairpilot.design.report.figures import FigureFile, save_figure
+from chairpilot.design.report.figures import FigureFile, report_pyplot, save_figure
 
 __all__ = ["FREQUENCIES", "STUDY_FULL", "STUDY_QUICK", "STUDY_LOAD", "STUDY_NOISE",
            "IdentificationStudy", "family_envelope", "identification_study", "response_errors",
@@ -53,17 +53,6 @@ STUDY_QUICK = (2, 20.0)
 STUDY_LOAD = 0.05
 #: relative noise of each wheel's measured increment per period
 STUDY_NOISE = 0.01
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    plt.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
-                         "legend.fontsize": 8})
-    return plt
 
 
 def family_envelope(plant: Plant, ident: ChairIdentifier, w: np.ndarray, *,
@@ -87,7 +76,7 @@ def family_envelope(plant: Plant, ident: ChairIdentifier, w: np.ndarray, *,
 
 def _outputs_figure(ident: ChairIdentifier, logs: Sequence[Experiment], fits: dict,
                     out_dir: Path, *, fig_name: str = "outputs") -> FigureFile:
-    plt = _plt()
+    plt = report_pyplot()
     shown = list(logs)[:4]
     fig, axes = plt.subplots(len(shown), 2, figsize=(10, 2.3 * len(shown)), squeeze=False)
     data: dict = {}
@@ -114,7 +103,7 @@ def _outputs_figure(ident: ChairIdentifier, logs: Sequence[Experiment], fits: di
 
 def _bode_figure(ident: ChairIdentifier, out_dir: Path, *, phase: bool,
                  prefix: str = "") -> FigureFile:
-    plt = _plt()
+    plt = report_pyplot()
     w = FREQUENCIES
     env = family_envelope(ident.plant_, ident, w)
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)

@@ -275,9 +275,9 @@ def test_write_data_chooses_csv_for_columns_and_json_otherwise(tmp_path):
 def _seeded_figure(seed: int, layout: str):
     """A figure like the report's: log-log panels, legends, an equal-aspect panel, laid out by
     ``tight_layout()`` (``layout="tight"``) or by the constrained layout."""
-    from chairpilot.design.report.figures import _plt
+    from chairpilot.design.report.figures import report_pyplot
 
-    plt = _plt()
+    plt = report_pyplot()
     rng = np.random.default_rng(seed)
     fig, axes = plt.subplots(1, 3, figsize=(9.0, 3.0),
                              layout="constrained" if layout == "constrained" else None)
