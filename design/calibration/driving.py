@@ -527,8 +527,29 @@ class _Prediction:
 _P_COMP = np.diag([2.0, 2.0, 0.0])  # ground-truth position noise at both ends
 
 
-def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
-             noise: bool = False) -> _Prediction:
+class _Arcs(NamedTuple):
+    """Every step's arc at one geometry (internal): the wheelbase b [m]; per step the wheels'
+    rolls s_r, s_l [m], the advance ds [m] and turn dth [rad], the turn over the segment's
+    earlier steps, half the step's turn, its sinc, the chord's direction (cos, sin) and its
+    components cx, cy [m]; per segment its turn and end pose (N, 3)."""
+
+    b: float
+    s_r: np.ndarray
+    s_l: np.ndarray
+    ds: np.ndarray
+    dth: np.ndarray
+    excl_dth: np.ndarray
+    half: np.ndarray
+    sc: np.ndarray
+    ca: np.ndarray
+    sa: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    turn: np.ndarray
+    end: np.ndarray
+
+
+def _arcs(p: np.ndarray, st: _Steps) -> _Arcs:
     """Integrate every segment from its ground-truth start with geometry p = (D_r, D_l, b).
 
     The sums over a segment's earlier steps are linear in the geometry: they come from the
@@ -546,21 +567,30 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
     cx, cy = c * ca, c * sa
     turn = st.total(dth)
     end = st.z0 + np.column_stack([st.total(cx), st.total(cy), turn])
-    if not derivatives:
-        return _Prediction(end)
+    return _Arcs(b, s_r, s_l, ds, dth, excl_dth, half, sc, ca, sa, cx, cy, turn, end)
+
+
+def _jacobian(arc: _Arcs, st: _Steps) -> np.ndarray:
+    """d end / d (D_r, D_l, b) of every segment (N, 3, 3)."""
+    fx, b = st.fixed, arc.b
     # d/d(D_r, D_l, b) of each step's chord c, direction a and turn dth, one column each
-    k = 0.5 * ds * _dsinc(half) / b
-    hs = 0.5 * sc
-    d_c = (st.u * (hs + k), st.w * (hs - k), -k * dth)
-    d_a = (fx.roll_u / b, -fx.roll_w / b, -(excl_dth + half) / b)
-    jac = np.empty((len(end), 3, 3))
+    k = 0.5 * arc.ds * _dsinc(arc.half) / b
+    hs = 0.5 * arc.sc
+    d_c = (st.u * (hs + k), st.w * (hs - k), -k * arc.dth)
+    d_a = (fx.roll_u / b, -fx.roll_w / b, -(arc.excl_dth + arc.half) / b)
+    jac = np.empty((len(arc.end), 3, 3))
     for j in range(3):
-        jac[:, 0, j] = st.total(d_c[j] * ca - cy * d_a[j])
-        jac[:, 1, j] = st.total(d_c[j] * sa + cx * d_a[j])
+        jac[:, 0, j] = st.total(d_c[j] * arc.ca - arc.cy * d_a[j])
+        jac[:, 1, j] = st.total(d_c[j] * arc.sa + arc.cx * d_a[j])
     jac[:, 2, 0], jac[:, 2, 1] = fx.total_u / b, -fx.total_w / b
-    jac[:, 2, 2] = -turn / b
-    if not noise:
-        return _Prediction(end, jac)
+    jac[:, 2, 2] = -arc.turn / b
+    return jac
+
+
+def _noise_components(arc: _Arcs, st: _Steps) -> np.ndarray:
+    """The covariance of every segment's end pose per unit of each noise variance
+    (3, N, 3, 3): ground-truth position, ground-truth heading, slip."""
+    fx, b, end, ca, sa, cx, cy = st.fixed, arc.b, arc.end, arc.ca, arc.sa, arc.cx, arc.cy
     # ground-truth heading at the start: the lever arm of the whole displacement; at the end
     lever = np.column_stack([-(end[:, 1] - st.z0[:, 1]), end[:, 0] - st.z0[:, 0],
                              np.ones(len(end))])
@@ -571,7 +601,7 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
     ey = st.each(end[:, 1]) - (fx.y0 + st.excl(cy) + cy)
     g_r = (0.5 * ca - ey / b, 0.5 * sa + ex / b)
     g_l = (0.5 * ca + ey / b, 0.5 * sa - ex / b)
-    a_r, a_l = np.abs(s_r), np.abs(s_l)
+    a_r, a_l = np.abs(arc.s_r), np.abs(arc.s_l)
     s_comp = np.empty((len(end), 3, 3))
     for i in range(2):
         w_r, w_l = a_r * g_r[i], a_l * g_l[i]
@@ -579,8 +609,53 @@ def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
             s_comp[:, i, j] = s_comp[:, j, i] = st.total(w_r * g_r[j] + w_l * g_l[j])
         s_comp[:, i, 2] = s_comp[:, 2, i] = st.total(w_r - w_l) / b
     s_comp[:, 2, 2] = st.total(a_r + a_l) / (b * b)
-    return _Prediction(end, jac, np.stack([np.broadcast_to(_P_COMP, t_comp.shape), t_comp,
-                                           s_comp]))
+    return np.stack([np.broadcast_to(_P_COMP, t_comp.shape), t_comp, s_comp])
+
+
+def _predict(p: np.ndarray, st: _Steps, *, derivatives: bool = False,
+             noise: bool = False) -> _Prediction:
+    """The end pose of every segment with geometry p = (D_r, D_l, b) (:func:`_arcs`); with
+    ``derivatives`` its Jacobian, with ``noise`` the noise model's components."""
+    arc = _arcs(p, st)
+    return _Prediction(arc.end, _jacobian(arc, st) if derivatives else None,
+                       _noise_components(arc, st) if noise else None)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+class _Predictor:
+    """:func:`_predict` on one set of segments, remembering the last geometry's arcs, Jacobian
+    and noise components (internal, one per fit).
+
+    The fit asks for one geometry several times: a Gauss-Newton trial step's end, then its
+    Jacobian once the step is taken, then the noise components for the next noise levels and
+    the segments' distances. Each is made once for that geometry (the same arrays as
+    :func:`_predict`'s, read-only since they are shared)."""
+
+    def __init__(self, st: _Steps) -> None:
+        self.st = st
+        self._key = b""
+        self._arc: _Arcs | None = None
+        self._jac: np.ndarray | None = None
+        self._comps: np.ndarray | None = None
+
+    def __call__(self, p: np.ndarray, *, derivatives: bool = False,
+                 noise: bool = False) -> _Prediction:
+        key = np.asarray(p, dtype=float).tobytes()
+        if self._arc is None or key != self._key:
+            arc = _arcs(p, self.st)
+            _read_only(arc.end)
+            self._key, self._arc, self._jac, self._comps = key, arc, None, None
+        arc = self._arc
+        if derivatives and self._jac is None:
+            self._jac = _read_only(_jacobian(arc, self.st))
+        if noise and self._comps is None:
+            self._comps = _read_only(_noise_components(arc, self.st))
+        return _Prediction(arc.end, self._jac if derivatives else None,
+                           self._comps if noise else None)
 
 
 def _residual(end: np.ndarray, st: _Steps) -> np.ndarray:
@@ -951,24 +1026,25 @@ class DriveCalibration:
         levels' scale set by the median distance over all segments; then reweighted Gauss-Newton
         steps on every segment with those noise levels fixed."""
         n = len(st.segments)
-        p, q, n_iter = self._m_estimate(st, _geometry_tuple(self.nominal), np.ones(n, bool))
+        model = _Predictor(st)
+        p, q, n_iter = self._m_estimate(model, _geometry_tuple(self.nominal), np.ones(n, bool))
         if self.loss != "linear":
             h = max(2, int(math.ceil(TRIM * n)))
             keep = np.ones(n, bool)
             for _ in range(MAX_CONCENTRATION_STEPS):
                 closest = np.zeros(n, bool)
-                closest[np.argsort(self._distances(p, q, st), kind="stable")[:h]] = True
+                closest[np.argsort(self._distances(p, q, model), kind="stable")[:h]] = True
                 if np.array_equal(closest, keep):
                     break
                 keep = closest
-                p, q, k = self._m_estimate(st, p, keep, rounds=1)
+                p, q, k = self._m_estimate(model, p, keep, rounds=1)
                 n_iter += k
-            d2 = self._distances(p, q, st) ** 2
+            d2 = self._distances(p, q, model) ** 2
             obs = RESIDUALS[self.residual]
             q = q + math.log(max(float(np.median(d2)), 1e-300) / _CHI2_MEDIAN[obs.stop])
-            p, k = self._irls(st, p, q, np.ones(n, bool))
+            p, k = self._irls(model, p, q, np.ones(n, bool))
             n_iter += k
-        pred = _predict(p, st, derivatives=True, noise=True)
+        pred = model(p, derivatives=True, noise=True)
         r = _residual(pred.end, st)
         wmat = self._weights(q, pred.covariances)
         d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, wmat, r), 0.0))
@@ -977,14 +1053,14 @@ class DriveCalibration:
         self._check_solution(p, hess)
         return _Solution(p, q, w, d, r, hess, n_iter)
 
-    def _distances(self, p: np.ndarray, q: np.ndarray, st: _Steps) -> np.ndarray:
+    def _distances(self, p: np.ndarray, q: np.ndarray, model: _Predictor) -> np.ndarray:
         """Mahalanobis distance of every segment at geometry p and noise levels q."""
-        pred = _predict(p, st, derivatives=True, noise=True)
-        r = _residual(pred.end, st)
+        pred = model(p, noise=True)
+        r = _residual(pred.end, model.st)
         return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, self._weights(q, pred.covariances),
                                             r), 0.0))
 
-    def _m_estimate(self, st: _Steps, p: np.ndarray, keep: np.ndarray, *,
+    def _m_estimate(self, model: _Predictor, p: np.ndarray, keep: np.ndarray, *,
                     rounds: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """``rounds`` (default ``noise_rounds``) rounds of: the noise levels (robust maximum
         likelihood, Gaussian for the linear loss), then :meth:`_irls`; over the segments where
@@ -993,39 +1069,40 @@ class DriveCalibration:
         q = None
         n_iter = 0
         for _ in range(max(1, int(self.noise_rounds if rounds is None else rounds))):
-            pred = _predict(p, st, derivatives=True, noise=True)
-            r = _residual(pred.end, st)[keep][:, obs]
+            pred = model(p, noise=True)
+            r = _residual(pred.end, model.st)[keep][:, obs]
             comps = pred.covariances[:, keep][:, :, obs, obs]
             if self.loss == "linear":
                 q = _fit_noise(r, comps, np.ones(len(r)),
                                _initial_noise(r, len(comps)) if q is None else q)
             else:
                 q = _robust_noise(r, comps, float(self.loss_scale))
-            p, k = self._irls(st, p, q, keep)
+            p, k = self._irls(model, p, q, keep)
             n_iter += k
         assert q is not None
         return p, q, n_iter
 
-    def _irls(self, st: _Steps, p: np.ndarray, q: np.ndarray, keep: np.ndarray
+    def _irls(self, model: _Predictor, p: np.ndarray, q: np.ndarray, keep: np.ndarray
               ) -> tuple[np.ndarray, int]:
         """Reweighted Gauss-Newton steps of the geometry for fixed noise levels q (the segment
         covariances taken at the start) until the step is below ``tol``."""
-        pred = _predict(p, st, derivatives=True, noise=True)
+        st = model.st
+        pred = model(p, derivatives=True, noise=True)
         r = _residual(pred.end, st)
         wmat = self._weights(q, pred.covariances) * keep[:, None, None]
         k = 0
         for k in range(1, self.max_iter + 1):
             d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", r, wmat, r), 0.0))
             w = _robust_weights(d, self.loss, float(self.loss_scale))
-            step = self._gauss_newton_step(p, st, pred.jacobian, r, w[:, None, None] * wmat)
+            step = self._gauss_newton_step(p, model, pred.jacobian, r, w[:, None, None] * wmat)
             p = p + step
-            pred = _predict(p, st, derivatives=True)
+            pred = model(p, derivatives=True)
             r = _residual(pred.end, st)
             if np.all(np.abs(step) <= self.tol * np.abs(p)):
                 break
         return p, k
 
-    def _gauss_newton_step(self, p: np.ndarray, st: _Steps, jac: np.ndarray, r: np.ndarray,
+    def _gauss_newton_step(self, p: np.ndarray, model: _Predictor, jac: np.ndarray, r: np.ndarray,
                            wsig: np.ndarray) -> np.ndarray:
         """A Gauss-Newton step for fixed weights and covariances, halved until the weighted
         cost does not increase (zero when no step does)."""
@@ -1040,7 +1117,7 @@ class DriveCalibration:
         for _ in range(30):
             trial = p + step
             if trial.min() > 0.0:
-                rt = _residual(_predict(trial, st).end, st)
+                rt = _residual(model(trial).end, model.st)
                 if float(np.einsum("ni,nij,nj->", rt, wsig, rt)) <= cost * (1.0 + 1e-12):
                     return step
             step = 0.5 * step

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from chairpilot.design.calibration.square import Run, SquareCalibration
-from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _predict, _steps,
+from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _predict, _Predictor,
+                                      _steps,
                                       load_log_model, parse_drive_log, read_drive_log,
                                       segment_end_errors, segment_rows)
 from chairpilot.design.errors import CalibrationError
@@ -211,6 +212,26 @@ def test_the_analytic_jacobian_matches_finite_differences():
         e[j] = 1e-7
         fd = (_predict(p + e, st).end - _predict(p - e, st).end) / 2e-7
         np.testing.assert_allclose(jac[:, :, j], fd, rtol=1e-6, atol=1e-6)
+
+
+def test_the_predictor_gives_the_predictions_bits_and_makes_each_once():
+    """The fit's memo of the last geometry: at every level and in any order of geometries the
+    same arrays as _predict's, made once per geometry, read-only."""
+    st = _steps([chair_log(duration=40.0, seed=1, slip=1e-3, gt_position=1e-3,
+                           gt_heading=2e-3)], NOMINAL, 10.0)
+    model = _Predictor(st)
+    rng = np.random.default_rng(5)
+    ps = values(NOMINAL) * (1.0 + 0.01 * rng.standard_normal((3, 3)))
+    for p in (ps[0], ps[1], ps[0], ps[2], ps[2]):
+        want = _predict(p, st, derivatives=True, noise=True)
+        end = model(p).end
+        jac = model(p, derivatives=True).jacobian
+        got = model(p, derivatives=True, noise=True)
+        assert got.end is end and got.jacobian is jac and model(p, noise=True).jac is None
+        for a, b in ((end, want.end), (jac, want.jacobian), (got.covariances, want.covariances)):
+            assert np.array_equal(a, b)
+            with pytest.raises(ValueError):
+                a[0] = 0.0
 
 
 # --------------------------------------------------------------------------- the fit
