@@ -492,12 +492,14 @@ def _steps(logs: Sequence[DriveLog], encoder: Geometry, length: float) -> _Steps
 # --------------------------------------------------------------------------- the odometry model
 
 def _dsinc(h: np.ndarray) -> np.ndarray:
-    """d/dh of sin(h)/h."""
-    small = np.abs(h) < _SINC_SERIES
-    safe = np.where(small, 1.0, h)
-    exact = (safe * np.cos(safe) - np.sin(safe)) / (safe * safe)
+    """d/dh of sin(h)/h: its series below |h| = ``_SINC_SERIES`` (where the closed form
+    cancels), the closed form, with its sine and cosine, only where |h| is above."""
     h2 = h * h
-    return np.where(small, h * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0)), exact)
+    out = h * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0))
+    big = np.flatnonzero(np.abs(h) >= _SINC_SERIES)
+    hb = h[big]
+    out[big] = (hb * np.cos(hb) - np.sin(hb)) / (hb * hb)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

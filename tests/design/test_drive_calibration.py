@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from chairpilot.design.calibration.square import Run, SquareCalibration
-from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _predict, _Predictor,
-                                      _steps,
+from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _dsinc, _predict,
+                                      _Predictor, _steps,
                                       load_log_model, parse_drive_log, read_drive_log,
                                       segment_end_errors, segment_rows)
 from chairpilot.design.errors import CalibrationError
@@ -212,6 +212,25 @@ def test_the_analytic_jacobian_matches_finite_differences():
         e[j] = 1e-7
         fd = (_predict(p + e, st).end - _predict(p - e, st).end) / 2e-7
         np.testing.assert_allclose(jac[:, :, j], fd, rtol=1e-6, atol=1e-6)
+
+
+def test_the_derivative_of_sinc_is_its_closed_form_or_series_elementwise():
+    """Sine and cosine only where the closed form is used: the same values as taking both
+    branches everywhere and choosing, on seeded angles across the switch (and 0, NaN)."""
+    rng = np.random.default_rng(2)
+    h = np.concatenate([rng.standard_normal(5000) * 10.0 ** rng.uniform(-6.0, 0.5, 5000),
+                        [0.0, -0.0, 1e-2, -1e-2, np.nan]])
+    small = np.abs(h) < 1e-2
+    safe = np.where(small, 1.0, h)
+    h2 = h * h
+    both = np.where(small, h * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0)),
+                    (safe * np.cos(safe) - np.sin(safe)) / (safe * safe))
+    got = _dsinc(h)
+    assert 0 < small.sum() < len(h) - 1
+    assert np.array_equal(got, both, equal_nan=True)
+    fd = (np.sin(h + 1e-6) / (h + 1e-6) - np.sin(h - 1e-6) / (h - 1e-6)) / 2e-6
+    ok = np.abs(h) > 1e-3
+    np.testing.assert_allclose(got[ok], fd[ok], atol=1e-6)
 
 
 def test_the_predictor_gives_the_predictions_bits_and_makes_each_once():
