@@ -690,18 +690,17 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
     """
     lo, hi = _LOG_VAR_BOUNDS
 
-    def objective(q: np.ndarray) -> float:
-        sig = _covariance(np.exp(q), comps)
-        sign, logdet = np.linalg.slogdet(sig)
-        if np.any(sign <= 0):
-            return math.inf
-        return float(np.sum(logdet + u * _distance2(r, sig)))
+    def objective(q: np.ndarray) -> tuple[float, np.ndarray]:
+        """The objective at q and the covariances' inverses there (for the step from q)."""
+        inv, det = _inverse_and_det(_covariance(np.exp(q), comps))
+        if np.any(det <= 0):
+            return math.inf, inv
+        return float(np.sum(np.log(det) + u * _distance2(r, inv))), inv
 
     q = np.clip(np.asarray(q0, dtype=float), lo, hi)
-    value = objective(q)
+    value, inv = objective(q)
     for _ in range(max_iter):
         var = np.exp(q)
-        inv = np.linalg.inv(_covariance(var, comps))
         ir = (inv @ r[..., None])[..., 0]
         im = inv[None] @ comps
         quad = np.sum((comps @ ir[None, :, :, None])[..., 0] * ir[None], axis=2) @ u
@@ -712,14 +711,14 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
         step = -np.linalg.lstsq(fisher + ridge, grad, rcond=None)[0]
         for _ in range(30):
             trial = np.clip(q + step, lo, hi)
-            v_trial = objective(trial)
+            v_trial, inv_trial = objective(trial)
             if v_trial <= value:
                 break
             step = 0.5 * step
         else:
             break
         moved = float(np.max(np.abs(trial - q)))
-        q, value = trial, v_trial
+        q, value, inv = trial, v_trial, inv_trial
         if moved < 1e-6:
             break
     return q
@@ -727,13 +726,48 @@ def _fit_noise(r: np.ndarray, comps: np.ndarray, u: np.ndarray, q0: np.ndarray,
 
 def _covariance(var: np.ndarray, comps: np.ndarray) -> np.ndarray:
     """Each segment's covariance (N, m, m): the components (K, N, m, m) weighted by the
-    variances (K,)."""
-    return np.tensordot(var, comps, axes=1)
+    variances (K,) (the product ``np.tensordot(var, comps, axes=1)`` makes, without its
+    set-up)."""
+    k = len(var)
+    return np.dot(np.reshape(var, (1, k)), np.reshape(comps, (k, -1))).reshape(comps.shape[1:])
 
 
-def _distance2(r: np.ndarray, sig: np.ndarray) -> np.ndarray:
-    """Squared Mahalanobis distances r_s^T Sigma_s^-1 r_s, (N,)."""
-    return np.maximum(np.einsum("ni,ni->n", r, np.linalg.solve(sig, r[..., None])[..., 0]), 0.0)
+def _cofactor_gathers() -> tuple[np.ndarray, ...]:
+    """Flat indices of a 3 x 3 matrix such that the adjugate, row-major, is
+    ``s[a] * s[b] - s[c] * s[d]``: entry (i, j) is the cofactor of (j, i)."""
+    i, j = (v.ravel() for v in np.meshgrid(np.arange(3), np.arange(3), indexing="ij"))
+    n1, n2 = (j + 1) % 3, (j + 2) % 3
+    m1, m2 = (i + 1) % 3, (i + 2) % 3
+    return 3 * n1 + m1, 3 * n2 + m2, 3 * n1 + m2, 3 * n2 + m1
+
+
+_ADJ3 = _cofactor_gathers()
+_SIGN2 = np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+
+def _inverse_and_det(sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses (N, m, m) and determinants (N,) of 2 x 2 or 3 x 3 matrices from their
+    cofactors (at these sizes LAPACK's per-matrix set-up costs more than the arithmetic);
+    other sizes by numpy. A singular 2 x 2 or 3 x 3 matrix gives a zero determinant and an
+    inverse of infinities or NaN."""
+    n, m = len(sig), sig.shape[-1]
+    if m == 2:
+        det = sig[:, 0, 0] * sig[:, 1, 1] - sig[:, 0, 1] * sig[:, 1, 0]
+        adj = np.swapaxes(sig[:, ::-1, ::-1] * _SIGN2, 1, 2)
+    elif m == 3:
+        s = sig.reshape(n, 9)
+        ia, ib, ic, id_ = _ADJ3
+        adj = (s[:, ia] * s[:, ib] - s[:, ic] * s[:, id_]).reshape(n, 3, 3)
+        det = s[:, 0] * adj[:, 0, 0] + s[:, 1] * adj[:, 1, 0] + s[:, 2] * adj[:, 2, 0]
+    else:
+        return np.linalg.inv(sig), np.linalg.det(sig)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj / det[:, None, None], det
+
+
+def _distance2(r: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distances r_s^T Sigma_s^-1 r_s, (N,), from the inverses."""
+    return np.maximum(np.einsum("ni,nij,nj->n", r, inv, r), 0.0)
 
 
 #: median of the chi-square distribution with m degrees of freedom
@@ -746,10 +780,10 @@ def _robust_noise(r: np.ndarray, comps: np.ndarray, c: float) -> np.ndarray:
     point from a start that outliers do not distort (:func:`_initial_noise`, rescaled so that
     the median distance is the Gaussian median)."""
     q = _initial_noise(r, comps.shape[0])
-    d2 = _distance2(r, _covariance(np.exp(q), comps))
+    d2 = _distance2(r, _inverse_and_det(_covariance(np.exp(q), comps))[0])
     q = q + math.log(max(float(np.median(d2)), 1e-300) / _CHI2_MEDIAN[r.shape[1]])
     for _ in range(50):
-        d2 = _distance2(r, _covariance(np.exp(q), comps))
+        d2 = _distance2(r, _inverse_and_det(_covariance(np.exp(q), comps))[0])
         u = np.minimum(1.0, c * c / np.maximum(d2, 1e-300))
         q_new = _fit_noise(r, comps, u, q)
         done = float(np.max(np.abs(q_new - q))) < 1e-6

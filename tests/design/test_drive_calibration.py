@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from chairpilot.design.calibration.square import Run, SquareCalibration
-from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _dsinc, _predict,
-                                      _Predictor, _steps,
+from chairpilot.design.calibration.driving import (DriveCalibration, DriveLog, _covariance, _dsinc,
+                                      _inverse_and_det, _predict, _Predictor, _steps,
                                       load_log_model, parse_drive_log, read_drive_log,
                                       segment_end_errors, segment_rows)
 from chairpilot.design.errors import CalibrationError
@@ -231,6 +231,30 @@ def test_the_derivative_of_sinc_is_its_closed_form_or_series_elementwise():
     fd = (np.sin(h + 1e-6) / (h + 1e-6) - np.sin(h - 1e-6) / (h - 1e-6)) / 2e-6
     ok = np.abs(h) > 1e-3
     np.testing.assert_allclose(got[ok], fd[ok], atol=1e-6)
+
+
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_small_inverses_and_determinants_are_numpys(m):
+    """The cofactor inverses of the noise model's 2 x 2 and 3 x 3 covariances (numpy's beyond)
+    against numpy's LU on seeded matrices, symmetric positive definite and general; a singular
+    2 x 2 or 3 x 3 matrix has a zero determinant and no finite inverse."""
+    rng = np.random.default_rng(m)
+    a = rng.standard_normal((40, m, m))
+    for x in (a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(m), a):
+        inv, det = _inverse_and_det(x)
+        np.testing.assert_allclose(inv, np.linalg.inv(x), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(det, np.linalg.det(x), rtol=1e-12)
+    if m < 4:
+        inv, det = _inverse_and_det(np.ones((1, m, m)))
+        assert det[0] == 0.0 and not np.isfinite(inv).any()
+
+
+def test_the_covariance_is_the_tensor_product_to_the_bit():
+    rng = np.random.default_rng(4)
+    comps = rng.standard_normal((3, 50, 3, 3))
+    var = np.exp(rng.standard_normal(3))
+    for c in (comps, comps[:, :, :2, :2]):
+        assert np.array_equal(_covariance(var, c), np.tensordot(var, c, axes=1))
 
 
 def test_the_predictor_gives_the_predictions_bits_and_makes_each_once():
