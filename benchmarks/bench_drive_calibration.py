@@ -110,7 +110,7 @@ def main() -> None:
         print(f"{a.data}: the optiodom-logs recordings are not on this machine; nothing to "
               "measure (--data DIR)")
         return
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     datasets = load_datasets(a.data)
     pub = published_parameters(a.data, datasets[0].nominal)
     ours = leave_one_dataset_out(datasets, group_day_and_type, segment=a.segment)
@@ -174,7 +174,7 @@ def main() -> None:
             e = ours if residual == "position" else leave_one_dataset_out(
                 datasets, group_day_and_type, segment=a.segment, residual=residual)
             print(f"  {residual:<32}{rms_mm(np.concatenate([e[k][0] for k in every])):>8.2f}")
-    print(f"({time.perf_counter() - t0:.1f} s)")
+    print(f"({time.perf_counter() - t0:.1f} s, {time.process_time() - c0:.1f} s of CPU)")
 
 
 if __name__ == "__main__":
