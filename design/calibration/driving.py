@@ -268,20 +268,18 @@ def parse_drive_log(text: str, *, source: str = "<log>") -> DriveLog:
         rows = list(csv.reader(text.splitlines()))
     except csv.Error as exc:
         raise CalibrationError(f"{source}: malformed CSV ({exc})") from None
-    numbered = [(i + 1, r) for i, r in enumerate(rows) if r and any(c.strip() for c in r)]
+    numbered = [(i + 1, r) for i, r in enumerate(rows) if "".join(r).strip()]
     if not numbered:
         raise CalibrationError(f"{source}: empty file (expected header {','.join(LOG_COLUMNS)})")
     hline, header = numbered[0]
     idx = _header_columns([h.strip().lower() for h in header], hline, source)
     width = len(header)
-    lines: list[int] = []
-    cols: dict[str, list[str]] = {c: [] for c in LOG_COLUMNS}
-    for line, row in numbered[1:]:
+    body = numbered[1:]
+    for line, row in body:
         if len(row) != width:
             raise CalibrationError(f"{source}: line {line}: {len(row)} fields, expected {width}")
-        lines.append(line)
-        for c, i in idx.items():
-            cols[c].append(row[i].strip())
+    lines = [line for line, _ in body]
+    cols = {c: [row[i].strip() for _, row in body] for c, i in idx.items()}
     if len(lines) < 2:
         raise CalibrationError(f"{source}: {len(lines)} rows after the header (a log needs at "
                                "least 2)")

@@ -94,6 +94,8 @@ MALFORMED = {
         "line 3: column 't': '0' is not after",
     "t,ticks_left,ticks_right,x_gt,y_gt,theta_gt\n0,0,0,0,0,0\n1,1.5,1,0,0,0\n":
         "line 3: column 'ticks_left': '1.5' is not an integer",
+    "t,ticks_left,ticks_right,x_gt,y_gt,theta_gt\n0,0,0,0,0,0\n , \n1,1.5,1,0,0,0\n":
+        "line 4: column 'ticks_left': '1.5' is not an integer",
     "t,ticks_left,ticks_right,x_gt,y_gt,theta_gt\n0,0,0,0,0,0\n1,1,,0,0,0\n":
         "line 3: column 'ticks_right': '' is empty",
     "t,ticks_left,ticks_right,x_gt,y_gt,theta_gt\n0,0,0,0,0,0\n1,1,1,nan,0,0\n":
@@ -107,8 +109,8 @@ MALFORMED = {
 
 def test_a_log_is_read_with_gaps_and_extra_columns():
     log = parse_drive_log("note,t,ticks_left,ticks_right,x_gt,y_gt,theta_gt,v\n"
-                          "a,0,0,0,0,0,0,1\n\nb,0.5,10,12,,,,2\nc,1.0,20,24,0.1,0,0.01,3\n",
-                          source="a.csv")
+                          "a,0,0,0,0,0,0,1\n\nb,0.5,10,12,,,,2\n , ,\t\n"
+                          "c,1.0,20,24,0.1,0,0.01,3\n", source="a.csv")
     assert log.t.tolist() == [0.0, 0.5, 1.0]
     assert log.ticks_right.tolist() == [0, 12, 24] and log.ticks_left.dtype == np.int64
     assert log.has_gt.tolist() == [True, False, True]
