@@ -57,6 +57,8 @@ GOAL_TOLERANCE = 0.10  # [m]
 WALL_HALF_LENGTH = 100.0  # [m] the wall's extent either side of the door (long enough)
 END_EXTENSION = 2.0  # [m] straight extension of the path's ends for the lateral error
 _SEGMENTS_AT_ONCE = 4096  # candidate segments compared with a chunk of points at once
+_PAIRS_AT_ONCE = 32768  # points x candidate segments above which points are halved
+_MIN_POINTS = 4  # points of the smallest halves
 
 
 def _end_direction(poly: np.ndarray, end: int) -> np.ndarray | None:
@@ -134,15 +136,68 @@ class _Segments(NamedTuple):
         return dx
 
 
+def _candidates(seg: _Segments, c: np.ndarray, sel: np.ndarray, *,
+                whole: bool = False) -> np.ndarray:
+    """The segments of ``sel`` (ascending indices, a superset of every nearest segment of the
+    points c (P, 2)) that can still be nearest to one of them: those whose bounding box comes
+    within an upper bound of the points' distances (the exact distance of their middle point
+    to ``sel`` plus the points' radius around it). ``whole``: ``sel`` is every segment."""
+    p0 = c[len(c) // 2]
+    d0 = seg.squared(p0[0:1], p0[1:2], slice(None) if whole else sel).min()
+    ub = math.sqrt(float(d0)) + math.sqrt(float(np.max((c[:, 0] - p0[0]) ** 2
+                                                       + (c[:, 1] - p0[1]) ** 2)))
+    ub = ub * (1.0 + 1e-9) + 1e-9  # a margin for the round-off of the bound itself
+    x0, x1 = c[:, 0].min() - ub, c[:, 0].max() + ub
+    y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
+    if whole:
+        return np.nonzero((seg.hi_x >= x0) & (seg.lo_x <= x1) & (seg.hi_y >= y0)
+                          & (seg.lo_y <= y1))[0]
+    return sel[(seg.hi_x[sel] >= x0) & (seg.lo_x[sel] <= x1) & (seg.hi_y[sel] >= y0)
+               & (seg.lo_y[sel] <= y1)]
+
+
+def _nearest(seg: _Segments, c: np.ndarray, sel: np.ndarray,
+             first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest squared distance (P,) from the points c (P, 2) to the candidate segments
+    ``sel`` and, with ``first``, the index of the first segment at that distance (else empty).
+
+    While many points meet many candidates (a path that passes the same place many times:
+    laps), the points are halved across their wider extent (a k-d split) and each half keeps
+    only its own candidates; every candidate set still holds every nearest segment, so the
+    minimum (and the first segment reaching it) is that of the exhaustive search."""
+    if len(c) >= 2 * _MIN_POINTS and len(c) * len(sel) > _PAIRS_AT_ONCE:
+        # halves across the wider extent of the points (their order does not matter)
+        h = len(c) // 2
+        perm = np.argpartition(c[:, int(np.ptp(c[:, 1]) > np.ptp(c[:, 0]))], h)
+        d2, j = np.empty(len(c)), np.empty(len(c) if first else 0, dtype=sel.dtype)
+        for half in (perm[:h], perm[h:]):
+            d2[half], jh = _nearest(seg, c[half], _candidates(seg, c[half], sel), first)
+            if first:
+                j[half] = jh
+        return d2, j
+    if len(sel) > _SEGMENTS_AT_ONCE and not first:
+        # the candidate segments in slices, so memory stays P x _SEGMENTS_AT_ONCE
+        best = np.full(len(c), np.inf)
+        for i in range(0, len(sel), _SEGMENTS_AT_ONCE):
+            np.minimum(best, seg.squared(c[:, 0], c[:, 1],
+                                         sel[i:i + _SEGMENTS_AT_ONCE]).min(axis=0), out=best)
+        return best, sel[:0]
+    d2 = seg.squared(c[:, 0], c[:, 1], sel)
+    if not first:
+        return d2.min(axis=0), sel[:0]
+    j = np.argmin(d2, axis=0)  # (the first nearest, as along the segments)
+    return d2[j, np.arange(len(c))], sel[j]
+
+
 def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool = False,
                       chunk: int | None = None) -> np.ndarray:
     """Distance [m] from points (..., 2) to a polyline (M, 2), M >= 1: the cross-track error.
 
     The one cross-track implementation of the project: one run (K, 2) or a whole batch of runs
-    (N, K, 2) at once. Exact: the points are taken in spatially compact chunks (Z-order); for
-    each chunk an upper bound of its distances (the exact distance of one of its points plus
-    the chunk's radius around it) leaves only the segments whose bounding box comes that close,
-    and those are searched exhaustively.
+    (N, K, 2) at once. Exact: the points are halved into spatially compact parts (a k-d
+    split); for each part an upper bound of its distances (the exact distance of one of
+    its points plus the part's radius around it) leaves only the segments whose bounding box
+    comes that close, until few points meet few segments; those are searched exhaustively.
 
     Parameters
     ----------
@@ -154,8 +209,7 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
         give the distance the sign of the side: + left of the path's direction (at the nearest
         segment), - right; 0 counts as left.
     chunk : int, optional
-        points per chunk (memory: ``chunk`` x the segments near the chunk); default: a 128th of
-        the points, within [64, 512] (small chunks are compact, large ones cost less overhead).
+        points taken at a time (the same distances for any value); default: all of them.
 
     Returns
     -------
@@ -174,41 +228,21 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
     idx = np.flatnonzero(ok)
     q = p[idx]
     if chunk is None:
-        chunk = min(max(len(q) // 128, 64), 512)
+        chunk = max(len(q), 1)
     if len(q) > chunk:  # spatial order: chunks of neighbouring points
         lo, span = q.min(axis=0), np.ptp(q, axis=0).max()
         cell = np.floor((q - lo) * (65535.0 / max(span, 1e-300)))
         order = np.argsort(_morton(cell[:, 0], cell[:, 1]), kind="stable")
         idx, q = idx[order], q[order]
+    everything = np.arange(len(seg.ax))
     for k in range(0, len(q), chunk):
         c = q[k:k + chunk]
-        px, py = c[:, 0], c[:, 1]
-        p0 = c[0]
-        ub = (np.sqrt(seg.squared(p0[0:1], p0[1:2]).min())
-              + np.sqrt(np.max((c[:, 0] - p0[0]) ** 2 + (c[:, 1] - p0[1]) ** 2)))
-        ub = ub * (1.0 + 1e-9) + 1e-9  # a margin for the round-off of the bound itself
-        x0, x1 = c[:, 0].min() - ub, c[:, 0].max() + ub
-        y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
-        sel = np.nonzero((seg.hi_x >= x0) & (seg.lo_x <= x1) & (seg.hi_y >= y0)
-                         & (seg.lo_y <= y1))[0]
-        if len(sel) > _SEGMENTS_AT_ONCE and not signed:
-            # a path that passes the same place many times (laps): the candidate segments in
-            # slices, so memory stays chunk x _SEGMENTS_AT_ONCE whatever the path's length
-            best = np.full(len(c), np.inf)
-            for j in range(0, len(sel), _SEGMENTS_AT_ONCE):
-                d2 = seg.squared(px, py, sel[j:j + _SEGMENTS_AT_ONCE])
-                np.minimum(best, d2.min(axis=0), out=best)
-            out[idx[k:k + chunk]] = np.sqrt(best)
-            continue
-        d2 = seg.squared(px, py, sel)
+        d2, j = _nearest(seg, c, _candidates(seg, c, everything, whole=True), signed)
+        d = np.sqrt(d2)
         if signed:
-            j = np.argmin(d2, axis=0)  # (the first nearest, as along the segments)
-            d = np.sqrt(d2[j, np.arange(len(c))])
-            s = sel[j]
-            side = seg.abx[s] * (c[:, 1] - seg.ay[s]) - seg.aby[s] * (c[:, 0] - seg.ax[s])
-            out[idx[k:k + chunk]] = np.where(side < 0.0, -d, d)
-        else:
-            out[idx[k:k + chunk]] = np.sqrt(d2.min(axis=0))
+            side = seg.abx[j] * (c[:, 1] - seg.ay[j]) - seg.aby[j] * (c[:, 0] - seg.ax[j])
+            d = np.where(side < 0.0, -d, d)
+        out[idx[k:k + chunk]] = d
     return out.reshape(shape)
 
 

@@ -240,6 +240,26 @@ def test_cross_track_of_a_batch_of_runs_is_exactly_the_brute_force_minimum(seed)
     assert np.mean(signed < 0) > 0.2 and np.mean(signed > 0) > 0.2
 
 
+
+@pytest.mark.parametrize("seed", range(2))
+def test_cross_track_along_laps_of_one_path_is_exactly_the_brute_force_minimum(seed):
+    """Laps of a square that nearly coincide (every place passed six times, 1e-9 m apart):
+    the search halves the points until few meet few segments, and still gives the bits of
+    trying every segment (distances and sides), also for points listed in no spatial order."""
+    rng = np.random.default_rng(seed)
+    tr = square_trajectory(side=3.0, limits=LIM)
+    lap = np.column_stack([tr.x, tr.y])[::4]
+    laps = np.concatenate([lap + rng.normal(0, 1e-9, lap.shape) for _ in range(6)])
+    k = rng.integers(0, len(lap), 700)
+    pts = lap[k] + rng.normal(0, 0.02, (700, 2))
+    pts[:40] = rng.uniform(-2.0, 5.0, (40, 2))  # some far off the path
+    want, want_signed = _brute_cross_track(pts, laps)
+    got = point_to_polyline(pts, laps)
+    signed = point_to_polyline(pts, laps, signed=True)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    assert np.array_equal(signed.view(np.int64), want_signed.view(np.int64))
+
+
 def test_cross_track_sign_is_the_side_of_the_path():
     poly = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])  # +x, then a left turn to +y
     pts = np.array([[5.0, 0.2], [5.0, -0.3], [9.0, 5.0], [11.0, 5.0], [5.0, 0.0]])
