@@ -78,11 +78,26 @@ def bspline_basis(x: np.ndarray, *, degree: int = DEGREE, derivative: int = 0
     if r > d:
         return k, out
     coef = math.factorial(d) / math.factorial(d - r) / math.factorial(d)
-    for i in range(d + 2):
-        z = np.maximum(t - i, 0.0)
-        term = z ** (d - r) if d - r > 0 else (t - i >= 0).astype(float)
-        out += (-1) ** i * math.comb(d + 1, i) * coef * term
+    if r == d:  # the steps (t - i >= 0) of the last derivative: every term
+        for i in range(d + 2):
+            out += (-1) ** i * math.comb(d + 1, i) * coef * (t - i >= 0).astype(float)
+        return k, out
+    for col in range(d + 1):
+        out[:, col] = _truncated_powers(t[:, col], d + 1 - col, d, r, coef)
     return k, out
+
+
+def _truncated_powers(tc: np.ndarray, terms: int, d: int, r: int, coef: float) -> np.ndarray:
+    """The truncated-power sum of one basis column, sum_i (-1)^i C(d+1, i) coef
+    max(tc - i, 0)^(d - r), over its ``terms`` non-zero terms only.
+
+    Column j's argument t lies in [d - j, d + 1 - j] (rounding is monotone), so
+    max(t - i, 0) is t - i for i <= d - j and 0 beyond, where the term is +-0 and adding it
+    changes no bit: the same sum as over every i, the same additions in the same order."""
+    acc = np.zeros(len(tc))
+    for i in range(terms):
+        acc += (-1) ** i * math.comb(d + 1, i) * coef * (tc - i) ** (d - r)
+    return acc
 
 
 def _banded_solve(diag_bands: np.ndarray, rhs: np.ndarray) -> np.ndarray:
