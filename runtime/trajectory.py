@@ -497,11 +497,7 @@ def _profile(s: np.ndarray, cap: np.ndarray, acc: float, window: float
     ds = np.diff(s)
     u = np.minimum(cap, np.inf) ** 2
     u[0] = u[-1] = 0.0
-    for i in range(len(u) - 1):  # forward: accelerate at most at acc
-        u[i + 1] = min(u[i + 1], u[i] + 2.0 * acc * ds[i])
-    for i in range(len(u) - 2, -1, -1):  # backward: decelerate at most at acc
-        u[i] = min(u[i], u[i + 1] + 2.0 * acc * ds[i])
-    v = np.sqrt(np.maximum(u, 0.0))
+    v = np.sqrt(np.maximum(np.array(_accel_limited(u.tolist(), ds.tolist(), 2.0 * acc)), 0.0))
     vm = 0.5 * (v[1:] + v[:-1])
     dt = np.where(vm > 0, ds / np.maximum(vm, 1e-12), 0.0)
     tt = np.concatenate([[0.0], np.cumsum(dt)])
@@ -518,6 +514,19 @@ def _profile(s: np.ndarray, cap: np.ndarray, acc: float, window: float
     k = int(math.ceil(tg[-1] / DT - 1e-9))
     t = np.arange(k + 1) * DT
     return t, np.interp(t, tg, sa), np.interp(t, tg, va)
+
+
+
+def _accel_limited(u: list[float], ds: list[float], two_acc: float) -> list[float]:
+    """The squared speeds ``u`` (a list, changed in place and returned) lowered so that they
+    rise and fall along the steps ``ds`` by at most ``two_acc`` ds: a forward pass (accelerate
+    at most at acc), then a backward one (decelerate at most at acc). On floats: the same
+    operations as on numpy's scalars, without their indexing."""
+    for i in range(len(u) - 1):
+        u[i + 1] = min(u[i + 1], u[i] + two_acc * ds[i])
+    for i in range(len(u) - 2, -1, -1):
+        u[i] = min(u[i], u[i + 1] + two_acc * ds[i])
+    return u
 
 
 @dataclass(frozen=True)

@@ -419,3 +419,31 @@ def test_speed_at_is_the_speed_of_reference_at_everywhere():
                          np.random.default_rng(0).uniform(0.0, tr.duration, 500), tr.t[:50]])
     for t in ts:
         assert speed_at(tr, float(t)) == reference_at(tr, float(t)).v
+
+
+def _accel_limited_on_arrays(u, ds, acc):
+    """The forward and backward passes on numpy's arrays and scalars: the definition."""
+    u = u.copy()
+    for i in range(len(u) - 1):
+        u[i + 1] = min(u[i + 1], u[i] + 2.0 * acc * ds[i])
+    for i in range(len(u) - 2, -1, -1):
+        u[i] = min(u[i], u[i + 1] + 2.0 * acc * ds[i])
+    return u
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_acceleration_limited_speeds_on_floats_have_the_bits_of_the_array_passes(seed):
+    from chairpilot.runtime.trajectory import _accel_limited
+
+    rng = np.random.default_rng(seed)
+    ds = rng.uniform(0.0, 0.02, 3000)
+    ds[rng.integers(0, 3000, 50)] = 0.0  # repeated samples
+    u = rng.uniform(0.0, 0.6, 3001) ** 2
+    u[rng.integers(0, 3001, 30)] = np.inf  # no cap there
+    u[0] = u[-1] = 0.0
+    acc = float(rng.uniform(0.2, 1.5))
+    want = _accel_limited_on_arrays(u, ds, acc)
+    got = np.array(_accel_limited(u.tolist(), ds.tolist(), 2.0 * acc))
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+    assert np.all(np.diff(got) <= 2.0 * acc * ds * (1 + 1e-12))  # at most acc up ...
+    assert np.all(-np.diff(got) <= 2.0 * acc * ds * (1 + 1e-12))  # ... and down
