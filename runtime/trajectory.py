@@ -521,11 +521,16 @@ def _accel_limited(u: list[float], ds: list[float], two_acc: float) -> list[floa
     """The squared speeds ``u`` (a list, changed in place and returned) lowered so that they
     rise and fall along the steps ``ds`` by at most ``two_acc`` ds: a forward pass (accelerate
     at most at acc), then a backward one (decelerate at most at acc). On floats: the same
-    operations as on numpy's scalars, without their indexing."""
+    operations as on numpy's scalars, without their indexing; ``c if c < a else a`` is
+    ``min(a, c)`` (the first unless the second is smaller)."""
+    prev = u[0]
     for i in range(len(u) - 1):
-        u[i + 1] = min(u[i + 1], u[i] + two_acc * ds[i])
+        a, c = u[i + 1], prev + two_acc * ds[i]
+        prev = u[i + 1] = c if c < a else a
+    prev = u[-1]
     for i in range(len(u) - 2, -1, -1):
-        u[i] = min(u[i], u[i + 1] + two_acc * ds[i])
+        a, c = u[i], prev + two_acc * ds[i]
+        prev = u[i] = c if c < a else a
     return u
 
 
