@@ -28,7 +28,9 @@ the family, with every exported controller (the PID pair and the network):
    at which the worst is within :data:`SPEED_TARGET_M` (a margin under the acceptance's 3 cm,
    which runs more plants), by secant steps on the measured power law
    (:data:`SPEED_ITERATIONS` at most, not below :data:`MIN_SPEED_SCALE`: a chair that would
-   need slower is left to the acceptance's "no"). The gains are not searched again at that
+   need slower is left to the acceptance's "no"; the speeds of its usual climb by the least
+   step from a point that holds, :func:`_least_steps`, run in one batch with that point's,
+   each chair with the figures of its own run). The gains are not searched again at that
    speed: measured on the light research chair, gains searched at the lower speed overfit the
    plants of the objective (the network fell back to the PID on 15 of 264 family plants and
    the chair was lost at the paper's speed share), while gains that hold the faster square
@@ -199,16 +201,37 @@ def _truncated(traj, duration_s: float):
                       footprint=traj.footprint, params=dict(traj.params))
 
 
-def _speed(measure, points: list[dict], gains: str) -> float:
+def _least_steps(scale: float, hi_scale: float | None, n: int) -> list[float]:
+    """The next (at most ``n``) scales :func:`_speed` measures after ``scale`` when each
+    measured one holds the tasks and the secant step from it is below the least step (x
+    1.04): ``scale`` x 1.04, that x 1.04, ... (the same operations as the search), up to where
+    the search stops (at 1, or within 8 % under ``hi_scale``, the nearest scale that
+    missed). The search's usual climb from its first point below a miss: the secant aims at
+    0.97 of the target, so from a point that holds it steps up by less than 4 %."""
+    out, s = [], scale
+    for _ in range(n):
+        if s >= 1.0 or (hi_scale is not None and hi_scale / s < 1.08):
+            break
+        s = min(1.0, max(MIN_SPEED_SCALE, s * 1.04))
+        out.append(s)
+    return out
+
+
+def _speed(measure, points: list[dict], gains: str, prefetch=None) -> float:
     """The largest tasks' speed scale in (0, 1] whose ``miss`` is within 1: ``measure(scale)``
     gives ``{"miss": ...}`` (and the figures behind it), the larger of the worst whole-square
     cross-track over :data:`SPEED_TARGET_M` and the door's lost clearance over what the door
     allows (:func:`_miss`). Secant steps on the power law ``miss = a scale^p`` through the
     nearest measured points above and below 1 (``points``: the measurements so far with these
     gains, appended to). Not below :data:`MIN_SPEED_SCALE`; when even that misses,
-    :data:`MIN_SPEED_SCALE`."""
+    :data:`MIN_SPEED_SCALE`.
+
+    ``prefetch(scales)``, when given, is told before each measurement the scale to measure and
+    the ones the search measures next if it climbs (:func:`_least_steps`), so that they can be
+    run in one batch ahead of their ``measure``; what the search measures and decides is the
+    same."""
     mine = [p for p in points if p["gains"] == gains]
-    for _ in range(SPEED_ITERATIONS):
+    for n in range(SPEED_ITERATIONS):
         ok = [p for p in mine if p["miss"] <= 1.0]
         bad = [p for p in mine if p["miss"] > 1.0]
         lo = max(ok, key=lambda p: p["scale"]) if ok else None
@@ -231,6 +254,9 @@ def _speed(measure, points: list[dict], gains: str) -> float:
         if lo is not None:
             s = max(s, lo["scale"] * 1.04)
         s = min(1.0, max(MIN_SPEED_SCALE, s))
+        if prefetch is not None:
+            prefetch([s, *_least_steps(s, None if hi is None else hi["scale"],
+                                       SPEED_ITERATIONS - n - 1)])
         rec = {"scale": s, **measure(s), "gains": gains}
         points.append(rec)
         mine.append(rec)
@@ -328,18 +354,22 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
                                      vectorized=True, updating="deferred")
         return np.exp(np.clip(res.x, log_lo, log_hi)), float(generation[0][0]), float(res.fun)
 
-    def figures(scale: float, candidates: list[np.ndarray], *, tasks=("square", "door")
-                ) -> dict[str, np.ndarray]:
-        """Per task, (C, n, P): the whole square's max cross-track and the door's clearance of
-        the candidates at ``scale``, with each controller (every task and controller in one
-        batch run)."""
+    def figures_at(scales: list[float], candidates: list[np.ndarray], *,
+                   tasks=("square", "door")) -> list[dict[str, np.ndarray]]:
+        """Per scale, per task, (C, n, P): the whole square's max cross-track and the door's
+        clearance of the candidates at that scale, with each controller (every scale, task
+        and controller in one batch run: a chair's figures are those of its own run)."""
         nonlocal runs
-        f = _run_figures(design, sub, [task(name, scale) for name in tasks],
+        f = _run_figures(design, sub, [task(name, sc) for sc in scales for name in tasks],
                          np.vstack(candidates), controllers=ctrls)
         runs += 1
         key = {"square": "max_cross_track_m", "door": "min_door_clearance_m"}
-        return {name: np.array([f[(i, c)][key[name]] for c in ctrls])
-                for i, name in enumerate(tasks)}
+        return [{name: np.array([f[(j * len(tasks) + i, c)][key[name]] for c in ctrls])
+                 for i, name in enumerate(tasks)} for j in range(len(scales))]
+
+    def figures(scale: float, candidates: list[np.ndarray]) -> dict[str, np.ndarray]:
+        """:func:`figures_at` of one scale."""
+        return figures_at([scale], candidates)[0]
 
     def decide(scale: float, candidates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(n, P) whole-square cross-track (the larger over the controllers) and (n, P) door
@@ -409,9 +439,17 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         runs_ladder = np.vstack([ladder, ladder[-1] * np.array(
             [1.0, math.sqrt(HEADING_MARGIN), HEADING_MARGIN])])
         first_rung: dict[float, dict] = {}  # the speed -> the f = 1 rung's record there
+        ahead: dict[float, dict] = {}  # the speed -> the ladder's figures, run ahead of time
+
+        def prefetch(scales: list[float]) -> None:
+            """The ladder at those of ``scales`` not run yet, in one batch."""
+            todo = [sc for sc in dict.fromkeys(scales) if sc not in ahead]
+            if todo:
+                ahead.update(zip(todo, figures_at(todo, list(runs_ladder))))
 
         def at(sc: float) -> dict:
-            f = figures(sc, list(runs_ladder))
+            prefetch([sc])
+            f = ahead[sc]
             recs = [point({k: v[:, i] for k, v in f.items()}) for i in range(len(runs_ladder))]
             first_rung[sc] = recs[0]
             # a rung counts only with a margin: the next stiffer rung does not lose a chair
@@ -428,7 +466,7 @@ def optimise_tracker(design, *, seed: int = 0, n_corners: int = 64, n_samples: i
         speeds = [{"scale": 1.0, **at(1.0), "gains": "chosen"}]
         if d_whole is None:
             d_whole = float(first_rung[1.0]["door_worst_clearance_m"])
-        scale = _speed(at, speeds, "chosen")
+        scale = _speed(at, speeds, "chosen", prefetch)
         pick = [p for p in speeds if "tracker_gains" in p and abs(p["scale"] - scale) < 1e-12]
         if not pick:
             pick = [min((p for p in speeds if "tracker_gains" in p), key=lambda p: p["miss"])]

@@ -196,6 +196,42 @@ def test_the_speed_is_the_largest_that_holds_the_target():
     assert _speed(lambda s: {"miss": 50.0}, hopeless, "g") == MIN_SPEED_SCALE
 
 
+@pytest.mark.parametrize("fails_above, miss_low, exponent", [(0.5, 0.85, 2.4), (2.0, 0.2, 2.4),
+                                                            (2.0, 0.5, 1.2), (0.5, 3.0, 2.0)])
+def test_the_speed_search_with_its_next_scales_run_ahead(fails_above, miss_low, exponent):
+    """Told its next scales ahead (prefetch), the search measures the same scales in the same
+    order and chooses the same speed; on its climb from the floor below runs that failed
+    (the slow chairs' usual search), the first scale it asks for comes with every scale it
+    measures after it."""
+    from chairpilot.design.control.tracker import MIN_SPEED_SCALE, _least_steps, _speed
+
+    def chair(s):  # miss ~ speed^p, miss_low at the floor; runs above fails_above fail
+        return {"miss": 50.0 if s > fails_above else
+                miss_low * (s / MIN_SPEED_SCALE) ** exponent}
+
+    def search(prefetch=None):
+        calls = []
+
+        def measure(s):
+            calls.append(s)
+            return chair(s)
+
+        return _speed(measure, [{"scale": 1.0, **chair(1.0), "gains": "g"}], "g",
+                      prefetch), calls
+
+    ahead: list[list[float]] = []
+    plain, calls = search()
+    assert search(ahead.append) == (plain, calls)
+    assert [a[0] for a in ahead] == calls
+    if fails_above < 1.0 and miss_low < 1.0:  # the climb: 0.3, 0.312, 0.32448
+        assert calls == [0.3, 0.3 * 1.04, 0.3 * 1.04 * 1.04] and MIN_SPEED_SCALE == 0.3
+        assert ahead[0] == [0.3, 0.3 * 1.04, 0.3 * 1.04 * 1.04]
+        assert plain == max(s for s in calls if chair(s)["miss"] <= 1.0)
+    assert _least_steps(0.3, 1.0, 2) == [0.3 * 1.04, 0.3 * 1.04 * 1.04]
+    assert _least_steps(0.3, 0.32, 2) == [] and _least_steps(1.0, None, 2) == []
+    assert _least_steps(0.97, None, 3) == [1.0]
+
+
 def test_the_door_counts_in_what_the_speed_must_hold():
     """A speed whose square holds but whose door clearance is short misses; a door the
     footprint cannot clear even on the reference is not the speed's to meet."""
@@ -280,6 +316,11 @@ def test_soft_omega_loops_get_a_stiffer_heading_before_a_slower_task(square_side
     i = tr.HEADING_FACTORS.index(p["heading_factor"])
     assert p["miss"] <= 1.0 and p["ladder_miss"][i] == p["miss"]
     assert all(m > 1.0 for m in p["ladder_miss"][:i])  # the least stiff rung that holds
+    monkeypatch.setattr(tr, "_least_steps", lambda *a: [])  # each speed run when measured
+    g_one, one = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
+    assert np.array_equal(g_one, gains) and one["batch_runs"] >= rec["batch_runs"]
+    assert {k: v for k, v in one.items() if k not in ("cpu_s", "batch_runs")} == \
+        {k: v for k, v in rec.items() if k not in ("cpu_s", "batch_runs")}
     monkeypatch.setattr(tr, "HEADING_FACTORS", (1.0,))  # without the ladder: the speed alone
     g_old, old = optimise_tracker(d, n_corners=4, n_samples=4, max_evaluations=12)
     assert rec["speed_scale"] > old["speed_scale"]
