@@ -16,7 +16,7 @@ For each seed, on the paper's model (``chairpilot design``'s export, built in me
 With ``--chairs MODEL.toml ...`` (``paper`` for the paper's model), for each chair instead:
 ``design``'s export and ``train``'s whole work at the default seed, the CPU time of each part
 (the export, the PID pair, the neural training, the tracker design, the evaluation, the
-acceptance on the tasks, and their total), the seeded starts the training tried per loop (kept
+acceptance on the tasks -- of it the runs through the runtime loop -- and their total), the seeded starts the training tried per loop (kept
 or refused, and why), and whether the design was accepted.
 
 Prints the figures; no assertion. Run:
@@ -160,7 +160,9 @@ _PARTS = {"pid pair": ("chairpilot.design.control.pid", None, "design_pids"),
           "tracker": ("chairpilot.design.control.tracker", None, "optimise_tracker"),
           "evaluation": ("chairpilot.design.control.evaluation", None, "evaluate"),
           "task acceptance": ("chairpilot.design.control.task_acceptance", None,
-                              "task_acceptance")}
+                              "task_acceptance"),
+          "of it the runtime loop": ("chairpilot.design.control.loop_runs", None,
+                                     "loop_metrics")}
 
 
 def _load() -> str:
