@@ -219,7 +219,8 @@ def chair(path: str) -> None:
         clock.close()
     total, k1 = _cpu() - t0, os.times()
     kids = k1.children_user + k1.children_system - k0.children_user - k0.children_system
-    parts = ", ".join(f"{k} {v:.1f}" for k, v in clock.cpu.items())
+    parts = ", ".join(f"{k} {clock.cpu[k]:.1f}" for k in ("design export", *_PARTS)
+                      if k in clock.cpu)  # (a part of a part after it)
     acc = res["acceptance"]
     print(f"{name}: design + train {total:.1f} s CPU ({parts}; child processes {kids:.1f}); "
           f"{'accepted' if acc['accepted'] else 'NOT accepted: ' + acc['reasons'][0]}")
