@@ -29,7 +29,7 @@ the family, with every exported controller (the PID pair and the network):
    which runs more plants), by secant steps on the measured power law
    (:data:`SPEED_ITERATIONS` at most, not below :data:`MIN_SPEED_SCALE`: a chair that would
    need slower is left to the acceptance's "no"; the speeds of its usual climb by the least
-   step from a point that holds, :func:`_least_steps`, run in one batch with that point's,
+   step from a point that holds, :func:`_least_steps`, run in one batch with the first step's,
    each chair with the figures of its own run). The gains are not searched again at that
    speed: measured on the light research chair, gains searched at the lower speed overfit the
    plants of the objective (the network fell back to the PID on 15 of 264 family plants and
@@ -226,10 +226,11 @@ def _speed(measure, points: list[dict], gains: str, prefetch=None) -> float:
     gains, appended to). Not below :data:`MIN_SPEED_SCALE`; when even that misses,
     :data:`MIN_SPEED_SCALE`.
 
-    ``prefetch(scales)``, when given, is told before each measurement the scale to measure and
-    the ones the search measures next if it climbs (:func:`_least_steps`), so that they can be
-    run in one batch ahead of their ``measure``; what the search measures and decides is the
-    same."""
+    ``prefetch(scales)``, when given, is told before each measurement from a point that holds
+    the scale to measure and the ones the search measures next if it climbs
+    (:func:`_least_steps`), so that they can be run in one batch ahead of their ``measure``;
+    what the search measures and decides is the same. (Not from the first point below a
+    miss: whether the secant's first step from there is the least one is not known ahead.)"""
     mine = [p for p in points if p["gains"] == gains]
     for n in range(SPEED_ITERATIONS):
         ok = [p for p in mine if p["miss"] <= 1.0]
@@ -254,7 +255,7 @@ def _speed(measure, points: list[dict], gains: str, prefetch=None) -> float:
         if lo is not None:
             s = max(s, lo["scale"] * 1.04)
         s = min(1.0, max(MIN_SPEED_SCALE, s))
-        if prefetch is not None:
+        if prefetch is not None and lo is not None:  # (a step from a point that holds)
             prefetch([s, *_least_steps(s, None if hi is None else hi["scale"],
                                        SPEED_ITERATIONS - n - 1)])
         rec = {"scale": s, **measure(s), "gains": gains}

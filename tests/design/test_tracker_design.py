@@ -201,8 +201,8 @@ def test_the_speed_is_the_largest_that_holds_the_target():
 def test_the_speed_search_with_its_next_scales_run_ahead(fails_above, miss_low, exponent):
     """Told its next scales ahead (prefetch), the search measures the same scales in the same
     order and chooses the same speed; on its climb from the floor below runs that failed
-    (the slow chairs' usual search), the first scale it asks for comes with every scale it
-    measures after it."""
+    (the slow chairs' usual search), its first step up comes with every scale it measures
+    after it."""
     from chairpilot.design.control.tracker import MIN_SPEED_SCALE, _least_steps, _speed
 
     def chair(s):  # miss ~ speed^p, miss_low at the floor; runs above fails_above fail
@@ -222,10 +222,10 @@ def test_the_speed_search_with_its_next_scales_run_ahead(fails_above, miss_low, 
     ahead: list[list[float]] = []
     plain, calls = search()
     assert search(ahead.append) == (plain, calls)
-    assert [a[0] for a in ahead] == calls
+    assert all(a[0] in calls for a in ahead) and (not ahead or ahead[0][0] != calls[0])
     if fails_above < 1.0 and miss_low < 1.0:  # the climb: 0.3, 0.312, 0.32448
         assert calls == [0.3, 0.3 * 1.04, 0.3 * 1.04 * 1.04] and MIN_SPEED_SCALE == 0.3
-        assert ahead[0] == [0.3, 0.3 * 1.04, 0.3 * 1.04 * 1.04]
+        assert ahead[0] == [0.3 * 1.04, 0.3 * 1.04 * 1.04]
         assert plain == max(s for s in calls if chair(s)["miss"] <= 1.0)
     assert _least_steps(0.3, 1.0, 2) == [0.3 * 1.04, 0.3 * 1.04 * 1.04]
     assert _least_steps(0.3, 0.32, 2) == [] and _least_steps(1.0, None, 2) == []
