@@ -16,8 +16,9 @@ For each seed, on the paper's model (``chairpilot design``'s export, built in me
 With ``--chairs MODEL.toml ...`` (``paper`` for the paper's model), for each chair instead:
 ``design``'s export and ``train``'s whole work at the default seed, the CPU time of each part
 (the export, the PID pair, the neural training, the tracker design, the evaluation, the
-acceptance on the tasks -- of it the runs through the runtime loop -- and their total), the seeded starts the training tried per loop (kept
-or refused, and why), and whether the design was accepted.
+acceptance on the tasks -- of it the runs through the runtime loop -- and their total), the
+seeded starts the training tried per loop (kept or refused, and why), and whether the design
+was accepted.
 
 Prints the figures; no assertion. Run:
 ``.venv/bin/python benchmarks/bench_training.py [--seeds 0 1 2] [--method paper|episode|both]``

@@ -136,22 +136,18 @@ class _Segments(NamedTuple):
         return dx
 
 
-def _candidates(seg: _Segments, c: np.ndarray, sel: np.ndarray, *,
-                whole: bool = False) -> np.ndarray:
+def _candidates(seg: _Segments, c: np.ndarray, sel: np.ndarray) -> np.ndarray:
     """The segments of ``sel`` (ascending indices, a superset of every nearest segment of the
     points c (P, 2)) that can still be nearest to one of them: those whose bounding box comes
     within an upper bound of the points' distances (the exact distance of their middle point
-    to ``sel`` plus the points' radius around it). ``whole``: ``sel`` is every segment."""
+    to ``sel`` plus the points' radius around it)."""
     p0 = c[len(c) // 2]
-    d0 = seg.squared(p0[0:1], p0[1:2], slice(None) if whole else sel).min()
+    d0 = seg.squared(p0[0:1], p0[1:2], sel).min()
     ub = math.sqrt(float(d0)) + math.sqrt(float(np.max((c[:, 0] - p0[0]) ** 2
                                                        + (c[:, 1] - p0[1]) ** 2)))
     ub = ub * (1.0 + 1e-9) + 1e-9  # a margin for the round-off of the bound itself
     x0, x1 = c[:, 0].min() - ub, c[:, 0].max() + ub
     y0, y1 = c[:, 1].min() - ub, c[:, 1].max() + ub
-    if whole:
-        return np.nonzero((seg.hi_x >= x0) & (seg.lo_x <= x1) & (seg.hi_y >= y0)
-                          & (seg.lo_y <= y1))[0]
     return sel[(seg.hi_x[sel] >= x0) & (seg.lo_x[sel] <= x1) & (seg.hi_y[sel] >= y0)
                & (seg.lo_y[sel] <= y1)]
 
@@ -237,7 +233,7 @@ def point_to_polyline(points: np.ndarray, polyline: np.ndarray, *, signed: bool 
     everything = np.arange(len(seg.ax))
     for k in range(0, len(q), chunk):
         c = q[k:k + chunk]
-        d2, j = _nearest(seg, c, _candidates(seg, c, everything, whole=True), signed)
+        d2, j = _nearest(seg, c, _candidates(seg, c, everything), signed)
         d = np.sqrt(d2)
         if signed:
             side = seg.abx[j] * (c[:, 1] - seg.ay[j]) - seg.aby[j] * (c[:, 0] - seg.ax[j])

@@ -516,7 +516,6 @@ def _profile(s: np.ndarray, cap: np.ndarray, acc: float, window: float
     return t, np.interp(t, tg, sa), np.interp(t, tg, va)
 
 
-
 def _accel_limited(u: list[float], ds: list[float], two_acc: float) -> list[float]:
     """The squared speeds ``u`` (a list, changed in place and returned) lowered so that they
     rise and fall along the steps ``ds`` by at most ``two_acc`` ds: a forward pass (accelerate

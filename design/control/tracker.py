@@ -206,8 +206,8 @@ def _least_steps(scale: float, hi_scale: float | None, n: int) -> list[float]:
     measured one holds the tasks and the secant step from it is below the least step (x
     1.04): ``scale`` x 1.04, that x 1.04, ... (the same operations as the search), up to where
     the search stops (at 1, or within 8 % under ``hi_scale``, the nearest scale that
-    missed). The search's usual climb from its first point below a miss: the secant aims at
-    0.97 of the target, so from a point that holds it steps up by less than 4 %."""
+    missed). The search's usual climb from a point that holds: the secant aims at 0.97 of
+    the target, so from there it steps up by less than 4 %, and the least step is taken."""
     out, s = [], scale
     for _ in range(n):
         if s >= 1.0 or (hi_scale is not None and hi_scale / s < 1.08):
